@@ -1,0 +1,369 @@
+"""Variable tables for the project's pythonfmu FMUs.
+
+This module is bundled *inside* every FMU (``resources/fmu_src/vartable.py``),
+so it is pure Python, depends on the standard library only and is cheap to
+import: ``pythonfmu`` is imported lazily by :func:`register_table`.
+
+A *table* is a sequence of :class:`Var`.  It is the single source of truth for
+an FMU interface: the slave registers it with :func:`register_table`, and
+``build_fmu.py`` uses the same table to post-process ``modelDescription.xml``
+(units, min/max, descriptions, ModelStructure).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+__all__ = [
+    "CAUSALITIES",
+    "FIXED_STEP",
+    "TYPES",
+    "UNITS",
+    "VARIABILITIES",
+    "TableError",
+    "Var",
+    "check_communication_point",
+    "check_table",
+    "effective_initial",
+    "nonfinite",
+    "register_table",
+    "validate_table",
+]
+
+#: Communication step size of every project FMU [s].
+FIXED_STEP = 0.001
+
+CAUSALITIES = ("input", "output", "parameter", "local")
+VARIABILITIES = ("continuous", "discrete", "fixed", "tunable", "constant")
+TYPES = ("Real", "Integer", "Boolean", "String")
+INITIALS = ("exact", "approx", "calculated")
+
+_BASE = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+
+def _u(**exp: int) -> dict[str, int]:
+    bad = set(exp) - set(_BASE)
+    if bad:  # pragma: no cover - guards the literal table below
+        raise ValueError(f"unknown SI base unit(s) {sorted(bad)}")
+    return {k: exp[k] for k in _BASE if exp.get(k)}
+
+
+#: SI unit definitions as FMI 2.0 ``BaseUnit`` exponents (factor 1, offset 0).
+#: ``'1'`` is the dimensionless unit (empty BaseUnit).
+UNITS: dict[str, dict[str, int]] = {
+    "1": _u(),
+    "m": _u(m=1),
+    "m/s": _u(m=1, s=-1),
+    "m/s2": _u(m=1, s=-2),
+    "m/s3": _u(m=1, s=-3),
+    "s": _u(s=1),
+    "Hz": _u(s=-1),
+    "1/s": _u(s=-1),
+    "kg": _u(kg=1),
+    "kg.m2": _u(kg=1, m=2),
+    "K": _u(K=1),
+    "rad": _u(rad=1),
+    "rad/s": _u(rad=1, s=-1),
+    "rad/s2": _u(rad=1, s=-2),
+    "A": _u(A=1),
+    "A/s": _u(A=1, s=-1),
+    "V": _u(kg=1, m=2, s=-3, A=-1),
+    "V/s": _u(kg=1, m=2, s=-4, A=-1),
+    "Ohm": _u(kg=1, m=2, s=-3, A=-2),
+    "H": _u(kg=1, m=2, s=-2, A=-2),
+    "Wb": _u(kg=1, m=2, s=-2, A=-1),
+    "V.s/rad": _u(kg=1, m=2, s=-2, A=-1, rad=-1),
+    "V.s/m": _u(kg=1, m=1, s=-2, A=-1),
+    "N": _u(kg=1, m=1, s=-2),
+    "N/A": _u(kg=1, m=1, s=-2, A=-1),
+    "N/m": _u(kg=1, s=-2),
+    "N.s/m": _u(kg=1, s=-1),
+    "N.m": _u(kg=1, m=2, s=-2),
+    "N.m/A": _u(kg=1, m=2, s=-2, A=-1),
+    "N.m.s/rad": _u(kg=1, m=2, s=-1, rad=-1),
+    "W": _u(kg=1, m=2, s=-3),
+    "J": _u(kg=1, m=2, s=-2),
+}
+
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
+_PY_TYPES = {"Real": (float, int), "Integer": (int,), "Boolean": (bool,), "String": (str,)}
+
+
+class TableError(ValueError):
+    """A variable table violates the rules of :func:`validate_table`."""
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMI 2.0 scalar variable.
+
+    ``depends_on`` lists the *input* names an output depends on directly
+    (``ModelStructure/Outputs``; ``()`` = no direct feedthrough, ``None`` =
+    unknown, i.e. depends on all).  ``initial_depends_on`` is the same for
+    ``InitialUnknowns`` (may name inputs and parameters).  ``initial`` is
+    derived by :func:`effective_initial` when ``None``.
+    """
+
+    name: str
+    causality: str
+    variability: str
+    type: str = "Real"
+    start: float | int | bool | str | None = None
+    unit: str | None = None
+    min: float | int | None = None
+    max: float | int | None = None
+    description: str = ""
+    initial: str | None = None
+    depends_on: tuple[str, ...] | None = None
+    initial_depends_on: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        # Normalise list-valued dependencies so the dataclass stays hashable.
+        for field in ("depends_on", "initial_depends_on"):
+            value = getattr(self, field)
+            if value is not None and not isinstance(value, tuple):
+                object.__setattr__(self, field, tuple(value))
+        problems = _var_problems(self)
+        if problems:
+            raise TableError(f"Var {self.name!r}: " + "; ".join(problems))
+
+
+def effective_initial(v: Var) -> str | None:
+    """The FMI 2.0 ``initial`` of *v* (``None`` where FMI forbids the attribute)."""
+    if v.initial is not None:
+        return v.initial
+    if v.causality == "input":
+        return None
+    if v.causality == "parameter" or v.variability == "constant":
+        return "exact"
+    if v.start is None:
+        return "calculated"
+    # FMI 2.0 case B (local fixed/tunable) only allows approx/calculated
+    return "approx" if v.variability in ("fixed", "tunable") else "exact"
+
+
+def _var_problems(v: Var) -> list[str]:
+    p: list[str] = []
+    if not isinstance(v.name, str) or not _NAME_RE.match(v.name):
+        p.append("name must be a dotted Python identifier")
+    if v.causality not in CAUSALITIES:
+        p.append(f"causality {v.causality!r} not in {CAUSALITIES}")
+    if v.variability not in VARIABILITIES:
+        p.append(f"variability {v.variability!r} not in {VARIABILITIES}")
+    if v.type not in TYPES:
+        p.append(f"type {v.type!r} not in {TYPES}")
+        return p
+    if v.initial is not None and v.initial not in INITIALS:
+        p.append(f"initial {v.initial!r} not in {INITIALS}")
+    if not isinstance(v.description, str) or not v.description.strip():
+        p.append("description must be non-empty")
+    # FMI 2.0 causality/variability combinations (table in section 2.2.7)
+    if v.variability == "continuous" and v.type != "Real":
+        p.append("only Real variables can be continuous")
+    if v.causality == "parameter" and v.variability not in ("fixed", "tunable"):
+        p.append("a parameter must be fixed or tunable")
+    if v.causality in ("input", "output") and v.variability in ("fixed", "tunable"):
+        p.append(f"an {v.causality} cannot be {v.variability}")
+    if v.causality == "input" and v.variability == "constant":
+        p.append("an input cannot be constant")
+    valid_kind = v.causality in CAUSALITIES and v.variability in VARIABILITIES
+    init = effective_initial(v) if valid_kind else None
+    if v.causality == "input" and v.initial is not None:
+        p.append("an input must not have an initial attribute")
+    if v.causality == "parameter" and init not in (None, "exact"):
+        p.append("a parameter must have initial='exact'")
+    if v.variability == "constant" and init not in (None, "exact"):
+        p.append("a constant must have initial='exact'")
+    if v.causality == "local" and v.variability in ("fixed", "tunable") and init == "exact":
+        p.append("a fixed/tunable local cannot have initial='exact'")
+    needs_start = v.causality in ("input", "parameter") or init in ("exact", "approx")
+    if needs_start and v.start is None:
+        p.append("a start value is required")
+    if init == "calculated" and v.start is not None:
+        p.append("initial='calculated' forbids a start value")
+    # types of start / min / max
+    if v.start is not None:
+        ok = isinstance(v.start, _PY_TYPES[v.type])
+        if v.type in ("Real", "Integer") and isinstance(v.start, bool):
+            ok = False
+        if not ok:
+            p.append(f"start {v.start!r} is not a {v.type}")
+    if v.unit is not None:
+        if v.type != "Real":
+            p.append("only Real variables carry a unit")
+        elif v.unit not in UNITS:
+            p.append(f"unit {v.unit!r} unknown (see vartable.UNITS)")
+    for bound in ("min", "max"):
+        b = getattr(v, bound)
+        if b is None:
+            continue
+        if v.type not in ("Real", "Integer"):
+            p.append(f"{bound} only applies to Real/Integer")
+        elif isinstance(b, bool) or not isinstance(b, (int, float)) or math.isnan(b):
+            p.append(f"{bound} {b!r} is not a number")
+    if not p:
+        lo = -math.inf if v.min is None else v.min
+        hi = math.inf if v.max is None else v.max
+        if lo > hi:
+            p.append(f"min {v.min} > max {v.max}")
+        elif v.start is not None and v.type in ("Real", "Integer"):
+            if not (lo <= v.start <= hi):
+                p.append(f"start {v.start} outside [{v.min}, {v.max}]")
+    for field in ("depends_on", "initial_depends_on"):
+        deps = getattr(v, field)
+        if deps is not None and not all(isinstance(d, str) for d in deps):
+            p.append(f"{field} must be a sequence of variable names")
+    if v.depends_on is not None and v.causality != "output":
+        p.append("depends_on only applies to outputs")
+    return p
+
+
+def validate_table(table: Iterable[Var]) -> list[str]:
+    """Return a list of human-readable problems (empty if the table is valid)."""
+    problems: list[str] = []
+    seen: dict[str, Var] = {}
+    table = list(table)
+    for v in table:
+        if not isinstance(v, Var):
+            problems.append(f"{v!r} is not a Var")
+            continue
+        problems.extend(f"{v.name}: {msg}" for msg in _var_problems(v))
+        if v.name in seen:
+            problems.append(f"{v.name}: duplicate name")
+        seen[v.name] = v
+    for v in table:
+        if not isinstance(v, Var):
+            continue
+        for d in v.depends_on or ():
+            if d not in seen:
+                problems.append(f"{v.name}: depends_on names unknown variable {d!r}")
+            elif seen[d].causality != "input":
+                problems.append(f"{v.name}: depends_on {d!r} is not an input")
+        for d in v.initial_depends_on or ():
+            if d not in seen:
+                problems.append(f"{v.name}: initial_depends_on names unknown variable {d!r}")
+    return problems
+
+
+def check_table(table: Iterable[Var]) -> tuple[Var, ...]:
+    """Validate *table* and return it as a tuple; raise :class:`TableError` otherwise."""
+    table = tuple(table)
+    problems = validate_table(table)
+    if problems:
+        raise TableError("invalid variable table:\n  " + "\n  ".join(problems))
+    return table
+
+
+_DEFAULTS = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}
+
+
+def register_table(
+    slave,
+    table: Sequence[Var],
+    getters: Mapping[str, Callable[[], object]] | None = None,
+    setters: Mapping[str, Callable[[object], None]] | None = None,
+    init_attributes: bool = True,
+) -> None:
+    """Register every :class:`Var` of *table* on a pythonfmu ``Fmi2Slave``.
+
+    By default a variable ``a`` is read from / written to ``slave.a``.  With
+    *init_attributes* (default) missing attributes are first created from the
+    table's ``start`` (or the type's zero), so the table is the single source of
+    start values.  ``getters`` / ``setters`` map names to explicit callables.
+    Constants get no setter.
+    """
+    from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+    from pythonfmu.variables import Boolean, Integer, Real, String
+
+    classes = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+    table = check_table(table)
+    getters = dict(getters or {})
+    setters = dict(setters or {})
+    unknown = (set(getters) | set(setters)) - {v.name for v in table}
+    if unknown:
+        raise TableError(f"getters/setters for unknown variables {sorted(unknown)}")
+    for v in table:
+        owner, attr = _owner(slave, v.name)
+        if init_attributes and v.name not in getters and not hasattr(owner, attr):
+            setattr(owner, attr, v.start if v.start is not None else _DEFAULTS[v.type])
+        getter = getters.get(v.name)
+        if getter is None:
+            getter = _attr_getter(owner, attr)
+        setter = setters.get(v.name)
+        if setter is None and v.variability != "constant" and v.name not in getters:
+            setter = _attr_setter(owner, attr)
+        initial = effective_initial(v)
+        kwargs = dict(
+            causality=Fmi2Causality[v.causality],
+            variability=Fmi2Variability[v.variability],
+            description=v.description,
+            getter=getter,
+            setter=setter,
+        )
+        # pythonfmu writes the attribute whenever it is given; only pass a
+        # non-default initial (defaults: parameter/constant exact, others calculated).
+        if initial is not None and not (
+            (initial == "exact" and (v.causality == "parameter" or v.variability == "constant"))
+            or (initial == "calculated" and v.causality in ("output", "local"))
+        ):
+            kwargs["initial"] = Fmi2Initial[initial]
+        start = v.start if initial != "calculated" else None
+        slave.register_variable(classes[v.type](v.name, start=start, **kwargs))
+
+
+def _owner(slave, name: str):
+    owner = slave
+    *path, attr = name.split(".")
+    for part in path:
+        owner = getattr(owner, part)
+    return owner, attr
+
+
+def _attr_getter(owner, attr: str):
+    return lambda: getattr(owner, attr)
+
+
+def _attr_setter(owner, attr: str):
+    return lambda value: setattr(owner, attr, value)
+
+
+def nonfinite(slave, table: Iterable[Var], causalities=("input", "parameter")) -> list[tuple]:
+    """``(name, value)`` of every Real in *causalities* whose value is NaN or infinite."""
+    bad = []
+    for v in table:
+        if v.type == "Real" and v.causality in causalities:
+            owner, attr = _owner(slave, v.name)
+            value = getattr(owner, attr)
+            if not math.isfinite(value):
+                bad.append((v.name, value))
+    return bad
+
+
+def check_communication_point(
+    current_time: float,
+    step_size: float,
+    expected_time: float | None,
+    step: float = FIXED_STEP,
+) -> str | None:
+    """Return a problem message if a ``do_step`` call breaks the fixed-step contract.
+
+    The contract: ``step_size == step`` and ``current_time`` equals the end of
+    the previous step (``expected_time``; ``None`` skips that check).  The
+    tolerances only absorb floating-point noise of ``t_k = t0 + k*h``.
+    """
+    if not (math.isfinite(step_size) and abs(step_size - step) <= 1e-6 * step):
+        return (
+            f"communicationStepSize={step_size!r} at t={current_time!r}: "
+            f"this FMU only accepts a fixed step of {step!r} s"
+        )
+    if expected_time is not None:
+        tol = 1e-9 + 1e-12 * abs(expected_time)
+        if not (math.isfinite(current_time) and abs(current_time - expected_time) <= tol):
+            return (
+                f"currentCommunicationPoint={current_time!r} but the previous step ended at "
+                f"t={expected_time!r} (gap or overlap in communication points)"
+            )
+    return None
