@@ -1,0 +1,1 @@
+"""Co-simulation master, scenarios, metrics and tools around the EMLA FMUs."""

@@ -1,0 +1,234 @@
+"""Dual robust subsystem-based barrier-Lyapunov-function (DRS-BLF) controller.
+
+Paper eqs 16-21 and Algorithm 2, with the errata of DESIGN.md section 2 applied.  For
+subsystem j = 1..4 (x1 position, x2 velocity, x3 i_q, x4 i_d):
+
+  e1 = x1 - x1d                         u1 = -(eps1 e1 + zeta1 th1 phi1) / 2   [m/s]
+  e2 = (x2 - x2d) - u1                  u2 = Sat(-(eps2 e2 + zeta2 th2 phi2) / 2) [N m]
+  x3d = i_q* = u2 / (1.5 p psi_pm)      (eq 4, nominal motor constant; i_d* = 0)
+  e3 = i_q - x3d                        u3 = u_q = Sat(-(eps3 e3 + zeta3 th3 phi3) / 2) [V]
+  e4 = i_d                              u4 = u_d = Sat(-(eps4 e4 + zeta4 th4 phi4) / 2) [V]
+  phi_j = e_j / (rho_j^2 - e_j^2)
+  d th_j / dt = -beta_j kappa_j th_j + zeta_j beta_j phi_j^2 / 2,   th_j(0) > 0
+
+Discrete time (1 kHz).  The commands of step k use th_j(t_k); th_j is then advanced to
+t_{k+1} with the exact solution of its linear ODE for phi_j held over the step:
+  th_j+ = a_j th_j + (1 - a_j) zeta_j phi_j^2 / (2 kappa_j),   a_j = exp(-beta_j kappa_j h)
+which keeps th_j > 0 for any step size (explicit Euler would flip its sign once
+beta_j kappa_j h > 1, e.g. with the paper's beta_1 kappa_1 = 1098 /s at 1 kHz).
+
+The barrier.  The law assumes |e_j| < rho_j.  Sampled at 1 kHz an error can jump to or
+past rho_j, where phi_j has a pole and then changes sign (the law would push the wrong
+way).  Here phi_j is evaluated at e_j clipped to (1 - margin) rho_j: inside that band the
+law is exact; at and beyond it phi_j keeps the sign of e_j at its largest value, so the
+command pushes back with maximal barrier action and stays finite.  Every excursion to
+|e_j| >= rho_j is a *constraint event*: counted per subsystem (rising edges) and flagged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+from .saturation import check_finite, check_limits, check_positive
+
+GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
+
+
+@dataclass(frozen=True)
+class DrsBlfParameters:
+    """DRS-BLF gains, safety bounds and command limits (SI units).
+
+    beta_j, kappa_j, zeta_j, epsilon_j   the 16 tuned gains (all > 0)
+    rho_j       user safety bounds on e_j: [m], [m/s], [A], [A]
+    theta0_j    initial adaptive estimates (> 0)
+    tau_min/max torque command limits [N m] (motor's safe maximum 98 N m)
+    u_q_*, u_d_* voltage command limits [V]; sqrt(300^2 + 75^2) = 309 V < U_dc/sqrt 3
+    k_tau       nominal motor constant 1.5 p psi_pm [N m/A] (eq 4)
+    barrier_margin  relative band inside rho_j where phi_j is held (see module docstring)
+    step_size   controller sample time [s]
+    """
+
+    beta_1: float = 2.0
+    beta_2: float = 2.0
+    beta_3: float = 1.0
+    beta_4: float = 1.0
+    kappa_1: float = 1.0
+    kappa_2: float = 1.0
+    kappa_3: float = 1.0
+    kappa_4: float = 1.0
+    zeta_1: float = 0.002
+    zeta_2: float = 0.01
+    zeta_3: float = 1.0
+    zeta_4: float = 1.0
+    epsilon_1: float = 40.0
+    epsilon_2: float = 4000.0
+    epsilon_3: float = 12.0
+    epsilon_4: float = 12.0
+    rho_1: float = 0.010
+    rho_2: float = 0.05
+    rho_3: float = 40.0
+    rho_4: float = 20.0
+    theta0_1: float = 1.0
+    theta0_2: float = 1.0
+    theta0_3: float = 1.0
+    theta0_4: float = 1.0
+    tau_min: float = -98.0
+    tau_max: float = 98.0
+    u_q_min: float = -300.0
+    u_q_max: float = 300.0
+    u_d_min: float = -75.0
+    u_d_max: float = 75.0
+    k_tau: float = 1.6 / math.sqrt(2.0)
+    barrier_margin: float = 0.01
+    step_size: float = 1e-3
+
+    def __post_init__(self) -> None:
+        owner = "DRS-BLF"
+        check_positive(owner, **{n: getattr(self, n) for n in GAIN_NAMES})
+        check_positive(owner, **{f"rho_{j}": getattr(self, f"rho_{j}") for j in (1, 2, 3, 4)})
+        check_positive(owner, **{f"theta0_{j}": getattr(self, f"theta0_{j}")
+                                 for j in (1, 2, 3, 4)})
+        check_positive(owner, k_tau=self.k_tau, step_size=self.step_size)
+        check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
+        check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
+        check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)
+        check_finite(owner, barrier_margin=self.barrier_margin)
+        if not 0.0 < self.barrier_margin < 1.0:
+            raise ValueError(f"DRS-BLF parameter barrier_margin={self.barrier_margin!r} "
+                             "must be in (0, 1)")
+
+    def gains(self) -> dict:
+        return {n: getattr(self, n) for n in GAIN_NAMES}
+
+    def with_(self, **changes) -> DrsBlfParameters:
+        known = {f.name for f in fields(self)}
+        for name in changes:
+            if name not in known:
+                raise ValueError(f"unknown DRS-BLF parameter {name!r}")
+        return replace(self, **changes)
+
+    def with_gains(self, vector) -> DrsBlfParameters:
+        """A copy with the 16 gains from a vector ordered as GAIN_NAMES."""
+        vector = list(vector)
+        if len(vector) != len(GAIN_NAMES):
+            raise ValueError(f"DRS-BLF gain vector has {len(vector)} entries, "
+                             f"expected {len(GAIN_NAMES)} ({', '.join(GAIN_NAMES)})")
+        return replace(self, **dict(zip(GAIN_NAMES, (float(v) for v in vector), strict=True)))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:
+    """(phi, violated) for error e and bound rho, phi held beyond (1 - margin) rho."""
+    lim = (1.0 - margin) * rho
+    if -lim < e < lim:
+        return e / (rho * rho - e * e), False
+    phi_edge = lim / (rho * rho - lim * lim)
+    return (phi_edge if e > 0.0 else -phi_edge), (e >= rho or e <= -rho)
+
+
+class DrsBlfController:
+    """Discrete-time DRS-BLF.  ``step`` returns (u_q, u_d); outputs stay as attributes.
+
+    Attributes after each step: u1, tau_ref, i_q_ref, u_q, u_d, e (4 floats),
+    theta (4, the estimates for the next step), phi (4), violated (4 bools),
+    events (4 ints), constraint_events (total), saturated (3 bools: torque, u_q, u_d).
+    """
+
+    def __init__(self, params: DrsBlfParameters | None = None):
+        self.params = params if params is not None else DrsBlfParameters()
+        P = self.params
+        h = P.step_size
+        self._a = tuple(math.exp(-getattr(P, f"beta_{j}") * getattr(P, f"kappa_{j}") * h)
+                        for j in (1, 2, 3, 4))
+        self._g = tuple((1.0 - self._a[j - 1]) * getattr(P, f"zeta_{j}")
+                        / (2.0 * getattr(P, f"kappa_{j}")) for j in (1, 2, 3, 4))
+        self.reset()
+
+    def reset(self) -> None:
+        P = self.params
+        self.theta = [P.theta0_1, P.theta0_2, P.theta0_3, P.theta0_4]
+        self.e = [0.0, 0.0, 0.0, 0.0]
+        self.phi = [0.0, 0.0, 0.0, 0.0]
+        self.violated = [False, False, False, False]
+        self.events = [0, 0, 0, 0]
+        self.constraint_events = 0
+        self.saturated = [False, False, False]
+        self.u1 = 0.0
+        self.tau_ref = 0.0
+        self.i_q_ref = 0.0
+        self.u_q = 0.0
+        self.u_d = 0.0
+
+    def step(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
+             i_d: float) -> tuple[float, float]:
+        if not (math.isfinite(x_ref) and math.isfinite(v_ref) and math.isfinite(x)
+                and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
+            for name, val in (("x_ref", x_ref), ("v_ref", v_ref), ("x", x), ("v", v),
+                              ("i_q", i_q), ("i_d", i_d)):
+                if not math.isfinite(val):
+                    raise ValueError(f"DRS-BLF input {name}={val!r} is not finite")
+        P = self.params
+        m = P.barrier_margin
+        th = self.theta
+        # subsystem 1: position -> virtual velocity command
+        e1 = x - x_ref
+        phi1, viol1 = barrier_phi(e1, P.rho_1, m)
+        u1 = -0.5 * (P.epsilon_1 * e1 + P.zeta_1 * th[0] * phi1)
+        # subsystem 2: velocity -> torque command
+        e2 = (v - v_ref) - u1
+        phi2, viol2 = barrier_phi(e2, P.rho_2, m)
+        u2 = -0.5 * (P.epsilon_2 * e2 + P.zeta_2 * th[1] * phi2)
+        tau = P.tau_max if u2 > P.tau_max else P.tau_min if u2 < P.tau_min else u2
+        iq_ref = tau / P.k_tau
+        # subsystem 3: q current -> q voltage
+        e3 = i_q - iq_ref
+        phi3, viol3 = barrier_phi(e3, P.rho_3, m)
+        u3 = -0.5 * (P.epsilon_3 * e3 + P.zeta_3 * th[2] * phi3)
+        uq = P.u_q_max if u3 > P.u_q_max else P.u_q_min if u3 < P.u_q_min else u3
+        # subsystem 4: d current (i_d* = 0) -> d voltage
+        e4 = i_d
+        phi4, viol4 = barrier_phi(e4, P.rho_4, m)
+        u4 = -0.5 * (P.epsilon_4 * e4 + P.zeta_4 * th[3] * phi4)
+        ud = P.u_d_max if u4 > P.u_d_max else P.u_d_min if u4 < P.u_d_min else u4
+        # adaptation laws, exact over the step
+        a = self._a
+        g = self._g
+        self.theta = [a[0] * th[0] + g[0] * phi1 * phi1, a[1] * th[1] + g[1] * phi2 * phi2,
+                      a[2] * th[2] + g[2] * phi3 * phi3, a[3] * th[3] + g[3] * phi4 * phi4]
+        # constraint bookkeeping
+        viol = (viol1, viol2, viol3, viol4)
+        prev = self.violated
+        for j in range(4):
+            if viol[j] and not prev[j]:
+                self.events[j] += 1
+                self.constraint_events += 1
+        self.violated = list(viol)
+        self.e = [e1, e2, e3, e4]
+        self.phi = [phi1, phi2, phi3, phi4]
+        self.saturated = [tau != u2, uq != u3, ud != u4]
+        self.u1 = u1
+        self.tau_ref = tau
+        self.i_q_ref = iq_ref
+        self.u_q = uq
+        self.u_d = ud
+        return uq, ud
+
+    # --- state snapshot (FMU get/set state) --------------------------------
+    def get_snapshot(self) -> tuple:
+        return (tuple(self.theta), tuple(self.e), tuple(self.phi), tuple(self.violated),
+                tuple(self.events), self.constraint_events, tuple(self.saturated),
+                (self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d))
+
+    def set_snapshot(self, snap: tuple) -> None:
+        (theta, e, phi, violated, events, total, saturated, outs) = snap
+        self.theta = list(theta)
+        self.e = list(e)
+        self.phi = list(phi)
+        self.violated = list(violated)
+        self.events = list(events)
+        self.constraint_events = int(total)
+        self.saturated = list(saturated)
+        self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d = outs

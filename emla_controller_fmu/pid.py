@@ -1,0 +1,152 @@
+"""PID baseline as an industrial servo drive runs it, at the same 1 kHz and limits.
+
+  position loop:  tau* = Sat(Kp_x e_x + Ki_x I_x + Kd_x e_v),  e_x = x_ref - x,
+                  e_v = v_ref - v (derivative on the measured velocity, no noisy
+                  differentiation of the quantized position)
+  i_q* = tau* / k_tau,  i_d* = 0
+  current loops:  u_q = Sat(Kp_i e_q + Ki_i I_q),  u_d = Sat(Kp_i e_d + Ki_i I_d)
+                  e_q = i_q* - i_q, e_d = -i_d
+
+Anti-windup by conditional integration (clamping): an integrator is frozen during a
+step in which its loop's output is saturated and its error would drive it further
+into saturation.  Integrators use forward Euler with the command computed from the
+integrator value at the start of the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+from .saturation import check_finite, check_limits, check_positive
+
+PID_GAIN_NAMES = ("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i")
+
+
+@dataclass(frozen=True)
+class PidParameters:
+    """Gains [N m/m, N m/(m s), N m s/m, V/A, V/(A s)] and the DRS-BLF's limits."""
+
+    Kp_x: float = 2.0e4
+    Ki_x: float = 1.0e5
+    Kd_x: float = 2.0e3
+    Kp_i: float = 6.0
+    Ki_i: float = 600.0
+    tau_min: float = -98.0
+    tau_max: float = 98.0
+    u_q_min: float = -300.0
+    u_q_max: float = 300.0
+    u_d_min: float = -75.0
+    u_d_max: float = 75.0
+    k_tau: float = 1.6 / math.sqrt(2.0)
+    step_size: float = 1e-3
+
+    def __post_init__(self) -> None:
+        owner = "PID"
+        check_finite(owner, **{n: getattr(self, n) for n in PID_GAIN_NAMES})
+        for n in PID_GAIN_NAMES:
+            if getattr(self, n) < 0:
+                raise ValueError(f"PID parameter {n}={getattr(self, n)!r} must be >= 0")
+        check_positive(owner, Kp_x=self.Kp_x, Kp_i=self.Kp_i, k_tau=self.k_tau,
+                       step_size=self.step_size)
+        check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
+        check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
+        check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)
+
+    def gains(self) -> dict:
+        return {n: getattr(self, n) for n in PID_GAIN_NAMES}
+
+    def with_(self, **changes) -> PidParameters:
+        known = {f.name for f in fields(self)}
+        for name in changes:
+            if name not in known:
+                raise ValueError(f"unknown PID parameter {name!r}")
+        return replace(self, **changes)
+
+    def with_gains(self, vector) -> PidParameters:
+        vector = list(vector)
+        if len(vector) != len(PID_GAIN_NAMES):
+            raise ValueError(f"PID gain vector has {len(vector)} entries, expected "
+                             f"{len(PID_GAIN_NAMES)} ({', '.join(PID_GAIN_NAMES)})")
+        return replace(self, **dict(zip(PID_GAIN_NAMES, (float(v) for v in vector),
+                                        strict=True)))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _pi_step(Kp, Ki, err, integ, lo, hi, extra=0.0):
+    """One PI(D) output -> (output, saturated, integrating would wind up further)."""
+    u = Kp * err + Ki * integ + extra
+    if u > hi:
+        out, sat = hi, True
+        wind = err > 0.0
+    elif u < lo:
+        out, sat = lo, True
+        wind = err < 0.0
+    else:
+        out, sat, wind = u, False, False
+    return out, sat, wind
+
+
+class PidController:
+    """Cascade position PID -> torque -> current PI, with the DRS-BLF's outputs."""
+
+    def __init__(self, params: PidParameters | None = None):
+        self.params = params if params is not None else PidParameters()
+        self.reset()
+
+    def reset(self) -> None:
+        self.I_x = 0.0
+        self.I_q = 0.0
+        self.I_d = 0.0
+        self.e = [0.0, 0.0, 0.0, 0.0]
+        self.saturated = [False, False, False]
+        self.tau_ref = 0.0
+        self.i_q_ref = 0.0
+        self.u_q = 0.0
+        self.u_d = 0.0
+
+    def step(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
+             i_d: float) -> tuple[float, float]:
+        if not (math.isfinite(x_ref) and math.isfinite(v_ref) and math.isfinite(x)
+                and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
+            for name, val in (("x_ref", x_ref), ("v_ref", v_ref), ("x", x), ("v", v),
+                              ("i_q", i_q), ("i_d", i_d)):
+                if not math.isfinite(val):
+                    raise ValueError(f"PID input {name}={val!r} is not finite")
+        P = self.params
+        h = P.step_size
+        ex = x_ref - x
+        ev = v_ref - v
+        tau, sat_t, wind_t = _pi_step(P.Kp_x, P.Ki_x, ex, self.I_x, P.tau_min, P.tau_max,
+                                         P.Kd_x * ev)
+        iq_ref = tau / P.k_tau
+        eq = iq_ref - i_q
+        uq, sat_q, wind_q = _pi_step(P.Kp_i, P.Ki_i, eq, self.I_q, P.u_q_min, P.u_q_max)
+        ed = -i_d
+        ud, sat_d, wind_d = _pi_step(P.Kp_i, P.Ki_i, ed, self.I_d, P.u_d_min, P.u_d_max)
+        if not wind_t:
+            self.I_x += h * ex
+        if not wind_q:
+            self.I_q += h * eq
+        if not wind_d:
+            self.I_d += h * ed
+        # errors in the DRS-BLF's sign convention (measured minus reference)
+        self.e = [-ex, -ev, -eq, i_d]
+        self.saturated = [sat_t, sat_q, sat_d]
+        self.tau_ref = tau
+        self.i_q_ref = iq_ref
+        self.u_q = uq
+        self.u_d = ud
+        return uq, ud
+
+    def get_snapshot(self) -> tuple:
+        return ((self.I_x, self.I_q, self.I_d), tuple(self.e), tuple(self.saturated),
+                (self.tau_ref, self.i_q_ref, self.u_q, self.u_d))
+
+    def set_snapshot(self, snap: tuple) -> None:
+        (self.I_x, self.I_q, self.I_d), e, sat, outs = snap
+        self.e = list(e)
+        self.saturated = list(sat)
+        self.tau_ref, self.i_q_ref, self.u_q, self.u_d = outs
