@@ -28,6 +28,7 @@ __all__ = [
     "check_communication_point",
     "check_table",
     "effective_initial",
+    "fmi_log",
     "nonfinite",
     "register_table",
     "validate_table",
@@ -328,6 +329,20 @@ def _attr_getter(owner, attr: str):
 
 def _attr_setter(owner, attr: str):
     return lambda value: setattr(owner, attr, value)
+
+
+def fmi_log(slave, msg: str, status=0, category: str | None = None) -> None:
+    """``slave.log(msg, status)`` with every ``%`` escaped as ``%%``.
+
+    pythonfmu hands the message to the host's fmi2CallbackLogger as the
+    *format string* (FMI 2.0 defines it printf-like), so a bare ``%s`` in a
+    message -- e.g. from an instance name or a formatted value -- makes a
+    formatting host such as fmpy read garbage varargs and crash (segfault seen
+    with fmpy 0.3.32).  Always log through this helper.
+    """
+    from pythonfmu.enums import Fmi2Status
+
+    slave.log(str(msg).replace("%", "%%"), Fmi2Status(int(status)), category)
 
 
 def nonfinite(slave, table: Iterable[Var], causalities=("input", "parameter")) -> list[tuple]:

@@ -527,6 +527,36 @@ def test_nan_input_is_discarded_and_logged(lag_dir, lag_md):
     inst.close()
 
 
+def test_percent_in_log_message_is_escaped(lag_fmu, tmp_path):
+    """The instance name ends up in the log message; pythonfmu passes messages
+    as printf format strings, so fmi_log escapes '%' (a bare '%s' segfaults
+    fmpy's formatting logger)."""
+    code = textwrap.dedent(
+        f"""
+        from fmpy import read_model_description, extract
+        from fmpy.fmi1 import FMICallException
+        from fmpy.fmi2 import FMU2Slave
+        md = read_model_description({str(lag_fmu)!r})
+        f = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(lag_fmu)!r}),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName='p%s%d%n')
+        f.instantiate(loggingOn=True)
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode(); f.exitInitializationMode()
+        try:
+            f.doStep(0.0, 0.002)
+        except FMICallException as e:
+            print('STATUS', e.status)
+        f.terminate(); f.freeInstance()
+        """
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"STATUS {fmi2Discard}" in r.stdout
+    assert "[DISCARD] p%s%d%n: communicationStepSize=0.002" in r.stdout
+
+
 def test_logging_off_suppresses_even_error_messages(lag_dir, lag_md):
     """pythonfmu 0.7.0 forwards *all* log messages only when loggingOn=true."""
     inst = Instance(lag_dir, lag_md, "quiet", logging_on=False).init()
