@@ -1,0 +1,127 @@
+"""The sub-stepped plant against an independent tight-tolerance solution (scipy Radau).
+
+The reference integrates the readable model (``plant_model.make_rhs``, current form) one
+communication step at a time with the same zero-order-hold inputs; the plant integrates
+its own inlined flux-linkage form with fixed RK4 sub-steps.  Friction is the model's
+smooth tanh form, so the reference problem is well-posed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from plant_model import EmlaParameters, EmlaPlant, equilibrium_state, make_rhs
+from plant_model.plant import _make_fast_rhs, _pm_flux
+
+H = 1e-3
+
+
+def deterministic(P: EmlaParameters) -> EmlaParameters:
+    """All deterministic non-idealities on; the random ones (noise) off."""
+    return P.with_(flux_harmonics=True, supply_disturbance=True, u_noise=0.0,
+                   measurement_noise=False, quantize_x=False)
+
+
+def run_pair(P, profile, n_steps, x0=0.05):
+    plant = EmlaPlant(P, x0=x0, F_L0=profile(0)[2])
+    f = make_rhs(P)
+    y = np.array(equilibrium_state(P, x0, profile(0)[2]), dtype=float)
+    got, ref = [list(plant.y)], [y.copy()]
+    for k in range(n_steps):
+        uq, ud, FL = profile(k)
+        sol = solve_ivp(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, z, uq, ud, FL),
+                        (k * H, (k + 1) * H), y, method="Radau", rtol=1e-10, atol=1e-12)
+        assert sol.success, sol.message
+        y = sol.y[:, -1]
+        ref.append(y.copy())
+        plant.step(uq, ud, FL)
+        got.append(list(plant.y))
+    return np.array(got), np.array(ref)
+
+
+def rel_errors(got, ref):
+    ex = np.max(np.abs(got[:, 2] - ref[:, 2])) / np.max(np.abs(ref[:, 2]))
+    ei = np.max(np.abs(got[:, :2] - ref[:, :2])) / np.max(np.abs(ref[:, :2]))
+    return ex, ei
+
+
+def test_rated_speed_profile_matches_radau():
+    """Voltage ramp to about rated speed (3000 rpm), flux harmonics and supply ripple on."""
+    P = deterministic(EmlaParameters())
+
+    def profile(k):
+        t = k * H
+        ramp = min(1.0, t / 0.1)
+        return (270.0 * ramp + 10.0 * math.sin(2 * math.pi * 4 * t),
+                -12.0 * ramp + 4.0 * math.sin(2 * math.pi * 7 * t), 0.0)
+
+    got, ref = run_pair(P, profile, 450)
+    rpm = np.max(ref[:, 3]) * P.c_RL * 60 / (2 * math.pi)
+    assert 3000 < rpm < 3600, rpm  # the profile does reach rated speed
+    ex, ei = rel_errors(got, ref)
+    assert ex < 1e-6, ex
+    assert ei < 1e-4, ei
+
+
+def test_loaded_profile_matches_radau():
+    """25 kN pushing inward while the voltages drive the rod out and let it back."""
+    P = deterministic(EmlaParameters())
+
+    def profile(k):
+        t = k * H
+        return (60.0 + 120.0 * math.sin(2 * math.pi * 1.5 * t), -5.0, 25e3)
+
+    got, ref = run_pair(P, profile, 450, x0=0.15)
+    assert np.max(ref[:, 3]) > 0.005 and np.min(ref[:, 3]) < -0.005  # out and back
+    ex, ei = rel_errors(got, ref)
+    assert ex < 1e-6, ex
+    assert ei < 1e-4, ei
+
+
+def test_compliant_two_mass_matches_radau():
+    P = deterministic(EmlaParameters(compliance=True))
+
+    def profile(k):
+        t = k * H
+        return (40.0 + 60.0 * math.sin(2 * math.pi * 2 * t), 0.0, 25e3 * min(1.0, t / 0.1))
+
+    got, ref = run_pair(P, profile, 250, x0=0.1)
+    ex = np.max(np.abs(got[:, 4] - ref[:, 4])) / np.max(np.abs(ref[:, 4]))
+    ei = np.max(np.abs(got[:, :2] - ref[:, :2])) / np.max(np.abs(ref[:, :2]))
+    assert ex < 1e-6, ex
+    assert ei < 1e-4, ei
+    # the screw really deflects under the load: about F / k_screw
+    defl = ref[-1, 2] - ref[-1, 4]
+    assert defl == pytest.approx(25e3 / P.k_screw, rel=0.2)
+
+
+@pytest.mark.parametrize("compliance", [False, True])
+def test_fast_rhs_equals_reference_model(compliance):
+    """The inlined flux-linkage RHS is an exact change of variables of the reference."""
+    P = EmlaParameters(compliance=compliance)
+    g = make_rhs(P)
+    f = _make_fast_rhs(P)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        iq, id_, xm, vm = rng.normal(0, 20), rng.normal(0, 5), rng.uniform(0, 0.3), \
+            rng.normal(0, 0.05)
+        x, v = xm - rng.normal(0, 1e-4), vm + rng.normal(0, 1e-3)
+        uq, ud, FL, t = rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4), \
+            rng.uniform(0, 10)
+        y = (iq, id_, xm, vm, x, v) if compliance else (iq, id_, xm, vm)
+        dref = g(t, y, uq, ud, FL)
+        lam = P.L_d * id_ + _pm_flux(P, xm)
+        dfast = f(t, iq, lam, xm, vm, uq, ud, FL, x, v) if compliance else \
+            f(t, iq, lam, xm, vm, uq, ud, FL)
+        # d(lam)/dt = L_d di_d/dt + psi h'(theta) omega_e
+        th = P.p * P.c_RL * xm
+        hp = -6 * P.ripple_6 * math.sin(6 * th) - 12 * P.ripple_12 * math.sin(12 * th)
+        dlam_ref = P.L_d * dref[1] + P.psi_pm * hp * P.p * P.c_RL * vm
+        assert dfast[0] == pytest.approx(dref[0], rel=1e-9, abs=1e-9)
+        assert dfast[1] == pytest.approx(dlam_ref, rel=1e-9, abs=1e-9)
+        for a, b in zip(dfast[2:], dref[2:], strict=True):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
