@@ -621,6 +621,74 @@ def test_native_host_matches_fmpy(lag_fmu, tmp_path):
     assert abs(ref["y"]).max() > 0.5  # the comparison is not trivial
 
 
+def test_libcosim_host_matches_fmpy_exactly(lag_fmu, tmp_path):
+    """Second independent host: libcosim (C++, FMI Library) from PyPI libcosimpy,
+    run in a subprocess; full double precision, so the match must be exact."""
+    script = REPO / "tools" / "native_host" / "run_libcosim.py"
+    inst = subprocess.run(
+        [sys.executable, "-c", f"import runpy; runpy.run_path({str(script)!r})['install']()"],
+        capture_output=True,
+        text=True,
+    )
+    if inst.returncode != 0:
+        pytest.skip(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
+    t = np.arange(151) * H
+    u = np.where(t < 0.04, 0.5, -1.0) + np.where(t >= 0.1, 3.0, 0.0)
+    inp = tmp_path / "in.csv"
+    with open(inp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time", "u"])
+        w.writerows((repr(float(a)), repr(float(b))) for a, b in zip(t, u, strict=True))
+    out = tmp_path / "libcosim.csv"
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(script),
+            str(lag_fmu),
+            "-i",
+            str(inp),
+            "-o",
+            str(out),
+            "--stop-time",
+            "0.15",
+            "--param",
+            "T=0.015",
+            "--param",
+            "K=-0.8",
+        ],  # fmt: skip
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    lc = np.genfromtxt(out, delimiter=",", names=True)
+    ref = simulate_fmu(
+        str(lag_fmu),
+        stop_time=0.15,
+        output_interval=H,
+        input=np.genfromtxt(inp, delimiter=",", names=True),
+        start_values={"T": 0.015, "K": -0.8},
+        output=["y"],
+    )
+    assert len(lc) == 150
+    np.testing.assert_allclose(lc["time"], ref["time"][1:], atol=1e-12)
+    np.testing.assert_array_equal(lc["y"], ref["y"][1:])
+
+
+def test_native_host_fails_on_discarded_step(lag_fmu, tmp_path):
+    run_native = _native()
+    try:
+        run_native.install()
+    except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
+        pytest.skip(f"native FMI host unavailable: {exc}")
+    inp = tmp_path / "in.csv"
+    inp.write_text("time,u\n0.0,1.0\n0.01,1.0\n")
+    with pytest.raises(run_native.NativeHostError) as exc:
+        run_native.run(lag_fmu, inp, tmp_path / "out.csv", stop_time=0.01, step=0.002)
+    assert "communicationStepSize=0.002" in str(exc.value)
+
+
 def test_native_host_needs_libpython_preload(lag_fmu):
     run_native = _native()
     assert run_native.libpython().name.startswith("libpython3")

@@ -236,9 +236,15 @@ def run(
     params: dict[str, float] | None = None,
     instance: str = "fmu",
     timeout: float = 600.0,
-    log_level: str = "warn",
+    log_level: str = "debug",
 ) -> Path:
-    """Simulate *fmu* with ecos; write ``output_csv``; return its path."""
+    """Simulate *fmu* with ecos; write ``output_csv``; return its path.
+
+    The FMU is instantiated with loggingOn (``--debugLogging``) and ecos logs at
+    *log_level*, so the FMU's own messages (ecos prints them at debug level)
+    end up in the NativeHostError raised when ecos fails.  ecos 0.7.2 dies
+    with SIGFPE (rc -8/136) when an FMU returns fmi2Discard from doStep.
+    """
     ecos = install()
     fmu, output_csv = Path(fmu).resolve(), Path(output_csv)
     names, data = read_input_csv(Path(input_csv))
@@ -272,14 +278,18 @@ def run(
             "--parameterSet", "init",
             "--scenarioConfig", str(scenario),
             "--noParallel",
+            "--debugLogging",
             "--logLevel", log_level,
         ]  # fmt: skip
         r = subprocess.run(
             cmd, cwd=work, env=host_env(), capture_output=True, text=True, timeout=timeout
         )
         if r.returncode != 0:
+            fmu_lines = [ln for ln in r.stdout.splitlines() if "[ecos] [info]" not in ln]
             raise NativeHostError(
-                f"ecos failed (rc={r.returncode}):\n{' '.join(cmd)}\n{r.stdout}\n{r.stderr}"
+                f"ecos failed (rc={r.returncode}):\n{' '.join(cmd)}\n"
+                + "\n".join(fmu_lines[-40:])
+                + f"\n{r.stderr}"
             )
         csvs = sorted(work.glob("*.csv")) + sorted(ssp.glob("*.csv"))
         if len(csvs) != 1:
@@ -321,7 +331,7 @@ def main(argv=None) -> int:
     ap.add_argument("--step", type=float, default=0.001)
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--instance", default="fmu")
-    ap.add_argument("--log-level", default="warn")
+    ap.add_argument("--log-level", default="debug")
     ap.add_argument("--install", action="store_true", help="only install the host")
     args = ap.parse_args(argv)
     if args.install:
