@@ -514,6 +514,19 @@ def test_gap_in_communication_points_is_discarded(lag_dir, lag_md):
     inst.close()
 
 
+def test_first_step_must_start_at_start_time(lag_dir, lag_md):
+    """pythonfmu 0.7.0 calls Fmi2Slave.setup_experiment(start_time, ...) (from
+    fmi2EnterInitializationMode), so the slave knows the first communication point."""
+    inst = Instance(lag_dir, lag_md, "late").init(start_time=1.0)
+    _, _, msg = _expect_discard(inst, 0.0, H)
+    assert "t=1.0" in msg
+    inst.fmu.setReal([VR["u"]], [1.0])
+    inst.step(1.0)
+    inst.step(1.001)
+    assert inst.y() == pytest.approx(lag_analytic(0.002), abs=1e-15)
+    inst.close()
+
+
 def test_nan_input_is_discarded_and_logged(lag_dir, lag_md):
     inst = Instance(lag_dir, lag_md, "nan").init()
     inst.run(0, 2)
