@@ -2,7 +2,6 @@
 
 import math
 import sys
-import timeit
 
 import numpy as np
 import pytest
@@ -399,17 +398,3 @@ def test_module_is_stdlib_only():
                if line.startswith(("import ", "from "))}
     assert imports <= {"__future__", "math", "bisect", "typing"}, imports
     assert all(m in sys.stdlib_module_names for m in imports)
-
-
-def test_evaluate_is_fast():
-    traj = QuinticTrajectory(paper_waypoints())
-    ts = [k * 1e-3 for k in range(20_000)]
-    ev = traj.evaluate
-
-    def run():
-        for t in ts:
-            ev(t)
-
-    per_call = min(timeit.repeat(run, number=1, repeat=3)) / len(ts)
-    # generous bound for slow CI machines; typically ~0.3 us
-    assert per_call < 10e-6

@@ -1,0 +1,177 @@
+"""Physics cross-checks of the plant against hand-derived results and conservation laws."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import fsolve
+
+from emla_controller_fmu import PidController, PidParameters, QuinticTrajectory
+from plant_model import EmlaParameters, EmlaPlant, equilibrium_state, make_terms, stored_energy
+from plant_model.load import LoadProfile
+
+H = 1e-3
+
+
+def test_parameter_table_matches_datasheet():
+    P = EmlaParameters()
+    assert P.Kt_rms == pytest.approx(1.6, rel=1e-12)           # 1.6 N m/A rms
+    assert P.p * P.psi_pm == pytest.approx(0.7542, abs=1e-4)   # V s/rad
+    assert 37.0 / 23.1 == pytest.approx(P.Kt_rms, rel=0.002)   # nominal point
+    assert 77.0 / 48.2 == pytest.approx(P.Kt_rms, rel=0.002)   # continuous point
+    assert P.u_max == pytest.approx(310.0, abs=0.5)
+    # no-load speed: back-EMF at 3877 rpm within the voltage limit (+-2 %)
+    w_nl = P.u_max / (P.p * P.psi_pm) * 60 / (2 * math.pi)
+    assert w_nl == pytest.approx(3877, rel=0.02)
+    # rated point 37 N m at 3000 rpm fits the inverter with i_d = 0
+    we = P.p * 3000 * 2 * math.pi / 60
+    iq = 37.0 / P.k_tau
+    uq = P.R_s * iq + we * P.psi_pm
+    ud = -we * P.L_q * iq
+    assert math.hypot(uq, ud) < P.u_max
+    # holding 25 kN when back-driven: about 5 N m (paper Section VII)
+    assert P.hold_torque_backdriving(25e3) == pytest.approx(5.0, abs=0.1)
+    # the paper trajectory's 0.03125 m/s stays under rated speed
+    assert 0.03125 * P.c_RL * 60 / (2 * math.pi) < 3000
+
+
+def test_locked_rotor_current_step_time_constant():
+    """Rotor held (huge inertia): i_q(t) = (U/R)(1 - exp(-t R/L_q)) exactly."""
+    P = EmlaParameters().ideal().with_(J_m=1e9)
+    plant = EmlaPlant(P)
+    U = 10.0
+    tau_e = P.L_q / P.R_s
+    ts, iqs = [], []
+    for _ in range(int(5 * tau_e / H)):
+        plant.step(U, 0.0, 0.0)
+        ts.append(plant.t)
+        iqs.append(plant.y[0])
+    ts, iqs = np.array(ts), np.array(iqs)
+    analytic = U / P.R_s * (1 - np.exp(-ts / tau_e))
+    assert np.max(np.abs(iqs - analytic)) < 1e-6 * U / P.R_s
+    # fitted time constant from the log of the remaining current
+    rem = np.log(1 - iqs[: len(ts) // 2] * P.R_s / U)
+    slope = np.polyfit(ts[: len(ts) // 2], rem, 1)[0]
+    assert -1 / slope == pytest.approx(tau_e, rel=1e-4)
+
+
+def test_no_load_speed_is_back_emf_balance():
+    """Frictionless: steady speed = u_q / (p psi_pm) with u_d = 0 and i = 0."""
+    P = EmlaParameters().ideal().with_(F_coulomb=0.0, F_static=0.0, b_visc=0.0, B_m=0.0)
+    plant = EmlaPlant(P)
+    U = 150.0
+    for _ in range(3000):
+        plant.step(U, 0.0, 0.0)
+    w_expected = U / (P.p * P.psi_pm)
+    assert plant.omega_m == pytest.approx(w_expected, rel=1e-4)
+    assert abs(plant.y[0]) < 1e-2 and abs(plant.y[1]) < 1e-2
+
+
+def test_no_load_speed_with_friction_matches_steady_state_solution():
+    """With friction: the plant settles where the independently solved dq balance says."""
+    P = EmlaParameters().ideal()
+    plant = EmlaPlant(P)
+    U = 150.0
+    for _ in range(4000):
+        plant.step(U, 0.0, 0.0)
+
+    c = P.c_RL
+    def balance(z):
+        iq, id_, v = z
+        we = P.p * c * v
+        sv = math.tanh(v / P.v_smooth)
+        F_f = (P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-(v / P.v_stribeck) ** 2)) \
+            * sv + P.b_visc * v
+        tau = 1.5 * P.p * (P.psi_pm * iq + (P.L_d - P.L_q) * id_ * iq)
+        return [U - P.R_s * iq - we * (P.L_d * id_ + P.psi_pm),
+                0.0 - P.R_s * id_ + we * P.L_q * iq,
+                tau - P.B_m * c * v - F_f / c]
+
+    iq, id_, v = fsolve(balance, [0.5, 1.0, U / (P.p * P.psi_pm) / c], xtol=1e-13)
+    assert plant.y[3] == pytest.approx(v, rel=1e-6)
+    assert plant.y[0] == pytest.approx(iq, rel=1e-4)
+    assert plant.y[1] == pytest.approx(id_, rel=1e-4)
+
+
+def test_holding_25kN_in_back_driving_needs_the_table_torque():
+    """Creeping inward under 25 kN: the motor torque is F eta_back / c_RL minus friction."""
+    P = EmlaParameters().ideal()
+    g = make_terms(P)
+    F = 25e3
+    v = -2e-3  # slow descent, well past the smooth-sign band
+    c = P.c_RL
+    # torque that makes the acceleration zero at this velocity (model is linear in tau)
+    def acc(tau_iq):
+        iq = tau_iq / P.k_tau
+        return g(0.0, (iq, 0.0, 0.1, v), 0.0, 0.0, F)[0][3]
+    a0, a1 = acc(0.0), acc(1.0)
+    tau_hold = -a0 / (a1 - a0)
+    F_f = (P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-(v / P.v_stribeck) ** 2)) \
+        * math.tanh(v / P.v_smooth) + P.b_visc * v
+    expected = P.hold_torque_backdriving(F) + F_f / c + P.B_m * c * v
+    assert tau_hold == pytest.approx(expected, rel=1e-6)
+    assert P.hold_torque_backdriving(F) == pytest.approx(F * 0.8 / c)
+    assert 4.0 < tau_hold < 5.0  # the paper's "about 5 N m" residual, friction helps
+    # and driving outward against it needs F / (eta_drive c) plus friction
+    v = 2e-3
+    def acc2(tau_iq):
+        return g(0.0, (tau_iq / P.k_tau, 0.0, 0.1, v), 0.0, 0.0, F)[0][3]
+    a0, a1 = acc2(0.0), acc2(1.0)
+    assert -a0 / (a1 - a0) > P.hold_torque_driving(F)
+
+
+def test_closed_loop_hold_under_load_settles_in_static_band():
+    """A PID holding position under 25 kN ends with a torque inside the self-locking band."""
+    P = EmlaParameters().ideal()
+    plant = EmlaPlant(P, x0=0.1)
+    pid = PidController(PidParameters())
+    load = LoadProfile("0:0; 0.5:25000")
+    for k in range(3000):
+        uq, ud = pid.step(0.1, 0.0, plant.x, plant.v, plant.i_q, plant.i_d)
+        plant.step(uq, ud, load(k * H))
+    F = 25e3
+    lo = P.hold_torque_backdriving(F) - P.F_static / P.c_RL
+    hi = P.hold_torque_driving(F) + P.F_static / P.c_RL
+    assert lo <= plant.tau_m <= hi
+    assert abs(plant.x_true - 0.1) < 1e-4
+
+
+def test_energy_balance_over_loaded_run():
+    """Electrical energy in = copper + friction + d(kinetic + magnetic) + work on load."""
+    P = EmlaParameters().with_(u_noise=0.0, measurement_noise=False, quantize_x=False)
+    # drive a loaded outward stroke with the PID to record realistic voltages
+    traj = QuinticTrajectory([(0, 0.1), (1.0, 0.115), (1.2, 0.115)])
+    plant = EmlaPlant(P, x0=0.1, F_L0=25e3)
+    pid = PidController(PidParameters())
+    inputs = []
+    for k in range(1200):
+        xr, vr, _ = traj.evaluate(k * H)
+        uq, ud = pid.step(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+        inputs.append((uq, ud, 25e3))
+        plant.step(uq, ud, 25e3)
+    g = make_terms(P)
+    y = np.array(equilibrium_state(P, 0.1, 25e3) + (0.0,) * 4)  # + E_in, E_cu, E_fr, W_L
+
+    def rhs(t, z, uq, ud, FL):
+        dy, aux = g(t, z[:4], uq, ud, FL)
+        return list(dy) + [aux["P_el"], aux["P_cu"], aux["P_fric"], aux["P_load"]]
+
+    E0 = stored_energy(P, y[:4])
+    for k, (uq, ud, FL) in enumerate(inputs):
+        sol = solve_ivp(rhs, (k * H, (k + 1) * H), y, args=(uq, ud, FL), method="DOP853",
+                        rtol=1e-10, atol=1e-12)
+        y = sol.y[:, -1]
+    E1 = stored_energy(P, y[:4])
+    E_in, E_cu, E_fr, W_L = y[4:]
+    dE = sum(E1.values()) - sum(E0.values())
+    residual = E_in - (E_cu + E_fr + W_L + dE)
+    scale = abs(E_cu) + abs(E_fr) + abs(W_L) + abs(E_in)
+    assert abs(residual) < 0.005 * scale
+    assert abs(residual) < 1e-6 * scale  # in fact exact to solver tolerance
+    assert W_L == pytest.approx(25e3 * 0.015, rel=0.05)  # the run did real work
+    assert E_fr > 0 and E_cu > 0
+    # the sub-stepped plant followed the same trajectory
+    assert plant.y[2] == pytest.approx(y[2], abs=1e-7)
