@@ -509,6 +509,8 @@ def test_gap_in_communication_points_is_discarded(lag_dir, lag_md):
     inst.run(0, 3)
     _, _, msg = _expect_discard(inst, 0.004, H)  # 0.003 skipped
     assert "currentCommunicationPoint=0.004" in msg and "t=0.003" in msg
+    # pythonfmu reports the discarded step's start, not the end of the last good step
+    assert inst.fmu.getRealStatus(2) == 0.004
     _expect_discard(inst, 0.002, H)  # overlap too
     inst.run(3, 2)  # the correct point still works
     inst.close()
