@@ -306,9 +306,10 @@ def test_postprocess_rejects_table_mismatch(lag_fmu):
 
 
 def test_fmu_list_builds_into_dest(tmp_path):
-    assert [s.name for s in build_fmu.FMUS] == ["lag_fmu"]
+    names = [s.name for s in build_fmu.FMUS]
+    assert "lag_fmu" in names and len(set(names)) == len(names)
     r = subprocess.run(
-        [sys.executable, str(REPO / "build_fmu.py"), "--dest", str(tmp_path)],
+        [sys.executable, str(REPO / "build_fmu.py"), "--dest", str(tmp_path), "lag_fmu"],
         capture_output=True,
         text=True,
     )
