@@ -101,12 +101,21 @@ def make_terms(P: EmlaParameters):
         id_ = y[1]
         xm = y[2]
         vm = y[3]
-        # inverter and supply
+        if harm:
+            th = pc * xm
+            h = r6 * math.cos(6.0 * th) + r12 * math.cos(12.0 * th)
+            hp = -6.0 * r6 * math.sin(6.0 * th) - 12.0 * r12 * math.sin(12.0 * th)
+        else:
+            h = 0.0
+            hp = 0.0
+        # inverter and supply; the dead-time error follows the fundamental current
+        # (i_d without the flux-harmonic ripple psi h / L_d), whose sign sets the phases'
         if supply:
             s = 1.0 + a_dc * math.sin(w_dc * t)
-            inorm = math.sqrt(iq * iq + id_ * id_ + i0sq)
+            id0 = id_ + psi * h / Ld
+            inorm = math.sqrt(iq * iq + id0 * id0 + i0sq)
             uq = u_q * s - U_dt * iq / inorm
-            ud = u_d * s - U_dt * id_ / inorm
+            ud = u_d * s - U_dt * id0 / inorm
             ulim = umax * s
         else:
             uq = u_q
@@ -119,13 +128,6 @@ def make_terms(P: EmlaParameters):
             ud *= k
         # PMSM electrics
         we = pc * vm
-        if harm:
-            th = pc * xm
-            h = r6 * math.cos(6.0 * th) + r12 * math.cos(12.0 * th)
-            hp = -6.0 * r6 * math.sin(6.0 * th) - 12.0 * r12 * math.sin(12.0 * th)
-        else:
-            h = 0.0
-            hp = 0.0
         psi_t = psi * (1.0 + h)
         diq = (uq - R * iq - we * (Ld * id_ + psi_t)) / Lq
         did = (ud - R * id_ + we * Lq * iq - we * psi * hp) / Ld

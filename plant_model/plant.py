@@ -20,8 +20,13 @@ from .integrators import rk4_steps
 from .model import TWO_PI, equilibrium_state, loss_coefficients, make_terms
 from .parameters import EmlaParameters
 
-DEFAULT_SUBSTEPS_RIGID = 4
-DEFAULT_SUBSTEPS_COMPLIANT = 24
+MIN_SUBSTEPS_RIGID = 3
+MIN_SUBSTEPS_COMPLIANT = 24
+MAX_SUBSTEPS = 32
+# largest advance of the highest flux-harmonic phase per RK4 sub-step [rad]; at rated
+# speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
+# shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
+MAX_RIPPLE_PHASE = 2.0
 
 
 def _make_fast_rhs(P: EmlaParameters):
@@ -86,10 +91,12 @@ def _make_fast_rhs(P: EmlaParameters):
             psi_hp = 0.0
         id_ = (lam - psi_t) * inv_Ld
         if supply:
+            # dead-time error follows the fundamental current (model.make_terms)
             s = 1.0 + a_dc * sin(w_dc * t)
-            inorm = sqrt(iq * iq + id_ * id_ + i0sq)
+            id0 = (lam - psi) * inv_Ld
+            inorm = sqrt(iq * iq + id0 * id0 + i0sq)
             uq = u_q * s - U_dt * iq / inorm
-            ud = u_d * s - U_dt * id_ / inorm
+            ud = u_d * s - U_dt * id0 / inorm
             ulim = umax * s
         else:
             uq = u_q
@@ -126,10 +133,19 @@ def _make_fast_rhs(P: EmlaParameters):
 
 def _pm_flux(P: EmlaParameters, xm: float) -> float:
     """psi_pm (1 + h(theta_e)) at motor-implied rod position xm [Wb]."""
+    return _flux_terms(P, xm)[0]
+
+
+def _flux_terms(P: EmlaParameters, xm: float) -> tuple[float, float]:
+    """(psi_pm (1 + h), psi_pm h') at motor-implied rod position xm."""
     if not P.flux_harmonics:
-        return P.psi_pm
+        return P.psi_pm, 0.0
     th = P.p * P.c_RL * xm
-    return P.psi_pm * (1.0 + P.ripple_6 * math.cos(6.0 * th) + P.ripple_12 * math.cos(12.0 * th))
+    c6 = math.cos(6.0 * th)
+    s6 = math.sin(6.0 * th)
+    psi = P.psi_pm
+    return (psi * (1.0 + P.ripple_6 * c6 + P.ripple_12 * (2.0 * c6 * c6 - 1.0)),
+            -psi * (6.0 * P.ripple_6 * s6 + 24.0 * P.ripple_12 * s6 * c6))
 
 
 class EmlaPlant:
@@ -148,15 +164,25 @@ class EmlaPlant:
         if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
                 and step_size > 0):
             raise ValueError(f"plant step_size={step_size!r} must be a positive finite number")
-        if substeps is None:
-            substeps = (DEFAULT_SUBSTEPS_COMPLIANT if self.params.compliance
-                        else DEFAULT_SUBSTEPS_RIGID)
-        if int(substeps) != substeps or substeps < 1:
+        if substeps is not None and (int(substeps) != substeps or substeps < 1):
             raise ValueError(f"plant substeps={substeps!r} must be a positive integer")
         self.step_size = float(step_size)
-        self.substeps = int(substeps)
+        # None: adaptive (at least the minimum, more when the flux ripple turns fast)
+        self.substeps = None if substeps is None else int(substeps)
+        P = self.params
+        self._n_min = MIN_SUBSTEPS_COMPLIANT if P.compliance else MIN_SUBSTEPS_RIGID
+        k_top = 12.0 if P.ripple_12 > 0.0 else 6.0
+        self._phase_rate = (k_top * P.p * P.c_RL * self.step_size / MAX_RIPPLE_PHASE
+                            if P.flux_harmonics else 0.0)
         self._terms = make_terms(self.params)
         self._f = _make_fast_rhs(self.params)
+        self._c_RL = P.c_RL
+        self._k15p = 1.5 * P.p
+        self._dL = P.L_d - P.L_q
+        self._xq = P.x_quantum
+        self._kmax = (1 << int(P.x_bits)) - 1
+        self._flux_x = None
+        self._flux = (P.psi_pm, 0.0)
         self.reset(x0=x0, F_L0=F_L0)
 
     # --- lifecycle --------------------------------------------------------
@@ -199,12 +225,17 @@ class EmlaPlant:
             u_d = u_d + g(0.0, sig)
         t0 = self.n * self.step_size
         n = self.substeps
+        if n is None:
+            n = self.substeps_for(self.y[3])
         h = self.step_size / n
         f = self._f
         y = self.y
         # currents -> flux-linkage form (exact change of variables)
         iq = y[0]
-        lam = P.L_d * y[1] + _pm_flux(P, y[2])
+        if self._flux_x != y[2]:
+            self._flux_x = y[2]
+            self._flux = _flux_terms(P, y[2])
+        lam = P.L_d * y[1] + self._flux[0]
         if P.compliance:
             z = rk4_steps(lambda t, z: f(t, z[0], z[1], z[2], z[3], u_q, u_d, F_L, z[4], z[5]),
                           t0, (iq, lam, y[2], y[3], y[4], y[5]), h, n)
@@ -230,47 +261,53 @@ class EmlaPlant:
                 x += h6 * (c1 + 2.0 * (c2 + c3) + c4)
                 v += h6 * (d1 + 2.0 * (d2 + d3) + d4)
             y = [iq, 0.0, x, v]
-        y[1] = (lam - _pm_flux(P, x)) / P.L_d
+        self._flux_x = x
+        self._flux = _flux_terms(P, x)
+        y[1] = (lam - self._flux[0]) / P.L_d
         self.y = y
         self.n += 1
         self._sample()
+
+    def substeps_for(self, v: float) -> int:
+        """Sub-steps used for a step starting at motor-side rod speed v (adaptive mode)."""
+        need = abs(v) * self._phase_rate
+        n = self._n_min
+        if need > n:
+            n = min(MAX_SUBSTEPS, int(need) + 1)
+        return n
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
         P = self.params
         y = self.y
         iq, id_ = y[0], y[1]
+        vm = y[3]
         if P.compliance:
             x, v = y[4], y[5]
         else:
-            x, v = y[2], y[3]
-        vm = y[3]
+            x, v = y[2], vm
         self.x_true = x
         self.v_true = v
-        self.omega_m = P.c_RL * vm
-        if P.flux_harmonics:
-            th = P.p * P.c_RL * y[2]
-            h = P.ripple_6 * math.cos(6.0 * th) + P.ripple_12 * math.cos(12.0 * th)
-            hp = -6.0 * P.ripple_6 * math.sin(6.0 * th) - 12.0 * P.ripple_12 * math.sin(12.0 * th)
-        else:
-            h = hp = 0.0
-        self.tau_m = 1.5 * P.p * (P.psi_pm * (1.0 + h) * iq + (P.L_d - P.L_q) * id_ * iq
-                                  + P.psi_pm * hp * id_)
+        self.omega_m = self._c_RL * vm
+        if self._flux_x != y[2]:
+            self._flux_x = y[2]
+            self._flux = _flux_terms(P, y[2])
+        psi_t, psi_hp = self._flux
+        self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
         xm = x
-        vmeas = vm
         if P.measurement_noise:
             g = self._rng_m.gauss
-            xm = x + (g(0.0, P.x_noise) if P.x_noise > 0.0 else 0.0)
-            vmeas = vm + g(0.0, P.v_noise)
+            if P.x_noise > 0.0:
+                xm = x + g(0.0, P.x_noise)
+            vm = vm + g(0.0, P.v_noise)
             iq = iq + g(0.0, P.i_noise)
             id_ = id_ + g(0.0, P.i_noise)
         if P.quantize_x:
-            q = P.x_quantum
+            q = self._xq
             k = math.floor(xm / q + 0.5)
-            kmax = (1 << int(P.x_bits)) - 1
-            xm = (0 if k < 0 else kmax if k > kmax else k) * q
+            xm = (0 if k < 0 else self._kmax if k > self._kmax else k) * q
         self.x = xm
-        self.v = vmeas
+        self.v = vm
         self.i_q = iq
         self.i_d = id_
 

@@ -49,17 +49,27 @@ def rel_errors(got, ref):
     return ex, ei
 
 
+def rated_profile(k):
+    """Voltage ramp to about rated speed (3000-3500 rpm)."""
+    t = k * H
+    ramp = min(1.0, t / 0.1)
+    return (270.0 * ramp + 10.0 * math.sin(2 * math.pi * 4 * t),
+            -12.0 * ramp + 4.0 * math.sin(2 * math.pi * 7 * t), 0.0)
+
+
+def loaded_profile(k):
+    """25 kN pushing inward while the voltages drive the rod out and let it back."""
+    t = k * H
+    return (60.0 + 120.0 * math.sin(2 * math.pi * 1.5 * t), -5.0, 25e3)
+
+
+PROFILES = {"rated": rated_profile, "loaded": loaded_profile}
+
+
 def test_rated_speed_profile_matches_radau():
-    """Voltage ramp to about rated speed (3000 rpm), flux harmonics and supply ripple on."""
+    """Voltage ramp to about rated speed, flux harmonics and supply ripple on."""
     P = deterministic(EmlaParameters())
-
-    def profile(k):
-        t = k * H
-        ramp = min(1.0, t / 0.1)
-        return (270.0 * ramp + 10.0 * math.sin(2 * math.pi * 4 * t),
-                -12.0 * ramp + 4.0 * math.sin(2 * math.pi * 7 * t), 0.0)
-
-    got, ref = run_pair(P, profile, 450)
+    got, ref = run_pair(P, rated_profile, 450)
     rpm = np.max(ref[:, 3]) * P.c_RL * 60 / (2 * math.pi)
     assert 3000 < rpm < 3600, rpm  # the profile does reach rated speed
     ex, ei = rel_errors(got, ref)
@@ -70,12 +80,7 @@ def test_rated_speed_profile_matches_radau():
 def test_loaded_profile_matches_radau():
     """25 kN pushing inward while the voltages drive the rod out and let it back."""
     P = deterministic(EmlaParameters())
-
-    def profile(k):
-        t = k * H
-        return (60.0 + 120.0 * math.sin(2 * math.pi * 1.5 * t), -5.0, 25e3)
-
-    got, ref = run_pair(P, profile, 450, x0=0.15)
+    got, ref = run_pair(P, loaded_profile, 450, x0=0.15)
     assert np.max(ref[:, 3]) > 0.005 and np.min(ref[:, 3]) < -0.005  # out and back
     ex, ei = rel_errors(got, ref)
     assert ex < 1e-6, ex
