@@ -603,12 +603,20 @@ def _native():
     return run_native
 
 
+def _skip_or_fail(reason: str) -> None:
+    """Skip on a developer machine without the host; in CI (.ci/run installs it) fail."""
+    if os.environ.get("CI"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
 def test_native_host_matches_fmpy(lag_fmu, tmp_path):
     run_native = _native()
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
-        pytest.skip(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: {exc}")
+        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: "
+                      f"{exc}")
     # piecewise-constant input on the 1 ms grid
     t = np.arange(201) * H
     u = np.where(t < 0.05, 1.0, np.where(t < 0.12, -0.5, 0.25))
@@ -647,7 +655,7 @@ def test_libcosim_host_matches_fmpy_exactly(lag_fmu, tmp_path):
         text=True,
     )
     if inst.returncode != 0:
-        pytest.skip(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
+        _skip_or_fail(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
     t = np.arange(151) * H
     u = np.where(t < 0.04, 0.5, -1.0) + np.where(t >= 0.1, 3.0, 0.0)
     inp = tmp_path / "in.csv"
