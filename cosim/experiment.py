@@ -1,0 +1,133 @@
+"""Running scenarios through the FMU master: build check, progress, metrics, results."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from . import metrics as M
+from .master import Master
+from .recording import Recording
+from .scenario import Scenario, evaluate_criteria
+
+log = logging.getLogger(__name__)
+
+FMU_NAMES = ("EmlaPlant", "DrsBlfController", "PidController", "QuinticTrajectory",
+             "LoadProfile")
+LABELS = {"drs-blf": "DRS-BLF", "pid": "PID"}
+_SOURCE_PACKAGES = ("plant_model", "emla_controller_fmu", "fmu_src")
+
+
+def _newest_source() -> float:
+    import build_fmu
+
+    root = Path(build_fmu.__file__).resolve().parent
+    newest = Path(build_fmu.__file__).stat().st_mtime
+    for pkg in _SOURCE_PACKAGES:
+        for f in (root / pkg).glob("*.py"):
+            newest = max(newest, f.stat().st_mtime)
+    return newest
+
+
+def ensure_fmus(fmu_dir: Path, *, force: bool = False, quiet: bool = False) -> Path:
+    """Build the FMUs into ``fmu_dir`` when one is missing or older than its sources."""
+    fmu_dir = Path(fmu_dir)
+    files = [fmu_dir / f"{n}.fmu" for n in FMU_NAMES]
+    if not force and all(f.exists() for f in files):
+        oldest = min(f.stat().st_mtime for f in files)
+        if oldest >= _newest_source():
+            return fmu_dir
+    import build_fmu
+
+    if not quiet:
+        print(f"building FMUs into {fmu_dir} ...", file=sys.stderr, flush=True)
+    rc = build_fmu.main(["--dest", str(fmu_dir)])
+    if rc:
+        raise RuntimeError(f"FMU build failed (exit {rc})")
+    return fmu_dir
+
+
+class Progress:
+    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
+
+    def __init__(self, label: str, total_s: float, stream=None):
+        self.label = label
+        self.total = total_s
+        self.stream = stream or sys.stderr
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.t0 = time.perf_counter()
+        self._last_decile = -1
+
+    def __call__(self, k: int, n: int) -> None:
+        frac = k / n
+        wall = time.perf_counter() - self.t0
+        rt = (frac * self.total) / wall if wall > 0 else 0.0
+        if self.tty:
+            bar = "#" * int(30 * frac)
+            self.stream.write(f"\r{self.label:8s} [{bar:<30s}] {100 * frac:5.1f}% "
+                              f"t={frac * self.total:7.1f}/{self.total:.0f} s  "
+                              f"{rt:5.1f}x real time")
+            if k == n:
+                self.stream.write("\n")
+            self.stream.flush()
+        else:
+            decile = int(10 * frac)
+            if decile != self._last_decile:
+                self._last_decile = decile
+                print(f"{self.label}: {100 * frac:3.0f}% (t={frac * self.total:.1f} s, "
+                      f"{rt:.1f}x real time)", file=self.stream, flush=True)
+
+
+def rho_of(scn: Scenario, controller: str) -> tuple:
+    from emla_controller_fmu import DrsBlfParameters
+
+    d = DrsBlfParameters()
+    p = scn.controller_parameters.get("drs-blf", {})
+    return tuple(float(p.get(f"rho_{j}", getattr(d, f"rho_{j}"))) for j in (1, 2, 3, 4))
+
+
+def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None = None, *,
+            progress: bool = True) -> tuple[Recording, dict]:
+    """Run one controller through the scenario; save the recording if ``out_dir``."""
+    system = scn.system(fmu_dir, controller)
+    label = LABELS[controller]
+    stem = None
+    if out_dir is not None:
+        stem = Path(out_dir) / f"{scn.name}_{controller}"
+        Recording.check_writable(stem)
+    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
+              "controller.tau_ref", "controller.i_q_ref", "controller.e_1", "controller.e_2",
+              "controller.e_3", "controller.e_4", "trajectory.a_ref"]
+    if controller == "drs-blf":
+        record += [f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)]
+        record += ["controller.constraint_events"]
+    cb = Progress(label, scn.duration) if progress else None
+    with Master(system, record=record, record_every=scn.record_every) as master:
+        rec = master.run(scn.duration, progress=cb, progress_every=max(1, int(1.0 / scn.step_size)),
+                         output=stem)
+    figures = M.compute(rec, rho=rho_of(scn, controller))
+    if controller == "drs-blf" and "controller.constraint_events" in rec.names:
+        figures["constraint_events_reported"] = int(rec["controller.constraint_events"][-1])
+    figures["real_time_factor"] = scn.duration / rec.meta["wall_time_s"]
+    return rec, figures
+
+
+def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
+                 controllers=None, progress: bool = True) -> dict:
+    """Run the scenario for each controller -> {controller: (recording, metrics, failures)}."""
+    out = {}
+    for c in controllers or scn.controllers:
+        rec, figs = run_one(scn, c, fmu_dir, out_dir, progress=progress)
+        out[c] = (rec, figs, evaluate_criteria(figs, scn.criteria_for(c)))
+    if out_dir is not None:
+        summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}
+        (Path(out_dir) / f"{scn.name}_metrics.json").write_text(
+            json.dumps(summary, indent=2, default=float))
+    return out
+
+
+def table(results: dict) -> str:
+    return M.format_table({LABELS[c]: figs for c, (_, figs, _) in results.items()})

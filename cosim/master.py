@@ -1,0 +1,463 @@
+"""fmpy-based co-simulation master: fixed step, Gauss-Seidel, load injection, recording.
+
+Algorithm (docs/cosim.md).  Time is t_k = k h from an integer step counter.  After
+initialization every component's outputs are read.  Then, for each step k:
+
+  1. in the system's component order, each component's inputs are set from the latest
+     outputs of their sources (and from the master's injection schedules at t_k); a
+     component with direct feedthrough (ModelStructure: an output depends on an input)
+     has its outputs read again right after;
+  2. the recorder stores the row for t_k (every ``record_every`` steps);
+  3. every component does fmi2DoStep(t_k, h);
+  4. the outputs of components without direct feedthrough are read (values at t_k+1).
+
+For trajectory -> controller -> plant this is exactly the direct loop of
+``cosim.direct_loop``: the controller sees the references and sensors at t_k and the
+plant integrates [t_k, t_k+1] with the commands of t_k.
+
+The hot loop calls fmpy's raw ctypes functions with value references resolved once and
+preallocated arrays, and checks each status itself.  An FMU error stops the run with a
+message naming the component, the FMI call and the time (plus the FMU's log lines); the
+rows recorded so far come with the exception (``SimulationAborted.result``), also on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import shutil
+import tempfile
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from .archive import ArchiveError, safe_extract
+from .errors import CosimError, SimulationAborted
+from .recording import Recording
+from .system import SystemDescription, SystemError_
+
+log = logging.getLogger(__name__)
+
+_STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+_libc = ctypes.CDLL(None)
+_calloc = _libc.calloc
+_calloc.restype = ctypes.c_void_p
+_calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+_free = _libc.free
+_free.argtypes = [ctypes.c_void_p]
+
+
+class FmuCallError(CosimError):
+    """An FMI call returned an error status."""
+
+
+def _unit_of(var) -> str | None:
+    unit = getattr(var, "unit", None)
+    if unit is None and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return unit
+
+
+class FmuComponent:
+    """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
+
+    def __init__(self, name: str, fmu_path: Path, workdir: Path):
+        self.name = name
+        self.path = Path(fmu_path)
+        try:
+            self.unzipdir = safe_extract(self.path, Path(workdir) / name,
+                                         required="modelDescription.xml")
+        except ArchiveError as exc:
+            raise CosimError(f"component {name!r}: {exc}") from None
+        try:
+            self.md = read_model_description(str(self.unzipdir), validate=False)
+        except Exception as exc:  # fmpy raises plain Exception for bad XML
+            raise CosimError(f"component {name!r}: cannot read {self.path.name}'s "
+                             f"modelDescription.xml: {exc}") from None
+        if self.md.coSimulation is None:
+            raise CosimError(f"component {name!r}: {self.path.name} is not a co-simulation FMU")
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.messages: list[str] = []
+        self.fmu: FMU2Slave | None = None
+        self.handle = None
+        self.inputs = {n for n, v in self.vars.items() if v.causality == "input"}
+        self.outputs = {n for n, v in self.vars.items() if v.causality == "output"}
+        self.feedthrough = self._feedthrough()
+
+    def _feedthrough(self) -> bool:
+        if not self.inputs:
+            return False
+        for unknown in self.md.outputs:
+            deps = unknown.dependencies
+            if deps is None:           # not declared: may depend on everything
+                return True
+            if any(d.causality == "input" for d in deps):
+                return True
+        return False
+
+    def var(self, name: str, *, causality: str | None = None):
+        v = self.vars.get(name)
+        if v is None:
+            raise SystemError_(f"component {self.name!r} ({self.path.name}) has no variable "
+                               f"{name!r}")
+        if causality is not None and v.causality != causality:
+            raise SystemError_(f"{self.name}.{name} is a {v.causality}, not an {causality}")
+        return v
+
+    # --- lifetime ---------------------------------------------------------
+    def _logger(self, env, instance, status, category, message):
+        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+        self.messages.append(f"[{_STATUS.get(status, status)}] {text}")
+        del self.messages[:-50]
+
+    def instantiate(self) -> None:
+        cs = self.md.coSimulation
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=cs.modelIdentifier, instanceName=self.name)
+        self._cb = fmi2CallbackFunctions()
+        self._cb_logger = fmi2CallbackLoggerTYPE(self._logger)
+        self._cb.logger = self._cb_logger
+        self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
+        self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(self._cb))
+        except Exception:  # pragma: no cover - fmpy without its native proxy
+            pass
+        self.call("fmi2Instantiate", lambda: self.fmu.instantiate(callbacks=self._cb,
+                                                                  loggingOn=True))
+        self.handle = self.fmu.component
+        self.raw = self.fmu._functions
+
+    def call(self, what: str, fn, t: float | None = None):
+        try:
+            return fn()
+        except Exception as exc:
+            when = "" if t is None else f" at t={t:.6f} s"
+            tail = "; FMU log: " + " | ".join(self.messages[-5:]) if self.messages else ""
+            raise FmuCallError(f"component {self.name!r}: {what} failed{when} ({exc}){tail}") \
+                from None
+
+    def set_parameters(self, params: dict) -> None:
+        for name, value in params.items():
+            v = self.vars.get(name)
+            if v is None:
+                raise SystemError_(f"component {self.name!r}: unknown parameter name {name!r}")
+            if v.causality not in ("parameter", "input") and v.variability != "tunable":
+                raise SystemError_(f"component {self.name!r}: {name!r} is a {v.causality}, "
+                                   "not a parameter")
+            vr = [v.valueReference]
+            if v.type == "Real":
+                self.call(f"fmi2SetReal({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setReal(vr, [float(value)]))
+            elif v.type in ("Integer", "Enumeration"):
+                self.call(f"fmi2SetInteger({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setInteger(vr, [int(value)]))
+            elif v.type == "Boolean":
+                self.call(f"fmi2SetBoolean({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setBoolean(vr, [bool(value)]))
+            elif v.type == "String":
+                self.call(f"fmi2SetString({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setString(vr, [str(value)]))
+            else:
+                raise SystemError_(f"component {self.name!r}: {name!r} has unsupported type "
+                                   f"{v.type}")
+
+    def initialize(self, params: dict, start: float, stop: float) -> None:
+        self.call("fmi2SetupExperiment",
+                  lambda: self.fmu.setupExperiment(startTime=start, stopTime=stop))
+        self.set_parameters(params)
+        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+
+    def close(self) -> None:
+        if self.fmu is not None and self.handle is not None:
+            try:
+                self.fmu.terminate()
+            except Exception:
+                pass
+            try:
+                self.fmu.freeInstance()
+            except Exception:
+                pass
+        self.handle = None
+        if self.fmu is not None:
+            try:
+                self.fmu.dll = None
+            except Exception:
+                pass
+        self.fmu = None
+
+
+@dataclass
+class _Plan:
+    """Per-component hot-loop data: value references, buffers, links."""
+
+    comp: FmuComponent
+    in_names: list = field(default_factory=list)
+    out_names: list = field(default_factory=list)
+    int_out_names: list = field(default_factory=list)
+    links: list = field(default_factory=list)       # (input index, source plan index, out index)
+    injections: list = field(default_factory=list)  # (input index, schedule)
+
+
+class Master:
+    """Runs a ``SystemDescription``.  Use as a context manager (frees every FMU).
+
+    ``record``: extra outputs to record as "component.variable" (every connected output is
+    recorded anyway); ``record_every``: decimation of the recorder.
+    """
+
+    def __init__(self, system: SystemDescription, *, record=(), record_every: int = 1,
+                 workdir: Path | None = None):
+        if int(record_every) != record_every or record_every < 1:
+            raise ValueError(f"record_every={record_every!r} must be a positive integer")
+        self.system = system
+        self.h = float(system.step_size)
+        self.record_every = int(record_every)
+        self._own_workdir = workdir is None
+        self.workdir = Path(tempfile.mkdtemp(prefix="emla_cosim_")) if workdir is None \
+            else Path(workdir)
+        self.components: list[FmuComponent] = []
+        try:
+            self._open(record)
+        except BaseException:
+            self.close()
+            raise
+
+    # --- set-up: everything checked before any step -------------------------
+    def _open(self, record) -> None:
+        sys_ = self.system
+        for c in sys_.components:
+            self.components.append(FmuComponent(c.name, c.fmu, self.workdir))
+        by_name = {c.name: c for c in self.components}
+        for fc in self.components:
+            de = fc.md.defaultExperiment
+            step = getattr(de, "stepSize", None) if de is not None else None
+            fixed = not getattr(fc.md.coSimulation, "canHandleVariableCommunicationStepSize",
+                                True)
+            if fixed and step is not None and abs(float(step) - self.h) > 1e-12:
+                raise SystemError_(f"component {fc.name!r} runs at a fixed step of {step} s, "
+                                   f"the system at {self.h} s")
+        for c in sys_.components:
+            fc = by_name[c.name]
+            for pname in c.parameters:
+                v = fc.vars.get(pname)
+                if v is None:
+                    raise SystemError_(f"component {c.name!r}: unknown parameter name "
+                                       f"{pname!r}")
+        plans = {fc.name: _Plan(fc) for fc in self.components}
+        order = [fc.name for fc in self.components]
+        for con in sys_.connections:
+            src, dst = by_name[con.src], by_name[con.dst]
+            sv = src.var(con.src_var, causality="output")
+            dv = dst.var(con.dst_var, causality="input")
+            if sv.type != dv.type:
+                raise SystemError_(f"connection {con}: types {sv.type} and {dv.type} differ")
+            su, du = _unit_of(sv), _unit_of(dv)
+            if (su or du) and su != du:
+                raise SystemError_(f"connection {con}: incompatible units {su!r} -> {du!r}")
+            sp, dp = plans[con.src], plans[con.dst]
+            if con.src_var not in sp.out_names:
+                sp.out_names.append(con.src_var)
+            dp.in_names.append(con.dst_var)
+            dp.links.append((len(dp.in_names) - 1, order.index(con.src),
+                             sp.out_names.index(con.src_var)))
+        for inj in sys_.injections:
+            dp = plans[inj.component]
+            dv = dp.comp.var(inj.variable, causality="input")
+            if dv.type != "Real":
+                raise SystemError_(f"injection into {inj.component}.{inj.variable}: only Real "
+                                   "inputs can be injected")
+            dp.in_names.append(inj.variable)
+            dp.injections.append((len(dp.in_names) - 1, inj.schedule))
+        for item in record:
+            cname, _, vname = str(item).partition(".")
+            if cname not in plans:
+                raise SystemError_(f"record {item!r}: unknown component {cname!r}")
+            v = plans[cname].comp.var(vname)
+            if v.causality != "output":
+                raise SystemError_(f"record {item!r}: only outputs can be recorded")
+            if v.type == "Real":
+                if vname not in plans[cname].out_names:
+                    plans[cname].out_names.append(vname)
+            elif vname not in plans[cname].int_out_names:
+                plans[cname].int_out_names.append(vname)
+        self.plans = [plans[n] for n in order]
+        for p in self.plans:
+            fc = p.comp
+            p.in_vr = (ctypes.c_uint * len(p.in_names))(
+                *[fc.vars[n].valueReference for n in p.in_names])
+            p.in_buf = (ctypes.c_double * len(p.in_names))()
+            p.out_vr = (ctypes.c_uint * len(p.out_names))(
+                *[fc.vars[n].valueReference for n in p.out_names])
+            p.out_buf = (ctypes.c_double * len(p.out_names))()
+            p.out_view = np.ctypeslib.as_array(p.out_buf) if p.out_names else np.zeros(0)
+            p.int_vr = (ctypes.c_uint * len(p.int_out_names))(
+                *[fc.vars[n].valueReference for n in p.int_out_names])
+            p.int_buf = (ctypes.c_int * len(p.int_out_names))()
+        self.channels = ["time"]
+        for p in self.plans:
+            self.channels += [f"{p.comp.name}.{n}" for n in p.out_names]
+        self.inj_channels = [f"{inj.component}.{inj.variable}" for inj in sys_.injections]
+        self.int_channels = [f"{p.comp.name}.{n}" for p in self.plans for n in p.int_out_names]
+
+    # --- lifetime -------------------------------------------------------------
+    def __enter__(self) -> Master:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for fc in self.components:
+            fc.close()
+        if self._own_workdir:
+            shutil.rmtree(self.workdir, ignore_errors=True)
+
+    # --- running ---------------------------------------------------------------
+    def _check(self, status: int, plan: _Plan, what: str, t: float) -> None:
+        fc = plan.comp
+        tail = "; FMU log: " + " | ".join(fc.messages[-5:]) if fc.messages else ""
+        raise FmuCallError(f"component {fc.name!r}: {what} returned "
+                           f"{_STATUS.get(status, status)} at t={t:.6f} s{tail}")
+
+    def run(self, duration: float, *, progress=None, progress_every: int = 1000,
+            output: Path | None = None) -> Recording:
+        """Initialize every component, run ``round(duration / h)`` steps, return the record.
+
+        ``progress(k, n)`` is called every ``progress_every`` steps.  With ``output`` (a
+        file stem), the recording is saved there as CSV + NPZ also when the run aborts.
+        """
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration)
+                and duration > 0):
+            raise ValueError(f"duration={duration!r} must be a positive finite number")
+        h = self.h
+        n_steps = int(round(duration / h))
+        if abs(n_steps * h - duration) > 1e-9 * max(1.0, duration):
+            raise ValueError(f"duration={duration!r} is not a whole number of {h} s steps")
+        if output is not None:
+            Recording.check_writable(Path(output))
+        for p in self.plans:
+            p.comp.instantiate()
+        for p, c in zip(self.plans, self.system.components, strict=True):
+            p.comp.initialize(c.parameters, 0.0, n_steps * h)
+        plans = self.plans
+        n_rows = n_steps // self.record_every + 1
+        n_ch = len(self.channels) - 1
+        data = np.full((n_rows, 1 + n_ch + len(self.inj_channels) + len(self.int_channels)),
+                       np.nan)
+        offsets = []
+        col = 1
+        for p in plans:
+            offsets.append((col, col + len(p.out_names)))
+            col += len(p.out_names)
+        inj_col = col
+        int_col = inj_col + len(self.inj_channels)
+        get_real = [p.comp.raw["fmi2GetReal"] for p in plans]
+        set_real = [p.comp.raw["fmi2SetReal"] for p in plans]
+        get_int = [p.comp.raw["fmi2GetInteger"] for p in plans]
+        do_step = [p.comp.raw["fmi2DoStep"] for p in plans]
+        handles = [p.comp.handle for p in plans]
+        bufs = [p.out_buf for p in plans]
+        feed = [p.comp.feedthrough for p in plans]
+        idx = range(len(plans))
+        row = 0
+        k = 0
+        t = 0.0
+        t_wall = _time.perf_counter()
+        try:
+            for i in idx:
+                p = plans[i]
+                if p.out_names:
+                    st = get_real[i](handles[i], p.out_vr, len(p.out_names), p.out_buf)
+                    if st > 1:
+                        self._check(st, p, "fmi2GetReal", 0.0)
+            every = self.record_every
+            for k in range(n_steps):
+                t = k * h
+                for i in idx:
+                    p = plans[i]
+                    n_in = len(p.in_names)
+                    if n_in:
+                        ib = p.in_buf
+                        for j, si, so in p.links:
+                            ib[j] = bufs[si][so]
+                        for j, sched in p.injections:
+                            ib[j] = sched(t)
+                        st = set_real[i](handles[i], p.in_vr, n_in, ib)
+                        if st > 1:
+                            self._check(st, p, "fmi2SetReal", t)
+                        if feed[i] and p.out_names:
+                            st = get_real[i](handles[i], p.out_vr, len(p.out_names), p.out_buf)
+                            if st > 1:
+                                self._check(st, p, "fmi2GetReal", t)
+                if k % every == 0:
+                    r = data[row]
+                    r[0] = t
+                    for i in idx:
+                        a, b = offsets[i]
+                        if b > a:
+                            r[a:b] = plans[i].out_view
+                    c = inj_col
+                    for inj in self.system.injections:
+                        r[c] = inj.schedule(t)
+                        c += 1
+                    c = int_col
+                    for i in idx:
+                        p = plans[i]
+                        if p.int_out_names:
+                            st = get_int[i](handles[i], p.int_vr, len(p.int_out_names),
+                                            p.int_buf)
+                            if st > 1:
+                                self._check(st, p, "fmi2GetInteger", t)
+                            r[c:c + len(p.int_out_names)] = p.int_buf[:]
+                            c += len(p.int_out_names)
+                    row += 1
+                for i in idx:
+                    st = do_step[i](handles[i], t, h, 1)
+                    if st > 1:
+                        self._check(st, plans[i], f"fmi2DoStep(t={t:.6f}, h={h})", t)
+                for i in idx:
+                    p = plans[i]
+                    if not feed[i] and p.out_names:
+                        st = get_real[i](handles[i], p.out_vr, len(p.out_names), p.out_buf)
+                        if st > 1:
+                            self._check(st, p, "fmi2GetReal", t + h)
+                if progress is not None and (k + 1) % progress_every == 0:
+                    progress(k + 1, n_steps)
+        except (FmuCallError, KeyboardInterrupt) as exc:
+            rec = self._recording(data[:row], n_steps, k, _time.perf_counter() - t_wall,
+                                  aborted=str(exc) or "interrupted")
+            if output is not None:
+                rec.save(Path(output))
+            if isinstance(exc, KeyboardInterrupt):
+                raise SimulationAborted(f"interrupted at t={t:.3f} s; {row} rows kept", rec) \
+                    from None
+            raise SimulationAborted(str(exc), rec) from None
+        rec = self._recording(data[:row], n_steps, n_steps, _time.perf_counter() - t_wall)
+        if output is not None:
+            rec.save(Path(output))
+        return rec
+
+    def _recording(self, data, n_steps, done, wall, aborted=None) -> Recording:
+        names = self.channels + self.inj_channels + self.int_channels
+        meta = {"step_size": self.h, "n_steps": n_steps, "steps_done": done,
+                "record_every": self.record_every, "wall_time_s": wall,
+                "components": {c.name: str(c.fmu) for c in self.system.components},
+                "parameters": {c.name: c.parameters for c in self.system.components},
+                "connections": [str(c) for c in self.system.connections]}
+        if aborted:
+            meta["aborted"] = aborted
+        return Recording(names, np.array(data, copy=True), meta)

@@ -1,0 +1,110 @@
+"""Plots of a closed-loop experiment (matplotlib, Agg backend; PNG files)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+COLORS = {"DRS-BLF": "tab:blue", "PID": "tab:orange"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
+                    limits=None, prefix: str = "paper") -> list[Path]:
+    """recs: {label: Recording}.  Writes one PNG per figure group, returns the paths."""
+    plt = _plt()
+    limits = limits or {"tau": 98.0, "u_q": 300.0, "u_d": 75.0, "u_max": 310.0, "i": 86.6}
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    def save(fig, name):
+        p = out_dir / f"{prefix}_{name}.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    any_rec = next(iter(recs.values()))
+    t0 = any_rec["time"]
+
+    # 1. position and velocity tracking
+    fig, ax = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    ax[0].plot(t0, any_rec["x_ref"] * 1e3, "k--", lw=1, label="reference")
+    ax[1].plot(t0, any_rec["v_ref"] * 1e3, "k--", lw=1, label="reference")
+    for lab, r in recs.items():
+        ax[0].plot(r["time"], r["x"] * 1e3, color=COLORS.get(lab), lw=0.8, label=lab)
+        ax[1].plot(r["time"], r["v"] * 1e3, color=COLORS.get(lab), lw=0.6, label=lab)
+    ax[0].set_ylabel("position x [mm]")
+    ax[1].set_ylabel("velocity v [mm/s]")
+    ax[1].set_xlabel("time [s]")
+    ax[0].legend(loc="upper right")
+    ax[0].set_title("Position and velocity tracking (paper Figs. 7-8)")
+    save(fig, "tracking")
+
+    # 2. errors against the user's bounds
+    fig, ax = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    units = ["e1 = x - x_ref [mm]", "e2 [mm/s]", "e3 = i_q - i_q* [A]", "e4 = i_d [A]"]
+    scale = [1e3, 1e3, 1.0, 1.0]
+    for j in range(4):
+        for lab, r in recs.items():
+            ax[j].plot(r["time"], r[f"e_{j + 1}"] * scale[j], color=COLORS.get(lab), lw=0.6,
+                       label=lab)
+        for s in (1, -1):
+            ax[j].axhline(s * rho[j] * scale[j], color="r", ls=":", lw=1,
+                          label=f"rho_{j + 1}" if s == 1 else None)
+        ax[j].set_ylabel(units[j])
+    ax[0].legend(loc="upper right", ncol=3)
+    ax[0].set_title("Subsystem errors against the safety bounds rho_j")
+    ax[-1].set_xlabel("time [s]")
+    save(fig, "errors")
+
+    # 3. torque
+    fig, ax = plt.subplots(figsize=(11, 4))
+    for lab, r in recs.items():
+        ax.plot(r["time"], r["tau_ref"], color=COLORS.get(lab), lw=0.6, label=f"{lab} command")
+        ax.plot(r["time"], r["tau_m"], color=COLORS.get(lab), lw=0.6, alpha=0.5, ls="--",
+                label=f"{lab} air-gap torque")
+    for s in (1, -1):
+        ax.axhline(s * limits["tau"], color="r", ls=":", lw=1)
+    ax.set_ylabel("torque [N m]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper left", ncol=2)
+    ax.set_title("Motor torque (paper Fig. 6c); dotted: +-98 N m limit")
+    save(fig, "torque")
+
+    # 4. currents and voltages against their limits
+    fig, ax = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    for lab, r in recs.items():
+        ax[0].plot(r["time"], r["i_q"], color=COLORS.get(lab), lw=0.6, label=f"{lab} i_q")
+        ax[0].plot(r["time"], r["i_d"], color=COLORS.get(lab), lw=0.6, alpha=0.5,
+                   label=f"{lab} i_d")
+        ax[1].plot(r["time"], np.hypot(r["u_q"], r["u_d"]), color=COLORS.get(lab), lw=0.6,
+                   label=f"{lab} |u_dq|")
+    for s in (1, -1):
+        ax[0].axhline(s * limits["i"], color="r", ls=":", lw=1)
+    ax[1].axhline(limits["u_max"], color="r", ls=":", lw=1, label="inverter limit")
+    ax[0].set_ylabel("current [A]")
+    ax[1].set_ylabel("voltage [V]")
+    ax[1].set_xlabel("time [s]")
+    ax[0].legend(loc="upper left", ncol=4)
+    ax[1].legend(loc="upper left", ncol=3)
+    save(fig, "electrical")
+
+    # 5. load force
+    fig, ax = plt.subplots(figsize=(11, 3))
+    ax.plot(t0, any_rec["F_L"] / 1e3, "k", lw=1)
+    ax.set_ylabel("load F_L [kN]")
+    ax.set_xlabel("time [s]")
+    ax.set_title("Load force of the external actuator (paper Fig. 6b), positive inward")
+    save(fig, "load")
+    return paths

@@ -1,0 +1,104 @@
+"""Recorded co-simulation results: columns by name, CSV (cross-check style) and NPZ files.
+
+CSV: the FMI cross-check result format: a header line ``"time","comp.var",...`` and one
+comma-separated row per recorded step, full double precision (repr).  NPZ: the compact
+binary form (numpy's zip of arrays: ``data`` float64 rows x columns, ``names``, and the
+run facts as JSON in ``meta``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CosimError
+
+# short names used by metrics and plots -> qualified channel of the closed loop
+ALIASES = {
+    "x_ref": "trajectory.x_ref", "v_ref": "trajectory.v_ref", "a_ref": "trajectory.a_ref",
+    "x": "plant.x", "v": "plant.v", "i_q": "plant.i_q", "i_d": "plant.i_d",
+    "x_true": "plant.x_true", "v_true": "plant.v_true", "tau_m": "plant.tau_m",
+    "omega_m": "plant.omega_m", "F_L": "plant.F_L", "u_q": "controller.u_q",
+    "u_d": "controller.u_d", "tau_ref": "controller.tau_ref",
+    "i_q_ref": "controller.i_q_ref", "e_1": "controller.e_1", "e_2": "controller.e_2",
+    "e_3": "controller.e_3", "e_4": "controller.e_4",
+    "theta_hat_1": "controller.theta_hat_1", "theta_hat_2": "controller.theta_hat_2",
+    "theta_hat_3": "controller.theta_hat_3", "theta_hat_4": "controller.theta_hat_4",
+    "constraint_events": "controller.constraint_events",
+}
+
+
+class Recording:
+    def __init__(self, names, data: np.ndarray, meta: dict | None = None):
+        self.names = list(names)
+        self.data = np.asarray(data, dtype=float).reshape(-1, len(self.names))
+        self.meta = dict(meta or {})
+        self._index = {n: i for i, n in enumerate(self.names)}
+
+    def __len__(self) -> int:
+        return self.data.shape[0]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._index or ALIASES.get(name) in self._index
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        i = self._index.get(name)
+        if i is None:
+            alias = ALIASES.get(name)
+            if alias is None and name == "load.F_L":
+                alias = "plant.F_L"
+            i = self._index.get(alias) if alias else None
+            if i is None and name == "F_L":
+                i = self._index.get("load.F_L")
+        if i is None:
+            raise KeyError(f"no recorded channel {name!r} (have: {', '.join(self.names)})")
+        return self.data[:, i]
+
+    @property
+    def aborted(self) -> str | None:
+        return self.meta.get("aborted")
+
+    # --- files ----------------------------------------------------------------
+    @staticmethod
+    def check_writable(stem: Path) -> None:
+        folder = Path(stem).parent
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            fd, probe = tempfile.mkstemp(dir=folder, prefix=".write_probe_")
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise CosimError(f"output folder {folder} is not writable: {exc}") from None
+
+    def save(self, stem: Path) -> tuple[Path, Path]:
+        stem = Path(stem)
+        self.check_writable(stem)
+        csv_path = stem.with_suffix(".csv")
+        npz_path = stem.with_suffix(".npz")
+        with open(csv_path, "w", newline="") as fh:
+            w = csv.writer(fh, quoting=csv.QUOTE_NONE, escapechar="\\")
+            fh.write(",".join(f'"{n}"' for n in self.names) + "\n")
+            for row in self.data:
+                w.writerow([repr(float(v)) for v in row])
+        np.savez_compressed(npz_path, data=self.data, names=np.array(self.names),
+                            meta=np.array(json.dumps(self.meta, default=str)))
+        return csv_path, npz_path
+
+    @classmethod
+    def load(cls, path: Path) -> Recording:
+        path = Path(path)
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                return cls([str(n) for n in z["names"]], z["data"], json.loads(str(z["meta"])))
+        if path.suffix == ".csv":
+            with open(path) as fh:
+                header = fh.readline().strip()
+            names = [h.strip().strip('"') for h in header.split(",")]
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            return cls(names, data, {})
+        raise CosimError(f"{path}: expected a .csv or .npz recording")

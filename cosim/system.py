@@ -1,0 +1,141 @@
+"""System description as data: components (FMUs + parameter values) and connections.
+
+The same data drives the fmpy master (``cosim.master``) and is exported as SSP
+(``cosim.ssp``).  Components are listed in execution order (Gauss-Seidel): at every
+communication point each component's inputs are set from the latest outputs of its
+sources, then its outputs are read, in this order; then every component steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import CosimError
+
+
+class SystemError_(CosimError):
+    """The system description is inconsistent (unknown component/variable, bad units...)."""
+
+
+@dataclass(frozen=True)
+class Component:
+    name: str
+    fmu: Path
+    parameters: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not self.name or not self.name.replace("_", "").isalnum():
+            raise SystemError_(f"component name {self.name!r} must be a non-empty identifier")
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``src_component.src_var`` -> ``dst_component.dst_var``."""
+
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+
+    @classmethod
+    def parse(cls, text: str) -> Connection:
+        try:
+            a, b = (s.strip() for s in text.split("->"))
+            sc, sv = a.split(".", 1)
+            dc, dv = b.split(".", 1)
+        except ValueError:
+            raise SystemError_(f"connection {text!r} is not 'comp.var -> comp.var'") from None
+        return cls(sc, sv, dc, dv)
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
+
+
+@dataclass(frozen=True)
+class Injection:
+    """The master writes ``schedule(t)`` to ``component.variable`` every step (load)."""
+
+    component: str
+    variable: str
+    schedule: object  # callable t -> float, with a .text() describing it
+
+    def value(self, t: float) -> float:
+        return self.schedule(t)
+
+
+@dataclass
+class SystemDescription:
+    components: list
+    connections: list
+    step_size: float = 1e-3
+    injections: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if not (isinstance(self.step_size, (int, float)) and math.isfinite(self.step_size)
+                and self.step_size > 0):
+            raise SystemError_(f"step_size={self.step_size!r} must be a positive number")
+        names = [c.name for c in self.components]
+        if len(set(names)) != len(names):
+            raise SystemError_(f"duplicate component names in {names}")
+        known = set(names)
+        for con in self.connections:
+            for comp in (con.src, con.dst):
+                if comp not in known:
+                    raise SystemError_(f"connection {con}: unknown component {comp!r} "
+                                       f"(components: {', '.join(names)})")
+        seen = {}
+        for con in self.connections:
+            key = (con.dst, con.dst_var)
+            if key in seen:
+                raise SystemError_(f"input {con.dst}.{con.dst_var} is driven twice: "
+                                   f"{seen[key]} and {con}")
+            seen[key] = con
+        for inj in self.injections:
+            if inj.component not in known:
+                raise SystemError_(f"injection into unknown component {inj.component!r}")
+            if (inj.component, inj.variable) in seen:
+                raise SystemError_(f"input {inj.component}.{inj.variable} is both connected "
+                                   f"and injected")
+
+    def component(self, name: str) -> Component:
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise SystemError_(f"unknown component {name!r}")
+
+
+# --- the closed loop of the paper ---------------------------------------------
+
+CONTROLLER_FMUS = {"drs-blf": "DrsBlfController", "pid": "PidController"}
+
+
+def closed_loop(fmu_dir: Path, controller: str = "drs-blf", *, plant_parameters=None,
+                controller_parameters=None, trajectory_parameters=None, load=None,
+                load_fmu: bool = False, load_parameters=None,
+                step_size: float = 1e-3) -> SystemDescription:
+    """trajectory -> controller -> plant, the load injected by the master (or an FMU)."""
+    fmu_dir = Path(fmu_dir)
+    if controller not in CONTROLLER_FMUS:
+        raise SystemError_(f"controller={controller!r}: expected one of "
+                           f"{', '.join(CONTROLLER_FMUS)}")
+    comps = [
+        Component("trajectory", fmu_dir / "QuinticTrajectory.fmu",
+                  dict(trajectory_parameters or {})),
+        Component("controller", fmu_dir / f"{CONTROLLER_FMUS[controller]}.fmu",
+                  dict(controller_parameters or {})),
+    ]
+    cons = [Connection.parse(s) for s in (
+        "trajectory.x_ref -> controller.x_ref", "trajectory.v_ref -> controller.v_ref",
+        "plant.x -> controller.x", "plant.v -> controller.v",
+        "plant.i_q -> controller.i_q", "plant.i_d -> controller.i_d",
+        "controller.u_q -> plant.u_q", "controller.u_d -> plant.u_d")]
+    injections = []
+    if load_fmu:
+        comps.append(Component("load", fmu_dir / "LoadProfile.fmu", dict(load_parameters or {})))
+        cons.append(Connection.parse("load.F_L -> plant.F_L"))
+    elif load is not None:
+        injections.append(Injection("plant", "F_L", load))
+    comps.append(Component("plant", fmu_dir / "EmlaPlant.fmu", dict(plant_parameters or {})))
+    return SystemDescription(comps, cons, step_size=step_size, injections=injections)
