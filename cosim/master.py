@@ -333,12 +333,14 @@ class Master:
         raise FmuCallError(f"component {fc.name!r}: {what} returned "
                            f"{_STATUS.get(status, status)} at t={t:.6f} s{tail}")
 
-    def run(self, duration: float, *, progress=None, progress_every: int = 1000,
-            output: Path | None = None) -> Recording:
+    def run(self, duration: float, *, parameters: dict | None = None, progress=None,
+            progress_every: int = 1000, output: Path | None = None) -> Recording:
         """Initialize every component, run ``round(duration / h)`` steps, return the record.
 
-        ``progress(k, n)`` is called every ``progress_every`` steps.  With ``output`` (a
-        file stem), the recording is saved there as CSV + NPZ also when the run aborts.
+        A second call resets the instances (fmi2Reset) instead of re-instantiating them.
+        ``parameters`` ({component: {name: value}}) override the system's values for this
+        run.  ``progress(k, n)`` is called every ``progress_every`` steps.  With ``output``
+        (a file stem), the recording is saved there as CSV + NPZ also when the run aborts.
         """
         if not (isinstance(duration, (int, float)) and math.isfinite(duration)
                 and duration > 0):
@@ -349,10 +351,22 @@ class Master:
             raise ValueError(f"duration={duration!r} is not a whole number of {h} s steps")
         if output is not None:
             Recording.check_writable(Path(output))
+        overrides = parameters or {}
+        for cname, vals in overrides.items():
+            comp = next((p.comp for p in self.plans if p.comp.name == cname), None)
+            if comp is None:
+                raise SystemError_(f"parameter override for unknown component {cname!r}")
+            for pname in vals:
+                if pname not in comp.vars:
+                    raise SystemError_(f"component {cname!r}: unknown parameter name "
+                                       f"{pname!r}")
         for p in self.plans:
-            p.comp.instantiate()
+            if p.comp.handle is None:
+                p.comp.instantiate()
+            else:
+                p.comp.call("fmi2Reset", p.comp.fmu.reset)
         for p, c in zip(self.plans, self.system.components, strict=True):
-            p.comp.initialize(c.parameters, 0.0, n_steps * h)
+            p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0, n_steps * h)
         plans = self.plans
         n_rows = n_steps // self.record_every + 1
         n_ch = len(self.channels) - 1

@@ -1,0 +1,294 @@
+"""Jaya tuning of controller gains over FMU parameters (paper Section VI, eq 67).
+
+Each candidate gain vector is written into the controller FMU's parameters, the tuning
+scenario runs through the FMU master, and the cost is eq 67 on the recorded errors:
+f = sqrt(||x - x_ref||^2 + ||v - v_ref||^2) (``cosim.metrics.objective_eq67``).
+
+Candidates are evaluated by an executor:
+  - ``serial``: in this process;
+  - ``processes``: a pool of worker processes; each keeps its FMU instances (one Master)
+    and resets them (fmi2Reset) between candidates;
+  - ``dask``: the same function on a Dask distributed cluster (``scheduler`` address);
+    workers cache their Master the same way.  Workers need this package importable and the
+    FMU folder readable at the same path.
+A diverging or failing candidate (FMU error, NaN) costs +inf and is recorded; it never
+stops the run.  Results are identical for a seed whatever the executor, because all random
+draws happen in the Jaya object of the driving process.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from functools import partial
+from multiprocessing import get_context
+from pathlib import Path
+
+from emla_controller_fmu import GAIN_NAMES, PID_GAIN_NAMES, DrsBlfParameters, PidParameters
+
+from .errors import CosimError, SimulationAborted
+from .jaya import Jaya, JayaError
+from .metrics import objective_eq67
+
+
+class TuningError(CosimError):
+    """A tuning run could not be set up (gains, bounds, executor, checkpoint)."""
+
+
+GAINS = {"drs-blf": GAIN_NAMES, "pid": PID_GAIN_NAMES}
+
+
+def default_bounds(controller: str, names=None) -> dict:
+    """Search box per gain: a decade below and above the shipped default."""
+    base = DrsBlfParameters() if controller == "drs-blf" else PidParameters()
+    names = names or GAINS[controller]
+    return {n: (getattr(base, n) / 10.0, getattr(base, n) * 10.0) for n in names}
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    """What a worker needs to evaluate a candidate (small and picklable)."""
+
+    scenario: str
+    controller: str
+    gain_names: tuple
+    fmu_dir: str
+    base_parameters: tuple = ()   # fixed controller parameters ((name, value), ...)
+
+    def key(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True, default=str)
+
+
+_CACHE: dict = {}
+
+
+def _master_for(spec: TuningSpec):
+    from .master import Master
+    from .scenario import load_scenario
+
+    entry = _CACHE.get(spec.key())
+    if entry is None:
+        scn = load_scenario(spec.scenario)
+        base = dict(scn.controller_parameters.get(spec.controller, {}))
+        base.update(dict(spec.base_parameters))
+        scn.controller_parameters[spec.controller] = base
+        master = Master(scn.system(Path(spec.fmu_dir), spec.controller))
+        entry = (master, scn)
+        _CACHE[spec.key()] = entry
+    return entry
+
+
+def evaluate(spec: TuningSpec, x) -> float:
+    """Cost of one gain vector (eq 67); +inf for a failing or diverging candidate."""
+    x = [float(v) for v in x]
+    try:
+        master, scn = _master_for(spec)
+    except Exception as exc:  # set-up errors are real errors, not a bad candidate
+        raise TuningError(f"cannot set up the tuning scenario: {exc}") from exc
+    try:
+        rec = master.run(scn.duration, parameters={"controller": dict(
+            zip(spec.gain_names, x, strict=True))})
+    except SimulationAborted:
+        _drop(spec)
+        return math.inf
+    except CosimError:
+        _drop(spec)
+        return math.inf
+    e1 = rec["plant.x"] - rec["trajectory.x_ref"]
+    e2 = rec["plant.v"] - rec["trajectory.v_ref"]
+    f = objective_eq67(rec["time"], e1, e2)
+    return f if math.isfinite(f) else math.inf
+
+
+def _drop(spec: TuningSpec) -> None:
+    entry = _CACHE.pop(spec.key(), None)
+    if entry is not None:
+        try:
+            entry[0].close()
+        except Exception:
+            pass
+
+
+class Executor:
+    """Evaluates a generation's candidates: serial, local processes or Dask."""
+
+    def __init__(self, spec: TuningSpec, *, workers: int = 1, scheduler: str | None = None):
+        self.spec = spec
+        self.kind = "dask" if scheduler else ("processes" if workers > 1 else "serial")
+        self._pool = None
+        self._client = None
+        if scheduler:
+            try:
+                from distributed import Client
+            except ImportError:
+                raise TuningError("--scheduler needs Dask distributed: pip install "
+                                  "'emla-cosim[dask]'") from None
+            try:
+                self._client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as exc:
+                raise TuningError(
+                    f"cannot reach the Dask scheduler at {scheduler!r} ({exc}). Hint: start "
+                    "one with 'dask scheduler' and workers with 'dask worker "
+                    f"{scheduler}', and check the address (tcp://host:8786)") from None
+        elif workers > 1:
+            self._pool = ProcessPoolExecutor(max_workers=int(workers),
+                                             mp_context=get_context("spawn"))
+
+    def __call__(self, candidates) -> list:
+        fn = partial(evaluate, self.spec)
+        if self._client is not None:
+            futs = self._client.map(fn, [list(map(float, c)) for c in candidates], pure=False)
+            return self._client.gather(futs)
+        if self._pool is not None:
+            return list(self._pool.map(fn, [list(map(float, c)) for c in candidates]))
+        return [fn(c) for c in candidates]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+        if self._client is not None:
+            self._client.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, population: int = 15,
+         generations: int = 30, seed: int = 1, workers: int = 1, scheduler=None,
+         checkpoint=None, resume: bool = False, progress=True, base_parameters=None):
+    """Run Jaya; returns (result, names).  See ``write_outputs`` for the files."""
+    if controller not in GAINS:
+        raise TuningError(f"controller={controller!r}: expected one of {', '.join(GAINS)}")
+    names = tuple(gains or GAINS[controller])
+    for n in names:
+        if n not in GAINS[controller]:
+            raise TuningError(f"unknown gain name {n!r} for {controller} "
+                              f"(known: {', '.join(GAINS[controller])})")
+    if len(set(names)) != len(names):
+        raise TuningError(f"gain names repeat: {names}")
+    box = default_bounds(controller, names)
+    for n, b in (bounds or {}).items():
+        if n not in names:
+            raise TuningError(f"bounds given for {n!r}, which is not tuned")
+        box[n] = tuple(b)
+    spec = TuningSpec(str(Path(scenario).resolve()), controller, names, str(Path(fmu_dir)),
+                      tuple(sorted((base_parameters or {}).items())))
+    try:
+        jaya = Jaya([box[n] for n in names], population=population, seed=seed,
+                    signature_extra={"scenario": Path(scenario).name, "controller": controller,
+                                     "gains": names, "base": spec.base_parameters})
+    except JayaError as exc:
+        raise TuningError(str(exc)) from None
+    if resume and checkpoint is not None and Path(checkpoint).exists():
+        try:
+            jaya.resume(checkpoint)
+        except JayaError as exc:
+            raise TuningError(f"--resume: {exc}") from None
+    t0 = time.perf_counter()
+    with Executor(spec, workers=workers, scheduler=scheduler) as ex:
+        while jaya.generation < generations:
+            cands = jaya.ask()
+            jaya.tell(ex(cands))
+            if checkpoint is not None:
+                jaya.checkpoint(checkpoint)
+            if progress:
+                _progress(jaya, generations, time.perf_counter() - t0)
+    return jaya.result(), names
+
+
+def _progress(jaya: Jaya, generations: int, wall: float) -> None:
+    g = jaya.generation
+    frac = (g + 1) / (generations + 1)
+    bar = "#" * int(25 * frac)
+    best = jaya.history[-1]["best_cost"]
+    line = (f"gen {g:3d}/{generations} [{bar:<25s}] best {best:.6g}  "
+            f"{jaya.history[-1]['n_failed']} failed  {wall:6.0f} s")
+    if sys.stderr.isatty():
+        sys.stderr.write("\r" + line + ("\n" if g == generations else ""))
+    else:
+        sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+
+
+def write_outputs(result, names, controller: str, out_dir, *, command: str, seed: int,
+                  scenario: str, base_parameters=None) -> dict:
+    """Best gains (JSON + SSP .ssv), objective history (CSV + plot). Returns the paths."""
+    from .ssp import write_parameter_set
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    params = dict(base_parameters or {})
+    params.update({n: float(v) for n, v in zip(names, result.x, strict=True)})
+    gains_json = out / f"{controller}_gains.json"
+    gains_json.write_text(json.dumps({
+        "controller": controller, "parameters": params, "cost_eq67": result.cost,
+        "scenario": scenario, "seed": seed, "command": command,
+        "evaluations": result.n_evaluations,
+        "generations": len(result.history) - 1,
+        "population": int(result.population.shape[0]),
+    }, indent=2))
+    ssv = write_parameter_set(out / f"{controller}_gains.ssv", "controller", params)
+    hist_csv = out / f"{controller}_history.csv"
+    with open(hist_csv, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["generation", "evaluations", "best_cost", "worst_cost", "mean_cost",
+                    "n_failed", *names])
+        pop = int(result.population.shape[0])
+        for h in result.history:
+            w.writerow([h["generation"], pop * (h["generation"] + 1), repr(h["best_cost"]),
+                        repr(h["worst_cost"]), repr(h["mean_cost"]), h["n_failed"],
+                        *[repr(v) for v in h["best_x"]]])
+    png = out / f"{controller}_objective.png"
+    plot_history([result], [controller], png)
+    return {"gains": gains_json, "ssv": ssv, "history": hist_csv, "plot": png}
+
+
+def plot_history(results, labels, path) -> Path:
+    """The paper's Fig. 6(a): the objective's best value against generation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for r, lab in zip(results, labels, strict=True):
+        g = [h["generation"] for h in r.history]
+        ax.semilogy(g, [h["best_cost"] for h in r.history], marker="o", ms=3, label=lab)
+    ax.set_xlabel("generation")
+    ax.set_ylabel("objective eq 67 (best)")
+    ax.set_title("Jaya: minimizing the objective function (paper Fig. 6a)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def load_gains(path) -> dict:
+    """Controller parameters from a gains JSON (ours) or an SSP .ssv."""
+    path = Path(path)
+    if path.suffix == ".ssv":
+        from .ssp import read_parameter_set
+
+        return read_parameter_set(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TuningError(f"cannot read gains file {path}: {exc}") from None
+    return dict(doc.get("parameters", doc))
+
+
+def cpu_count() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
+        (os.cpu_count() or 1)
+
