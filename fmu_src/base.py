@@ -1,0 +1,385 @@
+"""Shared FMI behaviour of the project's pythonfmu adapters (``CoreSlave``).
+
+Each product FMU (``fmu_src/*_fmu.py``) is a thin subclass that wraps one pure-Python
+core object (plant, controller, planner, load profile) and declares its interface as one
+``Var`` table.  This base class implements what is the same for all of them, following
+docs/fmi-build.md:
+
+* Parameters are read when the core is built, in ``fmi2ExitInitializationMode``.  A
+  ``ValueError`` of the core (or a non-finite parameter) is logged with status
+  ``fmi2Error``, naming the instance, the variable, its value and the time; the instance
+  then refuses every ``fmi2DoStep`` with ``fmi2Discard`` (repeating the message) and can
+  still be terminated and freed.  pythonfmu 0.7.0 ignores the return value of
+  ``exit_initialization_mode`` and turns any exception into an unrecoverable
+  ``fmi2Fatal``, so the doStep is where the non-OK status surfaces.
+* ``do_step`` enforces the fixed 1 ms step without gaps (``check_communication_point``),
+  rejects NaN/inf inputs (both with ``fmi2Discard`` and a log message naming variable,
+  value and time) and never lets an exception reach pythonfmu.
+* Time inside the FMU is ``start_time + n * FIXED_STEP`` from an integer step counter,
+  never the host's accumulated ``currentCommunicationPoint`` (results are then
+  bit-identical across hosts).
+* FMU state (fmi2Get/SetFMUstate, serialisation) = inputs, parameters, attribute-backed
+  outputs, the step bookkeeping and the core's snapshot, all converted to JSON-encodable
+  lists (``to_json``) and back to tuples (``from_json``) -- ``random.getstate()`` tuples
+  included.  Restoring is exact; a state taken with other parameter values rebuilds the
+  core first.
+* Parameters have variability ``fixed``: setting one after initialization is logged as
+  an error and ignored (the core was built from the old value).
+
+Stdlib + pythonfmu only: this module is bundled into every FMU.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+
+from fmu_src.vartable import (
+    FIXED_STEP,
+    Var,
+    check_communication_point,
+    fmi_log,
+    nonfinite,
+    register_table,
+)
+
+__all__ = ["CoreSlave", "FeedthroughSlave", "from_json", "shown", "to_json"]
+
+_PHASE_INSTANTIATED = "instantiated"
+_PHASE_INITIALIZATION = "initialization"
+_PHASE_STEPPING = "stepping"
+_MAX_SHOWN = 200  # characters of a long string value quoted in a log message
+
+
+def to_json(value):
+    """Tuples/lists -> lists, recursively (JSON-encodable copy of a core snapshot)."""
+    if isinstance(value, (tuple, list)):
+        return [to_json(v) for v in value]
+    if isinstance(value, dict):
+        return {k: to_json(v) for k, v in value.items()}
+    return value
+
+
+def from_json(value):
+    """Lists -> tuples, recursively (inverse of ``to_json`` for snapshot layouts).
+
+    The cores' ``set_snapshot`` accept tuples everywhere (they copy into lists where they
+    need mutability) and ``random.Random.setstate`` needs ``(version, tuple, gauss)``.
+    """
+    if isinstance(value, list):
+        return tuple(from_json(v) for v in value)
+    if isinstance(value, dict):
+        return {k: from_json(v) for k, v in value.items()}
+    return value
+
+
+def shown(value) -> str:
+    """``repr(value)``, shortened for long strings (log messages)."""
+    text = repr(value)
+    if len(text) > _MAX_SHOWN:
+        text = text[: _MAX_SHOWN - 5] + "...'"
+    return text
+
+
+class CoreSlave(Fmi2Slave):
+    """Base of the product FMUs; subclasses set ``TABLE`` and implement the hooks.
+
+    Hooks (all optional except ``_build`` and ``_step``):
+      _build()            -> core object from the parameter attributes (raise ValueError)
+      _step(t_end)        advance the core over [t_k, t_k + FIXED_STEP] with the inputs
+      _publish()          copy the core's outputs into the output attributes
+      _core_snapshot()    JSON-encodable state of the core (default: core.get_snapshot())
+      _core_restore(s)    inverse (default: core.set_snapshot(from_json(s)))
+      _output_getters()   {name: callable} for outputs that are computed on read
+    """
+
+    TABLE: tuple[Var, ...] = ()
+    author = "emla-cosim"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._core = None
+        self._built_from = None
+        self._init_error = None
+        self._phase = _PHASE_INSTANTIATED
+        self._start_time = 0.0
+        self._t_next = None  # host time at which the next step must start
+        self._n = 0  # steps done since the start time
+        self._in_ver = 0  # bumped on every input write (direct-feedthrough caches)
+        self._param_names = tuple(v.name for v in self.TABLE if v.causality == "parameter")
+        self._input_names = tuple(v.name for v in self.TABLE if v.causality == "input")
+        getters = self._output_getters()
+        self._attr_names = tuple(v.name for v in self.TABLE if v.name not in getters)
+        setters = {}
+        for v in self.TABLE:
+            if v.causality == "input":
+                setters[v.name] = self._input_setter(v.name)
+            elif v.causality == "parameter":
+                setters[v.name] = self._parameter_setter(v.name)
+        register_table(self, self.TABLE, getters=getters, setters=setters)
+
+    # --- hooks --------------------------------------------------------------
+    def _output_getters(self) -> dict:
+        return {}
+
+    def _build(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _step(self, t_end: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _publish(self) -> None:
+        pass
+
+    def _core_snapshot(self):
+        return to_json(self._core.get_snapshot())
+
+    def _core_restore(self, snap) -> None:
+        self._core.set_snapshot(from_json(snap))
+
+    # --- helpers ------------------------------------------------------------
+    def _time(self, n: int | None = None) -> float:
+        """Internal time after ``n`` steps (default: the current step count)."""
+        return self._start_time + (self._n if n is None else n) * FIXED_STEP
+
+    def _params(self) -> dict:
+        return {name: getattr(self, name) for name in self._param_names}
+
+    def _input_setter(self, name: str):
+        def setter(value):
+            setattr(self, name, value)
+            self._in_ver += 1
+
+        return setter
+
+    def _parameter_setter(self, name: str):
+        def setter(value):
+            if self._phase == _PHASE_STEPPING and value != getattr(self, name):
+                fmi_log(
+                    self,
+                    f"{self.instance_name}: parameter {name} is fixed after initialization; "
+                    f"{name}={shown(value)} ignored at t={self._time()!r} "
+                    f"(it stays {shown(getattr(self, name))})",
+                    Fmi2Status.error,
+                )
+                return
+            setattr(self, name, value)
+
+        return setter
+
+    def _fail(self, msg: str, status=Fmi2Status.discard) -> bool:
+        fmi_log(self, f"{self.instance_name}: {msg}", status)
+        return False
+
+    # --- FMI callbacks --------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._start_time = float(start_time)
+        self._t_next = float(start_time)
+
+    def enter_initialization_mode(self):
+        self._phase = _PHASE_INITIALIZATION
+
+    def exit_initialization_mode(self):
+        self._phase = _PHASE_STEPPING
+        self._n = 0
+        self._core = None
+        self._init_error = None
+        t0 = self._start_time
+        bad = nonfinite(self, self.TABLE, ("parameter",))
+        if bad:
+            what = ", ".join(f"{n}={v!r}" for n, v in bad)
+            self._init_error = f"non-finite parameter {what}"
+        else:
+            try:
+                core = self._build()
+            except ValueError as exc:
+                self._init_error = f"invalid parameters: {exc}"
+            except Exception as exc:  # noqa: BLE001 - never let it reach pythonfmu (Fatal)
+                self._init_error = f"cannot build the model: {exc!r}"
+            else:
+                self._core = core
+                self._built_from = self._params()
+                try:
+                    self._publish()
+                except Exception as exc:  # noqa: BLE001
+                    self._core = None
+                    self._init_error = f"cannot evaluate the initial outputs: {exc!r}"
+        if self._init_error:
+            fmi_log(
+                self,
+                f"{self.instance_name}: {self._init_error} (fmi2ExitInitializationMode, "
+                f"t={t0!r}); every doStep will be refused",
+                Fmi2Status.error,
+            )
+
+    def do_step(self, current_time, step_size):
+        try:
+            return self._checked_step(current_time, step_size)
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            return self._fail(
+                f"internal error {exc!r} in doStep at t={current_time!r}", Fmi2Status.error
+            )
+
+    def _checked_step(self, current_time, step_size) -> bool:
+        if self._core is None:
+            why = self._init_error or "the model is not initialized (no fmi2ExitInitializationMode)"
+            return self._fail(f"{why}; doStep at t={current_time!r} refused")
+        problem = check_communication_point(current_time, step_size, self._t_next, FIXED_STEP)
+        if problem:
+            return self._fail(problem)
+        bad = nonfinite(self, self.TABLE, ("input",))
+        if bad:
+            what = ", ".join(f"{n}={v!r}" for n, v in bad)
+            return self._fail(f"non-finite input {what} at t={current_time!r}")
+        self._step(self._time(self._n + 1))
+        self._n += 1
+        self._t_next = current_time + step_size
+        self._publish()
+        return True
+
+    def terminate(self):
+        pass
+
+    # --- FMU state ----------------------------------------------------------
+    def _get_fmu_state(self):
+        return {
+            "vars": {name: getattr(self, name) for name in self._attr_names},
+            "fmu": {
+                "phase": self._phase,
+                "start_time": self._start_time,
+                "t_next": self._t_next,
+                "n": self._n,
+                "init_error": self._init_error,
+            },
+            "core": None if self._core is None else self._core_snapshot(),
+        }
+
+    def _set_fmu_state(self, state):
+        for name, value in state["vars"].items():
+            setattr(self, name, value)
+        fmu = state["fmu"]
+        self._phase = fmu["phase"]
+        self._start_time = fmu["start_time"]
+        self._t_next = fmu["t_next"]
+        self._n = fmu["n"]
+        self._init_error = fmu["init_error"]
+        self._in_ver += 1
+        if state["core"] is None:
+            self._core = None
+            return
+        params = self._params()
+        if self._core is None or params != self._built_from:
+            try:
+                self._core = self._build()
+            except Exception as exc:  # noqa: BLE001
+                self._core = None
+                self._init_error = f"cannot rebuild the model for fmi2SetFMUstate: {exc!r}"
+                fmi_log(self, f"{self.instance_name}: {self._init_error}", Fmi2Status.error)
+                return
+            self._built_from = params
+        self._core_restore(state["core"])
+        self._publish()
+
+
+class FeedthroughSlave(CoreSlave):
+    """A ``CoreSlave`` whose outputs depend directly on its inputs (the controllers).
+
+    Convention (docs/fmus/README.md, "Timing"): the outputs read at communication point
+    t_k are the command the core computes from the inputs set at t_k and its state at t_k
+    -- exactly what the direct loop (cosim/direct_loop.py) feeds the plant at t_k.  The
+    command is evaluated lazily: the first output read after an input write runs the
+    core's ``step`` on the current inputs (a *tentative* step, remembering the committed
+    snapshot); a later input write undoes it and evaluates again.  ``doStep(t_k)``
+    commits the tentative step for the inputs of t_k (evaluating it first if nothing was
+    read), which advances the adaptive estimates, integrators and event counters to
+    t_k+1.  FMU state always holds the committed snapshot.
+
+    Subclasses set ``OUTPUTS`` (computed output names) and implement ``_command()``
+    (run ``core.step`` on the input attributes) and ``_read_outputs()`` (dict from the
+    core's attributes).
+    """
+
+    OUTPUTS: tuple[str, ...] = ()
+
+    def __init__(self, **kwargs):
+        self._pre = None  # committed snapshot while a tentative step is applied
+        self._pre_ver = None  # input version of the tentative step
+        self._out_ver = None  # input version self._out belongs to (None: stale)
+        self._out = {
+            v.name: (0 if v.type == "Integer" else 0.0)
+            for v in self.TABLE
+            if v.name in self.OUTPUTS
+        }
+        super().__init__(**kwargs)
+
+    def _output_getters(self) -> dict:
+        return {name: self._output_getter(name) for name in self.OUTPUTS}
+
+    def _output_getter(self, name: str):
+        def get():
+            self._evaluate()
+            return self._out[name]
+
+        return get
+
+    def _command(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _read_outputs(self) -> dict:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _undo(self) -> None:
+        if self._pre is not None:
+            self._core.set_snapshot(self._pre)
+            self._pre = None
+
+    def _evaluate(self) -> None:
+        """Make ``self._out`` the command for the current inputs (tentative step)."""
+        core = self._core
+        if core is None or self._out_ver == self._in_ver:
+            return
+        self._undo()
+        pre = core.get_snapshot()
+        try:
+            self._command()
+        except (ValueError, ArithmeticError):
+            # non-finite input: the core refused it before changing anything; outputs
+            # are NaN until the inputs are fixed, doStep reports the variable (Discard)
+            core.set_snapshot(pre)
+            self._out = {
+                name: (old if isinstance(old, int) else math.nan) for name, old in self._out.items()
+            }
+        else:
+            self._pre = pre
+            self._pre_ver = self._in_ver
+            self._out = self._read_outputs()
+        self._out_ver = self._in_ver
+
+    def _step(self, t_end: float) -> None:
+        self._evaluate()
+        if self._pre is None or self._pre_ver != self._in_ver:
+            raise RuntimeError("the command for the current inputs could not be evaluated")
+        self._pre = None  # commit: the core now holds the state at t_end
+        self._out_ver = None
+
+    def _core_snapshot(self):
+        snap = self._pre if self._pre is not None else self._core.get_snapshot()
+        return to_json(snap)
+
+    def _core_restore(self, snap) -> None:
+        self._pre = None
+        self._core.set_snapshot(from_json(snap))
+        self._out_ver = None
+
+    def exit_initialization_mode(self):
+        self._pre = None
+        self._out_ver = None
+        super().exit_initialization_mode()
+
+    def _set_fmu_state(self, state):
+        self._pre = None
+        self._out_ver = None
+        super()._set_fmu_state(state)

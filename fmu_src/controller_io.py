@@ -1,0 +1,161 @@
+"""Variables shared by the two controller FMUs (DrsBlfController, PidController).
+
+Both read the same references and plant measurements and write the same commands, so a
+master can swap one for the other without rewiring.  Stdlib only (bundled into the FMUs).
+"""
+
+from __future__ import annotations
+
+from fmu_src.vartable import Var
+
+INPUTS = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
+
+INPUT_VARS = (
+    Var(
+        "x_ref",
+        "input",
+        "continuous",
+        start=0.0,
+        unit="m",
+        description="Reference rod position x1d (QuinticTrajectory.x_ref)",
+    ),
+    Var(
+        "v_ref",
+        "input",
+        "continuous",
+        start=0.0,
+        unit="m/s",
+        description="Reference rod velocity x2d (QuinticTrajectory.v_ref)",
+    ),
+    Var(
+        "x",
+        "input",
+        "continuous",
+        start=0.0,
+        unit="m",
+        description="Measured rod position (EmlaPlant.x)",
+    ),
+    Var(
+        "v",
+        "input",
+        "continuous",
+        start=0.0,
+        unit="m/s",
+        description="Measured rod velocity (EmlaPlant.v)",
+    ),
+    Var(
+        "i_q",
+        "input",
+        "continuous",
+        start=0.0,
+        unit="A",
+        description="Measured q-axis current (EmlaPlant.i_q)",
+    ),
+    Var(
+        "i_d",
+        "input",
+        "continuous",
+        start=0.0,
+        unit="A",
+        description="Measured d-axis current (EmlaPlant.i_d)",
+    ),
+)
+
+# direct-feedthrough structure of the command outputs (ModelStructure/Outputs)
+_MECH = ("x_ref", "v_ref", "x", "v")
+DEPENDS = {
+    "u_q": (*_MECH, "i_q"),
+    "u_d": ("i_d",),
+    "tau_ref": _MECH,
+    "i_q_ref": _MECH,
+    "e_1": ("x_ref", "x"),
+    "e_3": (*_MECH, "i_q"),
+    "e_4": ("i_d",),
+}
+
+
+def command_vars(e_2_depends: tuple[str, ...]) -> tuple[Var, ...]:
+    """u_q, u_d, tau_ref, i_q_ref, e_1..e_4 (errors: measured minus reference)."""
+
+    def out(name, unit, desc, deps):
+        return Var(name, "output", "continuous", unit=unit, description=desc, depends_on=deps)
+
+    return (
+        out(
+            "u_q",
+            "V",
+            "q-axis voltage command (EmlaPlant.u_q), within [u_q_min, u_q_max]",
+            DEPENDS["u_q"],
+        ),
+        out(
+            "u_d",
+            "V",
+            "d-axis voltage command (EmlaPlant.u_d), within [u_d_min, u_d_max]",
+            DEPENDS["u_d"],
+        ),
+        out(
+            "tau_ref", "N.m", "Motor torque command, within [tau_min, tau_max]", DEPENDS["tau_ref"]
+        ),
+        out("i_q_ref", "A", "q-axis current reference tau_ref / k_tau", DEPENDS["i_q_ref"]),
+        out("e_1", "m", "Position error e1 = x - x_ref", DEPENDS["e_1"]),
+        out(
+            "e_2",
+            "m/s",
+            "Velocity error e2 (DRS-BLF: (v - v_ref) - u1; PID: v - v_ref)",
+            e_2_depends,
+        ),
+        out("e_3", "A", "q-current error e3 = i_q - i_q_ref", DEPENDS["e_3"]),
+        out("e_4", "A", "d-current error e4 = i_d (i_d reference 0)", DEPENDS["e_4"]),
+    )
+
+
+# (unit, min, max, description) of the command limits and the motor constant, shared
+# by DrsBlfParameters and PidParameters (start values come from the dataclass defaults)
+LIMIT_META = {
+    "tau_min": ("N.m", None, None, "Lower torque command limit (< tau_max)"),
+    "tau_max": ("N.m", None, None, "Upper torque command limit (motor's safe maximum 98 N m)"),
+    "u_q_min": ("V", None, None, "Lower q-axis voltage command limit (< u_q_max)"),
+    "u_q_max": ("V", None, None, "Upper q-axis voltage command limit"),
+    "u_d_min": ("V", None, None, "Lower d-axis voltage command limit (< u_d_max)"),
+    "u_d_max": ("V", None, None, "Upper d-axis voltage command limit"),
+    "k_tau": (
+        "N.m/A",
+        0.0,
+        None,
+        "Nominal motor constant 1.5 p psi_pm used for i_q_ref = tau_ref / k_tau (> 0)",
+    ),
+}
+
+#: core parameter fields that are not FMU parameters: the sample time is the FMU's step
+NOT_PARAMETERS = ("step_size",)
+
+
+def parameter_vars(dataclass_type, meta: dict) -> tuple[Var, ...]:
+    """One fixed Real parameter per field of *dataclass_type* (start = field default)."""
+    from dataclasses import fields
+
+    names = [f.name for f in fields(dataclass_type) if f.name not in NOT_PARAMETERS]
+    missing = sorted(set(names) - set(meta))
+    extra = sorted(set(meta) - set(names))
+    if missing or extra:
+        raise ValueError(
+            f"{dataclass_type.__name__} metadata out of date: missing {missing}, unknown {extra}"
+        )
+    out = []
+    for f in fields(dataclass_type):
+        if f.name in NOT_PARAMETERS:
+            continue
+        unit, lo, hi, desc = meta[f.name]
+        out.append(
+            Var(
+                f.name,
+                "parameter",
+                "fixed",
+                start=float(f.default),
+                unit=unit,
+                min=lo,
+                max=hi,
+                description=desc,
+            )
+        )
+    return tuple(out)

@@ -1,0 +1,161 @@
+"""``DrsBlfController`` FMU: thin pythonfmu adapter around
+``emla_controller_fmu.DrsBlfController`` (paper eqs 16-21, Algorithm 2).
+
+Parameters are generated from the fields of ``DrsBlfParameters`` (same names, the
+dataclass defaults as start values); its ``step_size`` is the FMU's fixed 1 ms step.
+
+Timing: direct feedthrough (see ``fmu_src.base.FeedthroughSlave``).  The outputs read
+at t_k are the command for the inputs set at t_k; ``doStep(t_k, h)`` then advances the
+adaptive estimates theta_hat and the constraint-event counters with those inputs.
+``theta_hat_j`` are the estimates *after* the update of step k (those the command of
+step k+1 will use), as in the direct loop's record.
+"""
+
+from __future__ import annotations
+
+import fmu_src
+
+# before the submodule imports (see fmu_src.use_bundled_packages)
+fmu_src.use_bundled_packages(__file__, "fmu_src", "emla_controller_fmu")
+
+from emla_controller_fmu import DrsBlfController as ControllerCore  # noqa: E402
+from emla_controller_fmu import DrsBlfParameters  # noqa: E402
+from fmu_src.base import FeedthroughSlave  # noqa: E402
+from fmu_src.controller_io import (  # noqa: E402
+    DEPENDS,
+    INPUT_VARS,
+    LIMIT_META,
+    NOT_PARAMETERS,
+    command_vars,
+    parameter_vars,
+)
+from fmu_src.vartable import FIXED_STEP, Var  # noqa: E402
+
+_SUB = {1: "position", 2: "velocity", 3: "q current", 4: "d current"}
+_RHO_UNIT = {1: "m", 2: "m/s", 3: "A", 4: "A"}
+
+PARAMETER_META: dict[str, tuple] = {}
+for _j in (1, 2, 3, 4):
+    _s = _SUB[_j]
+    PARAMETER_META[f"beta_{_j}"] = ("1", 0.0, None, f"Adaptation rate beta_{_j} ({_s}) (> 0)")
+for _j in (1, 2, 3, 4):
+    PARAMETER_META[f"kappa_{_j}"] = (
+        "1",
+        0.0,
+        None,
+        f"Adaptation leakage kappa_{_j} ({_SUB[_j]}) (> 0)",
+    )
+for _j in (1, 2, 3, 4):
+    PARAMETER_META[f"zeta_{_j}"] = ("1", 0.0, None, f"Barrier gain zeta_{_j} ({_SUB[_j]}) (> 0)")
+for _j in (1, 2, 3, 4):
+    PARAMETER_META[f"epsilon_{_j}"] = (
+        "1",
+        0.0,
+        None,
+        f"Proportional gain epsilon_{_j} ({_SUB[_j]}) (> 0)",
+    )
+for _j in (1, 2, 3, 4):
+    PARAMETER_META[f"rho_{_j}"] = (
+        _RHO_UNIT[_j],
+        0.0,
+        None,
+        f"Safety bound on |e_{_j}| ({_SUB[_j]} error) (> 0)",
+    )
+for _j in (1, 2, 3, 4):
+    PARAMETER_META[f"theta0_{_j}"] = (
+        "1",
+        0.0,
+        None,
+        f"Initial adaptive estimate theta_hat_{_j}(0) (> 0)",
+    )
+PARAMETER_META.update(LIMIT_META)
+PARAMETER_META["barrier_margin"] = (
+    "1",
+    0.0,
+    1.0,
+    "Relative band inside rho_j where the barrier term phi_j is held (0 < margin < 1)",
+)
+del _j, _s
+
+PARAMETERS = tuple(n for n in DrsBlfParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
+OUTPUTS = (
+    "u_q",
+    "u_d",
+    "tau_ref",
+    "i_q_ref",
+    "e_1",
+    "e_2",
+    "e_3",
+    "e_4",
+    "theta_hat_1",
+    "theta_hat_2",
+    "theta_hat_3",
+    "theta_hat_4",
+    "constraint_events",
+)
+_E_DEPS = {1: DEPENDS["e_1"], 2: DEPENDS["tau_ref"], 3: DEPENDS["e_3"], 4: DEPENDS["e_4"]}
+
+TABLE = (
+    *INPUT_VARS,
+    *command_vars(e_2_depends=DEPENDS["tau_ref"]),
+    *(
+        Var(
+            f"theta_hat_{j}",
+            "output",
+            "continuous",
+            unit="1",
+            depends_on=_E_DEPS[j],
+            description=f"Adaptive estimate theta_hat_{j} after this step's update "
+            f"(used by the next command)",
+        )
+        for j in (1, 2, 3, 4)
+    ),
+    Var(
+        "constraint_events",
+        "output",
+        "discrete",
+        type="Integer",
+        depends_on=tuple(v.name for v in INPUT_VARS),
+        description="Number of constraint events so far: rising edges of |e_j| >= rho_j, "
+        "summed over the 4 subsystems",
+    ),
+    *parameter_vars(DrsBlfParameters, PARAMETER_META),
+)
+
+
+class DrsBlfController(FeedthroughSlave):
+    """DRS-BLF position/velocity/current controller of the EMLA, 1 ms sample time."""
+
+    TABLE = TABLE
+    OUTPUTS = OUTPUTS
+    description = (
+        "Dual robust subsystem-based barrier-Lyapunov-function (DRS-BLF) controller of "
+        "the EMLA: references + measurements -> dq voltage commands (fixed step 1 ms)"
+    )
+
+    def _build(self):
+        params = DrsBlfParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=FIXED_STEP)
+        return ControllerCore(params)
+
+    def _command(self):
+        self._core.step(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
+
+    def _read_outputs(self):
+        c = self._core
+        e = c.e
+        th = c.theta
+        return {
+            "u_q": c.u_q,
+            "u_d": c.u_d,
+            "tau_ref": c.tau_ref,
+            "i_q_ref": c.i_q_ref,
+            "e_1": e[0],
+            "e_2": e[1],
+            "e_3": e[2],
+            "e_4": e[3],
+            "theta_hat_1": th[0],
+            "theta_hat_2": th[1],
+            "theta_hat_3": th[2],
+            "theta_hat_4": th[3],
+            "constraint_events": int(c.constraint_events),
+        }

@@ -1,0 +1,79 @@
+"""``PidController`` FMU: thin pythonfmu adapter around ``emla_controller_fmu.PidController``
+(cascade position PID -> torque -> current PI with anti-windup, the DRS-BLF's baseline).
+
+Same inputs and command outputs as ``DrsBlfController``.  Parameters are generated from
+the fields of ``PidParameters``; its ``step_size`` is the FMU's fixed 1 ms step.
+
+Timing: direct feedthrough (see ``fmu_src.base.FeedthroughSlave``): the outputs read at
+t_k are the command for the inputs set at t_k; ``doStep(t_k, h)`` advances the three
+integrators (forward Euler, conditional integration) with those inputs.
+"""
+
+from __future__ import annotations
+
+import fmu_src
+
+# before the submodule imports (see fmu_src.use_bundled_packages)
+fmu_src.use_bundled_packages(__file__, "fmu_src", "emla_controller_fmu")
+
+from emla_controller_fmu import PidController as ControllerCore  # noqa: E402
+from emla_controller_fmu import PidParameters  # noqa: E402
+from fmu_src.base import FeedthroughSlave  # noqa: E402
+from fmu_src.controller_io import (  # noqa: E402
+    INPUT_VARS,
+    LIMIT_META,
+    NOT_PARAMETERS,
+    command_vars,
+    parameter_vars,
+)
+from fmu_src.vartable import FIXED_STEP  # noqa: E402
+
+PARAMETER_META: dict[str, tuple] = {
+    "Kp_x": ("N", 0.0, None, "Position loop proportional gain, torque per metre (> 0)"),
+    "Ki_x": ("N/s", 0.0, None, "Position loop integral gain (>= 0)"),
+    "Kd_x": ("N.s", 0.0, None, "Position loop derivative gain on the velocity error (>= 0)"),
+    "Kp_i": ("Ohm", 0.0, None, "Current loops proportional gain (> 0)"),
+    "Ki_i": ("Ohm/s", 0.0, None, "Current loops integral gain (>= 0)"),
+    **LIMIT_META,
+}
+
+PARAMETERS = tuple(n for n in PidParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
+OUTPUTS = ("u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4")
+
+TABLE = (
+    *INPUT_VARS,
+    *command_vars(e_2_depends=("v_ref", "v")),
+    *parameter_vars(PidParameters, PARAMETER_META),
+)
+
+
+class PidController(FeedthroughSlave):
+    """PID baseline controller of the EMLA, 1 ms sample time."""
+
+    TABLE = TABLE
+    OUTPUTS = OUTPUTS
+    description = (
+        "Cascade PID baseline controller of the EMLA (position PID -> torque -> current PI, "
+        "anti-windup): references + measurements -> dq voltage commands (fixed step 1 ms)"
+    )
+
+    def _build(self):
+        params = PidParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=FIXED_STEP)
+        return ControllerCore(params)
+
+    def _command(self):
+        self._core.step(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
+
+    def _read_outputs(self):
+        c = self._core
+        e = c.e
+        return {
+            "u_q": c.u_q,
+            "u_d": c.u_d,
+            "tau_ref": c.tau_ref,
+            "i_q_ref": c.i_q_ref,
+            "e_1": e[0],
+            "e_2": e[1],
+            "e_3": e[2],
+            "e_4": e[3],
+        }
