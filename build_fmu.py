@@ -2,10 +2,15 @@
 modelDescription.xml and validate them with fmpy.
 
     python build_fmu.py [--dest build/fmus] [NAME ...]
+    python build_fmu.py --cross-check [--cross-check-dir cross-check]
 
 Each FMU is one :class:`FmuSpec` entry in :data:`FMUS` (script + table +
-bundled package dirs).  See docs/fmi-build.md for what the post-processing
-does and why.
+bundled package dirs); :data:`TEST_FMUS` are built only when named (the lag
+fixture of the infrastructure tests).  ``--cross-check`` builds the product FMUs
+and regenerates the FMI cross-check artifacts (``<Model>_in.csv``,
+``<Model>_ref.csv``, ``<Model>_ref.opt``, README.md) with
+:func:`write_cross_check`.  See docs/fmi-build.md for what the post-processing
+does and why, docs/fmus/ for the FMUs.
 """
 
 from __future__ import annotations
@@ -68,10 +73,25 @@ class FmuSpec:
         return Path(self.script).stem
 
 
-#: Every FMU built by ``python build_fmu.py``.  Adding an FMU = adding an entry.
+#: The product FMUs, built by ``python build_fmu.py`` (and ``emla-cosim build``).
+#: Adding an FMU = adding an entry.  The FMU is named after the slave class.
 FMUS: list[FmuSpec] = [
+    FmuSpec("fmu_src/emla_plant_fmu.py", packages=("plant_model",)),
+    FmuSpec("fmu_src/drs_blf_fmu.py", packages=("emla_controller_fmu",)),
+    FmuSpec("fmu_src/pid_fmu.py", packages=("emla_controller_fmu",)),
+    FmuSpec("fmu_src/quintic_trajectory_fmu.py", packages=("emla_controller_fmu",)),
+    FmuSpec("fmu_src/load_profile_fmu.py", packages=("plant_model",)),
+]
+
+#: Test FMUs: buildable by name (``python build_fmu.py lag_fmu``), not built by default.
+TEST_FMUS: list[FmuSpec] = [
     FmuSpec("tests/fixtures/lag_fmu.py"),
 ]
+
+
+def all_specs() -> list[FmuSpec]:
+    """Product and test FMUs (script stems must be unique across both)."""
+    return FMUS + TEST_FMUS
 
 
 class FmuBuildError(RuntimeError):
@@ -358,23 +378,277 @@ def build_spec(spec: FmuSpec, dest_dir) -> Path:
     return build_fmu(script, dest_dir, spec.packages, spec.table, spec.capabilities)
 
 
+# --------------------------------------------------------------------------
+# FMI cross-check artifacts
+# --------------------------------------------------------------------------
+
+#: fmi-cross-check layout: fmus/<FMI version>/<type>/<platform>/<tool>/<version>/<Model>/
+CROSS_CHECK_DIR = REPO / "cross-check"
+CROSS_CHECK_TOOL = ("emla-cosim", "0.1.0")
+CROSS_CHECK_PLATFORM = "linux64"
+
+#: Closed-loop scenario whose signals become the input files of the plant and the two
+#: controllers: a 10 mm move in 0.5 s and a 5 kN load step, default parameters everywhere.
+XC_WAYPOINTS = "0:0.05; 0.2:0.05; 0.7:0.06; 1:0.06"
+XC_LOAD = "0:0; 0.5:0; 0.55:5000; 1:5000"
+
+
+@dataclass(frozen=True)
+class CrossCheckCase:
+    """One model's cross-check run: time window and where its inputs come from."""
+
+    model: str
+    start_time: float
+    stop_time: float
+    inputs: tuple[str, ...]
+    source: str  # closed-loop controller ("drs-blf", "pid") or "none"
+    note: str
+
+
+CROSS_CHECK_CASES: tuple[CrossCheckCase, ...] = (
+    CrossCheckCase(
+        "EmlaPlant", 0.0, 1.0, ("u_q", "u_d", "F_L"), "drs-blf",
+        "Voltages and load of a direct closed loop (DRS-BLF, default gains) tracking "
+        f"the reference '{XC_WAYPOINTS}' under the load '{XC_LOAD}'; default plant "
+        "parameters (every non-ideality on, seed 0), so the outputs reproduce that "
+        "closed loop's plant signals exactly.",
+    ),
+    CrossCheckCase(
+        "DrsBlfController", 0.0, 1.0, ("x_ref", "v_ref", "x", "v", "i_q", "i_d"), "drs-blf",
+        "References and plant measurements of the same DRS-BLF closed loop; default gains.",
+    ),
+    CrossCheckCase(
+        "PidController", 0.0, 1.0, ("x_ref", "v_ref", "x", "v", "i_q", "i_d"), "pid",
+        "References and plant measurements of the same scenario run with the PID "
+        "baseline (default gains).",
+    ),
+    CrossCheckCase(
+        "QuinticTrajectory", 4.5, 6.5, (), "none",
+        "No inputs (the input file holds only the time column); default waypoints (the "
+        "paper's profile) around the start of the first forward move at 5 s.",
+    ),
+    CrossCheckCase(
+        "LoadProfile", 164.5, 166.5, (), "none",
+        "No inputs (the input file holds only the time column); default profile (the "
+        "paper's load) around the 0 -> 25 kN ramp from 165 s to 166 s.",
+    ),
+)
+
+
+def cross_check_model_dir(out_dir, model: str) -> Path:
+    tool, version = CROSS_CHECK_TOOL
+    return Path(out_dir) / "fmus" / "2.0" / "cs" / CROSS_CHECK_PLATFORM / tool / version / model
+
+
+def closed_loop_record(controller: str, n_steps: int) -> dict[str, list[float]]:
+    """Signals at t_k = k * FIXED_STEP, k = 0..n_steps, of a direct closed loop.
+
+    Same Gauss-Seidel order as cosim/direct_loop.py: at t_k the reference and the plant
+    outputs at t_k go into the controller, the plant then integrates [t_k, t_k+1] with
+    the command and the load at t_k.  Default parameters of every core (= the FMUs'
+    start values).
+    """
+    from emla_controller_fmu import (
+        DrsBlfController,
+        DrsBlfParameters,
+        PidController,
+        PidParameters,
+        QuinticTrajectory,
+        parse_waypoints,
+    )
+    from plant_model import EmlaParameters, EmlaPlant
+    from plant_model.load import LoadProfile
+
+    if controller == "drs-blf":
+        ctrl = DrsBlfController(DrsBlfParameters(step_size=FIXED_STEP))
+    elif controller == "pid":
+        ctrl = PidController(PidParameters(step_size=FIXED_STEP))
+    else:
+        raise ValueError(f"controller={controller!r}: expected 'drs-blf' or 'pid'")
+    traj = QuinticTrajectory(parse_waypoints(XC_WAYPOINTS))
+    load = LoadProfile(XC_LOAD)
+    plant = EmlaPlant(EmlaParameters(), step_size=FIXED_STEP, x0=0.05, F_L0=0.0)
+    names = ("time", "x_ref", "v_ref", "x", "v", "i_q", "i_d", "u_q", "u_d", "F_L")
+    rec: dict[str, list[float]] = {n: [] for n in names}
+    for k in range(n_steps + 1):
+        t = k * FIXED_STEP
+        x_ref, v_ref, _ = traj.evaluate(t)
+        meas = (plant.x, plant.v, plant.i_q, plant.i_d)
+        u_q, u_d = ctrl.step(x_ref, v_ref, *meas)
+        F_L = load(t)
+        for name, value in zip(names, (t, x_ref, v_ref, *meas, u_q, u_d, F_L), strict=True):
+            rec[name].append(value)
+        if k < n_steps:
+            plant.step(u_q, u_d, F_L)
+    return rec
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (bool, int)) and not isinstance(value, float):
+        return str(int(value))
+    return repr(float(value))
+
+
+def write_csv_exact(path: Path, columns: Sequence[str], rows: Iterable[Sequence]) -> None:
+    """Cross-check CSV: header ``time,<names>``, comma-separated, values as repr (exact)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="\n") as fh:
+        fh.write(",".join(columns) + "\n")
+        for row in rows:
+            fh.write(",".join(_fmt(v) for v in row) + "\n")
+
+
+def read_csv_columns(path) -> tuple[list[str], list[list[float]]]:
+    """(header, rows as floats) of a CSV written by :func:`write_csv_exact`."""
+    lines = Path(path).read_text().splitlines()
+    header = [h.strip().strip('"') for h in lines[0].split(",")]
+    return header, [[float(x) for x in ln.split(",")] for ln in lines[1:] if ln.strip()]
+
+
+def _input_array(path: Path):
+    import numpy as np
+
+    header, rows = read_csv_columns(path)
+    dtype = [(name, np.float64) for name in header]
+    return np.array([tuple(r) for r in rows], dtype=dtype), header[1:]
+
+
+def simulate_reference(fmu: Path, case: CrossCheckCase, in_csv: Path):
+    """fmpy ``simulate_fmu`` of *fmu* as the cross-check rules prescribe: default start
+    values, inputs from *in_csv*, every output, output interval = the 1 ms step."""
+    from fmpy import read_model_description, simulate_fmu
+
+    md = read_model_description(str(fmu))
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    signals, names = _input_array(in_csv)
+    result = simulate_fmu(
+        str(fmu),
+        start_time=case.start_time,
+        stop_time=case.stop_time,
+        output_interval=FIXED_STEP,
+        input=signals if names else None,
+        output=outputs,
+    )
+    expected = round((case.stop_time - case.start_time) / FIXED_STEP) + 1
+    if len(result) != expected:
+        raise FmuBuildError(
+            f"{fmu.name}: fmpy returned {len(result)} rows instead of {expected} "
+            "(a discarded step? run it with --debug-logging)"
+        )
+    return result, outputs
+
+
+def write_cross_check(fmu_dir, out_dir=CROSS_CHECK_DIR, copy_fmus: bool = True) -> list[Path]:
+    """Regenerate the FMI cross-check artifacts of every product FMU in *fmu_dir*.
+
+    For each model of :data:`CROSS_CHECK_CASES`, writes into
+    ``out_dir/fmus/2.0/cs/linux64/emla-cosim/0.1.0/<Model>/``: ``<Model>_in.csv`` (the
+    inputs, exact), ``<Model>_ref.opt`` (StartTime, StopTime, StepSize, RelTol),
+    ``<Model>_ref.csv`` (fmpy's result, every output, exact), ``README.md`` and, with
+    *copy_fmus*, a copy of ``<Model>.fmu`` (git-ignored).  Returns the model dirs.
+    """
+    import shutil
+
+    fmu_dir = Path(fmu_dir)
+    records: dict[str, dict] = {}
+    dirs = []
+    for case in CROSS_CHECK_CASES:
+        fmu = fmu_dir / f"{case.model}.fmu"
+        if not fmu.is_file():
+            raise FmuBuildError(f"{fmu} not found: build the FMUs first")
+        mdir = cross_check_model_dir(out_dir, case.model)
+        mdir.mkdir(parents=True, exist_ok=True)
+        n_steps = round((case.stop_time - case.start_time) / FIXED_STEP)
+        in_csv = mdir / f"{case.model}_in.csv"
+        if case.source == "none":
+            write_csv_exact(in_csv, ["time"], [(case.start_time,), (case.stop_time,)])
+        else:
+            if case.source not in records:
+                records[case.source] = closed_loop_record(case.source, n_steps)
+            rec = records[case.source]
+            columns = ("time", *case.inputs)
+            write_csv_exact(in_csv, columns, zip(*(rec[c] for c in columns), strict=True))
+        (mdir / f"{case.model}_ref.opt").write_text(
+            f"StartTime,{case.start_time!r}\nStopTime,{case.stop_time!r}\n"
+            f"StepSize,{FIXED_STEP!r}\nRelTol,0.0001\n"
+        )
+        result, outputs = simulate_reference(fmu, case, in_csv)
+        write_csv_exact(
+            mdir / f"{case.model}_ref.csv",
+            ["time", *outputs],
+            result.tolist(),
+        )
+        (mdir / "README.md").write_text(_cross_check_readme(case, outputs))
+        if copy_fmus:
+            shutil.copyfile(fmu, mdir / fmu.name)
+        dirs.append(mdir)
+    return dirs
+
+
+def _cross_check_readme(case: CrossCheckCase, outputs: Sequence[str]) -> str:
+    from importlib.metadata import version
+
+    tool, tool_version = CROSS_CHECK_TOOL
+    inputs = ", ".join(case.inputs) or "none"
+    return f"""# {case.model} ({tool} {tool_version})
+
+FMI 2.0 co-simulation FMU built with pythonfmu {version("pythonfmu")}; documented in
+`docs/fmus/{case.model}.md` of the emla-cosim repository.  Fixed communication step
+0.001 s (other steps are refused with fmi2Discard).  The FMU needs a CPython 3.11 with a
+shared libpython and the standard library (`needsExecutionTool="true"`); see
+`docs/fmus/README.md` for native hosts.
+
+- `{case.model}_ref.opt`: StartTime {case.start_time!r}, StopTime {case.stop_time!r},
+  StepSize {FIXED_STEP!r}.
+- `{case.model}_in.csv`: inputs ({inputs}), one row per communication point, held over
+  the step that starts there.  {case.note}
+- `{case.model}_ref.csv`: every output ({", ".join(outputs)}) at every communication
+  point, from fmpy {version("fmpy")} `simulate_fmu` with default start values and
+  output interval 0.001 s, written with full double precision.
+
+Regenerate with `python build_fmu.py --cross-check`; `tests/test_fmus.py` checks that
+the regenerated files equal these.
+"""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dest", default=str(REPO / "build" / "fmus"), help="output directory")
-    parser.add_argument("names", nargs="*", help="FMU script stems to build (default: all)")
+    parser.add_argument(
+        "--cross-check",
+        action="store_true",
+        help="after building, regenerate the FMI cross-check artifacts (write_cross_check)",
+    )
+    parser.add_argument(
+        "--cross-check-dir",
+        default=str(CROSS_CHECK_DIR),
+        help="root of the cross-check tree (default: cross-check/ in the repository)",
+    )
+    parser.add_argument(
+        "names", nargs="*", help="FMU script stems to build (default: all product FMUs)"
+    )
     args = parser.parse_args(argv)
-    stems = [s.name for s in FMUS]
+    specs = all_specs()
+    stems = [s.name for s in specs]
     if len(set(stems)) != len(stems):
         raise FmuBuildError(f"FMU script names must be unique: {stems}")
     unknown = set(args.names) - set(stems)
     if unknown:
         parser.error(f"unknown FMU(s) {sorted(unknown)}; known: {stems}")
-    for spec in FMUS:
-        if args.names and spec.name not in args.names:
-            continue
+    if args.cross_check and args.names:
+        parser.error("--cross-check builds every product FMU; do not name FMUs")
+    selected = [s for s in specs if s.name in args.names] if args.names else list(FMUS)
+    t_all = time.perf_counter()
+    for spec in selected:
         t0 = time.perf_counter()
         fmu = build_spec(spec, args.dest)
         print(f"built {fmu} in {time.perf_counter() - t0:.2f} s")
+    print(f"{len(selected)} FMU(s) in {time.perf_counter() - t_all:.2f} s")
+    if args.cross_check:
+        t0 = time.perf_counter()
+        for d in write_cross_check(args.dest, args.cross_check_dir):
+            print(f"cross-check {d}")
+        print(f"cross-check artifacts in {time.perf_counter() - t0:.2f} s")
     return 0
 
 

@@ -306,8 +306,9 @@ def test_postprocess_rejects_table_mismatch(lag_fmu):
 
 
 def test_fmu_list_builds_into_dest(tmp_path):
-    names = [s.name for s in build_fmu.FMUS]
+    names = [s.name for s in build_fmu.all_specs()]
     assert "lag_fmu" in names and len(set(names)) == len(names)
+    assert "lag_fmu" not in [s.name for s in build_fmu.FMUS]  # a test FMU, built by name
     r = subprocess.run(
         [sys.executable, str(REPO / "build_fmu.py"), "--dest", str(tmp_path), "lag_fmu"],
         capture_output=True,
