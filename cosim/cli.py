@@ -38,6 +38,7 @@ def cmd_run(args) -> int:
     from .scenario import load_scenario
 
     scn = load_scenario(args.scenario or _default_scenario())
+    _apply_gain_files(scn, args.gains)
     fmu_dir = ensure_fmus(args.fmu_dir)
     controllers = scn.controllers if args.controller == "both" else [args.controller]
     print(f"scenario {scn.name}: {scn.description or scn.path}", flush=True)
@@ -54,6 +55,119 @@ def cmd_run(args) -> int:
         print("plots: " + ", ".join(str(p) for p in paths))
     print(f"recordings and metrics in {args.out}/")
     return 0
+
+
+def _apply_gain_files(scn, files) -> None:
+    """--gains FILE: a tuning output (JSON or .ssv) replaces that controller's parameters."""
+    import json
+
+    from .tuning import load_gains
+
+    for f in files or ():
+        f = Path(f)
+        try:
+            controller = json.loads(f.read_text()).get("controller") if f.suffix == ".json" \
+                else None
+        except (OSError, ValueError) as exc:
+            raise CosimError(f"--gains {f}: {exc}") from None
+        if controller is None:
+            controller = "pid" if "pid" in f.stem.lower() else "drs-blf"
+        scn.controller_parameters.setdefault(controller, {}).update(load_gains(f))
+
+
+def cmd_tune(args) -> int:
+    import shlex
+
+    from .experiment import ensure_fmus
+    from .scenario import load_scenario
+    from .tuning import tune, write_outputs
+
+    scenario = args.scenario or _scenario_path("tuning.toml")
+    load_scenario(scenario)  # validate before any work
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ck = args.checkpoint or out / f"{args.controller}_checkpoint.json"
+    gains = [g.strip() for g in args.gains.split(",")] if args.gains else None
+    result, names = tune(scenario, args.controller, fmu_dir, gains=gains,
+                         population=args.population, generations=args.generations,
+                         seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                         checkpoint=ck, resume=args.resume, progress=not args.quiet)
+    cmd = "emla-cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) \
+        if args.command_line is None else args.command_line
+    paths = write_outputs(result, names, args.controller, out, command=cmd, seed=args.seed,
+                          scenario=str(scenario))
+    first, last = result.history[0]["best_cost"], result.history[-1]["best_cost"]
+    print(f"{args.controller}: objective eq 67 {first:.6g} -> {last:.6g} after "
+          f"{result.n_evaluations} evaluations")
+    for k, p in paths.items():
+        print(f"  {k}: {p}")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .experiment import ensure_fmus, run_scenario, table
+    from .scenario import load_scenario
+    from .tuning import load_gains, tune, write_outputs
+
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scn = load_scenario(args.scenario or _default_scenario())
+    tuned = {}
+    for c in ("drs-blf", "pid"):
+        gfile = Path(args.load) / f"{c}_gains.json" if args.load else None
+        if gfile is not None:
+            tuned[c] = load_gains(gfile)
+            print(f"{c}: gains from {gfile}")
+            continue
+        scen_t = args.tuning_scenario or _scenario_path("tuning.toml")
+        result, names = tune(scen_t, c, fmu_dir, population=args.population,
+                             generations=args.generations, seed=args.seed,
+                             workers=args.workers, scheduler=args.scheduler,
+                             checkpoint=out / f"{c}_checkpoint.json", resume=args.resume,
+                             progress=not args.quiet)
+        write_outputs(result, names, c, out, command="emla-cosim compare", seed=args.seed,
+                      scenario=str(scen_t))
+        tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
+        print(f"{c}: tuned with {result.n_evaluations} evaluations, eq 67 = {result.cost:.6g}")
+    for c, g in tuned.items():
+        scn.controller_parameters.setdefault(c, {}).update(g)
+    results = run_scenario(scn, fmu_dir, out, controllers=["drs-blf", "pid"],
+                           progress=not args.quiet)
+    print()
+    print(table(results))
+    return 0
+
+
+def cmd_robustness(args) -> int:
+    import shlex
+
+    from .campaign import run_campaign, write_report
+    from .experiment import ensure_fmus
+    from .scenario import load_scenario
+
+    scenario = args.scenario or _scenario_path("tuning.toml")
+    scn = load_scenario(scenario)
+    _apply_gain_files(scn, args.gains)
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    res = run_campaign(scenario, fmu_dir, samples=args.samples, seed=args.seed,
+                       workers=args.workers, scheduler=args.scheduler,
+                       parameters=scn.controller_parameters)
+    rep = write_report(res, args.out, command="emla-cosim " + " ".join(
+        shlex.quote(a) for a in sys.argv[1:]))
+    print(rep["table"])
+    print(f"summary: {rep['summary']}; per sample: {rep['samples']}; plot: {rep['plot']}")
+    return 0
+
+
+def _scenario_path(name: str) -> Path:
+    local = Path("scenarios") / name
+    if local.exists():
+        return local
+    from .scenario import PACKAGE_SCENARIOS
+
+    return PACKAGE_SCENARIOS / name
 
 
 def cmd_check(args) -> int:
@@ -119,9 +233,58 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=["both", "drs-blf", "pid"], default="both")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
+    p.add_argument("--gains", type=Path, action="append",
+                   help="tuned gains (JSON or .ssv from 'emla-cosim tune'); repeatable")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
+
+    def executor_args(p):
+        p.add_argument("--workers", type=int, default=2, help="local worker processes")
+        p.add_argument("--scheduler", default=None,
+                       help="Dask scheduler address (tcp://host:8786) instead of local workers")
+
+    p = sub.add_parser("tune", help="Jaya-tune the controller gains over FMU parameters")
+    p.add_argument("scenario", nargs="?", type=Path, help="tuning scenario (tuning.toml)")
+    p.add_argument("--controller", choices=["drs-blf", "pid"], default="drs-blf")
+    p.add_argument("--gains", default=None, help="comma-separated gain names (default: all)")
+    p.add_argument("--population", type=int, default=15)
+    p.add_argument("--generations", type=int, default=30)
+    p.add_argument("--seed", type=int, default=1)
+    executor_args(p)
+    p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
+    p.add_argument("--checkpoint", type=Path, default=None)
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=cmd_tune)
+
+    p = sub.add_parser("compare", help="tune both controllers with the same budget, then "
+                                       "run the paper scenario and print the table")
+    p.add_argument("scenario", nargs="?", type=Path)
+    p.add_argument("--tuning-scenario", type=Path, default=None)
+    p.add_argument("--load", type=Path, default=None,
+                   help="folder with drs-blf_gains.json and pid_gains.json: skip tuning")
+    p.add_argument("--population", type=int, default=15)
+    p.add_argument("--generations", type=int, default=30)
+    p.add_argument("--seed", type=int, default=1)
+    executor_args(p)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
+    p.add_argument("-q", "--quiet", action="store_true")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("robustness", help="Monte-Carlo campaign over plant uncertainty")
+    p.add_argument("scenario", nargs="?", type=Path)
+    p.add_argument("--samples", type=int, default=60)
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--gains", type=Path, action="append")
+    executor_args(p)
+    p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness")
+    p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser("check", help="run scenarios and exit non-zero if a criterion fails")
     p.add_argument("scenarios", nargs="+", type=Path)

@@ -116,10 +116,13 @@ def _drop(spec: TuningSpec) -> None:
 
 
 class Executor:
-    """Evaluates a generation's candidates: serial, local processes or Dask."""
+    """Maps a picklable function over items: serial, local processes or Dask.
 
-    def __init__(self, spec: TuningSpec, *, workers: int = 1, scheduler: str | None = None):
-        self.spec = spec
+    Used for tuning candidates and for robustness samples alike.  Results come back in
+    the order of the items.
+    """
+
+    def __init__(self, *, workers: int = 1, scheduler: str | None = None):
         self.kind = "dask" if scheduler else ("processes" if workers > 1 else "serial")
         self._pool = None
         self._client = None
@@ -140,14 +143,13 @@ class Executor:
             self._pool = ProcessPoolExecutor(max_workers=int(workers),
                                              mp_context=get_context("spawn"))
 
-    def __call__(self, candidates) -> list:
-        fn = partial(evaluate, self.spec)
+    def map(self, fn, items) -> list:
+        items = list(items)
         if self._client is not None:
-            futs = self._client.map(fn, [list(map(float, c)) for c in candidates], pure=False)
-            return self._client.gather(futs)
+            return self._client.gather(self._client.map(fn, items, pure=False))
         if self._pool is not None:
-            return list(self._pool.map(fn, [list(map(float, c)) for c in candidates]))
-        return [fn(c) for c in candidates]
+            return list(self._pool.map(fn, items))
+        return [fn(i) for i in items]
 
     def close(self) -> None:
         if self._pool is not None:
@@ -194,10 +196,11 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
         except JayaError as exc:
             raise TuningError(f"--resume: {exc}") from None
     t0 = time.perf_counter()
-    with Executor(spec, workers=workers, scheduler=scheduler) as ex:
+    fn = partial(evaluate, spec)
+    with Executor(workers=workers, scheduler=scheduler) as ex:
         while jaya.generation < generations:
             cands = jaya.ask()
-            jaya.tell(ex(cands))
+            jaya.tell(ex.map(fn, [[float(v) for v in c] for c in cands]))
             if checkpoint is not None:
                 jaya.checkpoint(checkpoint)
             if progress:

@@ -1,0 +1,65 @@
+"""Real-time factor of the paper scenario through the FMU master, and the FMI ceiling.
+
+Runs, in the same process and one after the other:
+  1. the paper scenario (330 s at 1 kHz: QuinticTrajectory + DrsBlfController + EmlaPlant
+     FMUs, load injected by the master, every step recorded);
+  2. two trivial pythonfmu FMUs (first-order lags, tests/fixtures/lag_fmu.py) exchanging
+     two reals through the same master for the same number of steps: the FMI ceiling.
+Prints both real-time factors and their ratio.
+
+    python benchmarks/bench_cosim.py [--seconds 330] [--fmu-dir build/fmus]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import build_fmu  # noqa: E402
+from cosim.experiment import ensure_fmus  # noqa: E402
+from cosim.master import Master  # noqa: E402
+from cosim.scenario import load_scenario  # noqa: E402
+from cosim.system import Component, Connection, SystemDescription  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=330.0)
+    ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
+    args = ap.parse_args()
+    fmu_dir = ensure_fmus(args.fmu_dir)
+    scn = load_scenario(REPO / "scenarios" / "paper.toml")
+    n = int(round(args.seconds / scn.step_size))
+
+    with Master(scn.system(fmu_dir, "drs-blf")) as m:
+        t0 = time.perf_counter()
+        rec = m.run(args.seconds)
+        wall_paper = time.perf_counter() - t0
+    rt_paper = args.seconds / wall_paper
+
+    with tempfile.TemporaryDirectory() as tmp:
+        lag = build_fmu.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp)
+        sysd = SystemDescription(
+            [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
+            [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
+        with Master(sysd) as m:
+            t0 = time.perf_counter()
+            m.run(args.seconds)
+            wall_trivial = time.perf_counter() - t0
+    rt_trivial = args.seconds / wall_trivial
+    print(f"paper scenario ({args.seconds:.0f} s, {n} steps, {len(rec.names)} channels "
+          f"recorded): {wall_paper:6.2f} s wall, {wall_paper / n * 1e6:5.1f} us/step, "
+          f"{rt_paper:5.1f}x real time  (target >= 25x, ambition 40x)")
+    print(f"two trivial pythonfmu FMUs, same master:        {wall_trivial:6.2f} s wall, "
+          f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time")
+    print(f"ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling")
+
+
+if __name__ == "__main__":
+    main()

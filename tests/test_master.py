@@ -1,0 +1,275 @@
+"""The fmpy master: equality with the direct loop, scenarios, check, bad input, aborts."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.archive import ArchiveError, safe_extract
+from cosim.direct_loop import run_direct
+from cosim.errors import CosimError, SimulationAborted
+from cosim.master import Master
+from cosim.recording import Recording
+from cosim.scenario import ScenarioError, load_scenario
+from cosim.system import Component, Connection, SystemDescription, closed_loop
+from emla_controller_fmu import (
+    DrsBlfController,
+    DrsBlfParameters,
+    PidController,
+    PidParameters,
+    QuinticTrajectory,
+    parse_waypoints,
+)
+from plant_model import EmlaParameters, EmlaPlant
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def direct_equivalent(scn, controller):
+    traj = QuinticTrajectory(parse_waypoints(scn.waypoint_text()))
+    cp = scn.controller_parameters.get(controller, {})
+    ctrl = DrsBlfController(DrsBlfParameters(**cp)) if controller == "drs-blf" else \
+        PidController(PidParameters(**cp))
+    plant_kw = {k: v for k, v in scn.plant.items() if k != "x0"}
+    plant = EmlaPlant(EmlaParameters(**plant_kw), x0=scn.plant.get("x0", 0.05))
+    return run_direct(traj, ctrl, plant, scn.load, scn.duration)
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_fmu_cosimulation_equals_direct_loop(fmu_dir, controller):
+    """5 s of the short scenario (offset convergence, start of the stroke), all
+    non-idealities on: every recorded signal agrees to 1e-12."""
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    scn.duration = 5.0
+    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "controller.tau_ref",
+              "controller.i_q_ref", "controller.e_1", "controller.e_3"]
+    with Master(scn.system(fmu_dir, controller), record=record) as m:
+        rec = m.run(scn.duration)
+    d = direct_equivalent(scn, controller)
+    assert len(rec) == len(d["t"]) == 5000
+    np.testing.assert_array_equal(rec["time"], d["t"])
+    for short in ("x", "v", "i_q", "i_d", "x_ref", "v_ref", "u_q", "u_d", "x_true", "v_true",
+                  "tau_m", "tau_ref", "i_q_ref", "e_1", "e_3", "F_L"):
+        np.testing.assert_allclose(rec[short], d[short], rtol=0, atol=1e-12, err_msg=short)
+    assert np.ptp(rec["x_true"]) > 1e-3  # the rod really moved
+
+
+def test_load_fmu_variant_equals_injected_load(fmu_dir):
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    scn.duration = 0.5
+    a = closed_loop(fmu_dir, "pid", plant_parameters=scn.plant,
+                    trajectory_parameters={"waypoints": scn.waypoint_text()},
+                    load=lambda t: 1000.0 * t)
+    b = closed_loop(fmu_dir, "pid", plant_parameters=scn.plant,
+                    trajectory_parameters={"waypoints": scn.waypoint_text()},
+                    load_fmu=True, load_parameters={"profile": "0:0; 1:1000"})
+    with Master(a) as ma, Master(b) as mb:
+        ra, rb = ma.run(0.5), mb.run(0.5)
+    np.testing.assert_allclose(ra["plant.x"], rb["plant.x"], atol=1e-12)
+    np.testing.assert_allclose(ra["plant.F_L"], rb["load.F_L"], atol=1e-12)
+
+
+def test_repeated_runs_reset_and_reproduce(fmu_dir):
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    with Master(scn.system(fmu_dir, "drs-blf")) as m:
+        r1 = m.run(0.3)
+        r2 = m.run(0.3, parameters={"controller": {"epsilon_1": 20.0}})
+        r3 = m.run(0.3)
+    np.testing.assert_array_equal(r1.data, r3.data)
+    assert not np.array_equal(r1["controller.u_q"], r2["controller.u_q"])
+
+
+def test_recording_files_round_trip(fmu_dir, tmp_path):
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    with Master(scn.system(fmu_dir, "pid"), record_every=10) as m:
+        rec = m.run(0.2, output=tmp_path / "r")
+    assert len(rec) == 20
+    a = Recording.load(tmp_path / "r.csv")
+    b = Recording.load(tmp_path / "r.npz")
+    np.testing.assert_array_equal(a.data, rec.data)
+    np.testing.assert_array_equal(b.data, rec.data)
+    assert (tmp_path / "r.csv").read_text().startswith('"time","trajectory.x_ref"')
+    assert b.meta["step_size"] == 1e-3
+
+
+# --- bad input: clear errors before any step ------------------------------------------
+
+def _system(fmu_dir, **kw):
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    return scn.system(fmu_dir, kw.pop("controller", "pid"))
+
+
+def test_missing_fmu(fmu_dir, tmp_path):
+    sysd = _system(fmu_dir)
+    comps = [Component(c.name, tmp_path / "nope.fmu" if c.name == "plant" else c.fmu,
+                       c.parameters) for c in sysd.components]
+    with pytest.raises(CosimError, match=r"component 'plant': .*nope\.fmu: no such file"):
+        Master(SystemDescription(comps, sysd.connections, injections=sysd.injections))
+
+
+def test_corrupt_fmu(fmu_dir, tmp_path):
+    bad = tmp_path / "EmlaPlant.fmu"
+    bad.write_bytes(b"this is not a zip archive")
+    sysd = _system(fmu_dir)
+    comps = [Component(c.name, bad if c.name == "plant" else c.fmu, c.parameters)
+             for c in sysd.components]
+    with pytest.raises(CosimError, match="not a readable ZIP archive"):
+        Master(SystemDescription(comps, sysd.connections, injections=sysd.injections))
+
+
+def test_fmu_lacking_a_connected_variable(fmu_dir):
+    sysd = _system(fmu_dir)
+    cons = list(sysd.connections) + [Connection.parse("plant.w_rotor -> controller.v_ref")]
+    cons = [c for c in cons if str(c) != "trajectory.v_ref -> controller.v_ref"]
+    with pytest.raises(CosimError, match=r"'plant' \(EmlaPlant\.fmu\) has no variable "
+                                         r"'w_rotor'"):
+        Master(SystemDescription(sysd.components, cons, injections=sysd.injections))
+
+
+def test_connection_between_incompatible_units(fmu_dir):
+    sysd = _system(fmu_dir)
+    cons = [c for c in sysd.connections if str(c) != "plant.v -> controller.v"]
+    cons.append(Connection.parse("plant.omega_m -> controller.v"))
+    with pytest.raises(CosimError, match=r"incompatible units 'rad/s' -> 'm/s'"):
+        Master(SystemDescription(sysd.components, cons, injections=sysd.injections))
+
+
+def test_unknown_parameter_name(fmu_dir):
+    sysd = _system(fmu_dir)
+    comps = [Component(c.name, c.fmu, {**c.parameters, "R_stator": 1.0})
+             if c.name == "plant" else c for c in sysd.components]
+    with pytest.raises(CosimError, match=r"'plant': unknown parameter name 'R_stator'"):
+        Master(SystemDescription(comps, sysd.connections, injections=sysd.injections))
+
+
+def test_unwritable_output_folder(fmu_dir, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if os.access(ro, os.W_OK):  # root ignores permission bits: use a file as "folder"
+            ro = tmp_path / "a_file"
+            ro.write_text("x")
+        with Master(_system(fmu_dir)) as m, \
+                pytest.raises(CosimError, match="is not writable"):
+            m.run(0.01, output=ro / "sub" / "rec")
+    finally:
+        (tmp_path / "ro").chmod(0o700)
+
+
+def test_fmu_error_mid_run_names_fmu_call_time_and_keeps_results(fmu_dir, tmp_path):
+    sysd = _system(fmu_dir)
+    sysd.injections[0] = type(sysd.injections[0])(
+        "plant", "F_L", lambda t: float("nan") if t >= 0.25 else 0.0)
+    with Master(sysd) as m, pytest.raises(SimulationAborted) as ei:
+        m.run(0.5, output=tmp_path / "partial")
+    msg = str(ei.value)
+    assert "component 'plant'" in msg and "fmi2DoStep" in msg and "t=0.250000" in msg
+    assert "F_L=nan" in msg                      # the FMU's own log line
+    rec = ei.value.result
+    assert len(rec) == 251 and rec["time"][-1] == pytest.approx(0.25)
+    assert Recording.load(tmp_path / "partial.npz").data.shape == rec.data.shape
+
+
+def test_ctrl_c_keeps_results(fmu_dir, tmp_path):
+    def interrupt(k, n):
+        if k >= 200:
+            raise KeyboardInterrupt
+
+    with Master(_system(fmu_dir)) as m, pytest.raises(SimulationAborted, match="interrupted"):
+        m.run(1.0, progress=interrupt, progress_every=100, output=tmp_path / "ctrlc")
+    assert len(Recording.load(tmp_path / "ctrlc.npz")) == 200
+
+
+def test_archive_entries_that_escape_are_refused(tmp_path):
+    evil = tmp_path / "evil.fmu"
+    with zipfile.ZipFile(evil, "w") as z:
+        z.writestr("modelDescription.xml", "<fmiModelDescription/>")
+        z.writestr("../../outside.txt", "gotcha")
+    with pytest.raises(ArchiveError, match="escapes the extraction folder"):
+        safe_extract(evil, tmp_path / "x")
+    assert not (tmp_path / "outside.txt").exists()
+    absolute = tmp_path / "abs.fmu"
+    with zipfile.ZipFile(absolute, "w") as z:
+        z.writestr("/etc/passwd_copy", "x")
+    with pytest.raises(ArchiveError, match="absolute path"):
+        safe_extract(absolute, tmp_path / "y")
+
+
+def test_xml_entities_are_not_expanded(fmu_dir, tmp_path):
+    bomb = tmp_path / "EmlaPlant.fmu"
+    with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as src, zipfile.ZipFile(bomb, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b"<fmiModelDescription",
+                                    b'<!DOCTYPE x [<!ENTITY a "aaaaaaaaaa">'
+                                    b'<!ENTITY b "&a;&a;&a;&a;&a;">]>\n<fmiModelDescription', 1)
+            dst.writestr(item, data)
+    with pytest.raises(ArchiveError, match="DOCTYPE/ENTITY"):
+        safe_extract(bomb, tmp_path / "z")
+
+
+# --- scenarios and `emla-cosim check` ----------------------------------------------------
+
+def run_cli(*args, cwd=REPO):
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_path):
+    shipped = sorted((REPO / "scenarios").glob("*.toml"))
+    assert {p.name for p in shipped} >= {"paper.toml", "short.toml", "tuning.toml"}
+    r = run_cli("check", *map(str, shipped), "--fmu-dir", str(fmu_dir))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.count("PASS") == 6
+    strict = tmp_path / "strict.toml"
+    text = (REPO / "scenarios" / "short.toml").read_text()
+    strict.write_text(text.replace("max_abs_e1 = 0.010", "max_abs_e1 = 0.0001"))
+    r = run_cli("check", str(strict), "--fmu-dir", str(fmu_dir))
+    assert r.returncode == 1
+    assert "FAIL" in r.stdout and "max_abs_e1 =" in r.stdout and "exceeds the bound 0.0001" \
+        in r.stdout
+
+
+@pytest.mark.parametrize("text,match", [
+    ("duration = 1.0\n[load]\nkind = 'sine'\n", "unknown load kind 'sine'"),
+    ("duration = -1.0\n", "duration=-1.0 must be positive"),
+    ("duration = 1.0\ncontrollers = ['lqr']\n", "unknown controller 'lqr'"),
+    ("duration = 1.0\n[criteria]\nspeed = 1\n", "unknown criterion 'speed'"),
+    ("duration = 1.0\n[trajectory]\nwaypoints = '0:0; 1:x'\n", "waypoints"),
+    ("duration = [\n", "not valid TOML"),
+    ("duration = 1.0005\n", "not a whole number of steps"),
+])
+def test_bad_scenarios(tmp_path, text, match):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(p)
+
+
+def test_cli_reports_errors_without_traceback(tmp_path):
+    r = run_cli("run", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2
+    assert "does not exist" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_copies_of_fmus_are_independent(fmu_dir, tmp_path):
+    """Two masters in one process, different parameters, do not interfere."""
+    other = tmp_path / "fmus2"
+    shutil.copytree(fmu_dir, other)
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    a = scn.system(fmu_dir, "drs-blf")
+    with Master(a) as m1, Master(scn.system(other, "drs-blf")) as m2:
+        r1 = m1.run(0.2)
+        r2 = m2.run(0.2, parameters={"plant": {"seed": 99}})
+        r1b = m1.run(0.2)
+    np.testing.assert_array_equal(r1.data, r1b.data)
+    assert not np.array_equal(r1["plant.v"], r2["plant.v"])
