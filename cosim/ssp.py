@@ -1,0 +1,487 @@
+"""Export a scenario's closed loop as an SSP 1.0 archive (System Structure and Parameterization).
+
+``export_ssp(scenario, controller, fmu_dir, output_path)`` writes one ``.ssp`` (a ZIP) with
+
+* ``SystemStructure.ssd``: the system of ``ssp_system()`` -- the same components (in our
+  master's execution order: trajectory, controller, load, plant), connectors (every
+  input, output and parameter of each FMU, typed, with SI units) and connections that
+  ``cosim.master.Master`` runs; ``Units`` (the FMUs' unit definitions as SI base-unit
+  exponents); ``DefaultExperiment`` (start 0, stop = the scenario's duration) with the
+  step size as an Open Simulation Platform annotation (SSP 1.0 has no stepSize attribute)
+  and an annotation recording our master's algorithm (Gauss-Seidel, order, step);
+* ``resources/<Model>.fmu``: the four FMUs (the load is the LoadProfile FMU, fed with the
+  scenario's load table, so the archive needs no master-side injection);
+* ``parameters/<component>.ssv``: one SSP parameter set per component, all named
+  ``PARAMETER_SET``, bound from the component's ``ParameterBindings``: every parameter
+  value the scenario sets (plant parameters, controller parameters, the trajectory's
+  ``waypoints`` string, the load's ``profile`` string).  Parameters the scenario does not
+  set keep the FMU's start value.  One file per component rather than one file with
+  hierarchical names because ecos applies a component's binding by bare variable name
+  and ignores system-level bindings and ``prefix``.
+
+See docs/ssp.md (contents, how to run it in ecos, agreement with our master).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+from fmpy import read_model_description
+
+from plant_model.load import LoadProfile
+
+from .errors import CosimError
+from .system import SystemDescription, closed_loop
+
+SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+EMLA_NS = "urn:emla-cosim:ssp:1"
+
+#: name of the parameter set in every .ssv (``ecos simulate --parameterSet scenario``)
+PARAMETER_SET = "scenario"
+SSD_NAME = "SystemStructure.ssd"
+OSP_ANNOTATION = "com.opensimulationplatform"
+EMLA_ANNOTATION = "org.emla-cosim.master"
+
+_CONNECTOR_KINDS = {"input": "input", "output": "output", "parameter": "parameter",
+                    "calculatedParameter": "calculatedParameter"}
+_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+# fixed ZIP timestamp: the same scenario and FMUs give a byte-identical archive
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+for _prefix, _uri in (("ssd", SSD_NS), ("ssc", SSC_NS), ("ssv", SSV_NS), ("osp", OSP_NS),
+                      ("emla", EMLA_NS)):
+    # ecos (pugixml) matches element names literally: the prefixes must be exactly these
+    ET.register_namespace(_prefix, _uri)
+
+
+class SspExportError(CosimError):
+    """The SSP archive could not be written (missing FMU, bad parameter, unwritable path)."""
+
+
+def _q(ns: str, tag: str) -> str:
+    return f"{{{ns}}}{tag}"
+
+
+# --- the system that is exported --------------------------------------------------
+
+
+def load_profile_text(load) -> str:
+    """The LoadProfile FMU's ``profile`` string for a scenario's load (None: ``"0:0"``)."""
+    if load is None:
+        return "0:0"
+    if isinstance(load, LoadProfile):
+        points = load.points
+    elif callable(getattr(load, "points", None)):
+        if getattr(load, "time", 1.0) <= 0.0:  # a step at t <= 0 is a constant
+            points = [(0.0, float(load.value))]
+        else:
+            points = load.points()
+    else:
+        raise SspExportError(f"load {load!r} has no point table: cannot feed the LoadProfile "
+                             "FMU")
+    try:
+        return LoadProfile(points).text()
+    except ValueError as exc:
+        raise SspExportError(f"load {getattr(load, 'text', lambda: load)()}: {exc}") from None
+
+
+def ssp_system(scenario, controller: str, fmu_dir) -> SystemDescription:
+    """The closed loop exported by ``export_ssp`` (load as the LoadProfile FMU).
+
+    Run it with ``cosim.master.Master`` to get our master's result for the archive.
+    """
+    return closed_loop(
+        Path(fmu_dir), controller, plant_parameters=dict(scenario.plant),
+        controller_parameters=dict(scenario.controller_parameters.get(controller, {})),
+        trajectory_parameters={"waypoints": scenario.waypoint_text()},
+        load_fmu=True, load_parameters={"profile": load_profile_text(scenario.load)},
+        step_size=scenario.step_size)
+
+
+# --- model descriptions -------------------------------------------------------------
+
+
+def _read_md(component):
+    path = Path(component.fmu)
+    if not path.is_file():
+        raise SspExportError(f"component {component.name!r}: FMU {path} not found (build the "
+                             f"FMUs: python build_fmu.py --dest {path.parent})")
+    try:
+        return read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises plain Exception for bad archives / XML
+        raise SspExportError(f"component {component.name!r}: cannot read {path}: {exc}") \
+            from None
+
+
+def _unit(var) -> str | None:
+    unit = getattr(var, "unit", None)
+    if unit is None and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return unit
+
+
+def _format_value(comp: str, var, value) -> tuple[str, str]:
+    """(SSV type element, value text) for a parameter value of FMU variable *var*."""
+    name = f"{comp}.{var.name}"
+    if var.type == "Real":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SspExportError(f"parameter {name}={value!r}: expected a number")
+        if not math.isfinite(value):
+            raise SspExportError(f"parameter {name}={value!r} is not finite")
+        return "Real", repr(float(value))
+    if var.type == "Integer":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or value != int(value):
+            raise SspExportError(f"parameter {name}={value!r}: expected an integer")
+        if not -2**31 <= int(value) < 2**31:
+            raise SspExportError(f"parameter {name}={value!r} does not fit a 32-bit Integer")
+        return "Integer", str(int(value))
+    if var.type == "Boolean":
+        if not isinstance(value, (bool, int)) or value not in (0, 1):
+            raise SspExportError(f"parameter {name}={value!r}: expected true/false")
+        return "Boolean", "true" if value else "false"
+    if var.type == "String":
+        if not isinstance(value, str):
+            raise SspExportError(f"parameter {name}={value!r}: expected a string")
+        return "String", value
+    raise SspExportError(f"parameter {name}: type {var.type} cannot be exported")
+
+
+def parse_value(type_: str, text: str):
+    """Inverse of the .ssv value formatting (``read_parameter_sets``)."""
+    if type_ == "Real":
+        return float(text)
+    if type_ == "Integer":
+        return int(text)
+    if type_ == "Boolean":
+        return text.strip() in ("true", "1")
+    return text
+
+
+# --- XML ----------------------------------------------------------------------------
+
+
+def _unit_element(parent, unit) -> None:
+    u = ET.SubElement(parent, _q(SSC_NS, "Unit"), name=unit.name)
+    bu = unit.baseUnit
+    attrs = {}
+    if bu is not None:
+        for key in _BASE_UNITS:
+            val = int(getattr(bu, key, 0) or 0)
+            if val:
+                attrs[key] = str(val)
+        factor = float(getattr(bu, "factor", 1.0) or 1.0)
+        offset = float(getattr(bu, "offset", 0.0) or 0.0)
+        if factor != 1.0:
+            attrs["factor"] = repr(factor)
+        if offset != 0.0:
+            attrs["offset"] = repr(offset)
+    ET.SubElement(u, _q(SSC_NS, "BaseUnit"), attrs)
+
+
+def _ssv(component: str, entries: list, units: dict) -> bytes:
+    """SSP 1.0 parameter set: entries = [(name, type, text, unit or None)]."""
+    root = ET.Element(_q(SSV_NS, "ParameterSet"), version="1.0", name=PARAMETER_SET,
+                      description=f"scenario parameter values for component {component}")
+    params = ET.SubElement(root, _q(SSV_NS, "Parameters"))
+    used = []
+    for name, type_, text, unit in entries:
+        p = ET.SubElement(params, _q(SSV_NS, "Parameter"), name=name)
+        attrs = {"value": text}
+        if type_ == "Real" and unit is not None:
+            attrs["unit"] = unit
+            if unit not in used:
+                used.append(unit)
+        ET.SubElement(p, _q(SSV_NS, type_), attrs)
+    if used:
+        uel = ET.SubElement(root, _q(SSV_NS, "Units"))
+        for unit in used:
+            _unit_element(uel, units[unit])
+    return _tostring(root)
+
+
+def _tostring(root) -> bytes:
+    ET.indent(root, space="  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+def _build(scenario, controller: str, system: SystemDescription):
+    """(ssd bytes, {archive path: ssv bytes}, {archive path: FMU file})."""
+    mds = {c.name: _read_md(c) for c in system.components}
+    units = {}
+    for c in system.components:
+        for u in getattr(mds[c.name], "unitDefinitions", None) or []:
+            units.setdefault(u.name, u)
+
+    name = f"emla_{scenario.name}_{controller}"
+    root = ET.Element(_q(SSD_NS, "SystemStructureDescription"), version="1.0", name=name,
+                      generationTool="emla-cosim (cosim.ssp)")
+    if scenario.description:
+        root.set("description", scenario.description)
+    sysel = ET.SubElement(root, _q(SSD_NS, "System"), name="closed_loop",
+                          description=f"{controller} closed loop of scenario {scenario.name}: "
+                          + " -> ".join(c.name for c in system.components))
+    elements = ET.SubElement(sysel, _q(SSD_NS, "Elements"))
+    ssvs, fmus, used_units = {}, {}, []
+    for c in system.components:
+        md = mds[c.name]
+        fmu_path = Path(c.fmu)
+        source = f"resources/{fmu_path.name}"
+        if source in fmus and Path(fmus[source]) != fmu_path:
+            raise SspExportError(f"two different FMUs named {fmu_path.name}")
+        fmus[source] = fmu_path
+        comp = ET.SubElement(elements, _q(SSD_NS, "Component"), name=c.name, source=source,
+                             type="application/x-fmu-sharedlibrary")
+        if md.description:
+            comp.set("description", md.description)
+        connectors = ET.SubElement(comp, _q(SSD_NS, "Connectors"))
+        variables = {}
+        for v in md.modelVariables:
+            kind = _CONNECTOR_KINDS.get(v.causality)
+            if kind is None:
+                continue
+            if v.type not in ("Real", "Integer", "Boolean", "String"):
+                raise SspExportError(f"{c.name}.{v.name}: type {v.type} cannot be exported")
+            variables[v.name] = v
+            con = ET.SubElement(connectors, _q(SSD_NS, "Connector"), name=v.name, kind=kind)
+            if v.description:
+                con.set("description", v.description)
+            attrs = {}
+            unit = _unit(v) if v.type == "Real" else None
+            if unit is not None:
+                attrs["unit"] = unit
+                if unit not in units:
+                    raise SspExportError(f"{c.name}.{v.name}: unit {unit!r} has no "
+                                         f"UnitDefinition in {fmu_path.name}")
+                if unit not in used_units:
+                    used_units.append(unit)
+            ET.SubElement(con, _q(SSC_NS, v.type), attrs)
+        entries = []
+        for pname, value in c.parameters.items():
+            v = variables.get(pname)
+            if v is None or v.causality not in ("parameter", "input"):
+                known = sorted(n for n, vv in variables.items() if vv.causality == "parameter")
+                raise SspExportError(f"component {c.name!r} ({fmu_path.name}) has no parameter "
+                                     f"{pname!r} (parameters: {', '.join(known)})")
+            type_, text = _format_value(c.name, v, value)
+            entries.append((pname, type_, text, _unit(v) if type_ == "Real" else None))
+        # every component gets its (possibly empty) parameter set, so a tool user finds
+        # one place per component to add values
+        ssv_path = f"parameters/{c.name}.ssv"
+        ssvs[ssv_path] = _ssv(c.name, entries, units)
+        bindings = ET.SubElement(comp, _q(SSD_NS, "ParameterBindings"))
+        ET.SubElement(bindings, _q(SSD_NS, "ParameterBinding"), source=ssv_path,
+                      type="application/x-ssp-parameter-set")
+    cons = ET.SubElement(sysel, _q(SSD_NS, "Connections"))
+    for con in system.connections:
+        ET.SubElement(cons, _q(SSD_NS, "Connection"), startElement=con.src,
+                      startConnector=con.src_var, endElement=con.dst, endConnector=con.dst_var)
+    if used_units:
+        uel = ET.SubElement(root, _q(SSD_NS, "Units"))
+        for unit in used_units:
+            _unit_element(uel, units[unit])
+    h = float(system.step_size)
+    de = ET.SubElement(root, _q(SSD_NS, "DefaultExperiment"), startTime="0.0",
+                       stopTime=repr(float(scenario.duration)))
+    anns = ET.SubElement(de, _q(SSD_NS, "Annotations"))
+    osp = ET.SubElement(anns, _q(SSC_NS, "Annotation"), type=OSP_ANNOTATION)
+    alg = ET.SubElement(osp, _q(OSP_NS, "Algorithm"))
+    ET.SubElement(alg, _q(OSP_NS, "FixedStepAlgorithm"), baseStepSize=repr(h))
+    ours = ET.SubElement(anns, _q(SSC_NS, "Annotation"), type=EMLA_ANNOTATION)
+    master = ET.SubElement(ours, _q(EMLA_NS, "Master"), algorithm="gauss-seidel",
+                           stepSize=repr(h), scenario=scenario.name, controller=controller,
+                           parameterSet=PARAMETER_SET)
+    for k, c in enumerate(system.components):
+        ET.SubElement(master, _q(EMLA_NS, "Component"), name=c.name, order=str(k + 1))
+    return _tostring(root), ssvs, fmus
+
+
+# --- writing ------------------------------------------------------------------------
+
+
+def _zipinfo(name: str, compress: int) -> zipfile.ZipInfo:
+    zi = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+    zi.compress_type = compress
+    zi.external_attr = 0o644 << 16
+    return zi
+
+
+def export_ssp(scenario, controller: str, fmu_dir, output_path) -> Path:
+    """Write the scenario's *controller* closed loop as an SSP archive; return its path.
+
+    An existing file is replaced atomically (written to a temporary file in the same
+    folder, then renamed), so a reader never sees a half-written archive.
+    """
+    out = Path(output_path)
+    system = ssp_system(scenario, controller, fmu_dir)
+    ssd, ssvs, fmus = _build(scenario, controller, system)
+    if out.is_dir():
+        raise SspExportError(f"cannot write the SSP to {out}: it is a directory")
+    folder = out.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise SspExportError(f"cannot write the SSP to {out}: {folder} is not a folder (a "
+                             "file is in the way)") from None
+    except OSError as exc:
+        raise SspExportError(f"cannot write the SSP to {out}: cannot create folder {folder} "
+                             f"({exc.strerror or exc})") from None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise SspExportError(f"cannot write the SSP to {out}: folder {folder} is not "
+                             f"writable ({exc.strerror or exc})") from None
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w") as zf:
+            zf.writestr(_zipinfo(SSD_NAME, zipfile.ZIP_DEFLATED), ssd)
+            for path, data in ssvs.items():
+                zf.writestr(_zipinfo(path, zipfile.ZIP_DEFLATED), data)
+            for path, fmu in fmus.items():
+                # FMUs are ZIPs already: store them
+                zf.writestr(_zipinfo(path, zipfile.ZIP_STORED), Path(fmu).read_bytes())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, out)
+    except OSError as exc:
+        _unlink(tmp)
+        raise SspExportError(f"cannot write the SSP to {out}: {exc.strerror or exc}") from None
+    except BaseException:
+        _unlink(tmp)
+        raise
+    return out
+
+
+def _unlink(path) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+# --- what a Jacobi master makes of the archive ------------------------------------
+
+
+def run_jacobi(system: SystemDescription, duration: float, record, *,
+               workdir=None):
+    """Run *system* with ecos 0.7.2's fixed-step (Jacobi) algorithm; return a Recording.
+
+    The reference for third-party runs of the exported archive (docs/ssp.md): per step
+    every component does doStep with the inputs it holds, then all outputs are read, the
+    connections transferred (inputs set) and the outputs read again.  So the plant
+    integrates [t_k, t_k+1] with the controller output read right after the
+    controller's own step k-1 -- a one-step delay on every connection, where our
+    Gauss-Seidel master (``cosim.master``) feeds the plant the command computed from
+    the measurements of t_k.
+
+    ``record``: "component.variable" of Real outputs or inputs.  Row k is t_k = k h,
+    k = 0..N (N = duration / h): outputs as read after the transfer, inputs as set for
+    the step [t_k, t_k+1] -- the values ecos writes to its CSV at iteration k.
+    """
+    import shutil
+
+    import numpy as np
+
+    from .master import FmuComponent
+    from .recording import Recording
+
+    h = float(system.step_size)
+    n = int(round(duration / h))
+    if n < 1 or abs(n * h - duration) > 1e-9 * max(1.0, duration):
+        raise ValueError(f"duration={duration!r} is not a positive whole number of {h} s steps")
+    if system.injections:
+        raise ValueError("run_jacobi needs a system without master-side injections")
+    own = workdir is None
+    work = Path(tempfile.mkdtemp(prefix="emla_jacobi_")) if own else Path(workdir)
+    comps = []
+    try:
+        for c in system.components:
+            comps.append(FmuComponent(c.name, c.fmu, work))
+        by_name = {fc.name: fc for fc in comps}
+        outs = {fc.name: [o for o in sorted(fc.outputs) if fc.vars[o].type == "Real"]
+                for fc in comps}
+        out_vr = {fc.name: [fc.vars[o].valueReference for o in outs[fc.name]] for fc in comps}
+        links = {fc.name: [] for fc in comps}
+        for con in system.connections:
+            links[con.dst].append((by_name[con.dst].var(con.dst_var, causality="input"),
+                                   con.src, outs[con.src].index(con.src_var)))
+        columns = []
+        for item in record:
+            cname, _, vname = str(item).partition(".")
+            fc = by_name.get(cname)
+            if fc is None:
+                raise ValueError(f"record {item!r}: unknown component {cname!r}")
+            v = fc.var(vname)
+            if v.type != "Real" or v.causality not in ("input", "output"):
+                raise ValueError(f"record {item!r}: only Real inputs and outputs")
+            columns.append((cname, vname, v.causality))
+        for fc, c in zip(comps, system.components, strict=True):
+            fc.instantiate()
+            fc.initialize(c.parameters, 0.0, n * h)
+        applied = {fc.name: {} for fc in comps}
+
+        def read():
+            return {fc.name: fc.fmu.getReal(out_vr[fc.name]) if out_vr[fc.name] else []
+                    for fc in comps}
+
+        def transfer(y):
+            for fc in comps:
+                ins = links[fc.name]
+                if ins:
+                    vals = [y[src][i] for _, src, i in ins]
+                    fc.fmu.setReal([v.valueReference for v, _, _ in ins], vals)
+                    applied[fc.name] = {v.name: val for (v, _, _), val in zip(ins, vals,
+                                                                              strict=True)}
+
+        def row(t, y):
+            r = [t]
+            for cname, vname, causality in columns:
+                r.append(applied[cname][vname] if causality == "input"
+                         else y[cname][outs[cname].index(vname)])
+            return r
+
+        transfer(read())
+        y = read()
+        data = [row(0.0, y)]
+        for k in range(n):
+            t = k * h
+            for fc in comps:
+                fc.call(f"fmi2DoStep(t={t:.6f})", lambda fc=fc, t=t: fc.fmu.doStep(t, h), t)
+            transfer(read())
+            y = read()
+            data.append(row((k + 1) * h, y))
+    finally:
+        for fc in comps:
+            fc.close()
+        if own:
+            shutil.rmtree(work, ignore_errors=True)
+    return Recording(["time", *[f"{c}.{v}" for c, v, _ in columns]], np.array(data),
+                     {"algorithm": "jacobi (ecos 0.7.2 fixed_step_algorithm)",
+                      "step_size": h, "n_steps": n})
+
+
+# --- reading back -------------------------------------------------------------------
+
+
+def read_parameter_sets(ssp_path) -> dict[str, dict]:
+    """{component: {parameter: value}} from the archive's bound .ssv files (typed)."""
+    ns = {"ssd": SSD_NS, "ssv": SSV_NS}
+    result = {}
+    with zipfile.ZipFile(ssp_path) as zf:
+        root = ET.fromstring(zf.read(SSD_NAME))
+        for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", ns):
+            values = {}
+            for b in comp.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", ns):
+                ps = ET.fromstring(zf.read(b.get("source")))
+                for p in ps.iterfind("ssv:Parameters/ssv:Parameter", ns):
+                    (typed,) = list(p)
+                    type_ = typed.tag.rpartition("}")[2]
+                    values[p.get("name")] = parse_value(type_, typed.get("value"))
+            result[comp.get("name")] = values
+    return result

@@ -1,0 +1,191 @@
+#!/usr/bin/env python3
+"""Run an SSP archive (``emla-cosim export-ssp``) in the native ecos host; write a CSV.
+
+    python tools/native_host/run_ssp_ecos.py SYSTEM.ssp --output out.csv \
+        [--stop-time T] [--step H] [--var plant.x --var controller.u_q ...] \
+        [--parameter-set scenario]
+
+ecos (PyPI ``ecospy`` 0.7.2, installed by ``run_native.install()``) reads the SSP
+itself: components, connections and the parameter set named ``--parameter-set``
+(default ``scenario``, the name ``cosim.ssp`` gives every .ssv).  This script only
+picks the stop time and step (default: the archive's DefaultExperiment stopTime and
+its OSP ``FixedStepAlgorithm baseStepSize`` annotation), writes an ecos CSV config
+for the requested variables (default: every output connector of every component),
+runs
+
+    LD_PRELOAD=<libpython> ecos simulate --path SYSTEM.ssp --stepSize H \
+        --stopTime <N*H + H/2> --parameterSet scenario --csvConfig csv.xml --noParallel
+
+and converts ecos' CSV to ``time,<component>.<variable>,...`` with rows at
+t = k*H, k = 0..N (time from ecos' iteration counter).
+
+ecos 0.7.2 quirks (see run_native.py and docs/ssp.md): values are printed with 6
+decimals; the run stops one step short of --stopTime (hence the half step); the
+master algorithm is Jacobi (every component steps with the inputs transferred after
+the previous step), not our master's Gauss-Seidel order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import run_native  # noqa: E402
+from run_native import NativeHostError  # noqa: E402
+
+sys.path.pop(0)
+
+SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+CSV_NS = "http://github.com/Ecos-platform/libecos/resources/schema/CsvConfig"
+_NS = {"ssd": SSD_NS, "ssc": SSC_NS, "osp": OSP_NS}
+
+__all__ = ["NativeHostError", "ssp_info", "run", "main"]
+
+
+def ssp_info(ssp) -> dict:
+    """stop_time, step (None when absent) and outputs ["comp.var", ...] of an SSP archive."""
+    try:
+        with zipfile.ZipFile(ssp) as zf:
+            root = ET.fromstring(zf.read("SystemStructure.ssd"))
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as exc:
+        raise NativeHostError(f"{ssp}: not a readable SSP archive ({exc})") from None
+    de = root.find("ssd:DefaultExperiment", _NS)
+    stop = de.get("stopTime") if de is not None else None
+    step = None
+    if de is not None:
+        fs = de.find("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", _NS)
+        if fs is not None and fs.get("baseStepSize"):
+            step = float(fs.get("baseStepSize"))
+    outputs = []
+    for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", _NS):
+        for con in comp.iterfind("ssd:Connectors/ssd:Connector", _NS):
+            if con.get("kind") == "output" and con.find("ssc:Real", _NS) is not None:
+                outputs.append(f"{comp.get('name')}.{con.get('name')}")
+    return {"stop_time": None if stop is None else float(stop), "step": step,
+            "outputs": outputs}
+
+
+def _csv_config(variables: list[str]) -> bytes:
+    ET.register_namespace("ecos", CSV_NS)
+    root = ET.Element(f"{{{CSV_NS}}}CsvConfig", decimationFactor="1")
+    comps = ET.SubElement(root, f"{{{CSV_NS}}}components")
+    by_comp: dict[str, list[str]] = {}
+    for v in variables:
+        comp, _, name = v.partition(".")
+        by_comp.setdefault(comp, []).append(name)
+    for comp, names in by_comp.items():
+        c = ET.SubElement(comps, f"{{{CSV_NS}}}component", name=comp)
+        for n in names:
+            ET.SubElement(c, f"{{{CSV_NS}}}variable", name=n)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
+        step: float | None = None, parameter_set: str = "scenario",
+        timeout: float = 1800.0, log_level: str = "info") -> Path:
+    """Simulate the SSP archive *ssp* in ecos; write ``output_csv``; return its path."""
+    ssp, output_csv = Path(ssp).resolve(), Path(output_csv)
+    info = ssp_info(ssp)
+    stop_time = info["stop_time"] if stop_time is None else float(stop_time)
+    step = (info["step"] or 0.001) if step is None else float(step)
+    if stop_time is None:
+        raise NativeHostError(f"{ssp} has no DefaultExperiment stopTime: give --stop-time")
+    n_steps = int(round(stop_time / step))
+    if n_steps < 1 or not math.isclose(n_steps * step, stop_time, rel_tol=1e-9,
+                                       abs_tol=1e-12):
+        raise NativeHostError(f"stop time {stop_time} is not a positive multiple of the step "
+                              f"{step}")
+    variables = list(info["outputs"] if variables is None else variables)
+    for v in variables:
+        if "." not in v:
+            raise NativeHostError(f"variable {v!r} is not 'component.variable'")
+    ecos = run_native.install()
+    with tempfile.TemporaryDirectory(prefix="ecos_ssp_") as tmp:
+        work = Path(tmp)
+        cfg = work / "csv_config.xml"
+        cfg.write_bytes(_csv_config(variables))
+        cmd = [
+            str(ecos), "simulate",
+            "--path", str(ssp),
+            "--stepSize", repr(step),
+            # ecos stops one step short of --stopTime: ask for half a step more
+            "--stopTime", repr(n_steps * step + step / 2),
+            "--parameterSet", parameter_set,
+            "--csvConfig", str(cfg),
+            "--noParallel",
+            "--logLevel", log_level,
+        ]  # fmt: skip
+        r = subprocess.run(cmd, cwd=work, env=run_native.host_env(), capture_output=True,
+                           text=True, timeout=timeout)
+        if r.returncode != 0:
+            raise NativeHostError(
+                f"ecos failed (rc={r.returncode}):\n{' '.join(cmd)}\n"
+                + "\n".join(r.stdout.splitlines()[-40:]) + f"\n{r.stderr}")
+        csvs = sorted(work.glob("*.csv"))
+        if len(csvs) != 1:
+            raise NativeHostError(f"expected one CSV from ecos, found {csvs}\n{r.stdout}")
+        _convert(csvs[0], output_csv, variables, step, n_steps, r.stdout)
+    return output_csv
+
+
+def _convert(src: Path, dst: Path, variables: list[str], step: float, n_steps: int,
+             log: str) -> None:
+    with open(src, newline="") as fh:
+        rows = [[c.strip() for c in r] for r in csv.reader(fh) if r]
+    header = rows[0]
+    index = {}
+    for i, h in enumerate(header[2:], start=2):
+        inst, _, rest = h.partition("::")
+        index[f"{inst}.{rest.rsplit('[', 1)[0]}"] = i
+    missing = [v for v in variables if v not in index]
+    if missing:
+        raise NativeHostError(f"ecos did not log {missing} (logged: {sorted(index)})\n"
+                              + "\n".join(log.splitlines()[-20:]))
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    got = 0
+    with open(dst, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["time", *variables])
+        for r in rows[1:]:
+            k = int(r[0])  # iteration counter; ecos' time column has only 6 digits
+            if k > n_steps:
+                break
+            w.writerow([f"{k * step:.12g}"] + [r[index[v]] for v in variables])
+            got += 1
+    if got != n_steps + 1:
+        raise NativeHostError(f"ecos produced {got} rows, expected {n_steps + 1}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("ssp", help="SSP archive (.ssp)")
+    ap.add_argument("--output", "-o", required=True, help="output CSV")
+    ap.add_argument("--stop-time", type=float, help="default: DefaultExperiment stopTime")
+    ap.add_argument("--step", type=float, help="default: the archive's baseStepSize or 0.001")
+    ap.add_argument("--var", action="append", metavar="COMPONENT.VARIABLE",
+                    help="variable to write (repeatable; default: every Real output)")
+    ap.add_argument("--parameter-set", default="scenario")
+    ap.add_argument("--log-level", default="info")
+    args = ap.parse_args(argv)
+    try:
+        out = run(args.ssp, args.output, variables=args.var, stop_time=args.stop_time,
+                  step=args.step, parameter_set=args.parameter_set, log_level=args.log_level)
+    except (NativeHostError, subprocess.TimeoutExpired) as exc:
+        print(f"run_ssp_ecos: {exc}", file=sys.stderr)
+        return 1
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
