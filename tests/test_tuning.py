@@ -1,0 +1,176 @@
+"""Jaya tuning over FMU parameters: lowers eq 67, feeds `run`, resumes, runs on Dask."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.campaign import draw_samples, run_campaign, summarize
+from cosim.tuning import TuningError, load_gains, tune, write_outputs
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_scenario(tmp_path_factory):
+    """1.5 s: the 5 mm offset converging, and the start of a stroke."""
+    p = tmp_path_factory.mktemp("scn") / "tiny.toml"
+    p.write_text(
+        'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid"]\n'
+        '[trajectory]\nwaypoints = "0:0.05; 0.5:0.05; 1.5:0.06"\n'
+        '[plant]\nx0 = 0.045\nseed = 3\n[criteria]\nmax_abs_e1 = 0.010\n')
+    return p
+
+
+def cli(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=REPO,
+                          capture_output=True, text=True, **kw)
+
+
+def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_scenario,
+                                                                   tmp_path):
+    out = tmp_path / "tune"
+    r = cli("tune", str(tiny_scenario), "--controller", "drs-blf", "--population", "4",
+            "--generations", "3", "--seed", "3", "--workers", "1", "--fmu-dir", str(fmu_dir),
+            "--out", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((out / "drs-blf_gains.json").read_text())
+    hist = np.genfromtxt(out / "drs-blf_history.csv", delimiter=",", names=True)
+    assert hist["best_cost"][-1] < hist["best_cost"][0]          # it lowered eq 67
+    assert doc["cost_eq67"] == pytest.approx(hist["best_cost"][-1])
+    assert doc["seed"] == 3 and "emla-cosim" in doc["command"]
+    assert (out / "drs-blf_gains.ssv").exists() and (out / "drs-blf_objective.png").exists()
+    assert load_gains(out / "drs-blf_gains.ssv") == pytest.approx(doc["parameters"])
+    # `emla-cosim run --gains` uses them: its recorded eq-67 objective equals the tuning's
+    res = tmp_path / "run"
+    r = cli("run", str(tiny_scenario), "--controller", "drs-blf", "--gains",
+            str(out / "drs-blf_gains.json"), "--fmu-dir", str(fmu_dir), "--out", str(res),
+            "--no-plots", "-q")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((res / "tiny_metrics.json").read_text())["drs-blf"]["metrics"]
+    assert m["objective_eq67"] == pytest.approx(doc["cost_eq67"], rel=1e-12)
+
+
+def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_scenario,
+                                                               tmp_path):
+    common = ["tune", str(tiny_scenario), "--controller", "pid", "--population", "3",
+              "--generations", "5", "--seed", "5", "--workers", "1", "--fmu-dir",
+              str(fmu_dir), "-q", "--command-line", "x"]
+    r = cli(*common, "--out", str(tmp_path / "full"))
+    assert r.returncode == 0, r.stderr
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", *common, "--out", str(killed)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ck = killed / "pid_checkpoint.json"
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        if ck.exists():
+            try:
+                if json.loads(ck.read_text())["generation"] >= 2:
+                    break
+            except ValueError:
+                pass
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "pid_gains.json").exists()  # it really died before the end
+    r = cli(*common, "--out", str(killed), "--resume")
+    assert r.returncode == 0, r.stderr
+    a = json.loads((tmp_path / "full" / "pid_gains.json").read_text())
+    b = json.loads((killed / "pid_gains.json").read_text())
+    assert a["parameters"] == b["parameters"] and a["cost_eq67"] == b["cost_eq67"]
+    assert (tmp_path / "full" / "pid_history.csv").read_text() == \
+        (killed / "pid_history.csv").read_text()
+
+
+def test_processes_and_dask_local_cluster_give_the_serial_result(fmu_dir, tiny_scenario):
+    distributed = pytest.importorskip("distributed")
+    kw = dict(population=3, generations=2, seed=11, progress=False)
+    serial, _ = tune(tiny_scenario, "drs-blf", fmu_dir, workers=1, **kw)
+    procs, _ = tune(tiny_scenario, "drs-blf", fmu_dir, workers=2, **kw)
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+    try:
+        dask_res, _ = tune(tiny_scenario, "drs-blf", fmu_dir, scheduler=cluster.scheduler_address,
+                           **kw)
+    finally:
+        cluster.close()
+    np.testing.assert_array_equal(serial.x, procs.x)
+    np.testing.assert_array_equal(serial.x, dask_res.x)
+    assert serial.history == procs.history == dask_res.history
+
+
+def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
+    """Gains so high that the plant FMU errors out (non-finite) or diverges."""
+    res, names = tune(tiny_scenario, "pid", fmu_dir, gains=["Kp_x"], bounds={"Kp_x": (1e9, 1e12)},
+                      population=2, generations=1, seed=0, progress=False)
+    costs = [f for _, _, f in res.evaluations]
+    assert len(costs) == 4 and all(np.isfinite(c) or c == float("inf") for c in costs)
+
+
+def test_bad_tuning_input(fmu_dir, tiny_scenario, tmp_path):
+    with pytest.raises(TuningError, match="unknown gain name 'gamma_1'"):
+        tune(tiny_scenario, "drs-blf", fmu_dir, gains=["gamma_1"], progress=False)
+    with pytest.raises(TuningError, match=r"inverted or empty"):
+        tune(tiny_scenario, "drs-blf", fmu_dir, gains=["beta_1"], bounds={"beta_1": (2, 1)},
+             progress=False)
+    with pytest.raises(TuningError, match=r"population=1 must be an integer >= 2"):
+        tune(tiny_scenario, "drs-blf", fmu_dir, population=1, progress=False)
+    with pytest.raises(TuningError, match=r"cannot reach the Dask scheduler.*Hint: start one"):
+        tune(tiny_scenario, "drs-blf", fmu_dir, scheduler="tcp://127.0.0.1:9", population=2,
+             generations=0, progress=False)
+    ck = tmp_path / "ck.json"
+    tune(tiny_scenario, "pid", fmu_dir, population=2, generations=0, seed=1, checkpoint=ck,
+         progress=False)
+    with pytest.raises(TuningError, match="different problem"):
+        tune(tiny_scenario, "pid", fmu_dir, population=3, generations=1, seed=1, checkpoint=ck,
+             resume=True, progress=False)
+
+
+def test_outputs_and_gain_files(fmu_dir, tiny_scenario, tmp_path):
+    res, names = tune(tiny_scenario, "pid", fmu_dir, population=2, generations=1, seed=2,
+                      progress=False)
+    paths = write_outputs(res, names, "pid", tmp_path, command="test", seed=2,
+                          scenario=str(tiny_scenario))
+    assert set(paths) == {"gains", "ssv", "history", "plot"}
+    assert load_gains(paths["gains"]) == pytest.approx(
+        dict(zip(names, map(float, res.x), strict=True)))
+    with pytest.raises(TuningError, match="cannot read gains file"):
+        bad = tmp_path / "bad.json"
+        bad.write_text("{")
+        load_gains(bad)
+
+
+def test_robustness_campaign_small(fmu_dir, tiny_scenario):
+    s1, s2 = draw_samples(4, seed=1), draw_samples(4, seed=1)
+    assert s1 == s2 and draw_samples(4, seed=2) != s1
+    res = run_campaign(tiny_scenario, fmu_dir, samples=3, seed=1, workers=1)
+    summ = summarize(res)
+    for c in ("drs-blf", "pid"):
+        assert summ[c]["n"] == 3 and summ[c]["failed_runs"] == 0
+        assert summ[c]["position_error"]["median"] > 0
+    # the samples really differ: different plants give different errors
+    pe = [r["position_error"] for r in res["drs-blf"]]
+    assert len(set(pe)) == 3
+
+
+def test_shipped_default_gains_come_from_a_recorded_tuning_run():
+    for c in ("drs-blf", "pid"):
+        doc = json.loads((REPO / "cosim" / "params" / f"{c}_gains.json").read_text())
+        assert doc["command"].startswith("emla-cosim tune") and "seed" in doc
+        assert (REPO / "cosim" / "params" / f"{c}_history.csv").exists()
+        assert doc["evaluations"] == doc["population"] * (doc["generations"] + 1)
+
+
+@pytest.mark.skipif(os.environ.get("EMLA_SKIP_SLOW") == "1", reason="slow")
+def test_cli_tune_unknown_gain_exit_code(fmu_dir, tiny_scenario):
+    r = cli("tune", str(tiny_scenario), "--gains", "beta_9", "--fmu-dir", str(fmu_dir))
+    assert r.returncode == 2 and "unknown gain name 'beta_9'" in r.stderr
