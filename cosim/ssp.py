@@ -215,6 +215,11 @@ def _tostring(root) -> bytes:
 
 def _build(scenario, controller: str, system: SystemDescription):
     """(ssd bytes, {archive path: ssv bytes}, {archive path: FMU file})."""
+    missing = [Path(c.fmu).name for c in system.components if not Path(c.fmu).is_file()]
+    if missing:
+        folder = Path(system.components[0].fmu).parent
+        raise SspExportError(f"FMU(s) {', '.join(missing)} not found in {folder} (build them: "
+                             f"python build_fmu.py --dest {folder})")
     mds = {c.name: _read_md(c) for c in system.components}
     units = {}
     for c in system.components:
@@ -485,3 +490,52 @@ def read_parameter_sets(ssp_path) -> dict[str, dict]:
                     values[p.get("name")] = parse_value(type_, typed.get("value"))
             result[comp.get("name")] = values
     return result
+
+
+# --- standalone parameter sets (tuning outputs) -------------------------------------
+
+
+def write_parameter_set(path, component: str, values: dict) -> Path:
+    """A standalone SSP 1.0 .ssv with ``values`` for ``component`` (types from the values).
+
+    ``emla-cosim tune`` writes its best gains this way; ``emla-cosim run --gains`` and
+    ``export-ssp --gains`` read it back with ``read_parameter_set``.
+    """
+    entries = []
+    for name, v in values.items():
+        if isinstance(v, bool):
+            entries.append((name, "Boolean", "true" if v else "false", None))
+        elif isinstance(v, int):
+            entries.append((name, "Integer", str(v), None))
+        elif isinstance(v, float):
+            if not math.isfinite(v):
+                raise SspExportError(f"parameter {component}.{name}={v!r} is not finite")
+            entries.append((name, "Real", repr(v), None))
+        elif isinstance(v, str):
+            entries.append((name, "String", v, None))
+        else:
+            raise SspExportError(f"parameter {component}.{name}={v!r}: unsupported type")
+    path = Path(path)
+    path.write_bytes(_ssv(component, entries, {}))
+    return path
+
+
+def read_parameter_set(path) -> dict:
+    """{parameter: value} of a standalone .ssv (DOCTYPE/entities refused, never expanded)."""
+    from .archive import check_xml_bytes
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise CosimError(f"cannot read parameter set {path}: {exc}") from None
+    check_xml_bytes(path, path.name, data)
+    try:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
+        raise CosimError(f"parameter set {path} is not valid XML: {exc}") from None
+    values = {}
+    for p in root.iterfind(f"{{{SSV_NS}}}Parameters/{{{SSV_NS}}}Parameter"):
+        (typed,) = list(p)
+        values[p.get("name")] = parse_value(typed.tag.rpartition("}")[2], typed.get("value"))
+    return values

@@ -1,0 +1,397 @@
+"""SSP export (cosim.ssp): schema validity (fmpy), archive contents, parameter round trip,
+error handling, and the archive run by third-party masters (ecos CLI, libcosim) against
+our master.  Tolerances and their reasons: docs/ssp.md."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+import build_fmu  # noqa: E402
+from cosim import ssp  # noqa: E402
+from cosim.master import Master  # noqa: E402
+from cosim.scenario import StepLoad, TableLoad, load_scenario  # noqa: E402
+from cosim.ssp import (  # noqa: E402
+    PARAMETER_SET,
+    SspExportError,
+    export_ssp,
+    load_profile_text,
+    read_parameter_sets,
+    run_jacobi,
+    ssp_system,
+)
+from plant_model.load import LoadProfile  # noqa: E402
+
+H = 1e-3
+DURATION = 4.0
+NS = {"ssd": ssp.SSD_NS, "ssc": ssp.SSC_NS, "ssv": ssp.SSV_NS, "osp": ssp.OSP_NS,
+      "emla": ssp.EMLA_NS}
+MODELS = {"drs-blf": "DrsBlfController", "pid": "PidController"}
+
+# ecos 0.7.2 prints values with std::to_string: 6 decimals, so |error| <= 5e-7
+PRINT_TOL = 5.1e-7
+# ecos (Jacobi) vs our master (Gauss-Seidel) on the rod position, this scenario: docs/ssp.md
+POSITION_TOL = 3e-3  # m (measured: 1.6 mm DRS-BLF, 1.0 mm PID)
+
+
+def _skip_or_fail(reason: str) -> None:
+    """Skip on a developer machine without the host; in CI (.ci/run installs it) fail."""
+    if os.environ.get("CI"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    dest = tmp_path_factory.mktemp("fmus")
+    assert build_fmu.main(["--dest", str(dest)]) == 0
+    return dest
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    """scenarios/short.toml cut to 4 s with a 5 cm move from 1 s to 3 s, the 25 kN load
+    step at 2 s, and parameters of every FMU type set away from their defaults (Real,
+    Integer, Boolean, String)."""
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    cparams = {c: dict(v) for c, v in scn.controller_parameters.items()}
+    cparams["drs-blf"].update({"rho_1": 0.012})
+    cparams["pid"].update({"Kp_x": 22000.0})
+    return dataclasses.replace(
+        scn, duration=DURATION, load=StepLoad(2.0, 25000.0),
+        waypoints="0:0.05; 1:0.05; 3:0.1; 4:0.1",
+        plant={**scn.plant, "seed": 3, "x_bits": 16, "quantize_x": True, "x_noise": 2e-6},
+        controller_parameters=cparams)
+
+
+@pytest.fixture(scope="module")
+def archive(fmu_dir, scenario, tmp_path_factory):
+    return export_ssp(scenario, "drs-blf", fmu_dir,
+                      tmp_path_factory.mktemp("ssp") / "closed_loop.ssp")
+
+
+def _ssd(path) -> ET.Element:
+    with zipfile.ZipFile(path) as zf:
+        return ET.fromstring(zf.read("SystemStructure.ssd"))
+
+
+# --- validity and contents ------------------------------------------------------------
+
+
+def test_fmpy_read_ssd_validates(archive):
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+
+    ssd = read_ssd(str(archive), validate=True)  # raises on any schema violation
+    assert ssd.version == "1.0"
+    comps = ssd.system.elements
+    assert [c.name for c in comps] == ["trajectory", "controller", "load", "plant"]
+    assert [c.source for c in comps] == [
+        "resources/QuinticTrajectory.fmu", "resources/DrsBlfController.fmu",
+        "resources/LoadProfile.fmu", "resources/EmlaPlant.fmu"]
+    assert len(ssd.system.connections) == 9
+    for c in comps:
+        (binding,) = c.parameterBindings
+        assert binding.source == f"parameters/{c.name}.ssv"
+        (pset,) = binding.parameterValues  # fmpy read (and schema-validated) the .ssv
+        assert pset.name == PARAMETER_SET
+        read_ssv(str(archive), resource=binding.source, validate=True)
+
+
+def test_archive_contents(archive, fmu_dir):
+    with zipfile.ZipFile(archive) as zf:
+        names = set(zf.namelist())
+        assert names == {
+            "SystemStructure.ssd",
+            *(f"parameters/{c}.ssv" for c in ("trajectory", "controller", "load", "plant")),
+            *(f"resources/{m}.fmu" for m in ("QuinticTrajectory", "DrsBlfController",
+                                             "LoadProfile", "EmlaPlant"))}
+        for m in ("QuinticTrajectory", "DrsBlfController", "LoadProfile", "EmlaPlant"):
+            assert zf.read(f"resources/{m}.fmu") == (fmu_dir / f"{m}.fmu").read_bytes()
+        assert zf.testzip() is None
+
+
+def test_ssd_connectors_connections_units_and_experiment(archive, fmu_dir, scenario):
+    from fmpy import read_model_description
+
+    root = _ssd(archive)
+    system = ssp_system(scenario, "drs-blf", fmu_dir)
+    units = {u.get("name") for u in root.iterfind("ssd:Units/ssc:Unit", NS)}
+    for comp, c in zip(root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS),
+                       system.components, strict=True):
+        md = read_model_description(str(c.fmu))
+        expected = [(v.name, v.causality, v.type, getattr(v, "unit", None))
+                    for v in md.modelVariables if v.causality in ("input", "output",
+                                                                  "parameter")]
+        got = []
+        for con in comp.iterfind("ssd:Connectors/ssd:Connector", NS):
+            (typ,) = list(con)
+            got.append((con.get("name"), con.get("kind"), typ.tag.rpartition("}")[2],
+                        typ.get("unit")))
+        assert got == expected
+        for _, _, _, unit in got:
+            assert unit is None or unit in units
+    plant = root.find("ssd:System/ssd:Elements/ssd:Component[@name='plant']", NS)
+    x = plant.find("ssd:Connectors/ssd:Connector[@name='x']", NS)
+    assert (x.get("kind"), x.find("ssc:Real", NS).get("unit")) == ("output", "m")
+    metre = root.find("ssd:Units/ssc:Unit[@name='m']/ssc:BaseUnit", NS)
+    assert metre.attrib == {"m": "1"}
+    cons = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+             c.get("endConnector"))
+            for c in root.iterfind("ssd:System/ssd:Connections/ssd:Connection", NS)]
+    assert cons == [(c.src, c.src_var, c.dst, c.dst_var) for c in system.connections]
+    assert ("load", "F_L", "plant", "F_L") in cons
+    de = root.find("ssd:DefaultExperiment", NS)
+    assert float(de.get("startTime")) == 0.0 and float(de.get("stopTime")) == DURATION
+    fs = de.find("ssd:Annotations/ssc:Annotation[@type='com.opensimulationplatform']/"
+                 "osp:Algorithm/osp:FixedStepAlgorithm", NS)
+    assert float(fs.get("baseStepSize")) == H
+    master = de.find("ssd:Annotations/ssc:Annotation/emla:Master", NS)
+    assert master.get("algorithm") == "gauss-seidel"
+    assert [c.get("name") for c in master] == ["trajectory", "controller", "load", "plant"]
+
+
+def test_ssv_values_round_trip(archive, scenario, fmu_dir):
+    got = read_parameter_sets(archive)
+    assert got == {
+        "trajectory": {"waypoints": scenario.waypoint_text()},
+        "controller": scenario.controller_parameters["drs-blf"],
+        "load": {"profile": LoadProfile(scenario.load.points()).text()},
+        "plant": scenario.plant,
+    }
+    assert got["plant"]["quantize_x"] is True and type(got["plant"]["seed"]) is int
+    # exactly what our master sets
+    system = ssp_system(scenario, "drs-blf", fmu_dir)
+    assert got == {c.name: c.parameters for c in system.components}
+    # the .ssv units name the FMU's units
+    with zipfile.ZipFile(archive) as zf:
+        ps = ET.fromstring(zf.read("parameters/plant.ssv"))
+    x0 = ps.find("ssv:Parameters/ssv:Parameter[@name='x0']/ssv:Real", NS)
+    assert x0.get("unit") == "m"
+    assert ps.find("ssv:Units/ssc:Unit[@name='m']", NS) is not None
+
+
+@pytest.mark.parametrize("name", ["paper", "short"])
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_packaged_scenarios_export_and_validate(name, controller, fmu_dir, tmp_path):
+    from fmpy.ssp.ssd import read_ssd
+
+    scn = load_scenario(REPO / "scenarios" / f"{name}.toml")
+    path = export_ssp(scn, controller, fmu_dir, tmp_path / f"{name}.ssp")
+    ssd = read_ssd(str(path), validate=True)
+    assert ssd.system.elements[1].source == f"resources/{MODELS[controller]}.fmu"
+    values = read_parameter_sets(path)
+    assert values["controller"] == scn.controller_parameters[controller]
+    assert values["load"]["profile"] == load_profile_text(scn.load)
+    de = _ssd(path).find("ssd:DefaultExperiment", NS)
+    assert float(de.get("stopTime")) == scn.duration
+
+
+def test_load_profile_text():
+    assert load_profile_text(None) == "0:0"
+    step = StepLoad(10.0, 25000.0)
+    assert LoadProfile(load_profile_text(step)).points == tuple(step.points())
+    prof = LoadProfile(load_profile_text(step))
+    for t in (0.0, 9.999, 10.0, 10.001, 20.0):
+        assert prof(t) == step(t)
+    table = TableLoad([(0, 0), (165, 0), (166, 25000)])
+    assert load_profile_text(table) == "0.0:0.0; 165.0:0.0; 166.0:25000.0"
+    assert LoadProfile(load_profile_text(StepLoad(0.0, 5.0, before=1.0)))(0.0) == 5.0
+
+
+def test_export_is_deterministic_and_overwrites(fmu_dir, scenario, tmp_path):
+    out = tmp_path / "a.ssp"
+    export_ssp(scenario, "pid", fmu_dir, out)
+    first = out.read_bytes()
+    assert export_ssp(scenario, "pid", fmu_dir, tmp_path / "b.ssp").read_bytes() == first
+    longer = dataclasses.replace(scenario, duration=8.0)
+    assert export_ssp(longer, "pid", fmu_dir, out) == out  # replaced, not refused
+    assert out.read_bytes() != first
+    assert float(_ssd(out).find("ssd:DefaultExperiment", NS).get("stopTime")) == 8.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.ssp", "b.ssp"]  # no temp files
+    assert out.stat().st_mode & 0o777 == 0o644
+
+
+# --- errors -----------------------------------------------------------------------------
+
+
+def test_export_to_unwritable_folder_is_a_clear_error(fmu_dir, scenario, tmp_path,
+                                                      monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(SspExportError, match=r"is not a folder"):
+        export_ssp(scenario, "pid", fmu_dir, blocker / "out.ssp")
+    with pytest.raises(SspExportError, match=r"it is a directory"):
+        export_ssp(scenario, "pid", fmu_dir, tmp_path)
+    ro = tmp_path / "readonly"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        if os.geteuid() == 0:  # root writes anywhere: make the temp file creation fail
+            def denied(*a, **k):
+                raise PermissionError(13, "Permission denied")
+            monkeypatch.setattr(ssp.tempfile, "mkstemp", denied)
+        with pytest.raises(SspExportError,
+                           match=r"folder .*readonly is not writable \(Permission denied\)"):
+            export_ssp(scenario, "pid", fmu_dir, ro / "out.ssp")
+    finally:
+        ro.chmod(0o755)
+    assert not (ro / "out.ssp").exists()
+
+
+def test_failed_write_keeps_the_old_archive(fmu_dir, scenario, tmp_path, monkeypatch):
+    out = tmp_path / "keep.ssp"
+    export_ssp(scenario, "pid", fmu_dir, out)
+    before = out.read_bytes()
+    real = zipfile.ZipFile.writestr
+
+    def full_disk(self, zinfo, data, *a, **k):
+        if str(getattr(zinfo, "filename", zinfo)).endswith("EmlaPlant.fmu"):
+            raise OSError(28, "No space left on device")
+        return real(self, zinfo, data, *a, **k)
+
+    monkeypatch.setattr(zipfile.ZipFile, "writestr", full_disk)
+    with pytest.raises(SspExportError, match="No space left on device"):
+        export_ssp(dataclasses.replace(scenario, duration=8.0), "pid", fmu_dir, out)
+    assert out.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.ssp"]
+
+
+def test_unknown_parameter_and_missing_fmu(fmu_dir, scenario, tmp_path):
+    bad = dataclasses.replace(scenario, plant={"x0": 0.045, "no_such_parameter": 1.0})
+    with pytest.raises(SspExportError, match=r"'plant'.*no parameter 'no_such_parameter'"):
+        export_ssp(bad, "pid", fmu_dir, tmp_path / "x.ssp")
+    with pytest.raises(SspExportError, match=r"p=1\.5: expected an integer"):
+        export_ssp(dataclasses.replace(scenario, plant={"p": 1.5}), "pid", fmu_dir,
+                   tmp_path / "x.ssp")
+    with pytest.raises(SspExportError, match=r"EmlaPlant\.fmu not found .*build_fmu\.py"):
+        export_ssp(scenario, "pid", tmp_path / "empty", tmp_path / "x.ssp")
+    assert not (tmp_path / "x.ssp").exists()
+
+
+def test_cli_export_ssp(fmu_dir, tmp_path, capsys):
+    from cosim.cli import main
+
+    out = tmp_path / "cli.ssp"
+    assert main(["export-ssp", str(REPO / "scenarios" / "short.toml"), "--controller", "pid",
+                 "--fmu-dir", str(fmu_dir), "-o", str(out)]) == 0
+    assert f"wrote {out}" in capsys.readouterr().out
+    assert read_parameter_sets(out)["plant"] == {"x0": 0.045, "seed": 1}
+
+
+# --- third-party masters ---------------------------------------------------------------
+
+
+def _ecos():
+    sys.path.insert(0, str(REPO / "tools" / "native_host"))
+    try:
+        import run_ssp_ecos
+    finally:
+        sys.path.remove(str(REPO / "tools" / "native_host"))
+    try:
+        run_ssp_ecos.run_native.install()
+    except (run_ssp_ecos.NativeHostError, OSError, subprocess.SubprocessError) as exc:
+        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: "
+                      f"{exc}")
+    return run_ssp_ecos
+
+
+PLANT = ["plant.x", "plant.x_true", "plant.v_true", "plant.i_q"]
+ECOS_VARS = [*PLANT, "plant.u_q", "plant.F_L", "controller.u_q", "trajectory.x_ref",
+             "load.F_L"]
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_ecos_runs_the_ssp_like_our_master(controller, fmu_dir, scenario, tmp_path):
+    run_ssp_ecos = _ecos()
+    path = export_ssp(scenario, controller, fmu_dir, tmp_path / "loop.ssp")
+    out = run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS)
+    # stop time and step come from the archive (DefaultExperiment + OSP annotation)
+    e = np.genfromtxt(out, delimiter=",", names=True, deletechars="")
+    n = round(DURATION / H)
+    assert len(e) == n + 1
+    np.testing.assert_allclose(e["time"], np.arange(n + 1) * H, rtol=0, atol=1e-12)
+
+    system = ssp_system(scenario, controller, fmu_dir)
+    # 1. ecos is a Jacobi master: it reproduces our Jacobi reference run of the same
+    #    system to its 6-decimal printing, on every signal -- parameters (all types),
+    #    connections and the load FMU are read from the archive exactly as exported
+    ref = run_jacobi(system, DURATION, ECOS_VARS)
+    for v in ECOS_VARS:
+        np.testing.assert_allclose(e[v], ref[v], rtol=0, atol=PRINT_TOL, err_msg=v)
+    assert e["load.F_L"][-1] == 25000.0 and e["load.F_L"][0] == 0.0
+    assert np.ptp(e["trajectory.x_ref"]) > 0.01
+
+    # 2. against our Gauss-Seidel master: sources without inputs agree to the print
+    #    precision, the plant at t=0 too; the rod position within POSITION_TOL
+    with Master(system, record=[*PLANT, "controller.u_q", "trajectory.x_ref"]) as m:
+        gs = m.run(DURATION)
+    assert len(gs) == n  # rows t_0 .. t_{N-1}
+    for v in ("trajectory.x_ref", "load.F_L"):
+        np.testing.assert_allclose(e[v][:n], gs[v], rtol=0, atol=PRINT_TOL, err_msg=v)
+    for v in PLANT:
+        np.testing.assert_allclose(e[v][0], gs[v][0], rtol=0, atol=PRINT_TOL, err_msg=v)
+    dx = {v: float(np.abs(e[v][:n] - gs[v]).max()) for v in ("plant.x", "plant.x_true")}
+    du = float(np.abs(e["plant.u_q"][:n] - gs["controller.u_q"]).max())
+    print(f"\n{controller}: ecos vs Gauss-Seidel: max |dx| = {dx['plant.x']:.3e} m, "
+          f"|dx_true| = {dx['plant.x_true']:.3e} m, |du_q| = {du:.1f} V")
+    for v, d in dx.items():
+        assert d <= POSITION_TOL, f"{v}: ecos differs from our master by {d:.3e} m"
+
+
+_LIBCOSIM = textwrap.dedent("""
+    import json, sys
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    ssp, n, names = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
+    ex = CosimExecution.from_ssp_file(ssp, step_size=1_000_000)  # 1 ms in ns
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    refs = []
+    for name in names:
+        comp, var = name.split(".")
+        (vr,) = [v.reference for v in ex.slave_variables(idx[comp]) if v.name.decode() == var]
+        refs.append((idx[comp], vr))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    rows = []
+    for k in range(n):
+        assert ex.step(), f"libcosim step {k} failed"
+        rows.append([obs.last_real_values(i, [vr])[0] for i, vr in refs])
+    json.dump(rows, sys.stdout)
+""")
+
+
+def test_libcosim_runs_the_ssp_bit_identical_to_the_jacobi_reference(fmu_dir, scenario,
+                                                                     tmp_path):
+    """Second third-party master, full precision: libcosim (PyPI libcosimpy) loads the
+    .ssp itself (parameter sets, connections, OSP step annotation)."""
+    script = REPO / "tools" / "native_host" / "run_libcosim.py"
+    inst = subprocess.run(
+        [sys.executable, "-c", f"import runpy; runpy.run_path({str(script)!r})['install']()"],
+        capture_output=True, text=True)
+    if inst.returncode != 0:
+        _skip_or_fail(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
+    path = export_ssp(scenario, "drs-blf", fmu_dir, tmp_path / "loop.ssp")
+    n = round(DURATION / H)
+    r = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(PLANT)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = np.array(json.loads(r.stdout))  # rows t_1 .. t_N (libcosim initialises in step 1)
+    ref = run_jacobi(ssp_system(scenario, "drs-blf", fmu_dir), DURATION, PLANT)
+    for j, v in enumerate(PLANT):
+        np.testing.assert_array_equal(got[:, j], ref[v][1:], err_msg=v)
