@@ -14,6 +14,7 @@ spread (binomial, sqrt(0.1 * 0.9 / 60)).
 
 from __future__ import annotations
 
+import atexit
 import csv
 import json
 import math
@@ -72,6 +73,20 @@ class CampaignSpec:
 _CACHE: dict = {}
 
 
+def close_cache() -> None:
+    """Free every cached FMU instance (at the end of a run and at interpreter exit:
+    pythonfmu instances must not outlive the interpreter's finalization)."""
+    while _CACHE:
+        _, entry = _CACHE.popitem()
+        try:
+            entry[0].close()
+        except Exception:
+            pass
+
+
+atexit.register(close_cache)
+
+
 def _load_points(scn) -> list:
     if scn.load is None:
         return [(0.0, 0.0)]
@@ -94,7 +109,9 @@ def _master_for(spec: CampaignSpec):
                              trajectory_parameters={"waypoints": scn.waypoint_text()},
                              load_fmu=True, load_parameters={"profile": "0:0"},
                              step_size=scn.step_size)
-        entry = (Master(system), scn, cp)
+        from .experiment import record_channels
+
+        entry = (Master(system, record=record_channels(spec.controller)), scn, cp)
         _CACHE[spec.key()] = entry
     return entry
 
@@ -127,11 +144,14 @@ def run_campaign(scenario, fmu_dir, *, controllers=("drs-blf", "pid"), samples: 
     """{controller: [metrics per sample]} and the drawn samples under 'samples'."""
     draws = draw_samples(samples, seed)
     out = {"samples": draws}
-    with Executor(workers=workers, scheduler=scheduler) as ex:
-        for c in controllers:
-            cp = tuple(sorted(((parameters or {}).get(c) or {}).items()))
-            spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp)
-            out[c] = ex.map(partial(evaluate_sample, spec), draws)
+    try:
+        with Executor(workers=workers, scheduler=scheduler) as ex:
+            for c in controllers:
+                cp = tuple(sorted(((parameters or {}).get(c) or {}).items()))
+                spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp)
+                out[c] = ex.map(partial(evaluate_sample, spec), draws)
+    finally:
+        close_cache()
     return out
 
 

@@ -89,6 +89,17 @@ def rho_of(scn: Scenario, controller: str) -> tuple:
     return tuple(float(p.get(f"rho_{j}", getattr(d, f"rho_{j}"))) for j in (1, 2, 3, 4))
 
 
+def record_channels(controller: str) -> list:
+    """Outputs recorded besides the connected ones: what metrics and plots need."""
+    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
+              "controller.tau_ref", "controller.i_q_ref", "controller.e_1", "controller.e_2",
+              "controller.e_3", "controller.e_4", "trajectory.a_ref"]
+    if controller == "drs-blf":
+        record += [f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)]
+        record += ["controller.constraint_events"]
+    return record
+
+
 def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None = None, *,
             progress: bool = True) -> tuple[Recording, dict]:
     """Run one controller through the scenario; save the recording if ``out_dir``."""
@@ -98,12 +109,7 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
     if out_dir is not None:
         stem = Path(out_dir) / f"{scn.name}_{controller}"
         Recording.check_writable(stem)
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
-              "controller.tau_ref", "controller.i_q_ref", "controller.e_1", "controller.e_2",
-              "controller.e_3", "controller.e_4", "trajectory.a_ref"]
-    if controller == "drs-blf":
-        record += [f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)]
-        record += ["controller.constraint_events"]
+    record = record_channels(controller)
     cb = Progress(label, scn.duration) if progress else None
     with Master(system, record=record, record_every=scn.record_every) as master:
         rec = master.run(scn.duration, progress=cb, progress_every=max(1, int(1.0 / scn.step_size)),

@@ -23,12 +23,14 @@ rows recorded so far come with the exception (``SimulationAborted.result``), als
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import logging
 import math
 import shutil
 import tempfile
 import time as _time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,6 +58,17 @@ _calloc.restype = ctypes.c_void_p
 _calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
 _free = _libc.free
 _free.argtypes = [ctypes.c_void_p]
+
+
+_LIVE: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_live_masters() -> None:
+    """Free FMU instances a caller left open before the interpreter finalizes (pythonfmu
+    instances torn down during finalization corrupt the heap)."""
+    for m in list(_LIVE):
+        m.close()
 
 
 class FmuCallError(CosimError):
@@ -230,6 +243,7 @@ class Master:
         self.workdir = Path(tempfile.mkdtemp(prefix="emla_cosim_")) if workdir is None \
             else Path(workdir)
         self.components: list[FmuComponent] = []
+        _LIVE.add(self)
         try:
             self._open(record)
         except BaseException:

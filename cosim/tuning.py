@@ -18,6 +18,7 @@ draws happen in the Jaya object of the driving process.
 
 from __future__ import annotations
 
+import atexit
 import csv
 import json
 import math
@@ -66,6 +67,20 @@ class TuningSpec:
 
 
 _CACHE: dict = {}
+
+
+def close_cache() -> None:
+    """Free every cached FMU instance (at the end of a run and at interpreter exit:
+    pythonfmu instances must not outlive the interpreter's finalization)."""
+    while _CACHE:
+        _, entry = _CACHE.popitem()
+        try:
+            entry[0].close()
+        except Exception:
+            pass
+
+
+atexit.register(close_cache)
 
 
 def _master_for(spec: TuningSpec):
@@ -197,14 +212,17 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
             raise TuningError(f"--resume: {exc}") from None
     t0 = time.perf_counter()
     fn = partial(evaluate, spec)
-    with Executor(workers=workers, scheduler=scheduler) as ex:
-        while jaya.generation < generations:
-            cands = jaya.ask()
-            jaya.tell(ex.map(fn, [[float(v) for v in c] for c in cands]))
-            if checkpoint is not None:
-                jaya.checkpoint(checkpoint)
-            if progress:
-                _progress(jaya, generations, time.perf_counter() - t0)
+    try:
+        with Executor(workers=workers, scheduler=scheduler) as ex:
+            while jaya.generation < generations:
+                cands = jaya.ask()
+                jaya.tell(ex.map(fn, [[float(v) for v in c] for c in cands]))
+                if checkpoint is not None:
+                    jaya.checkpoint(checkpoint)
+                if progress:
+                    _progress(jaya, generations, time.perf_counter() - t0)
+    finally:
+        close_cache()
     return jaya.result(), names
 
 

@@ -1,0 +1,847 @@
+"""The five product FMUs: validation, stand-alone runs, cross-check artifacts, equivalence
+with the Python cores, other FMI hosts, reset/state, independence, bad input.
+
+The FMUs are built once per module into pytest's tmp dir.  Runs that could take the
+interpreter down or need a fresh process (fmpy CLI, ecos, libcosim) are subprocesses.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shlex
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.cross_check.validate_vendor_repo import validate_test_fmu  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import (  # noqa: E402
+    FMU2Slave,
+    defaultCallbacks,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Discard,
+    fmi2Error,
+    fmi2OK,
+)
+
+import build_fmu  # noqa: E402
+from cosim.direct_loop import run_direct  # noqa: E402
+from emla_controller_fmu import (  # noqa: E402
+    DrsBlfController,
+    DrsBlfParameters,
+    PidController,
+    PidParameters,
+    QuinticTrajectory,
+    format_waypoints,
+    paper_waypoints,
+    parse_waypoints,
+)
+from plant_model import EmlaParameters, EmlaPlant  # noqa: E402
+from plant_model.load import PAPER_LOAD, LoadProfile  # noqa: E402
+
+H = 0.001
+MODELS = ("EmlaPlant", "DrsBlfController", "PidController", "QuinticTrajectory", "LoadProfile")
+XC = REPO / "cross-check"
+BUILD_TIMES: dict[str, float] = {}
+
+# all non-idealities on, compliance too, position noise on, a seed
+PLANT_ALL_ON = dict(
+    compliance=True,
+    flux_harmonics=True,
+    supply_disturbance=True,
+    quantize_x=True,
+    measurement_noise=True,
+    x_noise=2e-6,
+    k_env=1e5,
+    seed=7,
+)
+
+
+def _skip_or_fail(reason: str) -> None:
+    """Skip on a developer machine without the host; in CI (.ci/run installs it) fail."""
+    if os.environ.get("CI"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+# --------------------------------------------------------------------------
+# fixtures and helpers
+# --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory) -> Path:
+    dest = tmp_path_factory.mktemp("fmus")
+    for spec in build_fmu.FMUS:
+        t0 = time.perf_counter()
+        fmu = build_fmu.build_spec(spec, dest)
+        BUILD_TIMES[fmu.stem] = time.perf_counter() - t0
+    return dest
+
+
+@pytest.fixture(scope="module")
+def unzipped(fmus, tmp_path_factory) -> dict:
+    out = {}
+    for model in MODELS:
+        fmu = fmus / f"{model}.fmu"
+        d = extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp(f"{model}_unzipped")))
+        out[model] = (d, read_model_description(str(fmu)))
+    return out
+
+
+class Inst:
+    """An fmpy FMU2Slave with name-based typed access and a capturing logger."""
+
+    def __init__(self, unzipped, model, name=None, logging_on=True):
+        unzip_dir, md = unzipped[model]
+        self.md = md
+        self.vars = {v.name: v for v in md.modelVariables}
+        self.messages: list[tuple[int, str, str]] = []
+
+        def log(env, instance_name, status, category, message):
+            self.messages.append((status, (category or b"").decode(), (message or b"").decode()))
+
+        self._log_cb = fmi2CallbackLoggerTYPE(log)  # keep alive
+        cb = fmi2CallbackFunctions()
+        cb.logger = self._log_cb
+        cb.allocateMemory = defaultCallbacks.allocateMemory
+        cb.freeMemory = defaultCallbacks.freeMemory
+        self._cb = cb
+        self.fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzip_dir,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=name or model.lower(),
+        )
+        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+
+    def set(self, **values):
+        for name, value in values.items():
+            v = self.vars[name]
+            vr = [v.valueReference]
+            if v.type == "Real":
+                self.fmu.setReal(vr, [float(value)])
+            elif v.type == "Integer":
+                self.fmu.setInteger(vr, [int(value)])
+            elif v.type == "Boolean":
+                self.fmu.setBoolean(vr, [bool(value)])
+            else:
+                self.fmu.setString(vr, [str(value)])
+
+    def get(self, *names):
+        out = []
+        for name in names:
+            v = self.vars[name]
+            vr = [v.valueReference]
+            if v.type == "Real":
+                out.append(self.fmu.getReal(vr)[0])
+            elif v.type == "Integer":
+                out.append(self.fmu.getInteger(vr)[0])
+            elif v.type == "Boolean":
+                out.append(self.fmu.getBoolean(vr)[0])
+            else:
+                out.append(self.fmu.getString(vr)[0].decode())
+        return out
+
+    def outputs(self):
+        return [v.name for v in self.md.modelVariables if v.causality == "output"]
+
+    def init(self, start_time=0.0, **params):
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set(**params)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        return self
+
+    def step(self, t, h=H):
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+def expect_discard(inst, t, h=H):
+    with pytest.raises(FMICallException) as exc:
+        inst.step(t, h)
+    assert exc.value.status == fmi2Discard
+    return inst.messages[-1][2]
+
+
+def read_ref(path):
+    header, rows = build_fmu.read_csv_columns(path)
+    return header, np.array(rows)
+
+
+def model_dir(root, model):
+    return build_fmu.cross_check_model_dir(root, model)
+
+
+def case(model):
+    return next(c for c in build_fmu.CROSS_CHECK_CASES if c.model == model)
+
+
+def synthetic_plant_inputs(n):
+    """Voltages and load over n steps: a realistic excitation (speeds up to ~20 mm/s,
+    currents of tens of amperes, a 6 kN load ramp), deterministic."""
+    t = np.arange(n) * H
+    u_q = 30.0 * np.sin(2 * np.pi * 1.3 * t) + 12.0 * np.sign(np.sin(2 * np.pi * 4.0 * t))
+    u_d = 6.0 * np.cos(2 * np.pi * 2.1 * t)
+    F_L = np.clip((t - 0.4) * 20000.0, 0.0, 6000.0)
+    return [tuple(map(float, row)) for row in zip(u_q, u_d, F_L, strict=True)]
+
+
+# --------------------------------------------------------------------------
+# build, modelDescription, validation
+# --------------------------------------------------------------------------
+
+
+def test_product_fmu_list():
+    names = [s.name for s in build_fmu.FMUS]
+    assert names == [
+        "emla_plant_fmu",
+        "drs_blf_fmu",
+        "pid_fmu",
+        "quintic_trajectory_fmu",
+        "load_profile_fmu",
+    ]
+    assert len({s.name for s in build_fmu.all_specs()}) == len(build_fmu.all_specs())
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmpy_validate_cli_reports_no_problem(fmus, model):
+    r = subprocess.run(
+        [sys.executable, "-m", "fmpy", "validate", str(fmus / f"{model}.fmu")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "No problems found" in r.stdout
+
+
+def _md_root(fmu):
+    with zipfile.ZipFile(fmu) as z:
+        return ET.fromstring(z.read("modelDescription.xml")), z.namelist()
+
+
+def test_model_descriptions(fmus):
+    for model in MODELS:
+        root, names = _md_root(fmus / f"{model}.fmu")
+        assert root.get("modelName") == model
+        assert f"binaries/linux64/{model}.so" in names
+        assert "resources/fmu_src/base.py" in names
+        de = root.find("DefaultExperiment").attrib
+        assert float(de["stepSize"]) == 0.001
+        cs = root.find("CoSimulation").attrib
+        assert cs["canHandleVariableCommunicationStepSize"] == "false"
+        assert cs["canGetAndSetFMUstate"] == "true" and cs["canSerializeFMUstate"] == "true"
+        units = {u.get("name") for u in root.iter("Unit")}
+        for sv in root.find("ModelVariables"):
+            assert sv.get("description"), (model, sv.get("name"))
+            typ = sv[0]
+            if typ.tag == "Real":
+                assert typ.get("unit") in units, (model, sv.get("name"))
+    # the plant: every EmlaParameters field is a parameter with the dataclass default
+    root, names = _md_root(fmus / "EmlaPlant.fmu")
+    assert "resources/plant_model/plant.py" in names
+    svs = {sv.get("name"): sv for sv in root.find("ModelVariables")}
+    for f in fields(EmlaParameters):
+        sv = svs[f.name]
+        assert sv.get("causality") == "parameter" and sv.get("variability") == "fixed"
+        start = sv[0].get("start")
+        if isinstance(f.default, bool):
+            assert start == ("true" if f.default else "false")
+        else:
+            assert float(start) == f.default, f.name
+    assert svs["R_s"][0].attrib["unit"] == "Ohm" and float(svs["R_s"][0].attrib["min"]) == 0
+    assert svs["eta_back"][0].attrib["max"] == "1.0"
+    assert svs["x_bits"][0].tag == "Integer" and svs["compliance"][0].tag == "Boolean"
+    for name in ("x0", "F_L0", "substeps"):
+        assert svs[name].get("causality") == "parameter"
+    # DRS-BLF: all DrsBlfParameters fields but the sample time; direct feedthrough declared
+    root, _ = _md_root(fmus / "DrsBlfController.fmu")
+    svs = {sv.get("name"): sv for sv in root.find("ModelVariables")}
+    expected = {f.name for f in fields(DrsBlfParameters)} - {"step_size"}
+    assert {n for n, sv in svs.items() if sv.get("causality") == "parameter"} == expected
+    assert svs["constraint_events"][0].tag == "Integer"
+    index = {n: str(i + 1) for i, n in enumerate(svs)}
+    deps = {u.get("index"): u.get("dependencies") for u in root.find("ModelStructure/Outputs")}
+    assert deps[index["u_d"]] == index["i_d"]
+    assert set(deps[index["u_q"]].split()) == {index[n] for n in ("x_ref", "v_ref", "x", "v",
+                                                                  "i_q")}
+    root, _ = _md_root(fmus / "EmlaPlant.fmu")
+    assert {u.get("dependencies") for u in root.find("ModelStructure/Outputs")} == {""}
+    # String parameters with the documented defaults
+    root, _ = _md_root(fmus / "QuinticTrajectory.fmu")
+    sv = {sv.get("name"): sv for sv in root.find("ModelVariables")}["waypoints"]
+    assert sv[0].tag == "String"
+    assert parse_waypoints(sv[0].get("start")) == paper_waypoints()
+    root, _ = _md_root(fmus / "LoadProfile.fmu")
+    sv = {sv.get("name"): sv for sv in root.find("ModelVariables")}["profile"]
+    assert sv[0].get("start") == PAPER_LOAD
+
+
+def test_build_times_recorded(fmus):
+    assert set(BUILD_TIMES) == set(MODELS)
+    assert sum(BUILD_TIMES.values()) < 30.0
+
+
+def test_docs_tables_up_to_date():
+    r = subprocess.run(
+        [sys.executable, str(REPO / "tools" / "gen_fmu_docs.py"), "--check"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+# --------------------------------------------------------------------------
+# stand-alone runs with the fmpy command line: the documented commands
+# --------------------------------------------------------------------------
+
+FENCE = re.compile(r"<!-- test: fmpy-cli -->\s*```(?:sh|bash)\n(.*?)```", re.S)
+
+
+def documented_commands() -> list[str]:
+    text = (REPO / "docs" / "fmus" / "README.md").read_text()
+    blocks = FENCE.findall(text)
+    assert blocks, "docs/fmus/README.md has no <!-- test: fmpy-cli --> block"
+    cmds, cur = [], ""
+    for line in "\n".join(blocks).splitlines():
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        cur += line[:-1] + " " if line.endswith("\\") else line
+        if not line.endswith("\\"):
+            cmds.append(cur)
+            cur = ""
+    return cmds
+
+
+def _workdir(tmp_path, fmus):
+    """A working dir laid out like the repository: build/fmus -> the test build,
+    cross-check -> the committed artifacts."""
+    (tmp_path / "build").mkdir()
+    (tmp_path / "build" / "fmus").symlink_to(fmus, target_is_directory=True)
+    (tmp_path / "cross-check").symlink_to(XC, target_is_directory=True)
+    return tmp_path
+
+
+def test_documented_fmpy_commands_run_every_fmu_on_its_input_csv(fmus, tmp_path):
+    """The commands of docs/fmus/README.md, as written, in a copy of the repo layout:
+    every FMU alone in `fmpy simulate --output-interval 0.001` on its shipped input CSV;
+    the result equals the cross-check reference."""
+    work = _workdir(tmp_path, fmus)
+    cmds = documented_commands()
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    seen = set()
+    for cmd in cmds:
+        argv = shlex.split(cmd)
+        assert argv[:4] == ["python", "-m", "fmpy", "simulate"], cmd
+        assert "--output-interval" in argv and argv[argv.index("--output-interval") + 1] == "0.001"
+        argv[0] = sys.executable
+        r = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, cmd + "\n" + r.stdout + r.stderr
+        model = Path(argv[4]).stem
+        out = work / argv[argv.index("--output-file") + 1]
+        in_csv = argv[argv.index("--input-file") + 1]
+        assert in_csv == str(model_dir("cross-check", model) / f"{model}_in.csv")
+        got = np.genfromtxt(out, delimiter=",", names=True)
+        header, ref = read_ref(model_dir(XC, model) / f"{model}_ref.csv")
+        assert len(got) == len(ref), (model, len(got))
+        for i, name in enumerate(header):
+            np.testing.assert_allclose(got[name], ref[:, i], rtol=1e-12, atol=1e-12,
+                                       err_msg=f"{model}.{name}")
+        seen.add(model)
+    assert seen == set(MODELS)
+
+
+# --------------------------------------------------------------------------
+# FMI cross-check artifacts
+# --------------------------------------------------------------------------
+
+
+def test_cross_check_artifacts_regenerate_identically(fmus, tmp_path):
+    out = tmp_path / "xc"
+    build_fmu.write_cross_check(fmus, out, copy_fmus=True)
+    for model in MODELS:
+        new, old = model_dir(out, model), model_dir(XC, model)
+        assert validate_test_fmu(str(new)) == [], model
+        for suffix in ("_in.csv", "_ref.opt"):
+            assert (new / f"{model}{suffix}").read_text() == (old / f"{model}{suffix}").read_text()
+        assert (new / "README.md").read_text() == (old / "README.md").read_text()
+        h_new, r_new = read_ref(new / f"{model}_ref.csv")
+        h_old, r_old = read_ref(old / f"{model}_ref.csv")
+        assert h_new == h_old
+        np.testing.assert_allclose(r_new, r_old, rtol=1e-12, atol=1e-12, err_msg=model)
+        opts = dict(ln.split(",") for ln in (old / f"{model}_ref.opt").read_text().split())
+        assert float(opts["StepSize"]) == 0.001
+        assert set(opts) == {"StartTime", "StopTime", "StepSize", "RelTol"}
+        assert h_old[0] == "time" and len(r_old) == round(
+            (float(opts["StopTime"]) - float(opts["StartTime"])) / H) + 1
+
+
+def test_plant_reference_reproduces_the_closed_loop_it_came_from():
+    """The plant's input file holds the commands of a direct closed loop; driven with them
+    (same default parameters and seed) the FMU's outputs are that loop's plant signals."""
+    rec = build_fmu.closed_loop_record("drs-blf", 1000)
+    header, ref = read_ref(model_dir(XC, "EmlaPlant") / "EmlaPlant_ref.csv")
+    for name in ("x", "v", "i_q", "i_d"):
+        np.testing.assert_array_equal(ref[:, header.index(name)], rec[name])
+
+
+# --------------------------------------------------------------------------
+# equivalence with the Python cores (2 s, Gauss-Seidel access pattern)
+# --------------------------------------------------------------------------
+
+PLANT_OUT = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
+
+
+def test_plant_fmu_equals_core(unzipped):
+    n = 2000
+    params = EmlaParameters().with_(**PLANT_ALL_ON)
+    core = EmlaPlant(params, x0=0.08, F_L0=1500.0)
+    inst = Inst(unzipped, "EmlaPlant").init(x0=0.08, F_L0=1500.0, **PLANT_ALL_ON)
+    worst = 0.0
+    for k, (u_q, u_d, F_L) in enumerate(synthetic_plant_inputs(n)):
+        got = inst.get(*PLANT_OUT)
+        want = [getattr(core, name) for name in PLANT_OUT]
+        worst = max(worst, max(abs(a - b) for a, b in zip(got, want, strict=True)))
+        inst.set(u_q=u_q, u_d=u_d, F_L=F_L)
+        inst.step(k * H)
+        core.step(u_q, u_d, F_L)
+    assert worst <= 1e-12
+    assert inst.get(*PLANT_OUT) == [getattr(core, name) for name in PLANT_OUT]
+    assert abs(core.v_true) > 1e-3 and core.n == n  # it really moved
+    inst.close()
+
+
+def _controller_inputs(controller, n):
+    rec = build_fmu.closed_loop_record(controller, n)
+    keys = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
+    return [tuple(rec[k][i] for k in keys) for i in range(n)]
+
+
+BLF_OUT = (
+    "u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4",
+    "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "constraint_events",
+)  # fmt: skip
+PID_OUT = BLF_OUT[:8]
+
+
+def _blf_outputs(c):
+    return [c.u_q, c.u_d, c.tau_ref, c.i_q_ref, *c.e, *c.theta, c.constraint_events]
+
+
+def _pid_outputs(c):
+    return [c.u_q, c.u_d, c.tau_ref, c.i_q_ref, *c.e]
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_controller_fmu_equals_core(unzipped, controller):
+    """Inputs from a closed loop over 2 s; non-default parameters (DRS-BLF: a tight
+    velocity bound so constraint events happen).  At every t_k: set the inputs, read the
+    command (direct feedthrough: the core's step for those inputs), doStep."""
+    n = 2000
+    if controller == "drs-blf":
+        params = dict(rho_2=0.004, epsilon_1=12.0, theta0_3=2.0, tau_max=80.0)
+        model, core, out, names = (
+            "DrsBlfController", DrsBlfController(DrsBlfParameters(**params)), _blf_outputs,
+            BLF_OUT,
+        )  # fmt: skip
+    else:
+        params = dict(Kp_x=1.5e4, Ki_i=500.0, u_d_max=60.0)
+        model, core, out, names = (
+            "PidController", PidController(PidParameters(**params)), _pid_outputs, PID_OUT,
+        )  # fmt: skip
+    inst = Inst(unzipped, model).init(**params)
+    worst = 0.0
+    for k, u in enumerate(_controller_inputs(controller, n)):
+        inst.set(**dict(zip(("x_ref", "v_ref", "x", "v", "i_q", "i_d"), u, strict=True)))
+        got = inst.get(*names)
+        core.step(*u)
+        want = out(core)
+        worst = max(worst, max(abs(a - b) for a, b in zip(got, want, strict=True)))
+        assert got == inst.get(*names)  # reading again does not step again
+        inst.step(k * H)
+    assert worst <= 1e-12
+    if controller == "drs-blf":
+        assert core.constraint_events > 0  # the event counter was exercised
+    inst.close()
+
+
+def test_trajectory_and_load_fmus_equal_cores(unzipped):
+    wps = "0:0.05; 0.3:0.05; 0.9:0.08:0.01:0.02; 1.6:0.06; 2.5:0.06"
+    prof = "0:0; 0.2:0; 0.25:12000.5; 1.1:-3000; 1.7:8000"
+    traj, load = QuinticTrajectory(parse_waypoints(wps)), LoadProfile(prof)
+    it = Inst(unzipped, "QuinticTrajectory").init(waypoints=wps)
+    il = Inst(unzipped, "LoadProfile").init(profile=prof)
+    worst = 0.0
+    for k in range(2001):
+        got = it.get("x_ref", "v_ref", "a_ref") + il.get("F_L")
+        want = [*traj.evaluate(k * H), load(k * H)]
+        worst = max(worst, max(abs(a - b) for a, b in zip(got, want, strict=True)))
+        if k < 2000:
+            it.step(k * H)
+            il.step(k * H)
+    assert worst <= 1e-12
+    it.close()
+    il.close()
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_fmu_closed_loop_equals_direct_loop(unzipped, controller):
+    """The four FMUs in a minimal Gauss-Seidel master (the convention of docs/fmus)
+    reproduce cosim.direct_loop.run_direct exactly: no delay between controller and
+    plant, plant without feedthrough, trajectory and load at the current time."""
+    n = 2000
+    wps, prof = build_fmu.XC_WAYPOINTS, build_fmu.XC_LOAD
+    ctrl_model = "DrsBlfController" if controller == "drs-blf" else "PidController"
+    ctrl_core = DrsBlfController() if controller == "drs-blf" else PidController()
+    ref = run_direct(QuinticTrajectory(parse_waypoints(wps)), ctrl_core,
+                     EmlaPlant(EmlaParameters().with_(seed=3), x0=0.045), LoadProfile(prof),
+                     n * H)  # fmt: skip
+    tr = Inst(unzipped, "QuinticTrajectory").init(waypoints=wps)
+    lo = Inst(unzipped, "LoadProfile").init(profile=prof)
+    pl = Inst(unzipped, "EmlaPlant").init(x0=0.045, seed=3)
+    co = Inst(unzipped, ctrl_model).init()
+    rec = {k: [] for k in ("x", "u_q", "u_d", "tau_ref", "e_1", "F_L", "x_ref")}
+    for k in range(n):
+        t = k * H
+        x_ref, v_ref = tr.get("x_ref", "v_ref")
+        x, v, i_q, i_d = pl.get("x", "v", "i_q", "i_d")
+        co.set(x_ref=x_ref, v_ref=v_ref, x=x, v=v, i_q=i_q, i_d=i_d)
+        u_q, u_d, tau_ref, e_1 = co.get("u_q", "u_d", "tau_ref", "e_1")
+        (F_L,) = lo.get("F_L")
+        pl.set(u_q=u_q, u_d=u_d, F_L=F_L)
+        for name, value in zip(rec, (x, u_q, u_d, tau_ref, e_1, F_L, x_ref), strict=True):
+            rec[name].append(value)
+        for inst in (tr, lo, co, pl):
+            inst.step(t)
+    for name, values in rec.items():
+        np.testing.assert_array_equal(values, ref[name], err_msg=name)
+    assert np.ptp(ref["x"]) > 0.005 and np.ptp(ref["F_L"]) == 5000.0
+    for inst in (tr, lo, pl, co):
+        inst.close()
+
+
+# --------------------------------------------------------------------------
+# other FMI hosts: ecos (native process), libcosim
+# --------------------------------------------------------------------------
+
+
+def _native():
+    sys.path.insert(0, str(REPO / "tools" / "native_host"))
+    try:
+        import run_native
+    finally:
+        sys.path.remove(str(REPO / "tools" / "native_host"))
+    return run_native
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path):
+    """Each FMU in the ecos CLI (C++ process, libpython preloaded) on its shipped input
+    CSV gives the cross-check reference (fmpy) within ecos' 6-decimal output.  ecos 0.7.2
+    always steps from t=0 (its --startTime reaches fmi2SetupExperiment but not doStep),
+    so the input-less models run from 0 and are compared on their reference window."""
+    run_native = _native()
+    try:
+        run_native.install()
+    except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
+        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: {exc}")
+    c = case(model)
+    in_csv = model_dir(XC, model) / f"{model}_in.csv"
+    if c.start_time != 0.0:
+        assert not c.inputs
+        in_csv = tmp_path / "in.csv"
+        in_csv.write_text(f"time\n0.0\n{c.stop_time!r}\n")
+    out = tmp_path / "ecos.csv"
+    run_native.run(fmus / f"{model}.fmu", in_csv, out, stop_time=c.stop_time)
+    nat = np.genfromtxt(out, delimiter=",", names=True)
+    k0 = round(c.start_time / H)
+    nat = nat[k0:]
+    header, ref = read_ref(model_dir(XC, model) / f"{model}_ref.csv")
+    assert len(nat) == len(ref)
+    np.testing.assert_allclose(nat["time"], ref[:, 0], rtol=0, atol=1e-9)
+    for i, name in enumerate(header[1:], start=1):
+        np.testing.assert_allclose(nat[name], ref[:, i], rtol=0, atol=5.1e-7,
+                                   err_msg=f"{model}.{name}")
+        assert np.ptp(ref[:, i]) > 0 or name == "constraint_events", name  # not trivial
+
+
+@pytest.mark.parametrize("model", ["EmlaPlant", "DrsBlfController", "PidController"])
+def test_libcosim_host_matches_fmpy_reference_exactly(fmus, model, tmp_path):
+    """Second host: libcosim (OSP, C++ with FMI Library), full double precision."""
+    script = REPO / "tools" / "native_host" / "run_libcosim.py"
+    out = tmp_path / "libcosim.csv"
+    in_csv = model_dir(XC, model) / f"{model}_in.csv"
+    r = subprocess.run(
+        [sys.executable, str(script), str(fmus / f"{model}.fmu"), "-i", str(in_csv),
+         "-o", str(out), "--stop-time", "1.0"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    if r.returncode != 0 and "libcosimpy" in r.stderr and "install" in r.stderr:
+        _skip_or_fail(f"libcosimpy (PyPI) unavailable: {r.stderr[-500:]}")
+    assert r.returncode == 0, r.stdout + r.stderr
+    lc = np.genfromtxt(out, delimiter=",", names=True)
+    header, ref = read_ref(model_dir(XC, model) / f"{model}_ref.csv")
+    assert len(lc) == len(ref) - 1  # libcosim has no t=0 row
+    for i, name in enumerate(header[1:], start=1):
+        if name in lc.dtype.names:  # libcosim's runner records Reals
+            np.testing.assert_array_equal(lc[name], ref[1:, i], err_msg=f"{model}.{name}")
+
+
+# --------------------------------------------------------------------------
+# reset, FMU state, independence
+# --------------------------------------------------------------------------
+
+
+def _run_plant(inst, inputs, k0=0):
+    out = []
+    for k, (u_q, u_d, F_L) in enumerate(inputs, start=k0):
+        inst.set(u_q=u_q, u_d=u_d, F_L=F_L)
+        inst.step(k * H)
+        out.append(inst.get(*PLANT_OUT))
+    return out
+
+
+def _run_ctrl(inst, names, inputs, k0=0):
+    out = []
+    for k, u in enumerate(inputs, start=k0):
+        inst.set(**dict(zip(("x_ref", "v_ref", "x", "v", "i_q", "i_d"), u, strict=True)))
+        out.append(inst.get(*names))
+        inst.step(k * H)
+        out.append(inst.get(*names))  # after the step, before new inputs
+    return out
+
+
+def test_plant_reset_and_fmu_state_roundtrip_exact(unzipped):
+    inputs = synthetic_plant_inputs(600)
+    params = dict(PLANT_ALL_ON, x0=0.07)
+    inst = Inst(unzipped, "EmlaPlant").init(**params)
+    first = _run_plant(inst, inputs)
+    inst.fmu.reset()
+    assert inst.get("x0", "seed", "compliance") == [0.05, 0, False]  # start values back
+    inst.init(**params)
+    assert _run_plant(inst, inputs) == first
+    # state mid-run: noise RNG, sub-stepped states and step bookkeeping all come back
+    inst.fmu.reset()
+    inst.init(**params)
+    _run_plant(inst, inputs[:300])
+    state = inst.fmu.getFMUstate()
+    blob = inst.fmu.serializeFMUstate(state)
+    tail = _run_plant(inst, inputs[300:], k0=300)
+    assert tail == first[300:]
+    inst.fmu.setFMUstate(state)
+    assert _run_plant(inst, inputs[300:], k0=300) == tail
+    restored = inst.fmu.deSerializeFMUstate(blob)
+    inst.fmu.setFMUstate(restored)
+    assert _run_plant(inst, inputs[300:], k0=300) == tail
+    inst.fmu.freeFMUstate(state)
+    inst.fmu.freeFMUstate(restored)
+    # a serialized state restores into a *fresh* instance with default parameters
+    other = Inst(unzipped, "EmlaPlant", name="other").init()
+    other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
+    assert other.get("seed", "compliance") == [7, True]
+    assert _run_plant(other, inputs[300:], k0=300) == tail
+    inst.close()
+    other.close()
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_controller_reset_and_fmu_state_roundtrip_exact(unzipped, controller):
+    inputs = _controller_inputs(controller, 500)
+    if controller == "drs-blf":
+        model, names, params = "DrsBlfController", BLF_OUT, dict(rho_2=0.004)
+    else:
+        model, names, params = "PidController", PID_OUT, dict(Ki_x=2e5)
+    inst = Inst(unzipped, model).init(**params)
+    first = _run_ctrl(inst, names, inputs)
+    inst.fmu.reset()
+    inst.init(**params)
+    assert _run_ctrl(inst, names, inputs) == first
+    inst.fmu.reset()
+    inst.init(**params)
+    _run_ctrl(inst, names, inputs[:250])
+    # a tentative (read but not stepped) command must not leak into the saved state
+    inst.set(x=0.2, i_q=30.0)
+    inst.get(*names)
+    state = inst.fmu.getFMUstate()
+    blob = inst.fmu.serializeFMUstate(state)
+    tail = _run_ctrl(inst, names, inputs[250:], k0=250)
+    assert tail == first[500:]
+    inst.fmu.setFMUstate(state)
+    assert _run_ctrl(inst, names, inputs[250:], k0=250) == tail
+    inst.fmu.setFMUstate(inst.fmu.deSerializeFMUstate(blob))
+    assert _run_ctrl(inst, names, inputs[250:], k0=250) == tail
+    if controller == "drs-blf":
+        assert first[-1][-1] > 0  # constraint events are part of the state
+    inst.close()
+
+
+def test_trajectory_and_load_state_roundtrip(unzipped):
+    for model, out, t0 in (("QuinticTrajectory", ("x_ref", "v_ref", "a_ref"), 4.0),
+                           ("LoadProfile", ("F_L",), 164.0)):  # fmt: skip
+        inst = Inst(unzipped, model).init(start_time=t0)
+        for k in range(500):
+            inst.step(t0 + k * H)
+        state = inst.fmu.getFMUstate()
+        blob = inst.fmu.serializeFMUstate(state)
+        tail = []
+        for k in range(500, 2500):
+            inst.step(t0 + k * H)
+            tail.append(inst.get(*out))
+        inst.fmu.setFMUstate(inst.fmu.deSerializeFMUstate(blob))
+        again = []
+        for k in range(500, 2500):
+            inst.step(t0 + k * H)
+            again.append(inst.get(*out))
+        assert again == tail and tail[0] != tail[-1]
+        inst.close()
+
+
+def test_two_instances_with_different_parameters_stay_independent(unzipped):
+    inputs = synthetic_plant_inputs(400)
+    ca = EmlaPlant(EmlaParameters().with_(seed=1), x0=0.05)
+    cb = EmlaPlant(EmlaParameters().with_(seed=2, R_s=0.4, compliance=True), x0=0.1)
+    a = Inst(unzipped, "EmlaPlant", name="a").init(seed=1)
+    b = Inst(unzipped, "EmlaPlant", name="b").init(seed=2, R_s=0.4, compliance=True, x0=0.1)
+    blf_a = Inst(unzipped, "DrsBlfController", name="ca").init()
+    blf_b = Inst(unzipped, "DrsBlfController", name="cb").init(rho_1=0.02, zeta_1=2e-4)
+    ka = DrsBlfController()
+    kb = DrsBlfController(DrsBlfParameters(rho_1=0.02, zeta_1=2e-4))
+    for k, (u_q, u_d, F_L) in enumerate(inputs):  # interleaved
+        for inst, core in ((a, ca), (b, cb)):
+            inst.set(u_q=u_q, u_d=u_d, F_L=F_L)
+            inst.step(k * H)
+            core.step(u_q, u_d, F_L)
+            assert inst.get(*PLANT_OUT) == [getattr(core, n) for n in PLANT_OUT]
+        meas = (0.06, 0.0, ca.x, ca.v, ca.i_q, ca.i_d)
+        for inst, core in ((blf_a, ka), (blf_b, kb)):
+            inst.set(**dict(zip(("x_ref", "v_ref", "x", "v", "i_q", "i_d"), meas, strict=True)))
+            got = inst.get(*BLF_OUT)
+            core.step(*meas)
+            assert got == _blf_outputs(core)
+            inst.step(k * H)
+    assert a.get("x") != b.get("x")
+    for inst in (a, b, blf_a, blf_b):
+        inst.close()
+
+
+# --------------------------------------------------------------------------
+# bad input: non-OK status, message with variable, value and time; still closable
+# --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize(
+    "model,name",
+    [("EmlaPlant", "u_q"), ("EmlaPlant", "F_L"), ("DrsBlfController", "x"),
+     ("PidController", "i_d")],
+)  # fmt: skip
+def test_nonfinite_input_is_discarded_and_named(unzipped, model, name, value):
+    inst = Inst(unzipped, model, name="bad").init()
+    for k in range(3):
+        inst.step(k * H)
+    outs = inst.outputs()
+    before = inst.get(*outs)
+    inst.set(**{name: value})
+    if model != "EmlaPlant":  # direct feedthrough: the command is NaN, no exception
+        assert all(math.isnan(x) for x, o in zip(inst.get(*outs), outs, strict=True)
+                   if o != "constraint_events")
+    msg = expect_discard(inst, 3 * H)
+    assert f"non-finite input {name}={value!r} at t=0.003" in msg and "bad" in msg
+    inst.set(**{name: 0.0})
+    if model == "EmlaPlant":
+        assert inst.get(*outs) == before  # the discarded step did not advance
+    inst.step(3 * H)  # fixed input: the same communication point works
+    inst.close()
+
+
+@pytest.mark.parametrize(
+    "model,params,needle",
+    [
+        ("DrsBlfController", {"rho_1": 0.0}, "rho_1=0.0 must be > 0"),
+        ("DrsBlfController", {"rho_3": -2.0}, "rho_3=-2.0 must be > 0"),
+        ("DrsBlfController", {"tau_max": -98.0}, "tau_max=-98.0 must be greater than tau_min=-98.0"),
+        ("PidController", {"tau_min": 99.0}, "tau_max=98.0 must be greater than tau_min=99.0"),
+        ("PidController", {"Kp_i": 0.0}, "Kp_i=0.0 must be > 0"),
+        ("EmlaPlant", {"R_s": 0.0}, "R_s=0.0 must be > 0"),
+        ("EmlaPlant", {"R_s": -0.1}, "R_s=-0.1 must be > 0"),
+        ("EmlaPlant", {"L_q": math.nan}, "L_q=nan"),
+        ("EmlaPlant", {"eta_back": 1.2}, "eta_back=1.2 must be in (0, 1]"),
+        ("EmlaPlant", {"x_bits": 0}, "x_bits=0"),
+        ("EmlaPlant", {"substeps": -3}, "substeps=-3"),
+        ("QuinticTrajectory", {"waypoints": "0:0.05; 1:abc"}, "waypoints='0:0.05; 1:abc'"),
+        ("QuinticTrajectory", {"waypoints": "0:0.05; 0:0.06"}, "not greater than"),
+        ("LoadProfile", {"profile": "0:0; 5"}, "profile='0:0; 5'"),
+        ("LoadProfile", {"profile": ""}, "profile=''"),
+    ],
+)
+def test_bad_parameters_at_initialization(unzipped, model, params, needle):
+    inst = Inst(unzipped, model, name="cfg").init(start_time=2.5, **params)
+    status, category, msg = inst.messages[-1]
+    assert status == fmi2Error and category == "logStatusError"
+    assert needle in msg and "t=2.5" in msg and "cfg" in msg, msg
+    name = next(iter(params))
+    assert name in msg
+    # fmi2ExitInitializationMode returned OK (pythonfmu 0.7.0); every step is refused
+    msg = expect_discard(inst, 2.5)
+    assert needle in msg and "doStep at t=2.5 refused" in msg
+    inst.close()  # terminate + free work
+
+
+def test_bad_step_size_and_gaps_are_discarded(unzipped):
+    for model in MODELS:
+        inst = Inst(unzipped, model, name="s").init()
+        msg = expect_discard(inst, 0.0, 0.002)
+        assert "communicationStepSize=0.002 at t=0.0" in msg
+        inst.step(0.0)
+        inst.step(0.001)
+        msg = expect_discard(inst, 0.004)
+        assert "currentCommunicationPoint=0.004" in msg and "t=0.002" in msg
+        inst.step(0.002)  # the right point still works
+        inst.close()
+
+
+def test_parameter_change_after_initialization_is_logged_and_ignored(unzipped):
+    inst = Inst(unzipped, "DrsBlfController", name="late").init()
+    inst.step(0.0)
+    inst.set(rho_1=0.5)
+    status, _, msg = inst.messages[-1]
+    assert status == fmi2Error and "rho_1 is fixed" in msg and "rho_1=0.5" in msg
+    assert inst.get("rho_1") == [0.01]
+    inst.step(0.001)
+    assert inst.fmu.fmi2DoStep(inst.fmu.component, 0.002, H, 1) == fmi2OK
+    inst.close()
+
+
+def test_step_before_initialization_is_refused(unzipped):
+    inst = Inst(unzipped, "EmlaPlant", name="early")
+    inst.fmu.setupExperiment(startTime=0.0)
+    msg = expect_discard(inst, 0.0)
+    assert "not initialized" in msg
+    inst.fmu.freeInstance()
+
+
+def test_format_waypoints_default_is_the_paper_profile():
+    from fmu_src.quintic_trajectory_fmu import PAPER_WAYPOINTS
+
+    assert PAPER_WAYPOINTS == format_waypoints(paper_waypoints())
