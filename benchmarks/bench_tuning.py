@@ -1,0 +1,59 @@
+"""Wall time of a Jaya tuning run through the FMU master with 1 and 2 worker processes.
+
+Default: population 15 x 30 generations (465 evaluations) of the DRS-BLF gains on the 24 s
+tuning scenario, once with 1 worker and once with 2; prints both wall times and the
+speed-up, and checks that both runs found the same gains (same seed).
+
+    python benchmarks/bench_tuning.py [--population 15] [--generations 30] [--workers 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import numpy as np  # noqa: E402
+
+from cosim.experiment import ensure_fmus  # noqa: E402
+from cosim.tuning import tune  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--population", type=int, default=15)
+    ap.add_argument("--generations", type=int, default=30)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--controller", default="drs-blf")
+    ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
+    args = ap.parse_args()
+    fmu_dir = ensure_fmus(args.fmu_dir)
+    scenario = REPO / "scenarios" / "tuning.toml"
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"{args.population} x {args.generations} Jaya on {scenario.name} (24 s), "
+          f"{args.controller}, {cores} cores")
+    walls, results = {}, {}
+    for w in args.workers:
+        t0 = time.perf_counter()
+        res, _ = tune(scenario, args.controller, fmu_dir, population=args.population,
+                      generations=args.generations, seed=1, workers=w, progress=False)
+        walls[w] = time.perf_counter() - t0
+        results[w] = res
+        print(f"  {w} worker(s): {walls[w]:7.1f} s wall ({walls[w] / 60:.2f} min), "
+              f"{res.n_evaluations} evaluations, {walls[w] / res.n_evaluations:.2f} s each, "
+              f"best eq 67 = {res.cost:.6g}")
+    ws = sorted(walls)
+    if len(ws) > 1:
+        print(f"speed-up {ws[0]} -> {ws[-1]} workers: {walls[ws[0]] / walls[ws[-1]]:.2f}x "
+              "(target >= 1.7x; 2 workers: <= 6 min)")
+        same = all(np.array_equal(results[ws[0]].x, results[w].x) for w in ws)
+        print(f"same gains for every worker count: {same}")
+
+
+if __name__ == "__main__":
+    main()
