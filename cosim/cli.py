@@ -194,6 +194,7 @@ def cmd_export_ssp(args) -> int:
     from .ssp import export_ssp
 
     scn = load_scenario(args.scenario or _default_scenario())
+    _apply_gain_files(scn, args.gains)
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     path = export_ssp(scn, args.controller, fmu_dir, args.output)
     print(f"wrote {path}")
@@ -297,6 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=["drs-blf", "pid"], default="drs-blf")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("-o", "--output", type=Path, default=Path("build") / "emla_closed_loop.ssp")
+    p.add_argument("--gains", type=Path, action="append", help="tuned gains (JSON or .ssv)")
     p.set_defaults(func=cmd_export_ssp)
 
     p = sub.add_parser("plot", help="plot saved recordings (.npz or .csv)")
