@@ -383,86 +383,88 @@ class Master:
             p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0, n_steps * h)
         plans = self.plans
         n_rows = n_steps // self.record_every + 1
-        n_ch = len(self.channels) - 1
-        data = np.full((n_rows, 1 + n_ch + len(self.inj_channels) + len(self.int_channels)),
-                       np.nan)
-        offsets = []
-        col = 1
-        for p in plans:
-            offsets.append((col, col + len(p.out_names)))
+        # one value buffer for every Real output read and every injected value: each
+        # component's fmi2GetReal writes straight into its slice, a record row is one copy
+        n_out_total = sum(len(p.out_names) for p in plans)
+        n_inj = len(self.system.injections)
+        n_int = len(self.int_channels)
+        vals = (ctypes.c_double * max(1, n_out_total + n_inj))()
+        vals_view = np.ctypeslib.as_array(vals)[:n_out_total + n_inj]
+        data = np.full((n_rows, 1 + n_out_total + n_inj + n_int), np.nan)
+        ptr = ctypes.cast(vals, ctypes.c_void_p).value
+        dsize = ctypes.sizeof(ctypes.c_double)
+        start = {}
+        col = 0
+        for i, p in enumerate(plans):
+            start[i] = col
             col += len(p.out_names)
-        inj_col = col
-        int_col = inj_col + len(self.inj_channels)
-        get_real = [p.comp.raw["fmi2GetReal"] for p in plans]
-        set_real = [p.comp.raw["fmi2SetReal"] for p in plans]
-        get_int = [p.comp.raw["fmi2GetInteger"] for p in plans]
-        do_step = [p.comp.raw["fmi2DoStep"] for p in plans]
-        handles = [p.comp.handle for p in plans]
-        bufs = [p.out_buf for p in plans]
-        feed = [p.comp.feedthrough for p in plans]
-        idx = range(len(plans))
+        steps = []   # per component, everything the hot loop needs, as one tuple
+        for i, p in enumerate(plans):
+            raw = p.comp.raw
+            out_ptr = ctypes.cast(ptr + start[i] * dsize, ctypes.POINTER(ctypes.c_double))
+            links = [(j, start[si] + so) for j, si, so in p.links]
+            for j, sched in p.injections:  # injected inputs read the value set this step
+                m = next(m for m, inj in enumerate(self.system.injections)
+                         if inj.schedule is sched and inj.component == p.comp.name)
+                links.append((j, n_out_total + m))
+            links = tuple(links)
+            steps.append((i, p, raw["fmi2SetReal"], raw["fmi2GetReal"], raw["fmi2DoStep"],
+                          p.comp.handle, p.in_vr, p.in_buf, len(p.in_names), links,
+                          tuple(p.injections), p.out_vr, out_ptr, len(p.out_names),
+                          p.comp.feedthrough))
+        inj = tuple((n_out_total + m, inj.schedule)
+                    for m, inj in enumerate(self.system.injections))
+        int_reads = [(p, p.comp.raw["fmi2GetInteger"], p.comp.handle, p.int_vr,
+                      len(p.int_out_names), p.int_buf) for p in plans if p.int_out_names]
+        setters = [s for s in steps if s[8]]
+        post_reads = [s for s in steps if not s[14] and s[13]]
         row = 0
         k = 0
         t = 0.0
         t_wall = _time.perf_counter()
         try:
-            for i in idx:
-                p = plans[i]
-                if p.out_names:
-                    st = get_real[i](handles[i], p.out_vr, len(p.out_names), p.out_buf)
+            for s in steps:
+                if s[13]:
+                    st = s[3](s[5], s[11], s[13], s[12])
                     if st > 1:
-                        self._check(st, p, "fmi2GetReal", 0.0)
+                        self._check(st, s[1], "fmi2GetReal", 0.0)
             every = self.record_every
+            c_int0 = 1 + n_out_total + n_inj
             for k in range(n_steps):
                 t = k * h
-                for i in idx:
-                    p = plans[i]
-                    n_in = len(p.in_names)
-                    if n_in:
-                        ib = p.in_buf
-                        for j, si, so in p.links:
-                            ib[j] = bufs[si][so]
-                        for j, sched in p.injections:
-                            ib[j] = sched(t)
-                        st = set_real[i](handles[i], p.in_vr, n_in, ib)
+                for col, sched in inj:
+                    vals[col] = sched(t)
+                for (_i, p, set_real, get_real, _ds, hdl, in_vr, ib, n_in, links, _inj,
+                     out_vr, out_ptr, n_out, feed) in setters:
+                    for j, src in links:
+                        ib[j] = vals[src]
+                    st = set_real(hdl, in_vr, n_in, ib)
+                    if st > 1:
+                        self._check(st, p, "fmi2SetReal", t)
+                    if feed and n_out:
+                        st = get_real(hdl, out_vr, n_out, out_ptr)
                         if st > 1:
-                            self._check(st, p, "fmi2SetReal", t)
-                        if feed[i] and p.out_names:
-                            st = get_real[i](handles[i], p.out_vr, len(p.out_names), p.out_buf)
-                            if st > 1:
-                                self._check(st, p, "fmi2GetReal", t)
+                            self._check(st, p, "fmi2GetReal", t)
                 if k % every == 0:
                     r = data[row]
                     r[0] = t
-                    for i in idx:
-                        a, b = offsets[i]
-                        if b > a:
-                            r[a:b] = plans[i].out_view
-                    c = inj_col
-                    for inj in self.system.injections:
-                        r[c] = inj.schedule(t)
-                        c += 1
-                    c = int_col
-                    for i in idx:
-                        p = plans[i]
-                        if p.int_out_names:
-                            st = get_int[i](handles[i], p.int_vr, len(p.int_out_names),
-                                            p.int_buf)
-                            if st > 1:
-                                self._check(st, p, "fmi2GetInteger", t)
-                            r[c:c + len(p.int_out_names)] = p.int_buf[:]
-                            c += len(p.int_out_names)
-                    row += 1
-                for i in idx:
-                    st = do_step[i](handles[i], t, h, 1)
-                    if st > 1:
-                        self._check(st, plans[i], f"fmi2DoStep(t={t:.6f}, h={h})", t)
-                for i in idx:
-                    p = plans[i]
-                    if not feed[i] and p.out_names:
-                        st = get_real[i](handles[i], p.out_vr, len(p.out_names), p.out_buf)
+                    r[1:c_int0] = vals_view
+                    c = c_int0
+                    for p, get_int, hdl, vr, n, buf in int_reads:
+                        st = get_int(hdl, vr, n, buf)
                         if st > 1:
-                            self._check(st, p, "fmi2GetReal", t + h)
+                            self._check(st, p, "fmi2GetInteger", t)
+                        r[c:c + n] = buf[:]
+                        c += n
+                    row += 1
+                for s in steps:
+                    st = s[4](s[5], t, h, 1)
+                    if st > 1:
+                        self._check(st, s[1], f"fmi2DoStep(t={t:.6f}, h={h})", t)
+                for s in post_reads:
+                    st = s[3](s[5], s[11], s[13], s[12])
+                    if st > 1:
+                        self._check(st, s[1], "fmi2GetReal", t + h)
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
         except (FmuCallError, KeyboardInterrupt) as exc:
