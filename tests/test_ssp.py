@@ -4,6 +4,7 @@ our master.  Tolerances and their reasons: docs/ssp.md."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import os
@@ -350,6 +351,20 @@ def test_ecos_runs_the_ssp_like_our_master(controller, fmu_dir, scenario, tmp_pa
           f"|dx_true| = {dx['plant.x_true']:.3e} m, |du_q| = {du:.1f} V")
     for v, d in dx.items():
         assert d <= POSITION_TOL, f"{v}: ecos differs from our master by {d:.3e} m"
+
+
+def test_ecos_runner_short_run_and_bad_variable(archive, tmp_path):
+    """ecos 0.7.2 dies with SIGFPE on runs under 10 steps: the runner runs 10 and cuts."""
+    run_ssp_ecos = _ecos()
+    out = run_ssp_ecos.run(archive, tmp_path / "short.csv", stop_time=0.003,
+                           variables=["plant.x", "load.profile"])
+    rows = list(csv.reader(open(out, newline="")))
+    assert rows[0] == ["time", "plant.x", "load.profile"]
+    assert [r[0] for r in rows[1:]] == ["0", "0.001", "0.002", "0.003"]
+    assert rows[1][2] == "0.0:0.0; 1.999999:0.0; 2.0:25000.0"  # the String parameter
+    assert run_ssp_ecos.main([str(archive), "-o", str(tmp_path / "x.csv"),
+                              "--var", "plant.nope"]) == 1
+    assert not (tmp_path / "x.csv").exists()
 
 
 _LIBCOSIM = textwrap.dedent("""

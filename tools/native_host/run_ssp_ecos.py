@@ -20,9 +20,10 @@ and converts ecos' CSV to ``time,<component>.<variable>,...`` with rows at
 t = k*H, k = 0..N (time from ecos' iteration counter).
 
 ecos 0.7.2 quirks (see run_native.py and docs/ssp.md): values are printed with 6
-decimals; the run stops one step short of --stopTime (hence the half step); the
-master algorithm is Jacobi (every component steps with the inputs transferred after
-the previous step), not our master's Gauss-Seidel order.
+decimals; the run stops one step short of --stopTime (hence the half step); a run of
+fewer than 10 steps dies with SIGFPE (so the runner runs 10 and keeps the first N+1
+rows); the master algorithm is Jacobi (every component steps with the inputs
+transferred after the previous step), not our master's Gauss-Seidel order.
 """
 
 from __future__ import annotations
@@ -48,12 +49,14 @@ SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 CSV_NS = "http://github.com/Ecos-platform/libecos/resources/schema/CsvConfig"
 _NS = {"ssd": SSD_NS, "ssc": SSC_NS, "osp": OSP_NS}
+#: ecos 0.7.2's CLI divides by (steps / 10) for its progress report: SIGFPE below 10
+MIN_ECOS_STEPS = 10
 
 __all__ = ["NativeHostError", "ssp_info", "run", "main"]
 
 
 def ssp_info(ssp) -> dict:
-    """stop_time, step (None when absent) and outputs ["comp.var", ...] of an SSP archive."""
+    """stop_time, step (None when absent), Real outputs and all connectors ("comp.var")."""
     try:
         with zipfile.ZipFile(ssp) as zf:
             root = ET.fromstring(zf.read("SystemStructure.ssd"))
@@ -66,13 +69,15 @@ def ssp_info(ssp) -> dict:
         fs = de.find("ssd:Annotations/ssc:Annotation/osp:Algorithm/osp:FixedStepAlgorithm", _NS)
         if fs is not None and fs.get("baseStepSize"):
             step = float(fs.get("baseStepSize"))
-    outputs = []
+    outputs, connectors = [], []
     for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", _NS):
         for con in comp.iterfind("ssd:Connectors/ssd:Connector", _NS):
+            name = f"{comp.get('name')}.{con.get('name')}"
+            connectors.append(name)
             if con.get("kind") == "output" and con.find("ssc:Real", _NS) is not None:
-                outputs.append(f"{comp.get('name')}.{con.get('name')}")
+                outputs.append(name)
     return {"stop_time": None if stop is None else float(stop), "step": step,
-            "outputs": outputs}
+            "outputs": outputs, "connectors": connectors}
 
 
 def _csv_config(variables: list[str]) -> bytes:
@@ -106,9 +111,10 @@ def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
         raise NativeHostError(f"stop time {stop_time} is not a positive multiple of the step "
                               f"{step}")
     variables = list(info["outputs"] if variables is None else variables)
-    for v in variables:
-        if "." not in v:
-            raise NativeHostError(f"variable {v!r} is not 'component.variable'")
+    unknown = [v for v in variables if v not in info["connectors"]]
+    if unknown:
+        raise NativeHostError(f"{ssp.name} has no connector(s) {unknown} (use "
+                              "'component.variable')")
     ecos = run_native.install()
     with tempfile.TemporaryDirectory(prefix="ecos_ssp_") as tmp:
         work = Path(tmp)
@@ -118,8 +124,9 @@ def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
             str(ecos), "simulate",
             "--path", str(ssp),
             "--stepSize", repr(step),
-            # ecos stops one step short of --stopTime: ask for half a step more
-            "--stopTime", repr(n_steps * step + step / 2),
+            # ecos stops one step short of --stopTime: ask for half a step more; it dies
+            # with SIGFPE on runs under 10 steps (progress report), so run at least 10
+            "--stopTime", repr(max(n_steps, MIN_ECOS_STEPS) * step + step / 2),
             "--parameterSet", parameter_set,
             "--csvConfig", str(cfg),
             "--noParallel",
