@@ -19,6 +19,9 @@
   hierarchical names because ecos applies a component's binding by bare variable name
   and ignores system-level bindings and ``prefix``.
 
+``run_jacobi(system, duration, record)`` runs the same system the way ecos (a Jacobi
+master) does: the reference the third-party runs are checked against.
+
 See docs/ssp.md (contents, how to run it in ecos, agreement with our master).
 """
 
@@ -221,6 +224,14 @@ def _build(scenario, controller: str, system: SystemDescription):
         raise SspExportError(f"FMU(s) {', '.join(missing)} not found in {folder} (build them: "
                              f"python build_fmu.py --dest {folder})")
     mds = {c.name: _read_md(c) for c in system.components}
+    h = float(system.step_size)
+    for c in system.components:
+        md = mds[c.name]
+        step = getattr(md.defaultExperiment, "stepSize", None) if md.defaultExperiment else None
+        fixed = not getattr(md.coSimulation, "canHandleVariableCommunicationStepSize", True)
+        if fixed and step is not None and abs(float(step) - h) > 1e-12:
+            raise SspExportError(f"component {c.name!r} runs at a fixed step of {step} s, "
+                                 f"the scenario at {h} s")
     units = {}
     for c in system.components:
         for u in getattr(mds[c.name], "unitDefinitions", None) or []:
@@ -293,7 +304,6 @@ def _build(scenario, controller: str, system: SystemDescription):
         uel = ET.SubElement(root, _q(SSD_NS, "Units"))
         for unit in used_units:
             _unit_element(uel, units[unit])
-    h = float(system.step_size)
     de = ET.SubElement(root, _q(SSD_NS, "DefaultExperiment"), startTime="0.0",
                        stopTime=repr(float(scenario.duration)))
     anns = ET.SubElement(de, _q(SSD_NS, "Annotations"))

@@ -278,6 +278,9 @@ def test_unknown_parameter_and_missing_fmu(fmu_dir, scenario, tmp_path):
     with pytest.raises(SspExportError, match=r"p=1\.5: expected an integer"):
         export_ssp(dataclasses.replace(scenario, plant={"p": 1.5}), "pid", fmu_dir,
                    tmp_path / "x.ssp")
+    with pytest.raises(SspExportError, match=r"fixed step of 0\.001 s, the scenario at 0\.002"):
+        export_ssp(dataclasses.replace(scenario, step_size=0.002), "pid", fmu_dir,
+                   tmp_path / "x.ssp")
     with pytest.raises(SspExportError, match=r"EmlaPlant\.fmu not found .*build_fmu\.py"):
         export_ssp(scenario, "pid", tmp_path / "empty", tmp_path / "x.ssp")
     assert not (tmp_path / "x.ssp").exists()
