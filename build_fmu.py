@@ -407,28 +407,49 @@ class CrossCheckCase:
 
 CROSS_CHECK_CASES: tuple[CrossCheckCase, ...] = (
     CrossCheckCase(
-        "EmlaPlant", 0.0, 1.0, ("u_q", "u_d", "F_L"), "drs-blf",
+        "EmlaPlant",
+        0.0,
+        1.0,
+        ("u_q", "u_d", "F_L"),
+        "drs-blf",
         "Voltages and load of a direct closed loop (DRS-BLF, default gains) tracking "
         f"the reference '{XC_WAYPOINTS}' under the load '{XC_LOAD}'; default plant "
-        "parameters (every non-ideality on, seed 0), so the outputs reproduce that "
-        "closed loop's plant signals exactly.",
+        "parameters (flux harmonics, supply disturbance, quantization and measurement "
+        "noise on, seed 0), so the outputs reproduce that closed loop's plant signals "
+        "exactly.",
     ),
     CrossCheckCase(
-        "DrsBlfController", 0.0, 1.0, ("x_ref", "v_ref", "x", "v", "i_q", "i_d"), "drs-blf",
+        "DrsBlfController",
+        0.0,
+        1.0,
+        ("x_ref", "v_ref", "x", "v", "i_q", "i_d"),
+        "drs-blf",
         "References and plant measurements of the same DRS-BLF closed loop; default gains.",
     ),
     CrossCheckCase(
-        "PidController", 0.0, 1.0, ("x_ref", "v_ref", "x", "v", "i_q", "i_d"), "pid",
+        "PidController",
+        0.0,
+        1.0,
+        ("x_ref", "v_ref", "x", "v", "i_q", "i_d"),
+        "pid",
         "References and plant measurements of the same scenario run with the PID "
         "baseline (default gains).",
     ),
     CrossCheckCase(
-        "QuinticTrajectory", 4.5, 6.5, (), "none",
+        "QuinticTrajectory",
+        4.5,
+        6.5,
+        (),
+        "none",
         "No inputs (the input file holds only the time column); default waypoints (the "
         "paper's profile) around the start of the first forward move at 5 s.",
     ),
     CrossCheckCase(
-        "LoadProfile", 164.5, 166.5, (), "none",
+        "LoadProfile",
+        164.5,
+        166.5,
+        (),
+        "none",
         "No inputs (the input file holds only the time column); default profile (the "
         "paper's load) around the 0 -> 25 kN ramp from 165 s to 166 s.",
     ),
@@ -586,25 +607,22 @@ def write_cross_check(fmu_dir, out_dir=CROSS_CHECK_DIR, copy_fmus: bool = True) 
 
 
 def _cross_check_readme(case: CrossCheckCase, outputs: Sequence[str]) -> str:
-    from importlib.metadata import version
-
     tool, tool_version = CROSS_CHECK_TOOL
     inputs = ", ".join(case.inputs) or "none"
     return f"""# {case.model} ({tool} {tool_version})
 
-FMI 2.0 co-simulation FMU built with pythonfmu {version("pythonfmu")}; documented in
-`docs/fmus/{case.model}.md` of the emla-cosim repository.  Fixed communication step
-0.001 s (other steps are refused with fmi2Discard).  The FMU needs a CPython 3.11 with a
-shared libpython and the standard library (`needsExecutionTool="true"`); see
-`docs/fmus/README.md` for native hosts.
+FMI 2.0 co-simulation FMU built with pythonfmu; documented in `docs/fmus/{case.model}.md`
+of the emla-cosim repository.  Fixed communication step 0.001 s (other steps are refused
+with fmi2Discard).  The FMU needs a CPython 3.11 with a shared libpython
+(`needsExecutionTool="true"`); see `docs/fmus/README.md` for native hosts.
 
 - `{case.model}_ref.opt`: StartTime {case.start_time!r}, StopTime {case.stop_time!r},
   StepSize {FIXED_STEP!r}.
 - `{case.model}_in.csv`: inputs ({inputs}), one row per communication point, held over
   the step that starts there.  {case.note}
 - `{case.model}_ref.csv`: every output ({", ".join(outputs)}) at every communication
-  point, from fmpy {version("fmpy")} `simulate_fmu` with default start values and
-  output interval 0.001 s, written with full double precision.
+  point, from fmpy's `simulate_fmu` with default start values and output interval
+  0.001 s, written with full double precision.
 
 Regenerate with `python build_fmu.py --cross-check`; `tests/test_fmus.py` checks that
 the regenerated files equal these.
