@@ -283,8 +283,9 @@ def test_model_descriptions(fmus):
     index = {n: str(i + 1) for i, n in enumerate(svs)}
     deps = {u.get("index"): u.get("dependencies") for u in root.find("ModelStructure/Outputs")}
     assert deps[index["u_d"]] == index["i_d"]
-    assert set(deps[index["u_q"]].split()) == {index[n] for n in ("x_ref", "v_ref", "x", "v",
-                                                                  "i_q")}
+    assert set(deps[index["u_q"]].split()) == {
+        index[n] for n in ("x_ref", "v_ref", "x", "v", "i_q")
+    }
     root, _ = _md_root(fmus / "EmlaPlant.fmu")
     assert {u.get("dependencies") for u in root.find("ModelStructure/Outputs")} == {""}
     # String parameters with the documented defaults
@@ -366,8 +367,9 @@ def test_documented_fmpy_commands_run_every_fmu_on_its_input_csv(fmus, tmp_path)
         header, ref = read_ref(model_dir(XC, model) / f"{model}_ref.csv")
         assert len(got) == len(ref), (model, len(got))
         for i, name in enumerate(header):
-            np.testing.assert_allclose(got[name], ref[:, i], rtol=1e-12, atol=1e-12,
-                                       err_msg=f"{model}.{name}")
+            np.testing.assert_allclose(
+                got[name], ref[:, i], rtol=1e-12, atol=1e-12, err_msg=f"{model}.{name}"
+            )
         seen.add(model)
     assert seen == set(MODELS)
 
@@ -393,8 +395,10 @@ def test_cross_check_artifacts_regenerate_identically(fmus, tmp_path):
         opts = dict(ln.split(",") for ln in (old / f"{model}_ref.opt").read_text().split())
         assert float(opts["StepSize"]) == 0.001
         assert set(opts) == {"StartTime", "StopTime", "StepSize", "RelTol"}
-        assert h_old[0] == "time" and len(r_old) == round(
-            (float(opts["StopTime"]) - float(opts["StartTime"])) / H) + 1
+        assert (
+            h_old[0] == "time"
+            and len(r_old) == round((float(opts["StopTime"]) - float(opts["StartTime"])) / H) + 1
+        )
 
 
 def test_plant_reference_reproduces_the_closed_loop_it_came_from():
@@ -565,7 +569,9 @@ def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path):
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
-        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: {exc}")
+        _skip_or_fail(
+            f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: {exc}"
+        )
     c = case(model)
     in_csv = model_dir(XC, model) / f"{model}_in.csv"
     if c.start_time != 0.0:
@@ -581,8 +587,9 @@ def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path):
     assert len(nat) == len(ref)
     np.testing.assert_allclose(nat["time"], ref[:, 0], rtol=0, atol=1e-9)
     for i, name in enumerate(header[1:], start=1):
-        np.testing.assert_allclose(nat[name], ref[:, i], rtol=0, atol=5.1e-7,
-                                   err_msg=f"{model}.{name}")
+        np.testing.assert_allclose(
+            nat[name], ref[:, i], rtol=0, atol=5.1e-7, err_msg=f"{model}.{name}"
+        )
         assert np.ptp(ref[:, i]) > 0 or name == "constraint_events", name  # not trivial
 
 
@@ -764,8 +771,11 @@ def test_nonfinite_input_is_discarded_and_named(unzipped, model, name, value):
     before = inst.get(*outs)
     inst.set(**{name: value})
     if model != "EmlaPlant":  # direct feedthrough: the command is NaN, no exception
-        assert all(math.isnan(x) for x, o in zip(inst.get(*outs), outs, strict=True)
-                   if o != "constraint_events")
+        assert all(
+            math.isnan(x)
+            for x, o in zip(inst.get(*outs), outs, strict=True)
+            if o != "constraint_events"
+        )
     msg = expect_discard(inst, 3 * H)
     assert f"non-finite input {name}={value!r} at t=0.003" in msg and "bad" in msg
     inst.set(**{name: 0.0})
@@ -780,7 +790,11 @@ def test_nonfinite_input_is_discarded_and_named(unzipped, model, name, value):
     [
         ("DrsBlfController", {"rho_1": 0.0}, "rho_1=0.0 must be > 0"),
         ("DrsBlfController", {"rho_3": -2.0}, "rho_3=-2.0 must be > 0"),
-        ("DrsBlfController", {"tau_max": -98.0}, "tau_max=-98.0 must be greater than tau_min=-98.0"),
+        (
+            "DrsBlfController",
+            {"tau_max": -98.0},
+            "tau_max=-98.0 must be greater than tau_min=-98.0",
+        ),
         ("PidController", {"tau_min": 99.0}, "tau_max=98.0 must be greater than tau_min=99.0"),
         ("PidController", {"Kp_i": 0.0}, "Kp_i=0.0 must be > 0"),
         ("EmlaPlant", {"R_s": 0.0}, "R_s=0.0 must be > 0"),
