@@ -109,10 +109,15 @@ class CoreSlave(Fmi2Slave):
         self._t_next = None  # host time at which the next step must start
         self._n = 0  # steps done since the start time
         self._in_ver = 0  # bumped on every input write (direct-feedthrough caches)
+        self._provisional_key = None  # parameters of the core built in initialization mode
         self._param_names = tuple(v.name for v in self.TABLE if v.causality == "parameter")
         self._input_names = tuple(v.name for v in self.TABLE if v.causality == "input")
         getters = self._output_getters()
         self._attr_names = tuple(v.name for v in self.TABLE if v.name not in getters)
+        for v in self.TABLE:  # attribute-backed outputs: read through _attr_output_getter
+            if v.causality == "output" and v.name not in getters:
+                setattr(self, v.name, 0 if v.type == "Integer" else 0.0)
+                getters[v.name] = self._attr_output_getter(v.name)
         setters = {}
         for v in self.TABLE:
             if v.causality == "input":
@@ -124,6 +129,9 @@ class CoreSlave(Fmi2Slave):
     # --- hooks --------------------------------------------------------------
     def _output_getters(self) -> dict:
         return {}
+
+    def _core_changed(self) -> None:
+        """Called whenever ``self._core`` is replaced (caches of subclasses)."""
 
     def _build(self):  # pragma: no cover - abstract
         raise NotImplementedError
@@ -170,6 +178,33 @@ class CoreSlave(Fmi2Slave):
 
         return setter
 
+    def _attr_output_getter(self, name: str):
+        def get():
+            if self._phase == _PHASE_INITIALIZATION:
+                self._provisional()
+            return getattr(self, name)
+
+        return get
+
+    def _provisional(self) -> None:
+        """In Initialization Mode: a core built from the current parameters, so that the
+        initial outputs (InitialUnknowns) can be read before fmi2ExitInitializationMode.
+        Errors are not reported here (they are at fmi2ExitInitializationMode)."""
+        key = tuple(self._params().items())
+        if key == self._provisional_key:
+            return
+        self._provisional_key = key
+        self._core = None
+        self._core_changed()
+        try:
+            core = self._build()
+            self._core = core
+            self._core_changed()
+            self._publish()
+        except Exception:  # noqa: BLE001 - reported at fmi2ExitInitializationMode
+            self._core = None
+            self._core_changed()
+
     def _fail(self, msg: str, status=Fmi2Status.discard) -> bool:
         fmi_log(self, f"{self.instance_name}: {msg}", status)
         return False
@@ -185,7 +220,9 @@ class CoreSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         self._phase = _PHASE_STEPPING
         self._n = 0
-        self._core = None
+        self._core = None  # a provisional core of initialization mode is discarded
+        self._core_changed()
+        self._provisional_key = None
         self._init_error = None
         t0 = self._start_time
         bad = nonfinite(self, self.TABLE, ("parameter",))
@@ -201,11 +238,13 @@ class CoreSlave(Fmi2Slave):
                 self._init_error = f"cannot build the model: {exc!r}"
             else:
                 self._core = core
+                self._core_changed()
                 self._built_from = self._params()
                 try:
                     self._publish()
                 except Exception as exc:  # noqa: BLE001
                     self._core = None
+                    self._core_changed()
                     self._init_error = f"cannot evaluate the initial outputs: {exc!r}"
         if self._init_error:
             fmi_log(
@@ -254,7 +293,11 @@ class CoreSlave(Fmi2Slave):
                 "n": self._n,
                 "init_error": self._init_error,
             },
-            "core": None if self._core is None else self._core_snapshot(),
+            "core": (
+                self._core_snapshot()
+                if self._core is not None and self._phase == _PHASE_STEPPING
+                else None
+            ),
         }
 
     def _set_fmu_state(self, state):
@@ -267,8 +310,10 @@ class CoreSlave(Fmi2Slave):
         self._n = fmu["n"]
         self._init_error = fmu["init_error"]
         self._in_ver += 1
+        self._provisional_key = None
         if state["core"] is None:
             self._core = None
+            self._core_changed()
             return
         params = self._params()
         if self._core is None or params != self._built_from:
@@ -276,9 +321,11 @@ class CoreSlave(Fmi2Slave):
                 self._core = self._build()
             except Exception as exc:  # noqa: BLE001
                 self._core = None
+                self._core_changed()
                 self._init_error = f"cannot rebuild the model for fmi2SetFMUstate: {exc!r}"
                 fmi_log(self, f"{self.instance_name}: {self._init_error}", Fmi2Status.error)
                 return
+            self._core_changed()
             self._built_from = params
         self._core_restore(state["core"])
         self._publish()
@@ -320,10 +367,16 @@ class FeedthroughSlave(CoreSlave):
 
     def _output_getter(self, name: str):
         def get():
+            if self._phase == _PHASE_INITIALIZATION:
+                self._provisional()
             self._evaluate()
             return self._out[name]
 
         return get
+
+    def _core_changed(self) -> None:
+        self._pre = None
+        self._out_ver = None
 
     def _command(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -374,12 +427,6 @@ class FeedthroughSlave(CoreSlave):
         self._core.set_snapshot(from_json(snap))
         self._out_ver = None
 
-    def exit_initialization_mode(self):
-        self._pre = None
-        self._out_ver = None
-        super().exit_initialization_mode()
-
     def _set_fmu_state(self, state):
-        self._pre = None
-        self._out_ver = None
+        self._core_changed()
         super()._set_fmu_state(state)

@@ -316,13 +316,13 @@ def test_docs_tables_up_to_date():
 # stand-alone runs with the fmpy command line: the documented commands
 # --------------------------------------------------------------------------
 
-FENCE = re.compile(r"<!-- test: fmpy-cli -->\s*```(?:sh|bash)\n(.*?)```", re.S)
 
-
-def documented_commands() -> list[str]:
-    text = (REPO / "docs" / "fmus" / "README.md").read_text()
-    blocks = FENCE.findall(text)
-    assert blocks, "docs/fmus/README.md has no <!-- test: fmpy-cli --> block"
+def documented_commands(tag: str = "fmpy-cli") -> list[str]:
+    """The shell lines of the ``<!-- test: TAG -->`` code blocks of docs/fmus/*.md."""
+    fence = re.compile(rf"<!-- test: {tag} -->\s*```(?:sh|bash)\n(.*?)```", re.S)
+    pages = sorted((REPO / "docs" / "fmus").glob("*.md"))
+    blocks = [b for page in pages for b in fence.findall(page.read_text())]
+    assert blocks, f"docs/fmus/README.md has no <!-- test: {tag} --> block"
     cmds, cur = [], ""
     for line in "\n".join(blocks).splitlines():
         line = line.strip()
@@ -341,6 +341,7 @@ def _workdir(tmp_path, fmus):
     (tmp_path / "build").mkdir()
     (tmp_path / "build" / "fmus").symlink_to(fmus, target_is_directory=True)
     (tmp_path / "cross-check").symlink_to(XC, target_is_directory=True)
+    (tmp_path / "tools").symlink_to(REPO / "tools", target_is_directory=True)
     return tmp_path
 
 
@@ -366,12 +367,35 @@ def test_documented_fmpy_commands_run_every_fmu_on_its_input_csv(fmus, tmp_path)
         got = np.genfromtxt(out, delimiter=",", names=True)
         header, ref = read_ref(model_dir(XC, model) / f"{model}_ref.csv")
         assert len(got) == len(ref), (model, len(got))
+        if "--start-values" in argv:  # an example with other parameters: it ran through
+            assert not np.allclose(got[header[1]], ref[:, 1], rtol=0, atol=0)
+            continue
         for i, name in enumerate(header):
             np.testing.assert_allclose(
                 got[name], ref[:, i], rtol=1e-12, atol=1e-12, err_msg=f"{model}.{name}"
             )
         seen.add(model)
     assert seen == set(MODELS)
+
+
+def test_documented_ecos_commands_work_as_written(fmus, tmp_path):
+    run_native = _native()
+    try:
+        run_native.install()
+    except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
+        _skip_or_fail(f"native FMI host unavailable: {exc}")
+    work = _workdir(tmp_path, fmus)
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    cmds = documented_commands("ecos-cli")
+    for cmd in cmds:
+        r = subprocess.run(
+            ["bash", "-c", cmd], cwd=work, env=env, capture_output=True, text=True, timeout=300
+        )
+        assert r.returncode == 0, cmd + "\n" + r.stdout + r.stderr
+    got = np.genfromtxt(work / "EmlaPlant_ecos.csv", delimiter=",", names=True)
+    header, ref = read_ref(model_dir(XC, "EmlaPlant") / "EmlaPlant_ref.csv")
+    for i, name in enumerate(header[1:], start=1):
+        np.testing.assert_allclose(got[name], ref[:, i], rtol=0, atol=5.1e-7, err_msg=name)
 
 
 # --------------------------------------------------------------------------
@@ -859,3 +883,38 @@ def test_format_waypoints_default_is_the_paper_profile():
     from fmu_src.quintic_trajectory_fmu import PAPER_WAYPOINTS
 
     assert PAPER_WAYPOINTS == format_waypoints(paper_waypoints())
+
+
+def test_initial_outputs_readable_in_initialization_mode(unzipped):
+    """InitialUnknowns: outputs read between fmi2EnterInitializationMode and
+    fmi2ExitInitializationMode already reflect the parameters and inputs set so far,
+    and reading them there does not change what happens afterwards."""
+    plant = Inst(unzipped, "EmlaPlant", name="p")
+    plant.fmu.setupExperiment(startTime=0.0)
+    plant.fmu.enterInitializationMode()
+    plant.set(x0=0.1, seed=4)
+    assert plant.get("x_true", "v_true") == [0.1, 0.0]
+    plant.set(x0=0.12)
+    core = EmlaPlant(EmlaParameters().with_(seed=4), x0=0.12)
+    assert plant.get(*PLANT_OUT) == [getattr(core, n) for n in PLANT_OUT]
+    plant.fmu.exitInitializationMode()
+    assert plant.get(*PLANT_OUT) == [getattr(core, n) for n in PLANT_OUT]
+    plant.close()
+
+    meas = dict(x_ref=0.06, v_ref=0.001, x=0.05, v=0.0, i_q=1.0, i_d=0.2)
+    ctrl = Inst(unzipped, "DrsBlfController", name="c")
+    ctrl.fmu.setupExperiment(startTime=0.0)
+    ctrl.fmu.enterInitializationMode()
+    ctrl.set(rho_1=0.02)
+    ctrl.set(**meas)
+    early = ctrl.get(*BLF_OUT)
+    ctrl.get(*BLF_OUT)
+    ctrl.fmu.exitInitializationMode()
+    core = DrsBlfController(DrsBlfParameters(rho_1=0.02))
+    core.step(*meas.values())
+    assert early == ctrl.get(*BLF_OUT) == _blf_outputs(core)
+    ctrl.step(0.0)
+    ctrl.set(x=0.051)
+    core.step(0.06, 0.001, 0.051, 0.0, 1.0, 0.2)
+    assert ctrl.get(*BLF_OUT) == _blf_outputs(core)
+    ctrl.close()
