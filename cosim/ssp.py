@@ -387,8 +387,9 @@ def run_jacobi(system: SystemDescription, duration: float, record, *,
                workdir=None):
     """Run *system* with ecos 0.7.2's fixed-step (Jacobi) algorithm; return a Recording.
 
-    The reference for third-party runs of the exported archive (docs/ssp.md): per step
-    every component does doStep with the inputs it holds, then all outputs are read, the
+    The reference for third-party runs of the exported archive (docs/ssp.md): after an
+    initialization that iterates outputs -> inputs to a fixed point, per step every
+    component does doStep with the inputs it holds, then all outputs are read, the
     connections transferred (inputs set) and the outputs read again.  So the plant
     integrates [t_k, t_k+1] with the controller output read right after the
     controller's own step k-1 -- a one-step delay on every connection, where our
@@ -436,9 +437,6 @@ def run_jacobi(system: SystemDescription, duration: float, record, *,
             if v.type != "Real" or v.causality not in ("input", "output"):
                 raise ValueError(f"record {item!r}: only Real inputs and outputs")
             columns.append((cname, vname, v.causality))
-        for fc, c in zip(comps, system.components, strict=True):
-            fc.instantiate()
-            fc.initialize(c.parameters, 0.0, n * h)
         applied = {fc.name: {} for fc in comps}
 
         def read():
@@ -461,6 +459,20 @@ def run_jacobi(system: SystemDescription, duration: float, record, *,
                          else y[cname][outs[cname].index(vname)])
             return r
 
+        # ecos's simulation::init: parameters set in initialization mode, then as many
+        # rounds of (read outputs, transfer) as there are components, still in
+        # initialization mode (our FMUs publish their initial outputs there); exit; read,
+        # transfer, read.  The plant's first step so gets the controller's command of t_0.
+        for fc, c in zip(comps, system.components, strict=True):
+            fc.instantiate()
+            fc.call("fmi2SetupExperiment",
+                    lambda fc=fc: fc.fmu.setupExperiment(startTime=0.0, stopTime=n * h))
+            fc.call("fmi2EnterInitializationMode", fc.fmu.enterInitializationMode)
+            fc.set_parameters(c.parameters)
+        for _ in comps:
+            transfer(read())
+        for fc in comps:
+            fc.call("fmi2ExitInitializationMode", fc.fmu.exitInitializationMode)
         transfer(read())
         y = read()
         data = [row(0.0, y)]
