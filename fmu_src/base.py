@@ -32,9 +32,11 @@ Stdlib + pythonfmu only: this module is bundled into every FMU.
 from __future__ import annotations
 
 import math
+from math import isfinite
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
+from pythonfmu.variables import Real
 
 from fmu_src.vartable import (
     FIXED_STEP,
@@ -112,6 +114,8 @@ class CoreSlave(Fmi2Slave):
         self._provisional_key = None  # parameters of the core built in initialization mode
         self._param_names = tuple(v.name for v in self.TABLE if v.causality == "parameter")
         self._input_names = tuple(v.name for v in self.TABLE if v.causality == "input")
+        self._real_inputs = tuple(v.name for v in self.TABLE
+                                  if v.causality == "input" and v.type == "Real")
         getters = self._output_getters()
         self._attr_names = tuple(v.name for v in self.TABLE if v.name not in getters)
         for v in self.TABLE:  # attribute-backed outputs: read through _attr_output_getter
@@ -125,6 +129,28 @@ class CoreSlave(Fmi2Slave):
             elif v.causality == "parameter":
                 setters[v.name] = self._parameter_setter(v.name)
         register_table(self, self.TABLE, getters=getters, setters=setters)
+        # value reference -> getter / setter of the Real variables, for the fast paths
+        self._real_get = {vr: var.getter for vr, var in self.vars.items()
+                          if isinstance(var, Real)}
+        self._real_set = {vr: var.setter for vr, var in self.vars.items()
+                          if isinstance(var, Real) and var.setter is not None}
+
+    # --- fast Real access (the 1 kHz hot path of a master) --------------------
+    def get_real(self, vrs):
+        get = self._real_get
+        try:
+            return [float(get[vr]()) for vr in vrs]
+        except KeyError:  # not a Real: pythonfmu's own version reports it
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        put = self._real_set
+        try:
+            setters = [put[vr] for vr in vrs]
+        except KeyError:
+            return super().set_real(vrs, values)
+        for setter, value in zip(setters, values, strict=False):  # as pythonfmu does
+            setter(value)
 
     # --- hooks --------------------------------------------------------------
     def _output_getters(self) -> dict:
@@ -269,7 +295,12 @@ class CoreSlave(Fmi2Slave):
         problem = check_communication_point(current_time, step_size, self._t_next, FIXED_STEP)
         if problem:
             return self._fail(problem)
-        bad = nonfinite(self, self.TABLE, ("input",))
+        for name in self._real_inputs:  # fast path; the full scan names every culprit
+            if not isfinite(getattr(self, name)):
+                break
+        else:
+            name = None
+        bad = nonfinite(self, self.TABLE, ("input",)) if name is not None else None
         if bad:
             what = ", ".join(f"{n}={v!r}" for n, v in bad)
             return self._fail(f"non-finite input {what} at t={current_time!r}")
