@@ -201,8 +201,6 @@ class EmlaPlant:
         seed = P.seed
         self._rng_u = random.Random(f"emla:{seed}:inverter")
         self._rng_m = random.Random(f"emla:{seed}:sensors")
-        self._noise_q = 0.0
-        self._noise_d = 0.0
         self._sample()
 
     @property
