@@ -92,13 +92,14 @@ def cmd_tune(args) -> int:
     result, names = tune(scenario, args.controller, fmu_dir, gains=gains,
                          population=args.population, generations=args.generations,
                          seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                         checkpoint=ck, resume=args.resume, progress=not args.quiet)
+                         checkpoint=ck, resume=args.resume, progress=not args.quiet,
+                         objective=args.objective)
     cmd = "emla-cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) \
         if args.command_line is None else args.command_line
     paths = write_outputs(result, names, args.controller, out, command=cmd, seed=args.seed,
-                          scenario=str(scenario))
+                          scenario=str(scenario), objective=args.objective)
     first, last = result.history[0]["best_cost"], result.history[-1]["best_cost"]
-    print(f"{args.controller}: objective eq 67 {first:.6g} -> {last:.6g} after "
+    print(f"{args.controller}: objective {args.objective} {first:.6g} -> {last:.6g} after "
           f"{result.n_evaluations} evaluations")
     for k, p in paths.items():
         print(f"  {k}: {p}")
@@ -126,11 +127,12 @@ def cmd_compare(args) -> int:
                              generations=args.generations, seed=args.seed,
                              workers=args.workers, scheduler=args.scheduler,
                              checkpoint=out / f"{c}_checkpoint.json", resume=args.resume,
-                             progress=not args.quiet)
+                             progress=not args.quiet, objective=args.objective)
         write_outputs(result, names, c, out, command="emla-cosim compare", seed=args.seed,
-                      scenario=str(scen_t))
+                      scenario=str(scen_t), objective=args.objective)
         tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
-        print(f"{c}: tuned with {result.n_evaluations} evaluations, eq 67 = {result.cost:.6g}")
+        print(f"{c}: tuned with {result.n_evaluations} evaluations, {args.objective} = "
+              f"{result.cost:.6g}")
     for c, g in tuned.items():
         scn.controller_parameters.setdefault(c, {}).update(g)
     results = run_scenario(scn, fmu_dir, out, controllers=["drs-blf", "pid"],
@@ -252,6 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--population", type=int, default=15)
     p.add_argument("--generations", type=int, default=30)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--objective", choices=["eq67+bounds", "eq67"], default="eq67+bounds",
+                   help="eq 67, plus (default) a penalty for leaving the safety bounds rho_j")
     executor_args(p)
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
@@ -267,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tuning-scenario", type=Path, default=None)
     p.add_argument("--load", type=Path, default=None,
                    help="folder with drs-blf_gains.json and pid_gains.json: skip tuning")
+    p.add_argument("--objective", choices=["eq67+bounds", "eq67"], default="eq67+bounds")
     p.add_argument("--population", type=int, default=15)
     p.add_argument("--generations", type=int, default=30)
     p.add_argument("--seed", type=int, default=1)

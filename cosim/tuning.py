@@ -31,6 +31,8 @@ from functools import partial
 from multiprocessing import get_context
 from pathlib import Path
 
+import numpy as np
+
 from emla_controller_fmu import GAIN_NAMES, PID_GAIN_NAMES, DrsBlfParameters, PidParameters
 
 from .errors import CosimError, SimulationAborted
@@ -52,6 +54,12 @@ def default_bounds(controller: str, names=None) -> dict:
     return {n: (getattr(base, n) / 10.0, getattr(base, n) * 10.0) for n in names}
 
 
+OBJECTIVES = ("eq67+bounds", "eq67")
+#: weight of the safety-bound penalty: one bound exceeded by 10 % adds 0.1, about 20 times
+#: a good eq-67 value of the tuning scenario, so feasible gains always win
+BOUND_PENALTY = 1.0
+
+
 @dataclass(frozen=True)
 class TuningSpec:
     """What a worker needs to evaluate a candidate (small and picklable)."""
@@ -61,9 +69,19 @@ class TuningSpec:
     gain_names: tuple
     fmu_dir: str
     base_parameters: tuple = ()   # fixed controller parameters ((name, value), ...)
+    objective: str = "eq67+bounds"
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
+
+
+def bound_penalty(rec, rho) -> float:
+    """Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1)."""
+    total = 0.0
+    for j in range(4):
+        peak = float(np.max(np.abs(rec[f"controller.e_{j + 1}"]))) / rho[j]
+        total += max(0.0, peak - 1.0)
+    return total
 
 
 _CACHE: dict = {}
@@ -93,7 +111,8 @@ def _master_for(spec: TuningSpec):
         base = dict(scn.controller_parameters.get(spec.controller, {}))
         base.update(dict(spec.base_parameters))
         scn.controller_parameters[spec.controller] = base
-        master = Master(scn.system(Path(spec.fmu_dir), spec.controller))
+        record = [f"controller.e_{j}" for j in (1, 2, 3, 4)]
+        master = Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record)
         entry = (master, scn)
         _CACHE[spec.key()] = entry
     return entry
@@ -118,6 +137,10 @@ def evaluate(spec: TuningSpec, x) -> float:
     e1 = rec["plant.x"] - rec["trajectory.x_ref"]
     e2 = rec["plant.v"] - rec["trajectory.v_ref"]
     f = objective_eq67(rec["time"], e1, e2)
+    if spec.objective == "eq67+bounds":
+        from .experiment import rho_of
+
+        f += BOUND_PENALTY * bound_penalty(rec, rho_of(scn, spec.controller))
     return f if math.isfinite(f) else math.inf
 
 
@@ -181,8 +204,17 @@ class Executor:
 
 def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, population: int = 15,
          generations: int = 30, seed: int = 1, workers: int = 1, scheduler=None,
-         checkpoint=None, resume: bool = False, progress=True, base_parameters=None):
-    """Run Jaya; returns (result, names).  See ``write_outputs`` for the files."""
+         checkpoint=None, resume: bool = False, progress=True, base_parameters=None,
+         objective: str = "eq67+bounds"):
+    """Run Jaya; returns (result, names).  See ``write_outputs`` for the files.
+
+    ``objective``: "eq67" is the paper's eq 67 alone; "eq67+bounds" (default) adds
+    ``BOUND_PENALTY * bound_penalty``: the relative excess of each subsystem error over its
+    safety bound rho_j (the same bounds for both controllers), so the tuner keeps the
+    bounds the controller is there to guarantee.
+    """
+    if objective not in OBJECTIVES:
+        raise TuningError(f"objective={objective!r}: expected one of {', '.join(OBJECTIVES)}")
     if controller not in GAINS:
         raise TuningError(f"controller={controller!r}: expected one of {', '.join(GAINS)}")
     names = tuple(gains or GAINS[controller])
@@ -198,11 +230,12 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
             raise TuningError(f"bounds given for {n!r}, which is not tuned")
         box[n] = tuple(b)
     spec = TuningSpec(str(Path(scenario).resolve()), controller, names, str(Path(fmu_dir)),
-                      tuple(sorted((base_parameters or {}).items())))
+                      tuple(sorted((base_parameters or {}).items())), objective)
     try:
         jaya = Jaya([box[n] for n in names], population=population, seed=seed,
                     signature_extra={"scenario": Path(scenario).name, "controller": controller,
-                                     "gains": names, "base": spec.base_parameters})
+                                     "gains": names, "base": spec.base_parameters,
+                                     "objective": objective})
     except JayaError as exc:
         raise TuningError(str(exc)) from None
     if resume and checkpoint is not None and Path(checkpoint).exists():
@@ -241,7 +274,7 @@ def _progress(jaya: Jaya, generations: int, wall: float) -> None:
 
 
 def write_outputs(result, names, controller: str, out_dir, *, command: str, seed: int,
-                  scenario: str, base_parameters=None) -> dict:
+                  scenario: str, base_parameters=None, objective: str = "eq67+bounds") -> dict:
     """Best gains (JSON + SSP .ssv), objective history (CSV + plot). Returns the paths."""
     from .ssp import write_parameter_set
 
@@ -251,7 +284,8 @@ def write_outputs(result, names, controller: str, out_dir, *, command: str, seed
     params.update({n: float(v) for n, v in zip(names, result.x, strict=True)})
     gains_json = out / f"{controller}_gains.json"
     gains_json.write_text(json.dumps({
-        "controller": controller, "parameters": params, "cost_eq67": result.cost,
+        "controller": controller, "parameters": params, "cost": result.cost,
+        "objective": objective,
         "scenario": scenario, "seed": seed, "command": command,
         "evaluations": result.n_evaluations,
         "generations": len(result.history) - 1,

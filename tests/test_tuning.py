@@ -40,12 +40,12 @@ def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_
     out = tmp_path / "tune"
     r = cli("tune", str(tiny_scenario), "--controller", "drs-blf", "--population", "4",
             "--generations", "3", "--seed", "3", "--workers", "1", "--fmu-dir", str(fmu_dir),
-            "--out", str(out), "-q")
+            "--out", str(out), "--objective", "eq67", "-q")
     assert r.returncode == 0, r.stderr
     doc = json.loads((out / "drs-blf_gains.json").read_text())
     hist = np.genfromtxt(out / "drs-blf_history.csv", delimiter=",", names=True)
     assert hist["best_cost"][-1] < hist["best_cost"][0]          # it lowered eq 67
-    assert doc["cost_eq67"] == pytest.approx(hist["best_cost"][-1])
+    assert doc["cost"] == pytest.approx(hist["best_cost"][-1]) and doc["objective"] == "eq67"
     assert doc["seed"] == 3 and "emla-cosim" in doc["command"]
     assert (out / "drs-blf_gains.ssv").exists() and (out / "drs-blf_objective.png").exists()
     assert load_gains(out / "drs-blf_gains.ssv") == pytest.approx(doc["parameters"])
@@ -56,7 +56,7 @@ def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_
             "--no-plots", "-q")
     assert r.returncode == 0, r.stderr
     m = json.loads((res / "tiny_metrics.json").read_text())["drs-blf"]["metrics"]
-    assert m["objective_eq67"] == pytest.approx(doc["cost_eq67"], rel=1e-12)
+    assert m["objective_eq67"] == pytest.approx(doc["cost"], rel=1e-12)
 
 
 def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_scenario,
@@ -86,7 +86,7 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_sce
     assert r.returncode == 0, r.stderr
     a = json.loads((tmp_path / "full" / "pid_gains.json").read_text())
     b = json.loads((killed / "pid_gains.json").read_text())
-    assert a["parameters"] == b["parameters"] and a["cost_eq67"] == b["cost_eq67"]
+    assert a["parameters"] == b["parameters"] and a["cost"] == b["cost"]
     assert (tmp_path / "full" / "pid_history.csv").read_text() == \
         (killed / "pid_history.csv").read_text()
 
@@ -106,6 +106,34 @@ def test_processes_and_dask_local_cluster_give_the_serial_result(fmu_dir, tiny_s
     np.testing.assert_array_equal(serial.x, procs.x)
     np.testing.assert_array_equal(serial.x, dask_res.x)
     assert serial.history == procs.history == dask_res.history
+
+
+def test_bound_penalty_is_the_relative_excess_over_rho():
+    from cosim.tuning import bound_penalty
+
+    rec = {"controller.e_1": np.array([0.0, 0.011, -0.005]),   # 10 % over rho_1 = 0.01
+           "controller.e_2": np.array([0.01, -0.02]),          # inside
+           "controller.e_3": np.array([-90.0]),                # 50 % over rho_3 = 60
+           "controller.e_4": np.array([0.0])}
+    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.5)
+
+
+def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny_scenario):
+    """Same gains, both objectives: the penalized cost is larger exactly when a bound is
+    left (a 98 N m start against the 5 mm offset exceeds rho_3)."""
+    from cosim.tuning import TuningSpec, evaluate
+
+    names = ("epsilon_2",)
+    base = dict(scenario=str(tiny_scenario), controller="drs-blf", gain_names=names,
+                fmu_dir=str(fmu_dir))
+    gentle = [2000.0]
+    harsh = [200000.0]
+    f_eq = evaluate(TuningSpec(**base, objective="eq67"), harsh)
+    f_pen = evaluate(TuningSpec(**base, objective="eq67+bounds"), harsh)
+    assert f_pen > f_eq + 0.1
+    g_eq = evaluate(TuningSpec(**base, objective="eq67"), gentle)
+    g_pen = evaluate(TuningSpec(**base, objective="eq67+bounds"), gentle)
+    assert g_pen == g_eq
 
 
 def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):

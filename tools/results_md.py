@@ -44,11 +44,12 @@ def main() -> None:
     if tuned:
         out += ["## Tuning (paper Section VI)", "",
                 "Both controllers tuned with the same budget on `scenarios/tuning.toml` "
-                "(objective: eq 67):", "",
-                "| controller | evaluations | eq 67 best | command |", "|---|---|---|---|"]
+                "(docs/tuning.md):", "",
+                "| controller | evaluations | objective | best cost | command |",
+                "|---|---|---|---|---|"]
         for c, d in tuned.items():
-            out.append(f"| {LABEL[c]} | {d['evaluations']} | {d['cost_eq67']:.5g} | "
-                       f"`{d['command']}` |")
+            out.append(f"| {LABEL[c]} | {d['evaluations']} | {d['objective']} | "
+                       f"{d['cost']:.5g} | `{d['command']}` |")
         out += ["", "Objective history: `cosim/params/<controller>_history.csv`, plots "
                 "`cosim/params/<controller>_objective.png` (paper Fig. 6a).", ""]
         for c, d in tuned.items():
