@@ -14,7 +14,6 @@ spread (binomial, sqrt(0.1 * 0.9 / 60)).
 
 from __future__ import annotations
 
-import atexit
 import csv
 import json
 import math
@@ -26,6 +25,7 @@ import numpy as np
 
 from plant_model import EmlaParameters
 
+from . import workers as worker_cache
 from .errors import CosimError, SimulationAborted
 from .tuning import Executor
 
@@ -70,23 +70,6 @@ class CampaignSpec:
         return json.dumps(asdict(self), sort_keys=True, default=str)
 
 
-_CACHE: dict = {}
-
-
-def close_cache() -> None:
-    """Free every cached FMU instance (at the end of a run and at interpreter exit:
-    pythonfmu instances must not outlive the interpreter's finalization)."""
-    while _CACHE:
-        _, entry = _CACHE.popitem()
-        try:
-            entry[0].close()
-        except Exception:
-            pass
-
-
-atexit.register(close_cache)
-
-
 def _load_points(scn) -> list:
     if scn.load is None:
         return [(0.0, 0.0)]
@@ -95,12 +78,12 @@ def _load_points(scn) -> list:
 
 
 def _master_for(spec: CampaignSpec):
-    from .master import Master
-    from .scenario import load_scenario
-    from .system import closed_loop
+    def build():
+        from .experiment import record_channels
+        from .master import Master
+        from .scenario import load_scenario
+        from .system import closed_loop
 
-    entry = _CACHE.get(spec.key())
-    if entry is None:
         scn = load_scenario(spec.scenario)
         cp = dict(scn.controller_parameters.get(spec.controller, {}))
         cp.update(dict(spec.controller_parameters))
@@ -109,11 +92,9 @@ def _master_for(spec: CampaignSpec):
                              trajectory_parameters={"waypoints": scn.waypoint_text()},
                              load_fmu=True, load_parameters={"profile": "0:0"},
                              step_size=scn.step_size)
-        from .experiment import record_channels
+        return Master(system, record=record_channels(spec.controller)), scn, cp
 
-        entry = (Master(system, record=record_channels(spec.controller)), scn, cp)
-        _CACHE[spec.key()] = entry
-    return entry
+    return worker_cache.cached(spec.key(), build)
 
 
 def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
@@ -129,9 +110,7 @@ def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
         rec = master.run(scn.duration, parameters={"plant": sample,
                                                    "load": {"profile": profile}})
     except (SimulationAborted, CosimError) as exc:
-        entry = _CACHE.pop(spec.key(), None)
-        if entry is not None:
-            entry[0].close()
+        worker_cache.drop(spec.key())
         return {"failed": str(exc)[:500]}
     rho = tuple(float(cp.get(f"rho_{j}", d)) for j, d in
                 zip((1, 2, 3, 4), rho_of(scn, "drs-blf"), strict=True))
@@ -151,7 +130,7 @@ def run_campaign(scenario, fmu_dir, *, controllers=("drs-blf", "pid"), samples: 
                 spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp)
                 out[c] = ex.map(partial(evaluate_sample, spec), draws)
     finally:
-        close_cache()
+        worker_cache.close_all()
     return out
 
 

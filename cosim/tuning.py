@@ -18,7 +18,6 @@ draws happen in the Jaya object of the driving process.
 
 from __future__ import annotations
 
-import atexit
 import csv
 import json
 import math
@@ -35,6 +34,7 @@ import numpy as np
 
 from emla_controller_fmu import GAIN_NAMES, PID_GAIN_NAMES, DrsBlfParameters, PidParameters
 
+from . import workers as worker_cache
 from .errors import CosimError, SimulationAborted
 from .jaya import Jaya, JayaError
 from .metrics import objective_eq67
@@ -84,38 +84,19 @@ def bound_penalty(rec, rho) -> float:
     return total
 
 
-_CACHE: dict = {}
-
-
-def close_cache() -> None:
-    """Free every cached FMU instance (at the end of a run and at interpreter exit:
-    pythonfmu instances must not outlive the interpreter's finalization)."""
-    while _CACHE:
-        _, entry = _CACHE.popitem()
-        try:
-            entry[0].close()
-        except Exception:
-            pass
-
-
-atexit.register(close_cache)
-
-
 def _master_for(spec: TuningSpec):
-    from .master import Master
-    from .scenario import load_scenario
+    def build():
+        from .master import Master
+        from .scenario import load_scenario
 
-    entry = _CACHE.get(spec.key())
-    if entry is None:
         scn = load_scenario(spec.scenario)
         base = dict(scn.controller_parameters.get(spec.controller, {}))
         base.update(dict(spec.base_parameters))
         scn.controller_parameters[spec.controller] = base
         record = [f"controller.e_{j}" for j in (1, 2, 3, 4)]
-        master = Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record)
-        entry = (master, scn)
-        _CACHE[spec.key()] = entry
-    return entry
+        return Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record), scn
+
+    return worker_cache.cached(spec.key(), build)
 
 
 def evaluate(spec: TuningSpec, x) -> float:
@@ -129,10 +110,10 @@ def evaluate(spec: TuningSpec, x) -> float:
         rec = master.run(scn.duration, parameters={"controller": dict(
             zip(spec.gain_names, x, strict=True))})
     except SimulationAborted:
-        _drop(spec)
+        worker_cache.drop(spec.key())
         return math.inf
     except CosimError:
-        _drop(spec)
+        worker_cache.drop(spec.key())
         return math.inf
     e1 = rec["plant.x"] - rec["trajectory.x_ref"]
     e2 = rec["plant.v"] - rec["trajectory.v_ref"]
@@ -142,15 +123,6 @@ def evaluate(spec: TuningSpec, x) -> float:
 
         f += BOUND_PENALTY * bound_penalty(rec, rho_of(scn, spec.controller))
     return f if math.isfinite(f) else math.inf
-
-
-def _drop(spec: TuningSpec) -> None:
-    entry = _CACHE.pop(spec.key(), None)
-    if entry is not None:
-        try:
-            entry[0].close()
-        except Exception:
-            pass
 
 
 class Executor:
@@ -255,7 +227,7 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
                 if progress:
                     _progress(jaya, generations, time.perf_counter() - t0)
     finally:
-        close_cache()
+        worker_cache.close_all()
     return jaya.result(), names
 
 

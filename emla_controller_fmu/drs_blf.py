@@ -28,15 +28,15 @@ command pushes back with maximal barrier action and stays finite.  Every excursi
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 
-from .saturation import check_finite, check_limits, check_positive
+from .saturation import GainSet, check_finite, check_inputs, check_limits, check_positive
 
 GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
 
 
 @dataclass(frozen=True)
-class DrsBlfParameters:
+class DrsBlfParameters(GainSet):
     """DRS-BLF gains, safety bounds and command limits (SI units).
 
     beta_j, kappa_j, zeta_j, epsilon_j   the 16 tuned gains (all > 0)
@@ -48,6 +48,9 @@ class DrsBlfParameters:
     barrier_margin  relative band inside rho_j where phi_j is held (see module docstring)
     step_size   controller sample time [s]
     """
+
+    _OWNER = "DRS-BLF"
+    _GAINS = GAIN_NAMES
 
     beta_1: float = 2.0
     beta_2: float = 2.0
@@ -98,27 +101,6 @@ class DrsBlfParameters:
             raise ValueError(f"DRS-BLF parameter barrier_margin={self.barrier_margin!r} "
                              "must be in (0, 1)")
 
-    def gains(self) -> dict:
-        return {n: getattr(self, n) for n in GAIN_NAMES}
-
-    def with_(self, **changes) -> DrsBlfParameters:
-        known = {f.name for f in fields(self)}
-        for name in changes:
-            if name not in known:
-                raise ValueError(f"unknown DRS-BLF parameter {name!r}")
-        return replace(self, **changes)
-
-    def with_gains(self, vector) -> DrsBlfParameters:
-        """A copy with the 16 gains from a vector ordered as GAIN_NAMES."""
-        vector = list(vector)
-        if len(vector) != len(GAIN_NAMES):
-            raise ValueError(f"DRS-BLF gain vector has {len(vector)} entries, "
-                             f"expected {len(GAIN_NAMES)} ({', '.join(GAIN_NAMES)})")
-        return replace(self, **dict(zip(GAIN_NAMES, (float(v) for v in vector), strict=True)))
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
 
 def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:
     """(phi, violated) for error e and bound rho, phi held beyond (1 - margin) rho."""
@@ -166,10 +148,7 @@ class DrsBlfController:
              i_d: float) -> tuple[float, float]:
         if not (math.isfinite(x_ref) and math.isfinite(v_ref) and math.isfinite(x)
                 and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
-            for name, val in (("x_ref", x_ref), ("v_ref", v_ref), ("x", x), ("v", v),
-                              ("i_q", i_q), ("i_d", i_d)):
-                if not math.isfinite(val):
-                    raise ValueError(f"DRS-BLF input {name}={val!r} is not finite")
+            check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
         P = self.params
         m = P.barrier_margin
         th = self.theta

@@ -16,16 +16,19 @@ integrator value at the start of the step.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 
-from .saturation import check_finite, check_limits, check_positive
+from .saturation import GainSet, check_finite, check_inputs, check_limits, check_positive
 
 PID_GAIN_NAMES = ("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i")
 
 
 @dataclass(frozen=True)
-class PidParameters:
+class PidParameters(GainSet):
     """Gains [N m/m, N m/(m s), N m s/m, V/A, V/(A s)] and the DRS-BLF's limits."""
+
+    _OWNER = "PID"
+    _GAINS = PID_GAIN_NAMES
 
     Kp_x: float = 2.0e4
     Ki_x: float = 1.0e5
@@ -52,27 +55,6 @@ class PidParameters:
         check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
         check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
         check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)
-
-    def gains(self) -> dict:
-        return {n: getattr(self, n) for n in PID_GAIN_NAMES}
-
-    def with_(self, **changes) -> PidParameters:
-        known = {f.name for f in fields(self)}
-        for name in changes:
-            if name not in known:
-                raise ValueError(f"unknown PID parameter {name!r}")
-        return replace(self, **changes)
-
-    def with_gains(self, vector) -> PidParameters:
-        vector = list(vector)
-        if len(vector) != len(PID_GAIN_NAMES):
-            raise ValueError(f"PID gain vector has {len(vector)} entries, expected "
-                             f"{len(PID_GAIN_NAMES)} ({', '.join(PID_GAIN_NAMES)})")
-        return replace(self, **dict(zip(PID_GAIN_NAMES, (float(v) for v in vector),
-                                        strict=True)))
-
-    def as_dict(self) -> dict:
-        return asdict(self)
 
 
 def _pi_step(Kp, Ki, err, integ, lo, hi, extra=0.0):
@@ -111,10 +93,7 @@ class PidController:
              i_d: float) -> tuple[float, float]:
         if not (math.isfinite(x_ref) and math.isfinite(v_ref) and math.isfinite(x)
                 and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
-            for name, val in (("x_ref", x_ref), ("v_ref", v_ref), ("x", x), ("v", v),
-                              ("i_q", i_q), ("i_d", i_d)):
-                if not math.isfinite(val):
-                    raise ValueError(f"PID input {name}={val!r} is not finite")
+            check_inputs("PID", x_ref, v_ref, x, v, i_q, i_d)
         P = self.params
         h = P.step_size
         ex = x_ref - x

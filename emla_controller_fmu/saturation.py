@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, fields, replace
 
 
 def sat(u: float, lo: float, hi: float) -> float:
@@ -45,3 +46,44 @@ def check_limits(owner: str, lo_name: str, lo: float, hi_name: str, hi: float) -
     if not hi > lo:
         raise ValueError(f"{owner} limits inverted or empty: {hi_name}={hi!r} must be greater "
                          f"than {lo_name}={lo!r}")
+
+
+class GainSet:
+    """Mixin of the controllers' frozen parameter dataclasses: named gains and copies.
+
+    Subclasses set ``_OWNER`` (for messages) and ``_GAINS`` (the tuned gain names).
+    """
+
+    _OWNER = "controller"
+    _GAINS: tuple = ()
+
+    def gains(self) -> dict:
+        return {n: getattr(self, n) for n in self._GAINS}
+
+    def with_(self, **changes):
+        known = {f.name for f in fields(self)}
+        for name in changes:
+            if name not in known:
+                raise ValueError(f"unknown {self._OWNER} parameter {name!r}")
+        return replace(self, **changes)
+
+    def with_gains(self, vector):
+        """A copy with the gains from a vector ordered as ``_GAINS``."""
+        vector = list(vector)
+        if len(vector) != len(self._GAINS):
+            raise ValueError(f"{self._OWNER} gain vector has {len(vector)} entries, expected "
+                             f"{len(self._GAINS)} ({', '.join(self._GAINS)})")
+        return replace(self, **dict(zip(self._GAINS, (float(v) for v in vector),
+                                        strict=True)))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def check_inputs(owner: str, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
+                 i_d: float) -> None:
+    """ValueError naming the first non-finite controller input (call only when one is)."""
+    for name, val in (("x_ref", x_ref), ("v_ref", v_ref), ("x", x), ("v", v),
+                      ("i_q", i_q), ("i_d", i_d)):
+        if not math.isfinite(val):
+            raise ValueError(f"{owner} input {name}={val!r} is not finite")
