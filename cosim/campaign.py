@@ -206,7 +206,7 @@ def plot_distributions(results: dict, path) -> Path:
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
     for ax, k in zip(axes.ravel(), keys, strict=True):
         data = [[r[k] for r in results[c] if "failed" not in r] for c in ctrls]
-        ax.boxplot(data, labels=[c.upper() for c in ctrls])
+        ax.boxplot(data, tick_labels=[c.upper() for c in ctrls])
         ax.set_title(k)
         ax.grid(True, alpha=0.3)
     fig.suptitle(f"Robustness over {len(results['samples'])} plant samples")
