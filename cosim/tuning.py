@@ -75,13 +75,34 @@ class TuningSpec:
         return json.dumps(asdict(self), sort_keys=True, default=str)
 
 
-def bound_penalty(rec, rho) -> float:
-    """Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1)."""
+def bound_penalty(rec, rho, u_limits=None) -> float:
+    """The constraint term of the "eq67+bounds" objective.
+
+    Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1), plus,
+    when ``u_limits`` = ((u_q_min, u_q_max), (u_d_min, u_d_max)) is given, the fraction of
+    the run during which u_q or u_d sits at a limit (sustained voltage saturation: the
+    current loop has lost authority, typically a sampled-data limit cycle).
+    """
     total = 0.0
     for j in range(4):
         peak = float(np.max(np.abs(rec[f"controller.e_{j + 1}"]))) / rho[j]
         total += max(0.0, peak - 1.0)
+    if u_limits is not None:
+        at = np.zeros(len(rec["controller.u_q"]), dtype=bool)
+        for name, (lo, hi) in zip(("controller.u_q", "controller.u_d"), u_limits, strict=True):
+            u = np.asarray(rec[name])
+            tol = 1e-9 * max(abs(lo), abs(hi), 1.0)
+            at |= (u >= hi - tol) | (u <= lo + tol)
+        total += float(np.mean(at)) if at.size else 0.0
     return total
+
+
+def voltage_limits(scn, controller: str) -> tuple:
+    """The controller's (u_q, u_d) command limits in the scenario (defaults otherwise)."""
+    base = DrsBlfParameters() if controller == "drs-blf" else PidParameters()
+    p = scn.controller_parameters.get(controller, {})
+    return tuple((float(p.get(f"{ax}_min", getattr(base, f"{ax}_min"))),
+                  float(p.get(f"{ax}_max", getattr(base, f"{ax}_max")))) for ax in ("u_q", "u_d"))
 
 
 def _master_for(spec: TuningSpec):
@@ -121,7 +142,8 @@ def evaluate(spec: TuningSpec, x) -> float:
     if spec.objective == "eq67+bounds":
         from .experiment import rho_of
 
-        f += BOUND_PENALTY * bound_penalty(rec, rho_of(scn, spec.controller))
+        f += BOUND_PENALTY * bound_penalty(rec, rho_of(scn, spec.controller),
+                                           voltage_limits(scn, spec.controller))
     return f if math.isfinite(f) else math.inf
 
 
@@ -182,8 +204,9 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
 
     ``objective``: "eq67" is the paper's eq 67 alone; "eq67+bounds" (default) adds
     ``BOUND_PENALTY * bound_penalty``: the relative excess of each subsystem error over its
-    safety bound rho_j (the same bounds for both controllers), so the tuner keeps the
-    bounds the controller is there to guarantee.
+    safety bound rho_j (the same bounds for both controllers) and the fraction of time a
+    voltage command is saturated, so the tuner keeps the bounds and the command authority
+    the controller is there to guarantee.
     """
     if objective not in OBJECTIVES:
         raise TuningError(f"objective={objective!r}: expected one of {', '.join(OBJECTIVES)}")

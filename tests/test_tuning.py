@@ -116,6 +116,11 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
            "controller.e_3": np.array([-90.0]),                # 50 % over rho_3 = 60
            "controller.e_4": np.array([0.0])}
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.5)
+    # plus the fraction of samples with a voltage command at its limit
+    rec["controller.u_q"] = np.array([0.0, 300.0, 10.0, -300.0])
+    rec["controller.u_d"] = np.array([75.0, 0.0, 0.0, 0.0])
+    lim = ((-300.0, 300.0), (-75.0, 75.0))
+    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim) == pytest.approx(0.6 + 0.75)
 
 
 def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny_scenario):
