@@ -368,6 +368,15 @@ def build_fmu(
         fmu, lambda xml: postprocess_model_description(xml, table, caps, default_experiment)
     )
     problems = validate(fmu)
+    with zipfile.ZipFile(fmu) as zf:
+        ident = Path(fmu).stem
+        if f"binaries/linux64/{ident}.so" not in zf.namelist():
+            import pythonfmu
+
+            problems.append(
+                f"binaries/linux64/{ident}.so is missing: pythonfmu was imported from "
+                f"{Path(pythonfmu.__file__).parent}, probably a loaded FMU's temporary copy "
+                "(build before loading FMUs into this process)")
     if problems:
         raise FmuBuildError(f"fmpy validation of {fmu} failed:\n  " + "\n  ".join(problems))
     return fmu

@@ -33,7 +33,11 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=330.0)
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
     args = ap.parse_args()
+    # build everything before any FMU is loaded: loaded pythonfmu FMUs share this
+    # interpreter, and a build after them would use their (temporary) pythonfmu copy
     fmu_dir = ensure_fmus(args.fmu_dir)
+    tmp = tempfile.TemporaryDirectory()
+    lag = build_fmu.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp.name)
     scn = load_scenario(REPO / "scenarios" / "paper.toml")
     n = int(round(args.seconds / scn.step_size))
 
@@ -43,15 +47,14 @@ def main() -> None:
         wall_paper = time.perf_counter() - t0
     rt_paper = args.seconds / wall_paper
 
-    with tempfile.TemporaryDirectory() as tmp:
-        lag = build_fmu.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp)
-        sysd = SystemDescription(
-            [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
-            [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
-        with Master(sysd) as m:
-            t0 = time.perf_counter()
-            m.run(args.seconds)
-            wall_trivial = time.perf_counter() - t0
+    sysd = SystemDescription(
+        [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
+        [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
+    with Master(sysd) as m:
+        t0 = time.perf_counter()
+        m.run(args.seconds)
+        wall_trivial = time.perf_counter() - t0
+    tmp.cleanup()
     rt_trivial = args.seconds / wall_trivial
     print(f"paper scenario ({args.seconds:.0f} s, {n} steps, {len(rec.names)} channels "
           f"recorded): {wall_paper:6.2f} s wall, {wall_paper / n * 1e6:5.1f} us/step, "
