@@ -60,9 +60,11 @@ def main() -> None:
     if pm.exists():
         m = json.loads(pm.read_text())
         out += ["## The paper's experiment (Section VII, Table II)", "",
-                "`emla-cosim run --out docs/results` (scenarios/paper.toml: 330 s, 25 kN from "
-                "165 s, rod starting 5 mm off the reference, tuned gains from cosim/params). "
-                "Metric definitions: docs/metrics.md.", "",
+                "`emla-cosim run --out results/paper`, then `cp results/paper/paper_metrics.json "
+                "results/paper/paper_*.png docs/results/` (the recordings are too large to "
+                "commit). scenarios/paper.toml: 330 s, 25 kN from 165 s, rod starting 5 mm off "
+                "the reference, tuned gains from cosim/params. Metric definitions: "
+                "docs/metrics.md.", "",
                 "| criterion | paper DRS-BLF | ours DRS-BLF | paper PID | ours PID |",
                 "|---|---|---|---|---|"]
         for key, label in ROW_LABELS.items():
@@ -85,6 +87,17 @@ def main() -> None:
             vals = [m[c]["metrics"].get(key, math.nan) if c in m else math.nan
                     for c in ("drs-blf", "pid")]
             out.append(f"| {label} | | {fmt(vals[0])} | | {fmt(vals[1])} |")
+        wins = {"drs-blf": [], "pid": []}
+        for key, label in ROW_LABELS.items():
+            a, b = m["drs-blf"]["metrics"][key], m["pid"]["metrics"][key]
+            if a != b:
+                wins["drs-blf" if a < b else "pid"].append(label.split(" (")[0].lower())
+        out += ["", "Lower is better in every row. In this simulation the DRS-BLF has the lower "
+                + (", ".join(wins["drs-blf"]) or "none") + "; the PID the lower "
+                + (", ".join(wins["pid"]) or "none") + ". The paper reports the DRS-BLF "
+                "lower in all four rows; our plant, metric definitions and tuning are ours "
+                "(docs/parameters.md, docs/metrics.md, docs/tuning.md), so absolute values "
+                "are not comparable with the paper's hardware."]
         fails = {c: m[c]["failed_criteria"] for c in m}
         out += ["", "Scenario criteria: " + "; ".join(
             f"{LABEL[c]} " + ("passed" if not f else "FAILED " + ", ".join(f))
