@@ -21,10 +21,15 @@ from cosim.direct_loop import paper_loop, run_direct  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 
 
-def per_step(fn, n):
-    t0 = time.perf_counter()
-    fn(n)
-    return (time.perf_counter() - t0) / n * 1e6
+def per_step(fn, n, repeat: int = 3):
+    """Best of ``repeat`` timings after a short warm-up (the machine is shared)."""
+    fn(min(n, 2000))
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn(n)
+        best = min(best, (time.perf_counter() - t0) / n * 1e6)
+    return best
 
 
 def main() -> None:
@@ -42,6 +47,8 @@ def main() -> None:
           f"{plant.substeps_for(314.16 / plant.params.c_RL)}), all non-idealities on")
 
     def bare(n):
+        plant.reset(x0=0.045)
+        ctrl.reset()
         ev, cs, ps, ld = traj.evaluate, ctrl.step, plant.step, load
         for k in range(n):
             t = k * 1e-3
