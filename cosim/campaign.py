@@ -148,8 +148,11 @@ def summarize(results: dict) -> dict:
         for k in SUMMARY_KEYS:
             v = np.array([r[k] for r in ok], dtype=float)
             if v.size:
-                s[k] = {"median": float(np.median(v)), "p10": float(np.quantile(v, 0.1)),
-                        "p90": float(np.quantile(v, 0.9)), "max": float(np.max(v))}
+                # "nearest": no interpolation, so an infinite value (e.g. a convergence
+                # time that never came) stays inf instead of becoming NaN
+                q = partial(np.quantile, v, method="nearest")
+                s[k] = {"median": float(q(0.5)), "p10": float(q(0.1)), "p90": float(q(0.9)),
+                        "max": float(np.max(v))}
         s["samples_with_events"] = int(sum(1 for r in ok if r["constraint_events"] > 0))
         summ[c] = s
     return summ
