@@ -316,8 +316,6 @@ class Master:
             p.in_buf = (ctypes.c_double * len(p.in_names))()
             p.out_vr = (ctypes.c_uint * len(p.out_names))(
                 *[fc.vars[n].valueReference for n in p.out_names])
-            p.out_buf = (ctypes.c_double * len(p.out_names))()
-            p.out_view = np.ctypeslib.as_array(p.out_buf) if p.out_names else np.zeros(0)
             p.int_vr = (ctypes.c_uint * len(p.int_out_names))(
                 *[fc.vars[n].valueReference for n in p.int_out_names])
             p.int_buf = (ctypes.c_int * len(p.int_out_names))()
