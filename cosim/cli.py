@@ -43,7 +43,8 @@ def cmd_run(args) -> int:
     controllers = scn.controllers if args.controller == "both" else [args.controller]
     print(f"scenario {scn.name}: {scn.description or scn.path}", flush=True)
     results = run_scenario(scn, fmu_dir, args.out, controllers=controllers,
-                           progress=not args.quiet)
+                           progress=not args.quiet,
+                           formats=("npz", "csv") if args.csv else ("npz",))
     print()
     print(table(results))
     for c, (_, figs, failed) in results.items():
@@ -239,6 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", type=Path, action="append",
                    help="tuned gains (JSON or .ssv from 'emla-cosim tune'); repeatable")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--csv", action="store_true",
+                   help="also write the recordings as CSV (about 130 MB each for the paper "
+                        "scenario; NPZ is always written)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 

@@ -101,7 +101,7 @@ def record_channels(controller: str) -> list:
 
 
 def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None = None, *,
-            progress: bool = True) -> tuple[Recording, dict]:
+            progress: bool = True, formats=("npz",)) -> tuple[Recording, dict]:
     """Run one controller through the scenario; save the recording if ``out_dir``."""
     system = scn.system(fmu_dir, controller)
     label = LABELS[controller]
@@ -113,7 +113,7 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
     cb = Progress(label, scn.duration) if progress else None
     with Master(system, record=record, record_every=scn.record_every) as master:
         rec = master.run(scn.duration, progress=cb, progress_every=max(1, int(1.0 / scn.step_size)),
-                         output=stem)
+                         output=stem, formats=formats)
     figures = M.compute(rec, rho=rho_of(scn, controller))
     if controller == "drs-blf" and "controller.constraint_events" in rec.names:
         figures["constraint_events_reported"] = int(rec["controller.constraint_events"][-1])
@@ -122,11 +122,11 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
 
 
 def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
-                 controllers=None, progress: bool = True) -> dict:
+                 controllers=None, progress: bool = True, formats=("npz",)) -> dict:
     """Run the scenario for each controller -> {controller: (recording, metrics, failures)}."""
     out = {}
     for c in controllers or scn.controllers:
-        rec, figs = run_one(scn, c, fmu_dir, out_dir, progress=progress)
+        rec, figs = run_one(scn, c, fmu_dir, out_dir, progress=progress, formats=formats)
         out[c] = (rec, figs, evaluate_criteria(figs, scn.criteria_for(c)))
     if out_dir is not None:
         summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}

@@ -61,6 +61,7 @@ _free.argtypes = [ctypes.c_void_p]
 
 
 _LIVE: weakref.WeakSet = weakref.WeakSet()
+_LOADED: list = []  # FMU libraries are never unloaded (see FmuComponent.close)
 
 
 @atexit.register
@@ -69,6 +70,40 @@ def _close_live_masters() -> None:
     instances torn down during finalization corrupt the heap)."""
     for m in list(_LIVE):
         m.close()
+
+
+_EXTRACTED: dict = {}
+_EXTRACT_ROOT: list = []
+
+
+def extracted(fmu: Path) -> Path:
+    """The folder this process extracted ``fmu`` to (checked by ``safe_extract``).
+
+    Every instance of one FMU file in this process shares one extraction, hence one
+    loaded copy of its shared library: pythonfmu FMUs embed into this interpreter, and
+    many loaded copies of pythonfmu's library (one per master, as a per-master
+    extraction gave) corrupted the heap at interpreter exit.  A changed file (new size
+    or modification time) is extracted anew.
+    """
+    fmu = Path(fmu)
+    if not fmu.exists():
+        raise ArchiveError(f"{fmu}: no such file")
+    st = fmu.stat()
+    key = (str(fmu.resolve()), st.st_size, st.st_mtime_ns)
+    folder = _EXTRACTED.get(key)
+    if folder is None or not folder.exists():
+        if not _EXTRACT_ROOT:
+            root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
+            _EXTRACT_ROOT.append(root)
+            atexit.register(shutil.rmtree, root, True)
+        folder = Path(tempfile.mkdtemp(prefix=fmu.stem + "_", dir=_EXTRACT_ROOT[0]))
+        try:
+            safe_extract(fmu, folder, required="modelDescription.xml")
+        except BaseException:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        _EXTRACTED[key] = folder
+    return folder
 
 
 class FmuCallError(CosimError):
@@ -85,12 +120,11 @@ def _unit_of(var) -> str | None:
 class FmuComponent:
     """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
 
-    def __init__(self, name: str, fmu_path: Path, workdir: Path):
+    def __init__(self, name: str, fmu_path: Path, workdir: Path | None = None):
         self.name = name
         self.path = Path(fmu_path)
         try:
-            self.unzipdir = safe_extract(self.path, Path(workdir) / name,
-                                         required="modelDescription.xml")
+            self.unzipdir = extracted(self.path)
         except ArchiveError as exc:
             raise CosimError(f"component {name!r}: {exc}") from None
         try:
@@ -195,21 +229,26 @@ class FmuComponent:
         self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
 
     def close(self) -> None:
+        """fmi2Terminate + fmi2FreeInstance; the shared library stays loaded.
+
+        fmpy's ``freeInstance()`` also unloads the library (dlclose).  A pythonfmu FMU's
+        library embeds into this process's interpreter, and objects made through it live
+        on until the interpreter finalizes: unloading it corrupted the heap at exit
+        (seen as "corrupted double-linked list" after several runs).  So the library is
+        kept for the life of the process (``_LOADED``), as a native host would.
+        """
         if self.fmu is not None and self.handle is not None:
+            raw = self.raw
             try:
-                self.fmu.terminate()
+                raw["fmi2Terminate"](self.handle)
             except Exception:
                 pass
             try:
-                self.fmu.freeInstance()
+                raw["fmi2FreeInstance"](self.handle)
             except Exception:
                 pass
+            _LOADED.append(self.fmu.dll)
         self.handle = None
-        if self.fmu is not None:
-            try:
-                self.fmu.dll = None
-            except Exception:
-                pass
         self.fmu = None
 
 
@@ -346,13 +385,15 @@ class Master:
                            f"{_STATUS.get(status, status)} at t={t:.6f} s{tail}")
 
     def run(self, duration: float, *, parameters: dict | None = None, progress=None,
-            progress_every: int = 1000, output: Path | None = None) -> Recording:
+            progress_every: int = 1000, output: Path | None = None,
+            formats=("csv", "npz")) -> Recording:
         """Initialize every component, run ``round(duration / h)`` steps, return the record.
 
         A second call resets the instances (fmi2Reset) instead of re-instantiating them.
         ``parameters`` ({component: {name: value}}) override the system's values for this
         run.  ``progress(k, n)`` is called every ``progress_every`` steps.  With ``output``
-        (a file stem), the recording is saved there as CSV + NPZ also when the run aborts.
+        (a file stem), the recording is saved there (``formats``: CSV and/or NPZ) also when
+        the run aborts.
         """
         if not (isinstance(duration, (int, float)) and math.isfinite(duration)
                 and duration > 0):
@@ -469,14 +510,14 @@ class Master:
             rec = self._recording(data[:row], n_steps, k, _time.perf_counter() - t_wall,
                                   aborted=str(exc) or "interrupted")
             if output is not None:
-                rec.save(Path(output))
+                rec.save(Path(output), formats)
             if isinstance(exc, KeyboardInterrupt):
                 raise SimulationAborted(f"interrupted at t={t:.3f} s; {row} rows kept", rec) \
                     from None
             raise SimulationAborted(str(exc), rec) from None
         rec = self._recording(data[:row], n_steps, n_steps, _time.perf_counter() - t_wall)
         if output is not None:
-            rec.save(Path(output))
+            rec.save(Path(output), formats)
         return rec
 
     def _recording(self, data, n_steps, done, wall, aborted=None) -> Recording:

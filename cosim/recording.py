@@ -75,19 +75,28 @@ class Recording:
         except OSError as exc:
             raise CosimError(f"output folder {folder} is not writable: {exc}") from None
 
-    def save(self, stem: Path) -> tuple[Path, Path]:
+    def save(self, stem: Path, formats=("csv", "npz")) -> list[Path]:
+        """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written."""
         stem = Path(stem)
         self.check_writable(stem)
-        csv_path = stem.with_suffix(".csv")
-        npz_path = stem.with_suffix(".npz")
-        with open(csv_path, "w", newline="") as fh:
-            w = csv.writer(fh, quoting=csv.QUOTE_NONE, escapechar="\\")
-            fh.write(",".join(f'"{n}"' for n in self.names) + "\n")
-            for row in self.data:
-                w.writerow([repr(float(v)) for v in row])
-        np.savez_compressed(npz_path, data=self.data, names=np.array(self.names),
-                            meta=np.array(json.dumps(self.meta, default=str)))
-        return csv_path, npz_path
+        unknown = set(formats) - {"csv", "npz"}
+        if unknown:
+            raise CosimError(f"unknown recording formats {sorted(unknown)} (csv, npz)")
+        paths = []
+        if "csv" in formats:
+            csv_path = stem.with_suffix(".csv")
+            with open(csv_path, "w", newline="") as fh:
+                w = csv.writer(fh, quoting=csv.QUOTE_NONE, escapechar="\\")
+                fh.write(",".join(f'"{n}"' for n in self.names) + "\n")
+                for row in self.data:
+                    w.writerow([repr(float(v)) for v in row])
+            paths.append(csv_path)
+        if "npz" in formats:
+            npz_path = stem.with_suffix(".npz")
+            np.savez_compressed(npz_path, data=self.data, names=np.array(self.names),
+                                meta=np.array(json.dumps(self.meta, default=str)))
+            paths.append(npz_path)
+        return paths
 
     @classmethod
     def load(cls, path: Path) -> Recording:
