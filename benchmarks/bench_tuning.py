@@ -46,7 +46,7 @@ def main() -> None:
         results[w] = res
         print(f"  {w} worker(s): {walls[w]:7.1f} s wall ({walls[w] / 60:.2f} min), "
               f"{res.n_evaluations} evaluations, {walls[w] / res.n_evaluations:.2f} s each, "
-              f"best eq 67 = {res.cost:.6g}")
+              f"best cost (eq67+bounds) = {res.cost:.6g}")
     ws = sorted(walls)
     if len(ws) > 1:
         print(f"speed-up {ws[0]} -> {ws[-1]} workers: {walls[ws[0]] / walls[ws[-1]]:.2f}x "
