@@ -319,6 +319,35 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def console_main() -> None:
+    """The ``emla-cosim`` command (and ``python -m cosim.cli``): ``main``, then exit."""
+    rc = main()
+    _exit_if_fmus_loaded(rc)
+    sys.exit(rc)
+
+
+def _exit_if_fmus_loaded(rc: int) -> None:
+    """End the process without interpreter finalization once FMUs were loaded.
+
+    pythonfmu FMUs embed into this interpreter; their native libraries stay loaded and,
+    during finalization, intermittently corrupted the heap ("corrupted double-linked
+    list", exit -6) after runs that loaded many instances.  Every FMU has been freed and
+    every file written and closed by now, so the command's work is complete: flush and
+    leave with the command's exit code.
+    """
+    import os
+
+    from .master import _close_live_masters, fmu_libraries_loaded, remove_extractions
+
+    if fmu_libraries_loaded():
+        _close_live_masters()
+        remove_extractions()
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+
+
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -342,4 +371,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

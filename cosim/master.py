@@ -64,6 +64,11 @@ _LIVE: weakref.WeakSet = weakref.WeakSet()
 _LOADED: list = []  # FMU libraries are never unloaded (see FmuComponent.close)
 
 
+def fmu_libraries_loaded() -> bool:
+    """True once this process has instantiated an FMU (see ``cosim.cli.main``)."""
+    return bool(_LOADED) or any(fc.handle is not None for m in _LIVE for fc in m.components)
+
+
 @atexit.register
 def _close_live_masters() -> None:
     """Free FMU instances a caller left open before the interpreter finalizes (pythonfmu
@@ -95,7 +100,7 @@ def extracted(fmu: Path) -> Path:
         if not _EXTRACT_ROOT:
             root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
             _EXTRACT_ROOT.append(root)
-            atexit.register(shutil.rmtree, root, True)
+            atexit.register(remove_extractions)
         folder = Path(tempfile.mkdtemp(prefix=fmu.stem + "_", dir=_EXTRACT_ROOT[0]))
         try:
             safe_extract(fmu, folder, required="modelDescription.xml")
@@ -104,6 +109,13 @@ def extracted(fmu: Path) -> Path:
             raise
         _EXTRACTED[key] = folder
     return folder
+
+
+def remove_extractions() -> None:
+    """Delete this process's extracted FMUs (loaded libraries stay mapped; Linux allows)."""
+    while _EXTRACT_ROOT:
+        shutil.rmtree(_EXTRACT_ROOT.pop(), ignore_errors=True)
+    _EXTRACTED.clear()
 
 
 class FmuCallError(CosimError):
@@ -120,7 +132,7 @@ def _unit_of(var) -> str | None:
 class FmuComponent:
     """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
 
-    def __init__(self, name: str, fmu_path: Path, workdir: Path | None = None):
+    def __init__(self, name: str, fmu_path: Path):
         self.name = name
         self.path = Path(fmu_path)
         try:
@@ -186,6 +198,7 @@ class FmuComponent:
                                                                   loggingOn=True))
         self.handle = self.fmu.component
         self.raw = self.fmu._functions
+        _LOADED.append(self.fmu.dll)
 
     def call(self, what: str, fn, t: float | None = None):
         try:
@@ -247,7 +260,6 @@ class FmuComponent:
                 raw["fmi2FreeInstance"](self.handle)
             except Exception:
                 pass
-            _LOADED.append(self.fmu.dll)
         self.handle = None
         self.fmu = None
 
@@ -271,16 +283,12 @@ class Master:
     recorded anyway); ``record_every``: decimation of the recorder.
     """
 
-    def __init__(self, system: SystemDescription, *, record=(), record_every: int = 1,
-                 workdir: Path | None = None):
+    def __init__(self, system: SystemDescription, *, record=(), record_every: int = 1):
         if int(record_every) != record_every or record_every < 1:
             raise ValueError(f"record_every={record_every!r} must be a positive integer")
         self.system = system
         self.h = float(system.step_size)
         self.record_every = int(record_every)
-        self._own_workdir = workdir is None
-        self.workdir = Path(tempfile.mkdtemp(prefix="emla_cosim_")) if workdir is None \
-            else Path(workdir)
         self.components: list[FmuComponent] = []
         _LIVE.add(self)
         try:
@@ -293,7 +301,7 @@ class Master:
     def _open(self, record) -> None:
         sys_ = self.system
         for c in sys_.components:
-            self.components.append(FmuComponent(c.name, c.fmu, self.workdir))
+            self.components.append(FmuComponent(c.name, c.fmu))
         by_name = {c.name: c for c in self.components}
         for fc in self.components:
             de = fc.md.defaultExperiment
@@ -374,8 +382,6 @@ class Master:
     def close(self) -> None:
         for fc in self.components:
             fc.close()
-        if self._own_workdir:
-            shutil.rmtree(self.workdir, ignore_errors=True)
 
     # --- running ---------------------------------------------------------------
     def _check(self, status: int, plan: _Plan, what: str, t: float) -> None:
@@ -449,22 +455,21 @@ class Master:
             links = tuple(links)
             steps.append((i, p, raw["fmi2SetReal"], raw["fmi2GetReal"], raw["fmi2DoStep"],
                           p.comp.handle, p.in_vr, p.in_buf, len(p.in_names), links,
-                          tuple(p.injections), p.out_vr, out_ptr, len(p.out_names),
-                          p.comp.feedthrough))
+                          p.out_vr, out_ptr, len(p.out_names), p.comp.feedthrough))
         inj = tuple((n_out_total + m, inj.schedule)
                     for m, inj in enumerate(self.system.injections))
         int_reads = [(p, p.comp.raw["fmi2GetInteger"], p.comp.handle, p.int_vr,
                       len(p.int_out_names), p.int_buf) for p in plans if p.int_out_names]
         setters = [s for s in steps if s[8]]
-        post_reads = [s for s in steps if not s[14] and s[13]]
+        post_reads = [s for s in steps if not s[13] and s[12]]
         row = 0
         k = 0
         t = 0.0
         t_wall = _time.perf_counter()
         try:
             for s in steps:
-                if s[13]:
-                    st = s[3](s[5], s[11], s[13], s[12])
+                if s[12]:
+                    st = s[3](s[5], s[10], s[12], s[11])
                     if st > 1:
                         self._check(st, s[1], "fmi2GetReal", 0.0)
             every = self.record_every
@@ -473,7 +478,7 @@ class Master:
                 t = k * h
                 for col, sched in inj:
                     vals[col] = sched(t)
-                for (_i, p, set_real, get_real, _ds, hdl, in_vr, ib, n_in, links, _inj,
+                for (_i, p, set_real, get_real, _ds, hdl, in_vr, ib, n_in, links,
                      out_vr, out_ptr, n_out, feed) in setters:
                     for j, src in links:
                         ib[j] = vals[src]
@@ -501,7 +506,7 @@ class Master:
                     if st > 1:
                         self._check(st, s[1], f"fmi2DoStep(t={t:.6f}, h={h})", t)
                 for s in post_reads:
-                    st = s[3](s[5], s[11], s[13], s[12])
+                    st = s[3](s[5], s[10], s[12], s[11])
                     if st > 1:
                         self._check(st, s[1], "fmi2GetReal", t + h)
                 if progress is not None and (k + 1) % progress_every == 0:

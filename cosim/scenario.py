@@ -77,11 +77,8 @@ class StepLoad:
 
 
 class TableLoad(LoadProfile):
-    def text(self) -> str:  # noqa: D401 - describe the profile
+    def text(self) -> str:
         return "table " + super().text()
-
-    def points_list(self):
-        return list(self.points)
 
 
 _LOAD_KEYS = {"none": set(), "step": {"time", "value", "before"},
@@ -217,7 +214,6 @@ def load_scenario(path) -> Scenario:
 
 
 def _check_criterion(where: str, key: str, value) -> None:
-    from .metrics import compute  # noqa: F401 - names documented there
     if key not in CRITERIA:
         raise ScenarioError(f"{where}: unknown criterion {key!r} (one of {', '.join(CRITERIA)})")
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):

@@ -383,8 +383,7 @@ def _unlink(path) -> None:
 # --- what a Jacobi master makes of the archive ------------------------------------
 
 
-def run_jacobi(system: SystemDescription, duration: float, record, *,
-               workdir=None):
+def run_jacobi(system: SystemDescription, duration: float, record):
     """Run *system* with ecos 0.7.2's fixed-step (Jacobi) algorithm; return a Recording.
 
     The reference for third-party runs of the exported archive (docs/ssp.md): after an
@@ -400,7 +399,6 @@ def run_jacobi(system: SystemDescription, duration: float, record, *,
     k = 0..N (N = duration / h): outputs as read after the transfer, inputs as set for
     the step [t_k, t_k+1] -- the values ecos writes to its CSV at iteration k.
     """
-    import shutil
 
     import numpy as np
 
@@ -413,12 +411,10 @@ def run_jacobi(system: SystemDescription, duration: float, record, *,
         raise ValueError(f"duration={duration!r} is not a positive whole number of {h} s steps")
     if system.injections:
         raise ValueError("run_jacobi needs a system without master-side injections")
-    own = workdir is None
-    work = Path(tempfile.mkdtemp(prefix="emla_jacobi_")) if own else Path(workdir)
     comps = []
     try:
         for c in system.components:
-            comps.append(FmuComponent(c.name, c.fmu, work))
+            comps.append(FmuComponent(c.name, c.fmu))
         by_name = {fc.name: fc for fc in comps}
         outs = {fc.name: [o for o in sorted(fc.outputs) if fc.vars[o].type == "Real"]
                 for fc in comps}
@@ -486,8 +482,6 @@ def run_jacobi(system: SystemDescription, duration: float, record, *,
     finally:
         for fc in comps:
             fc.close()
-        if own:
-            shutil.rmtree(work, ignore_errors=True)
     return Recording(["time", *[f"{c}.{v}" for c, v, _ in columns]], np.array(data),
                      {"algorithm": "jacobi (ecos 0.7.2 fixed_step_algorithm)",
                       "step_size": h, "n_steps": n})

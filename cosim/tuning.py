@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -336,9 +335,4 @@ def load_gains(path) -> dict:
     except (OSError, json.JSONDecodeError) as exc:
         raise TuningError(f"cannot read gains file {path}: {exc}") from None
     return dict(doc.get("parameters", doc))
-
-
-def cpu_count() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
-        (os.cpu_count() or 1)
 
