@@ -29,8 +29,112 @@ MAX_SUBSTEPS = 32
 MAX_RIPPLE_PHASE = 2.0
 
 
+# The RHS in flux-linkage form, as source text (docs/plant.md, "Integration").  Names in
+# braces are substituted: the stage's inputs {t} {iq} {lam} {xm} {vm} (and {x} {v} of the
+# compliant model), its outputs {diq} {dlam} {dvm} (and {dv}), and the parameter values,
+# written as exact float literals (repr round-trips).  One text serves both the RHS
+# function (``_make_fast_rhs``: compliant stepping and the tests against
+# ``model.make_terms``) and the rigid RK4 step with the four stages inlined
+# (``_make_rigid_advance``), so the two cannot drift apart.
+_RHS_HARMONICS = """\
+the = {pc} * {xm}
+c6 = cos(6.0 * the)
+s6 = sin(6.0 * the)
+c12 = 2.0 * c6 * c6 - 1.0
+s12 = 2.0 * s6 * c6
+psi_t = {psi} * (1.0 + {r6} * c6 + {r12} * c12)
+psi_hp = -{psi} * (6.0 * {r6} * s6 + 12.0 * {r12} * s12)
+"""
+_RHS_NO_HARMONICS = """\
+psi_t = {psi}
+psi_hp = 0.0
+"""
+# dead-time error follows the fundamental current (model.make_terms)
+_RHS_SUPPLY = """\
+id_ = ({lam} - psi_t) * {inv_Ld}
+s = 1.0 + {a_dc} * sin({w_dc} * {t})
+id0 = ({lam} - {psi}) * {inv_Ld}
+inorm = sqrt({iq} * {iq} + id0 * id0 + {i0sq})
+uq = u_q * s - {U_dt} * {iq} / inorm
+ud = u_d * s - {U_dt} * id0 / inorm
+ulim = {umax} * s
+"""
+_RHS_NO_SUPPLY = """\
+id_ = ({lam} - psi_t) * {inv_Ld}
+uq = u_q
+ud = u_d
+ulim = {umax}
+"""
+_RHS_CORE = """\
+mag2 = uq * uq + ud * ud
+if mag2 > ulim * ulim:
+    kq = ulim / sqrt(mag2)
+    uq *= kq
+    ud *= kq
+we = {pc} * {vm}
+{diq} = (uq - {R} * {iq} - we * {lam}) * {inv_Lq}
+{dlam} = ud - {R} * id_ + we * {Lq} * {iq}
+tau = {k15p} * ({lam} * {iq} - {Lq} * {iq} * id_ + psi_hp * id_)
+sv = tanh({vm} * {inv_vs})
+F_t = {F_t}
+tau_t = F_t * {inv_c}
+if tau_t >= 0.0:
+    loss = tau_t * sv * ({c_a} + {c_b} * sv)
+else:
+    loss = -tau_t * sv * ({c_a} - {c_b} * sv)
+q = {vm} * {inv_vst}
+F_f = ({Fc} + {dF} * exp(-q * q)) * sv + {b} * {vm}
+tau_net = tau - {Bmc} * {vm} - tau_t - loss - F_f * {inv_c}
+"""
+_RHS_RIGID_OUT = """\
+{dvm} = tau_net * {inv_I}
+"""
+_RHS_COMPLIANT_OUT = """\
+{dvm} = tau_net * {inv_J1c}
+{dv} = (F_t - F_L - {k_env} * {x}) * {inv_M}
+"""
+_MATH = "sin=math.sin, cos=math.cos, sqrt=math.sqrt, tanh=math.tanh, exp=math.exp"
+
+
+def _rhs_constants(P: EmlaParameters) -> dict:
+    c_a, c_b = loss_coefficients(P)
+    values = {
+        "pc": P.p * P.c_RL, "psi": P.psi_pm, "R": P.R_s, "Lq": P.L_q,
+        "inv_Ld": 1.0 / P.L_d, "inv_Lq": 1.0 / P.L_q, "k15p": 1.5 * P.p, "umax": P.u_max,
+        "r6": P.ripple_6, "r12": P.ripple_12, "a_dc": P.dc_ripple,
+        "w_dc": TWO_PI * P.dc_ripple_freq, "U_dt": P.u_deadtime, "i0sq": P.i_deadtime ** 2,
+        "c_a": c_a, "c_b": c_b, "inv_vs": 1.0 / P.v_smooth, "Fc": P.F_coulomb,
+        "dF": P.F_static - P.F_coulomb, "inv_vst": 1.0 / P.v_stribeck, "b": P.b_visc,
+        "Bmc": P.B_m * P.c_RL, "k_env": P.k_env, "inv_c": 1.0 / P.c_RL,
+        "inv_I": 1.0 / P.I_eq, "inv_J1c": 1.0 / (P.J_1 * P.c_RL), "inv_M": 1.0 / P.M_rod,
+        "ks": P.k_screw, "ds": P.d_screw,
+    }
+    # parenthesized exact literals: "-0.5" stays one operand in any expression
+    return {k: f"({float(v)!r})" for k, v in values.items()}
+
+
+def _rhs_source(P: EmlaParameters, indent: str, **names: str) -> str:
+    """The RHS body for one stage, ``names`` mapping the braces of the stage variables."""
+    compliant = P.compliance
+    text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS)
+            + (_RHS_SUPPLY if P.supply_disturbance else _RHS_NO_SUPPLY) + _RHS_CORE
+            + (_RHS_COMPLIANT_OUT if compliant else _RHS_RIGID_OUT))
+    const = _rhs_constants(P)
+    F_t = ("{ks} * ({xm} - {x}) + {ds} * ({vm} - {v})" if compliant
+           else "F_L + {k_env} * {xm}")
+    fill = {**const, **names}
+    text = text.replace("{F_t}", F_t).format(**fill)
+    return "".join(indent + line + "\n" for line in text.splitlines())
+
+
+def _compile(source: str, name: str):
+    namespace = {"math": math}
+    exec(compile(source, f"<plant_model.plant {name}>", "exec"), namespace)  # noqa: S102
+    return namespace[name]
+
+
 def _make_fast_rhs(P: EmlaParameters):
-    """Inlined RHS in flux-linkage form: f(t, iq, lam_d, xm, vm, uq, ud, FL[, x, v]).
+    """Inlined RHS in flux-linkage form: f(t, iq, lam, xm, vm, uq, ud, FL[, x, v]).
 
     The electrical states are i_q and the d-axis flux linkage
     lam_d = L_d i_d + psi_pm (1 + h(theta_e)).  This is an exact change of variables of
@@ -38,97 +142,58 @@ def _make_fast_rhs(P: EmlaParameters):
     up to about 2 kHz at rated speed) become algebraic, so RK4 with few sub-steps stays
     accurate (docs/plant.md, "Integration").  Returns a 4-tuple (rigid) or 6-tuple.
     """
-    pc = P.p * P.c_RL
-    c = P.c_RL
-    psi = P.psi_pm
-    R = P.R_s
-    Ld = P.L_d
-    Lq = P.L_q
-    inv_Ld = 1.0 / Ld
-    inv_Lq = 1.0 / Lq
-    k15p = 1.5 * P.p
-    umax = P.u_max
-    harm = P.flux_harmonics
-    r6 = P.ripple_6
-    r12 = P.ripple_12
-    supply = P.supply_disturbance
-    a_dc = P.dc_ripple
-    w_dc = TWO_PI * P.dc_ripple_freq
-    U_dt = P.u_deadtime
-    i0sq = P.i_deadtime ** 2
-    c_a, c_b = loss_coefficients(P)
-    inv_vs = 1.0 / P.v_smooth
-    Fc = P.F_coulomb
-    dF = P.F_static - P.F_coulomb
-    inv_vst = 1.0 / P.v_stribeck
-    b = P.b_visc
-    Bmc = P.B_m * c
-    k_env = P.k_env
-    inv_c = 1.0 / c
-    inv_I = 1.0 / P.I_eq
-    inv_J1c = 1.0 / (P.J_1 * c)
-    inv_M = 1.0 / P.M_rod
-    ks = P.k_screw
-    ds = P.d_screw
-    compliant = P.compliance
-    sin = math.sin
-    cos = math.cos
-    sqrt = math.sqrt
-    tanh = math.tanh
-    exp = math.exp
+    names = dict(t="t", iq="iq", lam="lam", xm="xm", vm="vm", x="x", v="v",
+                 diq="diq", dlam="dlam", dvm="dvm", dv="dv")
+    ret = "diq, dlam, vm, dvm, v, dv" if P.compliance else "diq, dlam, vm, dvm"
+    source = (f"def f(t, iq, lam, xm, vm, u_q, u_d, F_L, x=0.0, v=0.0, {_MATH}):\n"
+              + _rhs_source(P, "    ", **names) + f"    return {ret}\n")
+    return _compile(source, "f")
 
-    def f(t, iq, lam, xm, vm, u_q, u_d, F_L, x=0.0, v=0.0):
-        if harm:
-            th = pc * xm
-            c6 = cos(6.0 * th)
-            s6 = sin(6.0 * th)
-            c12 = 2.0 * c6 * c6 - 1.0
-            s12 = 2.0 * s6 * c6
-            psi_t = psi * (1.0 + r6 * c6 + r12 * c12)
-            psi_hp = -psi * (6.0 * r6 * s6 + 12.0 * r12 * s12)
-        else:
-            psi_t = psi
-            psi_hp = 0.0
-        id_ = (lam - psi_t) * inv_Ld
-        if supply:
-            # dead-time error follows the fundamental current (model.make_terms)
-            s = 1.0 + a_dc * sin(w_dc * t)
-            id0 = (lam - psi) * inv_Ld
-            inorm = sqrt(iq * iq + id0 * id0 + i0sq)
-            uq = u_q * s - U_dt * iq / inorm
-            ud = u_d * s - U_dt * id0 / inorm
-            ulim = umax * s
-        else:
-            uq = u_q
-            ud = u_d
-            ulim = umax
-        mag2 = uq * uq + ud * ud
-        if mag2 > ulim * ulim:
-            k = ulim / sqrt(mag2)
-            uq *= k
-            ud *= k
-        we = pc * vm
-        diq = (uq - R * iq - we * lam) * inv_Lq
-        dlam = ud - R * id_ + we * Lq * iq
-        tau = k15p * (lam * iq - Lq * iq * id_ + psi_hp * id_)
-        sv = tanh(vm * inv_vs)
-        if compliant:
-            F_t = ks * (xm - x) + ds * (vm - v)
-        else:
-            F_t = F_L + k_env * xm
-        tau_t = F_t * inv_c
-        if tau_t >= 0.0:
-            loss = tau_t * sv * (c_a + c_b * sv)
-        else:
-            loss = -tau_t * sv * (c_a - c_b * sv)
-        q = vm * inv_vst
-        F_f = (Fc + dF * exp(-q * q)) * sv + b * vm
-        tau_net = tau - Bmc * vm - tau_t - loss - F_f * inv_c
-        if compliant:
-            return diq, dlam, vm, tau_net * inv_J1c, v, (F_t - F_L - k_env * x) * inv_M
-        return diq, dlam, vm, tau_net * inv_I
 
-    return f
+def _make_rigid_advance(P: EmlaParameters):
+    """advance(iq, lam, x, v, u_q, u_d, F_L, t0, h, n) -> (iq, lam, x, v): ``n`` RK4
+    sub-steps of the rigid model (flux-linkage form) with the four stages inlined.
+
+    The same arithmetic, operation for operation, as ``integrators.rk4_steps`` over
+    ``_make_fast_rhs(P)``, without the 4 n calls (about a third of the plant's cost);
+    ``tests/test_plant_reference.py`` holds the two equal to the last bit.
+    """
+    if P.compliance:
+        raise ValueError("the inlined RK4 step is for the rigid model")
+
+    def stage(k, t, iq, lam, xm, vm):
+        return _rhs_source(P, "        ", t=t, iq=iq, lam=lam, xm=xm, vm=vm,
+                           diq=f"a{k}", dlam=f"b{k}", dvm=f"d{k}")
+
+    source = (
+        f"def advance(iq, lam, x, v, u_q, u_d, F_L, t0, h, n, {_MATH}):\n"
+        "    h2 = 0.5 * h\n"
+        "    h6 = h / 6.0\n"
+        "    for k in range(n):\n"
+        "        t = t0 + k * h\n"
+        + stage(1, "t", "iq", "lam", "x", "v")
+        + "        th = t + h2\n"
+        "        iq2 = iq + h2 * a1\n"
+        "        lam2 = lam + h2 * b1\n"
+        "        x2 = x + h2 * v\n"
+        "        v2 = v + h2 * d1\n"
+        + stage(2, "th", "iq2", "lam2", "x2", "v2")
+        + "        iq3 = iq + h2 * a2\n"
+        "        lam3 = lam + h2 * b2\n"
+        "        x3 = x + h2 * v2\n"
+        "        v3 = v + h2 * d2\n"
+        + stage(3, "th", "iq3", "lam3", "x3", "v3")
+        + "        iq4 = iq + h * a3\n"
+        "        lam4 = lam + h * b3\n"
+        "        x4 = x + h * v3\n"
+        "        v4 = v + h * d3\n"
+        + stage(4, "(t + h)", "iq4", "lam4", "x4", "v4")
+        + "        iq += h6 * (a1 + 2.0 * (a2 + a3) + a4)\n"
+        "        lam += h6 * (b1 + 2.0 * (b2 + b3) + b4)\n"
+        "        x += h6 * (v + 2.0 * (v2 + v3) + v4)\n"
+        "        v += h6 * (d1 + 2.0 * (d2 + d3) + d4)\n"
+        "    return iq, lam, x, v\n")
+    return _compile(source, "advance")
 
 
 def _pm_flux(P: EmlaParameters, xm: float) -> float:
@@ -176,6 +241,7 @@ class EmlaPlant:
                             if P.flux_harmonics else 0.0)
         self._terms = make_terms(self.params)
         self._f = _make_fast_rhs(self.params)
+        self._advance = None if P.compliance else _make_rigid_advance(self.params)
         self._c_RL = P.c_RL
         self._k15p = 1.5 * P.p
         self._dL = P.L_d - P.L_q
@@ -240,24 +306,7 @@ class EmlaPlant:
             iq, lam, x = z[0], z[1], z[2]
             y = [iq, 0.0, x, z[3], z[4], z[5]]
         else:
-            x = y[2]
-            v = y[3]
-            h2 = 0.5 * h
-            h6 = h / 6.0
-            for k in range(n):
-                t = t0 + k * h
-                a1, b1, c1, d1 = f(t, iq, lam, x, v, u_q, u_d, F_L)
-                th = t + h2
-                a2, b2, c2, d2 = f(th, iq + h2 * a1, lam + h2 * b1, x + h2 * c1, v + h2 * d1,
-                                   u_q, u_d, F_L)
-                a3, b3, c3, d3 = f(th, iq + h2 * a2, lam + h2 * b2, x + h2 * c2, v + h2 * d2,
-                                   u_q, u_d, F_L)
-                a4, b4, c4, d4 = f(t + h, iq + h * a3, lam + h * b3, x + h * c3, v + h * d3,
-                                   u_q, u_d, F_L)
-                iq += h6 * (a1 + 2.0 * (a2 + a3) + a4)
-                lam += h6 * (b1 + 2.0 * (b2 + b3) + b4)
-                x += h6 * (c1 + 2.0 * (c2 + c3) + c4)
-                v += h6 * (d1 + 2.0 * (d2 + d3) + d4)
+            iq, lam, x, v = self._advance(iq, lam, y[2], y[3], u_q, u_d, F_L, t0, h, n)
             y = [iq, 0.0, x, v]
         self._flux_x = x
         self._flux = _flux_terms(P, x)

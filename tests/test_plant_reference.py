@@ -15,7 +15,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from plant_model import EmlaParameters, EmlaPlant, equilibrium_state, make_rhs
-from plant_model.plant import _make_fast_rhs, _pm_flux
+from plant_model.integrators import rk4_steps
+from plant_model.plant import _make_fast_rhs, _make_rigid_advance, _pm_flux
 
 H = 1e-3
 
@@ -130,3 +131,31 @@ def test_fast_rhs_equals_reference_model(compliance):
         assert dfast[1] == pytest.approx(dlam_ref, rel=1e-9, abs=1e-9)
         for a, b in zip(dfast[2:], dref[2:], strict=True):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("harmonics", [False, True])
+@pytest.mark.parametrize("supply", [False, True])
+def test_inlined_rk4_step_equals_generic_rk4_to_the_bit(harmonics, supply):
+    """The rigid plant's RK4 step with the four stages inlined (generated from the same
+    RHS text) is the generic ``rk4_steps`` over ``_make_fast_rhs``, operation for
+    operation: the results are equal, not just close."""
+    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply)
+    f = _make_fast_rhs(P)
+    advance = _make_rigid_advance(P)
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        iq, lam, xm, vm = (rng.normal(0, 30), 0.25 + rng.normal(0, 0.02),
+                           rng.uniform(0, 0.3), rng.normal(0, 0.05))
+        uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
+                          rng.uniform(0, 10))
+        n = int(rng.integers(1, 7))
+        h = H / n
+        want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, *z, uq, ud, FL),
+                         t0, (iq, lam, xm, vm), h, n)
+        got = advance(iq, lam, xm, vm, uq, ud, FL, t0, h, n)
+        assert list(got) == want
+
+
+def test_inlined_rk4_step_is_for_the_rigid_model_only():
+    with pytest.raises(ValueError, match="rigid"):
+        _make_rigid_advance(EmlaParameters(compliance=True))
