@@ -199,6 +199,14 @@ class FmuComponent:
         self.handle = self.fmu.component
         self.raw = self.fmu._functions
         _LOADED.append(self.fmu.dll)
+        # The same functions without ctypes argtypes, for the hot loop: called with
+        # ctypes objects built once (handle, sizes, buffers), they skip the per-call
+        # argument conversion, about 0.7 us of the 1.5-2.5 us of an FMI call here.
+        lib = ctypes.CDLL(self.fmu.dll._name)
+        _LOADED.append(lib)
+        self.bare = {name: getattr(lib, name) for name in
+                     ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger", "fmi2DoStep")}
+        self.c_handle = ctypes.c_void_p(self.handle)
 
     def call(self, what: str, fn, t: float | None = None):
         try:
@@ -443,49 +451,61 @@ class Master:
         for i, p in enumerate(plans):
             start[i] = col
             col += len(p.out_names)
-        steps = []   # per component, everything the hot loop needs, as one tuple
+        # Everything the hot loop needs, per component, as one tuple of ctypes objects
+        # built once; the FMI functions are the argtypes-free ``bare`` ones, so every
+        # argument must be a ctypes object of the C type (handle, size_t, double).
+        c_t = ctypes.c_double(0.0)   # the communication point, one object for every doStep
+        c_h = ctypes.c_double(h)
+        steps = []
         for i, p in enumerate(plans):
-            raw = p.comp.raw
+            fc = p.comp
+            bare = fc.bare
             out_ptr = ctypes.cast(ptr + start[i] * dsize, ctypes.POINTER(ctypes.c_double))
             links = [(j, start[si] + so) for j, si, so in p.links]
             for j, sched in p.injections:  # injected inputs read the value set this step
                 m = next(m for m, inj in enumerate(self.system.injections)
-                         if inj.schedule is sched and inj.component == p.comp.name)
+                         if inj.schedule is sched and inj.component == fc.name)
                 links.append((j, n_out_total + m))
-            links = tuple(links)
-            steps.append((i, p, raw["fmi2SetReal"], raw["fmi2GetReal"], raw["fmi2DoStep"],
-                          p.comp.handle, p.in_vr, p.in_buf, len(p.in_names), links,
-                          p.out_vr, out_ptr, len(p.out_names), p.comp.feedthrough))
+            steps.append((p, bare["fmi2SetReal"], bare["fmi2GetReal"], bare["fmi2DoStep"],
+                          fc.c_handle, p.in_vr, p.in_buf, ctypes.c_size_t(len(p.in_names)),
+                          tuple(links), p.out_vr, out_ptr, ctypes.c_size_t(len(p.out_names)),
+                          bool(p.in_names), bool(p.out_names), fc.feedthrough))
         inj = tuple((n_out_total + m, inj.schedule)
                     for m, inj in enumerate(self.system.injections))
-        int_reads = [(p, p.comp.raw["fmi2GetInteger"], p.comp.handle, p.int_vr,
-                      len(p.int_out_names), p.int_buf) for p in plans if p.int_out_names]
-        setters = [s for s in steps if s[8]]
-        post_reads = [s for s in steps if not s[13] and s[12]]
+        int_reads = [(p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle, p.int_vr,
+                      ctypes.c_size_t(len(p.int_out_names)), len(p.int_out_names), p.int_buf)
+                     for p in plans if p.int_out_names]
+        setters = tuple((s[0], s[1], s[2], s[4], s[5], s[6], s[7], s[8], s[9], s[10],
+                         s[11], s[13] and s[14]) for s in steps if s[12])
+        doers = tuple((s[0], s[3], s[4]) for s in steps)
+        post_reads = tuple((s[0], s[2], s[4], s[9], s[10], s[11]) for s in steps
+                           if s[13] and not s[14])
         row = 0
         k = 0
         t = 0.0
         t_wall = _time.perf_counter()
         try:
-            for s in steps:
-                if s[12]:
-                    st = s[3](s[5], s[10], s[12], s[11])
-                    if st > 1:
-                        self._check(st, s[1], "fmi2GetReal", 0.0)
+            for s in steps:   # every output after initialization, in component order
+                if not s[13]:
+                    continue
+                p, get_real, hdl, out_vr, out_ptr, n_out = s[0], s[2], s[4], s[9], s[10], s[11]
+                st = get_real(hdl, out_vr, n_out, out_ptr)
+                if st > 1:
+                    self._check(st, p, "fmi2GetReal", 0.0)
             every = self.record_every
             c_int0 = 1 + n_out_total + n_inj
             for k in range(n_steps):
                 t = k * h
                 for col, sched in inj:
                     vals[col] = sched(t)
-                for (_i, p, set_real, get_real, _ds, hdl, in_vr, ib, n_in, links,
-                     out_vr, out_ptr, n_out, feed) in setters:
+                for (p, set_real, get_real, hdl, in_vr, ib, n_in, links, out_vr, out_ptr,
+                     n_out, read_back) in setters:
                     for j, src in links:
                         ib[j] = vals[src]
                     st = set_real(hdl, in_vr, n_in, ib)
                     if st > 1:
                         self._check(st, p, "fmi2SetReal", t)
-                    if feed and n_out:
+                    if read_back:   # direct feedthrough: its outputs for these inputs
                         st = get_real(hdl, out_vr, n_out, out_ptr)
                         if st > 1:
                             self._check(st, p, "fmi2GetReal", t)
@@ -494,21 +514,22 @@ class Master:
                     r[0] = t
                     r[1:c_int0] = vals_view
                     c = c_int0
-                    for p, get_int, hdl, vr, n, buf in int_reads:
-                        st = get_int(hdl, vr, n, buf)
+                    for p, get_int, hdl, vr, c_n, n, buf in int_reads:
+                        st = get_int(hdl, vr, c_n, buf)
                         if st > 1:
                             self._check(st, p, "fmi2GetInteger", t)
                         r[c:c + n] = buf[:]
                         c += n
                     row += 1
-                for s in steps:
-                    st = s[4](s[5], t, h, 1)
+                c_t.value = t
+                for p, do_step, hdl in doers:
+                    st = do_step(hdl, c_t, c_h, 1)
                     if st > 1:
-                        self._check(st, s[1], f"fmi2DoStep(t={t:.6f}, h={h})", t)
-                for s in post_reads:
-                    st = s[3](s[5], s[10], s[12], s[11])
+                        self._check(st, p, f"fmi2DoStep(t={t:.6f}, h={h})", t)
+                for p, get_real, hdl, out_vr, out_ptr, n_out in post_reads:
+                    st = get_real(hdl, out_vr, n_out, out_ptr)
                     if st > 1:
-                        self._check(st, s[1], "fmi2GetReal", t + h)
+                        self._check(st, p, "fmi2GetReal", t + h)
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
         except (FmuCallError, KeyboardInterrupt) as exc:

@@ -180,10 +180,13 @@ class DrsBlfController:
         # constraint bookkeeping
         viol = (viol1, viol2, viol3, viol4)
         prev = self.violated
-        for j in range(4):
-            if viol[j] and not prev[j]:
-                self.events[j] += 1
-                self.constraint_events += 1
+        if viol1 or viol2 or viol3 or viol4:
+            events = list(self.events)  # rebound, never mutated (FMU tentative steps)
+            for j in range(4):
+                if viol[j] and not prev[j]:
+                    events[j] += 1
+                    self.constraint_events += 1
+            self.events = events
         self.violated = list(viol)
         self.e = [e1, e2, e3, e4]
         self.phi = [phi1, phi2, phi3, phi4]

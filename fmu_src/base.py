@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from math import isfinite
+from operator import attrgetter
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
@@ -117,6 +118,7 @@ class CoreSlave(Fmi2Slave):
         self._real_inputs = tuple(v.name for v in self.TABLE
                                   if v.causality == "input" and v.type == "Real")
         getters = self._output_getters()
+        getters_computed = set(getters)
         self._attr_names = tuple(v.name for v in self.TABLE if v.name not in getters)
         for v in self.TABLE:  # attribute-backed outputs: read through _attr_output_getter
             if v.causality == "output" and v.name not in getters:
@@ -134,16 +136,59 @@ class CoreSlave(Fmi2Slave):
                           if isinstance(var, Real)}
         self._real_set = {vr: var.setter for vr, var in self.vars.items()
                           if isinstance(var, Real) and var.setter is not None}
+        real_inputs = set(self._real_inputs)
+        self._real_input_vr = {vr: var.name for vr, var in self.vars.items()
+                               if var.name in real_inputs}
+        self._attr_real_vr = {vr: var.name for vr, var in self.vars.items()
+                              if isinstance(var, Real) and var.name not in getters_computed}
+        self._set_plans = {}  # tuple of value references -> input names (or () : generic)
+        self._get_plans = {}  # tuple of value references -> reader (or None: generic)
+        self._check_inputs = True  # inputs may be non-finite: scan them at the next doStep
 
     # --- fast Real access (the 1 kHz hot path of a master) --------------------
+    # A master asks for the same value-reference lists every step.  Each distinct list
+    # gets a plan once: for input writes the attribute names (one dict update per call,
+    # one input-version bump), for reads a function returning the list of values.  Lists
+    # mixing other variables take pythonfmu's per-variable path (same results, slower).
     def get_real(self, vrs):
+        if self._phase == _PHASE_STEPPING:
+            key = tuple(vrs)
+            try:
+                plan = self._get_plans[key]
+            except KeyError:
+                plan = self._get_plans[key] = self._get_plan(key)
+            if plan is not None:
+                return plan()
         get = self._real_get
         try:
             return [float(get[vr]()) for vr in vrs]
         except KeyError:  # not a Real: pythonfmu's own version reports it
             return super().get_real(vrs)
 
+    def _get_plan(self, key):
+        """Reader of the values of ``key`` in Stepping Mode, or None (generic path)."""
+        names = self._attr_real_vr
+        if not key or any(vr not in names for vr in key):
+            return None
+        read = attrgetter(*(names[vr] for vr in key))
+        if len(key) == 1:
+            return lambda: [read(self)]
+        return lambda: list(read(self))
+
     def set_real(self, vrs, values):
+        key = tuple(vrs)
+        try:
+            names = self._set_plans[key]
+        except KeyError:
+            inputs = self._real_input_vr
+            names = self._set_plans[key] = (
+                tuple(inputs[vr] for vr in key) if all(vr in inputs for vr in key) else ())
+        if names and len(values) == len(names):
+            self.__dict__.update(zip(names, values, strict=True))
+            self._in_ver += 1
+            if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
+                self._check_inputs = True
+            return None
         put = self._real_set
         try:
             setters = [put[vr] for vr in vrs]
@@ -151,6 +196,7 @@ class CoreSlave(Fmi2Slave):
             return super().set_real(vrs, values)
         for setter, value in zip(setters, values, strict=False):  # as pythonfmu does
             setter(value)
+        return None
 
     # --- hooks --------------------------------------------------------------
     def _output_getters(self) -> dict:
@@ -186,6 +232,7 @@ class CoreSlave(Fmi2Slave):
         def setter(value):
             setattr(self, name, value)
             self._in_ver += 1
+            self._check_inputs = True
 
         return setter
 
@@ -282,33 +329,31 @@ class CoreSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         try:
-            return self._checked_step(current_time, step_size)
+            if self._core is None:
+                why = self._init_error or (
+                    "the model is not initialized (no fmi2ExitInitializationMode)")
+                return self._fail(f"{why}; doStep at t={current_time!r} refused")
+            if step_size != FIXED_STEP or current_time != self._t_next:
+                problem = check_communication_point(current_time, step_size, self._t_next,
+                                                    FIXED_STEP)
+                if problem:
+                    return self._fail(problem)
+            if self._check_inputs:  # an input write since the last scan may be non-finite
+                bad = nonfinite(self, self.TABLE, ("input",))
+                if bad:
+                    what = ", ".join(f"{n}={v!r}" for n, v in bad)
+                    return self._fail(f"non-finite input {what} at t={current_time!r}")
+                self._check_inputs = False
+            n = self._n + 1
+            self._step(self._start_time + n * FIXED_STEP)
+            self._n = n
+            self._t_next = current_time + step_size
+            self._publish()
+            return True
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             return self._fail(
                 f"internal error {exc!r} in doStep at t={current_time!r}", Fmi2Status.error
             )
-
-    def _checked_step(self, current_time, step_size) -> bool:
-        if self._core is None:
-            why = self._init_error or "the model is not initialized (no fmi2ExitInitializationMode)"
-            return self._fail(f"{why}; doStep at t={current_time!r} refused")
-        problem = check_communication_point(current_time, step_size, self._t_next, FIXED_STEP)
-        if problem:
-            return self._fail(problem)
-        for name in self._real_inputs:  # fast path; the full scan names every culprit
-            if not isfinite(getattr(self, name)):
-                break
-        else:
-            name = None
-        bad = nonfinite(self, self.TABLE, ("input",)) if name is not None else None
-        if bad:
-            what = ", ".join(f"{n}={v!r}" for n, v in bad)
-            return self._fail(f"non-finite input {what} at t={current_time!r}")
-        self._step(self._time(self._n + 1))
-        self._n += 1
-        self._t_next = current_time + step_size
-        self._publish()
-        return True
 
     def terminate(self):
         pass
@@ -341,6 +386,7 @@ class CoreSlave(Fmi2Slave):
         self._n = fmu["n"]
         self._init_error = fmu["init_error"]
         self._in_ver += 1
+        self._check_inputs = True
         self._provisional_key = None
         if state["core"] is None:
             self._core = None
@@ -370,93 +416,154 @@ class FeedthroughSlave(CoreSlave):
     -- exactly what the direct loop (cosim/direct_loop.py) feeds the plant at t_k.  The
     command is evaluated lazily: the first output read after an input write runs the
     core's ``step`` on the current inputs (a *tentative* step, remembering the committed
-    snapshot); a later input write undoes it and evaluates again.  ``doStep(t_k)``
-    commits the tentative step for the inputs of t_k (evaluating it first if nothing was
-    read), which advances the adaptive estimates, integrators and event counters to
-    t_k+1.  FMU state always holds the committed snapshot.
+    state); a later input write undoes it and evaluates again.  ``doStep(t_k)`` commits
+    the tentative step for the inputs of t_k (evaluating it first if nothing was read),
+    which advances the adaptive estimates, integrators and event counters to t_k+1.  FMU
+    state always holds the committed snapshot.
 
-    Subclasses set ``OUTPUTS`` (computed output names) and implement ``_command()``
-    (run ``core.step`` on the input attributes) and ``_read_outputs()`` (dict from the
-    core's attributes).
+    The committed state is remembered as a shallow copy of the core's ``__dict__`` and
+    restored by updating it back, so a core's ``step`` must rebind its attributes, never
+    mutate their values in place (``tests/test_fmus.py`` checks both controller cores).
+
+    Subclasses set ``READERS`` ({output name: core attribute ``"a"`` or ``("a", i)`` for
+    ``core.a[i]``}; the outputs in table order) and implement ``_command()`` (run
+    ``core.step`` on the input attributes).  Integer outputs are read as ``int``.
     """
 
-    OUTPUTS: tuple[str, ...] = ()
+    READERS: dict = {}
 
     def __init__(self, **kwargs):
-        self._pre = None  # committed snapshot while a tentative step is applied
+        self._pre = None  # committed core.__dict__ while a tentative step is applied
         self._pre_ver = None  # input version of the tentative step
-        self._out_ver = None  # input version self._out belongs to (None: stale)
-        self._out = {
-            v.name: (0 if v.type == "Integer" else 0.0)
-            for v in self.TABLE
-            if v.name in self.OUTPUTS
-        }
+        self._out_ver = None  # input version the core's outputs belong to (None: stale)
+        self._out_nan = False  # the last evaluation failed: Real outputs read NaN
+        self._int_outputs = {v.name for v in self.TABLE
+                             if v.name in self.READERS and v.type == "Integer"}
+        self._readers = {name: self._reader(spec, name in self._int_outputs)
+                         for name, spec in self.READERS.items()}
         super().__init__(**kwargs)
 
+    @staticmethod
+    def _reader(spec, integer: bool):
+        if isinstance(spec, str):
+            get = attrgetter(spec)
+        else:
+            attr, index = spec
+            get_seq = attrgetter(attr)
+
+            def get(core):
+                return get_seq(core)[index]
+
+        if integer:
+            return lambda core: int(get(core))
+        return get
+
     def _output_getters(self) -> dict:
-        return {name: self._output_getter(name) for name in self.OUTPUTS}
+        return {name: self._output_getter(name) for name in self.READERS}
 
     def _output_getter(self, name: str):
+        read = self._readers[name]
+        integer = name in self._int_outputs
+
         def get():
             if self._phase == _PHASE_INITIALIZATION:
                 self._provisional()
             self._evaluate()
-            return self._out[name]
+            core = self._core
+            if core is None:
+                return 0 if integer else 0.0
+            if self._out_nan and not integer:
+                return math.nan
+            return read(core)
 
         return get
+
+    def _get_plan(self, key):
+        """Outputs only: evaluate if the inputs changed, then read them from the core."""
+        names = {vr: v.name for vr, v in self.vars.items()}
+        wanted = [names.get(vr) for vr in key]
+        if not key or any(n not in self.READERS or n in self._int_outputs for n in wanted):
+            return super()._get_plan(key)
+        specs = [self.READERS[n] for n in wanted]
+        if all(isinstance(spec, str) for spec in specs):
+            many = attrgetter(*specs)
+            read = (lambda core: [many(core)]) if len(specs) == 1 else (
+                lambda core: list(many(core)))
+        else:
+            readers = [self._readers[n] for n in wanted]
+
+            def read(core):
+                return [r(core) for r in readers]
+
+        generic = [self._output_getter(n) for n in wanted]
+
+        def plan():
+            if self._out_ver != self._in_ver:
+                self._evaluate()
+            core = self._core
+            if core is None or self._out_nan:
+                return [float(g()) for g in generic]
+            return read(core)
+
+        return plan
 
     def _core_changed(self) -> None:
         self._pre = None
         self._out_ver = None
+        self._out_nan = False
 
     def _command(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _read_outputs(self) -> dict:  # pragma: no cover - abstract
-        raise NotImplementedError
-
     def _undo(self) -> None:
         if self._pre is not None:
-            self._core.set_snapshot(self._pre)
+            self._core.__dict__.update(self._pre)
             self._pre = None
 
     def _evaluate(self) -> None:
-        """Make ``self._out`` the command for the current inputs (tentative step)."""
+        """Make the core's outputs the command for the current inputs (tentative step)."""
         core = self._core
         if core is None or self._out_ver == self._in_ver:
             return
         self._undo()
-        pre = core.get_snapshot()
+        pre = core.__dict__.copy()
         try:
             self._command()
         except (ValueError, ArithmeticError):
-            # non-finite input: the core refused it before changing anything; outputs
-            # are NaN until the inputs are fixed, doStep reports the variable (Discard)
-            core.set_snapshot(pre)
-            self._out = {
-                name: (old if isinstance(old, int) else math.nan) for name, old in self._out.items()
-            }
+            # non-finite input: the core refused it before changing anything; Real
+            # outputs are NaN until the inputs are fixed, doStep reports the variable
+            core.__dict__.update(pre)
+            self._out_nan = True
         else:
             self._pre = pre
             self._pre_ver = self._in_ver
-            self._out = self._read_outputs()
+            self._out_nan = False
         self._out_ver = self._in_ver
 
     def _step(self, t_end: float) -> None:
-        self._evaluate()
+        if self._out_ver != self._in_ver:
+            self._evaluate()
         if self._pre is None or self._pre_ver != self._in_ver:
             raise RuntimeError("the command for the current inputs could not be evaluated")
         self._pre = None  # commit: the core now holds the state at t_end
         self._out_ver = None
 
     def _core_snapshot(self):
-        snap = self._pre if self._pre is not None else self._core.get_snapshot()
-        return to_json(snap)
+        core = self._core
+        if self._pre is None:
+            return to_json(core.get_snapshot())
+        tentative = core.__dict__.copy()
+        core.__dict__.update(self._pre)
+        try:
+            return to_json(core.get_snapshot())
+        finally:
+            core.__dict__.update(tentative)
 
     def _core_restore(self, snap) -> None:
         self._pre = None
         self._core.set_snapshot(from_json(snap))
         self._out_ver = None
+        self._out_nan = False
 
     def _set_fmu_state(self, state):
         self._core_changed()

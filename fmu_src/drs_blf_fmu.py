@@ -78,21 +78,16 @@ PARAMETER_META["barrier_margin"] = (
 del _j, _s
 
 PARAMETERS = tuple(n for n in DrsBlfParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
-OUTPUTS = (
-    "u_q",
-    "u_d",
-    "tau_ref",
-    "i_q_ref",
-    "e_1",
-    "e_2",
-    "e_3",
-    "e_4",
-    "theta_hat_1",
-    "theta_hat_2",
-    "theta_hat_3",
-    "theta_hat_4",
-    "constraint_events",
-)
+# output name -> what it reads on the core after the (tentative) step
+READERS = {
+    "u_q": "u_q",
+    "u_d": "u_d",
+    "tau_ref": "tau_ref",
+    "i_q_ref": "i_q_ref",
+    **{f"e_{j}": ("e", j - 1) for j in (1, 2, 3, 4)},
+    **{f"theta_hat_{j}": ("theta", j - 1) for j in (1, 2, 3, 4)},
+    "constraint_events": "constraint_events",
+}
 _E_DEPS = {1: DEPENDS["e_1"], 2: DEPENDS["tau_ref"], 3: DEPENDS["e_3"], 4: DEPENDS["e_4"]}
 
 TABLE = (
@@ -127,7 +122,7 @@ class DrsBlfController(FeedthroughSlave):
     """DRS-BLF position/velocity/current controller of the EMLA, 1 ms sample time."""
 
     TABLE = TABLE
-    OUTPUTS = OUTPUTS
+    READERS = READERS
     description = (
         "Dual robust subsystem-based barrier-Lyapunov-function (DRS-BLF) controller of "
         "the EMLA: references + measurements -> dq voltage commands (fixed step 1 ms)"
@@ -139,23 +134,3 @@ class DrsBlfController(FeedthroughSlave):
 
     def _command(self):
         self._core.step(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
-
-    def _read_outputs(self):
-        c = self._core
-        e = c.e
-        th = c.theta
-        return {
-            "u_q": c.u_q,
-            "u_d": c.u_d,
-            "tau_ref": c.tau_ref,
-            "i_q_ref": c.i_q_ref,
-            "e_1": e[0],
-            "e_2": e[1],
-            "e_3": e[2],
-            "e_4": e[3],
-            "theta_hat_1": th[0],
-            "theta_hat_2": th[1],
-            "theta_hat_3": th[2],
-            "theta_hat_4": th[3],
-            "constraint_events": int(c.constraint_events),
-        }

@@ -38,7 +38,14 @@ PARAMETER_META: dict[str, tuple] = {
 }
 
 PARAMETERS = tuple(n for n in PidParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
-OUTPUTS = ("u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4")
+# output name -> what it reads on the core after the (tentative) step
+READERS = {
+    "u_q": "u_q",
+    "u_d": "u_d",
+    "tau_ref": "tau_ref",
+    "i_q_ref": "i_q_ref",
+    **{f"e_{j}": ("e", j - 1) for j in (1, 2, 3, 4)},
+}
 
 TABLE = (
     *INPUT_VARS,
@@ -51,7 +58,7 @@ class PidController(FeedthroughSlave):
     """PID baseline controller of the EMLA, 1 ms sample time."""
 
     TABLE = TABLE
-    OUTPUTS = OUTPUTS
+    READERS = READERS
     description = (
         "Cascade PID baseline controller of the EMLA (position PID -> torque -> current PI, "
         "anti-windup): references + measurements -> dq voltage commands (fixed step 1 ms)"
@@ -63,17 +70,3 @@ class PidController(FeedthroughSlave):
 
     def _command(self):
         self._core.step(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
-
-    def _read_outputs(self):
-        c = self._core
-        e = c.e
-        return {
-            "u_q": c.u_q,
-            "u_d": c.u_d,
-            "tau_ref": c.tau_ref,
-            "i_q_ref": c.i_q_ref,
-            "e_1": e[0],
-            "e_2": e[1],
-            "e_3": e[2],
-            "e_4": e[3],
-        }

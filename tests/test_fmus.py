@@ -514,6 +514,59 @@ def test_controller_fmu_equals_core(unzipped, controller):
     inst.close()
 
 
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(unzipped,
+                                                                           controller):
+    """Set inputs A, read the command (a tentative step), set inputs B, read again,
+    doStep: the FMU equals a core that only ever saw B.  Reads of several outputs in one
+    fmi2GetReal, and of outputs mixed with inputs, return what single reads return."""
+    model = "DrsBlfController" if controller == "drs-blf" else "PidController"
+    params = dict(rho_2=0.004) if controller == "drs-blf" else {}
+    core = (DrsBlfController(DrsBlfParameters(**params)) if controller == "drs-blf"
+            else PidController(PidParameters(**params)))
+    out, names = (_blf_outputs, BLF_OUT) if controller == "drs-blf" else (_pid_outputs,
+                                                                          PID_OUT)
+    real_names = [n for n in names if n != "constraint_events"]
+    inst = Inst(unzipped, model).init(**params)
+    vr = {n: inst.vars[n].valueReference for n in inst.vars}
+    keys = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
+    inputs = _controller_inputs(controller, 400)
+    for k, u in enumerate(inputs):
+        decoy = tuple(x + 0.01 * (j + 1) for j, x in enumerate(inputs[-1 - k]))
+        inst.fmu.setReal([vr[n] for n in keys], list(decoy))
+        inst.fmu.getReal([vr["u_q"], vr["u_d"]])   # tentative step for the decoy
+        inst.fmu.setReal([vr[n] for n in keys], list(u))
+        many = inst.fmu.getReal([vr[n] for n in real_names])
+        mixed = inst.fmu.getReal([vr["u_d"], vr["x"], vr["u_q"], vr["x_ref"]])
+        core.step(*u)
+        want = dict(zip(names, out(core), strict=True))
+        assert many == [want[n] for n in real_names]
+        assert mixed == [want["u_d"], u[2], want["u_q"], u[0]]
+        assert inst.get(*names) == list(want.values())
+        inst.step(k * H)
+    inst.close()
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_controller_cores_rebind_state_never_mutate_it(controller):
+    """The FMU undoes a tentative step by restoring a shallow copy of the core's
+    attributes, which is exact only if ``step`` rebinds them (never mutates a list in
+    place).  Checked over a closed loop with constraint events (DRS-BLF)."""
+    import copy
+
+    if controller == "drs-blf":
+        core = DrsBlfController(DrsBlfParameters(rho_2=0.004))
+    else:
+        core = PidController(PidParameters())
+    for u in _controller_inputs(controller, 2000):
+        shallow = dict(vars(core))
+        deep = copy.deepcopy(shallow)
+        core.step(*u)
+        assert shallow == deep
+    if controller == "drs-blf":
+        assert core.constraint_events > 0
+
+
 def test_trajectory_and_load_fmus_equal_cores(unzipped):
     wps = "0:0.05; 0.3:0.05; 0.9:0.08:0.01:0.02; 1.6:0.06; 2.5:0.06"
     prof = "0:0; 0.2:0; 0.25:12000.5; 1.1:-3000; 1.7:8000"
