@@ -187,3 +187,23 @@ def test_unknown_parameter_and_nonfinite_inputs():
         with pytest.raises(ValueError, match=f"DRS-BLF input {name}="):
             c.step(**args)
     assert c.get_snapshot() == before  # a rejected input changes nothing
+
+
+def test_step_barrier_equals_barrier_phi_to_the_bit():
+    """``step`` inlines ``barrier_phi``: same phi and violation flags for errors inside,
+    at the held band and beyond rho_j, for each of the four subsystems."""
+    P = DrsBlfParameters(rho_1=0.004, rho_2=0.01, rho_3=20.0, rho_4=10.0)
+    rhos = (P.rho_1, P.rho_2, P.rho_3, P.rho_4)
+    rng = random.Random(5)
+    c = DrsBlfController(P)
+    for _ in range(3000):
+        x_ref, v_ref = 0.1, rng.gauss(0, 0.01)
+        x = x_ref + rng.gauss(0, 0.004)
+        v = rng.gauss(0, 0.02)
+        i_q, i_d = rng.gauss(0, 25), rng.gauss(0, 12)
+        c.step(x_ref, v_ref, x, v, i_q, i_d)
+        for j in range(4):
+            phi, viol = barrier_phi(c.e[j], rhos[j], P.barrier_margin)
+            assert c.phi[j] == phi
+            assert c.violated[j] == viol
+    assert all(c.events)  # every subsystem went beyond its bound at some point
