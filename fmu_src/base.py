@@ -484,17 +484,7 @@ class FeedthroughSlave(CoreSlave):
         wanted = [names.get(vr) for vr in key]
         if not key or any(n not in self.READERS or n in self._int_outputs for n in wanted):
             return super()._get_plan(key)
-        specs = [self.READERS[n] for n in wanted]
-        if all(isinstance(spec, str) for spec in specs):
-            many = attrgetter(*specs)
-            read = (lambda core: [many(core)]) if len(specs) == 1 else (
-                lambda core: list(many(core)))
-        else:
-            readers = [self._readers[n] for n in wanted]
-
-            def read(core):
-                return [r(core) for r in readers]
-
+        read = self._list_reader([self.READERS[n] for n in wanted])
         generic = [self._output_getter(n) for n in wanted]
 
         def plan():
@@ -506,6 +496,18 @@ class FeedthroughSlave(CoreSlave):
             return read(core)
 
         return plan
+
+    @staticmethod
+    def _list_reader(specs):
+        """``core -> [values]`` for reader specs, as one generated expression (a list
+        display of attribute and item reads: no call per value)."""
+        items = []
+        for spec in specs:
+            attr, index = (spec, None) if isinstance(spec, str) else spec
+            if not attr.isidentifier() or not (index is None or isinstance(index, int)):
+                raise ValueError(f"bad output reader {spec!r}")
+            items.append(f"c.{attr}" if index is None else f"c.{attr}[{int(index)}]")
+        return eval(f"lambda c: [{', '.join(items)}]", {})  # noqa: S307 - from READERS
 
     def _core_changed(self) -> None:
         self._pre = None
