@@ -54,6 +54,10 @@ _PHASE_INSTANTIATED = "instantiated"
 _PHASE_INITIALIZATION = "initialization"
 _PHASE_STEPPING = "stepping"
 _MAX_SHOWN = 200  # characters of a long string value quoted in a log message
+# value-reference lists with a cached fast-path plan, per instance and direction: a
+# master uses a handful; a host sending ever new lists gets the generic path beyond this
+_MAX_PLANS = 64
+_NO_PLAN = object()
 
 
 def to_json(value):
@@ -153,10 +157,11 @@ class CoreSlave(Fmi2Slave):
     def get_real(self, vrs):
         if self._phase == _PHASE_STEPPING:
             key = tuple(vrs)
-            try:
-                plan = self._get_plans[key]
-            except KeyError:
-                plan = self._get_plans[key] = self._get_plan(key)
+            plan = self._get_plans.get(key, _NO_PLAN)
+            if plan is _NO_PLAN:
+                plan = self._get_plan(key)
+                if len(self._get_plans) < _MAX_PLANS:
+                    self._get_plans[key] = plan
             if plan is not None:
                 return plan()
         get = self._real_get
@@ -177,12 +182,13 @@ class CoreSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         key = tuple(vrs)
-        try:
-            names = self._set_plans[key]
-        except KeyError:
+        names = self._set_plans.get(key)
+        if names is None:
             inputs = self._real_input_vr
-            names = self._set_plans[key] = (
-                tuple(inputs[vr] for vr in key) if all(vr in inputs for vr in key) else ())
+            names = (tuple(inputs[vr] for vr in key) if all(vr in inputs for vr in key)
+                     else ())
+            if len(self._set_plans) < _MAX_PLANS:
+                self._set_plans[key] = names
         if names and len(values) == len(names):
             self.__dict__.update(zip(names, values, strict=True))
             self._in_ver += 1

@@ -720,3 +720,33 @@ def test_native_host_needs_libpython_preload(lag_fmu):
     env = run_native.host_env()
     assert str(run_native.libpython()) in env["LD_PRELOAD"]
     assert os.path.isfile(run_native.libpython())
+
+
+def test_value_reference_list_plans_stay_bounded_and_exact(tmp_path):
+    """The adapters cache a fast-path plan per value-reference list a host uses; a host
+    sending ever new lists (here: 400 random subsets, inputs, outputs and parameters
+    mixed) gets the same values as one-by-one reads, and the caches stay bounded."""
+    import random
+
+    from fmu_src import base
+    from fmu_src.drs_blf_fmu import DrsBlfController
+
+    s = DrsBlfController(instance_name="c", resources=str(tmp_path))
+    s.setup_experiment(0.0)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    vr = {v.name: k for k, v in s.vars.items()}
+    reals = [k for k, v in s.vars.items() if type(v).__name__ == "Real"]
+    inputs = [vr[n] for n in ("x_ref", "v_ref", "x", "v", "i_q", "i_d")]
+    rng = random.Random(2)
+    for k in range(400):
+        values = [0.05, 0.0, 0.05 + rng.gauss(0, 0.002), rng.gauss(0, 0.01), rng.gauss(0, 5),
+                  rng.gauss(0, 2)]
+        order = rng.sample(range(6), rng.randint(1, 6))
+        s.set_real([inputs[i] for i in order], [values[i] for i in order])
+        subset = rng.sample(reals, rng.randint(1, len(reals)))
+        got = s.get_real(subset)
+        assert got == [s.get_real([r])[0] for r in subset]
+        assert s.do_step(k * 1e-3, 1e-3)
+    assert len(s._get_plans) <= base._MAX_PLANS
+    assert len(s._set_plans) <= base._MAX_PLANS
