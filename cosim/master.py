@@ -62,6 +62,7 @@ _free.argtypes = [ctypes.c_void_p]
 
 _LIVE: weakref.WeakSet = weakref.WeakSet()
 _LOADED: list = []  # FMU libraries are never unloaded (see FmuComponent.close)
+_BARE: dict = {}   # library path -> its FMI functions without argtypes (hot loop)
 
 
 def fmu_libraries_loaded() -> bool:
@@ -202,10 +203,15 @@ class FmuComponent:
         # The same functions without ctypes argtypes, for the hot loop: called with
         # ctypes objects built once (handle, sizes, buffers), they skip the per-call
         # argument conversion, about 0.7 us of the 1.5-2.5 us of an FMI call here.
-        lib = ctypes.CDLL(self.fmu.dll._name)
-        _LOADED.append(lib)
-        self.bare = {name: getattr(lib, name) for name in
-                     ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger", "fmi2DoStep")}
+        path = self.fmu.dll._name
+        bare = _BARE.get(path)
+        if bare is None:
+            lib = ctypes.CDLL(path)
+            _LOADED.append(lib)
+            bare = _BARE[path] = {name: getattr(lib, name) for name in
+                                  ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger",
+                                   "fmi2DoStep")}
+        self.bare = bare
         self.c_handle = ctypes.c_void_p(self.handle)
 
     def call(self, what: str, fn, t: float | None = None):
