@@ -37,9 +37,9 @@ MAX_RIPPLE_PHASE = 2.0
 # ``model.make_terms``) and the rigid RK4 step with the four stages inlined
 # (``_make_rigid_advance``), so the two cannot drift apart.
 _RHS_HARMONICS = """\
-the = {pc} * {xm}
-c6 = cos(6.0 * the)
-s6 = sin(6.0 * the)
+a6 = 6.0 * ({pc} * {xm})
+c6 = cos(a6)
+s6 = sin(a6)
 c12 = 2.0 * c6 * c6 - 1.0
 s12 = 2.0 * s6 * c6
 psi_t = {psi} * (1.0 + {r6} * c6 + {r12} * c12)
@@ -49,15 +49,21 @@ _RHS_NO_HARMONICS = """\
 psi_t = {psi}
 psi_hp = 0.0
 """
+# DC-link ripple: depends on the stage time only (stages 2 and 3 of an RK4 sub-step share
+# it, so the inlined step computes it once for both)
+_RHS_SUPPLY_TIME = """\
+s = 1.0 + {a_dc} * sin({w_dc} * {t})
+uqs = u_q * s
+uds = u_d * s
+ulim = {umax} * s
+"""
 # dead-time error follows the fundamental current (model.make_terms)
 _RHS_SUPPLY = """\
 id_ = ({lam} - psi_t) * {inv_Ld}
-s = 1.0 + {a_dc} * sin({w_dc} * {t})
 id0 = ({lam} - {psi}) * {inv_Ld}
 inorm = sqrt({iq} * {iq} + id0 * id0 + {i0sq})
-uq = u_q * s - {U_dt} * {iq} / inorm
-ud = u_d * s - {U_dt} * id0 / inorm
-ulim = {umax} * s
+uq = uqs - {U_dt} * {iq} / inorm
+ud = uds - {U_dt} * id0 / inorm
 """
 _RHS_NO_SUPPLY = """\
 id_ = ({lam} - psi_t) * {inv_Ld}
@@ -113,12 +119,21 @@ def _rhs_constants(P: EmlaParameters) -> dict:
     return {k: f"({float(v)!r})" for k, v in values.items()}
 
 
-def _rhs_source(P: EmlaParameters, indent: str, **names: str) -> str:
-    """The RHS body for one stage, ``names`` mapping the braces of the stage variables."""
+def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
+                **names: str) -> str:
+    """The RHS body for one stage, ``names`` mapping the braces of the stage variables.
+
+    ``same_time``: the previous stage ran at the same time, so the time-only terms (DC
+    ripple) are still in place and are not computed again.
+    """
     compliant = P.compliance
-    text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS)
-            + (_RHS_SUPPLY if P.supply_disturbance else _RHS_NO_SUPPLY) + _RHS_CORE
-            + (_RHS_COMPLIANT_OUT if compliant else _RHS_RIGID_OUT))
+    supply = ""
+    if P.supply_disturbance:
+        supply = ("" if same_time else _RHS_SUPPLY_TIME) + _RHS_SUPPLY
+    else:
+        supply = _RHS_NO_SUPPLY
+    text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS) + supply
+            + _RHS_CORE + (_RHS_COMPLIANT_OUT if compliant else _RHS_RIGID_OUT))
     const = _rhs_constants(P)
     F_t = ("{ks} * ({xm} - {x}) + {ds} * ({vm} - {v})" if compliant
            else "F_L + {k_env} * {xm}")
@@ -162,8 +177,8 @@ def _make_rigid_advance(P: EmlaParameters):
         raise ValueError("the inlined RK4 step is for the rigid model")
 
     def stage(k, t, iq, lam, xm, vm):
-        return _rhs_source(P, "        ", t=t, iq=iq, lam=lam, xm=xm, vm=vm,
-                           diq=f"a{k}", dlam=f"b{k}", dvm=f"d{k}")
+        return _rhs_source(P, "        ", same_time=(k == 3), t=t, iq=iq, lam=lam, xm=xm,
+                           vm=vm, diq=f"a{k}", dlam=f"b{k}", dvm=f"d{k}")
 
     source = (
         f"def advance(iq, lam, x, v, u_q, u_d, F_L, t0, h, n, {_MATH}):\n"
