@@ -32,6 +32,7 @@ Stdlib + pythonfmu only: this module is bundled into every FMU.
 from __future__ import annotations
 
 import math
+from functools import partial
 from math import isfinite
 from operator import attrgetter
 
@@ -58,6 +59,33 @@ _MAX_SHOWN = 200  # characters of a long string value quoted in a log message
 # master uses a handful; a host sending ever new lists gets the generic path beyond this
 _MAX_PLANS = 64
 _NO_PLAN = object()
+
+
+def _attr_expr(obj: str, name: str, index=None) -> str:
+    """``obj.name`` (or ``obj.name[index]``) as source text, for the generated accessors;
+    ``name`` is a variable name of a table ("a" or a dotted "a.b"), checked here."""
+    if not all(part.isidentifier() for part in name.split(".")):
+        raise ValueError(f"not an attribute path: {name!r}")
+    if index is None:
+        return f"{obj}.{name}"
+    if not isinstance(index, int):
+        raise ValueError(f"not an index: {index!r}")
+    return f"{obj}.{name}[{index}]"
+
+
+def _reader(exprs: list[str]):
+    """``o -> [values]``: one generated list display of attribute reads (the interpreter
+    specializes them; no call per value, no name lookups at run time)."""
+    return eval(f"lambda o: [{', '.join(exprs)}]", {})  # noqa: S307 - checked names
+
+
+def _writer(names: tuple[str, ...]):
+    """``(o, values) -> None``: one generated unpacking assignment ``o.a, o.b, = values``
+    (about 8 times faster here than ``o.__dict__.update(zip(...))``)."""
+    targets = "".join(_attr_expr("o", n) + ", " for n in names)
+    namespace: dict = {}
+    exec(f"def put(o, values):\n    {targets}= values\n", namespace)  # noqa: S102
+    return namespace["put"]
 
 
 def to_json(value):
@@ -175,22 +203,19 @@ class CoreSlave(Fmi2Slave):
         names = self._attr_real_vr
         if not key or any(vr not in names for vr in key):
             return None
-        read = attrgetter(*(names[vr] for vr in key))
-        if len(key) == 1:
-            return lambda: [read(self)]
-        return lambda: list(read(self))
+        return partial(_reader([_attr_expr("o", names[vr]) for vr in key]), self)
 
     def set_real(self, vrs, values):
         key = tuple(vrs)
-        names = self._set_plans.get(key)
-        if names is None:
+        plan = self._set_plans.get(key)
+        if plan is None:
             inputs = self._real_input_vr
-            names = (tuple(inputs[vr] for vr in key) if all(vr in inputs for vr in key)
-                     else ())
+            plan = ((len(key), _writer(tuple(inputs[vr] for vr in key)))
+                    if key and all(vr in inputs for vr in key) else ())
             if len(self._set_plans) < _MAX_PLANS:
-                self._set_plans[key] = names
-        if names and len(values) == len(names):
-            self.__dict__.update(zip(names, values, strict=True))
+                self._set_plans[key] = plan
+        if plan and len(values) == plan[0]:
+            plan[1](self, values)
             self._in_ver += 1
             if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
                 self._check_inputs = True
@@ -339,7 +364,11 @@ class CoreSlave(Fmi2Slave):
                 why = self._init_error or (
                     "the model is not initialized (no fmi2ExitInitializationMode)")
                 return self._fail(f"{why}; doStep at t={current_time!r} refused")
-            if step_size != FIXED_STEP or current_time != self._t_next:
+            n = self._n + 1
+            # fast path: exactly the expected point (a host counting t_k = t0 + k h, or one
+            # accumulating t += h); otherwise the tolerant check, which names the problem
+            if step_size != FIXED_STEP or (current_time != self._t_next and current_time
+                                           != self._start_time + self._n * FIXED_STEP):
                 problem = check_communication_point(current_time, step_size, self._t_next,
                                                     FIXED_STEP)
                 if problem:
@@ -350,7 +379,6 @@ class CoreSlave(Fmi2Slave):
                     what = ", ".join(f"{n}={v!r}" for n, v in bad)
                     return self._fail(f"non-finite input {what} at t={current_time!r}")
                 self._check_inputs = False
-            n = self._n + 1
             self._step(self._start_time + n * FIXED_STEP)
             self._n = n
             self._t_next = current_time + step_size
@@ -505,15 +533,9 @@ class FeedthroughSlave(CoreSlave):
 
     @staticmethod
     def _list_reader(specs):
-        """``core -> [values]`` for reader specs, as one generated expression (a list
-        display of attribute and item reads: no call per value)."""
-        items = []
-        for spec in specs:
-            attr, index = (spec, None) if isinstance(spec, str) else spec
-            if not attr.isidentifier() or not (index is None or isinstance(index, int)):
-                raise ValueError(f"bad output reader {spec!r}")
-            items.append(f"c.{attr}" if index is None else f"c.{attr}[{int(index)}]")
-        return eval(f"lambda c: [{', '.join(items)}]", {})  # noqa: S307 - from READERS
+        """``core -> [values]`` for reader specs (one generated list display)."""
+        return _reader([_attr_expr("o", spec) if isinstance(spec, str)
+                        else _attr_expr("o", *spec) for spec in specs])
 
     def _core_changed(self) -> None:
         self._pre = None

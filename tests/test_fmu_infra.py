@@ -750,3 +750,29 @@ def test_value_reference_list_plans_stay_bounded_and_exact(tmp_path):
         assert s.do_step(k * 1e-3, 1e-3)
     assert len(s._get_plans) <= base._MAX_PLANS
     assert len(s._set_plans) <= base._MAX_PLANS
+
+
+@pytest.mark.parametrize("start", [0.0, 12.345])
+def test_communication_points_counted_or_accumulated_are_accepted(tmp_path, start):
+    """doStep's fast path accepts t_k = t0 + k h exactly and the end of the previous step
+    exactly; a host accumulating t += h (drifting from k h) goes through the tolerant
+    check and is accepted too; a gap is refused (Discard) and the right point still works."""
+    from fmu_src.quintic_trajectory_fmu import QuinticTrajectory
+
+    def fresh():
+        s = QuinticTrajectory(instance_name="q", resources=str(tmp_path))
+        s.setup_experiment(start)
+        s.enter_initialization_mode()
+        s.exit_initialization_mode()
+        return s
+
+    h = 1e-3
+    counted, accumulated = fresh(), fresh()
+    t = start
+    for k in range(5000):
+        assert counted.do_step(start + k * h, h)
+        assert accumulated.do_step(t, h)
+        t += h
+    assert counted.x_ref == accumulated.x_ref
+    assert not counted.do_step(start + 5001 * h, h)  # a gap of one step
+    assert counted.do_step(start + 5000 * h, h)
