@@ -173,8 +173,10 @@ class CoreSlave(Fmi2Slave):
                                if var.name in real_inputs}
         self._attr_real_vr = {vr: var.name for vr, var in self.vars.items()
                               if isinstance(var, Real) and var.name not in getters_computed}
-        self._set_plans = {}  # tuple of value references -> input names (or () : generic)
+        self._set_plans = {}  # tuple of value references -> (n, writer) (or (): generic)
         self._get_plans = {}  # tuple of value references -> reader (or None: generic)
+        self._last_set = (None, 0, None)  # the last list written: (list, n, writer)
+        self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
         self._check_inputs = True  # inputs may be non-finite: scan them at the next doStep
 
     # --- fast Real access (the 1 kHz hot path of a master) --------------------
@@ -184,6 +186,9 @@ class CoreSlave(Fmi2Slave):
     # mixing other variables take pythonfmu's per-variable path (same results, slower).
     def get_real(self, vrs):
         if self._phase == _PHASE_STEPPING:
+            last = self._last_get
+            if vrs == last[0]:  # the same list as the previous read: its plan
+                return last[1]()
             key = tuple(vrs)
             plan = self._get_plans.get(key, _NO_PLAN)
             if plan is _NO_PLAN:
@@ -191,6 +196,7 @@ class CoreSlave(Fmi2Slave):
                 if len(self._get_plans) < _MAX_PLANS:
                     self._get_plans[key] = plan
             if plan is not None:
+                self._last_get = (list(key), plan)
                 return plan()
         get = self._real_get
         try:
@@ -206,6 +212,13 @@ class CoreSlave(Fmi2Slave):
         return partial(_reader([_attr_expr("o", names[vr]) for vr in key]), self)
 
     def set_real(self, vrs, values):
+        last = self._last_set
+        if vrs == last[0] and len(values) == last[1]:  # as the previous write
+            last[2](self, values)
+            self._in_ver += 1
+            if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
+                self._check_inputs = True
+            return None
         key = tuple(vrs)
         plan = self._set_plans.get(key)
         if plan is None:
@@ -215,6 +228,7 @@ class CoreSlave(Fmi2Slave):
             if len(self._set_plans) < _MAX_PLANS:
                 self._set_plans[key] = plan
         if plan and len(values) == plan[0]:
+            self._last_set = (list(key), *plan)
             plan[1](self, values)
             self._in_ver += 1
             if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep

@@ -23,6 +23,7 @@ from .parameters import EmlaParameters
 MIN_SUBSTEPS_RIGID = 3
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
+_TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
 # largest advance of the highest flux-harmonic phase per RK4 sub-step [rad]; at rated
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
 # shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
@@ -211,6 +212,31 @@ def _make_rigid_advance(P: EmlaParameters):
     return _compile(source, "advance")
 
 
+def _standard_normals(rng: random.Random, n: int) -> list:
+    """The next ``n`` values z of ``rng.gauss`` (mu 0, sigma 1), drawn as ``n`` calls of
+    ``rng.gauss`` would draw them, ``rng.gauss_next`` included: ``rng.gauss(0.0, s)`` is
+    then ``0.0 + z * s``, bit for bit (tests/test_plant_physics.py), in one call.
+
+    CPython's ``random.gauss`` (unchanged since Python 2) draws Box-Muller pairs and
+    keeps the second value for the next call.
+    """
+    out = []
+    z = rng.gauss_next
+    rng.gauss_next = None
+    if z is not None:
+        out.append(z)
+    draw = rng.random
+    while len(out) < n:
+        x2pi = draw() * _TWOPI
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - draw()))
+        out.append(math.cos(x2pi) * g2rad)
+        if len(out) < n:
+            out.append(math.sin(x2pi) * g2rad)
+        else:
+            rng.gauss_next = math.sin(x2pi) * g2rad
+    return out
+
+
 def _pm_flux(P: EmlaParameters, xm: float) -> float:
     """psi_pm (1 + h(theta_e)) at motor-implied rod position xm [Wb]."""
     return _flux_terms(P, xm)[0]
@@ -298,10 +324,10 @@ class EmlaPlant:
                                      f"t={self.t:.6f} s")
         P = self.params
         if P.supply_disturbance and P.u_noise > 0.0:
-            g = self._rng_u.gauss
             sig = P.u_noise
-            u_q = u_q + g(0.0, sig)
-            u_d = u_d + g(0.0, sig)
+            zq, zd = _standard_normals(self._rng_u, 2)
+            u_q = u_q + (0.0 + zq * sig)  # = u_q + rng.gauss(0.0, sig), bit for bit
+            u_d = u_d + (0.0 + zd * sig)
         t0 = self.n * self.step_size
         n = self.substeps
         if n is None:
@@ -358,12 +384,15 @@ class EmlaPlant:
         self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
         xm = x
         if P.measurement_noise:
-            g = self._rng_m.gauss
+            # the draws of rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in one call
             if P.x_noise > 0.0:
-                xm = x + g(0.0, P.x_noise)
-            vm = vm + g(0.0, P.v_noise)
-            iq = iq + g(0.0, P.i_noise)
-            id_ = id_ + g(0.0, P.i_noise)
+                zx, zv, zq, zd = _standard_normals(self._rng_m, 4)
+                xm = x + (0.0 + zx * P.x_noise)
+            else:
+                zv, zq, zd = _standard_normals(self._rng_m, 3)
+            vm = vm + (0.0 + zv * P.v_noise)
+            iq = iq + (0.0 + zq * P.i_noise)
+            id_ = id_ + (0.0 + zd * P.i_noise)
         if P.quantize_x:
             q = self._xq
             k = math.floor(xm / q + 0.5)

@@ -175,3 +175,23 @@ def test_energy_balance_over_loaded_run():
     assert E_fr > 0 and E_cu > 0
     # the sub-stepped plant followed the same trajectory
     assert plant.y[2] == pytest.approx(y[2], abs=1e-7)
+
+
+def test_standard_normals_are_the_draws_of_random_gauss_to_the_bit():
+    """The plant draws its noise in blocks with ``_standard_normals``; block by block it
+    must give exactly what one ``rng.gauss(0.0, sigma)`` call per value gives, including
+    the Box-Muller value ``random.gauss`` keeps for its next call."""
+    import random as _random
+
+    from plant_model.plant import _standard_normals
+
+    ours, ref = _random.Random("emla:7:sensors"), _random.Random("emla:7:sensors")
+    pick = _random.Random(3)
+    for _ in range(3000):
+        n = pick.randint(1, 5)
+        sigma = pick.choice([1.0, 0.3, 2e-5, 7.5])
+        got = [0.0 + z * sigma for z in _standard_normals(ours, n)]
+        want = [ref.gauss(0.0, sigma) for _ in range(n)]
+        assert got == want
+        assert ours.getstate() == ref.getstate()
+        assert ours.gauss_next == ref.gauss_next
