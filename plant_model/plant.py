@@ -242,16 +242,35 @@ def _pm_flux(P: EmlaParameters, xm: float) -> float:
     return _flux_terms(P, xm)[0]
 
 
+def _make_flux_terms(P: EmlaParameters):
+    """xm -> (psi_pm (1 + h), psi_pm h') at motor-implied rod position xm, with the
+    parameter products formed once (the same operations as evaluating them inline)."""
+    if not P.flux_harmonics:
+        const = (P.psi_pm, 0.0)
+        return lambda xm: const
+    pc = P.p * P.c_RL
+    psi = P.psi_pm
+    mpsi = -psi
+    r6 = P.ripple_6
+    r12 = P.ripple_12
+    k6 = 6.0 * r6
+    k24 = 24.0 * r12
+    cos = math.cos
+    sin = math.sin
+
+    def flux(xm: float) -> tuple[float, float]:
+        th = pc * xm
+        c6 = cos(6.0 * th)
+        s6 = sin(6.0 * th)
+        return (psi * (1.0 + r6 * c6 + r12 * (2.0 * c6 * c6 - 1.0)),
+                mpsi * (k6 * s6 + k24 * s6 * c6))
+
+    return flux
+
+
 def _flux_terms(P: EmlaParameters, xm: float) -> tuple[float, float]:
     """(psi_pm (1 + h), psi_pm h') at motor-implied rod position xm."""
-    if not P.flux_harmonics:
-        return P.psi_pm, 0.0
-    th = P.p * P.c_RL * xm
-    c6 = math.cos(6.0 * th)
-    s6 = math.sin(6.0 * th)
-    psi = P.psi_pm
-    return (psi * (1.0 + P.ripple_6 * c6 + P.ripple_12 * (2.0 * c6 * c6 - 1.0)),
-            -psi * (6.0 * P.ripple_6 * s6 + 24.0 * P.ripple_12 * s6 * c6))
+    return _make_flux_terms(P)(xm)
 
 
 class EmlaPlant:
@@ -290,6 +309,16 @@ class EmlaPlant:
         self._kmax = (1 << int(P.x_bits)) - 1
         self._flux_x = None
         self._flux = (P.psi_pm, 0.0)
+        self._flux_fn = _make_flux_terms(P)
+        # switches and sigmas of the frozen parameter set, read once per step
+        self._Ld = P.L_d
+        self._compliant = P.compliance
+        self._u_sig = P.u_noise if (P.supply_disturbance and P.u_noise > 0.0) else 0.0
+        self._m_noise = P.measurement_noise
+        self._x_sig = P.x_noise
+        self._v_sig = P.v_noise
+        self._i_sig = P.i_noise
+        self._quantize = P.quantize_x
         self.reset(x0=x0, F_L0=F_L0)
 
     # --- lifecycle --------------------------------------------------------
@@ -322,9 +351,8 @@ class EmlaPlant:
                 if not math.isfinite(val):
                     raise ValueError(f"plant input {name}={val!r} is not finite at "
                                      f"t={self.t:.6f} s")
-        P = self.params
-        if P.supply_disturbance and P.u_noise > 0.0:
-            sig = P.u_noise
+        sig = self._u_sig
+        if sig:
             zq, zd = _standard_normals(self._rng_u, 2)
             u_q = u_q + (0.0 + zq * sig)  # = u_q + rng.gauss(0.0, sig), bit for bit
             u_d = u_d + (0.0 + zd * sig)
@@ -339,9 +367,9 @@ class EmlaPlant:
         iq = y[0]
         if self._flux_x != y[2]:
             self._flux_x = y[2]
-            self._flux = _flux_terms(P, y[2])
-        lam = P.L_d * y[1] + self._flux[0]
-        if P.compliance:
+            self._flux = self._flux_fn(y[2])
+        lam = self._Ld * y[1] + self._flux[0]
+        if self._compliant:
             z = rk4_steps(lambda t, z: f(t, z[0], z[1], z[2], z[3], u_q, u_d, F_L, z[4], z[5]),
                           t0, (iq, lam, y[2], y[3], y[4], y[5]), h, n)
             iq, lam, x = z[0], z[1], z[2]
@@ -350,8 +378,8 @@ class EmlaPlant:
             iq, lam, x, v = self._advance(iq, lam, y[2], y[3], u_q, u_d, F_L, t0, h, n)
             y = [iq, 0.0, x, v]
         self._flux_x = x
-        self._flux = _flux_terms(P, x)
-        y[1] = (lam - self._flux[0]) / P.L_d
+        self._flux = self._flux_fn(x)
+        y[1] = (lam - self._flux[0]) / self._Ld
         self.y = y
         self.n += 1
         self._sample()
@@ -366,11 +394,10 @@ class EmlaPlant:
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
-        P = self.params
         y = self.y
         iq, id_ = y[0], y[1]
         vm = y[3]
-        if P.compliance:
+        if self._compliant:
             x, v = y[4], y[5]
         else:
             x, v = y[2], vm
@@ -379,21 +406,21 @@ class EmlaPlant:
         self.omega_m = self._c_RL * vm
         if self._flux_x != y[2]:
             self._flux_x = y[2]
-            self._flux = _flux_terms(P, y[2])
+            self._flux = self._flux_fn(y[2])
         psi_t, psi_hp = self._flux
         self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
         xm = x
-        if P.measurement_noise:
+        if self._m_noise:
             # the draws of rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in one call
-            if P.x_noise > 0.0:
+            if self._x_sig > 0.0:
                 zx, zv, zq, zd = _standard_normals(self._rng_m, 4)
-                xm = x + (0.0 + zx * P.x_noise)
+                xm = x + (0.0 + zx * self._x_sig)
             else:
                 zv, zq, zd = _standard_normals(self._rng_m, 3)
-            vm = vm + (0.0 + zv * P.v_noise)
-            iq = iq + (0.0 + zq * P.i_noise)
-            id_ = id_ + (0.0 + zd * P.i_noise)
-        if P.quantize_x:
+            vm = vm + (0.0 + zv * self._v_sig)
+            iq = iq + (0.0 + zq * self._i_sig)
+            id_ = id_ + (0.0 + zd * self._i_sig)
+        if self._quantize:
             q = self._xq
             k = math.floor(xm / q + 0.5)
             xm = (0 if k < 0 else self._kmax if k > self._kmax else k) * q
