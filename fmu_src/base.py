@@ -178,6 +178,7 @@ class CoreSlave(Fmi2Slave):
         self._last_set = (None, 0, None)  # the last list written: (list, n, writer)
         self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
         self._check_inputs = True  # inputs may be non-finite: scan them at the next doStep
+        self._publishes = type(self)._publish is not CoreSlave._publish  # a no-op otherwise
 
     # --- fast Real access (the 1 kHz hot path of a master) --------------------
     # A master asks for the same value-reference lists every step.  Each distinct list
@@ -396,7 +397,8 @@ class CoreSlave(Fmi2Slave):
             self._step(self._start_time + n * FIXED_STEP)
             self._n = n
             self._t_next = current_time + step_size
-            self._publish()
+            if self._publishes:
+                self._publish()
             return True
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             return self._fail(
@@ -559,17 +561,14 @@ class FeedthroughSlave(CoreSlave):
     def _command(self) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _undo(self) -> None:
-        if self._pre is not None:
-            self._core.__dict__.update(self._pre)
-            self._pre = None
-
     def _evaluate(self) -> None:
         """Make the core's outputs the command for the current inputs (tentative step)."""
         core = self._core
         if core is None or self._out_ver == self._in_ver:
             return
-        self._undo()
+        if self._pre is not None:  # undo the tentative step of older inputs
+            core.__dict__.update(self._pre)
+            self._pre = None
         pre = core.__dict__.copy()
         try:
             self._command()
