@@ -127,14 +127,6 @@ class DrsBlfController:
                         for j in (1, 2, 3, 4))
         self._g = tuple((1.0 - self._a[j - 1]) * getattr(P, f"zeta_{j}")
                         / (2.0 * getattr(P, f"kappa_{j}")) for j in (1, 2, 3, 4))
-        # barrier_phi's constants per subsystem, computed as it computes them, for the
-        # inlined barrier in ``step`` (same values to the bit)
-        bars = []
-        for j in (1, 2, 3, 4):
-            rho = getattr(P, f"rho_{j}")
-            lim = (1.0 - P.barrier_margin) * rho
-            bars.append((lim, rho, rho * rho, lim / (rho * rho - lim * lim)))
-        self._bars = tuple(bars)
         self.reset()
 
     def reset(self) -> None:
@@ -158,50 +150,26 @@ class DrsBlfController:
                 and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
             check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
         P = self.params
+        m = P.barrier_margin
         th = self.theta
-        b1, b2, b3, b4 = self._bars  # barrier_phi inlined (one call less per subsystem)
         # subsystem 1: position -> virtual velocity command
         e1 = x - x_ref
-        lim, rho, rr, edge = b1
-        if -lim < e1 < lim:
-            phi1 = e1 / (rr - e1 * e1)
-            viol1 = False
-        else:
-            phi1 = edge if e1 > 0.0 else -edge
-            viol1 = e1 >= rho or e1 <= -rho
+        phi1, viol1 = barrier_phi(e1, P.rho_1, m)
         u1 = -0.5 * (P.epsilon_1 * e1 + P.zeta_1 * th[0] * phi1)
         # subsystem 2: velocity -> torque command
         e2 = (v - v_ref) - u1
-        lim, rho, rr, edge = b2
-        if -lim < e2 < lim:
-            phi2 = e2 / (rr - e2 * e2)
-            viol2 = False
-        else:
-            phi2 = edge if e2 > 0.0 else -edge
-            viol2 = e2 >= rho or e2 <= -rho
+        phi2, viol2 = barrier_phi(e2, P.rho_2, m)
         u2 = -0.5 * (P.epsilon_2 * e2 + P.zeta_2 * th[1] * phi2)
         tau = P.tau_max if u2 > P.tau_max else P.tau_min if u2 < P.tau_min else u2
         iq_ref = tau / P.k_tau
         # subsystem 3: q current -> q voltage
         e3 = i_q - iq_ref
-        lim, rho, rr, edge = b3
-        if -lim < e3 < lim:
-            phi3 = e3 / (rr - e3 * e3)
-            viol3 = False
-        else:
-            phi3 = edge if e3 > 0.0 else -edge
-            viol3 = e3 >= rho or e3 <= -rho
+        phi3, viol3 = barrier_phi(e3, P.rho_3, m)
         u3 = -0.5 * (P.epsilon_3 * e3 + P.zeta_3 * th[2] * phi3)
         uq = P.u_q_max if u3 > P.u_q_max else P.u_q_min if u3 < P.u_q_min else u3
         # subsystem 4: d current (i_d* = 0) -> d voltage
         e4 = i_d
-        lim, rho, rr, edge = b4
-        if -lim < e4 < lim:
-            phi4 = e4 / (rr - e4 * e4)
-            viol4 = False
-        else:
-            phi4 = edge if e4 > 0.0 else -edge
-            viol4 = e4 >= rho or e4 <= -rho
+        phi4, viol4 = barrier_phi(e4, P.rho_4, m)
         u4 = -0.5 * (P.epsilon_4 * e4 + P.zeta_4 * th[3] * phi4)
         ud = P.u_d_max if u4 > P.u_d_max else P.u_d_min if u4 < P.u_d_min else u4
         # adaptation laws, exact over the step

@@ -190,8 +190,8 @@ def test_unknown_parameter_and_nonfinite_inputs():
 
 
 def test_step_barrier_equals_barrier_phi_to_the_bit():
-    """``step`` inlines ``barrier_phi``: same phi and violation flags for errors inside,
-    at the held band and beyond rho_j, for each of the four subsystems."""
+    """``step`` applies ``barrier_phi`` to each subsystem: the same phi and violation
+    flags for errors inside, at the held band and beyond rho_j."""
     P = DrsBlfParameters(rho_1=0.004, rho_2=0.01, rho_3=20.0, rho_4=10.0)
     rhos = (P.rho_1, P.rho_2, P.rho_3, P.rho_4)
     rng = random.Random(5)
