@@ -79,19 +79,26 @@ def series(
     )
     out = {}
 
+    def measure(label, cycle, n, n_warmup):
+        """``n`` cycles after ``n_warmup``: (n, RSS before, RSS after, wall time)."""
+        for _ in range(n_warmup):
+            cycle()
+        gc.collect()
+        r0 = rss_mb()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            cycle()
+        gc.collect()
+        out[label] = (n, r0, rss_mb(), time.perf_counter() - t0)
+
     # --- reset cycles on one instance
     fmu.instantiate()
-    for _ in range(warmup):
+
+    def reset_cycle():
         fmu.reset()
         _setup(fmu, inputs, steps)
-    gc.collect()
-    r0 = rss_mb()
-    t0 = time.perf_counter()
-    for _ in range(resets):
-        fmu.reset()
-        _setup(fmu, inputs, steps)
-    gc.collect()
-    out["reset"] = (resets, r0, rss_mb(), time.perf_counter() - t0)
+
+    measure("reset", reset_cycle, resets, warmup)
     fmu.terminate()
     fmu.fmi2FreeInstance(fmu.component)  # not fmu.freeInstance(): that also dlclose()s
 
@@ -103,15 +110,7 @@ def series(
         fmu.terminate()
         fmu.fmi2FreeInstance(fmu.component)
 
-    for _ in range(warmup // 4):
-        cycle()
-    gc.collect()
-    r0 = rss_mb()
-    t0 = time.perf_counter()
-    for _ in range(instances):
-        cycle()
-    gc.collect()
-    out["instantiate"] = (instances, r0, rss_mb(), time.perf_counter() - t0)
+    measure("instantiate", cycle, instances, warmup // 4)
     fmu.freeLibrary()
 
     # --- the same with a fresh fmpy FMU2Slave per cycle: dlopen, instantiate, ..., free,
@@ -128,15 +127,7 @@ def series(
         f.terminate()
         f.freeInstance()
 
-    for _ in range(warmup // 4):
-        load_cycle()
-    gc.collect()
-    r0 = rss_mb()
-    t0 = time.perf_counter()
-    for _ in range(instances):
-        load_cycle()
-    gc.collect()
-    out["load+inst"] = (instances, r0, rss_mb(), time.perf_counter() - t0)
+    measure("load+inst", load_cycle, instances, warmup // 4)
     return out
 
 

@@ -457,44 +457,44 @@ class Master:
         for i, p in enumerate(plans):
             start[i] = col
             col += len(p.out_names)
-        # Everything the hot loop needs, per component, as one tuple of ctypes objects
-        # built once; the FMI functions are the argtypes-free ``bare`` ones, so every
+        # Everything the hot loop needs, as tuples of ctypes objects built once; the FMI
+        # functions are the argtypes-free ``bare`` ones, so every
         # argument must be a ctypes object of the C type (handle, size_t, double).
         c_t = ctypes.c_double(0.0)   # the communication point, one object for every doStep
         c_h = ctypes.c_double(h)
-        steps = []
+        reads = []       # fmi2GetReal of a component's outputs into its slice of vals
+        setters = []     # gather inputs, fmi2SetReal, read back if direct feedthrough
+        doers = []
         for i, p in enumerate(plans):
             fc = p.comp
             bare = fc.bare
             out_ptr = ctypes.cast(ptr + start[i] * dsize, ctypes.POINTER(ctypes.c_double))
-            links = [(j, start[si] + so) for j, si, so in p.links]
-            for j, sched in p.injections:  # injected inputs read the value set this step
-                m = next(m for m, inj in enumerate(self.system.injections)
-                         if inj.schedule is sched and inj.component == fc.name)
-                links.append((j, n_out_total + m))
-            steps.append((p, bare["fmi2SetReal"], bare["fmi2GetReal"], bare["fmi2DoStep"],
-                          fc.c_handle, p.in_vr, p.in_buf, ctypes.c_size_t(len(p.in_names)),
-                          tuple(links), p.out_vr, out_ptr, ctypes.c_size_t(len(p.out_names)),
-                          bool(p.in_names), bool(p.out_names), fc.feedthrough))
+            read = (p, bare["fmi2GetReal"], fc.c_handle, p.out_vr, out_ptr,
+                    ctypes.c_size_t(len(p.out_names)))
+            if p.out_names:
+                reads.append(read)
+            if p.in_names:
+                links = [(j, start[si] + so) for j, si, so in p.links]
+                for j, sched in p.injections:  # injected inputs read the value set this step
+                    m = next(m for m, inj in enumerate(self.system.injections)
+                             if inj.schedule is sched and inj.component == fc.name)
+                    links.append((j, n_out_total + m))
+                setters.append((p, bare["fmi2SetReal"], fc.c_handle, p.in_vr, p.in_buf,
+                                ctypes.c_size_t(len(p.in_names)), tuple(links),
+                                read if p.out_names and fc.feedthrough else None))
+            doers.append((p, bare["fmi2DoStep"], fc.c_handle))
         inj = tuple((n_out_total + m, inj.schedule)
                     for m, inj in enumerate(self.system.injections))
         int_reads = [(p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle, p.int_vr,
                       ctypes.c_size_t(len(p.int_out_names)), len(p.int_out_names), p.int_buf)
                      for p in plans if p.int_out_names]
-        setters = tuple((s[0], s[1], s[2], s[4], s[5], s[6], s[7], s[8], s[9], s[10],
-                         s[11], s[13] and s[14]) for s in steps if s[12])
-        doers = tuple((s[0], s[3], s[4]) for s in steps)
-        post_reads = tuple((s[0], s[2], s[4], s[9], s[10], s[11]) for s in steps
-                           if s[13] and not s[14])
+        post_reads = tuple(r for r in reads if not r[0].comp.feedthrough)
         row = 0
         k = 0
         t = 0.0
         t_wall = _time.perf_counter()
         try:
-            for s in steps:   # every output after initialization, in component order
-                if not s[13]:
-                    continue
-                p, get_real, hdl, out_vr, out_ptr, n_out = s[0], s[2], s[4], s[9], s[10], s[11]
+            for p, get_real, hdl, out_vr, out_ptr, n_out in reads:  # after initialization
                 st = get_real(hdl, out_vr, n_out, out_ptr)
                 if st > 1:
                     self._check(st, p, "fmi2GetReal", 0.0)
@@ -504,14 +504,14 @@ class Master:
                 t = k * h
                 for col, sched in inj:
                     vals[col] = sched(t)
-                for (p, set_real, get_real, hdl, in_vr, ib, n_in, links, out_vr, out_ptr,
-                     n_out, read_back) in setters:
+                for p, set_real, hdl, in_vr, ib, n_in, links, read_back in setters:
                     for j, src in links:
                         ib[j] = vals[src]
                     st = set_real(hdl, in_vr, n_in, ib)
                     if st > 1:
                         self._check(st, p, "fmi2SetReal", t)
-                    if read_back:   # direct feedthrough: its outputs for these inputs
+                    if read_back is not None:  # direct feedthrough: outputs for these inputs
+                        _p, get_real, _h, out_vr, out_ptr, n_out = read_back
                         st = get_real(hdl, out_vr, n_out, out_ptr)
                         if st > 1:
                             self._check(st, p, "fmi2GetReal", t)

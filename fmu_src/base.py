@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 from functools import partial
 from math import isfinite
-from operator import attrgetter
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
@@ -175,16 +174,17 @@ class CoreSlave(Fmi2Slave):
                               if isinstance(var, Real) and var.name not in getters_computed}
         self._set_plans = {}  # tuple of value references -> (n, writer) (or (): generic)
         self._get_plans = {}  # tuple of value references -> reader (or None: generic)
-        self._last_set = (None, 0, None)  # the last list written: (list, n, writer)
+        self._last_set = (None, ())  # the last list written: (list, (n, writer))
         self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
         self._check_inputs = True  # inputs may be non-finite: scan them at the next doStep
         self._publishes = type(self)._publish is not CoreSlave._publish  # a no-op otherwise
 
     # --- fast Real access (the 1 kHz hot path of a master) --------------------
     # A master asks for the same value-reference lists every step.  Each distinct list
-    # gets a plan once: for input writes the attribute names (one dict update per call,
-    # one input-version bump), for reads a function returning the list of values.  Lists
-    # mixing other variables take pythonfmu's per-variable path (same results, slower).
+    # gets a plan once (docs/fmi-build.md): for input writes a generated unpacking
+    # assignment, for reads a generated list display; the previous call's plan is reused
+    # without hashing.  Lists mixing other variables take pythonfmu's per-variable path
+    # (same results, slower).
     def get_real(self, vrs):
         if self._phase == _PHASE_STEPPING:
             last = self._last_get
@@ -214,22 +214,20 @@ class CoreSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         last = self._last_set
-        if vrs == last[0] and len(values) == last[1]:  # as the previous write
-            last[2](self, values)
-            self._in_ver += 1
-            if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
-                self._check_inputs = True
-            return None
-        key = tuple(vrs)
-        plan = self._set_plans.get(key)
-        if plan is None:
-            inputs = self._real_input_vr
-            plan = ((len(key), _writer(tuple(inputs[vr] for vr in key)))
-                    if key and all(vr in inputs for vr in key) else ())
-            if len(self._set_plans) < _MAX_PLANS:
-                self._set_plans[key] = plan
+        if vrs == last[0]:  # the same list as the previous write: its writer
+            plan = last[1]
+        else:
+            key = tuple(vrs)
+            plan = self._set_plans.get(key)
+            if plan is None:
+                inputs = self._real_input_vr
+                plan = ((len(key), _writer(tuple(inputs[vr] for vr in key)))
+                        if key and all(vr in inputs for vr in key) else ())
+                if len(self._set_plans) < _MAX_PLANS:
+                    self._set_plans[key] = plan
+            if plan:
+                self._last_set = (list(key), plan)
         if plan and len(values) == plan[0]:
-            self._last_set = (list(key), *plan)
             plan[1](self, values)
             self._in_ver += 1
             if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
@@ -495,18 +493,15 @@ class FeedthroughSlave(CoreSlave):
 
     @staticmethod
     def _reader(spec, integer: bool):
-        if isinstance(spec, str):
-            get = attrgetter(spec)
-        else:
-            attr, index = spec
-            get_seq = attrgetter(attr)
-
-            def get(core):
-                return get_seq(core)[index]
-
+        """``core -> value`` for one reader spec (``int`` for Integer outputs)."""
+        read = _reader([FeedthroughSlave._expr(spec)])
         if integer:
-            return lambda core: int(get(core))
-        return get
+            return lambda core: int(read(core)[0])
+        return lambda core: read(core)[0]
+
+    @staticmethod
+    def _expr(spec) -> str:
+        return _attr_expr("o", spec) if isinstance(spec, str) else _attr_expr("o", *spec)
 
     def _output_getters(self) -> dict:
         return {name: self._output_getter(name) for name in self.READERS}
@@ -534,7 +529,7 @@ class FeedthroughSlave(CoreSlave):
         wanted = [names.get(vr) for vr in key]
         if not key or any(n not in self.READERS or n in self._int_outputs for n in wanted):
             return super()._get_plan(key)
-        read = self._list_reader([self.READERS[n] for n in wanted])
+        read = _reader([self._expr(self.READERS[n]) for n in wanted])
         generic = [self._output_getter(n) for n in wanted]
 
         def plan():
@@ -546,12 +541,6 @@ class FeedthroughSlave(CoreSlave):
             return read(core)
 
         return plan
-
-    @staticmethod
-    def _list_reader(specs):
-        """``core -> [values]`` for reader specs (one generated list display)."""
-        return _reader([_attr_expr("o", spec) if isinstance(spec, str)
-                        else _attr_expr("o", *spec) for spec in specs])
 
     def _core_changed(self) -> None:
         self._pre = None

@@ -58,16 +58,17 @@ uqs = u_q * s
 uds = u_d * s
 ulim = {umax} * s
 """
+_RHS_ID = """\
+id_ = ({lam} - psi_t) * {inv_Ld}
+"""
 # dead-time error follows the fundamental current (model.make_terms)
 _RHS_SUPPLY = """\
-id_ = ({lam} - psi_t) * {inv_Ld}
 id0 = ({lam} - {psi}) * {inv_Ld}
 inorm = sqrt({iq} * {iq} + id0 * id0 + {i0sq})
 uq = uqs - {U_dt} * {iq} / inorm
 ud = uds - {U_dt} * id0 / inorm
 """
 _RHS_NO_SUPPLY = """\
-id_ = ({lam} - psi_t) * {inv_Ld}
 uq = u_q
 ud = u_d
 ulim = {umax}
@@ -133,7 +134,7 @@ def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
         supply = ("" if same_time else _RHS_SUPPLY_TIME) + _RHS_SUPPLY
     else:
         supply = _RHS_NO_SUPPLY
-    text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS) + supply
+    text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS) + _RHS_ID + supply
             + _RHS_CORE + (_RHS_COMPLIANT_OUT if compliant else _RHS_RIGID_OUT))
     const = _rhs_constants(P)
     F_t = ("{ks} * ({xm} - {x}) + {ds} * ({vm} - {v})" if compliant
@@ -239,7 +240,7 @@ def _standard_normals(rng: random.Random, n: int) -> list:
 
 def _pm_flux(P: EmlaParameters, xm: float) -> float:
     """psi_pm (1 + h(theta_e)) at motor-implied rod position xm [Wb]."""
-    return _flux_terms(P, xm)[0]
+    return _make_flux_terms(P)(xm)[0]
 
 
 def _make_flux_terms(P: EmlaParameters):
@@ -266,11 +267,6 @@ def _make_flux_terms(P: EmlaParameters):
                 mpsi * (k6 * s6 + k24 * s6 * c6))
 
     return flux
-
-
-def _flux_terms(P: EmlaParameters, xm: float) -> tuple[float, float]:
-    """(psi_pm (1 + h), psi_pm h') at motor-implied rod position xm."""
-    return _make_flux_terms(P)(xm)
 
 
 class EmlaPlant:
