@@ -563,7 +563,14 @@ def test_percent_in_log_message_is_escaped(lag_fmu, tmp_path):
             f.doStep(0.0, 0.002)
         except FMICallException as e:
             print('STATUS', e.status)
-        f.terminate(); f.freeInstance()
+        f.terminate()
+        # free the instance but keep the library, and end without interpreter
+        # finalization, as the emla-cosim command does (docs/cosim.md, "FMU libraries in
+        # one process"): pythonfmu's teardown at exit intermittently corrupts the heap
+        f.fmi2FreeInstance(f.component)
+        import os, sys
+        sys.stdout.flush()
+        os._exit(0)
         """
     )
     r = subprocess.run(
