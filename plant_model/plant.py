@@ -1,8 +1,9 @@
 """The EMLA plant as a fixed-step, sub-stepped discrete-time component.
 
 ``EmlaPlant.step(u_q, u_d, F_L)`` advances the continuous model of ``plant_model.model``
-by one communication step (1 ms by default) with ``substeps`` classical Runge-Kutta
-(RK4) steps, the inputs held constant over the step (zero-order hold, as an FMU master
+by one communication step (1 ms by default) with classical Runge-Kutta (RK4) sub-steps
+(a fixed ``substeps``, or by default as many as the speed and the current's approach to
+the dead-time zone need: docs/plant.md, "Integration"), the inputs held constant over the step (zero-order hold, as an FMU master
 applies them), then samples the sensors.  Time is ``n * step_size`` from an integer step
 counter, never accumulated.
 
@@ -20,7 +21,7 @@ from .integrators import rk4_steps
 from .model import TWO_PI, equilibrium_state, loss_coefficients, make_terms
 from .parameters import EmlaParameters
 
-MIN_SUBSTEPS_RIGID = 3
+MIN_SUBSTEPS_RIGID = 2
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
 _TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
@@ -28,6 +29,13 @@ _TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
 # shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
 MAX_RIPPLE_PHASE = 2.0
+# the inverter dead time's U_dt i / sqrt(|i|^2 + i_deadtime^2) bends within a few
+# i_deadtime of zero current; a step that may reach that zone (radius DEADTIME_ZONE
+# i_deadtime) takes sub-steps that move the current by at most DEADTIME_STEP i_deadtime
+DEADTIME_ZONE = 3.0
+DEADTIME_STEP = 2.0
+# ... and sub-steps h with h (R_s + U_dt i_deadtime^2 / |i|^3) / L at most this
+MAX_ELECTRICAL_HL = 0.3
 
 
 # The RHS in flux-linkage form, as source text (docs/plant.md, "Integration").  Names in
@@ -38,13 +46,11 @@ MAX_RIPPLE_PHASE = 2.0
 # ``model.make_terms``) and the rigid RK4 step with the four stages inlined
 # (``_make_rigid_advance``), so the two cannot drift apart.
 _RHS_HARMONICS = """\
-a6 = 6.0 * ({pc} * {xm})
+a6 = {pc6} * {xm}
 c6 = cos(a6)
 s6 = sin(a6)
-c12 = 2.0 * c6 * c6 - 1.0
-s12 = 2.0 * s6 * c6
-psi_t = {psi} * (1.0 + {r6} * c6 + {r12} * c12)
-psi_hp = -{psi} * (6.0 * {r6} * s6 + 12.0 * {r12} * s12)
+psi_t = {h0} + c6 * ({h1} + {h2} * c6)
+psi_hp = s6 * ({g1} + {g2} * c6)
 """
 _RHS_NO_HARMONICS = """\
 psi_t = {psi}
@@ -57,6 +63,7 @@ s = 1.0 + {a_dc} * sin({w_dc} * {t})
 uqs = u_q * s
 uds = u_d * s
 ulim = {umax} * s
+ulim2 = ulim * ulim
 """
 _RHS_ID = """\
 id_ = ({lam} - psi_t) * {inv_Ld}
@@ -64,35 +71,34 @@ id_ = ({lam} - psi_t) * {inv_Ld}
 # dead-time error follows the fundamental current (model.make_terms)
 _RHS_SUPPLY = """\
 id0 = ({lam} - {psi}) * {inv_Ld}
-inorm = sqrt({iq} * {iq} + id0 * id0 + {i0sq})
-uq = uqs - {U_dt} * {iq} / inorm
-ud = uds - {U_dt} * id0 / inorm
+kdt = {U_dt} / sqrt({iq} * {iq} + id0 * id0 + {i0sq})
+uq = uqs - kdt * {iq}
+ud = uds - kdt * id0
 """
 _RHS_NO_SUPPLY = """\
 uq = u_q
 ud = u_d
 ulim = {umax}
+ulim2 = {umax2}
 """
 _RHS_CORE = """\
 mag2 = uq * uq + ud * ud
-if mag2 > ulim * ulim:
+if mag2 > ulim2:
     kq = ulim / sqrt(mag2)
     uq *= kq
     ud *= kq
 we = {pc} * {vm}
 {diq} = (uq - {R} * {iq} - we * {lam}) * {inv_Lq}
 {dlam} = ud - {R} * id_ + we * {Lq} * {iq}
-tau = {k15p} * ({lam} * {iq} - {Lq} * {iq} * id_ + psi_hp * id_)
+tau = {k15p} * ({lam} * {iq} + (psi_hp - {Lq} * {iq}) * id_)
 sv = tanh({vm} * {inv_vs})
-F_t = {F_t}
-tau_t = F_t * {inv_c}
+tau_t = {F_t} * {inv_c}
 if tau_t >= 0.0:
     loss = tau_t * sv * ({c_a} + {c_b} * sv)
 else:
     loss = -tau_t * sv * ({c_a} - {c_b} * sv)
-q = {vm} * {inv_vst}
-F_f = ({Fc} + {dF} * exp(-q * q)) * sv + {b} * {vm}
-tau_net = tau - {Bmc} * {vm} - tau_t - loss - F_f * {inv_c}
+tau_net = (tau - tau_t - loss - ({Fc_c} + {dF_c} * exp({m_inv_vst2} * {vm} * {vm})) * sv
+           - {Bv} * {vm})
 """
 _RHS_RIGID_OUT = """\
 {dvm} = tau_net * {inv_I}
@@ -101,20 +107,31 @@ _RHS_COMPLIANT_OUT = """\
 {dvm} = tau_net * {inv_J1c}
 {dv} = (F_t - F_L - {k_env} * {x}) * {inv_M}
 """
+_RHS_COMPLIANT_OUT_FREE = """\
+{dvm} = tau_net * {inv_J1c}
+{dv} = (F_t - F_L) * {inv_M}
+"""
 _MATH = "sin=math.sin, cos=math.cos, sqrt=math.sqrt, tanh=math.tanh, exp=math.exp"
 
 
 def _rhs_constants(P: EmlaParameters) -> dict:
     c_a, c_b = loss_coefficients(P)
+    psi, r6, r12, c = P.psi_pm, P.ripple_6, P.ripple_12, P.c_RL
     values = {
-        "pc": P.p * P.c_RL, "psi": P.psi_pm, "R": P.R_s, "Lq": P.L_q,
+        "pc": P.p * c, "pc6": 6.0 * (P.p * c), "psi": psi, "R": P.R_s, "Lq": P.L_q,
+        # psi_pm (1 + r6 cos 6th + r12 cos 12th) and its theta_e-derivative, with
+        # cos 12th = 2 c6^2 - 1 and sin 12th = 2 s6 c6 (docs/plant.md, "Integration")
+        "h0": psi * (1.0 - r12), "h1": psi * r6, "h2": 2.0 * psi * r12,
+        "g1": -6.0 * psi * r6, "g2": -24.0 * psi * r12,
         "inv_Ld": 1.0 / P.L_d, "inv_Lq": 1.0 / P.L_q, "k15p": 1.5 * P.p, "umax": P.u_max,
-        "r6": P.ripple_6, "r12": P.ripple_12, "a_dc": P.dc_ripple,
+        "umax2": P.u_max * P.u_max, "a_dc": P.dc_ripple,
         "w_dc": TWO_PI * P.dc_ripple_freq, "U_dt": P.u_deadtime, "i0sq": P.i_deadtime ** 2,
-        "c_a": c_a, "c_b": c_b, "inv_vs": 1.0 / P.v_smooth, "Fc": P.F_coulomb,
-        "dF": P.F_static - P.F_coulomb, "inv_vst": 1.0 / P.v_stribeck, "b": P.b_visc,
-        "Bmc": P.B_m * P.c_RL, "k_env": P.k_env, "inv_c": 1.0 / P.c_RL,
-        "inv_I": 1.0 / P.I_eq, "inv_J1c": 1.0 / (P.J_1 * P.c_RL), "inv_M": 1.0 / P.M_rod,
+        "c_a": c_a, "c_b": c_b, "inv_vs": 1.0 / P.v_smooth,
+        # friction and viscous terms as motor-side torques: F_f / c_RL + B_m c_RL v
+        "Fc_c": P.F_coulomb / c, "dF_c": (P.F_static - P.F_coulomb) / c,
+        "m_inv_vst2": -1.0 / (P.v_stribeck * P.v_stribeck), "Bv": P.b_visc / c + P.B_m * c,
+        "k_env": P.k_env, "inv_c": 1.0 / c,
+        "inv_I": 1.0 / P.I_eq, "inv_J1c": 1.0 / (P.J_1 * c), "inv_M": 1.0 / P.M_rod,
         "ks": P.k_screw, "ds": P.d_screw,
     }
     # parenthesized exact literals: "-0.5" stays one operand in any expression
@@ -134,11 +151,19 @@ def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
         supply = ("" if same_time else _RHS_SUPPLY_TIME) + _RHS_SUPPLY
     else:
         supply = _RHS_NO_SUPPLY
+    # the screw force: the spring-damper of the two-mass model, or (rigid) the load plus
+    # the environment spring, the zero spring written out of the expression
+    if compliant:
+        core = "F_t = {ks} * ({xm} - {x}) + {ds} * ({vm} - {v})\n" + _RHS_CORE
+        F_t = "F_t"
+        out = _RHS_COMPLIANT_OUT if P.k_env else _RHS_COMPLIANT_OUT_FREE
+    else:
+        core = _RHS_CORE
+        F_t = "(F_L + {k_env} * {xm})" if P.k_env else "F_L"
+        out = _RHS_RIGID_OUT
     text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS) + _RHS_ID + supply
-            + _RHS_CORE + (_RHS_COMPLIANT_OUT if compliant else _RHS_RIGID_OUT))
+            + core + out)
     const = _rhs_constants(P)
-    F_t = ("{ks} * ({xm} - {x}) + {ds} * ({vm} - {v})" if compliant
-           else "F_L + {k_env} * {xm}")
     fill = {**const, **names}
     text = text.replace("{F_t}", F_t).format(**fill)
     return "".join(indent + line + "\n" for line in text.splitlines())
@@ -168,28 +193,55 @@ def _make_fast_rhs(P: EmlaParameters):
 
 
 def _make_rigid_advance(P: EmlaParameters):
-    """advance(iq, lam, x, v, u_q, u_d, F_L, t0, h, n) -> (iq, lam, x, v): ``n`` RK4
-    sub-steps of the rigid model (flux-linkage form) with the four stages inlined.
+    """advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max) -> (iq, lam, x, v, n):
+    RK4 sub-steps of the rigid model (flux-linkage form) over [t0, t0 + H], the four
+    stages inlined, at least ``n`` and at most ``n_max`` of them.
 
-    The same arithmetic, operation for operation, as ``integrators.rk4_steps`` over
-    ``_make_fast_rhs(P)``, without the 4 n calls (about a third of the plant's cost);
-    ``tests/test_plant_reference.py`` holds the two equal to the last bit.
+    The dead-time rule (with dead time on): after the first stage, when the current
+    change it predicts over the step, dI = (|di_q/dt| + |dlam_d/dt| / L_d) H, could reach
+    the dead-time zone (|(i_q, i_d0)| < DEADTIME_ZONE i_deadtime + dI), the step takes
+    enough sub-steps that each moves the current by at most DEADTIME_STEP i_deadtime
+    (docs/plant.md, "Integration").  The first stage does not depend on the sub-step
+    size, so it is computed once either way.
+
+    For the count it returns, the same arithmetic, operation for operation, as
+    ``integrators.rk4_steps`` over ``_make_fast_rhs(P)`` with h = H / n, without the
+    4 n calls; ``tests/test_plant_reference.py`` holds the two equal to the last bit.
     """
     if P.compliance:
         raise ValueError("the inlined RK4 step is for the rigid model")
 
-    def stage(k, t, iq, lam, xm, vm):
-        return _rhs_source(P, "        ", same_time=(k == 3), t=t, iq=iq, lam=lam, xm=xm,
+    def stage(k, t, iq, lam, xm, vm, indent="        "):
+        return _rhs_source(P, indent, same_time=(k == 3), t=t, iq=iq, lam=lam, xm=xm,
                            vm=vm, diq=f"a{k}", dlam=f"b{k}", dvm=f"d{k}")
 
+    rule = ""
+    if P.supply_disturbance and P.u_deadtime > 0.0:
+        i0 = P.i_deadtime
+        L = min(P.L_d, P.L_q)
+        rule = (
+            f"    dI = (abs(a1) + abs(b1) * {1.0 / P.L_d!r}) * H\n"
+            f"    r = {DEADTIME_ZONE * i0!r} + dI\n"
+            "    if iq * iq + id0 * id0 < r * r:\n"
+            # the current change per sub-step
+            f"        m = int(dI * {1.0 / (DEADTIME_STEP * i0)!r}) + 1\n"
+            # h (R_s + the dead time's resistance U_dt / |i|) / L per sub-step
+            f"        m2 = int(({P.R_s!r} + kdt) * H * {1.0 / (L * MAX_ELECTRICAL_HL)!r}) + 1\n"
+            "        if m2 > m:\n"
+            "            m = m2\n"
+            "        if m > n:\n"
+            "            n = m if m < n_max else n_max\n")
     source = (
-        f"def advance(iq, lam, x, v, u_q, u_d, F_L, t0, h, n, {_MATH}):\n"
+        f"def advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max, {_MATH}):\n"
+        "    t = t0\n"
+        + stage(1, "t", "iq", "lam", "x", "v", indent="    ")
+        + rule
+        + "    h = H / n\n"
         "    h2 = 0.5 * h\n"
         "    h6 = h / 6.0\n"
-        "    for k in range(n):\n"
-        "        t = t0 + k * h\n"
-        + stage(1, "t", "iq", "lam", "x", "v")
-        + "        th = t + h2\n"
+        "    k = 0\n"
+        "    while True:\n"
+        "        th = t + h2\n"
         "        iq2 = iq + h2 * a1\n"
         "        lam2 = lam + h2 * b1\n"
         "        x2 = x + h2 * v\n"
@@ -209,7 +261,12 @@ def _make_rigid_advance(P: EmlaParameters):
         "        lam += h6 * (b1 + 2.0 * (b2 + b3) + b4)\n"
         "        x += h6 * (v + 2.0 * (v2 + v3) + v4)\n"
         "        v += h6 * (d1 + 2.0 * (d2 + d3) + d4)\n"
-        "    return iq, lam, x, v\n")
+        "        k += 1\n"
+        "        if k == n:\n"
+        "            return iq, lam, x, v, n\n"
+        "        t = t0 + k * h\n"
+        + stage(1, "t", "iq", "lam", "x", "v")
+    )
     return _compile(source, "advance")
 
 
@@ -245,26 +302,20 @@ def _pm_flux(P: EmlaParameters, xm: float) -> float:
 
 def _make_flux_terms(P: EmlaParameters):
     """xm -> (psi_pm (1 + h), psi_pm h') at motor-implied rod position xm, with the
-    parameter products formed once (the same operations as evaluating them inline)."""
+    parameter products formed once: the same operations as the RHS text's harmonics."""
     if not P.flux_harmonics:
         const = (P.psi_pm, 0.0)
         return lambda xm: const
-    pc = P.p * P.c_RL
-    psi = P.psi_pm
-    mpsi = -psi
-    r6 = P.ripple_6
-    r12 = P.ripple_12
-    k6 = 6.0 * r6
-    k24 = 24.0 * r12
+    k = {name: float(v.strip("()")) for name, v in _rhs_constants(P).items()}
+    pc6, h0, h1, h2, g1, g2 = (k[n] for n in ("pc6", "h0", "h1", "h2", "g1", "g2"))
     cos = math.cos
     sin = math.sin
 
     def flux(xm: float) -> tuple[float, float]:
-        th = pc * xm
-        c6 = cos(6.0 * th)
-        s6 = sin(6.0 * th)
-        return (psi * (1.0 + r6 * c6 + r12 * (2.0 * c6 * c6 - 1.0)),
-                mpsi * (k6 * s6 + k24 * s6 * c6))
+        a6 = pc6 * xm
+        c6 = cos(a6)
+        s6 = sin(a6)
+        return h0 + c6 * (h1 + h2 * c6), s6 * (g1 + g2 * c6)
 
     return flux
 
@@ -277,6 +328,7 @@ class EmlaPlant:
       x_true, v_true     noise-free rod position and velocity
       tau_m, omega_m     motor air-gap torque [N m] and shaft speed [rad/s]
       t                  time [s] = n_steps * step_size
+      last_substeps      RK4 sub-steps the last step took (0 after reset)
     """
 
     def __init__(self, params: EmlaParameters | None = None, *, step_size: float = 1e-3,
@@ -330,6 +382,7 @@ class EmlaPlant:
             y[5] = float(v0)
         self.y = y
         self.n = 0
+        self.last_substeps = 0
         seed = P.seed
         self._rng_u = random.Random(f"emla:{seed}:inverter")
         self._rng_m = random.Random(f"emla:{seed}:sensors")
@@ -353,12 +406,12 @@ class EmlaPlant:
             u_q = u_q + (0.0 + zq * sig)  # = u_q + rng.gauss(0.0, sig), bit for bit
             u_d = u_d + (0.0 + zd * sig)
         t0 = self.n * self.step_size
-        n = self.substeps
-        if n is None:
-            n = self.substeps_for(self.y[3])
-        h = self.step_size / n
-        f = self._f
         y = self.y
+        n = n_max = self.substeps
+        if n is None:
+            n = self.substeps_for(y[3])
+            n_max = MAX_SUBSTEPS
+        f = self._f
         # currents -> flux-linkage form (exact change of variables)
         iq = y[0]
         if self._flux_x != y[2]:
@@ -367,12 +420,14 @@ class EmlaPlant:
         lam = self._Ld * y[1] + self._flux[0]
         if self._compliant:
             z = rk4_steps(lambda t, z: f(t, z[0], z[1], z[2], z[3], u_q, u_d, F_L, z[4], z[5]),
-                          t0, (iq, lam, y[2], y[3], y[4], y[5]), h, n)
+                          t0, (iq, lam, y[2], y[3], y[4], y[5]), self.step_size / n, n)
             iq, lam, x = z[0], z[1], z[2]
             y = [iq, 0.0, x, z[3], z[4], z[5]]
         else:
-            iq, lam, x, v = self._advance(iq, lam, y[2], y[3], u_q, u_d, F_L, t0, h, n)
+            iq, lam, x, v, n = self._advance(iq, lam, y[2], y[3], u_q, u_d, F_L, t0,
+                                             self.step_size, n, n_max)
             y = [iq, 0.0, x, v]
+        self.last_substeps = n
         self._flux_x = x
         self._flux = self._flux_fn(x)
         y[1] = (lam - self._flux[0]) / self._Ld
@@ -381,7 +436,9 @@ class EmlaPlant:
         self._sample()
 
     def substeps_for(self, v: float) -> int:
-        """Sub-steps used for a step starting at motor-side rod speed v (adaptive mode)."""
+        """Fewest sub-steps of a step starting at motor-side rod speed v (adaptive mode):
+        the model's minimum, more when the flux ripple turns fast.  The rigid model's
+        dead-time rule may add more (``last_substeps`` holds the count a step used)."""
         need = abs(v) * self._phase_rate
         n = self._n_min
         if need > n:

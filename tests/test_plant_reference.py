@@ -149,11 +149,12 @@ def test_inlined_rk4_step_equals_generic_rk4_to_the_bit(harmonics, supply):
         uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
                           rng.uniform(0, 10))
         n = int(rng.integers(1, 7))
-        h = H / n
-        want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, *z, uq, ud, FL),
-                         t0, (iq, lam, xm, vm), h, n)
-        got = advance(iq, lam, xm, vm, uq, ud, FL, t0, h, n)
-        assert list(got) == want
+        for n_max in (n, 32):  # a fixed count, and the adaptive rule's
+            *got, used = advance(iq, lam, xm, vm, uq, ud, FL, t0, H, n, n_max)
+            assert n <= used <= n_max
+            want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, *z, uq, ud, FL),
+                             t0, (iq, lam, xm, vm), H / used, used)
+            assert got == want
 
 
 def test_inlined_rk4_step_is_for_the_rigid_model_only():
