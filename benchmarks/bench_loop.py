@@ -42,9 +42,10 @@ def main() -> None:
     print(f"machine: {platform.machine()} {platform.processor() or ''} "
           f"python {platform.python_version()}")
     traj, ctrl, plant, load = paper_loop("drs-blf", plant_params=P)
-    print("plant: adaptive RK4 sub-steps (at rest / paper peak speed / 3000 rpm: "
+    print("plant: adaptive RK4 sub-steps (fewest at rest / paper peak speed / 3000 rpm: "
           f"{plant.substeps_for(0.0)} / {plant.substeps_for(0.03125)} / "
-          f"{plant.substeps_for(314.16 / plant.params.c_RL)}), all non-idealities on")
+          f"{plant.substeps_for(314.16 / plant.params.c_RL)}; more near the dead-time "
+          "zone), all non-idealities on")
 
     def bare(n):
         plant.reset(x0=0.045)
@@ -72,6 +73,18 @@ def main() -> None:
             ev(k * 1e-3)
 
     loop = per_step(bare, n)
+
+    def mean_substeps(n):
+        plant.reset(x0=0.045)
+        ctrl.reset()
+        total = 0
+        for k in range(n):
+            t = k * 1e-3
+            xr, vr, _ = traj.evaluate(t)
+            plant.step(*ctrl.step(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d), load(t))
+            total += plant.last_substeps
+        return total / n
+
     rec = run_direct(*paper_loop("drs-blf", plant_params=P), duration=args.seconds)
     t0 = time.perf_counter()
     rec = run_direct(*paper_loop("drs-blf", plant_params=P), duration=args.seconds)
@@ -79,6 +92,7 @@ def main() -> None:
     print(f"direct loop, no recording:       {loop:6.1f} us/step  "
           f"({1000 / loop:5.1f}x real time)")
     print(f"direct loop, recording 26 ch.:   {recorded:6.1f} us/step")
+    print(f"  RK4 sub-steps per step (mean):  {mean_substeps(n):6.2f}")
     print(f"  plant.step:                    {per_step(plant_only, n):6.1f} us")
     print(f"  DRS-BLF step:                  {per_step(ctrl_only, n):6.1f} us")
     print(f"  planner evaluate:              {per_step(traj_only, n):6.1f} us")
@@ -87,10 +101,11 @@ def main() -> None:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
         import test_plant_reference as tr  # noqa: E402
 
-        for name in ("rated", "loaded"):
+        for name, steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
+                                ("dither", 400, 0.1)):
             Pd = tr.deterministic(EmlaParameters())
             prof = tr.PROFILES[name]
-            got, ref = tr.run_pair(Pd, prof, 450, x0=0.05 if name == "rated" else 0.15)
+            got, ref = tr.run_pair(Pd, prof, steps, x0=x0)
             ex, ei = tr.rel_errors(got, ref)
             print(f"accuracy vs Radau rtol 1e-10 ({name}): position {ex:.2e} rel "
                   f"(limit 1e-6), currents {ei:.2e} rel (limit 1e-4)")

@@ -3,9 +3,9 @@
 ``EmlaPlant.step(u_q, u_d, F_L)`` advances the continuous model of ``plant_model.model``
 by one communication step (1 ms by default) with classical Runge-Kutta (RK4) sub-steps
 (a fixed ``substeps``, or by default as many as the speed and the current's approach to
-the dead-time zone need: docs/plant.md, "Integration"), the inputs held constant over the step (zero-order hold, as an FMU master
-applies them), then samples the sensors.  Time is ``n * step_size`` from an integer step
-counter, never accumulated.
+the dead-time zone need: docs/plant.md, "Integration"), the inputs held constant over
+the step (zero-order hold, as an FMU master applies them), then samples the sensors.
+Time is ``n * step_size`` from an integer step counter, never accumulated.
 
 Randomness (inverter voltage noise, measurement noise) comes from one generator per
 stream, each seeded from ``params.seed`` and the stream's name, so switching one

@@ -64,7 +64,18 @@ def loaded_profile(k):
     return (60.0 + 120.0 * math.sin(2 * math.pi * 1.5 * t), -5.0, 25e3)
 
 
-PROFILES = {"rated": rated_profile, "loaded": loaded_profile}
+_DITHER = np.random.default_rng(5).normal(0.0, 1.0, (400, 2))
+
+
+def dither_profile(k):
+    """A few volts of step-to-step chatter at standstill, as a controller's noisy action
+    holds the rod: the currents wander through the dead-time zone (|i| of a few
+    i_deadtime) at a few tenths of an ampere per step."""
+    return (2.0 * _DITHER[k, 0] + 0.5 * math.sin(2 * math.pi * 3 * k * H),
+            1.0 * _DITHER[k, 1], 0.0)
+
+
+PROFILES = {"rated": rated_profile, "loaded": loaded_profile, "dither": dither_profile}
 
 
 def test_rated_speed_profile_matches_radau():
@@ -86,6 +97,58 @@ def test_loaded_profile_matches_radau():
     ex, ei = rel_errors(got, ref)
     assert ex < 1e-6, ex
     assert ei < 1e-4, ei
+
+
+def test_currents_through_the_dead_time_zone_match_radau():
+    """Small currents at standstill wandering through the dead-time zone, where the
+    dead time's U_dt / |i| is up to 16 R_s: the sub-step rule keeps the error as small as
+    in the profiles above, and in absolute terms far below the current sensor's noise."""
+    P = deterministic(EmlaParameters())
+    used = []
+    real_step = EmlaPlant.step
+
+    def step(plant, *args):
+        real_step(plant, *args)
+        used.append(plant.last_substeps)
+
+    EmlaPlant.step = step
+    try:
+        got, ref = run_pair(P, dither_profile, 400, x0=0.1)
+    finally:
+        EmlaPlant.step = real_step
+    mag = np.hypot(ref[:, 0], ref[:, 1])
+    assert np.mean(mag < 2 * P.i_deadtime) > 0.9  # in the zone
+    assert set(used) == {2, 3}  # the rule added a sub-step near zero current only
+    ex, ei = rel_errors(got, ref)
+    assert ex < 1e-6, ex
+    assert ei < 1e-4, ei
+    assert np.max(np.abs(got[:, :2] - ref[:, :2])) < 0.1 * P.i_noise
+
+
+def test_substep_rule():
+    """2 sub-steps by default; more when the step may reach the dead-time zone quickly
+    (a current change of more than 2 i_deadtime per sub-step) or sits near zero current;
+    more at speed (the flux ripple); exactly ``substeps`` when that is set."""
+    # no flux ripple: the dead time's current is then i_d itself, and 0 at rest
+    P = deterministic(EmlaParameters()).with_(flux_harmonics=False)
+    plant = EmlaPlant(P, x0=0.1)
+    plant.step(0.0, 0.0, 0.0)
+    assert plant.last_substeps == 3  # zero current: U_dt / i_deadtime = 4 Ohm
+    plant.reset(x0=0.1)
+    plant.step(60.0, 0.0, 0.0)  # 60 V on a resting motor: about 10 A within the step
+    assert plant.last_substeps == int(60.0 / P.L_q * H / (2 * P.i_deadtime)) + 1 == 11
+    for _ in range(30):  # the current settles well outside the zone
+        plant.step(60.0, 0.0, 25e3)
+    assert abs(plant.y[0]) > 10 * P.i_deadtime
+    assert plant.last_substeps == plant.substeps_for(plant.y[3]) == 2
+    fast = 300.0 / P.c_RL  # about 2900 rpm: the 12th flux harmonic turns fast
+    assert EmlaPlant(deterministic(EmlaParameters())).substeps_for(fast) > 2
+    fixed = EmlaPlant(P, x0=0.1, substeps=2)
+    fixed.step(60.0, 0.0, 0.0)
+    assert fixed.last_substeps == 2  # a set count is kept
+    plain = EmlaPlant(P.with_(u_deadtime=0.0), x0=0.1)
+    plain.step(60.0, 0.0, 0.0)
+    assert plain.last_substeps == 2  # no dead time, no zone
 
 
 def test_compliant_two_mass_matches_radau():
