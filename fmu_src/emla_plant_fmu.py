@@ -201,7 +201,7 @@ TABLE = (
         min=0,
         max=1000,
         description="RK4 sub-steps per 1 ms step; 0 = adaptive from the flux-ripple "
-        "phase advance (3..32 rigid, 24..32 compliant)",
+        "phase advance and the dead-time zone (2..32 rigid, 24..32 compliant)",
     ),
 )
 
