@@ -34,7 +34,8 @@ MAX_RIPPLE_PHASE = 2.0
 # i_deadtime) takes sub-steps that move the current by at most DEADTIME_STEP i_deadtime
 DEADTIME_ZONE = 3.0
 DEADTIME_STEP = 2.0
-# ... and sub-steps h with h (R_s + U_dt i_deadtime^2 / |i|^3) / L at most this
+# ... and keeps h (R_s + U_dt / sqrt(|i|^2 + i_deadtime^2)) / min(L_d, L_q) at most this
+# (near zero current the dead time acts like a resistance of up to U_dt / i_deadtime)
 MAX_ELECTRICAL_HL = 0.3
 
 
@@ -200,9 +201,10 @@ def _make_rigid_advance(P: EmlaParameters):
     The dead-time rule (with dead time on): after the first stage, when the current
     change it predicts over the step, dI = (|di_q/dt| + |dlam_d/dt| / L_d) H, could reach
     the dead-time zone (|(i_q, i_d0)| < DEADTIME_ZONE i_deadtime + dI), the step takes
-    enough sub-steps that each moves the current by at most DEADTIME_STEP i_deadtime
-    (docs/plant.md, "Integration").  The first stage does not depend on the sub-step
-    size, so it is computed once either way.
+    enough sub-steps that each moves the current by at most DEADTIME_STEP i_deadtime and
+    that h (R_s + U_dt / |i|_s) / min(L_d, L_q) <= MAX_ELECTRICAL_HL, with |i|_s the
+    dead time's smoothed current magnitude (docs/plant.md, "Integration").  The first
+    stage does not depend on the sub-step size, so it is computed once either way.
 
     For the count it returns, the same arithmetic, operation for operation, as
     ``integrators.rk4_steps`` over ``_make_fast_rhs(P)`` with h = H / n, without the
@@ -225,7 +227,7 @@ def _make_rigid_advance(P: EmlaParameters):
             "    if iq * iq + id0 * id0 < r * r:\n"
             # the current change per sub-step
             f"        m = int(dI * {1.0 / (DEADTIME_STEP * i0)!r}) + 1\n"
-            # h (R_s + the dead time's resistance U_dt / |i|) / L per sub-step
+            # h (R_s + the dead time's resistance kdt = U_dt / |i|_s) / L per sub-step
             f"        m2 = int(({P.R_s!r} + kdt) * H * {1.0 / (L * MAX_ELECTRICAL_HL)!r}) + 1\n"
             "        if m2 > m:\n"
             "            m = m2\n"
