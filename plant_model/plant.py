@@ -34,6 +34,9 @@ MAX_RIPPLE_PHASE = 2.0
 # i_deadtime) takes sub-steps that move the current by at most DEADTIME_STEP i_deadtime
 DEADTIME_ZONE = 3.0
 DEADTIME_STEP = 2.0
+# ... but not shorter than this [s]: a zone crossed faster than that is a kink whose
+# error is set by the sub-step length, not by resolving the crossing
+DEADTIME_MIN_SUBSTEP = 1.0e-3 / 3.0
 # ... and keeps h (R_s + U_dt / sqrt(|i|^2 + i_deadtime^2)) / min(L_d, L_q) at most this
 # (near zero current the dead time acts like a resistance of up to U_dt / i_deadtime)
 MAX_ELECTRICAL_HL = 0.3
@@ -225,8 +228,11 @@ def _make_rigid_advance(P: EmlaParameters):
             f"    dI = (abs(a1) + abs(b1) * {1.0 / P.L_d!r}) * H\n"
             f"    r = {DEADTIME_ZONE * i0!r} + dI\n"
             "    if iq * iq + id0 * id0 < r * r:\n"
-            # the current change per sub-step
+            # the current change per sub-step, for sub-steps down to DEADTIME_MIN_SUBSTEP
             f"        m = int(dI * {1.0 / (DEADTIME_STEP * i0)!r}) + 1\n"
+            f"        m_max = int(H * {1.0 / DEADTIME_MIN_SUBSTEP!r} + 0.5)\n"
+            "        if m > m_max:\n"
+            "            m = m_max\n"
             # h (R_s + the dead time's resistance kdt = U_dt / |i|_s) / L per sub-step
             f"        m2 = int(({P.R_s!r} + kdt) * H * {1.0 / (L * MAX_ELECTRICAL_HL)!r}) + 1\n"
             "        if m2 > m:\n"

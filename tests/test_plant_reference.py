@@ -127,16 +127,26 @@ def test_currents_through_the_dead_time_zone_match_radau():
 
 def test_substep_rule():
     """2 sub-steps by default; more when the step may reach the dead-time zone quickly
-    (a current change of more than 2 i_deadtime per sub-step) or sits near zero current;
-    more at speed (the flux ripple); exactly ``substeps`` when that is set."""
+    (a current change of more than 2 i_deadtime per sub-step, sub-steps down to 1/3 ms)
+    or sits near zero current; more at speed (the flux ripple); exactly ``substeps``
+    when that is set."""
     # no flux ripple: the dead time's current is then i_d itself, and 0 at rest
     P = deterministic(EmlaParameters()).with_(flux_harmonics=False)
     plant = EmlaPlant(P, x0=0.1)
     plant.step(0.0, 0.0, 0.0)
     assert plant.last_substeps == 3  # zero current: U_dt / i_deadtime = 4 Ohm
     plant.reset(x0=0.1)
-    plant.step(60.0, 0.0, 0.0)  # 60 V on a resting motor: about 10 A within the step
-    assert plant.last_substeps == int(60.0 / P.L_q * H / (2 * P.i_deadtime)) + 1 == 11
+    plant.step(60.0, 0.0, 0.0)  # 60 V on a resting motor: about 10 A within the step,
+    # 11 sub-steps by the 2 i_deadtime rule, held to the shortest sub-step, 1/3 ms
+    assert plant.last_substeps == 3
+    plant.reset(x0=0.1)
+    plant.substeps = 1  # the floor of a fixed count is the count itself
+    plant.step(60.0, 0.0, 0.0)
+    assert plant.last_substeps == 1
+    plant.substeps = None
+    slow = EmlaPlant(P, x0=0.1, step_size=2e-3)  # 2 ms steps: 20 A within the step
+    slow.step(60.0, 0.0, 0.0)
+    assert slow.last_substeps == 6  # 6 sub-steps of 1/3 ms
     for _ in range(30):  # the current settles well outside the zone
         plant.step(60.0, 0.0, 25e3)
     assert abs(plant.y[0]) > 10 * P.i_deadtime
