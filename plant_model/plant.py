@@ -118,7 +118,8 @@ _RHS_COMPLIANT_OUT_FREE = """\
 _MATH = "sin=math.sin, cos=math.cos, sqrt=math.sqrt, tanh=math.tanh, exp=math.exp"
 
 
-def _rhs_constants(P: EmlaParameters) -> dict:
+def _rhs_values(P: EmlaParameters) -> dict:
+    """The parameter products the RHS text uses, as floats."""
     c_a, c_b = loss_coefficients(P)
     psi, r6, r12, c = P.psi_pm, P.ripple_6, P.ripple_12, P.c_RL
     values = {
@@ -138,8 +139,13 @@ def _rhs_constants(P: EmlaParameters) -> dict:
         "inv_I": 1.0 / P.I_eq, "inv_J1c": 1.0 / (P.J_1 * c), "inv_M": 1.0 / P.M_rod,
         "ks": P.k_screw, "ds": P.d_screw,
     }
-    # parenthesized exact literals: "-0.5" stays one operand in any expression
-    return {k: f"({float(v)!r})" for k, v in values.items()}
+    return {k: float(v) for k, v in values.items()}
+
+
+def _rhs_constants(P: EmlaParameters) -> dict:
+    """``_rhs_values`` as parenthesized exact literals: "-0.5" stays one operand in any
+    expression, and repr round-trips every float."""
+    return {k: f"({v!r})" for k, v in _rhs_values(P).items()}
 
 
 def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
@@ -150,7 +156,6 @@ def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
     ripple) are still in place and are not computed again.
     """
     compliant = P.compliance
-    supply = ""
     if P.supply_disturbance:
         supply = ("" if same_time else _RHS_SUPPLY_TIME) + _RHS_SUPPLY
     else:
@@ -225,7 +230,7 @@ def _make_rigid_advance(P: EmlaParameters):
         i0 = P.i_deadtime
         L = min(P.L_d, P.L_q)
         rule = (
-            f"    dI = (abs(a1) + abs(b1) * {1.0 / P.L_d!r}) * H\n"
+            f"    dI = (abs(a1) + abs(b1) * {_rhs_constants(P)['inv_Ld']}) * H\n"
             f"    r = {DEADTIME_ZONE * i0!r} + dI\n"
             "    if iq * iq + id0 * id0 < r * r:\n"
             # the current change per sub-step, for sub-steps down to DEADTIME_MIN_SUBSTEP
@@ -314,7 +319,7 @@ def _make_flux_terms(P: EmlaParameters):
     if not P.flux_harmonics:
         const = (P.psi_pm, 0.0)
         return lambda xm: const
-    k = {name: float(v.strip("()")) for name, v in _rhs_constants(P).items()}
+    k = _rhs_values(P)
     pc6, h0, h1, h2, g1, g2 = (k[n] for n in ("pc6", "h0", "h1", "h2", "g1", "g2"))
     cos = math.cos
     sin = math.sin
@@ -419,7 +424,6 @@ class EmlaPlant:
         if n is None:
             n = self.substeps_for(y[3])
             n_max = MAX_SUBSTEPS
-        f = self._f
         # currents -> flux-linkage form (exact change of variables)
         iq = y[0]
         if self._flux_x != y[2]:
@@ -427,6 +431,7 @@ class EmlaPlant:
             self._flux = self._flux_fn(y[2])
         lam = self._Ld * y[1] + self._flux[0]
         if self._compliant:
+            f = self._f
             z = rk4_steps(lambda t, z: f(t, z[0], z[1], z[2], z[3], u_q, u_d, F_L, z[4], z[5]),
                           t0, (iq, lam, y[2], y[3], y[4], y[5]), self.step_size / n, n)
             iq, lam, x = z[0], z[1], z[2]
