@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import random
+from math import floor, isfinite
 
 from .integrators import rk4_steps
 from .model import TWO_PI, equilibrium_state, loss_coefficients, make_terms
@@ -25,6 +26,7 @@ MIN_SUBSTEPS_RIGID = 2
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
 _TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
+NOISE_BLOCK = 128  # standard normals drawn ahead per noise stream (_NormalStream)
 # largest advance of the highest flux-harmonic phase per RK4 sub-step [rad]; at rated
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
 # shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
@@ -294,18 +296,67 @@ def _standard_normals(rng: random.Random, n: int) -> list:
     out = []
     z = rng.gauss_next
     rng.gauss_next = None
-    if z is not None:
+    if z is not None and n > 0:
         out.append(z)
+        n -= 1
+    elif z is not None:
+        rng.gauss_next = z
     draw = rng.random
-    while len(out) < n:
+    append = out.append
+    cos, sin, sqrt, log = math.cos, math.sin, math.sqrt, math.log
+    for _ in range(n // 2):
         x2pi = draw() * _TWOPI
-        g2rad = math.sqrt(-2.0 * math.log(1.0 - draw()))
-        out.append(math.cos(x2pi) * g2rad)
-        if len(out) < n:
-            out.append(math.sin(x2pi) * g2rad)
-        else:
-            rng.gauss_next = math.sin(x2pi) * g2rad
+        g2rad = sqrt(-2.0 * log(1.0 - draw()))
+        append(cos(x2pi) * g2rad)
+        append(sin(x2pi) * g2rad)
+    if n % 2:
+        x2pi = draw() * _TWOPI
+        g2rad = sqrt(-2.0 * log(1.0 - draw()))
+        append(cos(x2pi) * g2rad)
+        rng.gauss_next = sin(x2pi) * g2rad
     return out
+
+
+class _NormalStream:
+    """Standard normals of one seeded ``random.Random``, drawn ahead in blocks of
+    ``NOISE_BLOCK`` (``_standard_normals``) and handed out in order: the values are those
+    of one ``rng.gauss`` call each, in the same sequence, at a fraction of the cost.
+
+    ``values``/``pos``: the block and the next unread index (the plant reads them
+    inline); ``state()``/``restore()``: the generator's state and the unread values.
+    """
+
+    __slots__ = ("rng", "values", "pos")
+
+    def __init__(self, seed: str):
+        self.rng = random.Random(seed)
+        self.values: list = []
+        self.pos = 0
+
+    def refill(self, k: int) -> list:
+        """A new block starting with the unread values (at least ``k`` of them); pos 0."""
+        values = self.values[self.pos:]
+        values += _standard_normals(self.rng, max(k, NOISE_BLOCK) - len(values))
+        self.values = values
+        self.pos = 0
+        return values
+
+    def take(self, k: int) -> list:
+        """The next ``k`` values."""
+        if self.pos + k > len(self.values):
+            self.refill(k)
+        i = self.pos
+        self.pos = i + k
+        return self.values[i:i + k]
+
+    def state(self) -> tuple:
+        return self.rng.getstate(), tuple(self.values[self.pos:])
+
+    def restore(self, state) -> None:
+        rng_state, unread = state
+        self.rng.setstate(rng_state)
+        self.values = [float(z) for z in unread]
+        self.pos = 0
 
 
 def _pm_flux(P: EmlaParameters, xm: float) -> float:
@@ -397,8 +448,9 @@ class EmlaPlant:
         self.n = 0
         self.last_substeps = 0
         seed = P.seed
-        self._rng_u = random.Random(f"emla:{seed}:inverter")
-        self._rng_m = random.Random(f"emla:{seed}:sensors")
+        self._noise_u = _NormalStream(f"emla:{seed}:inverter")
+        self._noise_m = _NormalStream(f"emla:{seed}:sensors")
+        self._flux_x = None
         self._sample()
 
     @property
@@ -408,38 +460,95 @@ class EmlaPlant:
     # --- stepping ---------------------------------------------------------
     def step(self, u_q: float, u_d: float, F_L: float) -> None:
         """Advance one step with voltages ``u_q``, ``u_d`` [V] and load ``F_L`` [N] held."""
-        if not (math.isfinite(u_q) and math.isfinite(u_d) and math.isfinite(F_L)):
+        if not isfinite(u_q + u_d + F_L):  # a NaN or inf among them (or a huge sum)
             for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L)):
-                if not math.isfinite(val):
+                if not isfinite(val):
                     raise ValueError(f"plant input {name}={val!r} is not finite at "
                                      f"t={self.t:.6f} s")
         sig = self._u_sig
         if sig:
-            zq, zd = _standard_normals(self._rng_u, 2)
-            u_q = u_q + (0.0 + zq * sig)  # = u_q + rng.gauss(0.0, sig), bit for bit
-            u_d = u_d + (0.0 + zd * sig)
+            # = u + rng.gauss(0.0, sig) for u_q then u_d, bit for bit (_NormalStream)
+            noise = self._noise_u
+            i = noise.pos
+            z = noise.values
+            if i + 2 > len(z):
+                z = noise.refill(2)
+                i = 0
+            noise.pos = i + 2
+            u_q = u_q + (0.0 + z[i] * sig)
+            u_d = u_d + (0.0 + z[i + 1] * sig)
+        if self._compliant:
+            self._step_compliant(u_q, u_d, F_L)
+            return
+        iq, id_, x, v = self.y
+        n = n_max = self.substeps
+        if n is None:  # adaptive: the flux-ripple rule here, the dead-time rule in advance
+            n_max = MAX_SUBSTEPS
+            n = self._n_min
+            need = abs(v) * self._phase_rate
+            if need > n:
+                n = MAX_SUBSTEPS if need >= MAX_SUBSTEPS else int(need) + 1
+        # currents -> flux-linkage form (exact change of variables)
+        if self._flux_x != x:
+            self._flux_x = x
+            self._flux = self._flux_fn(x)
+        iq, lam, x, v, n = self._advance(iq, self._Ld * id_ + self._flux[0], x, v, u_q,
+                                         u_d, F_L, self.n * self.step_size,
+                                         self.step_size, n, n_max)
+        self.last_substeps = n
+        self._flux_x = x
+        self._flux = flux = self._flux_fn(x)
+        psi_t, psi_hp = flux
+        id_ = (lam - psi_t) / self._Ld
+        self.y = [iq, id_, x, v]
+        self.n += 1
+        # the sensors (as _sample, inlined for the rigid model)
+        self.x_true = x
+        self.v_true = v
+        self.omega_m = self._c_RL * v
+        self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
+        xm = x
+        if self._m_noise:
+            # rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in this order
+            noise = self._noise_m
+            i = noise.pos
+            z = noise.values
+            if i + 4 > len(z):
+                z = noise.refill(4)
+                i = 0
+            if self._x_sig > 0.0:
+                xm = x + (0.0 + z[i] * self._x_sig)
+                i += 1
+            v = v + (0.0 + z[i] * self._v_sig)
+            iq = iq + (0.0 + z[i + 1] * self._i_sig)
+            id_ = id_ + (0.0 + z[i + 2] * self._i_sig)
+            noise.pos = i + 3
+        if self._quantize:
+            q = self._xq
+            k = floor(xm / q + 0.5)
+            xm = (0 if k < 0 else self._kmax if k > self._kmax else k) * q
+        self.x = xm
+        self.v = v
+        self.i_q = iq
+        self.i_d = id_
+
+    def _step_compliant(self, u_q: float, u_d: float, F_L: float) -> None:
+        """``step`` of the compliant model, after the input noise."""
         t0 = self.n * self.step_size
         y = self.y
-        n = n_max = self.substeps
+        n = self.substeps
         if n is None:
             n = self.substeps_for(y[3])
-            n_max = MAX_SUBSTEPS
-        # currents -> flux-linkage form (exact change of variables)
         iq = y[0]
         if self._flux_x != y[2]:
             self._flux_x = y[2]
             self._flux = self._flux_fn(y[2])
         lam = self._Ld * y[1] + self._flux[0]
-        if self._compliant:
-            f = self._f
-            z = rk4_steps(lambda t, z: f(t, z[0], z[1], z[2], z[3], u_q, u_d, F_L, z[4], z[5]),
-                          t0, (iq, lam, y[2], y[3], y[4], y[5]), self.step_size / n, n)
-            iq, lam, x = z[0], z[1], z[2]
-            y = [iq, 0.0, x, z[3], z[4], z[5]]
-        else:
-            iq, lam, x, v, n = self._advance(iq, lam, y[2], y[3], u_q, u_d, F_L, t0,
-                                             self.step_size, n, n_max)
-            y = [iq, 0.0, x, v]
+        f = self._f
+        z = rk4_steps(lambda t, z: f(t, z[0], z[1], z[2], z[3], u_q, u_d, F_L, z[4], z[5]),
+                      t0, (iq, lam, y[2], y[3], y[4], y[5]), self.step_size / n, n)
+        iq, lam, x = z[0], z[1], z[2]
+        y = [iq, 0.0, x, z[3], z[4], z[5]]
         self.last_substeps = n
         self._flux_x = x
         self._flux = self._flux_fn(x)
@@ -460,6 +569,8 @@ class EmlaPlant:
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
+        """The sensor outputs of the current state (after reset, restore and compliant
+        steps; the rigid step does the same inline)."""
         y = self.y
         iq, id_ = y[0], y[1]
         vm = y[3]
@@ -479,16 +590,16 @@ class EmlaPlant:
         if self._m_noise:
             # the draws of rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in one call
             if self._x_sig > 0.0:
-                zx, zv, zq, zd = _standard_normals(self._rng_m, 4)
+                zx, zv, zq, zd = self._noise_m.take(4)
                 xm = x + (0.0 + zx * self._x_sig)
             else:
-                zv, zq, zd = _standard_normals(self._rng_m, 3)
+                zv, zq, zd = self._noise_m.take(3)
             vm = vm + (0.0 + zv * self._v_sig)
             iq = iq + (0.0 + zq * self._i_sig)
             id_ = id_ + (0.0 + zd * self._i_sig)
         if self._quantize:
             q = self._xq
-            k = math.floor(xm / q + 0.5)
+            k = floor(xm / q + 0.5)
             xm = (0 if k < 0 else self._kmax if k > self._kmax else k) * q
         self.x = xm
         self.v = vm
@@ -497,8 +608,9 @@ class EmlaPlant:
 
     # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple:
-        """Everything needed to continue identically: state, step counter, RNG states."""
-        return (tuple(self.y), self.n, self._rng_u.getstate(), self._rng_m.getstate(),
+        """Everything needed to continue identically: state, step counter, the noise
+        streams (generator state and the values drawn ahead), the sensor outputs."""
+        return (tuple(self.y), self.n, self._noise_u.state(), self._noise_m.state(),
                 (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
                  self.tau_m, self.omega_m))
 
@@ -506,8 +618,9 @@ class EmlaPlant:
         y, n, su, sm, outs = snap
         self.y = list(y)
         self.n = int(n)
-        self._rng_u.setstate(su)
-        self._rng_m.setstate(sm)
+        self._noise_u.restore(su)
+        self._noise_m.restore(sm)
+        self._flux_x = None
         (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
          self.tau_m, self.omega_m) = outs
 

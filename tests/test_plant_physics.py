@@ -195,3 +195,87 @@ def test_standard_normals_are_the_draws_of_random_gauss_to_the_bit():
         assert got == want
         assert ours.getstate() == ref.getstate()
         assert ours.gauss_next == ref.gauss_next
+
+
+@pytest.mark.parametrize("x_noise", [0.0, 2e-6])
+def test_plant_noise_is_one_random_gauss_call_per_value(x_noise):
+    """The plant draws its noise ahead in blocks (``_NormalStream``); what it applies is
+    still one ``rng.gauss(0.0, sigma)`` per value of each stream, in the documented order
+    (inverter: u_q, u_d; sensors: x if x_noise > 0, v, i_q, i_d), across block ends."""
+    import random as _random
+
+    P = EmlaParameters().with_(seed=11, quantize_x=False, x_noise=x_noise)
+    plant = EmlaPlant(P, x0=0.05)
+    inv = _random.Random("emla:11:inverter")
+    sen = _random.Random("emla:11:sensors")
+
+    def expect_sensors():
+        iq, id_, x, v = plant.y
+        if x_noise:
+            assert plant.x == x + sen.gauss(0.0, P.x_noise)
+        else:
+            assert plant.x == x
+        assert plant.v == v + sen.gauss(0.0, P.v_noise)
+        assert plant.i_q == iq + sen.gauss(0.0, P.i_noise)
+        assert plant.i_d == id_ + sen.gauss(0.0, P.i_noise)
+
+    expect_sensors()  # the samples taken at reset
+    twin = EmlaPlant(P.with_(u_noise=0.0), x0=0.05)  # no inverter noise: add it by hand
+    twin._noise_m = None  # its sensor stream is not compared
+    twin._m_noise = False
+    for k in range(700):  # > NOISE_BLOCK values of both streams
+        u_q, u_d = 40.0 * math.sin(0.01 * k), 3.0
+        plant.step(u_q, u_d, 0.0)
+        twin.step(u_q + inv.gauss(0.0, P.u_noise), u_d + inv.gauss(0.0, P.u_noise), 0.0)
+        assert plant.y == twin.y
+        expect_sensors()
+
+
+def test_plant_snapshot_mid_block_continues_identically():
+    """A snapshot holds each noise stream's generator state and the values drawn ahead:
+    restoring it (also after a JSON round trip, as FMU state) continues bit for bit."""
+    import json
+
+    from fmu_src.base import from_json, to_json
+
+    plant = EmlaPlant(EmlaParameters().with_(seed=4))
+
+    def run(n):
+        out = []
+        for k in range(n):
+            plant.step(25.0 * math.cos(0.003 * k), -1.0, 500.0)
+            out.append((plant.x, plant.v, plant.i_q, plant.i_d, plant.tau_m, *plant.y))
+        return out
+
+    run(45)  # part of the first block of each stream is read
+    assert 0 < plant._noise_m.pos < len(plant._noise_m.values)
+    snap = plant.get_snapshot()
+    first = run(300)
+    plant.set_snapshot(snap)
+    assert run(300) == first
+    plant.set_snapshot(from_json(json.loads(json.dumps(to_json(snap)))))
+    assert run(300) == first
+
+
+def test_rigid_step_sensors_equal_the_general_sampling():
+    """The rigid step computes the sensor outputs inline; without measurement noise they
+    equal what ``_sample`` (reset, restore, compliant model) computes from the state."""
+    P = EmlaParameters().with_(measurement_noise=False, seed=2)
+    plant = EmlaPlant(P, x0=0.3)
+    names = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
+    for k in range(400):
+        plant.step(120.0 * math.sin(0.02 * k), 10.0 * math.cos(0.05 * k), 3000.0)
+        inline = [getattr(plant, n) for n in names]
+        plant._flux_x = None  # recompute the flux terms too
+        plant._sample()
+        assert [getattr(plant, n) for n in names] == inline
+
+
+def test_plant_accepts_huge_finite_inputs():
+    """The finite check's fast path sums the inputs; a sum that overflows is not an
+    error when every input is finite (the voltage limit then applies)."""
+    plant = EmlaPlant()
+    plant.step(1.5e308, 1.5e308, 0.0)
+    assert all(math.isfinite(v) for v in plant.y)
+    with pytest.raises(ValueError, match="plant input u_d=nan"):
+        plant.step(1.5e308, float("nan"), 0.0)
