@@ -258,6 +258,13 @@ class CoreSlave(Fmi2Slave):
     def _publish(self) -> None:
         pass
 
+    def _step_and_publish(self, t_end: float) -> None:
+        """``_step(t_end)`` then ``_publish()`` (at time t_end): what ``do_step`` runs.
+        Subclasses may fuse the two for speed; the result must be the same."""
+        self._step(t_end)
+        if self._publishes:
+            self._publish()
+
     def _core_snapshot(self):
         return to_json(self._core.get_snapshot())
 
@@ -392,11 +399,9 @@ class CoreSlave(Fmi2Slave):
                     what = ", ".join(f"{n}={v!r}" for n, v in bad)
                     return self._fail(f"non-finite input {what} at t={current_time!r}")
                 self._check_inputs = False
-            self._step(self._start_time + n * FIXED_STEP)
+            self._step_and_publish(self._start_time + n * FIXED_STEP)
             self._n = n
             self._t_next = current_time + step_size
-            if self._publishes:
-                self._publish()
             return True
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             return self._fail(
@@ -579,6 +584,8 @@ class FeedthroughSlave(CoreSlave):
             raise RuntimeError("the command for the current inputs could not be evaluated")
         self._pre = None  # commit: the core now holds the state at t_end
         self._out_ver = None
+
+    _step_and_publish = _step  # no _publish: the outputs are read from the core
 
     def _core_snapshot(self):
         core = self._core
