@@ -23,6 +23,7 @@ rows recorded so far come with the exception (``SimulationAborted.result``), als
 
 from __future__ import annotations
 
+import array
 import atexit
 import ctypes
 import logging
@@ -43,6 +44,8 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
+
+from plant_model.load import LoadProfile
 
 from .archive import ArchiveError, safe_extract
 from .errors import CosimError, SimulationAborted
@@ -130,6 +133,38 @@ def _unit_of(var) -> str | None:
     return unit
 
 
+
+def _rows_array(rows: bytearray, n_rows: int, width: int) -> np.ndarray:
+    """The first ``n_rows`` complete rows of the record buffer, as an owned array."""
+    return np.frombuffer(rows, dtype=np.float64, count=n_rows * width).reshape(
+        n_rows, width).copy()
+
+
+def _schedule_values(schedule, n_steps: int, h: float) -> array.array:
+    """``schedule(k h)`` for k = 0 .. n_steps - 1: the same floats, 8 bytes each.
+
+    A ``LoadProfile`` (piecewise linear) is evaluated with numpy, operation for operation
+    as ``LoadProfile.__call__`` does (held ends, F0 + (F1 - F0) (t - t0) / (t1 - t0) in
+    between), so the values are equal to the last bit (tests/test_cosim.py); any other
+    schedule is called at every t_k.
+    """
+    times = np.arange(n_steps, dtype=np.float64) * h
+    if not isinstance(schedule, LoadProfile):
+        return array.array("d", (float(schedule(t)) for t in times.tolist()))
+    ts = np.array([p[0] for p in schedule.points], dtype=np.float64)
+    Fs = np.array([p[1] for p in schedule.points], dtype=np.float64)
+    if len(ts) == 1:
+        out = np.full(n_steps, Fs[0])
+    else:
+        k = np.clip(np.searchsorted(ts, times, side="right") - 1, 0, len(ts) - 2)
+        t0, t1, F0, F1 = ts[k], ts[k + 1], Fs[k], Fs[k + 1]
+        mid = F0 + (F1 - F0) * (times - t0) / (t1 - t0)
+        out = np.where(times <= ts[0], Fs[0], np.where(times >= ts[-1], Fs[-1], mid))
+    values = array.array("d")
+    values.frombytes(out.tobytes())
+    return values
+
+
 class FmuComponent:
     """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
 
@@ -154,6 +189,8 @@ class FmuComponent:
         self.inputs = {n for n, v in self.vars.items() if v.causality == "input"}
         self.outputs = {n for n, v in self.vars.items() if v.causality == "output"}
         self.feedthrough = self._feedthrough()
+        # a pythonfmu FMU (its Python model runs in the host's interpreter)
+        self.embeds_python = (self.unzipdir / "resources" / "slavemodule.txt").is_file()
 
     def _feedthrough(self) -> bool:
         if not self.inputs:
@@ -203,10 +240,13 @@ class FmuComponent:
         # The same functions without ctypes argtypes, for the hot loop: called with
         # ctypes objects built once (handle, sizes, buffers), they skip the per-call
         # argument conversion, about 0.7 us of the 1.5-2.5 us of an FMI call here.
+        # A pythonfmu FMU runs its model in this interpreter and takes the GIL first
+        # thing in every call: its functions are called holding the GIL (ctypes.PyDLL)
+        # instead of releasing it for the call only to have it taken straight back.
         path = self.fmu.dll._name
         bare = _BARE.get(path)
         if bare is None:
-            lib = ctypes.CDLL(path)
+            lib = (ctypes.PyDLL if self.embeds_python else ctypes.CDLL)(path)
             _LOADED.append(lib)
             bare = _BARE[path] = {name: getattr(lib, name) for name in
                                   ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger",
@@ -441,22 +481,31 @@ class Master:
         for p, c in zip(self.plans, self.system.components, strict=True):
             p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0, n_steps * h)
         plans = self.plans
-        n_rows = n_steps // self.record_every + 1
-        # one value buffer for every Real output read and every injected value: each
-        # component's fmi2GetReal writes straight into its slice, a record row is one copy
+        # One value row for everything recorded: [t, every Real output read, every
+        # injected value, every Integer output].  Each component's fmi2GetReal writes
+        # straight into its slice and the setters gather inputs from it; a record row is
+        # one append of the whole buffer to a bytearray.
         n_out_total = sum(len(p.out_names) for p in plans)
-        n_inj = len(self.system.injections)
+        injections = self.system.injections
+        n_inj = len(injections)
         n_int = len(self.int_channels)
-        vals = (ctypes.c_double * max(1, n_out_total + n_inj))()
-        vals_view = np.ctypeslib.as_array(vals)[:n_out_total + n_inj]
-        data = np.full((n_rows, 1 + n_out_total + n_inj + n_int), np.nan)
+        width = 1 + n_out_total + n_inj + n_int
+        vals = (ctypes.c_double * width)()
+        rows = bytearray()
+        append_row = rows.extend
+        row_bytes = ctypes.sizeof(vals)
         ptr = ctypes.cast(vals, ctypes.c_void_p).value
         dsize = ctypes.sizeof(ctypes.c_double)
         start = {}
-        col = 0
+        col = 1
         for i, p in enumerate(plans):
             start[i] = col
             col += len(p.out_names)
+        c_inj = col
+        # the injected values of every step, computed before the loop (the same floats as
+        # schedule(t_k) calls, see _schedule_values)
+        inj = tuple((c_inj + m, _schedule_values(inj.schedule, n_steps, h))
+                    for m, inj in enumerate(injections))
         # Everything the hot loop needs, as tuples of ctypes objects built once; the FMI
         # functions are the argtypes-free ``bare`` ones, so every
         # argument must be a ctypes object of the C type (handle, size_t, double).
@@ -476,20 +525,23 @@ class Master:
             if p.in_names:
                 links = [(j, start[si] + so) for j, si, so in p.links]
                 for j, sched in p.injections:  # injected inputs read the value set this step
-                    m = next(m for m, inj in enumerate(self.system.injections)
+                    m = next(m for m, inj in enumerate(injections)
                              if inj.schedule is sched and inj.component == fc.name)
-                    links.append((j, n_out_total + m))
+                    links.append((j, c_inj + m))
                 setters.append((p, bare["fmi2SetReal"], fc.c_handle, p.in_vr, p.in_buf,
                                 ctypes.c_size_t(len(p.in_names)), tuple(links),
                                 read if p.out_names and fc.feedthrough else None))
             doers.append((p, bare["fmi2DoStep"], fc.c_handle))
-        inj = tuple((n_out_total + m, inj.schedule)
-                    for m, inj in enumerate(self.system.injections))
-        int_reads = [(p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle, p.int_vr,
-                      ctypes.c_size_t(len(p.int_out_names)), len(p.int_out_names), p.int_buf)
-                     for p in plans if p.int_out_names]
+        int_reads = []
+        col = c_inj + n_inj
+        for p in plans:
+            if p.int_out_names:
+                n = len(p.int_out_names)
+                cols = tuple(enumerate(range(col, col + n)))  # (buffer index, row column)
+                int_reads.append((p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle, p.int_vr,
+                                  ctypes.c_size_t(n), p.int_buf, cols))
+                col += n
         post_reads = tuple(r for r in reads if not r[0].comp.feedthrough)
-        row = 0
         k = 0
         t = 0.0
         t_wall = _time.perf_counter()
@@ -499,11 +551,10 @@ class Master:
                 if st > 1:
                     self._check(st, p, "fmi2GetReal", 0.0)
             every = self.record_every
-            c_int0 = 1 + n_out_total + n_inj
             for k in range(n_steps):
                 t = k * h
-                for col, sched in inj:
-                    vals[col] = sched(t)
+                for col, values in inj:
+                    vals[col] = values[k]
                 for p, set_real, hdl, in_vr, ib, n_in, links, read_back in setters:
                     for j, src in links:
                         ib[j] = vals[src]
@@ -516,17 +567,14 @@ class Master:
                         if st > 1:
                             self._check(st, p, "fmi2GetReal", t)
                 if k % every == 0:
-                    r = data[row]
-                    r[0] = t
-                    r[1:c_int0] = vals_view
-                    c = c_int0
-                    for p, get_int, hdl, vr, c_n, n, buf in int_reads:
+                    vals[0] = t
+                    for p, get_int, hdl, vr, c_n, buf, cols in int_reads:
                         st = get_int(hdl, vr, c_n, buf)
                         if st > 1:
                             self._check(st, p, "fmi2GetInteger", t)
-                        r[c:c + n] = buf[:]
-                        c += n
-                    row += 1
+                        for m, c in cols:
+                            vals[c] = buf[m]
+                    append_row(vals)
                 c_t.value = t
                 for p, do_step, hdl in doers:
                     st = do_step(hdl, c_t, c_h, 1)
@@ -539,15 +587,19 @@ class Master:
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
         except (FmuCallError, KeyboardInterrupt) as exc:
-            rec = self._recording(data[:row], n_steps, k, _time.perf_counter() - t_wall,
+            wall = _time.perf_counter() - t_wall
+            n_rows = len(rows) // row_bytes
+            rec = self._recording(_rows_array(rows, n_rows, width), n_steps, k, wall,
                                   aborted=str(exc) or "interrupted")
             if output is not None:
                 rec.save(Path(output), formats)
             if isinstance(exc, KeyboardInterrupt):
-                raise SimulationAborted(f"interrupted at t={t:.3f} s; {row} rows kept", rec) \
-                    from None
+                raise SimulationAborted(f"interrupted at t={t:.3f} s; {n_rows} rows kept",
+                                        rec) from None
             raise SimulationAborted(str(exc), rec) from None
-        rec = self._recording(data[:row], n_steps, n_steps, _time.perf_counter() - t_wall)
+        wall = _time.perf_counter() - t_wall
+        rec = self._recording(_rows_array(rows, len(rows) // row_bytes, width), n_steps,
+                              n_steps, wall)
         if output is not None:
             rec.save(Path(output), formats)
         return rec
@@ -561,4 +613,4 @@ class Master:
                 "connections": [str(c) for c in self.system.connections]}
         if aborted:
             meta["aborted"] = aborted
-        return Recording(names, np.array(data, copy=True), meta)
+        return Recording(names, data, meta)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import subprocess
@@ -97,6 +98,73 @@ def test_recording_files_round_trip(fmu_dir, tmp_path):
     np.testing.assert_array_equal(b.data, rec.data)
     assert (tmp_path / "r.csv").read_text().startswith('"time","trajectory.x_ref"')
     assert b.meta["step_size"] == 1e-3
+
+
+@pytest.mark.parametrize("schedule", [
+    "0:0; 165:0; 166:25000; 330:25000",      # the paper's load
+    "0.0005:-300; 0.0123:7.25; 0.02:1e4",    # odd times, before the first point, negative
+    "0.3:42",                                # one point: constant
+])
+def test_precomputed_load_values_equal_schedule_calls_to_the_bit(schedule):
+    """The master evaluates a LoadProfile for all steps with numpy before the loop
+    (``_schedule_values``): the same floats as calling it at every t_k = k h."""
+    from cosim.master import _schedule_values
+    from cosim.scenario import StepLoad, TableLoad
+    from plant_model.load import LoadProfile
+
+    n, h = 40000, 1e-3
+    for sched in (LoadProfile(schedule), TableLoad(LoadProfile(schedule).points)):
+        got = _schedule_values(sched, n, h)
+        assert len(got) == n
+        assert list(got) == [sched(k * h) for k in range(n)]
+    for other in (StepLoad(12.3456, 2.5e4, -1.0), lambda t: math.sin(t) * 1e3):
+        assert list(_schedule_values(other, n, h)) == [other(k * h) for k in range(n)]
+
+
+def test_pythonfmu_fmus_are_called_holding_the_gil(fmu_dir, tmp_path):
+    """A pythonfmu FMU (resources/slavemodule.txt) gets its hot-loop functions through
+    ctypes.PyDLL; any other FMU through ctypes.CDLL (the GIL released for the call)."""
+    import ctypes
+
+    from cosim.master import FmuComponent
+
+    fc = FmuComponent("plant", fmu_dir / "EmlaPlant.fmu")
+    assert fc.embeds_python
+    fc.instantiate()
+    try:
+        assert fc.bare["fmi2DoStep"]._flags_ & ctypes._FUNCFLAG_PYTHONAPI
+    finally:
+        fc.close()
+    plain = tmp_path / "NotPython.fmu"
+    with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as src, \
+            zipfile.ZipFile(plain, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "resources/slavemodule.txt":
+                dst.writestr(item, src.read(item.filename))
+    assert not FmuComponent("c", plain).embeds_python
+
+
+def test_recorded_integer_outputs_and_decimation(fmu_dir):
+    """Integer outputs (constraint_events) are recorded in the same row buffer as the
+    Reals, also with a decimating recorder; rows are t_0, t_every, ..."""
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    scn.duration = 0.3
+    # a tight velocity bound: the start from rest off the reference violates it
+    scn.controller_parameters.setdefault("drs-blf", {})["rho_2"] = 0.002
+    sysd = scn.system(fmu_dir, "drs-blf")
+    record = ["controller.constraint_events", "plant.x_true"]
+    with Master(sysd, record=record) as m:
+        full = m.run(0.3)
+    with Master(sysd, record=record, record_every=7) as m:
+        dec = m.run(0.3)
+    assert full.names[-1] == "controller.constraint_events"
+    assert len(full) == 300 and len(dec) == 43
+    np.testing.assert_array_equal(dec.data, full.data[::7])
+    d = direct_equivalent(scn, "drs-blf")
+    np.testing.assert_array_equal(full["controller.constraint_events"],
+                                  d["constraint_events"])
+    np.testing.assert_allclose(full["plant.x_true"], d["x_true"], rtol=0, atol=1e-12)
+    assert full["controller.constraint_events"][-1] >= 1
 
 
 # --- bad input: clear errors before any step ------------------------------------------
