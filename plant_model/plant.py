@@ -98,13 +98,31 @@ we = {pc} * {vm}
 {dlam} = ud - {R} * id_ + we * {Lq} * {iq}
 tau = {k15p} * ({lam} * {iq} + (psi_hp - {Lq} * {iq}) * id_)
 sv = tanh({vm} * {inv_vs})
+{loss}tau_net = (tau - tau_t - loss - ({Fc_c} + {dF_c} * exp({m_inv_vst2} * {vm} * {vm})) * sv
+           - {Bv} * {vm})
+"""
+# the screw's load-dependent efficiency loss (model.make_terms), sign split on tau_t
+_RHS_LOSS = """\
 tau_t = {F_t} * {inv_c}
 if tau_t >= 0.0:
     loss = tau_t * sv * ({c_a} + {c_b} * sv)
 else:
     loss = -tau_t * sv * ({c_a} - {c_b} * sv)
-tau_net = (tau - tau_t - loss - ({Fc_c} + {dF_c} * exp({m_inv_vst2} * {vm} * {vm})) * sv
-           - {Bv} * {vm})
+"""
+# ... with tau_t constant over the step (rigid model, no environment spring): the sign
+# split done once before the stages (_LOSS_SPLIT); (-tau_t) sv (c_a - c_b sv) is then
+# tau_abs sv (c_a + c_bs sv) with tau_abs = -tau_t, c_bs = -c_b: the same floats
+_RHS_LOSS_SPLIT = """\
+loss = tau_abs * sv * ({c_a} + c_bs * sv)
+"""
+_LOSS_SPLIT = """\
+tau_t = F_L * {inv_c}
+if tau_t >= 0.0:
+    tau_abs = tau_t
+    c_bs = {c_b}
+else:
+    tau_abs = -tau_t
+    c_bs = {m_c_b}
 """
 _RHS_RIGID_OUT = """\
 {dvm} = tau_net * {inv_I}
@@ -144,6 +162,11 @@ def _rhs_values(P: EmlaParameters) -> dict:
     return {k: float(v) for k, v in values.items()}
 
 
+def _load_constant(P: EmlaParameters) -> bool:
+    """The screw force is the load F_L alone, constant over a step (rigid, k_env = 0)."""
+    return not P.compliance and not P.k_env
+
+
 def _rhs_constants(P: EmlaParameters) -> dict:
     """``_rhs_values`` as parenthesized exact literals: "-0.5" stays one operand in any
     expression, and repr round-trips every float."""
@@ -151,11 +174,12 @@ def _rhs_constants(P: EmlaParameters) -> dict:
 
 
 def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
-                **names: str) -> str:
+                loss_split: bool = False, **names: str) -> str:
     """The RHS body for one stage, ``names`` mapping the braces of the stage variables.
 
     ``same_time``: the previous stage ran at the same time, so the time-only terms (DC
-    ripple) are still in place and are not computed again.
+    ripple) are still in place and are not computed again.  ``loss_split``: the
+    screw-loss sign split of ``_LOSS_SPLIT`` is in place (``_load_constant(P)``).
     """
     compliant = P.compliance
     if P.supply_disturbance:
@@ -172,6 +196,7 @@ def _rhs_source(P: EmlaParameters, indent: str, same_time: bool = False,
         core = _RHS_CORE
         F_t = "(F_L + {k_env} * {xm})" if P.k_env else "F_L"
         out = _RHS_RIGID_OUT
+    core = core.replace("{loss}", _RHS_LOSS_SPLIT if loss_split else _RHS_LOSS)
     text = ((_RHS_HARMONICS if P.flux_harmonics else _RHS_NO_HARMONICS) + _RHS_ID + supply
             + core + out)
     const = _rhs_constants(P)
@@ -223,9 +248,18 @@ def _make_rigid_advance(P: EmlaParameters):
     if P.compliance:
         raise ValueError("the inlined RK4 step is for the rigid model")
 
+    split = _load_constant(P)
+
     def stage(k, t, iq, lam, xm, vm, indent="        "):
-        return _rhs_source(P, indent, same_time=(k == 3), t=t, iq=iq, lam=lam, xm=xm,
-                           vm=vm, diq=f"a{k}", dlam=f"b{k}", dvm=f"d{k}")
+        return _rhs_source(P, indent, same_time=(k == 3), loss_split=split, t=t, iq=iq,
+                           lam=lam, xm=xm, vm=vm, diq=f"a{k}", dlam=f"b{k}", dvm=f"d{k}")
+
+    prologue = ""
+    if split:
+        const = _rhs_constants(P)
+        const["m_c_b"] = f"({-_rhs_values(P)['c_b']!r})"
+        prologue = "".join("    " + line + "\n"
+                           for line in _LOSS_SPLIT.format(**const).splitlines())
 
     rule = ""
     if P.supply_disturbance and P.u_deadtime > 0.0:
@@ -249,6 +283,7 @@ def _make_rigid_advance(P: EmlaParameters):
     source = (
         f"def advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max, {_MATH}):\n"
         "    t = t0\n"
+        + prologue
         + stage(1, "t", "iq", "lam", "x", "v", indent="    ")
         + rule
         + "    h = H / n\n"

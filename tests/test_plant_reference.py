@@ -208,19 +208,22 @@ def test_fast_rhs_equals_reference_model(compliance):
 
 @pytest.mark.parametrize("harmonics", [False, True])
 @pytest.mark.parametrize("supply", [False, True])
-def test_inlined_rk4_step_equals_generic_rk4_to_the_bit(harmonics, supply):
+@pytest.mark.parametrize("k_env", [0.0, 2e5])
+def test_inlined_rk4_step_equals_generic_rk4_to_the_bit(harmonics, supply, k_env):
     """The rigid plant's RK4 step with the four stages inlined (generated from the same
-    RHS text) is the generic ``rk4_steps`` over ``_make_fast_rhs``, operation for
+    RHS text; without an environment spring the screw-loss sign split done once per
+    step) is the generic ``rk4_steps`` over ``_make_fast_rhs``, operation for
     operation: the results are equal, not just close."""
-    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply)
+    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env)
     f = _make_fast_rhs(P)
     advance = _make_rigid_advance(P)
     rng = np.random.default_rng(11)
-    for _ in range(40):
+    for k in range(60):
         iq, lam, xm, vm = (rng.normal(0, 30), 0.25 + rng.normal(0, 0.02),
                            rng.uniform(0, 0.3), rng.normal(0, 0.05))
         uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
                           rng.uniform(0, 10))
+        FL = (0.0, -0.0, FL, -abs(FL))[k % 4]  # both signs of the load, and both zeros
         n = int(rng.integers(1, 7))
         for n_max in (n, 32):  # a fixed count, and the adaptive rule's
             *got, used = advance(iq, lam, xm, vm, uq, ud, FL, t0, H, n, n_max)
