@@ -586,17 +586,21 @@ class Master:
                         self._check(st, p, "fmi2GetReal", t + h)
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
-        except (FmuCallError, KeyboardInterrupt) as exc:
+        except (Exception, KeyboardInterrupt) as exc:
             wall = _time.perf_counter() - t_wall
             n_rows = len(rows) // row_bytes
+            if isinstance(exc, FmuCallError):
+                why = str(exc)
+            elif isinstance(exc, KeyboardInterrupt):
+                why = f"interrupted at t={t:.3f} s; {n_rows} rows kept"
+            else:  # a Python error out of the loop (a progress callback, an FMU call)
+                why = f"run stopped at t={t:.6f} s by {type(exc).__name__}: {exc}"
             rec = self._recording(_rows_array(rows, n_rows, width), n_steps, k, wall,
-                                  aborted=str(exc) or "interrupted")
+                                  aborted=why)
             if output is not None:
                 rec.save(Path(output), formats)
-            if isinstance(exc, KeyboardInterrupt):
-                raise SimulationAborted(f"interrupted at t={t:.3f} s; {n_rows} rows kept",
-                                        rec) from None
-            raise SimulationAborted(str(exc), rec) from None
+            raise SimulationAborted(why, rec) from (
+                None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc)
         wall = _time.perf_counter() - t_wall
         rec = self._recording(_rows_array(rows, len(rows) // row_bytes, width), n_steps,
                               n_steps, wall)

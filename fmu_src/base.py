@@ -124,6 +124,8 @@ class CoreSlave(Fmi2Slave):
       _build()            -> core object from the parameter attributes (raise ValueError)
       _step(t_end)        advance the core over [t_k, t_k + FIXED_STEP] with the inputs
       _publish()          copy the core's outputs into the output attributes
+      _step_and_publish(t_end)  what doStep runs: _step then _publish; a subclass may
+                          fuse the two on its hot path (same result, fewer calls)
       _core_snapshot()    JSON-encodable state of the core (default: core.get_snapshot())
       _core_restore(s)    inverse (default: core.set_snapshot(from_json(s)))
       _output_getters()   {name: callable} for outputs that are computed on read

@@ -256,6 +256,21 @@ def test_ctrl_c_keeps_results(fmu_dir, tmp_path):
     assert len(Recording.load(tmp_path / "ctrlc.npz")) == 200
 
 
+def test_python_error_mid_run_keeps_results(fmu_dir, tmp_path):
+    """Any Python exception out of the loop (here a failing progress callback) stops the
+    run with its type, message and time, and keeps the rows recorded so far."""
+    def broken(k, n):
+        if k >= 300:
+            raise RuntimeError("display gone")
+
+    with Master(_system(fmu_dir)) as m, pytest.raises(SimulationAborted) as ei:
+        m.run(1.0, progress=broken, progress_every=100, output=tmp_path / "err")
+    assert "RuntimeError: display gone" in str(ei.value) and "t=0.299000" in str(ei.value)
+    assert isinstance(ei.value.__cause__, RuntimeError)
+    assert len(ei.value.result) == 300
+    assert len(Recording.load(tmp_path / "err.npz")) == 300
+
+
 def test_archive_entries_that_escape_are_refused(tmp_path):
     evil = tmp_path / "evil.fmu"
     with zipfile.ZipFile(evil, "w") as z:
