@@ -496,6 +496,8 @@ class FeedthroughSlave(CoreSlave):
                              if v.name in self.READERS and v.type == "Integer"}
         self._readers = {name: self._reader(spec, name in self._int_outputs)
                          for name, spec in self.READERS.items()}
+        self._int_plans = {}  # tuple of value references -> reader (or None: generic)
+        self._last_get_int = (None, None)
         super().__init__(**kwargs)
 
     @staticmethod
@@ -545,6 +547,43 @@ class FeedthroughSlave(CoreSlave):
             core = self._core
             if core is None or self._out_nan:
                 return [float(g()) for g in generic]
+            return read(core)
+
+        return plan
+
+    def get_integer(self, vrs):
+        """The Integer outputs (event counters) through a cached plan, as ``get_real``:
+        evaluate if the inputs changed, then read them from the core."""
+        if self._phase == _PHASE_STEPPING:
+            last = self._last_get_int
+            if vrs == last[0]:
+                return last[1]()
+            key = tuple(vrs)
+            plan = self._int_plans.get(key, _NO_PLAN)
+            if plan is _NO_PLAN:
+                plan = self._get_int_plan(key)
+                if len(self._int_plans) < _MAX_PLANS:
+                    self._int_plans[key] = plan
+            if plan is not None:
+                self._last_get_int = (list(key), plan)
+                return plan()
+        return super().get_integer(vrs)
+
+    def _get_int_plan(self, key):
+        """Reader of the Integer outputs ``key`` in Stepping Mode, or None (generic)."""
+        names = {vr: v.name for vr, v in self.vars.items()}
+        wanted = [names.get(vr) for vr in key]
+        if not key or any(n not in self._int_outputs for n in wanted):
+            return None
+        read = _reader([f"int({self._expr(self.READERS[n])})" for n in wanted])
+        generic = [self._output_getter(n) for n in wanted]
+
+        def plan():
+            if self._out_ver != self._in_ver:
+                self._evaluate()
+            core = self._core
+            if core is None:
+                return [int(g()) for g in generic]
             return read(core)
 
         return plan

@@ -536,12 +536,16 @@ def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(unzipp
         inst.fmu.setReal([vr[n] for n in keys], list(decoy))
         inst.fmu.getReal([vr["u_q"], vr["u_d"]])   # tentative step for the decoy
         inst.fmu.setReal([vr[n] for n in keys], list(u))
+        if controller == "drs-blf":  # the Integer output read first: it evaluates too
+            events = inst.fmu.getInteger([vr["constraint_events"]])
         many = inst.fmu.getReal([vr[n] for n in real_names])
         mixed = inst.fmu.getReal([vr["u_d"], vr["x"], vr["u_q"], vr["x_ref"]])
         core.step(*u)
         want = dict(zip(names, out(core), strict=True))
         assert many == [want[n] for n in real_names]
         assert mixed == [want["u_d"], u[2], want["u_q"], u[0]]
+        if controller == "drs-blf":
+            assert events == [core.constraint_events]
         assert inst.get(*names) == list(want.values())
         inst.step(k * H)
     inst.close()
