@@ -26,6 +26,8 @@ MIN_SUBSTEPS_RIGID = 2
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
 _TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
+# voltage commands are scaled down to this magnitude first (EmlaPlant.step) [V]
+U_COMMAND_MAX = 1.0e150
 NOISE_BLOCK = 128  # standard normals drawn ahead per noise stream (_NormalStream)
 # largest advance of the highest flux-harmonic phase per RK4 sub-step [rad]; at rated
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
@@ -494,12 +496,22 @@ class EmlaPlant:
 
     # --- stepping ---------------------------------------------------------
     def step(self, u_q: float, u_d: float, F_L: float) -> None:
-        """Advance one step with voltages ``u_q``, ``u_d`` [V] and load ``F_L`` [N] held."""
+        """Advance one step with voltages ``u_q``, ``u_d`` [V] and load ``F_L`` [N] held.
+
+        A voltage command beyond ``U_COMMAND_MAX`` is scaled down to that magnitude, its
+        direction kept: the inverter limits it to U_dc/sqrt(3) anyway, and |u|^2 of
+        such a command would overflow.
+        """
         if not isfinite(u_q + u_d + F_L):  # a NaN or inf among them (or a huge sum)
             for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L)):
                 if not isfinite(val):
                     raise ValueError(f"plant input {name}={val!r} is not finite at "
                                      f"t={self.t:.6f} s")
+        if not (-U_COMMAND_MAX <= u_q <= U_COMMAND_MAX
+                and -U_COMMAND_MAX <= u_d <= U_COMMAND_MAX):
+            k = U_COMMAND_MAX / max(abs(u_q), abs(u_d))
+            u_q *= k
+            u_d *= k
         sig = self._u_sig
         if sig:
             # = u + rng.gauss(0.0, sig) for u_q then u_d, bit for bit (_NormalStream)

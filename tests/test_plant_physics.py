@@ -273,9 +273,21 @@ def test_rigid_step_sensors_equal_the_general_sampling():
 
 def test_plant_accepts_huge_finite_inputs():
     """The finite check's fast path sums the inputs; a sum that overflows is not an
-    error when every input is finite (the voltage limit then applies)."""
+    error when every input is finite (the voltage limit then applies).  Bad input:
+    a command of 1e200 V gets the inverter's limit voltage, not zero."""
     plant = EmlaPlant()
     plant.step(1.5e308, 1.5e308, 0.0)
     assert all(math.isfinite(v) for v in plant.y)
+    # any command beyond the inverter gives the limit voltage in its direction: the
+    # same motion for 1e6 V and 1e200 V (|u|^2 of the latter would overflow to inf)
+    runs = []
+    for u in (1e6, 1e200, 1.7e308):
+        p = EmlaPlant()
+        for _ in range(50):
+            p.step(u, 0.0, 0.0)
+        runs.append(p.y)
+    assert runs[0][0] > 10.0  # the current built up
+    for y in runs[1:]:
+        assert y == pytest.approx(runs[0], rel=1e-4)
     with pytest.raises(ValueError, match="plant input u_d=nan"):
         plant.step(1.5e308, float("nan"), 0.0)
