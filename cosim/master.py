@@ -150,7 +150,13 @@ def _schedule_values(schedule, n_steps: int, h: float) -> array.array:
     """
     times = np.arange(n_steps, dtype=np.float64) * h
     if not isinstance(schedule, LoadProfile):
-        return array.array("d", (float(schedule(t)) for t in times.tolist()))
+        values = array.array("d")
+        for t in times.tolist():
+            try:
+                values.append(float(schedule(t)))
+            except Exception as exc:
+                raise ValueError(f"schedule(t={t!r}) raised {exc!r}") from exc
+        return values
     ts = np.array([p[0] for p in schedule.points], dtype=np.float64)
     Fs = np.array([p[1] for p in schedule.points], dtype=np.float64)
     if len(ts) == 1:
@@ -504,8 +510,14 @@ class Master:
         c_inj = col
         # the injected values of every step, computed before the loop (the same floats as
         # schedule(t_k) calls, see _schedule_values)
-        inj = tuple((c_inj + m, _schedule_values(inj.schedule, n_steps, h))
-                    for m, inj in enumerate(injections))
+        inj = []
+        for m, injection in enumerate(injections):
+            try:
+                inj.append((c_inj + m, _schedule_values(injection.schedule, n_steps, h)))
+            except Exception as exc:
+                raise SystemError_(f"injection into {injection.component}."
+                                   f"{injection.variable}: {exc}; no step was taken") from exc
+        inj = tuple(inj)
         # Everything the hot loop needs, as tuples of ctypes objects built once; the FMI
         # functions are the argtypes-free ``bare`` ones, so every
         # argument must be a ctypes object of the C type (handle, size_t, double).

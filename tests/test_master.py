@@ -121,6 +121,25 @@ def test_precomputed_load_values_equal_schedule_calls_to_the_bit(schedule):
         assert list(_schedule_values(other, n, h)) == [other(k * h) for k in range(n)]
 
 
+def test_failing_or_non_numeric_schedule_is_refused_before_any_step(fmu_dir):
+    """Schedules are evaluated before the loop: one that raises (or returns no number)
+    stops the run before its first step, naming the injection and the time."""
+    from cosim.system import SystemError_
+
+    def boom(t):
+        if t >= 0.0125:
+            raise ZeroDivisionError("bad table")
+        return 0.0
+
+    for sched, what in ((boom, r"schedule\(t=0\.013\d*\) raised ZeroDivisionError"),
+                        (lambda t: None, r"schedule\(t=0\.0\) raised TypeError")):
+        sysd = _system(fmu_dir)
+        sysd.injections[0] = type(sysd.injections[0])("plant", "F_L", sched)
+        with Master(sysd) as m, pytest.raises(SystemError_, match="injection into "
+                                                                  "plant.F_L: " + what):
+            m.run(0.1)
+
+
 def test_pythonfmu_fmus_are_called_holding_the_gil(fmu_dir, tmp_path):
     """A pythonfmu FMU (resources/slavemodule.txt) gets its hot-loop functions through
     ctypes.PyDLL; any other FMU through ctypes.CDLL (the GIL released for the call)."""
