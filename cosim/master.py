@@ -133,7 +133,6 @@ def _unit_of(var) -> str | None:
     return unit
 
 
-
 def _rows_array(rows: bytearray, n_rows: int, width: int) -> np.ndarray:
     """The first ``n_rows`` complete rows of the record buffer, as an owned array."""
     return np.frombuffer(rows, dtype=np.float64, count=n_rows * width).reshape(
@@ -145,7 +144,7 @@ def _schedule_values(schedule, n_steps: int, h: float) -> array.array:
 
     A ``LoadProfile`` (piecewise linear) is evaluated with numpy, operation for operation
     as ``LoadProfile.__call__`` does (held ends, F0 + (F1 - F0) (t - t0) / (t1 - t0) in
-    between), so the values are equal to the last bit (tests/test_cosim.py); any other
+    between), so the values are equal to the last bit (tests/test_master.py); any other
     schedule is called at every t_k.
     """
     times = np.arange(n_steps, dtype=np.float64) * h

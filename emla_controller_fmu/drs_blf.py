@@ -112,12 +112,6 @@ def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:
     return (phi_edge if e > 0.0 else -phi_edge), (e >= rho or e <= -rho)
 
 
-def _barrier_constants(rho: float, margin: float) -> tuple[float, float, float, float]:
-    """(rho, lim, rho^2, phi_edge) as ``barrier_phi`` forms them."""
-    lim = (1.0 - margin) * rho
-    return rho, lim, rho * rho, lim / (rho * rho - lim * lim)
-
-
 class DrsBlfController:
     """Discrete-time DRS-BLF.  ``step`` returns (u_q, u_d); outputs stay as attributes.
 
@@ -134,14 +128,6 @@ class DrsBlfController:
                         for j in (1, 2, 3, 4))
         self._g = tuple((1.0 - self._a[j - 1]) * getattr(P, f"zeta_{j}")
                         / (2.0 * getattr(P, f"kappa_{j}")) for j in (1, 2, 3, 4))
-        # per subsystem j, for the barrier of ``barrier_phi`` (inlined in ``step``, the same
-        # operations): rho_j, the hold limit (1 - margin) rho_j, rho_j^2, the held phi
-        self._barrier = tuple(_barrier_constants(rho, P.barrier_margin)
-                              for rho in (P.rho_1, P.rho_2, P.rho_3, P.rho_4))
-        self._gains = (P.epsilon_1, P.zeta_1, P.epsilon_2, P.zeta_2, P.epsilon_3, P.zeta_3,
-                       P.epsilon_4, P.zeta_4)
-        self._limits = (P.tau_min, P.tau_max, P.k_tau, P.u_q_min, P.u_q_max, P.u_d_min,
-                        P.u_d_max)
         self.reset()
 
     def reset(self) -> None:
@@ -163,44 +149,29 @@ class DrsBlfController:
              i_d: float) -> tuple[float, float]:
         if not isfinite(x_ref + v_ref + x + v + i_q + i_d):  # a NaN/inf (or a huge sum)
             check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
+        P = self.params
+        m = P.barrier_margin
         th = self.theta
-        (rho1, lim1, rr1, edge1), (rho2, lim2, rr2, edge2), (rho3, lim3, rr3, edge3), \
-            (rho4, lim4, rr4, edge4) = self._barrier
-        eps1, zeta1, eps2, zeta2, eps3, zeta3, eps4, zeta4 = self._gains
-        tau_min, tau_max, k_tau, uq_min, uq_max, ud_min, ud_max = self._limits
-        # the barriers are barrier_phi(e_j, rho_j, margin), written out
         # subsystem 1: position -> virtual velocity command
         e1 = x - x_ref
-        if -lim1 < e1 < lim1:
-            phi1, viol1 = e1 / (rr1 - e1 * e1), False
-        else:
-            phi1, viol1 = (edge1 if e1 > 0.0 else -edge1), (e1 >= rho1 or e1 <= -rho1)
-        u1 = -0.5 * (eps1 * e1 + zeta1 * th[0] * phi1)
+        phi1, viol1 = barrier_phi(e1, P.rho_1, m)
+        u1 = -0.5 * (P.epsilon_1 * e1 + P.zeta_1 * th[0] * phi1)
         # subsystem 2: velocity -> torque command
         e2 = (v - v_ref) - u1
-        if -lim2 < e2 < lim2:
-            phi2, viol2 = e2 / (rr2 - e2 * e2), False
-        else:
-            phi2, viol2 = (edge2 if e2 > 0.0 else -edge2), (e2 >= rho2 or e2 <= -rho2)
-        u2 = -0.5 * (eps2 * e2 + zeta2 * th[1] * phi2)
-        tau = tau_max if u2 > tau_max else tau_min if u2 < tau_min else u2
-        iq_ref = tau / k_tau
+        phi2, viol2 = barrier_phi(e2, P.rho_2, m)
+        u2 = -0.5 * (P.epsilon_2 * e2 + P.zeta_2 * th[1] * phi2)
+        tau = P.tau_max if u2 > P.tau_max else P.tau_min if u2 < P.tau_min else u2
+        iq_ref = tau / P.k_tau
         # subsystem 3: q current -> q voltage
         e3 = i_q - iq_ref
-        if -lim3 < e3 < lim3:
-            phi3, viol3 = e3 / (rr3 - e3 * e3), False
-        else:
-            phi3, viol3 = (edge3 if e3 > 0.0 else -edge3), (e3 >= rho3 or e3 <= -rho3)
-        u3 = -0.5 * (eps3 * e3 + zeta3 * th[2] * phi3)
-        uq = uq_max if u3 > uq_max else uq_min if u3 < uq_min else u3
+        phi3, viol3 = barrier_phi(e3, P.rho_3, m)
+        u3 = -0.5 * (P.epsilon_3 * e3 + P.zeta_3 * th[2] * phi3)
+        uq = P.u_q_max if u3 > P.u_q_max else P.u_q_min if u3 < P.u_q_min else u3
         # subsystem 4: d current (i_d* = 0) -> d voltage
         e4 = i_d
-        if -lim4 < e4 < lim4:
-            phi4, viol4 = e4 / (rr4 - e4 * e4), False
-        else:
-            phi4, viol4 = (edge4 if e4 > 0.0 else -edge4), (e4 >= rho4 or e4 <= -rho4)
-        u4 = -0.5 * (eps4 * e4 + zeta4 * th[3] * phi4)
-        ud = ud_max if u4 > ud_max else ud_min if u4 < ud_min else u4
+        phi4, viol4 = barrier_phi(e4, P.rho_4, m)
+        u4 = -0.5 * (P.epsilon_4 * e4 + P.zeta_4 * th[3] * phi4)
+        ud = P.u_d_max if u4 > P.u_d_max else P.u_d_min if u4 < P.u_d_min else u4
         # adaptation laws, exact over the step
         a = self._a
         g = self._g

@@ -124,8 +124,6 @@ class CoreSlave(Fmi2Slave):
       _build()            -> core object from the parameter attributes (raise ValueError)
       _step(t_end)        advance the core over [t_k, t_k + FIXED_STEP] with the inputs
       _publish()          copy the core's outputs into the output attributes
-      _step_and_publish(t_end)  what doStep runs: _step then _publish; a subclass may
-                          fuse the two on its hot path (same result, fewer calls)
       _core_snapshot()    JSON-encodable state of the core (default: core.get_snapshot())
       _core_restore(s)    inverse (default: core.set_snapshot(from_json(s)))
       _output_getters()   {name: callable} for outputs that are computed on read
@@ -259,13 +257,6 @@ class CoreSlave(Fmi2Slave):
 
     def _publish(self) -> None:
         pass
-
-    def _step_and_publish(self, t_end: float) -> None:
-        """``_step(t_end)`` then ``_publish()`` (at time t_end): what ``do_step`` runs.
-        Subclasses may fuse the two for speed; the result must be the same."""
-        self._step(t_end)
-        if self._publishes:
-            self._publish()
 
     def _core_snapshot(self):
         return to_json(self._core.get_snapshot())
@@ -401,9 +392,11 @@ class CoreSlave(Fmi2Slave):
                     what = ", ".join(f"{n}={v!r}" for n, v in bad)
                     return self._fail(f"non-finite input {what} at t={current_time!r}")
                 self._check_inputs = False
-            self._step_and_publish(self._start_time + n * FIXED_STEP)
+            self._step(self._start_time + n * FIXED_STEP)
             self._n = n
             self._t_next = current_time + step_size
+            if self._publishes:
+                self._publish()
             return True
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             return self._fail(
@@ -496,8 +489,6 @@ class FeedthroughSlave(CoreSlave):
                              if v.name in self.READERS and v.type == "Integer"}
         self._readers = {name: self._reader(spec, name in self._int_outputs)
                          for name, spec in self.READERS.items()}
-        self._int_plans = {}  # tuple of value references -> reader (or None: generic)
-        self._last_get_int = (None, None)
         super().__init__(**kwargs)
 
     @staticmethod
@@ -551,43 +542,6 @@ class FeedthroughSlave(CoreSlave):
 
         return plan
 
-    def get_integer(self, vrs):
-        """The Integer outputs (event counters) through a cached plan, as ``get_real``:
-        evaluate if the inputs changed, then read them from the core."""
-        if self._phase == _PHASE_STEPPING:
-            last = self._last_get_int
-            if vrs == last[0]:
-                return last[1]()
-            key = tuple(vrs)
-            plan = self._int_plans.get(key, _NO_PLAN)
-            if plan is _NO_PLAN:
-                plan = self._get_int_plan(key)
-                if len(self._int_plans) < _MAX_PLANS:
-                    self._int_plans[key] = plan
-            if plan is not None:
-                self._last_get_int = (list(key), plan)
-                return plan()
-        return super().get_integer(vrs)
-
-    def _get_int_plan(self, key):
-        """Reader of the Integer outputs ``key`` in Stepping Mode, or None (generic)."""
-        names = {vr: v.name for vr, v in self.vars.items()}
-        wanted = [names.get(vr) for vr in key]
-        if not key or any(n not in self._int_outputs for n in wanted):
-            return None
-        read = _reader([f"int({self._expr(self.READERS[n])})" for n in wanted])
-        generic = [self._output_getter(n) for n in wanted]
-
-        def plan():
-            if self._out_ver != self._in_ver:
-                self._evaluate()
-            core = self._core
-            if core is None:
-                return [int(g()) for g in generic]
-            return read(core)
-
-        return plan
-
     def _core_changed(self) -> None:
         self._pre = None
         self._out_ver = None
@@ -625,8 +579,6 @@ class FeedthroughSlave(CoreSlave):
             raise RuntimeError("the command for the current inputs could not be evaluated")
         self._pre = None  # commit: the core now holds the state at t_end
         self._out_ver = None
-
-    _step_and_publish = _step  # no _publish: the outputs are read from the core
 
     def _core_snapshot(self):
         core = self._core

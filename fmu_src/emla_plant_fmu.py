@@ -225,10 +225,6 @@ class EmlaPlant(CoreSlave):
     def _step(self, t_end):
         self._core.step(self.u_q, self.u_d, self.F_L)
 
-    def _step_and_publish(self, t_end):  # _step then _publish, one call fewer
-        self._core.step(self.u_q, self.u_d, self.F_L)
-        self._publish()
-
     def _publish(self):
         core = self._core
         self.x = core.x

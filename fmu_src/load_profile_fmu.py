@@ -64,9 +64,6 @@ class LoadProfile(CoreSlave):
     def _publish(self):
         self.F_L = self._core(self._time())
 
-    def _step_and_publish(self, t_end):
-        self.F_L = self._core(t_end)
-
     def _core_snapshot(self):
         return []
 

@@ -82,9 +82,6 @@ class QuinticTrajectory(CoreSlave):
     def _publish(self):
         self.x_ref, self.v_ref, self.a_ref = self._core.evaluate(self._time())
 
-    def _step_and_publish(self, t_end):
-        self.x_ref, self.v_ref, self.a_ref = self._core.evaluate(t_end)
-
     def _core_snapshot(self):
         return []
 

@@ -359,8 +359,8 @@ class _NormalStream:
     ``NOISE_BLOCK`` (``_standard_normals``) and handed out in order: the values are those
     of one ``rng.gauss`` call each, in the same sequence, at a fraction of the cost.
 
-    ``values``/``pos``: the block and the next unread index (the plant reads them
-    inline); ``state()``/``restore()``: the generator's state and the unread values.
+    ``reserve(k)``: where the next ``k`` values are; ``state()``/``restore()``: the
+    generator's state and the unread values.
     """
 
     __slots__ = ("rng", "values", "pos")
@@ -370,21 +370,16 @@ class _NormalStream:
         self.values: list = []
         self.pos = 0
 
-    def refill(self, k: int) -> list:
-        """A new block starting with the unread values (at least ``k`` of them); pos 0."""
-        values = self.values[self.pos:]
-        values += _standard_normals(self.rng, max(k, NOISE_BLOCK) - len(values))
-        self.values = values
-        self.pos = 0
-        return values
-
-    def take(self, k: int) -> list:
-        """The next ``k`` values."""
-        if self.pos + k > len(self.values):
-            self.refill(k)
+    def reserve(self, k: int) -> tuple[list, int]:
+        """(values, i): the next ``k`` values are values[i:i + k] (read, not copied)."""
         i = self.pos
+        if i + k > len(self.values):  # a new block, starting with the unread values
+            values = self.values[i:]
+            values += _standard_normals(self.rng, max(k, NOISE_BLOCK) - len(values))
+            self.values = values
+            i = 0
         self.pos = i + k
-        return self.values[i:i + k]
+        return self.values, i
 
     def state(self) -> tuple:
         return self.rng.getstate(), tuple(self.values[self.pos:])
@@ -487,7 +482,6 @@ class EmlaPlant:
         seed = P.seed
         self._noise_u = _NormalStream(f"emla:{seed}:inverter")
         self._noise_m = _NormalStream(f"emla:{seed}:sensors")
-        self._flux_x = None
         self._sample()
 
     @property
@@ -515,13 +509,7 @@ class EmlaPlant:
         sig = self._u_sig
         if sig:
             # = u + rng.gauss(0.0, sig) for u_q then u_d, bit for bit (_NormalStream)
-            noise = self._noise_u
-            i = noise.pos
-            z = noise.values
-            if i + 2 > len(z):
-                z = noise.refill(2)
-                i = 0
-            noise.pos = i + 2
+            z, i = self._noise_u.reserve(2)
             u_q = u_q + (0.0 + z[i] * sig)
             u_d = u_d + (0.0 + z[i + 1] * sig)
         if self._compliant:
@@ -530,11 +518,8 @@ class EmlaPlant:
         iq, id_, x, v = self.y
         n = n_max = self.substeps
         if n is None:  # adaptive: the flux-ripple rule here, the dead-time rule in advance
+            n = self.substeps_for(v)
             n_max = MAX_SUBSTEPS
-            n = self._n_min
-            need = abs(v) * self._phase_rate
-            if need > n:
-                n = MAX_SUBSTEPS if need >= MAX_SUBSTEPS else int(need) + 1
         # currents -> flux-linkage form (exact change of variables)
         if self._flux_x != x:
             self._flux_x = x
@@ -545,39 +530,10 @@ class EmlaPlant:
         self.last_substeps = n
         self._flux_x = x
         self._flux = flux = self._flux_fn(x)
-        psi_t, psi_hp = flux
-        id_ = (lam - psi_t) / self._Ld
+        id_ = (lam - flux[0]) / self._Ld
         self.y = [iq, id_, x, v]
         self.n += 1
-        # the sensors (as _sample, inlined for the rigid model)
-        self.x_true = x
-        self.v_true = v
-        self.omega_m = self._c_RL * v
-        self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
-        xm = x
-        if self._m_noise:
-            # rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in this order
-            noise = self._noise_m
-            i = noise.pos
-            z = noise.values
-            if i + 4 > len(z):
-                z = noise.refill(4)
-                i = 0
-            if self._x_sig > 0.0:
-                xm = x + (0.0 + z[i] * self._x_sig)
-                i += 1
-            v = v + (0.0 + z[i] * self._v_sig)
-            iq = iq + (0.0 + z[i + 1] * self._i_sig)
-            id_ = id_ + (0.0 + z[i + 2] * self._i_sig)
-            noise.pos = i + 3
-        if self._quantize:
-            q = self._xq
-            k = floor(xm / q + 0.5)
-            xm = (0 if k < 0 else self._kmax if k > self._kmax else k) * q
-        self.x = xm
-        self.v = v
-        self.i_q = iq
-        self.i_d = id_
+        self._sensors(x, v, v, iq, id_, flux)
 
     def _step_compliant(self, u_q: float, u_d: float, F_L: float) -> None:
         """``step`` of the compliant model, after the input noise."""
@@ -617,33 +573,35 @@ class EmlaPlant:
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
         """The sensor outputs of the current state (after reset, restore and compliant
-        steps; the rigid step does the same inline)."""
+        steps; the rigid step calls ``_sensors`` with the values it has at hand)."""
         y = self.y
-        iq, id_ = y[0], y[1]
-        vm = y[3]
-        if self._compliant:
-            x, v = y[4], y[5]
-        else:
-            x, v = y[2], vm
-        self.x_true = x
-        self.v_true = v
-        self.omega_m = self._c_RL * vm
         if self._flux_x != y[2]:
             self._flux_x = y[2]
             self._flux = self._flux_fn(y[2])
-        psi_t, psi_hp = self._flux
+        x, v = (y[4], y[5]) if self._compliant else (y[2], y[3])
+        self._sensors(x, v, y[3], y[0], y[1], self._flux)
+
+    def _sensors(self, x: float, v: float, vm: float, iq: float, id_: float,
+                 flux: tuple) -> None:
+        """Sensor outputs from rod position and speed x, v, motor-side speed vm, the
+        currents and the flux terms (psi_t, psi_hp) at the motor-implied position."""
+        psi_t, psi_hp = flux
+        self.x_true = x
+        self.v_true = v
+        self.omega_m = self._c_RL * vm
         self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
         xm = x
         if self._m_noise:
-            # the draws of rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in one call
+            # = rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in this order
             if self._x_sig > 0.0:
-                zx, zv, zq, zd = self._noise_m.take(4)
-                xm = x + (0.0 + zx * self._x_sig)
+                z, i = self._noise_m.reserve(4)
+                xm = x + (0.0 + z[i] * self._x_sig)
+                i += 1
             else:
-                zv, zq, zd = self._noise_m.take(3)
-            vm = vm + (0.0 + zv * self._v_sig)
-            iq = iq + (0.0 + zq * self._i_sig)
-            id_ = id_ + (0.0 + zd * self._i_sig)
+                z, i = self._noise_m.reserve(3)
+            vm = vm + (0.0 + z[i] * self._v_sig)
+            iq = iq + (0.0 + z[i + 1] * self._i_sig)
+            id_ = id_ + (0.0 + z[i + 2] * self._i_sig)
         if self._quantize:
             q = self._xq
             k = floor(xm / q + 0.5)
@@ -667,7 +625,6 @@ class EmlaPlant:
         self.n = int(n)
         self._noise_u.restore(su)
         self._noise_m.restore(sm)
-        self._flux_x = None
         (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
          self.tau_m, self.omega_m) = outs
 
