@@ -471,13 +471,11 @@ def cross_check_model_dir(out_dir, model: str) -> Path:
 
 
 def closed_loop_record(controller: str, n_steps: int) -> dict[str, list[float]]:
-    """Signals at t_k = k * FIXED_STEP, k = 0..n_steps, of a direct closed loop.
-
-    Same Gauss-Seidel order as cosim/direct_loop.py: at t_k the reference and the plant
-    outputs at t_k go into the controller, the plant then integrates [t_k, t_k+1] with
-    the command and the load at t_k.  Default parameters of every core (= the FMUs'
-    start values).
+    """Signals at t_k = k * FIXED_STEP, k = 0..n_steps, of the direct closed loop
+    (``cosim.direct_loop.run_direct``, its default timing: the drive's one-sample
+    computation delay).  Default parameters of every core (= the FMUs' start values).
     """
+    from cosim.direct_loop import run_direct
     from emla_controller_fmu import (
         DrsBlfController,
         DrsBlfParameters,
@@ -496,21 +494,10 @@ def closed_loop_record(controller: str, n_steps: int) -> dict[str, list[float]]:
     else:
         raise ValueError(f"controller={controller!r}: expected 'drs-blf' or 'pid'")
     traj = QuinticTrajectory(parse_waypoints(XC_WAYPOINTS))
-    load = LoadProfile(XC_LOAD)
     plant = EmlaPlant(EmlaParameters(), step_size=FIXED_STEP, x0=0.05, F_L0=0.0)
+    r = run_direct(traj, ctrl, plant, LoadProfile(XC_LOAD), (n_steps + 1) * FIXED_STEP)
     names = ("time", "x_ref", "v_ref", "x", "v", "i_q", "i_d", "u_q", "u_d", "F_L")
-    rec: dict[str, list[float]] = {n: [] for n in names}
-    for k in range(n_steps + 1):
-        t = k * FIXED_STEP
-        x_ref, v_ref, _ = traj.evaluate(t)
-        meas = (plant.x, plant.v, plant.i_q, plant.i_d)
-        u_q, u_d = ctrl.step(x_ref, v_ref, *meas)
-        F_L = load(t)
-        for name, value in zip(names, (t, x_ref, v_ref, *meas, u_q, u_d, F_L), strict=True):
-            rec[name].append(value)
-        if k < n_steps:
-            plant.step(u_q, u_d, F_L)
-    return rec
+    return {n: r["t" if n == "time" else n].tolist() for n in names}
 
 
 def _fmt(value) -> str:

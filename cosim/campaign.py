@@ -65,6 +65,7 @@ class CampaignSpec:
     controller: str
     fmu_dir: str
     controller_parameters: tuple = ()
+    algorithm: str | None = None   # None: the scenario's
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
@@ -91,7 +92,8 @@ def _master_for(spec: CampaignSpec):
                              controller_parameters=cp,
                              trajectory_parameters={"waypoints": scn.waypoint_text()},
                              load_fmu=True, load_parameters={"profile": "0:0"},
-                             step_size=scn.step_size)
+                             step_size=scn.step_size,
+                             algorithm=spec.algorithm or scn.algorithm)
         return Master(system, record=record_channels(spec.controller)), scn, cp
 
     return worker_cache.cached(spec.key(), build)
@@ -119,7 +121,8 @@ def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
 
 
 def run_campaign(scenario, fmu_dir, *, controllers=("drs-blf", "pid"), samples: int = 60,
-                 seed: int = 7, workers: int = 1, scheduler=None, parameters=None) -> dict:
+                 seed: int = 7, workers: int = 1, scheduler=None, parameters=None,
+                 algorithm: str | None = None) -> dict:
     """{controller: [metrics per sample]} and the drawn samples under 'samples'."""
     draws = draw_samples(samples, seed)
     out = {"samples": draws}
@@ -127,7 +130,8 @@ def run_campaign(scenario, fmu_dir, *, controllers=("drs-blf", "pid"), samples: 
         with Executor(workers=workers, scheduler=scheduler) as ex:
             for c in controllers:
                 cp = tuple(sorted(((parameters or {}).get(c) or {}).items()))
-                spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp)
+                spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp,
+                                    algorithm)
                 out[c] = ex.map(partial(evaluate_sample, spec), draws)
     finally:
         worker_cache.close_all()

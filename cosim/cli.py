@@ -39,9 +39,11 @@ def cmd_run(args) -> int:
 
     scn = load_scenario(args.scenario or _default_scenario())
     _apply_gain_files(scn, args.gains)
+    _apply_algorithm(scn, args.algorithm)
     fmu_dir = ensure_fmus(args.fmu_dir)
     controllers = scn.controllers if args.controller == "both" else [args.controller]
-    print(f"scenario {scn.name}: {scn.description or scn.path}", flush=True)
+    print(f"scenario {scn.name}: {scn.description or scn.path} [{scn.algorithm}]",
+          flush=True)
     results = run_scenario(scn, fmu_dir, args.out, controllers=controllers,
                            progress=not args.quiet,
                            formats=("npz", "csv") if args.csv else ("npz",))
@@ -56,6 +58,12 @@ def cmd_run(args) -> int:
         print("plots: " + ", ".join(str(p) for p in paths))
     print(f"recordings and metrics in {args.out}/")
     return 0
+
+
+def _apply_algorithm(scn, algorithm) -> None:
+    """--algorithm: overrides the scenario's ``algorithm`` key (docs/cosim.md, "Timing")."""
+    if algorithm is not None:
+        scn.algorithm = algorithm
 
 
 def _apply_gain_files(scn, files) -> None:
@@ -94,7 +102,7 @@ def cmd_tune(args) -> int:
                          population=args.population, generations=args.generations,
                          seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                          checkpoint=ck, resume=args.resume, progress=not args.quiet,
-                         objective=args.objective)
+                         objective=args.objective, algorithm=args.algorithm)
     cmd = "emla-cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) \
         if args.command_line is None else args.command_line
     paths = write_outputs(result, names, args.controller, out, command=cmd, seed=args.seed,
@@ -116,6 +124,7 @@ def cmd_compare(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scn = load_scenario(args.scenario or _default_scenario())
+    _apply_algorithm(scn, args.algorithm)
     tuned = {}
     for c in ("drs-blf", "pid"):
         gfile = Path(args.load) / f"{c}_gains.json" if args.load else None
@@ -128,7 +137,8 @@ def cmd_compare(args) -> int:
                              generations=args.generations, seed=args.seed,
                              workers=args.workers, scheduler=args.scheduler,
                              checkpoint=out / f"{c}_checkpoint.json", resume=args.resume,
-                             progress=not args.quiet, objective=args.objective)
+                             progress=not args.quiet, objective=args.objective,
+                             algorithm=scn.algorithm)
         write_outputs(result, names, c, out, command="emla-cosim compare", seed=args.seed,
                       scenario=str(scen_t), objective=args.objective)
         tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
@@ -156,7 +166,7 @@ def cmd_robustness(args) -> int:
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     res = run_campaign(scenario, fmu_dir, samples=args.samples, seed=args.seed,
                        workers=args.workers, scheduler=args.scheduler,
-                       parameters=scn.controller_parameters)
+                       parameters=scn.controller_parameters, algorithm=args.algorithm)
     rep = write_report(res, args.out, command="emla-cosim " + " ".join(
         shlex.quote(a) for a in sys.argv[1:]))
     print(rep["table"])
@@ -181,6 +191,7 @@ def cmd_check(args) -> int:
     n_fail = 0
     for path in args.scenarios:
         scn = load_scenario(path)
+        _apply_algorithm(scn, args.algorithm)
         results = run_scenario(scn, fmu_dir, args.out, progress=False)
         for c, (_, _figs, failed) in results.items():
             if failed:
@@ -222,6 +233,14 @@ def cmd_plot(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .system import ALGORITHMS
+
+    def algorithm_arg(p):
+        p.add_argument("--algorithm", choices=ALGORITHMS, default=None,
+                       help="master algorithm: jacobi (the drive's one-sample computation "
+                            "delay, what every FMI host does) or gauss-seidel (zero delay); "
+                            "default: the scenario's 'algorithm' key, else jacobi")
+
     ap = argparse.ArgumentParser(prog="emla-cosim", description="DRS-BLF EMLA co-simulation")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = ap.add_subparsers(dest="command")
@@ -244,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the recordings as CSV (about 130 MB each for the paper "
                         "scenario; NPZ is always written)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    algorithm_arg(p)
     p.set_defaults(func=cmd_run)
 
     def executor_args(p):
@@ -267,6 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
     p.add_argument("-q", "--quiet", action="store_true")
+    algorithm_arg(p)
     p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("compare", help="tune both controllers with the same budget, then "
@@ -284,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
     p.add_argument("-q", "--quiet", action="store_true")
+    algorithm_arg(p)
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("robustness", help="Monte-Carlo campaign over plant uncertainty")
@@ -294,12 +316,14 @@ def build_parser() -> argparse.ArgumentParser:
     executor_args(p)
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness")
+    algorithm_arg(p)
     p.set_defaults(func=cmd_robustness)
 
     p = sub.add_parser("check", help="run scenarios and exit non-zero if a criterion fails")
     p.add_argument("scenarios", nargs="+", type=Path)
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=None, help="also save recordings here")
+    algorithm_arg(p)
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("export-ssp", help="write the closed loop as an SSP archive")

@@ -1,12 +1,17 @@
 """Direct closed loop: planner -> controller -> plant in-process, no FMI.
 
-The same Gauss-Seidel order and timing the FMU master uses (docs/cosim.md): at step k,
-t_k = k h,
+The oracle the FMU co-simulation is checked against (docs/cosim.md, "Timing"): the same
+order and timing as ``cosim.master`` for the same ``algorithm``.  At step k, t_k = k h,
   1. the trajectory is evaluated at t_k,
-  2. the controller reads the references and the plant's sensor outputs at t_k,
-  3. the plant integrates [t_k, t_k+1] with the controller's voltages and the load F_L(t_k).
-Row k of the record holds the signals at t_k (what the controller saw and commanded).
-This is the oracle the FMU co-simulation is checked against, and the fast path for tuning.
+  2. the controller reads the references and the plant's sensor outputs at t_k and
+     computes its command (advancing its own state to t_k+1),
+  3. the plant integrates [t_k, t_k+1] with the load F_L(t_k) and
+     - ``"jacobi"`` (default, the drive's timing): the command computed at t_k-1 (at
+       t_0, the command of t_0), a one-sample computation delay;
+     - ``"gauss-seidel"``: the command of t_k (zero delay, the idealisation).
+Row k of the record holds the signals at t_k; its controller channels are the outputs
+the controller holds at t_k, i.e. the command the plant integrates with from t_k (for
+Jacobi, k >= 1: the command and errors computed at t_k-1).
 """
 
 from __future__ import annotations
@@ -28,10 +33,16 @@ from plant_model import EmlaParameters, EmlaPlant
 from plant_model.load import PAPER_LOAD, LoadProfile
 
 from .errors import SimulationAborted
+from .system import DEFAULT_ALGORITHM, check_algorithm
 
 CHANNELS = (
     "t", "x_ref", "v_ref", "a_ref", "x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m",
     "omega_m", "F_L", "u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4",
+    "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "constraint_events",
+)
+#: the channels that are controller outputs (held between samples, see the module doc)
+CONTROLLER_CHANNELS = (
+    "u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4",
     "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "constraint_events",
 )
 
@@ -51,7 +62,7 @@ class LoopResult:
 
 
 def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, *,
-               record_every: int = 1) -> LoopResult:
+               record_every: int = 1, algorithm: str = DEFAULT_ALGORITHM) -> LoopResult:
     """Run the closed loop for ``duration`` seconds (``round(duration / h)`` steps)."""
     h = plant.step_size
     if not (math.isfinite(duration) and duration > 0):
@@ -61,23 +72,43 @@ def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, 
                          f"plant step_size={h!r}")
     if int(record_every) != record_every or record_every < 1:
         raise ValueError(f"record_every={record_every!r} must be a positive integer")
+    check_algorithm(algorithm)
+    jacobi = algorithm == "jacobi"
     n_steps = int(round(duration / h))
     is_blf = isinstance(controller, DrsBlfController)
     rows = {c: [] for c in CHANNELS}
     ap = {c: rows[c].append for c in CHANNELS}
     evaluate = trajectory.evaluate
     cstep = controller.step
+
+    def held_outputs(uq, ud):
+        """The controller's outputs as an FMU holds them (the CONTROLLER_CHANNELS)."""
+        e = controller.e
+        if is_blf:
+            th = controller.theta
+            return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, *th,
+                    controller.constraint_events)
+        return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, 0.0, 0.0, 0.0, 0.0, 0)
+
     pstep = plant.step
     error = None
     k = 0
+    uq = ud = 0.0
     try:
         for k in range(n_steps):
             t = k * h
             xr, vr, ar = evaluate(t)
-            uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+            record = k % record_every == 0
+            if jacobi and k > 0:  # the plant gets the command of t_k-1, held since then
+                apply_q, apply_d = uq, ud
+                held = held_outputs(uq, ud) if record else None
+                uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+            else:
+                uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                apply_q, apply_d = uq, ud
+                held = held_outputs(uq, ud) if record else None
             F = load(t)
-            if k % record_every == 0:
-                e = controller.e
+            if record:
                 ap["t"](t)
                 ap["x_ref"](xr)
                 ap["v_ref"](vr)
@@ -91,31 +122,15 @@ def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, 
                 ap["tau_m"](plant.tau_m)
                 ap["omega_m"](plant.omega_m)
                 ap["F_L"](F)
-                ap["u_q"](uq)
-                ap["u_d"](ud)
-                ap["tau_ref"](controller.tau_ref)
-                ap["i_q_ref"](controller.i_q_ref)
-                ap["e_1"](e[0])
-                ap["e_2"](e[1])
-                ap["e_3"](e[2])
-                ap["e_4"](e[3])
-                if is_blf:
-                    th = controller.theta
-                    ap["theta_hat_1"](th[0])
-                    ap["theta_hat_2"](th[1])
-                    ap["theta_hat_3"](th[2])
-                    ap["theta_hat_4"](th[3])
-                    ap["constraint_events"](controller.constraint_events)
-                else:
-                    for j in (1, 2, 3, 4):
-                        ap[f"theta_hat_{j}"](0.0)
-                    ap["constraint_events"](0)
-            pstep(uq, ud, F)
+                for name, value in zip(CONTROLLER_CHANNELS, held, strict=True):
+                    ap[name](value)
+            pstep(apply_q, apply_d, F)
     except (ValueError, ArithmeticError) as exc:
         error = f"step {k} (t={k * h:.3f} s): {exc}"
     data = {c: np.asarray(v, dtype=float) for c, v in rows.items()}
     result = LoopResult(data=data, step_size=h, n_steps=k + 1 if error else n_steps,
-                        controller="DRS-BLF" if is_blf else "PID")
+                        controller="DRS-BLF" if is_blf else "PID",
+                        meta={"algorithm": algorithm})
     if error:
         raise SimulationAborted(f"direct loop stopped at {error}", result)
     return result

@@ -1,19 +1,30 @@
-"""fmpy-based co-simulation master: fixed step, Gauss-Seidel, load injection, recording.
+"""fmpy-based co-simulation master: fixed step, Jacobi or Gauss-Seidel, load injection,
+recording.
 
 Algorithm (docs/cosim.md).  Time is t_k = k h from an integer step counter.  After
 initialization every component's outputs are read.  Then, for each step k:
 
-  1. in the system's component order, each component's inputs are set from the latest
-     outputs of their sources (and from the master's injection schedules at t_k); a
-     component with direct feedthrough (ModelStructure: an output depends on an input)
-     has its outputs read again right after;
+  1. inputs are set from the outputs of their sources (and from the master's injection
+     schedules at t_k):
+     - Gauss-Seidel (``system.algorithm == "gauss-seidel"``), and both algorithms at
+       k = 0: in the system's component order; a component with direct feedthrough
+       (ModelStructure: an output depends on an input) has its outputs read again right
+       after, so the components after it see its response to the inputs of t_k;
+     - Jacobi (the default), k >= 1: every input from the outputs as read after the
+       previous step, nothing read in between;
   2. the recorder stores the row for t_k (every ``record_every`` steps);
   3. every component does fmi2DoStep(t_k, h);
-  4. the outputs of components without direct feedthrough are read (values at t_k+1).
+  4. outputs are read (values at t_k+1): Gauss-Seidel reads the components without
+     direct feedthrough, Jacobi every component.
 
-For trajectory -> controller -> plant this is exactly the direct loop of
-``cosim.direct_loop``: the controller sees the references and sensors at t_k and the
-plant integrates [t_k, t_k+1] with the commands of t_k.
+For trajectory -> controller -> plant, Gauss-Seidel is the zero-delay loop: the
+controller sees the references and sensors at t_k and the plant integrates [t_k, t_k+1]
+with the command of t_k.  Jacobi is the drive's timing: the controller's outputs are held
+between samples (``fmu_src.base.FeedthroughSlave``), so the plant integrates [t_k, t_k+1]
+with the command computed from the samples of t_k-1 (of t_0 for the first step: the
+initial values are propagated once, as ecos and libcosim do).  A recorded controller
+output at t_k is the value the plant received there.  Both equal ``cosim.direct_loop``
+with the same ``algorithm``.
 
 The hot loop calls fmpy's raw ctypes functions with value references resolved once and
 preallocated arrays, and checks each status itself.  An FMU error stops the run with a
@@ -449,6 +460,15 @@ class Master:
         raise FmuCallError(f"component {fc.name!r}: {what} returned "
                            f"{_STATUS.get(status, status)} at t={t:.6f} s{tail}")
 
+    def _read_integers(self, int_reads, vals, t: float) -> None:
+        """fmi2GetInteger of the recorded Integer outputs into their row columns."""
+        for p, get_int, hdl, vr, c_n, buf, cols in int_reads:
+            st = get_int(hdl, vr, c_n, buf)
+            if st > 1:
+                self._check(st, p, "fmi2GetInteger", t)
+            for m, c in cols:
+                vals[c] = buf[m]
+
     def run(self, duration: float, *, parameters: dict | None = None, progress=None,
             progress_every: int = 1000, output: Path | None = None,
             formats=("csv", "npz")) -> Recording:
@@ -552,7 +572,12 @@ class Master:
                 int_reads.append((p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle, p.int_vr,
                                   ctypes.c_size_t(n), p.int_buf, cols))
                 col += n
-        post_reads = tuple(r for r in reads if not r[0].comp.feedthrough)
+        jacobi = self.system.algorithm == "jacobi"
+        # k >= 1: Jacobi sets every input from the values read after the previous step
+        later_setters = tuple(st[:-1] + (None,) for st in setters) if jacobi else setters
+        post_reads = tuple(reads) if jacobi else tuple(
+            r for r in reads if not r[0].comp.feedthrough)
+        active = setters  # step 0: initial values propagated in component order
         k = 0
         t = 0.0
         t_wall = _time.perf_counter()
@@ -566,7 +591,7 @@ class Master:
                 t = k * h
                 for col, values in inj:
                     vals[col] = values[k]
-                for p, set_real, hdl, in_vr, ib, n_in, links, read_back in setters:
+                for p, set_real, hdl, in_vr, ib, n_in, links, read_back in active:
                     for j, src in links:
                         ib[j] = vals[src]
                     st = set_real(hdl, in_vr, n_in, ib)
@@ -579,12 +604,8 @@ class Master:
                             self._check(st, p, "fmi2GetReal", t)
                 if k % every == 0:
                     vals[0] = t
-                    for p, get_int, hdl, vr, c_n, buf, cols in int_reads:
-                        st = get_int(hdl, vr, c_n, buf)
-                        if st > 1:
-                            self._check(st, p, "fmi2GetInteger", t)
-                        for m, c in cols:
-                            vals[c] = buf[m]
+                    if k == 0 or not jacobi:  # Jacobi: read with the outputs, after doStep
+                        self._read_integers(int_reads, vals, t)
                     append_row(vals)
                 c_t.value = t
                 for p, do_step, hdl in doers:
@@ -595,6 +616,9 @@ class Master:
                     st = get_real(hdl, out_vr, n_out, out_ptr)
                     if st > 1:
                         self._check(st, p, "fmi2GetReal", t + h)
+                if jacobi and int_reads and (k + 1) % every == 0:
+                    self._read_integers(int_reads, vals, t + h)
+                active = later_setters
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
         except (Exception, KeyboardInterrupt) as exc:
@@ -621,7 +645,8 @@ class Master:
 
     def _recording(self, data, n_steps, done, wall, aborted=None) -> Recording:
         names = self.channels + self.inj_channels + self.int_channels
-        meta = {"step_size": self.h, "n_steps": n_steps, "steps_done": done,
+        meta = {"step_size": self.h, "algorithm": self.system.algorithm,
+                "n_steps": n_steps, "steps_done": done,
                 "record_every": self.record_every, "wall_time_s": wall,
                 "components": {c.name: str(c.fmu) for c in self.system.components},
                 "parameters": {c.name: c.parameters for c in self.system.components},

@@ -7,6 +7,7 @@ Format (docs/scenarios.md; example: scenarios/paper.toml):
     step_size = 0.001
     controllers = ["drs-blf", "pid"]
     record_every = 1
+    algorithm = "jacobi"             # or "gauss-seidel" (zero delay), docs/cosim.md "Timing"
 
     [trajectory]
     waypoints = "paper"              # "paper" or "t:x[:v[:a]]; ..."
@@ -50,11 +51,17 @@ from emla_controller_fmu import format_waypoints, paper_waypoints, parse_waypoin
 from plant_model.load import LoadProfile
 
 from .errors import CosimError
-from .system import CONTROLLER_FMUS, SystemDescription, closed_loop
+from .system import (
+    ALGORITHMS,
+    CONTROLLER_FMUS,
+    DEFAULT_ALGORITHM,
+    SystemDescription,
+    closed_loop,
+)
 
 PACKAGE_SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 _TOP_KEYS = {"name", "description", "duration", "step_size", "controllers", "record_every",
-             "trajectory", "load", "plant", "criteria", *CONTROLLER_FMUS}
+             "algorithm", "trajectory", "load", "plant", "criteria", *CONTROLLER_FMUS}
 
 
 class ScenarioError(CosimError):
@@ -125,6 +132,7 @@ class Scenario:
     controller_parameters: dict = field(default_factory=dict)
     criteria: dict = field(default_factory=dict)
     description: str = ""
+    algorithm: str = DEFAULT_ALGORITHM
 
     def waypoint_text(self) -> str:
         return format_waypoints(paper_waypoints()) if self.waypoints == "paper" \
@@ -135,7 +143,7 @@ class Scenario:
             fmu_dir, controller, plant_parameters=self.plant,
             controller_parameters=self.controller_parameters.get(controller, {}),
             trajectory_parameters={"waypoints": self.waypoint_text()},
-            load=self.load, step_size=self.step_size)
+            load=self.load, step_size=self.step_size, algorithm=self.algorithm)
 
     def criteria_for(self, controller: str) -> dict:
         common = {k: v for k, v in self.criteria.items() if not isinstance(v, dict)}
@@ -168,6 +176,10 @@ def load_scenario(path) -> Scenario:
         raise ScenarioError(f"{where}: step_size={step!r} must be positive")
     if abs(round(duration / step) * step - duration) > 1e-9 * duration:
         raise ScenarioError(f"{where}: duration={duration} is not a whole number of steps")
+    algorithm = raw.get("algorithm", DEFAULT_ALGORITHM)
+    if algorithm not in ALGORITHMS:
+        raise ScenarioError(f"{where}: algorithm={algorithm!r}: expected one of "
+                            f"{', '.join(repr(a) for a in ALGORITHMS)}")
     controllers = list(raw.get("controllers", ["drs-blf", "pid"]))
     for c in controllers:
         if c not in CONTROLLER_FMUS:
@@ -210,7 +222,7 @@ def load_scenario(path) -> Scenario:
         controllers=controllers, record_every=int(raw.get("record_every", 1)),
         waypoints=waypoints, load=make_load(raw.get("load"), f"{where} [load]"),
         plant=dict(raw.get("plant", {})), controller_parameters=cparams, criteria=criteria,
-        description=str(raw.get("description", "")))
+        description=str(raw.get("description", "")), algorithm=algorithm)
 
 
 def _check_criterion(where: str, key: str, value) -> None:
@@ -224,6 +236,7 @@ CRITERIA = (
     "position_error", "velocity_error", "torque_effort", "convergence_time", "objective_eq67",
     "max_abs_e1", "torque_effort_actual", "peak_i_q", "peak_current", "peak_voltage",
     "saturation_time_torque", "saturation_time_u_q", "saturation_time_u_d",
+    "rms_step_change_u_q", "share_u_q_at_limit",
     "peak_e1_over_rho1", "peak_e2_over_rho2", "peak_e3_over_rho3", "peak_e4_over_rho4",
     "constraint_events",
 )

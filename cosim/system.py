@@ -1,9 +1,19 @@
 """System description as data: components (FMUs + parameter values) and connections.
 
 The same data drives the fmpy master (``cosim.master``) and is exported as SSP
-(``cosim.ssp``).  Components are listed in execution order (Gauss-Seidel): at every
-communication point each component's inputs are set from the latest outputs of its
-sources, then its outputs are read, in this order; then every component steps.
+(``cosim.ssp``).  ``algorithm`` says how values cross a communication point
+(docs/cosim.md, "Timing"):
+
+* ``"jacobi"`` (the default, what ecos, libcosim and fmpy's SSP runner do): every
+  component's inputs are set from the outputs all components hold at t_k, then every
+  component steps.  A controller's held command of t_{k-1} so drives the plant over
+  [t_k, t_k+1]: the drive's one-sample computation delay.
+* ``"gauss-seidel"``: components in list order, each one's inputs set from the latest
+  outputs of its sources (a direct-feedthrough output read again at once), so the plant
+  integrates [t_k, t_k+1] with the command computed from the samples of t_k: zero delay,
+  the idealisation no digital drive has.
+
+Components are listed in execution order (used by Gauss-Seidel, and at t_0 by both).
 """
 
 from __future__ import annotations
@@ -17,6 +27,16 @@ from .errors import CosimError
 
 class SystemError_(CosimError):
     """The system description is inconsistent (unknown component/variable, bad units...)."""
+
+
+ALGORITHMS = ("jacobi", "gauss-seidel")
+DEFAULT_ALGORITHM = "jacobi"
+
+
+def check_algorithm(algorithm, where: str = "algorithm") -> str:
+    if algorithm not in ALGORITHMS:
+        raise SystemError_(f"{where}={algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
+    return algorithm
 
 
 @dataclass(frozen=True)
@@ -71,8 +91,10 @@ class SystemDescription:
     connections: list
     step_size: float = 1e-3
     injections: list = field(default_factory=list)
+    algorithm: str = DEFAULT_ALGORITHM
 
     def __post_init__(self):
+        check_algorithm(self.algorithm)
         if not (isinstance(self.step_size, (int, float)) and math.isfinite(self.step_size)
                 and self.step_size > 0):
             raise SystemError_(f"step_size={self.step_size!r} must be a positive number")
@@ -114,7 +136,8 @@ CONTROLLER_FMUS = {"drs-blf": "DrsBlfController", "pid": "PidController"}
 def closed_loop(fmu_dir: Path, controller: str = "drs-blf", *, plant_parameters=None,
                 controller_parameters=None, trajectory_parameters=None, load=None,
                 load_fmu: bool = False, load_parameters=None,
-                step_size: float = 1e-3) -> SystemDescription:
+                step_size: float = 1e-3,
+                algorithm: str = DEFAULT_ALGORITHM) -> SystemDescription:
     """trajectory -> controller -> plant, the load injected by the master (or an FMU)."""
     fmu_dir = Path(fmu_dir)
     if controller not in CONTROLLER_FMUS:
@@ -138,4 +161,5 @@ def closed_loop(fmu_dir: Path, controller: str = "drs-blf", *, plant_parameters=
     elif load is not None:
         injections.append(Injection("plant", "F_L", load))
     comps.append(Component("plant", fmu_dir / "EmlaPlant.fmu", dict(plant_parameters or {})))
-    return SystemDescription(comps, cons, step_size=step_size, injections=injections)
+    return SystemDescription(comps, cons, step_size=step_size, injections=injections,
+                             algorithm=algorithm)

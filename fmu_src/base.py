@@ -469,6 +469,13 @@ class FeedthroughSlave(CoreSlave):
     which advances the adaptive estimates, integrators and event counters to t_k+1.  FMU
     state always holds the committed snapshot.
 
+    Between samples the outputs are *held*, as a digital controller's are: after
+    ``doStep(t_k)`` and before the next input write they still read the command of t_k.
+    A Jacobi master (ecos, libcosim, ``cosim.master`` with ``algorithm="jacobi"``) reads
+    them there, so the plant integrates [t_k+1, t_k+2] with the command computed from the
+    samples of t_k: the drive's one-sample computation delay.  A ``doStep`` without an
+    input write since the previous one computes the next command from the held inputs.
+
     The committed state is remembered as a shallow copy of the core's ``__dict__`` and
     restored by updating it back, so a core's ``step`` must rebind its attributes, never
     mutate their values in place (``tests/test_fmus.py`` checks both controller cores).
@@ -573,12 +580,15 @@ class FeedthroughSlave(CoreSlave):
         self._out_ver = self._in_ver
 
     def _step(self, t_end: float) -> None:
+        if self._pre is None:  # no tentative step since the last commit: evaluate one
+            self._out_ver = None
         if self._out_ver != self._in_ver:
             self._evaluate()
         if self._pre is None or self._pre_ver != self._in_ver:
             raise RuntimeError("the command for the current inputs could not be evaluated")
-        self._pre = None  # commit: the core now holds the state at t_end
-        self._out_ver = None
+        # commit: the core now holds the state at t_end; its outputs (the command of this
+        # step) stay valid for the current inputs, i.e. are held until the next write
+        self._pre = None
 
     def _core_snapshot(self):
         core = self._core
@@ -597,6 +607,14 @@ class FeedthroughSlave(CoreSlave):
         self._out_ver = None
         self._out_nan = False
 
+    def _get_fmu_state(self):
+        state = super()._get_fmu_state()
+        # outputs held from the last doStep (no input write since): restored as held
+        state["held"] = self._pre is None and self._out_ver == self._in_ver
+        return state
+
     def _set_fmu_state(self, state):
         self._core_changed()
         super()._set_fmu_state(state)
+        if state.get("held") and self._core is not None:
+            self._out_ver = self._in_ver

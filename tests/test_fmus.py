@@ -590,18 +590,21 @@ def test_trajectory_and_load_fmus_equal_cores(unzipped):
     il.close()
 
 
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_fmu_closed_loop_equals_direct_loop(unzipped, controller):
-    """The four FMUs in a minimal Gauss-Seidel master (the convention of docs/fmus)
-    reproduce cosim.direct_loop.run_direct exactly: no delay between controller and
-    plant, plant without feedthrough, trajectory and load at the current time."""
+def test_fmu_closed_loop_equals_direct_loop(unzipped, controller, algorithm):
+    """The four FMUs in a minimal master (the convention of docs/fmus) reproduce
+    cosim.direct_loop.run_direct exactly, plant without feedthrough, trajectory and load
+    at the current time.  Gauss-Seidel: the controller's inputs are set first and its
+    outputs read after, no delay.  Jacobi: every output is read before any input is set,
+    so the plant gets the command the controller holds from its previous step."""
     n = 2000
     wps, prof = build_fmu.XC_WAYPOINTS, build_fmu.XC_LOAD
     ctrl_model = "DrsBlfController" if controller == "drs-blf" else "PidController"
     ctrl_core = DrsBlfController() if controller == "drs-blf" else PidController()
     ref = run_direct(QuinticTrajectory(parse_waypoints(wps)), ctrl_core,
                      EmlaPlant(EmlaParameters().with_(seed=3), x0=0.045), LoadProfile(prof),
-                     n * H)  # fmt: skip
+                     n * H, algorithm=algorithm)  # fmt: skip
     tr = Inst(unzipped, "QuinticTrajectory").init(waypoints=wps)
     lo = Inst(unzipped, "LoadProfile").init(profile=prof)
     pl = Inst(unzipped, "EmlaPlant").init(x0=0.045, seed=3)
@@ -611,8 +614,12 @@ def test_fmu_closed_loop_equals_direct_loop(unzipped, controller):
         t = k * H
         x_ref, v_ref = tr.get("x_ref", "v_ref")
         x, v, i_q, i_d = pl.get("x", "v", "i_q", "i_d")
-        co.set(x_ref=x_ref, v_ref=v_ref, x=x, v=v, i_q=i_q, i_d=i_d)
-        u_q, u_d, tau_ref, e_1 = co.get("u_q", "u_d", "tau_ref", "e_1")
+        if algorithm == "jacobi" and k > 0:  # the held outputs of the previous step
+            u_q, u_d, tau_ref, e_1 = co.get("u_q", "u_d", "tau_ref", "e_1")
+            co.set(x_ref=x_ref, v_ref=v_ref, x=x, v=v, i_q=i_q, i_d=i_d)
+        else:
+            co.set(x_ref=x_ref, v_ref=v_ref, x=x, v=v, i_q=i_q, i_d=i_d)
+            u_q, u_d, tau_ref, e_1 = co.get("u_q", "u_d", "tau_ref", "e_1")
         (F_L,) = lo.get("F_L")
         pl.set(u_q=u_q, u_d=u_d, F_L=F_L)
         for name, value in zip(rec, (x, u_q, u_d, tau_ref, e_1, F_L, x_ref), strict=True):

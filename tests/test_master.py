@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from cosim.archive import ArchiveError, safe_extract
-from cosim.direct_loop import run_direct
+from cosim.direct_loop import paper_loop, run_direct
 from cosim.errors import CosimError, SimulationAborted
 from cosim.master import Master
 from cosim.recording import Recording
@@ -40,26 +40,75 @@ def direct_equivalent(scn, controller):
         PidController(PidParameters(**cp))
     plant_kw = {k: v for k, v in scn.plant.items() if k != "x0"}
     plant = EmlaPlant(EmlaParameters(**plant_kw), x0=scn.plant.get("x0", 0.05))
-    return run_direct(traj, ctrl, plant, scn.load, scn.duration)
+    return run_direct(traj, ctrl, plant, scn.load, scn.duration, algorithm=scn.algorithm)
 
 
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_fmu_cosimulation_equals_direct_loop(fmu_dir, controller):
+def test_fmu_cosimulation_equals_direct_loop(fmu_dir, controller, algorithm):
     """5 s of the short scenario (offset convergence, start of the stroke), all
-    non-idealities on: every recorded signal agrees to 1e-12."""
+    non-idealities on, the committed gains: every recorded signal agrees to 1e-12, for
+    both timings of the loop."""
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     scn.duration = 5.0
+    scn.algorithm = algorithm
     record = ["plant.x_true", "plant.v_true", "plant.tau_m", "controller.tau_ref",
-              "controller.i_q_ref", "controller.e_1", "controller.e_3"]
+              "controller.i_q_ref", "controller.e_1", "controller.e_2", "controller.e_3",
+              "controller.e_4"]
+    if controller == "drs-blf":
+        record += [f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)]
     with Master(scn.system(fmu_dir, controller), record=record) as m:
         rec = m.run(scn.duration)
+    assert rec.meta["algorithm"] == algorithm
     d = direct_equivalent(scn, controller)
     assert len(rec) == len(d["t"]) == 5000
     np.testing.assert_array_equal(rec["time"], d["t"])
-    for short in ("x", "v", "i_q", "i_d", "x_ref", "v_ref", "u_q", "u_d", "x_true", "v_true",
-                  "tau_m", "tau_ref", "i_q_ref", "e_1", "e_3", "F_L"):
+    shorts = ["x", "v", "i_q", "i_d", "x_ref", "v_ref", "u_q", "u_d", "x_true", "v_true",
+              "tau_m", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4", "F_L"]
+    if controller == "drs-blf":
+        shorts += [f"theta_hat_{j}" for j in (1, 2, 3, 4)]
+    for short in shorts:
         np.testing.assert_allclose(rec[short], d[short], rtol=0, atol=1e-12, err_msg=short)
     assert np.ptp(rec["x_true"]) > 1e-3  # the rod really moved
+
+
+def test_jacobi_delays_the_command_by_one_sample(fmu_dir):
+    """The two timings differ exactly by the delay: with Jacobi the plant's first two
+    steps get the command of t_0, then u_q(t_k) = command computed at t_k-1; with the
+    same commands fed in zero delay, the plant responds one step later."""
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    scn.duration = 0.05
+    runs = {}
+    for algorithm in ("jacobi", "gauss-seidel"):
+        scn.algorithm = algorithm
+        runs[algorithm] = direct_equivalent(scn, "pid")
+    j, g = runs["jacobi"], runs["gauss-seidel"]
+    # identical up to the plant's first response to a command (both apply command(0) first)
+    np.testing.assert_array_equal(j["u_q"][:2], g["u_q"][[0, 0]])
+    np.testing.assert_array_equal(j["i_q"][:2], g["i_q"][:2])
+    assert j["i_q"][2] != g["i_q"][2]
+    # Jacobi's recorded command is the held one: u_q(t_k) was computed from the samples of
+    # t_k-1, so it equals a zero-delay command law evaluated on the previous row's inputs
+    ctrl = PidController(PidParameters(**scn.controller_parameters["pid"]))
+    for k in range(40):
+        uq, _ = ctrl.step(j["x_ref"][k], j["v_ref"][k], j["x"][k], j["v"][k], j["i_q"][k],
+                          j["i_d"][k])
+        assert j["u_q"][k + 1] == uq
+
+
+def test_unknown_algorithm_is_refused(fmu_dir, tmp_path):
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    scn.algorithm = "newton"
+    with pytest.raises(CosimError, match=r"algorithm='newton': expected one of jacobi, "
+                                         r"gauss-seidel"):
+        scn.system(fmu_dir, "pid")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "b"\nduration = 1.0\nalgorithm = "seidel"\n')
+    with pytest.raises(ScenarioError, match=r"bad\.toml: algorithm='seidel': expected one "
+                                            r"of 'jacobi', 'gauss-seidel'"):
+        load_scenario(bad)
+    with pytest.raises(CosimError, match="algorithm"):
+        run_direct(*paper_loop("pid"), duration=0.01, algorithm="GS")
 
 
 def test_load_fmu_variant_equals_injected_load(fmu_dir):
@@ -339,6 +388,28 @@ def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_p
     assert r.returncode == 1
     assert "FAIL" in r.stdout and "max_abs_e1 =" in r.stdout and "exceeds the bound 0.0001" \
         in r.stdout
+
+
+def test_cli_algorithm_option_overrides_the_scenario(fmu_dir, tmp_path):
+    """--algorithm on run (and the other commands): the recording says which was run, and
+    the zero-delay run differs from the default (Jacobi) one."""
+    scn = tmp_path / "a.toml"
+    scn.write_text((REPO / "scenarios" / "short.toml").read_text()
+                   .replace("duration = 20.0", "duration = 0.5")
+                   .replace('"../params/', f'"{REPO / "cosim" / "params"}/'))
+    recs = {}
+    for alg in ("gauss-seidel", None):
+        out = tmp_path / (alg or "default")
+        extra = ["--algorithm", alg] if alg else []
+        r = run_cli("run", str(scn), "--controller", "pid", "--fmu-dir", str(fmu_dir),
+                    "--out", str(out), "--no-plots", "-q", *extra)
+        assert r.returncode == 0, r.stderr
+        assert f"[{alg or 'jacobi'}]" in r.stdout
+        recs[alg] = Recording.load(out / "short_pid.npz")
+        assert recs[alg].meta["algorithm"] == (alg or "jacobi")
+    assert not np.array_equal(recs[None]["plant.i_q"], recs["gauss-seidel"]["plant.i_q"])
+    r = run_cli("check", str(scn), "--fmu-dir", str(fmu_dir), "--algorithm", "seidel")
+    assert r.returncode == 2 and "invalid choice: 'seidel'" in r.stderr
 
 
 @pytest.mark.parametrize("text,match", [
