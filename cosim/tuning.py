@@ -46,11 +46,101 @@ class TuningError(CosimError):
 GAINS = {"drs-blf": GAIN_NAMES, "pid": PID_GAIN_NAMES}
 
 
-def default_bounds(controller: str, names=None) -> dict:
-    """Search box per gain: a decade below and above the shipped default."""
-    base = DrsBlfParameters() if controller == "drs-blf" else PidParameters()
+@dataclass(frozen=True)
+class Box:
+    """Search interval of one gain; Jaya works on u in [0, 1], the gain is lo..hi in it,
+    geometric when ``log`` (a gain spanning decades), linear otherwise."""
+
+    lo: float
+    hi: float
+    log: bool = True
+
+    def __post_init__(self):
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and 0 < self.lo < self.hi):
+            raise TuningError(f"search box ({self.lo!r}, {self.hi!r}) must have "
+                              "0 < lo < hi, both finite")
+
+    def gain(self, u: float) -> float:
+        if self.log:
+            return self.lo * (self.hi / self.lo) ** u
+        return self.lo + (self.hi - self.lo) * u
+
+    def unit(self, g: float) -> float:
+        if self.log:
+            return math.log(g / self.lo) / math.log(self.hi / self.lo)
+        return (g - self.lo) / (self.hi - self.lo)
+
+
+#: decades below a loop gain's stability limit that its box reaches down to
+BOX_DECADES = 3
+#: the barrier's initial gain zeta_j theta0_j / rho_j^2 spans this share of epsilon_j's top
+BARRIER_SHARE = (1e-4, 0.25)
+#: beta_j, kappa_j: the adaptation's leakage rate beta_j kappa_j spans 1e-4 .. 1e4 /s; the
+#: exact update of theta_j is stable for any value, so no loop limit bounds them
+ADAPTATION_BOX = (0.01, 100.0)
+
+
+def default_bounds(controller: str, names=None, *, algorithm: str = "jacobi", plant=None,
+                   h: float = 1e-3, parameters=None) -> dict:
+    """Search box per gain, from the plant and the loop's timing (docs/tuning.md).
+
+    Each loop gain (the DRS-BLF's epsilon_j, every PID gain) spans ``BOX_DECADES`` decades
+    up to a top: its sampled-data stability limit divided by ``GAIN_MARGIN``, the limit
+    computed (``cosim.stability.gain_limit``) with the other gains at the cascade design
+    for this ``algorithm``; for the DRS-BLF's epsilon_1 and epsilon_2 at most the barrier's
+    feasibility cap (``cosim.stability.barrier_caps``: an error at its bound must not
+    command the next subsystem beyond its bound).  The DRS-BLF's zeta_j span the barrier's
+    initial gain zeta_j theta0_j / rho_j^2 over ``BARRIER_SHARE`` of epsilon_j's top,
+    beta_j and kappa_j ``ADAPTATION_BOX``.  All log-scaled.  ``parameters``: the
+    scenario's fixed controller parameters (rho_j, theta0_j).
+    """
+    from .stability import (
+        GAIN_MARGIN,
+        barrier_caps,
+        drs_blf_design,
+        gain_limit,
+        gains_of,
+        pid_design,
+    )
+
     names = names or GAINS[controller]
-    return {n: (getattr(base, n) / 10.0, getattr(base, n) * 10.0) for n in names}
+    fixed = dict(parameters or {})
+    if controller == "drs-blf":
+        design = {**gains_of(controller, fixed), **drs_blf_design(plant, h, algorithm)}
+    else:
+        design = {**gains_of(controller, fixed), **pid_design(plant, h, algorithm)}
+    caps = barrier_caps(design) if controller == "drs-blf" else {}
+
+    def top(name):
+        lim = gain_limit(controller, design, name, plant, h, algorithm) / GAIN_MARGIN
+        return min(lim, caps.get(name, math.inf))
+
+    box = {}
+    for n in names:
+        kind, _, j = n.rpartition("_")
+        if controller == "pid" or kind == "epsilon":
+            hi = top(n)
+            box[n] = Box(hi / 10.0 ** BOX_DECADES, hi)
+        elif kind == "zeta":
+            scale = top(f"epsilon_{j}") * design[f"rho_{j}"] ** 2 / design[f"theta0_{j}"]
+            box[n] = Box(BARRIER_SHARE[0] * scale, BARRIER_SHARE[1] * scale)
+        else:
+            box[n] = Box(*ADAPTATION_BOX)
+    return box
+
+
+def margin_ok(controller: str, gains: dict, algorithm: str, plant=None, h: float = 1e-3
+              ) -> bool:
+    """True if the linearised loop stays stable with any one loop gain times GAIN_MARGIN."""
+    from .stability import GAIN_MARGIN, LIMITED, gains_of, is_stable
+
+    g = gains_of(controller, gains)
+    if not is_stable(controller, g, plant, h, algorithm):
+        return False
+    for n in LIMITED[controller]:
+        if not is_stable(controller, {**g, n: g[n] * GAIN_MARGIN}, plant, h, algorithm):
+            return False
+    return True
 
 
 OBJECTIVES = ("eq67+bounds", "eq67")
@@ -69,20 +159,26 @@ class TuningSpec:
     fmu_dir: str
     base_parameters: tuple = ()   # fixed controller parameters ((name, value), ...)
     objective: str = "eq67+bounds"
+    algorithm: str | None = None   # None: the scenario's
+    boxes: tuple = ()              # ((lo, hi, log), ...) per gain: Jaya's u in [0, 1] -> gain
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
 
 
-def bound_penalty(rec, rho, u_limits=None) -> float:
+def bound_penalty(rec, rho, u_limits=None, i_max=None) -> float:
     """The constraint term of the "eq67+bounds" objective.
 
     Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1), plus,
     when ``u_limits`` = ((u_q_min, u_q_max), (u_d_min, u_d_max)) is given, the fraction of
     the run during which u_q or u_d sits at a limit (sustained voltage saturation: the
-    current loop has lost authority, typically a sampled-data limit cycle).
+    current loop has lost authority, typically a sampled-data limit cycle), plus, when
+    ``i_max`` is given, the relative excess of the peak |i_q| over it (the current of the
+    torque limit: an overshoot beyond it is a current the motor is not rated for).
     """
     total = 0.0
+    if i_max is not None:
+        total += max(0.0, float(np.max(np.abs(rec["plant.i_q"]))) / i_max - 1.0)
     for j in range(4):
         peak = float(np.max(np.abs(rec[f"controller.e_{j + 1}"]))) / rho[j]
         total += max(0.0, peak - 1.0)
@@ -94,6 +190,14 @@ def bound_penalty(rec, rho, u_limits=None) -> float:
             at |= (u >= hi - tol) | (u <= lo + tol)
         total += float(np.mean(at)) if at.size else 0.0
     return total
+
+
+def current_limit(scn, controller: str) -> float:
+    """The q current at the controller's torque limit, max(|tau_min|, tau_max) / k_tau."""
+    base = DrsBlfParameters() if controller == "drs-blf" else PidParameters()
+    p = scn.controller_parameters.get(controller, {})
+    tau = max(abs(float(p.get("tau_min", base.tau_min))), float(p.get("tau_max", base.tau_max)))
+    return tau / float(p.get("k_tau", base.k_tau))
 
 
 def voltage_limits(scn, controller: str) -> tuple:
@@ -113,22 +217,31 @@ def _master_for(spec: TuningSpec):
         base = dict(scn.controller_parameters.get(spec.controller, {}))
         base.update(dict(spec.base_parameters))
         scn.controller_parameters[spec.controller] = base
+        if spec.algorithm is not None:
+            scn.algorithm = spec.algorithm
         record = [f"controller.e_{j}" for j in (1, 2, 3, 4)]
         return Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record), scn
 
     return worker_cache.cached(spec.key(), build)
 
 
-def evaluate(spec: TuningSpec, x) -> float:
-    """Cost of one gain vector (eq 67); +inf for a failing or diverging candidate."""
-    x = [float(v) for v in x]
+def evaluate(spec: TuningSpec, u) -> float:
+    """Cost of one candidate (eq 67 + penalties); +inf for a failing or diverging one and
+    for one whose linearised loop lacks the gain margin (``margin_ok``, not simulated).
+
+    ``u``: Jaya's coordinates in [0, 1], mapped to gains through ``spec.boxes``.
+    """
+    x = [Box(*b).gain(float(v)) for b, v in zip(spec.boxes, u, strict=True)]
     try:
         master, scn = _master_for(spec)
     except Exception as exc:  # set-up errors are real errors, not a bad candidate
         raise TuningError(f"cannot set up the tuning scenario: {exc}") from exc
+    gains = dict(zip(spec.gain_names, x, strict=True))
+    if not margin_ok(spec.controller, {**scn.controller_parameters.get(spec.controller, {}),
+                                       **gains}, scn.algorithm):
+        return math.inf
     try:
-        rec = master.run(scn.duration, parameters={"controller": dict(
-            zip(spec.gain_names, x, strict=True))})
+        rec = master.run(scn.duration, parameters={"controller": gains})
     except SimulationAborted:
         worker_cache.drop(spec.key())
         return math.inf
@@ -142,7 +255,8 @@ def evaluate(spec: TuningSpec, x) -> float:
         from .experiment import rho_of
 
         f += BOUND_PENALTY * bound_penalty(rec, rho_of(scn, spec.controller),
-                                           voltage_limits(scn, spec.controller))
+                                           voltage_limits(scn, spec.controller),
+                                           current_limit(scn, spec.controller))
     return f if math.isfinite(f) else math.inf
 
 
@@ -198,7 +312,7 @@ class Executor:
 def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, population: int = 15,
          generations: int = 30, seed: int = 1, workers: int = 1, scheduler=None,
          checkpoint=None, resume: bool = False, progress=True, base_parameters=None,
-         objective: str = "eq67+bounds"):
+         objective: str = "eq67+bounds", algorithm: str | None = None):
     """Run Jaya; returns (result, names).  See ``write_outputs`` for the files.
 
     ``objective``: "eq67" is the paper's eq 67 alone; "eq67+bounds" (default) adds
@@ -218,18 +332,27 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
                               f"(known: {', '.join(GAINS[controller])})")
     if len(set(names)) != len(names):
         raise TuningError(f"gain names repeat: {names}")
-    box = default_bounds(controller, names)
+    from .scenario import load_scenario
+
+    scn = load_scenario(scenario)
+    algorithm = algorithm or scn.algorithm
+    fixed = {**scn.controller_parameters.get(controller, {}), **(base_parameters or {})}
+    box = default_bounds(controller, names, algorithm=algorithm, h=scn.step_size,
+                         parameters={k: v for k, v in fixed.items() if k not in names})
     for n, b in (bounds or {}).items():
         if n not in names:
             raise TuningError(f"bounds given for {n!r}, which is not tuned")
-        box[n] = tuple(b)
+        box[n] = b if isinstance(b, Box) else Box(*b)
+    boxes = tuple((box[n].lo, box[n].hi, box[n].log) for n in names)
     spec = TuningSpec(str(Path(scenario).resolve()), controller, names, str(Path(fmu_dir)),
-                      tuple(sorted((base_parameters or {}).items())), objective)
+                      tuple(sorted((base_parameters or {}).items())), objective, algorithm,
+                      boxes)
     try:
-        jaya = Jaya([box[n] for n in names], population=population, seed=seed,
+        jaya = Jaya([(0.0, 1.0)] * len(names), population=population, seed=seed,
                     signature_extra={"scenario": Path(scenario).name, "controller": controller,
                                      "gains": names, "base": spec.base_parameters,
-                                     "objective": objective})
+                                     "objective": objective, "algorithm": algorithm,
+                                     "boxes": boxes})
     except JayaError as exc:
         raise TuningError(str(exc)) from None
     if resume and checkpoint is not None and Path(checkpoint).exists():
@@ -250,7 +373,21 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
                     _progress(jaya, generations, time.perf_counter() - t0)
     finally:
         worker_cache.close_all()
-    return jaya.result(), names
+    return in_gains(jaya.result(), [box[n] for n in names]), names
+
+
+def in_gains(result, boxes):
+    """A Jaya result on [0, 1] coordinates with every vector mapped to gains."""
+    import dataclasses
+
+    def gains(u):
+        return np.array([b.gain(float(v)) for b, v in zip(boxes, u, strict=True)])
+
+    history = [{**h, "best_x": gains(h["best_x"]).tolist()} for h in result.history]
+    return dataclasses.replace(
+        result, x=gains(result.x), population=np.array([gains(u) for u in result.population]),
+        history=history,
+        evaluations=[(g, gains(u).tolist(), c) for g, u, c in result.evaluations])
 
 
 def _progress(jaya: Jaya, generations: int, wall: float) -> None:

@@ -65,10 +65,13 @@ class DrsBlfParameters(GainSet):
     zeta_2: float = 0.01
     zeta_3: float = 1.0
     zeta_4: float = 1.0
+    # the current-loop gains of the PID's cascade design for the drive's timing, the outer
+    # two capped by the barrier's feasibility (cosim.stability.drs_blf_design, Jacobi,
+    # 1 ms); epsilon_j / 2 is subsystem j's proportional gain
     epsilon_1: float = 10.0
-    epsilon_2: float = 4000.0
-    epsilon_3: float = 12.0
-    epsilon_4: float = 12.0
+    epsilon_2: float = 2700.0
+    epsilon_3: float = 4.0
+    epsilon_4: float = 3.3
     rho_1: float = 0.010
     rho_2: float = 0.05
     rho_3: float = 60.0

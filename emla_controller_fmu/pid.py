@@ -30,11 +30,13 @@ class PidParameters(GainSet):
     _OWNER = "PID"
     _GAINS = PID_GAIN_NAMES
 
-    Kp_x: float = 2.0e4
-    Ki_x: float = 1.0e5
-    Kd_x: float = 2.0e3
-    Kp_i: float = 6.0
-    Ki_i: float = 600.0
+    # cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, 1 ms:
+    # technical optimum current PI, symmetric optimum velocity PI, position P)
+    Kp_x: float = 4.0e5
+    Ki_x: float = 5.6e6
+    Kd_x: float = 4.0e3
+    Kp_i: float = 2.0
+    Ki_i: float = 83.0
     tau_min: float = -98.0
     tau_max: float = 98.0
     u_q_min: float = -300.0

@@ -190,7 +190,8 @@ def test_unknown_parameter_and_nonfinite_inputs():
     # the finite check sums the inputs first: an overflowing sum of finite inputs is
     # not an error (the barriers hold, the commands saturate)
     uq, ud = c.step(x_ref=0.1, v_ref=0.0, x=1.7e308, v=1.7e308, i_q=0.0, i_d=0.0)
-    assert uq == c.params.u_q_min and c.violated[0] and math.isfinite(ud)
+    assert c.tau_ref == c.params.tau_min and c.violated[0]
+    assert math.isfinite(uq) and math.isfinite(ud)
 
 
 def test_step_barrier_equals_barrier_phi_to_the_bit():

@@ -121,18 +121,25 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
     rec["controller.u_d"] = np.array([75.0, 0.0, 0.0, 0.0])
     lim = ((-300.0, 300.0), (-75.0, 75.0))
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim) == pytest.approx(0.6 + 0.75)
+    # plus the relative excess of the peak q current over the torque limit's current
+    rec["plant.i_q"] = np.array([10.0, -95.26, 50.0])   # 10 % over 86.6 A
+    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim, 86.6) == pytest.approx(
+        0.6 + 0.75 + 0.1)
+    rec["plant.i_q"] = np.array([86.6])
+    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim, 86.6) == pytest.approx(1.35)
 
 
 def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny_scenario):
     """Same gains, both objectives: the penalized cost is larger exactly when a bound is
     left (a 98 N m start against the 5 mm offset exceeds rho_3)."""
-    from cosim.tuning import TuningSpec, evaluate
+    from cosim.tuning import Box, TuningSpec, evaluate
 
     names = ("epsilon_2",)
+    box = Box(10.0, 1e5)
     base = dict(scenario=str(tiny_scenario), controller="drs-blf", gain_names=names,
-                fmu_dir=str(fmu_dir))
-    gentle = [2000.0]
-    harsh = [200000.0]
+                fmu_dir=str(fmu_dir), boxes=((box.lo, box.hi, box.log),))
+    gentle = [box.unit(2000.0)]
+    harsh = [box.unit(14000.0)]  # within the gain margin (limit about 29000)
     f_eq = evaluate(TuningSpec(**base, objective="eq67"), harsh)
     f_pen = evaluate(TuningSpec(**base, objective="eq67+bounds"), harsh)
     assert f_pen > f_eq + 0.1
@@ -152,7 +159,7 @@ def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
 def test_bad_tuning_input(fmu_dir, tiny_scenario, tmp_path):
     with pytest.raises(TuningError, match="unknown gain name 'gamma_1'"):
         tune(tiny_scenario, "drs-blf", fmu_dir, gains=["gamma_1"], progress=False)
-    with pytest.raises(TuningError, match=r"inverted or empty"):
+    with pytest.raises(TuningError, match=r"search box \(2, 1\) must have 0 < lo < hi"):
         tune(tiny_scenario, "drs-blf", fmu_dir, gains=["beta_1"], bounds={"beta_1": (2, 1)},
              progress=False)
     with pytest.raises(TuningError, match=r"population=1 must be an integer >= 2"):

@@ -1,0 +1,151 @@
+"""Sampled-data stability limits (cosim.stability): closed forms, the delay, the design
+rules, the committed gains' margins, and the nonlinear plant crossing the predicted limit."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.direct_loop import run_direct
+from cosim.stability import (
+    GAIN_MARGIN,
+    closed_loop_matrix,
+    current_loop_limit,
+    drs_blf_design,
+    gain_limit,
+    gains_of,
+    margins,
+    pid_design,
+    spectral_radius,
+)
+from cosim.tuning import default_bounds, margin_ok
+from emla_controller_fmu import (
+    DrsBlfController,
+    DrsBlfParameters,
+    PidParameters,
+    QuinticTrajectory,
+    parse_waypoints,
+)
+from plant_model import EmlaParameters, EmlaPlant
+
+REPO = Path(__file__).resolve().parents[1]
+P = EmlaParameters()
+H = 1e-3
+
+
+def test_current_loop_limit_closed_form_by_hand():
+    # L = 6 mH, R = 0.25 Ohm, h = 1 ms: a = exp(-1/24), b = (1 - a) / R
+    a = math.exp(-0.25e-3 / 6e-3)
+    b = (1 - a) / 0.25
+    assert current_loop_limit(6e-3, 0.25, H, "jacobi") == pytest.approx(1 / b, rel=1e-12)
+    assert current_loop_limit(6e-3, 0.25, H, "gauss-seidel") == pytest.approx((1 + a) / b,
+                                                                             rel=1e-12)
+    assert 1 / b == pytest.approx(6.126, abs=1e-3)       # about L / h
+    assert (1 + a) / b == pytest.approx(12.002, abs=1e-3)  # about 2 L / h
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_bisection_finds_the_d_axis_closed_form(algorithm):
+    """The d-axis loop is decoupled in the linear model: u_d = -K_4 i_d with
+    K_4 = (epsilon_4 + zeta_4 theta0_4 / rho_4^2) / 2, so the epsilon_4 limit is twice the
+    closed form less the barrier's initial gain."""
+    d = DrsBlfParameters()
+    g = gains_of("drs-blf", d)
+    lim = gain_limit("drs-blf", g, "epsilon_4", P, H, algorithm)
+    barrier = d.zeta_4 * d.theta0_4 / d.rho_4 ** 2
+    assert lim == pytest.approx(2 * current_loop_limit(P.L_d, P.R_s, H, algorithm) - barrier,
+                                rel=1e-5)
+
+
+def test_the_delay_halves_the_current_limits():
+    for L in (P.L_q, P.L_d):
+        ratio = current_loop_limit(L, P.R_s, H, "jacobi") / current_loop_limit(
+            L, P.R_s, H, "gauss-seidel")
+        assert 0.5 < ratio < 0.52
+    g = {**gains_of("pid", PidParameters()), "Kp_x": 1.0, "Ki_x": 1.0, "Kd_x": 1.0,
+         "Ki_i": 1e-3}  # mechanics almost open: the PID's Kp_i limit is the d-axis one
+    lim = {a: gain_limit("pid", g, "Kp_i", P, H, a) for a in ("jacobi", "gauss-seidel")}
+    assert lim["jacobi"] == pytest.approx(current_loop_limit(P.L_d, P.R_s, H, "jacobi"),
+                                          rel=1e-3)
+    assert lim["jacobi"] / lim["gauss-seidel"] == pytest.approx(0.51, abs=0.01)
+
+
+def test_jacobi_matrix_is_the_zero_delay_one_with_a_held_command():
+    """The Jacobi matrix has two more states (the held u_q, u_d); with the command fed
+    back at once its plant block equals the Gauss-Seidel matrix."""
+    g = gains_of("pid", PidParameters())
+    gs = closed_loop_matrix("pid", g, P, H, "gauss-seidel")
+    ja = closed_loop_matrix("pid", g, P, H, "jacobi")
+    n = gs.shape[0]
+    assert ja.shape == (n + 2, n + 2)
+    np.testing.assert_allclose(ja[:n, :n] + ja[:n, n:] @ ja[n:, :n], gs, rtol=0, atol=1e-12)
+
+
+def test_defaults_are_the_cascade_design_for_the_drives_timing():
+    for name, value in pid_design(P, H, "jacobi").items():
+        assert getattr(PidParameters(), name) == pytest.approx(value, rel=0.02), name
+    for name, value in drs_blf_design(P, H, "jacobi").items():
+        assert getattr(DrsBlfParameters(), name) == pytest.approx(value, rel=0.02), name
+    for c in ("drs-blf", "pid"):
+        assert margin_ok(c, {}, "jacobi")
+        assert margin_ok(c, {}, "gauss-seidel")
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_committed_gains_keep_the_gain_margin_in_both_timings(controller):
+    """The committed tunings (cosim/params) keep every loop gain at most 1 / GAIN_MARGIN
+    of its sampled-data limit with the delay, hence also without it."""
+    gains = json.loads((REPO / "cosim" / "params" / f"{controller}_gains.json").read_text())
+    for algorithm in ("jacobi", "gauss-seidel"):
+        assert margin_ok(controller, gains["parameters"], algorithm), algorithm
+        for m in margins(controller, gains["parameters"], P, H, algorithm):
+            assert m.ratio <= 1 / GAIN_MARGIN + 1e-9, (algorithm, m)
+
+
+def test_search_boxes_end_at_the_margin_and_are_log_scaled():
+    for c in ("drs-blf", "pid"):
+        for algorithm in ("jacobi", "gauss-seidel"):
+            boxes = default_bounds(c, algorithm=algorithm)
+            assert all(b.log and 0 < b.lo < b.hi for b in boxes.values())
+    b = default_bounds("drs-blf", algorithm="jacobi")["epsilon_4"]
+    # (less the barrier's initial gain, 0.0025 of 10.25: see the d-axis test above)
+    assert b.hi == pytest.approx(2 * current_loop_limit(P.L_d, P.R_s, H) / GAIN_MARGIN,
+                                 rel=1e-3)
+    # the DRS-BLF's outer gains end at the barrier's feasibility caps (rho of the defaults)
+    d = DrsBlfParameters()
+    boxes = default_bounds("drs-blf", algorithm="jacobi")
+    assert boxes["epsilon_1"].hi == pytest.approx(2 * d.rho_2 / d.rho_1)
+    assert boxes["epsilon_2"].hi == pytest.approx(2 * d.rho_3 * d.k_tau / d.rho_2)
+    assert boxes["zeta_1"].hi == pytest.approx(0.25 * 10.0 * d.rho_1 ** 2 / d.theta0_1)
+    # the box's mapping: u = 0 and 1 are its ends, geometric in between
+    assert b.gain(0.0) == pytest.approx(b.lo) and b.gain(1.0) == pytest.approx(b.hi)
+    assert b.gain(0.5) == pytest.approx(math.sqrt(b.lo * b.hi))
+    assert b.unit(b.gain(0.3)) == pytest.approx(0.3)
+
+
+def _chatter(eps3: float, algorithm: str) -> float:
+    """RMS per-step change of u_q over 0.5 s holding position (ideal plant)."""
+    params = DrsBlfParameters(epsilon_3=eps3)
+    plant = EmlaPlant(P.ideal().with_(u_deadtime=0.0, u_noise=0.0), x0=0.05)
+    traj = QuinticTrajectory(parse_waypoints("0:0.05; 1:0.05"))
+    r = run_direct(traj, DrsBlfController(params), plant, lambda t: 2000.0, 0.5,
+                   algorithm=algorithm)
+    return float(np.sqrt(np.mean(np.diff(r["u_q"][100:]) ** 2)))
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_nonlinear_plant_chatters_just_beyond_the_predicted_limit(algorithm):
+    """Independent check of the linear analysis on the full plant model: the current
+    loop at 0.8 of its predicted epsilon_3 limit is quiet, at 1.15 of it the voltage
+    command oscillates and grows into the inverter limits."""
+    g = gains_of("drs-blf", DrsBlfParameters())
+    lim = gain_limit("drs-blf", g, "epsilon_3", P, H, algorithm)
+    quiet, loud = _chatter(0.8 * lim, algorithm), _chatter(1.15 * lim, algorithm)
+    assert quiet < 1.0
+    assert loud > 50.0
+    assert spectral_radius(closed_loop_matrix("drs-blf", {**g, "epsilon_3": 0.8 * lim},
+                                              P, H, algorithm)) < 1.0
