@@ -2,7 +2,8 @@
 
 Runs, in the same process and one after the other:
   1. the paper scenario (330 s at 1 kHz: QuinticTrajectory + DrsBlfController + EmlaPlant
-     FMUs, load injected by the master, every step recorded);
+     FMUs, load injected by the master, every step recorded), in the scenario's default
+     loop (Jacobi: the drive's one-sample computation delay; ``--algorithm`` to change);
   2. two trivial pythonfmu FMUs (first-order lags, tests/fixtures/lag_fmu.py) exchanging
      two reals through the same master for the same number of steps: the FMI ceiling.
 Prints both real-time factors and their ratio.  The machine is shared and its speed moves
@@ -10,6 +11,7 @@ by tens of percent from minute to minute: ``--repeat N`` runs N rounds (paper, t
 trivial, each round) and reports the best round and the spread of the per-round ratio.
 
     python benchmarks/bench_cosim.py [--seconds 330] [--repeat 1] [--fmu-dir build/fmus]
+                                     [--algorithm jacobi|gauss-seidel]
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import build_fmu  # noqa: E402
 from cosim.experiment import ensure_fmus  # noqa: E402
 from cosim.master import Master  # noqa: E402
 from cosim.scenario import load_scenario  # noqa: E402
-from cosim.system import Component, Connection, SystemDescription  # noqa: E402
+from cosim.system import ALGORITHMS, Component, Connection, SystemDescription  # noqa: E402
 
 
 def main() -> None:
@@ -36,6 +38,8 @@ def main() -> None:
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
     ap.add_argument("--repeat", type=int, default=1,
                     help="rounds (paper then trivial each); the best round is reported")
+    ap.add_argument("--algorithm", choices=ALGORITHMS, default=None,
+                    help="master algorithm of the paper run (default: the scenario's)")
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error(f"--repeat={args.repeat} must be at least 1")
@@ -45,6 +49,8 @@ def main() -> None:
     tmp = tempfile.TemporaryDirectory()
     lag = build_fmu.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp.name)
     scn = load_scenario(REPO / "scenarios" / "paper.toml")
+    if args.algorithm:
+        scn.algorithm = args.algorithm
     n = int(round(args.seconds / scn.step_size))
 
     sysd = SystemDescription(
@@ -74,7 +80,8 @@ def main() -> None:
     what = "best of " + str(args.repeat) + " rounds" if args.repeat > 1 else "one round"
     rt_paper = args.seconds / wall_paper
     rt_trivial = args.seconds / wall_trivial
-    print(f"paper scenario ({args.seconds:.0f} s, {n} steps, {len(rec.names)} channels "
+    print(f"paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
+          f"{len(rec.names)} channels "
           f"recorded, {what}): {wall_paper:6.2f} s wall, {wall_paper / n * 1e6:5.1f} us/step, "
           f"{rt_paper:5.1f}x real time  (target >= 25x, ambition 40x)")
     print(f"two trivial pythonfmu FMUs, same master:        {wall_trivial:6.2f} s wall, "

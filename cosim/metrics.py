@@ -10,6 +10,11 @@ position and velocity (what the paper's test rig records), sampled at the record
   convergence time   first time t_c after which |e1| stays within 5 % of |e1(0)| for at
                      least 1 s [s] (0 if the run starts on the reference, inf if never)
   objective (eq 67)  f = sqrt(||e1||^2 + ||e2||^2), ||e||^2 = sum_k h e_k^2 [m s^0.5]
+
+Chatter of the voltage command (a current loop beyond its sampled-data limit slams the
+inverter between its limits):
+  rms_step_change_u_q  RMS over k of u_q(t_k+1) - u_q(t_k) [V]
+  share_u_q_at_limit   fraction of the samples with u_q at a command limit [-]
 """
 
 from __future__ import annotations
@@ -97,6 +102,21 @@ def saturation_time(t, u, lo: float, hi: float) -> float:
     return float(np.count_nonzero((u >= hi - tol) | (u <= lo + tol)) * h)
 
 
+def rms_step_change(u) -> float:
+    """RMS of the per-sample change of ``u`` (0 for fewer than two samples)."""
+    u = np.asarray(u, dtype=float)
+    return rms(np.diff(u)) if u.size > 1 else 0.0
+
+
+def share_at_limit(u, lo: float, hi: float) -> float:
+    """Fraction of the samples of ``u`` at (or beyond) a limit."""
+    u = np.asarray(u, dtype=float)
+    if not u.size:
+        return math.nan
+    tol = 1e-9 * max(abs(lo), abs(hi), 1.0)
+    return float(np.count_nonzero((u >= hi - tol) | (u <= lo + tol)) / u.size)
+
+
 def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
             u_q_limits=(-300.0, 300.0), u_d_limits=(-75.0, 75.0)) -> dict:
     """All figures of a closed-loop recording (Recording or direct-loop LoopResult)."""
@@ -122,6 +142,8 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
         "saturation_time_torque": saturation_time(t, tau, *tau_limits),
         "saturation_time_u_q": saturation_time(t, uq, *u_q_limits),
         "saturation_time_u_d": saturation_time(t, ud, *u_d_limits),
+        "rms_step_change_u_q": rms_step_change(uq),
+        "share_u_q_at_limit": share_at_limit(uq, *u_q_limits),
         "duration": float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
     }
     total = 0
@@ -161,6 +183,8 @@ def format_table(ours: dict) -> str:
         lines.append(f"{label:<24}" + "".join(cells))
     extra = [("Max |x - x_ref| (m)", "max_abs_e1"), ("Constraint events", "constraint_events"),
              ("Objective eq 67", "objective_eq67"), ("Peak current (A)", "peak_current"),
+             ("Peak |i_q| (A)", "peak_i_q"), ("u_q at limit (share)", "share_u_q_at_limit"),
+             ("RMS step of u_q (V)", "rms_step_change_u_q"),
              ("Torque saturation (s)", "saturation_time_torque")]
     for label, key in extra:
         lines.append(f"{label:<24}" + "".join(f"{'':>14}{ours[lab][key]:>14.4g}"

@@ -8,7 +8,8 @@
   ``cosim.master.Master`` runs; ``Units`` (the FMUs' unit definitions as SI base-unit
   exponents); ``DefaultExperiment`` (start 0, stop = the scenario's duration) with the
   step size as an Open Simulation Platform annotation (SSP 1.0 has no stepSize attribute)
-  and an annotation recording our master's algorithm (Gauss-Seidel, order, step);
+  and an annotation recording our master's algorithm (the scenario's: Jacobi by default,
+  which is what ecos and libcosim do), order and step;
 * ``resources/<Model>.fmu``: the four FMUs (the load is the LoadProfile FMU, fed with the
   scenario's load table, so the archive needs no master-side injection);
 * ``parameters/<component>.ssv``: one SSP parameter set per component, all named
@@ -19,8 +20,9 @@
   hierarchical names because ecos applies a component's binding by bare variable name
   and ignores system-level bindings and ``prefix``.
 
-``run_jacobi(system, duration, record)`` runs the same system the way ecos (a Jacobi
-master) does: the reference the third-party runs are checked against.
+``ssp_system(...)`` is that system as our master runs it: with the scenario's default
+Jacobi timing, ``cosim.master.Master`` gives the same numbers as ecos and libcosim running
+the archive (tests/test_ssp.py).
 
 See docs/ssp.md (contents, how to run it in ecos, agreement with our master).
 """
@@ -106,7 +108,7 @@ def ssp_system(scenario, controller: str, fmu_dir) -> SystemDescription:
         controller_parameters=dict(scenario.controller_parameters.get(controller, {})),
         trajectory_parameters={"waypoints": scenario.waypoint_text()},
         load_fmu=True, load_parameters={"profile": load_profile_text(scenario.load)},
-        step_size=scenario.step_size)
+        step_size=scenario.step_size, algorithm=scenario.algorithm)
 
 
 # --- model descriptions -------------------------------------------------------------
@@ -311,7 +313,7 @@ def _build(scenario, controller: str, system: SystemDescription):
     alg = ET.SubElement(osp, _q(OSP_NS, "Algorithm"))
     ET.SubElement(alg, _q(OSP_NS, "FixedStepAlgorithm"), baseStepSize=repr(h))
     ours = ET.SubElement(anns, _q(SSC_NS, "Annotation"), type=EMLA_ANNOTATION)
-    master = ET.SubElement(ours, _q(EMLA_NS, "Master"), algorithm="gauss-seidel",
+    master = ET.SubElement(ours, _q(EMLA_NS, "Master"), algorithm=system.algorithm,
                            stepSize=repr(h), scenario=scenario.name, controller=controller,
                            parameterSet=PARAMETER_SET)
     for k, c in enumerate(system.components):
@@ -381,110 +383,6 @@ def _unlink(path) -> None:
 
 
 # --- what a Jacobi master makes of the archive ------------------------------------
-
-
-def run_jacobi(system: SystemDescription, duration: float, record):
-    """Run *system* with ecos 0.7.2's fixed-step (Jacobi) algorithm; return a Recording.
-
-    The reference for third-party runs of the exported archive (docs/ssp.md): after an
-    initialization that iterates outputs -> inputs to a fixed point, per step every
-    component does doStep with the inputs it holds, then all outputs are read, the
-    connections transferred (inputs set) and the outputs read again.  So the plant
-    integrates [t_k, t_k+1] with the controller output read right after the
-    controller's own step k-1 -- a one-step delay on every connection, where our
-    Gauss-Seidel master (``cosim.master``) feeds the plant the command computed from
-    the measurements of t_k.
-
-    ``record``: "component.variable" of Real outputs or inputs.  Row k is t_k = k h,
-    k = 0..N (N = duration / h): outputs as read after the transfer, inputs as set for
-    the step [t_k, t_k+1] -- the values ecos writes to its CSV at iteration k.
-    """
-
-    import numpy as np
-
-    from .master import FmuComponent
-    from .recording import Recording
-
-    h = float(system.step_size)
-    n = int(round(duration / h))
-    if n < 1 or abs(n * h - duration) > 1e-9 * max(1.0, duration):
-        raise ValueError(f"duration={duration!r} is not a positive whole number of {h} s steps")
-    if system.injections:
-        raise ValueError("run_jacobi needs a system without master-side injections")
-    comps = []
-    try:
-        for c in system.components:
-            comps.append(FmuComponent(c.name, c.fmu))
-        by_name = {fc.name: fc for fc in comps}
-        outs = {fc.name: [o for o in sorted(fc.outputs) if fc.vars[o].type == "Real"]
-                for fc in comps}
-        out_vr = {fc.name: [fc.vars[o].valueReference for o in outs[fc.name]] for fc in comps}
-        links = {fc.name: [] for fc in comps}
-        for con in system.connections:
-            links[con.dst].append((by_name[con.dst].var(con.dst_var, causality="input"),
-                                   con.src, outs[con.src].index(con.src_var)))
-        columns = []
-        for item in record:
-            cname, _, vname = str(item).partition(".")
-            fc = by_name.get(cname)
-            if fc is None:
-                raise ValueError(f"record {item!r}: unknown component {cname!r}")
-            v = fc.var(vname)
-            if v.type != "Real" or v.causality not in ("input", "output"):
-                raise ValueError(f"record {item!r}: only Real inputs and outputs")
-            columns.append((cname, vname, v.causality))
-        applied = {fc.name: {} for fc in comps}
-
-        def read():
-            return {fc.name: fc.fmu.getReal(out_vr[fc.name]) if out_vr[fc.name] else []
-                    for fc in comps}
-
-        def transfer(y):
-            for fc in comps:
-                ins = links[fc.name]
-                if ins:
-                    vals = [y[src][i] for _, src, i in ins]
-                    fc.fmu.setReal([v.valueReference for v, _, _ in ins], vals)
-                    applied[fc.name] = {v.name: val for (v, _, _), val in zip(ins, vals,
-                                                                              strict=True)}
-
-        def row(t, y):
-            r = [t]
-            for cname, vname, causality in columns:
-                r.append(applied[cname][vname] if causality == "input"
-                         else y[cname][outs[cname].index(vname)])
-            return r
-
-        # ecos's simulation::init: parameters set in initialization mode, then as many
-        # rounds of (read outputs, transfer) as there are components, still in
-        # initialization mode (our FMUs publish their initial outputs there); exit; read,
-        # transfer, read.  The plant's first step so gets the controller's command of t_0.
-        for fc, c in zip(comps, system.components, strict=True):
-            fc.instantiate()
-            fc.call("fmi2SetupExperiment",
-                    lambda fc=fc: fc.fmu.setupExperiment(startTime=0.0, stopTime=n * h))
-            fc.call("fmi2EnterInitializationMode", fc.fmu.enterInitializationMode)
-            fc.set_parameters(c.parameters)
-        for _ in comps:
-            transfer(read())
-        for fc in comps:
-            fc.call("fmi2ExitInitializationMode", fc.fmu.exitInitializationMode)
-        transfer(read())
-        y = read()
-        data = [row(0.0, y)]
-        for k in range(n):
-            t = k * h
-            for fc in comps:
-                fc.call(f"fmi2DoStep(t={t:.6f})", lambda fc=fc, t=t: fc.fmu.doStep(t, h), t)
-            transfer(read())
-            y = read()
-            data.append(row((k + 1) * h, y))
-    finally:
-        for fc in comps:
-            fc.close()
-    return Recording(["time", *[f"{c}.{v}" for c, v, _ in columns]], np.array(data),
-                     {"algorithm": "jacobi (ecos 0.7.2 fixed_step_algorithm)",
-                      "step_size": h, "n_steps": n})
 
 
 # --- reading back -------------------------------------------------------------------

@@ -32,7 +32,6 @@ from cosim.ssp import (  # noqa: E402
     export_ssp,
     load_profile_text,
     read_parameter_sets,
-    run_jacobi,
     ssp_system,
 )
 from plant_model.load import LoadProfile  # noqa: E402
@@ -45,8 +44,6 @@ MODELS = {"drs-blf": "DrsBlfController", "pid": "PidController"}
 
 # ecos 0.7.2 prints values with std::to_string: 6 decimals, so |error| <= 5e-7
 PRINT_TOL = 5.1e-7
-# ecos (Jacobi) vs our master (Gauss-Seidel) on the rod position, this scenario: docs/ssp.md
-POSITION_TOL = 3e-3  # m (measured: 1.6 mm DRS-BLF, 1.0 mm PID)
 
 
 def _skip_or_fail(reason: str) -> None:
@@ -161,7 +158,7 @@ def test_ssd_connectors_connections_units_and_experiment(archive, fmu_dir, scena
                  "osp:Algorithm/osp:FixedStepAlgorithm", NS)
     assert float(fs.get("baseStepSize")) == H
     master = de.find("ssd:Annotations/ssc:Annotation/emla:Master", NS)
-    assert master.get("algorithm") == "gauss-seidel"
+    assert master.get("algorithm") == "jacobi"
     assert [c.get("name") for c in master] == ["trajectory", "controller", "load", "plant"]
 
 
@@ -318,8 +315,30 @@ ECOS_VARS = [*PLANT, "plant.u_q", "plant.F_L", "controller.u_q", "trajectory.x_r
              "load.F_L"]
 
 
+def _ours(scn, controller, fmu_dir, record=()):
+    """Our default run of the scenario (``emla-cosim run``: Jacobi, load injected)."""
+    with Master(scn.system(fmu_dir, controller), record=list(record)) as m:
+        return m.run(scn.duration)
+
+
+def _compare_ecos(e, ours, n):
+    """ecos's CSV (rows t_0..t_N, values after its transfer) against our run's rows
+    t_0..t_N-1, to ecos's 6 decimals: the plant, the voltage the plant received (our
+    recorded controller.u_q), the reference; ecos's controller.u_q is re-read after the
+    transfer, i.e. the command computed at t_k that our row k+1 shows as held."""
+    for v in (*PLANT, "trajectory.x_ref"):
+        np.testing.assert_allclose(e[v][:n], ours[v], rtol=0, atol=PRINT_TOL, err_msg=v)
+    np.testing.assert_allclose(e["plant.u_q"][:n], ours["controller.u_q"], rtol=0,
+                               atol=PRINT_TOL, err_msg="plant.u_q")
+    np.testing.assert_allclose(e["controller.u_q"][:n - 1], ours["controller.u_q"][1:],
+                               rtol=0, atol=PRINT_TOL, err_msg="controller.u_q")
+    np.testing.assert_allclose(e["plant.F_L"][:n], ours["plant.F_L"], rtol=0, atol=PRINT_TOL)
+
+
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_ecos_runs_the_ssp_like_our_master(controller, fmu_dir, scenario, tmp_path):
+def test_ecos_runs_the_ssp_like_our_default_run(controller, fmu_dir, scenario, tmp_path):
+    """Every parameter type, connections and the load FMU read from the archive exactly
+    as exported; ecos (a Jacobi master) equals our default run to its print precision."""
     run_ssp_ecos = _ecos()
     path = export_ssp(scenario, controller, fmu_dir, tmp_path / "loop.ssp")
     out = run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS)
@@ -328,32 +347,49 @@ def test_ecos_runs_the_ssp_like_our_master(controller, fmu_dir, scenario, tmp_pa
     n = round(DURATION / H)
     assert len(e) == n + 1
     np.testing.assert_allclose(e["time"], np.arange(n + 1) * H, rtol=0, atol=1e-12)
-
-    system = ssp_system(scenario, controller, fmu_dir)
-    # 1. ecos is a Jacobi master: it reproduces our Jacobi reference run of the same
-    #    system to its 6-decimal printing, on every signal -- parameters (all types),
-    #    connections and the load FMU are read from the archive exactly as exported
-    ref = run_jacobi(system, DURATION, ECOS_VARS)
-    for v in ECOS_VARS:
-        np.testing.assert_allclose(e[v], ref[v], rtol=0, atol=PRINT_TOL, err_msg=v)
+    ours = _ours(scenario, controller, fmu_dir, ["plant.x_true", "plant.v_true"])
+    assert len(ours) == n  # rows t_0 .. t_{N-1}
+    _compare_ecos(e, ours, n)
     assert e["load.F_L"][-1] == 25000.0 and e["load.F_L"][0] == 0.0
     assert np.ptp(e["trajectory.x_ref"]) > 0.01
-
-    # 2. against our Gauss-Seidel master: sources without inputs agree to the print
-    #    precision, the plant at t=0 too; the rod position within POSITION_TOL
-    with Master(system, record=[*PLANT, "controller.u_q", "trajectory.x_ref"]) as m:
-        gs = m.run(DURATION)
-    assert len(gs) == n  # rows t_0 .. t_{N-1}
-    for v in ("trajectory.x_ref", "load.F_L"):
-        np.testing.assert_allclose(e[v][:n], gs[v], rtol=0, atol=PRINT_TOL, err_msg=v)
+    # our master on the archive's own system (load as an FMU) is the same run
+    with Master(ssp_system(scenario, controller, fmu_dir), record=PLANT) as m:
+        same = m.run(DURATION)
     for v in PLANT:
-        np.testing.assert_allclose(e[v][0], gs[v][0], rtol=0, atol=PRINT_TOL, err_msg=v)
-    dx = {v: float(np.abs(e[v][:n] - gs[v]).max()) for v in ("plant.x", "plant.x_true")}
-    du = float(np.abs(e["plant.u_q"][:n] - gs["controller.u_q"]).max())
-    print(f"\n{controller}: ecos vs Gauss-Seidel: max |dx| = {dx['plant.x']:.3e} m, "
-          f"|dx_true| = {dx['plant.x_true']:.3e} m, |du_q| = {du:.1f} V")
-    for v, d in dx.items():
-        assert d <= POSITION_TOL, f"{v}: ecos differs from our master by {d:.3e} m"
+        np.testing.assert_array_equal(same[v], ours[v], err_msg=v)
+
+
+def _chatter(u_q, i_q) -> dict:
+    from cosim import metrics as M
+
+    return {"rms_step_change_u_q": M.rms_step_change(u_q),
+            "share_u_q_at_limit": M.share_at_limit(u_q, -300.0, 300.0),
+            "peak_i_q": float(np.max(np.abs(i_q)))}
+
+
+def _short():
+    return load_scenario(REPO / "scenarios" / "short.toml")
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir, tmp_path):
+    """scenarios/short.toml (20 s, committed gains, the 25 kN step) exported and run in
+    ecos: equal to our default run, and in both no chatter of the voltage command and
+    the peak current within the scenario's criterion."""
+    run_ssp_ecos = _ecos()
+    scn = _short()
+    path = export_ssp(scn, controller, fmu_dir, tmp_path / "short.ssp")
+    e = np.genfromtxt(run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS),
+                      delimiter=",", names=True, deletechars="")
+    n = round(scn.duration / H)
+    ours = _ours(scn, controller, fmu_dir, ["plant.x_true", "plant.v_true"])
+    _compare_ecos(e, ours, n)
+    crit = scn.criteria_for(controller)
+    for where, figs in (("ours", _chatter(ours["controller.u_q"], ours["plant.i_q"])),
+                        ("ecos", _chatter(e["plant.u_q"], e["plant.i_q"]))):
+        print(f"\n{controller} {where}: {figs}")
+        for key, value in figs.items():
+            assert value <= crit[key], (where, key, value)
 
 
 def test_ecos_runner_short_run_and_bad_variable(archive, tmp_path):
@@ -394,22 +430,47 @@ _LIBCOSIM = textwrap.dedent("""
 """)
 
 
-def test_libcosim_runs_the_ssp_bit_identical_to_the_jacobi_reference(fmu_dir, scenario,
-                                                                     tmp_path):
-    """Second third-party master, full precision: libcosim (PyPI libcosimpy) loads the
-    .ssp itself (parameter sets, connections, OSP step annotation)."""
+def _libcosim(path, n, names):
     script = REPO / "tools" / "native_host" / "run_libcosim.py"
     inst = subprocess.run(
         [sys.executable, "-c", f"import runpy; runpy.run_path({str(script)!r})['install']()"],
         capture_output=True, text=True)
     if inst.returncode != 0:
         _skip_or_fail(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
-    path = export_ssp(scenario, "drs-blf", fmu_dir, tmp_path / "loop.ssp")
-    n = round(DURATION / H)
-    r = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(PLANT)],
+    r = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(names)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
-    got = np.array(json.loads(r.stdout))  # rows t_1 .. t_N (libcosim initialises in step 1)
-    ref = run_jacobi(ssp_system(scenario, "drs-blf", fmu_dir), DURATION, PLANT)
+    return np.array(json.loads(r.stdout))  # rows t_1 .. t_N (libcosim initialises in step 1)
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(controller, fmu_dir,
+                                                                scenario, tmp_path):
+    """Second third-party master, full precision: libcosim (PyPI libcosimpy) loads the
+    .ssp itself (parameter sets, connections, OSP step annotation) and gives our default
+    run to the last bit."""
+    path = export_ssp(scenario, controller, fmu_dir, tmp_path / "loop.ssp")
+    n = round(DURATION / H)
+    got = _libcosim(path, n, [*PLANT, "plant.u_q"])
+    ours = _ours(scenario, controller, fmu_dir, ["plant.x_true", "plant.v_true"])
     for j, v in enumerate(PLANT):
-        np.testing.assert_array_equal(got[:, j], ref[v][1:], err_msg=v)
+        np.testing.assert_array_equal(got[:-1, j], ours[v][1:], err_msg=v)
+    np.testing.assert_array_equal(got[:-1, len(PLANT)], ours["controller.u_q"][1:])
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fmu_dir,
+                                                                  tmp_path):
+    scn = _short()
+    path = export_ssp(scn, controller, fmu_dir, tmp_path / "short.ssp")
+    n = round(scn.duration / H)
+    got = _libcosim(path, n, ["plant.x", "plant.i_q", "plant.u_q"])
+    ours = _ours(scn, controller, fmu_dir)
+    np.testing.assert_array_equal(got[:-1, 0], ours["plant.x"][1:])
+    np.testing.assert_array_equal(got[:-1, 1], ours["plant.i_q"][1:])
+    np.testing.assert_array_equal(got[:-1, 2], ours["controller.u_q"][1:])
+    crit = scn.criteria_for(controller)
+    figs = _chatter(got[:, 2], got[:, 1])
+    print(f"\n{controller} libcosim: {figs}")
+    for key, value in figs.items():
+        assert value <= crit[key], (key, value)
