@@ -12,9 +12,14 @@ time-invariant, so its stability is that of one matrix: z[k+1] = M z[k].  The st
   delay      u_q, u_d of t_k-1     Jacobi only: the command the plant receives at t_k
 
 Each controller's law is linearised as written in ``emla_controller_fmu``.  The DRS-BLF's
-barrier term zeta_j theta_j phi_j with phi_j ~ e_j / rho_j^2 adds the gain
-zeta_j theta0_j / rho_j^2 at the start (theta_j then decays as the errors settle), so
-subsystem j acts as the proportional gain K_j = (epsilon_j + zeta_j theta0_j / rho_j^2) / 2.
+barrier term zeta_j theta_j phi_j adds the incremental gain zeta_j theta_j phi_j'(e_j), so
+subsystem j acts as the proportional gain K_j = (epsilon_j + zeta_j theta_j phi_j') / 2.
+theta_j is adaptive: it starts at theta0_j (phi_j'(0) = 1 / rho_j^2) and, while an error
+persists, grows towards zeta_j phi_j^2 / (2 kappa_j) -- under a sustained load the
+velocity subsystem's does, and with it the loop gain.  ``barrier_gain`` therefore takes
+the larger of the start and of that steady state for an error held at half its bound
+(phi = 2 / (3 rho), phi' = 20 / (9 rho^2)): the gain the adaptation can reach while every
+error stays within half its bound.
 
 The *limit* of a gain is the value beyond which the spectral radius of M exceeds 1 with
 every other gain held, found by bisection.  For a current loop alone it has a closed form
@@ -77,8 +82,7 @@ def plant_matrices(P: EmlaParameters, h: float) -> tuple[np.ndarray, np.ndarray]
 def _controller_law(controller: str, g: dict, h: float, k_tau: float):
     """(C, Ac, Bc): u = C [plant; ctrl], ctrl+ = Ac ctrl + Bc [plant] (linearised law)."""
     if controller == "drs-blf":
-        K = [(g[f"epsilon_{j}"] + g[f"zeta_{j}"] * g.get(f"theta0_{j}", 1.0)
-              / g[f"rho_{j}"] ** 2) / 2.0 for j in (1, 2, 3, 4)]
+        K = [(g[f"epsilon_{j}"] + barrier_gain(g, j)) / 2.0 for j in (1, 2, 3, 4)]
         # u1 = -K1 x; e2 = v - u1; tau = -K2 e2; i_q* = tau / k_tau; u_q = -K3 (i_q - i_q*)
         kv = K[2] * K[1] / k_tau
         C = np.array([[-K[2], 0.0, -kv, -kv * K[0]], [0.0, -K[3], 0.0, 0.0]])
@@ -101,6 +105,17 @@ def _controller_law(controller: str, g: dict, h: float, k_tau: float):
     Bc[1, :] = h * eq_row
     Bc[2, 1] = -h
     return C, Ac, Bc
+
+
+def barrier_gain(g: dict, j: int) -> float:
+    """zeta_j theta_j phi_j' of DRS-BLF subsystem j at its largest (module docstring):
+    theta0_j at e_j = 0, or the adaptation's steady state with e_j held at rho_j / 2."""
+    zeta, kappa, rho = g[f"zeta_{j}"], g[f"kappa_{j}"], g[f"rho_{j}"]
+    start = g.get(f"theta0_{j}", 1.0) / rho ** 2
+    phi = 2.0 / (3.0 * rho)                    # phi(rho / 2)
+    theta_ss = zeta * phi * phi / (2.0 * kappa)
+    held = theta_ss * 20.0 / (9.0 * rho ** 2)  # theta_ss phi'(rho / 2)
+    return zeta * max(start, held)
 
 
 def closed_loop_matrix(controller: str, gains: dict, plant: EmlaParameters | None = None,

@@ -74,6 +74,36 @@ def test_the_delay_halves_the_current_limits():
     assert lim["jacobi"] / lim["gauss-seidel"] == pytest.approx(0.51, abs=0.01)
 
 
+def test_barrier_gain_is_the_larger_of_start_and_adaptive_steady_state():
+    """By hand: zeta = 2, kappa = 0.5, rho = 0.1, theta0 = 1.  At the start
+    zeta theta0 / rho^2 = 200.  With e held at rho / 2: phi = 0.05 / 0.0075 = 20/3,
+    theta_ss = zeta phi^2 / (2 kappa) = 800/9, phi' = (0.01 + 0.0025) / 0.0075^2 = 2000/9,
+    so zeta theta_ss phi' = 2 * 800/9 * 2000/9 = 39506.2."""
+    from cosim.stability import barrier_gain
+
+    g = {"zeta_2": 2.0, "kappa_2": 0.5, "rho_2": 0.1, "theta0_2": 1.0}
+    assert barrier_gain(g, 2) == pytest.approx(2 * (800 / 9) * (2000 / 9), rel=1e-12)
+    g["kappa_2"] = 1e6  # a fast leak: the start dominates
+    assert barrier_gain(g, 2) == pytest.approx(200.0, rel=1e-12)
+
+
+def test_the_adaptive_gain_growth_under_load_is_what_the_margin_check_rejects():
+    """A DRS-BLF whose velocity adaptation can grow without bound (slow leak, large zeta)
+    passes the margin check at its start values but is rejected once the adaptation's
+    steady state is counted; under a sustained load it does grow and slam the inverter."""
+    g = {"zeta_2": 1.7, "kappa_2": 0.014, "beta_2": 2.8}
+    assert not margin_ok("drs-blf", g, "jacobi")
+    start_only = gains_of("drs-blf", {**g, "kappa_2": 1e9})  # the same start gains
+    assert spectral_radius(closed_loop_matrix("drs-blf", start_only, P, H, "jacobi")) < 1
+    plant = EmlaPlant(P, x0=0.05)
+    traj = QuinticTrajectory(parse_waypoints("0:0.05; 2:0.05; 9:0.25; 12:0.25"))
+    r = run_direct(traj, DrsBlfController(DrsBlfParameters(**g)), plant,
+                   lambda t: 25e3 if t >= 1.0 else 0.0, 12.0)
+    late = r["t"] > 8.0
+    assert r["theta_hat_2"][late].max() > 10.0          # the adaptation grew ...
+    assert np.sqrt(np.mean(np.diff(r["u_q"][late]) ** 2)) > 20.0  # ... into chatter
+
+
 def test_jacobi_matrix_is_the_zero_delay_one_with_a_held_command():
     """The Jacobi matrix has two more states (the held u_q, u_d); with the command fed
     back at once its plant block equals the Gauss-Seidel matrix."""
