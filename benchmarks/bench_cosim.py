@@ -17,19 +17,17 @@ trivial, each round) and reports the best round and the spread of the per-round 
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+import fmu_build
+from cosim.experiment import ensure_fmus
+from cosim.master import Master
+from cosim.scenario import load_scenario
+from cosim.system import ALGORITHMS, Component, Connection, SystemDescription
 
-import build_fmu  # noqa: E402
-from cosim.experiment import ensure_fmus  # noqa: E402
-from cosim.master import Master  # noqa: E402
-from cosim.scenario import load_scenario  # noqa: E402
-from cosim.system import ALGORITHMS, Component, Connection, SystemDescription  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
@@ -47,7 +45,7 @@ def main() -> None:
     # interpreter, and a build after them would use their (temporary) pythonfmu copy
     fmu_dir = ensure_fmus(args.fmu_dir)
     tmp = tempfile.TemporaryDirectory()
-    lag = build_fmu.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp.name)
+    lag = fmu_build.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp.name)
     scn = load_scenario(REPO / "scenarios" / "paper.toml")
     if args.algorithm:
         scn.algorithm = args.algorithm

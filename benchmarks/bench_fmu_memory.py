@@ -18,15 +18,13 @@ from __future__ import annotations
 
 import argparse
 import gc
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+import fmu_build
 
-import build_fmu  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 H = 0.001
 
@@ -139,10 +137,10 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_fmu_mem_") as tmp:
         tmp = Path(tmp)
-        specs = {s.name: s for s in build_fmu.FMUS}
+        specs = {s.name: s for s in fmu_build.FMUS}
         paths = {
-            "EmlaPlant": build_fmu.build_spec(specs["emla_plant_fmu"], tmp / "fmus"),
-            "DrsBlfController": build_fmu.build_spec(specs["drs_blf_fmu"], tmp / "fmus"),
+            "EmlaPlant": fmu_build.build_spec(specs["emla_plant_fmu"], tmp / "fmus"),
+            "DrsBlfController": fmu_build.build_spec(specs["drs_blf_fmu"], tmp / "fmus"),
         }
         print(f"RSS at start: {rss_mb():.1f} MB")
         for model, path in paths.items():

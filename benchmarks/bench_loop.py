@@ -11,14 +11,22 @@ from __future__ import annotations
 
 import argparse
 import platform
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from cosim.direct_loop import paper_loop, run_direct
+from plant_model import EmlaParameters
 
-from cosim.direct_loop import paper_loop, run_direct  # noqa: E402
-from plant_model import EmlaParameters  # noqa: E402
+
+def _test_module(name: str):
+    """A module of tests/ (its Radau reference), imported from its file."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tests" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def per_step(fn, n, repeat: int = 3):
@@ -98,8 +106,7 @@ def main() -> None:
     print(f"  planner evaluate:              {per_step(traj_only, n):6.1f} us")
     print("target: <= 25 us/step (no recording)")
     if not args.no_accuracy:
-        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-        import test_plant_reference as tr  # noqa: E402
+        tr = _test_module("test_plant_reference")
 
         for name, steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
                                 ("dither", 400, 0.1)):

@@ -11,17 +11,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+from cosim.experiment import ensure_fmus
+from cosim.tuning import tune
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-import numpy as np  # noqa: E402
-
-from cosim.experiment import ensure_fmus  # noqa: E402
-from cosim.tuning import tune  # noqa: E402
 
 
 def main() -> None:

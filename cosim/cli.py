@@ -7,6 +7,8 @@ import logging
 import sys
 from pathlib import Path
 
+from fmu_build.registry import CONTROLLER_KEYS, LABELS
+
 from .errors import CosimError, SimulationAborted
 
 DEFAULT_FMU_DIR = Path("build") / "fmus"
@@ -23,17 +25,17 @@ def _default_scenario() -> Path:
 
 
 def cmd_build(args) -> int:
-    import build_fmu
+    import fmu_build
 
     argv = ["--dest", str(args.fmu_dir)]
-    rc = build_fmu.main(argv)
+    rc = fmu_build.main(argv)
     if rc == 0 and args.cross_check:
-        build_fmu.main(["--dest", str(args.fmu_dir), "--cross-check"])
+        fmu_build.main(["--dest", str(args.fmu_dir), "--cross-check"])
     return rc
 
 
 def cmd_run(args) -> int:
-    from .experiment import LABELS, ensure_fmus, rho_of, run_scenario, table
+    from .experiment import ensure_fmus, rho_of, run_scenario, table
     from .plots import plot_experiment
     from .scenario import load_scenario
 
@@ -126,7 +128,7 @@ def cmd_compare(args) -> int:
     scn = load_scenario(args.scenario or _default_scenario())
     _apply_algorithm(scn, args.algorithm)
     tuned = {}
-    for c in ("drs-blf", "pid"):
+    for c in CONTROLLER_KEYS:
         gfile = Path(args.load) / f"{c}_gains.json" if args.load else None
         if gfile is not None:
             tuned[c] = load_gains(gfile)
@@ -146,7 +148,7 @@ def cmd_compare(args) -> int:
               f"{result.cost:.6g}")
     for c, g in tuned.items():
         scn.controller_parameters.setdefault(c, {}).update(g)
-    results = run_scenario(scn, fmu_dir, out, controllers=["drs-blf", "pid"],
+    results = run_scenario(scn, fmu_dir, out, controllers=list(CONTROLLER_KEYS),
                            progress=not args.quiet)
     print()
     print(table(results))
@@ -184,7 +186,7 @@ def _scenario_path(name: str) -> Path:
 
 
 def cmd_check(args) -> int:
-    from .experiment import LABELS, ensure_fmus, run_scenario
+    from .experiment import ensure_fmus, run_scenario
     from .scenario import load_scenario
 
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
@@ -224,7 +226,7 @@ def cmd_plot(args) -> int:
     recs = {}
     for p in args.recordings:
         rec = Recording.load(Path(p))
-        label = "PID" if "pid" in Path(p).stem.lower() else "DRS-BLF"
+        label = LABELS["pid" if "pid" in Path(p).stem.lower() else "drs-blf"]
         recs[label] = rec
     scn = load_scenario(args.scenario or _default_scenario())
     paths = plot_experiment(recs, args.out, rho=rho_of(scn, "drs-blf"), prefix=args.prefix)
@@ -253,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario (default: the paper's experiment)")
     p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (scenarios/paper.toml)")
-    p.add_argument("--controller", choices=["both", "drs-blf", "pid"], default="both")
+    p.add_argument("--controller", choices=["both", *CONTROLLER_KEYS], default="both")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
     p.add_argument("--gains", type=Path, action="append",
@@ -273,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("tune", help="Jaya-tune the controller gains over FMU parameters")
     p.add_argument("scenario", nargs="?", type=Path, help="tuning scenario (tuning.toml)")
-    p.add_argument("--controller", choices=["drs-blf", "pid"], default="drs-blf")
+    p.add_argument("--controller", choices=CONTROLLER_KEYS, default="drs-blf")
     p.add_argument("--gains", default=None, help="comma-separated gain names (default: all)")
     p.add_argument("--population", type=int, default=15)
     p.add_argument("--generations", type=int, default=30)
@@ -328,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("export-ssp", help="write the closed loop as an SSP archive")
     p.add_argument("scenario", nargs="?", type=Path)
-    p.add_argument("--controller", choices=["drs-blf", "pid"], default="drs-blf")
+    p.add_argument("--controller", choices=CONTROLLER_KEYS, default="drs-blf")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("-o", "--output", type=Path, default=Path("build") / "emla_closed_loop.ssp")
     p.add_argument("--gains", type=Path, action="append", help="tuned gains (JSON or .ssv)")

@@ -8,6 +8,9 @@ import sys
 import time
 from pathlib import Path
 
+from fmu_build import registry
+from fmu_build.registry import LABELS
+
 from . import metrics as M
 from .master import Master
 from .recording import Recording
@@ -15,17 +18,15 @@ from .scenario import Scenario, evaluate_criteria
 
 log = logging.getLogger(__name__)
 
-FMU_NAMES = ("EmlaPlant", "DrsBlfController", "PidController", "QuinticTrajectory",
-             "LoadProfile")
-LABELS = {"drs-blf": "DRS-BLF", "pid": "PID"}
-_SOURCE_PACKAGES = ("plant_model", "emla_controller_fmu", "fmu_src")
+#: what the FMUs are built from: the build itself and every bundled package
+_SOURCE_PACKAGES = ("fmu_build", "plant_model", "emla_controller_fmu", "fmu_src")
 
 
 def _newest_source() -> float:
-    import build_fmu
+    import fmu_build
 
-    root = Path(build_fmu.__file__).resolve().parent
-    newest = Path(build_fmu.__file__).stat().st_mtime
+    root = fmu_build.REPO
+    newest = 0.0
     for pkg in _SOURCE_PACKAGES:
         for f in (root / pkg).glob("*.py"):
             newest = max(newest, f.stat().st_mtime)
@@ -35,16 +36,16 @@ def _newest_source() -> float:
 def ensure_fmus(fmu_dir: Path, *, force: bool = False, quiet: bool = False) -> Path:
     """Build the FMUs into ``fmu_dir`` when one is missing or older than its sources."""
     fmu_dir = Path(fmu_dir)
-    files = [fmu_dir / f"{n}.fmu" for n in FMU_NAMES]
+    files = [fmu_dir / f"{n}.fmu" for n in registry.MODELS]
     if not force and all(f.exists() for f in files):
         oldest = min(f.stat().st_mtime for f in files)
         if oldest >= _newest_source():
             return fmu_dir
-    import build_fmu
+    import fmu_build
 
     if not quiet:
         print(f"building FMUs into {fmu_dir} ...", file=sys.stderr, flush=True)
-    rc = build_fmu.main(["--dest", str(fmu_dir)])
+    rc = fmu_build.main(["--dest", str(fmu_dir)])
     if rc:
         raise RuntimeError(f"FMU build failed (exit {rc})")
     return fmu_dir
@@ -82,9 +83,7 @@ class Progress:
 
 
 def rho_of(scn: Scenario, controller: str) -> tuple:
-    from emla_controller_fmu import DrsBlfParameters
-
-    d = DrsBlfParameters()
+    d = registry.parameters_class("drs-blf")()
     p = scn.controller_parameters.get("drs-blf", {})
     return tuple(float(p.get(f"rho_{j}", getattr(d, f"rho_{j}"))) for j in (1, 2, 3, 4))
 

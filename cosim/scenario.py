@@ -124,7 +124,7 @@ class Scenario:
     path: Path | None
     duration: float
     step_size: float = 1e-3
-    controllers: list = field(default_factory=lambda: ["drs-blf", "pid"])
+    controllers: list = field(default_factory=lambda: list(CONTROLLER_FMUS))
     record_every: int = 1
     waypoints: str = "paper"
     load: object = None
@@ -180,7 +180,7 @@ def load_scenario(path) -> Scenario:
     if algorithm not in ALGORITHMS:
         raise ScenarioError(f"{where}: algorithm={algorithm!r}: expected one of "
                             f"{', '.join(repr(a) for a in ALGORITHMS)}")
-    controllers = list(raw.get("controllers", ["drs-blf", "pid"]))
+    controllers = list(raw.get("controllers", CONTROLLER_FMUS))
     for c in controllers:
         if c not in CONTROLLER_FMUS:
             raise ScenarioError(f"{where}: unknown controller {c!r} "

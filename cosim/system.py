@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fmu_build import registry
+
 from .errors import CosimError
 
 
@@ -130,7 +132,8 @@ class SystemDescription:
 
 # --- the closed loop of the paper ---------------------------------------------
 
-CONTROLLER_FMUS = {"drs-blf": "DrsBlfController", "pid": "PidController"}
+#: controller key -> model of its FMU (``fmu_build.registry``)
+CONTROLLER_FMUS = registry.CONTROLLER_FMUS
 
 
 def closed_loop(fmu_dir: Path, controller: str = "drs-blf", *, plant_parameters=None,
@@ -144,7 +147,7 @@ def closed_loop(fmu_dir: Path, controller: str = "drs-blf", *, plant_parameters=
         raise SystemError_(f"controller={controller!r}: expected one of "
                            f"{', '.join(CONTROLLER_FMUS)}")
     comps = [
-        Component("trajectory", fmu_dir / "QuinticTrajectory.fmu",
+        Component("trajectory", fmu_dir / f"{registry.model_of('trajectory')}.fmu",
                   dict(trajectory_parameters or {})),
         Component("controller", fmu_dir / f"{CONTROLLER_FMUS[controller]}.fmu",
                   dict(controller_parameters or {})),
@@ -156,10 +159,12 @@ def closed_loop(fmu_dir: Path, controller: str = "drs-blf", *, plant_parameters=
         "controller.u_q -> plant.u_q", "controller.u_d -> plant.u_d")]
     injections = []
     if load_fmu:
-        comps.append(Component("load", fmu_dir / "LoadProfile.fmu", dict(load_parameters or {})))
+        comps.append(Component("load", fmu_dir / f"{registry.model_of('load')}.fmu",
+                               dict(load_parameters or {})))
         cons.append(Connection.parse("load.F_L -> plant.F_L"))
     elif load is not None:
         injections.append(Injection("plant", "F_L", load))
-    comps.append(Component("plant", fmu_dir / "EmlaPlant.fmu", dict(plant_parameters or {})))
+    comps.append(Component("plant", fmu_dir / f"{registry.model_of('plant')}.fmu",
+                           dict(plant_parameters or {})))
     return SystemDescription(comps, cons, step_size=step_size, injections=injections,
                              algorithm=algorithm)

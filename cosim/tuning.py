@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from emla_controller_fmu import GAIN_NAMES, PID_GAIN_NAMES, DrsBlfParameters, PidParameters
+from fmu_build import registry
 
 from . import workers as worker_cache
 from .errors import CosimError, SimulationAborted
@@ -43,7 +43,8 @@ class TuningError(CosimError):
     """A tuning run could not be set up (gains, bounds, executor, checkpoint)."""
 
 
-GAINS = {"drs-blf": GAIN_NAMES, "pid": PID_GAIN_NAMES}
+#: controller key -> its tuned gains (``fmu_build.registry``)
+GAINS = {key: registry.gain_names(key) for key in registry.CONTROLLER_KEYS}
 
 
 @dataclass(frozen=True)
@@ -194,7 +195,7 @@ def bound_penalty(rec, rho, u_limits=None, i_max=None) -> float:
 
 def current_limit(scn, controller: str) -> float:
     """The q current at the controller's torque limit, max(|tau_min|, tau_max) / k_tau."""
-    base = DrsBlfParameters() if controller == "drs-blf" else PidParameters()
+    base = registry.parameters_class(controller)()
     p = scn.controller_parameters.get(controller, {})
     tau = max(abs(float(p.get("tau_min", base.tau_min))), float(p.get("tau_max", base.tau_max)))
     return tau / float(p.get("k_tau", base.k_tau))
@@ -202,7 +203,7 @@ def current_limit(scn, controller: str) -> float:
 
 def voltage_limits(scn, controller: str) -> tuple:
     """The controller's (u_q, u_d) command limits in the scenario (defaults otherwise)."""
-    base = DrsBlfParameters() if controller == "drs-blf" else PidParameters()
+    base = registry.parameters_class(controller)()
     p = scn.controller_parameters.get(controller, {})
     return tuple((float(p.get(f"{ax}_min", getattr(base, f"{ax}_min"))),
                   float(p.get(f"{ax}_max", getattr(base, f"{ax}_max")))) for ax in ("u_q", "u_d"))

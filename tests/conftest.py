@@ -12,8 +12,8 @@ import pytest
 
 @pytest.fixture(scope="session", autouse=True)
 def fmu_dir(tmp_path_factory):
-    import build_fmu
+    import fmu_build
 
     dest = tmp_path_factory.mktemp("fmus")
-    assert build_fmu.main(["--dest", str(dest)]) == 0
+    assert fmu_build.main(["--dest", str(dest)]) == 0
     return dest

@@ -20,14 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from fmpy import extract, read_model_description, simulate_fmu  # noqa: E402
-from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (  # noqa: E402
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
     FMU2Slave,
     defaultCallbacks,
     fmi2CallbackFunctions,
@@ -37,14 +32,16 @@ from fmpy.fmi2 import (  # noqa: E402
     fmi2OK,
 )
 
-import build_fmu  # noqa: E402
-from fmu_src.vartable import (  # noqa: E402
+import fmu_build
+from fmu_src.vartable import (
     UNITS,
     TableError,
     Var,
     check_communication_point,
     validate_table,
 )
+
+REPO = Path(__file__).resolve().parents[1]
 
 LAG_SCRIPT = REPO / "tests" / "fixtures" / "lag_fmu.py"
 H = 0.001
@@ -62,7 +59,7 @@ BUILD_TIMES: dict[str, float] = {}  # filled by the fixtures (inspect with --pdb
 def lag_fmu(tmp_path_factory) -> Path:
     dest = tmp_path_factory.mktemp("fmus")
     t0 = time.perf_counter()
-    fmu = build_fmu.build_fmu(LAG_SCRIPT, dest)
+    fmu = fmu_build.build_fmu(LAG_SCRIPT, dest)
     BUILD_TIMES["LagFmu"] = time.perf_counter() - t0
     return fmu
 
@@ -120,7 +117,7 @@ def probe_fmu(tmp_path_factory) -> Path:
     )
     sys.path.insert(0, str(src))  # pythonfmu's builder imports the script's deps
     try:
-        return build_fmu.build_fmu(
+        return fmu_build.build_fmu(
             src / "probe_fmu.py", tmp_path_factory.mktemp("probe_fmu"), project_files=[pkg]
         )
     finally:
@@ -239,7 +236,7 @@ def test_vartable_import_is_cheap():
 
 
 def test_fmpy_validate_reports_no_problems(lag_fmu):
-    assert build_fmu.validate(lag_fmu) == []
+    assert fmu_build.validate(lag_fmu) == []
     r = subprocess.run(
         [sys.executable, "-m", "fmpy", "validate", str(lag_fmu)],
         capture_output=True,
@@ -297,18 +294,18 @@ def test_postprocess_rejects_table_mismatch(lag_fmu):
     with zipfile.ZipFile(lag_fmu) as z:
         xml = z.read("modelDescription.xml")
     extra = Var("z", "local", "continuous", start=0.0, description="not in the FMU")
-    table = build_fmu.load_table(LAG_SCRIPT)
-    with pytest.raises(build_fmu.FmuBuildError, match="not registered"):
-        build_fmu.postprocess_model_description(xml, table + (extra,))
+    table = fmu_build.load_table(LAG_SCRIPT)
+    with pytest.raises(fmu_build.FmuBuildError, match="not registered"):
+        fmu_build.postprocess_model_description(xml, table + (extra,))
     # post-processing is idempotent on its own output
-    again = build_fmu.postprocess_model_description(xml, table)
-    assert again == build_fmu.postprocess_model_description(again, table)
+    again = fmu_build.postprocess_model_description(xml, table)
+    assert again == fmu_build.postprocess_model_description(again, table)
 
 
 def test_fmu_list_builds_into_dest(tmp_path):
-    names = [s.name for s in build_fmu.all_specs()]
+    names = [s.name for s in fmu_build.all_specs()]
     assert "lag_fmu" in names and len(set(names)) == len(names)
-    assert "lag_fmu" not in [s.name for s in build_fmu.FMUS]  # a test FMU, built by name
+    assert "lag_fmu" not in [s.name for s in fmu_build.FMUS]  # a test FMU, built by name
     r = subprocess.run(
         [sys.executable, str(REPO / "build_fmu.py"), "--dest", str(tmp_path), "lag_fmu"],
         capture_output=True,

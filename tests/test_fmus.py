@@ -21,15 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from fmpy import extract, read_model_description  # noqa: E402
-from fmpy.cross_check.validate_vendor_repo import validate_test_fmu  # noqa: E402
-from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (  # noqa: E402
+from fmpy import extract, read_model_description
+from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
     FMU2Slave,
     defaultCallbacks,
     fmi2CallbackFunctions,
@@ -39,9 +34,9 @@ from fmpy.fmi2 import (  # noqa: E402
     fmi2OK,
 )
 
-import build_fmu  # noqa: E402
-from cosim.direct_loop import run_direct  # noqa: E402
-from emla_controller_fmu import (  # noqa: E402
+import fmu_build
+from cosim.direct_loop import run_direct
+from emla_controller_fmu import (
     DrsBlfController,
     DrsBlfParameters,
     PidController,
@@ -51,8 +46,10 @@ from emla_controller_fmu import (  # noqa: E402
     paper_waypoints,
     parse_waypoints,
 )
-from plant_model import EmlaParameters, EmlaPlant  # noqa: E402
-from plant_model.load import PAPER_LOAD, LoadProfile  # noqa: E402
+from plant_model import EmlaParameters, EmlaPlant
+from plant_model.load import PAPER_LOAD, LoadProfile
+
+REPO = Path(__file__).resolve().parents[1]
 
 H = 0.001
 MODELS = ("EmlaPlant", "DrsBlfController", "PidController", "QuinticTrajectory", "LoadProfile")
@@ -87,9 +84,9 @@ def _skip_or_fail(reason: str) -> None:
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory) -> Path:
     dest = tmp_path_factory.mktemp("fmus")
-    for spec in build_fmu.FMUS:
+    for spec in fmu_build.FMUS:
         t0 = time.perf_counter()
-        fmu = build_fmu.build_spec(spec, dest)
+        fmu = fmu_build.build_spec(spec, dest)
         BUILD_TIMES[fmu.stem] = time.perf_counter() - t0
     return dest
 
@@ -184,16 +181,16 @@ def expect_discard(inst, t, h=H):
 
 
 def read_ref(path):
-    header, rows = build_fmu.read_csv_columns(path)
+    header, rows = fmu_build.read_csv_columns(path)
     return header, np.array(rows)
 
 
 def model_dir(root, model):
-    return build_fmu.cross_check_model_dir(root, model)
+    return fmu_build.cross_check_model_dir(root, model)
 
 
 def case(model):
-    return next(c for c in build_fmu.CROSS_CHECK_CASES if c.model == model)
+    return next(c for c in fmu_build.CROSS_CHECK_CASES if c.model == model)
 
 
 def synthetic_plant_inputs(n):
@@ -212,7 +209,7 @@ def synthetic_plant_inputs(n):
 
 
 def test_product_fmu_list():
-    names = [s.name for s in build_fmu.FMUS]
+    names = [s.name for s in fmu_build.FMUS]
     assert names == [
         "emla_plant_fmu",
         "drs_blf_fmu",
@@ -220,7 +217,7 @@ def test_product_fmu_list():
         "quintic_trajectory_fmu",
         "load_profile_fmu",
     ]
-    assert len({s.name for s in build_fmu.all_specs()}) == len(build_fmu.all_specs())
+    assert len({s.name for s in fmu_build.all_specs()}) == len(fmu_build.all_specs())
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -405,7 +402,7 @@ def test_documented_ecos_commands_work_as_written(fmus, tmp_path):
 
 def test_cross_check_artifacts_regenerate_identically(fmus, tmp_path):
     out = tmp_path / "xc"
-    build_fmu.write_cross_check(fmus, out, copy_fmus=True)
+    fmu_build.write_cross_check(fmus, out, copy_fmus=True)
     for model in MODELS:
         new, old = model_dir(out, model), model_dir(XC, model)
         assert validate_test_fmu(str(new)) == [], model
@@ -428,7 +425,7 @@ def test_cross_check_artifacts_regenerate_identically(fmus, tmp_path):
 def test_plant_reference_reproduces_the_closed_loop_it_came_from():
     """The plant's input file holds the commands of a direct closed loop; driven with them
     (same default parameters and seed) the FMU's outputs are that loop's plant signals."""
-    rec = build_fmu.closed_loop_record("drs-blf", 1000)
+    rec = fmu_build.closed_loop_record("drs-blf", 1000)
     header, ref = read_ref(model_dir(XC, "EmlaPlant") / "EmlaPlant_ref.csv")
     for name in ("x", "v", "i_q", "i_d"):
         np.testing.assert_array_equal(ref[:, header.index(name)], rec[name])
@@ -461,7 +458,7 @@ def test_plant_fmu_equals_core(unzipped):
 
 
 def _controller_inputs(controller, n):
-    rec = build_fmu.closed_loop_record(controller, n)
+    rec = fmu_build.closed_loop_record(controller, n)
     keys = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
     return [tuple(rec[k][i] for k in keys) for i in range(n)]
 
@@ -599,7 +596,7 @@ def test_fmu_closed_loop_equals_direct_loop(unzipped, controller, algorithm):
     outputs read after, no delay.  Jacobi: every output is read before any input is set,
     so the plant gets the command the controller holds from its previous step."""
     n = 2000
-    wps, prof = build_fmu.XC_WAYPOINTS, build_fmu.XC_LOAD
+    wps, prof = fmu_build.XC_WAYPOINTS, fmu_build.XC_LOAD
     ctrl_model = "DrsBlfController" if controller == "drs-blf" else "PidController"
     ctrl_core = DrsBlfController() if controller == "drs-blf" else PidController()
     ref = run_direct(QuinticTrajectory(parse_waypoints(wps)), ctrl_core,

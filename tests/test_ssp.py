@@ -18,15 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-import build_fmu  # noqa: E402
-from cosim import ssp  # noqa: E402
-from cosim.master import Master  # noqa: E402
-from cosim.scenario import StepLoad, TableLoad, load_scenario  # noqa: E402
-from cosim.ssp import (  # noqa: E402
+import fmu_build
+from cosim import ssp
+from cosim.master import Master
+from cosim.scenario import StepLoad, TableLoad, load_scenario
+from cosim.ssp import (
     PARAMETER_SET,
     SspExportError,
     export_ssp,
@@ -34,7 +30,9 @@ from cosim.ssp import (  # noqa: E402
     read_parameter_sets,
     ssp_system,
 )
-from plant_model.load import LoadProfile  # noqa: E402
+from plant_model.load import LoadProfile
+
+REPO = Path(__file__).resolve().parents[1]
 
 H = 1e-3
 DURATION = 4.0
@@ -56,7 +54,7 @@ def _skip_or_fail(reason: str) -> None:
 @pytest.fixture(scope="module")
 def fmu_dir(tmp_path_factory):
     dest = tmp_path_factory.mktemp("fmus")
-    assert build_fmu.main(["--dest", str(dest)]) == 0
+    assert fmu_build.main(["--dest", str(dest)]) == 0
     return dest
 
 

@@ -7,7 +7,7 @@
 Each page keeps its hand-written text; only the block between
 ``<!-- BEGIN GENERATED: variables -->`` and ``<!-- END GENERATED: variables -->`` is
 replaced (a page without the markers gets the block appended).  The tables come from the
-same ``TABLE`` that the slave registers and build_fmu.py uses for the modelDescription,
+same ``TABLE`` that the slave registers and the build (fmu_build) uses for the modelDescription,
 so the documented interface is the built one.
 """
 
@@ -18,24 +18,16 @@ import importlib
 import sys
 from pathlib import Path
 
+from fmu_build import registry
+from fmu_src.vartable import effective_initial
+
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:
-    sys.path.insert(0, str(REPO))
-
-from fmu_src.vartable import effective_initial  # noqa: E402
-
 DOCS = REPO / "docs" / "fmus"
 BEGIN = "<!-- BEGIN GENERATED: variables (tools/gen_fmu_docs.py) -->"
 END = "<!-- END GENERATED: variables -->"
 
-#: (model = slave class = FMU name, module under fmu_src)
-MODELS = (
-    ("EmlaPlant", "emla_plant_fmu"),
-    ("DrsBlfController", "drs_blf_fmu"),
-    ("PidController", "pid_fmu"),
-    ("QuinticTrajectory", "quintic_trajectory_fmu"),
-    ("LoadProfile", "load_profile_fmu"),
-)
+#: (model = slave class = FMU name, module of its slave script), from the registry
+MODELS = tuple((e.model, Path(e.script).stem) for e in registry.FMUS)
 
 
 def load_table(module: str):

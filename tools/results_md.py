@@ -14,16 +14,14 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from cosim.metrics import PAPER_TABLE, ROW_LABELS
+from fmu_build.registry import LABELS as LABEL
 
-from cosim.metrics import PAPER_TABLE, ROW_LABELS  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 RES = REPO / "docs" / "results"
-LABEL = {"drs-blf": "DRS-BLF", "pid": "PID"}
 
 
 def fmt(v) -> str:

@@ -38,11 +38,17 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import run_native  # noqa: E402
-from run_native import NativeHostError  # noqa: E402
+try:  # run as a script: its folder is sys.path[0]
+    import run_native
+except ImportError:  # imported from elsewhere (tests): the sibling file
+    import importlib.util
 
-sys.path.pop(0)
+    _spec = importlib.util.spec_from_file_location(
+        "run_native", Path(__file__).resolve().with_name("run_native.py"))
+    run_native = importlib.util.module_from_spec(_spec)
+    sys.modules["run_native"] = run_native
+    _spec.loader.exec_module(run_native)
+NativeHostError = run_native.NativeHostError
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"

@@ -1,0 +1,57 @@
+"""Building the project's FMUs (``python build_fmu.py``, ``emla-cosim build``).
+
+    registry            the product's FMUs and controllers, listed once
+    specs               FmuSpec, FMUS / TEST_FMUS, capability flags, DefaultExperiment
+    builder             build_fmu(): pythonfmu build + post-processing + validation
+    model_description   modelDescription.xml post-processing (units, ModelStructure, ...)
+    validation          fmpy's validation and the project's own checks
+    cross_check         the FMI cross-check artifacts (write_cross_check)
+    cli                 main(argv), the command line of build_fmu.py
+
+Standard library only at import time (pythonfmu, fmpy and numpy are imported by the
+functions that need them), so ``cosim`` can import the registry cheaply.  See
+docs/fmi-build.md.
+"""
+
+from __future__ import annotations
+
+from .builder import build_fmu, build_spec, load_table
+from .cli import main
+from .cross_check import (
+    CROSS_CHECK_CASES,
+    CROSS_CHECK_DIR,
+    CROSS_CHECK_PLATFORM,
+    CROSS_CHECK_TOOL,
+    XC_LOAD,
+    XC_WAYPOINTS,
+    CrossCheckCase,
+    closed_loop_record,
+    cross_check_model_dir,
+    read_csv_columns,
+    simulate_reference,
+    write_cross_check,
+    write_csv_exact,
+)
+from .model_description import postprocess_model_description, rewrite_model_description
+from .specs import (
+    ALWAYS_BUNDLED,
+    DEFAULT_CAPABILITIES,
+    DEFAULT_EXPERIMENT,
+    FMUS,
+    REPO,
+    TEST_FMUS,
+    FmuBuildError,
+    FmuSpec,
+    all_specs,
+)
+from .validation import validate
+
+__all__ = [
+    "ALWAYS_BUNDLED", "CROSS_CHECK_CASES", "CROSS_CHECK_DIR", "CROSS_CHECK_PLATFORM",
+    "CROSS_CHECK_TOOL", "DEFAULT_CAPABILITIES", "DEFAULT_EXPERIMENT", "FMUS", "REPO",
+    "TEST_FMUS", "XC_LOAD", "XC_WAYPOINTS", "CrossCheckCase", "FmuBuildError", "FmuSpec",
+    "all_specs", "build_fmu", "build_spec", "closed_loop_record", "cross_check_model_dir",
+    "load_table", "main", "postprocess_model_description", "read_csv_columns",
+    "rewrite_model_description", "simulate_reference", "validate", "write_cross_check",
+    "write_csv_exact",
+]

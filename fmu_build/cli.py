@@ -1,0 +1,58 @@
+"""``python build_fmu.py`` / ``emla-cosim build``: build the FMUs, optionally regenerate
+the cross-check artifacts."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+from .builder import build_spec
+from .cross_check import CROSS_CHECK_DIR, write_cross_check
+from .specs import FMUS, REPO, FmuBuildError, all_specs
+
+DESCRIPTION = (
+    "Build the project's FMI 2.0 co-simulation FMUs with pythonfmu, fix up their "
+    "modelDescription.xml and validate them with fmpy."
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=DESCRIPTION)
+    parser.add_argument("--dest", default=str(REPO / "build" / "fmus"), help="output directory")
+    parser.add_argument(
+        "--cross-check",
+        action="store_true",
+        help="after building, regenerate the FMI cross-check artifacts (write_cross_check)",
+    )
+    parser.add_argument(
+        "--cross-check-dir",
+        default=str(CROSS_CHECK_DIR),
+        help="root of the cross-check tree (default: cross-check/ in the repository)",
+    )
+    parser.add_argument(
+        "names", nargs="*", help="FMU script stems to build (default: all product FMUs)"
+    )
+    args = parser.parse_args(argv)
+    specs = all_specs()
+    stems = [s.name for s in specs]
+    if len(set(stems)) != len(stems):
+        raise FmuBuildError(f"FMU script names must be unique: {stems}")
+    unknown = set(args.names) - set(stems)
+    if unknown:
+        parser.error(f"unknown FMU(s) {sorted(unknown)}; known: {stems}")
+    if args.cross_check and args.names:
+        parser.error("--cross-check builds every product FMU; do not name FMUs")
+    selected = [s for s in specs if s.name in args.names] if args.names else list(FMUS)
+    t_all = time.perf_counter()
+    for spec in selected:
+        t0 = time.perf_counter()
+        fmu = build_spec(spec, args.dest)
+        print(f"built {fmu} in {time.perf_counter() - t0:.2f} s")
+    print(f"{len(selected)} FMU(s) in {time.perf_counter() - t_all:.2f} s")
+    if args.cross_check:
+        t0 = time.perf_counter()
+        for d in write_cross_check(args.dest, args.cross_check_dir):
+            print(f"cross-check {d}")
+        print(f"cross-check artifacts in {time.perf_counter() - t0:.2f} s")
+    return 0

@@ -1,0 +1,237 @@
+"""FMI cross-check artifacts (docs/fmus/README.md, "Cross-check"): for every product FMU,
+its inputs (from the direct closed loop, ``cosim.direct_loop``), fmpy's reference result
+and the README of the fmi-cross-check layout."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from fmu_src.vartable import FIXED_STEP
+
+from . import registry
+from .specs import REPO, FmuBuildError
+
+#: fmi-cross-check layout: fmus/<FMI version>/<type>/<platform>/<tool>/<version>/<Model>/
+CROSS_CHECK_DIR = REPO / "cross-check"
+CROSS_CHECK_TOOL = ("emla-cosim", "0.1.0")
+CROSS_CHECK_PLATFORM = "linux64"
+
+#: Closed-loop scenario whose signals become the input files of the plant and the two
+#: controllers: a 10 mm move in 0.5 s and a 5 kN load step, default parameters everywhere.
+XC_WAYPOINTS = "0:0.05; 0.2:0.05; 0.7:0.06; 1:0.06"
+XC_LOAD = "0:0; 0.5:0; 0.55:5000; 1:5000"
+
+
+@dataclass(frozen=True)
+class CrossCheckCase:
+    """One model's cross-check run: time window and where its inputs come from."""
+
+    model: str
+    start_time: float
+    stop_time: float
+    inputs: tuple[str, ...]
+    source: str  # closed-loop controller ("drs-blf", "pid") or "none"
+    note: str
+
+
+CROSS_CHECK_CASES: tuple[CrossCheckCase, ...] = (
+    CrossCheckCase(
+        "EmlaPlant",
+        0.0,
+        1.0,
+        ("u_q", "u_d", "F_L"),
+        "drs-blf",
+        "Voltages and load of a direct closed loop (DRS-BLF, default gains) tracking "
+        f"the reference '{XC_WAYPOINTS}' under the load '{XC_LOAD}'; default plant "
+        "parameters (flux harmonics, supply disturbance, quantization and measurement "
+        "noise on, seed 0), so the outputs reproduce that closed loop's plant signals "
+        "exactly.",
+    ),
+    CrossCheckCase(
+        "DrsBlfController",
+        0.0,
+        1.0,
+        ("x_ref", "v_ref", "x", "v", "i_q", "i_d"),
+        "drs-blf",
+        "References and plant measurements of the same DRS-BLF closed loop; default gains.",
+    ),
+    CrossCheckCase(
+        "PidController",
+        0.0,
+        1.0,
+        ("x_ref", "v_ref", "x", "v", "i_q", "i_d"),
+        "pid",
+        "References and plant measurements of the same scenario run with the PID "
+        "baseline (default gains).",
+    ),
+    CrossCheckCase(
+        "QuinticTrajectory",
+        4.5,
+        6.5,
+        (),
+        "none",
+        "No inputs (the input file holds only the time column); default waypoints (the "
+        "paper's profile) around the start of the first forward move at 5 s.",
+    ),
+    CrossCheckCase(
+        "LoadProfile",
+        164.5,
+        166.5,
+        (),
+        "none",
+        "No inputs (the input file holds only the time column); default profile (the "
+        "paper's load) around the 0 -> 25 kN ramp from 165 s to 166 s.",
+    ),
+)
+
+
+def cross_check_model_dir(out_dir, model: str) -> Path:
+    tool, version = CROSS_CHECK_TOOL
+    return Path(out_dir) / "fmus" / "2.0" / "cs" / CROSS_CHECK_PLATFORM / tool / version / model
+
+
+def closed_loop_record(controller: str, n_steps: int) -> dict[str, list[float]]:
+    """Signals at t_k = k * FIXED_STEP, k = 0..n_steps, of the direct closed loop
+    (``cosim.direct_loop.run_direct``, its default timing: the drive's one-sample
+    computation delay).  Default parameters of every core (= the FMUs' start values).
+    """
+    from cosim.direct_loop import run_direct
+    from emla_controller_fmu import QuinticTrajectory, parse_waypoints
+    from plant_model import EmlaParameters, EmlaPlant
+    from plant_model.load import LoadProfile
+
+    if controller not in registry.CONTROLLER_KEYS:
+        raise ValueError(f"controller={controller!r}: expected 'drs-blf' or 'pid'")
+    params = registry.parameters_class(controller)(step_size=FIXED_STEP)
+    ctrl = registry.core_class(controller)(params)
+    traj = QuinticTrajectory(parse_waypoints(XC_WAYPOINTS))
+    plant = EmlaPlant(EmlaParameters(), step_size=FIXED_STEP, x0=0.05, F_L0=0.0)
+    r = run_direct(traj, ctrl, plant, LoadProfile(XC_LOAD), (n_steps + 1) * FIXED_STEP)
+    names = ("time", "x_ref", "v_ref", "x", "v", "i_q", "i_d", "u_q", "u_d", "F_L")
+    return {n: r["t" if n == "time" else n].tolist() for n in names}
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (bool, int)) and not isinstance(value, float):
+        return str(int(value))
+    return repr(float(value))
+
+
+def write_csv_exact(path: Path, columns: Sequence[str], rows: Iterable[Sequence]) -> None:
+    """Cross-check CSV: header ``time,<names>``, comma-separated, values as repr (exact)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="\n") as fh:
+        fh.write(",".join(columns) + "\n")
+        for row in rows:
+            fh.write(",".join(_fmt(v) for v in row) + "\n")
+
+
+def read_csv_columns(path) -> tuple[list[str], list[list[float]]]:
+    """(header, rows as floats) of a CSV written by :func:`write_csv_exact`."""
+    lines = Path(path).read_text().splitlines()
+    header = [h.strip().strip('"') for h in lines[0].split(",")]
+    return header, [[float(x) for x in ln.split(",")] for ln in lines[1:] if ln.strip()]
+
+
+def _input_array(path: Path):
+    import numpy as np
+
+    header, rows = read_csv_columns(path)
+    dtype = [(name, np.float64) for name in header]
+    return np.array([tuple(r) for r in rows], dtype=dtype), header[1:]
+
+
+def simulate_reference(fmu: Path, case: CrossCheckCase, in_csv: Path):
+    """fmpy ``simulate_fmu`` of *fmu* as the cross-check rules prescribe: default start
+    values, inputs from *in_csv*, every output, output interval = the 1 ms step."""
+    from fmpy import read_model_description, simulate_fmu
+
+    md = read_model_description(str(fmu))
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    signals, names = _input_array(in_csv)
+    result = simulate_fmu(
+        str(fmu),
+        start_time=case.start_time,
+        stop_time=case.stop_time,
+        output_interval=FIXED_STEP,
+        input=signals if names else None,
+        output=outputs,
+    )
+    expected = round((case.stop_time - case.start_time) / FIXED_STEP) + 1
+    if len(result) != expected:
+        raise FmuBuildError(
+            f"{fmu.name}: fmpy returned {len(result)} rows instead of {expected} "
+            "(a discarded step? run it with --debug-logging)"
+        )
+    return result, outputs
+
+
+def write_cross_check(fmu_dir, out_dir=CROSS_CHECK_DIR, copy_fmus: bool = True) -> list[Path]:
+    """Regenerate the FMI cross-check artifacts of every product FMU in *fmu_dir*.
+
+    For each model of :data:`CROSS_CHECK_CASES`, writes into
+    ``out_dir/fmus/2.0/cs/linux64/emla-cosim/0.1.0/<Model>/``: ``<Model>_in.csv`` (the
+    inputs, exact), ``<Model>_ref.opt`` (StartTime, StopTime, StepSize, RelTol),
+    ``<Model>_ref.csv`` (fmpy's result, every output, exact), ``README.md`` and, with
+    *copy_fmus*, a copy of ``<Model>.fmu`` (git-ignored).  Returns the model dirs.
+    """
+    fmu_dir = Path(fmu_dir)
+    records: dict[str, dict] = {}
+    dirs = []
+    for case in CROSS_CHECK_CASES:
+        fmu = fmu_dir / f"{case.model}.fmu"
+        if not fmu.is_file():
+            raise FmuBuildError(f"{fmu} not found: build the FMUs first")
+        mdir = cross_check_model_dir(out_dir, case.model)
+        mdir.mkdir(parents=True, exist_ok=True)
+        n_steps = round((case.stop_time - case.start_time) / FIXED_STEP)
+        in_csv = mdir / f"{case.model}_in.csv"
+        if case.source == "none":
+            write_csv_exact(in_csv, ["time"], [(case.start_time,), (case.stop_time,)])
+        else:
+            if case.source not in records:
+                records[case.source] = closed_loop_record(case.source, n_steps)
+            rec = records[case.source]
+            columns = ("time", *case.inputs)
+            write_csv_exact(in_csv, columns, zip(*(rec[c] for c in columns), strict=True))
+        (mdir / f"{case.model}_ref.opt").write_text(
+            f"StartTime,{case.start_time!r}\nStopTime,{case.stop_time!r}\n"
+            f"StepSize,{FIXED_STEP!r}\nRelTol,0.0001\n"
+        )
+        result, outputs = simulate_reference(fmu, case, in_csv)
+        write_csv_exact(
+            mdir / f"{case.model}_ref.csv",
+            ["time", *outputs],
+            result.tolist(),
+        )
+        (mdir / "README.md").write_text(_cross_check_readme(case, outputs))
+        if copy_fmus:
+            shutil.copyfile(fmu, mdir / fmu.name)
+        dirs.append(mdir)
+    return dirs
+
+
+def _cross_check_readme(case: CrossCheckCase, outputs: Sequence[str]) -> str:
+    tool, tool_version = CROSS_CHECK_TOOL
+    inputs = ", ".join(case.inputs) or "none"
+    return f"""# {case.model} ({tool} {tool_version})
+
+FMI 2.0 co-simulation FMU built with pythonfmu; documented in `docs/fmus/{case.model}.md`
+of the emla-cosim repository.  Fixed communication step 0.001 s (other steps are refused
+with fmi2Discard).  The FMU needs a CPython 3.11 with a shared libpython
+(`needsExecutionTool="true"`); see `docs/fmus/README.md` for native hosts.
+
+- `{case.model}_ref.opt`: StartTime {case.start_time!r}, StopTime {case.stop_time!r},
+  StepSize {FIXED_STEP!r}.
+- `{case.model}_in.csv`: inputs ({inputs}), one row per communication point, held over
+  the step that starts there.  {case.note}
+- `{case.model}_ref.csv`: every output ({", ".join(outputs)}) at every communication
+  point, from fmpy's `simulate_fmu` with default start values and output interval
+  0.001 s, written with full double precision.
+
+Regenerate with `python build_fmu.py --cross-check`; `tests/test_fmus.py` checks that
+the regenerated files equal these.
+"""

@@ -1,0 +1,73 @@
+"""What is built: one :class:`FmuSpec` per FMU, the capability flags and the default
+experiment written into every modelDescription.xml."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fmu_src.vartable import FIXED_STEP, Var
+
+from . import registry
+
+#: The source tree (the project is installed editable): slave scripts and bundled packages
+#: are taken from here.
+REPO = Path(__file__).resolve().parents[1]
+
+#: Package dirs bundled into every FMU (resources/<name>/, importable in the FMU).
+ALWAYS_BUNDLED = ("fmu_src",)
+
+#: CoSimulation capability flags written into every FMU (see docs/fmi-build.md):
+#: all project FMUs run at the fixed step FIXED_STEP and reject other steps;
+#: pythonfmu 0.7.0 implements fmi2Get/SetFMUstate and (de)serialisation via
+#: Fmi2Slave._get_fmu_state/_set_fmu_state + JSON; the FMU needs a Python
+#: interpreter (libpython) from the host, hence needsExecutionTool.
+DEFAULT_CAPABILITIES: dict[str, bool] = {
+    "needsExecutionTool": True,
+    "canHandleVariableCommunicationStepSize": False,
+    "canBeInstantiatedOnlyOncePerProcess": False,
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+}
+
+DEFAULT_EXPERIMENT = {"startTime": 0.0, "stepSize": FIXED_STEP}
+
+
+class FmuBuildError(RuntimeError):
+    """Building, post-processing or validating an FMU failed."""
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """One FMU of the project.
+
+    script:   slave script (path relative to the repo root)
+    table:    name of the variable table in the script module, or the table itself
+    packages: package dirs (relative to the repo root) bundled into resources/
+    capabilities: overrides of DEFAULT_CAPABILITIES
+    """
+
+    script: str
+    table: str | Sequence[Var] = "TABLE"
+    packages: tuple[str, ...] = ()
+    capabilities: Mapping[str, bool] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return Path(self.script).stem
+
+
+#: The product FMUs, built by ``python build_fmu.py`` (and ``emla-cosim build``): one
+#: per entry of ``fmu_build.registry.FMUS``.  The FMU is named after the slave class.
+FMUS: list[FmuSpec] = [FmuSpec(e.script, packages=e.packages) for e in registry.FMUS]
+
+#: Test FMUs: buildable by name (``python build_fmu.py lag_fmu``), not built by default.
+TEST_FMUS: list[FmuSpec] = [
+    FmuSpec("tests/fixtures/lag_fmu.py"),
+]
+
+
+def all_specs() -> list[FmuSpec]:
+    """Product and test FMUs (script stems must be unique across both)."""
+    return FMUS + TEST_FMUS
