@@ -31,9 +31,34 @@ import math
 from dataclasses import dataclass
 from math import isfinite
 
-from .saturation import GainSet, check_finite, check_inputs, check_limits, check_positive
+from fmu_src.paramspec import check_fields, param
+
+from .saturation import GainSet, check_inputs, check_limits, shared
 
 GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
+
+
+_SUB = {1: "position", 2: "velocity", 3: "q current", 4: "d current"}
+_RHO_UNIT = {1: "m", 2: "m/s", 3: "A", 4: "A"}
+#: the per-subsystem parameters: unit (None: per subsystem), description, source
+_INDEXED = {
+    "beta": ("1", "Adaptation rate beta_{j} ({s}) (> 0)", "chosen start for the tuning"),
+    "kappa": ("1", "Adaptation leakage kappa_{j} ({s}) (> 0)", "chosen start for the tuning"),
+    "zeta": ("1", "Barrier gain zeta_{j} ({s}) (> 0)", "chosen start for the tuning"),
+    "epsilon": ("1", "Proportional gain epsilon_{j} ({s}) (> 0)",
+                "cascade design for the drive's timing, the outer two capped by the "
+                "barrier's feasibility (cosim.stability.drs_blf_design, Jacobi, 1 ms)"),
+    "rho": (None, "Safety bound on |e_{j}| ({s} error) (> 0)",
+            "user safety bound (docs/controller.md)"),
+    "theta0": ("1", "Initial adaptive estimate theta_hat_{j}(0) (> 0)", "chosen"),
+}
+
+
+def _sub(kind: str, j: int, default: float):
+    """The field of parameter ``<kind>_<j>`` (all > 0)."""
+    unit, description, source = _INDEXED[kind]
+    return param(default, unit=unit or _RHO_UNIT[j], bounds="> 0",
+                 description=description.format(j=j, s=_SUB[j]), source=source)
 
 
 @dataclass(frozen=True)
@@ -48,62 +73,61 @@ class DrsBlfParameters(GainSet):
     k_tau       nominal motor constant 1.5 p psi_pm [N m/A] (eq 4)
     barrier_margin  relative band inside rho_j where phi_j is held (see module docstring)
     step_size   controller sample time [s]
+
+    Each field's unit, bounds, description and source are its declaration
+    (``fmu_src.paramspec.param``); the DrsBlfController FMU's parameters and the table of
+    docs/parameters.md are generated from them.
     """
 
     _OWNER = "DRS-BLF"
     _GAINS = GAIN_NAMES
 
-    beta_1: float = 2.0
-    beta_2: float = 2.0
-    beta_3: float = 1.0
-    beta_4: float = 1.0
-    kappa_1: float = 1.0
-    kappa_2: float = 1.0
-    kappa_3: float = 1.0
-    kappa_4: float = 1.0
-    zeta_1: float = 1.0e-4
-    zeta_2: float = 0.01
-    zeta_3: float = 1.0
-    zeta_4: float = 1.0
+    beta_1: float = _sub("beta", 1, 2.0)
+    beta_2: float = _sub("beta", 2, 2.0)
+    beta_3: float = _sub("beta", 3, 1.0)
+    beta_4: float = _sub("beta", 4, 1.0)
+    kappa_1: float = _sub("kappa", 1, 1.0)
+    kappa_2: float = _sub("kappa", 2, 1.0)
+    kappa_3: float = _sub("kappa", 3, 1.0)
+    kappa_4: float = _sub("kappa", 4, 1.0)
+    zeta_1: float = _sub("zeta", 1, 1.0e-4)
+    zeta_2: float = _sub("zeta", 2, 0.01)
+    zeta_3: float = _sub("zeta", 3, 1.0)
+    zeta_4: float = _sub("zeta", 4, 1.0)
     # the current-loop gains of the PID's cascade design for the drive's timing, the outer
     # two capped by the barrier's feasibility (cosim.stability.drs_blf_design, Jacobi,
     # 1 ms); epsilon_j / 2 is subsystem j's proportional gain
-    epsilon_1: float = 10.0
-    epsilon_2: float = 2700.0
-    epsilon_3: float = 4.0
-    epsilon_4: float = 3.3
-    rho_1: float = 0.010
-    rho_2: float = 0.05
-    rho_3: float = 60.0
-    rho_4: float = 20.0
-    theta0_1: float = 1.0
-    theta0_2: float = 1.0
-    theta0_3: float = 1.0
-    theta0_4: float = 1.0
-    tau_min: float = -98.0
-    tau_max: float = 98.0
-    u_q_min: float = -300.0
-    u_q_max: float = 300.0
-    u_d_min: float = -75.0
-    u_d_max: float = 75.0
-    k_tau: float = 1.6 / math.sqrt(2.0)
-    barrier_margin: float = 0.01
-    step_size: float = 1e-3
+    epsilon_1: float = _sub("epsilon", 1, 10.0)
+    epsilon_2: float = _sub("epsilon", 2, 2700.0)
+    epsilon_3: float = _sub("epsilon", 3, 4.0)
+    epsilon_4: float = _sub("epsilon", 4, 3.3)
+    rho_1: float = _sub("rho", 1, 0.010)
+    rho_2: float = _sub("rho", 2, 0.05)
+    rho_3: float = _sub("rho", 3, 60.0)
+    rho_4: float = _sub("rho", 4, 20.0)
+    theta0_1: float = _sub("theta0", 1, 1.0)
+    theta0_2: float = _sub("theta0", 2, 1.0)
+    theta0_3: float = _sub("theta0", 3, 1.0)
+    theta0_4: float = _sub("theta0", 4, 1.0)
+    tau_min: float = shared("tau_min")
+    tau_max: float = shared("tau_max")
+    u_q_min: float = shared("u_q_min")
+    u_q_max: float = shared("u_q_max")
+    u_d_min: float = shared("u_d_min")
+    u_d_max: float = shared("u_d_max")
+    k_tau: float = shared("k_tau")
+    barrier_margin: float = param(
+        0.01, unit="1", bounds="(0, 1)",
+        description="Relative band inside rho_j where the barrier term phi_j is held "
+        "(0 < margin < 1)", source="chosen: 1 % (docs/controller.md)")
+    step_size: float = shared("step_size")
 
     def __post_init__(self) -> None:
         owner = "DRS-BLF"
-        check_positive(owner, **{n: getattr(self, n) for n in GAIN_NAMES})
-        check_positive(owner, **{f"rho_{j}": getattr(self, f"rho_{j}") for j in (1, 2, 3, 4)})
-        check_positive(owner, **{f"theta0_{j}": getattr(self, f"theta0_{j}")
-                                 for j in (1, 2, 3, 4)})
-        check_positive(owner, k_tau=self.k_tau, step_size=self.step_size)
+        check_fields(owner, self)  # finite, then each field's bounds
         check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
         check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
         check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)
-        check_finite(owner, barrier_margin=self.barrier_margin)
-        if not 0.0 < self.barrier_margin < 1.0:
-            raise ValueError(f"DRS-BLF parameter barrier_margin={self.barrier_margin!r} "
-                             "must be in (0, 1)")
 
 
 def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:

@@ -18,42 +18,59 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .saturation import GainSet, check_finite, check_inputs, check_limits, check_positive
+from fmu_src.paramspec import check_fields, param
+
+from .saturation import GainSet, check_inputs, check_limits, shared
 
 PID_GAIN_NAMES = ("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i")
 
 
+_CASCADE = ("cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, "
+            "1 ms; docs/controller.md)")
+
+
 @dataclass(frozen=True)
 class PidParameters(GainSet):
-    """Gains [N m/m, N m/(m s), N m s/m, V/A, V/(A s)] and the DRS-BLF's limits."""
+    """Gains [N m/m, N m/(m s), N m s/m, V/A, V/(A s)] and the DRS-BLF's limits.
+
+    Every gain is >= 0, the proportional ones > 0.  Each field's unit, bounds, description
+    and source are its declaration (``fmu_src.paramspec.param``); the PidController FMU's
+    parameters and the table of docs/parameters.md are generated from them.
+    """
 
     _OWNER = "PID"
     _GAINS = PID_GAIN_NAMES
 
     # cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, 1 ms:
     # technical optimum current PI, symmetric optimum velocity PI, position P)
-    Kp_x: float = 4.0e5
-    Ki_x: float = 5.6e6
-    Kd_x: float = 4.0e3
-    Kp_i: float = 2.0
-    Ki_i: float = 83.0
-    tau_min: float = -98.0
-    tau_max: float = 98.0
-    u_q_min: float = -300.0
-    u_q_max: float = 300.0
-    u_d_min: float = -75.0
-    u_d_max: float = 75.0
-    k_tau: float = 1.6 / math.sqrt(2.0)
-    step_size: float = 1e-3
+    Kp_x: float = param(
+        4.0e5, unit="N", bounds=">= 0, > 0",
+        description="Position loop proportional gain, torque per metre (> 0)", source=_CASCADE)
+    Ki_x: float = param(
+        5.6e6, unit="N/s", bounds=">= 0", description="Position loop integral gain (>= 0)",
+        source=_CASCADE)
+    Kd_x: float = param(
+        4.0e3, unit="N.s", bounds=">= 0",
+        description="Position loop derivative gain on the velocity error (>= 0)",
+        source=_CASCADE)
+    Kp_i: float = param(
+        2.0, unit="Ohm", bounds=">= 0, > 0", description="Current loops proportional gain (> 0)",
+        source=_CASCADE)
+    Ki_i: float = param(
+        83.0, unit="Ohm/s", bounds=">= 0", description="Current loops integral gain (>= 0)",
+        source=_CASCADE)
+    tau_min: float = shared("tau_min")
+    tau_max: float = shared("tau_max")
+    u_q_min: float = shared("u_q_min")
+    u_q_max: float = shared("u_q_max")
+    u_d_min: float = shared("u_d_min")
+    u_d_max: float = shared("u_d_max")
+    k_tau: float = shared("k_tau")
+    step_size: float = shared("step_size")
 
     def __post_init__(self) -> None:
         owner = "PID"
-        check_finite(owner, **{n: getattr(self, n) for n in PID_GAIN_NAMES})
-        for n in PID_GAIN_NAMES:
-            if getattr(self, n) < 0:
-                raise ValueError(f"PID parameter {n}={getattr(self, n)!r} must be >= 0")
-        check_positive(owner, Kp_x=self.Kp_x, Kp_i=self.Kp_i, k_tau=self.k_tau,
-                       step_size=self.step_size)
+        check_fields(owner, self)  # finite, then each field's bounds
         check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
         check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
         check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, fields, replace
 
+from fmu_src.paramspec import param
+
 
 def sat(u: float, lo: float, hi: float) -> float:
     """Sat(u) of eq 7: clamp to [lo, hi].
@@ -46,6 +48,39 @@ def check_limits(owner: str, lo_name: str, lo: float, hi_name: str, hi: float) -
     if not hi > lo:
         raise ValueError(f"{owner} limits inverted or empty: {hi_name}={hi!r} must be greater "
                          f"than {lo_name}={lo!r}")
+
+
+#: The command limits, the motor constant and the sample time shared by DrsBlfParameters
+#: and PidParameters, written once: :func:`shared` declares the field in either class.
+_SHARED = {
+    "tau_min": dict(default=-98.0, unit="N.m", description="Lower torque command limit (< tau_max)",
+                    source="paper: safe maximum torque 98 N m"),
+    "tau_max": dict(default=98.0, unit="N.m",
+                    description="Upper torque command limit (motor's safe maximum 98 N m)",
+                    source="paper: safe maximum torque 98 N m (i_q = 86.6 A)"),
+    "u_q_min": dict(default=-300.0, unit="V",
+                    description="Lower q-axis voltage command limit (< u_q_max)",
+                    source="sqrt(300^2 + 75^2) = 309 V inside the inverter's U_dc / sqrt 3"),
+    "u_q_max": dict(default=300.0, unit="V", description="Upper q-axis voltage command limit",
+                    source="as u_q_min"),
+    "u_d_min": dict(default=-75.0, unit="V",
+                    description="Lower d-axis voltage command limit (< u_d_max)",
+                    source="as u_q_min"),
+    "u_d_max": dict(default=75.0, unit="V", description="Upper d-axis voltage command limit",
+                    source="as u_q_min"),
+    "k_tau": dict(default=1.6 / math.sqrt(2.0), unit="N.m/A", bounds="> 0",
+                  description="Nominal motor constant 1.5 p psi_pm used for i_q_ref = "
+                  "tau_ref / k_tau (> 0)",
+                  source="paper eq 4: 1.5 p psi_pm = Kt_rms / sqrt 2 of the motor table"),
+    "step_size": dict(default=1e-3, unit="s", bounds="> 0",
+                      description="Controller sample time (the FMU's fixed step; not an FMU "
+                      "parameter)", source="the drive's 1 kHz sampling"),
+}
+
+
+def shared(name: str):
+    """A fresh field for the shared parameter *name* (see ``_SHARED``)."""
+    return param(**_SHARED[name])
 
 
 class GainSet:

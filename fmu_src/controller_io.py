@@ -7,6 +7,7 @@ master can swap one for the other without rewiring.  Stdlib only (bundled into t
 from __future__ import annotations
 
 from fmu_src.vartable import Var
+from fmu_src.vartable import parameter_vars as _parameter_vars
 
 INPUTS = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
 
@@ -109,53 +110,11 @@ def command_vars(e_2_depends: tuple[str, ...]) -> tuple[Var, ...]:
     )
 
 
-# (unit, min, max, description) of the command limits and the motor constant, shared
-# by DrsBlfParameters and PidParameters (start values come from the dataclass defaults)
-LIMIT_META = {
-    "tau_min": ("N.m", None, None, "Lower torque command limit (< tau_max)"),
-    "tau_max": ("N.m", None, None, "Upper torque command limit (motor's safe maximum 98 N m)"),
-    "u_q_min": ("V", None, None, "Lower q-axis voltage command limit (< u_q_max)"),
-    "u_q_max": ("V", None, None, "Upper q-axis voltage command limit"),
-    "u_d_min": ("V", None, None, "Lower d-axis voltage command limit (< u_d_max)"),
-    "u_d_max": ("V", None, None, "Upper d-axis voltage command limit"),
-    "k_tau": (
-        "N.m/A",
-        0.0,
-        None,
-        "Nominal motor constant 1.5 p psi_pm used for i_q_ref = tau_ref / k_tau (> 0)",
-    ),
-}
-
 #: core parameter fields that are not FMU parameters: the sample time is the FMU's step
 NOT_PARAMETERS = ("step_size",)
 
 
-def parameter_vars(dataclass_type, meta: dict) -> tuple[Var, ...]:
-    """One fixed Real parameter per field of *dataclass_type* (start = field default)."""
-    from dataclasses import fields
-
-    names = [f.name for f in fields(dataclass_type) if f.name not in NOT_PARAMETERS]
-    missing = sorted(set(names) - set(meta))
-    extra = sorted(set(meta) - set(names))
-    if missing or extra:
-        raise ValueError(
-            f"{dataclass_type.__name__} metadata out of date: missing {missing}, unknown {extra}"
-        )
-    out = []
-    for f in fields(dataclass_type):
-        if f.name in NOT_PARAMETERS:
-            continue
-        unit, lo, hi, desc = meta[f.name]
-        out.append(
-            Var(
-                f.name,
-                "parameter",
-                "fixed",
-                start=float(f.default),
-                unit=unit,
-                min=lo,
-                max=hi,
-                description=desc,
-            )
-        )
-    return tuple(out)
+def parameter_vars(dataclass_type) -> tuple[Var, ...]:
+    """One fixed Real parameter per field of *dataclass_type* but NOT_PARAMETERS (start =
+    field default; unit, min, max, description from its ``fmu_src.paramspec.param``)."""
+    return _parameter_vars(dataclass_type, exclude=NOT_PARAMETERS)

@@ -2,7 +2,8 @@
 ``emla_controller_fmu.DrsBlfController`` (paper eqs 16-21, Algorithm 2).
 
 Parameters are generated from the fields of ``DrsBlfParameters`` (same names, the
-dataclass defaults as start values); its ``step_size`` is the FMU's fixed 1 ms step.
+dataclass defaults as start values, units, bounds and descriptions from their
+declarations); its ``step_size`` is the FMU's fixed 1 ms step.
 
 Timing: direct feedthrough (see ``fmu_src.base.FeedthroughSlave``).  The outputs read
 at t_k are the command for the inputs set at t_k; ``doStep(t_k, h)`` then advances the
@@ -24,58 +25,11 @@ from fmu_src.base import FeedthroughSlave  # noqa: E402
 from fmu_src.controller_io import (  # noqa: E402
     DEPENDS,
     INPUT_VARS,
-    LIMIT_META,
     NOT_PARAMETERS,
     command_vars,
     parameter_vars,
 )
 from fmu_src.vartable import FIXED_STEP, Var  # noqa: E402
-
-_SUB = {1: "position", 2: "velocity", 3: "q current", 4: "d current"}
-_RHO_UNIT = {1: "m", 2: "m/s", 3: "A", 4: "A"}
-
-PARAMETER_META: dict[str, tuple] = {}
-for _j in (1, 2, 3, 4):
-    _s = _SUB[_j]
-    PARAMETER_META[f"beta_{_j}"] = ("1", 0.0, None, f"Adaptation rate beta_{_j} ({_s}) (> 0)")
-for _j in (1, 2, 3, 4):
-    PARAMETER_META[f"kappa_{_j}"] = (
-        "1",
-        0.0,
-        None,
-        f"Adaptation leakage kappa_{_j} ({_SUB[_j]}) (> 0)",
-    )
-for _j in (1, 2, 3, 4):
-    PARAMETER_META[f"zeta_{_j}"] = ("1", 0.0, None, f"Barrier gain zeta_{_j} ({_SUB[_j]}) (> 0)")
-for _j in (1, 2, 3, 4):
-    PARAMETER_META[f"epsilon_{_j}"] = (
-        "1",
-        0.0,
-        None,
-        f"Proportional gain epsilon_{_j} ({_SUB[_j]}) (> 0)",
-    )
-for _j in (1, 2, 3, 4):
-    PARAMETER_META[f"rho_{_j}"] = (
-        _RHO_UNIT[_j],
-        0.0,
-        None,
-        f"Safety bound on |e_{_j}| ({_SUB[_j]} error) (> 0)",
-    )
-for _j in (1, 2, 3, 4):
-    PARAMETER_META[f"theta0_{_j}"] = (
-        "1",
-        0.0,
-        None,
-        f"Initial adaptive estimate theta_hat_{_j}(0) (> 0)",
-    )
-PARAMETER_META.update(LIMIT_META)
-PARAMETER_META["barrier_margin"] = (
-    "1",
-    0.0,
-    1.0,
-    "Relative band inside rho_j where the barrier term phi_j is held (0 < margin < 1)",
-)
-del _j, _s
 
 PARAMETERS = tuple(n for n in DrsBlfParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
 # output name -> what it reads on the core after the (tentative) step
@@ -114,7 +68,7 @@ TABLE = (
         description="Number of constraint events so far: rising edges of |e_j| >= rho_j, "
         "summed over the 4 subsystems",
     ),
-    *parameter_vars(DrsBlfParameters, PARAMETER_META),
+    *parameter_vars(DrsBlfParameters),
 )
 
 

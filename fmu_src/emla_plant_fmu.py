@@ -2,8 +2,10 @@
 
 The interface is the variable table ``TABLE``; its parameters are generated from the
 fields of ``plant_model.EmlaParameters`` (one parameter per field, same name, the
-dataclass default as start value) with the units, bounds and descriptions of
-``PARAMETER_META``.  Physics, validation of the parameter set and sensor models are the
+dataclass default as start value) with the units, bounds and descriptions of their
+declarations (``fmu_src.paramspec.param``; FMI min/max are inclusive, the strict
+conditions such as > 0, < 1 and F_static >= F_coulomb are checked by EmlaParameters at
+initialization).  Physics, validation of the parameter set and sensor models are the
 core's; this file only moves values between FMI variables and the core.
 
 Timing: no direct feedthrough.  After initialization the outputs are the sensor samples
@@ -21,117 +23,9 @@ fmu_src.use_bundled_packages(__file__, "fmu_src", "plant_model")
 from dataclasses import fields  # noqa: E402
 
 from fmu_src.base import CoreSlave  # noqa: E402
-from fmu_src.vartable import FIXED_STEP, Var  # noqa: E402
+from fmu_src.vartable import FIXED_STEP, Var, parameter_vars  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 from plant_model import EmlaPlant as PlantCore  # noqa: E402
-
-# name -> (unit, min, max, description); min/max are FMI bounds (inclusive), the strict
-# conditions (> 0, < 1, F_static >= F_coulomb) are checked by EmlaParameters at init.
-PARAMETER_META: dict[str, tuple] = {
-    "p": (None, 1, 50, "Motor pole pairs (> 0)"),
-    "psi_pm": ("Wb", 0.0, None, "Permanent-magnet flux linkage, amplitude-invariant dq (> 0)"),
-    "R_s": ("Ohm", 0.0, None, "Stator resistance per phase (> 0)"),
-    "L_d": ("H", 0.0, None, "d-axis inductance (> 0)"),
-    "L_q": ("H", 0.0, None, "q-axis inductance (> 0)"),
-    "J_m": ("kg.m2", 0.0, None, "Rotor inertia (> 0)"),
-    "B_m": ("N.m.s/rad", 0.0, None, "Motor viscous friction coefficient (>= 0)"),
-    "n_gear": ("1", 0.0, None, "Gearbox ratio, motor turns per screw turn (> 0)"),
-    "lead": ("m", 0.0, None, "Ball-screw lead, rod travel per screw revolution (> 0)"),
-    "eta_drive": ("1", 0.0, 1.0, "Transmission efficiency when the motor drives the load (0, 1]"),
-    "eta_back": (
-        "1",
-        0.0,
-        1.0,
-        "Transmission efficiency when the load back-drives the motor (0, 1]",
-    ),
-    "J_g": ("kg.m2", 0.0, None, "Gearbox + screw inertia reflected to the motor shaft (> 0)"),
-    "M_rod": ("kg", 0.0, None, "Moving rod + nut mass (> 0)"),
-    "F_coulomb": ("N", 0.0, None, "Rod-side Coulomb friction force (>= 0)"),
-    "F_static": ("N", 0.0, None, "Rod-side breakaway (Stribeck peak) force (>= F_coulomb)"),
-    "v_stribeck": ("m/s", 0.0, None, "Stribeck velocity (> 0)"),
-    "b_visc": ("N.s/m", 0.0, None, "Rod-side viscous friction coefficient (>= 0)"),
-    "v_smooth": (
-        "m/s",
-        0.0,
-        None,
-        "Velocity scale of the smooth friction sign tanh(v/v_smooth) (> 0)",
-    ),
-    "k_env": ("N/m", 0.0, None, "Environment stiffness acting on the rod (paper eq 2) (>= 0)"),
-    "compliance": (
-        None,
-        None,
-        None,
-        "Two-mass model with screw stiffness k_screw and damping d_screw",
-    ),
-    "k_screw": ("N/m", 0.0, None, "Axial stiffness of screw, nut and bearings (> 0)"),
-    "d_screw": ("N.s/m", 0.0, None, "Damping of the screw compliance (>= 0)"),
-    "U_dc": ("V", 0.0, None, "DC-link voltage; the inverter limits |u_dq| to U_dc/sqrt(3) (> 0)"),
-    "flux_harmonics": (
-        None,
-        None,
-        None,
-        "Non-ideality switch: 6th/12th flux harmonics (torque ripple)",
-    ),
-    "ripple_6": ("1", 0.0, 1.0, "Relative amplitude of the 6th flux harmonic (>= 0)"),
-    "ripple_12": ("1", 0.0, 1.0, "Relative amplitude of the 12th flux harmonic (>= 0)"),
-    "supply_disturbance": (
-        None,
-        None,
-        None,
-        "Non-ideality switch: DC-link ripple, inverter voltage noise and dead time",
-    ),
-    "dc_ripple": ("1", 0.0, 1.0, "Relative DC-link voltage ripple amplitude [0, 1)"),
-    "dc_ripple_freq": ("Hz", 0.0, None, "DC-link ripple frequency (>= 0)"),
-    "u_noise": (
-        "V",
-        0.0,
-        None,
-        "Inverter voltage disturbance, standard deviation per axis and 1 ms step",
-    ),
-    "u_deadtime": ("V", 0.0, None, "Dead-time voltage error amplitude (>= 0)"),
-    "i_deadtime": ("A", 0.0, None, "Current scale smoothing the dead-time error sign (>= 0)"),
-    "quantize_x": (None, None, None, "Non-ideality switch: position sensor quantization"),
-    "x_range": ("m", 0.0, None, "Position sensor range (> 0)"),
-    "x_bits": (None, 1, 32, "Position sensor resolution in bits over x_range"),
-    "measurement_noise": (
-        None,
-        None,
-        None,
-        "Non-ideality switch: velocity, current (and position) sensor noise",
-    ),
-    "x_noise": ("m", 0.0, None, "Position measurement noise standard deviation (>= 0)"),
-    "v_noise": ("m/s", 0.0, None, "Velocity measurement noise standard deviation (>= 0)"),
-    "i_noise": ("A", 0.0, None, "Current measurement noise standard deviation (>= 0)"),
-    "seed": (None, None, None, "Seed of the inverter-noise and sensor-noise random streams"),
-}
-
-_FMI_TYPE = {bool: "Boolean", int: "Integer", float: "Real"}
-
-
-def _parameter_vars() -> tuple[Var, ...]:
-    out = []
-    names = [f.name for f in fields(EmlaParameters)]
-    missing = sorted(set(names) - set(PARAMETER_META))
-    extra = sorted(set(PARAMETER_META) - set(names))
-    if missing or extra:  # keeps the table in step with the dataclass
-        raise ValueError(f"PARAMETER_META out of date: missing {missing}, unknown {extra}")
-    for f in fields(EmlaParameters):
-        unit, lo, hi, desc = PARAMETER_META[f.name]
-        out.append(
-            Var(
-                f.name,
-                "parameter",
-                "fixed",
-                type=_FMI_TYPE[type(f.default)],
-                start=f.default,
-                unit=unit,
-                min=lo,
-                max=hi,
-                description=desc,
-            )
-        )
-    return tuple(out)
-
 
 PLANT_PARAMETERS = tuple(f.name for f in fields(EmlaParameters))
 OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
@@ -175,7 +69,7 @@ TABLE = (
     _out("v_true", "m/s", "True (noise-free) rod velocity"),
     _out("tau_m", "N.m", "Motor air-gap torque"),
     _out("omega_m", "rad/s", "Motor shaft speed"),
-    *_parameter_vars(),
+    *parameter_vars(EmlaParameters),
     Var(
         "x0",
         "parameter",

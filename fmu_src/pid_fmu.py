@@ -2,7 +2,8 @@
 (cascade position PID -> torque -> current PI with anti-windup, the DRS-BLF's baseline).
 
 Same inputs and command outputs as ``DrsBlfController``.  Parameters are generated from
-the fields of ``PidParameters``; its ``step_size`` is the FMU's fixed 1 ms step.
+the fields of ``PidParameters`` (units, bounds and descriptions from their declarations);
+its ``step_size`` is the FMU's fixed 1 ms step.
 
 Timing: direct feedthrough (see ``fmu_src.base.FeedthroughSlave``): the outputs read at
 t_k are the command for the inputs set at t_k; ``doStep(t_k, h)`` advances the three
@@ -21,21 +22,11 @@ from emla_controller_fmu import PidParameters  # noqa: E402
 from fmu_src.base import FeedthroughSlave  # noqa: E402
 from fmu_src.controller_io import (  # noqa: E402
     INPUT_VARS,
-    LIMIT_META,
     NOT_PARAMETERS,
     command_vars,
     parameter_vars,
 )
 from fmu_src.vartable import FIXED_STEP  # noqa: E402
-
-PARAMETER_META: dict[str, tuple] = {
-    "Kp_x": ("N", 0.0, None, "Position loop proportional gain, torque per metre (> 0)"),
-    "Ki_x": ("N/s", 0.0, None, "Position loop integral gain (>= 0)"),
-    "Kd_x": ("N.s", 0.0, None, "Position loop derivative gain on the velocity error (>= 0)"),
-    "Kp_i": ("Ohm", 0.0, None, "Current loops proportional gain (> 0)"),
-    "Ki_i": ("Ohm/s", 0.0, None, "Current loops integral gain (>= 0)"),
-    **LIMIT_META,
-}
 
 PARAMETERS = tuple(n for n in PidParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
 # output name -> what it reads on the core after the (tentative) step
@@ -50,7 +41,7 @@ READERS = {
 TABLE = (
     *INPUT_VARS,
     *command_vars(e_2_depends=("v_ref", "v")),
-    *parameter_vars(PidParameters, PARAMETER_META),
+    *parameter_vars(PidParameters),
 )
 
 

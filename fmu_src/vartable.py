@@ -30,6 +30,7 @@ __all__ = [
     "effective_initial",
     "fmi_log",
     "nonfinite",
+    "parameter_vars",
     "register_table",
     "validate_table",
 ]
@@ -262,6 +263,33 @@ def check_table(table: Iterable[Var]) -> tuple[Var, ...]:
 
 
 _DEFAULTS = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}
+_FMI_TYPE = {bool: "Boolean", int: "Integer", float: "Real", str: "String"}
+
+
+def parameter_vars(dataclass_type, exclude: Iterable[str] = ()) -> tuple[Var, ...]:
+    """One fixed parameter per field of a parameter dataclass declared with
+    ``fmu_src.paramspec.param``: same name, the field's default as start value (its
+    Python type gives the FMI type), unit, min, max and description from the declaration.
+    Fields named in *exclude* are left out."""
+    from dataclasses import fields
+
+    exclude = set(exclude)
+    out = []
+    for f in fields(dataclass_type):
+        if f.name in exclude:
+            continue
+        meta = f.metadata
+        if "description" not in meta:
+            raise TableError(f"{dataclass_type.__name__}.{f.name} is not declared with "
+                             "param() (no unit, bounds, description)")
+        vtype = _FMI_TYPE[type(f.default)]
+        out.append(Var(
+            f.name, "parameter", "fixed", type=vtype,
+            start=float(f.default) if vtype == "Real" else f.default,
+            unit=meta["unit"], min=meta["min"], max=meta["max"],
+            description=meta["description"],
+        ))
+    return tuple(out)
 
 
 def register_table(

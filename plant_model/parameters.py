@@ -1,7 +1,8 @@
 """Parameter set of the PMSM-driven electromechanical linear actuator (EMLA).
 
-Every value is SI.  Derivations and sources are in ``docs/parameters.md``; the short
-form sits beside each field.  Only the standard library is used: this module runs
+Every value is SI.  Each field's unit, bounds, description and source sit in its
+declaration (``fmu_src.paramspec.param``); docs/parameters.md shows them as tables
+(generated) with the derivations.  Only the standard library is used: this module runs
 inside FMUs in arbitrary hosts.
 """
 
@@ -10,126 +11,182 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-# Fields that must be strictly positive (physical quantities that cannot be zero).
-_POSITIVE = (
-    "p", "psi_pm", "R_s", "L_d", "L_q", "J_m", "J_g", "M_rod", "lead", "n_gear",
-    "eta_drive", "eta_back", "v_smooth", "U_dc", "k_screw", "x_range", "v_stribeck",
-)
-# Fields that must be >= 0.
-_NON_NEGATIVE = (
-    "B_m", "F_coulomb", "F_static", "b_visc", "k_env", "d_screw",
-    "ripple_6", "ripple_12", "dc_ripple", "dc_ripple_freq", "u_noise", "u_deadtime",
-    "i_deadtime", "x_noise", "v_noise", "i_noise",
-)
+from fmu_src.paramspec import check_fields, param
 
 
 @dataclass(frozen=True)
 class EmlaParameters:
-    """Physical parameters of the EMLA (units in brackets; see docs/parameters.md).
+    """Physical parameters of the EMLA (SI units).
 
-    Motor (PMSM, amplitude-invariant dq frame)
-      p          pole pairs [-]                         chosen (servo of this class: 3-5)
-      psi_pm     PM flux linkage [Wb]                   p*psi_pm = Kt_rms / (1.5*sqrt 2) = 0.7542
-      R_s        stator resistance per phase [Ohm]      chosen: 1.7 kW copper loss at 48.2 A rms
-      L_d, L_q   d/q inductance [H]                     chosen: asymmetric, rated point within 310 V
-      J_m        rotor inertia [kg m^2]                 typical for 37 N m / 3000 rpm servos
-      B_m        motor viscous friction [N m s/rad]
-    Transmission (multi-stage gearbox + ball screw)
-      n_gear     gearbox ratio [-], lead screw lead [m/rev]; c_RL = 2 pi n_gear / lead [rad/m]
-      eta_drive  efficiency when the motor drives the load [-]
-      eta_back   efficiency when the load back-drives the motor [-]
-      J_g        gearbox + screw inertia reflected to the motor shaft [kg m^2]
-      M_rod      moving rod + nut mass [kg]
-      F_coulomb, F_static, v_stribeck, b_visc   rod-side friction (Coulomb, breakaway,
-                 Stribeck velocity, viscous) [N], [N], [m/s], [N s/m]
-      v_smooth   velocity scale of the smooth sign tanh(v / v_smooth) [m/s]
-      k_env      environment stiffness eps_eq acting on the rod (paper eq 2) [N/m]
-      compliance True: two-mass model with screw stiffness k_screw [N/m], damping d_screw [N s/m]
-    Inverter and supply
-      U_dc       DC-link voltage [V]; the inverter limits |u_dq| <= U_dc / sqrt 3
-    Non-idealities (each switchable; seeded through ``seed``)
-      ripple_6, ripple_12     6th / 12th flux harmonic amplitude (relative) [-]
-      dc_ripple, dc_ripple_freq  relative DC-link ripple and its frequency [-], [Hz]
-      u_noise    inverter voltage disturbance, std per 1 ms step [V]
-      u_deadtime, i_deadtime  dead-time voltage error [V] and its current smoothing [A]
-      quantize_x, x_range, x_bits  position sensor quantization (18 bit over 1.5 m)
-      x_noise, v_noise, i_noise    measurement noise std [m], [m/s], [A]
+    Each field is declared once with :func:`fmu_src.paramspec.param`: unit, bounds (what
+    ``__post_init__`` checks), description and source.  The EmlaPlant FMU's parameters and
+    the tables of docs/parameters.md are generated from these declarations.  Motor: PMSM
+    in the amplitude-invariant dq frame; transmission: multi-stage gearbox and ball screw
+    (c_RL = 2 pi n_gear / lead [rad/m]); the non-idealities are switchable and seeded
+    through ``seed``.
     """
 
-    # --- motor ---
-    p: int = 3
-    psi_pm: float = 1.6 / (1.5 * math.sqrt(2.0)) / 3
-    R_s: float = 0.25
-    L_d: float = 5.0e-3
-    L_q: float = 6.0e-3
-    J_m: float = 4.5e-3
-    B_m: float = 2.0e-4
-    # --- transmission ---
-    n_gear: float = 6.4
-    lead: float = 0.010
-    eta_drive: float = 0.90
-    eta_back: float = 0.80
-    J_g: float = 1.5e-3
-    M_rod: float = 60.0
-    F_coulomb: float = 2000.0
-    F_static: float = 3000.0
-    v_stribeck: float = 1.0e-3
-    b_visc: float = 2.0e4
-    v_smooth: float = 1.0e-4
-    k_env: float = 0.0
-    compliance: bool = False
-    k_screw: float = 3.0e8
-    d_screw: float = 1.34e4
+    # --- motor (PMSM, amplitude-invariant dq frame) ---
+    p: int = param(
+        3, bounds="integer >= 1", max=50, description="Motor pole pairs (> 0)",
+        source="chosen (servo motors of this size have 3-5 pole pairs)")
+    psi_pm: float = param(
+        1.6 / (1.5 * math.sqrt(2.0)) / 3, unit="Wb", bounds="> 0",
+        description="Permanent-magnet flux linkage, amplitude-invariant dq (> 0)",
+        source="tau = 1.5 p psi i_q with i_q the phase-current amplitude sqrt(2) I_rms, so "
+        "p psi = Kt / (1.5 sqrt 2) = 0.7542 V s/rad (Kt = 1.6 N m/A rms); psi = 0.7542 / 3")
+    R_s: float = param(
+        0.25, unit="Ohm", bounds="> 0", description="Stator resistance per phase (> 0)",
+        source="chosen: copper loss 3 R I_rms^2 = 1.74 kW at the 48.2 A continuous rating, "
+        "plausible for stall at 140 C")
+    L_d: float = param(
+        5.0e-3, unit="H", bounds="> 0", description="d-axis inductance (> 0)",
+        source="chosen: asymmetric motor (paper Section I), L_d < L_q")
+    L_q: float = param(
+        6.0e-3, unit="H", bounds="> 0", description="q-axis inductance (> 0)",
+        source="chosen: 37 N m at 3000 rpm needs sqrt((R i_q + w_e psi)^2 + (w_e L_q i_q)^2) "
+        "= 307 V, inside the 310 V limit")
+    J_m: float = param(
+        4.5e-3, unit="kg.m2", bounds="> 0", description="Rotor inertia (> 0)",
+        source="typical rotor inertia for a 37 N m / 3000 rpm servo")
+    B_m: float = param(
+        2.0e-4, unit="N.m.s/rad", bounds=">= 0",
+        description="Motor viscous friction coefficient (>= 0)", source="bearings and seals")
+    # --- transmission (multi-stage gearbox + ball screw) ---
+    n_gear: float = param(
+        6.4, unit="1", bounds="> 0",
+        description="Gearbox ratio, motor turns per screw turn (> 0)",
+        source="chosen two-stage gearbox (2.5 x 2.56); with lead: c_RL = 4021.2 rad/m, so "
+        "holding 25 kN back-driven needs about 5 N m (paper: residual ~5 N m)")
+    lead: float = param(
+        0.010, unit="m", bounds="> 0",
+        description="Ball-screw lead, rod travel per screw revolution (> 0)",
+        source="chosen ball-screw lead [m/rev]")
+    eta_drive: float = param(
+        0.90, unit="1", bounds="(0, 1]",
+        description="Transmission efficiency when the motor drives the load (0, 1]",
+        source="ball screw (~0.95) x two gear stages (~0.975 each)")
+    eta_back: float = param(
+        0.80, unit="1", bounds="(0, 1]",
+        description="Transmission efficiency when the load back-drives the motor (0, 1]",
+        source="lower than forward (typical for preloaded ball screws); holding 25 kN: "
+        "F eta_back / c_RL = 4.97 N m")
+    J_g: float = param(
+        1.5e-3, unit="kg.m2", bounds="> 0",
+        description="Gearbox + screw inertia reflected to the motor shaft (> 0)",
+        source="gearbox + screw inertia reflected to the motor shaft")
+    M_rod: float = param(
+        60.0, unit="kg", bounds="> 0", description="Moving rod + nut mass (> 0)",
+        source="rod, nut and end fitting")
+    F_coulomb: float = param(
+        2000.0, unit="N", bounds=">= 0", description="Rod-side Coulomb friction force (>= 0)",
+        source="screw-nut and seal friction at the rod = 0.50 N m at the motor")
+    F_static: float = param(
+        3000.0, unit="N", bounds=">= 0",
+        description="Rod-side breakaway (Stribeck peak) force (>= F_coulomb)",
+        source="breakaway (Stribeck peak)")
+    v_stribeck: float = param(
+        1.0e-3, unit="m/s", bounds="> 0", description="Stribeck velocity (> 0)",
+        source="Stribeck velocity")
+    b_visc: float = param(
+        2.0e4, unit="N.s/m", bounds=">= 0",
+        description="Rod-side viscous friction coefficient (>= 0)",
+        source="viscous friction at the rod (600 N at the paper's peak speed)")
+    v_smooth: float = param(
+        1.0e-4, unit="m/s", bounds="> 0",
+        description="Velocity scale of the smooth friction sign tanh(v/v_smooth) (> 0)",
+        source="keeps the model a well-posed ODE; below 0.1 mm/s friction acts like a steep "
+        "viscous term")
+    k_env: float = param(
+        0.0, unit="N/m", bounds=">= 0",
+        description="Environment stiffness acting on the rod (paper eq 2) (>= 0)",
+        source="paper eq 2's stiffness term eps_eq x (environment spring), off by default")
+    compliance: bool = param(
+        False, description="Two-mass model with screw stiffness k_screw and damping d_screw",
+        source="True: two-mass model with screw/nut/bearing axial stiffness")
+    k_screw: float = param(
+        3.0e8, unit="N/m", bounds="> 0",
+        description="Axial stiffness of screw, nut and bearings (> 0)",
+        source="300 N/um, typical for a preloaded 25 kN-class ball screw with bearings")
+    d_screw: float = param(
+        1.34e4, unit="N.s/m", bounds=">= 0",
+        description="Damping of the screw compliance (>= 0)",
+        source="5 % damping of the rod-on-screw mode (sqrt(k/M) = 2236 rad/s, 356 Hz): "
+        "2 * 0.05 * sqrt(k M)")
     # --- inverter / supply ---
-    U_dc: float = 537.0
+    U_dc: float = param(
+        537.0, unit="V", bounds="> 0",
+        description="DC-link voltage; the inverter limits |u_dq| to U_dc/sqrt(3) (> 0)",
+        source="380 VAC mains rectified: 380 sqrt 2 = 537 V")
     # --- non-idealities ---
-    flux_harmonics: bool = True
-    ripple_6: float = 0.01
-    ripple_12: float = 0.005
-    supply_disturbance: bool = True
-    dc_ripple: float = 0.02
-    dc_ripple_freq: float = 300.0
-    u_noise: float = 0.5
-    u_deadtime: float = 2.0
-    i_deadtime: float = 0.5
-    quantize_x: bool = True
-    x_range: float = 1.5
-    x_bits: int = 18
-    measurement_noise: bool = True
-    x_noise: float = 0.0
-    v_noise: float = 2.0e-5
-    i_noise: float = 0.05
-    seed: int = 0
+    flux_harmonics: bool = param(
+        True, description="Non-ideality switch: 6th/12th flux harmonics (torque ripple)",
+        source="on (docs/plant.md)")
+    ripple_6: float = param(
+        0.01, unit="1", bounds=">= 0", max=1.0,
+        description="Relative amplitude of the 6th flux harmonic (>= 0)",
+        source="non-sinusoidal air-gap flux psi_pm (1 + r6 cos 6 theta_e + r12 cos 12 theta_e)")
+    ripple_12: float = param(
+        0.005, unit="1", bounds=">= 0", max=1.0,
+        description="Relative amplitude of the 12th flux harmonic (>= 0)",
+        source="as ripple_6")
+    supply_disturbance: bool = param(
+        True,
+        description="Non-ideality switch: DC-link ripple, inverter voltage noise and dead time",
+        source="on")
+    dc_ripple: float = param(
+        0.02, unit="1", bounds="[0, 1)",
+        description="Relative DC-link voltage ripple amplitude [0, 1)",
+        source="6-pulse rectifier ripple without bus-voltage compensation")
+    dc_ripple_freq: float = param(
+        300.0, unit="Hz", bounds=">= 0", description="DC-link ripple frequency (>= 0)",
+        source="6-pulse rectifier on 50 Hz mains")
+    u_noise: float = param(
+        0.5, unit="V", bounds=">= 0",
+        description="Inverter voltage disturbance, standard deviation per axis and 1 ms step",
+        source="random inverter voltage error per 1 ms step")
+    u_deadtime: float = param(
+        2.0, unit="V", bounds=">= 0", description="Dead-time voltage error amplitude (>= 0)",
+        source="dead-time voltage drop against the fundamental current vector")
+    i_deadtime: float = param(
+        0.5, unit="A", bounds=">= 0",
+        description="Current scale smoothing the dead-time error sign (>= 0)",
+        source="smoothing of the dead-time sign")
+    quantize_x: bool = param(
+        True, description="Non-ideality switch: position sensor quantization", source="on")
+    x_range: float = param(
+        1.5, unit="m", bounds="> 0", description="Position sensor range (> 0)",
+        source="paper's SICK BTF08 linear sensor; output clamped to the range")
+    x_bits: int = param(
+        18, bounds="integer in 1..32",
+        description="Position sensor resolution in bits over x_range",
+        source="1.5 m / 2^18 = 5.72 um resolution")
+    measurement_noise: bool = param(
+        True, description="Non-ideality switch: velocity, current (and position) sensor noise",
+        source="on")
+    x_noise: float = param(
+        0.0, unit="m", bounds=">= 0",
+        description="Position measurement noise standard deviation (>= 0)",
+        source="off by default (the quantizer dominates)")
+    v_noise: float = param(
+        2.0e-5, unit="m/s", bounds=">= 0",
+        description="Velocity measurement noise standard deviation (>= 0)",
+        source="encoder-derived velocity noise")
+    i_noise: float = param(
+        0.05, unit="A", bounds=">= 0",
+        description="Current measurement noise standard deviation (>= 0)",
+        source="current-sensor noise")
+    seed: int = param(
+        0, description="Seed of the inverter-noise and sensor-noise random streams",
+        source="inverter and sensor noise use separate streams derived from it")
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            val = getattr(self, f.name)
-            if isinstance(val, bool):
-                continue
-            if not isinstance(val, (int, float)) or not math.isfinite(val):
-                raise ValueError(f"EMLA parameter {f.name}={val!r} must be a finite number")
-        for name in _POSITIVE:
-            val = getattr(self, name)
-            if not val > 0:
-                raise ValueError(f"EMLA parameter {name}={val!r} must be > 0")
-        for name in _NON_NEGATIVE:
-            val = getattr(self, name)
-            if val < 0:
-                raise ValueError(f"EMLA parameter {name}={val!r} must be >= 0")
-        if self.p != int(self.p) or self.p < 1:
-            raise ValueError(f"EMLA parameter p={self.p!r} must be a positive integer")
-        if self.x_bits != int(self.x_bits) or not 1 <= self.x_bits <= 32:
-            raise ValueError(f"EMLA parameter x_bits={self.x_bits!r} must be an integer in 1..32")
-        for name in ("eta_drive", "eta_back"):
-            val = getattr(self, name)
-            if val > 1.0:
-                raise ValueError(f"EMLA parameter {name}={val!r} must be in (0, 1]")
+        # finite numbers, then each field's bounds (its param() declaration)
+        check_fields("EMLA", self, skip_bools=True)
         if self.F_static < self.F_coulomb:
             raise ValueError(
                 f"EMLA parameter F_static={self.F_static!r} must be >= F_coulomb={self.F_coulomb!r}"
             )
-        if self.dc_ripple >= 1.0:
-            raise ValueError(f"EMLA parameter dc_ripple={self.dc_ripple!r} must be < 1")
 
     # --- derived quantities -------------------------------------------------
     @property

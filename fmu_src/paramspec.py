@@ -1,0 +1,126 @@
+"""Parameters written once: unit, bounds, description and source as dataclass field
+metadata.
+
+The parameter dataclasses of the cores (``plant_model.EmlaParameters``,
+``emla_controller_fmu.DrsBlfParameters`` and ``PidParameters``) declare each field with
+:func:`param`.  From that one declaration come
+
+* the validation in their ``__post_init__`` (:func:`check_fields`),
+* the FMU parameters (``fmu_src.controller_io.parameter_vars``, the plant FMU's table):
+  unit, FMI ``min``/``max``, description, the default as start value,
+* the parameter tables of docs/parameters.md (``tools/gen_fmu_docs.py``).
+
+Standard library only: this module runs inside every FMU.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import field, fields
+
+__all__ = ["BOUNDS", "check_fields", "check_finite_fields", "metadata", "param"]
+
+_ABSENT = object()
+
+
+def _gt0(v):
+    return v > 0
+
+
+def _ge0(v):
+    return v >= 0
+
+
+def _le1(v):
+    return v <= 1.0
+
+
+def _lt1(v):
+    return v < 1.0
+
+
+def _open01(v):
+    return 0.0 < v < 1.0
+
+
+def _positive_int(v):
+    return v == int(v) and v >= 1
+
+
+def _int_1_32(v):
+    return v == int(v) and 1 <= v <= 32
+
+
+#: bounds of a parameter -> ((condition, what the error says), ...) checked in order, and
+#: the FMI (min, max) it implies (FMI bounds are inclusive: "> 0" gives min 0.0 and the
+#: strict part is checked by the core at initialization)
+BOUNDS: dict[str | None, tuple[tuple, tuple]] = {
+    None: ((), (None, None)),
+    "> 0": (((_gt0, "must be > 0"),), (0.0, None)),
+    ">= 0": (((_ge0, "must be >= 0"),), (0.0, None)),
+    "(0, 1]": (((_gt0, "must be > 0"), (_le1, "must be in (0, 1]")), (0.0, 1.0)),
+    "[0, 1)": (((_ge0, "must be >= 0"), (_lt1, "must be < 1")), (0.0, 1.0)),
+    "(0, 1)": (((_open01, "must be in (0, 1)"),), (0.0, 1.0)),
+    # a gain that is >= 0 like the others and, being proportional, also > 0
+    ">= 0, > 0": (((_ge0, "must be >= 0"), (_gt0, "must be > 0")), (0.0, None)),
+    "integer >= 1": (((_gt0, "must be > 0"), (_positive_int, "must be a positive integer")),
+                     (1, None)),
+    "integer in 1..32": (((_int_1_32, "must be an integer in 1..32"),), (1, 32)),
+}
+
+
+def param(default, *, description: str, unit: str | None = None, bounds: str | None = None,
+          source: str = "", min=_ABSENT, max=_ABSENT):
+    """A dataclass field with its specification as metadata.
+
+    description: the FMU variable's description (verbatim); unit: its FMI unit (None for
+    Boolean/Integer and unitless switches); bounds: a key of :data:`BOUNDS` (None: any
+    finite value); min/max: FMI bounds when they differ from what *bounds* implies;
+    source: where the default comes from (docs/parameters.md).
+    """
+    if bounds not in BOUNDS:
+        raise ValueError(f"bounds {bounds!r} not in {sorted(k for k in BOUNDS if k)}")
+    lo, hi = BOUNDS[bounds][1]
+    return field(default=default, metadata={
+        "unit": unit,
+        "bounds": bounds,
+        "min": lo if min is _ABSENT else min,
+        "max": hi if max is _ABSENT else max,
+        "description": description,
+        "source": source,
+    })
+
+
+def metadata(dataclass_type, name: str) -> dict:
+    """The specification of field *name* (KeyError if it was not declared with param)."""
+    for f in fields(dataclass_type):
+        if f.name == name:
+            if "description" not in f.metadata:
+                raise KeyError(f"{dataclass_type.__name__}.{name} has no param() metadata")
+            return dict(f.metadata)
+    raise KeyError(f"{dataclass_type.__name__} has no field {name!r}")
+
+
+def check_finite_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
+    """ValueError ``<owner> parameter <name>=<value> must be a finite number`` for the
+    first field that is not a finite number; with *skip_bools* bool values (switches) are
+    skipped, otherwise refused."""
+    for f in fields(obj):
+        val = getattr(obj, f.name)
+        if skip_bools and isinstance(val, bool):
+            continue
+        if (not isinstance(val, (int, float)) or isinstance(val, bool)
+                or not math.isfinite(val)):
+            raise ValueError(f"{owner} parameter {f.name}={val!r} must be a finite number")
+
+
+def check_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
+    """Finite numbers (:func:`check_finite_fields`), then each field's bounds in field
+    order: ValueError ``<owner> parameter <name>=<value> <what the bounds say>``."""
+    check_finite_fields(owner, obj, skip_bools=skip_bools)
+    for f in fields(obj):
+        rules, _ = BOUNDS[f.metadata.get("bounds")]
+        val = getattr(obj, f.name)
+        for ok, says in rules:
+            if not ok(val):
+                raise ValueError(f"{owner} parameter {f.name}={val!r} {says}")
