@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from emla_controller_fmu import PidParameters, QuinticTrajectory
+from emla_controller_fmu import DrsBlfParameters, PidParameters, QuinticTrajectory
 from plant_model import EmlaParameters, EmlaPlant
 
 
@@ -70,3 +70,40 @@ def test_waypoint_times_not_increasing():
     with pytest.raises(ValueError, match=r"waypoint 2: t=1\.0 is not greater than previous "
                                          r"t=1\.0"):
         QuinticTrajectory([(0.0, 0.0), (1.0, 0.1), (1.0, 0.2)])
+
+
+# --- parameter declarations (fmu_src.paramspec) ---------------------------------------
+
+
+@pytest.mark.parametrize("cls,owner", [(EmlaParameters, "EMLA"), (DrsBlfParameters, "DRS-BLF"),
+                                       (PidParameters, "PID")])
+def test_every_parameter_is_declared_once_and_checked_by_its_bounds(cls, owner):
+    """Each field carries unit, bounds, description and source; a value just outside its
+    bounds is refused with the field and value in the message."""
+    from dataclasses import fields
+
+    from fmu_src.paramspec import BOUNDS
+
+    for f in fields(cls):
+        assert set(f.metadata) == {"unit", "bounds", "min", "max", "description", "source"}
+        assert f.metadata["description"] and f.metadata["source"], f.name
+        rule = f.metadata["bounds"]
+        if rule in (None, "integer in 1..32"):
+            continue
+        bad = -1.0 if rule.startswith(">= 0") or rule.startswith("[0") else 0.0
+        with pytest.raises(ValueError, match=rf"^{owner} parameter {f.name}=\S+ must be"):
+            cls(**{f.name: type(f.default)(bad)})
+        assert BOUNDS[rule][1][0] is not None
+
+
+def test_interval_bounds_keep_their_messages():
+    with pytest.raises(ValueError, match=r"dc_ripple=1\.0 must be < 1"):
+        EmlaParameters(dc_ripple=1.0)
+    with pytest.raises(ValueError, match=r"x_bits=33 must be an integer in 1\.\.32"):
+        EmlaParameters(x_bits=33)
+    with pytest.raises(ValueError, match=r"p=2\.5 must be a positive integer"):
+        EmlaParameters(p=2.5)
+    with pytest.raises(ValueError, match=r"barrier_margin=1\.0 must be in \(0, 1\)"):
+        DrsBlfParameters(barrier_margin=1.0)
+    with pytest.raises(ValueError, match=r"PID parameter Kp_x=0\.0 must be > 0"):
+        PidParameters(Kp_x=0.0)

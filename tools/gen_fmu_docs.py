@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Generate the variable tables of docs/fmus/<Model>.md from the FMUs' Var tables.
+"""Generate the variable tables of docs/fmus/<Model>.md from the FMUs' Var tables and
+the parameter tables of docs/parameters.md from the parameter dataclasses.
 
     python tools/gen_fmu_docs.py            # rewrite the generated blocks in place
     python tools/gen_fmu_docs.py --check    # exit 1 if a page is out of date
@@ -8,7 +9,10 @@ Each page keeps its hand-written text; only the block between
 ``<!-- BEGIN GENERATED: variables -->`` and ``<!-- END GENERATED: variables -->`` is
 replaced (a page without the markers gets the block appended).  The tables come from the
 same ``TABLE`` that the slave registers and the build (fmu_build) uses for the modelDescription,
-so the documented interface is the built one.
+so the documented interface is the built one.  docs/parameters.md has one block per
+parameter dataclass (``<!-- BEGIN GENERATED: parameters <Class> -->``), rendered from the
+fields' ``fmu_src.paramspec.param`` declarations, the same the validation and the FMU
+parameters use.
 """
 
 from __future__ import annotations
@@ -28,6 +32,11 @@ END = "<!-- END GENERATED: variables -->"
 
 #: (model = slave class = FMU name, module of its slave script), from the registry
 MODELS = tuple((e.model, Path(e.script).stem) for e in registry.FMUS)
+
+
+PARAMETERS_PAGE = REPO / "docs" / "parameters.md"
+#: parameter dataclasses documented in docs/parameters.md (registry FMUs that have one)
+PARAMETER_CLASSES = tuple(e.model for e in registry.FMUS if e.parameters is not None)
 
 
 def load_table(module: str):
@@ -114,12 +123,51 @@ def render(table) -> str:
     return "\n".join(lines) + "\n"
 
 
-def update_page(text: str, block: str) -> str:
-    if BEGIN in text and END in text:
-        head, _, rest = text.partition(BEGIN)
-        _, _, tail = rest.partition(END)
+def _bounds(meta) -> str:
+    rule = meta["bounds"]
+    if rule is None:
+        return ""
+    return rule.rpartition(", ")[2] if rule.startswith(">= 0, ") else rule
+
+
+def render_parameters(cls) -> str:
+    """The parameter table of one dataclass: default, unit, bounds, FMI min/max,
+    description and source of every field."""
+    from dataclasses import fields
+
+    name = cls.__name__
+    lines = [
+        parameters_begin(name),
+        "",
+        "| field | default | unit | bounds | FMI min | FMI max | description | source |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for f in fields(cls):
+        m = f.metadata
+        lines.append(
+            f"| `{f.name}` | {_cell(f.default)} | {m['unit'] or ''} | {_escape(_bounds(m))} "
+            f"| {_cell(m['min'])} | {_cell(m['max'])} | {_escape(m['description'])} "
+            f"| {_escape(m['source'])} |"
+        )
+    lines += ["", parameters_end(name)]
+    return "\n".join(lines) + "\n"
+
+
+def parameters_begin(name: str) -> str:
+    return f"<!-- BEGIN GENERATED: parameters {name} (tools/gen_fmu_docs.py) -->"
+
+
+def parameters_end(name: str) -> str:
+    return f"<!-- END GENERATED: parameters {name} -->"
+
+
+def update_page(text: str, block: str, begin: str = BEGIN, end: str = END,
+                heading: str = "Variables") -> str:
+    if begin in text and end in text:
+        head, _, rest = text.partition(begin)
+        _, _, tail = rest.partition(end)
         return head + block.rstrip("\n") + tail
-    return text.rstrip("\n") + "\n\n## Variables\n\n" + block
+    return text.rstrip("\n") + f"\n\n## {heading}\n\n" + block
 
 
 def main(argv=None) -> int:
@@ -127,10 +175,18 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="fail if a page is out of date")
     args = ap.parse_args(argv)
     stale = []
+    pages = []
     for model, module in MODELS:
         page = DOCS / f"{model}.md"
         old = page.read_text() if page.exists() else f"# {model}\n"
-        new = update_page(old, render(load_table(module)))
+        pages.append((page, old, update_page(old, render(load_table(module)))))
+    old = new = PARAMETERS_PAGE.read_text()
+    for model in PARAMETER_CLASSES:
+        cls = registry.parameters_class(model)
+        new = update_page(new, render_parameters(cls), parameters_begin(cls.__name__),
+                          parameters_end(cls.__name__), f"{cls.__name__} fields")
+    pages.append((PARAMETERS_PAGE, old, new))
+    for page, old, new in pages:
         if new != old:
             if args.check:
                 stale.append(str(page.relative_to(REPO)))
