@@ -1,13 +1,31 @@
-"""Shared fixtures: the product FMUs built once per test session into a temp folder.
+"""Shared fixtures and helpers.
 
-The build runs at the start of the session, before any test loads an FMU: pythonfmu FMUs
-loaded into this process share its interpreter, and a build after them could pick up a
-loaded FMU's temporary copy of pythonfmu (an FMU without binaries).
+* ``fmu_dir``: the product FMUs, built once per test session into a temp folder (with the
+  build time of each in ``BUILD_TIMES``).  The build runs at the start of the session,
+  before any test loads an FMU: pythonfmu FMUs loaded into this process share its
+  interpreter, and a build after them could pick up a loaded FMU's temporary copy of
+  pythonfmu (an FMU without binaries).
+* ``unzipped``: those FMUs extracted, with their model descriptions.
+* ``fmu_instance``: :class:`FmuInstance` factory, an fmpy FMU2Slave with name-based typed
+  access and a capturing logger, of a product FMU or any extracted FMU.
+* ``native_tool``: a module of tools/native_host (ecos, libcosim runners), from its file.
+* the ``slow`` marker (registered in pyproject.toml): ``python -m pytest -m "not slow"``
+  is the quick local run.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+H = 0.001
+#: model -> seconds its build took in this session (filled by ``fmu_dir``)
+BUILD_TIMES: dict[str, float] = {}
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -15,5 +33,150 @@ def fmu_dir(tmp_path_factory):
     import fmu_build
 
     dest = tmp_path_factory.mktemp("fmus")
-    assert fmu_build.main(["--dest", str(dest)]) == 0
+    for spec in fmu_build.FMUS:
+        t0 = time.perf_counter()
+        fmu = fmu_build.build_spec(spec, dest)
+        BUILD_TIMES[fmu.stem] = time.perf_counter() - t0
     return dest
+
+
+@pytest.fixture(scope="session")
+def build_times(fmu_dir) -> dict[str, float]:
+    return dict(BUILD_TIMES)
+
+
+@pytest.fixture(scope="session")
+def unzipped(fmu_dir, tmp_path_factory) -> dict:
+    """model -> (extraction folder, fmpy model description) of every product FMU."""
+    from fmpy import extract, read_model_description
+
+    from fmu_build.registry import MODELS
+
+    out = {}
+    for model in MODELS:
+        fmu = fmu_dir / f"{model}.fmu"
+        d = extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp(f"{model}_unzipped")))
+        out[model] = (d, read_model_description(str(fmu)))
+    return out
+
+
+class FmuInstance:
+    """An fmpy FMU2Slave with name-based typed access and a capturing logger."""
+
+    def __init__(self, unzip_dir, md, name, logging_on=True):
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            defaultCallbacks,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        self.md = md
+        self.vars = {v.name: v for v in md.modelVariables}
+        self.messages: list[tuple[int, str, str]] = []
+
+        def log(env, instance_name, status, category, message):
+            self.messages.append((status, (category or b"").decode(), (message or b"").decode()))
+
+        self._log_cb = fmi2CallbackLoggerTYPE(log)  # keep alive
+        cb = fmi2CallbackFunctions()
+        cb.logger = self._log_cb
+        cb.allocateMemory = defaultCallbacks.allocateMemory
+        cb.freeMemory = defaultCallbacks.freeMemory
+        self.callbacks = cb
+        self.fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzip_dir,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
+
+    def set(self, **values):
+        for name, value in values.items():
+            v = self.vars[name]
+            vr = [v.valueReference]
+            if v.type == "Real":
+                self.fmu.setReal(vr, [float(value)])
+            elif v.type == "Integer":
+                self.fmu.setInteger(vr, [int(value)])
+            elif v.type == "Boolean":
+                self.fmu.setBoolean(vr, [bool(value)])
+            else:
+                self.fmu.setString(vr, [str(value)])
+
+    def get(self, *names):
+        out = []
+        for name in names:
+            v = self.vars[name]
+            vr = [v.valueReference]
+            if v.type == "Real":
+                out.append(self.fmu.getReal(vr)[0])
+            elif v.type == "Integer":
+                out.append(self.fmu.getInteger(vr)[0])
+            elif v.type == "Boolean":
+                out.append(self.fmu.getBoolean(vr)[0])
+            else:
+                out.append(self.fmu.getString(vr)[0].decode())
+        return out
+
+    def outputs(self):
+        return [v.name for v in self.md.modelVariables if v.causality == "output"]
+
+    def init(self, start_time=0.0, **params):
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set(**params)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        return self
+
+    def step(self, t, h=H):
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def run(self, k0, n, output, **inputs):
+        """Steps k0 .. k0+n-1 with *inputs* set before each; *output* after each."""
+        values = []
+        for k in range(k0, k0 + n):
+            self.set(**inputs)
+            self.step(k * H)
+            values.append(self.get(output)[0])
+        return values
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+@pytest.fixture
+def fmu_instance(unzipped):
+    """``fmu_instance(model, name=None, logging_on=True)`` for a product FMU, or
+    ``fmu_instance((unzip_dir, md), name, ...)`` for any extracted FMU."""
+
+    def make(source, name=None, logging_on=True):
+        if isinstance(source, str):
+            unzip_dir, md = unzipped[source]
+            name = name or source.lower()
+        else:
+            unzip_dir, md = source
+            name = name or "inst"
+        return FmuInstance(unzip_dir, md, name, logging_on=logging_on)
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def native_tool():
+    """``native_tool("run_native")``: a module of tools/native_host, imported from its
+    file (once; later calls return the same module)."""
+
+    def load(name: str):
+        if name in sys.modules:
+            return sys.modules[name]
+        path = REPO / "tools" / "native_host" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module
+
+    return load

@@ -28,6 +28,7 @@ def windows(r):
     return {"unloaded": (t >= settle) & (t < 165.0), "loaded": t >= 167.0}
 
 
+@pytest.mark.slow
 def test_drs_blf_default_gains_keep_position_within_rho1_with_zero_events(paper_runs):
     r = paper_runs["drs-blf"]
     rho1 = 0.010
@@ -54,6 +55,7 @@ def test_drs_blf_tighter_rho1_still_respected():
     assert ctrl.constraint_events == 0
 
 
+@pytest.mark.slow
 def test_pid_tracks_the_same_trajectory(paper_runs):
     r = paper_runs["pid"]
     e1 = r["x_true"] - r["x_ref"]

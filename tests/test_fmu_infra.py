@@ -23,10 +23,6 @@ import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
-    FMU2Slave,
-    defaultCallbacks,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2Discard,
     fmi2Fatal,
     fmi2OK,
@@ -122,56 +118,6 @@ def probe_fmu(tmp_path_factory) -> Path:
         )
     finally:
         sys.path.remove(str(src))
-
-
-class Instance:
-    """An fmpy FMU2Slave with a capturing logger."""
-
-    def __init__(self, unzip_dir, md, name="inst", logging_on=True):
-        self.messages: list[tuple[int, str, str]] = []
-
-        def log(env, instance_name, status, category, message):
-            self.messages.append((status, (category or b"").decode(), (message or b"").decode()))
-
-        self._log_cb = fmi2CallbackLoggerTYPE(log)  # keep alive
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = self._log_cb
-        self.callbacks.allocateMemory = defaultCallbacks.allocateMemory
-        self.callbacks.freeMemory = defaultCallbacks.freeMemory
-        self.fmu = FMU2Slave(
-            guid=md.guid,
-            unzipDirectory=unzip_dir,
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName=name,
-        )
-        self.fmu.instantiate(callbacks=self.callbacks, loggingOn=logging_on)
-
-    def init(self, start_time=0.0, **params):
-        f = self.fmu
-        f.setupExperiment(startTime=start_time)
-        for name, value in params.items():
-            f.setReal([VR[name]], [value])
-        f.enterInitializationMode()
-        f.exitInitializationMode()
-        return self
-
-    def step(self, t, h=H):
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-
-    def y(self):
-        return self.fmu.getReal([VR["y"]])[0]
-
-    def run(self, k0, n, u=1.0):
-        ys = []
-        for k in range(k0, k0 + n):
-            self.fmu.setReal([VR["u"]], [u])
-            self.step(k * H)
-            ys.append(self.y())
-        return ys
-
-    def close(self):
-        self.fmu.terminate()
-        self.fmu.freeInstance()
 
 
 def lag_analytic(t, T=T0, K=K0, u=1.0):
@@ -438,28 +384,28 @@ def test_exception_in_do_step_is_fatal(probe_fmu, tmp_path):
 # --------------------------------------------------------------------------
 
 
-def test_reset_restores_start_values(lag_dir, lag_md):
-    inst = Instance(lag_dir, lag_md).init(T=0.2, K=3.0)
-    first = inst.run(0, 20, u=0.7)
+def test_reset_restores_start_values(lag_dir, lag_md, fmu_instance):
+    inst = fmu_instance((lag_dir, lag_md)).init(T=0.2, K=3.0)
+    first = inst.run(0, 20, "y", u=0.7)
     inst.fmu.reset()
     assert inst.fmu.getReal([0, 1, 2, 3]) == [0.0, 0.0, T0, K0]
     inst.init(T=0.2, K=3.0)
-    assert inst.run(0, 20, u=0.7) == first
+    assert inst.run(0, 20, "y", u=0.7) == first
     inst.close()
 
 
-def test_fmu_state_roundtrip_is_exact(lag_dir, lag_md):
-    inst = Instance(lag_dir, lag_md).init(T=0.03)
-    inst.run(0, 50)
+def test_fmu_state_roundtrip_is_exact(lag_dir, lag_md, fmu_instance):
+    inst = fmu_instance((lag_dir, lag_md)).init(T=0.03)
+    inst.run(0, 50, "y", u=1.0)
     state = inst.fmu.getFMUstate()
     serialized = inst.fmu.serializeFMUstate(state)
-    ref = inst.run(50, 30, u=-0.4)
-    inst.run(80, 7, u=5.0)  # move on, then rewind
+    ref = inst.run(50, 30, "y", u=-0.4)
+    inst.run(80, 7, "y", u=5.0)  # move on, then rewind
     inst.fmu.setFMUstate(state)
-    assert inst.run(50, 30, u=-0.4) == ref
+    assert inst.run(50, 30, "y", u=-0.4) == ref
     restored = inst.fmu.deSerializeFMUstate(serialized)
     inst.fmu.setFMUstate(restored)
-    assert inst.run(50, 30, u=-0.4) == ref
+    assert inst.run(50, 30, "y", u=-0.4) == ref
     # the communication-point bookkeeping is part of the state: rewinding to
     # t=0.05 and continuing at t=0.08 is a gap
     inst.fmu.setFMUstate(state)
@@ -471,13 +417,13 @@ def test_fmu_state_roundtrip_is_exact(lag_dir, lag_md):
     inst.close()
 
 
-def test_two_instances_are_independent(lag_dir, lag_md):
-    a = Instance(lag_dir, lag_md, "a").init(T=0.01, K=1.0)
-    b = Instance(lag_dir, lag_md, "b").init(T=0.1, K=-2.0)
+def test_two_instances_are_independent(lag_dir, lag_md, fmu_instance):
+    a = fmu_instance((lag_dir, lag_md), "a").init(T=0.01, K=1.0)
+    b = fmu_instance((lag_dir, lag_md), "b").init(T=0.1, K=-2.0)
     ya, yb = [], []
     for k in range(100):  # interleaved stepping
-        ya += a.run(k, 1)
-        yb += b.run(k, 1)
+        ya += a.run(k, 1, "y", u=1.0)
+        yb += b.run(k, 1, "y", u=1.0)
     t = (np.arange(100) + 1) * H
     np.testing.assert_allclose(ya, lag_analytic(t, 0.01, 1.0), atol=1e-12)
     np.testing.assert_allclose(yb, lag_analytic(t, 0.1, -2.0), atol=1e-12)
@@ -492,52 +438,52 @@ def _expect_discard(inst, t, h):
     return inst.messages[-1]
 
 
-def test_bad_step_size_is_discarded_and_logged(lag_dir, lag_md):
-    inst = Instance(lag_dir, lag_md, "bad").init()
+def test_bad_step_size_is_discarded_and_logged(lag_dir, lag_md, fmu_instance):
+    inst = fmu_instance((lag_dir, lag_md), "bad").init()
     status, category, msg = _expect_discard(inst, 0.0, 0.002)
     assert status == fmi2Discard and category == "logStatusDiscard"
     assert "communicationStepSize=0.002" in msg and "t=0.0" in msg and "bad" in msg
-    assert inst.y() == 0.0  # state did not advance
+    assert inst.get("y")[0] == 0.0  # state did not advance
     # pythonfmu reports the discarded step as the last successful time
     assert inst.fmu.getRealStatus(2) == 0.0  # fmi2LastSuccessfulTime
     inst.close()  # terminate + free still work
 
 
-def test_gap_in_communication_points_is_discarded(lag_dir, lag_md):
-    inst = Instance(lag_dir, lag_md, "gap").init()
-    inst.run(0, 3)
+def test_gap_in_communication_points_is_discarded(lag_dir, lag_md, fmu_instance):
+    inst = fmu_instance((lag_dir, lag_md), "gap").init()
+    inst.run(0, 3, "y", u=1.0)
     _, _, msg = _expect_discard(inst, 0.004, H)  # 0.003 skipped
     assert "currentCommunicationPoint=0.004" in msg and "t=0.003" in msg
     # pythonfmu reports the discarded step's start, not the end of the last good step
     assert inst.fmu.getRealStatus(2) == 0.004
     _expect_discard(inst, 0.002, H)  # overlap too
-    inst.run(3, 2)  # the correct point still works
+    inst.run(3, 2, "y", u=1.0)  # the correct point still works
     inst.close()
 
 
-def test_first_step_must_start_at_start_time(lag_dir, lag_md):
+def test_first_step_must_start_at_start_time(lag_dir, lag_md, fmu_instance):
     """pythonfmu 0.7.0 calls Fmi2Slave.setup_experiment(start_time, ...) (from
     fmi2EnterInitializationMode), so the slave knows the first communication point."""
-    inst = Instance(lag_dir, lag_md, "late").init(start_time=1.0)
+    inst = fmu_instance((lag_dir, lag_md), "late").init(start_time=1.0)
     _, _, msg = _expect_discard(inst, 0.0, H)
     assert "t=1.0" in msg
     inst.fmu.setReal([VR["u"]], [1.0])
     inst.step(1.0)
     inst.step(1.001)
-    assert inst.y() == pytest.approx(lag_analytic(0.002), abs=1e-15)
+    assert inst.get("y")[0] == pytest.approx(lag_analytic(0.002), abs=1e-15)
     inst.close()
 
 
-def test_nan_input_is_discarded_and_logged(lag_dir, lag_md):
-    inst = Instance(lag_dir, lag_md, "nan").init()
-    inst.run(0, 2)
-    y = inst.y()
+def test_nan_input_is_discarded_and_logged(lag_dir, lag_md, fmu_instance):
+    inst = fmu_instance((lag_dir, lag_md), "nan").init()
+    inst.run(0, 2, "y", u=1.0)
+    y = inst.get("y")[0]
     inst.fmu.setReal([VR["u"]], [math.nan])
     _, _, msg = _expect_discard(inst, 0.002, H)
     assert "u=nan" in msg and "t=0.002" in msg
-    assert inst.y() == y
+    assert inst.get("y")[0] == y
     inst.fmu.setReal([VR["u"]], [1.0])
-    inst.run(2, 1)
+    inst.run(2, 1, "y", u=1.0)
     inst.close()
 
 
@@ -578,17 +524,17 @@ def test_percent_in_log_message_is_escaped(lag_fmu, tmp_path):
     assert "[DISCARD] p%s%d%n: communicationStepSize=0.002" in r.stdout
 
 
-def test_logging_off_suppresses_even_error_messages(lag_dir, lag_md):
+def test_logging_off_suppresses_even_error_messages(lag_dir, lag_md, fmu_instance):
     """pythonfmu 0.7.0 forwards *all* log messages only when loggingOn=true."""
-    inst = Instance(lag_dir, lag_md, "quiet", logging_on=False).init()
+    inst = fmu_instance((lag_dir, lag_md), "quiet", logging_on=False).init()
     with pytest.raises(FMICallException):
         inst.step(0.0, 0.002)
     assert inst.messages == []
     inst.close()
 
 
-def test_ok_steps_return_ok(lag_dir, lag_md):
-    inst = Instance(lag_dir, lag_md).init()
+def test_ok_steps_return_ok(lag_dir, lag_md, fmu_instance):
+    inst = fmu_instance((lag_dir, lag_md)).init()
     status = inst.fmu.fmi2DoStep(inst.fmu.component, 0.0, H, 1)
     assert status == fmi2OK
     inst.close()
@@ -599,15 +545,6 @@ def test_ok_steps_return_ok(lag_dir, lag_md):
 # --------------------------------------------------------------------------
 
 
-def _native():
-    sys.path.insert(0, str(REPO / "tools" / "native_host"))
-    try:
-        import run_native
-    finally:
-        sys.path.remove(str(REPO / "tools" / "native_host"))
-    return run_native
-
-
 def _skip_or_fail(reason: str) -> None:
     """Skip on a developer machine without the host; in CI (.ci/run installs it) fail."""
     if os.environ.get("CI"):
@@ -615,8 +552,9 @@ def _skip_or_fail(reason: str) -> None:
     pytest.skip(reason)
 
 
-def test_native_host_matches_fmpy(lag_fmu, tmp_path):
-    run_native = _native()
+@pytest.mark.slow
+def test_native_host_matches_fmpy(lag_fmu, tmp_path, native_tool):
+    run_native = native_tool("run_native")
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
@@ -650,6 +588,7 @@ def test_native_host_matches_fmpy(lag_fmu, tmp_path):
     assert abs(ref["y"]).max() > 0.5  # the comparison is not trivial
 
 
+@pytest.mark.slow
 def test_libcosim_host_matches_fmpy_exactly(lag_fmu, tmp_path):
     """Second independent host: libcosim (C++, FMI Library) from PyPI libcosimpy,
     run in a subprocess; full double precision, so the match must be exact."""
@@ -705,8 +644,9 @@ def test_libcosim_host_matches_fmpy_exactly(lag_fmu, tmp_path):
     np.testing.assert_array_equal(lc["y"], ref["y"][1:])
 
 
-def test_native_host_fails_on_discarded_step(lag_fmu, tmp_path):
-    run_native = _native()
+@pytest.mark.slow
+def test_native_host_fails_on_discarded_step(lag_fmu, tmp_path, native_tool):
+    run_native = native_tool("run_native")
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
@@ -718,8 +658,9 @@ def test_native_host_fails_on_discarded_step(lag_fmu, tmp_path):
     assert "communicationStepSize=0.002" in str(exc.value)
 
 
-def test_native_host_needs_libpython_preload(lag_fmu):
-    run_native = _native()
+@pytest.mark.slow
+def test_native_host_needs_libpython_preload(lag_fmu, native_tool):
+    run_native = native_tool("run_native")
     assert run_native.libpython().name.startswith("libpython3")
     env = run_native.host_env()
     assert str(run_native.libpython()) in env["LD_PRELOAD"]

@@ -13,7 +13,6 @@ import re
 import shlex
 import subprocess
 import sys
-import time
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import fields
@@ -21,14 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
 from fmpy.cross_check.validate_vendor_repo import validate_test_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
-    FMU2Slave,
-    defaultCallbacks,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2Discard,
     fmi2Error,
     fmi2OK,
@@ -54,7 +48,6 @@ REPO = Path(__file__).resolve().parents[1]
 H = 0.001
 MODELS = ("EmlaPlant", "DrsBlfController", "PidController", "QuinticTrajectory", "LoadProfile")
 XC = REPO / "cross-check"
-BUILD_TIMES: dict[str, float] = {}
 
 # all non-idealities on, compliance too, position noise on, a seed
 PLANT_ALL_ON = dict(
@@ -82,95 +75,9 @@ def _skip_or_fail(reason: str) -> None:
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> Path:
-    dest = tmp_path_factory.mktemp("fmus")
-    for spec in fmu_build.FMUS:
-        t0 = time.perf_counter()
-        fmu = fmu_build.build_spec(spec, dest)
-        BUILD_TIMES[fmu.stem] = time.perf_counter() - t0
-    return dest
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmus, tmp_path_factory) -> dict:
-    out = {}
-    for model in MODELS:
-        fmu = fmus / f"{model}.fmu"
-        d = extract(str(fmu), unzipdir=str(tmp_path_factory.mktemp(f"{model}_unzipped")))
-        out[model] = (d, read_model_description(str(fmu)))
-    return out
-
-
-class Inst:
-    """An fmpy FMU2Slave with name-based typed access and a capturing logger."""
-
-    def __init__(self, unzipped, model, name=None, logging_on=True):
-        unzip_dir, md = unzipped[model]
-        self.md = md
-        self.vars = {v.name: v for v in md.modelVariables}
-        self.messages: list[tuple[int, str, str]] = []
-
-        def log(env, instance_name, status, category, message):
-            self.messages.append((status, (category or b"").decode(), (message or b"").decode()))
-
-        self._log_cb = fmi2CallbackLoggerTYPE(log)  # keep alive
-        cb = fmi2CallbackFunctions()
-        cb.logger = self._log_cb
-        cb.allocateMemory = defaultCallbacks.allocateMemory
-        cb.freeMemory = defaultCallbacks.freeMemory
-        self._cb = cb
-        self.fmu = FMU2Slave(
-            guid=md.guid,
-            unzipDirectory=unzip_dir,
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName=name or model.lower(),
-        )
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging_on)
-
-    def set(self, **values):
-        for name, value in values.items():
-            v = self.vars[name]
-            vr = [v.valueReference]
-            if v.type == "Real":
-                self.fmu.setReal(vr, [float(value)])
-            elif v.type == "Integer":
-                self.fmu.setInteger(vr, [int(value)])
-            elif v.type == "Boolean":
-                self.fmu.setBoolean(vr, [bool(value)])
-            else:
-                self.fmu.setString(vr, [str(value)])
-
-    def get(self, *names):
-        out = []
-        for name in names:
-            v = self.vars[name]
-            vr = [v.valueReference]
-            if v.type == "Real":
-                out.append(self.fmu.getReal(vr)[0])
-            elif v.type == "Integer":
-                out.append(self.fmu.getInteger(vr)[0])
-            elif v.type == "Boolean":
-                out.append(self.fmu.getBoolean(vr)[0])
-            else:
-                out.append(self.fmu.getString(vr)[0].decode())
-        return out
-
-    def outputs(self):
-        return [v.name for v in self.md.modelVariables if v.causality == "output"]
-
-    def init(self, start_time=0.0, **params):
-        self.fmu.setupExperiment(startTime=start_time)
-        self.set(**params)
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-        return self
-
-    def step(self, t, h=H):
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-
-    def close(self):
-        self.fmu.terminate()
-        self.fmu.freeInstance()
+def fmus(fmu_dir) -> Path:
+    """The session's product FMUs (conftest.fmu_dir)."""
+    return fmu_dir
 
 
 def expect_discard(inst, t, h=H):
@@ -295,9 +202,9 @@ def test_model_descriptions(fmus):
     assert sv[0].get("start") == PAPER_LOAD
 
 
-def test_build_times_recorded(fmus):
-    assert set(BUILD_TIMES) == set(MODELS)
-    assert sum(BUILD_TIMES.values()) < 30.0
+def test_build_times_recorded(build_times):
+    assert set(build_times) == set(MODELS)
+    assert sum(build_times.values()) < 30.0
 
 
 def test_docs_tables_up_to_date():
@@ -375,8 +282,9 @@ def test_documented_fmpy_commands_run_every_fmu_on_its_input_csv(fmus, tmp_path)
     assert seen == set(MODELS)
 
 
-def test_documented_ecos_commands_work_as_written(fmus, tmp_path):
-    run_native = _native()
+@pytest.mark.slow
+def test_documented_ecos_commands_work_as_written(fmus, tmp_path, native_tool):
+    run_native = native_tool("run_native")
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
@@ -400,6 +308,7 @@ def test_documented_ecos_commands_work_as_written(fmus, tmp_path):
 # --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cross_check_artifacts_regenerate_identically(fmus, tmp_path):
     out = tmp_path / "xc"
     fmu_build.write_cross_check(fmus, out, copy_fmus=True)
@@ -438,11 +347,11 @@ def test_plant_reference_reproduces_the_closed_loop_it_came_from():
 PLANT_OUT = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
 
 
-def test_plant_fmu_equals_core(unzipped):
+def test_plant_fmu_equals_core(fmu_instance):
     n = 2000
     params = EmlaParameters().with_(**PLANT_ALL_ON)
     core = EmlaPlant(params, x0=0.08, F_L0=1500.0)
-    inst = Inst(unzipped, "EmlaPlant").init(x0=0.08, F_L0=1500.0, **PLANT_ALL_ON)
+    inst = fmu_instance("EmlaPlant").init(x0=0.08, F_L0=1500.0, **PLANT_ALL_ON)
     worst = 0.0
     for k, (u_q, u_d, F_L) in enumerate(synthetic_plant_inputs(n)):
         got = inst.get(*PLANT_OUT)
@@ -479,7 +388,7 @@ def _pid_outputs(c):
 
 
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_controller_fmu_equals_core(unzipped, controller):
+def test_controller_fmu_equals_core(fmu_instance, controller):
     """Inputs from a closed loop over 2 s; non-default parameters (DRS-BLF: a tight
     velocity bound so constraint events happen).  At every t_k: set the inputs, read the
     command (direct feedthrough: the core's step for those inputs), doStep."""
@@ -495,7 +404,7 @@ def test_controller_fmu_equals_core(unzipped, controller):
         model, core, out, names = (
             "PidController", PidController(PidParameters(**params)), _pid_outputs, PID_OUT,
         )  # fmt: skip
-    inst = Inst(unzipped, model).init(**params)
+    inst = fmu_instance(model).init(**params)
     worst = 0.0
     for k, u in enumerate(_controller_inputs(controller, n)):
         inst.set(**dict(zip(("x_ref", "v_ref", "x", "v", "i_q", "i_d"), u, strict=True)))
@@ -512,8 +421,7 @@ def test_controller_fmu_equals_core(unzipped, controller):
 
 
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(unzipped,
-                                                                           controller):
+def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(fmu_instance, controller):
     """Set inputs A, read the command (a tentative step), set inputs B, read again,
     doStep: the FMU equals a core that only ever saw B.  Reads of several outputs in one
     fmi2GetReal, and of outputs mixed with inputs, return what single reads return."""
@@ -524,7 +432,7 @@ def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(unzipp
     out, names = (_blf_outputs, BLF_OUT) if controller == "drs-blf" else (_pid_outputs,
                                                                           PID_OUT)
     real_names = [n for n in names if n != "constraint_events"]
-    inst = Inst(unzipped, model).init(**params)
+    inst = fmu_instance(model).init(**params)
     vr = {n: inst.vars[n].valueReference for n in inst.vars}
     keys = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
     inputs = _controller_inputs(controller, 400)
@@ -568,12 +476,12 @@ def test_controller_cores_rebind_state_never_mutate_it(controller):
         assert core.constraint_events > 0
 
 
-def test_trajectory_and_load_fmus_equal_cores(unzipped):
+def test_trajectory_and_load_fmus_equal_cores(fmu_instance):
     wps = "0:0.05; 0.3:0.05; 0.9:0.08:0.01:0.02; 1.6:0.06; 2.5:0.06"
     prof = "0:0; 0.2:0; 0.25:12000.5; 1.1:-3000; 1.7:8000"
     traj, load = QuinticTrajectory(parse_waypoints(wps)), LoadProfile(prof)
-    it = Inst(unzipped, "QuinticTrajectory").init(waypoints=wps)
-    il = Inst(unzipped, "LoadProfile").init(profile=prof)
+    it = fmu_instance("QuinticTrajectory").init(waypoints=wps)
+    il = fmu_instance("LoadProfile").init(profile=prof)
     worst = 0.0
     for k in range(2001):
         got = it.get("x_ref", "v_ref", "a_ref") + il.get("F_L")
@@ -589,7 +497,7 @@ def test_trajectory_and_load_fmus_equal_cores(unzipped):
 
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_fmu_closed_loop_equals_direct_loop(unzipped, controller, algorithm):
+def test_fmu_closed_loop_equals_direct_loop(fmu_instance, controller, algorithm):
     """The four FMUs in a minimal master (the convention of docs/fmus) reproduce
     cosim.direct_loop.run_direct exactly, plant without feedthrough, trajectory and load
     at the current time.  Gauss-Seidel: the controller's inputs are set first and its
@@ -602,10 +510,10 @@ def test_fmu_closed_loop_equals_direct_loop(unzipped, controller, algorithm):
     ref = run_direct(QuinticTrajectory(parse_waypoints(wps)), ctrl_core,
                      EmlaPlant(EmlaParameters().with_(seed=3), x0=0.045), LoadProfile(prof),
                      n * H, algorithm=algorithm)  # fmt: skip
-    tr = Inst(unzipped, "QuinticTrajectory").init(waypoints=wps)
-    lo = Inst(unzipped, "LoadProfile").init(profile=prof)
-    pl = Inst(unzipped, "EmlaPlant").init(x0=0.045, seed=3)
-    co = Inst(unzipped, ctrl_model).init()
+    tr = fmu_instance("QuinticTrajectory").init(waypoints=wps)
+    lo = fmu_instance("LoadProfile").init(profile=prof)
+    pl = fmu_instance("EmlaPlant").init(x0=0.045, seed=3)
+    co = fmu_instance(ctrl_model).init()
     rec = {k: [] for k in ("x", "u_q", "u_d", "tau_ref", "e_1", "F_L", "x_ref")}
     for k in range(n):
         t = k * H
@@ -635,22 +543,14 @@ def test_fmu_closed_loop_equals_direct_loop(unzipped, controller, algorithm):
 # --------------------------------------------------------------------------
 
 
-def _native():
-    sys.path.insert(0, str(REPO / "tools" / "native_host"))
-    try:
-        import run_native
-    finally:
-        sys.path.remove(str(REPO / "tools" / "native_host"))
-    return run_native
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("model", MODELS)
-def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path):
+def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path, native_tool):
     """Each FMU in the ecos CLI (C++ process, libpython preloaded) on its shipped input
     CSV gives the cross-check reference (fmpy) within ecos' 6-decimal output.  ecos 0.7.2
     always steps from t=0 (its --startTime reaches fmi2SetupExperiment but not doStep),
     so the input-less models run from 0 and are compared on their reference window."""
-    run_native = _native()
+    run_native = native_tool("run_native")
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
@@ -678,6 +578,7 @@ def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path):
         assert np.ptp(ref[:, i]) > 0 or name == "constraint_events", name  # not trivial
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["EmlaPlant", "DrsBlfController", "PidController"])
 def test_libcosim_host_matches_fmpy_reference_exactly(fmus, model, tmp_path):
     """Second host: libcosim (OSP, C++ with FMI Library), full double precision."""
@@ -724,10 +625,10 @@ def _run_ctrl(inst, names, inputs, k0=0):
     return out
 
 
-def test_plant_reset_and_fmu_state_roundtrip_exact(unzipped):
+def test_plant_reset_and_fmu_state_roundtrip_exact(fmu_instance):
     inputs = synthetic_plant_inputs(600)
     params = dict(PLANT_ALL_ON, x0=0.07)
-    inst = Inst(unzipped, "EmlaPlant").init(**params)
+    inst = fmu_instance("EmlaPlant").init(**params)
     first = _run_plant(inst, inputs)
     inst.fmu.reset()
     assert inst.get("x0", "seed", "compliance") == [0.05, 0, False]  # start values back
@@ -749,7 +650,7 @@ def test_plant_reset_and_fmu_state_roundtrip_exact(unzipped):
     inst.fmu.freeFMUstate(state)
     inst.fmu.freeFMUstate(restored)
     # a serialized state restores into a *fresh* instance with default parameters
-    other = Inst(unzipped, "EmlaPlant", name="other").init()
+    other = fmu_instance("EmlaPlant", name="other").init()
     other.fmu.setFMUstate(other.fmu.deSerializeFMUstate(blob))
     assert other.get("seed", "compliance") == [7, True]
     assert _run_plant(other, inputs[300:], k0=300) == tail
@@ -758,13 +659,13 @@ def test_plant_reset_and_fmu_state_roundtrip_exact(unzipped):
 
 
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_controller_reset_and_fmu_state_roundtrip_exact(unzipped, controller):
+def test_controller_reset_and_fmu_state_roundtrip_exact(fmu_instance, controller):
     inputs = _controller_inputs(controller, 500)
     if controller == "drs-blf":
         model, names, params = "DrsBlfController", BLF_OUT, dict(rho_2=0.004)
     else:
         model, names, params = "PidController", PID_OUT, dict(Ki_x=2e5)
-    inst = Inst(unzipped, model).init(**params)
+    inst = fmu_instance(model).init(**params)
     first = _run_ctrl(inst, names, inputs)
     inst.fmu.reset()
     inst.init(**params)
@@ -788,10 +689,10 @@ def test_controller_reset_and_fmu_state_roundtrip_exact(unzipped, controller):
     inst.close()
 
 
-def test_trajectory_and_load_state_roundtrip(unzipped):
+def test_trajectory_and_load_state_roundtrip(fmu_instance):
     for model, out, t0 in (("QuinticTrajectory", ("x_ref", "v_ref", "a_ref"), 4.0),
                            ("LoadProfile", ("F_L",), 164.0)):  # fmt: skip
-        inst = Inst(unzipped, model).init(start_time=t0)
+        inst = fmu_instance(model).init(start_time=t0)
         for k in range(500):
             inst.step(t0 + k * H)
         state = inst.fmu.getFMUstate()
@@ -809,14 +710,14 @@ def test_trajectory_and_load_state_roundtrip(unzipped):
         inst.close()
 
 
-def test_two_instances_with_different_parameters_stay_independent(unzipped):
+def test_two_instances_with_different_parameters_stay_independent(fmu_instance):
     inputs = synthetic_plant_inputs(400)
     ca = EmlaPlant(EmlaParameters().with_(seed=1), x0=0.05)
     cb = EmlaPlant(EmlaParameters().with_(seed=2, R_s=0.4, compliance=True), x0=0.1)
-    a = Inst(unzipped, "EmlaPlant", name="a").init(seed=1)
-    b = Inst(unzipped, "EmlaPlant", name="b").init(seed=2, R_s=0.4, compliance=True, x0=0.1)
-    blf_a = Inst(unzipped, "DrsBlfController", name="ca").init()
-    blf_b = Inst(unzipped, "DrsBlfController", name="cb").init(rho_1=0.02, zeta_1=2e-4)
+    a = fmu_instance("EmlaPlant", name="a").init(seed=1)
+    b = fmu_instance("EmlaPlant", name="b").init(seed=2, R_s=0.4, compliance=True, x0=0.1)
+    blf_a = fmu_instance("DrsBlfController", name="ca").init()
+    blf_b = fmu_instance("DrsBlfController", name="cb").init(rho_1=0.02, zeta_1=2e-4)
     ka = DrsBlfController()
     kb = DrsBlfController(DrsBlfParameters(rho_1=0.02, zeta_1=2e-4))
     for k, (u_q, u_d, F_L) in enumerate(inputs):  # interleaved
@@ -848,8 +749,8 @@ def test_two_instances_with_different_parameters_stay_independent(unzipped):
     [("EmlaPlant", "u_q"), ("EmlaPlant", "F_L"), ("DrsBlfController", "x"),
      ("PidController", "i_d")],
 )  # fmt: skip
-def test_nonfinite_input_is_discarded_and_named(unzipped, model, name, value):
-    inst = Inst(unzipped, model, name="bad").init()
+def test_nonfinite_input_is_discarded_and_named(fmu_instance, model, name, value):
+    inst = fmu_instance(model, name="bad").init()
     for k in range(3):
         inst.step(k * H)
     outs = inst.outputs()
@@ -894,8 +795,8 @@ def test_nonfinite_input_is_discarded_and_named(unzipped, model, name, value):
         ("LoadProfile", {"profile": ""}, "profile=''"),
     ],
 )
-def test_bad_parameters_at_initialization(unzipped, model, params, needle):
-    inst = Inst(unzipped, model, name="cfg").init(start_time=2.5, **params)
+def test_bad_parameters_at_initialization(fmu_instance, model, params, needle):
+    inst = fmu_instance(model, name="cfg").init(start_time=2.5, **params)
     status, category, msg = inst.messages[-1]
     assert status == fmi2Error and category == "logStatusError"
     assert needle in msg and "t=2.5" in msg and "cfg" in msg, msg
@@ -907,9 +808,9 @@ def test_bad_parameters_at_initialization(unzipped, model, params, needle):
     inst.close()  # terminate + free work
 
 
-def test_bad_step_size_and_gaps_are_discarded(unzipped):
+def test_bad_step_size_and_gaps_are_discarded(fmu_instance):
     for model in MODELS:
-        inst = Inst(unzipped, model, name="s").init()
+        inst = fmu_instance(model, name="s").init()
         msg = expect_discard(inst, 0.0, 0.002)
         assert "communicationStepSize=0.002 at t=0.0" in msg
         inst.step(0.0)
@@ -920,8 +821,8 @@ def test_bad_step_size_and_gaps_are_discarded(unzipped):
         inst.close()
 
 
-def test_parameter_change_after_initialization_is_logged_and_ignored(unzipped):
-    inst = Inst(unzipped, "DrsBlfController", name="late").init()
+def test_parameter_change_after_initialization_is_logged_and_ignored(fmu_instance):
+    inst = fmu_instance("DrsBlfController", name="late").init()
     inst.step(0.0)
     inst.set(rho_1=0.5)
     status, _, msg = inst.messages[-1]
@@ -932,8 +833,8 @@ def test_parameter_change_after_initialization_is_logged_and_ignored(unzipped):
     inst.close()
 
 
-def test_step_before_initialization_is_refused(unzipped):
-    inst = Inst(unzipped, "EmlaPlant", name="early")
+def test_step_before_initialization_is_refused(fmu_instance):
+    inst = fmu_instance("EmlaPlant", name="early")
     inst.fmu.setupExperiment(startTime=0.0)
     msg = expect_discard(inst, 0.0)
     assert "not initialized" in msg
@@ -946,11 +847,11 @@ def test_format_waypoints_default_is_the_paper_profile():
     assert PAPER_WAYPOINTS == format_waypoints(paper_waypoints())
 
 
-def test_initial_outputs_readable_in_initialization_mode(unzipped):
+def test_initial_outputs_readable_in_initialization_mode(fmu_instance):
     """InitialUnknowns: outputs read between fmi2EnterInitializationMode and
     fmi2ExitInitializationMode already reflect the parameters and inputs set so far,
     and reading them there does not change what happens afterwards."""
-    plant = Inst(unzipped, "EmlaPlant", name="p")
+    plant = fmu_instance("EmlaPlant", name="p")
     plant.fmu.setupExperiment(startTime=0.0)
     plant.fmu.enterInitializationMode()
     plant.set(x0=0.1, seed=4)
@@ -963,7 +864,7 @@ def test_initial_outputs_readable_in_initialization_mode(unzipped):
     plant.close()
 
     meas = dict(x_ref=0.06, v_ref=0.001, x=0.05, v=0.0, i_q=1.0, i_d=0.2)
-    ctrl = Inst(unzipped, "DrsBlfController", name="c")
+    ctrl = fmu_instance("DrsBlfController", name="c")
     ctrl.fmu.setupExperiment(startTime=0.0)
     ctrl.fmu.enterInitializationMode()
     ctrl.set(rho_1=0.02)

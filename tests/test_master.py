@@ -375,6 +375,7 @@ def run_cli(*args, cwd=REPO):
                           capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_path):
     shipped = sorted((REPO / "scenarios").glob("*.toml"))
     assert {p.name for p in shipped} >= {"paper.toml", "short.toml", "tuning.toml"}

@@ -78,6 +78,7 @@ def dither_profile(k):
 PROFILES = {"rated": rated_profile, "loaded": loaded_profile, "dither": dither_profile}
 
 
+@pytest.mark.slow
 def test_rated_speed_profile_matches_radau():
     """Voltage ramp to about rated speed, flux harmonics and supply ripple on."""
     P = deterministic(EmlaParameters())
@@ -89,6 +90,7 @@ def test_rated_speed_profile_matches_radau():
     assert ei < 1e-4, ei
 
 
+@pytest.mark.slow
 def test_loaded_profile_matches_radau():
     """25 kN pushing inward while the voltages drive the rod out and let it back."""
     P = deterministic(EmlaParameters())
@@ -99,6 +101,7 @@ def test_loaded_profile_matches_radau():
     assert ei < 1e-4, ei
 
 
+@pytest.mark.slow
 def test_currents_through_the_dead_time_zone_match_radau():
     """Small currents at standstill wandering through the dead-time zone, where the
     dead time's U_dt / |i| is up to 16 R_s: the sub-step rule keeps the error as small as

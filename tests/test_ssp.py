@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import fmu_build
 from cosim import ssp
 from cosim.master import Master
 from cosim.scenario import StepLoad, TableLoad, load_scenario
@@ -49,13 +48,6 @@ def _skip_or_fail(reason: str) -> None:
     if os.environ.get("CI"):
         pytest.fail(reason)
     pytest.skip(reason)
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    dest = tmp_path_factory.mktemp("fmus")
-    assert fmu_build.main(["--dest", str(dest)]) == 0
-    return dest
 
 
 @pytest.fixture(scope="module")
@@ -294,12 +286,8 @@ def test_cli_export_ssp(fmu_dir, tmp_path, capsys):
 # --- third-party masters ---------------------------------------------------------------
 
 
-def _ecos():
-    sys.path.insert(0, str(REPO / "tools" / "native_host"))
-    try:
-        import run_ssp_ecos
-    finally:
-        sys.path.remove(str(REPO / "tools" / "native_host"))
+def _ecos(native_tool):
+    run_ssp_ecos = native_tool("run_ssp_ecos")
     try:
         run_ssp_ecos.run_native.install()
     except (run_ssp_ecos.NativeHostError, OSError, subprocess.SubprocessError) as exc:
@@ -333,11 +321,13 @@ def _compare_ecos(e, ours, n):
     np.testing.assert_allclose(e["plant.F_L"][:n], ours["plant.F_L"], rtol=0, atol=PRINT_TOL)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_ecos_runs_the_ssp_like_our_default_run(controller, fmu_dir, scenario, tmp_path):
+def test_ecos_runs_the_ssp_like_our_default_run(controller, fmu_dir, scenario, tmp_path,
+                                                native_tool):
     """Every parameter type, connections and the load FMU read from the archive exactly
     as exported; ecos (a Jacobi master) equals our default run to its print precision."""
-    run_ssp_ecos = _ecos()
+    run_ssp_ecos = _ecos(native_tool)
     path = export_ssp(scenario, controller, fmu_dir, tmp_path / "loop.ssp")
     out = run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS)
     # stop time and step come from the archive (DefaultExperiment + OSP annotation)
@@ -369,12 +359,14 @@ def _short():
     return load_scenario(REPO / "scenarios" / "short.toml")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir, tmp_path):
+def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir, tmp_path,
+                                                            native_tool):
     """scenarios/short.toml (20 s, committed gains, the 25 kN step) exported and run in
     ecos: equal to our default run, and in both no chatter of the voltage command and
     the peak current within the scenario's criterion."""
-    run_ssp_ecos = _ecos()
+    run_ssp_ecos = _ecos(native_tool)
     scn = _short()
     path = export_ssp(scn, controller, fmu_dir, tmp_path / "short.ssp")
     e = np.genfromtxt(run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS),
@@ -390,9 +382,10 @@ def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir,
             assert value <= crit[key], (where, key, value)
 
 
-def test_ecos_runner_short_run_and_bad_variable(archive, tmp_path):
+@pytest.mark.slow
+def test_ecos_runner_short_run_and_bad_variable(archive, tmp_path, native_tool):
     """ecos 0.7.2 dies with SIGFPE on runs under 10 steps: the runner runs 10 and cuts."""
-    run_ssp_ecos = _ecos()
+    run_ssp_ecos = _ecos(native_tool)
     out = run_ssp_ecos.run(archive, tmp_path / "short.csv", stop_time=0.003,
                            variables=["plant.x", "load.profile"])
     rows = list(csv.reader(open(out, newline="")))
@@ -441,6 +434,7 @@ def _libcosim(path, n, names):
     return np.array(json.loads(r.stdout))  # rows t_1 .. t_N (libcosim initialises in step 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
 def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(controller, fmu_dir,
                                                                 scenario, tmp_path):
@@ -456,6 +450,7 @@ def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(controller, fmu_
     np.testing.assert_array_equal(got[:-1, len(PLANT)], ours["controller.u_q"][1:])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
 def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fmu_dir,
                                                                   tmp_path):

@@ -106,6 +106,7 @@ def test_committed_gains_keep_the_gain_margin_in_both_timings(controller):
             assert m.ratio <= 1 / GAIN_MARGIN + 1e-9, (algorithm, m)
 
 
+@pytest.mark.slow
 def test_search_boxes_end_at_the_margin_and_are_log_scaled():
     for c in ("drs-blf", "pid"):
         for algorithm in ("jacobi", "gauss-seidel"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import signal
@@ -17,6 +18,7 @@ from cosim.campaign import draw_samples, run_campaign, summarize
 from cosim.tuning import TuningError, load_gains, tune, write_outputs
 
 REPO = Path(__file__).resolve().parents[1]
+HAS_DISTRIBUTED = importlib.util.find_spec("distributed") is not None
 
 
 @pytest.fixture(scope="module")
@@ -35,6 +37,7 @@ def cli(*args, **kw):
                           capture_output=True, text=True, **kw)
 
 
+@pytest.mark.slow
 def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_scenario,
                                                                    tmp_path):
     out = tmp_path / "tune"
@@ -59,6 +62,7 @@ def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_
     assert m["objective_eq67"] == pytest.approx(doc["cost"], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_scenario,
                                                                tmp_path):
     common = ["tune", str(tiny_scenario), "--controller", "pid", "--population", "3",
@@ -91,8 +95,12 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_sce
         (killed / "pid_history.csv").read_text()
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_DISTRIBUTED, reason="distributed is not importable: the dask "
+                    "extra is not installed (pip install -e '.[dask]')")
 def test_processes_and_dask_local_cluster_give_the_serial_result(fmu_dir, tiny_scenario):
-    distributed = pytest.importorskip("distributed")
+    import distributed
+
     kw = dict(population=3, generations=2, seed=11, progress=False)
     serial, _ = tune(tiny_scenario, "drs-blf", fmu_dir, workers=1, **kw)
     procs, _ = tune(tiny_scenario, "drs-blf", fmu_dir, workers=2, **kw)
@@ -156,6 +164,7 @@ def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
     assert len(costs) == 4 and all(np.isfinite(c) or c == float("inf") for c in costs)
 
 
+@pytest.mark.slow
 def test_bad_tuning_input(fmu_dir, tiny_scenario, tmp_path):
     with pytest.raises(TuningError, match="unknown gain name 'gamma_1'"):
         tune(tiny_scenario, "drs-blf", fmu_dir, gains=["gamma_1"], progress=False)
