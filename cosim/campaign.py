@@ -27,6 +27,7 @@ from plant_model import EmlaParameters
 
 from . import workers as worker_cache
 from .errors import CosimError, SimulationAborted
+from .fsio import atomic_write, save_figure, write_text
 from .tuning import Executor
 
 # relative half-widths of the uniform spreads around the nominal plant
@@ -166,10 +167,10 @@ def write_report(results: dict, out_dir, *, command: str) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summ = summarize(results)
-    (out / "robustness_summary.json").write_text(json.dumps(
+    write_text(out / "robustness_summary.json", json.dumps(
         {"command": command, "summary": summ}, indent=2))
     samples = results["samples"]
-    with open(out / "robustness_samples.csv", "w", newline="") as fh:
+    with atomic_write(out / "robustness_samples.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         pnames = list(samples[0])
         ctrls = [c for c in results if c != "samples"]
@@ -218,6 +219,6 @@ def plot_distributions(results: dict, path) -> Path:
         ax.grid(True, alpha=0.3)
     fig.suptitle(f"Robustness over {len(results['samples'])} plant samples")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return Path(path)

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from . import metrics as M
+from .fsio import write_text
 from .master import Master
 from .recording import Recording
 from .scenario import Scenario, evaluate_criteria
@@ -130,8 +131,8 @@ def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
         out[c] = (rec, figs, evaluate_criteria(figs, scn.criteria_for(c)))
     if out_dir is not None:
         summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}
-        (Path(out_dir) / f"{scn.name}_metrics.json").write_text(
-            json.dumps(summary, indent=2, default=float))
+        write_text(Path(out_dir) / f"{scn.name}_metrics.json",
+                   json.dumps(summary, indent=2, default=float))
     return out
 
 

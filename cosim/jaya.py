@@ -26,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -198,10 +197,11 @@ class Jaya:
         self._pending = None
 
     def checkpoint(self, path) -> None:
-        path = Path(path)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(self.state()))
-        os.replace(tmp, path)
+        """Write the state to ``path`` atomically (a temporary file renamed into place:
+        a checkpoint is always a whole generation, also if the process is killed)."""
+        from .fsio import write_text
+
+        write_text(path, json.dumps(self.state()))
 
     def resume(self, path) -> None:
         try:

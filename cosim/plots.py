@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .fsio import check_output_dir, save_figure
+
 COLORS = {"DRS-BLF": "tab:blue", "PID": "tab:orange"}
 
 
@@ -20,17 +22,22 @@ def _plt():
 
 def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
                     limits=None, prefix: str = "paper") -> list[Path]:
-    """recs: {label: Recording}.  Writes one PNG per figure group, returns the paths."""
+    """recs: {label: Recording}.  Writes one PNG per figure group, returns the paths.
+
+    Figures are made of what was recorded: the load figure only when the recordings have a
+    load channel (``F_L``).  Each PNG is written atomically (``cosim.fsio``).
+    """
+    if not recs:
+        raise ValueError("plot_experiment: no recordings to plot")
     plt = _plt()
     limits = limits or {"tau": 98.0, "u_q": 300.0, "u_d": 75.0, "u_max": 310.0, "i": 86.6}
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = check_output_dir(out_dir)
     paths = []
 
     def save(fig, name):
         p = out_dir / f"{prefix}_{name}.png"
         fig.tight_layout()
-        fig.savefig(p, dpi=110)
+        save_figure(fig, p, dpi=110)
         plt.close(fig)
         paths.append(p)
 
@@ -100,7 +107,10 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     ax[1].legend(loc="upper left", ncol=3)
     save(fig, "electrical")
 
-    # 5. load force
+    # 5. load force: only when a load was injected (a scenario without [load], or with
+    # kind = "none", records no F_L channel and gets no load figure)
+    if "F_L" not in any_rec:
+        return paths
     fig, ax = plt.subplots(figsize=(11, 3))
     ax.plot(t0, any_rec["F_L"] / 1e3, "k", lw=1)
     ax.set_ylabel("load F_L [kN]")

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .errors import CosimError
+from .fsio import atomic_write, check_output_dir
 
 # short names used by metrics and plots -> qualified channel of the closed loop
 ALIASES = {
@@ -66,17 +65,14 @@ class Recording:
     # --- files ----------------------------------------------------------------
     @staticmethod
     def check_writable(stem: Path) -> None:
-        folder = Path(stem).parent
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-            fd, probe = tempfile.mkstemp(dir=folder, prefix=".write_probe_")
-            os.close(fd)
-            os.unlink(probe)
-        except OSError as exc:
-            raise CosimError(f"output folder {folder} is not writable: {exc}") from None
+        check_output_dir(Path(stem).parent)
 
     def save(self, stem: Path, formats=("csv", "npz")) -> list[Path]:
-        """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written."""
+        """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written.
+
+        Each file is written to a temporary file beside it and renamed into place
+        (``cosim.fsio.atomic_write``): a concurrent run or reader never sees a partial file.
+        """
         stem = Path(stem)
         self.check_writable(stem)
         unknown = set(formats) - {"csv", "npz"}
@@ -85,7 +81,7 @@ class Recording:
         paths = []
         if "csv" in formats:
             csv_path = stem.with_suffix(".csv")
-            with open(csv_path, "w", newline="") as fh:
+            with atomic_write(csv_path, "w", newline="") as fh:
                 w = csv.writer(fh, quoting=csv.QUOTE_NONE, escapechar="\\")
                 fh.write(",".join(f'"{n}"' for n in self.names) + "\n")
                 for row in self.data:
@@ -93,21 +89,34 @@ class Recording:
             paths.append(csv_path)
         if "npz" in formats:
             npz_path = stem.with_suffix(".npz")
-            np.savez_compressed(npz_path, data=self.data, names=np.array(self.names),
-                                meta=np.array(json.dumps(self.meta, default=str)))
+            with atomic_write(npz_path, "wb") as fh:
+                np.savez_compressed(fh, data=self.data, names=np.array(self.names),
+                                    meta=np.array(json.dumps(self.meta, default=str)))
             paths.append(npz_path)
         return paths
 
     @classmethod
     def load(cls, path: Path) -> Recording:
+        """A recording saved by ``save`` (.npz or .csv); a missing, unreadable or foreign
+        file raises ``CosimError`` naming it."""
         path = Path(path)
-        if path.suffix == ".npz":
-            with np.load(path, allow_pickle=False) as z:
-                return cls([str(n) for n in z["names"]], z["data"], json.loads(str(z["meta"])))
-        if path.suffix == ".csv":
+        if path.suffix not in (".npz", ".csv"):
+            raise CosimError(f"{path}: expected a .csv or .npz recording")
+        if not path.is_file():
+            raise CosimError(f"recording {path}: "
+                             + ("is a folder" if path.is_dir() else "no such file"))
+        try:
+            if path.suffix == ".npz":
+                with np.load(path, allow_pickle=False) as z:
+                    return cls([str(n) for n in z["names"]], z["data"],
+                               json.loads(str(z["meta"])))
             with open(path) as fh:
                 header = fh.readline().strip()
             names = [h.strip().strip('"') for h in header.split(",")]
             data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
             return cls(names, data, {})
-        raise CosimError(f"{path}: expected a .csv or .npz recording")
+        except CosimError:
+            raise
+        except Exception as exc:  # numpy/zipfile/json raise many kinds for a foreign file
+            raise CosimError(f"recording {path} cannot be read: {type(exc).__name__}: "
+                             f"{exc}") from None

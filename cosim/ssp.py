@@ -30,8 +30,6 @@ See docs/ssp.md (contents, how to run it in ecos, agreement with our master).
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -41,6 +39,7 @@ from fmpy import read_model_description
 from plant_model.load import LoadProfile
 
 from .errors import CosimError
+from .fsio import OutputError, atomic_write, write_bytes
 from .system import SystemDescription, closed_loop
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -352,34 +351,18 @@ def export_ssp(scenario, controller: str, fmu_dir, output_path) -> Path:
         raise SspExportError(f"cannot write the SSP to {out}: cannot create folder {folder} "
                              f"({exc.strerror or exc})") from None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise SspExportError(f"cannot write the SSP to {out}: folder {folder} is not "
-                             f"writable ({exc.strerror or exc})") from None
-    try:
-        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w") as zf:
+        with atomic_write(out, "wb") as fh, zipfile.ZipFile(fh, "w") as zf:
             zf.writestr(_zipinfo(SSD_NAME, zipfile.ZIP_DEFLATED), ssd)
             for path, data in ssvs.items():
                 zf.writestr(_zipinfo(path, zipfile.ZIP_DEFLATED), data)
             for path, fmu in fmus.items():
                 # FMUs are ZIPs already: store them
                 zf.writestr(_zipinfo(path, zipfile.ZIP_STORED), Path(fmu).read_bytes())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, out)
+    except OutputError as exc:
+        raise SspExportError(f"cannot write the SSP to {out}: {exc}") from None
     except OSError as exc:
-        _unlink(tmp)
         raise SspExportError(f"cannot write the SSP to {out}: {exc.strerror or exc}") from None
-    except BaseException:
-        _unlink(tmp)
-        raise
     return out
-
-
-def _unlink(path) -> None:
-    try:
-        os.unlink(path)
-    except OSError:
-        pass
 
 
 # --- what a Jacobi master makes of the archive ------------------------------------
@@ -430,7 +413,7 @@ def write_parameter_set(path, component: str, values: dict) -> Path:
         else:
             raise SspExportError(f"parameter {component}.{name}={v!r}: unsupported type")
     path = Path(path)
-    path.write_bytes(_ssv(component, entries, {}))
+    write_bytes(path, _ssv(component, entries, {}))
     return path
 
 

@@ -35,6 +35,7 @@ from emla_controller_fmu import GAIN_NAMES, PID_GAIN_NAMES, DrsBlfParameters, Pi
 
 from . import workers as worker_cache
 from .errors import CosimError, SimulationAborted
+from .fsio import atomic_write, save_figure, write_text
 from .jaya import Jaya, JayaError
 from .metrics import objective_eq67
 
@@ -414,7 +415,7 @@ def write_outputs(result, names, controller: str, out_dir, *, command: str, seed
     params = dict(base_parameters or {})
     params.update({n: float(v) for n, v in zip(names, result.x, strict=True)})
     gains_json = out / f"{controller}_gains.json"
-    gains_json.write_text(json.dumps({
+    write_text(gains_json, json.dumps({
         "controller": controller, "parameters": params, "cost": result.cost,
         "objective": objective,
         "scenario": scenario, "seed": seed, "command": command,
@@ -424,7 +425,7 @@ def write_outputs(result, names, controller: str, out_dir, *, command: str, seed
     }, indent=2))
     ssv = write_parameter_set(out / f"{controller}_gains.ssv", "controller", params)
     hist_csv = out / f"{controller}_history.csv"
-    with open(hist_csv, "w", newline="") as fh:
+    with atomic_write(hist_csv, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["generation", "evaluations", "best_cost", "worst_cost", "mean_cost",
                     "n_failed", *names])
@@ -455,7 +456,7 @@ def plot_history(results, labels, path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return Path(path)
 
