@@ -1,31 +1,66 @@
-"""Opening FMU and SSP archives safely.
+"""One guarded path for every archive and XML file the product reads or re-packs.
 
-Every archive is checked before anything in it is used: it must be a readable ZIP; no entry
-may be absolute, contain a drive letter or backslash, climb out with '..', or be a symbolic
-link; the XML descriptions (modelDescription.xml, *.ssd, *.ssv) must not contain a DOCTYPE,
-so no entity is ever expanded (fmpy parses with lxml, which would expand internal entities).
-Then it is extracted into a folder of our own.
+FMUs (``run``, ``check``, ``export-ssp``), SSP archives (``read_parameter_sets``) and
+standalone parameter sets (``.ssv`` from ``tune``) are read only through this module.
+
+An archive (``open_archive``) must be a readable ZIP, and every entry must pass, before
+anything in it is used:
+
+* names: not absolute, no drive letter or backslash, no '..' part, no NUL, not empty, no
+  name twice, and no name that is both a file and a folder (``a`` and ``a/b``);
+* no symbolic links (Unix mode bits of the entry);
+* sizes (a ZIP bomb is refused before anything is decompressed): at most
+  ``MAX_MEMBER_BYTES`` per entry and ``MAX_TOTAL_BYTES`` in all, uncompressed, and at most
+  ``MAX_RATIO`` uncompressed bytes per compressed byte for entries above
+  ``RATIO_FLOOR_BYTES``; XML entries at most ``MAX_XML_BYTES``.  zipfile never returns
+  more than an entry's declared size, so the declared sizes are binding;
+* CRC-32 of every entry checked (all data read once, within the limits above);
+* every XML entry (``.xml``, ``.ssd``, ``.ssv``, ``.ssm``, ``.ssb``) parsed with defusedxml,
+  which refuses a DOCTYPE, entity declarations and external references in any encoding
+  (UTF-8, UTF-16, ...), so no entity is ever expanded (fmpy parses modelDescription.xml
+  with lxml, which would expand internal entities).
+
+``safe_extract`` then writes the entries into a folder of our own, entry by entry, every
+target checked to stay inside it.  ``parse_xml`` is the same XML guard for a file read on
+its own (``.ssv``).
 """
 
 from __future__ import annotations
 
+import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
+
+from defusedxml import DefusedXmlException
+from defusedxml import ElementTree as SafeET
 
 from .errors import CosimError
 
 
 class ArchiveError(CosimError):
-    """An FMU or SSP archive is missing, corrupt or unsafe."""
+    """An FMU or SSP archive (or an XML file) is missing, corrupt or unsafe."""
 
+
+#: limits of ``open_archive`` (bytes, uncompressed): documented in docs/cosim.md
+MAX_MEMBER_BYTES = 256 * 1024 ** 2
+MAX_TOTAL_BYTES = 1024 ** 3
+MAX_RATIO = 200
+RATIO_FLOOR_BYTES = 1024 ** 2
+MAX_XML_BYTES = 16 * 1024 ** 2
 
 _XML_SUFFIXES = (".xml", ".ssd", ".ssv", ".ssm", ".ssb")
-_MAX_XML = 64 * 1024 * 1024
+
+
+def _mib(n: int) -> str:
+    return f"{n / 1024 ** 2:.1f} MiB"
 
 
 def check_entry_name(archive: Path, name: str) -> None:
+    if not name or "\x00" in name:
+        raise ArchiveError(f"{archive}: entry {name!r} has an empty name or a NUL character")
     if "\\" in name or ":" in name:
         raise ArchiveError(f"{archive}: entry {name!r} has a backslash or drive letter")
     p = PurePosixPath(name)
@@ -35,47 +70,140 @@ def check_entry_name(archive: Path, name: str) -> None:
         raise ArchiveError(f"{archive}: entry {name!r} escapes the extraction folder")
 
 
-def check_xml_bytes(archive: Path, name: str, data: bytes) -> None:
-    head = data.lstrip()[:4096].upper()
-    if b"<!DOCTYPE" in data.upper() or b"<!ENTITY" in head:
-        raise ArchiveError(f"{archive}: {name} declares a DOCTYPE/ENTITY; entities are not "
-                           "expanded, the file is refused")
+def parse_xml(data: bytes, where: str):
+    """The root element of ``data`` (defusedxml: DOCTYPE, entities, external references
+    refused in any encoding); ``where`` names the file in the error."""
+    if len(data) > MAX_XML_BYTES:
+        raise ArchiveError(f"{where}: {_mib(len(data))} of XML is over the limit of "
+                           f"{_mib(MAX_XML_BYTES)}")
+    try:
+        return SafeET.fromstring(data, forbid_dtd=True, forbid_entities=True,
+                                 forbid_external=True)
+    except DefusedXmlException as exc:
+        raise ArchiveError(f"{where}: declares a DOCTYPE/ENTITY or an external reference "
+                           f"({type(exc).__name__}); entities are never expanded, the file "
+                           "is refused") from None
+    except SafeET.ParseError as exc:
+        raise ArchiveError(f"{where}: not well-formed XML ({exc})") from None
+    except (ValueError, LookupError) as exc:  # e.g. an unknown encoding declaration
+        raise ArchiveError(f"{where}: XML cannot be decoded ({exc})") from None
+
+
+def check_xml_bytes(archive, name: str, data: bytes) -> None:
+    """Refuse ``data`` (entry ``name`` of ``archive``) unless it is safe, well-formed XML."""
+    where = f"{archive}: {name}" if str(name) != Path(archive).name else str(archive)
+    parse_xml(data, where)
+
+
+def _check_infos(archive: Path, infos) -> None:
+    names = set()
+    total = 0
+    for info in infos:
+        name = info.filename
+        check_entry_name(archive, name)
+        if stat.S_ISLNK(info.external_attr >> 16):
+            raise ArchiveError(f"{archive}: entry {name!r} is a symbolic link")
+        key = name.rstrip("/")
+        if key in names:
+            raise ArchiveError(f"{archive}: entry {key!r} appears twice")
+        names.add(key)
+        if info.file_size > MAX_MEMBER_BYTES:
+            raise ArchiveError(f"{archive}: entry {name!r} unpacks to "
+                               f"{_mib(info.file_size)}, over the limit of "
+                               f"{_mib(MAX_MEMBER_BYTES)} per entry")
+        if info.file_size > RATIO_FLOOR_BYTES and \
+                info.file_size > MAX_RATIO * max(info.compress_size, 1):
+            raise ArchiveError(f"{archive}: entry {name!r} unpacks to {_mib(info.file_size)} "
+                               f"from {info.compress_size} bytes, a ratio over the limit of "
+                               f"{MAX_RATIO}:1 (a ZIP bomb?)")
+        total += info.file_size
+        if total > MAX_TOTAL_BYTES:
+            raise ArchiveError(f"{archive}: entries unpack to more than "
+                               f"{_mib(MAX_TOTAL_BYTES)} in all, the limit")
+    for key in names:
+        parent = PurePosixPath(key).parent
+        while str(parent) not in (".", ""):
+            p = str(parent)
+            if p in names and not any(i.filename == p + "/" for i in infos):
+                raise ArchiveError(f"{archive}: {p!r} is both a file and a folder (entry "
+                                   f"{key!r})")
+            parent = parent.parent
+
+
+def open_archive(archive, *, required: str | None = None) -> zipfile.ZipFile:
+    """The checked ZIP (see the module docstring); the caller closes it."""
+    archive = Path(archive)
+    if not archive.exists():
+        raise ArchiveError(f"{archive}: no such file")
+    if archive.is_dir():
+        raise ArchiveError(f"{archive}: is a folder, not an archive")
+    try:
+        zf = zipfile.ZipFile(archive)
+    except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as exc:
+        raise ArchiveError(f"{archive}: not a readable ZIP archive ({exc})") from None
+    try:
+        infos = zf.infolist()
+        _check_infos(archive, infos)
+        if required and required not in {i.filename for i in infos}:
+            raise ArchiveError(f"{archive}: {required} is missing from the archive")
+        for info in infos:
+            if info.is_dir():
+                continue
+            try:
+                with zf.open(info) as fh:
+                    xml = info.filename.lower().endswith(_XML_SUFFIXES)
+                    data = fh.read(MAX_XML_BYTES + 1) if xml else None
+                    while not xml and fh.read(1 << 20):
+                        pass
+            except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+                raise ArchiveError(f"{archive}: entry {info.filename!r} is corrupt "
+                                   f"({exc})") from None
+            except (NotImplementedError, RuntimeError) as exc:  # method, encryption
+                raise ArchiveError(f"{archive}: entry {info.filename!r} cannot be read "
+                                   f"({exc})") from None
+            if data is not None:
+                parse_xml(data, f"{archive}: {info.filename}")
+    except BaseException:
+        zf.close()
+        raise
+    return zf
+
+
+def read_member(zf: zipfile.ZipFile, name: str, archive) -> bytes:
+    """The bytes of entry ``name`` of an archive from ``open_archive``."""
+    try:
+        return zf.read(name)
+    except KeyError:
+        raise ArchiveError(f"{archive}: {name} is missing from the archive") from None
 
 
 def safe_extract(archive, dest=None, *, required: str | None = None) -> Path:
     """Check and extract ``archive`` into ``dest`` (a new temporary folder if None)."""
     archive = Path(archive)
-    if not archive.exists():
-        raise ArchiveError(f"{archive}: no such file")
-    try:
-        zf = zipfile.ZipFile(archive)
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise ArchiveError(f"{archive}: not a readable ZIP archive ({exc})") from None
-    with zf:
-        infos = zf.infolist()
-        names = {i.filename for i in infos}
-        if required and required not in names:
-            raise ArchiveError(f"{archive}: {required} is missing from the archive")
-        for info in infos:
-            check_entry_name(archive, info.filename)
-            mode = info.external_attr >> 16
-            if stat.S_ISLNK(mode):
-                raise ArchiveError(f"{archive}: entry {info.filename!r} is a symbolic link")
-        bad = zf.testzip()
-        if bad is not None:
-            raise ArchiveError(f"{archive}: entry {bad!r} is corrupt (CRC mismatch)")
-        for info in infos:
-            if info.filename.lower().endswith(_XML_SUFFIXES):
-                if info.file_size > _MAX_XML:
-                    raise ArchiveError(f"{archive}: {info.filename} is larger than 64 MB")
-                check_xml_bytes(archive, info.filename, zf.read(info))
+    with open_archive(archive, required=required) as zf:
+        made = dest is None
         dest = Path(tempfile.mkdtemp(prefix="emla_")) if dest is None else Path(dest)
-        dest.mkdir(parents=True, exist_ok=True)
-        root = dest.resolve()
-        for info in infos:
-            target = (dest / info.filename).resolve()
-            if root != target and root not in target.parents:
-                raise ArchiveError(f"{archive}: entry {info.filename!r} escapes the "
-                                   "extraction folder")
-        zf.extractall(dest)
+        try:
+            dest.mkdir(parents=True, exist_ok=True)
+            root = dest.resolve()
+            for info in zf.infolist():
+                target = (dest / info.filename).resolve()
+                if root != target and root not in target.parents:
+                    raise ArchiveError(f"{archive}: entry {info.filename!r} escapes the "
+                                       "extraction folder")
+                if info.is_dir():
+                    target.mkdir(parents=True, exist_ok=True)
+                    continue
+                target.parent.mkdir(parents=True, exist_ok=True)
+                with zf.open(info) as src, open(target, "wb") as out:
+                    shutil.copyfileobj(src, out, 1 << 20)
+        except OSError as exc:
+            if made:
+                shutil.rmtree(dest, ignore_errors=True)
+            raise ArchiveError(f"{archive}: cannot extract into {dest}: "
+                               f"{exc.strerror or exc}") from None
+        except BaseException:
+            if made:
+                shutil.rmtree(dest, ignore_errors=True)
+            raise
     return dest

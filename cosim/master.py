@@ -133,6 +133,45 @@ def remove_extractions() -> None:
     _EXTRACTED.clear()
 
 
+# --- FMU log messages, routed to the instance that logged them -----------------------
+#
+# fmpy's native logger proxy (it formats the variadic message, which ctypes cannot) keeps
+# ONE target function for the whole process: the last one registered.  So every instance
+# gets the same target, ``_route_log``, and its own ``componentEnvironment`` token; the
+# target looks the token up and appends the message to that FmuComponent's messages.
+# The routing happens only when an FMU logs (pythonfmu flushes its log at the end of a
+# call); the run loop does no extra work per step.
+_BY_TOKEN: dict = {}          # token -> weakref to FmuComponent
+_NEXT_TOKEN = [1]
+
+
+def _route_log(env, instance, status, category, message):
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    ref = _BY_TOKEN.get(env or 0)
+    comp = ref() if ref is not None else None
+    if comp is None:  # not one of ours (or already freed): keep it in the Python log
+        name = instance.decode("utf-8", "replace") if isinstance(instance, bytes) else instance
+        log.debug("FMU %s [%s]: %s", name, _STATUS.get(status, status), text)
+        return
+    comp.messages.append(f"[{_STATUS.get(status, status)}] {text}")
+    del comp.messages[:-50]
+
+
+_ROUTE_LOG = fmi2CallbackLoggerTYPE(_route_log)  # kept alive for the life of the process
+
+
+def _register_log_target() -> None:
+    """Make ``_route_log`` fmpy's proxy target (again: fmpy's own simulate_fmu, or another
+    library in this process, may have registered its logger since)."""
+    try:
+        from fmpy.logging import addLoggerProxy
+    except Exception:  # pragma: no cover - fmpy without its native proxy
+        return
+    cb = fmi2CallbackFunctions()
+    cb.logger = _ROUTE_LOG
+    addLoggerProxy(ctypes.byref(cb))
+
+
 class FmuCallError(CosimError):
     """An FMI call returned an error status."""
 
@@ -198,6 +237,13 @@ class FmuComponent:
                              f"modelDescription.xml: {exc}") from None
         if self.md.coSimulation is None:
             raise CosimError(f"component {name!r}: {self.path.name} is not a co-simulation FMU")
+        import fmpy
+
+        binary = (Path("binaries") / fmpy.platform
+                  / (self.md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension))
+        if not (self.unzipdir / binary).is_file():
+            raise CosimError(f"component {name!r}: {self.path} has no binary for this platform "
+                             f"({binary.as_posix()} is missing): it cannot run here")
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.messages: list[str] = []
         self.fmu: FMU2Slave | None = None
@@ -229,20 +275,19 @@ class FmuComponent:
         return v
 
     # --- lifetime ---------------------------------------------------------
-    def _logger(self, env, instance, status, category, message):
-        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-        self.messages.append(f"[{_STATUS.get(status, status)}] {text}")
-        del self.messages[:-50]
-
     def instantiate(self) -> None:
         cs = self.md.coSimulation
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
                              modelIdentifier=cs.modelIdentifier, instanceName=self.name)
+        token = _NEXT_TOKEN[0]
+        _NEXT_TOKEN[0] += 1
+        _BY_TOKEN[token] = weakref.ref(self)
+        self._log_token = token
         self._cb = fmi2CallbackFunctions()
-        self._cb_logger = fmi2CallbackLoggerTYPE(self._logger)
-        self._cb.logger = self._cb_logger
+        self._cb.logger = _ROUTE_LOG
         self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
         self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        self._cb.componentEnvironment = token
         try:
             from fmpy.logging import addLoggerProxy
             addLoggerProxy(ctypes.byref(self._cb))
@@ -332,6 +377,10 @@ class FmuComponent:
                 pass
         self.handle = None
         self.fmu = None
+        token = getattr(self, "_log_token", None)
+        if token is not None:
+            _BY_TOKEN.pop(token, None)
+            self._log_token = None
 
 
 @dataclass
@@ -498,7 +547,9 @@ class Master:
                 if pname not in comp.vars:
                     raise SystemError_(f"component {cname!r}: unknown parameter name "
                                        f"{pname!r}")
+        _register_log_target()
         for p in self.plans:
+            p.comp.messages.clear()
             if p.comp.handle is None:
                 p.comp.instantiate()
             else:

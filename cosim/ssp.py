@@ -39,7 +39,7 @@ from fmpy import read_model_description
 from plant_model.load import LoadProfile
 
 from .errors import CosimError
-from .fsio import OutputError, atomic_write, write_bytes
+from .fsio import OutputError, atomic_write, check_output_dir, write_bytes
 from .system import SystemDescription, closed_loop
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -118,8 +118,15 @@ def _read_md(component):
     if not path.is_file():
         raise SspExportError(f"component {component.name!r}: FMU {path} not found (build the "
                              f"FMUs: python build_fmu.py --dest {path.parent})")
+    from .archive import ArchiveError
+    from .master import extracted
+
+    try:  # through the archive guard (names, links, sizes, CRCs, XML entities)
+        folder = extracted(path)
+    except ArchiveError as exc:
+        raise SspExportError(f"component {component.name!r}: {exc}") from None
     try:
-        return read_model_description(str(path), validate=False)
+        return read_model_description(str(folder), validate=False)
     except Exception as exc:  # fmpy raises plain Exception for bad archives / XML
         raise SspExportError(f"component {component.name!r}: cannot read {path}: {exc}") \
             from None
@@ -341,15 +348,10 @@ def export_ssp(scenario, controller: str, fmu_dir, output_path) -> Path:
     ssd, ssvs, fmus = _build(scenario, controller, system)
     if out.is_dir():
         raise SspExportError(f"cannot write the SSP to {out}: it is a directory")
-    folder = out.parent
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except (FileExistsError, NotADirectoryError):
-        raise SspExportError(f"cannot write the SSP to {out}: {folder} is not a folder (a "
-                             "file is in the way)") from None
-    except OSError as exc:
-        raise SspExportError(f"cannot write the SSP to {out}: cannot create folder {folder} "
-                             f"({exc.strerror or exc})") from None
+        check_output_dir(out.parent, "folder")
+    except OutputError as exc:
+        raise SspExportError(f"cannot write the SSP to {out}: {exc}") from None
     try:
         with atomic_write(out, "wb") as fh, zipfile.ZipFile(fh, "w") as zf:
             zf.writestr(_zipinfo(SSD_NAME, zipfile.ZIP_DEFLATED), ssd)
@@ -373,20 +375,35 @@ def export_ssp(scenario, controller: str, fmu_dir, output_path) -> Path:
 
 def read_parameter_sets(ssp_path) -> dict[str, dict]:
     """{component: {parameter: value}} from the archive's bound .ssv files (typed)."""
+    from .archive import open_archive, parse_xml, read_member
+
     ns = {"ssd": SSD_NS, "ssv": SSV_NS}
     result = {}
-    with zipfile.ZipFile(ssp_path) as zf:
-        root = ET.fromstring(zf.read(SSD_NAME))
+    with open_archive(ssp_path, required=SSD_NAME) as zf:  # the archive guard
+        root = parse_xml(read_member(zf, SSD_NAME, ssp_path), f"{ssp_path}: {SSD_NAME}")
         for comp in root.iterfind("ssd:System/ssd:Elements/ssd:Component", ns):
             values = {}
             for b in comp.iterfind("ssd:ParameterBindings/ssd:ParameterBinding", ns):
-                ps = ET.fromstring(zf.read(b.get("source")))
-                for p in ps.iterfind("ssv:Parameters/ssv:Parameter", ns):
-                    (typed,) = list(p)
-                    type_ = typed.tag.rpartition("}")[2]
-                    values[p.get("name")] = parse_value(type_, typed.get("value"))
+                source = b.get("source") or ""
+                ps = parse_xml(read_member(zf, source, ssp_path), f"{ssp_path}: {source}")
+                values.update(_parameters_of(ps, f"{ssp_path}: {source}"))
             result[comp.get("name")] = values
     return result
+
+
+def _parameters_of(root, where: str) -> dict:
+    values = {}
+    for p in root.iterfind(f"{{{SSV_NS}}}Parameters/{{{SSV_NS}}}Parameter"):
+        typed = list(p)
+        if len(typed) != 1:
+            raise CosimError(f"{where}: parameter {p.get('name')!r} needs exactly one typed "
+                             "value element")
+        type_ = typed[0].tag.rpartition("}")[2]
+        try:
+            values[p.get("name")] = parse_value(type_, typed[0].get("value"))
+        except (TypeError, ValueError) as exc:
+            raise CosimError(f"{where}: parameter {p.get('name')!r}: {exc}") from None
+    return values
 
 
 # --- standalone parameter sets (tuning outputs) -------------------------------------
@@ -419,20 +436,14 @@ def write_parameter_set(path, component: str, values: dict) -> Path:
 
 def read_parameter_set(path) -> dict:
     """{parameter: value} of a standalone .ssv (DOCTYPE/entities refused, never expanded)."""
-    from .archive import check_xml_bytes
+    from .archive import MAX_XML_BYTES, parse_xml
 
     path = Path(path)
     try:
+        if path.stat().st_size > MAX_XML_BYTES:
+            raise CosimError(f"parameter set {path} is larger than the XML limit of "
+                             f"{MAX_XML_BYTES} bytes")
         data = path.read_bytes()
     except OSError as exc:
-        raise CosimError(f"cannot read parameter set {path}: {exc}") from None
-    check_xml_bytes(path, path.name, data)
-    try:
-        root = ET.fromstring(data)
-    except ET.ParseError as exc:
-        raise CosimError(f"parameter set {path} is not valid XML: {exc}") from None
-    values = {}
-    for p in root.iterfind(f"{{{SSV_NS}}}Parameters/{{{SSV_NS}}}Parameter"):
-        (typed,) = list(p)
-        values[p.get("name")] = parse_value(typed.tag.rpartition("}")[2], typed.get("value"))
-    return values
+        raise CosimError(f"cannot read parameter set {path}: {exc.strerror or exc}") from None
+    return _parameters_of(parse_xml(data, f"parameter set {path}"), f"parameter set {path}")

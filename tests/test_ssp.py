@@ -23,7 +23,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 import build_fmu  # noqa: E402
-from cosim import ssp  # noqa: E402
+from cosim import fsio, ssp  # noqa: E402
 from cosim.master import Master  # noqa: E402
 from cosim.scenario import StepLoad, TableLoad, load_scenario  # noqa: E402
 from cosim.ssp import (  # noqa: E402
@@ -241,9 +241,9 @@ def test_export_to_unwritable_folder_is_a_clear_error(fmu_dir, scenario, tmp_pat
         if os.geteuid() == 0:  # root writes anywhere: make the temp file creation fail
             def denied(*a, **k):
                 raise PermissionError(13, "Permission denied")
-            monkeypatch.setattr(ssp.tempfile, "mkstemp", denied)
+            monkeypatch.setattr(fsio.tempfile, "mkstemp", denied)
         with pytest.raises(SspExportError,
-                           match=r"folder .*readonly is not writable \(Permission denied\)"):
+                           match=r"folder .*readonly is not writable: Permission denied"):
             export_ssp(scenario, "pid", fmu_dir, ro / "out.ssp")
     finally:
         ro.chmod(0o755)
