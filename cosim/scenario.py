@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -96,26 +97,40 @@ def make_load(spec: dict | None, where: str):
     """The master's load schedule F_L(t) from a scenario's [load] table (None: no load)."""
     spec = dict(spec or {})
     kind = spec.pop("kind", "none")
-    if kind not in _LOAD_KEYS:
-        raise ScenarioError(f"{where}: unknown load kind {kind!r} (none, step, ramp, table)")
+    if not isinstance(kind, str) or kind not in _LOAD_KEYS:
+        raise ScenarioError(f"{where}: kind = {kind!r}: expected one of none, step, ramp, "
+                            "table")
     extra = set(spec) - _LOAD_KEYS[kind]
     if extra:
         raise ScenarioError(f"{where}: unknown keys for a {kind} load: {sorted(extra)}")
+    missing = sorted(k for k in _LOAD_KEYS[kind] - {"before"} if k not in spec)
+    if missing:
+        raise ScenarioError(f"{where}: a {kind} load needs {missing[0]!r}")
+    if kind == "none":
+        return None
+    if kind == "step":
+        return StepLoad(_number(where, "time", spec["time"]),
+                        _number(where, "value", spec["value"]),
+                        _number(where, "before", spec.get("before", 0.0)))
+    if kind == "ramp":
+        s, e = _number(where, "start", spec["start"]), _number(where, "end", spec["end"])
+        val = _number(where, "value", spec["value"])
+        if not e > s:
+            raise ScenarioError(f"{where}: ramp end = {e!r} must be after start = {s!r}")
+        return TableLoad([(s, 0.0), (e, val)])
+    points = spec["points"]
+    if not isinstance(points, list) or not points:
+        raise _expect(where, "points", points, "a non-empty list of [t, F] pairs")
+    pairs = []
+    for i, pt in enumerate(points):
+        if not isinstance(pt, list) or len(pt) != 2:
+            raise _expect(where, f"points[{i}]", pt, "a [t, F] pair of numbers")
+        pairs.append((_number(where, f"points[{i}] t", pt[0]),
+                      _number(where, f"points[{i}] F", pt[1])))
     try:
-        if kind == "none":
-            return None
-        if kind == "step":
-            return StepLoad(spec["time"], spec["value"], spec.get("before", 0.0))
-        if kind == "ramp":
-            s, e, val = float(spec["start"]), float(spec["end"]), float(spec["value"])
-            if not e > s:
-                raise ScenarioError(f"{where}: ramp end={e} must be after start={s}")
-            return TableLoad([(s, 0.0), (e, val)])
-        return TableLoad([tuple(p) for p in spec["points"]])
-    except KeyError as exc:
-        raise ScenarioError(f"{where}: a {kind} load needs {exc.args[0]!r}") from None
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(f"{where}: bad load: {exc}") from None
+        return TableLoad(pairs)
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: points: {exc}") from None
 
 
 @dataclass
@@ -151,7 +166,127 @@ class Scenario:
         return common
 
 
+_NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+def _kind(value) -> str:
+    return {bool: "a boolean", int: "an integer", float: "a float", str: "a string",
+            list: "a list", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+def _expect(where: str, key: str, value, what: str):
+    return ScenarioError(f"{where}: {key} = {value!r} ({_kind(value)}): expected {what}")
+
+
+def _number(where: str, key: str, value, *, positive: bool = False) -> float:
+    """A TOML float or integer (not a boolean, not a string), finite."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _expect(where, key, value, "a number" + (" > 0" if positive else ""))
+    value = float(value)
+    if not math.isfinite(value) or (positive and not value > 0):
+        raise _expect(where, key, value, "a finite number" + (" > 0" if positive else ""))
+    return value
+
+
+def _integer(where: str, key: str, value, *, minimum=None) -> int:
+    """A TOML integer (1.0, 2.5 and true are refused, not converted)."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _expect(where, key, value, "an integer"
+                      + (f" >= {minimum}" if minimum is not None else ""))
+    if minimum is not None and value < minimum:
+        raise _expect(where, key, value, f"an integer >= {minimum}")
+    return value
+
+
+def _string(where: str, key: str, value) -> str:
+    if not isinstance(value, str):
+        raise _expect(where, key, value, "a string")
+    return value
+
+
+def _table(where: str, key: str, value) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise _expect(where, key, value, f"a table ([{key}])")
+    return dict(value)
+
+
+def check_name(where: str, name) -> str:
+    """A scenario name is the stem of every result file: it must stay inside --out."""
+    name = _string(where, "name", name)
+    if not _NAME_OK.match(name) or ".." in name:
+        raise ScenarioError(
+            f"{where}: name = {name!r}: expected letters, digits, '.', '_' or '-', starting "
+            "with a letter or digit (no path separators, no '..', not absolute): the name "
+            "is the stem of the result files in --out")
+    return name
+
+
+def _typed_parameters(where: str, section: str, values: dict, dataclass_type) -> dict:
+    """Check parameter values against the types of ``dataclass_type``'s fields (the FMU's
+    Real/Integer/Boolean parameters); names the dataclass does not know are left to the
+    FMU's variable table (checked when the system is set up)."""
+    from dataclasses import fields
+
+    types = {f.name: type(f.default) for f in fields(dataclass_type)}
+    for k, v in values.items():
+        key = f"[{section}] {k}"
+        t = types.get(k)
+        if t is bool:
+            if not isinstance(v, bool):
+                raise _expect(where, key, v, "true or false")
+        elif t is int:
+            _integer(where, key, v)
+        elif t is float:
+            _number(where, key, v)
+        elif isinstance(v, (list, dict)):
+            raise _expect(where, key, v, "a number, a boolean or a string")
+    return values
+
+
+def _plant_limits(plant: dict):
+    """The stroke and speed limit of the scenario's plant (its [plant] values, else the
+    defaults of ``EmlaParameters``)."""
+    from plant_model import EmlaParameters
+
+    d = EmlaParameters()
+    return (float(plant.get("x_min", d.x_min)), float(plant.get("x_max", d.x_max)),
+            float(plant.get("v_max", d.v_max)))
+
+
+def _check_motion(where: str, waypoints: str, plant: dict) -> None:
+    """Waypoints and the initial position within the stroke, peak speed within v_max."""
+    from emla_controller_fmu.planner import QuinticTrajectory
+
+    x_min, x_max, v_max = _plant_limits(plant)
+    if not x_max > x_min:
+        raise ScenarioError(f"{where}: [plant] x_min = {x_min!r}, x_max = {x_max!r}: the "
+                            "stroke needs x_max > x_min")
+    wps = paper_waypoints() if waypoints == "paper" else parse_waypoints(waypoints)
+    for i, w in enumerate(wps):
+        if not x_min <= w.x <= x_max:
+            raise ScenarioError(f"{where}: [trajectory] waypoint {i} (t={w.t!r} s) at x = "
+                                f"{w.x!r} m is outside the plant's stroke [{x_min!r}, "
+                                f"{x_max!r}] m (x_min, x_max)")
+    if "x0" in plant:
+        x0 = _number(where, "[plant] x0", plant["x0"])
+        if not x_min <= x0 <= x_max:
+            raise ScenarioError(f"{where}: [plant] x0 = {x0!r} m is outside the plant's stroke "
+                                f"[{x_min!r}, {x_max!r}] m")
+    try:
+        v_peak = QuinticTrajectory(wps).peaks()["v"]
+    except ValueError as exc:
+        raise ScenarioError(f"{where}: [trajectory] waypoints: {exc}") from None
+    if v_peak > v_max:
+        raise ScenarioError(f"{where}: [trajectory] waypoints ask for a peak speed of "
+                            f"{v_peak:.4g} m/s, over the plant's speed limit v_max = "
+                            f"{v_max!r} m/s")
+
+
 def load_scenario(path) -> Scenario:
+    """Read and check a scenario file.  Every error is a ``ScenarioError`` naming the file,
+    the key, the value and what was expected (docs/scenarios.md, "What is refused")."""
     path = Path(path)
     if not path.exists() and not path.is_absolute() and (PACKAGE_SCENARIOS / path.name).exists():
         path = PACKAGE_SCENARIOS / path.name
@@ -159,56 +294,78 @@ def load_scenario(path) -> Scenario:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ScenarioError(f"scenario file {path} does not exist") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"scenario file {path} is a folder") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"scenario file {path} is not UTF-8 text: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"scenario file {path} cannot be read: "
+                            f"{exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
     where = str(path)
     unknown = set(raw) - _TOP_KEYS
     if unknown:
         raise ScenarioError(f"{where}: unknown keys {sorted(unknown)}")
-    try:
-        duration = float(raw["duration"])
-    except KeyError:
-        raise ScenarioError(f"{where}: 'duration' is required") from None
-    step = float(raw.get("step_size", 1e-3))
-    if not (math.isfinite(duration) and duration > 0):
-        raise ScenarioError(f"{where}: duration={duration!r} must be positive")
-    if not (math.isfinite(step) and step > 0):
-        raise ScenarioError(f"{where}: step_size={step!r} must be positive")
+    if "duration" not in raw:
+        raise ScenarioError(f"{where}: 'duration' is required")
+    duration = _number(where, "duration", raw["duration"], positive=True)
+    step = _number(where, "step_size", raw.get("step_size", 1e-3), positive=True)
     if abs(round(duration / step) * step - duration) > 1e-9 * duration:
-        raise ScenarioError(f"{where}: duration={duration} is not a whole number of steps")
+        raise ScenarioError(f"{where}: duration = {duration!r} is not a whole number of "
+                            f"step_size = {step!r} steps")
+    record_every = _integer(where, "record_every", raw.get("record_every", 1), minimum=1)
+    name = check_name(where, raw.get("name", path.stem))
+    description = _string(where, "description", raw.get("description", ""))
     algorithm = raw.get("algorithm", DEFAULT_ALGORITHM)
     if algorithm not in ALGORITHMS:
-        raise ScenarioError(f"{where}: algorithm={algorithm!r}: expected one of "
-                            f"{', '.join(repr(a) for a in ALGORITHMS)}")
-    controllers = list(raw.get("controllers", ["drs-blf", "pid"]))
+        raise _expect(where, "algorithm", algorithm,
+                      "one of " + ", ".join(repr(a) for a in ALGORITHMS))
+    controllers = raw.get("controllers", ["drs-blf", "pid"])
+    if not isinstance(controllers, list) or not controllers:
+        raise _expect(where, "controllers", controllers, "a non-empty list of controller "
+                      "names (" + ", ".join(repr(c) for c in CONTROLLER_FMUS) + ")")
     for c in controllers:
-        if c not in CONTROLLER_FMUS:
-            raise ScenarioError(f"{where}: unknown controller {c!r} "
+        if not isinstance(c, str) or c not in CONTROLLER_FMUS:
+            raise ScenarioError(f"{where}: controllers: unknown controller {c!r} "
                                 f"({', '.join(CONTROLLER_FMUS)})")
-    traj = dict(raw.get("trajectory", {}))
+    if len(set(controllers)) != len(controllers):
+        raise _expect(where, "controllers", controllers, "each controller at most once")
+    traj = _table(where, "trajectory", raw.get("trajectory"))
     waypoints = traj.pop("waypoints", "paper")
     if traj:
         raise ScenarioError(f"{where}: unknown [trajectory] keys {sorted(traj)}")
+    waypoints = _string(where, "[trajectory] waypoints", waypoints)
     if waypoints != "paper":
         try:
             parse_waypoints(waypoints)
         except ValueError as exc:
             raise ScenarioError(f"{where}: [trajectory] waypoints: {exc}") from None
+    from emla_controller_fmu import DrsBlfParameters, PidParameters
+    from plant_model import EmlaParameters
+
+    plant = _typed_parameters(where, "plant", _table(where, "plant", raw.get("plant")),
+                              EmlaParameters)
+    _check_motion(where, waypoints, plant)
     cparams = {}
-    for c in CONTROLLER_FMUS:
-        table = dict(raw.get(c, {}))
+    for c, dc in zip(CONTROLLER_FMUS, (DrsBlfParameters, PidParameters), strict=False):
+        table = _table(where, c, raw.get(c))
         values = {}
         file = table.pop("file", None)
         if file is not None:
-            fpath = (path.parent / file).resolve()
+            fpath = (path.parent / _string(where, f"[{c}] file", file)).resolve()
             try:
                 loaded = json.loads(fpath.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
                 raise ScenarioError(f"{where}: [{c}] file {fpath}: {exc}") from None
-            values.update(loaded.get("parameters", loaded))
+            loaded = loaded.get("parameters", loaded) if isinstance(loaded, dict) else loaded
+            if not isinstance(loaded, dict):
+                raise ScenarioError(f"{where}: [{c}] file {fpath}: expected a JSON object of "
+                                    "parameter values")
+            values.update(loaded)
         values.update(table)
-        cparams[c] = values
-    criteria = dict(raw.get("criteria", {}))
+        cparams[c] = _typed_parameters(where, c, values, dc)
+    criteria = _table(where, "criteria", raw.get("criteria"))
     for k, v in criteria.items():
         if isinstance(v, dict):
             if k not in CONTROLLER_FMUS:
@@ -218,11 +375,12 @@ def load_scenario(path) -> Scenario:
         else:
             _check_criterion(where, k, v)
     return Scenario(
-        name=str(raw.get("name", path.stem)), path=path, duration=duration, step_size=step,
-        controllers=controllers, record_every=int(raw.get("record_every", 1)),
-        waypoints=waypoints, load=make_load(raw.get("load"), f"{where} [load]"),
-        plant=dict(raw.get("plant", {})), controller_parameters=cparams, criteria=criteria,
-        description=str(raw.get("description", "")), algorithm=algorithm)
+        name=name, path=path, duration=duration, step_size=step,
+        controllers=list(controllers), record_every=record_every,
+        waypoints=waypoints, load=make_load(_table(where, "load", raw.get("load")),
+                                            f"{where} [load]"),
+        plant=plant, controller_parameters=cparams, criteria=criteria,
+        description=description, algorithm=algorithm)
 
 
 def _check_criterion(where: str, key: str, value) -> None:

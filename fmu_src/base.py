@@ -117,6 +117,11 @@ def shown(value) -> str:
     return text
 
 
+class StepError(ValueError):
+    """A step the core cannot take (e.g. its state diverged), with a message for the user:
+    ``doStep`` logs it as it is (status Error) instead of as an internal error."""
+
+
 class CoreSlave(Fmi2Slave):
     """Base of the product FMUs; subclasses set ``TABLE`` and implement the hooks.
 
@@ -398,6 +403,8 @@ class CoreSlave(Fmi2Slave):
             if self._publishes:
                 self._publish()
             return True
+        except StepError as exc:
+            return self._fail(f"{exc} (doStep at t={current_time!r})", Fmi2Status.error)
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             return self._fail(
                 f"internal error {exc!r} in doStep at t={current_time!r}", Fmi2Status.error

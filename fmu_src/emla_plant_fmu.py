@@ -19,8 +19,9 @@ import fmu_src
 fmu_src.use_bundled_packages(__file__, "fmu_src", "plant_model")
 
 from dataclasses import fields  # noqa: E402
+from math import isfinite  # noqa: E402
 
-from fmu_src.base import CoreSlave  # noqa: E402
+from fmu_src.base import CoreSlave, StepError  # noqa: E402
 from fmu_src.vartable import FIXED_STEP, Var  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 from plant_model import EmlaPlant as PlantCore  # noqa: E402
@@ -103,12 +104,20 @@ PARAMETER_META: dict[str, tuple] = {
     "v_noise": ("m/s", 0.0, None, "Velocity measurement noise standard deviation (>= 0)"),
     "i_noise": ("A", 0.0, None, "Current measurement noise standard deviation (>= 0)"),
     "seed": (None, None, None, "Seed of the inverter-noise and sensor-noise random streams"),
+    "x_min": ("m", None, None, "Stroke: lowest rod position the actuator can reach"),
+    "x_max": ("m", None, None, "Stroke: highest rod position the actuator can reach (> x_min)"),
+    "v_max": ("m/s", 0.0, None, "Speed limit of the rod (no-load speed of the motor) (> 0)"),
 }
 
 _FMI_TYPE = {bool: "Boolean", int: "Integer", float: "Real"}
 
 
-def _parameter_vars() -> tuple[Var, ...]:
+#: declared operating limits: registered after the other parameters (after ``substeps``), so
+#: the value references of the variables before them stay as they were
+LIMITS = ("x_min", "x_max", "v_max")
+
+
+def _parameter_vars(limits: bool = False) -> tuple[Var, ...]:
     out = []
     names = [f.name for f in fields(EmlaParameters)]
     missing = sorted(set(names) - set(PARAMETER_META))
@@ -116,6 +125,8 @@ def _parameter_vars() -> tuple[Var, ...]:
     if missing or extra:  # keeps the table in step with the dataclass
         raise ValueError(f"PARAMETER_META out of date: missing {missing}, unknown {extra}")
     for f in fields(EmlaParameters):
+        if (f.name in LIMITS) != limits:
+            continue
         unit, lo, hi, desc = PARAMETER_META[f.name]
         out.append(
             Var(
@@ -203,6 +214,7 @@ TABLE = (
         description="RK4 sub-steps per 1 ms step; 0 = adaptive from the flux-ripple "
         "phase advance and the dead-time zone (2..32 rigid, 24..32 compliant)",
     ),
+    *_parameter_vars(limits=True),
 )
 
 
@@ -223,7 +235,19 @@ class EmlaPlant(CoreSlave):
         )
 
     def _step(self, t_end):
-        self._core.step(self.u_q, self.u_d, self.F_L)
+        try:
+            self._core.step(self.u_q, self.u_d, self.F_L)
+        except (ValueError, OverflowError, ZeroDivisionError) as exc:
+            core = self._core
+            state = (core.x_true, core.v_true, core.i_q, core.i_d, *core.y)
+            if all(isfinite(s) for s in state) and isinstance(exc, ValueError):
+                raise
+            raise StepError(
+                f"the plant state diverged (x_true={core.y[2]!r} m, v_true={core.y[3]!r} m/s, "
+                f"i_q={core.y[0]!r} A) with inputs u_q={self.u_q!r} V, u_d={self.u_d!r} V, "
+                f"F_L={self.F_L!r} N: beyond what the model integrates (is the load within "
+                "the actuator's rating?)"
+            ) from None
 
     def _publish(self):
         core = self._core

@@ -54,6 +54,9 @@ class EmlaParameters:
       u_deadtime, i_deadtime  dead-time voltage error [V] and its current smoothing [A]
       quantize_x, x_range, x_bits  position sensor quantization (18 bit over 1.5 m)
       x_noise, v_noise, i_noise    measurement noise std [m], [m/s], [A]
+    Operating limits (declared, checked by scenarios; the physics does not clamp)
+      x_min, x_max  stroke: the rod's travel [m]             the position sensor's 1.5 m range
+      v_max      speed limit of the rod [m/s]               no-load speed 3877 rpm / c_RL = 0.101
     """
 
     # --- motor ---
@@ -100,6 +103,10 @@ class EmlaParameters:
     v_noise: float = 2.0e-5
     i_noise: float = 0.05
     seed: int = 0
+    # --- operating limits ---
+    x_min: float = 0.0
+    x_max: float = 1.5
+    v_max: float = 0.10
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -128,6 +135,11 @@ class EmlaParameters:
             raise ValueError(
                 f"EMLA parameter F_static={self.F_static!r} must be >= F_coulomb={self.F_coulomb!r}"
             )
+        if not self.x_max > self.x_min:
+            raise ValueError(f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
+                             "stroke needs x_max > x_min")
+        if not self.v_max > 0:
+            raise ValueError(f"EMLA parameter v_max={self.v_max!r} must be > 0")
         if self.dc_ripple >= 1.0:
             raise ValueError(f"EMLA parameter dc_ripple={self.dc_ripple!r} must be < 1")
 

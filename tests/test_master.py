@@ -104,7 +104,7 @@ def test_unknown_algorithm_is_refused(fmu_dir, tmp_path):
         scn.system(fmu_dir, "pid")
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "b"\nduration = 1.0\nalgorithm = "seidel"\n')
-    with pytest.raises(ScenarioError, match=r"bad\.toml: algorithm='seidel': expected one "
+    with pytest.raises(ScenarioError, match=r"bad\.toml: algorithm = 'seidel' \(a string\): expected one "
                                             r"of 'jacobi', 'gauss-seidel'"):
         load_scenario(bad)
     with pytest.raises(CosimError, match="algorithm"):
@@ -294,7 +294,7 @@ def test_unwritable_output_folder(fmu_dir, tmp_path):
             ro = tmp_path / "a_file"
             ro.write_text("x")
         with Master(_system(fmu_dir)) as m, \
-                pytest.raises(CosimError, match="is not writable"):
+                pytest.raises(CosimError, match="is not writable|a file is in the way"):
             m.run(0.01, output=ro / "sub" / "rec")
     finally:
         (tmp_path / "ro").chmod(0o700)
@@ -413,13 +413,13 @@ def test_cli_algorithm_option_overrides_the_scenario(fmu_dir, tmp_path):
 
 
 @pytest.mark.parametrize("text,match", [
-    ("duration = 1.0\n[load]\nkind = 'sine'\n", "unknown load kind 'sine'"),
-    ("duration = -1.0\n", "duration=-1.0 must be positive"),
+    ("duration = 1.0\n[load]\nkind = 'sine'\n", r"kind = 'sine': expected one of none, step, ramp, table"),
+    ("duration = -1.0\n", r"duration = -1.0 \(a float\): expected a finite number > 0"),
     ("duration = 1.0\ncontrollers = ['lqr']\n", "unknown controller 'lqr'"),
     ("duration = 1.0\n[criteria]\nspeed = 1\n", "unknown criterion 'speed'"),
     ("duration = 1.0\n[trajectory]\nwaypoints = '0:0; 1:x'\n", "waypoints"),
     ("duration = [\n", "not valid TOML"),
-    ("duration = 1.0005\n", "not a whole number of steps"),
+    ("duration = 1.0005\n", "not a whole number of step_size = 0.001 steps"),
 ])
 def test_bad_scenarios(tmp_path, text, match):
     p = tmp_path / "s.toml"
