@@ -189,6 +189,29 @@ def _rows_array(rows: bytearray, n_rows: int, width: int) -> np.ndarray:
         n_rows, width).copy()
 
 
+#: default memory budget of one run (recording + injected schedules), and its variable
+MEMORY_BUDGET_GIB = 4.0
+MEMORY_ENV = "EMLA_COSIM_MEMORY_GIB"
+#: float64 arrays of n_steps that numpy holds at once while a load table is evaluated
+_SCHEDULE_TEMPORARIES = 9
+
+
+def memory_budget() -> int:
+    """The budget in bytes: ``$EMLA_COSIM_MEMORY_GIB`` (GiB, > 0) or ``MEMORY_BUDGET_GIB``."""
+    import os
+
+    text = os.environ.get(MEMORY_ENV)
+    if text is None:
+        return int(MEMORY_BUDGET_GIB * 1024 ** 3)
+    try:
+        gib = float(text)
+    except ValueError:
+        gib = math.nan
+    if not (math.isfinite(gib) and gib > 0):
+        raise SystemError_(f"{MEMORY_ENV}={text!r}: expected a positive number of GiB")
+    return int(gib * 1024 ** 3)
+
+
 def _schedule_values(schedule, n_steps: int, h: float) -> array.array:
     """``schedule(k h)`` for k = 0 .. n_steps - 1: the same floats, 8 bytes each.
 
@@ -509,6 +532,32 @@ class Master:
         raise FmuCallError(f"component {fc.name!r}: {what} returned "
                            f"{_STATUS.get(status, status)} at t={t:.6f} s{tail}")
 
+    def memory_estimate(self, n_steps: int) -> dict:
+        """Bytes a run of ``n_steps`` holds in memory: the recording (its row buffer and the
+        array made of it at the end) and the injected schedules (their values and, for a
+        piecewise-linear load, numpy's temporaries while they are computed)."""
+        width = len(self.channels) + len(self.inj_channels) + len(self.int_channels)
+        rows = -(-n_steps // self.record_every)
+        n_inj = len(self.system.injections)
+        return {"rows": rows, "width": width, "recording": 2 * rows * width * 8,
+                "injections": n_inj * n_steps * 8 * (1 + _SCHEDULE_TEMPORARIES)}
+
+    def check_memory(self, n_steps: int) -> None:
+        """Refuse, before any step, a run whose recording and schedules would exceed
+        ``memory_budget()`` (docs/cosim.md, "Memory budget")."""
+        est = self.memory_estimate(n_steps)
+        need = est["recording"] + est["injections"]
+        budget = memory_budget()
+        if need > budget:
+            gib = 1024 ** 3
+            raise SystemError_(
+                f"a run of {n_steps} steps ({n_steps * self.h:g} s at {self.h:g} s) needs "
+                f"about {need / gib:.2f} GiB: the recording {est['recording'] / gib:.2f} GiB "
+                f"({est['rows']} rows x {est['width']} channels x 8 bytes, twice while it is "
+                f"saved) and the load schedule {est['injections'] / gib:.2f} GiB; the memory "
+                f"budget is {budget / gib:.2f} GiB ({MEMORY_ENV} to change it, record_every "
+                "to record fewer rows, or a shorter duration); no step was taken")
+
     def _read_integers(self, int_reads, vals, t: float) -> None:
         """fmi2GetInteger of the recorded Integer outputs into their row columns."""
         for p, get_int, hdl, vr, c_n, buf, cols in int_reads:
@@ -538,6 +587,7 @@ class Master:
             raise ValueError(f"duration={duration!r} is not a whole number of {h} s steps")
         if output is not None:
             Recording.check_writable(Path(output))
+        self.check_memory(n_steps)
         overrides = parameters or {}
         for cname, vals in overrides.items():
             comp = next((p.comp for p in self.plans if p.comp.name == cname), None)
