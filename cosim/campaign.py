@@ -27,7 +27,7 @@ from plant_model import EmlaParameters
 
 from . import workers as worker_cache
 from .errors import CosimError, SimulationAborted
-from .fsio import atomic_write, save_figure, write_text
+from .fsio import AppendLog, atomic_write, check_output_dir, save_figure, write_text
 from .tuning import Executor
 
 # relative half-widths of the uniform spreads around the nominal plant
@@ -121,21 +121,44 @@ def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
     return {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in figs.items()}
 
 
+#: per-sample results, one JSON object a line, appended as each sample finishes
+SAMPLES_LOG = "robustness_samples.jsonl"
+
+
 def run_campaign(scenario, fmu_dir, *, controllers=("drs-blf", "pid"), samples: int = 60,
                  seed: int = 7, workers: int = 1, scheduler=None, parameters=None,
-                 algorithm: str | None = None) -> dict:
-    """{controller: [metrics per sample]} and the drawn samples under 'samples'."""
+                 algorithm: str | None = None, out_dir=None) -> dict:
+    """{controller: [metrics per sample]} and the drawn samples under 'samples'.
+
+    With ``out_dir`` (checked writable before the first sample), every finished sample is
+    appended at once to ``out_dir/robustness_samples.jsonl`` (``cosim.fsio.AppendLog``: one
+    flushed line per sample: controller, sample index, the drawn parameters, the metrics),
+    so a campaign stopped or failing later keeps every sample it finished.
+    """
     draws = draw_samples(samples, seed)
     out = {"samples": draws}
+    log = None
+    if out_dir is not None:
+        folder = check_output_dir(out_dir, "--out")
+        write_text(folder / SAMPLES_LOG, "")  # a new campaign starts a new log
+        log = AppendLog(folder / SAMPLES_LOG)
     try:
         with Executor(workers=workers, scheduler=scheduler) as ex:
             for c in controllers:
                 cp = tuple(sorted(((parameters or {}).get(c) or {}).items()))
                 spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp,
                                     algorithm)
-                out[c] = ex.map(partial(evaluate_sample, spec), draws)
+                rows = out[c] = []
+                for i, r in enumerate(ex.imap(partial(evaluate_sample, spec), draws)):
+                    rows.append(r)
+                    if log is not None:
+                        log.write_line(json.dumps({"controller": c, "sample": i,
+                                                   "parameters": draws[i], "metrics": r},
+                                                  default=float))
     finally:
         worker_cache.close_all()
+        if log is not None:
+            log.close()
     return out
 
 
@@ -164,8 +187,7 @@ def summarize(results: dict) -> dict:
 
 
 def write_report(results: dict, out_dir, *, command: str) -> dict:
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out_dir, "--out")
     summ = summarize(results)
     write_text(out / "robustness_summary.json", json.dumps(
         {"command": command, "summary": summ}, indent=2))

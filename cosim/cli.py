@@ -7,7 +7,8 @@ import logging
 import sys
 from pathlib import Path
 
-from .errors import CosimError, SimulationAborted
+from .errors import CosimError, RunInterrupted, SimulationAborted
+from .fsio import check_output_dir
 
 DEFAULT_FMU_DIR = Path("build") / "fmus"
 DEFAULT_OUT = Path("results")
@@ -25,6 +26,7 @@ def _default_scenario() -> Path:
 def cmd_build(args) -> int:
     import build_fmu
 
+    check_output_dir(args.fmu_dir, "--fmu-dir")
     argv = ["--dest", str(args.fmu_dir)]
     rc = build_fmu.main(argv)
     if rc == 0 and args.cross_check:
@@ -38,10 +40,11 @@ def cmd_run(args) -> int:
     from .scenario import load_scenario
 
     scn = load_scenario(args.scenario or _default_scenario())
-    _apply_gain_files(scn, args.gains)
-    _apply_algorithm(scn, args.algorithm)
-    fmu_dir = ensure_fmus(args.fmu_dir)
     controllers = scn.controllers if args.controller == "both" else [args.controller]
+    _apply_gain_files(scn, args.gains, controllers)
+    _apply_algorithm(scn, args.algorithm)
+    check_output_dir(args.out, "--out")
+    fmu_dir = ensure_fmus(args.fmu_dir)
     print(f"scenario {scn.name}: {scn.description or scn.path} [{scn.algorithm}]",
           flush=True)
     results = run_scenario(scn, fmu_dir, args.out, controllers=controllers,
@@ -66,22 +69,45 @@ def _apply_algorithm(scn, algorithm) -> None:
         scn.algorithm = algorithm
 
 
-def _apply_gain_files(scn, files) -> None:
-    """--gains FILE: a tuning output (JSON or .ssv) replaces that controller's parameters."""
-    import json
+def _apply_gain_files(scn, files, controllers) -> None:
+    """--gains FILE: a tuning output (JSON or .ssv) replaces that controller's parameters.
 
+    The file's controller (its ``"controller"`` key; for a .ssv or a JSON without one, the
+    file name: "pid" in it means PID, else DRS-BLF) must be one this command runs; every
+    value must be a finite number (or a boolean/string where the controller has one)."""
+    import json
+    import math
+
+    from .system import CONTROLLER_FMUS
     from .tuning import load_gains
 
     for f in files or ():
         f = Path(f)
-        try:
-            controller = json.loads(f.read_text()).get("controller") if f.suffix == ".json" \
-                else None
-        except (OSError, ValueError) as exc:
-            raise CosimError(f"--gains {f}: {exc}") from None
+        controller = None
+        if f.suffix == ".json":
+            try:
+                doc = json.loads(f.read_text())
+            except (OSError, ValueError) as exc:
+                raise CosimError(f"--gains {f}: {exc}") from None
+            controller = doc.get("controller") if isinstance(doc, dict) else None
+            if controller is not None and controller not in CONTROLLER_FMUS:
+                raise CosimError(f"--gains {f}: controller {controller!r} is not one of "
+                                 f"{', '.join(CONTROLLER_FMUS)}")
         if controller is None:
             controller = "pid" if "pid" in f.stem.lower() else "drs-blf"
-        scn.controller_parameters.setdefault(controller, {}).update(load_gains(f))
+        if controller not in controllers:
+            raise CosimError(f"--gains {f} holds gains for controller {controller!r}, but this "
+                             f"command runs {', '.join(repr(c) for c in controllers)}")
+        values = load_gains(f)
+        for name, v in values.items():
+            if isinstance(v, (int, float)) and not isinstance(v, bool) \
+                    and not math.isfinite(v):
+                raise CosimError(f"--gains {f}: {controller} parameter {name} = {v!r} is not "
+                                 "a finite number")
+            if not isinstance(v, (int, float, str)):
+                raise CosimError(f"--gains {f}: {controller} parameter {name} = {v!r}: "
+                                 "expected a number")
+        scn.controller_parameters.setdefault(controller, {}).update(values)
 
 
 def cmd_tune(args) -> int:
@@ -89,16 +115,18 @@ def cmd_tune(args) -> int:
 
     from .experiment import ensure_fmus
     from .scenario import load_scenario
-    from .tuning import tune, write_outputs
+    from .tuning import check_checkpoint, tune, write_outputs
 
     scenario = args.scenario or _scenario_path("tuning.toml")
     load_scenario(scenario)  # validate before any work
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(args.out, "--out")
     ck = args.checkpoint or out / f"{args.controller}_checkpoint.json"
+    if args.checkpoint is not None:
+        check_output_dir(Path(args.checkpoint).parent, "--checkpoint folder")
+    check_checkpoint(ck, resume=args.resume, overwrite=args.overwrite)
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     gains = [g.strip() for g in args.gains.split(",")] if args.gains else None
-    result, names = tune(scenario, args.controller, fmu_dir, gains=gains,
+    result, names = tune(scenario, args.controller, fmu_dir, gains=gains, overwrite=args.overwrite,
                          population=args.population, generations=args.generations,
                          seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                          checkpoint=ck, resume=args.resume, progress=not args.quiet,
@@ -118,13 +146,21 @@ def cmd_tune(args) -> int:
 def cmd_compare(args) -> int:
     from .experiment import ensure_fmus, run_scenario, table
     from .scenario import load_scenario
-    from .tuning import load_gains, tune, write_outputs
+    from .tuning import check_checkpoint, load_gains, tune, write_outputs
 
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     scn = load_scenario(args.scenario or _default_scenario())
     _apply_algorithm(scn, args.algorithm)
+    out = check_output_dir(args.out, "--out")
+    if args.load:
+        for c in ("drs-blf", "pid"):
+            if not (Path(args.load) / f"{c}_gains.json").is_file():
+                raise CosimError(f"--load {args.load}: {c}_gains.json is missing there")
+    else:
+        load_scenario(args.tuning_scenario or _scenario_path("tuning.toml"))
+        for c in ("drs-blf", "pid"):
+            check_checkpoint(out / f"{c}_checkpoint.json", resume=args.resume,
+                             overwrite=args.overwrite)
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     tuned = {}
     for c in ("drs-blf", "pid"):
         gfile = Path(args.load) / f"{c}_gains.json" if args.load else None
@@ -138,7 +174,7 @@ def cmd_compare(args) -> int:
                              workers=args.workers, scheduler=args.scheduler,
                              checkpoint=out / f"{c}_checkpoint.json", resume=args.resume,
                              progress=not args.quiet, objective=args.objective,
-                             algorithm=scn.algorithm)
+                             algorithm=scn.algorithm, overwrite=args.overwrite)
         write_outputs(result, names, c, out, command="emla-cosim compare", seed=args.seed,
                       scenario=str(scen_t), objective=args.objective)
         tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
@@ -156,17 +192,22 @@ def cmd_compare(args) -> int:
 def cmd_robustness(args) -> int:
     import shlex
 
-    from .campaign import run_campaign, write_report
+    from .campaign import SAMPLES_LOG, run_campaign, write_report
     from .experiment import ensure_fmus
     from .scenario import load_scenario
 
     scenario = args.scenario or _scenario_path("tuning.toml")
     scn = load_scenario(scenario)
-    _apply_gain_files(scn, args.gains)
+    _apply_gain_files(scn, args.gains, ("drs-blf", "pid"))
+    if args.samples < 1:
+        raise CosimError(f"--samples {args.samples}: expected a positive integer")
+    check_output_dir(args.out, "--out")
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    print(f"per-sample results as they finish: {Path(args.out) / SAMPLES_LOG}", flush=True)
     res = run_campaign(scenario, fmu_dir, samples=args.samples, seed=args.seed,
                        workers=args.workers, scheduler=args.scheduler,
-                       parameters=scn.controller_parameters, algorithm=args.algorithm)
+                       parameters=scn.controller_parameters, algorithm=args.algorithm,
+                       out_dir=args.out)
     rep = write_report(res, args.out, command="emla-cosim " + " ".join(
         shlex.quote(a) for a in sys.argv[1:]))
     print(rep["table"])
@@ -187,10 +228,12 @@ def cmd_check(args) -> int:
     from .experiment import LABELS, ensure_fmus, run_scenario
     from .scenario import load_scenario
 
+    scenarios = [load_scenario(path) for path in args.scenarios]  # all checked first
+    if args.out is not None:
+        check_output_dir(args.out, "--out")
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     n_fail = 0
-    for path in args.scenarios:
-        scn = load_scenario(path)
+    for path, scn in zip(args.scenarios, scenarios, strict=True):
         _apply_algorithm(scn, args.algorithm)
         results = run_scenario(scn, fmu_dir, args.out, progress=False)
         for c, (_, _figs, failed) in results.items():
@@ -208,7 +251,10 @@ def cmd_export_ssp(args) -> int:
     from .ssp import export_ssp
 
     scn = load_scenario(args.scenario or _default_scenario())
-    _apply_gain_files(scn, args.gains)
+    _apply_gain_files(scn, args.gains, [args.controller])
+    if Path(args.output).is_dir():
+        raise CosimError(f"-o {args.output}: is a folder; give the archive's file name")
+    check_output_dir(Path(args.output).parent, "-o folder")
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     path = export_ssp(scn, args.controller, fmu_dir, args.output)
     print(f"wrote {path}")
@@ -219,14 +265,21 @@ def cmd_plot(args) -> int:
     from .experiment import rho_of
     from .plots import plot_experiment
     from .recording import Recording
-    from .scenario import load_scenario
+    from .scenario import check_name, load_scenario
 
+    check_name("--prefix", args.prefix)
     recs = {}
     for p in args.recordings:
         rec = Recording.load(Path(p))
         label = "PID" if "pid" in Path(p).stem.lower() else "DRS-BLF"
         recs[label] = rec
+    for label, rec in recs.items():
+        missing = [c for c in ("time", "x_ref", "v_ref", "x", "v") if c not in rec]
+        if missing:
+            raise CosimError(f"recording for {label}: no channel {', '.join(missing)}: not a "
+                             "closed-loop recording of emla-cosim run")
     scn = load_scenario(args.scenario or _default_scenario())
+    check_output_dir(args.out, "--out")
     paths = plot_experiment(recs, args.out, rho=rho_of(scn, "drs-blf"), prefix=args.prefix)
     print("plots: " + ", ".join(str(p) for p in paths))
     return 0
@@ -285,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start again even though the checkpoint exists (replaces it)")
     p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
     p.add_argument("-q", "--quiet", action="store_true")
     algorithm_arg(p)
@@ -302,6 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1)
     executor_args(p)
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start the tunings again even though checkpoints exist")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
     p.add_argument("-q", "--quiet", action="store_true")
@@ -381,6 +438,11 @@ def main(argv=None) -> int:
         args = ap.parse_args(["run", *(argv or [])])
     try:
         return args.func(args)
+    except RunInterrupted as exc:
+        print(f"emla-cosim: interrupted: {exc}", file=sys.stderr)
+        if exc.result is not None:
+            print(f"emla-cosim: {len(exc.result)} recorded rows were saved", file=sys.stderr)
+        return 130
     except SimulationAborted as exc:
         print(f"emla-cosim: run stopped: {exc}", file=sys.stderr)
         if exc.result is not None:
@@ -388,6 +450,10 @@ def main(argv=None) -> int:
         return 2
     except (CosimError, ValueError) as exc:
         print(f"emla-cosim: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file or folder the checks above did not foresee
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"emla-cosim: error:{where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("emla-cosim: interrupted", file=sys.stderr)

@@ -13,3 +13,8 @@ class SimulationAborted(CosimError):
     def __init__(self, message: str, result=None):
         super().__init__(message)
         self.result = result
+
+
+class RunInterrupted(SimulationAborted):
+    """A run stopped by SIGINT (Ctrl-C), also when the signal arrived inside an FMU's own
+    Python code (a pythonfmu FMU turns the KeyboardInterrupt into fmi2Fatal)."""

@@ -59,7 +59,7 @@ from fmpy.fmi2 import (
 from plant_model.load import LoadProfile
 
 from .archive import ArchiveError, safe_extract
-from .errors import CosimError, SimulationAborted
+from .errors import CosimError, RunInterrupted, SimulationAborted
 from .recording import Recording
 from .system import SystemDescription, SystemError_
 
@@ -170,6 +170,37 @@ def _register_log_target() -> None:
     cb = fmi2CallbackFunctions()
     cb.logger = _ROUTE_LOG
     addLoggerProxy(ctypes.byref(cb))
+
+
+_SIGINT_SEEN = [False]
+
+
+def _on_sigint(signum, frame):
+    """SIGINT during a run: remembered (an FMU that catches the KeyboardInterrupt reports
+    fmi2Fatal; the run is still reported as interrupted), then raised as usual."""
+    _SIGINT_SEEN[0] = True
+    raise KeyboardInterrupt
+
+
+def _install_sigint():
+    """Our handler for the run, if SIGINT has Python's default handler here (main thread;
+    worker processes that ignore SIGINT keep ignoring it).  Returns the one to restore."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return None
+    signal.signal(signal.SIGINT, _on_sigint)
+    return signal.default_int_handler
+
+
+def _restore_sigint(previous) -> None:
+    if previous is not None:
+        import signal
+
+        signal.signal(signal.SIGINT, previous)
 
 
 class FmuCallError(CosimError):
@@ -681,6 +712,8 @@ class Master:
         active = setters  # step 0: initial values propagated in component order
         k = 0
         t = 0.0
+        _SIGINT_SEEN[0] = False
+        previous_sigint = _install_sigint()
         t_wall = _time.perf_counter()
         try:
             for p, get_real, hdl, out_vr, out_ptr, n_out in reads:  # after initialization
@@ -723,20 +756,25 @@ class Master:
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
         except (Exception, KeyboardInterrupt) as exc:
+            _restore_sigint(previous_sigint)
             wall = _time.perf_counter() - t_wall
             n_rows = len(rows) // row_bytes
-            if isinstance(exc, FmuCallError):
-                why = str(exc)
-            elif isinstance(exc, KeyboardInterrupt):
+            interrupted = isinstance(exc, KeyboardInterrupt) or _SIGINT_SEEN[0]
+            if interrupted:
                 why = f"interrupted at t={t:.3f} s; {n_rows} rows kept"
+            elif isinstance(exc, FmuCallError):
+                why = str(exc)
             else:  # a Python error out of the loop (a progress callback, an FMU call)
                 why = f"run stopped at t={t:.6f} s by {type(exc).__name__}: {exc}"
             rec = self._recording(_rows_array(rows, n_rows, width), n_steps, k, wall,
                                   aborted=why)
             if output is not None:
                 rec.save(Path(output), formats)
+            if interrupted:
+                raise RunInterrupted(why, rec) from None
             raise SimulationAborted(why, rec) from (
                 None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc)
+        _restore_sigint(previous_sigint)
         wall = _time.perf_counter() - t_wall
         rec = self._recording(_rows_array(rows, len(rows) // row_bytes, width), n_steps,
                               n_steps, wall)

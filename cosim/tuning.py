@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -34,7 +35,7 @@ import numpy as np
 from emla_controller_fmu import GAIN_NAMES, PID_GAIN_NAMES, DrsBlfParameters, PidParameters
 
 from . import workers as worker_cache
-from .errors import CosimError, SimulationAborted
+from .errors import CosimError, RunInterrupted, SimulationAborted
 from .fsio import atomic_write, save_figure, write_text
 from .jaya import Jaya, JayaError
 from .metrics import objective_eq67
@@ -243,6 +244,9 @@ def evaluate(spec: TuningSpec, u) -> float:
         return math.inf
     try:
         rec = master.run(scn.duration, parameters={"controller": gains})
+    except RunInterrupted:  # Ctrl-C stops the tuning, it is not a bad candidate
+        worker_cache.drop(spec.key())
+        raise KeyboardInterrupt from None
     except SimulationAborted:
         worker_cache.drop(spec.key())
         return math.inf
@@ -261,11 +265,37 @@ def evaluate(spec: TuningSpec, u) -> float:
     return f if math.isfinite(f) else math.inf
 
 
+#: seconds between a worker's checks that the driving process is still there
+PARENT_POLL_S = 0.5
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent:  # the driving process died (e.g. SIGKILL): leave too
+            os._exit(70)
+
+
+def _worker_init(parent: int) -> None:
+    """In each local worker: SIGINT ignored (the driving process handles Ctrl-C and stops
+    the workers), and a watcher that ends the worker when the driving process is gone."""
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name="parent-watch").start()
+
+
 class Executor:
     """Maps a picklable function over items: serial, local processes or Dask.
 
     Used for tuning candidates and for robustness samples alike.  Results come back in
-    the order of the items.
+    the order of the items (``imap``: one by one as they are ready, in that order).
+
+    Local workers ignore SIGINT and end themselves within ``PARENT_POLL_S`` when the
+    driving process dies; on an exception in the driving process (Ctrl-C) the pool's
+    queued work is cancelled and its workers are terminated, so none is left behind.
     """
 
     def __init__(self, *, workers: int = 1, scheduler: str | None = None):
@@ -287,33 +317,51 @@ class Executor:
                     f"{scheduler}', and check the address (tcp://host:8786)") from None
         elif workers > 1:
             self._pool = ProcessPoolExecutor(max_workers=int(workers),
-                                             mp_context=get_context("spawn"))
+                                             mp_context=get_context("spawn"),
+                                             initializer=_worker_init,
+                                             initargs=(os.getpid(),))
 
-    def map(self, fn, items) -> list:
+    def imap(self, fn, items):
+        """``fn(item)`` for each item, yielded in order as each is ready."""
         items = list(items)
         if self._client is not None:
-            return self._client.gather(self._client.map(fn, items, pure=False))
-        if self._pool is not None:
-            return list(self._pool.map(fn, items))
-        return [fn(i) for i in items]
+            for fut in self._client.map(fn, items, pure=False):
+                yield fut.result()
+        elif self._pool is not None:
+            yield from self._pool.map(fn, items)
+        else:
+            for i in items:
+                yield fn(i)
 
-    def close(self) -> None:
+    def map(self, fn, items) -> list:
+        return list(self.imap(fn, items))
+
+    def close(self, *, abort: bool = False) -> None:
         if self._pool is not None:
-            self._pool.shutdown()
+            if abort:
+                procs = list((getattr(self._pool, "_processes", None) or {}).values())
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                for p in procs:
+                    p.terminate()
+                for p in procs:
+                    p.join(5.0)
+            else:
+                self._pool.shutdown()
         if self._client is not None:
             self._client.close()
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
-        self.close()
+    def __exit__(self, exc_type, *exc):
+        self.close(abort=exc_type is not None)
 
 
 def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, population: int = 15,
          generations: int = 30, seed: int = 1, workers: int = 1, scheduler=None,
          checkpoint=None, resume: bool = False, progress=True, base_parameters=None,
-         objective: str = "eq67+bounds", algorithm: str | None = None):
+         objective: str = "eq67+bounds", algorithm: str | None = None,
+         overwrite: bool = False):
     """Run Jaya; returns (result, names).  See ``write_outputs`` for the files.
 
     ``objective``: "eq67" is the paper's eq 67 alone; "eq67+bounds" (default) adds
@@ -321,7 +369,13 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
     safety bound rho_j (the same bounds for both controllers) and the fraction of time a
     voltage command is saturated, so the tuner keeps the bounds and the command authority
     the controller is there to guarantee.
+
+    ``checkpoint``: written atomically after every generation.  ``resume=True`` continues
+    it and needs it to exist; without ``resume`` an existing checkpoint is an error unless
+    ``overwrite=True`` (a new run would replace it).  On Ctrl-C the checkpoint holds the
+    last finished generation and ``KeyboardInterrupt`` propagates.
     """
+    check_checkpoint(checkpoint, resume=resume, overwrite=overwrite)
     if objective not in OBJECTIVES:
         raise TuningError(f"objective={objective!r}: expected one of {', '.join(OBJECTIVES)}")
     if controller not in GAINS:
@@ -356,7 +410,7 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
                                      "boxes": boxes})
     except JayaError as exc:
         raise TuningError(str(exc)) from None
-    if resume and checkpoint is not None and Path(checkpoint).exists():
+    if resume:
         try:
             jaya.resume(checkpoint)
         except JayaError as exc:
@@ -372,9 +426,37 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
                     jaya.checkpoint(checkpoint)
                 if progress:
                     _progress(jaya, generations, time.perf_counter() - t0)
+    except KeyboardInterrupt:
+        if checkpoint is not None and Path(checkpoint).exists():
+            print(f"tuning interrupted: checkpoint {checkpoint} holds generation "
+                  f"{jaya.generation}; continue with --resume", file=sys.stderr, flush=True)
+        raise
     finally:
         worker_cache.close_all()
     return in_gains(jaya.result(), [box[n] for n in names]), names
+
+
+def check_checkpoint(checkpoint, *, resume: bool, overwrite: bool) -> None:
+    """The checkpoint rules of ``tune`` (before any work is done)."""
+    if resume and overwrite:
+        raise TuningError("--resume and --overwrite exclude each other")
+    if checkpoint is None:
+        if resume:
+            raise TuningError("--resume needs a checkpoint file")
+        return
+    ck = Path(checkpoint)
+    if ck.is_dir():
+        raise TuningError(f"checkpoint {ck} is a folder")
+    if resume and not ck.exists():
+        raise TuningError(f"--resume: no checkpoint at {ck} (nothing to continue; run "
+                          "without --resume to start)")
+    if not resume and ck.exists() and not overwrite:
+        try:
+            gen = f" (generation {int(json.loads(ck.read_text())['generation'])})"
+        except Exception:
+            gen = ""
+        raise TuningError(f"checkpoint {ck} exists{gen}: continue it with --resume, or start "
+                          "again with --overwrite (which replaces it)")
 
 
 def in_gains(result, boxes):

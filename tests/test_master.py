@@ -104,8 +104,8 @@ def test_unknown_algorithm_is_refused(fmu_dir, tmp_path):
         scn.system(fmu_dir, "pid")
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "b"\nduration = 1.0\nalgorithm = "seidel"\n')
-    with pytest.raises(ScenarioError, match=r"bad\.toml: algorithm = 'seidel' \(a string\): expected one "
-                                            r"of 'jacobi', 'gauss-seidel'"):
+    with pytest.raises(ScenarioError, match=r"bad\.toml: algorithm = 'seidel' \(a string\): "
+                                            r"expected one of 'jacobi', 'gauss-seidel'"):
         load_scenario(bad)
     with pytest.raises(CosimError, match="algorithm"):
         run_direct(*paper_loop("pid"), duration=0.01, algorithm="GS")
@@ -413,7 +413,8 @@ def test_cli_algorithm_option_overrides_the_scenario(fmu_dir, tmp_path):
 
 
 @pytest.mark.parametrize("text,match", [
-    ("duration = 1.0\n[load]\nkind = 'sine'\n", r"kind = 'sine': expected one of none, step, ramp, table"),
+    ("duration = 1.0\n[load]\nkind = 'sine'\n",
+     r"kind = 'sine': expected one of none, step, ramp, table"),
     ("duration = -1.0\n", r"duration = -1.0 \(a float\): expected a finite number > 0"),
     ("duration = 1.0\ncontrollers = ['lqr']\n", "unknown controller 'lqr'"),
     ("duration = 1.0\n[criteria]\nspeed = 1\n", "unknown criterion 'speed'"),
