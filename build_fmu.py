@@ -98,6 +98,59 @@ class FmuBuildError(RuntimeError):
     """Building, post-processing or validating an FMU failed."""
 
 
+#: the build's record of the FMUs it wrote into a folder: {"files": {name: sha256}}
+MANIFEST = ".emla-cosim-build.json"
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_manifest(dest_dir) -> dict:
+    import json
+
+    path = Path(dest_dir) / MANIFEST
+    try:
+        doc = json.loads(path.read_text())
+        files = doc.get("files", {})
+        return {str(k): str(v) for k, v in files.items()} if isinstance(files, dict) else {}
+    except (OSError, ValueError, AttributeError):
+        return {}
+
+
+def check_replaceable(target) -> None:
+    """Refuse to replace ``target`` unless this build wrote it (its name and SHA-256 are in
+    the folder's manifest): a user's own FMU of the same name is never overwritten."""
+    target = Path(target)
+    if not target.exists():
+        return
+    if target.is_dir() or target.is_symlink():
+        raise FmuBuildError(f"{target} is in the way of the build (a folder or a link); "
+                            "move it away, or build into another folder")
+    known = read_manifest(target.parent).get(target.name)
+    if known is None or known != _sha256(target):
+        why = "changed since this project built it" if known else \
+            f"not built by this project's build (not in {target.parent / MANIFEST})"
+        raise FmuBuildError(f"{target} exists and was {why}: it is not replaced; move it "
+                            "away, or build into another folder (--fmu-dir / --dest)")
+
+
+def _record_built(fmu: Path) -> None:
+    import json
+
+    files = read_manifest(fmu.parent)
+    files[fmu.name] = _sha256(fmu)
+    tmp = fmu.parent / f".{MANIFEST}.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps({"files": dict(sorted(files.items()))}, indent=1) + "\n")
+    os.replace(tmp, fmu.parent / MANIFEST)
+
+
 # --------------------------------------------------------------------------
 # table loading
 # --------------------------------------------------------------------------
@@ -332,13 +385,28 @@ def build_fmu(
 
     project_files: extra files/package dirs for resources/ (``fmu_src`` is always
     bundled).  table: the Var table, or the name of the table in the script module
-    (``None`` -> ``"TABLE"`` if the script defines it).  Raises FmuBuildError.
+    (``None`` -> ``"TABLE"`` if the script defines it).  Raises FmuBuildError, also when
+    ``dest_dir`` holds an FMU of that name this build did not write (``check_replaceable``).
     """
+    script = Path(script).resolve()
+    final_dir = Path(dest_dir)
+    final_dir.mkdir(parents=True, exist_ok=True)
+    # built in a private folder beside the destination, checked, then renamed into place:
+    # a concurrent reader never sees a half-written FMU, a user's own file is not touched
+    dest_dir = Path(tempfile.mkdtemp(prefix=".build_", dir=final_dir))
+    try:
+        return _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
+                           default_experiment)
+    finally:
+        import shutil
+
+        shutil.rmtree(dest_dir, ignore_errors=True)
+
+
+def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
+                default_experiment) -> Path:
     from pythonfmu.builder import FmuBuilder
 
-    script = Path(script).resolve()
-    dest_dir = Path(dest_dir)
-    dest_dir.mkdir(parents=True, exist_ok=True)
     if table is None or isinstance(table, str):
         table = load_table(script, table or "TABLE")
     else:
@@ -379,7 +447,11 @@ def build_fmu(
                 "(build before loading FMUs into this process)")
     if problems:
         raise FmuBuildError(f"fmpy validation of {fmu} failed:\n  " + "\n  ".join(problems))
-    return fmu
+    target = Path(final_dir) / fmu.name
+    check_replaceable(target)
+    os.replace(fmu, target)
+    _record_built(target)
+    return target
 
 
 def build_spec(spec: FmuSpec, dest_dir) -> Path:
@@ -655,7 +727,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_all = time.perf_counter()
     for spec in selected:
         t0 = time.perf_counter()
-        fmu = build_spec(spec, args.dest)
+        try:
+            fmu = build_spec(spec, args.dest)
+        except FmuBuildError as exc:
+            print(f"build_fmu: error: {exc}", file=sys.stderr)
+            return 2
         print(f"built {fmu} in {time.perf_counter() - t0:.2f} s")
     print(f"{len(selected)} FMU(s) in {time.perf_counter() - t_all:.2f} s")
     if args.cross_check:

@@ -43,11 +43,18 @@ def ensure_fmus(fmu_dir: Path, *, force: bool = False, quiet: bool = False) -> P
             return fmu_dir
     import build_fmu
 
+    from .errors import CosimError
+
+    for f in files:  # a user's own FMU of the same name is never replaced
+        try:
+            build_fmu.check_replaceable(f)
+        except build_fmu.FmuBuildError as exc:
+            raise CosimError(f"the FMUs in {fmu_dir} need a rebuild, but {exc}") from None
     if not quiet:
         print(f"building FMUs into {fmu_dir} ...", file=sys.stderr, flush=True)
     rc = build_fmu.main(["--dest", str(fmu_dir)])
     if rc:
-        raise RuntimeError(f"FMU build failed (exit {rc})")
+        raise CosimError(f"FMU build into {fmu_dir} failed (exit {rc})")
     return fmu_dir
 
 
