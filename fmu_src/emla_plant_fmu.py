@@ -235,19 +235,21 @@ class EmlaPlant(CoreSlave):
         )
 
     def _step(self, t_end):
+        core = self._core
         try:
-            self._core.step(self.u_q, self.u_d, self.F_L)
+            core.step(self.u_q, self.u_d, self.F_L)
+            if isfinite(sum(core.y)):  # one check of the whole state per step
+                return
         except (ValueError, OverflowError, ZeroDivisionError) as exc:
-            core = self._core
             state = (core.x_true, core.v_true, core.i_q, core.i_d, *core.y)
             if all(isfinite(s) for s in state) and isinstance(exc, ValueError):
                 raise
-            raise StepError(
-                f"the plant state diverged (x_true={core.y[2]!r} m, v_true={core.y[3]!r} m/s, "
-                f"i_q={core.y[0]!r} A) with inputs u_q={self.u_q!r} V, u_d={self.u_d!r} V, "
-                f"F_L={self.F_L!r} N: beyond what the model integrates (is the load within "
-                "the actuator's rating?)"
-            ) from None
+        raise StepError(
+            f"the plant state diverged (x_true={core.y[2]!r} m, v_true={core.y[3]!r} m/s, "
+            f"i_q={core.y[0]!r} A) with inputs u_q={self.u_q!r} V, u_d={self.u_d!r} V, "
+            f"F_L={self.F_L!r} N: beyond what the model integrates (is the load within "
+            "the actuator's rating?)"
+        )
 
     def _publish(self):
         core = self._core
