@@ -12,6 +12,7 @@ from fmu_build import registry
 from fmu_build.registry import LABELS
 
 from . import metrics as M
+from .fsio import write_text
 from .master import Master
 from .recording import Recording
 from .scenario import Scenario, evaluate_criteria
@@ -42,12 +43,20 @@ def ensure_fmus(fmu_dir: Path, *, force: bool = False, quiet: bool = False) -> P
         if oldest >= _newest_source():
             return fmu_dir
     import fmu_build
+    from fmu_build.builder import check_replaceable
 
+    from .errors import CosimError
+
+    for f in files:  # a user's own FMU of the same name is never replaced
+        try:
+            check_replaceable(f)
+        except fmu_build.FmuBuildError as exc:
+            raise CosimError(f"the FMUs in {fmu_dir} need a rebuild, but {exc}") from None
     if not quiet:
         print(f"building FMUs into {fmu_dir} ...", file=sys.stderr, flush=True)
     rc = fmu_build.main(["--dest", str(fmu_dir)])
     if rc:
-        raise RuntimeError(f"FMU build failed (exit {rc})")
+        raise CosimError(f"FMU build into {fmu_dir} failed (exit {rc})")
     return fmu_dir
 
 
@@ -129,8 +138,8 @@ def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
         out[c] = (rec, figs, evaluate_criteria(figs, scn.criteria_for(c)))
     if out_dir is not None:
         summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}
-        (Path(out_dir) / f"{scn.name}_metrics.json").write_text(
-            json.dumps(summary, indent=2, default=float))
+        write_text(Path(out_dir) / f"{scn.name}_metrics.json",
+                   json.dumps(summary, indent=2, default=float))
     return out
 
 

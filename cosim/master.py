@@ -59,7 +59,7 @@ from fmpy.fmi2 import (
 from plant_model.load import LoadProfile
 
 from .archive import ArchiveError, safe_extract
-from .errors import CosimError, SimulationAborted
+from .errors import CosimError, RunInterrupted, SimulationAborted
 from .recording import Recording
 from .system import SystemDescription, SystemError_
 
@@ -133,6 +133,76 @@ def remove_extractions() -> None:
     _EXTRACTED.clear()
 
 
+# --- FMU log messages, routed to the instance that logged them -----------------------
+#
+# fmpy's native logger proxy (it formats the variadic message, which ctypes cannot) keeps
+# ONE target function for the whole process: the last one registered.  So every instance
+# gets the same target, ``_route_log``, and its own ``componentEnvironment`` token; the
+# target looks the token up and appends the message to that FmuComponent's messages.
+# The routing happens only when an FMU logs (pythonfmu flushes its log at the end of a
+# call); the run loop does no extra work per step.
+_BY_TOKEN: dict = {}          # token -> weakref to FmuComponent
+_NEXT_TOKEN = [1]
+
+
+def _route_log(env, instance, status, category, message):
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    ref = _BY_TOKEN.get(env or 0)
+    comp = ref() if ref is not None else None
+    if comp is None:  # not one of ours (or already freed): keep it in the Python log
+        name = instance.decode("utf-8", "replace") if isinstance(instance, bytes) else instance
+        log.debug("FMU %s [%s]: %s", name, _STATUS.get(status, status), text)
+        return
+    comp.messages.append(f"[{_STATUS.get(status, status)}] {text}")
+    del comp.messages[:-50]
+
+
+_ROUTE_LOG = fmi2CallbackLoggerTYPE(_route_log)  # kept alive for the life of the process
+
+
+def _register_log_target() -> None:
+    """Make ``_route_log`` fmpy's proxy target (again: fmpy's own simulate_fmu, or another
+    library in this process, may have registered its logger since)."""
+    try:
+        from fmpy.logging import addLoggerProxy
+    except Exception:  # pragma: no cover - fmpy without its native proxy
+        return
+    cb = fmi2CallbackFunctions()
+    cb.logger = _ROUTE_LOG
+    addLoggerProxy(ctypes.byref(cb))
+
+
+_SIGINT_SEEN = [False]
+
+
+def _on_sigint(signum, frame):
+    """SIGINT during a run: remembered (an FMU that catches the KeyboardInterrupt reports
+    fmi2Fatal; the run is still reported as interrupted), then raised as usual."""
+    _SIGINT_SEEN[0] = True
+    raise KeyboardInterrupt
+
+
+def _install_sigint():
+    """Our handler for the run, if SIGINT has Python's default handler here (main thread;
+    worker processes that ignore SIGINT keep ignoring it).  Returns the one to restore."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return None
+    signal.signal(signal.SIGINT, _on_sigint)
+    return signal.default_int_handler
+
+
+def _restore_sigint(previous) -> None:
+    if previous is not None:
+        import signal
+
+        signal.signal(signal.SIGINT, previous)
+
+
 class FmuCallError(CosimError):
     """An FMI call returned an error status."""
 
@@ -148,6 +218,29 @@ def _rows_array(rows: bytearray, n_rows: int, width: int) -> np.ndarray:
     """The first ``n_rows`` complete rows of the record buffer, as an owned array."""
     return np.frombuffer(rows, dtype=np.float64, count=n_rows * width).reshape(
         n_rows, width).copy()
+
+
+#: default memory budget of one run (recording + injected schedules), and its variable
+MEMORY_BUDGET_GIB = 4.0
+MEMORY_ENV = "EMLA_COSIM_MEMORY_GIB"
+#: float64 arrays of n_steps that numpy holds at once while a load table is evaluated
+_SCHEDULE_TEMPORARIES = 9
+
+
+def memory_budget() -> int:
+    """The budget in bytes: ``$EMLA_COSIM_MEMORY_GIB`` (GiB, > 0) or ``MEMORY_BUDGET_GIB``."""
+    import os
+
+    text = os.environ.get(MEMORY_ENV)
+    if text is None:
+        return int(MEMORY_BUDGET_GIB * 1024 ** 3)
+    try:
+        gib = float(text)
+    except ValueError:
+        gib = math.nan
+    if not (math.isfinite(gib) and gib > 0):
+        raise SystemError_(f"{MEMORY_ENV}={text!r}: expected a positive number of GiB")
+    return int(gib * 1024 ** 3)
 
 
 def _schedule_values(schedule, n_steps: int, h: float) -> array.array:
@@ -198,6 +291,13 @@ class FmuComponent:
                              f"modelDescription.xml: {exc}") from None
         if self.md.coSimulation is None:
             raise CosimError(f"component {name!r}: {self.path.name} is not a co-simulation FMU")
+        import fmpy
+
+        binary = (Path("binaries") / fmpy.platform
+                  / (self.md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension))
+        if not (self.unzipdir / binary).is_file():
+            raise CosimError(f"component {name!r}: {self.path} has no binary for this platform "
+                             f"({binary.as_posix()} is missing): it cannot run here")
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.messages: list[str] = []
         self.fmu: FMU2Slave | None = None
@@ -229,20 +329,19 @@ class FmuComponent:
         return v
 
     # --- lifetime ---------------------------------------------------------
-    def _logger(self, env, instance, status, category, message):
-        text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
-        self.messages.append(f"[{_STATUS.get(status, status)}] {text}")
-        del self.messages[:-50]
-
     def instantiate(self) -> None:
         cs = self.md.coSimulation
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
                              modelIdentifier=cs.modelIdentifier, instanceName=self.name)
+        token = _NEXT_TOKEN[0]
+        _NEXT_TOKEN[0] += 1
+        _BY_TOKEN[token] = weakref.ref(self)
+        self._log_token = token
         self._cb = fmi2CallbackFunctions()
-        self._cb_logger = fmi2CallbackLoggerTYPE(self._logger)
-        self._cb.logger = self._cb_logger
+        self._cb.logger = _ROUTE_LOG
         self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
         self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        self._cb.componentEnvironment = token
         try:
             from fmpy.logging import addLoggerProxy
             addLoggerProxy(ctypes.byref(self._cb))
@@ -332,6 +431,10 @@ class FmuComponent:
                 pass
         self.handle = None
         self.fmu = None
+        token = getattr(self, "_log_token", None)
+        if token is not None:
+            _BY_TOKEN.pop(token, None)
+            self._log_token = None
 
 
 @dataclass
@@ -460,6 +563,32 @@ class Master:
         raise FmuCallError(f"component {fc.name!r}: {what} returned "
                            f"{_STATUS.get(status, status)} at t={t:.6f} s{tail}")
 
+    def memory_estimate(self, n_steps: int) -> dict:
+        """Bytes a run of ``n_steps`` holds in memory: the recording (its row buffer and the
+        array made of it at the end) and the injected schedules (their values and, for a
+        piecewise-linear load, numpy's temporaries while they are computed)."""
+        width = len(self.channels) + len(self.inj_channels) + len(self.int_channels)
+        rows = -(-n_steps // self.record_every)
+        n_inj = len(self.system.injections)
+        return {"rows": rows, "width": width, "recording": 2 * rows * width * 8,
+                "injections": n_inj * n_steps * 8 * (1 + _SCHEDULE_TEMPORARIES)}
+
+    def check_memory(self, n_steps: int) -> None:
+        """Refuse, before any step, a run whose recording and schedules would exceed
+        ``memory_budget()`` (docs/cosim.md, "Memory budget")."""
+        est = self.memory_estimate(n_steps)
+        need = est["recording"] + est["injections"]
+        budget = memory_budget()
+        if need > budget:
+            gib = 1024 ** 3
+            raise SystemError_(
+                f"a run of {n_steps} steps ({n_steps * self.h:g} s at {self.h:g} s) needs "
+                f"about {need / gib:.2f} GiB: the recording {est['recording'] / gib:.2f} GiB "
+                f"({est['rows']} rows x {est['width']} channels x 8 bytes, twice while it is "
+                f"saved) and the load schedule {est['injections'] / gib:.2f} GiB; the memory "
+                f"budget is {budget / gib:.2f} GiB ({MEMORY_ENV} to change it, record_every "
+                "to record fewer rows, or a shorter duration); no step was taken")
+
     def _read_integers(self, int_reads, vals, t: float) -> None:
         """fmi2GetInteger of the recorded Integer outputs into their row columns."""
         for p, get_int, hdl, vr, c_n, buf, cols in int_reads:
@@ -489,6 +618,7 @@ class Master:
             raise ValueError(f"duration={duration!r} is not a whole number of {h} s steps")
         if output is not None:
             Recording.check_writable(Path(output))
+        self.check_memory(n_steps)
         overrides = parameters or {}
         for cname, vals in overrides.items():
             comp = next((p.comp for p in self.plans if p.comp.name == cname), None)
@@ -498,7 +628,9 @@ class Master:
                 if pname not in comp.vars:
                     raise SystemError_(f"component {cname!r}: unknown parameter name "
                                        f"{pname!r}")
+        _register_log_target()
         for p in self.plans:
+            p.comp.messages.clear()
             if p.comp.handle is None:
                 p.comp.instantiate()
             else:
@@ -580,6 +712,8 @@ class Master:
         active = setters  # step 0: initial values propagated in component order
         k = 0
         t = 0.0
+        _SIGINT_SEEN[0] = False
+        previous_sigint = _install_sigint()
         t_wall = _time.perf_counter()
         try:
             for p, get_real, hdl, out_vr, out_ptr, n_out in reads:  # after initialization
@@ -622,20 +756,25 @@ class Master:
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
         except (Exception, KeyboardInterrupt) as exc:
+            _restore_sigint(previous_sigint)
             wall = _time.perf_counter() - t_wall
             n_rows = len(rows) // row_bytes
-            if isinstance(exc, FmuCallError):
-                why = str(exc)
-            elif isinstance(exc, KeyboardInterrupt):
+            interrupted = isinstance(exc, KeyboardInterrupt) or _SIGINT_SEEN[0]
+            if interrupted:
                 why = f"interrupted at t={t:.3f} s; {n_rows} rows kept"
+            elif isinstance(exc, FmuCallError):
+                why = str(exc)
             else:  # a Python error out of the loop (a progress callback, an FMU call)
                 why = f"run stopped at t={t:.6f} s by {type(exc).__name__}: {exc}"
             rec = self._recording(_rows_array(rows, n_rows, width), n_steps, k, wall,
                                   aborted=why)
             if output is not None:
                 rec.save(Path(output), formats)
+            if interrupted:
+                raise RunInterrupted(why, rec) from None
             raise SimulationAborted(why, rec) from (
                 None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc)
+        _restore_sigint(previous_sigint)
         wall = _time.perf_counter() - t_wall
         rec = self._recording(_rows_array(rows, len(rows) // row_bytes, width), n_steps,
                               n_steps, wall)

@@ -15,7 +15,7 @@ docs/fmi-build.md.
 
 from __future__ import annotations
 
-from .builder import build_fmu, build_spec, load_table
+from .builder import MANIFEST, build_fmu, build_spec, check_replaceable, load_table, read_manifest
 from .cli import main
 from .cross_check import (
     CROSS_CHECK_CASES,
@@ -47,7 +47,8 @@ from .specs import (
 from .validation import validate
 
 __all__ = [
-    "ALWAYS_BUNDLED", "CROSS_CHECK_CASES", "CROSS_CHECK_DIR", "CROSS_CHECK_PLATFORM",
+    "ALWAYS_BUNDLED", "MANIFEST", "check_replaceable", "read_manifest", "CROSS_CHECK_CASES",
+    "CROSS_CHECK_DIR", "CROSS_CHECK_PLATFORM",
     "CROSS_CHECK_TOOL", "DEFAULT_CAPABILITIES", "DEFAULT_EXPERIMENT", "FMUS", "REPO",
     "TEST_FMUS", "XC_LOAD", "XC_WAYPOINTS", "CrossCheckCase", "FmuBuildError", "FmuSpec",
     "all_specs", "build_fmu", "build_spec", "closed_loop_record", "cross_check_model_dir",

@@ -4,6 +4,7 @@ the cross-check artifacts."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections.abc import Sequence
 
@@ -47,7 +48,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     t_all = time.perf_counter()
     for spec in selected:
         t0 = time.perf_counter()
-        fmu = build_spec(spec, args.dest)
+        try:
+            fmu = build_spec(spec, args.dest)
+        except FmuBuildError as exc:
+            print(f"build_fmu: error: {exc}", file=sys.stderr)
+            return 2
         print(f"built {fmu} in {time.perf_counter() - t0:.2f} s")
     print(f"{len(selected)} FMU(s) in {time.perf_counter() - t_all:.2f} s")
     if args.cross_check:

@@ -21,14 +21,20 @@ import fmu_src
 fmu_src.use_bundled_packages(__file__, "fmu_src", "plant_model")
 
 from dataclasses import fields  # noqa: E402
+from math import isfinite  # noqa: E402
 
-from fmu_src.base import CoreSlave  # noqa: E402
+from fmu_src.base import CoreSlave, StepError  # noqa: E402
 from fmu_src.vartable import FIXED_STEP, Var, parameter_vars  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 from plant_model import EmlaPlant as PlantCore  # noqa: E402
 
 PLANT_PARAMETERS = tuple(f.name for f in fields(EmlaParameters))
 OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
+
+
+#: declared operating limits: registered after the other parameters (after ``substeps``), so
+#: the value references of the variables before them stay as they were
+LIMITS = ("x_min", "x_max", "v_max")
 
 
 def _out(name, unit, desc):
@@ -69,7 +75,7 @@ TABLE = (
     _out("v_true", "m/s", "True (noise-free) rod velocity"),
     _out("tau_m", "N.m", "Motor air-gap torque"),
     _out("omega_m", "rad/s", "Motor shaft speed"),
-    *parameter_vars(EmlaParameters),
+    *parameter_vars(EmlaParameters, exclude=LIMITS),
     Var(
         "x0",
         "parameter",
@@ -97,6 +103,7 @@ TABLE = (
         description="RK4 sub-steps per 1 ms step; 0 = adaptive from the flux-ripple "
         "phase advance and the dead-time zone (2..32 rigid, 24..32 compliant)",
     ),
+    *(v for v in parameter_vars(EmlaParameters) if v.name in LIMITS),
 )
 
 
@@ -117,7 +124,21 @@ class EmlaPlant(CoreSlave):
         )
 
     def _step(self, t_end):
-        self._core.step(self.u_q, self.u_d, self.F_L)
+        core = self._core
+        try:
+            core.step(self.u_q, self.u_d, self.F_L)
+            if isfinite(sum(core.y)):  # one check of the whole state per step
+                return
+        except (ValueError, OverflowError, ZeroDivisionError) as exc:
+            state = (core.x_true, core.v_true, core.i_q, core.i_d, *core.y)
+            if all(isfinite(s) for s in state) and isinstance(exc, ValueError):
+                raise
+        raise StepError(
+            f"the plant state diverged (x_true={core.y[2]!r} m, v_true={core.y[3]!r} m/s, "
+            f"i_q={core.y[0]!r} A) with inputs u_q={self.u_q!r} V, u_d={self.u_d!r} V, "
+            f"F_L={self.F_L!r} N: beyond what the model integrates (is the load within "
+            "the actuator's rating?)"
+        )
 
     def _publish(self):
         core = self._core

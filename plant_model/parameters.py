@@ -179,6 +179,16 @@ class EmlaParameters:
     seed: int = param(
         0, description="Seed of the inverter-noise and sensor-noise random streams",
         source="inverter and sensor noise use separate streams derived from it")
+    # --- operating limits (declared, checked by scenarios; the physics does not clamp) ---
+    x_min: float = param(
+        0.0, unit="m", description="Lower end of the rod's stroke (< x_max)",
+        source="the position sensor's range starts at 0")
+    x_max: float = param(
+        1.5, unit="m", description="Upper end of the rod's stroke (> x_min)",
+        source="the position sensor's 1.5 m range (x_range)")
+    v_max: float = param(
+        0.10, unit="m/s", bounds="> 0", description="Speed limit of the rod (> 0)",
+        source="no-load speed 3877 rpm / c_RL = 406 rad/s / 4021 rad/m = 0.101 m/s")
 
     def __post_init__(self) -> None:
         # finite numbers, then each field's bounds (its param() declaration)
@@ -187,6 +197,9 @@ class EmlaParameters:
             raise ValueError(
                 f"EMLA parameter F_static={self.F_static!r} must be >= F_coulomb={self.F_coulomb!r}"
             )
+        if not self.x_max > self.x_min:
+            raise ValueError(f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
+                             "stroke needs x_max > x_min")
 
     # --- derived quantities -------------------------------------------------
     @property

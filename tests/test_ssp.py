@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import ssp
+from cosim import fsio, ssp
 from cosim.master import Master
 from cosim.scenario import StepLoad, TableLoad, load_scenario
 from cosim.ssp import (
@@ -231,9 +231,9 @@ def test_export_to_unwritable_folder_is_a_clear_error(fmu_dir, scenario, tmp_pat
         if os.geteuid() == 0:  # root writes anywhere: make the temp file creation fail
             def denied(*a, **k):
                 raise PermissionError(13, "Permission denied")
-            monkeypatch.setattr(ssp.tempfile, "mkstemp", denied)
+            monkeypatch.setattr(fsio.tempfile, "mkstemp", denied)
         with pytest.raises(SspExportError,
-                           match=r"folder .*readonly is not writable \(Permission denied\)"):
+                           match=r"folder .*readonly is not writable: Permission denied"):
             export_ssp(scenario, "pid", fmu_dir, ro / "out.ssp")
     finally:
         ro.chmod(0o755)
