@@ -118,9 +118,16 @@ def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:
 class DrsBlfController:
     """Discrete-time DRS-BLF.  ``step`` returns (u_q, u_d); outputs stay as attributes.
 
-    Attributes after each step: u1, tau_ref, i_q_ref, u_q, u_d, e (4 floats),
-    theta (4, the estimates for the next step), phi (4), violated (4 bools),
-    events (4 ints), constraint_events (total), saturated (3 bools: torque, u_q, u_d).
+    ``command(...)`` computes the outputs for the inputs of t_k from the committed state and
+    the state of t_k+1 it leads to, without committing it; ``commit()`` makes that the
+    state; ``step(...)`` is both.  An FMU evaluates ``command`` whenever its inputs change
+    and ``commit``s at ``doStep`` (``fmu_src.base.FeedthroughSlave``).
+
+    Outputs of the last ``command``: u1, tau_ref, i_q_ref, u_q, u_d, e (4 floats), phi (4),
+    saturated (3 bools: torque, u_q, u_d), and the state it leads to: theta_next (4, the
+    estimates for the next step), violated_next (4 bools), events_next (4 ints),
+    constraint_events_next (total).  Committed state: theta, violated, events,
+    constraint_events (after ``step``/``commit`` equal to the ``_next`` values).
     """
 
     def __init__(self, params: DrsBlfParameters | None = None):
@@ -141,6 +148,7 @@ class DrsBlfController:
         self.violated = [False, False, False, False]
         self.events = [0, 0, 0, 0]
         self.constraint_events = 0
+        self._pending_is_committed()
         self.saturated = [False, False, False]
         self.u1 = 0.0
         self.tau_ref = 0.0
@@ -148,8 +156,29 @@ class DrsBlfController:
         self.u_q = 0.0
         self.u_d = 0.0
 
+    def _pending_is_committed(self) -> None:
+        self.theta_next = self.theta
+        self.violated_next = self.violated
+        self.events_next = self.events
+        self.constraint_events_next = self.constraint_events
+
     def step(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
              i_d: float) -> tuple[float, float]:
+        """``command`` then ``commit``: one sample of the controller."""
+        out = self.command(x_ref, v_ref, x, v, i_q, i_d)
+        self.commit()
+        return out
+
+    def commit(self) -> None:
+        """Make the state the last ``command`` leads to the controller's state."""
+        self.theta = self.theta_next
+        self.violated = self.violated_next
+        self.events = self.events_next
+        self.constraint_events = self.constraint_events_next
+
+    def command(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
+                i_d: float) -> tuple[float, float]:
+        """(u_q, u_d) for these inputs and the committed state; nothing is committed."""
         if not isfinite(x_ref + v_ref + x + v + i_q + i_d):  # a NaN/inf (or a huge sum)
             check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
         P = self.params
@@ -178,19 +207,24 @@ class DrsBlfController:
         # adaptation laws, exact over the step
         a = self._a
         g = self._g
-        self.theta = [a[0] * th[0] + g[0] * phi1 * phi1, a[1] * th[1] + g[1] * phi2 * phi2,
-                      a[2] * th[2] + g[2] * phi3 * phi3, a[3] * th[3] + g[3] * phi4 * phi4]
-        # constraint bookkeeping
+        self.theta_next = [a[0] * th[0] + g[0] * phi1 * phi1,
+                           a[1] * th[1] + g[1] * phi2 * phi2,
+                           a[2] * th[2] + g[2] * phi3 * phi3,
+                           a[3] * th[3] + g[3] * phi4 * phi4]
+        # constraint bookkeeping: an event is a rising edge of a violation
         viol = (viol1, viol2, viol3, viol4)
         prev = self.violated
+        events = self.events
+        total = self.constraint_events
         if viol1 or viol2 or viol3 or viol4:
-            events = list(self.events)  # rebound, never mutated (FMU tentative steps)
+            events = list(events)
             for j in range(4):
                 if viol[j] and not prev[j]:
                     events[j] += 1
-                    self.constraint_events += 1
-            self.events = events
-        self.violated = list(viol)
+                    total += 1
+        self.events_next = events
+        self.constraint_events_next = total
+        self.violated_next = list(viol)
         self.e = [e1, e2, e3, e4]
         self.phi = [phi1, phi2, phi3, phi4]
         self.saturated = [tau != u2, uq != u3, ud != u4]
@@ -203,6 +237,8 @@ class DrsBlfController:
 
     # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple:
+        """The committed state and the outputs of the last ``command`` (to be restored
+        after a ``commit``, when the two belong together)."""
         return (tuple(self.theta), tuple(self.e), tuple(self.phi), tuple(self.violated),
                 tuple(self.events), self.constraint_events, tuple(self.saturated),
                 (self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d))
@@ -217,3 +253,4 @@ class DrsBlfController:
         self.constraint_events = int(total)
         self.saturated = list(saturated)
         self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d = outs
+        self._pending_is_committed()

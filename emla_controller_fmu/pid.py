@@ -84,6 +84,7 @@ class PidController:
         self.I_x = 0.0
         self.I_q = 0.0
         self.I_d = 0.0
+        self.integrators_next = (0.0, 0.0, 0.0)
         self.e = [0.0, 0.0, 0.0, 0.0]
         self.saturated = [False, False, False]
         self.tau_ref = 0.0
@@ -93,6 +94,19 @@ class PidController:
 
     def step(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
              i_d: float) -> tuple[float, float]:
+        """``command`` then ``commit``: one sample of the controller."""
+        out = self.command(x_ref, v_ref, x, v, i_q, i_d)
+        self.commit()
+        return out
+
+    def commit(self) -> None:
+        """Make the integrators the last ``command`` leads to the controller's state."""
+        self.I_x, self.I_q, self.I_d = self.integrators_next
+
+    def command(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
+                i_d: float) -> tuple[float, float]:
+        """(u_q, u_d) for these inputs and the committed integrators; the integrators of
+        the next step go to ``integrators_next``, nothing is committed."""
         if not (math.isfinite(x_ref) and math.isfinite(v_ref) and math.isfinite(x)
                 and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
             check_inputs("PID", x_ref, v_ref, x, v, i_q, i_d)
@@ -107,12 +121,9 @@ class PidController:
         uq, sat_q, wind_q = _pi_step(P.Kp_i, P.Ki_i, eq, self.I_q, P.u_q_min, P.u_q_max)
         ed = -i_d
         ud, sat_d, wind_d = _pi_step(P.Kp_i, P.Ki_i, ed, self.I_d, P.u_d_min, P.u_d_max)
-        if not wind_t:
-            self.I_x += h * ex
-        if not wind_q:
-            self.I_q += h * eq
-        if not wind_d:
-            self.I_d += h * ed
+        self.integrators_next = (self.I_x if wind_t else self.I_x + h * ex,
+                                 self.I_q if wind_q else self.I_q + h * eq,
+                                 self.I_d if wind_d else self.I_d + h * ed)
         # errors in the DRS-BLF's sign convention (measured minus reference)
         self.e = [-ex, -ev, -eq, i_d]
         self.saturated = [sat_t, sat_q, sat_d]
@@ -131,3 +142,4 @@ class PidController:
         self.e = list(e)
         self.saturated = list(sat)
         self.tau_ref, self.i_q_ref, self.u_q, self.u_d = outs
+        self.integrators_next = (self.I_x, self.I_q, self.I_d)

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from functools import partial
 from math import isfinite
+from operator import attrgetter
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
@@ -60,31 +61,31 @@ _MAX_PLANS = 64
 _NO_PLAN = object()
 
 
-def _attr_expr(obj: str, name: str, index=None) -> str:
-    """``obj.name`` (or ``obj.name[index]``) as source text, for the generated accessors;
-    ``name`` is a variable name of a table ("a" or a dotted "a.b"), checked here."""
-    if not all(part.isidentifier() for part in name.split(".")):
-        raise ValueError(f"not an attribute path: {name!r}")
+def _getter(name: str, index=None):
+    """``o -> o.name`` (or ``o.name[index]``), ``name`` an attribute path ("a" or "a.b")."""
+    get = attrgetter(name)
     if index is None:
-        return f"{obj}.{name}"
-    if not isinstance(index, int):
-        raise ValueError(f"not an index: {index!r}")
-    return f"{obj}.{name}[{index}]"
+        return get
+    return lambda o: get(o)[index]
 
 
-def _reader(exprs: list[str]):
-    """``o -> [values]``: one generated list display of attribute reads (the interpreter
-    specializes them; no call per value, no name lookups at run time)."""
-    return eval(f"lambda o: [{', '.join(exprs)}]", {})  # noqa: S307 - checked names
+def _reader(specs: list) -> callable:
+    """``o -> [values]`` for ``specs`` = [(attribute path, index or None), ...]."""
+    if all(index is None for _, index in specs) and len(specs) > 1:
+        get = attrgetter(*(name for name, _ in specs))  # one C call, a tuple
+        return lambda o: list(get(o))
+    getters = [_getter(name, index) for name, index in specs]
+    return lambda o: [g(o) for g in getters]
 
 
 def _writer(names: tuple[str, ...]):
-    """``(o, values) -> None``: one generated unpacking assignment ``o.a, o.b, = values``
-    (about 8 times faster here than ``o.__dict__.update(zip(...))``)."""
-    targets = "".join(_attr_expr("o", n) + ", " for n in names)
-    namespace: dict = {}
-    exec(f"def put(o, values):\n    {targets}= values\n", namespace)  # noqa: S102
-    return namespace["put"]
+    """``(o, values) -> None``: the input attributes ``names`` set from ``values``."""
+
+    def put(o, values):
+        for name, value in zip(names, values, strict=False):
+            setattr(o, name, value)
+
+    return put
 
 
 def to_json(value):
@@ -210,7 +211,7 @@ class CoreSlave(Fmi2Slave):
         names = self._attr_real_vr
         if not key or any(vr not in names for vr in key):
             return None
-        return partial(_reader([_attr_expr("o", names[vr]) for vr in key]), self)
+        return partial(_reader([(names[vr], None) for vr in key]), self)
 
     def set_real(self, vrs, values):
         last = self._last_set
@@ -462,12 +463,11 @@ class FeedthroughSlave(CoreSlave):
     Convention (docs/fmus/README.md, "Timing"): the outputs read at communication point
     t_k are the command the core computes from the inputs set at t_k and its state at t_k
     -- exactly what the direct loop (cosim/direct_loop.py) feeds the plant at t_k.  The
-    command is evaluated lazily: the first output read after an input write runs the
-    core's ``step`` on the current inputs (a *tentative* step, remembering the committed
-    state); a later input write undoes it and evaluates again.  ``doStep(t_k)`` commits
-    the tentative step for the inputs of t_k (evaluating it first if nothing was read),
-    which advances the adaptive estimates, integrators and event counters to t_k+1.  FMU
-    state always holds the committed snapshot.
+    core's ``command(inputs)`` computes the outputs and the state of t_k+1 they lead to
+    without committing anything; it runs lazily, on the first output read after an input
+    write (and again after the next write).  ``doStep(t_k)`` runs it if nothing was read,
+    then ``commit()``s, which advances the adaptive estimates, integrators and event
+    counters to t_k+1.  FMU state holds the committed state.
 
     Between samples the outputs are *held*, as a digital controller's are: after
     ``doStep(t_k)`` and before the next input write they still read the command of t_k.
@@ -476,20 +476,15 @@ class FeedthroughSlave(CoreSlave):
     samples of t_k: the drive's one-sample computation delay.  A ``doStep`` without an
     input write since the previous one computes the next command from the held inputs.
 
-    The committed state is remembered as a shallow copy of the core's ``__dict__`` and
-    restored by updating it back, so a core's ``step`` must rebind its attributes, never
-    mutate their values in place (``tests/test_fmus.py`` checks both controller cores).
-
     Subclasses set ``READERS`` ({output name: core attribute ``"a"`` or ``("a", i)`` for
     ``core.a[i]``}; the outputs in table order) and implement ``_command()`` (run
-    ``core.step`` on the input attributes).  Integer outputs are read as ``int``.
+    ``core.command`` on the input attributes).  Integer outputs are read as ``int``.
     """
 
     READERS: dict = {}
 
     def __init__(self, **kwargs):
-        self._pre = None  # committed core.__dict__ while a tentative step is applied
-        self._pre_ver = None  # input version of the tentative step
+        self._pending = False  # the core holds a command not yet committed
         self._out_ver = None  # input version the core's outputs belong to (None: stale)
         self._out_nan = False  # the last evaluation failed: Real outputs read NaN
         self._int_outputs = {v.name for v in self.TABLE
@@ -501,14 +496,15 @@ class FeedthroughSlave(CoreSlave):
     @staticmethod
     def _reader(spec, integer: bool):
         """``core -> value`` for one reader spec (``int`` for Integer outputs)."""
-        read = _reader([FeedthroughSlave._expr(spec)])
+        read = _getter(*FeedthroughSlave._spec(spec))
         if integer:
-            return lambda core: int(read(core)[0])
-        return lambda core: read(core)[0]
+            return lambda core: int(read(core))
+        return read
 
     @staticmethod
-    def _expr(spec) -> str:
-        return _attr_expr("o", spec) if isinstance(spec, str) else _attr_expr("o", *spec)
+    def _spec(spec) -> tuple:
+        """A READERS entry as (attribute path, index or None)."""
+        return (spec, None) if isinstance(spec, str) else tuple(spec)
 
     def _output_getters(self) -> dict:
         return {name: self._output_getter(name) for name in self.READERS}
@@ -536,7 +532,7 @@ class FeedthroughSlave(CoreSlave):
         wanted = [names.get(vr) for vr in key]
         if not key or any(n not in self.READERS or n in self._int_outputs for n in wanted):
             return super()._get_plan(key)
-        read = _reader([self._expr(self.READERS[n]) for n in wanted])
+        read = _reader([self._spec(self.READERS[n]) for n in wanted])
         generic = [self._output_getter(n) for n in wanted]
 
         def plan():
@@ -550,7 +546,7 @@ class FeedthroughSlave(CoreSlave):
         return plan
 
     def _core_changed(self) -> None:
-        self._pre = None
+        self._pending = False
         self._out_ver = None
         self._out_nan = False
 
@@ -558,59 +554,42 @@ class FeedthroughSlave(CoreSlave):
         raise NotImplementedError
 
     def _evaluate(self) -> None:
-        """Make the core's outputs the command for the current inputs (tentative step)."""
-        core = self._core
-        if core is None or self._out_ver == self._in_ver:
+        """Make the core's outputs the command for the current inputs (not committed)."""
+        if self._core is None or self._out_ver == self._in_ver:
             return
-        if self._pre is not None:  # undo the tentative step of older inputs
-            core.__dict__.update(self._pre)
-            self._pre = None
-        pre = core.__dict__.copy()
         try:
             self._command()
         except (ValueError, ArithmeticError):
             # non-finite input: the core refused it before changing anything; Real
             # outputs are NaN until the inputs are fixed, doStep reports the variable
-            core.__dict__.update(pre)
             self._out_nan = True
+            self._pending = False
         else:
-            self._pre = pre
-            self._pre_ver = self._in_ver
             self._out_nan = False
+            self._pending = True
         self._out_ver = self._in_ver
 
     def _step(self, t_end: float) -> None:
-        if self._pre is None:  # no tentative step since the last commit: evaluate one
+        if not self._pending:  # nothing computed since the last commit: compute it now
             self._out_ver = None
-        if self._out_ver != self._in_ver:
-            self._evaluate()
-        if self._pre is None or self._pre_ver != self._in_ver:
+        self._evaluate()
+        if not self._pending:
             raise RuntimeError("the command for the current inputs could not be evaluated")
-        # commit: the core now holds the state at t_end; its outputs (the command of this
-        # step) stay valid for the current inputs, i.e. are held until the next write
-        self._pre = None
-
-    def _core_snapshot(self):
-        core = self._core
-        if self._pre is None:
-            return to_json(core.get_snapshot())
-        tentative = core.__dict__.copy()
-        core.__dict__.update(self._pre)
-        try:
-            return to_json(core.get_snapshot())
-        finally:
-            core.__dict__.update(tentative)
+        # the core now holds the state at t_end; its outputs (the command of this step)
+        # stay valid for the current inputs, i.e. are held until the next write
+        self._core.commit()
+        self._pending = False
 
     def _core_restore(self, snap) -> None:
-        self._pre = None
         self._core.set_snapshot(from_json(snap))
+        self._pending = False
         self._out_ver = None
         self._out_nan = False
 
     def _get_fmu_state(self):
         state = super()._get_fmu_state()
         # outputs held from the last doStep (no input write since): restored as held
-        state["held"] = self._pre is None and self._out_ver == self._in_ver
+        state["held"] = not self._pending and self._out_ver == self._in_ver
         return state
 
     def _set_fmu_state(self, state):

@@ -85,8 +85,8 @@ READERS = {
     "tau_ref": "tau_ref",
     "i_q_ref": "i_q_ref",
     **{f"e_{j}": ("e", j - 1) for j in (1, 2, 3, 4)},
-    **{f"theta_hat_{j}": ("theta", j - 1) for j in (1, 2, 3, 4)},
-    "constraint_events": "constraint_events",
+    **{f"theta_hat_{j}": ("theta_next", j - 1) for j in (1, 2, 3, 4)},
+    "constraint_events": "constraint_events_next",
 }
 _E_DEPS = {1: DEPENDS["e_1"], 2: DEPENDS["tau_ref"], 3: DEPENDS["e_3"], 4: DEPENDS["e_4"]}
 
@@ -133,4 +133,4 @@ class DrsBlfController(FeedthroughSlave):
         return ControllerCore(params)
 
     def _command(self):
-        self._core.step(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
+        self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)

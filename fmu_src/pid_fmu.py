@@ -69,4 +69,4 @@ class PidController(FeedthroughSlave):
         return ControllerCore(params)
 
     def _command(self):
-        self._core.step(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
+        self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)

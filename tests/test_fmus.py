@@ -552,21 +552,31 @@ def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(unzipp
 
 
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_controller_cores_rebind_state_never_mutate_it(controller):
-    """The FMU undoes a tentative step by restoring a shallow copy of the core's
-    attributes, which is exact only if ``step`` rebinds them (never mutates a list in
-    place).  Checked over a closed loop with constraint events (DRS-BLF)."""
+def test_controller_command_commits_nothing_and_commit_applies_it(controller):
+    """``command`` is pure with respect to the committed state (the FMU evaluates it on
+    every input write and commits at doStep only); ``step`` = ``command`` + ``commit``,
+    bit for bit.  Checked over a closed loop with constraint events (DRS-BLF)."""
     import copy
 
-    if controller == "drs-blf":
-        core = DrsBlfController(DrsBlfParameters(rho_2=0.004))
-    else:
-        core = PidController(PidParameters())
+    def cores():
+        if controller == "drs-blf":
+            return DrsBlfController(DrsBlfParameters(rho_2=0.004))
+        return PidController(PidParameters())
+
+    core, twin = cores(), cores()
     for u in _controller_inputs(controller, 2000):
-        shallow = dict(vars(core))
-        deep = copy.deepcopy(shallow)
-        core.step(*u)
-        assert shallow == deep
+        before = copy.deepcopy(core.get_snapshot()[:6] if controller == "drs-blf"
+                               else (core.I_x, core.I_q, core.I_d))
+        core.command(*u)
+        core.command(*u)  # again: the same committed state, the same command
+        after = core.get_snapshot()[:6] if controller == "drs-blf" else (
+            core.I_x, core.I_q, core.I_d)
+        if controller == "drs-blf":  # e and phi are outputs; the state is theta, events
+            before, after = [before[i] for i in (0, 3, 4, 5)], [after[i] for i in (0, 3, 4, 5)]
+        assert after == before
+        core.commit()
+        assert twin.step(*u) == (core.u_q, core.u_d)
+        assert twin.get_snapshot() == core.get_snapshot()
     if controller == "drs-blf":
         assert core.constraint_events > 0
 
