@@ -383,7 +383,8 @@ def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_p
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.count("PASS") == 6
     strict = tmp_path / "strict.toml"
-    text = (REPO / "scenarios" / "short.toml").read_text()
+    text = (REPO / "scenarios" / "short.toml").read_text().replace(
+        '"../params/', f'"{REPO / "cosim" / "params"}/')  # the committed gains, from tmp
     strict.write_text(text.replace("max_abs_e1 = 0.010", "max_abs_e1 = 0.0001"))
     r = run_cli("check", str(strict), "--fmu-dir", str(fmu_dir))
     assert r.returncode == 1
