@@ -447,7 +447,9 @@ def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(controller, fmu_
     ours = _ours(scenario, controller, fmu_dir, ["plant.x_true", "plant.v_true"])
     for j, v in enumerate(PLANT):
         np.testing.assert_array_equal(got[:-1, j], ours[v][1:], err_msg=v)
-    np.testing.assert_array_equal(got[:-1, len(PLANT)], ours["controller.u_q"][1:])
+    # libcosim's row of t_k+1 shows the input of the step that ended there: the voltage
+    # the plant received over [t_k, t_k+1], our row k
+    np.testing.assert_array_equal(got[:, len(PLANT)], ours["controller.u_q"])
 
 
 @pytest.mark.slow
@@ -461,7 +463,7 @@ def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fm
     ours = _ours(scn, controller, fmu_dir)
     np.testing.assert_array_equal(got[:-1, 0], ours["plant.x"][1:])
     np.testing.assert_array_equal(got[:-1, 1], ours["plant.i_q"][1:])
-    np.testing.assert_array_equal(got[:-1, 2], ours["controller.u_q"][1:])
+    np.testing.assert_array_equal(got[:, 2], ours["controller.u_q"])  # see above
     crit = scn.criteria_for(controller)
     figs = _chatter(got[:, 2], got[:, 1])
     print(f"\n{controller} libcosim: {figs}")
