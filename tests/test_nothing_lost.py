@@ -397,7 +397,7 @@ def test_sigint_and_sigkill_of_tune(fmu_dir, tmp_path, workers):
     for how in ("INT", "KILL"):
         out = tmp_path / how
         proc = subprocess.Popen([sys.executable, "-m", "cosim.cli",
-                                 *_tune_args(scn, fmu_dir, out, workers, generations=500)],
+                                 *_tune_args(scn, fmu_dir, out, workers, generations=100_000)],
                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True)
         ck = out / "pid_checkpoint.json"
