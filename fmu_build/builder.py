@@ -131,7 +131,8 @@ def read_manifest(dest_dir) -> dict:
 
 def check_replaceable(target) -> None:
     """Refuse to replace ``target`` unless this build wrote it (its name and SHA-256 are in
-    the folder's manifest): a user's own FMU of the same name is never overwritten."""
+    the folder's manifest, or, in a folder without a record of it, it is an earlier build
+    of this project: ``_is_earlier_build``): a user's own FMU is never overwritten."""
     target = Path(target)
     if not target.exists():
         return
@@ -139,11 +140,33 @@ def check_replaceable(target) -> None:
         raise FmuBuildError(f"{target} is in the way of the build (a folder or a link); "
                             "move it away, or build into another folder")
     known = read_manifest(target.parent).get(target.name)
+    if known is None and _is_earlier_build(target):
+        return
     if known is None or known != _sha256(target):
         why = "changed since this project built it" if known else \
             f"not built by this project's build (not in {target.parent / MANIFEST})"
         raise FmuBuildError(f"{target} exists and was {why}: it is not replaced; move it "
                             "away, or build into another folder (--fmu-dir / --dest)")
+
+
+def _is_earlier_build(fmu: Path) -> bool:
+    """An FMU this project built before it kept a manifest: a pythonfmu archive whose
+    modelDescription names this project as author and the model its file name says.  A
+    user's own FMU (another author or tool, or no readable description) is not one."""
+    import zipfile
+
+    from fmu_src.base import CoreSlave
+
+    try:
+        with zipfile.ZipFile(fmu) as zf:
+            names = set(zf.namelist())
+            head = zf.read("modelDescription.xml")[:4096].decode("utf-8", "replace")
+    except (OSError, KeyError, zipfile.BadZipFile, RuntimeError):
+        return False
+    return ("resources/slavemodule.txt" in names
+            and f'author="{CoreSlave.author}"' in head
+            and f'modelName="{fmu.stem}"' in head
+            and 'generationTool="PythonFMU' in head)
 
 
 def _record_built(fmu: Path) -> None:

@@ -455,8 +455,21 @@ def test_rebuild_never_replaces_a_users_fmu(fmu_dir, tmp_path):
                                          r"project's build .* it is not replaced"):
         ensure_fmus(mine, force=True)
     assert (mine / "EmlaPlant.fmu").read_bytes() == b"my own plant"
-    assert build_fmu.main(["--dest", str(mine), "pid_fmu"]) == 2
+    # an FMU of ours from before the build kept a record is an earlier build: replaced
+    assert build_fmu.main(["--dest", str(mine), "pid_fmu"]) == 0
     assert (mine / "EmlaPlant.fmu").read_bytes() == b"my own plant"
+    # a user's FMU of the same name (another author) is not
+    theirs = mine / "QuinticTrajectory.fmu"
+    with zipfile.ZipFile(fmu_dir / "QuinticTrajectory.fmu") as src, \
+            zipfile.ZipFile(theirs, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                data = data.replace(b'author="emla-cosim"', b'author="their lab"')
+            dst.writestr(item, data)
+    before = theirs.read_bytes()
+    assert build_fmu.main(["--dest", str(mine), "quintic_trajectory_fmu"]) == 2
+    assert theirs.read_bytes() == before
 
 
 def test_rebuild_replaces_what_it_built(tmp_path):
