@@ -69,23 +69,35 @@ def _getter(name: str, index=None):
     return lambda o: get(o)[index]
 
 
+# --- speed: the hot path's generated accessors -------------------------------------------
+# A master reads and writes the same variable lists every step.  For those, a list display
+# of attribute reads (``[o.x, o.v, ...]``) and an unpacking assignment (``o.a, o.b, = v``)
+# are generated once per list: the interpreter specializes their attribute accesses.
+# Measured on the paper scenario through the FMUs (benchmarks/bench_cosim.py, alternating
+# runs): about 4 % of a co-simulation step against ``attrgetter``/``__dict__.update``.  The
+# names are checked to be attribute paths and the indices integers before any source text
+# is built.
+
+def _check_path(name: str, index=None) -> str:
+    if not all(part.isidentifier() for part in name.split(".")):
+        raise ValueError(f"not an attribute path: {name!r}")
+    if index is not None and not isinstance(index, int):
+        raise ValueError(f"not an index: {index!r}")
+    return f"o.{name}" if index is None else f"o.{name}[{index}]"
+
+
 def _reader(specs: list) -> callable:
     """``o -> [values]`` for ``specs`` = [(attribute path, index or None), ...]."""
-    if all(index is None for _, index in specs) and len(specs) > 1:
-        get = attrgetter(*(name for name, _ in specs))  # one C call, a tuple
-        return lambda o: list(get(o))
-    getters = [_getter(name, index) for name, index in specs]
-    return lambda o: [g(o) for g in getters]
+    exprs = [_check_path(name, index) for name, index in specs]
+    return eval(f"lambda o: [{', '.join(exprs)}]", {})  # noqa: S307 - checked names
 
 
 def _writer(names: tuple[str, ...]):
     """``(o, values) -> None``: the input attributes ``names`` set from ``values``."""
-
-    def put(o, values):
-        for name, value in zip(names, values, strict=False):
-            setattr(o, name, value)
-
-    return put
+    targets = "".join(_check_path(n) + ", " for n in names)
+    namespace: dict = {}
+    exec(f"def put(o, values):\n    {targets}= values\n", namespace)  # noqa: S102
+    return namespace["put"]
 
 
 def to_json(value):

@@ -25,8 +25,10 @@ from .parameters import EmlaParameters
 MIN_SUBSTEPS_RIGID = 2
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
+_TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
 # voltage commands are scaled down to this magnitude first (EmlaPlant.step) [V]
 U_COMMAND_MAX = 1.0e150
+NOISE_BLOCK = 128  # standard normals drawn ahead per noise stream (_NormalStream)
 # largest advance of the highest flux-harmonic phase per RK4 sub-step [rad]; at rated
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
 # shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
@@ -320,6 +322,75 @@ def _make_rigid_advance(P: EmlaParameters):
     return _compile(source, "advance")
 
 
+def _standard_normals(rng: random.Random, n: int) -> list:
+    """The next ``n`` values z of ``rng.gauss`` (mu 0, sigma 1), drawn as ``n`` calls of
+    ``rng.gauss`` would draw them, ``rng.gauss_next`` included: ``rng.gauss(0.0, s)`` is
+    then ``0.0 + z * s``, bit for bit (tests/test_plant_physics.py), in one call.
+
+    CPython's ``random.gauss`` (unchanged since Python 2) draws Box-Muller pairs and
+    keeps the second value for the next call.
+    """
+    out = []
+    z = rng.gauss_next
+    rng.gauss_next = None
+    if z is not None and n > 0:
+        out.append(z)
+        n -= 1
+    elif z is not None:
+        rng.gauss_next = z
+    draw = rng.random
+    append = out.append
+    cos, sin, sqrt, log = math.cos, math.sin, math.sqrt, math.log
+    for _ in range(n // 2):
+        x2pi = draw() * _TWOPI
+        g2rad = sqrt(-2.0 * log(1.0 - draw()))
+        append(cos(x2pi) * g2rad)
+        append(sin(x2pi) * g2rad)
+    if n % 2:
+        x2pi = draw() * _TWOPI
+        g2rad = sqrt(-2.0 * log(1.0 - draw()))
+        append(cos(x2pi) * g2rad)
+        rng.gauss_next = sin(x2pi) * g2rad
+    return out
+
+
+class _NormalStream:
+    """Standard normals of one seeded ``random.Random``, drawn ahead in blocks of
+    ``NOISE_BLOCK`` (``_standard_normals``) and handed out in order: the values are those
+    of one ``rng.gauss`` call each, in the same sequence, at a fraction of the cost.
+
+    ``reserve(k)``: where the next ``k`` values are; ``state()``/``restore()``: the
+    generator's state and the unread values.
+    """
+
+    __slots__ = ("rng", "values", "pos")
+
+    def __init__(self, seed: str):
+        self.rng = random.Random(seed)
+        self.values: list = []
+        self.pos = 0
+
+    def reserve(self, k: int) -> tuple[list, int]:
+        """(values, i): the next ``k`` values are values[i:i + k] (read, not copied)."""
+        i = self.pos
+        if i + k > len(self.values):  # a new block, starting with the unread values
+            values = self.values[i:]
+            values += _standard_normals(self.rng, max(k, NOISE_BLOCK) - len(values))
+            self.values = values
+            i = 0
+        self.pos = i + k
+        return self.values, i
+
+    def state(self) -> tuple:
+        return self.rng.getstate(), tuple(self.values[self.pos:])
+
+    def restore(self, state) -> None:
+        rng_state, unread = state
+        self.rng.setstate(rng_state)
+        self.values = [float(z) for z in unread]
+        self.pos = 0
+
+
 def _pm_flux(P: EmlaParameters, xm: float) -> float:
     """psi_pm (1 + h(theta_e)) at motor-implied rod position xm [Wb]."""
     return _make_flux_terms(P)(xm)[0]
@@ -409,8 +480,8 @@ class EmlaPlant:
         self.n = 0
         self.last_substeps = 0
         seed = P.seed
-        self._noise_u = random.Random(f"emla:{seed}:inverter")
-        self._noise_m = random.Random(f"emla:{seed}:sensors")
+        self._noise_u = _NormalStream(f"emla:{seed}:inverter")
+        self._noise_m = _NormalStream(f"emla:{seed}:sensors")
         self._sample()
 
     @property
@@ -437,9 +508,10 @@ class EmlaPlant:
             u_d *= k
         sig = self._u_sig
         if sig:
-            gauss = self._noise_u.gauss
-            u_q = u_q + gauss(0.0, sig)
-            u_d = u_d + gauss(0.0, sig)
+            # = u + rng.gauss(0.0, sig) for u_q then u_d, bit for bit (_NormalStream)
+            z, i = self._noise_u.reserve(2)
+            u_q = u_q + (0.0 + z[i] * sig)
+            u_d = u_d + (0.0 + z[i + 1] * sig)
         if self._compliant:
             self._step_compliant(u_q, u_d, F_L)
             return
@@ -520,13 +592,16 @@ class EmlaPlant:
         self.tau_m = self._k15p * (psi_t * iq + self._dL * id_ * iq + psi_hp * id_)
         xm = x
         if self._m_noise:
-            # one draw each for x (if on), v, i_q, i_d, in this order
-            gauss = self._noise_m.gauss
+            # = rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in this order
             if self._x_sig > 0.0:
-                xm = x + gauss(0.0, self._x_sig)
-            vm = vm + gauss(0.0, self._v_sig)
-            iq = iq + gauss(0.0, self._i_sig)
-            id_ = id_ + gauss(0.0, self._i_sig)
+                z, i = self._noise_m.reserve(4)
+                xm = x + (0.0 + z[i] * self._x_sig)
+                i += 1
+            else:
+                z, i = self._noise_m.reserve(3)
+            vm = vm + (0.0 + z[i] * self._v_sig)
+            iq = iq + (0.0 + z[i + 1] * self._i_sig)
+            id_ = id_ + (0.0 + z[i + 2] * self._i_sig)
         if self._quantize:
             q = self._xq
             k = floor(xm / q + 0.5)
@@ -539,8 +614,8 @@ class EmlaPlant:
     # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple:
         """Everything needed to continue identically: state, step counter, the noise
-        generators' states, the sensor outputs."""
-        return (tuple(self.y), self.n, self._noise_u.getstate(), self._noise_m.getstate(),
+        streams (generator state and the values drawn ahead), the sensor outputs."""
+        return (tuple(self.y), self.n, self._noise_u.state(), self._noise_m.state(),
                 (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
                  self.tau_m, self.omega_m))
 
@@ -548,8 +623,8 @@ class EmlaPlant:
         y, n, su, sm, outs = snap
         self.y = list(y)
         self.n = int(n)
-        self._noise_u.setstate(su)
-        self._noise_m.setstate(sm)
+        self._noise_u.restore(su)
+        self._noise_m.restore(sm)
         (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
          self.tau_m, self.omega_m) = outs
 

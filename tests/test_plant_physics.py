@@ -177,10 +177,31 @@ def test_energy_balance_over_loaded_run():
     assert plant.y[2] == pytest.approx(y[2], abs=1e-7)
 
 
+def test_standard_normals_are_the_draws_of_random_gauss_to_the_bit():
+    """The plant draws its noise in blocks with ``_standard_normals``; block by block it
+    must give exactly what one ``rng.gauss(0.0, sigma)`` call per value gives, including
+    the Box-Muller value ``random.gauss`` keeps for its next call."""
+    import random as _random
+
+    from plant_model.plant import _standard_normals
+
+    ours, ref = _random.Random("emla:7:sensors"), _random.Random("emla:7:sensors")
+    pick = _random.Random(3)
+    for _ in range(3000):
+        n = pick.randint(1, 5)
+        sigma = pick.choice([1.0, 0.3, 2e-5, 7.5])
+        got = [0.0 + z * sigma for z in _standard_normals(ours, n)]
+        want = [ref.gauss(0.0, sigma) for _ in range(n)]
+        assert got == want
+        assert ours.getstate() == ref.getstate()
+        assert ours.gauss_next == ref.gauss_next
+
+
 @pytest.mark.parametrize("x_noise", [0.0, 2e-6])
 def test_plant_noise_is_one_random_gauss_call_per_value(x_noise):
-    """The plant's noise is one ``rng.gauss(0.0, sigma)`` per value of each stream, in the
-    documented order (inverter: u_q, u_d; sensors: x if x_noise > 0, v, i_q, i_d)."""
+    """The plant draws its noise ahead in blocks (``_NormalStream``); what it applies is
+    still one ``rng.gauss(0.0, sigma)`` per value of each stream, in the documented order
+    (inverter: u_q, u_d; sensors: x if x_noise > 0, v, i_q, i_d), across block ends."""
     import random as _random
 
     P = EmlaParameters().with_(seed=11, quantize_x=False, x_noise=x_noise)
@@ -202,7 +223,7 @@ def test_plant_noise_is_one_random_gauss_call_per_value(x_noise):
     twin = EmlaPlant(P.with_(u_noise=0.0), x0=0.05)  # no inverter noise: add it by hand
     twin._noise_m = None  # its sensor stream is not compared
     twin._m_noise = False
-    for k in range(700):
+    for k in range(700):  # > NOISE_BLOCK values of both streams
         u_q, u_d = 40.0 * math.sin(0.01 * k), 3.0
         plant.step(u_q, u_d, 0.0)
         twin.step(u_q + inv.gauss(0.0, P.u_noise), u_d + inv.gauss(0.0, P.u_noise), 0.0)
@@ -210,9 +231,9 @@ def test_plant_noise_is_one_random_gauss_call_per_value(x_noise):
         expect_sensors()
 
 
-def test_plant_snapshot_between_noise_pairs_continues_identically():
-    """A snapshot holds each noise stream's generator state: restoring it (also after a
-    JSON round trip, as FMU state) continues bit for bit."""
+def test_plant_snapshot_mid_block_continues_identically():
+    """A snapshot holds each noise stream's generator state and the values drawn ahead:
+    restoring it (also after a JSON round trip, as FMU state) continues bit for bit."""
     import json
 
     from fmu_src.base import from_json, to_json
@@ -226,8 +247,8 @@ def test_plant_snapshot_between_noise_pairs_continues_identically():
             out.append((plant.x, plant.v, plant.i_q, plant.i_d, plant.tau_m, *plant.y))
         return out
 
-    run(44)  # 135 sensor draws: random.gauss holds the second value of a Box-Muller pair
-    assert plant._noise_m.gauss_next is not None
+    run(45)  # part of the first block of each stream is read
+    assert 0 < plant._noise_m.pos < len(plant._noise_m.values)
     snap = plant.get_snapshot()
     first = run(300)
     plant.set_snapshot(snap)
