@@ -34,7 +34,6 @@ rows recorded so far come with the exception (``SimulationAborted.result``), als
 
 from __future__ import annotations
 
-import array
 import atexit
 import ctypes
 import logging
@@ -56,11 +55,10 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from plant_model.load import LoadProfile
-
 from .archive import ArchiveError, safe_extract
 from .errors import CosimError, RunInterrupted, SimulationAborted
 from .recording import Recording
+from .schedules import on_grid
 from .system import SystemDescription, SystemError_
 
 log = logging.getLogger(__name__)
@@ -241,37 +239,6 @@ def memory_budget() -> int:
     if not (math.isfinite(gib) and gib > 0):
         raise SystemError_(f"{MEMORY_ENV}={text!r}: expected a positive number of GiB")
     return int(gib * 1024 ** 3)
-
-
-def _schedule_values(schedule, n_steps: int, h: float) -> array.array:
-    """``schedule(k h)`` for k = 0 .. n_steps - 1: the same floats, 8 bytes each.
-
-    A ``LoadProfile`` (piecewise linear) is evaluated with numpy, operation for operation
-    as ``LoadProfile.__call__`` does (held ends, F0 + (F1 - F0) (t - t0) / (t1 - t0) in
-    between), so the values are equal to the last bit (tests/test_master.py); any other
-    schedule is called at every t_k.
-    """
-    times = np.arange(n_steps, dtype=np.float64) * h
-    if not isinstance(schedule, LoadProfile):
-        values = array.array("d")
-        for t in times.tolist():
-            try:
-                values.append(float(schedule(t)))
-            except Exception as exc:
-                raise ValueError(f"schedule(t={t!r}) raised {exc!r}") from exc
-        return values
-    ts = np.array([p[0] for p in schedule.points], dtype=np.float64)
-    Fs = np.array([p[1] for p in schedule.points], dtype=np.float64)
-    if len(ts) == 1:
-        out = np.full(n_steps, Fs[0])
-    else:
-        k = np.clip(np.searchsorted(ts, times, side="right") - 1, 0, len(ts) - 2)
-        t0, t1, F0, F1 = ts[k], ts[k + 1], Fs[k], Fs[k + 1]
-        mid = F0 + (F1 - F0) * (times - t0) / (t1 - t0)
-        out = np.where(times <= ts[0], Fs[0], np.where(times >= ts[-1], Fs[-1], mid))
-    values = array.array("d")
-    values.frombytes(out.tobytes())
-    return values
 
 
 class FmuComponent:
@@ -660,11 +627,11 @@ class Master:
             col += len(p.out_names)
         c_inj = col
         # the injected values of every step, computed before the loop (the same floats as
-        # schedule(t_k) calls, see _schedule_values)
+        # schedule(t_k) calls, see cosim.schedules)
         inj = []
         for m, injection in enumerate(injections):
             try:
-                inj.append((c_inj + m, _schedule_values(injection.schedule, n_steps, h)))
+                inj.append((c_inj + m, on_grid(injection.schedule, n_steps, h)))
             except Exception as exc:
                 raise SystemError_(f"injection into {injection.component}."
                                    f"{injection.variable}: {exc}; no step was taken") from exc

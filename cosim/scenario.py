@@ -76,6 +76,13 @@ class StepLoad:
     def __call__(self, t: float) -> float:
         return self.value if t >= self.time else self.before
 
+    def on_grid(self, n_steps: int, h: float):
+        """The step on t_k = k h (cosim.schedules): the same floats as calls."""
+        import numpy as np
+
+        times = np.arange(n_steps, dtype=np.float64) * h
+        return np.where(times >= self.time, self.value, self.before)
+
     def points(self):
         # a table with a 1 us edge reproduces the step for any master that interpolates
         return [(0.0, self.before), (self.time - 1e-6, self.before), (self.time, self.value)]
@@ -85,6 +92,12 @@ class StepLoad:
 
 
 class TableLoad(LoadProfile):
+    def on_grid(self, n_steps: int, h: float):
+        """The table on t_k = k h (cosim.schedules): the same floats as calls."""
+        from .schedules import piecewise_linear_on_grid
+
+        return piecewise_linear_on_grid(self.points, n_steps, h)
+
     def text(self) -> str:
         return "table " + super().text()
 

@@ -155,19 +155,36 @@ def test_recording_files_round_trip(fmu_dir, tmp_path):
     "0.3:42",                                # one point: constant
 ])
 def test_precomputed_load_values_equal_schedule_calls_to_the_bit(schedule):
-    """The master evaluates a LoadProfile for all steps with numpy before the loop
-    (``_schedule_values``): the same floats as calling it at every t_k = k h."""
-    from cosim.master import _schedule_values
+    """The master evaluates every schedule on the whole grid before the loop
+    (``cosim.schedules.on_grid``); the scenario loads do it with numpy (their
+    ``on_grid``): the same floats as calling them at every t_k = k h."""
     from cosim.scenario import StepLoad, TableLoad
+    from cosim.schedules import on_grid
     from plant_model.load import LoadProfile
 
     n, h = 40000, 1e-3
-    for sched in (LoadProfile(schedule), TableLoad(LoadProfile(schedule).points)):
-        got = _schedule_values(sched, n, h)
+    table = TableLoad(LoadProfile(schedule).points)
+    assert hasattr(table, "on_grid")
+    for sched in (LoadProfile(schedule), table):  # plain: called per step; table: numpy
+        got = on_grid(sched, n, h)
         assert len(got) == n
         assert list(got) == [sched(k * h) for k in range(n)]
     for other in (StepLoad(12.3456, 2.5e4, -1.0), lambda t: math.sin(t) * 1e3):
-        assert list(_schedule_values(other, n, h)) == [other(k * h) for k in range(n)]
+        assert list(on_grid(other, n, h)) == [other(k * h) for k in range(n)]
+
+
+def test_a_schedules_own_grid_evaluation_is_checked():
+    from cosim.schedules import on_grid
+
+    class Short:
+        def __call__(self, t):
+            return 0.0
+
+        def on_grid(self, n, h):
+            return [0.0] * (n - 1)
+
+    with pytest.raises(ValueError, match=r"on_grid\(10, 0\.001\) gave 9 values, not 10"):
+        on_grid(Short(), 10, 1e-3)
 
 
 def test_failing_or_non_numeric_schedule_is_refused_before_any_step(fmu_dir):
