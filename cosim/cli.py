@@ -420,7 +420,8 @@ def _exit_if_fmus_loaded(rc: int) -> None:
     """
     import os
 
-    from .master import _close_live_masters, fmu_libraries_loaded, remove_extractions
+    from .fmi import remove_extractions
+    from .master import _close_live_masters, fmu_libraries_loaded
 
     if fmu_libraries_loaded():
         _close_live_masters()

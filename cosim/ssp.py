@@ -119,7 +119,7 @@ def _read_md(component):
         raise SspExportError(f"component {component.name!r}: FMU {path} not found (build the "
                              f"FMUs: python build_fmu.py --dest {path.parent})")
     from .archive import ArchiveError
-    from .master import extracted
+    from .fmi import extracted
 
     try:  # through the archive guard (names, links, sizes, CRCs, XML entities)
         folder = extracted(path)

@@ -211,7 +211,7 @@ def test_pythonfmu_fmus_are_called_holding_the_gil(fmu_dir, tmp_path):
     ctypes.PyDLL; any other FMU through ctypes.CDLL (the GIL released for the call)."""
     import ctypes
 
-    from cosim.master import FmuComponent
+    from cosim.fmi import FmuComponent
 
     fc = FmuComponent("plant", fmu_dir / "EmlaPlant.fmu")
     assert fc.embeds_python

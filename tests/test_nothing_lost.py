@@ -237,7 +237,7 @@ def _repack(src: Path, dst: Path, drop=(), add=()) -> Path:
 
 
 def test_fmu_without_binary_is_a_clear_error(fmu_dir, tmp_path):
-    from cosim.master import FmuComponent
+    from cosim.fmi import FmuComponent
 
     fmu = _repack(fmu_dir / "PidController.fmu", tmp_path / "PidController.fmu",
                   drop=("binaries/",))

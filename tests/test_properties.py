@@ -127,7 +127,7 @@ def test_plant_core_gives_finite_state_or_a_clear_error(u_q, u_d, F_L):
 
 @pytest.fixture(scope="module")
 def plant_fmu(fmu_dir):
-    from cosim.master import FmuComponent
+    from cosim.fmi import FmuComponent
 
     fc = FmuComponent("plant", fmu_dir / "EmlaPlant.fmu")
     fc.instantiate()

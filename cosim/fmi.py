@@ -1,0 +1,300 @@
+"""The raw FMU layer under the master: one FMU instance through fmpy's ctypes bindings.
+
+What the loop skeleton of ``cosim.master`` stands on: safe extraction (one per FMU file
+and process), the model description and variable table, the instance's lifetime,
+typed parameter setting, the raw FMI functions for the hot loop (``FmuComponent.bare``:
+argtypes-free, through ``ctypes.PyDLL`` for pythonfmu FMUs so the GIL stays taken), status
+checks that name the component, the call and the time, and the FMUs' log messages,
+routed to the instance that logged them.  It knows nothing of the closed loop.
+"""
+
+from __future__ import annotations
+
+import atexit
+import ctypes
+import logging
+import shutil
+import tempfile
+import weakref
+from pathlib import Path
+
+from fmpy import read_model_description
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from .archive import ArchiveError, safe_extract
+from .errors import CosimError
+from .system import SystemError_
+
+log = logging.getLogger(__name__)
+
+_STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+_libc = ctypes.CDLL(None)
+_calloc = _libc.calloc
+_calloc.restype = ctypes.c_void_p
+_calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+_free = _libc.free
+_free.argtypes = [ctypes.c_void_p]
+
+
+_LOADED: list = []  # FMU libraries are never unloaded (see FmuComponent.close)
+_BARE: dict = {}   # library path -> its FMI functions without argtypes (hot loop)
+
+
+_EXTRACTED: dict = {}
+_EXTRACT_ROOT: list = []
+
+
+def extracted(fmu: Path) -> Path:
+    """The folder this process extracted ``fmu`` to (checked by ``safe_extract``).
+
+    Every instance of one FMU file in this process shares one extraction, hence one
+    loaded copy of its shared library: pythonfmu FMUs embed into this interpreter, and
+    many loaded copies of pythonfmu's library (one per master, as a per-master
+    extraction gave) corrupted the heap at interpreter exit.  A changed file (new size
+    or modification time) is extracted anew.
+    """
+    fmu = Path(fmu)
+    if not fmu.exists():
+        raise ArchiveError(f"{fmu}: no such file")
+    st = fmu.stat()
+    key = (str(fmu.resolve()), st.st_size, st.st_mtime_ns)
+    folder = _EXTRACTED.get(key)
+    if folder is None or not folder.exists():
+        if not _EXTRACT_ROOT:
+            root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
+            _EXTRACT_ROOT.append(root)
+            atexit.register(remove_extractions)
+        folder = Path(tempfile.mkdtemp(prefix=fmu.stem + "_", dir=_EXTRACT_ROOT[0]))
+        try:
+            safe_extract(fmu, folder, required="modelDescription.xml")
+        except BaseException:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise
+        _EXTRACTED[key] = folder
+    return folder
+
+
+def remove_extractions() -> None:
+    """Delete this process's extracted FMUs (loaded libraries stay mapped; Linux allows)."""
+    while _EXTRACT_ROOT:
+        shutil.rmtree(_EXTRACT_ROOT.pop(), ignore_errors=True)
+    _EXTRACTED.clear()
+
+
+# --- FMU log messages, routed to the instance that logged them -----------------------
+#
+# fmpy's native logger proxy (it formats the variadic message, which ctypes cannot) keeps
+# ONE target function for the whole process: the last one registered.  So every instance
+# gets the same target, ``_route_log``, and its own ``componentEnvironment`` token; the
+# target looks the token up and appends the message to that FmuComponent's messages.
+# The routing happens only when an FMU logs (pythonfmu flushes its log at the end of a
+# call); the run loop does no extra work per step.
+_BY_TOKEN: dict = {}          # token -> weakref to FmuComponent
+_NEXT_TOKEN = [1]
+
+
+def _route_log(env, instance, status, category, message):
+    text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+    ref = _BY_TOKEN.get(env or 0)
+    comp = ref() if ref is not None else None
+    if comp is None:  # not one of ours (or already freed): keep it in the Python log
+        name = instance.decode("utf-8", "replace") if isinstance(instance, bytes) else instance
+        log.debug("FMU %s [%s]: %s", name, _STATUS.get(status, status), text)
+        return
+    comp.messages.append(f"[{_STATUS.get(status, status)}] {text}")
+    del comp.messages[:-50]
+
+
+_ROUTE_LOG = fmi2CallbackLoggerTYPE(_route_log)  # kept alive for the life of the process
+
+
+def _register_log_target() -> None:
+    """Make ``_route_log`` fmpy's proxy target (again: fmpy's own simulate_fmu, or another
+    library in this process, may have registered its logger since)."""
+    try:
+        from fmpy.logging import addLoggerProxy
+    except Exception:  # pragma: no cover - fmpy without its native proxy
+        return
+    cb = fmi2CallbackFunctions()
+    cb.logger = _ROUTE_LOG
+    addLoggerProxy(ctypes.byref(cb))
+
+
+class FmuCallError(CosimError):
+    """An FMI call returned an error status."""
+
+
+def _unit_of(var) -> str | None:
+    unit = getattr(var, "unit", None)
+    if unit is None and getattr(var, "declaredType", None) is not None:
+        unit = getattr(var.declaredType, "unit", None)
+    return unit
+
+
+class FmuComponent:
+    """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
+
+    def __init__(self, name: str, fmu_path: Path):
+        self.name = name
+        self.path = Path(fmu_path)
+        try:
+            self.unzipdir = extracted(self.path)
+        except ArchiveError as exc:
+            raise CosimError(f"component {name!r}: {exc}") from None
+        try:
+            self.md = read_model_description(str(self.unzipdir), validate=False)
+        except Exception as exc:  # fmpy raises plain Exception for bad XML
+            raise CosimError(f"component {name!r}: cannot read {self.path.name}'s "
+                             f"modelDescription.xml: {exc}") from None
+        if self.md.coSimulation is None:
+            raise CosimError(f"component {name!r}: {self.path.name} is not a co-simulation FMU")
+        import fmpy
+
+        binary = (Path("binaries") / fmpy.platform
+                  / (self.md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension))
+        if not (self.unzipdir / binary).is_file():
+            raise CosimError(f"component {name!r}: {self.path} has no binary for this platform "
+                             f"({binary.as_posix()} is missing): it cannot run here")
+        self.vars = {v.name: v for v in self.md.modelVariables}
+        self.messages: list[str] = []
+        self.fmu: FMU2Slave | None = None
+        self.handle = None
+        self.inputs = {n for n, v in self.vars.items() if v.causality == "input"}
+        self.outputs = {n for n, v in self.vars.items() if v.causality == "output"}
+        self.feedthrough = self._feedthrough()
+        # a pythonfmu FMU (its Python model runs in the host's interpreter)
+        self.embeds_python = (self.unzipdir / "resources" / "slavemodule.txt").is_file()
+
+    def _feedthrough(self) -> bool:
+        if not self.inputs:
+            return False
+        for unknown in self.md.outputs:
+            deps = unknown.dependencies
+            if deps is None:           # not declared: may depend on everything
+                return True
+            if any(d.causality == "input" for d in deps):
+                return True
+        return False
+
+    def var(self, name: str, *, causality: str | None = None):
+        v = self.vars.get(name)
+        if v is None:
+            raise SystemError_(f"component {self.name!r} ({self.path.name}) has no variable "
+                               f"{name!r}")
+        if causality is not None and v.causality != causality:
+            raise SystemError_(f"{self.name}.{name} is a {v.causality}, not an {causality}")
+        return v
+
+    # --- lifetime ---------------------------------------------------------
+    def instantiate(self) -> None:
+        cs = self.md.coSimulation
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=cs.modelIdentifier, instanceName=self.name)
+        token = _NEXT_TOKEN[0]
+        _NEXT_TOKEN[0] += 1
+        _BY_TOKEN[token] = weakref.ref(self)
+        self._log_token = token
+        self._cb = fmi2CallbackFunctions()
+        self._cb.logger = _ROUTE_LOG
+        self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(_calloc)
+        self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(_free)
+        self._cb.componentEnvironment = token
+        try:
+            from fmpy.logging import addLoggerProxy
+            addLoggerProxy(ctypes.byref(self._cb))
+        except Exception:  # pragma: no cover - fmpy without its native proxy
+            pass
+        self.call("fmi2Instantiate", lambda: self.fmu.instantiate(callbacks=self._cb,
+                                                                  loggingOn=True))
+        self.handle = self.fmu.component
+        self.raw = self.fmu._functions
+        _LOADED.append(self.fmu.dll)
+        # The same functions without ctypes argtypes, for the hot loop: called with
+        # ctypes objects built once (handle, sizes, buffers), they skip the per-call
+        # argument conversion, about 0.7 us of the 1.5-2.5 us of an FMI call here.
+        # A pythonfmu FMU runs its model in this interpreter and takes the GIL first
+        # thing in every call: its functions are called holding the GIL (ctypes.PyDLL)
+        # instead of releasing it for the call only to have it taken straight back.
+        path = self.fmu.dll._name
+        bare = _BARE.get(path)
+        if bare is None:
+            lib = (ctypes.PyDLL if self.embeds_python else ctypes.CDLL)(path)
+            _LOADED.append(lib)
+            bare = _BARE[path] = {name: getattr(lib, name) for name in
+                                  ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger",
+                                   "fmi2DoStep")}
+        self.bare = bare
+        self.c_handle = ctypes.c_void_p(self.handle)
+
+    def call(self, what: str, fn, t: float | None = None):
+        try:
+            return fn()
+        except Exception as exc:
+            when = "" if t is None else f" at t={t:.6f} s"
+            tail = "; FMU log: " + " | ".join(self.messages[-5:]) if self.messages else ""
+            raise FmuCallError(f"component {self.name!r}: {what} failed{when} ({exc}){tail}") \
+                from None
+
+    def set_parameters(self, params: dict) -> None:
+        for name, value in params.items():
+            v = self.vars.get(name)
+            if v is None:
+                raise SystemError_(f"component {self.name!r}: unknown parameter name {name!r}")
+            if v.causality not in ("parameter", "input") and v.variability != "tunable":
+                raise SystemError_(f"component {self.name!r}: {name!r} is a {v.causality}, "
+                                   "not a parameter")
+            vr = [v.valueReference]
+            if v.type == "Real":
+                self.call(f"fmi2SetReal({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setReal(vr, [float(value)]))
+            elif v.type in ("Integer", "Enumeration"):
+                self.call(f"fmi2SetInteger({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setInteger(vr, [int(value)]))
+            elif v.type == "Boolean":
+                self.call(f"fmi2SetBoolean({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setBoolean(vr, [bool(value)]))
+            elif v.type == "String":
+                self.call(f"fmi2SetString({name}={value!r})",
+                          lambda vr=vr, value=value: self.fmu.setString(vr, [str(value)]))
+            else:
+                raise SystemError_(f"component {self.name!r}: {name!r} has unsupported type "
+                                   f"{v.type}")
+
+    def initialize(self, params: dict, start: float, stop: float) -> None:
+        self.call("fmi2SetupExperiment",
+                  lambda: self.fmu.setupExperiment(startTime=start, stopTime=stop))
+        self.set_parameters(params)
+        self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+
+    def close(self) -> None:
+        """fmi2Terminate + fmi2FreeInstance; the shared library stays loaded.
+
+        fmpy's ``freeInstance()`` also unloads the library (dlclose).  A pythonfmu FMU's
+        library embeds into this process's interpreter, and objects made through it live
+        on until the interpreter finalizes: unloading it corrupted the heap at exit
+        (seen as "corrupted double-linked list" after several runs).  So the library is
+        kept for the life of the process (``_LOADED``), as a native host would.
+        """
+        if self.fmu is not None and self.handle is not None:
+            raw = self.raw
+            try:
+                raw["fmi2Terminate"](self.handle)
+            except Exception:
+                pass
+            try:
+                raw["fmi2FreeInstance"](self.handle)
+            except Exception:
+                pass
+        self.handle = None
+        self.fmu = None
+        token = getattr(self, "_log_token", None)
+        if token is not None:
+            _BY_TOKEN.pop(token, None)
+            self._log_token = None
