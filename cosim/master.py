@@ -42,6 +42,7 @@ import time as _time
 import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -146,6 +147,71 @@ class _Plan:
     int_out_names: list = field(default_factory=list)
     links: list = field(default_factory=list)       # (input index, source plan index, out index)
     injections: list = field(default_factory=list)  # (input index, schedule)
+
+
+class _Read(NamedTuple):
+    """fmi2GetReal of a component's outputs into its slice of the value row."""
+
+    plan: _Plan
+    get_real: object
+    handle: object
+    vr: object
+    out_ptr: object
+    n: object
+
+
+class _Set(NamedTuple):
+    """Gather a component's inputs from the row, fmi2SetReal, read back if feedthrough."""
+
+    plan: _Plan
+    set_real: object
+    handle: object
+    vr: object
+    buf: object
+    n: object
+    links: tuple          # (input index, row column)
+    read_back: _Read | None
+
+
+class _Do(NamedTuple):
+    plan: _Plan
+    do_step: object
+    handle: object
+
+
+class _IntRead(NamedTuple):
+    plan: _Plan
+    get_integer: object
+    handle: object
+    vr: object
+    n: object
+    buf: object
+    cols: tuple           # (buffer index, row column)
+
+
+@dataclass
+class _LoopPlan:
+    """Everything the hot loop needs, built once per run (``Master._loop_plan``)."""
+
+    vals: object                 # the value row (ctypes double array)
+    width: int
+    row_bytes: int
+    injected: tuple              # (row column, values of every step)
+    reads: tuple                 # _Read of every component with outputs
+    first_setters: tuple         # _Set, with feedthrough read-backs (step 0, Gauss-Seidel)
+    setters: tuple               # _Set of steps k >= 1
+    doers: tuple                 # _Do
+    post_reads: tuple            # _Read after doStep
+    int_reads: tuple             # _IntRead
+    jacobi: bool
+
+
+@dataclass
+class _Progress:
+    """Where the loop is (for the abort message and the rows kept)."""
+
+    k: int = 0
+    t: float = 0.0
 
 
 class Master:
@@ -308,6 +374,47 @@ class Master:
         (a file stem), the recording is saved there (``formats``: CSV and/or NPZ) also when
         the run aborts.
         """
+        n_steps, overrides = self._check_run(duration, parameters, output)
+        self._initialize(n_steps, overrides)
+        loop = self._loop_plan(n_steps)
+        rows = bytearray()
+        state = _Progress()
+        _SIGINT_SEEN[0] = False
+        previous_sigint = _install_sigint()
+        t_wall = _time.perf_counter()
+        try:
+            self._steps(loop, n_steps, rows, state, progress, progress_every)
+        except (Exception, KeyboardInterrupt) as exc:
+            _restore_sigint(previous_sigint)
+            wall = _time.perf_counter() - t_wall
+            n_rows = len(rows) // loop.row_bytes
+            t = state.t
+            interrupted = isinstance(exc, KeyboardInterrupt) or _SIGINT_SEEN[0]
+            if interrupted:
+                why = f"interrupted at t={t:.3f} s; {n_rows} rows kept"
+            elif isinstance(exc, FmuCallError):
+                why = str(exc)
+            else:  # a Python error out of the loop (a progress callback, an FMU call)
+                why = f"run stopped at t={t:.6f} s by {type(exc).__name__}: {exc}"
+            rec = self._recording(_rows_array(rows, n_rows, loop.width), n_steps, state.k,
+                                  wall, aborted=why)
+            if output is not None:
+                rec.save(Path(output), formats)
+            if interrupted:
+                raise RunInterrupted(why, rec) from None
+            raise SimulationAborted(why, rec) from (
+                None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc)
+        _restore_sigint(previous_sigint)
+        wall = _time.perf_counter() - t_wall
+        rec = self._recording(_rows_array(rows, len(rows) // loop.row_bytes, loop.width),
+                              n_steps, n_steps, wall)
+        if output is not None:
+            rec.save(Path(output), formats)
+        return rec
+
+    # --- the parts of a run ---------------------------------------------------------
+    def _check_run(self, duration, parameters, output) -> tuple[int, dict]:
+        """Everything checked before an FMU is touched: (n_steps, parameter overrides)."""
         if not (isinstance(duration, (int, float)) and math.isfinite(duration)
                 and duration > 0):
             raise ValueError(f"duration={duration!r} must be a positive finite number")
@@ -327,6 +434,10 @@ class Master:
                 if pname not in comp.vars:
                     raise SystemError_(f"component {cname!r}: unknown parameter name "
                                        f"{pname!r}")
+        return n_steps, overrides
+
+    def _initialize(self, n_steps: int, overrides: dict) -> None:
+        """Instantiate (or fmi2Reset) every component, set its parameters, initialize."""
         _register_log_target()
         for p in self.plans:
             p.comp.messages.clear()
@@ -335,21 +446,26 @@ class Master:
             else:
                 p.comp.call("fmi2Reset", p.comp.fmu.reset)
         for p, c in zip(self.plans, self.system.components, strict=True):
-            p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0, n_steps * h)
+            p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0,
+                              n_steps * self.h)
+
+    def _loop_plan(self, n_steps: int) -> _LoopPlan:
+        """What the hot loop needs, built once: the value row, the injected values of
+        every step, and per component its raw FMI calls with their ctypes arguments.
+
+        One value row holds everything recorded: [t, every Real output read, every
+        injected value, every Integer output].  Each component's fmi2GetReal writes
+        straight into its slice and the setters gather inputs from it; a record row is one
+        append of the whole row to a bytearray.  The FMI functions are the argtypes-free
+        ``bare`` ones, so every argument is a ctypes object of the C type (handle, size_t,
+        double), built here.
+        """
+        h = self.h
         plans = self.plans
-        # One value row for everything recorded: [t, every Real output read, every
-        # injected value, every Integer output].  Each component's fmi2GetReal writes
-        # straight into its slice and the setters gather inputs from it; a record row is
-        # one append of the whole buffer to a bytearray.
-        n_out_total = sum(len(p.out_names) for p in plans)
         injections = self.system.injections
-        n_inj = len(injections)
-        n_int = len(self.int_channels)
-        width = 1 + n_out_total + n_inj + n_int
+        n_out_total = sum(len(p.out_names) for p in plans)
+        width = 1 + n_out_total + len(injections) + len(self.int_channels)
         vals = (ctypes.c_double * width)()
-        rows = bytearray()
-        append_row = rows.extend
-        row_bytes = ctypes.sizeof(vals)
         ptr = ctypes.cast(vals, ctypes.c_void_p).value
         dsize = ctypes.sizeof(ctypes.c_double)
         start = {}
@@ -358,8 +474,7 @@ class Master:
             start[i] = col
             col += len(p.out_names)
         c_inj = col
-        # the injected values of every step, computed before the loop (the same floats as
-        # schedule(t_k) calls, see cosim.schedules)
+        # the injected values of every step, computed before the loop (cosim.schedules)
         inj = []
         for m, injection in enumerate(injections):
             try:
@@ -367,59 +482,67 @@ class Master:
             except Exception as exc:
                 raise SystemError_(f"injection into {injection.component}."
                                    f"{injection.variable}: {exc}; no step was taken") from exc
-        inj = tuple(inj)
-        # Everything the hot loop needs, as tuples of ctypes objects built once; the FMI
-        # functions are the argtypes-free ``bare`` ones, so every
-        # argument must be a ctypes object of the C type (handle, size_t, double).
-        c_t = ctypes.c_double(0.0)   # the communication point, one object for every doStep
-        c_h = ctypes.c_double(h)
-        reads = []       # fmi2GetReal of a component's outputs into its slice of vals
-        setters = []     # gather inputs, fmi2SetReal, read back if direct feedthrough
-        doers = []
+        reads, setters, doers = [], [], []
         for i, p in enumerate(plans):
             fc = p.comp
             bare = fc.bare
             out_ptr = ctypes.cast(ptr + start[i] * dsize, ctypes.POINTER(ctypes.c_double))
-            read = (p, bare["fmi2GetReal"], fc.c_handle, p.out_vr, out_ptr,
-                    ctypes.c_size_t(len(p.out_names)))
+            read = _Read(p, bare["fmi2GetReal"], fc.c_handle, p.out_vr, out_ptr,
+                         ctypes.c_size_t(len(p.out_names)))
             if p.out_names:
                 reads.append(read)
             if p.in_names:
                 links = [(j, start[si] + so) for j, si, so in p.links]
                 for j, sched in p.injections:  # injected inputs read the value set this step
-                    m = next(m for m, inj in enumerate(injections)
-                             if inj.schedule is sched and inj.component == fc.name)
+                    m = next(m for m, inj_ in enumerate(injections)
+                             if inj_.schedule is sched and inj_.component == fc.name)
                     links.append((j, c_inj + m))
-                setters.append((p, bare["fmi2SetReal"], fc.c_handle, p.in_vr, p.in_buf,
-                                ctypes.c_size_t(len(p.in_names)), tuple(links),
-                                read if p.out_names and fc.feedthrough else None))
-            doers.append((p, bare["fmi2DoStep"], fc.c_handle))
+                setters.append(_Set(p, bare["fmi2SetReal"], fc.c_handle, p.in_vr, p.in_buf,
+                                    ctypes.c_size_t(len(p.in_names)), tuple(links),
+                                    read if p.out_names and fc.feedthrough else None))
+            doers.append(_Do(p, bare["fmi2DoStep"], fc.c_handle))
         int_reads = []
-        col = c_inj + n_inj
+        col = c_inj + len(injections)
         for p in plans:
             if p.int_out_names:
                 n = len(p.int_out_names)
                 cols = tuple(enumerate(range(col, col + n)))  # (buffer index, row column)
-                int_reads.append((p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle, p.int_vr,
-                                  ctypes.c_size_t(n), p.int_buf, cols))
+                int_reads.append(_IntRead(p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle,
+                                          p.int_vr, ctypes.c_size_t(n), p.int_buf, cols))
                 col += n
         jacobi = self.system.algorithm == "jacobi"
-        # k >= 1: Jacobi sets every input from the values read after the previous step
-        later_setters = tuple(st[:-1] + (None,) for st in setters) if jacobi else setters
-        post_reads = tuple(reads) if jacobi else tuple(
-            r for r in reads if not r[0].comp.feedthrough)
-        active = setters  # step 0: initial values propagated in component order
-        k = 0
-        t = 0.0
-        _SIGINT_SEEN[0] = False
-        previous_sigint = _install_sigint()
-        t_wall = _time.perf_counter()
+        return _LoopPlan(
+            vals=vals, width=width, row_bytes=ctypes.sizeof(vals), injected=tuple(inj),
+            reads=tuple(reads), first_setters=tuple(setters),
+            # k >= 1: Jacobi sets every input from the values read after the previous step
+            setters=tuple(st._replace(read_back=None) for st in setters) if jacobi
+            else tuple(setters),
+            doers=tuple(doers),
+            post_reads=tuple(reads) if jacobi else tuple(
+                r for r in reads if not r.plan.comp.feedthrough),
+            int_reads=tuple(int_reads), jacobi=jacobi)
+
+    def _steps(self, loop: _LoopPlan, n_steps: int, rows: bytearray, state: _Progress,
+               progress, progress_every: int) -> None:
+        """The hot loop (module docstring): every value it touches is a local."""
+        h = self.h
+        vals = loop.vals
+        append_row = rows.extend
+        inj = loop.injected
+        doers, post_reads, int_reads = loop.doers, loop.post_reads, loop.int_reads
+        jacobi = loop.jacobi
+        later_setters = loop.setters
+        active = loop.first_setters  # step 0: initial values propagated in component order
+        c_t = ctypes.c_double(0.0)   # the communication point, one object for every doStep
+        c_h = ctypes.c_double(h)
+        check = self._check
+        for p, get_real, hdl, out_vr, out_ptr, n_out in loop.reads:  # after initialization
+            st = get_real(hdl, out_vr, n_out, out_ptr)
+            if st > 1:
+                check(st, p, "fmi2GetReal", 0.0)
+        every = self.record_every
+        k, t = 0, 0.0
         try:
-            for p, get_real, hdl, out_vr, out_ptr, n_out in reads:  # after initialization
-                st = get_real(hdl, out_vr, n_out, out_ptr)
-                if st > 1:
-                    self._check(st, p, "fmi2GetReal", 0.0)
-            every = self.record_every
             for k in range(n_steps):
                 t = k * h
                 for col, values in inj:
@@ -429,12 +552,12 @@ class Master:
                         ib[j] = vals[src]
                     st = set_real(hdl, in_vr, n_in, ib)
                     if st > 1:
-                        self._check(st, p, "fmi2SetReal", t)
+                        check(st, p, "fmi2SetReal", t)
                     if read_back is not None:  # direct feedthrough: outputs for these inputs
                         _p, get_real, _h, out_vr, out_ptr, n_out = read_back
                         st = get_real(hdl, out_vr, n_out, out_ptr)
                         if st > 1:
-                            self._check(st, p, "fmi2GetReal", t)
+                            check(st, p, "fmi2GetReal", t)
                 if k % every == 0:
                     vals[0] = t
                     if k == 0 or not jacobi:  # Jacobi: read with the outputs, after doStep
@@ -444,42 +567,18 @@ class Master:
                 for p, do_step, hdl in doers:
                     st = do_step(hdl, c_t, c_h, 1)
                     if st > 1:
-                        self._check(st, p, f"fmi2DoStep(t={t:.6f}, h={h})", t)
+                        check(st, p, f"fmi2DoStep(t={t:.6f}, h={h})", t)
                 for p, get_real, hdl, out_vr, out_ptr, n_out in post_reads:
                     st = get_real(hdl, out_vr, n_out, out_ptr)
                     if st > 1:
-                        self._check(st, p, "fmi2GetReal", t + h)
+                        check(st, p, "fmi2GetReal", t + h)
                 if jacobi and int_reads and (k + 1) % every == 0:
                     self._read_integers(int_reads, vals, t + h)
                 active = later_setters
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
-        except (Exception, KeyboardInterrupt) as exc:
-            _restore_sigint(previous_sigint)
-            wall = _time.perf_counter() - t_wall
-            n_rows = len(rows) // row_bytes
-            interrupted = isinstance(exc, KeyboardInterrupt) or _SIGINT_SEEN[0]
-            if interrupted:
-                why = f"interrupted at t={t:.3f} s; {n_rows} rows kept"
-            elif isinstance(exc, FmuCallError):
-                why = str(exc)
-            else:  # a Python error out of the loop (a progress callback, an FMU call)
-                why = f"run stopped at t={t:.6f} s by {type(exc).__name__}: {exc}"
-            rec = self._recording(_rows_array(rows, n_rows, width), n_steps, k, wall,
-                                  aborted=why)
-            if output is not None:
-                rec.save(Path(output), formats)
-            if interrupted:
-                raise RunInterrupted(why, rec) from None
-            raise SimulationAborted(why, rec) from (
-                None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc)
-        _restore_sigint(previous_sigint)
-        wall = _time.perf_counter() - t_wall
-        rec = self._recording(_rows_array(rows, len(rows) // row_bytes, width), n_steps,
-                              n_steps, wall)
-        if output is not None:
-            rec.save(Path(output), formats)
-        return rec
+        finally:  # where the loop was, for an abort message and the rows kept
+            state.k, state.t = k, t
 
     def _recording(self, data, n_steps, done, wall, aborted=None) -> Recording:
         names = self.channels + self.inj_channels + self.int_channels
