@@ -12,11 +12,20 @@ docs/fmi-build.md:
   still be terminated and freed.  pythonfmu 0.7.0 ignores the return value of
   ``exit_initialization_mode`` and turns any exception into an unrecoverable
   ``fmi2Fatal``, so the doStep is where the non-OK status surfaces.
-* ``do_step`` enforces the fixed 1 ms step without gaps (``check_communication_point``),
-  rejects NaN/inf inputs (both with ``fmi2Discard`` and a log message naming variable,
-  value and time) and never lets an exception reach pythonfmu.
-* Time inside the FMU is ``start_time + n * FIXED_STEP`` from an integer step counter,
-  never the host's accumulated ``currentCommunicationPoint`` (results are then
+* Communication step: the first ``doStep`` fixes the step H of the run (any positive
+  finite value; a non-positive or non-finite one gets ``fmi2Error``); every later step
+  must have the same H and start where the previous one ended (``fmi2Discard`` with a
+  message otherwise: a constant step, ``canHandleVariableCommunicationStepSize="false"``).
+  ``internal_step`` (vartable) splits H into ``m`` internal steps of ``h``: ``h = 1 ms``
+  where H is a whole number of milliseconds, ``h = H / ceil(H / 1 ms)`` otherwise.
+  Sub-stepping FMUs (``SUBSTEPS = True``: plant, trajectory, load) take ``m`` internal
+  steps per ``doStep``; the controllers (``SUBSTEPS = False``) run their discrete law at
+  ``h = H``.  At H = 1 ms this is one internal step of 1 ms, as before.  The core is
+  rebuilt for ``h`` at the first ``doStep`` if ``h`` is not 1 ms (nothing has been stepped
+  yet).  ``do_step`` also rejects NaN/inf inputs (``fmi2Discard`` and a log message naming
+  variable, value and time) and never lets an exception reach pythonfmu.
+* Time inside the FMU is ``start_time + n * h`` from an integer count ``n`` of internal
+  steps, never the host's accumulated ``currentCommunicationPoint`` (results are then
   bit-identical across hosts).
 * FMU state (fmi2Get/SetFMUstate, serialisation) = inputs, parameters, attribute-backed
   outputs, the step bookkeeping and the core's snapshot, all converted to JSON-encodable
@@ -45,6 +54,7 @@ from fmu_src.vartable import (
     Var,
     check_communication_point,
     fmi_log,
+    internal_step,
     nonfinite,
     register_table,
 )
@@ -140,7 +150,8 @@ class CoreSlave(Fmi2Slave):
 
     Hooks (all optional except ``_build`` and ``_step``):
       _build()            -> core object from the parameter attributes (raise ValueError)
-      _step(t_end)        advance the core over [t_k, t_k + FIXED_STEP] with the inputs
+      _step(t_end)        advance the core over one internal step [t_end - h, t_end]
+      _step_warning(h)    a message to log (Warning) when the core runs at step h, or None
       _publish()          copy the core's outputs into the output attributes
       _core_snapshot()    JSON-encodable state of the core (default: core.get_snapshot())
       _core_restore(s)    inverse (default: core.set_snapshot(from_json(s)))
@@ -148,6 +159,9 @@ class CoreSlave(Fmi2Slave):
     """
 
     TABLE: tuple[Var, ...] = ()
+    #: True: a communication step H is covered by internal steps of ``internal_step(H)``;
+    #: False: the core runs one step of H per doStep (its sample time is H)
+    SUBSTEPS = True
     author = "emla-cosim"
     version = "0.1.0"
 
@@ -159,7 +173,11 @@ class CoreSlave(Fmi2Slave):
         self._phase = _PHASE_INSTANTIATED
         self._start_time = 0.0
         self._t_next = None  # host time at which the next step must start
-        self._n = 0  # steps done since the start time
+        self._n = 0  # internal steps done since the start time
+        self._h = FIXED_STEP  # internal step the core is built for [s]
+        self._H = None  # communication step of this run (set by the first doStep) [s]
+        self._m = 1  # internal steps per doStep
+        self._k = 0  # doSteps done since the start time
         self._in_ver = 0  # bumped on every input write (direct-feedthrough caches)
         self._provisional_key = None  # parameters of the core built in initialization mode
         self._param_names = tuple(v.name for v in self.TABLE if v.causality == "parameter")
@@ -285,7 +303,7 @@ class CoreSlave(Fmi2Slave):
     # --- helpers ------------------------------------------------------------
     def _time(self, n: int | None = None) -> float:
         """Internal time after ``n`` steps (default: the current step count)."""
-        return self._start_time + (self._n if n is None else n) * FIXED_STEP
+        return self._start_time + (self._n if n is None else n) * self._h
 
     def _params(self) -> dict:
         return {name: getattr(self, name) for name in self._param_names}
@@ -355,6 +373,10 @@ class CoreSlave(Fmi2Slave):
     def exit_initialization_mode(self):
         self._phase = _PHASE_STEPPING
         self._n = 0
+        self._k = 0
+        self._H = None
+        self._m = 1
+        self._h = FIXED_STEP
         self._core = None  # a provisional core of initialization mode is discarded
         self._core_changed()
         self._provisional_key = None
@@ -374,7 +396,7 @@ class CoreSlave(Fmi2Slave):
             else:
                 self._core = core
                 self._core_changed()
-                self._built_from = self._params()
+                self._built_from = (self._params(), self._h)
                 try:
                     self._publish()
                 except Exception as exc:  # noqa: BLE001
@@ -395,13 +417,16 @@ class CoreSlave(Fmi2Slave):
                 why = self._init_error or (
                     "the model is not initialized (no fmi2ExitInitializationMode)")
                 return self._fail(f"{why}; doStep at t={current_time!r} refused")
-            n = self._n + 1
-            # fast path: exactly the expected point (a host counting t_k = t0 + k h, or one
-            # accumulating t += h); otherwise the tolerant check, which names the problem
-            if step_size != FIXED_STEP or (current_time != self._t_next and current_time
-                                           != self._start_time + self._n * FIXED_STEP):
+            if self._H is None or step_size != self._H:
+                problem = self._check_step_size(current_time, step_size)
+                if problem:
+                    return problem[0]
+            # fast path: exactly the expected point (a host counting t_k = t0 + k H, or one
+            # accumulating t += H); otherwise the tolerant check, which names the problem
+            if current_time != self._t_next and current_time != (self._start_time
+                                                                 + self._k * self._H):
                 problem = check_communication_point(current_time, step_size, self._t_next,
-                                                    FIXED_STEP)
+                                                    self._H)
                 if problem:
                     return self._fail(problem)
             if self._check_inputs:  # an input write since the last scan may be non-finite
@@ -410,8 +435,14 @@ class CoreSlave(Fmi2Slave):
                     what = ", ".join(f"{n}={v!r}" for n, v in bad)
                     return self._fail(f"non-finite input {what} at t={current_time!r}")
                 self._check_inputs = False
-            self._step(self._start_time + n * FIXED_STEP)
+            n = self._n
+            t0 = self._start_time
+            h = self._h
+            for _ in range(self._m):
+                n += 1
+                self._step(t0 + n * h)
             self._n = n
+            self._k += 1
             self._t_next = current_time + step_size
             if self._publishes:
                 self._publish()
@@ -422,6 +453,57 @@ class CoreSlave(Fmi2Slave):
             return self._fail(
                 f"internal error {exc!r} in doStep at t={current_time!r}", Fmi2Status.error
             )
+
+    def _check_step_size(self, current_time, step_size):
+        """None if ``step_size`` may be taken now; otherwise ``(False,)`` after logging why.
+
+        The first doStep fixes the run's step (and rebuilds the core for its internal step
+        if that is not the 1 ms it was built for); later ones must repeat it."""
+        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
+                and step_size > 0):
+            return (self._fail(f"communicationStepSize={step_size!r} at t={current_time!r} "
+                               "must be a positive finite number", Fmi2Status.error),)
+        if self._H is not None:
+            if abs(step_size - self._H) <= 1e-6 * self._H:
+                return None
+            return (self._fail(
+                f"communicationStepSize={step_size!r} at t={current_time!r} differs from "
+                f"the step of this run, {self._H!r} s (set by the first doStep): this FMU "
+                "needs a constant communication step "
+                "(canHandleVariableCommunicationStepSize=false)"),)
+        m, h = internal_step(step_size)
+        if not self.SUBSTEPS:  # one step of H (exactly 1 ms for a 1 ms step)
+            m, h = 1, (h if m == 1 and h == FIXED_STEP else float(step_size))
+        if h != self._h:
+            try:
+                core = self._rebuild(h)
+            except ValueError as exc:
+                return (self._fail(f"communicationStepSize={step_size!r}: {exc}",
+                                   Fmi2Status.error),)
+            self._core = core
+            self._core_changed()
+            self._h = h
+            self._built_from = (self._params(), h)
+            self._publish()
+        self._H = float(step_size)
+        self._m = m
+        warning = self._step_warning(h)
+        if warning:
+            fmi_log(self, f"{self.instance_name}: {warning}", Fmi2Status.warning)
+        return None
+
+    def _rebuild(self, h: float):
+        """The core built from the parameters for internal step ``h`` (at the first
+        doStep: the step counter is still 0)."""
+        saved = self._h
+        self._h = h
+        try:
+            return self._build()
+        finally:
+            self._h = saved
+
+    def _step_warning(self, h: float) -> str | None:
+        return None
 
     def terminate(self):
         pass
@@ -435,6 +517,10 @@ class CoreSlave(Fmi2Slave):
                 "start_time": self._start_time,
                 "t_next": self._t_next,
                 "n": self._n,
+                "k": self._k,
+                "h": self._h,
+                "H": self._H,
+                "m": self._m,
                 "init_error": self._init_error,
             },
             "core": (
@@ -452,6 +538,10 @@ class CoreSlave(Fmi2Slave):
         self._start_time = fmu["start_time"]
         self._t_next = fmu["t_next"]
         self._n = fmu["n"]
+        self._k = fmu.get("k", self._n)
+        self._h = fmu.get("h", FIXED_STEP)
+        self._H = fmu.get("H", FIXED_STEP if self._n else None)
+        self._m = fmu.get("m", 1)
         self._init_error = fmu["init_error"]
         self._in_ver += 1
         self._check_inputs = True
@@ -460,7 +550,7 @@ class CoreSlave(Fmi2Slave):
             self._core = None
             self._core_changed()
             return
-        params = self._params()
+        params = (self._params(), self._h)
         if self._core is None or params != self._built_from:
             try:
                 self._core = self._build()

@@ -3,7 +3,8 @@
 
 Parameters are generated from the fields of ``DrsBlfParameters`` (same names, the
 dataclass defaults as start values, units, bounds and descriptions from their
-declarations); its ``step_size`` is the FMU's fixed 1 ms step.
+declarations); its ``step_size`` (sample time) is the
+communication step of the run (gains tuned for 1 ms; another step is logged as a Warning).
 
 Timing: direct feedthrough (see ``fmu_src.base.FeedthroughSlave``).  The outputs read
 at t_k are the command for the inputs set at t_k; ``doStep(t_k, h)`` then advances the
@@ -73,18 +74,28 @@ TABLE = (
 
 
 class DrsBlfController(FeedthroughSlave):
-    """DRS-BLF position/velocity/current controller of the EMLA, 1 ms sample time."""
+    """DRS-BLF position/velocity/current controller of the EMLA; sample time = the
+    communication step."""
 
     TABLE = TABLE
     READERS = READERS
+    SUBSTEPS = False  # the discrete law runs at the communication step
     description = (
         "Dual robust subsystem-based barrier-Lyapunov-function (DRS-BLF) controller of "
-        "the EMLA: references + measurements -> dq voltage commands (fixed step 1 ms)"
+        "the EMLA: references + measurements -> dq voltage commands "
+        "(sample time = the communication step; gains tuned for 1 ms)"
     )
 
     def _build(self):
-        params = DrsBlfParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=FIXED_STEP)
+        params = DrsBlfParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=self._h)
         return ControllerCore(params)
+
+    def _step_warning(self, h):
+        if h == FIXED_STEP:
+            return None
+        return (f"sample time = communicationStepSize = {h!r} s, not the {FIXED_STEP!r} s "
+                "the default gains were tuned for: the control law runs at this step, "
+                "check the gains")
 
     def _command(self):
         self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)

@@ -24,7 +24,7 @@ from dataclasses import fields  # noqa: E402
 from math import isfinite  # noqa: E402
 
 from fmu_src.base import CoreSlave, StepError  # noqa: E402
-from fmu_src.vartable import FIXED_STEP, Var, parameter_vars  # noqa: E402
+from fmu_src.vartable import Var, parameter_vars  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 from plant_model import EmlaPlant as PlantCore  # noqa: E402
 
@@ -100,7 +100,7 @@ TABLE = (
         start=0,
         min=0,
         max=1000,
-        description="RK4 sub-steps per 1 ms step; 0 = adaptive from the flux-ripple "
+        description="RK4 sub-steps per internal step (1 ms); 0 = adaptive from the flux-ripple "
         "phase advance and the dead-time zone (2..32 rigid, 24..32 compliant)",
     ),
     *(v for v in parameter_vars(EmlaParameters) if v.name in LIMITS),
@@ -108,19 +108,21 @@ TABLE = (
 
 
 class EmlaPlant(CoreSlave):
-    """PMSM-driven electromechanical linear actuator (plant_model.EmlaPlant), 1 ms steps."""
+    """PMSM-driven electromechanical linear actuator (plant_model.EmlaPlant); internal steps
+    of 1 ms (``vartable.internal_step`` for a step that is no whole number of ms)."""
 
     TABLE = TABLE
     description = (
         "PMSM-driven electromechanical linear actuator: dq electrics, gearbox + ball screw, "
-        "friction, inverter and sensor non-idealities (fixed step 1 ms)"
+        "friction, inverter and sensor non-idealities (internal step 1 ms, any constant "
+        "communication step)"
     )
 
     def _build(self):
         params = EmlaParameters(**{name: getattr(self, name) for name in PLANT_PARAMETERS})
         substeps = None if self.substeps == 0 else self.substeps
         return PlantCore(
-            params, step_size=FIXED_STEP, substeps=substeps, x0=self.x0, F_L0=self.F_L0
+            params, step_size=self._h, substeps=substeps, x0=self.x0, F_L0=self.F_L0
         )
 
     def _step(self, t_end):

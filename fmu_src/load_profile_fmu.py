@@ -49,7 +49,8 @@ class LoadProfile(CoreSlave):
 
     TABLE = TABLE
     description = (
-        "Piecewise-linear external load force F_L(t) on the actuator rod (fixed step 1 ms)"
+        "Piecewise-linear external load force F_L(t) on the actuator rod (any constant "
+        "communication step)"
     )
 
     def _build(self):

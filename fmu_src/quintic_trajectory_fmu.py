@@ -7,7 +7,8 @@ metres); the default is the paper's forward / hold / back profile (330 s).
 
 Timing: no inputs.  The outputs are the reference at the FMU's current time: at
 t = start time after initialization, and at t_k + h after ``doStep(t_k, h)`` (time from
-the step counter, ``start + n * 0.001``).
+the internal step counter, ``start + n * h``, ``h = 1 ms`` for a step that is a whole
+number of ms, see ``vartable.internal_step``).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ class QuinticTrajectory(CoreSlave):
     TABLE = TABLE
     description = (
         "Jerk-bounded piecewise-quintic reference trajectory through waypoints "
-        "(x_ref, v_ref, a_ref; fixed step 1 ms)"
+        "(x_ref, v_ref, a_ref; any constant communication step)"
     )
 
     def _build(self):

@@ -29,14 +29,28 @@ __all__ = [
     "check_table",
     "effective_initial",
     "fmi_log",
+    "internal_step",
     "nonfinite",
     "parameter_vars",
     "register_table",
     "validate_table",
 ]
 
-#: Communication step size of every project FMU [s].
+#: Internal (and default communication) step of the project FMUs [s]: the step the
+#: plant's sub-step rules and the controllers' gains were made for.
 FIXED_STEP = 0.001
+
+
+def internal_step(step_size: float, base: float = FIXED_STEP) -> tuple[int, float]:
+    """``(m, h)``: a communication step ``step_size`` covered by ``m`` internal steps of
+    ``h``.  A whole number of ``base`` steps (to 1e-6 of a step) gives ``h = base``
+    exactly; any other step ``m = ceil(step_size / base)`` equal steps ``h <= base``."""
+    ratio = step_size / base
+    m = round(ratio)
+    if m >= 1 and abs(ratio - m) <= 1e-6:
+        return m, base
+    m = max(1, math.ceil(ratio))
+    return m, step_size / m
 
 CAUSALITIES = ("input", "output", "parameter", "local")
 VARIABILITIES = ("continuous", "discrete", "fixed", "tunable", "constant")

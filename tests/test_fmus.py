@@ -821,9 +821,14 @@ def test_bad_parameters_at_initialization(fmu_instance, model, params, needle):
 def test_bad_step_size_and_gaps_are_discarded(fmu_instance):
     for model in MODELS:
         inst = fmu_instance(model, name="s").init()
-        msg = expect_discard(inst, 0.0, 0.002)
-        assert "communicationStepSize=0.002 at t=0.0" in msg
+        for bad in (0.0, -0.001, math.nan, math.inf):
+            # pythonfmu 0.7 returns Discard for any refused doStep; the log says Error
+            msg = expect_discard(inst, 0.0, bad)
+            assert inst.messages[-1][0] == fmi2Error
+            assert f"communicationStepSize={bad!r} at t=0.0 must be a positive" in msg
         inst.step(0.0)
+        msg = expect_discard(inst, 0.001, 0.002)  # the first doStep fixed the step
+        assert "communicationStepSize=0.002 at t=0.001 differs" in msg and "0.001 s" in msg
         inst.step(0.001)
         msg = expect_discard(inst, 0.004)
         assert "currentCommunicationPoint=0.004" in msg and "t=0.002" in msg
