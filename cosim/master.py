@@ -476,14 +476,9 @@ class Master:
         for c in sys_.components:
             self.components.append(FmuComponent(c.name, c.fmu))
         by_name = {c.name: c for c in self.components}
-        for fc in self.components:
-            de = fc.md.defaultExperiment
-            step = getattr(de, "stepSize", None) if de is not None else None
-            fixed = not getattr(fc.md.coSimulation, "canHandleVariableCommunicationStepSize",
-                                True)
-            if fixed and step is not None and abs(float(step) - self.h) > 1e-12:
-                raise SystemError_(f"component {fc.name!r} runs at a fixed step of {step} s, "
-                                   f"the system at {self.h} s")
+        # every step is the constant self.h: what an FMU without
+        # canHandleVariableCommunicationStepSize needs; its DefaultExperiment stepSize is
+        # a default, not a requirement (FMI 2.0), so another constant step is the FMU's call
         for c in sys_.components:
             fc = by_name[c.name]
             for pname in c.parameters:

@@ -232,14 +232,7 @@ def _build(scenario, controller: str, system: SystemDescription):
         raise SspExportError(f"FMU(s) {', '.join(missing)} not found in {folder} (build them: "
                              f"python build_fmu.py --dest {folder})")
     mds = {c.name: _read_md(c) for c in system.components}
-    h = float(system.step_size)
-    for c in system.components:
-        md = mds[c.name]
-        step = getattr(md.defaultExperiment, "stepSize", None) if md.defaultExperiment else None
-        fixed = not getattr(md.coSimulation, "canHandleVariableCommunicationStepSize", True)
-        if fixed and step is not None and abs(float(step) - h) > 1e-12:
-            raise SspExportError(f"component {c.name!r} runs at a fixed step of {step} s, "
-                                 f"the scenario at {h} s")
+    h = float(system.step_size)  # any constant step: the FMUs cover it (docs/fmus/README.md)
     units = {}
     for c in system.components:
         for u in getattr(mds[c.name], "unitDefinitions", None) or []:

@@ -265,9 +265,6 @@ def test_unknown_parameter_and_missing_fmu(fmu_dir, scenario, tmp_path):
     with pytest.raises(SspExportError, match=r"p=1\.5: expected an integer"):
         export_ssp(dataclasses.replace(scenario, plant={"p": 1.5}), "pid", fmu_dir,
                    tmp_path / "x.ssp")
-    with pytest.raises(SspExportError, match=r"fixed step of 0\.001 s, the scenario at 0\.002"):
-        export_ssp(dataclasses.replace(scenario, step_size=0.002), "pid", fmu_dir,
-                   tmp_path / "x.ssp")
     with pytest.raises(SspExportError, match=r"EmlaPlant\.fmu not found .*build_fmu\.py"):
         export_ssp(scenario, "pid", tmp_path / "empty", tmp_path / "x.ssp")
     assert not (tmp_path / "x.ssp").exists()
@@ -404,7 +401,7 @@ _LIBCOSIM = textwrap.dedent("""
     from libcosimpy.CosimObserver import CosimObserver
     log_output_level(CosimLogLevel.ERROR)
     ssp, n, names = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
-    ex = CosimExecution.from_ssp_file(ssp, step_size=1_000_000)  # 1 ms in ns
+    ex = CosimExecution.from_ssp_file(ssp, step_size=int(sys.argv[4]))  # step in ns
     idx = {s.name.decode(): s.index for s in ex.slave_infos()}
     refs = []
     for name in names:
@@ -421,14 +418,15 @@ _LIBCOSIM = textwrap.dedent("""
 """)
 
 
-def _libcosim(path, n, names):
+def _libcosim(path, n, names, step_ns=1_000_000):
     script = REPO / "tools" / "native_host" / "run_libcosim.py"
     inst = subprocess.run(
         [sys.executable, "-c", f"import runpy; runpy.run_path({str(script)!r})['install']()"],
         capture_output=True, text=True)
     if inst.returncode != 0:
         _skip_or_fail(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
-    r = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(names)],
+    r = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(names),
+                        str(step_ns)],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     return np.array(json.loads(r.stdout))  # rows t_1 .. t_N (libcosim initialises in step 1)
@@ -469,3 +467,32 @@ def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fm
     print(f"\n{controller} libcosim: {figs}")
     for key, value in figs.items():
         assert value <= crit[key], (key, value)
+
+
+@pytest.mark.slow
+def test_scenario_at_other_steps_end_to_end(fmu_dir, tmp_path):
+    """scenarios/short.toml with step_size 2 ms and 0.5 ms (PID; the DRS-BLF's gains are
+    tuned for 1 ms and lose accuracy at 2 ms, docs/fmus/README.md): our master runs it and
+    tracks as at 1 ms; the exported archive carries the step and libcosim runs it to the
+    last bit like our master."""
+    scn = _short()
+    errors = {}
+    for h in (0.001, 0.002, 0.0005):
+        run = dataclasses.replace(scn, step_size=h)
+        ours = _ours(run, "pid", fmu_dir, ["plant.x_true", "trajectory.x_ref"])
+        assert len(ours) == round(scn.duration / h)
+        errors[h] = float(np.max(np.abs(ours["plant.x_true"] - ours["trajectory.x_ref"])
+                                 [round(2.0 / h):]))
+        if h == 0.002:
+            path = export_ssp(run, "pid", fmu_dir, tmp_path / "h2.ssp")
+            with zipfile.ZipFile(path) as z:
+                ssd = z.read("SystemStructure.ssd").decode()
+            assert 'baseStepSize="0.002"' in ssd
+            n = round(scn.duration / h)
+            got = _libcosim(path, n, PLANT, step_ns=2_000_000)
+            for j, v in enumerate(PLANT):
+                np.testing.assert_array_equal(got[:-1, j], _ours(run, "pid", fmu_dir, PLANT)
+                                              [v][1:], err_msg=v)
+    print(f"\nmax |x_true - x_ref| after 2 s: {errors}")
+    for h in (0.002, 0.0005):
+        assert errors[h] < 1.5 * errors[0.001] < 1e-3
