@@ -35,6 +35,7 @@ class CrossCheckCase:
     inputs: tuple[str, ...]
     source: str  # closed-loop controller ("drs-blf", "pid") or "none"
     note: str
+    step_size: float = FIXED_STEP  # communication step of the reference (StepSize)
 
 
 CROSS_CHECK_CASES: tuple[CrossCheckCase, ...] = (
@@ -69,23 +70,51 @@ CROSS_CHECK_CASES: tuple[CrossCheckCase, ...] = (
     ),
     CrossCheckCase(
         "QuinticTrajectory",
-        4.5,
-        6.5,
+        0.0,
+        8.0,
         (),
         "none",
         "No inputs (the input file holds only the time column); default waypoints (the "
-        "paper's profile) around the start of the first forward move at 5 s.",
+        "paper's profile): the hold at 0.05 m and the start of the first forward move at "
+        "5 s.",
     ),
     CrossCheckCase(
         "LoadProfile",
-        164.5,
-        166.5,
+        0.0,
+        166.4,
         (),
         "none",
         "No inputs (the input file holds only the time column); default profile (the "
-        "paper's load) around the 0 -> 25 kN ramp from 165 s to 166 s.",
+        "paper's load): no load, then the 0 -> 25 kN ramp from 165 s to 166 s.  "
+        "Communication step 0.256 s (256 internal 1 ms steps each; the profile is exact at "
+        "any time) so that the reference stays small (the rules' limit is 1 MB).",
+        step_size=0.256,
     ),
 )
+
+
+def fmpy_runner_interval(case: CrossCheckCase) -> float:
+    """The communication step fmpy's cross-check runner uses for *case*: ``simulate_fmu``
+    without an output interval takes the DefaultExperiment's stepSize (1 ms) and doubles
+    it until the run has at most 1000 steps."""
+    interval = FIXED_STEP
+    while (case.stop_time - case.start_time) / interval > 1000:
+        interval *= 2
+    return interval
+
+
+def check_case(case: CrossCheckCase) -> None:
+    """The rules' start time (0, the DefaultExperiment's, which importers use) and stop
+    times every importer reaches: a whole number of the reference's step and of the step
+    fmpy's runner picks (fmpy takes no partial last step of a fixed-step FMU)."""
+    if case.start_time != 0.0:
+        raise FmuBuildError(f"{case.model}: StartTime {case.start_time!r} must be 0.0")
+    for what, step in (("StepSize", case.step_size),
+                       ("fmpy's runner interval", fmpy_runner_interval(case))):
+        n = round(case.stop_time / step)
+        if abs(n * step - case.stop_time) > 1e-9 * case.stop_time:
+            raise FmuBuildError(f"{case.model}: StopTime {case.stop_time!r} is not a whole "
+                                f"number of {what} {step!r}")
 
 
 def cross_check_model_dir(out_dir, model: str) -> Path:
@@ -121,10 +150,11 @@ def _fmt(value) -> str:
 
 
 def write_csv_exact(path: Path, columns: Sequence[str], rows: Iterable[Sequence]) -> None:
-    """Cross-check CSV: header ``time,<names>``, comma-separated, values as repr (exact)."""
+    """Cross-check CSV (the rules' appendix B): header ``"time","<name>",...`` (names in
+    double quotes), comma-separated, unquoted numbers as repr (exact)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="\n") as fh:
-        fh.write(",".join(columns) + "\n")
+        fh.write(",".join(f'"{c}"' for c in columns) + "\n")
         for row in rows:
             fh.write(",".join(_fmt(v) for v in row) + "\n")
 
@@ -146,7 +176,8 @@ def _input_array(path: Path):
 
 def simulate_reference(fmu: Path, case: CrossCheckCase, in_csv: Path):
     """fmpy ``simulate_fmu`` of *fmu* as the cross-check rules prescribe: default start
-    values, inputs from *in_csv*, every output, output interval = the 1 ms step."""
+    values, inputs from *in_csv*, every output, output interval (= communication step)
+    the case's ``step_size``."""
     from fmpy import read_model_description, simulate_fmu
 
     md = read_model_description(str(fmu))
@@ -156,11 +187,11 @@ def simulate_reference(fmu: Path, case: CrossCheckCase, in_csv: Path):
         str(fmu),
         start_time=case.start_time,
         stop_time=case.stop_time,
-        output_interval=FIXED_STEP,
+        output_interval=case.step_size,
         input=signals if names else None,
         output=outputs,
     )
-    expected = round((case.stop_time - case.start_time) / FIXED_STEP) + 1
+    expected = round((case.stop_time - case.start_time) / case.step_size) + 1
     if len(result) != expected:
         raise FmuBuildError(
             f"{fmu.name}: fmpy returned {len(result)} rows instead of {expected} "
@@ -182,12 +213,13 @@ def write_cross_check(fmu_dir, out_dir=CROSS_CHECK_DIR, copy_fmus: bool = True) 
     records: dict[str, dict] = {}
     dirs = []
     for case in CROSS_CHECK_CASES:
+        check_case(case)
         fmu = fmu_dir / f"{case.model}.fmu"
         if not fmu.is_file():
             raise FmuBuildError(f"{fmu} not found: build the FMUs first")
         mdir = cross_check_model_dir(out_dir, case.model)
         mdir.mkdir(parents=True, exist_ok=True)
-        n_steps = round((case.stop_time - case.start_time) / FIXED_STEP)
+        n_steps = round((case.stop_time - case.start_time) / case.step_size)
         in_csv = mdir / f"{case.model}_in.csv"
         if case.source == "none":
             write_csv_exact(in_csv, ["time"], [(case.start_time,), (case.stop_time,)])
@@ -199,7 +231,7 @@ def write_cross_check(fmu_dir, out_dir=CROSS_CHECK_DIR, copy_fmus: bool = True) 
             write_csv_exact(in_csv, columns, zip(*(rec[c] for c in columns), strict=True))
         (mdir / f"{case.model}_ref.opt").write_text(
             f"StartTime,{case.start_time!r}\nStopTime,{case.stop_time!r}\n"
-            f"StepSize,{FIXED_STEP!r}\nRelTol,0.0001\n"
+            f"StepSize,{case.step_size!r}\nRelTol,0.0001\n"
         )
         result, outputs = simulate_reference(fmu, case, in_csv)
         write_csv_exact(
@@ -220,18 +252,21 @@ def _cross_check_readme(case: CrossCheckCase, outputs: Sequence[str]) -> str:
     return f"""# {case.model} ({tool} {tool_version})
 
 FMI 2.0 co-simulation FMU built with pythonfmu; documented in `docs/fmus/{case.model}.md`
-of the emla-cosim repository.  Fixed communication step 0.001 s (other steps are refused
-with fmi2Discard).  The FMU needs a CPython 3.11 with a shared libpython
-(`needsExecutionTool="true"`); see `docs/fmus/README.md` for native hosts.
+of the emla-cosim repository.  Any constant communication step works (internally 1 ms
+steps; `canHandleVariableCommunicationStepSize="false"`: the step must not change during
+a run).  The FMU needs a CPython with a shared libpython (`needsExecutionTool="true"`);
+see `docs/fmus/README.md` for its requirements and for native hosts.
 
-- `{case.model}_ref.opt`: StartTime {case.start_time!r}, StopTime {case.stop_time!r},
-  StepSize {FIXED_STEP!r}.
+- `{case.model}_ref.opt`: StartTime {case.start_time!r} (the DefaultExperiment's start),
+  StopTime {case.stop_time!r}, StepSize {case.step_size!r} (the communication step of the
+  reference), RelTol 0.0001.
 - `{case.model}_in.csv`: inputs ({inputs}), one row per communication point, held over
   the step that starts there.  {case.note}
 - `{case.model}_ref.csv`: every output ({", ".join(outputs)}) at every communication
   point, from fmpy's `simulate_fmu` with default start values and output interval
-  0.001 s, written with full double precision.
+  {case.step_size!r} s, written with full double precision.
 
 Regenerate with `python build_fmu.py --cross-check`; `tests/test_fmus.py` checks that
-the regenerated files equal these.
+the regenerated files equal these.  Results of importing tools: `results/` of this tree
+(`python tools/cross_check_results.py`).
 """

@@ -251,8 +251,8 @@ def _workdir(tmp_path, fmus):
 
 def test_documented_fmpy_commands_run_every_fmu_on_its_input_csv(fmus, tmp_path):
     """The commands of docs/fmus/README.md, as written, in a copy of the repo layout:
-    every FMU alone in `fmpy simulate --output-interval 0.001` on its shipped input CSV;
-    the result equals the cross-check reference."""
+    every FMU alone in `fmpy simulate --output-interval <StepSize>` on its shipped input
+    CSV; the result equals the cross-check reference."""
     work = _workdir(tmp_path, fmus)
     cmds = documented_commands()
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
@@ -260,11 +260,12 @@ def test_documented_fmpy_commands_run_every_fmu_on_its_input_csv(fmus, tmp_path)
     for cmd in cmds:
         argv = shlex.split(cmd)
         assert argv[:4] == ["python", "-m", "fmpy", "simulate"], cmd
-        assert "--output-interval" in argv and argv[argv.index("--output-interval") + 1] == "0.001"
+        model = Path(argv[4]).stem
+        assert "--output-interval" in argv
+        assert float(argv[argv.index("--output-interval") + 1]) == case(model).step_size
         argv[0] = sys.executable
         r = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, cmd + "\n" + r.stdout + r.stderr
-        model = Path(argv[4]).stem
         out = work / argv[argv.index("--output-file") + 1]
         in_csv = argv[argv.index("--input-file") + 1]
         assert in_csv == str(model_dir("cross-check", model) / f"{model}_in.csv")
@@ -323,11 +324,12 @@ def test_cross_check_artifacts_regenerate_identically(fmus, tmp_path):
         assert h_new == h_old
         np.testing.assert_allclose(r_new, r_old, rtol=1e-12, atol=1e-12, err_msg=model)
         opts = dict(ln.split(",") for ln in (old / f"{model}_ref.opt").read_text().split())
-        assert float(opts["StepSize"]) == 0.001
+        assert float(opts["StepSize"]) == case(model).step_size
+        assert float(opts["StartTime"]) == 0.0  # the rules' (and DefaultExperiment's) start
         assert set(opts) == {"StartTime", "StopTime", "StepSize", "RelTol"}
         assert (
             h_old[0] == "time"
-            and len(r_old) == round((float(opts["StopTime"]) - float(opts["StartTime"])) / H) + 1
+            and len(r_old) == round(float(opts["StopTime"]) / float(opts["StepSize"])) + 1
         )
 
 
@@ -557,9 +559,8 @@ def test_fmu_closed_loop_equals_direct_loop(fmu_instance, controller, algorithm)
 @pytest.mark.parametrize("model", MODELS)
 def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path, native_tool):
     """Each FMU in the ecos CLI (C++ process, libpython preloaded) on its shipped input
-    CSV gives the cross-check reference (fmpy) within ecos' 6-decimal output.  ecos 0.7.2
-    always steps from t=0 (its --startTime reaches fmi2SetupExperiment but not doStep),
-    so the input-less models run from 0 and are compared on their reference window."""
+    CSV gives the cross-check reference (fmpy) within ecos' 6-decimal output, at the
+    reference's communication step (every entry starts at t = 0, as ecos 0.7.2 does)."""
     run_native = native_tool("run_native")
     try:
         run_native.install()
@@ -569,15 +570,9 @@ def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path, native_t
         )
     c = case(model)
     in_csv = model_dir(XC, model) / f"{model}_in.csv"
-    if c.start_time != 0.0:
-        assert not c.inputs
-        in_csv = tmp_path / "in.csv"
-        in_csv.write_text(f"time\n0.0\n{c.stop_time!r}\n")
     out = tmp_path / "ecos.csv"
-    run_native.run(fmus / f"{model}.fmu", in_csv, out, stop_time=c.stop_time)
+    run_native.run(fmus / f"{model}.fmu", in_csv, out, stop_time=c.stop_time, step=c.step_size)
     nat = np.genfromtxt(out, delimiter=",", names=True)
-    k0 = round(c.start_time / H)
-    nat = nat[k0:]
     header, ref = read_ref(model_dir(XC, model) / f"{model}_ref.csv")
     assert len(nat) == len(ref)
     np.testing.assert_allclose(nat["time"], ref[:, 0], rtol=0, atol=1e-9)
