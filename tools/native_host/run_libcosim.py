@@ -14,8 +14,11 @@ set) is native code.  Unlike ecos it reports values at full double precision.
 Same CSV conventions as run_native.py: input rows on the step grid, values
 held from their row time (applied before the step that starts there); the
 first row and ``--param`` are initial values; the output has
-``time,<every Real variable>`` at t = k*step, k = 1..N (libcosim initialises
-the FMU inside the first step, so there is no observable t=0 row).
+``time,<every Real variable>,<every Integer variable>`` at t = k*step, k = 1..N
+(libcosim initialises the FMU inside the first step, so its last-value observer never
+shows t=0); with ``--initial-row`` also k = 0, the values a time-series observer recorded at the
+initialisation (the cross-check results, tools/cross_check_results.py, need the start
+time).
 
 Install (idempotent): ``pip install --no-deps libcosimpy==0.0.6``.
 """
@@ -53,7 +56,7 @@ def install(quiet: bool = True) -> None:
 def _read_input(path: Path):
     with open(path, newline="") as fh:
         rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
-    header = [h.strip() for h in rows[0]]
+    header = [h.strip().strip('"') for h in rows[0]]
     if header[0] != "time":
         raise LibcosimError(f"{path}: first column must be 'time'")
     data = [[float(x) for x in r] for r in rows[1:]]
@@ -62,8 +65,10 @@ def _read_input(path: Path):
     return header[1:], data
 
 
-def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log_level="WARNING"):
-    """Simulate *fmu* in libcosim (in this process); write ``output_csv``."""
+def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log_level="WARNING",
+        initial_row=False):
+    """Simulate *fmu* in libcosim (in this process); write ``output_csv`` (with the t=0 row
+    of the initialisation if *initial_row*)."""
     install()
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
@@ -90,6 +95,10 @@ def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log
     reals = [
         (v.name.decode(), v.reference) for v in variables if v.type == CosimVariableType.REAL.value
     ]
+    integers = [
+        (v.name.decode(), v.reference) for v in variables
+        if v.type == CosimVariableType.INTEGER.value
+    ]
     vr = dict(reals)
     unknown = (set(names) | set(params or {})) - set(vr)
     if unknown:
@@ -98,6 +107,13 @@ def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log
     ex.add_observer(obs)
     man = CosimManipulator.create_override()
     ex.add_manipulator(man)
+    if initial_row:  # a time series holds the sample of the initialisation (step 0)
+        series = CosimObserver.create_time_series()
+        ex.add_observer(series)
+        for _, ref in reals:
+            series.start_time_series(idx, ref, CosimVariableType.REAL)
+        for _, ref in integers:
+            series.start_time_series(idx, ref, CosimVariableType.INTEGER)
     for name, value in list(zip(names, data[0][1:], strict=True)) + list((params or {}).items()):
         ex.real_initial_value(idx, vr[name], float(value))
 
@@ -109,6 +125,7 @@ def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log
             raise LibcosimError(f"input row at t={row[0]} is not on the step grid ({step})")
         changes[k] = row[1:]
     refs = [r for _, r in reals]
+    int_refs = [r for _, r in integers]
     out_rows = []
     for k in range(n_steps):
         if k in changes:
@@ -119,16 +136,34 @@ def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log
             raise LibcosimError(
                 f"libcosim step {k} (t={k * step}) failed: {get_last_error_message()}"
             )
+        if initial_row and k == 0:  # the sample of step 0 shows one step
+            # late; read it before the series (a bounded ring buffer) drops it
+            first = [repr(_initial_sample(series.time_series_real_samples, idx, ref))
+                     for ref in refs]
+            first += [str(_initial_sample(series.time_series_integer_samples, idx, ref))
+                      for ref in int_refs]
         out_rows.append(
             [f"{(k + 1) * step:.12g}"] + [repr(x) for x in obs.last_real_values(idx, refs)]
+            + [str(x) for x in (obs.last_integer_values(idx, int_refs) if int_refs else [])]
         )
+    if initial_row:
+        out_rows.insert(0, ["0", *first])
     output_csv = Path(output_csv)
     output_csv.parent.mkdir(parents=True, exist_ok=True)
     with open(output_csv, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["time"] + [n for n, _ in reals])
+        w.writerow(["time"] + [n for n, _ in reals] + [n for n, _ in integers])
         w.writerows(out_rows)
     return output_csv
+
+
+def _initial_sample(samples, idx, ref):
+    """The sample of step 0 (the initialisation) of a time-series observer's variable."""
+    # (asked for one sample, libcosim 0.0.6 returns none: ask for two)
+    _, steps, values = samples(idx, ref, from_step=0, sample_count=2)
+    if not steps or steps[0] != 0:
+        raise LibcosimError(f"no sample of the initialisation for value reference {ref}")
+    return values[0]
 
 
 def main(argv=None) -> int:
@@ -139,9 +174,12 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-time", type=float)
     ap.add_argument("--step", type=float, default=0.001)
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--initial-row", action="store_true",
+                    help="also write the t=0 row (the values at the initialisation)")
     args = ap.parse_args(argv)
     params = {p.partition("=")[0]: float(p.partition("=")[2]) for p in args.param}
-    print(run(args.fmu, args.input, args.output, args.stop_time, args.step, params))
+    print(run(args.fmu, args.input, args.output, args.stop_time, args.step, params,
+              initial_row=args.initial_row))
     return 0
 
 

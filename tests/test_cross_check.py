@@ -1,0 +1,156 @@
+"""The FMI cross-check tree (docs/fmus/README.md, "FMI cross-check artifacts"): the
+exported-FMU entries follow the rules (quoted headers, StartTime 0, files under 1 MB,
+references that pass fmpy's validate_result), and the results of the importing tools
+(fmpy, ecos, libcosim) are what tools/cross_check_results.py writes when it runs them."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from fmpy.cross_check import validate_result
+from fmpy.cross_check.validate_vendor_repo import read_csv, validate_repo
+from fmpy.util import read_ref_opt_file
+
+import fmu_build
+from fmu_build.cross_check import check_case, fmpy_runner_interval
+
+REPO = Path(__file__).resolve().parents[1]
+XC = REPO / "cross-check"
+SCRIPT = REPO / "tools" / "cross_check_results.py"
+CASES = {c.model: c for c in fmu_build.CROSS_CHECK_CASES}
+
+
+def _skip_or_fail(reason: str) -> None:
+    """Skip on a developer machine without the hosts; in CI (.ci/run installs them) fail."""
+    if os.environ.get("CI"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+def _hosts(native_tool) -> None:
+    try:
+        native_tool("run_native").install()
+        native_tool("run_libcosim").install()
+    except Exception as exc:  # noqa: BLE001 - any failure to install: no hosts here
+        _skip_or_fail(f"native FMI hosts (ecos, libcosim) unavailable: {exc}")
+
+
+def model_dir(root, model):
+    return fmu_build.cross_check_model_dir(root, model)
+
+
+@pytest.mark.parametrize("model", list(CASES))
+def test_entries_follow_the_cross_check_rules(model):
+    mdir = model_dir(XC, model)
+    opts = read_ref_opt_file(str(mdir / f"{model}_ref.opt"))
+    assert opts["StartTime"] == 0.0
+    check_case(CASES[model])
+    for suffix in ("_in.csv", "_ref.csv"):
+        path = mdir / f"{model}{suffix}"
+        assert path.stat().st_size < 1e6
+        header = path.read_text().splitlines()[0].split(",")
+        assert header[0] == '"time"' and all(h[0] == h[-1] == '"' for h in header), header
+    ref = read_csv(str(mdir / f"{model}_ref.csv"))
+    assert ref["time"][0] == opts["StartTime"] and ref["time"][-1] == opts["StopTime"]
+    assert validate_result(ref, ref, opts["StartTime"], opts["StopTime"]) is None
+    # fmpy's runner reaches the stop time with its own output interval
+    n = round(opts["StopTime"] / fmpy_runner_interval(CASES[model]))
+    assert n <= 1000 and n * fmpy_runner_interval(CASES[model]) == pytest.approx(
+        opts["StopTime"])
+
+
+def test_check_case_refuses_what_importers_cannot_reproduce():
+    import dataclasses
+
+    from fmu_build.specs import FmuBuildError
+
+    c = CASES["QuinticTrajectory"]
+    with pytest.raises(FmuBuildError, match="StartTime 4.5 must be 0.0"):
+        check_case(dataclasses.replace(c, start_time=4.5))
+    with pytest.raises(FmuBuildError, match="StopTime 6.5 is not a whole number of fmpy"):
+        check_case(dataclasses.replace(c, stop_time=6.5))  # fmpy's runner: 8 ms steps
+    with pytest.raises(FmuBuildError, match="not a whole number of StepSize 0.25"):
+        check_case(dataclasses.replace(CASES["LoadProfile"], step_size=0.25))
+
+
+@pytest.fixture
+def tree(fmu_dir, tmp_path):
+    """A copy of the committed exported-FMU entries with this build's FMUs in them."""
+    root = tmp_path / "cross-check"
+    shutil.copytree(XC / "fmus", root / "fmus", ignore=shutil.ignore_patterns("*.fmu"))
+    for model in CASES:
+        shutil.copyfile(fmu_dir / f"{model}.fmu", model_dir(root, model) / f"{model}.fmu")
+    return root
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.mark.slow
+def test_results_script_reproduces_the_committed_results(tree, native_tool):
+    """tools/cross_check_results.py runs every FMU in fmpy, ecos and libcosim and writes
+    the committed results tree byte for byte (all passed); fmpy's vendor-repository
+    validator finds no problem in the tree."""
+    _hosts(native_tool)
+    r = subprocess.run([sys.executable, str(SCRIPT), "--tree", str(tree)],
+                       capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.count(" passed") == 15, r.stdout
+    got, committed = _files(tree / "results"), _files(XC / "results")
+    assert sorted(got) == sorted(committed)
+    for name, data in committed.items():
+        assert got[name] == data, name
+    verdicts = [n for n in committed if Path(n).name in ("passed", "failed", "rejected")]
+    assert len(verdicts) == 15 and all(Path(n).name == "passed" for n in verdicts)
+    fmus, results, problems = validate_repo(str(tree))
+    assert (fmus, results, problems) == (5, 15, [])
+
+
+@pytest.mark.slow
+def test_a_wrong_reference_is_not_passed(tree):
+    """The verdict comes from the validation: a reference whose u_q is off by 50 % gives
+    `failed`, the problem in the README, and a non-zero exit status."""
+    model = "PidController"
+    ref = model_dir(tree, model) / f"{model}_ref.csv"
+    lines = ref.read_text().splitlines()
+    rows = [ln.split(",") for ln in lines[1:]]
+    for row in rows:
+        row[1] = repr(1.5 * float(row[1]) + 1.0)
+    ref.write_text("\n".join([lines[0], *(",".join(r) for r in rows)]) + "\n")
+    r = subprocess.run([sys.executable, str(SCRIPT), "--tree", str(tree), "--tool", "fmpy",
+                        "--model", model], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 1, r.stdout + r.stderr
+    out = next((tree / "results").rglob(model))
+    assert (out / "failed").is_file() and not (out / "passed").exists()
+    assert 'samples outside epsilon band for variable "u_q"' in (out / "README.md").read_text()
+
+
+@pytest.mark.slow
+def test_fmpy_cross_check_runner_passes_every_entry(tree, tmp_path):
+    """fmpy's own runner (``python -m fmpy.cross_check --simulate``) on the tree: every
+    entry valid, simulated, and scored at least 90 % (its threshold for ``passed``).  It
+    runs the FMUs from t = 0 at an output interval of its own choice."""
+    import re
+
+    report = tmp_path / "report.html"
+    r = subprocess.run([sys.executable, "-m", "fmpy.cross_check", "--fmus_dir",
+                        str(tree / "fmus"), "--simulate", "--report", str(report)],
+                       capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = report.read_text().split("<tr>")[2:]
+    scores = {}
+    for row in rows:
+        model = re.search(r"0\.1\.0/(\w+)", row).group(1)
+        assert "label-danger" not in row, model  # nothing invalid, no failed simulation
+        assert row.count('label-success">valid') == 2, model  # modelDescription, _ref.opt
+        scores[model] = int(re.search(r">(\d+) %<", row).group(1))
+    assert set(scores) == set(CASES)
+    assert all(score >= 90 for score in scores.values()), scores
+    assert scores["QuinticTrajectory"] == scores["LoadProfile"] == 100
