@@ -73,8 +73,8 @@ _SHARED = {
                   "tau_ref / k_tau (> 0)",
                   source="paper eq 4: 1.5 p psi_pm = Kt_rms / sqrt 2 of the motor table"),
     "step_size": dict(default=1e-3, unit="s", bounds="> 0",
-                      description="Controller sample time (the FMU's fixed step; not an FMU "
-                      "parameter)", source="the drive's 1 kHz sampling"),
+                      description="Controller sample time (in the FMU: its communication "
+                      "step; not an FMU parameter)", source="the drive's 1 kHz sampling"),
 }
 
 
