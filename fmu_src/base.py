@@ -417,16 +417,17 @@ class CoreSlave(Fmi2Slave):
                 why = self._init_error or (
                     "the model is not initialized (no fmi2ExitInitializationMode)")
                 return self._fail(f"{why}; doStep at t={current_time!r} refused")
-            if self._H is None or step_size != self._H:
+            H = self._H
+            if step_size != H:  # also the first step (H is None)
                 problem = self._check_step_size(current_time, step_size)
                 if problem:
                     return problem[0]
+                H = self._H
             # fast path: exactly the expected point (a host counting t_k = t0 + k H, or one
             # accumulating t += H); otherwise the tolerant check, which names the problem
             if current_time != self._t_next and current_time != (self._start_time
-                                                                 + self._k * self._H):
-                problem = check_communication_point(current_time, step_size, self._t_next,
-                                                    self._H)
+                                                                 + self._k * H):
+                problem = check_communication_point(current_time, step_size, self._t_next, H)
                 if problem:
                     return self._fail(problem)
             if self._check_inputs:  # an input write since the last scan may be non-finite
@@ -435,12 +436,17 @@ class CoreSlave(Fmi2Slave):
                     what = ", ".join(f"{n}={v!r}" for n, v in bad)
                     return self._fail(f"non-finite input {what} at t={current_time!r}")
                 self._check_inputs = False
-            n = self._n
-            t0 = self._start_time
-            h = self._h
-            for _ in range(self._m):
-                n += 1
-                self._step(t0 + n * h)
+            m = self._m
+            if m == 1:
+                n = self._n + 1
+                self._step(self._start_time + n * self._h)
+            else:  # m internal steps of h
+                n = self._n
+                t0 = self._start_time
+                h = self._h
+                for _ in range(m):
+                    n += 1
+                    self._step(t0 + n * h)
             self._n = n
             self._k += 1
             self._t_next = current_time + step_size
