@@ -31,6 +31,7 @@ Stdlib + pythonfmu only: this module is bundled into every FMU.
 
 from __future__ import annotations
 
+import json
 import math
 from functools import partial
 from math import isfinite
@@ -38,7 +39,7 @@ from operator import attrgetter
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
-from pythonfmu.variables import Real
+from pythonfmu.variables import Boolean, Integer, Real, String
 
 from fmu_src.vartable import (
     FIXED_STEP,
@@ -54,6 +55,21 @@ __all__ = ["CoreSlave", "FeedthroughSlave", "from_json", "shown", "to_json"]
 _PHASE_INSTANTIATED = "instantiated"
 _PHASE_INITIALIZATION = "initialization"
 _PHASE_STEPPING = "stepping"
+_PHASE_TERMINATED = "terminated"
+_PHASES = (_PHASE_INSTANTIATED, _PHASE_INITIALIZATION, _PHASE_STEPPING, _PHASE_TERMINATED)
+#: FMI type name -> pythonfmu variable class, and the value a refused read returns
+_TYPE_CLASS = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": String}
+_REFUSED_VALUE = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
+#: version of the layout of ``_get_fmu_state`` (checked by ``_set_fmu_state``)
+STATE_FORMAT = 1
+#: the call that entered each phase (messages about calls out of order)
+_INVALID_STATE = "invalid FMU state"  # key of the marker of undecodable serialized bytes
+_PHASE_CALL = {
+    _PHASE_INSTANTIATED: "fmi2Instantiate",
+    _PHASE_INITIALIZATION: "fmi2EnterInitializationMode",
+    _PHASE_STEPPING: "fmi2ExitInitializationMode",
+    _PHASE_TERMINATED: "fmi2Terminate",
+}
 _MAX_SHOWN = 200  # characters of a long string value quoted in a log message
 # value-reference lists with a cached fast-path plan, per instance and direction: a
 # master uses a handful; a host sending ever new lists gets the generic path beyond this
@@ -163,6 +179,7 @@ class CoreSlave(Fmi2Slave):
         self._in_ver = 0  # bumped on every input write (direct-feedthrough caches)
         self._provisional_key = None  # parameters of the core built in initialization mode
         self._param_names = tuple(v.name for v in self.TABLE if v.causality == "parameter")
+        self._var_types = {v.name: v.type for v in self.TABLE}
         self._input_names = tuple(v.name for v in self.TABLE if v.causality == "input")
         self._real_inputs = tuple(v.name for v in self.TABLE
                                   if v.causality == "input" and v.type == "Real")
@@ -183,8 +200,10 @@ class CoreSlave(Fmi2Slave):
         # value reference -> getter / setter of the Real variables, for the fast paths
         self._real_get = {vr: var.getter for vr, var in self.vars.items()
                           if isinstance(var, Real)}
+        settable = {v.name for v in self.TABLE if v.causality in ("input", "parameter")}
+        self._settable = {vr for vr, var in self.vars.items() if var.name in settable}
         self._real_set = {vr: var.setter for vr, var in self.vars.items()
-                          if isinstance(var, Real) and var.setter is not None}
+                          if isinstance(var, Real) and vr in self._settable}
         real_inputs = set(self._real_inputs)
         self._real_input_vr = {vr: var.name for vr, var in self.vars.items()
                                if var.name in real_inputs}
@@ -220,8 +239,10 @@ class CoreSlave(Fmi2Slave):
         get = self._real_get
         try:
             return [float(get[vr]()) for vr in vrs]
-        except KeyError:  # not a Real: pythonfmu's own version reports it
-            return super().get_real(vrs)
+        except KeyError:  # not a Real variable: refused with a message (never Fatal)
+            return self._refused_read("fmi2GetReal", "Real", vrs)
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            return self._refused_read("fmi2GetReal", "Real", vrs, exc)
 
     def _get_plan(self, key):
         """Reader of the values of ``key`` in Stepping Mode, or None (generic path)."""
@@ -254,11 +275,88 @@ class CoreSlave(Fmi2Slave):
         put = self._real_set
         try:
             setters = [put[vr] for vr in vrs]
-        except KeyError:
-            return super().set_real(vrs, values)
-        for setter, value in zip(setters, values, strict=False):  # as pythonfmu does
-            setter(value)
+        except KeyError:  # not a settable Real: refused with a message (never Fatal)
+            return self._refused_write("fmi2SetReal", "Real", vrs, values)
+        try:
+            for setter, value in zip(setters, values, strict=False):  # as pythonfmu does
+                setter(value)
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            self._refused_write("fmi2SetReal", "Real", vrs, values, exc)
         return None
+
+    # --- typed access of the other types, and refused calls ---------------------
+    # pythonfmu 0.7.0 turns every exception of a callback into fmi2Fatal and then drops
+    # its references to the instance (a later call is a use-after-free), and it has no
+    # way for a getter or setter to return fmi2Error (docs/fmi-build.md, "pythonfmu 0.7.0
+    # status semantics").  A misuse (unknown value reference, wrong type, an output or a
+    # constant written) is therefore logged with status fmi2Error naming the call, the
+    # value reference and the value, and the call returns fmi2OK: reads give NaN / 0 /
+    # false / "" for the whole list, writes change nothing.
+    def _misuse(self, call: str, vrs, type_name: str, writing: bool) -> str | None:
+        """What is wrong with ``call`` on ``vrs`` (None: nothing)."""
+        cls = _TYPE_CLASS[type_name]
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                return f"unknown value reference {vr}"
+            if not isinstance(var, cls):
+                kind = type(var).__name__
+                return (f"value reference {vr} is {var.name} of type {kind}, "
+                        f"not {type_name}")
+            if writing and vr not in self._settable:
+                return (f"value reference {vr} is {var.name} (causality "
+                        f"{var.causality.name}, variability {var.variability.name}): "
+                        "it cannot be set")
+        return None
+
+    def _refused_read(self, call, type_name, vrs, exc=None):
+        why = self._misuse(call, vrs, type_name, False) or (
+            f"internal error {exc!r}" if exc is not None else "refused")
+        fmi_log(self, f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}): "
+                f"{why}; nothing read (the values returned are "
+                f"{_REFUSED_VALUE[type_name]!r})", Fmi2Status.error)
+        return [_REFUSED_VALUE[type_name]] * len(vrs)
+
+    def _refused_write(self, call, type_name, vrs, values, exc=None):
+        why = self._misuse(call, vrs, type_name, True) or (
+            f"internal error {exc!r}" if exc is not None else "refused")
+        fmi_log(self, f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}, "
+                f"values={shown(list(values))}): {why}; nothing set", Fmi2Status.error)
+
+    def _typed_get(self, call, type_name, vrs, base):
+        if self._misuse(call, vrs, type_name, False):
+            return self._refused_read(call, type_name, vrs)
+        try:
+            return base(vrs)
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            return self._refused_read(call, type_name, vrs, exc)
+
+    def _typed_set(self, call, type_name, vrs, values, base):
+        if self._misuse(call, vrs, type_name, True):
+            return self._refused_write(call, type_name, vrs, values)
+        try:
+            base(vrs, values)
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            self._refused_write(call, type_name, vrs, values, exc)
+        return None
+
+    def get_integer(self, vrs):
+        return self._typed_get("fmi2GetInteger", "Integer", vrs, super().get_integer)
+
+    def get_boolean(self, vrs):
+        return self._typed_get("fmi2GetBoolean", "Boolean", vrs, super().get_boolean)
+
+    def get_string(self, vrs):
+        return self._typed_get("fmi2GetString", "String", vrs, super().get_string)
+
+    def set_integer(self, vrs, values):
+        return self._typed_set("fmi2SetInteger", "Integer", vrs, values, super().set_integer)
+
+    def set_boolean(self, vrs, values):
+        return self._typed_set("fmi2SetBoolean", "Boolean", vrs, values, super().set_boolean)
+
+    def set_string(self, vrs, values):
+        return self._typed_set("fmi2SetString", "String", vrs, values, super().set_string)
 
     # --- hooks --------------------------------------------------------------
     def _output_getters(self) -> dict:
@@ -300,7 +398,8 @@ class CoreSlave(Fmi2Slave):
 
     def _parameter_setter(self, name: str):
         def setter(value):
-            if self._phase == _PHASE_STEPPING and value != getattr(self, name):
+            if self._phase in (_PHASE_STEPPING, _PHASE_TERMINATED) \
+                    and value != getattr(self, name):
                 fmi_log(
                     self,
                     f"{self.instance_name}: parameter {name} is fixed after initialization; "
@@ -345,14 +444,34 @@ class CoreSlave(Fmi2Slave):
         return False
 
     # --- FMI callbacks --------------------------------------------------------
+    def _out_of_order(self, call: str, detail: str = "") -> bool:
+        """Log a call the FMI state machine does not allow in the current phase."""
+        fmi_log(self, f"{self.instance_name}: {call}{detail} is not allowed after "
+                f"{_PHASE_CALL[self._phase]}; ignored", Fmi2Status.error)
+        return False
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._phase != _PHASE_INSTANTIATED:
+            self._out_of_order("fmi2SetupExperiment", f"(startTime={start_time!r})")
+            return
+        if not isfinite(start_time):
+            fmi_log(self, f"{self.instance_name}: fmi2SetupExperiment(startTime="
+                    f"{start_time!r}): the start time must be finite; 0.0 is used",
+                    Fmi2Status.error)
+            start_time = 0.0
         self._start_time = float(start_time)
         self._t_next = float(start_time)
 
     def enter_initialization_mode(self):
+        if self._phase != _PHASE_INSTANTIATED:
+            self._out_of_order("fmi2EnterInitializationMode")
+            return
         self._phase = _PHASE_INITIALIZATION
 
     def exit_initialization_mode(self):
+        if self._phase in (_PHASE_STEPPING, _PHASE_TERMINATED):
+            self._out_of_order("fmi2ExitInitializationMode")
+            return
         self._phase = _PHASE_STEPPING
         self._n = 0
         self._core = None  # a provisional core of initialization mode is discarded
@@ -391,6 +510,11 @@ class CoreSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         try:
+            if self._phase == _PHASE_TERMINATED:
+                return self._fail(f"fmi2DoStep(currentCommunicationPoint={current_time!r}, "
+                                  f"communicationStepSize={step_size!r}) after fmi2Terminate "
+                                  "refused (fmi2Reset or a new instance starts again)",
+                                  Fmi2Status.error)
             if self._core is None:
                 why = self._init_error or (
                     "the model is not initialized (no fmi2ExitInitializationMode)")
@@ -424,11 +548,18 @@ class CoreSlave(Fmi2Slave):
             )
 
     def terminate(self):
-        pass
+        self._phase = _PHASE_TERMINATED
 
     # --- FMU state ----------------------------------------------------------
+    # A state is checked before anything is changed (its model, layout version, the
+    # variables and bookkeeping it holds and their types); a state that is not one of this
+    # model (corrupt bytes, another FMU's state, a hand-made object) is refused with a
+    # message at fmi2SetFMUstate and the instance keeps its state.  pythonfmu 0.7.0 cannot
+    # return fmi2Error from these calls (docs/fmi-build.md), so both return fmi2OK.
     def _get_fmu_state(self):
         return {
+            "model": type(self).__name__,
+            "format": STATE_FORMAT,
             "vars": {name: getattr(self, name) for name in self._attr_names},
             "fmu": {
                 "phase": self._phase,
@@ -444,7 +575,70 @@ class CoreSlave(Fmi2Slave):
             ),
         }
 
+    @staticmethod
+    def _fmu_state_from_bytes(state: bytes):
+        """fmi2DeSerializeFMUstate: JSON, or a marker naming what is wrong (reported by
+        fmi2SetFMUstate: this class-level call has no instance to log to)."""
+        try:
+            return json.loads(bytes(state).decode("utf-8"))
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            return {_INVALID_STATE: f"fmi2DeSerializeFMUstate got {len(state)} bytes that "
+                                    f"are not a serialized FMU state ({exc})"}
+
+    def _state_problem(self, state) -> str | None:
+        """Why *state* cannot be restored into this instance (None: it can)."""
+        if not isinstance(state, dict):
+            return f"the state is a {type(state).__name__}, not a state of this FMU"
+        if _INVALID_STATE in state:
+            return str(state[_INVALID_STATE])
+        model = state.get("model")
+        if model != type(self).__name__:
+            return (f"the state belongs to model {shown(model)}, not "
+                    f"{type(self).__name__}")
+        if state.get("format") != STATE_FORMAT:
+            return (f"state format {shown(state.get('format'))} is not {STATE_FORMAT} "
+                    "(another version of the FMU)")
+        if not isinstance(state.get("vars"), dict) or not isinstance(state.get("fmu"), dict):
+            return "the state has no 'vars' and 'fmu' tables"
+        missing = sorted(set(self._attr_names) - set(state["vars"]))
+        extra = sorted(set(state["vars"]) - set(self._attr_names))
+        if missing or extra:
+            return (f"the state's variables differ (missing {shown(missing)}, "
+                    f"unknown {shown(extra)})")
+        types = self._var_types
+        for name, value in state["vars"].items():
+            if not _is_type(value, types[name]):
+                return f"variable {name}={shown(value)} in the state is not a {types[name]}"
+        fmu = state["fmu"]
+        if fmu.get("phase") not in _PHASES:
+            return f"phase {shown(fmu.get('phase'))} in the state is not one of {_PHASES}"
+        for key, ok in (("start_time", lambda v: _is_type(v, "Real") and isfinite(v)),
+                        ("t_next", lambda v: v is None or _is_type(v, "Real")),
+                        ("n", lambda v: _is_type(v, "Integer") and v >= 0),
+                        ("init_error", lambda v: v is None or isinstance(v, str))):
+            if key not in fmu or not ok(fmu[key]):
+                return f"{key}={shown(fmu.get(key))} in the state is not valid"
+        if "core" not in state:
+            return "the state has no 'core' entry"
+        return None
+
     def _set_fmu_state(self, state):
+        problem = self._state_problem(state)
+        if problem:
+            fmi_log(self, f"{self.instance_name}: fmi2SetFMUstate: {problem}; the state "
+                    f"is refused and the instance keeps its own (t={self._time()!r})",
+                    Fmi2Status.error)
+            return
+        backup = self._get_fmu_state()
+        try:
+            self._apply_fmu_state(state)
+        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
+            self._apply_fmu_state(backup)
+            fmi_log(self, f"{self.instance_name}: fmi2SetFMUstate: the model's part of the "
+                    f"state cannot be restored ({exc!r}); the state is refused and the "
+                    f"instance keeps its own (t={self._time()!r})", Fmi2Status.error)
+
+    def _apply_fmu_state(self, state):
         for name, value in state["vars"].items():
             setattr(self, name, value)
         fmu = state["fmu"]
@@ -474,6 +668,17 @@ class CoreSlave(Fmi2Slave):
             self._built_from = params
         self._core_restore(state["core"])
         self._publish()
+
+
+def _is_type(value, type_name: str) -> bool:
+    """*value* is a Python value of the FMI type *type_name* (bool is not a number)."""
+    if type_name == "Boolean":
+        return isinstance(value, bool)
+    if isinstance(value, bool):
+        return False
+    if type_name == "Real":
+        return isinstance(value, (int, float))
+    return isinstance(value, int if type_name == "Integer" else str)
 
 
 class FeedthroughSlave(CoreSlave):
@@ -611,8 +816,8 @@ class FeedthroughSlave(CoreSlave):
         state["held"] = not self._pending and self._out_ver == self._in_ver
         return state
 
-    def _set_fmu_state(self, state):
+    def _apply_fmu_state(self, state):
         self._core_changed()
-        super()._set_fmu_state(state)
+        super()._apply_fmu_state(state)
         if state.get("held") and self._core is not None:
             self._out_ver = self._in_ver
