@@ -40,12 +40,24 @@ GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for 
 
 _SUB = {1: "position", 2: "velocity", 3: "q current", 4: "d current"}
 _RHO_UNIT = {1: "m", 2: "m/s", 3: "A", 4: "A"}
+#: units of the gains, from the law (docs/controller.md, "Units of the gains"): with e_j in
+#: [E_j] and the command u_j in [U_j] (m/s, N.m, V, V) and theta_j dimensionless,
+#: phi_j = e_j / (rho_j^2 - e_j^2) is in 1/E_j, so u_j = -(eps_j e_j + zeta_j theta_j
+#: phi_j) / 2 gives eps_j in U_j/E_j and zeta_j in U_j E_j; d theta_j/dt = -beta_j kappa_j
+#: theta_j + zeta_j beta_j phi_j^2 / 2 in 1/s gives beta_j in E_j/(U_j s) and kappa_j in
+#: U_j/E_j (the same as eps_j)
+_GAIN_UNIT = {
+    "epsilon": {1: "1/s", 2: "N.s", 3: "Ohm", 4: "Ohm"},
+    "zeta": {1: "m2/s", 2: "N.m2/s", 3: "W", 4: "W"},
+    "beta": {1: "1", 2: "1/(kg.m)", 3: "A/(V.s)", 4: "A/(V.s)"},
+    "kappa": {1: "1/s", 2: "N.s", 3: "Ohm", 4: "Ohm"},
+}
 #: the per-subsystem parameters: unit (None: per subsystem), description, source
 _INDEXED = {
-    "beta": ("1", "Adaptation rate beta_{j} ({s}) (> 0)", "chosen start for the tuning"),
-    "kappa": ("1", "Adaptation leakage kappa_{j} ({s}) (> 0)", "chosen start for the tuning"),
-    "zeta": ("1", "Barrier gain zeta_{j} ({s}) (> 0)", "chosen start for the tuning"),
-    "epsilon": ("1", "Proportional gain epsilon_{j} ({s}) (> 0)",
+    "beta": (None, "Adaptation rate beta_{j} ({s}) (> 0)", "chosen start for the tuning"),
+    "kappa": (None, "Adaptation leakage kappa_{j} ({s}) (> 0)", "chosen start for the tuning"),
+    "zeta": (None, "Barrier gain zeta_{j} ({s}) (> 0)", "chosen start for the tuning"),
+    "epsilon": (None, "Proportional gain epsilon_{j} ({s}) (> 0)",
                 "cascade design for the drive's timing, the outer two capped by the "
                 "barrier's feasibility (cosim.stability.drs_blf_design, Jacobi, 1 ms)"),
     "rho": (None, "Safety bound on |e_{j}| ({s} error) (> 0)",
@@ -57,7 +69,8 @@ _INDEXED = {
 def _sub(kind: str, j: int, default: float):
     """The field of parameter ``<kind>_<j>`` (all > 0)."""
     unit, description, source = _INDEXED[kind]
-    return param(default, unit=unit or _RHO_UNIT[j], bounds="> 0",
+    unit = unit or _GAIN_UNIT.get(kind, _RHO_UNIT)[j]
+    return param(default, unit=unit, bounds="> 0",
                  description=description.format(j=j, s=_SUB[j]), source=source)
 
 

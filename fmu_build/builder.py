@@ -15,6 +15,7 @@ from pathlib import Path
 
 from fmu_src.vartable import Var, check_table
 
+from .documentation import render_index
 from .model_description import postprocess_model_description, rewrite_model_description
 from .specs import ALWAYS_BUNDLED, DEFAULT_CAPABILITIES, REPO, FmuBuildError, FmuSpec
 from .validation import missing_binary, validate
@@ -95,7 +96,8 @@ def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
         raise FmuBuildError(f"pythonfmu failed to build {script}: {exc!r}") from exc
 
     rewrite_model_description(
-        fmu, lambda xml: postprocess_model_description(xml, table, caps, default_experiment)
+        fmu, lambda xml: postprocess_model_description(xml, table, caps, default_experiment),
+        extra=lambda md: {"documentation/index.html": render_index(md, table)},
     )
     problems = validate(fmu) + missing_binary(fmu)
     if problems:

@@ -5,9 +5,12 @@ the table and the slave's registered variables are checked against each other.""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import re
 import tempfile
+import uuid
 import xml.etree.ElementTree as ET
 import zipfile
 from collections.abc import Iterable, Mapping, Sequence
@@ -183,23 +186,62 @@ def postprocess_model_description(
     return ('<?xml version="1.0" encoding="UTF-8"?>\n' + body + "\n").encode("utf-8")
 
 
-def rewrite_model_description(fmu: Path, transform) -> None:
-    """Replace modelDescription.xml inside the *fmu* zip by ``transform(old_bytes)``."""
+#: the fixed timestamp of every zip member (the earliest a zip can hold): the FMU's bytes
+#: do not depend on when it was built
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+#: namespace of the GUIDs derived from an FMU's content (uuid5)
+GUID_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://emla-cosim/fmu-guid")
+_GUID_RE = re.compile(rb'guid="[^"]*"')
+_DATE_RE = re.compile(rb'\s+generationDateAndTime="[^"]*"')
+
+
+def content_guid(model_description: bytes, members: Mapping[str, bytes]) -> str:
+    """A GUID from the FMU's content: uuid5 of the SHA-256 of the modelDescription.xml
+    without its guid and generation date, and of every other member (name and bytes,
+    sorted by name) except the generated ``documentation/`` (made from the description
+    and showing the GUID).  The same sources give the same GUID; any change another."""
+    h = hashlib.sha256()
+    h.update(_DATE_RE.sub(b"", _GUID_RE.sub(b'guid=""', model_description)))
+    for name in sorted(n for n in members if not n.startswith("documentation/")):
+        data = members[name]
+        h.update(b"\0" + name.encode("utf-8") + b"\0" + str(len(data)).encode() + b"\0")
+        h.update(data)
+    return "{" + str(uuid.uuid5(GUID_NAMESPACE, h.hexdigest())) + "}"
+
+
+def _member(name: str) -> zipfile.ZipInfo:
+    info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
+    info.compress_type = zipfile.ZIP_DEFLATED
+    info.create_system = 3  # Unix, so the mode below is read
+    info.external_attr = (0o100644 << 16)
+    return info
+
+
+def rewrite_model_description(fmu: Path, transform, extra=None) -> None:
+    """Rewrite the *fmu* zip reproducibly: modelDescription.xml = ``transform(old)`` with
+    the generation date removed and a GUID from the content (:func:`content_guid`), plus
+    ``extra(new_md) -> {name: bytes}`` members (e.g. documentation/index.html); every
+    member with the fixed date :data:`ZIP_DATE`, mode 0644, deflated, modelDescription.xml
+    first and the others sorted by name."""
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
-        new_md = transform(zin.read("modelDescription.xml"))
-        fd, tmp = tempfile.mkstemp(suffix=".fmu", dir=fmu.parent)
-        os.close(fd)
-        try:
-            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zout:
-                for info in zin.infolist():
-                    if info.filename == "modelDescription.xml":
-                        continue
-                    zout.writestr(info.filename, zin.read(info), zipfile.ZIP_DEFLATED)
-                zout.writestr("modelDescription.xml", new_md, zipfile.ZIP_DEFLATED)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, fmu)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
+        members = {info.filename: zin.read(info) for info in zin.infolist()
+                   if info.filename != "modelDescription.xml" and not info.is_dir()}
+        new_md = _DATE_RE.sub(b"", transform(zin.read("modelDescription.xml")))
+    new_md = _GUID_RE.sub(b'guid=""', new_md, count=1)
+    guid = content_guid(new_md, members)
+    new_md = new_md.replace(b'guid=""', f'guid="{guid}"'.encode(), 1)
+    if extra is not None:  # generated members may show the GUID: render them with it
+        members.update(extra(new_md))
+    fd, tmp = tempfile.mkstemp(suffix=".fmu", dir=fmu.parent)
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(tmp, "w") as zout:
+            zout.writestr(_member("modelDescription.xml"), new_md)
+            for name in sorted(members):
+                zout.writestr(_member(name), members[name])
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, fmu)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -31,7 +31,9 @@ DEFAULT_CAPABILITIES: dict[str, bool] = {
     "canSerializeFMUstate": True,
 }
 
-DEFAULT_EXPERIMENT = {"startTime": 0.0, "stepSize": FIXED_STEP}
+#: DefaultExperiment of every FMU: 1 s from t = 0 at the 1 ms step (what fmpy and other
+#: tools run without options; the paper scenario the default parameters describe is 330 s)
+DEFAULT_EXPERIMENT = {"startTime": 0.0, "stopTime": 1.0, "stepSize": FIXED_STEP}
 
 
 class FmuBuildError(RuntimeError):

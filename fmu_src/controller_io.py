@@ -79,7 +79,8 @@ def command_vars(e_2_depends: tuple[str, ...]) -> tuple[Var, ...]:
     """u_q, u_d, tau_ref, i_q_ref, e_1..e_4 (errors: measured minus reference)."""
 
     def out(name, unit, desc, deps):
-        return Var(name, "output", "continuous", unit=unit, description=desc, depends_on=deps)
+        # a sampled-data controller: the command is constant between communication points
+        return Var(name, "output", "discrete", unit=unit, description=desc, depends_on=deps)
 
     return (
         out(

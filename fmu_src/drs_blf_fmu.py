@@ -51,7 +51,7 @@ TABLE = (
         Var(
             f"theta_hat_{j}",
             "output",
-            "continuous",
+            "discrete",
             unit="1",
             depends_on=_E_DEPS[j],
             description=f"Adaptive estimate theta_hat_{j} after this step's update "

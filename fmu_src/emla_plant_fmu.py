@@ -37,8 +37,13 @@ OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
 LIMITS = ("x_min", "x_max", "v_max")
 
 
-def _out(name, unit, desc):
-    return Var(name, "output", "continuous", unit=unit, description=desc, depends_on=())
+def _out(name, unit, desc, variability="continuous"):
+    return Var(name, "output", variability, unit=unit, description=desc, depends_on=())
+
+
+def _sample(name, unit, desc):
+    """A sensor sample: taken at each communication point and held until the next."""
+    return _out(name, unit, desc, "discrete")
 
 
 TABLE = (
@@ -67,10 +72,10 @@ TABLE = (
         description="External load force on the rod; positive pushes the rod inward "
         "(opposes positive x)",
     ),
-    _out("x", "m", "Measured rod position (quantized/noisy as configured)"),
-    _out("v", "m/s", "Measured rod velocity (noisy as configured)"),
-    _out("i_q", "A", "Measured q-axis current (noisy as configured)"),
-    _out("i_d", "A", "Measured d-axis current (noisy as configured)"),
+    _sample("x", "m", "Measured rod position (quantized/noisy as configured)"),
+    _sample("v", "m/s", "Measured rod velocity (noisy as configured)"),
+    _sample("i_q", "A", "Measured q-axis current (noisy as configured)"),
+    _sample("i_d", "A", "Measured d-axis current (noisy as configured)"),
     _out("x_true", "m", "True (noise-free) rod position"),
     _out("v_true", "m/s", "True (noise-free) rod velocity"),
     _out("tau_m", "N.m", "Motor air-gap torque"),

@@ -51,18 +51,25 @@ def _int_1_32(v):
     return v == int(v) and 1 <= v <= 32
 
 
+#: the smallest double > 0 and the largest double < 1: FMI ``min``/``max`` are inclusive,
+#: so a strict bound is declared as the nearest double inside it
+SMALLEST_POSITIVE = math.ulp(0.0)  # 5e-324
+LARGEST_BELOW_ONE = math.nextafter(1.0, 0.0)  # 0.9999999999999999
+
 #: bounds of a parameter -> ((condition, what the error says), ...) checked in order, and
-#: the FMI (min, max) it implies (FMI bounds are inclusive: "> 0" gives min 0.0 and the
-#: strict part is checked by the core at initialization)
+#: the FMI (min, max) it implies.  Convention: FMI bounds are inclusive, and [min, max]
+#: is exactly the set of finite values the validation accepts: "> 0" declares
+#: min=5e-324 (the smallest positive double), "< 1" max=0.9999999999999999, so a host
+#: that respects min/max never sends a value the FMU refuses, and 0 is not declared valid
 BOUNDS: dict[str | None, tuple[tuple, tuple]] = {
     None: ((), (None, None)),
-    "> 0": (((_gt0, "must be > 0"),), (0.0, None)),
+    "> 0": (((_gt0, "must be > 0"),), (SMALLEST_POSITIVE, None)),
     ">= 0": (((_ge0, "must be >= 0"),), (0.0, None)),
-    "(0, 1]": (((_gt0, "must be > 0"), (_le1, "must be in (0, 1]")), (0.0, 1.0)),
-    "[0, 1)": (((_ge0, "must be >= 0"), (_lt1, "must be < 1")), (0.0, 1.0)),
-    "(0, 1)": (((_open01, "must be in (0, 1)"),), (0.0, 1.0)),
+    "(0, 1]": (((_gt0, "must be > 0"), (_le1, "must be in (0, 1]")), (SMALLEST_POSITIVE, 1.0)),
+    "[0, 1)": (((_ge0, "must be >= 0"), (_lt1, "must be < 1")), (0.0, LARGEST_BELOW_ONE)),
+    "(0, 1)": (((_open01, "must be in (0, 1)"),), (SMALLEST_POSITIVE, LARGEST_BELOW_ONE)),
     # a gain that is >= 0 like the others and, being proportional, also > 0
-    ">= 0, > 0": (((_ge0, "must be >= 0"), (_gt0, "must be > 0")), (0.0, None)),
+    ">= 0, > 0": (((_ge0, "must be >= 0"), (_gt0, "must be > 0")), (SMALLEST_POSITIVE, None)),
     "integer >= 1": (((_gt0, "must be > 0"), (_positive_int, "must be a positive integer")),
                      (1, None)),
     "integer in 1..32": (((_int_1_32, "must be an integer in 1..32"),), (1, 32)),
@@ -115,8 +122,9 @@ def check_finite_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
 
 
 def check_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
-    """Finite numbers (:func:`check_finite_fields`), then each field's bounds in field
-    order: ValueError ``<owner> parameter <name>=<value> <what the bounds say>``."""
+    """Finite numbers (:func:`check_finite_fields`), then each field's bounds and its
+    declared min/max in field order: ValueError ``<owner> parameter <name>=<value> <what
+    the bounds say>``."""
     check_finite_fields(owner, obj, skip_bools=skip_bools)
     for f in fields(obj):
         rules, _ = BOUNDS[f.metadata.get("bounds")]
@@ -124,3 +132,12 @@ def check_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
         for ok, says in rules:
             if not ok(val):
                 raise ValueError(f"{owner} parameter {f.name}={val!r} {says}")
+        # a declared FMI min/max beyond what the bounds imply is checked too: the FMU's
+        # [min, max] is exactly what is accepted
+        lo, hi = f.metadata.get("min"), f.metadata.get("max")
+        if isinstance(val, bool):
+            continue
+        if lo is not None and val < lo:
+            raise ValueError(f"{owner} parameter {f.name}={val!r} must be >= {lo!r}")
+        if hi is not None and val > hi:
+            raise ValueError(f"{owner} parameter {f.name}={val!r} must be <= {hi!r}")

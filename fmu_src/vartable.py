@@ -89,6 +89,11 @@ UNITS: dict[str, dict[str, int]] = {
     "N.m": _u(kg=1, m=2, s=-2),
     "N.m/A": _u(kg=1, m=2, s=-2, A=-1),
     "N.m.s/rad": _u(kg=1, m=2, s=-1, rad=-1),
+    # units of the DRS-BLF gains (emla_controller_fmu.drs_blf._GAIN_UNIT)
+    "m2/s": _u(m=2, s=-1),
+    "N.m2/s": _u(kg=1, m=3, s=-3),
+    "1/(kg.m)": _u(kg=-1, m=-1),
+    "A/(V.s)": _u(kg=-1, m=-2, s=2, A=2),
     "W": _u(kg=1, m=2, s=-3),
     "J": _u(kg=1, m=2, s=-2),
 }

@@ -173,7 +173,8 @@ def test_model_descriptions(fmus):
             assert start == ("true" if f.default else "false")
         else:
             assert float(start) == f.default, f.name
-    assert svs["R_s"][0].attrib["unit"] == "Ohm" and float(svs["R_s"][0].attrib["min"]) == 0
+    # "> 0" is declared as the smallest positive double (FMI min is inclusive)
+    assert svs["R_s"][0].attrib["unit"] == "Ohm" and svs["R_s"][0].attrib["min"] == "5e-324"
     assert svs["eta_back"][0].attrib["max"] == "1.0"
     assert svs["x_bits"][0].tag == "Integer" and svs["compliance"][0].tag == "Boolean"
     for name in ("x0", "F_L0", "substeps"):
