@@ -60,6 +60,7 @@ from plant_model.load import LoadProfile
 
 from .archive import ArchiveError, safe_extract
 from .errors import CosimError, RunInterrupted, SimulationAborted
+from .hostcheck import path_problem
 from .recording import Recording
 from .system import SystemDescription, SystemError_
 
@@ -307,6 +308,10 @@ class FmuComponent:
         self.feedthrough = self._feedthrough()
         # a pythonfmu FMU (its Python model runs in the host's interpreter)
         self.embeds_python = (self.unzipdir / "resources" / "slavemodule.txt").is_file()
+        if self.embeds_python:  # pythonfmu's binary would segfault in fmi2Instantiate
+            problem = path_problem(self.unzipdir)
+            if problem:
+                raise CosimError(f"component {name!r} ({self.path.name}): {problem}")
 
     def _feedthrough(self) -> bool:
         if not self.inputs:

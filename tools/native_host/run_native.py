@@ -125,7 +125,13 @@ def install(quiet: bool = True) -> Path:
 
 
 def libpython() -> Path:
-    """The shared libpython of the running interpreter (for LD_PRELOAD)."""
+    """The shared libpython of the running interpreter (for LD_PRELOAD), after checking
+    the interpreter is one the FMUs run in (a wrong one segfaults inside the host)."""
+    from cosim.hostcheck import python_problem
+
+    problem = python_problem()
+    if problem:
+        raise NativeHostError(f"{sys.executable}: {problem}")
     libdir = sysconfig.get_config_var("LIBDIR")
     soname = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
     path = Path(libdir or "") / (soname or "")

@@ -1,0 +1,169 @@
+"""Requirements (docs/fmus/README.md, "Requirements"): the CPython versions, a folder the
+FMU binary can run from, and what a native host needs.
+
+The version matrix installs the package with pip into a venv of every CPython 3.10+ this
+machine has (pyenv's, or ``python3.X`` on PATH; skipped with the reason where one is
+absent), builds the FMUs with it and runs half a second of the short scenario through
+them: the result must equal this interpreter's bit for bit.  The venvs are kept in
+``build/pyversions`` (re-created when pyproject.toml changes), so a repeated run costs
+about 10 s per interpreter and the first one on a clean machine about a minute.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from cosim.hostcheck import (
+    CHECK_LINE,
+    SUPPORTED_PYTHON,
+    libpython,
+    path_problem,
+    python_problem,
+    python_warning,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+VENVS = REPO / "build" / "pyversions"
+VERSIONS = [f"3.{m}" for m in range(SUPPORTED_PYTHON[0][1], SUPPORTED_PYTHON[1][1] + 1)]
+
+RUN = textwrap.dedent(
+    """
+    import json, sys, tempfile
+    from pathlib import Path
+    import fmu_build
+    from cosim.master import Master
+    from cosim.scenario import load_scenario
+    fmus = Path(tempfile.mkdtemp())
+    for spec in fmu_build.FMUS:
+        fmu_build.build_spec(spec, fmus)
+    scn = load_scenario(Path(sys.argv[1]) / "scenarios" / "short.toml")
+    scn.duration = 0.5
+    out = {"python": sys.version.split()[0]}
+    for controller in ("drs-blf", "pid"):
+        with Master(scn.system(fmus, controller),
+                    record=["plant.x_true", "controller.u_q"]) as m:
+            rec = m.run(scn.duration)
+        out[controller] = [len(rec), rec["x_true"].tolist()[-5:], rec["u_q"].tolist()[-5:]]
+    print(json.dumps(out))
+    """
+)
+
+
+def interpreter(version: str) -> str | None:
+    """A CPython ``version`` ("3.12") of this machine: pyenv's, else on PATH."""
+    root = os.environ.get("PYENV_ROOT", os.path.expanduser("~/.pyenv"))
+    found = sorted(glob.glob(os.path.join(root, "versions", f"{version}.*", "bin",
+                                          f"python{version}")))
+    return found[-1] if found else shutil.which(f"python{version}")
+
+
+def venv_python(version: str, base: str) -> Path:
+    """The venv of *base* with the package installed (editable, with pip from the
+    package registry), created once per pyproject.toml."""
+    key = hashlib.sha256((REPO / "pyproject.toml").read_bytes() + base.encode()).hexdigest()
+    venv = VENVS / f"{version}-{key[:12]}"
+    python = venv / "bin" / "python"
+    if not (venv / ".installed").is_file():
+        shutil.rmtree(venv, ignore_errors=True)
+        for old in VENVS.glob(f"{version}-*"):
+            shutil.rmtree(old, ignore_errors=True)
+        VENVS.mkdir(parents=True, exist_ok=True)
+        subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=300)
+        r = subprocess.run([str(python), "-m", "pip", "install", "-q", "-e", str(REPO)],
+                           capture_output=True, text=True, timeout=1200)
+        assert r.returncode == 0, f"pip install into {venv} failed:\n{r.stdout}\n{r.stderr}"
+        (venv / ".installed").write_text(sys.version)
+    return python
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """This interpreter's result of RUN."""
+    r = subprocess.run([sys.executable, "-c", RUN, str(REPO)], capture_output=True,
+                       text=True, timeout=600, cwd=tmp_path_factory.mktemp("ref"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads(r.stdout.splitlines()[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", VERSIONS)
+def test_install_build_and_cosimulate_with_each_python(version, reference, tmp_path):
+    base = interpreter(version)
+    if base is None:
+        pytest.skip(f"CPython {version} is not installed on this machine")
+    python = venv_python(version, base)
+    r = subprocess.run([str(python), "-c", RUN, str(REPO)], capture_output=True, text=True,
+                       timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, (version, r.stdout[-2000:], r.stderr[-3000:])
+    got = json.loads(r.stdout.splitlines()[-1])
+    assert got["python"].startswith(version + ".")
+    for controller in ("drs-blf", "pid"):
+        assert got[controller][0] == 500
+        assert got[controller] == reference[controller], (version, controller)
+
+
+def test_requires_python_states_the_tested_range():
+    import tomllib
+
+    meta = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    lo, hi = SUPPORTED_PYTHON
+    assert meta["requires-python"] == f">={lo[0]}.{lo[1]},<{hi[0]}.{hi[1] + 1}"
+
+
+def test_python_version_messages():
+    assert python_problem((3, 9)).startswith("Python 3.9 is too old for these FMUs")
+    assert "segfault" in python_problem((3, 8))
+    assert python_problem((3, 10)) is None and python_problem((3, 13)) is None
+    assert python_warning((3, 14)).startswith("Python 3.14 is newer than")
+    assert python_warning((3, 13)) is None
+
+
+@pytest.mark.parametrize("name, bad", [("plain_dir-1.x", None), ("with space", None),
+                                       ("caf\u00e9", "'\u00e9'"), ("a#b", "'#'"),
+                                       ("50%", "'%'")])
+def test_folder_names_the_fmu_binary_cannot_run_from(tmp_path, name, bad):
+    problem = path_problem(tmp_path / name)
+    if bad is None:
+        assert problem is None
+    else:
+        assert f"has {bad} (the resource URI escapes them" in problem
+
+
+def test_master_refuses_a_folder_the_binary_would_crash_in(fmu_dir, tmp_path):
+    """With the extraction folder (TMPDIR) under a non-ASCII name, the master stops with a
+    message before fmi2Instantiate (which would segfault)."""
+    tmp = tmp_path / "r\u00e9sultats"
+    tmp.mkdir()
+    code = textwrap.dedent(
+        f"""
+        from cosim.errors import CosimError
+        from cosim.master import FmuComponent
+        try:
+            FmuComponent("plant", {str(fmu_dir / "EmlaPlant.fmu")!r})
+        except CosimError as exc:
+            print("REFUSED", exc)
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, TMPDIR=str(tmp)))
+    assert r.returncode == 0, r.stderr
+    assert "REFUSED component 'plant' (EmlaPlant.fmu): " in r.stdout
+    assert "r\u00e9sultats" in r.stdout and "cannot run from a folder" in r.stdout
+
+
+def test_the_check_line_prints_the_libpython_to_preload():
+    r = subprocess.run(["bash", "-c", CHECK_LINE.replace("python3", sys.executable, 1)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    lib = libpython()
+    assert r.stdout.strip() == (str(lib) if lib else "none")
