@@ -40,7 +40,7 @@ GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for 
 
 _SUB = {1: "position", 2: "velocity", 3: "q current", 4: "d current"}
 _RHO_UNIT = {1: "m", 2: "m/s", 3: "A", 4: "A"}
-#: units of the gains, from the law (docs/controller.md, "Units of the gains"): with e_j in
+#: units of the gains, from the law (docs/fmus/DrsBlfController.md, "Units of the gains"): e_j in
 #: [E_j] and the command u_j in [U_j] (m/s, N.m, V, V) and theta_j dimensionless,
 #: phi_j = e_j / (rho_j^2 - e_j^2) is in 1/E_j, so u_j = -(eps_j e_j + zeta_j theta_j
 #: phi_j) / 2 gives eps_j in U_j/E_j and zeta_j in U_j E_j; d theta_j/dt = -beta_j kappa_j

@@ -113,7 +113,10 @@ def test_install_build_and_cosimulate_with_each_python(version, reference, tmp_p
 
 
 def test_requires_python_states_the_tested_range():
-    import tomllib
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
 
     meta = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     lo, hi = SUPPORTED_PYTHON
