@@ -170,3 +170,16 @@ def test_the_check_line_prints_the_libpython_to_preload():
     assert r.returncode == 0, r.stderr
     lib = libpython()
     assert r.stdout.strip() == (str(lib) if lib else "none")
+
+
+def test_native_host_runner_refuses_a_python_outside_the_range(native_tool, monkeypatch):
+    """The runner preloads its own interpreter's libpython into ecos: with a Python the
+    FMUs crash in, it stops with the reason instead of starting the host."""
+    import cosim.hostcheck
+
+    run_native = native_tool("run_native")
+    assert run_native.libpython() == libpython()
+    monkeypatch.setattr(cosim.hostcheck, "python_problem",
+                        lambda version=None: python_problem((3, 9)))
+    with pytest.raises(run_native.NativeHostError, match="Python 3.9 is too old for these FMUs"):
+        run_native.libpython()
