@@ -183,3 +183,19 @@ def test_native_host_runner_refuses_a_python_outside_the_range(native_tool, monk
                         lambda version=None: python_problem((3, 9)))
     with pytest.raises(run_native.NativeHostError, match="Python 3.9 is too old for these FMUs"):
         run_native.libpython()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", ["3.8", "3.9"])
+def test_pip_refuses_a_python_the_fmus_crash_in(version, tmp_path):
+    """On 3.8/3.9 (where pythonfmu's binary segfaults) the package does not install: pip
+    stops with requires-python's message instead."""
+    base = interpreter(version)
+    if base is None:
+        pytest.skip(f"CPython {version} is not installed on this machine")
+    venv = tmp_path / "venv"
+    subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=300)
+    r = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--dry-run",
+                        "--no-deps", str(REPO)], capture_output=True, text=True, timeout=600)
+    assert r.returncode != 0
+    assert "Package 'emla-cosim' requires a different Python: " + version in r.stderr, r.stderr
