@@ -6,7 +6,8 @@ first FMI call so that a missing requirement is a message instead of a segfault
 * The FMU's folder must survive pythonfmu's URI decoding: the binary turns the resource
   URI the host passes into a path by replacing only ``%20`` with a space, so a folder
   whose URI has any other percent-escape (a non-ASCII letter, ``#``, ``%``, ``+``, ...)
-  makes ``fmi2Instantiate`` segfault.
+  makes ``fmi2Instantiate`` segfault when the host escapes the URI as fmpy does (ecos
+  0.7.2 and libcosim 0.0.6 were seen to run such a folder).
 * A native (non-Python) host must load a shared libpython of such a CPython first
   (``LD_PRELOAD``): the binary does not link it.
 
