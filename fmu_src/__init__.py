@@ -9,6 +9,16 @@ from __future__ import annotations
 import os
 import sys
 
+#: the CPython versions the FMUs run in (cosim.hostcheck.SUPPORTED_PYTHON, requires-python)
+if sys.version_info < (3, 10):  # noqa: UP036 - the FMU runs in the host's interpreter
+    # reached when pythonfmu's binary in an older interpreter gets as far as importing the
+    # slave (where it crashes before, only the host can tell): the import error becomes
+    # pythonfmu's fmi2Instantiate message instead of a later, obscure failure
+    raise ImportError(
+        f"the emla-cosim FMUs need CPython 3.10 to 3.13, not {sys.version.split()[0]} "
+        f"({sys.executable or 'embedded interpreter'})"
+    )
+
 
 def use_bundled_packages(script_file: str, *packages: str) -> None:
     """Let already-imported *packages* also find submodules in this FMU's ``resources/``.

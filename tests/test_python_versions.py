@@ -19,6 +19,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -199,3 +200,19 @@ def test_pip_refuses_a_python_the_fmus_crash_in(version, tmp_path):
                         "--no-deps", str(REPO)], capture_output=True, text=True, timeout=600)
     assert r.returncode != 0
     assert "Package 'emla-cosim' requires a different Python: " + version in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("version", ["3.9"])
+def test_the_fmu_python_side_names_a_too_old_interpreter(version, fmu_dir, tmp_path):
+    """Imported by an older interpreter, the FMU's bundled fmu_src (the first thing its
+    slave imports) stops with the versions it needs."""
+    base = interpreter(version)
+    if base is None:
+        pytest.skip(f"CPython {version} is not installed on this machine")
+    with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as zf:
+        zf.extractall(tmp_path)
+    r = subprocess.run([base, "-I", "-c", "import sys; sys.path.insert(0, 'resources'); "
+                        "import fmu_src"], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 1
+    assert f"the emla-cosim FMUs need CPython 3.10 to 3.13, not {version}." in r.stderr
