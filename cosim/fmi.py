@@ -29,6 +29,7 @@ from fmpy.fmi2 import (
 
 from .archive import ArchiveError, safe_extract
 from .errors import CosimError
+from .hostcheck import path_problem
 from .system import SystemError_
 
 log = logging.getLogger(__name__)
@@ -170,6 +171,10 @@ class FmuComponent:
         self.feedthrough = self._feedthrough()
         # a pythonfmu FMU (its Python model runs in the host's interpreter)
         self.embeds_python = (self.unzipdir / "resources" / "slavemodule.txt").is_file()
+        if self.embeds_python:  # pythonfmu's binary would segfault in fmi2Instantiate
+            problem = path_problem(self.unzipdir)
+            if problem:
+                raise CosimError(f"component {name!r} ({self.path.name}): {problem}")
 
     def _feedthrough(self) -> bool:
         if not self.inputs:
