@@ -180,3 +180,36 @@ def native_tool():
         return module
 
     return load
+
+
+# --- the end of the test process --------------------------------------------------------
+# pythonfmu 0.7.0's native bridge keeps a static interpreter state per loaded FMU library
+# and tears it down from a destructor at process exit, after this interpreter may be gone:
+# with several of our FMUs used in one process (fmpy's simulate_fmu with other step sizes,
+# instances freed after a Discard), the exit intermittently aborts with "corrupted
+# double-linked list" (pythonfmu issues #228, #229; docs/fmus/README.md, "Several
+# pythonfmu FMUs in one process").  The emla-cosim command ends without interpreter
+# finalization once FMUs were loaded; the test session does the same, after pytest has
+# reported everything, with pytest's exit status.
+_EXIT_STATUS: list = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+def pytest_unconfigure(config):
+    import logging
+    import os
+
+    from cosim.fmi import remove_extractions
+    from cosim.master import _close_live_masters, fmu_libraries_loaded
+
+    fmpy_loaded = "fmpy.fmi2" in sys.modules  # fmpy's own simulate_fmu loads libraries too
+    if _EXIT_STATUS and (fmu_libraries_loaded() or fmpy_loaded):
+        _close_live_masters()
+        remove_extractions()
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[-1])
