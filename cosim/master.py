@@ -81,10 +81,13 @@ _SIGINT_SEEN = [False]
 
 
 def _on_sigint(signum, frame):
-    """SIGINT during a run: remembered (an FMU that catches the KeyboardInterrupt reports
-    fmi2Fatal; the run is still reported as interrupted), then raised as usual."""
+    """SIGINT during a run: remembered; the run loop raises KeyboardInterrupt at the end of
+    the step, between FMI calls.  Raised inside an FMU's own Python code (a pythonfmu FMU
+    runs in this interpreter), it would become fmi2Fatal there and leave the instance in
+    pythonfmu's broken state; a second SIGINT raises at once."""
+    if _SIGINT_SEEN[0]:
+        raise KeyboardInterrupt
     _SIGINT_SEEN[0] = True
-    raise KeyboardInterrupt
 
 
 def _install_sigint():
@@ -370,12 +373,19 @@ class Master:
         the run aborts.
         """
         n_steps, overrides = self._check_run(duration, parameters, output)
-        self._initialize(n_steps, overrides)
-        loop = self._loop_plan(n_steps)
-        rows = bytearray()
-        state = _Progress()
+        # Ctrl-C from here on is taken between FMI calls (_on_sigint): also during the
+        # instances' reset and initialization, where pythonfmu would turn a
+        # KeyboardInterrupt raised in the FMU's own Python code into fmi2Fatal
         _SIGINT_SEEN[0] = False
         previous_sigint = _install_sigint()
+        try:
+            self._initialize(n_steps, overrides)
+            loop = self._loop_plan(n_steps)
+        except BaseException:
+            _restore_sigint(previous_sigint)
+            raise
+        rows = bytearray()
+        state = _Progress()
         t_wall = _time.perf_counter()
         try:
             self._steps(loop, n_steps, rows, state, progress, progress_every)
@@ -405,6 +415,9 @@ class Master:
                               n_steps, n_steps, wall)
         if output is not None:
             rec.save(Path(output), formats)
+        if _SIGINT_SEEN[0]:  # Ctrl-C after the last step: the run is whole, but it was said
+            raise RunInterrupted(f"interrupted at the end of the run (t={n_steps * self.h:.3f}"
+                                 f" s); all {len(rec)} rows kept", rec)
         return rec
 
     # --- the parts of a run ---------------------------------------------------------
@@ -531,6 +544,7 @@ class Master:
         c_t = ctypes.c_double(0.0)   # the communication point, one object for every doStep
         c_h = ctypes.c_double(h)
         check = self._check
+        sigint = _SIGINT_SEEN
         for p, get_real, hdl, out_vr, out_ptr, n_out in loop.reads:  # after initialization
             st = get_real(hdl, out_vr, n_out, out_ptr)
             if st > 1:
@@ -569,6 +583,8 @@ class Master:
                         check(st, p, "fmi2GetReal", t + h)
                 if jacobi and int_reads and (k + 1) % every == 0:
                     self._read_integers(int_reads, vals, t + h)
+                if sigint[0]:  # Ctrl-C arrived during the step (_on_sigint)
+                    raise KeyboardInterrupt
                 active = later_setters
                 if progress is not None and (k + 1) % progress_every == 0:
                     progress(k + 1, n_steps)
