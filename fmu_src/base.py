@@ -44,12 +44,14 @@ import json
 import math
 from functools import partial
 from math import isfinite
-from operator import attrgetter
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from fmu_src.accessors import getter as _getter
+from fmu_src.accessors import reader as _reader
+from fmu_src.accessors import writer as _writer
 from fmu_src.vartable import (
     FIXED_STEP,
     Var,
@@ -85,45 +87,6 @@ _MAX_SHOWN = 200  # characters of a long string value quoted in a log message
 # master uses a handful; a host sending ever new lists gets the generic path beyond this
 _MAX_PLANS = 64
 _NO_PLAN = object()
-
-
-def _getter(name: str, index=None):
-    """``o -> o.name`` (or ``o.name[index]``), ``name`` an attribute path ("a" or "a.b")."""
-    get = attrgetter(name)
-    if index is None:
-        return get
-    return lambda o: get(o)[index]
-
-
-# --- speed: the hot path's generated accessors -------------------------------------------
-# A master reads and writes the same variable lists every step.  For those, a list display
-# of attribute reads (``[o.x, o.v, ...]``) and an unpacking assignment (``o.a, o.b, = v``)
-# are generated once per list: the interpreter specializes their attribute accesses.
-# Measured on the paper scenario through the FMUs (benchmarks/bench_cosim.py, alternating
-# runs): about 4 % of a co-simulation step against ``attrgetter``/``__dict__.update``.  The
-# names are checked to be attribute paths and the indices integers before any source text
-# is built.
-
-def _check_path(name: str, index=None) -> str:
-    if not all(part.isidentifier() for part in name.split(".")):
-        raise ValueError(f"not an attribute path: {name!r}")
-    if index is not None and not isinstance(index, int):
-        raise ValueError(f"not an index: {index!r}")
-    return f"o.{name}" if index is None else f"o.{name}[{index}]"
-
-
-def _reader(specs: list) -> callable:
-    """``o -> [values]`` for ``specs`` = [(attribute path, index or None), ...]."""
-    exprs = [_check_path(name, index) for name, index in specs]
-    return eval(f"lambda o: [{', '.join(exprs)}]", {})  # noqa: S307 - checked names
-
-
-def _writer(names: tuple[str, ...]):
-    """``(o, values) -> None``: the input attributes ``names`` set from ``values``."""
-    targets = "".join(_check_path(n) + ", " for n in names)
-    namespace: dict = {}
-    exec(f"def put(o, values):\n    {targets}= values\n", namespace)  # noqa: S102
-    return namespace["put"]
 
 
 def to_json(value):

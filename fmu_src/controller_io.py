@@ -6,7 +6,8 @@ master can swap one for the other without rewiring.  Stdlib only (bundled into t
 
 from __future__ import annotations
 
-from fmu_src.vartable import Var
+from fmu_src.base import FeedthroughSlave
+from fmu_src.vartable import FIXED_STEP, Var
 from fmu_src.vartable import parameter_vars as _parameter_vars
 
 INPUTS = ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
@@ -119,3 +120,19 @@ def parameter_vars(dataclass_type) -> tuple[Var, ...]:
     """One fixed Real parameter per field of *dataclass_type* but NOT_PARAMETERS (start =
     field default; unit, min, max, description from its ``fmu_src.paramspec.param``)."""
     return _parameter_vars(dataclass_type, exclude=NOT_PARAMETERS)
+
+
+class ControllerSlave(FeedthroughSlave):
+    """What the two controller FMUs share: their command from the six inputs, and the
+    warning when they run at a sample time other than the one their gains were tuned for.
+    Subclasses build their core (``_build``) and declare ``TABLE`` and ``READERS``."""
+
+    def _step_warning(self, h):
+        if h == FIXED_STEP:
+            return None
+        return (f"sample time = communicationStepSize = {h!r} s, not the {FIXED_STEP!r} s "
+                "the default gains were tuned for: the control law runs at this step, "
+                "check the gains")
+
+    def _command(self):
+        self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)

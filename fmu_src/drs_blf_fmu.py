@@ -22,15 +22,15 @@ fmu_src.use_bundled_packages(__file__, "fmu_src", "emla_controller_fmu")
 
 from emla_controller_fmu import DrsBlfController as ControllerCore  # noqa: E402
 from emla_controller_fmu import DrsBlfParameters  # noqa: E402
-from fmu_src.base import FeedthroughSlave  # noqa: E402
 from fmu_src.controller_io import (  # noqa: E402
     DEPENDS,
     INPUT_VARS,
     NOT_PARAMETERS,
+    ControllerSlave,
     command_vars,
     parameter_vars,
 )
-from fmu_src.vartable import FIXED_STEP, Var  # noqa: E402
+from fmu_src.vartable import Var  # noqa: E402
 
 PARAMETERS = tuple(n for n in DrsBlfParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
 # output name -> what it reads on the core after the (tentative) step
@@ -73,7 +73,7 @@ TABLE = (
 )
 
 
-class DrsBlfController(FeedthroughSlave):
+class DrsBlfController(ControllerSlave):
     """DRS-BLF position/velocity/current controller of the EMLA; sample time = the
     communication step."""
 
@@ -89,13 +89,3 @@ class DrsBlfController(FeedthroughSlave):
     def _build(self):
         params = DrsBlfParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=self._h)
         return ControllerCore(params)
-
-    def _step_warning(self, h):
-        if h == FIXED_STEP:
-            return None
-        return (f"sample time = communicationStepSize = {h!r} s, not the {FIXED_STEP!r} s "
-                "the default gains were tuned for: the control law runs at this step, "
-                "check the gains")
-
-    def _command(self):
-        self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)

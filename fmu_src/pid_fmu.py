@@ -20,14 +20,13 @@ fmu_src.use_bundled_packages(__file__, "fmu_src", "emla_controller_fmu")
 
 from emla_controller_fmu import PidController as ControllerCore  # noqa: E402
 from emla_controller_fmu import PidParameters  # noqa: E402
-from fmu_src.base import FeedthroughSlave  # noqa: E402
 from fmu_src.controller_io import (  # noqa: E402
     INPUT_VARS,
     NOT_PARAMETERS,
+    ControllerSlave,
     command_vars,
     parameter_vars,
 )
-from fmu_src.vartable import FIXED_STEP  # noqa: E402
 
 PARAMETERS = tuple(n for n in PidParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
 # output name -> what it reads on the core after the (tentative) step
@@ -46,7 +45,7 @@ TABLE = (
 )
 
 
-class PidController(FeedthroughSlave):
+class PidController(ControllerSlave):
     """PID baseline controller of the EMLA, sample time = the communication step."""
 
     TABLE = TABLE
@@ -61,13 +60,3 @@ class PidController(FeedthroughSlave):
     def _build(self):
         params = PidParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=self._h)
         return ControllerCore(params)
-
-    def _step_warning(self, h):
-        if h == FIXED_STEP:
-            return None
-        return (f"sample time = communicationStepSize = {h!r} s, not the {FIXED_STEP!r} s "
-                "the default gains were tuned for: the control law runs at this step, "
-                "check the gains")
-
-    def _command(self):
-        self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)

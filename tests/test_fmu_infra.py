@@ -721,3 +721,32 @@ def test_communication_points_counted_or_accumulated_are_accepted(tmp_path, star
     assert counted.x_ref == accumulated.x_ref
     assert not counted.do_step(start + 5001 * h, h)  # a gap of one step
     assert counted.do_step(start + 5000 * h, h)
+
+
+def test_generated_accessors_equal_their_readable_forms():
+    """fmu_src.accessors: the generated reader and writer give what attrgetter and setattr
+    give, for plain, dotted and indexed specs; names and indices are checked first."""
+    from types import SimpleNamespace
+
+    from fmu_src import accessors as A
+
+    def obj():
+        return SimpleNamespace(a=1.5, b=[0.25, -2.0, 7.0], c=SimpleNamespace(d=3.0), e=-0.0)
+
+    specs = [("a", None), ("b", 2), ("c.d", None), ("b", 0), ("e", None)]
+    o = obj()
+    assert A.reader(specs)(o) == A.plain_reader(specs)(o) == [1.5, 7.0, 3.0, 0.25, -0.0]
+    for names, values in ((("a", "e"), (4.0, float("nan"))), (("a",), (1e308,))):
+        p, q = obj(), obj()
+        A.writer(names)(p, values)
+        A.plain_writer(names)(q, values)
+        assert repr(vars(p)) == repr(vars(q))
+    for bad in ((("a b", None),), (("a", "1"),), (("a", True),), (("__import__('os')", None),)):
+        with pytest.raises(ValueError, match="not an"):
+            A.reader(list(bad))
+    with pytest.raises(ValueError, match="not an attribute path"):
+        A.writer(("a;b",))
+    with pytest.raises(ValueError):  # a wrong number of values: both refuse
+        A.writer(("a", "e"))(obj(), (1.0,))
+    with pytest.raises(ValueError):
+        A.plain_writer(("a", "e"))(obj(), (1.0,))
