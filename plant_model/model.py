@@ -1,30 +1,43 @@
-"""Model equations of the EMLA: PMSM dq electrics, transmission, friction, inverter.
+"""Model equations of the EMLA, written once, as the parts of the machine.
 
-Pure functions of (time, state, inputs); no integration, no randomness.  The solver
-(``plant_model.integrators``) and the stepping object (``plant_model.plant``) are separate.
+Pure functions of (time, state, inputs); no integration, no randomness.  The stepping
+object (``plant_model.plant``) integrates exactly these parts with the integrator of
+``plant_model.integrators``; the scipy reference of the tests integrates them too.
 
-State vector
-  rigid     (i_q, i_d, x_m, v_m)          x_m: rod position implied by the motor angle
-  compliant (i_q, i_d, x_m, v_m, x, v)    x, v: rod position and velocity behind the screw
+Parts (``EmlaModel`` methods; equations and derivations in docs/plant.md):
+
+  inverter     ``supply``, ``deadtime``, ``inverter``: DC-link ripple
+               s(t) = 1 + a_dc sin(2 pi f_dc t), dead-time error U_dt i0 / |i0|_s
+               (i0 the fundamental current vector, |i0|_s = sqrt(|i0|^2 + i_deadtime^2)),
+               limit |u_dq| <= s(t) U_dc / sqrt 3 (docs/plant.md, "Equations", Inverter).
+               The per-step random voltage error is added by the plant before the step.
+  PMSM         ``flux``: psi(theta_e) = psi_pm (1 + h(theta_e)),
+               h = r6 cos 6 theta_e + r12 cos 12 theta_e, theta_e = p c_RL x_m;
+               ``currents``: i_d from the d-axis flux linkage lam_d = L_d i_d + psi(theta_e);
+               ``electrical``: the dq voltage equations (paper eq 1/3 with the errata of
+               the design notes) in flux-linkage form,
+                 L_q di_q/dt  = u_q - R_s i_q - omega_e lam_d
+                 dlam_d/dt    = u_d - R_s i_d + omega_e L_q i_q,
+               which is L_d di_d/dt = u_d - R_s i_d + omega_e L_q i_q - omega_e psi_pm h';
+               ``torque``: tau_m = 1.5 p (psi i_q + (L_d - L_q) i_d i_q + psi_pm h' i_d)
+               (paper eq 1 plus the harmonic terms).
+  transmission ``screw_loss``: gearbox + ball-screw efficiency, direction dependent,
+               loss = |tau_t| s(v) (c_a + c_b sgn(tau_t) s(v)), s(v) = tanh(v / v_smooth);
+               ``friction``: rod friction F_f = (F_c + (F_s - F_c) exp(-(v/v_st)^2)) s(v)
+               + b v; ``net_torque``: tau_m - B_m c v - tau_t - loss - F_f / c
+               (paper eq 2/5, signs per the design notes).
+  compliance   ``screw_force``: F_t = k_s (x_m - x) + d_s (v_m - v) (two-mass option), or
+               F_L + k_env x (rigid); ``mechanics``: the accelerations.
+  sensors      ``quantize``: the 18-bit position sensor (noise is added by the plant).
+
+State vector (flux-linkage form, what the plant integrates)
+  rigid     (i_q, lam_d, x_m, v_m)          x_m: rod position implied by the motor angle
+  compliant (i_q, lam_d, x_m, v_m, x, v)    x, v: rod position and velocity behind the screw
+``make_rhs``/``make_terms`` give the same model in current form (i_q, i_d, ...), as the
+reference tests and the energy balance use it.
 
 Inputs: commanded voltages u_q, u_d [V] (the per-step inverter noise already added) and the
 load force F_L [N], positive pushing the rod inward (opposing positive x).
-
-Equations (documented in docs/plant.md):
-  theta_e = p c_RL x_m,  omega_e = p c_RL v_m
-  inverter: u = Sat_circle(u_cmd * s(t) - U_dt i/|i|_s, s(t) U_dc/sqrt 3),
-            s(t) = 1 + a_dc sin(2 pi f_dc t)
-  flux:     psi(theta_e) = psi_pm (1 + h(theta_e)), h = r6 cos 6theta_e + r12 cos 12theta_e
-  L_q di_q/dt = u_q - R_s i_q - omega_e (L_d i_d + psi(theta_e))
-  L_d di_d/dt = u_d - R_s i_d + omega_e L_q i_q - omega_e psi_pm h'(theta_e)
-  tau_m = 1.5 p (psi(theta_e) i_q + (L_d - L_q) i_d i_q + psi_pm h'(theta_e) i_d)
-  transmitted torque tau_t = F_t / c_RL (F_t: force carried by the screw)
-  mesh loss = |tau_t| s(v) (c_a + c_b sgn(tau_t) s(v)),   s(v) = tanh(v / v_smooth)
-      -> tau_t / eta_drive needed when driving, tau_t * eta_back when back-driven
-  rod friction F_f = (F_c + (F_s - F_c) exp(-(v/v_st)^2)) s(v) + b v
-  rigid:     I_eq dv/dt = tau_m - B_m c v - tau_t - loss - F_f / c,  F_t = F_L + k_env x
-  compliant: J_1 c dv_m/dt = tau_m - B_m c v_m - tau_t - loss - F_f(v_m)/c,
-             F_t = k_s (x_m - x) + d_s (v_m - v);  M dv/dt = F_t - F_L - k_env x
 """
 
 from __future__ import annotations
@@ -35,21 +48,217 @@ from .parameters import EmlaParameters
 
 TWO_PI = 2.0 * math.pi
 
+_cos = math.cos
+_sin = math.sin
+_sqrt = math.sqrt
+_tanh = math.tanh
+_exp = math.exp
+
 
 def loss_coefficients(P: EmlaParameters) -> tuple[float, float]:
-    """(c_a, c_b) of the direction-dependent mesh loss (see module docstring)."""
+    """(c_a, c_b) of the direction-dependent mesh loss (docs/plant.md, Transmission)."""
     c_drive = 1.0 / P.eta_drive - 1.0
     c_back = 1.0 - P.eta_back
     return 0.5 * (c_drive + c_back), 0.5 * (c_drive - c_back)
 
 
-def make_rhs(P: EmlaParameters):
-    """Right-hand side f(t, y, u_q, u_d, F_L) -> dy/dt (tuple) of the reference model.
+class EmlaModel:
+    """The EMLA's equations as named parts, with the parameter products formed once.
 
-    ``y`` is a sequence of 4 (rigid) or 6 (compliant) floats.  This is the readable
-    reference implementation; ``plant_model.plant`` inlines the same algebra for speed and
-    the tests hold the two against each other.
+    Every method is a pure function of its arguments; ``rhs`` composes them into the
+    right-hand side in flux-linkage form.
     """
+
+    def __init__(self, P: EmlaParameters):
+        self.P = P
+        c = P.c_RL
+        psi = P.psi_pm
+        self.pc = P.p * c  # electrical rad per metre of rod
+        self.psi = psi
+        self.R = P.R_s
+        self.L_d = P.L_d
+        self.L_q = P.L_q
+        self.k15p = 1.5 * P.p
+        self.harmonics = bool(P.flux_harmonics)
+        # psi_pm (1 + r6 cos 6th + r12 cos 12th) and its theta_e-derivative psi_pm h', with
+        # cos 12th = 2 c6^2 - 1 and sin 12th = 2 s6 c6
+        r6, r12 = P.ripple_6, P.ripple_12
+        self.pc6 = 6.0 * self.pc
+        self.h0 = psi * (1.0 - r12)
+        self.h1 = psi * r6
+        self.h2 = 2.0 * psi * r12
+        self.g1 = -6.0 * psi * r6
+        self.g2 = -24.0 * psi * r12
+        self.supply_on = bool(P.supply_disturbance)
+        self.a_dc = P.dc_ripple
+        self.w_dc = TWO_PI * P.dc_ripple_freq
+        self.u_max = P.u_max
+        self.U_dt = P.u_deadtime
+        self.i0sq = P.i_deadtime ** 2
+        self.c_a, self.c_b = loss_coefficients(P)
+        self.inv_vs = 1.0 / P.v_smooth
+        self.c = c
+        # rod friction and viscous terms as motor-side torques: F_f / c_RL + B_m c_RL v
+        self.Fc_c = P.F_coulomb / c
+        self.dF_c = (P.F_static - P.F_coulomb) / c
+        self.m_inv_vst2 = -1.0 / (P.v_stribeck * P.v_stribeck)
+        self.Bv = P.b_visc / c + P.B_m * c
+        self.k_env = P.k_env
+        self.I_eq = P.I_eq
+        self.J1c = P.J_1 * c
+        self.M = P.M_rod
+        self.k_s = P.k_screw
+        self.d_s = P.d_screw
+        self.compliant = bool(P.compliance)
+        self.x_quantum = P.x_quantum
+        self.x_kmax = (1 << int(P.x_bits)) - 1
+
+    # --- PMSM ---------------------------------------------------------------
+    def flux(self, x_m: float) -> tuple[float, float]:
+        """(psi(theta_e), psi_pm h'(theta_e)) at motor-implied rod position x_m [Wb]
+        (docs/plant.md, "Equations": the 6th and 12th flux harmonics)."""
+        if not self.harmonics:
+            return self.psi, 0.0
+        a6 = self.pc6 * x_m
+        c6 = _cos(a6)
+        s6 = _sin(a6)
+        return self.h0 + c6 * (self.h1 + self.h2 * c6), s6 * (self.g1 + self.g2 * c6)
+
+    def currents(self, lam: float, psi_t: float) -> tuple[float, float]:
+        """(i_d, i_d0): the d-axis current from lam_d = L_d i_d + psi(theta_e), and the
+        fundamental current i_d0 = (lam_d - psi_pm) / L_d the dead time follows."""
+        return (lam - psi_t) / self.L_d, (lam - self.psi) / self.L_d
+
+    def electrical(self, uq: float, ud: float, iq: float, lam: float, id_: float,
+                   we: float) -> tuple[float, float]:
+        """(di_q/dt, dlam_d/dt) of the dq voltage equations at applied voltages uq, ud and
+        electrical speed we = p c_RL v_m (paper eq 1/3, flux-linkage form)."""
+        return ((uq - self.R * iq - we * lam) / self.L_q,
+                ud - self.R * id_ + we * self.L_q * iq)
+
+    def torque(self, iq: float, lam: float, id_: float, psi_hp: float) -> float:
+        """Air-gap torque tau_m [N m]: 1.5 p (psi i_q + (L_d - L_q) i_d i_q + psi_pm h' i_d),
+        written with lam_d = L_d i_d + psi."""
+        return self.k15p * (lam * iq + (psi_hp - self.L_q * iq) * id_)
+
+    # --- inverter -----------------------------------------------------------
+    def supply(self, t: float) -> float:
+        """DC-link ripple factor s(t) = 1 + a_dc sin(2 pi f_dc t)."""
+        return 1.0 + self.a_dc * _sin(self.w_dc * t)
+
+    def deadtime(self, iq: float, id0: float) -> float:
+        """Dead-time conductance K = U_dt / |i0|_s [Ohm]: the voltage error is K i0."""
+        return self.U_dt / _sqrt(iq * iq + id0 * id0 + self.i0sq)
+
+    def inverter(self, u_q: float, u_d: float, s: float, iq: float,
+                 id0: float) -> tuple[float, float]:
+        """Applied voltages: commands scaled by s(t), less the dead-time error, limited
+        to s(t) U_dc / sqrt 3 (direction kept)."""
+        if self.supply_on:
+            K = self.deadtime(iq, id0)
+            uq = u_q * s - K * iq
+            ud = u_d * s - K * id0
+            ulim = self.u_max * s
+        else:
+            uq = u_q
+            ud = u_d
+            ulim = self.u_max
+        mag2 = uq * uq + ud * ud
+        if mag2 > ulim * ulim:
+            k = ulim / _sqrt(mag2)
+            uq *= k
+            ud *= k
+        return uq, ud
+
+    # --- transmission -------------------------------------------------------
+    def screw_loss(self, tau_t: float, sv: float) -> float:
+        """Mesh loss of gearbox + screw [N m] at transmitted torque tau_t, s(v) = sv:
+        tau_t / eta_drive needed when driving, tau_t eta_back when back-driven."""
+        if tau_t >= 0.0:
+            return tau_t * sv * (self.c_a + self.c_b * sv)
+        return -tau_t * sv * (self.c_a - self.c_b * sv)
+
+    def friction(self, vm: float, sv: float) -> float:
+        """Rod friction and viscous losses as a motor-side torque [N m]:
+        F_f(v) / c_RL + B_m c_RL v (Coulomb, Stribeck, viscous)."""
+        return (self.Fc_c + self.dF_c * _exp(self.m_inv_vst2 * vm * vm)) * sv + self.Bv * vm
+
+    def net_torque(self, tau: float, F_t: float, vm: float) -> float:
+        """tau_m - tau_t - loss - friction [N m], tau_t = F_t / c_RL the load's torque."""
+        sv = _tanh(vm * self.inv_vs)
+        tau_t = F_t / self.c
+        return tau - tau_t - self.screw_loss(tau_t, sv) - self.friction(vm, sv)
+
+    # --- compliance and mechanics -------------------------------------------
+    def screw_force(self, xm: float, vm: float, x: float, v: float, F_L: float) -> float:
+        """Force the screw carries [N]: the spring-damper of the two-mass model, or
+        (rigid) the load plus the environment spring."""
+        if self.compliant:
+            return self.k_s * (xm - x) + self.d_s * (vm - v)
+        return F_L + self.k_env * xm if self.k_env else F_L
+
+    def mechanics(self, tau_net: float, F_t: float, F_L: float, x: float) -> tuple:
+        """(dv_m/dt,) rigid: I_eq dv/dt = tau_net; compliant: (dv_m/dt, dv/dt) with
+        J_1 c dv_m/dt = tau_net, M dv/dt = F_t - F_L - k_env x."""
+        if self.compliant:
+            return tau_net / self.J1c, (F_t - F_L - self.k_env * x) / self.M
+        return (tau_net / self.I_eq,)
+
+    # --- the right-hand side ------------------------------------------------
+    def rhs(self, t: float, y, u_q: float, u_d: float, F_L: float) -> tuple:
+        """dy/dt in flux-linkage form, y = (i_q, lam_d, x_m, v_m[, x, v])."""
+        return self.rates(t, y, u_q, u_d, F_L)[0]
+
+    def rates(self, t: float, y, u_q: float, u_d: float, F_L: float) -> tuple:
+        """(dy/dt, (uq, ud, i_d, tau_m, F_t, psi_hp)): the RHS and the signals on the way."""
+        iq = y[0]
+        lam = y[1]
+        xm = y[2]
+        vm = y[3]
+        psi_t, psi_hp = self.flux(xm)
+        id_, id0 = self.currents(lam, psi_t)
+        s = self.supply(t) if self.supply_on else 1.0
+        uq, ud = self.inverter(u_q, u_d, s, iq, id0)
+        we = self.pc * vm
+        diq, dlam = self.electrical(uq, ud, iq, lam, id_, we)
+        tau = self.torque(iq, lam, id_, psi_hp)
+        if self.compliant:
+            x, v = y[4], y[5]
+        else:
+            x, v = xm, vm
+        F_t = self.screw_force(xm, vm, x, v, F_L)
+        acc = self.mechanics(self.net_torque(tau, F_t, vm), F_t, F_L, x)
+        if self.compliant:
+            dy = (diq, dlam, vm, acc[0], v, acc[1])
+        else:
+            dy = (diq, dlam, vm, acc[0])
+        return dy, (uq, ud, id_, tau, F_t, psi_hp)
+
+    # --- state forms --------------------------------------------------------
+    def to_flux_form(self, y) -> list:
+        """(i_q, i_d, ...) -> (i_q, lam_d, ...)."""
+        z = list(y)
+        z[1] = self.L_d * y[1] + self.flux(y[2])[0]
+        return z
+
+    def to_current_form(self, z) -> list:
+        """(i_q, lam_d, ...) -> (i_q, i_d, ...)."""
+        y = list(z)
+        y[1] = self.currents(z[1], self.flux(z[2])[0])[0]
+        return y
+
+    # --- sensors ------------------------------------------------------------
+    def quantize(self, x: float) -> float:
+        """The position sensor's reading: round to x_range / 2^x_bits, clamped to range."""
+        q = self.x_quantum
+        kmax = self.x_kmax
+        k = math.floor(x / q + 0.5)
+        return (0 if k < 0 else kmax if k > kmax else k) * q
+
+
+def make_rhs(P: EmlaParameters):
+    """Right-hand side f(t, y, u_q, u_d, F_L) -> dy/dt (tuple) in current form,
+    y = (i_q, i_d, x_m, v_m[, x, v]): ``EmlaModel.rhs`` with di_d/dt from dlam_d/dt."""
     terms = make_terms(P)
 
     def f(t, y, u_q, u_d, F_L):
@@ -59,106 +268,31 @@ def make_rhs(P: EmlaParameters):
 
 
 def make_terms(P: EmlaParameters):
-    """Function g(t, y, u_q, u_d, F_L) -> (dy, aux) with aux a dict of physical signals.
-
-    Used by tests (energy balance) and outputs; the plant's hot loop uses the same
-    algebra inlined in ``plant_model.plant``.
-    """
-    p = P.p
+    """Function g(t, y, u_q, u_d, F_L) -> (dy, aux), current form, aux a dict of physical
+    signals (powers for the energy balance).  Built on ``EmlaModel.rates``."""
+    m = EmlaModel(P)
     c = P.c_RL
-    pc = p * c
-    psi = P.psi_pm
     R = P.R_s
-    Ld = P.L_d
-    Lq = P.L_q
-    k15p = 1.5 * p
-    umax = P.u_max
-    harm = P.flux_harmonics
-    r6 = P.ripple_6
-    r12 = P.ripple_12
-    supply = P.supply_disturbance
-    a_dc = P.dc_ripple
-    w_dc = TWO_PI * P.dc_ripple_freq
-    U_dt = P.u_deadtime
-    i0sq = P.i_deadtime ** 2
-    c_a, c_b = loss_coefficients(P)
-    vs = P.v_smooth
-    Fc = P.F_coulomb
-    dF = P.F_static - P.F_coulomb
-    vst = P.v_stribeck
-    b = P.b_visc
-    Bm = P.B_m
-    k_env = P.k_env
-    I_eq = P.I_eq
-    J1c = P.J_1 * c
-    M = P.M_rod
-    ks = P.k_screw
     ds = P.d_screw
-    compliant = P.compliance
+    compliant = m.compliant
 
     def g(t, y, u_q, u_d, F_L):
-        iq = y[0]
-        id_ = y[1]
-        xm = y[2]
-        vm = y[3]
-        if harm:
-            th = pc * xm
-            h = r6 * math.cos(6.0 * th) + r12 * math.cos(12.0 * th)
-            hp = -6.0 * r6 * math.sin(6.0 * th) - 12.0 * r12 * math.sin(12.0 * th)
-        else:
-            h = 0.0
-            hp = 0.0
-        # inverter and supply; the dead-time error follows the fundamental current
-        # (i_d without the flux-harmonic ripple psi h / L_d), whose sign sets the phases'
-        if supply:
-            s = 1.0 + a_dc * math.sin(w_dc * t)
-            id0 = id_ + psi * h / Ld
-            inorm = math.sqrt(iq * iq + id0 * id0 + i0sq)
-            uq = u_q * s - U_dt * iq / inorm
-            ud = u_d * s - U_dt * id0 / inorm
-            ulim = umax * s
-        else:
-            uq = u_q
-            ud = u_d
-            ulim = umax
-        mag2 = uq * uq + ud * ud
-        if mag2 > ulim * ulim:
-            k = ulim / math.sqrt(mag2)
-            uq *= k
-            ud *= k
-        # PMSM electrics
-        we = pc * vm
-        psi_t = psi * (1.0 + h)
-        diq = (uq - R * iq - we * (Ld * id_ + psi_t)) / Lq
-        did = (ud - R * id_ + we * Lq * iq - we * psi * hp) / Ld
-        tau = k15p * (psi_t * iq + (Ld - Lq) * id_ * iq + psi * hp * id_)
-        # transmission
-        sv = math.tanh(vm / vs)
-        if compliant:
-            x = y[4]
-            v = y[5]
-            F_t = ks * (xm - x) + ds * (vm - v)
-        else:
-            x = xm
-            v = vm
-            F_t = F_L + k_env * xm
+        iq, id_, xm, vm = y[0], y[1], y[2], y[3]
+        psi_t, psi_hp = m.flux(xm)
+        z = [iq, P.L_d * id_ + psi_t, xm, vm] + ([y[4], y[5]] if compliant else [])
+        dz, (uq, ud, _, tau, F_t, _) = m.rates(t, z, u_q, u_d, F_L)
+        # lam_d = L_d i_d + psi(theta_e): L_d di_d/dt = dlam_d/dt - psi_pm h' omega_e
+        did = (dz[1] - psi_hp * m.pc * vm) / P.L_d
+        dy = (dz[0], did) + tuple(dz[2:])
+        x, v = (y[4], y[5]) if compliant else (xm, vm)
         tau_t = F_t / c
-        loss = abs(tau_t) * sv * (c_a + c_b * sv * (1.0 if tau_t >= 0.0 else -1.0))
-        q = vm / vst
-        F_f = (Fc + dF * math.exp(-q * q)) * sv + b * vm
-        tau_net = tau - Bm * c * vm - tau_t - loss - F_f / c
-        if compliant:
-            dvm = tau_net / J1c
-            dv = (F_t - F_L - k_env * x) / M
-            dy = (diq, did, vm, dvm, v, dv)
-        else:
-            dy = (diq, did, vm, tau_net / I_eq)
+        sv = math.tanh(vm / P.v_smooth)
         aux = {
             "u_q": uq, "u_d": ud, "tau_m": tau, "F_t": F_t, "tau_t": tau_t, "x": x, "v": v,
             # powers [W]
             "P_el": 1.5 * (uq * iq + ud * id_),
             "P_cu": 1.5 * R * (iq * iq + id_ * id_),
-            "P_fric": (Bm * c * vm + loss + F_f / c) * c * vm
+            "P_fric": (m.screw_loss(tau_t, sv) + m.friction(vm, sv)) * c * vm
             + (ds * (vm - v) ** 2 if compliant else 0.0),
             "P_load": F_L * v,
             "P_mech": tau * c * vm,

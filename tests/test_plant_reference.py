@@ -2,7 +2,8 @@
 
 The reference integrates the readable model (``plant_model.make_rhs``, current form) one
 communication step at a time with the same zero-order-hold inputs; the plant integrates
-its own inlined flux-linkage form with fixed RK4 sub-steps.  Friction is the model's
+the flux-linkage form of the same parts (``EmlaModel.rhs``; the rigid model through its
+in-line RK4 step ``plant_model.fast``) with fixed RK4 sub-steps.  Friction is the model's
 smooth tanh form, so the reference problem is well-posed.
 """
 
@@ -15,8 +16,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from plant_model import EmlaParameters, EmlaPlant, equilibrium_state, make_rhs
+from plant_model.fast import make_rigid_advance
 from plant_model.integrators import rk4_steps
-from plant_model.plant import _make_fast_rhs, _make_rigid_advance, _pm_flux
+from plant_model.model import EmlaModel
 
 H = 1e-3
 
@@ -181,12 +183,58 @@ def test_compliant_two_mass_matches_radau():
     assert defl == pytest.approx(25e3 / P.k_screw, rel=0.2)
 
 
+def documented_rhs(P, t, y, u_q, u_d, F_L):
+    """The equations of docs/plant.md ("Equations"), current form, written out here
+    independently of ``plant_model.model``."""
+    iq, id_, xm, vm = y[:4]
+    p, c, psi = P.p, P.c_RL, P.psi_pm
+    th = p * c * xm
+    we = p * c * vm
+    h = P.ripple_6 * math.cos(6 * th) + P.ripple_12 * math.cos(12 * th)
+    hp = -6 * P.ripple_6 * math.sin(6 * th) - 12 * P.ripple_12 * math.sin(12 * th)
+    if not P.flux_harmonics:
+        h = hp = 0.0
+    uq, ud, ulim = u_q, u_d, P.u_max
+    if P.supply_disturbance:
+        s = 1 + P.dc_ripple * math.sin(2 * math.pi * P.dc_ripple_freq * t)
+        id0 = id_ + psi * h / P.L_d  # the fundamental current
+        n = math.sqrt(iq ** 2 + id0 ** 2 + P.i_deadtime ** 2)
+        uq, ud, ulim = u_q * s - P.u_deadtime * iq / n, u_d * s - P.u_deadtime * id0 / n, \
+            P.u_max * s
+    if math.hypot(uq, ud) > ulim:
+        k = ulim / math.hypot(uq, ud)
+        uq, ud = uq * k, ud * k
+    diq = (uq - P.R_s * iq - we * (P.L_d * id_ + psi * (1 + h))) / P.L_q
+    did = (ud - P.R_s * id_ + we * P.L_q * iq - we * psi * hp) / P.L_d
+    tau = 1.5 * p * (psi * (1 + h) * iq + (P.L_d - P.L_q) * id_ * iq + psi * hp * id_)
+    if P.compliance:
+        x, v = y[4], y[5]
+        F_t = P.k_screw * (xm - x) + P.d_screw * (vm - v)
+    else:
+        x, v = xm, vm
+        F_t = F_L + P.k_env * xm
+    tau_t = F_t / c
+    sv = math.tanh(vm / P.v_smooth)
+    c_a = ((1 / P.eta_drive - 1) + (1 - P.eta_back)) / 2
+    c_b = ((1 / P.eta_drive - 1) - (1 - P.eta_back)) / 2
+    loss = abs(tau_t) * sv * (c_a + c_b * math.copysign(1.0, tau_t) * sv)
+    F_f = (P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-(vm / P.v_stribeck) ** 2)) \
+        * sv + P.b_visc * vm
+    tau_net = tau - P.B_m * c * vm - tau_t - loss - F_f / c
+    if P.compliance:
+        return (diq, did, vm, tau_net / (P.J_1 * c), v, (F_t - F_L - P.k_env * x) / P.M_rod)
+    return (diq, did, vm, tau_net / P.I_eq)
+
+
 @pytest.mark.parametrize("compliance", [False, True])
-def test_fast_rhs_equals_reference_model(compliance):
-    """The inlined flux-linkage RHS is an exact change of variables of the reference."""
-    P = EmlaParameters(compliance=compliance)
+@pytest.mark.parametrize("k_env", [0.0, 2e5])
+def test_model_parts_are_the_documented_equations(compliance, k_env):
+    """``EmlaModel.rhs`` (flux-linkage form, composed of the named parts) is the exact
+    change of variables of the documented current-form equations, and ``make_rhs`` gives
+    them in current form."""
+    P = EmlaParameters(compliance=compliance, k_env=k_env)
+    model = EmlaModel(P)
     g = make_rhs(P)
-    f = _make_fast_rhs(P)
     rng = np.random.default_rng(3)
     for _ in range(50):
         iq, id_, xm, vm = rng.normal(0, 20), rng.normal(0, 5), rng.uniform(0, 0.3), \
@@ -195,47 +243,48 @@ def test_fast_rhs_equals_reference_model(compliance):
         uq, ud, FL, t = rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4), \
             rng.uniform(0, 10)
         y = (iq, id_, xm, vm, x, v) if compliance else (iq, id_, xm, vm)
-        dref = g(t, y, uq, ud, FL)
-        lam = P.L_d * id_ + _pm_flux(P, xm)
-        dfast = f(t, iq, lam, xm, vm, uq, ud, FL, x, v) if compliance else \
-            f(t, iq, lam, xm, vm, uq, ud, FL)
+        want = documented_rhs(P, t, y, uq, ud, FL)
+        for a, b in zip(g(t, y, uq, ud, FL), want, strict=True):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-9)
+        lam = P.L_d * id_ + model.flux(xm)[0]
+        dfast = model.rhs(t, (iq, lam) + y[2:], uq, ud, FL)
         # d(lam)/dt = L_d di_d/dt + psi h'(theta) omega_e
-        th = P.p * P.c_RL * xm
-        hp = -6 * P.ripple_6 * math.sin(6 * th) - 12 * P.ripple_12 * math.sin(12 * th)
-        dlam_ref = P.L_d * dref[1] + P.psi_pm * hp * P.p * P.c_RL * vm
-        assert dfast[0] == pytest.approx(dref[0], rel=1e-9, abs=1e-9)
+        dlam_ref = P.L_d * want[1] + model.flux(xm)[1] * P.p * P.c_RL * vm
+        assert dfast[0] == pytest.approx(want[0], rel=1e-9, abs=1e-9)
         assert dfast[1] == pytest.approx(dlam_ref, rel=1e-9, abs=1e-9)
-        for a, b in zip(dfast[2:], dref[2:], strict=True):
+        for a, b in zip(dfast[2:], want[2:], strict=True):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
 
 
 @pytest.mark.parametrize("harmonics", [False, True])
 @pytest.mark.parametrize("supply", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
-def test_inlined_rk4_step_equals_generic_rk4_to_the_bit(harmonics, supply, k_env):
-    """The rigid plant's RK4 step with the four stages inlined (generated from the same
-    RHS text; without an environment spring the screw-loss sign split done once per
-    step) is the generic ``rk4_steps`` over ``_make_fast_rhs``, operation for
-    operation: the results are equal, not just close."""
+def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply, k_env):
+    """The rigid plant's RK4 step with the model's parts written out in line
+    (``plant_model.fast``, derived from ``plant_model.model``) is the generic
+    ``rk4_steps`` over ``EmlaModel.rhs``, operation for operation: the results are
+    equal, not just close."""
     P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env)
-    f = _make_fast_rhs(P)
-    advance = _make_rigid_advance(P)
+    model = EmlaModel(P)
+    advance = make_rigid_advance(model)
     rng = np.random.default_rng(11)
     for k in range(60):
         iq, lam, xm, vm = (rng.normal(0, 30), 0.25 + rng.normal(0, 0.02),
                            rng.uniform(0, 0.3), rng.normal(0, 0.05))
         uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
                           rng.uniform(0, 10))
+        if k % 5 == 4:  # small currents: the dead-time rule adds sub-steps
+            iq, lam = rng.normal(0, 0.3), model.psi + rng.normal(0, 1e-3)
         FL = (0.0, -0.0, FL, -abs(FL))[k % 4]  # both signs of the load, and both zeros
         n = int(rng.integers(1, 7))
         for n_max in (n, 32):  # a fixed count, and the adaptive rule's
             *got, used = advance(iq, lam, xm, vm, uq, ud, FL, t0, H, n, n_max)
             assert n <= used <= n_max
-            want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, *z, uq, ud, FL),
+            want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
                              t0, (iq, lam, xm, vm), H / used, used)
             assert got == want
 
 
 def test_inlined_rk4_step_is_for_the_rigid_model_only():
     with pytest.raises(ValueError, match="rigid"):
-        _make_rigid_advance(EmlaParameters(compliance=True))
+        make_rigid_advance(EmlaModel(EmlaParameters(compliance=True)))
