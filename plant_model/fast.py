@@ -382,3 +382,21 @@ def make_rigid_advance(model):
             d1 = tau_net_1 / I_eq
 
     return advance
+
+
+def make_flux(model):
+    """x_m -> (psi, psi_pm h'): ``EmlaModel.flux`` with its constants bound as locals
+    (the plant evaluates it once per step)."""
+    if not model.harmonics:
+        const = (model.psi, 0.0)
+        return lambda x_m: const
+    pc6, h0, h1, h2, g1, g2 = model.pc6, model.h0, model.h1, model.h2, model.g1, model.g2
+    cos, sin = math.cos, math.sin
+
+    def flux(x_m):
+        a6 = pc6 * x_m
+        c6 = cos(a6)
+        s6 = sin(a6)
+        return h0 + c6 * (h1 + h2 * c6), s6 * (g1 + g2 * c6)
+
+    return flux

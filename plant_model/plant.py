@@ -20,7 +20,7 @@ import math
 import random
 from math import isfinite
 
-from .fast import make_rigid_advance
+from .fast import make_flux, make_rigid_advance
 from .integrators import rk4_steps
 from .model import EmlaModel, equilibrium_state, make_terms
 from .parameters import EmlaParameters
@@ -143,7 +143,7 @@ class EmlaPlant:
         self._quantizer = model.quantize
         self._flux_x = None
         self._flux = (P.psi_pm, 0.0)
-        self._flux_fn = model.flux
+        self._flux_fn = make_flux(model)
         # switches and sigmas of the frozen parameter set, read once per step
         self._Ld = P.L_d
         self._compliant = P.compliance

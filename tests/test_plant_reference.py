@@ -16,7 +16,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from plant_model import EmlaParameters, EmlaPlant, equilibrium_state, make_rhs
-from plant_model.fast import make_rigid_advance
+from plant_model.fast import make_flux, make_rigid_advance
 from plant_model.integrators import rk4_steps
 from plant_model.model import EmlaModel
 
@@ -283,6 +283,14 @@ def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply
             want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
                              t0, (iq, lam, xm, vm), H / used, used)
             assert got == want
+
+
+@pytest.mark.parametrize("harmonics", [False, True])
+def test_inlined_flux_equals_the_model_to_the_bit(harmonics):
+    model = EmlaModel(EmlaParameters(flux_harmonics=harmonics))
+    flux = make_flux(model)
+    for x in np.random.default_rng(2).uniform(-0.1, 1.6, 200):
+        assert flux(float(x)) == model.flux(float(x))
 
 
 def test_inlined_rk4_step_is_for_the_rigid_model_only():
