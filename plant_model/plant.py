@@ -210,7 +210,7 @@ class EmlaPlant:
         if n is None:  # adaptive: the flux-ripple rule here, the dead-time rule in advance
             n = self.substeps_for(v)
             n_max = MAX_SUBSTEPS
-        # currents -> flux-linkage form (exact change of variables)
+        # currents -> flux-linkage form, lam_d = L_d i_d + psi (EmlaModel.to_flux_form)
         if self._flux_x != x:
             self._flux_x = x
             self._flux = self._flux_fn(x)
@@ -220,7 +220,7 @@ class EmlaPlant:
         self.last_substeps = n
         self._flux_x = x
         self._flux = flux = self._flux_fn(x)
-        id_ = (lam - flux[0]) / self._Ld
+        id_ = (lam - flux[0]) / self._Ld  # EmlaModel.currents
         self.y = [iq, id_, x, v]
         self.n += 1
         # (the torque from lam_d = L_d i_d + psi as the general sampling forms it)
