@@ -400,3 +400,85 @@ def make_flux(model):
         return h0 + c6 * (h1 + h2 * c6), s6 * (g1 + g2 * c6)
 
     return flux
+
+
+def make_inline_rhs(model):
+    """f(t, y, u_q, u_d, F_L) -> dy/dt: ``EmlaModel.rhs`` written out in one function
+    (no calls to the parts; the same operations in the same order), for the two-mass
+    model's ``rk4_steps``.  ``tests/test_plant_reference.py`` holds it equal to
+    ``EmlaModel.rhs`` to the bit."""
+    m = model
+    cos, sin, sqrt, tanh, exp = math.cos, math.sin, math.sqrt, math.tanh, math.exp
+    harm = m.harmonics
+    pc6, h0, h1, h2c, g1, g2 = m.pc6, m.h0, m.h1, m.h2, m.g1, m.g2
+    psi, Ld, Lq, R, pc, k15p = m.psi, m.L_d, m.L_q, m.R, m.pc, m.k15p
+    supply_on, a_dc, w_dc, u_max, U_dt, i0sq = (m.supply_on, m.a_dc, m.w_dc, m.u_max,
+                                                m.U_dt, m.i0sq)
+    inv_vs, c, c_a, c_b = m.inv_vs, m.c, m.c_a, m.c_b
+    Fc_c, dF_c, m_inv_vst2, Bv = m.Fc_c, m.dF_c, m.m_inv_vst2, m.Bv
+    k_env, I_eq, J1c, M, k_s, d_s = m.k_env, m.I_eq, m.J1c, m.M, m.k_s, m.d_s
+    compliant = m.compliant
+
+    def f(t, y, u_q, u_d, F_L):
+        iq = y[0]
+        lam = y[1]
+        xm = y[2]
+        vm = y[3]
+        # flux
+        if harm:
+            a6 = pc6 * xm
+            c6 = cos(a6)
+            s6 = sin(a6)
+            psi_t = h0 + c6 * (h1 + h2c * c6)
+            psi_hp = s6 * (g1 + g2 * c6)
+        else:
+            psi_t = psi
+            psi_hp = 0.0
+        # currents
+        id_ = (lam - psi_t) / Ld
+        id0 = (lam - psi) / Ld
+        # supply, inverter (deadtime)
+        if supply_on:
+            s = 1.0 + a_dc * sin(w_dc * t)
+            K = U_dt / sqrt(iq * iq + id0 * id0 + i0sq)
+            uq = u_q * s - K * iq
+            ud = u_d * s - K * id0
+            ulim = u_max * s
+        else:
+            uq = u_q
+            ud = u_d
+            ulim = u_max
+        mag2 = uq * uq + ud * ud
+        if mag2 > ulim * ulim:
+            kq = ulim / sqrt(mag2)
+            uq *= kq
+            ud *= kq
+        # electrical
+        we = pc * vm
+        diq = (uq - R * iq - we * lam) / Lq
+        dlam = ud - R * id_ + we * Lq * iq
+        # torque
+        tau = k15p * (lam * iq + (psi_hp - Lq * iq) * id_)
+        # screw_force
+        if compliant:
+            x = y[4]
+            v = y[5]
+            F_t = k_s * (xm - x) + d_s * (vm - v)
+        else:
+            x = xm
+            F_t = F_L + k_env * xm if k_env else F_L
+        # net_torque with screw_loss and friction
+        sv = tanh(vm * inv_vs)
+        tau_t = F_t / c
+        if tau_t >= 0.0:
+            loss = tau_t * sv * (c_a + c_b * sv)
+        else:
+            loss = -tau_t * sv * (c_a - c_b * sv)
+        tau_net = tau - tau_t - loss - ((Fc_c + dF_c * exp(m_inv_vst2 * vm * vm)) * sv
+                                        + Bv * vm)
+        # mechanics
+        if compliant:
+            return (diq, dlam, vm, tau_net / J1c, v, (F_t - F_L - k_env * x) / M)
+        return (diq, dlam, vm, tau_net / I_eq)
+
+    return f

@@ -20,7 +20,7 @@ import math
 import random
 from math import isfinite
 
-from .fast import make_flux, make_rigid_advance
+from .fast import make_flux, make_inline_rhs, make_rigid_advance
 from .integrators import rk4_steps
 from .model import EmlaModel, equilibrium_state, make_terms
 from .parameters import EmlaParameters
@@ -138,6 +138,7 @@ class EmlaPlant:
         self._terms = make_terms(self.params)
         self.model = model = EmlaModel(self.params)
         self._advance = None if P.compliance else make_rigid_advance(model)
+        self._rhs = make_inline_rhs(model)  # EmlaModel.rhs in one function (two-mass steps)
         self._c_RL = P.c_RL
         self._torque = model.torque
         self._quantizer = model.quantize
@@ -238,7 +239,7 @@ class EmlaPlant:
             self._flux_x = y[2]
             self._flux = self._flux_fn(y[2])
         lam = self._Ld * y[1] + self._flux[0]
-        rhs = self.model.rhs
+        rhs = self._rhs
         z = rk4_steps(lambda t, z: rhs(t, z, u_q, u_d, F_L),
                       t0, (iq, lam, y[2], y[3], y[4], y[5]), self.step_size / n, n)
         iq, lam, x = z[0], z[1], z[2]

@@ -16,7 +16,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from plant_model import EmlaParameters, EmlaPlant, equilibrium_state, make_rhs
-from plant_model.fast import make_flux, make_rigid_advance
+from plant_model.fast import make_flux, make_inline_rhs, make_rigid_advance
 from plant_model.integrators import rk4_steps
 from plant_model.model import EmlaModel
 
@@ -283,6 +283,25 @@ def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply
             want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
                              t0, (iq, lam, xm, vm), H / used, used)
             assert got == want
+
+
+@pytest.mark.parametrize("compliance", [False, True])
+@pytest.mark.parametrize("supply", [False, True])
+@pytest.mark.parametrize("k_env", [0.0, 2e5])
+def test_inlined_rhs_equals_the_model_to_the_bit(compliance, supply, k_env):
+    P = EmlaParameters(compliance=compliance, supply_disturbance=supply, k_env=k_env)
+    model = EmlaModel(P)
+    f = make_inline_rhs(model)
+    rng = np.random.default_rng(4)
+    for k in range(200):
+        y = [rng.normal(0, 30), 0.25 + rng.normal(0, 0.02), rng.uniform(0, 0.3),
+             rng.normal(0, 0.05)]
+        if compliance:
+            y += [y[2] - rng.normal(0, 1e-4), y[3] + rng.normal(0, 1e-3)]
+        uq, ud, FL, t = rng.normal(0, 400), rng.normal(0, 200), rng.normal(0, 2e4), \
+            rng.uniform(0, 10)
+        FL = (0.0, -0.0, FL, -abs(FL))[k % 4]
+        assert f(t, y, uq, ud, FL) == model.rhs(t, y, uq, ud, FL)
 
 
 @pytest.mark.parametrize("harmonics", [False, True])
