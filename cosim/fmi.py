@@ -163,6 +163,7 @@ class FmuComponent:
             raise CosimError(f"component {name!r}: {self.path} has no binary for this platform "
                              f"({binary.as_posix()} is missing): it cannot run here")
         self.vars = {v.name: v for v in self.md.modelVariables}
+        self.unit_defs = {u.name: u for u in (self.md.unitDefinitions or [])}
         self.messages: list[str] = []
         self.fmu: FMU2Slave | None = None
         self.handle = None

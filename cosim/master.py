@@ -58,6 +58,7 @@ from .fmi import (  # the raw FMU layer
 from .recording import Recording
 from .schedules import on_grid
 from .system import SystemDescription, SystemError_
+from .units import UnitMismatch, conversion
 
 log = logging.getLogger(__name__)
 
@@ -149,6 +150,7 @@ class _Plan:
     out_names: list = field(default_factory=list)
     int_out_names: list = field(default_factory=list)
     links: list = field(default_factory=list)       # (input index, source plan index, out index)
+    scaled_links: list = field(default_factory=list)  # the same + (a, b): input = a u + b
     injections: list = field(default_factory=list)  # (input index, schedule)
 
 
@@ -174,6 +176,7 @@ class _Set(NamedTuple):
     n: object
     links: tuple          # (input index, row column)
     read_back: _Read | None
+    scaled: tuple = ()    # (input index, row column, a, b): unit conversion / transformation
 
 
 class _Do(NamedTuple):
@@ -262,15 +265,28 @@ class Master:
             dv = dst.var(con.dst_var, causality="input")
             if sv.type != dv.type:
                 raise SystemError_(f"connection {con}: types {sv.type} and {dv.type} differ")
+            if sv.type != "Real":
+                raise SystemError_(f"connection {con}: {sv.type} connections are not "
+                                   "supported (the master exchanges Real values only)")
             su, du = _unit_of(sv), _unit_of(dv)
-            if (su or du) and su != du:
-                raise SystemError_(f"connection {con}: incompatible units {su!r} -> {du!r}")
+            a, b = 1.0, 0.0
+            if con.convert_units and (su or du) and su != du:
+                try:
+                    a, b = conversion(su, src.unit_defs, du, dst.unit_defs)
+                except UnitMismatch as exc:
+                    raise SystemError_(f"connection {con}: incompatible units {su!r} -> "
+                                       f"{du!r} ({exc})") from None
+            a, b = con.factor * a, con.factor * b + con.offset  # SSP: conversion first
             sp, dp = plans[con.src], plans[con.dst]
             if con.src_var not in sp.out_names:
                 sp.out_names.append(con.src_var)
             dp.in_names.append(con.dst_var)
-            dp.links.append((len(dp.in_names) - 1, order.index(con.src),
-                             sp.out_names.index(con.src_var)))
+            link = (len(dp.in_names) - 1, order.index(con.src),
+                    sp.out_names.index(con.src_var))
+            if (a, b) == (1.0, 0.0):
+                dp.links.append(link)
+            else:
+                dp.scaled_links.append((*link, a, b))
         for inj in sys_.injections:
             dp = plans[inj.component]
             dv = dp.comp.var(inj.variable, causality="input")
@@ -505,9 +521,11 @@ class Master:
                     m = next(m for m, inj_ in enumerate(injections)
                              if inj_.schedule is sched and inj_.component == fc.name)
                     links.append((j, c_inj + m))
+                scaled = tuple((j, start[si] + so, a, b) for j, si, so, a, b in p.scaled_links)
                 setters.append(_Set(p, bare["fmi2SetReal"], fc.c_handle, p.in_vr, p.in_buf,
                                     ctypes.c_size_t(len(p.in_names)), tuple(links),
-                                    read if p.out_names and fc.feedthrough else None))
+                                    read if p.out_names and fc.feedthrough else None,
+                                    scaled))
             doers.append(_Do(p, bare["fmi2DoStep"], fc.c_handle))
         int_reads = []
         col = c_inj + len(injections)
@@ -556,9 +574,11 @@ class Master:
                 t = k * h
                 for col, values in inj:
                     vals[col] = values[k]
-                for p, set_real, hdl, in_vr, ib, n_in, links, read_back in active:
+                for p, set_real, hdl, in_vr, ib, n_in, links, read_back, scaled in active:
                     for j, src in links:
                         ib[j] = vals[src]
+                    for j, src, a, b in scaled:
+                        ib[j] = a * vals[src] + b
                     st = set_real(hdl, in_vr, n_in, ib)
                     if st > 1:
                         check(st, p, "fmi2SetReal", t)

@@ -54,12 +54,29 @@ class Component:
 
 @dataclass(frozen=True)
 class Connection:
-    """``src_component.src_var`` -> ``dst_component.dst_var``."""
+    """``src_component.src_var`` -> ``dst_component.dst_var``.
+
+    The destination receives ``factor * u + offset``, where ``u`` is the source value
+    converted to the destination's unit (SSP's ``LinearTransformation``, applied after
+    the unit conversion).  Units that differ are converted through their SI base units
+    (``cosim.units``) unless ``convert_units`` is False (SSP's ``suppressUnitConversion``).
+    """
 
     src: str
     src_var: str
     dst: str
     dst_var: str
+    factor: float = 1.0
+    offset: float = 0.0
+    convert_units: bool = True
+
+    def __post_init__(self):
+        for key in ("factor", "offset"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value):
+                raise SystemError_(f"connection {self}: {key}={value!r} must be a finite "
+                                   "number")
 
     @classmethod
     def parse(cls, text: str) -> Connection:

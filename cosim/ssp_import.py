@@ -1,0 +1,508 @@
+"""Read an SSP 1.0 archive into the system our master runs (``emla-cosim run SYSTEM.ssp``).
+
+``load_ssp(path)`` checks and extracts the archive through the archive guard
+(``cosim.archive``: entry names, links, sizes, CRCs, XML without DOCTYPE/entities) and
+turns its ``SystemStructure.ssd`` into an ``SspSystem``: a ``SystemDescription``
+(components in the order the SSD lists them, connections with their unit conversion and
+linear transformation, the bound parameter values), the stop time, step size and
+algorithm, and the outputs to record (every Real and Integer output of every component).
+``cosim.master.Master`` runs it like any other system; nothing here steps an FMU.
+
+Supported (docs/ssp.md, "Running an SSP"):
+
+* one ``System`` of ``Component`` elements of type ``application/x-fmu-sharedlibrary``
+  (FMI 2.0 Co-Simulation FMUs inside the archive, ``implementation`` ``any`` or
+  ``CoSimulation``), their ``Connectors`` (checked against the FMU: name, kind, type, unit);
+* ``Connection``s between component connectors of type Real, with unit conversion
+  between compatible units (SI base-unit exponents of the FMUs' ``UnitDefinitions``),
+  ``suppressUnitConversion`` and ``ssc:LinearTransformation`` (factor, offset: applied
+  after the unit conversion, as SSP 1.0 says);
+* ``ParameterBindings`` of components and of the system (``.ssv`` files in the archive or
+  inline ``ParameterValues``; ``prefix``; Real, Integer, Boolean, String values; a Real with
+  a ``unit`` converted to the FMU variable's unit);
+* ``DefaultExperiment`` (startTime 0, stopTime), the step size from the Open Simulation
+  Platform's ``FixedStepAlgorithm baseStepSize`` or our own master annotation (which also
+  gives the algorithm), else from the FMUs' common ``DefaultExperiment stepSize``.
+
+Everything else SSP 1.0 allows and changes what runs is refused with an ``SspImportError``
+naming the element: nested systems, signal dictionaries, system connectors, parameter
+mappings, Boolean/Integer/Enumeration connections and mapping transformations,
+Enumeration and Binary parameters, FMUs referenced outside the archive, model-exchange
+FMUs, a start time other than 0.  Geometry and annotations are ignored (they do not
+change the simulation).
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+
+from .archive import ArchiveError, parse_xml, safe_extract
+from .errors import CosimError
+from .ssp import (
+    EMLA_ANNOTATION,
+    EMLA_NS,
+    OSP_ANNOTATION,
+    OSP_NS,
+    SSC_NS,
+    SSD_NAME,
+    SSD_NS,
+    SSV_NS,
+)
+from .system import ALGORITHMS, DEFAULT_ALGORITHM, Component, Connection, SystemDescription
+from .units import UnitMismatch, conversion
+
+
+class SspImportError(CosimError):
+    """The SSP archive cannot be run by our master (the message names the element)."""
+
+
+FMU_TYPE = "application/x-fmu-sharedlibrary"
+PARAMETER_SET_TYPE = "application/x-ssp-parameter-set"
+_IGNORED = {"ElementGeometry", "SystemGeometry", "GraphicalElements", "Annotations",
+            "ConnectionGeometry", "ConnectorGeometry"}
+_KIND_CAUSALITY = {"input": "input", "output": "output", "parameter": "parameter",
+                   "calculatedParameter": "calculatedParameter"}
+_FOLDERS: list[Path] = []
+
+
+@atexit.register
+def _remove_folders() -> None:
+    while _FOLDERS:
+        shutil.rmtree(_FOLDERS.pop(), ignore_errors=True)
+
+
+@dataclass
+class SspSystem:
+    """An SSP archive as our master runs it."""
+
+    name: str
+    path: Path
+    system: SystemDescription
+    duration: float | None          # DefaultExperiment stopTime (None: not given)
+    record: list = field(default_factory=list)   # "component.variable" outputs
+    step_source: str = ""           # where the step size came from
+    description: str = ""
+
+
+def _tag(el) -> str:
+    return el.tag.rpartition("}")[2]
+
+
+def _ns(el) -> str:
+    return el.tag[1:].partition("}")[0] if el.tag.startswith("{") else ""
+
+
+def _float(where: str, name: str, text) -> float:
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise SspImportError(f"{where}: {name}={text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise SspImportError(f"{where}: {name}={text!r} is not finite")
+    return value
+
+
+def _bool(where: str, name: str, text, default: bool = False) -> bool:
+    if text is None:
+        return default
+    if text.strip() in ("true", "1"):
+        return True
+    if text.strip() in ("false", "0"):
+        return False
+    raise SspImportError(f"{where}: {name}={text!r}: expected true or false")
+
+
+class _Reader:
+    def __init__(self, path: Path, folder: Path):
+        self.path = path
+        self.folder = folder
+        self.units: dict = {}          # SSD-level ssc:Units: name -> fmpy-like Unit
+
+    def where(self, what: str) -> str:
+        return f"{self.path}: {what}"
+
+    # --- files in the archive ----------------------------------------------------------
+    def member(self, source: str, what: str) -> Path:
+        src = (source or "").strip()
+        if not src:
+            raise SspImportError(self.where(f"{what} has no source"))
+        if "://" in src or src.startswith(("file:", "/")) or ":" in src.split("/")[0]:
+            raise SspImportError(self.where(f"{what} source={src!r}: only files inside the "
+                                            "archive (relative paths) are supported"))
+        rel = PurePosixPath(src)
+        if ".." in rel.parts:
+            raise SspImportError(self.where(f"{what} source={src!r} leaves the archive"))
+        target = self.folder / rel
+        if not target.is_file():
+            raise SspImportError(self.where(f"{what} source={src!r}: no such file in the "
+                                            "archive"))
+        return target
+
+    def xml(self, target: Path, what: str):
+        try:
+            data = target.read_bytes()
+        except OSError as exc:
+            raise SspImportError(self.where(f"{what}: {exc.strerror or exc}")) from None
+        return parse_xml(data, self.where(target.relative_to(self.folder).as_posix()))
+
+    # --- units ---------------------------------------------------------------------------
+    def read_units(self, el) -> dict:
+        from fmpy.model_description import BaseUnit, Unit
+
+        out = {}
+        for u in el:
+            if _tag(u) != "Unit":
+                continue
+            unit = Unit(name=u.get("name"))
+            for b in u:
+                if _tag(b) == "BaseUnit":
+                    bu = BaseUnit()
+                    for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
+                        if b.get(k) is not None:
+                            setattr(bu, k, int(b.get(k)))
+                    bu.factor = _float(self.where(f"unit {unit.name!r}"), "factor",
+                                       b.get("factor", "1.0"))
+                    bu.offset = _float(self.where(f"unit {unit.name!r}"), "offset",
+                                       b.get("offset", "0.0"))
+                    unit.baseUnit = bu
+            out[unit.name] = unit
+        return out
+
+    # --- parameter sets ------------------------------------------------------------------
+    def parameter_set(self, root, what: str) -> list:
+        """[(name, type, value, unit)] of an ssv:ParameterSet element."""
+        if _tag(root) != "ParameterSet" or _ns(root) != SSV_NS:
+            raise SspImportError(self.where(f"{what}: not an SSP 1.0 ParameterSet "
+                                            f"(root element {root.tag!r})"))
+        ver = root.get("version")
+        if ver not in ("1.0", None):
+            raise SspImportError(self.where(f"{what}: ParameterSet version={ver!r}: only "
+                                            "SSP 1.0 is supported"))
+        units = {}
+        for child in root:
+            if _tag(child) == "Units":
+                units = self.read_units(child)
+        out = []
+        for params in root:
+            if _tag(params) != "Parameters":
+                continue
+            for p in params:
+                if _tag(p) != "Parameter":
+                    continue
+                name = p.get("name")
+                typed = [c for c in p if _tag(c) not in ("Annotations",)]
+                if len(typed) != 1:
+                    raise SspImportError(self.where(f"{what}: parameter {name!r} needs "
+                                                    "exactly one typed value element"))
+                t = _tag(typed[0])
+                text = typed[0].get("value")
+                pw = self.where(f"{what}: parameter {name!r}")
+                if t == "Real":
+                    value = _float(pw, "value", text)
+                elif t == "Integer":
+                    try:
+                        value = int(text)
+                    except (TypeError, ValueError):
+                        raise SspImportError(f"{pw}: value={text!r} is not an integer") \
+                            from None
+                elif t == "Boolean":
+                    value = _bool(pw, "value", text)
+                elif t == "String":
+                    value = "" if text is None else text
+                else:
+                    raise SspImportError(f"{pw}: {t} parameter values are not supported "
+                                         "(Real, Integer, Boolean, String)")
+                unit = typed[0].get("unit") if t == "Real" else None
+                out.append((name, t, value, unit, {**self.units, **units}))
+        return out
+
+    def bindings(self, el, what: str) -> list:
+        """[(prefix, entries)] of a ParameterBindings element."""
+        out = []
+        for b in el:
+            if _tag(b) != "ParameterBinding":
+                continue
+            bw = f"{what} ParameterBinding"
+            type_ = b.get("type", PARAMETER_SET_TYPE)
+            if type_ != PARAMETER_SET_TYPE:
+                raise SspImportError(self.where(f"{bw} type={type_!r}: only {PARAMETER_SET_TYPE}"
+                                                " is supported"))
+            if b.get("sourceBase", "SSD") != "SSD":
+                raise SspImportError(self.where(f"{bw} sourceBase={b.get('sourceBase')!r}: "
+                                                "only sourceBase=\"SSD\" is supported"))
+            for child in b:
+                if _tag(child) == "ParameterMapping":
+                    raise SspImportError(self.where(f"{bw}: ParameterMapping is not "
+                                                    "supported (bind the values by name)"))
+            source = b.get("source")
+            if source:
+                target = self.member(source, bw)
+                root = self.xml(target, bw)
+                entries = self.parameter_set(root, f"{bw} {source}")
+            else:
+                inline = [c for c in b if _tag(c) == "ParameterValues"]
+                sets = [c for v in inline for c in v]
+                if len(sets) != 1:
+                    raise SspImportError(self.where(f"{bw}: no source and no inline "
+                                                    "ParameterValues/ParameterSet"))
+                entries = self.parameter_set(sets[0], f"{bw} (inline)")
+            out.append((b.get("prefix", ""), entries))
+        return out
+
+
+def _check_children(reader: _Reader, el, allowed: set, what: str) -> None:
+    for child in el:
+        t = _tag(child)
+        if t in allowed or t in _IGNORED:
+            continue
+        raise SspImportError(reader.where(f"{what}: element <{t}> is not supported"))
+
+
+def load_ssp(path, *, step_size: float | None = None,
+             algorithm: str | None = None) -> SspSystem:
+    """Check, extract and read an SSP archive (see the module docstring)."""
+    path = Path(path)
+    folder = Path(tempfile.mkdtemp(prefix="emla_ssp_"))
+    _FOLDERS.append(folder)
+    try:
+        safe_extract(path, folder, required=SSD_NAME)
+    except ArchiveError as exc:
+        raise SspImportError(str(exc)) from None
+    r = _Reader(path, folder)
+    root = r.xml(folder / SSD_NAME, SSD_NAME)
+    if _tag(root) != "SystemStructureDescription" or _ns(root) != SSD_NS:
+        raise SspImportError(r.where(f"{SSD_NAME}: root element {root.tag!r} is not an SSP "
+                                     "1.0 SystemStructureDescription"))
+    if root.get("version") != "1.0":
+        raise SspImportError(r.where(f"{SSD_NAME}: version={root.get('version')!r}: only "
+                                     "SSP 1.0 is supported"))
+    _check_children(r, root, {"System", "Units", "DefaultExperiment", "Enumerations"},
+                    "SystemStructureDescription")
+    for child in root:
+        if _tag(child) == "Units":
+            r.units = r.read_units(child)
+    systems = [c for c in root if _tag(c) == "System"]
+    if len(systems) != 1:
+        raise SspImportError(r.where(f"{SSD_NAME}: expected one System element, found "
+                                     f"{len(systems)}"))
+    sysel = systems[0]
+    sname = sysel.get("name", "system")
+    sw = f"System {sname!r}"
+    _check_children(r, sysel, {"Connectors", "Elements", "Connections",
+                               "ParameterBindings"}, sw)
+    for c in sysel:
+        if _tag(c) == "Connectors" and len(c):
+            raise SspImportError(r.where(f"{sw}: system Connectors ({c[0].get('name')!r}, "
+                                         "...) are not supported: connect components "
+                                         "directly"))
+    from .fmi import FmuComponent
+
+    components, fmus = [], {}
+    elements = [c for c in sysel if _tag(c) == "Elements"]
+    for el in (elements[0] if elements else []):
+        t = _tag(el)
+        if t != "Component":
+            raise SspImportError(r.where(f"{sw}: <{t} name={el.get('name')!r}> is not "
+                                         "supported (only Component elements; no nested "
+                                         "System or SignalDictionaryReference)"))
+        name = el.get("name")
+        cw = f"Component {name!r}"
+        if el.get("type", FMU_TYPE) != FMU_TYPE:
+            raise SspImportError(r.where(f"{cw}: type={el.get('type')!r}: only FMUs "
+                                         f"({FMU_TYPE}) are supported"))
+        impl = el.get("implementation", "any")
+        if impl not in ("any", "CoSimulation"):
+            raise SspImportError(r.where(f"{cw}: implementation={impl!r}: only "
+                                         "co-simulation is supported"))
+        _check_children(r, el, {"Connectors", "ParameterBindings"}, cw)
+        fmu_path = r.member(el.get("source"), cw)
+        try:
+            fc = FmuComponent(name, fmu_path)
+        except CosimError as exc:
+            raise SspImportError(r.where(f"{cw}: {exc}")) from None
+        if fc.md.fmiVersion != "2.0":
+            raise SspImportError(r.where(f"{cw}: FMI {fc.md.fmiVersion} FMU: only FMI 2.0 "
+                                         "is supported"))
+        fmus[name] = fc
+        for conns in (c for c in el if _tag(c) == "Connectors"):
+            for con in conns:
+                if _tag(con) == "Connector":
+                    _check_connector(r, fc, con, cw)
+        components.append((name, fmu_path, el))
+    if not components:
+        raise SspImportError(r.where(f"{sw}: no Component elements"))
+    values = {name: {} for name, _, _ in components}
+
+    def bind(comp: str, pname: str, t, value, unit, units, what):
+        fc = fmus[comp]
+        v = fc.vars.get(pname)
+        if v is None:
+            raise SspImportError(r.where(f"{what}: {comp} ({fc.path.name}) has no variable "
+                                         f"{pname!r}"))
+        if v.causality not in ("parameter", "input") and v.variability != "tunable":
+            raise SspImportError(r.where(f"{what}: {comp}.{pname} is a {v.causality}, not "
+                                         "a parameter"))
+        vt = "Integer" if v.type == "Enumeration" else v.type
+        if vt != t and not (vt == "Real" and t == "Integer"):
+            raise SspImportError(r.where(f"{what}: {comp}.{pname} is a {v.type}, the value "
+                                         f"is a {t}"))
+        if vt == "Real" and unit:
+            from .fmi import _unit_of
+
+            fu = _unit_of(v)
+            try:
+                a, b = conversion(unit, units, fu, {**units, **fc.unit_defs})
+            except UnitMismatch as exc:
+                raise SspImportError(r.where(f"{what}: {comp}.{pname}: {exc}")) from None
+            value = a * float(value) + b
+        values[comp][pname] = value
+
+    for b_prefix, entries in (e for c in sysel if _tag(c) == "ParameterBindings"
+                              for e in r.bindings(c, sw)):
+        for pname, t, value, unit, units in entries:
+            full = pname[len(b_prefix):] if b_prefix and pname.startswith(b_prefix) else pname
+            comp, dot, var = full.partition(".")
+            if not dot or comp not in fmus:
+                raise SspImportError(r.where(f"{sw} ParameterBinding: parameter {pname!r} "
+                                             "names no component ('component.variable')"))
+            bind(comp, var, t, value, unit, units, f"{sw} parameter {pname!r}")
+    for name, _, el in components:
+        for c in el:
+            if _tag(c) != "ParameterBindings":
+                continue
+            for b_prefix, entries in r.bindings(c, f"Component {name!r}"):
+                for pname, t, value, unit, units in entries:
+                    var = pname[len(b_prefix):] if b_prefix and pname.startswith(b_prefix) \
+                        else pname
+                    bind(name, var, t, value, unit, units, f"Component {name!r} parameter "
+                         f"{pname!r}")
+    connections = []
+    for cons in (c for c in sysel if _tag(c) == "Connections"):
+        for con in cons:
+            if _tag(con) != "Connection":
+                continue
+            connections.append(_connection(r, con, fmus))
+    start, stop = 0.0, None
+    h, step_source, alg = None, "", None
+    for de in (c for c in root if _tag(c) == "DefaultExperiment"):
+        start = _float(r.where("DefaultExperiment"), "startTime", de.get("startTime", "0"))
+        if de.get("stopTime") is not None:
+            stop = _float(r.where("DefaultExperiment"), "stopTime", de.get("stopTime"))
+        for anns in (a for a in de if _tag(a) == "Annotations"):
+            for ann in anns:
+                for el in ann.iter():
+                    if ann.get("type") == OSP_ANNOTATION and el.tag == f"{{{OSP_NS}}}" \
+                            "FixedStepAlgorithm" and h is None:
+                        h = _float(r.where("osp:FixedStepAlgorithm"), "baseStepSize",
+                                   el.get("baseStepSize"))
+                        step_source = "osp:FixedStepAlgorithm baseStepSize"
+                    if ann.get("type") == EMLA_ANNOTATION and el.tag == f"{{{EMLA_NS}}}Master":
+                        h = _float(r.where("emla:Master"), "stepSize", el.get("stepSize"))
+                        step_source = "emla:Master stepSize"
+                        alg = el.get("algorithm")
+    if start != 0.0:
+        raise SspImportError(r.where(f"DefaultExperiment startTime={start!r}: only a start "
+                                     "at 0 is supported"))
+    if stop is not None and not stop > 0:
+        raise SspImportError(r.where(f"DefaultExperiment stopTime={stop!r}: expected > 0"))
+    if step_size is not None:
+        h, step_source = float(step_size), "--step-size"
+    if h is None:
+        steps = {n: fc.md.defaultExperiment.stepSize for n, fc in fmus.items()
+                 if fc.md.defaultExperiment is not None
+                 and fc.md.defaultExperiment.stepSize is not None}
+        found = {float(s) for s in steps.values()}
+        if len(found) != 1:
+            raise SspImportError(r.where(
+                "no step size: the SSD has no osp:FixedStepAlgorithm annotation and the FMUs' "
+                "DefaultExperiment stepSize values are "
+                + (", ".join(f"{n}: {s}" for n, s in steps.items()) or "absent")
+                + " (give --step-size)"))
+        h, step_source = found.pop(), "the FMUs' DefaultExperiment stepSize"
+    if not (math.isfinite(h) and h > 0):
+        raise SspImportError(r.where(f"step size {h!r} ({step_source}): expected > 0"))
+    if algorithm is not None:
+        alg = algorithm
+    alg = alg or DEFAULT_ALGORITHM
+    if alg not in ALGORITHMS:
+        raise SspImportError(r.where(f"emla:Master algorithm={alg!r}: expected one of "
+                                     f"{', '.join(ALGORITHMS)}"))
+    comps = [Component(name, fmu_path, values[name]) for name, fmu_path, _ in components]
+    try:
+        system = SystemDescription(comps, connections, step_size=h, algorithm=alg)
+    except CosimError as exc:
+        raise SspImportError(r.where(str(exc))) from None
+    record = [f"{n}.{v.name}" for n, fc in fmus.items() for v in fc.md.modelVariables
+              if v.causality == "output" and v.type in ("Real", "Integer")]
+    return SspSystem(name=root.get("name") or path.stem, path=path, system=system,
+                     duration=stop, record=record, step_source=step_source,
+                     description=root.get("description", ""))
+
+
+def _check_connector(r: _Reader, fc, con, cw: str) -> None:
+    name, kind = con.get("name"), con.get("kind")
+    w = f"{cw} Connector {name!r}"
+    v = fc.vars.get(name)
+    if v is None:
+        raise SspImportError(r.where(f"{w}: {fc.path.name} has no variable {name!r}"))
+    want = _KIND_CAUSALITY.get(kind)
+    if want is None:
+        raise SspImportError(r.where(f"{w}: kind={kind!r} is not supported for an FMU "
+                                     "connector"))
+    if v.causality != want:
+        raise SspImportError(r.where(f"{w}: kind={kind!r}, but {fc.path.name} declares "
+                                     f"{name!r} as {v.causality}"))
+    typed = [c for c in con if _ns(c) == SSC_NS]
+    if typed:
+        t = _tag(typed[0])
+        vt = v.type
+        if t != vt:
+            raise SspImportError(r.where(f"{w}: type {t}, but {fc.path.name} declares "
+                                         f"{name!r} as {vt}"))
+        unit = typed[0].get("unit")
+        from .fmi import _unit_of
+
+        fu = _unit_of(v)
+        if t == "Real" and unit is not None and unit != fu:
+            raise SspImportError(r.where(
+                f"{w}: unit {unit!r}, but {fc.path.name} declares {name!r} in {fu!r} "
+                "(a connector unit other than the FMU's is not supported)"))
+
+
+def _connection(r: _Reader, con, fmus) -> Connection:
+    ends = {k: con.get(k) for k in ("startElement", "startConnector", "endElement",
+                                    "endConnector")}
+    text = (f"{ends['startElement']}.{ends['startConnector']} -> "
+            f"{ends['endElement']}.{ends['endConnector']}")
+    w = f"Connection {text}"
+    for k in ("startElement", "endElement"):
+        if not ends[k]:
+            raise SspImportError(r.where(f"{w}: a connection to a system connector (no "
+                                         f"{k}) is not supported"))
+        if ends[k] not in fmus:
+            raise SspImportError(r.where(f"{w}: {k}={ends[k]!r} is not a component"))
+    factor, offset = 1.0, 0.0
+    for child in con:
+        t = _tag(child)
+        if t == "LinearTransformation":
+            factor = _float(r.where(w), "factor", child.get("factor", "1.0"))
+            offset = _float(r.where(w), "offset", child.get("offset", "0.0"))
+        elif t in _IGNORED:
+            continue
+        else:
+            raise SspImportError(r.where(f"{w}: <{t}> is not supported (only "
+                                         "LinearTransformation of Real connections)"))
+    src = fmus[ends["startElement"]]
+    sv = src.vars.get(ends["startConnector"])
+    if sv is not None and sv.type != "Real":
+        raise SspImportError(r.where(f"{w}: {sv.type} connections are not supported (the "
+                                     "master exchanges Real values only)"))
+    return Connection(ends["startElement"], ends["startConnector"], ends["endElement"],
+                      ends["endConnector"], factor=factor, offset=offset,
+                      convert_units=not _bool(r.where(w), "suppressUnitConversion",
+                                              con.get("suppressUnitConversion")))
