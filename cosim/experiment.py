@@ -16,6 +16,7 @@ from .fsio import write_text
 from .master import Master
 from .recording import Recording
 from .scenario import Scenario, evaluate_criteria
+from .system import SystemError_
 
 log = logging.getLogger(__name__)
 
@@ -112,17 +113,31 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
             progress: bool = True, formats=("npz",)) -> tuple[Recording, dict]:
     """Run one controller through the scenario; save the recording if ``out_dir``."""
     system = scn.system(fmu_dir, controller)
-    label = LABELS[controller]
+    label = LABELS.get(controller, controller)  # a user's controller: its FMU's name
     stem = None
     if out_dir is not None:
         stem = Path(out_dir) / f"{scn.name}_{controller}"
         Recording.check_writable(stem)
     record = record_channels(controller)
+    if scn.components:  # a user's FMUs: what they have, and all they output (cosim.byo)
+        from .byo import existing_outputs, own_outputs
+
+        record = existing_outputs(system, record) + own_outputs(system, scn.components)
     cb = Progress(label, scn.duration) if progress else None
-    with Master(system, record=record, record_every=scn.record_every) as master:
+    try:
+        master = Master(system, record=record, record_every=scn.record_every)
+    except SystemError_ as exc:  # connections checked by name, causality, type, unit
+        raise SystemError_(f"scenario {scn.path or scn.name}: {exc}; no step was taken") \
+            from None
+    with master:
         rec = master.run(scn.duration, progress=cb, progress_every=max(1, int(1.0 / scn.step_size)),
                          output=stem, formats=formats)
-    figures = M.compute(rec, rho=rho_of(scn, controller))
+    if scn.components:
+        from .byo import paper_metrics
+
+        figures = paper_metrics(rec, rho=rho_of(scn, controller))
+    else:
+        figures = M.compute(rec, rho=rho_of(scn, controller))
     if controller == "drs-blf" and "controller.constraint_events" in rec.names:
         figures["constraint_events_reported"] = int(rec["controller.constraint_events"][-1])
     figures["real_time_factor"] = scn.duration / rec.meta["wall_time_s"]
@@ -135,7 +150,12 @@ def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
     out = {}
     for c in controllers or scn.controllers:
         rec, figs = run_one(scn, c, fmu_dir, out_dir, progress=progress, formats=formats)
-        out[c] = (rec, figs, evaluate_criteria(figs, scn.criteria_for(c)))
+        criteria = scn.criteria_for(c)
+        if "unavailable" in figs:  # signals a user's FMU does not give (cosim.byo)
+            from .byo import applicable_criteria
+
+            criteria, figs["criteria_not_applied"] = applicable_criteria(figs, criteria)
+        out[c] = (rec, figs, evaluate_criteria(figs, criteria))
     if out_dir is not None:
         summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}
         write_text(Path(out_dir) / f"{scn.name}_metrics.json",
@@ -144,4 +164,4 @@ def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
 
 
 def table(results: dict) -> str:
-    return M.format_table({LABELS[c]: figs for c, (_, figs, _) in results.items()})
+    return M.format_table({LABELS.get(c, c): figs for c, (_, figs, _) in results.items()})

@@ -43,7 +43,10 @@ class Recording:
         return self.data.shape[0]
 
     def __contains__(self, name: str) -> bool:
-        return name in self._index or ALIASES.get(name) in self._index
+        if name in self._index or ALIASES.get(name) in self._index:
+            return True
+        # the load force: injected (plant.F_L) or the output of a load FMU (load.F_L)
+        return name in ("F_L", "plant.F_L", "load.F_L") and "load.F_L" in self._index
 
     def __getitem__(self, name: str) -> np.ndarray:
         i = self._index.get(name)

@@ -62,7 +62,8 @@ from .system import (
 
 PACKAGE_SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 _TOP_KEYS = {"name", "description", "duration", "step_size", "controllers", "record_every",
-             "algorithm", "trajectory", "load", "plant", "criteria", *CONTROLLER_FMUS}
+             "algorithm", "trajectory", "load", "plant", "criteria", "components",
+             *CONTROLLER_FMUS}
 
 
 class ScenarioError(CosimError):
@@ -161,17 +162,27 @@ class Scenario:
     criteria: dict = field(default_factory=dict)
     description: str = ""
     algorithm: str = DEFAULT_ALGORITHM
+    components: dict = field(default_factory=dict)  # role -> cosim.byo.ComponentSpec
 
     def waypoint_text(self) -> str:
         return format_waypoints(paper_waypoints()) if self.waypoints == "paper" \
             else self.waypoints
 
     def system(self, fmu_dir: Path, controller: str) -> SystemDescription:
-        return closed_loop(
+        """The closed loop of ``controller``, with the scenario's own components
+        (``[components.<role>]``, ``cosim.byo``) in place of ours."""
+        if "controller" in self.components:
+            controller = next(iter(CONTROLLER_FMUS))  # replaced below
+        system = closed_loop(
             fmu_dir, controller, plant_parameters=self.plant,
             controller_parameters=self.controller_parameters.get(controller, {}),
             trajectory_parameters={"waypoints": self.waypoint_text()},
             load=self.load, step_size=self.step_size, algorithm=self.algorithm)
+        if self.components:
+            from .byo import apply_components
+
+            system = apply_components(system, self.components)
+        return system
 
     def criteria_for(self, controller: str) -> dict:
         common = {k: v for k, v in self.criteria.items() if not isinstance(v, dict)}
@@ -334,11 +345,26 @@ def load_scenario(path) -> Scenario:
     if algorithm not in ALGORITHMS:
         raise _expect(where, "algorithm", algorithm,
                       "one of " + ", ".join(repr(a) for a in ALGORITHMS))
+    from .byo import ComponentSpecError, parse_components
+
+    try:
+        components = parse_components(where, raw.get("components"), path.parent)
+    except ComponentSpecError as exc:
+        raise ScenarioError(str(exc)) from None
+    _check_components(where, raw, components)
     controllers = raw.get("controllers", list(CONTROLLER_FMUS))
+    if "controller" in components:
+        controllers = raw.get("controllers", [components["controller"].key])
+        if controllers != [components["controller"].key]:
+            raise _expect(where, "controllers", controllers,
+                          f"[{components['controller'].key!r}] (or no controllers key): "
+                          "[components.controller] replaces the controller")
     if not isinstance(controllers, list) or not controllers:
         raise _expect(where, "controllers", controllers, "a non-empty list of controller "
                       "names (" + ", ".join(repr(c) for c in CONTROLLER_FMUS) + ")")
     for c in controllers:
+        if "controller" in components:
+            break
         if not isinstance(c, str) or c not in CONTROLLER_FMUS:
             raise ScenarioError(f"{where}: controllers: unknown controller {c!r} "
                                 f"({', '.join(CONTROLLER_FMUS)})")
@@ -359,7 +385,8 @@ def load_scenario(path) -> Scenario:
 
     plant = _typed_parameters(where, "plant", _table(where, "plant", raw.get("plant")),
                               EmlaParameters)
-    _check_motion(where, waypoints, plant)
+    if "plant" not in components:  # a user's plant has its own stroke and speed limits
+        _check_motion(where, waypoints, plant)
     cparams = {}
     for c, dc in zip(CONTROLLER_FMUS, (DrsBlfParameters, PidParameters), strict=False):
         table = _table(where, c, raw.get(c))
@@ -381,7 +408,7 @@ def load_scenario(path) -> Scenario:
     criteria = _table(where, "criteria", raw.get("criteria"))
     for k, v in criteria.items():
         if isinstance(v, dict):
-            if k not in CONTROLLER_FMUS:
+            if k not in CONTROLLER_FMUS and k not in controllers:
                 raise ScenarioError(f"{where}: [criteria.{k}] is not a controller")
             for kk, vv in v.items():
                 _check_criterion(where, kk, vv)
@@ -393,7 +420,28 @@ def load_scenario(path) -> Scenario:
         waypoints=waypoints, load=make_load(_table(where, "load", raw.get("load")),
                                             f"{where} [load]"),
         plant=plant, controller_parameters=cparams, criteria=criteria,
-        description=description, algorithm=algorithm)
+        description=description, algorithm=algorithm, components=components)
+
+
+def _check_components(where: str, raw: dict, components: dict) -> None:
+    """A replaced component takes its values from [components.<role>] only."""
+    if "load" in components and (raw.get("load") or {}).get("kind", "none") != "none":
+        raise ScenarioError(f"{where}: [load] and [components.load] both give the load: "
+                            "keep one (the load FMU replaces the master's load schedule)")
+    if "plant" in components and raw.get("plant"):
+        raise ScenarioError(f"{where}: [plant] sets EmlaPlant parameters, but "
+                            "[components.plant] replaces the plant: give its values in "
+                            "[components.plant] parameters")
+    if "trajectory" in components and raw.get("trajectory"):
+        raise ScenarioError(f"{where}: [trajectory] sets the QuinticTrajectory's waypoints, "
+                            "but [components.trajectory] replaces it: give its values in "
+                            "[components.trajectory] parameters")
+    if "controller" in components:
+        given = [c for c in CONTROLLER_FMUS if raw.get(c)]
+        if given:
+            raise ScenarioError(f"{where}: [{given[0]}] sets parameters of our controller, "
+                                "but [components.controller] replaces it: give its values "
+                                "in [components.controller] parameters")
 
 
 def _check_criterion(where: str, key: str, value) -> None:

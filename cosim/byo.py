@@ -1,0 +1,265 @@
+"""Bring your own FMU: a scenario's ``[components.<role>]`` and metrics of what is recorded.
+
+A scenario can replace the trajectory, the controller or the plant of the closed loop by
+an FMU of its own, or add a load FMU in place of the master's load schedule
+(docs/scenarios.md, "Your own FMU"):
+
+    [components.load]
+    fmu = "../build/hydraulic/HydraulicLoad.fmu"   # relative to the scenario file
+    parameters = { p_set = 8.02e6, t_on = 10.0 }   # optional: its parameter values
+    inputs = { v = "plant.v_true" }                # this FMU's input <- an output
+    outputs = { F_L = "plant.F_L" }                # this FMU's output -> an input
+
+Without ``inputs``/``outputs`` a replaced component keeps the closed loop's connections
+by name (``controller.u_q -> plant.u_q``, ...); with them, its connections are exactly
+those given (a load FMU without them gets ``load.F_L -> plant.F_L``).  The master checks
+every connection by name, causality, type and unit (converting compatible units) when it
+opens the system, before the first step; an error names the scenario, the connection and
+the variable.
+
+``paper_metrics`` computes the paper's figures (``cosim.metrics.compute``) from whatever
+was recorded: a figure whose signals are missing (a plant FMU without ``i_q``, a
+controller without ``e_1``...) is NaN and listed in ``figures["unavailable"]`` with the
+channels it needs, and a criterion on it is not applied and said so
+(``applicable_criteria``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CosimError
+from .system import Component, Connection, SystemDescription, SystemError_
+
+ROLES = ("trajectory", "controller", "load", "plant")
+_KEYS = {"fmu", "parameters", "inputs", "outputs"}
+
+
+class ComponentSpecError(CosimError):
+    """A ``[components.<role>]`` table is malformed (the message names file and key)."""
+
+
+@dataclass(frozen=True)
+class ComponentSpec:
+    """A user's FMU for one role of the closed loop."""
+
+    role: str
+    fmu: Path
+    parameters: dict = field(default_factory=dict)
+    inputs: dict | None = None      # {own input: "component.output"}
+    outputs: dict | None = None     # {own output: "component.input" or [several]}
+
+    @property
+    def key(self) -> str:
+        """The name of a run with this controller (the FMU's file stem)."""
+        return self.fmu.stem
+
+
+def _endpoint(where: str, key: str, text) -> str:
+    if not isinstance(text, str) or text.count(".") < 1 or text.startswith(".") \
+            or text.endswith("."):
+        raise ComponentSpecError(f"{where}: {key} = {text!r}: expected \"component.variable\"")
+    return text
+
+
+def parse_components(where: str, table, base: Path) -> dict:
+    """{role: ComponentSpec} from a scenario's ``[components]`` table."""
+    if table is None:
+        return {}
+    if not isinstance(table, dict):
+        raise ComponentSpecError(f"{where}: components = {table!r}: expected tables "
+                                 "[components.<role>]")
+    out = {}
+    for role, spec in table.items():
+        w = f"{where}: [components.{role}]"
+        if role not in ROLES:
+            raise ComponentSpecError(f"{w}: unknown role {role!r} (one of "
+                                     f"{', '.join(ROLES)})")
+        if not isinstance(spec, dict):
+            raise ComponentSpecError(f"{w}: expected a table with fmu = \"...\"")
+        extra = set(spec) - _KEYS
+        if extra:
+            raise ComponentSpecError(f"{w}: unknown keys {sorted(extra)} (fmu, parameters, "
+                                     "inputs, outputs)")
+        fmu = spec.get("fmu")
+        if not isinstance(fmu, str) or not fmu:
+            raise ComponentSpecError(f"{w}: fmu = {fmu!r}: expected the path of an .fmu "
+                                     "file (relative to the scenario file)")
+        path = (base / fmu).resolve()
+        if path.suffix != ".fmu":
+            raise ComponentSpecError(f"{w}: fmu = {fmu!r}: expected an .fmu file")
+        if not path.is_file():
+            raise ComponentSpecError(f"{w}: fmu = {fmu!r}: {path} does not exist")
+        params = spec.get("parameters", {})
+        if not isinstance(params, dict):
+            raise ComponentSpecError(f"{w}: parameters = {params!r}: expected a table")
+        for k, v in params.items():
+            if isinstance(v, (list, dict)):
+                raise ComponentSpecError(f"{w}: parameters.{k} = {v!r}: expected a number, a "
+                                         "boolean or a string")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ComponentSpecError(f"{w}: parameters.{k} = {v!r} is not finite")
+        ins, outs = spec.get("inputs"), spec.get("outputs")
+        for name, value in (("inputs", ins), ("outputs", outs)):
+            if value is not None and not isinstance(value, dict):
+                raise ComponentSpecError(f"{w}: {name} = {value!r}: expected a table "
+                                         "{variable = \"component.variable\"}")
+        if ins is not None:
+            for k, v in ins.items():
+                _endpoint(w, f"inputs.{k}", v)
+        if outs is not None:
+            for k, v in outs.items():
+                for t in (v if isinstance(v, list) else [v]):
+                    _endpoint(w, f"outputs.{k}", t)
+        out[role] = ComponentSpec(role, path, dict(params),
+                                  dict(ins) if ins is not None else None,
+                                  dict(outs) if outs is not None else None)
+    return out
+
+
+def apply_components(system: SystemDescription, specs: dict) -> SystemDescription:
+    """The closed loop with the components of ``specs`` replaced or added (see above)."""
+    if not specs:
+        return system
+    comps = list(system.components)
+    cons = list(system.connections)
+    injections = list(system.injections)
+    for role, spec in specs.items():
+        names = [c.name for c in comps]
+        new = Component(role, spec.fmu, dict(spec.parameters))
+        if role in names:
+            comps[names.index(role)] = new
+        else:  # a load: before the plant (the order of the exported SSP)
+            comps.insert(names.index("plant") if "plant" in names else len(comps), new)
+        explicit = spec.inputs is not None or spec.outputs is not None
+        if explicit:
+            cons = [c for c in cons if role not in (c.src, c.dst)]
+            for var, src in (spec.inputs or {}).items():
+                sc, _, sv = src.partition(".")
+                cons.append(Connection(sc, sv, role, var))
+            for var, dsts in (spec.outputs or {}).items():
+                for dst in (dsts if isinstance(dsts, list) else [dsts]):
+                    dc, _, dv = dst.partition(".")
+                    cons.append(Connection(role, var, dc, dv))
+        elif role == "load":
+            cons.append(Connection("load", "F_L", "plant", "F_L"))
+        if role == "load":
+            injections = [i for i in injections if (i.component, i.variable) not in
+                          {(c.dst, c.dst_var) for c in cons if c.src == "load"}]
+    return replace(system, components=comps, connections=cons, injections=injections)
+
+
+def existing_outputs(system: SystemDescription, wanted) -> list:
+    """``wanted`` ("component.variable") restricted to outputs the system's FMUs have,
+    plus every Real/Integer output of the components a scenario brought."""
+    from .fmi import FmuComponent
+
+    fcs = {c.name: FmuComponent(c.name, c.fmu) for c in system.components}
+    out = []
+    for item in wanted:
+        cname, _, vname = item.partition(".")
+        fc = fcs.get(cname)
+        v = fc.vars.get(vname) if fc is not None else None
+        if v is not None and v.causality == "output":
+            out.append(item)
+    return out
+
+
+def own_outputs(system: SystemDescription, roles) -> list:
+    """Every Real/Integer output of the components ``roles`` (a user's FMUs)."""
+    from .fmi import FmuComponent
+
+    out = []
+    for c in system.components:
+        if c.name not in roles:
+            continue
+        fc = FmuComponent(c.name, c.fmu)
+        out += [f"{c.name}.{v.name}" for v in fc.md.modelVariables
+                if v.causality == "output" and v.type in ("Real", "Integer")]
+    return out
+
+
+# --- metrics of what was recorded --------------------------------------------------
+
+#: the signals (short names, cosim.recording.ALIASES) each figure needs
+NEEDS = {
+    "position_error": ("x", "x_ref"), "max_abs_e1": ("x", "x_ref"),
+    "convergence_time": ("x", "x_ref"), "velocity_error": ("v", "v_ref"),
+    "objective_eq67": ("x", "x_ref", "v", "v_ref"),
+    "torque_effort": ("tau_ref",), "saturation_time_torque": ("tau_ref",),
+    "torque_effort_actual": ("tau_m",), "peak_i_q": ("i_q",),
+    "peak_current": ("i_q", "i_d"), "peak_voltage": ("u_q", "u_d"),
+    "saturation_time_u_q": ("u_q",), "saturation_time_u_d": ("u_d",),
+    "rms_step_change_u_q": ("u_q",), "share_u_q_at_limit": ("u_q",),
+    **{f"peak_e{j}_over_rho{j}": (f"e_{j}",) for j in (1, 2, 3, 4)},
+    **{f"excursions_{j}": (f"e_{j}",) for j in (1, 2, 3, 4)},
+    "constraint_events": ("e_1", "e_2", "e_3", "e_4"),
+}
+_SIGNALS = ("x", "x_ref", "v", "v_ref", "i_q", "i_d", "u_q", "u_d", "tau_ref", "tau_m",
+            "e_1", "e_2", "e_3", "e_4")
+
+
+class _Filled:
+    """A recording with NaN columns for the signals it lacks (metrics see every name)."""
+
+    def __init__(self, rec, missing):
+        self._rec = rec
+        self._missing = set(missing)
+        self._nan = np.full(len(rec), math.nan)
+        self.names = list(rec.names) + [m for m in missing if m not in rec.names]
+
+    def __len__(self):
+        return len(self._rec)
+
+    def __contains__(self, name):
+        return name in self._rec or name in self._missing
+
+    def __getitem__(self, name):
+        if name in self._missing:
+            return self._nan
+        return self._rec[name]
+
+
+def _channel(name: str) -> str:
+    from .recording import ALIASES
+
+    return ALIASES.get(name, name)
+
+
+def paper_metrics(rec, *, rho) -> dict:
+    """``cosim.metrics.compute`` of ``rec``; figures that need signals ``rec`` lacks are
+    NaN and listed in ``["unavailable"]`` ({figure: "channels it needs"})."""
+    from . import metrics as M
+
+    missing = [s for s in _SIGNALS if s not in rec]
+    if "time" not in rec.names:
+        raise CosimError("recording has no time column")
+    if not missing:
+        return M.compute(rec, rho=rho)
+    figs = M.compute(_Filled(rec, missing), rho=rho)
+    unavailable = {}
+    for key, val in figs.items():
+        needs = [s for s in NEEDS.get(key, ()) if s in missing]
+        if needs or (key not in NEEDS and isinstance(val, float) and math.isnan(val)):
+            unavailable[key] = ", ".join(_channel(s) for s in (needs or missing))
+            figs[key] = math.nan
+    figs["unavailable"] = unavailable
+    return figs
+
+
+def applicable_criteria(figures: dict, criteria: dict) -> tuple[dict, list]:
+    """(criteria whose figure is available, notes on those that are not)."""
+    unavailable = figures.get("unavailable", {})
+    keep = {k: v for k, v in criteria.items() if k not in unavailable}
+    notes = [f"{k} not applied: needs {unavailable[k]}, not recorded" for k in criteria
+             if k in unavailable]
+    return keep, notes
+
+
+def check_system_error(where: str, exc: SystemError_) -> CosimError:
+    """A master set-up error with the scenario it came from."""
+    return SystemError_(f"{where}: {exc}")
