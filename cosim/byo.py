@@ -263,3 +263,88 @@ def applicable_criteria(figures: dict, criteria: dict) -> tuple[dict, list]:
 def check_system_error(where: str, exc: SystemError_) -> CosimError:
     """A master set-up error with the scenario it came from."""
     return SystemError_(f"{where}: {exc}")
+
+
+# --- running an SSP archive ---------------------------------------------------------
+
+def run_ssp(ssp, out_dir=None, *, duration=None, progress: bool = True,
+            formats=("npz",), plots: bool = True, rho=None) -> tuple:
+    """Run an ``SspSystem`` (``cosim.ssp_import.load_ssp``) through the master.
+
+    Returns (recording, figures, plot paths): the recording of every Real and Integer
+    output (saved as ``<out_dir>/<name>.npz`` and the figures as ``<name>_metrics.json``
+    when ``out_dir`` is given), the paper's figures of what was recorded
+    (``paper_metrics``), and the plots: every recorded signal per component, plus the
+    closed-loop plots when the recording has the closed loop's signals.
+    """
+    import json
+
+    from .experiment import Progress
+    from .fsio import write_text
+    from .master import Master
+    from .recording import Recording
+    from .scenario import check_name
+
+    duration = ssp.duration if duration is None else float(duration)
+    if rho is None:
+        rho = ssp_rho(ssp.system)
+    if duration is None:
+        raise CosimError(f"{ssp.path}: the SSD has no DefaultExperiment stopTime: give "
+                         "--stop-time")
+    h = ssp.system.step_size
+    if abs(round(duration / h) * h - duration) > 1e-9 * max(1.0, duration):
+        raise CosimError(f"{ssp.path}: stop time {duration!r} s is not a whole number of "
+                         f"{h!r} s steps ({ssp.step_source})")
+    name = ssp.path.stem if _safe(ssp.path.stem) else "system"
+    check_name(str(ssp.path), name)
+    stem = None
+    if out_dir is not None:
+        stem = Path(out_dir) / name
+        Recording.check_writable(stem)
+    cb = Progress(name[:8], duration) if progress else None
+    with Master(ssp.system, record=ssp.record) as master:
+        units = {f"{fc.name}.{n}": _unit(fc.vars[n]) for fc in master.components
+                 for n in fc.vars if _unit(fc.vars[n])}
+        rec = master.run(duration, progress=cb, progress_every=max(1, int(round(1.0 / h))))
+    rec.meta.update(ssp=str(ssp.path), units=units, step_source=ssp.step_source)
+    if stem is not None:
+        rec.save(stem, formats)
+    figures = paper_metrics(rec, rho=rho)
+    figures["real_time_factor"] = duration / rec.meta["wall_time_s"]
+    paths = []
+    if out_dir is not None:
+        write_text(Path(out_dir) / f"{name}_metrics.json",
+                   json.dumps(figures, indent=2, default=float))
+        if plots:
+            from .plots import plot_experiment, plot_signals
+
+            paths = plot_signals(rec, out_dir, prefix=name)
+            closed = ("time", "x_ref", "v_ref", "x", "v", "e_1", "e_2", "e_3", "e_4",
+                      "tau_ref", "tau_m", "i_q", "i_d", "u_q", "u_d")
+            if all(c in rec for c in closed):
+                paths += plot_experiment({"DRS-BLF" if "controller.theta_hat_1" in rec.names
+                                          else "PID": rec}, out_dir, rho=rho, prefix=name)
+    return rec, figures, paths
+
+
+def _safe(stem: str) -> bool:
+    import re
+
+    return bool(re.match(r"^[A-Za-z0-9][A-Za-z0-9._-]*$", stem)) and ".." not in stem
+
+
+def _unit(var):
+    from .fmi import _unit_of
+
+    return _unit_of(var)
+
+
+def ssp_rho(system) -> tuple:
+    """The safety bounds rho_1..rho_4 of the system's ``controller`` component (its bound
+    values, else the DRS-BLF defaults): the bounds its error metrics are measured to."""
+    from fmu_build import registry
+
+    d = registry.parameters_class("drs-blf")()
+    names = [c.name for c in system.components]
+    p = system.component("controller").parameters if "controller" in names else {}
+    return tuple(float(p.get(f"rho_{j}", getattr(d, f"rho_{j}"))) for j in (1, 2, 3, 4))

@@ -36,11 +36,64 @@ def cmd_build(args) -> int:
     return rc
 
 
+def _is_ssp(path) -> bool:
+    return path is not None and Path(path).suffix.lower() == ".ssp"
+
+
+def _ssp_options_only_for_ssp(args, is_ssp: bool) -> None:
+    if not is_ssp and (args.stop_time is not None or args.step_size is not None):
+        raise CosimError("--stop-time and --step-size apply to an SSP archive (SYSTEM.ssp) "
+                         "only; a scenario sets duration and step_size")
+
+
+def cmd_run_ssp(args) -> int:
+    """``emla-cosim run SYSTEM.ssp``: any SSP 1.0 archive of FMI 2.0 CS FMUs."""
+    from .byo import run_ssp
+    from .ssp_import import load_ssp
+
+    if args.gains or args.controller != "both":
+        raise CosimError("--gains and --controller apply to scenarios; an SSP archive's "
+                         "components and parameter sets are its own")
+    ssp = load_ssp(args.scenario, step_size=args.step_size, algorithm=args.algorithm)
+    check_output_dir(args.out, "--out")
+    print(f"system {ssp.name} ({args.scenario}): "
+          + ", ".join(c.name for c in ssp.system.components)
+          + f"; step {ssp.system.step_size:g} s ({ssp.step_source}) [{ssp.system.algorithm}]",
+          flush=True)
+    rec, figs, paths = run_ssp(ssp, args.out, duration=args.stop_time,
+                               progress=not args.quiet,
+                               formats=("npz", "csv") if args.csv else ("npz",),
+                               plots=not args.no_plots)
+    _print_ssp_figures(figs)
+    print(f"{len(rec)} rows of {len(rec.names) - 1} signals, "
+          f"{figs['real_time_factor']:.1f}x real time")
+    if paths:
+        print("plots: " + ", ".join(str(p) for p in paths))
+    print(f"recording and metrics in {args.out}/")
+    return 0
+
+
+def _print_ssp_figures(figs) -> None:
+    from .metrics import ROW_LABELS
+
+    shown = [k for k in ROW_LABELS if k not in figs.get("unavailable", {})]
+    for k in shown:
+        print(f"  {ROW_LABELS[k]:<24}{figs[k]:>14.4g}")
+    missing = figs.get("unavailable", {})
+    if missing:
+        needs = sorted({c for v in missing.values() for c in v.split(", ")})
+        print(f"  {len(missing)} of the paper's figures not computed: the recording has no "
+              + ", ".join(needs))
+
+
 def cmd_run(args) -> int:
     from .experiment import ensure_fmus, rho_of, run_scenario, table
     from .plots import plot_experiment
     from .scenario import load_scenario
 
+    _ssp_options_only_for_ssp(args, _is_ssp(args.scenario))
+    if _is_ssp(args.scenario):
+        return cmd_run_ssp(args)
     scn = load_scenario(args.scenario or _default_scenario())
     controllers = scn.controllers if args.controller == "both" else [args.controller]
     _apply_gain_files(scn, args.gains, controllers)
@@ -55,11 +108,21 @@ def cmd_run(args) -> int:
     print()
     print(table(results))
     for c, (_, figs, failed) in results.items():
-        print(f"{LABELS[c]}: {figs['real_time_factor']:.1f}x real time; criteria "
+        print(f"{LABELS.get(c, c)}: {figs['real_time_factor']:.1f}x real time; criteria "
               + ("passed" if not failed else "FAILED: " + "; ".join(failed)))
+        for note in figs.get("criteria_not_applied", ()):
+            print(f"  {note}")
     if not args.no_plots:
-        paths = plot_experiment({LABELS[c]: rec for c, (rec, _, _) in results.items()},
+        paths = plot_experiment({LABELS.get(c, c): rec for c, (rec, _, _) in results.items()},
                                 args.out, rho=rho_of(scn, "drs-blf"), prefix=scn.name)
+        if scn.components:  # the outputs of the user's FMUs
+            from .plots import plot_signals
+
+            for c, (rec, _, _) in results.items():
+                own = [n for n in rec.names if n.partition(".")[0] in scn.components]
+                if own:
+                    sub = _subset(rec, own)
+                    paths += plot_signals(sub, args.out, prefix=f"{scn.name}_{c}")
         print("plots: " + ", ".join(str(p) for p in paths))
     print(f"recordings and metrics in {args.out}/")
     return 0
@@ -226,25 +289,67 @@ def _scenario_path(name: str) -> Path:
     return PACKAGE_SCENARIOS / name
 
 
+def _subset(rec, names):
+    from .recording import Recording
+
+    return Recording(["time", *names], rec.data[:, [rec.names.index(n) for n in
+                                                    ["time", *names]]], rec.meta)
+
+
 def cmd_check(args) -> int:
     from .experiment import ensure_fmus, run_scenario
     from .scenario import load_scenario
+    from .ssp_import import load_ssp
 
-    scenarios = [load_scenario(path) for path in args.scenarios]  # all checked first
+    _ssp_options_only_for_ssp(args, any(_is_ssp(p) for p in args.scenarios))
+    # all checked first: scenarios, and SSP archives up to their FMUs' variable tables
+    loaded = [load_ssp(path, step_size=args.step_size, algorithm=args.algorithm)
+              if _is_ssp(path) else load_scenario(path) for path in args.scenarios]
     if args.out is not None:
         check_output_dir(args.out, "--out")
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    if not all(_is_ssp(p) for p in args.scenarios):
+        fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     n_fail = 0
-    for path, scn in zip(args.scenarios, scenarios, strict=True):
+    for path, scn in zip(args.scenarios, loaded, strict=True):
+        if _is_ssp(path):
+            n_fail += _check_ssp(path, scn, args)
+            continue
         _apply_algorithm(scn, args.algorithm)
         results = run_scenario(scn, fmu_dir, args.out, progress=False)
-        for c, (_, _figs, failed) in results.items():
+        for c, (_, figs, failed) in results.items():
+            label = LABELS.get(c, c)
             if failed:
                 n_fail += 1
-                print(f"FAIL {path} [{LABELS[c]}]: " + "; ".join(failed))
+                print(f"FAIL {path} [{label}]: " + "; ".join(failed))
             else:
-                print(f"PASS {path} [{LABELS[c]}] ({len(scn.criteria_for(c))} criteria)")
+                n_not = len(figs.get("criteria_not_applied", ()))
+                n = len(scn.criteria_for(c)) - n_not
+                print(f"PASS {path} [{label}] ({n} criteria"
+                      + (f"; {n_not} not applied" if n_not else "") + ")")
+            for note in figs.get("criteria_not_applied", ()):
+                print(f"  {note}")
     return 1 if n_fail else 0
+
+
+def _check_ssp(path, ssp, args) -> int:
+    """An SSP archive passes when it runs to its stop time with every signal finite."""
+    import numpy as np
+
+    from .byo import run_ssp
+
+    try:
+        rec, _figs, _ = run_ssp(ssp, args.out, duration=args.stop_time, progress=False,
+                                plots=False)
+    except SimulationAborted as exc:
+        print(f"FAIL {path}: {exc}")
+        return 1
+    bad = [n for n in rec.names if not np.all(np.isfinite(rec[n]))]
+    if bad:
+        print(f"FAIL {path}: non-finite values in {', '.join(bad)}")
+        return 1
+    print(f"PASS {path} (ran {rec.meta['n_steps'] * ssp.system.step_size:g} s, "
+          f"{len(rec.names) - 1} signals finite)")
+    return 0
 
 
 def cmd_export_ssp(args) -> int:
@@ -306,8 +411,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also regenerate the FMI cross-check artifacts")
     p.set_defaults(func=cmd_build)
 
-    p = sub.add_parser("run", help="run a scenario (default: the paper's experiment)")
-    p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (scenarios/paper.toml)")
+    def ssp_args(p):
+        p.add_argument("--stop-time", type=float, default=None,
+                       help="SSP archive only: stop time [s] (default: the SSD's "
+                            "DefaultExperiment stopTime)")
+        p.add_argument("--step-size", type=float, default=None,
+                       help="SSP archive only: communication step [s] (default: the SSD's "
+                            "step annotation, else the FMUs' common DefaultExperiment step)")
+
+    p = sub.add_parser("run", help="run a scenario (default: the paper's experiment) or any "
+                                   "SSP 1.0 archive")
+    p.add_argument("scenario", nargs="?", type=Path,
+                   help="scenario TOML (scenarios/paper.toml) or SYSTEM.ssp")
+    ssp_args(p)
     p.add_argument("--controller", choices=["both", *CONTROLLER_KEYS], default="both")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
@@ -378,8 +494,10 @@ def build_parser() -> argparse.ArgumentParser:
     algorithm_arg(p)
     p.set_defaults(func=cmd_robustness)
 
-    p = sub.add_parser("check", help="run scenarios and exit non-zero if a criterion fails")
+    p = sub.add_parser("check", help="run scenarios (or SSP archives) and exit non-zero if "
+                                     "a criterion fails")
     p.add_argument("scenarios", nargs="+", type=Path)
+    ssp_args(p)
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=None, help="also save recordings here")
     algorithm_arg(p)

@@ -118,3 +118,39 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     ax.set_title("Load force of the external actuator (paper Fig. 6b), positive inward")
     save(fig, "load")
     return paths
+
+
+def plot_signals(rec, out_dir: Path, *, prefix: str, per_figure: int = 6) -> list[Path]:
+    """Every recorded channel against time, one PNG per component
+    (``<prefix>_signals_<component>.png``, numbered when it has more than ``per_figure``
+    channels): the plots of a run of any system (``emla-cosim run SYSTEM.ssp``)."""
+    plt = _plt()
+    out_dir = check_output_dir(out_dir)
+    t = rec["time"]
+    groups: dict = {}
+    for name in rec.names:
+        if name == "time":
+            continue
+        comp, _, var = name.partition(".")
+        groups.setdefault(comp, []).append(name)
+    units = rec.meta.get("units", {})
+    paths = []
+    for comp, names in groups.items():
+        chunks = [names[i:i + per_figure] for i in range(0, len(names), per_figure)]
+        for k, chunk in enumerate(chunks):
+            fig, ax = plt.subplots(len(chunk), 1, figsize=(11, 1.9 * len(chunk) + 0.8),
+                                   sharex=True, squeeze=False)
+            for a, name in zip(ax[:, 0], chunk, strict=True):
+                a.plot(t, rec[name], lw=0.8)
+                unit = units.get(name)
+                a.set_ylabel(name.partition(".")[2] + (f" [{unit}]" if unit else ""))
+            ax[-1, 0].set_xlabel("time [s]")
+            part = f" ({k + 1}/{len(chunks)})" if len(chunks) > 1 else ""
+            ax[0, 0].set_title(f"{comp}: recorded outputs{part}")
+            p = out_dir / (f"{prefix}_signals_{comp}"
+                           + (f"_{k + 1}" if len(chunks) > 1 else "") + ".png")
+            fig.tight_layout()
+            save_figure(fig, p, dpi=100)
+            plt.close(fig)
+            paths.append(p)
+    return paths

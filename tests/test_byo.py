@@ -1,0 +1,481 @@
+"""Bring your own FMU (docs/byo.md): SSP archives run by our master (cosim.ssp_import),
+scenarios with a user's component (cosim.byo), and the HydraulicLoad example, a plain-C
+FMU compiled here with gcc against fmpy's FMI 2.0 headers, with deliberately wrong
+variants of it (a missing variable, a wrong causality, a wrong unit)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.byo import applicable_criteria, paper_metrics
+from cosim.errors import CosimError, SimulationAborted
+from cosim.experiment import run_one, run_scenario
+from cosim.master import Master
+from cosim.recording import Recording
+from cosim.scenario import ScenarioError, StepLoad, load_scenario
+from cosim.ssp import export_ssp
+from cosim.ssp_import import SspImportError, load_ssp
+from cosim.system import Component, SystemDescription
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "hydraulic_load"
+PARAMS = REPO / "cosim" / "params"
+A_P, P_SET = 3.117e-3, 8.02e6       # the example's defaults: 25.0 kN at the setpoint
+
+
+def _builder():
+    spec = importlib.util.spec_from_file_location("hydraulic_build", EXAMPLE / "build.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+BUILD = _builder()
+
+
+@pytest.fixture(scope="module")
+def hyd_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("hydraulic")
+
+
+@pytest.fixture(scope="module")
+def hydraulic(hyd_dir):
+    """The example FMU, compiled with gcc and validated with fmpy (build.build)."""
+    return BUILD.build(hyd_dir)
+
+
+def _variant(hyd_dir, name, change, defines=()):
+    return BUILD.build(hyd_dir / name, variables=BUILD.variant(change), defines=defines)
+
+
+def _rename(vs, old, **kw):
+    i = next(i for i, v in enumerate(vs) if v[0] == old)
+    name, causality, unit, start, desc = vs[i]
+    vs[i] = (kw.get("name", name), kw.get("causality", causality), kw.get("unit", unit),
+             kw.get("start", start), desc)
+
+
+def _scenario(tmp_path, fmu, duration=3.0, extra="", load_table=None):
+    """examples/hydraulic_load/hydraulic.toml cut to ``duration`` with the load at 1-1.5 s
+    and the FMU ``fmu``; every path absolute."""
+    text = (EXAMPLE / "hydraulic.toml").read_text()
+    text = text.replace("duration = 20.0", f"duration = {duration}")
+    text = text.replace('"../../cosim/params/', f'"{PARAMS}/')
+    text = text.replace('"../../build/hydraulic/HydraulicLoad.fmu"', f'"{fmu}"')
+    text = text.replace("t_on = 10.0, t_ramp = 1.0", "t_on = 1.0, t_ramp = 0.5")
+    text = text.replace('waypoints = "0:0.05; 5:0.05; 17:0.25; 20:0.25"',
+                        'waypoints = "0:0.05; 0.5:0.05; 2.5:0.08; 3:0.08"')
+    if load_table is not None:
+        text = text.replace("[components.load]", load_table + "\n[components.load]")
+    path = tmp_path / "hyd.toml"
+    path.write_text(text + extra)
+    return path
+
+
+# --- the C example on its own --------------------------------------------------------------
+
+
+def test_c_fmu_builds_validates_and_reaches_the_valve_force(hydraulic):
+    """Compiled from C (no Python inside), fmpy-valid, run on its own by fmpy: rod at rest,
+    the setpoint ramps from 1 s to 1.5 s and the force settles at p_set * A_p, the
+    closed-form equilibrium (no flow: p = p_s; piston at rest: F_L = A_p p)."""
+    from fmpy import read_model_description, simulate_fmu
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(hydraulic)) == []
+    with zipfile.ZipFile(hydraulic) as zf:
+        names = set(zf.namelist())
+    assert {"modelDescription.xml", "binaries/linux64/HydraulicLoad.so",
+            "sources/hydraulic_load.c"} <= names
+    assert not any("resources/" in n for n in names)  # not a pythonfmu FMU
+    md = read_model_description(str(hydraulic))
+    assert md.generationTool.startswith("emla-cosim examples/hydraulic_load")
+    r = simulate_fmu(str(hydraulic), stop_time=3.0, step_size=1e-3, output_interval=1e-3,
+                     start_values={"t_on": 1.0, "t_ramp": 0.5}, output=["F_L", "p", "p_s"])
+    assert r["F_L"][900] == 0.0                            # before t_on: no pressure
+    assert r["F_L"][-1] == pytest.approx(P_SET * A_P, rel=1e-9)
+    assert r["p"][-1] == pytest.approx(P_SET, rel=1e-9)
+    assert 0.3 * P_SET < r["p"][1250] < 0.7 * P_SET        # on its way during the ramp
+
+
+def test_c_fmu_pressure_dynamics_match_an_independent_solution(hydraulic):
+    """The FMU (RK4 sub-steps, rod moving at a constant 0.05 m/s) against scipy's Radau of
+    the equations of docs/hydraulic-load.md, written again here: force and pressure."""
+    from fmpy import simulate_fmu
+    from scipy.integrate import solve_ivp
+
+    P = {n: s for n, c, _, s, _ in BUILD.VARIABLES if c == "parameter"}
+    P.update(t_on=0.2, t_ramp=0.3)
+    v = 0.05
+
+    def ps(t):
+        return P["p_tank"] + (P["p_set"] - P["p_tank"]) * min(max((t - P["t_on"])
+                                                                   / P["t_ramp"], 0), 1)
+
+    def rhs(t, z):
+        s, w, y, p = z
+        f = max(0.0, P["k_s"] * s + P["c_s"] * (v - w))
+        dp = ps(t) - p
+        q = P["C_d"] * P["A_o"] * math.sqrt(2 / P["rho"]) * dp / (dp * dp + P["dp_lam"]
+                                                                  ** 2) ** 0.25
+        return [v - w, (f - P["A_p"] * p - P["b_p"] * w) / P["m_p"], w,
+                P["beta"] / (P["V_0"] - P["A_p"] * y) * (q + P["A_p"] * w)]
+
+    ref = solve_ivp(rhs, (0, 1.0), [0, 0, 0, 0], method="Radau", rtol=1e-10, atol=1e-12,
+                    dense_output=True, max_step=1e-3)
+    inputs = np.array([(0.0, v)], dtype=[("time", float), ("v", float)])
+    r = simulate_fmu(str(hydraulic), stop_time=1.0, step_size=1e-3, output_interval=1e-3,
+                     start_values={"t_on": 0.2, "t_ramp": 0.3}, input=inputs,
+                     output=["F_L", "p"])
+    for k in (100, 300, 450, 700, 1000):
+        s, w, y, p = ref.sol(r["time"][k])
+        f = P["k_s"] * s + P["c_s"] * (v - w)
+        assert r["p"][k] == pytest.approx(p, rel=1e-6, abs=1.0)
+        assert r["F_L"][k] == pytest.approx(f, rel=1e-6, abs=0.01)
+
+
+@pytest.mark.parametrize("name, value, why", [
+    ("k_s", -1.0, "parameter k_s = -1 must be > 0"),
+    ("b_p", -5.0, "parameter b_p = -5 must be >= 0"),
+    ("beta", math.nan, "parameter beta = nan is not finite"),
+])
+def test_c_fmu_refuses_bad_parameters_naming_them(hydraulic, name, value, why):
+    sysd = SystemDescription([Component("load", hydraulic, {name: value})], [])
+    with Master(sysd) as m, pytest.raises(CosimError) as exc:
+        m.run(0.01)
+    assert "fmi2ExitInitializationMode" in str(exc.value) and why in str(exc.value)
+
+
+# --- a scenario with the user's load FMU ---------------------------------------------------
+
+
+def test_hydraulic_scenario_replaces_the_load_profile(hydraulic, fmu_dir, tmp_path):
+    """The C load in the closed loop: the master schedule is gone (no injection), the
+    cylinder's force reaches 25 kN and pushes the rod, the paper's metrics and criteria
+    apply (every signal they need is recorded)."""
+    scn = load_scenario(_scenario(tmp_path, hydraulic))
+    system = scn.system(fmu_dir, "drs-blf")
+    assert [c.name for c in system.components] == ["trajectory", "controller", "load",
+                                                   "plant"]
+    assert system.injections == []
+    assert "plant.v_true -> load.v" in map(str, system.connections)
+    assert "load.F_L -> plant.F_L" in map(str, system.connections)
+    results = run_scenario(scn, fmu_dir, tmp_path / "out", controllers=["drs-blf"],
+                           progress=False)
+    rec, figs, failed = results["drs-blf"]
+    assert "unavailable" not in figs and "criteria_not_applied" not in figs
+    assert failed == []
+    assert {"load.F_L", "load.p", "load.y", "load.Q", "load.p_s"} <= set(rec.names)
+    f = rec["F_L"]
+    assert f[:900].max() < 500.0                          # back-pressure only, unloaded
+    assert f[-1] == pytest.approx(P_SET * A_P, rel=0.01)   # 25 kN, the rod at rest
+    assert figs["max_abs_e1"] < 0.010
+    assert (tmp_path / "out" / "hydraulic_drs-blf.npz").is_file()
+
+
+def test_unit_conversion_kn_variant_gives_the_same_run(hydraulic, hyd_dir, fmu_dir,
+                                                        tmp_path):
+    """The same C code compiled to output kN, declared in kN (a UnitDefinition with
+    factor 1000): the master converts kN -> N and the loop runs as with the N build."""
+    kn = _variant(hyd_dir, "kn", lambda vs: _rename(vs, "F_L", unit="kN"),
+                  defines=("FORCE_SCALE=1e-3",))
+    recs = {}
+    for key, fmu in (("N", hydraulic), ("kN", kn)):
+        (tmp_path / key).mkdir()
+        scn = load_scenario(_scenario(tmp_path / key, fmu, duration=2.0))
+        recs[key], _ = run_one(scn, "pid", fmu_dir, progress=False)
+    assert recs["kN"]["load.F_L"][-1] == pytest.approx(recs["N"]["load.F_L"][-1] / 1000,
+                                                       rel=1e-12)
+    np.testing.assert_allclose(recs["kN"]["plant.x_true"], recs["N"]["plant.x_true"],
+                               rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("case, change, message", [
+    ("missing variable", lambda vs: _rename(vs, "F_L", name="F_rod"),
+     r"component 'load' \(HydraulicLoad.fmu\) has no variable 'F_L'"),
+    ("wrong causality", lambda vs: _rename(vs, "v", causality="output", start=None),
+     r"load.v is a output, not an input"),
+    ("wrong unit", lambda vs: _rename(vs, "F_L", unit="Pa"),
+     r"connection load.F_L -> plant.F_L: incompatible units 'Pa' -> 'N' \(unit 'Pa' "
+     r"\(kg m\^-1 s\^-2\) -> 'N' \(kg m s\^-2\): different dimensions\)"),
+])
+def test_wrong_user_fmu_is_refused_before_the_first_step(hyd_dir, fmu_dir, tmp_path, case,
+                                                         change, message):
+    bad = _variant(hyd_dir, case.replace(" ", "_"), change)
+    path = _scenario(tmp_path, bad)
+    scn = load_scenario(path)
+    with pytest.raises(CosimError, match=message) as exc:
+        run_one(scn, "pid", fmu_dir, tmp_path / "out", progress=False)
+    assert str(path) in str(exc.value) and "no step was taken" in str(exc.value)
+    out = tmp_path / "out"
+    assert not out.exists() or not list(out.iterdir())   # nothing ran, nothing written
+
+
+@pytest.mark.parametrize("table, message", [
+    ('[components.load]\nfmu = "nowhere.fmu"\n', r"nowhere.fmu.*does not exist"),
+    ('[components.motor]\nfmu = "x.fmu"\n', r"unknown role 'motor'"),
+    ('[components.load]\nfmu = "{fmu}"\ninputs = {{ v = "plant" }}\n',
+     r"inputs.v = 'plant': expected \"component.variable\""),
+    ('[components.load]\nfmu = "{fmu}"\nspeed = 3\n', r"unknown keys \['speed'\]"),
+])
+def test_bad_components_table_is_a_scenario_error(hydraulic, tmp_path, table, message):
+    text = (REPO / "scenarios" / "short.toml").read_text().replace(
+        '"../params/', f'"{PARAMS}/')
+    text = re.sub(r"\[load\]\nkind = \"step\"\ntime = 10.0\nvalue = 25000.0\n", "", text)
+    path = tmp_path / "bad.toml"
+    path.write_text(text + "\n" + table.format(fmu=hydraulic))
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(path)
+
+
+def test_load_fmu_and_load_schedule_together_are_refused(hydraulic, tmp_path):
+    path = _scenario(tmp_path, hydraulic,
+                     load_table='[load]\nkind = "step"\ntime = 1.0\nvalue = 1.0\n')
+    with pytest.raises(ScenarioError, match=r"\[load\] and \[components.load\] both give"):
+        load_scenario(path)
+
+
+def test_metrics_say_which_signals_are_missing():
+    """A recording without i_d and the DRS-BLF's errors (a user's plant and controller
+    would give such): the figures needing them are NaN and named, criteria on them are
+    not applied and say why; the others are computed as usual."""
+    t = np.arange(2000) * 1e-3
+    names = ["time", "trajectory.x_ref", "trajectory.v_ref", "plant.x", "plant.v",
+             "plant.i_q", "controller.u_q", "controller.u_d", "controller.tau_ref"]
+    data = np.column_stack([t, 0.05 + 0 * t, 0 * t, 0.05 + 1e-4 * np.sin(t), 0 * t,
+                            np.cos(t), 10 + 0 * t, 0 * t, 2 + 0 * t])
+    figs = paper_metrics(Recording(names, data), rho=(0.01, 0.05, 60.0, 20.0))
+    assert figs["position_error"] == pytest.approx(1e-4 * np.sqrt(np.mean(np.sin(t) ** 2)))
+    assert figs["peak_i_q"] == pytest.approx(1.0)
+    assert math.isnan(figs["peak_current"])
+    assert figs["unavailable"]["peak_current"] == "plant.i_d"
+    assert figs["unavailable"]["constraint_events"] == ("controller.e_1, controller.e_2, "
+                                                        "controller.e_3, controller.e_4")
+    keep, notes = applicable_criteria(figs, {"peak_i_q": 86.6, "peak_current": 86.6,
+                                             "constraint_events": 0})
+    assert keep == {"peak_i_q": 86.6}
+    assert notes == ["peak_current not applied: needs plant.i_d, not recorded",
+                     "constraint_events not applied: needs controller.e_1, controller.e_2, "
+                     "controller.e_3, controller.e_4, not recorded"]
+
+
+# --- SSP archives through our master -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def short2():
+    """scenarios/short.toml cut to 2 s with the 25 kN step at 1 s."""
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    return dataclasses.replace(scn, duration=2.0, load=StepLoad(1.0, 25000.0))
+
+
+@pytest.fixture(scope="module")
+def exported(short2, fmu_dir, tmp_path_factory):
+    d = tmp_path_factory.mktemp("byo_ssp")
+    return {c: export_ssp(short2, c, fmu_dir, d / f"short_{c}.ssp")
+            for c in ("drs-blf", "pid")}
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+@pytest.mark.parametrize("algorithm", [None, "gauss-seidel"])
+def test_exported_ssp_runs_back_bit_identical(short2, exported, fmu_dir, controller,
+                                              algorithm):
+    """export-ssp, then the archive through our master: every recorded channel equals the
+    scenario's own run bit for bit (the load FMU's output equals the injected schedule)."""
+    ssp = load_ssp(exported[controller], algorithm=algorithm)
+    assert ssp.duration == 2.0 and ssp.system.step_size == 1e-3
+    assert ssp.system.algorithm == (algorithm or "jacobi")
+    assert ssp.system.component("plant").parameters == {"x0": 0.045, "seed": 1}
+    with Master(ssp.system, record=ssp.record) as m:
+        got = m.run(ssp.duration)
+    scn = dataclasses.replace(short2, algorithm=algorithm or "jacobi")
+    with Master(scn.system(fmu_dir, controller),
+                record=[r for r in ssp.record if not r.startswith("load.")]) as m:
+        ours = m.run(scn.duration)
+    common = [n for n in ours.names if n in got.names]
+    assert len(common) >= 20
+    for n in common:
+        np.testing.assert_array_equal(got[n], ours[n], err_msg=n)
+    np.testing.assert_array_equal(got["load.F_L"], ours["plant.F_L"])
+
+
+def test_cli_run_and_check_an_ssp(exported, tmp_path):
+    out = tmp_path / "o"
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(exported["pid"]),
+                        "--out", str(out), "-q", "--stop-time", "0.5"], capture_output=True,
+                       text=True, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "step 0.001 s (emla:Master stepSize) [jacobi]" in r.stdout
+    assert "Position error (m)" in r.stdout
+    rec = Recording.load(out / "short_pid.npz")
+    assert len(rec) == 500 and "load.F_L" in rec.names
+    pngs = {p.name for p in out.glob("*.png")}
+    assert {"short_pid_signals_plant_1.png", "short_pid_signals_load.png",
+            "short_pid_tracking.png"} <= pngs
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(exported["pid"]),
+                        "--stop-time", "0.2"], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.startswith("PASS"), r.stdout + r.stderr
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(exported["pid"]),
+                        "--gains", "x.json"], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2 and "--gains and --controller apply to scenarios" in r.stderr
+
+
+def _rewrite(src: Path, dst: Path, edit) -> Path:
+    """A copy of archive ``src`` with its SystemStructure.ssd passed through ``edit``."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == "SystemStructure.ssd":
+                data = edit(data.decode()).encode()
+            zout.writestr(info, data)
+    return dst
+
+
+_CON = ('<ssd:Connection startElement="trajectory" startConnector="x_ref" '
+        'endElement="controller" endConnector="x_ref"')
+
+
+@pytest.mark.parametrize("case, edit, message", [
+    ("nested system", lambda s: s.replace("</ssd:Elements>", '<ssd:System name="inner"/>'
+                                          "</ssd:Elements>", 1),
+     r"<System name='inner'> is not supported"),
+    ("boolean mapping", lambda s: s.replace(_CON + " />", _CON + "><ssc:BooleanMapping"
+                                            "Transformation/></ssd:Connection>"),
+     r"Connection trajectory.x_ref -> controller.x_ref: <BooleanMappingTransformation> "
+     r"is not supported"),
+    ("start time", lambda s: s.replace('startTime="0.0"', 'startTime="1.5"'),
+     r"DefaultExperiment startTime=1.5: only a start at 0 is supported"),
+    ("system connector", lambda s: s.replace(
+        'startElement="trajectory" startConnector="x_ref"', 'startConnector="x_ref"'),
+     r"a connection to a system connector \(no startElement\) is not supported"),
+    ("mapping", lambda s: s.replace('type="application/x-ssp-parameter-set" />',
+                                    'type="application/x-ssp-parameter-set">'
+                                    "<ssd:ParameterMapping/></ssd:ParameterBinding>", 1),
+     r"ParameterMapping is not supported"),
+    ("outside fmu", lambda s: s.replace('source="resources/EmlaPlant.fmu"',
+                                        'source="file:///opt/EmlaPlant.fmu"'),
+     r"Component 'plant' source='file:///opt/EmlaPlant.fmu': only files inside the archive"),
+    ("wrong kind", lambda s: s.replace('<ssd:Connector name="x_ref" kind="output"',
+                                       '<ssd:Connector name="x_ref" kind="input"', 1),
+     r"Connector 'x_ref': kind='input', but QuinticTrajectory.fmu declares 'x_ref' as "
+     r"output"),
+    ("version", lambda s: s.replace('version="1.0"', 'version="2.0"', 1),
+     r"version='2.0': only SSP 1.0 is supported"),
+])
+def test_unsupported_ssp_elements_are_refused_by_name(exported, tmp_path, case, edit,
+                                                      message):
+    bad = _rewrite(exported["pid"], tmp_path / "bad.ssp", edit)
+    with pytest.raises(SspImportError, match=message):
+        load_ssp(bad)
+
+
+def test_ssp_linear_transformation_and_parameter_unit(exported, tmp_path):
+    """ssc:LinearTransformation offset 0.01 m on the reference into the controller, and
+    the plant's x0 given in mm in its .ssv: the loop tracks the shifted reference from the
+    converted start (the controller's e_1 = x - received x_ref, one step held)."""
+    def edit(s):
+        return s.replace(_CON + " />", _CON + '><ssc:LinearTransformation offset="0.01"/>'
+                         "</ssd:Connection>")
+
+    path = _rewrite(exported["pid"], tmp_path / "lt.ssp", edit)
+    with zipfile.ZipFile(path) as zf:
+        ssv = zf.read("parameters/plant.ssv").decode()
+    ssv2 = ssv.replace('<ssv:Real value="0.045" unit="m" />',
+                       '<ssv:Real value="45.0" unit="mm" />').replace(
+        "</ssv:ParameterSet>", '<ssv:Units><ssc:Unit name="mm"><ssc:BaseUnit m="1" '
+        'factor="0.001" /></ssc:Unit></ssv:Units></ssv:ParameterSet>')
+    assert ssv2 != ssv
+    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(tmp_path / "lt2.ssp", "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            zout.writestr(info, ssv2.encode() if info.filename == "parameters/plant.ssv"
+                          else data)
+    ssp = load_ssp(tmp_path / "lt2.ssp")
+    assert ssp.system.component("plant").parameters["x0"] == pytest.approx(0.045, rel=1e-15)
+    with Master(ssp.system, record=ssp.record) as m:
+        rec = m.run(1.0)
+    x, xr, e1 = rec["plant.x"], rec["trajectory.x_ref"], rec["controller.e_1"]
+    np.testing.assert_allclose(e1[1:], (x - (xr + 0.01))[:-1], rtol=0, atol=1e-12)
+    assert xr[-1] == 0.05 and x[-1] > 0.055   # the loop left x_ref for x_ref + 0.01
+
+
+def test_foreign_fmu_alone_in_an_ssp(hydraulic, tmp_path):
+    """An SSP of one FMU that is not ours (no closed loop): it runs, its outputs are
+    recorded and plotted, and the paper's figures are reported as missing."""
+    ssd = f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+  xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+  version="1.0" name="cyl">
+  <ssd:System name="rig">
+    <ssd:Elements>
+      <ssd:Component name="cyl" source="resources/{hydraulic.name}">
+        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+          <ssv:ParameterSet version="1.0" name="p"><ssv:Parameters>
+            <ssv:Parameter name="t_on"><ssv:Real value="0.1"/></ssv:Parameter>
+            <ssv:Parameter name="p_set"><ssv:Real value="40" unit="bar"/></ssv:Parameter>
+          </ssv:Parameters><ssv:Units><ssc:Unit name="bar"><ssc:BaseUnit kg="1" m="-1"
+            s="-2" factor="100000"/></ssc:Unit></ssv:Units></ssv:ParameterSet>
+        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+      </ssd:Component>
+    </ssd:Elements>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0" stopTime="2.0"/>
+</ssd:SystemStructureDescription>
+"""
+    path = tmp_path / "cyl.ssp"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("SystemStructure.ssd", ssd)
+        zf.write(hydraulic, f"resources/{hydraulic.name}")
+    ssp = load_ssp(path)
+    assert ssp.step_source == "the FMUs' DefaultExperiment stepSize"
+    assert ssp.system.component("cyl").parameters == {"t_on": 0.1, "p_set": 4.0e6}
+    from cosim.byo import run_ssp
+
+    rec, figs, plots = run_ssp(ssp, tmp_path / "o", progress=False)
+    assert rec["cyl.F_L"][-1] == pytest.approx(4.0e6 * A_P, rel=1e-9)
+    assert "position_error" in figs["unavailable"]
+    assert [p.name for p in plots] == ["cyl_signals_cyl.png"]
+
+
+def test_aborted_foreign_fmu_in_check(hydraulic, tmp_path):
+    """check of an SSP whose FMU fails mid-run (piston driven to the end of its stroke
+    by a chamber too small): FAIL with the FMU's own message, exit status 1."""
+    ssd = f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="c">
+  <ssd:System name="rig"><ssd:Elements>
+    <ssd:Component name="cyl" source="resources/{hydraulic.name}">
+      <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>
+        <ssv:ParameterSet version="1.0" name="p"><ssv:Parameters>
+          <ssv:Parameter name="t_on"><ssv:Real value="0.0"/></ssv:Parameter>
+          <ssv:Parameter name="V_0"><ssv:Real value="1e-6"/></ssv:Parameter>
+          <ssv:Parameter name="k_s"><ssv:Real value="1e3"/></ssv:Parameter>
+        </ssv:Parameters></ssv:ParameterSet>
+      </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>
+    </ssd:Component></ssd:Elements></ssd:System>
+  <ssd:DefaultExperiment stopTime="1.0"/>
+</ssd:SystemStructureDescription>
+"""
+    path = tmp_path / "c.ssp"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("SystemStructure.ssd", ssd)
+        zf.write(hydraulic, f"resources/{hydraulic.name}")
+    ssp = load_ssp(path)
+    from cosim.byo import run_ssp
+
+    with pytest.raises(SimulationAborted, match=r"piston at the end of its stroke"):
+        run_ssp(ssp, None, progress=False)
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(path)],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 1 and "FAIL" in r.stdout and "end of its stroke" in r.stdout
