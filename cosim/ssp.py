@@ -100,14 +100,23 @@ def load_profile_text(load) -> str:
 def ssp_system(scenario, controller: str, fmu_dir) -> SystemDescription:
     """The closed loop exported by ``export_ssp`` (load as the LoadProfile FMU).
 
-    Run it with ``cosim.master.Master`` to get our master's result for the archive.
+    Run it with ``cosim.master.Master`` to get our master's result for the archive.  A
+    scenario's own components (``[components.<role>]``, ``cosim.byo``) go into the archive
+    in place of ours, with their connections.
     """
-    return closed_loop(
+    components = getattr(scenario, "components", None) or {}
+    system = closed_loop(
         Path(fmu_dir), controller, plant_parameters=dict(scenario.plant),
         controller_parameters=dict(scenario.controller_parameters.get(controller, {})),
         trajectory_parameters={"waypoints": scenario.waypoint_text()},
-        load_fmu=True, load_parameters={"profile": load_profile_text(scenario.load)},
+        load_fmu="load" not in components,
+        load_parameters={"profile": load_profile_text(scenario.load)},
         step_size=scenario.step_size, algorithm=scenario.algorithm)
+    if components:
+        from .byo import apply_components
+
+        system = apply_components(system, components)
+    return system
 
 
 # --- model descriptions -------------------------------------------------------------

@@ -479,3 +479,50 @@ def test_aborted_foreign_fmu_in_check(hydraulic, tmp_path):
     r = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(path)],
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 1 and "FAIL" in r.stdout and "end of its stroke" in r.stdout
+
+
+def test_scenario_with_user_load_exports_and_runs_back(hydraulic, fmu_dir, tmp_path):
+    """export-ssp of the hydraulic scenario puts the C FMU in the archive with its values
+    and connections; the archive through our master equals the scenario's run bit for bit."""
+    scn = load_scenario(_scenario(tmp_path, hydraulic, duration=1.5))
+    path = export_ssp(scn, "pid", fmu_dir, tmp_path / "hyd.ssp")
+    with zipfile.ZipFile(path) as zf:
+        assert "resources/HydraulicLoad.fmu" in zf.namelist()
+    ssp = load_ssp(path)
+    assert ssp.system.component("load").parameters == {"p_set": 8.02e6, "t_on": 1.0,
+                                                       "t_ramp": 0.5}
+    with Master(ssp.system, record=ssp.record) as m:
+        got = m.run(ssp.duration)
+    ours, _ = run_one(scn, "pid", fmu_dir, progress=False)
+    for n in ("plant.x", "plant.i_q", "controller.u_q", "load.F_L", "load.p"):
+        np.testing.assert_array_equal(got[n], ours[n], err_msg=n)
+
+
+def test_scenario_replaces_the_controller(fmu_dir, tmp_path):
+    """Our PID FMU, copied under another name and given as the user's controller with the
+    committed gains inline: the run is the PID run of the same scenario, bit for bit, and
+    is named after the FMU."""
+    import json
+    import shutil
+
+    own = shutil.copy(fmu_dir / "PidController.fmu", tmp_path / "MyPid.fmu")
+    gains = json.loads((PARAMS / "pid_gains.json").read_text())
+    gains = gains.get("parameters", gains)
+    base = (REPO / "scenarios" / "short.toml").read_text().replace(
+        "duration = 20.0", "duration = 1.0").replace('"../params/', f'"{PARAMS}/')
+    (tmp_path / "ref.toml").write_text(base.replace('controllers = ["drs-blf", "pid"]',
+                                                    'controllers = ["pid"]'))
+    text = re.sub(r"\[drs-blf\]\nfile = .*\n\n\[pid\]\nfile = .*\n", "", base)
+    text = re.sub(r'controllers = \["drs-blf", "pid"\]\n', "", text)
+    text = re.sub(r"\[criteria.drs-blf\]\nconstraint_events = 0\n", "", text)
+    inline = ", ".join(f"{k} = {float(v)!r}" for k, v in gains.items())
+    text += f'\n[components.controller]\nfmu = "{own}"\nparameters = {{ {inline} }}\n'
+    (tmp_path / "own.toml").write_text(text)
+    scn = load_scenario(tmp_path / "own.toml")
+    assert scn.controllers == ["MyPid"]
+    res = run_scenario(scn, fmu_dir, progress=False)
+    rec, figs, failed = res["MyPid"]
+    assert failed == []
+    ref = run_scenario(load_scenario(tmp_path / "ref.toml"), fmu_dir, progress=False)["pid"][0]
+    for n in ref.names:
+        np.testing.assert_array_equal(rec[n], ref[n], err_msg=n)
