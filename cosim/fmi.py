@@ -138,6 +138,10 @@ def _unit_of(var) -> str | None:
     return unit
 
 
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"
+
+
 class FmuComponent:
     """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
 
@@ -194,7 +198,8 @@ class FmuComponent:
             raise SystemError_(f"component {self.name!r} ({self.path.name}) has no variable "
                                f"{name!r}")
         if causality is not None and v.causality != causality:
-            raise SystemError_(f"{self.name}.{name} is a {v.causality}, not an {causality}")
+            raise SystemError_(f"{self.name}.{name} is {_article(v.causality)} "
+                               f"{v.causality}, not {_article(causality)} {causality}")
         return v
 
     # --- lifetime ---------------------------------------------------------

@@ -261,8 +261,11 @@ class Master:
         order = [fc.name for fc in self.components]
         for con in sys_.connections:
             src, dst = by_name[con.src], by_name[con.dst]
-            sv = src.var(con.src_var, causality="output")
-            dv = dst.var(con.dst_var, causality="input")
+            try:
+                sv = src.var(con.src_var, causality="output")
+                dv = dst.var(con.dst_var, causality="input")
+            except SystemError_ as exc:
+                raise SystemError_(f"connection {con}: {exc}") from None
             if sv.type != dv.type:
                 raise SystemError_(f"connection {con}: types {sv.type} and {dv.type} differ")
             if sv.type != "Real":

@@ -202,9 +202,10 @@ def test_unit_conversion_kn_variant_gives_the_same_run(hydraulic, hyd_dir, fmu_d
 
 @pytest.mark.parametrize("case, change, message", [
     ("missing variable", lambda vs: _rename(vs, "F_L", name="F_rod"),
-     r"component 'load' \(HydraulicLoad.fmu\) has no variable 'F_L'"),
+     r"connection load.F_L -> plant.F_L: component 'load' \(HydraulicLoad.fmu\) has no "
+     r"variable 'F_L'"),
     ("wrong causality", lambda vs: _rename(vs, "v", causality="output", start=None),
-     r"load.v is a output, not an input"),
+     r"connection plant.v_true -> load.v: load.v is an output, not an input"),
     ("wrong unit", lambda vs: _rename(vs, "F_L", unit="Pa"),
      r"connection load.F_L -> plant.F_L: incompatible units 'Pa' -> 'N' \(unit 'Pa' "
      r"\(kg m\^-1 s\^-2\) -> 'N' \(kg m s\^-2\): different dimensions\)"),
