@@ -128,6 +128,16 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _our_loop_only(scn, command: str) -> None:
+    """tune, compare and robustness run our closed loop: a scenario with its own FMUs
+    ([components.<role>], docs/byo.md) is refused rather than run without them."""
+    if scn.components:
+        raise CosimError(f"{command}: scenario {scn.path} replaces "
+                         + ", ".join(f"the {r}" for r in scn.components)
+                         + " by its own FMU ([components]): tune, compare and robustness "
+                         "run our closed loop only (run and check take it)")
+
+
 def _apply_algorithm(scn, algorithm) -> None:
     """--algorithm: overrides the scenario's ``algorithm`` key (docs/cosim.md, "Timing")."""
     if algorithm is not None:
@@ -183,7 +193,7 @@ def cmd_tune(args) -> int:
     from .tuning import check_checkpoint, tune, write_outputs
 
     scenario = args.scenario or _scenario_path("tuning.toml")
-    load_scenario(scenario)  # validate before any work
+    _our_loop_only(load_scenario(scenario), "tune")  # validate before any work
     out = check_output_dir(args.out, "--out")
     ck = args.checkpoint or out / f"{args.controller}_checkpoint.json"
     if args.checkpoint is not None:
@@ -214,6 +224,7 @@ def cmd_compare(args) -> int:
     from .tuning import check_checkpoint, load_gains, tune, write_outputs
 
     scn = load_scenario(args.scenario or _default_scenario())
+    _our_loop_only(scn, "compare")
     _apply_algorithm(scn, args.algorithm)
     out = check_output_dir(args.out, "--out")
     if args.load:
@@ -221,7 +232,8 @@ def cmd_compare(args) -> int:
             if not (Path(args.load) / f"{c}_gains.json").is_file():
                 raise CosimError(f"--load {args.load}: {c}_gains.json is missing there")
     else:
-        load_scenario(args.tuning_scenario or _scenario_path("tuning.toml"))
+        _our_loop_only(load_scenario(args.tuning_scenario or _scenario_path("tuning.toml")),
+                       "compare")
         for c in ("drs-blf", "pid"):
             check_checkpoint(out / f"{c}_checkpoint.json", resume=args.resume,
                              overwrite=args.overwrite)
@@ -263,6 +275,7 @@ def cmd_robustness(args) -> int:
 
     scenario = args.scenario or _scenario_path("tuning.toml")
     scn = load_scenario(scenario)
+    _our_loop_only(scn, "robustness")
     _apply_gain_files(scn, args.gains, ("drs-blf", "pid"))
     if args.samples < 1:
         raise CosimError(f"--samples {args.samples}: expected a positive integer")

@@ -527,3 +527,11 @@ def test_scenario_replaces_the_controller(fmu_dir, tmp_path):
     ref = run_scenario(load_scenario(tmp_path / "ref.toml"), fmu_dir, progress=False)["pid"][0]
     for n in ref.names:
         np.testing.assert_array_equal(rec[n], ref[n], err_msg=n)
+
+
+def test_tune_refuses_a_scenario_with_own_components(hydraulic, tmp_path):
+    path = _scenario(tmp_path, hydraulic)
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "tune", str(path), "--out",
+                        str(tmp_path / "t")], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2
+    assert "replaces the load by its own FMU ([components])" in r.stderr
