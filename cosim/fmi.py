@@ -67,11 +67,7 @@ def extracted(fmu: Path) -> Path:
     key = (str(fmu.resolve()), st.st_size, st.st_mtime_ns)
     folder = _EXTRACTED.get(key)
     if folder is None or not folder.exists():
-        if not _EXTRACT_ROOT:
-            root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
-            _EXTRACT_ROOT.append(root)
-            atexit.register(remove_extractions)
-        folder = Path(tempfile.mkdtemp(prefix=fmu.stem + "_", dir=_EXTRACT_ROOT[0]))
+        folder = scratch_folder(fmu.stem + "_")
         try:
             safe_extract(fmu, folder, required="modelDescription.xml")
         except BaseException:
@@ -79,6 +75,16 @@ def extracted(fmu: Path) -> Path:
             raise
         _EXTRACTED[key] = folder
     return folder
+
+
+def scratch_folder(prefix: str) -> Path:
+    """A new folder under this process's extraction root, deleted with the extracted FMUs
+    (``remove_extractions``: at exit, and by ``emla-cosim`` before it leaves)."""
+    if not _EXTRACT_ROOT:
+        root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
+        _EXTRACT_ROOT.append(root)
+        atexit.register(remove_extractions)
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=_EXTRACT_ROOT[0]))
 
 
 def remove_extractions() -> None:

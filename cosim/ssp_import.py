@@ -34,10 +34,8 @@ change the simulation).
 
 from __future__ import annotations
 
-import atexit
 import math
 import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
@@ -67,13 +65,6 @@ _IGNORED = {"ElementGeometry", "SystemGeometry", "GraphicalElements", "Annotatio
             "ConnectionGeometry", "ConnectorGeometry"}
 _KIND_CAUSALITY = {"input": "input", "output": "output", "parameter": "parameter",
                    "calculatedParameter": "calculatedParameter"}
-_FOLDERS: list[Path] = []
-
-
-@atexit.register
-def _remove_folders() -> None:
-    while _FOLDERS:
-        shutil.rmtree(_FOLDERS.pop(), ignore_errors=True)
 
 
 @dataclass
@@ -267,11 +258,13 @@ def load_ssp(path, *, step_size: float | None = None,
              algorithm: str | None = None) -> SspSystem:
     """Check, extract and read an SSP archive (see the module docstring)."""
     path = Path(path)
-    folder = Path(tempfile.mkdtemp(prefix="emla_ssp_"))
-    _FOLDERS.append(folder)
+    from .fmi import scratch_folder
+
+    folder = scratch_folder("ssp_")  # removed with the extracted FMUs (cosim.fmi)
     try:
         safe_extract(path, folder, required=SSD_NAME)
     except ArchiveError as exc:
+        shutil.rmtree(folder, ignore_errors=True)
         raise SspImportError(str(exc)) from None
     r = _Reader(path, folder)
     root = r.xml(folder / SSD_NAME, SSD_NAME)
