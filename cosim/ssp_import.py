@@ -305,6 +305,10 @@ def load_ssp(path, *, step_size: float | None = None,
                                          "System or SignalDictionaryReference)"))
         name = el.get("name")
         cw = f"Component {name!r}"
+        if not name or not name.replace("_", "").isalnum():
+            raise SspImportError(r.where(f"{cw}: the master needs component names of "
+                                         "letters, digits and '_' (they prefix the recorded "
+                                         "channels)"))
         if el.get("type", FMU_TYPE) != FMU_TYPE:
             raise SspImportError(r.where(f"{cw}: type={el.get('type')!r}: only FMUs "
                                          f"({FMU_TYPE}) are supported"))

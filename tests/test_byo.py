@@ -372,6 +372,9 @@ _CON = ('<ssd:Connection startElement="trajectory" startConnector="x_ref" '
      r"output"),
     ("version", lambda s: s.replace('version="1.0"', 'version="2.0"', 1),
      r"version='2.0': only SSP 1.0 is supported"),
+    ("component name", lambda s: s.replace('name="plant"', 'name="the plant"').replace(
+        'Element="plant"', 'Element="the plant"'),
+     r"Component 'the plant': the master needs component names of letters, digits and"),
 ])
 def test_unsupported_ssp_elements_are_refused_by_name(exported, tmp_path, case, edit,
                                                       message):
@@ -489,6 +492,9 @@ def test_scenario_with_user_load_exports_and_runs_back(hydraulic, fmu_dir, tmp_p
     path = export_ssp(scn, "pid", fmu_dir, tmp_path / "hyd.ssp")
     with zipfile.ZipFile(path) as zf:
         assert "resources/HydraulicLoad.fmu" in zf.namelist()
+    from fmpy.ssp.ssd import read_ssd
+
+    read_ssd(str(path), validate=True)  # the SSP 1.0 schema
     ssp = load_ssp(path)
     assert ssp.system.component("load").parameters == {"p_set": 8.02e6, "t_on": 1.0,
                                                        "t_ramp": 0.5}
