@@ -541,3 +541,27 @@ def test_tune_refuses_a_scenario_with_own_components(hydraulic, tmp_path):
                         str(tmp_path / "t")], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2
     assert "replaces the load by its own FMU ([components])" in r.stderr
+
+
+@pytest.mark.slow
+def test_hydraulic_archive_in_libcosim_equals_our_run(hydraulic, fmu_dir, tmp_path):
+    """A third-party master with the C FMU in the loop: libcosim (PyPI libcosimpy) runs the
+    hydraulic scenario's exported archive as our master does, to 1e-11 relative.  Not bit
+    for bit: from the ninth step on libcosim passes step sizes that are differences of its
+    communication points (0.0009999999999999992, 0.0010000000000000009, ..., the FMU's
+    h_last output shows them), and the C FMU integrates with the step it is given (our
+    pythonfmu FMUs count their steps, which is why the closed loop of our own FMUs agrees
+    bit for bit, tests/test_ssp.py).  Observed: at most 6e-14 relative over 1.5 s."""
+    from test_ssp import _libcosim
+
+    scn = load_scenario(_scenario(tmp_path, hydraulic, duration=1.5))
+    path = export_ssp(scn, "pid", fmu_dir, tmp_path / "hyd.ssp")
+    names = ["plant.x_true", "plant.i_q", "load.F_L", "load.p", "load.h_last"]
+    got = _libcosim(path, 1500, names)
+    ours, _ = run_one(scn, "pid", fmu_dir, progress=False)
+    assert ours["load.F_L"][-1] > 20000.0
+    assert set(ours["load.h_last"][1:]) == {1e-3}
+    assert got[8, -1] == 0.0009999999999999992   # libcosim's ninth step
+    for j, v in enumerate(names):  # libcosim's rows are t_1 .. t_N, ours t_0 .. t_N-1
+        np.testing.assert_allclose(got[:-1, j], ours[v][1:], rtol=1e-11,
+                                   atol=1e-12 * np.max(np.abs(ours[v])), err_msg=v)

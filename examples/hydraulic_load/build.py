@@ -71,9 +71,10 @@ VARIABLES = [
     ("y", "output", "m", None, "Piston displacement from its start, outward positive"),
     ("Q", "output", "m3/s", None, "Oil flow from the valve into the chamber"),
     ("p_s", "output", "Pa", None, "Valve supply pressure (the setpoint ramp)"),
+    ("h_last", "output", "s", None, "Step size of the last fmi2DoStep, as the host gave it"),
 ]
 #: outputs that depend directly on an input (ModelStructure): F_L on v (the damper)
-DEPENDENCIES = {"F_L": ("v",), "p": (), "y": (), "Q": (), "p_s": ()}
+DEPENDENCIES = {"F_L": ("v",), "p": (), "y": (), "Q": (), "p_s": (), "h_last": ()}
 
 
 def model_description(variables=None, *, guid: str = GUID) -> bytes:

@@ -45,7 +45,7 @@ enum {
     /* input */
     VR_V,
     /* outputs */
-    VR_F_L, VR_P, VR_Y, VR_Q, VR_P_S,
+    VR_F_L, VR_P, VR_Y, VR_Q, VR_P_S, VR_H_LAST,
     N_VARS
 };
 
@@ -72,13 +72,14 @@ static const double DEFAULTS[N_PARAMS] = {
 
 static const char *NAMES[N_VARS] = {
     "A_p", "m_p", "b_p", "k_s", "c_s", "beta", "V_0", "C_d", "A_o", "rho", "p_tank",
-    "p_set", "t_on", "t_ramp", "dp_lam", "h_max", "v", "F_L", "p", "y", "Q", "p_s"};
+    "p_set", "t_on", "t_ramp", "dp_lam", "h_max", "v", "F_L", "p", "y", "Q", "p_s",
+    "h_last"};
 
 typedef struct {
     double par[N_PARAMS];
     double v;                  /* input */
     double s, w, y, p;         /* states */
-    double time;
+    double time, h_last;       /* communication point, last step size */
     int initialized, failed;
     fmi2CallbackFunctions cb;
     char name[128];
@@ -132,6 +133,7 @@ static double output(const Model *m, int vr) {
     case VR_Y: return m->y;
     case VR_Q: return flow(m, supply(m, m->time), m->p);
     case VR_P_S: return supply(m, m->time);
+    case VR_H_LAST: return m->h_last;
     case VR_V: return m->v;
     default: return m->par[vr];
     }
@@ -178,7 +180,7 @@ static void reset_state(Model *m) {
     m->v = 0.0;
     m->s = m->w = m->y = 0.0;
     m->p = DEFAULTS[VR_P_TANK];
-    m->time = 0.0;
+    m->time = m->h_last = 0.0;
     m->initialized = m->failed = 0;
 }
 
@@ -390,6 +392,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noPri
     }
     m->s = z[0]; m->w = z[1]; m->y = z[2]; m->p = z[3];
     m->time = t + h;
+    m->h_last = h;
     return fmi2OK;
 }
 
