@@ -565,3 +565,26 @@ def test_hydraulic_archive_in_libcosim_equals_our_run(hydraulic, fmu_dir, tmp_pa
     for j, v in enumerate(names):  # libcosim's rows are t_1 .. t_N, ours t_0 .. t_N-1
         np.testing.assert_allclose(got[:-1, j], ours[v][1:], rtol=1e-11,
                                    atol=1e-12 * np.max(np.abs(ours[v])), err_msg=v)
+
+
+def test_scenario_replaces_the_plant(fmu_dir, tmp_path):
+    """Our plant FMU copied as a user's plant, its values in [components.plant]: the loop's
+    connections are kept by name, the master's load still goes into its F_L, and the run
+    is the scenario's own, bit for bit."""
+    import shutil
+
+    own = shutil.copy(fmu_dir / "EmlaPlant.fmu", tmp_path / "TheirEmla.fmu")
+    base = (REPO / "scenarios" / "short.toml").read_text().replace(
+        "duration = 20.0", "duration = 1.0").replace('"../params/', f'"{PARAMS}/')
+    (tmp_path / "ref.toml").write_text(base)
+    text = base.replace("[plant]\nx0 = 0.045\nseed = 1\n", "")
+    text += f'\n[components.plant]\nfmu = "{own}"\nparameters = {{ x0 = 0.045, seed = 1 }}\n'
+    (tmp_path / "own.toml").write_text(text)
+    scn = load_scenario(tmp_path / "own.toml")
+    assert scn.system(fmu_dir, "pid").component("plant").fmu == Path(own)
+    assert [(i.component, i.variable) for i in scn.system(fmu_dir, "pid").injections] == \
+        [("plant", "F_L")]
+    rec, _ = run_one(scn, "pid", fmu_dir, progress=False)
+    ref, _ = run_one(load_scenario(tmp_path / "ref.toml"), "pid", fmu_dir, progress=False)
+    for n in ref.names:
+        np.testing.assert_array_equal(rec[n], ref[n], err_msg=n)
