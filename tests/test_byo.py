@@ -131,17 +131,19 @@ def test_c_fmu_pressure_dynamics_match_an_independent_solution(hydraulic):
         return [v - w, (f - P["A_p"] * p - P["b_p"] * w) / P["m_p"], w,
                 P["beta"] / (P["V_0"] - P["A_p"] * y) * (q + P["A_p"] * w)]
 
-    ref = solve_ivp(rhs, (0, 1.0), [0, 0, 0, 0], method="Radau", rtol=1e-10, atol=1e-12,
-                    dense_output=True, max_step=1e-3)
+    ref = solve_ivp(rhs, (0, 1.0), [0, 0, 0, 0], method="Radau", rtol=1e-11, atol=1e-13,
+                    dense_output=True, max_step=5e-4)
     inputs = np.array([(0.0, v)], dtype=[("time", float), ("v", float)])
     r = simulate_fmu(str(hydraulic), stop_time=1.0, step_size=1e-3, output_interval=1e-3,
                      start_values={"t_on": 0.2, "t_ramp": 0.3}, input=inputs,
                      output=["F_L", "p"])
-    for k in (100, 300, 450, 700, 1000):
-        s, w, y, p = ref.sol(r["time"][k])
-        f = P["k_s"] * s + P["c_s"] * (v - w)
-        assert r["p"][k] == pytest.approx(p, rel=1e-6, abs=1.0)
-        assert r["F_L"][k] == pytest.approx(f, rel=1e-6, abs=0.01)
+    s, w, y, p = ref.sol(r["time"])
+    f = P["k_s"] * s + P["c_s"] * (v - w)
+    k = r["time"] > 0.05  # after the piston has picked up the rod's speed
+    # relative to the value, floors 0.1 MPa and 100 N (docs/hydraulic-load.md: 1.1e-7)
+    assert np.max(np.abs(r["p"][k] - p[k]) / np.maximum(np.abs(p[k]), 1e5)) < 1e-6
+    assert np.max(np.abs(r["F_L"][k] - f[k]) / np.maximum(np.abs(f[k]), 100.0)) < 1e-6
+    assert r["F_L"][-1] > 20000.0 and r["p"][-1] > 0.9 * P["p_set"]
 
 
 @pytest.mark.parametrize("name, value, why", [

@@ -63,7 +63,7 @@ VARIABLES = [
     ("t_ramp", "parameter", "s", 1.0, "Duration of the setpoint ramp from p_tank to p_set"),
     ("dp_lam", "parameter", "Pa", 1.0e5, "Pressure difference of the orifice's laminar "
      "transition (regularises the square root)"),
-    ("h_max", "parameter", "s", 5.0e-5, "Largest internal RK4 step"),
+    ("h_max", "parameter", "s", 1.0e-4, "Largest internal RK4 step"),
     ("v", "input", "m/s", 0.0, "Actuator rod velocity, outward positive (EmlaPlant.v_true)"),
     ("F_L", "output", "N", None, "Force of the spring and damper on the rod, positive "
      "inward (EmlaPlant.F_L)"),

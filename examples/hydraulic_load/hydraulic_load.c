@@ -67,7 +67,7 @@ static const double DEFAULTS[N_PARAMS] = {
     10.0,       /* t_on  [s]   setpoint ramp start */
     1.0,        /* t_ramp [s]  setpoint ramp duration */
     1.0e5,      /* dp_lam [Pa] laminar transition of the orifice */
-    5.0e-5,     /* h_max [s]   largest internal RK4 step */
+    1.0e-4,     /* h_max [s]   largest internal RK4 step */
 };
 
 static const char *NAMES[N_VARS] = {
