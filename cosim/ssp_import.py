@@ -38,6 +38,7 @@ import math
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
+from urllib.parse import unquote
 
 from .archive import ArchiveError, parse_xml, safe_extract
 from .errors import CosimError
@@ -125,7 +126,7 @@ class _Reader:
         if "://" in src or src.startswith(("file:", "/")) or ":" in src.split("/")[0]:
             raise SspImportError(self.where(f"{what} source={src!r}: only files inside the "
                                             "archive (relative paths) are supported"))
-        rel = PurePosixPath(src)
+        rel = PurePosixPath(unquote(src))  # a URI reference: "My%20Model.fmu"
         if ".." in rel.parts:
             raise SspImportError(self.where(f"{what} source={src!r} leaves the archive"))
         target = self.folder / rel
