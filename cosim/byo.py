@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CosimError
-from .system import Component, Connection, SystemDescription, SystemError_
+from .system import Component, Connection, SystemDescription
 
 ROLES = ("trajectory", "controller", "load", "plant")
 _KEYS = {"fmu", "parameters", "inputs", "outputs"}
@@ -258,11 +258,6 @@ def applicable_criteria(figures: dict, criteria: dict) -> tuple[dict, list]:
     notes = [f"{k} not applied: needs {unavailable[k]}, not recorded" for k in criteria
              if k in unavailable]
     return keep, notes
-
-
-def check_system_error(where: str, exc: SystemError_) -> CosimError:
-    """A master set-up error with the scenario it came from."""
-    return SystemError_(f"{where}: {exc}")
 
 
 # --- running an SSP archive ---------------------------------------------------------

@@ -292,7 +292,11 @@ class Master:
                 dp.scaled_links.append((*link, a, b))
         for inj in sys_.injections:
             dp = plans[inj.component]
-            dv = dp.comp.var(inj.variable, causality="input")
+            try:
+                dv = dp.comp.var(inj.variable, causality="input")
+            except SystemError_ as exc:
+                raise SystemError_(f"the master's load schedule goes into {inj.component}."
+                                   f"{inj.variable}: {exc}") from None
             if dv.type != "Real":
                 raise SystemError_(f"injection into {inj.component}.{inj.variable}: only Real "
                                    "inputs can be injected")
