@@ -590,3 +590,95 @@ def test_scenario_replaces_the_plant(fmu_dir, tmp_path):
     ref, _ = run_one(load_scenario(tmp_path / "ref.toml"), "pid", fmu_dir, progress=False)
     for n in ref.names:
         np.testing.assert_array_equal(rec[n], ref[n], err_msg=n)
+
+
+def test_unit_conversion_factors_offsets_and_refusals():
+    """cosim.units.conversion against hand values: kN -> N, degC -> K (an offset), mm/s
+    -> m/s, and the refusals (dimensions, a unit on one side, no definition)."""
+    from fmpy.model_description import BaseUnit, Unit
+
+    from cosim.units import UnitMismatch, conversion
+
+    def unit(name, **kw):
+        u = Unit(name=name)
+        u.baseUnit = BaseUnit(**kw)
+        return u
+
+    defs = {u.name: u for u in (
+        unit("N", kg=1, m=1, s=-2), unit("kN", kg=1, m=1, s=-2, factor=1000.0),
+        unit("K", K=1), unit("degC", K=1, offset=273.15), unit("m/s", m=1, s=-1),
+        unit("mm/s", m=1, s=-1, factor=1e-3), unit("Pa", kg=1, m=-1, s=-2))}
+    assert conversion("kN", defs, "N", defs) == (1000.0, 0.0)
+    assert conversion("degC", defs, "K", defs) == (1.0, 273.15)
+    a, b = conversion("K", defs, "degC", defs)
+    assert a * 300.0 + b == pytest.approx(26.85, abs=1e-12)
+    assert conversion("mm/s", defs, "m/s", defs) == (1e-3, 0.0)
+    assert conversion("N", defs, "N", {}) == (1.0, 0.0)          # same name: same unit
+    for src, dst, why in (("Pa", "N", "different dimensions"),
+                          ("N", None, "only one side declares a unit"),
+                          ("lbf", "N", "'lbf' has no UnitDefinition")):
+        with pytest.raises(UnitMismatch, match=why):
+            conversion(src, defs, dst, defs)
+
+
+def test_ssp_system_level_binding_with_prefix(hydraulic, tmp_path):
+    """A parameter set bound to the System (names 'component.variable' under a prefix), as
+    other tools write them, and a connector list checked against the FMU."""
+    ssd = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0" name="two">
+  <ssd:System name="rig">
+    <ssd:Elements>
+      <ssd:Component name="a" source="resources/Hyd%20Load.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="F_L" kind="output"><ssc:Real unit="N"/></ssd:Connector>
+          <ssd:Connector name="v" kind="input"><ssc:Real unit="m/s"/></ssd:Connector>
+        </ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="b" source="resources/Hyd%20Load.fmu"/>
+    </ssd:Elements>
+    <ssd:ParameterBindings>
+      <ssd:ParameterBinding source="values.ssv" prefix="rig."/>
+    </ssd:ParameterBindings>
+  </ssd:System>
+  <ssd:DefaultExperiment stopTime="1.5">
+    <ssd:Annotations><ssc:Annotation type="com.opensimulationplatform">
+      <osp:Algorithm xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations">
+        <osp:FixedStepAlgorithm baseStepSize="0.002"/></osp:Algorithm>
+    </ssc:Annotation></ssd:Annotations>
+  </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
+    ssv = """<?xml version="1.0" encoding="UTF-8"?>
+<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+  version="1.0" name="v"><ssv:Parameters>
+  <ssv:Parameter name="rig.a.t_on"><ssv:Real value="0.0"/></ssv:Parameter>
+  <ssv:Parameter name="rig.b.p_set"><ssv:Real value="1e6"/></ssv:Parameter>
+  <ssv:Parameter name="rig.b.t_on"><ssv:Real value="0.0"/></ssv:Parameter>
+</ssv:Parameters></ssv:ParameterSet>
+"""
+    path = tmp_path / "two.ssp"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("SystemStructure.ssd", ssd)
+        zf.writestr("values.ssv", ssv)
+        zf.write(hydraulic, "resources/Hyd Load.fmu")
+    ssp = load_ssp(path)
+    assert ssp.system.step_size == 0.002
+    assert ssp.step_source == "osp:FixedStepAlgorithm baseStepSize"
+    assert ssp.system.component("a").parameters == {"t_on": 0.0}
+    assert ssp.system.component("b").parameters == {"p_set": 1e6, "t_on": 0.0}
+    with Master(ssp.system, record=ssp.record) as m:
+        rec = m.run(ssp.duration)
+    assert len(rec) == 750
+    assert rec["a.F_L"][-1] == pytest.approx(8.02e6 * A_P, rel=1e-6)
+    assert rec["b.F_L"][-1] == pytest.approx(1e6 * A_P, rel=1e-6)
+    bad = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename == "SystemStructure.ssd":
+                data = data.replace(b'<ssc:Real unit="N"/>', b'<ssc:Real unit="kN"/>')
+            zout.writestr(info, data)
+    with pytest.raises(SspImportError, match=r"Component 'a' Connector 'F_L': unit 'kN', but "
+                                             r"Hyd Load.fmu declares 'F_L' in 'N'"):
+        load_ssp(bad)
