@@ -154,8 +154,8 @@ def apply_components(system: SystemDescription, specs: dict) -> SystemDescriptio
 
 
 def existing_outputs(system: SystemDescription, wanted) -> list:
-    """``wanted`` ("component.variable") restricted to outputs the system's FMUs have,
-    plus every Real/Integer output of the components a scenario brought."""
+    """``wanted`` ("component.variable") restricted to outputs the system's FMUs have
+    (the closed loop's extra channels, which a user's FMU may lack)."""
     from .fmi import FmuComponent
 
     fcs = {c.name: FmuComponent(c.name, c.fmu) for c in system.components}
@@ -170,7 +170,8 @@ def existing_outputs(system: SystemDescription, wanted) -> list:
 
 
 def own_outputs(system: SystemDescription, roles) -> list:
-    """Every Real/Integer output of the components ``roles`` (a user's FMUs)."""
+    """Every Real, Integer, Enumeration and Boolean output of the components ``roles``
+    (a user's FMUs)."""
     from .fmi import FmuComponent
 
     out = []
@@ -179,7 +180,8 @@ def own_outputs(system: SystemDescription, roles) -> list:
             continue
         fc = FmuComponent(c.name, c.fmu)
         out += [f"{c.name}.{v.name}" for v in fc.md.modelVariables
-                if v.causality == "output" and v.type in ("Real", "Integer")]
+                if v.causality == "output"
+                and v.type in ("Real", "Integer", "Enumeration", "Boolean")]
     return out
 
 

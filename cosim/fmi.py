@@ -245,6 +245,7 @@ class FmuComponent:
             _LOADED.append(lib)
             bare = _BARE[path] = {name: getattr(lib, name) for name in
                                   ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger",
+                                   "fmi2SetInteger", "fmi2GetBoolean", "fmi2SetBoolean",
                                    "fmi2DoStep")}
         self.bare = bare
         self.c_handle = ctypes.c_void_p(self.handle)

@@ -149,6 +149,7 @@ class _Plan:
     in_names: list = field(default_factory=list)
     out_names: list = field(default_factory=list)
     int_out_names: list = field(default_factory=list)
+    bool_out_names: list = field(default_factory=list)
     links: list = field(default_factory=list)       # (input index, source plan index, out index)
     scaled_links: list = field(default_factory=list)  # the same + (a, b): input = a u + b
     injections: list = field(default_factory=list)  # (input index, schedule)
@@ -195,6 +196,23 @@ class _IntRead(NamedTuple):
     cols: tuple           # (buffer index, row column)
 
 
+class _Exchange(NamedTuple):
+    """An Integer/Boolean connection: fmi2Get* of the source, fmi2Set* of the destination."""
+
+    src: _Plan
+    get: object
+    src_handle: object
+    src_vr: object
+    dst: _Plan
+    put: object
+    dst_handle: object
+    dst_vr: object
+    buf: object
+    boolean: bool
+    mapping: dict | None
+    text: str
+
+
 @dataclass
 class _LoopPlan:
     """Everything the hot loop needs, built once per run (``Master._loop_plan``)."""
@@ -210,6 +228,7 @@ class _LoopPlan:
     post_reads: tuple            # _Read after doStep
     int_reads: tuple             # _IntRead
     jacobi: bool
+    discrete: tuple = ()         # _Exchange: Integer/Boolean connections
 
 
 @dataclass
@@ -234,6 +253,7 @@ class Master:
         self.h = float(system.step_size)
         self.record_every = int(record_every)
         self.components: list[FmuComponent] = []
+        self.discrete: list = []  # Integer/Boolean connections (_discrete_connection)
         _LIVE.add(self)
         try:
             self._open(record)
@@ -268,9 +288,12 @@ class Master:
                 raise SystemError_(f"connection {con}: {exc}") from None
             if sv.type != dv.type:
                 raise SystemError_(f"connection {con}: types {sv.type} and {dv.type} differ")
-            if sv.type != "Real":
-                raise SystemError_(f"connection {con}: {sv.type} connections are not "
-                                   "supported (the master exchanges Real values only)")
+            if sv.type != "Real":  # Integer, Enumeration, Boolean: exchanged by value
+                self._discrete_connection(con, src, sv, dst, dv)
+                continue
+            if con.mapping:
+                raise SystemError_(f"connection {con}: a mapping transformation applies to "
+                                   "Integer and Boolean connections, this one is Real")
             su, du = _unit_of(sv), _unit_of(dv)
             a, b = 1.0, 0.0
             if con.convert_units and (su or du) and su != du:
@@ -312,8 +335,15 @@ class Master:
             if v.type == "Real":
                 if vname not in plans[cname].out_names:
                     plans[cname].out_names.append(vname)
-            elif vname not in plans[cname].int_out_names:
-                plans[cname].int_out_names.append(vname)
+            elif v.type == "Boolean":
+                if vname not in plans[cname].bool_out_names:
+                    plans[cname].bool_out_names.append(vname)
+            elif v.type in ("Integer", "Enumeration"):
+                if vname not in plans[cname].int_out_names:
+                    plans[cname].int_out_names.append(vname)
+            else:
+                raise SystemError_(f"record {item!r}: {v.type} outputs cannot be recorded "
+                                   "(Real, Integer, Enumeration, Boolean)")
         self.plans = [plans[n] for n in order]
         for p in self.plans:
             fc = p.comp
@@ -325,11 +355,41 @@ class Master:
             p.int_vr = (ctypes.c_uint * len(p.int_out_names))(
                 *[fc.vars[n].valueReference for n in p.int_out_names])
             p.int_buf = (ctypes.c_int * len(p.int_out_names))()
+            p.bool_vr = (ctypes.c_uint * len(p.bool_out_names))(
+                *[fc.vars[n].valueReference for n in p.bool_out_names])
+            p.bool_buf = (ctypes.c_int * len(p.bool_out_names))()
         self.channels = ["time"]
         for p in self.plans:
             self.channels += [f"{p.comp.name}.{n}" for n in p.out_names]
         self.inj_channels = [f"{inj.component}.{inj.variable}" for inj in sys_.injections]
-        self.int_channels = [f"{p.comp.name}.{n}" for p in self.plans for n in p.int_out_names]
+        self.int_channels = [f"{p.comp.name}.{n}" for p in self.plans
+                             for n in (*p.int_out_names, *p.bool_out_names)]
+
+    def _discrete_connection(self, con, src, sv, dst, dv) -> None:
+        """An Integer, Enumeration or Boolean connection: the destination's input is set
+        from the source's output at the start of every step (values after the previous
+        step, in both algorithms), through the connection's mapping (SSP's
+        Integer/BooleanMappingTransformation; values not mapped pass unchanged)."""
+        if sv.type not in ("Integer", "Enumeration", "Boolean"):
+            raise SystemError_(f"connection {con}: {sv.type} connections are not supported "
+                               "(Real, Integer, Enumeration, Boolean)")
+        if (con.factor, con.offset) != (1.0, 0.0):
+            raise SystemError_(f"connection {con}: a linear transformation applies to Real "
+                               f"connections, this one is {sv.type}")
+        mapping = {}
+        for a, b in con.mapping:
+            if sv.type == "Boolean":
+                if not (isinstance(a, bool) and isinstance(b, bool)):
+                    raise SystemError_(f"connection {con}: Boolean mapping {a!r} -> {b!r}: "
+                                       "expected true/false")
+                mapping[int(a)] = int(b)
+            else:
+                if isinstance(a, bool) or isinstance(b, bool) or not (
+                        isinstance(a, int) and isinstance(b, int)):
+                    raise SystemError_(f"connection {con}: Integer mapping {a!r} -> {b!r}: "
+                                       "expected integers")
+                mapping[a] = b
+        self.discrete.append((con, src, sv, dst, dv, mapping or None))
 
     # --- lifetime -------------------------------------------------------------
     def __enter__(self) -> Master:
@@ -537,12 +597,26 @@ class Master:
         int_reads = []
         col = c_inj + len(injections)
         for p in plans:
-            if p.int_out_names:
-                n = len(p.int_out_names)
-                cols = tuple(enumerate(range(col, col + n)))  # (buffer index, row column)
-                int_reads.append(_IntRead(p, p.comp.bare["fmi2GetInteger"], p.comp.c_handle,
-                                          p.int_vr, ctypes.c_size_t(n), p.int_buf, cols))
-                col += n
+            for names, get, vr, buf in ((p.int_out_names, "fmi2GetInteger", p.int_vr,
+                                         p.int_buf),
+                                        (p.bool_out_names, "fmi2GetBoolean", p.bool_vr,
+                                         p.bool_buf)):
+                if names:
+                    n = len(names)
+                    cols = tuple(enumerate(range(col, col + n)))  # (buffer index, column)
+                    int_reads.append(_IntRead(p, p.comp.bare[get], p.comp.c_handle, vr,
+                                              ctypes.c_size_t(n), buf, cols))
+                    col += n
+        by_comp = {p.comp.name: p for p in plans}
+        discrete = []
+        for con, src, sv, dst, dv, mapping in self.discrete:
+            kind = "Boolean" if sv.type == "Boolean" else "Integer"
+            discrete.append(_Exchange(
+                by_comp[src.name], src.bare[f"fmi2Get{kind}"], src.c_handle,
+                (ctypes.c_uint * 1)(sv.valueReference), by_comp[dst.name],
+                dst.bare[f"fmi2Set{kind}"], dst.c_handle,
+                (ctypes.c_uint * 1)(dv.valueReference), (ctypes.c_int * 1)(),
+                kind == "Boolean", mapping, str(con)))
         jacobi = self.system.algorithm == "jacobi"
         return _LoopPlan(
             vals=vals, width=width, row_bytes=ctypes.sizeof(vals), injected=tuple(inj),
@@ -553,7 +627,7 @@ class Master:
             doers=tuple(doers),
             post_reads=tuple(reads) if jacobi else tuple(
                 r for r in reads if not r.plan.comp.feedthrough),
-            int_reads=tuple(int_reads), jacobi=jacobi)
+            int_reads=tuple(int_reads), jacobi=jacobi, discrete=tuple(discrete))
 
     def _steps(self, loop: _LoopPlan, n_steps: int, rows: bytearray, state: _Progress,
                progress, progress_every: int) -> None:
@@ -570,6 +644,8 @@ class Master:
         c_h = ctypes.c_double(h)
         check = self._check
         sigint = _SIGINT_SEEN
+        discrete = loop.discrete
+        c_one = ctypes.c_size_t(1)
         for p, get_real, hdl, out_vr, out_ptr, n_out in loop.reads:  # after initialization
             st = get_real(hdl, out_vr, n_out, out_ptr)
             if st > 1:
@@ -581,6 +657,8 @@ class Master:
                 t = k * h
                 for col, values in inj:
                     vals[col] = values[k]
+                for ex in discrete:  # Integer/Boolean connections (_discrete_connection)
+                    self._exchange(ex, c_one, t)
                 for p, set_real, hdl, in_vr, ib, n_in, links, read_back, scaled in active:
                     for j, src in links:
                         ib[j] = vals[src]
@@ -617,6 +695,20 @@ class Master:
                     progress(k + 1, n_steps)
         finally:  # where the loop was, for an abort message and the rows kept
             state.k, state.t = k, t
+
+    def _exchange(self, ex: _Exchange, c_one, t: float) -> None:
+        st = ex.get(ex.src_handle, ex.src_vr, c_one, ex.buf)
+        if st > 1:
+            self._check(st, ex.src, f"fmi2Get{'Boolean' if ex.boolean else 'Integer'} "
+                        f"({ex.text})", t)
+        if ex.boolean:
+            ex.buf[0] = 1 if ex.buf[0] else 0
+        if ex.mapping is not None:
+            ex.buf[0] = ex.mapping.get(ex.buf[0], ex.buf[0])
+        st = ex.put(ex.dst_handle, ex.dst_vr, c_one, ex.buf)
+        if st > 1:
+            self._check(st, ex.dst, f"fmi2Set{'Boolean' if ex.boolean else 'Integer'} "
+                        f"({ex.text})", t)
 
     def _recording(self, data, n_steps, done, wall, aborted=None) -> Recording:
         names = self.channels + self.inj_channels + self.int_channels

@@ -5,18 +5,20 @@
 turns its ``SystemStructure.ssd`` into an ``SspSystem``: a ``SystemDescription``
 (components in the order the SSD lists them, connections with their unit conversion and
 linear transformation, the bound parameter values), the stop time, step size and
-algorithm, and the outputs to record (every Real and Integer output of every component).
-``cosim.master.Master`` runs it like any other system; nothing here steps an FMU.
+algorithm, and the outputs to record (every Real, Integer, Enumeration and Boolean
+output of every component).  ``cosim.master.Master`` runs it like any other system;
+nothing here steps an FMU.
 
-Supported (docs/ssp.md, "Running an SSP"):
+Supported (docs/byo.md, "Running an SSP archive"):
 
 * one ``System`` of ``Component`` elements of type ``application/x-fmu-sharedlibrary``
   (FMI 2.0 Co-Simulation FMUs inside the archive, ``implementation`` ``any`` or
   ``CoSimulation``), their ``Connectors`` (checked against the FMU: name, kind, type, unit);
-* ``Connection``s between component connectors of type Real, with unit conversion
-  between compatible units (SI base-unit exponents of the FMUs' ``UnitDefinitions``),
+* ``Connection``s between component connectors: Real ones with unit conversion between
+  compatible units (SI base-unit exponents of the FMUs' ``UnitDefinitions``),
   ``suppressUnitConversion`` and ``ssc:LinearTransformation`` (factor, offset: applied
-  after the unit conversion, as SSP 1.0 says);
+  after the unit conversion, as SSP 1.0 says); Integer, Enumeration and Boolean ones by
+  value, with ``ssc:IntegerMappingTransformation``/``BooleanMappingTransformation``;
 * ``ParameterBindings`` of components and of the system (``.ssv`` files in the archive or
   inline ``ParameterValues``; ``prefix``; Real, Integer, Boolean, String values; a Real with
   a ``unit`` converted to the FMU variable's unit);
@@ -26,8 +28,9 @@ Supported (docs/ssp.md, "Running an SSP"):
 
 Everything else SSP 1.0 allows and changes what runs is refused with an ``SspImportError``
 naming the element: nested systems, signal dictionaries, system connectors, parameter
-mappings, Boolean/Integer/Enumeration connections and mapping transformations,
-Enumeration and Binary parameters, FMUs referenced outside the archive, model-exchange
+mappings, String connections, ``EnumerationMappingTransformation``, a linear
+transformation on a non-Real or a mapping on a Real connection, Enumeration and Binary
+parameters, FMUs referenced outside the archive, model-exchange
 FMUs, a start time other than 0.  Geometry and annotations are ignored (they do not
 change the simulation).
 """
@@ -436,7 +439,8 @@ def load_ssp(path, *, step_size: float | None = None,
     except CosimError as exc:
         raise SspImportError(r.where(str(exc))) from None
     record = [f"{n}.{v.name}" for n, fc in fmus.items() for v in fc.md.modelVariables
-              if v.causality == "output" and v.type in ("Real", "Integer")]
+              if v.causality == "output" and v.type in ("Real", "Integer", "Enumeration",
+                                                         "Boolean")]
     return SspSystem(name=root.get("name") or path.stem, path=path, system=system,
                      duration=stop, record=record, step_source=step_source,
                      description=root.get("description", ""))
@@ -472,6 +476,10 @@ def _check_connector(r: _Reader, fc, con, cw: str) -> None:
                 "(a connector unit other than the FMU's is not supported)"))
 
 
+def _a(word: str) -> str:
+    return "an" if word[:1].lower() in "aeiou" else "a"
+
+
 def _connection(r: _Reader, con, fmus) -> Connection:
     ends = {k: con.get(k) for k in ("startElement", "startConnector", "endElement",
                                     "endConnector")}
@@ -484,23 +492,48 @@ def _connection(r: _Reader, con, fmus) -> Connection:
                                          f"{k}) is not supported"))
         if ends[k] not in fmus:
             raise SspImportError(r.where(f"{w}: {k}={ends[k]!r} is not a component"))
-    factor, offset = 1.0, 0.0
+    sv = fmus[ends["startElement"]].vars.get(ends["startConnector"])
+    src_type = sv.type if sv is not None else None  # a missing one: the master names it
+    factor, offset, mapping = 1.0, 0.0, []
     for child in con:
         t = _tag(child)
         if t == "LinearTransformation":
+            if src_type is not None and src_type != "Real":
+                raise SspImportError(r.where(f"{w}: <LinearTransformation> on "
+                                             f"{_a(src_type)} {src_type} connection (it "
+                                             "applies to Real)"))
             factor = _float(r.where(w), "factor", child.get("factor", "1.0"))
             offset = _float(r.where(w), "offset", child.get("offset", "0.0"))
+        elif t in ("IntegerMappingTransformation", "BooleanMappingTransformation"):
+            want = ("Boolean",) if t.startswith("Boolean") else ("Integer", "Enumeration")
+            if src_type is not None and src_type not in want:
+                raise SspImportError(r.where(f"{w}: <{t}> on {_a(src_type)} {src_type} "
+                                             f"connection (it applies to "
+                                             f"{' and '.join(want)})"))
+            if not any(_tag(e) == "MapEntry" for e in child):
+                raise SspImportError(r.where(f"{w}: <{t}> has no MapEntry"))
+            for entry in child:
+                if _tag(entry) != "MapEntry":
+                    continue
+                ew = f"{w}: {t} MapEntry"
+                if t == "BooleanMappingTransformation":
+                    mapping.append((_bool(r.where(ew), "source", entry.get("source")),
+                                    _bool(r.where(ew), "target", entry.get("target"))))
+                else:
+                    try:
+                        mapping.append((int(entry.get("source")), int(entry.get("target"))))
+                    except (TypeError, ValueError):
+                        raise SspImportError(r.where(
+                            f"{ew} source={entry.get('source')!r} target="
+                            f"{entry.get('target')!r}: expected integers")) from None
         elif t in _IGNORED:
             continue
         else:
-            raise SspImportError(r.where(f"{w}: <{t}> is not supported (only "
-                                         "LinearTransformation of Real connections)"))
-    src = fmus[ends["startElement"]]
-    sv = src.vars.get(ends["startConnector"])
-    if sv is not None and sv.type != "Real":
-        raise SspImportError(r.where(f"{w}: {sv.type} connections are not supported (the "
-                                     "master exchanges Real values only)"))
+            raise SspImportError(r.where(f"{w}: <{t}> is not supported (LinearTransformation,"
+                                         " IntegerMappingTransformation, "
+                                         "BooleanMappingTransformation)"))
     return Connection(ends["startElement"], ends["startConnector"], ends["endElement"],
                       ends["endConnector"], factor=factor, offset=offset,
                       convert_units=not _bool(r.where(w), "suppressUnitConversion",
-                                              con.get("suppressUnitConversion")))
+                                              con.get("suppressUnitConversion")),
+                      mapping=tuple(mapping))

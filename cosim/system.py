@@ -56,9 +56,10 @@ class Component:
 class Connection:
     """``src_component.src_var`` -> ``dst_component.dst_var``.
 
-    The destination receives ``factor * u + offset``, where ``u`` is the source value
+    A Real destination receives ``factor * u + offset``, where ``u`` is the source value
     converted to the destination's unit (SSP's ``LinearTransformation``, applied after
-    the unit conversion).  Units that differ are converted through their SI base units
+    the unit conversion).  Integer, Enumeration and Boolean connections pass the value,
+    through ``mapping`` if given.  Units that differ are converted through their SI base units
     (``cosim.units``) unless ``convert_units`` is False (SSP's ``suppressUnitConversion``).
     """
 
@@ -69,6 +70,9 @@ class Connection:
     factor: float = 1.0
     offset: float = 0.0
     convert_units: bool = True
+    #: Integer/Boolean connections: ((source value, destination value), ...), SSP's
+    #: Integer/BooleanMappingTransformation; values not listed pass unchanged
+    mapping: tuple = ()
 
     def __post_init__(self):
         for key in ("factor", "offset"):

@@ -352,10 +352,14 @@ _CON = ('<ssd:Connection startElement="trajectory" startConnector="x_ref" '
     ("nested system", lambda s: s.replace("</ssd:Elements>", '<ssd:System name="inner"/>'
                                           "</ssd:Elements>", 1),
      r"<System name='inner'> is not supported"),
-    ("boolean mapping", lambda s: s.replace(_CON + " />", _CON + "><ssc:BooleanMapping"
-                                            "Transformation/></ssd:Connection>"),
-     r"Connection trajectory.x_ref -> controller.x_ref: <BooleanMappingTransformation> "
+    ("enumeration mapping", lambda s: s.replace(_CON + " />", _CON + "><ssc:Enumeration"
+                                                "MappingTransformation/></ssd:Connection>"),
+     r"Connection trajectory.x_ref -> controller.x_ref: <EnumerationMappingTransformation> "
      r"is not supported"),
+    ("boolean mapping on a Real", lambda s: s.replace(
+        _CON + " />", _CON + '><ssc:BooleanMappingTransformation><ssc:MapEntry source="true"'
+        ' target="false"/></ssc:BooleanMappingTransformation></ssd:Connection>'),
+     r"<BooleanMappingTransformation> on a Real connection \(it applies to Boolean\)"),
     ("start time", lambda s: s.replace('startTime="0.0"', 'startTime="1.5"'),
      r"DefaultExperiment startTime=1.5: only a start at 0 is supported"),
     ("system connector", lambda s: s.replace(
@@ -682,3 +686,104 @@ def test_ssp_system_level_binding_with_prefix(hydraulic, tmp_path):
     with pytest.raises(SspImportError, match=r"Component 'a' Connector 'F_L': unit 'kN', but "
                                              r"Hyd Load.fmu declares 'F_L' in 'N'"):
         load_ssp(bad)
+
+
+# --- Integer and Boolean connections (tests/fixtures/counter: a C FMU with such ports) ----
+
+
+@pytest.fixture(scope="module")
+def counter(tmp_path_factory):
+    import shutil as sh
+
+    folder = REPO / "tests" / "fixtures" / "counter"
+    d = tmp_path_factory.mktemp("counter")
+    lib = d / "Counter.so"
+    subprocess.run([sh.which("gcc"), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
+                    "-shared", "-fPIC", "-fvisibility=hidden", f"-I{BUILD.fmi_headers()}",
+                    str(folder / "counter.c"), "-o", str(lib)], check=True)
+    fmu = d / "Counter.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.write(folder / "modelDescription.xml", "modelDescription.xml")
+        zf.write(lib, "binaries/linux64/Counter.so")
+    from fmpy.validation import validate_fmu
+
+    assert validate_fmu(str(fmu)) == []
+    return fmu
+
+
+def _counters_ssp(counter, path, connections, algorithm="jacobi"):
+    ssd = f"""<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+  xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0" name="counters">
+  <ssd:System name="pair">
+    <ssd:Elements>
+      <ssd:Component name="a" source="resources/Counter.fmu"/>
+      <ssd:Component name="b" source="resources/Counter.fmu"/>
+    </ssd:Elements>
+    <ssd:Connections>{connections}</ssd:Connections>
+  </ssd:System>
+  <ssd:DefaultExperiment stopTime="0.012"/>
+</ssd:SystemStructureDescription>
+"""
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("SystemStructure.ssd", ssd)
+        zf.write(counter, "resources/Counter.fmu")
+    return load_ssp(path, algorithm=algorithm)
+
+
+_PAIR = """
+  <ssd:Connection startElement="a" startConnector="count" endElement="b" endConnector="inc">
+    <ssc:IntegerMappingTransformation><ssc:MapEntry source="2" target="100"/>
+    </ssc:IntegerMappingTransformation></ssd:Connection>
+  <ssd:Connection startElement="a" startConnector="odd" endElement="b" endConnector="enable">
+    <ssc:BooleanMappingTransformation><ssc:MapEntry source="true" target="false"/>
+      <ssc:MapEntry source="false" target="true"/></ssc:BooleanMappingTransformation>
+  </ssd:Connection>"""
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_integer_and_boolean_connections_with_mappings(counter, tmp_path, algorithm):
+    """a counts 0, 1, 2, ...; b adds a's count (2 mapped to 100) at the steps where a's
+    count is even (odd mapped to not odd): values exchanged at the start of each step from
+    the outputs after the previous one, in both algorithms; Integer, Boolean and Real
+    outputs recorded."""
+    ssp = _counters_ssp(counter, tmp_path / "c.ssp", _PAIR, algorithm)
+    assert {"a.count", "a.odd", "a.x", "b.count"} <= set(ssp.record)
+    with Master(ssp.system, record=ssp.record) as m:
+        rec = m.run(ssp.duration)
+    n = len(rec)
+    assert n == 12
+    k = np.arange(n)
+    np.testing.assert_array_equal(rec["a.count"], k)
+    np.testing.assert_array_equal(rec["a.odd"], k % 2)
+    np.testing.assert_array_equal(rec["a.x"], k)
+    expected = np.concatenate([[0], np.cumsum([(100 if j == 2 else j) if j % 2 == 0 else 0
+                                               for j in range(n - 1)])])
+    np.testing.assert_array_equal(rec["b.count"], expected)
+
+
+@pytest.mark.parametrize("connection, message", [
+    ('<ssd:Connection startElement="a" startConnector="count" endElement="b" '
+     'endConnector="enable"/>', r"types Integer and Boolean differ"),
+    ('<ssd:Connection startElement="a" startConnector="x" endElement="b" '
+     'endConnector="inc"/>', r"types Real and Integer differ"),
+])
+def test_wrong_discrete_connections_are_refused(counter, tmp_path, connection, message):
+    ssp = _counters_ssp(counter, tmp_path / "c.ssp", connection)
+    with pytest.raises(CosimError, match=message):
+        Master(ssp.system, record=ssp.record)
+
+
+def test_linear_transformation_on_an_integer_connection_is_refused(counter, tmp_path):
+    con = ('<ssd:Connection startElement="a" startConnector="count" endElement="b" '
+           'endConnector="inc"><ssc:LinearTransformation factor="2"/></ssd:Connection>')
+    with pytest.raises(SspImportError, match=r"Connection a.count -> b.inc: "
+                       r"<LinearTransformation> on an Integer connection"):
+        _counters_ssp(counter, tmp_path / "c.ssp", con)
+    from cosim.system import Connection
+
+    sysd = SystemDescription([Component("a", counter), Component("b", counter)],
+                             [Connection("a", "count", "b", "inc", factor=2.0)])
+    with pytest.raises(CosimError, match=r"a linear transformation applies to Real "
+                                         r"connections, this one is Integer"):
+        Master(sysd)
