@@ -67,11 +67,7 @@ def extracted(fmu: Path) -> Path:
     key = (str(fmu.resolve()), st.st_size, st.st_mtime_ns)
     folder = _EXTRACTED.get(key)
     if folder is None or not folder.exists():
-        if not _EXTRACT_ROOT:
-            root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
-            _EXTRACT_ROOT.append(root)
-            atexit.register(remove_extractions)
-        folder = Path(tempfile.mkdtemp(prefix=fmu.stem + "_", dir=_EXTRACT_ROOT[0]))
+        folder = scratch_folder(fmu.stem + "_")
         try:
             safe_extract(fmu, folder, required="modelDescription.xml")
         except BaseException:
@@ -79,6 +75,16 @@ def extracted(fmu: Path) -> Path:
             raise
         _EXTRACTED[key] = folder
     return folder
+
+
+def scratch_folder(prefix: str) -> Path:
+    """A new folder under this process's extraction root, deleted with the extracted FMUs
+    (``remove_extractions``: at exit, and by ``emla-cosim`` before it leaves)."""
+    if not _EXTRACT_ROOT:
+        root = Path(tempfile.mkdtemp(prefix="emla_fmus_"))
+        _EXTRACT_ROOT.append(root)
+        atexit.register(remove_extractions)
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=_EXTRACT_ROOT[0]))
 
 
 def remove_extractions() -> None:
@@ -138,6 +144,10 @@ def _unit_of(var) -> str | None:
     return unit
 
 
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"
+
+
 class FmuComponent:
     """One FMU instance: safe extraction, variable table, lifetime, typed parameter setting."""
 
@@ -163,6 +173,7 @@ class FmuComponent:
             raise CosimError(f"component {name!r}: {self.path} has no binary for this platform "
                              f"({binary.as_posix()} is missing): it cannot run here")
         self.vars = {v.name: v for v in self.md.modelVariables}
+        self.unit_defs = {u.name: u for u in (self.md.unitDefinitions or [])}
         self.messages: list[str] = []
         self.fmu: FMU2Slave | None = None
         self.handle = None
@@ -193,7 +204,8 @@ class FmuComponent:
             raise SystemError_(f"component {self.name!r} ({self.path.name}) has no variable "
                                f"{name!r}")
         if causality is not None and v.causality != causality:
-            raise SystemError_(f"{self.name}.{name} is a {v.causality}, not an {causality}")
+            raise SystemError_(f"{self.name}.{name} is {_article(v.causality)} "
+                               f"{v.causality}, not {_article(causality)} {causality}")
         return v
 
     # --- lifetime ---------------------------------------------------------
@@ -233,6 +245,7 @@ class FmuComponent:
             _LOADED.append(lib)
             bare = _BARE[path] = {name: getattr(lib, name) for name in
                                   ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger",
+                                   "fmi2SetInteger", "fmi2GetBoolean", "fmi2SetBoolean",
                                    "fmi2DoStep")}
         self.bare = bare
         self.c_handle = ctypes.c_void_p(self.handle)
