@@ -53,6 +53,7 @@ def make_rigid_advance(model):
     U_dt, i0sq = m.U_dt, m.i0sq
     inv_vs, c, c_a, c_b = m.inv_vs, m.c, m.c_a, m.c_b
     Fc_c, dF_c, m_inv_vst2, Bv = m.Fc_c, m.dF_c, m.m_inv_vst2, m.Bv
+    stick, v_stick, Fs_c, Jk = m.stiction, m.v_stick, m.Fs_c, m.Jk
     k_env, I_eq = m.k_env, m.I_eq
     rule = supply_on and U_dt > 0.0
     i0 = m.P.i_deadtime
@@ -66,7 +67,8 @@ def make_rigid_advance(model):
                 supply_on=supply_on, a_dc=a_dc, w_dc=w_dc, u_max=u_max, U_dt=U_dt,
                 i0sq=i0sq, inv_vs=inv_vs, c=c, c_a=c_a, c_b=c_b, Fc_c=Fc_c, dF_c=dF_c,
                 m_inv_vst2=m_inv_vst2, Bv=Bv, k_env=k_env, I_eq=I_eq, cos=cos, sin=sin,
-                sqrt=sqrt, tanh=tanh, exp=exp, load_const=not k_env):
+                sqrt=sqrt, tanh=tanh, exp=exp, load_const=not k_env, stick=stick,
+                smooth=not stick, v_stick=v_stick, Fs_c=Fs_c, Jk=Jk):
         # (the constants are bound as defaults: local-variable access)
         t = t0
         if load_const:
@@ -79,8 +81,11 @@ def make_rigid_advance(model):
             else:
                 tau_abs = -tau_t0
                 c_bs = -c_b
+            # EmlaModel.stuck's breakaway band, constant over the step
+            hi0 = tau_abs * (c_a + c_bs) + Fs_c
+            lo0 = -(tau_abs * (c_a - c_bs) + Fs_c)
         else:
-            tau_t0 = tau_abs = c_bs = 0.0
+            tau_t0 = tau_abs = c_bs = hi0 = lo0 = 0.0
         # EmlaModel.supply: s(t) = 1 + a_dc sin(w_dc t) at the stage times
         s1 = 1.0 + a_dc * sin(w_dc * t) if supply_on else 1.0
         # stage 1: EmlaModel.rates at (t, iq, lam, x, v)
@@ -120,18 +125,41 @@ def make_rigid_advance(model):
         # torque
         tau_1 = k15p * (lam * iq + (psi_hp_1 - Lq * iq) * i_d_1)
         # screw_force (rigid), net_torque with screw_loss and friction
-        sv_1 = tanh(v * inv_vs)
-        if load_const:  # tau_t and its sign split from the step's start
-            tau_t_1 = tau_t0
-            loss_1 = tau_abs * sv_1 * (c_a + c_bs * sv_1)
-        else:
-            tau_t_1 = (F_L + k_env * x) / c
-            if tau_t_1 >= 0.0:
-                loss_1 = tau_t_1 * sv_1 * (c_a + c_b * sv_1)
+        if stick and -v_stick < v < v_stick:
+            # EmlaModel.stuck: the static torque, limited to the breakaway band
+            if load_const:
+                tau_t_1 = tau_t0
+                hi_1 = hi0
+                lo_1 = lo0
             else:
-                loss_1 = -tau_t_1 * sv_1 * (c_a - c_b * sv_1)
-        tau_net_1 = tau_1 - tau_t_1 - loss_1 - ((Fc_c + dF_c * exp(m_inv_vst2 * v * v)) * sv_1
-                                        + Bv * v)
+                tau_t_1 = (F_L + k_env * x) / c
+                if tau_t_1 >= 0.0:
+                    hi_1 = tau_t_1 * (c_a + c_b) + Fs_c
+                    lo_1 = -(tau_t_1 * (c_a - c_b) + Fs_c)
+                else:
+                    hi_1 = -tau_t_1 * (c_a - c_b) + Fs_c
+                    lo_1 = -(-tau_t_1 * (c_a + c_b) + Fs_c)
+            drv_1 = tau_1 - tau_t_1
+            need_1 = drv_1 + Jk * v
+            if need_1 > hi_1:
+                tau_net_1 = drv_1 - hi_1
+            elif need_1 < lo_1:
+                tau_net_1 = drv_1 - lo_1
+            else:
+                tau_net_1 = -Jk * v
+        else:
+            sv_1 = tanh(v * inv_vs) if smooth else (1.0 if v > 0.0 else -1.0)
+            if load_const:  # tau_t and its sign split from the step's start
+                tau_t_1 = tau_t0
+                loss_1 = tau_abs * sv_1 * (c_a + c_bs * sv_1)
+            else:
+                tau_t_1 = (F_L + k_env * x) / c
+                if tau_t_1 >= 0.0:
+                    loss_1 = tau_t_1 * sv_1 * (c_a + c_b * sv_1)
+                else:
+                    loss_1 = -tau_t_1 * sv_1 * (c_a - c_b * sv_1)
+            tau_net_1 = tau_1 - tau_t_1 - loss_1 - (
+                (Fc_c + dF_c * exp(m_inv_vst2 * v * v)) * sv_1 + Bv * v)
         # mechanics (rigid)
         d1 = tau_net_1 / I_eq
         if rule:
@@ -197,18 +225,41 @@ def make_rigid_advance(model):
             # torque
             tau_2 = k15p * (lam2 * iq2 + (psi_hp_2 - Lq * iq2) * i_d_2)
             # screw_force (rigid), net_torque with screw_loss and friction
-            sv_2 = tanh(v2 * inv_vs)
-            if load_const:  # tau_t and its sign split from the step's start
-                tau_t_2 = tau_t0
-                loss_2 = tau_abs * sv_2 * (c_a + c_bs * sv_2)
-            else:
-                tau_t_2 = (F_L + k_env * x2) / c
-                if tau_t_2 >= 0.0:
-                    loss_2 = tau_t_2 * sv_2 * (c_a + c_b * sv_2)
+            if stick and -v_stick < v2 < v_stick:
+                # EmlaModel.stuck: the static torque, limited to the breakaway band
+                if load_const:
+                    tau_t_2 = tau_t0
+                    hi_2 = hi0
+                    lo_2 = lo0
                 else:
-                    loss_2 = -tau_t_2 * sv_2 * (c_a - c_b * sv_2)
-            tau_net_2 = tau_2 - tau_t_2 - loss_2 - ((Fc_c + dF_c * exp(m_inv_vst2 * v2 * v2)) * sv_2
-                                            + Bv * v2)
+                    tau_t_2 = (F_L + k_env * x2) / c
+                    if tau_t_2 >= 0.0:
+                        hi_2 = tau_t_2 * (c_a + c_b) + Fs_c
+                        lo_2 = -(tau_t_2 * (c_a - c_b) + Fs_c)
+                    else:
+                        hi_2 = -tau_t_2 * (c_a - c_b) + Fs_c
+                        lo_2 = -(-tau_t_2 * (c_a + c_b) + Fs_c)
+                drv_2 = tau_2 - tau_t_2
+                need_2 = drv_2 + Jk * v2
+                if need_2 > hi_2:
+                    tau_net_2 = drv_2 - hi_2
+                elif need_2 < lo_2:
+                    tau_net_2 = drv_2 - lo_2
+                else:
+                    tau_net_2 = -Jk * v2
+            else:
+                sv_2 = tanh(v2 * inv_vs) if smooth else (1.0 if v2 > 0.0 else -1.0)
+                if load_const:  # tau_t and its sign split from the step's start
+                    tau_t_2 = tau_t0
+                    loss_2 = tau_abs * sv_2 * (c_a + c_bs * sv_2)
+                else:
+                    tau_t_2 = (F_L + k_env * x2) / c
+                    if tau_t_2 >= 0.0:
+                        loss_2 = tau_t_2 * sv_2 * (c_a + c_b * sv_2)
+                    else:
+                        loss_2 = -tau_t_2 * sv_2 * (c_a - c_b * sv_2)
+                tau_net_2 = tau_2 - tau_t_2 - loss_2 - (
+                    (Fc_c + dF_c * exp(m_inv_vst2 * v2 * v2)) * sv_2 + Bv * v2)
             # mechanics (rigid)
             d2 = tau_net_2 / I_eq
             iq3 = iq + h2 * a2
@@ -252,18 +303,41 @@ def make_rigid_advance(model):
             # torque
             tau_3 = k15p * (lam3 * iq3 + (psi_hp_3 - Lq * iq3) * i_d_3)
             # screw_force (rigid), net_torque with screw_loss and friction
-            sv_3 = tanh(v3 * inv_vs)
-            if load_const:  # tau_t and its sign split from the step's start
-                tau_t_3 = tau_t0
-                loss_3 = tau_abs * sv_3 * (c_a + c_bs * sv_3)
-            else:
-                tau_t_3 = (F_L + k_env * x3) / c
-                if tau_t_3 >= 0.0:
-                    loss_3 = tau_t_3 * sv_3 * (c_a + c_b * sv_3)
+            if stick and -v_stick < v3 < v_stick:
+                # EmlaModel.stuck: the static torque, limited to the breakaway band
+                if load_const:
+                    tau_t_3 = tau_t0
+                    hi_3 = hi0
+                    lo_3 = lo0
                 else:
-                    loss_3 = -tau_t_3 * sv_3 * (c_a - c_b * sv_3)
-            tau_net_3 = tau_3 - tau_t_3 - loss_3 - ((Fc_c + dF_c * exp(m_inv_vst2 * v3 * v3)) * sv_3
-                                            + Bv * v3)
+                    tau_t_3 = (F_L + k_env * x3) / c
+                    if tau_t_3 >= 0.0:
+                        hi_3 = tau_t_3 * (c_a + c_b) + Fs_c
+                        lo_3 = -(tau_t_3 * (c_a - c_b) + Fs_c)
+                    else:
+                        hi_3 = -tau_t_3 * (c_a - c_b) + Fs_c
+                        lo_3 = -(-tau_t_3 * (c_a + c_b) + Fs_c)
+                drv_3 = tau_3 - tau_t_3
+                need_3 = drv_3 + Jk * v3
+                if need_3 > hi_3:
+                    tau_net_3 = drv_3 - hi_3
+                elif need_3 < lo_3:
+                    tau_net_3 = drv_3 - lo_3
+                else:
+                    tau_net_3 = -Jk * v3
+            else:
+                sv_3 = tanh(v3 * inv_vs) if smooth else (1.0 if v3 > 0.0 else -1.0)
+                if load_const:  # tau_t and its sign split from the step's start
+                    tau_t_3 = tau_t0
+                    loss_3 = tau_abs * sv_3 * (c_a + c_bs * sv_3)
+                else:
+                    tau_t_3 = (F_L + k_env * x3) / c
+                    if tau_t_3 >= 0.0:
+                        loss_3 = tau_t_3 * sv_3 * (c_a + c_b * sv_3)
+                    else:
+                        loss_3 = -tau_t_3 * sv_3 * (c_a - c_b * sv_3)
+                tau_net_3 = tau_3 - tau_t_3 - loss_3 - (
+                    (Fc_c + dF_c * exp(m_inv_vst2 * v3 * v3)) * sv_3 + Bv * v3)
             # mechanics (rigid)
             d3 = tau_net_3 / I_eq
             iq4 = iq + h * a3
@@ -309,18 +383,41 @@ def make_rigid_advance(model):
             # torque
             tau_4 = k15p * (lam4 * iq4 + (psi_hp_4 - Lq * iq4) * i_d_4)
             # screw_force (rigid), net_torque with screw_loss and friction
-            sv_4 = tanh(v4 * inv_vs)
-            if load_const:  # tau_t and its sign split from the step's start
-                tau_t_4 = tau_t0
-                loss_4 = tau_abs * sv_4 * (c_a + c_bs * sv_4)
-            else:
-                tau_t_4 = (F_L + k_env * x4) / c
-                if tau_t_4 >= 0.0:
-                    loss_4 = tau_t_4 * sv_4 * (c_a + c_b * sv_4)
+            if stick and -v_stick < v4 < v_stick:
+                # EmlaModel.stuck: the static torque, limited to the breakaway band
+                if load_const:
+                    tau_t_4 = tau_t0
+                    hi_4 = hi0
+                    lo_4 = lo0
                 else:
-                    loss_4 = -tau_t_4 * sv_4 * (c_a - c_b * sv_4)
-            tau_net_4 = tau_4 - tau_t_4 - loss_4 - ((Fc_c + dF_c * exp(m_inv_vst2 * v4 * v4)) * sv_4
-                                            + Bv * v4)
+                    tau_t_4 = (F_L + k_env * x4) / c
+                    if tau_t_4 >= 0.0:
+                        hi_4 = tau_t_4 * (c_a + c_b) + Fs_c
+                        lo_4 = -(tau_t_4 * (c_a - c_b) + Fs_c)
+                    else:
+                        hi_4 = -tau_t_4 * (c_a - c_b) + Fs_c
+                        lo_4 = -(-tau_t_4 * (c_a + c_b) + Fs_c)
+                drv_4 = tau_4 - tau_t_4
+                need_4 = drv_4 + Jk * v4
+                if need_4 > hi_4:
+                    tau_net_4 = drv_4 - hi_4
+                elif need_4 < lo_4:
+                    tau_net_4 = drv_4 - lo_4
+                else:
+                    tau_net_4 = -Jk * v4
+            else:
+                sv_4 = tanh(v4 * inv_vs) if smooth else (1.0 if v4 > 0.0 else -1.0)
+                if load_const:  # tau_t and its sign split from the step's start
+                    tau_t_4 = tau_t0
+                    loss_4 = tau_abs * sv_4 * (c_a + c_bs * sv_4)
+                else:
+                    tau_t_4 = (F_L + k_env * x4) / c
+                    if tau_t_4 >= 0.0:
+                        loss_4 = tau_t_4 * sv_4 * (c_a + c_b * sv_4)
+                    else:
+                        loss_4 = -tau_t_4 * sv_4 * (c_a - c_b * sv_4)
+                tau_net_4 = tau_4 - tau_t_4 - loss_4 - (
+                    (Fc_c + dF_c * exp(m_inv_vst2 * v4 * v4)) * sv_4 + Bv * v4)
             # mechanics (rigid)
             d4 = tau_net_4 / I_eq
             iq += h6 * (a1 + 2.0 * (a2 + a3) + a4)
@@ -369,15 +466,33 @@ def make_rigid_advance(model):
             # torque
             tau_1 = k15p * (lam * iq + (psi_hp_1 - Lq * iq) * i_d_1)
             # screw_force (rigid), net_torque with screw_loss and friction
-            F_t_1 = F_L + k_env * x
-            sv_1 = tanh(v * inv_vs)
-            tau_t_1 = F_t_1 / c
-            if tau_t_1 >= 0.0:
-                loss_1 = tau_t_1 * sv_1 * (c_a + c_b * sv_1)
+            if stick and -v_stick < v < v_stick:
+                # EmlaModel.stuck: the static torque, limited to the breakaway band
+                tau_t_1 = (F_L + k_env * x) / c
+                if tau_t_1 >= 0.0:
+                    hi_1 = tau_t_1 * (c_a + c_b) + Fs_c
+                    lo_1 = -(tau_t_1 * (c_a - c_b) + Fs_c)
+                else:
+                    hi_1 = -tau_t_1 * (c_a - c_b) + Fs_c
+                    lo_1 = -(-tau_t_1 * (c_a + c_b) + Fs_c)
+                drv_1 = tau_1 - tau_t_1
+                need_1 = drv_1 + Jk * v
+                if need_1 > hi_1:
+                    tau_net_1 = drv_1 - hi_1
+                elif need_1 < lo_1:
+                    tau_net_1 = drv_1 - lo_1
+                else:
+                    tau_net_1 = -Jk * v
             else:
-                loss_1 = -tau_t_1 * sv_1 * (c_a - c_b * sv_1)
-            tau_net_1 = tau_1 - tau_t_1 - loss_1 - ((Fc_c + dF_c * exp(m_inv_vst2 * v * v)) * sv_1
-                                            + Bv * v)
+                F_t_1 = F_L + k_env * x
+                sv_1 = tanh(v * inv_vs) if smooth else (1.0 if v > 0.0 else -1.0)
+                tau_t_1 = F_t_1 / c
+                if tau_t_1 >= 0.0:
+                    loss_1 = tau_t_1 * sv_1 * (c_a + c_b * sv_1)
+                else:
+                    loss_1 = -tau_t_1 * sv_1 * (c_a - c_b * sv_1)
+                tau_net_1 = tau_1 - tau_t_1 - loss_1 - (
+                    (Fc_c + dF_c * exp(m_inv_vst2 * v * v)) * sv_1 + Bv * v)
             # mechanics (rigid)
             d1 = tau_net_1 / I_eq
 
@@ -418,6 +533,8 @@ def make_inline_rhs(model):
     Fc_c, dF_c, m_inv_vst2, Bv = m.Fc_c, m.dF_c, m.m_inv_vst2, m.Bv
     k_env, I_eq, J1c, M, k_s, d_s = m.k_env, m.I_eq, m.J1c, m.M, m.k_s, m.d_s
     compliant = m.compliant
+    stick, v_stick, Fs_c, Jk = m.stiction, m.v_stick, m.Fs_c, m.Jk
+    smooth = not stick
 
     def f(t, y, u_q, u_d, F_L):
         iq = y[0]
@@ -467,15 +584,31 @@ def make_inline_rhs(model):
         else:
             x = xm
             F_t = F_L + k_env * xm if k_env else F_L
-        # net_torque with screw_loss and friction
-        sv = tanh(vm * inv_vs)
+        # net_torque with screw_loss and friction (stuck in the stick band)
         tau_t = F_t / c
-        if tau_t >= 0.0:
-            loss = tau_t * sv * (c_a + c_b * sv)
+        if stick and -v_stick < vm < v_stick:
+            if tau_t >= 0.0:
+                hi = tau_t * (c_a + c_b) + Fs_c
+                lo = -(tau_t * (c_a - c_b) + Fs_c)
+            else:
+                hi = -tau_t * (c_a - c_b) + Fs_c
+                lo = -(-tau_t * (c_a + c_b) + Fs_c)
+            drv = tau - tau_t
+            need = drv + Jk * vm
+            if need > hi:
+                tau_net = drv - hi
+            elif need < lo:
+                tau_net = drv - lo
+            else:
+                tau_net = -Jk * vm
         else:
-            loss = -tau_t * sv * (c_a - c_b * sv)
-        tau_net = tau - tau_t - loss - ((Fc_c + dF_c * exp(m_inv_vst2 * vm * vm)) * sv
-                                        + Bv * vm)
+            sv = tanh(vm * inv_vs) if smooth else (1.0 if vm > 0.0 else -1.0)
+            if tau_t >= 0.0:
+                loss = tau_t * sv * (c_a + c_b * sv)
+            else:
+                loss = -tau_t * sv * (c_a - c_b * sv)
+            tau_net = tau - tau_t - loss - ((Fc_c + dF_c * exp(m_inv_vst2 * vm * vm)) * sv
+                                            + Bv * vm)
         # mechanics
         if compliant:
             return (diq, dlam, vm, tau_net / J1c, v, (F_t - F_L - k_env * x) / M)

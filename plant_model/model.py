@@ -25,7 +25,12 @@ Parts (``EmlaModel`` methods; equations and derivations in docs/plant.md):
                loss = |tau_t| s(v) (c_a + c_b sgn(tau_t) s(v)), s(v) = tanh(v / v_smooth);
                ``friction``: rod friction F_f = (F_c + (F_s - F_c) exp(-(v/v_st)^2)) s(v)
                + b v; ``net_torque``: tau_m - B_m c v - tau_t - loss - F_f / c
-               (paper eq 2/5, signs per the design notes).
+               (paper eq 2/5, signs per the design notes).  With ``stiction`` on, s(v) is
+               sgn(v) outside the stick band |v| < v_stick, and inside it ``stuck``
+               gives the net torque: the resistive torque that brings v to zero with
+               time constant t_stick, limited to the static breakaway band
+               [loss(tau_t, -1) - F_s / c, loss(tau_t, +1) + F_s / c] (a Karnopp stick
+               band with a restoring term; docs/plant.md, "Stiction").
   compliance   ``screw_force``: F_t = k_s (x_m - x) + d_s (v_m - v) (two-mass option), or
                F_L + k_env x (rigid); ``mechanics``: the accelerations.
   sensors      ``quantize``: the 18-bit position sensor (noise is added by the plant).
@@ -103,6 +108,12 @@ class EmlaModel:
         self.dF_c = (P.F_static - P.F_coulomb) / c
         self.m_inv_vst2 = -1.0 / (P.v_stribeck * P.v_stribeck)
         self.Bv = P.b_visc / c + P.B_m * c
+        # stiction: the stick band |v| < v_stick, the breakaway F_s / c, and the restoring
+        # torque per unit speed (motor-side inertia / t_stick) that stops a stuck rod
+        self.stiction = bool(P.stiction)
+        self.v_stick = P.v_stick
+        self.Fs_c = P.F_static / c
+        self.Jk = (P.J_1 * c if P.compliance else P.I_eq) / P.t_stick
         self.k_env = P.k_env
         self.I_eq = P.I_eq
         self.J1c = P.J_1 * c
@@ -183,10 +194,39 @@ class EmlaModel:
         F_f(v) / c_RL + B_m c_RL v (Coulomb, Stribeck, viscous)."""
         return (self.Fc_c + self.dF_c * _exp(self.m_inv_vst2 * vm * vm)) * sv + self.Bv * vm
 
+    def stuck(self, tau: float, tau_t: float, vm: float) -> float:
+        """Net torque [N m] in the stick band |v| < v_stick (``stiction`` on).
+
+        The friction and mesh loss together act as one static torque f: the value that
+        gives dv/dt = -v / t_stick, f = tau_m - tau_t + (inertia / t_stick) v, as long as
+        it lies in the breakaway band [lo, hi] = [loss(tau_t, -1) - F_s / c,
+        loss(tau_t, +1) + F_s / c] (the sliding losses at s(v) = -+1 with the Stribeck
+        peak); beyond it the rod breaks away with f at the band's edge."""
+        if tau_t >= 0.0:
+            ta = tau_t
+            cbs = self.c_b
+        else:
+            ta = -tau_t
+            cbs = -self.c_b
+        hi = ta * (self.c_a + cbs) + self.Fs_c
+        lo = -(ta * (self.c_a - cbs) + self.Fs_c)
+        drive = tau - tau_t
+        need = drive + self.Jk * vm
+        if need > hi:
+            return drive - hi
+        if need < lo:
+            return drive - lo
+        return -self.Jk * vm
+
     def net_torque(self, tau: float, F_t: float, vm: float) -> float:
         """tau_m - tau_t - loss - friction [N m], tau_t = F_t / c_RL the load's torque."""
-        sv = _tanh(vm * self.inv_vs)
         tau_t = F_t / self.c
+        if self.stiction:
+            if -self.v_stick < vm < self.v_stick:
+                return self.stuck(tau, tau_t, vm)
+            sv = 1.0 if vm > 0.0 else -1.0
+        else:
+            sv = _tanh(vm * self.inv_vs)
         return tau - tau_t - self.screw_loss(tau_t, sv) - self.friction(vm, sv)
 
     # --- compliance and mechanics -------------------------------------------
@@ -286,13 +326,13 @@ def make_terms(P: EmlaParameters):
         dy = (dz[0], did) + tuple(dz[2:])
         x, v = (y[4], y[5]) if compliant else (xm, vm)
         tau_t = F_t / c
-        sv = math.tanh(vm / P.v_smooth)
         aux = {
             "u_q": uq, "u_d": ud, "tau_m": tau, "F_t": F_t, "tau_t": tau_t, "x": x, "v": v,
             # powers [W]
             "P_el": 1.5 * (uq * iq + ud * id_),
             "P_cu": 1.5 * R * (iq * iq + id_ * id_),
-            "P_fric": (m.screw_loss(tau_t, sv) + m.friction(vm, sv)) * c * vm
+            # friction and mesh loss: what the net torque lacks of tau_m - tau_t
+            "P_fric": (tau - tau_t - m.net_torque(tau, F_t, vm)) * c * vm
             + (ds * (vm - v) ** 2 if compliant else 0.0),
             "P_load": F_L * v,
             "P_mech": tau * c * vm,

@@ -97,6 +97,21 @@ class EmlaParameters:
         description="Velocity scale of the smooth friction sign tanh(v/v_smooth) (> 0)",
         source="keeps the model a well-posed ODE; below 0.1 mm/s friction acts like a steep "
         "viscous term")
+    stiction: bool = param(
+        True, description="Non-ideality switch: static friction (stick band with breakaway "
+        "at F_static and the static mesh losses)",
+        source="on: holds the rod still under a torque inside the breakaway band "
+        "(docs/plant.md, Stiction); off: tanh(v/v_smooth) smoothed friction")
+    v_stick: float = param(
+        1.0e-4, unit="m/s", bounds="> 0",
+        description="Half-width of the stick band of the stiction model (> 0)",
+        source="wider than the speed change of one sub-step under the friction torque "
+        "alone (about 3e-5 m/s at 0.5 ms), narrower than v_stribeck")
+    t_stick: float = param(
+        5.0e-4, unit="s", bounds="> 0",
+        description="Time constant that brings a stuck rod's residual speed to zero (> 0)",
+        source="chosen: RK4 sub-steps of up to 2 t_stick (1 ms) keep it stable; the "
+        "distance a stuck rod moves is below v_stick t_stick = 0.05 um")
     k_env: float = param(
         0.0, unit="N/m", bounds=">= 0",
         description="Environment stiffness acting on the rod (paper eq 2) (>= 0)",
@@ -258,7 +273,7 @@ class EmlaParameters:
         """The same machine with every switchable non-ideality off."""
         return replace(
             self, flux_harmonics=False, supply_disturbance=False, quantize_x=False,
-            measurement_noise=False,
+            measurement_noise=False, stiction=False,
         )
 
 

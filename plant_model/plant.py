@@ -36,6 +36,9 @@ NOISE_BLOCK = 128  # standard normals drawn ahead per noise stream (_NormalStrea
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
 # shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
 MAX_RIPPLE_PHASE = 2.0
+# longest RK4 sub-step with stiction on, in units of t_stick: the stuck rod's
+# dv/dt = -v / t_stick is stable for h < 2.78 t_stick and decays monotonically below 2
+STICK_HT = 2.0
 # (the dead-time rule's constants are in plant_model.fast, where the rule runs)
 
 
@@ -132,6 +135,17 @@ class EmlaPlant:
         self.substeps = None if substeps is None else int(substeps)
         P = self.params
         self._n_min = MIN_SUBSTEPS_COMPLIANT if P.compliance else MIN_SUBSTEPS_RIGID
+        if P.stiction:
+            # the stick band's restoring rate 1/t_stick: RK4 sub-steps of at most
+            # STICK_HT t_stick keep it stable (docs/plant.md, "Stiction")
+            n_stick = math.ceil(self.step_size / (STICK_HT * P.t_stick) - 1e-9)
+            if self.substeps is not None and self.substeps < n_stick:
+                raise ValueError(
+                    f"plant substeps={self.substeps!r}: with stiction on, sub-steps of "
+                    f"step_size / substeps = {self.step_size / self.substeps!r} s exceed "
+                    f"{STICK_HT} t_stick = {STICK_HT * P.t_stick!r} s; use substeps >= "
+                    f"{n_stick} or the adaptive rule")
+            self._n_min = max(self._n_min, n_stick)
         k_top = 12.0 if P.ripple_12 > 0.0 else 6.0
         self._phase_rate = (k_top * P.p * P.c_RL * self.step_size / MAX_RIPPLE_PHASE
                             if P.flux_harmonics else 0.0)
@@ -210,7 +224,7 @@ class EmlaPlant:
         n = n_max = self.substeps
         if n is None:  # adaptive: the flux-ripple rule here, the dead-time rule in advance
             n = self.substeps_for(v)
-            n_max = MAX_SUBSTEPS
+            n_max = MAX_SUBSTEPS if n < MAX_SUBSTEPS else n
         # currents -> flux-linkage form, lam_d = L_d i_d + psi (EmlaModel.to_flux_form)
         if self._flux_x != x:
             self._flux_x = x
@@ -259,7 +273,7 @@ class EmlaPlant:
         need = abs(v) * self._phase_rate
         n = self._n_min
         if need > n:
-            n = min(MAX_SUBSTEPS, int(need) + 1)
+            n = max(n, min(MAX_SUBSTEPS, int(need) + 1))
         return n
 
     # --- sensors ----------------------------------------------------------

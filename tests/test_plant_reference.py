@@ -4,7 +4,9 @@ The reference integrates the readable model (``plant_model.make_rhs``, current f
 communication step at a time with the same zero-order-hold inputs; the plant integrates
 the flux-linkage form of the same parts (``EmlaModel.rhs``; the rigid model through its
 in-line RK4 step ``plant_model.fast``) with fixed RK4 sub-steps.  Friction is the model's
-smooth tanh form, so the reference problem is well-posed.
+smooth tanh form (stiction off), so the reference problem is well-posed; the stick band
+has its own event-located reference in tests/test_stiction.py.  The bit-equality tests
+cover both friction forms.
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ H = 1e-3
 
 
 def deterministic(P: EmlaParameters) -> EmlaParameters:
-    """All deterministic non-idealities on; the random ones (noise) off."""
+    """All deterministic non-idealities on but stiction (the smooth friction); the random
+    ones (noise) off."""
     return P.with_(flux_harmonics=True, supply_disturbance=True, u_noise=0.0,
-                   measurement_noise=False, quantize_x=False)
+                   measurement_noise=False, quantize_x=False, stiction=False)
 
 
 def run_pair(P, profile, n_steps, x0=0.05):
@@ -214,34 +217,52 @@ def documented_rhs(P, t, y, u_q, u_d, F_L):
         x, v = xm, vm
         F_t = F_L + P.k_env * xm
     tau_t = F_t / c
-    sv = math.tanh(vm / P.v_smooth)
-    c_a = ((1 / P.eta_drive - 1) + (1 - P.eta_back)) / 2
-    c_b = ((1 / P.eta_drive - 1) - (1 - P.eta_back)) / 2
-    loss = abs(tau_t) * sv * (c_a + c_b * math.copysign(1.0, tau_t) * sv)
-    F_f = (P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-(vm / P.v_stribeck) ** 2)) \
-        * sv + P.b_visc * vm
-    tau_net = tau - P.B_m * c * vm - tau_t - loss - F_f / c
+    if P.stiction and abs(vm) < P.v_stick:
+        # stick band: the static torque that stops the motor side with time constant
+        # t_stick, inside [static loss backward - F_s/c, static loss forward + F_s/c]
+        J = P.J_1 * c if P.compliance else P.I_eq
+        if tau_t >= 0:  # the load pushes inward: forward = driving, backward = back-driven
+            hi = tau_t * (1 / P.eta_drive - 1) + P.F_static / c
+            lo = -(tau_t * (1 - P.eta_back) + P.F_static / c)
+        else:
+            hi = -tau_t * (1 - P.eta_back) + P.F_static / c
+            lo = -(-tau_t * (1 / P.eta_drive - 1) + P.F_static / c)
+        f = min(max(tau - tau_t + J * vm / P.t_stick, lo), hi)
+        tau_net = tau - tau_t - f
+    else:
+        sv = math.copysign(1.0, vm) if P.stiction else math.tanh(vm / P.v_smooth)
+        c_a = ((1 / P.eta_drive - 1) + (1 - P.eta_back)) / 2
+        c_b = ((1 / P.eta_drive - 1) - (1 - P.eta_back)) / 2
+        loss = abs(tau_t) * sv * (c_a + c_b * math.copysign(1.0, tau_t) * sv)
+        F_f = (P.F_coulomb + (P.F_static - P.F_coulomb)
+               * math.exp(-(vm / P.v_stribeck) ** 2)) * sv + P.b_visc * vm
+        tau_net = tau - P.B_m * c * vm - tau_t - loss - F_f / c
     if P.compliance:
         return (diq, did, vm, tau_net / (P.J_1 * c), v, (F_t - F_L - P.k_env * x) / P.M_rod)
     return (diq, did, vm, tau_net / P.I_eq)
 
 
+@pytest.mark.parametrize("stiction", [False, True])
 @pytest.mark.parametrize("compliance", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
-def test_model_parts_are_the_documented_equations(compliance, k_env):
+def test_model_parts_are_the_documented_equations(compliance, k_env, stiction):
     """``EmlaModel.rhs`` (flux-linkage form, composed of the named parts) is the exact
     change of variables of the documented current-form equations, and ``make_rhs`` gives
     them in current form."""
-    P = EmlaParameters(compliance=compliance, k_env=k_env)
+    P = EmlaParameters(compliance=compliance, k_env=k_env, stiction=stiction)
     model = EmlaModel(P)
     g = make_rhs(P)
     rng = np.random.default_rng(3)
-    for _ in range(50):
+    for k in range(90):
         iq, id_, xm, vm = rng.normal(0, 20), rng.normal(0, 5), rng.uniform(0, 0.3), \
             rng.normal(0, 0.05)
+        if k % 3 == 1:  # in and around the stick band, torques in and past breakaway
+            iq, vm = rng.normal(0, 3), rng.normal(0, P.v_stick)
         x, v = xm - rng.normal(0, 1e-4), vm + rng.normal(0, 1e-3)
         uq, ud, FL, t = rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4), \
             rng.uniform(0, 10)
+        if k % 3 == 1:  # screw deflections of a few kN
+            x, v = xm - rng.normal(0, 1e-5), vm + rng.normal(0, 1e-5)
         y = (iq, id_, xm, vm, x, v) if compliance else (iq, id_, xm, vm)
         want = documented_rhs(P, t, y, uq, ud, FL)
         for a, b in zip(g(t, y, uq, ud, FL), want, strict=True):
@@ -256,25 +277,32 @@ def test_model_parts_are_the_documented_equations(compliance, k_env):
             assert a == pytest.approx(b, rel=1e-9, abs=1e-12)
 
 
+@pytest.mark.parametrize("stiction", [False, True])
 @pytest.mark.parametrize("harmonics", [False, True])
 @pytest.mark.parametrize("supply", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
-def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply, k_env):
+def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply, k_env,
+                                                               stiction):
     """The rigid plant's RK4 step with the model's parts written out in line
     (``plant_model.fast``, derived from ``plant_model.model``) is the generic
     ``rk4_steps`` over ``EmlaModel.rhs``, operation for operation: the results are
     equal, not just close."""
-    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env)
+    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env,
+                       stiction=stiction)
     model = EmlaModel(P)
     advance = make_rigid_advance(model)
     rng = np.random.default_rng(11)
-    for k in range(60):
+    for k in range(90):
         iq, lam, xm, vm = (rng.normal(0, 30), 0.25 + rng.normal(0, 0.02),
                            rng.uniform(0, 0.3), rng.normal(0, 0.05))
         uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
                           rng.uniform(0, 10))
         if k % 5 == 4:  # small currents: the dead-time rule adds sub-steps
             iq, lam = rng.normal(0, 0.3), model.psi + rng.normal(0, 1e-3)
+        if k % 3 == 1:  # in and around the stick band, torques in and past breakaway
+            iq, vm, uq = rng.normal(0, 3), rng.normal(0, P.v_stick), rng.normal(0, 5)
+            if k % 2:
+                vm = 0.0
         FL = (0.0, -0.0, FL, -abs(FL))[k % 4]  # both signs of the load, and both zeros
         n = int(rng.integers(1, 7))
         for n_max in (n, 32):  # a fixed count, and the adaptive rule's
@@ -285,19 +313,24 @@ def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply
             assert got == want
 
 
+@pytest.mark.parametrize("stiction", [False, True])
 @pytest.mark.parametrize("compliance", [False, True])
 @pytest.mark.parametrize("supply", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
-def test_inlined_rhs_equals_the_model_to_the_bit(compliance, supply, k_env):
-    P = EmlaParameters(compliance=compliance, supply_disturbance=supply, k_env=k_env)
+def test_inlined_rhs_equals_the_model_to_the_bit(compliance, supply, k_env, stiction):
+    P = EmlaParameters(compliance=compliance, supply_disturbance=supply, k_env=k_env,
+                       stiction=stiction)
     model = EmlaModel(P)
     f = make_inline_rhs(model)
     rng = np.random.default_rng(4)
-    for k in range(200):
+    for k in range(300):
         y = [rng.normal(0, 30), 0.25 + rng.normal(0, 0.02), rng.uniform(0, 0.3),
              rng.normal(0, 0.05)]
+        if k % 3 == 1:  # in and around the stick band, torques in and past breakaway
+            y[0], y[3] = rng.normal(0, 3), rng.normal(0, P.v_stick)
         if compliance:
-            y += [y[2] - rng.normal(0, 1e-4), y[3] + rng.normal(0, 1e-3)]
+            y += [y[2] - rng.normal(0, 1e-4 if k % 3 != 1 else 1e-5),
+                  y[3] + rng.normal(0, 1e-3)]
         uq, ud, FL, t = rng.normal(0, 400), rng.normal(0, 200), rng.normal(0, 2e4), \
             rng.uniform(0, 10)
         FL = (0.0, -0.0, FL, -abs(FL))[k % 4]
