@@ -57,7 +57,7 @@ class EmlaParameters:
         6.4, unit="1", bounds="> 0",
         description="Gearbox ratio, motor turns per screw turn (> 0)",
         source="chosen two-stage gearbox (2.5 x 2.56); with lead: c_RL = 4021.2 rad/m, so "
-        "holding 25 kN back-driven needs about 5 N m (paper: residual ~5 N m)")
+        "25 kN back-driven takes about 5 N m (paper: residual ~5 N m)")
     lead: float = param(
         0.010, unit="m", bounds="> 0",
         description="Ball-screw lead, rod travel per screw revolution (> 0)",
@@ -69,8 +69,8 @@ class EmlaParameters:
     eta_back: float = param(
         0.80, unit="1", bounds="(0, 1]",
         description="Transmission efficiency when the load back-drives the motor (0, 1]",
-        source="lower than forward (typical for preloaded ball screws); holding 25 kN: "
-        "F eta_back / c_RL = 4.97 N m")
+        source="lower than forward (typical for preloaded ball screws); 25 kN back-driven: "
+        "F eta_back / c_RL = 4.97 N m; with stiction a hold takes 4.23..7.65 N m")
     J_g: float = param(
         1.5e-3, unit="kg.m2", bounds="> 0",
         description="Gearbox + screw inertia reflected to the motor shaft (> 0)",
