@@ -132,9 +132,9 @@ def test_fmpy_simulate_cli_default_options(fmu_dir, model, tmp_path):
                                    rtol=1e-12, atol=1e-300)
 
 
-def plant_run(fmu_dir, H, T=0.3):
+def plant_run(fmu_dir, H, T=0.3, **start):
     return simulate_fmu(str(fmu_dir / "EmlaPlant.fmu"), stop_time=T, output_interval=H,
-                        start_values={**QUIET, **HELD})
+                        start_values={**QUIET, **HELD, **start})
 
 
 @pytest.mark.parametrize("H", [0.002, 0.005, 0.01])
@@ -147,12 +147,18 @@ def test_plant_multiple_of_1ms_equals_the_1ms_run(fmu_dir, H):
         assert res[name].tolist() == ref[name][::m].tolist()
 
 
+@pytest.mark.parametrize("stiction", [False, True])
 @pytest.mark.parametrize("H", [0.0005, 0.0007, 0.0015, 0.0125])
-def test_plant_other_steps_match_a_fine_reference(fmu_dir, H):
+def test_plant_other_steps_match_a_fine_reference(fmu_dir, H, stiction):
     """H / ceil(H/1 ms) internal steps: the noise-free response to held inputs agrees with
-    a 0.25 ms run (and the 1 ms run) to the integration error."""
-    fine = plant_run(fmu_dir, 0.00025)
-    res = plant_run(fmu_dir, H)
+    a 0.25 ms run (and the 1 ms run) to the integration error.  With stiction the rod
+    breaks away from rest: the acceleration's kink there (zero, then growing) is met
+    inside a sub-step, an error of low order in the sub-step, so position and speed get
+    the looser bounds (observed: 1.5e-9 m, 2.2e-7 m/s, 6.1e-4 A, against 6e-11 m,
+    5e-9 m/s, 1.6e-5 A without stiction)."""
+    tol_x, tol_v, tol_i = (5e-9, 5e-7, 1.5e-3) if stiction else (1e-9, 1e-7, 1e-4)
+    fine = plant_run(fmu_dir, 0.00025, stiction=stiction)
+    res = plant_run(fmu_dir, H, stiction=stiction)
     n = len(res) - 1
     assert res["time"][-1] > 0.3 - H - 1e-12 and n == math.floor(0.3 / H + 1e-9)
     checked = 0
@@ -161,10 +167,10 @@ def test_plant_other_steps_match_a_fine_reference(fmu_dir, H):
         if abs(j * 0.00025 - res["time"][k]) > 1e-9:
             continue  # not a point of the reference
         checked += 1
-        assert res["x_true"][k] == pytest.approx(fine["x_true"][j], abs=1e-9)
-        assert res["v_true"][k] == pytest.approx(fine["v_true"][j], abs=1e-7)
-        assert res["i_q"][k] == pytest.approx(fine["i_q"][j], abs=1e-4)
-        assert res["i_d"][k] == pytest.approx(fine["i_d"][j], abs=1e-4)
+        assert res["x_true"][k] == pytest.approx(fine["x_true"][j], abs=tol_x)
+        assert res["v_true"][k] == pytest.approx(fine["v_true"][j], abs=tol_v)
+        assert res["i_q"][k] == pytest.approx(fine["i_q"][j], abs=tol_i)
+        assert res["i_d"][k] == pytest.approx(fine["i_d"][j], abs=tol_i)
     assert checked >= 20
     # the rod really moved and the current settled (the comparison is not of zeros)
     assert fine["x_true"][-1] - fine["x_true"][0] > 1e-3 and abs(fine["i_q"][-1]) > 0.5
