@@ -53,7 +53,7 @@ def cmd_run(args) -> int:
                            progress=not args.quiet,
                            formats=("npz", "csv") if args.csv else ("npz",))
     print()
-    print(table(results))
+    print(table(results, scn))
     for c, (_, figs, failed) in results.items():
         print(f"{LABELS[c]}: {figs['real_time_factor']:.1f}x real time; criteria "
               + ("passed" if not failed else "FAILED: " + "; ".join(failed)))
@@ -187,7 +187,7 @@ def cmd_compare(args) -> int:
     results = run_scenario(scn, fmu_dir, out, controllers=list(CONTROLLER_KEYS),
                            progress=not args.quiet)
     print()
-    print(table(results))
+    print(table(results, scn))
     return 0
 
 

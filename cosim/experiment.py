@@ -97,6 +97,15 @@ def rho_of(scn: Scenario, controller: str) -> tuple:
     return tuple(float(p.get(f"rho_{j}", getattr(d, f"rho_{j}"))) for j in (1, 2, 3, 4))
 
 
+def drs_blf_parameters(scn: Scenario) -> dict:
+    """The DRS-BLF's parameters in the scenario (its values over the defaults)."""
+    from dataclasses import asdict
+
+    d = asdict(registry.parameters_class("drs-blf")())
+    d.update(scn.controller_parameters.get("drs-blf", {}))
+    return d
+
+
 def record_channels(controller: str) -> list:
     """Outputs recorded besides the connected ones: what metrics and plots need."""
     record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
@@ -122,7 +131,8 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
     with Master(system, record=record, record_every=scn.record_every) as master:
         rec = master.run(scn.duration, progress=cb, progress_every=max(1, int(1.0 / scn.step_size)),
                          output=stem, formats=formats)
-    figures = M.compute(rec, rho=rho_of(scn, controller))
+    figures = M.compute(rec, rho=rho_of(scn, controller), windows=scn.windows,
+                        drs_blf=drs_blf_parameters(scn) if controller == "drs-blf" else None)
     if controller == "drs-blf" and "controller.constraint_events" in rec.names:
         figures["constraint_events_reported"] = int(rec["controller.constraint_events"][-1])
     figures["real_time_factor"] = scn.duration / rec.meta["wall_time_s"]
@@ -143,5 +153,7 @@ def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
     return out
 
 
-def table(results: dict) -> str:
-    return M.format_table({LABELS[c]: figs for c, (_, figs, _) in results.items()})
+def table(results: dict, scn: Scenario | None = None) -> str:
+    """The windowed table of ``run_scenario``'s results (the windows of ``scn`` below it)."""
+    return M.format_table({LABELS[c]: figs for c, (_, figs, _) in results.items()},
+                          windows=scn.windows if scn is not None else None)

@@ -3,13 +3,23 @@
 The paper's Table II does not define its four rows; these are our definitions, used for
 both controllers alike.  ``e1 = x - x_ref`` and ``e2 = v - v_ref`` use the *measured*
 position and velocity (what the paper's test rig records), sampled at the recorder's rate.
+Each row is taken over a stated window of the run (a scenario's ``[metrics]`` table,
+``Windows``): the start-off-reference segment, where convergence is measured, is kept out
+of the RMS rows, and unloaded and loaded tracking are separate rows.
 
-  position error     RMS of e1 over the run [m]
-  velocity error     RMS of e2 over the run [m/s]
-  torque effort      RMS of the controller's torque command tau_ref over the run [N m]
-  convergence time   first time t_c after which |e1| stays within 5 % of |e1(0)| for at
-                     least 1 s [s] (0 if the run starts on the reference, inf if never)
+  position error     RMS of e1 over a window [m]  (``position_error_<window>``)
+  velocity error     RMS of e2 over a window [m/s]
+  torque effort      RMS of the air-gap torque tau_m over a window [N m]; the RMS of the
+                     controller's torque command tau_ref is ``torque_command_<window>``
+  convergence time   settling time in the convergence segment [t0, t1): from t0 to the
+                     sample after the last one with |e1| > band (band in metres); 0 if
+                     |e1| never leaves the band there, inf if it is outside at the
+                     segment's last sample [s]
   objective (eq 67)  f = sqrt(||e1||^2 + ||e2||^2), ||e||^2 = sum_k h e_k^2 [m s^0.5]
+  barrier share      per subsystem, sum_k |zeta_j th_j phi_j| / sum_k (|eps_j e_j| +
+                     |zeta_j th_j phi_j|) after the convergence segment (``_run``: over
+                     the whole run): the share of the DRS-BLF's command due to its
+                     barrier/adaptive term [-]
 
 Chatter of the voltage command (a current loop beyond its sampled-data limit slams the
 inverter between its limits):
@@ -20,10 +30,11 @@ inverter between its limits):
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-PAPER_TABLE = {  # Table II of the paper: (DRS-BLF, PID)
+PAPER_TABLE = {  # Table II of the paper: (DRS-BLF, PID); the paper states no window
     "position_error": (0.0035, 0.0047),
     "velocity_error": (0.0072, 0.0086),
     "torque_effort": (14.2, 15.7),
@@ -35,6 +46,74 @@ ROW_LABELS = {
     "torque_effort": "Torque effort (N.m)",
     "convergence_time": "Convergence speed (s)",
 }
+#: the tracking windows of the table, in this order
+TRACKING_WINDOWS = ("unloaded", "loaded")
+#: the table's rows: (metric key, label, key of the paper's figure beside it)
+TABLE_ROWS = (
+    ("position_error_unloaded", "Position error, unloaded (m)", "position_error"),
+    ("position_error_loaded", "Position error, loaded (m)", "position_error"),
+    ("velocity_error_unloaded", "Velocity error, unloaded (m/s)", "velocity_error"),
+    ("velocity_error_loaded", "Velocity error, loaded (m/s)", "velocity_error"),
+    ("torque_effort_unloaded", "Air-gap torque, unloaded (N.m)", "torque_effort"),
+    ("torque_effort_loaded", "Air-gap torque, loaded (N.m)", "torque_effort"),
+    ("torque_command_unloaded", "Torque command, unloaded (N.m)", "torque_effort"),
+    ("torque_command_loaded", "Torque command, loaded (N.m)", "torque_effort"),
+    ("convergence_time", "Convergence (settling) (s)", "convergence_time"),
+)
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Where each row of the table is measured (a scenario's ``[metrics]`` table).
+
+    ``convergence``: the start-off-reference segment [t0, t1) in which the settling time
+    is measured, ``settling_band`` [m] its band on |e1|; ``unloaded`` and ``loaded``: the
+    windows [t0, t1) of the tracking rows.  A window left out (None) gives no such rows;
+    without a convergence segment the settling time is taken over the whole run.
+    """
+
+    convergence: tuple | None = None
+    settling_band: float = 1e-4
+    unloaded: tuple | None = None
+    loaded: tuple | None = None
+
+    def __post_init__(self):
+        for name in ("convergence", *TRACKING_WINDOWS):
+            w = getattr(self, name)
+            if w is None:
+                continue
+            if (not isinstance(w, (tuple, list)) or len(w) != 2
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                               and math.isfinite(v) for v in w)):
+                raise ValueError(f"window {name} = {list(w) if isinstance(w, tuple) else w!r}: "
+                                 "expected [t0, t1], two finite "
+                                 "numbers in seconds")
+            if not (0.0 <= w[0] < w[1]):
+                raise ValueError(f"window {name} = {list(w)!r}: expected 0 <= t0 < t1 (s)")
+            object.__setattr__(self, name, (float(w[0]), float(w[1])))
+        b = self.settling_band
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not (
+                math.isfinite(b) and b > 0):
+            raise ValueError(f"settling_band = {b!r}: expected a finite number > 0 (m)")
+
+    def tracking(self) -> dict:
+        return {n: getattr(self, n) for n in TRACKING_WINDOWS if getattr(self, n) is not None}
+
+    def check_within(self, duration: float) -> None:
+        for name in ("convergence", *TRACKING_WINDOWS):
+            w = getattr(self, name)
+            if w is not None and w[1] > duration * (1 + 1e-12):
+                raise ValueError(f"window {name} = {list(w)!r} ends after the run's "
+                                 f"duration = {duration!r} s")
+
+    @classmethod
+    def from_table(cls, table: dict) -> Windows:
+        """From a scenario's ``[metrics]`` table (keys as the fields)."""
+        known = {"convergence", "settling_band", *TRACKING_WINDOWS}
+        extra = sorted(set(table) - known)
+        if extra:
+            raise ValueError(f"unknown [metrics] keys {extra} (known: {sorted(known)})")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in table.items()})
 
 
 def rms(x) -> float:
@@ -51,30 +130,46 @@ def time_of(rec) -> np.ndarray:
     raise KeyError("recording has no time column ('time' or 't')")
 
 
-def convergence_time(t, e1, *, fraction: float = 0.05, hold: float = 1.0) -> float:
-    """First t_c with |e1| <= fraction * |e1(0)| on [t_c, t_c + hold] (see module doc)."""
+def in_window(t, window) -> np.ndarray:
+    """Boolean mask of the samples with t0 <= t < t1 (all samples for ``window=None``)."""
     t = np.asarray(t, dtype=float)
-    e = np.abs(np.asarray(e1, dtype=float))
-    if e.size == 0:
+    if window is None:
+        return np.ones(t.shape, dtype=bool)
+    return (t >= window[0]) & (t < window[1])
+
+
+def windowed_rms(t, x, window) -> float:
+    """RMS of ``x`` over the samples in ``window`` = [t0, t1) (NaN if none)."""
+    return rms(np.asarray(x, dtype=float)[in_window(t, window)])
+
+
+def settling_time(t, e, band: float, window=None) -> float:
+    """Settling time of |e| into ``band`` within ``window`` = [t0, t1), from t0 [s].
+
+    The time from t0 to the sample after the last one in the window with |e| > band (the
+    last exit from the band), i.e. from which on |e| stays in the band to the window's end:
+    0 if |e| never leaves the band, inf if it is outside at the window's last sample.
+    """
+    if not (isinstance(band, (int, float)) and math.isfinite(band) and band > 0):
+        raise ValueError(f"settling band = {band!r}: expected a finite number > 0")
+    t = np.asarray(t, dtype=float)
+    m = in_window(t, window)
+    tw = t[m]
+    if tw.size == 0:
         return math.nan
-    band = fraction * e[0]
-    if band == 0.0:
+    out = np.flatnonzero(np.abs(np.asarray(e, dtype=float)[m]) > band)
+    t0 = window[0] if window is not None else float(tw[0])
+    if out.size == 0:
         return 0.0
-    inside = e <= band
-    # index of the last sample outside the band before each point, via a running scan
-    k = 0
-    n = len(e)
-    while k < n:
-        if not inside[k]:
-            k += 1
-            continue
-        j = k
-        while j < n and inside[j]:
-            if t[j] - t[k] >= hold:
-                return float(t[k])
-            j += 1
-        k = j
-    return math.inf
+    k = int(out[-1])
+    if k == tw.size - 1:
+        return math.inf
+    return float(tw[k + 1] - t0)
+
+
+def convergence_time(t, e1, *, band: float = 1e-4, window=None) -> float:
+    """The table's convergence row: ``settling_time`` of e1 in the convergence segment."""
+    return settling_time(t, e1, band, window)
 
 
 def count_excursions(e, rho: float) -> int:
@@ -86,11 +181,30 @@ def count_excursions(e, rho: float) -> int:
 
 
 def objective_eq67(t, e1, e2) -> float:
+    """The paper's eq 67 as written: sqrt(sum_k h e1_k^2 + sum_k h e2_k^2) [mixed units]."""
     t = np.asarray(t, dtype=float)
     h = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     e1 = np.asarray(e1, dtype=float)
     e2 = np.asarray(e2, dtype=float)
     return float(math.sqrt(h * (np.sum(e1 * e1) + np.sum(e2 * e2))))
+
+
+def objective_normalised(e1, e2, rho1: float, rho2: float) -> float:
+    """Eq 67 made dimensionless: sqrt(mean(e1^2) / rho1^2 + mean(e2^2) / rho2^2) [-].
+
+    Each term is the RMS of its error over the run relative to its safety bound, so a
+    position error of 10 % of rho_1 weighs as much as a velocity error of 10 % of rho_2,
+    and the value does not grow with the length of the run.
+    """
+    for name, rho in (("rho1", rho1), ("rho2", rho2)):
+        if not (math.isfinite(rho) and rho > 0):
+            raise ValueError(f"objective_normalised: {name} = {rho!r}: expected a finite "
+                             "number > 0")
+    e1 = np.asarray(e1, dtype=float)
+    e2 = np.asarray(e2, dtype=float)
+    if not (e1.size and e2.size):
+        return math.nan
+    return float(math.sqrt(np.mean(e1 * e1) / rho1 ** 2 + np.mean(e2 * e2) / rho2 ** 2))
 
 
 def saturation_time(t, u, lo: float, hi: float) -> float:
@@ -117,9 +231,67 @@ def share_at_limit(u, lo: float, hi: float) -> float:
     return float(np.count_nonzero((u >= hi - tol) | (u <= lo + tol)) / u.size)
 
 
+def barrier_terms(e, theta_used, *, rho: float, epsilon: float, zeta: float,
+                  margin: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """The two parts of the DRS-BLF's command u_j = -(eps_j e_j + zeta_j th_j phi_j) / 2:
+    (eps_j e_j / 2, zeta_j th_j phi_j / 2) per sample, with phi_j as the controller
+    evaluates it (e_j clipped to (1 - margin) rho_j, ``drs_blf.barrier_phi``) and
+    ``theta_used`` the estimate each command used."""
+    e = np.asarray(e, dtype=float)
+    lim = (1.0 - margin) * rho
+    ec = np.clip(e, -lim, lim)
+    phi = ec / (rho * rho - ec * ec)
+    return 0.5 * epsilon * e, 0.5 * zeta * np.asarray(theta_used, dtype=float) * phi
+
+
+def barrier_share(eps_term, barrier_term, mask=None) -> float:
+    """sum |barrier| / sum (|eps| + |barrier|) over the masked samples [-] (NaN if none)."""
+    a = np.abs(np.asarray(eps_term, dtype=float))
+    b = np.abs(np.asarray(barrier_term, dtype=float))
+    if mask is not None:
+        a, b = a[mask], b[mask]
+    den = float(np.sum(a) + np.sum(b))
+    return float(np.sum(b) / den) if den > 0 else math.nan
+
+
+def theta_used(rec, j: int, theta0: float) -> np.ndarray:
+    """The estimate each recorded command of subsystem j used: the DRS-BLF FMU's
+    ``theta_hat_j`` is the estimate *after* its step's update, so the command of row k used
+    row k-1's (theta0_j for the first row)."""
+    th = np.asarray(rec[f"theta_hat_{j}"], dtype=float)
+    return np.concatenate(([theta0], th[:-1])) if th.size else th
+
+
+#: scenario criteria: every key ``compute`` returns that is a number to bound
+CRITERIA = (
+    "position_error", "velocity_error", "torque_effort", "torque_command", "convergence_time",
+    *(f"{k}_{w}" for k in ("position_error", "velocity_error", "torque_effort",
+                           "torque_command") for w in TRACKING_WINDOWS),
+    "objective_eq67", "objective_normalised", "max_abs_e1", "peak_i_q", "peak_current",
+    "peak_voltage", "saturation_time_torque", "saturation_time_u_q", "saturation_time_u_d",
+    "rms_step_change_u_q", "share_u_q_at_limit",
+    "peak_e1_over_rho1", "peak_e2_over_rho2", "peak_e3_over_rho3", "peak_e4_over_rho4",
+    "constraint_events", "peak_barrier_e2_over_rho2",
+    *(f"barrier_share_{j}" for j in (1, 2, 3, 4)),
+)
+
+
 def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
-            u_q_limits=(-300.0, 300.0), u_d_limits=(-75.0, 75.0)) -> dict:
-    """All figures of a closed-loop recording (Recording or direct-loop LoopResult)."""
+            u_q_limits=(-300.0, 300.0), u_d_limits=(-75.0, 75.0), windows=None,
+            drs_blf=None) -> dict:
+    """All figures of a closed-loop recording (Recording or direct-loop LoopResult).
+
+    ``windows``: a ``Windows`` (None: the whole run, no windowed rows).  ``drs_blf``: the
+    DRS-BLF's parameters (epsilon_j, zeta_j, theta0_j, barrier_margin) when the recording
+    is of that controller: then the barrier shares are computed from its theta_hat_j
+    (``barrier_share_j`` after the convergence segment, ``barrier_share_j_run`` over the
+    run).
+    The safety errors are e1 = x - x_ref and e2 = v - v_ref as the controller sees them
+    (its output e_1), the measured e2 = v - v_ref and e3, e4 the current errors, the same
+    quantities for both controllers; the DRS-BLF's own e_2 = v - v_ref - u1 (its barrier's
+    argument) is ``peak_barrier_e2_over_rho2``.
+    """
+    w = windows if windows is not None else Windows()
     t = time_of(rec)
     x, xr = np.asarray(rec["x"]), np.asarray(rec["x_ref"])
     v, vr = np.asarray(rec["v"]), np.asarray(rec["v_ref"])
@@ -128,14 +300,24 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
     iq, id_ = np.asarray(rec["i_q"]), np.asarray(rec["i_d"])
     uq, ud = np.asarray(rec["u_q"]), np.asarray(rec["u_d"])
     tau = np.asarray(rec["tau_ref"])
+    tau_m = np.asarray(rec["tau_m"]) if "tau_m" in _names(rec) else np.full(t.shape, math.nan)
     out = {
         "position_error": rms(e1),
         "velocity_error": rms(e2),
-        "torque_effort": rms(tau),
-        "convergence_time": convergence_time(t, e1),
+        "torque_effort": rms(tau_m),
+        "torque_command": rms(tau),
+        "convergence_time": convergence_time(t, e1, band=w.settling_band,
+                                             window=w.convergence),
+    }
+    for name, win in w.tracking().items():
+        out[f"position_error_{name}"] = windowed_rms(t, e1, win)
+        out[f"velocity_error_{name}"] = windowed_rms(t, e2, win)
+        out[f"torque_effort_{name}"] = windowed_rms(t, tau_m, win)
+        out[f"torque_command_{name}"] = windowed_rms(t, tau, win)
+    out.update({
         "objective_eq67": objective_eq67(t, e1, e2),
+        "objective_normalised": objective_normalised(e1, e2, rho[0], rho[1]),
         "max_abs_e1": float(np.max(np.abs(e1))) if e1.size else math.nan,
-        "torque_effort_actual": rms(rec["tau_m"]) if "tau_m" in _names(rec) else math.nan,
         "peak_i_q": float(np.max(np.abs(iq))),
         "peak_current": float(np.max(np.hypot(iq, id_))),
         "peak_voltage": float(np.max(np.hypot(uq, ud))),
@@ -145,15 +327,28 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
         "rms_step_change_u_q": rms_step_change(uq),
         "share_u_q_at_limit": share_at_limit(uq, *u_q_limits),
         "duration": float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
-    }
+    })
+    errors = [np.asarray(rec["e_1"]), e2, np.asarray(rec["e_3"]), np.asarray(rec["e_4"])]
     total = 0
-    for j in range(4):
-        e = np.asarray(rec[f"e_{j + 1}"])
+    for j, e in enumerate(errors):
         out[f"peak_e{j + 1}_over_rho{j + 1}"] = float(np.max(np.abs(e)) / rho[j])
         n = count_excursions(e, rho[j])
         out[f"excursions_{j + 1}"] = n
         total += n
     out["constraint_events"] = total
+    if drs_blf is not None:
+        out["peak_barrier_e2_over_rho2"] = float(np.max(np.abs(rec["e_2"])) / rho[1])
+        margin = float(drs_blf.get("barrier_margin", 0.01))
+        after = in_window(t, (w.convergence[1], math.inf)) if w.convergence else None
+        for j in (1, 2, 3, 4):
+            if f"theta_hat_{j}" not in _names(rec):
+                continue
+            a, b = barrier_terms(rec[f"e_{j}"], theta_used(rec, j, drs_blf[f"theta0_{j}"]),
+                                 rho=rho[j - 1], epsilon=drs_blf[f"epsilon_{j}"],
+                                 zeta=drs_blf[f"zeta_{j}"], margin=margin)
+            out[f"barrier_share_{j}"] = barrier_share(a, b, after)
+            out[f"barrier_share_{j}_run"] = barrier_share(a, b)
+            out[f"peak_barrier_term_{j}"] = float(np.max(np.abs(b)))
     return out
 
 
@@ -162,31 +357,70 @@ def _names(rec):
     if names is not None:
         from .recording import ALIASES
         return set(names) | {k for k, v in ALIASES.items() if v in names}
+    if isinstance(rec, dict):
+        return set(rec)
     return set(getattr(rec, "data", {}).keys())
 
 
-def format_table(ours: dict) -> str:
-    """The paper's Table II with the paper's figures beside ours.
+def table_rows(ours: dict) -> list:
+    """(key, label, paper key) of the rows any of ``ours`` has: the windowed rows when the
+    metrics have them, the whole-run rows otherwise."""
+    rows = [r for r in TABLE_ROWS if any(r[0] in m for m in ours.values())]
+    if not any(r[0].endswith(TRACKING_WINDOWS) for r in rows):
+        rows = [("position_error", "Position error, whole run (m)", "position_error"),
+                ("velocity_error", "Velocity error, whole run (m/s)", "velocity_error"),
+                ("torque_effort", "Air-gap torque, whole run (N.m)", "torque_effort"),
+                ("torque_command", "Torque command, whole run (N.m)", "torque_effort"),
+                *[r for r in rows if r[0] == "convergence_time"]]
+    return rows
 
-    ``ours`` maps controller label ("DRS-BLF", "PID") to a metrics dict.
+
+def format_table(ours: dict, windows: Windows | None = None) -> str:
+    """The paper's Table II over our windows, with the paper's figures beside ours.
+
+    ``ours`` maps controller label ("DRS-BLF", "PID") to a metrics dict; ``windows`` (the
+    scenario's) is printed under the table.  The paper's figures are for its whole
+    experiment (it states no window); each is repeated beside every row it corresponds to.
     """
     labels = list(ours)
-    head = f"{'Convergence criteria':<24}" + "".join(
+    w0 = 32
+    head = f"{'Convergence criteria':<{w0}}" + "".join(
         f"{'paper ' + lab:>14}{'ours ' + lab:>14}" for lab in labels)
     lines = [head, "-" * len(head)]
-    for key, label in ROW_LABELS.items():
+    for key, label, pkey in table_rows(ours):
         cells = []
-        for i, lab in enumerate(labels):
-            paper = PAPER_TABLE[key][0 if lab.upper().startswith("DRS") else 1] \
-                if i < 2 else math.nan
-            cells.append(f"{paper:>14.4g}{ours[lab][key]:>14.4g}")
-        lines.append(f"{label:<24}" + "".join(cells))
+        for lab in labels:
+            paper = PAPER_TABLE[pkey][0 if lab.upper().startswith("DRS") else 1]
+            cells.append(f"{paper:>14.4g}{ours[lab].get(key, math.nan):>14.4g}")
+        lines.append(f"{label:<{w0}}" + "".join(cells))
     extra = [("Max |x - x_ref| (m)", "max_abs_e1"), ("Constraint events", "constraint_events"),
-             ("Objective eq 67", "objective_eq67"), ("Peak current (A)", "peak_current"),
+             ("Peak |e1|/rho1", "peak_e1_over_rho1"), ("Peak |v - v_ref|/rho2",
+                                                        "peak_e2_over_rho2"),
+             ("Barrier share, position", "barrier_share_1"),
+             ("Barrier share, velocity", "barrier_share_2"),
+             ("Objective eq 67", "objective_eq67"),
+             ("Objective eq 67, normalised", "objective_normalised"),
+             ("Peak current (A)", "peak_current"),
              ("Peak |i_q| (A)", "peak_i_q"), ("u_q at limit (share)", "share_u_q_at_limit"),
              ("RMS step of u_q (V)", "rms_step_change_u_q"),
              ("Torque saturation (s)", "saturation_time_torque")]
     for label, key in extra:
-        lines.append(f"{label:<24}" + "".join(f"{'':>14}{ours[lab][key]:>14.4g}"
-                                              for lab in labels))
+        lines.append(f"{label:<{w0}}" + "".join(
+            f"{'':>14}{ours[lab].get(key, math.nan):>14.4g}" for lab in labels))
+    if windows is not None:
+        lines.append("windows: " + describe_windows(windows))
     return "\n".join(lines)
+
+
+def describe_windows(w: Windows) -> str:
+    """One line naming the windows and the settling band."""
+    parts = []
+    for name, win in w.tracking().items():
+        parts.append(f"{name} [{win[0]:g}, {win[1]:g}) s")
+    if w.convergence is not None:
+        parts.append(f"convergence [{w.convergence[0]:g}, {w.convergence[1]:g}) s, band "
+                     f"|e1| <= {w.settling_band * 1e3:g} mm")
+    else:
+        parts.append(f"convergence over the whole run, band |e1| <= "
+                     f"{w.settling_band * 1e3:g} mm")
+    return "; ".join(parts)

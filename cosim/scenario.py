@@ -52,6 +52,7 @@ from emla_controller_fmu import format_waypoints, paper_waypoints, parse_waypoin
 from plant_model.load import LoadProfile
 
 from .errors import CosimError
+from .metrics import CRITERIA  # the metrics a criterion may bound
 from .system import (
     ALGORITHMS,
     CONTROLLER_FMUS,
@@ -62,7 +63,8 @@ from .system import (
 
 PACKAGE_SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 _TOP_KEYS = {"name", "description", "duration", "step_size", "controllers", "record_every",
-             "algorithm", "trajectory", "load", "plant", "criteria", *CONTROLLER_FMUS}
+             "algorithm", "trajectory", "load", "plant", "criteria", "metrics",
+             *CONTROLLER_FMUS}
 
 
 class ScenarioError(CosimError):
@@ -161,6 +163,7 @@ class Scenario:
     criteria: dict = field(default_factory=dict)
     description: str = ""
     algorithm: str = DEFAULT_ALGORITHM
+    windows: object = None   # cosim.metrics.Windows of the [metrics] table (None: whole run)
 
     def waypoint_text(self) -> str:
         return format_waypoints(paper_waypoints()) if self.waypoints == "paper" \
@@ -387,13 +390,28 @@ def load_scenario(path) -> Scenario:
                 _check_criterion(where, kk, vv)
         else:
             _check_criterion(where, k, v)
+    windows = _windows(where, _table(where, "metrics", raw.get("metrics")), duration)
     return Scenario(
-        name=name, path=path, duration=duration, step_size=step,
+        name=name, path=path, duration=duration, step_size=step, windows=windows,
         controllers=list(controllers), record_every=record_every,
         waypoints=waypoints, load=make_load(_table(where, "load", raw.get("load")),
                                             f"{where} [load]"),
         plant=plant, controller_parameters=cparams, criteria=criteria,
         description=description, algorithm=algorithm)
+
+
+def _windows(where: str, table: dict, duration: float):
+    """The [metrics] table: the windows of the table's rows (cosim.metrics.Windows)."""
+    from .metrics import Windows
+
+    if not table:
+        return None
+    try:
+        w = Windows.from_table(table)
+        w.check_within(duration)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{where}: [metrics] {exc}") from None
+    return w
 
 
 def _check_criterion(where: str, key: str, value) -> None:
@@ -403,14 +421,6 @@ def _check_criterion(where: str, key: str, value) -> None:
         raise ScenarioError(f"{where}: criterion {key}={value!r} must be a number")
 
 
-CRITERIA = (
-    "position_error", "velocity_error", "torque_effort", "convergence_time", "objective_eq67",
-    "max_abs_e1", "torque_effort_actual", "peak_i_q", "peak_current", "peak_voltage",
-    "saturation_time_torque", "saturation_time_u_q", "saturation_time_u_d",
-    "rms_step_change_u_q", "share_u_q_at_limit",
-    "peak_e1_over_rho1", "peak_e2_over_rho2", "peak_e3_over_rho3", "peak_e4_over_rho4",
-    "constraint_events",
-)
 
 
 def evaluate_criteria(metrics: dict, criteria: dict) -> list[str]:
