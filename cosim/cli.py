@@ -191,6 +191,31 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_study(args) -> int:
+    """The seed study (cosim/study.py, docs/tuning.md "Seeds")."""
+    import shlex
+
+    from .experiment import ensure_fmus
+    from .study import format_spread, parse_seeds, run_study
+
+    seeds = parse_seeds(args.seeds)
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    cmd = "emla-cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:]) \
+        if args.command_line is None else args.command_line
+    doc = run_study(seeds=seeds, tuning_scenario=args.tuning_scenario
+                    or _scenario_path("tuning.toml"),
+                    paper_scenario=args.scenario or _default_scenario(), fmu_dir=fmu_dir,
+                    params_dir=args.params, out_dir=args.out, population=args.population,
+                    generations=args.generations, workers=args.workers,
+                    scheduler=args.scheduler, objective=args.objective,
+                    algorithm=args.algorithm, resume=args.resume, overwrite=args.overwrite,
+                    progress=not args.quiet, command=cmd)
+    print()
+    print(format_spread(doc))
+    print(f"metrics of every seed: {doc['_path']}")
+    return 0
+
+
 def cmd_robustness(args) -> int:
     import shlex
 
@@ -289,6 +314,7 @@ def cmd_plot(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from .system import ALGORITHMS
+    from .tuning import DEFAULT_OBJECTIVE, OBJECTIVES
 
     def algorithm_arg(p):
         p.add_argument("--algorithm", choices=ALGORITHMS, default=None,
@@ -333,8 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--population", type=int, default=15)
     p.add_argument("--generations", type=int, default=30)
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--objective", choices=["eq67+bounds", "eq67"], default="eq67+bounds",
-                   help="eq 67, plus (default) a penalty for leaving the safety bounds rho_j")
+    p.add_argument("--objective", choices=OBJECTIVES, default=DEFAULT_OBJECTIVE,
+                   help="eq67n+bounds (default): eq 67 normalised by rho_1, rho_2 plus the "
+                        "constraint terms; eq67+bounds: eq 67 as written plus them; eq67: "
+                        "the paper's alone (docs/tuning.md)")
     executor_args(p)
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
@@ -353,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tuning-scenario", type=Path, default=None)
     p.add_argument("--load", type=Path, default=None,
                    help="folder with drs-blf_gains.json and pid_gains.json: skip tuning")
-    p.add_argument("--objective", choices=["eq67+bounds", "eq67"], default="eq67+bounds")
+    p.add_argument("--objective", choices=OBJECTIVES, default=DEFAULT_OBJECTIVE)
     p.add_argument("--population", type=int, default=15)
     p.add_argument("--generations", type=int, default=30)
     p.add_argument("--seed", type=int, default=1)
@@ -366,6 +394,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true")
     algorithm_arg(p)
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("study", help="tune both controllers with several seeds at the same "
+                                     "budget, run the paper scenario with each seed's gains, "
+                                     "print the median and range over the seeds")
+    p.add_argument("scenario", nargs="?", type=Path, help="scenario to run (paper.toml)")
+    p.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds (1,2,3,4,5)")
+    p.add_argument("--tuning-scenario", type=Path, default=None)
+    p.add_argument("--objective", choices=OBJECTIVES, default=DEFAULT_OBJECTIVE)
+    p.add_argument("--population", type=int, default=15)
+    p.add_argument("--generations", type=int, default=30)
+    executor_args(p)
+    p.add_argument("--params", type=Path, default=Path("cosim") / "params",
+                   help="where the committed gains and seeds/ go (cosim/params)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "study",
+                   help="metrics, recordings and plots of the chosen seeds, checkpoints")
+    p.add_argument("--resume", action="store_true",
+                   help="continue each seed's checkpoint (finished seeds are not re-run)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing checkpoints")
+    p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
+    p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
+    p.add_argument("-q", "--quiet", action="store_true")
+    algorithm_arg(p)
+    p.set_defaults(func=cmd_study)
 
     p = sub.add_parser("robustness", help="Monte-Carlo campaign over plant uncertainty")
     p.add_argument("scenario", nargs="?", type=Path)

@@ -1,8 +1,11 @@
 """Jaya tuning of controller gains over FMU parameters (paper Section VI, eq 67).
 
 Each candidate gain vector is written into the controller FMU's parameters, the tuning
-scenario runs through the FMU master, and the cost is eq 67 on the recorded errors:
-f = sqrt(||x - x_ref||^2 + ||v - v_ref||^2) (``cosim.metrics.objective_eq67``).
+scenario runs through the FMU master, and the cost is eq 67 on the recorded errors, by
+default made dimensionless (``cosim.metrics.objective_normalised``):
+f = sqrt(mean(e1^2) / rho_1^2 + mean(e2^2) / rho_2^2), e1 = x - x_ref, e2 = v - v_ref,
+plus the constraint terms (``bound_penalty``); the paper's form, sqrt(||e1||^2 + ||e2||^2)
+in mixed units, is ``--objective eq67`` (docs/tuning.md).
 
 Candidates are evaluated by an executor:
   - ``serial``: in this process;
@@ -38,7 +41,7 @@ from . import workers as worker_cache
 from .errors import CosimError, RunInterrupted, SimulationAborted
 from .fsio import atomic_write, save_figure, write_text
 from .jaya import Jaya, JayaError
-from .metrics import objective_eq67
+from .metrics import objective_eq67, objective_normalised
 
 
 class TuningError(CosimError):
@@ -76,11 +79,19 @@ class Box:
 
 #: decades below a loop gain's stability limit that its box reaches down to
 BOX_DECADES = 3
+#: PID gains whose tunings kept ending at the box's lower end (Kp_i: an integral-dominated
+#: current loop; Ki_x: little position integral): their boxes reach this many decades down
+PID_BOX_DECADES = {"Kp_i": 5, "Ki_x": 5}
 #: the barrier's initial gain zeta_j theta0_j / rho_j^2 spans this share of epsilon_j's top
-BARRIER_SHARE = (1e-4, 0.25)
-#: beta_j, kappa_j: the adaptation's leakage rate beta_j kappa_j spans 1e-4 .. 1e4 /s; the
-#: exact update of theta_j is stable for any value, so no loop limit bounds them
-ADAPTATION_BOX = (0.01, 100.0)
+#: (up to the whole of it: the gain-margin check, with the barrier at the gain its
+#: adaptation reaches, is what bounds it)
+BARRIER_SHARE = (1e-6, 1.0)
+#: beta_j (the adaptation's rate) and kappa_j (its leak: theta_j settles at
+#: zeta_j phi_j^2 / (2 kappa_j)); the exact update of theta_j is stable for any value, and a
+#: small kappa_j (a large settled barrier gain) is bounded by the gain-margin check, so the
+#: boxes are wide: tunings on (0.01, 100) ended with kappa_1, kappa_3, kappa_4 at 0.01 and
+#: beta_2, beta_4 near 100
+ADAPTATION_BOX = {"beta": (0.01, 1e4), "kappa": (1e-5, 100.0)}
 
 
 def default_bounds(controller: str, names=None, *, algorithm: str = "jacobi", plant=None,
@@ -94,7 +105,8 @@ def default_bounds(controller: str, names=None, *, algorithm: str = "jacobi", pl
     feasibility cap (``cosim.stability.barrier_caps``: an error at its bound must not
     command the next subsystem beyond its bound).  The DRS-BLF's zeta_j span the barrier's
     initial gain zeta_j theta0_j / rho_j^2 over ``BARRIER_SHARE`` of epsilon_j's top,
-    beta_j and kappa_j ``ADAPTATION_BOX``.  All log-scaled.  ``parameters``: the
+    beta_j and kappa_j ``ADAPTATION_BOX``; the PID's Kp_i and Ki_x reach
+    ``PID_BOX_DECADES`` below their top.  All log-scaled.  ``parameters``: the
     scenario's fixed controller parameters (rho_j, theta0_j).
     """
     from .stability import (
@@ -123,12 +135,13 @@ def default_bounds(controller: str, names=None, *, algorithm: str = "jacobi", pl
         kind, _, j = n.rpartition("_")
         if controller == "pid" or kind == "epsilon":
             hi = top(n)
-            box[n] = Box(hi / 10.0 ** BOX_DECADES, hi)
+            box[n] = Box(hi / 10.0 ** PID_BOX_DECADES.get(n, BOX_DECADES)
+                         if controller == "pid" else hi / 10.0 ** BOX_DECADES, hi)
         elif kind == "zeta":
             scale = top(f"epsilon_{j}") * design[f"rho_{j}"] ** 2 / design[f"theta0_{j}"]
             box[n] = Box(BARRIER_SHARE[0] * scale, BARRIER_SHARE[1] * scale)
         else:
-            box[n] = Box(*ADAPTATION_BOX)
+            box[n] = Box(*ADAPTATION_BOX[kind])
     return box
 
 
@@ -146,10 +159,14 @@ def margin_ok(controller: str, gains: dict, algorithm: str, plant=None, h: float
     return True
 
 
-OBJECTIVES = ("eq67+bounds", "eq67")
-#: weight of the safety-bound penalty: one bound exceeded by 10 % adds 0.1, about 20 times
-#: a good eq-67 value of the tuning scenario, so feasible gains always win
-BOUND_PENALTY = 1.0
+#: "eq67n+bounds" (default): eq 67 normalised by rho_1, rho_2 plus the constraint terms;
+#: "eq67+bounds": eq 67 in mixed units plus the constraint terms; "eq67": the paper's alone
+OBJECTIVES = ("eq67n+bounds", "eq67+bounds", "eq67")
+DEFAULT_OBJECTIVE = "eq67n+bounds"
+#: weight of the constraint terms: with "eq67n+bounds" one bound exceeded by 10 % adds 1.0,
+#: about ten times a good normalised value on the tuning scenario (0.05-0.15), so feasible
+#: gains win; with "eq67+bounds" it adds 0.1, about 20 times a good mixed-unit value
+BOUND_PENALTY = {"eq67n+bounds": 10.0, "eq67+bounds": 1.0}
 
 
 @dataclass(frozen=True)
@@ -161,7 +178,7 @@ class TuningSpec:
     gain_names: tuple
     fmu_dir: str
     base_parameters: tuple = ()   # fixed controller parameters ((name, value), ...)
-    objective: str = "eq67+bounds"
+    objective: str = DEFAULT_OBJECTIVE
     algorithm: str | None = None   # None: the scenario's
     boxes: tuple = ()              # ((lo, hi, log), ...) per gain: Jaya's u in [0, 1] -> gain
 
@@ -170,7 +187,7 @@ class TuningSpec:
 
 
 def bound_penalty(rec, rho, u_limits=None, i_max=None) -> float:
-    """The constraint term of the "eq67+bounds" objective.
+    """The constraint terms of the "eq67n+bounds" and "eq67+bounds" objectives.
 
     Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1), plus,
     when ``u_limits`` = ((u_q_min, u_q_max), (u_d_min, u_d_max)) is given, the fraction of
@@ -178,12 +195,19 @@ def bound_penalty(rec, rho, u_limits=None, i_max=None) -> float:
     current loop has lost authority, typically a sampled-data limit cycle), plus, when
     ``i_max`` is given, the relative excess of the peak |i_q| over it (the current of the
     torque limit: an overshoot beyond it is a current the motor is not rated for).
+
+    The errors are the same quantities for both controllers: e1 = x - x_ref (the
+    controller's ``e_1``), e2 = v - v_ref (measured; ``plant.v`` - ``trajectory.v_ref``),
+    e3 = i_q - i_q*, e4 = i_d (docs/tuning.md: why e2 is the velocity tracking error and not
+    the DRS-BLF's internal v - v_ref - u1).
     """
     total = 0.0
     if i_max is not None:
         total += max(0.0, float(np.max(np.abs(rec["plant.i_q"]))) / i_max - 1.0)
     for j in range(4):
-        peak = float(np.max(np.abs(rec[f"controller.e_{j + 1}"]))) / rho[j]
+        e = (np.asarray(rec["plant.v"]) - np.asarray(rec["trajectory.v_ref"]) if j == 1
+             else np.asarray(rec[f"controller.e_{j + 1}"]))
+        peak = float(np.max(np.abs(e))) / rho[j]
         total += max(0.0, peak - 1.0)
     if u_limits is not None:
         at = np.zeros(len(rec["controller.u_q"]), dtype=bool)
@@ -254,15 +278,18 @@ def evaluate(spec: TuningSpec, u) -> float:
     except CosimError:
         worker_cache.drop(spec.key())
         return math.inf
+    from .experiment import rho_of
+
+    rho = rho_of(scn, spec.controller)
     e1 = rec["plant.x"] - rec["trajectory.x_ref"]
     e2 = rec["plant.v"] - rec["trajectory.v_ref"]
-    f = objective_eq67(rec["time"], e1, e2)
-    if spec.objective == "eq67+bounds":
-        from .experiment import rho_of
-
-        f += BOUND_PENALTY * bound_penalty(rec, rho_of(scn, spec.controller),
-                                           voltage_limits(scn, spec.controller),
-                                           current_limit(scn, spec.controller))
+    if spec.objective == "eq67n+bounds":
+        f = objective_normalised(e1, e2, rho[0], rho[1])
+    else:
+        f = objective_eq67(rec["time"], e1, e2)
+    if spec.objective in BOUND_PENALTY:
+        f += BOUND_PENALTY[spec.objective] * bound_penalty(
+            rec, rho, voltage_limits(scn, spec.controller), current_limit(scn, spec.controller))
     return f if math.isfinite(f) else math.inf
 
 
@@ -361,12 +388,14 @@ class Executor:
 def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, population: int = 15,
          generations: int = 30, seed: int = 1, workers: int = 1, scheduler=None,
          checkpoint=None, resume: bool = False, progress=True, base_parameters=None,
-         objective: str = "eq67+bounds", algorithm: str | None = None,
+         objective: str = DEFAULT_OBJECTIVE, algorithm: str | None = None,
          overwrite: bool = False):
     """Run Jaya; returns (result, names).  See ``write_outputs`` for the files.
 
-    ``objective``: "eq67" is the paper's eq 67 alone; "eq67+bounds" (default) adds
-    ``BOUND_PENALTY * bound_penalty``: the relative excess of each subsystem error over its
+    ``objective``: "eq67" is the paper's eq 67 alone; "eq67n+bounds" (default) is eq 67
+    normalised by rho_1 and rho_2 (``objective_normalised``), "eq67+bounds" eq 67 as
+    written, each plus ``BOUND_PENALTY[objective] * bound_penalty``: the relative excess of
+    each subsystem error over its
     safety bound rho_j (the same bounds for both controllers) and the fraction of time a
     voltage command is saturated, so the tuner keeps the bounds and the command authority
     the controller is there to guarantee.
@@ -489,15 +518,24 @@ def _progress(jaya: Jaya, generations: int, wall: float) -> None:
 
 
 def write_outputs(result, names, controller: str, out_dir, *, command: str, seed: int,
-                  scenario: str, base_parameters=None, objective: str = "eq67+bounds") -> dict:
-    """Best gains (JSON + SSP .ssv), objective history (CSV + plot). Returns the paths."""
+                  scenario: str, base_parameters=None, objective: str = DEFAULT_OBJECTIVE,
+                  prefix: str | None = None, extra: dict | None = None) -> dict:
+    """Best gains (JSON + SSP .ssv), objective history (CSV + plot). Returns the paths.
+
+    Files: ``<controller>_gains.json``, ``<controller>_gains.ssv``,
+    ``<controller>_history.csv``, ``<controller>_objective.png``; with ``prefix`` (a seed's
+    outputs, ``cosim.study``) ``<prefix>.json``, ``<prefix>.ssv``, ``<prefix>_history.csv``,
+    ``<prefix>_objective.png``.  ``extra``: more keys for the gains JSON.
+    """
     from .ssp import write_parameter_set
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = dict(base_parameters or {})
     params.update({n: float(v) for n, v in zip(names, result.x, strict=True)})
-    gains_json = out / f"{controller}_gains.json"
+    stem = prefix or f"{controller}_gains"
+    hstem = prefix or controller
+    gains_json = out / f"{stem}.json"
     write_text(gains_json, json.dumps({
         "controller": controller, "parameters": params, "cost": result.cost,
         "objective": objective,
@@ -505,9 +543,10 @@ def write_outputs(result, names, controller: str, out_dir, *, command: str, seed
         "evaluations": result.n_evaluations,
         "generations": len(result.history) - 1,
         "population": int(result.population.shape[0]),
+        **(extra or {}),
     }, indent=2))
-    ssv = write_parameter_set(out / f"{controller}_gains.ssv", "controller", params)
-    hist_csv = out / f"{controller}_history.csv"
+    ssv = write_parameter_set(out / f"{stem}.ssv", "controller", params)
+    hist_csv = out / f"{hstem}_history.csv"
     with atomic_write(hist_csv, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["generation", "evaluations", "best_cost", "worst_cost", "mean_cost",
@@ -517,7 +556,7 @@ def write_outputs(result, names, controller: str, out_dir, *, command: str, seed
             w.writerow([h["generation"], pop * (h["generation"] + 1), repr(h["best_cost"]),
                         repr(h["worst_cost"]), repr(h["mean_cost"]), h["n_failed"],
                         *[repr(v) for v in h["best_x"]]])
-    png = out / f"{controller}_objective.png"
+    png = out / f"{hstem}_objective.png"
     plot_history([result], [controller], png)
     return {"gains": gains_json, "ssv": ssv, "history": hist_csv, "plot": png}
 
@@ -534,7 +573,7 @@ def plot_history(results, labels, path) -> Path:
         g = [h["generation"] for h in r.history]
         ax.semilogy(g, [h["best_cost"] for h in r.history], marker="o", ms=3, label=lab)
     ax.set_xlabel("generation")
-    ax.set_ylabel("objective eq 67 (best)")
+    ax.set_ylabel("objective (best)")
     ax.set_title("Jaya: minimizing the objective function (paper Fig. 6a)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()

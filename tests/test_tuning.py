@@ -120,7 +120,9 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
     from cosim.tuning import bound_penalty
 
     rec = {"controller.e_1": np.array([0.0, 0.011, -0.005]),   # 10 % over rho_1 = 0.01
-           "controller.e_2": np.array([0.01, -0.02]),          # inside
+           # e2 = v - v_ref for both controllers (not the DRS-BLF's internal e_2): inside
+           "plant.v": np.array([0.03, 0.01]), "trajectory.v_ref": np.array([0.02, 0.03]),
+           "controller.e_2": np.array([1.0, 1.0]),             # ignored
            "controller.e_3": np.array([-90.0]),                # 50 % over rho_3 = 60
            "controller.e_4": np.array([0.0])}
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.5)
