@@ -37,7 +37,7 @@ def cmd_build(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from .experiment import ensure_fmus, rho_of, run_scenario, table
+    from .experiment import drs_blf_parameters, ensure_fmus, rho_of, run_scenario, table
     from .plots import plot_experiment
     from .scenario import load_scenario
 
@@ -59,7 +59,8 @@ def cmd_run(args) -> int:
               + ("passed" if not failed else "FAILED: " + "; ".join(failed)))
     if not args.no_plots:
         paths = plot_experiment({LABELS[c]: rec for c, (rec, _, _) in results.items()},
-                                args.out, rho=rho_of(scn, "drs-blf"), prefix=scn.name)
+                                args.out, rho=rho_of(scn, "drs-blf"), prefix=scn.name,
+                                drs_blf=drs_blf_parameters(scn))
         print("plots: " + ", ".join(str(p) for p in paths))
     print(f"recordings and metrics in {args.out}/")
     return 0
@@ -269,6 +270,9 @@ def cmd_check(args) -> int:
                 print(f"FAIL {path} [{LABELS[c]}]: " + "; ".join(failed))
             else:
                 print(f"PASS {path} [{LABELS[c]}] ({len(scn.criteria_for(c))} criteria)")
+            print(f"  {LABELS[c]}: constraint events {_figs['constraint_events']}, peak "
+                  + ", ".join(f"|e{j}|/rho{j} {_figs[f'peak_e{j}_over_rho{j}']:.3g}"
+                              for j in (1, 2, 3, 4)))
     return 1 if n_fail else 0
 
 

@@ -21,11 +21,13 @@ def _plt():
 
 
 def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
-                    limits=None, prefix: str = "paper") -> list[Path]:
+                    limits=None, prefix: str = "paper", drs_blf=None) -> list[Path]:
     """recs: {label: Recording}.  Writes one PNG per figure group, returns the paths.
 
     Figures are made of what was recorded: the load figure only when the recordings have a
-    load channel (``F_L``).  Each PNG is written atomically (``cosim.fsio``).
+    load channel (``F_L``); the barrier figure only with the DRS-BLF's parameters
+    (``drs_blf``) and a DRS-BLF recording with theta_hat_j.  Each PNG is written atomically
+    (``cosim.fsio``).
     """
     if not recs:
         raise ValueError("plot_experiment: no recordings to plot")
@@ -107,7 +109,38 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     ax[1].legend(loc="upper left", ncol=3)
     save(fig, "electrical")
 
-    # 5. load force: only when a load was injected (a scenario without [load], or with
+    # 5. the barrier at work: the DRS-BLF's position and velocity commands split into their
+    # epsilon and barrier/adaptive parts (docs/metrics.md, "Barrier share"), and |e_j|/rho_j
+    # of every controller
+    drs = recs.get("DRS-BLF")
+    if drs_blf is not None and drs is not None and "theta_hat_1" in drs:
+        from .metrics import barrier_terms, theta_used
+
+        fig, ax = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+        for j, unit in ((1, "u1 parts [mm/s]"), (2, "u2 parts [N m]")):
+            a, b = barrier_terms(drs[f"e_{j}"], theta_used(drs, j, drs_blf[f"theta0_{j}"]),
+                                 rho=rho[j - 1], epsilon=drs_blf[f"epsilon_{j}"],
+                                 zeta=drs_blf[f"zeta_{j}"],
+                                 margin=drs_blf.get("barrier_margin", 0.01))
+            sc = 1e3 if j == 1 else 1.0
+            ax[j - 1].plot(drs["time"], -a * sc, lw=0.6, color="tab:gray",
+                           label=f"-eps_{j} e_{j} / 2")
+            ax[j - 1].plot(drs["time"], -b * sc, lw=0.8, color="tab:blue",
+                           label=f"-zeta_{j} theta_{j} phi_{j} / 2 (barrier)")
+            ax[j - 1].set_ylabel(unit)
+            ax[j - 1].legend(loc="upper right", ncol=2)
+        for lab, r in recs.items():
+            ax[2].plot(r["time"], np.abs(r["e_1"]) / rho[0], color=COLORS.get(lab), lw=0.6,
+                       label=f"{lab} |e1|/rho1")
+        ax[2].axhline(1.0, color="r", ls=":", lw=1, label="bound")
+        ax[2].set_ylabel("|x - x_ref| / rho_1")
+        ax[2].set_xlabel("time [s]")
+        ax[2].legend(loc="upper right", ncol=3)
+        ax[0].set_title(f"DRS-BLF commands: proportional and barrier parts; rho_1 = "
+                        f"{rho[0] * 1e3:g} mm")
+        save(fig, "barrier")
+
+    # 6. load force: only when a load was injected (a scenario without [load], or with
     # kind = "none", records no F_L channel and gets no load figure)
     if "F_L" not in any_rec:
         return paths
