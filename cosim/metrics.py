@@ -69,7 +69,10 @@ class Windows:
     ``convergence``: the start-off-reference segment [t0, t1) in which the settling time
     is measured, ``settling_band`` [m] its band on |e1|; ``unloaded`` and ``loaded``: the
     windows [t0, t1) of the tracking rows.  A window left out (None) gives no such rows;
-    without a convergence segment the settling time is taken over the whole run.
+    without a convergence segment the settling time is taken over the whole run.  A window
+    is not checked against the run's duration (a scenario shortened by its ``duration``
+    keeps its windows): the part outside the run has no samples, and a window wholly
+    outside gives NaN rows.
     """
 
     convergence: tuple | None = None
@@ -98,13 +101,6 @@ class Windows:
 
     def tracking(self) -> dict:
         return {n: getattr(self, n) for n in TRACKING_WINDOWS if getattr(self, n) is not None}
-
-    def check_within(self, duration: float) -> None:
-        for name in ("convergence", *TRACKING_WINDOWS):
-            w = getattr(self, name)
-            if w is not None and w[1] > duration * (1 + 1e-12):
-                raise ValueError(f"window {name} = {list(w)!r} ends after the run's "
-                                 f"duration = {duration!r} s")
 
     @classmethod
     def from_table(cls, table: dict) -> Windows:

@@ -390,7 +390,7 @@ def load_scenario(path) -> Scenario:
                 _check_criterion(where, kk, vv)
         else:
             _check_criterion(where, k, v)
-    windows = _windows(where, _table(where, "metrics", raw.get("metrics")), duration)
+    windows = _windows(where, _table(where, "metrics", raw.get("metrics")))
     return Scenario(
         name=name, path=path, duration=duration, step_size=step, windows=windows,
         controllers=list(controllers), record_every=record_every,
@@ -400,7 +400,7 @@ def load_scenario(path) -> Scenario:
         description=description, algorithm=algorithm)
 
 
-def _windows(where: str, table: dict, duration: float):
+def _windows(where: str, table: dict):
     """The [metrics] table: the windows of the table's rows (cosim.metrics.Windows)."""
     from .metrics import Windows
 
@@ -408,7 +408,6 @@ def _windows(where: str, table: dict, duration: float):
         return None
     try:
         w = Windows.from_table(table)
-        w.check_within(duration)
     except (TypeError, ValueError) as exc:
         raise ScenarioError(f"{where}: [metrics] {exc}") from None
     return w

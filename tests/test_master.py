@@ -398,7 +398,7 @@ def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_p
     assert {p.name for p in shipped} >= {"paper.toml", "short.toml", "tuning.toml"}
     r = run_cli("check", *map(str, shipped), "--fmu-dir", str(fmu_dir))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.count("PASS") == 6
+    assert r.stdout.count("PASS") == 2 * len(shipped)
     strict = tmp_path / "strict.toml"
     text = (REPO / "scenarios" / "short.toml").read_text().replace(
         '"../params/', f'"{REPO / "cosim" / "params"}/')  # the committed gains, from tmp

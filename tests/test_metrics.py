@@ -108,7 +108,6 @@ def test_compute_gives_the_windowed_rows_and_air_gap_torque_first():
 @pytest.mark.parametrize("table, message", [
     ("unloaded = [5.0, 2.0]", "unloaded = \\[5.0, 2.0\\]: expected 0 <= t0 < t1"),
     ("loaded = [1.0]", "loaded = \\[1.0\\]: expected \\[t0, t1\\]"),
-    ("loaded = [1.0, 40.0]", "ends after the run's duration"),
     ("settling_band = -0.001", "settling_band = -0.001: expected a finite number > 0"),
     ("settling_band = nan", "settling_band = nan"),
     ("unload = [1.0, 2.0]", "unknown \\[metrics\\] keys \\['unload'\\]"),
@@ -118,6 +117,14 @@ def test_bad_metric_windows_are_refused_naming_the_key(tmp_path, table, message)
     p.write_text(f'duration = 20.0\n[metrics]\n{table}\n')
     with pytest.raises(ScenarioError, match=message):
         load_scenario(p)
+
+
+def test_a_window_outside_the_run_gives_nan_rows():
+    t = _t(2.0)
+    m = M.compute(_rec(t, np.zeros_like(t), np.ones_like(t), np.ones_like(t)),
+                  windows=M.Windows(unloaded=(0.0, 1.0), loaded=(5.0, 9.0)))
+    assert m["torque_effort_unloaded"] == 1.0
+    assert math.isnan(m["position_error_loaded"]) and math.isnan(m["torque_effort_loaded"])
 
 
 def test_committed_scenarios_state_their_windows():
