@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,6 +32,21 @@ def test_check_safety_holds_the_drs_blf_to_its_bounds_with_the_barrier_active(fm
     assert all(drs[f"peak_e{j}_over_rho{j}"] < 1.0 for j in (1, 2, 3, 4))
     # the barrier is what keeps the position: most of the position command is its term
     assert drs["barrier_share_1"] > 0.5
+    # the split the share is made of is the controller's own u1: in the drive's timing the
+    # command of row k is computed from the samples of row k-1, e_2 = (v - v_ref) - u1
+    from cosim import metrics as M
+    from cosim.experiment import drs_blf_parameters
+    from cosim.recording import Recording
+    from cosim.scenario import load_scenario
+
+    rec = Recording.load(tmp_path / "safety_drs-blf.npz")
+    p = drs_blf_parameters(load_scenario(SAFETY))
+    eps, bar = M.barrier_terms(rec["e_1"], M.theta_used(rec, 1, p["theta0_1"]),
+                               rho=p["rho_1"], epsilon=p["epsilon_1"], zeta=p["zeta_1"],
+                               margin=p["barrier_margin"])
+    u1 = (rec["v"] - rec["v_ref"])[:-1] - rec["e_2"][1:]
+    # from the third row on (the first two commands come from the initialization)
+    np.testing.assert_allclose(u1[1:], -(eps + bar)[2:], rtol=0, atol=1e-12)
     pid = m["pid"]["metrics"]
     print(f"\nsafety.toml, PID (reported, not asserted): constraint events "
           f"{pid['constraint_events']}, peak |e1|/rho1 {pid['peak_e1_over_rho1']:.3g}")
