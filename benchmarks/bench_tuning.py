@@ -1,8 +1,9 @@
 """Wall time of a Jaya tuning run through the FMU master with 1 and 2 worker processes.
 
-Default: population 15 x 30 generations (465 evaluations) of the DRS-BLF gains on the 24 s
-tuning scenario, once with 1 worker and once with 2; prints both wall times and the
-speed-up, and checks that both runs found the same gains (same seed).
+Default: population 15 x 30 generations (465 evaluations) of the DRS-BLF gains on the
+tuning scenario (scenarios/tuning.toml, default objective), once with 1 worker and once
+with 2; prints both wall times and the speed-up, and checks that both runs found the same
+gains (same seed).  ``--controller pid`` times the PID's tuning.
 
     python benchmarks/bench_tuning.py [--population 15] [--generations 30] [--workers 1 2]
 """
@@ -32,8 +33,11 @@ def main() -> None:
     args = ap.parse_args()
     fmu_dir = ensure_fmus(args.fmu_dir)
     scenario = REPO / "scenarios" / "tuning.toml"
+    from cosim.scenario import load_scenario
+
+    duration = load_scenario(scenario).duration
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"{args.population} x {args.generations} Jaya on {scenario.name} (24 s), "
+    print(f"{args.population} x {args.generations} Jaya on {scenario.name} ({duration:g} s), "
           f"{args.controller}, {cores} cores")
     walls, results = {}, {}
     for w in args.workers:
@@ -44,7 +48,7 @@ def main() -> None:
         results[w] = res
         print(f"  {w} worker(s): {walls[w]:7.1f} s wall ({walls[w] / 60:.2f} min), "
               f"{res.n_evaluations} evaluations, {walls[w] / res.n_evaluations:.2f} s each, "
-              f"best cost (eq67+bounds) = {res.cost:.6g}")
+              f"best cost = {res.cost:.6g}")
     ws = sorted(walls)
     if len(ws) > 1:
         print(f"speed-up {ws[0]} -> {ws[-1]} workers: {walls[ws[0]] / walls[ws[-1]]:.2f}x "

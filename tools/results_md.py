@@ -238,6 +238,52 @@ def paper_section(m: dict) -> list:
     return out
 
 
+SAFETY_ROWS = [
+    ("constraint events", "constraint_events"),
+    *[(f"peak \\|{'v - v_ref' if j == 2 else f'e{j}'}\\|/rho_{j}", f"peak_e{j}_over_rho{j}")
+      for j in (1, 2, 3, 4)],
+    ("barrier share of u1 (after the convergence segment)", "barrier_share_1"),
+    ("barrier share of u2", "barrier_share_2"),
+    ("position error, loaded (m)", "position_error_loaded"),
+    ("peak current (A)", "peak_current"),
+]
+
+
+def safety_section() -> list:
+    """The barrier at work: scenarios/safety.toml and safety_tuned.toml."""
+    files = {n: RES / f"{n}_metrics.json" for n in ("safety", "safety_tuned")}
+    if not files["safety"].exists():
+        return []
+    docs = {n: json.loads(p.read_text()) for n, p in files.items() if p.exists()}
+    cols = [(n, c) for n in docs for c in ("drs-blf", "pid") if c in docs[n]]
+    head = {"safety": "designed gains", "safety_tuned": "committed tuning"}
+    out = ["## The barrier at work (scenarios/safety.toml)", "",
+           "rho_1 = 0.4 mm, 25 kN stepping on (5 ms) mid-stroke out and off mid-stroke back "
+           "(docs/scenarios.md, \"The barrier at work\"): `emla-cosim run "
+           "scenarios/safety.toml --out results/safety` and `emla-cosim run "
+           "scenarios/safety_tuned.toml --no-plots --out results/safety_tuned`, then `cp "
+           "results/safety/safety_metrics.json results/safety/safety_barrier.png "
+           "results/safety/safety_errors.png results/safety/safety_tracking.png "
+           "results/safety_tuned/safety_tuned_metrics.json docs/results/`. safety.toml: "
+           "the DRS-BLF with the gains the law needs under the tight bound, the PID at its "
+           "commissioning design; safety_tuned.toml: both committed tunings.", "",
+           "| figure | " + " | ".join(f"{LABEL[c]}, {head[n]}" for n, c in cols) + " |",
+           "|---|" + "---|" * len(cols)]
+    for label, key in SAFETY_ROWS:
+        out.append(f"| {label} | " + " | ".join(
+            fmt(docs[n][c]["metrics"].get(key, "-")) for n, c in cols) + " |")
+    fails = [f"{LABEL[c]} ({n}): " + ("passed" if not docs[n][c]["failed_criteria"] else
+                                      "FAILED " + "; ".join(docs[n][c]["failed_criteria"]))
+             for n, c in cols]
+    out += ["", "Criteria (the DRS-BLF's in safety.toml; none for the PID, none in "
+            "safety_tuned.toml): " + "; ".join(fails) + ".", "",
+            "Plots: [safety_barrier](results/safety_barrier.png) (the DRS-BLF's commands "
+            "split into their proportional and barrier parts, \\|e1\\|/rho_1 of both), "
+            "[safety_errors](results/safety_errors.png), "
+            "[safety_tracking](results/safety_tracking.png).", ""]
+    return out
+
+
 def main() -> None:
     out = ["# Results", "",
            "Numbers from the committed result files in `docs/results/` and `cosim/params/`; "
@@ -277,6 +323,7 @@ def main() -> None:
     gs = RES / "paper_gauss-seidel_metrics.json"
     if pm.exists() and gs.exists():
         out += timing_section(json.loads(pm.read_text()), json.loads(gs.read_text()))
+    out += safety_section()
     rs = RES / "robustness_summary.json"
     if rs.exists():
         d = json.loads(rs.read_text())
@@ -299,6 +346,12 @@ def main() -> None:
                    + " |")
         out += ["", "Per sample: `docs/results/robustness_samples.csv`; plot: "
                 "[robustness.png](results/robustness.png).", ""]
+        if "torque_command" not in next(iter(summ.values())):
+            out += ["This summary predates the windowed metrics and the current tuning "
+                    "scenario (its `torque_effort` is the RMS torque command, its "
+                    "`convergence_time` the earlier first-entry criterion, its scenario the "
+                    "earlier 30 s tuning scenario); regenerate it with the command above.",
+                    ""]
     (REPO / "docs" / "results.md").write_text("\n".join(out) + "\n")
     print(f"wrote {REPO / 'docs' / 'results.md'}")
 
