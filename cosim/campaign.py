@@ -117,7 +117,7 @@ def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
         return {"failed": str(exc)[:500]}
     rho = tuple(float(cp.get(f"rho_{j}", d)) for j, d in
                 zip((1, 2, 3, 4), rho_of(scn, "drs-blf"), strict=True))
-    figs = M.compute(rec, rho=rho)
+    figs = M.compute(rec, rho=rho, windows=scn.windows)
     return {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in figs.items()}
 
 

@@ -210,7 +210,7 @@ def cmd_study(args) -> int:
                     generations=args.generations, workers=args.workers,
                     scheduler=args.scheduler, objective=args.objective,
                     algorithm=args.algorithm, resume=args.resume, overwrite=args.overwrite,
-                    progress=not args.quiet, command=cmd)
+                    progress=not args.quiet, command=cmd, plots=not args.no_plots)
     print()
     print(format_spread(doc))
     print(f"metrics of every seed: {doc['_path']}")
@@ -416,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue each seed's checkpoint (finished seeds are not re-run)")
     p.add_argument("--overwrite", action="store_true", help="replace existing checkpoints")
+    p.add_argument("--no-plots", action="store_true")
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
     p.add_argument("-q", "--quiet", action="store_true")

@@ -8,11 +8,11 @@ budget for both controllers) writes ``<params>/seeds/<controller>_seed<k>.json``
 ``.ssv``, history and plot).  The committed gains ``<params>/<controller>_gains.json`` are
 those of the seed with the median tuning cost (for an even number of seeds, the lower of
 the two middle ones).  The paper scenario then runs with every seed's gains; the chosen
-seed's runs are saved in ``--out`` (recordings, plots), and ``<out>/<scenario>_metrics.json``
-holds, beside each controller's chosen-seed metrics (the layout of ``emla-cosim run``):
-the top-level ``"seeds"`` list, every seed's metrics, and per table row the median, the
-range over the seeds and whether the same controller wins on every seed (seed k of one
-controller against seed k of the other).  docs/tuning.md, "Seeds".
+seed's runs are saved in ``--out`` (recordings, the plots of ``emla-cosim run``), and
+``<out>/<scenario>_metrics.json`` holds, beside each controller's chosen-seed metrics
+(the layout of ``emla-cosim run``): the top-level ``"seeds"`` list, every seed's metrics,
+and per table row the median, the range over the seeds and whether the same controller
+wins on every seed (seed k of one controller against seed k of the other).  docs/tuning.md, "Seeds".
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def run_study(*, seeds, tuning_scenario, paper_scenario, fmu_dir, params_dir, ou
               population: int = 15, generations: int = 30, workers: int = 1, scheduler=None,
               objective=None, algorithm=None, resume: bool = False, overwrite: bool = False,
               progress: bool = True, command: str = "emla-cosim study",
-              controllers=CONTROLLER_KEYS, log=print) -> dict:
+              controllers=CONTROLLER_KEYS, log=print, plots: bool = True) -> dict:
     """Tune every controller with every seed, run the paper scenario with each seed's gains,
     write the files of the module docstring; returns the study's metrics document."""
     from .experiment import run_scenario
@@ -170,6 +170,20 @@ def run_study(*, seeds, tuning_scenario, paper_scenario, fmu_dir, params_dir, ou
         log(f"{scn.name} with seed {k}: " + "; ".join(
             f"{c} " + ("passed" if not res[c][2] else "FAILED " + "; ".join(res[c][2]))
             for c in controllers))
+    if plots:  # the chosen seeds' runs, as `emla-cosim run` plots them
+        from fmu_build.registry import LABELS
+
+        from .experiment import drs_blf_parameters, rho_of
+        from .plots import plot_experiment
+
+        for c in controllers:
+            result, names = tuned[c][chosen[c]]
+            scn.controller_parameters[c] = {**base[c], **{n: float(v) for n, v in zip(
+                names, result.x, strict=True)}}
+        doc_plots = plot_experiment({LABELS[c]: chosen_runs[c][0] for c in controllers},
+                                    out_dir, rho=rho_of(scn, "drs-blf"), prefix=scn.name,
+                                    drs_blf=drs_blf_parameters(scn))
+        log("plots: " + ", ".join(str(p) for p in doc_plots))
     doc = {"seeds": list(seeds), "command": command, "tuning_scenario": str(tuning_scenario),
            "objective": objective, "population": population, "generations": generations}
     for c in controllers:

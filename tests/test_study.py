@@ -92,3 +92,4 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, 
         assert w == ("drs-blf" if a < b else "pid")
     assert row["same_winner"] == (len(set(row["winner_per_seed"])) == 1)
     assert (out / "tiny_drs-blf.npz").exists() and (out / "tiny_pid.npz").exists()
+    assert (out / "tiny_tracking.png").exists() and (out / "tiny_barrier.png").exists()

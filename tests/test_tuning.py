@@ -158,6 +158,30 @@ def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny
     assert g_pen == g_eq
 
 
+def test_default_objective_is_eq67_normalised_by_rho_plus_the_constraint_terms(
+        fmu_dir, tiny_scenario):
+    """eq67n+bounds of a candidate equals the normalised eq 67 of the same run through
+    `run_one` (its metrics), plus 10 times the constraint terms (none left here)."""
+    from cosim.experiment import run_one
+    from cosim.scenario import load_scenario
+    from cosim.tuning import DEFAULT_OBJECTIVE, Box, TuningSpec, evaluate
+
+    assert DEFAULT_OBJECTIVE == "eq67n+bounds"
+    box = Box(10.0, 1e5)
+    spec = TuningSpec(scenario=str(tiny_scenario), controller="drs-blf",
+                      gain_names=("epsilon_2",), fmu_dir=str(fmu_dir),
+                      boxes=((box.lo, box.hi, box.log),))
+    f = evaluate(spec, [box.unit(2000.0)])
+    scn = load_scenario(tiny_scenario)
+    scn.controller_parameters["drs-blf"]["epsilon_2"] = 2000.0
+    rec, figs = run_one(scn, "drs-blf", fmu_dir, progress=False)
+    assert figs["constraint_events"] == 0 and figs["peak_e2_over_rho2"] < 1
+    assert f == pytest.approx(figs["objective_normalised"], rel=1e-12)
+    e1, e2 = rec["x"] - rec["x_ref"], rec["v"] - rec["v_ref"]
+    assert f == pytest.approx(np.sqrt(np.mean(e1 ** 2) / 0.010 ** 2
+                                      + np.mean(e2 ** 2) / 0.05 ** 2), rel=1e-9)
+
+
 def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
     """Gains so high that the plant FMU errors out (non-finite) or diverges."""
     res, names = tune(tiny_scenario, "pid", fmu_dir, gains=["Kp_x"], bounds={"Kp_x": (1e9, 1e12)},
