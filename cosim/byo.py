@@ -192,15 +192,29 @@ NEEDS = {
     "position_error": ("x", "x_ref"), "max_abs_e1": ("x", "x_ref"),
     "convergence_time": ("x", "x_ref"), "velocity_error": ("v", "v_ref"),
     "objective_eq67": ("x", "x_ref", "v", "v_ref"),
-    "torque_effort": ("tau_ref",), "saturation_time_torque": ("tau_ref",),
-    "torque_effort_actual": ("tau_m",), "peak_i_q": ("i_q",),
+    "objective_normalised": ("x", "x_ref", "v", "v_ref"),
+    "torque_effort": ("tau_m",), "torque_command": ("tau_ref",),
+    "saturation_time_torque": ("tau_ref",), "peak_i_q": ("i_q",),
     "peak_current": ("i_q", "i_d"), "peak_voltage": ("u_q", "u_d"),
     "saturation_time_u_q": ("u_q",), "saturation_time_u_d": ("u_d",),
     "rms_step_change_u_q": ("u_q",), "share_u_q_at_limit": ("u_q",),
-    **{f"peak_e{j}_over_rho{j}": (f"e_{j}",) for j in (1, 2, 3, 4)},
-    **{f"excursions_{j}": (f"e_{j}",) for j in (1, 2, 3, 4)},
-    "constraint_events": ("e_1", "e_2", "e_3", "e_4"),
+    # e2 of the safety figures is the measured v - v_ref (cosim.metrics.compute)
+    **{f"peak_e{j}_over_rho{j}": (f"e_{j}",) for j in (1, 3, 4)},
+    **{f"excursions_{j}": (f"e_{j}",) for j in (1, 3, 4)},
+    "peak_e2_over_rho2": ("v", "v_ref"), "excursions_2": ("v", "v_ref"),
+    "constraint_events": ("e_1", "v", "v_ref", "e_3", "e_4"),
 }
+# the windowed rows (cosim.metrics.Windows) need what their whole-run row needs
+_WINDOWED = ("position_error", "velocity_error", "torque_effort", "torque_command")
+
+
+def _needs(key: str) -> tuple:
+    for base in _WINDOWED:
+        if key.startswith(base + "_"):
+            return NEEDS[base]
+    return NEEDS.get(key, ())
+
+
 _SIGNALS = ("x", "x_ref", "v", "v_ref", "i_q", "i_d", "u_q", "u_d", "tau_ref", "tau_m",
             "e_1", "e_2", "e_3", "e_4")
 
@@ -232,7 +246,7 @@ def _channel(name: str) -> str:
     return ALIASES.get(name, name)
 
 
-def paper_metrics(rec, *, rho) -> dict:
+def paper_metrics(rec, *, rho, windows=None) -> dict:
     """``cosim.metrics.compute`` of ``rec``; figures that need signals ``rec`` lacks are
     NaN and listed in ``["unavailable"]`` ({figure: "channels it needs"})."""
     from . import metrics as M
@@ -241,12 +255,12 @@ def paper_metrics(rec, *, rho) -> dict:
     if "time" not in rec.names:
         raise CosimError("recording has no time column")
     if not missing:
-        return M.compute(rec, rho=rho)
-    figs = M.compute(_Filled(rec, missing), rho=rho)
+        return M.compute(rec, rho=rho, windows=windows)
+    figs = M.compute(_Filled(rec, missing), rho=rho, windows=windows)
     unavailable = {}
     for key, val in figs.items():
-        needs = [s for s in NEEDS.get(key, ()) if s in missing]
-        if needs or (key not in NEEDS and isinstance(val, float) and math.isnan(val)):
+        needs = [s for s in _needs(key) if s in missing]
+        if needs or (not _needs(key) and isinstance(val, float) and math.isnan(val)):
             unavailable[key] = ", ".join(_channel(s) for s in (needs or missing))
             figs[key] = math.nan
     figs["unavailable"] = unavailable
