@@ -134,6 +134,18 @@ def in_window(t, window) -> np.ndarray:
     return (t >= window[0]) & (t < window[1])
 
 
+def tracking_mask(t, windows) -> np.ndarray:
+    """Samples of the tracking windows (``Windows.tracking()``, their union), or all
+    samples when ``windows`` is None or has none: where the tracking terms of the tuning
+    objective and ``objective_normalised`` are taken (the start transient out)."""
+    t = np.asarray(t, dtype=float)
+    spans = windows.tracking().values() if windows is not None else ()
+    mask = np.zeros(t.shape, dtype=bool)
+    for w in spans:
+        mask |= in_window(t, w)
+    return mask if spans else np.ones(t.shape, dtype=bool)
+
+
 def windowed_rms(t, x, window) -> float:
     """RMS of ``x`` over the samples in ``window`` = [t0, t1) (NaN if none)."""
     return rms(np.asarray(x, dtype=float)[in_window(t, window)])
@@ -297,6 +309,7 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
     uq, ud = np.asarray(rec["u_q"]), np.asarray(rec["u_d"])
     tau = np.asarray(rec["tau_ref"])
     tau_m = np.asarray(rec["tau_m"]) if "tau_m" in _names(rec) else np.full(t.shape, math.nan)
+    track = tracking_mask(t, windows)
     out = {
         "position_error": rms(e1),
         "velocity_error": rms(e2),
@@ -312,7 +325,7 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
         out[f"torque_command_{name}"] = windowed_rms(t, tau, win)
     out.update({
         "objective_eq67": objective_eq67(t, e1, e2),
-        "objective_normalised": objective_normalised(e1, e2, rho[0], rho[1]),
+        "objective_normalised": objective_normalised(e1[track], e2[track], rho[0], rho[1]),
         "max_abs_e1": float(np.max(np.abs(e1))) if e1.size else math.nan,
         "peak_i_q": float(np.max(np.abs(iq))),
         "peak_current": float(np.max(np.hypot(iq, id_))),

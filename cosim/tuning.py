@@ -41,7 +41,7 @@ from . import workers as worker_cache
 from .errors import CosimError, RunInterrupted, SimulationAborted
 from .fsio import atomic_write, save_figure, write_text
 from .jaya import Jaya, JayaError
-from .metrics import objective_eq67, objective_normalised
+from .metrics import objective_eq67, objective_normalised, tracking_mask
 
 
 class TuningError(CosimError):
@@ -281,12 +281,15 @@ def evaluate(spec: TuningSpec, u) -> float:
     from .experiment import rho_of
 
     rho = rho_of(scn, spec.controller)
-    e1 = rec["plant.x"] - rec["trajectory.x_ref"]
-    e2 = rec["plant.v"] - rec["trajectory.v_ref"]
+    # the tracking term over the scenario's tracking windows (the start transient out),
+    # the constraint terms over the whole run (docs/tuning.md)
+    track = tracking_mask(rec["time"], scn.windows)
+    e1 = (rec["plant.x"] - rec["trajectory.x_ref"])[track]
+    e2 = (rec["plant.v"] - rec["trajectory.v_ref"])[track]
     if spec.objective == "eq67n+bounds":
         f = objective_normalised(e1, e2, rho[0], rho[1])
     else:
-        f = objective_eq67(rec["time"], e1, e2)
+        f = objective_eq67(rec["time"][track], e1, e2)
     if spec.objective in BOUND_PENALTY:
         f += BOUND_PENALTY[spec.objective] * bound_penalty(
             rec, rho, voltage_limits(scn, spec.controller), current_limit(scn, spec.controller))
