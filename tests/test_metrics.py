@@ -51,6 +51,24 @@ def test_a_window_excludes_the_start_transient():
     assert math.isnan(M.windowed_rms(t, e, (30.0, 40.0)))
 
 
+def test_the_tracking_term_leaves_the_start_segment_out():
+    """The tuning objective's tracking term (and ``objective_normalised`` of ``compute``)
+    is taken over the union of the tracking windows: a 5 mm start transient in [0, 2) s
+    does not count, a tracking error after it does; without tracking windows, all of it."""
+    t = _t(10.0)
+    e1 = np.full(t.shape, 1e-3)                  # 10 % of rho_1 while tracking
+    e1[t < 2.0] = 5e-3                           # the start offset
+    e2 = np.zeros(t.shape)
+    w = M.Windows(convergence=(0.0, 2.0), unloaded=(2.0, 6.0), loaded=(6.0, 10.0))
+    mask = M.tracking_mask(t, w)
+    assert mask.sum() == 8000 and not mask[t < 2.0].any()
+    assert M.objective_normalised(e1[mask], e2[mask], 0.010, 0.05) == pytest.approx(0.1)
+    assert M.tracking_mask(t, None).all() and M.tracking_mask(t, M.Windows()).all()
+    # the windows may leave gaps: only samples inside one of them count
+    gap = M.tracking_mask(t, M.Windows(unloaded=(2.0, 4.0), loaded=(6.0, 8.0)))
+    assert gap.sum() == 4000 and not gap[(t >= 4.0) & (t < 6.0)].any()
+
+
 def test_normalised_objective_weighs_each_error_by_its_bound():
     e1 = np.full(100, 1e-3)       # 10 % of rho_1 = 10 mm
     e2 = np.full(100, 5e-3)       # 10 % of rho_2 = 50 mm/s

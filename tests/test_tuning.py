@@ -182,6 +182,38 @@ def test_default_objective_is_eq67_normalised_by_rho_plus_the_constraint_terms(
                                       + np.mean(e2 ** 2) / 0.05 ** 2), rel=1e-9)
 
 
+def test_the_tracking_term_is_taken_over_the_tracking_windows(fmu_dir, tmp_path):
+    """With tracking windows ([metrics]), the tuning's tracking term leaves the start
+    segment out: the 5 mm offset in [0, 0.8) s does not count, the constraint terms (none
+    left here) still would; the cost is the run's windowed normalised eq 67."""
+    from cosim.experiment import run_one
+    from cosim.metrics import objective_normalised
+    from cosim.scenario import load_scenario
+    from cosim.tuning import Box, TuningSpec, evaluate
+
+    p = tmp_path / "win.toml"
+    p.write_text(
+        'name = "win"\nduration = 1.5\ncontrollers = ["drs-blf"]\n'
+        '[trajectory]\nwaypoints = "0:0.05; 0.8:0.05; 1.5:0.06"\n'
+        '[plant]\nx0 = 0.045\nseed = 3\n'
+        '[metrics]\nconvergence = [0.0, 0.8]\nunloaded = [0.8, 1.5]\n')
+    box = Box(10.0, 1e5)
+    spec = TuningSpec(scenario=str(p), controller="drs-blf", gain_names=("epsilon_2",),
+                      fmu_dir=str(fmu_dir), boxes=((box.lo, box.hi, box.log),))
+    f = evaluate(spec, [box.unit(2000.0)])
+    scn = load_scenario(p)
+    scn.controller_parameters["drs-blf"]["epsilon_2"] = 2000.0
+    rec, figs = run_one(scn, "drs-blf", fmu_dir, progress=False)
+    assert figs["constraint_events"] == 0
+    assert f == pytest.approx(figs["objective_normalised"], rel=1e-12)
+    t = rec["time"]
+    on = t >= 0.8
+    e1, e2 = rec["x"] - rec["x_ref"], rec["v"] - rec["v_ref"]
+    assert f == pytest.approx(objective_normalised(e1[on], e2[on], 0.010, 0.05), rel=1e-12)
+    # and it is not the whole-run term
+    assert abs(objective_normalised(e1, e2, 0.010, 0.05) - f) > 0.01
+
+
 def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
     """Gains so high that the plant FMU errors out (non-finite) or diverges."""
     res, names = tune(tiny_scenario, "pid", fmu_dir, gains=["Kp_x"], bounds={"Kp_x": (1e9, 1e12)},
