@@ -15,6 +15,7 @@ from pathlib import Path
 
 from fmu_src.vartable import Var, check_table
 
+from .bridge import PLATFORM, bridge_binary
 from .documentation import render_index
 from .model_description import postprocess_model_description, rewrite_model_description
 from .specs import ALWAYS_BUNDLED, DEFAULT_CAPABILITIES, REPO, FmuBuildError, FmuSpec
@@ -45,13 +46,17 @@ def build_fmu(
     table: Sequence[Var] | str | None = None,
     capabilities: Mapping[str, bool] | None = None,
     default_experiment: Mapping[str, float] | None = None,
+    bridge: str | None = None,
 ) -> Path:
     """Build *script* into ``dest_dir/<ClassName>.fmu`` and return its path.
 
     project_files: extra files/package dirs for resources/ (``fmu_src`` is always
     bundled).  table: the Var table, or the name of the table in the script module
-    (``None`` -> ``"TABLE"`` if the script defines it).  Raises FmuBuildError, also when
-    ``dest_dir`` holds an FMU of that name this build did not write (``check_replaceable``).
+    (``None`` -> ``"TABLE"`` if the script defines it).  bridge: the FMU binary,
+    "patched" (pythonfmu's export library built from source with the project's patches)
+    or "stock" (pythonfmu's prebuilt one); None: ``fmu_build.bridge.default_bridge()``.
+    Raises FmuBuildError, also when ``dest_dir`` holds an FMU of that name this build did
+    not write (``check_replaceable``).
     """
     script = Path(script).resolve()
     final_dir = Path(dest_dir)
@@ -61,13 +66,13 @@ def build_fmu(
     work = Path(tempfile.mkdtemp(prefix=".build_", dir=final_dir))
     try:
         return _build_into(script, work, final_dir, project_files, table, capabilities,
-                           default_experiment)
+                           default_experiment, bridge)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
 def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
-                default_experiment) -> Path:
+                default_experiment, bridge) -> Path:
     from pythonfmu.builder import FmuBuilder
 
     if table is None or isinstance(table, str):
@@ -95,9 +100,11 @@ def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
     except Exception as exc:
         raise FmuBuildError(f"pythonfmu failed to build {script}: {exc!r}") from exc
 
+    binary = bridge_binary(bridge)
     rewrite_model_description(
         fmu, lambda xml: postprocess_model_description(xml, table, caps, default_experiment),
         extra=lambda md: {"documentation/index.html": render_index(md, table)},
+        replace={f"binaries/{PLATFORM}/{fmu.stem}.so": binary.path.read_bytes()},
     )
     problems = validate(fmu) + missing_binary(fmu)
     if problems:
@@ -179,7 +186,8 @@ def _record_built(fmu: Path) -> None:
     os.replace(tmp, fmu.parent / MANIFEST)
 
 
-def build_spec(spec: FmuSpec, dest_dir) -> Path:
+def build_spec(spec: FmuSpec, dest_dir, bridge: str | None = None) -> Path:
     """Build one :class:`FmuSpec` (script and packages relative to the repository)."""
     script = REPO / spec.script
-    return build_fmu(script, dest_dir, spec.packages, spec.table, spec.capabilities)
+    return build_fmu(script, dest_dir, spec.packages, spec.table, spec.capabilities,
+                     bridge=bridge)

@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Sequence
 
+from .bridge import BRIDGE_ENV, BRIDGES, bridge_binary
 from .builder import build_spec
 from .cross_check import CROSS_CHECK_DIR, write_cross_check
 from .specs import FMUS, REPO, FmuBuildError, all_specs
@@ -32,6 +33,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="root of the cross-check tree (default: cross-check/ in the repository)",
     )
     parser.add_argument(
+        "--bridge", choices=BRIDGES, default=None,
+        help="the FMU binary: 'patched' (pythonfmu's export library built from source with "
+        f"this project's patches; the default, or ${BRIDGE_ENV}) or 'stock' (pythonfmu's "
+        "prebuilt one); without a C++ compiler or CMake the build falls back to 'stock'",
+    )
+    parser.add_argument(
         "names", nargs="*", help="FMU script stems to build (default: all product FMUs)"
     )
     args = parser.parse_args(argv)
@@ -46,10 +53,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--cross-check builds every product FMU; do not name FMUs")
     selected = [s for s in specs if s.name in args.names] if args.names else list(FMUS)
     t_all = time.perf_counter()
+    try:
+        bridge = bridge_binary(args.bridge)
+    except FmuBuildError as exc:
+        print(f"build_fmu: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"FMU binary: {bridge.kind} ({bridge.path})")
     for spec in selected:
         t0 = time.perf_counter()
         try:
-            fmu = build_spec(spec, args.dest)
+            fmu = build_spec(spec, args.dest, bridge.kind)
         except FmuBuildError as exc:
             print(f"build_fmu: error: {exc}", file=sys.stderr)
             return 2

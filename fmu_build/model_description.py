@@ -217,16 +217,22 @@ def _member(name: str) -> zipfile.ZipInfo:
     return info
 
 
-def rewrite_model_description(fmu: Path, transform, extra=None) -> None:
+def rewrite_model_description(fmu: Path, transform, extra=None, replace=None) -> None:
     """Rewrite the *fmu* zip reproducibly: modelDescription.xml = ``transform(old)`` with
     the generation date removed and a GUID from the content (:func:`content_guid`), plus
     ``extra(new_md) -> {name: bytes}`` members (e.g. documentation/index.html); every
     member with the fixed date :data:`ZIP_DATE`, mode 0644, deflated, modelDescription.xml
-    first and the others sorted by name."""
+    first and the others sorted by name.  ``replace`` ({name: bytes}) replaces existing
+    members before the GUID is computed (the FMU binary, fmu_build.bridge)."""
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
         members = {info.filename: zin.read(info) for info in zin.infolist()
                    if info.filename != "modelDescription.xml" and not info.is_dir()}
+    for name, data in (replace or {}).items():
+        if name not in members:
+            raise FmuBuildError(f"{fmu} has no member {name} to replace")
+        members[name] = data
+    with zipfile.ZipFile(fmu) as zin:
         new_md = _DATE_RE.sub(b"", transform(zin.read("modelDescription.xml")))
     new_md = _GUID_RE.sub(b'guid=""', new_md, count=1)
     guid = content_guid(new_md, members)

@@ -62,7 +62,8 @@ from fmu_src.vartable import (
     register_table,
 )
 
-__all__ = ["CoreSlave", "FeedthroughSlave", "from_json", "shown", "to_json"]
+__all__ = ["CoreSlave", "FeedthroughSlave", "Fmi2StatusError", "from_json", "shown",
+           "to_json"]
 
 _PHASE_INSTANTIATED = "instantiated"
 _PHASE_INITIALIZATION = "initialization"
@@ -119,6 +120,19 @@ def shown(value) -> str:
     return text
 
 
+class Fmi2StatusError(Exception):
+    """A refused call, raised after its reason was logged: the patched bridge
+    (fmu_build/pythonfmu_export, patch 0005) returns ``fmi2_status`` (fmi2Error, or
+    fmi2Discard / fmi2Warning) for it and the instance stays usable.  Raised only when the
+    bridge said it maps such exceptions (``fmi2_status_exceptions``); under pythonfmu's
+    stock bridge every exception is fmi2Fatal, so the refusal is a logged message and
+    fmi2OK there."""
+
+    def __init__(self, status=Fmi2Status.error, message: str = ""):
+        super().__init__(message)
+        self.fmi2_status = int(status)
+
+
 class StepError(ValueError):
     """A step the core cannot take (e.g. its state diverged), with a message for the user:
     ``doStep`` logs it as it is (status Error) instead of as an internal error."""
@@ -143,6 +157,13 @@ class CoreSlave(Fmi2Slave):
     SUBSTEPS = True
     author = "emla-cosim"
     version = "0.1.0"
+    #: to the patched bridge (fmu_build/pythonfmu_export): this slave neither keeps nor
+    #: changes the lists of value references it is given, so a repeated call with the
+    #: same references may get the same list object (no Python object per element)
+    reuse_value_reference_lists = True
+    #: set to True on each instance by the patched bridge: a refused call may raise
+    #: Fmi2StatusError (the host gets fmi2Error); False under pythonfmu's stock bridge
+    fmi2_status_exceptions = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -261,18 +282,26 @@ class CoreSlave(Fmi2Slave):
         try:
             for setter, value in zip(setters, values, strict=False):  # as pythonfmu does
                 setter(value)
+        except Fmi2StatusError:
+            raise
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             self._refused_write("fmi2SetReal", "Real", vrs, values, exc)
         return None
 
     # --- typed access of the other types, and refused calls ---------------------
-    # pythonfmu 0.7.0 turns every exception of a callback into fmi2Fatal and then drops
-    # its references to the instance (a later call is a use-after-free), and it has no
-    # way for a getter or setter to return fmi2Error (docs/fmi-build.md, "pythonfmu 0.7.0
-    # status semantics").  A misuse (unknown value reference, wrong type, an output or a
-    # constant written) is therefore logged with status fmi2Error naming the call, the
-    # value reference and the value, and the call returns fmi2OK: reads give NaN / 0 /
-    # false / "" for the whole list, writes change nothing.
+    # A misuse (unknown value reference, wrong type, an output or a constant written) is
+    # logged with status fmi2Error naming the call, the value reference and the value, and
+    # changes nothing.  With the patched bridge the call then returns fmi2Error
+    # (Fmi2StatusError, docs/fmi-build.md, "Misuse: what a host gets back").  pythonfmu's
+    # stock 0.7.0 bridge turns every exception into fmi2Fatal and has no way to return
+    # fmi2Error, so there the call returns fmi2OK: reads give NaN / 0 / false / "" for the
+    # whole list, writes change nothing.
+    def _refuse(self, status=Fmi2Status.error) -> None:
+        """After a refusal was logged: the host gets ``status`` where the bridge can say
+        so (raises Fmi2StatusError), else nothing happens here (the call returns OK)."""
+        if self.fmi2_status_exceptions:
+            raise Fmi2StatusError(status)
+
     def _misuse(self, call: str, vrs, type_name: str, writing: bool) -> str | None:
         """What is wrong with ``call`` on ``vrs`` (None: nothing)."""
         cls = _TYPE_CLASS[type_name]
@@ -296,6 +325,7 @@ class CoreSlave(Fmi2Slave):
         fmi_log(self, f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}): "
                 f"{why}; nothing read (the values returned are "
                 f"{_REFUSED_VALUE[type_name]!r})", Fmi2Status.error)
+        self._refuse()
         return [_REFUSED_VALUE[type_name]] * len(vrs)
 
     def _refused_write(self, call, type_name, vrs, values, exc=None):
@@ -303,12 +333,15 @@ class CoreSlave(Fmi2Slave):
             f"internal error {exc!r}" if exc is not None else "refused")
         fmi_log(self, f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}, "
                 f"values={shown(list(values))}): {why}; nothing set", Fmi2Status.error)
+        self._refuse()
 
     def _typed_get(self, call, type_name, vrs, base):
         if self._misuse(call, vrs, type_name, False):
             return self._refused_read(call, type_name, vrs)
         try:
             return base(vrs)
+        except Fmi2StatusError:
+            raise
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             return self._refused_read(call, type_name, vrs, exc)
 
@@ -317,6 +350,8 @@ class CoreSlave(Fmi2Slave):
             return self._refused_write(call, type_name, vrs, values)
         try:
             base(vrs, values)
+        except Fmi2StatusError:
+            raise
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             self._refused_write(call, type_name, vrs, values, exc)
         return None
@@ -388,6 +423,7 @@ class CoreSlave(Fmi2Slave):
                     f"(it stays {shown(getattr(self, name))})",
                     Fmi2Status.error,
                 )
+                self._refuse()
                 return
             setattr(self, name, value)
 
@@ -421,7 +457,11 @@ class CoreSlave(Fmi2Slave):
             self._core_changed()
 
     def _fail(self, msg: str, status=Fmi2Status.discard) -> bool:
+        """Log *msg*; a doStep refused with it returns fmi2Discard (False), or with an
+        Error status fmi2Error where the bridge can say so (``_refuse``)."""
         fmi_log(self, f"{self.instance_name}: {msg}", status)
+        if status >= Fmi2Status.error:
+            self._refuse(status)
         return False
 
     # --- FMI callbacks --------------------------------------------------------
@@ -429,6 +469,7 @@ class CoreSlave(Fmi2Slave):
         """Log a call the FMI state machine does not allow in the current phase."""
         fmi_log(self, f"{self.instance_name}: {call}{detail} is not allowed after "
                 f"{_PHASE_CALL[self._phase]}; ignored", Fmi2Status.error)
+        self._refuse()
         return False
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -540,6 +581,8 @@ class CoreSlave(Fmi2Slave):
             if self._publishes:
                 self._publish()
             return True
+        except Fmi2StatusError:
+            raise
         except StepError as exc:
             return self._fail(f"{exc} (doStep at t={current_time!r})", Fmi2Status.error)
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
@@ -605,8 +648,10 @@ class CoreSlave(Fmi2Slave):
     # A state is checked before anything is changed (its model, layout version, the
     # variables and bookkeeping it holds and their types); a state that is not one of this
     # model (corrupt bytes, another FMU's state, a hand-made object) is refused with a
-    # message at fmi2SetFMUstate and the instance keeps its state.  pythonfmu 0.7.0 cannot
-    # return fmi2Error from these calls (docs/fmi-build.md), so both return fmi2OK.
+    # message at fmi2SetFMUstate and the instance keeps its state; fmi2SetFMUstate returns
+    # fmi2Error (fmi2OK under pythonfmu's stock bridge, which cannot return it).
+    # fmi2DeSerializeFMUstate returns fmi2OK with a marker, reported by fmi2SetFMUstate:
+    # a failed deserialization would leave the host without a state to free.
     def _get_fmu_state(self):
         return {
             "model": type(self).__name__,
@@ -683,6 +728,7 @@ class CoreSlave(Fmi2Slave):
             fmi_log(self, f"{self.instance_name}: fmi2SetFMUstate: {problem}; the state "
                     f"is refused and the instance keeps its own (t={self._time()!r})",
                     Fmi2Status.error)
+            self._refuse()
             return
         backup = self._get_fmu_state()
         try:
@@ -692,6 +738,7 @@ class CoreSlave(Fmi2Slave):
             fmi_log(self, f"{self.instance_name}: fmi2SetFMUstate: the model's part of the "
                     f"state cannot be restored ({exc!r}); the state is refused and the "
                     f"instance keeps its own (t={self._time()!r})", Fmi2Status.error)
+            self._refuse()
 
     def _apply_fmu_state(self, state):
         for name, value in state["vars"].items():

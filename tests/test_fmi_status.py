@@ -162,18 +162,30 @@ def misuse(fmu_dir, tmp_path_factory):
     return out
 
 
+#: the serialized-state cases give [fmi2DeSerializeFMUstate, fmi2SetFMUstate,
+#: fmi2FreeFMUstate]: the bytes are taken (a marker), the state is refused at the set
+STATE_CASES = ("corrupt state", "truncated state", "foreign state", "hand-made state")
+
+
 @pytest.mark.parametrize("model", MODELS)
-def test_misuse_is_never_fatal_and_the_instance_keeps_working(misuse, model):
+def test_misuse_is_never_fatal_and_the_instance_keeps_working(misuse, model, fmu_bridge):
+    """With the patched bridge every misuse gets fmi2Error; with pythonfmu's stock binary
+    (no fmi2Error possible) fmi2OK and the same message, doStep after terminate
+    fmi2Discard."""
     rep = misuse[model]
     st = rep["statuses"]
     assert rep["fatal"] == []
+    patched = fmu_bridge == "patched"
     for call, got in st.items():
         if call == "getReal value":
-            assert got == ["nan"], got  # a refused read is NaN, never a stale value
+            if not patched:  # with fmi2Error the values are undefined (FMI 2.0)
+                assert got == ["nan"], got  # a refused read is NaN, never a stale value
         elif call == "doStep after terminate":
-            assert got == [2], (call, got)  # fmi2Discard: pythonfmu's non-OK doStep
+            assert got == ([3] if patched else [2]), (call, got)
+        elif call in STATE_CASES:
+            assert got == ([0, 3] if patched else [0]), (call, got)
         else:
-            assert got == [0], (call, got)  # pythonfmu 0.7.0: OK + an fmi2Error message
+            assert got == ([3] if patched else [0]), (call, got)
     assert rep["same"], "the misuse changed the instance's results"
     assert rep["after"] > 0
 
