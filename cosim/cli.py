@@ -410,20 +410,25 @@ def console_main() -> None:
 
 
 def _exit_if_fmus_loaded(rc: int) -> None:
-    """End the process without interpreter finalization once FMUs were loaded.
+    """End the process without interpreter finalization once FMUs with pythonfmu's stock
+    binary were loaded (``--bridge stock``, or a build without a C++ compiler).
 
-    pythonfmu FMUs embed into this interpreter; their native libraries stay loaded and,
-    during finalization, intermittently corrupted the heap ("corrupted double-linked
-    list", exit -6) after runs that loaded many instances.  Every FMU has been freed and
-    every file written and closed by now, so the command's work is complete: flush and
-    leave with the command's exit code.
+    That binary tears its state down at exit after ``exit()`` destroyed it and
+    intermittently corrupted the heap ("corrupted double-linked list", exit -6; pythonfmu
+    #228/#229).  The patched binary the build makes by default has no such teardown
+    (docs/fmi-build.md, "The FMU binary"): with it the command exits normally.  Every FMU
+    has been freed and every file written and closed by now, so the command's work is
+    complete: flush and leave with the command's exit code.
     """
     import os
 
-    from .fmi import remove_extractions
+    from fmu_build.bridge import is_stock_library
+
+    from .fmi import _LOADED, remove_extractions
     from .master import _close_live_masters, fmu_libraries_loaded
 
-    if fmu_libraries_loaded():
+    if fmu_libraries_loaded() and any(is_stock_library(getattr(lib, "_name", None))
+                                      for lib in _LOADED):
         _close_live_masters()
         remove_extractions()
         logging.shutdown()

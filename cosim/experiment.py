@@ -31,6 +31,8 @@ def _newest_source() -> float:
     for pkg in _SOURCE_PACKAGES:
         for f in (root / pkg).glob("*.py"):
             newest = max(newest, f.stat().st_mtime)
+    for f in (root / "fmu_build" / "pythonfmu_export" / "patches").glob("*.patch"):
+        newest = max(newest, f.stat().st_mtime)  # the FMU binary's patches
     return newest
 
 

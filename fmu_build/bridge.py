@@ -40,7 +40,7 @@ from .specs import REPO, FmuBuildError
 __all__ = [
     "BRIDGES", "BRIDGE_ENV", "Bridge", "PatchError", "SOURCE", "UPSTREAM_VERSION",
     "apply_patch", "bridge_binary", "bridge_of", "build_patched", "check_upstream",
-    "default_bridge",
+    "default_bridge", "is_stock_library",
     "patched_tree", "stock_binary", "toolchain",
 ]
 
@@ -345,3 +345,19 @@ def bridge_of(fmu) -> str:
     with zipfile.ZipFile(fmu) as zf:
         data = zf.read(f"binaries/{PLATFORM}/{fmu.stem}.so")
     return "stock" if data == stock_binary().read_bytes() else "patched"
+
+
+_STOCK_DIGEST: list[str] = []
+
+
+def is_stock_library(path) -> bool:
+    """True if the loaded FMU library at *path* is pythonfmu's stock binary, or if that
+    cannot be told (no such file): its exit teardown may abort the process
+    (docs/fmus/README.md, "Several pythonfmu FMUs in one process")."""
+    try:
+        data = Path(path).read_bytes()
+        if not _STOCK_DIGEST:
+            _STOCK_DIGEST.append(hashlib.sha256(stock_binary().read_bytes()).hexdigest())
+    except (OSError, TypeError, FmuBuildError):
+        return True
+    return hashlib.sha256(data).hexdigest() == _STOCK_DIGEST[0]

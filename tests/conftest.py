@@ -26,17 +26,21 @@ REPO = Path(__file__).resolve().parents[1]
 H = 0.001
 #: model -> seconds its build took in this session (filled by ``fmu_dir``)
 BUILD_TIMES: dict[str, float] = {}
+#: [True] when the session's FMUs carry pythonfmu's stock binary (``fmu_dir``)
+_STOCK_SESSION: list = []
 
 
 @pytest.fixture(scope="session", autouse=True)
 def fmu_dir(tmp_path_factory):
     import fmu_build
+    from fmu_build.bridge import bridge_of
 
     dest = tmp_path_factory.mktemp("fmus")
     for spec in fmu_build.FMUS:
         t0 = time.perf_counter()
         fmu = fmu_build.build_spec(spec, dest)
         BUILD_TIMES[fmu.stem] = time.perf_counter() - t0
+    _STOCK_SESSION.append(bridge_of(fmu) == "stock")
     return dest
 
 
@@ -192,14 +196,13 @@ def native_tool():
 
 
 # --- the end of the test process --------------------------------------------------------
-# pythonfmu 0.7.0's native bridge keeps a static interpreter state per loaded FMU library
-# and tears it down from a destructor at process exit, after this interpreter may be gone:
-# with several of our FMUs used in one process (fmpy's simulate_fmu with other step sizes,
-# instances freed after a Discard), the exit intermittently aborts with "corrupted
-# double-linked list" (pythonfmu issues #228, #229; docs/fmus/README.md, "Several
-# pythonfmu FMUs in one process").  The emla-cosim command ends without interpreter
-# finalization once FMUs were loaded; the test session does the same, after pytest has
-# reported everything, with pytest's exit status.
+# pythonfmu 0.7.0's stock binary tears its interpreter state down at exit after exit() has
+# destroyed it: with several of our FMUs used in one process the exit intermittently
+# aborts with "corrupted double-linked list" (pythonfmu issues #228, #229; docs/fmus/
+# README.md, "Several pythonfmu FMUs in one process").  The patched binary the build makes
+# by default has no such teardown and the session exits normally.  Only where the session's
+# FMUs carry the stock binary (no C++ compiler here) does it end without interpreter
+# finalization, after pytest has reported everything, with pytest's exit status.
 _EXIT_STATUS: list = []
 
 
@@ -211,11 +214,13 @@ def pytest_unconfigure(config):
     import logging
     import os
 
+    if not _EXIT_STATUS or not any(_STOCK_SESSION):
+        return
     from cosim.fmi import remove_extractions
     from cosim.master import _close_live_masters, fmu_libraries_loaded
 
     fmpy_loaded = "fmpy.fmi2" in sys.modules  # fmpy's own simulate_fmu loads libraries too
-    if _EXIT_STATUS and (fmu_libraries_loaded() or fmpy_loaded):
+    if fmu_libraries_loaded() or fmpy_loaded:
         _close_live_masters()
         remove_extractions()
         logging.shutdown()

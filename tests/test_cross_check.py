@@ -133,7 +133,7 @@ def test_a_wrong_reference_is_not_passed(tree):
 
 
 @pytest.mark.slow
-def test_fmpy_cross_check_runner_passes_every_entry(tree, tmp_path):
+def test_fmpy_cross_check_runner_passes_every_entry(tree, tmp_path, fmu_bridge):
     """fmpy's own runner (``python -m fmpy.cross_check --simulate``) on the tree: every
     entry valid, simulated, and scored at least 90 % (its threshold for ``passed``).  It
     runs the FMUs from t = 0 at an output interval of its own choice."""
@@ -143,11 +143,13 @@ def test_fmpy_cross_check_runner_passes_every_entry(tree, tmp_path):
     r = subprocess.run([sys.executable, "-m", "fmpy.cross_check", "--fmus_dir",
                         str(tree / "fmus"), "--simulate", "--report", str(report)],
                        capture_output=True, text=True, timeout=900, cwd=tmp_path)
-    # fmpy's runner loads our five FMUs into one process; pythonfmu 0.7.0's bridge may
-    # then abort that process at exit, after the work is done and reported ("corrupted
-    # double-linked list", SIGABRT: docs/fmus/README.md, "Several pythonfmu FMUs in one
-    # process"). That exit is accepted only after "Done." with the report written.
-    teardown_abort = (r.returncode == -6 and "corrupted double-linked list" in r.stderr
+    # fmpy's runner loads our five FMUs into one process; pythonfmu 0.7.0's stock binary
+    # may then abort that process at exit, after the work is done and reported
+    # ("corrupted double-linked list", SIGABRT: docs/fmus/README.md, "Several pythonfmu
+    # FMUs in one process"). With the stock binary only, that exit is accepted after
+    # "Done." with the report written; the patched binary must exit 0.
+    teardown_abort = (fmu_bridge == "stock" and r.returncode == -6
+                      and "corrupted double-linked list" in r.stderr
                       and r.stdout.rstrip().endswith("Done.") and report.is_file())
     assert r.returncode == 0 or teardown_abort, r.stdout + r.stderr
     rows = report.read_text().split("<tr>")[2:]

@@ -25,10 +25,12 @@ Output CSV: ``time,<variable>,...`` for every variable ecos logs (all), at
 t = k*step, k = 0..N.  NOTE: ecos 0.7.2 writes values with ``std::to_string``,
 i.e. 6 decimals (fixed point), so compare with an absolute tolerance ~1e-6.
 
-The host process needs the FMU's Python: pythonfmu's binary does not link
-libpython, it expects the host to provide the symbols, so the runner sets
-``LD_PRELOAD=<LIBDIR>/<INSTSONAME>`` of the interpreter running this script
-(without it ecos segfaults on the first Python call).  PYTHONHOME is not
+The host process needs the FMU's Python.  The project's patched bridge
+(fmu_build/pythonfmu_export, patch 0003) finds and loads a libpython itself, so
+an FMU built with it runs in ecos as it is.  pythonfmu's stock binary does not
+link libpython and expects the host to provide the symbols: for such an FMU
+(``--bridge stock``) the runner sets ``LD_PRELOAD=<LIBDIR>/<INSTSONAME>`` of
+the interpreter running this script (without it ecos segfaults).  PYTHONHOME is not
 needed for a pyenv/venv-less CPython built with --enable-shared: libpython
 finds its prefix from its compiled-in default.
 """
@@ -143,10 +145,27 @@ def libpython() -> Path:
     return path
 
 
-def host_env(extra: dict[str, str] | None = None) -> dict[str, str]:
+def needs_preload(fmus) -> bool:
+    """True unless every FMU in *fmus* carries the patched bridge (fmu_build.bridge),
+    which finds and loads libpython itself; pythonfmu's stock binary needs it preloaded.
+    An empty list (FMUs not known here, e.g. inside an SSP) counts as needing it."""
+    if not fmus:
+        return True
+    sys.path.insert(0, str(REPO))
+    try:
+        from fmu_build.bridge import bridge_of
+    finally:
+        sys.path.remove(str(REPO))
+    return any(bridge_of(f) == "stock" for f in fmus)
+
+
+def host_env(extra: dict[str, str] | None = None, fmus=()) -> dict[str, str]:
+    """The environment of the host process: ``LD_PRELOAD`` of this interpreter's
+    libpython where an FMU needs it (``needs_preload``)."""
     env = dict(os.environ)
-    preload = str(libpython())
-    env["LD_PRELOAD"] = " ".join(p for p in (preload, env.get("LD_PRELOAD", "")) if p)
+    if needs_preload(list(fmus)):
+        preload = str(libpython())
+        env["LD_PRELOAD"] = " ".join(p for p in (preload, env.get("LD_PRELOAD", "")) if p)
     env.update(extra or {})
     return env
 
@@ -288,7 +307,8 @@ def run(
             "--logLevel", log_level,
         ]  # fmt: skip
         r = subprocess.run(
-            cmd, cwd=work, env=host_env(), capture_output=True, text=True, timeout=timeout
+            cmd, cwd=work, env=host_env(fmus=[fmu]), capture_output=True, text=True,
+            timeout=timeout
         )
         if r.returncode != 0:
             fmu_lines = [ln for ln in r.stdout.splitlines() if "[ecos] [info]" not in ln]
