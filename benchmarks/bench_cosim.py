@@ -6,17 +6,21 @@ Runs, in the same process and one after the other:
      loop (Jacobi: the drive's one-sample computation delay; ``--algorithm`` to change);
   2. two trivial pythonfmu FMUs (first-order lags, tests/fixtures/lag_fmu.py) exchanging
      two reals through the same master for the same number of steps: the FMI ceiling.
-Prints both real-time factors and their ratio.  The machine is shared and its speed moves
+Prints both real-time factors and their ratio, for each FMU binary (``--bridges``: the
+patched one the build makes and pythonfmu's stock one, each FMU set built for it), and the
+speed-up of the patched binary.  The machine is shared and its speed moves
 by tens of percent from minute to minute: ``--repeat N`` runs N rounds (paper, then
 trivial, each round) and reports the best round and the spread of the per-round ratio.
 
     python benchmarks/bench_cosim.py [--seconds 330] [--repeat 1] [--fmu-dir build/fmus]
                                      [--algorithm jacobi|gauss-seidel]
+                                     [--bridges patched,stock]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 import time
 from pathlib import Path
@@ -26,6 +30,7 @@ from cosim.experiment import ensure_fmus
 from cosim.master import Master
 from cosim.scenario import load_scenario
 from cosim.system import ALGORITHMS, Component, Connection, SystemDescription
+from fmu_build.bridge import BRIDGES, bridge_binary, bridge_of, default_bridge
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -38,55 +43,95 @@ def main() -> None:
                     help="rounds (paper then trivial each); the best round is reported")
     ap.add_argument("--algorithm", choices=ALGORITHMS, default=None,
                     help="master algorithm of the paper run (default: the scenario's)")
+    ap.add_argument("--bridges", default="patched,stock",
+                    help="FMU binaries to compare, comma-separated (fmu_build.bridge: "
+                    "'patched' = built from pythonfmu's source with the project's patches, "
+                    "'stock' = pythonfmu 0.7.0's prebuilt one)")
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error(f"--repeat={args.repeat} must be at least 1")
+    bridges = [b.strip() for b in args.bridges.split(",") if b.strip()]
+    if not bridges or any(b not in BRIDGES for b in bridges):
+        ap.error(f"--bridges={args.bridges!r}: choose from {', '.join(BRIDGES)}")
     # build everything before any FMU is loaded: loaded pythonfmu FMUs share this
     # interpreter, and a build after them would use their (temporary) pythonfmu copy
-    fmu_dir = ensure_fmus(args.fmu_dir)
+    ensure_fmus(args.fmu_dir)
     tmp = tempfile.TemporaryDirectory()
-    lag = fmu_build.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py", tmp.name)
+    dirs, lags = {}, {}
+    for bridge in bridges:
+        got = bridge_binary(bridge).kind
+        if got != bridge:
+            raise SystemExit(f"the {bridge} FMU binary cannot be built here (got {got})")
+        d = Path(tmp.name) / bridge
+        if bridge == default_bridge() and bridge_of(args.fmu_dir / "EmlaPlant.fmu") == bridge:
+            dirs[bridge] = args.fmu_dir
+        else:
+            for spec in fmu_build.FMUS:
+                fmu_build.build_spec(spec, d, bridge=bridge)
+            dirs[bridge] = d
+        lags[bridge] = fmu_build.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py",
+                                           Path(tmp.name) / f"lag-{bridge}", bridge=bridge)
     scn = load_scenario(REPO / "scenarios" / "paper.toml")
     if args.algorithm:
         scn.algorithm = args.algorithm
     n = int(round(args.seconds / scn.step_size))
 
-    sysd = SystemDescription(
-        [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
-        [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
-    rounds = []
-    # each round: the paper scenario, then the trivial pair for the same number of steps,
-    # so both see the same state of the (shared, noisy) machine; the instances are reset
-    # between rounds, as tuning does
-    with Master(scn.system(fmu_dir, "drs-blf")) as paper, Master(sysd) as trivial:
+    def trivial_system(lag):
+        return SystemDescription(
+            [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
+            [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
+
+    rounds = {b: [] for b in bridges}
+    finals = {}
+    # each round, for each binary: the paper scenario, then the trivial pair for the same
+    # number of steps, so all see the same state of the (shared, noisy) machine; the
+    # instances are reset between rounds, as tuning does
+    with contextlib.ExitStack() as stack:
+        masters = {b: (stack.enter_context(Master(scn.system(dirs[b], "drs-blf"))),
+                       stack.enter_context(Master(trivial_system(lags[b]))))
+                   for b in bridges}
         for r in range(args.repeat):
-            t0 = time.perf_counter()
-            rec = paper.run(args.seconds)
-            wall_paper = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            trivial.run(args.seconds)
-            wall_trivial = time.perf_counter() - t0
-            rounds.append((wall_paper, wall_trivial))
-            if args.repeat > 1:
-                print(f"round {r + 1}: paper {wall_paper:6.2f} s "
-                      f"({args.seconds / wall_paper:4.1f}x), trivial {wall_trivial:5.2f} s "
-                      f"({args.seconds / wall_trivial:4.1f}x), "
-                      f"ratio {wall_trivial / wall_paper:.2f}", flush=True)
+            for b in bridges:
+                paper, trivial = masters[b]
+                t0 = time.perf_counter()
+                rec = paper.run(args.seconds)
+                wall_paper = time.perf_counter() - t0
+                finals[b] = (rec,)
+                t0 = time.perf_counter()
+                trivial.run(args.seconds)
+                wall_trivial = time.perf_counter() - t0
+                rounds[b].append((wall_paper, wall_trivial))
+                if args.repeat > 1:
+                    print(f"round {r + 1} {b:7s}: paper {wall_paper:6.2f} s "
+                          f"({args.seconds / wall_paper:4.1f}x), trivial {wall_trivial:5.2f} s "
+                          f"({args.seconds / wall_trivial:4.1f}x), "
+                          f"ratio {wall_trivial / wall_paper:.2f}", flush=True)
     tmp.cleanup()
-    wall_paper = min(w for w, _ in rounds)
-    wall_trivial = min(w for _, w in rounds)
     what = "best of " + str(args.repeat) + " rounds" if args.repeat > 1 else "one round"
-    rt_paper = args.seconds / wall_paper
-    rt_trivial = args.seconds / wall_trivial
-    print(f"paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
-          f"{len(rec.names)} channels "
-          f"recorded, {what}): {wall_paper:6.2f} s wall, {wall_paper / n * 1e6:5.1f} us/step, "
-          f"{rt_paper:5.1f}x real time  (target >= 25x, ambition 40x)")
-    print(f"two trivial pythonfmu FMUs, same master:        {wall_trivial:6.2f} s wall, "
-          f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time")
-    ratios = sorted(t / p for p, t in rounds)
-    print(f"ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling"
-          + (f" (per round {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(rounds) > 1 else ""))
+    best = {}
+    for b in bridges:
+        wall_paper = min(w for w, _ in rounds[b])
+        wall_trivial = min(w for _, w in rounds[b])
+        best[b] = (wall_paper, wall_trivial)
+        rec = finals[b][0]
+        rt_paper = args.seconds / wall_paper
+        rt_trivial = args.seconds / wall_trivial
+        print(f"[{b}] paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
+              f"{len(rec.names)} channels recorded, {what}): {wall_paper:6.2f} s wall, "
+              f"{wall_paper / n * 1e6:5.1f} us/step, {rt_paper:5.1f}x real time "
+              "(target >= 40x)")
+        print(f"[{b}] two trivial pythonfmu FMUs, same master: {wall_trivial:6.2f} s wall, "
+              f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time")
+        ratios = sorted(t / p for p, t in rounds[b])
+        print(f"[{b}] ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling"
+              + (f" (per round {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(ratios) > 1 else ""))
+    if "patched" in best and "stock" in best:
+        (pp, pt), (sp, st) = best["patched"], best["stock"]
+        print(f"patched against stock: trivial pair {st / pt:.2f}x faster (target >= 2x), "
+              f"paper scenario {sp / pp:.2f}x faster")
+        a, b = finals["patched"][0], finals["stock"][0]
+        same = all((a[c] == b[c]).all() for c in a.names)
+        print(f"recordings of the paper scenario identical with both binaries: {same}")
 
 
 if __name__ == "__main__":

@@ -48,7 +48,7 @@ def test_a_changed_vendored_file_is_refused(tmp_path):
 
 def test_every_patch_applies_in_order_and_each_is_a_commit(tmp_path):
     patches = bridge.patches()
-    assert [p.name[:4] for p in patches] == ["0001", "0002", "0003", "0004", "0005"]
+    assert [p.name[:4] for p in patches] == ["0001", "0002", "0003", "0004", "0005", "0006"]
     for p in patches:  # git format-patch files: a subject and an explanation each
         text = p.read_text()
         assert text.startswith("From 0000000000000000000000000000000000000000")
