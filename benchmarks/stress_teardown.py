@@ -3,9 +3,10 @@
 Each run is a fresh Python process that does what a user's script or test suite does with
 the FMUs through fmpy's ``simulate_fmu``: every FMU with fmpy's default options, at two
 other step sizes, from its cross-check input file, and one run that ends in fmi2Discard
-(a parameter the FMU refuses, so that its doSteps are discarded), then returns normally
-(interpreter finalization and library unload included).  The script counts the runs that
-did not exit 0 and prints the signal and the last stderr line of each.
+(a parameter the FMU refuses, so that its doSteps are discarded), then, as a master does,
+two more instances of each FMU from their own extractions whose libraries stay loaded, and
+returns normally (interpreter finalization and library unload included).  The script
+counts the runs that did not exit 0 and prints the signal and the last stderr line of each.
 
     python benchmarks/stress_teardown.py [--runs 200] [--bridge patched|stock|both]
                                          [--jobs 1]
@@ -56,6 +57,24 @@ RUN = textwrap.dedent(
         except Exception:
             pass
         n += 1
+    # as a master does (cosim.master, a native host): instances freed, libraries kept
+    # loaded to the end of the process; two copies of each FMU (two extractions)
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    for fmu in sorted(fmus.glob("*.fmu")):
+        md = read_model_description(str(fmu))
+        for copy in range(2):
+            f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                          modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName=f"{fmu.stem}{copy}")
+            f.instantiate()
+            f.setupExperiment(startTime=0.0)
+            f.enterInitializationMode()
+            f.exitInitializationMode()
+            for k in range(50):
+                f.doStep(k * 0.001, 0.001)
+            f.terminate()
+            f.fmi2FreeInstance(f.component)
     print("ok", n)
     """
 )

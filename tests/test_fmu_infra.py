@@ -750,3 +750,45 @@ def test_generated_accessors_equal_their_readable_forms():
         A.writer(("a", "e"))(obj(), (1.0,))
     with pytest.raises(ValueError):
         A.plain_writer(("a", "e"))(obj(), (1.0,))
+
+
+def test_calls_after_a_fatal_error_get_fatal_not_a_crash(probe_fmu, tmp_path, fmu_bridge):
+    """With the patched binary (fmu_build/pythonfmu_export, patch 0005), every call on an
+    instance after its fmi2Fatal gets fmi2Fatal with a message, 100 times, and the process
+    exits 0.  pythonfmu's stock binary released the instance's objects without clearing
+    its pointers: such calls were a use-after-free (the host segfaulted)."""
+    if fmu_bridge != "patched":
+        pytest.skip("the FMUs carry pythonfmu's stock binary (no C++ compiler here)")
+    code = textwrap.dedent(
+        f"""
+        from fmpy import read_model_description, extract
+        from fmpy.fmi1 import FMICallException
+        from fmpy.fmi2 import FMU2Slave
+        md = read_model_description({str(probe_fmu)!r})
+        messages = []
+        f = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(probe_fmu)!r}),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName='p')
+        f.instantiate(loggingOn=True)
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode(); f.exitInitializationMode()
+        f.doStep(0.0, 0.001)
+        f.setReal([0], [1.0])
+        statuses = set()
+        for call in [lambda: f.doStep(0.001, 0.001)] + 100 * [
+                lambda: f.getReal([0]), lambda: f.setReal([0], [2.0]),
+                lambda: f.doStep(0.001, 0.001), lambda: f.terminate()]:
+            try:
+                call()
+                statuses.add(0)
+            except FMICallException as e:
+                statuses.add(e.status)
+        f.fmi2FreeInstance(f.component)
+        print('STATUSES', sorted(statuses))
+        """
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"STATUSES [{fmi2Fatal}]" in r.stdout, r.stdout + r.stderr
+    assert "the instance was lost in an earlier fatal error" in r.stdout + r.stderr
