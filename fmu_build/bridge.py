@@ -187,6 +187,8 @@ def apply_patch(text: str, root: Path, name: str = "patch") -> list[str]:
                 if tag in " +":
                     out.append(line)
         out.extend(src[pos:])
+        if old is None:  # a new file: its lines, each ended by a newline
+            out.append("")
         if new is None:
             (root / old).unlink()
         else:

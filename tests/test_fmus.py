@@ -80,10 +80,10 @@ def fmus(fmu_dir) -> Path:
     return fmu_dir
 
 
-def expect_discard(inst, t, h=H):
+def expect_discard(inst, t, h=H, status=fmi2Discard):
     with pytest.raises(FMICallException) as exc:
         inst.step(t, h)
-    assert exc.value.status == fmi2Discard
+    assert exc.value.status == status
     return inst.messages[-1][2]
 
 
@@ -814,12 +814,14 @@ def test_bad_parameters_at_initialization(fmu_instance, model, params, needle):
     inst.close()  # terminate + free work
 
 
-def test_bad_step_size_and_gaps_are_discarded(fmu_instance):
+def test_bad_step_size_and_gaps_are_discarded(fmu_instance, fmu_bridge):
+    """A step size that is no step is fmi2Error (the stock binary returns Discard for any
+    refused doStep; the log says Error); another step size or a gap is fmi2Discard."""
+    refused = fmi2Error if fmu_bridge == "patched" else fmi2Discard
     for model in MODELS:
         inst = fmu_instance(model, name="s").init()
         for bad in (0.0, -0.001, math.nan, math.inf):
-            # pythonfmu 0.7 returns Discard for any refused doStep; the log says Error
-            msg = expect_discard(inst, 0.0, bad)
+            msg = expect_discard(inst, 0.0, bad, status=refused)
             assert inst.messages[-1][0] == fmi2Error
             assert f"communicationStepSize={bad!r} at t=0.0 must be a positive" in msg
         inst.step(0.0)
@@ -832,10 +834,16 @@ def test_bad_step_size_and_gaps_are_discarded(fmu_instance):
         inst.close()
 
 
-def test_parameter_change_after_initialization_is_logged_and_ignored(fmu_instance):
+def test_parameter_change_after_initialization_is_logged_and_ignored(fmu_instance,
+                                                                     fmu_bridge):
     inst = fmu_instance("DrsBlfController", name="late").init()
     inst.step(0.0)
-    inst.set(rho_1=0.5)
+    if fmu_bridge == "patched":  # fmi2Error; the stock binary cannot say so: fmi2OK
+        with pytest.raises(FMICallException) as exc:
+            inst.set(rho_1=0.5)
+        assert exc.value.status == fmi2Error
+    else:
+        inst.set(rho_1=0.5)
     status, _, msg = inst.messages[-1]
     assert status == fmi2Error and "rho_1 is fixed" in msg and "rho_1=0.5" in msg
     assert inst.get("rho_1") == [0.01]
