@@ -52,7 +52,7 @@ def test_every_patch_applies_in_order_and_each_is_a_commit(tmp_path):
     for p in patches:  # git format-patch files: a subject and an explanation each
         text = p.read_text()
         assert text.startswith("From 0000000000000000000000000000000000000000")
-        assert "\nSubject: [PATCH " in text and "\n---\n" in text
+        assert "\nSubject: [PATCH] " in text and "\n---\n" in text
     tree = bridge.patched_tree(tmp_path / "tree")
     src = tree / "src" / "pythonfmu"
     assert not (src / "IPyState.hpp").exists()  # 0002 removed the static state
@@ -174,7 +174,7 @@ def test_ecos_runs_the_fmus_without_ld_preload(fmu_dir, fmu_bridge, native_tool,
     monkeypatch.setattr(run_native, "host_env", lambda extra=None, fmus=(): real_env(extra))
     run_native.run(fmu, inp, forced, stop_time=0.2)
     assert bare.read_text() == forced.read_text()
-    assert len(bare.read_text().splitlines()) == 201
+    assert len(bare.read_text().splitlines()) == 1 + 201  # header, t = 0 .. 0.2
 
 
 @pytest.mark.slow
