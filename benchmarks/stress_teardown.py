@@ -11,9 +11,10 @@ counts the runs that did not exit 0 and prints the signal and the last stderr li
     python benchmarks/stress_teardown.py [--runs 200] [--bridge patched|stock|both]
                                          [--jobs 1]
 
-The FMUs are built for each bridge into a temporary folder first.  With pythonfmu's stock
-binary about one run in eight aborted on this machine ("corrupted double-linked list",
-SIGABRT); the patched binary must give none.
+The FMUs are built for each bridge into a temporary folder first.  On this machine, with
+pythonfmu's stock binary 17 of 40 runs aborted at exit ("corrupted double-linked list",
+SIGABRT; 1 of 200 without the instances whose libraries stay loaded); with the patched
+binary 0 of 200 (and 0 of 200 without them).  The exit status is 1 if a patched run failed.
 """
 
 from __future__ import annotations
