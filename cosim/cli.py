@@ -30,6 +30,8 @@ def cmd_build(args) -> int:
 
     check_output_dir(args.fmu_dir, "--fmu-dir")
     argv = ["--dest", str(args.fmu_dir)]
+    if args.bridge:
+        argv += ["--bridge", args.bridge]
     rc = fmu_build.main(argv)
     if rc == 0 and args.cross_check:
         fmu_build.main(["--dest", str(args.fmu_dir), "--cross-check"])
@@ -304,6 +306,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--cross-check", action="store_true",
                    help="also regenerate the FMI cross-check artifacts")
+    p.add_argument("--bridge", choices=("patched", "stock"), default=None,
+                   help="the FMU binary: pythonfmu's export library built with this "
+                   "project's patches (default) or pythonfmu's stock one (docs/fmi-build.md)")
     p.set_defaults(func=cmd_build)
 
     p = sub.add_parser("run", help="run a scenario (default: the paper's experiment)")
