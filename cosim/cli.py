@@ -30,6 +30,8 @@ def cmd_build(args) -> int:
 
     check_output_dir(args.fmu_dir, "--fmu-dir")
     argv = ["--dest", str(args.fmu_dir)]
+    if args.bridge:
+        argv += ["--bridge", args.bridge]
     rc = fmu_build.main(argv)
     if rc == 0 and args.cross_check:
         fmu_build.main(["--dest", str(args.fmu_dir), "--cross-check"])
@@ -452,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR)
     p.add_argument("--cross-check", action="store_true",
                    help="also regenerate the FMI cross-check artifacts")
+    p.add_argument("--bridge", choices=("patched", "stock"), default=None,
+                   help="the FMU binary: pythonfmu's export library built with this "
+                   "project's patches (default) or pythonfmu's stock one (docs/fmi-build.md)")
     p.set_defaults(func=cmd_build)
 
     def ssp_args(p):
@@ -597,20 +602,25 @@ def console_main() -> None:
 
 
 def _exit_if_fmus_loaded(rc: int) -> None:
-    """End the process without interpreter finalization once FMUs were loaded.
+    """End the process without interpreter finalization once FMUs with pythonfmu's stock
+    binary were loaded (``--bridge stock``, or a build without a C++ compiler).
 
-    pythonfmu FMUs embed into this interpreter; their native libraries stay loaded and,
-    during finalization, intermittently corrupted the heap ("corrupted double-linked
-    list", exit -6) after runs that loaded many instances.  Every FMU has been freed and
-    every file written and closed by now, so the command's work is complete: flush and
-    leave with the command's exit code.
+    That binary tears its state down at exit after ``exit()`` destroyed it and
+    intermittently corrupted the heap ("corrupted double-linked list", exit -6; pythonfmu
+    #228/#229).  The patched binary the build makes by default has no such teardown
+    (docs/fmi-build.md, "The FMU binary"): with it the command exits normally.  Every FMU
+    has been freed and every file written and closed by now, so the command's work is
+    complete: flush and leave with the command's exit code.
     """
     import os
 
-    from .fmi import remove_extractions
+    from fmu_build.bridge import is_stock_library
+
+    from .fmi import _LOADED, remove_extractions
     from .master import _close_live_masters, fmu_libraries_loaded
 
-    if fmu_libraries_loaded():
+    if fmu_libraries_loaded() and any(is_stock_library(getattr(lib, "_name", None))
+                                      for lib in _LOADED):
         _close_live_masters()
         remove_extractions()
         logging.shutdown()
