@@ -346,12 +346,6 @@ def main() -> None:
                    + " |")
         out += ["", "Per sample: `docs/results/robustness_samples.csv`; plot: "
                 "[robustness.png](results/robustness.png).", ""]
-        if "torque_command" not in next(iter(summ.values())):
-            out += ["This summary predates the windowed metrics and the current tuning "
-                    "scenario (its `torque_effort` is the RMS torque command, its "
-                    "`convergence_time` the earlier first-entry criterion, its scenario the "
-                    "earlier 30 s tuning scenario); regenerate it with the command above.",
-                    ""]
     (REPO / "docs" / "results.md").write_text("\n".join(out) + "\n")
     print(f"wrote {REPO / 'docs' / 'results.md'}")
 
