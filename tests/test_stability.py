@@ -151,7 +151,11 @@ def test_search_boxes_end_at_the_margin_and_are_log_scaled():
     boxes = default_bounds("drs-blf", algorithm="jacobi")
     assert boxes["epsilon_1"].hi == pytest.approx(2 * d.rho_2 / d.rho_1)
     assert boxes["epsilon_2"].hi == pytest.approx(2 * d.rho_3 * d.k_tau / d.rho_2)
-    assert boxes["zeta_1"].hi == pytest.approx(0.25 * 10.0 * d.rho_1 ** 2 / d.theta0_1)
+    # zeta_1's box: the barrier's initial gain zeta_1 theta0_1 / rho_1^2 up to BARRIER_SHARE's
+    # top share of epsilon_1's top (10 /s)
+    from cosim.tuning import BARRIER_SHARE
+    assert boxes["zeta_1"].hi == pytest.approx(BARRIER_SHARE[1] * 10.0 * d.rho_1 ** 2
+                                               / d.theta0_1)
     # the box's mapping: u = 0 and 1 are its ends, geometric in between
     assert b.gain(0.0) == pytest.approx(b.lo) and b.gain(1.0) == pytest.approx(b.hi)
     assert b.gain(0.5) == pytest.approx(math.sqrt(b.lo * b.hi))

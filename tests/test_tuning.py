@@ -272,7 +272,9 @@ def test_robustness_campaign_small(fmu_dir, tiny_scenario):
 def test_shipped_default_gains_come_from_a_recorded_tuning_run():
     for c in ("drs-blf", "pid"):
         doc = json.loads((REPO / "cosim" / "params" / f"{c}_gains.json").read_text())
-        assert doc["command"].startswith("emla-cosim tune") and "seed" in doc
+        # from `emla-cosim tune`, or from `emla-cosim study` (the median-cost seed's)
+        assert doc["command"].startswith(("emla-cosim tune", "emla-cosim study"))
+        assert "seed" in doc
         assert (REPO / "cosim" / "params" / f"{c}_history.csv").exists()
         assert doc["evaluations"] == doc["population"] * (doc["generations"] + 1)
 
