@@ -42,10 +42,12 @@ def test_drs_blf_default_gains_keep_position_within_rho1_with_zero_events(paper_
     assert np.max(np.abs(r["e_1"])) < rho1
     # the load was really there and the actuator really moved
     assert r["F_L"][-1] == 25e3 and np.ptp(r["x_true"]) > 0.19
-    # back-driven hold under 25 kN: torque about the paper's residual 5 N m
+    # back-driven under 25 kN: on the inward stroke 0.25 -> 0.05 m (195-207 s) the load
+    # drives the rod and the motor brakes it, about the paper's residual 5 N m
     t = r["t"]
-    hold = (t > 200) & (t < 205)   # hold at 0.25 m in the loaded second half
-    assert 3.5 < np.mean(r["tau_m"][hold]) < 7.5
+    inward = (t > 200) & (t < 205)
+    assert np.ptp(r["x_true"][inward]) > 0.1  # the rod is moving in
+    assert 3.5 < np.mean(r["tau_m"][inward]) < 7.5
 
 
 def test_drs_blf_tighter_rho1_still_respected():
