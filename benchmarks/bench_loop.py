@@ -12,21 +12,11 @@ from __future__ import annotations
 import argparse
 import platform
 import time
-from pathlib import Path
+
+from _reference import test_module  # benchmarks/_reference.py
 
 from cosim.direct_loop import paper_loop, run_direct
 from plant_model import EmlaParameters
-
-
-def _test_module(name: str):
-    """A module of tests/ (its Radau reference), imported from its file."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "tests" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def per_step(fn, n, repeat: int = 3):
@@ -106,7 +96,7 @@ def main() -> None:
     print(f"  planner evaluate:              {per_step(traj_only, n):6.1f} us")
     print("target: <= 25 us/step (no recording)")
     if not args.no_accuracy:
-        tr = _test_module("test_plant_reference")
+        tr = test_module("test_plant_reference")
 
         for name, steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
                                 ("dither", 400, 0.1)):

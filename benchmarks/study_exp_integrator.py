@@ -28,9 +28,9 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from pathlib import Path
 
 import numpy as np
+from _reference import test_module  # benchmarks/_reference.py
 
 from plant_model import EmlaParameters, equilibrium_state
 from plant_model.model import EmlaModel
@@ -326,17 +326,6 @@ class ExpStepper:
 
 
 
-def _test_module(name: str):
-    """A module of tests/ (its Radau reference and profiles), imported from its file."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "tests" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _check_expm2() -> float:
     """Largest difference of ``expm2`` from scipy's expm over random matrices (real and
     complex eigenvalues)."""
@@ -359,7 +348,7 @@ def main() -> None:
                     help="integrator steps per 1 ms")
     args = ap.parse_args()
     print(f"expm2 against scipy.linalg.expm: max rel. difference {_check_expm2():.1e}")
-    tr = _test_module("test_plant_reference")
+    tr = test_module("test_plant_reference")
     P = tr.deterministic(EmlaParameters())
     model = EmlaModel(P)
     stepper = ExpStepper(model)

@@ -30,6 +30,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+from _reference import test_module  # benchmarks/_reference.py
 
 from plant_model import EmlaParameters, EmlaPlant, equilibrium_state
 from plant_model.fast import DEADTIME_MIN_SUBSTEP, DEADTIME_STEP, DEADTIME_ZONE
@@ -179,17 +180,6 @@ class Dp5:
         return y
 
 
-def _test_module(name: str):
-    """A module of tests/ (its Radau reference and profiles), imported from its file."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "tests" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _lawson_plant(P, x0, F_L0, used):
     plant = EmlaPlant(P, x0=x0, F_L0=F_L0)
     plant._n_min = max(1, plant._n_min - 1) if not P.compliance else plant._n_min
@@ -203,7 +193,7 @@ def main() -> None:
                     help="closed-loop paper experiment for the sub-step counts (0: skip)")
     ap.add_argument("--skip-dp5", action="store_true")
     args = ap.parse_args()
-    tr = _test_module("test_plant_reference")
+    tr = test_module("test_plant_reference")
     P = tr.deterministic(EmlaParameters())
     model = EmlaModel(P)
     for name, n_steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
