@@ -31,9 +31,9 @@ import math
 from dataclasses import dataclass
 from math import isfinite
 
-from fmu_src.paramspec import check_fields, param
+from fmu_src.paramspec import param
 
-from .saturation import GainSet, check_inputs, check_limits, shared
+from .saturation import GainSet, check_inputs, shared
 
 GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
 
@@ -134,13 +134,6 @@ class DrsBlfParameters(GainSet):
         description="Relative band inside rho_j where the barrier term phi_j is held "
         "(0 < margin < 1)", source="chosen: 1 % (docs/controller.md)")
     step_size: float = shared("step_size")
-
-    def __post_init__(self) -> None:
-        owner = "DRS-BLF"
-        check_fields(owner, self)  # finite, then each field's bounds
-        check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
-        check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
-        check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)
 
 
 def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:

@@ -18,9 +18,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fmu_src.paramspec import check_fields, param
+from fmu_src.paramspec import param
 
-from .saturation import GainSet, check_inputs, check_limits, shared
+from .saturation import GainSet, check_inputs, shared
 
 PID_GAIN_NAMES = ("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i")
 
@@ -67,13 +67,6 @@ class PidParameters(GainSet):
     u_d_max: float = shared("u_d_max")
     k_tau: float = shared("k_tau")
     step_size: float = shared("step_size")
-
-    def __post_init__(self) -> None:
-        owner = "PID"
-        check_fields(owner, self)  # finite, then each field's bounds
-        check_limits(owner, "tau_min", self.tau_min, "tau_max", self.tau_max)
-        check_limits(owner, "u_q_min", self.u_q_min, "u_q_max", self.u_q_max)
-        check_limits(owner, "u_d_min", self.u_d_min, "u_d_max", self.u_d_max)
 
 
 def _pi_step(Kp, Ki, err, integ, lo, hi, extra=0.0):

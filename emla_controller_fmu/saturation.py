@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, fields, replace
 
-from fmu_src.paramspec import param
+from fmu_src.paramspec import check_fields, param
 
 
 def sat(u: float, lo: float, hi: float) -> float:
@@ -91,6 +91,14 @@ class GainSet:
 
     _OWNER = "controller"
     _GAINS: tuple = ()
+    #: the shared command limits (``_SHARED``), each pair checked lower < upper
+    _LIMITS = (("tau_min", "tau_max"), ("u_q_min", "u_q_max"), ("u_d_min", "u_d_max"))
+
+    def __post_init__(self) -> None:
+        """Finite values, then each field's bounds, then the command limits' order."""
+        check_fields(self._OWNER, self)
+        for lo, hi in self._LIMITS:
+            check_limits(self._OWNER, lo, getattr(self, lo), hi, getattr(self, hi))
 
     def gains(self) -> dict:
         return {n: getattr(self, n) for n in self._GAINS}
