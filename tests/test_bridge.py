@@ -48,7 +48,8 @@ def test_a_changed_vendored_file_is_refused(tmp_path):
 
 def test_every_patch_applies_in_order_and_each_is_a_commit(tmp_path):
     patches = bridge.patches()
-    assert [p.name[:4] for p in patches] == ["0001", "0002", "0003", "0004", "0005", "0006"]
+    assert [p.name[:4] for p in patches] == ["0001", "0002", "0003", "0004", "0005", "0006",
+                                          "0007"]
     for p in patches:  # git format-patch files: a subject and an explanation each
         text = p.read_text()
         assert text.startswith("From 0000000000000000000000000000000000000000")
@@ -58,6 +59,8 @@ def test_every_patch_applies_in_order_and_each_is_a_commit(tmp_path):
     assert not (src / "IPyState.hpp").exists()  # 0002 removed the static state
     assert "__attribute__((destructor))" not in (src / "PySlaveInstance.cpp").read_text()
     assert "(dOO)" not in (src / "PySlaveInstance.cpp").read_text()  # called with objects
+    fmi2 = (src / "fmi2.cpp").read_text()
+    assert "regex_replace" not in fmi2 and "resource_path(fmuResourceLocation)" in fmi2  # 0007
     assert "pSetupExperiment_, pyStart, pyStop, pyTolerance" in (
         src / "PySlaveInstance.cpp").read_text()
     assert (src / "PyLibrary.hpp").is_file() and (src / "PyApi.cpp").is_file()
