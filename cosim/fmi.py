@@ -27,6 +27,8 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
+from fmu_build.bridge import is_stock_library
+
 from .archive import ArchiveError, safe_extract
 from .errors import CosimError
 from .hostcheck import path_problem
@@ -182,7 +184,9 @@ class FmuComponent:
         self.feedthrough = self._feedthrough()
         # a pythonfmu FMU (its Python model runs in the host's interpreter)
         self.embeds_python = (self.unzipdir / "resources" / "slavemodule.txt").is_file()
-        if self.embeds_python:  # pythonfmu's binary would segfault in fmi2Instantiate
+        # pythonfmu's stock binary decodes only %20 of the resource URI and would segfault
+        # in fmi2Instantiate under any other escape; the patched one decodes it all
+        if self.embeds_python and is_stock_library(self.unzipdir / binary):
             problem = path_problem(self.unzipdir)
             if problem:
                 raise CosimError(f"component {name!r} ({self.path.name}): {problem}")

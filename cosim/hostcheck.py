@@ -3,11 +3,13 @@ first FMI call so that a missing requirement is a message instead of a segfault
 (docs/fmus/README.md, "Requirements").
 
 * CPython 3.10 to 3.13 (pythonfmu's binary segfaults in 3.8 and 3.9; 3.14 is untested).
-* The FMU's folder must survive pythonfmu's URI decoding: the binary turns the resource
-  URI the host passes into a path by replacing only ``%20`` with a space, so a folder
-  whose URI has any other percent-escape (a non-ASCII letter, ``#``, ``%``, ``+``, ...)
-  makes ``fmi2Instantiate`` segfault when the host escapes the URI as fmpy does (ecos
-  0.7.2 and libcosim 0.0.6 were seen to run such a folder).
+* With pythonfmu's stock binary (``build_fmu.py --bridge stock``) the FMU's folder must
+  survive its URI decoding: it turns the resource URI the host passes into a path by
+  replacing only ``%20`` with a space, so a folder whose URI has any other percent-escape
+  (a non-ASCII letter, ``#``, ``%``, ``+``, ...) makes ``fmi2Instantiate`` segfault when
+  the host escapes the URI as fmpy does (ecos 0.7.2 and libcosim 0.0.6 were seen to run
+  such a folder).  The patched binary the build makes by default decodes every escape
+  (patch 0007, docs/fmi-build.md): ``path_problem`` is for the stock one.
 * A native (non-Python) host must load a shared libpython of such a CPython first
   (``LD_PRELOAD``): the binary does not link it.
 
@@ -52,7 +54,8 @@ def python_warning(version=None) -> str | None:
 
 
 def path_problem(folder) -> str | None:
-    """Why pythonfmu 0.7.0 cannot instantiate an FMU extracted to *folder*, or None."""
+    """Why pythonfmu 0.7.0's stock binary cannot instantiate an FMU extracted to
+    *folder*, or None."""
     folder = Path(folder).absolute()
     uri = folder.as_uri()
     bad = _ESCAPE.search(uri)
@@ -60,11 +63,12 @@ def path_problem(folder) -> str | None:
         return None
     chars = sorted({c for c in str(folder)
                     if Path("/" + c).as_uri() != "file:///" + c and c != " "})
-    return (f"{folder}: pythonfmu 0.7.0 FMUs cannot run from a folder whose path has "
-            f"{', '.join(repr(c) for c in chars) or 'characters'} (the resource URI "
-            f"escapes them and the FMU's binary decodes only %20, then crashes in "
+    return (f"{folder}: FMUs with pythonfmu 0.7.0's stock binary cannot run from a folder "
+            f"whose path has {', '.join(repr(c) for c in chars) or 'characters'} (the "
+            f"resource URI escapes them and that binary decodes only %20, then crashes in "
             "fmi2Instantiate); use a folder with only ASCII letters, digits, spaces and "
-            "_ . - ~ / (e.g. set TMPDIR, where FMUs are extracted)")
+            "_ . - ~ / (e.g. set TMPDIR, where FMUs are extracted), or FMUs built with the "
+            "patched binary (build_fmu.py --bridge patched, the default)")
 
 
 def libpython() -> Path | None:
@@ -87,9 +91,11 @@ CHECK_LINE = (
 
 
 def main() -> int:  # pragma: no cover - exercised by tests/test_python_versions.py
-    problems = [p for p in (python_problem(), path_problem(os.getcwd())) if p]
+    problems = [p for p in (python_problem(),) if p]
     if python_warning():
         print("note:", python_warning())
+    if path_problem(os.getcwd()):  # only FMUs with the stock binary are concerned
+        print("note:", path_problem(os.getcwd()))
     lib = libpython()
     print(f"python {sys.version.split()[0]}; libpython: {lib or 'none (no shared library)'}")
     for p in problems:

@@ -352,14 +352,30 @@ def bridge_of(fmu) -> str:
 _STOCK_DIGEST: list[str] = []
 
 
+def _installed_stock_binary() -> Path:
+    """``stock_binary()`` found through the installed distribution's metadata, not through
+    ``import pythonfmu``: once a pythonfmu FMU is loaded, ``pythonfmu`` may resolve to the
+    FMU's own copy (in its resources), which has no binary."""
+    from importlib import metadata
+
+    try:
+        dist = metadata.distribution("pythonfmu")
+        path = Path(dist.locate_file(f"pythonfmu/resources/binaries/{PLATFORM}/{LIBRARY}"))
+    except (metadata.PackageNotFoundError, TypeError):
+        return stock_binary()
+    return path if path.is_file() else stock_binary()
+
+
 def is_stock_library(path) -> bool:
-    """True if the loaded FMU library at *path* is pythonfmu's stock binary, or if that
-    cannot be told (no such file): its exit teardown may abort the process
-    (docs/fmus/README.md, "Several pythonfmu FMUs in one process")."""
+    """True if the FMU library at *path* is pythonfmu's stock binary, or if that cannot be
+    told (no such file): its exit teardown may abort the process (docs/fmus/README.md,
+    "Several pythonfmu FMUs in one process"), and it decodes only %20 of the resource URI
+    (``cosim.hostcheck.path_problem``)."""
     try:
         data = Path(path).read_bytes()
         if not _STOCK_DIGEST:
-            _STOCK_DIGEST.append(hashlib.sha256(stock_binary().read_bytes()).hexdigest())
+            stock = _installed_stock_binary().read_bytes()
+            _STOCK_DIGEST.append(hashlib.sha256(stock).hexdigest())
     except (OSError, TypeError, FmuBuildError):
         return True
     return hashlib.sha256(data).hexdigest() == _STOCK_DIGEST[0]

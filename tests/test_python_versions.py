@@ -143,26 +143,66 @@ def test_folder_names_the_fmu_binary_cannot_run_from(tmp_path, name, bad):
         assert f"has {bad} (the resource URI escapes them" in problem
 
 
-def test_master_refuses_a_folder_the_binary_would_crash_in(fmu_dir, tmp_path):
-    """With the extraction folder (TMPDIR) under a non-ASCII name, the master stops with a
-    message before fmi2Instantiate (which would segfault)."""
-    tmp = tmp_path / "r\u00e9sultats"
+_ODD = "r\u00e9sultats #2 50% a+b"  # a non-ASCII letter, '#', '%', '+' and spaces
+
+
+def _in_odd_tmpdir(code: str, tmp_path):
+    """Run *code* in a fresh Python whose TMPDIR (where FMUs are extracted) is ``_ODD``."""
+    tmp = tmp_path / _ODD
     tmp.mkdir()
-    code = textwrap.dedent(
-        f"""
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                          text=True, timeout=180, env=dict(os.environ, TMPDIR=str(tmp)))
+
+
+def test_patched_fmus_run_from_a_folder_whose_uri_needs_escapes(fmu_dir, fmu_bridge,
+                                                                tmp_path):
+    """The patched binary decodes every percent-escape of the resource URI (patch 0007):
+    fmpy (which escapes the URI as RFC 3986 asks) and the master run the plant FMU
+    extracted under a path with a non-ASCII letter, '#', '%' and '+', with the results
+    of a plain folder."""
+    if fmu_bridge != "patched":
+        pytest.skip("the session's FMUs carry the stock binary (no C++ compiler)")
+    code = f"""
+        import os, tempfile
+        from fmpy import extract, simulate_fmu
+        from cosim.master import FmuComponent
+        fmu = {str(fmu_dir / "EmlaPlant.fmu")!r}
+        odd = tempfile.mkdtemp()
+        assert {_ODD!r} in odd, odd
+        runs = [simulate_fmu(extract(fmu, d), stop_time=0.02, output_interval=0.001)
+                for d in (odd, {str(tmp_path / "plain")!r})]
+        assert (runs[0] == runs[1]).all()
+        print("FMPY", runs[0]["x"][-1], runs[0]["i_q"][-1])
+        comp = FmuComponent("plant", fmu)
+        assert {_ODD!r} in str(comp.unzipdir)
+        print("MASTER", comp.unzipdir)
+        os._exit(0)
+        """
+    r = _in_odd_tmpdir(code, tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "FMPY 0.0" in r.stdout and "MASTER" in r.stdout
+
+
+def test_master_refuses_a_folder_the_stock_binary_would_crash_in(tmp_path):
+    """pythonfmu's stock binary decodes only %20 and segfaults under any other escape
+    (exit 139, docs/fmi-build.md): for an FMU that carries it, the master stops with a
+    message before fmi2Instantiate."""
+    import fmu_build
+
+    fmu = fmu_build.build_spec(fmu_build.FMUS[0], tmp_path / "stock", bridge="stock")
+    code = f"""
         from cosim.errors import CosimError
         from cosim.master import FmuComponent
         try:
-            FmuComponent("plant", {str(fmu_dir / "EmlaPlant.fmu")!r})
+            FmuComponent("plant", {str(fmu)!r})
         except CosimError as exc:
             print("REFUSED", exc)
         """
-    )
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=120, env=dict(os.environ, TMPDIR=str(tmp)))
+    r = _in_odd_tmpdir(code, tmp_path)
     assert r.returncode == 0, r.stderr
     assert "REFUSED component 'plant' (EmlaPlant.fmu): " in r.stdout
     assert "r\u00e9sultats" in r.stdout and "cannot run from a folder" in r.stdout
+    assert "stock binary" in r.stdout
 
 
 def test_the_check_line_prints_the_libpython_to_preload():
