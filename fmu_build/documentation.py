@@ -15,15 +15,20 @@ from fmu_src.vartable import Var, effective_initial
 
 #: what every page says about running the FMU (docs/fmus/README.md, "Requirements")
 REQUIREMENTS = (
-    "A pythonfmu 0.7.0 FMU: the binary runs the Python sources in <code>resources/</code> "
-    "in the Python interpreter of the importing process.  The host must provide "
-    "<b>libpython of CPython 3.10 to 3.13</b> with the project's dependencies: a Python "
-    "host (fmpy, libcosimpy) has it loaded already; a native host needs it preloaded, "
-    "e.g. <code>LD_PRELOAD=$(python3 -c 'import sysconfig, os; print(os.path.join("
+    "A pythonfmu FMU: the binary runs the Python sources in <code>resources/</code> in the "
+    "Python interpreter of the importing process, which must be <b>CPython 3.10 to 3.13</b> "
+    "with the project's dependencies.  A Python host (fmpy, libcosimpy) has its libpython "
+    "loaded already.  In a native host the binary the project builds (the default) finds "
+    "and loads a shared libpython itself (<code>$PYTHONFMU_LIBPYTHON</code>, else that of "
+    "<code>python3</code> on PATH) and runs from any folder; pythonfmu 0.7.0's stock "
+    "binary (<code>--bridge stock</code>) needs it preloaded, e.g. "
+    "<code>LD_PRELOAD=$(python3 -c 'import sysconfig, os; print(os.path.join("
     "sysconfig.get_config_var(\"LIBDIR\"), sysconfig.get_config_var(\"LDLIBRARY\")))')"
-    "</code>.  The linux64 binary needs glibc &ge; 2.32 and libstdc++ with "
-    "GLIBCXX_3.4.30 (GCC 12; Debian 12, Ubuntu 22.04, RHEL 9 or newer); the win64 binary "
-    "ships but is not tested; there is no darwin64 binary."
+    "</code>, and must be extracted under a path of ASCII letters, digits, spaces and "
+    "<code>_ . - ~ /</code>.  The linux64 binary needs glibc &ge; 2.32 and the libstdc++ "
+    "of the machine that built it (the stock one GLIBCXX_3.4.30: GCC 12; Debian 12, Ubuntu "
+    "22.04, RHEL 9 or newer); the win64 binary is pythonfmu's stock one and is not tested; "
+    "there is no darwin64 binary."
 )
 
 
