@@ -350,19 +350,29 @@ def test_bundled_packages_import_in_fresh_process(probe_fmu, tmp_path):
     assert str(REPO) not in fmu_src_file
 
 
-def test_exception_in_do_step_is_fatal(probe_fmu, tmp_path):
-    """A Python exception in a pythonfmu callback -> fmi2Fatal (documented)."""
-    code = textwrap.dedent(
+def _fmpy_script(fmu, instance: str, body: str) -> str:
+    """A Python script that instantiates *fmu* through fmpy's raw ``FMU2Slave`` as ``f``
+    (instance name *instance*, logging on), initializes it at t = 0 and then runs *body*;
+    ``FMICallException`` is imported."""
+    head = textwrap.dedent(
         f"""
         from fmpy import read_model_description, extract
         from fmpy.fmi1 import FMICallException
         from fmpy.fmi2 import FMU2Slave
-        md = read_model_description({str(probe_fmu)!r})
-        f = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(probe_fmu)!r}),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName='p')
+        md = read_model_description({str(fmu)!r})
+        f = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(fmu)!r}),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName={instance!r})
         f.instantiate(loggingOn=True)
         f.setupExperiment(startTime=0.0)
         f.enterInitializationMode(); f.exitInitializationMode()
+        """
+    )
+    return head + textwrap.dedent(body)
+
+
+def test_exception_in_do_step_is_fatal(probe_fmu, tmp_path):
+    """A Python exception in a pythonfmu callback -> fmi2Fatal (documented)."""
+    code = _fmpy_script(probe_fmu, "p", """
         f.doStep(0.0, 0.001)
         f.setReal([0], [1.0])
         try:
@@ -491,17 +501,7 @@ def test_percent_in_log_message_is_escaped(lag_fmu, tmp_path):
     """The instance name ends up in the log message; pythonfmu passes messages
     as printf format strings, so fmi_log escapes '%' (a bare '%s' segfaults
     fmpy's formatting logger)."""
-    code = textwrap.dedent(
-        f"""
-        from fmpy import read_model_description, extract
-        from fmpy.fmi1 import FMICallException
-        from fmpy.fmi2 import FMU2Slave
-        md = read_model_description({str(lag_fmu)!r})
-        f = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(lag_fmu)!r}),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName='p%s%d%n')
-        f.instantiate(loggingOn=True)
-        f.setupExperiment(startTime=0.0)
-        f.enterInitializationMode(); f.exitInitializationMode()
+    code = _fmpy_script(lag_fmu, "p%s%d%n", """
         try:
             f.doStep(0.0, 0.002)
         except FMICallException as e:
@@ -759,18 +759,7 @@ def test_calls_after_a_fatal_error_get_fatal_not_a_crash(probe_fmu, tmp_path, fm
     its pointers: such calls were a use-after-free (the host segfaulted)."""
     if fmu_bridge != "patched":
         pytest.skip("the FMUs carry pythonfmu's stock binary (no C++ compiler here)")
-    code = textwrap.dedent(
-        f"""
-        from fmpy import read_model_description, extract
-        from fmpy.fmi1 import FMICallException
-        from fmpy.fmi2 import FMU2Slave
-        md = read_model_description({str(probe_fmu)!r})
-        messages = []
-        f = FMU2Slave(guid=md.guid, unzipDirectory=extract({str(probe_fmu)!r}),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName='p')
-        f.instantiate(loggingOn=True)
-        f.setupExperiment(startTime=0.0)
-        f.enterInitializationMode(); f.exitInitializationMode()
+    code = _fmpy_script(probe_fmu, "p", """
         f.doStep(0.0, 0.001)
         f.setReal([0], [1.0])
         statuses = set()
