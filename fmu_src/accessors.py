@@ -7,10 +7,12 @@ adapters (``fmu_src.base``) build an accessor once:
   ``writer(names)``  ``(o, values) -> None``, a generated ``o.a, o.b, = values``
 
 The interpreter specializes these attribute accesses.  Measured on the paper scenario
-through the FMUs (``benchmarks/bench_cosim.py``, alternated runs, this machine): the
-readable forms below (``plain_reader``: ``operator.attrgetter``; ``plain_writer``:
-``__dict__.update``) made a co-simulation step 6-7 % slower (33.5-33.9 against 31.4 us),
-so the generated ones are used.  Names are checked to be attribute paths and indices
+through the FMUs: with the readable forms below (``plain_reader``: ``operator.attrgetter``
+per value; ``plain_writer``: ``setattr`` per value) a co-simulation step takes 8.7 % more
+machine instructions (callgrind, 2000 steps with the patched FMU binary: 300.3 k against
+276.3 k per step; earlier, with attrgetter readers and ``__dict__.update`` writers,
+6-7 % more wall time in alternated ``benchmarks/bench_cosim.py`` runs, 33.5-33.9 against
+31.4 us), so the generated ones are used.  Names are checked to be attribute paths and indices
 integers before any source text is built; ``tests/test_fmu_infra.py`` holds each
 generated accessor equal to its readable form.  Standard library only (bundled in FMUs).
 """
