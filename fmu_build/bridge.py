@@ -53,7 +53,11 @@ SOURCE = Path(__file__).resolve().parent / "pythonfmu_export"
 #: the choices of the build option; "patched" is the default
 BRIDGES = ("patched", "stock")
 BRIDGE_ENV = "EMLA_COSIM_BRIDGE"
-CACHE = REPO / "build" / "bridge"
+#: where built binaries are kept: build/bridge of a source checkout; for an installed
+#: package (its folder may be read-only or shared) the user's cache folder
+CACHE = (REPO / "build" / "bridge" if (REPO / "pyproject.toml").is_file() else
+         Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "emla-cosim"
+         / "bridge")
 #: the binary's name in pythonfmu's resources and the platform folder of an FMU
 LIBRARY = "libpythonfmu-export.so"
 PLATFORM = "linux64"

@@ -210,3 +210,35 @@ def test_processes_that_used_all_five_fmus_exit_cleanly(fmu_bridge):
                        text=True, timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.startswith("patched  0 of 12 runs failed"), r.stdout
+
+
+@pytest.mark.slow
+def test_the_installed_package_carries_the_source_and_patches(tmp_path):
+    """``pip install .`` (the README's first command) builds the patched binary from the
+    installed package: its wheel holds every vendored file ``UPSTREAM.sha256`` lists (dot
+    files too) and every patch."""
+    # from a copy of the tracked files: a checkout's egg-info (an editable install's)
+    # lists files of its own, which setuptools would add to the wheel
+    files = subprocess.run(["git", "-C", str(REPO), "ls-files", "-z"], capture_output=True,
+                           timeout=60)
+    if files.returncode != 0:
+        pytest.skip("not a git checkout: the tracked files are not known")
+    src = tmp_path / "src"
+    for name in files.stdout.decode().split("\0"):
+        if name and (REPO / name).is_file():
+            (src / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / name, src / name)
+    out = tmp_path / "wheel"
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
+                        str(out), str(src)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    (wheel,) = out.glob("emla_cosim-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    root = "fmu_build/pythonfmu_export/"
+    listed = [line.split(None, 1)[1].removeprefix("./") for line in
+              (bridge.SOURCE / "UPSTREAM.sha256").read_text().splitlines()]
+    assert listed and root + "UPSTREAM.sha256" in names
+    missing = [n for n in listed if root + "upstream/" + n not in names]
+    assert not missing, missing
+    for patch in bridge.patches():
+        assert root + "patches/" + patch.name in names
