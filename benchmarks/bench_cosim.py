@@ -35,6 +35,13 @@ from fmu_build.bridge import BRIDGES, bridge_binary, bridge_of, default_bridge
 REPO = Path(__file__).resolve().parents[1]
 
 
+def trivial_system(lag) -> SystemDescription:
+    """Two trivial FMUs (first-order lags) exchanging two reals: the FMI ceiling."""
+    return SystemDescription(
+        [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
+        [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=330.0)
@@ -75,11 +82,6 @@ def main() -> None:
     if args.algorithm:
         scn.algorithm = args.algorithm
     n = int(round(args.seconds / scn.step_size))
-
-    def trivial_system(lag):
-        return SystemDescription(
-            [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
-            [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
 
     rounds = {b: [] for b in bridges}
     finals = {}
