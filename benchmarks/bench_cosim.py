@@ -121,11 +121,12 @@ def main() -> None:
         print(f"[{b}] paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
               f"{len(rec.names)} channels recorded, {what}): {wall_paper:6.2f} s wall, "
               f"{wall_paper / n * 1e6:5.1f} us/step, {rt_paper:5.1f}x real time "
-              "(target >= 40x)")
+              "(target >= 35x)")
         print(f"[{b}] two trivial pythonfmu FMUs, same master: {wall_trivial:6.2f} s wall, "
               f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time")
         ratios = sorted(t / p for p, t in rounds[b])
-        print(f"[{b}] ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling"
+        print(f"[{b}] ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling "
+              "(target >= 0.35)"
               + (f" (per round {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(ratios) > 1 else ""))
     if "patched" in best and "stock" in best:
         (pp, pt), (sp, st) = best["patched"], best["stock"]

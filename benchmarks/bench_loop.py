@@ -94,7 +94,7 @@ def main() -> None:
     print(f"  plant.step:                    {per_step(plant_only, n):6.1f} us")
     print(f"  DRS-BLF step:                  {per_step(ctrl_only, n):6.1f} us")
     print(f"  planner evaluate:              {per_step(traj_only, n):6.1f} us")
-    print("target: <= 25 us/step (no recording)")
+    print("targets: direct loop <= 25 us/step (no recording), plant.step <= 5 us")
     if not args.no_accuracy:
         tr = test_module("test_plant_reference")
 
