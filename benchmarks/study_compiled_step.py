@@ -3,18 +3,20 @@
 The FMUs' code is plain Python and the standard library (so that it runs in any host's
 interpreter), and the plant's step is the in-line RK4 of ``plant_model.fast``.  This script
 compiles the same step in C (``benchmarks/compiled_step/advance.c``: the same
-floating-point operations in the same order), calls it through ``ctypes`` (standard
-library) in place of ``make_rigid_advance``, and measures, in one run and interleaved:
+floating-point operations in the same order) and puts it in place of
+``make_rigid_advance`` in two ways: called through ``ctypes`` (standard library), and as
+an extension module on CPython's stable ABI (``advance_module.c``; left out where
+Python's headers are missing).  It measures, in one run and interleaved:
 
-1. that it is the same step: every switch combination of the bit-equality test of
+1. that each is the same step: every switch combination of the bit-equality test of
    tests/test_plant_reference.py, and the paper loop (planner, DRS-BLF, plant) replayed
-   with both plants side by side, compared to the last bit;
+   with both plants side by side, compared to the last bit (it stops at a difference);
 2. ``plant.step`` in microseconds, Python against compiled;
 3. the paper scenario through the FMUs (``scenarios/paper.toml``, the master, the
    patched FMU binary) against the two trivial FMUs of ``bench_cosim.py`` (the FMI
-   ceiling), with the Python and the compiled step.
+   ceiling), with each step.
 
-The FMUs do not use the compiled step; the study needs a C compiler (``cc``).
+The FMUs do not use a compiled step; the study needs a C compiler (``cc``).
 
     python benchmarks/study_compiled_step.py [--seconds 30] [--rounds 3]
 """
@@ -24,9 +26,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import ctypes
+import functools
+import importlib.util
 import itertools
 import shutil
+import struct
 import subprocess
+import sysconfig
 import tempfile
 import time
 from pathlib import Path
@@ -58,38 +64,45 @@ CONSTANTS = ("pc6", "h0", "h1", "h2", "g1", "g2", "psi", "L_d", "L_q", "R", "pc"
              "dF_c", "m_inv_vst2", "Bv", "v_stick", "Fs_c", "Jk", "k_env", "I_eq")
 
 
-def build(out_dir: Path) -> ctypes.CDLL:
-    """advance.c compiled into a shared library (no fused multiply-add: the same floats)."""
+def _compile(out: Path, source: Path, *flags: str) -> Path:
+    """``source`` compiled into the shared library ``out`` (no fused multiply-add: the
+    same floats as Python's)."""
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise SystemExit("study_compiled_step: no C compiler (cc) on PATH")
-    lib = out_dir / "libadvance.so"
-    subprocess.run([cc, "-O2", "-ffp-contract=off", "-fPIC", "-shared", str(SOURCE),
-                    "-o", str(lib), "-lm"], check=True)
-    return ctypes.CDLL(str(lib))
+    subprocess.run([cc, "-O2", "-ffp-contract=off", "-fPIC", "-shared", *flags, str(source),
+                    "-o", str(out), "-lm"], check=True)
+    return out
 
 
-def compiled_advance_factory(lib: ctypes.CDLL):
+def _pack(model: EmlaModel) -> tuple[list, list]:
+    """advance.c's constants and switches for ``model``."""
+    if model.compliant:
+        raise ValueError("the compiled RK4 step is for the rigid model")
+    i0 = model.P.i_deadtime
+    rule = model.supply_on and model.U_dt > 0.0
+    consts = [getattr(model, name) for name in CONSTANTS] + [
+        DEADTIME_ZONE * i0, 1.0 / (DEADTIME_STEP * i0) if rule else 0.0,
+        1.0 / DEADTIME_MIN_SUBSTEP, 1.0 / (min(model.L_d, model.L_q) * MAX_ELECTRICAL_HL)]
+    switches = [int(model.harmonics), int(model.supply_on), int(model.stiction),
+                int(not model.stiction), int(rule)]
+    return consts, switches
+
+
+def ctypes_step(out_dir: Path):
     """A drop-in for ``plant_model.fast.make_rigid_advance``: the same
     ``advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max) -> (iq, lam, x, v, n)``,
-    computed by advance.c."""
-    f = lib.advance
+    computed by advance.c, called through ``ctypes``."""
+    f = ctypes.CDLL(str(_compile(out_dir / "libadvance.so", SOURCE))).emla_rigid_advance
     dbl = ctypes.c_double
     f.argtypes = [ctypes.POINTER(dbl), ctypes.POINTER(ctypes.c_int), ctypes.POINTER(dbl),
                   dbl, dbl, dbl, dbl, dbl, ctypes.c_int, ctypes.c_int]
     f.restype = ctypes.c_int
 
     def make(model: EmlaModel):
-        if model.compliant:
-            raise ValueError("the compiled RK4 step is for the rigid model")
-        i0 = model.P.i_deadtime
-        rule = model.supply_on and model.U_dt > 0.0
-        consts = [getattr(model, name) for name in CONSTANTS] + [
-            DEADTIME_ZONE * i0, 1.0 / (DEADTIME_STEP * i0) if rule else 0.0,
-            1.0 / DEADTIME_MIN_SUBSTEP, 1.0 / (min(model.L_d, model.L_q) * MAX_ELECTRICAL_HL)]
+        consts, switches = _pack(model)
         k = (dbl * len(consts))(*consts)
-        flags = (ctypes.c_int * 5)(model.harmonics, model.supply_on, model.stiction,
-                                   not model.stiction, rule)
+        flags = (ctypes.c_int * len(switches))(*switches)
         y = (dbl * 4)()
 
         def advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max):
@@ -101,6 +114,27 @@ def compiled_advance_factory(lib: ctypes.CDLL):
             return y[0], y[1], y[2], y[3], n
 
         return advance
+
+    return make
+
+
+def extension_step(out_dir: Path):
+    """The same drop-in, computed by advance.c as an extension module on CPython's
+    stable ABI (``advance_module.c``), or None where Python's headers are missing."""
+    include = sysconfig.get_paths()["include"]
+    if not (Path(include) / "Python.h").is_file():
+        print(f"(no Python.h in {include}: the extension module is left out)")
+        return None
+    lib = _compile(out_dir / "_advance.abi3.so", SOURCE.with_name("advance_module.c"),
+                   f"-I{include}")
+    spec = importlib.util.spec_from_file_location("_advance", lib)
+    ext = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ext)
+
+    def make(model: EmlaModel):
+        consts, switches = _pack(model)
+        return functools.partial(ext.advance, struct.pack(f"{len(consts)}d", *consts),
+                                 struct.pack(f"{len(switches)}i", *switches))
 
     return make
 
@@ -188,38 +222,46 @@ def main() -> None:
         ap.error(f"--rounds={args.rounds} must be at least 1")
     n = int(round(args.seconds * 1000))
     tmp = tempfile.TemporaryDirectory()
-    make_c = compiled_advance_factory(build(Path(tmp.name)))
+    steps = {"python": None, "ctypes": ctypes_step(Path(tmp.name))}
+    ext = extension_step(Path(tmp.name))
+    if ext is not None:
+        steps["extension"] = ext
 
-    print(f"bit-equal on {check_switches(make_c)} steps over the 16 switch combinations")
-    check_paper_loop(make_c, n)
-    print(f"bit-equal over the paper loop's first {args.seconds:.0f} s (states, sensors, "
-          "sub-step counts)")
+    for name, make in steps.items():
+        if make is None:
+            continue
+        count = check_switches(make)
+        check_paper_loop(make, n)
+        print(f"{name}: bit-equal to the Python step on {count} steps over the 16 switch "
+              f"combinations and over the paper loop's first {args.seconds:.0f} s (states, "
+              "sensors, sub-step counts)")
 
-    py_plant = EmlaPlant()
-    with with_step(make_c):
-        c_plant = EmlaPlant()
-    best = {"python": float("inf"), "compiled": float("inf")}
+    plants = {}
+    for name, make in steps.items():
+        with with_step(make) if make else contextlib.nullcontext():
+            plants[name] = EmlaPlant()
+    best = dict.fromkeys(steps, float("inf"))
     for _ in range(args.rounds):
-        for name, p in (("python", py_plant), ("compiled", c_plant)):
+        for name, p in plants.items():
             p.reset()
             best[name] = min(best[name], plant_step_us(p, 20000))
-    print(f"plant.step (20 V, 1 V, 1 kN from rest, 20 s): Python {best['python']:.2f} us, "
-          f"compiled {best['compiled']:.2f} us ({best['compiled'] / best['python']:.2f} of "
-          "the Python step)")
+    print("plant.step (20 V, 1 V, 1 kN from rest, 20 s, best of "
+          f"{args.rounds}): " + ", ".join(
+              f"{name} {us:.2f} us ({us / best['python']:.2f})" for name, us in best.items()))
 
-    cosim(args, n, make_c)
+    cosim(args, n, steps)
     tmp.cleanup()
 
 
-def cosim(args, n: int, make_c) -> None:
-    """The paper scenario through the FMUs with either step, and the trivial pair."""
+def cosim(args, n: int, steps: dict) -> None:
+    """The paper scenario through the FMUs with each step, and the trivial pair."""
     repo = HERE.parent
     fmu_dir = repo / "build" / "fmus"
     ensure_fmus(fmu_dir)
     tmp = tempfile.TemporaryDirectory()
     lag = fmu_build.build_fmu(repo / "tests" / "fixtures" / "lag_fmu.py", Path(tmp.name))
     scn = load_scenario(repo / "scenarios" / "paper.toml")
-    walls = {"python": [], "compiled": [], "trivial": []}
+    walls = {name: [] for name in (*steps, "trivial")}
     records = {}
     with contextlib.ExitStack() as stack:
         # the plant FMU imports this process's plant_model (one interpreter), and its core
@@ -227,10 +269,8 @@ def cosim(args, n: int, make_c) -> None:
         paper = stack.enter_context(Master(scn.system(fmu_dir, "drs-blf")))
         trivial = stack.enter_context(Master(trivial_system(lag)))
         for _ in range(args.rounds):
-            for name in ("python", "compiled"):
-                with contextlib.ExitStack() as inner:
-                    if name == "compiled":
-                        inner.enter_context(with_step(make_c))
+            for name, make in steps.items():
+                with with_step(make) if make else contextlib.nullcontext():
                     t0 = time.perf_counter()
                     records[name] = paper.run(args.seconds)
                     walls[name].append(time.perf_counter() - t0)
@@ -238,15 +278,15 @@ def cosim(args, n: int, make_c) -> None:
             trivial.run(args.seconds)
             walls["trivial"].append(time.perf_counter() - t0)
     tmp.cleanup()
-    a, b = records["python"], records["compiled"]
-    same = all((a[c] == b[c]).all() for c in a.names)
+    a = records["python"]
+    same = all((a[c] == b[c]).all() for b in records.values() for c in a.names)
     us = {k: min(v) / n * 1e6 for k, v in walls.items()}
     print(f"paper scenario through the FMUs ({scn.algorithm}, {args.seconds:.0f} s, best of "
           f"{args.rounds}; recordings identical: {same}):")
-    for name in ("python", "compiled"):
-        print(f"  {name:8s} step: {us[name]:5.1f} us/step, {1000 / us[name]:5.1f}x real "
+    for name in steps:
+        print(f"  {name:9s} step: {us[name]:5.1f} us/step, {1000 / us[name]:5.1f}x real "
               f"time, {us['trivial'] / us[name]:.2f} of the trivial pair's ceiling")
-    print(f"  trivial pair:  {us['trivial']:5.1f} us/step, {1000 / us['trivial']:5.1f}x")
+    print(f"  trivial pair:   {us['trivial']:5.1f} us/step, {1000 / us['trivial']:5.1f}x")
 
 
 if __name__ == "__main__":

@@ -93,9 +93,10 @@ static double supply(const double *k, const int *f, double t)
     return f[SUPPLY_ON] ? 1.0 + k[A_DC] * sin(k[W_DC] * t) : 1.0;
 }
 
-/* y = (iq, lam, x, v) in and out; returns the sub-steps taken (fast.py's advance) */
-int advance(const double *k, const int *f, double *y, double u_q, double u_d,
-            double F_L, double t0, double H, int n, int n_max)
+/* y = (iq, lam, x, v) in and out; returns the sub-steps taken (fast.py's advance; the
+ * name is prefixed: the C library exports a function called advance) */
+int emla_rigid_advance(const double *k, const int *f, double *y, double u_q,
+                       double u_d, double F_L, double t0, double H, int n, int n_max)
 {
     double iq = y[0], lam = y[1], x = y[2], v = y[3], t = t0;
     double a1, b1, d1, a2, b2, d2, a3, b3, d3, a4, b4, d4, K, h, h2, h6, s1, s2, s4;
