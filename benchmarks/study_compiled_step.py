@@ -37,7 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from _reference import test_module  # benchmarks/_reference.py
 from bench_cosim import trivial_system  # benchmarks/bench_cosim.py
 
 import fmu_build
@@ -58,6 +58,8 @@ from plant_model.model import EmlaModel
 
 HERE = Path(__file__).resolve().parent
 SOURCE = HERE / "compiled_step" / "advance.c"
+# the bit-equality test's random step starts (tests/test_plant_reference.py)
+CASES = test_module("test_plant_reference")
 # the order of advance.c's constants and switches
 CONSTANTS = ("pc6", "h0", "h1", "h2", "g1", "g2", "psi", "L_d", "L_q", "R", "pc", "k15p",
              "a_dc", "w_dc", "u_max", "U_dt", "i0sq", "inv_vs", "c", "c_a", "c_b", "Fc_c",
@@ -160,27 +162,14 @@ def check_switches(make_c) -> int:
                            k_env=k_env, stiction=stiction)
         model = EmlaModel(P)
         py, c = make_rigid_advance(model), make_c(model)
-        rng = np.random.default_rng(11)
-        for j in range(300):
-            iq, lam, xm, vm = (rng.normal(0, 30), 0.25 + rng.normal(0, 0.02),
-                               rng.uniform(0, 0.3), rng.normal(0, 0.05))
-            uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
-                              rng.uniform(0, 10))
-            if j % 5 == 4:
-                iq, lam = rng.normal(0, 0.3), model.psi + rng.normal(0, 1e-3)
-            if j % 3 == 1:
-                iq, vm, uq = rng.normal(0, 3), rng.normal(0, P.v_stick), rng.normal(0, 5)
-                if j % 2:
-                    vm = 0.0
-            FL = (0.0, -0.0, FL, -abs(FL))[j % 4]
-            n = int(rng.integers(1, 7))
+        for iq, lam, xm, vm, uq, ud, FL, t0, n in CASES.rigid_step_cases(model, 300):
             for n_max in (n, 32):
                 args = (iq, lam, xm, vm, uq, ud, FL, t0, 1e-3, n, n_max)
                 a, b = py(*args), c(*args)
                 if a != b:
                     raise SystemExit(f"compiled step differs: switches stiction={stiction} "
-                                     f"harmonics={harmonics} supply={supply} k_env={k_env}, "
-                                     f"inputs {args}: {a} against {b}")
+                                     f"harmonics={harmonics} supply={supply} "
+                                     f"k_env={k_env}, inputs {args}: {a} against {b}")
                 count += 1
     return count
 
