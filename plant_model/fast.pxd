@@ -1,12 +1,24 @@
 # The C types of plant_model/fast.py for its compiled form (Cython pure-Python mode:
 # this file augments the .py, which stays plain Python; fmu_build/compiled.py builds it).
+cimport cython
 from libc cimport math
 
 cdef int _count(double f, int cap)
 
+cpdef int flux_ripple_substeps(double v, double phase_rate, int n_min, int n_cap)
+
+@cython.final
+cdef class Flux:
+    cdef readonly bint harmonics
+    cdef readonly double psi, pc6, h0, h1, h2, g1, g2
+
+    cpdef (double, double) at(self, double x_m)
+
+@cython.final
 cdef class RigidStep:
-    cdef readonly bint harmonics, supply_on, stiction, env_spring, rule
-    cdef readonly double pc6, h0, h1, h2, g1, g2, psi, L_d, L_q, R, pc, k15p
+    cdef readonly Flux flux
+    cdef readonly bint supply_on, stiction, env_spring, rule
+    cdef readonly double psi, L_d, L_q, R, pc, k15p
     cdef readonly double a_dc, w_dc, u_max, U_dt, i0sq, inv_vs, c, c_a, c_b
     cdef readonly double Fc_c, dF_c, m_inv_vst2, Bv, v_stick, Fs_c, Jk, k_env, I_eq
     cdef readonly double zone, inv_step, inv_min, inv_hl
@@ -17,3 +29,35 @@ cdef class RigidStep:
                       int n, int n_max)
     cpdef tuple advance(self, double iq, double lam, double x, double v, double u_q,
                         double u_d, double F_L, double t0, double H, int n, int n_max)
+    cdef (double, double, double, double, int) _advance(
+        self, double iq, double lam, double x, double v, double u_q, double u_d,
+        double F_L, double t0, double H, int n, int n_max)
+
+@cython.final
+cdef class CurrentLoop:
+    cdef readonly bint ff
+    cdef readonly double T, kp_q, kp_d, kiT_q, kiT_d, pc, L_d, L_q, psi, u_max
+    cdef readonly double inv_k_tau, i_max
+
+    cpdef double reference(self, double tau_ref)
+    cpdef tuple step(self, double iq_ref, double iq, double id_, double v, double I_q,
+                     double I_d)
+    cdef (double, double, double, double, bint) _step(
+        self, double iq_ref, double iq, double id_, double v, double I_q, double I_d)
+
+@cython.final
+cdef class DriveStep:
+    cdef readonly RigidStep rigid
+    cdef readonly CurrentLoop loop
+    cdef readonly Flux flux
+    cdef readonly double L_d, H, phase_rate, i_sig, v_sig
+    cdef readonly int n_fast, fixed, n_min, n_cap, n_max
+    cdef readonly bint noisy
+
+    @cython.locals(N=int, H=double, fixed=int, j=int, n=int, n1=int, total=int,
+                   limited=int, lim=bint,
+                   iq_m=double, id_m=double, v_m=double, uq_n=double, ud_n=double,
+                   uq_a=double, ud_a=double, psi_t=double, psi_hp=double)
+    cpdef tuple periods(self, double iq, double id_, double lam, double xm, double vm,
+                        double iq_ref, double uq_c, double ud_c, double nq, double nd,
+                        double I_q, double I_d, double F_L, double t0, list z, int k)

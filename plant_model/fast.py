@@ -46,6 +46,30 @@ def _count(f: float, cap):
     return cap
 
 
+class Flux:
+    """``EmlaModel.flux`` with its constants read once: ``at(x_m)`` is (psi, psi_pm h')."""
+
+    def __init__(self, model):
+        m = model
+        self.harmonics = m.harmonics
+        self.psi = m.psi
+        self.pc6 = m.pc6
+        self.h0 = m.h0
+        self.h1 = m.h1
+        self.h2 = m.h2
+        self.g1 = m.g1
+        self.g2 = m.g2
+
+    def at(self, x_m: float):
+        """(psi(theta_e), psi_pm h'(theta_e)) at motor-implied rod position x_m."""
+        if not self.harmonics:
+            return self.psi, 0.0
+        a6 = self.pc6 * x_m
+        c6 = math.cos(a6)
+        s6 = math.sin(a6)
+        return self.h0 + c6 * (self.h1 + self.h2 * c6), s6 * (self.g1 + self.g2 * c6)
+
+
 class RigidStep:
     """RK4 sub-steps of the rigid model (flux-linkage form, ``model.EmlaModel``) with the
     model's constants read once; ``advance`` is the plant's step."""
@@ -54,13 +78,7 @@ class RigidStep:
         m = model
         if m.compliant:
             raise ValueError("the RigidStep RK4 step is for the rigid model")
-        self.harmonics = m.harmonics
-        self.pc6 = m.pc6
-        self.h0 = m.h0
-        self.h1 = m.h1
-        self.h2 = m.h2
-        self.g1 = m.g1
-        self.g2 = m.g2
+        self.flux = Flux(m)
         self.psi = m.psi
         self.L_d = m.L_d
         self.L_q = m.L_q
@@ -101,15 +119,7 @@ class RigidStep:
         """(di_q/dt, dlam_d/dt, dv_m/dt) at (t, iq, lam, x, v): ``EmlaModel.rates`` of the
         rigid model, part by part (dx_m/dt is v)."""
         # flux
-        if self.harmonics:
-            a6 = self.pc6 * x
-            c6 = math.cos(a6)
-            s6 = math.sin(a6)
-            psi_t = self.h0 + c6 * (self.h1 + self.h2 * c6)
-            psi_hp = s6 * (self.g1 + self.g2 * c6)
-        else:
-            psi_t = self.psi
-            psi_hp = 0.0
+        psi_t, psi_hp = self.flux.at(x)
         # currents
         i_d = (lam - psi_t) / self.L_d
         id0 = (lam - self.psi) / self.L_d
@@ -202,6 +212,11 @@ class RigidStep:
         inputs held, ``n`` raised by the dead-time rule (``substeps``; with dead time
         on).  The first stage does not depend on the sub-step size: it is computed once,
         before the count is chosen."""
+        return self._advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max)
+
+    def _advance(self, iq: float, lam: float, x: float, v: float, u_q: float, u_d: float,
+                 F_L: float, t0: float, H: float, n, n_max):
+        """``advance``, for the callers in this file (a C call in the compiled form)."""
         a1, b1, d1 = self.rates(t0, iq, lam, x, v, u_q, u_d, F_L)
         if self.rule:
             n = self.substeps(iq, lam, a1, b1, H, n, n_max)
@@ -229,6 +244,171 @@ class RigidStep:
         return iq, lam, x, v, n
 
 
+def flux_ripple_substeps(v: float, phase_rate: float, n_min, n_cap):
+    """The adaptive rule's sub-step count of a step starting at motor-side rod speed v:
+    ``n_min``, more when the flux ripple turns fast (|v| phase_rate sub-steps), at most
+    ``n_cap`` (``EmlaPlant.substeps_for``)."""
+    need = abs(v) * phase_rate
+    if need > n_min:
+        k = _count(need, n_cap)
+        return k if k > n_min else n_min
+    return n_min
+
+
+class CurrentLoop:
+    """The servo drive's current controller (torque interface), one sample at a time.
+
+    At each sample t_j (period T = 1 / f_current) it reads the measured currents i_q, i_d
+    and the measured motor-side rod speed v (so omega_e = p c_RL v) and forms
+
+      i_q* = tau_ref / k_tau clamped to +-i_max_drive,  i_d* = 0,  e = i* - i
+      u = u_ff + Kp e + I,   u_ff = (omega_e (L_d i_d + psi_pm), -omega_e L_q i_q)
+
+    (nominal L_d, L_q, psi_pm; u_ff = 0 with ``current_ff`` off), limits |u| to
+    U_dc / sqrt 3 by scaling both axes alike (direction kept), and integrates on each axis
+    I += Ki T (e + (u_lim - u) / Kp): back-calculation with tracking gain 1 / Kp, the
+    anti-windup (the integrator integrates the error the limited voltage answers, so it
+    stays consistent with the voltage applied).  The plant applies the result over the
+    next period (one sample of computation delay).  ``gains`` is (Kp_q, Ki_q, Kp_d,
+    Ki_d), ``model.current_gains(P)``.
+    """
+
+    def __init__(self, P, gains):
+        T = 1.0 / P.f_current
+        self.T = T
+        kp_q, ki_q, kp_d, ki_d = gains
+        self.kp_q = kp_q
+        self.kp_d = kp_d
+        self.kiT_q = ki_q * T
+        self.kiT_d = ki_d * T
+        self.ff = bool(P.current_ff)
+        self.pc = P.p * P.c_RL
+        self.L_d = P.L_d
+        self.L_q = P.L_q
+        self.psi = P.psi_pm
+        self.u_max = P.u_max
+        self.inv_k_tau = 1.0 / P.k_tau
+        self.i_max = P.i_max_drive
+
+    def reference(self, tau_ref: float) -> float:
+        """i_q* [A]: tau_ref / k_tau within +-i_max_drive."""
+        i = tau_ref * self.inv_k_tau
+        lim = self.i_max
+        return lim if i > lim else -lim if i < -lim else i
+
+    def step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float,
+             I_d: float):
+        """One sample: (u_q, u_d, I_q, I_d, limited), the limited voltage command and the
+        integrators for the next sample, from the reference and the measurements."""
+        return self._step(iq_ref, iq, id_, v, I_q, I_d)
+
+    def _step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float,
+              I_d: float):
+        """``step``, for the callers in this file (a C call in the compiled form)."""
+        e_q = iq_ref - iq
+        e_d = -id_
+        # feedforward: back-EMF omega_e (L_d i_d + psi_pm) and the dq decoupling
+        # -omega_e L_q i_q, from the measured currents and speed
+        if self.ff:
+            we = self.pc * v
+            ffq = we * (self.L_d * id_ + self.psi)
+            ffd = -we * self.L_q * iq
+        else:
+            ffq = 0.0
+            ffd = 0.0
+        uq = ffq + self.kp_q * e_q + I_q
+        ud = ffd + self.kp_d * e_d + I_d
+        # the limit |u| <= U_dc / sqrt 3, both axes scaled by one factor
+        mag2 = uq * uq + ud * ud
+        um = self.u_max
+        if mag2 > um * um:
+            k = um / math.sqrt(mag2)
+            uq_l = uq * k
+            ud_l = ud * k
+            # back-calculation: integrate the error that the limited voltage answers
+            e_q += (uq_l - uq) / self.kp_q
+            e_d += (ud_l - ud) / self.kp_d
+            return uq_l, ud_l, I_q + self.kiT_q * e_q, I_d + self.kiT_d * e_d, True
+        return uq, ud, I_q + self.kiT_q * e_q, I_d + self.kiT_d * e_d, False
+
+
+class DriveStep:
+    """The rigid plant's step in the torque interface: the drive's ``n_fast`` periods of
+    H = step / n_fast in one call (``EmlaPlant._step_torque``).
+
+    Each period j samples the currents and speed at its start t_j (with the drive's
+    sensor noise, 3 values per period from ``z`` at ``k``), computes the PI
+    (``CurrentLoop.step``) and integrates [t_j, t_j + H] with the voltage computed at
+    t_j-1 plus the step's inverter noise (nq, nd) by ``RigidStep.advance``: ceil(n / N)
+    sub-steps of the 1 ms step's count n (``fixed``, or the adaptive rule when ``fixed``
+    is 0) per period, up to ``n_max`` of them with the adaptive rule.
+    """
+
+    def __init__(self, rigid, loop, n_fast, H: float, fixed, n_min, phase_rate: float,
+                 n_cap, n_max, noisy, i_sig: float, v_sig: float):
+        self.rigid = rigid
+        self.loop = loop
+        self.flux = rigid.flux
+        self.L_d = rigid.L_d
+        self.n_fast = n_fast
+        self.H = H
+        self.fixed = fixed
+        self.n_min = n_min
+        self.phase_rate = phase_rate
+        self.n_cap = n_cap
+        self.n_max = n_max
+        self.noisy = noisy
+        self.i_sig = i_sig
+        self.v_sig = v_sig
+
+    def periods(self, iq: float, id_: float, lam: float, xm: float, vm: float,
+                iq_ref: float, uq_c: float, ud_c: float, nq: float, nd: float, I_q: float,
+                I_d: float, F_L: float, t0: float, z, k):
+        """(iq, id_, lam, x_m, v_m, psi, psi_pm h', u_q, u_d, uq_next, ud_next, I_q, I_d,
+        limited, n): the state after the step and its flux terms, the voltage applied
+        over its last period, the one computed for the next, the integrators, how many
+        samples met the voltage limit and the sub-steps taken in all."""
+        N = self.n_fast
+        H = self.H
+        fixed = self.fixed
+        limited = 0
+        total = 0
+        uq_a = 0.0
+        ud_a = 0.0
+        psi_t = 0.0
+        psi_hp = 0.0
+        for j in range(N):
+            # the sample at t_j
+            if self.noisy:
+                iq_m = iq + (0.0 + z[k] * self.i_sig)
+                id_m = id_ + (0.0 + z[k + 1] * self.i_sig)
+                v_m = vm + (0.0 + z[k + 2] * self.v_sig)
+                k += 3
+            else:
+                iq_m = iq
+                id_m = id_
+                v_m = vm
+            uq_n, ud_n, I_q, I_d, lim = self.loop._step(iq_ref, iq_m, id_m, v_m, I_q, I_d)
+            if lim:
+                limited += 1
+            # the period [t_j, t_j + H] with the command of t_j-1
+            n1 = fixed if fixed else flux_ripple_substeps(vm, self.phase_rate, self.n_min,
+                                                          self.n_cap)
+            n = (n1 + N - 1) // N
+            iq, lam, xm, vm, n = self.rigid._advance(
+                iq, lam, xm, vm, uq_c + nq, ud_c + nd, F_L, t0 + j * H, H, n,
+                n if fixed else (n if n > self.n_max else self.n_max))
+            total += n
+            psi_t, psi_hp = self.flux.at(xm)
+            id_ = (lam - psi_t) / self.L_d  # EmlaModel.currents
+            uq_a = uq_c
+            ud_a = ud_c
+            uq_c = uq_n
+            ud_c = ud_n
+        return (iq, id_, lam, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d,
+                limited, total)
+
+
 def make_rigid_advance(model):
     """advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max) -> (iq, lam, x, v, n):
     RK4 sub-steps of the rigid model over [t0, t0 + H], at least ``n`` and at most
@@ -238,19 +418,8 @@ def make_rigid_advance(model):
 
 def make_flux(model):
     """x_m -> (psi, psi_pm h'): ``EmlaModel.flux`` with its constants read once
-    (the plant evaluates it once per step)."""
-    if not model.harmonics:
-        const = (model.psi, 0.0)
-        return lambda x_m: const
-    pc6, h0, h1, h2, g1, g2 = model.pc6, model.h0, model.h1, model.h2, model.g1, model.g2
-
-    def flux(x_m):
-        a6 = pc6 * x_m
-        c6 = math.cos(a6)
-        s6 = math.sin(a6)
-        return h0 + c6 * (h1 + h2 * c6), s6 * (g1 + g2 * c6)
-
-    return flux
+    (``Flux.at``; the plant evaluates it once per step)."""
+    return Flux(model).at
 
 
 def make_inline_rhs(model):

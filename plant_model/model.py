@@ -34,7 +34,7 @@ Parts (``EmlaModel`` methods; equations and derivations in docs/plant.md):
   compliance   ``screw_force``: F_t = k_s (x_m - x) + d_s (v_m - v) (two-mass option), or
                F_L + k_env x (rigid); ``mechanics``: the accelerations.
   sensors      ``quantize``: the 18-bit position sensor (noise is added by the plant).
-  drive        ``CurrentLoop`` (torque interface): the servo drive's discrete current
+  drive        ``fast.CurrentLoop`` (torque interface): the servo drive's discrete current
                controller at f_current, a PI per axis (i_d* = 0) with back-EMF and dq
                decoupling feedforward, the U_dc / sqrt 3 voltage limit (proportional
                scaling) and back-calculation anti-windup; ``current_gains``: the technical optimum
@@ -315,79 +315,6 @@ def current_gains(P: EmlaParameters) -> tuple[float, float, float, float]:
     t_sum = 1.5 / P.f_current
     return (P.L_q / (2.0 * t_sum), P.R_s / (2.0 * t_sum),
             P.L_d / (2.0 * t_sum), P.R_s / (2.0 * t_sum))
-
-
-class CurrentLoop:
-    """The servo drive's current controller (torque interface), one sample at a time.
-
-    At each sample t_j (period T = 1 / f_current) it reads the measured currents i_q, i_d
-    and the measured motor-side rod speed v (so omega_e = p c_RL v) and forms
-
-      i_q* = tau_ref / k_tau clamped to +-i_max_drive,  i_d* = 0,  e = i* - i
-      u = u_ff + Kp e + I,   u_ff = (omega_e (L_d i_d + psi_pm), -omega_e L_q i_q)
-
-    (nominal L_d, L_q, psi_pm; u_ff = 0 with ``current_ff`` off), limits |u| to
-    U_dc / sqrt 3 by scaling both axes alike (direction kept), and integrates on each axis
-    I += Ki T (e + (u_lim - u) / Kp): back-calculation with tracking gain 1 / Kp, the
-    anti-windup (the integrator integrates the error the limited voltage answers, so it
-    stays consistent with the voltage applied).  The plant applies the result over the
-    next period (one sample of computation delay).
-    """
-
-    def __init__(self, P: EmlaParameters):
-        T = 1.0 / P.f_current
-        self.T = T
-        self.kp_q, ki_q, self.kp_d, ki_d = current_gains(P)
-        self.kiT_q = ki_q * T
-        self.kiT_d = ki_d * T
-        self.ff = bool(P.current_ff)
-        self.pc = P.p * P.c_RL
-        self.L_d = P.L_d
-        self.L_q = P.L_q
-        self.psi = P.psi_pm
-        self.u_max = P.u_max
-        self.inv_k_tau = 1.0 / P.k_tau
-        self.i_max = P.i_max_drive
-
-    def reference(self, tau_ref: float) -> float:
-        """i_q* [A]: tau_ref / k_tau within +-i_max_drive."""
-        i = tau_ref * self.inv_k_tau
-        lim = self.i_max
-        return lim if i > lim else -lim if i < -lim else i
-
-    def feedforward(self, iq: float, id_: float, v: float) -> tuple[float, float]:
-        """(u_q, u_d) feedforward [V]: back-EMF omega_e (L_d i_d + psi_pm) and the dq
-        decoupling -omega_e L_q i_q, from measured currents and speed."""
-        if not self.ff:
-            return 0.0, 0.0
-        we = self.pc * v
-        return we * (self.L_d * id_ + self.psi), -we * self.L_q * iq
-
-    def limit(self, uq: float, ud: float) -> tuple[float, float, bool]:
-        """(u_q, u_d, limited): the command within |u| <= U_dc / sqrt 3, both axes scaled
-        by one factor."""
-        mag2 = uq * uq + ud * ud
-        um = self.u_max
-        if mag2 > um * um:
-            k = um / _sqrt(mag2)
-            return uq * k, ud * k, True
-        return uq, ud, False
-
-    def step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float,
-             I_d: float) -> tuple[float, float, float, float, bool]:
-        """One sample: (u_q, u_d, I_q, I_d, limited), the limited voltage command and the
-        integrators for the next sample, from the reference and the measurements."""
-        e_q = iq_ref - iq
-        e_d = -id_
-        ffq, ffd = self.feedforward(iq, id_, v)
-        uq = ffq + self.kp_q * e_q + I_q
-        ud = ffd + self.kp_d * e_d + I_d
-        uq_l, ud_l, limited = self.limit(uq, ud)
-        if limited:
-            # back-calculation: integrate the error that the limited voltage answers
-            e_q += (uq_l - uq) / self.kp_q
-            e_d += (ud_l - ud) / self.kp_d
-        return uq_l, ud_l, I_q + self.kiT_q * e_q, I_d + self.kiT_d * e_d, limited
 
 
 def make_rhs(P: EmlaParameters):

@@ -14,7 +14,7 @@ stream, each seeded from ``params.seed`` and the stream's name, so switching one
 non-ideality off leaves the others' sequences unchanged.
 
 With ``torque_interface`` on, ``step(u_q, u_d, F_L, tau_ref)`` ignores u_q, u_d: the servo
-drive's current loop (``model.CurrentLoop``) runs at ``f_current``, step_size * f_current
+drive's current loop (``fast.CurrentLoop``) runs at ``f_current``, step_size * f_current
 periods per step, each computing its voltage from the samples at its start (measured
 currents and speed, with noise from the drive's own stream) and the plant applying it
 over the next period (one sample of computation delay); the inverter's dead time, ripple
@@ -31,7 +31,7 @@ from math import isfinite
 
 from . import fast
 from .integrators import rk4_steps
-from .model import CurrentLoop, EmlaModel, equilibrium_state, make_terms
+from .model import EmlaModel, current_gains, equilibrium_state, make_terms
 from .parameters import EmlaParameters
 
 MIN_SUBSTEPS_RIGID = 2
@@ -218,8 +218,10 @@ class EmlaPlant:
                             if P.flux_harmonics else 0.0)
         self._terms = make_terms(self.params)
         self.model = model = EmlaModel(self.params)
-        step, self.step_kind = step_module()
-        self._advance = None if P.compliance else step.make_rigid_advance(model)
+        self._step, self.step_kind = step_module()
+        step = self._step
+        self._rigid = None if P.compliance else step.RigidStep(model)
+        self._advance = None if P.compliance else self._rigid.advance
         # EmlaModel.rhs in one function (two-mass steps)
         self._rhs = step.make_inline_rhs(model)
         self._c_RL = P.c_RL
@@ -254,9 +256,14 @@ class EmlaPlant:
                 f"step_size * f_current = {ratio!r}")
         self._n_fast = n_fast
         self._H = self.step_size / n_fast
-        self._loop = CurrentLoop(P)
+        self._loop = self._step.CurrentLoop(P, current_gains(P))
         self._d_noise = P.measurement_noise
         self._n_max_fast = max(1, -(-MAX_SUBSTEPS // n_fast))
+        # the rigid model's periods in one call of the step module
+        self._drive = None if P.compliance else self._step.DriveStep(
+            self._rigid, self._loop, n_fast, self._H, self.substeps or 0, self._n_min,
+            self._phase_rate, MAX_SUBSTEPS, self._n_max_fast, bool(self._d_noise),
+            P.i_noise, P.v_noise)
 
     # --- lifecycle --------------------------------------------------------
     def reset(self, x0: float = 0.05, v0: float = 0.0, F_L0: float = 0.0) -> None:
@@ -351,7 +358,8 @@ class EmlaPlant:
         t_j (the drive's noise stream), computes the PI (``CurrentLoop.step``) and
         integrates [t_j, t_j + H] with the voltage computed at t_j-1 (plus the step's
         inverter noise) by the model's RK4 advance, ceil(n / N) sub-steps of the 1 ms
-        step's rule n per period (N periods per step)."""
+        step's rule n per period (N periods per step): ``fast.DriveStep.periods`` for the
+        rigid model, ``_periods_compliant`` for the two-mass one."""
         if not isfinite(F_L + tau_ref):
             for name, val in (("F_L", F_L), ("tau_ref", tau_ref)):
                 if not isfinite(val):
@@ -364,9 +372,42 @@ class EmlaPlant:
             nd = 0.0 + z[i + 1] * sig
         else:
             nq = nd = 0.0
-        loop = self._loop
-        pi = loop.step
-        iq_ref = loop.reference(tau_ref)
+        iq_ref = self._loop.reference(tau_ref)
+        y = self.y
+        xm = y[2]
+        if self._flux_x != xm:
+            self._flux_x = xm
+            self._flux = self._flux_fn(xm)
+        if self._compliant:
+            self._periods_compliant(iq_ref, nq, nd, F_L)
+            return
+        Ld = self._Ld
+        id_ = y[1]
+        I_q, I_d = self._I
+        uq_c, ud_c = self._u_next
+        # the drive's sensor noise: 3 values per period, in the order of the periods
+        z, k = self._noise_d.reserve(3 * self._n_fast) if self._d_noise else (None, 0)
+        (iq, id_, lam, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d, limited,
+         total) = self._drive.periods(y[0], id_, Ld * id_ + self._flux[0], xm, y[3], iq_ref,
+                                      uq_c, ud_c, nq, nd, I_q, I_d, F_L,
+                                      self.n * self.step_size, z, k)
+        self.drive_u_q = uq_a  # the last period's
+        self.drive_u_d = ud_a
+        self._I = (I_q, I_d)
+        self._u_next = (uq_c, ud_c)
+        self.drive_i_q_ref = iq_ref
+        self.drive_limited = limited
+        self.last_substeps = total
+        self.y = [iq, id_, xm, vm]
+        self.n += 1
+        self._flux_x = xm
+        self._flux = flux = (psi_t, psi_hp)  # at the step's end
+        self._sensors(xm, vm, vm, iq, id_, Ld * id_ + psi_t, flux)
+
+    def _periods_compliant(self, iq_ref: float, nq: float, nd: float, F_L: float) -> None:
+        """The torque interface's fast periods of the two-mass model (``_step_torque``;
+        RK4 over ``EmlaModel.rhs`` written out, ``fast.make_inline_rhs``)."""
+        pi = self._loop.step
         N = self._n_fast
         H = self._H
         t0 = self.n * self.step_size
@@ -377,21 +418,11 @@ class EmlaPlant:
         uq_c, ud_c = self._u_next
         Ld = self._Ld
         flux_fn = self._flux_fn
-        compliant = self._compliant
         y = self.y
-        iq, id_, xm, vm = y[0], y[1], y[2], y[3]
-        if self._flux_x != xm:
-            self._flux_x = xm
-            self._flux = flux_fn(xm)
-        psi_t = self._flux[0]
-        lam = Ld * id_ + psi_t
+        iq, id_, xm, vm, xr, vr = y
+        lam = Ld * id_ + self._flux[0]
         fixed = self.substeps
-        if compliant:
-            xr, vr = y[4], y[5]
-            rhs = self._rhs
-        else:
-            advance = self._advance
-        n_max = self._n_max_fast
+        rhs = self._rhs
         limited_any = 0
         total = 0
         for j in range(N):
@@ -411,14 +442,9 @@ class EmlaPlant:
             n = -(-n1 // N)
             uq_a = uq_c + nq
             ud_a = ud_c + nd
-            tj = t0 + j * H
-            if compliant:
-                z4 = rk4_steps(lambda t, z, a=uq_a, b=ud_a: rhs(t, z, a, b, F_L),
-                               tj, (iq, lam, xm, vm, xr, vr), H / n, n)
-                iq, lam, xm, vm, xr, vr = z4
-            else:
-                iq, lam, xm, vm, n = advance(iq, lam, xm, vm, uq_a, ud_a, F_L, tj, H, n,
-                                             n if fixed is not None else max(n, n_max))
+            z4 = rk4_steps(lambda t, z, a=uq_a, b=ud_a: rhs(t, z, a, b, F_L),
+                           t0 + j * H, (iq, lam, xm, vm, xr, vr), H / n, n)
+            iq, lam, xm, vm, xr, vr = z4
             total += n
             flux = flux_fn(xm)
             id_ = (lam - flux[0]) / Ld  # EmlaModel.currents
@@ -430,14 +456,11 @@ class EmlaPlant:
         self.drive_i_q_ref = iq_ref
         self.drive_limited = limited_any
         self.last_substeps = total
-        self.y = [iq, id_, xm, vm, xr, vr] if compliant else [iq, id_, xm, vm]
+        self.y = [iq, id_, xm, vm, xr, vr]
         self.n += 1
         self._flux_x = xm
         self._flux = flux  # the last period's, at the step's end
-        if compliant:
-            self._sample()
-        else:
-            self._sensors(xm, vm, vm, iq, id_, Ld * id_ + flux[0], flux)
+        self._sample()
 
     def _step_compliant(self, u_q: float, u_d: float, F_L: float) -> None:
         """``step`` of the compliant model, after the input noise."""
@@ -466,13 +489,11 @@ class EmlaPlant:
 
     def substeps_for(self, v: float) -> int:
         """Fewest sub-steps of a step starting at motor-side rod speed v (adaptive mode):
-        the model's minimum, more when the flux ripple turns fast.  The rigid model's
-        dead-time rule may add more (``last_substeps`` holds the count a step used)."""
-        need = abs(v) * self._phase_rate
-        n = self._n_min
-        if need > n:
-            n = max(n, min(MAX_SUBSTEPS, int(need) + 1))
-        return n
+        the model's minimum, more when the flux ripple turns fast
+        (``fast.flux_ripple_substeps``).  The rigid model's dead-time rule may add more
+        (``last_substeps`` holds the count a step used)."""
+        return self._step.flux_ripple_substeps(v, self._phase_rate, self._n_min,
+                                               MAX_SUBSTEPS)
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:

@@ -109,11 +109,13 @@ def _plant_run(P, steps=1500):
         tau_ref = 2.0 * np.sin(k * 3e-3) + 0.5 * rng.normal()  # the torque interface's input
         plant.step(float(u_q), float(rng.normal()), float(F_L), float(tau_ref))
         rows.append([plant.x, plant.v, plant.i_q, plant.i_d, plant.x_true, plant.v_true,
-                     plant.tau_m, plant.omega_m, plant.last_substeps, *plant.y])
+                     plant.tau_m, plant.omega_m, plant.last_substeps, plant.drive_u_q,
+                     plant.drive_u_d, plant.drive_i_q_ref, plant.drive_limited, *plant.y])
     return plant.step_kind, np.array(rows)
 
 
-@pytest.mark.parametrize("stiction, torque", [(False, False), (True, False), (False, True)])
+@pytest.mark.parametrize("stiction, torque", [(False, False), (True, False), (False, True),
+                                              (True, True)])
 def test_the_plant_forced_to_its_fallback_gives_the_same_numbers(with_compiled, monkeypatch,
                                                                  stiction, torque):
     """Also in the torque interface, where the drive calls the step eight times per ms."""
@@ -127,6 +129,40 @@ def test_the_plant_forced_to_its_fallback_gives_the_same_numbers(with_compiled, 
     if not torque:
         assert len(set(compiled_rows[:, 8])) > 1  # the dead-time rule varied the sub-steps
     assert np.ptp(compiled_rows[:, 4]) > 1e-4  # the rod moved
+    np.testing.assert_array_equal(compiled_rows, interpreted_rows)
+
+
+@pytest.mark.parametrize("harmonics", [False, True])
+@pytest.mark.parametrize("noise", [False, True])
+@pytest.mark.parametrize("feedforward", [False, True])
+@pytest.mark.parametrize("substeps", [None, 4])
+def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatch, harmonics,
+                                                       noise, feedforward, substeps):
+    """The torque interface's step (``fast.DriveStep.periods``: the current loop's eight
+    samples per ms and their RK4 periods in one call) over the drive's switches, through
+    the voltage limit (a 60 N m reference at speed) and back: compiled and interpreted
+    agree to the last bit, the drive's outputs included."""
+    P = EmlaParameters(torque_interface=True, flux_harmonics=harmonics,
+                       measurement_noise=noise, current_ff=feedforward)
+    if not noise:
+        P = P.with_(u_noise=0.0)
+
+    def run():
+        plant = EmlaPlant(P, substeps=substeps, x0=0.1)
+        rows = []
+        for k in range(1200):
+            tau_ref = 60.0 if 200 <= k < 260 else 3.0 * np.sin(k * 7e-3)
+            plant.step(0.0, 0.0, 1.5e4 if k > 600 else 0.0, float(tau_ref))
+            rows.append([plant.x, plant.v, plant.i_q, plant.i_d, plant.tau_m,
+                         plant.last_substeps, plant.drive_u_q, plant.drive_u_d,
+                         plant.drive_i_q_ref, plant.drive_limited, *plant.y])
+        return plant.step_kind, np.array(rows)
+
+    kind_c, compiled_rows = run()
+    monkeypatch.setenv(plant_module.STEP_ENV, "interpreted")
+    kind_i, interpreted_rows = run()
+    assert (kind_c, kind_i[:11]) == ("compiled", "interpreted")
+    assert compiled_rows[:, 9].max() > 0  # the voltage limit was met
     np.testing.assert_array_equal(compiled_rows, interpreted_rows)
 
 

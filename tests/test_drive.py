@@ -30,7 +30,7 @@ T8 = 1.0 / 8000.0  # the default current-loop period
 
 class ReferenceDrive:
     """The drive's law as docs/plant.md states it, written independently of
-    ``plant_model.model.CurrentLoop``: PI per axis (i_d* = 0), feedforward from the
+    ``plant_model.fast.CurrentLoop``: PI per axis (i_d* = 0), feedforward from the
     measured currents and speed, |u| <= U_dc / sqrt 3 by proportional scaling, and (with
     ``anti_windup``) back-calculation I += Ki T (e + (u_lim - u) / Kp)."""
 
