@@ -25,6 +25,7 @@ initialization cancel out (valgrind: ``apt-get install valgrind``).
                                      [--bridges patched,stock]
                                      [--forms interpreted,compiled]
                                      [--loops interpreted,compiled] [--instructions]
+                                     [--interface torque|voltage]
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def trivial_system(lag) -> SystemDescription:
 def child(args) -> None:
     """One paper run of ``--steps`` steps through the FMUs of ``--fmu-dir`` (under
     callgrind: ``_callgrind.per_step``)."""
-    scn = load_scenario(REPO / "scenarios" / "paper.toml")
+    scn = load_scenario(REPO / "scenarios" / "paper.toml", interface=args.interface)
     if args.algorithm:
         scn.algorithm = args.algorithm
     with Master(scn.system(args.fmu_dir, "drs-blf")) as m:
@@ -89,6 +90,8 @@ def main() -> None:
     ap.add_argument("--loops", default=",".join(LOOPS),
                     help="master loops to compare, comma-separated: 'interpreted' (the "
                     "Python loop, Master._steps), 'compiled' (cosim/_hot_loop.py compiled)")
+    ap.add_argument("--interface", choices=("torque", "voltage"), default=None,
+                    help="the drive interface of the paper run (default: the scenario's)")
     ap.add_argument("--instructions", action="store_true",
                     help="also callgrind's instructions per step of the paper scenario")
     ap.add_argument("--instruction-steps", default="2000,12000",
@@ -125,7 +128,8 @@ def main() -> None:
             dirs[bridge] = d
         lags[bridge] = fmu_build.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py",
                                            Path(tmp.name) / f"lag-{bridge}", bridge=bridge)
-    scn = load_scenario(REPO / "scenarios" / "paper.toml")
+    scn = load_scenario(REPO / "scenarios" / "paper.toml", interface=args.interface)
+    print(f"paper scenario: the {scn.interface} interface")
     if args.algorithm:
         scn.algorithm = args.algorithm
     n = int(round(args.seconds / scn.step_size))
@@ -229,6 +233,8 @@ def instructions(args, forms, loops) -> None:
     argv = ["bench_cosim.py", "--fmu-dir", str(args.fmu_dir)]
     if args.algorithm:
         argv += ["--algorithm", args.algorithm]
+    if args.interface:
+        argv += ["--interface", args.interface]
     for form in forms:
         for loop in loops:
             ir = _callgrind.per_step(argv, "--steps", short, long,

@@ -5,13 +5,20 @@ tuning scenario (scenarios/tuning.toml, default objective), once with 1 worker a
 with 2; prints both wall times and the speed-up, and checks that both runs found the same
 gains (same seed).  ``--controller pid`` times the PID's tuning.
 
-First it prints the evaluations per second on one core, through the FMUs and through the
-direct loop with the plant's compiled step (``cosim.direct_tuning``; the tuner's choice
-when every component is the project's own), for ``--rate-candidates`` random candidates,
-and that both gave the same costs.  ``--rate-only`` stops there.
+First it prints the evaluations per second on one core for ``--rate-candidates`` random
+candidates, and that every way gave the same costs:
+  - "baseline": through the FMUs with the plant's interpreted step and the master's Python
+    loop (``EMLA_COSIM_STEP=interpreted``, ``EMLA_COSIM_LOOP=interpreted``): how tuning
+    ran before the compiled forms existed;
+  - "fmus": through the FMUs with the compiled step and loop;
+  - "direct": the direct loop with the compiled step (``cosim.direct_tuning``; the
+    tuner's choice when every component is the project's own).
+``--interface`` picks the drive interface (default: the tuning scenario's); ``--rate-only``
+stops after the rates.
 
     python benchmarks/bench_tuning.py [--population 15] [--generations 30] [--workers 1 2]
                                       [--rate-candidates 8] [--rate-only]
+                                      [--interface torque|voltage]
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ def main() -> None:
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
     ap.add_argument("--rate-candidates", type=int, default=8)
     ap.add_argument("--rate-only", action="store_true")
+    ap.add_argument("--interface", choices=("torque", "voltage"), default=None)
     args = ap.parse_args()
     fmu_dir = ensure_fmus(args.fmu_dir)
     scenario = REPO / "scenarios" / "tuning.toml"
@@ -47,7 +55,7 @@ def main() -> None:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     print(f"{args.population} x {args.generations} Jaya on {scenario.name} ({duration:g} s), "
           f"{args.controller}, {cores} cores")
-    rates(scenario, args.controller, fmu_dir, args.rate_candidates)
+    rates(scenario, args.controller, fmu_dir, args.rate_candidates, args.interface)
     if args.rate_only:
         return
     walls, results = {}, {}
@@ -68,30 +76,56 @@ def main() -> None:
         print(f"same gains for every worker count: {same}")
 
 
-def rates(scenario: Path, controller: str, fmu_dir: Path, n: int) -> None:
-    """Evaluations per second on one core (this process), both loops, same candidates."""
+#: the ways of evaluating a candidate: (label, TuningSpec.loop, environment)
+WAYS = (("baseline", "fmus", {"EMLA_COSIM_STEP": "interpreted",
+                              "EMLA_COSIM_LOOP": "interpreted"}),
+        ("fmus", "fmus", {}),
+        ("direct", "direct", {}))
+
+
+def rates(scenario: Path, controller: str, fmu_dir: Path, n: int,
+          interface: str | None = None) -> None:
+    """Evaluations per second on one core (this process), every way, same candidates."""
     import dataclasses
 
     from cosim import workers
-    from cosim.tuning import TuningSpec, default_bounds, evaluate, gain_names
+    from cosim.tuning import TuningSpec, default_bounds, evaluate
 
-    names = gain_names(controller)
-    box = default_bounds(controller, names)
+    from cosim.scenario import load_scenario
+    from emla_spec import registry
+
+    interface = interface or load_scenario(scenario).interface
+    names = registry.controller(controller).gain_names(interface)
+    box = default_bounds(controller, names, interface=interface)
+    print(f"  {controller}, {interface} interface, {len(names)} gains")
     spec = TuningSpec(str(scenario.resolve()), controller, names, str(fmu_dir),
+                      interface=interface,
                       boxes=tuple((box[g].lo, box[g].hi, box[g].log) for g in names))
     cands = np.random.default_rng(0).uniform(0.2, 0.8, (n, len(names))).tolist()
     costs, per_s = {}, {}
-    for loop in ("fmus", "direct"):
-        s = dataclasses.replace(spec, loop=loop)
-        evaluate(s, cands[0])  # set-up (FMU loading, the compiled step) outside the timing
-        t0 = time.perf_counter()
-        costs[loop] = [evaluate(s, u) for u in cands]
-        per_s[loop] = n / (time.perf_counter() - t0)
-        workers.close_all()
-        print(f"  evaluations through the {loop:6s}: {per_s[loop]:5.2f} per second per core "
-              f"({sum(np.isfinite(costs[loop]))} of {n} candidates simulated to the end)")
-    print(f"  direct / FMUs: {per_s['direct'] / per_s['fmus']:.2f}x; the same costs: "
-          f"{costs['direct'] == costs['fmus']}")
+    for label, loop, env in WAYS:
+        saved = {k: os.environ.get(k) for k in env}
+        os.environ.update(env)
+        try:
+            s = dataclasses.replace(spec, loop=loop)
+            evaluate(s, cands[0])  # set-up (FMU loading, the compiled step) outside the timing
+            t0 = time.perf_counter()
+            costs[label] = [evaluate(s, u) for u in cands]
+            per_s[label] = n / (time.perf_counter() - t0)
+            workers.close_all()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        print(f"  evaluations, {label:8s}: {per_s[label]:5.2f} per second per core "
+              f"({sum(np.isfinite(costs[label]))} of {n} candidates simulated to the end)")
+    base = per_s["baseline"]
+    print(f"  against the baseline: FMUs {per_s['fmus'] / base:.2f}x, direct "
+          f"{per_s['direct'] / base:.2f}x (target >= 2.5x); direct / FMUs "
+          f"{per_s['direct'] / per_s['fmus']:.2f}x; the same costs every way: "
+          f"{costs['baseline'] == costs['fmus'] == costs['direct']}")
 
 
 if __name__ == "__main__":

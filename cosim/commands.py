@@ -52,7 +52,12 @@ def cmd_build(args) -> int:
     if args.cross_check:  # one build: the tree is written from the FMUs just built
         check_output_dir(args.out, "--out")
         argv += ["--cross-check", "--out", str(args.out)]
-    return fmu_build.main(argv, cross_check=write_cross_check)
+    rc = fmu_build.main(argv, cross_check=write_cross_check)
+    if rc == 0:  # the master's compiled loop too, so that no run waits for its build
+        from .compiled_loop import prepare
+
+        print(prepare())
+    return rc
 
 
 def _is_ssp(path) -> bool:

@@ -2,8 +2,8 @@
 Python one (``Master._steps``), the same numbers either way (docs/cosim.md, "The compiled
 loop").
 
-``cosim._hot_loop_compiled`` is built with Cython by ``fmu_build.compiled`` on the first
-run that wants it, into the build cache (``build/compiled/`` of a source checkout, the
+``cosim._hot_loop_compiled`` is built with Cython by ``fmu_build.compiled`` in
+``emla-cosim build`` (``prepare``) or on the first run that wants it, into the build cache (``build/compiled/`` of a source checkout, the
 user's cache folder otherwise), and loaded from there; it is used when it was compiled
 from this ``_hot_loop.py`` (the hash it carries).  Without Cython, a C compiler or
 Python's headers this is said once, in one line, and the Python loop runs.
@@ -63,6 +63,15 @@ def _load():
             why = "no compiled loop (it cannot be built here)"
         _LOADED["module"], _LOADED["why"] = module, why
     return _LOADED["module"], _LOADED["why"]
+
+
+def prepare() -> str:
+    """Build (or find) the compiled loop now, not on the first run that wants it
+    (``emla-cosim build``): one line saying which loop the master will run."""
+    module, why = _load()
+    if module is None:
+        return f"master loop: Python ({why})"
+    return f"master loop: compiled ({module.__file__})"
 
 
 def choice() -> str:

@@ -29,6 +29,7 @@ cdef class RigidStep:
                       int n, int n_max)
     cpdef tuple advance(self, double iq, double lam, double x, double v, double u_q,
                         double u_d, double F_L, double t0, double H, int n, int n_max)
+    @cython.locals(j=int)
     cdef (double, double, double, double, int) _advance(
         self, double iq, double lam, double x, double v, double u_q, double u_d,
         double F_L, double t0, double H, int n, int n_max)
@@ -57,7 +58,29 @@ cdef class DriveStep:
     @cython.locals(N=int, H=double, fixed=int, j=int, n=int, n1=int, total=int,
                    limited=int, lim=bint,
                    iq_m=double, id_m=double, v_m=double, uq_n=double, ud_n=double,
-                   uq_a=double, ud_a=double, psi_t=double, psi_hp=double)
+                   uq_a=double, ud_a=double, psi_t=double, psi_hp=double,
+                   z_q=double, z_d=double, z_v=double)
     cpdef tuple periods(self, double iq, double id_, double lam, double xm, double vm,
                         double iq_ref, double uq_c, double ud_c, double nq, double nd,
                         double I_q, double I_d, double F_L, double t0, list z, int k)
+
+cdef int MT_N, MT_M
+cdef unsigned int MATRIX_A, UPPER_MASK, LOWER_MASK, TEMPER_B, TEMPER_C
+cdef double TWOPI
+
+@cython.final
+cdef class Normals:
+    cdef unsigned int mt[624]
+    cdef readonly int index
+    cdef readonly bint has_next
+    cdef readonly double next_value
+
+    cpdef tuple state(self)
+    @cython.locals(kk=int, y=cython.uint)
+    cdef void _twist(self)
+    @cython.locals(y=cython.uint)
+    cdef unsigned int _word(self)
+    @cython.locals(a=cython.uint, b=cython.uint)
+    cdef double _random(self)
+    @cython.locals(i=int, x2pi=double, g2rad=double)
+    cpdef list fill(self, int n)

@@ -380,10 +380,13 @@ class DriveStep:
         for j in range(N):
             # the sample at t_j
             if self.noisy:
-                iq_m = iq + (0.0 + z[k] * self.i_sig)
-                id_m = id_ + (0.0 + z[k + 1] * self.i_sig)
-                v_m = vm + (0.0 + z[k + 2] * self.v_sig)
+                z_q = z[k]
+                z_d = z[k + 1]
+                z_v = z[k + 2]
                 k += 3
+                iq_m = iq + (0.0 + z_q * self.i_sig)
+                id_m = id_ + (0.0 + z_d * self.i_sig)
+                v_m = vm + (0.0 + z_v * self.v_sig)
             else:
                 iq_m = iq
                 id_m = id_
@@ -407,6 +410,92 @@ class DriveStep:
             ud_c = ud_n
         return (iq, id_, lam, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d,
                 limited, total)
+
+
+# CPython's Mersenne Twister (Modules/_randommodule.c) and random.gauss (Lib/random.py)
+MT_N = 624
+MT_M = 397
+MATRIX_A = 0x9908B0DF
+UPPER_MASK = 0x80000000
+LOWER_MASK = 0x7FFFFFFF
+TEMPER_B = 0x9D2C5680
+TEMPER_C = 0xEFC60000
+TWOPI = 2.0 * math.pi
+
+
+class Normals:
+    """The standard normals of ``random.Random.gauss`` (mu 0, sigma 1), continued from a
+    ``random.Random`` state: the generator of the plant's noise streams in the compiled
+    form (``plant._NormalStream``).
+
+    ``fill(n)`` gives the next n values z, those n calls of ``rng.gauss`` would give
+    (``rng.gauss(0.0, s)`` is then ``0.0 + z * s``); ``state()`` is the generator's state
+    in ``random.Random.getstate()``'s form, so a stream continues in either generator.
+    The words are those of CPython's MT19937 (``genrand_uint32``) and ``random()`` its
+    53-bit ``genrand_res53``; ``gauss`` is CPython's Box-Muller with the second value kept
+    for the next call.  tests/test_compiled_step.py holds it, compiled and interpreted,
+    equal to ``random.Random`` to the last bit.
+    """
+
+    def __init__(self, state):
+        version, internal, gauss_next = state
+        if version != 3 or len(internal) != MT_N + 1:
+            raise ValueError(f"Normals: not a random.Random state (version {version!r})")
+        self.mt = [int(w) for w in internal[:MT_N]]
+        self.index = int(internal[MT_N])
+        self.has_next = gauss_next is not None
+        self.next_value = float(gauss_next) if gauss_next is not None else 0.0
+
+    def state(self):
+        """The state as ``random.Random.getstate()`` gives it."""
+        words = [self.mt[i] for i in range(MT_N)]
+        return (3, tuple(words) + (self.index,),
+                self.next_value if self.has_next else None)
+
+    def _twist(self):
+        """The next MT_N words of the state (genrand_uint32's refill)."""
+        for kk in range(MT_N - MT_M):
+            y = (self.mt[kk] & UPPER_MASK) | (self.mt[kk + 1] & LOWER_MASK)
+            self.mt[kk] = self.mt[kk + MT_M] ^ (y >> 1) ^ (MATRIX_A if y & 1 else 0)
+        for kk in range(MT_N - MT_M, MT_N - 1):
+            y = (self.mt[kk] & UPPER_MASK) | (self.mt[kk + 1] & LOWER_MASK)
+            self.mt[kk] = self.mt[kk + (MT_M - MT_N)] ^ (y >> 1) ^ (MATRIX_A if y & 1 else 0)
+        y = (self.mt[MT_N - 1] & UPPER_MASK) | (self.mt[0] & LOWER_MASK)
+        self.mt[MT_N - 1] = self.mt[MT_M - 1] ^ (y >> 1) ^ (MATRIX_A if y & 1 else 0)
+        self.index = 0
+
+    def _word(self):
+        """genrand_uint32: the next 32-bit word, tempered."""
+        if self.index >= MT_N:
+            self._twist()
+        y = self.mt[self.index]
+        self.index += 1
+        y ^= y >> 11
+        y ^= (y << 7) & TEMPER_B
+        y ^= (y << 15) & TEMPER_C
+        y ^= y >> 18
+        return y
+
+    def _random(self):
+        """random.random(): genrand_res53, in [0, 1)."""
+        a = self._word() >> 5
+        b = self._word() >> 6
+        return (a * 67108864.0 + b) * (1.0 / 9007199254740992.0)
+
+    def fill(self, n):
+        """The next ``n`` standard normals, as ``n`` calls of ``rng.gauss(0.0, 1.0)``."""
+        out = [0.0] * n
+        for i in range(n):
+            if self.has_next:
+                self.has_next = False
+                out[i] = self.next_value
+            else:
+                x2pi = self._random() * TWOPI
+                g2rad = math.sqrt(-2.0 * math.log(1.0 - self._random()))
+                out[i] = math.cos(x2pi) * g2rad
+                self.next_value = math.sin(x2pi) * g2rad
+                self.has_next = True
+        return out
 
 
 def make_rigid_advance(model):

@@ -137,17 +137,26 @@ def _standard_normals(rng: random.Random, n: int) -> list:
 
 class _NormalStream:
     """Standard normals of one seeded ``random.Random``, drawn ahead in blocks of
-    ``NOISE_BLOCK`` (``_standard_normals``) and handed out in order: the values are those
-    of one ``rng.gauss`` call each, in the same sequence, at a fraction of the cost.
+    ``NOISE_BLOCK`` and handed out in order: the values are those of one ``rng.gauss``
+    call each, in the same sequence, at a fraction of the cost.
+
+    The blocks come from ``_standard_normals`` over the ``random.Random`` itself, or, with
+    ``normals`` (the compiled step module's ``Normals``: CPython's generator and
+    ``gauss`` compiled, continued from the ``random.Random``'s state), from that: the same
+    values to the last bit, for a twentieth of the instructions.  SPEED: the interpreted
+    step keeps ``random.Random``, whose generator is C already; ``fast.Normals``
+    interpreted gives the same numbers, slowly.
 
     ``reserve(k)``: where the next ``k`` values are; ``state()``/``restore()``: the
-    generator's state and the unread values.
+    generator's state (``random.Random.getstate()``'s form either way) and the unread
+    values.
     """
 
-    __slots__ = ("rng", "values", "pos")
+    __slots__ = ("rng", "gen", "values", "pos")
 
-    def __init__(self, seed: str):
+    def __init__(self, seed: str, normals=None):
         self.rng = random.Random(seed)
+        self.gen = None if normals is None else normals(self.rng.getstate())
         self.values: list = []
         self.pos = 0
 
@@ -156,18 +165,23 @@ class _NormalStream:
         i = self.pos
         if i + k > len(self.values):  # a new block, starting with the unread values
             values = self.values[i:]
-            values += _standard_normals(self.rng, max(k, NOISE_BLOCK) - len(values))
+            n = max(k, NOISE_BLOCK) - len(values)
+            values += (_standard_normals(self.rng, n) if self.gen is None
+                       else self.gen.fill(n))
             self.values = values
             i = 0
         self.pos = i + k
         return self.values, i
 
     def state(self) -> tuple:
-        return self.rng.getstate(), tuple(self.values[self.pos:])
+        rng_state = self.rng.getstate() if self.gen is None else self.gen.state()
+        return rng_state, tuple(self.values[self.pos:])
 
     def restore(self, state) -> None:
         rng_state, unread = state
         self.rng.setstate(rng_state)
+        if self.gen is not None:
+            self.gen = type(self.gen)(self.rng.getstate())
         self.values = [float(z) for z in unread]
         self.pos = 0
 
@@ -280,8 +294,9 @@ class EmlaPlant:
         self.n = 0
         self.last_substeps = 0
         seed = P.seed
-        self._noise_u = _NormalStream(f"emla:{seed}:inverter")
-        self._noise_m = _NormalStream(f"emla:{seed}:sensors")
+        normals = self._step.Normals if self.step_kind == "compiled" else None
+        self._noise_u = _NormalStream(f"emla:{seed}:inverter", normals)
+        self._noise_m = _NormalStream(f"emla:{seed}:sensors", normals)
         self.drive_u_q = 0.0
         self.drive_u_d = 0.0
         self.drive_i_q_ref = 0.0
@@ -291,7 +306,7 @@ class EmlaPlant:
             # the next period), the PI integrators, its current/speed-sensor noise
             self._u_next = (0.0, 0.0)
             self._I = (0.0, 0.0)
-            self._noise_d = _NormalStream(f"emla:{seed}:drive")
+            self._noise_d = _NormalStream(f"emla:{seed}:drive", normals)
         self._sample()
 
     @property

@@ -265,3 +265,18 @@ def test_a_master_whose_steps_are_replaced_runs_them(compiled_module, fmu_dir, m
     assert calls == [6] and fast.meta["loop"] == "compiled"
     assert rec.meta["loop"] == "interpreted (Master._steps is replaced for this master)"
     _same(fast, rec)
+
+
+def test_emla_cosim_build_builds_the_compiled_loop_and_says_which_loop_runs(
+        compiled_module, monkeypatch, tmp_path, capsys):
+    """``emla-cosim build`` ends with one line naming the master loop it built, so no run
+    waits for the loop's build; without it, the line says why the Python loop runs."""
+    from cosim.cli import main
+
+    assert main(["build", "--fmu-dir", str(tmp_path / "fmus")]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == f"master loop: compiled ({compiled_module.__file__})"
+    monkeypatch.setattr(compiled_loop, "_LOADED",
+                        {"module": None, "why": "no compiled loop (it cannot be built here)"})
+    assert compiled_loop.prepare() == ("master loop: Python (no compiled loop (it cannot be "
+                                       "built here))")

@@ -166,6 +166,65 @@ def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatc
     np.testing.assert_array_equal(compiled_rows, interpreted_rows)
 
 
+@pytest.mark.parametrize("seed", ["emla:1:drive", "emla:7:sensors", 12345])
+@pytest.mark.parametrize("drawn", [0, 3])
+def test_normals_are_those_of_random_gauss_compiled_and_interpreted(compiled, seed, drawn):
+    """``fast.Normals`` (CPython's MT19937 and ``gauss``), compiled and interpreted, from a
+    ``random.Random``'s state (an odd number of draws leaves a value pending): the same
+    values as ``rng.gauss(0.0, 1.0)`` over more than one refill of the 624 words, and the
+    same state after."""
+    import random
+
+    for module in (compiled, fast):
+        rng = random.Random(seed)
+        for _ in range(drawn):
+            rng.gauss(0.0, 1.0)
+        gen = module.Normals(rng.getstate())
+        got = gen.fill(700) + gen.fill(1) + gen.fill(0) + gen.fill(999)
+        assert got == [rng.gauss(0.0, 1.0) for _ in range(1700)]
+        assert gen.state() == rng.getstate()
+
+
+def test_normals_refuse_what_is_not_a_random_state(compiled):
+    import random
+
+    for module in (compiled, fast):
+        with pytest.raises(ValueError, match="not a random.Random state"):
+            module.Normals((2, random.Random(1).getstate()[1], None))
+        with pytest.raises(ValueError, match="not a random.Random state"):
+            module.Normals((3, (1, 2, 3), None))
+
+
+def test_a_snapshot_moves_between_the_compiled_and_the_interpreted_plant(with_compiled,
+                                                                         monkeypatch):
+    """The noise streams' state has one form (``random.Random.getstate()``'s): a snapshot
+    of a compiled plant continues bit for bit in an interpreted one, and back."""
+    P = EmlaParameters(torque_interface=True)
+
+    def steps(plant, n):
+        out = []
+        for k in range(n):
+            plant.step(0.0, 0.0, 1e3, 0.5 + 0.1 * k)
+            out.append((plant.x, plant.v, plant.i_q, plant.i_d, *plant.y))
+        return out
+
+    a = EmlaPlant(P)
+    steps(a, 57)
+    snap = a.get_snapshot()
+    want = steps(a, 200)
+    monkeypatch.setenv(plant_module.STEP_ENV, "interpreted")
+    b = EmlaPlant(P)
+    assert b.step_kind.startswith("interpreted")
+    b.set_snapshot(snap)
+    assert steps(b, 200) == want
+    snap_b = b.get_snapshot()
+    monkeypatch.delenv(plant_module.STEP_ENV)
+    c = EmlaPlant(P)
+    assert c.step_kind == "compiled"
+    c.set_snapshot(snap_b)
+    assert steps(c, 50) == steps(b, 50)
+
+
 def test_step_module_falls_back_on_any_import_error(monkeypatch):
     """No compiled module: the interpreted step, and why; forced compiled: an error."""
     import builtins
