@@ -39,10 +39,11 @@ def all_ours(scn) -> bool:
 
 
 def use_compiled_step() -> bool:
-    """The plant's compiled step in this process (built or taken from the build's cache
-    once; True if there is one)."""
+    """The plant's compiled step and the DRS-BLF's compiled law in this process (built or
+    taken from the build's cache once; True if the step is there)."""
     if not _ACTIVE:
         _ACTIVE.append(activate("plant_model"))
+        activate("emla_controller_fmu")
     return _ACTIVE[0]
 
 

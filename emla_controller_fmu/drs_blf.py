@@ -27,14 +27,14 @@ command pushes back with maximal barrier action and stays finite.  Every excursi
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from math import isfinite
 
+from emla_spec.compiled_forms import CHOICES, choose, file_sha256
 from emla_spec.paramspec import param
 
+from . import drs_blf_law
 from .parameters import GainSet, check_inputs, shared
-from .saturation import sat
 
 GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
 
@@ -141,13 +141,31 @@ class DrsBlfParameters(GainSet):
     step_size: float = shared("step_size")
 
 
-def barrier_phi(e: float, rho: float, margin: float) -> tuple[float, bool]:
-    """(phi, violated) for error e and bound rho, phi held beyond (1 - margin) rho."""
-    lim = (1.0 - margin) * rho
-    if -lim < e < lim:
-        return e / (rho * rho - e * e), False
-    phi_edge = lim / (rho * rho - lim * lim)
-    return (phi_edge if e > 0.0 else -phi_edge), (e >= rho or e <= -rho)
+#: (phi, violated) for error e and bound rho, phi held beyond (1 - margin) rho
+barrier_phi = drs_blf_law.barrier
+
+#: "interpreted" runs emla_controller_fmu/drs_blf_law.py as Python even where its compiled
+#: form is there; "compiled" makes a missing compiled form an error; unset or "auto":
+#: compiled if there
+LAW_ENV = "EMLA_COSIM_LAW"
+LAW_CHOICES = CHOICES
+#: the hash of the drs_blf_law.py this module runs, taken when it is imported
+_LAW_SHA256 = file_sha256(drs_blf_law.__file__)
+
+
+def _import_compiled():
+    from . import _drs_blf_law_compiled  # the guarded import: may be missing
+
+    return _drs_blf_law_compiled
+
+
+def law_module():
+    """(module, kind): the module whose ``DrsBlfLaw`` the controllers run, "compiled"
+    (``emla_controller_fmu._drs_blf_law_compiled``, built by ``fmu_build.compiled`` from
+    ``drs_blf_law.py``; in the controller FMUs' resources) or "interpreted (why)": the
+    same numbers to the last bit either way.  ``$EMLA_COSIM_LAW`` forces either."""
+    return choose(drs_blf_law, _import_compiled, _LAW_SHA256, LAW_ENV, "law",
+                  "emla_controller_fmu/drs_blf_law.py")
 
 
 class DrsBlfController:
@@ -170,12 +188,9 @@ class DrsBlfController:
 
     def __init__(self, params: DrsBlfParameters | None = None):
         self.params = params if params is not None else DrsBlfParameters()
-        P = self.params
-        h = P.step_size
-        self._a = tuple(math.exp(-getattr(P, f"beta_{j}") * getattr(P, f"kappa_{j}") * h)
-                        for j in (1, 2, 3, 4))
-        self._g = tuple((1.0 - self._a[j - 1]) * getattr(P, f"zeta_{j}")
-                        / (2.0 * getattr(P, f"kappa_{j}")) for j in (1, 2, 3, 4))
+        module, self.law_kind = law_module()
+        # the law's arithmetic, typed (drs_blf_law; compiled where the build could)
+        self._law = module.DrsBlfLaw(self.params, self.INTEGRAL)
         self.reset()
 
     def reset(self) -> None:
@@ -219,51 +234,19 @@ class DrsBlfController:
         """(u_q, u_d) for these inputs and the committed state; nothing is committed."""
         if not isfinite(x_ref + v_ref + x + v + i_q + i_d):  # a NaN/inf (or a huge sum)
             check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
-        P = self.params
-        m = P.barrier_margin
         th = self.theta
-        # subsystem 1: position -> virtual velocity command
-        e1 = x - x_ref
-        phi1, viol1 = barrier_phi(e1, P.rho_1, m)
-        u1 = -0.5 * (P.epsilon_1 * e1 + P.zeta_1 * th[0] * phi1)
-        # subsystem 2: velocity -> torque command
-        e2 = (v - v_ref) - u1
-        phi2, viol2 = barrier_phi(e2, P.rho_2, m)
-        u2 = -0.5 * (P.epsilon_2 * e2 + P.zeta_2 * th[1] * phi2)
-        if self.INTEGRAL:  # drs-blf-i only: its integral's torque (never the paper's law)
-            u2 += self.tau_i
-        tau = sat(u2, P.tau_min, P.tau_max)
-        if self.INTEGRAL:  # drs-blf-i only: the integral of step k+1
-            self._integrate(e1, e2, u2, tau)
-        iq_ref = tau / P.k_tau
-        e3 = i_q - iq_ref
-        e4 = i_d
-        a = self._a
-        g = self._g
-        if P.current_loop:
-            # subsystem 3: q current -> q voltage
-            phi3, viol3 = barrier_phi(e3, P.rho_3, m)
-            u3 = -0.5 * (P.epsilon_3 * e3 + P.zeta_3 * th[2] * phi3)
-            uq = sat(u3, P.u_q_min, P.u_q_max)
-            # subsystem 4: d current (i_d* = 0) -> d voltage
-            phi4, viol4 = barrier_phi(e4, P.rho_4, m)
-            u4 = -0.5 * (P.epsilon_4 * e4 + P.zeta_4 * th[3] * phi4)
-            ud = sat(u4, P.u_d_min, P.u_d_max)
-            th3 = a[2] * th[2] + g[2] * phi3 * phi3
-            th4 = a[3] * th[3] + g[3] * phi4 * phi4
-        else:  # torque interface: subsystems 3-4 are the drive's current loop
-            phi3 = phi4 = u3 = u4 = uq = ud = 0.0
-            viol3 = viol4 = False
-            th3, th4 = th[2], th[3]
-        # adaptation laws, exact over the step
-        self.theta_next = [a[0] * th[0] + g[0] * phi1 * phi1,
-                           a[1] * th[1] + g[1] * phi2 * phi2, th3, th4]
+        (self.e, self.phi, self.theta_next, viol, self.saturated, self.u1, self.tau_ref,
+         self.i_q_ref, uq, ud, tau_i_next, held) = self._law.command(
+            x_ref, v_ref, x, v, i_q, i_d, th[0], th[1], th[2], th[3],
+            self.tau_i if self.INTEGRAL else 0.0)
+        if self.INTEGRAL:  # drs-blf-i only: the integral of step k+1 (anti-windup)
+            self.tau_i_next = tau_i_next
+            self.integral_held = held
         # constraint bookkeeping: an event is a rising edge of a violation
-        viol = (viol1, viol2, viol3, viol4)
         prev = self.violated
         events = self.events
         total = self.constraint_events
-        if viol1 or viol2 or viol3 or viol4:
+        if True in viol:
             events = list(events)
             for j in range(4):
                 if viol[j] and not prev[j]:
@@ -272,12 +255,6 @@ class DrsBlfController:
         self.events_next = events
         self.constraint_events_next = total
         self.violated_next = list(viol)
-        self.e = [e1, e2, e3, e4]
-        self.phi = [phi1, phi2, phi3, phi4]
-        self.saturated = [tau != u2, uq != u3, ud != u4]
-        self.u1 = u1
-        self.tau_ref = tau
-        self.i_q_ref = iq_ref
         self.u_q = uq
         self.u_d = ud
         return uq, ud

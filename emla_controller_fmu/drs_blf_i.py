@@ -65,7 +65,8 @@ class DrsBlfIController(DrsBlfController):
 
     Beside the DRS-BLF's outputs and state: ``tau_i`` (committed integral torque [N m]),
     ``tau_i_next`` (after the last ``command``), ``integral_held`` (the last ``command``
-    held the integral: anti-windup).
+    held the integral: anti-windup).  The integral and its anti-windup are computed in
+    ``drs_blf_law.DrsBlfLaw.command`` with the rest of the law.
     """
 
     INTEGRAL = True
@@ -89,20 +90,6 @@ class DrsBlfIController(DrsBlfController):
     def commit(self) -> None:
         super().commit()
         self.tau_i = self.tau_i_next
-
-    def _integrate(self, e1: float, e2: float, u2: float, tau: float) -> None:
-        """tau_i of the next step from this step's e2 (anti-windup: module docstring)."""
-        P = self.params
-        d = -P.step_size * P.ki_2 * e2
-        band = 1.0 - P.barrier_margin
-        held = ((tau != u2 and (d > 0.0) == (u2 > tau))       # saturated, driving further
-                or abs(e1) >= band * P.rho_1 or abs(e2) >= band * P.rho_2)
-        if held:
-            self.tau_i_next = self.tau_i
-        else:
-            t = self.tau_i + d
-            self.tau_i_next = P.tau_max if t > P.tau_max else P.tau_min if t < P.tau_min else t
-        self.integral_held = held
 
     def get_snapshot(self) -> tuple:
         return (super().get_snapshot(), self.tau_i, self.integral_held)

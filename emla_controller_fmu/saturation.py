@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
+from .drs_blf_law import clamp
 
-def sat(u: float, lo: float, hi: float) -> float:
-    """Sat(u) of eq 7: clamp to [lo, hi].
 
-    Eqs 8-10 rewrite the same function as S1 u + S2 for the stability proof; the value
-    is identical, so the clamp is what runs.
-    """
-    if u > hi:
-        return hi
-    if u < lo:
-        return lo
-    return u
+#: Sat(u) of eq 7: clamp to [lo, hi].  Eqs 8-10 rewrite the same function as S1 u + S2
+#: for the stability proof; the value is identical, so the clamp is what runs.  Written
+#: once, in the typed law (``drs_blf_law.clamp``).
+sat = clamp
 
 
 def sat_split(u: float, lo: float, hi: float) -> tuple[float, float]:

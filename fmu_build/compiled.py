@@ -8,6 +8,10 @@ augmenting ``fast.pxd`` beside it) into an extension module on CPython's stable 
 gives the interpreted step's numbers to the last bit; tests/test_compiled_step.py).
 
     plant_model/fast.py + fast.pxd  ->  plant_model/_fast_compiled.abi3.so
+    emla_controller_fmu/drs_blf_law.py + .pxd
+                                    ->  emla_controller_fmu/_drs_blf_law_compiled.abi3.so
+
+(the DRS-BLF law of one sample, ``drs_blf.law_module``'s guarded import, the same way)
 
 ``compiled_module()`` returns the binary, built once per set of inputs (source, .pxd,
 Cython, the C compiler, the flags) into ``build/compiled/<key>/`` of a source checkout (or
@@ -47,11 +51,15 @@ __all__ = ["CACHE", "COMPILED", "CompilerMissing", "activate", "build_compiled",
 
 #: the modules compiled: (package, source module, compiled module's name)
 COMPILED = (("plant_model", "fast", "_fast_compiled"),
+            ("emla_controller_fmu", "drs_blf_law", "_drs_blf_law_compiled"),
             ("cosim", "_hot_loop", "_hot_loop_compiled"))
 #: what runs instead where a module cannot be built (said once, in one line)
 FALLBACK = {
     "plant_model": "build_fmu: {why}: the plant runs its interpreted step instead of the "
                    "compiled one (docs/fmi-build.md, \"The compiled step\")",
+    "emla_controller_fmu": "build_fmu: {why}: the DRS-BLF controllers run their interpreted "
+                           "law instead of the compiled one (docs/controller.md, \"The "
+                           "compiled law\")",
     "cosim": "emla-cosim: {why}: the master runs its Python loop instead of the compiled "
              "one (docs/cosim.md, \"The compiled loop\")",
 }

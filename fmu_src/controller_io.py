@@ -6,7 +6,11 @@ master can swap one for the other without rewiring.  Stdlib only (bundled into t
 
 from __future__ import annotations
 
+import os
+
+import fmu_src
 from fmu_src.feedthrough import FeedthroughSlave
+from fmu_src.registration import fmi_log
 from fmu_src.vartable import FIXED_STEP, Var
 from fmu_src.vartable import parameter_vars as _parameter_vars
 
@@ -136,3 +140,19 @@ class ControllerSlave(FeedthroughSlave):
 
     def _command(self):
         self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
+
+    def _law_core(self, make, params):
+        """``make(params)``, the core of a controller with a typed law, with this FMU's
+        resources/emla_controller_fmu/ (and its compiled law) on the package's path also
+        where the package was imported before from another copy; logs, once per kind,
+        which form of the law the core runs (``law_kind``: compiled, or the typed file
+        interpreted; docs/controller.md, "The compiled law")."""
+        if self.resources:
+            fmu_src.use_bundled_packages(os.path.join(self.resources, "slave"),
+                                         "emla_controller_fmu")
+        core = make(params)
+        kind = core.law_kind
+        if getattr(self, "_said_law", None) != kind:
+            self._said_law = kind
+            fmi_log(self, f"{self.instance_name}: controller law: {kind}")
+        return core

@@ -88,4 +88,4 @@ class DrsBlfController(ControllerSlave):
 
     def _build(self):
         params = DrsBlfParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=self._h)
-        return ControllerCore(params)
+        return self._law_core(ControllerCore, params)

@@ -67,4 +67,4 @@ class DrsBlfIController(ControllerSlave):
     def _build(self):
         params = DrsBlfIParameters(**{n: getattr(self, n) for n in PARAMETERS},
                                    step_size=self._h)
-        return ControllerCore(params)
+        return self._law_core(ControllerCore, params)

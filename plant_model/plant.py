@@ -23,11 +23,11 @@ and per-step noise act on the applied voltage as with the voltage interface.
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
 import random
 from math import isfinite
+
+from emla_spec.compiled_forms import CHOICES, choose, file_sha256
 
 from . import fast
 from .integrators import rk4_steps
@@ -52,55 +52,39 @@ STICK_HT = 2.0
 #: "interpreted" runs plant_model/fast.py as Python even where its compiled form is there;
 #: "compiled" makes a missing compiled form an error; unset or "auto": compiled if there
 STEP_ENV = "EMLA_COSIM_STEP"
-STEP_CHOICES = ("auto", "compiled", "interpreted")
-
-
-def _file_sha256(path) -> str | None:
-    try:
-        with open(path, "rb") as fh:
-            return hashlib.sha256(fh.read()).hexdigest()
-    except OSError:
-        return None
+STEP_CHOICES = CHOICES
 
 
 #: the hash of the fast.py this module runs, taken when it is imported: in a host that
 #: ran another FMU first, plant_model may have come from that FMU's resources folder,
 #: which the host can delete before this plant builds its step
-_SOURCE_SHA256 = _file_sha256(fast.__file__)
+_SOURCE_SHA256 = file_sha256(fast.__file__)
 
 
 def _source_sha256() -> str | None:
     return _SOURCE_SHA256
 
 
+def _import_compiled():
+    from . import _fast_compiled  # the guarded import: may be missing
+
+    return _fast_compiled
+
+
 def step_module():
-    """(module, kind): the module whose ``make_rigid_advance``, ``make_inline_rhs`` and
-    ``make_flux`` the plants use, and what it is, "compiled" or "interpreted (why)".
+    """(module, kind): the module whose ``RigidStep``, ``DriveStep``, ``Normals``,
+    ``make_inline_rhs`` and ``make_flux`` the plants use, and what it is, "compiled" or
+    "interpreted (why)".
 
     ``plant_model._fast_compiled`` is ``plant_model/fast.py`` compiled by the build
     (``fmu_build.compiled``; in an FMU's ``resources/plant_model/``).  It is used when it
     imports, and when it was compiled from this ``fast.py`` (the hash it carries);
     otherwise ``fast.py`` runs interpreted: the same numbers, to the last bit, more
     slowly.  Any ImportError (no such file, another Python, a missing library) falls back.
-    ``$EMLA_COSIM_STEP`` (``STEP_CHOICES``) can force either.
+    ``$EMLA_COSIM_STEP`` (``STEP_CHOICES``) can force either (``emla_spec.compiled_forms``).
     """
-    choice = os.environ.get(STEP_ENV, "").strip() or "auto"
-    if choice not in STEP_CHOICES:
-        raise ValueError(f"{STEP_ENV}={choice!r} is not one of {', '.join(STEP_CHOICES)}")
-    if choice == "interpreted":
-        return fast, f"interpreted ({STEP_ENV}=interpreted)"
-    try:
-        from . import _fast_compiled as compiled  # the guarded import: may be missing
-    except ImportError as exc:
-        why = f"no compiled step: {exc}"
-    else:
-        if _source_sha256() is not None and \
-                getattr(compiled, "SOURCE_SHA256", None) == _source_sha256():
-            return compiled, "compiled"
-        why = f"the compiled step {compiled.__file__} is of another plant_model/fast.py"
-    if choice == "compiled":
-        raise ImportError(f"{STEP_ENV}=compiled: {why}")
-    return fast, f"interpreted ({why})"
+    return choose(fast, _import_compiled, _source_sha256(), STEP_ENV, "step",
+                  "plant_model/fast.py")
 
 
 def _standard_normals(rng: random.Random, n: int) -> list:
