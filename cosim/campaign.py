@@ -99,7 +99,7 @@ def _master_for(spec: CampaignSpec):
                              step_size=scn.step_size,
                              algorithm=spec.algorithm or scn.algorithm,
                              interface=scn.interface)
-        return Master(system, record=record_channels(spec.controller)), scn, cp
+        return Master(system, record=record_channels(spec.controller, scn.interface)), scn, cp
 
     return worker_cache.cached(spec.key(), build)
 

@@ -256,10 +256,13 @@ def test_outputs_and_gain_files(fmu_dir, tiny_scenario, tmp_path):
         load_gains(bad)
 
 
-def test_robustness_campaign_small(fmu_dir, tiny_scenario):
+@pytest.mark.parametrize("interface", ["voltage", "torque"])
+def test_robustness_campaign_small(fmu_dir, tiny_scenario, interface):
+    """Also in the torque interface, whose metrics read the drive's recorded voltages."""
     s1, s2 = draw_samples(4, seed=1), draw_samples(4, seed=1)
     assert s1 == s2 and draw_samples(4, seed=2) != s1
-    res = run_campaign(tiny_scenario, fmu_dir, samples=3, seed=1, workers=1)
+    res = run_campaign(tiny_scenario, fmu_dir, samples=3, seed=1, workers=1,
+                       interface=interface)
     summ = summarize(res)
     for c in ("drs-blf", "pid"):
         assert summ[c]["n"] == 3 and summ[c]["failed_runs"] == 0
