@@ -89,9 +89,8 @@ def rates(scenario: Path, controller: str, fmu_dir: Path, n: int,
     import dataclasses
 
     from cosim import workers
-    from cosim.tuning import TuningSpec, default_bounds, evaluate
-
     from cosim.scenario import load_scenario
+    from cosim.tuning import TuningSpec, default_bounds, evaluate
     from emla_spec import registry
 
     interface = interface or load_scenario(scenario).interface

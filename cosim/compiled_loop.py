@@ -3,8 +3,9 @@ Python one (``Master._steps``), the same numbers either way (docs/cosim.md, "The
 loop").
 
 ``cosim._hot_loop_compiled`` is built with Cython by ``fmu_build.compiled`` in
-``emla-cosim build`` (``prepare``) or on the first run that wants it, into the build cache (``build/compiled/`` of a source checkout, the
-user's cache folder otherwise), and loaded from there; it is used when it was compiled
+``emla-cosim build`` (``prepare``) or on the first run that wants it, into the build cache
+(``build/compiled/`` of a source checkout, the user's cache folder otherwise), and loaded
+from there; it is used when it was compiled
 from this ``_hot_loop.py`` (the hash it carries).  Without Cython, a C compiler or
 Python's headers this is said once, in one line, and the Python loop runs.
 ``$EMLA_COSIM_LOOP`` (``LOOP_CHOICES``) forces either.  A run whose FMI functions are not

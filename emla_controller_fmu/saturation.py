@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from .drs_blf_law import clamp
 
-
 #: Sat(u) of eq 7: clamp to [lo, hi].  Eqs 8-10 rewrite the same function as S1 u + S2
 #: for the stability proof; the value is identical, so the clamp is what runs.  Written
 #: once, in the typed law (``drs_blf_law.clamp``).
