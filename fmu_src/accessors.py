@@ -7,12 +7,12 @@ adapters (``fmu_src.access``, ``fmu_src.feedthrough``) build an accessor once:
   ``writer(names)``  ``(o, values) -> None``, a generated ``o.a, o.b, = values``
 
 The interpreter specializes these attribute accesses.  Measured on the paper scenario
-through the FMUs: with the readable forms below (``plain_reader``: ``operator.attrgetter``
-per value; ``plain_writer``: ``setattr`` per value) a co-simulation step takes 8.7 % more
-machine instructions (callgrind, 2000 steps with the patched FMU binary: 300.3 k against
-276.3 k per step; earlier, with attrgetter readers and ``__dict__.update`` writers,
-6-7 % more wall time in alternated ``benchmarks/bench_cosim.py`` runs, 33.5-33.9 against
-31.4 us), so the generated ones are used.  Names are checked to be attribute paths and indices
+through the FMUs with the compiled step, law and loop (callgrind, steps 2000-12000
+differenced, the patched FMU binary): with the readable forms below (``plain_reader``:
+``operator.attrgetter`` per value; ``plain_writer``: ``setattr`` per value) a
+co-simulation step takes 127.8 k instructions against 102.0 k in the voltage interface
+(25 % more) and 161.6 k against 143.9 k in the torque interface (12 % more); with the
+interpreted step it was 300.3 k against 276.3 k (8.7 %).  So the generated ones are used.  Names are checked to be attribute paths and indices
 integers before any source text is built; ``tests/test_fmu_infra.py`` holds each
 generated accessor equal to its readable form.  Standard library only (bundled in FMUs).
 """
