@@ -296,14 +296,29 @@ def test_the_plant_fmu_carries_the_compiled_step_and_logs_which_it_runs(
         assert len(said) == 1 and said[0].startswith(f"plant_{choice}: {want}"), said
 
 
+def _both_forms(scn, fmu_dir, record, monkeypatch):
+    """The DRS-BLF run of ``scn`` through the FMUs with the compiled plant step and law,
+    then with both interpreted: the two recordings.  ("compiled" makes an FMU without its
+    compiled form fail to initialize, so neither run falls back unnoticed.)"""
+    from cosim.master import Master
+    from emla_controller_fmu.drs_blf import LAW_ENV
+
+    recs = {}
+    for choice in ("compiled", "interpreted"):
+        monkeypatch.setenv(plant_module.STEP_ENV, choice)
+        monkeypatch.setenv(LAW_ENV, choice)
+        with Master(scn.system(fmu_dir, "drs-blf"), record=record) as m:
+            recs[choice] = m.run(scn.duration)
+    return recs["compiled"], recs["interpreted"]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 def test_paper_scenario_through_the_fmus_compiled_equals_interpreted(
         compiled, fmu_dir, monkeypatch, algorithm):
     """The paper scenario (330 s, every non-ideality on) through the FMUs: the recording
-    with the compiled plant step equals the one with the interpreted step, array by
-    array."""
-    from cosim.master import Master
+    with the compiled plant step and DRS-BLF law equals the one with both interpreted,
+    array by array."""
     from cosim.scenario import load_scenario
 
     # the voltage interface: one RK4 advance per ms (the torque interface's drive is held
@@ -313,13 +328,7 @@ def test_paper_scenario_through_the_fmus_compiled_equals_interpreted(
     record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
               "controller.i_q_ref", *(f"controller.e_{j}" for j in (1, 2, 3, 4)),
               *(f"controller.theta_hat_{j}" for j in (1, 2, 3, 4))]
-    recs = {}
-    # ("compiled" makes a plant FMU without its compiled step fail to initialize)
-    for choice in ("compiled", "interpreted"):
-        monkeypatch.setenv(plant_module.STEP_ENV, choice)
-        with Master(scn.system(fmu_dir, "drs-blf"), record=record) as m:
-            recs[choice] = m.run(scn.duration)
-    a, b = recs["compiled"], recs["interpreted"]
+    a, b = _both_forms(scn, fmu_dir, record, monkeypatch)
     assert a.names == b.names and len(a) == round(scn.duration / 1e-3)
     assert "plant.x_true" in a.names and "controller.theta_hat_4" in a.names
     for name in a.names:
@@ -331,19 +340,14 @@ def test_paper_scenario_through_the_fmus_compiled_equals_interpreted(
 def test_torque_interface_through_the_fmus_compiled_equals_interpreted(
         compiled, fmu_dir, monkeypatch):
     """The short scenario (20 s) in the torque interface, where the servo drive calls the
-    step eight times per ms: the recordings of both forms are equal, array by array."""
-    from cosim.master import Master
+    step eight times per ms: the recordings of both forms (plant step and law) are equal,
+    array by array."""
     from cosim.scenario import load_scenario
 
     scn = load_scenario(REPO / "scenarios" / "short.toml", interface="torque")
     record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.drive_u_q",
               "plant.drive_u_d", "plant.drive_limited", "controller.e_1", "controller.e_2"]
-    recs = {}
-    for choice in ("compiled", "interpreted"):
-        monkeypatch.setenv(plant_module.STEP_ENV, choice)
-        with Master(scn.system(fmu_dir, "drs-blf"), record=record) as m:
-            recs[choice] = m.run(scn.duration)
-    a, b = recs["compiled"], recs["interpreted"]
+    a, b = _both_forms(scn, fmu_dir, record, monkeypatch)
     assert a.names == b.names and len(a) == 20000
     for name in a.names:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
