@@ -7,11 +7,11 @@ gains (same seed).  ``--controller pid`` times the PID's tuning.
 
 First it prints the evaluations per second on one core for ``--rate-candidates`` random
 candidates, and that every way gave the same costs:
-  - "baseline": through the FMUs with the plant's interpreted step and the master's Python
-    loop (``EMLA_COSIM_STEP=interpreted``, ``EMLA_COSIM_LOOP=interpreted``): how tuning
-    ran before the compiled forms existed;
-  - "fmus": through the FMUs with the compiled step and loop;
-  - "direct": the direct loop with the compiled step (``cosim.direct_tuning``; the
+  - "baseline": through the FMUs with the plant's interpreted step, the DRS-BLF's
+    interpreted law and the master's Python loop (``EMLA_COSIM_STEP``, ``EMLA_COSIM_LAW``,
+    ``EMLA_COSIM_LOOP`` = interpreted): how tuning ran before the compiled forms existed;
+  - "fmus": through the FMUs with the compiled step, law and loop;
+  - "direct": the direct loop with the compiled step and law (``cosim.direct_tuning``; the
     tuner's choice when every component is the project's own).
 ``--interface`` picks the drive interface (default: the tuning scenario's); ``--rate-only``
 stops after the rates.
@@ -78,7 +78,8 @@ def main() -> None:
 
 #: the ways of evaluating a candidate: (label, TuningSpec.loop, environment)
 WAYS = (("baseline", "fmus", {"EMLA_COSIM_STEP": "interpreted",
-                              "EMLA_COSIM_LOOP": "interpreted"}),
+                              "EMLA_COSIM_LOOP": "interpreted",
+                              "EMLA_COSIM_LAW": "interpreted"}),
         ("fmus", "fmus", {}),
         ("direct", "direct", {}))
 

@@ -23,10 +23,10 @@ says so in one line and the FMUs run the interpreted step (docs/fmi-build.md, "T
 compiled step").  ``activate()`` makes the compiled step importable in this process (the
 direct loop of the tuner).
 
-The master's hot loop is the second module built here: ``cosim/_hot_loop.py`` with its
-``_hot_loop.pxd`` into ``cosim._hot_loop_compiled``, on the first run that wants it
-(``cosim.compiled_loop``; docs/cosim.md, "The compiled loop"); without a compiler the
-master says so in one line and runs its Python loop.
+The master's hot loop is the third module built here: ``cosim/_hot_loop.py`` with its
+``_hot_loop.pxd`` into ``cosim._hot_loop_compiled``, by ``emla-cosim build`` or on the
+first run that wants it (``cosim.compiled_loop``; docs/cosim.md, "The compiled loop");
+without a compiler the master says so in one line and runs its Python loop.
 
 Cython is needed at build time only (the ``compiled`` extra); the FMUs and the plant run
 without it.  Standard library only.

@@ -364,8 +364,8 @@ class DriveStep:
     def periods(self, iq: float, id_: float, lam: float, xm: float, vm: float,
                 iq_ref: float, uq_c: float, ud_c: float, nq: float, nd: float, I_q: float,
                 I_d: float, F_L: float, t0: float, z, k):
-        """(iq, id_, lam, x_m, v_m, psi, psi_pm h', u_q, u_d, uq_next, ud_next, I_q, I_d,
-        limited, n): the state after the step and its flux terms, the voltage applied
+        """(iq, id_, x_m, v_m, psi, psi_pm h', u_q, u_d, uq_next, ud_next, I_q, I_d,
+        limited, n): the state after the step (current form) and its flux terms, the voltage applied
         over its last period, the one computed for the next, the integrators, how many
         samples met the voltage limit and the sub-steps taken in all."""
         N = self.n_fast
@@ -408,7 +408,7 @@ class DriveStep:
             ud_a = ud_c
             uq_c = uq_n
             ud_c = ud_n
-        return (iq, id_, lam, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d,
+        return (iq, id_, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d,
                 limited, total)
 
 

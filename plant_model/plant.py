@@ -386,7 +386,7 @@ class EmlaPlant:
         uq_c, ud_c = self._u_next
         # the drive's sensor noise: 3 values per period, in the order of the periods
         z, k = self._noise_d.reserve(3 * self._n_fast) if self._d_noise else (None, 0)
-        (iq, id_, lam, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d, limited,
+        (iq, id_, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d, limited,
          total) = self._drive.periods(y[0], id_, Ld * id_ + self._flux[0], xm, y[3], iq_ref,
                                       uq_c, ud_c, nq, nd, I_q, I_d, F_L,
                                       self.n * self.step_size, z, k)
