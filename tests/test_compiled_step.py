@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -366,3 +367,64 @@ def test_plant_fmu_after_a_load_fmu_whose_folder_is_gone(fmu_dir, tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=300, cwd=tmp_path)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
+
+
+_NO_COMPILER_RUN = '''
+import json, sys
+from pathlib import Path
+import numpy as np
+import fmu_build
+from fmu_build import compiled
+if sys.argv[3] == "no-compiler":  # as on a machine without Cython or a C compiler
+    compiled.compiler = lambda: ({}, "no C compiler found (cc, gcc)")
+out = Path(sys.argv[1])
+for spec in fmu_build.FMUS:
+    fmu_build.build_spec(spec, out)
+from cosim.master import Master
+from cosim.scenario import load_scenario
+scn = load_scenario("scenarios/short.toml", interface="torque")
+with Master(scn.system(out, "drs-blf"),
+            record=["plant.x_true", "plant.drive_u_q", "controller.e_1"]) as m:
+    rec = m.run(2.0)
+    messages = {fc.name: fc.messages for fc in m.components}
+np.save(sys.argv[2], rec.data)
+print(json.dumps({"loop": rec.meta["loop"], "messages": messages, "names": rec.names}))
+'''
+
+
+@pytest.mark.slow
+def test_a_machine_without_a_compiler_runs_everything_interpreted_with_the_same_numbers(
+        compiled, tmp_path):
+    """FMUs built and run where the compiled forms cannot be built (each in a fresh
+    process, so that nothing compiled is loaded already): the build says so, the FMUs
+    carry no compiled module, the plant and the DRS-BLF run their interpreted forms, the
+    master its Python loop, and the recording equals the one with everything compiled."""
+    script = tmp_path / "run.py"
+    script.write_text(_NO_COMPILER_RUN)
+    runs = {}
+    for kind in ("compiled", "no-compiler"):
+        out = tmp_path / kind
+        r = subprocess.run([sys.executable, str(script), str(out), str(out / "rec.npy"), kind],
+                           cwd=REPO, capture_output=True, text=True, timeout=600,
+                           env={k: v for k, v in os.environ.items()
+                                if not k.startswith("EMLA_COSIM_")})
+        assert r.returncode == 0, r.stderr[-3000:]
+        runs[kind] = (json.loads(r.stdout.strip().splitlines()[-1]), r.stderr,
+                      np.load(out / "rec.npy"))
+        with zipfile.ZipFile(out / "EmlaPlant.fmu") as zf:
+            has = any(n.endswith(".abi3.so") for n in zf.namelist())
+        assert has == (kind == "compiled")
+    meta, err, rec = runs["no-compiler"]
+    assert meta["loop"].startswith("interpreted (")
+    said = " ".join(sum(meta["messages"].values(), []))
+    assert "plant step: interpreted (no compiled step" in said
+    assert "controller law: interpreted (no compiled law" in said
+    assert "the plant runs its interpreted step instead of the compiled one" in err
+    assert "the DRS-BLF controllers run their interpreted law" in err
+    c_meta, _, c_rec = runs["compiled"]
+    assert c_meta["loop"] == "compiled"
+    c_said = " ".join(sum(c_meta["messages"].values(), []))
+    assert "plant step: compiled" in c_said and "controller law: compiled" in c_said
+    np.testing.assert_array_equal(rec, c_rec)
+    names = list(meta["names"])
+    assert np.ptp(rec[:, names.index("plant.drive_u_q")]) > 1.0  # the drive worked
