@@ -24,7 +24,7 @@ from cosim.scenario import load_scenario
 
 def once(scn, controller, fmu_dir, isolate: bool) -> float:
     system = scn.system(fmu_dir, controller)
-    with Master(system, record=record_channels(controller),
+    with Master(system, record=record_channels(controller, scn.interface),
                 record_every=scn.record_every) as m:
         t0 = time.perf_counter()
         run_master(m, scn.duration, foreign=False, supervision=Supervision(isolate=isolate))

@@ -106,8 +106,10 @@ DRIVE_CHANNELS = ("plant.drive_u_q", "plant.drive_u_d", "plant.drive_i_q_ref",
                   "plant.drive_limited")
 
 
-def record_channels(controller: str, interface: str = registry.DEFAULT_INTERFACE) -> list:
-    """Outputs recorded besides the connected ones: what metrics and plots need."""
+def record_channels(controller: str, interface: str) -> list:
+    """Outputs recorded besides the connected ones: what metrics and plots need in the
+    scenario's ``interface`` (no default: the torque interface's metrics read the drive's
+    channels, which only the caller's scenario says to record)."""
     record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
               "controller.tau_ref", "controller.i_q_ref", "controller.e_1", "controller.e_2",
               "controller.e_3", "controller.e_4", "trajectory.a_ref"]
