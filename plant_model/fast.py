@@ -420,7 +420,7 @@ UPPER_MASK = 0x80000000
 LOWER_MASK = 0x7FFFFFFF
 TEMPER_B = 0x9D2C5680
 TEMPER_C = 0xEFC60000
-TWOPI = 2.0 * math.pi
+TWOPI = 2.0 * math.pi  # random.TWOPI
 
 
 class Normals:

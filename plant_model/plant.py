@@ -37,7 +37,7 @@ from .parameters import EmlaParameters
 MIN_SUBSTEPS_RIGID = 2
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
-_TWOPI = 2.0 * math.pi  # random.TWOPI, as random.gauss uses it
+_TWOPI = fast.TWOPI  # random.TWOPI, as random.gauss uses it (fast.Normals too)
 # voltage commands are scaled down to this magnitude first (EmlaPlant.step) [V]
 U_COMMAND_MAX = 1.0e150
 NOISE_BLOCK = 128  # standard normals drawn ahead per noise stream (_NormalStream)
