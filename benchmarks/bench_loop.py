@@ -66,7 +66,7 @@ def measure(P, n, show):
     def advance_only(n):
         plant.reset(x0=0.045)
         plant_only(50)  # a state of the same kind as plant_only's
-        adv = plant._advance
+        adv = plant._rigid.advance
         iq, id_, x, v = plant.y
         lam = plant._Ld * id_ + plant._flux_fn(x)[0]
         for _ in range(n):

@@ -33,8 +33,14 @@ import numpy as np
 from _reference import test_module  # benchmarks/_reference.py
 
 from plant_model import EmlaParameters, EmlaPlant, equilibrium_state
-from plant_model.fast import DEADTIME_MIN_SUBSTEP, DEADTIME_STEP, DEADTIME_ZONE
+from plant_model.fast import (
+    DEADTIME_MIN_SUBSTEP,
+    DEADTIME_STEP,
+    DEADTIME_ZONE,
+    flux_ripple_substeps,
+)
 from plant_model.model import EmlaModel
+from plant_model.plant import MAX_SUBSTEPS
 
 H = 1e-3
 DEADTIME_SUBSTEPS = 2  # the Lawson rule's sub-steps near the dead-time zone
@@ -180,10 +186,45 @@ class Dp5:
         return y
 
 
+class _AdvanceStep:
+    """The plant's voltage-interface step (``fast.VoltageStep``) with another ``advance``:
+    the plant's own inverter command, sub-step rule (from ``n_min``), flux and current
+    forms and sensors around it."""
+
+    def __init__(self, plant: EmlaPlant, advance, n_min: int):
+        if plant._vstep is None:
+            raise ValueError("the study replaces the rigid model's voltage-interface step")
+        self.plant = plant
+        self.advance = advance
+        self.n_min = n_min
+        self.flux = plant._flux_fn
+
+    def step(self, iq, id_, x, v, u_q, u_d, F_L, t0):
+        p = self.plant
+        u_q, u_d = p._inverter.apply(u_q, u_d)
+        if p.substeps:
+            n = n_max = p.substeps
+        else:
+            n = flux_ripple_substeps(v, p._phase_rate, self.n_min, MAX_SUBSTEPS)
+            n_max = max(n, MAX_SUBSTEPS)
+        Ld = p._Ld
+        iq, lam, x, v, n = self.advance(iq, Ld * id_ + self.flux(x)[0], x, v, u_q, u_d,
+                                        F_L, t0, p.step_size, n, n_max)
+        psi_t, psi_hp = self.flux(x)
+        id_ = (lam - psi_t) / Ld
+        return (iq, id_, x, v, n, *p._sense.read(x, v, iq, id_, Ld * id_ + psi_t, psi_hp))
+
+
+def use_advance(plant: EmlaPlant, advance, n_min: int) -> None:
+    """Make ``plant`` step with ``advance`` (and the sub-step floor ``n_min``)."""
+    plant._n_min = n_min
+    plant._vstep = _AdvanceStep(plant, advance, n_min)
+
+
 def _lawson_plant(P, x0, F_L0, used):
     plant = EmlaPlant(P, x0=x0, F_L0=F_L0)
-    plant._n_min = max(1, plant._n_min - 1) if not P.compliance else plant._n_min
-    plant._advance = lawson_advance(plant.model, used)
+    if not P.compliance:
+        use_advance(plant, lawson_advance(plant.model, used), max(1, plant._n_min - 1))
     return plant
 
 
@@ -245,11 +286,10 @@ def main() -> None:
                            / "drs-blf_gains.json")
         for label in ("plant (RK4, its rule)", "Lawson RK4, DC ripple exact"):
             traj, ctrl, plant, load = paper_loop(
-                "drs-blf", params=DrsBlfParameters().with_(**gains))
+                "drs-blf", params=DrsBlfParameters().with_(**gains), interface="voltage")
             used = []
             if label.startswith("Lawson"):
-                plant._n_min = 1
-                plant._advance = lawson_advance(plant.model, used)
+                use_advance(plant, lawson_advance(plant.model, used), 1)
             else:
                 real = plant.step
 

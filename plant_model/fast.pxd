@@ -34,6 +34,61 @@ cdef class RigidStep:
         self, double iq, double lam, double x, double v, double u_q, double u_d,
         double F_L, double t0, double H, int n, int n_max)
 
+cpdef double air_gap_torque(double k15p, double L_q, double iq, double lam, double i_d,
+                            double psi_hp)
+
+@cython.locals(f=double)
+cpdef double quantize(double x, double q, double kmax)
+
+@cython.final
+cdef class NormalStream:
+    cdef public object fill
+    cdef readonly int block
+    cdef public list values
+    cdef public int pos
+
+    @cython.locals(i=int, n=int, values=list)
+    cpdef int reserve(self, int k)
+
+@cython.final
+cdef class Sensors:
+    cdef readonly double c, k15p, L_q, x_sig, v_sig, i_sig, q, kmax
+    cdef readonly bint noisy, quantized
+    cdef public NormalStream stream
+
+    cpdef tuple read(self, double x, double vm, double iq, double id_, double lam,
+                     double psi_hp)
+    @cython.locals(i=int, z=list, s=NormalStream, omega=double, tau=double)
+    cdef (double, double, double, double, double, double) _read(
+        self, double x, double vm, double iq, double id_, double lam, double psi_hp)
+
+@cython.final
+cdef class Inverter:
+    cdef readonly double u_cmd_max, sigma
+    cdef public NormalStream stream
+
+    cpdef tuple noise(self)
+    @cython.locals(i=int, z=list, s=NormalStream, sig=double)
+    cdef (double, double) _noise(self)
+    cpdef tuple apply(self, double u_q, double u_d)
+    @cython.locals(um=double, aq=double, ad=double, k=double, n_q=double, n_d=double)
+    cdef (double, double) _apply(self, double u_q, double u_d)
+
+@cython.final
+cdef class VoltageStep:
+    cdef readonly RigidStep rigid
+    cdef readonly Inverter inverter
+    cdef readonly Sensors sensors
+    cdef readonly Flux flux
+    cdef readonly double L_d, H, phase_rate
+    cdef readonly int fixed, n_min, n_cap
+
+    @cython.locals(n=int, n_max=int, psi_t=double, psi_hp=double, lam=double,
+                   x_s=double, v_s=double, iq_s=double, id_s=double, tau=double,
+                   omega=double)
+    cpdef tuple step(self, double iq, double id_, double x, double v, double u_q,
+                     double u_d, double F_L, double t0)
+
 @cython.final
 cdef class CurrentLoop:
     cdef readonly bint ff
@@ -50,19 +105,24 @@ cdef class CurrentLoop:
 cdef class DriveStep:
     cdef readonly RigidStep rigid
     cdef readonly CurrentLoop loop
+    cdef readonly Inverter inverter
+    cdef readonly Sensors sensors
     cdef readonly Flux flux
     cdef readonly double L_d, H, phase_rate, i_sig, v_sig
     cdef readonly int n_fast, fixed, n_min, n_cap, n_max
     cdef readonly bint noisy
+    cdef public NormalStream stream
 
     @cython.locals(N=int, H=double, fixed=int, j=int, n=int, n1=int, total=int,
-                   limited=int, lim=bint,
+                   limited=int, lim=bint, k=int, z=list, nq=double, nd=double,
+                   iq_ref=double, lam=double,
                    iq_m=double, id_m=double, v_m=double, uq_n=double, ud_n=double,
                    uq_a=double, ud_a=double, psi_t=double, psi_hp=double,
-                   z_q=double, z_d=double, z_v=double)
-    cpdef tuple periods(self, double iq, double id_, double lam, double xm, double vm,
-                        double iq_ref, double uq_c, double ud_c, double nq, double nd,
-                        double I_q, double I_d, double F_L, double t0, list z, int k)
+                   z_q=double, z_d=double, z_v=double, x_s=double, v_s=double,
+                   iq_s=double, id_s=double, tau=double, omega=double)
+    cpdef tuple step(self, double iq, double id_, double xm, double vm, double tau_ref,
+                     double uq_c, double ud_c, double I_q, double I_d, double F_L,
+                     double t0)
 
 cdef int MT_N, MT_M
 cdef unsigned int MATRIX_A, UPPER_MASK, LOWER_MASK, TEMPER_B, TEMPER_C
@@ -82,5 +142,5 @@ cdef class Normals:
     cdef unsigned int _word(self)
     @cython.locals(a=cython.uint, b=cython.uint)
     cdef double _random(self)
-    @cython.locals(i=int, x2pi=double, g2rad=double)
+    @cython.locals(_i=int, x2pi=double, g2rad=double, out=list)
     cpdef list fill(self, int n)

@@ -144,7 +144,7 @@ class RigidStep:
         diq = (uq - self.R * iq - we * lam) / self.L_q
         dlam = ud - self.R * i_d + we * self.L_q * iq
         # torque
-        tau = self.k15p * (lam * iq + (psi_hp - self.L_q * iq) * i_d)
+        tau = air_gap_torque(self.k15p, self.L_q, iq, lam, i_d, psi_hp)
         # screw_force (rigid)
         F_t = F_L + self.k_env * x if self.env_spring else F_L
         # net_torque: stuck in the stick band, else screw_loss and friction
@@ -255,6 +255,187 @@ def flux_ripple_substeps(v: float, phase_rate: float, n_min, n_cap):
     return n_min
 
 
+def air_gap_torque(k15p: float, L_q: float, iq: float, lam: float, i_d: float,
+                   psi_hp: float) -> float:
+    """``EmlaModel.torque``: 1.5 p (lam_d i_q + (psi_pm h' - L_q i_q) i_d) [N m]."""
+    return k15p * (lam * iq + (psi_hp - L_q * iq) * i_d)
+
+
+def quantize(x: float, q: float, kmax: float) -> float:
+    """The position sensor's reading of ``x``: floor(x / q + 1/2) quanta of ``q``, clamped
+    to 0..kmax quanta; NaN for a NaN ``x`` (``EmlaModel.quantize`` is this)."""
+    f = x / q + 0.5
+    if f < 0.0:
+        return 0.0
+    if f < kmax:
+        return math.floor(f) * q
+    if f >= kmax:
+        return kmax * q
+    return f  # NaN
+
+
+class NormalStream:
+    """Standard normals drawn ahead in blocks of ``block`` and handed out in order: the
+    values ``values[pos:]`` are unread.  ``fill(n)`` gives the generator's next n values
+    (``Normals.fill``, or ``plant._standard_normals`` over a ``random.Random``;
+    ``plant._NormalStream`` holds the generator and the state)."""
+
+    def __init__(self, fill, block):
+        self.fill = fill
+        self.block = block
+        self.values = []
+        self.pos = 0
+
+    def reserve(self, k) -> int:
+        """i: the next ``k`` values are ``values[i:i + k]`` (read, not copied)."""
+        i = self.pos
+        if i + k > len(self.values):  # a new block, starting with the unread values
+            values = self.values[i:]
+            n = (k if k > self.block else self.block) - len(values)
+            values.extend(self.fill(n))
+            self.values = values
+            i = 0
+        self.pos = i + k
+        return i
+
+
+class Sensors:
+    """The plant's sensor outputs of a state (``EmlaPlant._sensors``): the air-gap torque,
+    the shaft speed and the measurements, with the sensor noise (one ``rng.gauss(0.0,
+    sigma)`` per value: x if x_sigma > 0, v, i_q, i_d, in this order, from ``stream``)
+    and the position sensor's quantization."""
+
+    def __init__(self, model, noisy, x_sig: float, v_sig: float, i_sig: float, quantized):
+        self.c = model.c
+        self.k15p = model.k15p
+        self.L_q = model.L_q
+        self.noisy = noisy
+        self.x_sig = x_sig
+        self.v_sig = v_sig
+        self.i_sig = i_sig
+        self.quantized = quantized
+        self.q = model.x_quantum
+        self.kmax = model.x_kmax
+        self.stream = None  # a NormalStream, when noisy
+
+    def read(self, x: float, vm: float, iq: float, id_: float, lam: float, psi_hp: float):
+        """(x, v, i_q, i_d, tau_m, omega_m): the measurements, the air-gap torque and the
+        shaft speed from rod position x, motor-side speed vm, the currents, the d-axis
+        flux linkage and psi_pm h' at the motor-implied position."""
+        return self._read(x, vm, iq, id_, lam, psi_hp)
+
+    def _read(self, x: float, vm: float, iq: float, id_: float, lam: float,
+              psi_hp: float):
+        """``read``, for the callers in this file (a C call in the compiled form)."""
+        omega = self.c * vm
+        tau = air_gap_torque(self.k15p, self.L_q, iq, lam, id_, psi_hp)
+        if self.noisy:
+            s = self.stream
+            if self.x_sig > 0.0:
+                i = s.reserve(4)
+                z = s.values
+                x = x + (0.0 + z[i] * self.x_sig)
+                i += 1
+            else:
+                i = s.reserve(3)
+                z = s.values
+            vm = vm + (0.0 + z[i] * self.v_sig)
+            iq = iq + (0.0 + z[i + 1] * self.i_sig)
+            id_ = id_ + (0.0 + z[i + 2] * self.i_sig)
+        if self.quantized:
+            x = quantize(x, self.q, self.kmax)
+        return x, vm, iq, id_, tau, omega
+
+
+class Inverter:
+    """The voltage command as the inverter takes it (``EmlaPlant.step``): beyond
+    ``u_cmd_max`` scaled down to that magnitude, its direction kept, then the supply's
+    noise added (one ``rng.gauss(0.0, sigma)`` per axis, u_q then u_d, from ``stream``,
+    when sigma > 0)."""
+
+    def __init__(self, u_cmd_max: float, sigma: float):
+        self.u_cmd_max = u_cmd_max
+        self.sigma = sigma
+        self.stream = None  # a NormalStream, when sigma > 0
+
+    def noise(self):
+        """(n_q, n_d): the step's supply noise [V] (0, 0 with sigma 0)."""
+        return self._noise()
+
+    def _noise(self):
+        """``noise``, for the callers in this file (a C call in the compiled form)."""
+        sig = self.sigma
+        if sig:
+            s = self.stream
+            i = s.reserve(2)
+            z = s.values
+            return 0.0 + z[i] * sig, 0.0 + z[i + 1] * sig
+        return 0.0, 0.0
+
+    def apply(self, u_q: float, u_d: float):
+        """(u_q, u_d): the command limited, plus the step's noise."""
+        return self._apply(u_q, u_d)
+
+    def _apply(self, u_q: float, u_d: float):
+        """``apply``, for the callers in this file (a C call in the compiled form)."""
+        um = self.u_cmd_max
+        if not (-um <= u_q <= um and -um <= u_d <= um):
+            aq = abs(u_q)
+            ad = abs(u_d)
+            k = um / (ad if ad > aq else aq)
+            u_q *= k
+            u_d *= k
+        if self.sigma:
+            n_q, n_d = self._noise()
+            return u_q + n_q, u_d + n_d
+        return u_q, u_d
+
+
+class VoltageStep:
+    """The rigid plant's step in the voltage interface in one call (``EmlaPlant.step``):
+    the inverter's command, the sub-step count, RK4 over [t0, t0 + H]
+    (``RigidStep.advance``), the currents and the sensors.
+
+    ``fixed`` sub-steps, or with ``fixed`` 0 the adaptive rule: ``flux_ripple_substeps``
+    (n_min to n_cap) raised by the dead-time rule up to n_cap (or the ripple's count, if
+    that is more)."""
+
+    def __init__(self, rigid, inverter, sensors, H: float, fixed, n_min,
+                 phase_rate: float, n_cap):
+        self.rigid = rigid
+        self.inverter = inverter
+        self.sensors = sensors
+        self.flux = rigid.flux
+        self.L_d = rigid.L_d
+        self.H = H
+        self.fixed = fixed
+        self.n_min = n_min
+        self.phase_rate = phase_rate
+        self.n_cap = n_cap
+
+    def step(self, iq: float, id_: float, x: float, v: float, u_q: float, u_d: float,
+             F_L: float, t0: float):
+        """(iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the
+        step (current form), the sub-steps it took and the sensor outputs."""
+        u_q, u_d = self.inverter._apply(u_q, u_d)
+        if self.fixed:
+            n = self.fixed
+            n_max = n
+        else:
+            n = flux_ripple_substeps(v, self.phase_rate, self.n_min, self.n_cap)
+            n_max = self.n_cap if n < self.n_cap else n
+        # currents -> flux-linkage form, lam_d = L_d i_d + psi (EmlaModel.to_flux_form)
+        psi_t, psi_hp = self.flux.at(x)
+        iq, lam, x, v, n = self.rigid._advance(iq, self.L_d * id_ + psi_t, x, v, u_q, u_d,
+                                               F_L, t0, self.H, n, n_max)
+        psi_t, psi_hp = self.flux.at(x)
+        id_ = (lam - psi_t) / self.L_d  # EmlaModel.currents
+        # (the torque from lam_d = L_d i_d + psi as the general sampling forms it)
+        x_s, v_s, iq_s, id_s, tau, omega = self.sensors._read(
+            x, v, iq, id_, self.L_d * id_ + psi_t, psi_hp)
+        return iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau, omega
+
+
 class CurrentLoop:
     """The servo drive's current controller (torque interface), one sample at a time.
 
@@ -333,21 +514,24 @@ class CurrentLoop:
 
 
 class DriveStep:
-    """The rigid plant's step in the torque interface: the drive's ``n_fast`` periods of
-    H = step / n_fast in one call (``EmlaPlant._step_torque``).
+    """The rigid plant's step in the torque interface in one call (``EmlaPlant.step``):
+    the drive's ``n_fast`` periods of H = step / n_fast and the sensors.
 
-    Each period j samples the currents and speed at its start t_j (with the drive's
-    sensor noise, 3 values per period from ``z`` at ``k``), computes the PI
+    The drive takes i_q* = ``CurrentLoop.reference(tau_ref)`` for the step.  Each period
+    j samples the currents and speed at its start t_j (with the drive's sensor noise,
+    3 values per period from ``stream``, when ``noisy``), computes the PI
     (``CurrentLoop.step``) and integrates [t_j, t_j + H] with the voltage computed at
-    t_j-1 plus the step's inverter noise (nq, nd) by ``RigidStep.advance``: ceil(n / N)
-    sub-steps of the 1 ms step's count n (``fixed``, or the adaptive rule when ``fixed``
-    is 0) per period, up to ``n_max`` of them with the adaptive rule.
+    t_j-1 plus the step's supply noise (``inverter.noise``) by ``RigidStep.advance``:
+    ceil(n / N) sub-steps of the 1 ms step's count n (``fixed``, or the adaptive rule
+    when ``fixed`` is 0) per period, up to ``n_max`` of them with the adaptive rule.
     """
 
-    def __init__(self, rigid, loop, n_fast, H: float, fixed, n_min, phase_rate: float,
-                 n_cap, n_max, noisy, i_sig: float, v_sig: float):
+    def __init__(self, rigid, loop, inverter, sensors, n_fast, H: float, fixed, n_min,
+                 phase_rate: float, n_cap, n_max, noisy, i_sig: float, v_sig: float):
         self.rigid = rigid
         self.loop = loop
+        self.inverter = inverter
+        self.sensors = sensors
         self.flux = rigid.flux
         self.L_d = rigid.L_d
         self.n_fast = n_fast
@@ -360,23 +544,30 @@ class DriveStep:
         self.noisy = noisy
         self.i_sig = i_sig
         self.v_sig = v_sig
+        self.stream = None  # the drive's NormalStream, when noisy
 
-    def periods(self, iq: float, id_: float, lam: float, xm: float, vm: float,
-                iq_ref: float, uq_c: float, ud_c: float, nq: float, nd: float, I_q: float,
-                I_d: float, F_L: float, t0: float, z, k):
-        """(iq, id_, x_m, v_m, psi, psi_pm h', u_q, u_d, uq_next, ud_next, I_q, I_d,
-        limited, n): the state after the step (current form) and its flux terms, the voltage applied
-        over its last period, the one computed for the next, the integrators, how many
-        samples met the voltage limit and the sub-steps taken in all."""
+    def step(self, iq: float, id_: float, xm: float, vm: float, tau_ref: float,
+             uq_c: float, ud_c: float, I_q: float, I_d: float, F_L: float, t0: float):
+        """(iq, id_, x_m, v_m, u_q, u_d, uq_next, ud_next, I_q, I_d, limited, n, iq_ref,
+        x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the step (current form),
+        the voltage applied over its last period, the one computed for the next, the
+        integrators, how many samples met the voltage limit, the sub-steps taken in all,
+        the step's i_q* and the sensor outputs."""
+        nq, nd = self.inverter._noise()
+        iq_ref = self.loop.reference(tau_ref)
         N = self.n_fast
         H = self.H
         fixed = self.fixed
+        psi_t, psi_hp = self.flux.at(xm)
+        lam = self.L_d * id_ + psi_t
+        # the drive's sensor noise: 3 values per period, in the order of the periods
+        if self.noisy:
+            k = self.stream.reserve(3 * N)
+            z = self.stream.values
         limited = 0
         total = 0
         uq_a = 0.0
         ud_a = 0.0
-        psi_t = 0.0
-        psi_hp = 0.0
         for j in range(N):
             # the sample at t_j
             if self.noisy:
@@ -408,8 +599,10 @@ class DriveStep:
             ud_a = ud_c
             uq_c = uq_n
             ud_c = ud_n
-        return (iq, id_, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d,
-                limited, total)
+        x_s, v_s, iq_s, id_s, tau, omega = self.sensors._read(
+            xm, vm, iq, id_, self.L_d * id_ + psi_t, psi_hp)
+        return (iq, id_, xm, vm, uq_a, ud_a, uq_c, ud_c, I_q, I_d, limited, total, iq_ref,
+                x_s, v_s, iq_s, id_s, tau, omega)
 
 
 # CPython's Mersenne Twister (Modules/_randommodule.c) and random.gauss (Lib/random.py)
@@ -484,15 +677,15 @@ class Normals:
 
     def fill(self, n):
         """The next ``n`` standard normals, as ``n`` calls of ``rng.gauss(0.0, 1.0)``."""
-        out = [0.0] * n
-        for i in range(n):
+        out = []
+        for _i in range(n):
             if self.has_next:
                 self.has_next = False
-                out[i] = self.next_value
+                out.append(self.next_value)
             else:
                 x2pi = self._random() * TWOPI
                 g2rad = math.sqrt(-2.0 * math.log(1.0 - self._random()))
-                out[i] = math.cos(x2pi) * g2rad
+                out.append(math.cos(x2pi) * g2rad)
                 self.next_value = math.sin(x2pi) * g2rad
                 self.has_next = True
         return out

@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 
+from .fast import quantize
 from .parameters import EmlaParameters
 
 TWO_PI = 2.0 * math.pi
@@ -297,10 +298,7 @@ class EmlaModel:
     # --- sensors ------------------------------------------------------------
     def quantize(self, x: float) -> float:
         """The position sensor's reading: round to x_range / 2^x_bits, clamped to range."""
-        q = self.x_quantum
-        kmax = self.x_kmax
-        k = math.floor(x / q + 0.5)
-        return (0 if k < 0 else kmax if k > kmax else k) * q
+        return quantize(x, self.x_quantum, self.x_kmax)
 
 
 def current_gains(P: EmlaParameters) -> tuple[float, float, float, float]:

@@ -23,6 +23,7 @@ and per-step noise act on the applied voltage as with the voltage interface.
 
 from __future__ import annotations
 
+import functools
 import math
 import random
 from math import isfinite
@@ -120,9 +121,10 @@ def _standard_normals(rng: random.Random, n: int) -> list:
 
 
 class _NormalStream:
-    """Standard normals of one seeded ``random.Random``, drawn ahead in blocks of
-    ``NOISE_BLOCK`` and handed out in order: the values are those of one ``rng.gauss``
-    call each, in the same sequence, at a fraction of the cost.
+    """The standard normals of one seeded ``random.Random``, drawn ahead in blocks of
+    ``NOISE_BLOCK`` and handed out in order (``stream``, the step module's
+    ``NormalStream``): the values are those of one ``rng.gauss`` call each, in the same
+    sequence, at a fraction of the cost.
 
     The blocks come from ``_standard_normals`` over the ``random.Random`` itself, or, with
     ``normals`` (the compiled step module's ``Normals``: CPython's generator and
@@ -136,38 +138,36 @@ class _NormalStream:
     values.
     """
 
-    __slots__ = ("rng", "gen", "values", "pos")
+    __slots__ = ("rng", "gen", "stream")
 
-    def __init__(self, seed: str, normals=None):
+    def __init__(self, seed: str, stream_type, normals=None):
         self.rng = random.Random(seed)
         self.gen = None if normals is None else normals(self.rng.getstate())
-        self.values: list = []
-        self.pos = 0
+        self.stream = stream_type(self._fill(), NOISE_BLOCK)
+
+    def _fill(self):
+        return (functools.partial(_standard_normals, self.rng) if self.gen is None
+                else self.gen.fill)
 
     def reserve(self, k: int) -> tuple[list, int]:
         """(values, i): the next ``k`` values are values[i:i + k] (read, not copied)."""
-        i = self.pos
-        if i + k > len(self.values):  # a new block, starting with the unread values
-            values = self.values[i:]
-            n = max(k, NOISE_BLOCK) - len(values)
-            values += (_standard_normals(self.rng, n) if self.gen is None
-                       else self.gen.fill(n))
-            self.values = values
-            i = 0
-        self.pos = i + k
-        return self.values, i
+        i = self.stream.reserve(k)
+        return self.stream.values, i
 
     def state(self) -> tuple:
         rng_state = self.rng.getstate() if self.gen is None else self.gen.state()
-        return rng_state, tuple(self.values[self.pos:])
+        stream = self.stream
+        return rng_state, tuple(stream.values[stream.pos:])
 
     def restore(self, state) -> None:
         rng_state, unread = state
         self.rng.setstate(rng_state)
         if self.gen is not None:
             self.gen = type(self.gen)(self.rng.getstate())
-        self.values = [float(z) for z in unread]
-        self.pos = 0
+        stream = self.stream
+        stream.fill = self._fill()
+        stream.values = [float(z) for z in unread]
+        stream.pos = 0
 
 
 class EmlaPlant:
@@ -193,24 +193,16 @@ class EmlaPlant:
         if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
                 and step_size > 0):
             raise ValueError(f"plant step_size={step_size!r} must be a positive finite number")
-        if substeps is not None and (int(substeps) != substeps or substeps < 1):
-            raise ValueError(f"plant substeps={substeps!r} must be a positive integer")
         self.step_size = float(step_size)
-        # None: adaptive (at least the minimum, more when the flux ripple turns fast)
-        self.substeps = None if substeps is None else int(substeps)
         P = self.params
         self._n_min = MIN_SUBSTEPS_COMPLIANT if P.compliance else MIN_SUBSTEPS_RIGID
-        if P.stiction:
-            # the stick band's restoring rate 1/t_stick: RK4 sub-steps of at most
-            # STICK_HT t_stick keep it stable (docs/plant.md, "Stiction")
-            n_stick = math.ceil(self.step_size / (STICK_HT * P.t_stick) - 1e-9)
-            if self.substeps is not None and self.substeps < n_stick:
-                raise ValueError(
-                    f"plant substeps={self.substeps!r}: with stiction on, sub-steps of "
-                    f"step_size / substeps = {self.step_size / self.substeps!r} s exceed "
-                    f"{STICK_HT} t_stick = {STICK_HT * P.t_stick!r} s; use substeps >= "
-                    f"{n_stick} or the adaptive rule")
-            self._n_min = max(self._n_min, n_stick)
+        # the stick band's restoring rate 1/t_stick: RK4 sub-steps of at most
+        # STICK_HT t_stick keep it stable (docs/plant.md, "Stiction")
+        self._n_stick = (math.ceil(self.step_size / (STICK_HT * P.t_stick) - 1e-9)
+                         if P.stiction else 0)
+        self._n_min = max(self._n_min, self._n_stick)
+        # None: adaptive (at least the minimum, more when the flux ripple turns fast)
+        self._substeps = self._checked_substeps(substeps)
         k_top = 12.0 if P.ripple_12 > 0.0 else 6.0
         self._phase_rate = (k_top * P.p * P.c_RL * self.step_size / MAX_RIPPLE_PHASE
                             if P.flux_harmonics else 0.0)
@@ -219,28 +211,71 @@ class EmlaPlant:
         self._step, self.step_kind = step_module()
         step = self._step
         self._rigid = None if P.compliance else step.RigidStep(model)
-        self._advance = None if P.compliance else self._rigid.advance
         # EmlaModel.rhs in one function (two-mass steps)
         self._rhs = step.make_inline_rhs(model)
-        self._c_RL = P.c_RL
-        self._torque = model.torque
-        self._quantizer = model.quantize
         self._flux_x = None
         self._flux = (P.psi_pm, 0.0)
         self._flux_fn = step.make_flux(model)
-        # switches and sigmas of the frozen parameter set, read once per step
         self._Ld = P.L_d
         self._compliant = P.compliance
-        self._u_sig = P.u_noise if (P.supply_disturbance and P.u_noise > 0.0) else 0.0
-        self._m_noise = P.measurement_noise
-        self._x_sig = P.x_noise
-        self._v_sig = P.v_noise
-        self._i_sig = P.i_noise
-        self._quantize = P.quantize_x
+        # the inverter's command (limit, supply noise) and the sensors, in the step module
+        u_sig = P.u_noise if (P.supply_disturbance and P.u_noise > 0.0) else 0.0
+        self._inverter = step.Inverter(U_COMMAND_MAX, u_sig)
+        self._sense = step.Sensors(model, bool(P.measurement_noise), P.x_noise, P.v_noise,
+                                   P.i_noise, bool(P.quantize_x))
         self._torque_if = bool(P.torque_interface)
+        self._noise_u = self._noise_m = self._noise_d = None
+        self._build_steps()
+        self.reset(x0=x0, F_L0=F_L0)
+
+    @property
+    def substeps(self) -> int | None:
+        """RK4 sub-steps per step: a fixed count, or None for the adaptive rule."""
+        return self._substeps
+
+    @substeps.setter
+    def substeps(self, value: int | None) -> None:
+        self._substeps = self._checked_substeps(value)
+        self._build_steps()
+        self._wire()
+
+    def _checked_substeps(self, substeps) -> int | None:
+        """``substeps`` as the plant takes it (None: adaptive), or a ValueError naming it."""
+        if substeps is None:
+            return None
+        try:  # a number (a numpy integer too), not a string that reads as one
+            f = math.nan if isinstance(substeps, (str, bytes)) else float(substeps)
+        except (TypeError, ValueError):
+            f = math.nan
+        if not (math.isfinite(f) and f >= 1.0 and f == int(f)):
+            raise ValueError(f"plant substeps={substeps!r} must be a positive integer")
+        n = int(f)
+        if n < self._n_stick:
+            t_stick = self.params.t_stick
+            raise ValueError(
+                f"plant substeps={substeps!r}: with stiction on, sub-steps of "
+                f"step_size / substeps = {self.step_size / n!r} s exceed "
+                f"{STICK_HT} t_stick = {STICK_HT * t_stick!r} s; use substeps >= "
+                f"{self._n_stick} or the adaptive rule")
+        return n
+
+    def _build_steps(self) -> None:
+        """The rigid model's step of the interface in one call of the step module
+        (``VoltageStep`` or ``DriveStep``; the two-mass model steps in Python)."""
+        self._vstep = None
         if self._torque_if:
             self._init_drive()
-        self.reset(x0=x0, F_L0=F_L0)
+        elif not self._compliant:
+            self._vstep = self._step.VoltageStep(
+                self._rigid, self._inverter, self._sense, self.step_size,
+                self._substeps or 0, self._n_min, self._phase_rate, MAX_SUBSTEPS)
+
+    def _wire(self) -> None:
+        """The noise streams into the step module's objects that draw from them."""
+        self._inverter.stream = self._noise_u.stream
+        self._sense.stream = self._noise_m.stream
+        if self._torque_if and self._drive is not None:
+            self._drive.stream = self._noise_d.stream
 
     def _init_drive(self) -> None:
         """The torque interface's drive: its periods per step and its current loop."""
@@ -257,11 +292,11 @@ class EmlaPlant:
         self._loop = self._step.CurrentLoop(P, current_gains(P))
         self._d_noise = P.measurement_noise
         self._n_max_fast = max(1, -(-MAX_SUBSTEPS // n_fast))
-        # the rigid model's periods in one call of the step module
+        # the rigid model's step in one call of the step module
         self._drive = None if P.compliance else self._step.DriveStep(
-            self._rigid, self._loop, n_fast, self._H, self.substeps or 0, self._n_min,
-            self._phase_rate, MAX_SUBSTEPS, self._n_max_fast, bool(self._d_noise),
-            P.i_noise, P.v_noise)
+            self._rigid, self._loop, self._inverter, self._sense, n_fast, self._H,
+            self._substeps or 0, self._n_min, self._phase_rate, MAX_SUBSTEPS,
+            self._n_max_fast, bool(self._d_noise), P.i_noise, P.v_noise)
 
     # --- lifecycle --------------------------------------------------------
     def reset(self, x0: float = 0.05, v0: float = 0.0, F_L0: float = 0.0) -> None:
@@ -279,8 +314,9 @@ class EmlaPlant:
         self.last_substeps = 0
         seed = P.seed
         normals = self._step.Normals if self.step_kind == "compiled" else None
-        self._noise_u = _NormalStream(f"emla:{seed}:inverter", normals)
-        self._noise_m = _NormalStream(f"emla:{seed}:sensors", normals)
+        stream = self._step.NormalStream
+        self._noise_u = _NormalStream(f"emla:{seed}:inverter", stream, normals)
+        self._noise_m = _NormalStream(f"emla:{seed}:sensors", stream, normals)
         self.drive_u_q = 0.0
         self.drive_u_d = 0.0
         self.drive_i_q_ref = 0.0
@@ -290,7 +326,8 @@ class EmlaPlant:
             # the next period), the PI integrators, its current/speed-sensor noise
             self._u_next = (0.0, 0.0)
             self._I = (0.0, 0.0)
-            self._noise_d = _NormalStream(f"emla:{seed}:drive", normals)
+            self._noise_d = _NormalStream(f"emla:{seed}:drive", stream, normals)
+        self._wire()
         self._sample()
 
     @property
@@ -315,40 +352,18 @@ class EmlaPlant:
                 if not isfinite(val):
                     raise ValueError(f"plant input {name}={val!r} is not finite at "
                                      f"t={self.t:.6f} s")
-        if not (-U_COMMAND_MAX <= u_q <= U_COMMAND_MAX
-                and -U_COMMAND_MAX <= u_d <= U_COMMAND_MAX):
-            k = U_COMMAND_MAX / max(abs(u_q), abs(u_d))
-            u_q *= k
-            u_d *= k
-        sig = self._u_sig
-        if sig:
-            # = u + rng.gauss(0.0, sig) for u_q then u_d, bit for bit (_NormalStream)
-            z, i = self._noise_u.reserve(2)
-            u_q = u_q + (0.0 + z[i] * sig)
-            u_d = u_d + (0.0 + z[i + 1] * sig)
         if self._compliant:
-            self._step_compliant(u_q, u_d, F_L)
+            # = u + rng.gauss(0.0, sigma) for u_q then u_d, bit for bit (_NormalStream)
+            self._step_compliant(*self._inverter.apply(u_q, u_d), F_L)
             return
-        iq, id_, x, v = self.y
-        n = n_max = self.substeps
-        if n is None:  # adaptive: the flux-ripple rule here, the dead-time rule in advance
-            n = self.substeps_for(v)
-            n_max = MAX_SUBSTEPS if n < MAX_SUBSTEPS else n
-        # currents -> flux-linkage form, lam_d = L_d i_d + psi (EmlaModel.to_flux_form)
-        if self._flux_x != x:
-            self._flux_x = x
-            self._flux = self._flux_fn(x)
-        iq, lam, x, v, n = self._advance(iq, self._Ld * id_ + self._flux[0], x, v, u_q,
-                                         u_d, F_L, self.n * self.step_size,
-                                         self.step_size, n, n_max)
-        self.last_substeps = n
-        self._flux_x = x
-        self._flux = flux = self._flux_fn(x)
-        id_ = (lam - flux[0]) / self._Ld  # EmlaModel.currents
+        y = self.y
+        (iq, id_, x, v, self.last_substeps, self.x, self.v, self.i_q, self.i_d, self.tau_m,
+         self.omega_m) = self._vstep.step(y[0], y[1], y[2], y[3], u_q, u_d, F_L,
+                                          self.n * self.step_size)
         self.y = [iq, id_, x, v]
+        self.x_true = x
+        self.v_true = v
         self.n += 1
-        # (the torque from lam_d = L_d i_d + psi as the general sampling forms it)
-        self._sensors(x, v, v, iq, id_, self._Ld * id_ + flux[0], flux)
 
     def _step_torque(self, F_L: float, tau_ref: float) -> None:
         """``step`` of the torque interface: the drive's fast periods.
@@ -357,51 +372,36 @@ class EmlaPlant:
         t_j (the drive's noise stream), computes the PI (``CurrentLoop.step``) and
         integrates [t_j, t_j + H] with the voltage computed at t_j-1 (plus the step's
         inverter noise) by the model's RK4 advance, ceil(n / N) sub-steps of the 1 ms
-        step's rule n per period (N periods per step): ``fast.DriveStep.periods`` for the
+        step's rule n per period (N periods per step): ``fast.DriveStep.step`` for the
         rigid model, ``_periods_compliant`` for the two-mass one."""
         if not isfinite(F_L + tau_ref):
             for name, val in (("F_L", F_L), ("tau_ref", tau_ref)):
                 if not isfinite(val):
                     raise ValueError(f"plant input {name}={val!r} is not finite at "
                                      f"t={self.t:.6f} s")
-        sig = self._u_sig
-        if sig:  # the inverter's per-step noise, the same draws as the voltage interface
-            z, i = self._noise_u.reserve(2)
-            nq = 0.0 + z[i] * sig
-            nd = 0.0 + z[i + 1] * sig
-        else:
-            nq = nd = 0.0
-        iq_ref = self._loop.reference(tau_ref)
         y = self.y
-        xm = y[2]
-        if self._flux_x != xm:
-            self._flux_x = xm
-            self._flux = self._flux_fn(xm)
         if self._compliant:
-            self._periods_compliant(iq_ref, nq, nd, F_L)
+            # the inverter's per-step noise, the same draws as the voltage interface
+            nq, nd = self._inverter.noise()
+            xm = y[2]
+            if self._flux_x != xm:
+                self._flux_x = xm
+                self._flux = self._flux_fn(xm)
+            self._periods_compliant(self._loop.reference(tau_ref), nq, nd, F_L)
             return
-        Ld = self._Ld
-        id_ = y[1]
         I_q, I_d = self._I
         uq_c, ud_c = self._u_next
-        # the drive's sensor noise: 3 values per period, in the order of the periods
-        z, k = self._noise_d.reserve(3 * self._n_fast) if self._d_noise else (None, 0)
-        (iq, id_, xm, vm, psi_t, psi_hp, uq_a, ud_a, uq_c, ud_c, I_q, I_d, limited,
-         total) = self._drive.periods(y[0], id_, Ld * id_ + self._flux[0], xm, y[3], iq_ref,
-                                      uq_c, ud_c, nq, nd, I_q, I_d, F_L,
-                                      self.n * self.step_size, z, k)
-        self.drive_u_q = uq_a  # the last period's
-        self.drive_u_d = ud_a
+        (iq, id_, xm, vm, self.drive_u_q, self.drive_u_d, uq_c, ud_c, I_q, I_d,
+         self.drive_limited, self.last_substeps, self.drive_i_q_ref, self.x, self.v,
+         self.i_q, self.i_d, self.tau_m, self.omega_m) = self._drive.step(
+            y[0], y[1], y[2], y[3], tau_ref, uq_c, ud_c, I_q, I_d, F_L,
+            self.n * self.step_size)
         self._I = (I_q, I_d)
         self._u_next = (uq_c, ud_c)
-        self.drive_i_q_ref = iq_ref
-        self.drive_limited = limited
-        self.last_substeps = total
         self.y = [iq, id_, xm, vm]
+        self.x_true = xm
+        self.v_true = vm
         self.n += 1
-        self._flux_x = xm
-        self._flux = flux = (psi_t, psi_hp)  # at the step's end
-        self._sensors(xm, vm, vm, iq, id_, Ld * id_ + psi_t, flux)
 
     def _periods_compliant(self, iq_ref: float, nq: float, nd: float, F_L: float) -> None:
         """The torque interface's fast periods of the two-mass model (``_step_torque``;
@@ -411,8 +411,8 @@ class EmlaPlant:
         H = self._H
         t0 = self.n * self.step_size
         noisy = self._d_noise
-        i_sig = self._i_sig
-        v_sig = self._v_sig
+        i_sig = self.params.i_noise
+        v_sig = self.params.v_noise
         I_q, I_d = self._I
         uq_c, ud_c = self._u_next
         Ld = self._Ld
@@ -509,29 +509,11 @@ class EmlaPlant:
                  flux: tuple) -> None:
         """Sensor outputs from rod position and speed x, v, motor-side speed vm, the
         currents, the d-axis flux linkage and the flux terms (psi_t, psi_hp) at the
-        motor-implied position."""
+        motor-implied position (``fast.Sensors``)."""
         self.x_true = x
         self.v_true = v
-        self.omega_m = self._c_RL * vm
-        self.tau_m = self._torque(iq, lam, id_, flux[1])
-        xm = x
-        if self._m_noise:
-            # = rng.gauss(0.0, sigma) for x (if on), v, i_q, i_d, in this order
-            if self._x_sig > 0.0:
-                z, i = self._noise_m.reserve(4)
-                xm = x + (0.0 + z[i] * self._x_sig)
-                i += 1
-            else:
-                z, i = self._noise_m.reserve(3)
-            vm = vm + (0.0 + z[i] * self._v_sig)
-            iq = iq + (0.0 + z[i + 1] * self._i_sig)
-            id_ = id_ + (0.0 + z[i + 2] * self._i_sig)
-        if self._quantize:
-            xm = self._quantizer(xm)
-        self.x = xm
-        self.v = vm
-        self.i_q = iq
-        self.i_d = id_
+        (self.x, self.v, self.i_q, self.i_d, self.tau_m,
+         self.omega_m) = self._sense.read(x, vm, iq, id_, lam, flux[1])
 
     # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple:

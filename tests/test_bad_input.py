@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from emla_controller_fmu import DrsBlfParameters, PidParameters, QuinticTrajectory
@@ -52,6 +54,38 @@ def test_plant_step_size_and_substeps():
         EmlaPlant(step_size=float("nan"))
     with pytest.raises(ValueError, match=r"substeps=0 must be a positive integer"):
         EmlaPlant(substeps=0)
+
+
+@pytest.mark.parametrize("value", [0, -3, 1.5, float("nan"), float("inf"), "3", [2]])
+def test_plant_substeps_bad_values(value):
+    """Bad input: a sub-step count that is not a positive integer gets a ValueError
+    naming it, at construction and when set on a running plant; the plant set keeps its
+    count and its state and steps on as before."""
+    with pytest.raises(ValueError, match=rf"plant substeps={re.escape(repr(value))} must "
+                                         r"be a positive integer"):
+        EmlaPlant(substeps=value)
+    plant = EmlaPlant(substeps=3)
+    plant.step(10.0, 0.0, 0.0)
+    snap = plant.get_snapshot()
+    with pytest.raises(ValueError, match=r"plant substeps="):
+        plant.substeps = value
+    assert plant.substeps == 3 and plant.get_snapshot() == snap
+    plant.step(10.0, 0.0, 0.0)
+    assert plant.last_substeps == 3
+
+
+def test_plant_substeps_set_later_takes_effect_in_both_interfaces():
+    """A sub-step count set on a plant is the one its next step takes (voltage and
+    torque interface), and None brings the adaptive rule back."""
+    for torque in (False, True):
+        plant = EmlaPlant(EmlaParameters().with_(torque_interface=torque), x0=0.1)
+        plant.step(60.0, 0.0, 0.0, 2.0)
+        plant.substeps = 16
+        plant.step(60.0, 0.0, 0.0, 2.0)
+        assert plant.last_substeps == 16  # the drive: 2 per period over 8 periods
+        plant.substeps = None
+        plant.step(60.0, 0.0, 0.0, 2.0)
+        assert plant.last_substeps != 16
 
 
 @pytest.mark.parametrize("name,value,match", [

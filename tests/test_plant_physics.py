@@ -221,8 +221,6 @@ def test_plant_noise_is_one_random_gauss_call_per_value(x_noise):
 
     expect_sensors()  # the samples taken at reset
     twin = EmlaPlant(P.with_(u_noise=0.0), x0=0.05)  # no inverter noise: add it by hand
-    twin._noise_m = None  # its sensor stream is not compared
-    twin._m_noise = False
     for k in range(700):  # > NOISE_BLOCK values of both streams
         u_q, u_d = 40.0 * math.sin(0.01 * k), 3.0
         plant.step(u_q, u_d, 0.0)
@@ -248,7 +246,7 @@ def test_plant_snapshot_mid_block_continues_identically():
         return out
 
     run(45)  # part of the first block of each stream is read
-    assert 0 < plant._noise_m.pos < len(plant._noise_m.values)
+    assert 0 < plant._noise_m.stream.pos < len(plant._noise_m.stream.values)
     snap = plant.get_snapshot()
     first = run(300)
     plant.set_snapshot(snap)
@@ -269,6 +267,43 @@ def test_rigid_step_sensors_equal_the_general_sampling():
         plant._flux_x = None  # recompute the flux terms too
         plant._sample()
         assert [getattr(plant, n) for n in names] == inline
+
+
+@pytest.mark.parametrize("torque_interface", [False, True])
+def test_sensor_outputs_follow_the_reference_model(torque_interface):
+    """The step module's sensors (``fast.Sensors``) against the reference model's parts,
+    without measurement noise: tau_m is ``EmlaModel.torque`` at the state (flux terms by
+    ``EmlaModel.flux``), omega_m = c_RL v, x is ``EmlaModel.quantize`` of x_true, and the
+    other readings are the state itself; bit for bit, in both interfaces."""
+    P = EmlaParameters().with_(measurement_noise=False, seed=5,
+                               torque_interface=torque_interface)
+    plant = EmlaPlant(P, x0=0.2)
+    m = plant.model
+    for k in range(300):
+        plant.step(80.0 * math.sin(0.02 * k), 5.0, 2000.0, 4.0 * math.sin(0.01 * k))
+        iq, id_, x, v = plant.y
+        psi_t, psi_hp = m.flux(x)
+        assert plant.tau_m == m.torque(iq, P.L_d * id_ + psi_t, id_, psi_hp)
+        assert plant.omega_m == P.c_RL * v
+        assert (plant.x_true, plant.v_true) == (x, v)
+        assert plant.x == m.quantize(x)
+        assert (plant.v, plant.i_q, plant.i_d) == (v, iq, id_)
+
+
+def test_position_quantizer_by_hand():
+    """The position sensor (``EmlaModel.quantize``, 1.5 m over 2^18 quanta): the nearest
+    quantum, half a quantum up, clamped to 0 and to the range's top quantum; a NaN
+    position reads NaN."""
+    m = EmlaPlant(EmlaParameters()).model
+    q = 1.5 / 2 ** 18
+    assert m.quantize(0.1) == round(0.1 / q) * q
+    assert m.quantize(10.4 * q) == 10 * q
+    assert m.quantize(10.5 * q) == 11 * q
+    assert m.quantize(-0.2) == 0.0
+    assert m.quantize(-0.4 * q) == 0.0
+    assert m.quantize(2.0) == (2 ** 18 - 1) * q
+    assert m.quantize(float("inf")) == (2 ** 18 - 1) * q
+    assert math.isnan(m.quantize(float("nan")))
 
 
 def test_plant_accepts_huge_finite_inputs():
