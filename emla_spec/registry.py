@@ -57,6 +57,8 @@ class FmuEntry:
                 ``load``)
     core:       ``"module:Class"`` of the pure-Python core the FMU wraps
     parameters: ``"module:Class"`` of the core's parameter dataclass (None: none)
+    compiled:   the bundled packages whose compiled modules (``fmu_build.compiled``) the FMU
+                runs and carries (None: every bundled package's; ``()``: none)
     """
 
     model: str
@@ -65,6 +67,7 @@ class FmuEntry:
     role: str
     core: str
     parameters: str | None = None
+    compiled: tuple[str, ...] | None = None
 
 
 #: what every controller reads (references, then measurements) and writes (the voltage
@@ -236,12 +239,16 @@ FMUS: tuple[FmuEntry, ...] = (
     FmuEntry("DrsBlfIController", "fmu_src/drs_blf_i_fmu.py", ("emla_controller_fmu",),
              "controller", "emla_controller_fmu:DrsBlfIController",
              "emla_controller_fmu:DrsBlfIParameters"),
+    # the PID, the trajectory and the load profile run no compiled module of the packages
+    # they bundle (the DRS-BLF law, the plant's step): they do not carry them
     FmuEntry("PidController", "fmu_src/pid_fmu.py", ("emla_controller_fmu",), "controller",
-             "emla_controller_fmu:PidController", "emla_controller_fmu:PidParameters"),
+             "emla_controller_fmu:PidController", "emla_controller_fmu:PidParameters",
+             compiled=()),
     FmuEntry("QuinticTrajectory", "fmu_src/quintic_trajectory_fmu.py",
-             ("emla_controller_fmu",), "trajectory", "emla_controller_fmu:QuinticTrajectory"),
+             ("emla_controller_fmu",), "trajectory", "emla_controller_fmu:QuinticTrajectory",
+             compiled=()),
     FmuEntry("LoadProfile", "fmu_src/load_profile_fmu.py", ("plant_model",), "load",
-             "plant_model.load:LoadProfile"),
+             "plant_model.load:LoadProfile", compiled=()),
 )
 
 _BLF = tuple(f"{s}_{j}" for s in ("rho", "theta0") for j in (1, 2, 3, 4))

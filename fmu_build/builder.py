@@ -49,6 +49,7 @@ def build_fmu(
     capabilities: Mapping[str, bool] | None = None,
     default_experiment: Mapping[str, float] | None = None,
     bridge: str | None = None,
+    compiled: Iterable[str] | None = None,
 ) -> Path:
     """Build *script* into ``dest_dir/<ClassName>.fmu`` and return its path.
 
@@ -58,7 +59,8 @@ def build_fmu(
     "patched" (pythonfmu's export library built from source with the project's patches)
     or "stock" (pythonfmu's prebuilt one); None: ``fmu_build.bridge.default_bridge()``.
     Raises FmuBuildError, also when ``dest_dir`` holds an FMU of that name this build did
-    not write (``check_replaceable``).
+    not write (``check_replaceable``).  compiled: the bundled packages whose compiled
+    modules (``fmu_build.compiled``) go into resources/ (None: every bundled package's).
     """
     script = Path(script).resolve()
     final_dir = Path(dest_dir)
@@ -68,13 +70,13 @@ def build_fmu(
     work = scratch_dir(final_dir, ".build_")  # a killed build's folder goes next time
     try:
         return _build_into(script, work, final_dir, project_files, table, capabilities,
-                           default_experiment, bridge)
+                           default_experiment, bridge, compiled)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
 def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
-                default_experiment, bridge) -> Path:
+                default_experiment, bridge, compiled) -> Path:
     from pythonfmu.builder import FmuBuilder  # slow import, only when used (stdlib-only at import)
 
     if table is None or isinstance(table, str):
@@ -108,7 +110,8 @@ def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
         extra=lambda md: {"documentation/index.html": render_index(md, table)},
         replace={f"binaries/{PLATFORM}/{fmu.stem}.so": binary.path.read_bytes()},
         # the compiled forms of the bundled packages' typed modules (the plant's step)
-        add=fmu_resources(files),
+        add=fmu_resources(files if compiled is None
+                          else [f for f in files if f.name in set(compiled)]),
     )
     problems = validate(fmu) + missing_binary(fmu)
     if problems:
@@ -193,4 +196,4 @@ def build_spec(spec: FmuSpec, dest_dir, bridge: str | None = None) -> Path:
     """Build one :class:`FmuSpec` (script and packages relative to the repository)."""
     script = REPO / spec.script
     return build_fmu(script, dest_dir, spec.packages, spec.table, spec.capabilities,
-                     bridge=bridge)
+                     bridge=bridge, compiled=spec.compiled)

@@ -47,12 +47,15 @@ class FmuSpec:
     table:    name of the variable table in the script module, or the table itself
     packages: package dirs (relative to the repo root) bundled into resources/
     capabilities: overrides of DEFAULT_CAPABILITIES
+    compiled: the packages whose compiled modules go into resources/ (None: every bundled
+              package's)
     """
 
     script: str
     table: str | Sequence[Var] = "TABLE"
     packages: tuple[str, ...] = ()
     capabilities: Mapping[str, bool] = field(default_factory=dict)
+    compiled: tuple[str, ...] | None = None
 
     @property
     def name(self) -> str:
@@ -61,7 +64,8 @@ class FmuSpec:
 
 #: The product FMUs, built by ``python build_fmu.py`` (and ``emla-cosim build``): one
 #: per entry of ``emla_spec.registry.FMUS``.  The FMU is named after the slave class.
-FMUS: list[FmuSpec] = [FmuSpec(e.script, packages=e.packages) for e in registry.FMUS]
+FMUS: list[FmuSpec] = [FmuSpec(e.script, packages=e.packages, compiled=e.compiled)
+                       for e in registry.FMUS]
 
 #: Test FMUs: buildable by name (``python build_fmu.py lag_fmu``), not built by default.
 TEST_FMUS: list[FmuSpec] = [

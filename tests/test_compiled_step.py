@@ -355,18 +355,37 @@ def test_torque_interface_through_the_fmus_compiled_equals_interpreted(
     assert np.ptp(a["plant.drive_u_q"]) > 1.0
 
 
-def test_plant_fmu_after_a_load_fmu_whose_folder_is_gone(fmu_dir, tmp_path):
+def test_plant_fmu_after_a_load_fmu_whose_folder_is_gone(compiled, fmu_dir, tmp_path):
     """A host that ran the LoadProfile FMU first (it imports plant_model from its own
-    resources) and deleted its extraction folder: the plant FMU still builds its step (the
-    hash of fast.py was taken at import), as fmpy's cross-check runner does it."""
+    resources, which carry no compiled step) and deleted its extraction folder: the plant
+    FMU still builds its step (the hash of fast.py was taken at import), and it is the
+    compiled one, found in the plant FMU's own resources (``EMLA_COSIM_STEP=compiled``
+    makes a fallback an error), as fmpy's cross-check runner does it."""
     code = (
         "import sys\nfrom fmpy import simulate_fmu\n"
         f"for m in ('LoadProfile', 'EmlaPlant'):\n"
         f"    simulate_fmu(r'{fmu_dir}/' + m + '.fmu', stop_time=0.01, "
         "output_interval=0.001)\nprint('ok')\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300, cwd=tmp_path)
+                       timeout=300, cwd=tmp_path,
+                       env={**os.environ, plant_module.STEP_ENV: "compiled"})
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
+
+
+def test_fmus_carry_only_the_compiled_modules_they_run(compiled, fmu_dir):
+    """The plant FMU carries the compiled step, the DRS-BLF FMUs the compiled law; the PID,
+    the trajectory and the load profile bundle those packages but run neither, and carry
+    no compiled module (``emla_spec.registry.FmuEntry.compiled``)."""
+    carried = {}
+    for fmu in sorted(fmu_dir.glob("*.fmu")):
+        with zipfile.ZipFile(fmu) as zf:
+            carried[fmu.stem] = sorted(n.split("/")[-1] for n in zf.namelist()
+                                       if n.startswith("resources/") and n.endswith(".so"))
+    assert carried["EmlaPlant"] == ["_fast_compiled.abi3.so"]
+    assert carried["DrsBlfController"] == ["_drs_blf_law_compiled.abi3.so"]
+    assert carried["DrsBlfIController"] == ["_drs_blf_law_compiled.abi3.so"]
+    for model in ("PidController", "QuinticTrajectory", "LoadProfile"):
+        assert carried[model] == [], model
 
 
 _NO_COMPILER_RUN = '''
