@@ -32,9 +32,12 @@ def total_instructions(argv: list[str], env: dict | None = None) -> int:
         out = Path(tmp) / "callgrind.out"
         cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
                sys.executable, *argv]
-        # a fixed hash seed: dict and set layouts, hence the counts, repeat from run to run
+        # a fixed hash seed: dict and set layouts, hence the counts, repeat from run to run;
+        # one OpenBLAS thread: numpy's idle BLAS threads spin, and callgrind counts every
+        # thread's instructions, so with more the count follows the machine's load
         r = subprocess.run(cmd, cwd=HERE, capture_output=True, text=True,
-                           env={"PYTHONHASHSEED": "0", **os.environ, **(env or {})})
+                           env={"PYTHONHASHSEED": "0", **os.environ,
+                                "OPENBLAS_NUM_THREADS": "1", **(env or {})})
         if r.returncode != 0:
             tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-15:])
             raise RuntimeError(f"{' '.join(argv)} under callgrind failed:\n{tail}")
