@@ -9,6 +9,12 @@ sub-step count it returns, exactly the result of ``rk4_steps`` over ``EmlaModel.
 equations is made in ``model.py`` first, then here, and the test says whether the two
 still agree.
 
+Around the RK4 step, the rest of the rigid plant's step is here too, so that one call
+makes the whole step (``EmlaPlant.step``): the inverter's command (``Inverter``), the
+noise streams' blocks and their generator (``NormalStream``, ``Normals``), the sensors
+(``Sensors``; ``quantize``, which ``EmlaModel.quantize`` calls), and the step of each
+interface (``VoltageStep``; ``DriveStep`` over the drive's ``CurrentLoop``).
+
 This file is plain Python and runs as it is.  It is also the source of the plant's
 compiled step: ``fmu_build.compiled`` compiles it with Cython (pure-Python mode: the
 types are in the augmenting ``fast.pxd`` beside it) into the module
