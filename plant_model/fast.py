@@ -263,7 +263,8 @@ def flux_ripple_substeps(v: float, phase_rate: float, n_min, n_cap):
 
 def air_gap_torque(k15p: float, L_q: float, iq: float, lam: float, i_d: float,
                    psi_hp: float) -> float:
-    """``EmlaModel.torque``: 1.5 p (lam_d i_q + (psi_pm h' - L_q i_q) i_d) [N m]."""
+    """The air-gap torque 1.5 p (lam_d i_q + (psi_pm h' - L_q i_q) i_d) [N m]
+    (``EmlaModel.torque`` is this)."""
     return k15p * (lam * iq + (psi_hp - L_q * iq) * i_d)
 
 
@@ -306,7 +307,7 @@ class NormalStream:
 
 
 class Sensors:
-    """The plant's sensor outputs of a state (``EmlaPlant._sensors``): the air-gap torque,
+    """The plant's sensor outputs of a state (``EmlaPlant``'s): the air-gap torque,
     the shaft speed and the measurements, with the sensor noise (one ``rng.gauss(0.0,
     sigma)`` per value: x if x_sigma > 0, v, i_q, i_d, in this order, from ``stream``)
     and the position sensor's quantization."""

@@ -56,7 +56,7 @@ from __future__ import annotations
 
 import math
 
-from .fast import quantize
+from .fast import air_gap_torque, quantize
 from .parameters import EmlaParameters
 
 TWO_PI = 2.0 * math.pi
@@ -158,7 +158,7 @@ class EmlaModel:
     def torque(self, iq: float, lam: float, id_: float, psi_hp: float) -> float:
         """Air-gap torque tau_m [N m]: 1.5 p (psi i_q + (L_d - L_q) i_d i_q + psi_pm h' i_d),
         written with lam_d = L_d i_d + psi."""
-        return self.k15p * (lam * iq + (psi_hp - self.L_q * iq) * id_)
+        return air_gap_torque(self.k15p, self.L_q, iq, lam, id_, psi_hp)
 
     # --- inverter -----------------------------------------------------------
     def supply(self, t: float) -> float:

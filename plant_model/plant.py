@@ -496,24 +496,19 @@ class EmlaPlant:
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
-        """The sensor outputs of the current state (after reset, restore and compliant
-        steps; the rigid step calls ``_sensors`` with the values it has at hand)."""
+        """The sensor outputs of the current state (``fast.Sensors``; after reset, restore
+        and the two-mass model's steps: the rigid model's step in the step module reads
+        them itself)."""
         y = self.y
         if self._flux_x != y[2]:
             self._flux_x = y[2]
             self._flux = self._flux_fn(y[2])
-        x, v = (y[4], y[5]) if self._compliant else (y[2], y[3])
-        self._sensors(x, v, y[3], y[0], y[1], self._Ld * y[1] + self._flux[0], self._flux)
-
-    def _sensors(self, x: float, v: float, vm: float, iq: float, id_: float, lam: float,
-                 flux: tuple) -> None:
-        """Sensor outputs from rod position and speed x, v, motor-side speed vm, the
-        currents, the d-axis flux linkage and the flux terms (psi_t, psi_hp) at the
-        motor-implied position (``fast.Sensors``)."""
-        self.x_true = x
-        self.v_true = v
+        # rod position and speed (the motor side's, rigid), the motor-side speed
+        self.x_true, self.v_true = (y[4], y[5]) if self._compliant else (y[2], y[3])
+        psi_t, psi_hp = self._flux
         (self.x, self.v, self.i_q, self.i_d, self.tau_m,
-         self.omega_m) = self._sense.read(x, vm, iq, id_, lam, flux[1])
+         self.omega_m) = self._sense.read(self.x_true, y[3], y[0], y[1],
+                                          self._Ld * y[1] + psi_t, psi_hp)
 
     # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple:
