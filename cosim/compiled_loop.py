@@ -16,17 +16,17 @@ Python loop, as does a master whose ``_steps`` was replaced (``cosim.isolation``
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import importlib.util
 import logging
-import os
 import sys
 from pathlib import Path
+
+from emla_spec.compiled_forms import CHOICES, env_choice, file_sha256
 
 log = logging.getLogger(__name__)
 
 LOOP_ENV = "EMLA_COSIM_LOOP"
-LOOP_CHOICES = ("auto", "compiled", "interpreted")
+LOOP_CHOICES = CHOICES
 MODULE = "cosim._hot_loop_compiled"
 SOURCE = Path(__file__).with_name("_hot_loop.py")
 
@@ -56,8 +56,8 @@ def _load():
             except ImportError as exc:
                 module, why = None, f"the compiled loop does not load: {exc}"
             else:
-                source = hashlib.sha256(SOURCE.read_bytes()).hexdigest()
-                if getattr(module, "SOURCE_SHA256", None) != source:
+                source = file_sha256(SOURCE)
+                if source is None or getattr(module, "SOURCE_SHA256", None) != source:
                     module, why = None, (f"the compiled loop {module.__file__} is of "
                                          "another cosim/_hot_loop.py")
         elif why is None:
@@ -77,10 +77,7 @@ def prepare() -> str:
 
 def choice() -> str:
     """``$EMLA_COSIM_LOOP`` (default "auto"), checked."""
-    value = os.environ.get(LOOP_ENV, "").strip() or "auto"
-    if value not in LOOP_CHOICES:
-        raise ValueError(f"{LOOP_ENV}={value!r} is not one of {', '.join(LOOP_CHOICES)}")
-    return value
+    return env_choice(LOOP_ENV)
 
 
 def _raw(fn) -> bool:

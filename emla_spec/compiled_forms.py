@@ -6,7 +6,9 @@ compiles it with Cython (``fmu_build.compiled``) into a module that carries the 
 its source.  ``choose`` is the guarded import both use: the compiled module when it
 imports and was compiled from the file beside it, otherwise the file interpreted (the same
 numbers to the last bit, more slowly), with why in one string.  An environment variable
-(``CHOICES``) can force either.  Standard library only (every FMU bundles this package).
+(``CHOICES``, ``env_choice``) can force either; the master's compiled loop
+(``cosim.compiled_loop``) takes its choice and source hash from here too.  Standard library
+only (every FMU bundles this package).
 """
 
 from __future__ import annotations
@@ -26,6 +28,15 @@ def file_sha256(path) -> str | None:
         return None
 
 
+def env_choice(env: str) -> str:
+    """``$env`` ("auto" when unset or blank): one of ``CHOICES``, or a ValueError naming
+    the variable and its value."""
+    choice = os.environ.get(env, "").strip() or "auto"
+    if choice not in CHOICES:
+        raise ValueError(f"{env}={choice!r} is not one of {', '.join(CHOICES)}")
+    return choice
+
+
 def choose(interpreted, import_compiled, source_sha256: str | None, env: str, what: str,
            source: str):
     """(module, kind): the compiled module (``import_compiled()``), kind "compiled", or
@@ -36,9 +47,7 @@ def choose(interpreted, import_compiled, source_sha256: str | None, env: str, wh
     name it in the messages.  ``$env=compiled`` makes a missing compiled form an
     ImportError; a value not in ``CHOICES`` is a ValueError.
     """
-    choice = os.environ.get(env, "").strip() or "auto"
-    if choice not in CHOICES:
-        raise ValueError(f"{env}={choice!r} is not one of {', '.join(CHOICES)}")
+    choice = env_choice(env)
     if choice == "interpreted":
         return interpreted, f"interpreted ({env}=interpreted)"
     try:
