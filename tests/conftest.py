@@ -177,6 +177,32 @@ def fmu_instance(unzipped):
     return make
 
 
+@pytest.fixture
+def unimportable(monkeypatch):
+    """``unimportable(package, name, why)``: ``from package import name`` fails with
+    ``ImportError(why)`` for the rest of the test (a compiled form that cannot load here:
+    another Python, a missing library); a module already imported under that name is
+    forgotten first."""
+    import builtins
+    import sys
+
+    real_import = builtins.__import__
+    blocked = {}
+
+    def guarded(name, globals=None, locals=None, fromlist=(), level=0):
+        for wanted, why in blocked.items():
+            if fromlist and wanted in fromlist:
+                raise ImportError(why)
+        return real_import(name, globals, locals, fromlist, level)
+
+    def block(package, name, why):
+        monkeypatch.delitem(sys.modules, f"{package}.{name}", raising=False)
+        blocked[name] = why
+
+    monkeypatch.setattr(builtins, "__import__", guarded)
+    return block
+
+
 @pytest.fixture(scope="session")
 def native_tool():
     """``native_tool("run_native")``: a module of tools/native_host, imported from its

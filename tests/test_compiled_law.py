@@ -95,18 +95,9 @@ def test_compiled_law_equals_interpreted_law_to_the_bit(with_compiled, monkeypat
         assert any(r[13] for r in got) and not all(r[13] for r in got)  # held, and not
 
 
-def test_the_law_module_falls_back_on_any_import_error(monkeypatch):
-    import builtins
-
-    monkeypatch.delitem(sys.modules, MODULE, raising=False)
-    real_import = builtins.__import__
-
-    def no_compiled(name, globals=None, locals=None, fromlist=(), level=0):
-        if fromlist and "_drs_blf_law_compiled" in fromlist:
-            raise ImportError("libm.so.6: version `GLIBC_9.99' not found")
-        return real_import(name, globals, locals, fromlist, level)
-
-    monkeypatch.setattr(builtins, "__import__", no_compiled)
+def test_the_law_module_falls_back_on_any_import_error(monkeypatch, unimportable):
+    unimportable("emla_controller_fmu", "_drs_blf_law_compiled",
+                 "libm.so.6: version `GLIBC_9.99' not found")
     monkeypatch.delenv(drs_blf_module.LAW_ENV, raising=False)
     module, kind = drs_blf_module.law_module()
     assert module is drs_blf_law

@@ -139,7 +139,7 @@ def test_the_plant_forced_to_its_fallback_gives_the_same_numbers(with_compiled, 
 @pytest.mark.parametrize("substeps", [None, 4])
 def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatch, harmonics,
                                                        noise, feedforward, substeps):
-    """The torque interface's step (``fast.DriveStep.periods``: the current loop's eight
+    """The torque interface's step (``fast.DriveStep.step``: the current loop's eight
     samples per ms and their RK4 periods in one call) over the drive's switches, through
     the voltage limit (a 60 N m reference at speed) and back: compiled and interpreted
     agree to the last bit, the drive's outputs included."""
@@ -164,6 +164,53 @@ def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatc
     kind_i, interpreted_rows = run()
     assert (kind_c, kind_i[:11]) == ("compiled", "interpreted")
     assert compiled_rows[:, 9].max() > 0  # the voltage limit was met
+    np.testing.assert_array_equal(compiled_rows, interpreted_rows)
+
+
+@pytest.mark.parametrize("changes", [
+    {},
+    {"x_noise": 2e-6},
+    {"quantize_x": False, "flux_harmonics": False},
+    {"measurement_noise": False},
+    {"supply_disturbance": False},
+    {"stiction": True, "k_env": 2e5},
+])
+@pytest.mark.parametrize("substeps", [None, 3])
+def test_the_voltage_step_compiled_equals_interpreted(with_compiled, monkeypatch, changes,
+                                                      substeps):
+    """The voltage interface's step (``fast.VoltageStep.step``: the inverter's command, the
+    sub-step rule, the RK4 step, the currents and the sensors in one call) over its
+    switches: x noise, the quantizer, the measurement and supply noise, stiction, a fixed
+    count and a count set on the running plant; through a command beyond
+    ``U_COMMAND_MAX`` and a snapshot; compiled and interpreted agree to the last bit."""
+    P = EmlaParameters(**changes)
+
+    def run():
+        plant = EmlaPlant(P, substeps=substeps, x0=0.1)
+        rows = []
+        for k in range(900):
+            if k == 300:
+                snap = plant.get_snapshot()
+            if k == 450:
+                plant.set_snapshot(snap)
+            if k == 600:
+                plant.substeps = 5 if substeps is None else None
+            u_q = 1e200 if k == 20 else 120.0 * np.sin(k * 9e-3)
+            plant.step(float(u_q), 4.0 * np.cos(k * 0.02), 1.5e4 if k > 500 else 0.0)
+            rows.append([plant.x, plant.v, plant.i_q, plant.i_d, plant.x_true, plant.v_true,
+                         plant.tau_m, plant.omega_m, plant.last_substeps, *plant.y])
+        return plant.step_kind, np.array(rows)
+
+    kind_c, compiled_rows = run()
+    monkeypatch.setenv(plant_module.STEP_ENV, "interpreted")
+    kind_i, interpreted_rows = run()
+    assert (kind_c, kind_i[:11]) == ("compiled", "interpreted")
+    assert np.ptp(compiled_rows[:, 4]) > 1e-3  # the rod moved
+    counts = compiled_rows[:, 8]
+    if substeps is None:  # adaptive, then 5 set on the running plant
+        assert (counts[600:] == 5).all() and (counts[:600] != 5).any()
+    else:  # 3, then the adaptive rule
+        assert (counts[:600] == 3).all() and (counts[600:] != 3).any()
     np.testing.assert_array_equal(compiled_rows, interpreted_rows)
 
 
@@ -226,19 +273,9 @@ def test_a_snapshot_moves_between_the_compiled_and_the_interpreted_plant(with_co
     assert steps(c, 50) == steps(b, 50)
 
 
-def test_step_module_falls_back_on_any_import_error(monkeypatch):
+def test_step_module_falls_back_on_any_import_error(monkeypatch, unimportable):
     """No compiled module: the interpreted step, and why; forced compiled: an error."""
-    import builtins
-
-    monkeypatch.delitem(sys.modules, "plant_model._fast_compiled", raising=False)
-    real_import = builtins.__import__
-
-    def no_compiled(name, globals=None, locals=None, fromlist=(), level=0):
-        if fromlist and "_fast_compiled" in fromlist:
-            raise ImportError("libm.so.6: version `GLIBC_9.99' not found")
-        return real_import(name, globals, locals, fromlist, level)
-
-    monkeypatch.setattr(builtins, "__import__", no_compiled)
+    unimportable("plant_model", "_fast_compiled", "libm.so.6: version `GLIBC_9.99' not found")
     monkeypatch.delenv(plant_module.STEP_ENV, raising=False)
     module, kind = plant_module.step_module()
     assert module is fast
