@@ -30,14 +30,17 @@ def total_instructions(argv: list[str], env: dict | None = None) -> int:
     """Instructions (Ir) of ``python argv...`` from start to exit under callgrind."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "callgrind.out"
-        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
-               sys.executable, *argv]
+        cmd = ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, *argv]
         # a fixed hash seed: dict and set layouts, hence the counts, repeat from run to run;
         # one OpenBLAS thread: numpy's idle BLAS threads spin, and callgrind counts every
         # thread's instructions, so with more the count follows the machine's load
-        r = subprocess.run(cmd, cwd=HERE, capture_output=True, text=True,
-                           env={"PYTHONHASHSEED": "0", **os.environ,
-                                "OPENBLAS_NUM_THREADS": "1", **(env or {})})
+        r = subprocess.run(
+            cmd,
+            cwd=HERE,
+            capture_output=True,
+            text=True,
+            env={"PYTHONHASHSEED": "0", **os.environ, "OPENBLAS_NUM_THREADS": "1", **(env or {})},
+        )
         if r.returncode != 0:
             tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-15:])
             raise RuntimeError(f"{' '.join(argv)} under callgrind failed:\n{tail}")
@@ -47,8 +50,7 @@ def total_instructions(argv: list[str], env: dict | None = None) -> int:
         return int(m.group(1))
 
 
-def per_step(argv: list[str], option: str, short: int, long: int,
-             env: dict | None = None) -> float:
+def per_step(argv: list[str], option: str, short: int, long: int, env: dict | None = None) -> float:
     """Instructions per step: ``argv + [option, N]`` for N = short and long, differenced."""
     a = total_instructions([*argv, option, str(short)], env)
     b = total_instructions([*argv, option, str(long)], env)

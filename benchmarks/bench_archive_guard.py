@@ -39,8 +39,10 @@ def main(argv=None) -> int:
             with open_archive(path, required="modelDescription.xml"):
                 pass
             dt = time.perf_counter() - t0
-            print(f"{n:>7} entries ({path.stat().st_size / 1e6:.1f} MB): guard {dt:.3f} s, "
-                  f"{1e6 * dt / n:.1f} us per entry")
+            print(
+                f"{n:>7} entries ({path.stat().st_size / 1e6:.1f} MB): guard {dt:.3f} s, "
+                f"{1e6 * dt / n:.1f} us per entry"
+            )
     return 0
 
 

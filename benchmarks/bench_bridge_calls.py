@@ -49,9 +49,23 @@ RUN = textwrap.dedent(
 def callgrind_total(lag: Path, n: int, tmp: Path) -> int:
     out = tmp / f"cg.{lag.parent.name}.{n}"
     env = dict(os.environ, PYTHONHASHSEED="0")
-    r = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
-                        sys.executable, "-c", RUN, str(lag), str(n), "1"],
-                       capture_output=True, text=True, env=env, timeout=1800)
+    r = subprocess.run(
+        [
+            "valgrind",
+            "--tool=callgrind",
+            f"--callgrind-out-file={out}",
+            sys.executable,
+            "-c",
+            RUN,
+            str(lag),
+            str(n),
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=1800,
+    )
     if r.returncode != 0:
         raise SystemExit(f"valgrind run failed:\n{r.stderr[-2000:]}")
     m = re.search(r"^summary: (\d+)", out.read_text(), re.MULTILINE)
@@ -76,30 +90,42 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for bridge in ("stock", "patched"):
-            lag = fmu_build.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py",
-                                      tmp / bridge, bridge=bridge)
+            lag = fmu_build.build_fmu(
+                REPO / "tests" / "fixtures" / "lag_fmu.py", tmp / bridge, bridge=bridge
+            )
             if fmu_build.bridge.bridge_of(lag) != bridge:
                 raise SystemExit(f"the {bridge} FMU binary cannot be built here")
-            r = subprocess.run([sys.executable, "-c", RUN, str(lag), str(args.wall_steps),
-                                str(args.repeat)], capture_output=True, text=True,
-                               timeout=1800)
+            r = subprocess.run(
+                [sys.executable, "-c", RUN, str(lag), str(args.wall_steps), str(args.repeat)],
+                capture_output=True,
+                text=True,
+                timeout=1800,
+            )
             if r.returncode != 0:
                 raise SystemExit(r.stderr[-2000:])
             n_rec, last, wall = r.stdout.split()
             per_step = None
             if have_valgrind:
-                per_step = (callgrind_total(lag, n2, tmp) - callgrind_total(lag, n1, tmp)) \
-                    / (n2 - n1)
+                per_step = (callgrind_total(lag, n2, tmp) - callgrind_total(lag, n1, tmp)) / (
+                    n2 - n1
+                )
             results[bridge] = (float(wall) / args.wall_steps, per_step, last)
     for bridge, (wall, per_step, last) in results.items():
-        ins = (f"{per_step / 1e3:6.1f} k instructions per step, {per_step / 6e3:5.1f} k per "
-               "FMI call" if per_step is not None else "no valgrind: no instruction count")
-        print(f"{bridge:8s} trivial pair: {ins}; {wall * 1e6:5.2f} us per step wall "
-              f"(best of {args.repeat} x {args.wall_steps} steps); last b.y = {last}")
+        ins = (
+            f"{per_step / 1e3:6.1f} k instructions per step, {per_step / 6e3:5.1f} k per FMI call"
+            if per_step is not None
+            else "no valgrind: no instruction count"
+        )
+        print(
+            f"{bridge:8s} trivial pair: {ins}; {wall * 1e6:5.2f} us per step wall "
+            f"(best of {args.repeat} x {args.wall_steps} steps); last b.y = {last}"
+        )
     (sw, si, s_last), (pw, pi, p_last) = results["stock"], results["patched"]
     if si is not None:
-        print(f"patched / stock: {pi / si:.2f} of the instructions per step "
-              f"({si / pi:.2f}x fewer), wall {sw / pw:.2f}x faster")
+        print(
+            f"patched / stock: {pi / si:.2f} of the instructions per step "
+            f"({si / pi:.2f}x fewer), wall {sw / pw:.2f}x faster"
+        )
     print(f"same result with both binaries: {s_last == p_last}")
     return 0
 

@@ -58,7 +58,8 @@ def trivial_system(lag) -> SystemDescription:
     """Two trivial FMUs (first-order lags) exchanging two reals: the FMI ceiling."""
     return SystemDescription(
         [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
-        [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")])
+        [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")],
+    )
 
 
 def child(args) -> None:
@@ -76,26 +77,53 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=330.0)
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="rounds (paper then trivial each); the best round is reported")
-    ap.add_argument("--algorithm", choices=ALGORITHMS, default=None,
-                    help="master algorithm of the paper run (default: the scenario's)")
-    ap.add_argument("--bridges", default="patched,stock",
-                    help="FMU binaries to compare, comma-separated (fmu_build.bridge: "
-                    "'patched' = built from pythonfmu's source with the project's patches, "
-                    "'stock' = pythonfmu 0.7.0's prebuilt one)")
-    ap.add_argument("--forms", default=",".join(FORMS),
-                    help="plant steps to compare, comma-separated: 'interpreted' "
-                    "(plant_model/fast.py as Python), 'compiled' (the same file compiled)")
-    ap.add_argument("--loops", default=",".join(LOOPS),
-                    help="master loops to compare, comma-separated: 'interpreted' (the "
-                    "Python loop, Master._steps), 'compiled' (cosim/_hot_loop.py compiled)")
-    ap.add_argument("--interface", choices=("torque", "voltage"), default=None,
-                    help="the drive interface of the paper run (default: the scenario's)")
-    ap.add_argument("--instructions", action="store_true",
-                    help="also callgrind's instructions per step of the paper scenario")
-    ap.add_argument("--instruction-steps", default="2000,12000",
-                    help="the two run lengths the instruction count is differenced over")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="rounds (paper then trivial each); the best round is reported",
+    )
+    ap.add_argument(
+        "--algorithm",
+        choices=ALGORITHMS,
+        default=None,
+        help="master algorithm of the paper run (default: the scenario's)",
+    )
+    ap.add_argument(
+        "--bridges",
+        default="patched,stock",
+        help="FMU binaries to compare, comma-separated (fmu_build.bridge: "
+        "'patched' = built from pythonfmu's source with the project's patches, "
+        "'stock' = pythonfmu 0.7.0's prebuilt one)",
+    )
+    ap.add_argument(
+        "--forms",
+        default=",".join(FORMS),
+        help="plant steps to compare, comma-separated: 'interpreted' "
+        "(plant_model/fast.py as Python), 'compiled' (the same file compiled)",
+    )
+    ap.add_argument(
+        "--loops",
+        default=",".join(LOOPS),
+        help="master loops to compare, comma-separated: 'interpreted' (the "
+        "Python loop, Master._steps), 'compiled' (cosim/_hot_loop.py compiled)",
+    )
+    ap.add_argument(
+        "--interface",
+        choices=("torque", "voltage"),
+        default=None,
+        help="the drive interface of the paper run (default: the scenario's)",
+    )
+    ap.add_argument(
+        "--instructions",
+        action="store_true",
+        help="also callgrind's instructions per step of the paper scenario",
+    )
+    ap.add_argument(
+        "--instruction-steps",
+        default="2000,12000",
+        help="the two run lengths the instruction count is differenced over",
+    )
     args = ap.parse_args()
     if args.steps is not None:
         return child(args)
@@ -126,8 +154,11 @@ def main() -> None:
             for spec in fmu_build.FMUS:
                 fmu_build.build_spec(spec, d, bridge=bridge)
             dirs[bridge] = d
-        lags[bridge] = fmu_build.build_fmu(REPO / "tests" / "fixtures" / "lag_fmu.py",
-                                           Path(tmp.name) / f"lag-{bridge}", bridge=bridge)
+        lags[bridge] = fmu_build.build_fmu(
+            REPO / "tests" / "fixtures" / "lag_fmu.py",
+            Path(tmp.name) / f"lag-{bridge}",
+            bridge=bridge,
+        )
     scn = load_scenario(REPO / "scenarios" / "paper.toml", interface=args.interface)
     print(f"paper scenario: the {scn.interface} interface")
     if args.algorithm:
@@ -140,9 +171,13 @@ def main() -> None:
     # number of steps, so all see the same state of the (shared, noisy) machine; the
     # instances are reset between rounds, as tuning does
     with contextlib.ExitStack() as stack:
-        masters = {b: (stack.enter_context(Master(scn.system(dirs[b], "drs-blf"))),
-                       stack.enter_context(Master(trivial_system(lags[b]))))
-                   for b in bridges}
+        masters = {
+            b: (
+                stack.enter_context(Master(scn.system(dirs[b], "drs-blf"))),
+                stack.enter_context(Master(trivial_system(lags[b]))),
+            )
+            for b in bridges
+        }
         for r in range(args.repeat):
             for b, form, loop in rounds:
                 paper, trivial = masters[b]
@@ -162,11 +197,14 @@ def main() -> None:
                 wall_trivial = time.perf_counter() - t0
                 rounds[b, form, loop].append((wall_paper, wall_trivial))
                 if args.repeat > 1:
-                    print(f"round {r + 1} {b:7s} {form:11s} {loop:11s}: paper "
-                          f"{wall_paper:6.2f} s "
-                          f"({args.seconds / wall_paper:4.1f}x), trivial {wall_trivial:5.2f} s "
-                          f"({args.seconds / wall_trivial:4.1f}x), "
-                          f"ratio {wall_trivial / wall_paper:.2f}", flush=True)
+                    print(
+                        f"round {r + 1} {b:7s} {form:11s} {loop:11s}: paper "
+                        f"{wall_paper:6.2f} s "
+                        f"({args.seconds / wall_paper:4.1f}x), trivial {wall_trivial:5.2f} s "
+                        f"({args.seconds / wall_trivial:4.1f}x), "
+                        f"ratio {wall_trivial / wall_paper:.2f}",
+                        flush=True,
+                    )
     os.environ.pop(STEP_ENV, None)
     os.environ.pop(LOOP_ENV, None)
     tmp.cleanup()
@@ -180,40 +218,53 @@ def main() -> None:
         rec = finals[key][0]
         rt_paper = args.seconds / wall_paper
         rt_trivial = args.seconds / wall_trivial
-        print(f"{tag} paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
-              f"{len(rec.names)} channels recorded, {what}): {wall_paper:6.2f} s wall, "
-              f"{wall_paper / n * 1e6:5.1f} us/step, {rt_paper:5.1f}x real time "
-              "(target >= 60x)")
-        print(f"{tag} two trivial pythonfmu FMUs, same master: {wall_trivial:6.2f} s wall, "
-              f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time")
+        print(
+            f"{tag} paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
+            f"{len(rec.names)} channels recorded, {what}): {wall_paper:6.2f} s wall, "
+            f"{wall_paper / n * 1e6:5.1f} us/step, {rt_paper:5.1f}x real time "
+            "(target >= 60x)"
+        )
+        print(
+            f"{tag} two trivial pythonfmu FMUs, same master: {wall_trivial:6.2f} s wall, "
+            f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time"
+        )
         ratios = sorted(t / p for p, t in rounds[key])
-        print(f"{tag} ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling "
-              "(target >= 0.35)"
-              + (f" (per round {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(ratios) > 1 else ""))
+        print(
+            f"{tag} ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling "
+            "(target >= 0.35)"
+            + (f" (per round {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(ratios) > 1 else "")
+        )
     for form in forms:
         for loop in loops:
             tag = f"[{form} step, {loop} loop]"
             if ("patched", form, loop) in best and ("stock", form, loop) in best:
                 (pp, pt), (sp, st) = best["patched", form, loop], best["stock", form, loop]
-                print(f"{tag} patched against stock: trivial pair {st / pt:.2f}x faster "
-                      f"(target >= 2x), paper scenario {sp / pp:.2f}x faster")
+                print(
+                    f"{tag} patched against stock: trivial pair {st / pt:.2f}x faster "
+                    f"(target >= 2x), paper scenario {sp / pp:.2f}x faster"
+                )
                 same = _same(finals["patched", form, loop][0], finals["stock", form, loop][0])
-                print(f"{tag} recordings of the paper scenario identical with both "
-                      f"binaries: {same}")
+                print(
+                    f"{tag} recordings of the paper scenario identical with both binaries: {same}"
+                )
     for b in bridges:
         for loop in loops:
             if (b, "interpreted", loop) in best and (b, "compiled", loop) in best:
                 pi, pc = best[b, "interpreted", loop][0], best[b, "compiled", loop][0]
                 same = _same(finals[b, "interpreted", loop][0], finals[b, "compiled", loop][0])
-                print(f"[{b}, {loop} loop] compiled against interpreted plant step: paper "
-                      f"scenario {pi / pc:.2f}x faster; recordings identical: {same}")
+                print(
+                    f"[{b}, {loop} loop] compiled against interpreted plant step: paper "
+                    f"scenario {pi / pc:.2f}x faster; recordings identical: {same}"
+                )
         for form in forms:
             if (b, form, "interpreted") in best and (b, form, "compiled") in best:
                 (pi, ti), (pc, tc) = best[b, form, "interpreted"], best[b, form, "compiled"]
                 same = _same(finals[b, form, "interpreted"][0], finals[b, form, "compiled"][0])
-                print(f"[{b}, {form} step] compiled against Python loop: paper scenario "
-                      f"{pi / pc:.2f}x faster, trivial pair {ti / tc:.2f}x faster; "
-                      f"recordings identical: {same}")
+                print(
+                    f"[{b}, {form} step] compiled against Python loop: paper scenario "
+                    f"{pi / pc:.2f}x faster, trivial pair {ti / tc:.2f}x faster; "
+                    f"recordings identical: {same}"
+                )
     if args.instructions:
         instructions(args, forms, loops)
 
@@ -237,11 +288,15 @@ def instructions(args, forms, loops) -> None:
         argv += ["--interface", args.interface]
     for form in forms:
         for loop in loops:
-            ir = _callgrind.per_step(argv, "--steps", short, long,
-                                     env={STEP_ENV: form, LOOP_ENV: loop})
-            print(f"[{bridge_of(args.fmu_dir / 'EmlaPlant.fmu')}, {form} step, {loop} loop] "
-                  f"paper scenario through the FMUs: {ir / 1e3:6.1f} k instructions per step "
-                  f"(callgrind, steps {short}-{long}; target <= 120 k)", flush=True)
+            ir = _callgrind.per_step(
+                argv, "--steps", short, long, env={STEP_ENV: form, LOOP_ENV: loop}
+            )
+            print(
+                f"[{bridge_of(args.fmu_dir / 'EmlaPlant.fmu')}, {form} step, {loop} loop] "
+                f"paper scenario through the FMUs: {ir / 1e3:6.1f} k instructions per step "
+                f"(callgrind, steps {short}-{long}; target <= 120 k)",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -44,11 +44,12 @@ def main() -> None:
         build.build(fmu.parent)
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     scn = load_scenario(EXAMPLE / "hydraulic.toml")
-    table = dataclasses.replace(scn, components={},
-                                load=TableLoad([(10.0, 0.0), (11.0, 25000.0)]))
-    systems = {"PID loop, HydraulicLoad FMU": scn.system(fmu_dir, "pid"),
-               "PID loop, load table": table.system(fmu_dir, "pid"),
-               "HydraulicLoad FMU alone": SystemDescription([Component("load", fmu)], [])}
+    table = dataclasses.replace(scn, components={}, load=TableLoad([(10.0, 0.0), (11.0, 25000.0)]))
+    systems = {
+        "PID loop, HydraulicLoad FMU": scn.system(fmu_dir, "pid"),
+        "PID loop, load table": table.system(fmu_dir, "pid"),
+        "HydraulicLoad FMU alone": SystemDescription([Component("load", fmu)], []),
+    }
     n = round(args.seconds * 1000)
     best = {}
     for r in range(args.repeat):

@@ -24,8 +24,9 @@ from cosim.scenario import load_scenario
 
 def once(scn, controller, fmu_dir, isolate: bool) -> float:
     system = scn.system(fmu_dir, controller)
-    with Master(system, record=record_channels(controller, scn.interface),
-                record_every=scn.record_every) as m:
+    with Master(
+        system, record=record_channels(controller, scn.interface), record_every=scn.record_every
+    ) as m:
         t0 = time.perf_counter()
         run_master(m, scn.duration, foreign=False, supervision=Supervision(isolate=isolate))
         return time.perf_counter() - t0
@@ -49,9 +50,11 @@ def main(argv=None) -> int:
     print(f"{scn.name} [{args.controller}], {n} steps, best of {args.repeats}:")
     print(f"  in-process   {per[False]:8.2f} us/step")
     print(f"  isolated     {per[True]:8.2f} us/step")
-    print(f"  cost         {per[True] - per[False]:+8.2f} us/step "
-          f"({100 * (per[True] / per[False] - 1):+.1f} %; target <= 3 % to isolate by "
-          "default)")
+    print(
+        f"  cost         {per[True] - per[False]:+8.2f} us/step "
+        f"({100 * (per[True] / per[False] - 1):+.1f} %; target <= 3 % to isolate by "
+        "default)"
+    )
     return 0
 
 

@@ -42,11 +42,13 @@ def measure(P, n, show):
     """The figures of one round for the plant step the environment chooses."""
     traj, ctrl, plant, load = paper_loop("drs-blf", plant_params=P)
     if show:
-        print(f"[{plant.step_kind.split(' ')[0]}] plant: adaptive RK4 sub-steps (fewest at "
-              f"rest / paper peak speed / 3000 rpm: {plant.substeps_for(0.0)} / "
-              f"{plant.substeps_for(0.03125)} / {plant.substeps_for(314.16 / plant.params.c_RL)}"
-              "; more near the dead-time zone), all non-idealities on; step: "
-              f"{plant.step_kind}")
+        print(
+            f"[{plant.step_kind.split(' ')[0]}] plant: adaptive RK4 sub-steps (fewest at "
+            f"rest / paper peak speed / 3000 rpm: {plant.substeps_for(0.0)} / "
+            f"{plant.substeps_for(0.03125)} / {plant.substeps_for(314.16 / plant.params.c_RL)}"
+            "; more near the dead-time zone), all non-idealities on; step: "
+            f"{plant.step_kind}"
+        )
 
     def bare(n):
         plant.reset(x0=0.045)
@@ -114,8 +116,10 @@ def main() -> None:
     args = ap.parse_args()
     n = int(args.seconds * 1000)
     P = EmlaParameters()
-    print(f"machine: {platform.machine()} {platform.processor() or ''} "
-          f"python {platform.python_version()}")
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} "
+        f"python {platform.python_version()}"
+    )
     forms = ["interpreted"] + (["compiled"] if activate() else [])
     figures = {form: {} for form in forms}
     for round_ in range(2):  # interleaved: both forms see the same (shared) machine
@@ -124,35 +128,43 @@ def main() -> None:
             for name, value in measure(P, n, round_ == 0).items():
                 figures[form][name] = min(value, figures[form].get(name, value))
     os.environ.pop(STEP_ENV, None)
-    labels = {"loop": "direct loop, no recording [us/step]",
-              "recorded": "direct loop, recording 26 ch. [us/step]",
-              "substeps": "  RK4 sub-steps per step (mean)",
-              "plant": "  plant.step [us]",
-              "advance": "    of it the RK4 step (advance) [us]",
-              "rest": "    noise, sensors, state forms [us]",
-              "ctrl": "  DRS-BLF step [us]",
-              "traj": "  planner evaluate [us]"}
-    print(f"{'':42s}" + "".join(f"{form:>13s}" for form in forms)
-          + ("   compiled/interpreted" if len(forms) > 1 else ""))
+    labels = {
+        "loop": "direct loop, no recording [us/step]",
+        "recorded": "direct loop, recording 26 ch. [us/step]",
+        "substeps": "  RK4 sub-steps per step (mean)",
+        "plant": "  plant.step [us]",
+        "advance": "    of it the RK4 step (advance) [us]",
+        "rest": "    noise, sensors, state forms [us]",
+        "ctrl": "  DRS-BLF step [us]",
+        "traj": "  planner evaluate [us]",
+    }
+    print(
+        f"{'':42s}"
+        + "".join(f"{form:>13s}" for form in forms)
+        + ("   compiled/interpreted" if len(forms) > 1 else "")
+    )
     for key, label in labels.items():
         vals = [figures[form][key] for form in forms]
         ratio = f"   {vals[1] / vals[0]:6.2f}" if len(vals) > 1 and vals[0] else ""
         print(f"{label:42s}" + "".join(f"{v:13.2f}" for v in vals) + ratio)
     for form in forms:
         print(f"[{form}] direct loop {1000 / figures[form]['loop']:5.1f}x real time")
-    print("targets: plant.step compiled <= 0.3 of interpreted; direct loop <= 25 us/step "
-          "(no recording), plant.step <= 5 us")
+    print(
+        "targets: plant.step compiled <= 0.3 of interpreted; direct loop <= 25 us/step "
+        "(no recording), plant.step <= 5 us"
+    )
     if not args.no_accuracy:
         tr = test_module("test_plant_reference")
 
-        for name, steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
-                                ("dither", 400, 0.1)):
+        for name, steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15), ("dither", 400, 0.1)):
             Pd = tr.deterministic(EmlaParameters())
             prof = tr.PROFILES[name]
             got, ref = tr.run_pair(Pd, prof, steps, x0=x0)
             ex, ei = tr.rel_errors(got, ref)
-            print(f"accuracy vs Radau rtol 1e-10 ({name}): position {ex:.2e} rel "
-                  f"(limit 1e-6), currents {ei:.2e} rel (limit 1e-4)")
+            print(
+                f"accuracy vs Radau rtol 1e-10 ({name}): position {ex:.2e} rel "
+                f"(limit 1e-6), currents {ei:.2e} rel (limit 1e-4)"
+            )
 
 
 if __name__ == "__main__":

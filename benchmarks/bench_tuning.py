@@ -53,39 +53,62 @@ def main() -> None:
 
     duration = load_scenario(scenario).duration
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    print(f"{args.population} x {args.generations} Jaya on {scenario.name} ({duration:g} s), "
-          f"{args.controller}, {cores} cores")
+    print(
+        f"{args.population} x {args.generations} Jaya on {scenario.name} ({duration:g} s), "
+        f"{args.controller}, {cores} cores"
+    )
     rates(scenario, args.controller, fmu_dir, args.rate_candidates, args.interface)
     if args.rate_only:
         return
     walls, results = {}, {}
     for w in args.workers:
         t0 = time.perf_counter()
-        res, _ = tune(scenario, args.controller, fmu_dir, population=args.population,
-                      generations=args.generations, seed=1, workers=w, progress=False)
+        res, _ = tune(
+            scenario,
+            args.controller,
+            fmu_dir,
+            population=args.population,
+            generations=args.generations,
+            seed=1,
+            workers=w,
+            progress=False,
+        )
         walls[w] = time.perf_counter() - t0
         results[w] = res
-        print(f"  {w} worker(s): {walls[w]:7.1f} s wall ({walls[w] / 60:.2f} min), "
-              f"{res.n_evaluations} evaluations, {walls[w] / res.n_evaluations:.2f} s each, "
-              f"best cost = {res.cost:.6g}")
+        print(
+            f"  {w} worker(s): {walls[w]:7.1f} s wall ({walls[w] / 60:.2f} min), "
+            f"{res.n_evaluations} evaluations, {walls[w] / res.n_evaluations:.2f} s each, "
+            f"best cost = {res.cost:.6g}"
+        )
     ws = sorted(walls)
     if len(ws) > 1:
-        print(f"speed-up {ws[0]} -> {ws[-1]} workers: {walls[ws[0]] / walls[ws[-1]]:.2f}x "
-              "(target >= 1.7x; 2 workers: <= 6 min)")
+        print(
+            f"speed-up {ws[0]} -> {ws[-1]} workers: {walls[ws[0]] / walls[ws[-1]]:.2f}x "
+            "(target >= 1.7x; 2 workers: <= 6 min)"
+        )
         same = all(np.array_equal(results[ws[0]].x, results[w].x) for w in ws)
         print(f"same gains for every worker count: {same}")
 
 
 #: the ways of evaluating a candidate: (label, TuningSpec.loop, environment)
-WAYS = (("baseline", "fmus", {"EMLA_COSIM_STEP": "interpreted",
-                              "EMLA_COSIM_LOOP": "interpreted",
-                              "EMLA_COSIM_LAW": "interpreted"}),
-        ("fmus", "fmus", {}),
-        ("direct", "direct", {}))
+WAYS = (
+    (
+        "baseline",
+        "fmus",
+        {
+            "EMLA_COSIM_STEP": "interpreted",
+            "EMLA_COSIM_LOOP": "interpreted",
+            "EMLA_COSIM_LAW": "interpreted",
+        },
+    ),
+    ("fmus", "fmus", {}),
+    ("direct", "direct", {}),
+)
 
 
-def rates(scenario: Path, controller: str, fmu_dir: Path, n: int,
-          interface: str | None = None) -> None:
+def rates(
+    scenario: Path, controller: str, fmu_dir: Path, n: int, interface: str | None = None
+) -> None:
     """Evaluations per second on one core (this process), every way, same candidates."""
     import dataclasses
 
@@ -98,9 +121,14 @@ def rates(scenario: Path, controller: str, fmu_dir: Path, n: int,
     names = registry.controller(controller).gain_names(interface)
     box = default_bounds(controller, names, interface=interface)
     print(f"  {controller}, {interface} interface, {len(names)} gains")
-    spec = TuningSpec(str(scenario.resolve()), controller, names, str(fmu_dir),
-                      interface=interface,
-                      boxes=tuple((box[g].lo, box[g].hi, box[g].log) for g in names))
+    spec = TuningSpec(
+        str(scenario.resolve()),
+        controller,
+        names,
+        str(fmu_dir),
+        interface=interface,
+        boxes=tuple((box[g].lo, box[g].hi, box[g].log) for g in names),
+    )
     cands = np.random.default_rng(0).uniform(0.2, 0.8, (n, len(names))).tolist()
     costs, per_s = {}, {}
     for label, loop, env in WAYS:
@@ -119,13 +147,17 @@ def rates(scenario: Path, controller: str, fmu_dir: Path, n: int,
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        print(f"  evaluations, {label:8s}: {per_s[label]:5.2f} per second per core "
-              f"({sum(np.isfinite(costs[label]))} of {n} candidates simulated to the end)")
+        print(
+            f"  evaluations, {label:8s}: {per_s[label]:5.2f} per second per core "
+            f"({sum(np.isfinite(costs[label]))} of {n} candidates simulated to the end)"
+        )
     base = per_s["baseline"]
-    print(f"  against the baseline: FMUs {per_s['fmus'] / base:.2f}x, direct "
-          f"{per_s['direct'] / base:.2f}x (target >= 2.5x); direct / FMUs "
-          f"{per_s['direct'] / per_s['fmus']:.2f}x; the same costs every way: "
-          f"{costs['baseline'] == costs['fmus'] == costs['direct']}")
+    print(
+        f"  against the baseline: FMUs {per_s['fmus'] / base:.2f}x, direct "
+        f"{per_s['direct'] / base:.2f}x (target >= 2.5x); direct / FMUs "
+        f"{per_s['direct'] / per_s['fmus']:.2f}x; the same costs every way: "
+        f"{costs['baseline'] == costs['fmus'] == costs['direct']}"
+    )
 
 
 if __name__ == "__main__":

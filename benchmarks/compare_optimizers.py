@@ -50,25 +50,37 @@ def summary(runs: dict) -> dict:
     for opt, by_seed in runs.items():
         costs = np.array([r["cost"] for r in by_seed.values()])
         evals = np.array([r["evaluations_to_reach"] for r in by_seed.values()])
-        out[opt] = {"cost": {"median": float(np.median(costs)), "min": float(costs.min()),
-                             "max": float(costs.max())},
-                    "evaluations_to_reach": {"median": float(np.median(evals)),
-                                             "min": int(evals.min()), "max": int(evals.max())},
-                    "spread": float(costs.max() / costs.min()) if costs.min() > 0 else math.inf,
-                    "budget": int(next(iter(by_seed.values()))["evaluations"])}
+        out[opt] = {
+            "cost": {
+                "median": float(np.median(costs)),
+                "min": float(costs.min()),
+                "max": float(costs.max()),
+            },
+            "evaluations_to_reach": {
+                "median": float(np.median(evals)),
+                "min": int(evals.min()),
+                "max": int(evals.max()),
+            },
+            "spread": float(costs.max() / costs.min()) if costs.min() > 0 else math.inf,
+            "budget": int(next(iter(by_seed.values()))["evaluations"]),
+        }
     return out
 
 
 def table(doc: dict) -> str:
     s = doc["summary"]
-    lines = ["| optimiser | cost reached, median [min, max] | evaluations to within 1 % of "
-             "it, median [min, max] | spread (max / min) | budget |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = [
+        "| optimiser | cost reached, median [min, max] | evaluations to within 1 % of "
+        "it, median [min, max] | spread (max / min) | budget |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for opt, r in s.items():
         c, e = r["cost"], r["evaluations_to_reach"]
-        lines.append(f"| {opt} | {c['median']:.4g} [{c['min']:.4g}, {c['max']:.4g}] | "
-                     f"{e['median']:.0f} [{e['min']}, {e['max']}] | {r['spread']:.2f} | "
-                     f"{r['budget']} |")
+        lines.append(
+            f"| {opt} | {c['median']:.4g} [{c['min']:.4g}, {c['max']:.4g}] | "
+            f"{e['median']:.0f} [{e['min']}, {e['max']}] | {r['spread']:.2f} | "
+            f"{r['budget']} |"
+        )
     return "\n".join(lines)
 
 
@@ -80,8 +92,12 @@ def main(argv=None) -> int:
     ap.add_argument("--optimizers", default=",".join(OPTIMIZERS))
     ap.add_argument("--population", type=int, default=15)
     ap.add_argument("--evals-per-gain", type=float, default=EVALS_PER_GAIN)
-    ap.add_argument("--generations", type=int, default=None,
-                    help="override the per-gain budget (generations after the initial one)")
+    ap.add_argument(
+        "--generations",
+        type=int,
+        default=None,
+        help="override the per-gain budget (generations after the initial one)",
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
     ap.add_argument("--out", type=Path, default=REPO / "results" / "optimizers")
@@ -100,30 +116,57 @@ def main(argv=None) -> int:
         for k in seeds:
             ck = ck_dir / f"{args.controller}_{opt}_seed{k}.json"
             t0 = time.perf_counter()
-            res, _ = tune(args.scenario, args.controller, fmu_dir, population=args.population,
-                          generations=args.generations, evals_per_gain=args.evals_per_gain,
-                          stop_tol=0.0, seed=k, workers=args.workers, checkpoint=ck,
-                          resume=args.resume and ck.exists(), overwrite=args.overwrite,
-                          progress=False, optimizer=opt)
+            res, _ = tune(
+                args.scenario,
+                args.controller,
+                fmu_dir,
+                population=args.population,
+                generations=args.generations,
+                evals_per_gain=args.evals_per_gain,
+                stop_tol=0.0,
+                seed=k,
+                workers=args.workers,
+                checkpoint=ck,
+                resume=args.resume and ck.exists(),
+                overwrite=args.overwrite,
+                progress=False,
+                optimizer=opt,
+            )
             wall = time.perf_counter() - t0
             curve = curve_of(res.history)
-            runs[opt][str(k)] = {"cost": float(res.cost), "evaluations": res.n_evaluations,
-                                 "evaluations_to_reach": evaluations_to_reach(curve),
-                                 "curve": curve, "wall_s": wall,
-                                 "stop_rule_met": bool(res.stop["converged"])}
+            runs[opt][str(k)] = {
+                "cost": float(res.cost),
+                "evaluations": res.n_evaluations,
+                "evaluations_to_reach": evaluations_to_reach(curve),
+                "curve": curve,
+                "wall_s": wall,
+                "stop_rule_met": bool(res.stop["converged"]),
+            }
             results[opt][k] = res
-            print(f"{opt:5s} seed {k}: cost {res.cost:.6g} after {res.n_evaluations} "
-                  f"evaluations (within 1 % of it from {runs[opt][str(k)]['evaluations_to_reach']}"
-                  f"), {wall:.0f} s", flush=True)
-    doc = {"controller": args.controller, "scenario": str(args.scenario), "seeds": seeds,
-           "population": args.population, "evals_per_gain": args.evals_per_gain,
-           "generations": args.generations, "workers": args.workers, "runs": runs,
-           "summary": summary(runs), "wall_s": time.perf_counter() - t_all}
+            print(
+                f"{opt:5s} seed {k}: cost {res.cost:.6g} after {res.n_evaluations} "
+                f"evaluations (within 1 % of it from {runs[opt][str(k)]['evaluations_to_reach']}"
+                f"), {wall:.0f} s",
+                flush=True,
+            )
+    doc = {
+        "controller": args.controller,
+        "scenario": str(args.scenario),
+        "seeds": seeds,
+        "population": args.population,
+        "evals_per_gain": args.evals_per_gain,
+        "generations": args.generations,
+        "workers": args.workers,
+        "runs": runs,
+        "summary": summary(runs),
+        "wall_s": time.perf_counter() - t_all,
+    }
     (args.out / "optimizers.json").write_text(json.dumps(doc, indent=2))
     md = table(doc)
     (args.out / "optimizers.md").write_text(md + "\n")
-    plot_convergence({f"{args.controller}, {o}": results[o] for o in opts},
-                     args.out / "optimizers.png")
+    plot_convergence(
+        {f"{args.controller}, {o}": results[o] for o in opts}, args.out / "optimizers.png"
+    )
     print()
     print(md)
     print(f"\n{doc['wall_s']:.0f} s in all; files in {args.out}/")

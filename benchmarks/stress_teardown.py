@@ -82,8 +82,11 @@ RUN = textwrap.dedent(
 
 
 def build(bridge: str, dest: Path) -> Path:
-    r = subprocess.run([sys.executable, str(REPO / "build_fmu.py"), "--dest", str(dest),
-                        "--bridge", bridge], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(REPO / "build_fmu.py"), "--dest", str(dest), "--bridge", bridge],
+        capture_output=True,
+        text=True,
+    )
     if r.returncode != 0:
         raise SystemExit(f"build with --bridge {bridge} failed:\n{r.stdout}{r.stderr}")
     line = next((ln for ln in r.stdout.splitlines() if ln.startswith("FMU binary:")), "")
@@ -93,8 +96,9 @@ def build(bridge: str, dest: Path) -> Path:
 
 
 def one_run(fmus: Path) -> tuple[int, str]:
-    r = subprocess.run([sys.executable, "-c", RUN, str(fmus), str(XC)], capture_output=True,
-                       text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-c", RUN, str(fmus), str(XC)], capture_output=True, text=True, timeout=600
+    )
     # the last line (before it: fmpy's logger printing the refused parameters' errors)
     want = f"ok {len(list(Path(fmus).glob('*.fmu')))}"  # every FMU of the build used
     if r.returncode == 0 and r.stdout.strip().splitlines()[-1:] != [want]:
@@ -109,8 +113,7 @@ def stress(bridge: str, runs: int, jobs: int, tmp: Path) -> dict:
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         results = list(pool.map(lambda _: one_run(fmus), range(runs)))
     failed = [(rc, why) for rc, why in results if rc != 0]
-    return {"bridge": bridge, "runs": runs, "failed": failed,
-            "wall": time.perf_counter() - t0}
+    return {"bridge": bridge, "runs": runs, "failed": failed, "wall": time.perf_counter() - t0}
 
 
 def main(argv=None) -> int:
@@ -125,8 +128,10 @@ def main(argv=None) -> int:
         for bridge in bridges:
             res = stress(bridge, args.runs, args.jobs, Path(tmp))
             kinds = collections.Counter(f"exit {rc}: {why}" for rc, why in res["failed"])
-            print(f"{bridge:8s} {len(res['failed'])} of {res['runs']} runs failed "
-                  f"({res['wall']:.0f} s, {res['wall'] / res['runs']:.2f} s per run)")
+            print(
+                f"{bridge:8s} {len(res['failed'])} of {res['runs']} runs failed "
+                f"({res['wall']:.0f} s, {res['wall'] / res['runs']:.2f} s per run)"
+            )
             for kind, count in kinds.most_common():
                 print(f"         {count} x {kind}")
             if bridge == "patched":

@@ -95,8 +95,7 @@ def electrical_jacobian(model, iq: float, id0: float, we: float, clamped: bool) 
     return a11, a12, a21, a22
 
 
-def sinusoid_response(A: tuple, e: tuple, E: tuple, beta: tuple, w: float,
-                      h: float) -> tuple:
+def sinusoid_response(A: tuple, e: tuple, E: tuple, beta: tuple, w: float, h: float) -> tuple:
     """Response at h/2 and h, from zero, of dz/dt = A z + Re(beta e^(i w tau)):
     zp(tau) = Re(e^(i w tau) v) - exp(A tau) Re(v), v = (i w I - A)^-1 beta
     (e, E: exp(A h/2), exp(A h); beta a complex 2-vector).  Returns (zp(h/2), zp(h))."""
@@ -110,10 +109,10 @@ def sinusoid_response(A: tuple, e: tuple, E: tuple, beta: tuple, w: float,
     r1, r2 = v1.real, v2.real
     rh = complex(_cos(0.5 * w * h), _sin(0.5 * w * h))
     rf = rh * rh
-    return (((rh * v1).real - (e[0] * r1 + e[1] * r2),
-             (rh * v2).real - (e[2] * r1 + e[3] * r2)),
-            ((rf * v1).real - (E[0] * r1 + E[1] * r2),
-             (rf * v2).real - (E[2] * r1 + E[3] * r2)))
+    return (
+        ((rh * v1).real - (e[0] * r1 + e[1] * r2), (rh * v2).real - (e[2] * r1 + e[3] * r2)),
+        ((rf * v1).real - (E[0] * r1 + E[1] * r2), (rf * v2).real - (E[2] * r1 + E[3] * r2)),
+    )
 
 
 class ExpStepper:
@@ -137,14 +136,30 @@ class ExpStepper:
         r6 = P.ripple_6 if model.harmonics else 0.0
         r12 = P.ripple_12 if model.harmonics else 0.0
         k2 = model.k15p * model.psi * model.psi / model.L_d
-        self.second_order = [(o, k2 * c) for o, c in (
-            (6.0, 3.0 * r6 * r12), (12.0, 3.0 * r6 * r6), (18.0, 9.0 * r6 * r12),
-            (24.0, 6.0 * r12 * r12)) if c != 0.0]
+        self.second_order = [
+            (o, k2 * c)
+            for o, c in (
+                (6.0, 3.0 * r6 * r12),
+                (12.0, 3.0 * r6 * r6),
+                (18.0, 9.0 * r6 * r12),
+                (24.0, 6.0 * r12 * r12),
+            )
+            if c != 0.0
+        ]
         # the mechanics' inertia the air-gap torque drives [N m s^2/m]
         self.inertia = model.J1c if model.compliant else model.I_eq
 
-    def forcings(self, t0: float, y, u_q: float, u_d: float, uq_app: float,
-                 ud_app: float, s0: float, clamped: bool) -> list:
+    def forcings(
+        self,
+        t0: float,
+        y,
+        u_q: float,
+        u_d: float,
+        uq_app: float,
+        ud_app: float,
+        s0: float,
+        clamped: bool,
+    ) -> list:
         """[(beta, w)]: the forcings Re(beta e^(i w tau)) of the step from t0."""
         m = self.model
         out = []
@@ -182,8 +197,7 @@ class ExpStepper:
         B = y[1] - m.psi
         for order, r in self.harmonics:
             a = order * th
-            out.append((complex(A, order * B) * complex(_cos(a), _sin(a)) * (k * r),
-                        order * we))
+            out.append((complex(A, order * B) * complex(_cos(a), _sin(a)) * (k * r), order * we))
         # second order: -1.5 p psi_pm h' (psi - psi_pm) / L_d, a sum of sines of
         # 6, 12, 18 and 24 theta_e (product formulas of the two harmonics)
         for order, amp in self.second_order:
@@ -223,8 +237,12 @@ class ExpStepper:
         zs1 = -(a22 * c1 - a12 * c2) / det  # z* = -A^-1 c0
         zs2 = -(-a21 * c1 + a11 * c2) / det
         e = expm2(a11, a12, a21, a22, 0.5 * h)  # exp(A h/2)
-        E = (e[0] * e[0] + e[1] * e[2], e[0] * e[1] + e[1] * e[3],
-             e[2] * e[0] + e[3] * e[2], e[2] * e[1] + e[3] * e[3])  # exp(A h)
+        E = (
+            e[0] * e[0] + e[1] * e[2],
+            e[0] * e[1] + e[1] * e[3],
+            e[2] * e[0] + e[3] * e[2],
+            e[2] * e[1] + e[3] * e[3],
+        )  # exp(A h)
         zph = [zs1, zs2]
         zp1 = [zs1, zs2]
         for beta, w in forc:
@@ -245,8 +263,10 @@ class ExpStepper:
 
         def remainder(tau, zq, zl, dy):
             fq, fl = forcing(tau)
-            return (dy[0] - (a11 * zq + a12 * zl) - c1 - fq,
-                    dy[1] - (a21 * zq + a22 * zl) - c2 - fl)
+            return (
+                dy[0] - (a11 * zq + a12 * zl) - c1 - fq,
+                dy[1] - (a21 * zq + a22 * zl) - c2 - fl,
+            )
 
         # the torque ripple's velocity and position, integrated exactly over the step:
         # V(tau) = Re(G (e^(i w tau) - 1) / (i w)) / I, X(tau) = int_0^tau V
@@ -303,8 +323,7 @@ class ExpStepper:
         h6 = h / 6.0
         iq1 = zp1[0] + Ew1 + h6 * (2.0 * (e[0] * s1 + e[1] * s2) + g4[0])
         lam1 = zp1[1] + Ew2 + h6 * (2.0 * (e[2] * s1 + e[3] * s2) + g4[1])
-        mech1 = [mech0[i] + h6 * (k1m[i] + 2.0 * (k2m[i] + k3m[i]) + k4m[i])
-                 for i in range(nm)]
+        mech1 = [mech0[i] + h6 * (k1m[i] + 2.0 * (k2m[i] + k3m[i]) + k4m[i]) for i in range(nm)]
         return [iq1, lam1] + self._add(mech1, X1, V1)
 
     @staticmethod
@@ -322,8 +341,6 @@ class ExpStepper:
         out[0] -= V
         out[1] -= a
         return out
-
-
 
 
 def _check_expm2() -> float:
@@ -344,8 +361,9 @@ def _check_expm2() -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, nargs="+", default=[1, 2, 3],
-                    help="integrator steps per 1 ms")
+    ap.add_argument(
+        "--steps", type=int, nargs="+", default=[1, 2, 3], help="integrator steps per 1 ms"
+    )
     args = ap.parse_args()
     print(f"expm2 against scipy.linalg.expm: max rel. difference {_check_expm2():.1e}")
     tr = test_module("test_plant_reference")
@@ -353,8 +371,7 @@ def main() -> None:
     model = EmlaModel(P)
     stepper = ExpStepper(model)
     H = tr.H
-    for name, n_steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
-                              ("dither", 400, 0.1)):
+    for name, n_steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15), ("dither", 400, 0.1)):
         profile = tr.PROFILES[name]
         _, ref = tr.run_pair(P, profile, n_steps, x0=x0)
         for n in args.steps:
@@ -368,8 +385,10 @@ def main() -> None:
                 got.append(model.to_current_form(y))
             us = (time.perf_counter() - t_wall) / n_steps * 1e6
             ex, ei = tr.rel_errors(np.array(got), ref)
-            print(f"{name:7s} {n} step(s)/ms: position {ex:.2e} rel (limit 1e-6), currents "
-                  f"{ei:.2e} rel (limit 1e-4); {us:6.1f} us per 1 ms")
+            print(
+                f"{name:7s} {n} step(s)/ms: position {ex:.2e} rel (limit 1e-6), currents "
+                f"{ei:.2e} rel (limit 1e-4); {us:6.1f} us per 1 ms"
+            )
 
 
 if __name__ == "__main__":

@@ -71,16 +71,16 @@ def lawson_rk4_steps(f, t0: float, y, h: float, n: int, mu, shift, amp, w: float
         z = [y[i] - shift[i] for i in rng]
         k1 = f(t, y)
         n1 = [k1[i] + mu[i] * z[i] for i in rng]
-        ya = [(E[i] * (z[i] + h2 * n1[i]) + shift[i]) if lin[i] else y[i] + h2 * k1[i]
-              for i in rng]
+        ya = [(E[i] * (z[i] + h2 * n1[i]) + shift[i]) if lin[i] else y[i] + h2 * k1[i] for i in rng]
         k2 = f(tm, ya)
         n2 = [k2[i] + mu[i] * (ya[i] - shift[i]) for i in rng]
-        yb = [(E[i] * z[i] + h2 * n2[i] + shift[i]) if lin[i] else y[i] + h2 * k2[i]
-              for i in rng]
+        yb = [(E[i] * z[i] + h2 * n2[i] + shift[i]) if lin[i] else y[i] + h2 * k2[i] for i in rng]
         k3 = f(tm, yb)
         n3 = [k3[i] + mu[i] * (yb[i] - shift[i]) for i in rng]
-        yc = [(E2[i] * z[i] + h * E[i] * n3[i] + shift[i]) if lin[i] else y[i] + h * k3[i]
-              for i in rng]
+        yc = [
+            (E2[i] * z[i] + h * E[i] * n3[i] + shift[i]) if lin[i] else y[i] + h * k3[i]
+            for i in rng
+        ]
         k4 = f(te, yc)
         n4 = [k4[i] + mu[i] * (yc[i] - shift[i]) for i in rng]
         new = []
@@ -92,9 +92,9 @@ def lawson_rk4_steps(f, t0: float, y, h: float, n: int, mu, shift, amp, w: float
             if forced[i]:
                 a, mi = amp[i], mu[i]
                 s1, s2, s4 = math.sin(w * t), math.sin(w * tm), math.sin(w * te)
-                zi += (a * ((mi * s4 - w * math.cos(w * te))
-                            - E2[i] * (mi * s1 - w * math.cos(w * t))) * inv[i]
-                       - a * h6 * (E2[i] * s1 + 4.0 * E[i] * s2 + s4))
+                zi += a * (
+                    (mi * s4 - w * math.cos(w * te)) - E2[i] * (mi * s1 - w * math.cos(w * t))
+                ) * inv[i] - a * h6 * (E2[i] * s1 + 4.0 * E[i] * s2 + s4)
             new.append(zi + shift[i])
         y = new
     return y
@@ -128,9 +128,17 @@ def lawson_advance(m: EmlaModel, used: list):
                 k = min(k, int(Hs / DEADTIME_MIN_SUBSTEP + 0.5))
                 n = min(max(n, k), n_max)
         mu_q, mu_d, a_q, a_d, w = integrating_factor(m, iq, lam, u_q, u_d)
-        z = lawson_rk4_steps(lambda t, s: m.rhs(t, s, u_q, u_d, F_L), t0, y, Hs / n, n,
-                             (mu_q, mu_d, 0.0, 0.0), (0.0, m.psi, 0.0, 0.0),
-                             (a_q, a_d, 0.0, 0.0), w)
+        z = lawson_rk4_steps(
+            lambda t, s: m.rhs(t, s, u_q, u_d, F_L),
+            t0,
+            y,
+            Hs / n,
+            n,
+            (mu_q, mu_d, 0.0, 0.0),
+            (0.0, m.psi, 0.0, 0.0),
+            (a_q, a_d, 0.0, 0.0),
+            w,
+        )
         used.append(n)
         return z[0], z[1], z[2], z[3], n
 
@@ -139,10 +147,15 @@ def lawson_advance(m: EmlaModel, used: list):
 
 # Dormand-Prince 5(4): nodes, stages, 5th-order weights, error weights (b - b_hat)
 _DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
-_DP_A = ((), (1 / 5,), (3 / 40, 9 / 40), (44 / 45, -56 / 15, 32 / 9),
-         (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
-         (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
-         (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84))
+_DP_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
 _DP_E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
 
 
@@ -168,13 +181,16 @@ class Dp5:
                 self.stages += 1
             K = [k1]
             for i in range(1, 7):
-                yi = [y[j] + h * sum(_DP_A[i][q] * K[q][j] for q in range(i))
-                      for j in range(len(y))]
+                yi = [
+                    y[j] + h * sum(_DP_A[i][q] * K[q][j] for q in range(i)) for j in range(len(y))
+                ]
                 K.append(f(t + _DP_C[i] * h, yi, u_q, u_d, F_L))
                 self.stages += 1
-            err = max(abs(h * sum(_DP_E[q] * K[q][j] for q in range(7))) / self.atol[j]
-                      for j in range(len(y)))
-            fac = 0.9 * err ** -0.2 if err > 0.0 else 5.0
+            err = max(
+                abs(h * sum(_DP_E[q] * K[q][j] for q in range(7))) / self.atol[j]
+                for j in range(len(y))
+            )
+            fac = 0.9 * err**-0.2 if err > 0.0 else 5.0
             if err <= 1.0:
                 t += h
                 y = yi
@@ -208,8 +224,9 @@ class _AdvanceStep:
             n = flux_ripple_substeps(v, p._phase_rate, self.n_min, MAX_SUBSTEPS)
             n_max = max(n, MAX_SUBSTEPS)
         Ld = p._Ld
-        iq, lam, x, v, n = self.advance(iq, Ld * id_ + self.flux(x)[0], x, v, u_q, u_d,
-                                        F_L, t0, p.step_size, n, n_max)
+        iq, lam, x, v, n = self.advance(
+            iq, Ld * id_ + self.flux(x)[0], x, v, u_q, u_d, F_L, t0, p.step_size, n, n_max
+        )
         psi_t, psi_hp = self.flux(x)
         id_ = (lam - psi_t) / Ld
         return (iq, id_, x, v, n, *p._sense.read(x, v, iq, id_, Ld * id_ + psi_t, psi_hp))
@@ -230,15 +247,18 @@ def _lawson_plant(P, x0, F_L0, used):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--paper-seconds", type=float, default=330.0,
-                    help="closed-loop paper experiment for the sub-step counts (0: skip)")
+    ap.add_argument(
+        "--paper-seconds",
+        type=float,
+        default=330.0,
+        help="closed-loop paper experiment for the sub-step counts (0: skip)",
+    )
     ap.add_argument("--skip-dp5", action="store_true")
     args = ap.parse_args()
     tr = test_module("test_plant_reference")
     P = tr.deterministic(EmlaParameters())
     model = EmlaModel(P)
-    for name, n_steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15),
-                              ("dither", 400, 0.1)):
+    for name, n_steps, x0 in (("rated", 450, 0.05), ("loaded", 450, 0.15), ("dither", 400, 0.1)):
         profile = tr.PROFILES[name]
         used_rk4 = []
         real = EmlaPlant.step
@@ -253,8 +273,10 @@ def main() -> None:
         finally:
             EmlaPlant.step = real
         ex, ei = tr.rel_errors(got, ref)
-        print(f"{name:7s} plant (RK4, its rule):   position {ex:.2e}, currents {ei:.2e} rel; "
-              f"{np.mean(used_rk4):.2f} sub-steps per ms")
+        print(
+            f"{name:7s} plant (RK4, its rule):   position {ex:.2e}, currents {ei:.2e} rel; "
+            f"{np.mean(used_rk4):.2f} sub-steps per ms"
+        )
         used = []
         plant = _lawson_plant(P, x0, profile(0)[2], used)
         rows = [list(plant.y)]
@@ -262,8 +284,10 @@ def main() -> None:
             plant.step(*profile(k))
             rows.append(list(plant.y))
         ex, ei = tr.rel_errors(np.array(rows), ref)
-        print(f"{name:7s} Lawson RK4, DC ripple exact: position {ex:.2e}, currents {ei:.2e} "
-              f"rel; {np.mean(used):.2f} sub-steps per ms")
+        print(
+            f"{name:7s} Lawson RK4, DC ripple exact: position {ex:.2e}, currents {ei:.2e} "
+            f"rel; {np.mean(used):.2f} sub-steps per ms"
+        )
         if args.skip_dp5:
             continue
         for atol_i in (1e-4, 1e-5):
@@ -274,19 +298,23 @@ def main() -> None:
                 y = dp.advance(k * H, y, *profile(k), H)
                 rows.append(model.to_current_form(y))
             ex, ei = tr.rel_errors(np.array(rows), ref)
-            print(f"{name:7s} DP5(4), atol {atol_i:.0e} A: position {ex:.2e}, currents "
-                  f"{ei:.2e} rel; {dp.stages / n_steps:.1f} RHS evaluations per ms "
-                  f"(RK4: 4 per sub-step)")
+            print(
+                f"{name:7s} DP5(4), atol {atol_i:.0e} A: position {ex:.2e}, currents "
+                f"{ei:.2e} rel; {dp.stages / n_steps:.1f} RHS evaluations per ms "
+                f"(RK4: 4 per sub-step)"
+            )
     if args.paper_seconds > 0:
         from cosim.direct_loop import paper_loop, run_direct
         from cosim.tuning import load_gains
         from emla_controller_fmu import DrsBlfParameters
 
-        gains = load_gains(Path(__file__).resolve().parents[1] / "cosim" / "params"
-                           / "drs-blf_gains.json")
+        gains = load_gains(
+            Path(__file__).resolve().parents[1] / "cosim" / "params" / "drs-blf_gains.json"
+        )
         for label in ("plant (RK4, its rule)", "Lawson RK4, DC ripple exact"):
             traj, ctrl, plant, load = paper_loop(
-                "drs-blf", params=DrsBlfParameters().with_(**gains), interface="voltage")
+                "drs-blf", params=DrsBlfParameters().with_(**gains), interface="voltage"
+            )
             used = []
             if label.startswith("Lawson"):
                 use_advance(plant, lawson_advance(plant.model, used), 1)
@@ -300,8 +328,10 @@ def main() -> None:
                 plant.step = counted
             run_direct(traj, ctrl, plant, load, args.paper_seconds)
             hist = sorted(collections.Counter(used).items())
-            print(f"paper experiment, DRS-BLF, first {args.paper_seconds:.0f} s, {label}: "
-                  f"{np.mean(used):.2f} sub-steps per ms (count: steps) {hist}")
+            print(
+                f"paper experiment, DRS-BLF, first {args.paper_seconds:.0f} s, {label}: "
+                f"{np.mean(used):.2f} sub-steps per ms (count: steps) {hist}"
+            )
 
 
 if __name__ == "__main__":

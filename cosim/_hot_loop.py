@@ -139,8 +139,9 @@ class CompiledLoop:
         # the injected values of every step
         self.n_inj = len(loop.injected)
         self.inj_col = cython.cast(cython.p_int, _alloc(self.n_inj, cython.sizeof(cython.int)))
-        self.inj_values = cython.cast(cython.pointer(cython.p_double),
-                                      _alloc(self.n_inj, cython.sizeof(cython.p_double)))
+        self.inj_values = cython.cast(
+            cython.pointer(cython.p_double), _alloc(self.n_inj, cython.sizeof(cython.p_double))
+        )
         for i, (col, values) in enumerate(loop.injected):
             self.inj_col[i] = col
             self.inj_values[i] = cython.cast(cython.p_double, _address(values.buffer_info()[0]))
@@ -168,10 +169,10 @@ class CompiledLoop:
         self.later = cython.cast(cython.pointer(Set), _alloc(self.n_later, cython.sizeof(Set)))
         n_link: cython.int = 0
         n_scaled: cython.int = 0
-        self._fill_sets(self.first, loop.first_setters, cython.address(n_link),
-                        cython.address(n_scaled))
-        self._fill_sets(self.later, loop.setters, cython.address(n_link),
-                        cython.address(n_scaled))
+        self._fill_sets(
+            self.first, loop.first_setters, cython.address(n_link), cython.address(n_scaled)
+        )
+        self._fill_sets(self.later, loop.setters, cython.address(n_link), cython.address(n_scaled))
         # doStep
         self.n_do = len(loop.doers)
         self.doers = cython.cast(cython.pointer(Do), _alloc(self.n_do, cython.sizeof(Do)))
@@ -182,8 +183,9 @@ class CompiledLoop:
             self.doers[i].fn = cython.cast(DoStep, _address(_ptr(do_step)))
         # recorded Integer and Boolean outputs
         self.n_ints = len(loop.int_reads)
-        self.ints = cython.cast(cython.pointer(IntRead),
-                                _alloc(self.n_ints, cython.sizeof(IntRead)))
+        self.ints = cython.cast(
+            cython.pointer(IntRead), _alloc(self.n_ints, cython.sizeof(IntRead))
+        )
         for i, (p, get_int, hdl, vr, c_n, buf, cols) in enumerate(loop.int_reads):
             if [c for _, c in cols] != list(range(cols[0][1], cols[0][1] + len(cols))):
                 raise ValueError("the compiled loop takes consecutive integer columns")
@@ -197,8 +199,7 @@ class CompiledLoop:
             self.ints[i].col = cols[0][1]
         # Integer/Boolean connections
         self.n_ex = len(loop.discrete)
-        self.ex = cython.cast(cython.pointer(Exchange), _alloc(self.n_ex,
-                                                               cython.sizeof(Exchange)))
+        self.ex = cython.cast(cython.pointer(Exchange), _alloc(self.n_ex, cython.sizeof(Exchange)))
         self.mappings = [ex.mapping for ex in loop.discrete]
         self.texts = [ex.text for ex in loop.discrete]
         for i, e in enumerate(loop.discrete):
@@ -216,8 +217,9 @@ class CompiledLoop:
             self.ex[i].boolean = e.boolean
             self.ex[i].mapped = e.mapping is not None
 
-    def _fill_sets(self, out: cython.pointer(Set), setters, n_link: cython.p_int,
-                   n_scaled: cython.p_int) -> cython.int:
+    def _fill_sets(
+        self, out: cython.pointer(Set), setters, n_link: cython.p_int, n_scaled: cython.p_int
+    ) -> cython.int:
         i: cython.int
         st: cython.pointer(Set)
         index = {id(p): n for n, p in enumerate(self.plans)}
@@ -297,8 +299,9 @@ class CompiledLoop:
         else:
             st = e.get(e.src_handle, e.src_vr, 1, e.buf)
         if st > 1:
-            self._fail(st, e.src, f"fmi2Get{'Boolean' if e.boolean else 'Integer'} "
-                       f"({self.texts[i]})", t)
+            self._fail(
+                st, e.src, f"fmi2Get{'Boolean' if e.boolean else 'Integer'} ({self.texts[i]})", t
+            )
         if e.boolean:
             e.buf[0] = 1 if e.buf[0] else 0
         if e.mapped:
@@ -310,12 +313,20 @@ class CompiledLoop:
         else:
             st = e.put(e.dst_handle, e.dst_vr, 1, e.buf)
         if st > 1:
-            self._fail(st, e.dst, f"fmi2Set{'Boolean' if e.boolean else 'Integer'} "
-                       f"({self.texts[i]})", t)
+            self._fail(
+                st, e.dst, f"fmi2Set{'Boolean' if e.boolean else 'Integer'} ({self.texts[i]})", t
+            )
         return 0
 
-    def run(self, n_steps: cython.longlong, rows: bytearray, state, progress,
-            progress_every: cython.longlong, sigint: list) -> None:
+    def run(
+        self,
+        n_steps: cython.longlong,
+        rows: bytearray,
+        state,
+        progress,
+        progress_every: cython.longlong,
+        sigint: list,
+    ) -> None:
         """``Master._steps``: the steps, the rows appended to ``rows``, where the loop was
         in ``state`` (also when it stops by an exception)."""
         i: cython.int
@@ -334,7 +345,8 @@ class CompiledLoop:
         row_bytes: cython.size_t = width * cython.sizeof(cython.double)
         chunk_rows: cython.int = CHUNK_ROWS
         chunk: cython.p_double = cython.cast(
-            cython.p_double, _alloc(chunk_rows * width, cython.sizeof(cython.double)))
+            cython.p_double, _alloc(chunk_rows * width, cython.sizeof(cython.double))
+        )
         n_chunk: cython.int = 0
         try:
             for i in range(self.n_reads):  # after initialization
@@ -356,7 +368,7 @@ class CompiledLoop:
                     memcpy(chunk + n_chunk * width, vals, row_bytes)
                     n_chunk += 1
                     if n_chunk == chunk_rows:
-                        rows.extend(cython.cast(cython.p_char, chunk)[:n_chunk * row_bytes])
+                        rows.extend(cython.cast(cython.p_char, chunk)[: n_chunk * row_bytes])
                         n_chunk = 0
                 for i in range(self.n_do):
                     d = cython.address(self.doers[i])
@@ -383,7 +395,7 @@ class CompiledLoop:
                     progress(k + 1, n_steps)
         finally:  # the rows recorded, and where the loop was
             if n_chunk:
-                rows.extend(cython.cast(cython.p_char, chunk)[:n_chunk * row_bytes])
+                rows.extend(cython.cast(cython.p_char, chunk)[: n_chunk * row_bytes])
             free(chunk)
             state.k = k
             state.t = t

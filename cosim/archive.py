@@ -50,11 +50,11 @@ class ArchiveError(CosimError):
 
 
 #: limits of ``open_archive`` (bytes, uncompressed): documented in docs/cosim.md
-MAX_MEMBER_BYTES = 256 * 1024 ** 2
-MAX_TOTAL_BYTES = 1024 ** 3
+MAX_MEMBER_BYTES = 256 * 1024**2
+MAX_TOTAL_BYTES = 1024**3
 MAX_RATIO = 200
-RATIO_FLOOR_BYTES = 1024 ** 2
-MAX_XML_BYTES = 16 * 1024 ** 2
+RATIO_FLOOR_BYTES = 1024**2
+MAX_XML_BYTES = 16 * 1024**2
 _BUDGETS: list = []  # [limit, bytes used, what] of the open ``extraction_budget`` blocks
 
 
@@ -68,11 +68,12 @@ def extraction_budget(what, limit: int | None = None):
     finally:
         _BUDGETS.pop()
 
+
 _XML_SUFFIXES = (".xml", ".ssd", ".ssv", ".ssm", ".ssb")
 
 
 def _mib(n: int) -> str:
-    return f"{n / 1024 ** 2:.1f} MiB"
+    return f"{n / 1024**2:.1f} MiB"
 
 
 def check_entry_name(archive: Path, name: str) -> None:
@@ -87,15 +88,17 @@ def parse_xml(data: bytes, where: str):
     """The root element of ``data`` (defusedxml: DOCTYPE, entities, external references
     refused in any encoding); ``where`` names the file in the error."""
     if len(data) > MAX_XML_BYTES:
-        raise ArchiveError(f"{where}: {_mib(len(data))} of XML is over the limit of "
-                           f"{_mib(MAX_XML_BYTES)}")
+        raise ArchiveError(
+            f"{where}: {_mib(len(data))} of XML is over the limit of {_mib(MAX_XML_BYTES)}"
+        )
     try:
-        return SafeET.fromstring(data, forbid_dtd=True, forbid_entities=True,
-                                 forbid_external=True)
+        return SafeET.fromstring(data, forbid_dtd=True, forbid_entities=True, forbid_external=True)
     except DefusedXmlException as exc:
-        raise ArchiveError(f"{where}: declares a DOCTYPE/ENTITY or an external reference "
-                           f"({type(exc).__name__}); entities are never expanded, the file "
-                           "is refused") from None
+        raise ArchiveError(
+            f"{where}: declares a DOCTYPE/ENTITY or an external reference "
+            f"({type(exc).__name__}); entities are never expanded, the file "
+            "is refused"
+        ) from None
     except SafeET.ParseError as exc:
         raise ArchiveError(f"{where}: not well-formed XML ({exc})") from None
     except (ValueError, LookupError) as exc:  # e.g. an unknown encoding declaration
@@ -121,22 +124,29 @@ def _check_infos(archive: Path, infos) -> None:
             raise ArchiveError(f"{archive}: entry {key!r} appears twice")
         names.add(key)
         if info.file_size > MAX_MEMBER_BYTES:
-            raise ArchiveError(f"{archive}: entry {name!r} unpacks to "
-                               f"{_mib(info.file_size)}, over the limit of "
-                               f"{_mib(MAX_MEMBER_BYTES)} per entry")
-        if info.file_size > RATIO_FLOOR_BYTES and \
-                info.file_size > MAX_RATIO * max(info.compress_size, 1):
-            raise ArchiveError(f"{archive}: entry {name!r} unpacks to {_mib(info.file_size)} "
-                               f"from {info.compress_size} bytes, a ratio over the limit of "
-                               f"{MAX_RATIO}:1 (a ZIP bomb?)")
+            raise ArchiveError(
+                f"{archive}: entry {name!r} unpacks to "
+                f"{_mib(info.file_size)}, over the limit of "
+                f"{_mib(MAX_MEMBER_BYTES)} per entry"
+            )
+        if info.file_size > RATIO_FLOOR_BYTES and info.file_size > MAX_RATIO * max(
+            info.compress_size, 1
+        ):
+            raise ArchiveError(
+                f"{archive}: entry {name!r} unpacks to {_mib(info.file_size)} "
+                f"from {info.compress_size} bytes, a ratio over the limit of "
+                f"{MAX_RATIO}:1 (a ZIP bomb?)"
+            )
         total += info.file_size
         if total > MAX_TOTAL_BYTES:
-            raise ArchiveError(f"{archive}: entries unpack to more than "
-                               f"{_mib(MAX_TOTAL_BYTES)} in all, the limit")
+            raise ArchiveError(
+                f"{archive}: entries unpack to more than {_mib(MAX_TOTAL_BYTES)} in all, the limit"
+            )
     clash = folder_clash((i.filename.rstrip("/"), i.filename.endswith("/")) for i in infos)
     if clash is not None:
-        raise ArchiveError(f"{archive}: {clash[0]!r} is both a file and a folder (entry "
-                           f"{clash[1]!r})")
+        raise ArchiveError(
+            f"{archive}: {clash[0]!r} is both a file and a folder (entry {clash[1]!r})"
+        )
 
 
 def open_archive(archive, *, required: str | None = None) -> zipfile.ZipFile:
@@ -158,10 +168,11 @@ def open_archive(archive, *, required: str | None = None) -> zipfile.ZipFile:
         for info in infos:
             if info.is_dir():
                 continue
-            if info.filename.lower().endswith(_XML_SUFFIXES) and \
-                    info.file_size > MAX_XML_BYTES:
-                raise ArchiveError(f"{archive}: {info.filename}: {_mib(info.file_size)} of XML "
-                                   f"is over the limit of {_mib(MAX_XML_BYTES)}")
+            if info.filename.lower().endswith(_XML_SUFFIXES) and info.file_size > MAX_XML_BYTES:
+                raise ArchiveError(
+                    f"{archive}: {info.filename}: {_mib(info.file_size)} of XML "
+                    f"is over the limit of {_mib(MAX_XML_BYTES)}"
+                )
             try:
                 with zf.open(info) as fh:
                     xml = info.filename.lower().endswith(_XML_SUFFIXES)
@@ -169,11 +180,13 @@ def open_archive(archive, *, required: str | None = None) -> zipfile.ZipFile:
                     while not xml and fh.read(1 << 20):
                         pass
             except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
-                raise ArchiveError(f"{archive}: entry {info.filename!r} is corrupt "
-                                   f"({exc})") from None
+                raise ArchiveError(
+                    f"{archive}: entry {info.filename!r} is corrupt ({exc})"
+                ) from None
             except (NotImplementedError, RuntimeError) as exc:  # method, encryption
-                raise ArchiveError(f"{archive}: entry {info.filename!r} cannot be read "
-                                   f"({exc})") from None
+                raise ArchiveError(
+                    f"{archive}: entry {info.filename!r} cannot be read ({exc})"
+                ) from None
             if data is not None:
                 parse_xml(data, f"{archive}: {info.filename}")
     except BaseException:
@@ -197,9 +210,11 @@ def safe_extract(archive, dest=None, *, required: str | None = None) -> Path:
         size = sum(i.file_size for i in zf.infolist())
         for budget in _BUDGETS:
             if budget[1] + size > budget[0]:
-                raise ArchiveError(f"{archive}: extracting it ({_mib(size)}) would put more "
-                                   f"than {_mib(budget[0])} in all into the temporary folder "
-                                   f"for {budget[2]} ({_mib(budget[1])} extracted before it)")
+                raise ArchiveError(
+                    f"{archive}: extracting it ({_mib(size)}) would put more "
+                    f"than {_mib(budget[0])} in all into the temporary folder "
+                    f"for {budget[2]} ({_mib(budget[1])} extracted before it)"
+                )
         for budget in _BUDGETS:
             budget[1] += size
         made = dest is None
@@ -210,8 +225,9 @@ def safe_extract(archive, dest=None, *, required: str | None = None) -> Path:
             for info in zf.infolist():
                 target = (dest / info.filename).resolve()
                 if root != target and root not in target.parents:
-                    raise ArchiveError(f"{archive}: entry {info.filename!r} escapes the "
-                                       "extraction folder")
+                    raise ArchiveError(
+                        f"{archive}: entry {info.filename!r} escapes the extraction folder"
+                    )
                 if info.is_dir():
                     target.mkdir(parents=True, exist_ok=True)
                     continue
@@ -221,8 +237,9 @@ def safe_extract(archive, dest=None, *, required: str | None = None) -> Path:
         except OSError as exc:
             if made:
                 shutil.rmtree(dest, ignore_errors=True)
-            raise ArchiveError(f"{archive}: cannot extract into {dest}: "
-                               f"{exc.strerror or exc}") from None
+            raise ArchiveError(
+                f"{archive}: cannot extract into {dest}: {exc.strerror or exc}"
+            ) from None
         except BaseException:
             if made:
                 shutil.rmtree(dest, ignore_errors=True)

@@ -55,9 +55,11 @@ def own_outputs(system: SystemDescription, roles) -> list:
         if c.name not in roles:
             continue
         fc = FmuComponent(c.name, c.fmu)
-        out += [f"{c.name}.{v.name}" for v in fc.md.modelVariables
-                if v.causality == "output"
-                and v.type in ("Real", "Integer", "Enumeration", "Boolean")]
+        out += [
+            f"{c.name}.{v.name}"
+            for v in fc.md.modelVariables
+            if v.causality == "output" and v.type in ("Real", "Integer", "Enumeration", "Boolean")
+        ]
     return out
 
 
@@ -65,19 +67,27 @@ def own_outputs(system: SystemDescription, roles) -> list:
 
 #: the signals (short names, cosim.recording.ALIASES) each figure needs
 NEEDS = {
-    "position_error": ("x", "x_ref"), "max_abs_e1": ("x", "x_ref"),
-    "convergence_time": ("x", "x_ref"), "velocity_error": ("v", "v_ref"),
+    "position_error": ("x", "x_ref"),
+    "max_abs_e1": ("x", "x_ref"),
+    "convergence_time": ("x", "x_ref"),
+    "velocity_error": ("v", "v_ref"),
     "objective_eq67": ("x", "x_ref", "v", "v_ref"),
     "objective_normalised": ("x", "x_ref", "v", "v_ref"),
-    "torque_effort": ("tau_m",), "torque_command": ("tau_ref",),
-    "saturation_time_torque": ("tau_ref",), "peak_i_q": ("i_q",),
-    "peak_current": ("i_q", "i_d"), "peak_voltage": ("u_q", "u_d"),
-    "saturation_time_u_q": ("u_q",), "saturation_time_u_d": ("u_d",),
-    "rms_step_change_u_q": ("u_q",), "share_u_q_at_limit": ("u_q",),
+    "torque_effort": ("tau_m",),
+    "torque_command": ("tau_ref",),
+    "saturation_time_torque": ("tau_ref",),
+    "peak_i_q": ("i_q",),
+    "peak_current": ("i_q", "i_d"),
+    "peak_voltage": ("u_q", "u_d"),
+    "saturation_time_u_q": ("u_q",),
+    "saturation_time_u_d": ("u_d",),
+    "rms_step_change_u_q": ("u_q",),
+    "share_u_q_at_limit": ("u_q",),
     # e2 of the safety figures is the measured v - v_ref (cosim.metrics.compute)
     **{f"peak_e{j}_over_rho{j}": (f"e_{j}",) for j in (1, 3, 4)},
     **{f"excursions_{j}": (f"e_{j}",) for j in (1, 3, 4)},
-    "peak_e2_over_rho2": ("v", "v_ref"), "excursions_2": ("v", "v_ref"),
+    "peak_e2_over_rho2": ("v", "v_ref"),
+    "excursions_2": ("v", "v_ref"),
     "constraint_events": ("e_1", "v", "v_ref", "e_3", "e_4"),
 }
 # the windowed rows (cosim.metrics.Windows) need what their whole-run row needs
@@ -91,8 +101,22 @@ def _needs(key: str) -> tuple:
     return NEEDS.get(key, ())
 
 
-_SIGNALS = ("x", "x_ref", "v", "v_ref", "i_q", "i_d", "u_q", "u_d", "tau_ref", "tau_m",
-            "e_1", "e_2", "e_3", "e_4")
+_SIGNALS = (
+    "x",
+    "x_ref",
+    "v",
+    "v_ref",
+    "i_q",
+    "i_d",
+    "u_q",
+    "u_d",
+    "tau_ref",
+    "tau_m",
+    "e_1",
+    "e_2",
+    "e_3",
+    "e_4",
+)
 
 
 class _Filled:
@@ -145,15 +169,28 @@ def applicable_criteria(figures: dict, criteria: dict) -> tuple[dict, list]:
     """(criteria whose figure is available, notes on those that are not)."""
     unavailable = figures.get("unavailable", {})
     keep = {k: v for k, v in criteria.items() if k not in unavailable}
-    notes = [f"{k} not applied: needs {unavailable[k]}, not recorded" for k in criteria
-             if k in unavailable]
+    notes = [
+        f"{k} not applied: needs {unavailable[k]}, not recorded"
+        for k in criteria
+        if k in unavailable
+    ]
     return keep, notes
 
 
 # --- running an SSP archive ---------------------------------------------------------
 
-def run_ssp(ssp, out_dir=None, *, duration=None, progress: bool = True,
-            formats=("npz",), plots: bool = True, rho=None, supervision=None) -> tuple:
+
+def run_ssp(
+    ssp,
+    out_dir=None,
+    *,
+    duration=None,
+    progress: bool = True,
+    formats=("npz",),
+    plots: bool = True,
+    rho=None,
+    supervision=None,
+) -> tuple:
     """Run an ``SspSystem`` (``cosim.ssp_import.load_ssp``) through the master.
 
     Returns (recording, figures, plot paths): the recording of every Real and Integer
@@ -169,19 +206,19 @@ def run_ssp(ssp, out_dir=None, *, duration=None, progress: bool = True,
     """
     import json
 
-
     duration = ssp.duration if duration is None else float(duration)
     if rho is None:
         rho = ssp_rho(ssp.system)
     if duration is None:
-        raise CosimError(f"{ssp.path}: the SSD has no DefaultExperiment stopTime: give "
-                         "--stop-time")
+        raise CosimError(f"{ssp.path}: the SSD has no DefaultExperiment stopTime: give --stop-time")
     h = ssp.system.step_size
 
     n = steps_of(str(ssp.path), duration, h)
     if abs(n * h - duration) > 1e-9 * max(1.0, duration):
-        raise CosimError(f"{ssp.path}: stop time {duration!r} s is not a whole number of "
-                         f"{h!r} s steps ({ssp.step_source})")
+        raise CosimError(
+            f"{ssp.path}: stop time {duration!r} s is not a whole number of "
+            f"{h!r} s steps ({ssp.step_source})"
+        )
     name = ssp.path.stem if _safe(ssp.path.stem) else "system"
     check_name(str(ssp.path), name)
     stem = None
@@ -195,16 +232,26 @@ def run_ssp(ssp, out_dir=None, *, duration=None, progress: bool = True,
     except CosimError as exc:
         raise CosimError(f"{ssp.path}: {exc}") from None
     with master:
-        units = {f"{fc.name}.{n}": _unit(fc.vars[n]) for fc in master.components
-                 for n in fc.vars if _unit(fc.vars[n])}
+        units = {
+            f"{fc.name}.{n}": _unit(fc.vars[n])
+            for fc in master.components
+            for n in fc.vars
+            if _unit(fc.vars[n])
+        }
         try:
-            rec = run_master(master, duration, foreign=True, supervision=supervision,
-                             progress=cb, progress_every=max(1, int(round(1.0 / h))),
-                             output=stem, formats=formats)
+            rec = run_master(
+                master,
+                duration,
+                foreign=True,
+                supervision=supervision,
+                progress=cb,
+                progress_every=max(1, int(round(1.0 / h))),
+                output=stem,
+                formats=formats,
+            )
         except SimulationAborted as exc:
             if exc.result is not None:
-                exc.result.meta.update(ssp=str(ssp.path), units=units,
-                                       step_source=ssp.step_source)
+                exc.result.meta.update(ssp=str(ssp.path), units=units, step_source=ssp.step_source)
                 if stem is not None:
                     exc.result.save(stem, formats)
             kind = RunInterrupted if isinstance(exc, RunInterrupted) else type(exc)
@@ -218,17 +265,37 @@ def run_ssp(ssp, out_dir=None, *, duration=None, progress: bool = True,
     figures["real_time_factor"] = duration / rec.meta["wall_time_s"]
     paths = []
     if out_dir is not None:
-        write_text(Path(out_dir) / f"{name}_metrics.json",
-                   json.dumps(figures, indent=2, default=float))
+        write_text(
+            Path(out_dir) / f"{name}_metrics.json", json.dumps(figures, indent=2, default=float)
+        )
         if plots:
             from .plots import plot_experiment, plot_signals  # matplotlib: only when plotting
 
             paths = plot_signals(rec, out_dir, prefix=name)
-            closed = ("time", "x_ref", "v_ref", "x", "v", "e_1", "e_2", "e_3", "e_4",
-                      "tau_ref", "tau_m", "i_q", "i_d", "u_q", "u_d")
+            closed = (
+                "time",
+                "x_ref",
+                "v_ref",
+                "x",
+                "v",
+                "e_1",
+                "e_2",
+                "e_3",
+                "e_4",
+                "tau_ref",
+                "tau_m",
+                "i_q",
+                "i_d",
+                "u_q",
+                "u_d",
+            )
             if all(c in rec for c in closed):
-                paths += plot_experiment({"DRS-BLF" if "controller.theta_hat_1" in rec.names
-                                          else "PID": rec}, out_dir, rho=rho, prefix=name)
+                paths += plot_experiment(
+                    {"DRS-BLF" if "controller.theta_hat_1" in rec.names else "PID": rec},
+                    out_dir,
+                    rho=rho,
+                    prefix=name,
+                )
     return rec, figures, paths
 
 

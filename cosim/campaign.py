@@ -38,11 +38,19 @@ from .tuning import Executor
 
 # relative half-widths of the uniform spreads around the nominal plant
 SPREADS = {
-    "R_s": 0.20, "L_d": 0.20, "L_q": 0.20, "psi_pm": 0.05, "F_coulomb": 0.30,
-    "F_static": 0.30, "b_visc": 0.30, "J_m": 0.20, "J_g": 0.20, "M_rod": 0.20,
+    "R_s": 0.20,
+    "L_d": 0.20,
+    "L_q": 0.20,
+    "psi_pm": 0.05,
+    "F_coulomb": 0.30,
+    "F_static": 0.30,
+    "b_visc": 0.30,
+    "J_m": 0.20,
+    "J_g": 0.20,
+    "M_rod": 0.20,
 }
-EFFICIENCY_SPREAD = 0.05      # absolute, on eta_drive and eta_back
-LOAD_SPREAD = 0.20            # relative, on the load profile's forces
+EFFICIENCY_SPREAD = 0.05  # absolute, on eta_drive and eta_back
+LOAD_SPREAD = 0.20  # relative, on the load profile's forces
 
 
 def draw_samples(n: int, seed: int) -> list[dict]:
@@ -58,8 +66,9 @@ def draw_samples(n: int, seed: int) -> list[dict]:
             s[name] = float(getattr(P, name) * (1.0 + w * (2.0 * rng.random() - 1.0)))
         s["F_static"] = max(s["F_static"], s["F_coulomb"])
         for name in ("eta_drive", "eta_back"):
-            s[name] = float(min(1.0, getattr(P, name) + EFFICIENCY_SPREAD
-                                * (2.0 * rng.random() - 1.0)))
+            s[name] = float(
+                min(1.0, getattr(P, name) + EFFICIENCY_SPREAD * (2.0 * rng.random() - 1.0))
+            )
         s["seed"] = 1000 + k
         s["load_scale"] = float(1.0 + LOAD_SPREAD * (2.0 * rng.random() - 1.0))
         out.append(s)
@@ -72,8 +81,8 @@ class CampaignSpec:
     controller: str
     fmu_dir: str
     controller_parameters: tuple = ()
-    algorithm: str | None = None   # None: the scenario's
-    interface: str | None = None   # None: the scenario's
+    algorithm: str | None = None  # None: the scenario's
+    interface: str | None = None  # None: the scenario's
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
@@ -92,13 +101,18 @@ def _master_for(spec: CampaignSpec):
         scn = load_scenario(spec.scenario, interface=spec.interface)
         cp = dict(scn.controller_parameters.get(spec.controller, {}))
         cp.update(dict(spec.controller_parameters))
-        system = closed_loop(Path(spec.fmu_dir), spec.controller, plant_parameters=scn.plant,
-                             controller_parameters=cp,
-                             trajectory_parameters={"waypoints": scn.waypoint_text()},
-                             load_fmu=True, load_parameters={"profile": "0:0"},
-                             step_size=scn.step_size,
-                             algorithm=spec.algorithm or scn.algorithm,
-                             interface=scn.interface)
+        system = closed_loop(
+            Path(spec.fmu_dir),
+            spec.controller,
+            plant_parameters=scn.plant,
+            controller_parameters=cp,
+            trajectory_parameters={"waypoints": scn.waypoint_text()},
+            load_fmu=True,
+            load_parameters={"profile": "0:0"},
+            step_size=scn.step_size,
+            algorithm=spec.algorithm or scn.algorithm,
+            interface=scn.interface,
+        )
         return Master(system, record=record_channels(spec.controller, scn.interface)), scn, cp
 
     return worker_cache.cached(spec.key(), build)
@@ -112,13 +126,13 @@ def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
     scale = sample.pop("load_scale", 1.0)
     profile = "; ".join(f"{t!r}:{F * scale!r}" for t, F in _load_points(scn))
     try:
-        rec = master.run(scn.duration, parameters={"plant": sample,
-                                                   "load": {"profile": profile}})
+        rec = master.run(scn.duration, parameters={"plant": sample, "load": {"profile": profile}})
     except (SimulationAborted, CosimError) as exc:
         worker_cache.drop(spec.key())
         return {"failed": str(exc)[:500]}
-    rho = tuple(float(cp.get(f"rho_{j}", d)) for j, d in
-                zip((1, 2, 3, 4), rho_of(scn), strict=True))
+    rho = tuple(
+        float(cp.get(f"rho_{j}", d)) for j, d in zip((1, 2, 3, 4), rho_of(scn), strict=True)
+    )
     figs = M.compute(rec, rho=rho, windows=scn.windows)
     return {k: (float(v) if isinstance(v, (int, float)) else v) for k, v in figs.items()}
 
@@ -127,9 +141,20 @@ def evaluate_sample(spec: CampaignSpec, sample: dict) -> dict:
 SAMPLES_LOG = "robustness_samples.jsonl"
 
 
-def run_campaign(scenario, fmu_dir, *, controllers=None, samples: int = 60,
-                 seed: int = 7, workers: int = 1, scheduler=None, parameters=None,
-                 algorithm: str | None = None, out_dir=None, interface=None) -> dict:
+def run_campaign(
+    scenario,
+    fmu_dir,
+    *,
+    controllers=None,
+    samples: int = 60,
+    seed: int = 7,
+    workers: int = 1,
+    scheduler=None,
+    parameters=None,
+    algorithm: str | None = None,
+    out_dir=None,
+    interface=None,
+) -> dict:
     """{controller: [metrics per sample]} and the drawn samples under 'samples'.
 
     With ``out_dir`` (checked writable before the first sample), every finished sample is
@@ -148,15 +173,24 @@ def run_campaign(scenario, fmu_dir, *, controllers=None, samples: int = 60,
         with Executor(workers=workers, scheduler=scheduler) as ex:
             for c in controllers or registry.CONTROLLER_KEYS:
                 cp = tuple(sorted(((parameters or {}).get(c) or {}).items()))
-                spec = CampaignSpec(str(Path(scenario).resolve()), c, str(fmu_dir), cp,
-                                    algorithm, interface)
+                spec = CampaignSpec(
+                    str(Path(scenario).resolve()), c, str(fmu_dir), cp, algorithm, interface
+                )
                 rows = out[c] = []
                 for i, r in enumerate(ex.imap(partial(evaluate_sample, spec), draws)):
                     rows.append(r)
                     if log is not None:
-                        log.write_line(json.dumps({"controller": c, "sample": i,
-                                                   "parameters": draws[i], "metrics": r},
-                                                  default=float))
+                        log.write_line(
+                            json.dumps(
+                                {
+                                    "controller": c,
+                                    "sample": i,
+                                    "parameters": draws[i],
+                                    "metrics": r,
+                                },
+                                default=float,
+                            )
+                        )
     finally:
         worker_cache.close_all()
         if log is not None:
@@ -164,8 +198,16 @@ def run_campaign(scenario, fmu_dir, *, controllers=None, samples: int = 60,
     return out
 
 
-SUMMARY_KEYS = ("position_error", "velocity_error", "torque_effort", "convergence_time",
-                "max_abs_e1", "peak_current", "constraint_events", "objective_eq67")
+SUMMARY_KEYS = (
+    "position_error",
+    "velocity_error",
+    "torque_effort",
+    "convergence_time",
+    "max_abs_e1",
+    "peak_current",
+    "constraint_events",
+    "objective_eq67",
+)
 
 
 def summarize(results: dict) -> dict:
@@ -181,8 +223,12 @@ def summarize(results: dict) -> dict:
                 # "nearest": no interpolation, so an infinite value (e.g. a convergence
                 # time that never came) stays inf instead of becoming NaN
                 q = partial(np.quantile, v, method="nearest")
-                s[k] = {"median": float(q(0.5)), "p10": float(q(0.1)), "p90": float(q(0.9)),
-                        "max": float(np.max(v))}
+                s[k] = {
+                    "median": float(q(0.5)),
+                    "p10": float(q(0.1)),
+                    "p90": float(q(0.9)),
+                    "max": float(np.max(v)),
+                }
         s["samples_with_events"] = int(sum(1 for r in ok if r["constraint_events"] > 0))
         summ[c] = s
     return summ
@@ -191,8 +237,9 @@ def summarize(results: dict) -> dict:
 def write_report(results: dict, out_dir, *, command: str) -> dict:
     out = check_output_dir(out_dir, "--out")
     summ = summarize(results)
-    write_text(out / "robustness_summary.json", json.dumps(
-        {"command": command, "summary": summ}, indent=2))
+    write_text(
+        out / "robustness_summary.json", json.dumps({"command": command, "summary": summ}, indent=2)
+    )
     samples = results["samples"]
     with atomic_write(out / "robustness_samples.csv", "w", newline="") as fh:
         w = csv.writer(fh)
@@ -206,8 +253,12 @@ def write_report(results: dict, out_dir, *, command: str) -> dict:
                 row += [r.get(k, math.nan) for k in SUMMARY_KEYS]
             w.writerow(row)
     png = plot_distributions(results, out / "robustness.png")
-    return {"summary": out / "robustness_summary.json", "samples": out / "robustness_samples.csv",
-            "plot": png, "table": format_summary(summ)}
+    return {
+        "summary": out / "robustness_summary.json",
+        "samples": out / "robustness_samples.csv",
+        "plot": png,
+        "table": format_summary(summ),
+    }
 
 
 def format_summary(summ: dict) -> str:
@@ -216,13 +267,17 @@ def format_summary(summ: dict) -> str:
         cells = []
         for c in summ:
             d = summ[c].get(k)
-            cells.append(f"{d['median']:>12.4g} [{d['p10']:.3g}, {d['p90']:.3g}]".rjust(34)
-                         if d else f"{'-':>34}")
+            cells.append(
+                f"{d['median']:>12.4g} [{d['p10']:.3g}, {d['p90']:.3g}]".rjust(34)
+                if d
+                else f"{'-':>34}"
+            )
         lines.append(f"{k:<20}" + "".join(cells))
-    lines.append(f"{'samples with events':<20}" + "".join(
-        f"{summ[c]['samples_with_events']:>34d}" for c in summ))
-    lines.append(f"{'failed runs':<20}" + "".join(f"{summ[c]['failed_runs']:>34d}"
-                                                   for c in summ))
+    lines.append(
+        f"{'samples with events':<20}"
+        + "".join(f"{summ[c]['samples_with_events']:>34d}" for c in summ)
+    )
+    lines.append(f"{'failed runs':<20}" + "".join(f"{summ[c]['failed_runs']:>34d}" for c in summ))
     return "\n".join(lines)
 
 
@@ -232,8 +287,14 @@ def plot_distributions(results: dict, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ("position_error", "velocity_error", "torque_effort", "max_abs_e1",
-            "peak_current", "constraint_events")
+    keys = (
+        "position_error",
+        "velocity_error",
+        "torque_effort",
+        "max_abs_e1",
+        "peak_current",
+        "constraint_events",
+    )
     ctrls = [c for c in results if c != "samples"]
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5))
     for ax, k in zip(axes.ravel(), keys, strict=True):

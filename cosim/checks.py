@@ -50,9 +50,9 @@ _RANK = {PASS: 0, SKIPPED: 0, FAIL: 1, ERROR: 2}
 class Case:
     """One JUnit testcase: a run (``name="run"``) or one criterion of a run."""
 
-    suite: str                      # the scenario file as given
-    classname: str                  # "<scenario>.<controller>"
-    name: str                       # "run" or the criterion
+    suite: str  # the scenario file as given
+    classname: str  # "<scenario>.<controller>"
+    name: str  # "run" or the criterion
     status: str = PASS
     message: str = ""
     seconds: float = 0.0
@@ -79,11 +79,20 @@ def run_checks(args, *, load_scenario, load_ssp, is_ssp, ensure_fmus, labels) ->
         for path in args.scenarios:
             t0 = time.perf_counter()
             try:
-                item = (load_ssp(path, step_size=args.step_size, algorithm=args.algorithm)
-                        if is_ssp(path) else load_scenario(path))
+                item = (
+                    load_ssp(path, step_size=args.step_size, algorithm=args.algorithm)
+                    if is_ssp(path)
+                    else load_scenario(path)
+                )
             except (CosimError, ValueError, OSError) as exc:
-                _error(cases, path, _stem(path), "load", f"cannot be loaded: {_text(exc)}",
-                       time.perf_counter() - t0)
+                _error(
+                    cases,
+                    path,
+                    _stem(path),
+                    "load",
+                    f"cannot be loaded: {_text(exc)}",
+                    time.perf_counter() - t0,
+                )
                 continue
             loaded.append((path, item))
         if args.out is not None:
@@ -140,31 +149,58 @@ def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> Non
         cls = f"{scn.name}.{c}"
         t0 = time.perf_counter()
         try:
-            _rec, figs = run_one(scn, c, fmu_dir, args.out, progress=False,
-                                 supervision=supervision,
-                                 # NPZ float32, or float64 with --full-precision
-                                 formats=("npz64",) if getattr(args, "full_precision", False)
-                                 else ("npz",))
+            _rec, figs = run_one(
+                scn,
+                c,
+                fmu_dir,
+                args.out,
+                progress=False,
+                supervision=supervision,
+                # NPZ float32, or float64 with --full-precision
+                formats=("npz64",) if getattr(args, "full_precision", False) else ("npz",),
+            )
         except RunInterrupted:
             raise
         except (SimulationAborted, CosimError, ValueError, OSError) as exc:
-            _error(cases, path, cls, "run", f"the run did not finish: {_text(exc)}{_kept(exc)}",
-                   time.perf_counter() - t0, label)
+            _error(
+                cases,
+                path,
+                cls,
+                "run",
+                f"the run did not finish: {_text(exc)}{_kept(exc)}",
+                time.perf_counter() - t0,
+                label,
+            )
             continue
         seconds = time.perf_counter() - t0
         criteria = scn.criteria_for(c)
         if "unavailable" in figs:
             criteria, figs["criteria_not_applied"] = applicable_criteria(figs, criteria)
-        cases.append(Case(str(path), cls, "run", PASS, "", seconds,
-                          {"simulated_s": scn.duration}))
+        cases.append(Case(str(path), cls, "run", PASS, "", seconds, {"simulated_s": scn.duration}))
         failed = []
         for key, bound in criteria.items():
             val = figs.get(key)
             ok = isinstance(val, (int, float)) and val <= bound
-            msg = "" if ok else (f"{key} = {val:.6g} exceeds the bound {bound:.6g}"
-                                 if isinstance(val, (int, float)) else f"{key} missing")
-            cases.append(Case(str(path), cls, key, PASS if ok else FAIL, msg, seconds,
-                              {"measured": val, "limit": bound}))
+            msg = (
+                ""
+                if ok
+                else (
+                    f"{key} = {val:.6g} exceeds the bound {bound:.6g}"
+                    if isinstance(val, (int, float))
+                    else f"{key} missing"
+                )
+            )
+            cases.append(
+                Case(
+                    str(path),
+                    cls,
+                    key,
+                    PASS if ok else FAIL,
+                    msg,
+                    seconds,
+                    {"measured": val, "limit": bound},
+                )
+            )
             if not ok:
                 failed.append(msg)
         for note in figs.get("criteria_not_applied", ()):
@@ -173,19 +209,29 @@ def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> Non
             print(f"FAIL {path} [{label}]: " + "; ".join(failed), flush=True)
         else:
             n_not = len(figs.get("criteria_not_applied", ()))
-            print(f"PASS {path} [{label}] ({len(criteria)} criteria"
-                  + (f"; {n_not} not applied" if n_not else "") + ")", flush=True)
+            print(
+                f"PASS {path} [{label}] ({len(criteria)} criteria"
+                + (f"; {n_not} not applied" if n_not else "")
+                + ")",
+                flush=True,
+            )
         for note in figs.get("criteria_not_applied", ()):
             print(f"  {note}")
-        if "constraint_events" in figs and all(f"peak_e{j}_over_rho{j}" in figs
-                                               for j in (1, 2, 3, 4)):
-            print(f"  {label}: constraint events {figs['constraint_events']}, peak "
-                  + ", ".join(f"|e{j}|/rho{j} {figs[f'peak_e{j}_over_rho{j}']:.3g}"
-                              for j in (1, 2, 3, 4)))
+        if "constraint_events" in figs and all(
+            f"peak_e{j}_over_rho{j}" in figs for j in (1, 2, 3, 4)
+        ):
+            print(
+                f"  {label}: constraint events {figs['constraint_events']}, peak "
+                + ", ".join(
+                    f"|e{j}|/rho{j} {figs[f'peak_e{j}_over_rho{j}']:.3g}" for j in (1, 2, 3, 4)
+                )
+            )
         summary[c] = {"metrics": figs, "failed_criteria": failed}
     if args.out is not None and summary:
-        write_text(Path(args.out) / f"{scn.name}_metrics.json",
-                   json.dumps(summary, indent=2, default=float))
+        write_text(
+            Path(args.out) / f"{scn.name}_metrics.json",
+            json.dumps(summary, indent=2, default=float),
+        )
 
 
 def _check_ssp(cases, path, ssp, args, supervision) -> None:
@@ -194,13 +240,25 @@ def _check_ssp(cases, path, ssp, args, supervision) -> None:
     cls = f"{_stem(path)}.system"
     t0 = time.perf_counter()
     try:
-        rec, _figs, _ = run_ssp(ssp, args.out, duration=args.stop_time, progress=False,
-                                plots=False, supervision=supervision)
+        rec, _figs, _ = run_ssp(
+            ssp,
+            args.out,
+            duration=args.stop_time,
+            progress=False,
+            plots=False,
+            supervision=supervision,
+        )
     except RunInterrupted:
         raise
     except (SimulationAborted, CosimError, ValueError, OSError) as exc:
-        _error(cases, path, cls, "run", f"the run did not finish: {_text(exc)}{_kept(exc)}",
-               time.perf_counter() - t0)
+        _error(
+            cases,
+            path,
+            cls,
+            "run",
+            f"the run did not finish: {_text(exc)}{_kept(exc)}",
+            time.perf_counter() - t0,
+        )
         return
     seconds = time.perf_counter() - t0
     simulated = rec.meta["n_steps"] * ssp.system.step_size
@@ -208,14 +266,23 @@ def _check_ssp(cases, path, ssp, args, supervision) -> None:
     bad = non_finite(rec)
     if bad:
         msg = f"non-finite values in {', '.join(bad)}"
-        cases.append(Case(str(path), cls, "finite_signals", FAIL, msg, seconds,
-                          {"measured": len(bad), "limit": 0}))
+        cases.append(
+            Case(
+                str(path),
+                cls,
+                "finite_signals",
+                FAIL,
+                msg,
+                seconds,
+                {"measured": len(bad), "limit": 0},
+            )
+        )
         print(f"FAIL {path}: {msg}", flush=True)
         return
-    cases.append(Case(str(path), cls, "finite_signals", PASS, "", seconds,
-                      {"measured": 0, "limit": 0}))
-    print(f"PASS {path} (ran {simulated:g} s, {len(rec.names) - 1} signals finite)",
-          flush=True)
+    cases.append(
+        Case(str(path), cls, "finite_signals", PASS, "", seconds, {"measured": 0, "limit": 0})
+    )
+    print(f"PASS {path} (ran {simulated:g} s, {len(rec.names) - 1} signals finite)", flush=True)
 
 
 # --- reports ------------------------------------------------------------------------
@@ -237,28 +304,42 @@ def junit_tree(cases) -> ET.Element:
     totals = dict(tests=0, failures=0, errors=0, skipped=0, time=0.0)
     stamp = time.strftime("%Y-%m-%dT%H:%M:%S")
     for suite, items in suites.items():
-        counts = dict(tests=len(items), failures=sum(c.status == FAIL for c in items),
-                      errors=sum(c.status == ERROR for c in items),
-                      skipped=sum(c.status == SKIPPED for c in items))
+        counts = dict(
+            tests=len(items),
+            failures=sum(c.status == FAIL for c in items),
+            errors=sum(c.status == ERROR for c in items),
+            skipped=sum(c.status == SKIPPED for c in items),
+        )
         runs = {}
         for c in items:  # one run's duration counts once in the suite's time
             runs[c.classname] = max(runs.get(c.classname, 0.0), c.seconds)
         seconds = sum(runs.values())
-        ts = ET.SubElement(root, "testsuite", name=suite, timestamp=stamp,
-                           time=f"{seconds:.3f}", **{k: str(v) for k, v in counts.items()})
+        ts = ET.SubElement(
+            root,
+            "testsuite",
+            name=suite,
+            timestamp=stamp,
+            time=f"{seconds:.3f}",
+            **{k: str(v) for k, v in counts.items()},
+        )
         for k in ("tests", "failures", "errors", "skipped"):
             totals[k] += counts[k]
         totals["time"] += seconds
         for c in items:
-            tc = ET.SubElement(ts, "testcase", classname=c.classname, name=c.name,
-                               time=f"{c.seconds:.3f}", file=suite)
+            tc = ET.SubElement(
+                ts,
+                "testcase",
+                classname=c.classname,
+                name=c.name,
+                time=f"{c.seconds:.3f}",
+                file=suite,
+            )
             if c.properties:
                 props = ET.SubElement(tc, "properties")
                 for k, v in c.properties.items():
                     ET.SubElement(props, "property", name=k, value=_num(v))
             if c.status == FAIL:
-                ET.SubElement(tc, "failure", message=c.message, type="criterion").text = \
-                    c.message
+                ET.SubElement(tc, "failure", message=c.message, type="criterion").text = c.message
             elif c.status == ERROR:
                 ET.SubElement(tc, "error", message=c.message, type="run").text = c.message
             elif c.status == SKIPPED:
@@ -293,17 +374,24 @@ def github_annotation(case: Case) -> str:
     """The GitHub Actions ``::error`` workflow command of a FAIL or ERROR."""
     verdict = "FAIL" if case.status == FAIL else "ERROR"
     title = f"{verdict} {case.classname} {case.name}"
-    return (f"::error file={_escape_property(case.suite)},title={_escape_property(title)}::"
-            f"{_escape_data(case.message)}")
+    return (
+        f"::error file={_escape_property(case.suite)},title={_escape_property(title)}::"
+        f"{_escape_data(case.message)}"
+    )
 
 
 def main_check(args, **hooks) -> int:
     """``cmd_check``'s body: the exit status of the worst verdict."""
     cases = run_checks(args, **hooks)
-    n = {s: sum(c.status == s for c in cases if c.name == "run" or c.status != PASS)
-         for s in (FAIL, ERROR)}
+    n = {
+        s: sum(c.status == s for c in cases if c.name == "run" or c.status != PASS)
+        for s in (FAIL, ERROR)
+    }
     runs = [c for c in cases if c.name in ("run", "load")]
     if len(runs) > 1:
-        print(f"{len(runs)} runs: {sum(c.status == PASS for c in runs)} finished, "
-              f"{n[ERROR]} with an error; {n[FAIL]} criteria failed", file=sys.stderr)
+        print(
+            f"{len(runs)} runs: {sum(c.status == PASS for c in runs)} finished, "
+            f"{n[ERROR]} with an error; {n[FAIL]} criteria failed",
+            file=sys.stderr,
+        )
     return exit_status(cases)

@@ -32,7 +32,8 @@ INTERFACE_HELP = (
     "how the controller drives the plant: voltage (it closes the current loop and writes "
     "u_q, u_d) or torque (it writes tau_ref to the servo drive's fast current loop, as on "
     "the paper's rig; docs/controller.md \"Interfaces\"); default: the scenario's "
-    "'interface' key, else " + registry.DEFAULT_INTERFACE)
+    "'interface' key, else " + registry.DEFAULT_INTERFACE
+)
 
 
 def _parents() -> dict[str, argparse.ArgumentParser]:
@@ -42,63 +43,119 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         return argparse.ArgumentParser(add_help=False)
 
     fmus = group()
-    fmus.add_argument("--fmu-dir", type=Path, default=DEFAULT_FMU_DIR,
-                      help="where the FMUs are (built there when missing or out of date)")
+    fmus.add_argument(
+        "--fmu-dir",
+        type=Path,
+        default=DEFAULT_FMU_DIR,
+        help="where the FMUs are (built there when missing or out of date)",
+    )
     quiet = group()
     quiet.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     interface = group()
-    interface.add_argument("--interface", choices=list(registry.INTERFACES), default=None,
-                           help=INTERFACE_HELP)
+    interface.add_argument(
+        "--interface", choices=list(registry.INTERFACES), default=None, help=INTERFACE_HELP
+    )
     loop = group()
-    loop.add_argument("--algorithm", choices=ALGORITHMS, default=None,
-                      help="master algorithm: jacobi (the drive's one-sample computation "
-                           "delay, what every FMI host does) or gauss-seidel (zero delay); "
-                           "default: the scenario's 'algorithm' key, else jacobi")
-    loop.add_argument("--interface", choices=list(registry.INTERFACES), default=None,
-                      help=INTERFACE_HELP)
+    loop.add_argument(
+        "--algorithm",
+        choices=ALGORITHMS,
+        default=None,
+        help="master algorithm: jacobi (the drive's one-sample computation "
+        "delay, what every FMI host does) or gauss-seidel (zero delay); "
+        "default: the scenario's 'algorithm' key, else jacobi",
+    )
+    loop.add_argument(
+        "--interface", choices=list(registry.INTERFACES), default=None, help=INTERFACE_HELP
+    )
     ssp = group()
-    ssp.add_argument("--stop-time", type=positive_number, default=None,
-                     help="SSP archive only: stop time [s] (default: the SSD's "
-                          "DefaultExperiment stopTime)")
-    ssp.add_argument("--step-size", type=positive_number, default=None,
-                     help="SSP archive only: communication step [s] (default: the SSD's "
-                          "step annotation, else the FMUs' common DefaultExperiment step)")
+    ssp.add_argument(
+        "--stop-time",
+        type=positive_number,
+        default=None,
+        help="SSP archive only: stop time [s] (default: the SSD's DefaultExperiment stopTime)",
+    )
+    ssp.add_argument(
+        "--step-size",
+        type=positive_number,
+        default=None,
+        help="SSP archive only: communication step [s] (default: the SSD's "
+        "step annotation, else the FMUs' common DefaultExperiment step)",
+    )
     objective = group()
-    objective.add_argument("--objective", choices=OBJECTIVES, default=DEFAULT_OBJECTIVE,
-                           help="eq67n+bounds (default): eq 67 normalised by rho_1, rho_2 "
-                                "plus the constraint terms; eq67+bounds: eq 67 as written "
-                                "plus them; eq67: the paper's alone (docs/tuning.md)")
+    objective.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=DEFAULT_OBJECTIVE,
+        help="eq67n+bounds (default): eq 67 normalised by rho_1, rho_2 "
+        "plus the constraint terms; eq67+bounds: eq 67 as written "
+        "plus them; eq67: the paper's alone (docs/tuning.md)",
+    )
     budget = group()
-    budget.add_argument("--optimizer", choices=OPTIMIZERS, default="jaya",
-                        help="jaya (the paper's Algorithm 3, default) or cma (CMA-ES, pycma), "
-                             "on the same boxes, objective and margin check (docs/tuning.md)")
-    budget.add_argument("--population", type=positive_integer, default=15,
-                        help="candidates per generation (Jaya's population, CMA-ES's lambda)")
-    budget.add_argument("--generations", type=non_negative_integer, default=None,
-                        help="maximum generations after the initial one (default: enough for "
-                             "--evals-per-gain evaluations per tuned gain)")
-    budget.add_argument("--evals-per-gain", type=positive_number, default=EVALS_PER_GAIN,
-                        help=f"maximum budget per tuned gain (default {EVALS_PER_GAIN}: the "
-                             "budget scales with the number of gains)")
-    budget.add_argument("--stop-tol", type=float, default=STOP_TOL,
-                        help=f"stop once the best cost improved by less than this share over "
-                             f"the last third of the evaluations (default {STOP_TOL}; 0: "
-                             "run the whole budget)")
+    budget.add_argument(
+        "--optimizer",
+        choices=OPTIMIZERS,
+        default="jaya",
+        help="jaya (the paper's Algorithm 3, default) or cma (CMA-ES, pycma), "
+        "on the same boxes, objective and margin check (docs/tuning.md)",
+    )
+    budget.add_argument(
+        "--population",
+        type=positive_integer,
+        default=15,
+        help="candidates per generation (Jaya's population, CMA-ES's lambda)",
+    )
+    budget.add_argument(
+        "--generations",
+        type=non_negative_integer,
+        default=None,
+        help="maximum generations after the initial one (default: enough for "
+        "--evals-per-gain evaluations per tuned gain)",
+    )
+    budget.add_argument(
+        "--evals-per-gain",
+        type=positive_number,
+        default=EVALS_PER_GAIN,
+        help=f"maximum budget per tuned gain (default {EVALS_PER_GAIN}: the "
+        "budget scales with the number of gains)",
+    )
+    budget.add_argument(
+        "--stop-tol",
+        type=float,
+        default=STOP_TOL,
+        help=f"stop once the best cost improved by less than this share over "
+        f"the last third of the evaluations (default {STOP_TOL}; 0: "
+        "run the whole budget)",
+    )
     executor = group()
-    executor.add_argument("--workers", type=positive_integer, default=2,
-                          help="local worker processes")
-    executor.add_argument("--scheduler", default=None,
-                          help="Dask scheduler address (tcp://host:8786) instead of local "
-                               "workers")
+    executor.add_argument(
+        "--workers", type=positive_integer, default=2, help="local worker processes"
+    )
+    executor.add_argument(
+        "--scheduler",
+        default=None,
+        help="Dask scheduler address (tcp://host:8786) instead of local workers",
+    )
     provenance = group()
     provenance.add_argument("--command-line", default=None, help=argparse.SUPPRESS)
     recordings = group()
-    recordings.add_argument("--full-precision", action="store_true",
-                            help="NPZ recordings in float64 (default: float32 channels, "
-                                 "float64 time; about half the size)")
-    return {"fmus": fmus, "quiet": quiet, "loop": loop, "interface": interface, "ssp": ssp,
-            "objective": objective, "budget": budget, "executor": executor,
-            "provenance": provenance, "recordings": recordings}
+    recordings.add_argument(
+        "--full-precision",
+        action="store_true",
+        help="NPZ recordings in float64 (default: float32 channels, "
+        "float64 time; about half the size)",
+    )
+    return {
+        "fmus": fmus,
+        "quiet": quiet,
+        "loop": loop,
+        "interface": interface,
+        "ssp": ssp,
+        "objective": objective,
+        "budget": budget,
+        "executor": executor,
+        "provenance": provenance,
+        "recordings": recordings,
+    }
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -112,36 +169,75 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         return p
 
-    p = command("build", "build every FMU into build/fmus and validate it", "fmus",
-                func=C.cmd_build)
-    p.add_argument("--cross-check", action="store_true",
-                   help="also write the FMI cross-check tree (references, inputs and the "
-                   "FMUs) into --out")
-    p.add_argument("--out", type=Path, default=Path("cross-check"),
-                   help="root of the cross-check tree (default: cross-check/ in the current "
-                   "folder)")
-    p.add_argument("--bridge", choices=("patched", "stock"), default=None,
-                   help="the FMU binary: pythonfmu's export library built with this "
-                   "project's patches (default) or pythonfmu's stock one (docs/fmi-build.md)")
+    p = command(
+        "build", "build every FMU into build/fmus and validate it", "fmus", func=C.cmd_build
+    )
+    p.add_argument(
+        "--cross-check",
+        action="store_true",
+        help="also write the FMI cross-check tree (references, inputs and the FMUs) into --out",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("cross-check"),
+        help="root of the cross-check tree (default: cross-check/ in the current folder)",
+    )
+    p.add_argument(
+        "--bridge",
+        choices=("patched", "stock"),
+        default=None,
+        help="the FMU binary: pythonfmu's export library built with this "
+        "project's patches (default) or pythonfmu's stock one (docs/fmi-build.md)",
+    )
 
-    p = command("run", "run a scenario (default: the paper's experiment) or any SSP 1.0 "
-                "archive", "ssp", "fmus", "quiet", "loop", "recordings", func=C.cmd_run)
-    p.add_argument("scenario", nargs="?", type=Path,
-                   help="scenario TOML (scenarios/paper.toml) or SYSTEM.ssp")
-    p.add_argument("--controller", choices=["both", *CONTROLLER_KEYS], default="both",
-                   help="one controller (default: every controller of the scenario)")
+    p = command(
+        "run",
+        "run a scenario (default: the paper's experiment) or any SSP 1.0 archive",
+        "ssp",
+        "fmus",
+        "quiet",
+        "loop",
+        "recordings",
+        func=C.cmd_run,
+    )
+    p.add_argument(
+        "scenario", nargs="?", type=Path, help="scenario TOML (scenarios/paper.toml) or SYSTEM.ssp"
+    )
+    p.add_argument(
+        "--controller",
+        choices=["both", *CONTROLLER_KEYS],
+        default="both",
+        help="one controller (default: every controller of the scenario)",
+    )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results folder")
-    p.add_argument("--gains", type=Path, action="append",
-                   help="tuned gains (JSON or .ssv from 'emla-cosim tune'); repeatable")
+    p.add_argument(
+        "--gains",
+        type=Path,
+        action="append",
+        help="tuned gains (JSON or .ssv from 'emla-cosim tune'); repeatable",
+    )
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--csv", action="store_true",
-                   help="also write the recordings as CSV (about 130 MB each for the paper "
-                        "scenario; NPZ is always written)")
+    p.add_argument(
+        "--csv",
+        action="store_true",
+        help="also write the recordings as CSV (about 130 MB each for the paper "
+        "scenario; NPZ is always written)",
+    )
     supervision_args(p, default_timeout=None)
 
-    p = command("tune", "tune the controller gains over FMU parameters (Jaya or CMA-ES)",
-                "budget", "objective", "executor", "fmus", "quiet", "loop", "provenance",
-                func=C.cmd_tune)
+    p = command(
+        "tune",
+        "tune the controller gains over FMU parameters (Jaya or CMA-ES)",
+        "budget",
+        "objective",
+        "executor",
+        "fmus",
+        "quiet",
+        "loop",
+        "provenance",
+        func=C.cmd_tune,
+    )
     p.add_argument("scenario", nargs="?", type=Path, help="tuning scenario (tuning.toml)")
     p.add_argument("--controller", choices=CONTROLLER_KEYS, default=registry.paper().key)
     p.add_argument("--gains", default=None, help="comma-separated gain names (default: all)")
@@ -149,58 +245,121 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
     p.add_argument("--checkpoint", type=Path, default=None)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    p.add_argument("--overwrite", action="store_true",
-                   help="start again even though the checkpoint exists (replaces it)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start again even though the checkpoint exists (replaces it)",
+    )
 
-    p = command("compare", "tune every controller with the same budget per gain, then run "
-                "the paper scenario and print the table", "objective", "budget", "executor",
-                "fmus", "quiet", "loop", func=C.cmd_compare)
+    p = command(
+        "compare",
+        "tune every controller with the same budget per gain, then run "
+        "the paper scenario and print the table",
+        "objective",
+        "budget",
+        "executor",
+        "fmus",
+        "quiet",
+        "loop",
+        func=C.cmd_compare,
+    )
     p.add_argument("scenario", nargs="?", type=Path)
     p.add_argument("--tuning-scenario", type=Path, default=None)
-    p.add_argument("--load", type=Path, default=None,
-                   help="folder with every controller's <controller>_gains.json: skip tuning")
+    p.add_argument(
+        "--load",
+        type=Path,
+        default=None,
+        help="folder with every controller's <controller>_gains.json: skip tuning",
+    )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--resume", action="store_true")
-    p.add_argument("--overwrite", action="store_true",
-                   help="start the tunings again even though checkpoints exist")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start the tunings again even though checkpoints exist",
+    )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
 
-    p = command("study", "tune every controller with several seeds at the same budget per "
-                "gain, run the paper scenario with each seed's gains, print the median and "
-                "range over the seeds", "objective", "budget", "executor", "fmus", "quiet",
-                "loop", "provenance", func=C.cmd_study)
+    p = command(
+        "study",
+        "tune every controller with several seeds at the same budget per "
+        "gain, run the paper scenario with each seed's gains, print the median and "
+        "range over the seeds",
+        "objective",
+        "budget",
+        "executor",
+        "fmus",
+        "quiet",
+        "loop",
+        "provenance",
+        func=C.cmd_study,
+    )
     p.add_argument("scenario", nargs="?", type=Path, help="scenario to run (paper.toml)")
     p.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds (1,2,3,4,5)")
     p.add_argument("--tuning-scenario", type=Path, default=None)
-    p.add_argument("--params", type=Path, default=Path("cosim") / "params",
-                   help="where the committed gains and seeds/ go (cosim/params)")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "study",
-                   help="metrics, recordings and plots of the chosen seeds, checkpoints")
-    p.add_argument("--resume", action="store_true",
-                   help="continue each seed's checkpoint (finished seeds are not re-run)")
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("cosim") / "params",
+        help="where the committed gains and seeds/ go (cosim/params)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT / "study",
+        help="metrics, recordings and plots of the chosen seeds, checkpoints",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue each seed's checkpoint (finished seeds are not re-run)",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing checkpoints")
     p.add_argument("--no-plots", action="store_true")
 
-    p = command("robustness", "Monte-Carlo campaign over plant uncertainty", "executor",
-                "fmus", "loop", func=C.cmd_robustness)
+    p = command(
+        "robustness",
+        "Monte-Carlo campaign over plant uncertainty",
+        "executor",
+        "fmus",
+        "loop",
+        func=C.cmd_robustness,
+    )
     p.add_argument("scenario", nargs="?", type=Path)
     p.add_argument("--samples", type=positive_integer, default=60)
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--gains", type=Path, action="append")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness")
 
-    p = command("check", "run scenarios (or SSP archives) and exit non-zero if a criterion "
-                "fails or a run does not finish", "ssp", "fmus", "loop", "recordings",
-                func=C.cmd_check)
+    p = command(
+        "check",
+        "run scenarios (or SSP archives) and exit non-zero if a criterion "
+        "fails or a run does not finish",
+        "ssp",
+        "fmus",
+        "loop",
+        "recordings",
+        func=C.cmd_check,
+    )
     p.add_argument("scenarios", nargs="+", type=Path)
     p.add_argument("--out", type=Path, default=None, help="also save recordings here")
-    p.add_argument("--junit-xml", type=Path, default=None, metavar="FILE",
-                   help="also write a JUnit XML report (one testcase per scenario, "
-                        "controller and criterion) for CI dashboards")
+    p.add_argument(
+        "--junit-xml",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write a JUnit XML report (one testcase per scenario, "
+        "controller and criterion) for CI dashboards",
+    )
     supervision_args(p, default_timeout=CHECK_TIMEOUT_S)
 
-    p = command("export-ssp", "write the closed loop as an SSP archive", "fmus", "interface",
-                func=C.cmd_export_ssp)
+    p = command(
+        "export-ssp",
+        "write the closed loop as an SSP archive",
+        "fmus",
+        "interface",
+        func=C.cmd_export_ssp,
+    )
     p.add_argument("scenario", nargs="?", type=Path)
     p.add_argument("--controller", choices=CONTROLLER_KEYS, default=registry.paper().key)
     p.add_argument("-o", "--output", type=Path, default=Path("build") / "emla_closed_loop.ssp")
@@ -211,9 +370,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=Path, default=None)
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
     p.add_argument("--prefix", default="replot")
-    p.add_argument("--window", type=_window, default=None, metavar="T0:T1",
-                   help="plot only T0 <= t <= T1 [s], at full resolution (default: the "
-                        "whole run with zooms on the start, the load step and one stroke)")
+    p.add_argument(
+        "--window",
+        type=_window,
+        default=None,
+        metavar="T0:T1",
+        help="plot only T0 <= t <= T1 [s], at full resolution (default: the "
+        "whole run with zooms on the start, the load step and one stroke)",
+    )
     return ap
 
 
@@ -223,11 +387,11 @@ def _window(text: str) -> tuple[float, float]:
     try:
         t0, t1 = float(a), float(b)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected T0:T1 in seconds, e.g. "
-                                         "160:170") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected T0:T1 in seconds, e.g. 160:170"
+        ) from None
     if not sep or not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected T0:T1 with T0 < T1, both "
-                                         "finite")
+        raise argparse.ArgumentTypeError(f"{text!r}: expected T0:T1 with T0 < T1, both finite")
     return t0, t1
 
 
@@ -243,18 +407,24 @@ def _say_saved(rec) -> None:
     """Where the rows of an aborted run went (only what was written is said)."""
     saved = getattr(rec, "saved", None) if rec is not None else None
     if saved:
-        print(f"emla-cosim: {len(rec)} recorded rows were saved: "
-              + ", ".join(str(p) for p in saved), file=sys.stderr)
+        print(
+            f"emla-cosim: {len(rec)} recorded rows were saved: " + ", ".join(str(p) for p in saved),
+            file=sys.stderr,
+        )
     elif rec is not None:
-        print(f"emla-cosim: {len(rec)} rows were recorded; none saved (no output folder)",
-              file=sys.stderr)
+        print(
+            f"emla-cosim: {len(rec)} rows were recorded; none saved (no output folder)",
+            file=sys.stderr,
+        )
 
 
 def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     if args.command is None:
         args = ap.parse_args(["run", *(argv or [])])
     try:

@@ -57,8 +57,9 @@ class CmaEs:
 
     kind = "cma"
 
-    def __init__(self, dim: int, *, population: int = 15, seed: int | None = None,
-                 signature_extra=None):
+    def __init__(
+        self, dim: int, *, population: int = 15, seed: int | None = None, signature_extra=None
+    ):
         if int(dim) != dim or dim < 1:
             raise CmaError(f"dim={dim!r} must be a positive integer")
         if int(population) != population or population < 2:
@@ -66,9 +67,12 @@ class CmaEs:
         self.dim = int(dim)
         self.population_size = int(population)
         self.seed = seed
-        self.signature = problem_signature([(0.0, 1.0)] * self.dim, self.population_size,
-                                           seed, {"optimizer": "cma", "extra": signature_extra,
-                                                  "sigma0": SIGMA0})
+        self.signature = problem_signature(
+            [(0.0, 1.0)] * self.dim,
+            self.population_size,
+            seed,
+            {"optimizer": "cma", "extra": signature_extra, "sigma0": SIGMA0},
+        )
         self._fresh()
 
     def _fresh(self) -> None:
@@ -79,10 +83,20 @@ class CmaEs:
         def randn(*shape):
             return rng.standard_normal(shape)
 
-        opts = {"bounds": [0.0, 1.0], "popsize": self.population_size, "randn": randn,
-                "seed": math.nan, "verbose": -9, "verb_log": 0, "verb_disp": 0,
-                "tolfun": 0.0, "tolfunhist": 0.0, "tolflatfitness": 10 ** 9,
-                "maxiter": math.inf, "maxfevals": math.inf}
+        opts = {
+            "bounds": [0.0, 1.0],
+            "popsize": self.population_size,
+            "randn": randn,
+            "seed": math.nan,
+            "verbose": -9,
+            "verb_log": 0,
+            "verb_disp": 0,
+            "tolfun": 0.0,
+            "tolfunhist": 0.0,
+            "tolflatfitness": 10**9,
+            "maxiter": math.inf,
+            "maxfevals": math.inf,
+        }
         self.es = cma.CMAEvolutionStrategy([0.5] * self.dim, SIGMA0, opts)
         self.generation = -1
         self.history: list = []
@@ -105,8 +119,7 @@ class CmaEs:
             raise CmaError("tell() without a preceding ask()")
         costs = np.array([float(c) if c is not None else math.inf for c in costs], dtype=float)
         if costs.shape != (self.population_size,):
-            raise CmaError(f"tell() got {costs.size} costs for {self.population_size} "
-                           "candidates")
+            raise CmaError(f"tell() got {costs.size} costs for {self.population_size} candidates")
         costs[~np.isfinite(costs)] = math.inf
         finite = costs[np.isfinite(costs)]
         if finite.size:
@@ -121,15 +134,18 @@ class CmaEs:
             self.best_cost, self.best_x = float(costs[b]), cand[b].copy()
         self.pop, self.costs = np.array(cand), costs
         self._pending = None
-        self.history.append({
-            "generation": self.generation, "evaluations": len(self.evaluations),
-            "best_cost": self.best_cost,
-            "worst_cost": float(np.max(costs)),
-            "mean_cost": float(np.mean(finite)) if finite.size else math.inf,
-            "n_failed": int(np.count_nonzero(~np.isfinite(costs))),
-            "best_x": self.best_x.tolist(),
-            "sigma": float(self.es.sigma),
-        })
+        self.history.append(
+            {
+                "generation": self.generation,
+                "evaluations": len(self.evaluations),
+                "best_cost": self.best_cost,
+                "worst_cost": float(np.max(costs)),
+                "mean_cost": float(np.mean(finite)) if finite.size else math.inf,
+                "n_failed": int(np.count_nonzero(~np.isfinite(costs))),
+                "best_x": self.best_x.tolist(),
+                "sigma": float(self.es.sigma),
+            }
+        )
 
     def stop(self) -> dict:
         """pycma's own termination criteria met (e.g. the step size collapsed)."""
@@ -141,28 +157,36 @@ class CmaEs:
 
     # --- checkpoints -----------------------------------------------------------
     def state(self) -> dict:
-        return {"optimizer": "cma", "signature": self.signature,
-                "generation": self.generation, "history": self.history,
-                "evaluations": [(g, x, _num(f)) for g, x, f in self.evaluations],
-                "population_size": self.population_size, "seed": self.seed,
-                "dim": self.dim}
+        return {
+            "optimizer": "cma",
+            "signature": self.signature,
+            "generation": self.generation,
+            "history": self.history,
+            "evaluations": [(g, x, _num(f)) for g, x, f in self.evaluations],
+            "population_size": self.population_size,
+            "seed": self.seed,
+            "dim": self.dim,
+        }
 
     def load_state(self, st: dict) -> None:
         if st.get("signature") != self.signature:
-            raise CmaError("checkpoint is from a different problem (optimizer, bounds, "
-                           "population, seed or objective differ): signature "
-                           f"{st.get('signature')!r} != {self.signature!r}")
+            raise CmaError(
+                "checkpoint is from a different problem (optimizer, bounds, "
+                "population, seed or objective differ): signature "
+                f"{st.get('signature')!r} != {self.signature!r}"
+            )
         self._fresh()
-        evals = [(int(g), x, math.inf if f is None else float(f))
-                 for g, x, f in st["evaluations"]]
+        evals = [(int(g), x, math.inf if f is None else float(f)) for g, x, f in st["evaluations"]]
         n = self.population_size
         for g in range(int(st["generation"]) + 1):
-            rows = evals[g * n:(g + 1) * n]
+            rows = evals[g * n : (g + 1) * n]
             cand = self.ask()
             want = np.array([x for _, x, _ in rows], dtype=float)
             if len(rows) != n or not np.array_equal(cand, want):
-                raise CmaError(f"checkpoint generation {g} does not replay (the recorded "
-                               "candidates differ from pycma's): pycma version changed?")
+                raise CmaError(
+                    f"checkpoint generation {g} does not replay (the recorded "
+                    "candidates differ from pycma's): pycma version changed?"
+                )
             self.tell([f for _, _, f in rows])
 
     def checkpoint(self, path) -> None:
@@ -175,19 +199,26 @@ class CmaEs:
         except (OSError, json.JSONDecodeError) as exc:
             raise CmaError(f"cannot read checkpoint {path}: {exc}") from None
         if st.get("optimizer") != "cma":
-            raise CmaError(f"checkpoint {path} is not a CMA-ES checkpoint (a Jaya one?): "
-                           "resume it with the optimizer that wrote it")
+            raise CmaError(
+                f"checkpoint {path} is not a CMA-ES checkpoint (a Jaya one?): "
+                "resume it with the optimizer that wrote it"
+            )
         self.load_state(st)
 
     def result(self) -> JayaResult:
-        return JayaResult(x=self.best_x.copy(), cost=self.best_cost,
-                          population=self.pop.copy(), costs=self.costs.copy(),
-                          history=list(self.history), evaluations=list(self.evaluations),
-                          n_evaluations=len(self.evaluations), seed=self.seed)
+        return JayaResult(
+            x=self.best_x.copy(),
+            cost=self.best_cost,
+            population=self.pop.copy(),
+            costs=self.costs.copy(),
+            history=list(self.history),
+            evaluations=list(self.evaluations),
+            n_evaluations=len(self.evaluations),
+            seed=self.seed,
+        )
 
 
-def minimize(f, dim: int, *, population: int = 15, generations: int = 30, seed=None
-             ) -> JayaResult:
+def minimize(f, dim: int, *, population: int = 15, generations: int = 30, seed=None) -> JayaResult:
     """Minimize ``f(u)`` over [0, 1]^dim with CMA-ES (serially; a failing or non-finite
     evaluation costs +inf).  Budget: population * (generations + 1) evaluations."""
 

@@ -27,8 +27,11 @@ def command_line(args) -> str:
     """The command as the user typed it (the recorded provenance of tunings and reports):
     ``--command-line`` where a caller gives it, else ``sys.argv``."""
     given = getattr(args, "command_line", None)
-    return given if given is not None else "emla-cosim " + " ".join(
-        shlex.quote(a) for a in sys.argv[1:])
+    return (
+        given
+        if given is not None
+        else "emla-cosim " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    )
 
 
 def _default_scenario() -> Path:
@@ -66,8 +69,10 @@ def _is_ssp(path) -> bool:
 
 def _ssp_options_only_for_ssp(args, is_ssp: bool) -> None:
     if not is_ssp and (args.stop_time is not None or args.step_size is not None):
-        raise CosimError("--stop-time and --step-size apply to an SSP archive (SYSTEM.ssp) "
-                         "only; a scenario sets duration and step_size")
+        raise CosimError(
+            "--stop-time and --step-size apply to an SSP archive (SYSTEM.ssp) "
+            "only; a scenario sets duration and step_size"
+        )
 
 
 def cmd_run_ssp(args) -> int:
@@ -76,28 +81,42 @@ def cmd_run_ssp(args) -> int:
     from .ssp_import import load_ssp
 
     if args.gains or args.controller != "both":
-        raise CosimError("--gains and --controller apply to scenarios; an SSP archive's "
-                         "components and parameter sets are its own")
+        raise CosimError(
+            "--gains and --controller apply to scenarios; an SSP archive's "
+            "components and parameter sets are its own"
+        )
     ssp = load_ssp(args.scenario, step_size=args.step_size, algorithm=args.algorithm)
     check_output_dir(args.out, "--out")
-    print(f"system {ssp.name} ({args.scenario}): "
-          + ", ".join(c.name for c in ssp.system.components)
-          + f"; step {ssp.system.step_size:g} s ({ssp.step_source}) [{ssp.system.algorithm}]",
-          flush=True)
+    print(
+        f"system {ssp.name} ({args.scenario}): "
+        + ", ".join(c.name for c in ssp.system.components)
+        + f"; step {ssp.system.step_size:g} s ({ssp.step_source}) [{ssp.system.algorithm}]",
+        flush=True,
+    )
     from .checks import non_finite
     from .isolation import from_args
 
-    rec, figs, paths = run_ssp(ssp, args.out, duration=args.stop_time,
-                               progress=not args.quiet,
-                               formats=_formats(args),
-                               plots=not args.no_plots, supervision=from_args(args))
+    rec, figs, paths = run_ssp(
+        ssp,
+        args.out,
+        duration=args.stop_time,
+        progress=not args.quiet,
+        formats=_formats(args),
+        plots=not args.no_plots,
+        supervision=from_args(args),
+    )
     bad = non_finite(rec)
     if bad:
-        print(f"emla-cosim: warning: {args.scenario}: non-finite values (NaN or inf) in "
-              + ", ".join(bad), file=sys.stderr)
+        print(
+            f"emla-cosim: warning: {args.scenario}: non-finite values (NaN or inf) in "
+            + ", ".join(bad),
+            file=sys.stderr,
+        )
     _print_ssp_figures(figs)
-    print(f"{len(rec)} rows of {len(rec.names) - 1} signals, "
-          f"{figs['real_time_factor']:.1f}x real time")
+    print(
+        f"{len(rec)} rows of {len(rec.names) - 1} signals, "
+        f"{figs['real_time_factor']:.1f}x real time"
+    )
     if paths:
         print("plots: " + ", ".join(str(p) for p in paths))
     print(f"recording and metrics in {args.out}/")
@@ -113,8 +132,10 @@ def _print_ssp_figures(figs) -> None:
     missing = figs.get("unavailable", {})
     if missing:
         needs = sorted({c for v in missing.values() for c in v.split(", ")})
-        print(f"  {len(missing)} of the paper's figures not computed: the recording has no "
-              + ", ".join(needs))
+        print(
+            f"  {len(missing)} of the paper's figures not computed: the recording has no "
+            + ", ".join(needs)
+        )
 
 
 def _formats(args) -> tuple:
@@ -138,25 +159,39 @@ def cmd_run(args) -> int:
     _apply_algorithm(scn, args.algorithm)
     check_output_dir(args.out, "--out")
     fmu_dir = ensure_fmus(args.fmu_dir)
-    print(f"scenario {scn.name}: {scn.description or scn.path} [{scn.algorithm}] "
-          f"({scn.interface} interface)", flush=True)
+    print(
+        f"scenario {scn.name}: {scn.description or scn.path} [{scn.algorithm}] "
+        f"({scn.interface} interface)",
+        flush=True,
+    )
     from .isolation import from_args
 
-    results = run_scenario(scn, fmu_dir, args.out, controllers=controllers,
-                           progress=not args.quiet,
-                           formats=_formats(args),
-                           supervision=from_args(args))
+    results = run_scenario(
+        scn,
+        fmu_dir,
+        args.out,
+        controllers=controllers,
+        progress=not args.quiet,
+        formats=_formats(args),
+        supervision=from_args(args),
+    )
     print()
     print(table(results, scn))
     for c, (_, figs, failed) in results.items():
-        print(f"{LABELS.get(c, c)}: {figs['real_time_factor']:.1f}x real time; criteria "
-              + ("passed" if not failed else "FAILED: " + "; ".join(failed)))
+        print(
+            f"{LABELS.get(c, c)}: {figs['real_time_factor']:.1f}x real time; criteria "
+            + ("passed" if not failed else "FAILED: " + "; ".join(failed))
+        )
         for note in figs.get("criteria_not_applied", ()):
             print(f"  {note}")
     if not args.no_plots:
-        paths = plot_experiment({LABELS.get(c, c): rec for c, (rec, _, _) in results.items()},
-                                args.out, rho=rho_of(scn), prefix=scn.name,
-                                drs_blf=paper_parameters(scn))
+        paths = plot_experiment(
+            {LABELS.get(c, c): rec for c, (rec, _, _) in results.items()},
+            args.out,
+            rho=rho_of(scn),
+            prefix=scn.name,
+            drs_blf=paper_parameters(scn),
+        )
         if scn.components:  # the outputs of the user's FMUs
             from .plots import plot_signals  # matplotlib: only when plotting
 
@@ -168,8 +203,7 @@ def cmd_run(args) -> int:
         print("plots: " + ", ".join(str(p) for p in paths))
     from .results_page import write_results_page
 
-    page = write_results_page(args.out, scn, results, [] if args.no_plots else paths,
-                              labels=LABELS)
+    page = write_results_page(args.out, scn, results, [] if args.no_plots else paths, labels=LABELS)
     print(f"recordings and metrics in {args.out}/; results page {page}")
     return 0
 
@@ -178,10 +212,12 @@ def _our_loop_only(scn, command: str) -> None:
     """tune, compare and robustness run our closed loop: a scenario with its own FMUs
     ([components.<role>], docs/byo.md) is refused rather than run without them."""
     if scn.components:
-        raise CosimError(f"{command}: scenario {scn.path} replaces "
-                         + ", ".join(f"the {r}" for r in scn.components)
-                         + " by its own FMU ([components]): tune, compare and robustness "
-                         "run our closed loop only (run and check take it)")
+        raise CosimError(
+            f"{command}: scenario {scn.path} replaces "
+            + ", ".join(f"the {r}" for r in scn.components)
+            + " by its own FMU ([components]): tune, compare and robustness "
+            "run our closed loop only (run and check take it)"
+        )
 
 
 def _apply_algorithm(scn, algorithm) -> None:
@@ -214,21 +250,42 @@ def cmd_tune(args) -> int:
     check_checkpoint(ck, resume=args.resume, overwrite=args.overwrite)
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     gains = [g.strip() for g in args.gains.split(",")] if args.gains else None
-    result, names = tune(scenario, args.controller, fmu_dir, gains=gains, overwrite=args.overwrite,
-                         population=args.population, generations=args.generations,
-                         seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                         checkpoint=ck, resume=args.resume, progress=not args.quiet,
-                         objective=args.objective, algorithm=args.algorithm,
-                         interface=scn.interface,
-                         **_budget(args))
+    result, names = tune(
+        scenario,
+        args.controller,
+        fmu_dir,
+        gains=gains,
+        overwrite=args.overwrite,
+        population=args.population,
+        generations=args.generations,
+        seed=args.seed,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        checkpoint=ck,
+        resume=args.resume,
+        progress=not args.quiet,
+        objective=args.objective,
+        algorithm=args.algorithm,
+        interface=scn.interface,
+        **_budget(args),
+    )
     cmd = command_line(args)
-    paths = write_outputs(result, names, args.controller, out, command=cmd, seed=args.seed,
-                          scenario=str(scenario), objective=args.objective,
-                          extra={"interface": scn.interface})
+    paths = write_outputs(
+        result,
+        names,
+        args.controller,
+        out,
+        command=cmd,
+        seed=args.seed,
+        scenario=str(scenario),
+        objective=args.objective,
+        extra={"interface": scn.interface},
+    )
     first, last = result.history[0]["best_cost"], result.history[-1]["best_cost"]
-    print(f"{args.controller}: objective {args.objective} {first:.6g} -> {last:.6g} after "
-          f"{result.n_evaluations} evaluations ({args.optimizer}; "
-          + _convergence_note(result) + ")")
+    print(
+        f"{args.controller}: objective {args.objective} {first:.6g} -> {last:.6g} after "
+        f"{result.n_evaluations} evaluations ({args.optimizer}; " + _convergence_note(result) + ")"
+    )
     for k, p in paths.items():
         print(f"  {k}: {p}")
     return 0
@@ -248,11 +305,13 @@ def cmd_compare(args) -> int:
             if not (Path(args.load) / f"{c}_gains.json").is_file():
                 raise CosimError(f"--load {args.load}: {c}_gains.json is missing there")
     else:
-        _our_loop_only(load_scenario(args.tuning_scenario or _scenario_path("tuning.toml")),
-                       "compare")
+        _our_loop_only(
+            load_scenario(args.tuning_scenario or _scenario_path("tuning.toml")), "compare"
+        )
         for c in CONTROLLER_KEYS:
-            check_checkpoint(out / f"{c}_checkpoint.json", resume=args.resume,
-                             overwrite=args.overwrite)
+            check_checkpoint(
+                out / f"{c}_checkpoint.json", resume=args.resume, overwrite=args.overwrite
+            )
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     tuned = {}
     for c in CONTROLLER_KEYS:
@@ -262,24 +321,45 @@ def cmd_compare(args) -> int:
             print(f"{c}: gains from {gfile}")
             continue
         scen_t = args.tuning_scenario or _scenario_path("tuning.toml")
-        result, names = tune(scen_t, c, fmu_dir, population=args.population,
-                             generations=args.generations, seed=args.seed,
-                             workers=args.workers, scheduler=args.scheduler,
-                             checkpoint=out / f"{c}_checkpoint.json", resume=args.resume,
-                             progress=not args.quiet, objective=args.objective,
-                             algorithm=scn.algorithm, overwrite=args.overwrite,
-                             interface=scn.interface,
-                             **_budget(args))
-        write_outputs(result, names, c, out, command="emla-cosim compare", seed=args.seed,
-                      scenario=str(scen_t), objective=args.objective,
-                      extra={"interface": scn.interface})
+        result, names = tune(
+            scen_t,
+            c,
+            fmu_dir,
+            population=args.population,
+            generations=args.generations,
+            seed=args.seed,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            checkpoint=out / f"{c}_checkpoint.json",
+            resume=args.resume,
+            progress=not args.quiet,
+            objective=args.objective,
+            algorithm=scn.algorithm,
+            overwrite=args.overwrite,
+            interface=scn.interface,
+            **_budget(args),
+        )
+        write_outputs(
+            result,
+            names,
+            c,
+            out,
+            command="emla-cosim compare",
+            seed=args.seed,
+            scenario=str(scen_t),
+            objective=args.objective,
+            extra={"interface": scn.interface},
+        )
         tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
-        print(f"{c}: tuned with {result.n_evaluations} evaluations, {args.objective} = "
-              f"{result.cost:.6g} ({args.optimizer}; {_convergence_note(result)})")
+        print(
+            f"{c}: tuned with {result.n_evaluations} evaluations, {args.objective} = "
+            f"{result.cost:.6g} ({args.optimizer}; {_convergence_note(result)})"
+        )
     for c, g in tuned.items():
         scn.controller_parameters.setdefault(c, {}).update(g)
-    results = run_scenario(scn, fmu_dir, out, controllers=list(CONTROLLER_KEYS),
-                           progress=not args.quiet)
+    results = run_scenario(
+        scn, fmu_dir, out, controllers=list(CONTROLLER_KEYS), progress=not args.quiet
+    )
     print()
     print(table(results, scn))
     return 0
@@ -287,8 +367,11 @@ def cmd_compare(args) -> int:
 
 def _budget(args) -> dict:
     """--optimizer, --evals-per-gain, --stop-tol (--generations is passed on its own)."""
-    return {"optimizer": args.optimizer, "evals_per_gain": args.evals_per_gain,
-            "stop_tol": args.stop_tol}
+    return {
+        "optimizer": args.optimizer,
+        "evals_per_gain": args.evals_per_gain,
+        "stop_tol": args.stop_tol,
+    }
 
 
 def _convergence_note(result) -> str:
@@ -307,16 +390,27 @@ def cmd_study(args) -> int:
     seeds = parse_seeds(args.seeds)
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     cmd = command_line(args)
-    doc = run_study(seeds=seeds, tuning_scenario=args.tuning_scenario
-                    or _scenario_path("tuning.toml"),
-                    paper_scenario=args.scenario or _default_scenario(), fmu_dir=fmu_dir,
-                    params_dir=args.params, out_dir=args.out, population=args.population,
-                    generations=args.generations, workers=args.workers,
-                    scheduler=args.scheduler, objective=args.objective,
-                    algorithm=args.algorithm, resume=args.resume, overwrite=args.overwrite,
-                    progress=not args.quiet, command=cmd, plots=not args.no_plots,
-                    interface=args.interface,
-                    **_budget(args))
+    doc = run_study(
+        seeds=seeds,
+        tuning_scenario=args.tuning_scenario or _scenario_path("tuning.toml"),
+        paper_scenario=args.scenario or _default_scenario(),
+        fmu_dir=fmu_dir,
+        params_dir=args.params,
+        out_dir=args.out,
+        population=args.population,
+        generations=args.generations,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        objective=args.objective,
+        algorithm=args.algorithm,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        progress=not args.quiet,
+        command=cmd,
+        plots=not args.no_plots,
+        interface=args.interface,
+        **_budget(args),
+    )
     print()
     print(format_spread(doc))
     print(f"metrics of every seed: {doc['_path']}")
@@ -338,10 +432,18 @@ def cmd_robustness(args) -> int:
     check_output_dir(args.out, "--out")
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     print(f"per-sample results as they finish: {Path(args.out) / SAMPLES_LOG}", flush=True)
-    res = run_campaign(scenario, fmu_dir, samples=args.samples, seed=args.seed,
-                       workers=args.workers, scheduler=args.scheduler,
-                       parameters=scn.controller_parameters, algorithm=args.algorithm,
-                       out_dir=args.out, interface=scn.interface)
+    res = run_campaign(
+        scenario,
+        fmu_dir,
+        samples=args.samples,
+        seed=args.seed,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        parameters=scn.controller_parameters,
+        algorithm=args.algorithm,
+        out_dir=args.out,
+        interface=scn.interface,
+    )
     rep = write_report(res, args.out, command=command_line(args))
     print(rep["table"])
     print(f"summary: {rep['summary']}; per sample: {rep['samples']}; plot: {rep['plot']}")
@@ -360,8 +462,9 @@ def _scenario_path(name: str) -> Path:
 def _subset(rec, names):
     from .recording import Recording
 
-    return Recording(["time", *names], rec.data[:, [rec.names.index(n) for n in
-                                                    ["time", *names]]], rec.meta)
+    return Recording(
+        ["time", *names], rec.data[:, [rec.names.index(n) for n in ["time", *names]]], rec.meta
+    )
 
 
 def cmd_check(args) -> int:
@@ -372,9 +475,14 @@ def cmd_check(args) -> int:
     from .ssp_import import load_ssp
 
     _ssp_options_only_for_ssp(args, any(_is_ssp(p) for p in args.scenarios))
-    return main_check(args, load_scenario=lambda p: load_scenario(p, interface=args.interface),
-                      load_ssp=load_ssp, is_ssp=_is_ssp, ensure_fmus=ensure_fmus,
-                      labels=LABELS)
+    return main_check(
+        args,
+        load_scenario=lambda p: load_scenario(p, interface=args.interface),
+        load_ssp=load_ssp,
+        is_ssp=_is_ssp,
+        ensure_fmus=ensure_fmus,
+        labels=LABELS,
+    )
 
 
 def cmd_export_ssp(args) -> int:
@@ -390,8 +498,10 @@ def cmd_export_ssp(args) -> int:
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     notes: list[str] = []
     path = export_ssp(scn, args.controller, fmu_dir, args.output, notes=notes)
-    print(f"wrote {path} (the FMUs start with the scenario's values: no parameter set "
-          "needs to be named)")
+    print(
+        f"wrote {path} (the FMUs start with the scenario's values: no parameter set "
+        "needs to be named)"
+    )
     for line in notes:
         print(line)
     return 0
@@ -420,16 +530,17 @@ def cmd_plot(args) -> int:
     for label, rec in recs.items():
         missing = [c for c in ("time", "x_ref", "v_ref", "x", "v") if c not in rec]
         if missing:
-            raise CosimError(f"recording for {label}: no channel {', '.join(missing)}: not a "
-                             "closed-loop recording of emla-cosim run")
+            raise CosimError(
+                f"recording for {label}: no channel {', '.join(missing)}: not a "
+                "closed-loop recording of emla-cosim run"
+            )
     scn = load_scenario(args.scenario or _default_scenario())
     check_output_dir(args.out, "--out")
     try:
-        paths = plot_experiment(recs, args.out, rho=rho_of(scn), prefix=args.prefix,
-                                window=args.window)
+        paths = plot_experiment(
+            recs, args.out, rho=rho_of(scn), prefix=args.prefix, window=args.window
+        )
     except ValueError as exc:
         raise CosimError(f"--window: {exc}") from None
     print("plots: " + ", ".join(str(p) for p in paths))
     return 0
-
-

@@ -58,8 +58,10 @@ def _load():
             else:
                 source = file_sha256(SOURCE)
                 if source is None or getattr(module, "SOURCE_SHA256", None) != source:
-                    module, why = None, (f"the compiled loop {module.__file__} is of "
-                                         "another cosim/_hot_loop.py")
+                    module, why = (
+                        None,
+                        (f"the compiled loop {module.__file__} is of another cosim/_hot_loop.py"),
+                    )
         elif why is None:
             why = "no compiled loop (it cannot be built here)"
         _LOADED["module"], _LOADED["why"] = module, why

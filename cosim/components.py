@@ -39,8 +39,8 @@ class ComponentSpec:
     role: str
     fmu: Path
     parameters: dict = field(default_factory=dict)
-    inputs: dict | None = None      # {own input: "component.output"}
-    outputs: dict | None = None     # {own output: "component.input" or [several]}
+    inputs: dict | None = None  # {own input: "component.output"}
+    outputs: dict | None = None  # {own output: "component.input" or [several]}
 
     @property
     def key(self) -> str:
@@ -49,9 +49,13 @@ class ComponentSpec:
 
 
 def _endpoint(where: str, key: str, text) -> str:
-    if not isinstance(text, str) or text.count(".") < 1 or text.startswith(".") \
-            or text.endswith("."):
-        raise ComponentSpecError(f"{where}: {key} = {text!r}: expected \"component.variable\"")
+    if (
+        not isinstance(text, str)
+        or text.count(".") < 1
+        or text.startswith(".")
+        or text.endswith(".")
+    ):
+        raise ComponentSpecError(f'{where}: {key} = {text!r}: expected "component.variable"')
     return text
 
 
@@ -60,24 +64,27 @@ def parse_components(where: str, table, base: Path) -> dict:
     if table is None:
         return {}
     if not isinstance(table, dict):
-        raise ComponentSpecError(f"{where}: components = {table!r}: expected tables "
-                                 "[components.<role>]")
+        raise ComponentSpecError(
+            f"{where}: components = {table!r}: expected tables [components.<role>]"
+        )
     out = {}
     for role, spec in table.items():
         w = f"{where}: [components.{role}]"
         if role not in ROLES:
-            raise ComponentSpecError(f"{w}: unknown role {role!r} (one of "
-                                     f"{', '.join(ROLES)})")
+            raise ComponentSpecError(f"{w}: unknown role {role!r} (one of {', '.join(ROLES)})")
         if not isinstance(spec, dict):
-            raise ComponentSpecError(f"{w}: expected a table with fmu = \"...\"")
+            raise ComponentSpecError(f'{w}: expected a table with fmu = "..."')
         extra = set(spec) - _KEYS
         if extra:
-            raise ComponentSpecError(f"{w}: unknown keys {sorted(extra)} (fmu, parameters, "
-                                     "inputs, outputs)")
+            raise ComponentSpecError(
+                f"{w}: unknown keys {sorted(extra)} (fmu, parameters, inputs, outputs)"
+            )
         fmu = spec.get("fmu")
         if not isinstance(fmu, str) or not fmu:
-            raise ComponentSpecError(f"{w}: fmu = {fmu!r}: expected the path of an .fmu "
-                                     "file (relative to the scenario file)")
+            raise ComponentSpecError(
+                f"{w}: fmu = {fmu!r}: expected the path of an .fmu "
+                "file (relative to the scenario file)"
+            )
         path = (base / fmu).resolve()
         if path.suffix != ".fmu":
             raise ComponentSpecError(f"{w}: fmu = {fmu!r}: expected an .fmu file")
@@ -88,25 +95,31 @@ def parse_components(where: str, table, base: Path) -> dict:
             raise ComponentSpecError(f"{w}: parameters = {params!r}: expected a table")
         for k, v in params.items():
             if isinstance(v, (list, dict)):
-                raise ComponentSpecError(f"{w}: parameters.{k} = {v!r}: expected a number, a "
-                                         "boolean or a string")
+                raise ComponentSpecError(
+                    f"{w}: parameters.{k} = {v!r}: expected a number, a boolean or a string"
+                )
             if isinstance(v, float) and not math.isfinite(v):
                 raise ComponentSpecError(f"{w}: parameters.{k} = {v!r} is not finite")
         ins, outs = spec.get("inputs"), spec.get("outputs")
         for name, value in (("inputs", ins), ("outputs", outs)):
             if value is not None and not isinstance(value, dict):
-                raise ComponentSpecError(f"{w}: {name} = {value!r}: expected a table "
-                                         "{variable = \"component.variable\"}")
+                raise ComponentSpecError(
+                    f'{w}: {name} = {value!r}: expected a table {{variable = "component.variable"}}'
+                )
         if ins is not None:
             for k, v in ins.items():
                 _endpoint(w, f"inputs.{k}", v)
         if outs is not None:
             for k, v in outs.items():
-                for t in (v if isinstance(v, list) else [v]):
+                for t in v if isinstance(v, list) else [v]:
                     _endpoint(w, f"outputs.{k}", t)
-        out[role] = ComponentSpec(role, path, dict(params),
-                                  dict(ins) if ins is not None else None,
-                                  dict(outs) if outs is not None else None)
+        out[role] = ComponentSpec(
+            role,
+            path,
+            dict(params),
+            dict(ins) if ins is not None else None,
+            dict(outs) if outs is not None else None,
+        )
     return out
 
 
@@ -131,12 +144,16 @@ def apply_components(system: SystemDescription, specs: dict) -> SystemDescriptio
                 sc, _, sv = src.partition(".")
                 cons.append(Connection(sc, sv, role, var))
             for var, dsts in (spec.outputs or {}).items():
-                for dst in (dsts if isinstance(dsts, list) else [dsts]):
+                for dst in dsts if isinstance(dsts, list) else [dsts]:
                     dc, _, dv = dst.partition(".")
                     cons.append(Connection(role, var, dc, dv))
         elif role == "load":
             cons.append(Connection("load", "F_L", "plant", "F_L"))
         if role == "load":
-            injections = [i for i in injections if (i.component, i.variable) not in
-                          {(c.dst, c.dst_var) for c in cons if c.src == "load"}]
+            injections = [
+                i
+                for i in injections
+                if (i.component, i.variable)
+                not in {(c.dst, c.dst_var) for c in cons if c.src == "load"}
+            ]
     return replace(system, components=comps, connections=cons, injections=injections)

@@ -41,16 +41,18 @@ class ConvergenceError(ValueError):
     """A bad budget or stop-rule setting."""
 
 
-def generations_for(n_gains: int, population: int, evals_per_gain: float = EVALS_PER_GAIN
-                    ) -> int:
+def generations_for(n_gains: int, population: int, evals_per_gain: float = EVALS_PER_GAIN) -> int:
     """Generations after the initial one for at least ``evals_per_gain * n_gains``
     evaluations: population * (generations + 1) >= evals_per_gain * n_gains."""
     if int(n_gains) != n_gains or n_gains < 1:
         raise ConvergenceError(f"n_gains={n_gains!r} must be a positive integer")
     if int(population) != population or population < 1:
         raise ConvergenceError(f"population={population!r} must be a positive integer")
-    if not (isinstance(evals_per_gain, (int, float)) and math.isfinite(evals_per_gain)
-            and evals_per_gain > 0):
+    if not (
+        isinstance(evals_per_gain, (int, float))
+        and math.isfinite(evals_per_gain)
+        and evals_per_gain > 0
+    ):
         raise ConvergenceError(f"evals_per_gain={evals_per_gain!r} must be a positive number")
     return max(0, math.ceil(evals_per_gain * n_gains / population) - 1)
 
@@ -65,25 +67,33 @@ class StopRule:
     min_evaluations: int = 0
 
     def __post_init__(self):
-        if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol)
-                and 0.0 <= self.tol < 1.0):
+        if not (
+            isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and 0.0 <= self.tol < 1.0
+        ):
             raise ConvergenceError(f"stop tol={self.tol!r} must be in [0, 1)")
         if not (isinstance(self.fraction, (int, float)) and 0.0 < self.fraction < 1.0):
             raise ConvergenceError(f"stop fraction={self.fraction!r} must be in (0, 1)")
         if int(self.min_evaluations) != self.min_evaluations or self.min_evaluations < 0:
-            raise ConvergenceError(f"min_evaluations={self.min_evaluations!r} must be an "
-                                   "integer >= 0")
+            raise ConvergenceError(
+                f"min_evaluations={self.min_evaluations!r} must be an integer >= 0"
+            )
 
     @classmethod
-    def for_gains(cls, n_gains: int, tol: float = STOP_TOL,
-                  min_per_gain: float = MIN_EVALS_PER_GAIN, population: int = 1,
-                  min_window_generations: int = MIN_WINDOW_GENERATIONS) -> StopRule:
+    def for_gains(
+        cls,
+        n_gains: int,
+        tol: float = STOP_TOL,
+        min_per_gain: float = MIN_EVALS_PER_GAIN,
+        population: int = 1,
+        min_window_generations: int = MIN_WINDOW_GENERATIONS,
+    ) -> StopRule:
         """The rule for a tuning of ``n_gains`` gains at ``population``: at least
         ``min_per_gain`` evaluations per gain, and a window of at least
         ``min_window_generations`` generations."""
         window = math.ceil(min_window_generations * population / STOP_FRACTION)
-        return cls(tol=tol, min_evaluations=max(int(math.ceil(min_per_gain * n_gains)),
-                                                int(window)))
+        return cls(
+            tol=tol, min_evaluations=max(int(math.ceil(min_per_gain * n_gains)), int(window))
+        )
 
     def improvement(self, curve) -> float:
         """Relative improvement of the best cost over the last ``fraction`` of the
@@ -109,9 +119,11 @@ class StopRule:
         return self.improvement(curve) < self.tol
 
     def describe(self) -> str:
-        return (f"best cost improved by less than {100 * self.tol:g} % over the last "
-                f"{self.fraction:.3g} of the evaluations (after at least "
-                f"{self.min_evaluations})")
+        return (
+            f"best cost improved by less than {100 * self.tol:g} % over the last "
+            f"{self.fraction:.3g} of the evaluations (after at least "
+            f"{self.min_evaluations})"
+        )
 
 
 def curve_of(history) -> list[tuple[int, float]]:
@@ -125,6 +137,11 @@ def stop_report(history, rule: StopRule, max_evaluations: int) -> dict:
     curve = curve_of(history)
     done = curve[-1][0] if curve else 0
     imp = rule.improvement(curve)
-    return {"rule": rule.describe(), **asdict(rule), "max_evaluations": int(max_evaluations),
-            "evaluations": done, "converged": rule.converged(curve),
-            "improvement_last_fraction": None if not math.isfinite(imp) else imp}
+    return {
+        "rule": rule.describe(),
+        **asdict(rule),
+        "max_evaluations": int(max_evaluations),
+        "evaluations": done,
+        "converged": rule.converged(curve),
+        "improvement_last_fraction": None if not math.isfinite(imp) else imp,
+    }

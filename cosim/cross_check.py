@@ -33,8 +33,10 @@ def closed_loop_record(controller: str, n_steps: int) -> dict[str, list[float]]:
     computation delay) tracking ``XC_WAYPOINTS`` under ``XC_LOAD``.  Default parameters of
     every core (= the FMUs' start values)."""
     if controller not in registry.CONTROLLER_KEYS:
-        raise ValueError(f"controller={controller!r}: expected one of "
-                         f"{', '.join(map(repr, registry.CONTROLLER_KEYS))}")
+        raise ValueError(
+            f"controller={controller!r}: expected one of "
+            f"{', '.join(map(repr, registry.CONTROLLER_KEYS))}"
+        )
     if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
         raise ValueError(f"n_steps={n_steps!r}: expected a whole number of steps >= 1")
     params = registry.parameters_class(controller)(step_size=FIXED_STEP)

@@ -30,17 +30,54 @@ from .errors import SimulationAborted
 from .system import DEFAULT_ALGORITHM, check_algorithm
 
 CHANNELS = (
-    "t", "x_ref", "v_ref", "a_ref", "x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m",
-    "omega_m", "F_L", "u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4",
-    "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "constraint_events",
-    "drive_u_q", "drive_u_d", "drive_i_q_ref", "drive_limited",
+    "t",
+    "x_ref",
+    "v_ref",
+    "a_ref",
+    "x",
+    "v",
+    "i_q",
+    "i_d",
+    "x_true",
+    "v_true",
+    "tau_m",
+    "omega_m",
+    "F_L",
+    "u_q",
+    "u_d",
+    "tau_ref",
+    "i_q_ref",
+    "e_1",
+    "e_2",
+    "e_3",
+    "e_4",
+    "theta_hat_1",
+    "theta_hat_2",
+    "theta_hat_3",
+    "theta_hat_4",
+    "constraint_events",
+    "drive_u_q",
+    "drive_u_d",
+    "drive_i_q_ref",
+    "drive_limited",
 )
 #: the servo drive's channels (recorded in the torque interface, zero in the voltage one)
 DRIVE_CHANNELS = ("drive_u_q", "drive_u_d", "drive_i_q_ref", "drive_limited")
 #: the channels that are controller outputs (held between samples, see the module doc)
 CONTROLLER_CHANNELS = (
-    "u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4",
-    "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "constraint_events",
+    "u_q",
+    "u_d",
+    "tau_ref",
+    "i_q_ref",
+    "e_1",
+    "e_2",
+    "e_3",
+    "e_4",
+    "theta_hat_1",
+    "theta_hat_2",
+    "theta_hat_3",
+    "theta_hat_4",
+    "constraint_events",
 )
 
 
@@ -58,15 +95,25 @@ class LoopResult:
         return self.data[name]
 
 
-def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, *,
-               record_every: int = 1, algorithm: str = DEFAULT_ALGORITHM) -> LoopResult:
+def run_direct(
+    trajectory,
+    controller,
+    plant: EmlaPlant,
+    load,
+    duration: float,
+    *,
+    record_every: int = 1,
+    algorithm: str = DEFAULT_ALGORITHM,
+) -> LoopResult:
     """Run the closed loop for ``duration`` seconds (``round(duration / h)`` steps)."""
     h = plant.step_size
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration={duration!r} must be a positive finite number of seconds")
     if abs(controller.params.step_size - h) > 1e-15:
-        raise ValueError(f"controller step_size={controller.params.step_size!r} differs from "
-                         f"plant step_size={h!r}")
+        raise ValueError(
+            f"controller step_size={controller.params.step_size!r} differs from "
+            f"plant step_size={h!r}"
+        )
     if int(record_every) != record_every or record_every < 1:
         raise ValueError(f"record_every={record_every!r} must be a positive integer")
     check_algorithm(algorithm)
@@ -75,7 +122,8 @@ def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, 
         raise ValueError(
             f"plant torque_interface={torque!r} but controller current_loop="
             f"{controller.params.current_loop!r}: in the torque interface the drive closes the "
-            "current loop (current_loop False), in the voltage interface the controller does")
+            "current loop (current_loop False), in the voltage interface the controller does"
+        )
     jacobi = algorithm == "jacobi"
     n_steps = int(round(duration / h))
     # an adaptive law's estimates and event counter, where the controller has them
@@ -90,8 +138,15 @@ def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, 
         e = controller.e
         if adaptive:
             th = controller.theta
-            return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, *th,
-                    controller.constraint_events)
+            return (
+                uq,
+                ud,
+                controller.tau_ref,
+                controller.i_q_ref,
+                *e,
+                *th,
+                controller.constraint_events,
+            )
         return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, 0.0, 0.0, 0.0, 0.0, 0)
 
     pstep = plant.step
@@ -145,10 +200,13 @@ def run_direct(trajectory, controller, plant: EmlaPlant, load, duration: float, 
     if not torque:
         for c in DRIVE_CHANNELS:
             data[c] = np.zeros_like(data["t"])
-    result = LoopResult(data=data, step_size=h, n_steps=k + 1 if error else n_steps,
-                        controller=_label_of(controller),
-                        meta={"algorithm": algorithm,
-                              "interface": "torque" if torque else "voltage"})
+    result = LoopResult(
+        data=data,
+        step_size=h,
+        n_steps=k + 1 if error else n_steps,
+        controller=_label_of(controller),
+        meta={"algorithm": algorithm, "interface": "torque" if torque else "voltage"},
+    )
     if error:
         raise SimulationAborted(f"direct loop stopped at {error}", result)
     return result
@@ -162,9 +220,15 @@ def _label_of(controller) -> str:
     return type(controller).__name__
 
 
-def paper_loop(controller: str | None = None, *, plant_params: EmlaParameters | None = None,
-               params=None, x0: float = 0.045, load: str = PAPER_LOAD,
-               interface: str = registry.DEFAULT_INTERFACE):
+def paper_loop(
+    controller: str | None = None,
+    *,
+    plant_params: EmlaParameters | None = None,
+    params=None,
+    x0: float = 0.045,
+    load: str = PAPER_LOAD,
+    interface: str = registry.DEFAULT_INTERFACE,
+):
     """(trajectory, controller, plant, load) of the paper's experiment, default settings.
 
     ``controller``: a registry key (None: the paper's law); ``params``: its parameter

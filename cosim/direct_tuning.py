@@ -20,10 +20,18 @@ from .recording import Recording
 #: the master's channel names of the tuning record, and the direct loop's (the commands
 #: the interface connects come after the references: ``_channels``)
 CHANNELS = (
-    ("time", "t"), ("trajectory.x_ref", "x_ref"), ("trajectory.v_ref", "v_ref"),
-    ("controller.e_1", "e_1"), ("controller.e_2", "e_2"), ("controller.e_3", "e_3"),
-    ("controller.e_4", "e_4"), ("plant.x", "x"), ("plant.v", "v"), ("plant.i_q", "i_q"),
-    ("plant.i_d", "i_d"), ("plant.F_L", "F_L"),
+    ("time", "t"),
+    ("trajectory.x_ref", "x_ref"),
+    ("trajectory.v_ref", "v_ref"),
+    ("controller.e_1", "e_1"),
+    ("controller.e_2", "e_2"),
+    ("controller.e_3", "e_3"),
+    ("controller.e_4", "e_4"),
+    ("plant.x", "x"),
+    ("plant.v", "v"),
+    ("plant.i_q", "i_q"),
+    ("plant.i_d", "i_d"),
+    ("plant.F_L", "F_L"),
 )
 _ACTIVE: list = []
 
@@ -56,8 +64,10 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     from plant_model import EmlaParameters, EmlaPlant
 
     if scn.components:
-        raise ValueError("the direct loop runs the project's own components only; this "
-                         f"scenario replaces {', '.join(sorted(scn.components))}")
+        raise ValueError(
+            "the direct loop runs the project's own components only; this "
+            f"scenario replaces {', '.join(sorted(scn.components))}"
+        )
     use_compiled_step()
     spec = registry.controller(controller)
     # the interface's switches on both, as the scenario's system sets them on the FMUs
@@ -70,8 +80,9 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     ctrl = spec.core_class()(spec.parameters_class()(**cp))
     plant_kw = dict(itf.plant)
     plant_kw.update((k, v) for k, v in scn.plant.items() if k != "x0")
-    plant = EmlaPlant(EmlaParameters(**plant_kw), x0=scn.plant.get("x0", 0.05),
-                      step_size=scn.step_size)
+    plant = EmlaPlant(
+        EmlaParameters(**plant_kw), x0=scn.plant.get("x0", 0.05), step_size=scn.step_size
+    )
     traj = QuinticTrajectory(parse_waypoints(scn.waypoint_text()))
     # no load: the plant's F_L stays at its start value 0, and the master injects nothing
     load = scn.load if scn.load is not None else _no_load
@@ -83,7 +94,14 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     if scn.interface == "torque":  # the drive's limit, for the objective's voltage term
         channels.append(("plant.drive_limited", "drive_limited"))
     data = np.column_stack([res[short] for _, short in channels])
-    return Recording([name for name, _ in channels], data,
-                     {"step_size": scn.step_size, "algorithm": scn.algorithm,
-                      "interface": scn.interface, "loop": "direct",
-                      "plant_step": plant.step_kind})
+    return Recording(
+        [name for name, _ in channels],
+        data,
+        {
+            "step_size": scn.step_size,
+            "algorithm": scn.algorithm,
+            "interface": scn.interface,
+            "loop": "direct",
+            "plant_step": plant.step_kind,
+        },
+    )

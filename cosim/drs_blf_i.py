@@ -44,8 +44,13 @@ def law(g: dict, h: float, k_tau: float, interface: str = "voltage"):
     return C, np.eye(1), np.array([[0.0, 0.0, -h * ki, -h * ki * K1]])
 
 
-def design(plant: EmlaParameters | None = None, h: float = 1e-3,
-           algorithm: str = DEFAULT_ALGORITHM, params=None, interface: str = "voltage") -> dict:
+def design(
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    params=None,
+    interface: str = "voltage",
+) -> dict:
     """The DRS-BLF's design (``cosim.stability.drs_blf_design``) and ki_2.
 
     Subsystem 2 with its integral is a velocity PI, tau = -K2 (e2 + (1 / T_i) int e2) with
@@ -56,7 +61,7 @@ def design(plant: EmlaParameters | None = None, h: float = 1e-3,
     P = plant or EmlaParameters()
     d = drs_blf_design(P, h, algorithm, params, interface)
     K2 = d["epsilon_2"] / 2.0
-    return {**d, "ki_2": K2 * (K2 / P.I_eq) / SYMMETRIC_OPTIMUM_A ** 2}
+    return {**d, "ki_2": K2 * (K2 / P.I_eq) / SYMMETRIC_OPTIMUM_A**2}
 
 
 def boxes(names, design: dict, top, interface: str = "voltage") -> dict:
@@ -65,5 +70,5 @@ def boxes(names, design: dict, top, interface: str = "voltage") -> dict:
 
     box = drs_blf_boxes([n for n in names if n != "ki_2"], design, top, interface)
     if "ki_2" in names:
-        box["ki_2"] = (top("ki_2") / 10.0 ** KI_BOX_DECADES, top("ki_2"))
+        box["ki_2"] = (top("ki_2") / 10.0**KI_BOX_DECADES, top("ki_2"))
     return {n: box[n] for n in names}

@@ -52,7 +52,6 @@ def ensure_fmus(fmu_dir: Path, *, force: bool = False, quiet: bool = False) -> P
     import fmu_build
     from fmu_build.builder import check_replaceable
 
-
     for f in files:  # a user's own FMU of the same name is never replaced
         try:
             check_replaceable(f)
@@ -102,17 +101,31 @@ def paper_parameters(scn: Scenario) -> dict:
 
 
 #: the servo drive's outputs, recorded in the torque interface (its voltages and limit)
-DRIVE_CHANNELS = ("plant.drive_u_q", "plant.drive_u_d", "plant.drive_i_q_ref",
-                  "plant.drive_limited")
+DRIVE_CHANNELS = (
+    "plant.drive_u_q",
+    "plant.drive_u_d",
+    "plant.drive_i_q_ref",
+    "plant.drive_limited",
+)
 
 
 def record_channels(controller: str, interface: str) -> list:
     """Outputs recorded besides the connected ones: what metrics and plots need in the
     scenario's ``interface`` (no default: the torque interface's metrics read the drive's
     channels, which only the caller's scenario says to record)."""
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
-              "controller.tau_ref", "controller.i_q_ref", "controller.e_1", "controller.e_2",
-              "controller.e_3", "controller.e_4", "trajectory.a_ref"]
+    record = [
+        "plant.x_true",
+        "plant.v_true",
+        "plant.tau_m",
+        "plant.omega_m",
+        "controller.tau_ref",
+        "controller.i_q_ref",
+        "controller.e_1",
+        "controller.e_2",
+        "controller.e_3",
+        "controller.e_4",
+        "trajectory.a_ref",
+    ]
     if interface == "torque":
         record += ["controller.u_q", "controller.u_d", *DRIVE_CHANNELS]
     spec = registry.of_key(controller)
@@ -121,9 +134,16 @@ def record_channels(controller: str, interface: str) -> list:
     return record
 
 
-def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None = None, *,
-            progress: bool = True, formats=("npz",),
-            supervision=None) -> tuple[Recording, dict]:
+def run_one(
+    scn: Scenario,
+    controller: str,
+    fmu_dir: Path,
+    out_dir: Path | None = None,
+    *,
+    progress: bool = True,
+    formats=("npz",),
+    supervision=None,
+) -> tuple[Recording, dict]:
     """Run one controller through the scenario; save the recording if ``out_dir``.
 
     A scenario with a user's FMU ([components]) steps in a supervised child process
@@ -136,26 +156,33 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
         Recording.check_writable(stem)
     record = record_channels(controller, scn.interface)
     if scn.components:  # a user's FMUs: what they have, and all they output (cosim.byo)
-
         record = existing_outputs(system, record) + own_outputs(system, scn.components)
     cb = Progress(label, scn.duration) if progress else None
     try:
         master = Master(system, record=record, record_every=scn.record_every)
     except SystemError_ as exc:  # connections checked by name, causality, type, unit
-        raise SystemError_(f"scenario {scn.path or scn.name}: {exc}; no step was taken") \
-            from None
+        raise SystemError_(f"scenario {scn.path or scn.name}: {exc}; no step was taken") from None
 
     with master:
-        rec = run_master(master, scn.duration, foreign=bool(scn.components),
-                         supervision=supervision, progress=cb,
-                         progress_every=max(1, int(1.0 / scn.step_size)), output=stem,
-                         formats=formats)
+        rec = run_master(
+            master,
+            scn.duration,
+            foreign=bool(scn.components),
+            supervision=supervision,
+            progress=cb,
+            progress_every=max(1, int(1.0 / scn.step_size)),
+            output=stem,
+            formats=formats,
+        )
     if scn.components:
-
         figures = paper_metrics(rec, rho=rho_of(scn, controller), windows=scn.windows)
     else:
-        figures = M.compute(rec, rho=rho_of(scn, controller), windows=scn.windows,
-                            drs_blf=barrier_parameters(scn, controller))
+        figures = M.compute(
+            rec,
+            rho=rho_of(scn, controller),
+            windows=scn.windows,
+            drs_blf=barrier_parameters(scn, controller),
+        )
     spec = registry.of_key(controller)
     events = f"controller.{spec.events}" if spec is not None and spec.events else None
     if events is not None and events in rec.names:
@@ -164,27 +191,37 @@ def run_one(scn: Scenario, controller: str, fmu_dir: Path, out_dir: Path | None 
     return rec, figures
 
 
-def run_scenario(scn: Scenario, fmu_dir: Path, out_dir: Path | None = None, *,
-                 controllers=None, progress: bool = True, formats=("npz",),
-                 supervision=None) -> dict:
+def run_scenario(
+    scn: Scenario,
+    fmu_dir: Path,
+    out_dir: Path | None = None,
+    *,
+    controllers=None,
+    progress: bool = True,
+    formats=("npz",),
+    supervision=None,
+) -> dict:
     """Run the scenario for each controller -> {controller: (recording, metrics, failures)}."""
     out = {}
     for c in controllers or scn.controllers:
-        rec, figs = run_one(scn, c, fmu_dir, out_dir, progress=progress, formats=formats,
-                            supervision=supervision)
+        rec, figs = run_one(
+            scn, c, fmu_dir, out_dir, progress=progress, formats=formats, supervision=supervision
+        )
         criteria = scn.criteria_for(c)
         if "unavailable" in figs:  # signals a user's FMU does not give (cosim.byo)
-
             criteria, figs["criteria_not_applied"] = applicable_criteria(figs, criteria)
         out[c] = (rec, figs, evaluate_criteria(figs, criteria))
     if out_dir is not None:
         summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}
-        write_text(Path(out_dir) / f"{scn.name}_metrics.json",
-                   json.dumps(summary, indent=2, default=float))
+        write_text(
+            Path(out_dir) / f"{scn.name}_metrics.json", json.dumps(summary, indent=2, default=float)
+        )
     return out
 
 
 def table(results: dict, scn: Scenario | None = None) -> str:
     """The windowed table of ``run_scenario``'s results (the windows of ``scn`` below it)."""
-    return M.format_table({LABELS.get(c, c): figs for c, (_, figs, _) in results.items()},
-                          windows=scn.windows if scn is not None else None)
+    return M.format_table(
+        {LABELS.get(c, c): figs for c, (_, figs, _) in results.items()},
+        windows=scn.windows if scn is not None else None,
+    )

@@ -49,7 +49,7 @@ STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pendi
 
 
 _LOADED: list = []  # FMU libraries are never unloaded (see FmuComponent.close)
-_BARE: dict = {}   # library path -> its FMI functions without argtypes (hot loop)
+_BARE: dict = {}  # library path -> its FMI functions without argtypes (hot loop)
 _LOADED_PATHS: list = []
 
 
@@ -64,8 +64,15 @@ def loaded_library_paths() -> list[Path]:
 
 
 #: the hot loop's FMI functions (``_hot_loop_functions``)
-HOT_LOOP_FUNCTIONS = ("fmi2SetReal", "fmi2GetReal", "fmi2GetInteger", "fmi2SetInteger",
-                      "fmi2GetBoolean", "fmi2SetBoolean", "fmi2DoStep")
+HOT_LOOP_FUNCTIONS = (
+    "fmi2SetReal",
+    "fmi2GetReal",
+    "fmi2GetInteger",
+    "fmi2SetInteger",
+    "fmi2GetBoolean",
+    "fmi2SetBoolean",
+    "fmi2DoStep",
+)
 
 
 def _hot_loop_functions(library: Path, embeds_python: bool) -> dict:
@@ -136,7 +143,7 @@ def remove_stale_extractions(tmp=None) -> list:
     processes that are gone (killed, or crashed, before they could clean up); returns them."""
     removed = []
     for folder in Path(tmp or tempfile.gettempdir()).glob("emla_fmus_*_*"):
-        pid_text = folder.name[len("emla_fmus_"):].partition("_")[0]
+        pid_text = folder.name[len("emla_fmus_") :].partition("_")[0]
         if not pid_text.isdigit() or int(pid_text) == os.getpid():
             continue
         try:
@@ -166,7 +173,7 @@ def remove_extractions() -> None:
 # target looks the token up and appends the message to that FmuComponent's messages.
 # The routing happens only when an FMU logs (pythonfmu flushes its log at the end of a
 # call); the run loop does no extra work per step.
-_BY_TOKEN: dict = {}          # token -> weakref to FmuComponent
+_BY_TOKEN: dict = {}  # token -> weakref to FmuComponent
 _NEXT_TOKEN = [1]
 
 
@@ -226,22 +233,32 @@ class FmuComponent:
         try:
             self.md = read_model_description(str(self.unzipdir), validate=False)
         except Exception as exc:  # fmpy raises plain Exception for bad XML
-            raise CosimError(f"component {name!r}: cannot read {self.path.name}'s "
-                             f"modelDescription.xml: {exc}") from None
+            raise CosimError(
+                f"component {name!r}: cannot read {self.path.name}'s modelDescription.xml: {exc}"
+            ) from None
         version = str(getattr(self.md, "fmiVersion", ""))
         if version != "2.0":
-            raise CosimError(f"component {name!r}: {self.path.name} is an FMI {version} FMU: "
-                             "only FMI 2.0 Co-Simulation FMUs are supported")
+            raise CosimError(
+                f"component {name!r}: {self.path.name} is an FMI {version} FMU: "
+                "only FMI 2.0 Co-Simulation FMUs are supported"
+            )
         if self.md.coSimulation is None:
             kind = " (model exchange only)" if self.md.modelExchange is not None else ""
-            raise CosimError(f"component {name!r}: {self.path.name} is not a co-simulation "
-                             f"FMU{kind}: only FMI 2.0 Co-Simulation FMUs are supported")
-        binary = (Path("binaries") / fmpy.platform
-                  / (self.md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension))
+            raise CosimError(
+                f"component {name!r}: {self.path.name} is not a co-simulation "
+                f"FMU{kind}: only FMI 2.0 Co-Simulation FMUs are supported"
+            )
+        binary = (
+            Path("binaries")
+            / fmpy.platform
+            / (self.md.coSimulation.modelIdentifier + fmpy.sharedLibraryExtension)
+        )
         self.library = self.unzipdir / binary
         if not (self.unzipdir / binary).is_file():
-            raise CosimError(f"component {name!r}: {self.path} has no binary for this platform "
-                             f"({binary.as_posix()} is missing): it cannot run here")
+            raise CosimError(
+                f"component {name!r}: {self.path} has no binary for this platform "
+                f"({binary.as_posix()} is missing): it cannot run here"
+            )
         self.vars = {v.name: v for v in self.md.modelVariables}
         self.unit_defs = {u.name: u for u in (self.md.unitDefinitions or [])}
         self.messages: list[str] = []
@@ -264,7 +281,7 @@ class FmuComponent:
             return False
         for unknown in self.md.outputs:
             deps = unknown.dependencies
-            if deps is None:           # not declared: may depend on everything
+            if deps is None:  # not declared: may depend on everything
                 return True
             if any(d.causality == "input" for d in deps):
                 return True
@@ -273,18 +290,25 @@ class FmuComponent:
     def var(self, name: str, *, causality: str | None = None):
         v = self.vars.get(name)
         if v is None:
-            raise SystemError_(f"component {self.name!r} ({self.path.name}) has no variable "
-                               f"{name!r}")
+            raise SystemError_(
+                f"component {self.name!r} ({self.path.name}) has no variable {name!r}"
+            )
         if causality is not None and v.causality != causality:
-            raise SystemError_(f"{self.name}.{name} is {_article(v.causality)} "
-                               f"{v.causality}, not {_article(causality)} {causality}")
+            raise SystemError_(
+                f"{self.name}.{name} is {_article(v.causality)} "
+                f"{v.causality}, not {_article(causality)} {causality}"
+            )
         return v
 
     # --- lifetime ---------------------------------------------------------
     def instantiate(self) -> None:
         cs = self.md.coSimulation
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=cs.modelIdentifier, instanceName=self.name)
+        self.fmu = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=str(self.unzipdir),
+            modelIdentifier=cs.modelIdentifier,
+            instanceName=self.name,
+        )
         token = _NEXT_TOKEN[0]
         _NEXT_TOKEN[0] += 1
         _BY_TOKEN[token] = weakref.ref(self)
@@ -296,11 +320,13 @@ class FmuComponent:
         self._cb.componentEnvironment = token
         try:
             from fmpy.logging import addLoggerProxy
+
             addLoggerProxy(ctypes.byref(self._cb))
         except Exception:  # pragma: no cover - fmpy without its native proxy
             pass
-        self.call("fmi2Instantiate", lambda: self.fmu.instantiate(callbacks=self._cb,
-                                                                  loggingOn=True))
+        self.call(
+            "fmi2Instantiate", lambda: self.fmu.instantiate(callbacks=self._cb, loggingOn=True)
+        )
         self.handle = self.fmu.component
         _LOADED.append(self.fmu.dll)
         if self.library not in _LOADED_PATHS:
@@ -308,8 +334,9 @@ class FmuComponent:
         self.bare = _hot_loop_functions(self.library, self.embeds_python)
         self.c_handle = ctypes.c_void_p(self.handle)
 
-    def error(self, what: str, outcome: str, t: float | None = None,
-              detail: str = "") -> FmuCallError:
+    def error(
+        self, what: str, outcome: str, t: float | None = None, detail: str = ""
+    ) -> FmuCallError:
         """The error of a failed FMI call, the one message of every such failure: the
         component, the call, what it returned or raised, the time, the FMU's last log
         lines (``call`` here, ``Master._check`` on the hot loop's status codes)."""
@@ -329,7 +356,6 @@ class FmuComponent:
         (``fmi2Integer``), refused naming the component, the parameter and the value."""
         v = self.vars.get(name)
         if v is not None and v.type in ("Integer", "Enumeration"):
-
             try:
                 check_int32(f"component {self.name!r}", f"parameter {name}", value)
             except ValueRefused as exc:
@@ -342,28 +368,39 @@ class FmuComponent:
             if v is None:
                 raise SystemError_(f"component {self.name!r}: unknown parameter name {name!r}")
             if v.causality not in ("parameter", "input") and v.variability != "tunable":
-                raise SystemError_(f"component {self.name!r}: {name!r} is a {v.causality}, "
-                                   "not a parameter")
+                raise SystemError_(
+                    f"component {self.name!r}: {name!r} is a {v.causality}, not a parameter"
+                )
             vr = [v.valueReference]
             if v.type == "Real":
-                self.call(f"fmi2SetReal({name}={value!r})",
-                          lambda vr=vr, value=value: self.fmu.setReal(vr, [float(value)]))
+                self.call(
+                    f"fmi2SetReal({name}={value!r})",
+                    lambda vr=vr, value=value: self.fmu.setReal(vr, [float(value)]),
+                )
             elif v.type in ("Integer", "Enumeration"):
-                self.call(f"fmi2SetInteger({name}={value!r})",
-                          lambda vr=vr, value=value: self.fmu.setInteger(vr, [int(value)]))
+                self.call(
+                    f"fmi2SetInteger({name}={value!r})",
+                    lambda vr=vr, value=value: self.fmu.setInteger(vr, [int(value)]),
+                )
             elif v.type == "Boolean":
-                self.call(f"fmi2SetBoolean({name}={value!r})",
-                          lambda vr=vr, value=value: self.fmu.setBoolean(vr, [bool(value)]))
+                self.call(
+                    f"fmi2SetBoolean({name}={value!r})",
+                    lambda vr=vr, value=value: self.fmu.setBoolean(vr, [bool(value)]),
+                )
             elif v.type == "String":
-                self.call(f"fmi2SetString({name}={value!r})",
-                          lambda vr=vr, value=value: self.fmu.setString(vr, [str(value)]))
+                self.call(
+                    f"fmi2SetString({name}={value!r})",
+                    lambda vr=vr, value=value: self.fmu.setString(vr, [str(value)]),
+                )
             else:
-                raise SystemError_(f"component {self.name!r}: {name!r} has unsupported type "
-                                   f"{v.type}")
+                raise SystemError_(
+                    f"component {self.name!r}: {name!r} has unsupported type {v.type}"
+                )
 
     def initialize(self, params: dict, start: float, stop: float) -> None:
-        self.call("fmi2SetupExperiment",
-                  lambda: self.fmu.setupExperiment(startTime=start, stopTime=stop))
+        self.call(
+            "fmi2SetupExperiment", lambda: self.fmu.setupExperiment(startTime=start, stopTime=stop)
+        )
         self.set_parameters(params)
         self.call("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
         self.call("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)

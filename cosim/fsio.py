@@ -40,8 +40,9 @@ def check_output_dir(folder, what: str = "output folder") -> Path:
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except (FileExistsError, NotADirectoryError):
-        raise OutputError(f"{what} {folder} cannot be created: a file is in the way in "
-                          "its path") from None
+        raise OutputError(
+            f"{what} {folder} cannot be created: a file is in the way in its path"
+        ) from None
     except OSError as exc:
         raise OutputError(f"{what} {folder} cannot be created: {_why(exc)}") from None
     try:
@@ -162,8 +163,10 @@ def hold_lock(path, what: str) -> None:
     except BlockingIOError:
         holder = os.read(fd, 64).decode(errors="replace").strip() or "another process"
         os.close(fd)
-        raise OutputError(f"{what} {path} is in use by another run (process {holder}); "
-                          "wait for it to end or stop it first") from None
+        raise OutputError(
+            f"{what} {path} is in use by another run (process {holder}); "
+            "wait for it to end or stop it first"
+        ) from None
     os.ftruncate(fd, 0)
     os.write(fd, str(os.getpid()).encode())
     _LOCKS[key] = fd

@@ -41,34 +41,41 @@ def _read_json(path: Path):
     try:
         size = path.stat().st_size
         if size > MAX_GAINS_BYTES:
-            raise GainsFileError(f"--gains {path}: {size} bytes, more than a gains file's "
-                                 f"limit of {MAX_GAINS_BYTES} bytes")
+            raise GainsFileError(
+                f"--gains {path}: {size} bytes, more than a gains file's "
+                f"limit of {MAX_GAINS_BYTES} bytes"
+            )
         return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise GainsFileError(f"--gains {path}: {getattr(exc, 'strerror', None) or exc}") \
-            from None
+        raise GainsFileError(f"--gains {path}: {getattr(exc, 'strerror', None) or exc}") from None
 
 
 def read_gains(path) -> tuple[str | None, dict]:
     """(the controller the file names or None, {parameter: value}) of a gains file."""
     path = Path(path)
     if path.suffix == ".ssv":
-
         return None, read_parameter_set(path)
     doc = _read_json(path)
     if not isinstance(doc, dict):
-        raise GainsFileError(f"--gains {path}: expected a JSON object (a tuning's gains "
-                             f"file, or {{\"<parameter>\": value}}), not {type(doc).__name__}")
+        raise GainsFileError(
+            f"--gains {path}: expected a JSON object (a tuning's gains "
+            f'file, or {{"<parameter>": value}}), not {type(doc).__name__}'
+        )
     controller = doc.get("controller")
-    if controller is not None and (not isinstance(controller, str)
-                                   or controller not in registry.CONTROLLER_KEYS):
-        raise GainsFileError(f"--gains {path}: controller {controller!r} is not one of "
-                             f"{', '.join(registry.CONTROLLER_KEYS)}")
+    if controller is not None and (
+        not isinstance(controller, str) or controller not in registry.CONTROLLER_KEYS
+    ):
+        raise GainsFileError(
+            f"--gains {path}: controller {controller!r} is not one of "
+            f"{', '.join(registry.CONTROLLER_KEYS)}"
+        )
     if "parameters" in doc:  # a tuning's output
         values = doc["parameters"]
         if not isinstance(values, dict):
-            raise GainsFileError(f"--gains {path}: \"parameters\" must be a JSON object of "
-                                 f"parameter values, not {type(values).__name__}")
+            raise GainsFileError(
+                f'--gains {path}: "parameters" must be a JSON object of '
+                f"parameter values, not {type(values).__name__}"
+            )
     else:  # a bare {name: value} file: its own keys are the parameters
         values = {k: v for k, v in doc.items() if k != "controller"}
     return controller, dict(values)
@@ -90,9 +97,12 @@ def controller_of(path, named: str | None, values: dict) -> str:
     if not fits:
         raise GainsFileError(
             f"--gains {path}: its parameters ({', '.join(sorted(names)) or 'none'}) are not "
-            f"those of any controller ({', '.join(registry.CONTROLLER_KEYS)})")
-    raise GainsFileError(f"--gains {path}: its parameters fit several controllers "
-                         f"({', '.join(fits)}); name one with a \"controller\" key")
+            f"those of any controller ({', '.join(registry.CONTROLLER_KEYS)})"
+        )
+    raise GainsFileError(
+        f"--gains {path}: its parameters fit several controllers "
+        f'({", ".join(fits)}); name one with a "controller" key'
+    )
 
 
 def check_values(path, controller: str, values: dict) -> dict:
@@ -109,14 +119,17 @@ def check_values(path, controller: str, values: dict) -> dict:
         want = type(getattr(defaults, name))
         if want is float:
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise GainsFileError(f"--gains {path}: {controller} parameter {name} = {v!r}: "
-                                     "expected a number")
+                raise GainsFileError(
+                    f"--gains {path}: {controller} parameter {name} = {v!r}: expected a number"
+                )
             if not math.isfinite(v):
-                raise GainsFileError(f"--gains {path}: {controller} parameter {name} = {v!r} "
-                                     "is not a finite number")
+                raise GainsFileError(
+                    f"--gains {path}: {controller} parameter {name} = {v!r} is not a finite number"
+                )
         elif not isinstance(v, want):
-            raise GainsFileError(f"--gains {path}: {controller} parameter {name} = {v!r}: "
-                                 f"expected a {want.__name__}")
+            raise GainsFileError(
+                f"--gains {path}: {controller} parameter {name} = {v!r}: expected a {want.__name__}"
+            )
     return values
 
 
@@ -126,6 +139,8 @@ def load_gain_file(path, controllers) -> tuple[str, dict]:
     named, values = read_gains(path)
     controller = controller_of(path, named, values)
     if controller not in controllers:
-        raise GainsFileError(f"--gains {path} holds gains for controller {controller!r}, but "
-                             f"this command runs {', '.join(repr(c) for c in controllers)}")
+        raise GainsFileError(
+            f"--gains {path} holds gains for controller {controller!r}, but "
+            f"this command runs {', '.join(repr(c) for c in controllers)}"
+        )
     return controller, check_values(path, controller, values)

@@ -34,12 +34,16 @@ def python_problem(version=None) -> str | None:
     v = tuple(version or sys.version_info)[:2]
     lo, hi = SUPPORTED_PYTHON
     if sys.implementation.name != "cpython" and version is None:
-        return (f"{sys.implementation.name} {sys.version.split()[0]}: pythonfmu FMUs need "
-                f"CPython {lo[0]}.{lo[1]} to {hi[0]}.{hi[1]}")
+        return (
+            f"{sys.implementation.name} {sys.version.split()[0]}: pythonfmu FMUs need "
+            f"CPython {lo[0]}.{lo[1]} to {hi[0]}.{hi[1]}"
+        )
     if v < lo:
-        return (f"Python {v[0]}.{v[1]} is too old for these FMUs: pythonfmu 0.7.0's binary "
-                f"crashes (segfault) in 3.8 and 3.9; use CPython {lo[0]}.{lo[1]} to "
-                f"{hi[0]}.{hi[1]}")
+        return (
+            f"Python {v[0]}.{v[1]} is too old for these FMUs: pythonfmu 0.7.0's binary "
+            f"crashes (segfault) in 3.8 and 3.9; use CPython {lo[0]}.{lo[1]} to "
+            f"{hi[0]}.{hi[1]}"
+        )
     return None
 
 
@@ -48,8 +52,10 @@ def python_warning(version=None) -> str | None:
     v = tuple(version or sys.version_info)[:2]
     lo, hi = SUPPORTED_PYTHON
     if v > hi:
-        return (f"Python {v[0]}.{v[1]} is newer than the versions these FMUs are tested "
-                f"with (CPython {lo[0]}.{lo[1]} to {hi[0]}.{hi[1]})")
+        return (
+            f"Python {v[0]}.{v[1]} is newer than the versions these FMUs are tested "
+            f"with (CPython {lo[0]}.{lo[1]} to {hi[0]}.{hi[1]})"
+        )
     return None
 
 
@@ -61,14 +67,17 @@ def path_problem(folder) -> str | None:
     bad = _ESCAPE.search(uri)
     if bad is None:
         return None
-    chars = sorted({c for c in str(folder)
-                    if Path("/" + c).as_uri() != "file:///" + c and c != " "})
-    return (f"{folder}: FMUs with pythonfmu 0.7.0's stock binary cannot run from a folder "
-            f"whose path has {', '.join(repr(c) for c in chars) or 'characters'} (the "
-            f"resource URI escapes them and that binary decodes only %20, then crashes in "
-            "fmi2Instantiate); use a folder with only ASCII letters, digits, spaces and "
-            "_ . - ~ / (e.g. set TMPDIR, where FMUs are extracted), or FMUs built with the "
-            "patched binary (build_fmu.py --bridge patched, the default)")
+    chars = sorted(
+        {c for c in str(folder) if Path("/" + c).as_uri() != "file:///" + c and c != " "}
+    )
+    return (
+        f"{folder}: FMUs with pythonfmu 0.7.0's stock binary cannot run from a folder "
+        f"whose path has {', '.join(repr(c) for c in chars) or 'characters'} (the "
+        f"resource URI escapes them and that binary decodes only %20, then crashes in "
+        "fmi2Instantiate); use a folder with only ASCII letters, digits, spaces and "
+        "_ . - ~ / (e.g. set TMPDIR, where FMUs are extracted), or FMUs built with the "
+        "patched binary (build_fmu.py --bridge patched, the default)"
+    )
 
 
 def libpython() -> Path | None:

@@ -49,18 +49,36 @@ CHECK_TIMEOUT_S = 1800.0
 _POLL_S = 0.05
 
 #: the FMI calls the probe names (index = code in shared memory)
-CALLS = ("fmi2Instantiate", "fmi2Reset", "fmi2SetupExperiment", "fmi2SetReal",
-         "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString", "fmi2EnterInitializationMode",
-         "fmi2ExitInitializationMode", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean",
-         "fmi2DoStep", "fmi2Terminate", "fmi2FreeInstance")
+CALLS = (
+    "fmi2Instantiate",
+    "fmi2Reset",
+    "fmi2SetupExperiment",
+    "fmi2SetReal",
+    "fmi2SetInteger",
+    "fmi2SetBoolean",
+    "fmi2SetString",
+    "fmi2EnterInitializationMode",
+    "fmi2ExitInitializationMode",
+    "fmi2GetReal",
+    "fmi2GetInteger",
+    "fmi2GetBoolean",
+    "fmi2DoStep",
+    "fmi2Terminate",
+    "fmi2FreeInstance",
+)
 _CODE = {name: i for i, name in enumerate(CALLS)}
 # shared slots: rows recorded, component index (-1: none), call code, time, in a call (0/1)
 _ROWS, _COMP, _CALL, _TIME, _BUSY = range(5)
 
-_SIGNAL_WHAT = {signal.SIGSEGV: "a segmentation fault", signal.SIGABRT: "abort()",
-                signal.SIGBUS: "a bus error", signal.SIGFPE: "a floating-point exception",
-                signal.SIGILL: "an illegal instruction", signal.SIGKILL: "SIGKILL",
-                signal.SIGTERM: "SIGTERM"}
+_SIGNAL_WHAT = {
+    signal.SIGSEGV: "a segmentation fault",
+    signal.SIGABRT: "abort()",
+    signal.SIGBUS: "a bus error",
+    signal.SIGFPE: "a floating-point exception",
+    signal.SIGILL: "an illegal instruction",
+    signal.SIGKILL: "SIGKILL",
+    signal.SIGTERM: "SIGTERM",
+}
 
 
 class RunTimeout(SimulationAborted):
@@ -77,20 +95,26 @@ class Supervision:
 
     def __post_init__(self):
         t = self.timeout
-        if t is not None and not (isinstance(t, (int, float)) and math.isfinite(t)
-                                  and t > 0):
+        if t is not None and not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
             raise CosimError(f"--timeout {t!r}: expected a positive number of seconds")
 
 
 def add_arguments(p, *, default_timeout: float | None) -> None:
     """``--timeout`` and ``--isolate`` of ``run`` and ``check``."""
     shown = "none" if default_timeout is None else f"{default_timeout:g} s"
-    p.add_argument("--timeout", type=_seconds, default=default_timeout, metavar="SECONDS",
-                   help="wall-clock limit of each run; a run past it is stopped, naming the "
-                        f"component in its FMI call, and its rows are kept (default: {shown})")
-    p.add_argument("--isolate", action="store_true",
-                   help="step our own FMUs in a supervised child process too (a user's FMU "
-                        "always is)")
+    p.add_argument(
+        "--timeout",
+        type=_seconds,
+        default=default_timeout,
+        metavar="SECONDS",
+        help="wall-clock limit of each run; a run past it is stopped, naming the "
+        f"component in its FMI call, and its rows are kept (default: {shown})",
+    )
+    p.add_argument(
+        "--isolate",
+        action="store_true",
+        help="step our own FMUs in a supervised child process too (a user's FMU always is)",
+    )
 
 
 def _seconds(text: str) -> float:
@@ -98,39 +122,71 @@ def _seconds(text: str) -> float:
 
 
 def from_args(args) -> Supervision:
-    return Supervision(isolate=bool(getattr(args, "isolate", False)) or None,
-                       timeout=getattr(args, "timeout", None))
+    return Supervision(
+        isolate=bool(getattr(args, "isolate", False)) or None,
+        timeout=getattr(args, "timeout", None),
+    )
 
 
 # --- the run ------------------------------------------------------------------------
 
 
-def run_master(master, duration: float, *, foreign: bool, supervision: Supervision | None,
-               output=None, formats=("npz",), progress=None, progress_every: int = 1000,
-               parameters=None) -> Recording:
+def run_master(
+    master,
+    duration: float,
+    *,
+    foreign: bool,
+    supervision: Supervision | None,
+    output=None,
+    formats=("npz",),
+    progress=None,
+    progress_every: int = 1000,
+    parameters=None,
+) -> Recording:
     """``master.run(...)``, in a supervised child process when ``foreign`` (a user's FMU
     is in the system) or ``supervision.isolate``; in-process otherwise."""
     sup = supervision or Supervision()
     if foreign or sup.isolate:
-        return _run_isolated(master, duration, sup.timeout, output=output, formats=formats,
-                             progress=progress, progress_every=progress_every,
-                             parameters=parameters)
+        return _run_isolated(
+            master,
+            duration,
+            sup.timeout,
+            output=output,
+            formats=formats,
+            progress=progress,
+            progress_every=progress_every,
+            parameters=parameters,
+        )
     if sup.timeout is None:
-        return master.run(duration, parameters=parameters, progress=progress,
-                          progress_every=progress_every, output=output, formats=formats)
+        return master.run(
+            duration,
+            parameters=parameters,
+            progress=progress,
+            progress_every=progress_every,
+            output=output,
+            formats=formats,
+        )
     deadline = time.monotonic() + sup.timeout
     every = max(1, min(progress_every, int(round(0.1 / master.h)) or 1))
 
     def watched(k, n):
         if time.monotonic() > deadline:
-            raise RunTimeout(f"no end within --timeout {sup.timeout:g} s (wall clock); "
-                             f"stopped at t={k * master.h:.6f} s")
+            raise RunTimeout(
+                f"no end within --timeout {sup.timeout:g} s (wall clock); "
+                f"stopped at t={k * master.h:.6f} s"
+            )
         if progress is not None and k % progress_every == 0:
             progress(k, n)
 
     try:
-        return master.run(duration, parameters=parameters, progress=watched,
-                          progress_every=every, output=output, formats=formats)
+        return master.run(
+            duration,
+            parameters=parameters,
+            progress=watched,
+            progress_every=every,
+            output=output,
+            formats=formats,
+        )
     except SimulationAborted as exc:
         if isinstance(exc.__cause__, RunTimeout) or "RunTimeout" in str(exc):
             raise RunTimeout(str(exc.__cause__ or exc), exc.result) from None
@@ -161,13 +217,15 @@ def _stream_file(output, n_rows: int, width: int) -> tuple[Path, bool]:
         finally:
             os.close(fd)
     except OSError as exc:
-        raise OutputError(f"cannot reserve {size / 1024 ** 2:.1f} MiB for the rows in {path}: "
-                          f"{exc.strerror or exc}") from None
+        raise OutputError(
+            f"cannot reserve {size / 1024**2:.1f} MiB for the rows in {path}: {exc.strerror or exc}"
+        ) from None
     return path, scratch
 
 
-def _run_isolated(master, duration, timeout, *, output, formats, progress, progress_every,
-                  parameters) -> Recording:
+def _run_isolated(
+    master, duration, timeout, *, output, formats, progress, progress_every, parameters
+) -> Recording:
     import multiprocessing as mp
 
     n_steps, _ = master._check_run(duration, parameters, output)
@@ -176,17 +234,37 @@ def _run_isolated(master, duration, timeout, *, output, formats, progress, progr
     n_rows = -(-n_steps // master.record_every)
     path, scratch = _stream_file(output, n_rows, width)
     if output is not None:
-        Path(str(path)[:-4] + ".json").write_text(json.dumps(
-            {"names": names, "dtype": "float64", "row_width": width,
-             "note": "rows streamed while the run was going; rows recorded = the count of "
-                     "complete rows (file size / 8 / row_width holds reserved space)"}))
+        Path(str(path)[:-4] + ".json").write_text(
+            json.dumps(
+                {
+                    "names": names,
+                    "dtype": "float64",
+                    "row_width": width,
+                    "note": "rows streamed while the run was going; rows recorded = the count of "
+                    "complete rows (file size / 8 / row_width holds reserved space)",
+                }
+            )
+        )
     ctx = mp.get_context("fork")
     shared = ctx.RawArray(ctypes.c_double, 5)
     shared[_COMP] = -1
     recv, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_child, name="emla-cosim run", daemon=True,
-                        args=(master, duration, parameters, progress, progress_every, path,
-                              n_rows * width * 8, shared, send))
+    child = ctx.Process(
+        target=_child,
+        name="emla-cosim run",
+        daemon=True,
+        args=(
+            master,
+            duration,
+            parameters,
+            progress,
+            progress_every,
+            path,
+            n_rows * width * 8,
+            shared,
+            send,
+        ),
+    )
     t_wall = time.perf_counter()
     child.start()
     send.close()
@@ -206,8 +284,10 @@ def _run_isolated(master, duration, timeout, *, output, formats, progress, progr
                 break
             if deadline is not None and time.monotonic() > deadline:
                 child.kill()
-                why = (f"no end within --timeout {timeout:g} s (wall clock): "
-                       f"{_where(master, shared, 'was in')}; the run was stopped")
+                why = (
+                    f"no end within --timeout {timeout:g} s (wall clock): "
+                    f"{_where(master, shared, 'was in')}; the run was stopped"
+                )
                 break
     except KeyboardInterrupt:
         child.kill()
@@ -223,17 +303,22 @@ def _run_isolated(master, duration, timeout, *, output, formats, progress, progr
     done_steps = min(n_steps, int(round(shared[_TIME] / master.h)))
     exc = None
     if interrupted:
-        why = (f"interrupted at t={shared[_TIME]:.3f} s ({_where(master, shared, 'was in')}); "
-               f"{len(data)} rows kept")
+        why = (
+            f"interrupted at t={shared[_TIME]:.3f} s ({_where(master, shared, 'was in')}); "
+            f"{len(data)} rows kept"
+        )
         exc = RunInterrupted
     elif why is not None:
         exc = RunTimeout
     elif msg is None:
         code = child.exitcode
-        how = (f"the process ended with exit status {code} inside the FMU (exit() called?)"
-               if code is not None and code >= 0 else
-               f"the process was killed by {_SIGNAL_WHAT.get(-code, f'signal {-code}')}"
-               if code is not None else "the process vanished")
+        how = (
+            f"the process ended with exit status {code} inside the FMU (exit() called?)"
+            if code is not None and code >= 0
+            else f"the process was killed by {_SIGNAL_WHAT.get(-code, f'signal {-code}')}"
+            if code is not None
+            else "the process vanished"
+        )
         why = f"{_where(master, shared, 'in')}: {how}; the run did not finish"
         exc = SimulationAborted
     elif msg[0] == "error":
@@ -301,7 +386,7 @@ class _StreamRows:
 
     def extend(self, row) -> None:
         end = self.pos + self.row_bytes
-        self.mm[self.pos:end] = row
+        self.mm[self.pos : end] = row
         self.pos = end
         self.shared[_ROWS] += 1.0
 
@@ -309,8 +394,9 @@ class _StreamRows:
         return self.pos
 
 
-def _child(master, duration, parameters, progress, progress_every, path, size, shared,
-           conn) -> None:
+def _child(
+    master, duration, parameters, progress, progress_every, path, size, shared, conn
+) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent takes Ctrl-C and kills us
     try:
         libc = ctypes.CDLL(None)
@@ -323,8 +409,9 @@ def _child(master, duration, parameters, progress, progress_every, path, size, s
             mm = mmap.mmap(fh.fileno(), max(size, 1))
         _probe(master, shared, mm)
         try:
-            rec = master.run(duration, parameters=parameters, progress=progress,
-                             progress_every=progress_every)
+            rec = master.run(
+                duration, parameters=parameters, progress=progress, progress_every=progress_every
+            )
             conn.send(("done", rec.meta))
         except SimulationAborted as exc:
             meta = exc.result.meta if exc.result is not None else {}
@@ -375,8 +462,7 @@ def _probe(master, shared, mm) -> None:
 
     def loop_plan(n_steps):
         for ci, fc in enumerate(master.components):
-            fc.bare = {name: _wrap(fn, ci, _CODE[name], shared) for name, fn in
-                       fc.bare.items()}
+            fc.bare = {name: _wrap(fn, ci, _CODE[name], shared) for name, fn in fc.bare.items()}
         return plan(n_steps)
 
     def run_steps(loop, n_steps, rows, state, progress, progress_every):
@@ -384,7 +470,7 @@ def _probe(master, shared, mm) -> None:
         try:
             return steps(loop, n_steps, stream, state, progress, progress_every)
         finally:
-            rows.extend(mm[:stream.pos])
+            rows.extend(mm[: stream.pos])
 
     master._loop_plan = loop_plan
     master._steps = run_steps
@@ -392,6 +478,7 @@ def _probe(master, shared, mm) -> None:
 
 def _wrap(fn, ci: int, code: int, shared):
     if code == _CODE["fmi2DoStep"]:
+
         def do_step(handle, t, h, np_, _fn=fn, _s=shared):
             _s[_COMP] = ci
             _s[_CALL] = code
@@ -401,6 +488,7 @@ def _wrap(fn, ci: int, code: int, shared):
             _s[_BUSY] = 0.0
             _s[_TIME] = t.value + h.value
             return st
+
         return do_step
 
     def other(*args, _fn=fn, _s=shared):
@@ -410,4 +498,5 @@ def _wrap(fn, ci: int, code: int, shared):
         st = _fn(*args)
         _s[_BUSY] = 0.0
         return st
+
     return other

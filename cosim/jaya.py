@@ -44,7 +44,7 @@ class JayaResult:
     cost: float
     population: np.ndarray
     costs: np.ndarray
-    history: list = field(default_factory=list)   # one dict per generation (0 = initial)
+    history: list = field(default_factory=list)  # one dict per generation (0 = initial)
     evaluations: list = field(default_factory=list)  # every (generation, x, cost)
     n_evaluations: int = 0
     seed: int | None = None
@@ -57,22 +57,30 @@ def _check_bounds(bounds, positive: bool) -> np.ndarray:
     except (TypeError, ValueError):
         raise JayaError(f"bounds {bounds!r} are not numeric (lo, hi) pairs") from None
     if b.ndim != 2 or b.shape[1] != 2 or b.shape[0] == 0:
-        raise JayaError(f"bounds must be a non-empty sequence of (lo, hi) pairs, got shape "
-                        f"{b.shape}")
+        raise JayaError(
+            f"bounds must be a non-empty sequence of (lo, hi) pairs, got shape {b.shape}"
+        )
     for i, (lo, hi) in enumerate(b):
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise JayaError(f"bounds[{i}] = ({lo}, {hi}) is not finite")
         if not hi > lo:
             raise JayaError(f"bounds[{i}] = ({lo}, {hi}) is inverted or empty (hi <= lo)")
         if positive and lo < 0:
-            raise JayaError(f"bounds[{i}] = ({lo}, {hi}): lower bound below 0 with "
-                            "positive=True")
+            raise JayaError(f"bounds[{i}] = ({lo}, {hi}): lower bound below 0 with positive=True")
     return b
 
 
 def problem_signature(bounds, population: int, seed, extra=None) -> str:
-    blob = json.dumps({"bounds": np.asarray(bounds, float).tolist(), "population": population,
-                       "seed": seed, "extra": extra}, sort_keys=True, default=str)
+    blob = json.dumps(
+        {
+            "bounds": np.asarray(bounds, float).tolist(),
+            "population": population,
+            "seed": seed,
+            "extra": extra,
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -81,8 +89,16 @@ class Jaya:
 
     kind = "jaya"
 
-    def __init__(self, bounds, *, population: int = 15, seed: int | None = None,
-                 positive: bool = True, max_redraw: int = 100, signature_extra=None):
+    def __init__(
+        self,
+        bounds,
+        *,
+        population: int = 15,
+        seed: int | None = None,
+        positive: bool = True,
+        max_redraw: int = 100,
+        signature_extra=None,
+    ):
         if int(population) != population or population < 2:
             raise JayaError(f"population={population!r} must be an integer >= 2")
         self.bounds = _check_bounds(bounds, positive)
@@ -91,9 +107,8 @@ class Jaya:
         self.positive = positive
         self.max_redraw = int(max_redraw)
         self.rng = np.random.Generator(np.random.PCG64(seed))
-        self.signature = problem_signature(self.bounds, self.population_size, seed,
-                                           signature_extra)
-        self.generation = -1          # -1: initial population not evaluated yet
+        self.signature = problem_signature(self.bounds, self.population_size, seed, signature_extra)
+        self.generation = -1  # -1: initial population not evaluated yet
         self.pop = None
         self.costs = None
         self.history: list = []
@@ -135,8 +150,9 @@ class Jaya:
                             cand[i, j] = c[i, j]
                             break
                         a, b = self.rng.random(2)
-                        cand[i, j] = c[i, j] + a * (best[j] - abs(c[i, j])) \
-                            - b * (worst[j] - abs(c[i, j]))
+                        cand[i, j] = (
+                            c[i, j] + a * (best[j] - abs(c[i, j])) - b * (worst[j] - abs(c[i, j]))
+                        )
                         k += 1
         self._pending = cand
         return cand.copy()
@@ -147,8 +163,7 @@ class Jaya:
             raise JayaError("tell() without a preceding ask()")
         costs = np.array([float(c) if c is not None else math.inf for c in costs], dtype=float)
         if costs.shape != (self.population_size,):
-            raise JayaError(f"tell() got {costs.size} costs for {self.population_size} "
-                            "candidates")
+            raise JayaError(f"tell() got {costs.size} costs for {self.population_size} candidates")
         costs[~np.isfinite(costs)] = math.inf
         self.generation += 1
         for x, f in zip(cand, costs, strict=True):
@@ -162,14 +177,17 @@ class Jaya:
         self._pending = None
         b = int(np.argmin(self.costs))
         finite = self.costs[np.isfinite(self.costs)]
-        self.history.append({
-            "generation": self.generation, "evaluations": len(self.evaluations),
-            "best_cost": float(self.costs[b]),
-            "worst_cost": float(np.max(self.costs)),
-            "mean_cost": float(np.mean(finite)) if finite.size else math.inf,
-            "n_failed": int(np.count_nonzero(~np.isfinite(costs))),
-            "best_x": self.pop[b].tolist(),
-        })
+        self.history.append(
+            {
+                "generation": self.generation,
+                "evaluations": len(self.evaluations),
+                "best_cost": float(self.costs[b]),
+                "worst_cost": float(np.max(self.costs)),
+                "mean_cost": float(np.mean(finite)) if finite.size else math.inf,
+                "n_failed": int(np.count_nonzero(~np.isfinite(costs))),
+                "best_x": self.pop[b].tolist(),
+            }
+        )
 
     def stop(self) -> dict:
         """Jaya has no termination criteria of its own (the tuner's stop rule decides)."""
@@ -183,24 +201,35 @@ class Jaya:
     # --- checkpoints -----------------------------------------------------------
     def state(self) -> dict:
         return {
-            "optimizer": "jaya", "signature": self.signature, "generation": self.generation,
+            "optimizer": "jaya",
+            "signature": self.signature,
+            "generation": self.generation,
             "population": None if self.pop is None else self.pop.tolist(),
             "costs": None if self.costs is None else [_num(c) for c in self.costs],
-            "rng": self.rng.bit_generator.state, "history": self.history,
+            "rng": self.rng.bit_generator.state,
+            "history": self.history,
             "evaluations": [(g, x, _num(f)) for g, x, f in self.evaluations],
-            "bounds": self.bounds.tolist(), "population_size": self.population_size,
-            "seed": self.seed, "positive": self.positive, "max_redraw": self.max_redraw,
+            "bounds": self.bounds.tolist(),
+            "population_size": self.population_size,
+            "seed": self.seed,
+            "positive": self.positive,
+            "max_redraw": self.max_redraw,
         }
 
     def load_state(self, st: dict) -> None:
         if st.get("signature") != self.signature:
-            raise JayaError("checkpoint is from a different problem (bounds, population, "
-                            "seed or objective differ): signature "
-                            f"{st.get('signature')!r} != {self.signature!r}")
+            raise JayaError(
+                "checkpoint is from a different problem (bounds, population, "
+                "seed or objective differ): signature "
+                f"{st.get('signature')!r} != {self.signature!r}"
+            )
         self.generation = int(st["generation"])
         self.pop = None if st["population"] is None else np.array(st["population"], float)
-        self.costs = None if st["costs"] is None else np.array(
-            [math.inf if c is None else c for c in st["costs"]], float)
+        self.costs = (
+            None
+            if st["costs"] is None
+            else np.array([math.inf if c is None else c for c in st["costs"]], float)
+        )
         self.rng.bit_generator.state = st["rng"]
         self.history = list(st["history"])
         pop = self.population_size
@@ -221,19 +250,30 @@ class Jaya:
         except (OSError, json.JSONDecodeError) as exc:
             raise JayaError(f"cannot read checkpoint {path}: {exc}") from None
         if not isinstance(st, dict):
-            raise JayaError(f"checkpoint {path}: holds a JSON {type(st).__name__}, not the "
-                            "object 'emla-cosim tune' writes")
+            raise JayaError(
+                f"checkpoint {path}: holds a JSON {type(st).__name__}, not the "
+                "object 'emla-cosim tune' writes"
+            )
         try:
             self.load_state(st)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise JayaError(f"checkpoint {path}: malformed ({type(exc).__name__}: {exc}); "
-                            "not a checkpoint of 'emla-cosim tune'") from None
+            raise JayaError(
+                f"checkpoint {path}: malformed ({type(exc).__name__}: {exc}); "
+                "not a checkpoint of 'emla-cosim tune'"
+            ) from None
 
     def result(self) -> JayaResult:
         x, f = self.best
-        return JayaResult(x=x, cost=f, population=self.pop.copy(), costs=self.costs.copy(),
-                          history=list(self.history), evaluations=list(self.evaluations),
-                          n_evaluations=len(self.evaluations), seed=self.seed)
+        return JayaResult(
+            x=x,
+            cost=f,
+            population=self.pop.copy(),
+            costs=self.costs.copy(),
+            history=list(self.history),
+            evaluations=list(self.evaluations),
+            n_evaluations=len(self.evaluations),
+            seed=self.seed,
+        )
 
 
 def _num(c: float):
@@ -250,9 +290,21 @@ def _safe_costs(f, cands) -> list:
     return out
 
 
-def minimize(f, bounds, *, population: int = 15, generations: int = 30, seed=None,
-             positive: bool = True, evaluate=None, callback=None, checkpoint=None,
-             resume: bool = False, max_redraw: int = 100, signature_extra=None) -> JayaResult:
+def minimize(
+    f,
+    bounds,
+    *,
+    population: int = 15,
+    generations: int = 30,
+    seed=None,
+    positive: bool = True,
+    evaluate=None,
+    callback=None,
+    checkpoint=None,
+    resume: bool = False,
+    max_redraw: int = 100,
+    signature_extra=None,
+) -> JayaResult:
     """Minimize ``f(x)`` over ``bounds`` with Jaya.
 
     ``evaluate(candidates) -> costs`` replaces the serial loop (e.g. a process pool or a
@@ -263,8 +315,14 @@ def minimize(f, bounds, *, population: int = 15, generations: int = 30, seed=Non
     """
     if int(generations) != generations or generations < 0:
         raise JayaError(f"generations={generations!r} must be an integer >= 0")
-    jaya = Jaya(bounds, population=population, seed=seed, positive=positive,
-                max_redraw=max_redraw, signature_extra=signature_extra)
+    jaya = Jaya(
+        bounds,
+        population=population,
+        seed=seed,
+        positive=positive,
+        max_redraw=max_redraw,
+        signature_extra=signature_extra,
+    )
     if resume and checkpoint is not None and Path(checkpoint).exists():
         jaya.resume(checkpoint)
     evaluate = evaluate or (lambda cands: _safe_costs(f, cands))

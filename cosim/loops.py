@@ -27,8 +27,7 @@ def _feedthrough_map(fc) -> dict:
     for unknown in fc.md.outputs:
         name = unknown.variable.name
         deps = unknown.dependencies
-        sources = inputs if deps is None else [d.name for d in deps
-                                               if d.causality == "input"]
+        sources = inputs if deps is None else [d.name for d in deps if d.causality == "input"]
         for i in sources:
             out.setdefault(i, []).append(name)
     return out
@@ -53,7 +52,7 @@ def find_cycle(components: dict, connections) -> list | None:
         stack.append(node)
         for nxt in graph.get(node, ()):
             if state.get(nxt) == 1:
-                return stack[stack.index(nxt):] + [nxt]
+                return stack[stack.index(nxt) :] + [nxt]
             if nxt not in state:
                 found = visit(nxt)
                 if found:
@@ -77,10 +76,15 @@ def check(system, components: dict) -> list | None:
         return None
     text = " -> ".join(cycle)
     if system.algorithm == "gauss-seidel":
-        raise SystemError_(f"algebraic loop of direct-feedthrough connections: {text}; "
-                           "Gauss-Seidel cannot run it (its result would depend on the "
-                           "component order): use algorithm jacobi, which delays every "
-                           "connection by one step, or break the loop")
-    log.warning("algebraic loop of direct-feedthrough connections: %s; Jacobi delays each "
-                "connection by one step, which breaks it: the result holds that delay", text)
+        raise SystemError_(
+            f"algebraic loop of direct-feedthrough connections: {text}; "
+            "Gauss-Seidel cannot run it (its result would depend on the "
+            "component order): use algorithm jacobi, which delays every "
+            "connection by one step, or break the loop"
+        )
+    log.warning(
+        "algebraic loop of direct-feedthrough connections: %s; Jacobi delays each "
+        "connection by one step, which breaks it: the result holds that delay",
+        text,
+    )
     return cycle

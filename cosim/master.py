@@ -100,8 +100,7 @@ def exit_if_stock_bridge_loaded(rc: int) -> None:
     """
     from fmu_build.bridge import is_stock_library  # the build's module: only on this path
 
-    if fmu_libraries_loaded() and any(is_stock_library(path)
-                                      for path in loaded_library_paths()):
+    if fmu_libraries_loaded() and any(is_stock_library(path) for path in loaded_library_paths()):
         _close_live_masters()
         remove_extractions()
         logging.shutdown()
@@ -146,8 +145,7 @@ def _restore_sigint(previous) -> None:
 
 def _rows_array(rows: bytearray, n_rows: int, width: int) -> np.ndarray:
     """The first ``n_rows`` complete rows of the record buffer, as an owned array."""
-    return np.frombuffer(rows, dtype=np.float64, count=n_rows * width).reshape(
-        n_rows, width).copy()
+    return np.frombuffer(rows, dtype=np.float64, count=n_rows * width).reshape(n_rows, width).copy()
 
 
 #: default memory budget of one run (recording + injected schedules), and its variable
@@ -163,14 +161,14 @@ def memory_budget() -> int:
 
     text = os.environ.get(MEMORY_ENV)
     if text is None:
-        return int(MEMORY_BUDGET_GIB * 1024 ** 3)
+        return int(MEMORY_BUDGET_GIB * 1024**3)
     try:
         gib = float(text)
     except ValueError:
         gib = math.nan
     if not (math.isfinite(gib) and gib > 0):
         raise SystemError_(f"{MEMORY_ENV}={text!r}: expected a positive number of GiB")
-    return int(gib * 1024 ** 3)
+    return int(gib * 1024**3)
 
 
 @dataclass
@@ -182,7 +180,7 @@ class _Plan:
     out_names: list = field(default_factory=list)
     int_out_names: list = field(default_factory=list)
     bool_out_names: list = field(default_factory=list)
-    links: list = field(default_factory=list)       # (input index, source plan index, out index)
+    links: list = field(default_factory=list)  # (input index, source plan index, out index)
     scaled_links: list = field(default_factory=list)  # the same + (a, b): input = a u + b
     injections: list = field(default_factory=list)  # (input index, schedule)
 
@@ -207,9 +205,9 @@ class _Set(NamedTuple):
     vr: object
     buf: object
     n: object
-    links: tuple          # (input index, row column)
+    links: tuple  # (input index, row column)
     read_back: _Read | None
-    scaled: tuple = ()    # (input index, row column, a, b): unit conversion / transformation
+    scaled: tuple = ()  # (input index, row column, a, b): unit conversion / transformation
 
 
 class _Do(NamedTuple):
@@ -225,7 +223,7 @@ class _IntRead(NamedTuple):
     vr: object
     n: object
     buf: object
-    cols: tuple           # (buffer index, row column)
+    cols: tuple  # (buffer index, row column)
 
 
 class _Exchange(NamedTuple):
@@ -249,18 +247,18 @@ class _Exchange(NamedTuple):
 class _LoopPlan:
     """Everything the hot loop needs, built once per run (``Master._loop_plan``)."""
 
-    vals: object                 # the value row (ctypes double array)
+    vals: object  # the value row (ctypes double array)
     width: int
     row_bytes: int
-    injected: tuple              # (row column, values of every step)
-    reads: tuple                 # _Read of every component with outputs
-    first_setters: tuple         # _Set, with feedthrough read-backs (step 0, Gauss-Seidel)
-    setters: tuple               # _Set of steps k >= 1
-    doers: tuple                 # _Do
-    post_reads: tuple            # _Read after doStep
-    int_reads: tuple             # _IntRead
+    injected: tuple  # (row column, values of every step)
+    reads: tuple  # _Read of every component with outputs
+    first_setters: tuple  # _Set, with feedthrough read-backs (step 0, Gauss-Seidel)
+    setters: tuple  # _Set of steps k >= 1
+    doers: tuple  # _Do
+    post_reads: tuple  # _Read after doStep
+    int_reads: tuple  # _IntRead
     jacobi: bool
-    discrete: tuple = ()         # _Exchange: Integer/Boolean connections
+    discrete: tuple = ()  # _Exchange: Integer/Boolean connections
 
 
 @dataclass
@@ -308,8 +306,7 @@ class Master:
             for pname in c.parameters:
                 v = fc.vars.get(pname)
                 if v is None:
-                    raise SystemError_(f"component {c.name!r}: unknown parameter name "
-                                       f"{pname!r}")
+                    raise SystemError_(f"component {c.name!r}: unknown parameter name {pname!r}")
                 fc.check_value(pname, c.parameters[pname])  # e.g. an Integer past 32 bits
         plans = {fc.name: _Plan(fc) for fc in self.components}
         order = [fc.name for fc in self.components]
@@ -326,23 +323,25 @@ class Master:
                 self._discrete_connection(con, src, sv, dst, dv)
                 continue
             if con.mapping:
-                raise SystemError_(f"connection {con}: a mapping transformation applies to "
-                                   "Integer and Boolean connections, this one is Real")
+                raise SystemError_(
+                    f"connection {con}: a mapping transformation applies to "
+                    "Integer and Boolean connections, this one is Real"
+                )
             su, du = unit_of(sv), unit_of(dv)
             a, b = 1.0, 0.0
             if con.convert_units and (su or du) and su != du:
                 try:
                     a, b = conversion(su, src.unit_defs, du, dst.unit_defs)
                 except UnitMismatch as exc:
-                    raise SystemError_(f"connection {con}: incompatible units {su!r} -> "
-                                       f"{du!r} ({exc})") from None
+                    raise SystemError_(
+                        f"connection {con}: incompatible units {su!r} -> {du!r} ({exc})"
+                    ) from None
             a, b = con.factor * a, con.factor * b + con.offset  # SSP: conversion first
             sp, dp = plans[con.src], plans[con.dst]
             if con.src_var not in sp.out_names:
                 sp.out_names.append(con.src_var)
             dp.in_names.append(con.dst_var)
-            link = (len(dp.in_names) - 1, order.index(con.src),
-                    sp.out_names.index(con.src_var))
+            link = (len(dp.in_names) - 1, order.index(con.src), sp.out_names.index(con.src_var))
             if (a, b) == (1.0, 0.0):
                 dp.links.append(link)
             else:
@@ -354,11 +353,14 @@ class Master:
             try:
                 dv = dp.comp.var(inj.variable, causality="input")
             except SystemError_ as exc:
-                raise SystemError_(f"the master's load schedule goes into {inj.component}."
-                                   f"{inj.variable}: {exc}") from None
+                raise SystemError_(
+                    f"the master's load schedule goes into {inj.component}.{inj.variable}: {exc}"
+                ) from None
             if dv.type != "Real":
-                raise SystemError_(f"injection into {inj.component}.{inj.variable}: only Real "
-                                   "inputs can be injected")
+                raise SystemError_(
+                    f"injection into {inj.component}.{inj.variable}: only Real "
+                    "inputs can be injected"
+                )
             dp.in_names.append(inj.variable)
             dp.injections.append((len(dp.in_names) - 1, inj.schedule))
         for item in record:
@@ -378,28 +380,35 @@ class Master:
                 if vname not in plans[cname].int_out_names:
                     plans[cname].int_out_names.append(vname)
             else:
-                raise SystemError_(f"record {item!r}: {v.type} outputs cannot be recorded "
-                                   "(Real, Integer, Enumeration, Boolean)")
+                raise SystemError_(
+                    f"record {item!r}: {v.type} outputs cannot be recorded "
+                    "(Real, Integer, Enumeration, Boolean)"
+                )
         self.plans = [plans[n] for n in order]
         for p in self.plans:
             fc = p.comp
             p.in_vr = (ctypes.c_uint * len(p.in_names))(
-                *[fc.vars[n].valueReference for n in p.in_names])
+                *[fc.vars[n].valueReference for n in p.in_names]
+            )
             p.in_buf = (ctypes.c_double * len(p.in_names))()
             p.out_vr = (ctypes.c_uint * len(p.out_names))(
-                *[fc.vars[n].valueReference for n in p.out_names])
+                *[fc.vars[n].valueReference for n in p.out_names]
+            )
             p.int_vr = (ctypes.c_uint * len(p.int_out_names))(
-                *[fc.vars[n].valueReference for n in p.int_out_names])
+                *[fc.vars[n].valueReference for n in p.int_out_names]
+            )
             p.int_buf = (ctypes.c_int * len(p.int_out_names))()
             p.bool_vr = (ctypes.c_uint * len(p.bool_out_names))(
-                *[fc.vars[n].valueReference for n in p.bool_out_names])
+                *[fc.vars[n].valueReference for n in p.bool_out_names]
+            )
             p.bool_buf = (ctypes.c_int * len(p.bool_out_names))()
         self.channels = ["time"]
         for p in self.plans:
             self.channels += [f"{p.comp.name}.{n}" for n in p.out_names]
         self.inj_channels = [f"{inj.component}.{inj.variable}" for inj in sys_.injections]
-        self.int_channels = [f"{p.comp.name}.{n}" for p in self.plans
-                             for n in (*p.int_out_names, *p.bool_out_names)]
+        self.int_channels = [
+            f"{p.comp.name}.{n}" for p in self.plans for n in (*p.int_out_names, *p.bool_out_names)
+        ]
 
     def _discrete_connection(self, con, src, sv, dst, dv) -> None:
         """An Integer, Enumeration or Boolean connection: the destination's input is set
@@ -407,23 +416,32 @@ class Master:
         step, in both algorithms), through the connection's mapping (SSP's
         Integer/BooleanMappingTransformation; values not mapped pass unchanged)."""
         if sv.type not in ("Integer", "Enumeration", "Boolean"):
-            raise SystemError_(f"connection {con}: {sv.type} connections are not supported "
-                               "(Real, Integer, Enumeration, Boolean)")
+            raise SystemError_(
+                f"connection {con}: {sv.type} connections are not supported "
+                "(Real, Integer, Enumeration, Boolean)"
+            )
         if (con.factor, con.offset) != (1.0, 0.0):
-            raise SystemError_(f"connection {con}: a linear transformation applies to Real "
-                               f"connections, this one is {sv.type}")
+            raise SystemError_(
+                f"connection {con}: a linear transformation applies to Real "
+                f"connections, this one is {sv.type}"
+            )
         mapping = {}
         for a, b in con.mapping:
             if sv.type == "Boolean":
                 if not (isinstance(a, bool) and isinstance(b, bool)):
-                    raise SystemError_(f"connection {con}: Boolean mapping {a!r} -> {b!r}: "
-                                       "expected true/false")
+                    raise SystemError_(
+                        f"connection {con}: Boolean mapping {a!r} -> {b!r}: expected true/false"
+                    )
                 mapping[int(a)] = int(b)
             else:
-                if isinstance(a, bool) or isinstance(b, bool) or not (
-                        isinstance(a, int) and isinstance(b, int)):
-                    raise SystemError_(f"connection {con}: Integer mapping {a!r} -> {b!r}: "
-                                       "expected integers")
+                if (
+                    isinstance(a, bool)
+                    or isinstance(b, bool)
+                    or not (isinstance(a, int) and isinstance(b, int))
+                ):
+                    raise SystemError_(
+                        f"connection {con}: Integer mapping {a!r} -> {b!r}: expected integers"
+                    )
                 mapping[a] = b
         self.discrete.append((con, src, sv, dst, dv, mapping or None))
 
@@ -449,8 +467,12 @@ class Master:
         width = len(self.channels) + len(self.inj_channels) + len(self.int_channels)
         rows = -(-n_steps // self.record_every)
         n_inj = len(self.system.injections)
-        return {"rows": rows, "width": width, "recording": 2 * rows * width * 8,
-                "injections": n_inj * n_steps * 8 * (1 + _SCHEDULE_TEMPORARIES)}
+        return {
+            "rows": rows,
+            "width": width,
+            "recording": 2 * rows * width * 8,
+            "injections": n_inj * n_steps * 8 * (1 + _SCHEDULE_TEMPORARIES),
+        }
 
     def check_memory(self, n_steps: int) -> None:
         """Refuse, before any step, a run whose recording and schedules would exceed
@@ -459,14 +481,15 @@ class Master:
         need = est["recording"] + est["injections"]
         budget = memory_budget()
         if need > budget:
-            gib = 1024 ** 3
+            gib = 1024**3
             raise SystemError_(
                 f"a run of {n_steps} steps ({n_steps * self.h:g} s at {self.h:g} s) needs "
                 f"about {need / gib:.2f} GiB: the recording {est['recording'] / gib:.2f} GiB "
                 f"({est['rows']} rows x {est['width']} channels x 8 bytes, twice while it is "
                 f"saved) and the load schedule {est['injections'] / gib:.2f} GiB; the memory "
                 f"budget is {budget / gib:.2f} GiB ({MEMORY_ENV} to change it, record_every "
-                "to record fewer rows, or a shorter duration); no step was taken")
+                "to record fewer rows, or a shorter duration); no step was taken"
+            )
 
     def _read_integers(self, int_reads, vals, t: float) -> None:
         """fmi2GetInteger of the recorded Integer outputs into their row columns."""
@@ -477,9 +500,16 @@ class Master:
             for m, c in cols:
                 vals[c] = buf[m]
 
-    def run(self, duration: float, *, parameters: dict | None = None, progress=None,
-            progress_every: int = 1000, output: Path | None = None,
-            formats=("csv", "npz")) -> Recording:
+    def run(
+        self,
+        duration: float,
+        *,
+        parameters: dict | None = None,
+        progress=None,
+        progress_every: int = 1000,
+        output: Path | None = None,
+        formats=("csv", "npz"),
+    ) -> Recording:
         """Initialize every component, run ``round(duration / h)`` steps, return the record.
 
         A second call resets the instances (fmi2Reset) instead of re-instantiating them.
@@ -518,30 +548,35 @@ class Master:
                 why = str(exc)
             else:  # a Python error out of the loop (a progress callback, an FMU call)
                 why = f"run stopped at t={t:.6f} s by {type(exc).__name__}: {exc}"
-            rec = self._recording(_rows_array(rows, n_rows, loop.width), n_steps, state.k,
-                                  wall, aborted=why)
+            rec = self._recording(
+                _rows_array(rows, n_rows, loop.width), n_steps, state.k, wall, aborted=why
+            )
             if output is not None:
                 rec.save(Path(output), formats)
             if interrupted:
                 raise RunInterrupted(why, rec) from None
             raise SimulationAborted(why, rec) from (
-                None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc)
+                None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc
+            )
         _restore_sigint(previous_sigint)
         wall = _time.perf_counter() - t_wall
-        rec = self._recording(_rows_array(rows, len(rows) // loop.row_bytes, loop.width),
-                              n_steps, n_steps, wall)
+        rec = self._recording(
+            _rows_array(rows, len(rows) // loop.row_bytes, loop.width), n_steps, n_steps, wall
+        )
         if output is not None:
             rec.save(Path(output), formats)
         if _SIGINT_SEEN[0]:  # Ctrl-C after the last step: the run is whole, but it was said
-            raise RunInterrupted(f"interrupted at the end of the run (t={n_steps * self.h:.3f}"
-                                 f" s); all {len(rec)} rows kept", rec)
+            raise RunInterrupted(
+                f"interrupted at the end of the run (t={n_steps * self.h:.3f}"
+                f" s); all {len(rec)} rows kept",
+                rec,
+            )
         return rec
 
     # --- the parts of a run ---------------------------------------------------------
     def _check_run(self, duration, parameters, output) -> tuple[int, dict]:
         """Everything checked before an FMU is touched: (n_steps, parameter overrides)."""
-        if not (isinstance(duration, (int, float)) and math.isfinite(duration)
-                and duration > 0):
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration={duration!r} must be a positive finite number")
         h = self.h
         n_steps = int(round(duration / h))
@@ -557,8 +592,7 @@ class Master:
                 raise SystemError_(f"parameter override for unknown component {cname!r}")
             for pname in vals:
                 if pname not in comp.vars:
-                    raise SystemError_(f"component {cname!r}: unknown parameter name "
-                                       f"{pname!r}")
+                    raise SystemError_(f"component {cname!r}: unknown parameter name {pname!r}")
         return n_steps, overrides
 
     def _initialize(self, n_steps: int, overrides: dict) -> None:
@@ -571,8 +605,7 @@ class Master:
             else:
                 p.comp.call("fmi2Reset", p.comp.fmu.reset)
         for p, c in zip(self.plans, self.system.components, strict=True):
-            p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0,
-                              n_steps * self.h)
+            p.comp.initialize({**c.parameters, **overrides.get(c.name, {})}, 0.0, n_steps * self.h)
 
     def _loop_plan(self, n_steps: int) -> _LoopPlan:
         """What the hot loop needs, built once: the value row, the injected values of
@@ -605,63 +638,105 @@ class Master:
             try:
                 inj.append((c_inj + m, on_grid(injection.schedule, n_steps, h)))
             except Exception as exc:
-                raise SystemError_(f"injection into {injection.component}."
-                                   f"{injection.variable}: {exc}; no step was taken") from exc
+                raise SystemError_(
+                    f"injection into {injection.component}."
+                    f"{injection.variable}: {exc}; no step was taken"
+                ) from exc
         reads, setters, doers = [], [], []
         for i, p in enumerate(plans):
             fc = p.comp
             bare = fc.bare
             out_ptr = ctypes.cast(ptr + start[i] * dsize, ctypes.POINTER(ctypes.c_double))
-            read = _Read(p, bare["fmi2GetReal"], fc.c_handle, p.out_vr, out_ptr,
-                         ctypes.c_size_t(len(p.out_names)))
+            read = _Read(
+                p,
+                bare["fmi2GetReal"],
+                fc.c_handle,
+                p.out_vr,
+                out_ptr,
+                ctypes.c_size_t(len(p.out_names)),
+            )
             if p.out_names:
                 reads.append(read)
             if p.in_names:
                 links = [(j, start[si] + so) for j, si, so in p.links]
                 for j, sched in p.injections:  # injected inputs read the value set this step
-                    m = next(m for m, inj_ in enumerate(injections)
-                             if inj_.schedule is sched and inj_.component == fc.name)
+                    m = next(
+                        m
+                        for m, inj_ in enumerate(injections)
+                        if inj_.schedule is sched and inj_.component == fc.name
+                    )
                     links.append((j, c_inj + m))
                 scaled = tuple((j, start[si] + so, a, b) for j, si, so, a, b in p.scaled_links)
-                setters.append(_Set(p, bare["fmi2SetReal"], fc.c_handle, p.in_vr, p.in_buf,
-                                    ctypes.c_size_t(len(p.in_names)), tuple(links),
-                                    read if p.out_names and fc.feedthrough else None,
-                                    scaled))
+                setters.append(
+                    _Set(
+                        p,
+                        bare["fmi2SetReal"],
+                        fc.c_handle,
+                        p.in_vr,
+                        p.in_buf,
+                        ctypes.c_size_t(len(p.in_names)),
+                        tuple(links),
+                        read if p.out_names and fc.feedthrough else None,
+                        scaled,
+                    )
+                )
             doers.append(_Do(p, bare["fmi2DoStep"], fc.c_handle))
         int_reads = []
         col = c_inj + len(injections)
         for p in plans:
-            for names, get, vr, buf in ((p.int_out_names, "fmi2GetInteger", p.int_vr,
-                                         p.int_buf),
-                                        (p.bool_out_names, "fmi2GetBoolean", p.bool_vr,
-                                         p.bool_buf)):
+            for names, get, vr, buf in (
+                (p.int_out_names, "fmi2GetInteger", p.int_vr, p.int_buf),
+                (p.bool_out_names, "fmi2GetBoolean", p.bool_vr, p.bool_buf),
+            ):
                 if names:
                     n = len(names)
                     cols = tuple(enumerate(range(col, col + n)))  # (buffer index, column)
-                    int_reads.append(_IntRead(p, p.comp.bare[get], p.comp.c_handle, vr,
-                                              ctypes.c_size_t(n), buf, cols))
+                    int_reads.append(
+                        _IntRead(
+                            p, p.comp.bare[get], p.comp.c_handle, vr, ctypes.c_size_t(n), buf, cols
+                        )
+                    )
                     col += n
         by_comp = {p.comp.name: p for p in plans}
         discrete = []
         for con, src, sv, dst, dv, mapping in self.discrete:
             kind = "Boolean" if sv.type == "Boolean" else "Integer"
-            discrete.append(_Exchange(
-                by_comp[src.name], src.bare[f"fmi2Get{kind}"], src.c_handle,
-                (ctypes.c_uint * 1)(sv.valueReference), by_comp[dst.name],
-                dst.bare[f"fmi2Set{kind}"], dst.c_handle,
-                (ctypes.c_uint * 1)(dv.valueReference), (ctypes.c_int * 1)(),
-                kind == "Boolean", mapping, str(con)))
+            discrete.append(
+                _Exchange(
+                    by_comp[src.name],
+                    src.bare[f"fmi2Get{kind}"],
+                    src.c_handle,
+                    (ctypes.c_uint * 1)(sv.valueReference),
+                    by_comp[dst.name],
+                    dst.bare[f"fmi2Set{kind}"],
+                    dst.c_handle,
+                    (ctypes.c_uint * 1)(dv.valueReference),
+                    (ctypes.c_int * 1)(),
+                    kind == "Boolean",
+                    mapping,
+                    str(con),
+                )
+            )
         jacobi = self.system.algorithm == "jacobi"
         return _LoopPlan(
-            vals=vals, width=width, row_bytes=ctypes.sizeof(vals), injected=tuple(inj),
-            reads=tuple(reads), first_setters=tuple(setters),
+            vals=vals,
+            width=width,
+            row_bytes=ctypes.sizeof(vals),
+            injected=tuple(inj),
+            reads=tuple(reads),
+            first_setters=tuple(setters),
             # k >= 1: Jacobi sets every input from the values read after the previous step
-            setters=tuple(st._replace(read_back=None) for st in setters) if jacobi
+            setters=tuple(st._replace(read_back=None) for st in setters)
+            if jacobi
             else tuple(setters),
             doers=tuple(doers),
-            post_reads=tuple(reads) if jacobi else tuple(
-                r for r in reads if not r.plan.comp.feedthrough),
-            int_reads=tuple(int_reads), jacobi=jacobi, discrete=tuple(discrete))
+            post_reads=tuple(reads)
+            if jacobi
+            else tuple(r for r in reads if not r.plan.comp.feedthrough),
+            int_reads=tuple(int_reads),
+            jacobi=jacobi,
+            discrete=tuple(discrete),
+        )
 
     def _hot_loop(self, loop: _LoopPlan):
         """The loop of this run: the compiled one (``cosim/_hot_loop.py`` compiled, the
@@ -672,10 +747,18 @@ class Master:
         if fast is None:
             return self._steps
         return lambda loop, n_steps, rows, state, progress, progress_every: fast.run(
-            n_steps, rows, state, progress, progress_every, _SIGINT_SEEN)
+            n_steps, rows, state, progress, progress_every, _SIGINT_SEEN
+        )
 
-    def _steps(self, loop: _LoopPlan, n_steps: int, rows: bytearray, state: _Progress,
-               progress, progress_every: int) -> None:
+    def _steps(
+        self,
+        loop: _LoopPlan,
+        n_steps: int,
+        rows: bytearray,
+        state: _Progress,
+        progress,
+        progress_every: int,
+    ) -> None:
         """The hot loop (module docstring): every value it touches is a local."""
         h = self.h
         vals = loop.vals
@@ -685,7 +768,7 @@ class Master:
         jacobi = loop.jacobi
         later_setters = loop.setters
         active = loop.first_setters  # step 0: initial values propagated in component order
-        c_t = ctypes.c_double(0.0)   # the communication point, one object for every doStep
+        c_t = ctypes.c_double(0.0)  # the communication point, one object for every doStep
         c_h = ctypes.c_double(h)
         check = self._check
         sigint = _SIGINT_SEEN
@@ -744,26 +827,33 @@ class Master:
     def _exchange(self, ex: _Exchange, c_one, t: float) -> None:
         st = ex.get(ex.src_handle, ex.src_vr, c_one, ex.buf)
         if st > 1:
-            self._check(st, ex.src, f"fmi2Get{'Boolean' if ex.boolean else 'Integer'} "
-                        f"({ex.text})", t)
+            self._check(
+                st, ex.src, f"fmi2Get{'Boolean' if ex.boolean else 'Integer'} ({ex.text})", t
+            )
         if ex.boolean:
             ex.buf[0] = 1 if ex.buf[0] else 0
         if ex.mapping is not None:
             ex.buf[0] = ex.mapping.get(ex.buf[0], ex.buf[0])
         st = ex.put(ex.dst_handle, ex.dst_vr, c_one, ex.buf)
         if st > 1:
-            self._check(st, ex.dst, f"fmi2Set{'Boolean' if ex.boolean else 'Integer'} "
-                        f"({ex.text})", t)
+            self._check(
+                st, ex.dst, f"fmi2Set{'Boolean' if ex.boolean else 'Integer'} ({ex.text})", t
+            )
 
     def _recording(self, data, n_steps, done, wall, aborted=None) -> Recording:
         names = self.channels + self.inj_channels + self.int_channels
-        meta = {"step_size": self.h, "algorithm": self.system.algorithm,
-                "n_steps": n_steps, "steps_done": done,
-                "record_every": self.record_every, "wall_time_s": wall,
-                "loop": self.loop_kind,
-                "components": {c.name: str(c.fmu) for c in self.system.components},
-                "parameters": {c.name: c.parameters for c in self.system.components},
-                "connections": [str(c) for c in self.system.connections]}
+        meta = {
+            "step_size": self.h,
+            "algorithm": self.system.algorithm,
+            "n_steps": n_steps,
+            "steps_done": done,
+            "record_every": self.record_every,
+            "wall_time_s": wall,
+            "loop": self.loop_kind,
+            "components": {c.name: str(c.fmu) for c in self.system.components},
+            "parameters": {c.name: c.parameters for c in self.system.components},
+            "connections": [str(c) for c in self.system.connections],
+        }
         if aborted:
             meta["aborted"] = aborted
         return Recording(names, data, meta)

@@ -92,18 +92,28 @@ class Windows:
             w = getattr(self, name)
             if w is None:
                 continue
-            if (not isinstance(w, (tuple, list)) or len(w) != 2
-                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                               and math.isfinite(v) for v in w)):
-                raise ValueError(f"window {name} = {list(w) if isinstance(w, tuple) else w!r}: "
-                                 "expected [t0, t1], two finite "
-                                 "numbers in seconds")
+            if (
+                not isinstance(w, (tuple, list))
+                or len(w) != 2
+                or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in w
+                )
+            ):
+                raise ValueError(
+                    f"window {name} = {list(w) if isinstance(w, tuple) else w!r}: "
+                    "expected [t0, t1], two finite "
+                    "numbers in seconds"
+                )
             if not (0.0 <= w[0] < w[1]):
                 raise ValueError(f"window {name} = {list(w)!r}: expected 0 <= t0 < t1 (s)")
             object.__setattr__(self, name, (float(w[0]), float(w[1])))
         b = self.settling_band
-        if isinstance(b, bool) or not isinstance(b, (int, float)) or not (
-                math.isfinite(b) and b > 0):
+        if (
+            isinstance(b, bool)
+            or not isinstance(b, (int, float))
+            or not (math.isfinite(b) and b > 0)
+        ):
             raise ValueError(f"settling_band = {b!r}: expected a finite number > 0 (m)")
 
     def tracking(self) -> dict:
@@ -213,13 +223,14 @@ def objective_normalised(e1, e2, rho1: float, rho2: float) -> float:
     """
     for name, rho in (("rho1", rho1), ("rho2", rho2)):
         if not (math.isfinite(rho) and rho > 0):
-            raise ValueError(f"objective_normalised: {name} = {rho!r}: expected a finite "
-                             "number > 0")
+            raise ValueError(
+                f"objective_normalised: {name} = {rho!r}: expected a finite number > 0"
+            )
     e1 = np.asarray(e1, dtype=float)
     e2 = np.asarray(e2, dtype=float)
     if not (e1.size and e2.size):
         return math.nan
-    return float(math.sqrt(np.mean(e1 * e1) / rho1 ** 2 + np.mean(e2 * e2) / rho2 ** 2))
+    return float(math.sqrt(np.mean(e1 * e1) / rho1**2 + np.mean(e2 * e2) / rho2**2))
 
 
 def _step(t) -> float:
@@ -250,8 +261,9 @@ def share_at_limit(u, lo: float, hi: float) -> float:
     return float(np.count_nonzero((u >= hi - tol) | (u <= lo + tol)) / u.size)
 
 
-def barrier_terms(e, theta_used, *, rho: float, epsilon: float, zeta: float,
-                  margin: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+def barrier_terms(
+    e, theta_used, *, rho: float, epsilon: float, zeta: float, margin: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
     """The two parts of the DRS-BLF's command u_j = -(eps_j e_j + zeta_j th_j phi_j) / 2:
     (eps_j e_j / 2, zeta_j th_j phi_j / 2) per sample, with phi_j as the controller
     evaluates it (e_j clipped to (1 - margin) rho_j, ``drs_blf.barrier_phi``) and
@@ -283,21 +295,47 @@ def theta_used(rec, j: int, theta0: float) -> np.ndarray:
 
 #: scenario criteria: every key ``compute`` returns that is a number to bound
 CRITERIA = (
-    "position_error", "velocity_error", "torque_effort", "torque_command", "convergence_time",
-    *(f"{k}_{w}" for k in ("position_error", "velocity_error", "torque_effort",
-                           "torque_command") for w in TRACKING_WINDOWS),
-    "objective_eq67", "objective_normalised", "max_abs_e1", "peak_i_q", "peak_current",
-    "peak_voltage", "saturation_time_torque", "saturation_time_u_q", "saturation_time_u_d",
-    "rms_step_change_u_q", "share_u_q_at_limit",
-    "peak_e1_over_rho1", "peak_e2_over_rho2", "peak_e3_over_rho3", "peak_e4_over_rho4",
-    "constraint_events", "peak_barrier_e2_over_rho2",
+    "position_error",
+    "velocity_error",
+    "torque_effort",
+    "torque_command",
+    "convergence_time",
+    *(
+        f"{k}_{w}"
+        for k in ("position_error", "velocity_error", "torque_effort", "torque_command")
+        for w in TRACKING_WINDOWS
+    ),
+    "objective_eq67",
+    "objective_normalised",
+    "max_abs_e1",
+    "peak_i_q",
+    "peak_current",
+    "peak_voltage",
+    "saturation_time_torque",
+    "saturation_time_u_q",
+    "saturation_time_u_d",
+    "rms_step_change_u_q",
+    "share_u_q_at_limit",
+    "peak_e1_over_rho1",
+    "peak_e2_over_rho2",
+    "peak_e3_over_rho3",
+    "peak_e4_over_rho4",
+    "constraint_events",
+    "peak_barrier_e2_over_rho2",
     *(f"barrier_share_{j}" for j in (1, 2, 3, 4)),
 )
 
 
-def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
-            u_q_limits=(-300.0, 300.0), u_d_limits=(-75.0, 75.0), windows=None,
-            drs_blf=None) -> dict:
+def compute(
+    rec,
+    *,
+    rho=(0.010, 0.05, 60.0, 20.0),
+    tau_limits=(-98.0, 98.0),
+    u_q_limits=(-300.0, 300.0),
+    u_d_limits=(-75.0, 75.0),
+    windows=None,
+    drs_blf=None,
+) -> dict:
     """All figures of a closed-loop recording (Recording or direct-loop LoopResult).
 
     ``windows``: a ``Windows`` (None: the whole run, no windowed rows).  ``drs_blf``: the
@@ -319,8 +357,9 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
     iq, id_ = np.asarray(rec["i_q"]), np.asarray(rec["i_d"])
     # the voltage the inverter gets: the controller's command, or (torque interface) the
     # servo drive's, whose limit is the inverter's circle (its drive_limited count)
-    drive = (getattr(rec, "interface", None)
-             or (getattr(rec, "meta", None) or {}).get("interface")) == "torque"
+    drive = (
+        getattr(rec, "interface", None) or (getattr(rec, "meta", None) or {}).get("interface")
+    ) == "torque"
     if drive:
         uq, ud = np.asarray(rec["drive_u_q"]), np.asarray(rec["drive_u_d"])
         at_limit = np.asarray(rec["drive_limited"]) > 0
@@ -334,31 +373,41 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
         "velocity_error": rms(e2),
         "torque_effort": rms(tau_m),
         "torque_command": rms(tau),
-        "convergence_time": convergence_time(t, e1, band=w.settling_band,
-                                             window=w.convergence),
+        "convergence_time": convergence_time(t, e1, band=w.settling_band, window=w.convergence),
     }
     for name, win in w.tracking().items():
         out[f"position_error_{name}"] = windowed_rms(t, e1, win)
         out[f"velocity_error_{name}"] = windowed_rms(t, e2, win)
         out[f"torque_effort_{name}"] = windowed_rms(t, tau_m, win)
         out[f"torque_command_{name}"] = windowed_rms(t, tau, win)
-    out.update({
-        "objective_eq67": objective_eq67(t, e1, e2),
-        "objective_normalised": objective_normalised(e1[track], e2[track], rho[0], rho[1]),
-        "max_abs_e1": float(np.max(np.abs(e1))) if e1.size else math.nan,
-        "peak_i_q": float(np.max(np.abs(iq))),
-        "peak_current": float(np.max(np.hypot(iq, id_))),
-        "peak_voltage": float(np.max(np.hypot(uq, ud))),
-        "saturation_time_torque": saturation_time(t, tau, *tau_limits),
-        "saturation_time_u_q": (float(np.count_nonzero(at_limit)) * _step(t) if drive
-                                else saturation_time(t, uq, *u_q_limits)),
-        "saturation_time_u_d": (float(np.count_nonzero(at_limit)) * _step(t) if drive
-                                else saturation_time(t, ud, *u_d_limits)),
-        "rms_step_change_u_q": rms_step_change(uq),
-        "share_u_q_at_limit": (float(np.mean(at_limit)) if drive and at_limit.size
-                               else share_at_limit(uq, *u_q_limits)),
-        "duration": float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
-    })
+    out.update(
+        {
+            "objective_eq67": objective_eq67(t, e1, e2),
+            "objective_normalised": objective_normalised(e1[track], e2[track], rho[0], rho[1]),
+            "max_abs_e1": float(np.max(np.abs(e1))) if e1.size else math.nan,
+            "peak_i_q": float(np.max(np.abs(iq))),
+            "peak_current": float(np.max(np.hypot(iq, id_))),
+            "peak_voltage": float(np.max(np.hypot(uq, ud))),
+            "saturation_time_torque": saturation_time(t, tau, *tau_limits),
+            "saturation_time_u_q": (
+                float(np.count_nonzero(at_limit)) * _step(t)
+                if drive
+                else saturation_time(t, uq, *u_q_limits)
+            ),
+            "saturation_time_u_d": (
+                float(np.count_nonzero(at_limit)) * _step(t)
+                if drive
+                else saturation_time(t, ud, *u_d_limits)
+            ),
+            "rms_step_change_u_q": rms_step_change(uq),
+            "share_u_q_at_limit": (
+                float(np.mean(at_limit))
+                if drive and at_limit.size
+                else share_at_limit(uq, *u_q_limits)
+            ),
+            "duration": float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
+        }
+    )
     errors = [np.asarray(rec["e_1"]), e2, np.asarray(rec["e_3"]), np.asarray(rec["e_4"])]
     total = 0
     for j, e in enumerate(errors):
@@ -374,9 +423,14 @@ def compute(rec, *, rho=(0.010, 0.05, 60.0, 20.0), tau_limits=(-98.0, 98.0),
         for j in (1, 2, 3, 4):
             if f"theta_hat_{j}" not in _names(rec):
                 continue
-            a, b = barrier_terms(rec[f"e_{j}"], theta_used(rec, j, drs_blf[f"theta0_{j}"]),
-                                 rho=rho[j - 1], epsilon=drs_blf[f"epsilon_{j}"],
-                                 zeta=drs_blf[f"zeta_{j}"], margin=margin)
+            a, b = barrier_terms(
+                rec[f"e_{j}"],
+                theta_used(rec, j, drs_blf[f"theta0_{j}"]),
+                rho=rho[j - 1],
+                epsilon=drs_blf[f"epsilon_{j}"],
+                zeta=drs_blf[f"zeta_{j}"],
+                margin=margin,
+            )
             out[f"barrier_share_{j}"] = barrier_share(a, b, after)
             out[f"barrier_share_{j}_run"] = barrier_share(a, b)
             out[f"peak_barrier_term_{j}"] = float(np.max(np.abs(b)))
@@ -397,26 +451,32 @@ def table_rows(ours: dict) -> list:
     metrics have them, the whole-run rows otherwise."""
     rows = [r for r in TABLE_ROWS if any(r[0] in m for m in ours.values())]
     if not any(r[0].endswith(TRACKING_WINDOWS) for r in rows):
-        rows = [("position_error", "Position error, whole run (m)", "position_error"),
-                ("velocity_error", "Velocity error, whole run (m/s)", "velocity_error"),
-                ("torque_effort", "Air-gap torque, whole run (N.m)", "torque_effort"),
-                ("torque_command", "Torque command, whole run (N.m)", "torque_effort"),
-                *[r for r in rows if r[0] == "convergence_time"]]
+        rows = [
+            ("position_error", "Position error, whole run (m)", "position_error"),
+            ("velocity_error", "Velocity error, whole run (m/s)", "velocity_error"),
+            ("torque_effort", "Air-gap torque, whole run (N.m)", "torque_effort"),
+            ("torque_command", "Torque command, whole run (N.m)", "torque_effort"),
+            *[r for r in rows if r[0] == "convergence_time"],
+        ]
     return rows
 
 
 #: the figures of ours printed under the paper's Table II (no paper figure beside them)
-EXTRA_ROWS = (("Max |x - x_ref| (m)", "max_abs_e1"), ("Constraint events", "constraint_events"),
-              ("Peak |e1|/rho1", "peak_e1_over_rho1"),
-              ("Peak |v - v_ref|/rho2", "peak_e2_over_rho2"),
-              ("Barrier share, position", "barrier_share_1"),
-              ("Barrier share, velocity", "barrier_share_2"),
-              ("Objective eq 67", "objective_eq67"),
-              ("Objective eq 67, normalised", "objective_normalised"),
-              ("Peak current (A)", "peak_current"),
-              ("Peak |i_q| (A)", "peak_i_q"), ("u_q at limit (share)", "share_u_q_at_limit"),
-              ("RMS step of u_q (V)", "rms_step_change_u_q"),
-              ("Torque saturation (s)", "saturation_time_torque"))
+EXTRA_ROWS = (
+    ("Max |x - x_ref| (m)", "max_abs_e1"),
+    ("Constraint events", "constraint_events"),
+    ("Peak |e1|/rho1", "peak_e1_over_rho1"),
+    ("Peak |v - v_ref|/rho2", "peak_e2_over_rho2"),
+    ("Barrier share, position", "barrier_share_1"),
+    ("Barrier share, velocity", "barrier_share_2"),
+    ("Objective eq 67", "objective_eq67"),
+    ("Objective eq 67, normalised", "objective_normalised"),
+    ("Peak current (A)", "peak_current"),
+    ("Peak |i_q| (A)", "peak_i_q"),
+    ("u_q at limit (share)", "share_u_q_at_limit"),
+    ("RMS step of u_q (V)", "rms_step_change_u_q"),
+    ("Torque saturation (s)", "saturation_time_torque"),
+)
 
 
 def format_table(ours: dict, windows: Windows | None = None) -> str:
@@ -433,19 +493,27 @@ def format_table(ours: dict, windows: Windows | None = None) -> str:
     # paper column is empty, not a figure)
     head = f"{'Convergence criteria':<{w0}}" + "".join(
         f"{'paper ' + lab if lab in PAPER_COLUMNS else '':>{wd[lab]}}{'ours ' + lab:>{wd[lab]}}"
-        for lab in labels)
+        for lab in labels
+    )
     lines = [head, "-" * len(head)]
     for key, label, pkey in table_rows(ours):
         cells = []
         for lab in labels:
             w = wd[lab]
-            paper = (f"{PAPER_TABLE[pkey][PAPER_COLUMNS[lab]]:>{w}.4g}" if lab in PAPER_COLUMNS
-                     else f"{'':>{w}}")
+            paper = (
+                f"{PAPER_TABLE[pkey][PAPER_COLUMNS[lab]]:>{w}.4g}"
+                if lab in PAPER_COLUMNS
+                else f"{'':>{w}}"
+            )
             cells.append(f"{paper}{ours[lab].get(key, math.nan):>{w}.4g}")
         lines.append(f"{label:<{w0}}" + "".join(cells))
     for label, key in EXTRA_ROWS:
-        lines.append(f"{label:<{w0}}" + "".join(
-            f"{'':>{wd[lab]}}{ours[lab].get(key, math.nan):>{wd[lab]}.4g}" for lab in labels))
+        lines.append(
+            f"{label:<{w0}}"
+            + "".join(
+                f"{'':>{wd[lab]}}{ours[lab].get(key, math.nan):>{wd[lab]}.4g}" for lab in labels
+            )
+        )
     if windows is not None:
         lines.append("windows: " + describe_windows(windows))
     return "\n".join(lines)
@@ -457,9 +525,10 @@ def describe_windows(w: Windows) -> str:
     for name, win in w.tracking().items():
         parts.append(f"{name} [{win[0]:g}, {win[1]:g}) s")
     if w.convergence is not None:
-        parts.append(f"convergence [{w.convergence[0]:g}, {w.convergence[1]:g}) s, band "
-                     f"|e1| <= {w.settling_band * 1e3:g} mm")
+        parts.append(
+            f"convergence [{w.convergence[0]:g}, {w.convergence[1]:g}) s, band "
+            f"|e1| <= {w.settling_band * 1e3:g} mm"
+        )
     else:
-        parts.append(f"convergence over the whole run, band |e1| <= "
-                     f"{w.settling_band * 1e3:g} mm")
+        parts.append(f"convergence over the whole run, band |e1| <= {w.settling_band * 1e3:g} mm")
     return "; ".join(parts)

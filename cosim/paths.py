@@ -57,16 +57,19 @@ def relative_path(text, what: str, *, uri: bool = False) -> PurePosixPath:
     raw = text.strip() if uri else text
     if uri:
         if "://" in raw or _SCHEME.match(raw) and not re.match(r"^[A-Za-z]:", raw):
-            raise PathRefused(f"{what}={text!r}: only files inside the archive (relative "
-                              "paths) are supported, not a URI with a scheme")
+            raise PathRefused(
+                f"{what}={text!r}: only files inside the archive (relative "
+                "paths) are supported, not a URI with a scheme"
+            )
         decoded = unquote(raw, errors="strict") if "%" in raw else raw
     else:
         decoded = raw
     why = _why(decoded)
     if why is not None:
         shown = f"{text!r}" + (f" (decoded: {decoded!r})" if decoded != text else "")
-        raise PathRefused(f"{what}={shown}: {why}; only files inside the archive (relative "
-                          "paths) are supported")
+        raise PathRefused(
+            f"{what}={shown}: {why}; only files inside the archive (relative paths) are supported"
+        )
     parts = [p for p in decoded.split("/") if p not in ("", ".")]
     if not parts:
         raise PathRefused(f"{what}={text!r}: names no file")

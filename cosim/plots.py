@@ -73,8 +73,10 @@ def zoom_windows(rec) -> dict:
             rest = np.flatnonzero((v <= 1e-9) & (np.arange(len(t)) > k0))
             k1 = rest[0] if rest.size else len(t) - 1
             # 0.5 s either side, on a 0.5 s grid
-            out["stroke"] = (max(float(np.floor(t[k0] * 2) / 2) - 0.5, float(t[0])),
-                             min(float(np.ceil(t[k1] * 2) / 2) + 0.5, float(t[-1])))
+            out["stroke"] = (
+                max(float(np.floor(t[k0] * 2) / 2) - 0.5, float(t[0])),
+                min(float(np.ceil(t[k1] * 2) / 2) + 0.5, float(t[-1])),
+            )
     return out
 
 
@@ -88,8 +90,9 @@ def _envelope(t, y, bins=ENVELOPE_BINS):
 def _trace(ax, t, y, *, color=None, label=None, lw=0.7, ls="-", alpha=1.0, overview=False):
     if overview and len(t) > ENVELOPE_ABOVE and ls == "-":
         tb, lo, hi = _envelope(np.asarray(t), np.asarray(y))
-        ax.fill_between(tb, lo, hi, facecolor=color, edgecolor=color, alpha=0.5 * alpha,
-                        lw=0.6, label=label)
+        ax.fill_between(
+            tb, lo, hi, facecolor=color, edgecolor=color, alpha=0.5 * alpha, lw=0.6, label=label
+        )
         return
     ax.plot(t, y, color=color, lw=lw, ls=ls, alpha=alpha, label=label)
 
@@ -111,8 +114,16 @@ def _limits(ax, values, unit: str, name: str) -> None:
             text = f"+-{abs(off[0]):g}"
         else:
             text = ", ".join(f"{v:+g}" for v in off)
-        ax.text(0.01, 0.97, f"{name} {text} {unit}: off scale".replace("  ", " "),
-                transform=ax.transAxes, ha="left", va="top", fontsize=7, color="r")
+        ax.text(
+            0.01,
+            0.97,
+            f"{name} {text} {unit}: off scale".replace("  ", " "),
+            transform=ax.transAxes,
+            ha="left",
+            va="top",
+            fontsize=7,
+            color="r",
+        )
 
 
 class _Figure:
@@ -123,10 +134,14 @@ class _Figure:
         self.zooms = {} if window is not None else zooms
         ncols = 1 + len(self.zooms)
         ratios = [3] + [1] * len(self.zooms)
-        self.fig, axes = plt.subplots(rows, ncols, figsize=(4.2 + 2.6 * ncols, height * rows
-                                                            + 1.2),
-                                      squeeze=False, layout="constrained",
-                                      gridspec_kw={"width_ratios": ratios})
+        self.fig, axes = plt.subplots(
+            rows,
+            ncols,
+            figsize=(4.2 + 2.6 * ncols, height * rows + 1.2),
+            squeeze=False,
+            layout="constrained",
+            gridspec_kw={"width_ratios": ratios},
+        )
         self.axes = axes
         self.fig.suptitle(title)
         cols = ["whole run" if window is None else f"{window[0]:g}-{window[1]:g} s"]
@@ -169,13 +184,21 @@ class _Figure:
                     handles.append(h)
                     labels.append(lab)
         if handles:
-            self.fig.legend(handles, labels, loc="outside lower center", ncol=ncol,
-                            fontsize=8, frameon=False)
+            self.fig.legend(
+                handles, labels, loc="outside lower center", ncol=ncol, fontsize=8, frameon=False
+            )
 
 
-def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
-                    limits=None, prefix: str = "paper", drs_blf=None,
-                    window=None) -> list[Path]:
+def plot_experiment(
+    recs: dict,
+    out_dir: Path,
+    *,
+    rho=(0.010, 0.05, 60.0, 20.0),
+    limits=None,
+    prefix: str = "paper",
+    drs_blf=None,
+    window=None,
+) -> list[Path]:
     """recs: {label: Recording}.  Writes one PNG per figure group, returns the paths.
 
     Figures are made of what was recorded: the load figure only when the recordings have a
@@ -197,8 +220,9 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     any_rec = next(iter(recs.values()))
     t0 = any_rec["time"]
     if window is not None and not _in_run(t0, window):
-        raise ValueError(f"window {window[0]:g}:{window[1]:g} s is outside the run "
-                         f"({t0[0]:g}-{t0[-1]:g} s)")
+        raise ValueError(
+            f"window {window[0]:g}:{window[1]:g} s is outside the run ({t0[0]:g}-{t0[-1]:g} s)"
+        )
     zooms = zoom_windows(any_rec)
 
     def figure(rows, title, height=2.3):
@@ -229,29 +253,48 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     for j in range(4):
         for lab, r in recs.items():
             if f"e_{j + 1}" in r:
-                f.plot(j, r["time"], r[f"e_{j + 1}"] * scale[j], color=COLORS.get(lab),
-                       lw=0.6, label=lab)
-        f.limits(j, (rho[j] * scale[j], -rho[j] * scale[j]), units[j].rpartition("[")[2][:-1],
-                 f"rho_{j + 1}")
+                f.plot(
+                    j,
+                    r["time"],
+                    r[f"e_{j + 1}"] * scale[j],
+                    color=COLORS.get(lab),
+                    lw=0.6,
+                    label=lab,
+                )
+        f.limits(
+            j,
+            (rho[j] * scale[j], -rho[j] * scale[j]),
+            units[j].rpartition("[")[2][:-1],
+            f"rho_{j + 1}",
+        )
         f.ylabel(j, units[j])
     save(f, "errors")
 
     # 3. torque
-    f = figure(1, f"Motor torque (paper Fig. 6c); dotted: the +-{limits['tau']:g} N m limit",
-               3.0)
+    f = figure(1, f"Motor torque (paper Fig. 6c); dotted: the +-{limits['tau']:g} N m limit", 3.0)
     for lab, r in recs.items():
         if "tau_ref" in r:
-            f.plot(0, r["time"], r["tau_ref"], color=COLORS.get(lab), lw=0.6,
-                   label=f"{lab} command")
-        f.plot(0, r["time"], r["tau_m"], color=COLORS.get(lab), lw=0.8, alpha=0.6, ls="--",
-               label=f"{lab} air-gap torque")
+            f.plot(
+                0, r["time"], r["tau_ref"], color=COLORS.get(lab), lw=0.6, label=f"{lab} command"
+            )
+        f.plot(
+            0,
+            r["time"],
+            r["tau_m"],
+            color=COLORS.get(lab),
+            lw=0.8,
+            alpha=0.6,
+            ls="--",
+            label=f"{lab} air-gap torque",
+        )
     f.limits(0, (limits["tau"], -limits["tau"]), "N m", "torque")
     f.ylabel(0, "torque [N m]")
     save(f, "torque")
 
     # 4. currents and voltages against their limits
-    f = figure(3, "Currents and voltages against their limits (dotted, or named when off "
-                  "scale)", 2.1)
+    f = figure(
+        3, "Currents and voltages against their limits (dotted, or named when off scale)", 2.1
+    )
     for lab, r in recs.items():
         f.plot(0, r["time"], r["i_q"], color=COLORS.get(lab), lw=0.6, label=f"{lab}")
         f.plot(1, r["time"], r["i_d"], color=COLORS.get(lab), lw=0.6)
@@ -270,23 +313,45 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     # of every controller
     drs = recs.get("DRS-BLF")
     if drs_blf is not None and drs is not None and "theta_hat_1" in drs:
-
-        f = figure(3, f"DRS-BLF commands: proportional and barrier parts; rho_1 = "
-                      f"{rho[0] * 1e3:g} mm", 2.1)
+        f = figure(
+            3, f"DRS-BLF commands: proportional and barrier parts; rho_1 = {rho[0] * 1e3:g} mm", 2.1
+        )
         for j, unit in ((1, "u1 parts [mm/s]"), (2, "u2 parts [N m]")):
-            a, b = barrier_terms(drs[f"e_{j}"], theta_used(drs, j, drs_blf[f"theta0_{j}"]),
-                                 rho=rho[j - 1], epsilon=drs_blf[f"epsilon_{j}"],
-                                 zeta=drs_blf[f"zeta_{j}"],
-                                 margin=drs_blf.get("barrier_margin", 0.01))
+            a, b = barrier_terms(
+                drs[f"e_{j}"],
+                theta_used(drs, j, drs_blf[f"theta0_{j}"]),
+                rho=rho[j - 1],
+                epsilon=drs_blf[f"epsilon_{j}"],
+                zeta=drs_blf[f"zeta_{j}"],
+                margin=drs_blf.get("barrier_margin", 0.01),
+            )
             sc = 1e3 if j == 1 else 1.0
-            f.plot(j - 1, drs["time"], -a * sc, lw=0.6, color="tab:gray",
-                   label="-eps_j e_j / 2" if j == 1 else None)
-            f.plot(j - 1, drs["time"], -b * sc, lw=0.8, color="tab:blue",
-                   label="-zeta_j theta_j phi_j / 2 (barrier)" if j == 1 else None)
+            f.plot(
+                j - 1,
+                drs["time"],
+                -a * sc,
+                lw=0.6,
+                color="tab:gray",
+                label="-eps_j e_j / 2" if j == 1 else None,
+            )
+            f.plot(
+                j - 1,
+                drs["time"],
+                -b * sc,
+                lw=0.8,
+                color="tab:blue",
+                label="-zeta_j theta_j phi_j / 2 (barrier)" if j == 1 else None,
+            )
             f.ylabel(j - 1, unit)
         for lab, r in recs.items():
-            f.plot(2, r["time"], np.abs(r["e_1"]) / rho[0], color=COLORS.get(lab), lw=0.6,
-                   label=f"{lab} |e1|/rho1")
+            f.plot(
+                2,
+                r["time"],
+                np.abs(r["e_1"]) / rho[0],
+                color=COLORS.get(lab),
+                lw=0.6,
+                label=f"{lab} |e1|/rho1",
+            )
         f.limits(2, (1.0,), "", "bound")
         f.ylabel(2, "|x - x_ref| / rho_1")
         save(f, "barrier")
@@ -295,8 +360,7 @@ def plot_experiment(recs: dict, out_dir: Path, *, rho=(0.010, 0.05, 60.0, 20.0),
     # kind = "none", records no F_L channel and gets no load figure)
     if "F_L" not in any_rec:
         return paths
-    f = figure(1, "Load force of the external actuator (paper Fig. 6b), positive inward",
-               2.6)
+    f = figure(1, "Load force of the external actuator (paper Fig. 6b), positive inward", 2.6)
     f.plot(0, t0, any_rec["F_L"] / 1e3, color="k", lw=1, label="F_L")
     f.ylabel(0, "load F_L [kN]")
     save(f, "load")
@@ -319,10 +383,11 @@ def plot_signals(rec, out_dir: Path, *, prefix: str, per_figure: int = 6) -> lis
     units = rec.meta.get("units", {})
     paths = []
     for comp, names in groups.items():
-        chunks = [names[i:i + per_figure] for i in range(0, len(names), per_figure)]
+        chunks = [names[i : i + per_figure] for i in range(0, len(names), per_figure)]
         for k, chunk in enumerate(chunks):
-            fig, ax = plt.subplots(len(chunk), 1, figsize=(11, 1.9 * len(chunk) + 0.8),
-                                   sharex=True, squeeze=False)
+            fig, ax = plt.subplots(
+                len(chunk), 1, figsize=(11, 1.9 * len(chunk) + 0.8), sharex=True, squeeze=False
+            )
             for a, name in zip(ax[:, 0], chunk, strict=True):
                 a.plot(t, rec[name], lw=0.8)
                 unit = units.get(name)
@@ -330,8 +395,9 @@ def plot_signals(rec, out_dir: Path, *, prefix: str, per_figure: int = 6) -> lis
             ax[-1, 0].set_xlabel("time [s]")
             part = f" ({k + 1}/{len(chunks)})" if len(chunks) > 1 else ""
             ax[0, 0].set_title(f"{comp}: recorded outputs{part}")
-            p = out_dir / (f"{prefix}_signals_{comp}"
-                           + (f"_{k + 1}" if len(chunks) > 1 else "") + ".png")
+            p = out_dir / (
+                f"{prefix}_signals_{comp}" + (f"_{k + 1}" if len(chunks) > 1 else "") + ".png"
+            )
             fig.tight_layout()
             save_figure(fig, p, dpi=100)
             plt.close(fig)

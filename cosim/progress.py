@@ -25,9 +25,11 @@ class Progress:
         rt = (frac * self.total) / wall if wall > 0 else 0.0
         if self.tty:
             bar = "#" * int(30 * frac)
-            self.stream.write(f"\r{self.label:8s} [{bar:<30s}] {100 * frac:5.1f}% "
-                              f"t={frac * self.total:7.1f}/{self.total:.0f} s  "
-                              f"{rt:5.1f}x real time")
+            self.stream.write(
+                f"\r{self.label:8s} [{bar:<30s}] {100 * frac:5.1f}% "
+                f"t={frac * self.total:7.1f}/{self.total:.0f} s  "
+                f"{rt:5.1f}x real time"
+            )
             if k == n:
                 self.stream.write("\n")
             self.stream.flush()
@@ -35,5 +37,9 @@ class Progress:
             decile = int(10 * frac)
             if decile != self._last_decile:
                 self._last_decile = decile
-                print(f"{self.label}: {100 * frac:3.0f}% (t={frac * self.total:.1f} s, "
-                      f"{rt:.1f}x real time)", file=self.stream, flush=True)
+                print(
+                    f"{self.label}: {100 * frac:3.0f}% (t={frac * self.total:.1f} s, "
+                    f"{rt:.1f}x real time)",
+                    file=self.stream,
+                    flush=True,
+                )

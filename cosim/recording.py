@@ -30,18 +30,35 @@ from .fsio import atomic_write, check_output_dir
 
 # short names used by metrics and plots -> qualified channel of the closed loop
 ALIASES = {
-    "x_ref": "trajectory.x_ref", "v_ref": "trajectory.v_ref", "a_ref": "trajectory.a_ref",
-    "x": "plant.x", "v": "plant.v", "i_q": "plant.i_q", "i_d": "plant.i_d",
-    "x_true": "plant.x_true", "v_true": "plant.v_true", "tau_m": "plant.tau_m",
-    "omega_m": "plant.omega_m", "F_L": "plant.F_L", "u_q": "controller.u_q",
-    "u_d": "controller.u_d", "tau_ref": "controller.tau_ref",
-    "i_q_ref": "controller.i_q_ref", "e_1": "controller.e_1", "e_2": "controller.e_2",
-    "e_3": "controller.e_3", "e_4": "controller.e_4",
-    "theta_hat_1": "controller.theta_hat_1", "theta_hat_2": "controller.theta_hat_2",
-    "theta_hat_3": "controller.theta_hat_3", "theta_hat_4": "controller.theta_hat_4",
+    "x_ref": "trajectory.x_ref",
+    "v_ref": "trajectory.v_ref",
+    "a_ref": "trajectory.a_ref",
+    "x": "plant.x",
+    "v": "plant.v",
+    "i_q": "plant.i_q",
+    "i_d": "plant.i_d",
+    "x_true": "plant.x_true",
+    "v_true": "plant.v_true",
+    "tau_m": "plant.tau_m",
+    "omega_m": "plant.omega_m",
+    "F_L": "plant.F_L",
+    "u_q": "controller.u_q",
+    "u_d": "controller.u_d",
+    "tau_ref": "controller.tau_ref",
+    "i_q_ref": "controller.i_q_ref",
+    "e_1": "controller.e_1",
+    "e_2": "controller.e_2",
+    "e_3": "controller.e_3",
+    "e_4": "controller.e_4",
+    "theta_hat_1": "controller.theta_hat_1",
+    "theta_hat_2": "controller.theta_hat_2",
+    "theta_hat_3": "controller.theta_hat_3",
+    "theta_hat_4": "controller.theta_hat_4",
     "constraint_events": "controller.constraint_events",
-    "drive_u_q": "plant.drive_u_q", "drive_u_d": "plant.drive_u_d",
-    "drive_i_q_ref": "plant.drive_i_q_ref", "drive_limited": "plant.drive_limited",
+    "drive_u_q": "plant.drive_u_q",
+    "drive_u_d": "plant.drive_u_d",
+    "drive_i_q_ref": "plant.drive_i_q_ref",
+    "drive_limited": "plant.drive_limited",
 }
 
 
@@ -76,7 +93,7 @@ class Recording:
 
     @property
     def interface(self) -> str:
-        """"torque" when the run's plant took the controller's torque reference (its
+        """ "torque" when the run's plant took the controller's torque reference (its
         ``torque_interface`` parameter in the recorded parameters), else "voltage"."""
         if "interface" in self.meta:
             return self.meta["interface"]
@@ -118,9 +135,11 @@ class Recording:
             npz_path = stem.with_suffix(".npz")
             full = "npz64" in formats
             meta = {**self.meta, "npz_precision": "float64" if full else "float32"}
-            arrays = {"data": self.data if full else self.data.astype(np.float32),
-                      "names": np.array(self.names),
-                      "meta": np.array(json.dumps(meta, default=str))}
+            arrays = {
+                "data": self.data if full else self.data.astype(np.float32),
+                "names": np.array(self.names),
+                "meta": np.array(json.dumps(meta, default=str)),
+            }
             if not full and "time" in self._index:
                 arrays["time"] = self.data[:, self._index["time"]]
             with atomic_write(npz_path, "wb") as fh:
@@ -137,8 +156,9 @@ class Recording:
         if path.suffix not in (".npz", ".csv"):
             raise CosimError(f"{path}: expected a .csv or .npz recording")
         if not path.is_file():
-            raise CosimError(f"recording {path}: "
-                             + ("is a folder" if path.is_dir() else "no such file"))
+            raise CosimError(
+                f"recording {path}: " + ("is a folder" if path.is_dir() else "no such file")
+            )
         try:
             if path.suffix == ".npz":
                 with np.load(path, allow_pickle=False) as z:
@@ -155,5 +175,6 @@ class Recording:
         except CosimError:
             raise
         except Exception as exc:  # numpy/zipfile/json raise many kinds for a foreign file
-            raise CosimError(f"recording {path} cannot be read: {type(exc).__name__}: "
-                             f"{exc}") from None
+            raise CosimError(
+                f"recording {path} cannot be read: {type(exc).__name__}: {exc}"
+            ) from None

@@ -61,19 +61,23 @@ def _versions() -> list[tuple[str, str]]:
 def table_html(ours: dict, windows=None) -> str:
     """The paper's Table II with ours beside it, then our further figures (HTML)."""
     labels = list(ours)
-    head = "".join(f"<th>paper {html.escape(lab)}</th><th>ours {html.escape(lab)}</th>"
-                   for lab in labels)
+    head = "".join(
+        f"<th>paper {html.escape(lab)}</th><th>ours {html.escape(lab)}</th>" for lab in labels
+    )
     rows = [f'<table id="table-ii"><tr><th>Convergence criteria</th>{head}</tr>']
     for key, label, pkey in table_rows(ours):
         cells = []
         for lab in labels:
             paper = PAPER_TABLE[pkey][0 if lab.upper().startswith("DRS") else 1]
-            cells.append(f'<td class="num">{_num(paper)}</td>'
-                         f'<td class="num">{_num(ours[lab].get(key))}</td>')
+            cells.append(
+                f'<td class="num">{_num(paper)}</td><td class="num">{_num(ours[lab].get(key))}</td>'
+            )
         rows.append(f"<tr><td>{html.escape(label)}</td>{''.join(cells)}</tr>")
     for label, key in EXTRA_ROWS:
-        cells = "".join(f'<td class="num"></td><td class="num">{_num(ours[lab].get(key))}'
-                        "</td>" for lab in labels)
+        cells = "".join(
+            f'<td class="num"></td><td class="num">{_num(ours[lab].get(key))}</td>'
+            for lab in labels
+        )
         rows.append(f"<tr><td>{html.escape(label)}</td>{cells}</tr>")
     rows.append("</table>")
     if windows is not None:
@@ -86,21 +90,26 @@ def criteria_html(scn, results: dict, labels: dict) -> str:
     parts = []
     for c, (_, figs, failed) in results.items():
         crit = scn.criteria_for(c)
-        verdict = ("<span class=\"pass\">passed</span>" if not failed
-                   else "<span class=\"fail\">FAILED</span>")
+        verdict = (
+            '<span class="pass">passed</span>' if not failed else '<span class="fail">FAILED</span>'
+        )
         parts.append(f"<h3>{html.escape(labels.get(c, c))}: {verdict}</h3>")
         if not crit:
             parts.append("<p>No criteria for this controller.</p>")
             continue
-        rows = ['<table class="criteria"><tr><th>criterion</th><th>bound (upper)</th>'
-                "<th>measured</th><th></th></tr>"]
+        rows = [
+            '<table class="criteria"><tr><th>criterion</th><th>bound (upper)</th>'
+            "<th>measured</th><th></th></tr>"
+        ]
         for key, bound in crit.items():
             val = figs.get(key)
             ok = isinstance(val, (int, float)) and val <= bound
             mark = '<span class="pass">pass</span>' if ok else '<span class="fail">fail</span>'
-            rows.append(f"<tr><td><code>{html.escape(key)}</code></td>"
-                        f'<td class="num">{_num(bound)}</td><td class="num">{_num(val)}</td>'
-                        f"<td>{mark}</td></tr>")
+            rows.append(
+                f"<tr><td><code>{html.escape(key)}</code></td>"
+                f'<td class="num">{_num(bound)}</td><td class="num">{_num(val)}</td>'
+                f"<td>{mark}</td></tr>"
+            )
         rows.append("</table>")
         for note in figs.get("criteria_not_applied", ()):
             rows.append(f"<p>{html.escape(str(note))}</p>")
@@ -108,8 +117,7 @@ def criteria_html(scn, results: dict, labels: dict) -> str:
     return "\n".join(parts)
 
 
-def write_results_page(out_dir, scn, results: dict, plots, *, labels: dict,
-                       argv=None) -> Path:
+def write_results_page(out_dir, scn, results: dict, plots, *, labels: dict, argv=None) -> Path:
     """Write ``out_dir/index.html`` for the results of ``run_scenario``; return its path.
 
     ``plots``: the PNG paths (shown in this order, by their names relative to the page;
@@ -125,14 +133,20 @@ def write_results_page(out_dir, scn, results: dict, plots, *, labels: dict,
     figs = []
     for p in plots:
         p = Path(p)
-        rel = p.relative_to(out_dir) if p.is_absolute() and p.is_relative_to(out_dir) \
+        rel = (
+            p.relative_to(out_dir)
+            if p.is_absolute() and p.is_relative_to(out_dir)
             else Path(p.name)
-        figs.append(f'<figure><img src="{html.escape(rel.as_posix())}" '
-                    f'alt="{html.escape(rel.stem)}"><figcaption>{html.escape(rel.name)}'
-                    "</figcaption></figure>")
+        )
+        figs.append(
+            f'<figure><img src="{html.escape(rel.as_posix())}" '
+            f'alt="{html.escape(rel.stem)}"><figcaption>{html.escape(rel.name)}'
+            "</figcaption></figure>"
+        )
     recordings = sorted(q.name for q in out_dir.glob(f"{scn.name}_*.npz"))
-    versions = "".join(f"<tr><td>{html.escape(n)}</td><td>{html.escape(v)}</td></tr>"
-                       for n, v in _versions())
+    versions = "".join(
+        f"<tr><td>{html.escape(n)}</td><td>{html.escape(v)}</td></tr>" for n, v in _versions()
+    )
     title = f"emla-cosim: scenario {scn.name}"
     body = f"""<!DOCTYPE html>
 <html lang="en">

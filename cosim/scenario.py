@@ -68,10 +68,23 @@ from .system import (
 )
 
 PACKAGE_SCENARIOS = Path(__file__).resolve().parent / "scenarios"
-_TOP_KEYS = {"name", "description", "duration", "step_size", "controllers", "record_every",
-             "algorithm", "interface", "trajectory", "load", "plant", "criteria", "components",
-             "metrics",
-             *CONTROLLER_FMUS}
+_TOP_KEYS = {
+    "name",
+    "description",
+    "duration",
+    "step_size",
+    "controllers",
+    "record_every",
+    "algorithm",
+    "interface",
+    "trajectory",
+    "load",
+    "plant",
+    "criteria",
+    "components",
+    "metrics",
+    *CONTROLLER_FMUS,
+}
 
 
 class ScenarioError(CosimError):
@@ -110,8 +123,12 @@ class TableLoad(LoadProfile):
         return "table " + super().text()
 
 
-_LOAD_KEYS = {"none": set(), "step": {"time", "value", "before"},
-              "ramp": {"start", "end", "value"}, "table": {"points"}}
+_LOAD_KEYS = {
+    "none": set(),
+    "step": {"time", "value", "before"},
+    "ramp": {"start", "end", "value"},
+    "table": {"points"},
+}
 
 
 def make_load(spec: dict | None, where: str):
@@ -119,8 +136,7 @@ def make_load(spec: dict | None, where: str):
     spec = dict(spec or {})
     kind = spec.pop("kind", "none")
     if not isinstance(kind, str) or kind not in _LOAD_KEYS:
-        raise ScenarioError(f"{where}: kind = {kind!r}: expected one of none, step, ramp, "
-                            "table")
+        raise ScenarioError(f"{where}: kind = {kind!r}: expected one of none, step, ramp, table")
     extra = set(spec) - _LOAD_KEYS[kind]
     if extra:
         raise ScenarioError(f"{where}: unknown keys for a {kind} load: {sorted(extra)}")
@@ -130,9 +146,11 @@ def make_load(spec: dict | None, where: str):
     if kind == "none":
         return None
     if kind == "step":
-        return StepLoad(_number(where, "time", spec["time"]),
-                        _number(where, "value", spec["value"]),
-                        _number(where, "before", spec.get("before", 0.0)))
+        return StepLoad(
+            _number(where, "time", spec["time"]),
+            _number(where, "value", spec["value"]),
+            _number(where, "before", spec.get("before", 0.0)),
+        )
     if kind == "ramp":
         s, e = _number(where, "start", spec["start"]), _number(where, "end", spec["end"])
         val = _number(where, "value", spec["value"])
@@ -146,8 +164,9 @@ def make_load(spec: dict | None, where: str):
     for i, pt in enumerate(points):
         if not isinstance(pt, list) or len(pt) != 2:
             raise _expect(where, f"points[{i}]", pt, "a [t, F] pair of numbers")
-        pairs.append((_number(where, f"points[{i}] t", pt[0]),
-                      _number(where, f"points[{i}] F", pt[1])))
+        pairs.append(
+            (_number(where, f"points[{i}] t", pt[0]), _number(where, f"points[{i}] F", pt[1]))
+        )
     try:
         return TableLoad(pairs)
     except ValueError as exc:
@@ -171,11 +190,10 @@ class Scenario:
     algorithm: str = DEFAULT_ALGORITHM
     interface: str = registry.DEFAULT_INTERFACE  # "voltage" | "torque" (emla_spec.registry)
     components: dict = field(default_factory=dict)  # role -> cosim.components.ComponentSpec
-    windows: object = None   # cosim.metrics.Windows of the [metrics] table (None: whole run)
+    windows: object = None  # cosim.metrics.Windows of the [metrics] table (None: whole run)
 
     def waypoint_text(self) -> str:
-        return format_waypoints(paper_waypoints()) if self.waypoints == "paper" \
-            else self.waypoints
+        return format_waypoints(paper_waypoints()) if self.waypoints == "paper" else self.waypoints
 
     def system(self, fmu_dir: Path, controller: str) -> SystemDescription:
         """The closed loop of ``controller``, with the scenario's own components
@@ -183,11 +201,16 @@ class Scenario:
         if "controller" in self.components:
             controller = next(iter(CONTROLLER_FMUS))  # replaced below
         system = closed_loop(
-            fmu_dir, controller, plant_parameters=self.plant,
+            fmu_dir,
+            controller,
+            plant_parameters=self.plant,
             controller_parameters=self.controller_parameters.get(controller, {}),
             trajectory_parameters={"waypoints": self.waypoint_text()},
-            load=self.load, step_size=self.step_size, algorithm=self.algorithm,
-            interface=self.interface)
+            load=self.load,
+            step_size=self.step_size,
+            algorithm=self.algorithm,
+            interface=self.interface,
+        )
         if self.components:
             system = apply_components(system, self.components)
         return system
@@ -202,8 +225,14 @@ _NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
 def _kind(value) -> str:
-    return {bool: "a boolean", int: "an integer", float: "a float", str: "a string",
-            list: "a list", dict: "a table"}.get(type(value), type(value).__name__)
+    return {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a float",
+        str: "a string",
+        list: "a list",
+        dict: "a table",
+    }.get(type(value), type(value).__name__)
 
 
 def _expect(where: str, key: str, value, what: str):
@@ -223,8 +252,9 @@ def _number(where: str, key: str, value, *, positive: bool = False) -> float:
 def _integer(where: str, key: str, value, *, minimum=None) -> int:
     """A TOML integer (1.0, 2.5 and true are refused, not converted)."""
     if isinstance(value, bool) or not isinstance(value, int):
-        raise _expect(where, key, value, "an integer"
-                      + (f" >= {minimum}" if minimum is not None else ""))
+        raise _expect(
+            where, key, value, "an integer" + (f" >= {minimum}" if minimum is not None else "")
+        )
     if minimum is not None and value < minimum:
         raise _expect(where, key, value, f"an integer >= {minimum}")
     return value
@@ -251,7 +281,8 @@ def check_name(where: str, name) -> str:
         raise ScenarioError(
             f"{where}: name = {name!r}: expected letters, digits, '.', '_' or '-', starting "
             "with a letter or digit (no path separators, no '..', not absolute): the name "
-            "is the stem of the result files in --out")
+            "is the stem of the result files in --out"
+        )
     return name
 
 
@@ -283,8 +314,11 @@ def _plant_limits(plant: dict):
     from plant_model import EmlaParameters
 
     d = EmlaParameters()
-    return (float(plant.get("x_min", d.x_min)), float(plant.get("x_max", d.x_max)),
-            float(plant.get("v_max", d.v_max)))
+    return (
+        float(plant.get("x_min", d.x_min)),
+        float(plant.get("x_max", d.x_max)),
+        float(plant.get("v_max", d.v_max)),
+    )
 
 
 def _check_motion(where: str, waypoints: str, plant: dict) -> None:
@@ -293,27 +327,34 @@ def _check_motion(where: str, waypoints: str, plant: dict) -> None:
 
     x_min, x_max, v_max = _plant_limits(plant)
     if not x_max > x_min:
-        raise ScenarioError(f"{where}: [plant] x_min = {x_min!r}, x_max = {x_max!r}: the "
-                            "stroke needs x_max > x_min")
+        raise ScenarioError(
+            f"{where}: [plant] x_min = {x_min!r}, x_max = {x_max!r}: the stroke needs x_max > x_min"
+        )
     wps = paper_waypoints() if waypoints == "paper" else parse_waypoints(waypoints)
     for i, w in enumerate(wps):
         if not x_min <= w.x <= x_max:
-            raise ScenarioError(f"{where}: [trajectory] waypoint {i} (t={w.t!r} s) at x = "
-                                f"{w.x!r} m is outside the plant's stroke [{x_min!r}, "
-                                f"{x_max!r}] m (x_min, x_max)")
+            raise ScenarioError(
+                f"{where}: [trajectory] waypoint {i} (t={w.t!r} s) at x = "
+                f"{w.x!r} m is outside the plant's stroke [{x_min!r}, "
+                f"{x_max!r}] m (x_min, x_max)"
+            )
     if "x0" in plant:
         x0 = _number(where, "[plant] x0", plant["x0"])
         if not x_min <= x0 <= x_max:
-            raise ScenarioError(f"{where}: [plant] x0 = {x0!r} m is outside the plant's stroke "
-                                f"[{x_min!r}, {x_max!r}] m")
+            raise ScenarioError(
+                f"{where}: [plant] x0 = {x0!r} m is outside the plant's stroke "
+                f"[{x_min!r}, {x_max!r}] m"
+            )
     try:
         v_peak = QuinticTrajectory(wps).peaks()["v"]
     except ValueError as exc:
         raise ScenarioError(f"{where}: [trajectory] waypoints: {exc}") from None
     if v_peak > v_max:
-        raise ScenarioError(f"{where}: [trajectory] waypoints ask for a peak speed of "
-                            f"{v_peak:.4g} m/s, over the plant's speed limit v_max = "
-                            f"{v_max!r} m/s")
+        raise ScenarioError(
+            f"{where}: [trajectory] waypoints ask for a peak speed of "
+            f"{v_peak:.4g} m/s, over the plant's speed limit v_max = "
+            f"{v_max!r} m/s"
+        )
 
 
 def load_scenario(path, *, interface: str | None = None) -> Scenario:
@@ -335,8 +376,7 @@ def load_scenario(path, *, interface: str | None = None) -> Scenario:
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"scenario file {path} is not UTF-8 text: {exc}") from None
     except OSError as exc:
-        raise ScenarioError(f"scenario file {path} cannot be read: "
-                            f"{exc.strerror or exc}") from None
+        raise ScenarioError(f"scenario file {path} cannot be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path} is not valid TOML: {exc}") from None
     where = str(path)
@@ -348,24 +388,31 @@ def load_scenario(path, *, interface: str | None = None) -> Scenario:
     duration = _number(where, "duration", raw["duration"], positive=True)
     step = _number(where, "step_size", raw.get("step_size", 1e-3), positive=True)
     if abs(round(duration / step) * step - duration) > 1e-9 * duration:
-        raise ScenarioError(f"{where}: duration = {duration!r} is not a whole number of "
-                            f"step_size = {step!r} steps")
+        raise ScenarioError(
+            f"{where}: duration = {duration!r} is not a whole number of step_size = {step!r} steps"
+        )
     record_every = _integer(where, "record_every", raw.get("record_every", 1), minimum=1)
     name = check_name(where, raw.get("name", path.stem))
     description = _string(where, "description", raw.get("description", ""))
     algorithm = raw.get("algorithm", DEFAULT_ALGORITHM)
     if algorithm not in ALGORITHMS:
-        raise _expect(where, "algorithm", algorithm,
-                      "one of " + ", ".join(repr(a) for a in ALGORITHMS))
+        raise _expect(
+            where, "algorithm", algorithm, "one of " + ", ".join(repr(a) for a in ALGORITHMS)
+        )
     given = interface
     interface = raw.get("interface", registry.DEFAULT_INTERFACE)
     if interface not in registry.INTERFACES:
-        raise _expect(where, "interface", interface,
-                      "one of " + ", ".join(repr(i) for i in registry.INTERFACES))
+        raise _expect(
+            where,
+            "interface",
+            interface,
+            "one of " + ", ".join(repr(i) for i in registry.INTERFACES),
+        )
     if given is not None:
         if given not in registry.INTERFACES:
-            raise ScenarioError(f"--interface {given!r}: expected one of "
-                                f"{', '.join(registry.INTERFACES)}")
+            raise ScenarioError(
+                f"--interface {given!r}: expected one of {', '.join(registry.INTERFACES)}"
+            )
         interface = given
     try:
         components = parse_components(where, raw.get("components"), path.parent)
@@ -376,18 +423,28 @@ def load_scenario(path, *, interface: str | None = None) -> Scenario:
     if "controller" in components:
         controllers = raw.get("controllers", [components["controller"].key])
         if controllers != [components["controller"].key]:
-            raise _expect(where, "controllers", controllers,
-                          f"[{components['controller'].key!r}] (or no controllers key): "
-                          "[components.controller] replaces the controller")
+            raise _expect(
+                where,
+                "controllers",
+                controllers,
+                f"[{components['controller'].key!r}] (or no controllers key): "
+                "[components.controller] replaces the controller",
+            )
     if not isinstance(controllers, list) or not controllers:
-        raise _expect(where, "controllers", controllers, "a non-empty list of controller "
-                      "names (" + ", ".join(repr(c) for c in CONTROLLER_FMUS) + ")")
+        raise _expect(
+            where,
+            "controllers",
+            controllers,
+            "a non-empty list of controller "
+            "names (" + ", ".join(repr(c) for c in CONTROLLER_FMUS) + ")",
+        )
     for c in controllers:
         if "controller" in components:
             break
         if not isinstance(c, str) or c not in CONTROLLER_FMUS:
-            raise ScenarioError(f"{where}: controllers: unknown controller {c!r} "
-                                f"({', '.join(CONTROLLER_FMUS)})")
+            raise ScenarioError(
+                f"{where}: controllers: unknown controller {c!r} ({', '.join(CONTROLLER_FMUS)})"
+            )
     if len(set(controllers)) != len(controllers):
         raise _expect(where, "controllers", controllers, "each controller at most once")
     traj = _table(where, "trajectory", raw.get("trajectory"))
@@ -402,8 +459,9 @@ def load_scenario(path, *, interface: str | None = None) -> Scenario:
             raise ScenarioError(f"{where}: [trajectory] waypoints: {exc}") from None
     from plant_model import EmlaParameters
 
-    plant = _typed_parameters(where, "plant", _table(where, "plant", raw.get("plant")),
-                              EmlaParameters)
+    plant = _typed_parameters(
+        where, "plant", _table(where, "plant", raw.get("plant")), EmlaParameters
+    )
     if "plant" not in components:  # a user's plant has its own stroke and speed limits
         _check_motion(where, waypoints, plant)
     cparams = {}
@@ -426,8 +484,9 @@ def load_scenario(path, *, interface: str | None = None) -> Scenario:
                 raise ScenarioError(f"{where}: [{c}] file {fpath}: {exc}") from None
             loaded = loaded.get("parameters", loaded) if isinstance(loaded, dict) else loaded
             if not isinstance(loaded, dict):
-                raise ScenarioError(f"{where}: [{c}] file {fpath}: expected a JSON object of "
-                                    "parameter values")
+                raise ScenarioError(
+                    f"{where}: [{c}] file {fpath}: expected a JSON object of parameter values"
+                )
             values.update(loaded)
         values.update(table)
         cparams[c] = _typed_parameters(where, c, values, dc)
@@ -442,34 +501,52 @@ def load_scenario(path, *, interface: str | None = None) -> Scenario:
             _check_criterion(where, k, v)
     windows = _windows(where, _table(where, "metrics", raw.get("metrics")))
     return Scenario(
-        name=name, path=path, duration=duration, step_size=step, windows=windows,
-        controllers=list(controllers), record_every=record_every,
-        waypoints=waypoints, load=make_load(_table(where, "load", raw.get("load")),
-                                            f"{where} [load]"),
-        plant=plant, controller_parameters=cparams, criteria=criteria,
-        description=description, algorithm=algorithm, interface=interface,
-        components=components)
+        name=name,
+        path=path,
+        duration=duration,
+        step_size=step,
+        windows=windows,
+        controllers=list(controllers),
+        record_every=record_every,
+        waypoints=waypoints,
+        load=make_load(_table(where, "load", raw.get("load")), f"{where} [load]"),
+        plant=plant,
+        controller_parameters=cparams,
+        criteria=criteria,
+        description=description,
+        algorithm=algorithm,
+        interface=interface,
+        components=components,
+    )
 
 
 def _check_components(where: str, raw: dict, components: dict) -> None:
     """A replaced component takes its values from [components.<role>] only."""
     if "load" in components and (raw.get("load") or {}).get("kind", "none") != "none":
-        raise ScenarioError(f"{where}: [load] and [components.load] both give the load: "
-                            "keep one (the load FMU replaces the master's load schedule)")
+        raise ScenarioError(
+            f"{where}: [load] and [components.load] both give the load: "
+            "keep one (the load FMU replaces the master's load schedule)"
+        )
     if "plant" in components and raw.get("plant"):
-        raise ScenarioError(f"{where}: [plant] sets EmlaPlant parameters, but "
-                            "[components.plant] replaces the plant: give its values in "
-                            "[components.plant] parameters")
+        raise ScenarioError(
+            f"{where}: [plant] sets EmlaPlant parameters, but "
+            "[components.plant] replaces the plant: give its values in "
+            "[components.plant] parameters"
+        )
     if "trajectory" in components and raw.get("trajectory"):
-        raise ScenarioError(f"{where}: [trajectory] sets the QuinticTrajectory's waypoints, "
-                            "but [components.trajectory] replaces it: give its values in "
-                            "[components.trajectory] parameters")
+        raise ScenarioError(
+            f"{where}: [trajectory] sets the QuinticTrajectory's waypoints, "
+            "but [components.trajectory] replaces it: give its values in "
+            "[components.trajectory] parameters"
+        )
     if "controller" in components:
         given = [c for c in CONTROLLER_FMUS if raw.get(c)]
         if given:
-            raise ScenarioError(f"{where}: [{given[0]}] sets parameters of our controller, "
-                                "but [components.controller] replaces it: give its values "
-                                "in [components.controller] parameters")
+            raise ScenarioError(
+                f"{where}: [{given[0]}] sets parameters of our controller, "
+                "but [components.controller] replaces it: give its values "
+                "in [components.controller] parameters"
+            )
 
 
 def _windows(where: str, table: dict):
@@ -491,14 +568,15 @@ def _check_criterion(where: str, key: str, value) -> None:
         raise ScenarioError(f"{where}: criterion {key}={value!r} must be a number")
 
 
-
-
 def evaluate_criteria(metrics: dict, criteria: dict) -> list[str]:
     """Failed criteria as messages (empty: pass).  Every criterion is an upper bound."""
     failed = []
     for key, bound in criteria.items():
         val = metrics.get(key)
         if val is None or not (val <= bound):
-            failed.append(f"{key} = {val:.6g} exceeds the bound {bound:.6g}"
-                          if isinstance(val, (int, float)) else f"{key} missing")
+            failed.append(
+                f"{key} = {val:.6g} exceeds the bound {bound:.6g}"
+                if isinstance(val, (int, float))
+                else f"{key} missing"
+            )
     return failed

@@ -22,8 +22,10 @@ def on_grid(schedule, n_steps: int, h: float) -> array.array:
     if fast is not None:
         out = np.asarray(fast(n_steps, h), dtype=np.float64)
         if out.shape != (n_steps,):
-            raise ValueError(f"on_grid({n_steps}, {h!r}) gave {out.shape[0] if out.ndim else 0} "
-                             f"values, not {n_steps}")
+            raise ValueError(
+                f"on_grid({n_steps}, {h!r}) gave {out.shape[0] if out.ndim else 0} "
+                f"values, not {n_steps}"
+            )
         values = array.array("d")
         values.frombytes(out.tobytes())
         return values

@@ -58,14 +58,23 @@ SSD_NAME = "SystemStructure.ssd"
 OSP_ANNOTATION = "com.opensimulationplatform"
 EMLA_ANNOTATION = "org.emla-cosim.master"
 
-_CONNECTOR_KINDS = {"input": "input", "output": "output", "parameter": "parameter",
-                    "calculatedParameter": "calculatedParameter"}
+_CONNECTOR_KINDS = {
+    "input": "input",
+    "output": "output",
+    "parameter": "parameter",
+    "calculatedParameter": "calculatedParameter",
+}
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 # fixed ZIP timestamp: the same scenario and FMUs give a byte-identical archive
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
-for _prefix, _uri in (("ssd", SSD_NS), ("ssc", SSC_NS), ("ssv", SSV_NS), ("osp", OSP_NS),
-                      ("emla", EMLA_NS)):
+for _prefix, _uri in (
+    ("ssd", SSD_NS),
+    ("ssc", SSC_NS),
+    ("ssv", SSV_NS),
+    ("osp", OSP_NS),
+    ("emla", EMLA_NS),
+):
     # ecos (pugixml) matches element names literally: the prefixes must be exactly these
     ET.register_namespace(_prefix, _uri)
 
@@ -93,8 +102,7 @@ def load_profile_text(load) -> str:
         else:
             points = load.points()
     else:
-        raise SspExportError(f"load {load!r} has no point table: cannot feed the LoadProfile "
-                             "FMU")
+        raise SspExportError(f"load {load!r} has no point table: cannot feed the LoadProfile FMU")
     try:
         return LoadProfile(points).text()
     except ValueError as exc:
@@ -111,13 +119,17 @@ def ssp_system(scenario, controller: str, fmu_dir) -> SystemDescription:
     """
     components = getattr(scenario, "components", None) or {}
     system = closed_loop(
-        Path(fmu_dir), controller, plant_parameters=dict(scenario.plant),
+        Path(fmu_dir),
+        controller,
+        plant_parameters=dict(scenario.plant),
         controller_parameters=dict(scenario.controller_parameters.get(controller, {})),
         trajectory_parameters={"waypoints": scenario.waypoint_text()},
         load_fmu="load" not in components,
         load_parameters={"profile": load_profile_text(scenario.load)},
-        step_size=scenario.step_size, algorithm=scenario.algorithm,
-        interface=getattr(scenario, "interface", "voltage"))
+        step_size=scenario.step_size,
+        algorithm=scenario.algorithm,
+        interface=getattr(scenario, "interface", "voltage"),
+    )
     if components:
         system = apply_components(system, components)
     return system
@@ -129,8 +141,10 @@ def ssp_system(scenario, controller: str, fmu_dir) -> SystemDescription:
 def _read_md(component):
     path = Path(component.fmu)
     if not path.is_file():
-        raise SspExportError(f"component {component.name!r}: FMU {path} not found (build the "
-                             f"FMUs: python build_fmu.py --dest {path.parent})")
+        raise SspExportError(
+            f"component {component.name!r}: FMU {path} not found (build the "
+            f"FMUs: python build_fmu.py --dest {path.parent})"
+        )
 
     try:  # through the archive guard (names, links, sizes, CRCs, XML entities)
         folder = extracted(path)
@@ -139,8 +153,7 @@ def _read_md(component):
     try:
         return read_model_description(str(folder), validate=False)
     except Exception as exc:  # fmpy raises plain Exception for bad archives / XML
-        raise SspExportError(f"component {component.name!r}: cannot read {path}: {exc}") \
-            from None
+        raise SspExportError(f"component {component.name!r}: cannot read {path}: {exc}") from None
 
 
 def _unit(var) -> str | None:
@@ -160,10 +173,9 @@ def _format_value(comp: str, var, value) -> tuple[str, str]:
             raise SspExportError(f"parameter {name}={value!r} is not finite")
         return "Real", repr(float(value))
     if var.type == "Integer":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or value != int(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
             raise SspExportError(f"parameter {name}={value!r}: expected an integer")
-        if not -2**31 <= int(value) < 2**31:
+        if not -(2**31) <= int(value) < 2**31:
             raise SspExportError(f"parameter {name}={value!r} does not fit a 32-bit Integer")
         return "Integer", str(int(value))
     if var.type == "Boolean":
@@ -211,8 +223,12 @@ def _unit_element(parent, unit) -> None:
 
 def _ssv(component: str, entries: list, units: dict) -> bytes:
     """SSP 1.0 parameter set: entries = [(name, type, text, unit or None)]."""
-    root = ET.Element(_q(SSV_NS, "ParameterSet"), version="1.0", name=PARAMETER_SET,
-                      description=f"scenario parameter values for component {component}")
+    root = ET.Element(
+        _q(SSV_NS, "ParameterSet"),
+        version="1.0",
+        name=PARAMETER_SET,
+        description=f"scenario parameter values for component {component}",
+    )
     params = ET.SubElement(root, _q(SSV_NS, "Parameters"))
     used = []
     for name, type_, text, unit in entries:
@@ -240,8 +256,10 @@ def _build(scenario, controller: str, system: SystemDescription):
     missing = [Path(c.fmu).name for c in system.components if not Path(c.fmu).is_file()]
     if missing:
         folder = Path(system.components[0].fmu).parent
-        raise SspExportError(f"FMU(s) {', '.join(missing)} not found in {folder} (build them: "
-                             f"python build_fmu.py --dest {folder})")
+        raise SspExportError(
+            f"FMU(s) {', '.join(missing)} not found in {folder} (build them: "
+            f"python build_fmu.py --dest {folder})"
+        )
     mds = {c.name: _read_md(c) for c in system.components}
     h = float(system.step_size)  # any constant step: the FMUs cover it (docs/fmus/README.md)
     units = {}
@@ -250,13 +268,21 @@ def _build(scenario, controller: str, system: SystemDescription):
             units.setdefault(u.name, u)
 
     name = f"emla_{scenario.name}_{controller}"
-    root = ET.Element(_q(SSD_NS, "SystemStructureDescription"), version="1.0", name=name,
-                      generationTool="emla-cosim (cosim.ssp)")
+    root = ET.Element(
+        _q(SSD_NS, "SystemStructureDescription"),
+        version="1.0",
+        name=name,
+        generationTool="emla-cosim (cosim.ssp)",
+    )
     if scenario.description:
         root.set("description", scenario.description)
-    sysel = ET.SubElement(root, _q(SSD_NS, "System"), name="closed_loop",
-                          description=f"{controller} closed loop of scenario {scenario.name}: "
-                          + " -> ".join(c.name for c in system.components))
+    sysel = ET.SubElement(
+        root,
+        _q(SSD_NS, "System"),
+        name="closed_loop",
+        description=f"{controller} closed loop of scenario {scenario.name}: "
+        + " -> ".join(c.name for c in system.components),
+    )
     elements = ET.SubElement(sysel, _q(SSD_NS, "Elements"))
     ssvs, fmus, used_units, typed_values = {}, {}, [], {}
     sources = {}  # component -> its FMU's path in the archive
@@ -270,8 +296,13 @@ def _build(scenario, controller: str, system: SystemDescription):
             source = f"resources/{c.name}/{fmu_path.name}"
         fmus[source] = (fmu_path, c.name)
         sources[c.name] = source
-        comp = ET.SubElement(elements, _q(SSD_NS, "Component"), name=c.name, source=source,
-                             type="application/x-fmu-sharedlibrary")
+        comp = ET.SubElement(
+            elements,
+            _q(SSD_NS, "Component"),
+            name=c.name,
+            source=source,
+            type="application/x-fmu-sharedlibrary",
+        )
         if md.description:
             comp.set("description", md.description)
         connectors = ET.SubElement(comp, _q(SSD_NS, "Connectors"))
@@ -291,8 +322,9 @@ def _build(scenario, controller: str, system: SystemDescription):
             if unit is not None:
                 attrs["unit"] = unit
                 if unit not in units:
-                    raise SspExportError(f"{c.name}.{v.name}: unit {unit!r} has no "
-                                         f"UnitDefinition in {fmu_path.name}")
+                    raise SspExportError(
+                        f"{c.name}.{v.name}: unit {unit!r} has no UnitDefinition in {fmu_path.name}"
+                    )
                 if unit not in used_units:
                     used_units.append(unit)
             ET.SubElement(con, _q(SSC_NS, v.type), attrs)
@@ -302,8 +334,10 @@ def _build(scenario, controller: str, system: SystemDescription):
             v = variables.get(pname)
             if v is None or v.causality not in ("parameter", "input"):
                 known = sorted(n for n, vv in variables.items() if vv.causality == "parameter")
-                raise SspExportError(f"component {c.name!r} ({fmu_path.name}) has no parameter "
-                                     f"{pname!r} (parameters: {', '.join(known)})")
+                raise SspExportError(
+                    f"component {c.name!r} ({fmu_path.name}) has no parameter "
+                    f"{pname!r} (parameters: {', '.join(known)})"
+                )
             type_, text = _format_value(c.name, v, value)
             entries.append((pname, type_, text, _unit(v) if type_ == "Real" else None))
             typed[pname] = (type_, parse_value(type_, text))
@@ -312,26 +346,46 @@ def _build(scenario, controller: str, system: SystemDescription):
         ssv_path = f"parameters/{c.name}.ssv"
         ssvs[ssv_path] = _ssv(c.name, entries, units)
         bindings = ET.SubElement(comp, _q(SSD_NS, "ParameterBindings"))
-        ET.SubElement(bindings, _q(SSD_NS, "ParameterBinding"), source=ssv_path,
-                      type="application/x-ssp-parameter-set")
+        ET.SubElement(
+            bindings,
+            _q(SSD_NS, "ParameterBinding"),
+            source=ssv_path,
+            type="application/x-ssp-parameter-set",
+        )
     cons = ET.SubElement(sysel, _q(SSD_NS, "Connections"))
     for con in system.connections:
-        ET.SubElement(cons, _q(SSD_NS, "Connection"), startElement=con.src,
-                      startConnector=con.src_var, endElement=con.dst, endConnector=con.dst_var)
+        ET.SubElement(
+            cons,
+            _q(SSD_NS, "Connection"),
+            startElement=con.src,
+            startConnector=con.src_var,
+            endElement=con.dst,
+            endConnector=con.dst_var,
+        )
     if used_units:
         uel = ET.SubElement(root, _q(SSD_NS, "Units"))
         for unit in used_units:
             _unit_element(uel, units[unit])
-    de = ET.SubElement(root, _q(SSD_NS, "DefaultExperiment"), startTime="0.0",
-                       stopTime=repr(float(scenario.duration)))
+    de = ET.SubElement(
+        root,
+        _q(SSD_NS, "DefaultExperiment"),
+        startTime="0.0",
+        stopTime=repr(float(scenario.duration)),
+    )
     anns = ET.SubElement(de, _q(SSD_NS, "Annotations"))
     osp = ET.SubElement(anns, _q(SSC_NS, "Annotation"), type=OSP_ANNOTATION)
     alg = ET.SubElement(osp, _q(OSP_NS, "Algorithm"))
     ET.SubElement(alg, _q(OSP_NS, "FixedStepAlgorithm"), baseStepSize=repr(h))
     ours = ET.SubElement(anns, _q(SSC_NS, "Annotation"), type=EMLA_ANNOTATION)
-    master = ET.SubElement(ours, _q(EMLA_NS, "Master"), algorithm=system.algorithm,
-                           stepSize=repr(h), scenario=scenario.name, controller=controller,
-                           parameterSet=PARAMETER_SET)
+    master = ET.SubElement(
+        ours,
+        _q(EMLA_NS, "Master"),
+        algorithm=system.algorithm,
+        stepSize=repr(h),
+        scenario=scenario.name,
+        controller=controller,
+        parameterSet=PARAMETER_SET,
+    )
     for k, c in enumerate(system.components):
         ET.SubElement(master, _q(EMLA_NS, "Component"), name=c.name, order=str(k + 1))
     return _tostring(root), ssvs, fmus, typed_values
@@ -347,8 +401,9 @@ def _zipinfo(name: str, compress: int) -> zipfile.ZipInfo:
     return zi
 
 
-def export_ssp(scenario, controller: str, fmu_dir, output_path, *,
-               notes: list | None = None) -> Path:
+def export_ssp(
+    scenario, controller: str, fmu_dir, output_path, *, notes: list | None = None
+) -> Path:
     """Write the scenario's *controller* closed loop as an SSP archive; return its path.
 
     The archive's copies of our FMUs start with the scenario's values
@@ -425,8 +480,9 @@ def _parameters_of(root, where: str) -> dict:
     for p in root.iterfind(f"{{{SSV_NS}}}Parameters/{{{SSV_NS}}}Parameter"):
         typed = list(p)
         if len(typed) != 1:
-            raise CosimError(f"{where}: parameter {p.get('name')!r} needs exactly one typed "
-                             "value element")
+            raise CosimError(
+                f"{where}: parameter {p.get('name')!r} needs exactly one typed value element"
+            )
         type_ = typed[0].tag.rpartition("}")[2]
         try:
             values[p.get("name")] = parse_value(type_, typed[0].get("value"))
@@ -470,13 +526,17 @@ def read_parameter_set(path) -> dict:
     try:
         size = path.stat().st_size
         if size > MAX_XML_BYTES:
-            raise CosimError(f"parameter set {path}: {size / 1024 ** 2:.1f} MiB of XML is over "
-                             f"the limit of {MAX_XML_BYTES / 1024 ** 2:.1f} MiB")
+            raise CosimError(
+                f"parameter set {path}: {size / 1024**2:.1f} MiB of XML is over "
+                f"the limit of {MAX_XML_BYTES / 1024**2:.1f} MiB"
+            )
         data = path.read_bytes()
     except OSError as exc:
         raise CosimError(f"cannot read parameter set {path}: {exc.strerror or exc}") from None
     root = parse_xml(data, f"parameter set {path}")
     if root.tag != f"{{{SSV_NS}}}ParameterSet" or root.get("version", "1.0") != "1.0":
-        raise CosimError(f"parameter set {path}: root element {root.tag!r} version="
-                         f"{root.get('version')!r} is not an SSP 1.0 ssv:ParameterSet")
+        raise CosimError(
+            f"parameter set {path}: root element {root.tag!r} version="
+            f"{root.get('version')!r} is not an SSP 1.0 ssv:ParameterSet"
+        )
     return _parameters_of(root, f"parameter set {path}")

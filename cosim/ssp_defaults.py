@@ -78,8 +78,7 @@ def _model_description(data: bytes, values: dict, where: str) -> bytes:
         if name not in values:
             continue
         type_, value = values[name]
-        typed = [child for child in sv if child.tag in ("Real", "Integer", "Boolean",
-                                                         "String")]
+        typed = [child for child in sv if child.tag in ("Real", "Integer", "Boolean", "String")]
         if len(typed) != 1 or typed[0].tag != type_:
             raise CosimError(f"{where}: variable {name!r} is not of type {type_}")
         typed[0].set("start", start_text(type_, value))
@@ -105,8 +104,14 @@ def parameterised_fmu(fmu, values: dict) -> bytes:
                 data = _model_description(data, values, str(fmu))
             dst.writestr(_copy_info(info), data)
             if info.filename == MD_NAME:
-                text = json.dumps({n: json_value(t, v) for n, (t, v) in values.items()},
-                                  indent=1, sort_keys=True) + "\n"
+                text = (
+                    json.dumps(
+                        {n: json_value(t, v) for n, (t, v) in values.items()},
+                        indent=1,
+                        sort_keys=True,
+                    )
+                    + "\n"
+                )
                 zi = zipfile.ZipInfo(START_VALUES_MEMBER, date_time=_ZIP_DATE)
                 zi.compress_type = zipfile.ZIP_DEFLATED
                 zi.external_attr = 0o644 << 16
@@ -143,17 +148,27 @@ def host_notes(values_by_component: dict, foreign: set) -> list[str]:
     for comp in sorted(foreign):
         if values_by_component.get(comp):
             names = ", ".join(f"{comp}.{n}" for n in values_by_component[comp])
-            notes.append(f"note: {names} reach {comp!r} (not an emla-cosim FMU) only "
-                         "through its parameter set: libcosim applies it, ecos only with "
-                         "--parameterSet scenario, fmpy's simulate_ssp not at all")
-    strings = [f"{comp}.{n}" for comp, vals in values_by_component.items()
-               for n, (t, _) in vals.items() if t == "String"]
+            notes.append(
+                f"note: {names} reach {comp!r} (not an emla-cosim FMU) only "
+                "through its parameter set: libcosim applies it, ecos only with "
+                "--parameterSet scenario, fmpy's simulate_ssp not at all"
+            )
+    strings = [
+        f"{comp}.{n}"
+        for comp, vals in values_by_component.items()
+        for n, (t, _) in vals.items()
+        if t == "String"
+    ]
     if strings:
-        carried = all(comp not in foreign for comp, vals in values_by_component.items()
-                      if any(t == "String" for t, _ in vals.values()))
-        how = ("the FMUs start with them, so a plain run has them; "
-               if carried else "")
-        notes.append(f"note: String values {', '.join(strings)}: {how}fmpy's simulate_ssp "
-                     "cannot set a String from a parameter set ('Unsupported type: "
-                     "String')")
+        carried = all(
+            comp not in foreign
+            for comp, vals in values_by_component.items()
+            if any(t == "String" for t, _ in vals.values())
+        )
+        how = "the FMUs start with them, so a plain run has them; " if carried else ""
+        notes.append(
+            f"note: String values {', '.join(strings)}: {how}fmpy's simulate_ssp "
+            "cannot set a String from a parameter set ('Unsupported type: "
+            "String')"
+        )
     return notes

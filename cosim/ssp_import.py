@@ -68,10 +68,20 @@ class SspImportError(CosimError):
 
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 PARAMETER_SET_TYPE = "application/x-ssp-parameter-set"
-_IGNORED = {"ElementGeometry", "SystemGeometry", "GraphicalElements", "Annotations",
-            "ConnectionGeometry", "ConnectorGeometry"}
-_KIND_CAUSALITY = {"input": "input", "output": "output", "parameter": "parameter",
-                   "calculatedParameter": "calculatedParameter"}
+_IGNORED = {
+    "ElementGeometry",
+    "SystemGeometry",
+    "GraphicalElements",
+    "Annotations",
+    "ConnectionGeometry",
+    "ConnectorGeometry",
+}
+_KIND_CAUSALITY = {
+    "input": "input",
+    "output": "output",
+    "parameter": "parameter",
+    "calculatedParameter": "calculatedParameter",
+}
 
 
 @dataclass
@@ -81,9 +91,9 @@ class SspSystem:
     name: str
     path: Path
     system: SystemDescription
-    duration: float | None          # DefaultExperiment stopTime (None: not given)
-    record: list = field(default_factory=list)   # "component.variable" outputs
-    step_source: str = ""           # where the step size came from
+    duration: float | None  # DefaultExperiment stopTime (None: not given)
+    record: list = field(default_factory=list)  # "component.variable" outputs
+    step_source: str = ""  # where the step size came from
     description: str = ""
 
 
@@ -119,7 +129,7 @@ class _Reader:
     def __init__(self, path: Path, folder: Path):
         self.path = path
         self.folder = folder
-        self.units: dict = {}          # SSD-level ssc:Units: name -> fmpy-like Unit
+        self.units: dict = {}  # SSD-level ssc:Units: name -> fmpy-like Unit
 
     def where(self, what: str) -> str:
         return f"{self.path}: {what}"
@@ -138,8 +148,7 @@ class _Reader:
         except PathRefused as exc:
             raise SspImportError(self.where(str(exc))) from None
         if not target.is_file():
-            raise SspImportError(self.where(f"{what} source={src!r}: no such file in the "
-                                            "archive"))
+            raise SspImportError(self.where(f"{what} source={src!r}: no such file in the archive"))
         return target
 
     def xml(self, target: Path, what: str):
@@ -166,13 +175,18 @@ class _Reader:
                             try:
                                 setattr(bu, k, int(b.get(k)))
                             except ValueError:
-                                raise SspImportError(self.where(
-                                    f"unit {unit.name!r} BaseUnit {k}={b.get(k)!r}: expected "
-                                    "an integer exponent")) from None
-                    bu.factor = _float(self.where(f"unit {unit.name!r}"), "factor",
-                                       b.get("factor", "1.0"))
-                    bu.offset = _float(self.where(f"unit {unit.name!r}"), "offset",
-                                       b.get("offset", "0.0"))
+                                raise SspImportError(
+                                    self.where(
+                                        f"unit {unit.name!r} BaseUnit {k}={b.get(k)!r}: expected "
+                                        "an integer exponent"
+                                    )
+                                ) from None
+                    bu.factor = _float(
+                        self.where(f"unit {unit.name!r}"), "factor", b.get("factor", "1.0")
+                    )
+                    bu.offset = _float(
+                        self.where(f"unit {unit.name!r}"), "offset", b.get("offset", "0.0")
+                    )
                     unit.baseUnit = bu
             out[unit.name] = unit
         return out
@@ -181,12 +195,14 @@ class _Reader:
     def parameter_set(self, root, what: str) -> list:
         """[(name, type, value, unit)] of an ssv:ParameterSet element."""
         if _tag(root) != "ParameterSet" or _ns(root) != SSV_NS:
-            raise SspImportError(self.where(f"{what}: not an SSP 1.0 ParameterSet "
-                                            f"(root element {root.tag!r})"))
+            raise SspImportError(
+                self.where(f"{what}: not an SSP 1.0 ParameterSet (root element {root.tag!r})")
+            )
         ver = root.get("version")
         if ver not in ("1.0", None):
-            raise SspImportError(self.where(f"{what}: ParameterSet version={ver!r}: only "
-                                            "SSP 1.0 is supported"))
+            raise SspImportError(
+                self.where(f"{what}: ParameterSet version={ver!r}: only SSP 1.0 is supported")
+            )
         units = {}
         for child in root:
             if _tag(child) == "Units":
@@ -201,8 +217,11 @@ class _Reader:
                 name = p.get("name")
                 typed = [c for c in p if _tag(c) not in ("Annotations",)]
                 if len(typed) != 1:
-                    raise SspImportError(self.where(f"{what}: parameter {name!r} needs "
-                                                    "exactly one typed value element"))
+                    raise SspImportError(
+                        self.where(
+                            f"{what}: parameter {name!r} needs exactly one typed value element"
+                        )
+                    )
                 t = _tag(typed[0])
                 text = typed[0].get("value")
                 pw = self.where(f"{what}: parameter {name!r}")
@@ -212,8 +231,7 @@ class _Reader:
                     try:
                         value = int(text)
                     except (TypeError, ValueError):
-                        raise SspImportError(f"{pw}: value={text!r} is not an integer") \
-                            from None
+                        raise SspImportError(f"{pw}: value={text!r} is not an integer") from None
 
                     try:
                         check_int32(pw, "value", value)
@@ -224,8 +242,10 @@ class _Reader:
                 elif t == "String":
                     value = "" if text is None else text
                 else:
-                    raise SspImportError(f"{pw}: {t} parameter values are not supported "
-                                         "(Real, Integer, Boolean, String)")
+                    raise SspImportError(
+                        f"{pw}: {t} parameter values are not supported "
+                        "(Real, Integer, Boolean, String)"
+                    )
                 unit = typed[0].get("unit") if t == "Real" else None
                 out.append((name, t, value, unit, {**self.units, **units}))
         return out
@@ -239,15 +259,23 @@ class _Reader:
             bw = f"{what} ParameterBinding"
             type_ = b.get("type", PARAMETER_SET_TYPE)
             if type_ != PARAMETER_SET_TYPE:
-                raise SspImportError(self.where(f"{bw} type={type_!r}: only {PARAMETER_SET_TYPE}"
-                                                " is supported"))
+                raise SspImportError(
+                    self.where(f"{bw} type={type_!r}: only {PARAMETER_SET_TYPE} is supported")
+                )
             if b.get("sourceBase", "SSD") != "SSD":
-                raise SspImportError(self.where(f"{bw} sourceBase={b.get('sourceBase')!r}: "
-                                                "only sourceBase=\"SSD\" is supported"))
+                raise SspImportError(
+                    self.where(
+                        f"{bw} sourceBase={b.get('sourceBase')!r}: "
+                        'only sourceBase="SSD" is supported'
+                    )
+                )
             for child in b:
                 if _tag(child) == "ParameterMapping":
-                    raise SspImportError(self.where(f"{bw}: ParameterMapping is not "
-                                                    "supported (bind the values by name)"))
+                    raise SspImportError(
+                        self.where(
+                            f"{bw}: ParameterMapping is not supported (bind the values by name)"
+                        )
+                    )
             source = b.get("source")
             if source:
                 target = self.member(source, bw)
@@ -257,8 +285,9 @@ class _Reader:
                 inline = [c for c in b if _tag(c) == "ParameterValues"]
                 sets = [c for v in inline for c in v]
                 if len(sets) != 1:
-                    raise SspImportError(self.where(f"{bw}: no source and no inline "
-                                                    "ParameterValues/ParameterSet"))
+                    raise SspImportError(
+                        self.where(f"{bw}: no source and no inline ParameterValues/ParameterSet")
+                    )
                 entries = self.parameter_set(sets[0], f"{bw} (inline)")
             out.append((b.get("prefix", ""), entries))
         return out
@@ -272,8 +301,7 @@ def _check_children(reader: _Reader, el, allowed: set, what: str) -> None:
         raise SspImportError(reader.where(f"{what}: element <{t}> is not supported"))
 
 
-def load_ssp(path, *, step_size: float | None = None,
-             algorithm: str | None = None) -> SspSystem:
+def load_ssp(path, *, step_size: float | None = None, algorithm: str | None = None) -> SspSystem:
     """Check, extract and read an SSP archive (see the module docstring).  The archive and
     every FMU in it are extracted within one size budget (``cosim.archive``)."""
 
@@ -293,52 +321,75 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
     r = _Reader(path, folder)
     root = r.xml(folder / SSD_NAME, SSD_NAME)
     if _tag(root) != "SystemStructureDescription" or _ns(root) != SSD_NS:
-        raise SspImportError(r.where(f"{SSD_NAME}: root element {root.tag!r} is not an SSP "
-                                     "1.0 SystemStructureDescription"))
+        raise SspImportError(
+            r.where(
+                f"{SSD_NAME}: root element {root.tag!r} is not an SSP "
+                "1.0 SystemStructureDescription"
+            )
+        )
     if root.get("version") != "1.0":
-        raise SspImportError(r.where(f"{SSD_NAME}: version={root.get('version')!r}: only "
-                                     "SSP 1.0 is supported"))
-    _check_children(r, root, {"System", "Units", "DefaultExperiment", "Enumerations"},
-                    "SystemStructureDescription")
+        raise SspImportError(
+            r.where(f"{SSD_NAME}: version={root.get('version')!r}: only SSP 1.0 is supported")
+        )
+    _check_children(
+        r,
+        root,
+        {"System", "Units", "DefaultExperiment", "Enumerations"},
+        "SystemStructureDescription",
+    )
     for child in root:
         if _tag(child) == "Units":
             r.units = r.read_units(child)
     systems = [c for c in root if _tag(c) == "System"]
     if len(systems) != 1:
-        raise SspImportError(r.where(f"{SSD_NAME}: expected one System element, found "
-                                     f"{len(systems)}"))
+        raise SspImportError(
+            r.where(f"{SSD_NAME}: expected one System element, found {len(systems)}")
+        )
     sysel = systems[0]
     sname = sysel.get("name", "system")
     sw = f"System {sname!r}"
-    _check_children(r, sysel, {"Connectors", "Elements", "Connections",
-                               "ParameterBindings"}, sw)
+    _check_children(r, sysel, {"Connectors", "Elements", "Connections", "ParameterBindings"}, sw)
     for c in sysel:
         if _tag(c) == "Connectors" and len(c):
-            raise SspImportError(r.where(f"{sw}: system Connectors ({c[0].get('name')!r}, "
-                                         "...) are not supported: connect components "
-                                         "directly"))
+            raise SspImportError(
+                r.where(
+                    f"{sw}: system Connectors ({c[0].get('name')!r}, "
+                    "...) are not supported: connect components "
+                    "directly"
+                )
+            )
 
     components, fmus = [], {}
     elements = [c for c in sysel if _tag(c) == "Elements"]
-    for el in (elements[0] if elements else []):
+    for el in elements[0] if elements else []:
         t = _tag(el)
         if t != "Component":
-            raise SspImportError(r.where(f"{sw}: <{t} name={el.get('name')!r}> is not "
-                                         "supported (only Component elements; no nested "
-                                         "System or SignalDictionaryReference)"))
+            raise SspImportError(
+                r.where(
+                    f"{sw}: <{t} name={el.get('name')!r}> is not "
+                    "supported (only Component elements; no nested "
+                    "System or SignalDictionaryReference)"
+                )
+            )
         name = el.get("name")
         cw = f"Component {name!r}"
         if not name or not re.fullmatch(r"[A-Za-z0-9_]+", name):
-            raise SspImportError(r.where(f"{cw}: the master needs component names of "
-                                         "letters, digits and '_' (they prefix the recorded "
-                                         "channels)"))
+            raise SspImportError(
+                r.where(
+                    f"{cw}: the master needs component names of "
+                    "letters, digits and '_' (they prefix the recorded "
+                    "channels)"
+                )
+            )
         if el.get("type", FMU_TYPE) != FMU_TYPE:
-            raise SspImportError(r.where(f"{cw}: type={el.get('type')!r}: only FMUs "
-                                         f"({FMU_TYPE}) are supported"))
+            raise SspImportError(
+                r.where(f"{cw}: type={el.get('type')!r}: only FMUs ({FMU_TYPE}) are supported")
+            )
         impl = el.get("implementation", "any")
         if impl not in ("any", "CoSimulation"):
-            raise SspImportError(r.where(f"{cw}: implementation={impl!r}: only "
-                                         "co-simulation is supported"))
+            raise SspImportError(
+                r.where(f"{cw}: implementation={impl!r}: only co-simulation is supported")
+            )
         _check_children(r, el, {"Connectors", "ParameterBindings"}, cw)
         fmu_path = r.member(el.get("source"), cw)
         try:
@@ -346,8 +397,9 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
         except CosimError as exc:
             raise SspImportError(r.where(f"{cw}: {exc}")) from None
         if fc.md.fmiVersion != "2.0":
-            raise SspImportError(r.where(f"{cw}: FMI {fc.md.fmiVersion} FMU: only FMI 2.0 "
-                                         "is supported"))
+            raise SspImportError(
+                r.where(f"{cw}: FMI {fc.md.fmiVersion} FMU: only FMI 2.0 is supported")
+            )
         fmus[name] = fc
         for conns in (c for c in el if _tag(c) == "Connectors"):
             for con in conns:
@@ -362,17 +414,19 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
         fc = fmus[comp]
         v = fc.vars.get(pname)
         if v is None:
-            raise SspImportError(r.where(f"{what}: {comp} ({fc.path.name}) has no variable "
-                                         f"{pname!r}"))
+            raise SspImportError(
+                r.where(f"{what}: {comp} ({fc.path.name}) has no variable {pname!r}")
+            )
         if v.causality not in ("parameter", "input") and v.variability != "tunable":
-            raise SspImportError(r.where(f"{what}: {comp}.{pname} is a {v.causality}, not "
-                                         "a parameter"))
+            raise SspImportError(
+                r.where(f"{what}: {comp}.{pname} is a {v.causality}, not a parameter")
+            )
         vt = "Integer" if v.type == "Enumeration" else v.type
         if vt != t and not (vt == "Real" and t == "Integer"):
-            raise SspImportError(r.where(f"{what}: {comp}.{pname} is a {v.type}, the value "
-                                         f"is a {t}"))
+            raise SspImportError(
+                r.where(f"{what}: {comp}.{pname} is a {v.type}, the value is a {t}")
+            )
         if vt == "Real" and unit:
-
             fu = unit_of(v)
             try:
                 a, b = conversion(unit, units, fu, {**units, **fc.unit_defs})
@@ -381,14 +435,19 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
             value = a * float(value) + b
         values[comp][pname] = value
 
-    for b_prefix, entries in (e for c in sysel if _tag(c) == "ParameterBindings"
-                              for e in r.bindings(c, sw)):
+    for b_prefix, entries in (
+        e for c in sysel if _tag(c) == "ParameterBindings" for e in r.bindings(c, sw)
+    ):
         for pname, t, value, unit, units in entries:
-            full = pname[len(b_prefix):] if b_prefix and pname.startswith(b_prefix) else pname
+            full = pname[len(b_prefix) :] if b_prefix and pname.startswith(b_prefix) else pname
             comp, dot, var = full.partition(".")
             if not dot or comp not in fmus:
-                raise SspImportError(r.where(f"{sw} ParameterBinding: parameter {pname!r} "
-                                             "names no component ('component.variable')"))
+                raise SspImportError(
+                    r.where(
+                        f"{sw} ParameterBinding: parameter {pname!r} "
+                        "names no component ('component.variable')"
+                    )
+                )
             bind(comp, var, t, value, unit, units, f"{sw} parameter {pname!r}")
     for name, _, el in components:
         for c in el:
@@ -396,10 +455,12 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
                 continue
             for b_prefix, entries in r.bindings(c, f"Component {name!r}"):
                 for pname, t, value, unit, units in entries:
-                    var = pname[len(b_prefix):] if b_prefix and pname.startswith(b_prefix) \
-                        else pname
-                    bind(name, var, t, value, unit, units, f"Component {name!r} parameter "
-                         f"{pname!r}")
+                    var = (
+                        pname[len(b_prefix) :] if b_prefix and pname.startswith(b_prefix) else pname
+                    )
+                    bind(
+                        name, var, t, value, unit, units, f"Component {name!r} parameter {pname!r}"
+                    )
     connections = []
     for cons in (c for c in sysel if _tag(c) == "Connections"):
         for con in cons:
@@ -415,33 +476,45 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
         for anns in (a for a in de if _tag(a) == "Annotations"):
             for ann in anns:
                 for el in ann.iter():
-                    if ann.get("type") == OSP_ANNOTATION and el.tag == f"{{{OSP_NS}}}" \
-                            "FixedStepAlgorithm" and h is None:
-                        h = _float(r.where("osp:FixedStepAlgorithm"), "baseStepSize",
-                                   el.get("baseStepSize"))
+                    if (
+                        ann.get("type") == OSP_ANNOTATION
+                        and el.tag == f"{{{OSP_NS}}}FixedStepAlgorithm"
+                        and h is None
+                    ):
+                        h = _float(
+                            r.where("osp:FixedStepAlgorithm"),
+                            "baseStepSize",
+                            el.get("baseStepSize"),
+                        )
                         step_source = "osp:FixedStepAlgorithm baseStepSize"
                     if ann.get("type") == EMLA_ANNOTATION and el.tag == f"{{{EMLA_NS}}}Master":
                         h = _float(r.where("emla:Master"), "stepSize", el.get("stepSize"))
                         step_source = "emla:Master stepSize"
                         alg = el.get("algorithm")
     if start != 0.0:
-        raise SspImportError(r.where(f"DefaultExperiment startTime={start!r}: only a start "
-                                     "at 0 is supported"))
+        raise SspImportError(
+            r.where(f"DefaultExperiment startTime={start!r}: only a start at 0 is supported")
+        )
     if stop is not None and not stop > 0:
         raise SspImportError(r.where(f"DefaultExperiment stopTime={stop!r}: expected > 0"))
     if step_size is not None:
         h, step_source = float(step_size), "--step-size"
     if h is None:
-        steps = {n: fc.md.defaultExperiment.stepSize for n, fc in fmus.items()
-                 if fc.md.defaultExperiment is not None
-                 and fc.md.defaultExperiment.stepSize is not None}
+        steps = {
+            n: fc.md.defaultExperiment.stepSize
+            for n, fc in fmus.items()
+            if fc.md.defaultExperiment is not None and fc.md.defaultExperiment.stepSize is not None
+        }
         found = {float(s) for s in steps.values()}
         if len(found) != 1:
-            raise SspImportError(r.where(
-                "no step size: the SSD has no osp:FixedStepAlgorithm annotation and the FMUs' "
-                "DefaultExperiment stepSize values are "
-                + (", ".join(f"{n}: {s}" for n, s in steps.items()) or "absent")
-                + " (give --step-size)"))
+            raise SspImportError(
+                r.where(
+                    "no step size: the SSD has no osp:FixedStepAlgorithm annotation and the FMUs' "
+                    "DefaultExperiment stepSize values are "
+                    + (", ".join(f"{n}: {s}" for n, s in steps.items()) or "absent")
+                    + " (give --step-size)"
+                )
+            )
         h, step_source = found.pop(), "the FMUs' DefaultExperiment stepSize"
     if not (math.isfinite(h) and h > 0):
         raise SspImportError(r.where(f"step size {h!r} ({step_source}): expected > 0"))
@@ -449,19 +522,29 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
         alg = algorithm
     alg = alg or DEFAULT_ALGORITHM
     if alg not in ALGORITHMS:
-        raise SspImportError(r.where(f"emla:Master algorithm={alg!r}: expected one of "
-                                     f"{', '.join(ALGORITHMS)}"))
+        raise SspImportError(
+            r.where(f"emla:Master algorithm={alg!r}: expected one of {', '.join(ALGORITHMS)}")
+        )
     comps = [Component(name, fmu_path, values[name]) for name, fmu_path, _ in components]
     try:
         system = SystemDescription(comps, connections, step_size=h, algorithm=alg)
     except CosimError as exc:
         raise SspImportError(r.where(str(exc))) from None
-    record = [f"{n}.{v.name}" for n, fc in fmus.items() for v in fc.md.modelVariables
-              if v.causality == "output" and v.type in ("Real", "Integer", "Enumeration",
-                                                         "Boolean")]
-    return SspSystem(name=root.get("name") or path.stem, path=path, system=system,
-                     duration=stop, record=record, step_source=step_source,
-                     description=root.get("description", ""))
+    record = [
+        f"{n}.{v.name}"
+        for n, fc in fmus.items()
+        for v in fc.md.modelVariables
+        if v.causality == "output" and v.type in ("Real", "Integer", "Enumeration", "Boolean")
+    ]
+    return SspSystem(
+        name=root.get("name") or path.stem,
+        path=path,
+        system=system,
+        duration=stop,
+        record=record,
+        step_source=step_source,
+        description=root.get("description", ""),
+    )
 
 
 def _check_connector(r: _Reader, fc, con, cw: str) -> None:
@@ -472,25 +555,29 @@ def _check_connector(r: _Reader, fc, con, cw: str) -> None:
         raise SspImportError(r.where(f"{w}: {fc.path.name} has no variable {name!r}"))
     want = _KIND_CAUSALITY.get(kind)
     if want is None:
-        raise SspImportError(r.where(f"{w}: kind={kind!r} is not supported for an FMU "
-                                     "connector"))
+        raise SspImportError(r.where(f"{w}: kind={kind!r} is not supported for an FMU connector"))
     if v.causality != want:
-        raise SspImportError(r.where(f"{w}: kind={kind!r}, but {fc.path.name} declares "
-                                     f"{name!r} as {v.causality}"))
+        raise SspImportError(
+            r.where(f"{w}: kind={kind!r}, but {fc.path.name} declares {name!r} as {v.causality}")
+        )
     typed = [c for c in con if _ns(c) == SSC_NS]
     if typed:
         t = _tag(typed[0])
         vt = v.type
         if t != vt:
-            raise SspImportError(r.where(f"{w}: type {t}, but {fc.path.name} declares "
-                                         f"{name!r} as {vt}"))
+            raise SspImportError(
+                r.where(f"{w}: type {t}, but {fc.path.name} declares {name!r} as {vt}")
+            )
         unit = typed[0].get("unit")
 
         fu = unit_of(v)
         if t == "Real" and unit is not None and unit != fu:
-            raise SspImportError(r.where(
-                f"{w}: unit {unit!r}, but {fc.path.name} declares {name!r} in {fu!r} "
-                "(a connector unit other than the FMU's is not supported)"))
+            raise SspImportError(
+                r.where(
+                    f"{w}: unit {unit!r}, but {fc.path.name} declares {name!r} in {fu!r} "
+                    "(a connector unit other than the FMU's is not supported)"
+                )
+            )
 
 
 def _a(word: str) -> str:
@@ -498,15 +585,17 @@ def _a(word: str) -> str:
 
 
 def _connection(r: _Reader, con, fmus) -> Connection:
-    ends = {k: con.get(k) for k in ("startElement", "startConnector", "endElement",
-                                    "endConnector")}
-    text = (f"{ends['startElement']}.{ends['startConnector']} -> "
-            f"{ends['endElement']}.{ends['endConnector']}")
+    ends = {k: con.get(k) for k in ("startElement", "startConnector", "endElement", "endConnector")}
+    text = (
+        f"{ends['startElement']}.{ends['startConnector']} -> "
+        f"{ends['endElement']}.{ends['endConnector']}"
+    )
     w = f"Connection {text}"
     for k in ("startElement", "endElement"):
         if not ends[k]:
-            raise SspImportError(r.where(f"{w}: a connection to a system connector (no "
-                                         f"{k}) is not supported"))
+            raise SspImportError(
+                r.where(f"{w}: a connection to a system connector (no {k}) is not supported")
+            )
         if ends[k] not in fmus:
             raise SspImportError(r.where(f"{w}: {k}={ends[k]!r} is not a component"))
     sv = fmus[ends["startElement"]].vars.get(ends["startConnector"])
@@ -516,17 +605,25 @@ def _connection(r: _Reader, con, fmus) -> Connection:
         t = _tag(child)
         if t == "LinearTransformation":
             if src_type is not None and src_type != "Real":
-                raise SspImportError(r.where(f"{w}: <LinearTransformation> on "
-                                             f"{_a(src_type)} {src_type} connection (it "
-                                             "applies to Real)"))
+                raise SspImportError(
+                    r.where(
+                        f"{w}: <LinearTransformation> on "
+                        f"{_a(src_type)} {src_type} connection (it "
+                        "applies to Real)"
+                    )
+                )
             factor = _float(r.where(w), "factor", child.get("factor", "1.0"))
             offset = _float(r.where(w), "offset", child.get("offset", "0.0"))
         elif t in ("IntegerMappingTransformation", "BooleanMappingTransformation"):
             want = ("Boolean",) if t.startswith("Boolean") else ("Integer", "Enumeration")
             if src_type is not None and src_type not in want:
-                raise SspImportError(r.where(f"{w}: <{t}> on {_a(src_type)} {src_type} "
-                                             f"connection (it applies to "
-                                             f"{' and '.join(want)})"))
+                raise SspImportError(
+                    r.where(
+                        f"{w}: <{t}> on {_a(src_type)} {src_type} "
+                        f"connection (it applies to "
+                        f"{' and '.join(want)})"
+                    )
+                )
             if not any(_tag(e) == "MapEntry" for e in child):
                 raise SspImportError(r.where(f"{w}: <{t}> has no MapEntry"))
             for entry in child:
@@ -534,23 +631,41 @@ def _connection(r: _Reader, con, fmus) -> Connection:
                     continue
                 ew = f"{w}: {t} MapEntry"
                 if t == "BooleanMappingTransformation":
-                    mapping.append((_bool(r.where(ew), "source", entry.get("source")),
-                                    _bool(r.where(ew), "target", entry.get("target"))))
+                    mapping.append(
+                        (
+                            _bool(r.where(ew), "source", entry.get("source")),
+                            _bool(r.where(ew), "target", entry.get("target")),
+                        )
+                    )
                 else:
                     try:
                         mapping.append((int(entry.get("source")), int(entry.get("target"))))
                     except (TypeError, ValueError):
-                        raise SspImportError(r.where(
-                            f"{ew} source={entry.get('source')!r} target="
-                            f"{entry.get('target')!r}: expected integers")) from None
+                        raise SspImportError(
+                            r.where(
+                                f"{ew} source={entry.get('source')!r} target="
+                                f"{entry.get('target')!r}: expected integers"
+                            )
+                        ) from None
         elif t in _IGNORED:
             continue
         else:
-            raise SspImportError(r.where(f"{w}: <{t}> is not supported (LinearTransformation,"
-                                         " IntegerMappingTransformation, "
-                                         "BooleanMappingTransformation)"))
-    return Connection(ends["startElement"], ends["startConnector"], ends["endElement"],
-                      ends["endConnector"], factor=factor, offset=offset,
-                      convert_units=not _bool(r.where(w), "suppressUnitConversion",
-                                              con.get("suppressUnitConversion")),
-                      mapping=tuple(mapping))
+            raise SspImportError(
+                r.where(
+                    f"{w}: <{t}> is not supported (LinearTransformation,"
+                    " IntegerMappingTransformation, "
+                    "BooleanMappingTransformation)"
+                )
+            )
+    return Connection(
+        ends["startElement"],
+        ends["startConnector"],
+        ends["endElement"],
+        ends["endConnector"],
+        factor=factor,
+        offset=offset,
+        convert_units=not _bool(
+            r.where(w), "suppressUnitConversion", con.get("suppressUnitConversion")
+        ),
+        mapping=tuple(mapping),
+    )

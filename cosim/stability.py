@@ -51,8 +51,7 @@ from .system import DEFAULT_ALGORITHM, check_algorithm
 GAIN_MARGIN = 2.0
 
 
-def current_loop_limit(L: float, R: float, h: float, algorithm: str = DEFAULT_ALGORITHM
-                       ) -> float:
+def current_loop_limit(L: float, R: float, h: float, algorithm: str = DEFAULT_ALGORITHM) -> float:
     """Largest stable proportional current gain [V/A] of di/dt = (u - R i) / L at step h."""
     check_algorithm(algorithm)
     a = math.exp(-R * h / L)
@@ -63,14 +62,16 @@ def current_loop_limit(L: float, R: float, h: float, algorithm: str = DEFAULT_AL
 def plant_matrices(P: EmlaParameters, h: float) -> tuple[np.ndarray, np.ndarray]:
     """(A_d, B_d) of the linear EMLA (states i_q, i_d, v, x; inputs u_q, u_d), ZOH at h."""
     c = P.c_RL
-    k_e = P.p * P.psi_pm * c           # back-EMF [V per m/s]
-    B = P.B_m * c + P.b_visc / c       # viscous damping [N m per m/s]
-    A = np.array([
-        [-P.R_s / P.L_q, 0.0, -k_e / P.L_q, 0.0],
-        [0.0, -P.R_s / P.L_d, 0.0, 0.0],
-        [P.k_tau / P.I_eq, 0.0, -B / P.I_eq, 0.0],
-        [0.0, 0.0, 1.0, 0.0],
-    ])
+    k_e = P.p * P.psi_pm * c  # back-EMF [V per m/s]
+    B = P.B_m * c + P.b_visc / c  # viscous damping [N m per m/s]
+    A = np.array(
+        [
+            [-P.R_s / P.L_q, 0.0, -k_e / P.L_q, 0.0],
+            [0.0, -P.R_s / P.L_d, 0.0, 0.0],
+            [P.k_tau / P.I_eq, 0.0, -B / P.I_eq, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ]
+    )
     Bu = np.array([[1.0 / P.L_q, 0.0], [0.0, 1.0 / P.L_d], [0.0, 0.0], [0.0, 0.0]])
     n = A.shape[0]
     big = np.zeros((n + 2, n + 2))
@@ -105,9 +106,9 @@ def pid_law(g: dict, h: float, k_tau: float, interface: str = "voltage"):
         Bc = np.zeros((1, 4))
         Bc[0, 3] = -h  # I_x+ = I_x - h x
         return C, np.eye(1), Bc
-    tau_row = np.array([0.0, 0.0, -kd_x, -kp_x]) / k_tau      # i_q* from the plant state
-    tau_int = np.array([ki_x, 0.0, 0.0]) / k_tau               # i_q* from the integrators
-    eq_row = tau_row - np.array([1.0, 0.0, 0.0, 0.0])          # e_q = i_q* - i_q
+    tau_row = np.array([0.0, 0.0, -kd_x, -kp_x]) / k_tau  # i_q* from the plant state
+    tau_int = np.array([ki_x, 0.0, 0.0]) / k_tau  # i_q* from the integrators
+    eq_row = tau_row - np.array([1.0, 0.0, 0.0, 0.0])  # e_q = i_q* - i_q
     C = np.zeros((2, 7))
     C[0, :4] = kp_i * eq_row
     C[0, 4:] = kp_i * tau_int + np.array([0.0, ki_i, 0.0])
@@ -127,10 +128,10 @@ def barrier_gain(g: dict, j: int) -> float:
     """zeta_j theta_j phi_j' of DRS-BLF subsystem j at its largest (module docstring):
     theta0_j at e_j = 0, or the adaptation's steady state with e_j held at rho_j / 2."""
     zeta, kappa, rho = g[f"zeta_{j}"], g[f"kappa_{j}"], g[f"rho_{j}"]
-    start = g.get(f"theta0_{j}", 1.0) / rho ** 2
-    phi = 2.0 / (3.0 * rho)                    # phi(rho / 2)
+    start = g.get(f"theta0_{j}", 1.0) / rho**2
+    phi = 2.0 / (3.0 * rho)  # phi(rho / 2)
     theta_ss = zeta * phi * phi / (2.0 * kappa)
-    held = theta_ss * 20.0 / (9.0 * rho ** 2)  # theta_ss phi'(rho / 2)
+    held = theta_ss * 20.0 / (9.0 * rho**2)  # theta_ss phi'(rho / 2)
     return zeta * max(start, held)
 
 
@@ -153,12 +154,14 @@ def torque_plant_matrices(P: EmlaParameters, h: float) -> tuple[np.ndarray, np.n
     c = P.c_RL
     B = P.B_m * c + P.b_visc / c
     Tc = drive_lag(P)
-    A = np.array([
-        [-1.0 / Tc, 0.0, 0.0, 0.0],
-        [0.0, -1.0 / Tc, 0.0, 0.0],
-        [P.k_tau / P.I_eq, 0.0, -B / P.I_eq, 0.0],
-        [0.0, 0.0, 1.0, 0.0],
-    ])
+    A = np.array(
+        [
+            [-1.0 / Tc, 0.0, 0.0, 0.0],
+            [0.0, -1.0 / Tc, 0.0, 0.0],
+            [P.k_tau / P.I_eq, 0.0, -B / P.I_eq, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ]
+    )
     Bu = np.array([[1.0 / (P.k_tau * Tc)], [0.0], [0.0], [0.0]])
     big = np.zeros((5, 5))
     big[:4, :4] = A
@@ -167,9 +170,14 @@ def torque_plant_matrices(P: EmlaParameters, h: float) -> tuple[np.ndarray, np.n
     return Phi[:4, :4], Phi[:4, 4:]
 
 
-def closed_loop_matrix(controller: str, gains: dict, plant: EmlaParameters | None = None,
-                       h: float = 1e-3, algorithm: str = DEFAULT_ALGORITHM,
-                       interface: str = "voltage") -> np.ndarray:
+def closed_loop_matrix(
+    controller: str,
+    gains: dict,
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    interface: str = "voltage",
+) -> np.ndarray:
     """M of z[k+1] = M z[k] for the linearised loop (see the module docstring); the
     torque interface's plant is ``torque_plant_matrices``."""
     check_algorithm(algorithm)
@@ -177,7 +185,8 @@ def closed_loop_matrix(controller: str, gains: dict, plant: EmlaParameters | Non
     registry.interface(interface)
     Ad, Bd = (torque_plant_matrices if interface == "torque" else plant_matrices)(P, h)
     C, Ac, Bc = registry.controller(controller).linear_law(
-        gains, h, float(gains.get("k_tau", P.k_tau)), interface)
+        gains, h, float(gains.get("k_tau", P.k_tau)), interface
+    )
     m = C.shape[0]  # commands: (u_q, u_d) or (tau_ref,)
     nc = Ac.shape[0]
     n = 4 + nc
@@ -216,9 +225,17 @@ def gains_of(controller: str, params) -> dict:
     return {n: float(src.get(n, getattr(base, n))) for n in names}
 
 
-def gain_limit(controller: str, gains: dict, name: str, plant: EmlaParameters | None = None,
-               h: float = 1e-3, algorithm: str = DEFAULT_ALGORITHM, *,
-               rel_tol: float = 1e-6, interface: str = "voltage") -> float:
+def gain_limit(
+    controller: str,
+    gains: dict,
+    name: str,
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    *,
+    rel_tol: float = 1e-6,
+    interface: str = "voltage",
+) -> float:
     """The value of gain ``name`` at which the loop loses stability, the others held.
 
     Searched upwards from the current value (or from 1e-9 of it when that value is
@@ -231,8 +248,9 @@ def gain_limit(controller: str, gains: dict, name: str, plant: EmlaParameters | 
 
     def stable(v: float) -> bool:
         g[name] = v
-        return spectral_radius(closed_loop_matrix(controller, g, plant, h, algorithm,
-                                                  interface)) < 1.0
+        return (
+            spectral_radius(closed_loop_matrix(controller, g, plant, h, algorithm, interface)) < 1.0
+        )
 
     lo = value
     if not stable(lo):
@@ -273,20 +291,32 @@ class Margin:
         return self.value / self.limit if self.limit > 0 else math.inf
 
 
-def margins(controller: str, params, plant: EmlaParameters | None = None, h: float = 1e-3,
-            algorithm: str = DEFAULT_ALGORITHM, interface: str = "voltage") -> list[Margin]:
+def margins(
+    controller: str,
+    params,
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    interface: str = "voltage",
+) -> list[Margin]:
     """Each limited gain's value against its limit with the other gains at theirs."""
     g = gains_of(controller, params)
-    return [Margin(n, g[n], gain_limit(controller, g, n, plant, h, algorithm,
-                                       interface=interface))
-            for n in limited(controller, interface)]
+    return [
+        Margin(n, g[n], gain_limit(controller, g, n, plant, h, algorithm, interface=interface))
+        for n in limited(controller, interface)
+    ]
 
 
-def is_stable(controller: str, params, plant: EmlaParameters | None = None, h: float = 1e-3,
-              algorithm: str = DEFAULT_ALGORITHM, interface: str = "voltage") -> bool:
+def is_stable(
+    controller: str,
+    params,
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    interface: str = "voltage",
+) -> bool:
     g = gains_of(controller, params)
-    return spectral_radius(closed_loop_matrix(controller, g, plant, h, algorithm,
-                                              interface)) < 1.0
+    return spectral_radius(closed_loop_matrix(controller, g, plant, h, algorithm, interface)) < 1.0
 
 
 # --- design rules and search boxes --------------------------------------------------
@@ -297,8 +327,12 @@ def delay_time(h: float, algorithm: str = DEFAULT_ALGORITHM) -> float:
     return (1.5 if check_algorithm(algorithm) == "jacobi" else 0.5) * h
 
 
-def cascade_design(plant: EmlaParameters | None = None, h: float = 1e-3,
-                   algorithm: str = DEFAULT_ALGORITHM, interface: str = "voltage") -> dict:
+def cascade_design(
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    interface: str = "voltage",
+) -> dict:
     """The loop gains of an industrial drive's cascade for this timing (docs/controller.md).
 
     current PI   technical (modulus) optimum: Kp_i = L / (2 T_d) (L_q; L_d for the d axis),
@@ -313,13 +347,23 @@ def cascade_design(plant: EmlaParameters | None = None, h: float = 1e-3,
     Td = delay_time(h, algorithm)
     a = 2.0
     Ts = Td + drive_lag(P) if registry.interface(interface).key == "torque" else 2.0 * Td
-    return {"Kp_iq": P.L_q / (2.0 * Td), "Kp_id": P.L_d / (2.0 * Td), "T_i": P.L_q / P.R_s,
-            "Kv": P.I_eq / (a * Ts), "T_v": a * a * Ts, "Kpp": 1.0 / (a * Ts) / 10.0}
+    return {
+        "Kp_iq": P.L_q / (2.0 * Td),
+        "Kp_id": P.L_d / (2.0 * Td),
+        "T_i": P.L_q / P.R_s,
+        "Kv": P.I_eq / (a * Ts),
+        "T_v": a * a * Ts,
+        "Kpp": 1.0 / (a * Ts) / 10.0,
+    }
 
 
-def pid_design(plant: EmlaParameters | None = None, h: float = 1e-3,
-               algorithm: str = DEFAULT_ALGORITHM, params=None,
-               interface: str = "voltage") -> dict:
+def pid_design(
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    params=None,
+    interface: str = "voltage",
+) -> dict:
     """``PidController`` gains of the cascade design (``cascade_design``).
 
     The position PID is that cascade written out (v* = v_ref + Kpp e_x into the velocity
@@ -328,13 +372,22 @@ def pid_design(plant: EmlaParameters | None = None, h: float = 1e-3,
     """
     d = cascade_design(plant, h, algorithm, interface)
     kiv = d["Kv"] / d["T_v"]
-    return {"Kp_x": d["Kv"] * d["Kpp"] + kiv, "Ki_x": kiv * d["Kpp"], "Kd_x": d["Kv"],
-            "Kp_i": d["Kp_iq"], "Ki_i": d["Kp_iq"] / d["T_i"]}
+    return {
+        "Kp_x": d["Kv"] * d["Kpp"] + kiv,
+        "Ki_x": kiv * d["Kpp"],
+        "Kd_x": d["Kv"],
+        "Kp_i": d["Kp_iq"],
+        "Ki_i": d["Kp_iq"] / d["T_i"],
+    }
 
 
-def drs_blf_design(plant: EmlaParameters | None = None, h: float = 1e-3,
-                   algorithm: str = DEFAULT_ALGORITHM, params=None,
-                   interface: str = "voltage") -> dict:
+def drs_blf_design(
+    plant: EmlaParameters | None = None,
+    h: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    params=None,
+    interface: str = "voltage",
+) -> dict:
     """epsilon_j of the DRS-BLF's proportional cascade: the design's loop gains, capped by
     the barrier's feasibility.
 
@@ -349,11 +402,15 @@ def drs_blf_design(plant: EmlaParameters | None = None, h: float = 1e-3,
     law itself stays model-free: only its start values and search boxes use the plant.
     """
     d = cascade_design(plant, h, algorithm, interface)
-    caps = barrier_caps(gains_of(registry.paper().key,
-                                 params if params is not None else {}), interface)
-    return {"epsilon_1": min(2.0 * d["Kpp"], caps["epsilon_1"]),
-            "epsilon_2": min(2.0 * d["Kv"], caps["epsilon_2"]),
-            "epsilon_3": 2.0 * d["Kp_iq"], "epsilon_4": 2.0 * d["Kp_id"]}
+    caps = barrier_caps(
+        gains_of(registry.paper().key, params if params is not None else {}), interface
+    )
+    return {
+        "epsilon_1": min(2.0 * d["Kpp"], caps["epsilon_1"]),
+        "epsilon_2": min(2.0 * d["Kv"], caps["epsilon_2"]),
+        "epsilon_3": 2.0 * d["Kp_iq"],
+        "epsilon_4": 2.0 * d["Kp_id"],
+    }
 
 
 def barrier_caps(g: dict, interface: str = "voltage") -> dict:

@@ -69,8 +69,12 @@ def median_seed(costs: dict) -> int:
 def spread(per_seed: dict, seeds: list) -> dict:
     """Per table row (and the safety figures): median, min, max over the seeds for each
     controller, the winner (lower value) per seed and whether it is the same on all."""
-    keys = [k for k, _, _ in TABLE_ROWS] + ["constraint_events", "peak_e1_over_rho1",
-                                            "peak_e2_over_rho2", "max_abs_e1"]
+    keys = [k for k, _, _ in TABLE_ROWS] + [
+        "constraint_events",
+        "peak_e1_over_rho1",
+        "peak_e2_over_rho2",
+        "max_abs_e1",
+    ]
     out = {}
     ctrls = list(per_seed)
     for key in keys:
@@ -80,8 +84,11 @@ def spread(per_seed: dict, seeds: list) -> dict:
             if np.all(np.isnan(v)):
                 break
             # "nearest" keeps an infinite settling time infinite instead of NaN
-            row[c] = {"median": float(np.quantile(v, 0.5, method="nearest")),
-                      "min": float(np.min(v)), "max": float(np.max(v))}
+            row[c] = {
+                "median": float(np.quantile(v, 0.5, method="nearest")),
+                "min": float(np.min(v)),
+                "max": float(np.max(v)),
+            }
         else:
             if len(ctrls) >= 2:
                 winners = []
@@ -96,13 +103,32 @@ def spread(per_seed: dict, seeds: list) -> dict:
     return out
 
 
-def run_study(*, seeds, tuning_scenario, paper_scenario, fmu_dir, params_dir, out_dir,
-              population: int = 15, generations: int | None = None, workers: int = 1,
-              scheduler=None, objective=None, algorithm=None, resume: bool = False,
-              overwrite: bool = False, progress: bool = True,
-              command: str = "emla-cosim study", controllers=None, log=print,
-              plots: bool = True, interface=None, optimizer: str = "jaya",
-              evals_per_gain=None, stop_tol=None) -> dict:
+def run_study(
+    *,
+    seeds,
+    tuning_scenario,
+    paper_scenario,
+    fmu_dir,
+    params_dir,
+    out_dir,
+    population: int = 15,
+    generations: int | None = None,
+    workers: int = 1,
+    scheduler=None,
+    objective=None,
+    algorithm=None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    command: str = "emla-cosim study",
+    controllers=None,
+    log=print,
+    plots: bool = True,
+    interface=None,
+    optimizer: str = "jaya",
+    evals_per_gain=None,
+    stop_tol=None,
+) -> dict:
     """Tune every controller with every seed, run the paper scenario with each seed's gains,
     write the files of the module docstring; returns the study's metrics document."""
 
@@ -125,72 +151,119 @@ def run_study(*, seeds, tuning_scenario, paper_scenario, fmu_dir, params_dir, ou
     if not resume:  # every checkpoint rule checked before the first evaluation
         for c in controllers:
             for k in seeds:
-                check_checkpoint(ck_dir / f"{seed_prefix(c, k)}_checkpoint.json",
-                                 resume=False, overwrite=overwrite)
+                check_checkpoint(
+                    ck_dir / f"{seed_prefix(c, k)}_checkpoint.json",
+                    resume=False,
+                    overwrite=overwrite,
+                )
     tuned = {c: {} for c in controllers}
     costs = {c: {} for c in controllers}
     for c in controllers:
         for k in seeds:
             ck = ck_dir / f"{seed_prefix(c, k)}_checkpoint.json"
-            result, names = tune(tuning_scenario, c, fmu_dir, population=population,
-                                 generations=generations, seed=k, workers=workers,
-                                 scheduler=scheduler, checkpoint=ck,
-                                 resume=resume and ck.exists(), overwrite=overwrite,
-                                 progress=progress,
-                                 objective=objective, algorithm=algorithm,
-                                 interface=interface,
-                                 optimizer=optimizer, evals_per_gain=evals_per_gain,
-                                 stop_tol=stop_tol)
-            write_outputs(result, names, c, seeds_dir, command=command, seed=k,
-                          scenario=str(tuning_scenario), objective=objective,
-                          prefix=seed_prefix(c, k), extra={"interface": interface})
+            result, names = tune(
+                tuning_scenario,
+                c,
+                fmu_dir,
+                population=population,
+                generations=generations,
+                seed=k,
+                workers=workers,
+                scheduler=scheduler,
+                checkpoint=ck,
+                resume=resume and ck.exists(),
+                overwrite=overwrite,
+                progress=progress,
+                objective=objective,
+                algorithm=algorithm,
+                interface=interface,
+                optimizer=optimizer,
+                evals_per_gain=evals_per_gain,
+                stop_tol=stop_tol,
+            )
+            write_outputs(
+                result,
+                names,
+                c,
+                seeds_dir,
+                command=command,
+                seed=k,
+                scenario=str(tuning_scenario),
+                objective=objective,
+                prefix=seed_prefix(c, k),
+                extra={"interface": interface},
+            )
             tuned[c][k] = (result, names)
             costs[c][k] = float(result.cost)
-            log(f"{c} seed {k}: {objective} = {result.cost:.6g} after "
+            log(
+                f"{c} seed {k}: {objective} = {result.cost:.6g} after "
                 f"{result.n_evaluations} evaluations ("
-                + ("converged" if result.stop["converged"] else
-                   "NOT converged: " + result.stop["stopped_by"]) + ")")
+                + (
+                    "converged"
+                    if result.stop["converged"]
+                    else "NOT converged: " + result.stop["stopped_by"]
+                )
+                + ")"
+            )
     from emla_spec.registry import LABELS as _LABELS
 
-    conv_png = plot_convergence({_LABELS[c]: {k: tuned[c][k][0] for k in seeds}
-                                 for c in controllers},
-                                Path(out_dir) / "tuning_convergence.png")
+    conv_png = plot_convergence(
+        {_LABELS[c]: {k: tuned[c][k][0] for k in seeds} for c in controllers},
+        Path(out_dir) / "tuning_convergence.png",
+    )
     log(f"tuning curves (one line per seed): {conv_png}")
     chosen = {}
     for c in controllers:
         chosen[c] = median_seed(costs[c])
         result, names = tuned[c][chosen[c]]
-        write_outputs(result, names, c, params_dir, command=command, seed=chosen[c],
-                      scenario=str(tuning_scenario), objective=objective,
-                      extra={"interface": interface, "seeds": list(seeds),
-                             "chosen": "median tuning cost",
-                             "seed_costs": {str(k): costs[c][k] for k in seeds}})
-        log(f"{c}: committed gains of seed {chosen[c]} (median tuning cost) in "
-            f"{Path(params_dir) / f'{c}_gains.json'}")
+        write_outputs(
+            result,
+            names,
+            c,
+            params_dir,
+            command=command,
+            seed=chosen[c],
+            scenario=str(tuning_scenario),
+            objective=objective,
+            extra={
+                "interface": interface,
+                "seeds": list(seeds),
+                "chosen": "median tuning cost",
+                "seed_costs": {str(k): costs[c][k] for k in seeds},
+            },
+        )
+        log(
+            f"{c}: committed gains of seed {chosen[c]} (median tuning cost) in "
+            f"{Path(params_dir) / f'{c}_gains.json'}"
+        )
     per_seed = {c: {} for c in controllers}
     chosen_runs = {}
     base = {c: dict(scn.controller_parameters.get(c, {})) for c in controllers}
     for k in seeds:
         for c in controllers:
             result, names = tuned[c][k]
-            scn.controller_parameters[c] = {**base[c], **{n: float(v) for n, v in zip(
-                names, result.x, strict=True)}}
+            scn.controller_parameters[c] = {
+                **base[c],
+                **{n: float(v) for n, v in zip(names, result.x, strict=True)},
+            }
         keep = [c for c in controllers if chosen[c] == k]
         if keep:
             res = run_scenario(scn, fmu_dir, out_dir, controllers=keep, progress=progress)
             chosen_runs.update(res)
             rest = [c for c in controllers if c not in keep]
             if rest:
-                res.update(run_scenario(scn, fmu_dir, None, controllers=rest,
-                                        progress=progress))
+                res.update(run_scenario(scn, fmu_dir, None, controllers=rest, progress=progress))
         else:
-            res = run_scenario(scn, fmu_dir, None, controllers=list(controllers),
-                               progress=progress)
+            res = run_scenario(scn, fmu_dir, None, controllers=list(controllers), progress=progress)
         for c, (_, figs, failed) in res.items():
             per_seed[c][str(k)] = {**figs, "failed_criteria": failed}
-        log(f"{scn.name} with seed {k}: " + "; ".join(
-            f"{c} " + ("passed" if not res[c][2] else "FAILED " + "; ".join(res[c][2]))
-            for c in controllers))
+        log(
+            f"{scn.name} with seed {k}: "
+            + "; ".join(
+                f"{c} " + ("passed" if not res[c][2] else "FAILED " + "; ".join(res[c][2]))
+                for c in controllers
+            )
+        )
     if plots:  # the chosen seeds' runs, as `emla-cosim run` plots them
         from emla_spec.registry import LABELS
 
@@ -198,22 +271,40 @@ def run_study(*, seeds, tuning_scenario, paper_scenario, fmu_dir, params_dir, ou
 
         for c in controllers:
             result, names = tuned[c][chosen[c]]
-            scn.controller_parameters[c] = {**base[c], **{n: float(v) for n, v in zip(
-                names, result.x, strict=True)}}
-        doc_plots = plot_experiment({LABELS[c]: chosen_runs[c][0] for c in controllers},
-                                    out_dir, rho=rho_of(scn), prefix=scn.name,
-                                    drs_blf=paper_parameters(scn))
+            scn.controller_parameters[c] = {
+                **base[c],
+                **{n: float(v) for n, v in zip(names, result.x, strict=True)},
+            }
+        doc_plots = plot_experiment(
+            {LABELS[c]: chosen_runs[c][0] for c in controllers},
+            out_dir,
+            rho=rho_of(scn),
+            prefix=scn.name,
+            drs_blf=paper_parameters(scn),
+        )
         log("plots: " + ", ".join(str(p) for p in doc_plots))
-    doc = {"seeds": list(seeds), "command": command, "tuning_scenario": str(tuning_scenario),
-           "objective": objective, "population": population, "generations": generations,
-           "optimizer": optimizer, "evals_per_gain": evals_per_gain, "stop_tol": stop_tol,
-           "convergence_plot": str(conv_png)}
+    doc = {
+        "seeds": list(seeds),
+        "command": command,
+        "tuning_scenario": str(tuning_scenario),
+        "objective": objective,
+        "population": population,
+        "generations": generations,
+        "optimizer": optimizer,
+        "evals_per_gain": evals_per_gain,
+        "stop_tol": stop_tol,
+        "convergence_plot": str(conv_png),
+    }
     for c in controllers:
         _, figs, failed = chosen_runs[c]
-        doc[c] = {"metrics": figs, "failed_criteria": failed, "chosen_seed": chosen[c],
-                  "tuning_costs": {str(k): costs[c][k] for k in seeds},
-                  "tuning_convergence": {str(k): tuned[c][k][0].stop for k in seeds},
-                  "per_seed": per_seed[c]}
+        doc[c] = {
+            "metrics": figs,
+            "failed_criteria": failed,
+            "chosen_seed": chosen[c],
+            "tuning_costs": {str(k): costs[c][k] for k in seeds},
+            "tuning_convergence": {str(k): tuned[c][k][0].stop for k in seeds},
+            "per_seed": per_seed[c],
+        }
     doc["spread"] = spread(per_seed, seeds)
     path = Path(out_dir) / f"{scn.name}_metrics.json"
     write_text(path, json.dumps(doc, indent=2, default=float))
@@ -227,11 +318,15 @@ def format_spread(doc: dict) -> str:
     every seed."""
     from emla_spec.registry import LABELS
 
-
     ctrls = [c for c in CONTROLLER_KEYS if c in doc]
-    head = f"{'criterion (seeds ' + ','.join(map(str, doc['seeds'])) + ')':<34}" + "".join(
-        f"{'paper ' + LABELS[c]:>12}{'ours ' + LABELS[c] + ' median [min, max]':>36}"
-        for c in ctrls) + f"{'same winner':>14}"
+    head = (
+        f"{'criterion (seeds ' + ','.join(map(str, doc['seeds'])) + ')':<34}"
+        + "".join(
+            f"{'paper ' + LABELS[c]:>12}{'ours ' + LABELS[c] + ' median [min, max]':>36}"
+            for c in ctrls
+        )
+        + f"{'same winner':>14}"
+    )
     lines = [head, "-" * len(head)]
     labels = {k: (lab, pk) for k, lab, pk in TABLE_ROWS}
     for key, row in doc["spread"].items():
@@ -242,10 +337,9 @@ def format_spread(doc: dict) -> str:
             paper = PAPER_TABLE[pk][col] if pk and col is not None else math.nan
             d = row[c]
             cells += (f"{paper:>12.4g}" if pk and col is not None else f"{'':>12}") + (
-                f"{d['median']:.4g} [{d['min']:.3g}, "
-                f"{d['max']:.3g}]").rjust(36)
+                f"{d['median']:.4g} [{d['min']:.3g}, {d['max']:.3g}]"
+            ).rjust(36)
         same = row.get("same_winner")
-        win = (LABELS[row["winner_per_seed"][0]] if same else "no") if same is not None \
-            else "-"
+        win = (LABELS[row["winner_per_seed"][0]] if same else "no") if same is not None else "-"
         lines.append(f"{lab:<34}{cells}{win:>14}")
     return "\n".join(lines)

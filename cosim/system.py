@@ -77,10 +77,12 @@ class Connection:
     def __post_init__(self):
         for key in ("factor", "offset"):
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value):
-                raise SystemError_(f"connection {self}: {key}={value!r} must be a finite "
-                                   "number")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+            ):
+                raise SystemError_(f"connection {self}: {key}={value!r} must be a finite number")
 
     @classmethod
     def parse(cls, text: str) -> Connection:
@@ -118,8 +120,11 @@ class SystemDescription:
 
     def __post_init__(self):
         check_algorithm(self.algorithm)
-        if not (isinstance(self.step_size, (int, float)) and math.isfinite(self.step_size)
-                and self.step_size > 0):
+        if not (
+            isinstance(self.step_size, (int, float))
+            and math.isfinite(self.step_size)
+            and self.step_size > 0
+        ):
             raise SystemError_(f"step_size={self.step_size!r} must be a positive number")
         names = [c.name for c in self.components]
         if len(set(names)) != len(names):
@@ -128,21 +133,25 @@ class SystemDescription:
         for con in self.connections:
             for comp in (con.src, con.dst):
                 if comp not in known:
-                    raise SystemError_(f"connection {con}: unknown component {comp!r} "
-                                       f"(components: {', '.join(names)})")
+                    raise SystemError_(
+                        f"connection {con}: unknown component {comp!r} "
+                        f"(components: {', '.join(names)})"
+                    )
         seen = {}
         for con in self.connections:
             key = (con.dst, con.dst_var)
             if key in seen:
-                raise SystemError_(f"input {con.dst}.{con.dst_var} is driven twice: "
-                                   f"{seen[key]} and {con}")
+                raise SystemError_(
+                    f"input {con.dst}.{con.dst_var} is driven twice: {seen[key]} and {con}"
+                )
             seen[key] = con
         for inj in self.injections:
             if inj.component not in known:
                 raise SystemError_(f"injection into unknown component {inj.component!r}")
             if (inj.component, inj.variable) in seen:
-                raise SystemError_(f"input {inj.component}.{inj.variable} is both connected "
-                                   f"and injected")
+                raise SystemError_(
+                    f"input {inj.component}.{inj.variable} is both connected and injected"
+                )
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -157,11 +166,20 @@ class SystemDescription:
 CONTROLLER_FMUS = registry.CONTROLLER_FMUS
 
 
-def closed_loop(fmu_dir: Path, controller: str | None = None, *, plant_parameters=None,
-                controller_parameters=None, trajectory_parameters=None, load=None,
-                load_fmu: bool = False, load_parameters=None,
-                step_size: float = 1e-3, algorithm: str = DEFAULT_ALGORITHM,
-                interface: str = registry.DEFAULT_INTERFACE) -> SystemDescription:
+def closed_loop(
+    fmu_dir: Path,
+    controller: str | None = None,
+    *,
+    plant_parameters=None,
+    controller_parameters=None,
+    trajectory_parameters=None,
+    load=None,
+    load_fmu: bool = False,
+    load_parameters=None,
+    step_size: float = 1e-3,
+    algorithm: str = DEFAULT_ALGORITHM,
+    interface: str = registry.DEFAULT_INTERFACE,
+) -> SystemDescription:
     """trajectory -> controller -> plant, the load injected by the master (or an FMU).
 
     ``controller``: a registry key (None: the paper's law).  ``interface``: how the
@@ -170,34 +188,57 @@ def closed_loop(fmu_dir: Path, controller: str | None = None, *, plant_parameter
     fmu_dir = Path(fmu_dir)
     controller = controller or registry.paper().key
     if controller not in CONTROLLER_FMUS:
-        raise SystemError_(f"controller={controller!r}: expected one of "
-                           f"{', '.join(CONTROLLER_FMUS)}")
+        raise SystemError_(
+            f"controller={controller!r}: expected one of {', '.join(CONTROLLER_FMUS)}"
+        )
     try:
         itf = registry.controller(controller).check_interface(interface)
     except KeyError as exc:
         raise SystemError_(exc.args[0]) from None
     comps = [
-        Component("trajectory", fmu_dir / f"{registry.model_of('trajectory')}.fmu",
-                  dict(trajectory_parameters or {})),
-        Component("controller", fmu_dir / f"{CONTROLLER_FMUS[controller]}.fmu",
-                  _interface_values(itf.controller, controller_parameters, controller)),
+        Component(
+            "trajectory",
+            fmu_dir / f"{registry.model_of('trajectory')}.fmu",
+            dict(trajectory_parameters or {}),
+        ),
+        Component(
+            "controller",
+            fmu_dir / f"{CONTROLLER_FMUS[controller]}.fmu",
+            _interface_values(itf.controller, controller_parameters, controller),
+        ),
     ]
-    cons = [Connection.parse(s) for s in (
-        "trajectory.x_ref -> controller.x_ref", "trajectory.v_ref -> controller.v_ref",
-        "plant.x -> controller.x", "plant.v -> controller.v",
-        "plant.i_q -> controller.i_q", "plant.i_d -> controller.i_d")]
+    cons = [
+        Connection.parse(s)
+        for s in (
+            "trajectory.x_ref -> controller.x_ref",
+            "trajectory.v_ref -> controller.v_ref",
+            "plant.x -> controller.x",
+            "plant.v -> controller.v",
+            "plant.i_q -> controller.i_q",
+            "plant.i_d -> controller.i_d",
+        )
+    ]
     cons += [Connection("controller", out, "plant", inp) for out, inp in itf.commands]
     injections = []
     if load_fmu:
-        comps.append(Component("load", fmu_dir / f"{registry.model_of('load')}.fmu",
-                               dict(load_parameters or {})))
+        comps.append(
+            Component(
+                "load", fmu_dir / f"{registry.model_of('load')}.fmu", dict(load_parameters or {})
+            )
+        )
         cons.append(Connection.parse("load.F_L -> plant.F_L"))
     elif load is not None:
         injections.append(Injection("plant", "F_L", load))
-    comps.append(Component("plant", fmu_dir / f"{registry.model_of('plant')}.fmu",
-                           _interface_values(itf.plant, plant_parameters)))
-    return SystemDescription(comps, cons, step_size=step_size, injections=injections,
-                             algorithm=algorithm)
+    comps.append(
+        Component(
+            "plant",
+            fmu_dir / f"{registry.model_of('plant')}.fmu",
+            _interface_values(itf.plant, plant_parameters),
+        )
+    )
+    return SystemDescription(
+        comps, cons, step_size=step_size, injections=injections, algorithm=algorithm
+    )
 
 
 def _interface_values(switches, given, controller: str | None = None) -> dict:

@@ -84,8 +84,9 @@ class Box:
 
     def __post_init__(self):
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and 0 < self.lo < self.hi):
-            raise TuningError(f"search box ({self.lo!r}, {self.hi!r}) must have "
-                              "0 < lo < hi, both finite")
+            raise TuningError(
+                f"search box ({self.lo!r}, {self.hi!r}) must have 0 < lo < hi, both finite"
+            )
 
     def gain(self, u: float) -> float:
         if self.log:
@@ -115,8 +116,16 @@ BARRIER_SHARE = (1e-6, 1.0)
 ADAPTATION_BOX = {"beta": (0.01, 1e4), "kappa": (1e-5, 100.0)}
 
 
-def default_bounds(controller: str, names=None, *, algorithm: str = "jacobi", plant=None,
-                   h: float = 1e-3, parameters=None, interface: str = "voltage") -> dict:
+def default_bounds(
+    controller: str,
+    names=None,
+    *,
+    algorithm: str = "jacobi",
+    plant=None,
+    h: float = 1e-3,
+    parameters=None,
+    interface: str = "voltage",
+) -> dict:
     """Search box per gain, from the plant and the loop's timing (docs/tuning.md).
 
     Each loop gain (the DRS-BLF's epsilon_j, every PID gain) spans ``BOX_DECADES`` decades
@@ -134,15 +143,18 @@ def default_bounds(controller: str, names=None, *, algorithm: str = "jacobi", pl
     spec = registry.controller(controller)
     names = names or spec.gain_names(interface)
     fixed = dict(parameters or {})
-    design = {**gains_of(controller, fixed),
-              **spec.design_gains(plant, h, algorithm, None, interface)}
+    design = {
+        **gains_of(controller, fixed),
+        **spec.design_gains(plant, h, algorithm, None, interface),
+    }
 
     def top(name):
-        return gain_limit(controller, design, name, plant, h, algorithm,
-                          interface=interface) / GAIN_MARGIN
+        return (
+            gain_limit(controller, design, name, plant, h, algorithm, interface=interface)
+            / GAIN_MARGIN
+        )
 
-    return {n: Box(*lo_hi)
-            for n, lo_hi in spec.search_boxes(names, design, top, interface).items()}
+    return {n: Box(*lo_hi) for n, lo_hi in spec.search_boxes(names, design, top, interface).items()}
 
 
 def pid_boxes(names, design: dict, top, interface: str = "voltage") -> dict:
@@ -165,7 +177,7 @@ def drs_blf_boxes(names, design: dict, top, interface: str = "voltage") -> dict:
         kind, _, j = n.rpartition("_")
         if kind == "epsilon":
             hi = eps_top(n)
-            box[n] = (hi / 10.0 ** BOX_DECADES, hi)
+            box[n] = (hi / 10.0**BOX_DECADES, hi)
         elif kind == "zeta":
             scale = eps_top(f"epsilon_{j}") * design[f"rho_{j}"] ** 2 / design[f"theta0_{j}"]
             box[n] = (BARRIER_SHARE[0] * scale, BARRIER_SHARE[1] * scale)
@@ -174,15 +186,20 @@ def drs_blf_boxes(names, design: dict, top, interface: str = "voltage") -> dict:
     return box
 
 
-def margin_ok(controller: str, gains: dict, algorithm: str, plant=None, h: float = 1e-3,
-              interface: str = "voltage"              ) -> bool:
+def margin_ok(
+    controller: str,
+    gains: dict,
+    algorithm: str,
+    plant=None,
+    h: float = 1e-3,
+    interface: str = "voltage",
+) -> bool:
     """True if the linearised loop stays stable with any one loop gain times GAIN_MARGIN."""
     g = gains_of(controller, gains)
     if not is_stable(controller, g, plant, h, algorithm, interface):
         return False
     for n in limited(controller, interface):
-        if not is_stable(controller, {**g, n: g[n] * GAIN_MARGIN}, plant, h, algorithm,
-                         interface):
+        if not is_stable(controller, {**g, n: g[n] * GAIN_MARGIN}, plant, h, algorithm, interface):
             return False
     return True
 
@@ -205,12 +222,12 @@ class TuningSpec:
     controller: str
     gain_names: tuple
     fmu_dir: str
-    base_parameters: tuple = ()   # fixed controller parameters ((name, value), ...)
+    base_parameters: tuple = ()  # fixed controller parameters ((name, value), ...)
     objective: str = DEFAULT_OBJECTIVE
-    algorithm: str | None = None   # None: the scenario's
-    interface: str | None = None   # None: the scenario's
-    boxes: tuple = ()              # ((lo, hi, log), ...) per gain: Jaya's u in [0, 1] -> gain
-    loop: str = "fmus"             # "fmus", or "direct" (cosim.direct_tuning; ours only)
+    algorithm: str | None = None  # None: the scenario's
+    interface: str | None = None  # None: the scenario's
+    boxes: tuple = ()  # ((lo, hi, log), ...) per gain: Jaya's u in [0, 1] -> gain
+    loop: str = "fmus"  # "fmus", or "direct" (cosim.direct_tuning; ours only)
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
@@ -237,8 +254,11 @@ def bound_penalty(rec, rho, u_limits=None, i_max=None, drive: bool = False) -> f
     if i_max is not None:
         total += max(0.0, float(np.max(np.abs(rec["plant.i_q"]))) / i_max - 1.0)
     for j in range(4):
-        e = (np.asarray(rec["plant.v"]) - np.asarray(rec["trajectory.v_ref"]) if j == 1
-             else np.asarray(rec[f"controller.e_{j + 1}"]))
+        e = (
+            np.asarray(rec["plant.v"]) - np.asarray(rec["trajectory.v_ref"])
+            if j == 1
+            else np.asarray(rec[f"controller.e_{j + 1}"])
+        )
         peak = float(np.max(np.abs(e))) / rho[j]
         total += max(0.0, peak - 1.0)
     if u_limits is not None:
@@ -292,6 +312,7 @@ def _scenario_for(spec: TuningSpec):
 def _master_for(spec: TuningSpec):
     """(Master, scenario) of the spec, kept by the worker; (None, scenario) for the
     direct loop (``spec.loop == "direct"``)."""
+
     def build():
 
         scn = _scenario_for(spec)
@@ -317,12 +338,15 @@ def evaluate(spec: TuningSpec, u) -> float:
     except Exception as exc:  # set-up errors are real errors, not a bad candidate
         raise TuningError(f"cannot set up the tuning scenario: {exc}") from exc
     gains = dict(zip(spec.gain_names, x, strict=True))
-    if not margin_ok(spec.controller, {**scn.controller_parameters.get(spec.controller, {}),
-                                       **gains}, scn.algorithm, interface=scn.interface):
+    if not margin_ok(
+        spec.controller,
+        {**scn.controller_parameters.get(spec.controller, {}), **gains},
+        scn.algorithm,
+        interface=scn.interface,
+    ):
         return math.inf
     try:
         if master is None:  # every component ours: the same loop, without the FMUs
-
             try:
                 rec = direct_tuning.run(scn, spec.controller, gains)
             except ValueError:  # gains the controller refuses (an FMU's init error)
@@ -352,8 +376,12 @@ def evaluate(spec: TuningSpec, u) -> float:
     if spec.objective in BOUND_PENALTY:
         drive = scn.interface == "torque"
         f += BOUND_PENALTY[spec.objective] * bound_penalty(
-            rec, rho, None if drive else voltage_limits(scn, spec.controller),
-            current_limit(scn, spec.controller), drive=drive)
+            rec,
+            rho,
+            None if drive else voltage_limits(scn, spec.controller),
+            current_limit(scn, spec.controller),
+            drive=drive,
+        )
     return f if math.isfinite(f) else math.inf
 
 
@@ -375,8 +403,7 @@ def _worker_init(parent: int) -> None:
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
-                     name="parent-watch").start()
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="parent-watch").start()
 
 
 class Executor:
@@ -398,20 +425,24 @@ class Executor:
             try:
                 from distributed import Client
             except ImportError:
-                raise TuningError("--scheduler needs Dask distributed: pip install "
-                                  "'emla-cosim[dask]'") from None
+                raise TuningError(
+                    "--scheduler needs Dask distributed: pip install 'emla-cosim[dask]'"
+                ) from None
             try:
                 self._client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as exc:
                 raise TuningError(
                     f"cannot reach the Dask scheduler at {scheduler!r} ({exc}). Hint: start "
                     "one with 'dask scheduler' and workers with 'dask worker "
-                    f"{scheduler}', and check the address (tcp://host:8786)") from None
+                    f"{scheduler}', and check the address (tcp://host:8786)"
+                ) from None
         elif workers > 1:
-            self._pool = ProcessPoolExecutor(max_workers=int(workers),
-                                             mp_context=get_context("spawn"),
-                                             initializer=_worker_init,
-                                             initargs=(os.getpid(),))
+            self._pool = ProcessPoolExecutor(
+                max_workers=int(workers),
+                mp_context=get_context("spawn"),
+                initializer=_worker_init,
+                initargs=(os.getpid(),),
+            )
 
     def imap(self, fn, items):
         """``fn(item)`` for each item, yielded in order as each is ready."""
@@ -461,21 +492,39 @@ def make_optimizer(optimizer: str, dim: int, *, population: int, seed, signature
         raise TuningError(f"optimizer={optimizer!r}: expected one of {', '.join(OPTIMIZERS)}")
     try:
         if optimizer == "cma":
-            return CmaEs(dim, population=population, seed=seed,
-                         signature_extra=signature_extra)
-        return Jaya([(0.0, 1.0)] * dim, population=population, seed=seed,
-                    signature_extra=signature_extra)
+            return CmaEs(dim, population=population, seed=seed, signature_extra=signature_extra)
+        return Jaya(
+            [(0.0, 1.0)] * dim, population=population, seed=seed, signature_extra=signature_extra
+        )
     except (JayaError, CmaError) as exc:
         raise TuningError(str(exc)) from None
 
 
-def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, population: int = 15,
-         generations: int | None = None, seed: int = 1, workers: int = 1, scheduler=None,
-         checkpoint=None, resume: bool = False, progress=True, base_parameters=None,
-         objective: str = DEFAULT_OBJECTIVE, algorithm: str | None = None,
-         overwrite: bool = False, interface: str | None = None, loop: str = "auto",
-         optimizer: str = "jaya", evals_per_gain: float = EVALS_PER_GAIN,
-         stop_tol: float = STOP_TOL):
+def tune(
+    scenario,
+    controller: str,
+    fmu_dir,
+    *,
+    gains=None,
+    bounds=None,
+    population: int = 15,
+    generations: int | None = None,
+    seed: int = 1,
+    workers: int = 1,
+    scheduler=None,
+    checkpoint=None,
+    resume: bool = False,
+    progress=True,
+    base_parameters=None,
+    objective: str = DEFAULT_OBJECTIVE,
+    algorithm: str | None = None,
+    overwrite: bool = False,
+    interface: str | None = None,
+    loop: str = "auto",
+    optimizer: str = "jaya",
+    evals_per_gain: float = EVALS_PER_GAIN,
+    stop_tol: float = STOP_TOL,
+):
     """Run Jaya (or CMA-ES); returns (result, names).  See ``write_outputs`` for the files.
 
     Budget and stop (``cosim.convergence``): at most ``generations`` generations after the
@@ -514,7 +563,6 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
     """
     check_checkpoint(checkpoint, resume=resume, overwrite=overwrite)
     if checkpoint is not None:  # one tune per checkpoint at a time (a second is refused)
-
         try:
             hold_lock(checkpoint, "checkpoint")
         except OutputError as exc:
@@ -534,14 +582,21 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
     names = tuple(gains or known)
     for n in names:
         if n not in known:
-            raise TuningError(f"unknown gain name {n!r} for {controller} in the {interface} "
-                              f"interface (known: {', '.join(known)})")
+            raise TuningError(
+                f"unknown gain name {n!r} for {controller} in the {interface} "
+                f"interface (known: {', '.join(known)})"
+            )
     if len(set(names)) != len(names):
         raise TuningError(f"gain names repeat: {names}")
     fixed = {**scn.controller_parameters.get(controller, {}), **(base_parameters or {})}
-    box = default_bounds(controller, names, algorithm=algorithm, h=scn.step_size,
-                         parameters={k: v for k, v in fixed.items() if k not in names},
-                         interface=interface)
+    box = default_bounds(
+        controller,
+        names,
+        algorithm=algorithm,
+        h=scn.step_size,
+        parameters={k: v for k, v in fixed.items() if k not in names},
+        interface=interface,
+    )
     for n, b in (bounds or {}).items():
         if n not in names:
             raise TuningError(f"bounds given for {n!r}, which is not tuned")
@@ -551,14 +606,25 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
     if loop not in ("auto", "fmus", "direct"):
         raise TuningError(f"loop={loop!r}: expected one of auto, fmus, direct")
     if loop == "direct" and not all_ours(scn):
-        why = (f"has a user's component ({', '.join(sorted(scn.components))})"
-               if scn.components else f"runs the {scn.interface} interface")
-        raise TuningError(f"loop='direct': {Path(scenario).name} {why}; it tunes through "
-                          "the FMUs")
+        why = (
+            f"has a user's component ({', '.join(sorted(scn.components))})"
+            if scn.components
+            else f"runs the {scn.interface} interface"
+        )
+        raise TuningError(f"loop='direct': {Path(scenario).name} {why}; it tunes through the FMUs")
     loop = ("direct" if all_ours(scn) else "fmus") if loop == "auto" else loop
-    spec = TuningSpec(str(Path(scenario).resolve()), controller, names, str(Path(fmu_dir)),
-                      tuple(sorted((base_parameters or {}).items())), objective, algorithm,
-                      interface, boxes, loop)
+    spec = TuningSpec(
+        str(Path(scenario).resolve()),
+        controller,
+        names,
+        str(Path(fmu_dir)),
+        tuple(sorted((base_parameters or {}).items())),
+        objective,
+        algorithm,
+        interface,
+        boxes,
+        loop,
+    )
     from .cmaes import CmaError  # pycma: only for --optimizer cma
 
     if generations is None:
@@ -572,12 +638,22 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
         rule = StopRule.for_gains(len(names), tol=stop_tol, population=population)
     except ConvergenceError as exc:
         raise TuningError(str(exc)) from None
-    jaya = make_optimizer(optimizer, len(names), population=population, seed=seed,
-                          signature_extra={"scenario": Path(scenario).name,
-                                           "controller": controller, "gains": names,
-                                           "base": spec.base_parameters,
-                                           "objective": objective, "algorithm": algorithm,
-                                           "interface": interface, "boxes": boxes})
+    jaya = make_optimizer(
+        optimizer,
+        len(names),
+        population=population,
+        seed=seed,
+        signature_extra={
+            "scenario": Path(scenario).name,
+            "controller": controller,
+            "gains": names,
+            "base": spec.base_parameters,
+            "objective": objective,
+            "algorithm": algorithm,
+            "interface": interface,
+            "boxes": boxes,
+        },
+    )
     if resume:
         try:
             jaya.resume(checkpoint)
@@ -603,19 +679,25 @@ def tune(scenario, controller: str, fmu_dir, *, gains=None, bounds=None, populat
                     _progress(jaya, generations, time.perf_counter() - t0)
     except KeyboardInterrupt:
         if checkpoint is not None and Path(checkpoint).exists():
-            print(f"tuning interrupted: checkpoint {checkpoint} holds generation "
-                  f"{jaya.generation}; continue with --resume", file=sys.stderr, flush=True)
+            print(
+                f"tuning interrupted: checkpoint {checkpoint} holds generation "
+                f"{jaya.generation}; continue with --resume",
+                file=sys.stderr,
+                flush=True,
+            )
         raise
     finally:
         worker_cache.close_all()
     if spec.loop == "direct":
         check_through_fmus(spec, jaya.result())
     if reason == "maximum budget" and rule.converged(curve_of(jaya.history)):
-        reason = "stop rule"   # met at the last generation of the budget
+        reason = "stop rule"  # met at the last generation of the budget
     result = in_gains(jaya.result(), [box[n] for n in names])
-    result.stop = {"optimizer": optimizer, "stopped_by": reason,
-                   **stop_report(jaya.history, rule,
-                                 population * (generations + 1))}
+    result.stop = {
+        "optimizer": optimizer,
+        "stopped_by": reason,
+        **stop_report(jaya.history, rule, population * (generations + 1)),
+    }
     return result, names
 
 
@@ -629,9 +711,11 @@ def check_through_fmus(spec: TuningSpec, result) -> float:
     finally:
         worker_cache.close_all()
     if not (cost == result.cost or (math.isinf(cost) and math.isinf(result.cost))):
-        raise TuningError(f"the winning gains cost {result.cost!r} through the direct loop "
-                          f"and {cost!r} through the FMUs: the two loops differ, the gains "
-                          "are not used (tune with loop='fmus')")
+        raise TuningError(
+            f"the winning gains cost {result.cost!r} through the direct loop "
+            f"and {cost!r} through the FMUs: the two loops differ, the gains "
+            "are not used (tune with loop='fmus')"
+        )
     return cost
 
 
@@ -647,15 +731,18 @@ def check_checkpoint(checkpoint, *, resume: bool, overwrite: bool) -> None:
     if ck.is_dir():
         raise TuningError(f"checkpoint {ck} is a folder")
     if resume and not ck.exists():
-        raise TuningError(f"--resume: no checkpoint at {ck} (nothing to continue; run "
-                          "without --resume to start)")
+        raise TuningError(
+            f"--resume: no checkpoint at {ck} (nothing to continue; run without --resume to start)"
+        )
     if not resume and ck.exists() and not overwrite:
         try:
             gen = f" (generation {int(json.loads(ck.read_text())['generation'])})"
         except Exception:
             gen = ""
-        raise TuningError(f"checkpoint {ck} exists{gen}: continue it with --resume, or start "
-                          "again with --overwrite (which replaces it)")
+        raise TuningError(
+            f"checkpoint {ck} exists{gen}: continue it with --resume, or start "
+            "again with --overwrite (which replaces it)"
+        )
 
 
 def in_gains(result, boxes):
@@ -667,9 +754,12 @@ def in_gains(result, boxes):
 
     history = [{**h, "best_x": gains(h["best_x"]).tolist()} for h in result.history]
     return dataclasses.replace(
-        result, x=gains(result.x), population=np.array([gains(u) for u in result.population]),
+        result,
+        x=gains(result.x),
+        population=np.array([gains(u) for u in result.population]),
         history=history,
-        evaluations=[(g, gains(u).tolist(), c) for g, u, c in result.evaluations])
+        evaluations=[(g, gains(u).tolist(), c) for g, u, c in result.evaluations],
+    )
 
 
 def _progress(jaya: Jaya, generations: int, wall: float) -> None:
@@ -677,8 +767,10 @@ def _progress(jaya: Jaya, generations: int, wall: float) -> None:
     frac = (g + 1) / (generations + 1)
     bar = "#" * int(25 * frac)
     best = jaya.history[-1]["best_cost"]
-    line = (f"gen {g:3d}/{generations} [{bar:<25s}] best {best:.6g}  "
-            f"{jaya.history[-1]['n_failed']} failed  {wall:6.0f} s")
+    line = (
+        f"gen {g:3d}/{generations} [{bar:<25s}] best {best:.6g}  "
+        f"{jaya.history[-1]['n_failed']} failed  {wall:6.0f} s"
+    )
     if sys.stderr.isatty():
         sys.stderr.write("\r" + line + ("\n" if g == generations else ""))
     else:
@@ -686,9 +778,20 @@ def _progress(jaya: Jaya, generations: int, wall: float) -> None:
     sys.stderr.flush()
 
 
-def write_outputs(result, names, controller: str, out_dir, *, command: str, seed: int,
-                  scenario: str, base_parameters=None, objective: str = DEFAULT_OBJECTIVE,
-                  prefix: str | None = None, extra: dict | None = None) -> dict:
+def write_outputs(
+    result,
+    names,
+    controller: str,
+    out_dir,
+    *,
+    command: str,
+    seed: int,
+    scenario: str,
+    base_parameters=None,
+    objective: str = DEFAULT_OBJECTIVE,
+    prefix: str | None = None,
+    extra: dict | None = None,
+) -> dict:
     """Best gains (JSON + SSP .ssv), objective history (CSV + plot). Returns the paths.
 
     Files: ``<controller>_gains.json``, ``<controller>_gains.ssv``,
@@ -704,29 +807,58 @@ def write_outputs(result, names, controller: str, out_dir, *, command: str, seed
     stem = prefix or f"{controller}_gains"
     hstem = prefix or controller
     gains_json = out / f"{stem}.json"
-    write_text(gains_json, json.dumps({
-        "controller": controller, "parameters": params, "cost": result.cost,
-        "objective": objective,
-        "scenario": scenario, "seed": seed, "command": command,
-        "evaluations": result.n_evaluations,
-        "generations": len(result.history) - 1,
-        "population": int(result.population.shape[0]),
-        **({"optimizer": result.stop["optimizer"], "convergence": result.stop}
-           if getattr(result, "stop", None) else {}),
-        **(extra or {}),
-    }, indent=2))
+    write_text(
+        gains_json,
+        json.dumps(
+            {
+                "controller": controller,
+                "parameters": params,
+                "cost": result.cost,
+                "objective": objective,
+                "scenario": scenario,
+                "seed": seed,
+                "command": command,
+                "evaluations": result.n_evaluations,
+                "generations": len(result.history) - 1,
+                "population": int(result.population.shape[0]),
+                **(
+                    {"optimizer": result.stop["optimizer"], "convergence": result.stop}
+                    if getattr(result, "stop", None)
+                    else {}
+                ),
+                **(extra or {}),
+            },
+            indent=2,
+        ),
+    )
     ssv = write_parameter_set(out / f"{stem}.ssv", "controller", params)
     hist_csv = out / f"{hstem}_history.csv"
     with atomic_write(hist_csv, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["generation", "evaluations", "best_cost", "worst_cost", "mean_cost",
-                    "n_failed", *names])
+        w.writerow(
+            [
+                "generation",
+                "evaluations",
+                "best_cost",
+                "worst_cost",
+                "mean_cost",
+                "n_failed",
+                *names,
+            ]
+        )
         pop = int(result.population.shape[0])
         for h in result.history:
-            w.writerow([h["generation"], h.get("evaluations", pop * (h["generation"] + 1)),
-                        repr(h["best_cost"]),
-                        repr(h["worst_cost"]), repr(h["mean_cost"]), h["n_failed"],
-                        *[repr(v) for v in h["best_x"]]])
+            w.writerow(
+                [
+                    h["generation"],
+                    h.get("evaluations", pop * (h["generation"] + 1)),
+                    repr(h["best_cost"]),
+                    repr(h["worst_cost"]),
+                    repr(h["mean_cost"]),
+                    h["n_failed"],
+                    *[repr(v) for v in h["best_x"]],
+                ]
+            )
     png = out / f"{hstem}_objective.png"
     plot_history([result], [controller], png)
     return {"gains": gains_json, "ssv": ssv, "history": hist_csv, "plot": png}
@@ -743,8 +875,11 @@ def plot_history(results, labels, path, *, title: str | None = None) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4))
     _draw_curves(ax, results, labels)
     opt = {getattr(r, "stop", {}).get("optimizer", "jaya") for r in results}
-    ax.set_title(title or ("CMA-ES" if opt == {"cma"} else "Jaya" if opt == {"jaya"}
-                           else "tuning") + ": best objective against evaluations")
+    ax.set_title(
+        title
+        or ("CMA-ES" if opt == {"cma"} else "Jaya" if opt == {"jaya"} else "tuning")
+        + ": best objective against evaluations"
+    )
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
@@ -792,11 +927,9 @@ def load_gains(path) -> dict:
     """Controller parameters from a gains JSON (ours) or an SSP .ssv."""
     path = Path(path)
     if path.suffix == ".ssv":
-
         return read_parameter_set(path)
 
     try:
         return read_gains(path)[1]
     except GainsFileError as exc:
         raise TuningError(f"cannot read gains file {path}: {exc}") from None
-

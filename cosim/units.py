@@ -27,8 +27,10 @@ def _base(unit):
     factor = float(getattr(bu, "factor", 1.0) or 1.0)
     offset = float(getattr(bu, "offset", 0.0) or 0.0)
     if not (math.isfinite(factor) and factor != 0.0 and math.isfinite(offset)):
-        raise UnitMismatch(f"unit {unit.name!r} has a BaseUnit factor={factor!r}, "
-                           f"offset={offset!r}: expected a finite non-zero factor")
+        raise UnitMismatch(
+            f"unit {unit.name!r} has a BaseUnit factor={factor!r}, "
+            f"offset={offset!r}: expected a finite non-zero factor"
+        )
     return exps, factor, offset
 
 
@@ -37,8 +39,9 @@ def exponents_text(exps) -> str:
     return " ".join(parts) or "1"
 
 
-def conversion(src: str | None, src_defs: dict, dst: str | None,
-               dst_defs: dict) -> tuple[float, float]:
+def conversion(
+    src: str | None, src_defs: dict, dst: str | None, dst_defs: dict
+) -> tuple[float, float]:
     """(a, b) with value_in_dst = a * value_in_src + b; (1.0, 0.0) for the same unit.
 
     ``src_defs``/``dst_defs``: {unit name: fmpy Unit} of each side.  ``UnitMismatch``
@@ -53,11 +56,15 @@ def conversion(src: str | None, src_defs: dict, dst: str | None,
         unit = defs.get(name)
         base = _base(unit) if unit is not None else None
         if base is None:
-            raise UnitMismatch(f"unit {src!r} -> {dst!r}: {name!r} has no UnitDefinition "
-                               "with a BaseUnit, so it cannot be converted")
+            raise UnitMismatch(
+                f"unit {src!r} -> {dst!r}: {name!r} has no UnitDefinition "
+                "with a BaseUnit, so it cannot be converted"
+            )
         bases.append(base)
     (ea, fa, oa), (eb, fb, ob) = bases
     if ea != eb:
-        raise UnitMismatch(f"unit {src!r} ({exponents_text(ea)}) -> {dst!r} "
-                           f"({exponents_text(eb)}): different dimensions")
+        raise UnitMismatch(
+            f"unit {src!r} ({exponents_text(ea)}) -> {dst!r} "
+            f"({exponents_text(eb)}): different dimensions"
+        )
     return fa / fb, (oa - ob) / fb

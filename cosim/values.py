@@ -17,7 +17,7 @@ import math
 
 from .errors import CosimError
 
-INT32_MIN, INT32_MAX = -2 ** 31, 2 ** 31 - 1
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
 
 
 class ValueRefused(CosimError):
@@ -62,15 +62,19 @@ def check_int32(where: str, name: str, value) -> int:
         else:
             raise ValueRefused(f"{where}: {name} = {value!r}: expected an integer")
     if not INT32_MIN <= value <= INT32_MAX:
-        raise ValueRefused(f"{where}: {name} = {value!r} is outside the 32-bit range of an "
-                           f"FMI Integer [{INT32_MIN}, {INT32_MAX}]")
+        raise ValueRefused(
+            f"{where}: {name} = {value!r} is outside the 32-bit range of an "
+            f"FMI Integer [{INT32_MIN}, {INT32_MAX}]"
+        )
     return value
 
 
 def steps_of(where: str, duration: float, h: float) -> int:
     """round(duration / h), refused when it is not a finite number of steps we can count."""
     ratio = duration / h if h > 0 else math.inf
-    if not math.isfinite(ratio) or ratio > 2 ** 53:
-        raise ValueRefused(f"{where}: a stop time of {duration!r} s with a step of {h!r} s is "
-                           f"{ratio:.3g} steps: not a number of steps this master can take")
+    if not math.isfinite(ratio) or ratio > 2**53:
+        raise ValueRefused(
+            f"{where}: a stop time of {duration!r} s with a step of {h!r} s is "
+            f"{ratio:.3g} steps: not a number of steps this master can take"
+        )
     return int(round(ratio))

@@ -8,8 +8,21 @@ from .planner import QuinticTrajectory, Waypoint, format_waypoints, paper_waypoi
 from .saturation import sat, sat_split
 
 __all__ = [
-    "DRS_BLF_I_GAIN_NAMES", "DrsBlfIController", "DrsBlfIParameters", "GAIN_NAMES",
-    "PID_GAIN_NAMES", "DrsBlfController", "DrsBlfParameters", "PidController",
-    "PidParameters", "QuinticTrajectory", "Waypoint", "barrier_phi", "format_waypoints",
-    "paper_waypoints", "parse_waypoints", "sat", "sat_split",
+    "DRS_BLF_I_GAIN_NAMES",
+    "DrsBlfIController",
+    "DrsBlfIParameters",
+    "GAIN_NAMES",
+    "PID_GAIN_NAMES",
+    "DrsBlfController",
+    "DrsBlfParameters",
+    "PidController",
+    "PidParameters",
+    "QuinticTrajectory",
+    "Waypoint",
+    "barrier_phi",
+    "format_waypoints",
+    "paper_waypoints",
+    "parse_waypoints",
+    "sat",
+    "sat_split",
 ]

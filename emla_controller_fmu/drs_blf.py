@@ -58,11 +58,17 @@ _INDEXED = {
     "beta": (None, "Adaptation rate beta_{j} ({s}) (> 0)", "chosen start for the tuning"),
     "kappa": (None, "Adaptation leakage kappa_{j} ({s}) (> 0)", "chosen start for the tuning"),
     "zeta": (None, "Barrier gain zeta_{j} ({s}) (> 0)", "chosen start for the tuning"),
-    "epsilon": (None, "Proportional gain epsilon_{j} ({s}) (> 0)",
-                "cascade design for the drive's timing, the outer two capped by the "
-                "barrier's feasibility (cosim.stability.drs_blf_design, Jacobi, 1 ms)"),
-    "rho": (None, "Safety bound on |e_{j}| ({s} error) (> 0)",
-            "user safety bound (docs/controller.md)"),
+    "epsilon": (
+        None,
+        "Proportional gain epsilon_{j} ({s}) (> 0)",
+        "cascade design for the drive's timing, the outer two capped by the "
+        "barrier's feasibility (cosim.stability.drs_blf_design, Jacobi, 1 ms)",
+    ),
+    "rho": (
+        None,
+        "Safety bound on |e_{j}| ({s} error) (> 0)",
+        "user safety bound (docs/controller.md)",
+    ),
     "theta0": ("1", "Initial adaptive estimate theta_hat_{j}(0) (> 0)", "chosen"),
 }
 
@@ -71,8 +77,13 @@ def _sub(kind: str, j: int, default: float):
     """The field of parameter ``<kind>_<j>`` (all > 0)."""
     unit, description, source = _INDEXED[kind]
     unit = unit or _GAIN_UNIT.get(kind, _RHO_UNIT)[j]
-    return param(default, unit=unit, bounds="> 0",
-                 description=description.format(j=j, s=_SUB[j]), source=source)
+    return param(
+        default,
+        unit=unit,
+        bounds="> 0",
+        description=description.format(j=j, s=_SUB[j]),
+        source=source,
+    )
 
 
 @dataclass(frozen=True)
@@ -135,9 +146,13 @@ class DrsBlfParameters(GainSet):
     k_tau: float = shared("k_tau")
     current_loop: bool = shared("current_loop")
     barrier_margin: float = param(
-        0.01, unit="1", bounds="(0, 1)",
+        0.01,
+        unit="1",
+        bounds="(0, 1)",
         description="Relative band inside rho_j where the barrier term phi_j is held "
-        "(0 < margin < 1)", source="chosen: 1 % (docs/controller.md)")
+        "(0 < margin < 1)",
+        source="chosen: 1 % (docs/controller.md)",
+    )
     step_size: float = shared("step_size")
 
 
@@ -164,8 +179,14 @@ def law_module():
     (``emla_controller_fmu._drs_blf_law_compiled``, built by ``fmu_build.compiled`` from
     ``drs_blf_law.py``; in the controller FMUs' resources) or "interpreted (why)": the
     same numbers to the last bit either way.  ``$EMLA_COSIM_LAW`` forces either."""
-    return choose(drs_blf_law, _import_compiled, _LAW_SHA256, LAW_ENV, "law",
-                  "emla_controller_fmu/drs_blf_law.py")
+    return choose(
+        drs_blf_law,
+        _import_compiled,
+        _LAW_SHA256,
+        LAW_ENV,
+        "law",
+        "emla_controller_fmu/drs_blf_law.py",
+    )
 
 
 class DrsBlfController:
@@ -215,8 +236,9 @@ class DrsBlfController:
         self.events_next = self.events
         self.constraint_events_next = self.constraint_events
 
-    def step(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
-             i_d: float) -> tuple[float, float]:
+    def step(
+        self, x_ref: float, v_ref: float, x: float, v: float, i_q: float, i_d: float
+    ) -> tuple[float, float]:
         """``command`` then ``commit``: one sample of the controller."""
         out = self.command(x_ref, v_ref, x, v, i_q, i_d)
         self.commit()
@@ -229,16 +251,39 @@ class DrsBlfController:
         self.events = self.events_next
         self.constraint_events = self.constraint_events_next
 
-    def command(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
-                i_d: float) -> tuple[float, float]:
+    def command(
+        self, x_ref: float, v_ref: float, x: float, v: float, i_q: float, i_d: float
+    ) -> tuple[float, float]:
         """(u_q, u_d) for these inputs and the committed state; nothing is committed."""
         if not isfinite(x_ref + v_ref + x + v + i_q + i_d):  # a NaN/inf (or a huge sum)
             check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
         th = self.theta
-        (self.e, self.phi, self.theta_next, viol, self.saturated, self.u1, self.tau_ref,
-         self.i_q_ref, uq, ud, tau_i_next, held) = self._law.command(
-            x_ref, v_ref, x, v, i_q, i_d, th[0], th[1], th[2], th[3],
-            self.tau_i if self.INTEGRAL else 0.0)
+        (
+            self.e,
+            self.phi,
+            self.theta_next,
+            viol,
+            self.saturated,
+            self.u1,
+            self.tau_ref,
+            self.i_q_ref,
+            uq,
+            ud,
+            tau_i_next,
+            held,
+        ) = self._law.command(
+            x_ref,
+            v_ref,
+            x,
+            v,
+            i_q,
+            i_d,
+            th[0],
+            th[1],
+            th[2],
+            th[3],
+            self.tau_i if self.INTEGRAL else 0.0,
+        )
         if self.INTEGRAL:  # drs-blf-i only: the integral of step k+1 (anti-windup)
             self.tau_i_next = tau_i_next
             self.integral_held = held
@@ -263,9 +308,16 @@ class DrsBlfController:
     def get_snapshot(self) -> tuple:
         """The committed state and the outputs of the last ``command`` (to be restored
         after a ``commit``, when the two belong together)."""
-        return (tuple(self.theta), tuple(self.e), tuple(self.phi), tuple(self.violated),
-                tuple(self.events), self.constraint_events, tuple(self.saturated),
-                (self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d))
+        return (
+            tuple(self.theta),
+            tuple(self.e),
+            tuple(self.phi),
+            tuple(self.violated),
+            tuple(self.events),
+            self.constraint_events,
+            tuple(self.saturated),
+            (self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d),
+        )
 
     def set_snapshot(self, snap: tuple) -> None:
         (theta, e, phi, violated, events, total, saturated, outs) = snap

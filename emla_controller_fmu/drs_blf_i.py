@@ -53,11 +53,13 @@ class DrsBlfIParameters(DrsBlfParameters):
     # DRS-BLF's velocity gain gives, omega_c = K2 / I_eq: ki_2 = K2 omega_c / a^2
     # (cosim.drs_blf_i.design, K2 = epsilon_2 / 2)
     ki_2: float = param(
-        1.89e4, unit="N", bounds="> 0",
-        description="Integral gain ki_2 of subsystem 2 (velocity): d tau_i/dt = -ki_2 e_2 "
-        "(> 0)",
+        1.89e4,
+        unit="N",
+        bounds="> 0",
+        description="Integral gain ki_2 of subsystem 2 (velocity): d tau_i/dt = -ki_2 e_2 (> 0)",
         source="symmetric optimum of the velocity loop at the crossover of epsilon_2 / 2 "
-        "(cosim.drs_blf_i.design)")
+        "(cosim.drs_blf_i.design)",
+    )
 
 
 class DrsBlfIController(DrsBlfController):

@@ -81,9 +81,20 @@ class DrsBlfLaw:
         self.h = h
         self.ki_2 = P.ki_2 if self.integral else 0.0
 
-    def command(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
-                i_d: float, th1: float, th2: float, th3: float, th4: float,
-                tau_i: float):
+    def command(
+        self,
+        x_ref: float,
+        v_ref: float,
+        x: float,
+        v: float,
+        i_q: float,
+        i_d: float,
+        th1: float,
+        th2: float,
+        th3: float,
+        th4: float,
+        tau_i: float,
+    ):
         """The law at these inputs with the estimates th1..th4 and the integral tau_i of
         this sample: (e, phi, theta_next, violated, saturated, u1, tau, iq_ref, u_q, u_d,
         tau_i_next, held), e, phi and theta_next lists of the 4 subsystems, violated a
@@ -107,8 +118,11 @@ class DrsBlfLaw:
         if self.integral:  # drs-blf-i only: the integral of step k+1 (anti-windup)
             d = -self.h * self.ki_2 * e2
             band = 1.0 - m
-            held = ((tau != u2 and (d > 0.0) == (u2 > tau))   # saturated, driving further
-                    or abs(e1) >= band * self.rho1 or abs(e2) >= band * self.rho2)
+            held = (
+                (tau != u2 and (d > 0.0) == (u2 > tau))  # saturated, driving further
+                or abs(e1) >= band * self.rho1
+                or abs(e2) >= band * self.rho2
+            )
             if not held:
                 tau_i_next = clamp(tau_i + d, self.tau_min, self.tau_max)
         iq_ref = tau / self.k_tau
@@ -131,8 +145,23 @@ class DrsBlfLaw:
             th3n = th3
             th4n = th4
         # adaptation laws, exact over the step
-        theta_next = [self.a1 * th1 + self.g1 * phi1 * phi1,
-                      self.a2 * th2 + self.g2 * phi2 * phi2, th3n, th4n]
-        return ([e1, e2, e3, e4], [phi1, phi2, phi3, phi4], theta_next,
-                (viol1, viol2, viol3, viol4), [tau != u2, uq != u3, ud != u4], u1, tau,
-                iq_ref, uq, ud, tau_i_next, held)
+        theta_next = [
+            self.a1 * th1 + self.g1 * phi1 * phi1,
+            self.a2 * th2 + self.g2 * phi2 * phi2,
+            th3n,
+            th4n,
+        ]
+        return (
+            [e1, e2, e3, e4],
+            [phi1, phi2, phi3, phi4],
+            theta_next,
+            (viol1, viol2, viol3, viol4),
+            [tau != u2, uq != u3, ud != u4],
+            u1,
+            tau,
+            iq_ref,
+            uq,
+            ud,
+            tau_i_next,
+            held,
+        )

@@ -27,8 +27,10 @@ from .parameters import GainSet, check_inputs, shared
 PID_GAIN_NAMES = ("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i")
 
 
-_CASCADE = ("cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, "
-            "1 ms; docs/controller.md)")
+_CASCADE = (
+    "cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, "
+    "1 ms; docs/controller.md)"
+)
 
 
 @dataclass(frozen=True)
@@ -46,21 +48,40 @@ class PidParameters(GainSet):
     # cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, 1 ms:
     # technical optimum current PI, symmetric optimum velocity PI, position P)
     Kp_x: float = param(
-        4.0e5, unit="N", bounds=">= 0, > 0",
-        description="Position loop proportional gain, torque per metre (> 0)", source=_CASCADE)
+        4.0e5,
+        unit="N",
+        bounds=">= 0, > 0",
+        description="Position loop proportional gain, torque per metre (> 0)",
+        source=_CASCADE,
+    )
     Ki_x: float = param(
-        5.6e6, unit="N/s", bounds=">= 0", description="Position loop integral gain (>= 0)",
-        source=_CASCADE)
+        5.6e6,
+        unit="N/s",
+        bounds=">= 0",
+        description="Position loop integral gain (>= 0)",
+        source=_CASCADE,
+    )
     Kd_x: float = param(
-        4.0e3, unit="N.s", bounds=">= 0",
+        4.0e3,
+        unit="N.s",
+        bounds=">= 0",
         description="Position loop derivative gain on the velocity error (>= 0)",
-        source=_CASCADE)
+        source=_CASCADE,
+    )
     Kp_i: float = param(
-        2.0, unit="Ohm", bounds=">= 0, > 0", description="Current loops proportional gain (> 0)",
-        source=_CASCADE)
+        2.0,
+        unit="Ohm",
+        bounds=">= 0, > 0",
+        description="Current loops proportional gain (> 0)",
+        source=_CASCADE,
+    )
     Ki_i: float = param(
-        83.0, unit="Ohm/s", bounds=">= 0", description="Current loops integral gain (>= 0)",
-        source=_CASCADE)
+        83.0,
+        unit="Ohm/s",
+        bounds=">= 0",
+        description="Current loops integral gain (>= 0)",
+        source=_CASCADE,
+    )
     tau_min: float = shared("tau_min")
     tau_max: float = shared("tau_max")
     u_q_min: float = shared("u_q_min")
@@ -105,8 +126,9 @@ class PidController:
         self.u_q = 0.0
         self.u_d = 0.0
 
-    def step(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
-             i_d: float) -> tuple[float, float]:
+    def step(
+        self, x_ref: float, v_ref: float, x: float, v: float, i_q: float, i_d: float
+    ) -> tuple[float, float]:
         """``command`` then ``commit``: one sample of the controller."""
         out = self.command(x_ref, v_ref, x, v, i_q, i_d)
         self.commit()
@@ -116,19 +138,27 @@ class PidController:
         """Make the integrators the last ``command`` leads to the controller's state."""
         self.I_x, self.I_q, self.I_d = self.integrators_next
 
-    def command(self, x_ref: float, v_ref: float, x: float, v: float, i_q: float,
-                i_d: float) -> tuple[float, float]:
+    def command(
+        self, x_ref: float, v_ref: float, x: float, v: float, i_q: float, i_d: float
+    ) -> tuple[float, float]:
         """(u_q, u_d) for these inputs and the committed integrators; the integrators of
         the next step go to ``integrators_next``, nothing is committed."""
-        if not (math.isfinite(x_ref) and math.isfinite(v_ref) and math.isfinite(x)
-                and math.isfinite(v) and math.isfinite(i_q) and math.isfinite(i_d)):
+        if not (
+            math.isfinite(x_ref)
+            and math.isfinite(v_ref)
+            and math.isfinite(x)
+            and math.isfinite(v)
+            and math.isfinite(i_q)
+            and math.isfinite(i_d)
+        ):
             check_inputs("PID", x_ref, v_ref, x, v, i_q, i_d)
         P = self.params
         h = P.step_size
         ex = x_ref - x
         ev = v_ref - v
-        tau, sat_t, wind_t = _pi_step(P.Kp_x, P.Ki_x, ex, self.I_x, P.tau_min, P.tau_max,
-                                         P.Kd_x * ev)
+        tau, sat_t, wind_t = _pi_step(
+            P.Kp_x, P.Ki_x, ex, self.I_x, P.tau_min, P.tau_max, P.Kd_x * ev
+        )
         iq_ref = tau / P.k_tau
         eq = iq_ref - i_q
         ed = -i_d
@@ -139,9 +169,11 @@ class PidController:
             uq = ud = 0.0
             sat_q = sat_d = False
             wind_q = wind_d = True
-        self.integrators_next = (self.I_x if wind_t else self.I_x + h * ex,
-                                 self.I_q if wind_q else self.I_q + h * eq,
-                                 self.I_d if wind_d else self.I_d + h * ed)
+        self.integrators_next = (
+            self.I_x if wind_t else self.I_x + h * ex,
+            self.I_q if wind_q else self.I_q + h * eq,
+            self.I_d if wind_d else self.I_d + h * ed,
+        )
         # errors in the DRS-BLF's sign convention (measured minus reference)
         self.e = [-ex, -ev, -eq, i_d]
         self.saturated = [sat_t, sat_q, sat_d]
@@ -152,8 +184,12 @@ class PidController:
         return uq, ud
 
     def get_snapshot(self) -> tuple:
-        return ((self.I_x, self.I_q, self.I_d), tuple(self.e), tuple(self.saturated),
-                (self.tau_ref, self.i_q_ref, self.u_q, self.u_d))
+        return (
+            (self.I_x, self.I_q, self.I_d),
+            tuple(self.e),
+            tuple(self.saturated),
+            (self.tau_ref, self.i_q_ref, self.u_q, self.u_d),
+        )
 
     def set_snapshot(self, snap: tuple) -> None:
         (self.I_x, self.I_q, self.I_d), e, sat, outs = snap

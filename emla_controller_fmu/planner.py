@@ -164,9 +164,7 @@ def _as_waypoint(i: int, w) -> Waypoint:
     try:
         vals = tuple(w)
     except TypeError:
-        raise ValueError(
-            f"waypoint {i}: expected (t, x[, v[, a]]), got {w!r}"
-        ) from None
+        raise ValueError(f"waypoint {i}: expected (t, x[, v[, a]]), got {w!r}") from None
     if not 2 <= len(vals) <= 4:
         raise ValueError(
             f"waypoint {i}: expected 2 to 4 fields (t, x[, v[, a]]), got {len(vals)}: {w!r}"
@@ -215,16 +213,17 @@ class QuinticTrajectory:
 
     def __init__(self, waypoints, *, v_max=None, a_max=None, j_max=None):
         if isinstance(waypoints, (str, bytes)):
-            raise ValueError("waypoints must be a sequence of (t, x[, v[, a]]); "
-                             "use parse_waypoints() for strings")
+            raise ValueError(
+                "waypoints must be a sequence of (t, x[, v[, a]]); "
+                "use parse_waypoints() for strings"
+            )
         wps = tuple(_as_waypoint(i, w) for i, w in enumerate(waypoints))
         if len(wps) < 2:
             raise ValueError(f"need at least 2 waypoints, got {len(wps)}")
         for i in range(1, len(wps)):
             if not wps[i].t > wps[i - 1].t:
                 raise ValueError(
-                    f"waypoint {i}: t={wps[i].t!r} is not greater than "
-                    f"previous t={wps[i - 1].t!r}"
+                    f"waypoint {i}: t={wps[i].t!r} is not greater than previous t={wps[i - 1].t!r}"
                 )
         limits = {
             "v": _check_limit("v_max", v_max),
@@ -241,12 +240,25 @@ class QuinticTrajectory:
             coef.append(c)
             c0, c1, c2, c3, c4, c5 = c
             # Flat record for the hot path: bounds, x-, v- and a-coefficients.
-            segs.append((
-                w0.t, w1.t,
-                c0, c1, c2, c3, c4, c5,
-                2.0 * c2, 3.0 * c3, 4.0 * c4, 5.0 * c5,
-                6.0 * c3, 12.0 * c4, 20.0 * c5,
-            ))
+            segs.append(
+                (
+                    w0.t,
+                    w1.t,
+                    c0,
+                    c1,
+                    c2,
+                    c3,
+                    c4,
+                    c5,
+                    2.0 * c2,
+                    3.0 * c3,
+                    4.0 * c4,
+                    5.0 * c5,
+                    6.0 * c3,
+                    12.0 * c4,
+                    20.0 * c5,
+                )
+            )
         self._coef = tuple(coef)
         self._segs = tuple(segs)
         self._n = len(segs)
@@ -364,8 +376,7 @@ class QuinticTrajectory:
         return dict(self._peaks)
 
     def __repr__(self) -> str:
-        return (f"QuinticTrajectory({len(self._wps)} waypoints, "
-                f"t={self.t_start!r}..{self.t_end!r})")
+        return f"QuinticTrajectory({len(self._wps)} waypoints, t={self.t_start!r}..{self.t_end!r})"
 
 
 # ---------------------------------------------------------------------------

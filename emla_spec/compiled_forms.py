@@ -37,8 +37,9 @@ def env_choice(env: str) -> str:
     return choice
 
 
-def choose(interpreted, import_compiled, source_sha256: str | None, env: str, what: str,
-           source: str):
+def choose(
+    interpreted, import_compiled, source_sha256: str | None, env: str, what: str, source: str
+):
     """(module, kind): the compiled module (``import_compiled()``), kind "compiled", or
     the ``interpreted`` module, kind "interpreted (why)".
 
@@ -55,8 +56,7 @@ def choose(interpreted, import_compiled, source_sha256: str | None, env: str, wh
     except ImportError as exc:
         why = f"no compiled {what}: {exc}"
     else:
-        if source_sha256 is not None and \
-                getattr(compiled, "SOURCE_SHA256", None) == source_sha256:
+        if source_sha256 is not None and getattr(compiled, "SOURCE_SHA256", None) == source_sha256:
             return compiled, "compiled"
         why = f"the compiled {what} {compiled.__file__} is of another {source}"
     if choice == "compiled":

@@ -18,8 +18,15 @@ from __future__ import annotations
 import math
 from dataclasses import field, fields, replace
 
-__all__ = ["BOUNDS", "ParameterSet", "check_fields", "check_finite_fields", "check_order",
-           "metadata", "param"]
+__all__ = [
+    "BOUNDS",
+    "ParameterSet",
+    "check_fields",
+    "check_finite_fields",
+    "check_order",
+    "metadata",
+    "param",
+]
 
 _ABSENT = object()
 
@@ -71,14 +78,24 @@ BOUNDS: dict[str | None, tuple[tuple, tuple]] = {
     "(0, 1)": (((_open01, "must be in (0, 1)"),), (SMALLEST_POSITIVE, LARGEST_BELOW_ONE)),
     # a gain that is >= 0 like the others and, being proportional, also > 0
     ">= 0, > 0": (((_ge0, "must be >= 0"), (_gt0, "must be > 0")), (SMALLEST_POSITIVE, None)),
-    "integer >= 1": (((_gt0, "must be > 0"), (_positive_int, "must be a positive integer")),
-                     (1, None)),
+    "integer >= 1": (
+        ((_gt0, "must be > 0"), (_positive_int, "must be a positive integer")),
+        (1, None),
+    ),
     "integer in 1..32": (((_int_1_32, "must be an integer in 1..32"),), (1, 32)),
 }
 
 
-def param(default, *, description: str, unit: str | None = None, bounds: str | None = None,
-          source: str = "", min=_ABSENT, max=_ABSENT):
+def param(
+    default,
+    *,
+    description: str,
+    unit: str | None = None,
+    bounds: str | None = None,
+    source: str = "",
+    min=_ABSENT,
+    max=_ABSENT,
+):
     """A dataclass field with its specification as metadata.
 
     description: the FMU variable's description (verbatim); unit: its FMI unit (None for
@@ -89,14 +106,17 @@ def param(default, *, description: str, unit: str | None = None, bounds: str | N
     if bounds not in BOUNDS:
         raise ValueError(f"bounds {bounds!r} not in {sorted(k for k in BOUNDS if k)}")
     lo, hi = BOUNDS[bounds][1]
-    return field(default=default, metadata={
-        "unit": unit,
-        "bounds": bounds,
-        "min": lo if min is _ABSENT else min,
-        "max": hi if max is _ABSENT else max,
-        "description": description,
-        "source": source,
-    })
+    return field(
+        default=default,
+        metadata={
+            "unit": unit,
+            "bounds": bounds,
+            "min": lo if min is _ABSENT else min,
+            "max": hi if max is _ABSENT else max,
+            "description": description,
+            "source": source,
+        },
+    )
 
 
 def metadata(dataclass_type, name: str) -> dict:
@@ -117,8 +137,7 @@ def check_finite_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
         val = getattr(obj, f.name)
         if skip_bools and isinstance(val, bool):
             continue
-        if (not isinstance(val, (int, float)) or isinstance(val, bool)
-                or not math.isfinite(val)):
+        if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
             raise ValueError(f"{owner} parameter {f.name}={val!r} must be a finite number")
 
 
@@ -147,8 +166,10 @@ def check_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
 def check_order(owner: str, lo_name: str, lo: float, hi_name: str, hi: float) -> None:
     """ValueError unless lo < hi (a pair of limits, each already checked finite)."""
     if not hi > lo:
-        raise ValueError(f"{owner} limits inverted or empty: {hi_name}={hi!r} must be greater "
-                         f"than {lo_name}={lo!r}")
+        raise ValueError(
+            f"{owner} limits inverted or empty: {hi_name}={hi!r} must be greater "
+            f"than {lo_name}={lo!r}"
+        )
 
 
 class ParameterSet:

@@ -100,12 +100,15 @@ class Interface:
 #: (the law as deployed on a drive, as on the paper's Unidrive M700: DESIGN.md section 9)
 INTERFACES: dict[str, Interface] = {
     "voltage": Interface(
-        "voltage", "the controller's u_q, u_d drive the inverter",
-        (("u_q", "u_q"), ("u_d", "u_d"))),
+        "voltage", "the controller's u_q, u_d drive the inverter", (("u_q", "u_q"), ("u_d", "u_d"))
+    ),
     "torque": Interface(
-        "torque", "the controller's tau_ref drives the servo drive's current loop",
+        "torque",
+        "the controller's tau_ref drives the servo drive's current loop",
         (("tau_ref", "tau_ref"),),
-        plant=(("torque_interface", True),), controller=(("current_loop", False),)),
+        plant=(("torque_interface", True),),
+        controller=(("current_loop", False),),
+    ),
 }
 DEFAULT_INTERFACE = "voltage"
 
@@ -199,26 +202,34 @@ class Controller:
         """The interface *key* if this controller can drive the plant through it."""
         itf = interface(key)
         if key not in self.interfaces:
-            raise KeyError(f"controller {self.key!r} has no {key} interface (it has: "
-                           f"{', '.join(self.interfaces)})")
+            raise KeyError(
+                f"controller {self.key!r} has no {key} interface (it has: "
+                f"{', '.join(self.interfaces)})"
+            )
         return itf
 
     def linear_law(self, g: dict, h: float, k_tau: float, interface: str = DEFAULT_INTERFACE):
         """(C, Ac, Bc) of the linearised law (see ``law``)."""
         return resolve(self.law)(g, h, k_tau, interface)
 
-    def design_gains(self, plant=None, h: float = 1e-3, algorithm: str = "jacobi",
-                     params=None, interface: str = DEFAULT_INTERFACE) -> dict:
+    def design_gains(
+        self,
+        plant=None,
+        h: float = 1e-3,
+        algorithm: str = "jacobi",
+        params=None,
+        interface: str = DEFAULT_INTERFACE,
+    ) -> dict:
         return resolve(self.design)(plant, h, algorithm, params, interface)
 
-    def search_boxes(self, names, design: dict, top,
-                     interface: str = DEFAULT_INTERFACE) -> dict:
+    def search_boxes(self, names, design: dict, top, interface: str = DEFAULT_INTERFACE) -> dict:
         return resolve(self.boxes)(names, design, top, interface)
 
     def model_parameter_names(self) -> tuple[str, ...]:
         """What the linear model reads: the gains, then ``law_parameters``."""
-        return self.gain_names() + tuple(n for n in self.law_parameters
-                                         if n not in self.gain_names())
+        return self.gain_names() + tuple(
+            n for n in self.law_parameters if n not in self.gain_names()
+        )
 
     def default_parameters(self, **overrides):
         """An instance of its parameter dataclass (the defaults, with ``overrides``)."""
@@ -229,26 +240,60 @@ class Controller:
         own = self.records + ((self.events,) if self.events else ())
         return tuple(f"controller.{n}" for n in own)
 
+
 #: The product FMUs, in build order.  Adding an FMU = adding an entry here.
 FMUS: tuple[FmuEntry, ...] = (
-    FmuEntry("EmlaPlant", "fmu_src/emla_plant_fmu.py", ("plant_model",), "plant",
-             "plant_model:EmlaPlant", "plant_model:EmlaParameters"),
-    FmuEntry("DrsBlfController", "fmu_src/drs_blf_fmu.py", ("emla_controller_fmu",),
-             "controller", "emla_controller_fmu:DrsBlfController",
-             "emla_controller_fmu:DrsBlfParameters"),
-    FmuEntry("DrsBlfIController", "fmu_src/drs_blf_i_fmu.py", ("emla_controller_fmu",),
-             "controller", "emla_controller_fmu:DrsBlfIController",
-             "emla_controller_fmu:DrsBlfIParameters"),
+    FmuEntry(
+        "EmlaPlant",
+        "fmu_src/emla_plant_fmu.py",
+        ("plant_model",),
+        "plant",
+        "plant_model:EmlaPlant",
+        "plant_model:EmlaParameters",
+    ),
+    FmuEntry(
+        "DrsBlfController",
+        "fmu_src/drs_blf_fmu.py",
+        ("emla_controller_fmu",),
+        "controller",
+        "emla_controller_fmu:DrsBlfController",
+        "emla_controller_fmu:DrsBlfParameters",
+    ),
+    FmuEntry(
+        "DrsBlfIController",
+        "fmu_src/drs_blf_i_fmu.py",
+        ("emla_controller_fmu",),
+        "controller",
+        "emla_controller_fmu:DrsBlfIController",
+        "emla_controller_fmu:DrsBlfIParameters",
+    ),
     # the PID, the trajectory and the load profile run no compiled module of the packages
     # they bundle (the DRS-BLF law, the plant's step): they do not carry them
-    FmuEntry("PidController", "fmu_src/pid_fmu.py", ("emla_controller_fmu",), "controller",
-             "emla_controller_fmu:PidController", "emla_controller_fmu:PidParameters",
-             compiled=()),
-    FmuEntry("QuinticTrajectory", "fmu_src/quintic_trajectory_fmu.py",
-             ("emla_controller_fmu",), "trajectory", "emla_controller_fmu:QuinticTrajectory",
-             compiled=()),
-    FmuEntry("LoadProfile", "fmu_src/load_profile_fmu.py", ("plant_model",), "load",
-             "plant_model.load:LoadProfile", compiled=()),
+    FmuEntry(
+        "PidController",
+        "fmu_src/pid_fmu.py",
+        ("emla_controller_fmu",),
+        "controller",
+        "emla_controller_fmu:PidController",
+        "emla_controller_fmu:PidParameters",
+        compiled=(),
+    ),
+    FmuEntry(
+        "QuinticTrajectory",
+        "fmu_src/quintic_trajectory_fmu.py",
+        ("emla_controller_fmu",),
+        "trajectory",
+        "emla_controller_fmu:QuinticTrajectory",
+        compiled=(),
+    ),
+    FmuEntry(
+        "LoadProfile",
+        "fmu_src/load_profile_fmu.py",
+        ("plant_model",),
+        "load",
+        "plant_model.load:LoadProfile",
+        compiled=(),
+    ),
 )
 
 _BLF = tuple(f"{s}_{j}" for s in ("rho", "theta0") for j in (1, 2, 3, 4))
@@ -257,43 +302,57 @@ _BLF = tuple(f"{s}_{j}" for s in ("rho", "theta0") for j in (1, 2, 3, 4))
 #: dataclass, FMU script, linear law, design, boxes) + one entry here (or :func:`register`).
 CONTROLLERS: list[Controller] = [
     Controller(
-        "drs-blf", "DRS-BLF", "DrsBlfController",
+        "drs-blf",
+        "DRS-BLF",
+        "DrsBlfController",
         core="emla_controller_fmu:DrsBlfController",
         parameters="emla_controller_fmu:DrsBlfParameters",
         gains="emla_controller_fmu:GAIN_NAMES",
-        law="cosim.stability:drs_blf_law", design="cosim.stability:drs_blf_design",
+        law="cosim.stability:drs_blf_law",
+        design="cosim.stability:drs_blf_design",
         boxes="cosim.tuning:drs_blf_boxes",
         limited=("epsilon_1", "epsilon_2", "epsilon_3", "epsilon_4"),
         law_parameters=_BLF + ("k_tau", "tau_max"),
         safety_bounds=("rho_1", "rho_2", "rho_3", "rho_4"),
         records=tuple(f"theta_hat_{j}" for j in (1, 2, 3, 4)),
-        events="constraint_events", paper=True, interfaces=("voltage", "torque"),
-        drive_gains=tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon")
-                          for j in (3, 4))),
+        events="constraint_events",
+        paper=True,
+        interfaces=("voltage", "torque"),
+        drive_gains=tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (3, 4)),
+    ),
     Controller(
-        "pid", "PID", "PidController",
+        "pid",
+        "PID",
+        "PidController",
         core="emla_controller_fmu:PidController",
         parameters="emla_controller_fmu:PidParameters",
         gains="emla_controller_fmu:PID_GAIN_NAMES",
-        law="cosim.stability:pid_law", design="cosim.stability:pid_design",
+        law="cosim.stability:pid_law",
+        design="cosim.stability:pid_design",
         boxes="cosim.tuning:pid_boxes",
-        limited=("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i"), interfaces=("voltage", "torque"),
-        drive_gains=("Kp_i", "Ki_i")),
+        limited=("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i"),
+        interfaces=("voltage", "torque"),
+        drive_gains=("Kp_i", "Ki_i"),
+    ),
     # ours, not the paper's: the DRS-BLF plus an integral in subsystem 2 (docs/controller.md)
     Controller(
-        "drs-blf-i", "DRS-BLF-I", "DrsBlfIController",
+        "drs-blf-i",
+        "DRS-BLF-I",
+        "DrsBlfIController",
         core="emla_controller_fmu:DrsBlfIController",
         parameters="emla_controller_fmu:DrsBlfIParameters",
         gains="emla_controller_fmu:DRS_BLF_I_GAIN_NAMES",
-        law="cosim.drs_blf_i:law", design="cosim.drs_blf_i:design",
+        law="cosim.drs_blf_i:law",
+        design="cosim.drs_blf_i:design",
         boxes="cosim.drs_blf_i:boxes",
         limited=("epsilon_1", "epsilon_2", "epsilon_3", "epsilon_4", "ki_2"),
         law_parameters=_BLF + ("k_tau", "tau_max"),
         safety_bounds=("rho_1", "rho_2", "rho_3", "rho_4"),
         records=(*(f"theta_hat_{j}" for j in (1, 2, 3, 4)), "tau_i"),
-        events="constraint_events", interfaces=("voltage", "torque"),
-        drive_gains=tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon")
-                          for j in (3, 4))),
+        events="constraint_events",
+        interfaces=("voltage", "torque"),
+        drive_gains=tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (3, 4)),
+    ),
 ]
 
 MODELS: tuple[str, ...] = tuple(e.model for e in FMUS)
@@ -332,8 +391,11 @@ def unregister(key: str) -> None:
     CONTROLLER_KEYS.remove(key)
     del CONTROLLER_FMUS[key]
     del LABELS[key]
-    if entry.fmu not in CONTROLLER_FMUS.values() and entry.fmu in MODELS \
-            and entry.fmu not in _PRODUCT_MODELS:
+    if (
+        entry.fmu not in CONTROLLER_FMUS.values()
+        and entry.fmu in MODELS
+        and entry.fmu not in _PRODUCT_MODELS
+    ):
         FMUS = tuple(e for e in FMUS if e.model != entry.fmu)
         MODELS = tuple(e.model for e in FMUS)
 

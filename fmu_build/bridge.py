@@ -44,11 +44,28 @@ from .scratch import find_tool, run_tool, scratch_dir, tool_version
 from .specs import REPO, FmuBuildError
 
 __all__ = [
-    "BRIDGES", "BRIDGE_CACHE_ENV", "BRIDGE_ENV", "Bridge", "PatchError", "SOURCE",
-    "SourceUnavailable", "ToolchainMissing", "UPSTREAM_SDIST_SHA256", "UPSTREAM_VERSION",
-    "apply_patches", "bridge_binary", "bridge_of", "build_patched", "check_sdist",
-    "default_bridge", "fetch_sdist", "is_stock_library", "patch_tool", "patched_tree",
-    "stock_binary", "toolchain",
+    "BRIDGES",
+    "BRIDGE_CACHE_ENV",
+    "BRIDGE_ENV",
+    "Bridge",
+    "PatchError",
+    "SOURCE",
+    "SourceUnavailable",
+    "ToolchainMissing",
+    "UPSTREAM_SDIST_SHA256",
+    "UPSTREAM_VERSION",
+    "apply_patches",
+    "bridge_binary",
+    "bridge_of",
+    "build_patched",
+    "check_sdist",
+    "default_bridge",
+    "fetch_sdist",
+    "is_stock_library",
+    "patch_tool",
+    "patched_tree",
+    "stock_binary",
+    "toolchain",
 ]
 
 #: the pythonfmu release whose export-library source is built (the last sdist with it:
@@ -63,10 +80,16 @@ BRIDGE_ENV = "EMLA_COSIM_BRIDGE"
 #: build/bridge of a source checkout; for an installed package (its folder may be
 #: read-only or shared) the user's cache folder; ``$EMLA_COSIM_BRIDGE_CACHE`` if set
 BRIDGE_CACHE_ENV = "EMLA_COSIM_BRIDGE_CACHE"
-CACHE = Path(os.environ.get(BRIDGE_CACHE_ENV) or (
-    REPO / "build" / "bridge" if (REPO / "pyproject.toml").is_file() else
-    Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "emla-cosim"
-    / "bridge"))
+CACHE = Path(
+    os.environ.get(BRIDGE_CACHE_ENV)
+    or (
+        REPO / "build" / "bridge"
+        if (REPO / "pyproject.toml").is_file()
+        else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+        / "emla-cosim"
+        / "bridge"
+    )
+)
 #: about how long the one-time compile of the patched library takes (2-core machine)
 COMPILE_ESTIMATE = "about 15-30 s on 2 cores"
 #: the binary's name in pythonfmu's resources and the platform folder of an FMU
@@ -100,8 +123,10 @@ def stock_binary() -> Path:
 
     path = Path(pythonfmu.__file__).parent / "resources" / "binaries" / PLATFORM / LIBRARY
     if not path.is_file():
-        raise FmuBuildError(f"pythonfmu's binary {path} is missing (pythonfmu imported from "
-                            "a loaded FMU's temporary copy? build before loading FMUs)")
+        raise FmuBuildError(
+            f"pythonfmu's binary {path} is missing (pythonfmu imported from "
+            "a loaded FMU's temporary copy? build before loading FMUs)"
+        )
     return path
 
 
@@ -136,9 +161,11 @@ def check_sdist(path: Path) -> None:
     download is never built, nor silently replaced by the stock binary)."""
     got = _sha256_of(path)
     if got != UPSTREAM_SDIST_SHA256:
-        raise FmuBuildError(f"{path} has SHA-256 {got}, not the {UPSTREAM_SDIST_SHA256} of "
-                            f"pythonfmu {UPSTREAM_VERSION}'s sdist recorded in "
-                            f"{SOURCE / 'UPSTREAM.sha256'}; delete it to fetch it again")
+        raise FmuBuildError(
+            f"{path} has SHA-256 {got}, not the {UPSTREAM_SDIST_SHA256} of "
+            f"pythonfmu {UPSTREAM_VERSION}'s sdist recorded in "
+            f"{SOURCE / 'UPSTREAM.sha256'}; delete it to fetch it again"
+        )
 
 
 def fetch_sdist(cache: Path | None = None) -> Path:
@@ -154,27 +181,52 @@ def fetch_sdist(cache: Path | None = None) -> Path:
         check_sdist(path)
         return path
     folder.mkdir(parents=True, exist_ok=True)
-    print(f"build_fmu: fetching pythonfmu {UPSTREAM_VERSION}'s source (sdist, "
-          f"{UPSTREAM_SDIST_SHA256[:12]}...) with pip into {folder}", flush=True)
+    print(
+        f"build_fmu: fetching pythonfmu {UPSTREAM_VERSION}'s source (sdist, "
+        f"{UPSTREAM_SDIST_SHA256[:12]}...) with pip into {folder}",
+        flush=True,
+    )
     with tempfile.TemporaryDirectory(prefix=".sdist-", dir=folder) as tmp:
         req = Path(tmp) / "requirements.txt"
         req.write_text(f"pythonfmu=={UPSTREAM_VERSION} --hash=sha256:{UPSTREAM_SDIST_SHA256}\n")
-        cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--no-binary", ":all:",
-               "--require-hashes", "-r", str(req), "-d", str(Path(tmp) / "out"),
-               "--disable-pip-version-check", "--no-input", "--retries", "2",
-               "--timeout", "20", "-q"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "pip",
+            "download",
+            "--no-deps",
+            "--no-binary",
+            ":all:",
+            "--require-hashes",
+            "-r",
+            str(req),
+            "-d",
+            str(Path(tmp) / "out"),
+            "--disable-pip-version-check",
+            "--no-input",
+            "--retries",
+            "2",
+            "--timeout",
+            "20",
+            "-q",
+        ]
         try:
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
         except (OSError, subprocess.SubprocessError) as exc:
-            raise SourceUnavailable(f"pip download of pythonfmu {UPSTREAM_VERSION} failed "
-                                    f"({exc})") from exc
+            raise SourceUnavailable(
+                f"pip download of pythonfmu {UPSTREAM_VERSION} failed ({exc})"
+            ) from exc
         got = Path(tmp) / "out" / SDIST_NAME
         if r.returncode != 0 or not got.is_file():
             lines = [ln.strip() for ln in (r.stderr + r.stdout).splitlines() if ln.strip()]
-            why = next((ln for ln in reversed(lines) if ln.startswith("ERROR")),
-                       lines[-1] if lines else f"exit status {r.returncode}")
-            raise SourceUnavailable(f"pythonfmu {UPSTREAM_VERSION}'s source is not in "
-                                    f"{folder} and pip cannot fetch it ({why})")
+            why = next(
+                (ln for ln in reversed(lines) if ln.startswith("ERROR")),
+                lines[-1] if lines else f"exit status {r.returncode}",
+            )
+            raise SourceUnavailable(
+                f"pythonfmu {UPSTREAM_VERSION}'s source is not in "
+                f"{folder} and pip cannot fetch it ({why})"
+            )
         check_sdist(got)
         os.replace(got, path)
     return path
@@ -190,7 +242,7 @@ def _extract_export(sdist: Path, dest: Path) -> None:
             if name == SDIST_LICENSE:
                 rel = "LICENSE"
             elif name.startswith(SDIST_EXPORT) and name != SDIST_EXPORT:
-                rel = name[len(SDIST_EXPORT):]
+                rel = name[len(SDIST_EXPORT) :]
             else:
                 continue
             parts = Path(rel).parts
@@ -224,13 +276,22 @@ def patch_tool() -> tuple[list[str] | None, str | None]:
         return [git, "apply", "--whitespace=nowarn", "-p1"], None
     gnu = shutil.which("patch")
     if gnu:
-        return [gnu, "-p1", "--fuzz=0", "--forward", "--batch", "--no-backup-if-mismatch",
-                "--reject-file=-", "-i"], None
+        return [
+            gnu,
+            "-p1",
+            "--fuzz=0",
+            "--forward",
+            "--batch",
+            "--no-backup-if-mismatch",
+            "--reject-file=-",
+            "-i",
+        ], None
     return None, "neither git nor GNU patch found (apt-get install git)"
 
 
-def apply_patches(tree: Path, root: Path = SOURCE, upto: int | None = None,
-                  tool: list[str] | None = None) -> list[str]:
+def apply_patches(
+    tree: Path, root: Path = SOURCE, upto: int | None = None, tool: list[str] | None = None
+) -> list[str]:
     """Apply the patch series (the first *upto* patches) to *tree*, in name order, with
     :func:`patch_tool` (or *tool*).  PatchError naming the patch and the tool's message
     when one does not apply.  Returns the names applied."""
@@ -245,22 +306,32 @@ def apply_patches(tree: Path, root: Path = SOURCE, upto: int | None = None,
     env["GIT_CEILING_DIRECTORIES"] = str(tree.parent)
     done = []
     name = Path(tool[0]).name
-    check = [*tool[:2], "--check", *tool[2:]] if name == "git" else \
-        [tool[0], "--dry-run", *tool[1:]]
+    check = (
+        [*tool[:2], "--check", *tool[2:]] if name == "git" else [tool[0], "--dry-run", *tool[1:]]
+    )
     for patch in patches(root)[:upto]:
         for cmd in (check, tool):
-            r = subprocess.run([*cmd, str(patch.resolve())], cwd=tree, env=env,
-                               capture_output=True, text=True, timeout=120)
+            r = subprocess.run(
+                [*cmd, str(patch.resolve())],
+                cwd=tree,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
             if r.returncode != 0:
                 msg = " ".join((r.stderr + r.stdout).split())
-                raise PatchError(f"{patch.name} does not apply to pythonfmu "
-                                 f"{UPSTREAM_VERSION}'s source ({name}: {msg})")
+                raise PatchError(
+                    f"{patch.name} does not apply to pythonfmu "
+                    f"{UPSTREAM_VERSION}'s source ({name}: {msg})"
+                )
         done.append(patch.name)
     return done
 
 
-def patched_tree(dest: Path, root: Path = SOURCE, upto: int | None = None,
-                 sdist: Path | None = None) -> Path:
+def patched_tree(
+    dest: Path, root: Path = SOURCE, upto: int | None = None, sdist: Path | None = None
+) -> Path:
     """The export library of pythonfmu's sdist (*sdist*, else :func:`fetch_sdist`)
     extracted to *dest*, with the patches (the first *upto* of them) applied."""
     sdist = fetch_sdist() if sdist is None else Path(sdist)
@@ -291,14 +362,23 @@ def toolchain() -> tuple[dict, str | None]:
         return {}, f"{cxx} --version failed"
     include = sysconfig.get_paths()["include"]
     if not (Path(include) / "Python.h").is_file():
-        return {}, (f"no Python.h in {include} (the Python development headers, e.g. "
-                    f"apt-get install python3-dev)")
+        return {}, (
+            f"no Python.h in {include} (the Python development headers, e.g. "
+            f"apt-get install python3-dev)"
+        )
     patch, missing = patch_tool()
     if missing:
         return {}, missing
     version = sysconfig.get_config_var("py_version") or platform.python_version()
-    return {"patch": patch[0], "cmake": cmake, "cmake_version": cmake_v, "cxx": cxx,
-            "cxx_version": cxx_v, "python_include": include, "python_version": version}, None
+    return {
+        "patch": patch[0],
+        "cmake": cmake,
+        "cmake_version": cmake_v,
+        "cxx": cxx,
+        "cxx_version": cxx_v,
+        "python_include": include,
+        "python_version": version,
+    }, None
 
 
 def _inputs_key(tools: dict, root: Path) -> str:
@@ -330,26 +410,36 @@ def build_patched(cache: Path = CACHE, root: Path = SOURCE, quiet: bool = True) 
     Path(cache).mkdir(parents=True, exist_ok=True)
     work = scratch_dir(cache, f".{key}-")  # a killed build's folder goes next time
     t0 = time.perf_counter()
-    print(f"build_fmu: compiling the FMU binary once for this toolchain (pythonfmu "
-          f"{UPSTREAM_VERSION}'s C++ export library with {len(patches(root))} patches, "
-          f"{Path(tools['cxx']).name} and CMake; {COMPILE_ESTIMATE}) into {out_dir}",
-          flush=True)
+    print(
+        f"build_fmu: compiling the FMU binary once for this toolchain (pythonfmu "
+        f"{UPSTREAM_VERSION}'s C++ export library with {len(patches(root))} patches, "
+        f"{Path(tools['cxx']).name} and CMake; {COMPILE_ESTIMATE}) into {out_dir}",
+        flush=True,
+    )
     try:
         tree = patched_tree(work / "src", root, sdist=sdist)
         # the library is written to <tree>/../resources/binaries/<platform>/ (upstream's
         # CMakeLists); paths of the build folder are mapped away (same bytes wherever built)
         flags = f"-ffile-prefix-map={work}=."
-        cmd = [tools["cmake"], "-S", str(tree), "-B", str(work / "build"),
-               "-DCMAKE_BUILD_TYPE=Release", f"-DCMAKE_CXX_COMPILER={tools['cxx']}",
-               f"-DCMAKE_CXX_FLAGS={flags}",
-               f"-DPython3_INCLUDE_DIR={tools['python_include']}"]
-        for step in (cmd, [tools["cmake"], "--build", str(work / "build"),
-                           "--config", "Release"]):
+        cmd = [
+            tools["cmake"],
+            "-S",
+            str(tree),
+            "-B",
+            str(work / "build"),
+            "-DCMAKE_BUILD_TYPE=Release",
+            f"-DCMAKE_CXX_COMPILER={tools['cxx']}",
+            f"-DCMAKE_CXX_FLAGS={flags}",
+            f"-DPython3_INCLUDE_DIR={tools['python_include']}",
+        ]
+        for step in (cmd, [tools["cmake"], "--build", str(work / "build"), "--config", "Release"]):
             r = run_tool(step, capture_output=True, text=True, timeout=1800)
             if r.returncode != 0:
                 tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-30:])
-                raise FmuBuildError(f"building pythonfmu's export library failed "
-                                    f"({' '.join(step[:2])} ...):\n{tail}")
+                raise FmuBuildError(
+                    f"building pythonfmu's export library failed "
+                    f"({' '.join(step[:2])} ...):\n{tail}"
+                )
             if not quiet:
                 print(r.stdout, end="")
         built = work / "resources" / "binaries" / PLATFORM / LIBRARY
@@ -358,17 +448,28 @@ def build_patched(cache: Path = CACHE, root: Path = SOURCE, quiet: bool = True) 
         staged = work / "out"
         staged.mkdir()
         shutil.copyfile(built, staged / LIBRARY)
-        (staged / "build.json").write_text(json.dumps(
-            {"pythonfmu": UPSTREAM_VERSION, "sdist_sha256": UPSTREAM_SDIST_SHA256,
-             "patches": [p.name for p in patches(root)],
-             **{k: v for k, v in tools.items() if k != "python_include"}}, indent=1) + "\n")
+        (staged / "build.json").write_text(
+            json.dumps(
+                {
+                    "pythonfmu": UPSTREAM_VERSION,
+                    "sdist_sha256": UPSTREAM_SDIST_SHA256,
+                    "patches": [p.name for p in patches(root)],
+                    **{k: v for k, v in tools.items() if k != "python_include"},
+                },
+                indent=1,
+            )
+            + "\n"
+        )
         try:
             os.replace(staged, out_dir)  # atomic: a concurrent build may have won the race
         except OSError:
             if not lib.is_file():
                 raise
-        print(f"build_fmu: FMU binary compiled in {time.perf_counter() - t0:.0f} s "
-              "(reused from now on)", flush=True)
+        print(
+            f"build_fmu: FMU binary compiled in {time.perf_counter() - t0:.0f} s "
+            "(reused from now on)",
+            flush=True,
+        )
         return lib
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -396,13 +497,16 @@ def bridge_binary(kind: str | None = None) -> Bridge:
     except (ToolchainMissing, SourceUnavailable) as exc:
         if str(exc) not in _said_fallback:
             _said_fallback.add(str(exc))
-            print(f"build_fmu: {exc}: the FMUs get pythonfmu's stock binary instead of the "
-                  "patched one (docs/fmi-build.md, \"The FMU binary\")", file=sys.stderr)
+            print(
+                f"build_fmu: {exc}: the FMUs get pythonfmu's stock binary instead of the "
+                'patched one (docs/fmi-build.md, "The FMU binary")',
+                file=sys.stderr,
+            )
         return Bridge("stock", stock_binary())
 
 
 def bridge_of(fmu) -> str:
-    """"stock" if the FMU's linux64 binary is pythonfmu's prebuilt one, else "patched"."""
+    """ "stock" if the FMU's linux64 binary is pythonfmu's prebuilt one, else "patched"."""
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zf:
         data = zf.read(f"binaries/{PLATFORM}/{fmu.stem}.so")

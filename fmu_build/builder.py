@@ -69,14 +69,32 @@ def build_fmu(
     # a concurrent reader never sees a half-written FMU, a user's own file is not touched
     work = scratch_dir(final_dir, ".build_")  # a killed build's folder goes next time
     try:
-        return _build_into(script, work, final_dir, project_files, table, capabilities,
-                           default_experiment, bridge, compiled)
+        return _build_into(
+            script,
+            work,
+            final_dir,
+            project_files,
+            table,
+            capabilities,
+            default_experiment,
+            bridge,
+            compiled,
+        )
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
-                default_experiment, bridge, compiled) -> Path:
+def _build_into(
+    script,
+    dest_dir,
+    final_dir,
+    project_files,
+    table,
+    capabilities,
+    default_experiment,
+    bridge,
+    compiled,
+) -> Path:
     from pythonfmu.builder import FmuBuilder  # slow import, only when used (stdlib-only at import)
 
     if table is None or isinstance(table, str):
@@ -106,12 +124,14 @@ def _build_into(script, dest_dir, final_dir, project_files, table, capabilities,
 
     binary = bridge_binary(bridge)
     rewrite_model_description(
-        fmu, lambda xml: postprocess_model_description(xml, table, caps, default_experiment),
+        fmu,
+        lambda xml: postprocess_model_description(xml, table, caps, default_experiment),
         extra=lambda md: {"documentation/index.html": render_index(md, table)},
         replace={f"binaries/{PLATFORM}/{fmu.stem}.so": binary.path.read_bytes()},
         # the compiled forms of the bundled packages' typed modules (the plant's step)
-        add=fmu_resources(files if compiled is None
-                          else [f for f in files if f.name in set(compiled)]),
+        add=fmu_resources(
+            files if compiled is None else [f for f in files if f.name in set(compiled)]
+        ),
     )
     problems = validate(fmu) + missing_binary(fmu)
     if problems:
@@ -153,16 +173,23 @@ def check_replaceable(target) -> None:
     if not target.exists():
         return
     if target.is_dir() or target.is_symlink():
-        raise FmuBuildError(f"{target} is in the way of the build (a folder or a link); "
-                            "move it away, or build into another folder")
+        raise FmuBuildError(
+            f"{target} is in the way of the build (a folder or a link); "
+            "move it away, or build into another folder"
+        )
     known = read_manifest(target.parent).get(target.name)
     if known is None and _is_earlier_build(target):
         return
     if known is None or known != _sha256(target):
-        why = "changed since this project built it" if known else \
-            f"not built by this project's build (not in {target.parent / MANIFEST})"
-        raise FmuBuildError(f"{target} exists and was {why}: it is not replaced; move it "
-                            "away, or build into another folder (--fmu-dir / --dest)")
+        why = (
+            "changed since this project built it"
+            if known
+            else f"not built by this project's build (not in {target.parent / MANIFEST})"
+        )
+        raise FmuBuildError(
+            f"{target} exists and was {why}: it is not replaced; move it "
+            "away, or build into another folder (--fmu-dir / --dest)"
+        )
 
 
 def _is_earlier_build(fmu: Path) -> bool:
@@ -178,10 +205,12 @@ def _is_earlier_build(fmu: Path) -> bool:
             head = zf.read("modelDescription.xml")[:4096].decode("utf-8", "replace")
     except (OSError, KeyError, zipfile.BadZipFile, RuntimeError):
         return False
-    return ("resources/slavemodule.txt" in names
-            and f'author="{CoreSlave.author}"' in head
-            and f'modelName="{fmu.stem}"' in head
-            and 'generationTool="PythonFMU' in head)
+    return (
+        "resources/slavemodule.txt" in names
+        and f'author="{CoreSlave.author}"' in head
+        and f'modelName="{fmu.stem}"' in head
+        and 'generationTool="PythonFMU' in head
+    )
 
 
 def _record_built(fmu: Path) -> None:
@@ -195,5 +224,12 @@ def _record_built(fmu: Path) -> None:
 def build_spec(spec: FmuSpec, dest_dir, bridge: str | None = None) -> Path:
     """Build one :class:`FmuSpec` (script and packages relative to the repository)."""
     script = REPO / spec.script
-    return build_fmu(script, dest_dir, spec.packages, spec.table, spec.capabilities,
-                     bridge=bridge, compiled=spec.compiled)
+    return build_fmu(
+        script,
+        dest_dir,
+        spec.packages,
+        spec.table,
+        spec.capabilities,
+        bridge=bridge,
+        compiled=spec.compiled,
+    )

@@ -28,8 +28,7 @@ DESCRIPTION = (
 )
 
 
-def main(argv: Sequence[str] | None = None,
-         cross_check: CrossCheckWriter | None = None) -> int:
+def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None = None) -> int:
     """Build the FMUs (each once) and, with ``--cross-check``, write the cross-check tree
     with *cross_check* from the FMUs just built.  Returns the exit status."""
     parser = argparse.ArgumentParser(description=DESCRIPTION)
@@ -40,12 +39,16 @@ def main(argv: Sequence[str] | None = None,
         help="after building, regenerate the FMI cross-check artifacts (write_cross_check)",
     )
     parser.add_argument(
-        "--cross-check-dir", "--out", dest="cross_check_dir",
+        "--cross-check-dir",
+        "--out",
+        dest="cross_check_dir",
         default=str(CROSS_CHECK_DIR),
         help="root of the cross-check tree (default: cross-check/ in the current folder)",
     )
     parser.add_argument(
-        "--bridge", choices=BRIDGES, default=None,
+        "--bridge",
+        choices=BRIDGES,
+        default=None,
         help="the FMU binary: 'patched' (pythonfmu's export library built from source with "
         f"this project's patches; the default, or ${BRIDGE_ENV}) or 'stock' (pythonfmu's "
         "prebuilt one); without a C++ compiler or CMake the build falls back to 'stock'",
@@ -64,8 +67,10 @@ def main(argv: Sequence[str] | None = None,
     if args.cross_check and args.names:
         parser.error("--cross-check builds every product FMU; do not name FMUs")
     if args.cross_check and cross_check is None:
-        parser.error("--cross-check needs the closed loop of the master: run it as "
-                     "'python build_fmu.py --cross-check' or 'emla-cosim build --cross-check'")
+        parser.error(
+            "--cross-check needs the closed loop of the master: run it as "
+            "'python build_fmu.py --cross-check' or 'emla-cosim build --cross-check'"
+        )
     selected = [s for s in specs if s.name in args.names] if args.names else list(FMUS)
     t_all = time.perf_counter()
     try:

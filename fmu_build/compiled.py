@@ -46,30 +46,44 @@ from pathlib import Path
 from .scratch import find_tool, run_tool, scratch_dir, tool_version
 from .specs import REPO, FmuBuildError
 
-__all__ = ["CACHE", "COMPILED", "CompilerMissing", "activate", "build_compiled",
-           "compiled_module", "compiler", "fmu_resources"]
+__all__ = [
+    "CACHE",
+    "COMPILED",
+    "CompilerMissing",
+    "activate",
+    "build_compiled",
+    "compiled_module",
+    "compiler",
+    "fmu_resources",
+]
 
 #: the modules compiled: (package, source module, compiled module's name)
-COMPILED = (("plant_model", "fast", "_fast_compiled"),
-            ("emla_controller_fmu", "drs_blf_law", "_drs_blf_law_compiled"),
-            ("cosim", "_hot_loop", "_hot_loop_compiled"))
+COMPILED = (
+    ("plant_model", "fast", "_fast_compiled"),
+    ("emla_controller_fmu", "drs_blf_law", "_drs_blf_law_compiled"),
+    ("cosim", "_hot_loop", "_hot_loop_compiled"),
+)
 #: what runs instead where a module cannot be built (said once, in one line)
 FALLBACK = {
     "plant_model": "build_fmu: {why}: the plant runs its interpreted step instead of the "
-                   "compiled one (docs/fmi-build.md, \"The compiled step\")",
+    'compiled one (docs/fmi-build.md, "The compiled step")',
     "emla_controller_fmu": "build_fmu: {why}: the DRS-BLF controllers run their interpreted "
-                           "law instead of the compiled one (docs/controller.md, \"The "
-                           "compiled law\")",
+    'law instead of the compiled one (docs/controller.md, "The '
+    'compiled law")',
     "cosim": "emla-cosim: {why}: the master runs its Python loop instead of the compiled "
-             "one (docs/cosim.md, \"The compiled loop\")",
+    'one (docs/cosim.md, "The compiled loop")',
 }
 #: the Limited API version the binaries are built for (CPython 3.10 and later load them)
 LIMITED_API = "0x030A0000"
 CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
 #: where built binaries are kept (as ``fmu_build.bridge.CACHE``)
-CACHE = (REPO / "build" / "compiled" if (REPO / "pyproject.toml").is_file() else
-         Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "emla-cosim"
-         / "compiled")
+CACHE = (
+    REPO / "build" / "compiled"
+    if (REPO / "pyproject.toml").is_file()
+    else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    / "emla-cosim"
+    / "compiled"
+)
 SUFFIX = ".abi3.so"
 
 
@@ -93,10 +107,16 @@ def compiler() -> tuple[dict, str | None]:
         return {}, f"{cc} --version failed"
     include = sysconfig.get_paths()["include"]
     if not (Path(include) / "Python.h").is_file():
-        return {}, (f"no Python.h in {include} (the Python development headers, e.g. "
-                    f"apt-get install python3-dev)")
-    return {"cython": Cython.__version__, "cc": cc, "cc_version": cc_v,
-            "python_include": include}, None
+        return {}, (
+            f"no Python.h in {include} (the Python development headers, e.g. "
+            f"apt-get install python3-dev)"
+        )
+    return {
+        "cython": Cython.__version__,
+        "cc": cc,
+        "cc_version": cc_v,
+        "python_include": include,
+    }, None
 
 
 def _sources(package: str, module: str) -> tuple[Path, Path]:
@@ -114,8 +134,12 @@ def _inputs_key(tools: dict, package: str, module: str, name: str) -> str:
     return h.hexdigest()[:16]
 
 
-def build_compiled(package: str = "plant_model", module: str = "fast",
-                   name: str = "_fast_compiled", cache: Path = CACHE) -> Path:
+def build_compiled(
+    package: str = "plant_model",
+    module: str = "fast",
+    name: str = "_fast_compiled",
+    cache: Path = CACHE,
+) -> Path:
     """``package/module.py`` compiled into ``<cache>/<key>/<name>.abi3.so``: from the
     cache, or built now.  Raises CompilerMissing when a tool is missing, FmuBuildError
     (with the compiler's output) when the build fails."""
@@ -142,29 +166,48 @@ def build_compiled(package: str = "plant_model", module: str = "fast",
         # against the interpreted file it runs beside (plant_model.plant.step_module)
         text = source.read_bytes()
         (pkg / f"{name}.py").write_bytes(
-            text + f'\nSOURCE_SHA256 = "{hashlib.sha256(text).hexdigest()}"\n'.encode())
+            text + f'\nSOURCE_SHA256 = "{hashlib.sha256(text).hexdigest()}"\n'.encode()
+        )
         shutil.copyfile(pxd, pkg / f"{name}.pxd")
         c_file = work / f"{name}.c"
         steps = [
-            [sys.executable, "-m", "cython", "-3", str(pkg / f"{name}.py"),
-             "-o", str(c_file)],
-            [tools["cc"], *CFLAGS, f"-DPy_LIMITED_API={LIMITED_API}",
-             "-DCYTHON_LIMITED_API=1", f"-I{tools['python_include']}",
-             f"-ffile-prefix-map={work}=.", str(c_file), "-o", str(work / lib.name), "-lm"],
+            [sys.executable, "-m", "cython", "-3", str(pkg / f"{name}.py"), "-o", str(c_file)],
+            [
+                tools["cc"],
+                *CFLAGS,
+                f"-DPy_LIMITED_API={LIMITED_API}",
+                "-DCYTHON_LIMITED_API=1",
+                f"-I{tools['python_include']}",
+                f"-ffile-prefix-map={work}=.",
+                str(c_file),
+                "-o",
+                str(work / lib.name),
+                "-lm",
+            ],
         ]
         for step in steps:
             r = run_tool(step, capture_output=True, text=True, timeout=600, cwd=work)
             if r.returncode != 0:
                 tail = "\n".join((r.stdout + r.stderr).strip().splitlines()[-30:])
-                raise FmuBuildError(f"compiling {source.name} failed "
-                                    f"({Path(step[0]).name} ...):\n{tail}")
+                raise FmuBuildError(
+                    f"compiling {source.name} failed ({Path(step[0]).name} ...):\n{tail}"
+                )
         staged = work / "out"
         staged.mkdir()
         shutil.copyfile(work / lib.name, staged / lib.name)
-        (staged / "build.json").write_text(json.dumps(
-            {"module": f"{package}.{name}", "source": f"{package}/{module}.py",
-             "limited_api": LIMITED_API, "cflags": list(CFLAGS),
-             **{k: v for k, v in tools.items() if k != "python_include"}}, indent=1) + "\n")
+        (staged / "build.json").write_text(
+            json.dumps(
+                {
+                    "module": f"{package}.{name}",
+                    "source": f"{package}/{module}.py",
+                    "limited_api": LIMITED_API,
+                    "cflags": list(CFLAGS),
+                    **{k: v for k, v in tools.items() if k != "python_include"},
+                },
+                indent=1,
+            )
+            + "\n"
+        )
         try:
             os.replace(staged, out_dir)  # atomic: a concurrent build may have won the race
         except OSError:

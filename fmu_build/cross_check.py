@@ -118,12 +118,16 @@ def check_case(case: CrossCheckCase) -> None:
     fmpy's runner picks (fmpy takes no partial last step of a fixed-step FMU)."""
     if case.start_time != 0.0:
         raise FmuBuildError(f"{case.model}: StartTime {case.start_time!r} must be 0.0")
-    for what, step in (("StepSize", case.step_size),
-                       ("fmpy's runner interval", fmpy_runner_interval(case))):
+    for what, step in (
+        ("StepSize", case.step_size),
+        ("fmpy's runner interval", fmpy_runner_interval(case)),
+    ):
         n = round(case.stop_time / step)
         if abs(n * step - case.stop_time) > 1e-9 * case.stop_time:
-            raise FmuBuildError(f"{case.model}: StopTime {case.stop_time!r} is not a whole "
-                                f"number of {what} {step!r}")
+            raise FmuBuildError(
+                f"{case.model}: StopTime {case.stop_time!r} is not a whole "
+                f"number of {what} {step!r}"
+            )
 
 
 def cross_check_model_dir(out_dir, model: str) -> Path:
@@ -189,8 +193,9 @@ def simulate_reference(fmu: Path, case: CrossCheckCase, in_csv: Path):
     return result, outputs
 
 
-def write_cross_check(fmu_dir, out_dir, closed_loop: ClosedLoop,
-                      copy_fmus: bool = True) -> list[Path]:
+def write_cross_check(
+    fmu_dir, out_dir, closed_loop: ClosedLoop, copy_fmus: bool = True
+) -> list[Path]:
     """Regenerate the FMI cross-check artifacts of every product FMU in *fmu_dir*.
 
     For each model of :data:`CROSS_CHECK_CASES`, writes into

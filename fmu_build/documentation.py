@@ -23,7 +23,7 @@ REQUIREMENTS = (
     "<code>python3</code> on PATH) and runs from any folder; pythonfmu 0.7.0's stock "
     "binary (<code>--bridge stock</code>) needs it preloaded, e.g. "
     "<code>LD_PRELOAD=$(python3 -c 'import sysconfig, os; print(os.path.join("
-    "sysconfig.get_config_var(\"LIBDIR\"), sysconfig.get_config_var(\"LDLIBRARY\")))')"
+    'sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")))\')'
     "</code>, and must be extracted under a path of ASCII letters, digits, spaces and "
     "<code>_ . - ~ /</code>.  The linux64 binary needs glibc &ge; 2.32 and the libstdc++ "
     "of the machine that built it (the stock one GLIBCXX_3.4.30: GCC 12; Debian 12, Ubuntu "
@@ -46,8 +46,10 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
     """The page for the FMU whose (final) modelDescription.xml is *model_description*."""
     root = ET.fromstring(model_description)
     name = root.get("modelName", "")
-    vr = {sv.get("name"): sv.get("valueReference")
-          for sv in root.find("ModelVariables").findall("ScalarVariable")}
+    vr = {
+        sv.get("name"): sv.get("valueReference")
+        for sv in root.find("ModelVariables").findall("ScalarVariable")
+    }
     de = root.find("DefaultExperiment")
     cs = root.find("CoSimulation")
     units = root.find("UnitDefinitions")
@@ -72,13 +74,18 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
         f"<p>{REQUIREMENTS}</p>",
     ]
     if de is not None:
-        out.append("<h2>Default experiment</h2><p>"
-                   + ", ".join(f"{html.escape(k)} = {html.escape(v)} s"
-                               for k, v in de.attrib.items()) + "</p>")
+        out.append(
+            "<h2>Default experiment</h2><p>"
+            + ", ".join(f"{html.escape(k)} = {html.escape(v)} s" for k, v in de.attrib.items())
+            + "</p>"
+        )
     if cs is not None:
         flags = [k for k, v in cs.attrib.items() if v in ("true", "false")]
-        out.append("<h2>Capabilities</h2><ul>" + "".join(
-            f"<li>{html.escape(k)} = {html.escape(cs.get(k))}</li>" for k in flags) + "</ul>")
+        out.append(
+            "<h2>Capabilities</h2><ul>"
+            + "".join(f"<li>{html.escape(k)} = {html.escape(cs.get(k))}</li>" for k in flags)
+            + "</ul>"
+        )
     out += [
         "<h2>Variables</h2>",
         "<table>",
@@ -87,23 +94,44 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
         "<th>direct dependencies</th><th>description</th></tr>",
     ]
     for v in table:
-        deps = "" if v.depends_on is None or v.causality != "output" else (
-            ", ".join(v.depends_on) or "none")
+        deps = (
+            ""
+            if v.depends_on is None or v.causality != "output"
+            else (", ".join(v.depends_on) or "none")
+        )
         out.append(
-            "<tr>" + "".join(f"<td>{c}</td>" for c in (
-                _cell(vr.get(v.name)), f"<code>{html.escape(v.name)}</code>",
-                v.causality, v.variability, v.type, _cell(effective_initial(v)),
-                _cell(v.start), _cell(v.unit), _cell(v.min), _cell(v.max),
-                html.escape(deps), html.escape(v.description))) + "</tr>")
+            "<tr>"
+            + "".join(
+                f"<td>{c}</td>"
+                for c in (
+                    _cell(vr.get(v.name)),
+                    f"<code>{html.escape(v.name)}</code>",
+                    v.causality,
+                    v.variability,
+                    v.type,
+                    _cell(effective_initial(v)),
+                    _cell(v.start),
+                    _cell(v.unit),
+                    _cell(v.min),
+                    _cell(v.max),
+                    html.escape(deps),
+                    html.escape(v.description),
+                )
+            )
+            + "</tr>"
+        )
     out.append("</table>")
     if units is not None:
         out += ["<h2>Units</h2>", "<table>", "<tr><th>unit</th><th>SI base units</th></tr>"]
         for u in units.findall("Unit"):
             base = u.find("BaseUnit")
-            exps = " ".join(f"{k}^{e}" for k, e in (base.attrib.items() if base is not None
-                                                     else ()))
-            out.append(f"<tr><td>{html.escape(u.get('name'))}</td>"
-                       f"<td>{html.escape(exps) or 'dimensionless'}</td></tr>")
+            exps = " ".join(
+                f"{k}^{e}" for k, e in (base.attrib.items() if base is not None else ())
+            )
+            out.append(
+                f"<tr><td>{html.escape(u.get('name'))}</td>"
+                f"<td>{html.escape(exps) or 'dimensionless'}</td></tr>"
+            )
         out.append("</table>")
     out += ["</body>", "</html>", ""]
     return "\n".join(out).encode("utf-8")

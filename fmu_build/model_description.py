@@ -213,12 +213,11 @@ def _member(name: str) -> zipfile.ZipInfo:
     info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
     info.compress_type = zipfile.ZIP_DEFLATED
     info.create_system = 3  # Unix, so the mode below is read
-    info.external_attr = (0o100644 << 16)
+    info.external_attr = 0o100644 << 16
     return info
 
 
-def rewrite_model_description(fmu: Path, transform, extra=None, replace=None,
-                              add=None) -> None:
+def rewrite_model_description(fmu: Path, transform, extra=None, replace=None, add=None) -> None:
     """Rewrite the *fmu* zip reproducibly: modelDescription.xml = ``transform(old)`` with
     the generation date removed and a GUID from the content (:func:`content_guid`), plus
     ``extra(new_md) -> {name: bytes}`` members (e.g. documentation/index.html); every
@@ -228,8 +227,11 @@ def rewrite_model_description(fmu: Path, transform, extra=None, replace=None,
     ({name: bytes}) adds new members before it (the compiled step, fmu_build.compiled)."""
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
-        members = {info.filename: zin.read(info) for info in zin.infolist()
-                   if info.filename != "modelDescription.xml" and not info.is_dir()}
+        members = {
+            info.filename: zin.read(info)
+            for info in zin.infolist()
+            if info.filename != "modelDescription.xml" and not info.is_dir()
+        }
     for name, data in (replace or {}).items():
         if name not in members:
             raise FmuBuildError(f"{fmu} has no member {name} to replace")

@@ -64,8 +64,9 @@ class FmuSpec:
 
 #: The product FMUs, built by ``python build_fmu.py`` (and ``emla-cosim build``): one
 #: per entry of ``emla_spec.registry.FMUS``.  The FMU is named after the slave class.
-FMUS: list[FmuSpec] = [FmuSpec(e.script, packages=e.packages, compiled=e.compiled)
-                       for e in registry.FMUS]
+FMUS: list[FmuSpec] = [
+    FmuSpec(e.script, packages=e.packages, compiled=e.compiled) for e in registry.FMUS
+]
 
 #: Test FMUs: buildable by name (``python build_fmu.py lag_fmu``), not built by default.
 TEST_FMUS: list[FmuSpec] = [

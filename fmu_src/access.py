@@ -59,22 +59,27 @@ class VariableAccess:
                 setters[v.name] = self._parameter_setter(v.name)
         register_table(self, self.TABLE, getters=getters, setters=setters)
         # value reference -> getter / setter of the Real variables, for the fast paths
-        self._real_get = {vr: var.getter for vr, var in self.vars.items()
-                          if isinstance(var, Real)}
+        self._real_get = {vr: var.getter for vr, var in self.vars.items() if isinstance(var, Real)}
         settable = {v.name for v in self.TABLE if v.causality in ("input", "parameter")}
         self._settable = {vr for vr, var in self.vars.items() if var.name in settable}
-        self._real_set = {vr: var.setter for vr, var in self.vars.items()
-                          if isinstance(var, Real) and vr in self._settable}
+        self._real_set = {
+            vr: var.setter
+            for vr, var in self.vars.items()
+            if isinstance(var, Real) and vr in self._settable
+        }
         real_inputs = set(self._real_inputs)
-        self._real_input_vr = {vr: var.name for vr, var in self.vars.items()
-                               if var.name in real_inputs}
-        self._attr_real_vr = {vr: var.name for vr, var in self.vars.items()
-                              if isinstance(var, Real) and var.name not in getters_computed}
+        self._real_input_vr = {
+            vr: var.name for vr, var in self.vars.items() if var.name in real_inputs
+        }
+        self._attr_real_vr = {
+            vr: var.name
+            for vr, var in self.vars.items()
+            if isinstance(var, Real) and var.name not in getters_computed
+        }
         self._set_plans = {}  # tuple of value references -> (n, writer) (or (): generic)
         self._get_plans = {}  # tuple of value references -> reader (or None: generic)
         self._last_set = (None, ())  # the last list written: (list, (n, writer))
         self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
-
 
     def get_real(self, vrs):
         if self._phase == _PHASE_STEPPING:
@@ -114,8 +119,11 @@ class VariableAccess:
             plan = self._set_plans.get(key)
             if plan is None:
                 inputs = self._real_input_vr
-                plan = ((len(key), _writer(tuple(inputs[vr] for vr in key)))
-                        if key and all(vr in inputs for vr in key) else ())
+                plan = (
+                    (len(key), _writer(tuple(inputs[vr] for vr in key)))
+                    if key and all(vr in inputs for vr in key)
+                    else ()
+                )
                 if len(self._set_plans) < _MAX_PLANS:
                     self._set_plans[key] = plan
             if plan:
@@ -155,28 +163,39 @@ class VariableAccess:
                 return f"unknown value reference {vr}"
             if not isinstance(var, cls):
                 kind = type(var).__name__
-                return (f"value reference {vr} is {var.name} of type {kind}, "
-                        f"not {type_name}")
+                return f"value reference {vr} is {var.name} of type {kind}, not {type_name}"
             if writing and vr not in self._settable:
-                return (f"value reference {vr} is {var.name} (causality "
-                        f"{var.causality.name}, variability {var.variability.name}): "
-                        "it cannot be set")
+                return (
+                    f"value reference {vr} is {var.name} (causality "
+                    f"{var.causality.name}, variability {var.variability.name}): "
+                    "it cannot be set"
+                )
         return None
 
     def _refused_read(self, call, type_name, vrs, exc=None):
         why = self._misuse(call, vrs, type_name, False) or (
-            f"internal error {exc!r}" if exc is not None else "refused")
-        fmi_log(self, f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}): "
-                f"{why}; nothing read (the values returned are "
-                f"{_REFUSED_VALUE[type_name]!r})", Fmi2Status.error)
+            f"internal error {exc!r}" if exc is not None else "refused"
+        )
+        fmi_log(
+            self,
+            f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}): "
+            f"{why}; nothing read (the values returned are "
+            f"{_REFUSED_VALUE[type_name]!r})",
+            Fmi2Status.error,
+        )
         self._refuse()
         return [_REFUSED_VALUE[type_name]] * len(vrs)
 
     def _refused_write(self, call, type_name, vrs, values, exc=None):
         why = self._misuse(call, vrs, type_name, True) or (
-            f"internal error {exc!r}" if exc is not None else "refused")
-        fmi_log(self, f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}, "
-                f"values={shown(list(values))}): {why}; nothing set", Fmi2Status.error)
+            f"internal error {exc!r}" if exc is not None else "refused"
+        )
+        fmi_log(
+            self,
+            f"{self.instance_name}: {call}(valueReferences={shown(list(vrs))}, "
+            f"values={shown(list(values))}): {why}; nothing set",
+            Fmi2Status.error,
+        )
         self._refuse()
 
     def _typed_get(self, call, type_name, vrs, base):
@@ -232,8 +251,7 @@ class VariableAccess:
 
     def _parameter_setter(self, name: str):
         def setter(value):
-            if self._phase in (_PHASE_STEPPING, _PHASE_TERMINATED) \
-                    and value != getattr(self, name):
+            if self._phase in (_PHASE_STEPPING, _PHASE_TERMINATED) and value != getattr(self, name):
                 fmi_log(
                     self,
                     f"{self.instance_name}: parameter {name} is fixed after initialization; "

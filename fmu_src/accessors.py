@@ -55,6 +55,7 @@ def writer(names: tuple[str, ...]):
 
 # --- the readable forms (the reference the tests hold the generated ones to) ----------
 
+
 def plain_reader(specs: list):
     getters = [getter(name, index) for name, index in specs]
     return lambda o: [g(o) for g in getters]

@@ -67,8 +67,16 @@ from fmu_src.start_values import START_VALUES_FILE, StartValues
 from fmu_src.state import FmuState
 from fmu_src.vartable import FIXED_STEP, Var, internal_step
 
-__all__ = ["START_VALUES_FILE", "CoreSlave", "Fmi2StatusError", "StepError", "from_json",
-           "shown", "to_json"]
+__all__ = [
+    "START_VALUES_FILE",
+    "CoreSlave",
+    "Fmi2StatusError",
+    "StepError",
+    "from_json",
+    "shown",
+    "to_json",
+]
+
 
 class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fmi2Slave):
     """Base of the product FMUs; subclasses set ``TABLE`` and implement the hooks.
@@ -108,8 +116,9 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
         self._param_names = tuple(v.name for v in self.TABLE if v.causality == "parameter")
         self._var_types = {v.name: v.type for v in self.TABLE}
         self._input_names = tuple(v.name for v in self.TABLE if v.causality == "input")
-        self._real_inputs = tuple(v.name for v in self.TABLE
-                                  if v.causality == "input" and v.type == "Real")
+        self._real_inputs = tuple(
+            v.name for v in self.TABLE if v.causality == "input" and v.type == "Real"
+        )
         self._register_variables()
         self._check_inputs = True  # inputs may be non-finite: scan them at the next doStep
         self._publishes = type(self)._publish is not CoreSlave._publish  # a no-op otherwise
@@ -186,8 +195,12 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
     # --- FMI callbacks --------------------------------------------------------
     def _out_of_order(self, call: str, detail: str = "") -> bool:
         """Log a call the FMI state machine does not allow in the current phase."""
-        fmi_log(self, f"{self.instance_name}: {call}{detail} is not allowed after "
-                f"{_PHASE_CALL[self._phase]}; ignored", Fmi2Status.error)
+        fmi_log(
+            self,
+            f"{self.instance_name}: {call}{detail} is not allowed after "
+            f"{_PHASE_CALL[self._phase]}; ignored",
+            Fmi2Status.error,
+        )
         self._refuse()
         return False
 
@@ -196,9 +209,12 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
             self._out_of_order("fmi2SetupExperiment", f"(startTime={start_time!r})")
             return
         if not isfinite(start_time):
-            fmi_log(self, f"{self.instance_name}: fmi2SetupExperiment(startTime="
-                    f"{start_time!r}): the start time must be finite; 0.0 is used",
-                    Fmi2Status.error)
+            fmi_log(
+                self,
+                f"{self.instance_name}: fmi2SetupExperiment(startTime="
+                f"{start_time!r}): the start time must be finite; 0.0 is used",
+                Fmi2Status.error,
+            )
             start_time = 0.0
         self._start_time = float(start_time)
         self._t_next = float(start_time)
@@ -248,8 +264,10 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
                     self._core_changed()
                     self._init_error = f"cannot evaluate the initial outputs: {exc!r}"
         if self._init_error:
-            msg = (f"{self.instance_name}: {self._init_error} (fmi2ExitInitializationMode, "
-                   f"t={t0!r}); every doStep will be refused")
+            msg = (
+                f"{self.instance_name}: {self._init_error} (fmi2ExitInitializationMode, "
+                f"t={t0!r}); every doStep will be refused"
+            )
             fmi_log(self, msg, Fmi2Status.error)
             # also on standard error: for a host without a logger, and under pythonfmu's
             # stock bridge, which passes no message to the host with debug logging off
@@ -259,13 +277,16 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
     def do_step(self, current_time, step_size):
         try:
             if self._phase == _PHASE_TERMINATED:
-                return self._fail(f"fmi2DoStep(currentCommunicationPoint={current_time!r}, "
-                                  f"communicationStepSize={step_size!r}) after fmi2Terminate "
-                                  "refused (fmi2Reset or a new instance starts again)",
-                                  Fmi2Status.error)
+                return self._fail(
+                    f"fmi2DoStep(currentCommunicationPoint={current_time!r}, "
+                    f"communicationStepSize={step_size!r}) after fmi2Terminate "
+                    "refused (fmi2Reset or a new instance starts again)",
+                    Fmi2Status.error,
+                )
             if self._core is None:
                 why = self._init_error or (
-                    "the model is not initialized (no fmi2ExitInitializationMode)")
+                    "the model is not initialized (no fmi2ExitInitializationMode)"
+                )
                 return self._fail(f"{why}; doStep at t={current_time!r} refused")
             H = self._H
             if step_size != H:  # also the first step (H is None)
@@ -275,8 +296,7 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
                 H = self._H
             # fast path: exactly the expected point (a host counting t_k = t0 + k H, or one
             # accumulating t += H); otherwise the tolerant check, which names the problem
-            if current_time != self._t_next and current_time != (self._start_time
-                                                                 + self._k * H):
+            if current_time != self._t_next and current_time != (self._start_time + self._k * H):
                 problem = check_communication_point(current_time, step_size, self._t_next, H)
                 if problem:
                     return self._fail(problem)
@@ -317,18 +337,25 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
 
         The first doStep fixes the run's step (and rebuilds the core for its internal step
         if that is not the 1 ms it was built for); later ones must repeat it."""
-        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
-                and step_size > 0):
-            return (self._fail(f"communicationStepSize={step_size!r} at t={current_time!r} "
-                               "must be a positive finite number", Fmi2Status.error),)
+        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size) and step_size > 0):
+            return (
+                self._fail(
+                    f"communicationStepSize={step_size!r} at t={current_time!r} "
+                    "must be a positive finite number",
+                    Fmi2Status.error,
+                ),
+            )
         if self._H is not None:
             if abs(step_size - self._H) <= 1e-6 * self._H:
                 return None
-            return (self._fail(
-                f"communicationStepSize={step_size!r} at t={current_time!r} differs from "
-                f"the step of this run, {self._H!r} s (set by the first doStep): this FMU "
-                "needs a constant communication step "
-                "(canHandleVariableCommunicationStepSize=false)"),)
+            return (
+                self._fail(
+                    f"communicationStepSize={step_size!r} at t={current_time!r} differs from "
+                    f"the step of this run, {self._H!r} s (set by the first doStep): this FMU "
+                    "needs a constant communication step "
+                    "(canHandleVariableCommunicationStepSize=false)"
+                ),
+            )
         m, h = internal_step(step_size)
         if not self.SUBSTEPS:  # one step of H (exactly 1 ms for a 1 ms step)
             m, h = 1, (h if m == 1 and h == FIXED_STEP else float(step_size))
@@ -336,8 +363,9 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
             try:
                 core = self._rebuild(h)
             except ValueError as exc:
-                return (self._fail(f"communicationStepSize={step_size!r}: {exc}",
-                                   Fmi2Status.error),)
+                return (
+                    self._fail(f"communicationStepSize={step_size!r}: {exc}", Fmi2Status.error),
+                )
             self._core = core
             self._core_changed()
             self._h = h

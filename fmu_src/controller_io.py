@@ -134,9 +134,11 @@ class ControllerSlave(FeedthroughSlave):
     def _step_warning(self, h):
         if h == FIXED_STEP:
             return None
-        return (f"sample time = communicationStepSize = {h!r} s, not the {FIXED_STEP!r} s "
-                "the default gains were tuned for: the control law runs at this step, "
-                "check the gains")
+        return (
+            f"sample time = communicationStepSize = {h!r} s, not the {FIXED_STEP!r} s "
+            "the default gains were tuned for: the control law runs at this step, "
+            "check the gains"
+        )
 
     def _command(self):
         self._core.command(self.x_ref, self.v_ref, self.x, self.v, self.i_q, self.i_d)
@@ -148,8 +150,9 @@ class ControllerSlave(FeedthroughSlave):
         which form of the law the core runs (``law_kind``: compiled, or the typed file
         interpreted; docs/controller.md, "The compiled law")."""
         if self.resources:
-            fmu_src.use_bundled_packages(os.path.join(self.resources, "slave"),
-                                         "emla_controller_fmu")
+            fmu_src.use_bundled_packages(
+                os.path.join(self.resources, "slave"), "emla_controller_fmu"
+            )
         core = make(params)
         kind = core.law_kind
         if getattr(self, "_said_law", None) != kind:

@@ -65,6 +65,5 @@ class DrsBlfIController(ControllerSlave):
     )
 
     def _build(self):
-        params = DrsBlfIParameters(**{n: getattr(self, n) for n in PARAMETERS},
-                                   step_size=self._h)
+        params = DrsBlfIParameters(**{n: getattr(self, n) for n in PARAMETERS}, step_size=self._h)
         return self._law_core(ControllerCore, params)

@@ -42,8 +42,17 @@ OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
 #: the value references of the variables before them stay as they were
 LIMITS = ("x_min", "x_max", "v_max")
 #: the servo drive's parameters (torque interface): registered after LIMITS, likewise
-DRIVE = ("torque_interface", "f_current", "current_gains_auto", "kp_q", "ki_q", "kp_d",
-         "ki_d", "current_ff", "i_max_drive")
+DRIVE = (
+    "torque_interface",
+    "f_current",
+    "current_gains_auto",
+    "kp_q",
+    "ki_q",
+    "kp_d",
+    "ki_d",
+    "current_ff",
+    "i_max_drive",
+)
 #: the drive's outputs (torque interface), after the drive's parameters
 DRIVE_OUTPUTS = ("drive_u_q", "drive_u_d", "drive_i_q_ref", "drive_limited")
 
@@ -130,15 +139,34 @@ TABLE = (
         "(then u_q, u_d are not read)",
     ),
     *(v for v in parameter_vars(EmlaParameters) if v.name in DRIVE),
-    _sample("drive_u_q", "V", "Torque interface: the drive's q-axis voltage command over the "
-            "step's last current-loop period (0 with the voltage interface)"),
-    _sample("drive_u_d", "V", "Torque interface: the drive's d-axis voltage command over the "
-            "step's last current-loop period (0 with the voltage interface)"),
-    _sample("drive_i_q_ref", "A", "Torque interface: the drive's q-axis current reference "
-            "tau_ref / k_tau within +-i_max_drive (0 with the voltage interface)"),
-    Var("drive_limited", "output", "discrete", type="Integer", description="Torque "
+    _sample(
+        "drive_u_q",
+        "V",
+        "Torque interface: the drive's q-axis voltage command over the "
+        "step's last current-loop period (0 with the voltage interface)",
+    ),
+    _sample(
+        "drive_u_d",
+        "V",
+        "Torque interface: the drive's d-axis voltage command over the "
+        "step's last current-loop period (0 with the voltage interface)",
+    ),
+    _sample(
+        "drive_i_q_ref",
+        "A",
+        "Torque interface: the drive's q-axis current reference "
+        "tau_ref / k_tau within +-i_max_drive (0 with the voltage interface)",
+    ),
+    Var(
+        "drive_limited",
+        "output",
+        "discrete",
+        type="Integer",
+        description="Torque "
         "interface: how many of the step's current-loop samples had their voltage command "
-        "limited to U_dc/sqrt(3) (0: none)", depends_on=()),
+        "limited to U_dc/sqrt(3) (0: none)",
+        depends_on=(),
+    ),
     # the Reals-only form of the Integer seed (after the rest: value references stay)
     Var(
         "seed_real",
@@ -169,20 +197,19 @@ class EmlaPlant(CoreSlave):
         if self.resources:
             # this FMU's resources/plant_model/ (and its compiled step) on the package's
             # path also where the slave module was imported before, from another copy
-            fmu_src.use_bundled_packages(os.path.join(self.resources, "slave"),
-                                         "plant_model")
+            fmu_src.use_bundled_packages(os.path.join(self.resources, "slave"), "plant_model")
         values = {name: getattr(self, name) for name in PLANT_PARAMETERS}
         seed = self.seed_real
         if seed != -1.0:  # the Real form wins
             if not (seed == int(seed) and 0 <= seed < 2**31):
-                raise ValueError(f"seed_real={seed!r} must be -1 (use seed) or a whole "
-                                 f"number from 0 to {2**31 - 1}")
+                raise ValueError(
+                    f"seed_real={seed!r} must be -1 (use seed) or a whole "
+                    f"number from 0 to {2**31 - 1}"
+                )
             values["seed"] = int(seed)
         params = EmlaParameters(**values)
         substeps = None if self.substeps == 0 else self.substeps
-        core = PlantCore(
-            params, step_size=self._h, substeps=substeps, x0=self.x0, F_L0=self.F_L0
-        )
+        core = PlantCore(params, step_size=self._h, substeps=substeps, x0=self.x0, F_L0=self.F_L0)
         if getattr(self, "_said_step", None) != core.step_kind:
             # which form of the plant's step the instance runs (once, when its model is
             # first built): the compiled one of resources/plant_model/ or

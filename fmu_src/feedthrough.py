@@ -46,10 +46,13 @@ class FeedthroughSlave(CoreSlave):
         self._pending = False  # the core holds a command not yet committed
         self._out_ver = None  # input version the core's outputs belong to (None: stale)
         self._out_nan = False  # the last evaluation failed: Real outputs read NaN
-        self._int_outputs = {v.name for v in self.TABLE
-                             if v.name in self.READERS and v.type == "Integer"}
-        self._readers = {name: self._reader(spec, name in self._int_outputs)
-                         for name, spec in self.READERS.items()}
+        self._int_outputs = {
+            v.name for v in self.TABLE if v.name in self.READERS and v.type == "Integer"
+        }
+        self._readers = {
+            name: self._reader(spec, name in self._int_outputs)
+            for name, spec in self.READERS.items()
+        }
         super().__init__(**kwargs)
 
     @staticmethod

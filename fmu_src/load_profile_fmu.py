@@ -48,15 +48,30 @@ TABLE = (
         "the paper's 25 kN load from 166 s; ignored when n_points > 0",
     ),
     # the Reals-only form, after the String form (the value references above stay)
-    Var("n_points", "parameter", "fixed", start=0.0, unit="1", min=0.0,
+    Var(
+        "n_points",
+        "parameter",
+        "fixed",
+        start=0.0,
+        unit="1",
+        min=0.0,
         max=float(N_POINTS_MAX),
         description="Number of profile points given as Reals (point_t_i, point_F_i, i = "
         "1..n); > 0: they are used and the String profile is ignored; 0: the String "
-        "profile is used"),
-    *(Var(f"point_{key}_{i}", "parameter", "fixed", start=0.0, unit=unit,
-          description=f"{what} of profile point {i} (Real form; used when n_points >= {i})")
-      for i in range(1, N_POINTS_MAX + 1)
-      for key, unit, what in (("t", "s", "Time"), ("F", "N", "Force"))),
+        "profile is used",
+    ),
+    *(
+        Var(
+            f"point_{key}_{i}",
+            "parameter",
+            "fixed",
+            start=0.0,
+            unit=unit,
+            description=f"{what} of profile point {i} (Real form; used when n_points >= {i})",
+        )
+        for i in range(1, N_POINTS_MAX + 1)
+        for key, unit, what in (("t", "s", "Time"), ("F", "N", "Force"))
+    ),
 )
 
 
@@ -78,13 +93,16 @@ class LoadProfile(CoreSlave):
                 raise ValueError(f"profile={shown(self.profile)}: {exc}") from None
         if n != int(n) or not 1 <= n <= N_POINTS_MAX:
             raise ValueError(f"n_points={n!r} must be a whole number from 0 to {N_POINTS_MAX}")
-        points = [(getattr(self, f"point_t_{i}"), getattr(self, f"point_F_{i}"))
-                  for i in range(1, int(n) + 1)]
+        points = [
+            (getattr(self, f"point_t_{i}"), getattr(self, f"point_F_{i}"))
+            for i in range(1, int(n) + 1)
+        ]
         try:
             return LoadCore(points)
         except ValueError as exc:
-            raise ValueError(f"profile from point_t_1..point_F_{int(n)} (n_points={n!r}): "
-                             f"{exc}") from None
+            raise ValueError(
+                f"profile from point_t_1..point_F_{int(n)} (n_points={n!r}): {exc}"
+            ) from None
 
     def _step(self, t_end):
         pass  # stateless: _publish evaluates at the new time

@@ -36,24 +36,44 @@ PAPER_WAYPOINTS = format_waypoints(paper_waypoints())
 #: waypoints the Real form can hold (``waypoint_t_1`` .. ``waypoint_a_40``; the paper's
 #: profile has 31)
 N_WAYPOINTS_MAX = 40
-_WAYPOINT_FIELDS = (("t", "s", "Time"), ("x", "m", "Position"), ("v", "m/s", "Velocity"),
-                    ("a", "m/s2", "Acceleration"))
+_WAYPOINT_FIELDS = (
+    ("t", "s", "Time"),
+    ("x", "m", "Position"),
+    ("v", "m/s", "Velocity"),
+    ("a", "m/s2", "Acceleration"),
+)
 
 
 def _real_form():
     """The Reals-only form of ``waypoints``, for hosts that set only Reals: a count and
     indexed Real parameters.  Rule: ``n_waypoints`` > 0 makes the Real form win (its first
     ``n_waypoints`` entries are the waypoints); 0 (the default) uses the String."""
-    out = [Var("n_waypoints", "parameter", "fixed", start=0.0, unit="1", min=0.0,
-               max=float(N_WAYPOINTS_MAX),
-               description="Number of waypoints given as Reals (waypoint_t_i, waypoint_x_i, "
-               "waypoint_v_i, waypoint_a_i, i = 1..n); > 0: they are used and the String "
-               "waypoints is ignored; 0: the String waypoints is used")]
+    out = [
+        Var(
+            "n_waypoints",
+            "parameter",
+            "fixed",
+            start=0.0,
+            unit="1",
+            min=0.0,
+            max=float(N_WAYPOINTS_MAX),
+            description="Number of waypoints given as Reals (waypoint_t_i, waypoint_x_i, "
+            "waypoint_v_i, waypoint_a_i, i = 1..n); > 0: they are used and the String "
+            "waypoints is ignored; 0: the String waypoints is used",
+        )
+    ]
     for i in range(1, N_WAYPOINTS_MAX + 1):
         for key, unit, what in _WAYPOINT_FIELDS:
-            out.append(Var(f"waypoint_{key}_{i}", "parameter", "fixed", start=0.0, unit=unit,
-                           description=f"{what} of waypoint {i} (Real form; used when "
-                           f"n_waypoints >= {i})"))
+            out.append(
+                Var(
+                    f"waypoint_{key}_{i}",
+                    "parameter",
+                    "fixed",
+                    start=0.0,
+                    unit=unit,
+                    description=f"{what} of waypoint {i} (Real form; used when n_waypoints >= {i})",
+                )
+            )
     return tuple(out)
 
 
@@ -113,16 +133,19 @@ class QuinticTrajectory(CoreSlave):
             except ValueError as exc:
                 raise ValueError(f"waypoints={shown(self.waypoints)}: {exc}") from None
         if n != int(n) or not 1 <= n <= N_WAYPOINTS_MAX:
-            raise ValueError(f"n_waypoints={n!r} must be a whole number from 0 to "
-                             f"{N_WAYPOINTS_MAX}")
-        points = [Waypoint(*(getattr(self, f"waypoint_{key}_{i}")
-                             for key, _, _ in _WAYPOINT_FIELDS))
-                  for i in range(1, int(n) + 1)]
+            raise ValueError(
+                f"n_waypoints={n!r} must be a whole number from 0 to {N_WAYPOINTS_MAX}"
+            )
+        points = [
+            Waypoint(*(getattr(self, f"waypoint_{key}_{i}") for key, _, _ in _WAYPOINT_FIELDS))
+            for i in range(1, int(n) + 1)
+        ]
         try:
             return TrajectoryCore(points)
         except ValueError as exc:
-            raise ValueError(f"waypoints from waypoint_t_1..waypoint_a_{int(n)} "
-                             f"(n_waypoints={n!r}): {exc}") from None
+            raise ValueError(
+                f"waypoints from waypoint_t_1..waypoint_a_{int(n)} (n_waypoints={n!r}): {exc}"
+            ) from None
 
     def _step(self, t_end):
         pass  # stateless: _publish evaluates at the new time

@@ -52,11 +52,14 @@ class StartValues:
         for name, value in values.items():
             var_type = self._var_types.get(name)
             if name not in self._param_names:
-                self._start_error = (f"start values {START_VALUES_FILE}: {name!r} is not a "
-                                     f"parameter of {type(self).__name__}")
+                self._start_error = (
+                    f"start values {START_VALUES_FILE}: {name!r} is not a "
+                    f"parameter of {type(self).__name__}"
+                )
                 return
             if not _type_ok(var_type, value):
-                self._start_error = (f"start values {START_VALUES_FILE}: {name}="
-                                     f"{shown(value)} is not a {var_type}")
+                self._start_error = (
+                    f"start values {START_VALUES_FILE}: {name}={shown(value)} is not a {var_type}"
+                )
                 return
             by_name[name].setter(float(value) if var_type == "Real" else value)

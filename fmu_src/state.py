@@ -58,8 +58,10 @@ class FmuState:
         try:
             return json.loads(bytes(state).decode("utf-8"))
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
-            return {_INVALID_STATE: f"fmi2DeSerializeFMUstate got {len(state)} bytes that "
-                                    f"are not a serialized FMU state ({exc})"}
+            return {
+                _INVALID_STATE: f"fmi2DeSerializeFMUstate got {len(state)} bytes that "
+                f"are not a serialized FMU state ({exc})"
+            }
 
     def _state_problem(self, state) -> str | None:
         """Why *state* cannot be restored into this instance (None: it can)."""
@@ -69,18 +71,20 @@ class FmuState:
             return str(state[_INVALID_STATE])
         model = state.get("model")
         if model != type(self).__name__:
-            return (f"the state belongs to model {shown(model)}, not "
-                    f"{type(self).__name__}")
+            return f"the state belongs to model {shown(model)}, not {type(self).__name__}"
         if state.get("format") != STATE_FORMAT:
-            return (f"state format {shown(state.get('format'))} is not {STATE_FORMAT} "
-                    "(another version of the FMU)")
+            return (
+                f"state format {shown(state.get('format'))} is not {STATE_FORMAT} "
+                "(another version of the FMU)"
+            )
         if not isinstance(state.get("vars"), dict) or not isinstance(state.get("fmu"), dict):
             return "the state has no 'vars' and 'fmu' tables"
         missing = sorted(set(self._attr_names) - set(state["vars"]))
         extra = sorted(set(state["vars"]) - set(self._attr_names))
         if missing or extra:
-            return (f"the state's variables differ (missing {shown(missing)}, "
-                    f"unknown {shown(extra)})")
+            return (
+                f"the state's variables differ (missing {shown(missing)}, unknown {shown(extra)})"
+            )
         types = self._var_types
         for name, value in state["vars"].items():
             if not _is_type(value, types[name]):
@@ -88,10 +92,12 @@ class FmuState:
         fmu = state["fmu"]
         if fmu.get("phase") not in _PHASES:
             return f"phase {shown(fmu.get('phase'))} in the state is not one of {_PHASES}"
-        for key, ok in (("start_time", lambda v: _is_type(v, "Real") and isfinite(v)),
-                        ("t_next", lambda v: v is None or _is_type(v, "Real")),
-                        ("n", lambda v: _is_type(v, "Integer") and v >= 0),
-                        ("init_error", lambda v: v is None or isinstance(v, str))):
+        for key, ok in (
+            ("start_time", lambda v: _is_type(v, "Real") and isfinite(v)),
+            ("t_next", lambda v: v is None or _is_type(v, "Real")),
+            ("n", lambda v: _is_type(v, "Integer") and v >= 0),
+            ("init_error", lambda v: v is None or isinstance(v, str)),
+        ):
             if key not in fmu or not ok(fmu[key]):
                 return f"{key}={shown(fmu.get(key))} in the state is not valid"
         if "core" not in state:
@@ -101,9 +107,12 @@ class FmuState:
     def _set_fmu_state(self, state):
         problem = self._state_problem(state)
         if problem:
-            fmi_log(self, f"{self.instance_name}: fmi2SetFMUstate: {problem}; the state "
-                    f"is refused and the instance keeps its own (t={self._time()!r})",
-                    Fmi2Status.error)
+            fmi_log(
+                self,
+                f"{self.instance_name}: fmi2SetFMUstate: {problem}; the state "
+                f"is refused and the instance keeps its own (t={self._time()!r})",
+                Fmi2Status.error,
+            )
             self._refuse()
             return
         backup = self._get_fmu_state()
@@ -111,9 +120,13 @@ class FmuState:
             self._apply_fmu_state(state)
         except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
             self._apply_fmu_state(backup)
-            fmi_log(self, f"{self.instance_name}: fmi2SetFMUstate: the model's part of the "
-                    f"state cannot be restored ({exc!r}); the state is refused and the "
-                    f"instance keeps its own (t={self._time()!r})", Fmi2Status.error)
+            fmi_log(
+                self,
+                f"{self.instance_name}: fmi2SetFMUstate: the model's part of the "
+                f"state cannot be restored ({exc!r}); the state is refused and the "
+                f"instance keeps its own (t={self._time()!r})",
+                Fmi2Status.error,
+            )
             self._refuse()
 
     def _apply_fmu_state(self, state):

@@ -49,6 +49,7 @@ def internal_step(step_size: float, base: float = FIXED_STEP) -> tuple[int, floa
     m = max(1, math.ceil(ratio))
     return m, step_size / m
 
+
 CAUSALITIES = ("input", "output", "parameter", "local")
 VARIABILITIES = ("continuous", "discrete", "fixed", "tunable", "constant")
 TYPES = ("Real", "Integer", "Boolean", "String")
@@ -294,13 +295,22 @@ def parameter_vars(dataclass_type, exclude: Iterable[str] = ()) -> tuple[Var, ..
             continue
         meta = f.metadata
         if "description" not in meta:
-            raise TableError(f"{dataclass_type.__name__}.{f.name} is not declared with "
-                             "param() (no unit, bounds, description)")
+            raise TableError(
+                f"{dataclass_type.__name__}.{f.name} is not declared with "
+                "param() (no unit, bounds, description)"
+            )
         vtype = _FMI_TYPE[type(f.default)]
-        out.append(Var(
-            f.name, "parameter", "fixed", type=vtype,
-            start=float(f.default) if vtype == "Real" else f.default,
-            unit=meta["unit"], min=meta["min"], max=meta["max"],
-            description=meta["description"],
-        ))
+        out.append(
+            Var(
+                f.name,
+                "parameter",
+                "fixed",
+                type=vtype,
+                start=float(f.default) if vtype == "Real" else f.default,
+                unit=meta["unit"],
+                min=meta["min"],
+                max=meta["max"],
+                description=meta["description"],
+            )
+        )
     return tuple(out)

@@ -5,6 +5,12 @@ from .parameters import EmlaParameters, parameter_names
 from .plant import EmlaPlant
 
 __all__ = [
-    "EmlaModel", "EmlaParameters", "EmlaPlant", "equilibrium_state", "make_rhs", "make_terms",
-    "parameter_names", "stored_energy",
+    "EmlaModel",
+    "EmlaParameters",
+    "EmlaPlant",
+    "equilibrium_state",
+    "make_rhs",
+    "make_terms",
+    "parameter_names",
+    "stored_energy",
 ]

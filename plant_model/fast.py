@@ -120,8 +120,17 @@ class RigidStep:
         self.inv_min = 1.0 / DEADTIME_MIN_SUBSTEP
         self.inv_hl = 1.0 / (min(m.L_d, m.L_q) * MAX_ELECTRICAL_HL)
 
-    def rates(self, t: float, iq: float, lam: float, x: float, v: float, u_q: float,
-              u_d: float, F_L: float):
+    def rates(
+        self,
+        t: float,
+        iq: float,
+        lam: float,
+        x: float,
+        v: float,
+        u_q: float,
+        u_d: float,
+        F_L: float,
+    ):
         """(di_q/dt, dlam_d/dt, dv_m/dt) at (t, iq, lam, x, v): ``EmlaModel.rates`` of the
         rigid model, part by part (dx_m/dt is v)."""
         # flux
@@ -181,8 +190,9 @@ class RigidStep:
                 loss = tau_t * sv * (self.c_a + self.c_b * sv)
             else:
                 loss = -tau_t * sv * (self.c_a - self.c_b * sv)
-            friction = ((self.Fc_c + self.dF_c * math.exp(self.m_inv_vst2 * v * v)) * sv
-                        + self.Bv * v)
+            friction = (
+                self.Fc_c + self.dF_c * math.exp(self.m_inv_vst2 * v * v)
+            ) * sv + self.Bv * v
             tau_net = tau - tau_t - loss - friction
         # mechanics (rigid)
         return diq, dlam, tau_net / self.I_eq
@@ -212,16 +222,40 @@ class RigidStep:
             k = k2
         return k if k > n else n
 
-    def advance(self, iq: float, lam: float, x: float, v: float, u_q: float, u_d: float,
-                F_L: float, t0: float, H: float, n, n_max):
+    def advance(
+        self,
+        iq: float,
+        lam: float,
+        x: float,
+        v: float,
+        u_q: float,
+        u_d: float,
+        F_L: float,
+        t0: float,
+        H: float,
+        n,
+        n_max,
+    ):
         """(iq, lam, x, v, n): ``n`` to ``n_max`` RK4 sub-steps over [t0, t0 + H] with the
         inputs held, ``n`` raised by the dead-time rule (``substeps``; with dead time
         on).  The first stage does not depend on the sub-step size: it is computed once,
         before the count is chosen."""
         return self._advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max)
 
-    def _advance(self, iq: float, lam: float, x: float, v: float, u_q: float, u_d: float,
-                 F_L: float, t0: float, H: float, n, n_max):
+    def _advance(
+        self,
+        iq: float,
+        lam: float,
+        x: float,
+        v: float,
+        u_q: float,
+        u_d: float,
+        F_L: float,
+        t0: float,
+        H: float,
+        n,
+        n_max,
+    ):
         """``advance``, for the callers in this file (a C call in the compiled form)."""
         a1, b1, d1 = self.rates(t0, iq, lam, x, v, u_q, u_d, F_L)
         if self.rule:
@@ -235,14 +269,15 @@ class RigidStep:
                 t = t0 + j * h
                 a1, b1, d1 = self.rates(t, iq, lam, x, v, u_q, u_d, F_L)
             v2 = v + h2 * d1
-            a2, b2, d2 = self.rates(t + h2, iq + h2 * a1, lam + h2 * b1, x + h2 * v, v2,
-                                    u_q, u_d, F_L)
+            a2, b2, d2 = self.rates(
+                t + h2, iq + h2 * a1, lam + h2 * b1, x + h2 * v, v2, u_q, u_d, F_L
+            )
             v3 = v + h2 * d2
-            a3, b3, d3 = self.rates(t + h2, iq + h2 * a2, lam + h2 * b2, x + h2 * v2, v3,
-                                    u_q, u_d, F_L)
+            a3, b3, d3 = self.rates(
+                t + h2, iq + h2 * a2, lam + h2 * b2, x + h2 * v2, v3, u_q, u_d, F_L
+            )
             v4 = v + h * d3
-            a4, b4, d4 = self.rates(t + h, iq + h * a3, lam + h * b3, x + h * v3, v4,
-                                    u_q, u_d, F_L)
+            a4, b4, d4 = self.rates(t + h, iq + h * a3, lam + h * b3, x + h * v3, v4, u_q, u_d, F_L)
             iq += h6 * (a1 + 2.0 * (a2 + a3) + a4)
             lam += h6 * (b1 + 2.0 * (b2 + b3) + b4)
             x += h6 * (v + 2.0 * (v2 + v3) + v4)
@@ -261,8 +296,9 @@ def flux_ripple_substeps(v: float, phase_rate: float, n_min, n_cap):
     return n_min
 
 
-def air_gap_torque(k15p: float, L_q: float, iq: float, lam: float, i_d: float,
-                   psi_hp: float) -> float:
+def air_gap_torque(
+    k15p: float, L_q: float, iq: float, lam: float, i_d: float, psi_hp: float
+) -> float:
     """The air-gap torque 1.5 p (lam_d i_q + (psi_pm h' - L_q i_q) i_d) [N m]
     (``EmlaModel.torque`` is this)."""
     return k15p * (lam * iq + (psi_hp - L_q * iq) * i_d)
@@ -331,8 +367,7 @@ class Sensors:
         flux linkage and psi_pm h' at the motor-implied position."""
         return self._read(x, vm, iq, id_, lam, psi_hp)
 
-    def _read(self, x: float, vm: float, iq: float, id_: float, lam: float,
-              psi_hp: float):
+    def _read(self, x: float, vm: float, iq: float, id_: float, lam: float, psi_hp: float):
         """``read``, for the callers in this file (a C call in the compiled form)."""
         omega = self.c * vm
         tau = air_gap_torque(self.k15p, self.L_q, iq, lam, id_, psi_hp)
@@ -407,8 +442,7 @@ class VoltageStep:
     (n_min to n_cap) raised by the dead-time rule up to n_cap (or the ripple's count, if
     that is more)."""
 
-    def __init__(self, rigid, inverter, sensors, H: float, fixed, n_min,
-                 phase_rate: float, n_cap):
+    def __init__(self, rigid, inverter, sensors, H: float, fixed, n_min, phase_rate: float, n_cap):
         self.rigid = rigid
         self.inverter = inverter
         self.sensors = sensors
@@ -420,8 +454,17 @@ class VoltageStep:
         self.phase_rate = phase_rate
         self.n_cap = n_cap
 
-    def step(self, iq: float, id_: float, x: float, v: float, u_q: float, u_d: float,
-             F_L: float, t0: float):
+    def step(
+        self,
+        iq: float,
+        id_: float,
+        x: float,
+        v: float,
+        u_q: float,
+        u_d: float,
+        F_L: float,
+        t0: float,
+    ):
         """(iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the
         step (current form), the sub-steps it took and the sensor outputs."""
         u_q, u_d = self.inverter._apply(u_q, u_d)
@@ -433,13 +476,15 @@ class VoltageStep:
             n_max = self.n_cap if n < self.n_cap else n
         # currents -> flux-linkage form, lam_d = L_d i_d + psi (EmlaModel.to_flux_form)
         psi_t, psi_hp = self.flux.at(x)
-        iq, lam, x, v, n = self.rigid._advance(iq, self.L_d * id_ + psi_t, x, v, u_q, u_d,
-                                               F_L, t0, self.H, n, n_max)
+        iq, lam, x, v, n = self.rigid._advance(
+            iq, self.L_d * id_ + psi_t, x, v, u_q, u_d, F_L, t0, self.H, n, n_max
+        )
         psi_t, psi_hp = self.flux.at(x)
         id_ = (lam - psi_t) / self.L_d  # EmlaModel.currents
         # (the torque from lam_d = L_d i_d + psi as the general sampling forms it)
         x_s, v_s, iq_s, id_s, tau, omega = self.sensors._read(
-            x, v, iq, id_, self.L_d * id_ + psi_t, psi_hp)
+            x, v, iq, id_, self.L_d * id_ + psi_t, psi_hp
+        )
         return iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau, omega
 
 
@@ -484,14 +529,12 @@ class CurrentLoop:
         lim = self.i_max
         return lim if i > lim else -lim if i < -lim else i
 
-    def step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float,
-             I_d: float):
+    def step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float, I_d: float):
         """One sample: (u_q, u_d, I_q, I_d, limited), the limited voltage command and the
         integrators for the next sample, from the reference and the measurements."""
         return self._step(iq_ref, iq, id_, v, I_q, I_d)
 
-    def _step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float,
-              I_d: float):
+    def _step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float, I_d: float):
         """``step``, for the callers in this file (a C call in the compiled form)."""
         e_q = iq_ref - iq
         e_d = -id_
@@ -533,8 +576,23 @@ class DriveStep:
     when ``fixed`` is 0) per period, up to ``n_max`` of them with the adaptive rule.
     """
 
-    def __init__(self, rigid, loop, inverter, sensors, n_fast, H: float, fixed, n_min,
-                 phase_rate: float, n_cap, n_max, noisy, i_sig: float, v_sig: float):
+    def __init__(
+        self,
+        rigid,
+        loop,
+        inverter,
+        sensors,
+        n_fast,
+        H: float,
+        fixed,
+        n_min,
+        phase_rate: float,
+        n_cap,
+        n_max,
+        noisy,
+        i_sig: float,
+        v_sig: float,
+    ):
         self.rigid = rigid
         self.loop = loop
         self.inverter = inverter
@@ -553,8 +611,20 @@ class DriveStep:
         self.v_sig = v_sig
         self.stream = None  # the drive's NormalStream, when noisy
 
-    def step(self, iq: float, id_: float, xm: float, vm: float, tau_ref: float,
-             uq_c: float, ud_c: float, I_q: float, I_d: float, F_L: float, t0: float):
+    def step(
+        self,
+        iq: float,
+        id_: float,
+        xm: float,
+        vm: float,
+        tau_ref: float,
+        uq_c: float,
+        ud_c: float,
+        I_q: float,
+        I_d: float,
+        F_L: float,
+        t0: float,
+    ):
         """(iq, id_, x_m, v_m, u_q, u_d, uq_next, ud_next, I_q, I_d, limited, n, iq_ref,
         x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the step (current form),
         the voltage applied over its last period, the one computed for the next, the
@@ -593,12 +663,25 @@ class DriveStep:
             if lim:
                 limited += 1
             # the period [t_j, t_j + H] with the command of t_j-1
-            n1 = fixed if fixed else flux_ripple_substeps(vm, self.phase_rate, self.n_min,
-                                                          self.n_cap)
+            n1 = (
+                fixed
+                if fixed
+                else flux_ripple_substeps(vm, self.phase_rate, self.n_min, self.n_cap)
+            )
             n = (n1 + N - 1) // N
             iq, lam, xm, vm, n = self.rigid._advance(
-                iq, lam, xm, vm, uq_c + nq, ud_c + nd, F_L, t0 + j * H, H, n,
-                n if fixed else (n if n > self.n_max else self.n_max))
+                iq,
+                lam,
+                xm,
+                vm,
+                uq_c + nq,
+                ud_c + nd,
+                F_L,
+                t0 + j * H,
+                H,
+                n,
+                n if fixed else (n if n > self.n_max else self.n_max),
+            )
             total += n
             psi_t, psi_hp = self.flux.at(xm)
             id_ = (lam - psi_t) / self.L_d  # EmlaModel.currents
@@ -607,9 +690,29 @@ class DriveStep:
             uq_c = uq_n
             ud_c = ud_n
         x_s, v_s, iq_s, id_s, tau, omega = self.sensors._read(
-            xm, vm, iq, id_, self.L_d * id_ + psi_t, psi_hp)
-        return (iq, id_, xm, vm, uq_a, ud_a, uq_c, ud_c, I_q, I_d, limited, total, iq_ref,
-                x_s, v_s, iq_s, id_s, tau, omega)
+            xm, vm, iq, id_, self.L_d * id_ + psi_t, psi_hp
+        )
+        return (
+            iq,
+            id_,
+            xm,
+            vm,
+            uq_a,
+            ud_a,
+            uq_c,
+            ud_c,
+            I_q,
+            I_d,
+            limited,
+            total,
+            iq_ref,
+            x_s,
+            v_s,
+            iq_s,
+            id_s,
+            tau,
+            omega,
+        )
 
 
 # CPython's Mersenne Twister (Modules/_randommodule.c) and random.gauss (Lib/random.py)
@@ -649,8 +752,7 @@ class Normals:
     def state(self):
         """The state as ``random.Random.getstate()`` gives it."""
         words = [self.mt[i] for i in range(MT_N)]
-        return (3, tuple(words) + (self.index,),
-                self.next_value if self.has_next else None)
+        return (3, tuple(words) + (self.index,), self.next_value if self.has_next else None)
 
     def _twist(self):
         """The next MT_N words of the state (genrand_uint32's refill)."""
@@ -720,8 +822,14 @@ def make_inline_rhs(model):
     harm = m.harmonics
     pc6, h0, h1, h2c, g1, g2 = m.pc6, m.h0, m.h1, m.h2, m.g1, m.g2
     psi, Ld, Lq, R, pc, k15p = m.psi, m.L_d, m.L_q, m.R, m.pc, m.k15p
-    supply_on, a_dc, w_dc, u_max, U_dt, i0sq = (m.supply_on, m.a_dc, m.w_dc, m.u_max,
-                                                m.U_dt, m.i0sq)
+    supply_on, a_dc, w_dc, u_max, U_dt, i0sq = (
+        m.supply_on,
+        m.a_dc,
+        m.w_dc,
+        m.u_max,
+        m.U_dt,
+        m.i0sq,
+    )
     inv_vs, c, c_a, c_b = m.inv_vs, m.c, m.c_a, m.c_b
     Fc_c, dF_c, m_inv_vst2, Bv = m.Fc_c, m.dF_c, m.m_inv_vst2, m.Bv
     k_env, I_eq, J1c, M, k_s, d_s = m.k_env, m.I_eq, m.J1c, m.M, m.k_s, m.d_s
@@ -800,8 +908,9 @@ def make_inline_rhs(model):
                 loss = tau_t * sv * (c_a + c_b * sv)
             else:
                 loss = -tau_t * sv * (c_a - c_b * sv)
-            tau_net = tau - tau_t - loss - (
-                (Fc_c + dF_c * math.exp(m_inv_vst2 * vm * vm)) * sv + Bv * vm)
+            tau_net = (
+                tau - tau_t - loss - ((Fc_c + dF_c * math.exp(m_inv_vst2 * vm * vm)) * sv + Bv * vm)
+            )
         # mechanics
         if compliant:
             return (diq, dlam, vm, tau_net / J1c, v, (F_t - F_L - k_env * x) / M)

@@ -48,8 +48,10 @@ class LoadProfile:
             if not math.isfinite(F):
                 raise ValueError(f"load profile point {k}: F={F!r} is not finite")
             if k and not t > pts[k - 1][0]:
-                raise ValueError(f"load profile point {k}: t={t!r} is not greater than "
-                                 f"previous t={pts[k - 1][0]!r}")
+                raise ValueError(
+                    f"load profile point {k}: t={t!r} is not greater than "
+                    f"previous t={pts[k - 1][0]!r}"
+                )
         self.points = tuple(pts)
         self._t = [p[0] for p in pts]
         self._F = [p[1] for p in pts]

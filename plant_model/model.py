@@ -107,7 +107,7 @@ class EmlaModel:
         self.w_dc = TWO_PI * P.dc_ripple_freq
         self.u_max = P.u_max
         self.U_dt = P.u_deadtime
-        self.i0sq = P.i_deadtime ** 2
+        self.i0sq = P.i_deadtime**2
         self.c_a, self.c_b = loss_coefficients(P)
         self.inv_vs = 1.0 / P.v_smooth
         self.c = c
@@ -148,12 +148,12 @@ class EmlaModel:
         fundamental current i_d0 = (lam_d - psi_pm) / L_d the dead time follows."""
         return (lam - psi_t) / self.L_d, (lam - self.psi) / self.L_d
 
-    def electrical(self, uq: float, ud: float, iq: float, lam: float, id_: float,
-                   we: float) -> tuple[float, float]:
+    def electrical(
+        self, uq: float, ud: float, iq: float, lam: float, id_: float, we: float
+    ) -> tuple[float, float]:
         """(di_q/dt, dlam_d/dt) of the dq voltage equations at applied voltages uq, ud and
         electrical speed we = p c_RL v_m (paper eq 1/3, flux-linkage form)."""
-        return ((uq - self.R * iq - we * lam) / self.L_q,
-                ud - self.R * id_ + we * self.L_q * iq)
+        return ((uq - self.R * iq - we * lam) / self.L_q, ud - self.R * id_ + we * self.L_q * iq)
 
     def torque(self, iq: float, lam: float, id_: float, psi_hp: float) -> float:
         """Air-gap torque tau_m [N m]: 1.5 p (psi i_q + (L_d - L_q) i_d i_q + psi_pm h' i_d),
@@ -169,8 +169,9 @@ class EmlaModel:
         """Dead-time conductance K = U_dt / |i0|_s [Ohm]: the voltage error is K i0."""
         return self.U_dt / _sqrt(iq * iq + id0 * id0 + self.i0sq)
 
-    def inverter(self, u_q: float, u_d: float, s: float, iq: float,
-                 id0: float) -> tuple[float, float]:
+    def inverter(
+        self, u_q: float, u_d: float, s: float, iq: float, id0: float
+    ) -> tuple[float, float]:
         """Applied voltages: commands scaled by s(t), less the dead-time error, limited
         to s(t) U_dc / sqrt 3 (direction kept)."""
         if self.supply_on:
@@ -311,8 +312,12 @@ def current_gains(P: EmlaParameters) -> tuple[float, float, float, float]:
     if not P.current_gains_auto:
         return P.kp_q, P.ki_q, P.kp_d, P.ki_d
     t_sum = 1.5 / P.f_current
-    return (P.L_q / (2.0 * t_sum), P.R_s / (2.0 * t_sum),
-            P.L_d / (2.0 * t_sum), P.R_s / (2.0 * t_sum))
+    return (
+        P.L_q / (2.0 * t_sum),
+        P.R_s / (2.0 * t_sum),
+        P.L_d / (2.0 * t_sum),
+        P.R_s / (2.0 * t_sum),
+    )
 
 
 def make_rhs(P: EmlaParameters):
@@ -346,7 +351,13 @@ def make_terms(P: EmlaParameters):
         x, v = (y[4], y[5]) if compliant else (xm, vm)
         tau_t = F_t / c
         aux = {
-            "u_q": uq, "u_d": ud, "tau_m": tau, "F_t": F_t, "tau_t": tau_t, "x": x, "v": v,
+            "u_q": uq,
+            "u_d": ud,
+            "tau_m": tau,
+            "F_t": F_t,
+            "tau_t": tau_t,
+            "x": x,
+            "v": v,
             # powers [W]
             "P_el": 1.5 * (uq * iq + ud * id_),
             "P_cu": 1.5 * R * (iq * iq + id_ * id_),

@@ -30,224 +30,391 @@ class EmlaParameters(ParameterSet):
 
     # --- motor (PMSM, amplitude-invariant dq frame) ---
     p: int = param(
-        3, bounds="integer >= 1", max=50, description="Motor pole pairs (> 0)",
-        source="chosen (servo motors of this size have 3-5 pole pairs)")
+        3,
+        bounds="integer >= 1",
+        max=50,
+        description="Motor pole pairs (> 0)",
+        source="chosen (servo motors of this size have 3-5 pole pairs)",
+    )
     psi_pm: float = param(
-        1.6 / (1.5 * math.sqrt(2.0)) / 3, unit="Wb", bounds="> 0",
+        1.6 / (1.5 * math.sqrt(2.0)) / 3,
+        unit="Wb",
+        bounds="> 0",
         description="Permanent-magnet flux linkage, amplitude-invariant dq (> 0)",
         source="tau = 1.5 p psi i_q with i_q the phase-current amplitude sqrt(2) I_rms, so "
-        "p psi = Kt / (1.5 sqrt 2) = 0.7542 V s/rad (Kt = 1.6 N m/A rms); psi = 0.7542 / 3")
+        "p psi = Kt / (1.5 sqrt 2) = 0.7542 V s/rad (Kt = 1.6 N m/A rms); psi = 0.7542 / 3",
+    )
     R_s: float = param(
-        0.25, unit="Ohm", bounds="> 0", description="Stator resistance per phase (> 0)",
+        0.25,
+        unit="Ohm",
+        bounds="> 0",
+        description="Stator resistance per phase (> 0)",
         source="chosen: copper loss 3 R I_rms^2 = 1.74 kW at the 48.2 A continuous rating, "
-        "plausible for stall at 140 C")
+        "plausible for stall at 140 C",
+    )
     L_d: float = param(
-        5.0e-3, unit="H", bounds="> 0", description="d-axis inductance (> 0)",
-        source="chosen: asymmetric motor (paper Section I), L_d < L_q")
+        5.0e-3,
+        unit="H",
+        bounds="> 0",
+        description="d-axis inductance (> 0)",
+        source="chosen: asymmetric motor (paper Section I), L_d < L_q",
+    )
     L_q: float = param(
-        6.0e-3, unit="H", bounds="> 0", description="q-axis inductance (> 0)",
+        6.0e-3,
+        unit="H",
+        bounds="> 0",
+        description="q-axis inductance (> 0)",
         source="chosen: 37 N m at 3000 rpm needs sqrt((R i_q + w_e psi)^2 + (w_e L_q i_q)^2) "
-        "= 307 V, inside the 310 V limit")
+        "= 307 V, inside the 310 V limit",
+    )
     J_m: float = param(
-        4.5e-3, unit="kg.m2", bounds="> 0", description="Rotor inertia (> 0)",
-        source="typical rotor inertia for a 37 N m / 3000 rpm servo")
+        4.5e-3,
+        unit="kg.m2",
+        bounds="> 0",
+        description="Rotor inertia (> 0)",
+        source="typical rotor inertia for a 37 N m / 3000 rpm servo",
+    )
     B_m: float = param(
-        2.0e-4, unit="N.m.s/rad", bounds=">= 0",
-        description="Motor viscous friction coefficient (>= 0)", source="bearings and seals")
+        2.0e-4,
+        unit="N.m.s/rad",
+        bounds=">= 0",
+        description="Motor viscous friction coefficient (>= 0)",
+        source="bearings and seals",
+    )
     # --- transmission (multi-stage gearbox + ball screw) ---
     n_gear: float = param(
-        6.4, unit="1", bounds="> 0",
+        6.4,
+        unit="1",
+        bounds="> 0",
         description="Gearbox ratio, motor turns per screw turn (> 0)",
         source="chosen two-stage gearbox (2.5 x 2.56); with lead: c_RL = 4021.2 rad/m, so "
-        "25 kN back-driven takes about 5 N m (paper: residual ~5 N m)")
+        "25 kN back-driven takes about 5 N m (paper: residual ~5 N m)",
+    )
     lead: float = param(
-        0.010, unit="m", bounds="> 0",
+        0.010,
+        unit="m",
+        bounds="> 0",
         description="Ball-screw lead, rod travel per screw revolution (> 0)",
-        source="chosen ball-screw lead [m/rev]")
+        source="chosen ball-screw lead [m/rev]",
+    )
     eta_drive: float = param(
-        0.90, unit="1", bounds="(0, 1]",
+        0.90,
+        unit="1",
+        bounds="(0, 1]",
         description="Transmission efficiency when the motor drives the load (0, 1]",
-        source="ball screw (~0.95) x two gear stages (~0.975 each)")
+        source="ball screw (~0.95) x two gear stages (~0.975 each)",
+    )
     eta_back: float = param(
-        0.80, unit="1", bounds="(0, 1]",
+        0.80,
+        unit="1",
+        bounds="(0, 1]",
         description="Transmission efficiency when the load back-drives the motor (0, 1]",
         source="lower than forward (typical for preloaded ball screws); 25 kN back-driven: "
-        "F eta_back / c_RL = 4.97 N m; with stiction a hold takes 4.23..7.65 N m")
+        "F eta_back / c_RL = 4.97 N m; with stiction a hold takes 4.23..7.65 N m",
+    )
     J_g: float = param(
-        1.5e-3, unit="kg.m2", bounds="> 0",
+        1.5e-3,
+        unit="kg.m2",
+        bounds="> 0",
         description="Gearbox + screw inertia reflected to the motor shaft (> 0)",
-        source="gearbox + screw inertia reflected to the motor shaft")
+        source="gearbox + screw inertia reflected to the motor shaft",
+    )
     M_rod: float = param(
-        60.0, unit="kg", bounds="> 0", description="Moving rod + nut mass (> 0)",
-        source="rod, nut and end fitting")
+        60.0,
+        unit="kg",
+        bounds="> 0",
+        description="Moving rod + nut mass (> 0)",
+        source="rod, nut and end fitting",
+    )
     F_coulomb: float = param(
-        2000.0, unit="N", bounds=">= 0", description="Rod-side Coulomb friction force (>= 0)",
-        source="screw-nut and seal friction at the rod = 0.50 N m at the motor")
+        2000.0,
+        unit="N",
+        bounds=">= 0",
+        description="Rod-side Coulomb friction force (>= 0)",
+        source="screw-nut and seal friction at the rod = 0.50 N m at the motor",
+    )
     F_static: float = param(
-        3000.0, unit="N", bounds=">= 0",
+        3000.0,
+        unit="N",
+        bounds=">= 0",
         description="Rod-side breakaway (Stribeck peak) force (>= F_coulomb)",
-        source="breakaway (Stribeck peak)")
+        source="breakaway (Stribeck peak)",
+    )
     v_stribeck: float = param(
-        1.0e-3, unit="m/s", bounds="> 0", description="Stribeck velocity (> 0)",
-        source="Stribeck velocity")
+        1.0e-3,
+        unit="m/s",
+        bounds="> 0",
+        description="Stribeck velocity (> 0)",
+        source="Stribeck velocity",
+    )
     b_visc: float = param(
-        2.0e4, unit="N.s/m", bounds=">= 0",
+        2.0e4,
+        unit="N.s/m",
+        bounds=">= 0",
         description="Rod-side viscous friction coefficient (>= 0)",
-        source="viscous friction at the rod (600 N at the paper's peak speed)")
+        source="viscous friction at the rod (600 N at the paper's peak speed)",
+    )
     v_smooth: float = param(
-        1.0e-4, unit="m/s", bounds="> 0",
+        1.0e-4,
+        unit="m/s",
+        bounds="> 0",
         description="Velocity scale of the smooth friction sign tanh(v/v_smooth) (> 0)",
         source="keeps the model a well-posed ODE; below 0.1 mm/s friction acts like a steep "
-        "viscous term")
+        "viscous term",
+    )
     stiction: bool = param(
-        True, description="Non-ideality switch: static friction (stick band with breakaway "
+        True,
+        description="Non-ideality switch: static friction (stick band with breakaway "
         "at F_static and the static mesh losses)",
         source="on: holds the rod still under a torque inside the breakaway band "
-        "(docs/plant.md, Stiction); off: tanh(v/v_smooth) smoothed friction")
+        "(docs/plant.md, Stiction); off: tanh(v/v_smooth) smoothed friction",
+    )
     v_stick: float = param(
-        1.0e-4, unit="m/s", bounds="> 0",
+        1.0e-4,
+        unit="m/s",
+        bounds="> 0",
         description="Half-width of the stick band of the stiction model (> 0)",
         source="wider than the speed change of one sub-step under the friction torque "
-        "alone (about 3e-5 m/s at 0.5 ms), narrower than v_stribeck")
+        "alone (about 3e-5 m/s at 0.5 ms), narrower than v_stribeck",
+    )
     t_stick: float = param(
-        5.0e-4, unit="s", bounds="> 0",
+        5.0e-4,
+        unit="s",
+        bounds="> 0",
         description="Time constant that brings a stuck rod's residual speed to zero (> 0)",
         source="chosen: RK4 sub-steps of up to 2 t_stick (1 ms) keep it stable; the "
-        "distance a stuck rod moves is below v_stick t_stick = 0.05 um")
+        "distance a stuck rod moves is below v_stick t_stick = 0.05 um",
+    )
     k_env: float = param(
-        0.0, unit="N/m", bounds=">= 0",
+        0.0,
+        unit="N/m",
+        bounds=">= 0",
         description="Environment stiffness acting on the rod (paper eq 2) (>= 0)",
-        source="paper eq 2's stiffness term eps_eq x (environment spring), off by default")
+        source="paper eq 2's stiffness term eps_eq x (environment spring), off by default",
+    )
     compliance: bool = param(
-        False, description="Two-mass model with screw stiffness k_screw and damping d_screw",
-        source="True: two-mass model with screw/nut/bearing axial stiffness")
+        False,
+        description="Two-mass model with screw stiffness k_screw and damping d_screw",
+        source="True: two-mass model with screw/nut/bearing axial stiffness",
+    )
     k_screw: float = param(
-        3.0e8, unit="N/m", bounds="> 0",
+        3.0e8,
+        unit="N/m",
+        bounds="> 0",
         description="Axial stiffness of screw, nut and bearings (> 0)",
-        source="300 N/um, typical for a preloaded 25 kN-class ball screw with bearings")
+        source="300 N/um, typical for a preloaded 25 kN-class ball screw with bearings",
+    )
     d_screw: float = param(
-        1.34e4, unit="N.s/m", bounds=">= 0",
+        1.34e4,
+        unit="N.s/m",
+        bounds=">= 0",
         description="Damping of the screw compliance (>= 0)",
         source="5 % damping of the rod-on-screw mode (sqrt(k/M) = 2236 rad/s, 356 Hz): "
-        "2 * 0.05 * sqrt(k M)")
+        "2 * 0.05 * sqrt(k M)",
+    )
     # --- inverter / supply ---
     U_dc: float = param(
-        537.0, unit="V", bounds="> 0",
+        537.0,
+        unit="V",
+        bounds="> 0",
         description="DC-link voltage; the inverter limits |u_dq| to U_dc/sqrt(3) (> 0)",
-        source="380 VAC mains rectified: 380 sqrt 2 = 537 V")
+        source="380 VAC mains rectified: 380 sqrt 2 = 537 V",
+    )
     # --- non-idealities ---
     flux_harmonics: bool = param(
-        True, description="Non-ideality switch: 6th/12th flux harmonics (torque ripple)",
-        source="on (docs/plant.md)")
+        True,
+        description="Non-ideality switch: 6th/12th flux harmonics (torque ripple)",
+        source="on (docs/plant.md)",
+    )
     ripple_6: float = param(
-        0.01, unit="1", bounds=">= 0", max=1.0,
+        0.01,
+        unit="1",
+        bounds=">= 0",
+        max=1.0,
         description="Relative amplitude of the 6th flux harmonic (>= 0)",
-        source="non-sinusoidal air-gap flux psi_pm (1 + r6 cos 6 theta_e + r12 cos 12 theta_e)")
+        source="non-sinusoidal air-gap flux psi_pm (1 + r6 cos 6 theta_e + r12 cos 12 theta_e)",
+    )
     ripple_12: float = param(
-        0.005, unit="1", bounds=">= 0", max=1.0,
+        0.005,
+        unit="1",
+        bounds=">= 0",
+        max=1.0,
         description="Relative amplitude of the 12th flux harmonic (>= 0)",
-        source="as ripple_6")
+        source="as ripple_6",
+    )
     supply_disturbance: bool = param(
         True,
         description="Non-ideality switch: DC-link ripple, inverter voltage noise and dead time",
-        source="on")
+        source="on",
+    )
     dc_ripple: float = param(
-        0.02, unit="1", bounds="[0, 1)",
+        0.02,
+        unit="1",
+        bounds="[0, 1)",
         description="Relative DC-link voltage ripple amplitude [0, 1)",
-        source="6-pulse rectifier ripple without bus-voltage compensation")
+        source="6-pulse rectifier ripple without bus-voltage compensation",
+    )
     dc_ripple_freq: float = param(
-        300.0, unit="Hz", bounds=">= 0", description="DC-link ripple frequency (>= 0)",
-        source="6-pulse rectifier on 50 Hz mains")
+        300.0,
+        unit="Hz",
+        bounds=">= 0",
+        description="DC-link ripple frequency (>= 0)",
+        source="6-pulse rectifier on 50 Hz mains",
+    )
     u_noise: float = param(
-        0.5, unit="V", bounds=">= 0",
+        0.5,
+        unit="V",
+        bounds=">= 0",
         description="Inverter voltage disturbance, standard deviation per axis and 1 ms step",
-        source="random inverter voltage error per 1 ms step")
+        source="random inverter voltage error per 1 ms step",
+    )
     u_deadtime: float = param(
-        2.0, unit="V", bounds=">= 0", description="Dead-time voltage error amplitude (>= 0)",
-        source="dead-time voltage drop against the fundamental current vector")
+        2.0,
+        unit="V",
+        bounds=">= 0",
+        description="Dead-time voltage error amplitude (>= 0)",
+        source="dead-time voltage drop against the fundamental current vector",
+    )
     i_deadtime: float = param(
-        0.5, unit="A", bounds=">= 0",
+        0.5,
+        unit="A",
+        bounds=">= 0",
         description="Current scale smoothing the dead-time error sign (>= 0)",
-        source="smoothing of the dead-time sign")
+        source="smoothing of the dead-time sign",
+    )
     quantize_x: bool = param(
-        True, description="Non-ideality switch: position sensor quantization", source="on")
+        True, description="Non-ideality switch: position sensor quantization", source="on"
+    )
     x_range: float = param(
-        1.5, unit="m", bounds="> 0", description="Position sensor range (> 0)",
-        source="paper's SICK BTF08 linear sensor; output clamped to the range")
+        1.5,
+        unit="m",
+        bounds="> 0",
+        description="Position sensor range (> 0)",
+        source="paper's SICK BTF08 linear sensor; output clamped to the range",
+    )
     x_bits: int = param(
-        18, bounds="integer in 1..32",
+        18,
+        bounds="integer in 1..32",
         description="Position sensor resolution in bits over x_range",
-        source="1.5 m / 2^18 = 5.72 um resolution")
+        source="1.5 m / 2^18 = 5.72 um resolution",
+    )
     measurement_noise: bool = param(
-        True, description="Non-ideality switch: velocity, current (and position) sensor noise",
-        source="on")
+        True,
+        description="Non-ideality switch: velocity, current (and position) sensor noise",
+        source="on",
+    )
     x_noise: float = param(
-        0.0, unit="m", bounds=">= 0",
+        0.0,
+        unit="m",
+        bounds=">= 0",
         description="Position measurement noise standard deviation (>= 0)",
-        source="off by default (the quantizer dominates)")
+        source="off by default (the quantizer dominates)",
+    )
     v_noise: float = param(
-        2.0e-5, unit="m/s", bounds=">= 0",
+        2.0e-5,
+        unit="m/s",
+        bounds=">= 0",
         description="Velocity measurement noise standard deviation (>= 0)",
-        source="encoder-derived velocity noise")
+        source="encoder-derived velocity noise",
+    )
     i_noise: float = param(
-        0.05, unit="A", bounds=">= 0",
+        0.05,
+        unit="A",
+        bounds=">= 0",
         description="Current measurement noise standard deviation (>= 0)",
-        source="current-sensor noise")
+        source="current-sensor noise",
+    )
     seed: int = param(
-        0, description="Seed of the inverter-noise and sensor-noise random streams",
-        source="inverter and sensor noise use separate streams derived from it")
+        0,
+        description="Seed of the inverter-noise and sensor-noise random streams",
+        source="inverter and sensor noise use separate streams derived from it",
+    )
     # --- operating limits (declared, checked by scenarios; the physics does not clamp) ---
     x_min: float = param(
-        0.0, unit="m", description="Lower end of the rod's stroke (< x_max)",
-        source="the position sensor's range starts at 0")
+        0.0,
+        unit="m",
+        description="Lower end of the rod's stroke (< x_max)",
+        source="the position sensor's range starts at 0",
+    )
     x_max: float = param(
-        1.5, unit="m", description="Upper end of the rod's stroke (> x_min)",
-        source="the position sensor's 1.5 m range (x_range)")
+        1.5,
+        unit="m",
+        description="Upper end of the rod's stroke (> x_min)",
+        source="the position sensor's 1.5 m range (x_range)",
+    )
     v_max: float = param(
-        0.10, unit="m/s", bounds="> 0", description="Speed limit of the rod (> 0)",
-        source="no-load speed 3877 rpm / c_RL = 406 rad/s / 4021 rad/m = 0.101 m/s")
+        0.10,
+        unit="m/s",
+        bounds="> 0",
+        description="Speed limit of the rod (> 0)",
+        source="no-load speed 3877 rpm / c_RL = 406 rad/s / 4021 rad/m = 0.101 m/s",
+    )
     # --- servo drive: the current loop of the torque interface (docs/plant.md, "Drive") ---
     torque_interface: bool = param(
-        False, description="Torque interface: the plant's servo drive closes the current loop "
+        False,
+        description="Torque interface: the plant's servo drive closes the current loop "
         "from the torque reference tau_ref (u_q, u_d are then ignored); False: the voltage "
         "interface (u_q, u_d to the inverter)",
-        source="a servo drive's torque mode, as the paper's Unidrive M700 ran it (docs/plant.md)")
+        source="a servo drive's torque mode, as the paper's Unidrive M700 ran it (docs/plant.md)",
+    )
     f_current: float = param(
-        8000.0, unit="Hz", bounds="> 0",
+        8000.0,
+        unit="Hz",
+        bounds="> 0",
         description="Sample rate of the drive's current loop; step_size * f_current must be a "
         "whole number (> 0)",
         source="chosen: a servo drive's current loop at 6-16 kHz switching (Unidrive M: 6 kHz "
-        "default in RFC-S, up to 16 kHz; docs/plant.md, Drive)")
+        "default in RFC-S, up to 16 kHz; docs/plant.md, Drive)",
+    )
     current_gains_auto: bool = param(
-        True, description="Current-loop PI gains from the technical optimum of R_s, L_q, L_d "
+        True,
+        description="Current-loop PI gains from the technical optimum of R_s, L_q, L_d "
         "and f_current; False: kp_q, ki_q, kp_d, ki_d as set",
         source="docs/plant.md, Drive: Kp = L / (2 T_sum), Ki = R_s / (2 T_sum), "
-        "T_sum = 1.5 / f_current")
+        "T_sum = 1.5 / f_current",
+    )
     kp_q: float = param(
-        6.0e-3 * 8000.0 / 3.0, unit="Ohm", bounds="> 0",
-        description="q-axis current PI proportional gain (used with current_gains_auto off) "
-        "(> 0)", source="technical optimum L_q / (2 T_sum) of the default motor at 8 kHz")
+        6.0e-3 * 8000.0 / 3.0,
+        unit="Ohm",
+        bounds="> 0",
+        description="q-axis current PI proportional gain (used with current_gains_auto off) (> 0)",
+        source="technical optimum L_q / (2 T_sum) of the default motor at 8 kHz",
+    )
     ki_q: float = param(
-        0.25 * 8000.0 / 3.0, unit="Ohm/s", bounds="> 0",
+        0.25 * 8000.0 / 3.0,
+        unit="Ohm/s",
+        bounds="> 0",
         description="q-axis current PI integral gain (used with current_gains_auto off) (> 0)",
-        source="technical optimum R_s / (2 T_sum): the PI zero cancels the R_s / L_q pole")
+        source="technical optimum R_s / (2 T_sum): the PI zero cancels the R_s / L_q pole",
+    )
     kp_d: float = param(
-        5.0e-3 * 8000.0 / 3.0, unit="Ohm", bounds="> 0",
-        description="d-axis current PI proportional gain (used with current_gains_auto off) "
-        "(> 0)", source="technical optimum L_d / (2 T_sum) of the default motor at 8 kHz")
+        5.0e-3 * 8000.0 / 3.0,
+        unit="Ohm",
+        bounds="> 0",
+        description="d-axis current PI proportional gain (used with current_gains_auto off) (> 0)",
+        source="technical optimum L_d / (2 T_sum) of the default motor at 8 kHz",
+    )
     ki_d: float = param(
-        0.25 * 8000.0 / 3.0, unit="Ohm/s", bounds="> 0",
+        0.25 * 8000.0 / 3.0,
+        unit="Ohm/s",
+        bounds="> 0",
         description="d-axis current PI integral gain (used with current_gains_auto off) (> 0)",
-        source="technical optimum R_s / (2 T_sum): the PI zero cancels the R_s / L_d pole")
+        source="technical optimum R_s / (2 T_sum): the PI zero cancels the R_s / L_d pole",
+    )
     current_ff: bool = param(
-        True, description="Back-EMF and dq decoupling feedforward of the current loop (from "
+        True,
+        description="Back-EMF and dq decoupling feedforward of the current loop (from "
         "the measured currents and speed and the nominal L_d, L_q, psi_pm)",
-        source="on, as in servo drives")
+        source="on, as in servo drives",
+    )
     i_max_drive: float = param(
-        98.0 / (1.6 / math.sqrt(2.0)), unit="A", bounds="> 0",
+        98.0 / (1.6 / math.sqrt(2.0)),
+        unit="A",
+        bounds="> 0",
         description="The drive's q-axis current limit: i_q* = tau_ref / k_tau clamped to "
         "+-i_max_drive (> 0)",
-        source="the motor's safe maximum torque 98 N m / k_tau (1.1314 N m/A) = 86.6 A")
+        source="the motor's safe maximum torque 98 N m / k_tau (1.1314 N m/A) = 86.6 A",
+    )
 
     def __post_init__(self) -> None:
         # finite numbers, then each field's bounds (its param() declaration)
@@ -257,8 +424,10 @@ class EmlaParameters(ParameterSet):
                 f"EMLA parameter F_static={self.F_static!r} must be >= F_coulomb={self.F_coulomb!r}"
             )
         if not self.x_max > self.x_min:
-            raise ValueError(f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
-                             "stroke needs x_max > x_min")
+            raise ValueError(
+                f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
+                "stroke needs x_max > x_min"
+            )
 
     # --- derived quantities -------------------------------------------------
     @property
@@ -308,8 +477,12 @@ class EmlaParameters(ParameterSet):
     def ideal(self) -> EmlaParameters:
         """The same machine with every switchable non-ideality off."""
         return replace(
-            self, flux_harmonics=False, supply_disturbance=False, quantize_x=False,
-            measurement_noise=False, stiction=False,
+            self,
+            flux_harmonics=False,
+            supply_disturbance=False,
+            quantize_x=False,
+            measurement_noise=False,
+            stiction=False,
         )
 
 

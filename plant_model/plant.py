@@ -84,8 +84,7 @@ def step_module():
     slowly.  Any ImportError (no such file, another Python, a missing library) falls back.
     ``$EMLA_COSIM_STEP`` (``STEP_CHOICES``) can force either (``emla_spec.compiled_forms``).
     """
-    return choose(fast, _import_compiled, _source_sha256(), STEP_ENV, "step",
-                  "plant_model/fast.py")
+    return choose(fast, _import_compiled, _source_sha256(), STEP_ENV, "step", "plant_model/fast.py")
 
 
 def _standard_normals(rng: random.Random, n: int) -> list:
@@ -146,8 +145,7 @@ class _NormalStream:
         self.stream = stream_type(self._fill(), NOISE_BLOCK)
 
     def _fill(self):
-        return (functools.partial(_standard_normals, self.rng) if self.gen is None
-                else self.gen.fill)
+        return functools.partial(_standard_normals, self.rng) if self.gen is None else self.gen.fill
 
     def reserve(self, k: int) -> tuple[list, int]:
         """(values, i): the next ``k`` values are values[i:i + k] (read, not copied)."""
@@ -157,7 +155,7 @@ class _NormalStream:
     def state(self) -> tuple:
         rng_state = self.rng.getstate() if self.gen is None else self.gen.state()
         stream = self.stream
-        return rng_state, tuple(stream.values[stream.pos:])
+        return rng_state, tuple(stream.values[stream.pos :])
 
     def restore(self, state) -> None:
         rng_state, unread = state
@@ -187,25 +185,33 @@ class EmlaPlant:
       step_kind          "compiled" or "interpreted (why)": the step it runs (step_module)
     """
 
-    def __init__(self, params: EmlaParameters | None = None, *, step_size: float = 1e-3,
-                 substeps: int | None = None, x0: float = 0.05, F_L0: float = 0.0):
+    def __init__(
+        self,
+        params: EmlaParameters | None = None,
+        *,
+        step_size: float = 1e-3,
+        substeps: int | None = None,
+        x0: float = 0.05,
+        F_L0: float = 0.0,
+    ):
         self.params = params if params is not None else EmlaParameters()
-        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size)
-                and step_size > 0):
+        if not (isinstance(step_size, (int, float)) and math.isfinite(step_size) and step_size > 0):
             raise ValueError(f"plant step_size={step_size!r} must be a positive finite number")
         self.step_size = float(step_size)
         P = self.params
         self._n_min = MIN_SUBSTEPS_COMPLIANT if P.compliance else MIN_SUBSTEPS_RIGID
         # the stick band's restoring rate 1/t_stick: RK4 sub-steps of at most
         # STICK_HT t_stick keep it stable (docs/plant.md, "Stiction")
-        self._n_stick = (math.ceil(self.step_size / (STICK_HT * P.t_stick) - 1e-9)
-                         if P.stiction else 0)
+        self._n_stick = (
+            math.ceil(self.step_size / (STICK_HT * P.t_stick) - 1e-9) if P.stiction else 0
+        )
         self._n_min = max(self._n_min, self._n_stick)
         # None: adaptive (at least the minimum, more when the flux ripple turns fast)
         self._substeps = self._checked_substeps(substeps)
         k_top = 12.0 if P.ripple_12 > 0.0 else 6.0
-        self._phase_rate = (k_top * P.p * P.c_RL * self.step_size / MAX_RIPPLE_PHASE
-                            if P.flux_harmonics else 0.0)
+        self._phase_rate = (
+            k_top * P.p * P.c_RL * self.step_size / MAX_RIPPLE_PHASE if P.flux_harmonics else 0.0
+        )
         self._terms = make_terms(self.params)
         self.model = model = EmlaModel(self.params)
         self._step, self.step_kind = step_module()
@@ -221,8 +227,9 @@ class EmlaPlant:
         # the inverter's command (limit, supply noise) and the sensors, in the step module
         u_sig = P.u_noise if (P.supply_disturbance and P.u_noise > 0.0) else 0.0
         self._inverter = step.Inverter(U_COMMAND_MAX, u_sig)
-        self._sense = step.Sensors(model, bool(P.measurement_noise), P.x_noise, P.v_noise,
-                                   P.i_noise, bool(P.quantize_x))
+        self._sense = step.Sensors(
+            model, bool(P.measurement_noise), P.x_noise, P.v_noise, P.i_noise, bool(P.quantize_x)
+        )
         self._torque_if = bool(P.torque_interface)
         self._noise_u = self._noise_m = self._noise_d = None
         self._build_steps()
@@ -256,7 +263,8 @@ class EmlaPlant:
                 f"plant substeps={substeps!r}: with stiction on, sub-steps of "
                 f"step_size / substeps = {self.step_size / n!r} s exceed "
                 f"{STICK_HT} t_stick = {STICK_HT * t_stick!r} s; use substeps >= "
-                f"{self._n_stick} or the adaptive rule")
+                f"{self._n_stick} or the adaptive rule"
+            )
         return n
 
     def _build_steps(self) -> None:
@@ -267,8 +275,15 @@ class EmlaPlant:
             self._init_drive()
         elif not self._compliant:
             self._vstep = self._step.VoltageStep(
-                self._rigid, self._inverter, self._sense, self.step_size,
-                self._substeps or 0, self._n_min, self._phase_rate, MAX_SUBSTEPS)
+                self._rigid,
+                self._inverter,
+                self._sense,
+                self.step_size,
+                self._substeps or 0,
+                self._n_min,
+                self._phase_rate,
+                MAX_SUBSTEPS,
+            )
 
     def _wire(self) -> None:
         """The noise streams into the step module's objects that draw from them."""
@@ -286,17 +301,34 @@ class EmlaPlant:
             raise ValueError(
                 f"plant f_current={P.f_current!r} Hz with step_size={self.step_size!r} s: the "
                 f"drive's current loop needs a whole number of periods per step, and "
-                f"step_size * f_current = {ratio!r}")
+                f"step_size * f_current = {ratio!r}"
+            )
         self._n_fast = n_fast
         self._H = self.step_size / n_fast
         self._loop = self._step.CurrentLoop(P, current_gains(P))
         self._d_noise = P.measurement_noise
         self._n_max_fast = max(1, -(-MAX_SUBSTEPS // n_fast))
         # the rigid model's step in one call of the step module
-        self._drive = None if P.compliance else self._step.DriveStep(
-            self._rigid, self._loop, self._inverter, self._sense, n_fast, self._H,
-            self._substeps or 0, self._n_min, self._phase_rate, MAX_SUBSTEPS,
-            self._n_max_fast, bool(self._d_noise), P.i_noise, P.v_noise)
+        self._drive = (
+            None
+            if P.compliance
+            else self._step.DriveStep(
+                self._rigid,
+                self._loop,
+                self._inverter,
+                self._sense,
+                n_fast,
+                self._H,
+                self._substeps or 0,
+                self._n_min,
+                self._phase_rate,
+                MAX_SUBSTEPS,
+                self._n_max_fast,
+                bool(self._d_noise),
+                P.i_noise,
+                P.v_noise,
+            )
+        )
 
     # --- lifecycle --------------------------------------------------------
     def reset(self, x0: float = 0.05, v0: float = 0.0, F_L0: float = 0.0) -> None:
@@ -350,16 +382,27 @@ class EmlaPlant:
         if not isfinite(u_q + u_d + F_L):  # a NaN or inf among them (or a huge sum)
             for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L)):
                 if not isfinite(val):
-                    raise ValueError(f"plant input {name}={val!r} is not finite at "
-                                     f"t={self.t:.6f} s")
+                    raise ValueError(
+                        f"plant input {name}={val!r} is not finite at t={self.t:.6f} s"
+                    )
         if self._compliant:
             # = u + rng.gauss(0.0, sigma) for u_q then u_d, bit for bit (_NormalStream)
             self._step_compliant(*self._inverter.apply(u_q, u_d), F_L)
             return
         y = self.y
-        (iq, id_, x, v, self.last_substeps, self.x, self.v, self.i_q, self.i_d, self.tau_m,
-         self.omega_m) = self._vstep.step(y[0], y[1], y[2], y[3], u_q, u_d, F_L,
-                                          self.n * self.step_size)
+        (
+            iq,
+            id_,
+            x,
+            v,
+            self.last_substeps,
+            self.x,
+            self.v,
+            self.i_q,
+            self.i_d,
+            self.tau_m,
+            self.omega_m,
+        ) = self._vstep.step(y[0], y[1], y[2], y[3], u_q, u_d, F_L, self.n * self.step_size)
         self.y = [iq, id_, x, v]
         self.x_true = x
         self.v_true = v
@@ -377,8 +420,9 @@ class EmlaPlant:
         if not isfinite(F_L + tau_ref):
             for name, val in (("F_L", F_L), ("tau_ref", tau_ref)):
                 if not isfinite(val):
-                    raise ValueError(f"plant input {name}={val!r} is not finite at "
-                                     f"t={self.t:.6f} s")
+                    raise ValueError(
+                        f"plant input {name}={val!r} is not finite at t={self.t:.6f} s"
+                    )
         y = self.y
         if self._compliant:
             # the inverter's per-step noise, the same draws as the voltage interface
@@ -391,11 +435,29 @@ class EmlaPlant:
             return
         I_q, I_d = self._I
         uq_c, ud_c = self._u_next
-        (iq, id_, xm, vm, self.drive_u_q, self.drive_u_d, uq_c, ud_c, I_q, I_d,
-         self.drive_limited, self.last_substeps, self.drive_i_q_ref, self.x, self.v,
-         self.i_q, self.i_d, self.tau_m, self.omega_m) = self._drive.step(
-            y[0], y[1], y[2], y[3], tau_ref, uq_c, ud_c, I_q, I_d, F_L,
-            self.n * self.step_size)
+        (
+            iq,
+            id_,
+            xm,
+            vm,
+            self.drive_u_q,
+            self.drive_u_d,
+            uq_c,
+            ud_c,
+            I_q,
+            I_d,
+            self.drive_limited,
+            self.last_substeps,
+            self.drive_i_q_ref,
+            self.x,
+            self.v,
+            self.i_q,
+            self.i_d,
+            self.tau_m,
+            self.omega_m,
+        ) = self._drive.step(
+            y[0], y[1], y[2], y[3], tau_ref, uq_c, ud_c, I_q, I_d, F_L, self.n * self.step_size
+        )
         self._I = (I_q, I_d)
         self._u_next = (uq_c, ud_c)
         self.y = [iq, id_, xm, vm]
@@ -441,8 +503,13 @@ class EmlaPlant:
             n = -(-n1 // N)
             uq_a = uq_c + nq
             ud_a = ud_c + nd
-            z4 = rk4_steps(lambda t, z, a=uq_a, b=ud_a: rhs(t, z, a, b, F_L),
-                           t0 + j * H, (iq, lam, xm, vm, xr, vr), H / n, n)
+            z4 = rk4_steps(
+                lambda t, z, a=uq_a, b=ud_a: rhs(t, z, a, b, F_L),
+                t0 + j * H,
+                (iq, lam, xm, vm, xr, vr),
+                H / n,
+                n,
+            )
             iq, lam, xm, vm, xr, vr = z4
             total += n
             flux = flux_fn(xm)
@@ -474,8 +541,13 @@ class EmlaPlant:
             self._flux = self._flux_fn(y[2])
         lam = self._Ld * y[1] + self._flux[0]
         rhs = self._rhs
-        z = rk4_steps(lambda t, z: rhs(t, z, u_q, u_d, F_L),
-                      t0, (iq, lam, y[2], y[3], y[4], y[5]), self.step_size / n, n)
+        z = rk4_steps(
+            lambda t, z: rhs(t, z, u_q, u_d, F_L),
+            t0,
+            (iq, lam, y[2], y[3], y[4], y[5]),
+            self.step_size / n,
+            n,
+        )
         iq, lam, x = z[0], z[1], z[2]
         y = [iq, 0.0, x, z[3], z[4], z[5]]
         self.last_substeps = n
@@ -491,8 +563,7 @@ class EmlaPlant:
         the model's minimum, more when the flux ripple turns fast
         (``fast.flux_ripple_substeps``).  The rigid model's dead-time rule may add more
         (``last_substeps`` holds the count a step used)."""
-        return self._step.flux_ripple_substeps(v, self._phase_rate, self._n_min,
-                                               MAX_SUBSTEPS)
+        return self._step.flux_ripple_substeps(v, self._phase_rate, self._n_min, MAX_SUBSTEPS)
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
@@ -506,9 +577,9 @@ class EmlaPlant:
         # rod position and speed (the motor side's, rigid), the motor-side speed
         self.x_true, self.v_true = (y[4], y[5]) if self._compliant else (y[2], y[3])
         psi_t, psi_hp = self._flux
-        (self.x, self.v, self.i_q, self.i_d, self.tau_m,
-         self.omega_m) = self._sense.read(self.x_true, y[3], y[0], y[1],
-                                          self._Ld * y[1] + psi_t, psi_hp)
+        (self.x, self.v, self.i_q, self.i_d, self.tau_m, self.omega_m) = self._sense.read(
+            self.x_true, y[3], y[0], y[1], self._Ld * y[1] + psi_t, psi_hp
+        )
 
     # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple:
@@ -516,13 +587,31 @@ class EmlaPlant:
         streams (generator state and the values drawn ahead), the sensor outputs; with the
         torque interface also the drive's (delayed voltage, integrators, noise stream and
         its outputs)."""
-        snap = (tuple(self.y), self.n, self._noise_u.state(), self._noise_m.state(),
-                (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
-                 self.tau_m, self.omega_m))
+        snap = (
+            tuple(self.y),
+            self.n,
+            self._noise_u.state(),
+            self._noise_m.state(),
+            (
+                self.x,
+                self.v,
+                self.i_q,
+                self.i_d,
+                self.x_true,
+                self.v_true,
+                self.tau_m,
+                self.omega_m,
+            ),
+        )
         if self._torque_if:
-            snap += ((self._u_next, self._I, self._noise_d.state(),
-                      (self.drive_u_q, self.drive_u_d, self.drive_i_q_ref,
-                       self.drive_limited)),)
+            snap += (
+                (
+                    self._u_next,
+                    self._I,
+                    self._noise_d.state(),
+                    (self.drive_u_q, self.drive_u_d, self.drive_i_q_ref, self.drive_limited),
+                ),
+            )
         return snap
 
     def set_snapshot(self, snap: tuple) -> None:
@@ -533,8 +622,9 @@ class EmlaPlant:
         self.n = int(n)
         self._noise_u.restore(su)
         self._noise_m.restore(sm)
-        (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true,
-         self.tau_m, self.omega_m) = outs
+        (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true, self.tau_m, self.omega_m) = (
+            outs
+        )
         if self._torque_if:
             self._u_next = (float(u_next[0]), float(u_next[1]))
             self._I = (float(integ[0]), float(integ[1]))

@@ -46,7 +46,7 @@ def fmu_dir(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def fmu_bridge(fmu_dir) -> str:
-    """"patched" or "stock": the binary the session's FMUs carry (fmu_build.bridge; the
+    """ "patched" or "stock": the binary the session's FMUs carry (fmu_build.bridge; the
     build falls back to pythonfmu's stock binary where no C++ compiler is found)."""
     from fmu_build.bridge import bridge_of
 

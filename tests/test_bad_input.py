@@ -10,20 +10,23 @@ from emla_controller_fmu import DrsBlfParameters, PidParameters, QuinticTrajecto
 from plant_model import EmlaParameters, EmlaPlant
 
 
-@pytest.mark.parametrize("name,value,match", [
-    ("R_s", 0.0, r"R_s=0\.0 must be > 0"),
-    ("R_s", -0.1, r"R_s=-0\.1 must be > 0"),
-    ("L_d", 0.0, r"L_d=0\.0 must be > 0"),
-    ("L_q", -1e-3, r"L_q=-0\.001 must be > 0"),
-    ("J_m", 0.0, r"J_m=0\.0 must be > 0"),
-    ("M_rod", -5.0, r"M_rod=-5\.0 must be > 0"),
-    ("psi_pm", float("nan"), r"psi_pm=nan must be a finite number"),
-    ("eta_back", 1.2, r"eta_back=1\.2 must be in \(0, 1\]"),
-    ("F_static", 100.0, r"F_static=100\.0 must be >= F_coulomb"),
-    ("p", 0, r"p=0 must be > 0"),
-    ("b_visc", -1.0, r"b_visc=-1\.0 must be >= 0"),
-    ("U_dc", float("inf"), r"U_dc=inf must be a finite number"),
-])
+@pytest.mark.parametrize(
+    "name,value,match",
+    [
+        ("R_s", 0.0, r"R_s=0\.0 must be > 0"),
+        ("R_s", -0.1, r"R_s=-0\.1 must be > 0"),
+        ("L_d", 0.0, r"L_d=0\.0 must be > 0"),
+        ("L_q", -1e-3, r"L_q=-0\.001 must be > 0"),
+        ("J_m", 0.0, r"J_m=0\.0 must be > 0"),
+        ("M_rod", -5.0, r"M_rod=-5\.0 must be > 0"),
+        ("psi_pm", float("nan"), r"psi_pm=nan must be a finite number"),
+        ("eta_back", 1.2, r"eta_back=1\.2 must be in \(0, 1\]"),
+        ("F_static", 100.0, r"F_static=100\.0 must be >= F_coulomb"),
+        ("p", 0, r"p=0 must be > 0"),
+        ("b_visc", -1.0, r"b_visc=-1\.0 must be >= 0"),
+        ("U_dc", float("inf"), r"U_dc=inf must be a finite number"),
+    ],
+)
 def test_plant_parameters(name, value, match):
     with pytest.raises(ValueError, match=match):
         EmlaParameters(**{name: value})
@@ -41,8 +44,11 @@ def test_plant_step_rejects_nonfinite_input_and_keeps_state(name, value):
     plant.step(10.0, 0.0, 0.0)
     snap = plant.get_snapshot()
     args = {"u_q": 1.0, "u_d": 0.0, "F_L": 0.0, name: value}
-    with pytest.raises(ValueError, match=rf"plant input {name}={value!r} is not finite at "
-                                         r"t=0\.001000 s"):
+    with pytest.raises(
+        ValueError,
+        match=rf"plant input {name}={value!r} is not finite at "
+        r"t=0\.001000 s",
+    ):
         plant.step(**args)
     assert plant.get_snapshot() == snap
 
@@ -61,8 +67,11 @@ def test_plant_substeps_bad_values(value):
     """Bad input: a sub-step count that is not a positive integer gets a ValueError
     naming it, at construction and when set on a running plant; the plant set keeps its
     count and its state and steps on as before."""
-    with pytest.raises(ValueError, match=rf"plant substeps={re.escape(repr(value))} must "
-                                         r"be a positive integer"):
+    with pytest.raises(
+        ValueError,
+        match=rf"plant substeps={re.escape(repr(value))} must "
+        r"be a positive integer",
+    ):
         EmlaPlant(substeps=value)
     plant = EmlaPlant(substeps=3)
     plant.step(10.0, 0.0, 0.0)
@@ -88,29 +97,36 @@ def test_plant_substeps_set_later_takes_effect_in_both_interfaces():
         assert plant.last_substeps != 16
 
 
-@pytest.mark.parametrize("name,value,match", [
-    ("Kp_x", -1.0, r"Kp_x=-1\.0 must be >= 0"),
-    ("Kp_i", 0.0, r"Kp_i=0\.0 must be > 0"),
-    ("Ki_i", float("nan"), r"Ki_i=nan must be a finite number"),
-    ("tau_min", 98.0, r"tau_max=98\.0 must be greater than tau_min=98\.0"),
-    ("u_d_max", -80.0, r"u_d_max=-80\.0 must be greater than u_d_min"),
-])
+@pytest.mark.parametrize(
+    "name,value,match",
+    [
+        ("Kp_x", -1.0, r"Kp_x=-1\.0 must be >= 0"),
+        ("Kp_i", 0.0, r"Kp_i=0\.0 must be > 0"),
+        ("Ki_i", float("nan"), r"Ki_i=nan must be a finite number"),
+        ("tau_min", 98.0, r"tau_max=98\.0 must be greater than tau_min=98\.0"),
+        ("u_d_max", -80.0, r"u_d_max=-80\.0 must be greater than u_d_min"),
+    ],
+)
 def test_pid_parameters(name, value, match):
     with pytest.raises(ValueError, match=match):
         PidParameters(**{name: value})
 
 
 def test_waypoint_times_not_increasing():
-    with pytest.raises(ValueError, match=r"waypoint 2: t=1\.0 is not greater than previous "
-                                         r"t=1\.0"):
+    with pytest.raises(
+        ValueError,
+        match=r"waypoint 2: t=1\.0 is not greater than previous "
+        r"t=1\.0",
+    ):
         QuinticTrajectory([(0.0, 0.0), (1.0, 0.1), (1.0, 0.2)])
 
 
 # --- parameter declarations (emla_spec.paramspec) ---------------------------------------
 
 
-@pytest.mark.parametrize("cls,owner", [(EmlaParameters, "EMLA"), (DrsBlfParameters, "DRS-BLF"),
-                                       (PidParameters, "PID")])
+@pytest.mark.parametrize(
+    "cls,owner", [(EmlaParameters, "EMLA"), (DrsBlfParameters, "DRS-BLF"), (PidParameters, "PID")]
+)
 def test_every_parameter_is_declared_once_and_checked_by_its_bounds(cls, owner):
     """Each field carries unit, bounds, description and source; a value just outside its
     bounds is refused with the field and value in the message."""

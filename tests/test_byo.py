@@ -30,7 +30,7 @@ from cosim.system import Component, SystemDescription
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "hydraulic_load"
 PARAMS = REPO / "cosim" / "params"
-A_P, P_SET = 3.117e-3, 8.02e6       # the example's defaults: 25.0 kN at the setpoint
+A_P, P_SET = 3.117e-3, 8.02e6  # the example's defaults: 25.0 kN at the setpoint
 
 
 def _builder():
@@ -61,8 +61,13 @@ def _variant(hyd_dir, name, change, defines=()):
 def _rename(vs, old, **kw):
     i = next(i for i, v in enumerate(vs) if v[0] == old)
     name, causality, unit, start, desc = vs[i]
-    vs[i] = (kw.get("name", name), kw.get("causality", causality), kw.get("unit", unit),
-             kw.get("start", start), desc)
+    vs[i] = (
+        kw.get("name", name),
+        kw.get("causality", causality),
+        kw.get("unit", unit),
+        kw.get("start", start),
+        desc,
+    )
 
 
 def _scenario(tmp_path, fmu, duration=3.0, extra="", load_table=None):
@@ -73,8 +78,10 @@ def _scenario(tmp_path, fmu, duration=3.0, extra="", load_table=None):
     text = text.replace('"../../cosim/params/', f'"{PARAMS}/')
     text = text.replace('"../../build/hydraulic/HydraulicLoad.fmu"', f'"{fmu}"')
     text = text.replace("t_on = 10.0, t_ramp = 1.0", "t_on = 1.0, t_ramp = 0.5")
-    text = text.replace('waypoints = "0:0.05; 5:0.05; 17:0.25; 20:0.25"',
-                        'waypoints = "0:0.05; 0.5:0.05; 2.5:0.08; 3:0.08"')
+    text = text.replace(
+        'waypoints = "0:0.05; 5:0.05; 17:0.25; 20:0.25"',
+        'waypoints = "0:0.05; 0.5:0.05; 2.5:0.08; 3:0.08"',
+    )
     if load_table is not None:
         text = text.replace("[components.load]", load_table + "\n[components.load]")
     path = tmp_path / "hyd.toml"
@@ -95,17 +102,26 @@ def test_c_fmu_builds_validates_and_reaches_the_valve_force(hydraulic):
     assert validate_fmu(str(hydraulic)) == []
     with zipfile.ZipFile(hydraulic) as zf:
         names = set(zf.namelist())
-    assert {"modelDescription.xml", "binaries/linux64/HydraulicLoad.so",
-            "sources/hydraulic_load.c"} <= names
+    assert {
+        "modelDescription.xml",
+        "binaries/linux64/HydraulicLoad.so",
+        "sources/hydraulic_load.c",
+    } <= names
     assert not any("resources/" in n for n in names)  # not a pythonfmu FMU
     md = read_model_description(str(hydraulic))
     assert md.generationTool.startswith("emla-cosim examples/hydraulic_load")
-    r = simulate_fmu(str(hydraulic), stop_time=3.0, step_size=1e-3, output_interval=1e-3,
-                     start_values={"t_on": 1.0, "t_ramp": 0.5}, output=["F_L", "p", "p_s"])
-    assert r["F_L"][900] == 0.0                            # before t_on: no pressure
+    r = simulate_fmu(
+        str(hydraulic),
+        stop_time=3.0,
+        step_size=1e-3,
+        output_interval=1e-3,
+        start_values={"t_on": 1.0, "t_ramp": 0.5},
+        output=["F_L", "p", "p_s"],
+    )
+    assert r["F_L"][900] == 0.0  # before t_on: no pressure
     assert r["F_L"][-1] == pytest.approx(P_SET * A_P, rel=1e-9)
     assert r["p"][-1] == pytest.approx(P_SET, rel=1e-9)
-    assert 0.3 * P_SET < r["p"][1250] < 0.7 * P_SET        # on its way during the ramp
+    assert 0.3 * P_SET < r["p"][1250] < 0.7 * P_SET  # on its way during the ramp
 
 
 def test_c_fmu_pressure_dynamics_match_an_independent_solution(hydraulic):
@@ -119,24 +135,48 @@ def test_c_fmu_pressure_dynamics_match_an_independent_solution(hydraulic):
     v = 0.05
 
     def ps(t):
-        return P["p_tank"] + (P["p_set"] - P["p_tank"]) * min(max((t - P["t_on"])
-                                                                   / P["t_ramp"], 0), 1)
+        return P["p_tank"] + (P["p_set"] - P["p_tank"]) * min(
+            max((t - P["t_on"]) / P["t_ramp"], 0), 1
+        )
 
     def rhs(t, z):
         s, w, y, p = z
         f = max(0.0, P["k_s"] * s + P["c_s"] * (v - w))
         dp = ps(t) - p
-        q = P["C_d"] * P["A_o"] * math.sqrt(2 / P["rho"]) * dp / (dp * dp + P["dp_lam"]
-                                                                  ** 2) ** 0.25
-        return [v - w, (f - P["A_p"] * p - P["b_p"] * w) / P["m_p"], w,
-                P["beta"] / (P["V_0"] - P["A_p"] * y) * (q + P["A_p"] * w)]
+        q = (
+            P["C_d"]
+            * P["A_o"]
+            * math.sqrt(2 / P["rho"])
+            * dp
+            / (dp * dp + P["dp_lam"] ** 2) ** 0.25
+        )
+        return [
+            v - w,
+            (f - P["A_p"] * p - P["b_p"] * w) / P["m_p"],
+            w,
+            P["beta"] / (P["V_0"] - P["A_p"] * y) * (q + P["A_p"] * w),
+        ]
 
-    ref = solve_ivp(rhs, (0, 1.0), [0, 0, 0, 0], method="Radau", rtol=1e-11, atol=1e-13,
-                    dense_output=True, max_step=5e-4)
+    ref = solve_ivp(
+        rhs,
+        (0, 1.0),
+        [0, 0, 0, 0],
+        method="Radau",
+        rtol=1e-11,
+        atol=1e-13,
+        dense_output=True,
+        max_step=5e-4,
+    )
     inputs = np.array([(0.0, v)], dtype=[("time", float), ("v", float)])
-    r = simulate_fmu(str(hydraulic), stop_time=1.0, step_size=1e-3, output_interval=1e-3,
-                     start_values={"t_on": 0.2, "t_ramp": 0.3}, input=inputs,
-                     output=["F_L", "p"])
+    r = simulate_fmu(
+        str(hydraulic),
+        stop_time=1.0,
+        step_size=1e-3,
+        output_interval=1e-3,
+        start_values={"t_on": 0.2, "t_ramp": 0.3},
+        input=inputs,
+        output=["F_L", "p"],
+    )
     s, w, y, p = ref.sol(r["time"])
     f = P["k_s"] * s + P["c_s"] * (v - w)
     k = r["time"] > 0.05  # after the piston has picked up the rod's speed
@@ -146,11 +186,14 @@ def test_c_fmu_pressure_dynamics_match_an_independent_solution(hydraulic):
     assert r["F_L"][-1] > 20000.0 and r["p"][-1] > 0.9 * P["p_set"]
 
 
-@pytest.mark.parametrize("name, value, why", [
-    ("k_s", -1.0, "parameter k_s = -1 must be > 0"),
-    ("b_p", -5.0, "parameter b_p = -5 must be >= 0"),
-    ("beta", math.nan, "parameter beta = nan is not finite"),
-])
+@pytest.mark.parametrize(
+    "name, value, why",
+    [
+        ("k_s", -1.0, "parameter k_s = -1 must be > 0"),
+        ("b_p", -5.0, "parameter b_p = -5 must be >= 0"),
+        ("beta", math.nan, "parameter beta = nan is not finite"),
+    ],
+)
 def test_c_fmu_refuses_bad_parameters_naming_them(hydraulic, name, value, why):
     sysd = SystemDescription([Component("load", hydraulic, {name: value})], [])
     with Master(sysd) as m, pytest.raises(CosimError) as exc:
@@ -167,53 +210,64 @@ def test_hydraulic_scenario_replaces_the_load_profile(hydraulic, fmu_dir, tmp_pa
     apply (every signal they need is recorded)."""
     scn = load_scenario(_scenario(tmp_path, hydraulic))
     system = scn.system(fmu_dir, "drs-blf")
-    assert [c.name for c in system.components] == ["trajectory", "controller", "load",
-                                                   "plant"]
+    assert [c.name for c in system.components] == ["trajectory", "controller", "load", "plant"]
     assert system.injections == []
     assert "plant.v_true -> load.v" in map(str, system.connections)
     assert "load.F_L -> plant.F_L" in map(str, system.connections)
-    results = run_scenario(scn, fmu_dir, tmp_path / "out", controllers=["drs-blf"],
-                           progress=False)
+    results = run_scenario(scn, fmu_dir, tmp_path / "out", controllers=["drs-blf"], progress=False)
     rec, figs, failed = results["drs-blf"]
     assert "unavailable" not in figs and "criteria_not_applied" not in figs
     assert failed == []
     assert {"load.F_L", "load.p", "load.y", "load.Q", "load.p_s"} <= set(rec.names)
     f = rec["F_L"]
-    assert f[:900].max() < 500.0                          # back-pressure only, unloaded
-    assert f[-1] == pytest.approx(P_SET * A_P, rel=0.01)   # 25 kN, the rod at rest
+    assert f[:900].max() < 500.0  # back-pressure only, unloaded
+    assert f[-1] == pytest.approx(P_SET * A_P, rel=0.01)  # 25 kN, the rod at rest
     assert figs["max_abs_e1"] < 0.010
     assert (tmp_path / "out" / "hydraulic_drs-blf.npz").is_file()
 
 
-def test_unit_conversion_kn_variant_gives_the_same_run(hydraulic, hyd_dir, fmu_dir,
-                                                        tmp_path):
+def test_unit_conversion_kn_variant_gives_the_same_run(hydraulic, hyd_dir, fmu_dir, tmp_path):
     """The same C code compiled to output kN, declared in kN (a UnitDefinition with
     factor 1000): the master converts kN -> N and the loop runs as with the N build."""
-    kn = _variant(hyd_dir, "kn", lambda vs: _rename(vs, "F_L", unit="kN"),
-                  defines=("FORCE_SCALE=1e-3",))
+    kn = _variant(
+        hyd_dir, "kn", lambda vs: _rename(vs, "F_L", unit="kN"), defines=("FORCE_SCALE=1e-3",)
+    )
     recs = {}
     for key, fmu in (("N", hydraulic), ("kN", kn)):
         (tmp_path / key).mkdir()
         scn = load_scenario(_scenario(tmp_path / key, fmu, duration=2.0))
         recs[key], _ = run_one(scn, "pid", fmu_dir, progress=False)
-    assert recs["kN"]["load.F_L"][-1] == pytest.approx(recs["N"]["load.F_L"][-1] / 1000,
-                                                       rel=1e-12)
-    np.testing.assert_allclose(recs["kN"]["plant.x_true"], recs["N"]["plant.x_true"],
-                               rtol=0, atol=1e-9)
+    assert recs["kN"]["load.F_L"][-1] == pytest.approx(recs["N"]["load.F_L"][-1] / 1000, rel=1e-12)
+    np.testing.assert_allclose(
+        recs["kN"]["plant.x_true"], recs["N"]["plant.x_true"], rtol=0, atol=1e-9
+    )
 
 
-@pytest.mark.parametrize("case, change, message", [
-    ("missing variable", lambda vs: _rename(vs, "F_L", name="F_rod"),
-     r"connection load.F_L -> plant.F_L: component 'load' \(HydraulicLoad.fmu\) has no "
-     r"variable 'F_L'"),
-    ("wrong causality", lambda vs: _rename(vs, "v", causality="output", start=None),
-     r"connection plant.v_true -> load.v: load.v is an output, not an input"),
-    ("wrong unit", lambda vs: _rename(vs, "F_L", unit="Pa"),
-     r"connection load.F_L -> plant.F_L: incompatible units 'Pa' -> 'N' \(unit 'Pa' "
-     r"\(kg m\^-1 s\^-2\) -> 'N' \(kg m s\^-2\): different dimensions\)"),
-])
-def test_wrong_user_fmu_is_refused_before_the_first_step(hyd_dir, fmu_dir, tmp_path, case,
-                                                         change, message):
+@pytest.mark.parametrize(
+    "case, change, message",
+    [
+        (
+            "missing variable",
+            lambda vs: _rename(vs, "F_L", name="F_rod"),
+            r"connection load.F_L -> plant.F_L: component 'load' \(HydraulicLoad.fmu\) has no "
+            r"variable 'F_L'",
+        ),
+        (
+            "wrong causality",
+            lambda vs: _rename(vs, "v", causality="output", start=None),
+            r"connection plant.v_true -> load.v: load.v is an output, not an input",
+        ),
+        (
+            "wrong unit",
+            lambda vs: _rename(vs, "F_L", unit="Pa"),
+            r"connection load.F_L -> plant.F_L: incompatible units 'Pa' -> 'N' \(unit 'Pa' "
+            r"\(kg m\^-1 s\^-2\) -> 'N' \(kg m s\^-2\): different dimensions\)",
+        ),
+    ],
+)
+def test_wrong_user_fmu_is_refused_before_the_first_step(
+    hyd_dir, fmu_dir, tmp_path, case, change, message
+):
     bad = _variant(hyd_dir, case.replace(" ", "_"), change)
     path = _scenario(tmp_path, bad)
     scn = load_scenario(path)
@@ -221,19 +275,23 @@ def test_wrong_user_fmu_is_refused_before_the_first_step(hyd_dir, fmu_dir, tmp_p
         run_one(scn, "pid", fmu_dir, tmp_path / "out", progress=False)
     assert str(path) in str(exc.value) and "no step was taken" in str(exc.value)
     out = tmp_path / "out"
-    assert not out.exists() or not list(out.iterdir())   # nothing ran, nothing written
+    assert not out.exists() or not list(out.iterdir())  # nothing ran, nothing written
 
 
-@pytest.mark.parametrize("table, message", [
-    ('[components.load]\nfmu = "nowhere.fmu"\n', r"nowhere.fmu.*does not exist"),
-    ('[components.motor]\nfmu = "x.fmu"\n', r"unknown role 'motor'"),
-    ('[components.load]\nfmu = "{fmu}"\ninputs = {{ v = "plant" }}\n',
-     r"inputs.v = 'plant': expected \"component.variable\""),
-    ('[components.load]\nfmu = "{fmu}"\nspeed = 3\n', r"unknown keys \['speed'\]"),
-])
+@pytest.mark.parametrize(
+    "table, message",
+    [
+        ('[components.load]\nfmu = "nowhere.fmu"\n', r"nowhere.fmu.*does not exist"),
+        ('[components.motor]\nfmu = "x.fmu"\n', r"unknown role 'motor'"),
+        (
+            '[components.load]\nfmu = "{fmu}"\ninputs = {{ v = "plant" }}\n',
+            r"inputs.v = 'plant': expected \"component.variable\"",
+        ),
+        ('[components.load]\nfmu = "{fmu}"\nspeed = 3\n', r"unknown keys \['speed'\]"),
+    ],
+)
 def test_bad_components_table_is_a_scenario_error(hydraulic, tmp_path, table, message):
-    text = (REPO / "scenarios" / "short.toml").read_text().replace(
-        '"../params/', f'"{PARAMS}/')
+    text = (REPO / "scenarios" / "short.toml").read_text().replace('"../params/', f'"{PARAMS}/')
     text = re.sub(r"\[load\]\nkind = \"step\"\ntime = 10.0\nvalue = 25000.0\n", "", text)
     path = tmp_path / "bad.toml"
     path.write_text(text + "\n" + table.format(fmu=hydraulic))
@@ -242,8 +300,9 @@ def test_bad_components_table_is_a_scenario_error(hydraulic, tmp_path, table, me
 
 
 def test_load_fmu_and_load_schedule_together_are_refused(hydraulic, tmp_path):
-    path = _scenario(tmp_path, hydraulic,
-                     load_table='[load]\nkind = "step"\ntime = 1.0\nvalue = 1.0\n')
+    path = _scenario(
+        tmp_path, hydraulic, load_table='[load]\nkind = "step"\ntime = 1.0\nvalue = 1.0\n'
+    )
     with pytest.raises(ScenarioError, match=r"\[load\] and \[components.load\] both give"):
         load_scenario(path)
 
@@ -253,24 +312,48 @@ def test_metrics_say_which_signals_are_missing():
     would give such): the figures needing them are NaN and named, criteria on them are
     not applied and say why; the others are computed as usual."""
     t = np.arange(2000) * 1e-3
-    names = ["time", "trajectory.x_ref", "trajectory.v_ref", "plant.x", "plant.v",
-             "plant.i_q", "controller.u_q", "controller.u_d", "controller.tau_ref"]
-    data = np.column_stack([t, 0.05 + 0 * t, 0 * t, 0.05 + 1e-4 * np.sin(t), 0 * t,
-                            np.cos(t), 10 + 0 * t, 0 * t, 2 + 0 * t])
+    names = [
+        "time",
+        "trajectory.x_ref",
+        "trajectory.v_ref",
+        "plant.x",
+        "plant.v",
+        "plant.i_q",
+        "controller.u_q",
+        "controller.u_d",
+        "controller.tau_ref",
+    ]
+    data = np.column_stack(
+        [
+            t,
+            0.05 + 0 * t,
+            0 * t,
+            0.05 + 1e-4 * np.sin(t),
+            0 * t,
+            np.cos(t),
+            10 + 0 * t,
+            0 * t,
+            2 + 0 * t,
+        ]
+    )
     figs = paper_metrics(Recording(names, data), rho=(0.01, 0.05, 60.0, 20.0))
     assert figs["position_error"] == pytest.approx(1e-4 * np.sqrt(np.mean(np.sin(t) ** 2)))
     assert figs["peak_i_q"] == pytest.approx(1.0)
     assert math.isnan(figs["peak_current"])
     assert figs["unavailable"]["peak_current"] == "plant.i_d"
     # the safety figures' e2 is the measured v - v_ref (recorded here), not the DRS-BLF's e_2
-    assert figs["unavailable"]["constraint_events"] == ("controller.e_1, controller.e_3, "
-                                                        "controller.e_4")
-    keep, notes = applicable_criteria(figs, {"peak_i_q": 86.6, "peak_current": 86.6,
-                                             "constraint_events": 0})
+    assert figs["unavailable"]["constraint_events"] == (
+        "controller.e_1, controller.e_3, controller.e_4"
+    )
+    keep, notes = applicable_criteria(
+        figs, {"peak_i_q": 86.6, "peak_current": 86.6, "constraint_events": 0}
+    )
     assert keep == {"peak_i_q": 86.6}
-    assert notes == ["peak_current not applied: needs plant.i_d, not recorded",
-                     "constraint_events not applied: needs controller.e_1, controller.e_3, "
-                     "controller.e_4, not recorded"]
+    assert notes == [
+        "peak_current not applied: needs plant.i_d, not recorded",
+        "constraint_events not applied: needs controller.e_1, controller.e_3, "
+        "controller.e_4, not recorded",
+    ]
 
 
 # --- SSP archives through our master -------------------------------------------------------
@@ -286,14 +369,12 @@ def short2():
 @pytest.fixture(scope="module")
 def exported(short2, fmu_dir, tmp_path_factory):
     d = tmp_path_factory.mktemp("byo_ssp")
-    return {c: export_ssp(short2, c, fmu_dir, d / f"short_{c}.ssp")
-            for c in ("drs-blf", "pid")}
+    return {c: export_ssp(short2, c, fmu_dir, d / f"short_{c}.ssp") for c in ("drs-blf", "pid")}
 
 
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
 @pytest.mark.parametrize("algorithm", [None, "gauss-seidel"])
-def test_exported_ssp_runs_back_bit_identical(short2, exported, fmu_dir, controller,
-                                              algorithm):
+def test_exported_ssp_runs_back_bit_identical(short2, exported, fmu_dir, controller, algorithm):
     """export-ssp, then the archive through our master: every recorded channel equals the
     scenario's own run bit for bit (the load FMU's output equals the injected schedule)."""
     ssp = load_ssp(exported[controller], algorithm=algorithm)
@@ -303,8 +384,9 @@ def test_exported_ssp_runs_back_bit_identical(short2, exported, fmu_dir, control
     with Master(ssp.system, record=ssp.record) as m:
         got = m.run(ssp.duration)
     scn = dataclasses.replace(short2, algorithm=algorithm or "jacobi")
-    with Master(scn.system(fmu_dir, controller),
-                record=[r for r in ssp.record if not r.startswith("load.")]) as m:
+    with Master(
+        scn.system(fmu_dir, controller), record=[r for r in ssp.record if not r.startswith("load.")]
+    ) as m:
         ours = m.run(scn.duration)
     common = [n for n in ours.names if n in got.names]
     assert len(common) >= 20
@@ -315,22 +397,47 @@ def test_exported_ssp_runs_back_bit_identical(short2, exported, fmu_dir, control
 
 def test_cli_run_and_check_an_ssp(exported, tmp_path):
     out = tmp_path / "o"
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(exported["pid"]),
-                        "--out", str(out), "-q", "--stop-time", "0.5"], capture_output=True,
-                       text=True, cwd=tmp_path)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "run",
+            str(exported["pid"]),
+            "--out",
+            str(out),
+            "-q",
+            "--stop-time",
+            "0.5",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr
     assert "step 0.001 s (emla:Master stepSize) [jacobi]" in r.stdout
     assert "Position error (m)" in r.stdout
     rec = Recording.load(out / "short_pid.npz")
     assert len(rec) == 500 and "load.F_L" in rec.names
     pngs = {p.name for p in out.glob("*.png")}
-    assert {"short_pid_signals_plant_1.png", "short_pid_signals_load.png",
-            "short_pid_tracking.png"} <= pngs
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(exported["pid"]),
-                        "--stop-time", "0.2"], capture_output=True, text=True, cwd=tmp_path)
+    assert {
+        "short_pid_signals_plant_1.png",
+        "short_pid_signals_load.png",
+        "short_pid_tracking.png",
+    } <= pngs
+    r = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "check", str(exported["pid"]), "--stop-time", "0.2"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0 and r.stdout.startswith("PASS"), r.stdout + r.stderr
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(exported["pid"]),
-                        "--gains", "x.json"], capture_output=True, text=True, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", str(exported["pid"]), "--gains", "x.json"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert r.returncode == 2 and "--gains and --controller apply to scenarios" in r.stderr
 
 
@@ -345,46 +452,91 @@ def _rewrite(src: Path, dst: Path, edit) -> Path:
     return dst
 
 
-_CON = ('<ssd:Connection startElement="trajectory" startConnector="x_ref" '
-        'endElement="controller" endConnector="x_ref"')
+_CON = (
+    '<ssd:Connection startElement="trajectory" startConnector="x_ref" '
+    'endElement="controller" endConnector="x_ref"'
+)
 
 
-@pytest.mark.parametrize("case, edit, message", [
-    ("nested system", lambda s: s.replace("</ssd:Elements>", '<ssd:System name="inner"/>'
-                                          "</ssd:Elements>", 1),
-     r"<System name='inner'> is not supported"),
-    ("enumeration mapping", lambda s: s.replace(_CON + " />", _CON + "><ssc:Enumeration"
-                                                "MappingTransformation/></ssd:Connection>"),
-     r"Connection trajectory.x_ref -> controller.x_ref: <EnumerationMappingTransformation> "
-     r"is not supported"),
-    ("boolean mapping on a Real", lambda s: s.replace(
-        _CON + " />", _CON + '><ssc:BooleanMappingTransformation><ssc:MapEntry source="true"'
-        ' target="false"/></ssc:BooleanMappingTransformation></ssd:Connection>'),
-     r"<BooleanMappingTransformation> on a Real connection \(it applies to Boolean\)"),
-    ("start time", lambda s: s.replace('startTime="0.0"', 'startTime="1.5"'),
-     r"DefaultExperiment startTime=1.5: only a start at 0 is supported"),
-    ("system connector", lambda s: s.replace(
-        'startElement="trajectory" startConnector="x_ref"', 'startConnector="x_ref"'),
-     r"a connection to a system connector \(no startElement\) is not supported"),
-    ("mapping", lambda s: s.replace('type="application/x-ssp-parameter-set" />',
-                                    'type="application/x-ssp-parameter-set">'
-                                    "<ssd:ParameterMapping/></ssd:ParameterBinding>", 1),
-     r"ParameterMapping is not supported"),
-    ("outside fmu", lambda s: s.replace('source="resources/EmlaPlant.fmu"',
-                                        'source="file:///opt/EmlaPlant.fmu"'),
-     r"Component 'plant' source='file:///opt/EmlaPlant.fmu': only files inside the archive"),
-    ("wrong kind", lambda s: s.replace('<ssd:Connector name="x_ref" kind="output"',
-                                       '<ssd:Connector name="x_ref" kind="input"', 1),
-     r"Connector 'x_ref': kind='input', but QuinticTrajectory.fmu declares 'x_ref' as "
-     r"output"),
-    ("version", lambda s: s.replace('version="1.0"', 'version="2.0"', 1),
-     r"version='2.0': only SSP 1.0 is supported"),
-    ("component name", lambda s: s.replace('name="plant"', 'name="the plant"').replace(
-        'Element="plant"', 'Element="the plant"'),
-     r"Component 'the plant': the master needs component names of letters, digits and"),
-])
-def test_unsupported_ssp_elements_are_refused_by_name(exported, tmp_path, case, edit,
-                                                      message):
+@pytest.mark.parametrize(
+    "case, edit, message",
+    [
+        (
+            "nested system",
+            lambda s: s.replace("</ssd:Elements>", '<ssd:System name="inner"/></ssd:Elements>', 1),
+            r"<System name='inner'> is not supported",
+        ),
+        (
+            "enumeration mapping",
+            lambda s: s.replace(
+                _CON + " />", _CON + "><ssc:EnumerationMappingTransformation/></ssd:Connection>"
+            ),
+            r"Connection trajectory.x_ref -> controller.x_ref: <EnumerationMappingTransformation> "
+            r"is not supported",
+        ),
+        (
+            "boolean mapping on a Real",
+            lambda s: s.replace(
+                _CON + " />",
+                _CON + '><ssc:BooleanMappingTransformation><ssc:MapEntry source="true"'
+                ' target="false"/></ssc:BooleanMappingTransformation></ssd:Connection>',
+            ),
+            r"<BooleanMappingTransformation> on a Real connection \(it applies to Boolean\)",
+        ),
+        (
+            "start time",
+            lambda s: s.replace('startTime="0.0"', 'startTime="1.5"'),
+            r"DefaultExperiment startTime=1.5: only a start at 0 is supported",
+        ),
+        (
+            "system connector",
+            lambda s: s.replace(
+                'startElement="trajectory" startConnector="x_ref"', 'startConnector="x_ref"'
+            ),
+            r"a connection to a system connector \(no startElement\) is not supported",
+        ),
+        (
+            "mapping",
+            lambda s: s.replace(
+                'type="application/x-ssp-parameter-set" />',
+                'type="application/x-ssp-parameter-set">'
+                "<ssd:ParameterMapping/></ssd:ParameterBinding>",
+                1,
+            ),
+            r"ParameterMapping is not supported",
+        ),
+        (
+            "outside fmu",
+            lambda s: s.replace(
+                'source="resources/EmlaPlant.fmu"', 'source="file:///opt/EmlaPlant.fmu"'
+            ),
+            r"Component 'plant' source='file:///opt/EmlaPlant.fmu': only files inside the archive",
+        ),
+        (
+            "wrong kind",
+            lambda s: s.replace(
+                '<ssd:Connector name="x_ref" kind="output"',
+                '<ssd:Connector name="x_ref" kind="input"',
+                1,
+            ),
+            r"Connector 'x_ref': kind='input', but QuinticTrajectory.fmu declares 'x_ref' as "
+            r"output",
+        ),
+        (
+            "version",
+            lambda s: s.replace('version="1.0"', 'version="2.0"', 1),
+            r"version='2.0': only SSP 1.0 is supported",
+        ),
+        (
+            "component name",
+            lambda s: s.replace('name="plant"', 'name="the plant"').replace(
+                'Element="plant"', 'Element="the plant"'
+            ),
+            r"Component 'the plant': the master needs component names of letters, digits and",
+        ),
+    ],
+)
+def test_unsupported_ssp_elements_are_refused_by_name(exported, tmp_path, case, edit, message):
     bad = _rewrite(exported["pid"], tmp_path / "bad.ssp", edit)
     with pytest.raises(SspImportError, match=message):
         load_ssp(bad)
@@ -394,30 +546,34 @@ def test_ssp_linear_transformation_and_parameter_unit(exported, tmp_path):
     """ssc:LinearTransformation offset 0.01 m on the reference into the controller, and
     the plant's x0 given in mm in its .ssv: the loop tracks the shifted reference from the
     converted start (the controller's e_1 = x - received x_ref, one step held)."""
+
     def edit(s):
-        return s.replace(_CON + " />", _CON + '><ssc:LinearTransformation offset="0.01"/>'
-                         "</ssd:Connection>")
+        return s.replace(
+            _CON + " />", _CON + '><ssc:LinearTransformation offset="0.01"/></ssd:Connection>'
+        )
 
     path = _rewrite(exported["pid"], tmp_path / "lt.ssp", edit)
     with zipfile.ZipFile(path) as zf:
         ssv = zf.read("parameters/plant.ssv").decode()
-    ssv2 = ssv.replace('<ssv:Real value="0.045" unit="m" />',
-                       '<ssv:Real value="45.0" unit="mm" />').replace(
-        "</ssv:ParameterSet>", '<ssv:Units><ssc:Unit name="mm"><ssc:BaseUnit m="1" '
-        'factor="0.001" /></ssc:Unit></ssv:Units></ssv:ParameterSet>')
+    ssv2 = ssv.replace(
+        '<ssv:Real value="0.045" unit="m" />', '<ssv:Real value="45.0" unit="mm" />'
+    ).replace(
+        "</ssv:ParameterSet>",
+        '<ssv:Units><ssc:Unit name="mm"><ssc:BaseUnit m="1" '
+        'factor="0.001" /></ssc:Unit></ssv:Units></ssv:ParameterSet>',
+    )
     assert ssv2 != ssv
     with zipfile.ZipFile(path) as zin, zipfile.ZipFile(tmp_path / "lt2.ssp", "w") as zout:
         for info in zin.infolist():
             data = zin.read(info.filename)
-            zout.writestr(info, ssv2.encode() if info.filename == "parameters/plant.ssv"
-                          else data)
+            zout.writestr(info, ssv2.encode() if info.filename == "parameters/plant.ssv" else data)
     ssp = load_ssp(tmp_path / "lt2.ssp")
     assert ssp.system.component("plant").parameters["x0"] == pytest.approx(0.045, rel=1e-15)
     with Master(ssp.system, record=ssp.record) as m:
         rec = m.run(1.0)
     x, xr, e1 = rec["plant.x"], rec["trajectory.x_ref"], rec["controller.e_1"]
     np.testing.assert_allclose(e1[1:], (x - (xr + 0.01))[:-1], rtol=0, atol=1e-12)
-    assert xr[-1] == 0.05 and x[-1] > 0.055   # the loop left x_ref for x_ref + 0.01
+    assert xr[-1] == 0.05 and x[-1] > 0.055  # the loop left x_ref for x_ref + 0.01
 
 
 def test_foreign_fmu_alone_in_an_ssp(hydraulic, tmp_path):
@@ -488,8 +644,12 @@ def test_aborted_foreign_fmu_in_check(hydraulic, tmp_path):
 
     with pytest.raises(SimulationAborted, match=r"piston at the end of its stroke"):
         run_ssp(ssp, None, progress=False)
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "check", str(path)],
-                       capture_output=True, text=True, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "check", str(path)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert r.returncode == 2 and "ERROR" in r.stdout and "end of its stroke" in r.stdout
 
 
@@ -504,8 +664,7 @@ def test_scenario_with_user_load_exports_and_runs_back(hydraulic, fmu_dir, tmp_p
 
     read_ssd(str(path), validate=True)  # the SSP 1.0 schema
     ssp = load_ssp(path)
-    assert ssp.system.component("load").parameters == {"p_set": 8.02e6, "t_on": 1.0,
-                                                       "t_ramp": 0.5}
+    assert ssp.system.component("load").parameters == {"p_set": 8.02e6, "t_on": 1.0, "t_ramp": 0.5}
     with Master(ssp.system, record=ssp.record) as m:
         got = m.run(ssp.duration)
     ours, _ = run_one(scn, "pid", fmu_dir, progress=False)
@@ -523,10 +682,15 @@ def test_scenario_replaces_the_controller(fmu_dir, tmp_path):
     own = shutil.copy(fmu_dir / "PidController.fmu", tmp_path / "MyPid.fmu")
     gains = json.loads((PARAMS / "pid_gains.json").read_text())
     gains = gains.get("parameters", gains)
-    base = (REPO / "scenarios" / "short.toml").read_text().replace(
-        "duration = 20.0", "duration = 1.0").replace('"../params/', f'"{PARAMS}/')
-    (tmp_path / "ref.toml").write_text(base.replace('controllers = ["drs-blf", "pid"]',
-                                                    'controllers = ["pid"]'))
+    base = (
+        (REPO / "scenarios" / "short.toml")
+        .read_text()
+        .replace("duration = 20.0", "duration = 1.0")
+        .replace('"../params/', f'"{PARAMS}/')
+    )
+    (tmp_path / "ref.toml").write_text(
+        base.replace('controllers = ["drs-blf", "pid"]', 'controllers = ["pid"]')
+    )
     text = re.sub(r"\[drs-blf\]\nfile = .*\n\n\[pid\]\nfile = .*\n", "", base)
     text = re.sub(r'controllers = \["drs-blf", "pid"\]\n', "", text)
     text = re.sub(r"\[criteria.drs-blf\]\nconstraint_events = 0\n", "", text)
@@ -545,8 +709,12 @@ def test_scenario_replaces_the_controller(fmu_dir, tmp_path):
 
 def test_tune_refuses_a_scenario_with_own_components(hydraulic, tmp_path):
     path = _scenario(tmp_path, hydraulic)
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "tune", str(path), "--out",
-                        str(tmp_path / "t")], capture_output=True, text=True, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "tune", str(path), "--out", str(tmp_path / "t")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert r.returncode == 2
     assert "replaces the load by its own FMU ([components])" in r.stderr
 
@@ -569,10 +737,11 @@ def test_hydraulic_archive_in_libcosim_equals_our_run(hydraulic, fmu_dir, tmp_pa
     ours, _ = run_one(scn, "pid", fmu_dir, progress=False)
     assert ours["load.F_L"][-1] > 20000.0
     assert set(ours["load.h_last"][1:]) == {1e-3}
-    assert got[8, -1] == 0.0009999999999999992   # libcosim's ninth step
+    assert got[8, -1] == 0.0009999999999999992  # libcosim's ninth step
     for j, v in enumerate(names):  # libcosim's rows are t_1 .. t_N, ours t_0 .. t_N-1
-        np.testing.assert_allclose(got[:-1, j], ours[v][1:], rtol=1e-11,
-                                   atol=1e-12 * np.max(np.abs(ours[v])), err_msg=v)
+        np.testing.assert_allclose(
+            got[:-1, j], ours[v][1:], rtol=1e-11, atol=1e-12 * np.max(np.abs(ours[v])), err_msg=v
+        )
 
 
 def test_scenario_replaces_the_plant(fmu_dir, tmp_path):
@@ -582,16 +751,21 @@ def test_scenario_replaces_the_plant(fmu_dir, tmp_path):
     import shutil
 
     own = shutil.copy(fmu_dir / "EmlaPlant.fmu", tmp_path / "TheirEmla.fmu")
-    base = (REPO / "scenarios" / "short.toml").read_text().replace(
-        "duration = 20.0", "duration = 1.0").replace('"../params/', f'"{PARAMS}/')
+    base = (
+        (REPO / "scenarios" / "short.toml")
+        .read_text()
+        .replace("duration = 20.0", "duration = 1.0")
+        .replace('"../params/', f'"{PARAMS}/')
+    )
     (tmp_path / "ref.toml").write_text(base)
     text = base.replace("[plant]\nx0 = 0.045\nseed = 1\n", "")
     text += f'\n[components.plant]\nfmu = "{own}"\nparameters = {{ x0 = 0.045, seed = 1 }}\n'
     (tmp_path / "own.toml").write_text(text)
     scn = load_scenario(tmp_path / "own.toml")
     assert scn.system(fmu_dir, "pid").component("plant").fmu == Path(own)
-    assert [(i.component, i.variable) for i in scn.system(fmu_dir, "pid").injections] == \
-        [("plant", "F_L")]
+    assert [(i.component, i.variable) for i in scn.system(fmu_dir, "pid").injections] == [
+        ("plant", "F_L")
+    ]
     rec, _ = run_one(scn, "pid", fmu_dir, progress=False)
     ref, _ = run_one(load_scenario(tmp_path / "ref.toml"), "pid", fmu_dir, progress=False)
     for n in ref.names:
@@ -610,19 +784,29 @@ def test_unit_conversion_factors_offsets_and_refusals():
         u.baseUnit = BaseUnit(**kw)
         return u
 
-    defs = {u.name: u for u in (
-        unit("N", kg=1, m=1, s=-2), unit("kN", kg=1, m=1, s=-2, factor=1000.0),
-        unit("K", K=1), unit("degC", K=1, offset=273.15), unit("m/s", m=1, s=-1),
-        unit("mm/s", m=1, s=-1, factor=1e-3), unit("Pa", kg=1, m=-1, s=-2))}
+    defs = {
+        u.name: u
+        for u in (
+            unit("N", kg=1, m=1, s=-2),
+            unit("kN", kg=1, m=1, s=-2, factor=1000.0),
+            unit("K", K=1),
+            unit("degC", K=1, offset=273.15),
+            unit("m/s", m=1, s=-1),
+            unit("mm/s", m=1, s=-1, factor=1e-3),
+            unit("Pa", kg=1, m=-1, s=-2),
+        )
+    }
     assert conversion("kN", defs, "N", defs) == (1000.0, 0.0)
     assert conversion("degC", defs, "K", defs) == (1.0, 273.15)
     a, b = conversion("K", defs, "degC", defs)
     assert a * 300.0 + b == pytest.approx(26.85, abs=1e-12)
     assert conversion("mm/s", defs, "m/s", defs) == (1e-3, 0.0)
-    assert conversion("N", defs, "N", {}) == (1.0, 0.0)          # same name: same unit
-    for src, dst, why in (("Pa", "N", "different dimensions"),
-                          ("N", None, "only one side declares a unit"),
-                          ("lbf", "N", "'lbf' has no UnitDefinition")):
+    assert conversion("N", defs, "N", {}) == (1.0, 0.0)  # same name: same unit
+    for src, dst, why in (
+        ("Pa", "N", "different dimensions"),
+        ("N", None, "only one side declares a unit"),
+        ("lbf", "N", "'lbf' has no UnitDefinition"),
+    ):
         with pytest.raises(UnitMismatch, match=why):
             conversion(src, defs, dst, defs)
 
@@ -685,8 +869,11 @@ def test_ssp_system_level_binding_with_prefix(hydraulic, tmp_path):
             if info.filename == "SystemStructure.ssd":
                 data = data.replace(b'<ssc:Real unit="N"/>', b'<ssc:Real unit="kN"/>')
             zout.writestr(info, data)
-    with pytest.raises(SspImportError, match=r"Component 'a' Connector 'F_L': unit 'kN', but "
-                                             r"Hyd Load.fmu declares 'F_L' in 'N'"):
+    with pytest.raises(
+        SspImportError,
+        match=r"Component 'a' Connector 'F_L': unit 'kN', but "
+        r"Hyd Load.fmu declares 'F_L' in 'N'",
+    ):
         load_ssp(bad)
 
 
@@ -700,9 +887,24 @@ def counter(tmp_path_factory):
     folder = REPO / "tests" / "fixtures" / "counter"
     d = tmp_path_factory.mktemp("counter")
     lib = d / "Counter.so"
-    subprocess.run([sh.which("gcc"), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
-                    "-shared", "-fPIC", "-fvisibility=hidden", f"-I{BUILD.fmi_headers()}",
-                    str(folder / "counter.c"), "-o", str(lib)], check=True)
+    subprocess.run(
+        [
+            sh.which("gcc"),
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-shared",
+            "-fPIC",
+            "-fvisibility=hidden",
+            f"-I{BUILD.fmi_headers()}",
+            str(folder / "counter.c"),
+            "-o",
+            str(lib),
+        ],
+        check=True,
+    )
     fmu = d / "Counter.fmu"
     with zipfile.ZipFile(fmu, "w") as zf:
         zf.write(folder / "modelDescription.xml", "modelDescription.xml")
@@ -759,17 +961,27 @@ def test_integer_and_boolean_connections_with_mappings(counter, tmp_path, algori
     np.testing.assert_array_equal(rec["a.count"], k)
     np.testing.assert_array_equal(rec["a.odd"], k % 2)
     np.testing.assert_array_equal(rec["a.x"], k)
-    expected = np.concatenate([[0], np.cumsum([(100 if j == 2 else j) if j % 2 == 0 else 0
-                                               for j in range(n - 1)])])
+    expected = np.concatenate(
+        [[0], np.cumsum([(100 if j == 2 else j) if j % 2 == 0 else 0 for j in range(n - 1)])]
+    )
     np.testing.assert_array_equal(rec["b.count"], expected)
 
 
-@pytest.mark.parametrize("connection, message", [
-    ('<ssd:Connection startElement="a" startConnector="count" endElement="b" '
-     'endConnector="enable"/>', r"types Integer and Boolean differ"),
-    ('<ssd:Connection startElement="a" startConnector="x" endElement="b" '
-     'endConnector="inc"/>', r"types Real and Integer differ"),
-])
+@pytest.mark.parametrize(
+    "connection, message",
+    [
+        (
+            '<ssd:Connection startElement="a" startConnector="count" endElement="b" '
+            'endConnector="enable"/>',
+            r"types Integer and Boolean differ",
+        ),
+        (
+            '<ssd:Connection startElement="a" startConnector="x" endElement="b" '
+            'endConnector="inc"/>',
+            r"types Real and Integer differ",
+        ),
+    ],
+)
 def test_wrong_discrete_connections_are_refused(counter, tmp_path, connection, message):
     ssp = _counters_ssp(counter, tmp_path / "c.ssp", connection)
     with pytest.raises(CosimError, match=message):
@@ -777,17 +989,27 @@ def test_wrong_discrete_connections_are_refused(counter, tmp_path, connection, m
 
 
 def test_linear_transformation_on_an_integer_connection_is_refused(counter, tmp_path):
-    con = ('<ssd:Connection startElement="a" startConnector="count" endElement="b" '
-           'endConnector="inc"><ssc:LinearTransformation factor="2"/></ssd:Connection>')
-    with pytest.raises(SspImportError, match=r"Connection a.count -> b.inc: "
-                       r"<LinearTransformation> on an Integer connection"):
+    con = (
+        '<ssd:Connection startElement="a" startConnector="count" endElement="b" '
+        'endConnector="inc"><ssc:LinearTransformation factor="2"/></ssd:Connection>'
+    )
+    with pytest.raises(
+        SspImportError,
+        match=r"Connection a.count -> b.inc: "
+        r"<LinearTransformation> on an Integer connection",
+    ):
         _counters_ssp(counter, tmp_path / "c.ssp", con)
     from cosim.system import Connection
 
-    sysd = SystemDescription([Component("a", counter), Component("b", counter)],
-                             [Connection("a", "count", "b", "inc", factor=2.0)])
-    with pytest.raises(CosimError, match=r"a linear transformation applies to Real "
-                                         r"connections, this one is Integer"):
+    sysd = SystemDescription(
+        [Component("a", counter), Component("b", counter)],
+        [Connection("a", "count", "b", "inc", factor=2.0)],
+    )
+    with pytest.raises(
+        CosimError,
+        match=r"a linear transformation applies to Real "
+        r"connections, this one is Integer",
+    ):
         Master(sysd)
 
 
@@ -803,9 +1025,24 @@ def hostile(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("hostile")
     lib = d / "Hostile.so"
-    subprocess.run([sh.which("gcc"), "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
-                    "-shared", "-fPIC", "-fvisibility=hidden", f"-I{BUILD.fmi_headers()}",
-                    str(HOSTILE / "hostile.c"), "-o", str(lib)], check=True)
+    subprocess.run(
+        [
+            sh.which("gcc"),
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-shared",
+            "-fPIC",
+            "-fvisibility=hidden",
+            f"-I{BUILD.fmi_headers()}",
+            str(HOSTILE / "hostile.c"),
+            "-o",
+            str(lib),
+        ],
+        check=True,
+    )
     fmu = d / "Hostile.fmu"
     with zipfile.ZipFile(fmu, "w") as zf:
         zf.write(HOSTILE / "modelDescription.xml", "modelDescription.xml")
@@ -839,28 +1076,38 @@ def _hostile_ssp(hostile, path: Path, mode: str, stop="0.1") -> Path:
 def _cli(*args, cwd, env=None, timeout=120):
     import os
 
-    return subprocess.run([sys.executable, "-m", "cosim.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, **(env or {})})
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
 
 
 def _rows_kept(out: Path, stem="h") -> int:
     return len(Recording.load(out / f"{stem}.npz"))
 
 
-@pytest.mark.parametrize("mode,how", [
-    ("segfault", "killed by a segmentation fault"),
-    ("abort", "killed by abort()"),
-    ("exit", "ended with exit status 0 inside the FMU"),
-])
+@pytest.mark.parametrize(
+    "mode,how",
+    [
+        ("segfault", "killed by a segmentation fault"),
+        ("abort", "killed by abort()"),
+        ("exit", "ended with exit status 0 inside the FMU"),
+    ],
+)
 def test_crashing_fmu_in_run_is_named_and_its_rows_kept(hostile, tmp_path, mode, how):
     """The child dies inside fmi2DoStep at t = 0.05 s: the message names the component, the
     call and the time; the 51 rows before (t = 0 ... 0.05) are in --out; exit 2."""
     ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", mode)
     r = _cli("run", ssp, "--out", tmp_path / "o", "-q", "--no-plots", cwd=tmp_path)
     assert r.returncode == 2, r.stderr
-    assert "h.ssp: component 'bad' (Hostile.fmu) in fmi2DoStep at t=0.050000 s: the " \
-           f"process {'was ' if mode != 'exit' else ''}{how}" in r.stderr, r.stderr
+    assert (
+        "h.ssp: component 'bad' (Hostile.fmu) in fmi2DoStep at t=0.050000 s: the "
+        f"process {'was ' if mode != 'exit' else ''}{how}" in r.stderr
+    ), r.stderr
     assert "Traceback" not in r.stderr and "51 recorded rows were saved" in r.stderr
     assert _rows_kept(tmp_path / "o") == 51
     assert not list((tmp_path / "o").glob("*.partial*"))
@@ -870,8 +1117,11 @@ def test_exit_inside_an_fmu_never_passes_check(hostile, tmp_path):
     ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", "exit")
     r = _cli("check", ssp, cwd=tmp_path)
     assert r.returncode == 2 and "PASS" not in r.stdout
-    assert re.search(r"ERROR .*h.ssp: the run did not finish: .*fmi2DoStep at t=0.050000 s: "
-                     r"the process ended with exit status 0", r.stdout), r.stdout
+    assert re.search(
+        r"ERROR .*h.ssp: the run did not finish: .*fmi2DoStep at t=0.050000 s: "
+        r"the process ended with exit status 0",
+        r.stdout,
+    ), r.stdout
     assert "not saved (no --out)" in r.stdout
 
 
@@ -883,8 +1133,11 @@ def test_hanging_fmu_is_stopped_at_the_timeout(hostile, tmp_path):
     r = _cli("check", ssp, "--timeout", "2", "--out", tmp_path / "o", cwd=tmp_path)
     assert _t.perf_counter() - t0 < 30
     assert r.returncode == 2
-    assert re.search(r"no end within --timeout 2 s \(wall clock\): component 'bad' "
-                     r"\(Hostile.fmu\) was in fmi2DoStep at t=0.050000 s", r.stdout), r.stdout
+    assert re.search(
+        r"no end within --timeout 2 s \(wall clock\): component 'bad' "
+        r"\(Hostile.fmu\) was in fmi2DoStep at t=0.050000 s",
+        r.stdout,
+    ), r.stdout
     assert _rows_kept(tmp_path / "o") == 51
 
 
@@ -893,9 +1146,23 @@ def test_ctrl_c_stops_a_spinning_native_fmu_at_once(hostile, tmp_path):
     import time as _t
 
     ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", "hang")
-    p = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(ssp), "--out",
-                          str(tmp_path / "o"), "-q", "--no-plots"], cwd=tmp_path,
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "run",
+            str(ssp),
+            "--out",
+            str(tmp_path / "o"),
+            "-q",
+            "--no-plots",
+        ],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = _t.monotonic() + 60
     while not (tmp_path / "o" / "h.partial.f64").exists() and _t.monotonic() < deadline:
         _t.sleep(0.1)
@@ -937,15 +1204,20 @@ def test_crashing_user_fmu_in_a_scenario_is_isolated(hostile, fmu_dir, tmp_path)
     fmu = tmp_path / "Hostile.fmu"
     sh.copy(hostile, fmu)
     scn = tmp_path / "s.toml"
-    scn.write_text('name = "s"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
-                   'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n'
-                   f'[components.load]\nfmu = "{fmu}"\nparameters = {{ mode = 1 }}\n'
-                   'inputs = {}\noutputs = { F = "plant.F_L" }\n')
-    r = _cli("run", scn, "--fmu-dir", fmu_dir, "--out", tmp_path / "o", "-q", "--no-plots",
-             cwd=tmp_path)
+    scn.write_text(
+        'name = "s"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
+        'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n'
+        f'[components.load]\nfmu = "{fmu}"\nparameters = {{ mode = 1 }}\n'
+        'inputs = {}\noutputs = { F = "plant.F_L" }\n'
+    )
+    r = _cli(
+        "run", scn, "--fmu-dir", fmu_dir, "--out", tmp_path / "o", "-q", "--no-plots", cwd=tmp_path
+    )
     assert r.returncode == 2, r.stderr
-    assert "component 'load' (Hostile.fmu) in fmi2DoStep at t=0.050000 s: the process was " \
-           "killed by a segmentation fault" in r.stderr
+    assert (
+        "component 'load' (Hostile.fmu) in fmi2DoStep at t=0.050000 s: the process was "
+        "killed by a segmentation fault" in r.stderr
+    )
     assert len(Recording.load(tmp_path / "o" / "s_pid.npz")) == 51
 
 
@@ -964,17 +1236,31 @@ _FMI3 = """<?xml version="1.0" encoding="UTF-8"?>
   </ModelVariables>
   <ModelStructure><Output valueReference="1"/></ModelStructure>
 </fmiModelDescription>"""
-_ME = (HOSTILE / "modelDescription.xml").read_text().replace(
-    '<CoSimulation modelIdentifier="Hostile" canHandleVariableCommunicationStepSize="true"/>',
-    '<ModelExchange modelIdentifier="Hostile"/>')
+_ME = (
+    (HOSTILE / "modelDescription.xml")
+    .read_text()
+    .replace(
+        '<CoSimulation modelIdentifier="Hostile" canHandleVariableCommunicationStepSize="true"/>',
+        '<ModelExchange modelIdentifier="Hostile"/>',
+    )
+)
 
 
-@pytest.mark.parametrize("md,binary,why", [
-    (_FMI3, "binaries/x86_64-linux/F3.so",
-     "is an FMI 3.0 FMU: only FMI 2.0 Co-Simulation FMUs are supported"),
-    (_ME, "binaries/linux64/Hostile.so",
-     "is not a co-simulation FMU (model exchange only): only FMI 2.0 Co-Simulation"),
-])
+@pytest.mark.parametrize(
+    "md,binary,why",
+    [
+        (
+            _FMI3,
+            "binaries/x86_64-linux/F3.so",
+            "is an FMI 3.0 FMU: only FMI 2.0 Co-Simulation FMUs are supported",
+        ),
+        (
+            _ME,
+            "binaries/linux64/Hostile.so",
+            "is not a co-simulation FMU (model exchange only): only FMI 2.0 Co-Simulation",
+        ),
+    ],
+)
 def test_fmi3_and_model_exchange_fmus_get_their_reason(fmu_dir, tmp_path, md, binary, why):
     fmu = _fmu_of(tmp_path / "Other.fmu", md, binary)
     ssp = tmp_path / "o.ssp"
@@ -984,9 +1270,11 @@ def test_fmi3_and_model_exchange_fmus_get_their_reason(fmu_dir, tmp_path, md, bi
     with pytest.raises(SspImportError, match=re.escape(why)):
         load_ssp(ssp)
     scn = tmp_path / "s.toml"
-    scn.write_text('name = "s"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
-                   'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n'
-                   f'[components.load]\nfmu = "{fmu}"\n')
+    scn.write_text(
+        'name = "s"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
+        'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n'
+        f'[components.load]\nfmu = "{fmu}"\n'
+    )
     r = _cli("run", scn, "--fmu-dir", fmu_dir, "--out", tmp_path / "o", "-q", cwd=tmp_path)
     assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert "no binary for this platform" not in r.stderr and "Float64" not in r.stderr
@@ -1012,8 +1300,17 @@ def test_check_runs_every_scenario_and_writes_junit(hostile, tmp_path):
     nan = _hostile_ssp(hostile, tmp_path / "nan.ssp", "nan")
     good = _hostile_ssp(hostile, tmp_path / "good.ssp", "fine")
     report = tmp_path / "reports" / "check.xml"
-    r = _cli("check", bad, crash, nan, good, "--junit-xml", report, cwd=tmp_path,
-             env={"GITHUB_ACTIONS": "true"})
+    r = _cli(
+        "check",
+        bad,
+        crash,
+        nan,
+        good,
+        "--junit-xml",
+        report,
+        cwd=tmp_path,
+        env={"GITHUB_ACTIONS": "true"},
+    )
     assert r.returncode == 2
     lines = r.stdout.splitlines()
     assert any(ln.startswith(f"ERROR {bad}") and "cannot be loaded" in ln for ln in lines)
@@ -1033,8 +1330,11 @@ def test_check_runs_every_scenario_and_writes_junit(hostile, tmp_path):
     assert results[(str(good), "finite_signals")] == []
     import xml.etree.ElementTree as ET
 
-    props = {p.get("name"): p.get("value") for p in ET.parse(report).iter("property")
-             if p.get("name") in ("measured", "limit")}
+    props = {
+        p.get("name"): p.get("value")
+        for p in ET.parse(report).iter("property")
+        if p.get("name") in ("measured", "limit")
+    }
     assert set(props) == {"measured", "limit"}
 
 
@@ -1043,9 +1343,11 @@ def test_check_junit_has_measured_value_and_limit_per_criterion(fmu_dir, tmp_pat
     from junitparser import JUnitXml
 
     scn = tmp_path / "c.toml"
-    scn.write_text('name = "c"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
-                   'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n[criteria]\n'
-                   'max_abs_e1 = 1.0\npeak_i_q = 1e-9\n')
+    scn.write_text(
+        'name = "c"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
+        'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n[criteria]\n'
+        "max_abs_e1 = 1.0\npeak_i_q = 1e-9\n"
+    )
     report = tmp_path / "j.xml"
     r = _cli("check", scn, "--fmu-dir", fmu_dir, "--junit-xml", report, cwd=tmp_path)
     assert r.returncode == 1 and "peak_i_q" in r.stdout
@@ -1081,12 +1383,25 @@ def _pair_ssp(hostile, path: Path, algorithm: str):
 def test_algebraic_loop_refused_under_gauss_seidel_naming_the_cycle(hostile, tmp_path):
     """y = u + 1 in both, each direct feedthrough (ModelStructure), connected in a ring."""
     ssp = _pair_ssp(hostile, tmp_path / "loop.ssp", "gauss-seidel")
-    with pytest.raises(CosimError, match=re.escape(
+    with pytest.raises(
+        CosimError,
+        match=re.escape(
             "algebraic loop of direct-feedthrough connections: a.y -> b.u -> b.y -> a.u -> "
-            "a.y; Gauss-Seidel cannot run it")):
+            "a.y; Gauss-Seidel cannot run it"
+        ),
+    ):
         Master(ssp.system)
-    r = _cli("run", tmp_path / "loop.ssp", "--algorithm", "gauss-seidel", "-q", "--no-plots",
-             "--out", tmp_path / "o", cwd=tmp_path)
+    r = _cli(
+        "run",
+        tmp_path / "loop.ssp",
+        "--algorithm",
+        "gauss-seidel",
+        "-q",
+        "--no-plots",
+        "--out",
+        tmp_path / "o",
+        cwd=tmp_path,
+    )
     assert r.returncode == 2 and "loop.ssp: algebraic loop" in r.stderr, r.stderr
 
 
@@ -1103,47 +1418,72 @@ def test_algebraic_loop_under_jacobi_runs_with_a_warning(hostile, tmp_path, capl
 
 def test_ssp_integer_outside_32_bits_is_refused(hostile, tmp_path):
     ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", "fine")
-    text = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode().replace(
-        'value="0"', 'value="1099511627783"')
+    text = (
+        zipfile.ZipFile(ssp)
+        .read("SystemStructure.ssd")
+        .decode()
+        .replace('value="0"', 'value="1099511627783"')
+    )
     with zipfile.ZipFile(tmp_path / "w.ssp", "w") as zf:
         zf.writestr("SystemStructure.ssd", text)
         zf.write(hostile, "resources/Hostile.fmu")
-    with pytest.raises(SspImportError, match=r"parameter 'mode': value = 1099511627783 is "
-                       r"outside the 32-bit range of an FMI Integer"):
+    with pytest.raises(
+        SspImportError,
+        match=r"parameter 'mode': value = 1099511627783 is "
+        r"outside the 32-bit range of an FMI Integer",
+    ):
         load_ssp(tmp_path / "w.ssp")
 
 
 def test_scenario_integer_outside_32_bits_is_refused(hostile, fmu_dir, tmp_path):
     scn = tmp_path / "s.toml"
-    scn.write_text('name = "s"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
-                   'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n'
-                   f'[components.load]\nfmu = "{hostile}"\n'
-                   'parameters = { mode = 1099511627783 }\n'
-                   'inputs = {}\noutputs = { F = "plant.F_L" }\n')
+    scn.write_text(
+        'name = "s"\nduration = 0.2\ncontrollers = ["pid"]\n[trajectory]\n'
+        'waypoints = "0:0.05; 0.1:0.05; 0.2:0.051"\n'
+        f'[components.load]\nfmu = "{hostile}"\n'
+        "parameters = { mode = 1099511627783 }\n"
+        'inputs = {}\noutputs = { F = "plant.F_L" }\n'
+    )
     r = _cli("run", scn, "--fmu-dir", fmu_dir, "--out", tmp_path / "o", "-q", cwd=tmp_path)
     assert r.returncode == 2
-    assert "component 'load': parameter mode = 1099511627783 is outside the 32-bit range" \
-        in r.stderr and "Traceback" not in r.stderr
+    assert (
+        "component 'load': parameter mode = 1099511627783 is outside the 32-bit range" in r.stderr
+        and "Traceback" not in r.stderr
+    )
 
 
 def test_ssd_unit_exponent_that_is_not_an_integer(hostile, tmp_path):
     ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", "fine")
-    text = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode().replace(
-        "<ssd:System ", '<ssd:Units xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructure'
-        'Common"><ssc:Unit name="bar"><ssc:BaseUnit m="abc"/></ssc:Unit></ssd:Units>'
-        "<ssd:System ")
+    text = (
+        zipfile.ZipFile(ssp)
+        .read("SystemStructure.ssd")
+        .decode()
+        .replace(
+            "<ssd:System ",
+            '<ssd:Units xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructure'
+            'Common"><ssc:Unit name="bar"><ssc:BaseUnit m="abc"/></ssc:Unit></ssd:Units>'
+            "<ssd:System ",
+        )
+    )
     with zipfile.ZipFile(tmp_path / "u.ssp", "w") as zf:
         zf.writestr("SystemStructure.ssd", text)
         zf.write(hostile, "resources/Hostile.fmu")
-    with pytest.raises(SspImportError, match=r"u.ssp: unit 'bar' BaseUnit m='abc': expected an "
-                       "integer exponent"):
+    with pytest.raises(
+        SspImportError,
+        match=r"u.ssp: unit 'bar' BaseUnit m='abc': expected an "
+        "integer exponent",
+    ):
         load_ssp(tmp_path / "u.ssp")
 
 
 def test_component_names_are_ascii_letters_digits_underscore(hostile, tmp_path):
     ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", "fine")
-    text = zipfile.ZipFile(ssp).read("SystemStructure.ssd").decode().replace(
-        'name="bad"', 'name="bäd٣"')
+    text = (
+        zipfile.ZipFile(ssp)
+        .read("SystemStructure.ssd")
+        .decode()
+        .replace('name="bad"', 'name="bäd٣"')
+    )
     with zipfile.ZipFile(tmp_path / "n.ssp", "w") as zf:
         zf.writestr("SystemStructure.ssd", text)
         zf.write(hostile, "resources/Hostile.fmu")
@@ -1157,7 +1497,10 @@ def test_xml_entry_over_the_limit_gives_its_real_size(tmp_path):
     z = tmp_path / "big.ssp"
     with zipfile.ZipFile(z, "w", zipfile.ZIP_STORED) as zf:
         zf.writestr("SystemStructure.ssd", "<a/>")
-        zf.writestr("big.ssv", b"<a>" + b" " * (60 * 1024 ** 2) + b"</a>")
-    with pytest.raises(ArchiveError, match=r"big.ssv: 60.0 MiB of XML is over the limit of "
-                       r"16.0 MiB"):
+        zf.writestr("big.ssv", b"<a>" + b" " * (60 * 1024**2) + b"</a>")
+    with pytest.raises(
+        ArchiveError,
+        match=r"big.ssv: 60.0 MiB of XML is over the limit of "
+        r"16.0 MiB",
+    ):
         open_archive(z)

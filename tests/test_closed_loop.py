@@ -33,7 +33,7 @@ def test_drs_blf_default_gains_keep_position_within_rho1_with_zero_events(paper_
     r = paper_runs["drs-blf"]
     rho1 = 0.010
     e1 = r["x_true"] - r["x_ref"]
-    assert np.max(np.abs(e1)) < rho1          # the whole run, start offset included
+    assert np.max(np.abs(e1)) < rho1  # the whole run, start offset included
     # the design defaults' proportional current loop (delayed-loop gains) lets the
     # back-EMF cost position accuracy during the strokes: 6.9 mm at most after the start
     for name, m in windows(r).items():
@@ -52,8 +52,8 @@ def test_drs_blf_default_gains_keep_position_within_rho1_with_zero_events(paper_
 
 def test_drs_blf_tighter_rho1_still_respected():
     from emla_controller_fmu import DrsBlfParameters
-    traj, ctrl, plant, load = paper_loop("drs-blf", params=DrsBlfParameters(rho_1=0.008),
-                                         x0=0.047)
+
+    traj, ctrl, plant, load = paper_loop("drs-blf", params=DrsBlfParameters(rho_1=0.008), x0=0.047)
     r = run_direct(traj, ctrl, plant, load, duration=110.0)
     assert np.max(np.abs(r["x_true"] - r["x_ref"])) < 0.008
     assert ctrl.constraint_events == 0
@@ -80,14 +80,14 @@ def test_pid_anti_windup_under_long_saturation():
         before = pid.I_x
         uq, ud = pid.step(0.15, 0.0, plant.x, plant.v, plant.i_q, plant.i_d)
         e = 0.15 - plant.x
-        plain_integral += H * e                 # what an integrator without anti-windup sums
+        plain_integral += H * e  # what an integrator without anti-windup sums
         if pid.saturated[0] and e * pid.tau_ref > 0:
-            frozen_ok &= pid.I_x == before      # held while winding further into the limit
+            frozen_ok &= pid.I_x == before  # held while winding further into the limit
         sat_steps += pid.saturated[0]
         ix.append(pid.I_x)
         plant.step(uq, ud, 0.0)
         xs.append(plant.x_true)
-    assert sat_steps > 200                      # it did saturate for a long while
+    assert sat_steps > 200  # it did saturate for a long while
     assert frozen_ok
     assert max(abs(v) for v in ix) < 0.05 * plain_integral
     overshoot = max(xs) - 0.15
@@ -99,6 +99,7 @@ def test_seeding_reproduces_and_another_seed_differs():
         P = EmlaParameters(seed=seed)
         traj, ctrl, plant, load = paper_loop("drs-blf", plant_params=P)
         return run_direct(traj, ctrl, plant, load, duration=2.0)
+
     a, b, c = run(7), run(7), run(8)
     for ch in ("x", "v", "i_q", "i_d", "u_q", "x_true"):
         assert np.array_equal(a[ch], b[ch]), ch
@@ -151,7 +152,12 @@ def test_nonfinite_input_mid_run_keeps_the_recorded_result():
 def test_load_profile_interpolates_and_rejects_bad_text():
     L = LoadProfile("0:0; 165:0; 166:25000; 330:25000")
     assert L(100) == 0 and L(165.5) == pytest.approx(12500) and L(400) == 25000
-    for bad, match in (("", "empty"), ("0:0; 1:x", "entry 1"), ("0:0; 0:5", "not greater"),
-                       ("0:0;;1:2", "entry 1"), ("1:nan", "F=nan")):
+    for bad, match in (
+        ("", "empty"),
+        ("0:0; 1:x", "entry 1"),
+        ("0:0; 0:5", "not greater"),
+        ("0:0;;1:2", "entry 1"),
+        ("1:nan", "F=nan"),
+    ):
         with pytest.raises(ValueError, match=match):
             LoadProfile(bad)

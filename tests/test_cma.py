@@ -40,13 +40,15 @@ def test_cma_finds_a_known_minimum_in_log_scaled_box_coordinates():
     np.testing.assert_allclose(g, target, rtol=1e-3)
     assert res.n_evaluations == 12 * 41 and np.all((res.x >= 0) & (res.x <= 1))
     # a minimum on the box's edge is reached without leaving the box
-    edge = minimize(lambda u: float(np.sum((np.asarray(u) + 0.5) ** 2)), 3, population=8,
-                    generations=30, seed=1)
+    edge = minimize(
+        lambda u: float(np.sum((np.asarray(u) + 0.5) ** 2)), 3, population=8, generations=30, seed=1
+    )
     assert np.all(edge.x >= 0.0) and np.max(edge.x) < 1e-3
 
 
 def test_cma_ranks_infeasible_candidates_last_and_is_reproducible():
     """+inf (a candidate the margin check refuses) is recorded as +inf and never best."""
+
     def cost(u):
         return math.inf if u[0] > 0.4 else float(np.sum((np.asarray(u) - 0.6) ** 2))
 
@@ -80,7 +82,7 @@ def test_cma_checkpoint_resume_equals_an_uninterrupted_run(tmp_path):
     with pytest.raises(CmaError, match="different problem"):
         CmaEs(5, population=6, seed=10).resume(tmp_path / "ck.json")
     doc = json.loads((tmp_path / "ck.json").read_text())
-    doc["evaluations"][0][1][0] += 1e-9       # a recorded candidate pycma would not ask
+    doc["evaluations"][0][1][0] += 1e-9  # a recorded candidate pycma would not ask
     (tmp_path / "bad.json").write_text(json.dumps(doc))
     with pytest.raises(CmaError, match="generation 0 does not replay"):
         CmaEs(5, population=6, seed=9).resume(tmp_path / "bad.json")
@@ -132,10 +134,12 @@ def test_stop_rule_less_than_one_percent_over_the_last_third():
     assert not StopRule(min_evaluations=100).converged(flat)
     assert not StopRule(tol=0.0).converged(flat)
     assert not rule.converged([(15, math.inf), (30, math.inf), (45, 1.0)])
-    for bad, needle in ((dict(tol=1.5), r"stop tol=1.5 must be in \[0, 1\)"),
-                        (dict(tol=math.nan), r"stop tol=nan"),
-                        (dict(fraction=0.0), r"stop fraction=0.0 must be in \(0, 1\)"),
-                        (dict(min_evaluations=-1), r"min_evaluations=-1")):
+    for bad, needle in (
+        (dict(tol=1.5), r"stop tol=1.5 must be in \[0, 1\)"),
+        (dict(tol=math.nan), r"stop tol=nan"),
+        (dict(fraction=0.0), r"stop fraction=0.0 must be in \(0, 1\)"),
+        (dict(min_evaluations=-1), r"min_evaluations=-1"),
+    ):
         with pytest.raises(ConvergenceError, match=needle):
             StopRule(**bad)
     hist = [{"evaluations": e, "best_cost": c} for e, c in flat]
@@ -147,8 +151,14 @@ def test_stop_rule_less_than_one_percent_over_the_last_third():
 def test_jaya_history_records_the_evaluation_count():
     from cosim.jaya import minimize as jaya_minimize
 
-    r = jaya_minimize(lambda u: float(np.sum(np.asarray(u) ** 2)), [(0.0, 1.0)] * 3,
-                      population=5, generations=4, seed=1, positive=False)
+    r = jaya_minimize(
+        lambda u: float(np.sum(np.asarray(u) ** 2)),
+        [(0.0, 1.0)] * 3,
+        population=5,
+        generations=4,
+        seed=1,
+        positive=False,
+    )
     assert [h["evaluations"] for h in r.history] == [5, 10, 15, 20, 25]
 
 
@@ -164,7 +174,8 @@ def tiny_scenario(tmp_path_factory):
     p.write_text(
         'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid"]\n'
         '[trajectory]\nwaypoints = "0:0.05; 0.5:0.05; 1.5:0.06"\n'
-        '[plant]\nx0 = 0.045\nseed = 3\n[criteria]\nmax_abs_e1 = 0.010\n')
+        "[plant]\nx0 = 0.045\nseed = 3\n[criteria]\nmax_abs_e1 = 0.010\n"
+    )
     return p
 
 
@@ -173,10 +184,19 @@ def test_cma_tuning_applies_the_margin_check(fmu_dir, tiny_scenario):
     without being simulated, as with Jaya."""
     from cosim.tuning import default_bounds
 
-    top = default_bounds("pid", ["Kp_i"])["Kp_i"].hi      # the limit over the margin 2
-    res, _ = tune(tiny_scenario, "pid", fmu_dir, gains=["Kp_i"],
-                  bounds={"Kp_i": (top * 1.5, top * 100.0)}, population=3, generations=1,
-                  seed=0, progress=False, optimizer="cma")
+    top = default_bounds("pid", ["Kp_i"])["Kp_i"].hi  # the limit over the margin 2
+    res, _ = tune(
+        tiny_scenario,
+        "pid",
+        fmu_dir,
+        gains=["Kp_i"],
+        bounds={"Kp_i": (top * 1.5, top * 100.0)},
+        population=3,
+        generations=1,
+        seed=0,
+        progress=False,
+        optimizer="cma",
+    )
     assert [f for _, _, f in res.evaluations] == [math.inf] * 6
     assert res.stop["optimizer"] == "cma" and not res.stop["converged"]
     with pytest.raises(TuningError, match=r"optimizer='nelder-mead': expected one of jaya, cma"):
@@ -186,11 +206,35 @@ def test_cma_tuning_applies_the_margin_check(fmu_dir, tiny_scenario):
 @pytest.mark.slow
 def test_optimizer_option_reaches_the_tuner_and_its_outputs(fmu_dir, tiny_scenario, tmp_path):
     out = tmp_path / "tune"
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "tune", str(tiny_scenario),
-                        "--controller", "pid", "--optimizer", "cma", "--population", "3",
-                        "--generations", "2", "--seed", "4", "--workers", "1", "--fmu-dir",
-                        str(fmu_dir), "--out", str(out), "-q"], cwd=REPO, capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "tune",
+            str(tiny_scenario),
+            "--controller",
+            "pid",
+            "--optimizer",
+            "cma",
+            "--population",
+            "3",
+            "--generations",
+            "2",
+            "--seed",
+            "4",
+            "--workers",
+            "1",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            str(out),
+            "-q",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "(cma; NOT converged: maximum budget" in r.stdout
     doc = json.loads((out / "pid_gains.json").read_text())
@@ -204,10 +248,34 @@ def test_optimizer_option_reaches_the_tuner_and_its_outputs(fmu_dir, tiny_scenar
     assert list(hist["evaluations"]) == [3, 6, 9]
     assert np.all(np.diff(hist["best_cost"]) <= 0)
     # a Jaya resume of the CMA-ES checkpoint is refused
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "tune", str(tiny_scenario),
-                        "--controller", "pid", "--population", "3", "--generations", "3",
-                        "--seed", "4", "--workers", "1", "--fmu-dir", str(fmu_dir), "--out",
-                        str(out), "--resume", "-q"], cwd=REPO, capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "tune",
+            str(tiny_scenario),
+            "--controller",
+            "pid",
+            "--population",
+            "3",
+            "--generations",
+            "3",
+            "--seed",
+            "4",
+            "--workers",
+            "1",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            str(out),
+            "--resume",
+            "-q",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "different problem" in r.stderr
 
 

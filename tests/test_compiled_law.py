@@ -54,13 +54,32 @@ def _samples(ctl, n=3000):
     rows = []
     for k in range(n):
         big = 5.0 if k % 500 < 20 else 1.0
-        uq, ud = ctl.command(0.05 + 0.01 * rng.random(), 0.02 * rng.gauss(0, 1),
-                             0.05 + big * 0.006 * rng.gauss(0, 1), big * 0.03 * rng.gauss(0, 1),
-                             20 * rng.gauss(0, 1), 5 * rng.gauss(0, 1))
-        rows.append((uq, ud, tuple(ctl.e), tuple(ctl.phi), tuple(ctl.saturated), ctl.u1,
-                     ctl.tau_ref, ctl.i_q_ref, tuple(ctl.theta_next), tuple(ctl.violated_next),
-                     tuple(ctl.events_next), ctl.constraint_events_next,
-                     getattr(ctl, "tau_i_next", None), getattr(ctl, "integral_held", None)))
+        uq, ud = ctl.command(
+            0.05 + 0.01 * rng.random(),
+            0.02 * rng.gauss(0, 1),
+            0.05 + big * 0.006 * rng.gauss(0, 1),
+            big * 0.03 * rng.gauss(0, 1),
+            20 * rng.gauss(0, 1),
+            5 * rng.gauss(0, 1),
+        )
+        rows.append(
+            (
+                uq,
+                ud,
+                tuple(ctl.e),
+                tuple(ctl.phi),
+                tuple(ctl.saturated),
+                ctl.u1,
+                ctl.tau_ref,
+                ctl.i_q_ref,
+                tuple(ctl.theta_next),
+                tuple(ctl.violated_next),
+                tuple(ctl.events_next),
+                ctl.constraint_events_next,
+                getattr(ctl, "tau_i_next", None),
+                getattr(ctl, "integral_held", None),
+            )
+        )
         if k % 3 != 2:
             ctl.commit()
     return rows
@@ -69,18 +88,34 @@ def _samples(ctl, n=3000):
 @pytest.mark.parametrize("tau_max", [98.0, 5.0])
 @pytest.mark.parametrize("current_loop", [True, False])
 @pytest.mark.parametrize("integral", [False, True])
-def test_compiled_law_equals_interpreted_law_to_the_bit(with_compiled, monkeypatch, integral,
-                                                        current_loop, tau_max):
+def test_compiled_law_equals_interpreted_law_to_the_bit(
+    with_compiled, monkeypatch, integral, current_loop, tau_max
+):
     if integral:
+
         def make():
-            return DrsBlfIController(DrsBlfIParameters(
-                current_loop=current_loop, tau_max=tau_max, tau_min=-tau_max, ki_2=5e4,
-                rho_2=0.03))
+            return DrsBlfIController(
+                DrsBlfIParameters(
+                    current_loop=current_loop,
+                    tau_max=tau_max,
+                    tau_min=-tau_max,
+                    ki_2=5e4,
+                    rho_2=0.03,
+                )
+            )
     else:
+
         def make():
-            return DrsBlfController(DrsBlfParameters(
-                current_loop=current_loop, tau_max=tau_max, tau_min=-tau_max, zeta_1=1e-3,
-                rho_1=0.008))
+            return DrsBlfController(
+                DrsBlfParameters(
+                    current_loop=current_loop,
+                    tau_max=tau_max,
+                    tau_min=-tau_max,
+                    zeta_1=1e-3,
+                    rho_1=0.008,
+                )
+            )
+
     fast = make()
     assert fast.law_kind == "compiled"
     got = _samples(fast)
@@ -96,8 +131,9 @@ def test_compiled_law_equals_interpreted_law_to_the_bit(with_compiled, monkeypat
 
 
 def test_the_law_module_falls_back_on_any_import_error(monkeypatch, unimportable):
-    unimportable("emla_controller_fmu", "_drs_blf_law_compiled",
-                 "libm.so.6: version `GLIBC_9.99' not found")
+    unimportable(
+        "emla_controller_fmu", "_drs_blf_law_compiled", "libm.so.6: version `GLIBC_9.99' not found"
+    )
     monkeypatch.delenv(drs_blf_module.LAW_ENV, raising=False)
     module, kind = drs_blf_module.law_module()
     assert module is drs_blf_law
@@ -118,8 +154,9 @@ def test_a_compiled_law_of_another_source_is_not_used(with_compiled, monkeypatch
 
 def test_a_bad_law_choice_is_refused(monkeypatch):
     monkeypatch.setenv(drs_blf_module.LAW_ENV, "fastest")
-    with pytest.raises(ValueError, match="EMLA_COSIM_LAW='fastest' is not one of auto, "
-                                         "compiled, interpreted"):
+    with pytest.raises(
+        ValueError, match="EMLA_COSIM_LAW='fastest' is not one of auto, compiled, interpreted"
+    ):
         DrsBlfController()
 
 
@@ -129,18 +166,24 @@ def test_no_compiler_is_said_in_one_line(monkeypatch, capsys):
     assert build.compiled_module("emla_controller_fmu") is None
     assert capsys.readouterr().err == (
         "build_fmu: no C compiler found (cc, gcc): the DRS-BLF controllers run their "
-        "interpreted law instead of the compiled one (docs/controller.md, \"The compiled "
-        "law\")\n")
+        'interpreted law instead of the compiled one (docs/controller.md, "The compiled '
+        'law")\n'
+    )
 
 
 @pytest.mark.parametrize("model", ["DrsBlfController", "DrsBlfIController"])
 def test_the_controller_fmus_carry_the_compiled_law_and_log_which_they_run(
-        compiled, fmu_dir, fmu_instance, monkeypatch, model):
+    compiled, fmu_dir, fmu_instance, monkeypatch, model
+):
     with zipfile.ZipFile(fmu_dir / f"{model}.fmu") as zf:
-        assert (zf.read("resources/emla_controller_fmu/_drs_blf_law_compiled.abi3.so")
-                == Path(compiled.__file__).read_bytes())
-    for choice, want in (("auto", "controller law: compiled"),
-                         ("interpreted", "controller law: interpreted (EMLA_COSIM_LAW=")):
+        assert (
+            zf.read("resources/emla_controller_fmu/_drs_blf_law_compiled.abi3.so")
+            == Path(compiled.__file__).read_bytes()
+        )
+    for choice, want in (
+        ("auto", "controller law: compiled"),
+        ("interpreted", "controller law: interpreted (EMLA_COSIM_LAW="),
+    ):
         monkeypatch.setenv(drs_blf_module.LAW_ENV, choice)
         inst = fmu_instance(model, name=f"ctl_{choice}")
         try:

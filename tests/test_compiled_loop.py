@@ -14,13 +14,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_byo import _PAIR, _counters_ssp, counter  # noqa: F401  (the C test FMU)
+from test_byo import _PAIR, _counters_ssp
+from test_byo import counter as _counter_fmu
 
 from cosim import compiled_loop
 from cosim.errors import RunInterrupted, SimulationAborted
 from cosim.master import Master
 from cosim.scenario import load_scenario
 from fmu_build import compiled as build
+
+counter = _counter_fmu  # the C test FMU (tests/fixtures/counter), built once by test_byo's fixture
 
 REPO = Path(__file__).resolve().parents[1]
 LOOPS = ("compiled", "interpreted")
@@ -65,15 +68,22 @@ def test_the_compiled_loop_is_compiled_from_this_source(compiled_module):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
-def test_paper_scenario_compiled_loop_equals_python_loop(compiled_module, fmu_dir,
-                                                         monkeypatch, algorithm):
+def test_paper_scenario_compiled_loop_equals_python_loop(
+    compiled_module, fmu_dir, monkeypatch, algorithm
+):
     """The paper scenario (330 s, load injected by the master, every non-ideality on)
     through the FMUs: the recording of the compiled loop equals the Python loop's."""
     scn = load_scenario(REPO / "scenarios" / "paper.toml")
     scn.algorithm = algorithm
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
-              "controller.i_q_ref", *(f"controller.e_{j}" for j in (1, 2, 3, 4)),
-              *(f"controller.theta_hat_{j}" for j in (1, 2, 3, 4))]
+    record = [
+        "plant.x_true",
+        "plant.v_true",
+        "plant.tau_m",
+        "plant.omega_m",
+        "controller.i_q_ref",
+        *(f"controller.e_{j}" for j in (1, 2, 3, 4)),
+        *(f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)),
+    ]
     with Master(scn.system(fmu_dir, "drs-blf"), record=record) as m:
         recs = _both(monkeypatch, lambda: m.run(scn.duration))
     a, b = recs["compiled"], recs["interpreted"]
@@ -86,7 +96,12 @@ def test_paper_scenario_compiled_loop_equals_python_loop(compiled_module, fmu_di
 
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 def test_integer_and_boolean_connections_compiled_equal_python(
-        compiled_module, counter, tmp_path, monkeypatch, algorithm):  # noqa: F811
+    compiled_module,
+    counter,
+    tmp_path,
+    monkeypatch,
+    algorithm,
+):
     """Two C FMUs (tests/fixtures/counter, called with the GIL released) exchanging an
     Integer and a Boolean through mappings, every output recorded: the same rows both
     ways, and the rows tests/test_byo.py expects."""
@@ -99,14 +114,16 @@ def test_integer_and_boolean_connections_compiled_equal_python(
     k = np.arange(len(rec))
     np.testing.assert_array_equal(rec["a.count"], k)
     np.testing.assert_array_equal(rec["a.odd"], k % 2)
-    expected = np.concatenate([[0], np.cumsum([(100 if j == 2 else j) if j % 2 == 0 else 0
-                                               for j in range(len(rec) - 1)])])
+    expected = np.concatenate(
+        [[0], np.cumsum([(100 if j == 2 else j) if j % 2 == 0 else 0 for j in range(len(rec) - 1)])]
+    )
     np.testing.assert_array_equal(rec["b.count"], expected)
 
 
 @pytest.mark.parametrize("every", [1, 7])
 def test_recorded_integer_outputs_and_decimation_compiled_equal_python(
-        compiled_module, fmu_dir, monkeypatch, every):
+    compiled_module, fmu_dir, monkeypatch, every
+):
     """Integer outputs recorded in the value row, with and without decimation (rows t_0,
     t_every, ...); more rows than the compiled loop keeps before appending them."""
     scn = load_scenario(REPO / "scenarios" / "short.toml")
@@ -125,24 +142,23 @@ def _aborted(run):
     return ei.value
 
 
-def test_fmu_error_mid_run_same_message_and_rows_both_ways(compiled_module, fmu_dir,
-                                                           monkeypatch):
+def test_fmu_error_mid_run_same_message_and_rows_both_ways(compiled_module, fmu_dir, monkeypatch):
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     sysd = scn.system(fmu_dir, "pid")
     sysd.injections[0] = type(sysd.injections[0])(
-        "plant", "F_L", lambda t: float("nan") if t >= 1.5 else 0.0)
+        "plant", "F_L", lambda t: float("nan") if t >= 1.5 else 0.0
+    )
     with Master(sysd) as m:
         errs = _both(monkeypatch, lambda: _aborted(lambda: m.run(2.0)))
     a, b = errs["compiled"], errs["interpreted"]
     assert str(a) == str(b)
     assert "component 'plant'" in str(a) and "fmi2DoStep(t=1.500000, h=0.001)" in str(a)
-    assert "F_L=nan" in str(a)                   # the FMU's own log line
+    assert "F_L=nan" in str(a)  # the FMU's own log line
     assert len(a.result) == 1501
     _same(a.result, b.result)
 
 
-def test_python_error_and_ctrl_c_mid_run_same_rows_both_ways(compiled_module, fmu_dir,
-                                                             monkeypatch):
+def test_python_error_and_ctrl_c_mid_run_same_rows_both_ways(compiled_module, fmu_dir, monkeypatch):
     scn = load_scenario(REPO / "scenarios" / "short.toml")
 
     def broken(k, n):
@@ -154,10 +170,13 @@ def test_python_error_and_ctrl_c_mid_run_same_rows_both_ways(compiled_module, fm
             raise KeyboardInterrupt
 
     with Master(scn.system(fmu_dir, "pid")) as m:
-        errs = _both(monkeypatch, lambda: _aborted(
-            lambda: m.run(2.0, progress=broken, progress_every=100)))
-        stops = _both(monkeypatch, lambda: _aborted(
-            lambda: m.run(2.0, progress=interrupt, progress_every=100)))
+        errs = _both(
+            monkeypatch, lambda: _aborted(lambda: m.run(2.0, progress=broken, progress_every=100))
+        )
+        stops = _both(
+            monkeypatch,
+            lambda: _aborted(lambda: m.run(2.0, progress=interrupt, progress_every=100)),
+        )
     for got in (errs, stops):
         a, b = got["compiled"], got["interpreted"]
         assert str(a) == str(b) and type(a) is type(b)
@@ -168,12 +187,18 @@ def test_python_error_and_ctrl_c_mid_run_same_rows_both_ways(compiled_module, fm
 
 
 def test_sigint_stops_the_compiled_loop_between_steps(
-        compiled_module, counter, tmp_path, monkeypatch):  # noqa: F811
+    compiled_module,
+    counter,
+    tmp_path,
+    monkeypatch,
+):
     """SIGINT while the compiled loop runs C FMUs only (no Python code runs in the
     step): the loop runs Python's signal handler after each step and stops there, the
     rows kept."""
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
         pytest.skip("SIGINT has no default Python handler here")
     monkeypatch.setenv(compiled_loop.LOOP_ENV, "compiled")
     ssp = _counters_ssp(counter, tmp_path / "c.ssp", _PAIR)
@@ -197,8 +222,11 @@ def test_without_the_compiled_loop_the_python_loop_runs(fmu_dir, monkeypatch):
     """No compiled loop (here: as if it could not be built): the Python loop runs, says
     why in the recording, and a run that asks for the compiled loop is refused before
     any step."""
-    monkeypatch.setattr(compiled_loop, "_LOADED",
-                        {"module": None, "why": "no compiled loop (it cannot be built here)"})
+    monkeypatch.setattr(
+        compiled_loop,
+        "_LOADED",
+        {"module": None, "why": "no compiled loop (it cannot be built here)"},
+    )
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     monkeypatch.delenv(compiled_loop.LOOP_ENV, raising=False)
     with Master(scn.system(fmu_dir, "pid")) as m:
@@ -210,7 +238,8 @@ def test_without_the_compiled_loop_the_python_loop_runs(fmu_dir, monkeypatch):
 
 
 def test_a_component_not_called_through_its_c_functions_takes_the_python_loop(
-        compiled_module, fmu_dir, monkeypatch):
+    compiled_module, fmu_dir, monkeypatch
+):
     """A component whose hot-loop functions are not the library's own C functions (here
     one wrapped in Python) runs the Python loop, with the same numbers."""
     scn = load_scenario(REPO / "scenarios" / "short.toml")
@@ -222,17 +251,21 @@ def test_a_component_not_called_through_its_c_functions_takes_the_python_loop(
         plant.bare = {**plant.bare, "fmi2DoStep": lambda *a: do_step(*a)}
         slow = m.run(0.5)
     assert fast.meta["loop"] == "compiled"
-    assert slow.meta["loop"] == ("interpreted (component 'plant' is not called through its C "
-                                 "functions)")
+    assert slow.meta["loop"] == (
+        "interpreted (component 'plant' is not called through its C functions)"
+    )
     _same(fast, slow)
 
 
 def test_a_bad_loop_choice_is_refused(fmu_dir, monkeypatch):
     monkeypatch.setenv(compiled_loop.LOOP_ENV, "fastest")
     scn = load_scenario(REPO / "scenarios" / "short.toml")
-    with Master(scn.system(fmu_dir, "pid")) as m, pytest.raises(
-            ValueError, match="EMLA_COSIM_LOOP='fastest' is not one of auto, compiled, "
-                              "interpreted"):
+    with (
+        Master(scn.system(fmu_dir, "pid")) as m,
+        pytest.raises(
+            ValueError, match="EMLA_COSIM_LOOP='fastest' is not one of auto, compiled, interpreted"
+        ),
+    ):
         m.run(0.1)
 
 
@@ -243,7 +276,8 @@ def test_no_compiler_is_said_in_one_line(monkeypatch, capsys):
     assert build.compiled_module("cosim") is None
     assert capsys.readouterr().err == (
         "emla-cosim: no C compiler found (cc, gcc): the master runs its Python loop instead "
-        "of the compiled one (docs/cosim.md, \"The compiled loop\")\n")
+        'of the compiled one (docs/cosim.md, "The compiled loop")\n'
+    )
 
 
 def test_a_master_whose_steps_are_replaced_runs_them(compiled_module, fmu_dir, monkeypatch):
@@ -268,7 +302,8 @@ def test_a_master_whose_steps_are_replaced_runs_them(compiled_module, fmu_dir, m
 
 
 def test_emla_cosim_build_builds_the_compiled_loop_and_says_which_loop_runs(
-        compiled_module, monkeypatch, tmp_path, capsys):
+    compiled_module, monkeypatch, tmp_path, capsys
+):
     """``emla-cosim build`` ends with one line naming the master loop it built, so no run
     waits for the loop's build; without it, the line says why the Python loop runs."""
     from cosim.cli import main
@@ -276,7 +311,11 @@ def test_emla_cosim_build_builds_the_compiled_loop_and_says_which_loop_runs(
     assert main(["build", "--fmu-dir", str(tmp_path / "fmus")]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == f"master loop: compiled ({compiled_module.__file__})"
-    monkeypatch.setattr(compiled_loop, "_LOADED",
-                        {"module": None, "why": "no compiled loop (it cannot be built here)"})
-    assert compiled_loop.prepare() == ("master loop: Python (no compiled loop (it cannot be "
-                                       "built here))")
+    monkeypatch.setattr(
+        compiled_loop,
+        "_LOADED",
+        {"module": None, "why": "no compiled loop (it cannot be built here)"},
+    )
+    assert compiled_loop.prepare() == (
+        "master loop: Python (no compiled loop (it cannot be built here))"
+    )

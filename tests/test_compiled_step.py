@@ -63,32 +63,42 @@ def test_the_compiled_module_is_compiled(compiled):
 @pytest.mark.parametrize("harmonics", [False, True])
 @pytest.mark.parametrize("supply", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
-def test_compiled_step_equals_interpreted_step_to_the_bit(compiled, harmonics, supply,
-                                                          k_env, stiction):
+def test_compiled_step_equals_interpreted_step_to_the_bit(
+    compiled, harmonics, supply, k_env, stiction
+):
     """The random step starts of the bit-equality test of tests/test_plant_reference.py:
     the compiled step, the interpreted step and rk4_steps over EmlaModel.rhs agree to the
     last bit, and so do the compliant model's right-hand side and the flux."""
-    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env,
-                       stiction=stiction)
+    P = EmlaParameters(
+        flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env, stiction=stiction
+    )
     model = EmlaModel(P)
     c_adv, py_adv = compiled.make_rigid_advance(model), fast.make_rigid_advance(model)
     for iq, lam, xm, vm, uq, ud, FL, t0, n in rigid_step_cases(model, 90):
         for n_max in (n, 32):
             got = c_adv(iq, lam, xm, vm, uq, ud, FL, t0, H, n, n_max)
             assert got == py_adv(iq, lam, xm, vm, uq, ud, FL, t0, H, n, n_max)
-            want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
-                             t0, (iq, lam, xm, vm), H / got[4], got[4])
+            want = rk4_steps(
+                lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
+                t0,
+                (iq, lam, xm, vm),
+                H / got[4],
+                got[4],
+            )
             assert list(got[:4]) == want
     two_mass = EmlaModel(P.with_(compliance=True))
     c_rhs, py_rhs = compiled.make_inline_rhs(two_mass), fast.make_inline_rhs(two_mass)
     c_flux, py_flux = compiled.make_flux(model), fast.make_flux(model)
     rng = np.random.default_rng(9)
     for _ in range(60):
-        y = [rng.normal(0, 30), 0.25 + rng.normal(0, 0.02), rng.uniform(0, 0.3),
-             rng.normal(0, 0.05)]
+        y = [
+            rng.normal(0, 30),
+            0.25 + rng.normal(0, 0.02),
+            rng.uniform(0, 0.3),
+            rng.normal(0, 0.05),
+        ]
         y += [y[2] - rng.normal(0, 1e-4), y[3] + rng.normal(0, 1e-3)]
-        args = (rng.uniform(0, 10), y, rng.normal(0, 400), rng.normal(0, 200),
-                rng.normal(0, 2e4))
+        args = (rng.uniform(0, 10), y, rng.normal(0, 400), rng.normal(0, 200), rng.normal(0, 2e4))
         assert c_rhs(*args) == py_rhs(*args) == two_mass.rhs(*args)
         assert c_flux(y[2]) == py_flux(y[2]) == model.flux(y[2])
 
@@ -105,23 +115,39 @@ def _plant_run(P, steps=1500):
     rng = np.random.default_rng(1)
     rows = []
     for k in range(steps):
-        u_q = (2.0 * rng.normal() if k < 300 else 150.0 * np.sin(k * 4e-3))
+        u_q = 2.0 * rng.normal() if k < 300 else 150.0 * np.sin(k * 4e-3)
         F_L = 0.0 if k < 700 else 2e4 * np.sin(k * 2e-3)
         tau_ref = 2.0 * np.sin(k * 3e-3) + 0.5 * rng.normal()  # the torque interface's input
         plant.step(float(u_q), float(rng.normal()), float(F_L), float(tau_ref))
-        rows.append([plant.x, plant.v, plant.i_q, plant.i_d, plant.x_true, plant.v_true,
-                     plant.tau_m, plant.omega_m, plant.last_substeps, plant.drive_u_q,
-                     plant.drive_u_d, plant.drive_i_q_ref, plant.drive_limited, *plant.y])
+        rows.append(
+            [
+                plant.x,
+                plant.v,
+                plant.i_q,
+                plant.i_d,
+                plant.x_true,
+                plant.v_true,
+                plant.tau_m,
+                plant.omega_m,
+                plant.last_substeps,
+                plant.drive_u_q,
+                plant.drive_u_d,
+                plant.drive_i_q_ref,
+                plant.drive_limited,
+                *plant.y,
+            ]
+        )
     return plant.step_kind, np.array(rows)
 
 
-@pytest.mark.parametrize("stiction, torque", [(False, False), (True, False), (False, True),
-                                              (True, True)])
-def test_the_plant_forced_to_its_fallback_gives_the_same_numbers(with_compiled, monkeypatch,
-                                                                 stiction, torque):
+@pytest.mark.parametrize(
+    "stiction, torque", [(False, False), (True, False), (False, True), (True, True)]
+)
+def test_the_plant_forced_to_its_fallback_gives_the_same_numbers(
+    with_compiled, monkeypatch, stiction, torque
+):
     """Also in the torque interface, where the drive calls the step eight times per ms."""
-    P = EmlaParameters(stiction=stiction, k_env=2e5 if stiction else 0.0,
-                       torque_interface=torque)
+    P = EmlaParameters(stiction=stiction, k_env=2e5 if stiction else 0.0, torque_interface=torque)
     kind_c, compiled_rows = _plant_run(P)
     monkeypatch.setenv(plant_module.STEP_ENV, "interpreted")
     kind_i, interpreted_rows = _plant_run(P)
@@ -137,14 +163,19 @@ def test_the_plant_forced_to_its_fallback_gives_the_same_numbers(with_compiled, 
 @pytest.mark.parametrize("noise", [False, True])
 @pytest.mark.parametrize("feedforward", [False, True])
 @pytest.mark.parametrize("substeps", [None, 4])
-def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatch, harmonics,
-                                                       noise, feedforward, substeps):
+def test_the_drives_periods_compiled_equal_interpreted(
+    with_compiled, monkeypatch, harmonics, noise, feedforward, substeps
+):
     """The torque interface's step (``fast.DriveStep.step``: the current loop's eight
     samples per ms and their RK4 periods in one call) over the drive's switches, through
     the voltage limit (a 60 N m reference at speed) and back: compiled and interpreted
     agree to the last bit, the drive's outputs included."""
-    P = EmlaParameters(torque_interface=True, flux_harmonics=harmonics,
-                       measurement_noise=noise, current_ff=feedforward)
+    P = EmlaParameters(
+        torque_interface=True,
+        flux_harmonics=harmonics,
+        measurement_noise=noise,
+        current_ff=feedforward,
+    )
     if not noise:
         P = P.with_(u_noise=0.0)
 
@@ -154,9 +185,21 @@ def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatc
         for k in range(1200):
             tau_ref = 60.0 if 200 <= k < 260 else 3.0 * np.sin(k * 7e-3)
             plant.step(0.0, 0.0, 1.5e4 if k > 600 else 0.0, float(tau_ref))
-            rows.append([plant.x, plant.v, plant.i_q, plant.i_d, plant.tau_m,
-                         plant.last_substeps, plant.drive_u_q, plant.drive_u_d,
-                         plant.drive_i_q_ref, plant.drive_limited, *plant.y])
+            rows.append(
+                [
+                    plant.x,
+                    plant.v,
+                    plant.i_q,
+                    plant.i_d,
+                    plant.tau_m,
+                    plant.last_substeps,
+                    plant.drive_u_q,
+                    plant.drive_u_d,
+                    plant.drive_i_q_ref,
+                    plant.drive_limited,
+                    *plant.y,
+                ]
+            )
         return plant.step_kind, np.array(rows)
 
     kind_c, compiled_rows = run()
@@ -167,17 +210,21 @@ def test_the_drives_periods_compiled_equal_interpreted(with_compiled, monkeypatc
     np.testing.assert_array_equal(compiled_rows, interpreted_rows)
 
 
-@pytest.mark.parametrize("changes", [
-    {},
-    {"x_noise": 2e-6},
-    {"quantize_x": False, "flux_harmonics": False},
-    {"measurement_noise": False},
-    {"supply_disturbance": False},
-    {"stiction": True, "k_env": 2e5},
-])
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {"x_noise": 2e-6},
+        {"quantize_x": False, "flux_harmonics": False},
+        {"measurement_noise": False},
+        {"supply_disturbance": False},
+        {"stiction": True, "k_env": 2e5},
+    ],
+)
 @pytest.mark.parametrize("substeps", [None, 3])
-def test_the_voltage_step_compiled_equals_interpreted(with_compiled, monkeypatch, changes,
-                                                      substeps):
+def test_the_voltage_step_compiled_equals_interpreted(
+    with_compiled, monkeypatch, changes, substeps
+):
     """The voltage interface's step (``fast.VoltageStep.step``: the inverter's command, the
     sub-step rule, the RK4 step, the currents and the sensors in one call) over its
     switches: x noise, the quantizer, the measurement and supply noise, stiction, a fixed
@@ -197,8 +244,20 @@ def test_the_voltage_step_compiled_equals_interpreted(with_compiled, monkeypatch
                 plant.substeps = 5 if substeps is None else None
             u_q = 1e200 if k == 20 else 120.0 * np.sin(k * 9e-3)
             plant.step(float(u_q), 4.0 * np.cos(k * 0.02), 1.5e4 if k > 500 else 0.0)
-            rows.append([plant.x, plant.v, plant.i_q, plant.i_d, plant.x_true, plant.v_true,
-                         plant.tau_m, plant.omega_m, plant.last_substeps, *plant.y])
+            rows.append(
+                [
+                    plant.x,
+                    plant.v,
+                    plant.i_q,
+                    plant.i_d,
+                    plant.x_true,
+                    plant.v_true,
+                    plant.tau_m,
+                    plant.omega_m,
+                    plant.last_substeps,
+                    *plant.y,
+                ]
+            )
         return plant.step_kind, np.array(rows)
 
     kind_c, compiled_rows = run()
@@ -243,8 +302,9 @@ def test_normals_refuse_what_is_not_a_random_state(compiled):
             module.Normals((3, (1, 2, 3), None))
 
 
-def test_a_snapshot_moves_between_the_compiled_and_the_interpreted_plant(with_compiled,
-                                                                         monkeypatch):
+def test_a_snapshot_moves_between_the_compiled_and_the_interpreted_plant(
+    with_compiled, monkeypatch
+):
     """The noise streams' state has one form (``random.Random.getstate()``'s): a snapshot
     of a compiled plant continues bit for bit in an interpreted one, and back."""
     P = EmlaParameters(torque_interface=True)
@@ -296,8 +356,9 @@ def test_a_compiled_step_of_another_source_is_not_used(with_compiled, monkeypatc
 
 def test_a_bad_step_choice_is_refused(monkeypatch):
     monkeypatch.setenv(plant_module.STEP_ENV, "fastest")
-    with pytest.raises(ValueError, match="EMLA_COSIM_STEP='fastest' is not one of auto, "
-                                         "compiled, interpreted"):
+    with pytest.raises(
+        ValueError, match="EMLA_COSIM_STEP='fastest' is not one of auto, compiled, interpreted"
+    ):
         EmlaPlant()
 
 
@@ -307,20 +368,27 @@ def test_no_compiler_is_said_in_one_line_and_the_build_goes_on(monkeypatch, caps
     assert build.compiled_module("plant_model") is None
     assert build.fmu_resources([REPO / "plant_model"]) == {}
     err = capsys.readouterr().err
-    assert err == ("build_fmu: no C compiler found (cc, gcc): the plant runs its interpreted "
-                   "step instead of the compiled one (docs/fmi-build.md, \"The compiled "
-                   "step\")\n")
+    assert err == (
+        "build_fmu: no C compiler found (cc, gcc): the plant runs its interpreted "
+        'step instead of the compiled one (docs/fmi-build.md, "The compiled '
+        'step")\n'
+    )
     with pytest.raises(build.CompilerMissing, match="no C compiler found"):
         build.build_compiled()
 
 
 def test_the_plant_fmu_carries_the_compiled_step_and_logs_which_it_runs(
-        compiled, fmu_dir, fmu_instance, monkeypatch):
+    compiled, fmu_dir, fmu_instance, monkeypatch
+):
     with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as zf:
-        assert (zf.read("resources/plant_model/_fast_compiled.abi3.so")
-                == Path(compiled.__file__).read_bytes())
-    for choice, want in (("auto", "plant step: compiled"),
-                         ("interpreted", "plant step: interpreted (EMLA_COSIM_STEP=")):
+        assert (
+            zf.read("resources/plant_model/_fast_compiled.abi3.so")
+            == Path(compiled.__file__).read_bytes()
+        )
+    for choice, want in (
+        ("auto", "plant step: compiled"),
+        ("interpreted", "plant step: interpreted (EMLA_COSIM_STEP="),
+    ):
         monkeypatch.setenv(plant_module.STEP_ENV, choice)
         inst = fmu_instance("EmlaPlant", name=f"plant_{choice}")
         try:
@@ -353,7 +421,8 @@ def _both_forms(scn, fmu_dir, record, monkeypatch):
 @pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 def test_paper_scenario_through_the_fmus_compiled_equals_interpreted(
-        compiled, fmu_dir, monkeypatch, algorithm):
+    compiled, fmu_dir, monkeypatch, algorithm
+):
     """The paper scenario (330 s, every non-ideality on) through the FMUs: the recording
     with the compiled plant step and DRS-BLF law equals the one with both interpreted,
     array by array."""
@@ -363,9 +432,15 @@ def test_paper_scenario_through_the_fmus_compiled_equals_interpreted(
     # bit-equal over the short scenario below, at a quarter of the cost)
     scn = load_scenario(REPO / "scenarios" / "paper.toml", interface="voltage")
     scn.algorithm = algorithm
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.omega_m",
-              "controller.i_q_ref", *(f"controller.e_{j}" for j in (1, 2, 3, 4)),
-              *(f"controller.theta_hat_{j}" for j in (1, 2, 3, 4))]
+    record = [
+        "plant.x_true",
+        "plant.v_true",
+        "plant.tau_m",
+        "plant.omega_m",
+        "controller.i_q_ref",
+        *(f"controller.e_{j}" for j in (1, 2, 3, 4)),
+        *(f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)),
+    ]
     a, b = _both_forms(scn, fmu_dir, record, monkeypatch)
     assert a.names == b.names and len(a) == round(scn.duration / 1e-3)
     assert "plant.x_true" in a.names and "controller.theta_hat_4" in a.names
@@ -376,15 +451,24 @@ def test_paper_scenario_through_the_fmus_compiled_equals_interpreted(
 
 @pytest.mark.slow
 def test_torque_interface_through_the_fmus_compiled_equals_interpreted(
-        compiled, fmu_dir, monkeypatch):
+    compiled, fmu_dir, monkeypatch
+):
     """The short scenario (20 s) in the torque interface, where the servo drive calls the
     step eight times per ms: the recordings of both forms (plant step and law) are equal,
     array by array."""
     from cosim.scenario import load_scenario
 
     scn = load_scenario(REPO / "scenarios" / "short.toml", interface="torque")
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "plant.drive_u_q",
-              "plant.drive_u_d", "plant.drive_limited", "controller.e_1", "controller.e_2"]
+    record = [
+        "plant.x_true",
+        "plant.v_true",
+        "plant.tau_m",
+        "plant.drive_u_q",
+        "plant.drive_u_d",
+        "plant.drive_limited",
+        "controller.e_1",
+        "controller.e_2",
+    ]
     a, b = _both_forms(scn, fmu_dir, record, monkeypatch)
     assert a.names == b.names and len(a) == 20000
     for name in a.names:
@@ -402,10 +486,16 @@ def test_plant_fmu_after_a_load_fmu_whose_folder_is_gone(compiled, fmu_dir, tmp_
         "import sys\nfrom fmpy import simulate_fmu\n"
         f"for m in ('LoadProfile', 'EmlaPlant'):\n"
         f"    simulate_fmu(r'{fmu_dir}/' + m + '.fmu', stop_time=0.01, "
-        "output_interval=0.001)\nprint('ok')\n")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300, cwd=tmp_path,
-                       env={**os.environ, plant_module.STEP_ENV: "compiled"})
+        "output_interval=0.001)\nprint('ok')\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env={**os.environ, plant_module.STEP_ENV: "compiled"},
+    )
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
 
 
@@ -416,8 +506,11 @@ def test_fmus_carry_only_the_compiled_modules_they_run(compiled, fmu_dir):
     carried = {}
     for fmu in sorted(fmu_dir.glob("*.fmu")):
         with zipfile.ZipFile(fmu) as zf:
-            carried[fmu.stem] = sorted(n.split("/")[-1] for n in zf.namelist()
-                                       if n.startswith("resources/") and n.endswith(".so"))
+            carried[fmu.stem] = sorted(
+                n.split("/")[-1]
+                for n in zf.namelist()
+                if n.startswith("resources/") and n.endswith(".so")
+            )
     assert carried["EmlaPlant"] == ["_fast_compiled.abi3.so"]
     assert carried["DrsBlfController"] == ["_drs_blf_law_compiled.abi3.so"]
     assert carried["DrsBlfIController"] == ["_drs_blf_law_compiled.abi3.so"]
@@ -425,7 +518,7 @@ def test_fmus_carry_only_the_compiled_modules_they_run(compiled, fmu_dir):
         assert carried[model] == [], model
 
 
-_NO_COMPILER_RUN = '''
+_NO_COMPILER_RUN = """
 import json, sys
 from pathlib import Path
 import numpy as np
@@ -445,12 +538,13 @@ with Master(scn.system(out, "drs-blf"),
     messages = {fc.name: fc.messages for fc in m.components}
 np.save(sys.argv[2], rec.data)
 print(json.dumps({"loop": rec.meta["loop"], "messages": messages, "names": rec.names}))
-'''
+"""
 
 
 @pytest.mark.slow
 def test_a_machine_without_a_compiler_runs_everything_interpreted_with_the_same_numbers(
-        compiled, tmp_path):
+    compiled, tmp_path
+):
     """FMUs built and run where the compiled forms cannot be built (each in a fresh
     process, so that nothing compiled is loaded already): the build says so, the FMUs
     carry no compiled module, the plant and the DRS-BLF run their interpreted forms, the
@@ -460,13 +554,20 @@ def test_a_machine_without_a_compiler_runs_everything_interpreted_with_the_same_
     runs = {}
     for kind in ("compiled", "no-compiler"):
         out = tmp_path / kind
-        r = subprocess.run([sys.executable, str(script), str(out), str(out / "rec.npy"), kind],
-                           cwd=REPO, capture_output=True, text=True, timeout=600,
-                           env={k: v for k, v in os.environ.items()
-                                if not k.startswith("EMLA_COSIM_")})
+        r = subprocess.run(
+            [sys.executable, str(script), str(out), str(out / "rec.npy"), kind],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=600,
+            env={k: v for k, v in os.environ.items() if not k.startswith("EMLA_COSIM_")},
+        )
         assert r.returncode == 0, r.stderr[-3000:]
-        runs[kind] = (json.loads(r.stdout.strip().splitlines()[-1]), r.stderr,
-                      np.load(out / "rec.npy"))
+        runs[kind] = (
+            json.loads(r.stdout.strip().splitlines()[-1]),
+            r.stderr,
+            np.load(out / "rec.npy"),
+        )
         with zipfile.ZipFile(out / "EmlaPlant.fmu") as zf:
             has = any(n.endswith(".abi3.so") for n in zf.namelist())
         assert has == (kind == "compiled")

@@ -61,8 +61,7 @@ def test_entries_follow_the_cross_check_rules(model):
     assert validate_result(ref, ref, opts["StartTime"], opts["StopTime"]) is None
     # fmpy's runner reaches the stop time with its own output interval
     n = round(opts["StopTime"] / fmpy_runner_interval(CASES[model]))
-    assert n <= 1000 and n * fmpy_runner_interval(CASES[model]) == pytest.approx(
-        opts["StopTime"])
+    assert n <= 1000 and n * fmpy_runner_interval(CASES[model]) == pytest.approx(opts["StopTime"])
 
 
 def test_check_case_refuses_what_importers_cannot_reproduce():
@@ -90,8 +89,9 @@ def tree(fmu_dir, tmp_path):
 
 
 def _files(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file()}
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.mark.slow
@@ -100,8 +100,12 @@ def test_results_script_reproduces_the_committed_results(tree, native_tool):
     the committed results tree byte for byte (all passed); fmpy's vendor-repository
     validator finds no problem in the tree."""
     _hosts(native_tool)
-    r = subprocess.run([sys.executable, str(SCRIPT), "--tree", str(tree)],
-                       capture_output=True, text=True, timeout=1800)
+    r = subprocess.run(
+        [sys.executable, str(SCRIPT), "--tree", str(tree)],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.count(" passed") == 15, r.stdout
     got, committed = _files(tree / "results"), _files(XC / "results")
@@ -125,8 +129,12 @@ def test_a_wrong_reference_is_not_passed(tree):
     for row in rows:
         row[1] = repr(1.5 * float(row[1]) + 1.0)
     ref.write_text("\n".join([lines[0], *(",".join(r) for r in rows)]) + "\n")
-    r = subprocess.run([sys.executable, str(SCRIPT), "--tree", str(tree), "--tool", "fmpy",
-                        "--model", model], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, str(SCRIPT), "--tree", str(tree), "--tool", "fmpy", "--model", model],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 1, r.stdout + r.stderr
     out = next((tree / "results").rglob(model))
     assert (out / "failed").is_file() and not (out / "passed").exists()
@@ -141,17 +149,34 @@ def test_fmpy_cross_check_runner_passes_every_entry(tree, tmp_path, fmu_bridge):
     import re
 
     report = tmp_path / "report.html"
-    r = subprocess.run([sys.executable, "-m", "fmpy.cross_check", "--fmus_dir",
-                        str(tree / "fmus"), "--simulate", "--report", str(report)],
-                       capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fmpy.cross_check",
+            "--fmus_dir",
+            str(tree / "fmus"),
+            "--simulate",
+            "--report",
+            str(report),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tmp_path,
+    )
     # fmpy's runner loads our five FMUs into one process; pythonfmu 0.7.0's stock binary
     # may then abort that process at exit, after the work is done and reported
     # ("corrupted double-linked list", SIGABRT: docs/fmus/README.md, "Several pythonfmu
     # FMUs in one process"). With the stock binary only, that exit is accepted after
     # "Done." with the report written; the patched binary must exit 0.
-    teardown_abort = (fmu_bridge == "stock" and r.returncode == -6
-                      and "corrupted double-linked list" in r.stderr
-                      and r.stdout.rstrip().endswith("Done.") and report.is_file())
+    teardown_abort = (
+        fmu_bridge == "stock"
+        and r.returncode == -6
+        and "corrupted double-linked list" in r.stderr
+        and r.stdout.rstrip().endswith("Done.")
+        and report.is_file()
+    )
     assert r.returncode == 0 or teardown_abort, r.stdout + r.stderr
     rows = report.read_text().split("<tr>")[2:]
     scores = {}
@@ -172,8 +197,9 @@ def test_build_cross_check_completes_a_fresh_clone_s_tree(tmp_path):
     holds it, builds each FMU once and writes the tree there (not beside the package), which
     then passes with 0 problems; the regenerated inputs, options and READMEs are the
     tracked ones."""
-    files = subprocess.run(["git", "-C", str(REPO), "ls-files", "-z", "cross-check"],
-                           capture_output=True, timeout=60)
+    files = subprocess.run(
+        ["git", "-C", str(REPO), "ls-files", "-z", "cross-check"], capture_output=True, timeout=60
+    )
     if files.returncode != 0:
         pytest.skip("not a git checkout: the tracked files are not known")
     work = tmp_path / "clone"
@@ -184,13 +210,24 @@ def test_build_cross_check_completes_a_fresh_clone_s_tree(tmp_path):
     fmus, results, problems = validate_repo(str(work / "cross-check"))
     assert (fmus, results) == (5, 15) and len(problems) == 5, problems
     assert all(".fmu" in p for p in problems), problems
-    r = subprocess.run([sys.executable, "-c", "from cosim.cli import console_main; "
-                        "console_main()", "build", "--cross-check"], cwd=work,
-                       capture_output=True, text=True, timeout=1800)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from cosim.cli import console_main; console_main()",
+            "build",
+            "--cross-check",
+        ],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=1800,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     built = [ln for ln in r.stdout.splitlines() if ln.startswith("built ")]
     assert sorted(Path(ln.split()[1]).name for ln in built) == sorted(
-        f"{m}.fmu" for m in registry.MODELS)  # each FMU of the build once
+        f"{m}.fmu" for m in registry.MODELS
+    )  # each FMU of the build once
     assert all(Path(ln.split()[1]).parent == Path("build") / "fmus" for ln in built), built
     assert (validate_repo(str(work / "cross-check"))) == (5, 15, [])
     for model in CASES:
@@ -198,7 +235,8 @@ def test_build_cross_check_completes_a_fresh_clone_s_tree(tmp_path):
         for name in (f"{model}_in.csv", f"{model}_ref.opt", "README.md"):
             assert (new / name).read_bytes() == (old / name).read_bytes(), name
         assert (new / f"{model}.fmu").read_bytes() == (
-            work / "build" / "fmus" / f"{model}.fmu").read_bytes()
+            work / "build" / "fmus" / f"{model}.fmu"
+        ).read_bytes()
 
 
 def test_the_cross_check_tree_goes_to_the_current_folder_by_default():
@@ -213,10 +251,22 @@ def test_the_cross_check_tree_goes_to_the_current_folder_by_default():
 def test_a_bad_cross_check_folder_is_refused_before_anything_is_built(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
-    r = subprocess.run([sys.executable, "-c", "from cosim.cli import console_main; "
-                        "console_main()", "build", "--cross-check", "--fmu-dir",
-                        str(tmp_path / "fmus"), "--out", str(blocker / "sub")],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from cosim.cli import console_main; console_main()",
+            "build",
+            "--cross-check",
+            "--fmu-dir",
+            str(tmp_path / "fmus"),
+            "--out",
+            str(blocker / "sub"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 2, r.stdout + r.stderr
     assert f"--out {blocker / 'sub'} cannot be created: a file is in the way" in r.stderr
     assert "Traceback" not in r.stderr and not list((tmp_path / "fmus").glob("*.fmu"))

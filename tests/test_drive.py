@@ -48,8 +48,7 @@ class ReferenceDrive:
         k_tau = 1.5 * P.p * P.psi_pm
         iq_ref = max(-P.i_max_drive, min(P.i_max_drive, tau_ref / k_tau))
         we = P.p * P.c_RL * v
-        ff = ((we * (P.L_d * id_ + P.psi_pm), -we * P.L_q * iq) if P.current_ff
-              else (0.0, 0.0))
+        ff = (we * (P.L_d * id_ + P.psi_pm), -we * P.L_q * iq) if P.current_ff else (0.0, 0.0)
         e = [iq_ref - iq, 0.0 - id_]
         u = [ff[a] + self.kp[a] * e[a] + self.I[a] for a in (0, 1)]
         mag = math.hypot(*u)
@@ -61,8 +60,7 @@ class ReferenceDrive:
         return ul, mag > umax
 
 
-def reference_run(P, profile, n_steps, x0=0.5, v0=0.0, anti_windup=True,
-                  every_sample=False):
+def reference_run(P, profile, n_steps, x0=0.5, v0=0.0, anti_windup=True, every_sample=False):
     """The drive (``ReferenceDrive``) on the continuous model (``make_rhs``) integrated
     by scipy between the fast samples: per 1 ms step (or per fast sample) the rows
     (i_q, i_d, x, v), and how many samples met the voltage limit."""
@@ -80,8 +78,14 @@ def reference_run(P, profile, n_steps, x0=0.5, v0=0.0, anti_windup=True,
             limited += lim
             uq, ud = u_applied
             t0 = k * 1e-3 + j * H
-            sol = solve_ivp(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, z, uq, ud, FL),
-                            (t0, t0 + H), y, method="Radau", rtol=1e-10, atol=1e-12)
+            sol = solve_ivp(
+                lambda t, z, uq=uq, ud=ud, FL=FL: f(t, z, uq, ud, FL),
+                (t0, t0 + H),
+                y,
+                method="Radau",
+                rtol=1e-10,
+                atol=1e-12,
+            )
             assert sol.success, sol.message
             y = sol.y[:, -1]
             u_applied = u_next
@@ -107,8 +111,14 @@ def plant_run(P, profile, n_steps, x0=0.5, v0=0.0, **kw):
 def deterministic(**changes) -> EmlaParameters:
     """The torque interface with the deterministic non-idealities on (flux harmonics,
     dead time, DC ripple), the random ones off, smooth friction (a well-posed ODE)."""
-    return EmlaParameters(torque_interface=True, u_noise=0.0, measurement_noise=False,
-                          quantize_x=False, stiction=False, **changes)
+    return EmlaParameters(
+        torque_interface=True,
+        u_noise=0.0,
+        measurement_noise=False,
+        quantize_x=False,
+        stiction=False,
+        **changes,
+    )
 
 
 def balancing_load(P, tau, v):
@@ -125,6 +135,7 @@ def balancing_load(P, tau, v):
 
 
 # --- (a) the sampled-data loop against scipy between the fast samples ------------------
+
 
 @pytest.mark.slow
 def test_sampled_loop_matches_scipy_between_fast_samples():
@@ -168,6 +179,7 @@ def test_compliant_model_runs_the_drive_too():
 
 
 # --- (b) the current-step response --------------------------------------------------
+
 
 def z_domain_step(P, n):
     """The sampled loop's step response at standstill (omega_e = 0, the d axis idle),
@@ -215,7 +227,7 @@ def test_current_step_matches_the_sampled_closed_form_and_the_technical_optimum(
     assert settled * T8 <= 8.4 * t_sum  # the closed form's 2 % settling time
     # and the continuous closed form itself, for the numbers the docs state
     t = np.linspace(0.0, 20 * t_sum, 20001)
-    _, yc = signal.step(signal.lti([1.0], [2 * t_sum ** 2, 2 * t_sum, 1.0]), T=t)
+    _, yc = signal.step(signal.lti([1.0], [2 * t_sum**2, 2 * t_sum, 1.0]), T=t)
     assert abs(yc.max() - 1.0 - math.exp(-math.pi)) < 1e-4
     assert abs(t[np.argmax(yc >= 1.0)] / t_sum - 4.71) < 0.01
 
@@ -237,6 +249,7 @@ def test_default_gains_are_the_technical_optimum_of_the_plant():
 
 
 # --- (c) steady state: the commanded torque ----------------------------------------
+
 
 @pytest.mark.parametrize("harmonics", [False, True])
 def test_commanded_torque_at_standstill(harmonics):
@@ -292,6 +305,7 @@ def test_commanded_torque_at_constant_speed_and_the_feedforward(v0):
 
 # --- (d) the voltage limit and the anti-windup ---------------------------------------
 
+
 @pytest.mark.parametrize("v0, tau", [(0.0, 80.0), (0.04, 80.0)])
 def test_voltage_limit_and_anti_windup(v0, tau):
     """A step to 80 N m (70.7 A), at standstill and at 40 mm/s: the command meets
@@ -319,8 +333,9 @@ def test_voltage_limit_and_anti_windup(v0, tau):
     # the same law on the continuous model, with and without the anti-windup
     ref = {}
     for aw in (True, False):
-        rows, lim_ref = reference_run(P, lambda k: (tau, F), 6, v0=v0, anti_windup=aw,
-                                      every_sample=True)
+        rows, lim_ref = reference_run(
+            P, lambda k: (tau, F), 6, v0=v0, anti_windup=aw, every_sample=True
+        )
         assert lim_ref >= 8
         ref[aw] = rows[1:, 0] / iq_ref
     np.testing.assert_allclose(y[:48], ref[True], rtol=0, atol=1e-5)
@@ -338,6 +353,7 @@ def test_current_limit():
 
 
 # --- (e) bad input -------------------------------------------------------------------
+
 
 def test_nan_torque_reference_is_refused_and_nothing_changes():
     plant = EmlaPlant(EmlaParameters(torque_interface=True))
@@ -358,17 +374,24 @@ def test_rate_that_does_not_divide_the_step(f, step):
     EmlaPlant(EmlaParameters(f_current=f), step_size=step)
 
 
-@pytest.mark.parametrize("name, value, says", [
-    ("kp_q", 0.0, "must be > 0"), ("ki_q", -1.0, "must be > 0"),
-    ("kp_d", -16.0, "must be > 0"), ("ki_d", float("nan"), "must be a finite number"),
-    ("f_current", 0.0, "must be > 0"), ("i_max_drive", -5.0, "must be > 0"),
-])
+@pytest.mark.parametrize(
+    "name, value, says",
+    [
+        ("kp_q", 0.0, "must be > 0"),
+        ("ki_q", -1.0, "must be > 0"),
+        ("kp_d", -16.0, "must be > 0"),
+        ("ki_d", float("nan"), "must be a finite number"),
+        ("f_current", 0.0, "must be > 0"),
+        ("i_max_drive", -5.0, "must be > 0"),
+    ],
+)
 def test_non_positive_drive_parameters(name, value, says):
     with pytest.raises(ValueError, match=rf"EMLA parameter {name}={value!r} {says}"):
         EmlaParameters(torque_interface=True, **{name: value})
 
 
 # --- snapshots, noise streams, the voltage interface ---------------------------------
+
 
 def test_snapshot_continues_bit_for_bit_through_json():
     plant = EmlaPlant(EmlaParameters(torque_interface=True))

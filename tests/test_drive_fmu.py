@@ -12,16 +12,29 @@ from fmpy.fmi2 import fmi2Discard, fmi2Error
 from plant_model import EmlaParameters, EmlaPlant
 
 H = 0.001
-OUT = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m",
-       "drive_u_q", "drive_u_d", "drive_i_q_ref", "drive_limited")
+OUT = (
+    "x",
+    "v",
+    "i_q",
+    "i_d",
+    "x_true",
+    "v_true",
+    "tau_m",
+    "omega_m",
+    "drive_u_q",
+    "drive_u_d",
+    "drive_i_q_ref",
+    "drive_limited",
+)
 
 
 def tau_profile(n):
     """A torque reference with a saturating step, a sine and a reversal; a load ramp."""
     out = []
     for k in range(n):
-        tau = 80.0 if k < 5 else 20.0 * math.sin(2 * math.pi * k / 150.0) - (5.0 if k > 300
-                                                                              else 0.0)
+        tau = (
+            80.0 if k < 5 else 20.0 * math.sin(2 * math.pi * k / 150.0) - (5.0 if k > 300 else 0.0)
+        )
         out.append((tau, min(3000.0, 10.0 * k)))
     return out
 
@@ -61,11 +74,14 @@ def test_torque_interface_fmu_state_roundtrip(fmu_instance):
     inst.close()
 
 
-@pytest.mark.parametrize("params, needle", [
-    ({"f_current": 3500.0}, "f_current=3500.0 Hz with step_size=0.001 s"),
-    ({"kp_q": 0.0}, "kp_q=0.0 must be > 0"),
-    ({"ki_d": -1.0}, "ki_d=-1.0 must be > 0"),
-])
+@pytest.mark.parametrize(
+    "params, needle",
+    [
+        ({"f_current": 3500.0}, "f_current=3500.0 Hz with step_size=0.001 s"),
+        ({"kp_q": 0.0}, "kp_q=0.0 must be > 0"),
+        ({"ki_d": -1.0}, "ki_d=-1.0 must be > 0"),
+    ],
+)
 def test_bad_drive_parameters_at_initialization(fmu_instance, params, needle):
     """A refused drive parameter fails fmi2ExitInitializationMode with fmi2Error, the
     message naming the instance, the parameter and its value; a later step is refused."""

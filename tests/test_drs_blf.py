@@ -18,11 +18,33 @@ from emla_controller_fmu import (
 
 
 def make(**kw):
-    base = dict(beta_1=2.0, beta_2=3.0, beta_3=4.0, beta_4=5.0, kappa_1=0.5, kappa_2=1.5,
-                kappa_3=2.5, kappa_4=3.5, zeta_1=0.01, zeta_2=0.02, zeta_3=0.03, zeta_4=0.04,
-                epsilon_1=10.0, epsilon_2=100.0, epsilon_3=5.0, epsilon_4=6.0,
-                rho_1=0.01, rho_2=0.1, rho_3=50.0, rho_4=20.0,
-                theta0_1=1.0, theta0_2=2.0, theta0_3=3.0, theta0_4=4.0, k_tau=1.2)
+    base = dict(
+        beta_1=2.0,
+        beta_2=3.0,
+        beta_3=4.0,
+        beta_4=5.0,
+        kappa_1=0.5,
+        kappa_2=1.5,
+        kappa_3=2.5,
+        kappa_4=3.5,
+        zeta_1=0.01,
+        zeta_2=0.02,
+        zeta_3=0.03,
+        zeta_4=0.04,
+        epsilon_1=10.0,
+        epsilon_2=100.0,
+        epsilon_3=5.0,
+        epsilon_4=6.0,
+        rho_1=0.01,
+        rho_2=0.1,
+        rho_3=50.0,
+        rho_4=20.0,
+        theta0_1=1.0,
+        theta0_2=2.0,
+        theta0_3=3.0,
+        theta0_4=4.0,
+        k_tau=1.2,
+    )
     base.update(kw)
     return DrsBlfController(DrsBlfParameters(**base))
 
@@ -35,7 +57,7 @@ def test_each_subsystem_against_hand_computed_values():
     phi1 = 0.002 / (0.01**2 - 0.002**2)
     assert c.e[0] == pytest.approx(e1, rel=1e-12)
     assert c.phi[0] == pytest.approx(20.833333333333332, rel=1e-12)
-    u1 = -0.5 * (10.0 * 0.002 + 0.01 * 1.0 * phi1)          # = -0.114166...
+    u1 = -0.5 * (10.0 * 0.002 + 0.01 * 1.0 * phi1)  # = -0.114166...
     assert c.u1 == pytest.approx(-0.11416666666666667, rel=1e-12)
     # subsystem 2: e2 = (0.012 - 0.010) - u1 = 0.1161666..
     e2 = 0.002 - u1
@@ -46,7 +68,7 @@ def test_each_subsystem_against_hand_computed_values():
     phi2 = e2 / (0.2**2 - e2**2)
     assert c2.e[1] == pytest.approx(0.11616666666666667, rel=1e-12)
     u2 = -0.5 * (100.0 * e2 + 0.02 * 2.0 * phi2)
-    assert c2.tau_ref == pytest.approx(u2, rel=1e-12)       # within torque limits
+    assert c2.tau_ref == pytest.approx(u2, rel=1e-12)  # within torque limits
     assert c2.i_q_ref == pytest.approx(u2 / 1.2, rel=1e-12)
     e3 = 3.0 - u2 / 1.2
     phi3 = e3 / (50.0**2 - e3**2)
@@ -59,8 +81,7 @@ def test_each_subsystem_against_hand_computed_values():
     th1 = a1 * 1.0 + (1 - a1) * 0.01 * phi1**2 / (2 * 0.5)
     assert c2.theta[0] == pytest.approx(th1, rel=1e-12)
     a3 = math.exp(-4.0 * 2.5 * 1e-3)
-    assert c2.theta[2] == pytest.approx(a3 * 3.0 + (1 - a3) * 0.03 * phi3**2 / (2 * 2.5),
-                                        rel=1e-12)
+    assert c2.theta[2] == pytest.approx(a3 * 3.0 + (1 - a3) * 0.03 * phi3**2 / (2 * 2.5), rel=1e-12)
     assert c.violated[1] and c.events[1] == 1 and math.isfinite(uq) and math.isfinite(ud)
 
 
@@ -95,15 +116,15 @@ def test_barrier_inside_at_and_beyond_rho():
 
 def test_constraint_events_counted_once_per_excursion_and_law_pushes_back():
     c = make()
-    c.step(0.1, 0.0, 0.1 + 0.02, 0.0, 0.0, 0.0)    # e1 = 2 rho1: violated
+    c.step(0.1, 0.0, 0.1 + 0.02, 0.0, 0.0, 0.0)  # e1 = 2 rho1: violated
     assert c.violated[0] and c.events[0] == 1 and c.constraint_events >= 1
     assert c.u1 < 0 and math.isfinite(c.u_q) and math.isfinite(c.u_d)
     n = c.constraint_events
-    c.step(0.1, 0.0, 0.1 + 0.03, 0.0, 0.0, 0.0)    # still outside: same excursion
+    c.step(0.1, 0.0, 0.1 + 0.03, 0.0, 0.0, 0.0)  # still outside: same excursion
     assert c.events[0] == 1
-    c.step(0.1, 0.0, 0.1, 0.0, 0.0, 0.0)           # back inside
+    c.step(0.1, 0.0, 0.1, 0.0, 0.0, 0.0)  # back inside
     assert not c.violated[0]
-    c.step(0.1, 0.0, 0.1 - 0.02, 0.0, 0.0, 0.0)    # new excursion on the other side
+    c.step(0.1, 0.0, 0.1 - 0.02, 0.0, 0.0, 0.0)  # new excursion on the other side
     assert c.events[0] == 2 and c.u1 > 0
     assert c.constraint_events > n
 
@@ -124,15 +145,35 @@ def test_saturation_of_torque_and_voltages():
 
 def test_theta_stays_positive_with_paper_gains():
     """Paper gains (eq 100): beta_1 kappa_1 h = 1.098 > 1 would flip Euler's sign."""
-    paper = dict(beta_1=11.2, beta_2=19.8, beta_3=4.75, beta_4=7.1, kappa_1=98, kappa_2=76,
-                 kappa_3=24, kappa_4=48, zeta_1=0.002, zeta_2=0.001, zeta_3=0.0001,
-                 zeta_4=0.0021, epsilon_1=0.005, epsilon_2=0.008, epsilon_3=0.001,
-                 epsilon_4=0.003)
+    paper = dict(
+        beta_1=11.2,
+        beta_2=19.8,
+        beta_3=4.75,
+        beta_4=7.1,
+        kappa_1=98,
+        kappa_2=76,
+        kappa_3=24,
+        kappa_4=48,
+        zeta_1=0.002,
+        zeta_2=0.001,
+        zeta_3=0.0001,
+        zeta_4=0.0021,
+        epsilon_1=0.005,
+        epsilon_2=0.008,
+        epsilon_3=0.001,
+        epsilon_4=0.003,
+    )
     c = DrsBlfController(DrsBlfParameters(**paper))
     rng = random.Random(1)
     for _ in range(5000):
-        c.step(0.1, 0.0, 0.1 + rng.uniform(-0.02, 0.02), rng.uniform(-0.1, 0.1),
-               rng.uniform(-80, 80), rng.uniform(-30, 30))
+        c.step(
+            0.1,
+            0.0,
+            0.1 + rng.uniform(-0.02, 0.02),
+            rng.uniform(-0.1, 0.1),
+            rng.uniform(-80, 80),
+            rng.uniform(-30, 30),
+        )
         assert all(t > 0 for t in c.theta)
         assert all(math.isfinite(u) for u in (c.u_q, c.u_d, c.tau_ref))
 
@@ -158,17 +199,20 @@ def test_snapshot_round_trip():
     assert a == b
 
 
-@pytest.mark.parametrize("name,value,match", [
-    ("rho_1", 0.0, r"rho_1=0\.0 must be > 0"),
-    ("rho_3", -1.0, r"rho_3=-1\.0 must be > 0"),
-    ("beta_2", -0.5, r"beta_2=-0\.5 must be > 0"),
-    ("kappa_4", float("nan"), r"kappa_4=nan must be a finite number"),
-    ("theta0_1", 0.0, r"theta0_1=0\.0 must be > 0"),
-    ("tau_max", -100.0, r"tau_max=-100\.0 must be greater than tau_min"),
-    ("u_q_min", 300.0, r"u_q_max=300\.0 must be greater than u_q_min=300\.0"),
-    ("barrier_margin", 1.5, r"barrier_margin=1\.5"),
-    ("epsilon_1", float("inf"), r"epsilon_1=inf must be a finite number"),
-])
+@pytest.mark.parametrize(
+    "name,value,match",
+    [
+        ("rho_1", 0.0, r"rho_1=0\.0 must be > 0"),
+        ("rho_3", -1.0, r"rho_3=-1\.0 must be > 0"),
+        ("beta_2", -0.5, r"beta_2=-0\.5 must be > 0"),
+        ("kappa_4", float("nan"), r"kappa_4=nan must be a finite number"),
+        ("theta0_1", 0.0, r"theta0_1=0\.0 must be > 0"),
+        ("tau_max", -100.0, r"tau_max=-100\.0 must be greater than tau_min"),
+        ("u_q_min", 300.0, r"u_q_max=300\.0 must be greater than u_q_min=300\.0"),
+        ("barrier_margin", 1.5, r"barrier_margin=1\.5"),
+        ("epsilon_1", float("inf"), r"epsilon_1=inf must be a finite number"),
+    ],
+)
 def test_bad_parameters_raise_naming_the_parameter(name, value, match):
     with pytest.raises(ValueError, match=match):
         DrsBlfParameters(**{name: value})
@@ -179,8 +223,12 @@ def test_unknown_parameter_and_nonfinite_inputs():
         DrsBlfParameters().with_(rho_5=1.0)
     c = DrsBlfController()
     before = c.get_snapshot()
-    for kw in (dict(x=float("nan")), dict(v=float("inf")), dict(i_d=float("-inf")),
-               dict(x_ref=float("nan"))):
+    for kw in (
+        dict(x=float("nan")),
+        dict(v=float("inf")),
+        dict(i_d=float("-inf")),
+        dict(x_ref=float("nan")),
+    ):
         args = dict(x_ref=0.1, v_ref=0.0, x=0.1, v=0.0, i_q=0.0, i_d=0.0)
         args.update(kw)
         (name,) = kw

@@ -60,7 +60,7 @@ def test_the_integral_removes_the_static_offset_of_the_paper_law(F):
     e1 = float(np.mean(blf["e_1"][-2000:]))
     assert e1 == pytest.approx(-tau / K1K2, rel=0.02)
     lo, hi = P.hold_torque_backdriving(abs(F)), P.hold_torque_driving(abs(F))
-    assert lo / K1K2 * 0.98 <= abs(e1) <= hi / K1K2 * 1.02   # 0.74..1.02 mm
+    assert lo / K1K2 * 0.98 <= abs(e1) <= hi / K1K2 * 1.02  # 0.74..1.02 mm
     assert abs(e1) > 5e-4 and math.copysign(1.0, e1) == -math.copysign(1.0, F)
 
     blfi = _held_under_load(DrsBlfIController(), F)
@@ -84,10 +84,8 @@ def test_the_offset_is_removed_in_the_torque_interface():
     """The drive closes the current loop from tau_ref (the plant's torque_interface): the
     integral is in tau_ref, so it removes the offset there as well."""
     P = EmlaParameters().ideal().with_(torque_interface=True)
-    blf = _held_under_load(DrsBlfController(DrsBlfParameters(current_loop=False)), LOAD,
-                           plant=P)
-    blfi = _held_under_load(DrsBlfIController(DrsBlfIParameters(current_loop=False)), LOAD,
-                            plant=P)
+    blf = _held_under_load(DrsBlfController(DrsBlfParameters(current_loop=False)), LOAD, plant=P)
+    blfi = _held_under_load(DrsBlfIController(DrsBlfIParameters(current_loop=False)), LOAD, plant=P)
     p = DrsBlfParameters()
     tau = float(np.mean(blf["tau_ref"][-2000:]))
     off = float(np.mean(blf["e_1"][-2000:]))
@@ -107,7 +105,7 @@ def test_integral_integrates_the_velocity_error_with_its_sign():
     assert c.tau_i == pytest.approx(-H * 1000.0 * c.e[1]) and c.tau_i > 0
     assert not c.integral_held
     before = c.tau_i
-    c.command(X_HOLD, 0.01, X_HOLD, 0.0, 0.0, 0.0)    # command commits nothing
+    c.command(X_HOLD, 0.01, X_HOLD, 0.0, 0.0, 0.0)  # command commits nothing
     assert c.tau_i == before and c.tau_i_next != before
     # the next command adds it to the torque: same inputs, larger torque
     t_paper = DrsBlfController(DrsBlfParameters())
@@ -118,7 +116,7 @@ def test_integral_integrates_the_velocity_error_with_its_sign():
 
 def test_anti_windup_holds_the_integral_while_the_torque_saturates_in_its_direction():
     c = _ctrl(ki_2=1000.0, tau_max=1.0, tau_min=-1.0)
-    for _ in range(50):   # e2 < 0 and the torque at tau_max: integrating would push further
+    for _ in range(50):  # e2 < 0 and the torque at tau_max: integrating would push further
         c.step(X_HOLD, 0.02, X_HOLD, 0.0, 0.0, 0.0)
         assert c.saturated[0] and c.integral_held
     assert c.tau_i == 0.0
@@ -133,20 +131,20 @@ def test_anti_windup_holds_the_integral_while_the_torque_saturates_in_its_direct
 
 def test_anti_windup_holds_the_integral_in_the_barrier_band():
     p = DrsBlfIParameters(ki_2=1000.0)
-    band = (1.0 - p.barrier_margin)
+    band = 1.0 - p.barrier_margin
     for e1, v in ((band * p.rho_1, 0.0), (0.0, band * p.rho_2 * 1.001)):
         c = DrsBlfIController(p)
         c.step(X_HOLD, 0.0, X_HOLD + e1, v, 0.0, 0.0)
         assert c.integral_held and c.tau_i == 0.0
     c = DrsBlfIController(p)
-    c.step(X_HOLD, 0.0, X_HOLD + 0.5 * p.rho_1, 0.0, 0.0, 0.0)   # e1, e2 inside their bands
+    c.step(X_HOLD, 0.0, X_HOLD + 0.5 * p.rho_1, 0.0, 0.0, 0.0)  # e1, e2 inside their bands
     assert not c.integral_held and c.tau_i != 0.0
 
 
 def test_integral_is_kept_within_the_torque_limits():
     c = _ctrl(ki_2=1e6, tau_max=5.0, tau_min=-5.0, epsilon_2=1.0, zeta_2=1e-9)
-    for _ in range(200):   # a weak proportional part: the command is not saturated, the
-        c.step(X_HOLD, 0.001, X_HOLD, 0.0, 0.0, 0.0)   # integral alone reaches the limit
+    for _ in range(200):  # a weak proportional part: the command is not saturated, the
+        c.step(X_HOLD, 0.001, X_HOLD, 0.0, 0.0, 0.0)  # integral alone reaches the limit
     assert c.tau_i == 5.0
 
 
@@ -164,12 +162,15 @@ def test_reset_and_snapshot_carry_the_integral():
     assert c.tau_i == 0.0 and c.theta == [1.0, 1.0, 1.0, 1.0]
 
 
-@pytest.mark.parametrize("value, needle", [
-    (-1.0, r"DRS-BLF-I parameter ki_2=-1.0 must be > 0"),
-    (0.0, r"DRS-BLF-I parameter ki_2=0.0 must be > 0"),
-    (math.nan, r"DRS-BLF-I parameter ki_2=nan must be a finite number"),
-    (math.inf, r"DRS-BLF-I parameter ki_2=inf must be a finite number"),
-])
+@pytest.mark.parametrize(
+    "value, needle",
+    [
+        (-1.0, r"DRS-BLF-I parameter ki_2=-1.0 must be > 0"),
+        (0.0, r"DRS-BLF-I parameter ki_2=0.0 must be > 0"),
+        (math.nan, r"DRS-BLF-I parameter ki_2=nan must be a finite number"),
+        (math.inf, r"DRS-BLF-I parameter ki_2=inf must be a finite number"),
+    ],
+)
 def test_bad_integral_gain_is_refused_naming_it(value, needle):
     with pytest.raises(ValueError, match=needle):
         DrsBlfIParameters(ki_2=value)
@@ -219,8 +220,11 @@ def test_linearised_loop_design_and_box():
 
 
 def test_fmu_validates(fmu_dir):
-    r = subprocess.run([sys.executable, "-m", "fmpy", "validate",
-                        str(fmu_dir / "DrsBlfIController.fmu")], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "fmpy", "validate", str(fmu_dir / "DrsBlfIController.fmu")],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
 
 
@@ -231,19 +235,40 @@ def test_fmu_equals_core(fmu_instance):
     core = DrsBlfIController(DrsBlfIParameters(**params))
     ref = _held_under_load(DrsBlfIController(DrsBlfIParameters(**params)), LOAD, duration=2.0)
     inst = fmu_instance("DrsBlfIController").init(**params)
-    names = ("u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4",
-             "theta_hat_1", "theta_hat_2", "theta_hat_3", "theta_hat_4", "constraint_events",
-             "tau_i")
+    names = (
+        "u_q",
+        "u_d",
+        "tau_ref",
+        "i_q_ref",
+        "e_1",
+        "e_2",
+        "e_3",
+        "e_4",
+        "theta_hat_1",
+        "theta_hat_2",
+        "theta_hat_3",
+        "theta_hat_4",
+        "constraint_events",
+        "tau_i",
+    )
     for k in range(2000):
         u = (X_HOLD, 0.0, ref["x"][k], ref["v"][k], ref["i_q"][k], ref["i_d"][k])
         inst.set(**dict(zip(("x_ref", "v_ref", "x", "v", "i_q", "i_d"), u, strict=True)))
         got = inst.get(*names)
         core.step(*u)
-        want = [core.u_q, core.u_d, core.tau_ref, core.i_q_ref, *core.e, *core.theta,
-                core.constraint_events, core.tau_i]
+        want = [
+            core.u_q,
+            core.u_d,
+            core.tau_ref,
+            core.i_q_ref,
+            *core.e,
+            *core.theta,
+            core.constraint_events,
+            core.tau_i,
+        ]
         assert got == want, k
         inst.step(k * H)
-    assert abs(core.tau_i) > 1.0   # the integral was exercised
+    assert abs(core.tau_i) > 1.0  # the integral was exercised
     inst.close()
 
 
@@ -256,10 +281,26 @@ def test_fmu_runs_the_short_scenario_through_the_cli(fmu_dir, tmp_path):
     from pathlib import Path
 
     repo = Path(__file__).resolve().parents[1]
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", "scenarios/short.toml",
-                        "--controller", "drs-blf-i", "--fmu-dir", str(fmu_dir), "--out",
-                        str(tmp_path), "--no-plots", "-q"], cwd=repo, capture_output=True,
-                       text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "run",
+            "scenarios/short.toml",
+            "--controller",
+            "drs-blf-i",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            str(tmp_path),
+            "--no-plots",
+            "-q",
+        ],
+        cwd=repo,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "DRS-BLF-I" in r.stdout and "criteria passed" in r.stdout
     m = json.loads((tmp_path / "short_metrics.json").read_text())["drs-blf-i"]["metrics"]

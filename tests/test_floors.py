@@ -56,8 +56,13 @@ def test_voltage_interface_back_emf_floor():
     assert e1 == pytest.approx(-(back_emf + load_share), rel=0.01)
     # and no gain of the same structure removes it: doubling K3 halves the back-EMF term
     ctrl_2 = DrsBlfParameters(**P_ONLY, epsilon_3=2.0 * ctrl_p.epsilon_3)
-    r2 = run_direct(QuinticTrajectory(parse_waypoints(RAMP)), DrsBlfController(ctrl_2),
-                    EmlaPlant(plant_p, x0=0.05), LoadProfile("0:0"), 8.0)
+    r2 = run_direct(
+        QuinticTrajectory(parse_waypoints(RAMP)),
+        DrsBlfController(ctrl_2),
+        EmlaPlant(plant_p, x0=0.05),
+        LoadProfile("0:0"),
+        8.0,
+    )
     e1_2 = float(np.mean((r2["x"] - r2["x_ref"])[w]))
     load_2 = float(np.mean(r2["tau_m"][w])) * (1.0 + plant_p.R_s / (2.0 * K3)) / (K1 * K2)
     assert e1_2 == pytest.approx(-(back_emf / 2.0 + load_2), rel=0.01)
@@ -72,8 +77,9 @@ def test_static_offset_under_constant_load(interface):
     needs u_q = R_s i_q, which its error e_3 = -u_q / K3 carries, so
     e1 = -tau_L (1 + R_s / K3) / (K1 K2)."""
     F = 25000.0
-    plant_p = EmlaParameters().ideal().with_(eta_drive=1.0, eta_back=1.0, F_coulomb=0.0,
-                                             F_static=0.0)
+    plant_p = (
+        EmlaParameters().ideal().with_(eta_drive=1.0, eta_back=1.0, F_coulomb=0.0, F_static=0.0)
+    )
     if interface == "torque":
         plant_p = plant_p.with_(torque_interface=True)
     ctrl_p = DrsBlfParameters(**P_ONLY, current_loop=interface == "voltage")

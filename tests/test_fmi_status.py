@@ -150,14 +150,26 @@ def misuse(fmu_dir, tmp_path_factory):
     for model in MODELS:
         foreign = "LoadProfile" if model == "EmlaPlant" else "EmlaPlant"
         r = subprocess.run(
-            [sys.executable, "-c", SCRIPT, str(fmu_dir / f"{model}.fmu"),
-             str(fmu_dir / f"{foreign}.fmu"), str(REPEATS)],
-            capture_output=True, text=True, timeout=300,
+            [
+                sys.executable,
+                "-c",
+                SCRIPT,
+                str(fmu_dir / f"{model}.fmu"),
+                str(fmu_dir / f"{foreign}.fmu"),
+                str(REPEATS),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
             cwd=tmp_path_factory.mktemp(f"misuse_{model}"),
         )
         lines = r.stdout.splitlines()
         assert r.returncode == 0 and lines[-1:] == ["ALIVE"], (
-            model, r.returncode, r.stdout[-3000:], r.stderr[-3000:])
+            model,
+            r.returncode,
+            r.stdout[-3000:],
+            r.stderr[-3000:],
+        )
         out[model] = json.loads(lines[-2])
     return out
 

@@ -368,7 +368,10 @@ def _fmpy_script(fmu, instance: str, body: str) -> str:
 
 def test_exception_in_do_step_is_fatal(probe_fmu, tmp_path):
     """A Python exception in a pythonfmu callback -> fmi2Fatal (documented)."""
-    code = _fmpy_script(probe_fmu, "p", """
+    code = _fmpy_script(
+        probe_fmu,
+        "p",
+        """
         f.doStep(0.0, 0.001)
         f.setReal([0], [1.0])
         try:
@@ -376,7 +379,7 @@ def test_exception_in_do_step_is_fatal(probe_fmu, tmp_path):
             print('STATUS 0')
         except FMICallException as e:
             print('STATUS', e.status)
-        """
+        """,
     )
     r = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
@@ -497,7 +500,10 @@ def test_percent_in_log_message_is_escaped(lag_fmu, tmp_path):
     """The instance name ends up in the log message; pythonfmu passes messages
     as printf format strings, so fmi_log escapes '%' (a bare '%s' segfaults
     fmpy's formatting logger)."""
-    code = _fmpy_script(lag_fmu, "p%s%d%n", """
+    code = _fmpy_script(
+        lag_fmu,
+        "p%s%d%n",
+        """
         try:
             f.doStep(0.0, 0.002)
         except FMICallException as e:
@@ -510,7 +516,7 @@ def test_percent_in_log_message_is_escaped(lag_fmu, tmp_path):
         import os, sys
         sys.stdout.flush()
         os._exit(0)
-        """
+        """,
     )
     r = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120
@@ -533,7 +539,7 @@ def test_logging_off_passes_only_error_messages(lag_dir, lag_md, fmu_instance, f
     if fmu_bridge == "patched":
         with pytest.raises(FMICallException):
             ctrl.init(rho_1=0.0)  # refused at fmi2ExitInitializationMode: an Error
-        (status, category, msg), = ctrl.messages
+        ((status, category, msg),) = ctrl.messages
         assert status == 3 and category == "logStatusError"  # fmi2Error
         assert "rho_1=0.0 must be > 0" in msg
     else:
@@ -567,8 +573,9 @@ def test_native_host_matches_fmpy(lag_fmu, tmp_path, native_tool):
     try:
         run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
-        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: "
-                      f"{exc}")
+        _skip_or_fail(
+            f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: {exc}"
+        )
     # piecewise-constant input on the 1 ms grid
     t = np.arange(201) * H
     u = np.where(t < 0.05, 1.0, np.where(t < 0.12, -0.5, 0.25))
@@ -694,8 +701,14 @@ def test_value_reference_list_plans_stay_bounded_and_exact(tmp_path):
     inputs = [vr[n] for n in ("x_ref", "v_ref", "x", "v", "i_q", "i_d")]
     rng = random.Random(2)
     for k in range(400):
-        values = [0.05, 0.0, 0.05 + rng.gauss(0, 0.002), rng.gauss(0, 0.01), rng.gauss(0, 5),
-                  rng.gauss(0, 2)]
+        values = [
+            0.05,
+            0.0,
+            0.05 + rng.gauss(0, 0.002),
+            rng.gauss(0, 0.01),
+            rng.gauss(0, 5),
+            rng.gauss(0, 2),
+        ]
         order = rng.sample(range(6), rng.randint(1, 6))
         s.set_real([inputs[i] for i in order], [values[i] for i in order])
         subset = rng.sample(reals, rng.randint(1, len(reals)))
@@ -768,7 +781,10 @@ def test_calls_after_a_fatal_error_get_fatal_not_a_crash(probe_fmu, tmp_path, fm
     its pointers: such calls were a use-after-free (the host segfaulted)."""
     if fmu_bridge != "patched":
         pytest.skip("the FMUs carry pythonfmu's stock binary (no C++ compiler here)")
-    code = _fmpy_script(probe_fmu, "p", """
+    code = _fmpy_script(
+        probe_fmu,
+        "p",
+        """
         f.doStep(0.0, 0.001)
         f.setReal([0], [1.0])
         statuses = set()
@@ -782,7 +798,7 @@ def test_calls_after_a_fatal_error_get_fatal_not_a_crash(probe_fmu, tmp_path, fm
                 statuses.add(e.status)
         f.fmi2FreeInstance(f.component)
         print('STATUSES', sorted(statuses))
-        """
+        """,
     )
     r = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120

@@ -58,8 +58,10 @@ def test_drs_blf_gain_units_follow_from_the_law(j):
 def test_every_unit_is_defined_in_the_model_description(fmu_dir):
     for model in MODELS:
         root = _md(fmu_dir / f"{model}.fmu")
-        defined = {u.get("name"): u.find("BaseUnit").attrib
-                   for u in root.find("UnitDefinitions").findall("Unit")}
+        defined = {
+            u.get("name"): u.find("BaseUnit").attrib
+            for u in root.find("UnitDefinitions").findall("Unit")
+        }
         used = {sv[0].get("unit") for sv in root.iter("ScalarVariable")} - {None}
         assert used == set(defined), model
         for unit, base in defined.items():
@@ -104,8 +106,10 @@ def test_sampled_outputs_are_discrete_and_physical_ones_continuous(fmu_dir):
         root = _md(fmu_dir / f"{model}.fmu")
         outs = [sv for sv in root.iter("ScalarVariable") if sv.get("causality") == "output"]
         assert outs and all(sv.get("variability") == "discrete" for sv in outs), model
-    plant = {sv.get("name"): sv.get("variability")
-             for sv in _md(fmu_dir / "EmlaPlant.fmu").iter("ScalarVariable")}
+    plant = {
+        sv.get("name"): sv.get("variability")
+        for sv in _md(fmu_dir / "EmlaPlant.fmu").iter("ScalarVariable")
+    }
     assert [plant[n] for n in ("x", "v", "i_q", "i_d")] == ["discrete"] * 4
     assert [plant[n] for n in ("x_true", "v_true", "tau_m", "omega_m")] == ["continuous"] * 4
 
@@ -114,7 +118,10 @@ def test_default_experiment_has_start_stop_and_step(fmu_dir):
     for model in MODELS:
         de = _md(fmu_dir / f"{model}.fmu").find("DefaultExperiment")
         assert {k: float(v) for k, v in de.attrib.items()} == {
-            "startTime": 0.0, "stopTime": 1.0, "stepSize": 0.001}, model
+            "startTime": 0.0,
+            "stopTime": 1.0,
+            "stepSize": 0.001,
+        }, model
 
 
 def test_builds_are_byte_identical_and_the_guid_comes_from_the_content(fmu_dir, tmp_path):

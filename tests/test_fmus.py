@@ -436,10 +436,12 @@ def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(fmu_in
     fmi2GetReal, and of outputs mixed with inputs, return what single reads return."""
     model = "DrsBlfController" if controller == "drs-blf" else "PidController"
     params = dict(rho_2=0.004) if controller == "drs-blf" else {}
-    core = (DrsBlfController(DrsBlfParameters(**params)) if controller == "drs-blf"
-            else PidController(PidParameters(**params)))
-    out, names = (_blf_outputs, BLF_OUT) if controller == "drs-blf" else (_pid_outputs,
-                                                                          PID_OUT)
+    core = (
+        DrsBlfController(DrsBlfParameters(**params))
+        if controller == "drs-blf"
+        else PidController(PidParameters(**params))
+    )
+    out, names = (_blf_outputs, BLF_OUT) if controller == "drs-blf" else (_pid_outputs, PID_OUT)
     real_names = [n for n in names if n != "constraint_events"]
     inst = fmu_instance(model).init(**params)
     vr = {n: inst.vars[n].valueReference for n in inst.vars}
@@ -448,7 +450,7 @@ def test_controller_inputs_rewritten_after_a_read_undo_the_tentative_step(fmu_in
     for k, u in enumerate(inputs):
         decoy = tuple(x + 0.01 * (j + 1) for j, x in enumerate(inputs[-1 - k]))
         inst.fmu.setReal([vr[n] for n in keys], list(decoy))
-        inst.fmu.getReal([vr["u_q"], vr["u_d"]])   # tentative step for the decoy
+        inst.fmu.getReal([vr["u_q"], vr["u_d"]])  # tentative step for the decoy
         inst.fmu.setReal([vr[n] for n in keys], list(u))
         if controller == "drs-blf":  # the Integer output read first: it evaluates too
             events = inst.fmu.getInteger([vr["constraint_events"]])
@@ -479,12 +481,14 @@ def test_controller_command_commits_nothing_and_commit_applies_it(controller):
 
     core, twin = cores(), cores()
     for u in _controller_inputs(controller, 2000):
-        before = copy.deepcopy(core.get_snapshot()[:6] if controller == "drs-blf"
-                               else (core.I_x, core.I_q, core.I_d))
+        before = copy.deepcopy(
+            core.get_snapshot()[:6] if controller == "drs-blf" else (core.I_x, core.I_q, core.I_d)
+        )
         core.command(*u)
         core.command(*u)  # again: the same committed state, the same command
-        after = core.get_snapshot()[:6] if controller == "drs-blf" else (
-            core.I_x, core.I_q, core.I_d)
+        after = (
+            core.get_snapshot()[:6] if controller == "drs-blf" else (core.I_x, core.I_q, core.I_d)
+        )
         if controller == "drs-blf":  # e and phi are outputs; the state is theta, events
             before, after = [before[i] for i in (0, 3, 4, 5)], [after[i] for i in (0, 3, 4, 5)]
         assert after == before
@@ -589,8 +593,9 @@ def test_ecos_native_host_matches_fmpy_reference(fmus, model, tmp_path, native_t
         )
         # not trivial (the plant's drive outputs are 0 with the voltage interface the
         # cross-check runs, its default)
-        assert (np.ptp(ref[:, i]) > 0 or name == "constraint_events"
-                or name.startswith("drive_")), name
+        assert np.ptp(ref[:, i]) > 0 or name == "constraint_events" or name.startswith("drive_"), (
+            name
+        )
 
 
 @pytest.mark.slow
@@ -810,8 +815,7 @@ def test_nonfinite_input_is_discarded_and_named(fmu_instance, model, name, value
         ("LoadProfile", {"profile": ""}, "profile=''"),
     ],
 )
-def test_bad_parameters_at_initialization(fmu_instance, fmu_bridge, model, params, needle,
-                                          capfd):
+def test_bad_parameters_at_initialization(fmu_instance, fmu_bridge, model, params, needle, capfd):
     inst = fmu_instance(model, name="cfg")
     if fmu_bridge == "patched":  # fmi2ExitInitializationMode returns fmi2Error
         with pytest.raises(FMICallException) as exc:
@@ -833,23 +837,39 @@ def test_bad_parameters_at_initialization(fmu_instance, fmu_bridge, model, param
 
 
 @pytest.mark.parametrize("debug_logging", [False, True])
-def test_fmpy_command_line_with_a_bad_parameter_fails_and_names_it(fmu_dir, fmu_bridge,
-                                                                   tmp_path, debug_logging):
+def test_fmpy_command_line_with_a_bad_parameter_fails_and_names_it(
+    fmu_dir, fmu_bridge, tmp_path, debug_logging
+):
     """``fmpy simulate QuinticTrajectory.fmu --start-values waypoints garbage``: a nonzero
     exit, the refused value named on stderr (also without --debug-logging), no CSV."""
     if fmu_bridge != "patched":
         pytest.skip("pythonfmu's stock bridge returns fmi2OK from a refused initialization")
     out = tmp_path / "q.csv"
-    cmd = [sys.executable, "-m", "fmpy", "simulate", str(fmu_dir / "QuinticTrajectory.fmu"),
-           "--start-values", "waypoints", "garbage", "--output-file", str(out)]
-    r = subprocess.run(cmd + (["--debug-logging"] if debug_logging else []),
-                       capture_output=True, text=True, timeout=300)
+    cmd = [
+        sys.executable,
+        "-m",
+        "fmpy",
+        "simulate",
+        str(fmu_dir / "QuinticTrajectory.fmu"),
+        "--start-values",
+        "waypoints",
+        "garbage",
+        "--output-file",
+        str(out),
+    ]
+    r = subprocess.run(
+        cmd + (["--debug-logging"] if debug_logging else []),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode != 0, r.stdout
     assert "[fmi2Error] QuinticTrajectory: invalid parameters: waypoints='garbage'" in r.stderr
     assert "fmi2ExitInitializationMode failed with status 3 (error)" in r.stderr
     assert not out.exists()
-    good = subprocess.run(cmd[:-5] + ["--output-file", str(out)], capture_output=True,
-                          text=True, timeout=300)
+    good = subprocess.run(
+        cmd[:-5] + ["--output-file", str(out)], capture_output=True, text=True, timeout=300
+    )
     assert good.returncode == 0 and "[fmi2Error]" not in good.stderr, good.stderr
     assert out.exists()
 
@@ -874,8 +894,7 @@ def test_bad_step_size_and_gaps_are_discarded(fmu_instance, fmu_bridge):
         inst.close()
 
 
-def test_parameter_change_after_initialization_is_logged_and_ignored(fmu_instance,
-                                                                     fmu_bridge):
+def test_parameter_change_after_initialization_is_logged_and_ignored(fmu_instance, fmu_bridge):
     inst = fmu_instance("DrsBlfController", name="late").init()
     inst.step(0.0)
     if fmu_bridge == "patched":  # fmi2Error; the stock binary cannot say so: fmi2OK

@@ -30,8 +30,9 @@ def test_as_good_as_established_implementation_at_same_budget(f, lim):
     bounds = [(-lim, lim)] * D
     ours, theirs = [], []
     for s in range(7):
-        r = minimize(f, bounds, population=pop, generations=budget // pop - 1, seed=s,
-                     positive=False)
+        r = minimize(
+            f, bounds, population=pop, generations=budget // pop - 1, seed=s, positive=False
+        )
         assert r.n_evaluations == budget
         ours.append(r.cost)
         np.random.seed(s)
@@ -115,11 +116,13 @@ def test_resume_gives_the_same_result_as_uninterrupted(tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        minimize(rosenbrock, b, population=6, generations=12, seed=9, checkpoint=ck,
-                 callback=stop_at_5)
+        minimize(
+            rosenbrock, b, population=6, generations=12, seed=9, checkpoint=ck, callback=stop_at_5
+        )
     assert json.loads(ck.read_text())["generation"] == 5
-    resumed = minimize(rosenbrock, b, population=6, generations=12, seed=9, checkpoint=ck,
-                       resume=True)
+    resumed = minimize(
+        rosenbrock, b, population=6, generations=12, seed=9, checkpoint=ck, resume=True
+    )
     assert np.array_equal(resumed.x, full.x) and resumed.cost == full.cost
     assert resumed.history == full.history
     assert resumed.n_evaluations == full.n_evaluations
@@ -129,21 +132,26 @@ def test_checkpoint_from_a_different_problem_is_refused(tmp_path):
     ck = tmp_path / "ck.json"
     minimize(sphere, [(0.1, 1)] * 3, population=4, generations=1, seed=1, checkpoint=ck)
     with pytest.raises(JayaError, match="different problem"):
-        minimize(sphere, [(0.1, 2)] * 3, population=4, generations=2, seed=1,
-                 checkpoint=ck, resume=True)
+        minimize(
+            sphere, [(0.1, 2)] * 3, population=4, generations=2, seed=1, checkpoint=ck, resume=True
+        )
     ck.write_text("{not json")
     with pytest.raises(JayaError, match="cannot read checkpoint"):
-        minimize(sphere, [(0.1, 1)] * 3, population=4, generations=2, seed=1,
-                 checkpoint=ck, resume=True)
+        minimize(
+            sphere, [(0.1, 1)] * 3, population=4, generations=2, seed=1, checkpoint=ck, resume=True
+        )
 
 
-@pytest.mark.parametrize("bounds,match", [
-    ([(1.0, 0.5)], r"bounds\[0\] = \(1\.0, 0\.5\) is inverted or empty"),
-    ([(1.0, 1.0)], r"inverted or empty"),
-    ([], r"non-empty"),
-    ([(0.0, float("inf"))], r"not finite"),
-    ([(-1.0, 1.0)], r"lower bound below 0 with positive=True"),
-])
+@pytest.mark.parametrize(
+    "bounds,match",
+    [
+        ([(1.0, 0.5)], r"bounds\[0\] = \(1\.0, 0\.5\) is inverted or empty"),
+        ([(1.0, 1.0)], r"inverted or empty"),
+        ([], r"non-empty"),
+        ([(0.0, float("inf"))], r"not finite"),
+        ([(-1.0, 1.0)], r"lower bound below 0 with positive=True"),
+    ],
+)
 def test_bad_bounds(bounds, match):
     with pytest.raises(JayaError, match=match):
         Jaya(bounds)

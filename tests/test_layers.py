@@ -60,22 +60,28 @@ def test_no_upward_import(package):
 @pytest.mark.parametrize("package", ["emla_spec"])
 def test_the_bottom_layer_is_standard_library_only(package):
     stdlib = set(sys.stdlib_module_names) | {"__future__"}
-    wrong = [f"{p.relative_to(REPO)}:{line} imports {mod}"
-             for p in sorted((REPO / package).rglob("*.py"))
-             for line, mod in imports_of(p, package) if mod not in stdlib | {package}]
+    wrong = [
+        f"{p.relative_to(REPO)}:{line} imports {mod}"
+        for p in sorted((REPO / package).rglob("*.py"))
+        for line, mod in imports_of(p, package)
+        if mod not in stdlib | {package}
+    ]
     assert wrong == []
 
 
 def test_the_scanner_sees_imports_inside_functions(tmp_path):
     probe = tmp_path / "probe.py"
-    probe.write_text("def f():\n    from cosim.direct_loop import run_direct\n"
-                     "    from . import x\n")
+    probe.write_text(
+        "def f():\n    from cosim.direct_loop import run_direct\n    from . import x\n"
+    )
     assert imports_of(probe, "plant_model") == [(2, "cosim"), (3, "plant_model")]
 
 
 #: a comparison with a controller's key
-KEY_TEST = re.compile(r"""(==|!=)\s*["'](drs-blf|drs-blf-i|pid)["']|"""
-                      r"""["'](drs-blf|drs-blf-i|pid)["']\s*(==|!=)""")
+KEY_TEST = re.compile(
+    r"""(==|!=)\s*["'](drs-blf|drs-blf-i|pid)["']|"""
+    r"""["'](drs-blf|drs-blf-i|pid)["']\s*(==|!=)"""
+)
 
 
 def test_no_module_outside_the_registry_branches_on_a_controller_key():
@@ -102,8 +108,11 @@ def test_no_third_party_source_in_the_tree():
 
 def test_fmu_adapter_modules_stay_small():
     """fmu_src is cut where its rooms are: no module of it is over 400 lines."""
-    long = {p.name: n for p in (REPO / "fmu_src").glob("*.py")
-            if (n := len(p.read_text().splitlines())) > 400}
+    long = {
+        p.name: n
+        for p in (REPO / "fmu_src").glob("*.py")
+        if (n := len(p.read_text().splitlines())) > 400
+    }
     assert long == {}
 
 
@@ -116,8 +125,11 @@ def _module_graph(package: str) -> dict[str, set[str]]:
         for node in ast.walk(ast.parse(p.read_text())):
             if isinstance(node, ast.ImportFrom):
                 if node.level == 1:
-                    names = [node.module.partition(".")[0]] if node.module else \
-                        [a.name for a in node.names]
+                    names = (
+                        [node.module.partition(".")[0]]
+                        if node.module
+                        else [a.name for a in node.names]
+                    )
                 elif (node.module or "").startswith(package + "."):
                     names = [node.module.split(".")[1]]
                 else:

@@ -36,8 +36,11 @@ REPO = Path(__file__).resolve().parents[1]
 def direct_equivalent(scn, controller):
     traj = QuinticTrajectory(parse_waypoints(scn.waypoint_text()))
     cp = scn.controller_parameters.get(controller, {})
-    ctrl = DrsBlfController(DrsBlfParameters(**cp)) if controller == "drs-blf" else \
-        PidController(PidParameters(**cp))
+    ctrl = (
+        DrsBlfController(DrsBlfParameters(**cp))
+        if controller == "drs-blf"
+        else PidController(PidParameters(**cp))
+    )
     plant_kw = {k: v for k, v in scn.plant.items() if k != "x0"}
     plant = EmlaPlant(EmlaParameters(**plant_kw), x0=scn.plant.get("x0", 0.05))
     return run_direct(traj, ctrl, plant, scn.load, scn.duration, algorithm=scn.algorithm)
@@ -52,9 +55,17 @@ def test_fmu_cosimulation_equals_direct_loop(fmu_dir, controller, algorithm):
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     scn.duration = 5.0
     scn.algorithm = algorithm
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "controller.tau_ref",
-              "controller.i_q_ref", "controller.e_1", "controller.e_2", "controller.e_3",
-              "controller.e_4"]
+    record = [
+        "plant.x_true",
+        "plant.v_true",
+        "plant.tau_m",
+        "controller.tau_ref",
+        "controller.i_q_ref",
+        "controller.e_1",
+        "controller.e_2",
+        "controller.e_3",
+        "controller.e_4",
+    ]
     if controller == "drs-blf":
         record += [f"controller.theta_hat_{j}" for j in (1, 2, 3, 4)]
     with Master(scn.system(fmu_dir, controller), record=record) as m:
@@ -63,8 +74,26 @@ def test_fmu_cosimulation_equals_direct_loop(fmu_dir, controller, algorithm):
     d = direct_equivalent(scn, controller)
     assert len(rec) == len(d["t"]) == 5000
     np.testing.assert_array_equal(rec["time"], d["t"])
-    shorts = ["x", "v", "i_q", "i_d", "x_ref", "v_ref", "u_q", "u_d", "x_true", "v_true",
-              "tau_m", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4", "F_L"]
+    shorts = [
+        "x",
+        "v",
+        "i_q",
+        "i_d",
+        "x_ref",
+        "v_ref",
+        "u_q",
+        "u_d",
+        "x_true",
+        "v_true",
+        "tau_m",
+        "tau_ref",
+        "i_q_ref",
+        "e_1",
+        "e_2",
+        "e_3",
+        "e_4",
+        "F_L",
+    ]
     if controller == "drs-blf":
         shorts += [f"theta_hat_{j}" for j in (1, 2, 3, 4)]
     for short in shorts:
@@ -82,23 +111,50 @@ def test_torque_interface_equals_direct_loop(fmu_dir, controller):
     scn = load_scenario(REPO / "scenarios" / "short.toml", interface="torque")
     scn.duration = 3.0
     itf = registry.interface("torque")
-    record = ["plant.x_true", "plant.v_true", "plant.tau_m", "controller.tau_ref",
-              "controller.e_1", "controller.e_2", "controller.e_3", "controller.e_4",
-              "controller.u_q", "plant.drive_u_q", "plant.drive_u_d", "plant.drive_limited"]
+    record = [
+        "plant.x_true",
+        "plant.v_true",
+        "plant.tau_m",
+        "controller.tau_ref",
+        "controller.e_1",
+        "controller.e_2",
+        "controller.e_3",
+        "controller.e_4",
+        "controller.u_q",
+        "plant.drive_u_q",
+        "plant.drive_u_d",
+        "plant.drive_limited",
+    ]
     with Master(scn.system(fmu_dir, controller), record=record) as m:
         rec = m.run(scn.duration)
     assert rec.interface == "torque"
     traj = QuinticTrajectory(parse_waypoints(scn.waypoint_text()))
     spec = registry.controller(controller)
-    ctrl = spec.core_class()(spec.parameters_class()(
-        **{**scn.controller_parameters.get(controller, {}), **dict(itf.controller)}))
+    ctrl = spec.core_class()(
+        spec.parameters_class()(
+            **{**scn.controller_parameters.get(controller, {}), **dict(itf.controller)}
+        )
+    )
     plant_kw = {k: v for k, v in scn.plant.items() if k != "x0"}
-    plant = EmlaPlant(EmlaParameters(**plant_kw, **dict(itf.plant)),
-                      x0=scn.plant.get("x0", 0.05))
+    plant = EmlaPlant(EmlaParameters(**plant_kw, **dict(itf.plant)), x0=scn.plant.get("x0", 0.05))
     d = run_direct(traj, ctrl, plant, scn.load, scn.duration, algorithm=scn.algorithm)
     assert d.meta["interface"] == "torque"
-    for short in ("x", "v", "i_q", "i_d", "x_true", "tau_m", "tau_ref", "e_1", "e_2", "e_3",
-                  "e_4", "drive_u_q", "drive_u_d", "drive_limited"):
+    for short in (
+        "x",
+        "v",
+        "i_q",
+        "i_d",
+        "x_true",
+        "tau_m",
+        "tau_ref",
+        "e_1",
+        "e_2",
+        "e_3",
+        "e_4",
+        "drive_u_q",
+        "drive_u_d",
+        "drive_limited",
+    ):
         np.testing.assert_allclose(rec[short], d[short], rtol=0, atol=1e-12, err_msg=short)
     assert np.all(rec["u_q"] == 0.0)  # the controller writes no voltage
     assert np.ptp(rec["drive_u_q"]) > 1.0  # the drive does
@@ -124,21 +180,28 @@ def test_jacobi_delays_the_command_by_one_sample(fmu_dir):
     # t_k-1, so it equals a zero-delay command law evaluated on the previous row's inputs
     ctrl = PidController(PidParameters(**scn.controller_parameters["pid"]))
     for k in range(40):
-        uq, _ = ctrl.step(j["x_ref"][k], j["v_ref"][k], j["x"][k], j["v"][k], j["i_q"][k],
-                          j["i_d"][k])
+        uq, _ = ctrl.step(
+            j["x_ref"][k], j["v_ref"][k], j["x"][k], j["v"][k], j["i_q"][k], j["i_d"][k]
+        )
         assert j["u_q"][k + 1] == uq
 
 
 def test_unknown_algorithm_is_refused(fmu_dir, tmp_path):
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     scn.algorithm = "newton"
-    with pytest.raises(CosimError, match=r"algorithm='newton': expected one of jacobi, "
-                                         r"gauss-seidel"):
+    with pytest.raises(
+        CosimError,
+        match=r"algorithm='newton': expected one of jacobi, "
+        r"gauss-seidel",
+    ):
         scn.system(fmu_dir, "pid")
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "b"\nduration = 1.0\nalgorithm = "seidel"\n')
-    with pytest.raises(ScenarioError, match=r"bad\.toml: algorithm = 'seidel' \(a string\): "
-                                            r"expected one of 'jacobi', 'gauss-seidel'"):
+    with pytest.raises(
+        ScenarioError,
+        match=r"bad\.toml: algorithm = 'seidel' \(a string\): "
+        r"expected one of 'jacobi', 'gauss-seidel'",
+    ):
         load_scenario(bad)
     with pytest.raises(CosimError, match="algorithm"):
         run_direct(*paper_loop("pid"), duration=0.01, algorithm="GS")
@@ -147,12 +210,21 @@ def test_unknown_algorithm_is_refused(fmu_dir, tmp_path):
 def test_load_fmu_variant_equals_injected_load(fmu_dir):
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     scn.duration = 0.5
-    a = closed_loop(fmu_dir, "pid", plant_parameters=scn.plant,
-                    trajectory_parameters={"waypoints": scn.waypoint_text()},
-                    load=lambda t: 1000.0 * t)
-    b = closed_loop(fmu_dir, "pid", plant_parameters=scn.plant,
-                    trajectory_parameters={"waypoints": scn.waypoint_text()},
-                    load_fmu=True, load_parameters={"profile": "0:0; 1:1000"})
+    a = closed_loop(
+        fmu_dir,
+        "pid",
+        plant_parameters=scn.plant,
+        trajectory_parameters={"waypoints": scn.waypoint_text()},
+        load=lambda t: 1000.0 * t,
+    )
+    b = closed_loop(
+        fmu_dir,
+        "pid",
+        plant_parameters=scn.plant,
+        trajectory_parameters={"waypoints": scn.waypoint_text()},
+        load_fmu=True,
+        load_parameters={"profile": "0:0; 1:1000"},
+    )
     with Master(a) as ma, Master(b) as mb:
         ra, rb = ma.run(0.5), mb.run(0.5)
     np.testing.assert_allclose(ra["plant.x"], rb["plant.x"], atol=1e-12)
@@ -212,11 +284,14 @@ def test_float32_recording_of_a_long_run_keeps_time_exact(tmp_path):
     assert size < 0.75 * (tmp_path / "long64.npz").stat().st_size
 
 
-@pytest.mark.parametrize("schedule", [
-    "0:0; 165:0; 166:25000; 330:25000",      # the paper's load
-    "0.0005:-300; 0.0123:7.25; 0.02:1e4",    # odd times, before the first point, negative
-    "0.3:42",                                # one point: constant
-])
+@pytest.mark.parametrize(
+    "schedule",
+    [
+        "0:0; 165:0; 166:25000; 330:25000",  # the paper's load
+        "0.0005:-300; 0.0123:7.25; 0.02:1e4",  # odd times, before the first point, negative
+        "0.3:42",  # one point: constant
+    ],
+)
 def test_precomputed_load_values_equal_schedule_calls_to_the_bit(schedule):
     """The master evaluates every schedule on the whole grid before the loop
     (``cosim.schedules.on_grid``); the scenario loads do it with numpy (their
@@ -260,12 +335,16 @@ def test_failing_or_non_numeric_schedule_is_refused_before_any_step(fmu_dir):
             raise ZeroDivisionError("bad table")
         return 0.0
 
-    for sched, what in ((boom, r"schedule\(t=0\.013\d*\) raised ZeroDivisionError"),
-                        (lambda t: None, r"schedule\(t=0\.0\) raised TypeError")):
+    for sched, what in (
+        (boom, r"schedule\(t=0\.013\d*\) raised ZeroDivisionError"),
+        (lambda t: None, r"schedule\(t=0\.0\) raised TypeError"),
+    ):
         sysd = _system(fmu_dir)
         sysd.injections[0] = type(sysd.injections[0])("plant", "F_L", sched)
-        with Master(sysd) as m, pytest.raises(SystemError_, match="injection into "
-                                                                  "plant.F_L: " + what):
+        with (
+            Master(sysd) as m,
+            pytest.raises(SystemError_, match="injection into plant.F_L: " + what),
+        ):
             m.run(0.1)
 
 
@@ -284,8 +363,7 @@ def test_pythonfmu_fmus_are_called_holding_the_gil(fmu_dir, tmp_path):
     finally:
         fc.close()
     plain = tmp_path / "NotPython.fmu"
-    with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as src, \
-            zipfile.ZipFile(plain, "w") as dst:
+    with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as src, zipfile.ZipFile(plain, "w") as dst:
         for item in src.infolist():
             if item.filename != "resources/slavemodule.txt":
                 dst.writestr(item, src.read(item.filename))
@@ -309,13 +387,13 @@ def test_recorded_integer_outputs_and_decimation(fmu_dir):
     assert len(full) == 300 and len(dec) == 43
     np.testing.assert_array_equal(dec.data, full.data[::7])
     d = direct_equivalent(scn, "drs-blf")
-    np.testing.assert_array_equal(full["controller.constraint_events"],
-                                  d["constraint_events"])
+    np.testing.assert_array_equal(full["controller.constraint_events"], d["constraint_events"])
     np.testing.assert_allclose(full["plant.x_true"], d["x_true"], rtol=0, atol=1e-12)
     assert full["controller.constraint_events"][-1] >= 1
 
 
 # --- bad input: clear errors before any step ------------------------------------------
+
 
 def _system(fmu_dir, **kw):
     scn = load_scenario(REPO / "scenarios" / "short.toml")
@@ -324,8 +402,10 @@ def _system(fmu_dir, **kw):
 
 def test_missing_fmu(fmu_dir, tmp_path):
     sysd = _system(fmu_dir)
-    comps = [Component(c.name, tmp_path / "nope.fmu" if c.name == "plant" else c.fmu,
-                       c.parameters) for c in sysd.components]
+    comps = [
+        Component(c.name, tmp_path / "nope.fmu" if c.name == "plant" else c.fmu, c.parameters)
+        for c in sysd.components
+    ]
     with pytest.raises(CosimError, match=r"component 'plant': .*nope\.fmu: no such file"):
         Master(SystemDescription(comps, sysd.connections, injections=sysd.injections))
 
@@ -334,8 +414,10 @@ def test_corrupt_fmu(fmu_dir, tmp_path):
     bad = tmp_path / "EmlaPlant.fmu"
     bad.write_bytes(b"this is not a zip archive")
     sysd = _system(fmu_dir)
-    comps = [Component(c.name, bad if c.name == "plant" else c.fmu, c.parameters)
-             for c in sysd.components]
+    comps = [
+        Component(c.name, bad if c.name == "plant" else c.fmu, c.parameters)
+        for c in sysd.components
+    ]
     with pytest.raises(CosimError, match="not a readable ZIP archive"):
         Master(SystemDescription(comps, sysd.connections, injections=sysd.injections))
 
@@ -344,8 +426,11 @@ def test_fmu_lacking_a_connected_variable(fmu_dir):
     sysd = _system(fmu_dir)
     cons = list(sysd.connections) + [Connection.parse("plant.w_rotor -> controller.v_ref")]
     cons = [c for c in cons if str(c) != "trajectory.v_ref -> controller.v_ref"]
-    with pytest.raises(CosimError, match=r"'plant' \(EmlaPlant\.fmu\) has no variable "
-                                         r"'w_rotor'"):
+    with pytest.raises(
+        CosimError,
+        match=r"'plant' \(EmlaPlant\.fmu\) has no variable "
+        r"'w_rotor'",
+    ):
         Master(SystemDescription(sysd.components, cons, injections=sysd.injections))
 
 
@@ -359,8 +444,10 @@ def test_connection_between_incompatible_units(fmu_dir):
 
 def test_unknown_parameter_name(fmu_dir):
     sysd = _system(fmu_dir)
-    comps = [Component(c.name, c.fmu, {**c.parameters, "R_stator": 1.0})
-             if c.name == "plant" else c for c in sysd.components]
+    comps = [
+        Component(c.name, c.fmu, {**c.parameters, "R_stator": 1.0}) if c.name == "plant" else c
+        for c in sysd.components
+    ]
     with pytest.raises(CosimError, match=r"'plant': unknown parameter name 'R_stator'"):
         Master(SystemDescription(comps, sysd.connections, injections=sysd.injections))
 
@@ -373,8 +460,10 @@ def test_unwritable_output_folder(fmu_dir, tmp_path):
         if os.access(ro, os.W_OK):  # root ignores permission bits: use a file as "folder"
             ro = tmp_path / "a_file"
             ro.write_text("x")
-        with Master(_system(fmu_dir)) as m, \
-                pytest.raises(CosimError, match="is not writable|a file is in the way"):
+        with (
+            Master(_system(fmu_dir)) as m,
+            pytest.raises(CosimError, match="is not writable|a file is in the way"),
+        ):
             m.run(0.01, output=ro / "sub" / "rec")
     finally:
         (tmp_path / "ro").chmod(0o700)
@@ -383,12 +472,13 @@ def test_unwritable_output_folder(fmu_dir, tmp_path):
 def test_fmu_error_mid_run_names_fmu_call_time_and_keeps_results(fmu_dir, tmp_path):
     sysd = _system(fmu_dir)
     sysd.injections[0] = type(sysd.injections[0])(
-        "plant", "F_L", lambda t: float("nan") if t >= 0.25 else 0.0)
+        "plant", "F_L", lambda t: float("nan") if t >= 0.25 else 0.0
+    )
     with Master(sysd) as m, pytest.raises(SimulationAborted) as ei:
         m.run(0.5, output=tmp_path / "partial")
     msg = str(ei.value)
     assert "component 'plant'" in msg and "fmi2DoStep" in msg and "t=0.250000" in msg
-    assert "F_L=nan" in msg                      # the FMU's own log line
+    assert "F_L=nan" in msg  # the FMU's own log line
     rec = ei.value.result
     assert len(rec) == 251 and rec["time"][-1] == pytest.approx(0.25)
     assert Recording.load(tmp_path / "partial.npz").data.shape == rec.data.shape
@@ -407,6 +497,7 @@ def test_ctrl_c_keeps_results(fmu_dir, tmp_path):
 def test_python_error_mid_run_keeps_results(fmu_dir, tmp_path):
     """Any Python exception out of the loop (here a failing progress callback) stops the
     run with its type, message and time, and keeps the rows recorded so far."""
+
     def broken(k, n):
         if k >= 300:
             raise RuntimeError("display gone")
@@ -440,9 +531,12 @@ def test_xml_entities_are_not_expanded(fmu_dir, tmp_path):
         for item in src.infolist():
             data = src.read(item)
             if item.filename == "modelDescription.xml":
-                data = data.replace(b"<fmiModelDescription",
-                                    b'<!DOCTYPE x [<!ENTITY a "aaaaaaaaaa">'
-                                    b'<!ENTITY b "&a;&a;&a;&a;&a;">]>\n<fmiModelDescription', 1)
+                data = data.replace(
+                    b"<fmiModelDescription",
+                    b'<!DOCTYPE x [<!ENTITY a "aaaaaaaaaa">'
+                    b'<!ENTITY b "&a;&a;&a;&a;&a;">]>\n<fmiModelDescription',
+                    1,
+                )
             dst.writestr(item, data)
     with pytest.raises(ArchiveError, match="DOCTYPE/ENTITY"):
         safe_extract(bomb, tmp_path / "z")
@@ -450,9 +544,11 @@ def test_xml_entities_are_not_expanded(fmu_dir, tmp_path):
 
 # --- scenarios and `emla-cosim check` ----------------------------------------------------
 
+
 def run_cli(*args, cwd=REPO):
-    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=cwd,
-                          capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", *args], cwd=cwd, capture_output=True, text=True
+    )
 
 
 @pytest.mark.slow
@@ -464,28 +560,46 @@ def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_p
     runs = sum(len(load_scenario(p).controllers) for p in shipped)  # a verdict a run
     assert sum(line.startswith("PASS ") for line in r.stdout.splitlines()) == runs
     strict = tmp_path / "strict.toml"
-    text = (REPO / "scenarios" / "short.toml").read_text().replace(
-        '"../params/', f'"{REPO / "cosim" / "params"}/')  # the committed gains, from tmp
+    text = (
+        (REPO / "scenarios" / "short.toml")
+        .read_text()
+        .replace('"../params/', f'"{REPO / "cosim" / "params"}/')
+    )  # the committed gains, from tmp
     strict.write_text(text.replace("max_abs_e1 = 0.010", "max_abs_e1 = 0.0001"))
     r = run_cli("check", str(strict), "--fmu-dir", str(fmu_dir))
     assert r.returncode == 1
-    assert "FAIL" in r.stdout and "max_abs_e1 =" in r.stdout and "exceeds the bound 0.0001" \
-        in r.stdout
+    assert (
+        "FAIL" in r.stdout and "max_abs_e1 =" in r.stdout and "exceeds the bound 0.0001" in r.stdout
+    )
 
 
 def test_cli_algorithm_option_overrides_the_scenario(fmu_dir, tmp_path):
     """--algorithm on run (and the other commands): the recording says which was run, and
     the zero-delay run differs from the default (Jacobi) one."""
     scn = tmp_path / "a.toml"
-    scn.write_text((REPO / "scenarios" / "short.toml").read_text()
-                   .replace("duration = 20.0", "duration = 0.5")
-                   .replace('"../params/', f'"{REPO / "cosim" / "params"}/'))
+    scn.write_text(
+        (REPO / "scenarios" / "short.toml")
+        .read_text()
+        .replace("duration = 20.0", "duration = 0.5")
+        .replace('"../params/', f'"{REPO / "cosim" / "params"}/')
+    )
     recs = {}
     for alg in ("gauss-seidel", None):
         out = tmp_path / (alg or "default")
         extra = ["--algorithm", alg] if alg else []
-        r = run_cli("run", str(scn), "--controller", "pid", "--fmu-dir", str(fmu_dir),
-                    "--out", str(out), "--no-plots", "-q", *extra)
+        r = run_cli(
+            "run",
+            str(scn),
+            "--controller",
+            "pid",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            str(out),
+            "--no-plots",
+            "-q",
+            *extra,
+        )
         assert r.returncode == 0, r.stderr
         assert f"[{alg or 'jacobi'}]" in r.stdout
         recs[alg] = Recording.load(out / "short_pid.npz")
@@ -495,16 +609,21 @@ def test_cli_algorithm_option_overrides_the_scenario(fmu_dir, tmp_path):
     assert r.returncode == 2 and "invalid choice: 'seidel'" in r.stderr
 
 
-@pytest.mark.parametrize("text,match", [
-    ("duration = 1.0\n[load]\nkind = 'sine'\n",
-     r"kind = 'sine': expected one of none, step, ramp, table"),
-    ("duration = -1.0\n", r"duration = -1.0 \(a float\): expected a finite number > 0"),
-    ("duration = 1.0\ncontrollers = ['lqr']\n", "unknown controller 'lqr'"),
-    ("duration = 1.0\n[criteria]\nspeed = 1\n", "unknown criterion 'speed'"),
-    ("duration = 1.0\n[trajectory]\nwaypoints = '0:0; 1:x'\n", "waypoints"),
-    ("duration = [\n", "not valid TOML"),
-    ("duration = 1.0005\n", "not a whole number of step_size = 0.001 steps"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        (
+            "duration = 1.0\n[load]\nkind = 'sine'\n",
+            r"kind = 'sine': expected one of none, step, ramp, table",
+        ),
+        ("duration = -1.0\n", r"duration = -1.0 \(a float\): expected a finite number > 0"),
+        ("duration = 1.0\ncontrollers = ['lqr']\n", "unknown controller 'lqr'"),
+        ("duration = 1.0\n[criteria]\nspeed = 1\n", "unknown criterion 'speed'"),
+        ("duration = 1.0\n[trajectory]\nwaypoints = '0:0; 1:x'\n", "waypoints"),
+        ("duration = [\n", "not valid TOML"),
+        ("duration = 1.0005\n", "not a whole number of step_size = 0.001 steps"),
+    ],
+)
 def test_bad_scenarios(tmp_path, text, match):
     p = tmp_path / "s.toml"
     p.write_text(text)

@@ -93,8 +93,9 @@ def test_rest_to_rest_hand_computed(x0, D, t0, T):
 
     a_peak = 10 / math.sqrt(3) * abs(D) / T**2
     for s, sign in ((0.5 - math.sqrt(3) / 6, 1.0), (0.5 + math.sqrt(3) / 6, -1.0)):
-        assert traj.evaluate(t0 + s * T)[2] == pytest.approx(sign * math.copysign(a_peak, D),
-                                                             rel=1e-12)
+        assert traj.evaluate(t0 + s * T)[2] == pytest.approx(
+            sign * math.copysign(a_peak, D), rel=1e-12
+        )
     j_peak = 60 * abs(D) / T**3
     assert traj.jerk(t0) == pytest.approx(math.copysign(j_peak, D), rel=1e-13)
     assert traj.jerk(t0 + T / 2) == pytest.approx(-0.5 * math.copysign(j_peak, D), rel=1e-12)
@@ -150,8 +151,9 @@ def test_all_general_segments_match_eq15():
         # solve eq 15 in the segment's local frame (t0 -> 0) to stay well conditioned
         M = _eq15_matrix(0.0, w1.t - w0.t)
         rhs = np.array([w0.x, w0.v, w0.a, w1.x, w1.v, w1.a])
-        np.testing.assert_allclose(traj.segment_coefficients(i), np.linalg.solve(M, rhs),
-                                   rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(
+            traj.segment_coefficients(i), np.linalg.solve(M, rhs), rtol=1e-10, atol=1e-13
+        )
 
 
 def test_late_segment_is_well_conditioned():
@@ -291,8 +293,11 @@ def test_random_access_equals_monotonic_access():
 
 def test_accepts_tuples_of_2_3_4():
     traj = QuinticTrajectory([(0, 0), (1, 1, 0.5), (2, 1, 0, 0.1)])
-    assert traj.waypoints == (Waypoint(0.0, 0.0), Waypoint(1.0, 1.0, 0.5),
-                              Waypoint(2.0, 1.0, 0.0, 0.1))
+    assert traj.waypoints == (
+        Waypoint(0.0, 0.0),
+        Waypoint(1.0, 1.0, 0.5),
+        Waypoint(2.0, 1.0, 0.0, 0.1),
+    )
     assert all(isinstance(f, float) for w in traj.waypoints for f in w)
 
 
@@ -339,27 +344,44 @@ def test_malformed_waypoints(wps, match):
 
 def test_parse_example():
     assert parse_waypoints("0:0.05; 5:0.05; 17:0.25") == [
-        Waypoint(0.0, 0.05), Waypoint(5.0, 0.05), Waypoint(17.0, 0.25)]
+        Waypoint(0.0, 0.05),
+        Waypoint(5.0, 0.05),
+        Waypoint(17.0, 0.25),
+    ]
     assert parse_waypoints("  0 : 0.05 ;\n 1:0.1:0.2:-0.3 ; 2:0:1e-3; ") == [
-        Waypoint(0.0, 0.05), Waypoint(1.0, 0.1, 0.2, -0.3), Waypoint(2.0, 0.0, 1e-3)]
+        Waypoint(0.0, 0.05),
+        Waypoint(1.0, 0.1, 0.2, -0.3),
+        Waypoint(2.0, 0.0, 1e-3),
+    ]
 
 
-@pytest.mark.parametrize("wps", [paper_waypoints(), GENERAL_WPS,
-                                 [Waypoint(0.1, 1 / 3, 2 / 7, -1e-300),
-                                  Waypoint(0.30000000000000004, -0.0, 1e300, 0.0)]])
+@pytest.mark.parametrize(
+    "wps",
+    [
+        paper_waypoints(),
+        GENERAL_WPS,
+        [Waypoint(0.1, 1 / 3, 2 / 7, -1e-300), Waypoint(0.30000000000000004, -0.0, 1e300, 0.0)],
+    ],
+)
 def test_format_parse_round_trip(wps):
     s = format_waypoints(wps)
     back = parse_waypoints(s)
     assert back == list(wps)
-    assert all(a.hex() == float(b).hex() for wa, wb in zip(back, wps, strict=True)
-               for a, b in zip(wa, wb, strict=True) if b != 0.0)
+    assert all(
+        a.hex() == float(b).hex()
+        for wa, wb in zip(back, wps, strict=True)
+        for a, b in zip(wa, wb, strict=True)
+        if b != 0.0
+    )
     assert format_waypoints(back) == s
     QuinticTrajectory(parse_waypoints(s))
 
 
 def test_format_short_form():
-    assert format_waypoints([(0, 0.05), (5, 0.05, 0.1), (6, 1, 0, 2)]) == \
-        "0.0:0.05; 5.0:0.05:0.1; 6.0:1.0:0.0:2.0"
+    assert (
+        format_waypoints([(0, 0.05), (5, 0.05, 0.1), (6, 1, 0, 2)])
+        == "0.0:0.05; 5.0:0.05:0.1; 6.0:1.0:0.0:2.0"
+    )
 
 
 @pytest.mark.parametrize(
@@ -394,7 +416,10 @@ def test_module_is_stdlib_only():
     import emla_controller_fmu.planner as planner
 
     src = open(planner.__file__, encoding="utf-8").read()
-    imports = {line.split()[1].split(".")[0] for line in src.splitlines()
-               if line.startswith(("import ", "from "))}
+    imports = {
+        line.split()[1].split(".")[0]
+        for line in src.splitlines()
+        if line.startswith(("import ", "from "))
+    }
     assert imports <= {"__future__", "math", "bisect", "typing"}, imports
     assert all(m in sys.stdlib_module_names for m in imports)

@@ -18,10 +18,10 @@ H = 1e-3
 
 def test_parameter_table_matches_datasheet():
     P = EmlaParameters()
-    assert P.Kt_rms == pytest.approx(1.6, rel=1e-12)           # 1.6 N m/A rms
-    assert P.p * P.psi_pm == pytest.approx(0.7542, abs=1e-4)   # V s/rad
-    assert 37.0 / 23.1 == pytest.approx(P.Kt_rms, rel=0.002)   # nominal point
-    assert 77.0 / 48.2 == pytest.approx(P.Kt_rms, rel=0.002)   # continuous point
+    assert P.Kt_rms == pytest.approx(1.6, rel=1e-12)  # 1.6 N m/A rms
+    assert P.p * P.psi_pm == pytest.approx(0.7542, abs=1e-4)  # V s/rad
+    assert 37.0 / 23.1 == pytest.approx(P.Kt_rms, rel=0.002)  # nominal point
+    assert 77.0 / 48.2 == pytest.approx(P.Kt_rms, rel=0.002)  # continuous point
     assert P.u_max == pytest.approx(310.0, abs=0.5)
     # no-load speed: back-EMF at 3877 rpm within the voltage limit (+-2 %)
     w_nl = P.u_max / (P.p * P.psi_pm) * 60 / (2 * math.pi)
@@ -79,16 +79,20 @@ def test_no_load_speed_with_friction_matches_steady_state_solution():
         plant.step(U, 0.0, 0.0)
 
     c = P.c_RL
+
     def balance(z):
         iq, id_, v = z
         we = P.p * c * v
         sv = math.tanh(v / P.v_smooth)
-        F_f = (P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-(v / P.v_stribeck) ** 2)) \
-            * sv + P.b_visc * v
+        F_f = (
+            P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-((v / P.v_stribeck) ** 2))
+        ) * sv + P.b_visc * v
         tau = 1.5 * P.p * (P.psi_pm * iq + (P.L_d - P.L_q) * id_ * iq)
-        return [U - P.R_s * iq - we * (P.L_d * id_ + P.psi_pm),
-                0.0 - P.R_s * id_ + we * P.L_q * iq,
-                tau - P.B_m * c * v - F_f / c]
+        return [
+            U - P.R_s * iq - we * (P.L_d * id_ + P.psi_pm),
+            0.0 - P.R_s * id_ + we * P.L_q * iq,
+            tau - P.B_m * c * v - F_f / c,
+        ]
 
     iq, id_, v = fsolve(balance, [0.5, 1.0, U / (P.p * P.psi_pm) / c], xtol=1e-13)
     assert plant.y[3] == pytest.approx(v, rel=1e-6)
@@ -103,22 +107,27 @@ def test_holding_25kN_in_back_driving_needs_the_table_torque():
     F = 25e3
     v = -2e-3  # slow descent, well past the smooth-sign band
     c = P.c_RL
+
     # torque that makes the acceleration zero at this velocity (model is linear in tau)
     def acc(tau_iq):
         iq = tau_iq / P.k_tau
         return g(0.0, (iq, 0.0, 0.1, v), 0.0, 0.0, F)[0][3]
+
     a0, a1 = acc(0.0), acc(1.0)
     tau_hold = -a0 / (a1 - a0)
-    F_f = (P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-(v / P.v_stribeck) ** 2)) \
-        * math.tanh(v / P.v_smooth) + P.b_visc * v
+    F_f = (
+        P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-((v / P.v_stribeck) ** 2))
+    ) * math.tanh(v / P.v_smooth) + P.b_visc * v
     expected = P.hold_torque_backdriving(F) + F_f / c + P.B_m * c * v
     assert tau_hold == pytest.approx(expected, rel=1e-6)
     assert P.hold_torque_backdriving(F) == pytest.approx(F * 0.8 / c)
     assert 4.0 < tau_hold < 5.0  # the paper's "about 5 N m" residual, friction helps
     # and driving outward against it needs F / (eta_drive c) plus friction
     v = 2e-3
+
     def acc2(tau_iq):
         return g(0.0, (tau_iq / P.k_tau, 0.0, 0.1, v), 0.0, 0.0, F)[0][3]
+
     a0, a1 = acc2(0.0), acc2(1.0)
     assert -a0 / (a1 - a0) > P.hold_torque_driving(F)
 
@@ -161,8 +170,9 @@ def test_energy_balance_over_loaded_run():
 
     E0 = stored_energy(P, y[:4])
     for k, (uq, ud, FL) in enumerate(inputs):
-        sol = solve_ivp(rhs, (k * H, (k + 1) * H), y, args=(uq, ud, FL), method="DOP853",
-                        rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(
+            rhs, (k * H, (k + 1) * H), y, args=(uq, ud, FL), method="DOP853", rtol=1e-10, atol=1e-12
+        )
         y = sol.y[:, -1]
     E1 = stored_energy(P, y[:4])
     E_in, E_cu, E_fr, W_L = y[4:]
@@ -275,8 +285,7 @@ def test_sensor_outputs_follow_the_reference_model(torque_interface):
     without measurement noise: tau_m is ``EmlaModel.torque`` at the state (flux terms by
     ``EmlaModel.flux``), omega_m = c_RL v, x is ``EmlaModel.quantize`` of x_true, and the
     other readings are the state itself; bit for bit, in both interfaces."""
-    P = EmlaParameters().with_(measurement_noise=False, seed=5,
-                               torque_interface=torque_interface)
+    P = EmlaParameters().with_(measurement_noise=False, seed=5, torque_interface=torque_interface)
     plant = EmlaPlant(P, x0=0.2)
     m = plant.model
     for k in range(300):
@@ -295,14 +304,14 @@ def test_position_quantizer_by_hand():
     quantum, half a quantum up, clamped to 0 and to the range's top quantum; a NaN
     position reads NaN."""
     m = EmlaPlant(EmlaParameters()).model
-    q = 1.5 / 2 ** 18
+    q = 1.5 / 2**18
     assert m.quantize(0.1) == round(0.1 / q) * q
     assert m.quantize(10.4 * q) == 10 * q
     assert m.quantize(10.5 * q) == 11 * q
     assert m.quantize(-0.2) == 0.0
     assert m.quantize(-0.4 * q) == 0.0
-    assert m.quantize(2.0) == (2 ** 18 - 1) * q
-    assert m.quantize(float("inf")) == (2 ** 18 - 1) * q
+    assert m.quantize(2.0) == (2**18 - 1) * q
+    assert m.quantize(float("inf")) == (2**18 - 1) * q
     assert math.isnan(m.quantize(float("nan")))
 
 

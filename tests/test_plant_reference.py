@@ -28,8 +28,14 @@ H = 1e-3
 def deterministic(P: EmlaParameters) -> EmlaParameters:
     """All deterministic non-idealities on but stiction (the smooth friction); the random
     ones (noise) off."""
-    return P.with_(flux_harmonics=True, supply_disturbance=True, u_noise=0.0,
-                   measurement_noise=False, quantize_x=False, stiction=False)
+    return P.with_(
+        flux_harmonics=True,
+        supply_disturbance=True,
+        u_noise=0.0,
+        measurement_noise=False,
+        quantize_x=False,
+        stiction=False,
+    )
 
 
 def run_pair(P, profile, n_steps, x0=0.05):
@@ -39,8 +45,14 @@ def run_pair(P, profile, n_steps, x0=0.05):
     got, ref = [list(plant.y)], [y.copy()]
     for k in range(n_steps):
         uq, ud, FL = profile(k)
-        sol = solve_ivp(lambda t, z, uq=uq, ud=ud, FL=FL: f(t, z, uq, ud, FL),
-                        (k * H, (k + 1) * H), y, method="Radau", rtol=1e-10, atol=1e-12)
+        sol = solve_ivp(
+            lambda t, z, uq=uq, ud=ud, FL=FL: f(t, z, uq, ud, FL),
+            (k * H, (k + 1) * H),
+            y,
+            method="Radau",
+            rtol=1e-10,
+            atol=1e-12,
+        )
         assert sol.success, sol.message
         y = sol.y[:, -1]
         ref.append(y.copy())
@@ -59,8 +71,11 @@ def rated_profile(k):
     """Voltage ramp to about rated speed (3000-3500 rpm)."""
     t = k * H
     ramp = min(1.0, t / 0.1)
-    return (270.0 * ramp + 10.0 * math.sin(2 * math.pi * 4 * t),
-            -12.0 * ramp + 4.0 * math.sin(2 * math.pi * 7 * t), 0.0)
+    return (
+        270.0 * ramp + 10.0 * math.sin(2 * math.pi * 4 * t),
+        -12.0 * ramp + 4.0 * math.sin(2 * math.pi * 7 * t),
+        0.0,
+    )
 
 
 def loaded_profile(k):
@@ -76,8 +91,7 @@ def dither_profile(k):
     """A few volts of step-to-step chatter at standstill, as a controller's noisy action
     holds the rod: the currents wander through the dead-time zone (|i| of a few
     i_deadtime) at a few tenths of an ampere per step."""
-    return (2.0 * _DITHER[k, 0] + 0.5 * math.sin(2 * math.pi * 3 * k * H),
-            1.0 * _DITHER[k, 1], 0.0)
+    return (2.0 * _DITHER[k, 0] + 0.5 * math.sin(2 * math.pi * 3 * k * H), 1.0 * _DITHER[k, 1], 0.0)
 
 
 PROFILES = {"rated": rated_profile, "loaded": loaded_profile, "dither": dither_profile}
@@ -201,9 +215,12 @@ def documented_rhs(P, t, y, u_q, u_d, F_L):
     if P.supply_disturbance:
         s = 1 + P.dc_ripple * math.sin(2 * math.pi * P.dc_ripple_freq * t)
         id0 = id_ + psi * h / P.L_d  # the fundamental current
-        n = math.sqrt(iq ** 2 + id0 ** 2 + P.i_deadtime ** 2)
-        uq, ud, ulim = u_q * s - P.u_deadtime * iq / n, u_d * s - P.u_deadtime * id0 / n, \
-            P.u_max * s
+        n = math.sqrt(iq**2 + id0**2 + P.i_deadtime**2)
+        uq, ud, ulim = (
+            u_q * s - P.u_deadtime * iq / n,
+            u_d * s - P.u_deadtime * id0 / n,
+            P.u_max * s,
+        )
     if math.hypot(uq, ud) > ulim:
         k = ulim / math.hypot(uq, ud)
         uq, ud = uq * k, ud * k
@@ -234,8 +251,9 @@ def documented_rhs(P, t, y, u_q, u_d, F_L):
         c_a = ((1 / P.eta_drive - 1) + (1 - P.eta_back)) / 2
         c_b = ((1 / P.eta_drive - 1) - (1 - P.eta_back)) / 2
         loss = abs(tau_t) * sv * (c_a + c_b * math.copysign(1.0, tau_t) * sv)
-        F_f = (P.F_coulomb + (P.F_static - P.F_coulomb)
-               * math.exp(-(vm / P.v_stribeck) ** 2)) * sv + P.b_visc * vm
+        F_f = (
+            P.F_coulomb + (P.F_static - P.F_coulomb) * math.exp(-((vm / P.v_stribeck) ** 2))
+        ) * sv + P.b_visc * vm
         tau_net = tau - P.B_m * c * vm - tau_t - loss - F_f / c
     if P.compliance:
         return (diq, did, vm, tau_net / (P.J_1 * c), v, (F_t - F_L - P.k_env * x) / P.M_rod)
@@ -254,13 +272,21 @@ def test_model_parts_are_the_documented_equations(compliance, k_env, stiction):
     g = make_rhs(P)
     rng = np.random.default_rng(3)
     for k in range(90):
-        iq, id_, xm, vm = rng.normal(0, 20), rng.normal(0, 5), rng.uniform(0, 0.3), \
-            rng.normal(0, 0.05)
+        iq, id_, xm, vm = (
+            rng.normal(0, 20),
+            rng.normal(0, 5),
+            rng.uniform(0, 0.3),
+            rng.normal(0, 0.05),
+        )
         if k % 3 == 1:  # in and around the stick band, torques in and past breakaway
             iq, vm = rng.normal(0, 3), rng.normal(0, P.v_stick)
         x, v = xm - rng.normal(0, 1e-4), vm + rng.normal(0, 1e-3)
-        uq, ud, FL, t = rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4), \
-            rng.uniform(0, 10)
+        uq, ud, FL, t = (
+            rng.normal(0, 200),
+            rng.normal(0, 50),
+            rng.normal(0, 2e4),
+            rng.uniform(0, 10),
+        )
         if k % 3 == 1:  # screw deflections of a few kN
             x, v = xm - rng.normal(0, 1e-5), vm + rng.normal(0, 1e-5)
         y = (iq, id_, xm, vm, x, v) if compliance else (iq, id_, xm, vm)
@@ -284,10 +310,18 @@ def rigid_step_cases(model: EmlaModel, count: int, seed: int = 11):
     P = model.P
     rng = np.random.default_rng(seed)
     for k in range(count):
-        iq, lam, xm, vm = (rng.normal(0, 30), 0.25 + rng.normal(0, 0.02),
-                           rng.uniform(0, 0.3), rng.normal(0, 0.05))
-        uq, ud, FL, t0 = (rng.normal(0, 200), rng.normal(0, 50), rng.normal(0, 2e4),
-                          rng.uniform(0, 10))
+        iq, lam, xm, vm = (
+            rng.normal(0, 30),
+            0.25 + rng.normal(0, 0.02),
+            rng.uniform(0, 0.3),
+            rng.normal(0, 0.05),
+        )
+        uq, ud, FL, t0 = (
+            rng.normal(0, 200),
+            rng.normal(0, 50),
+            rng.normal(0, 2e4),
+            rng.uniform(0, 10),
+        )
         if k % 5 == 4:  # small currents: the dead-time rule adds sub-steps
             iq, lam = rng.normal(0, 0.3), model.psi + rng.normal(0, 1e-3)
         if k % 3 == 1:  # in and around the stick band, torques in and past breakaway
@@ -302,21 +336,26 @@ def rigid_step_cases(model: EmlaModel, count: int, seed: int = 11):
 @pytest.mark.parametrize("harmonics", [False, True])
 @pytest.mark.parametrize("supply", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
-def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply, k_env,
-                                                               stiction):
+def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply, k_env, stiction):
     """The rigid plant's RK4 step over its typed right-hand side (``plant_model.fast``,
     derived from ``plant_model.model``) is the generic ``rk4_steps`` over
     ``EmlaModel.rhs``, operation for operation: the results are equal, not just close."""
-    P = EmlaParameters(flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env,
-                       stiction=stiction)
+    P = EmlaParameters(
+        flux_harmonics=harmonics, supply_disturbance=supply, k_env=k_env, stiction=stiction
+    )
     model = EmlaModel(P)
     advance = make_rigid_advance(model)
     for iq, lam, xm, vm, uq, ud, FL, t0, n in rigid_step_cases(model, 90):
         for n_max in (n, 32):  # a fixed count, and the adaptive rule's
             *got, used = advance(iq, lam, xm, vm, uq, ud, FL, t0, H, n, n_max)
             assert n <= used <= n_max
-            want = rk4_steps(lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
-                             t0, (iq, lam, xm, vm), H / used, used)
+            want = rk4_steps(
+                lambda t, z, uq=uq, ud=ud, FL=FL: model.rhs(t, z, uq, ud, FL),
+                t0,
+                (iq, lam, xm, vm),
+                H / used,
+                used,
+            )
             assert got == want
 
 
@@ -325,21 +364,29 @@ def test_inlined_rk4_step_equals_rk4_over_the_model_to_the_bit(harmonics, supply
 @pytest.mark.parametrize("supply", [False, True])
 @pytest.mark.parametrize("k_env", [0.0, 2e5])
 def test_inlined_rhs_equals_the_model_to_the_bit(compliance, supply, k_env, stiction):
-    P = EmlaParameters(compliance=compliance, supply_disturbance=supply, k_env=k_env,
-                       stiction=stiction)
+    P = EmlaParameters(
+        compliance=compliance, supply_disturbance=supply, k_env=k_env, stiction=stiction
+    )
     model = EmlaModel(P)
     f = make_inline_rhs(model)
     rng = np.random.default_rng(4)
     for k in range(300):
-        y = [rng.normal(0, 30), 0.25 + rng.normal(0, 0.02), rng.uniform(0, 0.3),
-             rng.normal(0, 0.05)]
+        y = [
+            rng.normal(0, 30),
+            0.25 + rng.normal(0, 0.02),
+            rng.uniform(0, 0.3),
+            rng.normal(0, 0.05),
+        ]
         if k % 3 == 1:  # in and around the stick band, torques in and past breakaway
             y[0], y[3] = rng.normal(0, 3), rng.normal(0, P.v_stick)
         if compliance:
-            y += [y[2] - rng.normal(0, 1e-4 if k % 3 != 1 else 1e-5),
-                  y[3] + rng.normal(0, 1e-3)]
-        uq, ud, FL, t = rng.normal(0, 400), rng.normal(0, 200), rng.normal(0, 2e4), \
-            rng.uniform(0, 10)
+            y += [y[2] - rng.normal(0, 1e-4 if k % 3 != 1 else 1e-5), y[3] + rng.normal(0, 1e-3)]
+        uq, ud, FL, t = (
+            rng.normal(0, 400),
+            rng.normal(0, 200),
+            rng.normal(0, 2e4),
+            rng.uniform(0, 10),
+        )
         FL = (0.0, -0.0, FL, -abs(FL))[k % 4]
         assert f(t, y, uq, ud, FL) == model.rhs(t, y, uq, ud, FL)
 

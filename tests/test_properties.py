@@ -23,13 +23,16 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     pass
 
-KEYS = ("duration", "step_size", "record_every", "name", "controllers", "algorithm",
-        "description")
+KEYS = ("duration", "step_size", "record_every", "name", "controllers", "algorithm", "description")
 SECTIONS = ("plant", "load", "trajectory", "drs-blf", "pid", "criteria")
-SUB_KEYS = {"plant": ("x0", "seed", "R_s", "quantize_x", "x_max", "v_max"),
-            "load": ("kind", "time", "value", "points", "start", "end"),
-            "trajectory": ("waypoints",), "drs-blf": ("rho_1", "epsilon_1", "file"),
-            "pid": ("Kp_x",), "criteria": ("max_abs_e1", "peak_current")}
+SUB_KEYS = {
+    "plant": ("x0", "seed", "R_s", "quantize_x", "x_max", "v_max"),
+    "load": ("kind", "time", "value", "points", "start", "end"),
+    "trajectory": ("waypoints",),
+    "drs-blf": ("rho_1", "epsilon_1", "file"),
+    "pid": ("Kp_x",),
+    "criteria": ("max_abs_e1", "peak_current"),
+}
 
 
 def _toml(value) -> str:
@@ -49,21 +52,40 @@ def _toml(value) -> str:
 
 
 scalars = st.one_of(
-    st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True),
+    st.booleans(),
+    st.integers(-(10**6), 10**6),
+    st.floats(allow_nan=True, allow_infinity=True),
     st.text(st.characters(codec="ascii", exclude_categories=("Cc",)), max_size=12),
-    st.sampled_from(["paper", "none", "step", "table", "jacobi", "pid", "drs-blf", "../x",
-                     "0:0.05; 1:0.06", "0:0.05; 1:5"]),
+    st.sampled_from(
+        [
+            "paper",
+            "none",
+            "step",
+            "table",
+            "jacobi",
+            "pid",
+            "drs-blf",
+            "../x",
+            "0:0.05; 1:0.06",
+            "0:0.05; 1:5",
+        ]
+    ),
 )
-values = st.one_of(scalars, st.lists(scalars, max_size=3),
-                   st.lists(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2),
-                            max_size=3))
+values = st.one_of(
+    scalars,
+    st.lists(scalars, max_size=3),
+    st.lists(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2), max_size=3),
+)
 
 
-@settings(max_examples=150, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(top=st.dictionaries(st.sampled_from(KEYS), values, max_size=4),
-       sections=st.dictionaries(st.sampled_from(SECTIONS), st.data(), max_size=2),
-       data=st.data())
+@settings(
+    max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    top=st.dictionaries(st.sampled_from(KEYS), values, max_size=4),
+    sections=st.dictionaries(st.sampled_from(SECTIONS), st.data(), max_size=2),
+    data=st.data(),
+)
 def test_random_scenario_is_valid_or_names_the_key(tmp_path, top, sections, data):
     lines = [f"{k} = {_toml(v)}" for k, v in top.items()]
     if "duration" not in top and data.draw(st.booleans()):
@@ -81,8 +103,7 @@ def test_random_scenario_is_valid_or_names_the_key(tmp_path, top, sections, data
     except ScenarioError as exc:
         msg = str(exc)
         assert str(path) in msg
-        assert "not valid TOML" in msg or "required" in msg or \
-            any(k in msg for k in named), msg
+        assert "not valid TOML" in msg or "required" in msg or any(k in msg for k in named), msg
         return
     assert scn.duration > 0 and math.isfinite(scn.duration)
     assert isinstance(scn.record_every, int) and scn.record_every >= 1
@@ -90,7 +111,8 @@ def test_random_scenario_is_valid_or_names_the_key(tmp_path, top, sections, data
 
 
 floats = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(
-    [1e300, -1e300, 1e20, 0.0, -0.0, 5e-324])
+    [1e300, -1e300, 1e20, 0.0, -0.0, 5e-324]
+)
 
 
 @settings(max_examples=200, deadline=None)
@@ -103,7 +125,8 @@ def test_drs_blf_core_gives_finite_outputs_or_names_the_input(inputs):
         out = c.step(*inputs)
     except ValueError as exc:
         assert "DRS-BLF" in str(exc) and any(
-            n in str(exc) for n in ("x_ref", "v_ref", "x", "v", "i_q", "i_d"))
+            n in str(exc) for n in ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
+        )
         return
     assert all(math.isfinite(u) for u in out)
 
@@ -118,8 +141,11 @@ def test_plant_core_gives_finite_state_or_a_clear_error(u_q, u_d, F_L):
         p.step(u_q, u_d, F_L)
     except ValueError as exc:
         msg = str(exc)
-        assert ("is not finite" in msg and any(n in msg for n in ("u_q", "u_d", "F_L"))) \
-            or not math.isfinite(p.y[3]) or abs(F_L) > 1e6, msg
+        assert (
+            ("is not finite" in msg and any(n in msg for n in ("u_q", "u_d", "F_L")))
+            or not math.isfinite(p.y[3])
+            or abs(F_L) > 1e6
+        ), msg
         return
     # bounded inputs (the inverter limits the voltage) keep the state finite
     if abs(F_L) < 1e6:
@@ -136,8 +162,9 @@ def plant_fmu(fmu_dir):
     fc.close()
 
 
-@settings(max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(u_q=floats, u_d=floats, F_L=floats)
 def test_plant_fmu_ok_with_finite_outputs_or_discard_with_reason(plant_fmu, u_q, u_d, F_L):
     fc = plant_fmu
@@ -155,5 +182,6 @@ def test_plant_fmu_ok_with_finite_outputs_or_discard_with_reason(plant_fmu, u_q,
         assert all(math.isfinite(v) for v in out)
     else:
         assert status in (2, 3), status  # Discard / Error, never Fatal
-        assert fc.messages and any(k in " ".join(fc.messages)
-                                   for k in ("u_q", "u_d", "F_L", "diverged")), fc.messages
+        assert fc.messages and any(
+            k in " ".join(fc.messages) for k in ("u_q", "u_d", "F_L", "diverged")
+        ), fc.messages

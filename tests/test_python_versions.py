@@ -63,8 +63,9 @@ RUN = textwrap.dedent(
 def interpreter(version: str) -> str | None:
     """A CPython ``version`` ("3.12") of this machine: pyenv's, else on PATH."""
     root = os.environ.get("PYENV_ROOT", os.path.expanduser("~/.pyenv"))
-    found = sorted(glob.glob(os.path.join(root, "versions", f"{version}.*", "bin",
-                                          f"python{version}")))
+    found = sorted(
+        glob.glob(os.path.join(root, "versions", f"{version}.*", "bin", f"python{version}"))
+    )
     return found[-1] if found else shutil.which(f"python{version}")
 
 
@@ -80,8 +81,12 @@ def venv_python(version: str, base: str) -> Path:
             shutil.rmtree(old, ignore_errors=True)
         VENVS.mkdir(parents=True, exist_ok=True)
         subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=300)
-        r = subprocess.run([str(python), "-m", "pip", "install", "-q", "-e", str(REPO)],
-                           capture_output=True, text=True, timeout=1200)
+        r = subprocess.run(
+            [str(python), "-m", "pip", "install", "-q", "-e", str(REPO)],
+            capture_output=True,
+            text=True,
+            timeout=1200,
+        )
         assert r.returncode == 0, f"pip install into {venv} failed:\n{r.stdout}\n{r.stderr}"
         (venv / ".installed").write_text(sys.version)
     return python
@@ -90,8 +95,13 @@ def venv_python(version: str, base: str) -> Path:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """This interpreter's result of RUN."""
-    r = subprocess.run([sys.executable, "-c", RUN, str(REPO)], capture_output=True,
-                       text=True, timeout=600, cwd=tmp_path_factory.mktemp("ref"))
+    r = subprocess.run(
+        [sys.executable, "-c", RUN, str(REPO)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path_factory.mktemp("ref"),
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout.splitlines()[-1])
 
@@ -103,8 +113,13 @@ def test_install_build_and_cosimulate_with_each_python(version, reference, tmp_p
     if base is None:
         pytest.skip(f"CPython {version} is not installed on this machine")
     python = venv_python(version, base)
-    r = subprocess.run([str(python), "-c", RUN, str(REPO)], capture_output=True, text=True,
-                       timeout=600, cwd=tmp_path)
+    r = subprocess.run(
+        [str(python), "-c", RUN, str(REPO)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, (version, r.stdout[-2000:], r.stderr[-3000:])
     got = json.loads(r.stdout.splitlines()[-1])
     assert got["python"].startswith(version + ".")
@@ -132,9 +147,16 @@ def test_python_version_messages():
     assert python_warning((3, 13)) is None
 
 
-@pytest.mark.parametrize("name, bad", [("plain_dir-1.x", None), ("with space", None),
-                                       ("caf\u00e9", "'\u00e9'"), ("a#b", "'#'"),
-                                       ("50%", "'%'")])
+@pytest.mark.parametrize(
+    "name, bad",
+    [
+        ("plain_dir-1.x", None),
+        ("with space", None),
+        ("caf\u00e9", "'\u00e9'"),
+        ("a#b", "'#'"),
+        ("50%", "'%'"),
+    ],
+)
 def test_folder_names_the_fmu_binary_cannot_run_from(tmp_path, name, bad):
     problem = path_problem(tmp_path / name)
     if bad is None:
@@ -150,12 +172,16 @@ def _in_odd_tmpdir(code: str, tmp_path):
     """Run *code* in a fresh Python whose TMPDIR (where FMUs are extracted) is ``_ODD``."""
     tmp = tmp_path / _ODD
     tmp.mkdir()
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
-                          text=True, timeout=180, env=dict(os.environ, TMPDIR=str(tmp)))
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=dict(os.environ, TMPDIR=str(tmp)),
+    )
 
 
-def test_patched_fmus_run_from_a_folder_whose_uri_needs_escapes(fmu_dir, fmu_bridge,
-                                                                tmp_path):
+def test_patched_fmus_run_from_a_folder_whose_uri_needs_escapes(fmu_dir, fmu_bridge, tmp_path):
     """The patched binary decodes every percent-escape of the resource URI (patch 0007):
     fmpy (which escapes the URI as RFC 3986 asks) and the master run the plant FMU
     extracted under a path with a non-ASCII letter, '#', '%' and '+', with the results
@@ -206,8 +232,12 @@ def test_master_refuses_a_folder_the_stock_binary_would_crash_in(tmp_path):
 
 
 def test_the_check_line_prints_the_libpython_to_preload():
-    r = subprocess.run(["bash", "-c", CHECK_LINE.replace("python3", sys.executable, 1)],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["bash", "-c", CHECK_LINE.replace("python3", sys.executable, 1)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     lib = libpython()
     assert r.stdout.strip() == (str(lib) if lib else "none")
@@ -220,8 +250,9 @@ def test_native_host_runner_refuses_a_python_outside_the_range(native_tool, monk
 
     run_native = native_tool("run_native")
     assert run_native.libpython() == libpython()
-    monkeypatch.setattr(cosim.hostcheck, "python_problem",
-                        lambda version=None: python_problem((3, 9)))
+    monkeypatch.setattr(
+        cosim.hostcheck, "python_problem", lambda version=None: python_problem((3, 9))
+    )
     with pytest.raises(run_native.NativeHostError, match="Python 3.9 is too old for these FMUs"):
         run_native.libpython()
 
@@ -236,8 +267,12 @@ def test_pip_refuses_a_python_the_fmus_crash_in(version, tmp_path):
         pytest.skip(f"CPython {version} is not installed on this machine")
     venv = tmp_path / "venv"
     subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=300)
-    r = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--dry-run",
-                        "--no-deps", str(REPO)], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [str(venv / "bin" / "python"), "-m", "pip", "install", "--dry-run", "--no-deps", str(REPO)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode != 0
     assert "Package 'emla-cosim' requires a different Python: " + version in r.stderr, r.stderr
 
@@ -251,8 +286,12 @@ def test_the_fmu_python_side_names_a_too_old_interpreter(version, fmu_dir, tmp_p
         pytest.skip(f"CPython {version} is not installed on this machine")
     with zipfile.ZipFile(fmu_dir / "EmlaPlant.fmu") as zf:
         zf.extractall(tmp_path)
-    r = subprocess.run([base, "-I", "-c", "import sys; sys.path.insert(0, 'resources'); "
-                        "import fmu_src"], cwd=tmp_path, capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run(
+        [base, "-I", "-c", "import sys; sys.path.insert(0, 'resources'); import fmu_src"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 1
     assert f"the emla-cosim FMUs need CPython 3.10 to 3.13, not {version}." in r.stderr

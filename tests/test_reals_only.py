@@ -52,9 +52,12 @@ def _outputs(inst, names, t_end, h=H):
 @pytest.mark.parametrize("form", ["string", "reals", "both"])
 def test_trajectory_real_form_equals_the_string(fmu_instance, form):
     text = "0:0.05; 1:0.05; 2.5:0.12:0.01:0.02; 4:0.1"
-    params = {"string": {"waypoints": text}, "reals": _real_waypoints(text),
-              # both given: the Real form wins (n_waypoints > 0), the String is ignored
-              "both": {"waypoints": "0:0.3; 9:0.3", **_real_waypoints(text)}}[form]
+    params = {
+        "string": {"waypoints": text},
+        "reals": _real_waypoints(text),
+        # both given: the Real form wins (n_waypoints > 0), the String is ignored
+        "both": {"waypoints": "0:0.3; 9:0.3", **_real_waypoints(text)},
+    }[form]
     inst = fmu_instance("QuinticTrajectory", name=form).init(**params)
     got = _outputs(inst, ("x_ref", "v_ref", "a_ref"), 4.0)
     inst.close()
@@ -68,8 +71,11 @@ def test_trajectory_real_form_equals_the_string(fmu_instance, form):
 @pytest.mark.parametrize("form", ["string", "reals", "both"])
 def test_load_real_form_equals_the_string(fmu_instance, form):
     text = "0:0; 1:0; 1.5:25000; 3:-1000"
-    params = {"string": {"profile": text}, "reals": _real_profile(text),
-              "both": {"profile": "0:7", **_real_profile(text)}}[form]
+    params = {
+        "string": {"profile": text},
+        "reals": _real_profile(text),
+        "both": {"profile": "0:7", **_real_profile(text)},
+    }[form]
     inst = fmu_instance("LoadProfile", name=form).init(**params)
     got = _outputs(inst, ("F_L",), 3.5)
     inst.close()
@@ -99,13 +105,22 @@ def test_plant_seed_real_wins_over_seed(fmu_instance):
     [
         ("QuinticTrajectory", {"n_waypoints": 2.5}, "n_waypoints=2.5 must be a whole number"),
         ("QuinticTrajectory", {"n_waypoints": 41.0}, "n_waypoints=41.0 must be a whole"),
-        ("QuinticTrajectory", {"n_waypoints": 2.0, "waypoint_t_1": 1.0, "waypoint_t_2": 1.0},
-         "waypoints from waypoint_t_1..waypoint_a_2 (n_waypoints=2.0)"),
-        ("QuinticTrajectory", {"n_waypoints": 1.0, "waypoint_x_1": float("nan")},
-         "waypoint_x_1=nan"),
+        (
+            "QuinticTrajectory",
+            {"n_waypoints": 2.0, "waypoint_t_1": 1.0, "waypoint_t_2": 1.0},
+            "waypoints from waypoint_t_1..waypoint_a_2 (n_waypoints=2.0)",
+        ),
+        (
+            "QuinticTrajectory",
+            {"n_waypoints": 1.0, "waypoint_x_1": float("nan")},
+            "waypoint_x_1=nan",
+        ),
         ("LoadProfile", {"n_points": -1.0}, "n_points=-1.0 must be a whole number"),
-        ("LoadProfile", {"n_points": 2.0, "point_t_1": 5.0, "point_t_2": 4.0},
-         "profile from point_t_1..point_F_2 (n_points=2.0)"),
+        (
+            "LoadProfile",
+            {"n_points": 2.0, "point_t_1": 5.0, "point_t_2": 4.0},
+            "profile from point_t_1..point_F_2 (n_points=2.0)",
+        ),
         ("EmlaPlant", {"seed_real": 1.5}, "seed_real=1.5 must be -1 (use seed)"),
         ("EmlaPlant", {"seed_real": -2.0}, "seed_real=-2.0 must be -1"),
     ],
@@ -151,8 +166,7 @@ class RealsOnlyMaster:
     def _transfer(self):
         """Read every connected output, then set every input (Jacobi)."""
         cons = self.system.connections
-        values = [self.insts[c.src][0].fmu.getReal([self._vr(c.src, c.src_var)])
-                  for c in cons]
+        values = [self.insts[c.src][0].fmu.getReal([self._vr(c.src, c.src_var)]) for c in cons]
         for con, value in zip(cons, values, strict=True):
             self.insts[con.dst][0].fmu.setReal([self._vr(con.dst, con.dst_var)], value)
 
@@ -160,8 +174,7 @@ class RealsOnlyMaster:
         for inst, real in self.insts.values():
             inst.fmu.setupExperiment(startTime=0.0)
             names = list(real)
-            inst.fmu.setReal([inst.vars[n].valueReference for n in names],
-                             [real[n] for n in names])
+            inst.fmu.setReal([inst.vars[n].valueReference for n in names], [real[n] for n in names])
             inst.fmu.enterInitializationMode()
         for _ in range(3):
             self._transfer()
@@ -173,8 +186,12 @@ class RealsOnlyMaster:
             for inst, _ in self.insts.values():
                 inst.fmu.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
             self._transfer()
-            rows.append([self.insts[c][0].fmu.getReal([self._vr(c, v)])[0]
-                         for c, v in (r.split(".") for r in record)])
+            rows.append(
+                [
+                    self.insts[c][0].fmu.getReal([self._vr(c, v)])[0]
+                    for c, v in (r.split(".") for r in record)
+                ]
+            )
         for inst, _ in self.insts.values():
             inst.close()
         return np.array(rows)
@@ -197,21 +214,23 @@ def _as_reals(comp, params):
 
 
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_closed_loop_in_a_reals_only_master_equals_our_run(controller, fmu_dir,
-                                                           fmu_instance):
+def test_closed_loop_in_a_reals_only_master_equals_our_run(controller, fmu_dir, fmu_instance):
     """scenarios/short.toml cut to 3 s (a move, the 25 kN step at 2 s, seed 5) with every
     parameter given as a Real: the plant's outputs bit-identical to ``emla-cosim run``."""
     from cosim.ssp import ssp_system
 
     scn = load_scenario(REPO / "scenarios" / "short.toml")
-    scn = dataclasses.replace(scn, duration=3.0, load=StepLoad(2.0, 25000.0),
-                              waypoints="0:0.05; 0.5:0.05; 2:0.09; 3:0.09",
-                              plant={**scn.plant, "seed": 5, "x_noise": 2e-6})
+    scn = dataclasses.replace(
+        scn,
+        duration=3.0,
+        load=StepLoad(2.0, 25000.0),
+        waypoints="0:0.05; 0.5:0.05; 2:0.09; 3:0.09",
+        plant={**scn.plant, "seed": 5, "x_noise": 2e-6},
+    )
     system = ssp_system(scn, controller, fmu_dir)  # the load as the LoadProfile FMU
     assert {c.name: sorted(c.parameters) for c in system.components}["load"] == ["profile"]
     record = ["plant.x", "plant.x_true", "plant.i_q", "controller.u_q"]
-    got = RealsOnlyMaster(system, fmu_instance, _as_reals).run(round(scn.duration / H),
-                                                               record)
+    got = RealsOnlyMaster(system, fmu_instance, _as_reals).run(round(scn.duration / H), record)
     with Master(scn.system(fmu_dir, controller), record=["plant.x_true"]) as m:
         ours = m.run(scn.duration)
     # row k of the Reals-only master is after the step from t_k and the transfer: the

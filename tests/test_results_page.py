@@ -42,12 +42,20 @@ def _rec(duration=200.0, h=1e-3, seed=0):
     v_ref = np.gradient(x_ref, h)
     v_ref[(t < 5.0) | (t > 17.0)] = 0.0
     F_L = np.interp(t, [0, 165, 166, duration], [0, 0, 25000, 25000])
-    cols = {"time": t, "trajectory.x_ref": x_ref, "trajectory.v_ref": v_ref,
-            "plant.x": x_ref + 1e-4, "plant.v": v_ref, "plant.F_L": F_L,
-            "plant.i_q": 2.0 + F_L / 5000 + rng.normal(0, 0.3, t.size),
-            "plant.i_d": rng.normal(0, 0.3, t.size), "plant.tau_m": 1.0 + F_L / 4000,
-            "controller.tau_ref": 1.0 + F_L / 4000, "controller.u_q": 20.0 + 0 * t,
-            "controller.u_d": 0 * t}
+    cols = {
+        "time": t,
+        "trajectory.x_ref": x_ref,
+        "trajectory.v_ref": v_ref,
+        "plant.x": x_ref + 1e-4,
+        "plant.v": v_ref,
+        "plant.F_L": F_L,
+        "plant.i_q": 2.0 + F_L / 5000 + rng.normal(0, 0.3, t.size),
+        "plant.i_d": rng.normal(0, 0.3, t.size),
+        "plant.tau_m": 1.0 + F_L / 4000,
+        "controller.tau_ref": 1.0 + F_L / 4000,
+        "controller.u_q": 20.0 + 0 * t,
+        "controller.u_d": 0 * t,
+    }
     for j, sc in enumerate((1e-3, 1e-2, 1.0, 0.5), start=1):
         cols[f"controller.e_{j}"] = sc * rng.normal(0, 0.1, t.size)
     return Recording(list(cols), np.column_stack(list(cols.values())))
@@ -96,8 +104,15 @@ def test_plot_window_and_bad_windows(tmp_path):
 
 def test_cli_plot_window(tmp_path):
     _rec(duration=12.0).save(tmp_path / "r", ("npz",))
-    cmd = [sys.executable, "-m", "cosim.cli", "plot", str(tmp_path / "r.npz"), "--out",
-           str(tmp_path / "p")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cosim.cli",
+        "plot",
+        str(tmp_path / "r.npz"),
+        "--out",
+        str(tmp_path / "p"),
+    ]
     r = subprocess.run(cmd + ["--window", "4:6"], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "p" / "replot_tracking.png").is_file()
@@ -129,10 +144,24 @@ class _Page(HTMLParser):
 def results(fmu_dir, tmp_path_factory):
     """``emla-cosim run scenarios/short.toml`` (both controllers) into a fresh folder."""
     out = tmp_path_factory.mktemp("results")
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run",
-                        str(REPO / "scenarios" / "short.toml"), "--fmu-dir", str(fmu_dir),
-                        "--out", str(out), "-q"], capture_output=True, text=True, cwd=REPO,
-                       timeout=1200)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "run",
+            str(REPO / "scenarios" / "short.toml"),
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            str(out),
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=1200,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert f"results page {out / 'index.html'}" in r.stdout
     return out
@@ -147,8 +176,15 @@ def test_run_writes_a_static_results_page(results):
     assert pngs and sorted(p.images) == pngs  # every plot, by its relative name
     assert p.tables[:1] == ["table-ii"] and "versions" in p.tables
     assert p.tables.count("criteria") == 2 and p.scripts == 0
-    for text in ("paper DRS-BLF", "ours PID", "Position error, loaded (m)", "emla-cosim run",
-                 "short_drs-blf.npz", "pythonfmu", "passed"):
+    for text in (
+        "paper DRS-BLF",
+        "ours PID",
+        "Position error, loaded (m)",
+        "emla-cosim run",
+        "short_drs-blf.npz",
+        "pythonfmu",
+        "passed",
+    ):
         assert text in page, text
     assert "http://" not in page and "https://" not in page  # nothing external
 
@@ -160,13 +196,15 @@ class _Driver:
         chromium = shutil.which("chromium")
         driver = shutil.which("chromedriver")
         if not chromium or not driver:
-            _skip_or_fail("headless browser unavailable: install Debian's chromium and "
-                          "chromium-driver")
+            _skip_or_fail(
+                "headless browser unavailable: install Debian's chromium and chromium-driver"
+            )
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             self.port = s.getsockname()[1]
-        self.proc = subprocess.Popen([driver, f"--port={self.port}"],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(
+            [driver, f"--port={self.port}"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         deadline = time.monotonic() + 30
         while True:
             try:
@@ -177,21 +215,35 @@ class _Driver:
                     self.proc.kill()
                     raise
                 time.sleep(0.2)
-        args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                "--no-first-run", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync",
-                f"--user-data-dir={tmp_path / 'profile'}"]
-        caps = {"capabilities": {"alwaysMatch": {
-            "browserName": "chrome",
-            "goog:chromeOptions": {"binary": chromium, "args": args},
-            "goog:loggingPrefs": {"browser": "ALL"}}}}
+        args = [
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={tmp_path / 'profile'}",
+        ]
+        caps = {
+            "capabilities": {
+                "alwaysMatch": {
+                    "browserName": "chrome",
+                    "goog:chromeOptions": {"binary": chromium, "args": args},
+                    "goog:loggingPrefs": {"browser": "ALL"},
+                }
+            }
+        }
         self.session = self._call("POST", "/session", caps)["value"]["sessionId"]
 
     def _call(self, method, path, body=None):
         req = urllib.request.Request(
-            f"http://127.0.0.1:{self.port}{path}", method=method,
+            f"http://127.0.0.1:{self.port}{path}",
+            method=method,
             data=None if body is None else json.dumps(body).encode(),
-            headers={"Content-Type": "application/json"})
+            headers={"Content-Type": "application/json"},
+        )
         with urllib.request.urlopen(req, timeout=120) as r:
             return json.loads(r.read())
 
@@ -211,7 +263,11 @@ def test_results_page_in_headless_chromium(results, tmp_path):
     drv = _Driver(tmp_path)
     try:
         drv.call("POST", "/url", {"url": (results / "index.html").as_uri()})
-        state = drv.call("POST", "/execute/sync", {"script": """
+        state = drv.call(
+            "POST",
+            "/execute/sync",
+            {
+                "script": """
             const imgs = Array.from(document.images);
             const t = document.getElementById('table-ii');
             return {ready: document.readyState, title: document.title,
@@ -219,7 +275,10 @@ def test_results_page_in_headless_chromium(results, tmp_path):
                     tableShown: t ? t.getBoundingClientRect().height > 0 : false,
                     images: imgs.map(i => [i.getAttribute('src'), i.complete,
                                            i.naturalWidth, i.getBoundingClientRect().width])};
-        """, "args": []})
+        """,
+                "args": [],
+            },
+        )
         logs = drv.call("POST", "/se/log", {"type": "browser"})
     finally:
         drv.close()
@@ -243,9 +302,11 @@ def test_browser_test_sees_a_broken_image(results, tmp_path):
     drv = _Driver(tmp_path)
     try:
         drv.call("POST", "/url", {"url": (bad / "index.html").as_uri()})
-        natural = drv.call("POST", "/execute/sync", {
-            "script": "return Array.from(document.images).map(i => i.naturalWidth);",
-            "args": []})
+        natural = drv.call(
+            "POST",
+            "/execute/sync",
+            {"script": "return Array.from(document.images).map(i => i.naturalWidth);", "args": []},
+        )
         logs = drv.call("POST", "/se/log", {"type": "browser"})
     finally:
         drv.close()

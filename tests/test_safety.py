@@ -16,16 +16,18 @@ SAFETY = REPO / "cosim" / "scenarios" / "safety.toml"
 
 
 def check(*args):
-    return subprocess.run([sys.executable, "-m", "cosim.cli", "check", *args], cwd=REPO,
-                          capture_output=True, text=True)
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "check", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
 
 
 @pytest.mark.slow
-def test_check_safety_holds_the_drs_blf_to_its_bounds_with_the_barrier_active(fmu_dir,
-                                                                            tmp_path):
+def test_check_safety_holds_the_drs_blf_to_its_bounds_with_the_barrier_active(fmu_dir, tmp_path):
     # --full-precision: the control law is recomputed from the recording below (1e-12)
-    r = check(str(SAFETY), "--fmu-dir", str(fmu_dir), "--out", str(tmp_path),
-              "--full-precision")
+    r = check(str(SAFETY), "--fmu-dir", str(fmu_dir), "--out", str(tmp_path), "--full-precision")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "PASS" in r.stdout and "[DRS-BLF] (8 criteria)" in r.stdout
     m = json.loads((tmp_path / "safety_metrics.json").read_text())
@@ -43,16 +45,23 @@ def test_check_safety_holds_the_drs_blf_to_its_bounds_with_the_barrier_active(fm
 
     rec = Recording.load(tmp_path / "safety_drs-blf.npz")
     p = paper_parameters(load_scenario(SAFETY))
-    eps, bar = M.barrier_terms(rec["e_1"], M.theta_used(rec, 1, p["theta0_1"]),
-                               rho=p["rho_1"], epsilon=p["epsilon_1"], zeta=p["zeta_1"],
-                               margin=p["barrier_margin"])
+    eps, bar = M.barrier_terms(
+        rec["e_1"],
+        M.theta_used(rec, 1, p["theta0_1"]),
+        rho=p["rho_1"],
+        epsilon=p["epsilon_1"],
+        zeta=p["zeta_1"],
+        margin=p["barrier_margin"],
+    )
     u1 = (rec["v"] - rec["v_ref"])[:-1] - rec["e_2"][1:]
     # from the third row on (the first two commands come from the initialization)
     np.testing.assert_allclose(u1[1:], -(eps + bar)[2:], rtol=0, atol=1e-12)
     pid = m["pid"]["metrics"]
-    print(f"\nsafety.toml, PID (reported, not asserted): constraint events "
-          f"{pid['constraint_events']}, peak |e1|/rho1 {pid['peak_e1_over_rho1']:.3g}")
-    assert m["pid"]["failed_criteria"] == []             # no criterion is set for the PID
+    print(
+        f"\nsafety.toml, PID (reported, not asserted): constraint events "
+        f"{pid['constraint_events']}, peak |e1|/rho1 {pid['peak_e1_over_rho1']:.3g}"
+    )
+    assert m["pid"]["failed_criteria"] == []  # no criterion is set for the PID
     # DRS-BLF-I (ours: the DRS-BLF plus an integral) with the DRS-BLF's parameters, held to
     # the same criterion: no constraint event, every peak inside its bound
     assert "PASS" in r.stdout and "[DRS-BLF-I] (8 criteria)" in r.stdout

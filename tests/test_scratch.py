@@ -54,9 +54,11 @@ def test_build_fmu_removes_a_killed_build_s_folder(fmu_dir, tmp_path):
 def test_a_tool_dies_with_the_build(tmp_path):
     """A build process killed with SIGKILL takes its compiler with it."""
     marker = tmp_path / "tool.pid"
-    code = ("import sys; sys.path.insert(0, sys.argv[1]); from fmu_build.scratch import "
-            "run_tool; run_tool([sys.executable, '-c', 'import os, time, pathlib; "
-            f"pathlib.Path(r\"{marker}\").write_text(str(os.getpid())); time.sleep(60)'])")
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); from fmu_build.scratch import "
+        "run_tool; run_tool([sys.executable, '-c', 'import os, time, pathlib; "
+        f'pathlib.Path(r"{marker}").write_text(str(os.getpid())); time.sleep(60)\'])'
+    )
     build = subprocess.Popen([sys.executable, "-c", code, str(REPO)])
     for _ in range(200):
         if marker.exists() and marker.read_text():

@@ -36,8 +36,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 H = 1e-3
 DURATION = 4.0
-NS = {"ssd": ssp.SSD_NS, "ssc": ssp.SSC_NS, "ssv": ssp.SSV_NS, "osp": ssp.OSP_NS,
-      "emla": ssp.EMLA_NS}
+NS = {
+    "ssd": ssp.SSD_NS,
+    "ssc": ssp.SSC_NS,
+    "ssv": ssp.SSV_NS,
+    "osp": ssp.OSP_NS,
+    "emla": ssp.EMLA_NS,
+}
 MODELS = {"drs-blf": "DrsBlfController", "pid": "PidController"}
 
 # ecos 0.7.2 prints values with std::to_string: 6 decimals, so |error| <= 5e-7
@@ -61,16 +66,20 @@ def scenario():
     cparams["drs-blf"].update({"rho_1": 0.012})
     cparams["pid"].update({"Kp_x": 22000.0})
     return dataclasses.replace(
-        scn, duration=DURATION, load=StepLoad(2.0, 25000.0),
+        scn,
+        duration=DURATION,
+        load=StepLoad(2.0, 25000.0),
         waypoints="0:0.05; 1:0.05; 3:0.1; 4:0.1",
         plant={**scn.plant, "seed": 3, "x_bits": 16, "quantize_x": True, "x_noise": 2e-6},
-        controller_parameters=cparams)
+        controller_parameters=cparams,
+    )
 
 
 @pytest.fixture(scope="module")
 def archive(fmu_dir, scenario, tmp_path_factory):
-    return export_ssp(scenario, "drs-blf", fmu_dir,
-                      tmp_path_factory.mktemp("ssp") / "closed_loop.ssp")
+    return export_ssp(
+        scenario, "drs-blf", fmu_dir, tmp_path_factory.mktemp("ssp") / "closed_loop.ssp"
+    )
 
 
 def _ssd(path) -> ET.Element:
@@ -89,8 +98,11 @@ def test_fmpy_read_ssd_validates(archive):
     comps = ssd.system.elements
     assert [c.name for c in comps] == ["trajectory", "controller", "load", "plant"]
     assert [c.source for c in comps] == [
-        "resources/QuinticTrajectory.fmu", "resources/DrsBlfController.fmu",
-        "resources/LoadProfile.fmu", "resources/EmlaPlant.fmu"]
+        "resources/QuinticTrajectory.fmu",
+        "resources/DrsBlfController.fmu",
+        "resources/LoadProfile.fmu",
+        "resources/EmlaPlant.fmu",
+    ]
     assert len(ssd.system.connections) == 9
     for c in comps:
         (binding,) = c.parameterBindings
@@ -106,17 +118,21 @@ def test_archive_contents(archive, fmu_dir):
         assert names == {
             "SystemStructure.ssd",
             *(f"parameters/{c}.ssv" for c in ("trajectory", "controller", "load", "plant")),
-            *(f"resources/{m}.fmu" for m in ("QuinticTrajectory", "DrsBlfController",
-                                             "LoadProfile", "EmlaPlant"))}
+            *(
+                f"resources/{m}.fmu"
+                for m in ("QuinticTrajectory", "DrsBlfController", "LoadProfile", "EmlaPlant")
+            ),
+        }
         for m in ("QuinticTrajectory", "DrsBlfController", "LoadProfile", "EmlaPlant"):
             # the build's FMU, but with the scenario's values as its start values: the
             # same entries in the same order, the model description rewritten, one added
-            with zipfile.ZipFile(io.BytesIO(zf.read(f"resources/{m}.fmu"))) as copy, \
-                    zipfile.ZipFile(fmu_dir / f"{m}.fmu") as orig:
+            with (
+                zipfile.ZipFile(io.BytesIO(zf.read(f"resources/{m}.fmu"))) as copy,
+                zipfile.ZipFile(fmu_dir / f"{m}.fmu") as orig,
+            ):
                 names = [i.filename for i in orig.infolist()]
                 k = names.index("modelDescription.xml") + 1
-                assert copy.namelist() == [*names[:k], "resources/start_values.json",
-                                           *names[k:]]
+                assert copy.namelist() == [*names[:k], "resources/start_values.json", *names[k:]]
                 for name in names:
                     if name != "modelDescription.xml":
                         assert copy.read(name) == orig.read(name), name
@@ -129,17 +145,21 @@ def test_ssd_connectors_connections_units_and_experiment(archive, fmu_dir, scena
     root = _ssd(archive)
     system = ssp_system(scenario, "drs-blf", fmu_dir)
     units = {u.get("name") for u in root.iterfind("ssd:Units/ssc:Unit", NS)}
-    for comp, c in zip(root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS),
-                       system.components, strict=True):
+    for comp, c in zip(
+        root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS), system.components, strict=True
+    ):
         md = read_model_description(str(c.fmu))
-        expected = [(v.name, v.causality, v.type, getattr(v, "unit", None))
-                    for v in md.modelVariables if v.causality in ("input", "output",
-                                                                  "parameter")]
+        expected = [
+            (v.name, v.causality, v.type, getattr(v, "unit", None))
+            for v in md.modelVariables
+            if v.causality in ("input", "output", "parameter")
+        ]
         got = []
         for con in comp.iterfind("ssd:Connectors/ssd:Connector", NS):
             (typ,) = list(con)
-            got.append((con.get("name"), con.get("kind"), typ.tag.rpartition("}")[2],
-                        typ.get("unit")))
+            got.append(
+                (con.get("name"), con.get("kind"), typ.tag.rpartition("}")[2], typ.get("unit"))
+            )
         assert got == expected
         for _, _, _, unit in got:
             assert unit is None or unit in units
@@ -148,15 +168,19 @@ def test_ssd_connectors_connections_units_and_experiment(archive, fmu_dir, scena
     assert (x.get("kind"), x.find("ssc:Real", NS).get("unit")) == ("output", "m")
     metre = root.find("ssd:Units/ssc:Unit[@name='m']/ssc:BaseUnit", NS)
     assert metre.attrib == {"m": "1"}
-    cons = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
-             c.get("endConnector"))
-            for c in root.iterfind("ssd:System/ssd:Connections/ssd:Connection", NS)]
+    cons = [
+        (c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
+        for c in root.iterfind("ssd:System/ssd:Connections/ssd:Connection", NS)
+    ]
     assert cons == [(c.src, c.src_var, c.dst, c.dst_var) for c in system.connections]
     assert ("load", "F_L", "plant", "F_L") in cons
     de = root.find("ssd:DefaultExperiment", NS)
     assert float(de.get("startTime")) == 0.0 and float(de.get("stopTime")) == DURATION
-    fs = de.find("ssd:Annotations/ssc:Annotation[@type='com.opensimulationplatform']/"
-                 "osp:Algorithm/osp:FixedStepAlgorithm", NS)
+    fs = de.find(
+        "ssd:Annotations/ssc:Annotation[@type='com.opensimulationplatform']/"
+        "osp:Algorithm/osp:FixedStepAlgorithm",
+        NS,
+    )
     assert float(fs.get("baseStepSize")) == H
     master = de.find("ssd:Annotations/ssc:Annotation/emla:Master", NS)
     assert master.get("algorithm") == "jacobi"
@@ -183,8 +207,7 @@ def test_ssv_values_round_trip(archive, scenario, fmu_dir):
     assert ps.find("ssv:Units/ssc:Unit[@name='m']", NS) is not None
 
 
-def test_fmus_in_the_archive_start_with_the_scenario_values(archive, scenario, fmu_dir,
-                                                             tmp_path):
+def test_fmus_in_the_archive_start_with_the_scenario_values(archive, scenario, fmu_dir, tmp_path):
     """Every value of the parameter sets is also the start value of the archive's FMU, in
     its model description and in resources/start_values.json, and an instance of that FMU
     that is given no parameter has it (fmpy, every FMI type)."""
@@ -207,9 +230,12 @@ def test_fmus_in_the_archive_start_with_the_scenario_values(archive, scenario, f
             for pname, value in sets[name].items():
                 start = typed[pname].start
                 assert ssp.parse_value(typed[pname].type, start) == value, (name, pname)
-            inst = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
-                             modelIdentifier=md.coSimulation.modelIdentifier,
-                             instanceName=name)
+            inst = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=extract(str(fmu)),
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=name,
+            )
             inst.instantiate()
             try:
                 inst.setupExperiment(startTime=0.0)
@@ -217,9 +243,12 @@ def test_fmus_in_the_archive_start_with_the_scenario_values(archive, scenario, f
                 inst.exitInitializationMode()
                 for pname, value in sets[name].items():
                     vr = [typed[pname].valueReference]
-                    got = {"Real": inst.getReal, "Integer": inst.getInteger,
-                           "Boolean": inst.getBoolean, "String": inst.getString}[
-                        typed[pname].type](vr)[0]
+                    got = {
+                        "Real": inst.getReal,
+                        "Integer": inst.getInteger,
+                        "Boolean": inst.getBoolean,
+                        "String": inst.getString,
+                    }[typed[pname].type](vr)[0]
                     if isinstance(got, bytes):
                         got = got.decode()
                     assert got == value, (name, pname, got, value)
@@ -237,17 +266,19 @@ def test_bad_start_values_file_fails_initialization(fmu_dir, tmp_path):
     from cosim.system import Component, SystemDescription
 
     src = fmu_dir / "LoadProfile.fmu"
-    for k, (text, needle) in enumerate((
+    for k, (text, needle) in enumerate(
+        (
             ('{"nope": 1.0}', "'nope' is not a parameter of LoadProfile"),
             ('{"profile": 3}', "profile=3 is not a String"),
-            ("[1, 2]", "expected a JSON object"))):
+            ("[1, 2]", "expected a JSON object"),
+        )
+    ):
         bad = tmp_path / f"bad{k}.fmu"
         with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w") as zout:
             for info in zin.infolist():
                 zout.writestr(info, zin.read(info))
             zout.writestr(START_VALUES_MEMBER, text)
-        sysd = SystemDescription(components=[Component("load", bad)], connections=[],
-                                 step_size=H)
+        sysd = SystemDescription(components=[Component("load", bad)], connections=[], step_size=H)
         with Master(sysd) as m, pytest.raises(FmuCallError, match=needle):
             m.run(0.01)
 
@@ -297,8 +328,7 @@ def test_export_is_deterministic_and_overwrites(fmu_dir, scenario, tmp_path):
 # --- errors -----------------------------------------------------------------------------
 
 
-def test_export_to_unwritable_folder_is_a_clear_error(fmu_dir, scenario, tmp_path,
-                                                      monkeypatch):
+def test_export_to_unwritable_folder_is_a_clear_error(fmu_dir, scenario, tmp_path, monkeypatch):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(SspExportError, match=r"is not a folder"):
@@ -310,11 +340,14 @@ def test_export_to_unwritable_folder_is_a_clear_error(fmu_dir, scenario, tmp_pat
     ro.chmod(0o555)
     try:
         if os.geteuid() == 0:  # root writes anywhere: make the temp file creation fail
+
             def denied(*a, **k):
                 raise PermissionError(13, "Permission denied")
+
             monkeypatch.setattr(fsio.tempfile, "mkstemp", denied)
-        with pytest.raises(SspExportError,
-                           match=r"folder .*readonly is not writable: Permission denied"):
+        with pytest.raises(
+            SspExportError, match=r"folder .*readonly is not writable: Permission denied"
+        ):
             export_ssp(scenario, "pid", fmu_dir, ro / "out.ssp")
     finally:
         ro.chmod(0o755)
@@ -344,8 +377,9 @@ def test_unknown_parameter_and_missing_fmu(fmu_dir, scenario, tmp_path):
     with pytest.raises(SspExportError, match=r"'plant'.*no parameter 'no_such_parameter'"):
         export_ssp(bad, "pid", fmu_dir, tmp_path / "x.ssp")
     with pytest.raises(SspExportError, match=r"p=1\.5: expected an integer"):
-        export_ssp(dataclasses.replace(scenario, plant={"p": 1.5}), "pid", fmu_dir,
-                   tmp_path / "x.ssp")
+        export_ssp(
+            dataclasses.replace(scenario, plant={"p": 1.5}), "pid", fmu_dir, tmp_path / "x.ssp"
+        )
     with pytest.raises(SspExportError, match=r"EmlaPlant\.fmu not found .*build_fmu\.py"):
         export_ssp(scenario, "pid", tmp_path / "empty", tmp_path / "x.ssp")
     assert not (tmp_path / "x.ssp").exists()
@@ -355,8 +389,21 @@ def test_cli_export_ssp(fmu_dir, tmp_path, capsys):
     from cosim.cli import main
 
     out = tmp_path / "cli.ssp"
-    assert main(["export-ssp", str(REPO / "scenarios" / "short.toml"), "--controller", "pid",
-                 "--fmu-dir", str(fmu_dir), "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "export-ssp",
+                str(REPO / "scenarios" / "short.toml"),
+                "--controller",
+                "pid",
+                "--fmu-dir",
+                str(fmu_dir),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert f"wrote {out}" in capsys.readouterr().out
     assert read_parameter_sets(out)["plant"] == {"x0": 0.045, "seed": 1}
 
@@ -369,14 +416,14 @@ def _ecos(native_tool):
     try:
         run_ssp_ecos.run_native.install()
     except (run_ssp_ecos.NativeHostError, OSError, subprocess.SubprocessError) as exc:
-        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: "
-                      f"{exc}")
+        _skip_or_fail(
+            f"native FMI host (ecos from PyPI ecospy + Debian libtbb12) unavailable: {exc}"
+        )
     return run_ssp_ecos
 
 
 PLANT = ["plant.x", "plant.x_true", "plant.v_true", "plant.i_q"]
-ECOS_VARS = [*PLANT, "plant.u_q", "plant.F_L", "controller.u_q", "trajectory.x_ref",
-             "load.F_L"]
+ECOS_VARS = [*PLANT, "plant.u_q", "plant.F_L", "controller.u_q", "trajectory.x_ref", "load.F_L"]
 
 
 def _ours(scn, controller, fmu_dir, record=()):
@@ -392,25 +439,32 @@ def _compare_ecos(e, ours, n):
     transfer, i.e. the command computed at t_k that our row k+1 shows as held."""
     for v in (*PLANT, "trajectory.x_ref"):
         np.testing.assert_allclose(e[v][:n], ours[v], rtol=0, atol=PRINT_TOL, err_msg=v)
-    np.testing.assert_allclose(e["plant.u_q"][:n], ours["controller.u_q"], rtol=0,
-                               atol=PRINT_TOL, err_msg="plant.u_q")
-    np.testing.assert_allclose(e["controller.u_q"][:n - 1], ours["controller.u_q"][1:],
-                               rtol=0, atol=PRINT_TOL, err_msg="controller.u_q")
+    np.testing.assert_allclose(
+        e["plant.u_q"][:n], ours["controller.u_q"], rtol=0, atol=PRINT_TOL, err_msg="plant.u_q"
+    )
+    np.testing.assert_allclose(
+        e["controller.u_q"][: n - 1],
+        ours["controller.u_q"][1:],
+        rtol=0,
+        atol=PRINT_TOL,
+        err_msg="controller.u_q",
+    )
     np.testing.assert_allclose(e["plant.F_L"][:n], ours["plant.F_L"], rtol=0, atol=PRINT_TOL)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller,parameter_set", [("drs-blf", None),
-                                                      ("pid", PARAMETER_SET)])
-def test_ecos_runs_the_ssp_like_our_default_run(controller, parameter_set, fmu_dir, scenario,
-                                                tmp_path, native_tool):
+@pytest.mark.parametrize("controller,parameter_set", [("drs-blf", None), ("pid", PARAMETER_SET)])
+def test_ecos_runs_the_ssp_like_our_default_run(
+    controller, parameter_set, fmu_dir, scenario, tmp_path, native_tool
+):
     """Every parameter type, connections and the load FMU read from the archive exactly
     as exported; ecos (a Jacobi master) equals our default run to its print precision,
     run plain (the FMUs' start values) and with the parameter set named."""
     run_ssp_ecos = _ecos(native_tool)
     path = export_ssp(scenario, controller, fmu_dir, tmp_path / "loop.ssp")
-    out = run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS,
-                           parameter_set=parameter_set)
+    out = run_ssp_ecos.run(
+        path, tmp_path / "ecos.csv", variables=ECOS_VARS, parameter_set=parameter_set
+    )
     # stop time and step come from the archive (DefaultExperiment + OSP annotation)
     e = np.genfromtxt(out, delimiter=",", names=True, deletechars="")
     n = round(DURATION / H)
@@ -431,9 +485,11 @@ def test_ecos_runs_the_ssp_like_our_default_run(controller, parameter_set, fmu_d
 def _chatter(u_q, i_q) -> dict:
     from cosim import metrics as M
 
-    return {"rms_step_change_u_q": M.rms_step_change(u_q),
-            "share_u_q_at_limit": M.share_at_limit(u_q, -300.0, 300.0),
-            "peak_i_q": float(np.max(np.abs(i_q)))}
+    return {
+        "rms_step_change_u_q": M.rms_step_change(u_q),
+        "share_u_q_at_limit": M.share_at_limit(u_q, -300.0, 300.0),
+        "peak_i_q": float(np.max(np.abs(i_q))),
+    }
 
 
 def _short():
@@ -442,8 +498,9 @@ def _short():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir, tmp_path,
-                                                            native_tool):
+def test_short_scenario_in_ecos_equals_ours_without_chatter(
+    controller, fmu_dir, tmp_path, native_tool
+):
     """scenarios/short.toml (20 s, committed gains, the 25 kN step) exported and run in a
     plain ``ecos simulate`` (no parameter set named): equal to our default run (within
     ecos's 6-decimal print, below 2e-6 m in x), and in both no chatter of the voltage
@@ -451,14 +508,20 @@ def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir,
     run_ssp_ecos = _ecos(native_tool)
     scn = _short()
     path = export_ssp(scn, controller, fmu_dir, tmp_path / "short.ssp")
-    e = np.genfromtxt(run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS),
-                      delimiter=",", names=True, deletechars="")
+    e = np.genfromtxt(
+        run_ssp_ecos.run(path, tmp_path / "ecos.csv", variables=ECOS_VARS),
+        delimiter=",",
+        names=True,
+        deletechars="",
+    )
     n = round(scn.duration / H)
     ours = _ours(scn, controller, fmu_dir, ["plant.x_true", "plant.v_true"])
     _compare_ecos(e, ours, n)
     crit = scn.criteria_for(controller)
-    for where, figs in (("ours", _chatter(ours["controller.u_q"], ours["plant.i_q"])),
-                        ("ecos", _chatter(e["plant.u_q"], e["plant.i_q"]))):
+    for where, figs in (
+        ("ours", _chatter(ours["controller.u_q"], ours["plant.i_q"])),
+        ("ecos", _chatter(e["plant.u_q"], e["plant.i_q"])),
+    ):
         print(f"\n{controller} {where}: {figs}")
         for key, value in figs.items():
             assert value <= crit[key], (where, key, value)
@@ -468,14 +531,16 @@ def test_short_scenario_in_ecos_equals_ours_without_chatter(controller, fmu_dir,
 def test_ecos_runner_short_run_and_bad_variable(archive, tmp_path, native_tool):
     """ecos 0.7.2 dies with SIGFPE on runs under 10 steps: the runner runs 10 and cuts."""
     run_ssp_ecos = _ecos(native_tool)
-    out = run_ssp_ecos.run(archive, tmp_path / "short.csv", stop_time=0.003,
-                           variables=["plant.x", "load.profile"])
+    out = run_ssp_ecos.run(
+        archive, tmp_path / "short.csv", stop_time=0.003, variables=["plant.x", "load.profile"]
+    )
     rows = list(csv.reader(open(out, newline="")))
     assert rows[0] == ["time", "plant.x", "load.profile"]
     assert [r[0] for r in rows[1:]] == ["0", "0.001", "0.002", "0.003"]
     assert rows[1][2] == "0.0:0.0; 1.999999:0.0; 2.0:25000.0"  # the String parameter
-    assert run_ssp_ecos.main([str(archive), "-o", str(tmp_path / "x.csv"),
-                              "--var", "plant.nope"]) == 1
+    assert (
+        run_ssp_ecos.main([str(archive), "-o", str(tmp_path / "x.csv"), "--var", "plant.nope"]) == 1
+    )
     assert not (tmp_path / "x.csv").exists()
 
 
@@ -507,20 +572,26 @@ def _libcosim(path, n, names, step_ns=1_000_000):
     script = REPO / "tools" / "native_host" / "run_libcosim.py"
     inst = subprocess.run(
         [sys.executable, "-c", f"import runpy; runpy.run_path({str(script)!r})['install']()"],
-        capture_output=True, text=True)
+        capture_output=True,
+        text=True,
+    )
     if inst.returncode != 0:
         _skip_or_fail(f"libcosimpy (PyPI) cannot be installed: {inst.stderr.strip()[-500:]}")
-    r = subprocess.run([sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(names),
-                        str(step_ns)],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-c", _LIBCOSIM, str(path), str(n), json.dumps(names), str(step_ns)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     return np.array(json.loads(r.stdout))  # rows t_1 .. t_N (libcosim initialises in step 1)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(controller, fmu_dir,
-                                                                scenario, tmp_path):
+def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(
+    controller, fmu_dir, scenario, tmp_path
+):
     """Second third-party master, full precision: libcosim (PyPI libcosimpy) loads the
     .ssp itself (parameter sets, connections, OSP step annotation) and gives our default
     run to the last bit."""
@@ -537,8 +608,7 @@ def test_libcosim_runs_the_ssp_bit_identical_to_our_default_run(controller, fmu_
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fmu_dir,
-                                                                  tmp_path):
+def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fmu_dir, tmp_path):
     scn = _short()
     path = export_ssp(scn, controller, fmu_dir, tmp_path / "short.ssp")
     n = round(scn.duration / H)
@@ -556,18 +626,17 @@ def test_short_scenario_in_libcosim_bit_identical_without_chatter(controller, fm
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_torque_interface_ssp_in_libcosim_and_ecos(controller, fmu_dir, tmp_path,
-                                                   native_tool):
+def test_torque_interface_ssp_in_libcosim_and_ecos(controller, fmu_dir, tmp_path, native_tool):
     """The torque interface exported (the controller's tau_ref into the plant's servo
     drive, the switches in the archive's values): libcosim gives our default run to the
     last bit, a plain ``ecos simulate`` to its print precision."""
-    scn = dataclasses.replace(load_scenario(REPO / "scenarios" / "short.toml",
-                                            interface="torque"), duration=DURATION)
+    scn = dataclasses.replace(
+        load_scenario(REPO / "scenarios" / "short.toml", interface="torque"), duration=DURATION
+    )
     path = export_ssp(scn, controller, fmu_dir, tmp_path / "torque.ssp")
     assert read_parameter_sets(path)["plant"]["torque_interface"] is True
     n = round(DURATION / H)
-    ours = _ours(scn, controller, fmu_dir, ["plant.x_true", "plant.v_true",
-                                            "plant.drive_u_q"])
+    ours = _ours(scn, controller, fmu_dir, ["plant.x_true", "plant.v_true", "plant.drive_u_q"])
     assert np.ptp(ours["controller.tau_ref"]) > 1.0  # the drive is driven
     got = _libcosim(path, n, [*PLANT, "plant.tau_ref", "plant.drive_u_q"])
     for j, v in enumerate(PLANT):
@@ -575,13 +644,23 @@ def test_torque_interface_ssp_in_libcosim_and_ecos(controller, fmu_dir, tmp_path
     np.testing.assert_array_equal(got[:, len(PLANT)], ours["controller.tau_ref"])
     np.testing.assert_array_equal(got[:-1, len(PLANT) + 1], ours["plant.drive_u_q"][1:])
     run_ssp_ecos = _ecos(native_tool)
-    e = np.genfromtxt(run_ssp_ecos.run(path, tmp_path / "ecos.csv",
-                                       variables=[*PLANT, "plant.tau_ref", "trajectory.x_ref"]),
-                      delimiter=",", names=True, deletechars="")
+    e = np.genfromtxt(
+        run_ssp_ecos.run(
+            path, tmp_path / "ecos.csv", variables=[*PLANT, "plant.tau_ref", "trajectory.x_ref"]
+        ),
+        delimiter=",",
+        names=True,
+        deletechars="",
+    )
     for v in (*PLANT, "trajectory.x_ref"):
         np.testing.assert_allclose(e[v][:n], ours[v], rtol=0, atol=PRINT_TOL, err_msg=v)
-    np.testing.assert_allclose(e["plant.tau_ref"][:n], ours["controller.tau_ref"], rtol=0,
-                               atol=PRINT_TOL, err_msg="plant.tau_ref")
+    np.testing.assert_allclose(
+        e["plant.tau_ref"][:n],
+        ours["controller.tau_ref"],
+        rtol=0,
+        atol=PRINT_TOL,
+        err_msg="plant.tau_ref",
+    )
     assert np.ptp(ours["plant.x_true"]) > 1e-3
 
 
@@ -597,8 +676,9 @@ def test_scenario_at_other_steps_end_to_end(fmu_dir, tmp_path):
         run = dataclasses.replace(scn, step_size=h)
         ours = _ours(run, "pid", fmu_dir, ["plant.x_true", "trajectory.x_ref"])
         assert len(ours) == round(scn.duration / h)
-        errors[h] = float(np.max(np.abs(ours["plant.x_true"] - ours["trajectory.x_ref"])
-                                 [round(2.0 / h):]))
+        errors[h] = float(
+            np.max(np.abs(ours["plant.x_true"] - ours["trajectory.x_ref"])[round(2.0 / h) :])
+        )
         if h == 0.002:
             path = export_ssp(run, "pid", fmu_dir, tmp_path / "h2.ssp")
             with zipfile.ZipFile(path) as z:
@@ -607,8 +687,9 @@ def test_scenario_at_other_steps_end_to_end(fmu_dir, tmp_path):
             n = round(scn.duration / h)
             got = _libcosim(path, n, PLANT, step_ns=2_000_000)
             for j, v in enumerate(PLANT):
-                np.testing.assert_array_equal(got[:-1, j], _ours(run, "pid", fmu_dir, PLANT)
-                                              [v][1:], err_msg=v)
+                np.testing.assert_array_equal(
+                    got[:-1, j], _ours(run, "pid", fmu_dir, PLANT)[v][1:], err_msg=v
+                )
     print(f"\nmax |x_true - x_ref| after 2 s: {errors}")
     bound = scn.criteria_for("pid")["max_abs_e1"]  # the scenario's own: 10 mm
     for h in (0.002, 0.0005):
@@ -623,8 +704,9 @@ def _fmpy_ssp(path, duration):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_fmpy_simulate_ssp_runs_the_scenario_without_options(controller, fmu_dir, scenario,
-                                                             tmp_path, monkeypatch):
+def test_fmpy_simulate_ssp_runs_the_scenario_without_options(
+    controller, fmu_dir, scenario, tmp_path, monkeypatch
+):
     """fmpy's ``simulate_ssp`` applies no parameter set and cannot set a String; on the
     exported archive it still runs the scenario, because the FMUs start with its values:
 
@@ -657,8 +739,9 @@ def test_fmpy_simulate_ssp_runs_the_scenario_without_options(controller, fmu_dir
             self.name, self.value = name, value
 
     class Set:
-        parameters = [Value(f"{comp}.{n}", v) for comp, vals in sets.items()
-                      for n, v in vals.items()]
+        parameters = [
+            Value(f"{comp}.{n}", v) for comp, vals in sets.items() for n, v in vals.items()
+        ]
 
     real_set_value = fs.set_value
 
@@ -669,8 +752,7 @@ def test_fmpy_simulate_ssp_runs_the_scenario_without_options(controller, fmu_dir
             real_set_value(component, name, value)
 
     monkeypatch.setattr(fs, "set_value", set_value)
-    ref = fs.simulate_ssp(str(ref_path), stop_time=DURATION, step_size=H,
-                          parameter_set=Set())
+    ref = fs.simulate_ssp(str(ref_path), stop_time=DURATION, step_size=H, parameter_set=Set())
     monkeypatch.undo()
     unset = _fmpy_ssp(ref_path, DURATION)  # what a plain run gave before: FMU defaults
     for name in plain.dtype.names:
@@ -683,9 +765,11 @@ def test_fmpy_simulate_ssp_runs_the_scenario_without_options(controller, fmu_dir
     np.testing.assert_array_equal(plain["trajectory.x_ref"][:-1], ours["trajectory.x_ref"][1:])
     np.testing.assert_array_equal(plain["load.F_L"][:-1], ours["plant.F_L"][1:])
     dx = np.abs(plain["plant.x_true"][:-1] - ours["plant.x_true"][1:])
-    print(f"\n{controller}: fmpy simulate_ssp vs ours, max |x_true| difference {dx.max():.3g} m "
-          f"(after 1 s {dx[1000:].max():.3g} m); without the values "
-          f"{np.abs(unset['plant.x_true'][:-1] - ours['plant.x_true'][1:]).max():.3g} m")
+    print(
+        f"\n{controller}: fmpy simulate_ssp vs ours, max |x_true| difference {dx.max():.3g} m "
+        f"(after 1 s {dx[1000:].max():.3g} m); without the values "
+        f"{np.abs(unset['plant.x_true'][:-1] - ours['plant.x_true'][1:]).max():.3g} m"
+    )
     assert dx.max() < 1e-4 and dx[1000:].max() < 5e-6
     assert np.abs(unset["plant.x_true"][:-1] - ours["plant.x_true"][1:]).max() > 1e-3
 
@@ -693,16 +777,22 @@ def test_fmpy_simulate_ssp_runs_the_scenario_without_options(controller, fmu_dir
 def test_host_notes_name_what_a_host_cannot_apply():
     from cosim.ssp_defaults import host_notes
 
-    values = {"trajectory": {"waypoints": ("String", "0:0.05")},
-              "plant": {"x0": ("Real", 0.045)}, "mine": {"gain": ("Real", 2.0),
-                                                         "label": ("String", "a")}}
+    values = {
+        "trajectory": {"waypoints": ("String", "0:0.05")},
+        "plant": {"x0": ("Real", 0.045)},
+        "mine": {"gain": ("Real", 2.0), "label": ("String", "a")},
+    }
     ours = host_notes({k: v for k, v in values.items() if k != "mine"}, set())
-    assert ours == ["note: String values trajectory.waypoints: the FMUs start with them, so "
-                    "a plain run has them; fmpy's simulate_ssp cannot set a String from a "
-                    "parameter set ('Unsupported type: String')"]
+    assert ours == [
+        "note: String values trajectory.waypoints: the FMUs start with them, so "
+        "a plain run has them; fmpy's simulate_ssp cannot set a String from a "
+        "parameter set ('Unsupported type: String')"
+    ]
     notes = host_notes(values, {"mine"})
-    assert notes[0] == ("note: mine.gain, mine.label reach 'mine' (not an emla-cosim FMU) "
-                        "only through its parameter set: libcosim applies it, ecos only with "
-                        "--parameterSet scenario, fmpy's simulate_ssp not at all")
+    assert notes[0] == (
+        "note: mine.gain, mine.label reach 'mine' (not an emla-cosim FMU) "
+        "only through its parameter set: libcosim applies it, ecos only with "
+        "--parameterSet scenario, fmpy's simulate_ssp not at all"
+    )
     assert notes[1].startswith("note: String values trajectory.waypoints, mine.label: fmpy's")
     assert host_notes({"plant": {"x0": ("Real", 0.045)}}, set()) == []

@@ -42,9 +42,10 @@ def test_current_loop_limit_closed_form_by_hand():
     a = math.exp(-0.25e-3 / 6e-3)
     b = (1 - a) / 0.25
     assert current_loop_limit(6e-3, 0.25, H, "jacobi") == pytest.approx(1 / b, rel=1e-12)
-    assert current_loop_limit(6e-3, 0.25, H, "gauss-seidel") == pytest.approx((1 + a) / b,
-                                                                             rel=1e-12)
-    assert 1 / b == pytest.approx(6.126, abs=1e-3)       # about L / h
+    assert current_loop_limit(6e-3, 0.25, H, "gauss-seidel") == pytest.approx(
+        (1 + a) / b, rel=1e-12
+    )
+    assert 1 / b == pytest.approx(6.126, abs=1e-3)  # about L / h
     assert (1 + a) / b == pytest.approx(12.002, abs=1e-3)  # about 2 L / h
 
 
@@ -56,21 +57,27 @@ def test_bisection_finds_the_d_axis_closed_form(algorithm):
     d = DrsBlfParameters()
     g = gains_of("drs-blf", d)
     lim = gain_limit("drs-blf", g, "epsilon_4", P, H, algorithm)
-    barrier = d.zeta_4 * d.theta0_4 / d.rho_4 ** 2
-    assert lim == pytest.approx(2 * current_loop_limit(P.L_d, P.R_s, H, algorithm) - barrier,
-                                rel=1e-5)
+    barrier = d.zeta_4 * d.theta0_4 / d.rho_4**2
+    assert lim == pytest.approx(
+        2 * current_loop_limit(P.L_d, P.R_s, H, algorithm) - barrier, rel=1e-5
+    )
 
 
 def test_the_delay_halves_the_current_limits():
     for L in (P.L_q, P.L_d):
         ratio = current_loop_limit(L, P.R_s, H, "jacobi") / current_loop_limit(
-            L, P.R_s, H, "gauss-seidel")
+            L, P.R_s, H, "gauss-seidel"
+        )
         assert 0.5 < ratio < 0.52
-    g = {**gains_of("pid", PidParameters()), "Kp_x": 1.0, "Ki_x": 1.0, "Kd_x": 1.0,
-         "Ki_i": 1e-3}  # mechanics almost open: the PID's Kp_i limit is the d-axis one
+    g = {
+        **gains_of("pid", PidParameters()),
+        "Kp_x": 1.0,
+        "Ki_x": 1.0,
+        "Kd_x": 1.0,
+        "Ki_i": 1e-3,
+    }  # mechanics almost open: the PID's Kp_i limit is the d-axis one
     lim = {a: gain_limit("pid", g, "Kp_i", P, H, a) for a in ("jacobi", "gauss-seidel")}
-    assert lim["jacobi"] == pytest.approx(current_loop_limit(P.L_d, P.R_s, H, "jacobi"),
-                                          rel=1e-3)
+    assert lim["jacobi"] == pytest.approx(current_loop_limit(P.L_d, P.R_s, H, "jacobi"), rel=1e-3)
     assert lim["jacobi"] / lim["gauss-seidel"] == pytest.approx(0.51, abs=0.01)
 
 
@@ -97,10 +104,15 @@ def test_the_adaptive_gain_growth_under_load_is_what_the_margin_check_rejects():
     assert spectral_radius(closed_loop_matrix("drs-blf", start_only, P, H, "jacobi")) < 1
     plant = EmlaPlant(P, x0=0.05)
     traj = QuinticTrajectory(parse_waypoints("0:0.05; 2:0.05; 9:0.25; 12:0.25"))
-    r = run_direct(traj, DrsBlfController(DrsBlfParameters(**g)), plant,
-                   lambda t: 25e3 if t >= 1.0 else 0.0, 12.0)
+    r = run_direct(
+        traj,
+        DrsBlfController(DrsBlfParameters(**g)),
+        plant,
+        lambda t: 25e3 if t >= 1.0 else 0.0,
+        12.0,
+    )
     late = r["t"] > 8.0
-    assert r["theta_hat_2"][late].max() > 10.0          # the adaptation grew ...
+    assert r["theta_hat_2"][late].max() > 10.0  # the adaptation grew ...
     assert np.sqrt(np.mean(np.diff(r["u_q"][late]) ** 2)) > 20.0  # ... into chatter
 
 
@@ -144,8 +156,7 @@ def test_search_boxes_end_at_the_margin_and_are_log_scaled():
             assert all(b.log and 0 < b.lo < b.hi for b in boxes.values())
     b = default_bounds("drs-blf", algorithm="jacobi")["epsilon_4"]
     # (less the barrier's initial gain, 0.0025 of 10.25: see the d-axis test above)
-    assert b.hi == pytest.approx(2 * current_loop_limit(P.L_d, P.R_s, H) / GAIN_MARGIN,
-                                 rel=1e-3)
+    assert b.hi == pytest.approx(2 * current_loop_limit(P.L_d, P.R_s, H) / GAIN_MARGIN, rel=1e-3)
     # the DRS-BLF's outer gains end at the barrier's feasibility caps (rho of the defaults)
     d = DrsBlfParameters()
     boxes = default_bounds("drs-blf", algorithm="jacobi")
@@ -154,8 +165,8 @@ def test_search_boxes_end_at_the_margin_and_are_log_scaled():
     # zeta_1's box: the barrier's initial gain zeta_1 theta0_1 / rho_1^2 up to BARRIER_SHARE's
     # top share of epsilon_1's top (10 /s)
     from cosim.tuning import BARRIER_SHARE
-    assert boxes["zeta_1"].hi == pytest.approx(BARRIER_SHARE[1] * 10.0 * d.rho_1 ** 2
-                                               / d.theta0_1)
+
+    assert boxes["zeta_1"].hi == pytest.approx(BARRIER_SHARE[1] * 10.0 * d.rho_1**2 / d.theta0_1)
     # the box's mapping: u = 0 and 1 are its ends, geometric in between
     assert b.gain(0.0) == pytest.approx(b.lo) and b.gain(1.0) == pytest.approx(b.hi)
     assert b.gain(0.5) == pytest.approx(math.sqrt(b.lo * b.hi))
@@ -167,8 +178,9 @@ def _chatter(eps3: float, algorithm: str) -> float:
     params = DrsBlfParameters(epsilon_3=eps3)
     plant = EmlaPlant(P.ideal().with_(u_deadtime=0.0, u_noise=0.0), x0=0.05)
     traj = QuinticTrajectory(parse_waypoints("0:0.05; 1:0.05"))
-    r = run_direct(traj, DrsBlfController(params), plant, lambda t: 2000.0, 0.5,
-                   algorithm=algorithm)
+    r = run_direct(
+        traj, DrsBlfController(params), plant, lambda t: 2000.0, 0.5, algorithm=algorithm
+    )
     return float(np.sqrt(np.mean(np.diff(r["u_q"][100:]) ** 2)))
 
 
@@ -182,14 +194,21 @@ def test_nonlinear_plant_chatters_just_beyond_the_predicted_limit(algorithm):
     quiet, loud = _chatter(0.8 * lim, algorithm), _chatter(1.15 * lim, algorithm)
     assert quiet < 1.0
     assert loud > 50.0
-    assert spectral_radius(closed_loop_matrix("drs-blf", {**g, "epsilon_3": 0.8 * lim},
-                                              P, H, algorithm)) < 1.0
+    assert (
+        spectral_radius(
+            closed_loop_matrix("drs-blf", {**g, "epsilon_3": 0.8 * lim}, P, H, algorithm)
+        )
+        < 1.0
+    )
 
 
-@pytest.mark.parametrize("controller, name, base", [
-    ("drs-blf", "epsilon_2", {"zeta_1": 1e-12, "zeta_2": 1e-12, "epsilon_1": 1e-3}),
-    ("pid", "Kd_x", {"Kp_x": 100.0, "Ki_x": 1e-2}),
-])
+@pytest.mark.parametrize(
+    "controller, name, base",
+    [
+        ("drs-blf", "epsilon_2", {"zeta_1": 1e-12, "zeta_2": 1e-12, "epsilon_1": 1e-3}),
+        ("pid", "Kd_x", {"Kp_x": 100.0, "Ki_x": 1e-2}),
+    ],
+)
 def test_torque_interface_velocity_limit_has_its_closed_form(controller, name, base):
     """The torque interface's linear loop (cosim.stability.torque_plant_matrices): with a
     drive far faster than the exchange and no damping, the velocity loop is the inertia
@@ -202,13 +221,13 @@ def test_torque_interface_velocity_limit_has_its_closed_form(controller, name, b
     g = gains_of(controller, {**base, name: 10.0})
     scale = 0.5 if controller == "drs-blf" else 1.0  # epsilon_2 / 2 is the DRS-BLF's K2
     jacobi = scale * gain_limit(controller, g, name, P, 1e-3, "jacobi", interface="torque")
-    gauss = scale * gain_limit(controller, g, name, P, 1e-3, "gauss-seidel",
-                               interface="torque")
+    gauss = scale * gain_limit(controller, g, name, P, 1e-3, "gauss-seidel", interface="torque")
     assert jacobi == pytest.approx(P.I_eq / 1e-3, rel=1e-4)
     assert gauss == pytest.approx(2.0 * P.I_eq / 1e-3, rel=0.01)
     # the drive at its default 8 kHz and the plant's damping: the lag lowers the limit
-    slower = scale * gain_limit(controller, g, name, EmlaParameters(), 1e-3, "jacobi",
-                                interface="torque")
+    slower = scale * gain_limit(
+        controller, g, name, EmlaParameters(), 1e-3, "jacobi", interface="torque"
+    )
     assert 0.5 * jacobi < slower < jacobi
 
 

@@ -37,10 +37,17 @@ MODELS = ("EmlaPlant", "DrsBlfController", "PidController", "QuinticTrajectory",
 #: stop times of the default-options runs: long enough for fmpy to pick an output interval
 #: of several ms, and covering something that moves (the trajectory's first move at 5 s,
 #: the load ramp at 165 s)
-STOP = {"EmlaPlant": 5.0, "DrsBlfController": 5.0, "PidController": 5.0,
-        "QuinticTrajectory": 8.0, "LoadProfile": 170.0}
-CONTROLLERS = {"DrsBlfController": (DrsBlfController, DrsBlfParameters),
-               "PidController": (PidController, PidParameters)}
+STOP = {
+    "EmlaPlant": 5.0,
+    "DrsBlfController": 5.0,
+    "PidController": 5.0,
+    "QuinticTrajectory": 8.0,
+    "LoadProfile": 170.0,
+}
+CONTROLLERS = {
+    "DrsBlfController": (DrsBlfController, DrsBlfParameters),
+    "PidController": (PidController, PidParameters),
+}
 PLANT_OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
 # noise-free plant under constant inputs: its outputs do not depend on where the
 # communication points are, only on the integration
@@ -114,9 +121,20 @@ def test_fmpy_simulate_cli_default_options(fmu_dir, model, tmp_path):
     out = tmp_path / f"{model}.csv"
     T = STOP[model]
     r = subprocess.run(
-        [sys.executable, "-m", "fmpy", "simulate", str(fmu_dir / f"{model}.fmu"),
-         "--stop-time", repr(T), "--output-file", str(out)],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "fmpy",
+            "simulate",
+            str(fmu_dir / f"{model}.fmu"),
+            "--stop-time",
+            repr(T),
+            "--output-file",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert r.returncode == 0, r.stderr
     with open(out, newline="") as fh:
@@ -128,13 +146,18 @@ def test_fmpy_simulate_cli_default_options(fmu_dir, model, tmp_path):
     assert len(data) == n + 1 > 500 and T - dt < data[-1, 0] <= T
     names, rows = expected_rows(model, round(dt, 9))
     for j, name in enumerate(names):
-        np.testing.assert_allclose(data[:, header.index(name)], [row[j] for row in rows],
-                                   rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(
+            data[:, header.index(name)], [row[j] for row in rows], rtol=1e-12, atol=1e-300
+        )
 
 
 def plant_run(fmu_dir, H, T=0.3, **start):
-    return simulate_fmu(str(fmu_dir / "EmlaPlant.fmu"), stop_time=T, output_interval=H,
-                        start_values={**QUIET, **HELD, **start})
+    return simulate_fmu(
+        str(fmu_dir / "EmlaPlant.fmu"),
+        stop_time=T,
+        output_interval=H,
+        start_values={**QUIET, **HELD, **start},
+    )
 
 
 @pytest.mark.parametrize("H", [0.002, 0.005, 0.01])
@@ -185,9 +208,14 @@ def test_controller_runs_its_law_at_the_given_step_and_warns(fmu_instance, model
     rng = np.random.default_rng(3)
     outs = ("u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "e_4")
     for k in range(200):
-        inputs = dict(x_ref=0.05 + 1e-3 * math.sin(k * H * 20), v_ref=0.0,
-                      x=0.05 + rng.normal(0, 1e-4), v=rng.normal(0, 1e-3),
-                      i_q=rng.normal(0, 2.0), i_d=rng.normal(0, 1.0))
+        inputs = dict(
+            x_ref=0.05 + 1e-3 * math.sin(k * H * 20),
+            v_ref=0.0,
+            x=0.05 + rng.normal(0, 1e-4),
+            v=rng.normal(0, 1e-3),
+            i_q=rng.normal(0, 2.0),
+            i_d=rng.normal(0, 1.0),
+        )
         inst.set(**inputs)
         got = inst.get(*outs)
         core.command(*inputs.values())

@@ -36,8 +36,7 @@ def band(P: EmlaParameters, F_load: float) -> tuple[float, float]:
     load's torque F/c less the static mesh loss (1 - eta_back) F/c and the breakaway
     F_s/c; pushing out, F/(eta_drive c) plus F_s/c."""
     c = P.c_RL
-    return (F_load * P.eta_back / c - P.F_static / c,
-            F_load / (P.eta_drive * c) + P.F_static / c)
+    return (F_load * P.eta_back / c - P.F_static / c, F_load / (P.eta_drive * c) + P.F_static / c)
 
 
 def held_plant(P, tau0, x0=0.1, **kw):
@@ -69,7 +68,8 @@ def test_breakaway_band_by_hand():
     assert m.net_torque(-8.0, -F, 0.0) == pytest.approx(-8.0 + hi, rel=1e-12)
     # off: the smooth model has no static friction at v = 0
     assert EmlaModel(P.with_(stiction=False)).net_torque(5.0, F, 0.0) == pytest.approx(
-        5.0 - tau_t, rel=1e-12)
+        5.0 - tau_t, rel=1e-12
+    )
 
 
 @pytest.mark.parametrize("tau", [4.3, 5.0, 6.2, 7.6])
@@ -125,7 +125,7 @@ def _reference(P, u_steps, y0):
             return [diq, did, 0.0, 0.0]
         s = mode
         loss = tau_t * (1 / P.eta_drive - 1) if s > 0 else -tau_t * (1 - P.eta_back)
-        fr = (Fc_c + dF_c * math.exp(-(v / P.v_stribeck) ** 2)) * s + Bv * v
+        fr = (Fc_c + dF_c * math.exp(-((v / P.v_stribeck) ** 2))) * s + Bv * v
         return [diq, did, v, (torque(iq, id_) - tau_t - loss - fr) / P.I_eq]
 
     def ev_hi(t, y, uq, mode):
@@ -145,8 +145,16 @@ def _reference(P, u_steps, y0):
     for k, uq in enumerate(u_steps):
         t, t1 = k * H, (k + 1) * H
         while t < t1:
-            sol = solve_ivp(f, (t, t1), y, args=(uq, mode), method="LSODA", rtol=1e-11,
-                            atol=1e-13, events=(ev_hi, ev_lo, ev_stop))
+            sol = solve_ivp(
+                f,
+                (t, t1),
+                y,
+                args=(uq, mode),
+                method="LSODA",
+                rtol=1e-11,
+                atol=1e-13,
+                events=(ev_hi, ev_lo, ev_stop),
+            )
             assert sol.success, sol.message
             y, t = list(sol.y[:, -1]), sol.t[-1]
             if sol.status == 1:  # an event: switch the mode there
@@ -225,12 +233,15 @@ def test_fixed_substeps_too_long_for_the_stick_band_are_refused():
     EmlaPlant(P.with_(stiction=False), step_size=4e-3, substeps=2)
 
 
-@pytest.mark.parametrize("name, value, match", [
-    ("v_stick", 0.0, "v_stick=0.0 must be > 0"),
-    ("v_stick", -1e-4, "v_stick=-0.0001 must be > 0"),
-    ("t_stick", float("nan"), "t_stick=nan"),
-    ("t_stick", 0.0, "t_stick=0.0 must be > 0"),
-])
+@pytest.mark.parametrize(
+    "name, value, match",
+    [
+        ("v_stick", 0.0, "v_stick=0.0 must be > 0"),
+        ("v_stick", -1e-4, "v_stick=-0.0001 must be > 0"),
+        ("t_stick", float("nan"), "t_stick=nan"),
+        ("t_stick", 0.0, "t_stick=0.0 must be > 0"),
+    ],
+)
 def test_bad_stiction_parameters_are_refused(name, value, match):
     with pytest.raises(ValueError, match=match):
         EmlaParameters(**{name: value})

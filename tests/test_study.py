@@ -20,19 +20,27 @@ SEEDS = [1, 2, 3, 4, 5]
 
 def test_seed_lists_and_the_median_seed():
     assert parse_seeds("1, 2,3,4,5") == SEEDS
-    for bad, msg in (("1,1,2", "seed 1 is given twice"), ("1,x", "'x' is not an integer"),
-                     ("4", "at least 2 seeds"), ("1,-2", "seed -2 must be >= 0")):
+    for bad, msg in (
+        ("1,1,2", "seed 1 is given twice"),
+        ("1,x", "'x' is not an integer"),
+        ("4", "at least 2 seeds"),
+        ("1,-2", "seed -2 must be >= 0"),
+    ):
         with pytest.raises(CosimError, match=msg):
             parse_seeds(bad)
     assert median_seed({1: 0.3, 2: 0.1, 3: 0.2, 4: math.inf, 5: 0.25}) == 5
-    assert median_seed({7: 2.0, 8: 1.0}) == 8            # even count: the lower middle one
+    assert median_seed({7: 2.0, 8: 1.0}) == 8  # even count: the lower middle one
 
 
 def test_spread_reports_median_range_and_whether_one_controller_wins_every_seed():
-    a = {str(k): {"position_error_unloaded": v, "convergence_time": t}
-         for k, v, t in ((1, 1.0, 0.5), (2, 3.0, math.inf), (3, 2.0, 0.7))}
-    b = {str(k): {"position_error_unloaded": v, "convergence_time": t}
-         for k, v, t in ((1, 4.0, 0.6), (2, 5.0, 0.1), (3, 6.0, 0.8))}
+    a = {
+        str(k): {"position_error_unloaded": v, "convergence_time": t}
+        for k, v, t in ((1, 1.0, 0.5), (2, 3.0, math.inf), (3, 2.0, 0.7))
+    }
+    b = {
+        str(k): {"position_error_unloaded": v, "convergence_time": t}
+        for k, v, t in ((1, 4.0, 0.6), (2, 5.0, 0.1), (3, 6.0, 0.8))
+    }
     s = spread({"drs-blf": a, "pid": b}, [1, 2, 3])
     row = s["position_error_unloaded"]
     assert row["drs-blf"] == {"median": 2.0, "min": 1.0, "max": 3.0}
@@ -41,7 +49,7 @@ def test_spread_reports_median_range_and_whether_one_controller_wins_every_seed(
     assert conv["drs-blf"]["median"] == 0.7 and conv["drs-blf"]["max"] == math.inf
     assert conv["winner_per_seed"] == ["drs-blf", "pid", "drs-blf"]
     assert conv["same_winner"] is False
-    assert "velocity_error_loaded" not in s                # a row no seed has is left out
+    assert "velocity_error_loaded" not in s  # a row no seed has is left out
 
 
 @pytest.mark.slow
@@ -50,16 +58,42 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, 
     scn.write_text(
         'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid"]\n'
         '[trajectory]\nwaypoints = "0:0.05; 0.3:0.05; 1.5:0.07"\n'
-        '[plant]\nx0 = 0.049\nseed = 3\n'
-        '[metrics]\nconvergence = [0.0, 0.3]\nsettling_band = 0.0005\n'
-        'unloaded = [0.3, 1.5]\n')
+        "[plant]\nx0 = 0.049\nseed = 3\n"
+        "[metrics]\nconvergence = [0.0, 0.3]\nsettling_band = 0.0005\n"
+        "unloaded = [0.3, 1.5]\n"
+    )
     params, out = tmp_path / "params", tmp_path / "study"
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "study", str(scn),
-                        "--tuning-scenario", str(scn), "--seeds", "1,2,3,4,5",
-                        "--population", "3", "--generations", "2", "--workers", "1",
-                        "--fmu-dir", str(fmu_dir), "--params", str(params), "--out", str(out),
-                        "-q", "--command-line", "study-test"],
-                       cwd=REPO, capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "study",
+            str(scn),
+            "--tuning-scenario",
+            str(scn),
+            "--seeds",
+            "1,2,3,4,5",
+            "--population",
+            "3",
+            "--generations",
+            "2",
+            "--workers",
+            "1",
+            "--fmu-dir",
+            str(fmu_dir),
+            "--params",
+            str(params),
+            "--out",
+            str(out),
+            "-q",
+            "--command-line",
+            "study-test",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "median [min, max]" in r.stdout and "same winner" in r.stdout
     doc = json.loads((out / "tiny_metrics.json").read_text())
@@ -76,20 +110,21 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, 
         k = median_seed(costs)
         assert committed["seed"] == k == doc[c]["chosen_seed"]
         assert committed["seeds"] == SEEDS
-        assert committed["parameters"] == json.loads(
-            (params / "seeds" / f"{c}_seed{k}.json").read_text())["parameters"]
+        assert (
+            committed["parameters"]
+            == json.loads((params / "seeds" / f"{c}_seed{k}.json").read_text())["parameters"]
+        )
         assert set(doc[c]["per_seed"]) == {str(s) for s in SEEDS}
         chosen = doc[c]["per_seed"][str(k)]
-        assert doc[c]["metrics"]["position_error_unloaded"] == \
-            chosen["position_error_unloaded"]
+        assert doc[c]["metrics"]["position_error_unloaded"] == chosen["position_error_unloaded"]
         vals = sorted(doc[c]["per_seed"][str(s)]["position_error_unloaded"] for s in SEEDS)
         row = doc["spread"]["position_error_unloaded"]
         assert row[c] == {"median": vals[2], "min": vals[0], "max": vals[-1]}
     row = doc["spread"]["position_error_unloaded"]
-    ctrls = ("drs-blf", "pid", "drs-blf-i")   # the paper's two and ours, all in the study
+    ctrls = ("drs-blf", "pid", "drs-blf-i")  # the paper's two and ours, all in the study
     for s, w in zip(SEEDS, row["winner_per_seed"], strict=True):
         v = {c: doc[c]["per_seed"][str(s)]["position_error_unloaded"] for c in ctrls}
-        assert w == min(v, key=v.get)      # the lowest of the three on seed s
+        assert w == min(v, key=v.get)  # the lowest of the three on seed s
     assert row["same_winner"] == (len(set(row["winner_per_seed"])) == 1)
     # every seed's tuning curve and its convergence report
     assert (out / "tuning_convergence.png").exists()

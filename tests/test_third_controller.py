@@ -124,7 +124,7 @@ class POnlyController(ControllerSlave):
                                     step_size=self._h))
 '''
 
-SCENARIO = '''
+SCENARIO = """
 name = "p_only"
 duration = 2.0
 controllers = ["p-only"]
@@ -145,7 +145,7 @@ unloaded = [0.5, 2.0]
 
 [criteria]
 max_abs_e1 = 0.005
-'''
+"""
 
 
 @pytest.fixture(scope="module")
@@ -166,11 +166,21 @@ def third(fmu_dir, tmp_path_factory):
     sys.path.insert(0, str(root))
     try:
         build_fmu(script, fmus, project_files=[pkg])
-        entry = registry.register(registry.Controller(
-            "p-only", "P-only", "POnlyController", core="p_only:POnlyController",
-            parameters="p_only:POnlyParameters", gains="p_only:GAINS", law="p_only:law",
-            design="p_only:design", boxes="p_only:boxes", limited=("K_x",),
-            law_parameters=("k_e",)))
+        entry = registry.register(
+            registry.Controller(
+                "p-only",
+                "P-only",
+                "POnlyController",
+                core="p_only:POnlyController",
+                parameters="p_only:POnlyParameters",
+                gains="p_only:GAINS",
+                law="p_only:law",
+                design="p_only:design",
+                boxes="p_only:boxes",
+                limited=("K_x",),
+                law_parameters=("k_e",),
+            )
+        )
         scenario = root / "p_only.toml"
         scenario.write_text(textwrap.dedent(SCENARIO))
         yield entry, fmus, scenario
@@ -225,8 +235,16 @@ def test_stability_and_tune(third, tmp_path):
     assert not margin_ok("p-only", {"K_x": m.limit}, "jacobi")
     box = default_bounds("p-only")["K_x"]
     assert box.hi == pytest.approx(m.limit / 2.0, rel=1e-5)
-    result, names = tune(scenario, "p-only", fmus, population=3, generations=1, seed=1,
-                         progress=False, checkpoint=tmp_path / "ck.json")
+    result, names = tune(
+        scenario,
+        "p-only",
+        fmus,
+        population=3,
+        generations=1,
+        seed=1,
+        progress=False,
+        checkpoint=tmp_path / "ck.json",
+    )
     assert names == ("K_x",)
     assert box.lo <= result.x[0] <= box.hi
     assert result.n_evaluations == 6

@@ -28,51 +28,100 @@ def tiny_scenario(tmp_path_factory):
     p.write_text(
         'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid"]\n'
         '[trajectory]\nwaypoints = "0:0.05; 0.5:0.05; 1.5:0.06"\n'
-        '[plant]\nx0 = 0.045\nseed = 3\n[criteria]\nmax_abs_e1 = 0.010\n')
+        "[plant]\nx0 = 0.045\nseed = 3\n[criteria]\nmax_abs_e1 = 0.010\n"
+    )
     return p
 
 
 def cli(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], cwd=REPO,
-                          capture_output=True, text=True, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", *args], cwd=REPO, capture_output=True, text=True, **kw
+    )
 
 
 @pytest.mark.slow
-def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_scenario,
-                                                                   tmp_path):
+def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_scenario, tmp_path):
     out = tmp_path / "tune"
-    r = cli("tune", str(tiny_scenario), "--controller", "drs-blf", "--population", "4",
-            "--generations", "3", "--seed", "3", "--workers", "1", "--fmu-dir", str(fmu_dir),
-            "--out", str(out), "--objective", "eq67", "-q")
+    r = cli(
+        "tune",
+        str(tiny_scenario),
+        "--controller",
+        "drs-blf",
+        "--population",
+        "4",
+        "--generations",
+        "3",
+        "--seed",
+        "3",
+        "--workers",
+        "1",
+        "--fmu-dir",
+        str(fmu_dir),
+        "--out",
+        str(out),
+        "--objective",
+        "eq67",
+        "-q",
+    )
     assert r.returncode == 0, r.stderr
     doc = json.loads((out / "drs-blf_gains.json").read_text())
     hist = np.genfromtxt(out / "drs-blf_history.csv", delimiter=",", names=True)
-    assert hist["best_cost"][-1] < hist["best_cost"][0]          # it lowered eq 67
+    assert hist["best_cost"][-1] < hist["best_cost"][0]  # it lowered eq 67
     assert doc["cost"] == pytest.approx(hist["best_cost"][-1]) and doc["objective"] == "eq67"
     assert doc["seed"] == 3 and "emla-cosim" in doc["command"]
     assert (out / "drs-blf_gains.ssv").exists() and (out / "drs-blf_objective.png").exists()
     assert load_gains(out / "drs-blf_gains.ssv") == pytest.approx(doc["parameters"])
     # `emla-cosim run --gains` uses them: its recorded eq-67 objective equals the tuning's
     res = tmp_path / "run"
-    r = cli("run", str(tiny_scenario), "--controller", "drs-blf", "--gains",
-            str(out / "drs-blf_gains.json"), "--fmu-dir", str(fmu_dir), "--out", str(res),
-            "--no-plots", "-q")
+    r = cli(
+        "run",
+        str(tiny_scenario),
+        "--controller",
+        "drs-blf",
+        "--gains",
+        str(out / "drs-blf_gains.json"),
+        "--fmu-dir",
+        str(fmu_dir),
+        "--out",
+        str(res),
+        "--no-plots",
+        "-q",
+    )
     assert r.returncode == 0, r.stderr
     m = json.loads((res / "tiny_metrics.json").read_text())["drs-blf"]["metrics"]
     assert m["objective_eq67"] == pytest.approx(doc["cost"], rel=1e-12)
 
 
 @pytest.mark.slow
-def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_scenario,
-                                                               tmp_path):
-    common = ["tune", str(tiny_scenario), "--controller", "pid", "--population", "3",
-              "--generations", "5", "--seed", "5", "--workers", "1", "--fmu-dir",
-              str(fmu_dir), "-q", "--command-line", "x"]
+def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_scenario, tmp_path):
+    common = [
+        "tune",
+        str(tiny_scenario),
+        "--controller",
+        "pid",
+        "--population",
+        "3",
+        "--generations",
+        "5",
+        "--seed",
+        "5",
+        "--workers",
+        "1",
+        "--fmu-dir",
+        str(fmu_dir),
+        "-q",
+        "--command-line",
+        "x",
+    ]
     r = cli(*common, "--out", str(tmp_path / "full"))
     assert r.returncode == 0, r.stderr
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", *common, "--out", str(killed)],
-                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", *common, "--out", str(killed)],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ck = killed / "pid_checkpoint.json"
     t0 = time.time()
     while time.time() - t0 < 120:
@@ -91,24 +140,30 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(fmu_dir, tiny_sce
     a = json.loads((tmp_path / "full" / "pid_gains.json").read_text())
     b = json.loads((killed / "pid_gains.json").read_text())
     assert a["parameters"] == b["parameters"] and a["cost"] == b["cost"]
-    assert (tmp_path / "full" / "pid_history.csv").read_text() == \
-        (killed / "pid_history.csv").read_text()
+    assert (tmp_path / "full" / "pid_history.csv").read_text() == (
+        killed / "pid_history.csv"
+    ).read_text()
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not HAS_DISTRIBUTED, reason="distributed is not importable: the dask "
-                    "extra is not installed (pip install -e '.[dask]')")
+@pytest.mark.skipif(
+    not HAS_DISTRIBUTED,
+    reason="distributed is not importable: the dask "
+    "extra is not installed (pip install -e '.[dask]')",
+)
 def test_processes_and_dask_local_cluster_give_the_serial_result(fmu_dir, tiny_scenario):
     import distributed
 
     kw = dict(population=3, generations=2, seed=11, progress=False)
     serial, _ = tune(tiny_scenario, "drs-blf", fmu_dir, workers=1, **kw)
     procs, _ = tune(tiny_scenario, "drs-blf", fmu_dir, workers=2, **kw)
-    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
     try:
-        dask_res, _ = tune(tiny_scenario, "drs-blf", fmu_dir, scheduler=cluster.scheduler_address,
-                           **kw)
+        dask_res, _ = tune(
+            tiny_scenario, "drs-blf", fmu_dir, scheduler=cluster.scheduler_address, **kw
+        )
     finally:
         cluster.close()
     np.testing.assert_array_equal(serial.x, procs.x)
@@ -119,12 +174,15 @@ def test_processes_and_dask_local_cluster_give_the_serial_result(fmu_dir, tiny_s
 def test_bound_penalty_is_the_relative_excess_over_rho():
     from cosim.tuning import bound_penalty
 
-    rec = {"controller.e_1": np.array([0.0, 0.011, -0.005]),   # 10 % over rho_1 = 0.01
-           # e2 = v - v_ref for both controllers (not the DRS-BLF's internal e_2): inside
-           "plant.v": np.array([0.03, 0.01]), "trajectory.v_ref": np.array([0.02, 0.03]),
-           "controller.e_2": np.array([1.0, 1.0]),             # ignored
-           "controller.e_3": np.array([-90.0]),                # 50 % over rho_3 = 60
-           "controller.e_4": np.array([0.0])}
+    rec = {
+        "controller.e_1": np.array([0.0, 0.011, -0.005]),  # 10 % over rho_1 = 0.01
+        # e2 = v - v_ref for both controllers (not the DRS-BLF's internal e_2): inside
+        "plant.v": np.array([0.03, 0.01]),
+        "trajectory.v_ref": np.array([0.02, 0.03]),
+        "controller.e_2": np.array([1.0, 1.0]),  # ignored
+        "controller.e_3": np.array([-90.0]),  # 50 % over rho_3 = 60
+        "controller.e_4": np.array([0.0]),
+    }
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.5)
     # plus the fraction of samples with a voltage command at its limit
     rec["controller.u_q"] = np.array([0.0, 300.0, 10.0, -300.0])
@@ -132,9 +190,10 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
     lim = ((-300.0, 300.0), (-75.0, 75.0))
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim) == pytest.approx(0.6 + 0.75)
     # plus the relative excess of the peak q current over the torque limit's current
-    rec["plant.i_q"] = np.array([10.0, -95.26, 50.0])   # 10 % over 86.6 A
+    rec["plant.i_q"] = np.array([10.0, -95.26, 50.0])  # 10 % over 86.6 A
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim, 86.6) == pytest.approx(
-        0.6 + 0.75 + 0.1)
+        0.6 + 0.75 + 0.1
+    )
     rec["plant.i_q"] = np.array([86.6])
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim, 86.6) == pytest.approx(1.35)
 
@@ -146,8 +205,13 @@ def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny
 
     names = ("epsilon_2",)
     box = Box(10.0, 1e5)
-    base = dict(scenario=str(tiny_scenario), controller="drs-blf", gain_names=names,
-                fmu_dir=str(fmu_dir), boxes=((box.lo, box.hi, box.log),))
+    base = dict(
+        scenario=str(tiny_scenario),
+        controller="drs-blf",
+        gain_names=names,
+        fmu_dir=str(fmu_dir),
+        boxes=((box.lo, box.hi, box.log),),
+    )
     gentle = [box.unit(2000.0)]
     harsh = [box.unit(14000.0)]  # within the gain margin (limit about 29000)
     f_eq = evaluate(TuningSpec(**base, objective="eq67"), harsh)
@@ -159,7 +223,8 @@ def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny
 
 
 def test_default_objective_is_eq67_normalised_by_rho_plus_the_constraint_terms(
-        fmu_dir, tiny_scenario):
+    fmu_dir, tiny_scenario
+):
     """eq67n+bounds of a candidate equals the normalised eq 67 of the same run through
     `run_one` (its metrics), plus 10 times the constraint terms (none left here)."""
     from cosim.experiment import run_one
@@ -168,9 +233,13 @@ def test_default_objective_is_eq67_normalised_by_rho_plus_the_constraint_terms(
 
     assert DEFAULT_OBJECTIVE == "eq67n+bounds"
     box = Box(10.0, 1e5)
-    spec = TuningSpec(scenario=str(tiny_scenario), controller="drs-blf",
-                      gain_names=("epsilon_2",), fmu_dir=str(fmu_dir),
-                      boxes=((box.lo, box.hi, box.log),))
+    spec = TuningSpec(
+        scenario=str(tiny_scenario),
+        controller="drs-blf",
+        gain_names=("epsilon_2",),
+        fmu_dir=str(fmu_dir),
+        boxes=((box.lo, box.hi, box.log),),
+    )
     f = evaluate(spec, [box.unit(2000.0)])
     scn = load_scenario(tiny_scenario)
     scn.controller_parameters["drs-blf"]["epsilon_2"] = 2000.0
@@ -178,8 +247,9 @@ def test_default_objective_is_eq67_normalised_by_rho_plus_the_constraint_terms(
     assert figs["constraint_events"] == 0 and figs["peak_e2_over_rho2"] < 1
     assert f == pytest.approx(figs["objective_normalised"], rel=1e-12)
     e1, e2 = rec["x"] - rec["x_ref"], rec["v"] - rec["v_ref"]
-    assert f == pytest.approx(np.sqrt(np.mean(e1 ** 2) / 0.010 ** 2
-                                      + np.mean(e2 ** 2) / 0.05 ** 2), rel=1e-9)
+    assert f == pytest.approx(
+        np.sqrt(np.mean(e1**2) / 0.010**2 + np.mean(e2**2) / 0.05**2), rel=1e-9
+    )
 
 
 def test_the_tracking_term_is_taken_over_the_tracking_windows(fmu_dir, tmp_path):
@@ -195,11 +265,17 @@ def test_the_tracking_term_is_taken_over_the_tracking_windows(fmu_dir, tmp_path)
     p.write_text(
         'name = "win"\nduration = 1.5\ncontrollers = ["drs-blf"]\n'
         '[trajectory]\nwaypoints = "0:0.05; 0.8:0.05; 1.5:0.06"\n'
-        '[plant]\nx0 = 0.045\nseed = 3\n'
-        '[metrics]\nconvergence = [0.0, 0.8]\nunloaded = [0.8, 1.5]\n')
+        "[plant]\nx0 = 0.045\nseed = 3\n"
+        "[metrics]\nconvergence = [0.0, 0.8]\nunloaded = [0.8, 1.5]\n"
+    )
     box = Box(10.0, 1e5)
-    spec = TuningSpec(scenario=str(p), controller="drs-blf", gain_names=("epsilon_2",),
-                      fmu_dir=str(fmu_dir), boxes=((box.lo, box.hi, box.log),))
+    spec = TuningSpec(
+        scenario=str(p),
+        controller="drs-blf",
+        gain_names=("epsilon_2",),
+        fmu_dir=str(fmu_dir),
+        boxes=((box.lo, box.hi, box.log),),
+    )
     f = evaluate(spec, [box.unit(2000.0)])
     scn = load_scenario(p)
     scn.controller_parameters["drs-blf"]["epsilon_2"] = 2000.0
@@ -216,8 +292,17 @@ def test_the_tracking_term_is_taken_over_the_tracking_windows(fmu_dir, tmp_path)
 
 def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
     """Gains so high that the plant FMU errors out (non-finite) or diverges."""
-    res, names = tune(tiny_scenario, "pid", fmu_dir, gains=["Kp_x"], bounds={"Kp_x": (1e9, 1e12)},
-                      population=2, generations=1, seed=0, progress=False)
+    res, names = tune(
+        tiny_scenario,
+        "pid",
+        fmu_dir,
+        gains=["Kp_x"],
+        bounds={"Kp_x": (1e9, 1e12)},
+        population=2,
+        generations=1,
+        seed=0,
+        progress=False,
+    )
     costs = [f for _, _, f in res.evaluations]
     assert len(costs) == 4 and all(np.isfinite(c) or c == float("inf") for c in costs)
 
@@ -227,29 +312,62 @@ def test_bad_tuning_input(fmu_dir, tiny_scenario, tmp_path):
     with pytest.raises(TuningError, match="unknown gain name 'gamma_1'"):
         tune(tiny_scenario, "drs-blf", fmu_dir, gains=["gamma_1"], progress=False)
     with pytest.raises(TuningError, match=r"search box \(2, 1\) must have 0 < lo < hi"):
-        tune(tiny_scenario, "drs-blf", fmu_dir, gains=["beta_1"], bounds={"beta_1": (2, 1)},
-             progress=False)
+        tune(
+            tiny_scenario,
+            "drs-blf",
+            fmu_dir,
+            gains=["beta_1"],
+            bounds={"beta_1": (2, 1)},
+            progress=False,
+        )
     with pytest.raises(TuningError, match=r"population=1 must be an integer >= 2"):
         tune(tiny_scenario, "drs-blf", fmu_dir, population=1, progress=False)
     with pytest.raises(TuningError, match=r"cannot reach the Dask scheduler.*Hint: start one"):
-        tune(tiny_scenario, "drs-blf", fmu_dir, scheduler="tcp://127.0.0.1:9", population=2,
-             generations=0, progress=False)
+        tune(
+            tiny_scenario,
+            "drs-blf",
+            fmu_dir,
+            scheduler="tcp://127.0.0.1:9",
+            population=2,
+            generations=0,
+            progress=False,
+        )
     ck = tmp_path / "ck.json"
-    tune(tiny_scenario, "pid", fmu_dir, population=2, generations=0, seed=1, checkpoint=ck,
-         progress=False)
+    tune(
+        tiny_scenario,
+        "pid",
+        fmu_dir,
+        population=2,
+        generations=0,
+        seed=1,
+        checkpoint=ck,
+        progress=False,
+    )
     with pytest.raises(TuningError, match="different problem"):
-        tune(tiny_scenario, "pid", fmu_dir, population=3, generations=1, seed=1, checkpoint=ck,
-             resume=True, progress=False)
+        tune(
+            tiny_scenario,
+            "pid",
+            fmu_dir,
+            population=3,
+            generations=1,
+            seed=1,
+            checkpoint=ck,
+            resume=True,
+            progress=False,
+        )
 
 
 def test_outputs_and_gain_files(fmu_dir, tiny_scenario, tmp_path):
-    res, names = tune(tiny_scenario, "pid", fmu_dir, population=2, generations=1, seed=2,
-                      progress=False)
-    paths = write_outputs(res, names, "pid", tmp_path, command="test", seed=2,
-                          scenario=str(tiny_scenario))
+    res, names = tune(
+        tiny_scenario, "pid", fmu_dir, population=2, generations=1, seed=2, progress=False
+    )
+    paths = write_outputs(
+        res, names, "pid", tmp_path, command="test", seed=2, scenario=str(tiny_scenario)
+    )
     assert set(paths) == {"gains", "ssv", "history", "plot"}
     assert load_gains(paths["gains"]) == pytest.approx(
-        dict(zip(names, map(float, res.x), strict=True)))
+        dict(zip(names, map(float, res.x), strict=True))
+    )
     with pytest.raises(TuningError, match="cannot read gains file"):
         bad = tmp_path / "bad.json"
         bad.write_text("{")
@@ -261,8 +379,7 @@ def test_robustness_campaign_small(fmu_dir, tiny_scenario, interface):
     """Also in the torque interface, whose metrics read the drive's recorded voltages."""
     s1, s2 = draw_samples(4, seed=1), draw_samples(4, seed=1)
     assert s1 == s2 and draw_samples(4, seed=2) != s1
-    res = run_campaign(tiny_scenario, fmu_dir, samples=3, seed=1, workers=1,
-                       interface=interface)
+    res = run_campaign(tiny_scenario, fmu_dir, samples=3, seed=1, workers=1, interface=interface)
     summ = summarize(res)
     for c in ("drs-blf", "pid"):
         assert summ[c]["n"] == 3 and summ[c]["failed_runs"] == 0

@@ -24,25 +24,33 @@ PARAMS = (REPO / "cosim" / "params").as_posix()
 
 def _short(tmp_path, duration=2.0, extra="") -> Path:
     """scenarios/short.toml cut to ``duration`` (its tracking windows too)."""
-    text = (REPO / "scenarios" / "short.toml").read_text().replace(
-        "duration = 20.0", f"duration = {duration}").replace('"../params/', f'"{PARAMS}/')
+    text = (
+        (REPO / "scenarios" / "short.toml")
+        .read_text()
+        .replace("duration = 20.0", f"duration = {duration}")
+        .replace('"../params/', f'"{PARAMS}/')
+    )
     text = text.replace("unloaded = [5.0, 10.0]", f"unloaded = [0.5, {duration / 2}]").replace(
-        "loaded = [10.0, 20.0]", f"loaded = [{duration / 2}, {duration}]")
+        "loaded = [10.0, 20.0]", f"loaded = [{duration / 2}, {duration}]"
+    )
     path = tmp_path / "short.toml"
     path.write_text(text + extra)
     return path
 
 
-@pytest.mark.parametrize(("loaded", "interface"), [(True, "voltage"), (False, "voltage"),
-                                                  (True, "torque")])
+@pytest.mark.parametrize(
+    ("loaded", "interface"), [(True, "voltage"), (False, "voltage"), (True, "torque")]
+)
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
-def test_direct_loop_records_what_the_fmus_record(fmu_dir, tmp_path, controller, algorithm,
-                                                  loaded, interface):
+def test_direct_loop_records_what_the_fmus_record(
+    fmu_dir, tmp_path, controller, algorithm, loaded, interface
+):
     path = _short(tmp_path)
     if not loaded:
-        path.write_text(path.read_text().replace(
-            '[load]\nkind = "step"\ntime = 10.0\nvalue = 25000.0\n', ""))
+        path.write_text(
+            path.read_text().replace('[load]\nkind = "step"\ntime = 10.0\nvalue = 25000.0\n', "")
+        )
     scn = load_scenario(path, interface=interface)
     assert (scn.load is None) is not loaded
     scn.algorithm = algorithm
@@ -52,8 +60,9 @@ def test_direct_loop_records_what_the_fmus_record(fmu_dir, tmp_path, controller,
     with Master(scn.system(fmu_dir, controller), record=record) as m:
         rec = m.run(scn.duration)
     got = direct_tuning.run(scn, controller)
-    assert got.meta["plant_step"] == ("compiled" if direct_tuning.use_compiled_step()
-                                      else got.meta["plant_step"])
+    assert got.meta["plant_step"] == (
+        "compiled" if direct_tuning.use_compiled_step() else got.meta["plant_step"]
+    )
     assert sorted(got.names) == sorted(rec.names)
     for name in rec.names:
         np.testing.assert_array_equal(got[name], rec[name], err_msg=name)
@@ -64,9 +73,14 @@ def _spec(scenario: Path, fmu_dir, controller="drs-blf", loop="direct") -> Tunin
 
     names = ("beta_1", "kappa_2") if controller == "drs-blf" else ("Kp_x", "Kd_x")
     box = default_bounds(controller, names)
-    return TuningSpec(str(scenario), controller, names, str(fmu_dir),
-                      boxes=tuple((box[n].lo, box[n].hi, box[n].log) for n in names),
-                      loop=loop)
+    return TuningSpec(
+        str(scenario),
+        controller,
+        names,
+        str(fmu_dir),
+        boxes=tuple((box[n].lo, box[n].hi, box[n].log) for n in names),
+        loop=loop,
+    )
 
 
 @pytest.mark.slow
@@ -90,10 +104,16 @@ def _torque_spec(scenario: Path, fmu_dir) -> TuningSpec:
     names = ("epsilon_1", "epsilon_2")
     box = default_bounds("drs-blf", names, interface="torque")
     base = tuple((n, getattr(DrsBlfParameters(), n)) for n in GAIN_NAMES if n not in names)
-    return TuningSpec(str(scenario), "drs-blf", names, str(fmu_dir), base_parameters=base,
-                      interface="torque",
-                      boxes=tuple((box[n].lo, box[n].hi, box[n].log) for n in names),
-                      loop="direct")
+    return TuningSpec(
+        str(scenario),
+        "drs-blf",
+        names,
+        str(fmu_dir),
+        base_parameters=base,
+        interface="torque",
+        boxes=tuple((box[n].lo, box[n].hi, box[n].log) for n in names),
+        loop="direct",
+    )
 
 
 @pytest.mark.parametrize("interface", ["voltage", "torque"])
@@ -112,8 +132,11 @@ def test_winning_gains_that_differ_through_the_fmus_are_refused(fmu_dir, tmp_pat
     cost = evaluate(spec, u)
     assert math.isfinite(cost)
     assert check_through_fmus(spec, SimpleNamespace(x=np.array(u), cost=cost)) == cost
-    with pytest.raises(TuningError, match=r"through the direct loop and .* through the FMUs: "
-                                          r"the two loops differ"):
+    with pytest.raises(
+        TuningError,
+        match=r"through the direct loop and .* through the FMUs: "
+        r"the two loops differ",
+    ):
         check_through_fmus(spec, SimpleNamespace(x=np.array(u), cost=cost * (1 + 1e-15)))
 
 
@@ -121,18 +144,41 @@ def test_a_users_component_tunes_through_the_fmus(fmu_dir, tmp_path):
     own = shutil.copy(fmu_dir / "EmlaPlant.fmu", tmp_path / "TheirEmla.fmu")
     text = _short(tmp_path, 2.0).read_text().replace("[plant]\nx0 = 0.045\nseed = 1\n", "")
     path = tmp_path / "own.toml"
-    path.write_text(text + f'\n[components.plant]\nfmu = "{own}"\n'
-                           'parameters = { x0 = 0.045, seed = 1 }\n')
+    path.write_text(
+        text + f'\n[components.plant]\nfmu = "{own}"\nparameters = {{ x0 = 0.045, seed = 1 }}\n'
+    )
     scn = load_scenario(path)
     assert not direct_tuning.all_ours(scn)
     assert direct_tuning.all_ours(load_scenario(_short(tmp_path, 2.0)))
-    with pytest.raises(ValueError, match="the direct loop runs the project's own components "
-                                         "only; this scenario replaces plant"):
+    with pytest.raises(
+        ValueError,
+        match="the direct loop runs the project's own components "
+        "only; this scenario replaces plant",
+    ):
         direct_tuning.run(scn, "pid")
-    with pytest.raises(TuningError, match=r"loop='direct': own.toml has a user's component "
-                                          r"\(plant\); it tunes through the FMUs"):
-        tune(path, "pid", fmu_dir, gains=["Kp_x"], population=2, generations=1,
-             progress=False, loop="direct")
+    with pytest.raises(
+        TuningError,
+        match=r"loop='direct': own.toml has a user's component "
+        r"\(plant\); it tunes through the FMUs",
+    ):
+        tune(
+            path,
+            "pid",
+            fmu_dir,
+            gains=["Kp_x"],
+            population=2,
+            generations=1,
+            progress=False,
+            loop="direct",
+        )
     with pytest.raises(TuningError, match="loop='fastest': expected one of auto, fmus, direct"):
-        tune(path, "pid", fmu_dir, gains=["Kp_x"], population=2, generations=1,
-             progress=False, loop="fastest")
+        tune(
+            path,
+            "pid",
+            fmu_dir,
+            gains=["Kp_x"],
+            population=2,
+            generations=1,
+            progress=False,
+            loop="fastest",
+        )

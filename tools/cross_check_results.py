@@ -86,11 +86,30 @@ def _has_inputs(fmu: Path) -> bool:
 def _command(tool: str, fmu: Path, in_csv: Path, out_csv: Path, opts: dict) -> list[str]:
     """The command line that runs *fmu* in *tool* (also shown in the README)."""
     if tool == "fmpy":
-        return [sys.executable, "-c", _FMPY, str(fmu), str(in_csv) if _has_inputs(fmu) else "",
-                repr(opts["StepSize"]), repr(opts["StopTime"]), str(out_csv)]
+        return [
+            sys.executable,
+            "-c",
+            _FMPY,
+            str(fmu),
+            str(in_csv) if _has_inputs(fmu) else "",
+            repr(opts["StepSize"]),
+            repr(opts["StopTime"]),
+            str(out_csv),
+        ]
     script = {"ecos": "run_native.py", "libcosim": "run_libcosim.py"}[tool]
-    cmd = [sys.executable, str(NATIVE / script), str(fmu), "-i", str(in_csv), "-o",
-           str(out_csv), "--stop-time", repr(opts["StopTime"]), "--step", repr(opts["StepSize"])]
+    cmd = [
+        sys.executable,
+        str(NATIVE / script),
+        str(fmu),
+        "-i",
+        str(in_csv),
+        "-o",
+        str(out_csv),
+        "--stop-time",
+        repr(opts["StopTime"]),
+        "--step",
+        repr(opts["StepSize"]),
+    ]
     if tool == "libcosim":
         cmd.append("--initial-row")
     return cmd
@@ -124,8 +143,9 @@ def _run(tool: str, fmu: Path, in_csv: Path, ref_names: list[str], opts: dict, w
     shown = _shown(cmd, fmu, in_csv, raw)
     if r.returncode != 0 or not raw.is_file():
         return None, shown, (r.stdout + r.stderr).strip()[-2000:]
-    data = np.genfromtxt(raw, delimiter=",", names=True, deletechars="", dtype=None,
-                         encoding="utf-8")
+    data = np.genfromtxt(
+        raw, delimiter=",", names=True, deletechars="", dtype=None, encoding="utf-8"
+    )
     missing = [n for n in ["time", *ref_names] if n not in data.dtype.names]
     if missing:
         return None, shown, f"no column(s) {missing} in the tool's output"
@@ -182,8 +202,18 @@ def results_dir(tree: Path, tool: str, model: str) -> Path:
     from fmu_build.cross_check import CROSS_CHECK_PLATFORM, CROSS_CHECK_TOOL
 
     name, version = tool_id(tool)
-    return (tree / "results" / "2.0" / "cs" / CROSS_CHECK_PLATFORM / name / version
-            / CROSS_CHECK_TOOL[0] / CROSS_CHECK_TOOL[1] / model)
+    return (
+        tree
+        / "results"
+        / "2.0"
+        / "cs"
+        / CROSS_CHECK_PLATFORM
+        / name
+        / version
+        / CROSS_CHECK_TOOL[0]
+        / CROSS_CHECK_TOOL[1]
+        / model
+    )
 
 
 def run_one(tree: Path, mdir: Path, tool: str, fmu_dir: Path | None = None) -> str:
@@ -197,8 +227,10 @@ def run_one(tree: Path, mdir: Path, tool: str, fmu_dir: Path | None = None) -> s
     if not fmu.is_file() and fmu_dir is not None:
         fmu = Path(fmu_dir) / f"{model}.fmu"
     if not fmu.is_file():
-        raise FileNotFoundError(f"{mdir / (model + '.fmu')} not found (python build_fmu.py "
-                                "--cross-check copies the FMUs into the tree)")
+        raise FileNotFoundError(
+            f"{mdir / (model + '.fmu')} not found (python build_fmu.py "
+            "--cross-check copies the FMUs into the tree)"
+        )
     opts = read_ref_opt_file(str(mdir / f"{model}_ref.opt"))
     reference = read_csv(str(mdir / f"{model}_ref.csv"))
     ref_names = list(reference.dtype.names[1:])
@@ -211,17 +243,21 @@ def run_one(tree: Path, mdir: Path, tool: str, fmu_dir: Path | None = None) -> s
         # the tool gets its own copies: nothing of the run lands in the tree
         shutil.copyfile(fmu, work / fmu.name)
         shutil.copyfile(mdir / f"{model}_in.csv", work / f"{model}_in.csv")
-        result, shown, error = _run(tool, work / fmu.name, work / f"{model}_in.csv",
-                                    ref_names, opts, work)
+        result, shown, error = _run(
+            tool, work / fmu.name, work / f"{model}_in.csv", ref_names, opts, work
+        )
         if result is None:
             verdict, problem = "rejected", error
         else:
             out_csv = out_dir / f"{model}_out.csv"
-            _write_out_csv(out_csv, result, _raw_columns(work / f"{tool}.csv",
-                                                         result.dtype.names))
+            _write_out_csv(out_csv, result, _raw_columns(work / f"{tool}.csv", result.dtype.names))
             # the file written is the file validated
-            problem = validate_result(result=read_csv(str(out_csv)), reference=reference,
-                                      t_start=opts["StartTime"], t_stop=opts["StopTime"])
+            problem = validate_result(
+                result=read_csv(str(out_csv)),
+                reference=reference,
+                t_start=opts["StartTime"],
+                t_stop=opts["StopTime"],
+            )
             verdict = "failed" if problem else "passed"
     (out_dir / verdict).write_text("")
     (out_dir / "README.md").write_text(_readme(tool, model, opts, shown, verdict, problem))
@@ -232,18 +268,18 @@ def _readme(tool, model, opts, shown, verdict, problem) -> str:
     name, version = tool_id(tool)
     how = {
         "fmpy": "fmpy's `simulate_fmu` as fmpy's cross-check runner calls it (step_size and "
-                "stop_time from the options file, the input file, the reference's variables "
-                "as outputs; fmpy chooses the output interval = communication step)",
+        "stop_time from the options file, the input file, the reference's variables "
+        "as outputs; fmpy chooses the output interval = communication step)",
         "ecos": "the ecos command-line host through tools/native_host/run_native.py "
-                "(ecos writes 6 decimals)",
+        "(ecos writes 6 decimals)",
         "libcosim": "libcosim through tools/native_host/run_libcosim.py (full precision; "
-                    "the t=0 row from a time-series observer)",
+        "the t=0 row from a time-series observer)",
     }[tool]
     text = f"""# {model} imported with {name} {version}
 
 Run by `python tools/cross_check_results.py` of the emla-cosim repository: {how}, from
-StartTime {opts['StartTime']!r} to StopTime {opts['StopTime']!r}, StepSize
-{opts['StepSize']!r}, inputs from `{model}_in.csv`:
+StartTime {opts["StartTime"]!r} to StopTime {opts["StopTime"]!r}, StepSize
+{opts["StepSize"]!r}, inputs from `{model}_in.csv`:
 
     {shown}
 
@@ -257,11 +293,15 @@ Validated with fmpy's `validate_result` against `{model}_ref.csv` (the check of 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--tree", default=str(REPO / "cross-check"),
-                    help="root of the cross-check tree (default: cross-check/)")
+    ap.add_argument(
+        "--tree",
+        default=str(REPO / "cross-check"),
+        help="root of the cross-check tree (default: cross-check/)",
+    )
     ap.add_argument("--fmu-dir", help="where to take FMUs missing from the tree")
-    ap.add_argument("--tool", action="append", choices=TOOLS,
-                    help="importing tool (repeatable; default: all)")
+    ap.add_argument(
+        "--tool", action="append", choices=TOOLS, help="importing tool (repeatable; default: all)"
+    )
     ap.add_argument("--model", action="append", help="model (repeatable; default: all)")
     args = ap.parse_args(argv)
     tree = Path(args.tree)

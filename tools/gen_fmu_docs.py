@@ -161,8 +161,9 @@ def parameters_end(name: str) -> str:
     return f"<!-- END GENERATED: parameters {name} -->"
 
 
-def update_page(text: str, block: str, begin: str = BEGIN, end: str = END,
-                heading: str = "Variables") -> str:
+def update_page(
+    text: str, block: str, begin: str = BEGIN, end: str = END, heading: str = "Variables"
+) -> str:
     if begin in text and end in text:
         head, _, rest = text.partition(begin)
         _, _, tail = rest.partition(end)
@@ -183,8 +184,13 @@ def main(argv=None) -> int:
     old = new = PARAMETERS_PAGE.read_text()
     for model in PARAMETER_CLASSES:
         cls = registry.parameters_class(model)
-        new = update_page(new, render_parameters(cls), parameters_begin(cls.__name__),
-                          parameters_end(cls.__name__), f"{cls.__name__} fields")
+        new = update_page(
+            new,
+            render_parameters(cls),
+            parameters_begin(cls.__name__),
+            parameters_end(cls.__name__),
+            f"{cls.__name__} fields",
+        )
     pages.append((PARAMETERS_PAGE, old, new))
     for page, old, new in pages:
         if new != old:

@@ -72,30 +72,39 @@ def load_tuned(interface: str) -> dict:
 
 
 def summary_section(studies: dict) -> list:
-    out = ["## Summary", "",
-           "The paper scenario (330 s, 25 kN from 165 s) for every controller in both "
-           "interfaces, each controller tuned with the same budget per gain on the same "
-           "objective and tuning scenario; median [min, max] over the seeds of each "
-           "interface's study (the rows of docs/metrics.md). `drs-blf-i` is the paper's "
-           "law plus an integral term (ours, docs/controller.md): it is not the paper's "
-           "DRS-BLF and no row named after the paper is its.", ""]
+    out = [
+        "## Summary",
+        "",
+        "The paper scenario (330 s, 25 kN from 165 s) for every controller in both "
+        "interfaces, each controller tuned with the same budget per gain on the same "
+        "objective and tuning scenario; median [min, max] over the seeds of each "
+        "interface's study (the rows of docs/metrics.md). `drs-blf-i` is the paper's "
+        "law plus an integral term (ours, docs/controller.md): it is not the paper's "
+        "DRS-BLF and no row named after the paper is its.",
+        "",
+    ]
     for itf in INTERFACES:
         m = studies.get(itf)
         if not m:
             continue
         cs = controllers_of(m)
         sp = m.get("spread", {})
-        out += [f"**{itf} interface** (seeds {', '.join(map(str, m['seeds']))}):", "",
-                "| figure | " + " | ".join(LABEL[c] for c in cs) + " | lower on every seed |",
-                "|---|" + "---|" * (len(cs) + 1)]
+        out += [
+            f"**{itf} interface** (seeds {', '.join(map(str, m['seeds']))}):",
+            "",
+            "| figure | " + " | ".join(LABEL[c] for c in cs) + " | lower on every seed |",
+            "|---|" + "---|" * (len(cs) + 1),
+        ]
         for key, label, scale in SUMMARY_ROWS:
             if key not in sp:
                 continue
             r = sp[key]
-            win = (LABEL.get(r["winner_per_seed"][0], "-") if r.get("same_winner")
-                   else "no")
-            out.append(f"| {label} | " + " | ".join(
-                _cell(r[c], scale) if c in r else "-" for c in cs) + f" | {win} |")
+            win = LABEL.get(r["winner_per_seed"][0], "-") if r.get("same_winner") else "no"
+            out.append(
+                f"| {label} | "
+                + " | ".join(_cell(r[c], scale) if c in r else "-" for c in cs)
+                + f" | {win} |"
+            )
         out.append("")
     return out
 
@@ -103,14 +112,20 @@ def summary_section(studies: dict) -> list:
 def tuning_section(interface: str, m: dict | None, tuned: dict) -> list:
     if not tuned:
         return []
-    out = [f"### Tuning, {interface} interface", "",
-           "The committed gains (`" + str(PARAMS[interface].relative_to(REPO))
-           + "/<controller>_gains.json`): the median-cost seed of the study. Budget: at most "
-           "60 evaluations per tuned gain, the stop rule of docs/tuning.md (under 1 % better "
-           "over the last third of the evaluations, after 20 per gain and a window of 5 "
-           "generations).", "",
-           "| controller | tuned gains | evaluations per seed | converged per seed | "
-           "tuning cost per seed | committed (seed) |", "|---|---|---|---|---|---|"]
+    out = [
+        f"### Tuning, {interface} interface",
+        "",
+        "The committed gains (`"
+        + str(PARAMS[interface].relative_to(REPO))
+        + "/<controller>_gains.json`): the median-cost seed of the study. Budget: at most "
+        "60 evaluations per tuned gain, the stop rule of docs/tuning.md (under 1 % better "
+        "over the last third of the evaluations, after 20 per gain and a window of 5 "
+        "generations).",
+        "",
+        "| controller | tuned gains | evaluations per seed | converged per seed | "
+        "tuning cost per seed | committed (seed) |",
+        "|---|---|---|---|---|---|",
+    ]
     for c, d in tuned.items():
         seeds = []
         if m and c in m:
@@ -123,13 +138,18 @@ def tuning_section(interface: str, m: dict | None, tuned: dict) -> list:
                 evals.append(str(sd.get("evaluations", "-")))
                 conv.append("yes" if (sd.get("convergence") or {}).get("converged") else "no")
                 costs.append(f"{sd['cost']:.4g}")
-        out.append(f"| {LABEL[c]} | {len(d['parameters'])} | {', '.join(evals) or '-'} | "
-                   f"{', '.join(conv) or '-'} | {', '.join(costs) or '-'} | "
-                   f"{d['cost']:.4g} ({d.get('seed', '-')}) |")
+        out.append(
+            f"| {LABEL[c]} | {len(d['parameters'])} | {', '.join(evals) or '-'} | "
+            f"{', '.join(conv) or '-'} | {', '.join(costs) or '-'} | "
+            f"{d['cost']:.4g} ({d.get('seed', '-')}) |"
+        )
     curve = RES / interface / "tuning_convergence.png"
     if curve.exists():
-        out += ["", f"Best cost against evaluations, one line per seed: "
-                f"[{interface}/tuning_convergence.png]({curve.relative_to(REPO / 'docs')})."]
+        out += [
+            "",
+            f"Best cost against evaluations, one line per seed: "
+            f"[{interface}/tuning_convergence.png]({curve.relative_to(REPO / 'docs')}).",
+        ]
     out.append("")
     for c, d in tuned.items():
         gains = ", ".join(f"{k}={v:.4g}" for k, v in d["parameters"].items())
@@ -142,14 +162,17 @@ def margin_section(interface: str, tuned: dict) -> list:
     """Each committed loop gain against its sampled-data stability limit (Jacobi)."""
     from cosim.stability import GAIN_MARGIN, margins
 
-    out = [f"Loop gains against their sampled-data stability limits ({interface} interface, "
-           "Jacobi; `cosim.stability`, docs/controller.md): the tuner keeps every ratio at "
-           f"most 1/{GAIN_MARGIN:g}.", "",
-           "| controller | gain | value | limit | ratio |", "|---|---|---|---|---|"]
+    out = [
+        f"Loop gains against their sampled-data stability limits ({interface} interface, "
+        "Jacobi; `cosim.stability`, docs/controller.md): the tuner keeps every ratio at "
+        f"most 1/{GAIN_MARGIN:g}.",
+        "",
+        "| controller | gain | value | limit | ratio |",
+        "|---|---|---|---|---|",
+    ]
     for c, d in tuned.items():
         for a in margins(c, d["parameters"], algorithm="jacobi", interface=interface):
-            out.append(f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | "
-                       f"{a.ratio:.3f} |")
+            out.append(f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | {a.ratio:.3f} |")
     out.append("")
     return out
 
@@ -161,23 +184,30 @@ def paper_section(interface: str, m: dict) -> list:
     ours = {c: m[c]["metrics"] for c in cs}
     rows = table_rows(ours)
     d = f"docs/results/{interface}/"
-    out = [f"## The paper's experiment, {interface} interface", "",
-           f"`{m.get('command', 'emla-cosim study')}`, then `cp "
-           f"results/study_{interface}/paper_metrics.json results/study_{interface}/*.png "
-           f"{d}` (the recordings are too large to commit). scenarios/paper.toml: 330 s, "
-           "25 kN from 165 s, rod starting 5 mm off the reference; the rows over the "
-           "scenario's windows (unloaded 5-165 s, loaded 165-330 s, settling in 0-5 s into "
-           "0.1 mm; docs/metrics.md). The paper's figures are for its whole experiment and "
-           "its hardware.", ""]
+    out = [
+        f"## The paper's experiment, {interface} interface",
+        "",
+        f"`{m.get('command', 'emla-cosim study')}`, then `cp "
+        f"results/study_{interface}/paper_metrics.json results/study_{interface}/*.png "
+        f"{d}` (the recordings are too large to commit). scenarios/paper.toml: 330 s, "
+        "25 kN from 165 s, rod starting 5 mm off the reference; the rows over the "
+        "scenario's windows (unloaded 5-165 s, loaded 165-330 s, settling in 0-5 s into "
+        "0.1 mm; docs/metrics.md). The paper's figures are for its whole experiment and "
+        "its hardware.",
+        "",
+    ]
     sp = m.get("spread", {})
     head = []
     for c in cs:
         if LABEL[c] in PAPER_COLUMNS:
             head.append(f"paper {LABEL[c]}")
         head.append(f"ours {LABEL[c]}")
-    out += ["Median [min, max] over the seeds:", "",
-            "| criterion | " + " | ".join(head) + " | lower on every seed |",
-            "|---|" + "---|" * (len(head) + 1)]
+    out += [
+        "Median [min, max] over the seeds:",
+        "",
+        "| criterion | " + " | ".join(head) + " | lower on every seed |",
+        "|---|" + "---|" * (len(head) + 1),
+    ]
     for key, label, pkey in rows:
         if key not in sp:
             continue
@@ -189,10 +219,15 @@ def paper_section(interface: str, m: dict) -> list:
             cells.append(_cell(r[c]) if c in r else "-")
         win = LABEL.get(r["winner_per_seed"][0], "-") if r.get("same_winner") else "no"
         out.append(f"| {label} | " + " | ".join(cells) + f" | {win} |")
-    out += ["", "The committed seed's run: " + ", ".join(
-        f"{LABEL[c]} seed {m[c].get('chosen_seed', '-')}" for c in cs) + ".", "",
+    out += [
+        "",
+        "The committed seed's run: "
+        + ", ".join(f"{LABEL[c]} seed {m[c].get('chosen_seed', '-')}" for c in cs)
+        + ".",
+        "",
         "| figure | " + " | ".join(LABEL[c] for c in cs) + " |",
-        "|---|" + "---|" * len(cs)]
+        "|---|" + "---|" * len(cs),
+    ]
     extra = [
         ("max \\|x - x_ref\\| (m)", "max_abs_e1"),
         ("constraint events", "constraint_events"),
@@ -207,16 +242,24 @@ def paper_section(interface: str, m: dict) -> list:
         ("real-time factor", "real_time_factor"),
     ]
     for label, key in extra:
-        out.append(f"| {label} | " + " | ".join(fmt(ours[c].get(key, math.nan))
-                                                 for c in cs) + " |")
+        out.append(f"| {label} | " + " | ".join(fmt(ours[c].get(key, math.nan)) for c in cs) + " |")
     fails = {c: m[c].get("failed_criteria", []) for c in cs}
-    out += ["", "Scenario criteria: " + "; ".join(
-        f"{LABEL[c]} " + ("passed" if not f else "FAILED " + ", ".join(f))
-        for c, f in fails.items()), ""]
+    out += [
+        "",
+        "Scenario criteria: "
+        + "; ".join(
+            f"{LABEL[c]} " + ("passed" if not f else "FAILED " + ", ".join(f))
+            for c, f in fails.items()
+        ),
+        "",
+    ]
     plots = sorted((RES / interface).glob("paper_*.png"))
     if plots:
-        out += ["Plots (the committed seed): " + ", ".join(
-            f"[{p.stem}]({p.relative_to(REPO / 'docs')})" for p in plots), ""]
+        out += [
+            "Plots (the committed seed): "
+            + ", ".join(f"[{p.stem}]({p.relative_to(REPO / 'docs')})" for p in plots),
+            "",
+        ]
     return out
 
 
@@ -226,32 +269,43 @@ def zero_delay_section() -> list:
     if not all(p.exists() for p in runs.values()):
         return []
     docs = {a: json.loads(runs[a].read_text()) for a in runs}
-    out = ["## What the zero-delay idealisation hides (voltage interface)", "",
-           "The tunings this project shipped before the drive's one-sample delay became the "
-           "default (`docs/results/zero_delay_tuning/<controller>_gains.json`: tuned in the "
-           "Gauss-Seidel loop), run in both timings: `emla-cosim run --interface voltage "
-           "--gains docs/results/zero_delay_tuning/drs-blf_gains.json --gains "
-           "docs/results/zero_delay_tuning/pid_gains.json --algorithm ALGORITHM --no-plots "
-           "--out results/zd-ALGORITHM`. Without the delay they look fine; with it, as in "
-           "every FMI host and on the drive, both current loops are beyond their "
-           "sampled-data limit.", "",
-           "| figure | DRS-BLF, Jacobi | DRS-BLF, Gauss-Seidel | PID, Jacobi | "
-           "PID, Gauss-Seidel |", "|---|---|---|---|---|"]
-    for key, label in (("position_error_unloaded", "position error, unloaded (m)"),
-                       ("position_error_loaded", "position error, loaded (m)"),
-                       ("share_u_q_at_limit", "u_q at its limit (share)"),
-                       ("rms_step_change_u_q", "RMS step of u_q (V)"),
-                       ("constraint_events", "constraint events")):
-        cells = [fmt(docs[a][c]["metrics"].get(key, math.nan)) if c in docs[a] else "-"
-                 for c in ("drs-blf", "pid") for a in ("jacobi", "gauss-seidel")]
+    out = [
+        "## What the zero-delay idealisation hides (voltage interface)",
+        "",
+        "The tunings this project shipped before the drive's one-sample delay became the "
+        "default (`docs/results/zero_delay_tuning/<controller>_gains.json`: tuned in the "
+        "Gauss-Seidel loop), run in both timings: `emla-cosim run --interface voltage "
+        "--gains docs/results/zero_delay_tuning/drs-blf_gains.json --gains "
+        "docs/results/zero_delay_tuning/pid_gains.json --algorithm ALGORITHM --no-plots "
+        "--out results/zd-ALGORITHM`. Without the delay they look fine; with it, as in "
+        "every FMI host and on the drive, both current loops are beyond their "
+        "sampled-data limit.",
+        "",
+        "| figure | DRS-BLF, Jacobi | DRS-BLF, Gauss-Seidel | PID, Jacobi | PID, Gauss-Seidel |",
+        "|---|---|---|---|---|",
+    ]
+    for key, label in (
+        ("position_error_unloaded", "position error, unloaded (m)"),
+        ("position_error_loaded", "position error, loaded (m)"),
+        ("share_u_q_at_limit", "u_q at its limit (share)"),
+        ("rms_step_change_u_q", "RMS step of u_q (V)"),
+        ("constraint_events", "constraint events"),
+    ):
+        cells = [
+            fmt(docs[a][c]["metrics"].get(key, math.nan)) if c in docs[a] else "-"
+            for c in ("drs-blf", "pid")
+            for a in ("jacobi", "gauss-seidel")
+        ]
         out.append(f"| {label} | " + " | ".join(cells) + " |")
     return out + [""]
 
 
 SAFETY_ROWS = [
     ("constraint events", "constraint_events"),
-    *[(f"peak \\|{'v - v_ref' if j == 2 else f'e{j}'}\\|/rho_{j}", f"peak_e{j}_over_rho{j}")
-      for j in (1, 2, 3, 4)],
+    *[
+        (f"peak \\|{'v - v_ref' if j == 2 else f'e{j}'}\\|/rho_{j}", f"peak_e{j}_over_rho{j}")
+        for j in (1, 2, 3, 4)
+    ],
     ("barrier share of u1 (after the convergence segment)", "barrier_share_1"),
     ("position error, loaded (m)", "position_error_loaded"),
     ("peak current (A)", "peak_current"),
@@ -260,27 +314,42 @@ SAFETY_ROWS = [
 
 def safety_section() -> list:
     """The barrier at work: scenarios/safety.toml in each interface."""
-    docs = {itf: json.loads(p.read_text()) for itf in INTERFACES
-            if (p := RES / "safety" / f"{itf}_metrics.json").exists()}
+    docs = {
+        itf: json.loads(p.read_text())
+        for itf in INTERFACES
+        if (p := RES / "safety" / f"{itf}_metrics.json").exists()
+    }
     if not docs:
         return []
     cols = [(itf, c) for itf in docs for c in registry.CONTROLLER_KEYS if c in docs[itf]]
-    out = ["## The barrier at work (scenarios/safety.toml)", "",
-           "rho_1 = 0.4 mm, 25 kN stepping on (5 ms) mid-stroke out and off mid-stroke back "
-           "(docs/scenarios.md, \"The barrier at work\"): `emla-cosim run "
-           "scenarios/safety.toml --interface INTERFACE --no-plots --out "
-           "results/safety_INTERFACE`, then `cp results/safety_INTERFACE/safety_metrics.json "
-           "docs/results/safety/INTERFACE_metrics.json`. The DRS-BLF and drs-blf-i with the "
-           "gains the law needs under the tight bound, the PID at its commissioning design.",
-           "", "| figure | " + " | ".join(f"{LABEL[c]}, {itf}" for itf, c in cols) + " |",
-           "|---|" + "---|" * len(cols)]
+    out = [
+        "## The barrier at work (scenarios/safety.toml)",
+        "",
+        "rho_1 = 0.4 mm, 25 kN stepping on (5 ms) mid-stroke out and off mid-stroke back "
+        '(docs/scenarios.md, "The barrier at work"): `emla-cosim run '
+        "scenarios/safety.toml --interface INTERFACE --no-plots --out "
+        "results/safety_INTERFACE`, then `cp results/safety_INTERFACE/safety_metrics.json "
+        "docs/results/safety/INTERFACE_metrics.json`. The DRS-BLF and drs-blf-i with the "
+        "gains the law needs under the tight bound, the PID at its commissioning design.",
+        "",
+        "| figure | " + " | ".join(f"{LABEL[c]}, {itf}" for itf, c in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
     for label, key in SAFETY_ROWS:
-        out.append(f"| {label} | " + " | ".join(
-            fmt(docs[itf][c]["metrics"].get(key, math.nan)) for itf, c in cols) + " |")
-    fails = [f"{LABEL[c]} ({itf}): " + ("passed" if not docs[itf][c]["failed_criteria"]
-                                        else "FAILED " + "; ".join(
-                                            docs[itf][c]["failed_criteria"]))
-             for itf, c in cols]
+        out.append(
+            f"| {label} | "
+            + " | ".join(fmt(docs[itf][c]["metrics"].get(key, math.nan)) for itf, c in cols)
+            + " |"
+        )
+    fails = [
+        f"{LABEL[c]} ({itf}): "
+        + (
+            "passed"
+            if not docs[itf][c]["failed_criteria"]
+            else "FAILED " + "; ".join(docs[itf][c]["failed_criteria"])
+        )
+        for itf, c in cols
+    ]
     return out + ["", "Criteria: " + "; ".join(fails) + ".", ""]
 
 
@@ -294,33 +363,51 @@ def robustness_section() -> list:
         summ = d["summary"]
         if not out:
             out = ["## Robustness", ""]
-        out += [f"### {itf.capitalize()} interface", "", f"`{d['command']}`", "",
-                "Median [10 %, 90 %] over the samples (docs/tuning.md, Robustness) of the "
-                "tuning scenario (scenarios/tuning.toml, 23 s, the command's default), with "
-                f"the committed gains of the {itf} interface; whole-run RMS errors.", "",
-                "| metric | " + " | ".join(LABEL.get(c, c) for c in summ) + " |",
-                "|---|" + "---|" * len(summ)]
-        keys = [k for k in next(iter(summ.values())) if isinstance(
-            next(iter(summ.values()))[k], dict)]
+        out += [
+            f"### {itf.capitalize()} interface",
+            "",
+            f"`{d['command']}`",
+            "",
+            "Median [10 %, 90 %] over the samples (docs/tuning.md, Robustness) of the "
+            "tuning scenario (scenarios/tuning.toml, 23 s, the command's default), with "
+            f"the committed gains of the {itf} interface; whole-run RMS errors.",
+            "",
+            "| metric | " + " | ".join(LABEL.get(c, c) for c in summ) + " |",
+            "|---|" + "---|" * len(summ),
+        ]
+        keys = [
+            k for k in next(iter(summ.values())) if isinstance(next(iter(summ.values()))[k], dict)
+        ]
         for k in keys:
             cells = []
             for c in summ:
                 v = summ[c].get(k)
                 cells.append(f"{v['median']:.4g} [{v['p10']:.3g}, {v['p90']:.3g}]" if v else "-")
             out.append(f"| {k} | " + " | ".join(cells) + " |")
-        out.append("| samples with constraint events | " + " | ".join(
-            f"{summ[c]['samples_with_events']} of {summ[c]['n']}" for c in summ) + " |")
-        out += ["", f"Per sample: `docs/results/{itf}/robustness_samples.csv`; plot: "
-                f"[robustness.png](results/{itf}/robustness.png).", ""]
+        out.append(
+            "| samples with constraint events | "
+            + " | ".join(f"{summ[c]['samples_with_events']} of {summ[c]['n']}" for c in summ)
+            + " |"
+        )
+        out += [
+            "",
+            f"Per sample: `docs/results/{itf}/robustness_samples.csv`; plot: "
+            f"[robustness.png](results/{itf}/robustness.png).",
+            "",
+        ]
     return out
 
 
 def main() -> None:
-    out = ["# Results", "",
-           "Numbers from the committed result files in `docs/results/` and `cosim/params/`; "
-           "regenerate this page with `python tools/results_md.py`. `emla-cosim run` uses "
-           "the torque interface (scenarios/paper.toml's `interface`; README, \"Which "
-           "interface\").", ""]
+    out = [
+        "# Results",
+        "",
+        "Numbers from the committed result files in `docs/results/` and `cosim/params/`; "
+        "regenerate this page with `python tools/results_md.py`. `emla-cosim run` uses "
+        "the torque interface (scenarios/paper.toml's `interface`; README, \"Which "
+        'interface").',
+        "",
+    ]
     studies = {itf: m for itf in INTERFACES if (m := load_study(itf))}
     out += summary_section(studies)
     for itf in INTERFACES:

@@ -33,11 +33,20 @@ GUID = "{6f1d3c52-8a7e-4d0b-9c61-2f5a4b7e9d10}"
 
 #: SI unit definitions (BaseUnit exponents) of the units the variables use
 UNITS = {
-    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m2": {"m": 2}, "m3": {"m": 3},
-    "m3/s": {"m": 3, "s": -1}, "kg": {"kg": 1}, "kg/m3": {"kg": 1, "m": -3},
-    "N": {"kg": 1, "m": 1, "s": -2}, "kN": {"kg": 1, "m": 1, "s": -2, "factor": 1000.0},
-    "N/m": {"kg": 1, "s": -2}, "N.s/m": {"kg": 1, "s": -1},
-    "Pa": {"kg": 1, "m": -1, "s": -2}, "s": {"s": 1}, "1": {},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m2": {"m": 2},
+    "m3": {"m": 3},
+    "m3/s": {"m": 3, "s": -1},
+    "kg": {"kg": 1},
+    "kg/m3": {"kg": 1, "m": -3},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "kN": {"kg": 1, "m": 1, "s": -2, "factor": 1000.0},
+    "N/m": {"kg": 1, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "Pa": {"kg": 1, "m": -1, "s": -2},
+    "s": {"s": 1},
+    "1": {},
 }
 
 #: (name, causality, unit, start or None, description) in value-reference order (the enum
@@ -46,27 +55,57 @@ VARIABLES = [
     ("A_p", "parameter", "m2", 3.117e-3, "Piston area (63 mm bore)"),
     ("m_p", "parameter", "kg", 8.0, "Mass of the piston and its rod"),
     ("b_p", "parameter", "N.s/m", 500.0, "Viscous friction of the piston seals"),
-    ("k_s", "parameter", "N/m", 5.0e6, "Stiffness of the spring between the piston rod and "
-     "the actuator rod"),
+    (
+        "k_s",
+        "parameter",
+        "N/m",
+        5.0e6,
+        "Stiffness of the spring between the piston rod and the actuator rod",
+    ),
     ("c_s", "parameter", "N.s/m", 5.0e3, "Damping of the damper beside the spring"),
-    ("beta", "parameter", "Pa", 1.0e9, "Effective bulk modulus of the oil (hose and "
-     "entrained air included)"),
+    (
+        "beta",
+        "parameter",
+        "Pa",
+        1.0e9,
+        "Effective bulk modulus of the oil (hose and entrained air included)",
+    ),
     ("V_0", "parameter", "m3", 2.0e-3, "Chamber and hose volume at the start"),
     ("C_d", "parameter", "1", 0.7, "Discharge coefficient of the valve orifice"),
     ("A_o", "parameter", "m2", 2.0e-5, "Orifice area of the valve"),
     ("rho", "parameter", "kg/m3", 870.0, "Oil density"),
-    ("p_tank", "parameter", "Pa", 0.0, "Supply pressure before t_on (gauge); the chamber "
-     "starts at it"),
-    ("p_set", "parameter", "Pa", 8.02e6, "Setpoint of the pressure-reducing valve "
-     "(8.02 MPa on A_p: 25.0 kN)"),
+    (
+        "p_tank",
+        "parameter",
+        "Pa",
+        0.0,
+        "Supply pressure before t_on (gauge); the chamber starts at it",
+    ),
+    (
+        "p_set",
+        "parameter",
+        "Pa",
+        8.02e6,
+        "Setpoint of the pressure-reducing valve (8.02 MPa on A_p: 25.0 kN)",
+    ),
     ("t_on", "parameter", "s", 10.0, "Start of the setpoint ramp"),
     ("t_ramp", "parameter", "s", 1.0, "Duration of the setpoint ramp from p_tank to p_set"),
-    ("dp_lam", "parameter", "Pa", 1.0e5, "Pressure difference of the orifice's laminar "
-     "transition (regularises the square root)"),
+    (
+        "dp_lam",
+        "parameter",
+        "Pa",
+        1.0e5,
+        "Pressure difference of the orifice's laminar transition (regularises the square root)",
+    ),
     ("h_max", "parameter", "s", 1.0e-4, "Largest internal RK4 step"),
     ("v", "input", "m/s", 0.0, "Actuator rod velocity, outward positive (EmlaPlant.v_true)"),
-    ("F_L", "output", "N", None, "Force of the spring and damper on the rod, positive "
-     "inward (EmlaPlant.F_L)"),
+    (
+        "F_L",
+        "output",
+        "N",
+        None,
+        "Force of the spring and damper on the rod, positive inward (EmlaPlant.F_L)",
+    ),
     ("p", "output", "Pa", None, "Chamber pressure (gauge)"),
     ("y", "output", "m", None, "Piston displacement from its start, outward positive"),
     ("Q", "output", "m3/s", None, "Oil flow from the valve into the chamber"),
@@ -80,31 +119,45 @@ DEPENDENCIES = {"F_L": ("v",), "p": (), "y": (), "Q": (), "p_s": (), "h_last": (
 def model_description(variables=None, *, guid: str = GUID) -> bytes:
     """modelDescription.xml for ``variables`` (default ``VARIABLES``)."""
     variables = VARIABLES if variables is None else variables
-    root = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=MODEL, guid=guid,
-                      description="Hydraulic cylinder pushing the actuator rod through a "
-                      "spring and damper, with chamber-pressure dynamics and a "
-                      "pressure-reducing valve (plain C, FMI 2.0)",
-                      generationTool="emla-cosim examples/hydraulic_load/build.py",
-                      variableNamingConvention="flat", numberOfEventIndicators="0")
-    ET.SubElement(root, "CoSimulation", modelIdentifier=MODEL,
-                  canHandleVariableCommunicationStepSize="true",
-                  canNotUseMemoryManagementFunctions="true")
+    root = ET.Element(
+        "fmiModelDescription",
+        fmiVersion="2.0",
+        modelName=MODEL,
+        guid=guid,
+        description="Hydraulic cylinder pushing the actuator rod through a "
+        "spring and damper, with chamber-pressure dynamics and a "
+        "pressure-reducing valve (plain C, FMI 2.0)",
+        generationTool="emla-cosim examples/hydraulic_load/build.py",
+        variableNamingConvention="flat",
+        numberOfEventIndicators="0",
+    )
+    ET.SubElement(
+        root,
+        "CoSimulation",
+        modelIdentifier=MODEL,
+        canHandleVariableCommunicationStepSize="true",
+        canNotUseMemoryManagementFunctions="true",
+    )
     uds = ET.SubElement(root, "UnitDefinitions")
     for name in sorted({v[2] for v in variables if v[2]}):
         spec = dict(UNITS[name])
         u = ET.SubElement(uds, "Unit", name=name)
-        ET.SubElement(u, "BaseUnit", {k: repr(val) if k == "factor" else str(val)
-                                      for k, val in spec.items()})
+        ET.SubElement(
+            u, "BaseUnit", {k: repr(val) if k == "factor" else str(val) for k, val in spec.items()}
+        )
     cats = ET.SubElement(root, "LogCategories")
     ET.SubElement(cats, "Category", name="logStatusError", description="Errors")
     ET.SubElement(cats, "Category", name="logAll", description="Other messages")
-    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime="20.0",
-                  stepSize="0.001")
+    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime="20.0", stepSize="0.001")
     mvs = ET.SubElement(root, "ModelVariables")
     index = {}
     for vr, (name, causality, unit, start, desc) in enumerate(variables):
-        attrs = {"name": name, "valueReference": str(vr), "description": desc,
-                 "causality": causality}
+        attrs = {
+            "name": name,
+            "valueReference": str(vr),
+            "description": desc,
+            "causality": causality,
+        }
         if causality == "parameter":
             attrs.update(variability="fixed", initial="exact")
         elif causality == "input":
@@ -140,8 +193,7 @@ def fmi_headers() -> Path:
     return folder
 
 
-def build(dest, *, variables=None, defines=(), name: str = MODEL,
-          validate: bool = True) -> Path:
+def build(dest, *, variables=None, defines=(), name: str = MODEL, validate: bool = True) -> Path:
     """Compile, package and (``validate``) check the FMU; return ``<dest>/<name>.fmu``.
 
     ``variables``: a changed copy of ``VARIABLES`` for a variant; ``defines``: extra
@@ -155,9 +207,23 @@ def build(dest, *, variables=None, defines=(), name: str = MODEL,
     with tempfile.TemporaryDirectory(prefix="hydraulic_fmu_") as tmp:
         tmp = Path(tmp)
         lib = tmp / f"{MODEL}.so"
-        cmd = [gcc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC",
-               "-fvisibility=hidden", f"-I{fmi_headers()}",
-               *(f"-D{d}" for d in defines), str(SOURCE), "-o", str(lib), "-lm"]
+        cmd = [
+            gcc,
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-shared",
+            "-fPIC",
+            "-fvisibility=hidden",
+            f"-I{fmi_headers()}",
+            *(f"-D{d}" for d in defines),
+            str(SOURCE),
+            "-o",
+            str(lib),
+            "-lm",
+        ]
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode:
             raise RuntimeError(f"gcc failed ({' '.join(cmd)}):\n{done.stderr}")

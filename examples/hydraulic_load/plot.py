@@ -22,8 +22,7 @@ REPO = HERE.parents[1]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" /
-                    "hydraulic_load.png")
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / "hydraulic_load.png")
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
@@ -49,12 +48,14 @@ def main(argv=None) -> int:
         t = rec["time"]
         f = rec["load.F_L"]
         loaded = t >= 12.0
-        print(f"{lab}: F_L after 12 s {f[loaded].min() / 1e3:.3f} .. "
-              f"{f[loaded].max() / 1e3:.3f} kN (mean {f[loaded].mean() / 1e3:.3f}); before "
-              f"10 s at most {f[t < 10.0].max():.0f} N; chamber pressure at most "
-              f"{rec['load.p'].max() / 1e6:.3f} MPa; RMS e1 {figs['position_error'] * 1e3:.3f}"
-              f" mm, max |e1| {figs['max_abs_e1'] * 1e3:.3f} mm; criteria "
-              + ("passed" if not failed else "FAILED: " + "; ".join(failed)))
+        print(
+            f"{lab}: F_L after 12 s {f[loaded].min() / 1e3:.3f} .. "
+            f"{f[loaded].max() / 1e3:.3f} kN (mean {f[loaded].mean() / 1e3:.3f}); before "
+            f"10 s at most {f[t < 10.0].max():.0f} N; chamber pressure at most "
+            f"{rec['load.p'].max() / 1e6:.3f} MPa; RMS e1 {figs['position_error'] * 1e3:.3f}"
+            f" mm, max |e1| {figs['max_abs_e1'] * 1e3:.3f} mm; criteria "
+            + ("passed" if not failed else "FAILED: " + "; ".join(failed))
+        )
         ax[0].plot(t, f / 1e3, color=col, lw=0.8, label=lab)
         ax[1].plot(t, rec["load.p"] / 1e6, color=col, lw=0.8, label=f"{lab}: chamber p")
         ax[2].plot(t, rec["x"] * 1e3, color=col, lw=0.8, label=f"{lab}: rod x")
@@ -65,22 +66,22 @@ def main(argv=None) -> int:
 
     from cosim.scenario import TableLoad
 
-    table = dataclasses.replace(scn, components={},
-                                load=TableLoad([(10.0, 0.0), (11.0, 25000.0)]))
+    table = dataclasses.replace(scn, components={}, load=TableLoad([(10.0, 0.0), (11.0, 25000.0)]))
     for c, (_, figs, _) in run_scenario(table, args.fmu_dir, progress=False).items():
         ours = results[c][1]
-        print(f"{LABELS[c]} with the table load instead: RMS e1 "
-              f"{figs['position_error'] * 1e3:.3f} mm (cylinder {ours['position_error'] * 1e3:.3f}"
-              f"), RMS e2 {figs['velocity_error'] * 1e3:.3f} mm/s (cylinder "
-              f"{ours['velocity_error'] * 1e3:.3f}), torque effort {figs['torque_effort']:.3f} "
-              f"N m (cylinder {ours['torque_effort']:.3f})")
+        print(
+            f"{LABELS[c]} with the table load instead: RMS e1 "
+            f"{figs['position_error'] * 1e3:.3f} mm (cylinder {ours['position_error'] * 1e3:.3f}"
+            f"), RMS e2 {figs['velocity_error'] * 1e3:.3f} mm/s (cylinder "
+            f"{ours['velocity_error'] * 1e3:.3f}), torque effort {figs['torque_effort']:.3f} "
+            f"N m (cylinder {ours['torque_effort']:.3f})"
+        )
     rec = next(iter(results.values()))[0]
     t = rec["time"]
     ax[1].plot(t, rec["load.p_s"] / 1e6, "k--", lw=1, label="valve supply p_s")
     ax[2].plot(t, rec["x_ref"] * 1e3, "k--", lw=1, label="reference")
     for s in (1, -1):
-        ax[3].axhline(s * rho1 * 1e3, color="r", ls=":", lw=1,
-                      label="rho_1" if s == 1 else None)
+        ax[3].axhline(s * rho1 * 1e3, color="r", ls=":", lw=1, label="rho_1" if s == 1 else None)
     ax[0].set_ylabel("F_L on the rod [kN]")
     ax[1].set_ylabel("pressure [MPa]")
     ax[2].set_ylabel("position [mm]")
@@ -89,8 +90,9 @@ def main(argv=None) -> int:
     ax[3].set_ylim(-1.2 * rho1 * 1e3, 1.2 * rho1 * 1e3)
     for a in ax:
         a.legend(loc="upper left", ncol=3, fontsize=8)
-    ax[0].set_title("HydraulicLoad FMU (C) against the EMLA: examples/hydraulic_load/"
-                    "hydraulic.toml")
+    ax[0].set_title(
+        "HydraulicLoad FMU (C) against the EMLA: examples/hydraulic_load/hydraulic.toml"
+    )
     fig.tight_layout()
     save_figure(fig, args.out, dpi=100)
     plt.close(fig)

@@ -65,8 +65,16 @@ def _read_input(path: Path):
     return header[1:], data
 
 
-def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log_level="WARNING",
-        initial_row=False):
+def run(
+    fmu,
+    input_csv,
+    output_csv,
+    stop_time=None,
+    step=0.001,
+    params=None,
+    log_level="WARNING",
+    initial_row=False,
+):
     """Simulate *fmu* in libcosim (in this process); write ``output_csv`` (with the t=0 row
     of the initialisation if *initial_row*)."""
     install()
@@ -96,7 +104,8 @@ def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log
         (v.name.decode(), v.reference) for v in variables if v.type == CosimVariableType.REAL.value
     ]
     integers = [
-        (v.name.decode(), v.reference) for v in variables
+        (v.name.decode(), v.reference)
+        for v in variables
         if v.type == CosimVariableType.INTEGER.value
     ]
     vr = dict(reals)
@@ -138,12 +147,16 @@ def run(fmu, input_csv, output_csv, stop_time=None, step=0.001, params=None, log
             )
         if initial_row and k == 0:  # the sample of step 0 shows one step
             # late; read it before the series (a bounded ring buffer) drops it
-            first = [repr(_initial_sample(series.time_series_real_samples, idx, ref))
-                     for ref in refs]
-            first += [str(_initial_sample(series.time_series_integer_samples, idx, ref))
-                      for ref in int_refs]
+            first = [
+                repr(_initial_sample(series.time_series_real_samples, idx, ref)) for ref in refs
+            ]
+            first += [
+                str(_initial_sample(series.time_series_integer_samples, idx, ref))
+                for ref in int_refs
+            ]
         out_rows.append(
-            [f"{(k + 1) * step:.12g}"] + [repr(x) for x in obs.last_real_values(idx, refs)]
+            [f"{(k + 1) * step:.12g}"]
+            + [repr(x) for x in obs.last_real_values(idx, refs)]
             + [str(x) for x in (obs.last_integer_values(idx, int_refs) if int_refs else [])]
         )
     if initial_row:
@@ -174,12 +187,24 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-time", type=float)
     ap.add_argument("--step", type=float, default=0.001)
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE")
-    ap.add_argument("--initial-row", action="store_true",
-                    help="also write the t=0 row (the values at the initialisation)")
+    ap.add_argument(
+        "--initial-row",
+        action="store_true",
+        help="also write the t=0 row (the values at the initialisation)",
+    )
     args = ap.parse_args(argv)
     params = {p.partition("=")[0]: float(p.partition("=")[2]) for p in args.param}
-    print(run(args.fmu, args.input, args.output, args.stop_time, args.step, params,
-              initial_row=args.initial_row))
+    print(
+        run(
+            args.fmu,
+            args.input,
+            args.output,
+            args.stop_time,
+            args.step,
+            params,
+            initial_row=args.initial_row,
+        )
+    )
     return 0
 
 

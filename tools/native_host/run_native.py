@@ -307,8 +307,7 @@ def run(
             "--logLevel", log_level,
         ]  # fmt: skip
         r = subprocess.run(
-            cmd, cwd=work, env=host_env(fmus=[fmu]), capture_output=True, text=True,
-            timeout=timeout
+            cmd, cwd=work, env=host_env(fmus=[fmu]), capture_output=True, text=True, timeout=timeout
         )
         if r.returncode != 0:
             fmu_lines = [ln for ln in r.stdout.splitlines() if "[ecos] [info]" not in ln]

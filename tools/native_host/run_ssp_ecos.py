@@ -46,7 +46,8 @@ except ImportError:  # imported from elsewhere (tests): the sibling file
     import importlib.util
 
     _spec = importlib.util.spec_from_file_location(
-        "run_native", Path(__file__).resolve().with_name("run_native.py"))
+        "run_native", Path(__file__).resolve().with_name("run_native.py")
+    )
     run_native = importlib.util.module_from_spec(_spec)
     sys.modules["run_native"] = run_native
     _spec.loader.exec_module(run_native)
@@ -84,8 +85,12 @@ def ssp_info(ssp) -> dict:
             connectors.append(name)
             if con.get("kind") == "output" and con.find("ssc:Real", _NS) is not None:
                 outputs.append(name)
-    return {"stop_time": None if stop is None else float(stop), "step": step,
-            "outputs": outputs, "connectors": connectors}
+    return {
+        "stop_time": None if stop is None else float(stop),
+        "step": step,
+        "outputs": outputs,
+        "connectors": connectors,
+    }
 
 
 def _csv_config(variables: list[str]) -> bytes:
@@ -103,9 +108,17 @@ def _csv_config(variables: list[str]) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
-        step: float | None = None, parameter_set: str | None = None,
-        timeout: float = 1800.0, log_level: str = "info") -> Path:
+def run(
+    ssp,
+    output_csv,
+    *,
+    variables=None,
+    stop_time: float | None = None,
+    step: float | None = None,
+    parameter_set: str | None = None,
+    timeout: float = 1800.0,
+    log_level: str = "info",
+) -> Path:
     """Simulate the SSP archive *ssp* in ecos; write ``output_csv``; return its path."""
     ssp, output_csv = Path(ssp).resolve(), Path(output_csv)
     info = ssp_info(ssp)
@@ -114,15 +127,16 @@ def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
     if stop_time is None:
         raise NativeHostError(f"{ssp} has no DefaultExperiment stopTime: give --stop-time")
     n_steps = int(round(stop_time / step))
-    if n_steps < 1 or not math.isclose(n_steps * step, stop_time, rel_tol=1e-9,
-                                       abs_tol=1e-12):
-        raise NativeHostError(f"stop time {stop_time} is not a positive multiple of the step "
-                              f"{step}")
+    if n_steps < 1 or not math.isclose(n_steps * step, stop_time, rel_tol=1e-9, abs_tol=1e-12):
+        raise NativeHostError(
+            f"stop time {stop_time} is not a positive multiple of the step {step}"
+        )
     variables = list(info["outputs"] if variables is None else variables)
     unknown = [v for v in variables if v not in info["connectors"]]
     if unknown:
-        raise NativeHostError(f"{ssp.name} has no connector(s) {unknown} (use "
-                              "'component.variable')")
+        raise NativeHostError(
+            f"{ssp.name} has no connector(s) {unknown} (use 'component.variable')"
+        )
     ecos = run_native.install()
     with tempfile.TemporaryDirectory(prefix="ecos_ssp_") as tmp:
         work = Path(tmp)
@@ -140,12 +154,20 @@ def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
             "--noParallel",
             "--logLevel", log_level,
         ]  # fmt: skip
-        r = subprocess.run(cmd, cwd=work, env=run_native.host_env(), capture_output=True,
-                           text=True, timeout=timeout)
+        r = subprocess.run(
+            cmd,
+            cwd=work,
+            env=run_native.host_env(),
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
         if r.returncode != 0:
             raise NativeHostError(
                 f"ecos failed (rc={r.returncode}):\n{' '.join(cmd)}\n"
-                + "\n".join(r.stdout.splitlines()[-40:]) + f"\n{r.stderr}")
+                + "\n".join(r.stdout.splitlines()[-40:])
+                + f"\n{r.stderr}"
+            )
         csvs = sorted(work.glob("*.csv"))
         if len(csvs) != 1:
             raise NativeHostError(f"expected one CSV from ecos, found {csvs}\n{r.stdout}")
@@ -153,8 +175,9 @@ def run(ssp, output_csv, *, variables=None, stop_time: float | None = None,
     return output_csv
 
 
-def _convert(src: Path, dst: Path, variables: list[str], step: float, n_steps: int,
-             log: str) -> None:
+def _convert(
+    src: Path, dst: Path, variables: list[str], step: float, n_steps: int, log: str
+) -> None:
     with open(src, newline="") as fh:
         rows = [[c.strip() for c in r] for r in csv.reader(fh) if r]
     header = rows[0]
@@ -164,8 +187,10 @@ def _convert(src: Path, dst: Path, variables: list[str], step: float, n_steps: i
         index[f"{inst}.{rest.rsplit('[', 1)[0]}"] = i
     missing = [v for v in variables if v not in index]
     if missing:
-        raise NativeHostError(f"ecos did not log {missing} (logged: {sorted(index)})\n"
-                              + "\n".join(log.splitlines()[-20:]))
+        raise NativeHostError(
+            f"ecos did not log {missing} (logged: {sorted(index)})\n"
+            + "\n".join(log.splitlines()[-20:])
+        )
     dst.parent.mkdir(parents=True, exist_ok=True)
     got = 0
     with open(dst, "w", newline="") as fh:
@@ -187,16 +212,30 @@ def main(argv=None) -> int:
     ap.add_argument("--output", "-o", required=True, help="output CSV")
     ap.add_argument("--stop-time", type=float, help="default: DefaultExperiment stopTime")
     ap.add_argument("--step", type=float, help="default: the archive's baseStepSize or 0.001")
-    ap.add_argument("--var", action="append", metavar="COMPONENT.VARIABLE",
-                    help="variable to write (repeatable; default: every Real output)")
-    ap.add_argument("--parameter-set", default=None,
-                    help="name of a parameter set to apply (default: none; the archive's "
-                         "FMUs start with the exported scenario's values)")
+    ap.add_argument(
+        "--var",
+        action="append",
+        metavar="COMPONENT.VARIABLE",
+        help="variable to write (repeatable; default: every Real output)",
+    )
+    ap.add_argument(
+        "--parameter-set",
+        default=None,
+        help="name of a parameter set to apply (default: none; the archive's "
+        "FMUs start with the exported scenario's values)",
+    )
     ap.add_argument("--log-level", default="info")
     args = ap.parse_args(argv)
     try:
-        out = run(args.ssp, args.output, variables=args.var, stop_time=args.stop_time,
-                  step=args.step, parameter_set=args.parameter_set, log_level=args.log_level)
+        out = run(
+            args.ssp,
+            args.output,
+            variables=args.var,
+            stop_time=args.stop_time,
+            step=args.step,
+            parameter_set=args.parameter_set,
+            log_level=args.log_level,
+        )
     except (NativeHostError, subprocess.TimeoutExpired) as exc:
         print(f"run_ssp_ecos: {exc}", file=sys.stderr)
         return 1
