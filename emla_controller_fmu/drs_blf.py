@@ -1,6 +1,6 @@
 """Dual robust subsystem-based barrier-Lyapunov-function (DRS-BLF) controller.
 
-Paper eqs 16-21 and Algorithm 2, with the errata of DESIGN.md section 2 applied.  For
+Paper eqs 16-21 and Algorithm 2, with the paper's errata corrected (docs/controller.md).  For
 subsystem j = 1..4 (x1 position, x2 velocity, x3 i_q, x4 i_d):
 
   e1 = x1 - x1d                         u1 = -(eps1 e1 + zeta1 th1 phi1) / 2   [m/s]
@@ -29,12 +29,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from math import isfinite
+from types import ModuleType
+from typing import Any
 
 from emla_spec.compiled_forms import CHOICES, choose, file_sha256
 from emla_spec.paramspec import param
 
 from . import drs_blf_law
-from .parameters import GainSet, check_inputs, shared
+from .gain_set import GainSet, check_inputs, shared
 
 GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
 
@@ -62,7 +64,7 @@ _INDEXED = {
         None,
         "Proportional gain epsilon_{j} ({s}) (> 0)",
         "cascade design for the drive's timing, the outer two capped by the "
-        "barrier's feasibility (cosim.stability.drs_blf_design, Jacobi, 1 ms)",
+        "barrier's feasibility (cosim.design.stability.drs_blf_design, Jacobi, 1 ms)",
     ),
     "rho": (
         None,
@@ -73,7 +75,7 @@ _INDEXED = {
 }
 
 
-def _sub(kind: str, j: int, default: float):
+def _sub(kind: str, j: int, default: float) -> float:
     """The field of parameter ``<kind>_<j>`` (all > 0)."""
     unit, description, source = _INDEXED[kind]
     unit = unit or _GAIN_UNIT.get(kind, _RHO_UNIT)[j]
@@ -123,7 +125,7 @@ class DrsBlfParameters(GainSet):
     zeta_3: float = _sub("zeta", 3, 1.0)
     zeta_4: float = _sub("zeta", 4, 1.0)
     # the current-loop gains of the PID's cascade design for the drive's timing, the outer
-    # two capped by the barrier's feasibility (cosim.stability.drs_blf_design, Jacobi,
+    # two capped by the barrier's feasibility (cosim.design.stability.drs_blf_design, Jacobi,
     # 1 ms); epsilon_j / 2 is subsystem j's proportional gain
     epsilon_1: float = _sub("epsilon", 1, 10.0)
     epsilon_2: float = _sub("epsilon", 2, 2700.0)
@@ -168,13 +170,15 @@ LAW_CHOICES = CHOICES
 _LAW_SHA256 = file_sha256(drs_blf_law.__file__)
 
 
-def _import_compiled():
-    from . import _drs_blf_law_compiled  # the guarded import: may be missing
+def _import_compiled() -> ModuleType:
+    # the guarded import: built by fmu_build.compiled, may be missing (no module to check)
+    from . import _drs_blf_law_compiled  # type: ignore[attr-defined]
 
-    return _drs_blf_law_compiled
+    module: ModuleType = _drs_blf_law_compiled
+    return module
 
 
-def law_module():
+def law_module() -> tuple[ModuleType, str]:
     """(module, kind): the module whose ``DrsBlfLaw`` the controllers run, "compiled"
     (``emla_controller_fmu._drs_blf_law_compiled``, built by ``fmu_build.compiled`` from
     ``drs_blf_law.py``; in the controller FMUs' resources) or "interpreted (why)": the
@@ -206,12 +210,14 @@ class DrsBlfController:
 
     #: the paper's law has no integral; ``DrsBlfIController`` (``drs_blf_i``) sets it True
     INTEGRAL = False
+    #: the committed integral torque: ``DrsBlfIController``'s, read only with INTEGRAL
+    tau_i: float
 
     def __init__(self, params: DrsBlfParameters | None = None):
         self.params = params if params is not None else DrsBlfParameters()
         module, self.law_kind = law_module()
         # the law's arithmetic, typed (drs_blf_law; compiled where the build could)
-        self._law = module.DrsBlfLaw(self.params, self.INTEGRAL)
+        self._law: drs_blf_law.DrsBlfLaw = module.DrsBlfLaw(self.params, self.INTEGRAL)
         self.reset()
 
     def reset(self) -> None:
@@ -305,7 +311,7 @@ class DrsBlfController:
         return uq, ud
 
     # --- state snapshot (FMU get/set state) --------------------------------
-    def get_snapshot(self) -> tuple:
+    def get_snapshot(self) -> tuple[Any, ...]:
         """The committed state and the outputs of the last ``command`` (to be restored
         after a ``commit``, when the two belong together)."""
         return (
@@ -319,7 +325,7 @@ class DrsBlfController:
             (self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d),
         )
 
-    def set_snapshot(self, snap: tuple) -> None:
+    def set_snapshot(self, snap: tuple[Any, ...]) -> None:
         (theta, e, phi, violated, events, total, saturated, outs) = snap
         self.theta = list(theta)
         self.e = list(e)

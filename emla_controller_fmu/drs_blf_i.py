@@ -33,6 +33,7 @@ no longer covers and what the tests show instead.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from emla_spec.paramspec import param
 
@@ -51,14 +52,14 @@ class DrsBlfIParameters(DrsBlfParameters):
 
     # the velocity loop's integral by the symmetric optimum (a = 2) at the crossover the
     # DRS-BLF's velocity gain gives, omega_c = K2 / I_eq: ki_2 = K2 omega_c / a^2
-    # (cosim.drs_blf_i.design, K2 = epsilon_2 / 2)
+    # (cosim.design.drs_blf_i_design.design, K2 = epsilon_2 / 2)
     ki_2: float = param(
         1.89e4,
         unit="N",
         bounds="> 0",
         description="Integral gain ki_2 of subsystem 2 (velocity): d tau_i/dt = -ki_2 e_2 (> 0)",
         source="symmetric optimum of the velocity loop at the crossover of epsilon_2 / 2 "
-        "(cosim.drs_blf_i.design)",
+        "(cosim.design.drs_blf_i_design.design)",
     )
 
 
@@ -93,10 +94,10 @@ class DrsBlfIController(DrsBlfController):
         super().commit()
         self.tau_i = self.tau_i_next
 
-    def get_snapshot(self) -> tuple:
+    def get_snapshot(self) -> tuple[Any, ...]:
         return (super().get_snapshot(), self.tau_i, self.integral_held)
 
-    def set_snapshot(self, snap: tuple) -> None:
+    def set_snapshot(self, snap: tuple[Any, ...]) -> None:
         base, tau_i, held = snap
         self.tau_i = float(tau_i)
         self.integral_held = bool(held)

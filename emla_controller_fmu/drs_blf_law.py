@@ -1,7 +1,8 @@
 """One sample of the DRS-BLF law (and DRS-BLF-I's integral), typed: compiled where it can be.
 
 This is the arithmetic of ``DrsBlfController.command`` (``drs_blf``: the law, the barrier
-and the adaptation of paper eqs 16-21 with DESIGN.md's errata; ``drs_blf_i``: the integral
+and the adaptation of paper eqs 16-21 with the paper's errata corrected, docs/controller.md;
+``drs_blf_i``: the integral
 of subsystem 2 and its anti-windup), written once.  ``DrsBlfController`` keeps the state
 (theta_j, the event counters, tau_i), the inputs' checks and the outputs' lists, and calls
 ``DrsBlfLaw.command`` for the numbers; the module docstrings of ``drs_blf`` and
@@ -20,9 +21,17 @@ the results handed back in one tuple.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    #: what ``DrsBlfLaw.command`` returns (in the order its docstring names them)
+    LawOutputs = tuple[
+        list[float], list[float], list[float], tuple[bool, bool, bool, bool], list[bool],
+        float, float, float, float, float, float, bool,
+    ]  # fmt: skip
 
 
-def barrier(e: float, rho: float, margin: float):
+def barrier(e: float, rho: float, margin: float) -> tuple[float, bool]:
     """(phi, violated) for error e and bound rho, phi held beyond (1 - margin) rho
     (``drs_blf.barrier_phi``)."""
     lim = (1.0 - margin) * rho
@@ -43,43 +52,46 @@ def clamp(u: float, lo: float, hi: float) -> float:
 
 class DrsBlfLaw:
     """The law of one sample with the gains of ``P`` (``DrsBlfParameters``, or
-    ``DrsBlfIParameters`` with ``integral``) read once; ``command`` is the sample."""
+    ``DrsBlfIParameters`` with ``integral``) read once; ``command`` is the sample.
 
-    def __init__(self, P, integral):
+    ``P`` is typed ``Any``: ``drs_blf`` defines those classes and imports this module, so
+    they are not named here; the attributes they fill are typed instead."""
+
+    def __init__(self, P: Any, integral: object) -> None:
         h = P.step_size
         self.integral = bool(integral)
         self.current_loop = bool(P.current_loop)
-        self.margin = P.barrier_margin
-        self.eps1 = P.epsilon_1
-        self.eps2 = P.epsilon_2
-        self.eps3 = P.epsilon_3
-        self.eps4 = P.epsilon_4
-        self.zeta1 = P.zeta_1
-        self.zeta2 = P.zeta_2
-        self.zeta3 = P.zeta_3
-        self.zeta4 = P.zeta_4
-        self.rho1 = P.rho_1
-        self.rho2 = P.rho_2
-        self.rho3 = P.rho_3
-        self.rho4 = P.rho_4
+        self.margin: float = P.barrier_margin
+        self.eps1: float = P.epsilon_1
+        self.eps2: float = P.epsilon_2
+        self.eps3: float = P.epsilon_3
+        self.eps4: float = P.epsilon_4
+        self.zeta1: float = P.zeta_1
+        self.zeta2: float = P.zeta_2
+        self.zeta3: float = P.zeta_3
+        self.zeta4: float = P.zeta_4
+        self.rho1: float = P.rho_1
+        self.rho2: float = P.rho_2
+        self.rho3: float = P.rho_3
+        self.rho4: float = P.rho_4
         # the adaptation over one step, exact for phi_j held: th+ = a_j th + g_j phi_j^2
         self.a1 = math.exp(-P.beta_1 * P.kappa_1 * h)
         self.a2 = math.exp(-P.beta_2 * P.kappa_2 * h)
         self.a3 = math.exp(-P.beta_3 * P.kappa_3 * h)
         self.a4 = math.exp(-P.beta_4 * P.kappa_4 * h)
-        self.g1 = (1.0 - self.a1) * P.zeta_1 / (2.0 * P.kappa_1)
-        self.g2 = (1.0 - self.a2) * P.zeta_2 / (2.0 * P.kappa_2)
-        self.g3 = (1.0 - self.a3) * P.zeta_3 / (2.0 * P.kappa_3)
-        self.g4 = (1.0 - self.a4) * P.zeta_4 / (2.0 * P.kappa_4)
-        self.tau_min = P.tau_min
-        self.tau_max = P.tau_max
-        self.u_q_min = P.u_q_min
-        self.u_q_max = P.u_q_max
-        self.u_d_min = P.u_d_min
-        self.u_d_max = P.u_d_max
-        self.k_tau = P.k_tau
-        self.h = h
-        self.ki_2 = P.ki_2 if self.integral else 0.0
+        self.g1: float = (1.0 - self.a1) * P.zeta_1 / (2.0 * P.kappa_1)
+        self.g2: float = (1.0 - self.a2) * P.zeta_2 / (2.0 * P.kappa_2)
+        self.g3: float = (1.0 - self.a3) * P.zeta_3 / (2.0 * P.kappa_3)
+        self.g4: float = (1.0 - self.a4) * P.zeta_4 / (2.0 * P.kappa_4)
+        self.tau_min: float = P.tau_min
+        self.tau_max: float = P.tau_max
+        self.u_q_min: float = P.u_q_min
+        self.u_q_max: float = P.u_q_max
+        self.u_d_min: float = P.u_d_min
+        self.u_d_max: float = P.u_d_max
+        self.k_tau: float = P.k_tau
+        self.h: float = h
+        self.ki_2: float = P.ki_2 if self.integral else 0.0
 
     def command(
         self,
@@ -94,7 +106,7 @@ class DrsBlfLaw:
         th3: float,
         th4: float,
         tau_i: float,
-    ):
+    ) -> LawOutputs:
         """The law at these inputs with the estimates th1..th4 and the integral tau_i of
         this sample: (e, phi, theta_next, violated, saturated, u1, tau, iq_ref, u_q, u_d,
         tau_i_next, held), e, phi and theta_next lists of the 4 subsystems, violated a

@@ -19,16 +19,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from emla_spec.paramspec import param
 
-from .parameters import GainSet, check_inputs, shared
+from .gain_set import GainSet, check_inputs, shared
 
 PID_GAIN_NAMES = ("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i")
 
 
 _CASCADE = (
-    "cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, "
+    "cascade design for the drive's timing (cosim.design.stability.pid_design, Jacobi, "
     "1 ms; docs/controller.md)"
 )
 
@@ -45,7 +46,7 @@ class PidParameters(GainSet):
     _OWNER = "PID"
     _GAINS = PID_GAIN_NAMES
 
-    # cascade design for the drive's timing (cosim.stability.pid_design, Jacobi, 1 ms:
+    # cascade design for the drive's timing (cosim.design.stability.pid_design, Jacobi, 1 ms:
     # technical optimum current PI, symmetric optimum velocity PI, position P)
     Kp_x: float = param(
         4.0e5,
@@ -93,7 +94,9 @@ class PidParameters(GainSet):
     step_size: float = shared("step_size")
 
 
-def _pi_step(Kp, Ki, err, integ, lo, hi, extra=0.0):
+def _pi_step(
+    Kp: float, Ki: float, err: float, integ: float, lo: float, hi: float, extra: float = 0.0
+) -> tuple[float, bool, bool]:
     """One PI(D) output -> (output, saturated, integrating would wind up further)."""
     u = Kp * err + Ki * integ + extra
     if u > hi:
@@ -183,7 +186,7 @@ class PidController:
         self.u_d = ud
         return uq, ud
 
-    def get_snapshot(self) -> tuple:
+    def get_snapshot(self) -> tuple[Any, ...]:
         return (
             (self.I_x, self.I_q, self.I_d),
             tuple(self.e),
@@ -191,7 +194,7 @@ class PidController:
             (self.tau_ref, self.i_q_ref, self.u_q, self.u_d),
         )
 
-    def set_snapshot(self, snap: tuple) -> None:
+    def set_snapshot(self, snap: tuple[Any, ...]) -> None:
         (self.I_x, self.I_q, self.I_d), e, sat, outs = snap
         self.e = list(e)
         self.saturated = list(sat)

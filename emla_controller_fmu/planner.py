@@ -18,7 +18,10 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
 
 __all__ = [
     "Waypoint",
@@ -160,7 +163,7 @@ def _peak_abs(p: list[float], T: float) -> float:
 # ---------------------------------------------------------------------------
 
 
-def _as_waypoint(i: int, w) -> Waypoint:
+def _as_waypoint(i: int, w: Iterable[float]) -> Waypoint:
     try:
         vals = tuple(w)
     except TypeError:
@@ -181,7 +184,7 @@ def _as_waypoint(i: int, w) -> Waypoint:
     return Waypoint(*out)
 
 
-def _check_limit(name: str, value) -> float | None:
+def _check_limit(name: str, value: float | None) -> float | None:
     if value is None:
         return None
     try:
@@ -211,7 +214,14 @@ class QuinticTrajectory:
 
     __slots__ = ("_wps", "_coef", "_segs", "_times", "_n", "_idx", "_peaks", "_seg_peaks")
 
-    def __init__(self, waypoints, *, v_max=None, a_max=None, j_max=None):
+    def __init__(
+        self,
+        waypoints: Iterable[Iterable[float]],
+        *,
+        v_max: float | None = None,
+        a_max: float | None = None,
+        j_max: float | None = None,
+    ) -> None:
         if isinstance(waypoints, (str, bytes)):
             raise ValueError(
                 "waypoints must be a sequence of (t, x[, v[, a]]); "
@@ -263,8 +273,8 @@ class QuinticTrajectory:
         self._segs = tuple(segs)
         self._n = len(segs)
         self._idx = 0
-        self._peaks = None
-        self._seg_peaks = None
+        self._peaks: dict[str, float] | None = None
+        self._seg_peaks: tuple[dict[str, float], ...] | None = None
 
         if any(lim is not None for lim in limits.values()):
             names = {"v": ("|v|", "v_max"), "a": ("|a|", "a_max"), "j": ("|jerk|", "j_max")}
@@ -299,7 +309,7 @@ class QuinticTrajectory:
         return self._coef[i]
 
     # -- evaluation -------------------------------------------------------
-    def _locate(self, t) -> int:
+    def _locate(self, t: float) -> int:
         """Segment index containing t; -1 before t_start, n at/after t_end. Updates cache."""
         times = self._times
         if not t < times[-1]:
@@ -316,7 +326,7 @@ class QuinticTrajectory:
         self._idx = i
         return i
 
-    def evaluate(self, t) -> tuple[float, float, float]:
+    def evaluate(self, t: float) -> tuple[float, float, float]:
         """Reference (x, v, a) at time t. Raises ValueError for NaN/inf t."""
         s = self._segs[self._idx]
         if not (s[0] <= t < s[1]):  # also taken for NaN
@@ -337,7 +347,7 @@ class QuinticTrajectory:
             d2 + tau * (e3 + tau * (e4 + tau * e5)),
         )
 
-    def jerk(self, t) -> float:
+    def jerk(self, t: float) -> float:
         """Reference jerk at t: right limit at interior knots, last segment's end value at
         t_end, 0 outside [t_start, t_end]. Raises ValueError for NaN/inf t."""
         s = self._segs[self._idx]
@@ -356,7 +366,7 @@ class QuinticTrajectory:
         return 6.0 * c3 + tau * (24.0 * c4 + tau * 60.0 * c5)
 
     # -- analytic peaks ---------------------------------------------------
-    def _segment_peaks(self) -> tuple[dict, ...]:
+    def _segment_peaks(self) -> tuple[dict[str, float], ...]:
         if self._seg_peaks is None:
             out = []
             for (t0, t1, *_), c in zip(self._segs, self._coef, strict=True):
@@ -368,7 +378,7 @@ class QuinticTrajectory:
             self._seg_peaks = tuple(out)
         return self._seg_peaks
 
-    def peaks(self) -> dict:
+    def peaks(self) -> dict[str, float]:
         """Max |v|, |a|, |jerk| over all segments: {'v', 'a', 'j'} (analytic, not sampled)."""
         if self._peaks is None:
             sp = self._segment_peaks()
@@ -441,7 +451,7 @@ def parse_waypoints(text: str) -> list[Waypoint]:
     return wps
 
 
-def format_waypoints(wps) -> str:
+def format_waypoints(wps: Iterable[Iterable[float]]) -> str:
     """Inverse of parse_waypoints (exact round trip via repr(float)).
 
     Trailing zero v / a fields are omitted: ``0.0:0.05; 5.0:0.05; 17.0:0.25``.

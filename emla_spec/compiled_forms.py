@@ -7,7 +7,7 @@ its source.  ``choose`` is the guarded import both use: the compiled module when
 imports and was compiled from the file beside it, otherwise the file interpreted (the same
 numbers to the last bit, more slowly), with why in one string.  An environment variable
 (``CHOICES``, ``env_choice``) can force either; the master's compiled loop
-(``cosim.compiled_loop``) takes its choice and source hash from here too.  Standard library
+(``cosim.engine.compiled_loop``) takes its choice and source hash from here too.  Standard library
 only (every FMU bundles this package).
 """
 
@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable
+from types import ModuleType
 
 CHOICES = ("auto", "compiled", "interpreted")
 
 
-def file_sha256(path) -> str | None:
+def file_sha256(path: str | os.PathLike[str]) -> str | None:
     """SHA-256 of the file at *path* (None if it cannot be read)."""
     try:
         with open(path, "rb") as fh:
@@ -38,8 +40,13 @@ def env_choice(env: str) -> str:
 
 
 def choose(
-    interpreted, import_compiled, source_sha256: str | None, env: str, what: str, source: str
-):
+    interpreted: ModuleType,
+    import_compiled: Callable[[], ModuleType],
+    source_sha256: str | None,
+    env: str,
+    what: str,
+    source: str,
+) -> tuple[ModuleType, str]:
     """(module, kind): the compiled module (``import_compiled()``), kind "compiled", or
     the ``interpreted`` module, kind "interpreted (why)".
 

@@ -16,7 +16,20 @@ Standard library only: this module runs inside every FMU.
 from __future__ import annotations
 
 import math
-from dataclasses import field, fields, replace
+from collections.abc import Callable
+from dataclasses import Field, field, fields, replace
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
+
+if TYPE_CHECKING:
+    from typing import Protocol
+
+    class DataclassInstance(Protocol):
+        """An instance (or, as ``type[...]``, a class) made by ``@dataclass``: what
+        ``dataclasses.fields`` takes (typeshed's ``_typeshed.DataclassInstance``, which is
+        no module at run time)."""
+
+        __dataclass_fields__: ClassVar[dict[str, Field[Any]]]
+
 
 __all__ = [
     "BOUNDS",
@@ -28,35 +41,42 @@ __all__ = [
     "param",
 ]
 
-_ABSENT = object()
+#: "not given" for param's min/max (None is a value there: no bound)
+_ABSENT: Any = object()
 
 
-def _gt0(v):
+def _gt0(v: float) -> bool:
     return v > 0
 
 
-def _ge0(v):
+def _ge0(v: float) -> bool:
     return v >= 0
 
 
-def _le1(v):
+def _le1(v: float) -> bool:
     return v <= 1.0
 
 
-def _lt1(v):
+def _lt1(v: float) -> bool:
     return v < 1.0
 
 
-def _open01(v):
+def _open01(v: float) -> bool:
     return 0.0 < v < 1.0
 
 
-def _positive_int(v):
+def _positive_int(v: float) -> bool:
     return v == int(v) and v >= 1
 
 
-def _int_1_32(v):
+def _int_1_32(v: float) -> bool:
     return v == int(v) and 1 <= v <= 32
+
+
+#: one check of a bound: (condition on the value, what the error says when it fails)
+Rule = tuple[Callable[[float], bool], str]
+_T = TypeVar("_T")
+_P = TypeVar("_P", bound="ParameterSet")
 
 
 #: the smallest double > 0 and the largest double < 1: FMI ``min``/``max`` are inclusive,
@@ -69,7 +89,7 @@ LARGEST_BELOW_ONE = math.nextafter(1.0, 0.0)  # 0.9999999999999999
 #: is exactly the set of finite values the validation accepts: "> 0" declares
 #: min=5e-324 (the smallest positive double), "< 1" max=0.9999999999999999, so a host
 #: that respects min/max never sends a value the FMU refuses, and 0 is not declared valid
-BOUNDS: dict[str | None, tuple[tuple, tuple]] = {
+BOUNDS: dict[str | None, tuple[tuple[Rule, ...], tuple[float | None, float | None]]] = {
     None: ((), (None, None)),
     "> 0": (((_gt0, "must be > 0"),), (SMALLEST_POSITIVE, None)),
     ">= 0": (((_ge0, "must be >= 0"),), (0.0, None)),
@@ -87,15 +107,15 @@ BOUNDS: dict[str | None, tuple[tuple, tuple]] = {
 
 
 def param(
-    default,
+    default: _T,
     *,
     description: str,
     unit: str | None = None,
     bounds: str | None = None,
     source: str = "",
-    min=_ABSENT,
-    max=_ABSENT,
-):
+    min: float | None = _ABSENT,
+    max: float | None = _ABSENT,
+) -> _T:
     """A dataclass field with its specification as metadata.
 
     description: the FMU variable's description (verbatim); unit: its FMI unit (None for
@@ -119,7 +139,7 @@ def param(
     )
 
 
-def metadata(dataclass_type, name: str) -> dict:
+def metadata(dataclass_type: type[DataclassInstance], name: str) -> dict[str, Any]:
     """The specification of field *name* (KeyError if it was not declared with param)."""
     for f in fields(dataclass_type):
         if f.name == name:
@@ -129,7 +149,7 @@ def metadata(dataclass_type, name: str) -> dict:
     raise KeyError(f"{dataclass_type.__name__} has no field {name!r}")
 
 
-def check_finite_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
+def check_finite_fields(owner: str, obj: DataclassInstance, *, skip_bools: bool = False) -> None:
     """ValueError ``<owner> parameter <name>=<value> must be a finite number`` for the
     first field that is not a finite number; with *skip_bools* bool values (switches) are
     skipped, otherwise refused."""
@@ -141,7 +161,7 @@ def check_finite_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
             raise ValueError(f"{owner} parameter {f.name}={val!r} must be a finite number")
 
 
-def check_fields(owner: str, obj, *, skip_bools: bool = False) -> None:
+def check_fields(owner: str, obj: DataclassInstance, *, skip_bools: bool = False) -> None:
     """Finite numbers (:func:`check_finite_fields`), then each field's bounds and its
     declared min/max in field order: ValueError ``<owner> parameter <name>=<value> <what
     the bounds say>``."""
@@ -177,8 +197,10 @@ class ParameterSet:
     with some fields changed.  Subclasses set ``_OWNER``, the name in messages."""
 
     _OWNER = "parameter set"
+    #: set on each subclass by the dataclass decorator (declared here for the type checker)
+    __dataclass_fields__: ClassVar[dict[str, Field[Any]]]
 
-    def with_(self, **changes):
+    def with_(self: _P, **changes: Any) -> _P:
         """A copy with some fields changed; unknown names raise ValueError."""
         known = {f.name for f in fields(self)}
         for name in changes:

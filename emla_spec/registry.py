@@ -1,20 +1,24 @@
 """The product's FMUs and controllers, listed once.
 
 Every place that needs the list of FMUs or a controller asks here: the build
-(``fmu_build.specs``), the cross-check generation, the CLI, the closed loop of
-``cosim.system`` (and through it the SSP export and the campaigns), ``cosim.experiment``,
-``cosim.tuning``, ``cosim.stability`` and ``tools/gen_fmu_docs.py``.  A controller is a
-:class:`Controller`: no module outside this package branches on a controller's key.
+(``fmu_build.specs``), the cross-check generation, the CLI, the master's closed loop (and
+through it the SSP export, the runs, the tuning and the campaigns) and
+``tools/gen_fmu_docs.py``.  A controller is a :class:`Controller`: no module outside this
+package branches on a controller's key.
 
-Standard library only and nothing imported at import time: the cores, their parameter
-dataclasses and the controllers' linear laws, designs and search boxes are named as
-``"module:attribute"`` and imported on demand (:func:`resolve`).
+Standard library only and nothing imported at import time: the cores and their parameter
+dataclasses are named as ``"module:attribute"`` and imported on demand (:func:`resolve`).
+What the layers above own (a controller's linearised law, design values and search boxes)
+they register under the controller's key themselves (``cosim.design.catalog``): nothing
+here names them.  The tables are updated in place by :func:`register` and
+:func:`unregister`, so a registration made after import is seen by every reader.
 """
 
 from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
+from typing import Any
 
 __all__ = [
     "CONTROLLERS",
@@ -35,6 +39,9 @@ __all__ = [
     "fmu",
     "gain_names",
     "interface",
+    "interface_of",
+    "TORQUE",
+    "VOLTAGE",
     "model_of",
     "of_fmu",
     "of_key",
@@ -80,11 +87,20 @@ CONTROLLER_OUTPUTS = ("u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2", "e_3", "
 class Interface:
     """How a controller drives the plant (docs/controller.md, "Interfaces").
 
-    key          ``"voltage"`` or ``"torque"`` (scenario key ``interface``, ``--interface``)
+    The value every layer above passes around from the moment a scenario's ``interface``
+    key or ``--interface`` is read (:func:`interface` turns a key into it); no module
+    outside this package compares interface names.
+
+    key          ``"voltage"`` or ``"torque"`` (scenario key ``interface``, ``--interface``);
+                 also the interface's name in files (gain files, recordings, folders)
+    description  one line for messages and help
     commands     (controller output, plant input) pairs connected each step
     plant        plant parameters the interface sets (the voltage interface is the FMUs'
                  default and sets none, so it also drives a user's plant without the switch)
     controller   controller parameters it sets (the controllers' ``current_loop`` switch)
+    drive        True where the plant's servo drive closes the current loop (the controller
+                 writes a torque reference); False where the controller does (it writes
+                 the voltages)
     """
 
     key: str
@@ -92,33 +108,60 @@ class Interface:
     commands: tuple[tuple[str, str], ...]
     plant: tuple[tuple[str, object], ...] = ()
     controller: tuple[tuple[str, object], ...] = ()
+    drive: bool = False
+
+    def __str__(self) -> str:
+        return self.key
 
 
 #: voltage: the controller closes the current loop itself at the exchange rate and writes
 #: u_q, u_d to the inverter (the paper's law as written); torque: it writes the torque
 #: reference to a servo drive whose own fast current loop, inside the plant FMU, closes it
-#: (the law as deployed on a drive, as on the paper's Unidrive M700: DESIGN.md section 9)
-INTERFACES: dict[str, Interface] = {
-    "voltage": Interface(
-        "voltage", "the controller's u_q, u_d drive the inverter", (("u_q", "u_q"), ("u_d", "u_d"))
-    ),
-    "torque": Interface(
-        "torque",
-        "the controller's tau_ref drives the servo drive's current loop",
-        (("tau_ref", "tau_ref"),),
-        plant=(("torque_interface", True),),
-        controller=(("current_loop", False),),
-    ),
-}
-DEFAULT_INTERFACE = "voltage"
+#: (the law as deployed on a drive, as on the paper's Unidrive M700: docs/controller.md,
+#: "Interfaces")
+VOLTAGE = Interface(
+    "voltage", "the controller's u_q, u_d drive the inverter", (("u_q", "u_q"), ("u_d", "u_d"))
+)
+TORQUE = Interface(
+    "torque",
+    "the controller's tau_ref drives the servo drive's current loop",
+    (("tau_ref", "tau_ref"),),
+    plant=(("torque_interface", True),),
+    controller=(("current_loop", False),),
+    drive=True,
+)
+INTERFACES: dict[str, Interface] = {i.key: i for i in (VOLTAGE, TORQUE)}
+DEFAULT_INTERFACE: Interface = VOLTAGE
 
 
-def interface(key: str) -> Interface:
-    """The interface *key*; KeyError naming the known ones otherwise."""
+def interface(key: str | Interface) -> Interface:
+    """The interface *key* (an :class:`Interface` is returned as it is); KeyError naming
+    the known ones otherwise."""
+    if isinstance(key, Interface):
+        return key
     try:
         return INTERFACES[key]
     except (KeyError, TypeError):
         raise KeyError(f"interface={key!r}: expected one of {', '.join(INTERFACES)}") from None
+
+
+def interface_of(parameters: dict[str, object], side: str = "plant") -> Interface:
+    """The interface a plant (``side="plant"``) or a controller (``"controller"``) was set
+    up for, from its parameter values (as recorded with a run, or as a scenario sets them):
+    the one whose settings on that side all hold, the voltage interface (which sets none)
+    otherwise.  The one place that reads the FMUs' switches back into an interface."""
+    if side not in ("plant", "controller"):
+        raise ValueError(f"side={side!r}: expected 'plant' or 'controller'")
+    for itf in INTERFACES.values():
+        settings = itf.plant if side == "plant" else itf.controller
+        if settings and all(
+            name in parameters and bool(parameters[name]) == bool(value) for name, value in settings
+        ):
+            return itf
+    return VOLTAGE
+
+
+_interface = interface
 
 
 @dataclass(frozen=True)
@@ -133,19 +176,11 @@ class Controller:
     core        ``"module:Class"`` of its pure-Python law (``step``/``command``/``commit``)
     parameters  ``"module:Class"`` of its parameter dataclass (gains, bounds, limits)
     gains       ``"module:NAME"`` of its tuned gain names, in the order of a gain vector
-    law         ``"module:function"`` of its law linearised around standstill,
-                ``law(g, h, k_tau, interface) -> (C, Ac, Bc)`` (``cosim.stability``); numpy
-                is imported only when it is called
-    law_parameters  parameters the linear model reads besides the gains
+    law_parameters  parameters its linearised law reads besides the gains (the law itself,
+                its design values and search boxes are registered under its key by the
+                layer that owns them, the master's design wing: this package names none)
     limited     its loop gains: the gains whose sampled-data stability limit is reported
                 and checked with the gain margin
-    design      ``"module:function"``: ``design(plant, h, algorithm, params, interface)``, the
-                design values of its loop gains for the loop's timing (the tuning's start
-                and the centre of its boxes)
-    boxes       ``"module:function"``: ``boxes(names, design, top, interface)`` ->
-                ``{name: (lo, hi)}``,
-                the tuning's search interval per gain, ``top(name)`` being a loop gain's
-                stability limit over the gain margin
     safety_bounds  its parameters that are the user's safety bounds on e_1..e_4 (the
                 barrier's rho_j); () for a law without them
     records     outputs recorded besides the connected ones (adaptive estimates, counters)
@@ -153,6 +188,8 @@ class Controller:
     inputs, outputs  the signals it reads and writes (references, measurements; commands)
     paper       True for the paper's law: the rows named after the paper are its own
     interfaces  the interfaces it can drive the plant through (:data:`INTERFACES`)
+    color, line its colour and line style in plots (matplotlib names; None: the next free
+                colour of the plots' palette, so a controller registered later gets its own)
     drive_gains its gains that belong to its own current loop: not tuned, not limited, in
                 the torque interface, where the drive closes that loop
     """
@@ -163,9 +200,6 @@ class Controller:
     core: str
     parameters: str
     gains: str
-    law: str
-    design: str
-    boxes: str
     limited: tuple[str, ...]
     law_parameters: tuple[str, ...] = ("k_tau",)
     safety_bounds: tuple[str, ...] = ()
@@ -176,54 +210,41 @@ class Controller:
     paper: bool = False
     interfaces: tuple[str, ...] = ("voltage",)
     drive_gains: tuple[str, ...] = ()
+    color: str | None = None
+    line: str = "-"
 
     # --- what the references resolve to (imported on demand) ---------------
-    def core_class(self):
-        return resolve(self.core)
+    def core_class(self) -> type[Any]:
+        cls: type[Any] = resolve(self.core)
+        return cls
 
-    def parameters_class(self):
-        return resolve(self.parameters)
+    def parameters_class(self) -> type[Any]:
+        cls: type[Any] = resolve(self.parameters)
+        return cls
 
-    def gain_names(self, interface: str | None = None) -> tuple[str, ...]:
-        """Its tuned gains in vector order; for the torque interface without its
-        ``drive_gains`` (None: all of them)."""
+    def gain_names(self, interface: Interface | str | None = None) -> tuple[str, ...]:
+        """Its tuned gains in vector order; where the drive closes the current loop (the
+        torque interface) without its ``drive_gains`` (None: all of them)."""
         names = tuple(resolve(self.gains))
-        if interface is None or interface == "voltage":
+        if interface is None or not _interface(interface).drive:
             return names
         return tuple(n for n in names if n not in self.drive_gains)
 
-    def limited_gains(self, interface: str = DEFAULT_INTERFACE) -> tuple[str, ...]:
+    def limited_gains(self, interface: Interface | str = DEFAULT_INTERFACE) -> tuple[str, ...]:
         """Its loop gains with a stability limit in that interface."""
-        if interface == "voltage":
+        if not _interface(interface).drive:
             return self.limited
         return tuple(n for n in self.limited if n not in self.drive_gains)
 
-    def check_interface(self, key: str) -> Interface:
+    def check_interface(self, key: Interface | str) -> Interface:
         """The interface *key* if this controller can drive the plant through it."""
-        itf = interface(key)
-        if key not in self.interfaces:
+        itf = _interface(key)
+        if itf.key not in self.interfaces:
             raise KeyError(
-                f"controller {self.key!r} has no {key} interface (it has: "
+                f"controller {self.key!r} has no {itf.key} interface (it has: "
                 f"{', '.join(self.interfaces)})"
             )
         return itf
-
-    def linear_law(self, g: dict, h: float, k_tau: float, interface: str = DEFAULT_INTERFACE):
-        """(C, Ac, Bc) of the linearised law (see ``law``)."""
-        return resolve(self.law)(g, h, k_tau, interface)
-
-    def design_gains(
-        self,
-        plant=None,
-        h: float = 1e-3,
-        algorithm: str = "jacobi",
-        params=None,
-        interface: str = DEFAULT_INTERFACE,
-    ) -> dict:
-        return resolve(self.design)(plant, h, algorithm, params, interface)
-
-    def search_boxes(self, names, design: dict, top, interface: str = DEFAULT_INTERFACE) -> dict:
-        return resolve(self.boxes)(names, design, top, interface)
 
     def model_parameter_names(self) -> tuple[str, ...]:
         """What the linear model reads: the gains, then ``law_parameters``."""
@@ -231,7 +252,7 @@ class Controller:
             n for n in self.law_parameters if n not in self.gain_names()
         )
 
-    def default_parameters(self, **overrides):
+    def default_parameters(self, **overrides: Any) -> Any:
         """An instance of its parameter dataclass (the defaults, with ``overrides``)."""
         return self.parameters_class()(**overrides)
 
@@ -241,8 +262,9 @@ class Controller:
         return tuple(f"controller.{n}" for n in own)
 
 
-#: The product FMUs, in build order.  Adding an FMU = adding an entry here.
-FMUS: tuple[FmuEntry, ...] = (
+#: The product FMUs, in build order.  Adding an FMU = adding an entry here (or
+#: :func:`register`, which appends to this list in place).
+FMUS: list[FmuEntry] = [
     FmuEntry(
         "EmlaPlant",
         "fmu_src/emla_plant_fmu.py",
@@ -294,7 +316,7 @@ FMUS: tuple[FmuEntry, ...] = (
         "plant_model.load:LoadProfile",
         compiled=(),
     ),
-)
+]
 
 _BLF = tuple(f"{s}_{j}" for s in ("rho", "theta0") for j in (1, 2, 3, 4))
 
@@ -308,9 +330,6 @@ CONTROLLERS: list[Controller] = [
         core="emla_controller_fmu:DrsBlfController",
         parameters="emla_controller_fmu:DrsBlfParameters",
         gains="emla_controller_fmu:GAIN_NAMES",
-        law="cosim.stability:drs_blf_law",
-        design="cosim.stability:drs_blf_design",
-        boxes="cosim.tuning:drs_blf_boxes",
         limited=("epsilon_1", "epsilon_2", "epsilon_3", "epsilon_4"),
         law_parameters=_BLF + ("k_tau", "tau_max"),
         safety_bounds=("rho_1", "rho_2", "rho_3", "rho_4"),
@@ -319,6 +338,7 @@ CONTROLLERS: list[Controller] = [
         paper=True,
         interfaces=("voltage", "torque"),
         drive_gains=tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (3, 4)),
+        color="tab:blue",
     ),
     Controller(
         "pid",
@@ -327,12 +347,11 @@ CONTROLLERS: list[Controller] = [
         core="emla_controller_fmu:PidController",
         parameters="emla_controller_fmu:PidParameters",
         gains="emla_controller_fmu:PID_GAIN_NAMES",
-        law="cosim.stability:pid_law",
-        design="cosim.stability:pid_design",
-        boxes="cosim.tuning:pid_boxes",
         limited=("Kp_x", "Ki_x", "Kd_x", "Kp_i", "Ki_i"),
         interfaces=("voltage", "torque"),
         drive_gains=("Kp_i", "Ki_i"),
+        color="tab:orange",
+        line="--",
     ),
     # ours, not the paper's: the DRS-BLF plus an integral in subsystem 2 (docs/controller.md)
     Controller(
@@ -342,9 +361,6 @@ CONTROLLERS: list[Controller] = [
         core="emla_controller_fmu:DrsBlfIController",
         parameters="emla_controller_fmu:DrsBlfIParameters",
         gains="emla_controller_fmu:DRS_BLF_I_GAIN_NAMES",
-        law="cosim.drs_blf_i:law",
-        design="cosim.drs_blf_i:design",
-        boxes="cosim.drs_blf_i:boxes",
         limited=("epsilon_1", "epsilon_2", "epsilon_3", "epsilon_4", "ki_2"),
         law_parameters=_BLF + ("k_tau", "tau_max"),
         safety_bounds=("rho_1", "rho_2", "rho_3", "rho_4"),
@@ -352,10 +368,13 @@ CONTROLLERS: list[Controller] = [
         events="constraint_events",
         interfaces=("voltage", "torque"),
         drive_gains=tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (3, 4)),
+        color="tab:green",
+        line="-.",
     ),
 ]
 
-MODELS: tuple[str, ...] = tuple(e.model for e in FMUS)
+#: the models of :data:`FMUS`, in the same order (kept in step with it in place)
+MODELS: list[str] = [e.model for e in FMUS]
 #: controller keys, controller key -> model of its FMU, controller key -> label: kept in
 #: step with :data:`CONTROLLERS` by :func:`register` / :func:`unregister` (updated in place)
 CONTROLLER_KEYS: list[str] = [c.key for c in CONTROLLERS]
@@ -371,11 +390,10 @@ def register(entry: Controller, fmu_entry: FmuEntry | None = None) -> Controller
     if entry.key in CONTROLLER_FMUS:
         raise ValueError(f"controller key {entry.key!r} is already registered")
     if fmu_entry is not None:
-        global FMUS, MODELS
         if fmu_entry.model in MODELS:
             raise ValueError(f"FMU {fmu_entry.model!r} is already registered")
-        FMUS = (*FMUS, fmu_entry)
-        MODELS = (*MODELS, fmu_entry.model)
+        FMUS.append(fmu_entry)
+        MODELS.append(fmu_entry.model)
     CONTROLLERS.append(entry)
     CONTROLLER_KEYS.append(entry.key)
     CONTROLLER_FMUS[entry.key] = entry.fmu
@@ -385,7 +403,6 @@ def register(entry: Controller, fmu_entry: FmuEntry | None = None) -> Controller
 
 def unregister(key: str) -> None:
     """Remove controller *key* again (and an FMU that only it used)."""
-    global FMUS, MODELS
     entry = controller(key)
     CONTROLLERS.remove(entry)
     CONTROLLER_KEYS.remove(key)
@@ -396,10 +413,11 @@ def unregister(key: str) -> None:
         and entry.fmu in MODELS
         and entry.fmu not in _PRODUCT_MODELS
     ):
-        FMUS = tuple(e for e in FMUS if e.model != entry.fmu)
-        MODELS = tuple(e.model for e in FMUS)
+        FMUS[:] = [e for e in FMUS if e.model != entry.fmu]
+        MODELS[:] = [e.model for e in FMUS]
 
 
+#: the built-in FMUs, which :func:`unregister` never removes
 _PRODUCT_MODELS = frozenset(MODELS)
 
 
@@ -442,19 +460,19 @@ def of_fmu(model: str) -> Controller | None:
     return next((c for c in CONTROLLERS if c.fmu == model), None)
 
 
-def resolve(ref: str):
+def resolve(ref: str) -> Any:
     """Import ``"module:attribute"`` and return the attribute."""
     module, _, attr = ref.partition(":")
     return getattr(importlib.import_module(module), attr)
 
 
-def core_class(name: str):
+def core_class(name: str) -> type[Any]:
     """The core class of a controller key or an FMU model (e.g. ``DrsBlfController``)."""
     spec = of_key(name)
     return spec.core_class() if spec is not None else resolve(fmu(name).core)
 
 
-def parameters_class(name: str):
+def parameters_class(name: str) -> type[Any]:
     """The parameter dataclass of a controller key or an FMU model."""
     spec = of_key(name)
     if spec is not None:
@@ -462,7 +480,8 @@ def parameters_class(name: str):
     ref = fmu(name).parameters
     if ref is None:
         raise KeyError(f"{name!r} has no parameter dataclass")
-    return resolve(ref)
+    cls: type[Any] = resolve(ref)
+    return cls
 
 
 def gain_names(key: str) -> tuple[str, ...]:

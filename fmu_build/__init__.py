@@ -1,11 +1,12 @@
 """Building the project's FMUs (``python build_fmu.py``, ``emla-cosim build``).
 
-    specs               FmuSpec, FMUS / TEST_FMUS, capability flags, DefaultExperiment
+    specs               FmuSpec, product_specs() (live view FMUS) / TEST_FMUS, capability
+                        flags, DefaultExperiment
     builder             build_fmu(): pythonfmu build + post-processing + validation
     model_description   modelDescription.xml post-processing (units, ModelStructure, ...)
     validation          fmpy's validation and the project's own checks
     cross_check         the FMI cross-check artifacts (write_cross_check, from a
-                        closed loop the caller supplies: cosim.cross_check)
+                        closed loop the caller supplies: cosim.engine.cross_check_loop)
     cli                 main(argv), the command line of build_fmu.py
 
 Standard library only at import time (pythonfmu, fmpy and numpy are imported by the
@@ -15,9 +16,9 @@ are listed in ``emla_spec.registry``.  See docs/fmi-build.md.
 
 from __future__ import annotations
 
+from .build_cli import main
 from .builder import MANIFEST, build_fmu, build_spec, check_replaceable, load_table, read_manifest
-from .cli import main
-from .cross_check import (
+from .cross_check_tree import (
     CROSS_CHECK_CASES,
     CROSS_CHECK_DIR,
     CROSS_CHECK_PLATFORM,
@@ -42,6 +43,7 @@ from .specs import (
     FmuBuildError,
     FmuSpec,
     all_specs,
+    product_specs,
 )
 from .validation import validate
 
@@ -71,6 +73,7 @@ __all__ = [
     "load_table",
     "main",
     "postprocess_model_description",
+    "product_specs",
     "read_csv_columns",
     "rewrite_model_description",
     "simulate_reference",

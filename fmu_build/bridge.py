@@ -18,6 +18,8 @@ Python headers) into ``<cache>/<key>/`` and reused after that.  Where no C++ com
 CMake or no patch tool is found, or the sdist is neither cached nor fetchable (offline),
 the build says so in one line and uses pythonfmu's stock binary instead; the stock
 binary can also be chosen (``--bridge stock``, ``EMLA_COSIM_BRIDGE=stock``) to compare.
+The pinned release and the check of its sdist are in ``fmu_build.upstream_sdist``; how a
+host tells the stock library from the patched one is ``fmu_build.stock_library``.
 
 Standard library only.
 """
@@ -37,11 +39,19 @@ import tempfile
 import time
 import zipfile
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 
 from .scratch import find_tool, run_tool, scratch_dir, tool_version
 from .specs import REPO, FmuBuildError
+from .upstream_sdist import (
+    SDIST_EXPORT,
+    SDIST_LICENSE,
+    SDIST_NAME,
+    SOURCE,
+    UPSTREAM_SDIST_SHA256,
+    UPSTREAM_VERSION,
+    check_sdist,
+)
 
 __all__ = [
     "BRIDGES",
@@ -49,30 +59,20 @@ __all__ = [
     "BRIDGE_ENV",
     "Bridge",
     "PatchError",
-    "SOURCE",
     "SourceUnavailable",
     "ToolchainMissing",
-    "UPSTREAM_SDIST_SHA256",
-    "UPSTREAM_VERSION",
     "apply_patches",
     "bridge_binary",
     "bridge_of",
     "build_patched",
-    "check_sdist",
     "default_bridge",
     "fetch_sdist",
-    "is_stock_library",
     "patch_tool",
     "patched_tree",
     "stock_binary",
     "toolchain",
 ]
 
-#: the pythonfmu release whose export-library source is built (the last sdist with it:
-#: 0.7.0's has the Python side and prebuilt binaries only); the name and SHA-256 of its
-#: sdist on PyPI are recorded in ``pythonfmu_export/UPSTREAM.sha256``
-UPSTREAM_VERSION = "0.6.9"
-SOURCE = Path(__file__).resolve().parent / "pythonfmu_export"
 #: the choices of the build option; "patched" is the default
 BRIDGES = ("patched", "stock")
 BRIDGE_ENV = "EMLA_COSIM_BRIDGE"
@@ -133,39 +133,6 @@ def stock_binary() -> Path:
 # --- pythonfmu's source (the sdist from PyPI) and the project's patches --------------------
 class SourceUnavailable(FmuBuildError):
     """pythonfmu's sdist is not in the cache and pip cannot fetch it (offline, no index)."""
-
-
-def recorded_sdist() -> tuple[str, str]:
-    """(file name, SHA-256) of the pythonfmu sdist, as ``UPSTREAM.sha256`` records them
-    (``sha256sum`` format: ``sha256sum -c UPSTREAM.sha256`` in the download folder)."""
-    digest, name = (SOURCE / "UPSTREAM.sha256").read_text().split()
-    return name.lstrip("*"), digest
-
-
-SDIST_NAME, UPSTREAM_SDIST_SHA256 = recorded_sdist()
-#: the folder of the sdist that holds the export library's source
-SDIST_EXPORT = f"pythonfmu-{UPSTREAM_VERSION}/pythonfmu/pythonfmu-export/"
-SDIST_LICENSE = f"pythonfmu-{UPSTREAM_VERSION}/LICENSE"
-
-
-def _sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def check_sdist(path: Path) -> None:
-    """FmuBuildError unless *path* has the recorded SHA-256 (a changed or truncated
-    download is never built, nor silently replaced by the stock binary)."""
-    got = _sha256_of(path)
-    if got != UPSTREAM_SDIST_SHA256:
-        raise FmuBuildError(
-            f"{path} has SHA-256 {got}, not the {UPSTREAM_SDIST_SHA256} of "
-            f"pythonfmu {UPSTREAM_VERSION}'s sdist recorded in "
-            f"{SOURCE / 'UPSTREAM.sha256'}; delete it to fetch it again"
-        )
 
 
 def fetch_sdist(cache: Path | None = None) -> Path:
@@ -253,7 +220,8 @@ def _extract_export(sdist: Path, dest: Path) -> None:
                 target.mkdir(parents=True, exist_ok=True)
             elif member.isfile():
                 target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(tar.extractfile(member).read())
+                # (a regular file's member has its data: extractfile gives None for others)
+                target.write_bytes(tar.extractfile(member).read())  # type: ignore[union-attr]
             else:
                 raise FmuBuildError(f"{sdist}: member {name!r} is not a regular file")
     if not (dest / "CMakeLists.txt").is_file():
@@ -299,6 +267,7 @@ def apply_patches(
         tool, missing = patch_tool()
         if missing:
             raise ToolchainMissing(missing)
+        assert tool is not None  # patch_tool gives the command or why there is none
     tree = Path(tree).resolve()
     env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
     # never the repository the build folder may lie in: git would apply the paths relative
@@ -369,6 +338,7 @@ def toolchain() -> tuple[dict, str | None]:
     patch, missing = patch_tool()
     if missing:
         return {}, missing
+    assert patch is not None  # patch_tool gives the command or why there is none
     version = sysconfig.get_config_var("py_version") or platform.python_version()
     return {
         "patch": patch[0],
@@ -511,33 +481,3 @@ def bridge_of(fmu) -> str:
     with zipfile.ZipFile(fmu) as zf:
         data = zf.read(f"binaries/{PLATFORM}/{fmu.stem}.so")
     return "stock" if data == stock_binary().read_bytes() else "patched"
-
-
-_STOCK_DIGEST: list[str] = []
-
-
-def _installed_stock_binary() -> Path:
-    """``stock_binary()`` found through the installed distribution's metadata, not through
-    ``import pythonfmu``: once a pythonfmu FMU is loaded, ``pythonfmu`` may resolve to the
-    FMU's own copy (in its resources), which has no binary."""
-    try:
-        dist = metadata.distribution("pythonfmu")
-        path = Path(dist.locate_file(f"pythonfmu/resources/binaries/{PLATFORM}/{LIBRARY}"))
-    except (metadata.PackageNotFoundError, TypeError):
-        return stock_binary()
-    return path if path.is_file() else stock_binary()
-
-
-def is_stock_library(path) -> bool:
-    """True if the FMU library at *path* is pythonfmu's stock binary, or if that cannot be
-    told (no such file): its exit teardown may abort the process (docs/fmus/README.md,
-    "Several pythonfmu FMUs in one process"), and it decodes only %20 of the resource URI
-    (``cosim.hostcheck.path_problem``)."""
-    try:
-        data = Path(path).read_bytes()
-        if not _STOCK_DIGEST:
-            stock = _installed_stock_binary().read_bytes()
-            _STOCK_DIGEST.append(hashlib.sha256(stock).hexdigest())
-    except (OSError, TypeError, FmuBuildError):
-        return True
-    return hashlib.sha256(data).hexdigest() == _STOCK_DIGEST[0]

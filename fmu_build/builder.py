@@ -31,6 +31,7 @@ def load_table(script: Path, attr: str = "TABLE") -> tuple[Var, ...] | None:
     """
     name = f"_build_fmu_{script.stem}"
     spec = importlib.util.spec_from_file_location(name, script)
+    assert spec is not None and spec.loader is not None  # a .py file: the source loader
     module = importlib.util.module_from_spec(spec)
     sys.path.insert(0, str(script.parent))
     try:

@@ -5,7 +5,7 @@ it is.  Cython compiles that same file (pure-Python mode: the C types are in the
 augmenting ``fast.pxd`` beside it) into an extension module on CPython's stable ABI
 (Limited API 3.10: one binary for CPython 3.10 to 3.13), with ``-O2 -ffp-contract=off``
 (no fused multiply-add: every operation rounds as Python's does, so the compiled step
-gives the interpreted step's numbers to the last bit; tests/test_compiled_step.py).
+gives the interpreted step's numbers to the last bit; tests/test_compiled_step_bits.py).
 
     plant_model/fast.py + fast.pxd  ->  plant_model/_fast_compiled.abi3.so
     emla_controller_fmu/drs_blf_law.py + .pxd
@@ -17,15 +17,15 @@ gives the interpreted step's numbers to the last bit; tests/test_compiled_step.p
 Cython, the C compiler, the flags) into ``build/compiled/<key>/`` of a source checkout (or
 the user's cache folder for an installed package) and reused after that.  The build puts
 it into the plant FMU's ``resources/plant_model/`` (``fmu_resources``), where
-``plant_model.plant.step_module`` imports it, and falls back to the interpreted file on
+``plant_model.step_choice.step_module`` imports it, and falls back to the interpreted file on
 any ImportError.  Where Cython, a C compiler or Python's headers are missing, the build
 says so in one line and the FMUs run the interpreted step (docs/fmi-build.md, "The
 compiled step").  ``activate()`` makes the compiled step importable in this process (the
 direct loop of the tuner).
 
-The master's hot loop is the third module built here: ``cosim/_hot_loop.py`` with its
-``_hot_loop.pxd`` into ``cosim._hot_loop_compiled``, by ``emla-cosim build`` or on the
-first run that wants it (``cosim.compiled_loop``; docs/cosim.md, "The compiled loop");
+The master's hot loop is the third module built here: ``cosim/engine/_hot_loop.py`` with its
+``_hot_loop.pxd`` into ``cosim.engine._hot_loop_compiled``, by ``emla-cosim build`` or on the
+first run that wants it (``cosim.engine.compiled_loop``; docs/cosim.md, "The compiled loop");
 without a compiler the master says so in one line and runs its Python loop.
 
 Cython is needed at build time only (the ``compiled`` extra); the FMUs and the plant run
@@ -41,6 +41,7 @@ import os
 import shutil
 import sys
 import sysconfig
+from dataclasses import dataclass
 from pathlib import Path
 
 from .scratch import find_tool, run_tool, scratch_dir, tool_version
@@ -57,22 +58,42 @@ __all__ = [
     "fmu_resources",
 ]
 
-#: the modules compiled: (package, source module, compiled module's name)
+
+@dataclass(frozen=True)
+class CompiledForm:
+    """One module compiled from its typed Python source.
+
+    package   the dotted package that holds ``<module>.py`` and ``<module>.pxd``
+    module    the source module's name
+    name      the compiled module's name (``<package>.<name>``)
+    fallback  the one line said where it cannot be built (``{why}``: the reason)
+    """
+
+    package: str
+    module: str
+    name: str
+    fallback: str
+
+
+#: the compiled modules of the packages an FMU bundles (the plant's step, the DRS-BLF law).
+#: A package above the build (the master's hot loop, ``cosim.engine.compiled_loop``) passes
+#: its own :class:`CompiledForm` to :func:`compiled_module`: this package names none of it.
 COMPILED = (
-    ("plant_model", "fast", "_fast_compiled"),
-    ("emla_controller_fmu", "drs_blf_law", "_drs_blf_law_compiled"),
-    ("cosim", "_hot_loop", "_hot_loop_compiled"),
+    CompiledForm(
+        "plant_model",
+        "fast",
+        "_fast_compiled",
+        "build_fmu: {why}: the plant runs its interpreted step instead of the "
+        'compiled one (docs/fmi-build.md, "The compiled step")',
+    ),
+    CompiledForm(
+        "emla_controller_fmu",
+        "drs_blf_law",
+        "_drs_blf_law_compiled",
+        "build_fmu: {why}: the DRS-BLF controllers run their interpreted "
+        'law instead of the compiled one (docs/controller.md, "The compiled law")',
+    ),
 )
-#: what runs instead where a module cannot be built (said once, in one line)
-FALLBACK = {
-    "plant_model": "build_fmu: {why}: the plant runs its interpreted step instead of the "
-    'compiled one (docs/fmi-build.md, "The compiled step")',
-    "emla_controller_fmu": "build_fmu: {why}: the DRS-BLF controllers run their interpreted "
-    'law instead of the compiled one (docs/controller.md, "The '
-    'compiled law")',
-    "cosim": "emla-cosim: {why}: the master runs its Python loop instead of the compiled "
-    'one (docs/cosim.md, "The compiled loop")',
-}
 #: the Limited API version the binaries are built for (CPython 3.10 and later load them)
 LIMITED_API = "0x030A0000"
 CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
@@ -120,7 +141,7 @@ def compiler() -> tuple[dict, str | None]:
 
 
 def _sources(package: str, module: str) -> tuple[Path, Path]:
-    root = REPO / package
+    root = REPO.joinpath(*package.split("."))
     return root / f"{module}.py", root / f"{module}.pxd"
 
 
@@ -159,11 +180,13 @@ def build_compiled(
     try:
         # the module's own name: Cython takes it from the file, the package from its
         # __init__.py; the .pxd is found beside the .py under the same name
-        pkg = work / "src" / package
-        pkg.mkdir(parents=True)
-        (pkg / "__init__.py").write_text("")
+        pkg = work / "src"
+        for part in package.split("."):
+            pkg = pkg / part
+            pkg.mkdir(parents=True)
+            (pkg / "__init__.py").write_text("")
         # the compiled module carries the hash of its source, which the plant checks
-        # against the interpreted file it runs beside (plant_model.plant.step_module)
+        # against the interpreted file it runs beside (plant_model.step_choice.step_module)
         text = source.read_bytes()
         (pkg / f"{name}.py").write_bytes(
             text + f'\nSOURCE_SHA256 = "{hashlib.sha256(text).hexdigest()}"\n'.encode()
@@ -199,7 +222,7 @@ def build_compiled(
             json.dumps(
                 {
                     "module": f"{package}.{name}",
-                    "source": f"{package}/{module}.py",
+                    "source": f"{package.replace('.', '/')}/{module}.py",
                     "limited_api": LIMITED_API,
                     "cflags": list(CFLAGS),
                     **{k: v for k, v in tools.items() if k != "python_include"},
@@ -221,21 +244,24 @@ def build_compiled(
 _said_fallback: set[str] = set()
 
 
-def compiled_module(package: str = "plant_model") -> Path | None:
-    """The compiled module of *package* (None: it has none, or it cannot be built here,
-    which is said once, in one line, on stderr)."""
-    for pkg, module, name in COMPILED:
-        if pkg != package:
-            continue
-        try:
-            return build_compiled(pkg, module, name)
-        except CompilerMissing as exc:
-            said = FALLBACK[pkg].format(why=exc)
-            if said not in _said_fallback:
-                _said_fallback.add(said)
-                print(said, file=sys.stderr)
-            return None
-    return None
+def compiled_module(package: str | CompiledForm = "plant_model") -> Path | None:
+    """The compiled module of *package* (one of :data:`COMPILED`'s packages, or a caller's
+    own :class:`CompiledForm`); None: it has none, or it cannot be built here, which is said
+    once, in one line, on stderr."""
+    if isinstance(package, CompiledForm):
+        form: CompiledForm | None = package
+    else:
+        form = next((f for f in COMPILED if f.package == package), None)
+    if form is None:
+        return None
+    try:
+        return build_compiled(form.package, form.module, form.name)
+    except CompilerMissing as exc:
+        said = form.fallback.format(why=exc)
+        if said not in _said_fallback:
+            _said_fallback.add(said)
+            print(said, file=sys.stderr)
+        return None
 
 
 def fmu_resources(package_dirs) -> dict[str, bytes]:
@@ -253,7 +279,7 @@ def fmu_resources(package_dirs) -> dict[str, bytes]:
 def activate(package: str = "plant_model") -> bool:
     """Make the compiled module of *package* importable in this process (its cache folder
     on the package's ``__path__``); True if there is one.  The plants built after this
-    run the compiled step (``plant_model.plant.step_module``)."""
+    run the compiled step (``plant_model.step_choice.step_module``)."""
     lib = compiled_module(package)
     if lib is None:
         return False

@@ -48,7 +48,7 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
     name = root.get("modelName", "")
     vr = {
         sv.get("name"): sv.get("valueReference")
-        for sv in root.find("ModelVariables").findall("ScalarVariable")
+        for sv in root.find("ModelVariables").findall("ScalarVariable")  # type: ignore[union-attr]
     }
     de = root.find("DefaultExperiment")
     cs = root.find("CoSimulation")
@@ -83,7 +83,8 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
         flags = [k for k, v in cs.attrib.items() if v in ("true", "false")]
         out.append(
             "<h2>Capabilities</h2><ul>"
-            + "".join(f"<li>{html.escape(k)} = {html.escape(cs.get(k))}</li>" for k in flags)
+            # (k is one of cs's attributes: cs.get(k) is a str)
+            + "".join(f"<li>{html.escape(k)} = {html.escape(cs.get(k))}</li>" for k in flags)  # type: ignore[arg-type]
             + "</ul>"
         )
     out += [
@@ -129,7 +130,7 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
                 f"{k}^{e}" for k, e in (base.attrib.items() if base is not None else ())
             )
             out.append(
-                f"<tr><td>{html.escape(u.get('name'))}</td>"
+                f"<tr><td>{html.escape(u.get('name'))}</td>"  # type: ignore[arg-type]  # has a name
                 f"<td>{html.escape(exps) or 'dimensionless'}</td></tr>"
             )
         out.append("</table>")

@@ -80,13 +80,15 @@ def postprocess_model_description(
     for key, value in caps.items():
         cs.set(key, "true" if value else "false")
 
-    svs = root.find("ModelVariables").findall("ScalarVariable")
+    # (pythonfmu writes ModelVariables, and a name on every ScalarVariable, which
+    # ElementTree's types leave optional: the ignores below are for that)
+    svs = root.find("ModelVariables").findall("ScalarVariable")  # type: ignore[union-attr]
     by_name = {sv.get("name"): sv for sv in svs}
     index = {sv.get("name"): i + 1 for i, sv in enumerate(svs)}
     tvars = {v.name: v for v in (table or ())}
     if table is not None:
         missing = sorted(set(tvars) - set(by_name))
-        extra = sorted(set(by_name) - set(tvars))
+        extra = sorted(set(by_name) - set(tvars))  # type: ignore[type-var]
         if missing:
             problems.append(f"table variables not registered by the slave: {missing}")
         if extra:
@@ -95,7 +97,7 @@ def postprocess_model_description(
     used_units: list[str] = []
     for sv in svs:
         name = sv.get("name")
-        v = tvars.get(name)
+        v = tvars.get(name)  # type: ignore[arg-type]
         if v is None:
             if not (sv.get("description") or "").strip():
                 problems.append(f"{name}: no description")
@@ -157,7 +159,7 @@ def postprocess_model_description(
     outputs, initial_unknowns = [], []
     for sv in svs:
         name = sv.get("name")
-        v = tvars.get(name)
+        v = tvars.get(name)  # type: ignore[arg-type]
         causality = sv.get("causality") or "local"
         if v is not None:
             initial = effective_initial(v)
@@ -173,8 +175,8 @@ def postprocess_model_description(
     for tag, unknowns in (("Outputs", outputs), ("InitialUnknowns", initial_unknowns)):
         if unknowns:
             node = ET.SubElement(structure, tag)
-            for i, extra in sorted(unknowns):
-                ET.SubElement(node, "Unknown", {"index": str(i), **extra})
+            for i, attrs in sorted(unknowns):
+                ET.SubElement(node, "Unknown", {"index": str(i), **attrs})
     _insert(root, structure)
 
     if problems:

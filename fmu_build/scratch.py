@@ -43,7 +43,7 @@ def remove_stale(parent, prefix: str) -> list[Path]:
     """Remove ``<prefix><pid>-*`` folders in *parent* whose process is gone; the removed."""
     parent = Path(parent)
     pattern = re.compile(re.escape(prefix) + r"(\d+)-")
-    removed = []
+    removed: list[Path] = []
     try:
         entries = list(parent.iterdir())
     except OSError:

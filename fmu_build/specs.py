@@ -3,9 +3,10 @@ experiment written into every modelDescription.xml."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import overload
 
 from emla_spec import registry
 from fmu_src.vartable import FIXED_STEP, Var
@@ -62,11 +63,40 @@ class FmuSpec:
         return Path(self.script).stem
 
 
-#: The product FMUs, built by ``python build_fmu.py`` (and ``emla-cosim build``): one
-#: per entry of ``emla_spec.registry.FMUS``.  The FMU is named after the slave class.
-FMUS: list[FmuSpec] = [
-    FmuSpec(e.script, packages=e.packages, compiled=e.compiled) for e in registry.FMUS
-]
+def product_specs() -> list[FmuSpec]:
+    """The product FMUs, built by ``python build_fmu.py`` (and ``emla-cosim build``): one
+    per entry of ``emla_spec.registry.FMUS`` as it is at the call, so an FMU registered
+    after import (``registry.register``) is built too.  The FMU is named after the slave
+    class."""
+    return [FmuSpec(e.script, packages=e.packages, compiled=e.compiled) for e in registry.FMUS]
+
+
+class _ProductSpecs(Sequence[FmuSpec]):
+    """A read-only view of :func:`product_specs`: every index, ``len`` and iteration asks
+    the registry anew (nothing is copied at import)."""
+
+    @overload
+    def __getitem__(self, index: int) -> FmuSpec: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> list[FmuSpec]: ...
+
+    def __getitem__(self, index: int | slice) -> FmuSpec | list[FmuSpec]:
+        return product_specs()[index]
+
+    def __len__(self) -> int:
+        return len(registry.FMUS)
+
+    def __iter__(self) -> Iterator[FmuSpec]:
+        return iter(product_specs())
+
+    def __repr__(self) -> str:
+        return f"FMUS{product_specs()!r}"
+
+
+#: The product FMUs (:func:`product_specs`), as a live sequence: ``for spec in FMUS``,
+#: ``FMUS[0]`` and ``len(FMUS)`` see the registry as it is then.
+FMUS: Sequence[FmuSpec] = _ProductSpecs()
 
 #: Test FMUs: buildable by name (``python build_fmu.py lag_fmu``), not built by default.
 TEST_FMUS: list[FmuSpec] = [
@@ -76,4 +106,4 @@ TEST_FMUS: list[FmuSpec] = [
 
 def all_specs() -> list[FmuSpec]:
     """Product and test FMUs (script stems must be unique across both)."""
-    return FMUS + TEST_FMUS
+    return product_specs() + TEST_FMUS

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import sys
 
-#: the CPython versions the FMUs run in (cosim.hostcheck.SUPPORTED_PYTHON, requires-python)
+#: the CPython versions the FMUs run in (cosim.engine.hostcheck.SUPPORTED_PYTHON, requires-python)
 if sys.version_info < (3, 10):  # noqa: UP036 - the FMU runs in the host's interpreter
     # reached when pythonfmu's binary in an older interpreter gets as far as importing the
     # slave (where it crashes before, only the host can tell): the import error becomes

@@ -9,8 +9,10 @@ Stdlib + pythonfmu only: this module is bundled into every FMU.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import partial
 from math import isfinite
+from typing import TYPE_CHECKING, Any
 
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real, String
@@ -26,6 +28,9 @@ from fmu_src.slave_common import (
     shown,
 )
 
+if TYPE_CHECKING:
+    from fmu_src.vartable import Var
+
 __all__ = ["VariableAccess"]
 
 #: FMI type name -> pythonfmu variable class, and the value a refused read returns
@@ -40,6 +45,14 @@ _NO_PLAN = object()
 class VariableAccess:
     """fmi2Get*/fmi2Set* of a ``CoreSlave`` (its variable table, inputs, parameters and
     attribute-backed outputs)."""
+
+    # what the classes this mixes into provide: CoreSlave (its table, the names of its
+    # Real inputs), pythonfmu's Fmi2Slave (the registered variables by value reference)
+    # and PatchedBridgeContract (set by the patched bridge)
+    TABLE: tuple[Var, ...]
+    vars: dict[int, Any]
+    _real_inputs: tuple[str, ...]
+    fmi2_status_exceptions: bool
 
     def _register_variables(self) -> None:
         """Register the table's variables with pythonfmu (getters, setters) and build the
@@ -76,8 +89,10 @@ class VariableAccess:
             for vr, var in self.vars.items()
             if isinstance(var, Real) and var.name not in getters_computed
         }
-        self._set_plans = {}  # tuple of value references -> (n, writer) (or (): generic)
-        self._get_plans = {}  # tuple of value references -> reader (or None: generic)
+        # tuple of value references -> (n, writer) (or (): generic)
+        self._set_plans: dict[tuple[int, ...], tuple[Any, ...]] = {}
+        # tuple of value references -> reader (or None: generic)
+        self._get_plans: dict[tuple[int, ...], Callable[[], list[float]] | None] = {}
         self._last_set = (None, ())  # the last list written: (list, (n, writer))
         self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
 

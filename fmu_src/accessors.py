@@ -14,7 +14,7 @@ co-simulation step takes 127.8 k instructions against 102.0 k in the voltage int
 (25 % more) and 161.6 k against 143.9 k in the torque interface (12 % more); with the
 interpreted step it was 300.3 k against 276.3 k (8.7 %).  So the generated ones are used.
 Names are checked to be attribute paths and indices integers before any source text is
-built; ``tests/test_fmu_infra.py`` holds each generated accessor equal to its readable
+built; ``tests/test_fmu_runtime.py`` holds each generated accessor equal to its readable
 form.  Standard library only (bundled in FMUs).
 """
 

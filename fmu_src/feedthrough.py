@@ -21,7 +21,7 @@ class FeedthroughSlave(CoreSlave):
 
     Convention (docs/fmus/README.md, "Timing"): the outputs read at communication point
     t_k are the command the core computes from the inputs set at t_k and its state at t_k
-    -- exactly what the direct loop (cosim/direct_loop.py) feeds the plant at t_k.  The
+    -- exactly what the direct loop (cosim/engine/direct_loop.py) feeds the plant at t_k.  The
     core's ``command(inputs)`` computes the outputs and the state of t_k+1 they lead to
     without committing anything; it runs lazily, on the first output read after an input
     write (and again after the next write).  ``doStep(t_k)`` runs it if nothing was read,
@@ -30,7 +30,7 @@ class FeedthroughSlave(CoreSlave):
 
     Between samples the outputs are *held*, as a digital controller's are: after
     ``doStep(t_k)`` and before the next input write they still read the command of t_k.
-    A Jacobi master (ecos, libcosim, ``cosim.master`` with ``algorithm="jacobi"``) reads
+    A Jacobi master (ecos, libcosim, ``cosim.engine.master`` with ``algorithm="jacobi"``) reads
     them there, so the plant integrates [t_k+1, t_k+2] with the command computed from the
     samples of t_k: the drive's one-sample computation delay.  A ``doStep`` without an
     input write since the previous one computes the next command from the held inputs.

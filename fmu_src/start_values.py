@@ -1,6 +1,6 @@
 """Start values carried by an FMU (``StartValues``, a mixin of ``CoreSlave``).
 
-An FMU copy that ``cosim.ssp.export_ssp`` parameterised for a scenario holds the
+An FMU copy that ``cosim.ssp.export.export_ssp`` parameterised for a scenario holds the
 scenario's parameter values in ``resources/START_VALUES_FILE`` (and as the ``start``
 attributes of its model description), so that a host which sets no parameters runs the
 scenario.
@@ -12,23 +12,32 @@ from __future__ import annotations
 
 import json
 import os
+from typing import Any
 
 from fmu_src.slave_common import _type_ok, shown
 
 __all__ = ["START_VALUES_FILE", "StartValues"]
 
 #: file in an FMU's resources folder whose {name: value} replace the parameters' start
-#: values (``StartValues._apply_start_values``; written by ``cosim.ssp.export_ssp``)
+#: values (``StartValues._apply_start_values``; written by ``cosim.ssp.export.export_ssp``)
 START_VALUES_FILE = "start_values.json"
 
 
 class StartValues:
     """Applies ``START_VALUES_FILE`` at instantiation (``CoreSlave.__init__``)."""
 
+    # what the classes this mixes into provide: pythonfmu's Fmi2Slave (the resources
+    # folder, the registered variables by value reference) and CoreSlave (its table's
+    # types and parameter names)
+    resources: str | None
+    vars: dict[int, Any]
+    _var_types: dict[str, str]
+    _param_names: tuple[str, ...]
+
     def _apply_start_values(self) -> None:
         """Parameter start values from ``resources/START_VALUES_FILE``, if the FMU has one.
 
-        An FMU copy that ``cosim.ssp.export_ssp`` parameterised for a scenario carries the
+        An FMU copy that ``cosim.ssp.export.export_ssp`` parameterised for a scenario carries the
         scenario's values there (and as the ``start`` attributes of its model
         description), so a host that sets no parameters runs the scenario.  Applied at
         instantiation (and at fmi2Reset, which instantiates again), before any value the
@@ -57,7 +66,7 @@ class StartValues:
                     f"parameter of {type(self).__name__}"
                 )
                 return
-            if not _type_ok(var_type, value):
+            if not _type_ok(var_type, value):  # type: ignore[arg-type]  # a parameter: typed
                 self._start_error = (
                     f"start values {START_VALUES_FILE}: {name}={shown(value)} is not a {var_type}"
                 )

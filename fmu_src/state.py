@@ -28,6 +28,11 @@ _INVALID_STATE = "invalid FMU state"  # key of the marker of undecodable seriali
 class FmuState:
     """fmi2Get/SetFMUstate of a ``CoreSlave``."""
 
+    # what the classes this mixes into provide: VariableAccess (the attribute-backed
+    # variables) and CoreSlave (its table's types)
+    _attr_names: tuple[str, ...]
+    _var_types: dict[str, str]
+
     def _get_fmu_state(self):
         return {
             "model": type(self).__name__,

@@ -232,7 +232,8 @@ def _var_problems(v: Var) -> list[str]:
         if lo > hi:
             p.append(f"min {v.min} > max {v.max}")
         elif v.start is not None and v.type in ("Real", "Integer"):
-            if not (lo <= v.start <= hi):
+            # (no problem so far: the start value is a number, checked above)
+            if not (lo <= v.start <= hi):  # type: ignore[operator]
                 p.append(f"start {v.start} outside [{v.min}, {v.max}]")
     for field in ("depends_on", "initial_depends_on"):
         deps = getattr(v, field)
@@ -306,7 +307,8 @@ def parameter_vars(dataclass_type, exclude: Iterable[str] = ()) -> tuple[Var, ..
                 "parameter",
                 "fixed",
                 type=vtype,
-                start=float(f.default) if vtype == "Real" else f.default,
+                # (the default is a bool, int, float or str: _FMI_TYPE knew its type)
+                start=float(f.default) if vtype == "Real" else f.default,  # type: ignore[arg-type]
                 unit=meta["unit"],
                 min=meta["min"],
                 max=meta["max"],

@@ -18,7 +18,7 @@ interface (``VoltageStep``; ``DriveStep`` over the drive's ``CurrentLoop``).
 This file is plain Python and runs as it is.  It is also the source of the plant's
 compiled step: ``fmu_build.compiled`` compiles it with Cython (pure-Python mode: the
 types are in the augmenting ``fast.pxd`` beside it) into the module
-``plant_model._fast_compiled``, which ``plant_model.plant.step_module`` loads when it is
+``plant_model._fast_compiled``, which ``plant_model.step_choice.step_module`` loads when it is
 there and falls back from to this file when it is not (docs/plant.md, "The compiled
 step").  For the compiled form the file keeps to what Cython types without help:
 ``math.f(...)`` calls (C's libm in the compiled form, the same functions CPython's math
@@ -28,6 +28,85 @@ module calls), no functions bound to names, no closures over the constants in th
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+    from typing import Any, Protocol, TypeAlias
+
+    from .parameters import EmlaParameters
+
+    # Annotation names for the type checker that Cython does not resolve.  The compiled
+    # form takes its C types from fast.pxd; Cython would read some annotations of this
+    # file as C types too (``int`` as a Python int, which clashes with the .pxd's C ints,
+    # ``float`` as a double, ``bool`` as an exact bool, ``tuple[...]`` as a C tuple, a
+    # class of this module as that extension type), so where the .pxd declares another
+    # type or none, the annotation is spelled with one of these: the same types to mypy.
+    Int = int
+    Bool = bool
+    Float = float
+    _RigidStep: TypeAlias = "RigidStep"
+    _Inverter: TypeAlias = "Inverter"
+    _Sensors: TypeAlias = "Sensors"
+    _CurrentLoop: TypeAlias = "CurrentLoop"
+    #: (Kp_q, Ki_q, Kp_d, Ki_d) of the drive's current PIs (``model.current_gains``)
+    Gains = tuple[float, float, float, float]
+    #: ``random.Random.getstate()``: (version, the generator's words and index, gauss_next)
+    RandomState = tuple[Any, ...]
+    #: f(t, y, u_q, u_d, F_L) -> dy/dt of ``make_inline_rhs``
+    InlineRhs = Callable[[float, Sequence[float], float, float, float], tuple[float, ...]]
+    #: what ``DriveStep.step`` returns (in the order its docstring names them)
+    DriveOutputs = tuple[
+        float, float, float, float, float, float, float, float, float, float,
+        int, int, float, float, float, float, float, float, float,
+    ]  # fmt: skip
+
+    class ModelConstants(Protocol):
+        """What this module reads of a ``model.EmlaModel``, the parameter products it
+        forms once (``model`` imports this module: the class is not imported here)."""
+
+        P: EmlaParameters
+        harmonics: bool
+        supply_on: bool
+        stiction: bool
+        compliant: bool
+        psi: float
+        pc6: float
+        h0: float
+        h1: float
+        h2: float
+        g1: float
+        g2: float
+        L_d: float
+        L_q: float
+        R: float
+        pc: float
+        k15p: float
+        a_dc: float
+        w_dc: float
+        u_max: float
+        U_dt: float
+        i0sq: float
+        inv_vs: float
+        c: float
+        c_a: float
+        c_b: float
+        Fc_c: float
+        dF_c: float
+        m_inv_vst2: float
+        Bv: float
+        v_stick: float
+        Fs_c: float
+        Jk: float
+        k_env: float
+        I_eq: float
+        J1c: float
+        M: float
+        k_s: float
+        d_s: float
+        x_quantum: float
+        x_kmax: int
+
 
 # the adaptive sub-step rule's constants (docs/plant.md, "Integration")
 # the inverter dead time's U_dt i / sqrt(|i|^2 + i_deadtime^2) bends within a few
@@ -43,7 +122,7 @@ DEADTIME_MIN_SUBSTEP = 1.0e-3 / 3.0
 MAX_ELECTRICAL_HL = 0.3
 
 
-def _count(f: float, cap):
+def _count(f: float, cap: Int) -> int:
     """int(f) + 1 for a count f >= 0, at most ``cap`` (a NaN or a count beyond ``cap``
     gives ``cap``, without converting it to an integer)."""
     if f < cap:
@@ -55,7 +134,7 @@ def _count(f: float, cap):
 class Flux:
     """``EmlaModel.flux`` with its constants read once: ``at(x_m)`` is (psi, psi_pm h')."""
 
-    def __init__(self, model):
+    def __init__(self, model: ModelConstants) -> None:
         m = model
         self.harmonics = m.harmonics
         self.psi = m.psi
@@ -66,7 +145,7 @@ class Flux:
         self.g1 = m.g1
         self.g2 = m.g2
 
-    def at(self, x_m: float):
+    def at(self, x_m: float) -> tuple[float, float]:
         """(psi(theta_e), psi_pm h'(theta_e)) at motor-implied rod position x_m."""
         if not self.harmonics:
             return self.psi, 0.0
@@ -80,7 +159,7 @@ class RigidStep:
     """RK4 sub-steps of the rigid model (flux-linkage form, ``model.EmlaModel``) with the
     model's constants read once; ``advance`` is the plant's step."""
 
-    def __init__(self, model):
+    def __init__(self, model: ModelConstants) -> None:
         m = model
         if m.compliant:
             raise ValueError("the RigidStep RK4 step is for the rigid model")
@@ -130,7 +209,7 @@ class RigidStep:
         u_q: float,
         u_d: float,
         F_L: float,
-    ):
+    ) -> tuple[float, float, float]:
         """(di_q/dt, dlam_d/dt, dv_m/dt) at (t, iq, lam, x, v): ``EmlaModel.rates`` of the
         rigid model, part by part (dx_m/dt is v)."""
         # flux
@@ -197,7 +276,9 @@ class RigidStep:
         # mechanics (rigid)
         return diq, dlam, tau_net / self.I_eq
 
-    def substeps(self, iq: float, lam: float, diq: float, dlam: float, H: float, n, n_max):
+    def substeps(
+        self, iq: float, lam: float, diq: float, dlam: float, H: float, n: Int, n_max: Int
+    ) -> int:
         """The dead-time rule's sub-step count (n to n_max) for a step of length H from
         (iq, lam) with the first stage's rates diq, dlam: when the current change they
         predict over the step, dI = (|di_q/dt| + |dlam_d/dt| / L_d) H, could reach the
@@ -233,9 +314,9 @@ class RigidStep:
         F_L: float,
         t0: float,
         H: float,
-        n,
-        n_max,
-    ):
+        n: Int,
+        n_max: Int,
+    ) -> tuple[float, float, float, float, int]:
         """(iq, lam, x, v, n): ``n`` to ``n_max`` RK4 sub-steps over [t0, t0 + H] with the
         inputs held, ``n`` raised by the dead-time rule (``substeps``; with dead time
         on).  The first stage does not depend on the sub-step size: it is computed once,
@@ -253,9 +334,9 @@ class RigidStep:
         F_L: float,
         t0: float,
         H: float,
-        n,
-        n_max,
-    ):
+        n: Int,
+        n_max: Int,
+    ) -> tuple[float, float, float, float, int]:
         """``advance``, for the callers in this file (a C call in the compiled form)."""
         a1, b1, d1 = self.rates(t0, iq, lam, x, v, u_q, u_d, F_L)
         if self.rule:
@@ -285,7 +366,7 @@ class RigidStep:
         return iq, lam, x, v, n
 
 
-def flux_ripple_substeps(v: float, phase_rate: float, n_min, n_cap):
+def flux_ripple_substeps(v: float, phase_rate: float, n_min: Int, n_cap: Int) -> int:
     """The adaptive rule's sub-step count of a step starting at motor-side rod speed v:
     ``n_min``, more when the flux ripple turns fast (|v| phase_rate sub-steps), at most
     ``n_cap`` (``EmlaPlant.substeps_for``)."""
@@ -320,16 +401,16 @@ def quantize(x: float, q: float, kmax: float) -> float:
 class NormalStream:
     """Standard normals drawn ahead in blocks of ``block`` and handed out in order: the
     values ``values[pos:]`` are unread.  ``fill(n)`` gives the generator's next n values
-    (``Normals.fill``, or ``plant._standard_normals`` over a ``random.Random``;
-    ``plant._NormalStream`` holds the generator and the state)."""
+    (``Normals.fill``, or ``normal_streams._standard_normals`` over a ``random.Random``;
+    ``normal_streams._NormalStream`` holds the generator and the state)."""
 
-    def __init__(self, fill, block):
+    def __init__(self, fill: Callable[[int], list[float]], block: Int) -> None:
         self.fill = fill
         self.block = block
-        self.values = []
+        self.values: list[float] = []
         self.pos = 0
 
-    def reserve(self, k) -> int:
+    def reserve(self, k: Int) -> int:
         """i: the next ``k`` values are ``values[i:i + k]`` (read, not copied)."""
         i = self.pos
         if i + k > len(self.values):  # a new block, starting with the unread values
@@ -348,7 +429,15 @@ class Sensors:
     sigma)`` per value: x if x_sigma > 0, v, i_q, i_d, in this order, from ``stream``)
     and the position sensor's quantization."""
 
-    def __init__(self, model, noisy, x_sig: float, v_sig: float, i_sig: float, quantized):
+    def __init__(
+        self,
+        model: ModelConstants,
+        noisy: Bool,
+        x_sig: float,
+        v_sig: float,
+        i_sig: float,
+        quantized: Bool,
+    ) -> None:
         self.c = model.c
         self.k15p = model.k15p
         self.L_q = model.L_q
@@ -359,15 +448,20 @@ class Sensors:
         self.quantized = quantized
         self.q = model.x_quantum
         self.kmax = model.x_kmax
-        self.stream = None  # a NormalStream, when noisy
+        # a NormalStream, when noisy (set by the plant before its first step)
+        self.stream: NormalStream = None  # type: ignore[assignment]
 
-    def read(self, x: float, vm: float, iq: float, id_: float, lam: float, psi_hp: float):
+    def read(
+        self, x: float, vm: float, iq: float, id_: float, lam: float, psi_hp: float
+    ) -> tuple[float, float, float, float, float, float]:
         """(x, v, i_q, i_d, tau_m, omega_m): the measurements, the air-gap torque and the
         shaft speed from rod position x, motor-side speed vm, the currents, the d-axis
         flux linkage and psi_pm h' at the motor-implied position."""
         return self._read(x, vm, iq, id_, lam, psi_hp)
 
-    def _read(self, x: float, vm: float, iq: float, id_: float, lam: float, psi_hp: float):
+    def _read(
+        self, x: float, vm: float, iq: float, id_: float, lam: float, psi_hp: float
+    ) -> tuple[float, float, float, float, float, float]:
         """``read``, for the callers in this file (a C call in the compiled form)."""
         omega = self.c * vm
         tau = air_gap_torque(self.k15p, self.L_q, iq, lam, id_, psi_hp)
@@ -395,16 +489,17 @@ class Inverter:
     noise added (one ``rng.gauss(0.0, sigma)`` per axis, u_q then u_d, from ``stream``,
     when sigma > 0)."""
 
-    def __init__(self, u_cmd_max: float, sigma: float):
+    def __init__(self, u_cmd_max: float, sigma: float) -> None:
         self.u_cmd_max = u_cmd_max
         self.sigma = sigma
-        self.stream = None  # a NormalStream, when sigma > 0
+        # a NormalStream, when sigma > 0 (set by the plant before its first step)
+        self.stream: NormalStream = None  # type: ignore[assignment]
 
-    def noise(self):
+    def noise(self) -> tuple[float, float]:
         """(n_q, n_d): the step's supply noise [V] (0, 0 with sigma 0)."""
         return self._noise()
 
-    def _noise(self):
+    def _noise(self) -> tuple[float, float]:
         """``noise``, for the callers in this file (a C call in the compiled form)."""
         sig = self.sigma
         if sig:
@@ -414,11 +509,11 @@ class Inverter:
             return 0.0 + z[i] * sig, 0.0 + z[i + 1] * sig
         return 0.0, 0.0
 
-    def apply(self, u_q: float, u_d: float):
+    def apply(self, u_q: float, u_d: float) -> tuple[float, float]:
         """(u_q, u_d): the command limited, plus the step's noise."""
         return self._apply(u_q, u_d)
 
-    def _apply(self, u_q: float, u_d: float):
+    def _apply(self, u_q: float, u_d: float) -> tuple[float, float]:
         """``apply``, for the callers in this file (a C call in the compiled form)."""
         um = self.u_cmd_max
         if not (-um <= u_q <= um and -um <= u_d <= um):
@@ -442,7 +537,17 @@ class VoltageStep:
     (n_min to n_cap) raised by the dead-time rule up to n_cap (or the ripple's count, if
     that is more)."""
 
-    def __init__(self, rigid, inverter, sensors, H: float, fixed, n_min, phase_rate: float, n_cap):
+    def __init__(
+        self,
+        rigid: _RigidStep,
+        inverter: _Inverter,
+        sensors: _Sensors,
+        H: float,
+        fixed: Int,
+        n_min: Int,
+        phase_rate: float,
+        n_cap: Int,
+    ) -> None:
         self.rigid = rigid
         self.inverter = inverter
         self.sensors = sensors
@@ -464,7 +569,7 @@ class VoltageStep:
         u_d: float,
         F_L: float,
         t0: float,
-    ):
+    ) -> tuple[float, float, float, float, int, float, float, float, float, float, float]:
         """(iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the
         step (current form), the sub-steps it took and the sensor outputs."""
         u_q, u_d = self.inverter._apply(u_q, u_d)
@@ -506,7 +611,7 @@ class CurrentLoop:
     Ki_d), ``model.current_gains(P)``.
     """
 
-    def __init__(self, P, gains):
+    def __init__(self, P: EmlaParameters, gains: Gains) -> None:
         T = 1.0 / P.f_current
         self.T = T
         kp_q, ki_q, kp_d, ki_d = gains
@@ -529,12 +634,16 @@ class CurrentLoop:
         lim = self.i_max
         return lim if i > lim else -lim if i < -lim else i
 
-    def step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float, I_d: float):
+    def step(
+        self, iq_ref: float, iq: float, id_: float, v: float, I_q: float, I_d: float
+    ) -> tuple[float, float, float, float, bool]:
         """One sample: (u_q, u_d, I_q, I_d, limited), the limited voltage command and the
         integrators for the next sample, from the reference and the measurements."""
         return self._step(iq_ref, iq, id_, v, I_q, I_d)
 
-    def _step(self, iq_ref: float, iq: float, id_: float, v: float, I_q: float, I_d: float):
+    def _step(
+        self, iq_ref: float, iq: float, id_: float, v: float, I_q: float, I_d: float
+    ) -> tuple[float, float, float, float, bool]:
         """``step``, for the callers in this file (a C call in the compiled form)."""
         e_q = iq_ref - iq
         e_d = -id_
@@ -578,21 +687,21 @@ class DriveStep:
 
     def __init__(
         self,
-        rigid,
-        loop,
-        inverter,
-        sensors,
-        n_fast,
+        rigid: _RigidStep,
+        loop: _CurrentLoop,
+        inverter: _Inverter,
+        sensors: _Sensors,
+        n_fast: Int,
         H: float,
-        fixed,
-        n_min,
+        fixed: Int,
+        n_min: Int,
         phase_rate: float,
-        n_cap,
-        n_max,
-        noisy,
+        n_cap: Int,
+        n_max: Int,
+        noisy: Bool,
         i_sig: float,
         v_sig: float,
-    ):
+    ) -> None:
         self.rigid = rigid
         self.loop = loop
         self.inverter = inverter
@@ -609,7 +718,8 @@ class DriveStep:
         self.noisy = noisy
         self.i_sig = i_sig
         self.v_sig = v_sig
-        self.stream = None  # the drive's NormalStream, when noisy
+        # the drive's NormalStream, when noisy (set by the plant before its first step)
+        self.stream: NormalStream = None  # type: ignore[assignment]
 
     def step(
         self,
@@ -624,7 +734,7 @@ class DriveStep:
         I_d: float,
         F_L: float,
         t0: float,
-    ):
+    ) -> DriveOutputs:
         """(iq, id_, x_m, v_m, u_q, u_d, uq_next, ud_next, I_q, I_d, limited, n, iq_ref,
         x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the step (current form),
         the voltage applied over its last period, the one computed for the next, the
@@ -729,18 +839,18 @@ TWOPI = 2.0 * math.pi  # random.TWOPI
 class Normals:
     """The standard normals of ``random.Random.gauss`` (mu 0, sigma 1), continued from a
     ``random.Random`` state: the generator of the plant's noise streams in the compiled
-    form (``plant._NormalStream``).
+    form (``normal_streams._NormalStream``).
 
     ``fill(n)`` gives the next n values z, those n calls of ``rng.gauss`` would give
     (``rng.gauss(0.0, s)`` is then ``0.0 + z * s``); ``state()`` is the generator's state
     in ``random.Random.getstate()``'s form, so a stream continues in either generator.
     The words are those of CPython's MT19937 (``genrand_uint32``) and ``random()`` its
     53-bit ``genrand_res53``; ``gauss`` is CPython's Box-Muller with the second value kept
-    for the next call.  tests/test_compiled_step.py holds it, compiled and interpreted,
+    for the next call.  tests/test_compiled_step_bits.py holds it, compiled and interpreted,
     equal to ``random.Random`` to the last bit.
     """
 
-    def __init__(self, state):
+    def __init__(self, state: RandomState) -> None:
         version, internal, gauss_next = state
         if version != 3 or len(internal) != MT_N + 1:
             raise ValueError(f"Normals: not a random.Random state (version {version!r})")
@@ -749,12 +859,12 @@ class Normals:
         self.has_next = gauss_next is not None
         self.next_value = float(gauss_next) if gauss_next is not None else 0.0
 
-    def state(self):
+    def state(self) -> RandomState:
         """The state as ``random.Random.getstate()`` gives it."""
         words = [self.mt[i] for i in range(MT_N)]
         return (3, tuple(words) + (self.index,), self.next_value if self.has_next else None)
 
-    def _twist(self):
+    def _twist(self) -> None:
         """The next MT_N words of the state (genrand_uint32's refill)."""
         for kk in range(MT_N - MT_M):
             y = (self.mt[kk] & UPPER_MASK) | (self.mt[kk + 1] & LOWER_MASK)
@@ -766,7 +876,7 @@ class Normals:
         self.mt[MT_N - 1] = self.mt[MT_M - 1] ^ (y >> 1) ^ (MATRIX_A if y & 1 else 0)
         self.index = 0
 
-    def _word(self):
+    def _word(self) -> int:
         """genrand_uint32: the next 32-bit word, tempered."""
         if self.index >= MT_N:
             self._twist()
@@ -778,15 +888,15 @@ class Normals:
         y ^= y >> 18
         return y
 
-    def _random(self):
+    def _random(self) -> float:
         """random.random(): genrand_res53, in [0, 1)."""
         a = self._word() >> 5
         b = self._word() >> 6
         return (a * 67108864.0 + b) * (1.0 / 9007199254740992.0)
 
-    def fill(self, n):
+    def fill(self, n: Int) -> list[float]:
         """The next ``n`` standard normals, as ``n`` calls of ``rng.gauss(0.0, 1.0)``."""
-        out = []
+        out: list[float] = []
         for _i in range(n):
             if self.has_next:
                 self.has_next = False
@@ -800,20 +910,25 @@ class Normals:
         return out
 
 
-def make_rigid_advance(model):
+def make_rigid_advance(
+    model: ModelConstants,
+) -> Callable[
+    [float, float, float, float, float, float, float, float, float, int, int],
+    tuple[float, float, float, float, int],
+]:
     """advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max) -> (iq, lam, x, v, n):
     RK4 sub-steps of the rigid model over [t0, t0 + H], at least ``n`` and at most
     ``n_max`` of them (``RigidStep.advance``)."""
     return RigidStep(model).advance
 
 
-def make_flux(model):
+def make_flux(model: ModelConstants) -> Callable[[float], tuple[float, float]]:
     """x_m -> (psi, psi_pm h'): ``EmlaModel.flux`` with its constants read once
     (``Flux.at``; the plant evaluates it once per step)."""
     return Flux(model).at
 
 
-def make_inline_rhs(model):
+def make_inline_rhs(model: ModelConstants) -> InlineRhs:
     """f(t, y, u_q, u_d, F_L) -> dy/dt: ``EmlaModel.rhs`` written out in one function
     (no calls to the parts; the same operations in the same order), for the two-mass
     model's ``rk4_steps``.  ``tests/test_plant_reference.py`` holds it equal to
@@ -837,7 +952,7 @@ def make_inline_rhs(model):
     stick, v_stick, Fs_c, Jk = m.stiction, m.v_stick, m.Fs_c, m.Jk
     smooth = not stick
 
-    def f(t, y, u_q, u_d, F_L):
+    def f(t: Float, y: Sequence[float], u_q: Float, u_d: Float, F_L: Float) -> tuple[float, ...]:
         iq = y[0]
         lam = y[1]
         xm = y[2]

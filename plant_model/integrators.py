@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Sequence
 
-def rk4_steps(f, t0: float, y, h: float, n: int) -> list:
+
+def rk4_steps(
+    f: Callable[[float, list[float]], Sequence[float]],
+    t0: float,
+    y: Iterable[float],
+    h: float,
+    n: int,
+) -> list[float]:
     """``n`` classical Runge-Kutta steps of size ``h`` from (t0, y) for dy/dt = f(t, y).
 
     ``f`` returns a sequence of the same length as ``y``.  Returns the new state as a list.

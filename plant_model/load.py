@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
+from collections.abc import Iterable
 
 PAPER_LOAD = "0:0; 165:0; 166:25000; 330:25000"
 
@@ -36,7 +37,7 @@ def parse_load(text: str) -> list[tuple[float, float]]:
 class LoadProfile:
     """F_L(t) by linear interpolation through (t, F) points."""
 
-    def __init__(self, points):
+    def __init__(self, points: str | Iterable[tuple[float, float]]) -> None:
         if isinstance(points, str):
             points = parse_load(points)
         pts = [(float(t), float(F)) for t, F in points]

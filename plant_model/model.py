@@ -14,8 +14,8 @@ Parts (``EmlaModel`` methods; equations and derivations in docs/plant.md):
   PMSM         ``flux``: psi(theta_e) = psi_pm (1 + h(theta_e)),
                h = r6 cos 6 theta_e + r12 cos 12 theta_e, theta_e = p c_RL x_m;
                ``currents``: i_d from the d-axis flux linkage lam_d = L_d i_d + psi(theta_e);
-               ``electrical``: the dq voltage equations (paper eq 1/3 with the errata of
-               the design notes) in flux-linkage form,
+               ``electrical``: the dq voltage equations (paper eq 1/3 with its errata
+               corrected, docs/plant.md) in flux-linkage form,
                  L_q di_q/dt  = u_q - R_s i_q - omega_e lam_d
                  dlam_d/dt    = u_d - R_s i_d + omega_e L_q i_q,
                which is L_d di_d/dt = u_d - R_s i_d + omega_e L_q i_q - omega_e psi_pm h';
@@ -25,7 +25,7 @@ Parts (``EmlaModel`` methods; equations and derivations in docs/plant.md):
                loss = |tau_t| s(v) (c_a + c_b sgn(tau_t) s(v)), s(v) = tanh(v / v_smooth);
                ``friction``: rod friction F_f = (F_c + (F_s - F_c) exp(-(v/v_st)^2)) s(v)
                + b v; ``net_torque``: tau_m - B_m c v - tau_t - loss - F_f / c
-               (paper eq 2/5, signs per the design notes).  With ``stiction`` on, s(v) is
+               (paper eq 2/5, its signs corrected: docs/plant.md).  With ``stiction`` on, s(v) is
                sgn(v) outside the stick band |v| < v_stick, and inside it ``stuck``
                gives the net torque: the resistive torque that brings v to zero with
                time constant t_stick, limited to the static breakaway band
@@ -55,11 +55,22 @@ load force F_L [N], positive pushing the rod inward (opposing positive x).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 
 from .fast import air_gap_torque, quantize
 from .parameters import EmlaParameters
 
 TWO_PI = 2.0 * math.pi
+
+#: a right-hand side f(t, y, u_q, u_d, F_L) -> dy/dt
+Rhs = Callable[[float, Sequence[float], float, float, float], tuple[float, ...]]
+#: the applied voltages, the d-axis current, the air-gap torque, the screw force and
+#: psi_pm h' that ``EmlaModel.rates`` forms on the way: (uq, ud, i_d, tau_m, F_t, psi_hp)
+Signals = tuple[float, float, float, float, float, float]
+#: g(t, y, u_q, u_d, F_L) -> (dy/dt, physical signals) of ``make_terms``
+Terms = Callable[
+    [float, Sequence[float], float, float, float], tuple[tuple[float, ...], dict[str, float]]
+]
 
 _cos = math.cos
 _sin = math.sin
@@ -246,7 +257,7 @@ class EmlaModel:
             return self.k_s * (xm - x) + self.d_s * (vm - v)
         return F_L + self.k_env * xm if self.k_env else F_L
 
-    def mechanics(self, tau_net: float, F_t: float, F_L: float, x: float) -> tuple:
+    def mechanics(self, tau_net: float, F_t: float, F_L: float, x: float) -> tuple[float, ...]:
         """(dv_m/dt,) rigid: I_eq dv/dt = tau_net; compliant: (dv_m/dt, dv/dt) with
         J_1 c dv_m/dt = tau_net, M dv/dt = F_t - F_L - k_env x."""
         if self.compliant:
@@ -254,11 +265,15 @@ class EmlaModel:
         return (tau_net / self.I_eq,)
 
     # --- the right-hand side ------------------------------------------------
-    def rhs(self, t: float, y, u_q: float, u_d: float, F_L: float) -> tuple:
+    def rhs(
+        self, t: float, y: Sequence[float], u_q: float, u_d: float, F_L: float
+    ) -> tuple[float, ...]:
         """dy/dt in flux-linkage form, y = (i_q, lam_d, x_m, v_m[, x, v])."""
         return self.rates(t, y, u_q, u_d, F_L)[0]
 
-    def rates(self, t: float, y, u_q: float, u_d: float, F_L: float) -> tuple:
+    def rates(
+        self, t: float, y: Sequence[float], u_q: float, u_d: float, F_L: float
+    ) -> tuple[tuple[float, ...], Signals]:
         """(dy/dt, (uq, ud, i_d, tau_m, F_t, psi_hp)): the RHS and the signals on the way."""
         iq = y[0]
         lam = y[1]
@@ -277,6 +292,7 @@ class EmlaModel:
             x, v = xm, vm
         F_t = self.screw_force(xm, vm, x, v, F_L)
         acc = self.mechanics(self.net_torque(tau, F_t, vm), F_t, F_L, x)
+        dy: tuple[float, ...]
         if self.compliant:
             dy = (diq, dlam, vm, acc[0], v, acc[1])
         else:
@@ -284,13 +300,13 @@ class EmlaModel:
         return dy, (uq, ud, id_, tau, F_t, psi_hp)
 
     # --- state forms --------------------------------------------------------
-    def to_flux_form(self, y) -> list:
+    def to_flux_form(self, y: Sequence[float]) -> list[float]:
         """(i_q, i_d, ...) -> (i_q, lam_d, ...)."""
         z = list(y)
         z[1] = self.L_d * y[1] + self.flux(y[2])[0]
         return z
 
-    def to_current_form(self, z) -> list:
+    def to_current_form(self, z: Sequence[float]) -> list[float]:
         """(i_q, lam_d, ...) -> (i_q, i_d, ...)."""
         y = list(z)
         y[1] = self.currents(z[1], self.flux(z[2])[0])[0]
@@ -320,18 +336,18 @@ def current_gains(P: EmlaParameters) -> tuple[float, float, float, float]:
     )
 
 
-def make_rhs(P: EmlaParameters):
+def make_rhs(P: EmlaParameters) -> Rhs:
     """Right-hand side f(t, y, u_q, u_d, F_L) -> dy/dt (tuple) in current form,
     y = (i_q, i_d, x_m, v_m[, x, v]): ``EmlaModel.rhs`` with di_d/dt from dlam_d/dt."""
     terms = make_terms(P)
 
-    def f(t, y, u_q, u_d, F_L):
+    def f(t: float, y: Sequence[float], u_q: float, u_d: float, F_L: float) -> tuple[float, ...]:
         return terms(t, y, u_q, u_d, F_L)[0]
 
     return f
 
 
-def make_terms(P: EmlaParameters):
+def make_terms(P: EmlaParameters) -> Terms:
     """Function g(t, y, u_q, u_d, F_L) -> (dy, aux), current form, aux a dict of physical
     signals (powers for the energy balance).  Built on ``EmlaModel.rates``."""
     m = EmlaModel(P)
@@ -340,7 +356,9 @@ def make_terms(P: EmlaParameters):
     ds = P.d_screw
     compliant = m.compliant
 
-    def g(t, y, u_q, u_d, F_L):
+    def g(
+        t: float, y: Sequence[float], u_q: float, u_d: float, F_L: float
+    ) -> tuple[tuple[float, ...], dict[str, float]]:
         iq, id_, xm, vm = y[0], y[1], y[2], y[3]
         psi_t, psi_hp = m.flux(xm)
         z = [iq, P.L_d * id_ + psi_t, xm, vm] + ([y[4], y[5]] if compliant else [])
@@ -372,7 +390,7 @@ def make_terms(P: EmlaParameters):
     return g
 
 
-def stored_energy(P: EmlaParameters, y) -> dict:
+def stored_energy(P: EmlaParameters, y: Sequence[float]) -> dict[str, float]:
     """Energies stored in the state [J]: kinetic, magnetic (dq inductances), springs."""
     c = P.c_RL
     iq, id_, xm, vm = y[0], y[1], y[2], y[3]
@@ -387,7 +405,7 @@ def stored_energy(P: EmlaParameters, y) -> dict:
     return {"KE": KE, "W_mag": W_mag, "E_spring": E_spring}
 
 
-def equilibrium_state(P: EmlaParameters, x0: float, F_L: float = 0.0) -> tuple:
+def equilibrium_state(P: EmlaParameters, x0: float, F_L: float = 0.0) -> tuple[float, ...]:
     """A state at rest at rod position x0, with the screw pre-deflected by the load."""
     if not P.compliance:
         return (0.0, 0.0, float(x0), 0.0)

@@ -464,7 +464,8 @@ class EmlaParameters(ParameterSet):
     @property
     def x_quantum(self) -> float:
         """Position sensor resolution [m]."""
-        return self.x_range / (2 ** int(self.x_bits))
+        quantum: float = self.x_range / (2 ** int(self.x_bits))  # int ** int: int or float
+        return quantum
 
     def hold_torque_backdriving(self, F_L: float) -> float:
         """Motor torque that just holds load F_L while it back-drives the screw [N m]."""

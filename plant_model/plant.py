@@ -2,7 +2,8 @@
 
 ``EmlaPlant.step(u_q, u_d, F_L)`` advances the continuous model of ``plant_model.model``
 (its parts, ``EmlaModel``; the rigid model through its typed step in ``plant_model.fast``,
-compiled where the build could compile it: ``step_module``) by one communication step
+compiled where the build could compile it: ``plant_model.step_choice``; the two-mass
+model through ``plant_model.two_mass``) by one communication step
 (1 ms by default) with classical Runge-Kutta (RK4) sub-steps (a fixed ``substeps``, or
 by default as many as the speed and the current's approach to the dead-time zone need:
 docs/plant.md, "Integration"), the inputs held constant over the step (zero-order hold,
@@ -11,7 +12,7 @@ from an integer step counter, never accumulated.
 
 Randomness (inverter voltage noise, measurement noise) comes from one generator per
 stream, each seeded from ``params.seed`` and the stream's name, so switching one
-non-ideality off leaves the others' sequences unchanged.
+non-ideality off leaves the others' sequences unchanged (``plant_model.normal_streams``).
 
 With ``torque_interface`` on, ``step(u_q, u_d, F_L, tau_ref)`` ignores u_q, u_d: the servo
 drive's current loop (``fast.CurrentLoop``) runs at ``f_current``, step_size * f_current
@@ -23,25 +24,22 @@ and per-step noise act on the applied voltage as with the voltage interface.
 
 from __future__ import annotations
 
-import functools
 import math
-import random
+from collections.abc import Callable
 from math import isfinite
+from typing import Any
 
-from emla_spec.compiled_forms import CHOICES, choose, file_sha256
-
-from . import fast
-from .integrators import rk4_steps
-from .model import EmlaModel, current_gains, equilibrium_state, make_terms
+from . import fast, two_mass
+from .model import EmlaModel, Rhs, current_gains, equilibrium_state, make_terms
+from .normal_streams import _NormalStream
 from .parameters import EmlaParameters
+from .step_choice import step_module
 
 MIN_SUBSTEPS_RIGID = 2
 MIN_SUBSTEPS_COMPLIANT = 24
 MAX_SUBSTEPS = 32
-_TWOPI = fast.TWOPI  # random.TWOPI, as random.gauss uses it (fast.Normals too)
 # voltage commands are scaled down to this magnitude first (EmlaPlant.step) [V]
 U_COMMAND_MAX = 1.0e150
-NOISE_BLOCK = 128  # standard normals drawn ahead per noise stream (_NormalStream)
 # largest advance of the highest flux-harmonic phase per RK4 sub-step [rad]; at rated
 # speed (3000-3500 rpm) this gives 5-6 sub-steps, which tests/test_plant_reference.py
 # shows meets 1e-6 (position) and 1e-4 (currents) against Radau at rtol 1e-10
@@ -50,122 +48,6 @@ MAX_RIPPLE_PHASE = 2.0
 # dv/dt = -v / t_stick is stable for h < 2.78 t_stick and decays monotonically below 2
 STICK_HT = 2.0
 # (the dead-time rule's constants are in plant_model.fast, where the rule runs)
-#: "interpreted" runs plant_model/fast.py as Python even where its compiled form is there;
-#: "compiled" makes a missing compiled form an error; unset or "auto": compiled if there
-STEP_ENV = "EMLA_COSIM_STEP"
-STEP_CHOICES = CHOICES
-
-
-#: the hash of the fast.py this module runs, taken when it is imported: in a host that
-#: ran another FMU first, plant_model may have come from that FMU's resources folder,
-#: which the host can delete before this plant builds its step
-_SOURCE_SHA256 = file_sha256(fast.__file__)
-
-
-def _source_sha256() -> str | None:
-    return _SOURCE_SHA256
-
-
-def _import_compiled():
-    from . import _fast_compiled  # the guarded import: may be missing
-
-    return _fast_compiled
-
-
-def step_module():
-    """(module, kind): the module whose ``RigidStep``, ``DriveStep``, ``Normals``,
-    ``make_inline_rhs`` and ``make_flux`` the plants use, and what it is, "compiled" or
-    "interpreted (why)".
-
-    ``plant_model._fast_compiled`` is ``plant_model/fast.py`` compiled by the build
-    (``fmu_build.compiled``; in an FMU's ``resources/plant_model/``).  It is used when it
-    imports, and when it was compiled from this ``fast.py`` (the hash it carries);
-    otherwise ``fast.py`` runs interpreted: the same numbers, to the last bit, more
-    slowly.  Any ImportError (no such file, another Python, a missing library) falls back.
-    ``$EMLA_COSIM_STEP`` (``STEP_CHOICES``) can force either (``emla_spec.compiled_forms``).
-    """
-    return choose(fast, _import_compiled, _source_sha256(), STEP_ENV, "step", "plant_model/fast.py")
-
-
-def _standard_normals(rng: random.Random, n: int) -> list:
-    """The next ``n`` values z of ``rng.gauss`` (mu 0, sigma 1), drawn as ``n`` calls of
-    ``rng.gauss`` would draw them, ``rng.gauss_next`` included: ``rng.gauss(0.0, s)`` is
-    then ``0.0 + z * s``, bit for bit (tests/test_plant_physics.py), in one call.
-
-    CPython's ``random.gauss`` (unchanged since Python 2) draws Box-Muller pairs and
-    keeps the second value for the next call.
-    """
-    out = []
-    z = rng.gauss_next
-    rng.gauss_next = None
-    if z is not None and n > 0:
-        out.append(z)
-        n -= 1
-    elif z is not None:
-        rng.gauss_next = z
-    draw = rng.random
-    append = out.append
-    cos, sin, sqrt, log = math.cos, math.sin, math.sqrt, math.log
-    for _ in range(n // 2):
-        x2pi = draw() * _TWOPI
-        g2rad = sqrt(-2.0 * log(1.0 - draw()))
-        append(cos(x2pi) * g2rad)
-        append(sin(x2pi) * g2rad)
-    if n % 2:
-        x2pi = draw() * _TWOPI
-        g2rad = sqrt(-2.0 * log(1.0 - draw()))
-        append(cos(x2pi) * g2rad)
-        rng.gauss_next = sin(x2pi) * g2rad
-    return out
-
-
-class _NormalStream:
-    """The standard normals of one seeded ``random.Random``, drawn ahead in blocks of
-    ``NOISE_BLOCK`` and handed out in order (``stream``, the step module's
-    ``NormalStream``): the values are those of one ``rng.gauss`` call each, in the same
-    sequence, at a fraction of the cost.
-
-    The blocks come from ``_standard_normals`` over the ``random.Random`` itself, or, with
-    ``normals`` (the compiled step module's ``Normals``: CPython's generator and
-    ``gauss`` compiled, continued from the ``random.Random``'s state), from that: the same
-    values to the last bit, for a twentieth of the instructions.  SPEED: the interpreted
-    step keeps ``random.Random``, whose generator is C already; ``fast.Normals``
-    interpreted gives the same numbers, slowly.
-
-    ``reserve(k)``: where the next ``k`` values are; ``state()``/``restore()``: the
-    generator's state (``random.Random.getstate()``'s form either way) and the unread
-    values.
-    """
-
-    __slots__ = ("rng", "gen", "stream")
-
-    def __init__(self, seed: str, stream_type, normals=None):
-        self.rng = random.Random(seed)
-        self.gen = None if normals is None else normals(self.rng.getstate())
-        self.stream = stream_type(self._fill(), NOISE_BLOCK)
-
-    def _fill(self):
-        return functools.partial(_standard_normals, self.rng) if self.gen is None else self.gen.fill
-
-    def reserve(self, k: int) -> tuple[list, int]:
-        """(values, i): the next ``k`` values are values[i:i + k] (read, not copied)."""
-        i = self.stream.reserve(k)
-        return self.stream.values, i
-
-    def state(self) -> tuple:
-        rng_state = self.rng.getstate() if self.gen is None else self.gen.state()
-        stream = self.stream
-        return rng_state, tuple(stream.values[stream.pos :])
-
-    def restore(self, state) -> None:
-        rng_state, unread = state
-        self.rng.setstate(rng_state)
-        if self.gen is not None:
-            self.gen = type(self.gen)(self.rng.getstate())
-        stream = self.stream
-        stream.fill = self._fill()
-        stream.values = [float(z) for z in unread]
-        stream.pos = 0
 
 
 class EmlaPlant:
@@ -183,7 +65,24 @@ class EmlaPlant:
       t                  time [s] = n_steps * step_size
       last_substeps      RK4 sub-steps the last step took (0 after reset)
       step_kind          "compiled" or "interpreted (why)": the step it runs (step_module)
+
+    The step module's objects (``_rigid``, ``_inverter``, ...) are typed as
+    ``plant_model.fast``'s classes: the compiled module's are the same classes compiled.
     """
+
+    # the sensor outputs and the noise-free rod position and speed (after each step)
+    x: float
+    v: float
+    i_q: float
+    i_d: float
+    tau_m: float
+    omega_m: float
+    x_true: float
+    v_true: float
+    # the noise streams, made by reset() (the drive's only with the torque interface)
+    _noise_u: _NormalStream
+    _noise_m: _NormalStream
+    _noise_d: _NormalStream | None
 
     def __init__(
         self,
@@ -193,7 +92,7 @@ class EmlaPlant:
         substeps: int | None = None,
         x0: float = 0.05,
         F_L0: float = 0.0,
-    ):
+    ) -> None:
         self.params = params if params is not None else EmlaParameters()
         if not (isinstance(step_size, (int, float)) and math.isfinite(step_size) and step_size > 0):
             raise ValueError(f"plant step_size={step_size!r} must be a positive finite number")
@@ -216,22 +115,23 @@ class EmlaPlant:
         self.model = model = EmlaModel(self.params)
         self._step, self.step_kind = step_module()
         step = self._step
-        self._rigid = None if P.compliance else step.RigidStep(model)
+        self._rigid: fast.RigidStep | None = None if P.compliance else step.RigidStep(model)
         # EmlaModel.rhs in one function (two-mass steps)
-        self._rhs = step.make_inline_rhs(model)
-        self._flux_x = None
+        self._rhs: Rhs = step.make_inline_rhs(model)
+        self._flux_x: float | None = None
         self._flux = (P.psi_pm, 0.0)
-        self._flux_fn = step.make_flux(model)
+        self._flux_fn: Callable[[float], tuple[float, float]] = step.make_flux(model)
         self._Ld = P.L_d
         self._compliant = P.compliance
         # the inverter's command (limit, supply noise) and the sensors, in the step module
         u_sig = P.u_noise if (P.supply_disturbance and P.u_noise > 0.0) else 0.0
-        self._inverter = step.Inverter(U_COMMAND_MAX, u_sig)
-        self._sense = step.Sensors(
+        self._inverter: fast.Inverter = step.Inverter(U_COMMAND_MAX, u_sig)
+        self._sense: fast.Sensors = step.Sensors(
             model, bool(P.measurement_noise), P.x_noise, P.v_noise, P.i_noise, bool(P.quantize_x)
         )
         self._torque_if = bool(P.torque_interface)
-        self._noise_u = self._noise_m = self._noise_d = None
+        # placeholders until reset() below makes the streams
+        self._noise_u = self._noise_m = self._noise_d = None  # type: ignore[assignment]
         self._build_steps()
         self.reset(x0=x0, F_L0=F_L0)
 
@@ -246,12 +146,13 @@ class EmlaPlant:
         self._build_steps()
         self._wire()
 
-    def _checked_substeps(self, substeps) -> int | None:
+    def _checked_substeps(self, substeps: object) -> int | None:
         """``substeps`` as the plant takes it (None: adaptive), or a ValueError naming it."""
         if substeps is None:
             return None
         try:  # a number (a numpy integer too), not a string that reads as one
-            f = math.nan if isinstance(substeps, (str, bytes)) else float(substeps)
+            # any value: float() of one it does not take raises the TypeError caught here
+            f = math.nan if isinstance(substeps, (str, bytes)) else float(substeps)  # type: ignore[arg-type]
         except (TypeError, ValueError):
             f = math.nan
         if not (math.isfinite(f) and f >= 1.0 and f == int(f)):
@@ -270,7 +171,7 @@ class EmlaPlant:
     def _build_steps(self) -> None:
         """The rigid model's step of the interface in one call of the step module
         (``VoltageStep`` or ``DriveStep``; the two-mass model steps in Python)."""
-        self._vstep = None
+        self._vstep: fast.VoltageStep | None = None
         if self._torque_if:
             self._init_drive()
         elif not self._compliant:
@@ -290,6 +191,7 @@ class EmlaPlant:
         self._inverter.stream = self._noise_u.stream
         self._sense.stream = self._noise_m.stream
         if self._torque_if and self._drive is not None:
+            assert self._noise_d is not None  # reset() makes it with the torque interface
             self._drive.stream = self._noise_d.stream
 
     def _init_drive(self) -> None:
@@ -305,11 +207,11 @@ class EmlaPlant:
             )
         self._n_fast = n_fast
         self._H = self.step_size / n_fast
-        self._loop = self._step.CurrentLoop(P, current_gains(P))
+        self._loop: fast.CurrentLoop = self._step.CurrentLoop(P, current_gains(P))
         self._d_noise = P.measurement_noise
         self._n_max_fast = max(1, -(-MAX_SUBSTEPS // n_fast))
         # the rigid model's step in one call of the step module
-        self._drive = (
+        self._drive: fast.DriveStep | None = (
             None
             if P.compliance
             else self._step.DriveStep(
@@ -387,7 +289,7 @@ class EmlaPlant:
                     )
         if self._compliant:
             # = u + rng.gauss(0.0, sigma) for u_q then u_d, bit for bit (_NormalStream)
-            self._step_compliant(*self._inverter.apply(u_q, u_d), F_L)
+            two_mass.voltage_step(self, *self._inverter.apply(u_q, u_d), F_L)
             return
         y = self.y
         (
@@ -402,7 +304,9 @@ class EmlaPlant:
             self.i_d,
             self.tau_m,
             self.omega_m,
-        ) = self._vstep.step(y[0], y[1], y[2], y[3], u_q, u_d, F_L, self.n * self.step_size)
+        ) = self._vstep.step(  # type: ignore[union-attr]  # set for the rigid model (_build_steps)
+            y[0], y[1], y[2], y[3], u_q, u_d, F_L, self.n * self.step_size
+        )
         self.y = [iq, id_, x, v]
         self.x_true = x
         self.v_true = v
@@ -416,7 +320,7 @@ class EmlaPlant:
         integrates [t_j, t_j + H] with the voltage computed at t_j-1 (plus the step's
         inverter noise) by the model's RK4 advance, ceil(n / N) sub-steps of the 1 ms
         step's rule n per period (N periods per step): ``fast.DriveStep.step`` for the
-        rigid model, ``_periods_compliant`` for the two-mass one."""
+        rigid model, ``two_mass.torque_periods`` for the two-mass one."""
         if not isfinite(F_L + tau_ref):
             for name, val in (("F_L", F_L), ("tau_ref", tau_ref)):
                 if not isfinite(val):
@@ -431,7 +335,7 @@ class EmlaPlant:
             if self._flux_x != xm:
                 self._flux_x = xm
                 self._flux = self._flux_fn(xm)
-            self._periods_compliant(self._loop.reference(tau_ref), nq, nd, F_L)
+            two_mass.torque_periods(self, self._loop.reference(tau_ref), nq, nd, F_L)
             return
         I_q, I_d = self._I
         uq_c, ud_c = self._u_next
@@ -455,7 +359,7 @@ class EmlaPlant:
             self.i_d,
             self.tau_m,
             self.omega_m,
-        ) = self._drive.step(
+        ) = self._drive.step(  # type: ignore[union-attr]  # set for the rigid model (_init_drive)
             y[0], y[1], y[2], y[3], tau_ref, uq_c, ud_c, I_q, I_d, F_L, self.n * self.step_size
         )
         self._I = (I_q, I_d)
@@ -465,105 +369,13 @@ class EmlaPlant:
         self.v_true = vm
         self.n += 1
 
-    def _periods_compliant(self, iq_ref: float, nq: float, nd: float, F_L: float) -> None:
-        """The torque interface's fast periods of the two-mass model (``_step_torque``;
-        RK4 over ``EmlaModel.rhs`` written out, ``fast.make_inline_rhs``)."""
-        pi = self._loop.step
-        N = self._n_fast
-        H = self._H
-        t0 = self.n * self.step_size
-        noisy = self._d_noise
-        i_sig = self.params.i_noise
-        v_sig = self.params.v_noise
-        I_q, I_d = self._I
-        uq_c, ud_c = self._u_next
-        Ld = self._Ld
-        flux_fn = self._flux_fn
-        y = self.y
-        iq, id_, xm, vm, xr, vr = y
-        lam = Ld * id_ + self._flux[0]
-        fixed = self.substeps
-        rhs = self._rhs
-        limited_any = 0
-        total = 0
-        for j in range(N):
-            # the sample at t_j
-            if noisy:
-                zd, k = self._noise_d.reserve(3)
-                iq_m = iq + (0.0 + zd[k] * i_sig)
-                id_m = id_ + (0.0 + zd[k + 1] * i_sig)
-                v_m = vm + (0.0 + zd[k + 2] * v_sig)
-            else:
-                iq_m, id_m, v_m = iq, id_, vm
-            uq_n, ud_n, I_q, I_d, lim = pi(iq_ref, iq_m, id_m, v_m, I_q, I_d)
-            if lim:
-                limited_any += 1
-            # the period [t_j, t_j + H] with the command of t_j-1
-            n1 = fixed if fixed is not None else self.substeps_for(vm)
-            n = -(-n1 // N)
-            uq_a = uq_c + nq
-            ud_a = ud_c + nd
-            z4 = rk4_steps(
-                lambda t, z, a=uq_a, b=ud_a: rhs(t, z, a, b, F_L),
-                t0 + j * H,
-                (iq, lam, xm, vm, xr, vr),
-                H / n,
-                n,
-            )
-            iq, lam, xm, vm, xr, vr = z4
-            total += n
-            flux = flux_fn(xm)
-            id_ = (lam - flux[0]) / Ld  # EmlaModel.currents
-            applied = (uq_c, ud_c)
-            uq_c, ud_c = uq_n, ud_n
-        self.drive_u_q, self.drive_u_d = applied  # the last period's
-        self._I = (I_q, I_d)
-        self._u_next = (uq_c, ud_c)
-        self.drive_i_q_ref = iq_ref
-        self.drive_limited = limited_any
-        self.last_substeps = total
-        self.y = [iq, id_, xm, vm, xr, vr]
-        self.n += 1
-        self._flux_x = xm
-        self._flux = flux  # the last period's, at the step's end
-        self._sample()
-
-    def _step_compliant(self, u_q: float, u_d: float, F_L: float) -> None:
-        """``step`` of the compliant model, after the input noise."""
-        t0 = self.n * self.step_size
-        y = self.y
-        n = self.substeps
-        if n is None:
-            n = self.substeps_for(y[3])
-        iq = y[0]
-        if self._flux_x != y[2]:
-            self._flux_x = y[2]
-            self._flux = self._flux_fn(y[2])
-        lam = self._Ld * y[1] + self._flux[0]
-        rhs = self._rhs
-        z = rk4_steps(
-            lambda t, z: rhs(t, z, u_q, u_d, F_L),
-            t0,
-            (iq, lam, y[2], y[3], y[4], y[5]),
-            self.step_size / n,
-            n,
-        )
-        iq, lam, x = z[0], z[1], z[2]
-        y = [iq, 0.0, x, z[3], z[4], z[5]]
-        self.last_substeps = n
-        self._flux_x = x
-        self._flux = self._flux_fn(x)
-        y[1] = (lam - self._flux[0]) / self._Ld
-        self.y = y
-        self.n += 1
-        self._sample()
-
     def substeps_for(self, v: float) -> int:
         """Fewest sub-steps of a step starting at motor-side rod speed v (adaptive mode):
         the model's minimum, more when the flux ripple turns fast
         (``fast.flux_ripple_substeps``).  The rigid model's dead-time rule may add more
         (``last_substeps`` holds the count a step used)."""
-        return self._step.flux_ripple_substeps(v, self._phase_rate, self._n_min, MAX_SUBSTEPS)
+        n: int = self._step.flux_ripple_substeps(v, self._phase_rate, self._n_min, MAX_SUBSTEPS)
+        return n
 
     # --- sensors ----------------------------------------------------------
     def _sample(self) -> None:
@@ -582,12 +394,12 @@ class EmlaPlant:
         )
 
     # --- state snapshot (FMU get/set state) --------------------------------
-    def get_snapshot(self) -> tuple:
+    def get_snapshot(self) -> tuple[Any, ...]:
         """Everything needed to continue identically: state, step counter, the noise
         streams (generator state and the values drawn ahead), the sensor outputs; with the
         torque interface also the drive's (delayed voltage, integrators, noise stream and
         its outputs)."""
-        snap = (
+        snap: tuple[Any, ...] = (
             tuple(self.y),
             self.n,
             self._noise_u.state(),
@@ -604,6 +416,7 @@ class EmlaPlant:
             ),
         )
         if self._torque_if:
+            assert self._noise_d is not None  # reset() makes it with the torque interface
             snap += (
                 (
                     self._u_next,
@@ -614,7 +427,8 @@ class EmlaPlant:
             )
         return snap
 
-    def set_snapshot(self, snap: tuple) -> None:
+    def set_snapshot(self, snap: tuple[Any, ...]) -> None:
+        """Continue from a ``get_snapshot`` of this plant (the same parameters)."""
         y, n, su, sm, outs = snap[:5]
         if self._torque_if:
             u_next, integ, sd, douts = snap[5]
@@ -628,10 +442,11 @@ class EmlaPlant:
         if self._torque_if:
             self._u_next = (float(u_next[0]), float(u_next[1]))
             self._I = (float(integ[0]), float(integ[1]))
+            assert self._noise_d is not None  # reset() makes it with the torque interface
             self._noise_d.restore(sd)
             (self.drive_u_q, self.drive_u_d, self.drive_i_q_ref, limited) = douts
             self.drive_limited = int(limited)
 
-    def aux(self, u_q: float = 0.0, u_d: float = 0.0, F_L: float = 0.0) -> dict:
+    def aux(self, u_q: float = 0.0, u_d: float = 0.0, F_L: float = 0.0) -> dict[str, float]:
         """Physical signals of the reference model at the current state (for analysis)."""
         return self._terms(self.t, self.y, u_q, u_d, F_L)[1]

@@ -5,13 +5,15 @@ dataclasses (checks, named gains, copies), stdlib only."""
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, fields, replace
+from typing import Any, TypeVar
 
 from emla_spec.paramspec import ParameterSet, check_fields, check_order, param
 
 #: The command limits, the motor constant and the sample time shared by DrsBlfParameters
 #: and PidParameters, written once: :func:`shared` declares the field in either class.
-_SHARED = {
+_SHARED: dict[str, dict[str, Any]] = {
     "tau_min": dict(
         default=-98.0,
         unit="N.m",
@@ -73,8 +75,12 @@ _SHARED = {
 }
 
 
-def shared(name: str):
-    """A fresh field for the shared parameter *name* (see ``_SHARED``)."""
+_G = TypeVar("_G", bound="GainSet")
+
+
+def shared(name: str) -> Any:
+    """A fresh field for the shared parameter *name* (see ``_SHARED``; its default's
+    type: a float, or a bool for a switch)."""
     return param(**_SHARED[name])
 
 
@@ -86,7 +92,7 @@ class GainSet(ParameterSet):
     """
 
     _OWNER = "controller"
-    _GAINS: tuple = ()
+    _GAINS: tuple[str, ...] = ()
     #: the shared command limits (``_SHARED``), each pair checked lower < upper
     _LIMITS = (("tau_min", "tau_max"), ("u_q_min", "u_q_max"), ("u_d_min", "u_d_max"))
 
@@ -102,10 +108,10 @@ class GainSet(ParameterSet):
         for lo, hi in self._LIMITS:
             check_order(self._OWNER, lo, getattr(self, lo), hi, getattr(self, hi))
 
-    def gains(self) -> dict:
+    def gains(self) -> dict[str, float]:
         return {n: getattr(self, n) for n in self._GAINS}
 
-    def with_gains(self, vector):
+    def with_gains(self: _G, vector: Iterable[float]) -> _G:
         """A copy with the gains from a vector ordered as ``_GAINS``."""
         vector = list(vector)
         if len(vector) != len(self._GAINS):
@@ -115,7 +121,7 @@ class GainSet(ParameterSet):
             )
         return replace(self, **dict(zip(self._GAINS, (float(v) for v in vector), strict=True)))
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 

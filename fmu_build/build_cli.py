@@ -2,7 +2,8 @@
 the cross-check artifacts.
 
 The cross-check inputs come from a closed loop, which is the master's (``cosim``): the
-caller passes the tree writer, ``main(argv, cross_check=cosim.cross_check.write_cross_check)``
+caller passes the tree writer,
+``main(argv, cross_check=cosim.engine.cross_check_loop.write_cross_check)``
 (``build_fmu.py`` and ``emla-cosim build`` do), so that this package imports nothing of
 ``cosim``."""
 
@@ -16,8 +17,8 @@ from pathlib import Path
 
 from .bridge import BRIDGE_ENV, BRIDGES, bridge_binary
 from .builder import build_spec
-from .cross_check import CROSS_CHECK_DIR
-from .specs import FMUS, REPO, FmuBuildError, all_specs
+from .cross_check_tree import CROSS_CHECK_DIR
+from .specs import REPO, FmuBuildError, all_specs, product_specs
 
 #: writes the cross-check tree of the FMUs in a folder: (fmu_dir, out_dir) -> model folders
 CrossCheckWriter = Callable[[Path, Path], Sequence[Path]]
@@ -71,7 +72,7 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
             "--cross-check needs the closed loop of the master: run it as "
             "'python build_fmu.py --cross-check' or 'emla-cosim build --cross-check'"
         )
-    selected = [s for s in specs if s.name in args.names] if args.names else list(FMUS)
+    selected = [s for s in specs if s.name in args.names] if args.names else product_specs()
     t_all = time.perf_counter()
     try:
         bridge = bridge_binary(args.bridge)
@@ -91,6 +92,7 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
     if args.cross_check:
         t0 = time.perf_counter()
         try:
+            assert cross_check is not None  # parser.error above otherwise
             dirs = cross_check(Path(args.dest), Path(args.cross_check_dir))
         except FmuBuildError as exc:
             print(f"build_fmu: error: {exc}", file=sys.stderr)

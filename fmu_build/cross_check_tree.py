@@ -3,7 +3,7 @@ its inputs, fmpy's reference result and the README of the fmi-cross-check layout
 
 The inputs of the plant and the controllers are the signals of a closed loop, which the
 caller supplies (``closed_loop(controller, n_steps)``): the build runs no closed loop of
-its own.  ``cosim.cross_check.write_cross_check`` passes the master's direct loop;
+its own.  ``cosim.engine.cross_check_loop.write_cross_check`` passes the master's direct loop;
 ``python build_fmu.py --cross-check`` and ``emla-cosim build --cross-check`` call that."""
 
 from __future__ import annotations
@@ -207,7 +207,7 @@ def write_cross_check(
     ``validate_vendor_repo`` needs beside the references).  Returns the model dirs.
     """
     fmu_dir = Path(fmu_dir)
-    records: dict[str, dict] = {}
+    records: dict[str, Mapping[str, Sequence[float]]] = {}
     dirs = []
     for case in CROSS_CHECK_CASES:
         check_case(case)
@@ -267,6 +267,6 @@ see `docs/fmus/README.md` for its requirements and for native hosts.
 build to build): `emla-cosim build --cross-check` (or `python build_fmu.py --cross-check`),
 run in the folder that holds `cross-check/`, builds it into this folder with the files
 above, and fmpy's `validate_vendor_repo` then finds 0 problems in the tree.
-`tests/test_fmus.py` checks that the regenerated files equal these.  Results of importing
-tools: `results/` of this tree (`python tools/cross_check_results.py`).
+`tests/test_fmus_validation_and_hosts.py` checks that the regenerated files equal these.
+Results of importing tools: `results/` of this tree (`python tools/cross_check_results.py`).
 """
