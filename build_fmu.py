@@ -7,7 +7,7 @@ modelDescription.xml and validate them with fmpy.
 The entry point only: the work is done by the ``fmu_build`` package (the FMU list in
 ``emla_spec.registry``, the build in ``fmu_build.builder``, the modelDescription.xml
 post-processing in ``fmu_build.model_description``, the cross-check artifacts in
-``fmu_build.cross_check``, their closed-loop inputs in ``cosim.cross_check``).  See
+``fmu_build.cross_check_tree``, their closed-loop inputs in ``cosim.engine.cross_check_loop``).  See
 docs/fmi-build.md.
 """
 
@@ -21,7 +21,7 @@ from fmu_build import main
 def write_cross_check(fmu_dir, out_dir):
     # the master (numpy, fmpy, the closed loop) is imported only for --cross-check: a plain
     # build does not need it
-    from cosim.cross_check import write_cross_check as write
+    from cosim.engine.cross_check_loop import write_cross_check as write
 
     return write(fmu_dir, out_dir)
 

@@ -1,10 +1,10 @@
-"""The archive guard (cosim.archive.open_archive) on archives of many entries.
+"""The archive guard (cosim.base.archive.open_archive) on archives of many entries.
 
     python benchmarks/bench_archive_guard.py [--entries 2000,8000,16000,24000]
 
 Each archive holds ``modelDescription.xml`` and N small entries spread over folders
 (``resources/d<i % 97>/f<i>.txt``), the shape of an FMU with a large resource tree.  The
-guard checks every name (cosim.paths), the file/folder clash (a set of folder prefixes),
+guard checks every name (cosim.base.paths), the file/folder clash (a set of folder prefixes),
 sizes and CRCs; it should grow linearly with N (before: quadratic, 16 k entries 75 s).
 Prints seconds per archive and microseconds per entry.
 """
@@ -17,7 +17,7 @@ import time
 import zipfile
 from pathlib import Path
 
-from cosim.archive import open_archive
+from cosim.base.archive import open_archive
 
 
 def make(path: Path, n: int) -> Path:

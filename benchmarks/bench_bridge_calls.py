@@ -29,8 +29,8 @@ REPO = Path(__file__).resolve().parents[1]
 RUN = textwrap.dedent(
     """
     import sys, time
-    from cosim.master import Master
-    from cosim.system import Component, Connection, SystemDescription
+    from cosim.engine.master import Master
+    from cosim.system.description import Component, Connection, SystemDescription
     lag, n, repeat = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     sysd = SystemDescription(
         [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],

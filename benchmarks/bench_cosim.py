@@ -40,13 +40,13 @@ from pathlib import Path
 import _callgrind  # benchmarks/_callgrind.py
 
 import fmu_build
-from cosim.compiled_loop import LOOP_ENV
-from cosim.experiment import ensure_fmus
-from cosim.master import Master
-from cosim.scenario import load_scenario
-from cosim.system import ALGORITHMS, Component, Connection, SystemDescription
+from cosim.engine.compiled_loop import LOOP_ENV
+from cosim.engine.master import Master
+from cosim.experiment.runner import ensure_fmus
+from cosim.experiment.scenario import load_scenario
+from cosim.system.description import ALGORITHMS, Component, Connection, SystemDescription
 from fmu_build.bridge import BRIDGES, bridge_binary, bridge_of, default_bridge
-from plant_model.plant import STEP_ENV
+from plant_model.step_choice import STEP_ENV
 
 FORMS = ("interpreted", "compiled")
 LOOPS = ("interpreted", "compiled")
@@ -106,7 +106,7 @@ def main() -> None:
         "--loops",
         default=",".join(LOOPS),
         help="master loops to compare, comma-separated: 'interpreted' (the "
-        "Python loop, Master._steps), 'compiled' (cosim/_hot_loop.py compiled)",
+        "Python loop, Master._steps), 'compiled' (cosim/engine/_hot_loop.py compiled)",
     )
     ap.add_argument(
         "--interface",
@@ -183,7 +183,7 @@ def main() -> None:
                 paper, trivial = masters[b]
                 # the plant FMU builds its model at each run's initialization and takes
                 # the step the environment asks for (plant_model.plant.step_module); the
-                # master takes the loop it asks for (cosim.compiled_loop)
+                # master takes the loop it asks for (cosim.engine.compiled_loop)
                 os.environ[STEP_ENV] = form
                 os.environ[LOOP_ENV] = loop
                 t0 = time.perf_counter()

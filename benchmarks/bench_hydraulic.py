@@ -21,10 +21,11 @@ import importlib.util
 import time
 from pathlib import Path
 
-from cosim.experiment import ensure_fmus
-from cosim.master import Master
-from cosim.scenario import TableLoad, load_scenario
-from cosim.system import Component, SystemDescription
+from cosim.engine.master import Master
+from cosim.experiment.runner import ensure_fmus
+from cosim.experiment.scenario import load_scenario
+from cosim.system.description import Component, SystemDescription
+from cosim.system.schedules import TableLoad
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "hydraulic_load"

@@ -1,4 +1,4 @@
-"""What the supervised child process (cosim.isolation) costs per step on our own FMUs.
+"""What the supervised child process (cosim.engine.isolation) costs per step on our own FMUs.
 
     python benchmarks/bench_isolation.py [--scenario scenarios/short.toml] [--repeats 3]
                                          [--controller pid] [--fmu-dir build/fmus]
@@ -16,10 +16,11 @@ import argparse
 import time
 from pathlib import Path
 
-from cosim.experiment import ensure_fmus, record_channels
-from cosim.isolation import Supervision, run_master
-from cosim.master import Master
-from cosim.scenario import load_scenario
+from cosim.engine.isolation import run_master
+from cosim.engine.master import Master
+from cosim.engine.supervision import Supervision
+from cosim.experiment.runner import ensure_fmus, record_channels
+from cosim.experiment.scenario import load_scenario
 
 
 def once(scn, controller, fmu_dir, isolate: bool) -> float:

@@ -21,10 +21,10 @@ import time
 
 from _reference import test_module  # benchmarks/_reference.py
 
-from cosim.direct_loop import paper_loop, run_direct
+from cosim.engine.direct_loop import paper_loop, run_direct
 from fmu_build.compiled import activate
 from plant_model import EmlaParameters
-from plant_model.plant import STEP_ENV
+from plant_model.step_choice import STEP_ENV
 
 
 def per_step(fn, n, repeat: int = 3):

@@ -11,7 +11,7 @@ candidates, and that every way gave the same costs:
     interpreted law and the master's Python loop (``EMLA_COSIM_STEP``, ``EMLA_COSIM_LAW``,
     ``EMLA_COSIM_LOOP`` = interpreted): how tuning ran before the compiled forms existed;
   - "fmus": through the FMUs with the compiled step, law and loop;
-  - "direct": the direct loop with the compiled step and law (``cosim.direct_tuning``; the
+  - "direct": the direct loop with the compiled step and law (``cosim.tuning.direct``; the
     tuner's choice when every component is the project's own).
 ``--interface`` picks the drive interface (default: the tuning scenario's); ``--rate-only``
 stops after the rates.
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.experiment import ensure_fmus
+from cosim.experiment.runner import ensure_fmus
 from cosim.tuning import tune
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,7 +49,7 @@ def main() -> None:
     args = ap.parse_args()
     fmu_dir = ensure_fmus(args.fmu_dir)
     scenario = REPO / "scenarios" / "tuning.toml"
-    from cosim.scenario import load_scenario
+    from cosim.experiment.scenario import load_scenario
 
     duration = load_scenario(scenario).duration
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -112,9 +112,10 @@ def rates(
     """Evaluations per second on one core (this process), every way, same candidates."""
     import dataclasses
 
-    from cosim import workers
-    from cosim.scenario import load_scenario
-    from cosim.tuning import TuningSpec, default_bounds, evaluate
+    from cosim.design.boxes import default_bounds
+    from cosim.engine import workers
+    from cosim.experiment.scenario import load_scenario
+    from cosim.tuning.objective import TuningSpec, evaluate
     from emla_spec import registry
 
     interface = interface or load_scenario(scenario).interface

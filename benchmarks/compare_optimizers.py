@@ -1,7 +1,7 @@
 """Jaya against CMA-ES at equal budgets over several seeds on the tuning scenario.
 
 Each optimiser tunes the controller's gains once per seed with the same budget (the
-per-gain budget of ``cosim.convergence``, the stop rule off so that both spend all of it),
+per-gain budget of ``cosim.tuning.convergence``, the stop rule off so that both spend all of it),
 the same boxes, objective and margin check (``cosim.tuning.tune``).  Printed per
 optimiser, over the seeds: the cost reached (median [min, max]), the evaluations it took
 to come within 1 % of its final cost, and the spread (max / min of the costs reached).
@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.convergence import EVALS_PER_GAIN, curve_of
-from cosim.experiment import ensure_fmus
-from cosim.study import parse_seeds
-from cosim.tuning import OPTIMIZERS, plot_convergence, tune
+from cosim.experiment.runner import ensure_fmus
+from cosim.studies.study import parse_seeds
+from cosim.tuning.convergence import EVALS_PER_GAIN, curve_of
+from cosim.tuning.outputs import plot_convergence
+from cosim.tuning.tune import OPTIMIZERS, tune
 
 REPO = Path(__file__).resolve().parents[1]
 #: "reached": within this share of the run's final best cost

@@ -58,7 +58,7 @@ RUN = textwrap.dedent(
         except Exception:
             pass
         n += 1
-    # as a master does (cosim.master, a native host): instances freed, libraries kept
+    # as a master does (cosim.engine.master, a native host): instances freed, libraries kept
     # loaded to the end of the process; two copies of each FMU (two extractions)
     from fmpy import extract
     from fmpy.fmi2 import FMU2Slave

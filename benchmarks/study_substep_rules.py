@@ -304,16 +304,16 @@ def main() -> None:
                 f"(RK4: 4 per sub-step)"
             )
     if args.paper_seconds > 0:
-        from cosim.direct_loop import paper_loop, run_direct
-        from cosim.tuning import load_gains
-        from emla_controller_fmu import DrsBlfParameters
+        from cosim.engine.direct_loop import paper_loop, run_direct
+        from cosim.experiment.gains import read_gain_file
+        from emla_spec.registry import VOLTAGE
 
-        gains = load_gains(
+        gains = read_gain_file(
             Path(__file__).resolve().parents[1] / "cosim" / "params" / "drs-blf_gains.json"
         )
         for label in ("plant (RK4, its rule)", "Lawson RK4, DC ripple exact"):
             traj, ctrl, plant, load = paper_loop(
-                "drs-blf", params=DrsBlfParameters().with_(**gains), interface="voltage"
+                "drs-blf", params=gains.parameters(), interface=VOLTAGE
             )
             used = []
             if label.startswith("Lawson"):

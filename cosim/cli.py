@@ -1,7 +1,8 @@
 """``emla-cosim`` command line: argument parsing and dispatch only.
 
 The options every command of a kind shares are declared once, as argparse parents
-(``_parents``); what a command does is its ``cmd_<command>`` in ``cosim.commands``.
+(``_parents``); what a command does is its ``cmd_<command>`` in ``cosim.commands`` (the tuning
+commands' in ``cosim.tuning_commands``).
 """
 
 from __future__ import annotations
@@ -12,18 +13,24 @@ import math
 import sys
 from pathlib import Path
 
+from cosim import commands as C
+from cosim import tuning_commands as T
+from cosim.base.errors import CosimError, RunInterrupted, SimulationAborted
+from cosim.base.values import (
+    interface_value,
+    non_negative_integer,
+    positive_integer,
+    positive_number,
+)
+from cosim.engine.lifecycle import exit_if_stock_bridge_loaded
+from cosim.engine.supervision import CHECK_TIMEOUT_S
+from cosim.engine.supervision import add_arguments as supervision_args
+from cosim.system.description import ALGORITHMS
+from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
+from cosim.tuning.objective import DEFAULT_OBJECTIVE, OBJECTIVES
+from cosim.tuning.tune import OPTIMIZERS
 from emla_spec import registry
 from emla_spec.registry import CONTROLLER_KEYS
-
-from . import commands as C
-from .convergence import EVALS_PER_GAIN, STOP_TOL
-from .errors import CosimError, RunInterrupted, SimulationAborted
-from .isolation import CHECK_TIMEOUT_S
-from .isolation import add_arguments as supervision_args
-from .master import exit_if_stock_bridge_loaded
-from .system import ALGORITHMS
-from .tuning import DEFAULT_OBJECTIVE, OBJECTIVES, OPTIMIZERS
-from .values import non_negative_integer, positive_integer, positive_number
 
 DEFAULT_FMU_DIR = C.DEFAULT_FMU_DIR
 DEFAULT_OUT = C.DEFAULT_OUT
@@ -32,7 +39,7 @@ INTERFACE_HELP = (
     "how the controller drives the plant: voltage (it closes the current loop and writes "
     "u_q, u_d) or torque (it writes tau_ref to the servo drive's fast current loop, as on "
     "the paper's rig; docs/controller.md \"Interfaces\"); default: the scenario's "
-    "'interface' key, else " + registry.DEFAULT_INTERFACE
+    "'interface' key, else " + registry.DEFAULT_INTERFACE.key
 )
 
 
@@ -53,7 +60,17 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
     quiet.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     interface = group()
     interface.add_argument(
-        "--interface", choices=list(registry.INTERFACES), default=None, help=INTERFACE_HELP
+        "--interface",
+        type=interface_value,
+        choices=list(registry.INTERFACES.values()),
+        default=None,
+        help=INTERFACE_HELP,
+    )
+    interface.add_argument(
+        "--any-interface",
+        action="store_true",
+        help="use gains files tuned for the other interface too (refused by default: one "
+        "interface's gains are usually outside the other's stability margin)",
     )
     loop = group()
     loop.add_argument(
@@ -65,7 +82,17 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         "default: the scenario's 'algorithm' key, else jacobi",
     )
     loop.add_argument(
-        "--interface", choices=list(registry.INTERFACES), default=None, help=INTERFACE_HELP
+        "--interface",
+        type=interface_value,
+        choices=list(registry.INTERFACES.values()),
+        default=None,
+        help=INTERFACE_HELP,
+    )
+    loop.add_argument(
+        "--any-interface",
+        action="store_true",
+        help="use gains files tuned for the other interface too (refused by default: one "
+        "interface's gains are usually outside the other's stability margin)",
     )
     ssp = group()
     ssp.add_argument(
@@ -158,10 +185,25 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
     }
 
 
+def version() -> str:
+    """The installed distribution's version (pyproject's ``version``; the changelog's
+    headings and the release tags ``v<version>`` follow it)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("emla-cosim")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "0+unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
     P = _parents()
     ap = argparse.ArgumentParser(prog="emla-cosim", description="DRS-BLF EMLA co-simulation")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    ap.add_argument(
+        "--version", action="version", version=f"emla-cosim {version()}", help="print the version"
+    )
     sub = ap.add_subparsers(dest="command")
 
     def command(name, help_, *parents, func):
@@ -236,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
         "quiet",
         "loop",
         "provenance",
-        func=C.cmd_tune,
+        func=T.cmd_tune,
     )
     p.add_argument("scenario", nargs="?", type=Path, help="tuning scenario (tuning.toml)")
     p.add_argument("--controller", choices=CONTROLLER_KEYS, default=registry.paper().key)
@@ -261,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
         "fmus",
         "quiet",
         "loop",
-        func=C.cmd_compare,
+        func=T.cmd_compare,
     )
     p.add_argument("scenario", nargs="?", type=Path)
     p.add_argument("--tuning-scenario", type=Path, default=None)
@@ -292,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
         "quiet",
         "loop",
         "provenance",
-        func=C.cmd_study,
+        func=T.cmd_study,
     )
     p.add_argument("scenario", nargs="?", type=Path, help="scenario to run (paper.toml)")
     p.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds (1,2,3,4,5)")
@@ -323,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
         "executor",
         "fmus",
         "loop",
-        func=C.cmd_robustness,
+        func=T.cmd_robustness,
     )
     p.add_argument("scenario", nargs="?", type=Path)
     p.add_argument("--samples", type=positive_integer, default=60)
@@ -397,7 +439,7 @@ def _window(text: str) -> tuple[float, float]:
 
 def console_main() -> None:
     """The ``emla-cosim`` command (and ``python -m cosim.cli``): ``main``, then exit
-    (``cosim.master.exit_if_stock_bridge_loaded``: the stock FMU binary's exit)."""
+    (``cosim.engine.lifecycle.exit_if_stock_bridge_loaded``: the stock FMU binary's exit)."""
     rc = main()
     exit_if_stock_bridge_loaded(rc)
     sys.exit(rc)

@@ -12,12 +12,11 @@ import shlex
 import sys
 from pathlib import Path
 
+from cosim.base.errors import CosimError
+from cosim.base.fsio import check_output_dir
+from cosim.experiment.gains import read_gain_file
 from emla_spec import registry
-from emla_spec.registry import CONTROLLER_KEYS, LABELS
-
-from .errors import CosimError
-from .fsio import check_output_dir
-from .gains import load_gain_file
+from emla_spec.registry import LABELS
 
 DEFAULT_FMU_DIR = Path("build") / "fmus"
 DEFAULT_OUT = Path("results")
@@ -38,15 +37,14 @@ def _default_scenario() -> Path:
     local = Path("scenarios") / "paper.toml"
     if local.exists():
         return local
-    from .scenario import PACKAGE_SCENARIOS
+    from cosim.experiment.scenario import PACKAGE_SCENARIOS
 
     return PACKAGE_SCENARIOS / "paper.toml"
 
 
 def cmd_build(args) -> int:
     import fmu_build
-
-    from .cross_check import write_cross_check
+    from cosim.engine.cross_check_loop import write_cross_check
 
     check_output_dir(args.fmu_dir, "--fmu-dir")
     argv = ["--dest", str(args.fmu_dir)]
@@ -57,7 +55,7 @@ def cmd_build(args) -> int:
         argv += ["--cross-check", "--out", str(args.out)]
     rc = fmu_build.main(argv, cross_check=write_cross_check)
     if rc == 0:  # the master's compiled loop too, so that no run waits for its build
-        from .compiled_loop import prepare
+        from cosim.engine.compiled_loop import prepare
 
         print(prepare())
     return rc
@@ -77,8 +75,8 @@ def _ssp_options_only_for_ssp(args, is_ssp: bool) -> None:
 
 def cmd_run_ssp(args) -> int:
     """``emla-cosim run SYSTEM.ssp``: any SSP 1.0 archive of FMI 2.0 CS FMUs."""
-    from .byo import run_ssp
-    from .ssp_import import load_ssp
+    from cosim.experiment.byo import run_ssp
+    from cosim.ssp.reader import load_ssp
 
     if args.gains or args.controller != "both":
         raise CosimError(
@@ -93,8 +91,8 @@ def cmd_run_ssp(args) -> int:
         + f"; step {ssp.system.step_size:g} s ({ssp.step_source}) [{ssp.system.algorithm}]",
         flush=True,
     )
-    from .checks import non_finite
-    from .isolation import from_args
+    from cosim.engine.supervision import from_args
+    from cosim.experiment.checks import non_finite
 
     rec, figs, paths = run_ssp(
         ssp,
@@ -124,7 +122,7 @@ def cmd_run_ssp(args) -> int:
 
 
 def _print_ssp_figures(figs) -> None:
-    from .metrics import ROW_LABELS
+    from cosim.results.table import ROW_LABELS
 
     shown = [k for k in ROW_LABELS if k not in figs.get("unavailable", {})]
     for k in shown:
@@ -146,16 +144,26 @@ def _formats(args) -> tuple:
 
 
 def cmd_run(args) -> int:
-    from .experiment import ensure_fmus, paper_parameters, rho_of, run_scenario, table
-    from .plots import plot_experiment  # matplotlib: only when plotting
-    from .scenario import load_scenario
+    from cosim.experiment.runner import (
+        ensure_fmus,
+        paper_parameters,
+        rho_of,
+        run_scenario,
+        table,
+    )
+    from cosim.experiment.scenario import load_scenario
+    from cosim.results.plots import plot_experiment  # matplotlib: only when plotting
 
     _ssp_options_only_for_ssp(args, _is_ssp(args.scenario))
     if _is_ssp(args.scenario):
         return cmd_run_ssp(args)
-    scn = load_scenario(args.scenario or _default_scenario(), interface=args.interface)
+    scn = load_scenario(
+        args.scenario or _default_scenario(),
+        interface=args.interface,
+        any_interface=args.any_interface,
+    )
     controllers = scn.controllers if args.controller == "both" else [args.controller]
-    _apply_gain_files(scn, args.gains, controllers)
+    _apply_gain_files(scn, args.gains, controllers, args.any_interface)
     _apply_algorithm(scn, args.algorithm)
     check_output_dir(args.out, "--out")
     fmu_dir = ensure_fmus(args.fmu_dir)
@@ -164,7 +172,7 @@ def cmd_run(args) -> int:
         f"({scn.interface} interface)",
         flush=True,
     )
-    from .isolation import from_args
+    from cosim.engine.supervision import from_args
 
     results = run_scenario(
         scn,
@@ -193,7 +201,7 @@ def cmd_run(args) -> int:
             drs_blf=paper_parameters(scn),
         )
         if scn.components:  # the outputs of the user's FMUs
-            from .plots import plot_signals  # matplotlib: only when plotting
+            from cosim.results.plots import plot_signals  # matplotlib: only when plotting
 
             for c, (rec, _, _) in results.items():
                 own = [n for n in rec.names if n.partition(".")[0] in scn.components]
@@ -201,10 +209,14 @@ def cmd_run(args) -> int:
                     sub = _subset(rec, own)
                     paths += plot_signals(sub, args.out, prefix=f"{scn.name}_{c}")
         print("plots: " + ", ".join(str(p) for p in paths))
-    from .results_page import write_results_page
+    from cosim.results.page import write_results_page
 
     page = write_results_page(args.out, scn, results, [] if args.no_plots else paths, labels=LABELS)
     print(f"recordings and metrics in {args.out}/; results page {page}")
+    failed = [LABELS.get(c, c) for c, (_, _, fail) in results.items() if fail]
+    if failed:  # as `check`: 1 when a criterion failed (the results are all saved)
+        print(f"criteria failed: {', '.join(failed)} (exit 1)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -226,241 +238,29 @@ def _apply_algorithm(scn, algorithm) -> None:
         scn.algorithm = algorithm
 
 
-def _apply_gain_files(scn, files, controllers) -> None:
+def _apply_gain_files(scn, files, controllers, any_interface: bool = False) -> None:
     """--gains FILE: a tuning output (JSON or .ssv) replaces that controller's parameters
-    (``cosim.gains``: the controller from the file's content, its values checked)."""
+    (``cosim.experiment.gains``: the controller from the file's content, its values checked;
+    a file tuned for another interface than the run's refused unless ``any_interface``)."""
     for f in files or ():
-        controller, values = load_gain_file(Path(f), controllers)
-        scn.controller_parameters.setdefault(controller, {}).update(values)
-
-
-def cmd_tune(args) -> int:
-
-    from .experiment import ensure_fmus
-    from .scenario import load_scenario
-    from .tuning import check_checkpoint, tune, write_outputs
-
-    scenario = args.scenario or _scenario_path("tuning.toml")
-    scn = load_scenario(scenario, interface=args.interface)  # validated before any work
-    _our_loop_only(scn, "tune")
-    out = check_output_dir(args.out, "--out")
-    ck = args.checkpoint or out / f"{args.controller}_checkpoint.json"
-    if args.checkpoint is not None:
-        check_output_dir(Path(args.checkpoint).parent, "--checkpoint folder")
-    check_checkpoint(ck, resume=args.resume, overwrite=args.overwrite)
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-    gains = [g.strip() for g in args.gains.split(",")] if args.gains else None
-    result, names = tune(
-        scenario,
-        args.controller,
-        fmu_dir,
-        gains=gains,
-        overwrite=args.overwrite,
-        population=args.population,
-        generations=args.generations,
-        seed=args.seed,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        checkpoint=ck,
-        resume=args.resume,
-        progress=not args.quiet,
-        objective=args.objective,
-        algorithm=args.algorithm,
-        interface=scn.interface,
-        **_budget(args),
-    )
-    cmd = command_line(args)
-    paths = write_outputs(
-        result,
-        names,
-        args.controller,
-        out,
-        command=cmd,
-        seed=args.seed,
-        scenario=str(scenario),
-        objective=args.objective,
-        extra={"interface": scn.interface},
-    )
-    first, last = result.history[0]["best_cost"], result.history[-1]["best_cost"]
-    print(
-        f"{args.controller}: objective {args.objective} {first:.6g} -> {last:.6g} after "
-        f"{result.n_evaluations} evaluations ({args.optimizer}; " + _convergence_note(result) + ")"
-    )
-    for k, p in paths.items():
-        print(f"  {k}: {p}")
-    return 0
-
-
-def cmd_compare(args) -> int:
-    from .experiment import ensure_fmus, run_scenario, table
-    from .scenario import load_scenario
-    from .tuning import check_checkpoint, load_gains, tune, write_outputs
-
-    scn = load_scenario(args.scenario or _default_scenario(), interface=args.interface)
-    _our_loop_only(scn, "compare")
-    _apply_algorithm(scn, args.algorithm)
-    out = check_output_dir(args.out, "--out")
-    if args.load:
-        for c in CONTROLLER_KEYS:
-            if not (Path(args.load) / f"{c}_gains.json").is_file():
-                raise CosimError(f"--load {args.load}: {c}_gains.json is missing there")
-    else:
-        _our_loop_only(
-            load_scenario(args.tuning_scenario or _scenario_path("tuning.toml")), "compare"
+        gains = read_gain_file(
+            Path(f), controllers, interface=scn.interface, any_interface=any_interface
         )
-        for c in CONTROLLER_KEYS:
-            check_checkpoint(
-                out / f"{c}_checkpoint.json", resume=args.resume, overwrite=args.overwrite
-            )
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-    tuned = {}
-    for c in CONTROLLER_KEYS:
-        gfile = Path(args.load) / f"{c}_gains.json" if args.load else None
-        if gfile is not None:
-            tuned[c] = load_gains(gfile)
-            print(f"{c}: gains from {gfile}")
-            continue
-        scen_t = args.tuning_scenario or _scenario_path("tuning.toml")
-        result, names = tune(
-            scen_t,
-            c,
-            fmu_dir,
-            population=args.population,
-            generations=args.generations,
-            seed=args.seed,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            checkpoint=out / f"{c}_checkpoint.json",
-            resume=args.resume,
-            progress=not args.quiet,
-            objective=args.objective,
-            algorithm=scn.algorithm,
-            overwrite=args.overwrite,
-            interface=scn.interface,
-            **_budget(args),
-        )
-        write_outputs(
-            result,
-            names,
-            c,
-            out,
-            command="emla-cosim compare",
-            seed=args.seed,
-            scenario=str(scen_t),
-            objective=args.objective,
-            extra={"interface": scn.interface},
-        )
-        tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
-        print(
-            f"{c}: tuned with {result.n_evaluations} evaluations, {args.objective} = "
-            f"{result.cost:.6g} ({args.optimizer}; {_convergence_note(result)})"
-        )
-    for c, g in tuned.items():
-        scn.controller_parameters.setdefault(c, {}).update(g)
-    results = run_scenario(
-        scn, fmu_dir, out, controllers=list(CONTROLLER_KEYS), progress=not args.quiet
-    )
-    print()
-    print(table(results, scn))
-    return 0
-
-
-def _budget(args) -> dict:
-    """--optimizer, --evals-per-gain, --stop-tol (--generations is passed on its own)."""
-    return {
-        "optimizer": args.optimizer,
-        "evals_per_gain": args.evals_per_gain,
-        "stop_tol": args.stop_tol,
-    }
-
-
-def _convergence_note(result) -> str:
-    st = result.stop
-    imp = st.get("improvement_last_fraction")
-    last = "" if imp is None else f", {100 * imp:.2g} % better over the last third"
-    return ("converged" if st["converged"] else "NOT converged: " + st["stopped_by"]) + last
-
-
-def cmd_study(args) -> int:
-    """The seed study (cosim/study.py, docs/tuning.md "Seeds")."""
-
-    from .experiment import ensure_fmus
-    from .study import format_spread, parse_seeds, run_study
-
-    seeds = parse_seeds(args.seeds)
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-    cmd = command_line(args)
-    doc = run_study(
-        seeds=seeds,
-        tuning_scenario=args.tuning_scenario or _scenario_path("tuning.toml"),
-        paper_scenario=args.scenario or _default_scenario(),
-        fmu_dir=fmu_dir,
-        params_dir=args.params,
-        out_dir=args.out,
-        population=args.population,
-        generations=args.generations,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        objective=args.objective,
-        algorithm=args.algorithm,
-        resume=args.resume,
-        overwrite=args.overwrite,
-        progress=not args.quiet,
-        command=cmd,
-        plots=not args.no_plots,
-        interface=args.interface,
-        **_budget(args),
-    )
-    print()
-    print(format_spread(doc))
-    print(f"metrics of every seed: {doc['_path']}")
-    return 0
-
-
-def cmd_robustness(args) -> int:
-
-    from .campaign import SAMPLES_LOG, run_campaign, write_report
-    from .experiment import ensure_fmus
-    from .scenario import load_scenario
-
-    scenario = args.scenario or _scenario_path("tuning.toml")
-    scn = load_scenario(scenario, interface=args.interface)
-    _our_loop_only(scn, "robustness")
-    _apply_gain_files(scn, args.gains, CONTROLLER_KEYS)
-    if args.samples < 1:
-        raise CosimError(f"--samples {args.samples}: expected a positive integer")
-    check_output_dir(args.out, "--out")
-    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-    print(f"per-sample results as they finish: {Path(args.out) / SAMPLES_LOG}", flush=True)
-    res = run_campaign(
-        scenario,
-        fmu_dir,
-        samples=args.samples,
-        seed=args.seed,
-        workers=args.workers,
-        scheduler=args.scheduler,
-        parameters=scn.controller_parameters,
-        algorithm=args.algorithm,
-        out_dir=args.out,
-        interface=scn.interface,
-    )
-    rep = write_report(res, args.out, command=command_line(args))
-    print(rep["table"])
-    print(f"summary: {rep['summary']}; per sample: {rep['samples']}; plot: {rep['plot']}")
-    return 0
+        scn.controller_parameters.setdefault(gains.controller, {}).update(gains.values)
+        scn.gain_sources.setdefault(gains.controller, []).append(gains)
 
 
 def _scenario_path(name: str) -> Path:
     local = Path("scenarios") / name
     if local.exists():
         return local
-    from .scenario import PACKAGE_SCENARIOS
+    from cosim.experiment.scenario import PACKAGE_SCENARIOS
 
     return PACKAGE_SCENARIOS / name
 
 
 def _subset(rec, names):
-    from .recording import Recording
+    from cosim.results.recording import Recording
 
     return Recording(
         ["time", *names], rec.data[:, [rec.names.index(n) for n in ["time", *names]]], rec.meta
@@ -468,16 +268,18 @@ def _subset(rec, names):
 
 
 def cmd_check(args) -> int:
-    """Every scenario run and judged: PASS, FAIL or ERROR each (cosim.checks)."""
-    from .checks import main_check
-    from .experiment import ensure_fmus
-    from .scenario import load_scenario
-    from .ssp_import import load_ssp
+    """Every scenario run and judged: PASS, FAIL or ERROR each (cosim.experiment.checks)."""
+    from cosim.experiment.checks import main_check
+    from cosim.experiment.runner import ensure_fmus
+    from cosim.experiment.scenario import load_scenario
+    from cosim.ssp.reader import load_ssp
 
     _ssp_options_only_for_ssp(args, any(_is_ssp(p) for p in args.scenarios))
     return main_check(
         args,
-        load_scenario=lambda p: load_scenario(p, interface=args.interface),
+        load_scenario=lambda p: load_scenario(
+            p, interface=args.interface, any_interface=args.any_interface
+        ),
         load_ssp=load_ssp,
         is_ssp=_is_ssp,
         ensure_fmus=ensure_fmus,
@@ -486,12 +288,16 @@ def cmd_check(args) -> int:
 
 
 def cmd_export_ssp(args) -> int:
-    from .experiment import ensure_fmus
-    from .scenario import load_scenario
-    from .ssp import export_ssp
+    from cosim.experiment.runner import ensure_fmus
+    from cosim.experiment.scenario import load_scenario
+    from cosim.ssp.export import export_ssp
 
-    scn = load_scenario(args.scenario or _default_scenario(), interface=args.interface)
-    _apply_gain_files(scn, args.gains, [args.controller])
+    scn = load_scenario(
+        args.scenario or _default_scenario(),
+        interface=args.interface,
+        any_interface=args.any_interface,
+    )
+    _apply_gain_files(scn, args.gains, [args.controller], args.any_interface)
     if Path(args.output).is_dir():
         raise CosimError(f"-o {args.output}: is a folder; give the archive's file name")
     check_output_dir(Path(args.output).parent, "-o folder")
@@ -516,10 +322,11 @@ def _recording_label(rec, path) -> str:
 
 
 def cmd_plot(args) -> int:
-    from .experiment import rho_of
-    from .plots import plot_experiment  # matplotlib: only when plotting
-    from .recording import Recording
-    from .scenario import check_name, load_scenario
+    from cosim.experiment.runner import rho_of
+    from cosim.experiment.scenario import load_scenario
+    from cosim.experiment.toml_values import check_name
+    from cosim.results.plots import plot_experiment  # matplotlib: only when plotting
+    from cosim.results.recording import Recording
 
     check_name("--prefix", args.prefix)
     recs = {}

@@ -193,13 +193,13 @@ def _raw_columns(raw: Path, names) -> dict[str, list[str]]:
 
 
 def model_dirs(tree: Path) -> list[Path]:
-    from fmu_build.cross_check import CROSS_CHECK_CASES, cross_check_model_dir
+    from fmu_build.cross_check_tree import CROSS_CHECK_CASES, cross_check_model_dir
 
     return [cross_check_model_dir(tree, c.model) for c in CROSS_CHECK_CASES]
 
 
 def results_dir(tree: Path, tool: str, model: str) -> Path:
-    from fmu_build.cross_check import CROSS_CHECK_PLATFORM, CROSS_CHECK_TOOL
+    from fmu_build.cross_check_tree import CROSS_CHECK_PLATFORM, CROSS_CHECK_TOOL
 
     name, version = tool_id(tool)
     return (

@@ -30,13 +30,19 @@ DOCS = REPO / "docs" / "fmus"
 BEGIN = "<!-- BEGIN GENERATED: variables (tools/gen_fmu_docs.py) -->"
 END = "<!-- END GENERATED: variables -->"
 
-#: (model = slave class = FMU name, module of its slave script), from the registry
-MODELS = tuple((e.model, Path(e.script).stem) for e in registry.FMUS)
+
+def models() -> tuple[tuple[str, str], ...]:
+    """(model = slave class = FMU name, module of its slave script) of every registered FMU,
+    read from the registry when called (a registration after import is seen)."""
+    return tuple((e.model, Path(e.script).stem) for e in registry.FMUS)
 
 
 PARAMETERS_PAGE = REPO / "docs" / "parameters.md"
-#: parameter dataclasses documented in docs/parameters.md (registry FMUs that have one)
-PARAMETER_CLASSES = tuple(e.model for e in registry.FMUS if e.parameters is not None)
+
+
+def parameter_classes() -> tuple[str, ...]:
+    """The registry FMUs whose parameter dataclass docs/parameters.md documents."""
+    return tuple(e.model for e in registry.FMUS if e.parameters is not None)
 
 
 def load_table(module: str):
@@ -177,12 +183,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     stale = []
     pages = []
-    for model, module in MODELS:
+    for model, module in models():
         page = DOCS / f"{model}.md"
         old = page.read_text() if page.exists() else f"# {model}\n"
         pages.append((page, old, update_page(old, render(load_table(module)))))
     old = new = PARAMETERS_PAGE.read_text()
-    for model in PARAMETER_CLASSES:
+    for model in parameter_classes():
         cls = registry.parameters_class(model)
         new = update_page(
             new,

@@ -20,7 +20,7 @@ import json
 import math
 from pathlib import Path
 
-from cosim.metrics import PAPER_COLUMNS, PAPER_TABLE, table_rows
+from cosim.results.table import PAPER_COLUMNS, PAPER_TABLE, table_rows
 from emla_spec import registry
 from emla_spec.registry import LABELS as LABEL
 
@@ -160,11 +160,11 @@ def tuning_section(interface: str, m: dict | None, tuned: dict) -> list:
 
 def margin_section(interface: str, tuned: dict) -> list:
     """Each committed loop gain against its sampled-data stability limit (Jacobi)."""
-    from cosim.stability import GAIN_MARGIN, margins
+    from cosim.design.stability import GAIN_MARGIN, margins
 
     out = [
         f"Loop gains against their sampled-data stability limits ({interface} interface, "
-        "Jacobi; `cosim.stability`, docs/controller.md): the tuner keeps every ratio at "
+        "Jacobi; `cosim.design.stability`, docs/controller.md): the tuner keeps every ratio at "
         f"most 1/{GAIN_MARGIN:g}.",
         "",
         "| controller | gain | value | limit | ratio |",

@@ -32,10 +32,11 @@ def main(argv=None) -> int:
         build = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(build)
         build.build(fmu.parent)
-    from cosim.experiment import ensure_fmus, rho_of, run_scenario
-    from cosim.fsio import save_figure
-    from cosim.plots import COLORS, _plt
-    from cosim.scenario import load_scenario
+    from cosim.base.fsio import save_figure
+    from cosim.experiment.runner import ensure_fmus, rho_of, run_scenario
+    from cosim.experiment.scenario import load_scenario
+    from cosim.results.plots import _plt
+    from cosim.results.styles import styles
     from emla_spec.registry import LABELS
 
     scn = load_scenario(HERE / "hydraulic.toml")
@@ -43,8 +44,9 @@ def main(argv=None) -> int:
     rho1 = rho_of(scn)[0]
     plt = _plt()
     fig, ax = plt.subplots(4, 1, figsize=(11, 10), sharex=True)
+    colors = styles(results)
     for c, (rec, figs, failed) in results.items():
-        lab, col = LABELS[c], COLORS[LABELS[c]]
+        lab, col = LABELS[c], colors[c]["color"]
         t = rec["time"]
         f = rec["load.F_L"]
         loaded = t >= 12.0
@@ -64,7 +66,7 @@ def main(argv=None) -> int:
     # of the cylinder: what the hydraulics change
     import dataclasses
 
-    from cosim.scenario import TableLoad
+    from cosim.system.schedules import TableLoad
 
     table = dataclasses.replace(scn, components={}, load=TableLoad([(10.0, 0.0), (11.0, 25000.0)]))
     for c, (_, figs, _) in run_scenario(table, args.fmu_dir, progress=False).items():

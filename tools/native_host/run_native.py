@@ -129,7 +129,7 @@ def install(quiet: bool = True) -> Path:
 def libpython() -> Path:
     """The shared libpython of the running interpreter (for LD_PRELOAD), after checking
     the interpreter is one the FMUs run in (a wrong one segfaults inside the host)."""
-    from cosim.hostcheck import python_problem
+    from cosim.engine.hostcheck import python_problem
 
     problem = python_problem()
     if problem:

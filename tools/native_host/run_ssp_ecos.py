@@ -7,7 +7,7 @@
 
 ecos (PyPI ``ecospy`` 0.7.2, installed by ``run_native.install()``) reads the SSP
 itself: components, connections and, with ``--parameter-set NAME``, the parameter set
-of that name (``scenario`` is the name ``cosim.ssp`` gives every .ssv; by default none is
+of that name (``scenario`` is the name ``cosim.ssp.export`` gives every .ssv; by default none is
 named, as a plain ``ecos simulate`` does: the exported FMUs start with the scenario's
 values).  This script only
 picks the stop time and step (default: the archive's DefaultExperiment stopTime and

@@ -1,0 +1,93 @@
+"""Values from the command line and from gains files, checked before any work.
+
+* ``positive_number`` / ``positive_integer``: argparse types of ``--stop-time``,
+  ``--step-size``, ``--generations``, ``--population``, ``--workers``, ``--samples``: a
+  bad value is argparse's usage error naming the option (exit 2), never a traceback;
+* ``check_int32``: an FMI 2.0 Integer is 32 bits (``fmi2Integer`` is ``int``); a value
+  outside [-2**31, 2**31 - 1] is refused naming the parameter, not wrapped;
+* ``steps_of``: a stop time and step that give a countable number of steps.
+
+Gains files are checked in ``cosim.experiment.gains``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from cosim.base.errors import CosimError
+from emla_spec import registry
+from emla_spec.registry import Interface
+
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+
+
+class ValueRefused(CosimError):
+    """A value given by the user is refused (the message names where and what)."""
+
+
+def positive_number(text: str, what: str = "a positive finite number") -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {what}")
+    return value
+
+
+def positive_integer(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive integer (>= 1)")
+    return value
+
+
+def non_negative_integer(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer >= 0")
+    return value
+
+
+def check_int32(where: str, name: str, value: object) -> int:
+    """``value`` as an FMI 2.0 Integer, or ``ValueRefused`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise ValueRefused(f"{where}: {name} = {value!r}: expected an integer")
+    if not INT32_MIN <= value <= INT32_MAX:
+        raise ValueRefused(
+            f"{where}: {name} = {value!r} is outside the 32-bit range of an "
+            f"FMI Integer [{INT32_MIN}, {INT32_MAX}]"
+        )
+    return value
+
+
+def steps_of(where: str, duration: float, h: float) -> int:
+    """round(duration / h), refused when it is not a finite number of steps we can count."""
+    ratio = duration / h if h > 0 else math.inf
+    if not math.isfinite(ratio) or ratio > 2**53:
+        raise ValueRefused(
+            f"{where}: a stop time of {duration!r} s with a step of {h!r} s is "
+            f"{ratio:.3g} steps: not a number of steps this master can take"
+        )
+    return int(round(ratio))
+
+
+def interface_value(text: str) -> Interface:
+    """``--interface``: the interface named *text* (``emla_spec.registry.INTERFACES``), as
+    the value every later step takes; argparse's message otherwise."""
+    try:
+        return registry.interface(text)
+    except KeyError:
+        raise argparse.ArgumentTypeError(
+            f"invalid choice: {text!r} (choose from {', '.join(registry.INTERFACES)})"
+        ) from None

@@ -1,0 +1,254 @@
+"""Direct closed loop: planner -> controller -> plant in-process, no FMI.
+
+The oracle the FMU co-simulation is checked against (docs/cosim.md, "Timing"): the same
+order and timing as ``cosim.engine.master`` for the same ``algorithm``.  At step k, t_k = k h,
+  1. the trajectory is evaluated at t_k,
+  2. the controller reads the references and the plant's sensor outputs at t_k and
+     computes its command (advancing its own state to t_k+1),
+  3. the plant integrates [t_k, t_k+1] with the load F_L(t_k) and
+     - ``"jacobi"`` (default, the drive's timing): the command computed at t_k-1 (at
+       t_0, the command of t_0), a one-sample computation delay;
+     - ``"gauss-seidel"``: the command of t_k (zero delay, the idealisation).
+Row k of the record holds the signals at t_k; its controller channels are the outputs
+the controller holds at t_k, i.e. the command the plant integrates with from t_k (for
+Jacobi, k >= 1: the command and errors computed at t_k-1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cosim.base.errors import SimulationAborted
+from cosim.system.description import DEFAULT_ALGORITHM, check_algorithm
+from emla_controller_fmu import QuinticTrajectory, paper_waypoints
+from emla_spec import registry
+from emla_spec.registry import DEFAULT_INTERFACE, Interface
+from plant_model import EmlaParameters, EmlaPlant
+from plant_model.load import PAPER_LOAD, LoadProfile
+
+CHANNELS = (
+    "t",
+    "x_ref",
+    "v_ref",
+    "a_ref",
+    "x",
+    "v",
+    "i_q",
+    "i_d",
+    "x_true",
+    "v_true",
+    "tau_m",
+    "omega_m",
+    "F_L",
+    "u_q",
+    "u_d",
+    "tau_ref",
+    "i_q_ref",
+    "e_1",
+    "e_2",
+    "e_3",
+    "e_4",
+    "theta_hat_1",
+    "theta_hat_2",
+    "theta_hat_3",
+    "theta_hat_4",
+    "constraint_events",
+    "drive_u_q",
+    "drive_u_d",
+    "drive_i_q_ref",
+    "drive_limited",
+)
+#: the servo drive's channels (recorded in the torque interface, zero in the voltage one)
+DRIVE_CHANNELS = ("drive_u_q", "drive_u_d", "drive_i_q_ref", "drive_limited")
+#: the channels that are controller outputs (held between samples, see the module doc)
+CONTROLLER_CHANNELS = (
+    "u_q",
+    "u_d",
+    "tau_ref",
+    "i_q_ref",
+    "e_1",
+    "e_2",
+    "e_3",
+    "e_4",
+    "theta_hat_1",
+    "theta_hat_2",
+    "theta_hat_3",
+    "theta_hat_4",
+    "constraint_events",
+)
+
+
+@dataclass
+class LoopResult:
+    """Recorded signals (numpy arrays keyed by channel name) and run facts."""
+
+    data: dict
+    step_size: float
+    controller: str
+    n_steps: int
+    meta: dict = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+
+def run_direct(
+    trajectory,
+    controller,
+    plant: EmlaPlant,
+    load,
+    duration: float,
+    *,
+    record_every: int = 1,
+    algorithm: str = DEFAULT_ALGORITHM,
+) -> LoopResult:
+    """Run the closed loop for ``duration`` seconds (``round(duration / h)`` steps)."""
+    h = plant.step_size
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration={duration!r} must be a positive finite number of seconds")
+    if abs(controller.params.step_size - h) > 1e-15:
+        raise ValueError(
+            f"controller step_size={controller.params.step_size!r} differs from "
+            f"plant step_size={h!r}"
+        )
+    if int(record_every) != record_every or record_every < 1:
+        raise ValueError(f"record_every={record_every!r} must be a positive integer")
+    check_algorithm(algorithm)
+    itf = registry.interface_of(vars(plant.params))
+    ctrl_itf = registry.interface_of(vars(controller.params), side="controller")
+    switches = {n for i in registry.INTERFACES.values() for n, _ in i.controller}
+    if switches & set(vars(controller.params)) and itf != ctrl_itf:  # a law with the switch
+        raise ValueError(
+            f"the plant is set up for the {itf} interface ({dict(itf.plant)}) but the "
+            f"controller for the {ctrl_itf} interface ({dict(ctrl_itf.controller)}): in the "
+            "torque interface the drive closes the current loop, in the voltage interface the "
+            "controller does"
+        )
+    torque = itf.drive
+    jacobi = algorithm == "jacobi"
+    n_steps = int(round(duration / h))
+    # an adaptive law's estimates and event counter, where the controller has them
+    adaptive = hasattr(controller, "theta")
+    rows: dict[str, list[float]] = {c: [] for c in CHANNELS}
+    ap = {c: rows[c].append for c in CHANNELS}
+    evaluate = trajectory.evaluate
+    cstep = controller.step
+
+    def held_outputs(uq, ud):
+        """The controller's outputs as an FMU holds them (the CONTROLLER_CHANNELS)."""
+        e = controller.e
+        if adaptive:
+            th = controller.theta
+            return (
+                uq,
+                ud,
+                controller.tau_ref,
+                controller.i_q_ref,
+                *e,
+                *th,
+                controller.constraint_events,
+            )
+        return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, 0.0, 0.0, 0.0, 0.0, 0)
+
+    pstep = plant.step
+    error = None
+    k = 0
+    uq = ud = tq = 0.0
+    try:
+        for k in range(n_steps):
+            t = k * h
+            xr, vr, ar = evaluate(t)
+            record = k % record_every == 0
+            if jacobi and k > 0:  # the plant gets the command of t_k-1, held since then
+                apply_q, apply_d, apply_t = uq, ud, tq
+                held = held_outputs(uq, ud) if record else ()
+                uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                tq = controller.tau_ref
+            else:
+                uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                tq = controller.tau_ref
+                apply_q, apply_d, apply_t = uq, ud, tq
+                held = held_outputs(uq, ud) if record else ()
+            F = load(t)
+            if record:
+                ap["t"](t)
+                ap["x_ref"](xr)
+                ap["v_ref"](vr)
+                ap["a_ref"](ar)
+                ap["x"](plant.x)
+                ap["v"](plant.v)
+                ap["i_q"](plant.i_q)
+                ap["i_d"](plant.i_d)
+                ap["x_true"](plant.x_true)
+                ap["v_true"](plant.v_true)
+                ap["tau_m"](plant.tau_m)
+                ap["omega_m"](plant.omega_m)
+                ap["F_L"](F)
+                if torque:  # the servo drive's (all zero in the voltage interface)
+                    ap["drive_u_q"](plant.drive_u_q)
+                    ap["drive_u_d"](plant.drive_u_d)
+                    ap["drive_i_q_ref"](plant.drive_i_q_ref)
+                    ap["drive_limited"](plant.drive_limited)
+                for name, value in zip(CONTROLLER_CHANNELS, held, strict=True):
+                    ap[name](value)
+            if torque:
+                pstep(apply_q, apply_d, F, apply_t)
+            else:
+                pstep(apply_q, apply_d, F)
+    except (ValueError, ArithmeticError) as exc:
+        error = f"step {k} (t={k * h:.3f} s): {exc}"
+    data = {c: np.asarray(v, dtype=float) for c, v in rows.items()}
+    if not torque:
+        for c in DRIVE_CHANNELS:
+            data[c] = np.zeros_like(data["t"])
+    result = LoopResult(
+        data=data,
+        step_size=h,
+        n_steps=k + 1 if error else n_steps,
+        controller=_label_of(controller),
+        meta={"algorithm": algorithm, "interface": itf.key},
+    )
+    if error:
+        raise SimulationAborted(f"direct loop stopped at {error}", result)
+    return result
+
+
+def _label_of(controller) -> str:
+    """The label of a controller core (its class's registry entry; else the class name)."""
+    for c in registry.CONTROLLERS:
+        if type(controller) is c.core_class():
+            return c.label
+    return type(controller).__name__
+
+
+def paper_loop(
+    controller: str | None = None,
+    *,
+    plant_params: EmlaParameters | None = None,
+    params=None,
+    x0: float = 0.045,
+    load: str = PAPER_LOAD,
+    interface: Interface = DEFAULT_INTERFACE,
+):
+    """(trajectory, controller, plant, load) of the paper's experiment, default settings.
+
+    ``controller``: a registry key (None: the paper's law); ``params``: its parameter
+    dataclass (None: the defaults); ``interface``: the switches of
+    ``emla_spec.registry.INTERFACES`` are set on both (over ``params``/``plant_params``)."""
+    try:
+        spec = registry.controller(controller or registry.paper().key)
+        itf = spec.check_interface(interface)
+    except KeyError as exc:
+        raise ValueError(exc.args[0]) from None
+    traj = QuinticTrajectory(paper_waypoints())
+    params = params if params is not None else spec.default_parameters()
+    names = set(params.__dataclass_fields__)
+    params = params.with_(**{k: v for k, v in itf.controller if k in names})
+    if itf.plant:
+        plant_params = (plant_params or EmlaParameters()).with_(**dict(itf.plant))
+    ctrl = spec.core_class()(params)
+    plant = EmlaPlant(plant_params, x0=x0)
+    return traj, ctrl, plant, LoadProfile(load)

@@ -1,0 +1,192 @@
+"""Recorded co-simulation results: columns by name, CSV (cross-check style) and NPZ files.
+
+CSV: the FMI cross-check result format: a header line ``"time","comp.var",...`` and one
+comma-separated row per recorded step, full double precision (repr).  NPZ: the compact
+binary form, numpy's compressed zip of arrays (``numpy.savez_compressed``):
+
+* ``"npz"`` (the default): ``data`` float32 rows x columns, ``time`` the time column as
+  float64 (float32 cannot hold t = k * 1 ms exactly beyond a few seconds: 330 s needs 19
+  bits for the step index plus the fraction), ``names``, the run facts as JSON in
+  ``meta`` (with ``"npz_precision": "float32"``).  float32 keeps 24 bits: a relative
+  error of at most 6e-8 (x to 0.1 um at 1.5 m, i_q to 5 uA at 87 A), far below the
+  sensors' noise and quantization, enough for plots and the paper's figures, which are
+  computed from the run in memory before it is saved;
+* ``"npz64"`` (``--full-precision``): ``data`` float64, as the run had it: for anything
+  that recomputes the control law or compares runs bit for bit from the files.
+
+``Recording.load`` reads both (and files written before float32 existed) into float64.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Collection, Iterable
+from pathlib import Path
+from typing import Any, TypeAlias
+
+import numpy as np
+import numpy.typing as npt
+
+from cosim.base.errors import CosimError
+from cosim.base.fsio import atomic_write, check_output_dir
+from emla_spec import registry
+from emla_spec.registry import Interface
+
+#: a recorded channel, or the rows x columns of a recording
+FloatArray: TypeAlias = "npt.NDArray[np.float64]"
+
+# short names used by metrics and plots -> qualified channel of the closed loop
+ALIASES = {
+    "x_ref": "trajectory.x_ref",
+    "v_ref": "trajectory.v_ref",
+    "a_ref": "trajectory.a_ref",
+    "x": "plant.x",
+    "v": "plant.v",
+    "i_q": "plant.i_q",
+    "i_d": "plant.i_d",
+    "x_true": "plant.x_true",
+    "v_true": "plant.v_true",
+    "tau_m": "plant.tau_m",
+    "omega_m": "plant.omega_m",
+    "F_L": "plant.F_L",
+    "u_q": "controller.u_q",
+    "u_d": "controller.u_d",
+    "tau_ref": "controller.tau_ref",
+    "i_q_ref": "controller.i_q_ref",
+    "e_1": "controller.e_1",
+    "e_2": "controller.e_2",
+    "e_3": "controller.e_3",
+    "e_4": "controller.e_4",
+    "theta_hat_1": "controller.theta_hat_1",
+    "theta_hat_2": "controller.theta_hat_2",
+    "theta_hat_3": "controller.theta_hat_3",
+    "theta_hat_4": "controller.theta_hat_4",
+    "constraint_events": "controller.constraint_events",
+    "drive_u_q": "plant.drive_u_q",
+    "drive_u_d": "plant.drive_u_d",
+    "drive_i_q_ref": "plant.drive_i_q_ref",
+    "drive_limited": "plant.drive_limited",
+}
+
+
+class Recording:
+    def __init__(
+        self, names: Iterable[str], data: npt.ArrayLike, meta: dict[str, Any] | None = None
+    ) -> None:
+        self.names = list(names)
+        self.data: FloatArray = np.asarray(data, dtype=float).reshape(-1, len(self.names))
+        self.meta: dict[str, Any] = dict(meta or {})
+        self._index = {n: i for i, n in enumerate(self.names)}
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __contains__(self, name: str) -> bool:
+        if name in self._index or ALIASES.get(name) in self._index:
+            return True
+        # the load force: injected (plant.F_L) or the output of a load FMU (load.F_L)
+        return name in ("F_L", "plant.F_L", "load.F_L") and "load.F_L" in self._index
+
+    def __getitem__(self, name: str) -> FloatArray:
+        i = self._index.get(name)
+        if i is None:
+            alias = ALIASES.get(name)
+            if alias is None and name == "load.F_L":
+                alias = "plant.F_L"
+            i = self._index.get(alias) if alias else None
+            if i is None and name == "F_L":
+                i = self._index.get("load.F_L")
+        if i is None:
+            raise KeyError(f"no recorded channel {name!r} (have: {', '.join(self.names)})")
+        return self.data[:, i]
+
+    @property
+    def interface(self) -> Interface:
+        """The interface of the run: as its metadata names it, else the one the plant's
+        recorded parameters were set up for (``emla_spec.registry.interface_of``)."""
+        if "interface" in self.meta:
+            return registry.interface(self.meta["interface"])
+        plant = (self.meta.get("parameters") or {}).get("plant") or {}
+        return registry.interface_of(plant)
+
+    @property
+    def aborted(self) -> str | None:
+        return self.meta.get("aborted")
+
+    # --- files ----------------------------------------------------------------
+    @staticmethod
+    def check_writable(stem: Path) -> None:
+        check_output_dir(Path(stem).parent)
+
+    def save(self, stem: Path, formats: Collection[str] = ("csv", "npz")) -> list[Path]:
+        """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written.
+
+        Each file is written to a temporary file beside it and renamed into place
+        (``cosim.base.fsio.atomic_write``): a concurrent run or reader never sees a partial file.
+        """
+        stem = Path(stem)
+        self.check_writable(stem)
+        unknown = set(formats) - {"csv", "npz", "npz64"}
+        if unknown:
+            raise CosimError(f"unknown recording formats {sorted(unknown)} (csv, npz, npz64)")
+        if {"npz", "npz64"} <= set(formats):
+            raise CosimError("formats: npz (float32) or npz64 (float64), not both")
+        paths: list[Path] = []
+        if "csv" in formats:
+            csv_path = stem.with_suffix(".csv")
+            with atomic_write(csv_path, "w", newline="") as fh:
+                w = csv.writer(fh, quoting=csv.QUOTE_NONE, escapechar="\\")
+                fh.write(",".join(f'"{n}"' for n in self.names) + "\n")
+                for row in self.data:
+                    w.writerow([repr(float(v)) for v in row])
+            paths.append(csv_path)
+        if "npz" in formats or "npz64" in formats:
+            npz_path = stem.with_suffix(".npz")
+            full = "npz64" in formats
+            meta = {**self.meta, "npz_precision": "float64" if full else "float32"}
+            arrays = {
+                "data": self.data if full else self.data.astype(np.float32),
+                "names": np.array(self.names),
+                "meta": np.array(json.dumps(meta, default=str)),
+            }
+            if not full and "time" in self._index:
+                arrays["time"] = self.data[:, self._index["time"]]
+            with atomic_write(npz_path, "wb") as fh:
+                # mypy matches **arrays against savez_compressed's allow_pickle (a bool) too;
+                # the keys are data, names, meta, time
+                np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
+            paths.append(npz_path)
+        self.saved = paths
+        return paths
+
+    @classmethod
+    def load(cls, path: Path) -> Recording:
+        """A recording saved by ``save`` (.npz or .csv); a missing, unreadable or foreign
+        file raises ``CosimError`` naming it."""
+        path = Path(path)
+        if path.suffix not in (".npz", ".csv"):
+            raise CosimError(f"{path}: expected a .csv or .npz recording")
+        if not path.is_file():
+            raise CosimError(
+                f"recording {path}: " + ("is a folder" if path.is_dir() else "no such file")
+            )
+        try:
+            if path.suffix == ".npz":
+                with np.load(path, allow_pickle=False) as z:
+                    names = [str(n) for n in z["names"]]
+                    data = np.asarray(z["data"], dtype=float)
+                    if "time" in z.files:  # float32 data: the exact float64 time column
+                        data[:, names.index("time")] = z["time"]
+                    return cls(names, data, json.loads(str(z["meta"])))
+            with open(path) as fh:
+                header = fh.readline().strip()
+            names = [h.strip().strip('"') for h in header.split(",")]
+            data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            return cls(names, data, {})
+        except CosimError:
+            raise
+        except Exception as exc:  # numpy/zipfile/json raise many kinds for a foreign file
+            raise CosimError(
+                f"recording {path} cannot be read: {type(exc).__name__}: {exc}"
+            ) from None

@@ -1,0 +1,207 @@
+"""The tuning objective: eq 67 on the recorded errors, by default made dimensionless
+(``cosim.results.metrics.objective_normalised``):
+f = sqrt(mean(e1^2) / rho_1^2 + mean(e2^2) / rho_2^2), e1 = x - x_ref, e2 = v - v_ref,
+plus the constraint terms (``bound_penalty``); the paper's form, sqrt(||e1||^2 + ||e2||^2)
+in mixed units, is ``--objective eq67`` (docs/tuning.md).  ``evaluate`` is the cost of one
+candidate, the function every executor maps.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cosim.base.errors import CosimError, RunInterrupted, SimulationAborted, TuningError
+from cosim.design.boxes import Box, margin_ok
+from cosim.engine import workers as worker_cache
+from cosim.engine.master import Master
+from cosim.experiment.runner import rho_of
+from cosim.experiment.scenario import load_scenario
+from cosim.results.metrics import objective_eq67, objective_normalised, tracking_mask
+from cosim.tuning import direct as direct_tuning
+from emla_spec import registry
+from emla_spec.registry import Interface
+
+#: "eq67n+bounds" (default): eq 67 normalised by rho_1, rho_2 plus the constraint terms;
+#: "eq67+bounds": eq 67 in mixed units plus the constraint terms; "eq67": the paper's alone
+OBJECTIVES = ("eq67n+bounds", "eq67+bounds", "eq67")
+DEFAULT_OBJECTIVE = "eq67n+bounds"
+#: weight of the constraint terms: with "eq67n+bounds" one bound exceeded by 10 % adds 1.0,
+#: about ten times a good normalised value on the tuning scenario (0.05-0.15), so feasible
+#: gains win; with "eq67+bounds" it adds 0.1, about 20 times a good mixed-unit value
+BOUND_PENALTY = {"eq67n+bounds": 10.0, "eq67+bounds": 1.0}
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    """What a worker needs to evaluate a candidate (small and picklable)."""
+
+    scenario: str
+    controller: str
+    gain_names: tuple
+    fmu_dir: str
+    base_parameters: tuple = ()  # fixed controller parameters ((name, value), ...)
+    objective: str = DEFAULT_OBJECTIVE
+    algorithm: str | None = None  # None: the scenario's
+    interface: Interface | None = None  # None: the scenario's
+    boxes: tuple = ()  # ((lo, hi, log), ...) per gain: Jaya's u in [0, 1] -> gain
+    loop: str = "fmus"  # "fmus", or "direct" (cosim.tuning.direct; ours only)
+
+    def key(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True, default=str)
+
+
+def bound_penalty(rec, rho, u_limits=None, i_max=None, drive: bool = False) -> float:
+    """The constraint terms of the "eq67n+bounds" and "eq67+bounds" objectives.
+
+    Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1), plus,
+    when ``u_limits`` = ((u_q_min, u_q_max), (u_d_min, u_d_max)) is given, the fraction of
+    the run during which u_q or u_d sits at a limit (sustained voltage saturation: the
+    current loop has lost authority, typically a sampled-data limit cycle), plus, when
+    ``i_max`` is given, the relative excess of the peak |i_q| over it (the current of the
+    torque limit: an overshoot beyond it is a current the motor is not rated for).  With
+    ``drive`` (the torque interface) the voltage term is the fraction of the run in which the
+    servo drive's voltage met the inverter's limit (``plant.drive_limited``).
+
+    The errors are the same quantities for every controller: e1 = x - x_ref (the
+    controller's ``e_1``), e2 = v - v_ref (measured; ``plant.v`` - ``trajectory.v_ref``),
+    e3 = i_q - i_q*, e4 = i_d (docs/tuning.md: why e2 is the velocity tracking error and not
+    the DRS-BLF's internal v - v_ref - u1).
+    """
+    total = 0.0
+    if i_max is not None:
+        total += max(0.0, float(np.max(np.abs(rec["plant.i_q"]))) / i_max - 1.0)
+    for j in range(4):
+        e = (
+            np.asarray(rec["plant.v"]) - np.asarray(rec["trajectory.v_ref"])
+            if j == 1
+            else np.asarray(rec[f"controller.e_{j + 1}"])
+        )
+        peak = float(np.max(np.abs(e))) / rho[j]
+        total += max(0.0, peak - 1.0)
+    if u_limits is not None:
+        at = np.zeros(len(rec["controller.u_q"]), dtype=bool)
+        for name, (lo, hi) in zip(("controller.u_q", "controller.u_d"), u_limits, strict=True):
+            u = np.asarray(rec[name])
+            tol = 1e-9 * max(abs(lo), abs(hi), 1.0)
+            at |= (u >= hi - tol) | (u <= lo + tol)
+        total += float(np.mean(at)) if at.size else 0.0
+    if drive:
+        at = np.asarray(rec["plant.drive_limited"]) > 0
+        total += float(np.mean(at)) if at.size else 0.0
+    return total
+
+
+def _limit_values(scn, controller: str, names) -> tuple | None:
+    """The controller's parameters *names* in the scenario (defaults otherwise); None when
+    the controller does not have them all (a law without that command limit)."""
+    base = registry.parameters_class(controller)()
+    if not all(hasattr(base, n) for n in names):
+        return None
+    p = scn.controller_parameters.get(controller, {})
+    return tuple(float(p.get(n, getattr(base, n))) for n in names)
+
+
+def current_limit(scn, controller: str) -> float | None:
+    """The q current at the controller's torque limit, max(|tau_min|, tau_max) / k_tau
+    (None: it has no torque limit)."""
+    v = _limit_values(scn, controller, ("tau_min", "tau_max", "k_tau"))
+    return None if v is None else max(abs(v[0]), v[1]) / v[2]
+
+
+def voltage_limits(scn, controller: str) -> tuple | None:
+    """The controller's (u_q, u_d) command limits in the scenario (defaults otherwise;
+    None: it has no voltage limits)."""
+    v = _limit_values(scn, controller, ("u_q_min", "u_q_max", "u_d_min", "u_d_max"))
+    return None if v is None else ((v[0], v[1]), (v[2], v[3]))
+
+
+def _scenario_for(spec: TuningSpec):
+
+    scn = load_scenario(spec.scenario, interface=spec.interface)
+    base = dict(scn.controller_parameters.get(spec.controller, {}))
+    base.update(dict(spec.base_parameters))
+    scn.controller_parameters[spec.controller] = base
+    if spec.algorithm is not None:
+        scn.algorithm = spec.algorithm
+    return scn
+
+
+def _master_for(spec: TuningSpec):
+    """(Master, scenario) of the spec, kept by the worker; (None, scenario) for the
+    direct loop (``spec.loop == "direct"``)."""
+
+    def build():
+
+        scn = _scenario_for(spec)
+        if spec.loop == "direct":
+            return None, scn
+        record = [f"controller.e_{j}" for j in (1, 2, 3, 4)]
+        if scn.interface.drive:
+            record.append("plant.drive_limited")
+        return Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record), scn
+
+    return worker_cache.cached(spec.key(), build)
+
+
+def evaluate(spec: TuningSpec, u) -> float:
+    """Cost of one candidate (eq 67 + penalties); +inf for a failing or diverging one and
+    for one whose linearised loop lacks the gain margin (``margin_ok``, not simulated).
+
+    ``u``: Jaya's coordinates in [0, 1], mapped to gains through ``spec.boxes``.
+    """
+    x = [Box(*b).gain(float(v)) for b, v in zip(spec.boxes, u, strict=True)]
+    try:
+        master, scn = _master_for(spec)
+    except Exception as exc:  # set-up errors are real errors, not a bad candidate
+        raise TuningError(f"cannot set up the tuning scenario: {exc}") from exc
+    gains = dict(zip(spec.gain_names, x, strict=True))
+    if not margin_ok(
+        spec.controller,
+        {**scn.controller_parameters.get(spec.controller, {}), **gains},
+        scn.algorithm,
+        interface=scn.interface,
+    ):
+        return math.inf
+    try:
+        if master is None:  # every component ours: the same loop, without the FMUs
+            try:
+                rec = direct_tuning.run(scn, spec.controller, gains)
+            except ValueError:  # gains the controller refuses (an FMU's init error)
+                return math.inf
+        else:
+            rec = master.run(scn.duration, parameters={"controller": gains})
+    except RunInterrupted:  # Ctrl-C stops the tuning, it is not a bad candidate
+        worker_cache.drop(spec.key())
+        raise KeyboardInterrupt from None
+    except SimulationAborted:
+        worker_cache.drop(spec.key())
+        return math.inf
+    except CosimError:
+        worker_cache.drop(spec.key())
+        return math.inf
+
+    rho = rho_of(scn, spec.controller)
+    # the tracking term over the scenario's tracking windows (the start transient out),
+    # the constraint terms over the whole run (docs/tuning.md)
+    track = tracking_mask(rec["time"], scn.windows)
+    e1 = (rec["plant.x"] - rec["trajectory.x_ref"])[track]
+    e2 = (rec["plant.v"] - rec["trajectory.v_ref"])[track]
+    if spec.objective == "eq67n+bounds":
+        f = objective_normalised(e1, e2, rho[0], rho[1])
+    else:
+        f = objective_eq67(rec["time"][track], e1, e2)
+    if spec.objective in BOUND_PENALTY:
+        drive = scn.interface.drive
+        f += BOUND_PENALTY[spec.objective] * bound_penalty(
+            rec,
+            rho,
+            None if drive else voltage_limits(scn, spec.controller),
+            current_limit(scn, spec.controller),
+            drive=drive,
+        )
+    return f if math.isfinite(f) else math.inf
