@@ -9,6 +9,12 @@
 * ``fmu_instance``: :class:`FmuInstance` factory, an fmpy FMU2Slave with name-based typed
   access and a capturing logger, of a product FMU or any extracted FMU.
 * ``native_tool``: a module of tools/native_host (ecos, libcosim runners), from its file.
+* test FMUs built once per session: ``hydraulic`` (examples/hydraulic_load, in ``hyd_dir``),
+  ``counter`` and ``hostile`` (C FMUs of tests/fixtures), ``lag_fmu`` (with ``lag_dir`` and
+  ``lag_md``) and ``probe_fmu`` (pythonfmu FMUs); ``compiled``, the plant's compiled step
+  (``with_compiled``: plants built in the test find it); ``fmus``, the product FMUs' folder.
+* ``scenario`` and ``archive``: the SSP tests' scenario and its exported archive.
+* shared helper code lives in the ``helpers_*.py`` modules of this folder.
 * the ``slow`` marker (registered in pyproject.toml): ``python -m pytest -m "not slow"``
   is the quick local run.
 """
@@ -221,6 +227,157 @@ def native_tool():
     return load
 
 
+# --- the C test FMUs: the HydraulicLoad example, tests/fixtures/counter and hostile ----------
+
+
+@pytest.fixture(scope="session")
+def hyd_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp("hydraulic")
+
+
+@pytest.fixture(scope="session")
+def hydraulic(hyd_dir):
+    """The example FMU, compiled with gcc and validated with fmpy (build.build)."""
+    from helpers_byo import BUILD
+
+    return BUILD.build(hyd_dir)
+
+
+@pytest.fixture(scope="session")
+def counter(tmp_path_factory):
+    """tests/fixtures/counter: a C FMU with Integer and Boolean ports."""
+    from helpers_byo import c_fixture_fmu
+
+    return c_fixture_fmu("counter", "Counter", tmp_path_factory.mktemp("counter"))
+
+
+@pytest.fixture(scope="session")
+def hostile(tmp_path_factory):
+    """tests/fixtures/hostile: a C FMU that misbehaves in fmi2DoStep (its ``mode``)."""
+    from helpers_byo import c_fixture_fmu
+
+    return c_fixture_fmu("hostile", "Hostile", tmp_path_factory.mktemp("hostile"))
+
+
+# --- the pythonfmu test FMUs: tests/fixtures/lag_fmu.py and the probe FMU -------------------
+#: test FMU -> seconds its build took (filled by ``lag_fmu``; inspect with --pdb etc.)
+TEST_FMU_BUILD_TIMES: dict[str, float] = {}
+
+
+@pytest.fixture(scope="session")
+def lag_fmu(tmp_path_factory) -> Path:
+    from helpers_lag import LAG_SCRIPT
+
+    import fmu_build
+
+    dest = tmp_path_factory.mktemp("fmus")
+    t0 = time.perf_counter()
+    fmu = fmu_build.build_fmu(LAG_SCRIPT, dest)
+    TEST_FMU_BUILD_TIMES["LagFmu"] = time.perf_counter() - t0
+    return fmu
+
+
+@pytest.fixture(scope="session")
+def lag_dir(lag_fmu, tmp_path_factory) -> str:
+    from fmpy import extract
+
+    return extract(str(lag_fmu), unzipdir=str(tmp_path_factory.mktemp("lag_unzipped")))
+
+
+@pytest.fixture(scope="session")
+def lag_md(lag_fmu):
+    from fmpy import read_model_description
+
+    return read_model_description(str(lag_fmu))
+
+
+@pytest.fixture(scope="session")
+def probe_fmu(tmp_path_factory) -> Path:
+    """A second FMU built from a script outside the repo that imports a bundled
+    package (probe_pkg) and raises in do_step when u > 0.5 (helpers_lag.build_probe_fmu)."""
+    from helpers_lag import build_probe_fmu
+
+    src = tmp_path_factory.mktemp("probe_src")
+    return build_probe_fmu(src, tmp_path_factory.mktemp("probe_fmu"))
+
+
+@pytest.fixture(scope="module")
+def fmus(fmu_dir) -> Path:
+    """The session's product FMUs (conftest.fmu_dir)."""
+    return fmu_dir
+
+
+# --- the plant's compiled step (tests/test_compiled_step_*.py) ------------------------------
+# (tests/test_compiled_law.py has fixtures of these names of its own: the compiled law)
+
+
+@pytest.fixture(scope="session")
+def compiled():
+    """The compiled module, loaded from the build's binary (not through step_module)."""
+    import os
+
+    from fmu_build import compiled as build
+
+    tools, missing = build.compiler()
+    if missing:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must build the compiled step: {missing}")
+        pytest.skip(f"the compiled step cannot be built here: {missing}")
+    lib = build.build_compiled()
+    spec = importlib.util.spec_from_file_location("plant_model._fast_compiled", lib)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def with_compiled(compiled, monkeypatch):
+    """Plants built in the test find the compiled step (``fmu_build.compiled.activate``)."""
+    import plant_model.step_choice as plant_module
+
+    monkeypatch.setitem(sys.modules, "plant_model._fast_compiled", compiled)
+    monkeypatch.delenv(plant_module.STEP_ENV, raising=False)
+    return compiled
+
+
+# --- the SSP export tests (tests/test_ssp_*.py) ---------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    """scenarios/short.toml cut to 4 s with a 5 cm move from 1 s to 3 s, the 25 kN load
+    step at 2 s, and parameters of every FMU type set away from their defaults (Real,
+    Integer, Boolean, String)."""
+    import dataclasses
+
+    from helpers_ssp import DURATION
+
+    from cosim.experiment.scenario import load_scenario
+    from cosim.system.schedules import StepLoad
+
+    scn = load_scenario(REPO / "scenarios" / "short.toml")
+    cparams = {c: dict(v) for c, v in scn.controller_parameters.items()}
+    cparams["drs-blf"].update({"rho_1": 0.012})
+    cparams["pid"].update({"Kp_x": 22000.0})
+    return dataclasses.replace(
+        scn,
+        duration=DURATION,
+        load=StepLoad(2.0, 25000.0),
+        waypoints="0:0.05; 1:0.05; 3:0.1; 4:0.1",
+        plant={**scn.plant, "seed": 3, "x_bits": 16, "quantize_x": True, "x_noise": 2e-6},
+        controller_parameters=cparams,
+    )
+
+
+@pytest.fixture(scope="module")
+def archive(fmu_dir, scenario, tmp_path_factory):
+    from cosim.ssp.export import export_ssp
+
+    return export_ssp(
+        scenario, "drs-blf", fmu_dir, tmp_path_factory.mktemp("ssp") / "closed_loop.ssp"
+    )
+
+
 # --- the end of the test process --------------------------------------------------------
 # pythonfmu 0.7.0's stock binary tears its interpreter state down at exit after exit() has
 # destroyed it: with several of our FMUs used in one process the exit intermittently
@@ -242,8 +399,8 @@ def pytest_unconfigure(config):
 
     if not _EXIT_STATUS or not any(_STOCK_SESSION):
         return
-    from cosim.fmi import remove_extractions
-    from cosim.master import _close_live_masters, fmu_libraries_loaded
+    from cosim.engine.fmi import remove_extractions
+    from cosim.engine.lifecycle import _close_live_masters, fmu_libraries_loaded
 
     fmpy_loaded = "fmpy.fmi2" in sys.modules  # fmpy's own simulate_fmu loads libraries too
     if fmu_libraries_loaded() or fmpy_loaded:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.direct_loop import paper_loop, run_direct
-from cosim.errors import SimulationAborted
+from cosim.base.errors import SimulationAborted
+from cosim.engine.direct_loop import paper_loop, run_direct
 from emla_controller_fmu import PidController, PidParameters, QuinticTrajectory
 from plant_model import EmlaParameters, EmlaPlant
 from plant_model.load import LoadProfile

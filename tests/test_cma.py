@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.cmaes import CmaError, CmaEs, minimize
-from cosim.convergence import (
+from cosim.design.boxes import Box
+from cosim.tuning.cmaes import CmaError, CmaEs, minimize
+from cosim.tuning.convergence import (
     EVALS_PER_GAIN,
     ConvergenceError,
     StopRule,
@@ -20,7 +21,7 @@ from cosim.convergence import (
     generations_for,
     stop_report,
 )
-from cosim.tuning import Box, TuningError, tune
+from cosim.tuning.tune import TuningError, tune
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -149,7 +150,7 @@ def test_stop_rule_less_than_one_percent_over_the_last_third():
 
 
 def test_jaya_history_records_the_evaluation_count():
-    from cosim.jaya import minimize as jaya_minimize
+    from cosim.tuning.jaya import minimize as jaya_minimize
 
     r = jaya_minimize(
         lambda u: float(np.sum(np.asarray(u) ** 2)),
@@ -182,7 +183,7 @@ def tiny_scenario(tmp_path_factory):
 def test_cma_tuning_applies_the_margin_check(fmu_dir, tiny_scenario):
     """A box entirely beyond the gain-margin limit: every CMA-ES candidate costs +inf
     without being simulated, as with Jaya."""
-    from cosim.tuning import default_bounds
+    from cosim.design.boxes import default_bounds
 
     top = default_bounds("pid", ["Kp_i"])["Kp_i"].hi  # the limit over the margin 2
     res, _ = tune(
@@ -282,7 +283,7 @@ def test_optimizer_option_reaches_the_tuner_and_its_outputs(fmu_dir, tiny_scenar
 def test_the_stop_rule_s_window_spans_generations():
     """With few gains the per-gain floor alone would judge a window of about one
     generation: the rule's window spans at least MIN_WINDOW_GENERATIONS generations."""
-    from cosim.convergence import MIN_WINDOW_GENERATIONS, STOP_FRACTION
+    from cosim.tuning.convergence import MIN_WINDOW_GENERATIONS, STOP_FRACTION
 
     rule = StopRule.for_gains(3, population=15)
     assert rule.min_evaluations == round(MIN_WINDOW_GENERATIONS * 15 / STOP_FRACTION) == 225

@@ -1,4 +1,4 @@
-"""The master's compiled hot loop (``cosim/_hot_loop.py`` compiled by ``fmu_build.compiled``)
+"""The master's compiled hot loop (``cosim/engine/_hot_loop.py`` compiled by ``fmu_build.compiled``)
 against the Python loop (``Master._steps``, the reference): the same recordings, array by
 array, in the paper scenario through the FMUs (both algorithms), with Integer and Boolean
 connections and recorded Integer outputs, with a decimating recorder, and when a run stops
@@ -14,16 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_byo import _PAIR, _counters_ssp
-from test_byo import counter as _counter_fmu
+from helpers_byo import _PAIR, _counters_ssp
 
-from cosim import compiled_loop
-from cosim.errors import RunInterrupted, SimulationAborted
-from cosim.master import Master
-from cosim.scenario import load_scenario
+from cosim.base.errors import RunInterrupted, SimulationAborted
+from cosim.engine import compiled_loop
+from cosim.engine.master import Master
+from cosim.experiment.scenario import load_scenario
 from fmu_build import compiled as build
-
-counter = _counter_fmu  # the C test FMU (tests/fixtures/counter), built once by test_byo's fixture
 
 REPO = Path(__file__).resolve().parents[1]
 LOOPS = ("compiled", "interpreted")
@@ -59,7 +56,7 @@ def _both(monkeypatch, run):
 
 def test_the_compiled_loop_is_compiled_from_this_source(compiled_module):
     assert compiled_module.__file__.endswith("_hot_loop_compiled.abi3.so")
-    source = (REPO / "cosim" / "_hot_loop.py").read_bytes()
+    source = (REPO / "cosim" / "engine" / "_hot_loop.py").read_bytes()
     assert compiled_module.SOURCE_SHA256 == hashlib.sha256(source).hexdigest()
     # the loop is C: its per-step parts are not Python methods
     assert hasattr(compiled_module.CompiledLoop, "run")
@@ -104,7 +101,7 @@ def test_integer_and_boolean_connections_compiled_equal_python(
 ):
     """Two C FMUs (tests/fixtures/counter, called with the GIL released) exchanging an
     Integer and a Boolean through mappings, every output recorded: the same rows both
-    ways, and the rows tests/test_byo.py expects."""
+    ways, and the rows tests/test_byo_discrete.py expects."""
     ssp = _counters_ssp(counter, tmp_path / "c.ssp", _PAIR, algorithm)
     with Master(ssp.system, record=ssp.record) as m:
         recs = _both(monkeypatch, lambda: m.run(0.2))
@@ -272,8 +269,8 @@ def test_a_bad_loop_choice_is_refused(fmu_dir, monkeypatch):
 def test_no_compiler_is_said_in_one_line(monkeypatch, capsys):
     monkeypatch.setattr(build, "compiler", lambda: ({}, "no C compiler found (cc, gcc)"))
     monkeypatch.setattr(build, "_said_fallback", set())
-    assert build.compiled_module("cosim") is None
-    assert build.compiled_module("cosim") is None
+    assert build.compiled_module(compiled_loop.HOT_LOOP) is None
+    assert build.compiled_module(compiled_loop.HOT_LOOP) is None
     assert capsys.readouterr().err == (
         "emla-cosim: no C compiler found (cc, gcc): the master runs its Python loop instead "
         'of the compiled one (docs/cosim.md, "The compiled loop")\n'
@@ -281,7 +278,7 @@ def test_no_compiler_is_said_in_one_line(monkeypatch, capsys):
 
 
 def test_a_master_whose_steps_are_replaced_runs_them(compiled_module, fmu_dir, monkeypatch):
-    """A master whose ``_steps`` is replaced (as cosim.isolation's supervised child
+    """A master whose ``_steps`` is replaced (as cosim.engine.isolation's supervised child
     replaces it, to stream the rows) runs that replacement, not the compiled loop."""
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     monkeypatch.delenv(compiled_loop.LOOP_ENV, raising=False)

@@ -18,7 +18,7 @@ from fmpy.util import read_ref_opt_file
 
 import fmu_build
 from emla_spec import registry
-from fmu_build.cross_check import check_case, fmpy_runner_interval
+from fmu_build.cross_check_tree import check_case, fmpy_runner_interval
 
 REPO = Path(__file__).resolve().parents[1]
 XC = REPO / "cross-check"

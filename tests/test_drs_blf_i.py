@@ -13,10 +13,10 @@ import sys
 import numpy as np
 import pytest
 
-from cosim.direct_loop import run_direct
-from cosim.drs_blf_i import design as drs_blf_i_design
-from cosim.stability import is_stable, margins
-from cosim.tuning import default_bounds, margin_ok
+from cosim.design.boxes import default_bounds, margin_ok
+from cosim.design.drs_blf_i_design import design as drs_blf_i_design
+from cosim.design.stability import is_stable, margins
+from cosim.engine.direct_loop import run_direct
 from emla_controller_fmu import (
     DRS_BLF_I_GAIN_NAMES,
     GAIN_NAMES,

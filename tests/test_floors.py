@@ -18,9 +18,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.direct_loop import run_direct
+from cosim.engine.direct_loop import run_direct
 from emla_controller_fmu import DrsBlfController, DrsBlfParameters, QuinticTrajectory
 from emla_controller_fmu.planner import parse_waypoints
+from emla_spec.registry import TORQUE, VOLTAGE
 from plant_model import EmlaParameters, EmlaPlant
 from plant_model.load import LoadProfile
 
@@ -68,7 +69,7 @@ def test_voltage_interface_back_emf_floor():
     assert e1_2 == pytest.approx(-(back_emf / 2.0 + load_2), rel=0.01)
 
 
-@pytest.mark.parametrize("interface", ["voltage", "torque"])
+@pytest.mark.parametrize("interface", [VOLTAGE, TORQUE], ids=str)
 def test_static_offset_under_constant_load(interface):
     """At rest under a constant load F_L: e1 = -tau_L / (K1 K2), tau_L = F_L / c_RL (the
     ideal plant without Coulomb friction and mesh loss: nothing but the motor holds the
@@ -80,15 +81,14 @@ def test_static_offset_under_constant_load(interface):
     plant_p = (
         EmlaParameters().ideal().with_(eta_drive=1.0, eta_back=1.0, F_coulomb=0.0, F_static=0.0)
     )
-    if interface == "torque":
-        plant_p = plant_p.with_(torque_interface=True)
-    ctrl_p = DrsBlfParameters(**P_ONLY, current_loop=interface == "voltage")
+    plant_p = plant_p.with_(**dict(interface.plant))
+    ctrl_p = DrsBlfParameters(**P_ONLY, current_loop=not interface.drive)
     K1, K2, K3 = _gains(ctrl_p)
     traj = QuinticTrajectory(parse_waypoints("0:0.1; 1:0.1"))
     plant = EmlaPlant(plant_p, x0=0.1, F_L0=F)
     r = run_direct(traj, DrsBlfController(ctrl_p), plant, LoadProfile(f"0:{F}"), 6.0)
     tau_L = F / plant_p.c_RL
-    current_share = plant_p.R_s / K3 if interface == "voltage" else 0.0
+    current_share = 0.0 if interface.drive else plant_p.R_s / K3
     e1 = float(np.mean((r["x"] - r["x_ref"])[r["t"] > 5.0]))
     assert e1 == pytest.approx(-tau_L * (1.0 + current_share) / (K1 * K2), rel=0.005)
     assert float(np.mean(r["tau_m"][r["t"] > 5.0])) == pytest.approx(tau_L, rel=0.01)

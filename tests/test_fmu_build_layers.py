@@ -1,7 +1,8 @@
 """The build package (fmu_build) sits below the master (cosim): no module of it imports
 cosim, at the top or inside a function, and importing every module of it loads none.  The
-cross-check tree's closed-loop inputs come from cosim.cross_check, which the command lines
-pass in (``python build_fmu.py --cross-check``, ``emla-cosim build --cross-check``)."""
+cross-check tree's closed-loop inputs come from cosim.engine.cross_check_loop, which the
+command lines pass in (``python build_fmu.py --cross-check``,
+``emla-cosim build --cross-check``)."""
 
 from __future__ import annotations
 
@@ -49,8 +50,8 @@ def test_no_module_of_the_build_imports_cosim():
 def test_the_scanner_sees_a_local_import(tmp_path):
     """What the test above relies on: an import inside a function is found."""
     probe = tmp_path / "probe.py"
-    probe.write_text("def f():\n    from cosim.direct_loop import run_direct\n")
-    assert _imports(probe) == [(2, "cosim.direct_loop")]
+    probe.write_text("def f():\n    from cosim.engine.direct_loop import run_direct\n")
+    assert _imports(probe) == [(2, "cosim.engine.direct_loop")]
 
 
 def test_importing_the_whole_build_package_loads_no_cosim_module():

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim.jaya import Jaya, JayaError, minimize
+from cosim.tuning.jaya import Jaya, JayaError, minimize
 
 
 def sphere(x):

@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from cosim import metrics as M
-from cosim.scenario import ScenarioError, load_scenario
+from cosim.experiment.scenario import load_scenario
+from cosim.experiment.toml_values import ScenarioError
+from cosim.results import metrics as M
+from cosim.results.table import format_table
 
 H = 1e-3
 
@@ -131,7 +133,7 @@ def test_compute_gives_the_windowed_rows_and_air_gap_torque_first():
     assert m["torque_effort_loaded"] == pytest.approx(3.0)
     assert m["torque_command_loaded"] == pytest.approx(6.0)
     assert m["torque_effort"] == pytest.approx(math.sqrt(0.6 * 1 + 0.4 * 9))
-    table = M.format_table({"DRS-BLF": m, "PID": m}, windows=w)
+    table = format_table({"DRS-BLF": m, "PID": m}, windows=w)
     assert "Position error, unloaded (m)" in table and "Air-gap torque, loaded" in table
     assert "unloaded [2, 6) s" in table and "band |e1| <= 0.2 mm" in table
 

@@ -193,7 +193,7 @@ def test_standard_normals_are_the_draws_of_random_gauss_to_the_bit():
     the Box-Muller value ``random.gauss`` keeps for its next call."""
     import random as _random
 
-    from plant_model.plant import _standard_normals
+    from plant_model.normal_streams import _standard_normals
 
     ours, ref = _random.Random("emla:7:sensors"), _random.Random("emla:7:sensors")
     pick = _random.Random(3)

@@ -16,7 +16,8 @@ from fmpy.fmi1 import FMICallException
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cosim.scenario import ScenarioError, load_scenario
+from cosim.experiment.scenario import load_scenario
+from cosim.experiment.toml_values import ScenarioError
 
 try:
     import tomllib  # noqa: F401
@@ -154,7 +155,7 @@ def test_plant_core_gives_finite_state_or_a_clear_error(u_q, u_d, F_L):
 
 @pytest.fixture(scope="module")
 def plant_fmu(fmu_dir):
-    from cosim.fmi import FmuComponent
+    from cosim.engine.fmi import FmuComponent
 
     fc = FmuComponent("plant", fmu_dir / "EmlaPlant.fmu")
     fc.instantiate()

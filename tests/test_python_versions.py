@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from cosim.hostcheck import (
+from cosim.engine.hostcheck import (
     CHECK_LINE,
     SUPPORTED_PYTHON,
     libpython,
@@ -42,8 +42,8 @@ RUN = textwrap.dedent(
     import json, sys, tempfile
     from pathlib import Path
     import fmu_build
-    from cosim.master import Master
-    from cosim.scenario import load_scenario
+    from cosim.engine.master import Master
+    from cosim.experiment.scenario import load_scenario
     fmus = Path(tempfile.mkdtemp())
     for spec in fmu_build.FMUS:
         fmu_build.build_spec(spec, fmus)
@@ -191,7 +191,7 @@ def test_patched_fmus_run_from_a_folder_whose_uri_needs_escapes(fmu_dir, fmu_bri
     code = f"""
         import os, tempfile
         from fmpy import extract, simulate_fmu
-        from cosim.master import FmuComponent
+        from cosim.engine.master import FmuComponent
         fmu = {str(fmu_dir / "EmlaPlant.fmu")!r}
         odd = tempfile.mkdtemp()
         assert {_ODD!r} in odd, odd
@@ -217,8 +217,8 @@ def test_master_refuses_a_folder_the_stock_binary_would_crash_in(tmp_path):
 
     fmu = fmu_build.build_spec(fmu_build.FMUS[0], tmp_path / "stock", bridge="stock")
     code = f"""
-        from cosim.errors import CosimError
-        from cosim.master import FmuComponent
+        from cosim.base.errors import CosimError
+        from cosim.engine.master import FmuComponent
         try:
             FmuComponent("plant", {str(fmu)!r})
         except CosimError as exc:
@@ -246,12 +246,12 @@ def test_the_check_line_prints_the_libpython_to_preload():
 def test_native_host_runner_refuses_a_python_outside_the_range(native_tool, monkeypatch):
     """The runner preloads its own interpreter's libpython into ecos: with a Python the
     FMUs crash in, it stops with the reason instead of starting the host."""
-    import cosim.hostcheck
+    import cosim.engine.hostcheck
 
     run_native = native_tool("run_native")
     assert run_native.libpython() == libpython()
     monkeypatch.setattr(
-        cosim.hostcheck, "python_problem", lambda version=None: python_problem((3, 9))
+        cosim.engine.hostcheck, "python_problem", lambda version=None: python_problem((3, 9))
     )
     with pytest.raises(run_native.NativeHostError, match="Python 3.9 is too old for these FMUs"):
         run_native.libpython()

@@ -14,9 +14,10 @@ import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Error
 
-from cosim.master import Master
-from cosim.scenario import StepLoad, load_scenario
-from cosim.ssp import load_profile_text
+from cosim.engine.master import Master
+from cosim.experiment.scenario import load_scenario
+from cosim.ssp.export import load_profile_text
+from cosim.system.schedules import StepLoad
 from emla_controller_fmu import parse_waypoints
 from plant_model.load import LoadProfile
 
@@ -217,7 +218,7 @@ def _as_reals(comp, params):
 def test_closed_loop_in_a_reals_only_master_equals_our_run(controller, fmu_dir, fmu_instance):
     """scenarios/short.toml cut to 3 s (a move, the 25 kN step at 2 s, seed 5) with every
     parameter given as a Real: the plant's outputs bit-identical to ``emla-cosim run``."""
-    from cosim.ssp import ssp_system
+    from cosim.ssp.export import ssp_system
 
     scn = load_scenario(REPO / "scenarios" / "short.toml")
     scn = dataclasses.replace(

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.plots import plot_experiment, zoom_windows
-from cosim.recording import Recording
+from cosim.results.plots import plot_experiment, zoom_windows
+from cosim.results.recording import Recording
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -76,7 +76,7 @@ def test_limits_far_off_the_data_are_named_not_drawn(tmp_path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cosim.plots import _limits
+    from cosim.results.plots import _limits
 
     fig, ax = plt.subplots()
     ax.plot([0, 1, 2], [1.0, 5.0, 3.0])
@@ -270,8 +270,12 @@ def test_results_page_in_headless_chromium(results, tmp_path):
                 "script": """
             const imgs = Array.from(document.images);
             const t = document.getElementById('table-ii');
+            const g = document.getElementById('gains');
             return {ready: document.readyState, title: document.title,
                     rows: t ? t.rows.length : 0,
+                    gains: g ? Array.from(g.rows).map(r => r.innerText) : [],
+                    captions: Array.from(document.querySelectorAll('figcaption'))
+                                   .map(c => c.innerText),
                     tableShown: t ? t.getBoundingClientRect().height > 0 : false,
                     images: imgs.map(i => [i.getAttribute('src'), i.complete,
                                            i.naturalWidth, i.getBoundingClientRect().width])};
@@ -290,6 +294,11 @@ def test_results_page_in_headless_chromium(results, tmp_path):
         assert complete and natural > 100 and shown > 100, (src, complete, natural, shown)
     errors = [e for e in logs if e.get("level") == "SEVERE"]
     assert not errors, errors
+    # a caption under every figure saying what it shows, and the gains behind the numbers
+    assert len(state["captions"]) == len(pngs)
+    assert all(": " in c and len(c) > 60 for c in state["captions"]), state["captions"]
+    assert len(state["gains"]) == 3  # the header, the DRS-BLF's file, the PID's file
+    assert "drs-blf_gains.json" in state["gains"][1] and "pid_gains.json" in state["gains"][2]
 
 
 @pytest.mark.slow

@@ -38,10 +38,10 @@ def test_check_safety_holds_the_drs_blf_to_its_bounds_with_the_barrier_active(fm
     assert drs["barrier_share_1"] > 0.5
     # the split the share is made of is the controller's own u1: in the drive's timing the
     # command of row k is computed from the samples of row k-1, e_2 = (v - v_ref) - u1
-    from cosim import metrics as M
-    from cosim.experiment import paper_parameters
-    from cosim.recording import Recording
-    from cosim.scenario import load_scenario
+    from cosim.experiment.runner import paper_parameters
+    from cosim.experiment.scenario import load_scenario
+    from cosim.results import metrics as M
+    from cosim.results.recording import Recording
 
     rec = Recording.load(tmp_path / "safety_drs-blf.npz")
     p = paper_parameters(load_scenario(SAFETY))

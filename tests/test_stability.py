@@ -1,4 +1,4 @@
-"""Sampled-data stability limits (cosim.stability): closed forms, the delay, the design
+"""Sampled-data stability limits (cosim.design.stability): closed forms, the delay, the design
 rules, the committed gains' margins, and the nonlinear plant crossing the predicted limit."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.direct_loop import run_direct
-from cosim.stability import (
+from cosim.design.boxes import default_bounds, margin_ok
+from cosim.design.stability import (
     GAIN_MARGIN,
     closed_loop_matrix,
     current_loop_limit,
@@ -22,7 +22,7 @@ from cosim.stability import (
     pid_design,
     spectral_radius,
 )
-from cosim.tuning import default_bounds, margin_ok
+from cosim.engine.direct_loop import run_direct
 from emla_controller_fmu import (
     DrsBlfController,
     DrsBlfParameters,
@@ -30,6 +30,7 @@ from emla_controller_fmu import (
     QuinticTrajectory,
     parse_waypoints,
 )
+from emla_spec.registry import TORQUE
 from plant_model import EmlaParameters, EmlaPlant
 
 REPO = Path(__file__).resolve().parents[1]
@@ -86,7 +87,7 @@ def test_barrier_gain_is_the_larger_of_start_and_adaptive_steady_state():
     zeta theta0 / rho^2 = 200.  With e held at rho / 2: phi = 0.05 / 0.0075 = 20/3,
     theta_ss = zeta phi^2 / (2 kappa) = 800/9, phi' = (0.01 + 0.0025) / 0.0075^2 = 2000/9,
     so zeta theta_ss phi' = 2 * 800/9 * 2000/9 = 39506.2."""
-    from cosim.stability import barrier_gain
+    from cosim.design.stability import barrier_gain
 
     g = {"zeta_2": 2.0, "kappa_2": 0.5, "rho_2": 0.1, "theta0_2": 1.0}
     assert barrier_gain(g, 2) == pytest.approx(2 * (800 / 9) * (2000 / 9), rel=1e-12)
@@ -164,7 +165,7 @@ def test_search_boxes_end_at_the_margin_and_are_log_scaled():
     assert boxes["epsilon_2"].hi == pytest.approx(2 * d.rho_3 * d.k_tau / d.rho_2)
     # zeta_1's box: the barrier's initial gain zeta_1 theta0_1 / rho_1^2 up to BARRIER_SHARE's
     # top share of epsilon_1's top (10 /s)
-    from cosim.tuning import BARRIER_SHARE
+    from cosim.design.boxes import BARRIER_SHARE
 
     assert boxes["zeta_1"].hi == pytest.approx(BARRIER_SHARE[1] * 10.0 * d.rho_1**2 / d.theta0_1)
     # the box's mapping: u = 0 and 1 are its ends, geometric in between
@@ -210,35 +211,35 @@ def test_nonlinear_plant_chatters_just_beyond_the_predicted_limit(algorithm):
     ],
 )
 def test_torque_interface_velocity_limit_has_its_closed_form(controller, name, base):
-    """The torque interface's linear loop (cosim.stability.torque_plant_matrices): with a
+    """The torque interface's linear loop (cosim.design.stability.torque_plant_matrices): with a
     drive far faster than the exchange and no damping, the velocity loop is the inertia
     behind a pure gain, I dv/dt = tau.  tau = -K v through the Jacobi exchange's one
     sample of delay is z^2 - z + h K / I: stable for K < I / h; without the delay
     (Gauss-Seidel) |1 - h K / I| < 1: K < 2 I / h (the drive's 3 us lag takes 0.6 %)."""
-    from cosim.stability import gain_limit, gains_of
+    from cosim.design.stability import gain_limit, gains_of
 
     P = EmlaParameters().with_(f_current=1e6, B_m=0.0, b_visc=0.0)
     g = gains_of(controller, {**base, name: 10.0})
     scale = 0.5 if controller == "drs-blf" else 1.0  # epsilon_2 / 2 is the DRS-BLF's K2
-    jacobi = scale * gain_limit(controller, g, name, P, 1e-3, "jacobi", interface="torque")
-    gauss = scale * gain_limit(controller, g, name, P, 1e-3, "gauss-seidel", interface="torque")
+    jacobi = scale * gain_limit(controller, g, name, P, 1e-3, "jacobi", interface=TORQUE)
+    gauss = scale * gain_limit(controller, g, name, P, 1e-3, "gauss-seidel", interface=TORQUE)
     assert jacobi == pytest.approx(P.I_eq / 1e-3, rel=1e-4)
     assert gauss == pytest.approx(2.0 * P.I_eq / 1e-3, rel=0.01)
     # the drive at its default 8 kHz and the plant's damping: the lag lowers the limit
     slower = scale * gain_limit(
-        controller, g, name, EmlaParameters(), 1e-3, "jacobi", interface="torque"
+        controller, g, name, EmlaParameters(), 1e-3, "jacobi", interface=TORQUE
     )
     assert 0.5 * jacobi < slower < jacobi
 
 
 def test_torque_interface_tunes_no_current_loop_gain():
-    from cosim.stability import limited
-    from cosim.tuning import default_bounds
+    from cosim.design.boxes import default_bounds
+    from cosim.design.stability import limited
 
-    assert limited("drs-blf", "torque") == ("epsilon_1", "epsilon_2")
-    assert limited("pid", "torque") == ("Kp_x", "Ki_x", "Kd_x")
-    assert set(default_bounds("pid", interface="torque")) == {"Kp_x", "Ki_x", "Kd_x"}
-    boxes = default_bounds("drs-blf", interface="torque")
+    assert limited("drs-blf", TORQUE) == ("epsilon_1", "epsilon_2")
+    assert limited("pid", TORQUE) == ("Kp_x", "Ki_x", "Kd_x")
+    assert set(default_bounds("pid", interface=TORQUE)) == {"Kp_x", "Ki_x", "Kd_x"}
+    boxes = default_bounds("drs-blf", interface=TORQUE)
     assert not any(n.endswith(("_3", "_4")) for n in boxes) and len(boxes) == 8
     # the barrier cap of epsilon_2 is the torque limit's: an error at rho_2 commands at
     # most tau_max (98 N m / 0.05 m/s * 2 = 3920 N s)

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from cosim.errors import CosimError
-from cosim.study import median_seed, parse_seeds, spread
+from cosim.base.errors import CosimError
+from cosim.studies.study import median_seed, parse_seeds, spread
 
 REPO = Path(__file__).resolve().parents[1]
 SEEDS = [1, 2, 3, 4, 5]

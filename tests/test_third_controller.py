@@ -6,7 +6,7 @@ defined here: its module (parameter dataclass from the parameter
 declarations, core law, linear law, design, search boxes) and its FMU script are written
 into a temporary package, the FMU is built with the project's build, and the controller is
 registered with one ``emla_spec.registry.register`` call.  It then runs through the same
-commands as the product's two: run (``cosim.experiment.run_scenario``), check (the
+commands as the product's two: run (``cosim.experiment.runner.run_scenario``), check (the
 scenario's criteria, and ``emla-cosim check``) and tune (``cosim.tuning.tune``), and the
 stability module's margin check asks it for its linear law.
 """
@@ -19,6 +19,7 @@ import textwrap
 
 import pytest
 
+from cosim.design.catalog import Design, register_design, unregister_design
 from emla_spec import registry
 
 CORE = '''
@@ -174,19 +175,21 @@ def third(fmu_dir, tmp_path_factory):
                 core="p_only:POnlyController",
                 parameters="p_only:POnlyParameters",
                 gains="p_only:GAINS",
-                law="p_only:law",
-                design="p_only:design",
-                boxes="p_only:boxes",
                 limited=("K_x",),
                 law_parameters=("k_e",),
             )
         )
+        import p_only
+
+        # the layer that owns designs registers the new law's (emla_spec names none)
+        register_design("p-only", Design(p_only.law, p_only.design, p_only.boxes))
         scenario = root / "p_only.toml"
         scenario.write_text(textwrap.dedent(SCENARIO))
         yield entry, fmus, scenario
     finally:
         if "p-only" in registry.CONTROLLER_KEYS:
             registry.unregister("p-only")
+        unregister_design("p-only")
         sys.path.remove(str(root))
 
 
@@ -200,8 +203,8 @@ def test_registered_controller_is_offered_everywhere(third):
 
 
 def test_run_and_check(third, tmp_path):
-    from cosim.experiment import run_scenario
-    from cosim.scenario import load_scenario
+    from cosim.experiment.runner import run_scenario
+    from cosim.experiment.scenario import load_scenario
 
     _, fmus, scenario = third
     scn = load_scenario(scenario)
@@ -226,8 +229,9 @@ def test_check_command(third, capsys):
 
 
 def test_stability_and_tune(third, tmp_path):
-    from cosim.stability import margins
-    from cosim.tuning import default_bounds, margin_ok, tune
+    from cosim.design.boxes import default_bounds, margin_ok
+    from cosim.design.stability import margins
+    from cosim.tuning.tune import tune
 
     _, fmus, scenario = third
     (m,) = margins("p-only", {"K_x": 20.0})

@@ -14,8 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.campaign import draw_samples, run_campaign, summarize
-from cosim.tuning import TuningError, load_gains, tune, write_outputs
+from cosim.experiment.gains import GainsFileError, read_gain_file
+from cosim.studies.campaign import draw_samples, run_campaign, summarize
+from cosim.tuning.outputs import write_outputs
+from cosim.tuning.tune import TuningError, tune
 
 REPO = Path(__file__).resolve().parents[1]
 HAS_DISTRIBUTED = importlib.util.find_spec("distributed") is not None
@@ -70,7 +72,9 @@ def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_
     assert doc["cost"] == pytest.approx(hist["best_cost"][-1]) and doc["objective"] == "eq67"
     assert doc["seed"] == 3 and "emla-cosim" in doc["command"]
     assert (out / "drs-blf_gains.ssv").exists() and (out / "drs-blf_objective.png").exists()
-    assert load_gains(out / "drs-blf_gains.ssv") == pytest.approx(doc["parameters"])
+    assert dict(read_gain_file(out / "drs-blf_gains.ssv").values) == pytest.approx(
+        doc["parameters"]
+    )
     # `emla-cosim run --gains` uses them: its recorded eq-67 objective equals the tuning's
     res = tmp_path / "run"
     r = cli(
@@ -172,7 +176,7 @@ def test_processes_and_dask_local_cluster_give_the_serial_result(fmu_dir, tiny_s
 
 
 def test_bound_penalty_is_the_relative_excess_over_rho():
-    from cosim.tuning import bound_penalty
+    from cosim.tuning.objective import bound_penalty
 
     rec = {
         "controller.e_1": np.array([0.0, 0.011, -0.005]),  # 10 % over rho_1 = 0.01
@@ -201,7 +205,8 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
 def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny_scenario):
     """Same gains, both objectives: the penalized cost is larger exactly when a bound is
     left (a 98 N m start against the 5 mm offset exceeds rho_3)."""
-    from cosim.tuning import Box, TuningSpec, evaluate
+    from cosim.design.boxes import Box
+    from cosim.tuning.objective import TuningSpec, evaluate
 
     names = ("epsilon_2",)
     box = Box(10.0, 1e5)
@@ -227,9 +232,10 @@ def test_default_objective_is_eq67_normalised_by_rho_plus_the_constraint_terms(
 ):
     """eq67n+bounds of a candidate equals the normalised eq 67 of the same run through
     `run_one` (its metrics), plus 10 times the constraint terms (none left here)."""
-    from cosim.experiment import run_one
-    from cosim.scenario import load_scenario
-    from cosim.tuning import DEFAULT_OBJECTIVE, Box, TuningSpec, evaluate
+    from cosim.design.boxes import Box
+    from cosim.experiment.runner import run_one
+    from cosim.experiment.scenario import load_scenario
+    from cosim.tuning.objective import DEFAULT_OBJECTIVE, TuningSpec, evaluate
 
     assert DEFAULT_OBJECTIVE == "eq67n+bounds"
     box = Box(10.0, 1e5)
@@ -256,10 +262,11 @@ def test_the_tracking_term_is_taken_over_the_tracking_windows(fmu_dir, tmp_path)
     """With tracking windows ([metrics]), the tuning's tracking term leaves the start
     segment out: the 5 mm offset in [0, 0.8) s does not count, the constraint terms (none
     left here) still would; the cost is the run's windowed normalised eq 67."""
-    from cosim.experiment import run_one
-    from cosim.metrics import objective_normalised
-    from cosim.scenario import load_scenario
-    from cosim.tuning import Box, TuningSpec, evaluate
+    from cosim.design.boxes import Box
+    from cosim.experiment.runner import run_one
+    from cosim.experiment.scenario import load_scenario
+    from cosim.results.metrics import objective_normalised
+    from cosim.tuning.objective import TuningSpec, evaluate
 
     p = tmp_path / "win.toml"
     p.write_text(
@@ -365,13 +372,16 @@ def test_outputs_and_gain_files(fmu_dir, tiny_scenario, tmp_path):
         res, names, "pid", tmp_path, command="test", seed=2, scenario=str(tiny_scenario)
     )
     assert set(paths) == {"gains", "ssv", "history", "plot"}
-    assert load_gains(paths["gains"]) == pytest.approx(
+    gains = read_gain_file(paths["gains"])
+    assert gains.controller == "pid" and dict(gains.values) == pytest.approx(
         dict(zip(names, map(float, res.x), strict=True))
     )
-    with pytest.raises(TuningError, match="cannot read gains file"):
-        bad = tmp_path / "bad.json"
-        bad.write_text("{")
-        load_gains(bad)
+    # the parameter object is made once, from the defaults and the file's values
+    assert gains.parameters().Kp_x == pytest.approx(gains.values["Kp_x"])
+    bad = tmp_path / "bad.json"
+    bad.write_text("{")
+    with pytest.raises(GainsFileError, match=r"--gains .*bad\.json"):
+        read_gain_file(bad)
 
 
 @pytest.mark.parametrize("interface", ["voltage", "torque"])

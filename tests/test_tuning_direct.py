@@ -1,4 +1,4 @@
-"""Tuning evaluations through the direct loop (cosim.direct_tuning): the same recording and
+"""Tuning evaluations through the direct loop (cosim.tuning.direct): the same recording and
 the same cost as through the FMUs, to the last bit; a user's component tunes through the
 FMUs; the winning gains are checked through the FMUs."""
 
@@ -13,10 +13,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from cosim import direct_tuning
-from cosim.master import Master
-from cosim.scenario import load_scenario
-from cosim.tuning import TuningError, TuningSpec, check_through_fmus, evaluate, tune
+from cosim.engine.master import Master
+from cosim.experiment.scenario import load_scenario
+from cosim.tuning import direct as direct_tuning
+from cosim.tuning.objective import TuningSpec, evaluate
+from cosim.tuning.tune import TuningError, check_through_fmus, tune
+from emla_spec.registry import TORQUE, VOLTAGE
 
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = (REPO / "cosim" / "params").as_posix()
@@ -39,7 +41,7 @@ def _short(tmp_path, duration=2.0, extra="") -> Path:
 
 
 @pytest.mark.parametrize(
-    ("loaded", "interface"), [(True, "voltage"), (False, "voltage"), (True, "torque")]
+    ("loaded", "interface"), [(True, VOLTAGE), (False, VOLTAGE), (True, TORQUE)]
 )
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
@@ -55,7 +57,7 @@ def test_direct_loop_records_what_the_fmus_record(
     assert (scn.load is None) is not loaded
     scn.algorithm = algorithm
     record = [f"controller.e_{j}" for j in (1, 2, 3, 4)]
-    if interface == "torque":
+    if interface.drive:
         record.append("plant.drive_limited")
     with Master(scn.system(fmu_dir, controller), record=record) as m:
         rec = m.run(scn.duration)
@@ -69,7 +71,7 @@ def test_direct_loop_records_what_the_fmus_record(
 
 
 def _spec(scenario: Path, fmu_dir, controller="drs-blf", loop="direct") -> TuningSpec:
-    from cosim.tuning import default_bounds
+    from cosim.design.boxes import default_bounds
 
     names = ("beta_1", "kappa_2") if controller == "drs-blf" else ("Kp_x", "Kd_x")
     box = default_bounds(controller, names)
@@ -98,11 +100,11 @@ def test_one_tuning_evaluation_is_the_same_both_ways(fmu_dir):
 def _torque_spec(scenario: Path, fmu_dir) -> TuningSpec:
     """The DRS-BLF's outer loop gains in the torque interface's boxes, its other gains at
     their defaults (the committed voltage-interface gains lack the torque loop's margin)."""
-    from cosim.tuning import default_bounds
+    from cosim.design.boxes import default_bounds
     from emla_controller_fmu import GAIN_NAMES, DrsBlfParameters
 
     names = ("epsilon_1", "epsilon_2")
-    box = default_bounds("drs-blf", names, interface="torque")
+    box = default_bounds("drs-blf", names, interface=TORQUE)
     base = tuple((n, getattr(DrsBlfParameters(), n)) for n in GAIN_NAMES if n not in names)
     return TuningSpec(
         str(scenario),
@@ -110,16 +112,16 @@ def _torque_spec(scenario: Path, fmu_dir) -> TuningSpec:
         names,
         str(fmu_dir),
         base_parameters=base,
-        interface="torque",
+        interface=TORQUE,
         boxes=tuple((box[n].lo, box[n].hi, box[n].log) for n in names),
         loop="direct",
     )
 
 
-@pytest.mark.parametrize("interface", ["voltage", "torque"])
+@pytest.mark.parametrize("interface", [VOLTAGE, TORQUE], ids=str)
 def test_a_short_tuning_evaluation_is_the_same_both_ways(fmu_dir, tmp_path, interface):
     path = _short(tmp_path, 3.0)
-    spec = _spec(path, fmu_dir) if interface == "voltage" else _torque_spec(path, fmu_dir)
+    spec = _torque_spec(path, fmu_dir) if interface.drive else _spec(path, fmu_dir)
     for u in ([0.5, 0.5], [0.3, 0.7]):
         a = evaluate(spec, u)
         assert math.isfinite(a)
