@@ -182,7 +182,7 @@ def main() -> None:
             for b, form, loop in rounds:
                 paper, trivial = masters[b]
                 # the plant FMU builds its model at each run's initialization and takes
-                # the step the environment asks for (plant_model.plant.step_module); the
+                # the step the environment asks for (plant_model.step_choice.step_module); the
                 # master takes the loop it asks for (cosim.engine.compiled_loop)
                 os.environ[STEP_ENV] = form
                 os.environ[LOOP_ENV] = loop
