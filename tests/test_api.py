@@ -114,13 +114,19 @@ def test_the_api_page_has_examples():
     assert len(blocks) >= 5 and all("import emla_cosim" in b for b in blocks)
 
 
+#: the pages whose Python examples run as they are written (docs/tools.md's:
+#: tests/test_tools_page.py)
+EXAMPLE_PAGES = ("docs/api.md", "docs/cosim.md")
+EXAMPLES = [(page, k) for page in EXAMPLE_PAGES for k in range(len(_code_blocks(REPO / page)))]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("k", range(len(_code_blocks(REPO / "docs" / "api.md"))))
-def test_every_example_of_the_api_page_runs(k, fmu_dir, tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize(("page", "k"), EXAMPLES)
+def test_every_example_of_the_api_page_runs(page, k, fmu_dir, tmp_path, monkeypatch, capsys):
     """Run in a fresh folder holding the session's FMUs as build/fmus (copied with their
     times, so nothing is rebuilt), as a user would from their project folder."""
     shutil.copytree(fmu_dir, tmp_path / "build" / "fmus")
     monkeypatch.chdir(tmp_path)
-    code = _code_blocks(REPO / "docs" / "api.md")[k]
-    exec(compile(code, f"docs/api.md block {k + 1}", "exec"), {})
+    code = _code_blocks(REPO / page)[k]
+    exec(compile(code, f"{page} block {k + 1}", "exec"), {})
     assert capsys.readouterr().out.strip()  # every example prints what it shows
