@@ -43,6 +43,23 @@ INTERFACE_HELP = (
 )
 
 
+def _interface_options(group: argparse.ArgumentParser) -> None:
+    """``--interface`` and ``--any-interface``, in each group of options that has them."""
+    group.add_argument(
+        "--interface",
+        type=interface_value,
+        choices=list(registry.INTERFACES.values()),
+        default=None,
+        help=INTERFACE_HELP,
+    )
+    group.add_argument(
+        "--any-interface",
+        action="store_true",
+        help="use gains files tuned for the other interface too (refused by default: one "
+        "interface's gains are usually outside the other's stability margin)",
+    )
+
+
 def _parents() -> dict[str, argparse.ArgumentParser]:
     """The shared option groups, each declared once."""
 
@@ -59,19 +76,7 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
     quiet = group()
     quiet.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     interface = group()
-    interface.add_argument(
-        "--interface",
-        type=interface_value,
-        choices=list(registry.INTERFACES.values()),
-        default=None,
-        help=INTERFACE_HELP,
-    )
-    interface.add_argument(
-        "--any-interface",
-        action="store_true",
-        help="use gains files tuned for the other interface too (refused by default: one "
-        "interface's gains are usually outside the other's stability margin)",
-    )
+    _interface_options(interface)
     loop = group()
     loop.add_argument(
         "--algorithm",
@@ -81,19 +86,7 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         "delay, what every FMI host does) or gauss-seidel (zero delay); "
         "default: the scenario's 'algorithm' key, else jacobi",
     )
-    loop.add_argument(
-        "--interface",
-        type=interface_value,
-        choices=list(registry.INTERFACES.values()),
-        default=None,
-        help=INTERFACE_HELP,
-    )
-    loop.add_argument(
-        "--any-interface",
-        action="store_true",
-        help="use gains files tuned for the other interface too (refused by default: one "
-        "interface's gains are usually outside the other's stability margin)",
-    )
+    _interface_options(loop)
     ssp = group()
     ssp.add_argument(
         "--stop-time",
