@@ -23,7 +23,6 @@ from cosim.experiment.runner import rho_of
 from cosim.experiment.scenario import load_scenario
 from cosim.results.metrics import objective_eq67, objective_normalised, tracking_mask
 from cosim.tuning import direct as direct_tuning
-from emla_spec import registry
 from emla_spec.registry import Interface
 
 #: "eq67n+bounds" (default): eq 67 normalised by rho_1, rho_2 plus the constraint terms;
@@ -99,11 +98,10 @@ def bound_penalty(rec, rho, u_limits=None, i_max=None, drive: bool = False) -> f
 def _limit_values(scn, controller: str, names) -> tuple | None:
     """The controller's parameters *names* in the scenario (defaults otherwise); None when
     the controller does not have them all (a law without that command limit)."""
-    base = registry.parameters_class(controller)()
-    if not all(hasattr(base, n) for n in names):
+    params = scn.parameters_of(controller)  # its defaults under the scenario's values
+    if not all(hasattr(params, n) for n in names):
         return None
-    p = scn.controller_parameters.get(controller, {})
-    return tuple(float(p.get(n, getattr(base, n))) for n in names)
+    return tuple(float(getattr(params, n)) for n in names)
 
 
 def current_limit(scn, controller: str) -> float | None:
