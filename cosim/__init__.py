@@ -15,3 +15,16 @@ below it (``tests/test_layers.py`` holds it so; docs/architecture.md draws it):
 
 and on top the command line (``cli`` parses, ``commands`` does).
 """
+
+
+def version() -> str:
+    """The installed distribution's version (pyproject's ``version``; ``emla-cosim
+    --version``, ``emla_cosim.__version__``; the changelog's headings and the release tags
+    ``v<version>`` follow it)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("emla-cosim")
+    except PackageNotFoundError:  # a source tree that was never installed
+        return "0+unknown"

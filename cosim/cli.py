@@ -15,6 +15,7 @@ from pathlib import Path
 
 from cosim import commands as C
 from cosim import tuning_commands as T
+from cosim import version
 from cosim.base.errors import CosimError, RunInterrupted, SimulationAborted
 from cosim.base.values import (
     interface_value,
@@ -176,18 +177,6 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         "provenance": provenance,
         "recordings": recordings,
     }
-
-
-def version() -> str:
-    """The installed distribution's version (pyproject's ``version``; the changelog's
-    headings and the release tags ``v<version>`` follow it)."""
-    from importlib.metadata import PackageNotFoundError
-    from importlib.metadata import version as dist_version
-
-    try:
-        return dist_version("emla-cosim")
-    except PackageNotFoundError:  # a source tree that was never installed
-        return "0+unknown"
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -246,8 +246,7 @@ def _apply_gain_files(scn, files, controllers, any_interface: bool = False) -> N
         gains = read_gain_file(
             Path(f), controllers, interface=scn.interface, any_interface=any_interface
         )
-        scn.controller_parameters.setdefault(gains.controller, {}).update(gains.values)
-        scn.gain_sources.setdefault(gains.controller, []).append(gains)
+        scn.apply_gains(gains)
 
 
 def _scenario_path(name: str) -> Path:

@@ -17,6 +17,7 @@ whose names are kept stable between versions (docs/api.md).
 
 from __future__ import annotations
 
+from cosim import version
 from emla_cosim.api import (
     Result,
     build_fmus,
@@ -24,7 +25,6 @@ from emla_cosim.api import (
     load_scenario,
     run,
     run_all,
-    version,
 )
 
 __version__ = version()

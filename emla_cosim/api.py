@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 from cosim.base.fsio import check_output_dir
 from cosim.experiment.gains import GainsFileError, check_values, read_gain_file
 from cosim.experiment.runner import ensure_fmus, run_scenario
-from cosim.experiment.scenario import PACKAGE_SCENARIOS, Scenario
+from cosim.experiment.scenario import Scenario
 from cosim.experiment.scenario import load_scenario as _load_scenario
 from cosim.results.recording import Recording
 from cosim.ssp.export import export_ssp as _export_ssp
@@ -33,17 +33,6 @@ DEFAULT_FMU_DIR = Path("build") / "fmus"
 
 #: a gains file (a tuning's JSON or an SSP .ssv), or {parameter: value}
 GainsLike = str | Path | Mapping[str, Any]
-
-
-def version() -> str:
-    """The installed distribution's version (``emla-cosim --version``)."""
-    from importlib.metadata import PackageNotFoundError
-    from importlib.metadata import version as dist_version
-
-    try:
-        return dist_version("emla-cosim")
-    except PackageNotFoundError:  # a source tree that was never installed
-        return "0+unknown"
 
 
 @dataclass(frozen=True)
@@ -115,10 +104,7 @@ def load_scenario(
         raise TypeError(f"scenario={scenario!r}: expected a path, a scenario name or a Scenario")
     if interface is not None:
         interface = _interface(interface)
-    path = Path(scenario)
-    if not path.exists() and path.suffix == "" and (PACKAGE_SCENARIOS / f"{path}.toml").exists():
-        path = PACKAGE_SCENARIOS / f"{path}.toml"
-    return _load_scenario(path, interface=interface)
+    return _load_scenario(scenario, interface=interface)
 
 
 def _interface(value: str | Interface) -> Interface:
@@ -136,19 +122,35 @@ def _controller(key: str | None) -> str:
         raise ValueError(exc.args[0]) from None
 
 
-def _apply_gains(scn: Scenario, controller: str, gains: GainsLike | Iterable[GainsLike]) -> None:
-    """Gains files or {name: value} mappings over the scenario's values, each checked by the
-    one reader of gain files (``cosim.experiment.gains``)."""
+def _apply_gains(
+    scn: Scenario,
+    controllers: list[str],
+    gains: GainsLike | Iterable[GainsLike],
+    any_interface: bool,
+) -> None:
+    """Gains files or {name: value} mappings over the scenario's values, in order: a file
+    to the controller it is for (read and checked by the one reader of gain files, which
+    refuses another interface's gains unless ``any_interface``), a mapping to every
+    controller of ``controllers`` (checked against each)."""
     items = [gains] if isinstance(gains, (str, Path, Mapping)) else list(gains)
     for g in items:
         if isinstance(g, Mapping):
-            try:
-                values = check_values("mapping", controller, dict(g), what="gains")
-            except GainsFileError as exc:
-                raise ValueError(str(exc)) from None
+            for key in controllers:
+                try:
+                    values = check_values("mapping", key, dict(g), what="gains")
+                except GainsFileError as exc:
+                    raise ValueError(str(exc)) from None
+                scn.controller_parameters.setdefault(key, {}).update(values)
         else:
-            values = dict(read_gain_file(g, [controller], what="gains=").values)
-        scn.controller_parameters.setdefault(controller, {}).update(values)
+            scn.apply_gains(
+                read_gain_file(
+                    g,
+                    controllers,
+                    what="gains=",
+                    interface=scn.interface,
+                    any_interface=any_interface,
+                )
+            )
 
 
 def _prepared(
@@ -176,6 +178,7 @@ def run(
     controller: str | None = None,
     interface: str | Interface | None = None,
     gains: GainsLike | Iterable[GainsLike] = (),
+    any_interface: bool = False,
     algorithm: str | None = None,
     fmu_dir: str | Path = DEFAULT_FMU_DIR,
     out_dir: str | Path | None = None,
@@ -185,7 +188,8 @@ def run(
 
     ``controller``: a registry key (None: the paper's DRS-BLF); ``interface``: ``"voltage"``
     or ``"torque"`` (None: the scenario's); ``gains``: gains files or {parameter: value}
-    mappings applied over the scenario's values, in order; ``algorithm``: ``"jacobi"`` or
+    mappings applied over the scenario's values, in order (a file tuned for another
+    interface than the run's is refused unless ``any_interface``); ``algorithm``: ``"jacobi"`` or
     ``"gauss-seidel"`` (None: the scenario's); ``out_dir``: where the recording and the
     metrics are saved (None: nothing is written but the FMUs)."""
     return run_all(
@@ -193,6 +197,7 @@ def run(
         controllers=[_controller(controller)],
         interface=interface,
         gains=gains,
+        any_interface=any_interface,
         algorithm=algorithm,
         fmu_dir=fmu_dir,
         out_dir=out_dir,
@@ -206,6 +211,7 @@ def run_all(
     controllers: Iterable[str] | None = None,
     interface: str | Interface | None = None,
     gains: GainsLike | Iterable[GainsLike] = (),
+    any_interface: bool = False,
     algorithm: str | None = None,
     fmu_dir: str | Path = DEFAULT_FMU_DIR,
     out_dir: str | Path | None = None,
@@ -220,14 +226,7 @@ def run_all(
         raise ValueError("controllers=[]: no controller to run")
     for key in keys:
         registry.controller(key).check_interface(scn.interface)
-    items = [gains] if isinstance(gains, (str, Path, Mapping)) else list(gains)
-    for g in items:
-        if isinstance(g, Mapping):
-            for key in keys:
-                _apply_gains(scn, key, g)
-        else:
-            got = read_gain_file(g, keys, what="gains=")
-            scn.controller_parameters.setdefault(got.controller, {}).update(got.values)
+    _apply_gains(scn, keys, gains, any_interface)
     out = None
     if out_dir is not None:
         out = check_output_dir(Path(out_dir), "out_dir")
@@ -246,11 +245,12 @@ def export_ssp(
     controller: str | None = None,
     interface: str | Interface | None = None,
     gains: GainsLike | Iterable[GainsLike] = (),
+    any_interface: bool = False,
     fmu_dir: str | Path = DEFAULT_FMU_DIR,
 ) -> Path:
     """Write the scenario's closed loop of *controller* as an SSP 1.0 archive at *path*
     (as ``emla-cosim export-ssp``: docs/ssp.md); the archive's path."""
     scn = _prepared(scenario, interface, None)
     key = _controller(controller)
-    _apply_gains(scn, key, gains)
+    _apply_gains(scn, [key], gains, any_interface)
     return _export_ssp(scn, key, build_fmus(fmu_dir), Path(path))

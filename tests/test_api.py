@@ -130,3 +130,32 @@ def test_every_example_of_the_api_page_runs(page, k, fmu_dir, tmp_path, monkeypa
     code = _code_blocks(REPO / page)[k]
     exec(compile(code, f"{page} block {k + 1}", "exec"), {})
     assert capsys.readouterr().out.strip()  # every example prints what it shows
+
+
+def test_a_gains_file_of_the_other_interface_is_refused_by_the_api_too(fmu_dir, tmp_path):
+    """The API applies gains files through the same reader and Scenario.apply_gains as
+    --gains: the interface check, and the file named among the gains' sources."""
+    voltage_pid = REPO / "cosim" / "params" / "pid_gains.json"
+    with pytest.raises(GainsFileError, match="tuned for the voltage interface"):
+        emla_cosim.run(
+            "short",
+            controller="pid",
+            interface="torque",
+            gains=voltage_pid,
+            fmu_dir=tmp_path / "fmus",
+        )
+    assert not (tmp_path / "fmus").exists()
+    scn = emla_cosim.load_scenario("short", interface="torque")
+    scn.duration = 0.05
+    r = emla_cosim.run(
+        scn, controller="pid", gains=voltage_pid, any_interface=True, fmu_dir=fmu_dir
+    )
+    assert r.scenario.gain_sources["pid"][-1].source == voltage_pid
+
+
+def test_a_packaged_scenario_is_found_by_its_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no scenarios/ here
+    assert load_scenario("short").name == "short"
+    assert load_scenario("short.toml").path == load_scenario("short").path
+    with pytest.raises(ScenarioError, match="does not exist"):
+        load_scenario("no_such_scenario")

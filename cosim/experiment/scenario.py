@@ -124,6 +124,12 @@ class Scenario:
     #: ``--gains``): what the results page names as the source of the gains
     gain_sources: dict[str, list[Gains]] = field(default_factory=dict)
 
+    def apply_gains(self, gains: Gains) -> None:
+        """A gains file's values over its controller's (``--gains``, the API's ``gains``):
+        they win over the scenario's, and the file is named among its gains' sources."""
+        self.controller_parameters.setdefault(gains.controller, {}).update(gains.values)
+        self.gain_sources.setdefault(gains.controller, []).append(gains)
+
     def parameters_of(self, controller: str, extra: dict[str, Any] | None = None) -> Any:
         """The parameter object of one of our controllers in this scenario: its defaults,
         the interface's switches (as the closed loop sets them on the FMU), the scenario's
@@ -228,8 +234,10 @@ def load_scenario(
     ``interface`` key; a controller's ``[<controller>.<interface>]`` table (its gains for
     that interface) applies over its ``[<controller>]`` table when that interface runs."""
     path = Path(path)
-    if not path.exists() and not path.is_absolute() and (PACKAGE_SCENARIOS / path.name).exists():
-        path = PACKAGE_SCENARIOS / path.name
+    if not path.exists() and not path.is_absolute():  # a packaged scenario, by file or name
+        name = path.name if path.suffix else f"{path.name}.toml"
+        if (PACKAGE_SCENARIOS / name).exists():
+            path = PACKAGE_SCENARIOS / name
     try:
         raw = tomllib.loads(path.read_text())
     except FileNotFoundError:
