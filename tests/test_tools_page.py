@@ -5,6 +5,7 @@ build/fmus, the scenarios and the cross-check inputs beside them)."""
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
 import shutil
 import subprocess
@@ -35,7 +36,8 @@ def checkout(fmu_dir, tmp_path, monkeypatch):
     (tmp_path / "scenarios").symlink_to(REPO / "cosim" / "scenarios")
     (tmp_path / "cross-check").symlink_to(REPO / "cross-check")
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setenv("PATH", f"{Path(sys.executable).parent}:{__import__('os').environ['PATH']}")
+    # the recipes call emla-cosim: the venv's scripts first, as in an activated venv
+    monkeypatch.setenv("PATH", f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
     return tmp_path
 
 
