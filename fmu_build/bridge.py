@@ -41,8 +41,16 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .scratch import find_tool, run_tool, scratch_dir, tool_version
-from .specs import REPO, FmuBuildError
+from .scratch import (
+    artefact_record,
+    cache_mismatch,
+    find_tool,
+    reusable,
+    run_tool,
+    scratch_dir,
+    tool_version,
+)
+from .specs import REPO, FmuBuildError, verified_bytes
 from .upstream_sdist import (
     SDIST_EXPORT,
     SDIST_LICENSE,
@@ -107,6 +115,10 @@ class Bridge:
 
     kind: str
     path: Path
+
+    def read(self) -> bytes:
+        """The bytes an FMU gets; a patched binary's checked against its build record."""
+        return self.path.read_bytes() if self.kind == "stock" else verified_bytes(self.path)
 
 
 def default_bridge() -> str:
@@ -374,7 +386,7 @@ def build_patched(cache: Path = CACHE, root: Path = SOURCE, quiet: bool = True) 
     key = _inputs_key(tools, root)
     out_dir = Path(cache) / key
     lib = out_dir / LIBRARY
-    if lib.is_file():
+    if reusable(out_dir, lib):  # its size and SHA-256 as recorded in build.json
         return lib
     sdist = fetch_sdist(cache)
     Path(cache).mkdir(parents=True, exist_ok=True)
@@ -425,6 +437,7 @@ def build_patched(cache: Path = CACHE, root: Path = SOURCE, quiet: bool = True) 
                     "sdist_sha256": UPSTREAM_SDIST_SHA256,
                     "patches": [p.name for p in patches(root)],
                     **{k: v for k, v in tools.items() if k != "python_include"},
+                    "artefact": artefact_record(staged / LIBRARY),
                 },
                 indent=1,
             )
@@ -433,7 +446,7 @@ def build_patched(cache: Path = CACHE, root: Path = SOURCE, quiet: bool = True) 
         try:
             os.replace(staged, out_dir)  # atomic: a concurrent build may have won the race
         except OSError:
-            if not lib.is_file():
+            if cache_mismatch(lib) is not None:
                 raise
         print(
             f"build_fmu: FMU binary compiled in {time.perf_counter() - t0:.0f} s "

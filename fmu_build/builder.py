@@ -128,7 +128,7 @@ def _build_into(
         fmu,
         lambda xml: postprocess_model_description(xml, table, caps, default_experiment),
         extra=lambda md: {"documentation/index.html": render_index(md, table)},
-        replace={f"binaries/{PLATFORM}/{fmu.stem}.so": binary.path.read_bytes()},
+        replace={f"binaries/{PLATFORM}/{fmu.stem}.so": binary.read()},
         # the compiled forms of the bundled packages' typed modules (the plant's step)
         add=fmu_resources(
             files if compiled is None else [f for f in files if f.name in set(compiled)]

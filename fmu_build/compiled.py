@@ -44,8 +44,16 @@ import sysconfig
 from dataclasses import dataclass
 from pathlib import Path
 
-from .scratch import find_tool, run_tool, scratch_dir, tool_version
-from .specs import REPO, FmuBuildError
+from .scratch import (
+    artefact_record,
+    cache_mismatch,
+    find_tool,
+    reusable,
+    run_tool,
+    scratch_dir,
+    tool_version,
+)
+from .specs import REPO, FmuBuildError, verified_bytes
 
 __all__ = [
     "CACHE",
@@ -173,7 +181,7 @@ def build_compiled(
     key = _inputs_key(tools, package, module, name)
     out_dir = Path(cache) / key
     lib = out_dir / f"{name}{SUFFIX}"
-    if lib.is_file():
+    if reusable(out_dir, lib):  # its size and SHA-256 as recorded in build.json
         return lib
     Path(cache).mkdir(parents=True, exist_ok=True)
     work = scratch_dir(cache, f".{key}-")  # a killed build's folder goes next time
@@ -226,6 +234,7 @@ def build_compiled(
                     "limited_api": LIMITED_API,
                     "cflags": list(CFLAGS),
                     **{k: v for k, v in tools.items() if k != "python_include"},
+                    "artefact": artefact_record(staged / lib.name),
                 },
                 indent=1,
             )
@@ -234,7 +243,7 @@ def build_compiled(
         try:
             os.replace(staged, out_dir)  # atomic: a concurrent build may have won the race
         except OSError:
-            if not lib.is_file():
+            if cache_mismatch(lib) is not None:
                 raise
         return lib
     finally:
@@ -266,13 +275,14 @@ def compiled_module(package: str | CompiledForm = "plant_model") -> Path | None:
 
 def fmu_resources(package_dirs) -> dict[str, bytes]:
     """{member name: bytes} of the compiled modules of the packages an FMU bundles
-    (``resources/<package>/<name>.abi3.so``)."""
+    (``resources/<package>/<name>.abi3.so``): only bytes that match their build record
+    (FmuBuildError naming the file otherwise)."""
     out = {}
     for p in package_dirs:
         package = Path(p).name
         lib = compiled_module(package)
         if lib is not None:
-            out[f"resources/{package}/{lib.name}"] = lib.read_bytes()
+            out[f"resources/{package}/{lib.name}"] = verified_bytes(lib)
     return out
 
 

@@ -8,6 +8,11 @@
 * ``run_tool(cmd, ...)``: ``subprocess.run`` of a compiler or CMake step that dies with
   the build (Linux: ``PR_SET_PDEATHSIG``), so no compiler runs on orphaned after the build
   was killed.
+* ``artefact_record(path)``, ``cache_mismatch(path, record)``, ``read_verified(path)``: the
+  size and SHA-256 of a cached binary, recorded at build time in the ``build.json`` beside
+  it (``"artefact"``), checked when the cache is reused and when a binary is packaged, so
+  that a truncated or altered binary is rebuilt (and said so), never loaded or shipped.
+  ``discard(folder)`` moves a failed cache entry aside and removes it.
 
 Standard library only.
 """
@@ -15,6 +20,8 @@ Standard library only.
 from __future__ import annotations
 
 import ctypes
+import hashlib
+import json
 import os
 import re
 import shutil
@@ -24,7 +31,20 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["find_tool", "remove_stale", "run_tool", "scratch_dir", "tool_version"]
+__all__ = [
+    "RECORD",
+    "CacheMismatch",
+    "artefact_record",
+    "cache_mismatch",
+    "discard",
+    "find_tool",
+    "read_verified",
+    "remove_stale",
+    "reusable",
+    "run_tool",
+    "scratch_dir",
+    "tool_version",
+]
 
 _PR_SET_PDEATHSIG = 1
 
@@ -90,3 +110,106 @@ def tool_version(cmd: list[str]) -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return (r.stdout or r.stderr).strip().splitlines()[0] if r.returncode == 0 else None
+
+
+# --- the cache's record of each binary it holds ---------------------------------------------
+#: the build record beside a cached binary (``<cache>/<key>/build.json``)
+RECORD = "build.json"
+
+
+class CacheMismatch(Exception):
+    """A cached binary differs from the size and SHA-256 recorded when it was built."""
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def artefact_record(path) -> dict:
+    """{"name", "size", "sha256"} of the built binary *path* (for its build record)."""
+    data = Path(path).read_bytes()
+    return {"name": Path(path).name, "size": len(data), "sha256": _sha256(data)}
+
+
+def _recorded(path: Path) -> dict:
+    """The ``artefact`` entry of the build record beside *path*; CacheMismatch if none."""
+    record = path.parent / RECORD
+    try:
+        entry = json.loads(record.read_text()).get("artefact")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise CacheMismatch(f"its build record {record} cannot be read ({exc})") from exc
+    if (
+        not isinstance(entry, dict)
+        or entry.get("name") != path.name
+        or not isinstance(entry.get("size"), int)
+        or not isinstance(entry.get("sha256"), str)
+    ):
+        raise CacheMismatch(f"its build record {record} has no size and SHA-256 of {path.name}")
+    return entry
+
+
+def _check(path: Path, data: bytes, entry: dict) -> None:
+    if len(data) != entry["size"]:
+        raise CacheMismatch(f"{len(data)} bytes, built as {entry['size']}")
+    if _sha256(data) != entry["sha256"]:
+        raise CacheMismatch(f"SHA-256 {_sha256(data)[:12]}..., built as {entry['sha256'][:12]}...")
+
+
+def cache_mismatch(path) -> str | None:
+    """None if the cached binary *path* is there and matches its build record, else why not
+    (in a few words)."""
+    path = Path(path)
+    try:
+        if not path.is_file():
+            return "it is missing"
+        entry = _recorded(path)
+        if path.stat().st_size != entry["size"]:  # cheap first: a truncated file
+            raise CacheMismatch(f"{path.stat().st_size} bytes, built as {entry['size']}")
+        _check(path, path.read_bytes(), entry)
+    except CacheMismatch as exc:
+        return str(exc)
+    except OSError as exc:
+        return f"it cannot be read ({exc})"
+    return None
+
+
+def read_verified(path) -> bytes:
+    """The bytes of the cached binary *path*, checked against its build record (the bytes
+    packaged are the bytes checked); CacheMismatch naming the file if they differ."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        _check(path, data, _recorded(path))
+    except (CacheMismatch, OSError) as exc:
+        raise CacheMismatch(f"the cached binary {path} is not the one built: {exc}") from exc
+    return data
+
+
+def reusable(out_dir, lib) -> bool:
+    """True if the cache entry *out_dir* holds the binary *lib* as built; an entry that does
+    not is said so on stderr and removed (the caller rebuilds it)."""
+    if not Path(out_dir).exists():
+        return False
+    why = cache_mismatch(lib)
+    if why is None:
+        return True
+    print(
+        f"build_fmu: the cached {lib} is not the one built ({why}): rebuilding it",
+        file=sys.stderr,
+        flush=True,
+    )
+    discard(out_dir)
+    return False
+
+
+def discard(folder) -> None:
+    """Remove the cache entry *folder* (renamed aside first, so that a concurrent build sees
+    it either whole or gone)."""
+    folder = Path(folder)
+    remove_stale(folder.parent, ".stale")  # a discard killed before it finished
+    aside = Path(tempfile.mkdtemp(prefix=f".stale{os.getpid()}-", dir=folder.parent))
+    try:
+        os.replace(folder, aside / folder.name)
+    except OSError:
+        pass  # gone already (a concurrent build discarded it)
+    shutil.rmtree(aside, ignore_errors=True)

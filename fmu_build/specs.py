@@ -40,6 +40,18 @@ class FmuBuildError(RuntimeError):
     """Building, post-processing or validating an FMU failed."""
 
 
+def verified_bytes(path) -> bytes:
+    """The bytes of a cached binary, checked against the size and SHA-256 recorded when it
+    was built (``fmu_build.scratch.read_verified``): what an FMU is packaged with.
+    FmuBuildError naming the file when they differ."""
+    from .scratch import CacheMismatch, read_verified
+
+    try:
+        return read_verified(path)
+    except CacheMismatch as exc:
+        raise FmuBuildError(str(exc)) from exc
+
+
 @dataclass(frozen=True)
 class FmuSpec:
     """One FMU of the project.
