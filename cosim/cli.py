@@ -272,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overwrite",
         action="store_true",
-        help="start again even though the checkpoint exists (replaces it)",
+        help="start again even though the checkpoint or gains files in --out exist "
+        "(replaces them)",
     )
 
     p = command(
@@ -300,7 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--overwrite",
         action="store_true",
-        help="start the tunings again even though checkpoints exist",
+        help="start the tunings again even though checkpoints or gains files in --out "
+        "exist (replaces them)",
     )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
 
@@ -338,7 +340,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue each seed's checkpoint (finished seeds are not re-run)",
     )
-    p.add_argument("--overwrite", action="store_true", help="replace existing checkpoints")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace existing checkpoints and the gains files of --params",
+    )
     p.add_argument("--no-plots", action="store_true")
 
     p = command(

@@ -23,7 +23,7 @@ def cmd_tune(args) -> int:
 
     from cosim.experiment.runner import ensure_fmus
     from cosim.experiment.scenario import load_scenario
-    from cosim.tuning.outputs import write_outputs
+    from cosim.tuning.outputs import check_replaceable, output_paths, write_outputs
     from cosim.tuning.tune import check_checkpoint, tune
 
     scenario = args.scenario or _scenario_path("tuning.toml")
@@ -36,6 +36,10 @@ def cmd_tune(args) -> int:
     if args.checkpoint is not None:
         check_output_dir(Path(args.checkpoint).parent, "--checkpoint folder")
     check_checkpoint(ck, resume=args.resume, overwrite=args.overwrite)
+    if not args.resume:  # a resumed tuning rewrites its own outputs
+        check_replaceable(
+            output_paths(args.controller, out), overwrite=args.overwrite, what="--out"
+        )
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     gains = [g.strip() for g in args.gains.split(",")] if args.gains else None
     result, names = tune(
@@ -83,7 +87,7 @@ def cmd_compare(args) -> int:
     from cosim.experiment.gains import read_gain_file
     from cosim.experiment.runner import ensure_fmus, run_scenario, table
     from cosim.experiment.scenario import load_scenario
-    from cosim.tuning.outputs import write_outputs
+    from cosim.tuning.outputs import check_replaceable, output_paths, write_outputs
     from cosim.tuning.tune import check_checkpoint, tune
 
     scn = load_scenario(
@@ -106,12 +110,22 @@ def cmd_compare(args) -> int:
             check_checkpoint(
                 out / f"{c}_checkpoint.json", resume=args.resume, overwrite=args.overwrite
             )
+            if not args.resume:
+                check_replaceable(output_paths(c, out), overwrite=args.overwrite, what="--out")
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     tuned = {}
     for c in CONTROLLER_KEYS:
         gfile = Path(args.load) / f"{c}_gains.json" if args.load else None
         if gfile is not None:
-            tuned[c] = dict(read_gain_file(gfile, [c], what="--load").values)
+            tuned[c] = dict(
+                read_gain_file(
+                    gfile,
+                    [c],
+                    what="--load",
+                    interface=scn.interface,
+                    any_interface=args.any_interface,
+                ).values
+            )
             print(f"{c}: gains from {gfile}")
             continue
         scen_t = args.tuning_scenario or _scenario_path("tuning.toml")

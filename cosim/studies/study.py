@@ -31,7 +31,12 @@ from cosim.experiment.scenario import load_scenario
 from cosim.results.table import PAPER_COLUMNS, PAPER_TABLE, TABLE_ROWS
 from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
 from cosim.tuning.objective import DEFAULT_OBJECTIVE
-from cosim.tuning.outputs import plot_convergence, write_outputs
+from cosim.tuning.outputs import (
+    check_replaceable,
+    output_paths,
+    plot_convergence,
+    write_outputs,
+)
 from cosim.tuning.tune import check_checkpoint, tune
 from emla_spec.registry import CONTROLLER_KEYS
 
@@ -158,6 +163,27 @@ def run_study(
                     resume=False,
                     overwrite=overwrite,
                 )
+    checkpoints = [
+        ck_dir / f"{seed_prefix(c, k)}_checkpoint.json" for c in controllers for k in seeds
+    ]
+    if not (resume and any(ck.exists() for ck in checkpoints)):
+        # a study that starts (not one that continues its checkpoints) replaces no gains
+        # file of --params, the committed ones above all, without --overwrite
+        check_replaceable(
+            [p for c in controllers for p in output_paths(c, params_dir)],
+            overwrite=overwrite,
+            what="--params",
+        )
+        check_replaceable(
+            [
+                p
+                for c in controllers
+                for k in seeds
+                for p in output_paths(c, seeds_dir, seed_prefix(c, k))
+            ],
+            overwrite=overwrite,
+            what="--params seeds folder",
+        )
     tuned: dict[str, dict[int, tuple[Any, list[str]]]] = {c: {} for c in controllers}
     costs: dict[str, dict[int, float]] = {c: {} for c in controllers}
     for c in controllers:

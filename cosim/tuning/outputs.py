@@ -8,9 +8,39 @@ import csv
 import json
 from pathlib import Path
 
+from cosim.base.errors import TuningError
 from cosim.base.fsio import atomic_write, save_figure, write_text
 from cosim.ssp.parameter_sets import write_parameter_set
 from cosim.tuning.objective import DEFAULT_OBJECTIVE
+
+
+def output_paths(controller: str, out_dir, prefix: str | None = None) -> list[Path]:
+    """The files :func:`write_outputs` writes for *controller* (or *prefix*) in *out_dir*:
+    the gains JSON and .ssv, the history CSV, the objective's plot."""
+    out = Path(out_dir)
+    stem = prefix or f"{controller}_gains"
+    hstem = prefix or controller
+    return [
+        out / f"{stem}.json",
+        out / f"{stem}.ssv",
+        out / f"{hstem}_history.csv",
+        out / f"{hstem}_objective.png",
+    ]
+
+
+def check_replaceable(paths, *, overwrite: bool, what: str) -> None:
+    """Before any work: TuningError naming the files of *paths* that exist, unless
+    *overwrite* (``--overwrite``); a tuning never replaces gains silently (the committed
+    ones of ``cosim/params`` among them)."""
+    there = [Path(p) for p in paths if Path(p).exists()]
+    if there and not overwrite:
+        shown = ", ".join(p.name for p in there[:6]) + (
+            f" and {len(there) - 6} more" if len(there) > 6 else ""
+        )
+        raise TuningError(
+            f"{what} {there[0].parent} already holds {shown}: give --overwrite to replace "
+            "them, or another folder"
+        )
 
 
 def write_outputs(
@@ -39,9 +69,7 @@ def write_outputs(
     out.mkdir(parents=True, exist_ok=True)
     params = dict(base_parameters or {})
     params.update({n: float(v) for n, v in zip(names, result.x, strict=True)})
-    stem = prefix or f"{controller}_gains"
-    hstem = prefix or controller
-    gains_json = out / f"{stem}.json"
+    gains_json, ssv_path, hist_csv, png = output_paths(controller, out, prefix)
     write_text(
         gains_json,
         json.dumps(
@@ -66,8 +94,7 @@ def write_outputs(
             indent=2,
         ),
     )
-    ssv = write_parameter_set(out / f"{stem}.ssv", "controller", params)
-    hist_csv = out / f"{hstem}_history.csv"
+    ssv = write_parameter_set(ssv_path, "controller", params)
     with atomic_write(hist_csv, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(
@@ -94,7 +121,6 @@ def write_outputs(
                     *[repr(v) for v in h["best_x"]],
                 ]
             )
-    png = out / f"{hstem}_objective.png"
     plot_history([result], [controller], png)
     return {"gains": gains_json, "ssv": ssv, "history": hist_csv, "plot": png}
 

@@ -257,6 +257,7 @@ def tune(
         raise
     finally:
         worker_cache.close_all()
+    check_finite(controller, jaya.result())
     if spec.loop == "direct":
         check_through_fmus(spec, jaya.result())
     if reason == "maximum budget" and rule.converged(curve_of(jaya.history)):
@@ -268,6 +269,19 @@ def tune(
         **stop_report(jaya.history, rule, population * (generations + 1)),
     }
     return result, names
+
+
+def check_finite(controller: str, result) -> None:
+    """TuningError when no evaluation of a tuning gave a finite cost: its "best" gains are
+    a random candidate, which no command writes (``tune``, ``compare`` and ``study`` stop
+    with this error, exit status 2, before any file of gains is written)."""
+    if not math.isfinite(result.cost):
+        raise TuningError(
+            f"{controller}: none of the {result.n_evaluations} evaluations gave a finite "
+            "cost (every candidate failed, diverged or lacked the gain margin), so there "
+            "are no tuned gains and none are written; run the tuning scenario with the "
+            "controller's current gains (emla-cosim run) to see why it fails"
+        )
 
 
 def check_through_fmus(spec: TuningSpec, result) -> float:
