@@ -163,6 +163,8 @@ def open_archive(archive: StrPath, *, required: str | None = None) -> zipfile.Zi
         raise ArchiveError(f"{archive}: no such file")
     if archive.is_dir():
         raise ArchiveError(f"{archive}: is a folder, not an archive")
+    if not archive.is_file():  # a ZIP is read from its end: a device or FIFO has none
+        raise ArchiveError(f"{archive}: is not a regular file (a device or FIFO?), not an archive")
     try:
         zf = zipfile.ZipFile(archive)
     except (zipfile.BadZipFile, OSError, ValueError, NotImplementedError) as exc:

@@ -12,6 +12,10 @@ removes its temporary file.
 ``check_output_dir`` is what every command calls on its output folder before the first
 step: it creates the folder and proves it writable, or raises ``OutputError`` naming the
 path and the reason.
+
+``read_bounded`` is how an input file (a scenario, a gains file, a parameter set) is read:
+at most its limit, by reading and not by ``stat`` (a device such as ``/dev/zero``, a FIFO
+or a ``/proc`` file reports a size of 0 and has no end).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, TypeAlias
 
 from cosim.base.errors import CosimError
+from cosim.base.values import check_nesting
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -36,8 +41,39 @@ class OutputError(CosimError):
     """An output folder or file cannot be created or written."""
 
 
+class InputTooLarge(CosimError):
+    """An input file holds more than its limit (said in bytes, of what was read)."""
+
+
 def _why(exc: OSError) -> str:
     return exc.strerror or str(exc)
+
+
+def _size(n: int) -> str:
+    return f"{n / 1024**2:.3g} MiB" if n >= 1024**2 else f"{n} bytes"
+
+
+def read_input(path: StrPath, limit: int, syntax: str) -> str:
+    """The UTF-8 text of the input file *path* (``read_bounded``), its nesting checked
+    (``cosim.base.values.check_nesting``; *syntax* "toml" or "json") before a parser that
+    recurses once per level reads it."""
+    text = read_bounded(path, limit).decode()
+    check_nesting(text, syntax)
+    return text
+
+
+def read_bounded(path: StrPath, limit: int) -> bytes:
+    """The bytes of the file *path*, at most *limit* of them: ``InputTooLarge`` when there
+    are more (at most ``limit + 1`` are read, whatever the file claims); OSError as
+    ``open`` and ``read`` raise it."""
+    with open(path, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise InputTooLarge(
+            f"more than the limit of {_size(limit)} (read up to the limit; a device or "
+            "FIFO is read like a file)"
+        )
+    return data
 
 
 def check_output_dir(folder: StrPath, what: str = "output folder") -> Path:

@@ -5,7 +5,10 @@
   bad value is argparse's usage error naming the option (exit 2), never a traceback;
 * ``check_int32``: an FMI 2.0 Integer is 32 bits (``fmi2Integer`` is ``int``); a value
   outside [-2**31, 2**31 - 1] is refused naming the parameter, not wrapped;
-* ``steps_of``: a stop time and step that give a countable number of steps.
+* ``steps_of``: a stop time and step that give a countable number of steps;
+* ``check_nesting``: a TOML or JSON text nested at most ``MAX_NESTING`` arrays and tables
+  deep, checked before it is parsed (the parsers recurse once per level: a file nested
+  thousands deep is refused with a message, never a RecursionError).
 
 Gains files are checked in ``cosim.experiment.gains``.
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 
 from cosim.base.errors import CosimError
 from emla_spec import registry
@@ -91,3 +95,49 @@ def interface_value(text: str) -> Interface:
         raise argparse.ArgumentTypeError(
             f"invalid choice: {text!r} (choose from {', '.join(registry.INTERFACES)})"
         ) from None
+
+
+#: the largest scenario file read (a million waypoints are about 16 MiB)
+MAX_SCENARIO_BYTES = 64 * 1024**2
+#: how deep arrays and tables (``[``, ``{``) of a scenario or gains file may nest: no
+#: legitimate file comes near it (the deepest of ours: 3)
+MAX_NESTING = 64
+_TOKENS = {
+    "toml": re.compile(r'"""|\'\'\'|[\[\]{}"\'#\\\n]'),
+    "json": re.compile(r'[\[\]{}"\\]'),
+}
+
+
+def nesting(text: str, syntax: str = "toml") -> int:
+    """The deepest nesting of arrays and tables (inline or ``[header]``) in *text*, strings
+    and comments skipped; a scan that does not recurse (*syntax*: "toml" or "json")."""
+    depth = deepest = 0
+    quote: str | None = None  # the string (or "#": comment) the scan is in
+    skip = -1  # the position of a character a backslash escapes
+    for m in _TOKENS[syntax].finditer(text):
+        tok = m.group()
+        if m.start() <= skip:
+            continue
+        if quote is None:
+            if tok in "[{":
+                depth += 1
+                deepest = max(deepest, depth)
+            elif tok in "]}":
+                depth -= 1
+            elif tok in ('"', "'", '"""', "'''", "#"):
+                quote = tok
+        elif quote == "#":
+            quote = None if tok == "\n" else quote
+        elif tok == "\\" and quote in ('"', '"""'):
+            skip = m.end()  # the escaped character
+        elif tok == quote:
+            quote = None
+    return deepest
+
+
+def check_nesting(text: str, syntax: str = "toml") -> None:
+    """ValueRefused (the caller names the file) when *text* nests deeper than
+    ``MAX_NESTING``."""
+    deepest = nesting(text, syntax)
+    if deepest > MAX_NESTING:
+        raise ValueRefused(f"arrays or tables nested {deepest} deep; the limit is {MAX_NESTING}")

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import sys
 import time
 import xml.etree.ElementTree as ET
@@ -84,7 +85,7 @@ def run_checks(args, *, load_scenario, load_ssp, is_ssp, ensure_fmus, labels) ->
                     if is_ssp(path)
                     else load_scenario(path)
                 )
-            except (CosimError, ValueError, OSError) as exc:
+            except (CosimError, ValueError, OSError, RecursionError) as exc:
                 _error(
                     cases,
                     path,
@@ -161,7 +162,7 @@ def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> Non
             )
         except RunInterrupted:
             raise
-        except (SimulationAborted, CosimError, ValueError, OSError) as exc:
+        except (SimulationAborted, CosimError, ValueError, OSError, RecursionError) as exc:
             _error(
                 cases,
                 path,
@@ -349,7 +350,29 @@ def junit_tree(cases) -> ET.Element:
     for k in ("tests", "failures", "errors", "skipped"):
         root.set(k, str(totals[k]))
     root.set("time", f"{totals['time']:.3f}")
+    for el in root.iter():  # names and messages come from files and FMUs: any character
+        el.attrib = {k: visible(v, keep="\n\t") for k, v in el.attrib.items()}
+        if el.text is not None:
+            el.text = visible(el.text, keep="\n\t")
     return root
+
+
+#: characters no report may carry raw: C0 and C1 controls (ANSI colour codes among them),
+#: DEL, lone surrogates (a file name's undecodable bytes), the non-characters U+FFFE/FFFF
+_HIDDEN = re.compile("[\x00-\x1f\x7f-\x9f\ud800-\udfff\ufffe\uffff]")
+
+
+def visible(text: str, keep: str = "") -> str:
+    """*text* with each control character (except those of *keep*) written as ``\\xNN``
+    (``\\uNNNN`` above 0xFF): what JUnit XML and CI annotations can carry, and readable."""
+
+    def sub(m: re.Match) -> str:
+        ch = m.group()
+        if ch in keep:
+            return ch
+        return f"\\x{ord(ch):02x}" if ord(ch) < 0x100 else f"\\u{ord(ch):04x}"
+
+    return _HIDDEN.sub(sub, text)
 
 
 def write_junit(cases, path) -> Path:
@@ -365,7 +388,8 @@ def write_junit(cases, path) -> Path:
 
 
 def _escape_data(text: str) -> str:
-    return text.replace("%", "%25").replace("\r", "%0D").replace("\n", "%0A")
+    text = text.replace("%", "%25").replace("\r", "%0D").replace("\n", "%0A")
+    return visible(text)
 
 
 def _escape_property(text: str) -> str:

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from cosim.base.errors import CosimError
+from cosim.base.values import ValueRefused, check_nesting
 from cosim.ssp.parameter_sets import read_parameter_set
 from emla_spec import registry
 from emla_spec.registry import Interface
@@ -77,7 +78,11 @@ def _read_json(path: Path, what: str):
             raise GainsFileError(
                 f"{what} {path}: more than a gains file's limit of {MAX_GAINS_BYTES} bytes"
             )
-        return json.loads(blob.decode())
+        text = blob.decode()
+        check_nesting(text, "json")  # before json recurses into it
+        return json.loads(text)
+    except (ValueRefused, RecursionError) as exc:
+        raise GainsFileError(f"{what} {path}: {exc}") from None
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise GainsFileError(f"{what} {path}: {getattr(exc, 'strerror', None) or exc}") from None
 

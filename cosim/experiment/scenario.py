@@ -48,6 +48,8 @@ if sys.version_info >= (3, 11):
 else:  # Python 3.10
     import tomli as tomllib
 
+from cosim.base.fsio import InputTooLarge, read_input
+from cosim.base.values import MAX_SCENARIO_BYTES, ValueRefused
 from cosim.experiment.gains import Gains, GainsFileError, read_gain_file
 from cosim.experiment.loads import Load, make_load
 from cosim.experiment.toml_values import (
@@ -238,8 +240,10 @@ def load_scenario(
         name = path.name if path.suffix else f"{path.name}.toml"
         if (PACKAGE_SCENARIOS / name).exists():
             path = PACKAGE_SCENARIOS / name
-    try:
-        raw = tomllib.loads(path.read_text())
+    try:  # read up to its limit, the nesting checked before parsing (docs/scenarios.md)
+        raw = tomllib.loads(read_input(path, MAX_SCENARIO_BYTES, "toml"))
+    except (InputTooLarge, ValueRefused, RecursionError) as exc:
+        raise ScenarioError(f"scenario file {path}: {exc}") from None
     except FileNotFoundError:
         raise ScenarioError(f"scenario file {path} does not exist") from None
     except IsADirectoryError:

@@ -13,7 +13,7 @@ from typing import Any
 
 from cosim.base.archive import MAX_XML_BYTES, open_archive, parse_xml, read_member
 from cosim.base.errors import CosimError
-from cosim.base.fsio import write_bytes
+from cosim.base.fsio import InputTooLarge, read_bounded, write_bytes
 
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -154,14 +154,10 @@ def read_parameter_set(path) -> dict:
     """{parameter: value} of a standalone .ssv (DOCTYPE/entities refused, never expanded)."""
 
     path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_XML_BYTES:
-            raise CosimError(
-                f"parameter set {path}: {size / 1024**2:.1f} MiB of XML is over "
-                f"the limit of {MAX_XML_BYTES / 1024**2:.1f} MiB"
-            )
-        data = path.read_bytes()
+    try:  # bounded by reading: a device or FIFO reports no size
+        data = read_bounded(path, MAX_XML_BYTES)
+    except InputTooLarge as exc:
+        raise CosimError(f"parameter set {path}: XML of {exc}") from None
     except OSError as exc:
         raise CosimError(f"cannot read parameter set {path}: {exc.strerror or exc}") from None
     root = parse_xml(data, f"parameter set {path}")

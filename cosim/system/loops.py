@@ -60,28 +60,26 @@ def find_cycle(
         graph.setdefault(src, []).append(dst)
         for o in ft.get(con.dst, {}).get(con.dst_var, ()):
             graph.setdefault(dst, []).append(f"{con.dst}.{o}")
-    state: dict[str, int] = {}
-    stack: list[str] = []
-
-    def visit(node: str) -> list[str] | None:
-        state[node] = 1
-        stack.append(node)
-        for nxt in graph.get(node, ()):
-            if state.get(nxt) == 1:
-                return stack[stack.index(nxt) :] + [nxt]
-            if nxt not in state:
-                found = visit(nxt)
-                if found:
-                    return found
-        stack.pop()
-        state[node] = 2
-        return None
-
-    for node in list(graph):
-        if node not in state:
-            found = visit(node)
-            if found:
-                return found
+    # depth-first, iterative (a chain of thousands of components is no recursion): the
+    # path from the root, and beside each node of it the iterator over its successors
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    for root in list(graph):
+        if root in state:
+            continue
+        state[root] = 1
+        path = [root]
+        todo = [iter(graph.get(root, ()))]
+        while todo:
+            nxt = next(todo[-1], None)
+            if nxt is None:  # every successor seen: the node is done
+                state[path.pop()] = 2
+                todo.pop()
+            elif state.get(nxt) == 1:
+                return path[path.index(nxt) :] + [nxt]
+            elif nxt not in state:
+                state[nxt] = 1
+                path.append(nxt)
+                todo.append(iter(graph.get(nxt, ())))
     return None
 
 
