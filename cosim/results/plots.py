@@ -24,7 +24,7 @@ import numpy as np
 from cosim.base.fsio import check_output_dir, save_figure
 from cosim.results.metrics import Window, barrier_terms, theta_used
 from cosim.results.recording import FloatArray, Recording
-from cosim.results.styles import motor_voltage, styles
+from cosim.results.styles import file_part, motor_voltage, plain, styles
 
 if TYPE_CHECKING:  # matplotlib is imported only when plotting (``_plt``)
     from types import ModuleType
@@ -119,6 +119,7 @@ def _trace(
     alpha: float = 1.0,
     overview: bool = False,
 ) -> None:
+    label = None if label is None else plain(label)  # names of a user's system: no mathtext
     if overview and len(t) > ENVELOPE_ABOVE and ls == "-":
         tb, lo, hi = _envelope(np.asarray(t), np.asarray(y))
         ax.fill_between(
@@ -182,7 +183,7 @@ class _Figure:
             gridspec_kw={"width_ratios": ratios},
         )
         self.axes = axes
-        self.fig.suptitle(title)
+        self.fig.suptitle(plain(title))
         cols = ["whole run" if window is None else f"{window[0]:g}-{window[1]:g} s"]
         cols += [f"{name}: {a:g}-{b:g} s" for name, (a, b) in self.zooms.items()]
         for j, c in enumerate(cols):
@@ -213,7 +214,7 @@ class _Figure:
             _limits(ax, values, unit, name)
 
     def ylabel(self, row: int, text: str) -> None:
-        self.axes[row, 0].set_ylabel(text)
+        self.axes[row, 0].set_ylabel(plain(text))
 
     def legend(self, ncol: int = 4) -> None:
         handles: list[Artist] = []
@@ -433,12 +434,14 @@ def plot_signals(rec: Recording, out_dir: Path, *, prefix: str, per_figure: int 
             for a, name in zip(ax[:, 0], chunk, strict=True):
                 a.plot(t, rec[name], lw=0.8)
                 unit = units.get(name)
-                a.set_ylabel(name.partition(".")[2] + (f" [{unit}]" if unit else ""))
+                a.set_ylabel(plain(name.partition(".")[2] + (f" [{unit}]" if unit else "")))
             ax[-1, 0].set_xlabel("time [s]")
             part = f" ({k + 1}/{len(chunks)})" if len(chunks) > 1 else ""
-            ax[0, 0].set_title(f"{comp}: recorded outputs{part}")
+            ax[0, 0].set_title(plain(f"{comp}: recorded outputs{part}"))
             p = out_dir / (
-                f"{prefix}_signals_{comp}" + (f"_{k + 1}" if len(chunks) > 1 else "") + ".png"
+                f"{prefix}_signals_{file_part(comp)}"
+                + (f"_{k + 1}" if len(chunks) > 1 else "")
+                + ".png"
             )
             fig.tight_layout()
             save_figure(fig, p, dpi=100)

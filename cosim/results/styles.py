@@ -6,6 +6,8 @@ each figure of ``cosim.results.plots`` (the results page prints them).
 
 from __future__ import annotations
 
+import hashlib
+import re
 from collections.abc import Iterable
 
 import numpy as np
@@ -77,3 +79,24 @@ def styles(labels: Iterable[str]) -> dict[str, dict[str, str]]:
             out[lab] = {"color": free[k % len(free)], "ls": spec.line if spec else "-"}
             k += 1
     return out
+
+
+def plain(text: str) -> str:
+    """*text* as matplotlib shows it literally: a ``$`` escaped, so that a name given by a
+    user (a variable ``z$\\undefinedcommand$``) is never parsed as mathtext, which fails
+    the whole figure."""
+    return text.replace("$", r"\$")
+
+
+_FILE_SAFE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+
+
+def file_part(name: str) -> str:
+    """*name* (a component's, from a user's system) as a part of a result file's name:
+    itself if it is letters, digits, ``.``, ``_`` and ``-`` (no ``..``), else those kept,
+    every other character ``_``, and 8 hex digits of its hash (two names never share a
+    file)."""
+    if _FILE_SAFE.fullmatch(name) and ".." not in name:
+        return name
+    kept = re.sub(r"[^A-Za-z0-9_-]+", "_", name).strip("_")[:40] or "component"
+    return f"{kept}-{hashlib.sha256(name.encode('utf-8', 'surrogatepass')).hexdigest()[:8]}"
