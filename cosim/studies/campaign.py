@@ -17,6 +17,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import time
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -160,16 +162,21 @@ def run_campaign(
 
     With ``out_dir`` (checked writable before the first sample), every finished sample is
     appended at once to ``out_dir/robustness_samples.jsonl`` (``cosim.base.fsio.AppendLog``: one
-    flushed line per sample: controller, sample index, the drawn parameters, the metrics),
-    so a campaign stopped or failing later keeps every sample it finished.
+    flushed line per sample: the campaign, its seed, controller, sample index, the drawn
+    parameters, the metrics), so a campaign stopped or failing later keeps every sample it
+    finished.  A later campaign into the same folder appends to the log, its lines told
+    apart by ``"campaign"`` (its start time, process id and a random part): no
+    campaign's samples are lost.
     """
     draws = draw_samples(samples, seed)
     out = {"samples": draws}
     log = None
     if out_dir is not None:
         folder = check_output_dir(out_dir, "--out")
-        write_text(folder / SAMPLES_LOG, "")  # a new campaign starts a new log
-        log = AppendLog(folder / SAMPLES_LOG)
+        log = AppendLog(folder / SAMPLES_LOG)  # appended to: an earlier campaign's lines stay
+    campaign = (  # its start, process and a random part: two campaigns never share it
+        f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}-{os.getpid()}-{os.urandom(3).hex()}"
+    )
     try:
         with Executor(workers=workers, scheduler=scheduler) as ex:
             for c in controllers or registry.CONTROLLER_KEYS:
@@ -184,6 +191,8 @@ def run_campaign(
                         log.write_line(
                             json.dumps(
                                 {
+                                    "campaign": campaign,
+                                    "seed": seed,
                                     "controller": c,
                                     "sample": i,
                                     "parameters": draws[i],
