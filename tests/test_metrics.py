@@ -168,3 +168,25 @@ def test_a_window_outside_the_run_gives_nan_rows():
 def test_committed_scenarios_state_their_windows():
     scn = load_scenario("scenarios/paper.toml")
     assert scn.windows.convergence == (0.0, 5.0) and scn.windows.loaded == (165.0, 330.0)
+
+
+def test_constraint_events_count_the_laws_own_e2_and_tracking_events_v_minus_v_ref():
+    # v - v_ref stays at 0.5 rho_2 while the law's own e_2 (v - v_ref - u1) leaves rho_2
+    # twice: the table's constraint events see both excursions, the tracking count none
+    t = _t(1.0)
+    rec = _rec(t, np.zeros_like(t), np.zeros_like(t), np.zeros_like(t))
+    rec["v"] = np.full_like(t, 0.025)
+    rec["e_2"] = np.where((t > 0.2) & (t < 0.3) | (t > 0.6) & (t < 0.7), 0.06, 0.01)
+    m = M.compute(rec)
+    assert m["tracking_events"] == 0 and m["tracking_excursions_2"] == 0
+    assert m["constraint_events"] == 2 and m["excursions_2"] == 2
+    assert m["peak_law_e2_over_rho2"] == pytest.approx(1.2)
+    assert m["peak_e2_over_rho2"] == pytest.approx(0.5)
+    # and the other way round: v - v_ref out, the law's e_2 in
+    rec["v"] = np.where(t > 0.5, 0.07, 0.0)
+    rec["e_2"] = np.zeros_like(t)
+    m = M.compute(rec)
+    assert m["tracking_events"] == 1 and m["constraint_events"] == 0
+    table = format_table({"DRS-BLF": m})
+    assert "Constraint events (the law's own e_j)" in table
+    assert "Tracking-bound events" in table

@@ -35,7 +35,8 @@ SUMMARY_ROWS = (
     ("velocity_error_unloaded", "velocity RMS, unloaded (mm/s)", 1e3),
     ("convergence_time", "settling into 0.1 mm (s)", 1.0),
     ("torque_effort_loaded", "air-gap torque RMS, loaded (N m)", 1.0),
-    ("constraint_events", "constraint events", 1.0),
+    ("constraint_events", "constraint events (the law's own e_j)", 1.0),
+    ("tracking_events", "tracking-bound events (v - v_ref)", 1.0),
 )
 
 
@@ -230,8 +231,10 @@ def paper_section(interface: str, m: dict) -> list:
     ]
     extra = [
         ("max \\|x - x_ref\\| (m)", "max_abs_e1"),
-        ("constraint events", "constraint_events"),
+        ("constraint events (the law's own e_j)", "constraint_events"),
+        ("tracking-bound events (v - v_ref)", "tracking_events"),
         ("peak \\|e1\\|/rho1", "peak_e1_over_rho1"),
+        ("peak \\|e2\\| (the law's own)/rho2", "peak_law_e2_over_rho2"),
         ("peak \\|v - v_ref\\|/rho2", "peak_e2_over_rho2"),
         ("barrier share of u1 after 5 s", "barrier_share_1"),
         ("barrier share of u2 after 5 s", "barrier_share_2"),
@@ -301,7 +304,8 @@ def zero_delay_section() -> list:
 
 
 SAFETY_ROWS = [
-    ("constraint events", "constraint_events"),
+    ("constraint events (the law's own e_j)", "constraint_events"),
+    ("tracking-bound events (v - v_ref)", "tracking_events"),
     *[
         (f"peak \\|{'v - v_ref' if j == 2 else f'e{j}'}\\|/rho_{j}", f"peak_e{j}_over_rho{j}")
         for j in (1, 2, 3, 4)

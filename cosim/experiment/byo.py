@@ -85,10 +85,13 @@ NEEDS = {
     "share_u_q_at_limit": ("u_q",),
     # e2 of the safety figures is the measured v - v_ref (cosim.results.metrics.compute)
     **{f"peak_e{j}_over_rho{j}": (f"e_{j}",) for j in (1, 3, 4)},
-    **{f"excursions_{j}": (f"e_{j}",) for j in (1, 3, 4)},
+    **{f"excursions_{j}": (f"e_{j}",) for j in (1, 2, 3, 4)},
+    **{f"tracking_excursions_{j}": (f"e_{j}",) for j in (1, 3, 4)},
     "peak_e2_over_rho2": ("v", "v_ref"),
-    "excursions_2": ("v", "v_ref"),
-    "constraint_events": ("e_1", "v", "v_ref", "e_3", "e_4"),
+    "tracking_excursions_2": ("v", "v_ref"),
+    "tracking_events": ("e_1", "v", "v_ref", "e_3", "e_4"),
+    "constraint_events": ("e_1", "e_2", "e_3", "e_4"),
+    "peak_law_e2_over_rho2": ("e_2",),
 }
 # the windowed rows (cosim.results.metrics.Windows) need what their whole-run row needs
 _WINDOWED = ("position_error", "velocity_error", "torque_effort", "torque_command")
@@ -254,8 +257,9 @@ def run_ssp(
                 exc.result.meta.update(ssp=str(ssp.path), units=units, step_source=ssp.step_source)
                 if stem is not None:
                     exc.result.save(stem, formats)
-            kind = RunInterrupted if isinstance(exc, RunInterrupted) else type(exc)
-            raise kind(f"{ssp.path}: {exc}", exc.result) from None
+            if isinstance(exc, RunInterrupted):  # the signal kept: the exit status
+                raise RunInterrupted(f"{ssp.path}: {exc}", exc.result, exc.signum) from None
+            raise type(exc)(f"{ssp.path}: {exc}", exc.result) from None
         except CosimError as exc:
             raise type(exc)(f"{ssp.path}: {exc}") from None
     rec.meta.update(ssp=str(ssp.path), units=units, step_source=ssp.step_source)

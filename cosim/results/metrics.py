@@ -326,7 +326,8 @@ CRITERIA = (
     "peak_e3_over_rho3",
     "peak_e4_over_rho4",
     "constraint_events",
-    "peak_barrier_e2_over_rho2",
+    "tracking_events",
+    "peak_law_e2_over_rho2",
     *(f"barrier_share_{j}" for j in (1, 2, 3, 4)),
 )
 
@@ -348,10 +349,13 @@ def compute(
     is of that controller: then the barrier shares are computed from its theta_hat_j
     (``barrier_share_j`` after the convergence segment, ``barrier_share_j_run`` over the
     run).
-    The safety errors are e1 = x - x_ref and e2 = v - v_ref as the controller sees them
-    (its output e_1), the measured e2 = v - v_ref and e3, e4 the current errors, the same
-    quantities for every controller; the DRS-BLF's own e_2 = v - v_ref - u1 (its barrier's
-    argument) is ``peak_barrier_e2_over_rho2``.
+    The safety errors are e1 = x - x_ref as the controller sees it (its output e_1), the
+    measured e2 = v - v_ref and e3, e4 the current errors, the same quantities for every
+    controller: ``tracking_events`` counts their excursions beyond rho_j.
+    ``constraint_events`` counts the excursions of the errors the controller itself
+    bounds, its outputs e_1..e_4: the same except e_2, which for the DRS-BLF and DRS-BLF-I
+    is v - v_ref - u1, the argument of the velocity barrier (``peak_law_e2_over_rho2``).
+    ``constraint_events`` is never below the count the controller FMU reports.
     """
     w = windows if windows is not None else Windows()
     t = time_of(rec)
@@ -412,16 +416,25 @@ def compute(
             "duration": float(t[-1] - t[0] + (t[1] - t[0] if t.size > 1 else 0.0)),
         }
     )
-    errors = [np.asarray(rec["e_1"]), e2, np.asarray(rec["e_3"]), np.asarray(rec["e_4"])]
-    total = 0
-    for j, e in enumerate(errors):
+    # two event counts: on the tracking errors (e2 = v - v_ref, the same quantity for every
+    # controller) and on the errors the controller itself bounds (its output e_j: for the
+    # DRS-BLF family e_2 = v - v_ref - u1, the argument of its barrier, docs/metrics.md)
+    e1c, e3, e4 = np.asarray(rec["e_1"]), np.asarray(rec["e_3"]), np.asarray(rec["e_4"])
+    law_e2 = np.asarray(rec["e_2"])
+    tracking = 0
+    law = 0
+    for j, (e, own) in enumerate(((e1c, e1c), (e2, law_e2), (e3, e3), (e4, e4))):
         out[f"peak_e{j + 1}_over_rho{j + 1}"] = float(np.max(np.abs(e)) / rho[j])
         n = count_excursions(e, rho[j])
+        out[f"tracking_excursions_{j + 1}"] = n
+        tracking += n
+        n = n if own is e else count_excursions(own, rho[j])
         out[f"excursions_{j + 1}"] = n
-        total += n
-    out["constraint_events"] = total
+        law += n
+    out["tracking_events"] = tracking
+    out["constraint_events"] = law
+    out["peak_law_e2_over_rho2"] = float(np.max(np.abs(law_e2)) / rho[1])
     if drs_blf is not None:
-        out["peak_barrier_e2_over_rho2"] = float(np.max(np.abs(rec["e_2"])) / rho[1])
         margin = float(drs_blf.get("barrier_margin", 0.01))
         after = in_window(t, (w.convergence[1], math.inf)) if w.convergence else None
         for j in (1, 2, 3, 4):

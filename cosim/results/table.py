@@ -59,8 +59,10 @@ def table_rows(ours: Mapping[str, Mapping[str, object]]) -> list[tuple[str, str,
 #: the figures of ours printed under the paper's Table II (no paper figure beside them)
 EXTRA_ROWS = (
     ("Max |x - x_ref| (m)", "max_abs_e1"),
-    ("Constraint events", "constraint_events"),
+    ("Constraint events (the law's own e_j)", "constraint_events"),
+    ("Tracking-bound events (e1, v - v_ref, e3, e4)", "tracking_events"),
     ("Peak |e1|/rho1", "peak_e1_over_rho1"),
+    ("Peak |e2 (the law's own)|/rho2", "peak_law_e2_over_rho2"),
     ("Peak |v - v_ref|/rho2", "peak_e2_over_rho2"),
     ("Barrier share, position", "barrier_share_1"),
     ("Barrier share, velocity", "barrier_share_2"),

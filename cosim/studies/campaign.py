@@ -86,6 +86,7 @@ class CampaignSpec:
     controller_parameters: tuple = ()
     algorithm: str | None = None  # None: the scenario's
     interface: Interface | None = None  # None: the scenario's
+    extra_delay: float | None = None  # the loop's extra command delay [s] (None: the scenario's)
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
@@ -102,6 +103,8 @@ def _master_for(spec: CampaignSpec):
     def build():
 
         scn = load_scenario(spec.scenario, interface=spec.interface)
+        if spec.extra_delay is not None:
+            scn.set_extra_delay(spec.extra_delay, "extra_delay")
         cp = dict(scn.controller_parameters.get(spec.controller, {}))
         cp.update(dict(spec.controller_parameters))
         system = closed_loop(
@@ -157,6 +160,7 @@ def run_campaign(
     algorithm: str | None = None,
     out_dir=None,
     interface=None,
+    extra_delay: float | None = None,
 ) -> dict:
     """{controller: [metrics per sample]} and the drawn samples under 'samples'.
 
@@ -182,7 +186,13 @@ def run_campaign(
             for c in controllers or registry.CONTROLLER_KEYS:
                 cp = tuple(sorted(((parameters or {}).get(c) or {}).items()))
                 spec = CampaignSpec(
-                    str(Path(scenario).resolve()), c, str(fmu_dir), cp, algorithm, interface
+                    str(Path(scenario).resolve()),
+                    c,
+                    str(fmu_dir),
+                    cp,
+                    algorithm,
+                    interface,
+                    extra_delay,
                 )
                 rows = out[c] = []
                 for i, r in enumerate(ex.imap(partial(evaluate_sample, spec), draws)):
@@ -216,6 +226,7 @@ SUMMARY_KEYS = (
     "max_abs_e1",
     "peak_current",
     "constraint_events",
+    "tracking_events",
     "objective_eq67",
 )
 
@@ -228,7 +239,7 @@ def summarize(results: dict) -> dict:
         ok = [r for r in rows if "failed" not in r]
         s: dict[str, Any] = {"n": len(rows), "failed_runs": len(rows) - len(ok)}
         for k in SUMMARY_KEYS:
-            v = np.array([r[k] for r in ok], dtype=float)
+            v = np.array([r.get(k, math.nan) for r in ok], dtype=float)
             if v.size:
                 # "nearest": no interpolation, so an infinite value (e.g. a convergence
                 # time that never came) stays inf instead of becoming NaN

@@ -30,7 +30,7 @@ from cosim.experiment.runner import paper_parameters, rho_of, run_scenario
 from cosim.experiment.scenario import load_scenario
 from cosim.results.table import PAPER_COLUMNS, PAPER_TABLE, TABLE_ROWS
 from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
-from cosim.tuning.objective import DEFAULT_OBJECTIVE
+from cosim.tuning.objective import DEFAULT_DELAY_MARGIN, DEFAULT_OBJECTIVE
 from cosim.tuning.outputs import (
     check_replaceable,
     output_paths,
@@ -78,7 +78,9 @@ def spread(per_seed: dict, seeds: list) -> dict:
     controller, the winner (lower value) per seed and whether it is the same on all."""
     keys = [k for k, _, _ in TABLE_ROWS] + [
         "constraint_events",
+        "tracking_events",
         "peak_e1_over_rho1",
+        "peak_law_e2_over_rho2",
         "peak_e2_over_rho2",
         "max_abs_e1",
     ]
@@ -135,6 +137,8 @@ def run_study(
     optimizer: str = "jaya",
     evals_per_gain=None,
     stop_tol=None,
+    extra_delay: float | None = None,
+    delay_margin: int = DEFAULT_DELAY_MARGIN,
 ) -> dict:
     """Tune every controller with every seed, run the paper scenario with each seed's gains,
     write the files of the module docstring; returns the study's metrics document."""
@@ -153,6 +157,8 @@ def run_study(
     interface = scn.interface
     if algorithm is not None:
         scn.algorithm = algorithm
+    if extra_delay is not None:
+        scn.set_extra_delay(extra_delay)
     if resume and overwrite:
         raise CosimError("--resume and --overwrite exclude each other")
     if not resume:  # every checkpoint rule checked before the first evaluation
@@ -208,6 +214,8 @@ def run_study(
                 optimizer=optimizer,
                 evals_per_gain=evals_per_gain,
                 stop_tol=stop_tol,
+                extra_delay=extra_delay,
+                delay_margin=delay_margin,
             )
             write_outputs(
                 result,
@@ -219,7 +227,11 @@ def run_study(
                 scenario=str(tuning_scenario),
                 objective=objective,
                 prefix=seed_prefix(c, k),
-                extra={"interface": interface.key},
+                extra={
+                    "interface": interface.key,
+                    "extra_delay": scn.extra_delay,
+                    "delay_margin": delay_margin,
+                },
             )
             tuned[c][k] = (result, names)
             costs[c][k] = float(result.cost)
