@@ -73,6 +73,10 @@ def _int_1_32(v: float) -> bool:
     return v == int(v) and 1 <= v <= 32
 
 
+def _int_0_1(v: float) -> bool:
+    return v in (0, 1)
+
+
 #: one check of a bound: (condition on the value, what the error says when it fails)
 Rule = tuple[Callable[[float], bool], str]
 _T = TypeVar("_T")
@@ -103,6 +107,7 @@ BOUNDS: dict[str | None, tuple[tuple[Rule, ...], tuple[float | None, float | Non
         (1, None),
     ),
     "integer in 1..32": (((_int_1_32, "must be an integer in 1..32"),), (1, 32)),
+    "0 or 1": (((_int_0_1, "must be 0 or 1"),), (0, 1)),
 }
 
 

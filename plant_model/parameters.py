@@ -12,10 +12,11 @@ import math
 from dataclasses import dataclass, fields, replace
 
 from emla_spec.paramspec import ParameterSet, check_fields, param
+from plant_model.derived import DerivedQuantities
 
 
 @dataclass(frozen=True)
-class EmlaParameters(ParameterSet):
+class EmlaParameters(ParameterSet, DerivedQuantities):
     """Physical parameters of the EMLA (SI units).
 
     Each field is declared once with :func:`emla_spec.paramspec.param`: unit, bounds (what
@@ -416,6 +417,42 @@ class EmlaParameters(ParameterSet):
         source="the motor's safe maximum torque 98 N m / k_tau (1.1314 N m/A) = 86.6 A",
     )
 
+    # --- links: the command's transport delay and the measurement chain (plant_model.links) ---
+    extra_delay: float = param(
+        0.0,
+        unit="s",
+        bounds=">= 0",
+        max=1.0,
+        description="Extra transport delay of the command (u_q, u_d or tau_ref), a whole "
+        "number of the plant's steps, on top of the loop's own timing (>= 0)",
+        source="0: the loop's one-sample computation delay only; a delay margin is "
+        "measured with 1-5 ms (docs/plant.md, Command delay)",
+    )
+    x_latency: float = param(
+        0.0,
+        unit="s",
+        bounds=">= 0",
+        max=1.0,
+        description="Latency of the position reading, a whole number of the plant's steps (>= 0)",
+        source="0: assumed; the rig's linear sensor latency is not given in the paper",
+    )
+    v_source: int = param(
+        0,
+        bounds="0 or 1",
+        description="Velocity measurement: 0 the motor encoder through the gear (with v_noise), "
+        "1 the position reading differenced over one step and low-pass filtered (v_filter)",
+        source="0: assumed; the paper does not say which signal its velocity error uses",
+    )
+    v_filter: float = param(
+        0.0,
+        unit="s",
+        bounds=">= 0",
+        max=1.0,
+        description="Time constant of the low-pass filter on the differenced velocity "
+        "(v_source 1; 0: no filter) (>= 0)",
+        source="assumed; scenarios/rig.toml states its choice",
+    )
+
     def __post_init__(self) -> None:
         # finite numbers, then each field's bounds (its param() declaration)
         check_fields("EMLA", self, skip_bools=True)
@@ -428,52 +465,6 @@ class EmlaParameters(ParameterSet):
                 f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
                 "stroke needs x_max > x_min"
             )
-
-    # --- derived quantities -------------------------------------------------
-    @property
-    def c_RL(self) -> float:
-        """Motor radians per metre of rod travel [rad/m]."""
-        return 2.0 * math.pi * self.n_gear / self.lead
-
-    @property
-    def k_tau(self) -> float:
-        """Nominal torque per q-axis current amplitude 1.5 p psi_pm [N m/A]."""
-        return 1.5 * self.p * self.psi_pm
-
-    @property
-    def Kt_rms(self) -> float:
-        """Torque constant per rms phase current [N m/A rms] (datasheet 1.6)."""
-        return self.k_tau * math.sqrt(2.0)
-
-    @property
-    def J_1(self) -> float:
-        """Motor-side inertia: rotor + gearbox + screw [kg m^2]."""
-        return self.J_m + self.J_g
-
-    @property
-    def I_eq(self) -> float:
-        """Equivalent inertia of paper eq 2, load-side coordinates [N m s^2/m]."""
-        c = self.c_RL
-        return self.J_1 * c + self.M_rod / c
-
-    @property
-    def u_max(self) -> float:
-        """Largest |u_dq| the inverter can apply (space-vector limit) [V]."""
-        return self.U_dc / math.sqrt(3.0)
-
-    @property
-    def x_quantum(self) -> float:
-        """Position sensor resolution [m]."""
-        quantum: float = self.x_range / (2 ** int(self.x_bits))  # int ** int: int or float
-        return quantum
-
-    def hold_torque_backdriving(self, F_L: float) -> float:
-        """Motor torque that just holds load F_L while it back-drives the screw [N m]."""
-        return F_L * self.eta_back / self.c_RL
-
-    def hold_torque_driving(self, F_L: float) -> float:
-        """Motor torque that just starts to push load F_L outward [N m]."""
-        return F_L / (self.eta_drive * self.c_RL)
 
     def ideal(self) -> EmlaParameters:
         """The same machine with every switchable non-ideality off."""

@@ -30,6 +30,7 @@ from math import isfinite
 from typing import Any
 
 from . import fast, two_mass
+from .links import V_ENCODER, CommandDelay, MeasurementChain, whole_steps
 from .model import EmlaModel, Rhs, current_gains, equilibrium_state, make_terms
 from .normal_streams import _NormalStream
 from .parameters import EmlaParameters
@@ -130,6 +131,16 @@ class EmlaPlant:
             model, bool(P.measurement_noise), P.x_noise, P.v_noise, P.i_noise, bool(P.quantize_x)
         )
         self._torque_if = bool(P.torque_interface)
+        # the command's transport delay and the measurement chain (None: not there)
+        n_delay = whole_steps("extra_delay", P.extra_delay, self.step_size)
+        n_latency = whole_steps("x_latency", P.x_latency, self.step_size)
+        self._delay = CommandDelay(n_delay) if n_delay else None
+        self._chain = (
+            MeasurementChain(self.step_size, n_latency, P.v_source, P.v_filter)
+            if n_latency or P.v_source != V_ENCODER
+            else None
+        )
+        self._linked = self._delay is not None or self._chain is not None
         # placeholders until reset() below makes the streams
         self._noise_u = self._noise_m = self._noise_d = None  # type: ignore[assignment]
         self._build_steps()
@@ -263,6 +274,11 @@ class EmlaPlant:
             self._noise_d = _NormalStream(f"emla:{seed}:drive", stream, normals)
         self._wire()
         self._sample()
+        if self._delay is not None:
+            self._delay.reset()
+        if self._chain is not None:
+            self._chain.reset()
+            self.x, self.v = self._chain.read(self.x, self.v)
 
     @property
     def t(self) -> float:
@@ -276,8 +292,25 @@ class EmlaPlant:
         direction kept: the inverter limits it to U_dc/sqrt(3) anyway, and |u|^2 of
         such a command would overflow.  With ``torque_interface`` on, u_q and u_d are
         ignored and the drive closes the current loop on the torque reference
-        ``tau_ref`` [N m] (held over the step, ``_step_torque``).
+        ``tau_ref`` [N m] (held over the step, ``_step_torque``).  With an
+        ``extra_delay`` the step applies the command received that many steps before,
+        and with a measurement chain (``x_latency``, ``v_source``) the readings pass
+        through it (``plant_model.links``).
         """
+        if not self._linked:
+            self._advance(u_q, u_d, F_L, tau_ref)
+            return
+        for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L), ("tau_ref", tau_ref)):
+            if not isfinite(val):  # refused when it arrives, not when its delay is over
+                raise ValueError(f"plant input {name}={val!r} is not finite at t={self.t:.6f} s")
+        if self._delay is not None:
+            u_q, u_d, tau_ref = self._delay.through(u_q, u_d, tau_ref)
+        self._advance(u_q, u_d, F_L, tau_ref)
+        if self._chain is not None:
+            self.x, self.v = self._chain.read(self.x, self.v)
+
+    def _advance(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> None:
+        """``step`` of the physics and the sensors, with the command it applies."""
         if self._torque_if:
             self._step_torque(F_L, tau_ref)
             return
@@ -425,6 +458,13 @@ class EmlaPlant:
                     (self.drive_u_q, self.drive_u_d, self.drive_i_q_ref, self.drive_limited),
                 ),
             )
+        if self._linked:  # the links' queues and filter, last
+            snap += (
+                (
+                    self._delay.state() if self._delay is not None else (),
+                    self._chain.state() if self._chain is not None else (),
+                ),
+            )
         return snap
 
     def set_snapshot(self, snap: tuple[Any, ...]) -> None:
@@ -446,6 +486,12 @@ class EmlaPlant:
             self._noise_d.restore(sd)
             (self.drive_u_q, self.drive_u_d, self.drive_i_q_ref, limited) = douts
             self.drive_limited = int(limited)
+        if self._linked:
+            delay, chain = snap[-1]
+            if self._delay is not None:
+                self._delay.restore(delay)
+            if self._chain is not None:
+                self._chain.restore(chain)
 
     def aux(self, u_q: float = 0.0, u_d: float = 0.0, F_L: float = 0.0) -> dict[str, float]:
         """Physical signals of the reference model at the current state (for analysis)."""
