@@ -23,12 +23,12 @@ from cosim.base.values import (
     positive_integer,
     positive_number,
 )
-from cosim.engine.lifecycle import exit_if_stock_bridge_loaded
+from cosim.engine.lifecycle import exit_if_stock_bridge_loaded, signal_name
 from cosim.engine.supervision import CHECK_TIMEOUT_S
 from cosim.engine.supervision import add_arguments as supervision_args
 from cosim.system.description import ALGORITHMS
 from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
-from cosim.tuning.objective import DEFAULT_OBJECTIVE, OBJECTIVES
+from cosim.tuning.objective import DEFAULT_DELAY_MARGIN, DEFAULT_OBJECTIVE, OBJECTIVES
 from cosim.tuning.tune import OPTIMIZERS
 from emla_spec import registry
 from emla_spec.registry import CONTROLLER_KEYS
@@ -87,6 +87,15 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         "delay, what every FMI host does) or gauss-seidel (zero delay); "
         "default: the scenario's 'algorithm' key, else jacobi",
     )
+    loop.add_argument(
+        "--extra-delay",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="extra transport delay of the controller's command, a whole number of steps "
+        "(0.001: one more sample), on top of the loop's timing; default: the scenario's "
+        "'extra_delay' key, else 0 (docs/cosim.md, \"Delay margin\")",
+    )
     _interface_options(loop)
     ssp = group()
     ssp.add_argument(
@@ -110,6 +119,15 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         help="eq67n+bounds (default): eq 67 normalised by rho_1, rho_2 "
         "plus the constraint terms; eq67+bounds: eq 67 as written "
         "plus them; eq67: the paper's alone (docs/tuning.md)",
+    )
+    objective.add_argument(
+        "--delay-margin",
+        type=non_negative_integer,
+        default=DEFAULT_DELAY_MARGIN,
+        metavar="SAMPLES",
+        help="the cost of a candidate is the larger of the loop's and the loop's with this "
+        f"many more samples of command delay (default {DEFAULT_DELAY_MARGIN}; 0: the loop's "
+        'alone; docs/tuning.md, "Delay margin")',
     )
     budget = group()
     budget.add_argument(
@@ -250,116 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     supervision_args(p, default_timeout=None)
 
-    p = command(
-        "tune",
-        "tune the controller gains over FMU parameters (Jaya or CMA-ES)",
-        "budget",
-        "objective",
-        "executor",
-        "fmus",
-        "quiet",
-        "loop",
-        "provenance",
-        func=T.cmd_tune,
-    )
-    p.add_argument("scenario", nargs="?", type=Path, help="tuning scenario (tuning.toml)")
-    p.add_argument("--controller", choices=CONTROLLER_KEYS, default=registry.paper().key)
-    p.add_argument("--gains", default=None, help="comma-separated gain names (default: all)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
-    p.add_argument("--checkpoint", type=Path, default=None)
-    p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="start again even though the checkpoint or gains files in --out exist "
-        "(replaces them)",
-    )
-
-    p = command(
-        "compare",
-        "tune every controller with the same budget per gain, then run "
-        "the paper scenario and print the table",
-        "objective",
-        "budget",
-        "executor",
-        "fmus",
-        "quiet",
-        "loop",
-        func=T.cmd_compare,
-    )
-    p.add_argument("scenario", nargs="?", type=Path)
-    p.add_argument("--tuning-scenario", type=Path, default=None)
-    p.add_argument(
-        "--load",
-        type=Path,
-        default=None,
-        help="folder with every controller's <controller>_gains.json: skip tuning",
-    )
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="start the tunings again even though checkpoints or gains files in --out "
-        "exist (replaces them)",
-    )
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
-
-    p = command(
-        "study",
-        "tune every controller with several seeds at the same budget per "
-        "gain, run the paper scenario with each seed's gains, print the median and "
-        "range over the seeds",
-        "objective",
-        "budget",
-        "executor",
-        "fmus",
-        "quiet",
-        "loop",
-        "provenance",
-        func=T.cmd_study,
-    )
-    p.add_argument("scenario", nargs="?", type=Path, help="scenario to run (paper.toml)")
-    p.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds (1,2,3,4,5)")
-    p.add_argument("--tuning-scenario", type=Path, default=None)
-    p.add_argument(
-        "--params",
-        type=Path,
-        default=Path("cosim") / "params",
-        help="where the committed gains and seeds/ go (cosim/params)",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=DEFAULT_OUT / "study",
-        help="metrics, recordings and plots of the chosen seeds, checkpoints",
-    )
-    p.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue each seed's checkpoint (finished seeds are not re-run)",
-    )
-    p.add_argument(
-        "--overwrite",
-        action="store_true",
-        help="replace existing checkpoints and the gains files of --params",
-    )
-    p.add_argument("--no-plots", action="store_true")
-
-    p = command(
-        "robustness",
-        "Monte-Carlo campaign over plant uncertainty",
-        "executor",
-        "fmus",
-        "loop",
-        func=T.cmd_robustness,
-    )
-    p.add_argument("scenario", nargs="?", type=Path)
-    p.add_argument("--samples", type=positive_integer, default=60)
-    p.add_argument("--seed", type=int, default=7)
-    p.add_argument("--gains", type=Path, action="append")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness")
+    T.add_parsers(command)
 
     p = command(
         "check",
@@ -441,6 +350,12 @@ def _say_saved(rec) -> None:
             f"emla-cosim: {len(rec)} recorded rows were saved: " + ", ".join(str(p) for p in saved),
             file=sys.stderr,
         )
+        if getattr(rec, "kept_whole", None):
+            print(
+                f"emla-cosim: the complete recording of an earlier run is kept: "
+                f"{rec.kept_whole}, with its metrics and plots",
+                file=sys.stderr,
+            )
     elif rec is not None:
         print(
             f"emla-cosim: {len(rec)} rows were recorded; none saved (no output folder)",
@@ -460,9 +375,11 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except RunInterrupted as exc:
-        print(f"emla-cosim: interrupted: {exc}", file=sys.stderr)
+        signum = getattr(exc, "signum", 2)
+        how = "interrupted" if signum == 2 else f"terminated ({signal_name(signum)})"
+        print(f"emla-cosim: {how}: {exc}", file=sys.stderr)
         _say_saved(exc.result)
-        return 130
+        return 128 + signum
     except SimulationAborted as exc:
         print(f"emla-cosim: run stopped: {exc}", file=sys.stderr)
         _say_saved(exc.result)

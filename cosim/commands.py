@@ -164,7 +164,7 @@ def cmd_run(args) -> int:
     )
     controllers = scn.controllers if args.controller == "both" else [args.controller]
     _apply_gain_files(scn, args.gains, controllers, args.any_interface)
-    _apply_algorithm(scn, args.algorithm)
+    _apply_algorithm(scn, args.algorithm, args.extra_delay)
     check_output_dir(args.out, "--out")
     fmu_dir = ensure_fmus(args.fmu_dir)
     print(
@@ -232,10 +232,13 @@ def _our_loop_only(scn, command: str) -> None:
         )
 
 
-def _apply_algorithm(scn, algorithm) -> None:
-    """--algorithm: overrides the scenario's ``algorithm`` key (docs/cosim.md, "Timing")."""
+def _apply_algorithm(scn, algorithm, extra_delay=None) -> None:
+    """--algorithm and --extra-delay: override the scenario's ``algorithm`` and
+    ``extra_delay`` keys (docs/cosim.md, "Timing" and "Delay margin")."""
     if algorithm is not None:
         scn.algorithm = algorithm
+    if extra_delay is not None:
+        scn.set_extra_delay(extra_delay)
 
 
 def _apply_gain_files(scn, files, controllers, any_interface: bool = False) -> None:
@@ -331,6 +334,11 @@ def cmd_plot(args) -> int:
     recs = {}
     for p in args.recordings:
         rec = Recording.load(Path(p))
+        if len(rec) == 0:
+            raise CosimError(
+                f"recording {p} has no rows: nothing to plot (its run stopped before its "
+                "first recorded step)"
+            )
         label = _recording_label(rec, p)
         recs[label] = rec
     for label, rec in recs.items():

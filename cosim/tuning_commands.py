@@ -8,7 +8,9 @@ from pathlib import Path
 
 from cosim.base.errors import CosimError
 from cosim.base.fsio import check_output_dir
+from cosim.base.values import positive_integer
 from cosim.commands import (
+    DEFAULT_OUT,
     _apply_algorithm,
     _apply_gain_files,
     _default_scenario,
@@ -16,6 +18,7 @@ from cosim.commands import (
     _scenario_path,
     command_line,
 )
+from emla_spec import registry
 from emla_spec.registry import CONTROLLER_KEYS
 
 
@@ -59,6 +62,8 @@ def cmd_tune(args) -> int:
         objective=args.objective,
         algorithm=args.algorithm,
         interface=scn.interface,
+        extra_delay=args.extra_delay,
+        delay_margin=args.delay_margin,
         **_budget(args),
     )
     cmd = command_line(args)
@@ -71,7 +76,11 @@ def cmd_tune(args) -> int:
         seed=args.seed,
         scenario=str(scenario),
         objective=args.objective,
-        extra={"interface": scn.interface.key},
+        extra={
+            "interface": scn.interface.key,
+            "extra_delay": args.extra_delay or 0.0,
+            "delay_margin": args.delay_margin,
+        },
     )
     first, last = result.history[0]["best_cost"], result.history[-1]["best_cost"]
     print(
@@ -96,7 +105,7 @@ def cmd_compare(args) -> int:
         any_interface=args.any_interface,
     )
     _our_loop_only(scn, "compare")
-    _apply_algorithm(scn, args.algorithm)
+    _apply_algorithm(scn, args.algorithm, args.extra_delay)
     out = check_output_dir(args.out, "--out")
     if args.load:
         for c in CONTROLLER_KEYS:
@@ -145,6 +154,8 @@ def cmd_compare(args) -> int:
             algorithm=scn.algorithm,
             overwrite=args.overwrite,
             interface=scn.interface,
+            extra_delay=scn.extra_delay,
+            delay_margin=args.delay_margin,
             **_budget(args),
         )
         write_outputs(
@@ -156,7 +167,11 @@ def cmd_compare(args) -> int:
             seed=args.seed,
             scenario=str(scen_t),
             objective=args.objective,
-            extra={"interface": scn.interface.key},
+            extra={
+                "interface": scn.interface.key,
+                "extra_delay": scn.extra_delay,
+                "delay_margin": args.delay_margin,
+            },
         )
         tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
         print(
@@ -211,6 +226,8 @@ def cmd_study(args) -> int:
         scheduler=args.scheduler,
         objective=args.objective,
         algorithm=args.algorithm,
+        extra_delay=args.extra_delay,
+        delay_margin=args.delay_margin,
         resume=args.resume,
         overwrite=args.overwrite,
         progress=not args.quiet,
@@ -251,8 +268,123 @@ def cmd_robustness(args) -> int:
         algorithm=args.algorithm,
         out_dir=args.out,
         interface=scn.interface,
+        extra_delay=args.extra_delay,
     )
     rep = write_report(res, args.out, command=command_line(args))
     print(rep["table"])
     print(f"summary: {rep['summary']}; per sample: {rep['samples']}; plot: {rep['plot']}")
     return 0
+
+
+def add_parsers(command) -> None:
+    """The tuning commands' subparsers: ``command(name, help, *parents, func=...)`` of
+    ``cosim.cli.build_parser`` makes each with the shared option groups named."""
+    p = command(
+        "tune",
+        "tune the controller gains over FMU parameters (Jaya or CMA-ES)",
+        "budget",
+        "objective",
+        "executor",
+        "fmus",
+        "quiet",
+        "loop",
+        "provenance",
+        func=cmd_tune,
+    )
+    p.add_argument("scenario", nargs="?", type=Path, help="tuning scenario (tuning.toml)")
+    p.add_argument("--controller", choices=CONTROLLER_KEYS, default=registry.paper().key)
+    p.add_argument("--gains", default=None, help="comma-separated gain names (default: all)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "tuning")
+    p.add_argument("--checkpoint", type=Path, default=None)
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start again even though the checkpoint or gains files in --out exist (replaces them)",
+    )
+
+    p = command(
+        "compare",
+        "tune every controller with the same budget per gain, then run "
+        "the paper scenario and print the table",
+        "objective",
+        "budget",
+        "executor",
+        "fmus",
+        "quiet",
+        "loop",
+        func=cmd_compare,
+    )
+    p.add_argument("scenario", nargs="?", type=Path)
+    p.add_argument("--tuning-scenario", type=Path, default=None)
+    p.add_argument(
+        "--load",
+        type=Path,
+        default=None,
+        help="folder with every controller's <controller>_gains.json: skip tuning",
+    )
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start the tunings again even though checkpoints or gains files in --out "
+        "exist (replaces them)",
+    )
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "compare")
+
+    p = command(
+        "study",
+        "tune every controller with several seeds at the same budget per "
+        "gain, run the paper scenario with each seed's gains, print the median and "
+        "range over the seeds",
+        "objective",
+        "budget",
+        "executor",
+        "fmus",
+        "quiet",
+        "loop",
+        "provenance",
+        func=cmd_study,
+    )
+    p.add_argument("scenario", nargs="?", type=Path, help="scenario to run (paper.toml)")
+    p.add_argument("--seeds", default="1,2,3,4,5", help="comma-separated seeds (1,2,3,4,5)")
+    p.add_argument("--tuning-scenario", type=Path, default=None)
+    p.add_argument(
+        "--params",
+        type=Path,
+        default=Path("cosim") / "params",
+        help="where the committed gains and seeds/ go (cosim/params)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=DEFAULT_OUT / "study",
+        help="metrics, recordings and plots of the chosen seeds, checkpoints",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue each seed's checkpoint (finished seeds are not re-run)",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace existing checkpoints and the gains files of --params",
+    )
+    p.add_argument("--no-plots", action="store_true")
+
+    p = command(
+        "robustness",
+        "Monte-Carlo campaign over plant uncertainty",
+        "executor",
+        "fmus",
+        "loop",
+        func=cmd_robustness,
+    )
+    p.add_argument("scenario", nargs="?", type=Path)
+    p.add_argument("--samples", type=positive_integer, default=60)
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--gains", type=Path, action="append")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness")

@@ -258,3 +258,66 @@ def test_stop_time_of_too_many_steps_is_refused(tmp_path):
         r"is inf steps",
     ):
         run_ssp(ssp, None, progress=False)
+
+
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        (
+            "extra_delay = -0.001",
+            r"extra_delay = -0.001 \(a float\): expected a number of seconds >= 0",
+        ),
+        ("extra_delay = nan", r"extra_delay = nan \(a float\): expected a finite number"),
+        (
+            "extra_delay = 0.0015",
+            r"extra_delay = 0.0015 \(a float\): expected a whole number of step_size = 0.001 s",
+        ),
+        ("extra_delay = 'x'", r"extra_delay = 'x' \(a string\): expected a number"),
+        (
+            "extra_delay = 0.001\n[plant]\nextra_delay = 0.002",
+            r"extra_delay is given twice",
+        ),
+        (
+            "[plant]\nv_source = 'tachometer'",
+            r"\[plant\] v_source = 'tachometer' \(a string\): expected one of 'encoder', "
+            r"'linear-sensor'",
+        ),
+        ("[plant]\nv_source = 3", r"\[plant\] v_source = 3 \(an integer\): expected one of"),
+        (
+            "[plant]\nx_latency = 0.0002",
+            r"\[plant\] x_latency = 0.0002 \(a float\): expected a whole number",
+        ),
+    ],
+)
+def test_delay_and_sensor_values_are_refused_before_anything_runs(tmp_path, text, match):
+    p = tmp_path / "d.toml"
+    p.write_text("duration = 1.0\n" + text + "\n")
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario(p)
+
+
+def test_extra_delay_and_velocity_source_by_name_reach_the_plant(tmp_path):
+    p = tmp_path / "d.toml"
+    p.write_text("duration = 1.0\nextra_delay = 0.002\n[plant]\nv_source = 'linear-sensor'\n")
+    scn = load_scenario(p)
+    assert scn.extra_delay == 0.002 and scn.plant["v_source"] == 1
+    scn.set_extra_delay(0.005)
+    assert scn.plant["extra_delay"] == 0.005
+    with pytest.raises(ScenarioError, match=r"--extra-delay = -1.0 \(a float\)"):
+        scn.set_extra_delay(-1.0)
+
+
+@pytest.mark.parametrize(
+    "value,match",
+    [
+        ("-0.001", r"--extra-delay = -0.001 \(a float\): expected a number of seconds >= 0"),
+        ("nan", r"--extra-delay = nan \(a float\): expected a finite number"),
+        ("0.0005", r"--extra-delay = 0.0005 \(a float\): expected a whole number of step_size"),
+    ],
+)
+@pytest.mark.parametrize("command", ["run", "check"])
+def test_bad_extra_delay_option_is_refused_before_the_run(tmp_path, command, value, match):
+    r = cli(command, "scenarios/short.toml", f"--extra-delay={value}", "--out", str(tmp_path))
+    assert r.returncode != 0 and re.search(match, r.stdout + r.stderr), r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    assert not list(tmp_path.glob("*.npz"))

@@ -180,14 +180,20 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
 
     rec = {
         "controller.e_1": np.array([0.0, 0.011, -0.005]),  # 10 % over rho_1 = 0.01
-        # e2 = v - v_ref for both controllers (not the DRS-BLF's internal e_2): inside
+        # subsystem 2: the larger of v - v_ref (inside, 0.4 rho_2) and the controller's
+        # own e_2 (the DRS-BLF's v - v_ref - u1, its barrier's argument: 20 % over rho_2)
         "plant.v": np.array([0.03, 0.01]),
         "trajectory.v_ref": np.array([0.02, 0.03]),
-        "controller.e_2": np.array([1.0, 1.0]),  # ignored
+        "controller.e_2": np.array([0.06, 0.0]),
         "controller.e_3": np.array([-90.0]),  # 50 % over rho_3 = 60
         "controller.e_4": np.array([0.0]),
     }
-    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.5)
+    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.2 + 0.5)
+    # with the law's own e_2 inside, v - v_ref decides (here 40 % over)
+    rec["controller.e_2"] = np.array([0.0, 0.0])
+    rec["trajectory.v_ref"] = np.array([0.1, 0.03])
+    assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0)) == pytest.approx(0.1 + 0.4 + 0.5)
+    rec["trajectory.v_ref"] = np.array([0.02, 0.03])
     # plus the fraction of samples with a voltage command at its limit
     rec["controller.u_q"] = np.array([0.0, 300.0, 10.0, -300.0])
     rec["controller.u_d"] = np.array([75.0, 0.0, 0.0, 0.0])

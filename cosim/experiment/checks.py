@@ -85,6 +85,8 @@ def run_checks(args, *, load_scenario, load_ssp, is_ssp, ensure_fmus, labels) ->
                     if is_ssp(path)
                     else load_scenario(path)
                 )
+                if not is_ssp(path) and getattr(args, "extra_delay", None) is not None:
+                    item.set_extra_delay(args.extra_delay)  # --extra-delay, checked here
             except (CosimError, ValueError, OSError, RecursionError) as exc:
                 _error(
                     cases,
@@ -222,7 +224,8 @@ def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> Non
             f"peak_e{j}_over_rho{j}" in figs for j in (1, 2, 3, 4)
         ):
             print(
-                f"  {label}: constraint events {figs['constraint_events']}, peak "
+                f"  {label}: constraint events {figs['constraint_events']} (the law's own "
+                f"e_j; on the tracking errors {figs.get('tracking_events', '-')}), peak "
                 + ", ".join(
                     f"|e{j}|/rho{j} {figs[f'peak_e{j}_over_rho{j}']:.3g}" for j in (1, 2, 3, 4)
                 )

@@ -61,6 +61,8 @@ from cosim.experiment.toml_values import (
     _table,
     _typed_parameters,
     check_name,
+    velocity_source,
+    whole_steps,
 )
 from cosim.results.metrics import (
     CRITERIA,  # the metrics a criterion may bound
@@ -99,6 +101,7 @@ _TOP_KEYS = {
     "criteria",
     "components",
     "metrics",
+    "extra_delay",
 }  # and a table per controller key, read from the registry at each load
 
 
@@ -145,6 +148,22 @@ class Scenario:
         values.update(extra or {})
         values = {k: v for k, v in values.items() if k in names}
         return spec.default_parameters(**values)
+
+    @property
+    def extra_delay(self) -> float:
+        """The command's extra transport delay [s] (the plant's ``extra_delay``; 0: none)."""
+        return float(self.plant.get("extra_delay", 0.0))
+
+    def set_extra_delay(self, seconds: float, what: str = "--extra-delay") -> None:
+        """Set the extra delay (``--extra-delay``): a whole number of steps >= 0, and only
+        on our plant (a user's plant FMU has no such parameter)."""
+        value = whole_steps(str(self.path or self.name), what, seconds, self.step_size)
+        if "plant" in self.components and value:
+            raise ScenarioError(
+                f"{what} {seconds!r}: the scenario's plant is a user's FMU "
+                "([components.plant]); the extra delay is a parameter of our EmlaPlant"
+            )
+        self.plant["extra_delay"] = value
 
     def waypoint_text(self) -> str:
         return format_waypoints(paper_waypoints()) if self.waypoints == "paper" else self.waypoints
@@ -337,9 +356,17 @@ def load_scenario(
             raise ScenarioError(f"{where}: [trajectory] waypoints: {exc}") from None
     from plant_model import EmlaParameters
 
-    plant = _typed_parameters(
-        where, "plant", _table(where, "plant", raw.get("plant")), EmlaParameters
-    )
+    plant = _table(where, "plant", raw.get("plant"))
+    if "v_source" in plant:
+        plant["v_source"] = velocity_source(where, "[plant] v_source", plant["v_source"])
+    for key in ("extra_delay", "x_latency"):
+        if key in plant:
+            whole_steps(where, f"[plant] {key}", plant[key], step)
+    if "extra_delay" in raw:
+        if "extra_delay" in plant:
+            raise ScenarioError(f"{where}: extra_delay is given twice (top level and [plant])")
+        plant["extra_delay"] = whole_steps(where, "extra_delay", raw["extra_delay"], step)
+    plant = _typed_parameters(where, "plant", plant, EmlaParameters)
     if "plant" not in components:  # a user's plant has its own stroke and speed limits
         _check_motion(where, waypoints, plant)
     cparams = {}
@@ -408,6 +435,11 @@ def _check_components(where: str, raw: dict, components: dict) -> None:
         raise ScenarioError(
             f"{where}: [load] and [components.load] both give the load: "
             "keep one (the load FMU replaces the master's load schedule)"
+        )
+    if "plant" in components and raw.get("extra_delay"):
+        raise ScenarioError(
+            f"{where}: extra_delay = {raw['extra_delay']!r} is a parameter of our EmlaPlant, "
+            "but [components.plant] replaces the plant"
         )
     if "plant" in components and raw.get("plant"):
         raise ScenarioError(

@@ -100,3 +100,27 @@ def _typed_parameters(where: str, section: str, values: dict, dataclass_type) ->
         elif isinstance(v, (list, dict)):
             raise _expect(where, key, v, "a number, a boolean or a string")
     return values
+
+
+def whole_steps(where: str, key: str, value, step: float) -> float:
+    """A delay in seconds: a finite number >= 0 that is a whole number of ``step`` steps."""
+    v = _number(where, key, value)
+    if v < 0:
+        raise _expect(where, key, value, "a number of seconds >= 0")
+    n = round(v / step)
+    if abs(n * step - v) > 1e-9 * max(step, v):
+        raise _expect(where, key, value, f"a whole number of step_size = {step!r} s steps")
+    return v
+
+
+def velocity_source(where: str, key: str, value) -> int:
+    """The plant's ``v_source`` by name ("encoder", "linear-sensor") or number (0, 1)."""
+    from plant_model.links import V_SOURCES
+
+    if isinstance(value, str):
+        if value not in V_SOURCES:
+            raise _expect(where, key, value, "one of " + ", ".join(repr(k) for k in V_SOURCES))
+        return V_SOURCES[value]
+    if isinstance(value, bool) or value not in V_SOURCES.values():
+        raise _expect(where, key, value, "one of " + ", ".join(repr(k) for k in V_SOURCES))
+    return int(value)

@@ -61,6 +61,33 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     ``parameters``) through the direct loop, as the master's recording of the tuning
     scenario names it.  ValueError for a parameter set the cores refuse,
     ``SimulationAborted`` (with the rows so far) when the plant diverges."""
+    res, plant_step = loop_result(scn, controller, parameters)
+    import numpy as np
+
+    itf = scn.interface
+    channels = [c for c in CHANNELS if scn.load is not None or c[0] != "plant.F_L"]
+    channels[3:3] = [(f"controller.{out}", out) for out, _ in itf.commands]
+    if scn.interface.drive:  # the drive's limit, for the objective's voltage term
+        channels.append(("plant.drive_limited", "drive_limited"))
+    data = np.column_stack([res[short] for _, short in channels])
+    return Recording(
+        [name for name, _ in channels],
+        data,
+        {
+            "step_size": scn.step_size,
+            "algorithm": scn.algorithm,
+            "interface": scn.interface.key,
+            "loop": "direct",
+            "plant_step": plant_step,
+        },
+    )
+
+
+def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None):
+    """(the direct loop's ``LoopResult`` of every channel, the plant's step kind) of the
+    scenario's closed loop with ``controller``: what ``run`` records, and what the
+    sensitivity study computes the table's figures from (``cosim.results.metrics.compute``
+    takes it)."""
     from emla_controller_fmu import QuinticTrajectory, parse_waypoints
     from plant_model import EmlaParameters, EmlaPlant
 
@@ -84,21 +111,4 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     # no load: the plant's F_L stays at its start value 0, and the master injects nothing
     load = scn.load if scn.load is not None else _no_load
     res = run_direct(traj, ctrl, plant, load, scn.duration, algorithm=scn.algorithm)
-    import numpy as np
-
-    channels = [c for c in CHANNELS if scn.load is not None or c[0] != "plant.F_L"]
-    channels[3:3] = [(f"controller.{out}", out) for out, _ in itf.commands]
-    if scn.interface.drive:  # the drive's limit, for the objective's voltage term
-        channels.append(("plant.drive_limited", "drive_limited"))
-    data = np.column_stack([res[short] for _, short in channels])
-    return Recording(
-        [name for name, _ in channels],
-        data,
-        {
-            "step_size": scn.step_size,
-            "algorithm": scn.algorithm,
-            "interface": scn.interface.key,
-            "loop": "direct",
-            "plant_step": plant.step_kind,
-        },
-    )
+    return res, plant.step_kind

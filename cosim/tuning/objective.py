@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +33,8 @@ DEFAULT_OBJECTIVE = "eq67n+bounds"
 #: about ten times a good normalised value on the tuning scenario (0.05-0.15), so feasible
 #: gains win; with "eq67+bounds" it adds 0.1, about 20 times a good mixed-unit value
 BOUND_PENALTY = {"eq67n+bounds": 10.0, "eq67+bounds": 1.0}
+#: samples of extra command delay a tuning holds its cost with by default (``--delay-margin``)
+DEFAULT_DELAY_MARGIN = 1
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,10 @@ class TuningSpec:
     interface: Interface | None = None  # None: the scenario's
     boxes: tuple = ()  # ((lo, hi, log), ...) per gain: Jaya's u in [0, 1] -> gain
     loop: str = "fmus"  # "fmus", or "direct" (cosim.tuning.direct; ours only)
+    extra_delay: float | None = None  # the loop's extra delay [s] (None: the scenario's)
+    #: the delay margin: the cost is the larger of the loop's and the loop's with this many
+    #: more samples of command delay (0: the loop's alone; docs/tuning.md, "Delay margin")
+    delay_margin: int = 0
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
@@ -68,19 +74,19 @@ def bound_penalty(rec, rho, u_limits=None, i_max=None, drive: bool = False) -> f
 
     The errors are the same quantities for every controller: e1 = x - x_ref (the
     controller's ``e_1``), e2 = v - v_ref (measured; ``plant.v`` - ``trajectory.v_ref``),
-    e3 = i_q - i_q*, e4 = i_d (docs/tuning.md: why e2 is the velocity tracking error and not
-    the DRS-BLF's internal v - v_ref - u1).
+    e3 = i_q - i_q*, e4 = i_d; for subsystem 2 the larger of v - v_ref and the controller's
+    own ``e_2`` (for the DRS-BLF family v - v_ref - u1, its barrier's argument: a law that
+    leaves its own barrier is outside what its design guarantees; for the PID the two are
+    the same, docs/tuning.md).
     """
     total = 0.0
     if i_max is not None:
         total += max(0.0, float(np.max(np.abs(rec["plant.i_q"]))) / i_max - 1.0)
     for j in range(4):
-        e = (
-            np.asarray(rec["plant.v"]) - np.asarray(rec["trajectory.v_ref"])
-            if j == 1
-            else np.asarray(rec[f"controller.e_{j + 1}"])
-        )
-        peak = float(np.max(np.abs(e))) / rho[j]
+        peak = float(np.max(np.abs(rec[f"controller.e_{j + 1}"]))) / rho[j]
+        if j == 1:  # the velocity tracking error and the law's own e_2, the larger
+            e2 = np.asarray(rec["plant.v"]) - np.asarray(rec["trajectory.v_ref"])
+            peak = max(peak, float(np.max(np.abs(e2))) / rho[j])
         total += max(0.0, peak - 1.0)
     if u_limits is not None:
         at = np.zeros(len(rec["controller.u_q"]), dtype=bool)
@@ -126,6 +132,8 @@ def _scenario_for(spec: TuningSpec):
     scn.controller_parameters[spec.controller] = base
     if spec.algorithm is not None:
         scn.algorithm = spec.algorithm
+    if spec.extra_delay is not None:
+        scn.set_extra_delay(spec.extra_delay, "extra_delay")
     return scn
 
 
@@ -165,6 +173,25 @@ def evaluate(spec: TuningSpec, u) -> float:
         interface=scn.interface,
     ):
         return math.inf
+    f = _cost(spec, master, scn, gains)
+    if spec.delay_margin and math.isfinite(f):
+        # the same candidate with delay_margin more samples of command delay: the cost is
+        # the worse of the two, so the gains hold their figures with that margin
+        delayed = replace(
+            spec,
+            extra_delay=scn.extra_delay + spec.delay_margin * scn.step_size,
+            delay_margin=0,
+        )
+        try:
+            master_d, scn_d = _master_for(delayed)
+        except Exception as exc:
+            raise TuningError(f"cannot set up the tuning scenario: {exc}") from exc
+        f = max(f, _cost(delayed, master_d, scn_d, gains))
+    return f
+
+
+def _cost(spec: TuningSpec, master, scn, gains: dict) -> float:
+    """The objective of one simulation of the candidate ``gains`` (+inf if it fails)."""
     try:
         if master is None:  # every component ours: the same loop, without the FMUs
             try:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim.base.errors import TuningError
+from cosim.base.errors import CosimError, TuningError
 from cosim.base.fsio import OutputError, hold_lock
 from cosim.design.boxes import Box, default_bounds
 from cosim.engine import workers as worker_cache
@@ -36,7 +36,13 @@ from cosim.tuning.convergence import (
 from cosim.tuning.direct import all_ours
 from cosim.tuning.executor import Executor
 from cosim.tuning.jaya import Jaya, JayaError
-from cosim.tuning.objective import DEFAULT_OBJECTIVE, OBJECTIVES, TuningSpec, evaluate
+from cosim.tuning.objective import (
+    DEFAULT_DELAY_MARGIN,
+    DEFAULT_OBJECTIVE,
+    OBJECTIVES,
+    TuningSpec,
+    evaluate,
+)
 from emla_spec import registry
 from emla_spec.registry import Interface
 
@@ -93,6 +99,8 @@ def tune(
     optimizer: str = "jaya",
     evals_per_gain: float = EVALS_PER_GAIN,
     stop_tol: float = STOP_TOL,
+    extra_delay: float | None = None,
+    delay_margin: int = DEFAULT_DELAY_MARGIN,
 ):
     """Run Jaya (or CMA-ES); returns (result, names).  See ``write_outputs`` for the files.
 
@@ -124,6 +132,11 @@ def tune(
     ``overwrite=True`` (a new run would replace it).  On Ctrl-C the checkpoint holds the
     last finished generation and ``KeyboardInterrupt`` propagates.
 
+    ``extra_delay``: the loop's extra command delay [s] (None: the scenario's);
+    ``delay_margin``: the cost of a candidate is the larger of the loop's and the loop's
+    with that many more samples of command delay (0: the loop's alone; docs/tuning.md,
+    "Delay margin").
+
     ``loop``: "auto" (default) evaluates through the direct loop when every component of
     the scenario is the project's own (``cosim.tuning.direct``, with the plant's compiled
     step), through the FMUs otherwise; "fmus" or "direct" chooses.  Gains found through
@@ -141,6 +154,13 @@ def tune(
     gain_names(controller)  # TuningError naming the known controllers
 
     scn = load_scenario(scenario, interface=interface)
+    if isinstance(delay_margin, bool) or not isinstance(delay_margin, int) or delay_margin < 0:
+        raise TuningError(f"delay_margin={delay_margin!r} must be an integer >= 0 (samples)")
+    if extra_delay is not None:
+        try:
+            scn.set_extra_delay(extra_delay, "extra_delay")
+        except CosimError as exc:
+            raise TuningError(str(exc)) from None
     algorithm = algorithm or scn.algorithm
     interface = scn.interface
     try:
@@ -193,6 +213,8 @@ def tune(
         interface,
         boxes,
         loop,
+        extra_delay,
+        delay_margin,
     )
     from cosim.tuning.cmaes import CmaError  # pycma: only for --optimizer cma
 
@@ -221,6 +243,8 @@ def tune(
             "algorithm": algorithm,
             "interface": interface.key,
             "boxes": boxes,
+            "extra_delay": scn.extra_delay,
+            "delay_margin": delay_margin,
         },
     )
     if resume:
