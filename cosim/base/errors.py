@@ -20,8 +20,15 @@ class SimulationAborted(CosimError):
 
 
 class RunInterrupted(SimulationAborted):
-    """A run stopped by SIGINT (Ctrl-C), also when the signal arrived inside an FMU's own
-    Python code (a pythonfmu FMU turns the KeyboardInterrupt into fmi2Fatal)."""
+    """A run stopped by SIGINT (Ctrl-C) or SIGTERM (``signum``), also when the signal
+    arrived inside an FMU's own Python code (a pythonfmu FMU turns the KeyboardInterrupt
+    into fmi2Fatal)."""
+
+    def __init__(self, message: str, result: Any = None, signum: int = 2) -> None:
+        super().__init__(message, result)
+        #: the signal that stopped the run (2: SIGINT, 15: SIGTERM); the command's exit
+        #: status is 128 + signum
+        self.signum = signum
 
 
 class TuningError(CosimError):

@@ -1,6 +1,7 @@
 """The masters alive in this process and how a run meets the process's end: FMU
 instances freed before the interpreter finalizes, the stock pythonfmu binary's exit, and
-SIGINT held until the end of a step (a run stops between FMI calls, never inside one).
+SIGINT and SIGTERM held until the end of a step (a run stops between FMI calls, never
+inside one) and, after the last step, until the recording is saved.
 """
 
 from __future__ import annotations
@@ -55,22 +56,31 @@ def exit_if_stock_bridge_loaded(rc: int) -> None:
         os._exit(rc)
 
 
-_SIGINT_SEEN = [False]
+#: the signal noted during a run (SIGINT or SIGTERM; 0: none), read by the run loops
+_SIGINT_SEEN: list = [0]
+#: True once the run's last step is done: a signal is noted, never raised, until the
+#: recording is saved (docs/cosim.md, "During the run")
+_HELD = [False]
 
 
 def _on_sigint(signum, frame):
-    """SIGINT during a run: remembered; the run loop raises KeyboardInterrupt at the end of
-    the step, between FMI calls.  Raised inside an FMU's own Python code (a pythonfmu FMU
-    runs in this interpreter), it would become fmi2Fatal there and leave the instance in
-    pythonfmu's broken state; a second SIGINT raises at once."""
-    if _SIGINT_SEEN[0]:
+    """SIGINT or SIGTERM during a run: remembered; the run loop raises KeyboardInterrupt at
+    the end of the step, between FMI calls.  Raised inside an FMU's own Python code (a
+    pythonfmu FMU runs in this interpreter), it would become fmi2Fatal there and leave the
+    instance in pythonfmu's broken state; a second signal raises at once, except after
+    the last step, while the recording is saved (``_HELD``)."""
+    if _SIGINT_SEEN[0] and not _HELD[0]:
         raise KeyboardInterrupt
-    _SIGINT_SEEN[0] = True
+    if not _SIGINT_SEEN[0]:
+        _SIGINT_SEEN[0] = signum
 
 
 def _install_sigint():
-    """Our handler for the run, if SIGINT has Python's default handler here (main thread;
-    worker processes that ignore SIGINT keep ignoring it).  Returns the one to restore."""
+    """Our handler for SIGINT and SIGTERM during a run, if SIGINT has Python's default
+    handler here (main thread; worker processes that ignore SIGINT keep ignoring it, and
+    keep the SIGTERM their pool stops them with).  SIGTERM (``timeout``, ``kill``, a CI
+    cancel) is taken as SIGINT is, where nothing else handles it.  Returns what to
+    restore."""
     import signal
     import threading
 
@@ -78,12 +88,25 @@ def _install_sigint():
         return None
     if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
         return None
-    signal.signal(signal.SIGINT, _on_sigint)
-    return signal.default_int_handler
+    previous = {signal.SIGINT: signal.signal(signal.SIGINT, _on_sigint)}
+    if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, _on_sigint)
+    return previous
 
 
 def _restore_sigint(previous) -> None:
     if previous is not None:
         import signal
 
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def signal_name(signum: int) -> str:
+    """ "SIGINT", "SIGTERM", ... of a signal number."""
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"

@@ -51,7 +51,13 @@ from cosim.engine.fmi import (  # the raw FMU layer
     FmuComponent,
     register_log_target,
 )
-from cosim.engine.lifecycle import _LIVE, _SIGINT_SEEN, _install_sigint, _restore_sigint
+from cosim.engine.lifecycle import (
+    _HELD,
+    _LIVE,
+    _SIGINT_SEEN,
+    _install_sigint,
+    _restore_sigint,
+)
 from cosim.engine.plan import (
     _SCHEDULE_TEMPORARIES,
     MEMORY_ENV,
@@ -168,25 +174,29 @@ class Master(Wiring, LoopPlanner):
         the run aborts.
         """
         n_steps, overrides = self._check_run(duration, parameters, output)
-        # Ctrl-C from here on is taken between FMI calls (_on_sigint): also during the
-        # instances' reset and initialization, where pythonfmu would turn a
-        # KeyboardInterrupt raised in the FMU's own Python code into fmi2Fatal
-        _SIGINT_SEEN[0] = False
+        # Ctrl-C (and SIGTERM) from here on is taken between FMI calls (_on_sigint): also
+        # during the instances' reset and initialization, where pythonfmu would turn a
+        # KeyboardInterrupt raised in the FMU's own Python code into fmi2Fatal; after the
+        # last step it is held until the recording is saved
+        _SIGINT_SEEN[0], _HELD[0] = 0, False
         previous_sigint = _install_sigint()
         try:
-            self._initialize(n_steps, overrides)
-            loop = self._loop_plan(n_steps)
-            steps = self._hot_loop(loop)
-        except BaseException:
+            return self._run(n_steps, overrides, progress, progress_every, output, formats)
+        finally:
+            _HELD[0] = False
             _restore_sigint(previous_sigint)
-            raise
+
+    def _run(self, n_steps, overrides, progress, progress_every, output, formats) -> Recording:
+        self._initialize(n_steps, overrides)
+        loop = self._loop_plan(n_steps)
+        steps = self._hot_loop(loop)
         rows = bytearray()
         state = _Progress()
         t_wall = _time.perf_counter()
         try:
             steps(loop, n_steps, rows, state, progress, progress_every)
         except (Exception, KeyboardInterrupt) as exc:
-            _restore_sigint(previous_sigint)
+            _HELD[0] = True  # the rows are saved whatever signal comes now
             wall = _time.perf_counter() - t_wall
             n_rows = len(rows) // loop.row_bytes
             t = state.t
@@ -203,22 +213,23 @@ class Master(Wiring, LoopPlanner):
             if output is not None:
                 rec.save(Path(output), formats)
             if interrupted:
-                raise RunInterrupted(why, rec) from None
+                raise RunInterrupted(why, rec, _SIGINT_SEEN[0] or 2) from None
             raise SimulationAborted(why, rec) from (
                 None if isinstance(exc, (FmuCallError, KeyboardInterrupt)) else exc
             )
-        _restore_sigint(previous_sigint)
+        _HELD[0] = True  # the finished run is saved whatever signal comes now
         wall = _time.perf_counter() - t_wall
         rec = self._recording(
             _rows_array(rows, len(rows) // loop.row_bytes, loop.width), n_steps, n_steps, wall
         )
         if output is not None:
             rec.save(Path(output), formats)
-        if _SIGINT_SEEN[0]:  # Ctrl-C after the last step: the run is whole, but it was said
+        if _SIGINT_SEEN[0]:  # a signal after the last step: the run is whole, but it was said
             raise RunInterrupted(
                 f"interrupted at the end of the run (t={n_steps * self.h:.3f}"
                 f" s); all {len(rec)} rows kept",
                 rec,
+                _SIGINT_SEEN[0],
             )
         return rec
 
