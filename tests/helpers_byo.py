@@ -109,7 +109,19 @@ _PAIR = """
 HOSTILE = REPO / "tests" / "fixtures" / "hostile"
 
 
-MODES = {"fine": 0, "segfault": 1, "exit": 2, "hang": 3, "fatal": 4, "nan": 5, "abort": 6}
+MODES = {
+    "fine": 0,
+    "segfault": 1,
+    "exit": 2,
+    "hang": 3,
+    "fatal": 4,
+    "nan": 5,
+    "abort": 6,
+    "fork": 7,
+    "helper_hang": 8,
+    "helper": 9,
+    "terminate_hang": 10,
+}
 
 
 def _hostile_ssp(hostile, path: Path, mode: str, stop="0.1") -> Path:

@@ -422,12 +422,13 @@ class FmuComponent:
         kept for the life of the process (``_LOADED``), as a native host would.
         """
         if self.fmu is not None and self.handle is not None:
-            try:
-                self.fmu.fmi2Terminate(self.handle)
+            fmu, handle = self.fmu, self.handle
+            try:  # through call: a supervised child marks which one is under way
+                self.call("fmi2Terminate", lambda: fmu.fmi2Terminate(handle))
             except Exception:
                 pass
             try:
-                self.fmu.fmi2FreeInstance(self.handle)
+                self.call("fmi2FreeInstance", lambda: fmu.fmi2FreeInstance(handle))
             except Exception:
                 pass
         self.handle = None

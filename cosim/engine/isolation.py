@@ -8,15 +8,25 @@ master the parent has already checked, no FMU library is loaded before the fork)
 parent supervises it:
 
 * the child streams every recorded row, as it is recorded, into a file mapped into memory
-  (``<out>/<stem>.partial.f64`` beside the recording, or a scratch file without --out),
-  and counts the rows in shared memory; its FMI calls mark, in the same shared memory,
-  which component is in which FMI call at which communication point;
+  (``<out>/<stem>.partial.f64`` beside the recording, or a scratch file without --out;
+  ``cosim.engine.streamed``: one writer per stem, the row count in the file's header) and
+  counts the rows in shared memory; its FMI calls, and the load of each library, mark in
+  the same shared memory which component is in which call at which communication point
+  (``cosim.engine.probe``);
+* the child runs in a process group of its own, its stdout and stderr pipes the parent
+  relays (``cosim.engine.proctree``): whatever a user's FMU forks is ended with the run and
+  never holds the caller's output;
 * the parent waits for the child's answer, and meanwhile for its death, for the wall-clock
-  limit (``timeout``) and for Ctrl-C.  A child that dies (a signal, or ``exit()`` inside an
-  FMU) or does not answer in time gives ``SimulationAborted`` naming the component, the
-  FMI call and the simulation time; Ctrl-C kills the child at once (whatever it is doing)
-  and gives ``RunInterrupted``.  Either way the rows up to the last completed step come
-  with the exception and are saved to ``output``, as an in-process run does.
+  limit (``timeout``) and for SIGINT or SIGTERM.  A child that dies (a signal, or
+  ``exit()`` inside an FMU) or does not answer in time gives ``SimulationAborted`` naming
+  the component, the FMI call and the simulation time (a crash between calls blames no
+  component); a signal kills the child's whole tree at once (whatever it is doing) and
+  gives ``RunInterrupted``; a copy of the child that an FMU forked and that went on
+  running the co-simulation stops the run too (``SimulationAborted`` naming the FMU); a
+  child that does not end within ``_CLOSE_GRACE_S`` of its answer (an FMU hanging in
+  fmi2Terminate) is stopped, naming the call.  Either way the rows up
+  to the last completed step come with the exception and are saved to ``output``, as an
+  in-process run does; a signal after the last step still saves the whole run.
 
 Our own FMUs run in-process by default (``benchmarks/bench_isolation.py`` measures what the
 isolation costs per step); ``Supervision(isolate=True)`` (``--isolate``) isolates them too.
@@ -26,48 +36,39 @@ An in-process run still honours ``timeout``, between steps.
 from __future__ import annotations
 
 import ctypes
-import json
 import mmap
 import os
 import signal
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from cosim.base.errors import CosimError, RunInterrupted, SimulationAborted
-from cosim.base.fsio import OutputError
-from cosim.engine.fmi import scratch_folder
+from cosim.engine import streamed
+from cosim.engine.lifecycle import _HELD, _SIGINT_SEEN, _install_sigint, _restore_sigint
+from cosim.engine.probe import (
+    _BUSY,
+    _CALL,
+    _COMP,
+    _FORK,
+    _FORK_CALL,
+    _FORK_T,
+    _ROWS,
+    _SLOTS,
+    _TIME,
+    CALLS,
+    probe,
+)
+from cosim.engine.proctree import Tree, wait_for_exit
 from cosim.engine.supervision import RunTimeout, Supervision
-from cosim.results.recording import Recording
+from cosim.results.recording import PARTIAL_HEADER, Recording
 
 #: how often the parent looks at the child [s]
 _POLL_S = 0.05
-#: the FMI calls the probe names (index = code in shared memory)
-CALLS = (
-    "fmi2Instantiate",
-    "fmi2Reset",
-    "fmi2SetupExperiment",
-    "fmi2SetReal",
-    "fmi2SetInteger",
-    "fmi2SetBoolean",
-    "fmi2SetString",
-    "fmi2EnterInitializationMode",
-    "fmi2ExitInitializationMode",
-    "fmi2GetReal",
-    "fmi2GetInteger",
-    "fmi2GetBoolean",
-    "fmi2DoStep",
-    "fmi2Terminate",
-    "fmi2FreeInstance",
-)
-
-
-_CODE = {name: i for i, name in enumerate(CALLS)}
-
-
-# shared slots: rows recorded, component index (-1: none), call code, time, in a call (0/1)
-_ROWS, _COMP, _CALL, _TIME, _BUSY = range(5)
+#: how long the child may take to terminate and free its FMUs after the run [s]
+_CLOSE_GRACE_S = 1.0
 
 
 _SIGNAL_WHAT: dict[int, str] = {
@@ -143,36 +144,6 @@ def run_master(
         raise
 
 
-def _stream_file(output, n_rows: int, width: int) -> tuple[Path, bool]:
-    """The mapped row file: beside the recording (kept if the parent is killed), else in the
-    scratch folder; its space reserved up front (a full disk is an error here, not a
-    SIGBUS in the child)."""
-
-    if output is not None:
-        stem = Path(output)
-        path, scratch = stem.with_name(stem.name + ".partial.f64"), False
-    else:
-        path, scratch = scratch_folder("rows_") / "rows.f64", True
-    size = max(1, n_rows * width * 8)
-    try:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
-        try:
-            os.ftruncate(fd, size)
-            if hasattr(os, "posix_fallocate"):
-                try:
-                    os.posix_fallocate(fd, 0, size)
-                except OSError as exc:
-                    if exc.errno not in (95, 22):  # EOPNOTSUPP/EINVAL: the FS cannot
-                        raise
-        finally:
-            os.close(fd)
-    except OSError as exc:
-        raise OutputError(
-            f"cannot reserve {size / 1024**2:.1f} MiB for the rows in {path}: {exc.strerror or exc}"
-        ) from None
-    return path, scratch
-
-
 def _run_isolated(
     master, duration, timeout, *, output, formats, progress, progress_every, parameters
 ) -> Recording:
@@ -182,47 +153,64 @@ def _run_isolated(
     names = master.channels + master.inj_channels + master.int_channels
     width = len(names)
     n_rows = -(-n_steps // master.record_every)
-    path, scratch = _stream_file(output, n_rows, width)
-    if output is not None:
-        Path(str(path)[:-4] + ".json").write_text(
-            json.dumps(
-                {
-                    "names": names,
-                    "dtype": "float64",
-                    "row_width": width,
-                    "note": "rows streamed while the run was going; rows recorded = the count of "
-                    "complete rows (file size / 8 / row_width holds reserved space)",
-                }
-            )
-        )
+    stream = streamed.claim(output, n_rows, width, names)
     ctx = mp.get_context("fork")
-    shared = ctx.RawArray(ctypes.c_double, 5)
+    shared = ctx.RawArray(ctypes.c_double, _SLOTS)
     shared[_COMP] = -1
     recv, send = ctx.Pipe(duplex=False)
+    tree = Tree()
     child = ctx.Process(
         target=_child,
         name="emla-cosim run",
         daemon=True,
-        args=(
-            master,
-            duration,
-            parameters,
-            progress,
-            progress_every,
-            path,
-            n_rows * width * 8,
-            shared,
-            send,
-        ),
+        args=(master, duration, parameters, progress, progress_every, stream, shared, send, tree),
     )
+    # SIGINT and SIGTERM noted from here until the recording is saved (_on_sigint held):
+    # the loop below stops the child's whole tree on the one noted
+    _SIGINT_SEEN[0], _HELD[0] = 0, True
+    previous = _install_sigint()
+    try:
+        return _supervise(
+            master,
+            child,
+            tree,
+            shared,
+            recv,
+            send,
+            stream,
+            timeout,
+            n_steps,
+            names,
+            output=output,
+            formats=formats,
+        )
+    finally:
+        _HELD[0] = False
+        _restore_sigint(previous)
+
+
+def _supervise(
+    master, child, tree, shared, recv, send, stream, timeout, n_steps, names, *, output, formats
+) -> Recording:
+    from multiprocessing.connection import wait
+
     t_wall = time.perf_counter()
-    child.start()
+    try:
+        child.start()
+    except BaseException:
+        stream.release()
+        raise
+    tree.started(child.pid)
     send.close()
-    msg, why, interrupted = None, None, False
+    msg, why, exc = None, None, None
     try:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            if recv.poll(_POLL_S):
+            ready = wait([recv, *tree.fds()], _POLL_S)
+            tree.relay([r for r in ready if r is not recv])
+            if shared[_FORK]:
+                break
+            if recv in ready:
                 try:
                     msg = recv.recv()
                 except EOFError:  # the child closed its end without a word
@@ -232,34 +220,52 @@ def _run_isolated(
                 if recv.poll(0):
                     msg = recv.recv()
                 break
+            if _SIGINT_SEEN[0]:
+                break
             if deadline is not None and time.monotonic() > deadline:
-                child.kill()
                 why = (
                     f"no end within --timeout {timeout:g} s (wall clock): "
                     f"{_where(master, shared, 'was in')}; the run was stopped"
                 )
+                exc = RunTimeout
                 break
-    except KeyboardInterrupt:
-        child.kill()
-        interrupted = True
+        if (
+            msg is not None
+            and msg[0] != "error"
+            and not wait_for_exit(child, _CLOSE_GRACE_S)
+            and shared[_BUSY]
+        ):
+            print(
+                f"emla-cosim: warning: {_where(master, shared, 'did not return from')} "
+                f"within {_CLOSE_GRACE_S:g} s of the run's end: its process was stopped",
+                file=sys.stderr,
+            )
     finally:
-        child.join(5)
-        if child.is_alive():
-            child.kill()
-            child.join(5)
+        tree.close(child)
         recv.close()
     wall = time.perf_counter() - t_wall
-    data = _rows(path, int(shared[_ROWS]), width)
+    data = _rows(stream.path, int(shared[_ROWS]), len(names))
     done_steps = min(n_steps, int(round(shared[_TIME] / master.h)))
-    exc: type[SimulationAborted] | None = None
-    if interrupted:
+    signum = _SIGINT_SEEN[0]
+    if shared[_FORK]:
+        ci = int(shared[_FORK]) - 1
+        fc = master.components[ci]
+        call = CALLS[int(shared[_FORK_CALL])]
+        why = (
+            f"component {fc.name!r} ({fc.path.name}) forked a process that went on running "
+            f"the co-simulation, in {call} at t={shared[_FORK_T]:.6f} s: a run has one process "
+            "(an FMU's own helper process must not return into the co-simulation); the run "
+            "was stopped"
+        )
+        exc = SimulationAborted
+    elif signum and (msg is None or msg[0] != "done"):
         why = (
             f"interrupted at t={shared[_TIME]:.3f} s ({_where(master, shared, 'was in')}); "
             f"{len(data)} rows kept"
         )
         exc = RunInterrupted
-    elif why is not None:
-        exc = RunTimeout
+    elif exc is not None:
+        pass
     elif msg is None:
         code = child.exitcode
         how = (
@@ -272,91 +278,80 @@ def _run_isolated(
         why = f"{_where(master, shared, 'in')}: {how}; the run did not finish"
         exc = SimulationAborted
     elif msg[0] == "error":
-        _cleanup(path, scratch, output)
+        stream.release()
         raise msg[1]
     elif msg[0] == "aborted":
         why, meta, interrupted_child = msg[1], msg[2], msg[3]
         rec = Recording(names, data, meta)
-        _save(rec, output, formats, path, scratch)
+        _save(rec, output, formats, stream)
         raise (RunInterrupted if interrupted_child else SimulationAborted)(why, rec)
     if exc is not None:
         assert why is not None  # each branch that sets exc says why
         rec = master._recording(data, n_steps, done_steps, wall, aborted=why)
-        _save(rec, output, formats, path, scratch)
+        _save(rec, output, formats, stream)
+        if exc is RunInterrupted:
+            raise RunInterrupted(why, rec, signum)
         raise exc(why, rec)
     assert msg is not None  # exc is set where the child sent nothing
     rec = Recording(names, data, msg[1])
-    _save(rec, output, formats, path, scratch)
+    _save(rec, output, formats, stream)
+    signum = _SIGINT_SEEN[0]
+    if signum:  # a signal after the last step: the run is whole and saved, but it was said
+        raise RunInterrupted(
+            f"interrupted at the end of the run (t={n_steps * master.h:.3f} s); "
+            f"all {len(rec)} rows kept",
+            rec,
+            signum,
+        )
     return rec
 
 
 def _where(master, shared, verb: str) -> str:
+    """Which component is in which call: only while a call into it is under way (a crash
+    between calls is no component's)."""
     ci, code, t = int(shared[_COMP]), int(shared[_CALL]), shared[_TIME]
     if ci < 0 or ci >= len(master.components):
-        return f"no FMI call under way (t={t:.6f} s)"
+        return f"no FMI call under way at t={t:.6f} s"
     fc = master.components[ci]
     call = CALLS[code] if 0 <= code < len(CALLS) else "an FMI call"
-    busy = "" if shared[_BUSY] else " (just returned)"
-    return f"component {fc.name!r} ({fc.path.name}) {verb} {call}{busy} at t={t:.6f} s"
+    if not shared[_BUSY]:
+        return (
+            f"no FMI call under way at t={t:.6f} s (component {fc.name!r} "
+            f"({fc.path.name}) had returned from {call})"
+        )
+    return f"component {fc.name!r} ({fc.path.name}) {verb} {call} at t={t:.6f} s"
 
 
 def _rows(path: Path, n: int, width: int) -> np.ndarray:
     if n <= 0 or width <= 0:
         return np.empty((0, width))
-    return np.fromfile(path, dtype=np.float64, count=n * width).reshape(n, width)
+    data = np.fromfile(path, dtype=np.float64, count=n * width, offset=PARTIAL_HEADER)
+    n = len(data) // width  # a file cut short: its whole rows
+    return data[: n * width].reshape(n, width)
 
 
-def _save(rec, output, formats, path, scratch) -> None:
+def _save(rec, output, formats, stream) -> None:
     if output is not None:
         rec.save(Path(output), formats)
-    _cleanup(path, scratch, output)
-
-
-def _cleanup(path: Path, scratch: bool, output) -> None:
-    for p in (path, Path(str(path)[:-4] + ".json")):
-        try:
-            p.unlink()
-        except OSError:
-            pass
-    if scratch:
-        try:
-            path.parent.rmdir()
-        except OSError:
-            pass
-
-
-class _StreamRows:
-    """What the master's loop appends its rows to (``extend``): the mapped file, the count
-    in shared memory after each whole row."""
-
-    def __init__(self, mm, shared, row_bytes: int):
-        self.mm, self.shared, self.row_bytes = mm, shared, row_bytes
-        self.pos = 0
-
-    def extend(self, row) -> None:
-        end = self.pos + self.row_bytes
-        self.mm[self.pos : end] = row
-        self.pos = end
-        self.shared[_ROWS] += 1.0
-
-    def __len__(self) -> int:
-        return self.pos
+    stream.release()
 
 
 def _child(
-    master, duration, parameters, progress, progress_every, path, size, shared, conn
+    master, duration, parameters, progress, progress_every, stream, shared, conn, tree
 ) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent takes Ctrl-C and kills us
-    try:
-        libc = ctypes.CDLL(None)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the parent
-    except Exception:  # pragma: no cover - not Linux
-        pass
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     status = 0
     try:
-        with open(path, "r+b") as fh:
-            mm = mmap.mmap(fh.fileno(), max(size, 1))
-        _probe(master, shared, mm)
+        tree.in_child(keep_closed=(stream.fd,))
+        try:
+            libc = ctypes.CDLL(None)
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the parent
+        except Exception:  # pragma: no cover - not Linux
+            pass
+        with open(stream.path, "r+b") as fh:
+            mm = mmap.mmap(fh.fileno(), stream.size)
+        probe(master, shared, mm)
         try:
             rec = master.run(
                 duration, parameters=parameters, progress=progress, progress_every=progress_every
@@ -386,66 +381,3 @@ def _child(
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)
-
-
-def _probe(master, shared, mm) -> None:
-    """Mark every FMI call of ``master``'s components in ``shared`` (component, call, time)
-    and stream the loop's rows into ``mm``: this process only (the forked child)."""
-    for ci, fc in enumerate(master.components):
-        original_call = fc.call
-
-        def call(what, fn, t=None, _ci=ci, _orig=original_call):
-            shared[_COMP] = _ci
-            shared[_CALL] = _CODE.get(what.partition("(")[0], -1)
-            if t is not None:
-                shared[_TIME] = t
-            shared[_BUSY] = 1.0
-            try:
-                return _orig(what, fn, t)
-            finally:
-                shared[_BUSY] = 0.0
-
-        fc.call = call
-    plan = master._loop_plan
-    steps = master._steps
-
-    def loop_plan(n_steps):
-        for ci, fc in enumerate(master.components):
-            fc.bare = {name: _wrap(fn, ci, _CODE[name], shared) for name, fn in fc.bare.items()}
-        return plan(n_steps)
-
-    def run_steps(loop, n_steps, rows, state, progress, progress_every):
-        stream = _StreamRows(mm, shared, loop.row_bytes)
-        try:
-            return steps(loop, n_steps, stream, state, progress, progress_every)
-        finally:
-            rows.extend(mm[: stream.pos])
-
-    master._loop_plan = loop_plan
-    master._steps = run_steps
-
-
-def _wrap(fn, ci: int, code: int, shared):
-    if code == _CODE["fmi2DoStep"]:
-
-        def do_step(handle, t, h, np_, _fn=fn, _s=shared):
-            _s[_COMP] = ci
-            _s[_CALL] = code
-            _s[_TIME] = t.value
-            _s[_BUSY] = 1.0
-            st = _fn(handle, t, h, np_)
-            _s[_BUSY] = 0.0
-            _s[_TIME] = t.value + h.value
-            return st
-
-        return do_step
-
-    def other(*args, _fn=fn, _s=shared):
-        _s[_COMP] = ci
-        _s[_CALL] = code
-        _s[_BUSY] = 1.0
-        st = _fn(*args)
-        _s[_BUSY] = 0.0
-        return st
-
-    return other

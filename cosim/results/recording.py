@@ -14,7 +14,11 @@ binary form, numpy's compressed zip of arrays (``numpy.savez_compressed``):
 * ``"npz64"`` (``--full-precision``): ``data`` float64, as the run had it: for anything
   that recomputes the control law or compares runs bit for bit from the files.
 
-``Recording.load`` reads both (and files written before float32 existed) into float64.
+``Recording.load`` reads both (and files written before float32 existed) into float64, and
+the rows a supervised run streams while it goes (``<stem>.partial.f64``: a header of
+``PARTIAL_HEADER`` bytes, magic, row count, row width and the writer's process id as
+int64, then the raw float64 rows; the channel names in ``<stem>.partial.json``), also
+those of a run whose process was killed.
 """
 
 from __future__ import annotations
@@ -68,6 +72,42 @@ ALIASES = {
     "drive_i_q_ref": "plant.drive_i_q_ref",
     "drive_limited": "plant.drive_limited",
 }
+
+
+#: the header of a streamed row file: magic, rows, row width, writer's pid (int64 each)
+PARTIAL_MAGIC = b"EMLAROWS"
+PARTIAL_HEADER = 32
+PARTIAL_SUFFIX = ".partial.f64"
+
+
+def partial_sidecar(path: Path) -> Path:
+    """``<stem>.partial.json`` (the channel names) of ``<stem>.partial.f64``."""
+    return Path(str(path)[: -len(".f64")] + ".json")
+
+
+def partial_header(path: Path) -> tuple[int, int, int]:
+    """(rows, row width, writer's pid) of a streamed row file; ``CosimError`` if it is
+    not one."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(PARTIAL_HEADER)
+    except OSError as exc:
+        raise CosimError(f"recording {path} cannot be read: {exc.strerror or exc}") from None
+    if len(head) < PARTIAL_HEADER or head[:8] != PARTIAL_MAGIC:
+        raise CosimError(f"recording {path}: not a row file of emla-cosim (no header)")
+    rows, width, pid = np.frombuffer(head[8:32], dtype="<i8")
+    return int(rows), int(width), int(pid)
+
+
+def _is_complete(npz: Path) -> bool:
+    """True if ``npz`` is a readable recording of a run that was not aborted."""
+    if not npz.is_file():
+        return False
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            return "aborted" not in json.loads(str(z["meta"]))
+    except Exception:  # unreadable: nothing worth keeping
+        return False
 
 
 class Recording:
@@ -124,9 +164,17 @@ class Recording:
 
         Each file is written to a temporary file beside it and renamed into place
         (``cosim.base.fsio.atomic_write``): a concurrent run or reader never sees a partial file.
+
+        The rows of an aborted run never replace the complete recording of an earlier run
+        (whose metrics, plots and page are beside it): they go to ``stem.aborted.npz``
+        (``.csv``) then, and ``kept_whole`` names the recording kept.
         """
         stem = Path(stem)
         self.check_writable(stem)
+        tag = ""
+        self.kept_whole: Path | None = None
+        if self.aborted and _is_complete(stem.with_suffix(".npz")):
+            tag, self.kept_whole = ".aborted", stem.with_suffix(".npz")
         unknown = set(formats) - {"csv", "npz", "npz64"}
         if unknown:
             raise CosimError(f"unknown recording formats {sorted(unknown)} (csv, npz, npz64)")
@@ -134,7 +182,7 @@ class Recording:
             raise CosimError("formats: npz (float32) or npz64 (float64), not both")
         paths: list[Path] = []
         if "csv" in formats:
-            csv_path = stem.with_suffix(".csv")
+            csv_path = stem.with_suffix(tag + ".csv")
             with atomic_write(csv_path, "w", newline="") as fh:
                 w = csv.writer(fh, quoting=csv.QUOTE_NONE, escapechar="\\")
                 fh.write(",".join(f'"{n}"' for n in self.names) + "\n")
@@ -142,7 +190,7 @@ class Recording:
                     w.writerow([repr(float(v)) for v in row])
             paths.append(csv_path)
         if "npz" in formats or "npz64" in formats:
-            npz_path = stem.with_suffix(".npz")
+            npz_path = stem.with_suffix(tag + ".npz")
             full = "npz64" in formats
             meta = {**self.meta, "npz_precision": "float64" if full else "float32"}
             arrays = {
@@ -165,12 +213,18 @@ class Recording:
         """A recording saved by ``save`` (.npz or .csv); a missing, unreadable or foreign
         file raises ``CosimError`` naming it."""
         path = Path(path)
-        if path.suffix not in (".npz", ".csv"):
-            raise CosimError(f"{path}: expected a .csv or .npz recording")
+        partial = path.name.endswith(PARTIAL_SUFFIX)
+        if path.suffix not in (".npz", ".csv") and not partial:
+            raise CosimError(
+                f"{path}: expected a .csv or .npz recording (or the {PARTIAL_SUFFIX} rows of "
+                "a run that did not end)"
+            )
         if not path.is_file():
             raise CosimError(
                 f"recording {path}: " + ("is a folder" if path.is_dir() else "no such file")
             )
+        if partial:
+            return cls._load_partial(path)
         try:
             if path.suffix == ".npz":
                 with np.load(path, allow_pickle=False) as z:
@@ -190,3 +244,28 @@ class Recording:
             raise CosimError(
                 f"recording {path} cannot be read: {type(exc).__name__}: {exc}"
             ) from None
+
+    @classmethod
+    def _load_partial(cls, path: Path) -> Recording:
+        """The complete rows of a streamed row file (``<stem>.partial.f64``), as many as
+        its header counts, the names from its ``.partial.json``."""
+        rows, width, pid = partial_header(path)
+        try:
+            names = json.loads(partial_sidecar(path).read_text())["names"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CosimError(
+                f"recording {path}: its channel names ({partial_sidecar(path)}) cannot be "
+                f"read: {exc}"
+            ) from None
+        size = path.stat().st_size
+        if len(names) != width or rows < 0 or PARTIAL_HEADER + rows * width * 8 > size:
+            raise CosimError(
+                f"recording {path}: its header (rows={rows}, row width={width}) does not "
+                f"match its {len(names)} channel names and {size} bytes"
+            )
+        data = np.fromfile(path, dtype=np.float64, count=rows * width, offset=PARTIAL_HEADER)
+        meta = {
+            "aborted": f"the rows streamed by a run that did not end (process {pid}): {rows} rows",
+            "partial": str(path),
+        }
+        return cls(names, data.reshape(rows, width), meta)

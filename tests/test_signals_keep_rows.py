@@ -1,0 +1,97 @@
+"""What a signal after the last step or a SIGTERM keeps: the finished run saved whatever
+arrives after its last step (in-process and isolated), SIGTERM taken like Ctrl-C (rows
+kept, a message, exit 143), a recording without rows refused by plot in one line, an
+interrupted check's JUnit report holding the interrupted run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from helpers_cli import REPO, TINY, cli, scenario
+from helpers_master import _system
+
+from cosim.base.errors import RunInterrupted
+from cosim.engine.isolation import run_master
+from cosim.engine.master import Master
+from cosim.engine.supervision import Supervision
+from cosim.results.recording import Recording
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_finished_run_is_saved_keeps_it(
+    fmu_dir, tmp_path, monkeypatch, isolate, signum
+):
+    """N5: the signal arrives as the recording is being saved (after the last step): the
+    recording is saved whole and the run ends as interrupted, naming the signal."""
+    save = Recording.save
+    sent = []
+
+    def save_with_a_signal(self, stem, formats=("csv", "npz")):
+        if not sent:
+            sent.append(True)
+            os.kill(os.getpid(), signum)
+        return save(self, stem, formats)
+
+    monkeypatch.setattr(Recording, "save", save_with_a_signal)
+    with Master(_system(fmu_dir)) as m:
+        with pytest.raises(RunInterrupted) as info:
+            run_master(
+                m,
+                0.05,
+                foreign=False,
+                supervision=Supervision(isolate=isolate),
+                output=tmp_path / "r",
+            )
+    assert info.value.signum == signum
+    assert "at the end of the run" in str(info.value) and "all 50 rows kept" in str(info.value)
+    assert len(Recording.load(tmp_path / "r.npz")) == 50
+
+
+def test_sigterm_of_an_in_process_run_keeps_its_rows(fmu_dir, tmp_path):
+    """N8: SIGTERM (timeout, kill, a CI cancel) is taken like Ctrl-C: exit 143, a message,
+    the rows up to that step saved."""
+    scn = scenario(tmp_path, TINY.replace("0.2\n", "60.0\n", 1), "long")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "cosim.cli",
+            "run",
+            str(scn),
+            "--fmu-dir",
+            str(fmu_dir),
+            "--out",
+            str(tmp_path / "o"),
+            "--no-plots",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    t0 = time.time()
+    while time.time() - t0 < 60 and "PID" not in (proc.stderr.readline() or ""):
+        pass  # the first progress line: the run loop is going
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "emla-cosim: terminated (SIGTERM): interrupted at t=" in err
+    assert "Traceback" not in err
+    rec = Recording.load(tmp_path / "o" / "long_pid.npz")
+    assert 0 < len(rec) < 60_000 and rec.aborted.startswith("interrupted")
+
+
+def test_plot_of_a_recording_without_rows_says_so(tmp_path):
+    """N17: a 0-row recording (a run stopped before its first recorded step)."""
+    names = ["time", "trajectory.x_ref", "trajectory.v_ref", "plant.x", "plant.v"]
+    Recording(names, [], {"aborted": "x"}).save(tmp_path / "empty", ("npz",))
+    r = cli("plot", str(tmp_path / "empty.npz"), "--window", "0:1", "--out", str(tmp_path / "p"))
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    assert f"recording {tmp_path / 'empty.npz'} has no rows: nothing to plot" in r.stderr
