@@ -90,10 +90,30 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
 
 def run_tool(cmd, **kwargs) -> subprocess.CompletedProcess:
     """``subprocess.run(cmd, **kwargs)``; on Linux the tool is killed when this process
-    dies, so a killed build leaves no compiler running."""
+    dies, so a killed build leaves no compiler running.  The tool runs in a session of its
+    own, and the build stopped by anything while it runs (Ctrl-C, SIGTERM taken as an
+    exception, the timeout) kills its whole process group: a compiler driver's ``cc1``
+    and ``as``, make's jobs, not only the driver."""
     if sys.platform.startswith("linux"):
         kwargs.setdefault("preexec_fn", _die_with_parent)
-    return subprocess.run(cmd, **kwargs)
+    timeout = kwargs.pop("timeout", None)
+    check = kwargs.pop("check", False)
+    if kwargs.pop("capture_output", False):
+        kwargs["stdout"] = kwargs["stderr"] = subprocess.PIPE
+    with subprocess.Popen(cmd, start_new_session=True, **kwargs) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        except BaseException:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except OSError:  # the group is gone already
+                pass
+            proc.wait()
+            raise
+    r = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    if check:
+        r.check_returncode()
+    return r
 
 
 def find_tool(env: str, names) -> tuple[str | None, list[str]]:

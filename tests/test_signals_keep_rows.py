@@ -95,3 +95,38 @@ def test_plot_of_a_recording_without_rows_says_so(tmp_path):
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr
     assert f"recording {tmp_path / 'empty.npz'} has no rows: nothing to plot" in r.stderr
+
+
+def _processes_naming(text: str) -> list[int]:
+    from pathlib import Path
+
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if text in cmd and state != "Z" and d.name.isdigit():
+            found.append(int(d.name))
+    return found
+
+
+def test_sigint_of_the_build_ends_the_tools_it_started_and_theirs():
+    """Low: Ctrl-C (SIGINT to the build's process alone, as a CI runner sends it) while a
+    tool runs: the tool and the processes it started (a compiler driver's cc1, make's
+    jobs) are ended with it, not left running."""
+    marker = f"{60 + os.getpid() % 1000 / 1000:.3f}"
+    code = (
+        "from fmu_build.scratch import run_tool\n"
+        f"run_tool(['sh', '-c', 'sleep {marker} & sleep {marker}; wait'])\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 30
+    while len(_processes_naming(f"sleep {marker}")) < 2:
+        assert time.monotonic() < deadline and p.poll() is None
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=20)
+    time.sleep(0.5)
+    assert _processes_naming(f"sleep {marker}") == []
