@@ -603,7 +603,9 @@ class CurrentLoop:
       u = u_ff + Kp e + I,   u_ff = (omega_e (L_d i_d + psi_pm), -omega_e L_q i_q)
 
     (nominal L_d, L_q, psi_pm; u_ff = 0 with ``current_ff`` off), limits |u| to
-    U_dc / sqrt 3 by scaling both axes alike (direction kept), and integrates on each axis
+    U_dc / sqrt 3 by scaling both axes alike (direction kept; a command whose square would
+    overflow is scaled by its larger axis first, so a huge gain limits, never gives 0 V),
+    and integrates on each axis
     I += Ki T (e + (u_lim - u) / Kp): back-calculation with tracking gain 1 / Kp, the
     anti-windup (the integrator integrates the error the limited voltage answers, so it
     stays consistent with the voltage applied).  The plant applies the result over the
@@ -662,7 +664,13 @@ class CurrentLoop:
         mag2 = uq * uq + ud * ud
         um = self.u_max
         if mag2 > um * um:
-            k = um / math.sqrt(mag2)
+            if mag2 <= 1e300:
+                k = um / math.sqrt(mag2)
+            else:  # |u| beyond 1e150 V: the squares overflow, so |u| from the larger axis
+                a = abs(uq) if abs(uq) > abs(ud) else abs(ud)
+                bq = uq / a
+                bd = ud / a
+                k = um / (a * math.sqrt(bq * bq + bd * bd))
             uq_l = uq * k
             ud_l = ud * k
             # back-calculation: integrate the error that the limited voltage answers

@@ -14,6 +14,13 @@ from dataclasses import dataclass, fields, replace
 from emla_spec.paramspec import ParameterSet, check_fields, param
 from plant_model.derived import DerivedQuantities
 
+#: the drive's current-PI gains, bounded by their physics: a proportional gain of 1e5 Ohm
+#: asks for the inverter's whole voltage (about 325 V) at 3 mA of current error, far beyond
+#: any drive's tuning (the technical optimum of the default motor: 16 Ohm, and about 200
+#: Ohm at the highest f_current); the integral gain at most 1e3 times that per second
+KP_MAX = 1.0e5
+KI_MAX = 1.0e8
+
 
 @dataclass(frozen=True)
 class EmlaParameters(ParameterSet, DerivedQuantities):
@@ -362,8 +369,9 @@ class EmlaParameters(ParameterSet, DerivedQuantities):
         8000.0,
         unit="Hz",
         bounds="> 0",
+        max=1.0e5,
         description="Sample rate of the drive's current loop; step_size * f_current must be a "
-        "whole number (> 0)",
+        "whole number (> 0, at most 100 kHz: above any servo drive's current-loop rate)",
         source="chosen: a servo drive's current loop at 6-16 kHz switching (Unidrive M: 6 kHz "
         "default in RFC-S, up to 16 kHz; docs/plant.md, Drive)",
     )
@@ -378,28 +386,36 @@ class EmlaParameters(ParameterSet, DerivedQuantities):
         6.0e-3 * 8000.0 / 3.0,
         unit="Ohm",
         bounds="> 0",
-        description="q-axis current PI proportional gain (used with current_gains_auto off) (> 0)",
+        max=KP_MAX,
+        description="q-axis current PI proportional gain (used with current_gains_auto off) "
+        "(> 0, at most 1e5 Ohm: 3 mA of error would then ask for the inverter's whole voltage)",
         source="technical optimum L_q / (2 T_sum) of the default motor at 8 kHz",
     )
     ki_q: float = param(
         0.25 * 8000.0 / 3.0,
         unit="Ohm/s",
         bounds="> 0",
-        description="q-axis current PI integral gain (used with current_gains_auto off) (> 0)",
+        max=KI_MAX,
+        description="q-axis current PI integral gain (used with current_gains_auto off) "
+        "(> 0, at most 1e8 Ohm/s: 1e3 times the proportional bound per second)",
         source="technical optimum R_s / (2 T_sum): the PI zero cancels the R_s / L_q pole",
     )
     kp_d: float = param(
         5.0e-3 * 8000.0 / 3.0,
         unit="Ohm",
         bounds="> 0",
-        description="d-axis current PI proportional gain (used with current_gains_auto off) (> 0)",
+        max=KP_MAX,
+        description="d-axis current PI proportional gain (used with current_gains_auto off) "
+        "(> 0, at most 1e5 Ohm: 3 mA of error would then ask for the inverter's whole voltage)",
         source="technical optimum L_d / (2 T_sum) of the default motor at 8 kHz",
     )
     ki_d: float = param(
         0.25 * 8000.0 / 3.0,
         unit="Ohm/s",
         bounds="> 0",
-        description="d-axis current PI integral gain (used with current_gains_auto off) (> 0)",
+        max=KI_MAX,
+        description="d-axis current PI integral gain (used with current_gains_auto off) "
+        "(> 0, at most 1e8 Ohm/s: 1e3 times the proportional bound per second)",
         source="technical optimum R_s / (2 T_sum): the PI zero cancels the R_s / L_d pole",
     )
     current_ff: bool = param(
