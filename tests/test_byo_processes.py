@@ -227,3 +227,25 @@ def test_an_aborted_rerun_keeps_the_complete_recording_and_its_outputs(hostile, 
     assert len(whole) == 100 and whole.aborted is None
     assert (out / "h_metrics.json").read_text() == metrics
     assert len(Recording.load(out / "h.aborted.npz")) == 51
+
+
+def test_ctrl_c_of_check_reports_the_interrupted_run_and_those_not_run(hostile, tmp_path):
+    """Low: the JUnit report of an interrupted check holds the run it interrupted (an
+    error saying so) and the scenarios it did not reach (skipped)."""
+    from junitparser import Error, JUnitXml, Skipped
+
+    hang = _hostile_ssp(hostile, tmp_path / "hang.ssp", "hang")
+    good = _hostile_ssp(hostile, tmp_path / "good.ssp", "fine")
+    out, report = tmp_path / "o", tmp_path / "check.xml"
+    p = _popen("check", hang, good, "--out", out, "--junit-xml", report, cwd=tmp_path)
+    _wait_for(lambda: bool(_partials(out)))
+    time.sleep(1.5)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130, err
+    results = {(s.name, c.name): c.result for s in JUnitXml.fromfile(str(report)) for c in s}
+    (hung,) = results[(str(hang), "run")]
+    assert isinstance(hung, Error) and "interrupted" in hung.message
+    assert "51 rows recorded" in hung.message
+    (skipped,) = results[(str(good), "run")]
+    assert isinstance(skipped, Skipped) and "check was interrupted" in skipped.message

@@ -103,13 +103,26 @@ def run_checks(args, *, load_scenario, load_ssp, is_ssp, ensure_fmus, labels) ->
         fmu_dir = None
         if any(not is_ssp(p) for p, _ in loaded):
             fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
-        for path, item in loaded:
-            if is_ssp(path):
-                _check_ssp(cases, path, item, args, supervision)
-            else:
-                if args.algorithm is not None:
-                    item.algorithm = args.algorithm
-                _check_scenario(cases, path, item, fmu_dir, args, supervision, labels)
+        for i, (path, item) in enumerate(loaded):
+            try:
+                if is_ssp(path):
+                    _check_ssp(cases, path, item, args, supervision)
+                else:
+                    if args.algorithm is not None:
+                        item.algorithm = args.algorithm
+                    _check_scenario(cases, path, item, fmu_dir, args, supervision, labels)
+            except (RunInterrupted, KeyboardInterrupt):  # the report says what was not run
+                for later, _ in loaded[i + 1 :]:
+                    cases.append(
+                        Case(
+                            str(later),
+                            _stem(later),
+                            "run",
+                            SKIPPED,
+                            "not run: check was interrupted",
+                        )
+                    )
+                raise
     finally:
         if getattr(args, "junit_xml", None) is not None:
             write_junit(cases, args.junit_xml)
@@ -144,6 +157,12 @@ def _error(cases, path, classname, name, message, seconds, label=None) -> None:
     print(f"ERROR {path}" + (f" [{label}]" if label else "") + f": {message}", flush=True)
 
 
+def _interrupted(cases, path, classname, exc, seconds) -> None:
+    """The run a signal stopped, in the report (an error: it did not finish)."""
+    what = f": {_text(exc)}{_kept(exc)}" if isinstance(exc, RunInterrupted) else ""
+    cases.append(Case(str(path), classname, "run", ERROR, f"interrupted{what}", seconds))
+
+
 def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> None:
 
     summary = {}
@@ -162,7 +181,8 @@ def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> Non
                 # NPZ float32, or float64 with --full-precision
                 formats=("npz64",) if getattr(args, "full_precision", False) else ("npz",),
             )
-        except RunInterrupted:
+        except (RunInterrupted, KeyboardInterrupt) as exc:
+            _interrupted(cases, path, cls, exc, time.perf_counter() - t0)
             raise
         except (SimulationAborted, CosimError, ValueError, OSError, RecursionError) as exc:
             _error(
@@ -252,7 +272,8 @@ def _check_ssp(cases, path, ssp, args, supervision) -> None:
             plots=False,
             supervision=supervision,
         )
-    except RunInterrupted:
+    except (RunInterrupted, KeyboardInterrupt) as exc:
+        _interrupted(cases, path, cls, exc, time.perf_counter() - t0)
         raise
     except (SimulationAborted, CosimError, ValueError, OSError) as exc:
         _error(
