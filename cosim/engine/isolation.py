@@ -204,31 +204,34 @@ def _supervise(
     send.close()
     msg, why, exc = None, None, None
     try:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            ready = wait([recv, *tree.fds()], _POLL_S)
-            tree.relay([r for r in ready if r is not recv])
-            if shared[_FORK]:
-                break
-            if recv in ready:
-                try:
-                    msg = recv.recv()
-                except EOFError:  # the child closed its end without a word
-                    msg = None
-                break
-            if not child.is_alive():
-                if recv.poll(0):
-                    msg = recv.recv()
-                break
-            if _SIGINT_SEEN[0]:
-                break
-            if deadline is not None and time.monotonic() > deadline:
-                why = (
-                    f"no end within --timeout {timeout:g} s (wall clock): "
-                    f"{_where(master, shared, 'was in')}; the run was stopped"
-                )
-                exc = RunTimeout
-                break
+        try:
+            deadline = None if timeout is None else time.monotonic() + timeout
+            while True:
+                ready = wait([recv, *tree.fds()], _POLL_S)
+                tree.relay([r for r in ready if r is not recv])
+                if shared[_FORK]:
+                    break
+                if recv in ready:
+                    try:
+                        msg = recv.recv()
+                    except EOFError:  # the child closed its end without a word
+                        msg = None
+                    break
+                if not child.is_alive():
+                    if recv.poll(0):
+                        msg = recv.recv()
+                    break
+                if _SIGINT_SEEN[0]:
+                    break
+                if deadline is not None and time.monotonic() > deadline:
+                    why = (
+                        f"no end within --timeout {timeout:g} s (wall clock): "
+                        f"{_where(master, shared, 'was in')}; the run was stopped"
+                    )
+                    exc = RunTimeout
+                    break
+        except KeyboardInterrupt:  # a caller's own SIGINT handler (ours only notes it)
+            _SIGINT_SEEN[0] = _SIGINT_SEEN[0] or signal.SIGINT
         if (
             msg is not None
             and msg[0] != "error"
