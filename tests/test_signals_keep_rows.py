@@ -130,3 +130,29 @@ def test_sigint_of_the_build_ends_the_tools_it_started_and_theirs():
     p.communicate(timeout=20)
     time.sleep(0.5)
     assert _processes_naming(f"sleep {marker}") == []
+
+
+def test_plot_reads_the_rows_of_a_killed_closed_loop_run(fmu_dir, tmp_path):
+    """N8: kill -9 of an isolated run of our closed loop: the streamed rows, counted in
+    their file's header, are a recording ``emla-cosim plot`` draws."""
+    scn = scenario(tmp_path, TINY.replace("0.2\n", "60.0\n", 1), "long")
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", str(scn), "--fmu-dir", str(fmu_dir)]
+        + ["--out", str(out), "--no-plots", "--isolate"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    t0 = time.time()
+    while time.time() - t0 < 60 and "PID" not in (proc.stderr.readline() or ""):
+        pass  # the child's first progress line, relayed: the loop is going
+    proc.kill()
+    proc.communicate(timeout=30)
+    partial = out / "long_pid.partial.f64"
+    rec = Recording.load(partial)
+    assert 1000 <= len(rec) < 60_000 and rec["time"][-1] == (len(rec) - 1) * 0.001
+    r = cli("plot", str(partial), "--window", "0:0.5", "--out", str(tmp_path / "p"))
+    assert r.returncode == 0, r.stderr
+    assert list((tmp_path / "p").glob("*.png"))
