@@ -156,3 +156,27 @@ def test_plot_reads_the_rows_of_a_killed_closed_loop_run(fmu_dir, tmp_path):
     r = cli("plot", str(partial), "--window", "0:0.5", "--out", str(tmp_path / "p"))
     assert r.returncode == 0, r.stderr
     assert list((tmp_path / "p").glob("*.png"))
+
+
+def test_a_signal_as_an_isolated_child_ends_its_run_keeps_the_run_whole(
+    fmu_dir, tmp_path, monkeypatch
+):
+    """N5: Ctrl-C while the supervised child makes its recording after the last step:
+    the parent waits for the child's answer and saves the run whole, not as aborted."""
+    parent, original = os.getpid(), Master._recording
+
+    def slow(self, *args, **kw):
+        if os.getpid() != parent:  # the child, after its last step
+            os.kill(parent, signal.SIGINT)
+            time.sleep(0.5)
+        return original(self, *args, **kw)
+
+    monkeypatch.setattr(Master, "_recording", slow)
+    with Master(_system(fmu_dir)) as m:
+        with pytest.raises(RunInterrupted) as info:
+            run_master(
+                m, 0.05, foreign=False, supervision=Supervision(isolate=True), output=tmp_path / "r"
+            )
+    assert "at the end of the run" in str(info.value)
+    rec = Recording.load(tmp_path / "r.npz")
+    assert len(rec) == 50 and rec.aborted is None

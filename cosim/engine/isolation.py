@@ -206,6 +206,7 @@ def _supervise(
     try:
         try:
             deadline = None if timeout is None else time.monotonic() + timeout
+            end, signalled = (n_steps - 0.5) * master.h, None
             while True:
                 ready = wait([recv, *tree.fds()], _POLL_S)
                 tree.relay([r for r in ready if r is not recv])
@@ -221,8 +222,11 @@ def _supervise(
                     if recv.poll(0):
                         msg = recv.recv()
                     break
-                if _SIGINT_SEEN[0]:
-                    break
+                if _SIGINT_SEEN[0]:  # after the last step: the child's answer, briefly
+                    if signalled is None:
+                        signalled = time.monotonic()
+                    if shared[_TIME] < end or time.monotonic() > signalled + _CLOSE_GRACE_S * 5:
+                        break
                 if deadline is not None and time.monotonic() > deadline:
                     why = (
                         f"no end within --timeout {timeout:g} s (wall clock): "
