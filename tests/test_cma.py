@@ -182,24 +182,26 @@ def tiny_scenario(tmp_path_factory):
 
 def test_cma_tuning_applies_the_margin_check(fmu_dir, tiny_scenario):
     """A box entirely beyond the gain-margin limit: every CMA-ES candidate costs +inf
-    without being simulated, as with Jaya."""
+    without being simulated, as with Jaya, all 6 of them; so the tuning has no gains and
+    says so (it returned a random candidate)."""
     from cosim.design.boxes import default_bounds
 
     top = default_bounds("pid", ["Kp_i"])["Kp_i"].hi  # the limit over the margin 2
-    res, _ = tune(
-        tiny_scenario,
-        "pid",
-        fmu_dir,
-        gains=["Kp_i"],
-        bounds={"Kp_i": (top * 1.5, top * 100.0)},
-        population=3,
-        generations=1,
-        seed=0,
-        progress=False,
-        optimizer="cma",
-    )
-    assert [f for _, _, f in res.evaluations] == [math.inf] * 6
-    assert res.stop["optimizer"] == "cma" and not res.stop["converged"]
+    with pytest.raises(
+        TuningError, match=r"pid: none of the 6 evaluations gave a finite cost .*gain margin"
+    ):
+        tune(
+            tiny_scenario,
+            "pid",
+            fmu_dir,
+            gains=["Kp_i"],
+            bounds={"Kp_i": (top * 1.5, top * 100.0)},
+            population=3,
+            generations=1,
+            seed=0,
+            progress=False,
+            optimizer="cma",
+        )
     with pytest.raises(TuningError, match=r"optimizer='nelder-mead': expected one of jaya, cma"):
         tune(tiny_scenario, "pid", fmu_dir, optimizer="nelder-mead", progress=False)
 

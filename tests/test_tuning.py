@@ -304,20 +304,21 @@ def test_the_tracking_term_is_taken_over_the_tracking_windows(fmu_dir, tmp_path)
 
 
 def test_failing_candidates_cost_infinity(fmu_dir, tiny_scenario):
-    """Gains so high that the plant FMU errors out (non-finite) or diverges."""
-    res, names = tune(
-        tiny_scenario,
-        "pid",
-        fmu_dir,
-        gains=["Kp_x"],
-        bounds={"Kp_x": (1e9, 1e12)},
-        population=2,
-        generations=1,
-        seed=0,
-        progress=False,
-    )
-    costs = [f for _, _, f in res.evaluations]
-    assert len(costs) == 4 and all(np.isfinite(c) or c == float("inf") for c in costs)
+    """Gains so high that the plant FMU errors out (non-finite) or diverges: each such
+    candidate is scored +inf (the tuning goes on through all 4 evaluations), and a tuning
+    in which none is finite is an error, not a random "best" (tests/test_tuning_refusals.py)."""
+    with pytest.raises(TuningError, match="pid: none of the 4 evaluations gave a finite cost"):
+        tune(
+            tiny_scenario,
+            "pid",
+            fmu_dir,
+            gains=["Kp_x"],
+            bounds={"Kp_x": (1e9, 1e12)},
+            population=2,
+            generations=1,
+            seed=0,
+            progress=False,
+        )
 
 
 @pytest.mark.slow
