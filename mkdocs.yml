@@ -38,6 +38,7 @@ nav:
   - The experiment:
       - What the simulation shows: results.md
       - Metrics: metrics.md
+      - Which assumption decides: sensitivity.md
       - Scenarios: scenarios.md
       - "Optimizers: DRS-BLF": results/optimizers/drs-blf.md
       - "Optimizers: PID": results/optimizers/pid.md

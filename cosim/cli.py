@@ -129,6 +129,12 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         f"many more samples of command delay (default {DEFAULT_DELAY_MARGIN}; 0: the loop's "
         'alone; docs/tuning.md, "Delay margin")',
     )
+    objective.add_argument(
+        "--relax-caps",
+        action="store_true",
+        help="search the DRS-BLF's epsilon_1, epsilon_2 up to their stability limits over "
+        "the gain margin, without the barrier's feasibility caps (docs/tuning.md)",
+    )
     budget = group()
     budget.add_argument(
         "--optimizer",

@@ -64,6 +64,7 @@ def cmd_tune(args) -> int:
         interface=scn.interface,
         extra_delay=args.extra_delay,
         delay_margin=args.delay_margin,
+        caps=not args.relax_caps,
         **_budget(args),
     )
     cmd = command_line(args)
@@ -80,6 +81,7 @@ def cmd_tune(args) -> int:
             "interface": scn.interface.key,
             "extra_delay": args.extra_delay or 0.0,
             "delay_margin": args.delay_margin,
+            "feasibility_caps": not args.relax_caps,
         },
     )
     first, last = result.history[0]["best_cost"], result.history[-1]["best_cost"]
@@ -156,6 +158,7 @@ def cmd_compare(args) -> int:
             interface=scn.interface,
             extra_delay=scn.extra_delay,
             delay_margin=args.delay_margin,
+            caps=not args.relax_caps,
             **_budget(args),
         )
         write_outputs(
@@ -228,6 +231,7 @@ def cmd_study(args) -> int:
         algorithm=args.algorithm,
         extra_delay=args.extra_delay,
         delay_margin=args.delay_margin,
+        caps=not args.relax_caps,
         resume=args.resume,
         overwrite=args.overwrite,
         progress=not args.quiet,
@@ -388,3 +392,84 @@ def add_parsers(command) -> None:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--gains", type=Path, action="append")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness")
+    add_sensitivity_parser(command)
+
+
+def cmd_sensitivity(args) -> int:
+    """Which assumption decides the answer (cosim/studies/sensitivity.py)."""
+    from cosim.studies import sensitivity as S
+
+    factors = list(S.FACTORS)
+    if args.factors:
+        factors = [S.factor(n.strip()) for n in args.factors.split(",") if n.strip()]
+    for text in args.range or ():
+        name, lo, hi = S.parse_range(text)
+        f = S.factor(name)
+        factors = [S.with_range(f, lo, hi) if g.name == name else g for g in factors]
+    out = check_output_dir(args.out, "--out")
+    scenario = args.scenario or _default_scenario()
+    controllers = None if args.controller == "all" else [args.controller]
+    delays = S.DELAYS
+    if args.delays is not None:
+        try:
+            delays = tuple(float(d) for d in args.delays.split(",") if d.strip())
+        except ValueError:
+            raise CosimError(f"--delays {args.delays!r}: expected seconds, e.g. 0,0.001") from None
+    S.plan(scenario, args.interface, controllers or CONTROLLER_KEYS, factors, delays)  # checked
+    doc = S.run_sensitivity(
+        scenario,
+        interface=args.interface,
+        controllers=controllers,
+        factors=factors,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        delays=delays,
+        progress=None if args.quiet else (lambda line: print(line, flush=True)),
+    )
+    doc["command"] = command_line(args)
+    paths = S.write_outputs(doc, out)
+    if not args.no_plots:
+        paths["charts"] = S.plot_tornado(doc, out)
+    print(S.format_table(doc))
+    print(S.delay_table(doc))
+    print(f"sensitivity: {paths['json']}, {paths['table']}, {paths['delays']}")
+    return 0
+
+
+def add_sensitivity_parser(command) -> None:
+    p = command(
+        "sensitivity",
+        "the table's rows with each unreferenced plant value moved over a plausible range "
+        "(tornado charts)",
+        "executor",
+        "quiet",
+        "interface",
+        "provenance",
+        func=cmd_sensitivity,
+    )
+    p.add_argument("scenario", nargs="?", type=Path, help="scenario to run (paper.toml)")
+    p.add_argument(
+        "--controller",
+        choices=["all", *CONTROLLER_KEYS],
+        default="all",
+        help="one controller (default: every controller of the scenario)",
+    )
+    p.add_argument(
+        "--factors",
+        default=None,
+        help="comma-separated factors (default: all; docs/sensitivity.md lists them)",
+    )
+    p.add_argument(
+        "--range",
+        action="append",
+        metavar="NAME=LOW:HIGH",
+        help="a factor's range instead of its stated one (inside the parameter's bounds)",
+    )
+    p.add_argument(
+        "--delays",
+        default=None,
+        metavar="SECONDS,...",
+        help="extra delays of the delay-margin table (default 0,0.001,0.002,0.005; '' none)",
+    )
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT / "sensitivity")

@@ -78,6 +78,7 @@ def default_bounds(
     h: float = 1e-3,
     parameters: Mapping[str, object] | None = None,
     interface: Interface = DEFAULT_INTERFACE,
+    caps: bool = True,
 ) -> dict[str, Box]:
     """Search box per gain, from the plant and the loop's timing (docs/tuning.md).
 
@@ -92,6 +93,8 @@ def default_bounds(
     ``PID_BOX_DECADES`` below their top.  All log-scaled.  ``parameters``: the
     scenario's fixed controller parameters (rho_j, theta0_j).  ``interface``: the loop the
     limits are those of (``cosim.design.stability``; the torque interface tunes no current loop).
+    ``caps=False`` (``tune --relax-caps``): the DRS-BLF's epsilon_1, epsilon_2 up to their
+    stability tops, without the feasibility caps (a controller without caps: no change).
     """
     spec = registry.controller(controller)
     names = names or spec.gain_names(interface)
@@ -109,7 +112,9 @@ def default_bounds(
 
     return {
         n: Box(*lo_hi)
-        for n, lo_hi in design_of(controller).boxes(names, design, top, interface).items()
+        for n, lo_hi in design_of(controller)
+        .boxes(names, design, top, interface, **({} if caps else {"caps": False}))
+        .items()
     }
 
 
@@ -129,14 +134,15 @@ def drs_blf_boxes(
     design: Mapping[str, float],
     top: Callable[[str], float],
     interface: Interface = DEFAULT_INTERFACE,
+    caps: bool = True,
 ) -> dict[str, tuple[float, float]]:
     """The DRS-BLF's boxes: epsilon_j ``BOX_DECADES`` decades up to its top, at most the
-    barrier's feasibility cap; zeta_j the barrier's initial gain over ``BARRIER_SHARE`` of
-    epsilon_j's top; beta_j, kappa_j ``ADAPTATION_BOX``."""
-    caps = barrier_caps(design, interface)
+    barrier's feasibility cap (``caps=False``: the top alone); zeta_j the barrier's initial
+    gain over ``BARRIER_SHARE`` of epsilon_j's top; beta_j, kappa_j ``ADAPTATION_BOX``."""
+    cap = barrier_caps(design, interface) if caps else {}
 
     def eps_top(name: str) -> float:
-        return min(top(name), caps.get(name, math.inf))
+        return min(top(name), cap.get(name, math.inf))
 
     box: dict[str, tuple[float, float]] = {}
     for n in names:

@@ -73,11 +73,13 @@ def boxes(
     design: Mapping[str, float],
     top: Callable[[str], float],
     interface: Interface = DEFAULT_INTERFACE,
+    caps: bool = True,
 ) -> dict[str, tuple[float, float]]:
-    """The DRS-BLF's boxes (``cosim.design.boxes.drs_blf_boxes``) and ki_2 as a loop gain,
-    ``KI_BOX_DECADES`` decades up to its top (its limit over the gain margin)."""
+    """The DRS-BLF's boxes (``cosim.design.boxes.drs_blf_boxes``, with or without its
+    feasibility ``caps``) and ki_2 as a loop gain, ``KI_BOX_DECADES`` decades up to its top
+    (its limit over the gain margin)."""
 
-    box = drs_blf_boxes([n for n in names if n != "ki_2"], design, top, interface)
+    box = drs_blf_boxes([n for n in names if n != "ki_2"], design, top, interface, caps)
     if "ki_2" in names:
         box["ki_2"] = (top("ki_2") / 10.0**KI_BOX_DECADES, top("ki_2"))
     return {n: box[n] for n in names}

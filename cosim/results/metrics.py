@@ -383,9 +383,21 @@ def compute(
         "torque_command": rms(tau),
         "convergence_time": convergence_time(t, e1, band=w.settling_band, window=w.convergence),
     }
+    names = _names(rec)
+    # the rod's true position and velocity against the references: the measured rows above
+    # include the measurement chain (quantization, noise, the velocity source)
+    true = "x_true" in names and "v_true" in names
+    if true:
+        e1_true = np.asarray(rec["x_true"]) - xr
+        e2_true = np.asarray(rec["v_true"]) - vr
+        out["position_error_true"] = rms(e1_true)
+        out["velocity_error_true"] = rms(e2_true)
     for name, win in w.tracking().items():
         out[f"position_error_{name}"] = windowed_rms(t, e1, win)
         out[f"velocity_error_{name}"] = windowed_rms(t, e2, win)
+        if true:
+            out[f"position_error_true_{name}"] = windowed_rms(t, e1_true, win)
+            out[f"velocity_error_true_{name}"] = windowed_rms(t, e2_true, win)
         out[f"torque_effort_{name}"] = windowed_rms(t, tau_m, win)
         out[f"torque_command_{name}"] = windowed_rms(t, tau, win)
     out.update(

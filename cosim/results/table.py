@@ -58,6 +58,11 @@ def table_rows(ours: Mapping[str, Mapping[str, object]]) -> list[tuple[str, str,
 
 #: the figures of ours printed under the paper's Table II (no paper figure beside them)
 EXTRA_ROWS = (
+    # the rows above are of the measured signals (the controller's view); the true rod's:
+    ("Position error, unloaded, true (m)", "position_error_true_unloaded"),
+    ("Position error, loaded, true (m)", "position_error_true_loaded"),
+    ("Velocity error, unloaded, true (m/s)", "velocity_error_true_unloaded"),
+    ("Velocity error, loaded, true (m/s)", "velocity_error_true_loaded"),
     ("Max |x - x_ref| (m)", "max_abs_e1"),
     ("Constraint events (the law's own e_j)", "constraint_events"),
     ("Tracking-bound events (e1, v - v_ref, e3, e4)", "tracking_events"),

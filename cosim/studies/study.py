@@ -139,6 +139,7 @@ def run_study(
     stop_tol=None,
     extra_delay: float | None = None,
     delay_margin: int = DEFAULT_DELAY_MARGIN,
+    caps: bool = True,
 ) -> dict:
     """Tune every controller with every seed, run the paper scenario with each seed's gains,
     write the files of the module docstring; returns the study's metrics document."""
@@ -216,6 +217,7 @@ def run_study(
                 stop_tol=stop_tol,
                 extra_delay=extra_delay,
                 delay_margin=delay_margin,
+                caps=caps,
             )
             write_outputs(
                 result,

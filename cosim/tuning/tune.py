@@ -101,6 +101,7 @@ def tune(
     stop_tol: float = STOP_TOL,
     extra_delay: float | None = None,
     delay_margin: int = DEFAULT_DELAY_MARGIN,
+    caps: bool = True,
 ):
     """Run Jaya (or CMA-ES); returns (result, names).  See ``write_outputs`` for the files.
 
@@ -135,7 +136,8 @@ def tune(
     ``extra_delay``: the loop's extra command delay [s] (None: the scenario's);
     ``delay_margin``: the cost of a candidate is the larger of the loop's and the loop's
     with that many more samples of command delay (0: the loop's alone; docs/tuning.md,
-    "Delay margin").
+    "Delay margin").  ``caps=False``: the DRS-BLF's epsilon_1, epsilon_2 searched up to
+    their stability tops, without the barrier's feasibility caps (``default_bounds``).
 
     ``loop``: "auto" (default) evaluates through the direct loop when every component of
     the scenario is the project's own (``cosim.tuning.direct``, with the plant's compiled
@@ -185,6 +187,7 @@ def tune(
         h=scn.step_size,
         parameters={k: v for k, v in fixed.items() if k not in names},
         interface=interface,
+        caps=caps,
     )
     for n, b in (bounds or {}).items():
         if n not in names:
@@ -245,6 +248,7 @@ def tune(
             "boxes": boxes,
             "extra_delay": scn.extra_delay,
             "delay_margin": delay_margin,
+            "caps": caps,
         },
     )
     if resume:
