@@ -227,6 +227,9 @@ def test_an_aborted_rerun_keeps_the_complete_recording_and_its_outputs(hostile, 
     assert len(whole) == 100 and whole.aborted is None
     assert (out / "h_metrics.json").read_text() == metrics
     assert len(Recording.load(out / "h.aborted.npz")) == 51
+    ssp = _hostile_ssp(hostile, tmp_path / "h.ssp", "fine")  # a whole rerun: the whole set
+    assert _cli("run", ssp, "--out", out, "-q", "--no-plots", cwd=tmp_path).returncode == 0
+    assert not (out / "h.aborted.npz").exists()
 
 
 def test_ctrl_c_of_check_reports_the_interrupted_run_and_those_not_run(hostile, tmp_path):

@@ -167,7 +167,8 @@ class Recording:
 
         The rows of an aborted run never replace the complete recording of an earlier run
         (whose metrics, plots and page are beside it): they go to ``stem.aborted.npz``
-        (``.csv``) then, and ``kept_whole`` names the recording kept.
+        (``.csv``) then, and ``kept_whole`` names the recording kept; a whole run's
+        recording removes such files of an earlier abort.
         """
         stem = Path(stem)
         self.check_writable(stem)
@@ -175,6 +176,9 @@ class Recording:
         self.kept_whole: Path | None = None
         if self.aborted and _is_complete(stem.with_suffix(".npz")):
             tag, self.kept_whole = ".aborted", stem.with_suffix(".npz")
+        elif not self.aborted:  # a whole run replaces the set, an earlier abort's rows too
+            for old in (stem.with_suffix(".aborted.npz"), stem.with_suffix(".aborted.csv")):
+                old.unlink(missing_ok=True)
         unknown = set(formats) - {"csv", "npz", "npz64"}
         if unknown:
             raise CosimError(f"unknown recording formats {sorted(unknown)} (csv, npz, npz64)")
