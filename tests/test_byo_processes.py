@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from helpers_byo import _cli, _hostile_ssp
+from helpers_cli import processes_naming
 
 from cosim.results.recording import Recording
 
@@ -37,22 +38,6 @@ def _wait_for(cond, timeout=60.0):
 
 def _partials(out: Path) -> list[Path]:
     return sorted(out.glob("*.partial.f64")) if out.is_dir() else []
-
-
-def _processes_naming(text: str) -> list[int]:
-    """The live processes whose command line holds ``text`` (a test's own path)."""
-    found = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if text in cmd and state != "Z":
-            found.append(int(d.name))
-    return found
 
 
 def _spinning(ssp: Path, out: Path, tmp_path: Path, *extra):
@@ -113,14 +98,14 @@ def test_a_helper_process_ends_with_the_run_and_never_holds_the_callers_output(h
     assert r.returncode == 2, r.stderr
     assert "no end within --timeout 3 s" in r.stderr and "fmi2DoStep" in r.stderr
     time.sleep(0.5)
-    assert _processes_naming(str(ssp)) == []
+    assert processes_naming(str(ssp)) == []
     fine = _hostile_ssp(hostile, tmp_path / "helper.ssp", "helper")
     t0 = time.monotonic()
     r = _cli("run", fine, "--out", tmp_path / "o", "-q", "--no-plots", cwd=tmp_path, timeout=40)
     assert r.returncode == 0, r.stderr
     assert time.monotonic() - t0 < 30
     time.sleep(0.5)
-    assert _processes_naming(str(fine)) == []
+    assert processes_naming(str(fine)) == []
 
 
 def test_sigterm_ends_a_user_fmus_whole_process_tree(hostile, tmp_path):
@@ -135,7 +120,7 @@ def test_sigterm_ends_a_user_fmus_whole_process_tree(hostile, tmp_path):
     assert "terminated (SIGTERM)" in err and "fmi2DoStep at t=0.050000 s" in err
     assert len(Recording.load(out / "term.npz")) == 51
     time.sleep(0.5)
-    assert _processes_naming(str(ssp)) == []
+    assert processes_naming(str(ssp)) == []
 
 
 def test_an_fmu_that_forks_and_goes_on_is_named(hostile, tmp_path):
@@ -200,7 +185,7 @@ def test_rows_streamed_before_a_kill_are_counted_readable_and_kept(hostile, tmp_
     assert len(rec) == 51 and rec["time"][-1] == 0.05 and "did not end" in rec.aborted
     r = _cli("plot", partial, "--out", tmp_path / "p", cwd=tmp_path)
     assert r.returncode == 2 and "not a closed-loop recording" in r.stderr, r.stderr
-    _wait_for(lambda: not _processes_naming(str(tmp_path / "h.ssp")), timeout=10)
+    _wait_for(lambda: not processes_naming(str(tmp_path / "h.ssp")), timeout=10)
     r = _cli(
         "run", tmp_path / "h.ssp", "--out", out, "-q", "--no-plots", "--timeout", "2", cwd=tmp_path
     )

@@ -1,7 +1,7 @@
-"""What a signal after the last step or a SIGTERM keeps: the finished run saved whatever
-arrives after its last step (in-process and isolated), SIGTERM taken like Ctrl-C (rows
-kept, a message, exit 143), a recording without rows refused by plot in one line, an
-interrupted check's JUnit report holding the interrupted run."""
+"""What a signal after the last step, a SIGTERM or a kill keeps: the finished run saved
+whatever arrives after its last step (in-process and isolated), SIGTERM taken like Ctrl-C
+(rows kept, a message, exit 143), the streamed rows of a killed run plotted, a recording
+without rows refused by plot in one line, a stopped build's tools ended with it."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import sys
 import time
 
 import pytest
-from helpers_cli import REPO, TINY, cli, scenario
+from helpers_cli import REPO, TINY, cli, processes_naming, scenario
 from helpers_master import _system
 
 from cosim.base.errors import RunInterrupted
@@ -97,21 +97,6 @@ def test_plot_of_a_recording_without_rows_says_so(tmp_path):
     assert f"recording {tmp_path / 'empty.npz'} has no rows: nothing to plot" in r.stderr
 
 
-def _processes_naming(text: str) -> list[int]:
-    from pathlib import Path
-
-    found = []
-    for d in Path("/proc").iterdir():
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
-        except (OSError, IndexError):
-            continue
-        if text in cmd and state != "Z" and d.name.isdigit():
-            found.append(int(d.name))
-    return found
-
-
 def test_sigint_of_the_build_ends_the_tools_it_started_and_theirs():
     """Low: Ctrl-C (SIGINT to the build's process alone, as a CI runner sends it) while a
     tool runs: the tool and the processes it started (a compiler driver's cc1, make's
@@ -123,13 +108,13 @@ def test_sigint_of_the_build_ends_the_tools_it_started_and_theirs():
     )
     p = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30
-    while len(_processes_naming(f"sleep {marker}")) < 2:
+    while len(processes_naming(f"sleep {marker}")) < 2:
         assert time.monotonic() < deadline and p.poll() is None
         time.sleep(0.05)
     p.send_signal(signal.SIGINT)
     p.communicate(timeout=20)
     time.sleep(0.5)
-    assert _processes_naming(f"sleep {marker}") == []
+    assert processes_naming(f"sleep {marker}") == []
 
 
 def test_plot_reads_the_rows_of_a_killed_closed_loop_run(fmu_dir, tmp_path):

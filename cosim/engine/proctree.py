@@ -31,11 +31,8 @@ class Tree:
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.close(null)
-        for fd in (sys.stdout, sys.stderr):
-            try:
-                fd.flush()
-            except Exception:
-                pass
+        # (multiprocessing flushed our streams before the fork: nothing of the parent's is
+        # buffered here to be written twice)
         os.dup2(self.out[1], 1)
         os.dup2(self.err[1], 2)
         for fd in (*self.out, *self.err, *keep_closed):
@@ -74,6 +71,7 @@ class Tree:
                 continue
             stream = sys.stdout if self.readers[fd] == 1 else sys.stderr
             try:
+                stream.flush()  # what we wrote ourselves goes first
                 stream.buffer.write(data)
             except (AttributeError, ValueError):  # a text-only stream (tests)
                 stream.write(data.decode(errors="replace"))
