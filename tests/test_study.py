@@ -15,11 +15,14 @@ from cosim.base.errors import CosimError
 from cosim.studies.study import median_seed, parse_seeds, spread
 
 REPO = Path(__file__).resolve().parents[1]
-SEEDS = [1, 2, 3, 4, 5]
+#: five seeds each of whose tiny tunings (3 x 3 evaluations) has a finite evaluation for
+#: every controller: a tuning with none is an error (tests/test_tuning_refusals.py), and
+#: seeds 4 and 5 have none for the PID and the DRS-BLF in this scenario
+SEEDS = [1, 2, 3, 7, 9]
 
 
 def test_seed_lists_and_the_median_seed():
-    assert parse_seeds("1, 2,3,4,5") == SEEDS
+    assert parse_seeds("1, 2,3,4,5") == [1, 2, 3, 4, 5]
     for bad, msg in (
         ("1,1,2", "seed 1 is given twice"),
         ("1,x", "'x' is not an integer"),
@@ -73,7 +76,7 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, 
             "--tuning-scenario",
             str(scn),
             "--seeds",
-            "1,2,3,4,5",
+            ",".join(map(str, SEEDS)),
             "--population",
             "3",
             "--generations",
