@@ -1,4 +1,5 @@
-"""The quantities derived from ``EmlaParameters`` (its base class: the fields are there)."""
+"""The quantities derived from ``EmlaParameters`` and the checks between its fields (its
+base class: the fields are there)."""
 
 from __future__ import annotations
 
@@ -22,6 +23,29 @@ class DerivedQuantities:
         x_bits: int
         eta_back: float
         eta_drive: float
+        F_static: float
+        F_coulomb: float
+        backlash: float
+        compliance: bool
+        x_min: float
+        x_max: float
+
+    def check_relations(self) -> None:
+        """The checks between fields (each field's own bounds are its declaration's)."""
+        if self.F_static < self.F_coulomb:
+            raise ValueError(
+                f"EMLA parameter F_static={self.F_static!r} must be >= F_coulomb={self.F_coulomb!r}"
+            )
+        if self.backlash > 0.0 and not self.compliance:
+            raise ValueError(
+                f"EMLA parameter backlash={self.backlash!r} needs compliance = true: the play "
+                "is a dead zone of the two-mass model's screw spring"
+            )
+        if not self.x_max > self.x_min:
+            raise ValueError(
+                f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
+                "stroke needs x_max > x_min"
+            )
 
     @property
     def c_RL(self) -> float:

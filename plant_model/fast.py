@@ -104,6 +104,7 @@ if TYPE_CHECKING:
         M: float
         k_s: float
         d_s: float
+        gap: float
         x_quantum: float
         x_kmax: int
 
@@ -956,6 +957,7 @@ def make_inline_rhs(model: ModelConstants) -> InlineRhs:
     inv_vs, c, c_a, c_b = m.inv_vs, m.c, m.c_a, m.c_b
     Fc_c, dF_c, m_inv_vst2, Bv = m.Fc_c, m.dF_c, m.m_inv_vst2, m.Bv
     k_env, I_eq, J1c, M, k_s, d_s = m.k_env, m.I_eq, m.J1c, m.M, m.k_s, m.d_s
+    gap = m.gap
     compliant = m.compliant
     stick, v_stick, Fs_c, Jk = m.stiction, m.v_stick, m.Fs_c, m.Jk
     smooth = not stick
@@ -1004,7 +1006,16 @@ def make_inline_rhs(model: ModelConstants) -> InlineRhs:
         if compliant:
             x = y[4]
             v = y[5]
-            F_t = k_s * (xm - x) + d_s * (vm - v)
+            dx = xm - x
+            if gap:  # backlash: a dead zone of the spring-damper
+                if dx > gap:
+                    F_t = k_s * (dx - gap) + d_s * (vm - v)
+                elif dx < -gap:
+                    F_t = k_s * (dx + gap) + d_s * (vm - v)
+                else:
+                    F_t = 0.0
+            else:
+                F_t = k_s * dx + d_s * (vm - v)
         else:
             x = xm
             F_t = F_L + k_env * xm if k_env else F_L

@@ -140,6 +140,7 @@ class EmlaModel:
         self.k_s = P.k_screw
         self.d_s = P.d_screw
         self.compliant = bool(P.compliance)
+        self.gap = 0.5 * P.backlash  # half the play: the dead zone is |x_m - x| <= gap
         self.x_quantum = P.x_quantum
         self.x_kmax = (1 << int(P.x_bits)) - 1
 
@@ -251,10 +252,19 @@ class EmlaModel:
 
     # --- compliance and mechanics -------------------------------------------
     def screw_force(self, xm: float, vm: float, x: float, v: float, F_L: float) -> float:
-        """Force the screw carries [N]: the spring-damper of the two-mass model, or
-        (rigid) the load plus the environment spring."""
+        """Force the screw carries [N]: the spring-damper of the two-mass model (with
+        backlash a dead zone: none within |x_m - x| <= gap, the spring's deflection beyond
+        it), or (rigid) the load plus the environment spring."""
         if self.compliant:
-            return self.k_s * (xm - x) + self.d_s * (vm - v)
+            d = xm - x
+            if self.gap:
+                if d > self.gap:
+                    d -= self.gap
+                elif d < -self.gap:
+                    d += self.gap
+                else:
+                    return 0.0
+            return self.k_s * d + self.d_s * (vm - v)
         return F_L + self.k_env * xm if self.k_env else F_L
 
     def mechanics(self, tau_net: float, F_t: float, F_L: float, x: float) -> tuple[float, ...]:
@@ -381,7 +391,7 @@ def make_terms(P: EmlaParameters) -> Terms:
             "P_cu": 1.5 * R * (iq * iq + id_ * id_),
             # friction and mesh loss: what the net torque lacks of tau_m - tau_t
             "P_fric": (tau - tau_t - m.net_torque(tau, F_t, vm)) * c * vm
-            + (ds * (vm - v) ** 2 if compliant else 0.0),
+            + (ds * (vm - v) ** 2 if compliant and abs(xm - x) > m.gap else 0.0),
             "P_load": F_L * v,
             "P_mech": tau * c * vm,
         }
@@ -398,7 +408,8 @@ def stored_energy(P: EmlaParameters, y: Sequence[float]) -> dict[str, float]:
     if P.compliance:
         x, v = y[4], y[5]
         KE = 0.5 * P.J_1 * (c * vm) ** 2 + 0.5 * P.M_rod * v * v
-        E_spring = 0.5 * P.k_screw * (xm - x) ** 2 + 0.5 * P.k_env * x * x
+        d = max(abs(xm - x) - 0.5 * P.backlash, 0.0)  # the spring's deflection (backlash)
+        E_spring = 0.5 * P.k_screw * d * d + 0.5 * P.k_env * x * x
     else:
         KE = 0.5 * P.I_eq * c * vm * vm
         E_spring = 0.5 * P.k_env * xm * xm
@@ -409,5 +420,6 @@ def equilibrium_state(P: EmlaParameters, x0: float, F_L: float = 0.0) -> tuple[f
     """A state at rest at rod position x0, with the screw pre-deflected by the load."""
     if not P.compliance:
         return (0.0, 0.0, float(x0), 0.0)
-    defl = (F_L + P.k_env * x0) / P.k_screw
+    F = F_L + P.k_env * x0
+    defl = F / P.k_screw + math.copysign(0.5 * P.backlash, F) if F else 0.0
     return (0.0, 0.0, float(x0) + defl, 0.0, float(x0), 0.0)

@@ -468,19 +468,21 @@ class EmlaParameters(ParameterSet, DerivedQuantities):
         "(v_source 1; 0: no filter) (>= 0)",
         source="assumed; scenarios/rig.toml states its choice",
     )
+    backlash: float = param(
+        0.0,
+        unit="m",
+        bounds=">= 0",
+        max=1e-3,
+        description="Total axial play between screw and rod, a dead zone in the screw's "
+        "spring-damper (needs compliance) (>= 0)",
+        source="0: none; a preloaded ball screw has none, a worn one or a gearbox 5-50 um "
+        "at the rod (docs/plant.md, Backlash)",
+    )
 
     def __post_init__(self) -> None:
         # finite numbers, then each field's bounds (its param() declaration)
         check_fields("EMLA", self, skip_bools=True)
-        if self.F_static < self.F_coulomb:
-            raise ValueError(
-                f"EMLA parameter F_static={self.F_static!r} must be >= F_coulomb={self.F_coulomb!r}"
-            )
-        if not self.x_max > self.x_min:
-            raise ValueError(
-                f"EMLA parameters x_min={self.x_min!r}, x_max={self.x_max!r}: the "
-                "stroke needs x_max > x_min"
-            )
+        self.check_relations()  # between fields (DerivedQuantities)
 
     def ideal(self) -> EmlaParameters:
         """The same machine with every switchable non-ideality off."""

@@ -141,6 +141,8 @@ def test_every_parameter_is_declared_once_and_checked_by_its_bounds(cls, owner):
         if rule in (None, "integer in 1..32"):
             continue
         bad = -1.0 if rule.startswith(">= 0") or rule.startswith("[0") else 0.0
+        if rule == "0 or 1":  # a choice of two (v_source): 2 is neither
+            bad = 2.0
         with pytest.raises(ValueError, match=rf"^{owner} parameter {f.name}=\S+ must be"):
             cls(**{f.name: type(f.default)(bad)})
         assert BOUNDS[rule][1][0] is not None

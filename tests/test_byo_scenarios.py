@@ -205,9 +205,13 @@ def test_metrics_say_which_signals_are_missing():
     assert figs["peak_i_q"] == pytest.approx(1.0)
     assert math.isnan(figs["peak_current"])
     assert figs["unavailable"]["peak_current"] == "plant.i_d"
-    # the safety figures' e2 is the measured v - v_ref (recorded here), not the DRS-BLF's e_2
-    assert figs["unavailable"]["constraint_events"] == (
+    # the tracking events' e2 is the measured v - v_ref (recorded here); the constraint
+    # events count the controller's own e_j, e_2 included (docs/metrics.md)
+    assert figs["unavailable"]["tracking_events"] == (
         "controller.e_1, controller.e_3, controller.e_4"
+    )
+    assert figs["unavailable"]["constraint_events"] == (
+        "controller.e_1, controller.e_2, controller.e_3, controller.e_4"
     )
     keep, notes = applicable_criteria(
         figs, {"peak_i_q": 86.6, "peak_current": 86.6, "constraint_events": 0}
@@ -215,8 +219,8 @@ def test_metrics_say_which_signals_are_missing():
     assert keep == {"peak_i_q": 86.6}
     assert notes == [
         "peak_current not applied: needs plant.i_d, not recorded",
-        "constraint_events not applied: needs controller.e_1, controller.e_3, "
-        "controller.e_4, not recorded",
+        "constraint_events not applied: needs controller.e_1, controller.e_2, "
+        "controller.e_3, controller.e_4, not recorded",
     ]
 
 

@@ -68,7 +68,11 @@ def test_no_paper_column_for_a_controller_the_paper_does_not_have():
     page = table_html({"DRS-BLF": figs, "PID": figs, "DRS-BLF-I": figs})
     assert "paper DRS-BLF</th>" in page and "paper PID</th>" in page
     assert "paper DRS-BLF-I" not in page and "not in the paper" in page
-    rows = [r for r in page.split("<tr>") if r.startswith("<td>Position error")]
+    rows = [  # Table II's rows (the true rod's rows further down have no paper figure)
+        r
+        for r in page.split("<tr>")
+        if r.startswith("<td>Position error") and "true" not in r.partition("</td>")[0]
+    ]
     assert rows and all(r.count("&mdash;") == 1 for r in rows)  # one empty paper cell each
 
 

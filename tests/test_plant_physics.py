@@ -133,7 +133,8 @@ def test_holding_25kN_in_back_driving_needs_the_table_torque():
 
 
 def test_closed_loop_hold_under_load_settles_in_static_band():
-    """A PID holding position under 25 kN ends with a torque inside the self-locking band."""
+    """A PID holding position under 25 kN ends with a torque inside the static band (the
+    static mesh losses and the breakaway)."""
     P = EmlaParameters().ideal()
     plant = EmlaPlant(P, x0=0.1)
     pid = PidController(PidParameters())
