@@ -218,7 +218,10 @@ def test_torque_interface_velocity_limit_has_its_closed_form(controller, name, b
     (Gauss-Seidel) |1 - h K / I| < 1: K < 2 I / h (the drive's 3 us lag takes 0.6 %)."""
     from cosim.design.stability import gain_limit, gains_of
 
-    P = EmlaParameters().with_(f_current=1e6, B_m=0.0, b_visc=0.0)
+    P = EmlaParameters().with_(B_m=0.0, b_visc=0.0)
+    # a 1 MHz drive: beyond the range a drive is declared in (100 kHz), here only to take
+    # the limit of a drive far faster than the exchange (the linear model reads it)
+    object.__setattr__(P, "f_current", 1e6)
     g = gains_of(controller, {**base, name: 10.0})
     scale = 0.5 if controller == "drs-blf" else 1.0  # epsilon_2 / 2 is the DRS-BLF's K2
     jacobi = scale * gain_limit(controller, g, name, P, 1e-3, "jacobi", interface=TORQUE)

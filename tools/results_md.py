@@ -20,6 +20,8 @@ import json
 import math
 from pathlib import Path
 
+import results_assumptions  # the sections on what decides the answer (beside this file)
+
 from cosim.results.table import PAPER_COLUMNS, PAPER_TABLE, table_rows
 from emla_spec import registry
 from emla_spec.registry import LABELS as LABEL
@@ -60,7 +62,46 @@ def controllers_of(m: dict) -> list[str]:
 
 def load_study(interface: str) -> dict | None:
     p = RES / interface / "paper_metrics.json"
-    return json.loads(p.read_text()) if p.exists() else None
+    if not p.exists():
+        return None
+    m = json.loads(p.read_text())
+    upgrade_events(m, interface)
+    return m
+
+
+def _law_events(f: dict, interface: str) -> None:
+    """One run's metrics from before the law's own count (docs/metrics.md): their
+    ``constraint_events`` counted the tracking errors. The law's own count is the FMU's
+    (subsystems 1-4 in the voltage interface, 1-2 in the torque interface, where the
+    drive's current errors e_3, e_4 are the same in both counts) plus those; for the PID
+    (no count of its own) the two are the same, its e_2 being v - v_ref."""
+    if "tracking_events" in f or "constraint_events" not in f:
+        return
+    f["tracking_events"] = f["constraint_events"]
+    rep = f.get("constraint_events_reported")
+    if rep is not None:
+        extra = f.get("excursions_3", 0) + f.get("excursions_4", 0) if interface == "torque" else 0
+        f["constraint_events"] = int(rep) + int(extra)
+
+
+def upgrade_events(m: dict, interface: str) -> None:
+    """A study document of the earlier event count, in today's terms (``_law_events`` for
+    every run; the spread of both counts recomputed from the seeds')."""
+    from cosim.studies.study import spread
+
+    cs = controllers_of(m)
+    if all("tracking_events" in m[c]["metrics"] for c in cs):
+        return
+    for c in cs:
+        _law_events(m[c]["metrics"], interface)
+        for f in m[c].get("per_seed", {}).values():
+            _law_events(f, interface)
+    per_seed = {c: m[c]["per_seed"] for c in cs if "per_seed" in m[c]}
+    if per_seed:
+        sp = spread(per_seed, m["seeds"])
+        for key in ("constraint_events", "tracking_events"):
+            if key in sp:
+                m.setdefault("spread", {})[key] = sp[key]
 
 
 def load_tuned(interface: str) -> dict:
@@ -172,7 +213,8 @@ def margin_section(interface: str, tuned: dict) -> list:
         "|---|---|---|---|---|",
     ]
     for c, d in tuned.items():
-        for a in margins(c, d["parameters"], algorithm="jacobi", interface=interface):
+        itf = registry.interface(interface)
+        for a in margins(c, d["parameters"], algorithm="jacobi", interface=itf):
             out.append(f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | {a.ratio:.3f} |")
     out.append("")
     return out
@@ -325,6 +367,9 @@ def safety_section() -> list:
     }
     if not docs:
         return []
+    for itf, d in docs.items():  # runs of the earlier event count, in today's terms
+        for run in d.values():
+            _law_events(run["metrics"], itf)
     cols = [(itf, c) for itf in docs for c in registry.CONTROLLER_KEYS if c in docs[itf]]
     out = [
         "## The barrier at work (scenarios/safety.toml)",
@@ -421,6 +466,7 @@ def main() -> None:
     out += safety_section()
     out += zero_delay_section()
     out += robustness_section()
+    out += results_assumptions.sections()
     (REPO / "docs" / "results.md").write_text("\n".join(out) + "\n")
     print(f"wrote {REPO / 'docs' / 'results.md'}")
 

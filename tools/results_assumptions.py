@@ -1,0 +1,206 @@
+"""The sections of docs/results.md on what decides the answer (``tools/results_md.py``
+calls ``sections``): this version's runs with both event counts and the true rows, the
+delay margin, which assumption moves each row, the gain caps relaxed, the rig's chain."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RES = REPO / "docs" / "results"
+LABEL = {"drs-blf": "DRS-BLF", "pid": "PID", "drs-blf-i": "DRS-BLF-I"}
+INTERFACES = ("torque", "voltage")
+
+RUN_ROWS = (
+    ("position_error_unloaded", "position RMS, unloaded (mm)", 1e3),
+    ("position_error_true_unloaded", "... of the true rod (mm)", 1e3),
+    ("position_error_loaded", "position RMS, loaded (mm)", 1e3),
+    ("position_error_true_loaded", "... of the true rod (mm)", 1e3),
+    ("velocity_error_unloaded", "velocity RMS, unloaded (mm/s)", 1e3),
+    ("velocity_error_true_unloaded", "... of the true rod (mm/s)", 1e3),
+    ("velocity_error_loaded", "velocity RMS, loaded (mm/s)", 1e3),
+    ("velocity_error_true_loaded", "... of the true rod (mm/s)", 1e3),
+    ("torque_effort_loaded", "air-gap torque RMS, loaded (N m)", 1.0),
+    ("convergence_time", "settling into 0.1 mm (s)", 1.0),
+    ("constraint_events", "constraint events (the law's own e_j)", 1.0),
+    ("tracking_events", "tracking-bound events (v - v_ref)", 1.0),
+    ("peak_law_e2_over_rho2", "peak \\|e2\\| (the law's own) / rho_2", 1.0),
+    ("peak_e2_over_rho2", "peak \\|v - v_ref\\| / rho_2", 1.0),
+)
+
+
+def _load(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _fmt(v, scale: float = 1.0) -> str:
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "inf" if v > 0 else "nan"
+    x = v * scale
+    return f"{x:.4g}" if isinstance(v, float) else str(v)
+
+
+def _metrics_table(doc: dict, rows=RUN_ROWS) -> list[str]:
+    cs = [c for c in LABEL if c in doc]
+    out = ["| figure | " + " | ".join(LABEL[c] for c in cs) + " |", "|---|" + "---|" * len(cs)]
+    for key, label, scale in rows:
+        out.append(
+            f"| {label} | " + " | ".join(_fmt(doc[c]["metrics"].get(key), scale) for c in cs) + " |"
+        )
+    return out
+
+
+def runs() -> list[str]:
+    out = [
+        "## This version's runs: both event counts, measured and true rows",
+        "",
+        "`emla-cosim run scenarios/paper.toml --interface INTERFACE --out results/run_INTERFACE`, "
+        "then `cp results/run_INTERFACE/paper_metrics.json docs/results/run/INTERFACE/`: the "
+        "committed gains of `cosim/params/` at this version (the voltage interface's DRS-BLF and "
+        'DRS-BLF-I retuned with the delay margin, seed 1, docs/tuning.md "Delay margin"; the '
+        "other four are the seed studies' above). The measured rows are what the controller "
+        "reads (the 18-bit position, the encoder velocity), the true rows the rod's; "
+        "`constraint events` counts the errors each law bounds itself (the DRS-BLF's e_2 = "
+        "v - v_ref - u1), `tracking-bound events` v - v_ref (docs/metrics.md).",
+        "",
+    ]
+    for itf in INTERFACES:
+        doc = _load(RES / "run" / itf / "paper_metrics.json")
+        if doc is None:
+            continue
+        out += [f"**{itf} interface**", "", *_metrics_table(doc), ""]
+    return out
+
+
+def _sens(itf: str) -> dict | None:
+    return _load(RES / "sensitivity" / itf / "sensitivity.json")
+
+
+def delay_margin() -> list[str]:
+    out = [
+        "## Delay margin",
+        "",
+        "`emla-cosim sensitivity scenarios/paper.toml --interface INTERFACE --workers 1 --out "
+        "docs/results/sensitivity/INTERFACE`: each controller with 0, 1, 2 and 5 ms of extra "
+        "command delay (`--extra-delay`, docs/cosim.md) on the paper scenario.",
+        "",
+    ]
+    for itf in INTERFACES:
+        doc = _sens(itf)
+        if doc is None:
+            continue
+        table = (RES / "sensitivity" / itf / "delays.md").read_text().strip()
+        out += [f"**{itf} interface**", "", table, ""]
+    return out
+
+
+def assumptions() -> list[str]:
+    out = [
+        "## Which assumption decides each row",
+        "",
+        "The same command: each unreferenced plant value at the two ends of its stated range "
+        "(docs/sensitivity.md), one at a time. Per row and controller: the nominal figure, "
+        "then the two factors that move it most, with the change at the low / high end of "
+        "their ranges. The full tables are `docs/results/sensitivity/INTERFACE/sensitivity.md`, "
+        "the tornado charts `tornado_<row>.png` beside them.",
+        "",
+    ]
+    for itf in INTERFACES:
+        doc = _sens(itf)
+        if doc is None:
+            continue
+        from cosim.studies.sensitivity import ROWS, changes
+
+        cs = [c for c in LABEL if c in doc["results"]]
+        out += [
+            f"**{itf} interface**",
+            "",
+            "| row | " + " | ".join(LABEL[c] for c in cs) + " |",
+            "|---|" + "---|" * len(cs),
+        ]
+        for row, label in ROWS:
+            ch = changes(doc, row)
+            cells = []
+            for c in cs:
+                nom = doc["results"][c].get("", {}).get("nominal", {}).get(row, math.nan)
+                reach = sorted(
+                    ch[c].items(),
+                    key=lambda kv: -max(abs(v) if math.isfinite(v) else 0.0 for v in kv[1]),
+                )[:2]
+                parts = [f"{n} {_pct(lo)} / {_pct(hi)}" for n, (lo, hi) in reach if _moves(lo, hi)]
+                cells.append(f"{_fmt(nom)}: " + ("; ".join(parts) or "none over 1 %"))
+            out.append(f"| {label} | " + " | ".join(cells) + " |")
+        charts = ", ".join(
+            f"[{row}](results/sensitivity/{itf}/tornado_{row}.png)" for row, _ in ROWS
+        )
+        out += ["", f"Charts: {charts}", ""]
+    return out
+
+
+def _pct(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{100 * x:+.0f} %"
+
+
+def _moves(lo: float, hi: float) -> bool:
+    return any(math.isfinite(v) and abs(v) >= 0.01 for v in (lo, hi))
+
+
+def caps() -> list[str]:
+    g = _load(RES / "relaxed_caps" / "torque" / "drs-blf_gains.json")
+    m = _load(RES / "relaxed_caps" / "torque" / "paper_metrics.json")
+    base = _load(RES / "run" / "torque" / "paper_metrics.json")
+    committed = _load(REPO / "cosim" / "params" / "torque" / "drs-blf_gains.json")
+    if not (g and m and base and committed):
+        return []
+    out = [
+        "## The gain caps relaxed (torque interface)",
+        "",
+        f"`{g['command']}` (the winning gains' files copied to "
+        "`docs/results/relaxed_caps/torque/`), then `emla-cosim run scenarios/paper.toml "
+        "--interface torque --controller drs-blf --gains "
+        "docs/results/relaxed_caps/torque/drs-blf_gains.json --no-plots --out "
+        "results/relaxed` and its `paper_metrics.json` copied beside: the DRS-BLF's "
+        "epsilon_1, epsilon_2 searched up to their stability limits over the gain margin "
+        "(507 /s and 21 900 N m s/m) instead of the feasibility caps (10 /s and 3920 N m s/m).",
+        "",
+        "| figure | committed (caps) | caps relaxed |",
+        "|---|---|---|",
+    ]
+    for key, label in (("epsilon_1", "epsilon_1 (1/s)"), ("epsilon_2", "epsilon_2 (N m s/m)")):
+        out.append(
+            f"| {label} | {_fmt(committed['parameters'][key])} | {_fmt(g['parameters'][key])} |"
+        )
+    out.append(f"| tuning cost | {_fmt(committed['cost'])} | {_fmt(g['cost'])} |")
+    for key, label, scale in RUN_ROWS[:4] + RUN_ROWS[8:12]:
+        out.append(
+            f"| {label} | {_fmt(base['drs-blf']['metrics'].get(key), scale)} | "
+            f"{_fmt(m['drs-blf']['metrics'].get(key), scale)} |"
+        )
+    return out + [""]
+
+
+def rig() -> list[str]:
+    doc = _load(RES / "rig" / "rig_metrics.json")
+    if doc is None:
+        return []
+    return [
+        "## The rig's measurement chain (scenarios/rig.toml)",
+        "",
+        "`emla-cosim check scenarios/rig.toml --out results/rig`, then `cp "
+        "results/rig/rig_metrics.json docs/results/rig/`: the paper's experiment with the "
+        "rig's chain (the position one sample late with 1 LSB of noise, the velocity the "
+        "linear sensor differenced over one sample; scenarios/rig.toml says which is the "
+        "paper's and which assumed), torque interface, the committed gains. Against the "
+        "torque-interface run above: the measured rows are the chain's, the true rows the rod's.",
+        "",
+        *_metrics_table(doc),
+        "",
+    ]
+
+
+def sections() -> list[str]:
+    return runs() + delay_margin() + assumptions() + caps() + rig()
