@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from cosim.base.errors import CosimError
 from cosim.base.fsio import check_output_dir
@@ -409,7 +410,7 @@ def cmd_sensitivity(args) -> int:
     out = check_output_dir(args.out, "--out")
     scenario = args.scenario or _default_scenario()
     controllers = None if args.controller == "all" else [args.controller]
-    delays = S.DELAYS
+    delays: tuple[float, ...] = S.DELAYS
     if args.delays is not None:
         try:
             delays = tuple(float(d) for d in args.delays.split(",") if d.strip())
@@ -427,7 +428,7 @@ def cmd_sensitivity(args) -> int:
         progress=None if args.quiet else (lambda line: print(line, flush=True)),
     )
     doc["command"] = command_line(args)
-    paths = S.write_outputs(doc, out)
+    paths: dict[str, Any] = dict(S.write_outputs(doc, out))
     if not args.no_plots:
         paths["charts"] = S.plot_tornado(doc, out)
     print(S.format_table(doc))

@@ -42,6 +42,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -202,7 +203,9 @@ def _supervise(
         raise
     tree.started(child.pid)
     send.close()
-    msg, why, exc = None, None, None
+    msg: Any = None
+    why: str | None = None
+    exc: type[CosimError] | None = None
     try:
         try:
             deadline = None if timeout is None else time.monotonic() + timeout
