@@ -121,6 +121,8 @@ MODES = {
     "helper_hang": 8,
     "helper": 9,
     "terminate_hang": 10,
+    "daemon_hang": 11,
+    "daemon": 12,
 }
 
 

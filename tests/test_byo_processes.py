@@ -108,6 +108,28 @@ def test_a_helper_process_ends_with_the_run_and_never_holds_the_callers_output(h
     assert processes_naming(str(fine)) == []
 
 
+def test_a_helper_that_leaves_the_process_group_ends_with_the_run(hostile, tmp_path):
+    """N3: the FMU's helper calls setsid() and forks again (a daemon, out of the child's
+    process group, its parent gone): it is ended and reaped at --timeout, at Ctrl-C and
+    at the end of a whole run."""
+    ssp = _hostile_ssp(hostile, tmp_path / "daemon_hang.ssp", "daemon_hang")
+    r = _cli("run", ssp, "--timeout", "3", "--out", tmp_path / "o", "-q", cwd=tmp_path, timeout=40)
+    assert r.returncode == 2 and "no end within --timeout 3 s" in r.stderr, r.stderr
+    time.sleep(0.5)
+    assert processes_naming(str(ssp)) == []
+    p = _spinning(ssp, tmp_path / "i", tmp_path)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130, err
+    time.sleep(0.5)
+    assert processes_naming(str(ssp)) == []
+    fine = _hostile_ssp(hostile, tmp_path / "daemon.ssp", "daemon")
+    r = _cli("run", fine, "--out", tmp_path / "f", "-q", "--no-plots", cwd=tmp_path, timeout=40)
+    assert r.returncode == 0, r.stderr
+    time.sleep(0.5)
+    assert processes_naming(str(fine)) == []
+
+
 def test_sigterm_ends_a_user_fmus_whole_process_tree(hostile, tmp_path):
     """N3/N8: SIGTERM of the command: the child and the FMU's helper ended, a message,
     the rows kept, exit 143."""

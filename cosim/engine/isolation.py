@@ -14,8 +14,9 @@ parent supervises it:
   the same shared memory which component is in which call at which communication point
   (``cosim.engine.probe``);
 * the child runs in a process group of its own, its stdout and stderr pipes the parent
-  relays (``cosim.engine.proctree``): whatever a user's FMU forks is ended with the run and
-  never holds the caller's output;
+  relays, and the parent is a child subreaper for the run (``cosim.engine.proctree``):
+  whatever a user's FMU forks, a daemon that left the group too, is ended with the run
+  and never holds the caller's output;
 * the parent waits for the child's answer, and meanwhile for its death, for the wall-clock
   limit (``timeout``) and for SIGINT or SIGTERM.  A child that dies (a signal, or
   ``exit()`` inside an FMU) or does not answer in time gives ``SimulationAborted`` naming
@@ -200,6 +201,7 @@ def _supervise(
         child.start()
     except BaseException:
         stream.release()
+        tree.release()
         raise
     tree.started(child.pid)
     send.close()
