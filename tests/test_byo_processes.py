@@ -239,6 +239,42 @@ def test_an_aborted_rerun_keeps_the_complete_recording_and_its_outputs(hostile, 
     assert not (out / "h.aborted.npz").exists()
 
 
+def test_a_rerun_whose_later_controller_aborts_keeps_the_earlier_set(hostile, fmu_dir, tmp_path):
+    """N14 with two controllers: the second's run aborts; every file of the earlier whole
+    run (both recordings, the metrics, the page) stays as it was, the first controller's
+    new recording goes beside it (``.aborted.npz``) with the second's rows; a whole rerun
+    replaces the set."""
+    import shutil as sh
+
+    fmu = tmp_path / "Hostile.fmu"
+    sh.copy(hostile, fmu)
+    scn = tmp_path / "s.toml"
+    scn.write_text(
+        'name = "s"\nduration = 0.1\ncontrollers = ["pid", "drs-blf"]\n[trajectory]\n'
+        'waypoints = "0:0.05; 0.05:0.05; 0.1:0.051"\n'
+        f'[components.load]\nfmu = "{fmu}"\n'
+        'inputs = {}\noutputs = { F = "plant.F_L" }\n'
+    )
+    out = tmp_path / "o"
+    args = ("run", scn, "--fmu-dir", fmu_dir, "--out", out, "-q", "--no-plots")
+    r = _cli(*args, cwd=tmp_path)
+    assert r.returncode in (0, 1), r.stderr
+    names = ("s_pid.npz", "s_drs-blf.npz", "s_metrics.json", "index.html")
+    before = {n: (out / n).read_bytes() for n in names}
+    env = {"HOSTILE_SECOND_SEGFAULTS": str(tmp_path / "flag")}
+    r = _cli(*args, cwd=tmp_path, env=env)
+    assert r.returncode == 2 and "segmentation fault" in r.stderr, r.stderr
+    assert {n: (out / n).read_bytes() for n in names} == before
+    assert Recording.load(out / "s_pid.aborted.npz").aborted is None  # whole, set aside
+    assert len(Recording.load(out / "s_drs-blf.aborted.npz")) == 51
+    assert f"{out / 's_pid.aborted.npz'}" in r.stderr, r.stderr
+    assert not list(out.glob("*.staged.*")) and not _partials(out)
+    r = _cli(*args, cwd=tmp_path)
+    assert r.returncode in (0, 1), r.stderr
+    assert not list(out.glob("*.aborted.*"))
+    assert (out / "s_pid.npz").read_bytes() != before["s_pid.npz"]
+
+
 def test_ctrl_c_of_check_reports_the_interrupted_run_and_those_not_run(hostile, tmp_path):
     """Low: the JUnit report of an interrupted check holds the run it interrupted (an
     error saying so) and the scenarios it did not reach (skipped)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from contextlib import nullcontext
 from dataclasses import asdict
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from cosim.experiment.byo import (
 from cosim.experiment.scenario import Scenario, evaluate_criteria
 from cosim.results import metrics as M
 from cosim.results.recording import Recording
+from cosim.results.staging import Staging
 from cosim.results.table import format_table
 from cosim.system.description import SystemError_
 from emla_spec import registry
@@ -205,22 +207,57 @@ def run_scenario(
     formats=("npz",),
     supervision=None,
 ) -> dict:
-    """Run the scenario for each controller -> {controller: (recording, metrics, failures)}."""
+    """Run the scenario for each controller -> {controller: (recording, metrics, failures)}.
+
+    With ``out_dir`` the run replaces the whole set of its outputs or none of it
+    (``cosim.results.staging``): the controllers' recordings are staged and renamed into
+    place when every controller has finished, then the metrics are written; a controller
+    that aborts leaves an earlier complete set as it was, the finished controllers' new
+    recordings beside it (``<stem>.aborted.npz``)."""
     out = {}
-    for c in controllers or scn.controllers:
-        rec, figs = run_one(
-            scn, c, fmu_dir, out_dir, progress=progress, formats=formats, supervision=supervision
-        )
-        criteria = scn.criteria_for(c)
-        if "unavailable" in figs:  # signals a user's FMU does not give (cosim.experiment.byo)
-            criteria, figs["criteria_not_applied"] = applicable_criteria(figs, criteria)
-        out[c] = (rec, figs, evaluate_criteria(figs, criteria))
+    stage = Staging() if out_dir is not None else None
+    with stage or nullcontext():
+        try:
+            for c in controllers or scn.controllers:
+                rec, figs = run_one(
+                    scn,
+                    c,
+                    fmu_dir,
+                    out_dir,
+                    progress=progress,
+                    formats=formats,
+                    supervision=supervision,
+                )
+                criteria = scn.criteria_for(c)
+                if "unavailable" in figs:  # signals a user's FMU does not give (byo)
+                    criteria, figs["criteria_not_applied"] = applicable_criteria(figs, criteria)
+                out[c] = (rec, figs, evaluate_criteria(figs, criteria))
+        except BaseException as exc:
+            if stage is not None:
+                _set_aside(stage, getattr(exc, "result", None))
+            raise
+    if stage is not None:
+        stage.commit()
     if out_dir is not None:
         summary = {c: {"metrics": f, "failed_criteria": fail} for c, (_, f, fail) in out.items()}
         write_text(
             Path(out_dir) / f"{scn.name}_metrics.json", json.dumps(summary, indent=2, default=float)
         )
     return out
+
+
+def _set_aside(stage: Staging, failed) -> None:
+    """A controller stopped the set: the staged recordings of those that finished go beside
+    the earlier set, said on stderr (the stopped one's are said by the command)."""
+    for rec in stage.set_aside():
+        if rec is failed or not rec.saved:
+            continue
+        kept = f"; the earlier recording is kept: {rec.kept_whole}" if rec.kept_whole else ""
+        print(
+            "emla-cosim: a later controller's run did not finish: this run's whole recording "
+            f"was saved as {', '.join(str(p) for p in rec.saved)}{kept}",
+            file=sys.stderr,
+        )
 
 
 def table(results: dict, scn: Scenario | None = None) -> str:

@@ -34,6 +34,7 @@ import numpy.typing as npt
 
 from cosim.base.errors import CosimError
 from cosim.base.fsio import atomic_write, check_output_dir
+from cosim.results import staging
 from emla_spec import registry
 from emla_spec.registry import Interface
 
@@ -168,13 +169,19 @@ class Recording:
         The rows of an aborted run never replace the complete recording of an earlier run
         (whose metrics, plots and page are beside it): they go to ``stem.aborted.npz``
         (``.csv``) then, and ``kept_whole`` names the recording kept; a whole run's
-        recording removes such files of an earlier abort.
+        recording removes such files of an earlier abort.  While a
+        ``cosim.results.staging.Staging`` is active, a whole recording is written as
+        ``stem.staged.npz`` (``.csv``), renamed when the set it belongs to is complete.
         """
         stem = Path(stem)
         self.check_writable(stem)
         tag = ""
         self.kept_whole: Path | None = None
-        if self.aborted and _is_complete(stem.with_suffix(".npz")):
+        stage = staging.current()
+        if stage is not None and not self.aborted:  # one of a set: renamed in place later
+            tag = staging.STAGED
+            stage.add(self, stem, _is_complete(stem.with_suffix(".npz")))
+        elif self.aborted and _is_complete(stem.with_suffix(".npz")):
             tag, self.kept_whole = ".aborted", stem.with_suffix(".npz")
         elif not self.aborted:  # a whole run replaces the set, an earlier abort's rows too
             for old in (stem.with_suffix(".aborted.npz"), stem.with_suffix(".aborted.csv")):
