@@ -130,6 +130,18 @@ def test_a_helper_that_leaves_the_process_group_ends_with_the_run(hostile, tmp_p
     assert processes_naming(str(fine)) == []
 
 
+def test_kill_9_of_the_master_ends_the_helpers_too(hostile, tmp_path):
+    """N3: the supervisor killed with SIGKILL (nothing of it runs): the run's keeper ends
+    the FMU's helpers, the one in the child's group and the daemon that left it."""
+    for mode in ("helper_hang", "daemon_hang"):
+        ssp = _hostile_ssp(hostile, tmp_path / f"{mode}.ssp", mode)
+        p = _spinning(ssp, tmp_path / mode, tmp_path)
+        assert len(processes_naming(str(ssp))) >= 3  # the master, its child, the helper
+        p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=20)
+        _wait_for(lambda: not processes_naming(str(ssp)), timeout=10)  # noqa: B023
+
+
 def test_sigterm_ends_a_user_fmus_whole_process_tree(hostile, tmp_path):
     """N3/N8: SIGTERM of the command: the child and the FMU's helper ended, a message,
     the rows kept, exit 143."""

@@ -16,7 +16,9 @@ parent supervises it:
 * the child runs in a process group of its own, its stdout and stderr pipes the parent
   relays, and the parent is a child subreaper for the run (``cosim.engine.proctree``):
   whatever a user's FMU forks, a daemon that left the group too, is ended with the run
-  and never holds the caller's output;
+  and never holds the caller's output.  The child is a keeper (``_keeper``, a subreaper
+  too) that forks the process stepping the FMUs and ends as it did; when the parent is
+  killed (``kill -9``) the keeper ends everything below it;
 * the parent waits for the child's answer, and meanwhile for its death, for the wall-clock
   limit (``timeout``) and for SIGINT or SIGTERM.  A child that dies (a signal, or
   ``exit()`` inside an FMU) or does not answer in time gives ``SimulationAborted`` naming
@@ -48,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from cosim.base.errors import CosimError, RunInterrupted, SimulationAborted
-from cosim.engine import streamed
+from cosim.engine import proctree, streamed
 from cosim.engine.lifecycle import _HELD, _SIGINT_SEEN, _install_sigint, _restore_sigint
 from cosim.engine.probe import (
     _BUSY,
@@ -162,7 +164,7 @@ def _run_isolated(
     recv, send = ctx.Pipe(duplex=False)
     tree = Tree()
     child = ctx.Process(
-        target=_child,
+        target=_keeper,
         name="emla-cosim run",
         daemon=True,
         args=(master, duration, parameters, progress, progress_every, stream, shared, send, tree),
@@ -348,17 +350,33 @@ def _save(rec, output, formats, stream) -> None:
     stream.release()
 
 
+def _keeper(*args) -> None:
+    """The supervised process: in the tree's group with its pipes, a subreaper, it forks
+    the run's child (``_child``) and ends whatever that leaves, also when the supervisor
+    is killed (``proctree.keep``); it ends as the child did."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent takes Ctrl-C and kills us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    stream, tree = args[5], args[8]
+    try:
+        tree.in_child(keep_closed=(stream.fd,))
+        proctree.subreaper(True)
+        pid = os.fork()
+    except BaseException:  # pragma: no cover - no process to run in
+        os._exit(1)
+    if pid == 0:
+        _child(*args)
+    # (our end of the answer pipe stays open: the parent sees its end when we have ended)
+    proctree.exit_as(proctree.keep(pid, tree.supervisor))
+
+
 def _child(
     master, duration, parameters, progress, progress_every, stream, shared, conn, tree
 ) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent takes Ctrl-C and kills us
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     status = 0
     try:
-        tree.in_child(keep_closed=(stream.fd,))
         try:
             libc = ctypes.CDLL(None)
-            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the parent
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG: die with the keeper
         except Exception:  # pragma: no cover - not Linux
             pass
         with open(stream.path, "r+b") as fh:

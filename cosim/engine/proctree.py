@@ -89,6 +89,64 @@ def descendants(table, roots) -> set[int]:
     return found
 
 
+def end_below(me: int, spare: int | None = None) -> None:
+    """SIGKILL to every process below ``me`` (but ``spare``) until none is left, those
+    that are ``me``'s children reaped."""
+    deadline = time.monotonic() + _END_S
+    while True:
+        left = descendants(processes(), [me]) - {me, spare}
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+            try:
+                os.waitpid(pid, os.WNOHANG)
+            except OSError:  # not our child
+                pass
+        if not left or time.monotonic() > deadline:
+            return
+        time.sleep(0.005)
+
+
+def keep(pid: int, supervisor: int) -> int:
+    """The keeper of a run (a subreaper between the supervisor and the run's child
+    ``pid``): wait for the child, then end whatever it left below us; if the supervisor
+    dies first (``kill -9``: nothing of it runs), end the child and all below us.
+    Returns the child's wait status (as ``os.waitpid`` gives it)."""
+    while True:
+        try:
+            done, status = os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            done, status = pid, 0
+        if done:
+            break
+        if os.getppid() != supervisor:
+            end_below(os.getpid())
+            return signal.SIGKILL  # as if killed
+        time.sleep(0.02)
+    end_below(os.getpid())
+    return status
+
+
+def exit_as(status: int) -> None:
+    """End this process as the wait status ``status`` says the child ended: the same exit
+    code, or killed by the same signal (no core file of ours)."""
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        try:
+            import resource
+
+            resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+            signal.signal(sig, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, [sig])
+            os.kill(os.getpid(), sig)
+        except (OSError, ValueError):
+            pass
+        os._exit(128 + sig)
+    os._exit(os.WEXITSTATUS(status) if os.WIFEXITED(status) else 1)
+
+
 class Tree:
     """Made in the supervisor before the fork; ``in_child()`` first thing in the child,
     ``started(pid)`` in the supervisor after it."""
@@ -100,7 +158,7 @@ class Tree:
         self.readers = {self.out[0]: 1, self.err[0]: 2}  # read end -> our fd to relay to
         # a subreaper from before the fork: an orphan of the tree comes to us, not to init;
         # our children from before the run are not the run's
-        me = os.getpid()
+        me = self.supervisor = os.getpid()
         self.before = {p for p, (pp, _, _) in processes().items() if pp == me}
         self.was_subreaper = is_subreaper()
         self.subreaper = self.was_subreaper or subreaper(True)
