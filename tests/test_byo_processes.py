@@ -267,6 +267,12 @@ def test_a_rerun_whose_later_controller_aborts_keeps_the_earlier_set(hostile, fm
         f'[components.load]\nfmu = "{fmu}"\n'
         'inputs = {}\noutputs = { F = "plant.F_L" }\n'
     )
+    first, env = tmp_path / "first", {"HOSTILE_SECOND_SEGFAULTS": str(tmp_path / "f0")}
+    r = _cli("run", scn, "--fmu-dir", fmu_dir, "--out", first, "-q", cwd=tmp_path, env=env)
+    assert r.returncode == 2, r.stderr  # no earlier set: what finished goes into place
+    assert Recording.load(first / "s_pid.npz").aborted is None
+    assert Recording.load(first / "s_drs-blf.npz").aborted
+    assert sorted(p.name for p in first.iterdir()) == ["s_drs-blf.npz", "s_pid.npz"]
     out = tmp_path / "o"
     args = ("run", scn, "--fmu-dir", fmu_dir, "--out", out, "-q", "--no-plots")
     r = _cli(*args, cwd=tmp_path)
