@@ -194,6 +194,15 @@ def tuning_section(interface: str, m: dict | None, tuned: dict) -> list:
         ]
     out.append("")
     for c, d in tuned.items():
+        if "seeds" not in d:  # a committed file of one tuning, not the study's choice
+            out += [
+                f"{LABEL[c]}'s committed gains are not the study's: retuned alone with the "
+                f"delay margin (`{d.get('command', '-')}`, its files copied to "
+                f"`{PARAMS[interface].relative_to(REPO)}`); the per-seed columns are the "
+                "study's, of the earlier objective.",
+                "",
+            ]
+    for c, d in tuned.items():
         gains = ", ".join(f"{k}={v:.4g}" for k, v in d["parameters"].items())
         out.append(f"- {LABEL[c]}: {gains}")
     out.append("")
@@ -455,6 +464,12 @@ def main() -> None:
         "regenerate this page with `python tools/results_md.py`. `emla-cosim run` uses "
         "the torque interface (scenarios/paper.toml's `interface`; README, \"Which "
         'interface").',
+        "",
+        "The seed studies (Summary, and each interface's section) were tuned with the earlier "
+        "objective, without the delay margin; since then the voltage interface's DRS-BLF and "
+        "DRS-BLF-I have been retuned with it (their committed gains are no longer a seed of "
+        "the study). The figures of the committed gains at this version, both event counts and "
+        "the true rod's rows are in \"This version's runs\" below.",
         "",
     ]
     studies = {itf: m for itf in INTERFACES if (m := load_study(itf))}

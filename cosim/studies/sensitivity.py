@@ -319,7 +319,12 @@ def delay_table(doc: dict) -> str:
             cells = []
             for m in runs:
                 v = m.get(key, math.nan) if "error" not in m else math.nan
-                cells.append("failed" if "error" in m else f"{scale * v:.4g}")
+                if "error" in m:
+                    cells.append("failed")
+                elif key.endswith("events") and math.isfinite(v):
+                    cells.append(f"{int(v)}")
+                else:
+                    cells.append(f"{scale * v:.4g}")
             lines.append(f"| {c} | {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
