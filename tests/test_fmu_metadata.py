@@ -92,7 +92,7 @@ def test_declared_min_and_max_are_exactly_what_the_validation_accepts(cls):
             try:
                 cls(**{f.name: inside})
             except ValueError as exc:  # only a relation to another field may refuse it
-                assert re.search(r"must be [<>]=? \w+=", str(exc)), exc
+                assert re.search(r"must be [<>]=? \w+=|needs \w+ = true", str(exc)), exc
             with pytest.raises(ValueError, match=rf"parameter {f.name}="):
                 cls(**{f.name: outside})
             checked += 1

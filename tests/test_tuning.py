@@ -63,6 +63,8 @@ def test_short_tuning_lowers_the_objective_and_run_uses_the_gains(fmu_dir, tiny_
         str(out),
         "--objective",
         "eq67",
+        "--delay-margin",  # the cost of the nominal loop alone, which `run` reproduces below
+        "0",
         "-q",
     )
     assert r.returncode == 0, r.stderr
@@ -347,13 +349,13 @@ def test_bad_tuning_input(fmu_dir, tiny_scenario, tmp_path):
             progress=False,
         )
     ck = tmp_path / "ck.json"
-    tune(
+    tune(  # seed 2: one of its two candidates has the gain margin (a finite cost)
         tiny_scenario,
         "pid",
         fmu_dir,
         population=2,
         generations=0,
-        seed=1,
+        seed=2,
         checkpoint=ck,
         progress=False,
     )
@@ -364,7 +366,7 @@ def test_bad_tuning_input(fmu_dir, tiny_scenario, tmp_path):
             fmu_dir,
             population=3,
             generations=1,
-            seed=1,
+            seed=2,
             checkpoint=ck,
             resume=True,
             progress=False,
