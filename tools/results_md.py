@@ -428,7 +428,8 @@ def robustness_section() -> list:
             "",
             "Median [10 %, 90 %] over the samples (docs/tuning.md, Robustness) of the "
             "tuning scenario (scenarios/tuning.toml, 23 s, the command's default), with "
-            f"the committed gains of the {itf} interface; whole-run RMS errors.",
+            f"the committed gains of the {itf} interface when it ran (the voltage interface's "
+            "DRS-BLF and DRS-BLF-I have been retuned since); whole-run RMS errors.",
             "",
             "| metric | " + " | ".join(LABEL.get(c, c) for c in summ) + " |",
             "|---|" + "---|" * len(summ),
@@ -436,14 +437,22 @@ def robustness_section() -> list:
         keys = [
             k for k in next(iter(summ.values())) if isinstance(next(iter(summ.values()))[k], dict)
         ]
+        # a campaign of the earlier event count: its constraint_events are the tracking
+        # errors' (v - v_ref), which is what the rows say
+        old = "tracking_events" not in keys
         for k in keys:
             cells = []
             for c in summ:
                 v = summ[c].get(k)
                 cells.append(f"{v['median']:.4g} [{v['p10']:.3g}, {v['p90']:.3g}]" if v else "-")
-            out.append(f"| {k} | " + " | ".join(cells) + " |")
+            name = "tracking_events (v - v_ref)" if old and k == "constraint_events" else k
+            out.append(f"| {name} | " + " | ".join(cells) + " |")
         out.append(
-            "| samples with constraint events | "
+            (
+                "| samples with tracking-bound events | "
+                if old
+                else "| samples with constraint events | "
+            )
             + " | ".join(f"{summ[c]['samples_with_events']} of {summ[c]['n']}" for c in summ)
             + " |"
         )
