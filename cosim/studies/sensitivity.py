@@ -37,7 +37,9 @@ class Factor:
 
     ``scale``: the range is a factor on the scenario's values of ``fields`` (friction: the
     three friction forces together); otherwise ``v`` is the value of ``fields[0]``.
-    ``extra``: values set with it (the screw stiffness needs the two-mass model)."""
+    ``extra``: values set with it (the screw stiffness needs the two-mass model);
+    ``damping_ratio``: the value is the screw's stiffness, and its damping ``d_screw``
+    follows as sqrt(k), keeping the scenario's damping ratio."""
 
     name: str
     fields: tuple[str, ...]
@@ -46,13 +48,14 @@ class Factor:
     why: str
     scale: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+    damping_ratio: bool = False
 
     def values(self, v: float, nominal: dict[str, Any]) -> dict[str, Any]:
         if self.scale:
             out = {f: float(nominal[f]) * v for f in self.fields}
         else:
             out = {self.fields[0]: v}
-        if self.name == "k_screw":  # the damping keeps its 5 % ratio: d ~ sqrt(k)
+        if self.damping_ratio:  # d = 2 zeta sqrt(k M): d ~ sqrt(k) keeps zeta
             out["d_screw"] = float(nominal["d_screw"]) * math.sqrt(v / float(nominal["k_screw"]))
         out.update(self.extra)
         return out
@@ -79,6 +82,7 @@ FACTORS = (
         3.0e8,
         "axial stiffness with the two-mass model on (nominal: rigid)",
         extra={"compliance": True},
+        damping_ratio=True,
     ),
     Factor("u_deadtime", ("u_deadtime",), 0.0, 2.0, "inverter dead-time drop, x0..x2", scale=True),
     Factor(
