@@ -104,12 +104,16 @@ def _typed_parameters(where: str, section: str, values: dict, dataclass_type) ->
 
 def whole_steps(where: str, key: str, value, step: float) -> float:
     """A delay in seconds: a finite number >= 0 that is a whole number of ``step`` steps."""
+    from plant_model.links import whole_steps as plant_steps  # the plant's own rule
+
     v = _number(where, key, value)
     if v < 0:
         raise _expect(where, key, value, "a number of seconds >= 0")
-    n = round(v / step)
-    if abs(n * step - v) > 1e-9 * max(step, v):
-        raise _expect(where, key, value, f"a whole number of step_size = {step!r} s steps")
+    try:
+        plant_steps(key, v, step)
+    except ValueError:
+        what = f"a whole number of step_size = {step!r} s steps"
+        raise _expect(where, key, value, what) from None
     return v
 
 
