@@ -417,8 +417,15 @@ def cmd_sensitivity(args) -> int:
         except ValueError:
             raise CosimError(f"--delays {args.delays!r}: expected seconds, e.g. 0,0.001") from None
     S.plan(scenario, args.interface, controllers or CONTROLLER_KEYS, factors, delays)  # checked
+    reuse = None
+    if args.reuse is not None:
+        from cosim.experiment.scenario import load_scenario
+
+        itf = load_scenario(scenario, interface=args.interface).interface.key
+        reuse = S.load_study(args.reuse, scenario, itf)
     doc = S.run_sensitivity(
         scenario,
+        reuse=reuse,
         interface=args.interface,
         controllers=controllers,
         factors=factors,
@@ -471,6 +478,13 @@ def add_sensitivity_parser(command) -> None:
         default=None,
         metavar="SECONDS,...",
         help="extra delays of the delay-margin table (default 0,0.001,0.002,0.005; '' none)",
+    )
+    p.add_argument(
+        "--reuse",
+        type=Path,
+        metavar="SENSITIVITY.json",
+        help="take the points an earlier study of the same scenario ran, where each "
+        "controller's nominal run reproduces its earlier figures exactly (docs/sensitivity.md)",
     )
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "sensitivity")

@@ -94,6 +94,14 @@ FACTORS = (
         scale=True,
     ),
     Factor("extra_delay", ("extra_delay",), 0.0, 0.001, "extra command delay 0..1 ms"),
+    Factor(
+        "backlash",
+        ("backlash",),
+        5.0e-6,
+        5.0e-5,
+        "axial play 5..50 um at the rod, the two-mass model on (nominal: rigid, none)",
+        extra={"compliance": True},
+    ),
 )
 #: the rows of the charts: the paper's Table II over our windows
 ROWS = tuple((key, label) for key, label, _ in TABLE_ROWS)
@@ -230,23 +238,45 @@ def run_sensitivity(
     scheduler: str | None = None,
     progress=print,
     delays=DELAYS,
+    reuse: dict | None = None,
 ) -> dict[str, Any]:
     """Every point of ``plan`` on the workers -> {"points": [...], "results": {...}}:
-    results[controller][factor][end] = the run's figures (nominal under factor "")."""
+    results[controller][factor][end] = the run's figures (nominal under factor "").
+
+    ``reuse``: an earlier study's document (``load_study``); a point it holds is taken from
+    it instead of run again, under the rule of ``reused_point``."""
     scn = load_scenario(scenario, interface=interface)
     controllers = list(controllers or scn.controllers)
     points = plan(scenario, interface, controllers, factors, delays)
     out: dict[str, Any] = {c: {} for c in controllers}
     t0 = time.perf_counter()
-    with Executor(workers=workers, scheduler=scheduler) as ex:
-        for i, (p, m) in enumerate(zip(points, ex.imap(run_point, points), strict=True)):
+    done = 0
+
+    def record(batch, results) -> None:
+        nonlocal done
+        for p, m in zip(batch, results, strict=True):
             out[p.controller].setdefault(p.factor, {})[p.end] = m
+            done += 1
             if progress is not None:
                 progress(
-                    f"sensitivity {i + 1}/{len(points)}: {p.controller} "
-                    f"{p.factor or 'nominal'} {p.end if p.factor else ''} "
-                    f"({time.perf_counter() - t0:.0f} s)"
+                    f"sensitivity {done}/{len(points)}: {p.controller} "
+                    f"{p.factor or 'nominal'} {p.end if p.factor else ''}"
+                    f"{' (reused)' if m.get('reused') else ''} ({time.perf_counter() - t0:.0f} s)"
                 )
+
+    with Executor(workers=workers, scheduler=scheduler) as ex:
+        if reuse is None:
+            record(points, ex.imap(run_point, points))
+        else:  # the nominal runs first: they decide which earlier points still hold
+            nominal = [p for p in points if not p.factor]
+            record(nominal, ex.imap(run_point, nominal))
+            rest = [p for p in points if p.factor]
+            earlier = [
+                reused_point(reuse, p, out[p.controller][""]["nominal"], factors) for p in rest
+            ]
+            record([p for p, m in zip(rest, earlier, strict=True) if m], [m for m in earlier if m])
+            todo = [p for p, m in zip(rest, earlier, strict=True) if m is None]
+            record(todo, ex.imap(run_point, todo))
     return {
         "scenario": str(scenario),
         "interface": scn.interface.key,
@@ -257,6 +287,7 @@ def run_sensitivity(
                 "low": f.low,
                 "high": f.high,
                 "scale": f.scale,
+                "extra": dict(f.extra),
                 "why": f.why,
             }
             for f in factors
@@ -264,6 +295,57 @@ def run_sensitivity(
         "delays": [float(d) for d in delays],
         "results": out,
     }
+
+
+#: the figures that are not the simulation's own (left out of the nominal comparison)
+_NOT_FIGURES = ("wall_s", "reused")
+
+
+def load_study(path, scenario, interface: str) -> dict:
+    """The document of an earlier ``sensitivity.json`` for ``--reuse``: refused unless it is
+    a study of the same scenario file and interface."""
+    try:
+        doc = json.loads(Path(path).read_text())
+        earlier = (doc["scenario"], doc["interface"], doc["factors"], doc["results"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SensitivityError(f"--reuse {path}: not a sensitivity study ({exc})") from None
+    if Path(earlier[0]).resolve() != Path(scenario).resolve() or earlier[1] != interface:
+        raise SensitivityError(
+            f"--reuse {path}: a study of {earlier[0]} ({earlier[1]} interface), "
+            f"not of {scenario} ({interface} interface)"
+        )
+    return doc
+
+
+def reused_point(doc: dict, p: Point, nominal_now: dict, factors) -> dict | None:
+    """The earlier study's figures of ``p``, or None where ``p`` must run.  A point is
+    reused only when (1) the controller's nominal run of this study reproduces the earlier
+    nominal figures exactly, so the model, the gains and the scenario still give the same
+    loop, and (2) the earlier study ran the same point: the same factor with the same
+    range, or the same extra delay.  The reused figures carry ``"reused": true``."""
+    by_factor = doc["results"].get(p.controller, {})
+    before = by_factor.get("", {}).get("nominal", {})
+    now = json.loads(json.dumps(nominal_now, default=float))  # as the earlier one was stored
+    strip = lambda m: {k: v for k, v in m.items() if k not in _NOT_FIGURES}  # noqa: E731
+    # NaN is a figure too (a row with no samples): compared by its text, like the file's
+    if json.dumps(strip(before), sort_keys=True) != json.dumps(strip(now), sort_keys=True):
+        return None
+    if p.factor == "delay":
+        same = float(p.end) in [float(d) for d in doc.get("delays", ())]
+    else:
+        f = next(g for g in factors if g.name == p.factor)
+        same = any(
+            g.get("name") == f.name
+            and list(g.get("fields", ())) == list(f.fields)
+            and g.get("scale") == f.scale
+            and (g.get("low"), g.get("high")) == (f.low, f.high)
+            and g.get("extra", f.extra) == f.extra
+            for g in doc["factors"]
+        )
+    m = by_factor.get(p.factor, {}).get(p.end) if same else None
+    if not m or "error" in m:
+        return None
+    return {**m, "reused": True}
 
 
 def changes(doc: dict, row: str) -> dict[str, dict[str, tuple[float, float]]]:
