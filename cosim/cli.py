@@ -238,6 +238,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="the FMU binary: pythonfmu's export library built with this "
         "project's patches (default) or pythonfmu's stock one (docs/fmi-build.md)",
     )
+    p.add_argument(
+        "--fmi",
+        default="2",
+        metavar="VERSIONS",
+        help="the FMI versions to build: 2 (the default), 3 or 2,3; the FMI 3.0 FMUs "
+        "(pythonfmu3) go into --fmu3-dir (docs/fmi3.md)",
+    )
+    p.add_argument(
+        "--fmu3-dir",
+        type=Path,
+        default=Path("build") / "fmus3",
+        help="folder of the FMI 3.0 FMUs (default: build/fmus3)",
+    )
 
     p = command(
         "run",

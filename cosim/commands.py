@@ -50,6 +50,16 @@ def cmd_build(args) -> int:
     argv = ["--dest", str(args.fmu_dir)]
     if args.bridge:
         argv += ["--bridge", args.bridge]
+    from fmu_build.build_cli import fmi_versions
+
+    fmi = getattr(args, "fmi", "2")
+    try:
+        versions = fmi_versions(fmi)
+    except ValueError as exc:
+        raise CosimError(str(exc)) from None
+    if versions != ("2",):  # FMI 3.0 too: into --fmu3-dir
+        check_output_dir(args.fmu3_dir, "--fmu3-dir")
+        argv += ["--fmi", ",".join(versions), "--dest3", str(args.fmu3_dir)]
     if args.cross_check:  # one build: the tree is written from the FMUs just built
         check_output_dir(args.out, "--out")
         argv += ["--cross-check", "--out", str(args.out)]

@@ -55,9 +55,25 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
         "prebuilt one); without a C++ compiler or CMake the build falls back to 'stock'",
     )
     parser.add_argument(
+        "--fmi",
+        default="2",
+        metavar="VERSIONS",
+        help="the FMI versions to build: 2 (the default), 3, or 2,3 (FMI 3.0 with "
+        "pythonfmu3 into --dest3; docs/fmi3.md)",
+    )
+    parser.add_argument(
+        "--dest3",
+        default=None,
+        help="output directory of the FMI 3.0 FMUs (default: build/fmus3)",
+    )
+    parser.add_argument(
         "names", nargs="*", help="FMU script stems to build (default: all product FMUs)"
     )
     args = parser.parse_args(argv)
+    try:
+        versions = fmi_versions(args.fmi)
+    except ValueError as exc:
+        parser.error(str(exc))
     specs = all_specs()
     stems = [s.name for s in specs]
     if len(set(stems)) != len(stems):
@@ -73,7 +89,16 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
             "'python build_fmu.py --cross-check' or 'emla-cosim build --cross-check'"
         )
     selected = [s for s in specs if s.name in args.names] if args.names else product_specs()
+    if "3" in versions:
+        products = {s.script for s in product_specs()}
+        tests = [s.name for s in selected if s.script not in products]
+        if tests:
+            parser.error(f"--fmi 3 builds the product FMUs only, not {tests}")
+    if args.cross_check and "2" not in versions:
+        parser.error("--cross-check needs the FMI 2.0 FMUs (--fmi 2 or 2,3)")
     t_all = time.perf_counter()
+    if "2" not in versions:
+        return _build3(selected, args.dest3, t_all)
     try:
         bridge = bridge_binary(args.bridge)
     except FmuBuildError as exc:
@@ -89,6 +114,10 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
             return 2
         print(f"built {fmu} in {time.perf_counter() - t0:.2f} s")
     print(f"{len(selected)} FMU(s) in {time.perf_counter() - t_all:.2f} s")
+    if "3" in versions:
+        rc = _build3(selected, args.dest3, time.perf_counter())
+        if rc:
+            return rc
     if args.cross_check:
         t0 = time.perf_counter()
         try:
@@ -100,4 +129,40 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
         for d in dirs:
             print(f"cross-check {d}")
         print(f"cross-check artifacts in {time.perf_counter() - t0:.2f} s")
+    return 0
+
+
+def fmi_versions(text: str) -> tuple[str, ...]:
+    """The FMI versions of ``--fmi`` ("2", "3", "2,3" or "3,2"); ValueError naming a value
+    that is none of them."""
+    parts = [p.strip() for p in str(text).split(",")]
+    bad = [p for p in parts if p not in ("2", "3")]
+    if bad:
+        raise ValueError(
+            f"--fmi {text!r}: unknown FMI version {', '.join(repr(b) for b in bad)} "
+            "(choose 2, 3 or 2,3)"
+        )
+    return tuple(sorted(set(parts)))
+
+
+def _build3(selected, dest3, t_all: float) -> int:
+    """The FMI 3.0 variants of *selected* into *dest3* (default build/fmus3)."""
+    from .fmi3 import FMI3_DEST, build_fmu3, fmi3_binary
+
+    dest = Path(dest3) if dest3 else FMI3_DEST
+    try:
+        binary = fmi3_binary()
+    except FmuBuildError as exc:
+        print(f"build_fmu: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"FMI 3.0 binary: {binary.kind} ({binary.path})")
+    for spec in selected:
+        t0 = time.perf_counter()
+        try:
+            fmu = build_fmu3(spec, dest, binary.read())
+        except FmuBuildError as exc:
+            print(f"build_fmu: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"built {fmu} (FMI 3.0) in {time.perf_counter() - t0:.2f} s")
+    print(f"{len(selected)} FMI 3.0 FMU(s) in {time.perf_counter() - t_all:.2f} s")
     return 0

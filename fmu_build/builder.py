@@ -23,6 +23,10 @@ from .scratch import scratch_dir
 from .specs import ALWAYS_BUNDLED, DEFAULT_CAPABILITIES, REPO, FmuBuildError, FmuSpec
 from .validation import missing_binary, validate
 
+#: FMI 3.0-only members of fmu_src: left out of the FMI 2.0 FMUs (their bytes stay as
+#: they were; fmu_build.fmi3)
+FMI3_ONLY = ("resources/fmu_src/fmi3.py",)
+
 
 def load_table(script: Path, attr: str = "TABLE") -> tuple[Var, ...] | None:
     """Import *script* (under a private module name) and return its ``attr``.
@@ -133,6 +137,7 @@ def _build_into(
         add=fmu_resources(
             files if compiled is None else [f for f in files if f.name in set(compiled)]
         ),
+        drop=FMI3_ONLY,  # the FMI 3.0 front: not in an FMI 2.0 FMU
     )
     problems = validate(fmu) + missing_binary(fmu)
     if problems:

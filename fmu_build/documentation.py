@@ -42,14 +42,26 @@ def _cell(value) -> str:
     return html.escape(str(value))
 
 
-def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
-    """The page for the FMU whose (final) modelDescription.xml is *model_description*."""
+def render_index(
+    model_description: bytes, table: Sequence[Var], requirements: str = REQUIREMENTS
+) -> bytes:
+    """The page for the FMU whose (final) modelDescription.xml is *model_description*
+    (FMI 2.0's ScalarVariables or FMI 3.0's typed variables)."""
     root = ET.fromstring(model_description)
     name = root.get("modelName", "")
     vr = {
         sv.get("name"): sv.get("valueReference")
-        for sv in root.find("ModelVariables").findall("ScalarVariable")  # type: ignore[union-attr]
+        for sv in root.find("ModelVariables")  # type: ignore[union-attr]
     }
+    causality = {
+        sv.get("name"): sv.get("causality")
+        for sv in root.find("ModelVariables")  # type: ignore[union-attr]
+    }
+    token_name, token = (
+        ("instantiation token", root.get("instantiationToken", ""))
+        if root.get("fmiVersion") == "3.0"
+        else ("GUID", root.get("guid", ""))
+    )
     de = root.find("DefaultExperiment")
     cs = root.find("CoSimulation")
     units = root.find("UnitDefinitions")
@@ -68,10 +80,10 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
         f"<p>{html.escape(root.get('description', ''))}</p>",
         "<p>FMI " + html.escape(root.get("fmiVersion", "")) + " co-simulation, "
         f"version {html.escape(root.get('version', ''))}, author "
-        f"{html.escape(root.get('author', ''))}, GUID <code>"
-        f"{html.escape(root.get('guid', ''))}</code>.</p>",
+        f"{html.escape(root.get('author', ''))}, {token_name} <code>"
+        f"{html.escape(token)}</code>.</p>",
         "<h2>Requirements</h2>",
-        f"<p>{REQUIREMENTS}</p>",
+        f"<p>{requirements}</p>",
     ]
     if de is not None:
         out.append(
@@ -107,10 +119,10 @@ def render_index(model_description: bytes, table: Sequence[Var]) -> bytes:
                 for c in (
                     _cell(vr.get(v.name)),
                     f"<code>{html.escape(v.name)}</code>",
-                    v.causality,
+                    causality.get(v.name) or v.causality,
                     v.variability,
                     v.type,
-                    _cell(effective_initial(v)),
+                    ("" if causality.get(v.name) == "independent" else _cell(effective_initial(v))),
                     _cell(v.start),
                     _cell(v.unit),
                     _cell(v.min),

@@ -194,16 +194,25 @@ ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 #: namespace of the GUIDs derived from an FMU's content (uuid5)
 GUID_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://emla-cosim/fmu-guid")
 _GUID_RE = re.compile(rb'guid="[^"]*"')
+
+
+def _token_re(token: bytes) -> re.Pattern[bytes]:
+    return _GUID_RE if token == b"guid" else re.compile(rb"\b" + token + rb'="[^"]*"')
+
+
 _DATE_RE = re.compile(rb'\s+generationDateAndTime="[^"]*"')
 
 
-def content_guid(model_description: bytes, members: Mapping[str, bytes]) -> str:
+def content_guid(
+    model_description: bytes, members: Mapping[str, bytes], token: bytes = b"guid"
+) -> str:
     """A GUID from the FMU's content: uuid5 of the SHA-256 of the modelDescription.xml
     without its guid and generation date, and of every other member (name and bytes,
     sorted by name) except the generated ``documentation/`` (made from the description
-    and showing the GUID).  The same sources give the same GUID; any change another."""
+    and showing the GUID).  The same sources give the same GUID; any change another.
+    *token*: the attribute that holds it (FMI 3.0: ``instantiationToken``)."""
     h = hashlib.sha256()
-    h.update(_DATE_RE.sub(b"", _GUID_RE.sub(b'guid=""', model_description)))
+    h.update(_DATE_RE.sub(b"", _token_re(token).sub(token + b'=""', model_description)))
     for name in sorted(n for n in members if not n.startswith("documentation/")):
         data = members[name]
         h.update(b"\0" + name.encode("utf-8") + b"\0" + str(len(data)).encode() + b"\0")
@@ -219,20 +228,26 @@ def _member(name: str) -> zipfile.ZipInfo:
     return info
 
 
-def rewrite_model_description(fmu: Path, transform, extra=None, replace=None, add=None) -> None:
+def rewrite_model_description(
+    fmu: Path, transform, extra=None, replace=None, add=None, drop=(), token: bytes = b"guid"
+) -> None:
     """Rewrite the *fmu* zip reproducibly: modelDescription.xml = ``transform(old)`` with
     the generation date removed and a GUID from the content (:func:`content_guid`), plus
     ``extra(new_md) -> {name: bytes}`` members (e.g. documentation/index.html); every
     member with the fixed date :data:`ZIP_DATE`, mode 0644, deflated, modelDescription.xml
     first and the others sorted by name.  ``replace`` ({name: bytes}) replaces existing
     members before the GUID is computed (the FMU binary, fmu_build.bridge); ``add``
-    ({name: bytes}) adds new members before it (the compiled step, fmu_build.compiled)."""
+    ({name: bytes}) adds new members before it (the compiled step, fmu_build.compiled);
+    the members whose names start with one of ``drop`` are left out.  ``token``: the
+    attribute of the GUID (FMI 3.0: ``instantiationToken``)."""
     fmu = Path(fmu)
     with zipfile.ZipFile(fmu) as zin:
         members = {
             info.filename: zin.read(info)
             for info in zin.infolist()
-            if info.filename != "modelDescription.xml" and not info.is_dir()
+            if info.filename != "modelDescription.xml"
+            and not info.is_dir()
+            and not info.filename.startswith(tuple(drop))
         }
     for name, data in (replace or {}).items():
         if name not in members:
@@ -244,9 +259,10 @@ def rewrite_model_description(fmu: Path, transform, extra=None, replace=None, ad
         members[name] = data
     with zipfile.ZipFile(fmu) as zin:
         new_md = _DATE_RE.sub(b"", transform(zin.read("modelDescription.xml")))
-    new_md = _GUID_RE.sub(b'guid=""', new_md, count=1)
-    guid = content_guid(new_md, members)
-    new_md = new_md.replace(b'guid=""', f'guid="{guid}"'.encode(), 1)
+    empty = token + b'=""'
+    new_md = _token_re(token).sub(empty, new_md, count=1)
+    guid = content_guid(new_md, members, token)
+    new_md = new_md.replace(empty, token + f'="{guid}"'.encode(), 1)
     if extra is not None:  # generated members may show the GUID: render them with it
         members.update(extra(new_md))
     fd, tmp = tempfile.mkstemp(suffix=".fmu", dir=fmu.parent)
