@@ -18,6 +18,7 @@ from cosim import tuning_commands as T
 from cosim import version
 from cosim.base.errors import CosimError, RunInterrupted, SimulationAborted
 from cosim.base.values import (
+    fraction,
     interface_value,
     non_negative_integer,
     positive_integer,
@@ -28,7 +29,12 @@ from cosim.engine.supervision import CHECK_TIMEOUT_S
 from cosim.engine.supervision import add_arguments as supervision_args
 from cosim.system.description import ALGORITHMS
 from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
-from cosim.tuning.objective import DEFAULT_DELAY_MARGIN, DEFAULT_OBJECTIVE, OBJECTIVES
+from cosim.tuning.objective import (
+    DEFAULT_BOUND_MARGIN,
+    DEFAULT_DELAY_MARGIN,
+    DEFAULT_OBJECTIVE,
+    OBJECTIVES,
+)
 from cosim.tuning.tune import OPTIMIZERS
 from emla_spec import registry
 from emla_spec.registry import CONTROLLER_KEYS
@@ -128,6 +134,14 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         help="the cost of a candidate is the larger of the loop's and the loop's with this "
         f"many more samples of command delay (default {DEFAULT_DELAY_MARGIN}; 0: the loop's "
         'alone; docs/tuning.md, "Delay margin")',
+    )
+    objective.add_argument(
+        "--bound-margin",
+        type=fraction,
+        default=DEFAULT_BOUND_MARGIN,
+        metavar="FRACTION",
+        help="the constraint terms count each error's excess over (1 - FRACTION) of its "
+        f'bound (default {DEFAULT_BOUND_MARGIN:g}; docs/tuning.md, "Bound margin")',
     )
     objective.add_argument(
         "--relax-caps",

@@ -65,6 +65,7 @@ def cmd_tune(args) -> int:
         interface=scn.interface,
         extra_delay=args.extra_delay,
         delay_margin=args.delay_margin,
+        bound_margin=args.bound_margin,
         caps=not args.relax_caps,
         **_budget(args),
     )
@@ -82,6 +83,7 @@ def cmd_tune(args) -> int:
             "interface": scn.interface.key,
             "extra_delay": args.extra_delay or 0.0,
             "delay_margin": args.delay_margin,
+            "bound_margin": args.bound_margin,
             "feasibility_caps": not args.relax_caps,
         },
     )
@@ -159,6 +161,7 @@ def cmd_compare(args) -> int:
             interface=scn.interface,
             extra_delay=scn.extra_delay,
             delay_margin=args.delay_margin,
+            bound_margin=args.bound_margin,
             caps=not args.relax_caps,
             **_budget(args),
         )
@@ -175,6 +178,7 @@ def cmd_compare(args) -> int:
                 "interface": scn.interface.key,
                 "extra_delay": scn.extra_delay,
                 "delay_margin": args.delay_margin,
+                "bound_margin": args.bound_margin,
             },
         )
         tuned[c] = {n: float(v) for n, v in zip(names, result.x, strict=True)}
@@ -232,6 +236,7 @@ def cmd_study(args) -> int:
         algorithm=args.algorithm,
         extra_delay=args.extra_delay,
         delay_margin=args.delay_margin,
+        bound_margin=args.bound_margin,
         caps=not args.relax_caps,
         resume=args.resume,
         overwrite=args.overwrite,

@@ -210,6 +210,34 @@ def test_bound_penalty_is_the_relative_excess_over_rho():
     assert bound_penalty(rec, (0.01, 0.05, 60.0, 20.0), lim, 86.6) == pytest.approx(1.35)
 
 
+def test_a_bound_margin_counts_the_excess_over_that_fraction_of_each_bound():
+    from cosim.tuning.objective import bound_penalty
+
+    rho = (0.01, 0.05, 60.0, 20.0)
+    rec = {
+        "controller.e_1": np.array([0.0095]),  # inside rho_1, 5.6 % over 0.9 rho_1
+        "plant.v": np.array([0.0]),
+        "trajectory.v_ref": np.array([0.0]),
+        "controller.e_2": np.array([0.04]),  # inside 0.9 rho_2 = 0.045
+        "controller.e_3": np.array([-57.0]),  # inside rho_3, 5.6 % over 0.9 rho_3
+        "controller.e_4": np.array([0.0]),
+        "plant.i_q": np.array([86.6]),  # the torque limit's current keeps no margin
+    }
+    assert bound_penalty(rec, rho, None, 86.6) == 0.0
+    assert bound_penalty(rec, rho, None, 86.6, margin=0.1) == pytest.approx(2 * (0.95 / 0.9 - 1))
+
+
+@pytest.mark.parametrize("margin", [1.0, -0.1, float("nan"), True, "0.1"])
+def test_a_bound_margin_outside_0_1_is_refused_naming_it(fmu_dir, tiny_scenario, margin):
+    with pytest.raises(TuningError, match=r"bound_margin=.* must be a fraction in \[0, 1\)"):
+        tune(tiny_scenario, "pid", fmu_dir, bound_margin=margin, progress=False)
+
+
+def test_cli_refuses_a_bound_margin_of_one():
+    r = cli("tune", "--controller", "pid", "--bound-margin", "1")
+    assert r.returncode == 2 and "--bound-margin" in r.stderr and "[0, 1)" in r.stderr
+
+
 def test_bounds_objective_penalizes_a_start_that_leaves_the_bounds(fmu_dir, tiny_scenario):
     """Same gains, both objectives: the penalized cost is larger exactly when a bound is
     left (a 98 N m start against the 5 mm offset exceeds rho_3)."""

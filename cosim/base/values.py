@@ -60,6 +60,17 @@ def non_negative_integer(text: str) -> int:
     return value
 
 
+def fraction(text: str) -> float:
+    """A command-line fraction in [0, 1) (a margin)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a fraction in [0, 1)") from None
+    if not 0.0 <= value < 1.0:  # NaN fails here too
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a fraction in [0, 1)")
+    return value
+
+
 def check_int32(where: str, name: str, value: object) -> int:
     """``value`` as an FMI 2.0 Integer, or ``ValueRefused`` naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, int):

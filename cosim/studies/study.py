@@ -30,7 +30,7 @@ from cosim.experiment.runner import paper_parameters, rho_of, run_scenario
 from cosim.experiment.scenario import load_scenario
 from cosim.results.table import PAPER_COLUMNS, PAPER_TABLE, TABLE_ROWS
 from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
-from cosim.tuning.objective import DEFAULT_DELAY_MARGIN, DEFAULT_OBJECTIVE
+from cosim.tuning.objective import DEFAULT_BOUND_MARGIN, DEFAULT_DELAY_MARGIN, DEFAULT_OBJECTIVE
 from cosim.tuning.outputs import (
     check_replaceable,
     output_paths,
@@ -140,6 +140,7 @@ def run_study(
     extra_delay: float | None = None,
     delay_margin: int = DEFAULT_DELAY_MARGIN,
     caps: bool = True,
+    bound_margin: float = DEFAULT_BOUND_MARGIN,
 ) -> dict:
     """Tune every controller with every seed, run the paper scenario with each seed's gains,
     write the files of the module docstring; returns the study's metrics document."""
@@ -218,6 +219,7 @@ def run_study(
                 extra_delay=extra_delay,
                 delay_margin=delay_margin,
                 caps=caps,
+                bound_margin=bound_margin,
             )
             write_outputs(
                 result,
@@ -233,6 +235,7 @@ def run_study(
                     "interface": interface.key,
                     "extra_delay": scn.extra_delay,
                     "delay_margin": delay_margin,
+                    "bound_margin": bound_margin,
                 },
             )
             tuned[c][k] = (result, names)

@@ -35,6 +35,9 @@ DEFAULT_OBJECTIVE = "eq67n+bounds"
 BOUND_PENALTY = {"eq67n+bounds": 10.0, "eq67+bounds": 1.0}
 #: samples of extra command delay a tuning holds its cost with by default (``--delay-margin``)
 DEFAULT_DELAY_MARGIN = 1
+#: the bound margin: the constraint terms count an error's excess over (1 - margin) rho_j
+#: (docs/tuning.md, "Bound margin")
+DEFAULT_BOUND_MARGIN = 0.0
 
 
 @dataclass(frozen=True)
@@ -55,12 +58,15 @@ class TuningSpec:
     #: the delay margin: the cost is the larger of the loop's and the loop's with this many
     #: more samples of command delay (0: the loop's alone; docs/tuning.md, "Delay margin")
     delay_margin: int = 0
+    bound_margin: float = 0.0  # the constraint terms count excess over (1 - margin) rho_j
 
     def key(self) -> str:
         return json.dumps(asdict(self), sort_keys=True, default=str)
 
 
-def bound_penalty(rec, rho, u_limits=None, i_max=None, drive: bool = False) -> float:
+def bound_penalty(
+    rec, rho, u_limits=None, i_max=None, drive: bool = False, margin: float = 0.0
+) -> float:
     """The constraint terms of the "eq67n+bounds" and "eq67+bounds" objectives.
 
     Sum over subsystems of the largest relative excess max(0, |e_j| / rho_j - 1), plus,
@@ -78,8 +84,13 @@ def bound_penalty(rec, rho, u_limits=None, i_max=None, drive: bool = False) -> f
     own ``e_2`` (for the DRS-BLF family v - v_ref - u1, its barrier's argument: a law that
     leaves its own barrier is outside what its design guarantees; for the PID the two are
     the same, docs/tuning.md).
+
+    ``margin``: each bound is taken as (1 - margin) rho_j, so the tuner keeps every error
+    that fraction inside its bound (docs/tuning.md, "Bound margin"); the torque limit's
+    current is a rating and keeps no margin.
     """
     total = 0.0
+    rho = [r * (1.0 - margin) for r in rho]
     if i_max is not None:
         total += max(0.0, float(np.max(np.abs(rec["plant.i_q"]))) / i_max - 1.0)
     for j in range(4):
@@ -228,5 +239,6 @@ def _cost(spec: TuningSpec, master, scn, gains: dict) -> float:
             None if drive else voltage_limits(scn, spec.controller),
             current_limit(scn, spec.controller),
             drive=drive,
+            margin=spec.bound_margin,
         )
     return f if math.isfinite(f) else math.inf

@@ -37,6 +37,7 @@ from cosim.tuning.direct import all_ours
 from cosim.tuning.executor import Executor
 from cosim.tuning.jaya import Jaya, JayaError
 from cosim.tuning.objective import (
+    DEFAULT_BOUND_MARGIN,
     DEFAULT_DELAY_MARGIN,
     DEFAULT_OBJECTIVE,
     OBJECTIVES,
@@ -102,6 +103,7 @@ def tune(
     extra_delay: float | None = None,
     delay_margin: int = DEFAULT_DELAY_MARGIN,
     caps: bool = True,
+    bound_margin: float = DEFAULT_BOUND_MARGIN,
 ):
     """Run Jaya (or CMA-ES); returns (result, names).  See ``write_outputs`` for the files.
 
@@ -136,8 +138,10 @@ def tune(
     ``extra_delay``: the loop's extra command delay [s] (None: the scenario's);
     ``delay_margin``: the cost of a candidate is the larger of the loop's and the loop's
     with that many more samples of command delay (0: the loop's alone; docs/tuning.md,
-    "Delay margin").  ``caps=False``: the DRS-BLF's epsilon_1, epsilon_2 searched up to
-    their stability tops, without the barrier's feasibility caps (``default_bounds``).
+    "Delay margin").  ``bound_margin``: the constraint terms count each error's excess over
+    (1 - bound_margin) rho_j (docs/tuning.md, "Bound margin").  ``caps=False``: the
+    DRS-BLF's epsilon_1, epsilon_2 searched up to their stability tops, without the
+    barrier's feasibility caps (``default_bounds``).
 
     ``loop``: "auto" (default) evaluates through the direct loop when every component of
     the scenario is the project's own (``cosim.tuning.direct``, with the plant's compiled
@@ -158,6 +162,12 @@ def tune(
     scn = load_scenario(scenario, interface=interface)
     if isinstance(delay_margin, bool) or not isinstance(delay_margin, int) or delay_margin < 0:
         raise TuningError(f"delay_margin={delay_margin!r} must be an integer >= 0 (samples)")
+    if (
+        isinstance(bound_margin, bool)
+        or not isinstance(bound_margin, int | float)
+        or not 0.0 <= bound_margin < 1.0
+    ):
+        raise TuningError(f"bound_margin={bound_margin!r} must be a fraction in [0, 1)")
     if extra_delay is not None:
         try:
             scn.set_extra_delay(extra_delay, "extra_delay")
@@ -218,6 +228,7 @@ def tune(
         loop,
         extra_delay,
         delay_margin,
+        float(bound_margin),
     )
     from cosim.tuning.cmaes import CmaError  # pycma: only for --optimizer cma
 
@@ -249,6 +260,7 @@ def tune(
             "extra_delay": scn.extra_delay,
             "delay_margin": delay_margin,
             "caps": caps,
+            **({"bound_margin": float(bound_margin)} if bound_margin else {}),
         },
     )
     if resume:
