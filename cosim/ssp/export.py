@@ -6,10 +6,15 @@
   master's execution order: trajectory, controller, load, plant), connectors (every
   input, output and parameter of each FMU, typed, with SI units) and connections that
   ``cosim.engine.master.Master`` runs; ``Units`` (the FMUs' unit definitions as SI base-unit
-  exponents); ``DefaultExperiment`` (start 0, stop = the scenario's duration) with the
-  step size as an Open Simulation Platform annotation (SSP 1.0 has no stepSize attribute)
-  and an annotation recording our master's algorithm (the scenario's: Jacobi by default,
-  which is what ecos and libcosim do), order and step;
+  exponents); the system's own output connectors, the loop's signals a user plots
+  (``cosim.ssp.loop_signals``: ``x``, ``x_ref``, ``u_q``... with their units), with
+  ``connect_outputs`` each fed by a connection from its component's output, so that a tool
+  that turns the system into one block (fmu-manipulation-toolbox's ``fmucontainer``)
+  exposes them (an option: ecos 0.7.2 and libcosim 0.0.6 refuse an archive with any
+  connection to a system connector); ``DefaultExperiment`` (start 0, stop = the scenario's
+  duration) with the step size as an Open Simulation Platform annotation (SSP 1.0 has no
+  stepSize attribute) and an annotation recording our master's algorithm (the scenario's:
+  Jacobi by default, which is what ecos and libcosim do), order and step;
 * ``resources/<Model>.fmu``: the four FMUs (the load is the LoadProfile FMU, fed with the
   scenario's load table, so the archive needs no master-side injection);
 * ``parameters/<component>.ssv``: one SSP parameter set per component, all named
@@ -42,6 +47,7 @@ from cosim.base.errors import CosimError
 from cosim.base.fsio import OutputError, atomic_write, check_output_dir
 from cosim.engine.fmi import extracted
 from cosim.ssp.defaults import carries_start_values, host_notes, parameterised_fmu
+from cosim.ssp.loop_signals import loop_signals
 from cosim.ssp.parameter_sets import (
     PARAMETER_SET,
     SSC_NS,
@@ -184,7 +190,7 @@ def _format_value(comp: str, var, value) -> tuple[str, str]:
     raise SspExportError(f"parameter {name}: type {var.type} cannot be exported")
 
 
-def _build(scenario, controller: str, system: SystemDescription):
+def _build(scenario, controller: str, system: SystemDescription, connect_outputs: bool = False):
     """(ssd bytes, {archive path: ssv bytes}, {archive path: FMU file})."""
     missing = [Path(c.fmu).name for c in system.components if not Path(c.fmu).is_file()]
     if missing:
@@ -298,6 +304,8 @@ def _build(scenario, controller: str, system: SystemDescription):
             endElement=con.dst,
             endConnector=con.dst_var,
         )
+    itf = getattr(scenario, "interface", DEFAULT_INTERFACE)
+    _system_outputs(sysel, cons, mds, itf, connect=connect_outputs)
     if used_units:
         uel = ET.SubElement(root, _q(SSD_NS, "Units"))
         for unit in used_units:
@@ -327,6 +335,40 @@ def _build(scenario, controller: str, system: SystemDescription):
     return _tostring(root), ssvs, fmus, typed_values
 
 
+def _system_outputs(sysel, cons, mds, interface, *, connect: bool) -> None:
+    """The loop's signals (``cosim.ssp.loop_signals``) as the system's output connectors
+    (first child of the System, as SSP 1.0 orders them); with *connect*, each fed by a
+    connection from its component's output: what a tool that turns the system into one
+    block exposes (ecos 0.7.2 and libcosim 0.0.6 refuse any connection to a system
+    connector, so it is an option; docs/ssp.md)."""
+    outputs = {
+        (c, v.name): v
+        for c, md in mds.items()
+        for v in md.modelVariables
+        if v.causality == "output"
+    }
+    signals = loop_signals(lambda comp, var: (comp, var) in outputs, interface)
+    if not signals:
+        return
+    connectors = ET.Element(_q(SSD_NS, "Connectors"))
+    for s in signals:
+        v = outputs[(s.component, s.variable)]
+        connector = ET.SubElement(connectors, _q(SSD_NS, "Connector"), name=s.name, kind="output")
+        if v.description:
+            connector.set("description", v.description)
+        unit = _unit(v) if v.type == "Real" else None
+        ET.SubElement(connector, _q(SSC_NS, v.type), {"unit": unit} if unit else {})
+        if connect:
+            ET.SubElement(
+                cons,
+                _q(SSD_NS, "Connection"),
+                startElement=s.component,
+                startConnector=s.variable,
+                endConnector=s.name,
+            )
+    sysel.insert(0, connectors)
+
+
 def _zipinfo(name: str, compress: int) -> zipfile.ZipInfo:
     zi = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
     zi.compress_type = compress
@@ -335,7 +377,13 @@ def _zipinfo(name: str, compress: int) -> zipfile.ZipInfo:
 
 
 def export_ssp(
-    scenario, controller: str, fmu_dir, output_path, *, notes: list | None = None
+    scenario,
+    controller: str,
+    fmu_dir,
+    output_path,
+    *,
+    notes: list | None = None,
+    connect_outputs: bool = False,
 ) -> Path:
     """Write the scenario's *controller* closed loop as an SSP archive; return its path.
 
@@ -343,13 +391,15 @@ def export_ssp(
     (``cosim.ssp.defaults``), so a host that applies no parameter set runs the scenario;
     the bound parameter sets (``PARAMETER_SET``) hold the same values.  *notes*, if a
     list, gets one line per thing an SSP host cannot apply (``host_notes``).
+    *connect_outputs*: the system's output connectors fed by connections from the
+    components (for fmucontainer; ecos and libcosim then refuse the archive).
 
     An existing file is replaced atomically (written to a temporary file in the same
     folder, then renamed), so a reader never sees a half-written archive.
     """
     out = Path(output_path)
     system = ssp_system(scenario, controller, fmu_dir)
-    ssd, ssvs, fmus, typed = _build(scenario, controller, system)
+    ssd, ssvs, fmus, typed = _build(scenario, controller, system, connect_outputs)
     fmu_bytes, foreign = {}, set()
     for path, (fmu, comp) in fmus.items():
         if typed.get(comp) and carries_start_values(fmu):

@@ -27,8 +27,10 @@ Supported (docs/byo.md, "Running an SSP archive"):
   gives the algorithm), else from the FMUs' common ``DefaultExperiment stepSize``.
 
 Everything else SSP 1.0 allows and changes what runs is refused with an ``SspImportError``
-naming the element: nested systems, signal dictionaries, system connectors, parameter
-mappings, String connections, ``EnumerationMappingTransformation``, a linear
+naming the element: nested systems, signal dictionaries, system input connectors (the
+system's output connectors, fed from component outputs, are checked and shown as they
+are: every output is recorded), parameter mappings, String connections,
+``EnumerationMappingTransformation``, a linear
 transformation on a non-Real or a mapping on a Real connection, Enumeration and Binary
 parameters, FMUs referenced outside the archive, model-exchange
 FMUs, a start time other than 0.  Geometry and annotations are ignored (they do not
@@ -132,15 +134,22 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
     sname = sysel.get("name", "system")
     sw = f"System {sname!r}"
     _check_children(r, sysel, {"Connectors", "Elements", "Connections", "ParameterBindings"}, sw)
+    system_outputs = set()  # the system's output connectors: what a tool exposes of it
     for c in sysel:
-        if _tag(c) == "Connectors" and len(c):
-            raise SspImportError(
-                r.where(
-                    f"{sw}: system Connectors ({c[0].get('name')!r}, "
-                    "...) are not supported: connect components "
-                    "directly"
+        if _tag(c) != "Connectors":
+            continue
+        for conn in c:
+            if _tag(conn) != "Connector":
+                continue
+            if conn.get("kind") != "output":
+                raise SspImportError(
+                    r.where(
+                        f"{sw}: system Connector {conn.get('name')!r} kind="
+                        f"{conn.get('kind')!r} is not supported (only outputs: nothing "
+                        "drives a system input here; connect components directly)"
+                    )
                 )
-            )
+            system_outputs.add(conn.get("name"))
 
     components, fmus = [], {}
     elements = [c for c in sysel if _tag(c) == "Elements"]
@@ -248,6 +257,9 @@ def _load_ssp(path, *, step_size, algorithm) -> SspSystem:
     for cons in (c for c in sysel if _tag(c) == "Connections"):
         for con in cons:
             if _tag(con) != "Connection":
+                continue
+            if not con.get("endElement") and con.get("endConnector") in system_outputs:
+                _system_output(r, con, fmus)  # shows a component's output: nothing to run
                 continue
             connections.append(_connection(r, con, fmus))
     start, stop = 0.0, None
@@ -365,6 +377,18 @@ def _check_connector(r: _Reader, fc, con, cw: str) -> None:
 
 def _a(word: str) -> str:
     return "an" if word[:1].lower() in "aeiou" else "a"
+
+
+def _system_output(r: _Reader, con, fmus) -> None:
+    """A connection from a component's output to a system output connector: checked (the
+    output exists), not run (every output is recorded anyway)."""
+    src, var = con.get("startElement"), con.get("startConnector")
+    w = f"Connection {src}.{var} -> system output {con.get('endConnector')!r}"
+    if not src or src not in fmus:
+        raise SspImportError(r.where(f"{w}: startElement={src!r} is not a component"))
+    sv = fmus[src].vars.get(var)
+    if sv is None or sv.causality != "output":
+        raise SspImportError(r.where(f"{w}: {src} has no output {var!r}"))
 
 
 def _connection(r: _Reader, con, fmus) -> Connection:
