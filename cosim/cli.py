@@ -336,6 +336,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=CONTROLLER_KEYS, default=registry.paper().key)
     p.add_argument("-o", "--output", type=Path, default=Path("build") / "emla_closed_loop.ssp")
     p.add_argument("--gains", type=Path, action="append", help="tuned gains (JSON or .ssv)")
+    p.add_argument(
+        "--connect-outputs",
+        action="store_true",
+        help="feed the system's output connectors (x, x_ref, u_q...) from the components, "
+        "so that fmucontainer exposes them; ecos 0.7.2 and libcosim 0.0.6 refuse such an "
+        "archive (docs/ssp.md)",
+    )
+
+    p = command(
+        "export-fmu",
+        "write the closed loop as one FMI 2.0 Co-Simulation FMU (needs the 'container' extra)",
+        "fmus",
+        "loop",
+        func=C.cmd_export_fmu,
+    )
+    p.add_argument("scenario", nargs="?", type=Path)
+    p.add_argument(
+        "--controller",
+        default=registry.paper().key,
+        help=f"one of {', '.join(CONTROLLER_KEYS)} (default {registry.paper().key})",
+    )
+    p.add_argument("--gains", type=Path, action="append", help="tuned gains (JSON or .ssv)")
+    p.add_argument("--out", type=Path, required=True, metavar="LOOP.fmu")
+    p.add_argument(
+        "--load-input",
+        action="store_true",
+        help="leave the load profile out: the load force F_L is an input the host drives",
+    )
 
     p = command("plot", "plot saved recordings (.npz or .csv)", func=C.cmd_plot)
     p.add_argument("recordings", nargs="+", type=Path)

@@ -315,10 +315,46 @@ def cmd_export_ssp(args) -> int:
     check_output_dir(Path(args.output).parent, "-o folder")
     fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
     notes: list[str] = []
-    path = export_ssp(scn, args.controller, fmu_dir, args.output, notes=notes)
+    path = export_ssp(
+        scn,
+        args.controller,
+        fmu_dir,
+        args.output,
+        notes=notes,
+        connect_outputs=args.connect_outputs,
+    )
     print(
         f"wrote {path} (the FMUs start with the scenario's values: no parameter set "
         "needs to be named)"
+    )
+    for line in notes:
+        print(line)
+    return 0
+
+
+def cmd_export_fmu(args) -> int:
+    """The closed loop as one FMU (``cosim.ssp.container``); every refusal before a build."""
+    from cosim.experiment.runner import ensure_fmus
+    from cosim.experiment.scenario import load_scenario
+    from cosim.ssp.container import check_request, export_fmu
+
+    scn = load_scenario(
+        args.scenario or _default_scenario(),
+        interface=args.interface,
+        any_interface=args.any_interface,
+    )
+    check_request(scn, args.controller, args.out)
+    _apply_gain_files(scn, args.gains, [args.controller], args.any_interface)
+    _apply_algorithm(scn, args.algorithm, args.extra_delay)
+    fmu_dir = ensure_fmus(args.fmu_dir, quiet=True)
+    notes: list[str] = []
+    path = export_fmu(
+        scn, args.controller, fmu_dir, args.out, load_input=args.load_input, notes=notes
+    )
+    print(
+        f"wrote {path}: scenario {scn.name}, {args.controller}, {scn.interface.key} interface, "
+        f"{scn.algorithm}; {scn.duration:g} s at {scn.step_size:g} s"
+        + ("; F_L is an input" if args.load_input else "")
     )
     for line in notes:
         print(line)
