@@ -147,7 +147,7 @@ def fmi_versions(text: str) -> tuple[str, ...]:
 
 def _build3(selected, dest3, t_all: float) -> int:
     """The FMI 3.0 variants of *selected* into *dest3* (default build/fmus3)."""
-    from .fmi3 import FMI3_DEST, build_fmu3, fmi3_binary
+    from .builder3 import FMI3_DEST, build_fmu3, fmi3_binary
 
     dest = Path(dest3) if dest3 else FMI3_DEST
     try:

@@ -68,7 +68,7 @@ def slave_script(spec: FmuSpec) -> tuple[str, str]:
     stem = Path(spec.script).stem
     module = ".".join(Path(spec.script).with_suffix("").parts)  # fmu_src.drs_blf_fmu
     packages = ", ".join(repr(p) for p in (*ALWAYS_BUNDLED, *spec.packages))
-    source = f'''"""FMI 3.0 form of {spec.script}, written by the build (fmu_build.fmi3)."""
+    source = f'''"""FMI 3.0 form of {spec.script}, written by the build (fmu_build.builder3)."""
 
 import fmu_src
 

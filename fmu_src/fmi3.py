@@ -4,7 +4,7 @@ cores, behind pythonfmu3's FMI 3.0 binary.
 An FMI 3.0 FMU of the project runs the class of its FMI 2.0 FMU (``fmu_src/*_fmu.py``,
 unchanged: its lifecycle, variable access, FMU state, start values and core) with
 :class:`Fmi3Front` in front of it.  The build writes a four-line slave script per FMU
-(``fmu_build.fmi3``)::
+(``fmu_build.builder3``)::
 
     class DrsBlfController(Fmi3Front, fmu_src.drs_blf_fmu.DrsBlfController, Fmi3Slave):
         TABLE = Fmi3Front.table_of(fmu_src.drs_blf_fmu.DrsBlfController)
