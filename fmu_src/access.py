@@ -95,6 +95,18 @@ class VariableAccess:
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]] | None] = {}
         self._last_set = (None, ())  # the last list written: (list, (n, writer))
         self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
+        # the same for fmi2GetInteger: value references of the attribute-backed Integer
+        # outputs, the plans and the last list read
+        int_outputs = {v.name for v in self.TABLE if v.causality == "output"}
+        self._attr_int_vr = {
+            vr: var.name
+            for vr, var in self.vars.items()
+            if isinstance(var, Integer)
+            and var.name in int_outputs
+            and var.name not in getters_computed
+        }
+        self._get_int_plans: dict[tuple[int, ...], Callable[[], list[int]] | None] = {}
+        self._last_get_int = (None, None)
 
     def get_real(self, vrs):
         if self._phase == _PHASE_STEPPING:
@@ -235,7 +247,29 @@ class VariableAccess:
         return None
 
     def get_integer(self, vrs):
+        if self._phase == _PHASE_STEPPING:  # the fast path, as get_real's
+            last = self._last_get_int
+            if vrs == last[0]:
+                return last[1]()
+            key = tuple(vrs)
+            plan = self._get_int_plans.get(key, _NO_PLAN)
+            if plan is _NO_PLAN:
+                plan = self._get_int_plan(key)
+                if len(self._get_int_plans) < _MAX_PLANS:
+                    self._get_int_plans[key] = plan
+            if plan is not None:
+                self._last_get_int = (list(key), plan)
+                return plan()
         return self._typed_get("fmi2GetInteger", "Integer", vrs, super().get_integer)
+
+    def _get_int_plan(self, key):
+        """Reader of the Integer outputs ``key`` in Stepping Mode (``int`` of each, as
+        pythonfmu's generic read), or None (generic path)."""
+        names = self._attr_int_vr
+        if not key or any(vr not in names for vr in key):
+            return None
+        read = partial(_reader([(names[vr], None) for vr in key]), self)
+        return lambda: [int(v) for v in read()]
 
     def get_boolean(self, vrs):
         return self._typed_get("fmi2GetBoolean", "Boolean", vrs, super().get_boolean)

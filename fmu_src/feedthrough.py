@@ -107,6 +107,25 @@ class FeedthroughSlave(CoreSlave):
 
         return plan
 
+    def _get_int_plan(self, key):
+        """Integer outputs only: as ``_get_plan``, each value ``int`` (as their getters)."""
+        names = {vr: v.name for vr, v in self.vars.items()}
+        wanted = [names.get(vr) for vr in key]
+        if not key or any(n not in self._int_outputs for n in wanted):
+            return super()._get_int_plan(key)
+        read = _reader([self._spec(self.READERS[n]) for n in wanted])
+        generic = [self._output_getter(n) for n in wanted]
+
+        def plan():
+            if self._out_ver != self._in_ver:
+                self._evaluate()
+            core = self._core
+            if core is None:
+                return [int(g()) for g in generic]
+            return [int(v) for v in read(core)]
+
+        return plan
+
     def _core_changed(self) -> None:
         self._pending = False
         self._out_ver = None

@@ -1,0 +1,132 @@
+"""The run's own costs (docs/benchmarks.md): the Integer outputs read on the adapters'
+cached fast path give what the generic read gives, bit for bit, in a closed loop; the
+recording's NPZ compression level, its files read by numpy.load and Recording.load."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from pythonfmu import Fmi2Slave
+
+from cosim.results import recording as R
+from cosim.results.recording import Recording
+
+
+def _pair(torque: bool):
+    from fmu_src.drs_blf_fmu import DrsBlfController
+    from fmu_src.emla_plant_fmu import EmlaPlant
+
+    c = DrsBlfController(instance_name="c", resources="")
+    p = EmlaPlant(instance_name="p", resources="")
+    vr_c = {v.name: k for k, v in c.vars.items()}
+    vr_p = {v.name: k for k, v in p.vars.items()}
+    # tight bounds and a fast reference: constraint events; the torque interface at a
+    # heavy load: the drive's voltage limit
+    c.set_real([vr_c["rho_1"]], [0.0005])
+    p.set_boolean([vr_p["torque_interface"]], [torque])
+    for s in (c, p):
+        s.setup_experiment(0.0)
+        s.enter_initialization_mode()
+        s.exit_initialization_mode()
+    return c, p, vr_c, vr_p
+
+
+def _closed_loop(read_int, torque: bool, n: int = 1500):
+    """``n`` steps of DRS-BLF and the plant wired as the Jacobi master wires them; the
+    Integer outputs read each step by ``read_int(slave, vrs)``; returns (the Integer
+    readings, the Real outputs read at the end)."""
+    c, p, vr_c, vr_p = _pair(torque)
+    c_in = [vr_c[n] for n in ("x_ref", "v_ref", "x", "v", "i_q", "i_d")]
+    c_out = [vr_c[n] for n in (("tau_ref",) if torque else ("u_q", "u_d"))]
+    p_in = [vr_p[n] for n in (("tau_ref",) if torque else ("u_q", "u_d"))] + [vr_p["F_L"]]
+    p_out = [vr_p[n] for n in ("x", "v", "i_q", "i_d")]
+    ints_c, ints_p = [vr_c["constraint_events"]], [vr_p["drive_limited"]]
+    h, got = 1e-3, []
+    for k in range(n):
+        t = k * h
+        x_ref = 0.045 + 0.1 * min(t, 0.5)
+        y_c, y_p = c.get_real(c_out), p.get_real(p_out)
+        c.set_real(c_in, [x_ref, 0.1 if t < 0.5 else 0.0, *y_p])
+        p.set_real(p_in, [*y_c, 25000.0 if t > 0.7 else 0.0])
+        assert c.do_step(t, h) and p.do_step(t, h)
+        got.append((*read_int(c, ints_c), *read_int(p, ints_p)))
+    return got, c.get_real(c_out) + p.get_real(p_out)
+
+
+def _generic(slave, vrs):
+    """fmi2GetInteger without the fast path: the adapters' checked read of pythonfmu's."""
+    return slave._typed_get(
+        "fmi2GetInteger", "Integer", vrs, lambda v: Fmi2Slave.get_integer(slave, v)
+    )
+
+
+@pytest.mark.parametrize("torque", [False, True], ids=["voltage", "torque"])
+def test_integer_fast_path_reads_what_the_generic_read_reads(torque):
+    fast, end_fast = _closed_loop(lambda s, vrs: s.get_integer(vrs), torque)
+    generic, end_generic = _closed_loop(_generic, torque)
+    assert fast == generic
+    assert repr(end_fast) == repr(end_generic)
+    assert all(type(v) is int for row in fast for v in row)
+    assert fast[-1][0] > 0  # the constraint events counted: the values moved
+
+
+def test_integer_fast_path_is_taken_and_bounded():
+    c, p, vr_c, vr_p = _pair(False)
+    for s, name in ((c, "constraint_events"), (p, "drive_limited")):
+        s.do_step(0.0, 1e-3)
+        assert s.get_integer([{v.name: k for k, v in s.vars.items()}[name]]) == [0]
+        assert len(s._get_int_plans) == 1 and s._last_get_int[1] is not None
+    # a Real or unknown value reference keeps the generic path (and its refusal)
+    assert c.get_integer([vr_c["u_q"]]) == [0]
+    assert c._get_int_plans[(vr_c["u_q"],)] is None
+
+
+# --- the NPZ recording ------------------------------------------------------------------
+
+
+def _recording(n=2000):
+    t = np.arange(n) * 1e-3
+    data = np.column_stack([t, np.sin(t), np.cos(3 * t) * 1e3, np.round(t * 7)])
+    return Recording(
+        ["time", "plant.x", "plant.i_q", "controller.constraint_events"], data, {"step_size": 1e-3}
+    )
+
+
+@pytest.mark.parametrize("fmt", ["npz", "npz64"])
+def test_npz_at_the_chosen_level_loads_with_numpy_and_recording(tmp_path, fmt):
+    rec = _recording()
+    (path,) = rec.save(tmp_path / "run", (fmt,))
+    with zipfile.ZipFile(path) as z:
+        infos = z.infolist()
+        assert {i.filename for i in infos} >= {"data.npy", "names.npy", "meta.npy"}
+        assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in infos)
+    with np.load(path, allow_pickle=False) as z:  # what other readers do
+        assert [str(n) for n in z["names"]] == rec.names
+        assert json.loads(str(z["meta"]))["npz_precision"] == (
+            "float64" if fmt == "npz64" else "float32"
+        )
+        assert z["data"].dtype == (np.float64 if fmt == "npz64" else np.float32)
+    back = Recording.load(path)
+    assert back.names == rec.names
+    if fmt == "npz64":
+        assert back.data.tobytes() == rec.data.tobytes()
+    else:
+        assert back["time"].tobytes() == rec["time"].tobytes()
+        assert (
+            back.data[:, 1:].tobytes() == rec.data[:, 1:].astype(np.float32).astype(float).tobytes()
+        )
+
+
+def test_npz_level_changes_the_size_not_the_content(tmp_path, monkeypatch):
+    rec = _recording()
+    sizes, datas = {}, {}
+    for level in (1, 6, 9):
+        monkeypatch.setattr(R, "NPZ_COMPRESSION_LEVEL", level)
+        (path,) = rec.save(tmp_path / f"run{level}", ("npz64",))
+        sizes[level] = path.stat().st_size
+        datas[level] = Recording.load(path).data.tobytes()
+    assert datas[1] == datas[6] == datas[9]
+    assert sizes[9] <= sizes[1]
