@@ -2,7 +2,9 @@
 
 CSV: the FMI cross-check result format: a header line ``"time","comp.var",...`` and one
 comma-separated row per recorded step, full double precision (repr).  NPZ: the compact
-binary form, numpy's compressed zip of arrays (``numpy.savez_compressed``):
+binary form, numpy's compressed zip of arrays (what ``numpy.savez_compressed`` writes, at
+zlib level ``NPZ_COMPRESSION_LEVEL``, chosen by measurement: docs/benchmarks.md,
+"Recordings"; ``numpy.load`` reads it as any NPZ):
 
 * ``"npz"`` (the default): ``data`` float32 rows x columns, ``time`` the time column as
   float64 (float32 cannot hold t = k * 1 ms exactly beyond a few seconds: 330 s needs 19
@@ -25,9 +27,10 @@ from __future__ import annotations
 
 import csv
 import json
+import zipfile
 from collections.abc import Collection, Iterable
 from pathlib import Path
-from typing import Any, TypeAlias
+from typing import IO, Any, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -73,6 +76,25 @@ ALIASES = {
     "drive_i_q_ref": "plant.drive_i_q_ref",
     "drive_limited": "plant.drive_limited",
 }
+
+
+#: zlib level of the NPZ recordings: 1, measured against 0, 2, 3, numpy's 6 and 9 on the
+#: paper scenario's recordings (docs/benchmarks.md, "Recordings"): the float32 channels
+#: hardly compress past level 1 (6 is 0-1.1 % smaller and takes 1.5-2.7x as long)
+NPZ_COMPRESSION_LEVEL = 1
+
+
+def write_npz(fh: IO[bytes], arrays: dict[str, Any], level: int | None = None) -> None:
+    """``arrays`` as an NPZ file into the binary file ``fh``: the zip of ``<key>.npy``
+    members ``numpy.savez_compressed`` writes, deflated at zlib level ``level`` (default
+    ``NPZ_COMPRESSION_LEVEL``; numpy's function has no level and always takes zlib's 6)."""
+    level = NPZ_COMPRESSION_LEVEL if level is None else level
+    with zipfile.ZipFile(
+        fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=level, allowZip64=True
+    ) as zf:
+        for key, value in arrays.items():
+            with zf.open(key + ".npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
 
 
 #: the header of a streamed row file: magic, rows, row width, writer's pid (int64 each)
@@ -212,9 +234,7 @@ class Recording:
             if not full and "time" in self._index:
                 arrays["time"] = self.data[:, self._index["time"]]
             with atomic_write(npz_path, "wb") as fh:
-                # mypy matches **arrays against savez_compressed's allow_pickle (a bool) too;
-                # the keys are data, names, meta, time
-                np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
+                write_npz(fh, arrays)
             paths.append(npz_path)
         self.saved = paths
         return paths
