@@ -1,13 +1,15 @@
-"""Machine instructions per FMI call and per step of the trivial pair, for each FMU binary.
+"""Machine instructions per FMI call and per step of the checked lag pair, per FMU binary.
 
-Two trivial pythonfmu FMUs (first-order lags, tests/fixtures/lag_fmu.py) exchanging two
-reals through the project's master make six FMI calls per step (two fmi2SetReal, two
-fmi2DoStep, two fmi2GetReal): the FMI ceiling of any loop here.  The script builds the
-pair once with each binary (``fmu_build.bridge``: the patched one and pythonfmu's stock
-one), runs it for two step counts under ``valgrind --tool=callgrind`` and reports the
-difference per step (start-up excluded) and per call, plus the wall time per step of the
-same runs without valgrind (best of ``--repeat``).  Instruction counts do not depend on
-how busy the shared machine is; the wall times do.
+Two pythonfmu FMUs (first-order lags, tests/fixtures/lag_fmu.py) exchanging two reals
+through the project's master make six FMI calls per step (two fmi2SetReal, two
+fmi2DoStep, two fmi2GetReal).  Each of their doSteps checks its contract (the
+communication point, every input and parameter finite), most of what a step costs: this
+pair is no FMI ceiling; bench_cosim.py's minimal pythonfmu pair and C pair are.  The
+script builds the pair once with each binary (``fmu_build.bridge``: the patched one and
+pythonfmu's stock one), runs it for two step counts under ``valgrind --tool=callgrind``
+and reports the difference per step (start-up excluded) and per call, plus the wall time
+per step of the same runs without valgrind (best of ``--repeat``).  Instruction counts do
+not depend on how busy the shared machine is; the wall times do.
 
     python benchmarks/bench_bridge_calls.py [--steps 1000 3000] [--repeat 3]
 """
@@ -117,7 +119,7 @@ def main(argv=None) -> int:
             else "no valgrind: no instruction count"
         )
         print(
-            f"{bridge:8s} trivial pair: {ins}; {wall * 1e6:5.2f} us per step wall "
+            f"{bridge:8s} checked lag pair: {ins}; {wall * 1e6:5.2f} us per step wall "
             f"(best of {args.repeat} x {args.wall_steps} steps); last b.y = {last}"
         )
     (sw, si, s_last), (pw, pi, p_last) = results["stock"], results["patched"]

@@ -1,24 +1,31 @@
-"""Real-time factor of the paper scenario through the FMU master, and the FMI ceiling.
+"""Real-time factor of the paper scenario through the FMU master, against its ceilings.
 
-Runs, in the same process and one after the other:
+Runs, in the same process and one after the other, each round:
   1. the paper scenario (330 s at 1 kHz: QuinticTrajectory + DrsBlfController + EmlaPlant
      FMUs, load injected by the master, every step recorded), in the scenario's default
      loop (Jacobi: the drive's one-sample computation delay; ``--algorithm`` to change);
-  2. two trivial pythonfmu FMUs (first-order lags, tests/fixtures/lag_fmu.py) exchanging
-     two reals through the same master for the same number of steps: the FMI ceiling.
-Prints both real-time factors and their ratio, for each FMU binary (``--bridges``: the
-patched one the build makes and pythonfmu's stock one, each FMU set built for it), and the
-speed-up of the patched binary; the paper scenario with the plant FMU's interpreted step
-and with its compiled step (``--forms``; docs/plant.md, "The compiled step"), through the
-master's Python loop and its compiled loop (``--loops``; docs/cosim.md, "The compiled
-loop"), and whether their recordings are identical.  The machine is shared and its speed
-moves by tens of percent from minute to minute: ``--repeat N`` runs N rounds (paper, then
-trivial, each round) and reports the best round and the spread of the per-round ratio.
+  2. the ceilings, two first-order lags exchanging two reals through the same master for
+     the same number of steps (``benchmarks/_ceiling.py``): the minimal pythonfmu pair
+     (``ceiling/minimal_lag.py``, pythonfmu's own variable access and a two-line
+     ``do_step``, built for each FMU binary) and the C pair (``ceiling/c_lag.c``, compiled
+     here with the system's C compiler; left out without one);
+  3. the direct loop (planner, DRS-BLF and plant in process, no FMI:
+     ``cosim.tuning.direct``) of the same scenario and length, once per round.
+Prints the real-time factors, the paper scenario's share of each ceiling, for each FMU
+binary (``--bridges``: the patched one the build makes and pythonfmu's stock one, each FMU
+set built for it) and the speed-up of the patched binary; the paper scenario with the
+plant FMU's interpreted step and with its compiled step (``--forms``; docs/plant.md, "The
+compiled step"), through the master's Python loop and its compiled loop (``--loops``;
+docs/cosim.md, "The compiled loop"), and whether their recordings are identical.  The
+machine is shared and its speed moves by tens of percent from minute to minute:
+``--repeat N`` runs N rounds and reports the best round and the spread of the per-round
+ratios.
 
-``--instructions`` adds callgrind's instruction count per co-simulation step of the paper
-scenario through the FMUs (patched binary), for each form and loop: two run lengths
-(``--instruction-steps 2000,12000``) differenced, so that start-up, FMU loading and
-initialization cancel out (valgrind: ``apt-get install valgrind``).
+``--instructions`` adds callgrind's instruction count per co-simulation step (patched
+binary) of the paper scenario through the FMUs, for each form and loop, of both pairs for
+each loop, and of the direct loop: two run lengths (``--instruction-steps 2000,12000``)
+differenced, so that start-up, FMU loading and initialization cancel out (valgrind:
+``apt-get install valgrind``).
 
     python benchmarks/bench_cosim.py [--seconds 330] [--repeat 1] [--fmu-dir build/fmus]
                                      [--algorithm jacobi|gauss-seidel]
@@ -38,50 +45,76 @@ import time
 from pathlib import Path
 
 import _callgrind  # benchmarks/_callgrind.py
+import _ceiling  # benchmarks/_ceiling.py
 
 import fmu_build
 from cosim.engine.compiled_loop import LOOP_ENV
 from cosim.engine.master import Master
 from cosim.experiment.runner import ensure_fmus
 from cosim.experiment.scenario import load_scenario
-from cosim.system.description import ALGORITHMS, Component, Connection, SystemDescription
+from cosim.system.description import ALGORITHMS
 from fmu_build.bridge import BRIDGES, bridge_binary, bridge_of, default_bridge
 from plant_model.step_choice import STEP_ENV
 
 FORMS = ("interpreted", "compiled")
 LOOPS = ("interpreted", "compiled")
+PAIRS = {"minimal": "the minimal pythonfmu pair", "c": "the C pair"}
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def trivial_system(lag) -> SystemDescription:
-    """Two trivial FMUs (first-order lags) exchanging two reals: the FMI ceiling."""
-    return SystemDescription(
-        [Component("a", lag, {"T": 0.01}), Component("b", lag, {"T": 0.02})],
-        [Connection.parse("a.y -> b.u"), Connection.parse("b.y -> a.u")],
-    )
-
-
-def child(args) -> None:
-    """One paper run of ``--steps`` steps through the FMUs of ``--fmu-dir`` (under
-    callgrind: ``_callgrind.per_step``)."""
+def paper(args):
     scn = load_scenario(REPO / "scenarios" / "paper.toml", interface=args.interface)
     if args.algorithm:
         scn.algorithm = args.algorithm
-    with Master(scn.system(args.fmu_dir, "drs-blf")) as m:
+    return scn
+
+
+def direct_run(scn, seconds: float) -> str:
+    """The direct loop of ``scn`` for ``seconds``; returns the plant's step kind."""
+    from cosim.tuning.direct import loop_result
+
+    scn.duration = seconds
+    return loop_result(scn, "drs-blf")[1]
+
+
+def child(args) -> None:
+    """One run of ``--steps`` steps (under callgrind: ``_callgrind.per_step``): the paper
+    scenario through the FMUs of ``--fmu-dir``, a pair (``--pair-fmu``), or the direct
+    loop (``--direct``)."""
+    scn = paper(args)
+    if args.direct:
+        direct_run(scn, args.steps * scn.step_size)
+        return
+    system = (
+        _ceiling.pair_system(args.pair_fmu)
+        if args.pair_fmu
+        else scn.system(args.fmu_dir, "drs-blf")
+    )
+    with Master(system) as m:
         m.run(args.steps * scn.step_size)
+
+
+def build_ceilings(bridges, folder: Path) -> tuple[dict, Path | None]:
+    """The minimal pythonfmu pair's FMU for each binary, and the C pair's (None: left
+    out, said why)."""
+    minimal = {b: _ceiling.build_minimal_pair_fmu(folder / f"minimal-{b}", b) for b in bridges}
+    c_fmu = _ceiling.build_c_pair_fmu(folder / "c")
+    if isinstance(c_fmu, str):
+        print(f"the C pair: left out ({c_fmu})")
+        return minimal, None
+    return minimal, c_fmu
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--pair-fmu", type=Path, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--direct", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=330.0)
     ap.add_argument("--fmu-dir", type=Path, default=REPO / "build" / "fmus")
     ap.add_argument(
-        "--repeat",
-        type=int,
-        default=1,
-        help="rounds (paper then trivial each); the best round is reported",
+        "--repeat", type=int, default=1, help="rounds (paper, pairs, direct loop each); the best"
     )
     ap.add_argument(
         "--algorithm",
@@ -117,7 +150,7 @@ def main() -> None:
     ap.add_argument(
         "--instructions",
         action="store_true",
-        help="also callgrind's instructions per step of the paper scenario",
+        help="also callgrind's instructions per step (paper scenario, pairs, direct loop)",
     )
     ap.add_argument(
         "--instruction-steps",
@@ -141,141 +174,160 @@ def main() -> None:
     # build everything before any FMU is loaded: loaded pythonfmu FMUs share this
     # interpreter, and a build after them would use their (temporary) pythonfmu copy
     ensure_fmus(args.fmu_dir)
-    tmp = tempfile.TemporaryDirectory()
-    dirs, lags = {}, {}
-    for bridge in bridges:
-        got = bridge_binary(bridge).kind
-        if got != bridge:
-            raise SystemExit(f"the {bridge} FMU binary cannot be built here (got {got})")
-        d = Path(tmp.name) / bridge
-        if bridge == default_bridge() and bridge_of(args.fmu_dir / "EmlaPlant.fmu") == bridge:
-            dirs[bridge] = args.fmu_dir
-        else:
-            for spec in fmu_build.FMUS:
-                fmu_build.build_spec(spec, d, bridge=bridge)
-            dirs[bridge] = d
-        lags[bridge] = fmu_build.build_fmu(
-            REPO / "tests" / "fixtures" / "lag_fmu.py",
-            Path(tmp.name) / f"lag-{bridge}",
-            bridge=bridge,
-        )
-    scn = load_scenario(REPO / "scenarios" / "paper.toml", interface=args.interface)
-    print(f"paper scenario: the {scn.interface} interface")
-    if args.algorithm:
-        scn.algorithm = args.algorithm
-    n = int(round(args.seconds / scn.step_size))
+    with tempfile.TemporaryDirectory() as tmp:
+        dirs = {}
+        for bridge in bridges:
+            got = bridge_binary(bridge).kind
+            if got != bridge:
+                raise SystemExit(f"the {bridge} FMU binary cannot be built here (got {got})")
+            d = Path(tmp) / bridge
+            if bridge == default_bridge() and bridge_of(args.fmu_dir / "EmlaPlant.fmu") == bridge:
+                dirs[bridge] = args.fmu_dir
+            else:
+                for spec in fmu_build.FMUS:
+                    fmu_build.build_spec(spec, d, bridge=bridge)
+                dirs[bridge] = d
+        minimal, c_fmu = build_ceilings(bridges, Path(tmp))
+        rounds, finals, direct = measure(args, bridges, forms, loops, dirs, minimal, c_fmu)
+        report(args, bridges, forms, loops, rounds, finals, direct)
+        if args.instructions:
+            instructions(args, forms, loops, minimal, c_fmu)
 
-    rounds = {(b, f, lp): [] for b in bridges for f in forms for lp in loops}
-    finals = {}
-    # each round, for each binary: the paper scenario, then the trivial pair for the same
-    # number of steps, so all see the same state of the (shared, noisy) machine; the
-    # instances are reset between rounds, as tuning does
+
+def measure(args, bridges, forms, loops, dirs, minimal, c_fmu):
+    """The rounds: {(bridge, form, loop): [{"paper": s, "minimal": s, "c": s}, ...]}, the
+    paper recordings, and the direct loop's walls and step kind."""
+    scn = paper(args)
+    print(f"paper scenario: the {scn.interface} interface")
+    rounds: dict = {(b, f, lp): [] for b in bridges for f in forms for lp in loops}
+    finals: dict = {}
+    direct: dict = {"walls": [], "step": ""}
+    # each round, for each binary: the paper scenario, then the pairs for the same number
+    # of steps, so all see the same state of the (shared, noisy) machine; the instances
+    # are reset between rounds, as tuning does
     with contextlib.ExitStack() as stack:
-        masters = {
-            b: (
-                stack.enter_context(Master(scn.system(dirs[b], "drs-blf"))),
-                stack.enter_context(Master(trivial_system(lags[b]))),
-            )
-            for b in bridges
-        }
+        masters = {}
+        for b in bridges:
+            masters[b, "paper"] = stack.enter_context(Master(scn.system(dirs[b], "drs-blf")))
+            masters[b, "minimal"] = stack.enter_context(Master(_ceiling.pair_system(minimal[b])))
+            if c_fmu is not None:
+                masters[b, "c"] = stack.enter_context(Master(_ceiling.pair_system(c_fmu)))
         for r in range(args.repeat):
             for b, form, loop in rounds:
-                paper, trivial = masters[b]
                 # the plant FMU builds its model at each run's initialization and takes
-                # the step the environment asks for (plant_model.step_choice.step_module); the
-                # master takes the loop it asks for (cosim.engine.compiled_loop)
+                # the step the environment asks for (plant_model.step_choice.step_module);
+                # the master takes the loop it asks for (cosim.engine.compiled_loop)
                 os.environ[STEP_ENV] = form
                 os.environ[LOOP_ENV] = loop
-                t0 = time.perf_counter()
-                rec = paper.run(args.seconds)
-                wall_paper = time.perf_counter() - t0
-                if rec.meta["loop"].split()[0] != loop:
-                    raise SystemExit(f"the {loop} loop cannot run here: {rec.meta['loop']}")
-                finals[b, form, loop] = (rec,)
-                t0 = time.perf_counter()
-                trivial.run(args.seconds)
-                wall_trivial = time.perf_counter() - t0
-                rounds[b, form, loop].append((wall_paper, wall_trivial))
+                walls = {}
+                for what in ("paper", *PAIRS):
+                    if (b, what) not in masters:
+                        continue
+                    t0 = time.perf_counter()
+                    rec = masters[b, what].run(args.seconds)
+                    walls[what] = time.perf_counter() - t0
+                    if rec.meta["loop"].split()[0] != loop:
+                        raise SystemExit(f"the {loop} loop cannot run here: {rec.meta['loop']}")
+                    if what == "paper":
+                        finals[b, form, loop] = rec
+                rounds[b, form, loop].append(walls)
                 if args.repeat > 1:
                     print(
-                        f"round {r + 1} {b:7s} {form:11s} {loop:11s}: paper "
-                        f"{wall_paper:6.2f} s "
-                        f"({args.seconds / wall_paper:4.1f}x), trivial {wall_trivial:5.2f} s "
-                        f"({args.seconds / wall_trivial:4.1f}x), "
-                        f"ratio {wall_trivial / wall_paper:.2f}",
+                        f"round {r + 1} {b:7s} {form:11s} {loop:11s}: "
+                        + ", ".join(
+                            f"{w} {s:6.2f} s ({args.seconds / s:5.1f}x)" for w, s in walls.items()
+                        ),
                         flush=True,
                     )
-    os.environ.pop(STEP_ENV, None)
-    os.environ.pop(LOOP_ENV, None)
-    tmp.cleanup()
+            os.environ.pop(STEP_ENV, None)
+            os.environ.pop(LOOP_ENV, None)
+            t0 = time.perf_counter()
+            direct["step"] = direct_run(paper(args), args.seconds)
+            direct["walls"].append(time.perf_counter() - t0)
+    return rounds, finals, direct
+
+
+def report(args, bridges, forms, loops, rounds, finals, direct) -> None:
+    scn = paper(args)
+    n = int(round(args.seconds / scn.step_size))
     what = "best of " + str(args.repeat) + " rounds" if args.repeat > 1 else "one round"
+
+    def rt(wall: float) -> str:
+        per = wall / n * 1e6
+        return f"{wall:6.2f} s wall, {per:5.1f} us/step, {args.seconds / wall:6.1f}x real time"
+
     best = {}
-    for key in rounds:
+    for key, walls in rounds.items():
         tag = "[{}, {} step, {} loop]".format(*key)
-        wall_paper = min(w for w, _ in rounds[key])
-        wall_trivial = min(w for _, w in rounds[key])
-        best[key] = (wall_paper, wall_trivial)
-        rec = finals[key][0]
-        rt_paper = args.seconds / wall_paper
-        rt_trivial = args.seconds / wall_trivial
+        best[key] = {w: min(r[w] for r in walls) for w in walls[0]}
+        rec = finals[key]
         print(
             f"{tag} paper scenario ({scn.algorithm}, {args.seconds:.0f} s, {n} steps, "
-            f"{len(rec.names)} channels recorded, {what}): {wall_paper:6.2f} s wall, "
-            f"{wall_paper / n * 1e6:5.1f} us/step, {rt_paper:5.1f}x real time "
+            f"{len(rec.names)} channels recorded, {what}): {rt(best[key]['paper'])} "
             "(target >= 60x)"
         )
-        print(
-            f"{tag} two trivial pythonfmu FMUs, same master: {wall_trivial:6.2f} s wall, "
-            f"{wall_trivial / n * 1e6:5.1f} us/step, {rt_trivial:5.1f}x real time"
-        )
-        ratios = sorted(t / p for p, t in rounds[key])
-        print(
-            f"{tag} ratio paper / trivial: {rt_paper / rt_trivial:.2f} of the FMI ceiling "
-            "(target >= 0.35)"
-            + (f" (per round {ratios[0]:.2f}-{ratios[-1]:.2f})" if len(ratios) > 1 else "")
-        )
+        for pair, label in PAIRS.items():
+            if pair not in best[key]:
+                continue
+            print(f"{tag} {label}, same master: {rt(best[key][pair])}")
+            shares = sorted(r[pair] / r["paper"] for r in walls)
+            print(
+                f"{tag} paper scenario / {label}: {best[key][pair] / best[key]['paper']:.3f} "
+                "of that ceiling's speed"
+                + (f" (per round {shares[0]:.3f}-{shares[-1]:.3f})" if len(shares) > 1 else "")
+            )
+    wd = min(direct["walls"])
+    print(
+        f"[{direct['step'].split()[0]} step] the direct loop (no FMI), the same scenario "
+        f"and length: {rt(wd)}"
+    )
     for form in forms:
         for loop in loops:
             tag = f"[{form} step, {loop} loop]"
             if ("patched", form, loop) in best and ("stock", form, loop) in best:
-                (pp, pt), (sp, st) = best["patched", form, loop], best["stock", form, loop]
+                p, s = best["patched", form, loop], best["stock", form, loop]
                 print(
-                    f"{tag} patched against stock: trivial pair {st / pt:.2f}x faster "
-                    f"(target >= 2x), paper scenario {sp / pp:.2f}x faster"
+                    f"{tag} patched against stock: minimal pythonfmu pair "
+                    f"{s['minimal'] / p['minimal']:.2f}x faster, paper scenario "
+                    f"{s['paper'] / p['paper']:.2f}x faster"
                 )
-                same = _same(finals["patched", form, loop][0], finals["stock", form, loop][0])
+                same = _same(finals["patched", form, loop], finals["stock", form, loop])
                 print(
                     f"{tag} recordings of the paper scenario identical with both binaries: {same}"
+                )
+            if (bridges[0], form, loop) in best:
+                p = best[bridges[0], form, loop]["paper"]
+                print(
+                    f"{tag} [{bridges[0]}] paper scenario / direct loop: {wd / p:.3f} of its speed"
                 )
     for b in bridges:
         for loop in loops:
             if (b, "interpreted", loop) in best and (b, "compiled", loop) in best:
-                pi, pc = best[b, "interpreted", loop][0], best[b, "compiled", loop][0]
-                same = _same(finals[b, "interpreted", loop][0], finals[b, "compiled", loop][0])
+                pi, pc = best[b, "interpreted", loop]["paper"], best[b, "compiled", loop]["paper"]
+                same = _same(finals[b, "interpreted", loop], finals[b, "compiled", loop])
                 print(
                     f"[{b}, {loop} loop] compiled against interpreted plant step: paper "
                     f"scenario {pi / pc:.2f}x faster; recordings identical: {same}"
                 )
         for form in forms:
             if (b, form, "interpreted") in best and (b, form, "compiled") in best:
-                (pi, ti), (pc, tc) = best[b, form, "interpreted"], best[b, form, "compiled"]
-                same = _same(finals[b, form, "interpreted"][0], finals[b, form, "compiled"][0])
+                i, c = best[b, form, "interpreted"], best[b, form, "compiled"]
+                same = _same(finals[b, form, "interpreted"], finals[b, form, "compiled"])
                 print(
                     f"[{b}, {form} step] compiled against Python loop: paper scenario "
-                    f"{pi / pc:.2f}x faster, trivial pair {ti / tc:.2f}x faster; "
-                    f"recordings identical: {same}"
+                    f"{i['paper'] / c['paper']:.2f}x faster, minimal pythonfmu pair "
+                    f"{i['minimal'] / c['minimal']:.2f}x faster; recordings identical: {same}"
                 )
-    if args.instructions:
-        instructions(args, forms, loops)
 
 
 def _same(a, b) -> bool:
     return a.names == b.names and all((a[c] == b[c]).all() for c in a.names)
 
 
-def instructions(args, forms, loops) -> None:
-    """Callgrind's instructions per co-simulation step of the paper scenario through the
-    FMUs of ``--fmu-dir`` (the build's default binary), for each form and loop."""
+def instructions(args, forms, loops, minimal, c_fmu) -> None:
+    """Callgrind's instructions per co-simulation step: the paper scenario through the
+    FMUs of ``--fmu-dir`` (the build's default binary) for each form and loop, the pairs
+    for each loop, the direct loop."""
     why = _callgrind.available()
     if why:
         print(f"instructions per step: left out ({why})")
@@ -286,17 +338,28 @@ def instructions(args, forms, loops) -> None:
         argv += ["--algorithm", args.algorithm]
     if args.interface:
         argv += ["--interface", args.interface]
-    for form in forms:
-        for loop in loops:
-            ir = _callgrind.per_step(
-                argv, "--steps", short, long, env={STEP_ENV: form, LOOP_ENV: loop}
-            )
-            print(
-                f"[{bridge_of(args.fmu_dir / 'EmlaPlant.fmu')}, {form} step, {loop} loop] "
-                f"paper scenario through the FMUs: {ir / 1e3:6.1f} k instructions per step "
-                f"(callgrind, steps {short}-{long}; target <= 120 k)",
-                flush=True,
-            )
+    bridge = bridge_of(args.fmu_dir / "EmlaPlant.fmu")
+    how = f"(callgrind, steps {short}-{long})"
+    runs = [
+        (
+            f"[{bridge}, {form} step, {loop} loop] paper scenario through the FMUs",
+            [],
+            {STEP_ENV: form, LOOP_ENV: loop},
+        )
+        for form in forms
+        for loop in loops
+    ]
+    pairs = {"minimal": minimal.get(bridge), "c": c_fmu}
+    for loop in loops:
+        for pair, fmu in pairs.items():
+            if fmu is not None:
+                runs.append(
+                    (f"[{loop} loop] {PAIRS[pair]}", ["--pair-fmu", str(fmu)], {LOOP_ENV: loop})
+                )
+    runs.append(("the direct loop (no FMI)", ["--direct"], {}))
+    for label, extra, env in runs:
+        ir = _callgrind.per_step([*argv, *extra], "--steps", short, long, env=env)
+        print(f"{label}: {ir / 1e3:6.1f} k instructions per step {how}", flush=True)
 
 
 if __name__ == "__main__":
