@@ -337,10 +337,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, default=Path("build") / "emla_closed_loop.ssp")
     p.add_argument("--gains", type=Path, action="append", help="tuned gains (JSON or .ssv)")
     p.add_argument(
-        "--connect-outputs",
+        "--system-outputs",
         action="store_true",
-        help="feed the system's output connectors (x, x_ref, u_q...) from the components, "
-        "so that fmucontainer exposes them; ecos 0.7.2 and libcosim 0.0.6 refuse such an "
+        help="also the loop's signals (x, x_ref, u_q...) as the system's outputs, connected "
+        "from the components, for fmucontainer; ecos 0.7.2 and libcosim 0.0.6 refuse such an "
         "archive (docs/ssp.md)",
     )
 

@@ -321,7 +321,7 @@ def cmd_export_ssp(args) -> int:
         fmu_dir,
         args.output,
         notes=notes,
-        connect_outputs=args.connect_outputs,
+        system_outputs=args.system_outputs,
     )
     print(
         f"wrote {path} (the FMUs start with the scenario's values: no parameter set "

@@ -120,13 +120,6 @@ def _rewrite(src: Path, dst: Path, edit) -> Path:
     return dst
 
 
-def _in_component(ssd: str, component: str, old: str, new: str) -> str:
-    """*ssd* with the first *old* inside Component *component* replaced by *new* (the
-    system's own connectors come first and may hold the same text)."""
-    at = ssd.index(f'<ssd:Component name="{component}"')
-    return ssd[:at] + ssd[at:].replace(old, new, 1)
-
-
 _CON = (
     '<ssd:Connection startElement="trajectory" startConnector="x_ref" '
     'endElement="controller" endConnector="x_ref"'
@@ -189,11 +182,10 @@ _CON = (
         ),
         (
             "wrong kind",
-            lambda s: _in_component(
-                s,
-                "trajectory",
+            lambda s: s.replace(
                 '<ssd:Connector name="x_ref" kind="output"',
                 '<ssd:Connector name="x_ref" kind="input"',
+                1,
             ),
             r"Connector 'x_ref': kind='input', but QuinticTrajectory.fmu declares 'x_ref' as "
             r"output",

@@ -128,8 +128,9 @@ def test_torque_fmu_and_a_host_driven_load_are_bit_identical(fmu_dir, tmp_path):
 @pytest.mark.slow
 def test_gauss_seidel_is_the_sequential_container(fmu_dir, tmp_path):
     """--algorithm gauss-seidel: the container's sequential mode, the controller first and
-    the plant before the load profile: the plant's signals equal our Gauss-Seidel run bit for bit; the controller's
-    outputs show the command of t_k at t_k+1 (read after its step, ours before the plant's)."""
+    the plant before the load profile: the plant's signals equal our Gauss-Seidel run bit
+    for bit; the controller's outputs show the command of t_k at t_k+1 (read after its
+    step, ours before the plant's)."""
     scn = dataclasses.replace(load_scenario(SHORT), duration=11.0, algorithm="gauss-seidel")
     system = C.ssp_system(scn, "drs-blf", fmu_dir)
     from fmpy import read_model_description
@@ -259,14 +260,21 @@ def test_a_failed_build_leaves_no_file(fmu_dir, tmp_path, monkeypatch):
 
 
 def test_fmucontainer_takes_an_exported_ssp_with_its_outputs(fmu_dir, tmp_path):
-    """export-ssp --connect-outputs, then fmucontainer's own SSP path (the Assembly API
+    """export-ssp --system-outputs, then fmucontainer's own SSP path (the Assembly API
     the fmucontainer command runs): a container whose outputs are the loop's signals."""
     from fmpy import read_model_description
     from fmu_manipulation_toolbox.assembly import Assembly
 
     ssp = tmp_path / "short.ssp"
     assert cli.main(["export-ssp", str(SHORT), "--fmu-dir", str(fmu_dir), "-o", str(ssp),
-                     "--connect-outputs"]) == 0  # fmt: skip
+                     "--system-outputs"]) == 0  # fmt: skip
+    from fmpy.ssp.ssd import read_ssd
+
+    from cosim.ssp.reader import load_ssp
+
+    ssd = read_ssd(str(ssp), validate=True)  # the SSP 1.0 schema
+    assert [c.name for c in ssd.system.connectors][:3] == ["x_ref", "v_ref", "x"]
+    assert len(load_ssp(ssp).system.connections) == 9  # ours runs it as before
     Assembly("short.ssp", fmu_directory=tmp_path).make_fmu()
     md = read_model_description(str(tmp_path / "short.fmu"), validate=True)
     outs = [v.name for v in md.modelVariables if v.causality == "output"]

@@ -42,10 +42,6 @@ def test_fmpy_read_ssd_validates(archive):
         "resources/EmlaPlant.fmu",
     ]
     assert len(ssd.system.connections) == 9
-    # the system's output connectors (cosim.ssp.loop_signals), not connected by default
-    shown = [c.name for c in ssd.system.connectors]
-    assert {"x", "x_ref", "v", "i_q", "i_d", "tau_m", "F_L", "constraint_events"} <= set(shown)
-    assert {c.kind for c in ssd.system.connectors} == {"output"}
     for c in comps:
         (binding,) = c.parameterBindings
         assert binding.source == f"parameters/{c.name}.ssv"
@@ -116,8 +112,6 @@ def test_ssd_connectors_connections_units_and_experiment(archive, fmu_dir, scena
     ]
     assert cons == [(c.src, c.src_var, c.dst, c.dst_var) for c in system.connections]
     assert ("load", "F_L", "plant", "F_L") in cons
-    x_out = root.find("ssd:System/ssd:Connectors/ssd:Connector[@name='x']", NS)
-    assert (x_out.get("kind"), x_out.find("ssc:Real", NS).get("unit")) == ("output", "m")
     de = root.find("ssd:DefaultExperiment", NS)
     assert float(de.get("startTime")) == 0.0 and float(de.get("stopTime")) == DURATION
     fs = de.find(

@@ -6,12 +6,12 @@
   master's execution order: trajectory, controller, load, plant), connectors (every
   input, output and parameter of each FMU, typed, with SI units) and connections that
   ``cosim.engine.master.Master`` runs; ``Units`` (the FMUs' unit definitions as SI base-unit
-  exponents); the system's own output connectors, the loop's signals a user plots
-  (``cosim.ssp.loop_signals``: ``x``, ``x_ref``, ``u_q``... with their units), with
-  ``connect_outputs`` each fed by a connection from its component's output, so that a tool
-  that turns the system into one block (fmu-manipulation-toolbox's ``fmucontainer``)
-  exposes them (an option: ecos 0.7.2 and libcosim 0.0.6 refuse an archive with any
-  connection to a system connector); ``DefaultExperiment`` (start 0, stop = the scenario's
+  exponents); with ``system_outputs``, the system's own output connectors, the loop's
+  signals a user plots (``cosim.ssp.loop_signals``: ``x``, ``x_ref``, ``u_q``... with their
+  units), each fed by a connection from its component's output, so that a tool that turns
+  the system into one block (fmu-manipulation-toolbox's ``fmucontainer``) exposes them (an
+  option: ecos 0.7.2 and libcosim 0.0.6 refuse an archive with any connection to a system
+  connector); ``DefaultExperiment`` (start 0, stop = the scenario's
   duration) with the step size as an Open Simulation Platform annotation (SSP 1.0 has no
   stepSize attribute) and an annotation recording our master's algorithm (the scenario's:
   Jacobi by default, which is what ecos and libcosim do), order and step;
@@ -190,7 +190,7 @@ def _format_value(comp: str, var, value) -> tuple[str, str]:
     raise SspExportError(f"parameter {name}: type {var.type} cannot be exported")
 
 
-def _build(scenario, controller: str, system: SystemDescription, connect_outputs: bool = False):
+def _build(scenario, controller: str, system: SystemDescription, system_outputs: bool = False):
     """(ssd bytes, {archive path: ssv bytes}, {archive path: FMU file})."""
     missing = [Path(c.fmu).name for c in system.components if not Path(c.fmu).is_file()]
     if missing:
@@ -304,8 +304,9 @@ def _build(scenario, controller: str, system: SystemDescription, connect_outputs
             endElement=con.dst,
             endConnector=con.dst_var,
         )
-    itf = getattr(scenario, "interface", DEFAULT_INTERFACE)
-    _system_outputs(sysel, cons, mds, itf, connect=connect_outputs)
+    if system_outputs:
+        itf = getattr(scenario, "interface", DEFAULT_INTERFACE)
+        _system_outputs(sysel, cons, mds, itf)
     if used_units:
         uel = ET.SubElement(root, _q(SSD_NS, "Units"))
         for unit in used_units:
@@ -335,12 +336,13 @@ def _build(scenario, controller: str, system: SystemDescription, connect_outputs
     return _tostring(root), ssvs, fmus, typed_values
 
 
-def _system_outputs(sysel, cons, mds, interface, *, connect: bool) -> None:
+def _system_outputs(sysel, cons, mds, interface) -> None:
     """The loop's signals (``cosim.ssp.loop_signals``) as the system's output connectors
-    (first child of the System, as SSP 1.0 orders them); with *connect*, each fed by a
-    connection from its component's output: what a tool that turns the system into one
-    block exposes (ecos 0.7.2 and libcosim 0.0.6 refuse any connection to a system
-    connector, so it is an option; docs/ssp.md)."""
+    (first child of the System, as SSP 1.0 orders them), each fed by a connection from its
+    component's output: what a tool that turns the system into one block exposes.  An
+    option (docs/ssp.md): ecos 0.7.2 and libcosim 0.0.6 refuse any connection to a system
+    connector, and fmpy 0.3's simulate_ssp needs each one connected and then records those
+    alone."""
     outputs = {
         (c, v.name): v
         for c, md in mds.items()
@@ -358,14 +360,13 @@ def _system_outputs(sysel, cons, mds, interface, *, connect: bool) -> None:
             connector.set("description", v.description)
         unit = _unit(v) if v.type == "Real" else None
         ET.SubElement(connector, _q(SSC_NS, v.type), {"unit": unit} if unit else {})
-        if connect:
-            ET.SubElement(
-                cons,
-                _q(SSD_NS, "Connection"),
-                startElement=s.component,
-                startConnector=s.variable,
-                endConnector=s.name,
-            )
+        ET.SubElement(
+            cons,
+            _q(SSD_NS, "Connection"),
+            startElement=s.component,
+            startConnector=s.variable,
+            endConnector=s.name,
+        )
     sysel.insert(0, connectors)
 
 
@@ -383,7 +384,7 @@ def export_ssp(
     output_path,
     *,
     notes: list | None = None,
-    connect_outputs: bool = False,
+    system_outputs: bool = False,
 ) -> Path:
     """Write the scenario's *controller* closed loop as an SSP archive; return its path.
 
@@ -391,15 +392,16 @@ def export_ssp(
     (``cosim.ssp.defaults``), so a host that applies no parameter set runs the scenario;
     the bound parameter sets (``PARAMETER_SET``) hold the same values.  *notes*, if a
     list, gets one line per thing an SSP host cannot apply (``host_notes``).
-    *connect_outputs*: the system's output connectors fed by connections from the
-    components (for fmucontainer; ecos and libcosim then refuse the archive).
+    *system_outputs*: the loop's signals as the system's output connectors, fed by
+    connections from the components (for fmucontainer; ecos and libcosim then refuse the
+    archive).
 
     An existing file is replaced atomically (written to a temporary file in the same
     folder, then renamed), so a reader never sees a half-written archive.
     """
     out = Path(output_path)
     system = ssp_system(scenario, controller, fmu_dir)
-    ssd, ssvs, fmus, typed = _build(scenario, controller, system, connect_outputs)
+    ssd, ssvs, fmus, typed = _build(scenario, controller, system, system_outputs)
     fmu_bytes, foreign = {}, set()
     for path, (fmu, comp) in fmus.items():
         if typed.get(comp) and carries_start_values(fmu):
