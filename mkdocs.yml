@@ -48,6 +48,7 @@ nav:
       - Which file, which host: tools.md
       - Hosts and requirements: fmus/README.md
       - SSP: ssp.md
+      - The closed loop as one FMU: container.md
       - Your own FMU: byo.md
       - EmlaPlant: fmus/EmlaPlant.md
       - DrsBlfController: fmus/DrsBlfController.md
