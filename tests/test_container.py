@@ -2,7 +2,7 @@
 
 Its recording in fmpy bit-identical to ``emla-cosim run`` in both interfaces, with the
 load force driven by the host, and with Gauss-Seidel as the container's sequential mode;
-the same FMU in libcosim; its model description (units, DefaultExperiment); the refusals
+the same FMU in libcosim and ecos; its model description (units, DefaultExperiment); the refusals
 before any build; fmucontainer on an exported SSP."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_ssp import REPO, _skip_or_fail
+from helpers_ssp import PRINT_TOL, REPO, _skip_or_fail
 
 from cosim import cli
 from cosim.experiment.runner import run_one
@@ -147,9 +147,10 @@ def test_gauss_seidel_is_the_sequential_container(fmu_dir, tmp_path):
 
 
 @pytest.mark.slow
-def test_libcosim_runs_the_fmu_bit_identical(fmu_dir, tmp_path):
+def test_libcosim_and_ecos_run_the_fmu(fmu_dir, tmp_path, native_tool):
     """The same FMU in libcosim (OSP's C++ master through FMI Library): rows t_1..t_N equal
-    our run's, and FMI Library reports no problem with the model description."""
+    our run's bit for bit, FMI Library reports no problem with the model description; in
+    the ecos CLI (a native process): rows t_0..t_N-1 equal to its 6-decimal print."""
     scn = dataclasses.replace(load_scenario(SHORT), duration=2.0)
     fmu = C.export_fmu(scn, "drs-blf", fmu_dir, tmp_path / "loop.fmu")
     rec, _ = run_one(scn, "drs-blf", fmu_dir, progress=False)
@@ -167,8 +168,20 @@ def test_libcosim_runs_the_fmu_bit_identical(fmu_dir, tmp_path):
     assert "FMI Library" not in r.stderr, r.stderr
     lc = np.genfromtxt(out, delimiter=",", names=True)
     assert len(lc) == len(rec)
-    for name in ("x", "x_true", "x_ref", "i_q", "tau_m", "u_q", "constraint_events"):
+    signals = ("x", "x_true", "x_ref", "i_q", "tau_m", "u_q", "constraint_events")
+    for name in signals:
         np.testing.assert_array_equal(lc[name][:-1], rec[name][1:], err_msg=name)
+
+    run_native = native_tool("run_native")
+    try:
+        run_native.install()
+    except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
+        _skip_or_fail(f"native FMI host (ecos from PyPI ecospy + Debian libtbb12): {exc}")
+    csv = run_native.run(fmu, tmp_path / "in.csv", tmp_path / "ecos.csv", stop_time=2.0)
+    e = np.genfromtxt(csv, delimiter=",", names=True, deletechars="")
+    assert len(e) == len(rec) + 1
+    for name in signals:
+        np.testing.assert_allclose(e[name][:-1], rec[name], rtol=0, atol=PRINT_TOL, err_msg=name)
 
 
 def test_model_description_units_experiment_and_notes(fmu_dir, tmp_path):
