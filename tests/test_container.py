@@ -137,7 +137,9 @@ def test_gauss_seidel_is_the_sequential_container(fmu_dir, tmp_path):
 
     feed = {c.name: C._feedthrough(read_model_description(str(c.fmu))) for c in system.components}
     assert C.sequential_order(system, feed) == ["controller", "trajectory", "plant", "load"]
-    fmu = C.export_fmu(scn, "drs-blf", fmu_dir, tmp_path / "gs.fmu")
+    notes: list[str] = []
+    fmu = C.export_fmu(scn, "drs-blf", fmu_dir, tmp_path / "gs.fmu", notes=notes)
+    assert "stepped in the order controller, trajectory, plant, load" in notes[-1]
     rec, _ = run_one(scn, "drs-blf", fmu_dir, progress=False)
     res, names, log = _fmpy(fmu, 11.0)
     late = {n for n in names if n in ("u_q", "u_d", "tau_ref", "i_q_ref", "e_1", "e_2")}

@@ -159,7 +159,9 @@ class _ToolLog(logging.Handler):
 _NOT_CONNECTED = re.compile(r"Input 'Port (\w+)\.fmu/(\w+)' is not connected")
 
 
-def _read_log(records, unread: dict[str, str], algorithm: str, interface_key: str) -> list[str]:
+def _read_log(
+    records, unread: dict[str, str], order: list[str] | None, interface_key: str
+) -> list[str]:
     """Our lines for the toolbox's warnings and errors: the intended ones said as what they
     are, the others passed on as the toolbox wrote them."""
     notes = []
@@ -176,10 +178,11 @@ def _read_log(records, unread: dict[str, str], algorithm: str, interface_key: st
                 "note: the controller and the plant feed each other; the container "
                 "propagates their initial values once, as our master does"
             )
-        elif text.startswith("Sequential mode: the order of the configuration") and (
-            algorithm == "gauss-seidel"
-        ):
-            pass  # the order chosen on purpose (sequential_order)
+        elif text.startswith("Sequential mode: the order of the configuration") and order:
+            notes.append(  # the order chosen on purpose (sequential_order)
+                f"note: sequential mode, the FMUs stepped in the order {', '.join(order)}: "
+                "our Gauss-Seidel (docs/container.md)"
+            )
         else:
             notes.append(f"{TOOL}: {r.levelname.lower()}: {text}")
     return notes
@@ -259,7 +262,7 @@ def export_fmu(
             _drop_the_rest(box, mds)
             box.start_time, box.stop_time = 0.0, float(scenario.duration)
             box.make_fmu(f"{identifier}.fmu", step_size=float(system.step_size), sequential=gs)
-        except FMUContainerError as exc:
+        except (FMUContainerError, OSError) as exc:
             raise ContainerError(f"{TOOL} could not build {out.name}: {exc}") from None
         built = work / f"{identifier}.fmu"
         data = _completed(built, scenario, controller, system, mds, signals, load_input)
@@ -267,7 +270,7 @@ def export_fmu(
         with atomic_write(out, "wb") as fh:
             fh.write(data)
     if notes is not None:
-        notes.extend(_read_log(log.records, unread, system.algorithm, itf.key))
+        notes.extend(_read_log(log.records, unread, order if gs else None, itf.key))
     return out
 
 
