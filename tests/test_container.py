@@ -114,6 +114,7 @@ def test_torque_fmu_and_a_host_driven_load_are_bit_identical(fmu_dir, tmp_path):
     )
     from fmpy import read_model_description
 
+    assert notes[0].startswith("note: the scenario's load is left out: F_L (N) is the")
     (f_l,) = [v for v in read_model_description(str(fmu)).modelVariables if v.name == "F_L"]
     assert (f_l.causality, f_l.unit) == ("input", "N")
     force = np.array(

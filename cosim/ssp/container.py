@@ -270,6 +270,11 @@ def export_fmu(
         with atomic_write(out, "wb") as fh:
             fh.write(data)
     if notes is not None:
+        if load_input:
+            notes.append(
+                "note: the scenario's load is left out: F_L (N) is the container's input, "
+                "0 until the host sets it"
+            )
         notes.extend(_read_log(log.records, unread, order if gs else None, itf.key))
     return out
 
