@@ -98,7 +98,7 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
         parser.error("--cross-check needs the FMI 2.0 FMUs (--fmi 2 or 2,3)")
     t_all = time.perf_counter()
     if "2" not in versions:
-        return _build3(selected, args.dest3, t_all)
+        return _build3(selected, args.dest3, t_all, args.bridge)
     try:
         bridge = bridge_binary(args.bridge)
     except FmuBuildError as exc:
@@ -115,7 +115,7 @@ def main(argv: Sequence[str] | None = None, cross_check: CrossCheckWriter | None
         print(f"built {fmu} in {time.perf_counter() - t0:.2f} s")
     print(f"{len(selected)} FMU(s) in {time.perf_counter() - t_all:.2f} s")
     if "3" in versions:
-        rc = _build3(selected, args.dest3, time.perf_counter())
+        rc = _build3(selected, args.dest3, time.perf_counter(), args.bridge)
         if rc:
             return rc
     if args.cross_check:
@@ -145,13 +145,13 @@ def fmi_versions(text: str) -> tuple[str, ...]:
     return tuple(sorted(set(parts)))
 
 
-def _build3(selected, dest3, t_all: float) -> int:
+def _build3(selected, dest3, t_all: float, bridge: str | None) -> int:
     """The FMI 3.0 variants of *selected* into *dest3* (default build/fmus3)."""
     from .builder3 import FMI3_DEST, build_fmu3, fmi3_binary
 
     dest = Path(dest3) if dest3 else FMI3_DEST
     try:
-        binary = fmi3_binary()
+        binary = fmi3_binary(bridge)
     except FmuBuildError as exc:
         print(f"build_fmu: error: {exc}", file=sys.stderr)
         return 2

@@ -24,7 +24,7 @@ from .specs import ALWAYS_BUNDLED, DEFAULT_CAPABILITIES, REPO, FmuBuildError, Fm
 from .validation import missing_binary, validate
 
 #: FMI 3.0-only members of fmu_src: left out of the FMI 2.0 FMUs (their bytes stay as
-#: they were; fmu_build.fmi3)
+#: they were; fmu_build.builder3)
 FMI3_ONLY = ("resources/fmu_src/fmi3.py",)
 
 

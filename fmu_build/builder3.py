@@ -24,7 +24,7 @@ from pathlib import Path
 
 from emla_spec import registry
 
-from .bridge import Bridge
+from .bridge3 import PLATFORM3, fmi3_binary, stock_binary3
 from .builder import _record_built, check_replaceable, load_table
 from .compiled import fmu_resources
 from .documentation import render_index
@@ -34,12 +34,18 @@ from .scratch import scratch_dir
 from .specs import ALWAYS_BUNDLED, DEFAULT_CAPABILITIES, REPO, FmuBuildError, FmuSpec
 from .validation import validate
 
-__all__ = ["FMI3_DEST", "PLATFORM3", "REQUIREMENTS3", "build_fmu3", "slave_script"]
+__all__ = [
+    "FMI3_DEST",
+    "PLATFORM3",
+    "REQUIREMENTS3",
+    "build_fmu3",
+    "fmi3_binary",
+    "slave_script",
+    "stock_binary3",
+]
 
 #: where ``python build_fmu.py --fmi 3`` / ``emla-cosim build --fmi 3`` put the FMUs
 FMI3_DEST = REPO / "build" / "fmus3"
-#: the platform folder of an FMI 3.0 FMU's binary
-PLATFORM3 = "x86_64-linux"
 #: what every FMI 3.0 FMU's documentation page says about running it
 REQUIREMENTS3 = (
     "A pythonfmu3 FMU: the binary runs the Python sources in <code>resources/</code> in "
@@ -96,26 +102,6 @@ def _pythonfmu_members() -> dict[str, bytes]:
 
     folder = Path(pythonfmu.__file__).parent
     return {f"resources/pythonfmu/{p.name}": p.read_bytes() for p in sorted(folder.glob("*.py"))}
-
-
-def stock_binary3() -> Path:
-    """pythonfmu3's prebuilt export library (what its builder copies into every FMU)."""
-    try:
-        import pythonfmu3
-    except ImportError as exc:
-        raise FmuBuildError(
-            f"the FMI 3.0 build needs pythonfmu3 (pip install 'emla-cosim[fmi3]'): {exc}"
-        ) from None
-    path = Path(pythonfmu3.__file__).parent / "resources" / "binaries" / PLATFORM3
-    path = path / "libpythonfmu-export.so"
-    if not path.is_file():
-        raise FmuBuildError(f"pythonfmu3's binary {path} is missing")
-    return path
-
-
-def fmi3_binary() -> Bridge:
-    """The x86_64-linux binary the FMI 3.0 FMUs get: pythonfmu3's."""
-    return Bridge("stock", stock_binary3())
 
 
 def missing_binary3(fmu: Path) -> list[str]:

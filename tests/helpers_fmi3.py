@@ -158,3 +158,14 @@ def run_loop(system, fmu_dir: Path, duration: float, messages: list | None = Non
     finally:
         for u in units.values():
             u.close()
+
+
+def build_fmi3(dest: Path, kind: str | None = None) -> Path:
+    """The six FMI 3.0 FMUs into *dest* with the binary of *kind* (None: the default)."""
+    import fmu_build
+    from fmu_build.builder3 import build_fmu3, fmi3_binary
+
+    binary = fmi3_binary(kind).read()
+    for spec in fmu_build.FMUS:
+        build_fmu3(spec, dest, binary)
+    return dest

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers_fmi3 import run_loop
+from helpers_fmi3 import build_fmi3, run_loop
 
 pytest.importorskip("pythonfmu3")
 
@@ -24,11 +24,7 @@ SHORT = REPO / "scenarios" / "short.toml"
 
 @pytest.fixture(scope="module")
 def fmu3_dir(tmp_path_factory):
-    dest = tmp_path_factory.mktemp("fmus3")
-    binary = F3.fmi3_binary().read()
-    for spec in fmu_build.FMUS:
-        F3.build_fmu3(spec, dest, binary)
-    return dest
+    return build_fmi3(tmp_path_factory.mktemp("fmus3"))
 
 
 def _md(fmu: Path) -> ET.Element:
