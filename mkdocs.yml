@@ -49,6 +49,7 @@ nav:
       - Hosts and requirements: fmus/README.md
       - SSP: ssp.md
       - The closed loop as one FMU: container.md
+      - "FMI 3.0 variants": fmi3.md
       - Your own FMU: byo.md
       - EmlaPlant: fmus/EmlaPlant.md
       - DrsBlfController: fmus/DrsBlfController.md
