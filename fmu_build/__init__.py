@@ -3,6 +3,8 @@
     specs               FmuSpec, product_specs() (live view FMUS) / TEST_FMUS, capability
                         flags, DefaultExperiment
     builder             build_fmu(): pythonfmu build + post-processing + validation
+    builder3, bridge3   the FMI 3.0 variants: build_fmu3() with pythonfmu3, and its binary
+                        from pythonfmu3's hashed sdist with the project's patches
     model_description   modelDescription.xml post-processing (units, ModelStructure, ...)
     validation          fmpy's validation and the project's own checks
     cross_check         the FMI cross-check artifacts (write_cross_check, from a
