@@ -4,6 +4,8 @@ bit the FMI 2.0 run (and the master's) in both interfaces."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
@@ -80,6 +82,35 @@ def test_fmi2_fmus_do_not_carry_the_fmi3_front(fmu_dir):
     for fmu in fmu_dir.glob("*.fmu"):
         with zipfile.ZipFile(fmu) as zf:
             assert "resources/fmu_src/fmi3.py" not in zf.namelist()
+
+
+def test_an_fmi2_and_an_fmi3_fmu_in_one_process(fmu_dir, fmu3_dir, tmp_path):
+    """A fresh process imports ``fmu_src`` from the FMI 2.0 FMU's resources (which have no
+    fmi3.py); the FMI 3.0 FMU then finds its front in its own (use_bundled_packages)."""
+    script = (
+        "import sys\n"
+        "from fmpy import simulate_fmu\n"
+        "r2 = simulate_fmu(sys.argv[1], stop_time=0.05)\n"
+        "r3 = simulate_fmu(sys.argv[2], stop_time=0.05)\n"
+        "assert (r2['x_true'] == r3['x_true']).all() and len(r3) == 51\n"
+        "print(sys.modules['fmu_src'].__file__, sys.modules['fmu_src.fmi3'].__file__)\n"
+    )
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            script,
+            str(fmu_dir / "EmlaPlant.fmu"),
+            str(fmu3_dir / "EmlaPlant.fmu"),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    first, front = r.stdout.split()[-2:]
+    assert "resources" in first and front.endswith("resources/fmu_src/fmi3.py")
 
 
 def test_fmi3_build_is_reproducible(fmu3_dir, tmp_path):

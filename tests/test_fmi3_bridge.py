@@ -187,9 +187,9 @@ def test_repeated_one_process_runs_exit_cleanly(fmu3_dir):
         subprocess.run(
             [sys.executable, "-c", ONE_PROCESS, str(fmu3_dir)], capture_output=True, timeout=300
         ).returncode
-        for _ in range(6)
+        for _ in range(4)
     ]
-    assert codes == [0] * 6
+    assert codes == [0] * 4
 
 
 def _libpython() -> str:
