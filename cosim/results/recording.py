@@ -80,7 +80,7 @@ ALIASES = {
 
 #: zlib level of the NPZ recordings: 1, measured against 0, 2, 3, numpy's 6 and 9 on the
 #: paper scenario's recordings (docs/benchmarks.md, "Recordings"): the float32 channels
-#: hardly compress past level 1 (6 is 0-1.1 % smaller and takes 1.5-2.7x as long)
+#: hardly compress past level 1 (6 is 0-2 % smaller for 1.8x the instructions)
 NPZ_COMPRESSION_LEVEL = 1
 
 
