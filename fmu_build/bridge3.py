@@ -6,7 +6,8 @@ docs/fmi3.md, "The FMI 3.0 binary"):
                                   checked against ``pythonfmu3_export/UPSTREAM.sha256``; its
                                   ``pythonfmu3/pythonfmu-export/`` folder is the source
     pythonfmu3_export/patches/    the project's patches (exit abort, resource path, start
-                                  time, refusals), applied in name order with ``git apply``
+                                  time, refusals, libpython), applied in name order with
+                                  ``git apply``
                                   (or GNU ``patch``, no fuzz)
 
 ``fmi3_binary("patched")`` returns the patched library, built with CMake and the system

@@ -51,13 +51,13 @@ REQUIREMENTS3 = (
     "A pythonfmu3 FMU: the binary runs the Python sources in <code>resources/</code> in "
     "the Python interpreter of the importing process, which must be <b>CPython 3.10 to "
     "3.13</b> with the project's dependencies.  A Python host (fmpy) has its libpython "
-    "loaded already; a native host needs it loaded before the FMU (pythonfmu3's binary "
-    "does not look for it), e.g. <code>LD_PRELOAD=$(python3 -c 'import sysconfig, os; "
-    'print(os.path.join(sysconfig.get_config_var("LIBDIR"), '
-    "sysconfig.get_config_var(\"LDLIBRARY\")))')</code>.  The limits of pythonfmu3's "
-    "binary that the project measured are in docs/fmi3.md.  The x86_64-linux binary needs "
-    "glibc and libstdc++ of the machine that built it; the x86_64-windows binary is "
-    "pythonfmu3's and is not tested."
+    "loaded already.  In a native host the binary the project builds (the default) finds "
+    "and loads a shared libpython itself (<code>$PYTHONFMU_LIBPYTHON</code>, else that of "
+    "<code>python3</code> on PATH); pythonfmu3's prebuilt binary (<code>--bridge "
+    "stock</code>) needs it preloaded (<code>LD_PRELOAD</code>).  What the project "
+    "measured of pythonfmu3's binary and patched is in docs/fmi3.md.  The x86_64-linux "
+    "binary needs the glibc and libstdc++ of the machine that built it; the x86_64-windows "
+    "binary is pythonfmu3's and is not tested."
 )
 
 

@@ -1,9 +1,9 @@
 """pythonfmu3's FMI 3.0 binary, checked for the defects the FMI 2.0 binary's patches fix
 (docs/fmi3.md, "The FMI 3.0 binary"): built from pythonfmu3's hashed sdist with the
 project's patches, the FMI 3.0 FMUs take a resource path with escapes, get the start
-time, return fmi3Error for a refused call and stay usable, and a process that used them
-exits cleanly; a native host needs libpython preloaded (a documented limit), and then
-runs them as it runs the FMI 2.0 ones."""
+time, return fmi3Error for a refused call and stay usable, a process that used them
+exits cleanly, and a native host without a preloaded libpython runs them as it runs the
+FMI 2.0 ones."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import csv
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
-import sysconfig
 import textwrap
 from pathlib import Path
 
@@ -44,8 +44,25 @@ def test_the_binary_is_built_from_the_hashed_sdist_with_every_patch(patched3):
     record = json.loads((patched3.path.parent / "build.json").read_text())
     assert record["sdist_sha256"] == bridge3.SDIST3_SHA256
     assert record["patches"] == [p.name for p in bridge3.patches(bridge3.SOURCE3)]
-    assert len(record["patches"]) == 4
+    assert len(record["patches"]) == 5
     assert patched3.read() != bridge3.stock_binary3().read_bytes()
+
+
+def test_the_binary_has_no_undefined_python_symbol(patched3):
+    """pythonfmu3's binary left 39 Python symbols undefined: a native host that binds at
+    load time could not load it (patch 0005)."""
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.skip("no nm (binutils)")
+
+    def undefined(path):
+        out = subprocess.run(
+            [nm, "-D", "--undefined-only", str(path)], capture_output=True, text=True
+        )
+        return [ln.split()[-1] for ln in out.stdout.splitlines() if " Py" in ln or " _Py" in ln]
+
+    assert len(undefined(bridge3.stock_binary3())) > 30
+    assert undefined(patched3.path) == []
 
 
 #: one instance of the trajectory FMU from a folder: argv[1] FMU, argv[2] folder
@@ -192,10 +209,6 @@ def test_repeated_one_process_runs_exit_cleanly(fmu3_dir):
     assert codes == [0] * 4
 
 
-def _libpython() -> str:
-    return os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
-
-
 def _ecos_csv(ecos: Path, fmu: Path, out: Path, env: dict) -> subprocess.CompletedProcess:
     out.mkdir()
     return subprocess.run(
@@ -209,21 +222,17 @@ def _ecos_csv(ecos: Path, fmu: Path, out: Path, env: dict) -> subprocess.Complet
 
 
 @pytest.mark.slow
-def test_ecos_runs_the_fmi3_plant_as_the_fmi2_one_with_libpython_preloaded(
+def test_ecos_runs_the_fmi3_plant_as_the_fmi2_one_without_ld_preload(
     fmu_dir, fmu3_dir, native_tool, tmp_path
 ):
-    """ecos 0.7.2 (fmi4c) takes FMI 3.0: the plant's 81 columns equal the FMI 2.0 plant's
-    (6 decimals).  pythonfmu3's binary leaves the Python symbols undefined and loads no
-    libpython (a limit, unpatched): without LD_PRELOAD ecos crashes."""
+    """ecos 0.7.2 (fmi4c) takes FMI 3.0: with no libpython preloaded (pythonfmu3's binary
+    crashed it, SIGSEGV) the plant's columns equal the FMI 2.0 plant's (6 decimals)."""
     run_native = native_tool("run_native")
     try:
         ecos = run_native.install()
     except (run_native.NativeHostError, OSError, subprocess.SubprocessError) as exc:
         pytest.skip(f"native FMI host unavailable: {exc}")
     env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
-    bare = _ecos_csv(ecos, fmu3_dir / "EmlaPlant.fmu", tmp_path / "bare", env)
-    assert bare.returncode != 0
-    env["LD_PRELOAD"] = _libpython()
     tables = []
     for name, folder in (("3", fmu3_dir), ("2", fmu_dir)):
         r = _ecos_csv(ecos, folder / "EmlaPlant.fmu", tmp_path / name, env)
