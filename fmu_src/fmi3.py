@@ -22,8 +22,9 @@ What the front does:
 * ``to_xml``: the model description pythonfmu3's builder writes, from the registered
   variables (names, FMI 3.0 types, value references, start values read from the
   instance); the build completes it from the table (``fmu_build.model_description3``);
-* a call of a type the FMUs do not have (Float32, Int8 .. UInt64) is refused with a
-  message instead of an exception (which pythonfmu3's binary makes fmi3Fatal).
+* a call of a type the FMUs do not have (Int64, UInt64; pythonfmu3's binary implements
+  no Float32, Int8 .. UInt32) is refused with a message and, with the project's binary,
+  fmi3Error (never an exception that pythonfmu3's binary makes fmi3Fatal).
 
 The FMI 2.0 base classes stay pythonfmu's (``pythonfmu.Fmi2Slave``, pure Python, bundled
 into the FMU's resources/pythonfmu/ as in the FMI 2.0 FMUs): one declaration, two
@@ -122,6 +123,7 @@ class Fmi3Front:
             "this FMU has no variable of that type; nothing done",
             3,
         )
+        self._refuse()  # type: ignore[attr-defined]  # fmi3Error where the binary can say so
 
     def get_int64(self, vrs):
         self._no_such_type("fmi3GetInt64", vrs)
