@@ -3,11 +3,14 @@ cores, behind pythonfmu3's FMI 3.0 binary.
 
 An FMI 3.0 FMU of the project runs the class of its FMI 2.0 FMU (``fmu_src/*_fmu.py``,
 unchanged: its lifecycle, variable access, FMU state, start values and core) with
-:class:`Fmi3Front` in front of it.  The build writes a four-line slave script per FMU
-(``fmu_build.builder3``)::
+:class:`Fmi3Front` in front of it.  The build writes a short slave script per FMU
+(``fmu_build.builder3``) whose class is::
 
-    class DrsBlfController(Fmi3Front, fmu_src.drs_blf_fmu.DrsBlfController, Fmi3Slave):
-        TABLE = Fmi3Front.table_of(fmu_src.drs_blf_fmu.DrsBlfController)
+    class DrsBlfController(Fmi3Front, Fmi2Form, Fmi3Slave):
+        TABLE = Fmi3Front.table_of(Fmi2Form)
+
+with ``Fmi2Form`` the FMI 2.0 class (``fmu_src.drs_blf_fmu.DrsBlfController``) and
+``Fmi3Slave`` pythonfmu3's.
 
 What the front does:
 
