@@ -253,8 +253,11 @@ def report(args, bridges, forms, loops, rounds, finals, direct) -> None:
     what = "best of " + str(args.repeat) + " rounds" if args.repeat > 1 else "one round"
 
     def rt(wall: float) -> str:
-        per = wall / n * 1e6
-        return f"{wall:6.2f} s wall, {per:5.1f} us/step, {args.seconds / wall:6.1f}x real time"
+        per, rate = wall / n * 1e6, n / wall
+        return (
+            f"{wall:6.2f} s wall, {per:5.1f} us/step ({rate:8.0f} steps/s), "
+            f"{args.seconds / wall:6.1f}x real time"
+        )
 
     best = {}
     for key, walls in rounds.items():
