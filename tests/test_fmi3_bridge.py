@@ -199,7 +199,7 @@ ONE_PROCESS = textwrap.dedent(
 @pytest.mark.slow
 def test_repeated_one_process_runs_exit_cleanly(fmu3_dir):
     """The exit abort of pythonfmu3's binary ("corrupted double-linked list", SIGABRT: 4
-    of 70 runs with its prebuilt binary, 0 of 70 with the patched one, docs/fmi3.md)."""
+    of 70 runs with its prebuilt binary, 0 of 100 with the patched one, docs/fmi3.md)."""
     codes = [
         subprocess.run(
             [sys.executable, "-c", ONE_PROCESS, str(fmu3_dir)], capture_output=True, timeout=300
