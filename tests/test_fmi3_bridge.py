@@ -244,3 +244,40 @@ def test_ecos_runs_the_fmi3_plant_as_the_fmi2_one_without_ld_preload(
     common = [k for k in t2 if k in t3]
     assert len(common) > 70 and len(t3["time"]) == 500
     assert {k: t3[k] for k in common} == {k: t2[k] for k in common}
+
+
+def test_fmu_state_rewinds_exactly_also_serialized(fmu3_dir, tmp_path):
+    """canGetAndSetFMUState / canSerializeFMUState: the FMI 2.0 FMUs' state, through FMI 3.0."""
+    s, vr, _ = _instance(fmu3_dir / "EmlaPlant.fmu", tmp_path / "s")
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    out = [vr[n] for n in ("x_true", "v_true", "i_q", "time")]
+    s.setFloat64([vr["u_q"]], [20.0])
+    for k in range(50):
+        s.doStep(k * 0.001, 0.001)
+    state = s.getFMUState()
+    blob = s.serializeFMUState(state)
+    for k in range(50, 100):
+        s.doStep(k * 0.001, 0.001)
+    first = s.getFloat64(out)
+    for restored in (state, s.deserializeFMUState(blob)):
+        s.setFMUState(restored)
+        for k in range(50, 100):
+            s.doStep(k * 0.001, 0.001)
+        assert s.getFloat64(out) == first
+    assert first[3] == 0.1
+    s.terminate()
+    s.freeInstance()
+
+
+def test_a_message_with_percent_reaches_the_host_as_it_is(fmu3_dir, tmp_path):
+    """FMI 3.0's logger takes the message as text: no %% escaping (FMI 2.0's is a format)."""
+    s, vr, messages = _instance(fmu3_dir / "QuinticTrajectory.fmu", tmp_path / "m")
+    s.enterInitializationMode()
+    s.setString([vr["waypoints"]], ["0:0 %s 100%"])
+    with pytest.raises(Exception):  # noqa: B017 - fmpy's FMICallException, status Error
+        s.exitInitializationMode()
+    text = b" ".join(m for _, m in messages)
+    assert b"'0:0 %s 100%'" in text and b"%%" not in text
+    s.terminate()
+    s.freeInstance()
