@@ -50,6 +50,31 @@ def test_current_loop_limit_closed_form_by_hand():
     assert (1 + a) / b == pytest.approx(12.002, abs=1e-3)  # about 2 L / h
 
 
+def test_current_loop_limit_with_extra_delay_against_a_simulated_loop():
+    """One more sample of delay lowers the q loop's limit from 6.13 to 3.86 V/A (epsilon_3
+    = 2 K: 12.3 to 7.7 Ohm); checked by stepping i+ = a i + b u[k - d] just below and just
+    above the limit, and the closed form at extra = 0."""
+    L, R = 6e-3, 0.25
+    a = math.exp(-R * H / L)
+    b = (1 - a) / R
+    assert current_loop_limit(L, R, H, "jacobi", extra=0) == pytest.approx(1 / b, rel=1e-12)
+    k1 = current_loop_limit(L, R, H, "gauss-seidel", extra=1)  # one sample in all
+    assert k1 == pytest.approx(1 / b, rel=1e-9)
+    k2 = current_loop_limit(L, R, H, "jacobi", extra=1)
+    assert k2 == pytest.approx(3.856, abs=1e-3)
+
+    def grows(k: float, d: int = 2, n: int = 40000) -> bool:
+        i, u = [1.0], [0.0] * d
+        for _ in range(n):
+            u.append(-k * i[-1])
+            i.append(a * i[-1] + b * u[-1 - d])
+        return abs(i[-1]) > 1.0
+
+    assert not grows(0.995 * k2) and grows(1.005 * k2)
+    with pytest.raises(ValueError, match=r"extra=-1: expected a whole number"):
+        current_loop_limit(L, R, H, extra=-1)
+
+
 @pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
 def test_bisection_finds_the_d_axis_closed_form(algorithm):
     """The d-axis loop is decoupled in the linear model: u_d = -K_4 i_d with

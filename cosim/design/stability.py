@@ -60,12 +60,35 @@ Matrix: TypeAlias = "npt.NDArray[np.float64]"
 Law: TypeAlias = "tuple[Matrix, Matrix, Matrix]"
 
 
-def current_loop_limit(L: float, R: float, h: float, algorithm: str = DEFAULT_ALGORITHM) -> float:
-    """Largest stable proportional current gain [V/A] of di/dt = (u - R i) / L at step h."""
+def current_loop_limit(
+    L: float, R: float, h: float, algorithm: str = DEFAULT_ALGORITHM, extra: int = 0
+) -> float:
+    """Largest stable proportional current gain [V/A] of di/dt = (u - R i) / L at step h.
+
+    ``extra``: samples of command delay beyond the algorithm's (``--extra-delay``): the
+    loop's characteristic polynomial z^d (z - a) + b K with d = ``extra`` plus the
+    algorithm's one (Jacobi) or none, whose largest root reaches the unit circle at the
+    limit, found by bisection (closed forms above for ``extra = 0``)."""
     check_algorithm(algorithm)
     a = math.exp(-R * h / L)
     b = (1.0 - a) / R
-    return 1.0 / b if algorithm == "jacobi" else (1.0 + a) / b
+    if extra == 0:
+        return 1.0 / b if algorithm == "jacobi" else (1.0 + a) / b
+    if isinstance(extra, bool) or not isinstance(extra, int) or extra < 0:
+        raise ValueError(f"extra={extra!r}: expected a whole number of samples >= 0")
+    d = extra + (1 if algorithm == "jacobi" else 0)
+
+    def stable(k: float) -> bool:
+        c = np.zeros(d + 2)
+        c[0], c[1] = 1.0, -a
+        c[-1] += b * k
+        return float(np.max(np.abs(np.roots(c)))) < 1.0
+
+    lo, hi = 0.0, (1.0 + a) / b  # the limit only falls with delay
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo
 
 
 def plant_matrices(P: EmlaParameters, h: float) -> tuple[Matrix, Matrix]:
