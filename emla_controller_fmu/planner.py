@@ -11,17 +11,23 @@ Neighbouring segments share the knot's (x, v, a), so x, v and a are
 continuous at every knot; the jerk is piecewise quadratic and bounded.
 
 Pure Python + stdlib only: this module runs inside an FMU on arbitrary hosts.
-Importing it has no side effects and does no work.
+Importing it has no side effects and does no work.  The lookup and evaluation of one
+time t are written once, typed, in ``quintic_eval`` (compiled where the build could:
+``evaluation_module``).
 """
 
 from __future__ import annotations
 
 import math
-from bisect import bisect_right
+from types import ModuleType
 from typing import TYPE_CHECKING, NamedTuple
 
+from emla_spec.compiled_forms import CHOICES, choose, file_sha256
+
+from . import quintic_eval
+
 if TYPE_CHECKING:
-    from collections.abc import Iterable
+    from collections.abc import Callable, Iterable
 
 __all__ = [
     "Waypoint",
@@ -36,6 +42,38 @@ _FIELDS = ("t", "x", "v", "a")
 # a limit equal to the exact peak (e.g. v_max=0.03125 for the paper profile) is
 # not rejected because of last-bit rounding in the polynomial evaluation.
 _LIMIT_RTOL = 1e-12
+
+
+#: "interpreted" runs emla_controller_fmu/quintic_eval.py as Python even where its compiled
+#: form is there; "compiled" makes a missing compiled form an error; unset or "auto":
+#: compiled if there
+EVALUATION_ENV = "EMLA_COSIM_PLANNER"
+EVALUATION_CHOICES = CHOICES
+#: the hash of the quintic_eval.py this module runs, taken when it is imported
+_EVALUATION_SHA256 = file_sha256(quintic_eval.__file__)
+
+
+def _import_compiled() -> ModuleType:
+    # the guarded import: built by fmu_build.compiled, may be missing (no module to check)
+    from . import _quintic_eval_compiled  # type: ignore[attr-defined]
+
+    module: ModuleType = _quintic_eval_compiled
+    return module
+
+
+def evaluation_module() -> tuple[ModuleType, str]:
+    """(module, kind): the module whose ``QuinticSegments`` the planner runs, "compiled"
+    (``emla_controller_fmu._quintic_eval_compiled``, built by ``fmu_build.compiled`` from
+    ``quintic_eval.py``; in the trajectory FMU's resources) or "interpreted (why)": the
+    same numbers to the last bit either way.  ``$EMLA_COSIM_PLANNER`` forces either."""
+    return choose(
+        quintic_eval,
+        _import_compiled,
+        _EVALUATION_SHA256,
+        EVALUATION_ENV,
+        "planner evaluation",
+        "emla_controller_fmu/quintic_eval.py",
+    )
 
 
 class Waypoint(NamedTuple):
@@ -212,7 +250,16 @@ class QuinticTrajectory:
     reference is therefore discontinuous at the ends - by design.
     """
 
-    __slots__ = ("_wps", "_coef", "_segs", "_times", "_n", "_idx", "_peaks", "_seg_peaks")
+    __slots__ = (
+        *("_wps", "_coef", "_segs", "_n", "_eval", "_peaks", "_seg_peaks"),
+        *("evaluate", "evaluation_kind"),
+    )
+    #: ``evaluate(t)``: the reference (x, v, a) at time t; raises ValueError for NaN/inf
+    #: t.  The segment lookup and the Horner evaluation of ``quintic_eval``, bound
+    #: (typed; its compiled form where the build could, ``evaluation_module``, which
+    #: ``evaluation_kind`` names), so a call runs no Python of this class.
+    evaluate: Callable[[float], tuple[float, float, float]]
+    evaluation_kind: str
 
     def __init__(
         self,
@@ -242,7 +289,6 @@ class QuinticTrajectory:
         }
 
         self._wps = wps
-        self._times = [w.t for w in wps]
         coef = []
         segs = []
         for w0, w1 in zip(wps[:-1], wps[1:], strict=True):
@@ -272,7 +318,12 @@ class QuinticTrajectory:
         self._coef = tuple(coef)
         self._segs = tuple(segs)
         self._n = len(segs)
-        self._idx = 0
+        module, self.evaluation_kind = evaluation_module()
+        first, last = wps[0], wps[-1]
+        self._eval: quintic_eval.QuinticSegments = module.QuinticSegments(
+            [w.t for w in wps], self._segs, first.x, last.x, last.v, last.a
+        )
+        self.evaluate = self._eval.evaluate
         self._peaks: dict[str, float] | None = None
         self._seg_peaks: tuple[dict[str, float], ...] | None = None
 
@@ -309,58 +360,18 @@ class QuinticTrajectory:
         return self._coef[i]
 
     # -- evaluation -------------------------------------------------------
-    def _locate(self, t: float) -> int:
-        """Segment index containing t; -1 before t_start, n at/after t_end. Updates cache."""
-        times = self._times
-        if not t < times[-1]:
-            if t >= times[-1] and t != math.inf:
-                return self._n
-            raise ValueError(f"t={t!r} is not finite")
-        if t < times[0]:
-            if t == -math.inf:
-                raise ValueError(f"t={t!r} is not finite")
-            return -1
-        i = self._idx + 1  # monotonic time: usually the next segment
-        if not (i < self._n and times[i] <= t < times[i + 1]):
-            i = bisect_right(times, t) - 1
-        self._idx = i
-        return i
-
-    def evaluate(self, t: float) -> tuple[float, float, float]:
-        """Reference (x, v, a) at time t. Raises ValueError for NaN/inf t."""
-        s = self._segs[self._idx]
-        if not (s[0] <= t < s[1]):  # also taken for NaN
-            i = self._locate(t)
-            if i < 0:
-                return (self._wps[0].x, 0.0, 0.0)
-            if i >= self._n:
-                if t == self._times[-1]:
-                    w = self._wps[-1]
-                    return (w.x, w.v, w.a)
-                return (self._wps[-1].x, 0.0, 0.0)
-            s = self._segs[i]
-        (t0, _, c0, c1, c2, c3, c4, c5, d2, d3, d4, d5, e3, e4, e5) = s
-        tau = t - t0
-        return (
-            c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))),
-            c1 + tau * (d2 + tau * (d3 + tau * (d4 + tau * d5))),
-            d2 + tau * (e3 + tau * (e4 + tau * e5)),
-        )
-
     def jerk(self, t: float) -> float:
         """Reference jerk at t: right limit at interior knots, last segment's end value at
         t_end, 0 outside [t_start, t_end]. Raises ValueError for NaN/inf t."""
-        s = self._segs[self._idx]
-        if not (s[0] <= t < s[1]):
-            i = self._locate(t)
-            if i < 0:
+        i = self._eval.locate(t)
+        if i < 0:
+            return 0.0
+        if i >= self._n:
+            if t != self.t_end:
                 return 0.0
-            if i >= self._n:
-                if t != self._times[-1]:
-                    return 0.0
-                s = self._segs[-1]  # t == t_end: end of the last segment, as in evaluate()
-            else:
-                s = self._segs[i]
+            s = self._segs[-1]  # t == t_end: end of the last segment, as in evaluate()
+        else:
+            s = self._segs[i]
         _, _, _, _, _, c3, c4, c5 = s[:8]
         tau = t - s[0]
         return 6.0 * c3 + tau * (24.0 * c4 + tau * 60.0 * c5)

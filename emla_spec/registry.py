@@ -65,7 +65,8 @@ class FmuEntry:
     core:       ``"module:Class"`` of the pure-Python core the FMU wraps
     parameters: ``"module:Class"`` of the core's parameter dataclass (None: none)
     compiled:   the bundled packages whose compiled modules (``fmu_build.compiled``) the FMU
-                runs and carries (None: every bundled package's; ``()``: none)
+                runs and carries, or single compiled modules by their dotted names
+                (None: every bundled package's; ``()``: none)
     """
 
     model: str
@@ -262,6 +263,9 @@ class Controller:
         return tuple(f"controller.{n}" for n in own)
 
 
+#: the DRS-BLF FMUs' compiled module (their package's other one is the trajectory FMU's)
+DRS_BLF_LAW = "emla_controller_fmu._drs_blf_law_compiled"
+
 #: The product FMUs, in build order.  Adding an FMU = adding an entry here (or
 #: :func:`register`, which appends to this list in place).
 FMUS: list[FmuEntry] = [
@@ -280,6 +284,7 @@ FMUS: list[FmuEntry] = [
         "controller",
         "emla_controller_fmu:DrsBlfController",
         "emla_controller_fmu:DrsBlfParameters",
+        compiled=(DRS_BLF_LAW,),
     ),
     FmuEntry(
         "DrsBlfIController",
@@ -288,9 +293,10 @@ FMUS: list[FmuEntry] = [
         "controller",
         "emla_controller_fmu:DrsBlfIController",
         "emla_controller_fmu:DrsBlfIParameters",
+        compiled=(DRS_BLF_LAW,),
     ),
-    # the PID, the trajectory and the load profile run no compiled module of the packages
-    # they bundle (the DRS-BLF law, the plant's step): they do not carry them
+    # the PID and the load profile run no compiled module of the packages they bundle (the
+    # DRS-BLF law, the planner's evaluation, the plant's step): they do not carry them
     FmuEntry(
         "PidController",
         "fmu_src/pid_fmu.py",
@@ -306,7 +312,7 @@ FMUS: list[FmuEntry] = [
         ("emla_controller_fmu",),
         "trajectory",
         "emla_controller_fmu:QuinticTrajectory",
-        compiled=(),
+        compiled=("emla_controller_fmu._quintic_eval_compiled",),
     ),
     FmuEntry(
         "LoadProfile",

@@ -65,7 +65,9 @@ def build_fmu(
     or "stock" (pythonfmu's prebuilt one); None: ``fmu_build.bridge.default_bridge()``.
     Raises FmuBuildError, also when ``dest_dir`` holds an FMU of that name this build did
     not write (``check_replaceable``).  compiled: the bundled packages whose compiled
-    modules (``fmu_build.compiled``) go into resources/ (None: every bundled package's).
+    modules (``fmu_build.compiled``) go into resources/, or single compiled modules by their
+    dotted names (``emla_controller_fmu._quintic_eval_compiled``; None: every bundled
+    package's).
     """
     script = Path(script).resolve()
     final_dir = Path(dest_dir)
@@ -134,9 +136,7 @@ def _build_into(
         extra=lambda md: {"documentation/index.html": render_index(md, table)},
         replace={f"binaries/{PLATFORM}/{fmu.stem}.so": binary.read()},
         # the compiled forms of the bundled packages' typed modules (the plant's step)
-        add=fmu_resources(
-            files if compiled is None else [f for f in files if f.name in set(compiled)]
-        ),
+        add=fmu_resources(files, only=compiled),
         drop=FMI3_ONLY,  # the FMI 3.0 front: not in an FMI 2.0 FMU
     )
     problems = validate(fmu) + missing_binary(fmu)

@@ -146,9 +146,7 @@ def _build_into(spec: FmuSpec, work: Path, final_dir: Path, binary: bytes | None
         raise FmuBuildError(f"pythonfmu3 failed to build {spec.script}: {exc!r}") from exc
     caps = dict(DEFAULT_CAPABILITIES, **spec.capabilities)
     compiled = spec.compiled
-    add = fmu_resources(
-        files if compiled is None else [f for f in files if f.name in set(compiled)]
-    )
+    add = fmu_resources(files, only=compiled)
     add.update(_pythonfmu_members())
     rewrite_model_description(
         fmu,

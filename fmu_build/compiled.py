@@ -11,7 +11,11 @@ gives the interpreted step's numbers to the last bit; tests/test_compiled_step_b
     emla_controller_fmu/drs_blf_law.py + .pxd
                                     ->  emla_controller_fmu/_drs_blf_law_compiled.abi3.so
 
-(the DRS-BLF law of one sample, ``drs_blf.law_module``'s guarded import, the same way)
+    emla_controller_fmu/quintic_eval.py + .pxd
+                                    ->  emla_controller_fmu/_quintic_eval_compiled.abi3.so
+
+(the DRS-BLF law of one sample, ``drs_blf.law_module``'s guarded import, and the planner's
+segment lookup and quintic evaluation, ``planner.evaluation_module``'s, the same way)
 
 ``compiled_module()`` returns the binary, built once per set of inputs (source, .pxd,
 Cython, the C compiler, the flags) into ``build/compiled/<key>/`` of a source checkout (or
@@ -83,7 +87,8 @@ class CompiledForm:
     fallback: str
 
 
-#: the compiled modules of the packages an FMU bundles (the plant's step, the DRS-BLF law).
+#: the compiled modules of the packages an FMU bundles (the plant's step, the DRS-BLF law,
+#: the planner's evaluation).
 #: A package above the build (the master's hot loop, ``cosim.engine.compiled_loop``) passes
 #: its own :class:`CompiledForm` to :func:`compiled_module`: this package names none of it.
 COMPILED = (
@@ -100,6 +105,13 @@ COMPILED = (
         "_drs_blf_law_compiled",
         "build_fmu: {why}: the DRS-BLF controllers run their interpreted "
         'law instead of the compiled one (docs/controller.md, "The compiled law")',
+    ),
+    CompiledForm(
+        "emla_controller_fmu",
+        "quintic_eval",
+        "_quintic_eval_compiled",
+        "build_fmu: {why}: the planner runs its interpreted evaluation instead of the "
+        'compiled one (docs/fmi-build.md, "The compiled step")',
     ),
 )
 #: the Limited API version the binaries are built for (CPython 3.10 and later load them)
@@ -253,14 +265,20 @@ def build_compiled(
 _said_fallback: set[str] = set()
 
 
+def _forms(package: str) -> list[CompiledForm]:
+    """The forms :data:`COMPILED` names by *package*: a package (all of its forms) or one
+    compiled module's dotted name (``emla_controller_fmu._quintic_eval_compiled``)."""
+    return [f for f in COMPILED if package in (f.package, f"{f.package}.{f.name}")]
+
+
 def compiled_module(package: str | CompiledForm = "plant_model") -> Path | None:
-    """The compiled module of *package* (one of :data:`COMPILED`'s packages, or a caller's
-    own :class:`CompiledForm`); None: it has none, or it cannot be built here, which is said
-    once, in one line, on stderr."""
+    """The compiled module of *package* (one of :data:`COMPILED`'s, by its dotted name, or
+    the first of a package's; or a caller's own :class:`CompiledForm`); None: it has none,
+    or it cannot be built here, which is said once, in one line, on stderr."""
     if isinstance(package, CompiledForm):
         form: CompiledForm | None = package
     else:
-        form = next((f for f in COMPILED if f.package == package), None)
+        form = next(iter(_forms(package)), None)
     if form is None:
         return None
     try:
@@ -273,28 +291,36 @@ def compiled_module(package: str | CompiledForm = "plant_model") -> Path | None:
         return None
 
 
-def fmu_resources(package_dirs) -> dict[str, bytes]:
+def fmu_resources(package_dirs, only=None) -> dict[str, bytes]:
     """{member name: bytes} of the compiled modules of the packages an FMU bundles
-    (``resources/<package>/<name>.abi3.so``): only bytes that match their build record
-    (FmuBuildError naming the file otherwise)."""
+    (``resources/<package>/<name>.abi3.so``), of those *only* names (packages or compiled
+    modules' dotted names, ``emla_spec.registry.FmuEntry.compiled``; None: all): only bytes
+    that match their build record (FmuBuildError naming the file otherwise)."""
     out = {}
     for p in package_dirs:
         package = Path(p).name
-        lib = compiled_module(package)
-        if lib is not None:
-            out[f"resources/{package}/{lib.name}"] = verified_bytes(lib)
+        for form in _forms(package):
+            if only is not None and not {package, f"{package}.{form.name}"} & set(only):
+                continue
+            lib = compiled_module(f"{form.package}.{form.name}")
+            if lib is not None:
+                out[f"resources/{package}/{lib.name}"] = verified_bytes(lib)
     return out
 
 
 def activate(package: str = "plant_model") -> bool:
-    """Make the compiled module of *package* importable in this process (its cache folder
-    on the package's ``__path__``); True if there is one.  The plants built after this
-    run the compiled step (``plant_model.step_choice.step_module``)."""
-    lib = compiled_module(package)
-    if lib is None:
-        return False
-    pkg = importlib.import_module(package)
-    folder = str(lib.parent)
-    if folder not in list(pkg.__path__):
-        pkg.__path__.append(folder)
-    return True
+    """Make the compiled modules of *package* importable in this process (their cache
+    folders on the package's ``__path__``); True if there is one.  The plants built after
+    this run the compiled step (``plant_model.step_choice.step_module``), the controllers
+    and planners the compiled law and evaluation."""
+    found = False
+    for form in _forms(package):
+        lib = compiled_module(f"{form.package}.{form.name}")
+        if lib is None:
+            continue
+        found = True
+        pkg = importlib.import_module(form.package)
+        folder = str(lib.parent)
+        if folder not in list(pkg.__path__):
+            pkg.__path__.append(folder)
+    return found

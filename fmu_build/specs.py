@@ -60,8 +60,8 @@ class FmuSpec:
     table:    name of the variable table in the script module, or the table itself
     packages: package dirs (relative to the repo root) bundled into resources/
     capabilities: overrides of DEFAULT_CAPABILITIES
-    compiled: the packages whose compiled modules go into resources/ (None: every bundled
-              package's)
+    compiled: the packages whose compiled modules go into resources/, or single compiled
+              modules by dotted name (None: every bundled package's)
     """
 
     script: str

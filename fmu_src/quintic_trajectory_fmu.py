@@ -17,6 +17,8 @@ number of ms, see ``vartable.internal_step``).
 
 from __future__ import annotations
 
+import os
+
 import fmu_src
 
 # before the submodule imports (see fmu_src.use_bundled_packages)
@@ -30,6 +32,7 @@ from emla_controller_fmu import (  # noqa: E402
     parse_waypoints,
 )
 from fmu_src.base import CoreSlave, shown  # noqa: E402
+from fmu_src.registration import fmi_log  # noqa: E402
 from fmu_src.vartable import Var  # noqa: E402
 
 PAPER_WAYPOINTS = format_waypoints(paper_waypoints())
@@ -126,6 +129,22 @@ class QuinticTrajectory(CoreSlave):
     )
 
     def _build(self):
+        """The core, with this FMU's resources/emla_controller_fmu/ (and its compiled
+        evaluation) on the package's path also where the package was imported before from
+        another copy; logs, once per kind, which form of the evaluation it runs
+        (``evaluation_kind``: compiled, or the typed file interpreted)."""
+        if self.resources:
+            fmu_src.use_bundled_packages(
+                os.path.join(self.resources, "slave"), "emla_controller_fmu"
+            )
+        core = self._waypoint_core()
+        kind = core.evaluation_kind
+        if getattr(self, "_said_evaluation", None) != kind:
+            self._said_evaluation = kind
+            fmi_log(self, f"{self.instance_name}: trajectory evaluation: {kind}")
+        return core
+
+    def _waypoint_core(self):
         n = self.n_waypoints
         if n == 0:
             try:

@@ -413,13 +413,32 @@ def test_parse_non_str():
 
 
 def test_module_is_stdlib_only():
+    """The planner and its typed evaluation import the standard library only, besides the
+    planner's import of its evaluation (``from . import``) and of the choice of its form
+    (``emla_spec.compiled_forms``, standard library only too)."""
     import emla_controller_fmu.planner as planner
+    import emla_controller_fmu.quintic_eval as quintic_eval
+    import emla_spec.compiled_forms as compiled_forms
 
-    src = open(planner.__file__, encoding="utf-8").read()
-    imports = {
-        line.split()[1].split(".")[0]
-        for line in src.splitlines()
-        if line.startswith(("import ", "from "))
-    }
-    assert imports <= {"__future__", "math", "bisect", "typing"}, imports
-    assert all(m in sys.stdlib_module_names for m in imports)
+    for module, own in (
+        (planner, {"", "emla_spec"}),
+        (quintic_eval, set()),
+        (compiled_forms, set()),
+    ):
+        src = open(module.__file__, encoding="utf-8").read()
+        imports = {
+            line.split()[1].split(".")[0]
+            for line in src.splitlines()
+            if line.startswith(("import ", "from "))
+        }
+        assert imports - own <= {
+            "__future__",
+            "math",
+            "bisect",
+            "typing",
+            "types",
+            "hashlib",
+            "os",
+            "collections",
+        }, imports
+        assert all(m in sys.stdlib_module_names for m in imports - own)
