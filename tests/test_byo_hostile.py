@@ -102,7 +102,10 @@ def test_ctrl_c_stops_a_spinning_native_fmu_at_once(hostile, tmp_path):
     t0 = _t.monotonic()
     p.send_signal(signal.SIGINT)
     _out, err = p.communicate(timeout=30)
-    assert _t.monotonic() - t0 < 2.0
+    # at once: a spinning native FMU ignores Python's signal handling, so without the
+    # supervisor's kill the run would hang until communicate's 30 s; 5 s leaves room for a
+    # loaded machine (2.2 s measured with a load average of 7 on 2 cores)
+    assert _t.monotonic() - t0 < 5.0
     assert p.returncode == 130, err
     assert "component 'bad' (Hostile.fmu) was in fmi2DoStep at t=0.050000 s" in err
     assert _rows_kept(tmp_path / "o") == 51

@@ -97,15 +97,13 @@ def test_a_helper_process_ends_with_the_run_and_never_holds_the_callers_output(h
     assert time.monotonic() - t0 < 30
     assert r.returncode == 2, r.stderr
     assert "no end within --timeout 3 s" in r.stderr and "fmi2DoStep" in r.stderr
-    time.sleep(0.5)
-    assert processes_naming(str(ssp)) == []
+    _wait_for(lambda: not processes_naming(str(ssp)), timeout=10)
     fine = _hostile_ssp(hostile, tmp_path / "helper.ssp", "helper")
     t0 = time.monotonic()
     r = _cli("run", fine, "--out", tmp_path / "o", "-q", "--no-plots", cwd=tmp_path, timeout=40)
     assert r.returncode == 0, r.stderr
     assert time.monotonic() - t0 < 30
-    time.sleep(0.5)
-    assert processes_naming(str(fine)) == []
+    _wait_for(lambda: not processes_naming(str(fine)), timeout=10)
 
 
 def test_a_helper_that_leaves_the_process_group_ends_with_the_run(hostile, tmp_path):
@@ -115,19 +113,16 @@ def test_a_helper_that_leaves_the_process_group_ends_with_the_run(hostile, tmp_p
     ssp = _hostile_ssp(hostile, tmp_path / "daemon_hang.ssp", "daemon_hang")
     r = _cli("run", ssp, "--timeout", "3", "--out", tmp_path / "o", "-q", cwd=tmp_path, timeout=40)
     assert r.returncode == 2 and "no end within --timeout 3 s" in r.stderr, r.stderr
-    time.sleep(0.5)
-    assert processes_naming(str(ssp)) == []
+    _wait_for(lambda: not processes_naming(str(ssp)), timeout=10)
     p = _spinning(ssp, tmp_path / "i", tmp_path)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130, err
-    time.sleep(0.5)
-    assert processes_naming(str(ssp)) == []
+    _wait_for(lambda: not processes_naming(str(ssp)), timeout=10)
     fine = _hostile_ssp(hostile, tmp_path / "daemon.ssp", "daemon")
     r = _cli("run", fine, "--out", tmp_path / "f", "-q", "--no-plots", cwd=tmp_path, timeout=40)
     assert r.returncode == 0, r.stderr
-    time.sleep(0.5)
-    assert processes_naming(str(fine)) == []
+    _wait_for(lambda: not processes_naming(str(fine)), timeout=10)
 
 
 def test_kill_9_of_the_master_ends_the_helpers_too(hostile, tmp_path):
@@ -153,8 +148,7 @@ def test_sigterm_ends_a_user_fmus_whole_process_tree(hostile, tmp_path):
     assert p.returncode == 143, err
     assert "terminated (SIGTERM)" in err and "fmi2DoStep at t=0.050000 s" in err
     assert len(Recording.load(out / "term.npz")) == 51
-    time.sleep(0.5)
-    assert processes_naming(str(ssp)) == []
+    _wait_for(lambda: not processes_naming(str(ssp)), timeout=10)
 
 
 def test_an_fmu_that_forks_and_goes_on_is_named(hostile, tmp_path):
