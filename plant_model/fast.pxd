@@ -3,8 +3,12 @@
 cimport cython
 from libc cimport math
 
+# SPEED: the sub-step rule's counts as C ints (they were Python ints): 1.2 k of the 54.9 k
+# instructions of a torque-interface plant step (callgrind, docs/benchmarks.md)
+@cython.locals(k=int)
 cdef int _count(double f, int cap)
 
+@cython.locals(k=int)
 cpdef int flux_ripple_substeps(double v, double phase_rate, int n_min, int n_cap)
 
 @cython.final
@@ -25,6 +29,7 @@ cdef class RigidStep:
 
     cdef (double, double, double) rates(self, double t, double iq, double lam, double x,
                                         double v, double u_q, double u_d, double F_L)
+    @cython.locals(k=int, k_max=int, k2=int)
     cdef int substeps(self, double iq, double lam, double diq, double dlam, double H,
                       int n, int n_max)
     cpdef tuple advance(self, double iq, double lam, double x, double v, double u_q,
@@ -58,7 +63,8 @@ cdef class Sensors:
 
     cpdef tuple read(self, double x, double vm, double iq, double id_, double lam,
                      double psi_hp)
-    @cython.locals(i=int, z=list, s=NormalStream, omega=double, tau=double)
+    @cython.locals(i=int, z=list, s=NormalStream, omega=double, tau=double, z_x=double,
+                   z_v=double, z_q=double, z_d=double)
     cdef (double, double, double, double, double, double) _read(
         self, double x, double vm, double iq, double id_, double lam, double psi_hp)
 
@@ -68,7 +74,7 @@ cdef class Inverter:
     cdef public NormalStream stream
 
     cpdef tuple noise(self)
-    @cython.locals(i=int, z=list, s=NormalStream, sig=double)
+    @cython.locals(i=int, z=list, s=NormalStream, sig=double, z_q=double, z_d=double)
     cdef (double, double) _noise(self)
     cpdef tuple apply(self, double u_q, double u_d)
     @cython.locals(um=double, aq=double, ad=double, k=double, n_q=double, n_d=double)

@@ -471,14 +471,21 @@ class Sensors:
             if self.x_sig > 0.0:
                 i = s.reserve(4)
                 z = s.values
-                x = x + (0.0 + z[i] * self.x_sig)
+                z_x = z[i]
+                x = x + (0.0 + z_x * self.x_sig)
                 i += 1
             else:
                 i = s.reserve(3)
                 z = s.values
-            vm = vm + (0.0 + z[i] * self.v_sig)
-            iq = iq + (0.0 + z[i + 1] * self.i_sig)
-            id_ = id_ + (0.0 + z[i + 2] * self.i_sig)
+            # each value taken into a float first (SPEED: a C double in the compiled form,
+            # not Python float arithmetic; with Inverter._noise's, 1.6-2.5 k instructions
+            # of a plant step, docs/benchmarks.md)
+            z_v = z[i]
+            z_q = z[i + 1]
+            z_d = z[i + 2]
+            vm = vm + (0.0 + z_v * self.v_sig)
+            iq = iq + (0.0 + z_q * self.i_sig)
+            id_ = id_ + (0.0 + z_d * self.i_sig)
         if self.quantized:
             x = quantize(x, self.q, self.kmax)
         return x, vm, iq, id_, tau, omega
@@ -507,7 +514,9 @@ class Inverter:
             s = self.stream
             i = s.reserve(2)
             z = s.values
-            return 0.0 + z[i] * sig, 0.0 + z[i + 1] * sig
+            z_q = z[i]  # (a C double in the compiled form, as in Sensors._read)
+            z_d = z[i + 1]
+            return 0.0 + z_q * sig, 0.0 + z_d * sig
         return 0.0, 0.0
 
     def apply(self, u_q: float, u_d: float) -> tuple[float, float]:
