@@ -22,11 +22,18 @@
 from __future__ import annotations
 
 import importlib.util
+import signal
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+# Started in the background by a shell without job control (`cmd &` in a script), the
+# suite inherits SIGINT ignored, passes that on to every process it starts, and the tests
+# of Ctrl-C would send a signal nobody hears: the suite takes Python's own handling back.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parents[1]
 H = 0.001
