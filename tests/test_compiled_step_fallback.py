@@ -258,20 +258,23 @@ def test_a_machine_without_a_compiler_runs_everything_interpreted_with_the_same_
             r.stderr,
             np.load(out / "rec.npy"),
         )
-        with zipfile.ZipFile(out / "EmlaPlant.fmu") as zf:
-            has = any(n.endswith(".abi3.so") for n in zf.namelist())
-        assert has == (kind == "compiled")
+        for fmu in ("EmlaPlant.fmu", "QuinticTrajectory.fmu"):
+            with zipfile.ZipFile(out / fmu) as zf:
+                has = any(n.endswith(".abi3.so") for n in zf.namelist())
+            assert has == (kind == "compiled"), fmu
     meta, err, rec = runs["no-compiler"]
     assert meta["loop"].startswith("interpreted (")
     said = " ".join(sum(meta["messages"].values(), []))
     assert "plant step: interpreted (no compiled step" in said
     assert "controller law: interpreted (no compiled law" in said
+    assert "trajectory evaluation: interpreted" in said
     assert "the plant runs its interpreted step instead of the compiled one" in err
     assert "the DRS-BLF controllers run their interpreted law" in err
     c_meta, _, c_rec = runs["compiled"]
     assert c_meta["loop"] == "compiled"
     c_said = " ".join(sum(c_meta["messages"].values(), []))
     assert "plant step: compiled" in c_said and "controller law: compiled" in c_said
+    assert "trajectory evaluation: compiled" in c_said
     np.testing.assert_array_equal(rec, c_rec)
     names = list(meta["names"])
     assert np.ptp(rec[:, names.index("plant.drive_u_q")]) > 1.0  # the drive worked
