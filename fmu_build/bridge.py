@@ -211,17 +211,20 @@ def fetch_sdist(cache: Path | None = None) -> Path:
     return path
 
 
-def _extract_export(sdist: Path, dest: Path) -> None:
-    """The export library's folder of the sdist (and pythonfmu's LICENSE) into *dest*:
-    regular files and folders only, no path outside *dest*."""
+def _extract_export(
+    sdist: Path, dest: Path, export: str = SDIST_EXPORT, license_file: str = SDIST_LICENSE
+) -> None:
+    """The export library's folder *export* of the sdist (and its LICENSE, *license_file*)
+    into *dest*: regular files and folders only, no path outside *dest*.  pythonfmu's by
+    default; ``bridge3`` extracts pythonfmu3's with its own folder names."""
     dest.mkdir(parents=True)
     with tarfile.open(sdist, "r:gz") as tar:
         for member in tar.getmembers():
             name = member.name
-            if name == SDIST_LICENSE:
+            if name == license_file:
                 rel = "LICENSE"
-            elif name.startswith(SDIST_EXPORT) and name != SDIST_EXPORT:
-                rel = name[len(SDIST_EXPORT) :]
+            elif name.startswith(export) and name != export:
+                rel = name[len(export) :]
             else:
                 continue
             parts = Path(rel).parts
@@ -237,7 +240,7 @@ def _extract_export(sdist: Path, dest: Path) -> None:
             else:
                 raise FmuBuildError(f"{sdist}: member {name!r} is not a regular file")
     if not (dest / "CMakeLists.txt").is_file():
-        raise FmuBuildError(f"{sdist} has no {SDIST_EXPORT}CMakeLists.txt")
+        raise FmuBuildError(f"{sdist} has no {export}CMakeLists.txt")
 
 
 def patches(root: Path = SOURCE) -> list[Path]:

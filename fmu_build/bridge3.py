@@ -25,7 +25,6 @@ import os
 import shutil
 import subprocess
 import sys
-import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +37,7 @@ from .bridge import (
     PatchError,
     SourceUnavailable,
     ToolchainMissing,
+    _extract_export,
     apply_patches,
     default_bridge,
     patches,
@@ -112,39 +112,11 @@ def fetch_sdist3(cache: Path | None = None) -> Path:
     return path
 
 
-def _extract(sdist: Path, dest: Path) -> None:
-    """The export library's folder of the sdist (and the LICENSE) into *dest*: regular
-    files and folders only, nothing outside *dest*."""
-    dest.mkdir(parents=True)
-    with tarfile.open(sdist, "r:gz") as tar:
-        for member in tar.getmembers():
-            name = member.name
-            if name == SDIST3_LICENSE:
-                rel = "LICENSE"
-            elif name.startswith(SDIST3_EXPORT) and name != SDIST3_EXPORT:
-                rel = name[len(SDIST3_EXPORT) :]
-            else:
-                continue
-            parts = Path(rel).parts
-            if Path(rel).is_absolute() or ".." in parts:
-                raise FmuBuildError(f"{sdist}: member {name!r} points outside its folder")
-            target = dest.joinpath(*parts)
-            if member.isdir():
-                target.mkdir(parents=True, exist_ok=True)
-            elif member.isfile():
-                target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(tar.extractfile(member).read())  # type: ignore[union-attr]
-            else:
-                raise FmuBuildError(f"{sdist}: member {name!r} is not a regular file")
-    if not (dest / "CMakeLists.txt").is_file():
-        raise FmuBuildError(f"{sdist} has no {SDIST3_EXPORT}CMakeLists.txt")
-
-
 def patched_tree3(dest: Path, sdist: Path | None = None) -> Path:
     """pythonfmu3's export library extracted to *dest* with the patches applied."""
     sdist = fetch_sdist3() if sdist is None else Path(sdist)
     check_sdist3(sdist)
-    _extract(sdist, Path(dest))
+    _extract_export(sdist, Path(dest), SDIST3_EXPORT, SDIST3_LICENSE)
     try:
         apply_patches(Path(dest), SOURCE3)
     except PatchError as exc:  # (its message names pythonfmu's release)
