@@ -52,14 +52,15 @@ def _num(value, vtype: str) -> str:
     return repr(float(value))  # shortest string that round-trips exactly
 
 
-def _insert(root: ET.Element, elem: ET.Element) -> None:
-    """Insert/replace a top-level element at its schema position."""
+def _insert(root: ET.Element, elem: ET.Element, order: Sequence[str] = _ORDER) -> None:
+    """Insert/replace a top-level element at its schema position (*order*: the schema's
+    child order, FMI 2.0's by default; ``model_description3`` gives FMI 3.0's)."""
     for old in root.findall(elem.tag):
         root.remove(old)
-    rank = _ORDER.index(elem.tag)
+    rank = order.index(elem.tag)
     pos = 0
     for i, child in enumerate(list(root)):
-        if child.tag in _ORDER and _ORDER.index(child.tag) < rank:
+        if child.tag in order and order.index(child.tag) < rank:
             pos = i + 1
     root.insert(pos, elem)
 

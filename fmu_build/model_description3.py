@@ -19,10 +19,13 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
+from functools import partial
 
 from fmu_src.fmi3 import FMI3_TYPES, TIME_NAME
 from fmu_src.vartable import UNITS, Var, effective_initial
 
+from .model_description import _insert as _insert_at
+from .model_description import _num
 from .specs import DEFAULT_CAPABILITIES, DEFAULT_EXPERIMENT, FmuBuildError
 
 #: child order of fmiModelDescription (FMI 3.0 schema)
@@ -38,6 +41,8 @@ _ORDER = (
     "ModelStructure",
     "Annotations",
 )
+#: a top-level element inserted or replaced at its FMI 3.0 schema position
+_insert = partial(_insert_at, order=_ORDER)
 #: FMI 2.0 capability flag -> FMI 3.0's name
 _FLAG3 = {
     "canGetAndSetFMUstate": "canGetAndSetFMUState",
@@ -55,10 +60,6 @@ _FLAGS2_ONLY = (
     "canNotUseMemoryManagementFunctions",
     "maxOutputDerivativeOrder",
 )
-
-
-def _num(value, vtype: str) -> str:
-    return str(int(value)) if vtype == "Integer" else repr(float(value))
 
 
 def _start_of(elem: ET.Element, vtype: str):
@@ -92,17 +93,6 @@ def _variable(v: Var, vr: str) -> ET.Element:
         else:
             elem.set("start", _num(v.start, v.type))
     return elem
-
-
-def _insert(root: ET.Element, elem: ET.Element) -> None:
-    for old in root.findall(elem.tag):
-        root.remove(old)
-    rank = _ORDER.index(elem.tag)
-    pos = 0
-    for i, child in enumerate(list(root)):
-        if child.tag in _ORDER and _ORDER.index(child.tag) < rank:
-            pos = i + 1
-    root.insert(pos, elem)
 
 
 def postprocess_model_description3(
