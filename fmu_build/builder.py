@@ -16,7 +16,7 @@ from pathlib import Path
 from fmu_src.vartable import Var, check_table
 
 from .bridge import PLATFORM, bridge_binary
-from .compiled import fmu_resources
+from .compiled import activate, fmu_resources
 from .documentation import render_index
 from .model_description import postprocess_model_description, rewrite_model_description
 from .scratch import scratch_dir
@@ -31,8 +31,13 @@ FMI3_ONLY = ("resources/fmu_src/fmi3.py",)
 def load_table(script: Path, attr: str = "TABLE") -> tuple[Var, ...] | None:
     """Import *script* (under a private module name) and return its ``attr``.
 
-    The script's folder is importable while it runs, as ``resources/`` is in the FMU.
+    The script's folder is importable while it runs, as ``resources/`` is in the FMU.  The
+    adapters' compiled hot path is made importable first (``compiled.activate``): the
+    script imports ``fmu_src.base``, which chooses its hot path once per process, and a
+    process that builds and then runs the FMUs (``emla-cosim run`` on a fresh checkout)
+    would otherwise run them all interpreted.
     """
+    activate("fmu_src")
     name = f"_build_fmu_{script.stem}"
     spec = importlib.util.spec_from_file_location(name, script)
     assert spec is not None and spec.loader is not None  # a .py file: the source loader

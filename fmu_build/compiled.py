@@ -13,9 +13,12 @@ gives the interpreted step's numbers to the last bit; tests/test_compiled_step_b
 
     emla_controller_fmu/quintic_eval.py + .pxd
                                     ->  emla_controller_fmu/_quintic_eval_compiled.abi3.so
+    fmu_src/hot_path.py + .pxd      ->  fmu_src/_hot_path_compiled.abi3.so
 
 (the DRS-BLF law of one sample, ``drs_blf.law_module``'s guarded import, and the planner's
-segment lookup and quintic evaluation, ``planner.evaluation_module``'s, the same way)
+segment lookup and quintic evaluation, ``planner.evaluation_module``'s, and the adapters'
+doStep bookkeeping and repeated-list fast paths, ``fmu_src.base.hot_path_module``'s, the
+same way; every FMU carries the last)
 
 ``compiled_module()`` returns the binary, built once per set of inputs (source, .pxd,
 Cython, the C compiler, the flags) into ``build/compiled/<key>/`` of a source checkout (or
@@ -113,7 +116,17 @@ COMPILED = (
         "build_fmu: {why}: the planner runs its interpreted evaluation instead of the "
         'compiled one (docs/fmi-build.md, "The compiled step")',
     ),
+    CompiledForm(
+        "fmu_src",
+        "hot_path",
+        "_hot_path_compiled",
+        "build_fmu: {why}: the FMU adapters run their interpreted hot path instead of the "
+        'compiled one (docs/fmi-build.md, "The compiled hot path")',
+    ),
 )
+#: the packages every FMU runs the compiled modules of (the adapters' hot path), whatever
+#: its entry's ``compiled`` names
+EVERY_FMU = ("fmu_src",)
 #: the Limited API version the binaries are built for (CPython 3.10 and later load them)
 LIMITED_API = "0x030A0000"
 CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
@@ -300,7 +313,11 @@ def fmu_resources(package_dirs, only=None) -> dict[str, bytes]:
     for p in package_dirs:
         package = Path(p).name
         for form in _forms(package):
-            if only is not None and not {package, f"{package}.{form.name}"} & set(only):
+            if (
+                only is not None
+                and package not in EVERY_FMU
+                and not {package, f"{package}.{form.name}"} & set(only)
+            ):
                 continue
             lib = compiled_module(f"{form.package}.{form.name}")
             if lib is not None:

@@ -93,8 +93,10 @@ class VariableAccess:
         self._set_plans: dict[tuple[int, ...], tuple[Any, ...]] = {}
         # tuple of value references -> reader (or None: generic)
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]] | None] = {}
-        self._last_set = (None, ())  # the last list written: (list, (n, writer))
-        self._last_get = (None, None)  # the last list read in Stepping Mode: (list, reader)
+        # the last list written and its plan, the last list read in Stepping Mode and its
+        # reader: kept by fmu_src.hot_path.HotPath, whose fast paths run them
+        self._set_vrs, self._set_n, self._set_writer = None, -1, None
+        self._get_vrs, self._get_reader = None, None
         # the same for fmi2GetInteger: value references of the attribute-backed Integer
         # outputs, the plans and the last list read
         int_outputs = {v.name for v in self.TABLE if v.causality == "output"}
@@ -106,13 +108,12 @@ class VariableAccess:
             and var.name not in getters_computed
         }
         self._get_int_plans: dict[tuple[int, ...], Callable[[], list[int]] | None] = {}
-        self._last_get_int = (None, None)
+        self._int_vrs, self._int_reader = None, None
 
-    def get_real(self, vrs):
+    def _get_real_planned(self, vrs):
+        """fmi2GetReal off ``HotPath.get_real``'s fast path: the list's plan (built now and
+        kept as the last list's), or the generic path."""
         if self._phase == _PHASE_STEPPING:
-            last = self._last_get
-            if vrs == last[0]:  # the same list as the previous read: its plan
-                return last[1]()
             key = tuple(vrs)
             plan = self._get_plans.get(key, _NO_PLAN)
             if plan is _NO_PLAN:
@@ -120,7 +121,7 @@ class VariableAccess:
                 if len(self._get_plans) < _MAX_PLANS:
                     self._get_plans[key] = plan
             if plan is not None:
-                self._last_get = (list(key), plan)
+                self._get_vrs, self._get_reader = list(key), plan
                 return plan()
         get = self._real_get
         try:
@@ -137,24 +138,22 @@ class VariableAccess:
             return None
         return partial(_reader([(names[vr], None) for vr in key]), self)
 
-    def set_real(self, vrs, values):
-        last = self._last_set
-        if vrs == last[0]:  # the same list as the previous write: its writer
-            plan = last[1]
-        else:
-            key = tuple(vrs)
-            plan = self._set_plans.get(key)
-            if plan is None:
-                inputs = self._real_input_vr
-                plan = (
-                    (len(key), _writer(tuple(inputs[vr] for vr in key)))
-                    if key and all(vr in inputs for vr in key)
-                    else ()
-                )
-                if len(self._set_plans) < _MAX_PLANS:
-                    self._set_plans[key] = plan
-            if plan:
-                self._last_set = (list(key), plan)
+    def _set_real_planned(self, vrs, values):
+        """fmi2SetReal off ``HotPath.set_real``'s fast path: the list's plan (built now and
+        kept as the last list's), or the generic path."""
+        key = tuple(vrs)
+        plan = self._set_plans.get(key)
+        if plan is None:
+            inputs = self._real_input_vr
+            plan = (
+                (len(key), _writer(tuple(inputs[vr] for vr in key)))
+                if key and all(vr in inputs for vr in key)
+                else ()
+            )
+            if len(self._set_plans) < _MAX_PLANS:
+                self._set_plans[key] = plan
+        if plan:
+            self._set_vrs, self._set_n, self._set_writer = list(key), plan[0], plan[1]
         if plan and len(values) == plan[0]:
             plan[1](self, values)
             self._in_ver += 1
@@ -246,11 +245,9 @@ class VariableAccess:
             self._refused_write(call, type_name, vrs, values, exc)
         return None
 
-    def get_integer(self, vrs):
-        if self._phase == _PHASE_STEPPING:  # the fast path, as get_real's
-            last = self._last_get_int
-            if vrs == last[0]:
-                return last[1]()
+    def _get_integer_planned(self, vrs):
+        """fmi2GetInteger off ``HotPath.get_integer``'s fast path, as ``_get_real_planned``."""
+        if self._phase == _PHASE_STEPPING:
             key = tuple(vrs)
             plan = self._get_int_plans.get(key, _NO_PLAN)
             if plan is _NO_PLAN:
@@ -258,7 +255,7 @@ class VariableAccess:
                 if len(self._get_int_plans) < _MAX_PLANS:
                     self._get_int_plans[key] = plan
             if plan is not None:
-                self._last_get_int = (list(key), plan)
+                self._int_vrs, self._int_reader = list(key), plan
                 return plan()
         return self._typed_get("fmi2GetInteger", "Integer", vrs, super().get_integer)
 

@@ -48,9 +48,11 @@ from math import isfinite
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
+from emla_spec.compiled_forms import choose, file_sha256
+from fmu_src import hot_path
 from fmu_src.access import VariableAccess
 from fmu_src.bridge_contract import PatchedBridgeContract
-from fmu_src.registration import check_communication_point, fmi_log, nonfinite, report_error
+from fmu_src.registration import fmi_log, nonfinite, report_error
 from fmu_src.slave_common import (
     _PHASE_CALL,
     _PHASE_INITIALIZATION,
@@ -67,7 +69,43 @@ from fmu_src.start_values import START_VALUES_FILE, StartValues
 from fmu_src.state import FmuState
 from fmu_src.vartable import FIXED_STEP, Var, internal_step
 
+#: "interpreted" runs fmu_src/hot_path.py as Python even where its compiled form is there;
+#: "compiled" makes a missing compiled form an error; unset or "auto": compiled if there.
+#: Read once, when this module is first imported in a process (the classes' base is chosen
+#: then: every FMU of a process shares it)
+HOT_PATH_ENV = "EMLA_COSIM_HOT_PATH"
+#: the hash of the hot_path.py this module runs, taken when it is imported
+_HOT_PATH_SHA256 = file_sha256(hot_path.__file__)
+
+
+def _import_compiled():
+    # the guarded import: built by fmu_build.compiled, may be missing (no module to check)
+    from fmu_src import _hot_path_compiled  # type: ignore[attr-defined]
+
+    return _hot_path_compiled
+
+
+def hot_path_module():
+    """(module, kind): the module whose ``HotPath`` the adapters run, "compiled"
+    (``fmu_src._hot_path_compiled``, built by ``fmu_build.compiled`` from ``hot_path.py``;
+    in every FMU's resources) or "interpreted (why)": the same results to the last bit
+    either way.  ``$EMLA_COSIM_HOT_PATH`` forces either."""
+    return choose(
+        hot_path,
+        _import_compiled,
+        _HOT_PATH_SHA256,
+        HOT_PATH_ENV,
+        "hot path",
+        "fmu_src/hot_path.py",
+    )
+
+
+_hot_path, HOT_PATH_KIND = hot_path_module()
+HotPath = _hot_path.HotPath
+
 __all__ = [
+    "HOT_PATH_KIND",
+    "HotPath",
     "START_VALUES_FILE",
     "CoreSlave",
     "Fmi2StatusError",
@@ -78,7 +116,7 @@ __all__ = [
 ]
 
 
-class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fmi2Slave):
+class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fmi2Slave):
     """Base of the product FMUs; subclasses set ``TABLE`` and implement the hooks.
 
     Hooks (all optional except ``_build`` and ``_step``):
@@ -273,64 +311,6 @@ class CoreSlave(VariableAccess, FmuState, StartValues, PatchedBridgeContract, Fm
             # stock bridge, which passes no message to the host with debug logging off
             report_error(msg)
             self._refuse()  # fmi2Error where the bridge can say so (patched bridge)
-
-    def do_step(self, current_time, step_size):
-        try:
-            if self._phase == _PHASE_TERMINATED:
-                return self._fail(
-                    f"fmi2DoStep(currentCommunicationPoint={current_time!r}, "
-                    f"communicationStepSize={step_size!r}) after fmi2Terminate "
-                    "refused (fmi2Reset or a new instance starts again)",
-                    Fmi2Status.error,
-                )
-            if self._core is None:
-                why = self._init_error or (
-                    "the model is not initialized (no fmi2ExitInitializationMode)"
-                )
-                return self._fail(f"{why}; doStep at t={current_time!r} refused")
-            H = self._H
-            if step_size != H:  # also the first step (H is None)
-                problem = self._check_step_size(current_time, step_size)
-                if problem:
-                    return problem[0]
-                H = self._H
-            # fast path: exactly the expected point (a host counting t_k = t0 + k H, or one
-            # accumulating t += H); otherwise the tolerant check, which names the problem
-            if current_time != self._t_next and current_time != (self._start_time + self._k * H):
-                problem = check_communication_point(current_time, step_size, self._t_next, H)
-                if problem:
-                    return self._fail(problem)
-            if self._check_inputs:  # an input write since the last scan may be non-finite
-                bad = nonfinite(self, self.TABLE, ("input",))
-                if bad:
-                    what = ", ".join(f"{n}={v!r}" for n, v in bad)
-                    return self._fail(f"non-finite input {what} at t={current_time!r}")
-                self._check_inputs = False
-            m = self._m
-            if m == 1:
-                n = self._n + 1
-                self._step(self._start_time + n * self._h)
-            else:  # m internal steps of h
-                n = self._n
-                t0 = self._start_time
-                h = self._h
-                for _ in range(m):
-                    n += 1
-                    self._step(t0 + n * h)
-            self._n = n
-            self._k += 1
-            self._t_next = current_time + step_size
-            if self._publishes:
-                self._publish()
-            return True
-        except Fmi2StatusError:
-            raise
-        except StepError as exc:
-            return self._fail(f"{exc} (doStep at t={current_time!r})", Fmi2Status.error)
-        except Exception as exc:  # noqa: BLE001 - an exception here would be fmi2Fatal
-            return self._fail(
-                f"internal error {exc!r} in doStep at t={current_time!r}", Fmi2Status.error
-            )
 
     def _check_step_size(self, current_time, step_size):
         """None if ``step_size`` may be taken now; otherwise ``(False,)`` after logging why.

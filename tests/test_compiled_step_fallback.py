@@ -114,10 +114,10 @@ def test_plant_fmu_after_a_load_fmu_whose_folder_is_gone(compiled, fmu_dir, tmp_
 
 
 def test_fmus_carry_only_the_compiled_modules_they_run(compiled, fmu_dir):
-    """The plant FMU carries the compiled step, the DRS-BLF FMUs the compiled law, the
-    trajectory the planner's compiled evaluation; the PID and the load profile bundle those
-    packages but run none of them, and carry no compiled module
-    (``emla_spec.registry.FmuEntry.compiled``)."""
+    """Every FMU carries the adapters' compiled hot path; the plant FMU the compiled step,
+    the DRS-BLF FMUs the compiled law, the trajectory the planner's compiled evaluation; the
+    PID and the load profile bundle those packages but run none of their compiled modules,
+    and carry none of them (``emla_spec.registry.FmuEntry.compiled``)."""
     carried = {}
     for fmu in sorted(fmu_dir.glob("*.fmu")):
         with zipfile.ZipFile(fmu) as zf:
@@ -126,12 +126,13 @@ def test_fmus_carry_only_the_compiled_modules_they_run(compiled, fmu_dir):
                 for n in zf.namelist()
                 if n.startswith("resources/") and n.endswith(".so")
             )
-    assert carried["EmlaPlant"] == ["_fast_compiled.abi3.so"]
-    assert carried["DrsBlfController"] == ["_drs_blf_law_compiled.abi3.so"]
-    assert carried["DrsBlfIController"] == ["_drs_blf_law_compiled.abi3.so"]
-    assert carried["QuinticTrajectory"] == ["_quintic_eval_compiled.abi3.so"]
+    hot = "_hot_path_compiled.abi3.so"
+    assert carried["EmlaPlant"] == ["_fast_compiled.abi3.so", hot]
+    assert carried["DrsBlfController"] == ["_drs_blf_law_compiled.abi3.so", hot]
+    assert carried["DrsBlfIController"] == ["_drs_blf_law_compiled.abi3.so", hot]
+    assert carried["QuinticTrajectory"] == [hot, "_quintic_eval_compiled.abi3.so"]
     for model in ("PidController", "LoadProfile"):
-        assert carried[model] == [], model
+        assert carried[model] == [hot], model
 
 
 def _both_forms(scn, fmu_dir, record, monkeypatch):

@@ -78,7 +78,7 @@ def test_integer_fast_path_is_taken_and_bounded():
     for s, name in ((c, "constraint_events"), (p, "drive_limited")):
         s.do_step(0.0, 1e-3)
         assert s.get_integer([{v.name: k for k, v in s.vars.items()}[name]]) == [0]
-        assert len(s._get_int_plans) == 1 and s._last_get_int[1] is not None
+        assert len(s._get_int_plans) == 1 and s._int_reader is not None
     # a Real or unknown value reference keeps the generic path (and its refusal)
     assert c.get_integer([vr_c["u_q"]]) == [0]
     assert c._get_int_plans[(vr_c["u_q"],)] is None
