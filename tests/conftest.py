@@ -318,9 +318,10 @@ def fmus(fmu_dir) -> Path:
 # (tests/test_compiled_law.py has fixtures of these names of its own: the compiled law)
 
 
-@pytest.fixture(scope="session")
-def compiled():
-    """The compiled module, loaded from the build's binary (not through step_module)."""
+def load_compiled_form(module: str, what: str):
+    """The compiled module *module* (a dotted name of ``fmu_build.compiled.COMPILED``),
+    loaded from the build's binary, not through its guarded import; skipped where it cannot
+    be built, and a failure in CI, which must build *what* ("the compiled step")."""
     import os
 
     from fmu_build import compiled as build
@@ -328,13 +329,19 @@ def compiled():
     tools, missing = build.compiler()
     if missing:
         if os.environ.get("CI"):
-            pytest.fail(f"CI must build the compiled step: {missing}")
-        pytest.skip(f"the compiled step cannot be built here: {missing}")
-    lib = build.build_compiled()
-    spec = importlib.util.spec_from_file_location("plant_model._fast_compiled", lib)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+            pytest.fail(f"CI must build {what}: {missing}")
+        pytest.skip(f"{what} cannot be built here: {missing}")
+    lib = build.compiled_module(module)
+    spec = importlib.util.spec_from_file_location(module, lib)
+    loaded = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(loaded)
+    return loaded
+
+
+@pytest.fixture(scope="session")
+def compiled():
+    """The compiled module, loaded from the build's binary (not through step_module)."""
+    return load_compiled_form("plant_model._fast_compiled", "the compiled step")
 
 
 @pytest.fixture

@@ -6,14 +6,13 @@ carry the compiled law and log which form they run."""
 
 from __future__ import annotations
 
-import importlib.util
-import os
 import random
 import sys
 import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import load_compiled_form
 
 import emla_controller_fmu.drs_blf as drs_blf_module
 from emla_controller_fmu import drs_blf_law
@@ -27,16 +26,7 @@ MODULE = "emla_controller_fmu._drs_blf_law_compiled"
 @pytest.fixture(scope="module")
 def compiled():
     """The compiled law, loaded from the build's binary (not through law_module)."""
-    tools, missing = build.compiler()
-    if missing:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI must build the compiled law: {missing}")
-        pytest.skip(f"the compiled law cannot be built here: {missing}")
-    lib = build.compiled_module("emla_controller_fmu")
-    spec = importlib.util.spec_from_file_location(MODULE, lib)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_compiled_form(MODULE, "the compiled law")
 
 
 @pytest.fixture

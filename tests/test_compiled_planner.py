@@ -8,15 +8,14 @@ the same numbers with either."""
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import math
-import os
 import random
 import sys
 import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import load_compiled_form
 
 import emla_controller_fmu.planner as planner
 from emla_controller_fmu import quintic_eval
@@ -37,16 +36,7 @@ GENERAL = [
 def compiled():
     """The compiled evaluation, loaded from the build's binary (not through
     evaluation_module)."""
-    tools, missing = build.compiler()
-    if missing:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI must build the compiled evaluation: {missing}")
-        pytest.skip(f"the compiled evaluation cannot be built here: {missing}")
-    lib = build.compiled_module(MODULE)
-    spec = importlib.util.spec_from_file_location(MODULE, lib)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_compiled_form(MODULE, "the compiled evaluation")
 
 
 @pytest.fixture
