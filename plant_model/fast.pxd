@@ -45,15 +45,27 @@ cpdef double air_gap_torque(double k15p, double L_q, double iq, double lam, doub
 @cython.locals(f=double)
 cpdef double quantize(double x, double q, double kmax)
 
+cdef int NOISE_CAPACITY
+
+cdef class Normals
+
 @cython.final
 cdef class NormalStream:
     cdef public object fill
+    cdef public Normals gen
     cdef readonly int block
-    cdef public list values
+    cdef double buf[256]  # NOISE_CAPACITY
+    cdef readonly int n
     cdef public int pos
 
-    @cython.locals(i=int, n=int, values=list)
-    cpdef int reserve(self, int k)
+    @cython.locals(i=int, m=int, j=int, need=int)
+    cpdef int reserve(self, int k) except -1
+    @cython.locals(i=int, j=int)
+    cpdef tuple take(self, int k)
+    @cython.locals(j=int)
+    cpdef tuple unread(self)
+    @cython.locals(j=int)
+    cpdef load(self, object values)
 
 @cython.final
 cdef class Sensors:
@@ -63,7 +75,7 @@ cdef class Sensors:
 
     cpdef tuple read(self, double x, double vm, double iq, double id_, double lam,
                      double psi_hp)
-    @cython.locals(i=int, z=list, s=NormalStream, omega=double, tau=double, z_x=double,
+    @cython.locals(i=int, s=NormalStream, omega=double, tau=double, z_x=double,
                    z_v=double, z_q=double, z_d=double)
     cdef (double, double, double, double, double, double) _read(
         self, double x, double vm, double iq, double id_, double lam, double psi_hp)
@@ -74,7 +86,7 @@ cdef class Inverter:
     cdef public NormalStream stream
 
     cpdef tuple noise(self)
-    @cython.locals(i=int, z=list, s=NormalStream, sig=double, z_q=double, z_d=double)
+    @cython.locals(i=int, s=NormalStream, sig=double, z_q=double, z_d=double)
     cdef (double, double) _noise(self)
     cpdef tuple apply(self, double u_q, double u_d)
     @cython.locals(um=double, aq=double, ad=double, k=double, n_q=double, n_d=double)
@@ -120,7 +132,7 @@ cdef class DriveStep:
     cdef public NormalStream stream
 
     @cython.locals(N=int, H=double, fixed=int, j=int, n=int, n1=int, total=int,
-                   limited=int, lim=bint, k=int, z=list, nq=double, nd=double,
+                   limited=int, lim=bint, k=int, s=NormalStream, nq=double, nd=double,
                    iq_ref=double, lam=double,
                    iq_m=double, id_m=double, v_m=double, uq_n=double, ud_n=double,
                    uq_a=double, ud_a=double, psi_t=double, psi_hp=double,
@@ -148,5 +160,9 @@ cdef class Normals:
     cdef unsigned int _word(self)
     @cython.locals(a=cython.uint, b=cython.uint)
     cdef double _random(self)
-    @cython.locals(_i=int, x2pi=double, g2rad=double, out=list)
+    @cython.locals(x2pi=double, g2rad=double)
+    cdef double _next(self)
+    @cython.locals(_i=int, out=list)
     cpdef list fill(self, int n)
+    @cython.locals(j=int)
+    cpdef fill_into(self, NormalStream stream, int start, int n)

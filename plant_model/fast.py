@@ -399,29 +399,76 @@ def quantize(x: float, q: float, kmax: float) -> float:
     return f  # NaN
 
 
+#: the values a NormalStream holds at once (a C array of doubles in the compiled form):
+#: its block, which starts with what was left of the one before
+NOISE_CAPACITY = 256
+_NO_VALUES = (0.0,) * NOISE_CAPACITY  # an empty NormalStream's buffer
+
+
 class NormalStream:
     """Standard normals drawn ahead in blocks of ``block`` and handed out in order: the
-    values ``values[pos:]`` are unread.  ``fill(n)`` gives the generator's next n values
-    (``Normals.fill``, or ``normal_streams._standard_normals`` over a ``random.Random``;
-    ``normal_streams._NormalStream`` holds the generator and the state)."""
+    values ``buf[pos:n]`` are unread.  The generator is ``gen`` (a ``Normals``, which
+    writes into ``buf`` itself), or, with ``gen`` None, ``fill(n)``, the next n values as
+    a list (``normal_streams._standard_normals`` over a ``random.Random``);
+    ``normal_streams._NormalStream`` holds the generator and the state.
 
-    def __init__(self, fill: Callable[[int], list[float]], block: Int) -> None:
+    SPEED: ``buf`` is a C array in the compiled form, so that neither a block nor a value
+    read from it is a Python object (docs/benchmarks.md, "Python objects in the compiled
+    plant step"); interpreted it is a list.  A reservation is at most ``block`` values.
+    """
+
+    def __init__(
+        self, fill: Callable[[int], list[float]] | None, block: Int, gen: Normals | None = None
+    ) -> None:
+        if not 0 < block <= NOISE_CAPACITY:
+            raise ValueError(f"NormalStream: block={block!r} must be 1 to {NOISE_CAPACITY}")
+        if fill is None and gen is None:
+            raise ValueError("NormalStream: a fill function or a Normals generator is needed")
         self.fill = fill
+        self.gen = gen
         self.block = block
-        self.values: list[float] = []
+        self.buf = list(_NO_VALUES)
+        self.n = 0
         self.pos = 0
 
     def reserve(self, k: Int) -> int:
-        """i: the next ``k`` values are ``values[i:i + k]`` (read, not copied)."""
+        """i: the next ``k`` values (``k`` at most ``block``) are ``buf[i:i + k]``."""
         i = self.pos
-        if i + k > len(self.values):  # a new block, starting with the unread values
-            values = self.values[i:]
-            n = (k if k > self.block else self.block) - len(values)
-            values.extend(self.fill(n))
-            self.values = values
+        if i + k > self.n:  # a new block, starting with the unread values
+            if not 0 <= k <= self.block:
+                raise ValueError(f"NormalStream: {k} values reserved, at most {self.block}")
+            m = self.n - i
+            for j in range(m):
+                self.buf[j] = self.buf[i + j]
+            need = self.block - m
+            if self.gen is not None:
+                self.gen.fill_into(self, m, need)
+            else:
+                drawn = self.fill(need)
+                for j in range(need):
+                    self.buf[m + j] = drawn[j]
+            self.n = self.block
             i = 0
         self.pos = i + k
         return i
+
+    def take(self, k: Int) -> tuple[float, ...]:
+        """The next ``k`` values (for callers outside this file)."""
+        i = self.reserve(k)
+        return tuple([self.buf[i + j] for j in range(k)])
+
+    def unread(self) -> tuple[float, ...]:
+        """The values drawn ahead and not read yet."""
+        return tuple([self.buf[j] for j in range(self.pos, self.n)])
+
+    def load(self, values: Sequence[float]) -> None:
+        """``values`` as the unread ones, the next block drawn after them."""
+        if len(values) > NOISE_CAPACITY:
+            raise ValueError(f"NormalStream: {len(values)} unread values, at most {NOISE_CAPACITY}")
+        for j in range(len(values)):
+            self.buf[j] = float(values[j])
+        self.n = len(values)
+        self.pos = 0
 
 
 class Sensors:
@@ -470,19 +517,17 @@ class Sensors:
             s = self.stream
             if self.x_sig > 0.0:
                 i = s.reserve(4)
-                z = s.values
-                z_x = z[i]
+                z_x = s.buf[i]
                 x = x + (0.0 + z_x * self.x_sig)
                 i += 1
             else:
                 i = s.reserve(3)
-                z = s.values
             # each value taken into a float first (SPEED: a C double in the compiled form,
             # not Python float arithmetic; with Inverter._noise's, 1.6-2.5 k instructions
             # of a plant step, docs/benchmarks.md)
-            z_v = z[i]
-            z_q = z[i + 1]
-            z_d = z[i + 2]
+            z_v = s.buf[i]
+            z_q = s.buf[i + 1]
+            z_d = s.buf[i + 2]
             vm = vm + (0.0 + z_v * self.v_sig)
             iq = iq + (0.0 + z_q * self.i_sig)
             id_ = id_ + (0.0 + z_d * self.i_sig)
@@ -513,9 +558,8 @@ class Inverter:
         if sig:
             s = self.stream
             i = s.reserve(2)
-            z = s.values
-            z_q = z[i]  # (a C double in the compiled form, as in Sensors._read)
-            z_d = z[i + 1]
+            z_q = s.buf[i]  # (a C double in the compiled form, as in Sensors._read)
+            z_d = s.buf[i + 1]
             return 0.0 + z_q * sig, 0.0 + z_d * sig
         return 0.0, 0.0
 
@@ -766,9 +810,7 @@ class DriveStep:
         psi_t, psi_hp = self.flux.at(xm)
         lam = self.L_d * id_ + psi_t
         # the drive's sensor noise: 3 values per period, in the order of the periods
-        if self.noisy:
-            k = self.stream.reserve(3 * N)
-            z = self.stream.values
+        s = self.stream
         limited = 0
         total = 0
         uq_a = 0.0
@@ -776,10 +818,10 @@ class DriveStep:
         for j in range(N):
             # the sample at t_j
             if self.noisy:
-                z_q = z[k]
-                z_d = z[k + 1]
-                z_v = z[k + 2]
-                k += 3
+                k = s.reserve(3)
+                z_q = s.buf[k]
+                z_d = s.buf[k + 1]
+                z_v = s.buf[k + 2]
                 iq_m = iq + (0.0 + z_q * self.i_sig)
                 id_m = id_ + (0.0 + z_d * self.i_sig)
                 v_m = vm + (0.0 + z_v * self.v_sig)
@@ -912,20 +954,28 @@ class Normals:
         b = self._word() >> 6
         return (a * 67108864.0 + b) * (1.0 / 9007199254740992.0)
 
+    def _next(self) -> float:
+        """The next standard normal, as one call of ``rng.gauss(0.0, 1.0)``."""
+        if self.has_next:
+            self.has_next = False
+            return self.next_value
+        x2pi = self._random() * TWOPI
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - self._random()))
+        self.next_value = math.sin(x2pi) * g2rad
+        self.has_next = True
+        return math.cos(x2pi) * g2rad
+
     def fill(self, n: Int) -> list[float]:
         """The next ``n`` standard normals, as ``n`` calls of ``rng.gauss(0.0, 1.0)``."""
         out: list[float] = []
         for _i in range(n):
-            if self.has_next:
-                self.has_next = False
-                out.append(self.next_value)
-            else:
-                x2pi = self._random() * TWOPI
-                g2rad = math.sqrt(-2.0 * math.log(1.0 - self._random()))
-                out.append(math.cos(x2pi) * g2rad)
-                self.next_value = math.sin(x2pi) * g2rad
-                self.has_next = True
+            out.append(self._next())
         return out
+
+    def fill_into(self, stream: NormalStream, start: Int, n: Int) -> None:
+        """The next ``n`` standard normals into ``stream.buf[start:start + n]``."""
+        for j in range(n):
+            stream.buf[start + j] = self._next()
 
 
 def make_rigid_advance(

@@ -77,7 +77,7 @@ class _NormalStream:
     step keeps ``random.Random``, whose generator is C already; ``fast.Normals``
     interpreted gives the same numbers, slowly.
 
-    ``reserve(k)``: where the next ``k`` values are; ``state()``/``restore()``: the
+    ``take(k)``: the next ``k`` values; ``state()``/``restore()``: the
     generator's state (``random.Random.getstate()``'s form either way) and the unread
     values.  ``stream_type`` and ``normals`` are the step module's classes
     (``plant_model.step_choice``): ``fast``'s, or their compiled forms, which have the
@@ -94,20 +94,19 @@ class _NormalStream:
     ):
         self.rng = random.Random(seed)
         self.gen = None if normals is None else normals(self.rng.getstate())
-        self.stream = stream_type(self._fill(), NOISE_BLOCK)
+        self.stream = stream_type(self._fill(), NOISE_BLOCK, self.gen)
 
-    def _fill(self) -> Callable[[int], list[float]]:
-        return functools.partial(_standard_normals, self.rng) if self.gen is None else self.gen.fill
+    def _fill(self) -> Callable[[int], list[float]] | None:
+        """The stream's fill function where it has no ``Normals`` generator."""
+        return functools.partial(_standard_normals, self.rng) if self.gen is None else None
 
-    def reserve(self, k: int) -> tuple[list[float], int]:
-        """(values, i): the next ``k`` values are values[i:i + k] (read, not copied)."""
-        i = self.stream.reserve(k)
-        return self.stream.values, i
+    def take(self, k: int) -> tuple[float, ...]:
+        """The next ``k`` values."""
+        return self.stream.take(k)
 
     def state(self) -> StreamState:
         rng_state = self.rng.getstate() if self.gen is None else self.gen.state()
-        stream = self.stream
-        return rng_state, tuple(stream.values[stream.pos :])
+        return rng_state, self.stream.unread()
 
     def restore(self, state: StreamState) -> None:
         rng_state, unread = state
@@ -116,5 +115,5 @@ class _NormalStream:
             self.gen = type(self.gen)(self.rng.getstate())
         stream = self.stream
         stream.fill = self._fill()
-        stream.values = [float(z) for z in unread]
-        stream.pos = 0
+        stream.gen = self.gen
+        stream.load(unread)

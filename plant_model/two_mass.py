@@ -119,10 +119,10 @@ def torque_periods(plant: TwoMassPlant, iq_ref: float, nq: float, nd: float, F_L
     for j in range(N):
         # the sample at t_j
         if noisy:
-            zd, k = plant._noise_d.reserve(3)  # type: ignore[union-attr]  # torque: reset() made it
-            iq_m = iq + (0.0 + zd[k] * i_sig)
-            id_m = id_ + (0.0 + zd[k + 1] * i_sig)
-            v_m = vm + (0.0 + zd[k + 2] * v_sig)
+            zd = plant._noise_d.take(3)  # type: ignore[union-attr]  # torque: reset() made it
+            iq_m = iq + (0.0 + zd[0] * i_sig)
+            id_m = id_ + (0.0 + zd[1] * i_sig)
+            v_m = vm + (0.0 + zd[2] * v_sig)
         else:
             iq_m, id_m, v_m = iq, id_, vm
         uq_n, ud_n, I_q, I_d, lim = pi(iq_ref, iq_m, id_m, v_m, I_q, I_d)

@@ -257,7 +257,7 @@ def test_plant_snapshot_mid_block_continues_identically():
         return out
 
     run(45)  # part of the first block of each stream is read
-    assert 0 < plant._noise_m.stream.pos < len(plant._noise_m.stream.values)
+    assert 0 < plant._noise_m.stream.pos < plant._noise_m.stream.n
     snap = plant.get_snapshot()
     first = run(300)
     plant.set_snapshot(snap)
