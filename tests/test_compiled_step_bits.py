@@ -273,6 +273,44 @@ def test_normals_refuse_what_is_not_a_random_state(compiled):
             module.Normals((3, (1, 2, 3), None))
 
 
+@pytest.mark.parametrize("with_gen", [False, True])
+def test_a_noise_stream_hands_out_the_generators_values_across_blocks(compiled, with_gen):
+    """``fast.NormalStream``, compiled (its block a C array) and interpreted, filled by a
+    ``Normals`` or by a list function: reservations of 1-4 values over many blocks give
+    ``rng.gauss``'s sequence; ``unread``/``load`` carry the values drawn ahead; a block
+    of 0 or beyond the capacity, a reservation beyond the block and too many unread
+    values are refused, naming them."""
+    import random
+
+    for module in (compiled, fast):
+        rng = random.Random("emla:3:drive")
+        want = [rng.gauss(0.0, 1.0) for _ in range(2000)]
+        src = random.Random("emla:3:drive")
+        if with_gen:
+            s = module.NormalStream(None, 128, module.Normals(src.getstate()))
+        else:
+            s = module.NormalStream(module.Normals(src.getstate()).fill, 128)
+        got = []
+        k = 0
+        while len(got) < 1500:
+            k = k % 4 + 1
+            got.extend(s.take(k))
+        assert got[:1500] == want[:1500]
+        rest = s.unread()
+        assert 0 < len(rest) <= 128 and list(rest) == want[len(got) : len(got) + len(rest)]
+        s.load((1.5, -2.5))
+        assert s.take(2) == (1.5, -2.5)
+        with pytest.raises(ValueError, match="129 values reserved, at most 128"):
+            s.reserve(129)
+        with pytest.raises(ValueError, match="257 unread values, at most 256"):
+            s.load([0.0] * 257)
+        for block in (0, 257):
+            with pytest.raises(ValueError, match=f"block={block} must be 1 to 256"):
+                module.NormalStream(s.fill, block)
+        with pytest.raises(ValueError, match="a fill function or a Normals generator"):
+            module.NormalStream(None, 128)
+
+
 def test_a_snapshot_moves_between_the_compiled_and_the_interpreted_plant(
     with_compiled, monkeypatch
 ):
