@@ -83,11 +83,16 @@ def main() -> None:
     if why:
         raise SystemExit(f"instructions per step: cannot measure ({why})")
     short, long = (int(s) for s in args.instruction_steps.split(","))
+    # the FMUs built now if a source is newer, into the folder both runs are given (the
+    # runs start in benchmarks/): a build inside one of the two measured runs would be
+    # counted as that run's steps
+    from cosim.experiment.runner import ensure_fmus
+
+    fmu_dir = ensure_fmus((args.fmu_dir or REPO / "build" / "fmus").resolve())
     for interface in [s.strip() for s in args.interfaces.split(",") if s.strip()]:
         argv = [Path(__file__).name, "--scenario", str(Path(args.scenario).resolve())]
         argv += ["--interface", interface, "--controller", args.controller]
-        if args.fmu_dir:
-            argv += ["--fmu-dir", str(args.fmu_dir)]
+        argv += ["--fmu-dir", str(fmu_dir)]
         ir = _callgrind.per_step(argv, "--steps", short, long)
         print(
             f"{Path(args.scenario).stem} scenario, {interface} interface, {args.controller}, "

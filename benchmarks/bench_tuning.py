@@ -118,7 +118,8 @@ def rates(
     from cosim.tuning.objective import TuningSpec, evaluate
     from emla_spec import registry
 
-    interface = interface or load_scenario(scenario).interface
+    # --interface gives the key; the scenario's is the registry's Interface
+    interface = registry.INTERFACES[interface] if interface else load_scenario(scenario).interface
     names = registry.controller(controller).gain_names(interface)
     box = default_bounds(controller, names, interface=interface)
     print(f"  {controller}, {interface} interface, {len(names)} gains")

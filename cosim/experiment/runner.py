@@ -41,8 +41,8 @@ def _newest_source() -> float:
     root = fmu_build.REPO
     newest = 0.0
     for pkg in _SOURCE_PACKAGES:
-        for f in (root / pkg).glob("*.py"):
-            newest = max(newest, f.stat().st_mtime)
+        for f in [*(root / pkg).glob("*.py"), *(root / pkg).glob("*.pxd")]:
+            newest = max(newest, f.stat().st_mtime)  # the .pxd: the compiled forms' types
     for f in (root / "fmu_build" / "pythonfmu_export" / "patches").glob("*.patch"):
         newest = max(newest, f.stat().st_mtime)  # the FMU binary's patches
     return newest
