@@ -24,8 +24,9 @@ docs/fmi-build.md:
   steps per ``doStep``; the controllers (``SUBSTEPS = False``) run their discrete law at
   ``h = H``.  At H = 1 ms this is one internal step of 1 ms, as before.  The core is
   rebuilt for ``h`` at the first ``doStep`` if ``h`` is not 1 ms (nothing has been stepped
-  yet).  ``do_step`` also rejects NaN/inf inputs (``fmi2Discard`` and a log message naming
-  variable, value and time) and never lets an exception reach pythonfmu.
+  yet).  ``do_step`` (``fmu_src.hot_path.HotPath``, compiled where the build could) also
+  rejects NaN/inf inputs (``fmi2Discard`` and a log message naming variable, value and
+  time) and never lets an exception reach pythonfmu.
 * Time inside the FMU is ``start_time + n * h`` from an integer count ``n`` of internal
   steps, never the host's accumulated ``currentCommunicationPoint`` (results are then
   bit-identical across hosts).
