@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 from math import isfinite
+from typing import TYPE_CHECKING
 
 from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
@@ -102,7 +103,10 @@ def hot_path_module():
 
 
 _hot_path, HOT_PATH_KIND = hot_path_module()
-HotPath = _hot_path.HotPath
+if TYPE_CHECKING:  # the same class either way; the checker reads the interpreted file
+    from fmu_src.hot_path import HotPath
+else:
+    HotPath = _hot_path.HotPath
 
 __all__ = [
     "HOT_PATH_KIND",

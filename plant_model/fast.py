@@ -444,7 +444,7 @@ class NormalStream:
             if self.gen is not None:
                 self.gen.fill_into(self, m, need)
             else:
-                drawn = self.fill(need)
+                drawn = self.fill(need)  # type: ignore[misc]  # given where gen is None
                 for j in range(need):
                     self.buf[m + j] = drawn[j]
             self.n = self.block
