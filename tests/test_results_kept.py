@@ -58,6 +58,37 @@ def test_concurrent_runs_into_one_folder_leave_whole_files(fmu_dir, tmp_path):
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
+def test_sets_staged_at_once_use_their_own_files_and_stale_ones_go(tmp_path):
+    """Two sets staging one stem at once (as two processes into one folder do) never share
+    a staged file: each renames only its own.  A whole run deletes the staged files of a
+    process that is gone (a ``kill -9`` before the rename), never those of a live one."""
+    from cosim.results import staging
+
+    stem = tmp_path / "same_pid"
+    gone = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    dead = stem.with_name(f"same_pid.staged.{int(gone.stdout)}-abcdef.npz")
+    live = stem.with_name(f"same_pid.staged.{os.getppid()}-abcdef.npz")
+    for p in (dead, live):
+        p.write_bytes(b"left by a stopped set")
+    recs = [Recording(["time", "x"], [[0.0, k], [0.001, k]]) for k in (1.0, 2.0)]
+    with staging.Staging() as first:
+        recs[0].save(stem, ("npz",))
+        with staging.Staging() as second:
+            recs[1].save(stem, ("npz",))
+        assert first.tag != second.tag and recs[0].saved != recs[1].saved
+        first.commit()
+        assert Recording.load(stem.with_suffix(".npz"))["x"][0] == 1.0
+        second.commit()
+    assert Recording.load(stem.with_suffix(".npz"))["x"][0] == 2.0
+    assert not dead.exists() and live.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, "same_pid.npz"])
+
+
 def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     target = tmp_path / "r.json"
     fsio.write_text(target, "old")

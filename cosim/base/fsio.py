@@ -188,6 +188,18 @@ class AppendLog:
         self.close()
 
 
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` (the writer named in a file's name or header) still runs;
+    one of another user's counts as alive."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # alive, another user's
+        return True
+    return True
+
+
 _LOCKS: dict[str, int] = {}
 
 

@@ -36,6 +36,7 @@ from fmpy.fmi2 import (
 
 from cosim.base.archive import ArchiveError, safe_extract
 from cosim.base.errors import CosimError
+from cosim.base.fsio import process_alive
 from cosim.base.values import ValueRefused, check_int32
 from cosim.engine.hostcheck import path_problem
 from cosim.system.description import SystemError_
@@ -145,12 +146,7 @@ def remove_stale_extractions(tmp=None) -> list:
         pid_text = folder.name[len("emla_fmus_") :].partition("_")[0]
         if not pid_text.isdigit() or int(pid_text) == os.getpid():
             continue
-        try:
-            os.kill(int(pid_text), 0)
-            continue  # that process is alive
-        except ProcessLookupError:
-            pass
-        except OSError:  # alive, another user's
+        if process_alive(int(pid_text)):
             continue
         shutil.rmtree(folder, ignore_errors=True)
         removed.append(folder)

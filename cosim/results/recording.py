@@ -193,7 +193,7 @@ class Recording:
         (``.csv``) then, and ``kept_whole`` names the recording kept; a whole run's
         recording removes such files of an earlier abort.  While a
         ``cosim.results.staging.Staging`` is active, a whole recording is written as
-        ``stem.staged.npz`` (``.csv``), renamed when the set it belongs to is complete.
+        ``stem.staged.<id>.npz`` (``.csv``), renamed when the set it belongs to is complete.
         """
         stem = Path(stem)
         self.check_writable(stem)
@@ -201,7 +201,7 @@ class Recording:
         self.kept_whole: Path | None = None
         stage = staging.current()
         if stage is not None and not self.aborted:  # one of a set: renamed in place later
-            tag = staging.STAGED
+            tag = stage.tag
             stage.add(self, stem, _is_complete(stem.with_suffix(".npz")))
         elif self.aborted and _is_complete(stem.with_suffix(".npz")):
             tag, self.kept_whole = ".aborted", stem.with_suffix(".npz")
