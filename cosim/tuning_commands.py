@@ -22,6 +22,9 @@ from cosim.commands import (
 from emla_spec import registry
 from emla_spec.registry import CONTROLLER_KEYS
 
+PICK_HELP = "whose gains are committed: the seed of the lowest tuning cost (best, default) "
+PICK_HELP += "or the median one (docs/tuning.md, Seeds)"
+
 
 def cmd_tune(args) -> int:
 
@@ -244,6 +247,7 @@ def cmd_study(args) -> int:
         command=cmd,
         plots=not args.no_plots,
         interface=args.interface,
+        pick=args.pick,
         **_budget(args),
     )
     print()
@@ -384,6 +388,7 @@ def add_parsers(command) -> None:
         help="replace existing checkpoints and the gains files of --params",
     )
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--pick", choices=("best", "median"), default="best", help=PICK_HELP)
 
     p = command(
         "robustness",

@@ -1,5 +1,5 @@
 """The seed study: each controller tuned with 5 seeds at a tiny budget, the scenario run
-with every seed's gains, median and range over the seeds, the committed median-cost gains."""
+with every seed's gains, median and range over the seeds, the committed lowest-cost gains."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from cosim.base.errors import CosimError
-from cosim.studies.study import median_seed, parse_seeds, spread
+from cosim.studies.study import best_seed, median_seed, parse_seeds, run_study, spread
 
 REPO = Path(__file__).resolve().parents[1]
 #: five seeds each of whose tiny tunings (3 x 3 evaluations) has a finite evaluation for
@@ -33,6 +33,29 @@ def test_seed_lists_and_the_median_seed():
             parse_seeds(bad)
     assert median_seed({1: 0.3, 2: 0.1, 3: 0.2, 4: math.inf, 5: 0.25}) == 5
     assert median_seed({7: 2.0, 8: 1.0}) == 8  # even count: the lower middle one
+    assert best_seed({1: 0.3, 2: 0.1, 3: 0.2, 4: math.inf, 5: 0.25}) == 2
+    assert best_seed({4: 1.0, 2: 1.0, 9: 3.0}) == 2  # a tie: the lowest seed
+
+
+def test_an_unknown_pick_is_refused_before_anything_runs(tmp_path):
+    with pytest.raises(CosimError, match="--pick 'worst': expected one of best, median"):
+        run_study(
+            seeds=[1, 2],
+            tuning_scenario=tmp_path / "none.toml",
+            paper_scenario=tmp_path / "none.toml",
+            fmu_dir=tmp_path,
+            params_dir=tmp_path / "params",
+            out_dir=tmp_path / "out",
+            pick="worst",
+        )
+    assert not (tmp_path / "params").exists() and not (tmp_path / "out").exists()
+    r = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "study", "--pick", "worst"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "--pick: invalid choice: 'worst'" in r.stderr
 
 
 def test_spread_reports_median_range_and_whether_one_controller_wins_every_seed():
@@ -56,7 +79,7 @@ def test_spread_reports_median_range_and_whether_one_controller_wins_every_seed(
 
 
 @pytest.mark.slow
-def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, tmp_path):
+def test_study_at_a_tiny_budget_writes_every_seed_and_the_best_gains(fmu_dir, tmp_path):
     scn = tmp_path / "tiny.toml"
     scn.write_text(
         'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid"]\n'
@@ -99,6 +122,7 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, 
     )
     assert r.returncode == 0, r.stderr
     assert "median [min, max]" in r.stdout and "same winner" in r.stdout
+    assert "DRS-BLF: committed seed " in r.stdout and " (lowest tuning cost)" in r.stdout
     doc = json.loads((out / "tiny_metrics.json").read_text())
     assert doc["seeds"] == SEEDS
     for c in ("drs-blf", "pid", "drs-blf-i"):
@@ -110,9 +134,11 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_median_gains(fmu_dir, 
             assert (params / "seeds" / f"{c}_seed{k}.ssv").exists()
             costs[k] = seed_doc["cost"]
         committed = json.loads((params / f"{c}_gains.json").read_text())
-        k = median_seed(costs)
+        k = best_seed(costs)
         assert committed["seed"] == k == doc[c]["chosen_seed"]
-        assert committed["seeds"] == SEEDS
+        assert committed["seeds"] == SEEDS and committed["chosen"] == "lowest tuning cost"
+        passing = [s for s in SEEDS if not doc[c]["per_seed"][str(s)]["failed_criteria"]]
+        assert doc[c]["seeds_passing_criteria"] == passing
         assert (
             committed["parameters"]
             == json.loads((params / "seeds" / f"{c}_seed{k}.json").read_text())["parameters"]

@@ -1,6 +1,7 @@
 """The sections of docs/results.md on what decides the answer (``tools/results_md.py``
 calls ``sections``): this version's runs with both event counts and the true rows, the
-delay margin, which assumption moves each row, the gain caps relaxed, the rig's chain."""
+delay margin, which assumption moves each row, the gain caps relaxed, the rig's chain; and
+beside each interface's tuning, every committed loop gain against its stability limit."""
 
 from __future__ import annotations
 
@@ -204,3 +205,24 @@ def rig() -> list[str]:
 
 def sections() -> list[str]:
     return runs() + delay_margin() + assumptions() + caps() + rig()
+
+
+def margin_section(interface: str, tuned: dict) -> list:
+    """Each committed loop gain against its sampled-data stability limit (Jacobi)."""
+    from cosim.design.stability import GAIN_MARGIN, margins
+    from emla_spec import registry
+
+    out = [
+        f"Loop gains against their sampled-data stability limits ({interface} interface, "
+        "Jacobi; `cosim.design.stability`, docs/controller.md): the tuner keeps every ratio at "
+        f"most 1/{GAIN_MARGIN:g}.",
+        "",
+        "| controller | gain | value | limit | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    for c, d in tuned.items():
+        itf = registry.interface(interface)
+        for a in margins(c, d["parameters"], algorithm="jacobi", interface=itf):
+            out.append(f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | {a.ratio:.3f} |")
+    out.append("")
+    return out

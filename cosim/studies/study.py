@@ -3,16 +3,19 @@ scenario run with every seed's gains, the table as the median and range over the
 
     emla-cosim study --seeds 1,2,3,4,5 --population 15 --generations 30 --workers 2
 
-Per controller and seed k, the tuning (``cosim.tuning.tune``, same scenario, objective and
-budget for every controller) writes ``<params>/seeds/<controller>_seed<k>.json`` (with its
-``.ssv``, history and plot).  The committed gains ``<params>/<controller>_gains.json`` are
-those of the seed with the median tuning cost (for an even number of seeds, the lower of
-the two middle ones).  The paper scenario then runs with every seed's gains; the chosen
-seed's runs are saved in ``--out`` (recordings, the plots of ``emla-cosim run``), and
+Per controller and seed k, the tuning (``cosim.tuning.tune``, same scenario, objective
+and budget for every controller) writes ``<params>/seeds/<controller>_seed<k>.json``
+(with its ``.ssv``, history and plot). The committed gains
+``<params>/<controller>_gains.json`` are those of the seed with the lowest tuning cost
+(``pick="best"``: the seeds are restarts of one tuning) or the median one
+(``pick="median"``, the lower middle one for an even number of seeds); the tuning cost
+alone chooses. The paper scenario then runs with every seed's gains; the chosen seed's
+runs are saved in ``--out`` (recordings, the plots of ``emla-cosim run``), and
 ``<out>/<scenario>_metrics.json`` holds, beside each controller's chosen-seed metrics
-(the layout of ``emla-cosim run``): the top-level ``"seeds"`` list, every seed's metrics,
-and per table row the median, the range over the seeds and whether the same controller
-wins on every seed (seed k of one controller against seed k of the other).  docs/tuning.md, "Seeds".
+(the layout of ``emla-cosim run``): the top-level ``"seeds"`` list, every seed's
+metrics, and per table row the median, the range over the seeds and whether the same
+controller wins on every seed (seed k of one controller against seed k of the other).
+docs/tuning.md, "Seeds".
 """
 
 from __future__ import annotations
@@ -71,6 +74,17 @@ def median_seed(costs: dict) -> int:
     """The seed whose cost is the median (the lower middle one for an even count)."""
     order = sorted(costs, key=lambda k: (costs[k], k))
     return order[(len(order) - 1) // 2]
+
+
+def best_seed(costs: dict) -> int:
+    """The seed with the lowest cost (the lowest seed of a tie)."""
+    return min(costs, key=lambda k: (costs[k], k))
+
+
+#: ``--pick``: which seed's gains are committed, chosen on the tuning cost alone (the
+#: paper scenario's figures never choose); ``best``: the seeds are restarts of one tuning
+#: and the lowest cost is kept; ``median``: a typical restart's
+PICKS = {"best": (best_seed, "lowest tuning cost"), "median": (median_seed, "median tuning cost")}
 
 
 def spread(per_seed: dict, seeds: list) -> dict:
@@ -141,10 +155,14 @@ def run_study(
     delay_margin: int = DEFAULT_DELAY_MARGIN,
     caps: bool = True,
     bound_margin: float = DEFAULT_BOUND_MARGIN,
+    pick: str = "best",
 ) -> dict:
     """Tune every controller with every seed, run the paper scenario with each seed's gains,
     write the files of the module docstring; returns the study's metrics document."""
 
+    if pick not in PICKS:
+        raise CosimError(f"--pick {pick!r}: expected one of {', '.join(PICKS)}")
+    choose, rule = PICKS[pick]
     evals_per_gain = EVALS_PER_GAIN if evals_per_gain is None else evals_per_gain
     stop_tol = STOP_TOL if stop_tol is None else stop_tol
 
@@ -259,7 +277,7 @@ def run_study(
     log(f"tuning curves (one line per seed): {conv_png}")
     chosen = {}
     for c in controllers:
-        chosen[c] = median_seed(costs[c])
+        chosen[c] = choose(costs[c])
         result, names = tuned[c][chosen[c]]
         write_outputs(
             result,
@@ -273,12 +291,12 @@ def run_study(
             extra={
                 "interface": interface.key,
                 "seeds": list(seeds),
-                "chosen": "median tuning cost",
+                "chosen": rule,
                 "seed_costs": {str(k): costs[c][k] for k in seeds},
             },
         )
         log(
-            f"{c}: committed gains of seed {chosen[c]} (median tuning cost) in "
+            f"{c}: committed gains of seed {chosen[c]} ({rule}) in "
             f"{Path(params_dir) / f'{c}_gains.json'}"
         )
     per_seed: dict[str, dict[str, dict[str, Any]]] = {c: {} for c in controllers}
@@ -338,6 +356,8 @@ def run_study(
         "evals_per_gain": evals_per_gain,
         "stop_tol": stop_tol,
         "convergence_plot": str(conv_png),
+        "pick": pick,
+        "chosen_by": rule,
     }
     for c in controllers:
         _, figs, failed = chosen_runs[c]
@@ -345,6 +365,9 @@ def run_study(
             "metrics": figs,
             "failed_criteria": failed,
             "chosen_seed": chosen[c],
+            "seeds_passing_criteria": [
+                k for k in seeds if not per_seed[c][str(k)]["failed_criteria"]
+            ],
             "tuning_costs": {str(k): costs[c][k] for k in seeds},
             "tuning_convergence": {str(k): tuned[c][k][0].stop for k in seeds},
             "per_seed": per_seed[c],
@@ -386,4 +409,13 @@ def format_spread(doc: dict) -> str:
         same = row.get("same_winner")
         win = (LABELS[row["winner_per_seed"][0]] if same else "no") if same is not None else "-"
         lines.append(f"{lab:<34}{cells}{win:>14}")
+    for c in ctrls:
+        passing = doc[c].get("seeds_passing_criteria")
+        if passing is not None:
+            lines.append(
+                f"{LABELS[c]}: committed seed {doc[c]['chosen_seed']} "
+                f"({doc.get('chosen_by', 'median tuning cost')}); the paper scenario's "
+                f"criteria passed on {len(passing)} of {len(doc['seeds'])} seeds"
+                + (f" ({', '.join(map(str, passing))})" if passing else "")
+            )
     return "\n".join(lines)
