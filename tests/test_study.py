@@ -137,6 +137,9 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_best_gains(fmu_dir, tm
         k = best_seed(costs)
         assert committed["seed"] == k == doc[c]["chosen_seed"]
         assert committed["seeds"] == SEEDS and committed["chosen"] == "lowest tuning cost"
+        # the objective's margins, as its seed's file says them
+        for key in ("delay_margin", "bound_margin", "extra_delay"):
+            assert committed[key] == seed_doc[key], key
         passing = [s for s in SEEDS if not doc[c]["per_seed"][str(s)]["failed_criteria"]]
         assert doc[c]["seeds_passing_criteria"] == passing
         assert (

@@ -81,6 +81,27 @@ def _sens(itf: str) -> dict | None:
     return _load(RES / "sensitivity" / itf / "sensitivity.json")
 
 
+def _stale(itf: str, doc: dict) -> list[str]:
+    """One sentence when a controller's nominal point of the sensitivity study is not this
+    version's run of it (the study ran with gains committed before), else nothing."""
+    run = _load(RES / "run" / itf / "paper_metrics.json") or {}
+    keys = ("position_error_unloaded", "position_error_loaded", "torque_effort_loaded")
+    old = [
+        LABEL[c]
+        for c, res in doc["results"].items()
+        if c in run
+        and any(res.get("", {}).get("nominal", {}).get(k) != run[c]["metrics"].get(k) for k in keys)
+    ]
+    if not old:
+        return []
+    return [
+        f"Run with the {', '.join(old)} gains committed before this version's: "
+        f"{'their' if len(old) > 1 else 'its'} nominal figures here are not those of "
+        "\"This version's runs\"; the other controllers' are, to the last bit.",
+        "",
+    ]
+
+
 def delay_margin() -> list[str]:
     out = [
         "## Delay margin",
@@ -95,7 +116,7 @@ def delay_margin() -> list[str]:
         if doc is None:
             continue
         table = (RES / "sensitivity" / itf / "delays.md").read_text().strip()
-        out += [f"**{itf} interface**", "", table, ""]
+        out += [f"**{itf} interface**", "", *_stale(itf, doc), table, ""]
     return out
 
 
@@ -120,6 +141,7 @@ def assumptions() -> list[str]:
         out += [
             f"**{itf} interface**",
             "",
+            *_stale(itf, doc),
             "| row | " + " | ".join(LABEL[c] for c in cs) + " |",
             "|---|" + "---|" * len(cs),
         ]

@@ -290,6 +290,9 @@ def run_study(
             objective=objective,
             extra={
                 "interface": interface.key,
+                "extra_delay": scn.extra_delay,
+                "delay_margin": delay_margin,
+                "bound_margin": bound_margin,
                 "seeds": list(seeds),
                 "chosen": rule,
                 "seed_costs": {str(k): costs[c][k] for k in seeds},
