@@ -1,7 +1,8 @@
 """The sections of docs/results.md on what decides the answer (``tools/results_md.py``
 calls ``sections``): this version's runs with both event counts and the true rows, the
 delay margin, which assumption moves each row, the gain caps relaxed, the rig's chain; and
-beside each interface's tuning, every committed loop gain against its stability limit."""
+beside each interface's tuning, every committed loop gain against its stability limit; what
+the zero-delay idealisation hid."""
 
 from __future__ import annotations
 
@@ -248,3 +249,40 @@ def margin_section(interface: str, tuned: dict) -> list:
             out.append(f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | {a.ratio:.3f} |")
     out.append("")
     return out
+
+
+def zero_delay_section() -> list:
+    zd = RES / "zero_delay_tuning"
+    runs = {a: zd / f"paper_{a}_metrics.json" for a in ("jacobi", "gauss-seidel")}
+    if not all(p.exists() for p in runs.values()):
+        return []
+    docs = {a: json.loads(runs[a].read_text()) for a in runs}
+    out = [
+        "## What the zero-delay idealisation hides (voltage interface)",
+        "",
+        "The tunings this project shipped before the drive's one-sample delay became the "
+        "default (`docs/results/zero_delay_tuning/<controller>_gains.json`: tuned in the "
+        "Gauss-Seidel loop), run in both timings: `emla-cosim run --interface voltage "
+        "--gains docs/results/zero_delay_tuning/drs-blf_gains.json --gains "
+        "docs/results/zero_delay_tuning/pid_gains.json --algorithm ALGORITHM --no-plots "
+        "--out results/zd-ALGORITHM`. Without the delay they look fine; with it, as in "
+        "every FMI host and on the drive, both current loops are beyond their "
+        "sampled-data limit.",
+        "",
+        "| figure | DRS-BLF, Jacobi | DRS-BLF, Gauss-Seidel | PID, Jacobi | PID, Gauss-Seidel |",
+        "|---|---|---|---|---|",
+    ]
+    for key, label in (
+        ("position_error_unloaded", "position error, unloaded (m)"),
+        ("position_error_loaded", "position error, loaded (m)"),
+        ("share_u_q_at_limit", "u_q at its limit (share)"),
+        ("rms_step_change_u_q", "RMS step of u_q (V)"),
+        ("constraint_events", "constraint events"),
+    ):
+        cells = [
+            _fmt(docs[a][c]["metrics"].get(key, math.nan)) if c in docs[a] else "-"
+            for c in ("drs-blf", "pid")
+            for a in ("jacobi", "gauss-seidel")
+        ]
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    return out + [""]

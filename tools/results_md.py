@@ -307,43 +307,6 @@ def paper_section(interface: str, m: dict) -> list:
     return out
 
 
-def zero_delay_section() -> list:
-    zd = RES / "zero_delay_tuning"
-    runs = {a: zd / f"paper_{a}_metrics.json" for a in ("jacobi", "gauss-seidel")}
-    if not all(p.exists() for p in runs.values()):
-        return []
-    docs = {a: json.loads(runs[a].read_text()) for a in runs}
-    out = [
-        "## What the zero-delay idealisation hides (voltage interface)",
-        "",
-        "The tunings this project shipped before the drive's one-sample delay became the "
-        "default (`docs/results/zero_delay_tuning/<controller>_gains.json`: tuned in the "
-        "Gauss-Seidel loop), run in both timings: `emla-cosim run --interface voltage "
-        "--gains docs/results/zero_delay_tuning/drs-blf_gains.json --gains "
-        "docs/results/zero_delay_tuning/pid_gains.json --algorithm ALGORITHM --no-plots "
-        "--out results/zd-ALGORITHM`. Without the delay they look fine; with it, as in "
-        "every FMI host and on the drive, both current loops are beyond their "
-        "sampled-data limit.",
-        "",
-        "| figure | DRS-BLF, Jacobi | DRS-BLF, Gauss-Seidel | PID, Jacobi | PID, Gauss-Seidel |",
-        "|---|---|---|---|---|",
-    ]
-    for key, label in (
-        ("position_error_unloaded", "position error, unloaded (m)"),
-        ("position_error_loaded", "position error, loaded (m)"),
-        ("share_u_q_at_limit", "u_q at its limit (share)"),
-        ("rms_step_change_u_q", "RMS step of u_q (V)"),
-        ("constraint_events", "constraint events"),
-    ):
-        cells = [
-            fmt(docs[a][c]["metrics"].get(key, math.nan)) if c in docs[a] else "-"
-            for c in ("drs-blf", "pid")
-            for a in ("jacobi", "gauss-seidel")
-        ]
-        out.append(f"| {label} | " + " | ".join(cells) + " |")
-    return out + [""]
-
-
 SAFETY_ROWS = [
     ("constraint events (the law's own e_j)", "constraint_events"),
     ("tracking-bound events (v - v_ref)", "tracking_events"),
@@ -455,6 +418,25 @@ def robustness_section() -> list:
     return out
 
 
+def objective_note() -> list:
+    """Which objective each interface's seed study was tuned with (from its seeds' files)."""
+    out = []
+    for itf in INTERFACES:
+        seed_files = sorted((PARAMS[itf] / "seeds").glob("*_seed*.json"))
+        margins = {json.loads(p.read_text()).get("delay_margin") for p in seed_files}
+        if not seed_files:
+            continue
+        if margins == {None} or margins == {0}:
+            how = "with the earlier objective, without the delay margin"
+        elif len(margins) == 1:
+            n = margins.pop()
+            how = f"with the delay margin of {n} sample{'s' if n != 1 else ''} (docs/tuning.md)"
+        else:
+            how = "partly with the delay margin and partly without it"
+        out.append(f"The {itf} interface's seed study was tuned {how}.")
+    return [" ".join(out)] if out else []
+
+
 def main() -> None:
     out = [
         "# Results",
@@ -464,11 +446,9 @@ def main() -> None:
         "the torque interface (scenarios/paper.toml's `interface`; README, \"Which "
         'interface").',
         "",
-        "The seed studies (Summary, and each interface's section) were tuned with the earlier "
-        "objective, without the delay margin; since then the voltage interface's DRS-BLF and "
-        "DRS-BLF-I have been retuned with it (their committed gains are no longer a seed of "
-        "the study). The figures of the committed gains at this version, both event counts and "
-        "the true rod's rows are in \"This version's runs\" below.",
+        *objective_note(),
+        "The figures of the committed gains at this version, both event counts and the true "
+        "rod's rows, are in \"This version's runs\" below.",
         "",
     ]
     studies = {itf: m for itf in INTERFACES if (m := load_study(itf))}
@@ -478,7 +458,7 @@ def main() -> None:
             out += paper_section(itf, studies[itf])
         out += tuning_section(itf, studies.get(itf), load_tuned(itf))
     out += safety_section()
-    out += zero_delay_section()
+    out += results_assumptions.zero_delay_section()
     out += robustness_section()
     out += results_assumptions.sections()
     (REPO / "docs" / "results.md").write_text("\n".join(out) + "\n")
