@@ -132,8 +132,10 @@ def run_direct(
     n_steps = int(round(duration / h))
     # an adaptive law's estimates and event counter, where the controller has them
     adaptive = hasattr(controller, "theta")
-    rows: dict[str, list[float]] = {c: [] for c in CHANNELS}
-    ap = {c: rows[c].append for c in CHANNELS}
+    # one tuple per recorded step, in the order of CHANNELS: one append instead of one per
+    # channel (the loop's largest cost before); columns are made once at the end
+    rows: list[tuple] = []
+    keep = rows.append
     evaluate = trajectory.evaluate
     cstep = controller.step
 
@@ -174,33 +176,37 @@ def run_direct(
                 held = held_outputs(uq, ud) if record else ()
             F = load(t)
             if record:
-                ap["t"](t)
-                ap["x_ref"](xr)
-                ap["v_ref"](vr)
-                ap["a_ref"](ar)
-                ap["x"](plant.x)
-                ap["v"](plant.v)
-                ap["i_q"](plant.i_q)
-                ap["i_d"](plant.i_d)
-                ap["x_true"](plant.x_true)
-                ap["v_true"](plant.v_true)
-                ap["tau_m"](plant.tau_m)
-                ap["omega_m"](plant.omega_m)
-                ap["F_L"](F)
-                if torque:  # the servo drive's (all zero in the voltage interface)
-                    ap["drive_u_q"](plant.drive_u_q)
-                    ap["drive_u_d"](plant.drive_u_d)
-                    ap["drive_i_q_ref"](plant.drive_i_q_ref)
-                    ap["drive_limited"](plant.drive_limited)
-                for name, value in zip(CONTROLLER_CHANNELS, held, strict=True):
-                    ap[name](value)
+                keep(
+                    (
+                        t,
+                        xr,
+                        vr,
+                        ar,
+                        plant.x,
+                        plant.v,
+                        plant.i_q,
+                        plant.i_d,
+                        plant.x_true,
+                        plant.v_true,
+                        plant.tau_m,
+                        plant.omega_m,
+                        F,
+                        *held,
+                        # the servo drive's (all zero in the voltage interface)
+                        plant.drive_u_q,
+                        plant.drive_u_d,
+                        plant.drive_i_q_ref,
+                        plant.drive_limited,
+                    )
+                )
             if torque:
                 pstep(apply_q, apply_d, F, apply_t)
             else:
                 pstep(apply_q, apply_d, F)
     except (ValueError, ArithmeticError) as exc:
         error = f"step {k} (t={k * h:.3f} s): {exc}"
-    data = {c: np.asarray(v, dtype=float) for c, v in rows.items()}
+    columns = np.array(rows, dtype=float).reshape(-1, len(CHANNELS)).T.copy()
+    data = dict(zip(CHANNELS, columns, strict=True))
     if not torque:
         for c in DRIVE_CHANNELS:
             data[c] = np.zeros_like(data["t"])
