@@ -62,9 +62,8 @@ def runs() -> list[str]:
         "",
         "`emla-cosim run scenarios/paper.toml --interface INTERFACE --out results/run_INTERFACE`, "
         "then `cp results/run_INTERFACE/paper_metrics.json docs/results/run/INTERFACE/`: the "
-        "committed gains of `cosim/params/` at this version (the voltage interface's DRS-BLF and "
-        'DRS-BLF-I retuned with the delay margin, seed 1, docs/tuning.md "Delay margin"; the '
-        "other four are the seed studies' above). The measured rows are what the controller "
+        "committed gains of `cosim/params/` at this version (each the seed its interface's "
+        "study committed, above). The measured rows are what the controller "
         "reads (the 18-bit position, the encoder velocity), the true rows the rod's; "
         "`constraint events` counts the errors each law bounds itself (the DRS-BLF's e_2 = "
         "v - v_ref - u1), `tracking-bound events` v - v_ref (docs/metrics.md).",

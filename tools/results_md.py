@@ -381,8 +381,9 @@ def robustness_section() -> list:
             "",
             "Median [10 %, 90 %] over the samples (docs/tuning.md, Robustness) of the "
             "tuning scenario (scenarios/tuning.toml, 23 s, the command's default), with "
-            f"the committed gains of the {itf} interface when it ran (the voltage interface's "
-            "DRS-BLF and DRS-BLF-I have been retuned since); whole-run RMS errors.",
+            f"the committed gains of the {itf} interface when it ran (every controller of "
+            "both interfaces has been retuned since, with the delay margin); whole-run RMS "
+            "errors.",
             "",
             "| metric | " + " | ".join(LABEL.get(c, c) for c in summ) + " |",
             "|---|" + "---|" * len(summ),
