@@ -90,7 +90,7 @@ def test_a_gains_file_of_the_other_interface_is_refused_naming_both(tmp_path):
     ):
         read_gain_file(voltage_gains, ["pid"], interface=TORQUE)
     got = read_gain_file(voltage_gains, ["pid"], interface=TORQUE, any_interface=True)
-    assert got.interface == VOLTAGE and got.seed == 4
+    assert got.interface == VOLTAGE and got.seed == json.loads(voltage_gains.read_text())["seed"]
     assert read_gain_file(voltage_gains, ["pid"], interface=VOLTAGE).values == got.values
     # a file that names no interface (a bare {name: value}) fits any run
     bare = tmp_path / "bare.json"
