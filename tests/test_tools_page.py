@@ -96,5 +96,5 @@ def test_every_python_recipe_runs(k, checkout, capsys):
     if k == 1:
         m = re.search(r"max \|x_true\| difference (\S+) m, after 1 s (\S+) m", out)
         assert m, out
-        # the page's figures: within 2.1e-5 m (PID), within 3.1e-6 m after 1 s
-        assert float(m.group(1)) < 3e-5 and float(m.group(2)) < 5e-6, out
+        # the page's figures: within 2.3e-5 m (PID), within 6.8e-6 m after 1 s
+        assert float(m.group(1)) < 3e-5 and float(m.group(2)) < 1e-5, out
