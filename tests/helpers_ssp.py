@@ -19,6 +19,7 @@ import pytest
 from cosim.engine.master import Master
 from cosim.experiment.scenario import load_scenario
 from cosim.ssp import export as ssp
+from cosim.ssp.parameter_sets import SSV_NS
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -32,7 +33,7 @@ DURATION = 4.0
 NS = {
     "ssd": ssp.SSD_NS,
     "ssc": ssp.SSC_NS,
-    "ssv": ssp.SSV_NS,
+    "ssv": SSV_NS,
     "osp": ssp.OSP_NS,
     "emla": ssp.EMLA_NS,
 }

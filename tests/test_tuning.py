@@ -439,11 +439,27 @@ def test_robustness_campaign_small(fmu_dir, tiny_scenario, interface):
 def test_shipped_default_gains_come_from_a_recorded_tuning_run():
     for c in ("drs-blf", "pid"):
         doc = json.loads((REPO / "cosim" / "params" / f"{c}_gains.json").read_text())
-        # from `emla-cosim tune`, or from `emla-cosim study` (the median-cost seed's)
+        # from `emla-cosim tune`, or from `emla-cosim study` (the seed its --pick chose)
         assert doc["command"].startswith(("emla-cosim tune", "emla-cosim study"))
         assert "seed" in doc
         assert (REPO / "cosim" / "params" / f"{c}_history.csv").exists()
         assert doc["evaluations"] == doc["population"] * (doc["generations"] + 1)
+
+
+def test_a_gains_parameter_set_has_the_ssp_prefixes_ecos_needs(tmp_path):
+    """ecos (pugixml) matches element names literally: a tuning's .ssv, written by a
+    process that never loaded the SSP export, still says ``ssv:``, not ElementTree's
+    ``ns0:``; so does every committed one."""
+    out = tmp_path / "g.ssv"
+    code = (
+        "import sys; from cosim.ssp.parameter_sets import write_parameter_set; "
+        "write_parameter_set(sys.argv[1], 'controller', {'Kp_x': 1.0}); "
+        "assert 'cosim.ssp.export' not in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code, str(out)], cwd=REPO, check=True)
+    assert out.read_text().splitlines()[1].startswith("<ssv:ParameterSet ")
+    committed = sorted((REPO / "cosim" / "params").rglob("*.ssv"))
+    assert committed and [p.name for p in committed if b"<ns0:" in p.read_bytes()] == []
 
 
 @pytest.mark.skipif(os.environ.get("EMLA_SKIP_SLOW") == "1", reason="slow")

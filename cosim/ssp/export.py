@@ -53,7 +53,6 @@ from cosim.ssp.parameter_sets import (
     SSC_NS,
     SSD_NAME,
     SSD_NS,
-    SSV_NS,
     SspExportError,
     _q,
     _ssv,
@@ -83,14 +82,9 @@ _CONNECTOR_KINDS = {
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
-for _prefix, _uri in (
-    ("ssd", SSD_NS),
-    ("ssc", SSC_NS),
-    ("ssv", SSV_NS),
-    ("osp", OSP_NS),
-    ("emla", EMLA_NS),
-):
+for _prefix, _uri in (("osp", OSP_NS), ("emla", EMLA_NS)):
     # ecos (pugixml) matches element names literally: the prefixes must be exactly these
+    # (ssd, ssc and ssv: cosim.ssp.parameter_sets, which this module imports)
     ET.register_namespace(_prefix, _uri)
 
 

@@ -22,6 +22,10 @@ SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 PARAMETER_SET = "scenario"
 SSD_NAME = "SystemStructure.ssd"
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+for _prefix, _uri in (("ssd", SSD_NS), ("ssc", SSC_NS), ("ssv", SSV_NS)):
+    # ecos (pugixml) matches element names literally: every writer of these files, a
+    # tuning's .ssv too, needs exactly these prefixes (ElementTree's default is ns0)
+    ET.register_namespace(_prefix, _uri)
 
 
 class SspExportError(CosimError):
