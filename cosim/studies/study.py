@@ -417,7 +417,7 @@ def format_spread(doc: dict) -> str:
         if passing is not None:
             lines.append(
                 f"{LABELS[c]}: committed seed {doc[c]['chosen_seed']} "
-                f"({doc.get('chosen_by', 'median tuning cost')}); the paper scenario's "
+                f"({doc['chosen_by']}); the paper scenario's "
                 f"criteria passed on {len(passing)} of {len(doc['seeds'])} seeds"
                 + (f" ({', '.join(map(str, passing))})" if passing else "")
             )
