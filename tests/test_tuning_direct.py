@@ -70,6 +70,26 @@ def test_direct_loop_records_what_the_fmus_record(
         np.testing.assert_array_equal(got[name], rec[name], err_msg=name)
 
 
+@pytest.mark.parametrize("interface", [VOLTAGE, TORQUE])
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_direct_loop_at_another_step_records_what_the_fmus_record(
+    fmu_dir, tmp_path, controller, interface
+):
+    # a 0.5 ms step: the controller FMU runs its law at its doStep's step, the direct loop
+    # (the tuner's) must too (it once built the law at 1 ms, and every candidate failed)
+    path = _short(tmp_path, duration=1.2)
+    text = path.read_text().replace("duration = 1.2", "duration = 1.2\nstep_size = 0.0005")
+    path.write_text(text)
+    scn = load_scenario(path, interface=interface)
+    assert scn.step_size == 0.0005
+    with Master(scn.system(fmu_dir, controller), record=["controller.e_1"]) as m:
+        rec = m.run(scn.duration)
+    got = direct_tuning.run(scn, controller)
+    assert len(got["controller.e_1"]) == 2400
+    for name in rec.names:
+        np.testing.assert_array_equal(got[name], rec[name], err_msg=name)
+
+
 def _spec(scenario: Path, fmu_dir, controller="drs-blf", loop="direct") -> TuningSpec:
     from cosim.design.boxes import default_bounds
 

@@ -101,7 +101,10 @@ def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None):
     # the interface's switches on both, as the scenario's system sets them on the FMUs
     # (cosim.system.description.closed_loop: the switches first, a value the scenario gives wins)
     itf = spec.check_interface(scn.interface)
-    ctrl = spec.core_class()(scn.parameters_of(controller, parameters))
+    # the law runs at the scenario's step, as the controller FMU runs it at its doStep's
+    ctrl = spec.core_class()(
+        scn.parameters_of(controller, {**(parameters or {}), "step_size": scn.step_size})
+    )
     plant_kw: dict[str, Any] = dict(itf.plant)  # the interface's switches, the scenario's values
     plant_kw.update((k, v) for k, v in scn.plant.items() if k != "x0")
     plant = EmlaPlant(
