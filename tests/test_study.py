@@ -82,7 +82,7 @@ def test_spread_reports_median_range_and_whether_one_controller_wins_every_seed(
 def test_study_at_a_tiny_budget_writes_every_seed_and_the_best_gains(fmu_dir, tmp_path):
     scn = tmp_path / "tiny.toml"
     scn.write_text(
-        'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid"]\n'
+        'name = "tiny"\nduration = 1.5\ncontrollers = ["drs-blf", "pid", "drs-blf-i"]\n'
         '[trajectory]\nwaypoints = "0:0.05; 0.3:0.05; 1.5:0.07"\n'
         "[plant]\nx0 = 0.049\nseed = 3\n"
         "[metrics]\nconvergence = [0.0, 0.3]\nsettling_band = 0.0005\n"
@@ -153,7 +153,7 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_best_gains(fmu_dir, tm
         row = doc["spread"]["position_error_unloaded"]
         assert row[c] == {"median": vals[2], "min": vals[0], "max": vals[-1]}
     row = doc["spread"]["position_error_unloaded"]
-    ctrls = ("drs-blf", "pid", "drs-blf-i")  # the paper's two and ours, all in the study
+    ctrls = ("drs-blf", "pid", "drs-blf-i")  # the scenario's: the paper's two and ours
     for s, w in zip(SEEDS, row["winner_per_seed"], strict=True):
         v = {c: doc[c]["per_seed"][str(s)]["position_error_unloaded"] for c in ctrls}
         assert w == min(v, key=v.get)  # the lowest of the three on seed s
@@ -166,3 +166,38 @@ def test_study_at_a_tiny_budget_writes_every_seed_and_the_best_gains(fmu_dir, tm
         assert all(st["evaluations"] == 9 and st["converged"] is False for st in conv.values())
     assert (out / "tiny_drs-blf.npz").exists() and (out / "tiny_pid.npz").exists()
     assert (out / "tiny_tracking.png").exists() and (out / "tiny_barrier.png").exists()
+
+
+@pytest.mark.slow
+def test_a_study_tunes_the_scenarios_controllers_and_records_the_tunings_delay(fmu_dir, tmp_path):
+    # a scenario of one controller is a study of that one; the gains files record the delay
+    # the tuning ran at (its tuning scenario's), not the run's (the scenario's extra_delay)
+    text = (
+        'name = "one"\nduration = 1.0\ncontrollers = ["pid"]\n'
+        '[trajectory]\nwaypoints = "0:0.05; 0.3:0.05; 1.0:0.06"\n'
+        "[plant]\nx0 = 0.049\nseed = 3\n"
+        "[metrics]\nconvergence = [0.0, 0.3]\nsettling_band = 0.0005\nunloaded = [0.3, 1.0]\n"
+    )
+    tuning, scn = tmp_path / "tuning.toml", tmp_path / "one.toml"
+    tuning.write_text(text)
+    scn.write_text(
+        text.replace('controllers = ["pid"]', 'controllers = ["pid"]\nextra_delay = 0.001')
+    )
+    params = tmp_path / "params"
+    doc = run_study(
+        seeds=[1, 2],
+        tuning_scenario=tuning,
+        paper_scenario=scn,
+        fmu_dir=fmu_dir,
+        params_dir=params,
+        out_dir=tmp_path / "study",
+        population=3,
+        generations=1,
+        progress=False,
+        log=lambda *_: None,
+        plots=False,
+    )
+    assert "pid" in doc and "drs-blf" not in doc and "drs-blf-i" not in doc
+    assert sorted(p.name for p in params.glob("*_gains.json")) == ["pid_gains.json"]
+    committed = json.loads((params / "pid_gains.json").read_text())
+    assert committed["extra_delay"] == 0.0  # the tuning scenario's, not the run's 0.001

@@ -171,14 +171,15 @@ def run_study(
     seeds_dir = check_output_dir(Path(params_dir) / "seeds", "--params seeds folder")
     out_dir = check_output_dir(out_dir, "--out")
     ck_dir = check_output_dir(Path(out_dir) / "checkpoints", "--out checkpoints folder")
-    controllers = list(controllers or CONTROLLER_KEYS)
-    load_scenario(tuning_scenario, interface=interface)
+    tuning_scn = load_scenario(tuning_scenario, interface=interface)
     scn = load_scenario(paper_scenario, interface=interface)
+    controllers = list(controllers or scn.controllers)  # default: the scenario's
     interface = scn.interface
     if algorithm is not None:
         scn.algorithm = algorithm
     if extra_delay is not None:
         scn.set_extra_delay(extra_delay)
+        tuning_scn.set_extra_delay(extra_delay)
     if resume and overwrite:
         raise CosimError("--resume and --overwrite exclude each other")
     if not resume:  # every checkpoint rule checked before the first evaluation
@@ -251,7 +252,7 @@ def run_study(
                 prefix=seed_prefix(c, k),
                 extra={
                     "interface": interface.key,
-                    "extra_delay": scn.extra_delay,
+                    "extra_delay": tuning_scn.extra_delay,  # the tuning's, not the run's
                     "delay_margin": delay_margin,
                     "bound_margin": bound_margin,
                 },
@@ -290,7 +291,7 @@ def run_study(
             objective=objective,
             extra={
                 "interface": interface.key,
-                "extra_delay": scn.extra_delay,
+                "extra_delay": tuning_scn.extra_delay,  # the tuning's, not the run's
                 "delay_margin": delay_margin,
                 "bound_margin": bound_margin,
                 "seeds": list(seeds),
