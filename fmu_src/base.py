@@ -125,7 +125,10 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
     """Base of the product FMUs; subclasses set ``TABLE`` and implement the hooks.
 
     Hooks (all optional except ``_build`` and ``_step``):
-      _build()            -> core object from the parameter attributes (raise ValueError)
+      _build()            -> core object from the parameter attributes (raise ValueError);
+                          before the first doStep (``_step_known`` False) the step is not
+                          known yet: a check that needs it may be left to the first doStep
+                          by setting ``_deferred`` (the core is rebuilt there, at its step)
       _step(t_end)        advance the core over one internal step [t_end - h, t_end]
       _step_warning(h)    a message to log (Warning) when the core runs at step h, or None
       _publish()          copy the core's outputs into the output attributes
@@ -151,6 +154,10 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         self._t_next = None  # host time at which the next step must start
         self._n = 0  # internal steps done since the start time
         self._h = FIXED_STEP  # internal step the core is built for [s]
+        # True while the core is built for the first doStep's step (``_rebuild``); a build
+        # before it that left a check of the step to it sets ``_deferred``
+        self._step_known = False
+        self._deferred = False
         self._H = None  # communication step of this run (set by the first doStep) [s]
         self._m = 1  # internal steps per doStep
         self._k = 0  # doSteps done since the start time
@@ -282,6 +289,7 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         self._core_changed()
         self._provisional_key = None
         self._init_error = None
+        self._deferred = False
         t0 = self._start_time
         bad = nonfinite(self, self.TABLE, ("parameter",))
         if self._start_error:
@@ -344,7 +352,7 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         m, h = internal_step(step_size)
         if not self.SUBSTEPS:  # one step of H (exactly 1 ms for a 1 ms step)
             m, h = 1, (h if m == 1 and h == FIXED_STEP else float(step_size))
-        if h != self._h:
+        if h != self._h or self._deferred:  # deferred: a check that needed the step
             try:
                 core = self._rebuild(h)
             except ValueError as exc:
@@ -368,10 +376,14 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         doStep: the step counter is still 0)."""
         saved = self._h
         self._h = h
+        self._step_known = True
         try:
-            return self._build()
+            core = self._build()
+            self._deferred = False
+            return core
         finally:
             self._h = saved
+            self._step_known = False
 
     def _step_warning(self, h: float) -> str | None:
         return None

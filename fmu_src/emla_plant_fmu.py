@@ -33,6 +33,10 @@ from fmu_src.registration import fmi_log  # noqa: E402
 from fmu_src.vartable import Var, parameter_vars  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 from plant_model import EmlaPlant as PlantCore  # noqa: E402
+from plant_model.links import whole_steps  # noqa: E402
+
+#: the plant's parameters that are durations of whole steps (``plant_model.links``)
+STEP_DURATIONS = ("extra_delay", "x_latency")
 
 PLANT_PARAMETERS = tuple(f.name for f in fields(EmlaParameters))
 OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
@@ -207,6 +211,8 @@ class EmlaPlant(CoreSlave):
                     f"number from 0 to {2**31 - 1}"
                 )
             values["seed"] = int(seed)
+        if not self._step_known:
+            values = self._durations_for_now(values)
         params = EmlaParameters(**values)
         substeps = None if self.substeps == 0 else self.substeps
         core = PlantCore(params, step_size=self._h, substeps=substeps, x0=self.x0, F_L0=self.F_L0)
@@ -217,6 +223,23 @@ class EmlaPlant(CoreSlave):
             self._said_step = core.step_kind
             fmi_log(self, f"{self.instance_name}: plant step: {core.step_kind}")
         return core
+
+    def _durations_for_now(self, values: dict) -> dict:
+        """Before the first doStep: ``values`` with the delays that are not a whole number
+        of the provisional 1 ms step set to 0 and their check left to the first doStep
+        (``_deferred``), where the communication step is known (a 0.5 ms step takes a
+        0.5 ms delay); a negative or non-finite delay is refused now, by the core."""
+        out = dict(values)
+        for name in STEP_DURATIONS:
+            seconds = values[name]
+            if not (isinstance(seconds, (int, float)) and isfinite(seconds) and seconds >= 0):
+                continue  # the core refuses it, naming it
+            try:
+                whole_steps(name, seconds, self._h)
+            except ValueError:
+                out[name] = 0.0
+                self._deferred = True
+        return out
 
     def _step(self, t_end):
         core = self._core

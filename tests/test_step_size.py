@@ -282,3 +282,38 @@ def test_fmu_state_at_another_step_restores_exactly(fmu_instance):
         assert again == first
         inst.fmu.freeFMUstate(state)
         inst.close()
+
+
+def _plant_at_init(**reals):
+    """The plant FMU's class past fmi2ExitInitializationMode with ``reals`` set, and the
+    messages it logs."""
+    from fmu_src.emla_plant_fmu import EmlaPlant as PlantFmu
+
+    p = PlantFmu(instance_name="p", resources="")
+    logged: list[str] = []
+    p.log = lambda msg, *args, **kw: logged.append(msg)
+    vr = {v.name: k for k, v in p.vars.items()}
+    p.set_real([vr[n] for n in reals], list(reals.values()))
+    p.setup_experiment(0.0)
+    p.enter_initialization_mode()
+    p.exit_initialization_mode()
+    return p, logged
+
+
+@pytest.mark.parametrize("name", ["extra_delay", "x_latency"])
+def test_a_delay_of_a_sub_millisecond_step_waits_for_the_step(name):
+    # before the first doStep the step is not known: a 0.5 ms delay is not refused against
+    # the provisional 1 ms step, but checked against the step the first doStep brings
+    p, logged = _plant_at_init(**{name: 0.0005})
+    assert p._init_error is None and not [m for m in logged if "whole number" in m]
+    assert p.do_step(0.0, 0.0005) and p.do_step(0.0005, 0.0005)
+    q, logged = _plant_at_init(**{name: 0.0005})
+    assert q.do_step(0.0, 0.001) is False  # a 1 ms step: refused, naming the value
+    assert any(
+        f"communicationStepSize=0.001: EMLA parameter {name}=0.0005 s is not a whole number "
+        "of the plant's 0.001 s steps" in m
+        for m in logged
+    ), logged
+    assert q.do_step(0.0, 0.001) is False  # and every later one
+    r, logged = _plant_at_init(**{name: -0.001})  # refused at once, as before
+    assert r._init_error and f"{name}=-0.001" in r._init_error

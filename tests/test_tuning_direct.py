@@ -70,15 +70,20 @@ def test_direct_loop_records_what_the_fmus_record(
         np.testing.assert_array_equal(got[name], rec[name], err_msg=name)
 
 
+@pytest.mark.parametrize("delay", ["0.0", "0.0005"])
 @pytest.mark.parametrize("interface", [VOLTAGE, TORQUE])
 @pytest.mark.parametrize("controller", ["drs-blf", "pid"])
 def test_direct_loop_at_another_step_records_what_the_fmus_record(
-    fmu_dir, tmp_path, controller, interface
+    fmu_dir, tmp_path, controller, interface, delay
 ):
     # a 0.5 ms step: the controller FMU runs its law at its doStep's step, the direct loop
-    # (the tuner's) must too (it once built the law at 1 ms, and every candidate failed)
+    # (the tuner's) must too (it once built the law at 1 ms, and every candidate failed);
+    # an extra delay of one 0.5 ms sample (the tuner's delay margin there) runs through the
+    # plant FMU too (it was refused at initialization, against the provisional 1 ms step)
     path = _short(tmp_path, duration=1.2)
-    text = path.read_text().replace("duration = 1.2", "duration = 1.2\nstep_size = 0.0005")
+    text = path.read_text().replace(
+        "duration = 1.2", f"duration = 1.2\nstep_size = 0.0005\nextra_delay = {delay}"
+    )
     path.write_text(text)
     scn = load_scenario(path, interface=interface)
     assert scn.step_size == 0.0005
