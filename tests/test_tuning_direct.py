@@ -153,6 +153,30 @@ def test_a_short_tuning_evaluation_is_the_same_both_ways(fmu_dir, tmp_path, inte
         assert a == evaluate(dataclasses.replace(spec, loop="fmus"), u)
 
 
+def test_the_gain_margin_is_judged_at_the_loops_own_step(fmu_dir, tmp_path):
+    # epsilon_3 = 8 Ohm lacks the gain margin of 2 at 1 kHz (the q loop's limit is 6.1 V/A
+    # with the drive's sample of delay) and has it at 2 kHz: a 0.5 ms tuning scenario
+    # evaluates it, a 1 ms one refuses it unsimulated (inf); the check once took 1 ms always
+    costs = {}
+    for step in ("0.001", "0.0005"):
+        folder = tmp_path / step  # one file per step (the evaluations cache by path)
+        folder.mkdir()
+        path = _short(folder, duration=1.2)
+        text = path.read_text().replace("duration = 1.2", f"duration = 1.2\nstep_size = {step}")
+        path.write_text(text)
+        spec = TuningSpec(
+            str(path),
+            "drs-blf",
+            ("epsilon_3",),
+            str(fmu_dir),
+            interface=VOLTAGE,
+            boxes=((7.0, 9.0, False),),  # u = 0.5: 8 Ohm
+            loop="direct",
+        )
+        costs[step] = evaluate(spec, [0.5])
+    assert math.isinf(costs["0.001"]) and math.isfinite(costs["0.0005"]), costs
+
+
 def test_winning_gains_that_differ_through_the_fmus_are_refused(fmu_dir, tmp_path):
     spec = _spec(_short(tmp_path, 2.0), fmu_dir)
     u = [0.5, 0.5]

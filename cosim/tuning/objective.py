@@ -181,6 +181,7 @@ def evaluate(spec: TuningSpec, u) -> float:
         spec.controller,
         {**scn.controller_parameters.get(spec.controller, {}), **gains},
         scn.algorithm,
+        h=scn.step_size,  # the loop's own sample (a 0.5 ms loop is not judged as a 1 ms one)
         interface=scn.interface,
     ):
         return math.inf
