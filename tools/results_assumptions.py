@@ -117,7 +117,52 @@ def delay_margin() -> list[str]:
             continue
         table = (RES / "sensitivity" / itf / "delays.md").read_text().strip()
         out += [f"**{itf} interface**", "", *_stale(itf, doc), table, ""]
-    return out
+    return out + held_at_one_ms()
+
+
+#: the scenarios that change one rule of the paper scenario's voltage interface and run it
+#: with 1 ms more delay: their committed metrics (docs/tuning.md, "Delay margin")
+ONE_MS_MORE = (
+    ("voltage_2khz", "sampled at 2 kHz, the committed gains and bounds"),
+    ("wide_current_bounds", "1 kHz, rho_3 = 90 A and rho_4 = 40 A, gains tuned for them"),
+)
+
+
+def held_at_one_ms() -> list[str]:
+    """The voltage interface with 1 ms more delay under each changed rule."""
+    rows = []
+    for name, what in ONE_MS_MORE:
+        path = RES / name / f"{name}_metrics.json"
+        if not path.exists():
+            continue
+        doc = json.loads(path.read_text())
+        for c in LABEL:
+            if c not in doc:
+                continue
+            m = doc[c]["metrics"]
+            peaks = ", ".join(f"{m[f'peak_e{j}_over_rho{j}']:.2f}" for j in (1, 3, 4))
+            rms = " / ".join(
+                f"{m[f'position_error_{w}'] * 1e3:.3g}" for w in ("unloaded", "loaded")
+            )
+            rows.append(
+                f"| `{name}.toml`: {what} | {LABEL[c]} | {rms} | {m['constraint_events']} "
+                f"| {peaks} |"
+            )
+    if not rows:
+        return []
+    return [
+        "**The voltage interface with 1 ms more, under a changed rule.** At the paper's 1 kHz "
+        "with its bounds the DRS-BLF leaves them (above). Each scenario below changes one "
+        "rule and runs the paper scenario with `extra_delay = 0.001` (`emla-cosim run "
+        "scenarios/NAME.toml --no-plots --out results/NAME`, its metrics copied to "
+        "`docs/results/NAME/`; `wide_current_bounds` from its study, docs/tuning.md).",
+        "",
+        "| scenario | controller | position RMS unloaded / loaded (mm) | events "
+        "| peak e_1, e_3, e_4 over rho |",
+        "|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def assumptions() -> list[str]:
