@@ -26,10 +26,24 @@ def run_cli(*args, cwd=REPO):
 def test_check_passes_on_shipped_scenarios_and_fails_on_violation(fmu_dir, tmp_path):
     shipped = sorted((REPO / "scenarios").glob("*.toml"))
     assert {p.name for p in shipped} >= {"paper.toml", "short.toml", "tuning.toml"}
-    r = run_cli("check", *map(str, shipped), "--fmu-dir", str(fmu_dir))
-    assert r.returncode == 0, r.stdout + r.stderr
+    # two `check` processes, each on every other scenario: the run uses both cores
+    halves = [shipped[0::2], shipped[1::2]]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "cosim.cli", "check", *map(str, h), "--fmu-dir", str(fmu_dir)],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for h in halves
+    ]
+    outs = [p.communicate() for p in procs]
+    for p, (out, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, out + err
     runs = sum(len(load_scenario(p).controllers) for p in shipped)  # a verdict a run
-    assert sum(line.startswith("PASS ") for line in r.stdout.splitlines()) == runs
+    verdicts = [line for out, _ in outs for line in out.splitlines() if line.startswith("PASS ")]
+    assert len(verdicts) == runs
     strict = tmp_path / "strict.toml"
     text = (
         (REPO / "scenarios" / "short.toml")
