@@ -126,9 +126,9 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
 
     Hooks (all optional except ``_build`` and ``_step``):
       _build()            -> core object from the parameter attributes (raise ValueError);
-                          before the first doStep (``_step_known`` False) the step is not
-                          known yet: a check that needs it may be left to the first doStep
-                          by setting ``_deferred`` (the core is rebuilt there, at its step)
+                          before the first doStep (``_step_is_known()`` False) the step is
+                          not known yet: a check that needs it may be left to the first
+                          doStep by setting ``_deferred`` (the core is rebuilt there)
       _step(t_end)        advance the core over one internal step [t_end - h, t_end]
       _step_warning(h)    a message to log (Warning) when the core runs at step h, or None
       _publish()          copy the core's outputs into the output attributes
@@ -156,7 +156,7 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         self._h = FIXED_STEP  # internal step the core is built for [s]
         # True while the core is built for the first doStep's step (``_rebuild``); a build
         # before it that left a check of the step to it sets ``_deferred``
-        self._step_known = False
+        self._rebuilding = False
         self._deferred = False
         self._H = None  # communication step of this run (set by the first doStep) [s]
         self._m = 1  # internal steps per doStep
@@ -376,14 +376,19 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         doStep: the step counter is still 0)."""
         saved = self._h
         self._h = h
-        self._step_known = True
+        self._rebuilding = True
         try:
             core = self._build()
             self._deferred = False
             return core
         finally:
             self._h = saved
-            self._step_known = False
+            self._rebuilding = False
+
+    def _step_is_known(self) -> bool:
+        """True once the communication step is known: after the first doStep (a state
+        restored from then on too), or while the core is rebuilt for it."""
+        return self._H is not None or self._rebuilding
 
     def _step_warning(self, h: float) -> str | None:
         return None

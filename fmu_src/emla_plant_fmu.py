@@ -211,7 +211,7 @@ class EmlaPlant(CoreSlave):
                     f"number from 0 to {2**31 - 1}"
                 )
             values["seed"] = int(seed)
-        if not self._step_known:
+        if not self._step_is_known():
             values = self._durations_for_now(values)
         params = EmlaParameters(**values)
         substeps = None if self.substeps == 0 else self.substeps

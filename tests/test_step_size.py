@@ -317,3 +317,36 @@ def test_a_delay_of_a_sub_millisecond_step_waits_for_the_step(name):
     assert q.do_step(0.0, 0.001) is False  # and every later one
     r, logged = _plant_at_init(**{name: -0.001})  # refused at once, as before
     assert r._init_error and f"{name}=-0.001" in r._init_error
+
+
+def test_a_state_restored_at_a_sub_millisecond_step_keeps_its_delay():
+    # after the first doStep the step is known: a state set then (which rebuilds the core
+    # when the parameters differ) keeps the 0.5 ms delay and its held commands
+    p, _ = _plant_at_init(extra_delay=0.0005)
+    vr = {v.name: k for k, v in p.vars.items()}
+    h, t = 0.0005, 0.0
+    for k in range(40):
+        p.set_real([vr["u_q"]], [20.0 if k % 2 else -5.0])
+        assert p.do_step(t, h)
+        t += h
+    state = p._get_fmu_state()
+    p._built_from = None  # as a state of other parameter values: the core is rebuilt
+    p._set_fmu_state(state)
+    assert p._core.step_size == h
+    after = []
+    for k in range(5):
+        p.set_real([vr["u_q"]], [float(k)])
+        assert p.do_step(t + k * h, h)
+        after.append(p.get_real([vr["i_q"], vr["x_true"]]))
+    q, _ = _plant_at_init(extra_delay=0.0005)  # the same run without the restore
+    t = 0.0
+    for k in range(40):
+        q.set_real([vr["u_q"]], [20.0 if k % 2 else -5.0])
+        assert q.do_step(t, h)
+        t += h
+    ref = []
+    for k in range(5):
+        q.set_real([vr["u_q"]], [float(k)])
+        assert q.do_step(t + k * h, h)
+        ref.append(q.get_real([vr["i_q"], vr["x_true"]]))
+    assert after == ref
