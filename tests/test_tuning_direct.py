@@ -24,12 +24,13 @@ REPO = Path(__file__).resolve().parents[1]
 PARAMS = (REPO / "cosim" / "params").as_posix()
 
 
-def _short(tmp_path, duration=2.0, extra="") -> Path:
-    """scenarios/short.toml cut to ``duration`` (its tracking windows too)."""
+def _short(tmp_path, duration=2.0, extra="", top="") -> Path:
+    """scenarios/short.toml cut to ``duration`` (its tracking windows too); ``top``: more
+    top-level keys ("step_size = 0.0005\n")."""
     text = (
         (REPO / "scenarios" / "short.toml")
         .read_text()
-        .replace("duration = 20.0", f"duration = {duration}")
+        .replace("duration = 20.0\n", f"duration = {duration}\n{top}")
         .replace('"../params/', f'"{PARAMS}/')
     )
     text = text.replace("unloaded = [5.0, 10.0]", f"unloaded = [0.5, {duration / 2}]").replace(
@@ -80,11 +81,7 @@ def test_direct_loop_at_another_step_records_what_the_fmus_record(
     # (the tuner's) must too (it once built the law at 1 ms, and every candidate failed);
     # an extra delay of one 0.5 ms sample (the tuner's delay margin there) runs through the
     # plant FMU too (it was refused at initialization, against the provisional 1 ms step)
-    path = _short(tmp_path, duration=1.2)
-    text = path.read_text().replace(
-        "duration = 1.2", f"duration = 1.2\nstep_size = 0.0005\nextra_delay = {delay}"
-    )
-    path.write_text(text)
+    path = _short(tmp_path, duration=1.2, top=f"step_size = 0.0005\nextra_delay = {delay}\n")
     scn = load_scenario(path, interface=interface)
     assert scn.step_size == 0.0005
     with Master(scn.system(fmu_dir, controller), record=["controller.e_1"]) as m:
@@ -161,9 +158,7 @@ def test_the_gain_margin_is_judged_at_the_loops_own_step(fmu_dir, tmp_path):
     for step in ("0.001", "0.0005"):
         folder = tmp_path / step  # one file per step (the evaluations cache by path)
         folder.mkdir()
-        path = _short(folder, duration=1.2)
-        text = path.read_text().replace("duration = 1.2", f"duration = 1.2\nstep_size = {step}")
-        path.write_text(text)
+        path = _short(folder, duration=1.2, top=f"step_size = {step}\n")
         spec = TuningSpec(
             str(path),
             "drs-blf",
