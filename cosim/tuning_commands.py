@@ -209,10 +209,9 @@ def _budget(args) -> dict:
 
 
 def _convergence_note(result) -> str:
-    st = result.stop
-    imp = st.get("improvement_last_fraction")
-    last = "" if imp is None else f", {100 * imp:.2g} % better over the last third"
-    return ("converged" if st["converged"] else "NOT converged: " + st["stopped_by"]) + last
+    from cosim.tuning.convergence import convergence_note
+
+    return convergence_note(result.stop, getattr(result, "search", None))
 
 
 def cmd_study(args) -> int:

@@ -165,6 +165,14 @@ class Scenario:
             )
         self.plant["extra_delay"] = value
 
+    def plant_parameters(self, **switches: Any) -> Any:
+        """The scenario's plant as ``EmlaParameters``: its defaults, ``switches`` (an
+        interface's, as the closed loop sets them), then the [plant] values but the start
+        position ``x0`` (not a model parameter).  What the tuner's search boxes and gain-margin
+        check linearise (``cosim.design.boxes``) and the direct loop runs: a [plant] with
+        another actuator's values is tuned for that actuator, not for the default one."""
+        return _model_parameters({**switches, **self.plant})
+
     def waypoint_text(self) -> str:
         return format_waypoints(paper_waypoints()) if self.waypoints == "paper" else self.waypoints
 
@@ -192,6 +200,15 @@ class Scenario:
         common = {k: v for k, v in self.criteria.items() if not isinstance(v, dict)}
         common.update(self.criteria.get(controller, {}))
         return common
+
+
+def _model_parameters(values: dict) -> Any:
+    """``EmlaParameters`` of the [plant] values its dataclass knows (``x0``, the start
+    position, and any FMU-only name are the FMU's; ValueError naming a bad value)."""
+    from plant_model import EmlaParameters
+
+    names = EmlaParameters.__dataclass_fields__
+    return EmlaParameters(**{k: v for k, v in values.items() if k in names})
 
 
 def _plant_limits(plant: dict):
@@ -368,6 +385,10 @@ def load_scenario(
         plant["extra_delay"] = whole_steps(where, "extra_delay", raw["extra_delay"], step)
     plant = _typed_parameters(where, "plant", plant, EmlaParameters)
     if "plant" not in components:  # a user's plant has its own stroke and speed limits
+        try:  # the whole set, with the model's own rules (bounds, stroke), before a run
+            _model_parameters(plant)
+        except ValueError as exc:
+            raise ScenarioError(f"{where}: [plant] {exc}") from None
         _check_motion(where, waypoints, plant)
     cparams = {}
     sources: dict[str, list[Gains]] = {}

@@ -32,7 +32,7 @@ from cosim.base.fsio import check_output_dir, write_text
 from cosim.experiment.runner import paper_parameters, rho_of, run_scenario
 from cosim.experiment.scenario import load_scenario
 from cosim.results.table import PAPER_COLUMNS, PAPER_TABLE, TABLE_ROWS
-from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL
+from cosim.tuning.convergence import EVALS_PER_GAIN, STOP_TOL, convergence_note
 from cosim.tuning.objective import DEFAULT_BOUND_MARGIN, DEFAULT_DELAY_MARGIN, DEFAULT_OBJECTIVE
 from cosim.tuning.outputs import (
     check_replaceable,
@@ -262,11 +262,7 @@ def run_study(
             log(
                 f"{c} seed {k}: {objective} = {result.cost:.6g} after "
                 f"{result.n_evaluations} evaluations ("
-                + (
-                    "converged"
-                    if result.stop["converged"]
-                    else "NOT converged: " + result.stop["stopped_by"]
-                )
+                + convergence_note(result.stop, result.search)
                 + ")"
             )
     from emla_spec.registry import LABELS as _LABELS

@@ -145,3 +145,25 @@ def stop_report(history, rule: StopRule, max_evaluations: int) -> dict:
         "converged": rule.converged(curve),
         "improvement_last_fraction": None if not math.isfinite(imp) else imp,
     }
+
+
+def convergence_note(stop: dict, search: dict | None = None) -> str:
+    """One line on how a tuning ended, for ``tune`` and ``study``: whether the stop rule
+    was met, the last third's improvement, and -- from ``search`` (``tune``'s
+    ``search_report``) -- the winner's constraint terms where it has any.  A winner whose
+    cost is mostly constraint terms "converged" only in the rule's sense: the search
+    stalled outside the bounds, and the note says so."""
+    imp = stop.get("improvement_last_fraction")
+    last = "" if imp is None else f", {100 * imp:.2g} % better over the last third"
+    note = ("converged" if stop["converged"] else "NOT converged: " + stop["stopped_by"]) + last
+    w = (search or {}).get("winner")
+    if w and w["constraint_terms"] > 0.0:
+        split = (
+            f"constraint terms {w['constraint_terms']:.4g} of the cost {w['cost']:.4g} "
+            f"(set by {w['set_by']})"
+        )
+        if w["constraint_dominated"]:
+            note += f"; STALLED OUTSIDE THE BOUNDS: {split}, not a result"
+        else:
+            note += f"; {split}"
+    return note

@@ -89,7 +89,7 @@ def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None):
     sensitivity study computes the table's figures from (``cosim.results.metrics.compute``
     takes it)."""
     from emla_controller_fmu import QuinticTrajectory, parse_waypoints
-    from plant_model import EmlaParameters, EmlaPlant
+    from plant_model import EmlaPlant
 
     if scn.components:
         raise ValueError(
@@ -105,10 +105,10 @@ def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None):
     ctrl = spec.core_class()(
         scn.parameters_of(controller, {**(parameters or {}), "step_size": scn.step_size})
     )
-    plant_kw: dict[str, Any] = dict(itf.plant)  # the interface's switches, the scenario's values
-    plant_kw.update((k, v) for k, v in scn.plant.items() if k != "x0")
     plant = EmlaPlant(
-        EmlaParameters(**plant_kw), x0=scn.plant.get("x0", 0.05), step_size=scn.step_size
+        scn.plant_parameters(**dict(itf.plant)),  # the interface's switches, the scenario's values
+        x0=scn.plant.get("x0", 0.05),
+        step_size=scn.step_size,
     )
     traj = QuinticTrajectory(parse_waypoints(scn.waypoint_text()))
     # no load: the plant's F_L stays at its start value 0, and the master injects nothing

@@ -49,6 +49,7 @@ class JayaResult:
     n_evaluations: int = 0
     seed: int | None = None
     stop: dict = field(default_factory=dict)  # the tuner's convergence report (cosim.tuning.tune)
+    search: dict = field(default_factory=dict)  # the boxes and the winner's cost split (tune)
 
 
 def _check_bounds(bounds, positive: bool) -> np.ndarray:

@@ -171,6 +171,29 @@ def evaluate(spec: TuningSpec, u) -> float:
 
     ``u``: Jaya's coordinates in [0, 1], mapped to gains through ``spec.boxes``.
     """
+    return _evaluated(spec, u)[0]
+
+
+def cost_parts(spec: TuningSpec, u) -> dict:
+    """What makes up the cost ``evaluate`` gives the candidate ``u`` (the same runs, the
+    same figure to the last bit): the tracking term and the weighted constraint terms of
+    the run that set it, which run that was (the loop, or the loop with the delay margin),
+    and whether the constraint terms are the larger part (``constraint_dominated``).  A
+    tuning records it for its winner (``tune``): a winner whose cost is mostly constraint
+    terms is a search that stalled outside the bounds, converged or not."""
+    cost, parts, set_by = _evaluated(spec, u)
+    track, constraint = parts if parts is not None else (math.inf, 0.0)
+    return {
+        "cost": cost,
+        "tracking_term": track,
+        "constraint_terms": constraint,
+        "set_by": set_by,
+        "constraint_dominated": bool(constraint > track),
+    }
+
+
+def _evaluated(spec: TuningSpec, u) -> tuple[float, tuple[float, float] | None, str]:
+    """(cost, (tracking, constraint terms) of the run that set it or None, that run)."""
     x = [Box(*b).gain(float(v)) for b, v in zip(spec.boxes, u, strict=True)]
     try:
         master, scn = _master_for(spec)
@@ -181,11 +204,14 @@ def evaluate(spec: TuningSpec, u) -> float:
         spec.controller,
         {**scn.controller_parameters.get(spec.controller, {}), **gains},
         scn.algorithm,
+        plant=scn.plant_parameters(),  # the scenario's actuator, as the boxes are
         h=scn.step_size,  # the loop's own sample (a 0.5 ms loop is not judged as a 1 ms one)
         interface=scn.interface,
     ):
-        return math.inf
-    f = _cost(spec, master, scn, gains)
+        return math.inf, None, "the gain-margin check (not simulated)"
+    parts = _cost_parts(spec, master, scn, gains)
+    f = _total(parts)
+    set_by = "the loop"
     if spec.delay_margin and math.isfinite(f):
         # the same candidate with delay_margin more samples of command delay: the cost is
         # the worse of the two, so the gains hold their figures with that margin
@@ -198,18 +224,27 @@ def evaluate(spec: TuningSpec, u) -> float:
             master_d, scn_d = _master_for(delayed)
         except Exception as exc:
             raise TuningError(f"cannot set up the tuning scenario: {exc}") from exc
-        f = max(f, _cost(delayed, master_d, scn_d, gains))
-    return f
+        parts_d = _cost_parts(delayed, master_d, scn_d, gains)
+        if _total(parts_d) > f:
+            parts, f = parts_d, _total(parts_d)
+            set_by = f"the loop with {spec.delay_margin} more sample(s) of delay"
+    return f, parts, set_by
 
 
-def _cost(spec: TuningSpec, master, scn, gains: dict) -> float:
-    """The objective of one simulation of the candidate ``gains`` (+inf if it fails)."""
+def _total(parts: tuple[float, float]) -> float:
+    f = parts[0] + parts[1]
+    return f if math.isfinite(f) else math.inf
+
+
+def _cost_parts(spec: TuningSpec, master, scn, gains: dict) -> tuple[float, float]:
+    """(tracking term, weighted constraint terms) of one simulation of ``gains``
+    ((inf, 0.0) if it fails): the objective is their sum."""
     try:
         if master is None:  # every component ours: the same loop, without the FMUs
             try:
                 rec = direct_tuning.run(scn, spec.controller, gains)
             except ValueError:  # gains the controller refuses (an FMU's init error)
-                return math.inf
+                return math.inf, 0.0
         else:
             rec = master.run(scn.duration, parameters={"controller": gains})
     except RunInterrupted:  # Ctrl-C stops the tuning, it is not a bad candidate
@@ -217,10 +252,10 @@ def _cost(spec: TuningSpec, master, scn, gains: dict) -> float:
         raise KeyboardInterrupt from None
     except SimulationAborted:
         worker_cache.drop(spec.key())
-        return math.inf
+        return math.inf, 0.0
     except CosimError:
         worker_cache.drop(spec.key())
-        return math.inf
+        return math.inf, 0.0
 
     rho = rho_of(scn, spec.controller)
     # the tracking term over the scenario's tracking windows (the start transient out),
@@ -232,9 +267,10 @@ def _cost(spec: TuningSpec, master, scn, gains: dict) -> float:
         f = objective_normalised(e1, e2, rho[0], rho[1])
     else:
         f = objective_eq67(rec["time"][track], e1, e2)
+    constraint = 0.0
     if spec.objective in BOUND_PENALTY:
         drive = scn.interface.drive
-        f += BOUND_PENALTY[spec.objective] * bound_penalty(
+        constraint = BOUND_PENALTY[spec.objective] * bound_penalty(
             rec,
             rho,
             None if drive else voltage_limits(scn, spec.controller),
@@ -242,4 +278,4 @@ def _cost(spec: TuningSpec, master, scn, gains: dict) -> float:
             drive=drive,
             margin=spec.bound_margin,
         )
-    return f if math.isfinite(f) else math.inf
+    return float(f), float(constraint)

@@ -89,6 +89,8 @@ def write_outputs(
                     if getattr(result, "stop", None)
                     else {}
                 ),
+                # the boxes, the gains on their ends, the winner's cost split (tune)
+                **({"search": result.search} if getattr(result, "search", None) else {}),
                 **(extra or {}),
             },
             indent=2,

@@ -42,6 +42,7 @@ from cosim.tuning.objective import (
     DEFAULT_OBJECTIVE,
     OBJECTIVES,
     TuningSpec,
+    cost_parts,
     evaluate,
 )
 from emla_spec import registry
@@ -194,6 +195,7 @@ def tune(
         controller,
         names,
         algorithm=algorithm,
+        plant=scn.plant_parameters(),  # the scenario's actuator, not the default one
         h=scn.step_size,
         parameters={k: v for k, v in fixed.items() if k not in names},
         interface=interface,
@@ -302,13 +304,44 @@ def tune(
         check_through_fmus(spec, jaya.result())
     if reason == "maximum budget" and rule.converged(curve_of(jaya.history)):
         reason = "stop rule"  # met at the last generation of the budget
+    search = search_report(spec, jaya.result(), {n: box[n] for n in names})
     result = in_gains(jaya.result(), [box[n] for n in names])
     result.stop = {
         "optimizer": optimizer,
         "stopped_by": reason,
         **stop_report(jaya.history, rule, population * (generations + 1)),
     }
+    result.search = search
     return result, names
+
+
+#: a tuned gain this close to an end of its box (in Jaya's [0, 1] coordinates) sits on it
+AT_EDGE = 0.01
+
+
+def search_report(spec: TuningSpec, best, boxes: dict) -> dict:
+    """What a gains file records of the search besides its convergence: each gain's box
+    (lo, hi, log-scaled), the gains that ended on an end of their box (``AT_EDGE``: the
+    box, not the loop, chose them), and the winner's cost split (``cost_parts``, one more
+    evaluation of it; TuningError if it does not give the winner's cost again)."""
+    try:
+        parts = cost_parts(spec, [float(v) for v in best.x])
+    finally:
+        worker_cache.close_all()
+    if parts["cost"] != best.cost:
+        raise TuningError(
+            f"the winning gains cost {best.cost!r} in the tuning and {parts['cost']!r} "
+            "evaluated again: the evaluation is not repeatable, the gains are not used"
+        )
+    edges = {}
+    for n, u in zip(boxes, best.x, strict=True):
+        if u <= AT_EDGE or u >= 1.0 - AT_EDGE:
+            edges[n] = "top" if u >= 1.0 - AT_EDGE else "bottom"
+    return {
+        "boxes": {n: [b.lo, b.hi, "log" if b.log else "linear"] for n, b in boxes.items()},
+        "at_box_edge": edges,
+        "winner": parts,
+    }
 
 
 def check_finite(controller: str, result) -> None:
