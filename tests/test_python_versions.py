@@ -4,7 +4,8 @@ FMU binary can run from, and what a native host needs.
 The version matrix installs the package with pip into a venv of every CPython 3.10+ this
 machine has (pyenv's, or ``python3.X`` on PATH; skipped with the reason where one is
 absent), builds the FMUs with it and runs half a second of the short scenario through
-them: the result must equal this interpreter's bit for bit.  The venvs are kept in
+them, two interpreters at a time: the result must equal this interpreter's bit for bit.
+The venvs are kept in
 ``build/pyversions`` (re-created when pyproject.toml changes), so a repeated run costs
 about 10 s per interpreter and the first one on a clean machine about a minute.
 """
@@ -19,6 +20,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import threading
 import zipfile
 from pathlib import Path
 
@@ -106,20 +108,43 @@ def reference(tmp_path_factory):
     return json.loads(r.stdout.splitlines()[-1])
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("version", VERSIONS)
-def test_install_build_and_cosimulate_with_each_python(version, reference, tmp_path):
+_INSTALLING = threading.Lock()
+
+
+def _install_and_run(version: str, cwd: Path):
+    """(None, why) where CPython ``version`` is absent; else (the completed RUN, None)."""
     base = interpreter(version)
     if base is None:
-        pytest.skip(f"CPython {version} is not installed on this machine")
-    python = venv_python(version, base)
-    r = subprocess.run(
+        return None, f"CPython {version} is not installed on this machine"
+    with _INSTALLING:  # one pip at a time: editable installs share the tree's egg-info
+        python = venv_python(version, base)
+    return subprocess.run(
         [str(python), "-c", RUN, str(REPO)],
         capture_output=True,
         text=True,
         timeout=600,
-        cwd=tmp_path,
-    )
+        cwd=cwd,
+    ), None
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory):
+    """Every version's install and run, two at a time (the machine's cores): one version's
+    run beside the next one's install.  {version: future of ``_install_and_run``}."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=2)
+    futures = {v: pool.submit(_install_and_run, v, tmp_path_factory.mktemp(v)) for v in VERSIONS}
+    yield futures
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("version", VERSIONS)
+def test_install_build_and_cosimulate_with_each_python(version, reference, matrix):
+    r, absent = matrix[version].result()
+    if absent:
+        pytest.skip(absent)
     assert r.returncode == 0, (version, r.stdout[-2000:], r.stderr[-3000:])
     got = json.loads(r.stdout.splitlines()[-1])
     assert got["python"].startswith(version + ".")
