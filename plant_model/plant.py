@@ -51,6 +51,10 @@ STICK_HT = 2.0
 # (the dead-time rule's constants are in plant_model.fast, where the rule runs)
 
 
+#: the outputs a snapshot holds, in its order
+_SNAPSHOT_OUTPUTS = ("x", "v", "i_q", "i_d", "x_true", "v_true", "tau_m", "omega_m")
+
+
 class EmlaPlant:
     """Discrete-time EMLA: ``step`` one communication interval, then read the sensors.
 
@@ -309,10 +313,17 @@ class EmlaPlant:
         if self._chain is not None:
             self.x, self.v = self._chain.read(self.x, self.v)
 
+    def step_function(self) -> Callable[[float, float, float, float], None]:
+        """``step`` or, without links, the physics' step it calls (same arguments, a call
+        fewer per step: ``cosim.engine.direct_loop``'s hot path)."""
+        if self._linked:
+            return self.step
+        return self._step_torque if self._torque_if else self._advance
+
     def _advance(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> None:
         """``step`` of the physics and the sensors, with the command it applies."""
         if self._torque_if:
-            self._step_torque(F_L, tau_ref)
+            self._step_torque(u_q, u_d, F_L, tau_ref)
             return
         if not isfinite(u_q + u_d + F_L):  # a NaN or inf among them (or a huge sum)
             for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L)):
@@ -345,8 +356,8 @@ class EmlaPlant:
         self.v_true = v
         self.n += 1
 
-    def _step_torque(self, F_L: float, tau_ref: float) -> None:
-        """``step`` of the torque interface: the drive's fast periods.
+    def _step_torque(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> None:
+        """``step`` of the torque interface (u_q, u_d unused): the drive's fast periods.
 
         Each period j of H = 1 / f_current samples the currents and speed at its start
         t_j (the drive's noise stream), computes the PI (``CurrentLoop.step``) and
@@ -437,16 +448,7 @@ class EmlaPlant:
             self.n,
             self._noise_u.state(),
             self._noise_m.state(),
-            (
-                self.x,
-                self.v,
-                self.i_q,
-                self.i_d,
-                self.x_true,
-                self.v_true,
-                self.tau_m,
-                self.omega_m,
-            ),
+            tuple(getattr(self, name) for name in _SNAPSHOT_OUTPUTS),
         )
         if self._torque_if:
             assert self._noise_d is not None  # reset() makes it with the torque interface
@@ -476,9 +478,8 @@ class EmlaPlant:
         self.n = int(n)
         self._noise_u.restore(su)
         self._noise_m.restore(sm)
-        (self.x, self.v, self.i_q, self.i_d, self.x_true, self.v_true, self.tau_m, self.omega_m) = (
-            outs
-        )
+        for name, value in zip(_SNAPSHOT_OUTPUTS, outs, strict=True):
+            setattr(self, name, value)
         if self._torque_if:
             self._u_next = (float(u_next[0]), float(u_next[1]))
             self._I = (float(integ[0]), float(integ[1]))

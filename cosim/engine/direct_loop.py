@@ -17,8 +17,10 @@ Jacobi, k >= 1: the command and errors computed at t_k-1).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import chain
+from operator import itemgetter
 
 import numpy as np
 
@@ -105,9 +107,15 @@ def run_direct(
     *,
     record_every: int = 1,
     algorithm: str = DEFAULT_ALGORITHM,
+    channels: Sequence[str] | None = None,
 ) -> LoopResult:
-    """Run the closed loop for ``duration`` seconds (``round(duration / h)`` steps)."""
+    """Run the closed loop for ``duration`` seconds (``round(duration / h)`` steps).
+
+    ``channels``: the ones of ``CHANNELS`` to record (None: all); a tuning records the
+    dozen its objective reads, and each channel left out is a value per step not
+    converted into the result's arrays."""
     h = plant.step_size
+    names, pick = _recorded(channels)
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration={duration!r} must be a positive finite number of seconds")
     if abs(controller.params.step_size - h) > 1e-15:
@@ -138,7 +146,9 @@ def run_direct(
     rows: list[tuple] = []
     keep = rows.append
     evaluate = trajectory.evaluate
-    cstep = controller.step
+    # controller.step is command then commit: called as such, a call fewer per step
+    command = controller.command
+    commit = controller.commit
 
     def held_outputs(uq, ud):
         """The controller's outputs as an FMU holds them (the CONTROLLER_CHANNELS)."""
@@ -156,7 +166,7 @@ def run_direct(
             )
         return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, 0.0, 0.0, 0.0, 0.0, 0)
 
-    pstep = plant.step
+    pstep = plant.step_function()  # plant.step, a call fewer where nothing is linked
     error = None
     k = 0
     uq = ud = tq = 0.0
@@ -168,50 +178,49 @@ def run_direct(
             if jacobi and k > 0:  # the plant gets the command of t_k-1, held since then
                 apply_q, apply_d, apply_t = uq, ud, tq
                 held = held_outputs(uq, ud) if record else ()
-                uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                uq, ud = command(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                commit()
                 tq = controller.tau_ref
             else:
-                uq, ud = cstep(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                uq, ud = command(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
+                commit()
                 tq = controller.tau_ref
                 apply_q, apply_d, apply_t = uq, ud, tq
                 held = held_outputs(uq, ud) if record else ()
             F = load(t)
             if record:
-                keep(
-                    (
-                        t,
-                        xr,
-                        vr,
-                        ar,
-                        plant.x,
-                        plant.v,
-                        plant.i_q,
-                        plant.i_d,
-                        plant.x_true,
-                        plant.v_true,
-                        plant.tau_m,
-                        plant.omega_m,
-                        F,
-                        *held,
-                        # the servo drive's (all zero in the voltage interface)
-                        plant.drive_u_q,
-                        plant.drive_u_d,
-                        plant.drive_i_q_ref,
-                        plant.drive_limited,
-                    )
+                row = (
+                    t,
+                    xr,
+                    vr,
+                    ar,
+                    plant.x,
+                    plant.v,
+                    plant.i_q,
+                    plant.i_d,
+                    plant.x_true,
+                    plant.v_true,
+                    plant.tau_m,
+                    plant.omega_m,
+                    F,
+                    *held,
+                    # the servo drive's (all zero in the voltage interface)
+                    plant.drive_u_q,
+                    plant.drive_u_d,
+                    plant.drive_i_q_ref,
+                    plant.drive_limited,
                 )
-            if torque:
-                pstep(apply_q, apply_d, F, apply_t)
-            else:
-                pstep(apply_q, apply_d, F)
+                keep(row if pick is None else pick(row))
+            pstep(apply_q, apply_d, F, apply_t if torque else 0.0)  # step's default, voltage
     except (ValueError, ArithmeticError) as exc:
         error = f"step {k} (t={k * h:.3f} s): {exc}"
-    flat = np.fromiter(chain.from_iterable(rows), dtype=float, count=len(rows) * len(CHANNELS))
-    columns = flat.reshape(-1, len(CHANNELS)).T.copy()  # (fromiter: 1.6x np.array's speed)
-    data = dict(zip(CHANNELS, columns, strict=True))
+    flat = np.fromiter(chain.from_iterable(rows), dtype=float, count=len(rows) * len(names))
+    columns = flat.reshape(-1, len(names)).T.copy()  # (fromiter: 1.6x np.array's speed)
+    data = dict(zip(names, columns, strict=True))
     if not torque:
         for c in DRIVE_CHANNELS:
-            data[c] = np.zeros_like(data["t"])
+            if c in data:
+                data[c] = np.zeros_like(data[c])
     result = LoopResult(
         data=data,
         step_size=h,
@@ -222,6 +231,28 @@ def run_direct(
     if error:
         raise SimulationAborted(f"direct loop stopped at {error}", result)
     return result
+
+
+def _recorded(channels: Sequence[str] | None):
+    """(the recorded channel names, ``row -> the tuple of those`` or None for all of
+    ``CHANNELS``); ValueError naming a channel the loop does not have."""
+    if channels is None:
+        return CHANNELS, None
+    names = tuple(channels)
+    unknown = [c for c in names if c not in CHANNELS]
+    if unknown or not names or len(set(names)) != len(names):
+        raise ValueError(
+            f"channels={list(channels)!r}: each at most once, at least one, from "
+            f"{', '.join(CHANNELS)}"
+            + (f" (unknown: {', '.join(map(repr, unknown))})" if unknown else "")
+        )
+    if names == CHANNELS:
+        return CHANNELS, None
+    index = [CHANNELS.index(c) for c in names]
+    if len(index) == 1:  # itemgetter of one index gives the value, not a 1-tuple
+        i = index[0]
+        return names, lambda row: (row[i],)
+    return names, itemgetter(*index)
 
 
 def _label_of(controller) -> str:

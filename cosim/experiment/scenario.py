@@ -52,6 +52,7 @@ from cosim.base.fsio import InputTooLarge, read_input
 from cosim.base.values import MAX_SCENARIO_BYTES, ValueRefused
 from cosim.experiment.gains import Gains, GainsFileError, read_gain_file
 from cosim.experiment.loads import Load, make_load
+from cosim.experiment.plant_table import check_plant, model_parameters
 from cosim.experiment.toml_values import (
     ScenarioError,
     _expect,
@@ -171,7 +172,7 @@ class Scenario:
         position ``x0`` (not a model parameter).  What the tuner's search boxes and gain-margin
         check linearise (``cosim.design.boxes``) and the direct loop runs: a [plant] with
         another actuator's values is tuned for that actuator, not for the default one."""
-        return _model_parameters({**switches, **self.plant})
+        return model_parameters({**switches, **self.plant})
 
     def waypoint_text(self) -> str:
         return format_waypoints(paper_waypoints()) if self.waypoints == "paper" else self.waypoints
@@ -200,64 +201,6 @@ class Scenario:
         common = {k: v for k, v in self.criteria.items() if not isinstance(v, dict)}
         common.update(self.criteria.get(controller, {}))
         return common
-
-
-def _model_parameters(values: dict) -> Any:
-    """``EmlaParameters`` of the [plant] values its dataclass knows (``x0``, the start
-    position, and any FMU-only name are the FMU's; ValueError naming a bad value)."""
-    from plant_model import EmlaParameters
-
-    names = EmlaParameters.__dataclass_fields__
-    return EmlaParameters(**{k: v for k, v in values.items() if k in names})
-
-
-def _plant_limits(plant: dict):
-    """The stroke and speed limit of the scenario's plant (its [plant] values, else the
-    defaults of ``EmlaParameters``)."""
-    from plant_model import EmlaParameters
-
-    d = EmlaParameters()
-    return (
-        float(plant.get("x_min", d.x_min)),
-        float(plant.get("x_max", d.x_max)),
-        float(plant.get("v_max", d.v_max)),
-    )
-
-
-def _check_motion(where: str, waypoints: str, plant: dict) -> None:
-    """Waypoints and the initial position within the stroke, peak speed within v_max."""
-    from emla_controller_fmu.planner import QuinticTrajectory
-
-    x_min, x_max, v_max = _plant_limits(plant)
-    if not x_max > x_min:
-        raise ScenarioError(
-            f"{where}: [plant] x_min = {x_min!r}, x_max = {x_max!r}: the stroke needs x_max > x_min"
-        )
-    wps = paper_waypoints() if waypoints == "paper" else parse_waypoints(waypoints)
-    for i, w in enumerate(wps):
-        if not x_min <= w.x <= x_max:
-            raise ScenarioError(
-                f"{where}: [trajectory] waypoint {i} (t={w.t!r} s) at x = "
-                f"{w.x!r} m is outside the plant's stroke [{x_min!r}, "
-                f"{x_max!r}] m (x_min, x_max)"
-            )
-    if "x0" in plant:
-        x0 = _number(where, "[plant] x0", plant["x0"])
-        if not x_min <= x0 <= x_max:
-            raise ScenarioError(
-                f"{where}: [plant] x0 = {x0!r} m is outside the plant's stroke "
-                f"[{x_min!r}, {x_max!r}] m"
-            )
-    try:
-        v_peak = QuinticTrajectory(wps).peaks()["v"]
-    except ValueError as exc:
-        raise ScenarioError(f"{where}: [trajectory] waypoints: {exc}") from None
-    if v_peak > v_max:
-        raise ScenarioError(
-            f"{where}: [trajectory] waypoints ask for a peak speed of "
-            f"{v_peak:.4g} m/s, over the plant's speed limit v_max = "
-            f"{v_max!r} m/s"
-        )
 
 
 def load_scenario(
@@ -384,12 +327,8 @@ def load_scenario(
             raise ScenarioError(f"{where}: extra_delay is given twice (top level and [plant])")
         plant["extra_delay"] = whole_steps(where, "extra_delay", raw["extra_delay"], step)
     plant = _typed_parameters(where, "plant", plant, EmlaParameters)
-    if "plant" not in components:  # a user's plant has its own stroke and speed limits
-        try:  # the whole set, with the model's own rules (bounds, stroke), before a run
-            _model_parameters(plant)
-        except ValueError as exc:
-            raise ScenarioError(f"{where}: [plant] {exc}") from None
-        _check_motion(where, waypoints, plant)
+    if "plant" not in components:  # a user's plant has its own rules and limits
+        check_plant(where, waypoints, plant)
     cparams = {}
     sources: dict[str, list[Gains]] = {}
     for c in CONTROLLER_FMUS:

@@ -61,7 +61,6 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     ``parameters``) through the direct loop, as the master's recording of the tuning
     scenario names it.  ValueError for a parameter set the cores refuse,
     ``SimulationAborted`` (with the rows so far) when the plant diverges."""
-    res, plant_step = loop_result(scn, controller, parameters)
     import numpy as np
 
     itf = scn.interface
@@ -69,6 +68,8 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     channels[3:3] = [(f"controller.{out}", out) for out, _ in itf.commands]
     if scn.interface.drive:  # the drive's limit, for the objective's voltage term
         channels.append(("plant.drive_limited", "drive_limited"))
+    # only these recorded: a channel left out is not converted at every step
+    res, plant_step = loop_result(scn, controller, parameters, [c for _, c in channels])
     data = np.column_stack([res[short] for _, short in channels])
     return Recording(
         [name for name, _ in channels],
@@ -83,11 +84,11 @@ def run(scn, controller: str, parameters: dict | None = None) -> Recording:
     )
 
 
-def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None):
-    """(the direct loop's ``LoopResult`` of every channel, the plant's step kind) of the
-    scenario's closed loop with ``controller``: what ``run`` records, and what the
-    sensitivity study computes the table's figures from (``cosim.results.metrics.compute``
-    takes it)."""
+def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None, channels=None):
+    """(the direct loop's ``LoopResult``, the plant's step kind) of the scenario's closed
+    loop with ``controller``: every channel (``channels``: those of the direct loop's
+    ``CHANNELS`` only, as ``run`` records), what the sensitivity study computes the
+    table's figures from (``cosim.results.metrics.compute`` takes it)."""
     from emla_controller_fmu import QuinticTrajectory, parse_waypoints
     from plant_model import EmlaPlant
 
@@ -113,5 +114,7 @@ def loop_result(scn, controller: str, parameters: dict[str, Any] | None = None):
     traj = QuinticTrajectory(parse_waypoints(scn.waypoint_text()))
     # no load: the plant's F_L stays at its start value 0, and the master injects nothing
     load = scn.load if scn.load is not None else _no_load
-    res = run_direct(traj, ctrl, plant, load, scn.duration, algorithm=scn.algorithm)
+    res = run_direct(
+        traj, ctrl, plant, load, scn.duration, algorithm=scn.algorithm, channels=channels
+    )
     return res, plant.step_kind
