@@ -14,10 +14,13 @@ candidates, and that every way gave the same costs:
   - "direct": the direct loop with the compiled step and law (``cosim.tuning.direct``; the
     tuner's choice when every component is the project's own).
 ``--interface`` picks the drive interface (default: the tuning scenario's); ``--rate-only``
-stops after the rates.
+stops after the rates.  ``--instructions`` prints, instead, callgrind's instructions per
+step of one tuning run of the controller's committed gains through the direct loop (the
+channels the objective reads; steps 1000-3000 of the tuning scenario differenced, one
+OpenBLAS thread; valgrind: ``apt-get install valgrind``).
 
     python benchmarks/bench_tuning.py [--population 15] [--generations 30] [--workers 1 2]
-                                      [--rate-candidates 8] [--rate-only]
+                                      [--rate-candidates 8] [--rate-only] [--instructions]
                                       [--interface torque|voltage]
 """
 
@@ -46,9 +49,15 @@ def main() -> None:
     ap.add_argument("--rate-candidates", type=int, default=8)
     ap.add_argument("--rate-only", action="store_true")
     ap.add_argument("--interface", choices=("torque", "voltage"), default=None)
+    ap.add_argument("--instructions", action="store_true")
+    ap.add_argument("--child-steps", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    fmu_dir = ensure_fmus(args.fmu_dir)
     scenario = REPO / "scenarios" / "tuning.toml"
+    if args.child_steps is not None:
+        return tuning_run(scenario, args)
+    if args.instructions:
+        return instructions(args)
+    fmu_dir = ensure_fmus(args.fmu_dir)
     from cosim.experiment.scenario import load_scenario
 
     duration = load_scenario(scenario).duration
@@ -88,6 +97,36 @@ def main() -> None:
         )
         same = all(np.array_equal(results[ws[0]].x, results[w].x) for w in ws)
         print(f"same gains for every worker count: {same}")
+
+
+def tuning_run(scenario: Path, args) -> None:
+    """One tuning run of ``--child-steps`` steps through the direct loop (under callgrind)."""
+    from cosim.experiment.scenario import load_scenario
+    from cosim.tuning import direct
+
+    scn = load_scenario(scenario, interface=args.interface)
+    scn.duration = args.child_steps * scn.step_size
+    direct.run(scn, args.controller)
+
+
+def instructions(args) -> None:
+    """Callgrind's instructions per step of a tuning run through the direct loop."""
+    import _callgrind  # benchmarks/_callgrind.py
+
+    why = _callgrind.available()
+    if why:
+        print(f"instructions per step: left out ({why})")
+        return
+    argv = ["bench_tuning.py", "--controller", args.controller]
+    if args.interface:
+        argv += ["--interface", args.interface]
+    ir = _callgrind.per_step(argv, "--child-steps", 1000, 3000)
+    itf = args.interface or "the tuning scenario's"
+    print(
+        f"{args.controller}, {itf} interface: "
+        f"{ir / 1e3:.2f} k instructions per step of a tuning run through the direct loop "
+        "(callgrind, steps 1000-3000)"
+    )
 
 
 #: the ways of evaluating a candidate: (label, TuningSpec.loop, environment)
