@@ -1,7 +1,8 @@
 """What a tuning searches and what it reports of its winner: the search boxes and the
 gain-margin check linearise the scenario's own plant ([plant] values), and the gains file
 records each gain's box, the gains on an end of it, and the winner's cost split, so a
-tuning that stalled outside the bounds is not reported as a result."""
+tuning that stalled outside the bounds is not reported as a result; a worker reads a
+rewritten scenario again."""
 
 from __future__ import annotations
 
@@ -142,3 +143,25 @@ def test_a_stall_outside_the_bounds_is_said_so():
         plain + "; STALLED OUTSIDE THE BOUNDS: constraint terms 47.9 of the cost 48.2 "
         "(set by the loop), not a result"
     )
+
+
+@pytest.mark.parametrize("loop", ["direct", "fmus"])
+def test_a_scenario_rewritten_between_evaluations_is_read_again(fmu_dir, tmp_path, loop):
+    """The worker keeps a loop per problem; a scenario file rewritten since (another run
+    length here) gives the cost of the new file, not of the one first read."""
+    from cosim.engine import workers
+
+    path = _scenario(tmp_path, "rewritten", "", interface="torque")
+    kp = default_bounds("pid", ["Kp_x"], interface=INTERFACES["torque"])["Kp_x"].hi / 4
+    spec = TuningSpec(str(path), "pid", ("Kp_x",), str(fmu_dir), boxes=((kp, 2 * kp, True),),
+                      loop=loop)  # fmt: skip
+    try:
+        first = evaluate(spec, [0.0])
+        path.write_text(path.read_text().replace("duration = 1.5", "duration = 0.9"))
+        second = evaluate(spec, [0.0])
+        workers.close_all()
+        fresh = evaluate(spec, [0.0])  # the rewritten file in a new worker
+    finally:
+        workers.close_all()
+    assert math.isfinite(first) and second != first
+    assert second == fresh

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -150,19 +151,41 @@ def _scenario_for(spec: TuningSpec):
 
 def _master_for(spec: TuningSpec):
     """(Master, scenario) of the spec, kept by the worker; (None, scenario) for the
-    direct loop (``spec.loop == "direct"``)."""
+    direct loop (``spec.loop == "direct"``).  Kept while the files it was read from are
+    unchanged: a scenario or gains file rewritten since (another modification time or
+    size) is read again."""
 
     def build():
 
         scn = _scenario_for(spec)
         if spec.loop == "direct":
-            return None, scn
+            return None, scn, _files_of(scn)
         record = [f"controller.e_{j}" for j in (1, 2, 3, 4)]
         if scn.interface.drive:
             record.append("plant.drive_limited")
-        return Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record), scn
+        master = Master(scn.system(Path(spec.fmu_dir), spec.controller), record=record)
+        return master, scn, _files_of(scn)
 
-    return worker_cache.cached(spec.key(), build)
+    key = spec.key()
+    entry = worker_cache.cached(key, build)
+    if entry[2] != _files_of(entry[1]):
+        worker_cache.drop(key)
+        entry = worker_cache.cached(key, build)
+    return entry[0], entry[1]
+
+
+def _files_of(scn) -> tuple:
+    """(path, modification time [ns], size) of the scenario's file and of every gains
+    file applied to it (None, None where one cannot be read now)."""
+    paths = [scn.path, *(g.source for sources in scn.gain_sources.values() for g in sources)]
+    stamps: list[tuple[str, int | None, int | None]] = []
+    for p in paths:
+        try:
+            st = os.stat(p)
+            stamps.append((str(p), st.st_mtime_ns, st.st_size))
+        except (OSError, TypeError):
+            stamps.append((str(p), None, None))
+    return tuple(stamps)
 
 
 def evaluate(spec: TuningSpec, u) -> float:
