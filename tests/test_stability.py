@@ -30,7 +30,7 @@ from emla_controller_fmu import (
     QuinticTrajectory,
     parse_waypoints,
 )
-from emla_spec.registry import TORQUE
+from emla_spec.registry import DEFAULT_INTERFACE, TORQUE
 from plant_model import EmlaParameters, EmlaPlant
 
 REPO = Path(__file__).resolve().parents[1]
@@ -87,6 +87,37 @@ def test_bisection_finds_the_d_axis_closed_form(algorithm):
     assert lim == pytest.approx(
         2 * current_loop_limit(P.L_d, P.R_s, H, algorithm) - barrier, rel=1e-5
     )
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("extra", [1, 2])
+def test_extra_delay_in_the_loop_is_the_d_axis_closed_form_with_it(algorithm, extra):
+    """``extra`` samples of command delay in the whole linearised loop: the d-axis limit
+    is the closed loop's polynomial z^d (z - a) + b K (``current_loop_limit(extra=)``,
+    itself held to a stepped loop above), the barrier's initial gain off it as before."""
+    d = DrsBlfParameters()
+    g = gains_of("drs-blf", d)
+    lim = gain_limit("drs-blf", g, "epsilon_4", P, H, algorithm, extra=extra)
+    barrier = d.zeta_4 * d.theta0_4 / d.rho_4**2
+    closed = current_loop_limit(P.L_d, P.R_s, H, algorithm, extra=extra)
+    assert lim == pytest.approx(2 * closed - barrier, rel=1e-5)
+    assert lim < gain_limit("drs-blf", g, "epsilon_4", P, H, algorithm)
+
+
+@pytest.mark.parametrize("controller", ["drs-blf", "pid"])
+def test_one_more_sample_of_delay_is_the_next_algorithm(controller):
+    """Gauss-Seidel with one sample of extra delay is the Jacobi loop, Jacobi with one
+    the Gauss-Seidel loop with two: the same matrix, entry for entry."""
+    g = gains_of(controller, {})
+    for itf in (DEFAULT_INTERFACE, TORQUE):
+        gs1 = closed_loop_matrix(controller, g, P, H, "gauss-seidel", itf, extra=1)
+        assert np.array_equal(gs1, closed_loop_matrix(controller, g, P, H, "jacobi", itf))
+        j1 = closed_loop_matrix(controller, g, P, H, "jacobi", itf, extra=1)
+        assert np.array_equal(j1, closed_loop_matrix(controller, g, P, H, "gauss-seidel", itf, 2))
+    with pytest.raises(ValueError, match=r"extra=-1: expected a whole number of samples >= 0"):
+        closed_loop_matrix(controller, g, P, H, "jacobi", extra=-1)
+    with pytest.raises(ValueError, match=r"extra=0.5"):
+        closed_loop_matrix(controller, g, P, H, "jacobi", extra=0.5)
 
 
 def test_the_delay_halves_the_current_limits():

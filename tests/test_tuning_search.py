@@ -26,10 +26,11 @@ VOLTAGE = INTERFACES["voltage"]
 L_Q = EmlaParameters().L_q / 2
 
 
-def _scenario(tmp_path, name: str, plant: str, interface: str = "voltage"):
+def _scenario(tmp_path, name: str, plant: str, interface: str = "voltage", top: str = ""):
     p = tmp_path / f"{name}.toml"
     p.write_text(
         f'name = "{name}"\nduration = 1.5\ncontrollers = ["pid"]\ninterface = "{interface}"\n'
+        f"{top}"
         '[trajectory]\nwaypoints = "0:0.05; 0.5:0.05; 1.5:0.06"\n'
         f"[plant]\nx0 = 0.045\nseed = 3\n{plant}"
     )
@@ -165,3 +166,25 @@ def test_a_scenario_rewritten_between_evaluations_is_read_again(fmu_dir, tmp_pat
         workers.close_all()
     assert math.isfinite(first) and second != first
     assert second == fresh
+
+
+def test_the_boxes_and_margin_check_hold_the_scenarios_extra_delay(fmu_dir, tmp_path):
+    """A scenario whose loop has 1 ms more delay is tuned in the boxes of that loop (the
+    linearised loop with one more sample), and a gain stable only without it is refused
+    without a simulation."""
+    torque = INTERFACES["torque"]
+    slow = _scenario(tmp_path, "slow", "", interface="torque", top="extra_delay = 0.001\n")
+    res, _ = tune(
+        slow, "pid", fmu_dir, gains=["Kd_x"], population=2, generations=0, seed=1,
+        progress=False,
+    )  # fmt: skip
+    own = default_bounds("pid", ["Kd_x"], interface=torque, extra=1)["Kd_x"]
+    nominal = default_bounds("pid", ["Kd_x"], interface=torque)["Kd_x"]
+    assert own.hi < 0.8 * nominal.hi
+    assert res.search["boxes"]["Kd_x"] == [own.lo, own.hi, "log"]
+    g = 0.9 * nominal.hi
+    fixed = load_scenario(slow).controller_parameters.get("pid", {})
+    assert margin_ok("pid", {**fixed, "Kd_x": g}, "jacobi", interface=torque)
+    assert not margin_ok("pid", {**fixed, "Kd_x": g}, "jacobi", interface=torque, extra=1)
+    spec = TuningSpec(str(slow), "pid", ("Kd_x",), str(fmu_dir), boxes=((g, 2 * g, True),))
+    assert cost_parts(spec, [0.0])["set_by"] == "the gain-margin check (not simulated)"

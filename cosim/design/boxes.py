@@ -79,6 +79,7 @@ def default_bounds(
     parameters: Mapping[str, object] | None = None,
     interface: Interface = DEFAULT_INTERFACE,
     caps: bool = True,
+    extra: int = 0,
 ) -> dict[str, Box]:
     """Search box per gain, from the plant and the loop's timing (docs/tuning.md).
 
@@ -95,6 +96,9 @@ def default_bounds(
     limits are those of (``cosim.design.stability``; the torque interface tunes no current loop).
     ``caps=False`` (``tune --relax-caps``): the DRS-BLF's epsilon_1, epsilon_2 up to their
     stability tops, without the feasibility caps (a controller without caps: no change).
+    ``extra``: samples of command delay beyond the algorithm's (the scenario's
+    ``extra_delay``): the limits are those of that slower loop (the design the other gains
+    are held at stays the algorithm's).
     """
     spec = registry.controller(controller)
     names = names or spec.gain_names(interface)
@@ -106,7 +110,9 @@ def default_bounds(
 
     def top(name: str) -> float:
         return (
-            gain_limit(controller, design, name, plant, h, algorithm, interface=interface)
+            gain_limit(
+                controller, design, name, plant, h, algorithm, interface=interface, extra=extra
+            )
             / GAIN_MARGIN
         )
 
@@ -165,12 +171,15 @@ def margin_ok(
     plant: EmlaParameters | None = None,
     h: float = 1e-3,
     interface: Interface = DEFAULT_INTERFACE,
+    extra: int = 0,
 ) -> bool:
-    """True if the linearised loop stays stable with any one loop gain times GAIN_MARGIN."""
+    """True if the linearised loop stays stable with any one loop gain times GAIN_MARGIN
+    (``extra``: samples of command delay beyond the algorithm's)."""
     g = gains_of(controller, gains)
-    if not is_stable(controller, g, plant, h, algorithm, interface):
+    if not is_stable(controller, g, plant, h, algorithm, interface, extra):
         return False
     for n in limited(controller, interface):
-        if not is_stable(controller, {**g, n: g[n] * GAIN_MARGIN}, plant, h, algorithm, interface):
+        raised = {**g, n: g[n] * GAIN_MARGIN}
+        if not is_stable(controller, raised, plant, h, algorithm, interface, extra):
             return False
     return True

@@ -213,10 +213,14 @@ def closed_loop_matrix(
     h: float = 1e-3,
     algorithm: str = DEFAULT_ALGORITHM,
     interface: Interface = DEFAULT_INTERFACE,
+    extra: int = 0,
 ) -> Matrix:
     """M of z[k+1] = M z[k] for the linearised loop (see the module docstring); the
-    torque interface's plant is ``torque_plant_matrices``."""
+    torque interface's plant is ``torque_plant_matrices``.  ``extra``: samples of command
+    delay beyond the algorithm's (a scenario's ``extra_delay``), each m more states."""
     check_algorithm(algorithm)
+    if isinstance(extra, bool) or not isinstance(extra, int) or extra < 0:
+        raise ValueError(f"extra={extra!r}: expected a whole number of samples >= 0")
     P = plant or EmlaParameters()
     registry.interface(interface)
     Ad, Bd = (torque_plant_matrices if interface.drive else plant_matrices)(P, h)
@@ -233,14 +237,18 @@ def closed_loop_matrix(
         M[4:, :4] = Bc
         M[4:, 4:] = Ac
     M[:4, :4] = Ad
-    if algorithm == "gauss-seidel":
+    d = extra + (1 if algorithm == "jacobi" else 0)  # samples between command and plant
+    if d == 0:  # Gauss-Seidel: the plant integrates the command of t_k
         M[:4, :] += Bd @ Cz
         return M
-    # Jacobi: m more states, the command of t_k-1 the plant receives over [t_k, t_k+1]
-    J = np.zeros((n + m, n + m))
+    # d blocks of m states: the commands of t_k-1 .. t_k-d; the plant receives the oldest
+    # over [t_k, t_k+1] (Jacobi without extra delay: d = 1, the command of t_k-1)
+    J = np.zeros((n + d * m, n + d * m))
     J[:n, :n] = M
-    J[:4, n:] = Bd
-    J[n:, :n] = Cz
+    J[n : n + m, :n] = Cz
+    for i in range(1, d):
+        J[n + i * m : n + (i + 1) * m, n + (i - 1) * m : n + i * m] = np.eye(m)
+    J[:4, n + (d - 1) * m :] = Bd
     return J
 
 
@@ -270,8 +278,10 @@ def gain_limit(
     *,
     rel_tol: float = 1e-6,
     interface: Interface = DEFAULT_INTERFACE,
+    extra: int = 0,
 ) -> float:
-    """The value of gain ``name`` at which the loop loses stability, the others held.
+    """The value of gain ``name`` at which the loop loses stability, the others held
+    (``extra``: samples of command delay beyond the algorithm's).
 
     Searched upwards from the current value (or from 1e-9 of it when that value is
     already unstable); ``inf`` if the loop stays stable up to 1e9 times the value.
@@ -284,7 +294,10 @@ def gain_limit(
     def stable(v: float) -> bool:
         g[name] = v
         return (
-            spectral_radius(closed_loop_matrix(controller, g, plant, h, algorithm, interface)) < 1.0
+            spectral_radius(
+                closed_loop_matrix(controller, g, plant, h, algorithm, interface, extra)
+            )
+            < 1.0
         )
 
     lo = value
@@ -349,9 +362,11 @@ def is_stable(
     h: float = 1e-3,
     algorithm: str = DEFAULT_ALGORITHM,
     interface: Interface = DEFAULT_INTERFACE,
+    extra: int = 0,
 ) -> bool:
     g = gains_of(controller, params)
-    return spectral_radius(closed_loop_matrix(controller, g, plant, h, algorithm, interface)) < 1.0
+    M = closed_loop_matrix(controller, g, plant, h, algorithm, interface, extra)
+    return spectral_radius(M) < 1.0
 
 
 # --- design rules and search boxes --------------------------------------------------

@@ -174,6 +174,12 @@ def _master_for(spec: TuningSpec):
     return entry[0], entry[1]
 
 
+def extra_samples(scn) -> int:
+    """The scenario's extra command delay in samples (a whole number: the scenario's
+    check), what the tuner's boxes and gain-margin check add to the loop's own delay."""
+    return int(round(scn.extra_delay / scn.step_size))
+
+
 def _files_of(scn) -> tuple:
     """(path, modification time [ns], size) of the scenario's file and of every gains
     file applied to it (None, None where one cannot be read now)."""
@@ -230,6 +236,7 @@ def _evaluated(spec: TuningSpec, u) -> tuple[float, tuple[float, float] | None, 
         plant=scn.plant_parameters(),  # the scenario's actuator, as the boxes are
         h=scn.step_size,  # the loop's own sample (a 0.5 ms loop is not judged as a 1 ms one)
         interface=scn.interface,
+        extra=extra_samples(scn),  # and its own extra delay
     ):
         return math.inf, None, "the gain-margin check (not simulated)"
     parts = _cost_parts(spec, master, scn, gains)

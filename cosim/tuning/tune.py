@@ -44,6 +44,7 @@ from cosim.tuning.objective import (
     TuningSpec,
     cost_parts,
     evaluate,
+    extra_samples,
 )
 from emla_spec import registry
 from emla_spec.registry import Interface
@@ -200,6 +201,7 @@ def tune(
         parameters={k: v for k, v in fixed.items() if k not in names},
         interface=interface,
         caps=caps,
+        extra=extra_samples(scn),  # the loop's own extra delay, as simulated
     )
     for n, b in (bounds or {}).items():
         if n not in names:
