@@ -188,3 +188,27 @@ def test_the_boxes_and_margin_check_hold_the_scenarios_extra_delay(fmu_dir, tmp_
     assert not margin_ok("pid", {**fixed, "Kd_x": g}, "jacobi", interface=torque, extra=1)
     spec = TuningSpec(str(slow), "pid", ("Kd_x",), str(fmu_dir), boxes=((g, 2 * g, True),))
     assert cost_parts(spec, [0.0])["set_by"] == "the gain-margin check (not simulated)"
+
+
+def test_the_results_page_names_the_committed_gains_on_their_caps():
+    """docs/results.md's box-edge rows, recomputed as tune computes the boxes: the
+    committed DRS-BLF gains have epsilon_1 and epsilon_2 on their caps in both interfaces
+    (docs/tuning.md, "What the caps decide"), the PIDs none on an end."""
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(repo / "tools"))
+    try:
+        import results_assumptions
+    finally:
+        sys.path.remove(str(repo / "tools"))
+    for itf, folder in (("voltage", "cosim/params"), ("torque", "cosim/params/torque")):
+        tuned = {
+            c: json.loads((repo / folder / f"{c}_gains.json").read_text())
+            for c in ("drs-blf", "pid")
+        }
+        rows = "\n".join(results_assumptions.box_edges_section(itf, tuned))
+        top = rows.split("| DRS-BLF | ")[1].split(" |")[0]
+        assert "epsilon_1" in top and "epsilon_2" in top, rows
+        assert "| PID | none | none |" in rows

@@ -295,6 +295,52 @@ def margin_section(interface: str, tuned: dict) -> list:
     return out
 
 
+def box_edges_section(interface: str, tuned: dict) -> list:
+    """The committed gains that sit on an end of the box their tuning searched (within
+    ``AT_EDGE`` of it in Jaya's coordinates): set by the box or its cap, not by the loop.
+    The boxes are recomputed as ``tune`` computes them (the gains file's tuning scenario,
+    its plant, step and delay; the file's other values held), what a new tuning records in
+    its gains file's ``search`` entry."""
+    from cosim.design.boxes import default_bounds
+    from cosim.experiment.scenario import load_scenario
+    from cosim.tuning.objective import extra_samples
+    from cosim.tuning.tune import AT_EDGE
+    from emla_spec import registry
+
+    itf = registry.interface(interface)
+    out = [
+        f"Gains on an end of their search box ({interface} interface; "
+        "`cosim.design.boxes.default_bounds` for the tuning scenario, docs/tuning.md, "
+        '"The loop\'s timing and the search boxes"): within '
+        f"{100 * AT_EDGE:g} % of the box's top or bottom, the box "
+        "or its cap chose the gain, not the loop.",
+        "",
+        "| controller | at the top | at the bottom |",
+        "|---|---|---|",
+    ]
+    for c, d in tuned.items():
+        scn = load_scenario(REPO / d["scenario"], interface=itf)
+        names = registry.controller(c).gain_names(itf)
+        g = d["parameters"]
+        fixed = {**scn.controller_parameters.get(c, {}), **g}
+        box = default_bounds(
+            c,
+            names,
+            algorithm=scn.algorithm,
+            plant=scn.plant_parameters(),
+            h=scn.step_size,
+            parameters={k: v for k, v in fixed.items() if k not in names},
+            interface=itf,
+            extra=extra_samples(scn),
+        )
+        u = {n: box[n].unit(g[n]) for n in names}
+        top = ", ".join(n for n in names if u[n] >= 1.0 - AT_EDGE) or "none"
+        bottom = ", ".join(n for n in names if u[n] <= AT_EDGE) or "none"
+        out.append(f"| {LABEL[c]} | {top} | {bottom} |")
+    out.append("")
+    return out
+
+
 def zero_delay_section() -> list:
     zd = RES / "zero_delay_tuning"
     runs = {a: zd / f"paper_{a}_metrics.json" for a in ("jacobi", "gauss-seidel")}

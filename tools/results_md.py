@@ -207,7 +207,11 @@ def tuning_section(interface: str, m: dict | None, tuned: dict) -> list:
         gains = ", ".join(f"{k}={v:.4g}" for k, v in d["parameters"].items())
         out.append(f"- {LABEL[c]}: {gains}")
     out.append("")
-    return out + results_assumptions.margin_section(interface, tuned)
+    return (
+        out
+        + results_assumptions.margin_section(interface, tuned)
+        + results_assumptions.box_edges_section(interface, tuned)
+    )
 
 
 def _passing(doc: dict, seeds: list) -> str:
