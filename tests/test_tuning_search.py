@@ -212,3 +212,29 @@ def test_the_results_page_names_the_committed_gains_on_their_caps():
         top = rows.split("| DRS-BLF | ")[1].split(" |")[0]
         assert "epsilon_1" in top and "epsilon_2" in top, rows
         assert "| PID | none | none |" in rows
+
+
+def test_the_tuning_plot_labels_a_stall_outside_the_bounds():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cosim.tuning.jaya import minimize
+    from cosim.tuning.outputs import _draw_curves
+
+    def cost(u):
+        return float(sum(u))
+
+    box = [(0.0, 1.0), (0.0, 1.0)]
+    runs = [minimize(cost, box, population=2, generations=1, seed=s) for s in (0, 1)]
+    for r, dominated in zip(runs, (False, True), strict=True):
+        r.stop = {"converged": True}
+        r.search = {"winner": {"constraint_dominated": dominated}}
+    fig, ax = plt.subplots()
+    try:
+        _draw_curves(ax, runs, ["seed 0", "seed 1"])
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    finally:
+        plt.close(fig)
+    assert labels == ["seed 0 (converged)", "seed 1 (converged), outside the bounds"]

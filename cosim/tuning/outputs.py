@@ -157,6 +157,9 @@ def _draw_curves(ax, results, labels) -> None:
         stop = getattr(r, "stop", {}) or {}
         if stop:
             lab = f"{lab} ({'converged' if stop.get('converged') else 'not converged'})"
+        winner = (getattr(r, "search", {}) or {}).get("winner")
+        if winner and winner["constraint_dominated"]:  # a stall, whatever the rule says
+            lab = f"{lab}, outside the bounds"
         (line,) = ax.semilogy(ev, best, marker="o", ms=2, label=lab)
         if stop.get("converged"):
             ax.plot(ev[-1], best[-1], marker="s", ms=6, color=line.get_color())
