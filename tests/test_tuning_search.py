@@ -238,3 +238,33 @@ def test_the_tuning_plot_labels_a_stall_outside_the_bounds():
     finally:
         plt.close(fig)
     assert labels == ["seed 0 (converged)", "seed 1 (converged), outside the bounds"]
+
+
+def test_the_results_page_marks_a_seed_that_stalled_outside_the_bounds(tmp_path, monkeypatch):
+    """tools/results_md.py's seed column: "yes (outside the bounds)" for a seed whose
+    gains file records a constraint-dominated winner."""
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(repo / "tools"))
+    try:
+        import results_md
+    finally:
+        sys.path.remove(str(repo / "tools"))
+    (tmp_path / "seeds").mkdir()
+    for k, dominated in ((1, False), (2, True)):
+        doc = {
+            "cost": 0.4 if k == 1 else 6.2,
+            "evaluations": 330,
+            "convergence": {"converged": True},
+            "search": {"winner": {"constraint_dominated": dominated}},
+        }
+        (tmp_path / "seeds" / f"pid_seed{k}.json").write_text(json.dumps(doc))
+    monkeypatch.setattr(results_md, "PARAMS", {"voltage": tmp_path})
+    monkeypatch.setattr(results_md, "REPO", tmp_path.parent)
+    monkeypatch.setattr(results_md, "RES", tmp_path / "none")
+    m = {"pid": {"tuning_costs": {"1": 0.4, "2": 6.2}}}
+    tuned = {"pid": json.loads((repo / "cosim" / "params" / "pid_gains.json").read_text())}
+    rows = "\n".join(results_md.tuning_section("voltage", m, tuned))
+    assert "| 330, 330 | yes, yes (outside the bounds) | 0.4, 6.2 |" in rows, rows

@@ -179,7 +179,11 @@ def tuning_section(interface: str, m: dict | None, tuned: dict) -> list:
             if p.exists():
                 sd = json.loads(p.read_text())
                 evals.append(str(sd.get("evaluations", "-")))
-                conv.append("yes" if (sd.get("convergence") or {}).get("converged") else "no")
+                said = "yes" if (sd.get("convergence") or {}).get("converged") else "no"
+                winner = (sd.get("search") or {}).get("winner") or {}
+                if winner.get("constraint_dominated"):  # a stall, not a result
+                    said += " (outside the bounds)"
+                conv.append(said)
                 costs.append(f"{sd['cost']:.4g}")
         out.append(
             f"| {LABEL[c]} | {len(d['parameters'])} | {', '.join(evals) or '-'} | "
