@@ -303,3 +303,15 @@ def test_torque_interface_tunes_no_current_loop_gain():
     # the barrier cap of epsilon_2 is the torque limit's: an error at rho_2 commands at
     # most tau_max (98 N m / 0.05 m/s * 2 = 3920 N s)
     assert boxes["epsilon_2"].hi == pytest.approx(2 * 98.0 / 0.05)
+
+
+def test_one_more_ms_leaves_the_voltage_drs_blf_current_gain_stable_but_short_of_its_margin():
+    """The committed voltage DRS-BLF with 1 ms more delay in the linearised loop (the
+    results page's "+1 ms" columns): every limit falls, epsilon_3 keeps less than the gain
+    margin of 2 but stays stable, so the limit cycle the simulation shows at +1 ms is not
+    the standstill loop's (docs/tuning.md, "Delay margin": the dq cross-coupling at speed)."""
+    gains = json.loads((REPO / "cosim" / "params" / "drs-blf_gains.json").read_text())
+    now = {m.name: m for m in margins("drs-blf", gains["parameters"], P, H, "jacobi")}
+    later = {m.name: m for m in margins("drs-blf", gains["parameters"], P, H, "jacobi", extra=1)}
+    assert all(later[n].limit < now[n].limit for n in now)
+    assert now["epsilon_3"].ratio < 1 / GAIN_MARGIN < later["epsilon_3"].ratio < 1.0

@@ -282,15 +282,23 @@ def margin_section(interface: str, tuned: dict) -> list:
     out = [
         f"Loop gains against their sampled-data stability limits ({interface} interface, "
         "Jacobi; `cosim.design.stability`, docs/controller.md): the tuner keeps every ratio at "
-        f"most 1/{GAIN_MARGIN:g}.",
+        f"most 1/{GAIN_MARGIN:g}. The last two columns are the same loop with one more "
+        "sample (1 ms) of command delay (`extra=1`), the delay margin's: a ratio there above "
+        f"1/{GAIN_MARGIN:g} is a gain that keeps less than the gain margin with it, above 1 one "
+        "that makes that loop unstable.",
         "",
-        "| controller | gain | value | limit | ratio |",
-        "|---|---|---|---|---|",
+        "| controller | gain | value | limit | ratio | limit at +1 ms | ratio at +1 ms |",
+        "|---|---|---|---|---|---|---|",
     ]
     for c, d in tuned.items():
         itf = registry.interface(interface)
-        for a in margins(c, d["parameters"], algorithm="jacobi", interface=itf):
-            out.append(f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | {a.ratio:.3f} |")
+        now = margins(c, d["parameters"], algorithm="jacobi", interface=itf)
+        later = margins(c, d["parameters"], algorithm="jacobi", interface=itf, extra=1)
+        for a, b in zip(now, later, strict=True):
+            out.append(
+                f"| {LABEL[c]} | {a.name} | {a.value:.4g} | {a.limit:.4g} | {a.ratio:.3f} | "
+                f"{b.limit:.4g} | {b.ratio:.3f} |"
+            )
     out.append("")
     return out
 

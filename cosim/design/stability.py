@@ -346,11 +346,17 @@ def margins(
     h: float = 1e-3,
     algorithm: str = DEFAULT_ALGORITHM,
     interface: Interface = DEFAULT_INTERFACE,
+    extra: int = 0,
 ) -> list[Margin]:
-    """Each limited gain's value against its limit with the other gains at theirs."""
+    """Each limited gain's value against its limit with the other gains at theirs
+    (``extra``: samples of command delay beyond the algorithm's)."""
     g = gains_of(controller, params)
     return [
-        Margin(n, g[n], gain_limit(controller, g, n, plant, h, algorithm, interface=interface))
+        Margin(
+            n,
+            g[n],
+            gain_limit(controller, g, n, plant, h, algorithm, interface=interface, extra=extra),
+        )
         for n in limited(controller, interface)
     ]
 
