@@ -145,6 +145,9 @@ class EmlaPlant:
             else None
         )
         self._linked = self._delay is not None or self._chain is not None
+        # the physics' step of this interface, chosen once: step() runs it (through the
+        # links where there are any), step_function() gives it to a loop's hot path
+        self._physics = self._step_torque if self._torque_if else self._step_voltage
         # placeholders until reset() below makes the streams
         self._noise_u = self._noise_m = self._noise_d = None  # type: ignore[assignment]
         self._build_steps()
@@ -302,29 +305,25 @@ class EmlaPlant:
         through it (``plant_model.links``).
         """
         if not self._linked:
-            self._advance(u_q, u_d, F_L, tau_ref)
+            self._physics(u_q, u_d, F_L, tau_ref)
             return
         for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L), ("tau_ref", tau_ref)):
             if not isfinite(val):  # refused when it arrives, not when its delay is over
                 raise ValueError(f"plant input {name}={val!r} is not finite at t={self.t:.6f} s")
         if self._delay is not None:
             u_q, u_d, tau_ref = self._delay.through(u_q, u_d, tau_ref)
-        self._advance(u_q, u_d, F_L, tau_ref)
+        self._physics(u_q, u_d, F_L, tau_ref)
         if self._chain is not None:
             self.x, self.v = self._chain.read(self.x, self.v)
 
     def step_function(self) -> Callable[[float, float, float, float], None]:
         """``step`` or, without links, the physics' step it calls (same arguments, a call
         fewer per step: ``cosim.engine.direct_loop``'s hot path)."""
-        if self._linked:
-            return self.step
-        return self._step_torque if self._torque_if else self._advance
+        return self.step if self._linked else self._physics
 
-    def _advance(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> None:
-        """``step`` of the physics and the sensors, with the command it applies."""
-        if self._torque_if:
-            self._step_torque(u_q, u_d, F_L, tau_ref)
-            return
+    def _step_voltage(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> None:
+        """``step`` of the voltage interface (tau_ref unused): the physics and the sensors
+        with the command it applies."""
         if not isfinite(u_q + u_d + F_L):  # a NaN or inf among them (or a huge sum)
             for name, val in (("u_q", u_q), ("u_d", u_d), ("F_L", F_L)):
                 if not isfinite(val):
