@@ -14,10 +14,10 @@ def check_plant(where: str, waypoints: str, plant: dict) -> None:
     """ScenarioError naming the first [plant] value the model refuses, or the motion the
     plant cannot make (``_check_motion``), before anything runs."""
     try:
-        model_parameters(plant)
+        P = model_parameters(plant)
     except ValueError as exc:
         raise ScenarioError(f"{where}: [plant] {exc}") from None
-    _check_motion(where, waypoints, plant)
+    _check_motion(where, waypoints, plant, P.x_min, P.x_max, P.v_max)
 
 
 def model_parameters(values: dict) -> Any:
@@ -29,24 +29,13 @@ def model_parameters(values: dict) -> Any:
     return EmlaParameters(**{k: v for k, v in values.items() if k in names})
 
 
-def _plant_limits(plant: dict):
-    """The stroke and speed limit of the scenario's plant (its [plant] values, else the
-    defaults of ``EmlaParameters``)."""
-    from plant_model import EmlaParameters
-
-    d = EmlaParameters()
-    return (
-        float(plant.get("x_min", d.x_min)),
-        float(plant.get("x_max", d.x_max)),
-        float(plant.get("v_max", d.v_max)),
-    )
-
-
-def _check_motion(where: str, waypoints: str, plant: dict) -> None:
-    """Waypoints and the initial position within the stroke, peak speed within v_max."""
+def _check_motion(
+    where: str, waypoints: str, plant: dict, x_min: float, x_max: float, v_max: float
+) -> None:
+    """Waypoints and the initial position within the plant's stroke [x_min, x_max], the
+    reference's peak speed within v_max."""
     from emla_controller_fmu.planner import QuinticTrajectory
 
-    x_min, x_max, v_max = _plant_limits(plant)
     if not x_max > x_min:
         raise ScenarioError(
             f"{where}: [plant] x_min = {x_min!r}, x_max = {x_max!r}: the stroke needs x_max > x_min"
