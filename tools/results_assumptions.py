@@ -306,13 +306,11 @@ def margin_section(interface: str, tuned: dict) -> list:
 def box_edges_section(interface: str, tuned: dict) -> list:
     """The committed gains that sit on an end of the box their tuning searched (within
     ``AT_EDGE`` of it in Jaya's coordinates): set by the box or its cap, not by the loop.
-    The boxes are recomputed as ``tune`` computes them (the gains file's tuning scenario,
-    its plant, step and delay; the file's other values held), what a new tuning records in
-    its gains file's ``search`` entry."""
-    from cosim.design.boxes import default_bounds
+    The boxes are ``tune``'s (``search_boxes``: the gains file's tuning scenario, the
+    file's other values held), what a new tuning records in its gains file's ``search``
+    entry."""
     from cosim.experiment.scenario import load_scenario
-    from cosim.tuning.objective import extra_samples
-    from cosim.tuning.tune import AT_EDGE
+    from cosim.tuning.tune import AT_EDGE, box_edges, search_boxes
     from emla_spec import registry
 
     itf = registry.interface(interface)
@@ -331,19 +329,10 @@ def box_edges_section(interface: str, tuned: dict) -> list:
         names = registry.controller(c).gain_names(itf)
         g = d["parameters"]
         fixed = {**scn.controller_parameters.get(c, {}), **g}
-        box = default_bounds(
-            c,
-            names,
-            algorithm=scn.algorithm,
-            plant=scn.plant_parameters(),
-            h=scn.step_size,
-            parameters={k: v for k, v in fixed.items() if k not in names},
-            interface=itf,
-            extra=extra_samples(scn),
-        )
-        u = {n: box[n].unit(g[n]) for n in names}
-        top = ", ".join(n for n in names if u[n] >= 1.0 - AT_EDGE) or "none"
-        bottom = ", ".join(n for n in names if u[n] <= AT_EDGE) or "none"
+        box = search_boxes(scn, c, names, fixed=fixed, algorithm=scn.algorithm)
+        edges = box_edges({n: box[n].unit(g[n]) for n in names})
+        top = ", ".join(n for n in names if edges.get(n) == "top") or "none"
+        bottom = ", ".join(n for n in names if edges.get(n) == "bottom") or "none"
         out.append(f"| {LABEL[c]} | {top} | {bottom} |")
     out.append("")
     return out

@@ -192,17 +192,7 @@ def tune(
     if len(set(names)) != len(names):
         raise TuningError(f"gain names repeat: {names}")
     fixed = {**scn.controller_parameters.get(controller, {}), **(base_parameters or {})}
-    box = default_bounds(
-        controller,
-        names,
-        algorithm=algorithm,
-        plant=scn.plant_parameters(),  # the scenario's actuator, not the default one
-        h=scn.step_size,
-        parameters={k: v for k, v in fixed.items() if k not in names},
-        interface=interface,
-        caps=caps,
-        extra=extra_samples(scn),  # the loop's own extra delay, as simulated
-    )
+    box = search_boxes(scn, controller, names, fixed=fixed, algorithm=algorithm, caps=caps)
     for n, b in (bounds or {}).items():
         if n not in names:
             raise TuningError(f"bounds given for {n!r}, which is not tuned")
@@ -335,14 +325,40 @@ def search_report(spec: TuningSpec, best, boxes: dict) -> dict:
             f"the winning gains cost {best.cost!r} in the tuning and {parts['cost']!r} "
             "evaluated again: the evaluation is not repeatable, the gains are not used"
         )
-    edges = {}
-    for n, u in zip(boxes, best.x, strict=True):
-        if u <= AT_EDGE or u >= 1.0 - AT_EDGE:
-            edges[n] = "top" if u >= 1.0 - AT_EDGE else "bottom"
     return {
         "boxes": {n: [b.lo, b.hi, "log" if b.log else "linear"] for n, b in boxes.items()},
-        "at_box_edge": edges,
+        "at_box_edge": box_edges(dict(zip(boxes, best.x, strict=True))),
         "winner": parts,
+    }
+
+
+def search_boxes(
+    scn, controller: str, names, *, fixed: dict, algorithm: str, caps: bool = True
+) -> dict[str, Box]:
+    """Each tuned gain's box (``default_bounds``) for the scenario's loop: its plant (the
+    scenario's actuator, not the default one), step and extra delay (as simulated), the
+    other parameters held at ``fixed``.  What ``tune`` searches, and what the results page
+    recomputes for the committed gains (tools/results_assumptions.py)."""
+    return default_bounds(
+        controller,
+        names,
+        algorithm=algorithm,
+        plant=scn.plant_parameters(),
+        h=scn.step_size,
+        parameters={k: v for k, v in fixed.items() if k not in names},
+        interface=scn.interface,
+        caps=caps,
+        extra=extra_samples(scn),
+    )
+
+
+def box_edges(u: dict[str, float]) -> dict[str, str]:
+    """{gain: "top" or "bottom"} of the gains within ``AT_EDGE`` of an end of their box,
+    ``u`` each gain's place in it in Jaya's [0, 1] coordinates (``Box.unit``)."""
+    return {
+        n: "top" if v >= 1.0 - AT_EDGE else "bottom"
+        for n, v in u.items()
+        if v <= AT_EDGE or v >= 1.0 - AT_EDGE
     }
 
 
