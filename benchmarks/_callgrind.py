@@ -51,7 +51,19 @@ def total_instructions(argv: list[str], env: dict | None = None) -> int:
 
 
 def per_step(argv: list[str], option: str, short: int, long: int, env: dict | None = None) -> float:
-    """Instructions per step: ``argv + [option, N]`` for N = short and long, differenced."""
+    """Instructions per step: ``argv + [option, N]`` for N = short and long, differenced.
+
+    The short run goes once first without callgrind, so that a module whose source is
+    newer than its cached bytecode (a checkout, an edit) is compiled there: compiled in
+    the first measured run only, it would be subtracted from the steps (one such edit of
+    four modules took 9 k off a 50.8 k step)."""
+    subprocess.run(
+        [sys.executable, *argv, option, str(short)],
+        cwd=HERE,
+        capture_output=True,
+        env={**os.environ, **(env or {})},
+        check=True,
+    )
     a = total_instructions([*argv, option, str(short)], env)
     b = total_instructions([*argv, option, str(long)], env)
     return (b - a) / (long - short)
