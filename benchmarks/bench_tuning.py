@@ -16,12 +16,17 @@ candidates, and that every way gave the same costs:
 ``--interface`` picks the drive interface (default: the tuning scenario's); ``--rate-only``
 stops after the rates.  ``--instructions`` prints, instead, callgrind's instructions per
 step of one tuning run of the controller's committed gains through the direct loop (the
-channels the objective reads; steps 1000-3000 of the tuning scenario differenced, one
-OpenBLAS thread; valgrind: ``apt-get install valgrind``).
+channels the objective reads; steps 1000-21000 differenced (``--instruction-steps``: a span
+long enough that the garbage collector's full passes, whose cost grows with what the
+process has imported, average out; over 2000 steps one pass more or less in a run moved
+the figure by 9-13 k), one OpenBLAS thread; valgrind:
+``apt-get install valgrind``).  ``--scenario FILE`` runs every part on another scenario
+than scenarios/tuning.toml (``--instructions --scenario scenarios/paper.toml``: the figures
+of docs/benchmarks.md, "The tuning's direct loop").
 
     python benchmarks/bench_tuning.py [--population 15] [--generations 30] [--workers 1 2]
                                       [--rate-candidates 8] [--rate-only] [--instructions]
-                                      [--interface torque|voltage]
+                                      [--interface torque|voltage] [--scenario FILE]
 """
 
 from __future__ import annotations
@@ -50,9 +55,11 @@ def main() -> None:
     ap.add_argument("--rate-only", action="store_true")
     ap.add_argument("--interface", choices=("torque", "voltage"), default=None)
     ap.add_argument("--instructions", action="store_true")
+    ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "tuning.toml")
+    ap.add_argument("--instruction-steps", default="1000,21000")
     ap.add_argument("--child-steps", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    scenario = REPO / "scenarios" / "tuning.toml"
+    scenario = args.scenario.resolve()
     if args.child_steps is not None:
         return tuning_run(scenario, args)
     if args.instructions:
@@ -117,15 +124,22 @@ def instructions(args) -> None:
     if why:
         print(f"instructions per step: left out ({why})")
         return
-    argv = ["bench_tuning.py", "--controller", args.controller]
+    argv = [
+        "bench_tuning.py",
+        "--controller",
+        args.controller,
+        "--scenario",
+        str(args.scenario.resolve()),
+    ]
     if args.interface:
         argv += ["--interface", args.interface]
-    ir = _callgrind.per_step(argv, "--child-steps", 1000, 3000)
-    itf = args.interface or "the tuning scenario's"
+    short, long = (int(v) for v in args.instruction_steps.split(","))
+    ir = _callgrind.per_step(argv, "--child-steps", short, long)
+    itf = args.interface or "the scenario's"
     print(
-        f"{args.controller}, {itf} interface: "
+        f"{args.controller}, {itf} interface, {args.scenario.name}: "
         f"{ir / 1e3:.2f} k instructions per step of a tuning run through the direct loop "
-        "(callgrind, steps 1000-3000)"
+        f"(callgrind, steps {short}-{long})"
     )
 
 
