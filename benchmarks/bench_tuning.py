@@ -22,17 +22,25 @@ process has imported, average out; over 2000 steps one pass more or less in a ru
 the figure by 9-13 k), one OpenBLAS thread; valgrind:
 ``apt-get install valgrind``).  ``--scenario FILE`` runs every part on another scenario
 than scenarios/tuning.toml (``--instructions --scenario scenarios/paper.toml``: the figures
-of docs/benchmarks.md, "The tuning's direct loop").
+of docs/benchmarks.md, "The tuning's direct loop").  ``--against REV`` prints, instead, the
+rates of this tree side by side with another revision's (its own ``bench_tuning.py
+--rate-only`` in a git worktree, ``benchmarks/_against.py``), alternating for ``--rounds``
+rounds on each interface (``--interface``: one), and each way's ratio: a speed-up measured
+in one run, as the machine's speed moves from day to day.
 
     python benchmarks/bench_tuning.py [--population 15] [--generations 30] [--workers 1 2]
                                       [--rate-candidates 8] [--rate-only] [--instructions]
                                       [--interface torque|voltage] [--scenario FILE]
+                                      [--against REV [--rounds 2]]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -57,13 +65,22 @@ def main() -> None:
     ap.add_argument("--instructions", action="store_true")
     ap.add_argument("--scenario", type=Path, default=REPO / "scenarios" / "tuning.toml")
     ap.add_argument("--instruction-steps", default="1000,21000")
+    ap.add_argument("--against", metavar="REV", default=None)
+    ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--child-steps", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error(f"--rounds {args.rounds}: at least 1")
     scenario = args.scenario.resolve()
     if args.child_steps is not None:
         return tuning_run(scenario, args)
     if args.instructions:
         return instructions(args)
+    if args.against:
+        try:
+            return against(args)
+        except ValueError as exc:  # not a revision: before anything ran
+            ap.error(str(exc))
     fmu_dir = ensure_fmus(args.fmu_dir)
     from cosim.experiment.scenario import load_scenario
 
@@ -141,6 +158,63 @@ def instructions(args) -> None:
         f"{ir / 1e3:.2f} k instructions per step of a tuning run through the direct loop "
         f"(callgrind, steps {short}-{long})"
     )
+
+
+#: a way's rate in ``rates``' output
+RATE_LINE = re.compile(r"evaluations, (\w+)\s*:\s*([\d.]+) per second")
+
+
+def against(args) -> None:
+    """This tree's evaluations per second beside another revision's, in one run."""
+    from _against import Worktree  # benchmarks/_against.py
+
+    interfaces = [args.interface] if args.interface else ["voltage", "torque"]
+    rate_argv = ["benchmarks/bench_tuning.py", "--rate-only", "--controller", args.controller]
+    rate_argv += ["--rate-candidates", str(args.rate_candidates)]
+    here: dict = {}
+    there: dict = {}
+    with Worktree(args.against) as old:
+        print(
+            f"rates of this tree against {args.against} ({old.commit[:12]}), "
+            f"{args.controller}, {args.rounds} round(s), alternating"
+        )
+        for r in range(1, args.rounds + 1):
+            for itf in interfaces:
+                argv = [*rate_argv, "--interface", itf]
+                there.setdefault(itf, []).append(_rates_of(old.run(argv)))
+                mine = subprocess.run(
+                    [sys.executable, *argv], cwd=REPO, capture_output=True, text=True, check=True
+                ).stdout
+                here.setdefault(itf, []).append(_rates_of(mine))
+                print(
+                    f"  round {r}, {itf}: "
+                    + ", ".join(
+                        f"{way} {there[itf][-1][way]:.2f} -> {here[itf][-1][way]:.2f} "
+                        f"({here[itf][-1][way] / there[itf][-1][way]:.2f}x)"
+                        for way in here[itf][-1]
+                        if way in there[itf][-1]
+                    ),
+                    flush=True,
+                )
+    for itf in interfaces:
+        for way in here[itf][0]:
+            if way not in there[itf][0]:
+                continue
+            ratios = [h[way] / o[way] for h, o in zip(here[itf], there[itf], strict=True)]
+            best = max(h[way] for h in here[itf]) / max(o[way] for o in there[itf])
+            print(
+                f"{itf} interface, {way}: {min(ratios):.2f}x to {max(ratios):.2f}x "
+                f"evaluations per second per core against {args.against} round by round, "
+                f"{best:.2f}x best round against best round"
+            )
+
+
+def _rates_of(output: str) -> dict:
+    """{way: evaluations per second} of ``rates``' printed lines."""
+    found = {m.group(1): float(m.group(2)) for m in RATE_LINE.finditer(output)}
+    if not found:
+        raise RuntimeError(f"no rates in the benchmark's output:\n{output[-800:]}")
+    return found
 
 
 #: the ways of evaluating a candidate: (label, TuningSpec.loop, environment)
