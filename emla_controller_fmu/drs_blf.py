@@ -28,7 +28,7 @@ command pushes back with maximal barrier action and stays finite.  Every excursi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import isfinite
+from operator import attrgetter
 from types import ModuleType
 from typing import Any
 
@@ -36,7 +36,7 @@ from emla_spec.compiled_forms import CHOICES, choose, file_sha256
 from emla_spec.paramspec import param
 
 from . import drs_blf_law
-from .gain_set import GainSet, check_inputs, shared
+from .gain_set import GainSet, shared
 
 GAIN_NAMES = tuple(f"{g}_{j}" for g in ("beta", "kappa", "zeta", "epsilon") for j in (1, 2, 3, 4))
 
@@ -193,6 +193,17 @@ def law_module() -> tuple[ModuleType, str]:
     )
 
 
+def _values(*fields: str, doc: str) -> property:
+    """A read-only attribute: the list of the law's ``fields``, built when read."""
+    get = attrgetter(*(f"law.{f}" for f in fields))
+    return property(lambda self: list(get(self)), doc=doc)
+
+
+def _value(field: str, doc: str) -> property:
+    """A read-only attribute: the law's ``field``."""
+    return property(attrgetter(f"law.{field}"), doc=doc)
+
+
 class DrsBlfController:
     """Discrete-time DRS-BLF.  ``step`` returns (u_q, u_d); outputs stay as attributes.
 
@@ -206,111 +217,57 @@ class DrsBlfController:
     estimates for the next step), violated_next (4 bools), events_next (4 ints),
     constraint_events_next (total).  Committed state: theta, violated, events,
     constraint_events (after ``step``/``commit`` equal to the ``_next`` values).
+
+    The state and the outputs are kept by the typed law, ``law``
+    (``drs_blf_law.DrsBlfLaw``, compiled where the build could), one attribute per value;
+    ``command`` and ``commit`` are the law's own, and the attributes above read it (the
+    lists are built when read).  The hot paths (the FMUs' readers,
+    ``cosim.engine.direct_loop``) read the law's values directly.
     """
 
     #: the paper's law has no integral; ``DrsBlfIController`` (``drs_blf_i``) sets it True
     INTEGRAL = False
-    #: the committed integral torque: ``DrsBlfIController``'s, read only with INTEGRAL
-    tau_i: float
 
     def __init__(self, params: DrsBlfParameters | None = None):
         self.params = params if params is not None else DrsBlfParameters()
         module, self.law_kind = law_module()
-        # the law's arithmetic, typed (drs_blf_law; compiled where the build could)
-        self._law: drs_blf_law.DrsBlfLaw = module.DrsBlfLaw(self.params, self.INTEGRAL)
-        self.reset()
+        # the law's arithmetic and state, typed (drs_blf_law; compiled where the build could)
+        self.law: drs_blf_law.DrsBlfLaw = module.DrsBlfLaw(self.params, self.INTEGRAL)
+        # SPEED: the law's methods themselves, so that a sample is one call into it
+        # (docs/benchmarks.md, "The controller's state in its typed law")
+        self.command = self.law.command
+        self.commit = self.law.commit
 
     def reset(self) -> None:
+        """The state of the start (the estimates at theta0_j)."""
         P = self.params
-        self.theta = [P.theta0_1, P.theta0_2, P.theta0_3, P.theta0_4]
-        self.e = [0.0, 0.0, 0.0, 0.0]
-        self.phi = [0.0, 0.0, 0.0, 0.0]
-        self.violated = [False, False, False, False]
-        self.events = [0, 0, 0, 0]
-        self.constraint_events = 0
-        self._pending_is_committed()
-        self.saturated = [False, False, False]
-        self.u1 = 0.0
-        self.tau_ref = 0.0
-        self.i_q_ref = 0.0
-        self.u_q = 0.0
-        self.u_d = 0.0
-
-    def _pending_is_committed(self) -> None:
-        self.theta_next = self.theta
-        self.violated_next = self.violated
-        self.events_next = self.events
-        self.constraint_events_next = self.constraint_events
+        self.law.reset(P.theta0_1, P.theta0_2, P.theta0_3, P.theta0_4)
 
     def step(
         self, x_ref: float, v_ref: float, x: float, v: float, i_q: float, i_d: float
     ) -> tuple[float, float]:
         """``command`` then ``commit``: one sample of the controller."""
-        out = self.command(x_ref, v_ref, x, v, i_q, i_d)
+        out: tuple[float, float] = self.command(x_ref, v_ref, x, v, i_q, i_d)
         self.commit()
         return out
 
-    def commit(self) -> None:
-        """Make the state the last ``command`` leads to the controller's state."""
-        self.theta = self.theta_next
-        self.violated = self.violated_next
-        self.events = self.events_next
-        self.constraint_events = self.constraint_events_next
+    theta = _values("th1", "th2", "th3", "th4", doc="committed estimates theta_1..4")
+    violated = _values("vi1", "vi2", "vi3", "vi4", doc="committed violations (4 bools)")
+    events = _values("ev1", "ev2", "ev3", "ev4", doc="committed event counters (4 ints)")
+    constraint_events = _value("total", doc="committed events in all")
+    e = _values("e1", "e2", "e3", "e4", doc="errors of the last command")
+    phi = _values("phi1", "phi2", "phi3", "phi4", doc="barrier terms of the last command")
+    saturated = _values("sat_t", "sat_q", "sat_d", doc="torque, u_q, u_d saturated")
+    u1 = _value("u1", doc="virtual velocity command of the last command")
+    tau_ref = _value("tau_ref", doc="torque command of the last command [N m]")
+    i_q_ref = _value("i_q_ref", doc="q current reference of the last command [A]")
+    u_q = _value("u_q", doc="q voltage command of the last command [V]")
+    u_d = _value("u_d", doc="d voltage command of the last command [V]")
+    theta_next = _values("th1n", "th2n", "th3n", "th4n", doc="estimates after a commit")
+    violated_next = _values("vn1", "vn2", "vn3", "vn4", doc="violations after a commit")
+    events_next = _values("evn1", "evn2", "evn3", "evn4", doc="event counters after a commit")
+    constraint_events_next = _value("totaln", doc="events in all after a commit")
 
-    def command(
-        self, x_ref: float, v_ref: float, x: float, v: float, i_q: float, i_d: float
-    ) -> tuple[float, float]:
-        """(u_q, u_d) for these inputs and the committed state; nothing is committed."""
-        if not isfinite(x_ref + v_ref + x + v + i_q + i_d):  # a NaN/inf (or a huge sum)
-            check_inputs("DRS-BLF", x_ref, v_ref, x, v, i_q, i_d)
-        th = self.theta
-        (
-            self.e,
-            self.phi,
-            self.theta_next,
-            viol,
-            self.saturated,
-            self.u1,
-            self.tau_ref,
-            self.i_q_ref,
-            uq,
-            ud,
-            tau_i_next,
-            held,
-        ) = self._law.command(
-            x_ref,
-            v_ref,
-            x,
-            v,
-            i_q,
-            i_d,
-            th[0],
-            th[1],
-            th[2],
-            th[3],
-            self.tau_i if self.INTEGRAL else 0.0,
-        )
-        if self.INTEGRAL:  # drs-blf-i only: the integral of step k+1 (anti-windup)
-            self.tau_i_next = tau_i_next
-            self.integral_held = held
-        # constraint bookkeeping: an event is a rising edge of a violation
-        prev = self.violated
-        events = self.events
-        total = self.constraint_events
-        if True in viol:
-            events = list(events)
-            for j in range(4):
-                if viol[j] and not prev[j]:
-                    events[j] += 1
-                    total += 1
-        self.events_next = events
-        self.constraint_events_next = total
-        self.violated_next = list(viol)
-        self.u_q = uq
-        self.u_d = ud
-        return uq, ud
-
-    # --- state snapshot (FMU get/set state) --------------------------------
     def get_snapshot(self) -> tuple[Any, ...]:
         """The committed state and the outputs of the last ``command`` (to be restored
         after a ``commit``, when the two belong together)."""
@@ -326,13 +283,19 @@ class DrsBlfController:
         )
 
     def set_snapshot(self, snap: tuple[Any, ...]) -> None:
+        self._restore(snap, 0.0, False)
+
+    def _restore(self, snap: tuple[Any, ...], tau_i: float, held: bool) -> None:
         (theta, e, phi, violated, events, total, saturated, outs) = snap
-        self.theta = list(theta)
-        self.e = list(e)
-        self.phi = list(phi)
-        self.violated = list(violated)
-        self.events = list(events)
-        self.constraint_events = int(total)
-        self.saturated = list(saturated)
-        self.u1, self.tau_ref, self.i_q_ref, self.u_q, self.u_d = outs
-        self._pending_is_committed()
+        self.law.restore(
+            [float(v) for v in theta],
+            [float(v) for v in e],
+            [float(v) for v in phi],
+            [bool(v) for v in violated],
+            [int(v) for v in events],
+            int(total),
+            [bool(v) for v in saturated],
+            [float(v) for v in outs],
+            tau_i,
+            held,
+        )

@@ -69,7 +69,7 @@ class DrsBlfIController(DrsBlfController):
     Beside the DRS-BLF's outputs and state: ``tau_i`` (committed integral torque [N m]),
     ``tau_i_next`` (after the last ``command``), ``integral_held`` (the last ``command``
     held the integral: anti-windup).  The integral and its anti-windup are computed in
-    ``drs_blf_law.DrsBlfLaw.command`` with the rest of the law.
+    ``drs_blf_law.DrsBlfLaw.command`` with the rest of the law, which keeps them.
     """
 
     INTEGRAL = True
@@ -80,25 +80,28 @@ class DrsBlfIController(DrsBlfController):
             raise TypeError(f"DRS-BLF-I needs DrsBlfIParameters, got {type(params).__name__}")
         super().__init__(params)
 
-    def reset(self) -> None:
-        self.tau_i = 0.0
-        self.tau_i_next = 0.0
-        self.integral_held = False
-        super().reset()
+    @property
+    def tau_i(self) -> float:
+        """The committed integral torque [N m] (settable: a state to start from)."""
+        return self.law.tau_i
 
-    def _pending_is_committed(self) -> None:
-        super()._pending_is_committed()
-        self.tau_i_next = self.tau_i
+    @tau_i.setter
+    def tau_i(self, value: float) -> None:
+        self.law.tau_i = float(value)
 
-    def commit(self) -> None:
-        super().commit()
-        self.tau_i = self.tau_i_next
+    @property
+    def tau_i_next(self) -> float:
+        """The integral torque the last ``command`` leads to [N m]."""
+        return self.law.tau_i_next
+
+    @property
+    def integral_held(self) -> bool:
+        """Whether the last ``command`` held the integral (anti-windup)."""
+        return self.law.held
 
     def get_snapshot(self) -> tuple[Any, ...]:
         return (super().get_snapshot(), self.tau_i, self.integral_held)
 
     def set_snapshot(self, snap: tuple[Any, ...]) -> None:
         base, tau_i, held = snap
-        self.tau_i = float(tau_i)
-        self.integral_held = bool(held)
-        super().set_snapshot(base)
+        self._restore(base, float(tau_i), bool(held))

@@ -34,14 +34,15 @@ from fmu_src.vartable import Var  # noqa: E402
 
 PARAMETERS = tuple(n for n in DrsBlfParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
 # output name -> what it reads on the core after the (tentative) step
+# the core's typed law holds each value (emla_controller_fmu.drs_blf_law.DrsBlfLaw)
 READERS = {
-    "u_q": "u_q",
-    "u_d": "u_d",
-    "tau_ref": "tau_ref",
-    "i_q_ref": "i_q_ref",
-    **{f"e_{j}": ("e", j - 1) for j in (1, 2, 3, 4)},
-    **{f"theta_hat_{j}": ("theta_next", j - 1) for j in (1, 2, 3, 4)},
-    "constraint_events": "constraint_events_next",
+    "u_q": "law.u_q",
+    "u_d": "law.u_d",
+    "tau_ref": "law.tau_ref",
+    "i_q_ref": "law.i_q_ref",
+    **{f"e_{j}": f"law.e{j}" for j in (1, 2, 3, 4)},
+    **{f"theta_hat_{j}": f"law.th{j}n" for j in (1, 2, 3, 4)},
+    "constraint_events": "law.totaln",
 }
 _E_DEPS = {1: DEPENDS["e_1"], 2: DEPENDS["tau_ref"], 3: DEPENDS["e_3"], 4: DEPENDS["e_4"]}
 

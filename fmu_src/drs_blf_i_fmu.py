@@ -33,7 +33,7 @@ from fmu_src.drs_blf_fmu import TABLE as DRS_BLF_TABLE  # noqa: E402
 from fmu_src.vartable import Var  # noqa: E402
 
 PARAMETERS = tuple(n for n in DrsBlfIParameters.__dataclass_fields__ if n not in NOT_PARAMETERS)
-READERS = {**DRS_BLF_READERS, "tau_i": "tau_i_next"}
+READERS = {**DRS_BLF_READERS, "tau_i": "law.tau_i_next"}
 
 TABLE = (
     *(v for v in DRS_BLF_TABLE if v.causality != "parameter"),

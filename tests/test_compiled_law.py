@@ -72,6 +72,17 @@ def _samples(ctl, n=3000):
         )
         if k % 3 != 2:
             ctl.commit()
+        # the committed state, and the row the direct loop records from the law
+        rows.append(
+            (
+                tuple(ctl.theta),
+                tuple(ctl.violated),
+                tuple(ctl.events),
+                ctl.constraint_events,
+                getattr(ctl, "tau_i", None),
+                ctl.law.held_outputs(),
+            )
+        )
     return rows
 
 
@@ -114,10 +125,60 @@ def test_compiled_law_equals_interpreted_law_to_the_bit(
     assert slow.law_kind == "interpreted (EMLA_COSIM_LAW=interpreted)"
     want = _samples(slow)
     assert got == want
-    assert any(r[11] for r in got)  # constraint events happened
-    assert any(r[4][0] for r in got)  # the torque limit was met
+    samples = got[0::2]
+    assert any(r[11] for r in samples)  # constraint events happened
+    assert any(r[4][0] for r in samples)  # the torque limit was met
     if integral:
-        assert any(r[13] for r in got) and not all(r[13] for r in got)  # held, and not
+        assert any(r[13] for r in samples) and not all(r[13] for r in samples)  # held, not
+
+
+@pytest.mark.parametrize("integral", [False, True])
+def test_a_snapshot_restores_the_laws_state_in_both_forms(with_compiled, monkeypatch, integral):
+    """The state lives in the typed law: a snapshot of one form restored into a fresh
+    controller of either form continues with the same outputs, to the last bit."""
+    make = DrsBlfIController if integral else DrsBlfController
+
+    def controller(form):
+        if form == "interpreted":
+            monkeypatch.setenv(drs_blf_module.LAW_ENV, "interpreted")
+        else:
+            monkeypatch.delenv(drs_blf_module.LAW_ENV, raising=False)
+        return make()
+
+    first = controller("compiled")
+    _samples(first, n=700)  # events, held band, an uncommitted command at the end
+    snap = first.get_snapshot()
+    after = _samples(first, n=300)
+    for form in ("compiled", "interpreted"):
+        again = controller(form)
+        assert again.law_kind.startswith(form)
+        again.set_snapshot(snap)
+        assert again.get_snapshot() == snap
+        assert _samples(again, n=300) == after
+
+
+def test_the_controllers_values_are_the_laws(with_compiled):
+    """The controller's attributes read its law; the outputs are not writable there."""
+    c = DrsBlfIController()
+    c.step(0.05, 0.01, 0.0502, 0.0, 1.0, 0.2)
+    law = c.law
+    assert c.e == [law.e1, law.e2, law.e3, law.e4] and c.e[0] == pytest.approx(0.0002)
+    assert c.theta == [law.th1, law.th2, law.th3, law.th4] == c.theta_next
+    assert (c.tau_ref, c.u_q, c.tau_i, c.integral_held) == (
+        law.tau_ref,
+        law.u_q,
+        law.tau_i,
+        law.held,
+    )
+    assert c.command == law.command and c.commit == law.commit  # one call per sample
+    with pytest.raises(AttributeError):
+        c.e = [0.0] * 4
+    with pytest.raises(AttributeError):
+        law.u_q = 1.0  # an output of the law's command: read-only
+    c.tau_i = 0.5  # the integral's committed state may be set (a state to start from)
+    assert law.tau_i == 0.5 and c.tau_i_next != 0.5
+    with pytest.raises(ValueError, match=r"x=nan"):
+        c.command(0.05, 0.0, float("nan"), 0.0, 0.0, 0.0)
 
 
 def test_the_law_module_falls_back_on_any_import_error(monkeypatch, unimportable):

@@ -149,6 +149,11 @@ def run_direct(
     # controller.step is command then commit: called as such, a call fewer per step
     command = controller.command
     commit = controller.commit
+    # SPEED: a controller whose typed law keeps its outputs (the DRS-BLF's ``law``): they
+    # are read there, the held ones in one call (law_held) instead of held_outputs' lists
+    law = getattr(controller, "law", None)
+    src = controller if law is None else law
+    law_held = None if law is None else law.held_outputs
 
     def held_outputs(uq, ud):
         """The controller's outputs as an FMU holds them (the CONTROLLER_CHANNELS)."""
@@ -177,16 +182,16 @@ def run_direct(
             record = k % record_every == 0
             if jacobi and k > 0:  # the plant gets the command of t_k-1, held since then
                 apply_q, apply_d, apply_t = uq, ud, tq
-                held = held_outputs(uq, ud) if record else ()
+                held = (held_outputs(uq, ud) if law_held is None else law_held()) if record else ()
                 uq, ud = command(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
                 commit()
-                tq = controller.tau_ref
+                tq = src.tau_ref
             else:
                 uq, ud = command(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
                 commit()
-                tq = controller.tau_ref
+                tq = src.tau_ref
                 apply_q, apply_d, apply_t = uq, ud, tq
-                held = held_outputs(uq, ud) if record else ()
+                held = (held_outputs(uq, ud) if law_held is None else law_held()) if record else ()
             F = load(t)
             if record:
                 row = (
