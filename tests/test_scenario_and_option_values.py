@@ -29,6 +29,9 @@ def test_scenario_name_cannot_leave_out(tmp_path, name):
         ("duration = [1]\n", r"duration = \[1\] \(a list\): expected a number > 0"),
         ('duration = "abc"\n', r"duration = 'abc' \(a string\): expected a number > 0"),
         ("duration = true\n", r"duration = True \(a boolean\): expected a number > 0"),
+        # more steps than a run can have (the count overflowed round() before)
+        ("duration = 1.8e305\n", r"duration = 1\.8e\+305 is inf steps of step_size = 0\.001"),
+        ("duration = 1e13\n", r"duration = 10000000000000\.0 is 1e\+16 steps .*at most 2\*\*53"),
         (
             "duration = 1.0\nrecord_every = 2.5\n",
             r"record_every = 2.5 \(a float\): expected an "

@@ -86,10 +86,14 @@ def check_int32(where: str, name: str, value: object) -> int:
     return value
 
 
+#: the most steps a run may have: a count a float holds exactly (far beyond any run)
+MAX_STEPS = 2**53
+
+
 def steps_of(where: str, duration: float, h: float) -> int:
     """round(duration / h), refused when it is not a finite number of steps we can count."""
     ratio = duration / h if h > 0 else math.inf
-    if not math.isfinite(ratio) or ratio > 2**53:
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
         raise ValueRefused(
             f"{where}: a stop time of {duration!r} s with a step of {h!r} s is "
             f"{ratio:.3g} steps: not a number of steps this master can take"

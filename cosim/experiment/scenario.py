@@ -49,7 +49,7 @@ else:  # Python 3.10
     import tomli as tomllib
 
 from cosim.base.fsio import InputTooLarge, read_input
-from cosim.base.values import MAX_SCENARIO_BYTES, ValueRefused
+from cosim.base.values import MAX_SCENARIO_BYTES, MAX_STEPS, ValueRefused
 from cosim.experiment.gains import Gains, GainsFileError, read_gain_file
 from cosim.experiment.loads import Load, make_load
 from cosim.experiment.plant_table import check_plant, model_parameters
@@ -241,6 +241,11 @@ def load_scenario(
         raise ScenarioError(f"{where}: 'duration' is required")
     duration = _number(where, "duration", raw["duration"], positive=True)
     step = _number(where, "step_size", raw.get("step_size", 1e-3), positive=True)
+    if not duration / step <= MAX_STEPS:  # also an overflow to inf
+        raise ScenarioError(
+            f"{where}: duration = {duration!r} is {duration / step:.3g} steps of step_size = "
+            f"{step!r}: not a number of steps the master can take (at most 2**53)"
+        )
     if abs(round(duration / step) * step - duration) > 1e-9 * duration:
         raise ScenarioError(
             f"{where}: duration = {duration!r} is not a whole number of step_size = {step!r} steps"
