@@ -254,6 +254,12 @@ class DrsBlfLaw:
             viol3 = viol4 = False
             th3n = th3
             th4n = th4
+        if not math.isfinite(tau + uq + ud):  # finite inputs the arithmetic overflowed on
+            raise ValueError(
+                f"DRS-BLF inputs x_ref={x_ref!r}, v_ref={v_ref!r}, x={x!r}, v={v!r}, "
+                f"i_q={i_q!r}, i_d={i_d!r} give a non-finite command: errors beyond what "
+                "the law's arithmetic holds (nothing was changed)"
+            )
         # the outputs
         self.e1 = e1
         self.e2 = e2

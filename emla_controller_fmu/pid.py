@@ -172,6 +172,12 @@ class PidController:
             uq = ud = 0.0
             sat_q = sat_d = False
             wind_q = wind_d = True
+        if not math.isfinite(tau + uq + ud):  # finite inputs the arithmetic overflowed on
+            raise ValueError(
+                f"PID inputs x_ref={x_ref!r}, v_ref={v_ref!r}, x={x!r}, v={v!r}, "
+                f"i_q={i_q!r}, i_d={i_d!r} give a non-finite command: errors beyond what "
+                "the law's arithmetic holds (nothing was changed)"
+            )
         self.integrators_next = (
             self.I_x if wind_t else self.I_x + h * ex,
             self.I_q if wind_q else self.I_q + h * eq,

@@ -11,7 +11,7 @@ import math
 from fmu_src.accessors import getter as _getter
 from fmu_src.accessors import reader as _reader
 from fmu_src.base import CoreSlave
-from fmu_src.slave_common import _PHASE_INITIALIZATION, from_json
+from fmu_src.slave_common import _PHASE_INITIALIZATION, StepError, from_json
 
 __all__ = ["FeedthroughSlave"]
 
@@ -46,6 +46,7 @@ class FeedthroughSlave(CoreSlave):
         self._pending = False  # the core holds a command not yet committed
         self._out_ver = None  # input version the core's outputs belong to (None: stale)
         self._out_nan = False  # the last evaluation failed: Real outputs read NaN
+        self._out_error = ""  # ... and why
         self._int_outputs = {
             v.name for v in self.TABLE if v.name in self.READERS and v.type == "Integer"
         }
@@ -140,11 +141,13 @@ class FeedthroughSlave(CoreSlave):
             return
         try:
             self._command()
-        except (ValueError, ArithmeticError):
-            # non-finite input: the core refused it before changing anything; Real
-            # outputs are NaN until the inputs are fixed, doStep reports the variable
+        except (ValueError, ArithmeticError) as exc:
+            # an input the core refused before changing anything (non-finite, or finite
+            # but beyond its arithmetic); Real outputs are NaN until the inputs are fixed,
+            # doStep reports why
             self._out_nan = True
             self._pending = False
+            self._out_error = str(exc) or type(exc).__name__
         else:
             self._out_nan = False
             self._pending = True
@@ -155,7 +158,9 @@ class FeedthroughSlave(CoreSlave):
             self._out_ver = None
         self._evaluate()
         if not self._pending:
-            raise RuntimeError("the command for the current inputs could not be evaluated")
+            raise StepError(
+                f"the command for the current inputs could not be evaluated: {self._out_error}"
+            )
         # the core now holds the state at t_end; its outputs (the command of this step)
         # stay valid for the current inputs, i.e. are held until the next write
         self._core.commit()

@@ -179,6 +179,13 @@ def test_the_controllers_values_are_the_laws(with_compiled):
     assert law.tau_i == 0.5 and c.tau_i_next != 0.5
     with pytest.raises(ValueError, match=r"x=nan"):
         c.command(0.05, 0.0, float("nan"), 0.0, 0.0, 0.0)
+    # finite inputs the arithmetic overflows on: named, nothing changed
+    from test_drs_blf import OVERFLOW_MESSAGE, OVERFLOWING_INPUTS
+
+    before = c.get_snapshot()
+    with pytest.raises(ValueError, match=OVERFLOW_MESSAGE):
+        c.command(*OVERFLOWING_INPUTS)
+    assert c.get_snapshot() == before and c.law_kind == "compiled"
 
 
 def test_the_law_module_falls_back_on_any_import_error(monkeypatch, unimportable):

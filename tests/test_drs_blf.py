@@ -242,6 +242,26 @@ def test_unknown_parameter_and_nonfinite_inputs():
     assert math.isfinite(uq) and math.isfinite(ud)
 
 
+#: finite inputs whose errors overflow the law's arithmetic (inf - inf in e_2: a NaN
+#: command; found by tests/test_properties.py)
+OVERFLOWING_INPUTS = (0.0, -1.797693124862316e308, -1.797693134862316e307, 1e300, 0.0, 0.0)
+OVERFLOW_MESSAGE = (
+    r"DRS-BLF inputs x_ref=0\.0, v_ref=-1\.797693124862316e\+308, x=.* give a "
+    r"non-finite command"
+)
+
+
+def test_finite_inputs_the_arithmetic_overflows_on_are_named():
+    """A ValueError naming every input, and nothing changed (the compiled form:
+    tests/test_compiled_law.py)."""
+    c = DrsBlfController()
+    c.step(0.05, 0.0, 0.0501, 0.0, 1.0, 0.0)
+    before = c.get_snapshot()
+    with pytest.raises(ValueError, match=OVERFLOW_MESSAGE):
+        c.command(*OVERFLOWING_INPUTS)
+    assert c.get_snapshot() == before
+
+
 def test_step_barrier_equals_barrier_phi_to_the_bit():
     """``step`` applies ``barrier_phi`` to each subsystem: the same phi and violation
     flags for errors inside, at the held band and beyond rho_j."""

@@ -50,6 +50,25 @@ def test_nonfinite_input_is_discarded_and_named(fmu_instance, model, name, value
     inst.close()
 
 
+def test_finite_inputs_the_law_overflows_on_are_refused_and_named(fmu_instance):
+    """Finite inputs whose errors overflow the DRS-BLF's arithmetic: NaN outputs (as a
+    non-finite input gives) and a doStep refused with fmi2Error naming every input; the
+    instance keeps its state and steps on once the inputs are fixed."""
+    inst = fmu_instance("DrsBlfController", name="huge").init()
+    inst.step(0.0)
+    before = inst.get("theta_hat_1", "constraint_events")
+    inst.set(x_ref=0.0, v_ref=-1.797693124862316e308, x=-1.797693134862316e307, v=1e300)
+    assert math.isnan(inst.get("u_q")[0]) and math.isnan(inst.get("tau_ref")[0])
+    msg = expect_discard(inst, H, status=fmi2Error)
+    assert "the command for the current inputs could not be evaluated: DRS-BLF inputs" in msg
+    assert "v_ref=-1.797693124862316e+308" in msg and "non-finite command" in msg
+    assert "internal error" not in msg
+    inst.set(x_ref=0.05, v_ref=0.0, x=0.05, v=0.0)
+    inst.step(H)  # fixed inputs: the same communication point works
+    assert inst.get("constraint_events")[0] == before[1]
+    inst.close()
+
+
 @pytest.mark.parametrize(
     "model,params,needle",
     [

@@ -13,7 +13,7 @@ import math
 
 import pytest
 from fmpy.fmi1 import FMICallException
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from cosim.experiment.scenario import load_scenario
@@ -116,16 +116,23 @@ floats = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(
 )
 
 
+#: finite inputs whose errors overflowed both laws' arithmetic into a NaN command (inf - inf;
+#: found by the test below)
+OVERFLOWING = (0.0, -1.797693124862316e308, -1.797693134862316e307, 9.999999900163214e299, 0.0, 0.0)
+
+
 @settings(max_examples=200, deadline=None)
 @given(inputs=st.tuples(*[floats] * 6))
-def test_drs_blf_core_gives_finite_outputs_or_names_the_input(inputs):
-    from emla_controller_fmu import DrsBlfController
+@example(inputs=OVERFLOWING)
+@pytest.mark.parametrize("owner", ["DRS-BLF", "PID"])
+def test_controller_core_gives_finite_outputs_or_names_the_input(owner, inputs):
+    from emla_controller_fmu import DrsBlfController, PidController
 
-    c = DrsBlfController()
+    c = DrsBlfController() if owner == "DRS-BLF" else PidController()
     try:
         out = c.step(*inputs)
     except ValueError as exc:
-        assert "DRS-BLF" in str(exc) and any(
+        assert owner in str(exc) and any(
             n in str(exc) for n in ("x_ref", "v_ref", "x", "v", "i_q", "i_d")
         )
         return
