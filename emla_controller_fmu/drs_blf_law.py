@@ -289,17 +289,11 @@ class DrsBlfLaw:
         r2 = viol2 and not self.vi2
         r3 = viol3 and not self.vi3
         r4 = viol4 and not self.vi4
-        self.evn1 = self.ev1 + 1 if r1 else self.ev1
-        self.evn2 = self.ev2 + 1 if r2 else self.ev2
-        self.evn3 = self.ev3 + 1 if r3 else self.ev3
-        self.evn4 = self.ev4 + 1 if r4 else self.ev4
-        self.totaln = (
-            self.total
-            + (self.evn1 - self.ev1)
-            + (self.evn2 - self.ev2)
-            + (self.evn3 - self.ev3)
-            + (self.evn4 - self.ev4)
-        )
+        self.evn1 = self.ev1 + r1
+        self.evn2 = self.ev2 + r2
+        self.evn3 = self.ev3 + r3
+        self.evn4 = self.ev4 + r4
+        self.totaln = self.total + r1 + r2 + r3 + r4
         self.vn1 = viol1
         self.vn2 = viol2
         self.vn3 = viol3

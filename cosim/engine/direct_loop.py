@@ -139,8 +139,6 @@ def run_direct(
     torque = itf.drive
     jacobi = algorithm == "jacobi"
     n_steps = int(round(duration / h))
-    # an adaptive law's estimates and event counter, where the controller has them
-    adaptive = hasattr(controller, "theta")
     # one tuple per recorded step, in the order of CHANNELS: one append instead of one per
     # channel (the loop's largest cost before); columns are made once at the end
     rows: list[tuple] = []
@@ -149,27 +147,16 @@ def run_direct(
     # controller.step is command then commit: called as such, a call fewer per step
     command = controller.command
     commit = controller.commit
-    # SPEED: a controller whose typed law keeps its outputs (the DRS-BLF's ``law``): they
-    # are read there, the held ones in one call (law_held) instead of held_outputs' lists
-    law = getattr(controller, "law", None)
-    src = controller if law is None else law
-    law_held = None if law is None else law.held_outputs
+    law = getattr(controller, "law", None)  # the DRS-BLF's typed law, which keeps its outputs
+    src = controller if law is None else law  # where tau_ref is read
+    if law is not None:  # its outputs as an FMU holds them (the CONTROLLER_CHANNELS)
+        held_of = law.held_outputs
+    else:  # a law without estimates (the PID)
 
-    def held_outputs(uq, ud):
-        """The controller's outputs as an FMU holds them (the CONTROLLER_CHANNELS)."""
-        e = controller.e
-        if adaptive:
-            th = controller.theta
-            return (
-                uq,
-                ud,
-                controller.tau_ref,
-                controller.i_q_ref,
-                *e,
-                *th,
-                controller.constraint_events,
-            )
-        return (uq, ud, controller.tau_ref, controller.i_q_ref, *e, 0.0, 0.0, 0.0, 0.0, 0)
+        def held_of():
+            """The controller's outputs as an FMU holds them (the CONTROLLER_CHANNELS)."""
+            c = controller
+            return (c.u_q, c.u_d, c.tau_ref, c.i_q_ref, *c.e, 0.0, 0.0, 0.0, 0.0, 0)
 
     pstep = plant.step_function()  # plant.step, a call fewer where nothing is linked
     error = None
@@ -182,7 +169,7 @@ def run_direct(
             record = k % record_every == 0
             if jacobi and k > 0:  # the plant gets the command of t_k-1, held since then
                 apply_q, apply_d, apply_t = uq, ud, tq
-                held = (held_outputs(uq, ud) if law_held is None else law_held()) if record else ()
+                held = held_of() if record else ()
                 uq, ud = command(xr, vr, plant.x, plant.v, plant.i_q, plant.i_d)
                 commit()
                 tq = src.tau_ref
@@ -191,7 +178,7 @@ def run_direct(
                 commit()
                 tq = src.tau_ref
                 apply_q, apply_d, apply_t = uq, ud, tq
-                held = (held_outputs(uq, ud) if law_held is None else law_held()) if record else ()
+                held = held_of() if record else ()
             F = load(t)
             if record:
                 row = (
