@@ -2,6 +2,9 @@
 # pure-Python mode: this file augments the .py, which stays plain Python;
 # fmu_build/compiled.py builds it).
 cimport cython
+# SPEED: math.isfinite and math.exp as C calls (as a Python module they are a lookup and a
+# call with boxed floats: about 0.9 k instructions per check, docs/benchmarks.md)
+from libc cimport math
 
 @cython.locals(lim=double, phi_edge=double)
 cdef (double, bint) barrier(double e, double rho, double margin)
