@@ -26,13 +26,17 @@ fmu_src.use_bundled_packages(__file__, "emla_spec", "fmu_src", "plant_model")
 
 import os  # noqa: E402
 from dataclasses import fields  # noqa: E402
+from functools import partial  # noqa: E402
 from math import isfinite  # noqa: E402
 
+from fmu_src.accessors import reader as _reader  # noqa: E402
 from fmu_src.base import CoreSlave, StepError  # noqa: E402
 from fmu_src.registration import fmi_log  # noqa: E402
+from fmu_src.slave_common import _PHASE_INITIALIZATION  # noqa: E402
 from fmu_src.vartable import Var, parameter_vars  # noqa: E402
 from plant_model import EmlaParameters  # noqa: E402
 from plant_model import EmlaPlant as PlantCore  # noqa: E402
+from plant_model.held import HELD_OUTPUTS, held_step, store  # noqa: E402
 from plant_model.links import whole_steps  # noqa: E402
 
 #: the plant's parameters that are durations of whole steps (``plant_model.links``)
@@ -191,6 +195,7 @@ class EmlaPlant(CoreSlave):
     of 1 ms (``vartable.internal_step`` for a step that is no whole number of ms)."""
 
     TABLE = TABLE
+    _held = None  # the core's held step (``_core_changed``), None: the core steps
     description = (
         "PMSM-driven electromechanical linear actuator: dq electrics, gearbox + ball screw, "
         "friction, inverter and sensor non-idealities (internal step 1 ms, any constant "
@@ -241,7 +246,70 @@ class EmlaPlant(CoreSlave):
                 self._deferred = True
         return out
 
+    # --- the outputs, read from the plant or its held step ------------------------
+    # The Real outputs are the names of HELD_OUTPUTS and drive_limited; they are read on
+    # the core (EmlaPlant) or, where the rigid model has no links, on the step that holds
+    # its state (plant_model.held): doStep then advances that step alone (one call of the
+    # compiled step, no Python object in between) and a repeated read is one call of
+    # ``HeldState.read`` (docs/fmi-build.md, "The plant's held step").
+    def _core_changed(self):
+        core = self._core
+        self._held = None if core is None else held_step(core)
+        # the plans read the held step of the core they were built for
+        for plans in ("_get_plans", "_get_int_plans"):
+            getattr(self, plans, {}).clear()
+        self._get_vrs = self._get_reader = None
+        self._int_vrs = self._int_reader = None
+
+    def _output_getters(self):
+        getters = {name: self._output_getter(name, k) for k, name in enumerate(HELD_OUTPUTS)}
+        getters["drive_limited"] = self._limited_getter
+        return getters
+
+    def _output_getter(self, name, k):
+        def get():
+            if self._phase == _PHASE_INITIALIZATION:
+                self._provisional()
+            if self._held is not None:
+                return self._held.output(k)
+            return 0.0 if self._core is None else getattr(self._core, name)
+
+        return get
+
+    def _limited_getter(self):
+        if self._phase == _PHASE_INITIALIZATION:
+            self._provisional()
+        if self._held is not None:
+            return self._held.limited
+        return 0 if self._core is None else int(self._core.drive_limited)
+
+    def _get_plan(self, key):
+        """A list of the Real outputs: ``HeldState.read`` of their slots, or a reader of
+        the core's attributes (the two-mass model, links)."""
+        names = {vr: v.name for vr, v in self.vars.items()}
+        wanted = [names.get(vr) for vr in key]
+        if not key or self._core is None or any(n not in HELD_OUTPUTS for n in wanted):
+            return super()._get_plan(key)
+        if self._held is not None:
+            return partial(self._held.read, tuple(HELD_OUTPUTS.index(n) for n in wanted))
+        return partial(_reader([(n, None) for n in wanted]), self._core)
+
+    def _get_int_plan(self, key):
+        names = {vr: v.name for vr, v in self.vars.items()}
+        if not key or self._core is None or any(names.get(vr) != "drive_limited" for vr in key):
+            return super()._get_int_plan(key)
+        return lambda: [self._limited_getter()] * len(key)
+
     def _step(self, t_end):
+        held = self._held
+        if held is not None:
+            try:
+                if held.advance(self.u_q, self.u_d, self.F_L, self.tau_ref):
+                    return
+            except (OverflowError, ZeroDivisionError):
+                pass
+            y, _, outs, _, _ = held.state()
+            raise self._diverged(outs[4], outs[5], y[0])
         core = self._core
         try:
             core.step(self.u_q, self.u_d, self.F_L, self.tau_ref)
@@ -251,25 +319,22 @@ class EmlaPlant(CoreSlave):
             state = (core.x_true, core.v_true, core.i_q, core.i_d, *core.y)
             if all(isfinite(s) for s in state) and isinstance(exc, ValueError):
                 raise
-        raise StepError(
-            f"the plant state diverged (x_true={core.y[2]!r} m, v_true={core.y[3]!r} m/s, "
-            f"i_q={core.y[0]!r} A) with inputs u_q={self.u_q!r} V, u_d={self.u_d!r} V, "
+        raise self._diverged(core.y[2], core.y[3], core.y[0])
+
+    def _diverged(self, x_true, v_true, i_q):
+        return StepError(
+            f"the plant state diverged (x_true={x_true!r} m, v_true={v_true!r} m/s, "
+            f"i_q={i_q!r} A) with inputs u_q={self.u_q!r} V, u_d={self.u_d!r} V, "
             f"F_L={self.F_L!r} N, tau_ref={self.tau_ref!r} N m: beyond what the model "
             "integrates (is the load within "
             "the actuator's rating?)"
         )
 
-    def _publish(self):
-        core = self._core
-        self.x = core.x
-        self.v = core.v
-        self.i_q = core.i_q
-        self.i_d = core.i_d
-        self.x_true = core.x_true
-        self.v_true = core.v_true
-        self.tau_m = core.tau_m
-        self.omega_m = core.omega_m
-        self.drive_u_q = core.drive_u_q
-        self.drive_u_d = core.drive_u_d
-        self.drive_i_q_ref = core.drive_i_q_ref
-        self.drive_limited = core.drive_limited
+    def _core_snapshot(self):
+        if self._held is not None:
+            store(self._core, self._held)
+        return super()._core_snapshot()
+
+    def _core_restore(self, snap):
+        super()._core_restore(snap)
+        self._held = held_step(self._core)

@@ -92,8 +92,30 @@ cdef class Inverter:
     @cython.locals(um=double, aq=double, ad=double, k=double, n_q=double, n_d=double)
     cdef (double, double) _apply(self, double u_q, double u_d)
 
+cdef int N_HELD
+
+# SPEED: the rigid plant's state and outputs as C fields of its step, read and stepped by
+# the plant FMU without a Python object between them (docs/benchmarks.md, "The rigid
+# plant's state in its typed step")
+cdef class HeldState:
+    cdef public double s_iq, s_id, s_x, s_v, dt
+    cdef public long long n
+    cdef public int substeps, limited
+    cdef double out[11]  # N_HELD
+
+    cdef void _init_held(self, double dt)
+    @cython.locals(j=Py_ssize_t, k=Py_ssize_t)
+    cpdef list read(self, object slots)
+    cpdef double output(self, int k) except? -1.0
+    @cython.locals(j=int)
+    cpdef tuple outputs(self)
+    @cython.locals(j=int)
+    cpdef load(self, object y, long long n, object outputs, int substeps, int limited)
+    cpdef tuple state(self)
+    cdef bint _finite(self)
+
 @cython.final
-cdef class VoltageStep:
+cdef class VoltageStep(HeldState):
     cdef readonly RigidStep rigid
     cdef readonly Inverter inverter
     cdef readonly Sensors sensors
@@ -101,11 +123,16 @@ cdef class VoltageStep:
     cdef readonly double L_d, H, phase_rate
     cdef readonly int fixed, n_min, n_cap
 
-    @cython.locals(n=int, n_max=int, psi_t=double, psi_hp=double, lam=double,
-                   x_s=double, v_s=double, iq_s=double, id_s=double, tau=double,
-                   omega=double)
+    @cython.locals(o="double *")
     cpdef tuple step(self, double iq, double id_, double x, double v, double u_q,
                      double u_d, double F_L, double t0)
+    @cython.locals(t=double)
+    cpdef bint advance(self, double u_q, double u_d, double F_L, double tau_ref) except -1
+    @cython.locals(n=int, n_max=int, psi_t=double, psi_hp=double, lam=double,
+                   x_s=double, v_s=double, iq_s=double, id_s=double, tau=double,
+                   omega=double, o="double *")
+    cdef void _run(self, double iq, double id_, double x, double v, double u_q,
+                   double u_d, double F_L, double t0) except *
 
 @cython.final
 cdef class CurrentLoop:
@@ -120,7 +147,7 @@ cdef class CurrentLoop:
         self, double iq_ref, double iq, double id_, double v, double I_q, double I_d)
 
 @cython.final
-cdef class DriveStep:
+cdef class DriveStep(HeldState):
     cdef readonly RigidStep rigid
     cdef readonly CurrentLoop loop
     cdef readonly Inverter inverter
@@ -130,17 +157,25 @@ cdef class DriveStep:
     cdef readonly int n_fast, fixed, n_min, n_cap, n_max
     cdef readonly bint noisy
     cdef public NormalStream stream
+    cdef public double uq_c, ud_c, I_q, I_d
 
+    @cython.locals(o="double *")
+    cpdef tuple step(self, double iq, double id_, double xm, double vm, double tau_ref,
+                     double uq_c, double ud_c, double I_q, double I_d, double F_L,
+                     double t0)
+    @cython.locals(t=double)
+    cpdef bint advance(self, double u_q, double u_d, double F_L, double tau_ref) except -1
+    cpdef load_drive(self, double uq_c, double ud_c, double I_q, double I_d)
     @cython.locals(N=int, H=double, fixed=int, j=int, n=int, n1=int, total=int,
                    limited=int, lim=bint, k=int, s=NormalStream, nq=double, nd=double,
                    iq_ref=double, lam=double,
                    iq_m=double, id_m=double, v_m=double, uq_n=double, ud_n=double,
                    uq_a=double, ud_a=double, psi_t=double, psi_hp=double,
                    z_q=double, z_d=double, z_v=double, x_s=double, v_s=double,
-                   iq_s=double, id_s=double, tau=double, omega=double)
-    cpdef tuple step(self, double iq, double id_, double xm, double vm, double tau_ref,
-                     double uq_c, double ud_c, double I_q, double I_d, double F_L,
-                     double t0)
+                   iq_s=double, id_s=double, tau=double, omega=double, o="double *")
+    cdef void _run(self, double iq, double id_, double xm, double vm, double tau_ref,
+                   double uq_c, double ud_c, double I_q, double I_d, double F_L,
+                   double t0) except *
 
 cdef int MT_N, MT_M
 cdef unsigned int MATRIX_A, UPPER_MASK, LOWER_MASK, TEMPER_B, TEMPER_C

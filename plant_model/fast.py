@@ -57,9 +57,26 @@ if TYPE_CHECKING:
     InlineRhs = Callable[[float, Sequence[float], float, float, float], tuple[float, ...]]
     #: what ``DriveStep.step`` returns (in the order its docstring names them)
     DriveOutputs = tuple[
-        float, float, float, float, float, float, float, float, float, float,
-        int, int, float, float, float, float, float, float, float,
-    ]  # fmt: skip
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        int,
+        int,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+        float,
+    ]
 
     class ModelConstants(Protocol):
         """What this module reads of a ``model.EmlaModel``, the parameter products it
@@ -582,7 +599,110 @@ class Inverter:
         return u_q, u_d
 
 
-class VoltageStep:
+#: the outputs a ``HeldState`` holds, in the order of its ``read`` slots (the plant FMU's
+#: Real outputs, the names ``EmlaPlant`` gives them)
+HELD_OUTPUTS = (
+    "x",
+    "v",
+    "i_q",
+    "i_d",
+    "x_true",
+    "v_true",
+    "tau_m",
+    "omega_m",
+    "drive_u_q",
+    "drive_u_d",
+    "drive_i_q_ref",
+)
+N_HELD = 11
+_NO_OUTPUTS = (0.0,) * N_HELD
+
+
+class HeldState:
+    """The rigid plant's state and outputs held by its step (``VoltageStep``,
+    ``DriveStep``), for a caller that steps the plant with ``advance`` and reads it here:
+    the plant FMU's fast path (``fmu_src.emla_plant_fmu``), which loads the state from
+    its ``EmlaPlant`` and stores it back when the plant is wanted (``plant_model.held``).
+
+    The state: the currents, rod position and speed (``s_iq``, ``s_id``, ``s_x``,
+    ``s_v``, the plant's ``y``), the steps taken ``n`` of ``dt`` each; the outputs
+    ``out`` in the order of ``HELD_OUTPUTS``, the sub-steps of the last step and the
+    drive's ``limited`` count.  SPEED: in the compiled form these are C fields and
+    ``out`` a C array, so that a step and a read make no Python object but the list
+    read returns (docs/benchmarks.md, "The rigid plant's state in its typed step")."""
+
+    def _init_held(self, dt: float) -> None:
+        self.s_iq = 0.0
+        self.s_id = 0.0
+        self.s_x = 0.0
+        self.s_v = 0.0
+        self.n = 0
+        self.dt = dt
+        self.substeps = 0
+        self.limited = 0
+        self.out = list(_NO_OUTPUTS)
+
+    def read(self, slots: Sequence[int]) -> list[float]:
+        """The outputs of ``slots`` (indices into ``HELD_OUTPUTS``), as a list."""
+        values = []
+        for j in range(len(slots)):
+            k = slots[j]
+            if not 0 <= k < N_HELD:
+                raise IndexError(f"held output {k!r}: 0 to {N_HELD - 1}")
+            values.append(self.out[k])
+        return values
+
+    def output(self, k: Int) -> float:
+        """Output ``HELD_OUTPUTS[k]``."""
+        if not 0 <= k < N_HELD:
+            raise IndexError(f"held output {k!r}: 0 to {N_HELD - 1}")
+        return self.out[k]
+
+    def outputs(self) -> tuple[float, ...]:
+        """All outputs, in the order of ``HELD_OUTPUTS``."""
+        return tuple([self.out[j] for j in range(N_HELD)])
+
+    def load(
+        self, y: Sequence[float], n: Int, outputs: Sequence[float], substeps: Int, limited: Int
+    ) -> None:
+        """The state ``y`` (iq, id, x, v) after ``n`` steps, its ``outputs`` (in the order
+        of ``HELD_OUTPUTS``), the last step's sub-steps and the drive's limited count."""
+        if len(y) != 4 or len(outputs) != N_HELD:
+            raise ValueError(
+                f"held state: {len(y)} state values and {len(outputs)} outputs, "
+                f"4 and {N_HELD} wanted"
+            )
+        self.s_iq = y[0]
+        self.s_id = y[1]
+        self.s_x = y[2]
+        self.s_v = y[3]
+        self.n = n
+        for j in range(N_HELD):
+            self.out[j] = outputs[j]
+        self.substeps = substeps
+        self.limited = limited
+
+    def state(self) -> tuple[Any, ...]:
+        """(y, n, outputs, substeps, limited), as ``load`` takes them."""
+        return (
+            [self.s_iq, self.s_id, self.s_x, self.s_v],
+            self.n,
+            self.outputs(),
+            self.substeps,
+            self.limited,
+        )
+
+    def _finite(self) -> bool:
+        """Whether the state is finite (one check of its sum, as the plant FMU's)."""
+        return math.isfinite(self.s_iq + self.s_id + self.s_x + self.s_v)
+
+
+def _refused(name: str, value: float, t: float) -> ValueError:
+    """The error of a non-finite plant input, as ``EmlaPlant.step`` words it."""
+    return ValueError(f"plant input {name}={value!r} is not finite at t={t:.6f} s")
+
+
+class VoltageStep(HeldState):
     """The rigid plant's step in the voltage interface in one call (``EmlaPlant.step``):
     the inverter's command, the sub-step count, RK4 over [t0, t0 + H]
     (``RigidStep.advance``), the currents and the sensors.
@@ -612,6 +732,7 @@ class VoltageStep:
         self.n_min = n_min
         self.phase_rate = phase_rate
         self.n_cap = n_cap
+        self._init_held(H)
 
     def step(
         self,
@@ -625,7 +746,51 @@ class VoltageStep:
         t0: float,
     ) -> tuple[float, float, float, float, int, float, float, float, float, float, float]:
         """(iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the
-        step (current form), the sub-steps it took and the sensor outputs."""
+        step (current form), the sub-steps it took and the sensor outputs (also held:
+        ``HeldState``)."""
+        self._run(iq, id_, x, v, u_q, u_d, F_L, t0)
+        o = self.out
+        return (
+            self.s_iq,
+            self.s_id,
+            self.s_x,
+            self.s_v,
+            self.substeps,
+            o[0],
+            o[1],
+            o[2],
+            o[3],
+            o[6],
+            o[7],
+        )
+
+    def advance(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> bool:
+        """The held state one step on with ``u_q``, ``u_d``, ``F_L`` held (``tau_ref``
+        unused, as ``EmlaPlant.step`` takes it); whether the state after it is finite."""
+        if not math.isfinite(u_q + u_d + F_L):  # a NaN or inf among them (or a huge sum)
+            t = self.n * self.dt
+            if not math.isfinite(u_q):
+                raise _refused("u_q", u_q, t)
+            if not math.isfinite(u_d):
+                raise _refused("u_d", u_d, t)
+            if not math.isfinite(F_L):
+                raise _refused("F_L", F_L, t)
+        self._run(self.s_iq, self.s_id, self.s_x, self.s_v, u_q, u_d, F_L, self.n * self.dt)
+        self.n += 1
+        return self._finite()
+
+    def _run(
+        self,
+        iq: float,
+        id_: float,
+        x: float,
+        v: float,
+        u_q: float,
+        u_d: float,
+        F_L: float,
+        t0: float,
+    ) -> None:
+        """One step from (iq, id_, x, v) at t0: the state, sub-steps and outputs held."""
         u_q, u_d = self.inverter._apply(u_q, u_d)
         if self.fixed:
             n = self.fixed
@@ -644,7 +809,20 @@ class VoltageStep:
         x_s, v_s, iq_s, id_s, tau, omega = self.sensors._read(
             x, v, iq, id_, self.L_d * id_ + psi_t, psi_hp
         )
-        return iq, id_, x, v, n, x_s, v_s, iq_s, id_s, tau, omega
+        self.s_iq = iq
+        self.s_id = id_
+        self.s_x = x
+        self.s_v = v
+        self.substeps = n
+        o = self.out
+        o[0] = x_s
+        o[1] = v_s
+        o[2] = iq_s
+        o[3] = id_s
+        o[4] = x
+        o[5] = v
+        o[6] = tau
+        o[7] = omega
 
 
 class CurrentLoop:
@@ -734,7 +912,7 @@ class CurrentLoop:
         return uq, ud, I_q + self.kiT_q * e_q, I_d + self.kiT_d * e_d, False
 
 
-class DriveStep:
+class DriveStep(HeldState):
     """The rigid plant's step in the torque interface in one call (``EmlaPlant.step``):
     the drive's ``n_fast`` periods of H = step / n_fast and the sensors.
 
@@ -763,6 +941,7 @@ class DriveStep:
         noisy: Bool,
         i_sig: float,
         v_sig: float,
+        dt: float,
     ) -> None:
         self.rigid = rigid
         self.loop = loop
@@ -782,6 +961,13 @@ class DriveStep:
         self.v_sig = v_sig
         # the drive's NormalStream, when noisy (set by the plant before its first step)
         self.stream: NormalStream = None  # type: ignore[assignment]
+        # held with the plant's state (``advance``): the voltage computed at the last
+        # sample, applied over the next period, and the PI integrators
+        self.uq_c = 0.0
+        self.ud_c = 0.0
+        self.I_q = 0.0
+        self.I_d = 0.0
+        self._init_held(dt)
 
     def step(
         self,
@@ -801,7 +987,79 @@ class DriveStep:
         x_s, v_s, iq_s, id_s, tau_m, omega_m): the state after the step (current form),
         the voltage applied over its last period, the one computed for the next, the
         integrators, how many samples met the voltage limit, the sub-steps taken in all,
-        the step's i_q* and the sensor outputs."""
+        the step's i_q* and the sensor outputs (also held: ``HeldState``)."""
+        self._run(iq, id_, xm, vm, tau_ref, uq_c, ud_c, I_q, I_d, F_L, t0)
+        o = self.out
+        return (
+            self.s_iq,
+            self.s_id,
+            self.s_x,
+            self.s_v,
+            o[8],
+            o[9],
+            self.uq_c,
+            self.ud_c,
+            self.I_q,
+            self.I_d,
+            self.limited,
+            self.substeps,
+            o[10],
+            o[0],
+            o[1],
+            o[2],
+            o[3],
+            o[6],
+            o[7],
+        )
+
+    def advance(self, u_q: float, u_d: float, F_L: float, tau_ref: float) -> bool:
+        """The held state one step on with ``tau_ref``, ``F_L`` held (``u_q``, ``u_d``
+        unused, as ``EmlaPlant.step`` takes them); whether the state after it is finite."""
+        if not math.isfinite(F_L + tau_ref):
+            t = self.n * self.dt
+            if not math.isfinite(F_L):
+                raise _refused("F_L", F_L, t)
+            if not math.isfinite(tau_ref):
+                raise _refused("tau_ref", tau_ref, t)
+        self._run(
+            self.s_iq,
+            self.s_id,
+            self.s_x,
+            self.s_v,
+            tau_ref,
+            self.uq_c,
+            self.ud_c,
+            self.I_q,
+            self.I_d,
+            F_L,
+            self.n * self.dt,
+        )
+        self.n += 1
+        return self._finite()
+
+    def load_drive(self, uq_c: float, ud_c: float, I_q: float, I_d: float) -> None:
+        """The drive's held state: the voltage computed for the next period, the PIs'
+        integrators (``HeldState.load`` holds the rest)."""
+        self.uq_c = uq_c
+        self.ud_c = ud_c
+        self.I_q = I_q
+        self.I_d = I_d
+
+    def _run(
+        self,
+        iq: float,
+        id_: float,
+        xm: float,
+        vm: float,
+        tau_ref: float,
+        uq_c: float,
+        ud_c: float,
+        I_q: float,
+        I_d: float,
+        F_L: float,
+        t0: float,
+    ) -> None:
+        """One step from the given state at t0: the state, drive and outputs held."""
         nq, nd = self.inverter._noise()
         iq_ref = self.loop.reference(tau_ref)
         N = self.n_fast
@@ -862,27 +1120,28 @@ class DriveStep:
         x_s, v_s, iq_s, id_s, tau, omega = self.sensors._read(
             xm, vm, iq, id_, self.L_d * id_ + psi_t, psi_hp
         )
-        return (
-            iq,
-            id_,
-            xm,
-            vm,
-            uq_a,
-            ud_a,
-            uq_c,
-            ud_c,
-            I_q,
-            I_d,
-            limited,
-            total,
-            iq_ref,
-            x_s,
-            v_s,
-            iq_s,
-            id_s,
-            tau,
-            omega,
-        )
+        self.s_iq = iq
+        self.s_id = id_
+        self.s_x = xm
+        self.s_v = vm
+        self.uq_c = uq_c
+        self.ud_c = ud_c
+        self.I_q = I_q
+        self.I_d = I_d
+        self.limited = limited
+        self.substeps = total
+        o = self.out
+        o[0] = x_s
+        o[1] = v_s
+        o[2] = iq_s
+        o[3] = id_s
+        o[4] = xm
+        o[5] = vm
+        o[6] = tau
+        o[7] = omega
+        o[8] = uq_a
+        o[9] = ud_a
+        o[10] = iq_ref
 
 
 # CPython's Mersenne Twister (Modules/_randommodule.c) and random.gauss (Lib/random.py)

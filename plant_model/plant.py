@@ -247,6 +247,7 @@ class EmlaPlant:
                 bool(self._d_noise),
                 P.i_noise,
                 P.v_noise,
+                self.step_size,
             )
         )
 
