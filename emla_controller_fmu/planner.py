@@ -352,6 +352,12 @@ class QuinticTrajectory:
         return self._wps
 
     @property
+    def segments(self) -> quintic_eval.QuinticSegments:
+        """The typed evaluation ``evaluate`` is bound to; its ``advance(t)`` and
+        ``read(slots)`` hold and read the reference (the trajectory FMU's step)."""
+        return self._eval
+
+    @property
     def n_segments(self) -> int:
         return self._n
 

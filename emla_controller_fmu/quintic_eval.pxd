@@ -17,5 +17,13 @@ cdef class QuinticSegments:
     @cython.locals(times=list, i=Py_ssize_t)
     cpdef Py_ssize_t locate(self, double t) except? -2
 
-    @cython.locals(i=Py_ssize_t, tau=double)
+    # the reference held by advance (the trajectory FMU's step), read by read
+    cdef public double x_held, v_held, a_held
+
     cpdef tuple evaluate(self, double t)
+    @cython.locals(x=double, v=double, a=double)
+    cpdef advance(self, double t)
+    @cython.locals(j=Py_ssize_t, k=Py_ssize_t)
+    cpdef list read(self, object slots)
+    @cython.locals(i=Py_ssize_t, tau=double)
+    cdef (double, double, double) _at(self, double t) except *

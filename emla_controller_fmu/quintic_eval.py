@@ -24,6 +24,8 @@ from bisect import bisect_right
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     # Annotation names for the type checker that Cython does not resolve (as in
     # ``plant_model.fast``: Cython would read ``int`` as a Python int, which clashes with the
     # .pxd's C integers, and ``tuple[...]`` as a C tuple): the same types to mypy.
@@ -55,6 +57,10 @@ class QuinticSegments:
         self.a_last = a_last
         self.t_end = times[-1]
         self._load(0)
+        # the reference held by ``advance`` (the trajectory FMU reads it with ``read``)
+        self.x_held = x_first
+        self.v_held = 0.0
+        self.a_held = 0.0
 
     def _load(self, i: Int) -> None:
         """Segment i becomes the current one."""
@@ -96,6 +102,33 @@ class QuinticSegments:
 
     def evaluate(self, t: float) -> Reference:
         """Reference (x, v, a) at time t.  Raises ValueError for NaN/inf t."""
+        return self._at(t)
+
+    def advance(self, t: float) -> None:
+        """Hold the reference at time t (``read`` gives it): the trajectory FMU's step.
+        Raises ValueError for NaN/inf t."""
+        x, v, a = self._at(t)
+        self.x_held = x
+        self.v_held = v
+        self.a_held = a
+
+    def read(self, slots: Sequence[int]) -> list[float]:
+        """The held reference's values of ``slots`` (0: x, 1: v, 2: a), as a list."""
+        values = []
+        for j in range(len(slots)):
+            k = slots[j]
+            if k == 0:
+                values.append(self.x_held)
+            elif k == 1:
+                values.append(self.v_held)
+            elif k == 2:
+                values.append(self.a_held)
+            else:
+                raise IndexError(f"held reference {k!r}: 0 (x), 1 (v) or 2 (a)")
+        return values
+
+    def _at(self, t: float) -> Reference:
+        """Reference (x, v, a) at time t (``evaluate``)."""
         if not (self.t0 <= t < self.t1):  # also taken for NaN
             i = self.locate(t)
             if i < 0:

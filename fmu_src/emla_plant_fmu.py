@@ -270,15 +270,23 @@ class EmlaPlant(CoreSlave):
         def get():
             if self._phase == _PHASE_INITIALIZATION:
                 self._provisional()
-            if self._held is not None:
-                return self._held.output(k)
-            return 0.0 if self._core is None else getattr(self._core, name)
+            return self._output_value(name, k)
 
         return get
+
+    def _output_value(self, name, k):
+        """Output ``name`` (``HELD_OUTPUTS[k]``) of the held step or the core."""
+        if self._held is not None:
+            return self._held.output(k)
+        return 0.0 if self._core is None else getattr(self._core, name)
 
     def _limited_getter(self):
         if self._phase == _PHASE_INITIALIZATION:
             self._provisional()
+        return self._limited
+
+    @property
+    def _limited(self):
         if self._held is not None:
             return self._held.limited
         return 0 if self._core is None else int(self._core.drive_limited)
@@ -298,7 +306,7 @@ class EmlaPlant(CoreSlave):
         names = {vr: v.name for vr, v in self.vars.items()}
         if not key or self._core is None or any(names.get(vr) != "drive_limited" for vr in key):
             return super()._get_int_plan(key)
-        return lambda: [self._limited_getter()] * len(key)
+        return lambda: [self._limited] * len(key)
 
     def _step(self, t_end):
         held = self._held
@@ -338,3 +346,13 @@ class EmlaPlant(CoreSlave):
     def _core_restore(self, snap):
         super()._core_restore(snap)
         self._held = held_step(self._core)
+
+
+def _output_property(name: str, k: int) -> property:
+    return property(lambda self: self._output_value(name, k), doc=f"Output {name} (read-only)")
+
+
+# the outputs as read-only attributes of the instance, as the other adapters' are
+for _k, _name in enumerate(HELD_OUTPUTS):
+    setattr(EmlaPlant, _name, _output_property(_name, _k))
+EmlaPlant.drive_limited = property(lambda self: self._limited, doc="Output drive_limited")  # type: ignore[attr-defined]

@@ -18,6 +18,7 @@ number of ms, see ``vartable.internal_step``).
 from __future__ import annotations
 
 import os
+from functools import partial
 
 import fmu_src
 
@@ -33,6 +34,7 @@ from emla_controller_fmu import (  # noqa: E402
 )
 from fmu_src.base import CoreSlave, shown  # noqa: E402
 from fmu_src.registration import fmi_log  # noqa: E402
+from fmu_src.slave_common import _PHASE_INITIALIZATION  # noqa: E402
 from fmu_src.vartable import Var  # noqa: E402
 
 PAPER_WAYPOINTS = format_waypoints(paper_waypoints())
@@ -80,6 +82,9 @@ def _real_form():
     return tuple(out)
 
 
+#: the outputs, in the order of ``QuinticSegments.read``'s slots
+OUTPUTS = ("x_ref", "v_ref", "a_ref")
+
 TABLE = (
     Var(
         "x_ref",
@@ -123,6 +128,7 @@ class QuinticTrajectory(CoreSlave):
     """Piecewise-quintic reference x_ref, v_ref, a_ref through waypoints."""
 
     TABLE = TABLE
+    _held = None  # the core's typed evaluation (``_core_changed``)
     description = (
         "Jerk-bounded piecewise-quintic reference trajectory through waypoints "
         "(x_ref, v_ref, a_ref; any constant communication step)"
@@ -166,14 +172,55 @@ class QuinticTrajectory(CoreSlave):
                 f"waypoints from waypoint_t_1..waypoint_a_{int(n)} (n_waypoints={n!r}): {exc}"
             ) from None
 
-    def _step(self, t_end):
-        pass  # stateless: _publish evaluates at the new time
+    # The outputs are the reference held by the core's typed evaluation
+    # (``QuinticSegments.advance`` at each step's end, ``read`` on a repeated list): a
+    # doStep is one call of the compiled evaluation, a read one call, no publishing
+    # (docs/fmi-build.md, "The held outputs").
+    def _core_changed(self):
+        core = self._core
+        self._held = None if core is None else core.segments
+        for plans in ("_get_plans",):
+            getattr(self, plans, {}).clear()
+        self._get_vrs = self._get_reader = None
+        if self._held is not None:
+            self._held.advance(self._time())
 
-    def _publish(self):
-        self.x_ref, self.v_ref, self.a_ref = self._core.evaluate(self._time())
+    def _output_getters(self):
+        return {name: self._output_getter(k) for k, name in enumerate(OUTPUTS)}
+
+    def _output_getter(self, k):
+        def get():
+            if self._phase == _PHASE_INITIALIZATION:
+                self._provisional()
+            return self._output_value(k)
+
+        return get
+
+    def _output_value(self, k):
+        return 0.0 if self._held is None else self._held.read((k,))[0]
+
+    def _get_plan(self, key):
+        """A list of the outputs: ``QuinticSegments.read`` of their slots."""
+        names = {vr: v.name for vr, v in self.vars.items()}
+        wanted = [names.get(vr) for vr in key]
+        if not key or self._held is None or any(n not in OUTPUTS for n in wanted):
+            return super()._get_plan(key)
+        return partial(self._held.read, tuple(OUTPUTS.index(n) for n in wanted))
+
+    def _step(self, t_end):
+        self._held.advance(t_end)
 
     def _core_snapshot(self):
         return []
 
     def _core_restore(self, snap):
-        pass
+        self._held.advance(self._time())
+
+
+def _output_property(name: str, k: int) -> property:
+    return property(lambda self: self._output_value(k), doc=f"Output {name} (read-only)")
+
+
+# the outputs as read-only attributes of the instance, as the other adapters' are
+for _k, _name in enumerate(OUTPUTS):
+    setattr(QuinticTrajectory, _name, _output_property(_name, _k))

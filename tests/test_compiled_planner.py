@@ -177,3 +177,52 @@ def test_the_trajectory_fmu_carries_the_compiled_evaluation_and_records_the_same
         assert len(said) == 1 and said[0].startswith(f"traj_{choice}: {said_want}"), said
         rows[choice] = out
     assert rows["compiled"] == rows["interpreted"] == want
+
+
+def test_the_held_reference_is_the_evaluation_in_both_forms(with_compiled, monkeypatch):
+    """``QuinticSegments.advance(t)`` holds what ``evaluate(t)`` gives and ``read(slots)``
+    returns it, in any order of the slots, compiled and interpreted; a bad slot or a
+    non-finite time is refused by name and the held reference stays."""
+    fast, slow = _both(GENERAL, monkeypatch)
+    for traj in (fast, slow):
+        seg = traj.segments
+        assert seg.read((0, 1, 2)) == [GENERAL[0].x, 0.0, 0.0]  # before the first advance
+        for t in _times(GENERAL, 600):
+            seg.advance(t)
+            want = list(traj.evaluate(t))
+            assert seg.read((0, 1, 2)) == want
+            assert seg.read((2, 0)) == [want[2], want[0]]
+        with pytest.raises(IndexError, match=r"held reference 3: 0 \(x\), 1 \(v\) or 2 \(a\)"):
+            seg.read((0, 3))
+        with pytest.raises(ValueError, match="t=nan is not finite"):
+            seg.advance(math.nan)
+        assert seg.read((0, 1, 2)) == want
+        assert seg.read(()) == []
+
+
+def test_the_trajectory_fmu_reads_its_held_reference(tmp_path):
+    """The trajectory FMU's outputs through the fast path, the generic path and its
+    attributes are the core's evaluation at the FMU's time, also after an FMU state is
+    restored (the reference of the restored time)."""
+    from fmu_src.quintic_trajectory_fmu import QuinticTrajectory as TrajectoryFmu
+
+    fmu = TrajectoryFmu(instance_name="q", resources=str(tmp_path))
+    fmu.setup_experiment(0.0)
+    fmu.enter_initialization_mode()
+    core = QuinticTrajectory(paper_waypoints())
+    vr = {v.name: k for k, v in fmu.vars.items()}
+    outs = [vr[n] for n in ("x_ref", "v_ref", "a_ref")]
+    assert fmu.get_real(outs) == list(core.evaluate(0.0))  # the initial values
+    fmu.exit_initialization_mode()
+    h, state = 1e-3, None
+    for k in range(3000):
+        if k == 1000:
+            state, at = fmu._get_fmu_state(), list(core.evaluate(k * h))
+        assert fmu.do_step(k * h, h)
+        want = list(core.evaluate((k + 1) * h))
+        assert fmu.get_real(outs) == want
+        assert fmu.get_real(outs[::-1]) == want[::-1]
+    assert [fmu.x_ref, fmu.v_ref, fmu.a_ref] == want
+    assert fmu.get_real([outs[1], vr["n_waypoints"]]) == [want[1], 0.0]  # the generic path
+    fmu._apply_fmu_state(state)
+    assert fmu.get_real(outs) == at
