@@ -130,6 +130,12 @@ EVERY_FMU = ("fmu_src",)
 #: the Limited API version the binaries are built for (CPython 3.10 and later load them)
 LIMITED_API = "0x030A0000"
 CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared")
+#: Cython's compiler directives.  SPEED: ``binding=False`` makes the extension types'
+#: methods plain method descriptors instead of Cython function objects: on the Limited
+#: API (no vectorcall before 3.12) a call of a Cython function object packs its
+#: arguments into a tuple and slices ``self`` off into a second one, a method
+#: descriptor packs them once (docs/benchmarks.md, "Methods as method descriptors")
+DIRECTIVES = ("binding=False",)
 #: where built binaries are kept (as ``fmu_build.bridge.CACHE``)
 CACHE = (
     REPO / "build" / "compiled"
@@ -185,6 +191,7 @@ def _inputs_key(tools: dict, package: str, module: str, name: str) -> str:
     for key in ("cython", "cc", "cc_version"):
         h.update(f"{key}={tools[key]}\0".encode())
     h.update(f"{package}.{name}\0{LIMITED_API}\0{' '.join(CFLAGS)}\0".encode())
+    h.update(f"{' '.join(DIRECTIVES)}\0".encode())
     return h.hexdigest()[:16]
 
 
@@ -227,7 +234,11 @@ def build_compiled(
         shutil.copyfile(pxd, pkg / f"{name}.pxd")
         c_file = work / f"{name}.c"
         steps = [
-            [sys.executable, "-m", "cython", "-3", str(pkg / f"{name}.py"), "-o", str(c_file)],
+            [
+                *(sys.executable, "-m", "cython", "-3"),
+                *(a for d in DIRECTIVES for a in ("-X", d)),
+                *(str(pkg / f"{name}.py"), "-o", str(c_file)),
+            ],
             [
                 tools["cc"],
                 *CFLAGS,
@@ -258,6 +269,7 @@ def build_compiled(
                     "source": f"{package.replace('.', '/')}/{module}.py",
                     "limited_api": LIMITED_API,
                     "cflags": list(CFLAGS),
+                    "directives": list(DIRECTIVES),
                     **{k: v for k, v in tools.items() if k != "python_include"},
                     "artefact": artefact_record(staged / lib.name),
                 },
