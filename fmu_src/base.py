@@ -172,6 +172,7 @@ class CoreSlave(HotPath, VariableAccess, FmuState, StartValues, PatchedBridgeCon
         self._register_variables()
         self._check_inputs = True  # inputs may be non-finite: scan them at the next doStep
         self._publishes = type(self)._publish is not CoreSlave._publish  # a no-op otherwise
+        self._advance = self._step  # an internal step (HotPath.do_step); see _core_changed
         self._start_error = None  # a bad START_VALUES_FILE, reported at initialization
         self._apply_start_values()
 

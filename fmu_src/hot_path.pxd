@@ -16,6 +16,7 @@ cdef class HotPath:
     cdef public long long _in_ver
     cdef public bint _check_inputs
     cdef public bint _publishes
+    cdef public object _advance
     # the plans of the last lists written and read (fmu_src.access builds them)
     cdef public object _set_vrs
     cdef public Py_ssize_t _set_n

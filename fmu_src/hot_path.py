@@ -48,9 +48,11 @@ class HotPath:
     ``CoreSlave.__init__`` and its FMI callbacks: the core, the phase, the start time, the
     next expected communication point, the internal steps done (``_n``), the doSteps done
     (``_k``), the internal step ``_h`` and the communication step ``_H`` (None before the
-    first doStep), the internal steps per doStep ``_m``, the input version ``_in_ver``,
-    whether an input write may have been non-finite (``_check_inputs``), whether the class
-    publishes outputs (``_publishes``), and the plans of the last lists written and read.
+    first doStep), what an internal step calls (``_advance``: the adapter's ``_step``, or
+    the core's own compiled step where the adapter has nothing to add to it), the
+    internal steps per doStep ``_m``, the input version ``_in_ver``, whether an input
+    write may have been non-finite (``_check_inputs``), whether the class publishes
+    outputs (``_publishes``), and the plans of the last lists written and read.
     """
 
     def do_step(self, current_time, step_size):
@@ -86,14 +88,14 @@ class HotPath:
                 self._check_inputs = False
             if self._m == 1:
                 n = self._n + 1
-                self._step(self._start_time + n * self._h)
+                self._advance(self._start_time + n * self._h)
             else:  # m internal steps of h
                 n = self._n
                 t0 = self._start_time
                 h = self._h
                 for _i in range(self._m):
                     n += 1
-                    self._step(t0 + n * h)
+                    self._advance(t0 + n * h)
             self._n = n
             self._k += 1
             self._t_next = current_time + step_size

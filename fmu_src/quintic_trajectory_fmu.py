@@ -184,6 +184,8 @@ class QuinticTrajectory(CoreSlave):
         self._get_vrs = self._get_reader = None
         if self._held is not None:
             self._held.advance(self._time())
+        # an internal step is the evaluation's own (no frame of _step between)
+        self._advance = self._step if self._held is None else self._held.advance
 
     def _output_getters(self):
         return {name: self._output_getter(k) for k, name in enumerate(OUTPUTS)}
