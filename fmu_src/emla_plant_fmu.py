@@ -251,7 +251,7 @@ class EmlaPlant(CoreSlave):
     # the core (EmlaPlant) or, where the rigid model has no links, on the step that holds
     # its state (plant_model.held): doStep then advances that step alone (one call of the
     # compiled step, no Python object in between) and a repeated read is one call of
-    # ``HeldState.read`` (docs/fmi-build.md, "The plant's held step").
+    # ``HeldState.read`` (docs/fmi-build.md, "The held outputs").
     def _core_changed(self):
         core = self._core
         self._held = None if core is None else held_step(core)
