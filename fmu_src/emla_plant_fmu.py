@@ -31,6 +31,7 @@ from math import isfinite  # noqa: E402
 
 from fmu_src.accessors import reader as _reader  # noqa: E402
 from fmu_src.base import CoreSlave, StepError  # noqa: E402
+from fmu_src.held_outputs import HeldOutputs, held_properties  # noqa: E402
 from fmu_src.registration import fmi_log  # noqa: E402
 from fmu_src.slave_common import _PHASE_INITIALIZATION  # noqa: E402
 from fmu_src.vartable import Var, parameter_vars  # noqa: E402
@@ -190,12 +191,12 @@ TABLE = (
 )
 
 
-class EmlaPlant(CoreSlave):
+class EmlaPlant(HeldOutputs, CoreSlave):
     """PMSM-driven electromechanical linear actuator (plant_model.EmlaPlant); internal steps
     of 1 ms (``vartable.internal_step`` for a step that is no whole number of ms)."""
 
     TABLE = TABLE
-    _held = None  # the core's held step (``_core_changed``), None: the core steps
+    HELD = HELD_OUTPUTS  # read on the core's held step, or on the core (``_core_changed``)
     description = (
         "PMSM-driven electromechanical linear actuator: dq electrics, gearbox + ball screw, "
         "friction, inverter and sensor non-idealities (internal step 1 ms, any constant "
@@ -255,30 +256,20 @@ class EmlaPlant(CoreSlave):
     def _core_changed(self):
         core = self._core
         self._held = None if core is None else held_step(core)
-        # the plans read the held step of the core they were built for
-        for plans in ("_get_plans", "_get_int_plans"):
-            getattr(self, plans, {}).clear()
-        self._get_vrs = self._get_reader = None
-        self._int_vrs = self._int_reader = None
+        self._drop_plans()
 
     def _output_getters(self):
-        getters = {name: self._output_getter(name, k) for k, name in enumerate(HELD_OUTPUTS)}
-        getters["drive_limited"] = self._limited_getter
-        return getters
+        return {**super()._output_getters(), "drive_limited": self._limited_getter}
 
-    def _output_getter(self, name, k):
-        def get():
-            if self._phase == _PHASE_INITIALIZATION:
-                self._provisional()
-            return self._output_value(name, k)
-
-        return get
-
-    def _output_value(self, name, k):
-        """Output ``name`` (``HELD_OUTPUTS[k]``) of the held step or the core."""
+    def _output_value(self, k):
         if self._held is not None:
             return self._held.output(k)
-        return 0.0 if self._core is None else getattr(self._core, name)
+        return 0.0 if self._core is None else getattr(self._core, HELD_OUTPUTS[k])
+
+    def _held_plan(self, slots, names):
+        if self._held is not None:
+            return super()._held_plan(slots, names)
+        return partial(_reader([(n, None) for n in names]), self._core)
 
     def _limited_getter(self):
         if self._phase == _PHASE_INITIALIZATION:
@@ -290,17 +281,6 @@ class EmlaPlant(CoreSlave):
         if self._held is not None:
             return self._held.limited
         return 0 if self._core is None else int(self._core.drive_limited)
-
-    def _get_plan(self, key):
-        """A list of the Real outputs: ``HeldState.read`` of their slots, or a reader of
-        the core's attributes (the two-mass model, links)."""
-        names = {vr: v.name for vr, v in self.vars.items()}
-        wanted = [names.get(vr) for vr in key]
-        if not key or self._core is None or any(n not in HELD_OUTPUTS for n in wanted):
-            return super()._get_plan(key)
-        if self._held is not None:
-            return partial(self._held.read, tuple(HELD_OUTPUTS.index(n) for n in wanted))
-        return partial(_reader([(n, None) for n in wanted]), self._core)
 
     def _get_int_plan(self, key):
         names = {vr: v.name for vr, v in self.vars.items()}
@@ -348,11 +328,5 @@ class EmlaPlant(CoreSlave):
         self._held = held_step(self._core)
 
 
-def _output_property(name: str, k: int) -> property:
-    return property(lambda self: self._output_value(name, k), doc=f"Output {name} (read-only)")
-
-
-# the outputs as read-only attributes of the instance, as the other adapters' are
-for _k, _name in enumerate(HELD_OUTPUTS):
-    setattr(EmlaPlant, _name, _output_property(_name, _k))
+held_properties(EmlaPlant)
 EmlaPlant.drive_limited = property(lambda self: self._limited, doc="Output drive_limited")  # type: ignore[attr-defined]

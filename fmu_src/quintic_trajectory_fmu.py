@@ -18,7 +18,6 @@ number of ms, see ``vartable.internal_step``).
 from __future__ import annotations
 
 import os
-from functools import partial
 
 import fmu_src
 
@@ -33,8 +32,8 @@ from emla_controller_fmu import (  # noqa: E402
     parse_waypoints,
 )
 from fmu_src.base import CoreSlave, shown  # noqa: E402
+from fmu_src.held_outputs import HeldOutputs, held_properties  # noqa: E402
 from fmu_src.registration import fmi_log  # noqa: E402
-from fmu_src.slave_common import _PHASE_INITIALIZATION  # noqa: E402
 from fmu_src.vartable import Var  # noqa: E402
 
 PAPER_WAYPOINTS = format_waypoints(paper_waypoints())
@@ -124,11 +123,11 @@ TABLE = (
 )
 
 
-class QuinticTrajectory(CoreSlave):
+class QuinticTrajectory(HeldOutputs, CoreSlave):
     """Piecewise-quintic reference x_ref, v_ref, a_ref through waypoints."""
 
     TABLE = TABLE
-    _held = None  # the core's typed evaluation (``_core_changed``)
+    HELD = OUTPUTS  # read on the core's typed evaluation (``_core_changed``)
     description = (
         "Jerk-bounded piecewise-quintic reference trajectory through waypoints "
         "(x_ref, v_ref, a_ref; any constant communication step)"
@@ -179,35 +178,14 @@ class QuinticTrajectory(CoreSlave):
     def _core_changed(self):
         core = self._core
         self._held = None if core is None else core.segments
-        for plans in ("_get_plans",):
-            getattr(self, plans, {}).clear()
-        self._get_vrs = self._get_reader = None
+        self._drop_plans()
         if self._held is not None:
             self._held.advance(self._time())
         # an internal step is the evaluation's own (no frame of _step between)
         self._advance = self._step if self._held is None else self._held.advance
 
-    def _output_getters(self):
-        return {name: self._output_getter(k) for k, name in enumerate(OUTPUTS)}
-
-    def _output_getter(self, k):
-        def get():
-            if self._phase == _PHASE_INITIALIZATION:
-                self._provisional()
-            return self._output_value(k)
-
-        return get
-
     def _output_value(self, k):
         return 0.0 if self._held is None else self._held.read((k,))[0]
-
-    def _get_plan(self, key):
-        """A list of the outputs: ``QuinticSegments.read`` of their slots."""
-        names = {vr: v.name for vr, v in self.vars.items()}
-        wanted = [names.get(vr) for vr in key]
-        if not key or self._held is None or any(n not in OUTPUTS for n in wanted):
-            return super()._get_plan(key)
-        return partial(self._held.read, tuple(OUTPUTS.index(n) for n in wanted))
 
     def _step(self, t_end):
         self._held.advance(t_end)
@@ -219,10 +197,4 @@ class QuinticTrajectory(CoreSlave):
         self._held.advance(self._time())
 
 
-def _output_property(name: str, k: int) -> property:
-    return property(lambda self: self._output_value(k), doc=f"Output {name} (read-only)")
-
-
-# the outputs as read-only attributes of the instance, as the other adapters' are
-for _k, _name in enumerate(OUTPUTS):
-    setattr(QuinticTrajectory, _name, _output_property(_name, _k))
+held_properties(QuinticTrajectory)
