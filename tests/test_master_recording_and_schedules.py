@@ -54,9 +54,13 @@ def test_float32_recording_of_a_long_run_keeps_time_exact(tmp_path):
     got = Recording.load(tmp_path / "long.npz")
     np.testing.assert_array_equal(got["time"], t)
     np.testing.assert_allclose(got.data[:, 1:], data[:, 1:], rtol=6e-8, atol=0)
+    # stored (zlib level 0): float32 channels and a float64 time column against float64
+    # rows, 20 bytes a row against 24, plus the members' headers
     size = (tmp_path / "long.npz").stat().st_size
     rec.save(tmp_path / "long64", ("npz64",))
-    assert size < 0.75 * (tmp_path / "long64.npz").stat().st_size
+    size64 = (tmp_path / "long64.npz").stat().st_size
+    assert n * 20 < size < n * 20 + 4096
+    assert n * 24 < size64 < n * 24 + 4096
 
 
 @pytest.mark.parametrize(

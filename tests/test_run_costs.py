@@ -102,7 +102,9 @@ def test_npz_at_the_chosen_level_loads_with_numpy_and_recording(tmp_path, fmt):
     with zipfile.ZipFile(path) as z:
         infos = z.infolist()
         assert {i.filename for i in infos} >= {"data.npy", "names.npy", "meta.npy"}
-        assert all(i.compress_type == zipfile.ZIP_DEFLATED for i in infos)
+        # the default level, 0: stored, as numpy.savez writes them
+        assert R.NPZ_COMPRESSION_LEVEL == 0
+        assert all(i.compress_type == zipfile.ZIP_STORED for i in infos)
     with np.load(path, allow_pickle=False) as z:  # what other readers do
         assert [str(n) for n in z["names"]] == rec.names
         assert json.loads(str(z["meta"]))["npz_precision"] == (
@@ -122,11 +124,36 @@ def test_npz_at_the_chosen_level_loads_with_numpy_and_recording(tmp_path, fmt):
 
 def test_npz_level_changes_the_size_not_the_content(tmp_path, monkeypatch):
     rec = _recording()
-    sizes, datas = {}, {}
-    for level in (1, 6, 9):
-        monkeypatch.setattr(R, "NPZ_COMPRESSION_LEVEL", level)
-        (path,) = rec.save(tmp_path / f"run{level}", ("npz64",))
+    sizes, datas, methods = {}, {}, {}
+    for level in (0, 1, 6, 9):
+        (path,) = rec.save(tmp_path / f"run{level}", ("npz64",), npz_level=level)
         sizes[level] = path.stat().st_size
         datas[level] = Recording.load(path).data.tobytes()
-    assert datas[1] == datas[6] == datas[9]
-    assert sizes[9] <= sizes[1]
+        with zipfile.ZipFile(path) as z:
+            methods[level] = {i.compress_type for i in z.infolist()}
+        with np.load(path, allow_pickle=False) as z:
+            assert z["data"].tobytes() == rec.data.tobytes()
+    assert datas[0] == datas[1] == datas[6] == datas[9] == rec.data.tobytes()
+    assert methods == {
+        0: {zipfile.ZIP_STORED},
+        1: {zipfile.ZIP_DEFLATED},
+        6: {zipfile.ZIP_DEFLATED},
+        9: {zipfile.ZIP_DEFLATED},
+    }
+    assert sizes[9] <= sizes[1] < sizes[0]
+    # the module's default is what a save without npz_level takes
+    monkeypatch.setattr(R, "NPZ_COMPRESSION_LEVEL", 1)
+    (path,) = rec.save(tmp_path / "default", ("npz64",))
+    assert path.stat().st_size == sizes[1]
+
+
+@pytest.mark.parametrize("level", [-1, 10, 1.0, True, "1"])
+def test_a_bad_npz_level_is_refused_by_name_before_any_file(tmp_path, level):
+    """npz_level: an int 0-9; anything else is a CosimError naming it and its value, and
+    no file (CSV or NPZ) is written."""
+    from cosim.base.errors import CosimError
+
+    rec = _recording(10)
+    with pytest.raises(CosimError, match=rf"npz_level = {level!r}: not a zlib level"):
+        rec.save(tmp_path / "run", ("csv", "npz"), npz_level=level)
+    assert not list(tmp_path.glob("run*"))

@@ -2,9 +2,10 @@
 
 CSV: the FMI cross-check result format: a header line ``"time","comp.var",...`` and one
 comma-separated row per recorded step, full double precision (repr).  NPZ: the compact
-binary form, numpy's compressed zip of arrays (what ``numpy.savez_compressed`` writes, at
-zlib level ``NPZ_COMPRESSION_LEVEL``, chosen by measurement: docs/benchmarks.md,
-"Recordings"; ``numpy.load`` reads it as any NPZ):
+binary form, numpy's zip of ``.npy`` arrays, stored (what ``numpy.savez`` writes) or
+deflated at a zlib level (``numpy.savez_compressed``'s form); the default level
+``NPZ_COMPRESSION_LEVEL`` is chosen by measurement (docs/benchmarks.md, "Recordings");
+``numpy.load`` reads either as any NPZ:
 
 * ``"npz"`` (the default): ``data`` float32 rows x columns, ``time`` the time column as
   float64 (float32 cannot hold t = k * 1 ms exactly beyond a few seconds: 330 s needs 19
@@ -78,19 +79,29 @@ ALIASES = {
 }
 
 
-#: zlib level of the NPZ recordings: 1, measured against 0, 2, 3, numpy's 6 and 9 on the
-#: paper scenario's recordings (docs/benchmarks.md, "Recordings"): the float32 channels
-#: hardly compress past level 1 (6 is 0-2 % smaller for 1.8x the instructions)
-NPZ_COMPRESSION_LEVEL = 1
+#: zlib level of the NPZ recordings: 0, stored, measured against 1, 2, 3, numpy's 6 and 9 on
+#: the paper scenario's recordings (docs/benchmarks.md, "Recordings"): the float32 channels
+#: carry sensor noise in their low bits, so level 1 takes only a third to two fifths off a
+#: file for about 12 k instructions per recorded step, a sixth of a run's step
+NPZ_COMPRESSION_LEVEL = 0
+
+
+def check_npz_level(level: object) -> int:
+    """``level`` if it is a zlib level (an int 0-9), else ``CosimError`` naming it."""
+    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= 9:
+        raise CosimError(f"npz_level = {level!r}: not a zlib level (an integer 0-9; 0 stores)")
+    return level
 
 
 def write_npz(fh: IO[bytes], arrays: dict[str, Any], level: int | None = None) -> None:
     """``arrays`` as an NPZ file into the binary file ``fh``: the zip of ``<key>.npy``
-    members ``numpy.savez_compressed`` writes, deflated at zlib level ``level`` (default
-    ``NPZ_COMPRESSION_LEVEL``; numpy's function has no level and always takes zlib's 6)."""
-    level = NPZ_COMPRESSION_LEVEL if level is None else level
+    members numpy writes, stored at level 0 (as ``numpy.savez``), else deflated at that
+    zlib level (``numpy.savez_compressed`` always takes zlib's 6); ``level`` None is
+    ``NPZ_COMPRESSION_LEVEL``."""
+    level = check_npz_level(NPZ_COMPRESSION_LEVEL if level is None else level)
+    compression = zipfile.ZIP_STORED if level == 0 else zipfile.ZIP_DEFLATED
     with zipfile.ZipFile(
-        fh, mode="w", compression=zipfile.ZIP_DEFLATED, compresslevel=level, allowZip64=True
+        fh, mode="w", compression=compression, compresslevel=level or None, allowZip64=True
     ) as zf:
         for key, value in arrays.items():
             with zf.open(key + ".npy", "w", force_zip64=True) as member:
@@ -182,8 +193,12 @@ class Recording:
     def check_writable(stem: Path) -> None:
         check_output_dir(Path(stem).parent)
 
-    def save(self, stem: Path, formats: Collection[str] = ("csv", "npz")) -> list[Path]:
-        """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written.
+    def save(
+        self, stem: Path, formats: Collection[str] = ("csv", "npz"), npz_level: int | None = None
+    ) -> list[Path]:
+        """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written.  The NPZ is
+        stored, or deflated at zlib level ``npz_level`` (1-9; None:
+        ``NPZ_COMPRESSION_LEVEL``, 0, stored).
 
         Each file is written to a temporary file beside it and renamed into place
         (``cosim.base.fsio.atomic_write``): a concurrent run or reader never sees a partial file.
@@ -208,6 +223,8 @@ class Recording:
         elif not self.aborted:  # a whole run replaces the set, an earlier abort's rows too
             for old in (stem.with_suffix(".aborted.npz"), stem.with_suffix(".aborted.csv")):
                 old.unlink(missing_ok=True)
+        if npz_level is not None:
+            check_npz_level(npz_level)
         unknown = set(formats) - {"csv", "npz", "npz64"}
         if unknown:
             raise CosimError(f"unknown recording formats {sorted(unknown)} (csv, npz, npz64)")
@@ -234,7 +251,7 @@ class Recording:
             if not full and "time" in self._index:
                 arrays["time"] = self.data[:, self._index["time"]]
             with atomic_write(npz_path, "wb") as fh:
-                write_npz(fh, arrays)
+                write_npz(fh, arrays, npz_level)
             paths.append(npz_path)
         self.saved = paths
         return paths
