@@ -203,6 +203,12 @@ def _parents() -> dict[str, argparse.ArgumentParser]:
         help="NPZ recordings in float64 (default: float32 channels, "
         "float64 time; about half the size)",
     )
+    recordings.add_argument(
+        "--deflate",
+        action="store_true",
+        help="deflate the NPZ recordings (zlib level 1: a third to two fifths smaller, "
+        "about a sixth more instructions per step; default: stored)",
+    )
     return {
         "fmus": fmus,
         "quiet": quiet,

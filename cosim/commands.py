@@ -147,10 +147,14 @@ def _print_ssp_figures(figs) -> None:
 
 
 def _formats(args) -> tuple:
-    """The recording formats of ``run``/``check``: NPZ float32 (``npz64`` with
-    --full-precision), and CSV with --csv."""
-    npz = "npz64" if getattr(args, "full_precision", False) else "npz"
-    return (npz, "csv") if getattr(args, "csv", False) else (npz,)
+    """The recording formats of ``run``: ``cosim.results.recording.formats_of`` the flags."""
+    from cosim.results.recording import formats_of
+
+    return formats_of(
+        full_precision=getattr(args, "full_precision", False),
+        deflate=getattr(args, "deflate", False),
+        csv=getattr(args, "csv", False),
+    )
 
 
 def cmd_run(args) -> int:

@@ -157,3 +157,55 @@ def test_a_bad_npz_level_is_refused_by_name_before_any_file(tmp_path, level):
     with pytest.raises(CosimError, match=rf"npz_level = {level!r}: not a zlib level"):
         rec.save(tmp_path / "run", ("csv", "npz"), npz_level=level)
     assert not list(tmp_path.glob("run*"))
+
+
+def test_deflate_token_deflates_at_level_1_and_needs_an_npz(tmp_path):
+    from cosim.base.errors import CosimError
+
+    rec = _recording()
+    (stored,) = rec.save(tmp_path / "stored", ("npz",))
+    (deflated,) = rec.save(tmp_path / "deflated", ("npz", "deflate"))
+    (level1,) = rec.save(tmp_path / "level1", ("npz",), npz_level=R.DEFLATE_LEVEL)
+    with zipfile.ZipFile(deflated) as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_DEFLATED}
+    assert deflated.stat().st_size == level1.stat().st_size < stored.stat().st_size
+    assert Recording.load(deflated).data.tobytes() == Recording.load(stored).data.tobytes()
+    # an explicit level wins over the token
+    (at9,) = rec.save(tmp_path / "at9", ("npz", "deflate"), npz_level=9)
+    assert at9.stat().st_size <= deflated.stat().st_size
+    # deflate alone (no NPZ to deflate), and an unknown token: refused by name, no file
+    with pytest.raises(CosimError, match="deflate is for an NPZ recording"):
+        rec.save(tmp_path / "csv_only", ("csv", "deflate"))
+    with pytest.raises(CosimError, match=r"unknown recording formats \['zip'\]"):
+        rec.save(tmp_path / "zip", ("npz", "zip"))
+    assert not list(tmp_path.glob("csv_only*")) and not list(tmp_path.glob("zip*"))
+
+
+def test_formats_of_the_command_line_flags():
+    assert R.formats_of() == ("npz",)
+    assert R.formats_of(full_precision=True) == ("npz64",)
+    assert R.formats_of(deflate=True, csv=True) == ("npz", "deflate", "csv")
+    assert R.formats_of(full_precision=True, deflate=True) == ("npz64", "deflate")
+
+
+@pytest.mark.slow
+def test_run_stores_its_recordings_and_deflates_them_with_the_flag(fmu_dir, tmp_path):
+    """``emla-cosim run``: stored NPZ members by default, deflated with --deflate, the
+    same channels bit for bit either way."""
+    from pathlib import Path
+
+    from cosim import cli
+
+    short = Path(__file__).resolve().parents[1] / "scenarios" / "short.toml"
+    methods, data = {}, {}
+    for flag in ((), ("--deflate",)):
+        out = tmp_path / ("deflated" if flag else "stored")
+        argv = ["run", str(short), "--controller", "pid", "--fmu-dir", str(fmu_dir)]
+        assert cli.main([*argv, "--out", str(out), "--no-plots", "-q", *flag]) == 0
+        path = out / "short_pid.npz"
+        with zipfile.ZipFile(path) as z:
+            methods[flag] = {i.compress_type for i in z.infolist()}
+        data[flag] = (Recording.load(path).data.tobytes(), path.stat().st_size)
+    assert methods == {(): {zipfile.ZIP_STORED}, ("--deflate",): {zipfile.ZIP_DEFLATED}}
+    assert data[()][0] == data[("--deflate",)][0]
+    assert data[("--deflate",)][1] < 0.8 * data[()][1]

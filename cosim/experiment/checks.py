@@ -42,6 +42,7 @@ from cosim.base.fsio import atomic_write, check_output_dir, write_text
 from cosim.engine.supervision import from_args
 from cosim.experiment.byo import applicable_criteria, run_ssp
 from cosim.experiment.runner import run_one
+from cosim.results.recording import formats_of
 
 PASS, FAIL, ERROR, SKIPPED = "pass", "fail", "error", "skipped"
 _RANK = {PASS: 0, SKIPPED: 0, FAIL: 1, ERROR: 2}
@@ -178,8 +179,11 @@ def _check_scenario(cases, path, scn, fmu_dir, args, supervision, labels) -> Non
                 args.out,
                 progress=False,
                 supervision=supervision,
-                # NPZ float32, or float64 with --full-precision
-                formats=("npz64",) if getattr(args, "full_precision", False) else ("npz",),
+                # NPZ float32, or float64 with --full-precision; --deflate
+                formats=formats_of(
+                    full_precision=getattr(args, "full_precision", False),
+                    deflate=getattr(args, "deflate", False),
+                ),
             )
         except (RunInterrupted, KeyboardInterrupt) as exc:
             _interrupted(cases, path, cls, exc, time.perf_counter() - t0)

@@ -85,6 +85,22 @@ ALIASES = {
 #: file for about 12 k instructions per recorded step, a sixth of a run's step
 NPZ_COMPRESSION_LEVEL = 0
 
+#: the zlib level of the ``"deflate"`` format token (``--deflate``): level 1, as small as
+#: levels 2-9 within 2 % (docs/benchmarks.md, "Recordings")
+DEFLATE_LEVEL = 1
+
+
+def formats_of(
+    *, full_precision: bool = False, deflate: bool = False, csv: bool = False
+) -> tuple[str, ...]:
+    """The format tokens of ``Recording.save`` for the command-line flags
+    ``--full-precision`` (npz64, else npz), ``--deflate`` and ``--csv``."""
+    return (
+        ("npz64" if full_precision else "npz",)
+        + (("deflate",) if deflate else ())
+        + (("csv",) if csv else ())
+    )
+
 
 def check_npz_level(level: object) -> int:
     """``level`` if it is a zlib level (an int 0-9), else ``CosimError`` naming it."""
@@ -197,8 +213,8 @@ class Recording:
         self, stem: Path, formats: Collection[str] = ("csv", "npz"), npz_level: int | None = None
     ) -> list[Path]:
         """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written.  The NPZ is
-        stored, or deflated at zlib level ``npz_level`` (1-9; None:
-        ``NPZ_COMPRESSION_LEVEL``, 0, stored).
+        stored, or deflated at zlib level ``npz_level`` (1-9; None: ``DEFLATE_LEVEL`` if
+        ``formats`` has ``"deflate"``, else ``NPZ_COMPRESSION_LEVEL``, 0, stored).
 
         Each file is written to a temporary file beside it and renamed into place
         (``cosim.base.fsio.atomic_write``): a concurrent run or reader never sees a partial file.
@@ -225,11 +241,17 @@ class Recording:
                 old.unlink(missing_ok=True)
         if npz_level is not None:
             check_npz_level(npz_level)
-        unknown = set(formats) - {"csv", "npz", "npz64"}
+        unknown = set(formats) - {"csv", "npz", "npz64", "deflate"}
         if unknown:
-            raise CosimError(f"unknown recording formats {sorted(unknown)} (csv, npz, npz64)")
+            raise CosimError(
+                f"unknown recording formats {sorted(unknown)} (csv, npz, npz64, deflate)"
+            )
         if {"npz", "npz64"} <= set(formats):
             raise CosimError("formats: npz (float32) or npz64 (float64), not both")
+        if "deflate" in formats and not {"npz", "npz64"} & set(formats):
+            raise CosimError("formats: deflate is for an NPZ recording (with npz or npz64)")
+        if npz_level is None and "deflate" in formats:
+            npz_level = DEFLATE_LEVEL
         paths: list[Path] = []
         if "csv" in formats:
             csv_path = stem.with_suffix(tag + ".csv")
