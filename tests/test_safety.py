@@ -26,9 +26,17 @@ def check(*args):
 
 @pytest.mark.slow
 def test_check_safety_holds_the_drs_blf_to_its_bounds_with_the_barrier_active(fmu_dir, tmp_path):
-    # --full-precision: the control law is recomputed from the recording below (1e-12)
-    r = check(str(SAFETY), "--fmu-dir", str(fmu_dir), "--out", str(tmp_path), "--full-precision")
+    # --full-precision: the control law is recomputed from the recording below (1e-12);
+    # --deflate: check's recordings deflated as run's are
+    r = check(
+        str(SAFETY), "--fmu-dir", str(fmu_dir), "--out", str(tmp_path), "--full-precision",
+        "--deflate",
+    )  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
+    import zipfile
+
+    with zipfile.ZipFile(tmp_path / "safety_drs-blf.npz") as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_DEFLATED}
     assert "PASS" in r.stdout and "[DRS-BLF] (8 criteria)" in r.stdout
     m = json.loads((tmp_path / "safety_metrics.json").read_text())
     drs = m["drs-blf"]["metrics"]
