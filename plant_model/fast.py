@@ -614,7 +614,7 @@ HELD_OUTPUTS = (
     "drive_u_d",
     "drive_i_q_ref",
 )
-N_HELD = 11
+N_HELD = len(HELD_OUTPUTS)  # the size of HeldState.out in fast.pxd (a test holds them equal)
 _NO_OUTPUTS = (0.0,) * N_HELD
 
 

@@ -138,6 +138,19 @@ def test_bad_slots_and_bad_loads_are_refused(with_compiled):
     assert held.read(()) == []
 
 
+def test_the_compiled_output_array_holds_every_held_output():
+    """``HeldState.out`` is a C array of a fixed size in fast.pxd: it must be the number
+    of ``HELD_OUTPUTS`` (a longer tuple would be written past its end)."""
+    import re
+    from pathlib import Path
+
+    from plant_model import fast
+
+    pxd = (Path(fast.__file__).with_suffix(".pxd")).read_text()
+    (size,) = re.findall(r"cdef double out\[(\d+)\]", pxd)
+    assert int(size) == len(HELD_OUTPUTS) == fast.N_HELD
+
+
 @pytest.mark.parametrize("torque", [False, True], ids=["voltage", "torque"])
 def test_the_plant_fmu_reads_and_snapshots_what_its_core_gives(torque):
     """The plant FMU on its held step: outputs read through the fast path, the generic
