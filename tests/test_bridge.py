@@ -443,3 +443,7 @@ def test_the_installed_package_carries_the_patches_and_no_third_party_source(tmp
         [root + "UPSTREAM.sha256", *(root + "patches/" + p.name for p in bridge.patches())]
     )
     assert not [n for n in names if n.endswith((".cpp", ".hpp", ".h", "CMakeLists.txt"))]
+    # the C types of every compiled form: without one, the installed package's first
+    # build stops ("the compiled step's source ... is missing")
+    pxds = {n for n in files.stdout.decode().split("\0") if n.endswith(".pxd")}
+    assert pxds and pxds <= names, sorted(pxds - names)
