@@ -27,8 +27,10 @@ cdef class RigidStep:
     cdef readonly double Fc_c, dF_c, m_inv_vst2, Bv, v_stick, Fs_c, Jk, k_env, I_eq
     cdef readonly double zone, inv_step, inv_min, inv_hl
 
-    cdef (double, double, double) rates(self, double t, double iq, double lam, double x,
-                                        double v, double u_q, double u_d, double F_L)
+    cdef double supply(self, double t)
+    cdef (double, double, double) rates(self, double s, double psi_t, double psi_hp,
+                                        double iq, double lam, double x, double v,
+                                        double u_q, double u_d, double F_L)
     @cython.locals(k=int, k_max=int, k2=int)
     cdef int substeps(self, double iq, double lam, double diq, double dlam, double H,
                       int n, int n_max)
@@ -37,7 +39,7 @@ cdef class RigidStep:
     @cython.locals(j=int)
     cdef (double, double, double, double, int) _advance(
         self, double iq, double lam, double x, double v, double u_q, double u_d,
-        double F_L, double t0, double H, int n, int n_max)
+        double F_L, double t0, double H, int n, int n_max, double psi_t, double psi_hp)
 
 cpdef double air_gap_torque(double k15p, double L_q, double iq, double lam, double i_d,
                             double psi_hp)

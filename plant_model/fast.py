@@ -217,9 +217,18 @@ class RigidStep:
         self.inv_min = 1.0 / DEADTIME_MIN_SUBSTEP
         self.inv_hl = 1.0 / (min(m.L_d, m.L_q) * MAX_ELECTRICAL_HL)
 
+    def supply(self, t: float) -> float:
+        """The DC link's ripple factor at t, 1 + a_dc sin(w_dc t) (1 with the supply
+        model off, where ``rates`` does not use it)."""
+        if self.supply_on:
+            return 1.0 + self.a_dc * math.sin(self.w_dc * t)
+        return 1.0
+
     def rates(
         self,
-        t: float,
+        s: float,
+        psi_t: float,
+        psi_hp: float,
         iq: float,
         lam: float,
         x: float,
@@ -229,15 +238,15 @@ class RigidStep:
         F_L: float,
     ) -> tuple[float, float, float]:
         """(di_q/dt, dlam_d/dt, dv_m/dt) at (t, iq, lam, x, v): ``EmlaModel.rates`` of the
-        rigid model, part by part (dx_m/dt is v)."""
-        # flux
-        psi_t, psi_hp = self.flux.at(x)
+        rigid model, part by part (dx_m/dt is v), given the two parts that depend on t
+        and x alone: the supply factor ``s = supply(t)`` and the flux ``(psi_t, psi_hp)
+        = flux.at(x)``, which RK4 stages sharing a time or a position share
+        (``_advance``)."""
         # currents
         i_d = (lam - psi_t) / self.L_d
         id0 = (lam - self.psi) / self.L_d
         # supply, inverter (deadtime)
         if self.supply_on:
-            s = 1.0 + self.a_dc * math.sin(self.w_dc * t)
             K = self.U_dt / math.sqrt(iq * iq + id0 * id0 + self.i0sq)
             uq = u_q * s - K * iq
             ud = u_d * s - K * id0
@@ -339,7 +348,8 @@ class RigidStep:
         inputs held, ``n`` raised by the dead-time rule (``substeps``; with dead time
         on).  The first stage does not depend on the sub-step size: it is computed once,
         before the count is chosen."""
-        return self._advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max)
+        psi_t, psi_hp = self.flux.at(x)
+        return self._advance(iq, lam, x, v, u_q, u_d, F_L, t0, H, n, n_max, psi_t, psi_hp)
 
     def _advance(
         self,
@@ -354,9 +364,15 @@ class RigidStep:
         H: float,
         n: Int,
         n_max: Int,
+        psi_t: float,
+        psi_hp: float,
     ) -> tuple[float, float, float, float, int]:
-        """``advance``, for the callers in this file (a C call in the compiled form)."""
-        a1, b1, d1 = self.rates(t0, iq, lam, x, v, u_q, u_d, F_L)
+        """``advance``, for the callers in this file (a C call in the compiled form), with
+        the flux at x, ``(psi_t, psi_hp) = flux.at(x)``, which the callers have already
+        formed (the first stage's: one evaluation fewer per call).  The two midpoint
+        stages share their time, hence one supply factor.  Each stage's rates are
+        those ``EmlaModel.rhs`` gives there, to the last bit."""
+        a1, b1, d1 = self.rates(self.supply(t0), psi_t, psi_hp, iq, lam, x, v, u_q, u_d, F_L)
         if self.rule:
             n = self.substeps(iq, lam, a1, b1, H, n, n_max)
         h = H / n
@@ -366,17 +382,27 @@ class RigidStep:
         for j in range(n):
             if j:
                 t = t0 + j * h
-                a1, b1, d1 = self.rates(t, iq, lam, x, v, u_q, u_d, F_L)
+                psi_t, psi_hp = self.flux.at(x)
+                a1, b1, d1 = self.rates(self.supply(t), psi_t, psi_hp, iq, lam, x, v, u_q, u_d, F_L)
+            s_mid = self.supply(t + h2)
             v2 = v + h2 * d1
+            x2 = x + h2 * v
+            p2, q2 = self.flux.at(x2)
             a2, b2, d2 = self.rates(
-                t + h2, iq + h2 * a1, lam + h2 * b1, x + h2 * v, v2, u_q, u_d, F_L
+                s_mid, p2, q2, iq + h2 * a1, lam + h2 * b1, x2, v2, u_q, u_d, F_L
             )
             v3 = v + h2 * d2
+            x3 = x + h2 * v2
+            p3, q3 = self.flux.at(x3)
             a3, b3, d3 = self.rates(
-                t + h2, iq + h2 * a2, lam + h2 * b2, x + h2 * v2, v3, u_q, u_d, F_L
+                s_mid, p3, q3, iq + h2 * a2, lam + h2 * b2, x3, v3, u_q, u_d, F_L
             )
             v4 = v + h * d3
-            a4, b4, d4 = self.rates(t + h, iq + h * a3, lam + h * b3, x + h * v3, v4, u_q, u_d, F_L)
+            x4 = x + h * v3
+            p4, q4 = self.flux.at(x4)
+            a4, b4, d4 = self.rates(
+                self.supply(t + h), p4, q4, iq + h * a3, lam + h * b3, x4, v4, u_q, u_d, F_L
+            )
             iq += h6 * (a1 + 2.0 * (a2 + a3) + a4)
             lam += h6 * (b1 + 2.0 * (b2 + b3) + b4)
             x += h6 * (v + 2.0 * (v2 + v3) + v4)
@@ -801,7 +827,7 @@ class VoltageStep(HeldState):
         # currents -> flux-linkage form, lam_d = L_d i_d + psi (EmlaModel.to_flux_form)
         psi_t, psi_hp = self.flux.at(x)
         iq, lam, x, v, n = self.rigid._advance(
-            iq, self.L_d * id_ + psi_t, x, v, u_q, u_d, F_L, t0, self.H, n, n_max
+            iq, self.L_d * id_ + psi_t, x, v, u_q, u_d, F_L, t0, self.H, n, n_max, psi_t, psi_hp
         )
         psi_t, psi_hp = self.flux.at(x)
         id_ = (lam - psi_t) / self.L_d  # EmlaModel.currents
@@ -1109,6 +1135,8 @@ class DriveStep(HeldState):
                 H,
                 n,
                 n if fixed else (n if n > self.n_max else self.n_max),
+                psi_t,
+                psi_hp,
             )
             total += n
             psi_t, psi_hp = self.flux.at(xm)
