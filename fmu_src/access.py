@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from functools import partial
-from math import isfinite
 from typing import TYPE_CHECKING, Any
 
 from pythonfmu.enums import Fmi2Status
@@ -19,6 +18,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 from fmu_src.accessors import reader as _reader
 from fmu_src.accessors import writer as _writer
+from fmu_src.hot_path import all_finite
 from fmu_src.registration import fmi_log, register_table
 from fmu_src.slave_common import (
     _PHASE_INITIALIZATION,
@@ -157,7 +157,7 @@ class VariableAccess:
         if plan and len(values) == plan[0]:
             plan[1](self, values)
             self._in_ver += 1
-            if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
+            if not all_finite(values):  # a NaN or inf: doStep scans the inputs, names it
                 self._check_inputs = True
             return None
         put = self._real_set

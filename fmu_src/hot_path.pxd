@@ -1,6 +1,10 @@
 # The C types of fmu_src/hot_path.py for its compiled form (Cython pure-Python mode: this
 # file augments the .py, which stays plain Python; fmu_build/compiled.py builds it).
 cimport cython
+from libc cimport math
+
+@cython.locals(v=double)
+cpdef bint all_finite(object values) except -1
 
 cdef class HotPath:
     # the step bookkeeping (fmu_src.base.CoreSlave sets and reads these as attributes)

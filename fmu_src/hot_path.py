@@ -21,7 +21,7 @@ plan is built there and cached here).  Standard library and pythonfmu's enums on
 
 from __future__ import annotations
 
-from math import isfinite
+import math
 
 from pythonfmu.enums import Fmi2Status
 
@@ -33,7 +33,15 @@ from fmu_src.slave_common import (
     StepError,
 )
 
-__all__ = ["HotPath"]
+__all__ = ["HotPath", "all_finite"]
+
+
+def all_finite(values) -> bool:
+    """Whether every value written is finite (where one is not, doStep names it)."""
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True
 
 
 def _named(bad) -> str:
@@ -118,7 +126,7 @@ class HotPath:
         if self._set_n >= 0 and vrs == self._set_vrs and len(values) == self._set_n:
             self._set_writer(self, values)
             self._in_ver += 1
-            if not isfinite(sum(values)):  # NaN/inf (or an overflowing sum): scan at doStep
+            if not all_finite(values):  # a NaN or inf: doStep scans the inputs, names it
                 self._check_inputs = True
             return None
         return self._set_real_planned(vrs, values)
