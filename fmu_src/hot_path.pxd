@@ -3,6 +3,10 @@
 cimport cython
 from libc cimport math
 
+# SPEED: the phases compared on every call as C globals (set once, by the import): as
+# module globals, each use was a module attribute lookup in the Limited API
+cdef object _PHASE_STEPPING, _PHASE_TERMINATED
+
 @cython.locals(v=double)
 cpdef bint all_finite(object values) except -1
 
