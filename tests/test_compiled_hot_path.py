@@ -81,6 +81,34 @@ def test_a_bad_hot_path_choice_is_refused(monkeypatch):
         base.hot_path_module()
 
 
+_INF = float("inf")
+
+
+@pytest.mark.parametrize(
+    ("values", "finite"),
+    [
+        ([], True),
+        ([20.0, 1.0, 100.0], True),
+        ([1e308, 1e308, -0.0], True),  # finite, though their sum overflows
+        ([0, 3], True),  # integers, as a host may pass them
+        ([1.0, float("nan"), 2.0], False),
+        ([_INF], False),
+        ([-_INF, 0.0], False),
+    ],
+)
+def test_all_finite_is_the_same_in_either_form(compiled, values, finite):
+    """fmi2SetReal's check of a written list (a non-finite value flags the scan that
+    names it at doStep): the same verdict compiled and interpreted."""
+    assert hot_path.all_finite(values) is finite
+    assert compiled.all_finite(values) is finite
+
+
+def test_all_finite_refuses_what_is_not_a_number_in_either_form(compiled):
+    for form in (hot_path, compiled):
+        with pytest.raises(TypeError):
+            form.all_finite([1.0, "2.0"])
+
+
 def test_no_compiler_is_said_in_one_line(monkeypatch, capsys):
     monkeypatch.setattr(build, "compiler", lambda: ({}, "no C compiler found (cc, gcc)"))
     monkeypatch.setattr(build, "_said_fallback", set())
