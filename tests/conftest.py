@@ -8,6 +8,7 @@
 * ``unzipped``: those FMUs extracted, with their model descriptions.
 * ``fmu_instance``: :class:`FmuInstance` factory, an fmpy FMU2Slave with name-based typed
   access and a capturing logger, of a product FMU or any extracted FMU.
+* ``wheel``: the project's wheel, built once per session from the tracked files.
 * ``native_tool``: a module of tools/native_host (ecos, libcosim runners), from its file.
 * test FMUs built once per session: ``hydraulic`` (examples/hydraulic_load, in ``hyd_dir``),
   ``counter`` and ``hostile`` (C FMUs of tests/fixtures), ``lag_fmu`` (with ``lag_dir`` and
@@ -214,6 +215,17 @@ def unimportable(monkeypatch):
 
     monkeypatch.setattr(builtins, "__import__", guarded)
     return block
+
+
+@pytest.fixture(scope="session")
+def wheel(tmp_path_factory) -> Path:
+    """The project's wheel from the tracked files, as ``pip install .`` builds it."""
+    from helpers_wheel import build_wheel, tracked_files
+
+    files = tracked_files()
+    if files is None:
+        pytest.skip("not a git checkout: the tracked files are not known")
+    return build_wheel(tmp_path_factory.mktemp("wheel"), files)
 
 
 @pytest.fixture(scope="session")

@@ -24,6 +24,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from helpers_wheel import tracked_files
 
 from fmu_build import bridge
 
@@ -412,31 +413,12 @@ def test_processes_that_used_all_five_fmus_exit_cleanly(fmu_bridge):
 
 
 @pytest.mark.slow
-def test_the_installed_package_carries_the_patches_and_no_third_party_source(tmp_path):
+def test_the_installed_package_carries_the_patches_and_no_third_party_source(wheel):
     """``pip install .`` (the README's first command) builds the patched binary from the
     installed package: its wheel holds the sdist's recorded hash and every patch, and no
     file of pythonfmu's source."""
-    # from a copy of the tracked files: a checkout's egg-info (an editable install's)
-    # lists files of its own, which setuptools would add to the wheel
-    files = subprocess.run(
-        ["git", "-C", str(REPO), "ls-files", "-z"], capture_output=True, timeout=60
-    )
-    if files.returncode != 0:
-        pytest.skip("not a git checkout: the tracked files are not known")
-    src = tmp_path / "src"
-    for name in files.stdout.decode().split("\0"):
-        if name and (REPO / name).is_file():
-            (src / name).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / name, src / name)
-    out = tmp_path / "wheel"
-    r = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(out), str(src)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    (wheel,) = out.glob("emla_cosim-*.whl")
+    files = tracked_files()
+    assert files is not None  # the wheel fixture skips outside a git checkout
     names = set(zipfile.ZipFile(wheel).namelist())
     root = "fmu_build/pythonfmu_export/"
     assert sorted(n for n in names if n.startswith(root)) == sorted(
@@ -445,5 +427,5 @@ def test_the_installed_package_carries_the_patches_and_no_third_party_source(tmp
     assert not [n for n in names if n.endswith((".cpp", ".hpp", ".h", "CMakeLists.txt"))]
     # the C types of every compiled form: without one, the installed package's first
     # build stops ("the compiled step's source ... is missing")
-    pxds = {n for n in files.stdout.decode().split("\0") if n.endswith(".pxd")}
+    pxds = {n for n in files if n.endswith(".pxd")}
     assert pxds and pxds <= names, sorted(pxds - names)
