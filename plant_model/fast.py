@@ -2,7 +2,8 @@
 
 DERIVED FROM ``plant_model/model.py``: ``RigidStep.rates`` is ``EmlaModel.rates`` of the
 rigid model (flux-linkage form) in one function, the same floating-point operations in
-the same order, and ``RigidStep.advance`` is the classical RK4 loop of
+the same order (its supply factor and flux formed by the caller, which RK4 stages sharing
+a time or a position share), and ``RigidStep.advance`` is the classical RK4 loop of
 ``integrators.rk4_steps`` over it, so that ``make_rigid_advance(model)`` gives, for the
 sub-step count it returns, exactly the result of ``rk4_steps`` over ``EmlaModel.rhs``
 (``tests/test_plant_reference.py`` holds the two equal to the last bit).  A change of the
