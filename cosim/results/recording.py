@@ -213,8 +213,8 @@ class Recording:
         self, stem: Path, formats: Collection[str] = ("csv", "npz"), npz_level: int | None = None
     ) -> list[Path]:
         """Write ``stem.csv`` and/or ``stem.npz``; returns the paths written.  The NPZ is
-        stored, or deflated at zlib level ``npz_level`` (1-9; None: ``DEFLATE_LEVEL`` if
-        ``formats`` has ``"deflate"``, else ``NPZ_COMPRESSION_LEVEL``, 0, stored).
+        written at zlib level ``npz_level`` (0 stores, 1-9 deflate; None: ``DEFLATE_LEVEL`` if
+        ``formats`` has ``"deflate"``, else ``NPZ_COMPRESSION_LEVEL``, 0).
 
         Each file is written to a temporary file beside it and renamed into place
         (``cosim.base.fsio.atomic_write``): a concurrent run or reader never sees a partial file.
